@@ -1,0 +1,87 @@
+"""The `vlmgloc` command line: a thin typer app over the library API.
+
+Each command lives in ``vlmgloc.commands.<name>`` and registers itself with ``register(app)``;
+heavy imports happen inside the command bodies so ``vlmgloc --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+
+import typer
+from rich.console import Console
+
+from vlmgloc import __version__
+from vlmgloc.errors import VlmGlocError
+
+__all__ = ["app", "main"]
+
+COMMAND_MODULES: tuple[str, ...] = (
+    "vlmgloc.commands.validate",
+)
+
+err_console = Console(stderr=True)
+
+app = typer.Typer(
+    name="vlmgloc",
+    help="Semantic global localization: VLM descriptions + MiniLM embeddings + Monte Carlo localization.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"vlmgloc {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version_callback, is_eager=True, help="Print the version and exit."
+    ),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Log debug messages."),
+) -> None:
+    """vlmgloc: find where you are in a known building from what the camera sees."""
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+for _module in COMMAND_MODULES:
+    importlib.import_module(_module).register(app)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; a :class:`VlmGlocError` becomes one red line and exit code 1."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except VlmGlocError as error:
+        err_console.print(f"[bold red]error:[/] {error}", highlight=False, markup=True, soft_wrap=True)
+        return 1
+    except typer.Exit as done:
+        return done.exit_code
+    except typer.Abort:
+        err_console.print("[red]aborted[/]")
+        return 1
+    except KeyboardInterrupt:
+        err_console.print("[red]interrupted[/]")
+        return 130
+    except Exception as click_error:  # click usage errors carry their own exit code
+        import click
+
+        if isinstance(click_error, click.ClickException):
+            click_error.show()
+            return click_error.exit_code
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""CLI commands, one module each, every one exposing ``register(app)``."""

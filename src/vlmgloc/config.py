@@ -1,0 +1,295 @@
+"""Typed, nested settings with the paper's two presets (Appendix A, Table 5) as code defaults.
+
+A run's configuration is ``preset defaults <- YAML file <- command-line overrides``; the resolved
+result is written beside every output (``config.yaml``) so any number can be traced to its settings.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from vlmgloc.errors import ConfigError
+
+__all__ = [
+    "Domain",
+    "PerceptionConfig",
+    "SemanticMapConfig",
+    "EncoderConfig",
+    "MotionConfig",
+    "RangeModelConfig",
+    "ParticleFilterConfig",
+    "EstimateConfig",
+    "SemanticFilterConfig",
+    "RecoveryConfig",
+    "FcsConfig",
+    "FinetuneConfig",
+    "Config",
+    "preset",
+    "PRESETS",
+    "load_config",
+    "save_config",
+    "deep_merge",
+]
+
+Domain = Literal["lab", "grocery"]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class PerceptionConfig(_Section):
+    """Which VLM detections are trusted (Section 4.1) and how scene strings are written."""
+
+    min_confidence: float = Field(0.3, ge=0.0, le=1.0, description="drop detections below this confidence")
+    drop_dynamic: bool = Field(True, description="drop [Dynamic] items (people, carts)")
+    drop_blurry: bool = Field(True, description="grocery: drop is_blurry crops (off = 'retained blurry crops' ablation)")
+    include_perm_tags: bool = Field(True, description="prefix items with [Static]/[Quasi-Static] tags")
+    include_brand_category: bool = Field(True, description="grocery: 'name, brand, category' per product")
+
+
+class SemanticMapConfig(_Section):
+    """The discrete semantic map over free space (Appendix A, 'semantic map' rows)."""
+
+    grid_spacing_m: float = Field(0.5, gt=0.0)
+    heading_bins: int = Field(24, ge=1)
+    fov_deg: float = Field(80.5, gt=0.0, le=360.0)
+    max_range_m: float = Field(10.0, gt=0.0)
+    min_observations: int = Field(3, ge=1, description="landmarks kept after this many mapping sightings")
+    fusion_radius_m: float = Field(0.75, gt=0.0, description="detections closer than this may be one object")
+    label_similarity: float = Field(0.55, ge=0.0, le=1.0, description="min label similarity to fuse")
+    clearance_m: float = Field(0.0, ge=0.0, description="pose cells need this much free space around them")
+
+
+class EncoderConfig(_Section):
+    """The sentence encoder f_phi (MiniLM-L6-v2, optionally with a LoRA adapter)."""
+
+    model: str = "all-MiniLM-L6-v2"
+    adapter: str | None = Field(None, description="folder of a LoRA adapter made by `vlmgloc finetune`")
+    batch_size: int = Field(64, ge=1)
+    device: str = "cpu"
+
+
+class MotionConfig(_Section):
+    """sample_motion_model_odometry noise (alpha1..alpha4, Probabilistic Robotics Table 5.6)."""
+
+    alphas: tuple[float, float, float, float] = (0.05, 0.02, 0.02, 0.01)
+    min_translation_std_m: float = Field(0.005, ge=0.0, description="floor on translation noise per step")
+    min_rotation_std_rad: float = Field(0.002, ge=0.0, description="floor on rotation noise per step")
+
+
+class RangeModelConfig(_Section):
+    """Likelihood field range model against the map's distance field."""
+
+    sigma_hit: float = Field(0.30, gt=0.0)
+    z_hit: float = Field(0.95, ge=0.0, le=1.0)
+    z_rand: float = Field(0.05, ge=0.0, le=1.0)
+    max_beams: int = Field(60, ge=1, description="beam subsample per scan")
+    max_distance_m: float = Field(2.0, gt=0.0, description="distance field is clipped here")
+    beam_log_likelihood_floor: float = Field(-20.0, description="no beam adds less than this")
+
+
+class ParticleFilterConfig(_Section):
+    """KLD-adaptive MCL (Fox 2001) sizes and resampling."""
+
+    max_particles: int = Field(1500, ge=1)
+    min_particles: int = Field(200, ge=1)
+    initial_particles: int | None = Field(None, description="particles at start (default: max_particles)")
+    kld_epsilon: float = Field(0.05, gt=0.0, description="KLD bound between sample and true posterior")
+    kld_delta: float = Field(0.01, gt=0.0, lt=1.0, description="1 - delta is the bound's confidence")
+    kld_bin_xy_m: float = Field(0.5, gt=0.0)
+    kld_bin_theta_rad: float = Field(math.radians(10.0), gt=0.0)
+    resample_ess_ratio: float = Field(0.5, gt=0.0, le=1.0, description="resample when ESS/N falls below")
+
+
+class EstimateConfig(_Section):
+    """Dominant-mode pose estimate (Appendix C)."""
+
+    dbscan_eps: float = Field(1.0, gt=0.0)
+    dbscan_min_weight: float = Field(0.02, ge=0.0, description="min cluster weight fraction to count as a core")
+    heading_scale_m: float = Field(1.0, gt=0.0, description="metres per radian of heading in the features")
+    top_weight_fraction: float = Field(0.9, gt=0.0, le=1.0, description="cluster the particles carrying this much weight")
+    max_cluster_points: int = Field(600, ge=10)
+    converged_spread_m: float = Field(1.0, gt=0.0, description="Estimate.converged when the mode is this tight")
+    min_mode_weight: float = Field(0.3, ge=0.0, le=1.0, description="no pose until the dominant mode holds this much weight")
+
+
+class SemanticFilterConfig(_Section):
+    """VLM-GLoc's semantic and hierarchical schedule (Section 4.3, Appendix A)."""
+
+    semantic_interval: int = Field(5, ge=1, description="apply semantics every Nth frame")
+    temperature: float = Field(10.0, gt=0.0, description="tau in exp(tau * cos)")
+    alpha: float = Field(1.0, ge=0.0, description="semantic exponent alpha_t")
+    top_k: int = Field(400, ge=1, description="inverse semantic proposal candidates")
+    seed_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the initial particles seeded")
+    seed_sigma_xy_m: float = Field(0.30, ge=0.0)
+    seed_sigma_theta_rad: float = Field(0.16, ge=0.0)
+    convergence_spread_m: float = Field(3.0, gt=0.0, description="sigma_conv on the median spread")
+    beta_before: float = Field(0.0, ge=0.0, description="range exponent before spatial convergence")
+    beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence")
+    range_mode: Literal["reweight", "rerank"] = "reweight"
+    beta_rerank: float = Field(1.0, ge=0.0)
+    rerank_top_k: int = Field(10, ge=1)
+    range_log_cap: float | None = Field(0.5, description="grocery: cap on per-update range log-weight spread (per beam)")
+
+
+class RecoveryConfig(_Section):
+    """Re-injection from a wrong mode (beyond the paper; off in the paper presets)."""
+
+    enabled: bool = False
+    window: int = Field(5, ge=1, description="semantic updates averaged for the health signal")
+    semantic_drop: float = Field(0.15, ge=0.0, description="recover when mean best cosine at the particles is this far below the map's best")
+    range_threshold: float = Field(-2.5, description="recover when mean per-beam range log-likelihood falls below")
+    inject_fraction: float = Field(0.3, ge=0.0, le=1.0)
+    uniform_share: float = Field(0.2, ge=0.0, le=1.0, description="of the injected particles, share drawn uniformly")
+    cooldown: int = Field(10, ge=0, description="frames between two recoveries")
+
+
+class FcsConfig(_Section):
+    """FCS-MCL (ShelfAware-style fixed-class semantic MCL) likelihood parameters."""
+
+    sigma_count: float = Field(1.0, gt=0.0)
+    sigma_distance_m: float = Field(1.5, gt=0.0)
+    sigma_angle_rad: float = Field(0.5, gt=0.0)
+    weight: float = Field(1.0, ge=0.0, description="exponent on the class-vector likelihood")
+
+
+class FinetuneConfig(_Section):
+    """LoRA triplet fine-tuning (Appendix A, 'Lab LoRA training')."""
+
+    rank: int = Field(16, ge=1)
+    lora_alpha: int = Field(32, ge=1)
+    lora_dropout: float = Field(0.1, ge=0.0, lt=1.0)
+    margin: float = Field(0.5, gt=0.0)
+    epochs: int = Field(30, ge=1)
+    batch_size: int = Field(32, ge=1)
+    learning_rate: float = Field(2e-5, gt=0.0)
+    negative_distance_m: float = Field(3.0, gt=0.0, description="T: negatives are scenes farther than this")
+    max_triplets: int = Field(4000, ge=1)
+    heldout_fraction: float = Field(0.2, ge=0.0, lt=1.0)
+    max_steps: int | None = Field(None, description="stop after this many optimizer steps (tests)")
+
+
+class Config(BaseModel):
+    """Every setting of a vlmgloc run, grouped as in the paper's Appendix A."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    preset: Domain = "lab"
+    perception: PerceptionConfig = Field(default_factory=PerceptionConfig)
+    semantic_map: SemanticMapConfig = Field(default_factory=SemanticMapConfig)
+    encoder: EncoderConfig = Field(default_factory=EncoderConfig)
+    motion: MotionConfig = Field(default_factory=MotionConfig)
+    range_model: RangeModelConfig = Field(default_factory=RangeModelConfig)
+    particles: ParticleFilterConfig = Field(default_factory=ParticleFilterConfig)
+    estimate: EstimateConfig = Field(default_factory=EstimateConfig)
+    semantic: SemanticFilterConfig = Field(default_factory=SemanticFilterConfig)
+    recovery: RecoveryConfig = Field(default_factory=RecoveryConfig)
+    fcs: FcsConfig = Field(default_factory=FcsConfig)
+    finetune: FinetuneConfig = Field(default_factory=FinetuneConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json")
+
+
+def _lab() -> dict[str, Any]:
+    return {
+        "preset": "lab",
+        "semantic_map": {"grid_spacing_m": 0.5, "heading_bins": 24, "fov_deg": 80.5, "max_range_m": 10.0,
+                         "min_observations": 3},
+        "semantic": {"semantic_interval": 5, "temperature": 10.0, "top_k": 400, "range_mode": "rerank",
+                     "beta_after": 0.0, "beta_rerank": 1.0, "rerank_top_k": 10, "range_log_cap": None},
+    }
+
+
+def _grocery() -> dict[str, Any]:
+    return {
+        "preset": "grocery",
+        "semantic_map": {"grid_spacing_m": 0.5, "heading_bins": 8, "fov_deg": 60.0, "max_range_m": 6.0,
+                         "min_observations": 2},
+        "semantic": {"semantic_interval": 5, "temperature": 10.0, "top_k": 400, "range_mode": "reweight",
+                     "beta_after": 0.10, "range_log_cap": 0.5},
+    }
+
+
+PRESETS: dict[str, Any] = {"lab": _lab, "grocery": _grocery}
+
+
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """Recursively merge ``override`` into a copy of ``base`` (mappings merge, other values replace)."""
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _validation_message(error: ValidationError) -> str:
+    parts = []
+    for item in error.errors():
+        where = ".".join(str(p) for p in item["loc"]) or "(top level)"
+        parts.append(f"{where}: {item['msg']}")
+    return "; ".join(parts)
+
+
+def preset(name: str, **overrides: Any) -> Config:
+    """The paper's preset ``lab`` or ``grocery``, with optional nested overrides."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset '{name}' (choose from {', '.join(PRESETS)})")
+    data = deep_merge(PRESETS[name](), overrides)
+    try:
+        return Config.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(f"invalid configuration: {_validation_message(error)}") from None
+
+
+def load_config(
+    preset_name: str | None = None,
+    path: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> Config:
+    """Resolve ``preset <- YAML file <- overrides``.
+
+    The YAML may name its own ``preset``; an explicit ``preset_name`` wins. Unknown keys are errors.
+    """
+    file_data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError("config file not found", path=path)
+        try:
+            loaded = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as error:
+            line = getattr(getattr(error, "problem_mark", None), "line", None)
+            raise ConfigError(f"not valid YAML: {error}", path=path, line=None if line is None else line + 1) from None
+        if loaded is None:
+            loaded = {}
+        if not isinstance(loaded, dict):
+            raise ConfigError("config must be a YAML mapping", path=path)
+        file_data = loaded
+    name = preset_name or file_data.get("preset") or "lab"
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset '{name}' (choose from {', '.join(PRESETS)})", path=path)
+    data = deep_merge(PRESETS[name](), file_data)
+    data["preset"] = name
+    if overrides:
+        data = deep_merge(data, overrides)
+    try:
+        return Config.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(f"invalid configuration: {_validation_message(error)}", path=path) from None
+
+
+def save_config(config: Config, path: str | Path) -> Path:
+    """Write the resolved configuration as YAML (the file that sits beside every result)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    return path

@@ -1,0 +1,186 @@
+"""The dataset contract: typed models for ``dataset.yaml`` and the lines of ``frames.jsonl``.
+
+This is the public format other tools write (see ``docs/dataset-format.md``); keep it stable.
+Unknown top-level keys in ``dataset.yaml`` and unknown frame keys are kept (``extra``), so a newer
+writer never breaks an older reader.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+__all__ = ["CameraModel", "SequenceLists", "DatasetInfo", "Scan", "Frame", "Domain"]
+
+Domain = Literal["lab", "grocery"]
+
+
+class CameraModel(BaseModel):
+    """A pinhole camera. Missing intrinsics are derived from ``hfov_deg`` and the image size."""
+
+    model_config = ConfigDict(extra="allow")
+
+    hfov_deg: float = Field(gt=0.0, lt=180.0)
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+    fx: float | None = Field(None, gt=0.0)
+    fy: float | None = Field(None, gt=0.0)
+    cx: float | None = None
+    cy: float | None = None
+    max_range_m: float = Field(10.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _fill_intrinsics(self) -> "CameraModel":
+        if self.fx is None:
+            self.fx = 0.5 * self.width / math.tan(math.radians(self.hfov_deg) / 2.0)
+        if self.fy is None:
+            self.fy = self.fx
+        if self.cx is None:
+            self.cx = 0.5 * self.width
+        if self.cy is None:
+            self.cy = 0.5 * self.height
+        return self
+
+    def bearing_of_pixel(self, u: float | NDArray[np.float64]) -> NDArray[np.float64]:
+        """Bearing (radians, counter-clockwise positive) of image column ``u``: ``atan((cx - u) / fx)``."""
+        return np.arctan((self.cx - np.asarray(u, dtype=np.float64)) / self.fx)
+
+    def bearing_of_box(self, box: Any) -> NDArray[np.float64]:
+        """Bearing of the centre of boxes ``[y1, x1, y2, x2]`` in 0-1000 normalized coordinates."""
+        b = np.asarray(box, dtype=np.float64)
+        u = 0.5 * (b[..., 1] + b[..., 3]) / 1000.0 * self.width
+        return self.bearing_of_pixel(u)
+
+    def pixel_of_bearing(self, bearing: float | NDArray[np.float64]) -> NDArray[np.float64]:
+        """Image column of a bearing (inverse of :meth:`bearing_of_pixel`)."""
+        return self.cx - self.fx * np.tan(np.asarray(bearing, dtype=np.float64))
+
+
+class SequenceLists(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    mapping: list[str] = Field(default_factory=list)
+    test: list[str] = Field(default_factory=list)
+
+    @field_validator("mapping", "test")
+    @classmethod
+    def _names(cls, names: list[str]) -> list[str]:
+        for name in names:
+            if not name or "/" in name or "\\" in name or name in (".", ".."):
+                raise ValueError(f"sequence name '{name}' must be a plain folder name")
+        return names
+
+
+class DatasetInfo(BaseModel):
+    """``dataset.yaml``."""
+
+    model_config = ConfigDict(extra="allow")
+
+    name: str
+    domain: Domain
+    camera: CameraModel
+    sequences: SequenceLists
+    map: str = "map.yaml"
+    format_version: int = 1
+
+
+class Scan(BaseModel):
+    """A planar range scan; ``None``/NaN ranges are no-returns."""
+
+    model_config = ConfigDict(extra="allow")
+
+    angle_min: float
+    angle_increment: float
+    range_min: float = Field(0.0, ge=0.0)
+    range_max: float = Field(gt=0.0)
+    ranges: list[float | None]
+    angle_max: float | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> "Scan":
+        for name in ("angle_min", "angle_increment", "range_min", "range_max"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite")
+        if self.angle_increment == 0.0 and len(self.ranges) > 1:
+            raise ValueError("angle_increment must not be 0")
+        if self.range_min >= self.range_max:
+            raise ValueError(f"range_min ({self.range_min}) must be below range_max ({self.range_max})")
+        if self.angle_max is not None and self.angle_increment != 0.0:
+            expected = int(round((self.angle_max - self.angle_min) / self.angle_increment)) + 1
+            if expected != len(self.ranges):
+                raise ValueError(
+                    f"{len(self.ranges)} ranges, but angle_min/angle_max/angle_increment give {expected}"
+                )
+        return self
+
+    def ranges_array(self) -> NDArray[np.float64]:
+        """Ranges as float64 with NaN for no-returns and for values outside [range_min, range_max)."""
+        r = np.array([np.nan if v is None else v for v in self.ranges], dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            r[~((r >= self.range_min) & (r < self.range_max))] = np.nan
+        return r
+
+    def angles(self) -> NDArray[np.float64]:
+        return self.angle_min + self.angle_increment * np.arange(len(self.ranges), dtype=np.float64)
+
+
+def _pose(value: Any, name: str) -> tuple[float, float, float]:
+    if value is None:
+        raise ValueError(f"{name} is null")
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        raise ValueError(f"{name} must be [x, y, theta], got {value!r}")
+    try:
+        pose = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must hold three numbers, got {value!r}") from None
+    if not all(math.isfinite(v) for v in pose):
+        raise ValueError(f"{name} has NaN or infinite values: {value!r}")
+    return pose  # type: ignore[return-value]
+
+
+class Frame(BaseModel):
+    """One line of ``frames.jsonl``."""
+
+    model_config = ConfigDict(extra="allow")
+
+    t: float
+    odom: tuple[float, float, float]
+    gt: tuple[float, float, float] | None = None
+    scan: Scan | None = None
+    image: str | None = None
+    depth: str | None = None
+    annotation: dict[str, Any] | None = None
+    extra_annotations: list[dict[str, Any]] | None = Field(
+        None, description="further independent VLM passes over the same image (used for fine-tuning)"
+    )
+
+    @field_validator("t")
+    @classmethod
+    def _finite_time(cls, t: float) -> float:
+        if not math.isfinite(t):
+            raise ValueError("t must be finite")
+        return t
+
+    @field_validator("odom", mode="before")
+    @classmethod
+    def _odom(cls, value: Any) -> tuple[float, float, float]:
+        return _pose(value, "odom")
+
+    @field_validator("gt", mode="before")
+    @classmethod
+    def _gt(cls, value: Any) -> tuple[float, float, float] | None:
+        return None if value is None else _pose(value, "gt")
+
+    def odom_array(self) -> NDArray[np.float64]:
+        return np.asarray(self.odom, dtype=np.float64)
+
+    def gt_array(self) -> NDArray[np.float64] | None:
+        return None if self.gt is None else np.asarray(self.gt, dtype=np.float64)
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """The frame as written to ``frames.jsonl`` (absent optional fields left out)."""
+        return self.model_dump(mode="json", exclude_none=True)

@@ -1,0 +1,390 @@
+"""Read, stream, write and validate datasets in the contract (``docs/dataset-format.md``).
+
+Policy for bad frames (the same everywhere): ``Sequence.frames()`` skips a frame that cannot be
+trusted (malformed JSON, missing/NaN pose, a scan with the wrong number of ranges, a path that
+leaves the dataset folder, a timestamp not after the previous one) and logs a warning naming
+``file:line``; ``validate_dataset`` reports every such problem and fails. A broken ``dataset.yaml``
+or map is always an error.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from pydantic import ValidationError
+
+from vlmgloc.data.contract import CameraModel, DatasetInfo, Frame
+from vlmgloc.errors import DatasetError, MapError
+from vlmgloc.maps import OccupancyMap, load_map, save_map
+
+__all__ = [
+    "Dataset",
+    "Sequence",
+    "DatasetWriter",
+    "Problem",
+    "SequenceSummary",
+    "ValidationReport",
+    "validate_dataset",
+    "write_frames",
+]
+
+log = logging.getLogger(__name__)
+
+DATASET_FILE = "dataset.yaml"
+FRAMES_FILE = "frames.jsonl"
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong in a dataset, at ``path:line``."""
+
+    path: Path
+    line: int | None
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.path}:{self.line}: {self.message}" if self.line is not None else f"{self.path}: {self.message}"
+
+
+def _pydantic_message(error: ValidationError) -> str:
+    parts = []
+    for item in error.errors():
+        where = ".".join(str(p) for p in item["loc"])
+        msg = item["msg"].removeprefix("Value error, ")
+        parts.append(f"{where}: {msg}" if where else msg)
+    return "; ".join(parts)
+
+
+class Sequence:
+    """One recorded sequence: ``sequences/NAME/frames.jsonl``, streamed lazily in time order."""
+
+    def __init__(self, dataset: "Dataset", name: str):
+        self.dataset = dataset
+        self.name = name
+        self.folder = dataset.root / "sequences" / name
+        self.frames_path = self.folder / FRAMES_FILE
+
+    def __repr__(self) -> str:
+        return f"Sequence({self.name!r}, {self.frames_path})"
+
+    def _resolve(self, relative: str, line: int, key: str) -> Path:
+        if os.path.isabs(relative):
+            raise ValueError(f"{key} path '{relative}' must be relative to the sequence folder")
+        resolved = (self.folder / relative).resolve()
+        root = self.dataset.root.resolve()
+        if root != resolved and root not in resolved.parents:
+            raise ValueError(f"{key} path '{relative}' leaves the dataset folder")
+        return resolved
+
+    def iter_checked(self) -> Iterator[tuple[int, Frame | None, str | None]]:
+        """Yield ``(line, frame, None)`` for good frames and ``(line, None, problem)`` for bad ones."""
+        if not self.frames_path.is_file():
+            raise DatasetError(f"sequence '{self.name}' has no {FRAMES_FILE}", path=self.frames_path)
+        last_t: float | None = None
+        n_ranges: int | None = None
+        with self.frames_path.open("r", encoding="utf-8", errors="replace") as handle:
+            for number, raw in enumerate(handle, start=1):
+                text = raw.strip()
+                if not text:
+                    continue
+                try:
+                    data = json.loads(text)
+                except json.JSONDecodeError as error:
+                    yield number, None, f"malformed JSON ({error.msg} at column {error.colno})"
+                    continue
+                if not isinstance(data, dict):
+                    yield number, None, f"a frame must be a JSON object, got {type(data).__name__}"
+                    continue
+                try:
+                    frame = Frame.model_validate(data)
+                except ValidationError as error:
+                    yield number, None, _pydantic_message(error)
+                    continue
+                try:
+                    for key in ("image", "depth"):
+                        value = getattr(frame, key)
+                        if value is not None:
+                            self._resolve(value, number, key)
+                except ValueError as error:
+                    yield number, None, str(error)
+                    continue
+                if frame.scan is not None:
+                    if n_ranges is None:
+                        n_ranges = len(frame.scan.ranges)
+                    elif len(frame.scan.ranges) != n_ranges:
+                        yield number, None, (
+                            f"scan has {len(frame.scan.ranges)} ranges but this sequence's scans have {n_ranges}"
+                        )
+                        continue
+                if last_t is not None and frame.t <= last_t:
+                    kind = "duplicate" if frame.t == last_t else "out-of-order"
+                    yield number, None, f"{kind} timestamp {frame.t} (previous frame: {last_t})"
+                    continue
+                last_t = frame.t
+                yield number, frame, None
+
+    def frames(self, on_skip: Callable[[Problem], None] | None = None) -> Iterator[Frame]:
+        """Stream the good frames in time order; each skipped frame is logged (and passed to ``on_skip``)."""
+        for number, frame, problem in self.iter_checked():
+            if frame is None:
+                issue = Problem(self.frames_path, number, f"{problem}; frame skipped")
+                log.warning("%s", issue)
+                if on_skip is not None:
+                    on_skip(issue)
+                continue
+            yield frame
+
+    def load(self) -> list[Frame]:
+        """All good frames in memory (fine for test trajectories; stream mapping runs instead)."""
+        return list(self.frames())
+
+    def image_path(self, frame: Frame) -> Path | None:
+        return None if frame.image is None else self._resolve(frame.image, 0, "image")
+
+    def depth_path(self, frame: Frame) -> Path | None:
+        return None if frame.depth is None else self._resolve(frame.depth, 0, "depth")
+
+
+class Dataset:
+    """A dataset folder: ``dataset.yaml``, the occupancy map and ``sequences/NAME/frames.jsonl``."""
+
+    def __init__(self, root: str | Path, info: DatasetInfo):
+        self.root = Path(root)
+        self.info = info
+
+    @classmethod
+    def open(cls, root: str | Path) -> "Dataset":
+        """Open and check ``root/dataset.yaml`` (the map and frames are read lazily)."""
+        root = Path(root)
+        if not root.exists():
+            raise DatasetError("dataset folder not found", path=root)
+        if root.is_file() and root.name == DATASET_FILE:
+            root = root.parent
+        path = root / DATASET_FILE
+        if not path.is_file():
+            raise DatasetError(f"not a dataset: no {DATASET_FILE} in this folder", path=root)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as error:
+            mark = getattr(error, "problem_mark", None)
+            raise DatasetError(f"not valid YAML: {getattr(error, 'problem', error)}", path=path,
+                               line=None if mark is None else mark.line + 1) from None
+        if not isinstance(data, dict):
+            raise DatasetError("dataset.yaml must be a mapping", path=path)
+        try:
+            info = DatasetInfo.model_validate(data)
+        except ValidationError as error:
+            raise DatasetError(_pydantic_message(error), path=path) from None
+        return cls(root, info)
+
+    @property
+    def name(self) -> str:
+        return self.info.name
+
+    @property
+    def domain(self) -> str:
+        return self.info.domain
+
+    @property
+    def camera(self) -> CameraModel:
+        return self.info.camera
+
+    @property
+    def map_path(self) -> Path:
+        return self.root / self.info.map
+
+    @cached_property
+    def map(self) -> OccupancyMap:
+        return load_map(self.map_path)
+
+    @property
+    def mapping_names(self) -> list[str]:
+        return list(self.info.sequences.mapping)
+
+    @property
+    def test_names(self) -> list[str]:
+        return list(self.info.sequences.test)
+
+    def sequence(self, name: str) -> Sequence:
+        known = self.mapping_names + self.test_names
+        if name not in known:
+            raise DatasetError(
+                f"no sequence '{name}' (this dataset has: {', '.join(known) or 'none'})", path=self.root / DATASET_FILE
+            )
+        return Sequence(self, name)
+
+    def mapping_sequences(self) -> list[Sequence]:
+        return [Sequence(self, n) for n in self.mapping_names]
+
+    def test_sequences(self) -> list[Sequence]:
+        return [Sequence(self, n) for n in self.test_names]
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return _json_safe(value.item())
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    return value
+
+
+def write_frames(path: str | Path, frames: Iterable[Frame | dict[str, Any]]) -> int:
+    """Write ``frames.jsonl`` atomically (temp file + rename); NaN/inf become ``null``. Returns the count."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    count = 0
+    with tmp.open("w", encoding="utf-8") as handle:
+        for frame in frames:
+            data = frame.to_json_dict() if isinstance(frame, Frame) else frame
+            handle.write(json.dumps(_json_safe(data), separators=(",", ":"), allow_nan=False))
+            handle.write("\n")
+            count += 1
+    tmp.replace(path)
+    return count
+
+
+class DatasetWriter:
+    """Create a dataset folder: the map, sequences, then ``dataset.yaml`` listing them."""
+
+    def __init__(self, root: str | Path, name: str, domain: str, camera: CameraModel | dict[str, Any],
+                 occupancy_map: OccupancyMap, extra: dict[str, Any] | None = None):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.name = name
+        self.domain = domain
+        self.camera = camera if isinstance(camera, CameraModel) else CameraModel.model_validate(camera)
+        self.extra = dict(extra or {})
+        self.mapping: list[str] = []
+        self.test: list[str] = []
+        save_map(occupancy_map, self.root / "map.yaml")
+
+    def write_sequence(self, name: str, frames: Iterable[Frame | dict[str, Any]], kind: str = "test") -> Path:
+        """Write ``sequences/NAME/frames.jsonl`` and register it as a ``mapping`` or ``test`` sequence."""
+        if kind not in ("mapping", "test"):
+            raise DatasetError(f"sequence kind must be 'mapping' or 'test', got '{kind}'")
+        path = self.root / "sequences" / name / FRAMES_FILE
+        write_frames(path, frames)
+        target = self.mapping if kind == "mapping" else self.test
+        if name not in target:
+            target.append(name)
+        return path
+
+    def close(self) -> Dataset:
+        """Write ``dataset.yaml`` and return the opened dataset."""
+        info = DatasetInfo(
+            name=self.name, domain=self.domain, camera=self.camera,  # type: ignore[arg-type]
+            sequences={"mapping": self.mapping, "test": self.test}, map="map.yaml", **self.extra,
+        )
+        data = info.model_dump(mode="json")
+        path = self.root / DATASET_FILE
+        tmp = path.with_suffix(".yaml.tmp")
+        tmp.write_text(yaml.safe_dump(data, sort_keys=False))
+        tmp.replace(path)
+        return Dataset.open(self.root)
+
+
+@dataclass
+class SequenceSummary:
+    name: str
+    kind: str
+    frames: int = 0
+    skipped: int = 0
+    scan_beams: int | None = None
+    scans: int = 0
+    annotated: int = 0
+    with_gt: int = 0
+    images: int = 0
+    t_start: float | None = None
+    t_end: float | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return 0.0 if self.t_start is None or self.t_end is None else self.t_end - self.t_start
+
+
+@dataclass
+class ValidationReport:
+    root: Path
+    name: str | None = None
+    domain: str | None = None
+    map_size: tuple[int, int] | None = None
+    resolution: float | None = None
+    sequences: list[SequenceSummary] = field(default_factory=list)
+    problems: list[Problem] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def validate_dataset(root: str | Path, check_files: bool = True, max_problems: int = 1000) -> ValidationReport:
+    """Check a whole dataset and summarise it; every problem is listed with file and line."""
+    root = Path(root)
+    report = ValidationReport(root=root)
+    try:
+        dataset = Dataset.open(root)
+    except DatasetError as error:
+        report.problems.append(Problem(error.path or root, error.line, error.message))
+        return report
+    report.name, report.domain = dataset.name, dataset.domain
+    try:
+        occupancy = dataset.map
+        report.map_size = (occupancy.width, occupancy.height)
+        report.resolution = occupancy.resolution
+    except MapError as error:
+        report.problems.append(Problem(error.path or dataset.map_path, error.line, error.message))
+    seen: set[str] = set()
+    for kind, names in (("mapping", dataset.mapping_names), ("test", dataset.test_names)):
+        for name in names:
+            if name in seen:
+                report.problems.append(Problem(root / DATASET_FILE, None, f"sequence '{name}' is listed twice"))
+                continue
+            seen.add(name)
+            seq = Sequence(dataset, name)
+            summary = SequenceSummary(name=name, kind=kind)
+            report.sequences.append(summary)
+            if not seq.frames_path.is_file():
+                report.problems.append(Problem(seq.frames_path, None, f"sequence '{name}' has no {FRAMES_FILE}"))
+                continue
+            for number, frame, problem in seq.iter_checked():
+                if frame is None:
+                    summary.skipped += 1
+                    if len(report.problems) < max_problems:
+                        report.problems.append(Problem(seq.frames_path, number, problem or "bad frame"))
+                    continue
+                summary.frames += 1
+                summary.t_start = frame.t if summary.t_start is None else summary.t_start
+                summary.t_end = frame.t
+                if frame.scan is not None:
+                    summary.scans += 1
+                    summary.scan_beams = len(frame.scan.ranges)
+                if frame.annotation is not None:
+                    summary.annotated += 1
+                if frame.gt is not None:
+                    summary.with_gt += 1
+                if frame.image is not None:
+                    summary.images += 1
+                    if check_files and not (seq.folder / frame.image).is_file():
+                        report.problems.append(Problem(seq.frames_path, number, f"image '{frame.image}' not found"))
+                if frame.depth is not None and check_files and not (seq.folder / frame.depth).is_file():
+                    report.problems.append(Problem(seq.frames_path, number, f"depth '{frame.depth}' not found"))
+            if summary.frames == 0:
+                report.problems.append(Problem(seq.frames_path, None, "sequence has no valid frames"))
+    return report

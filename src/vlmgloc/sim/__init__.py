@@ -1,0 +1,1 @@
+"""vlmgloc.sim."""
