@@ -51,6 +51,10 @@ class PerceptionConfig(_Section):
     drop_blurry: bool = Field(True, description="grocery: drop is_blurry crops (off = 'retained blurry crops' ablation)")
     include_perm_tags: bool = Field(True, description="prefix items with [Static]/[Quasi-Static] tags")
     include_brand_category: bool = Field(True, description="grocery: 'name, brand, category' per product")
+    scene_order: Literal["alphabetical", "bearing"] = Field(
+        "alphabetical", description="item order in a scene string (alphabetical is viewpoint-independent)"
+    )
+    max_scene_items: int = Field(24, ge=1, description="keep the nearest N items (MiniLM reads 256 tokens)")
 
 
 class SemanticMapConfig(_Section):
