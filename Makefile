@@ -28,7 +28,7 @@ demo-quick: $(STAMP)
 	$(VENV)/bin/vlmgloc demo --quick --out out/demo-quick
 
 test: $(STAMP)
-	$(PY) -m pytest -n 2 -p no:cacheprovider tests
+	$(PY) -m pytest -q -n 2 -p no:cacheprovider tests
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py

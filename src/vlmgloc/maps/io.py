@@ -6,7 +6,7 @@ channels in [0, 1] (in ``trinary`` mode an alpha channel is averaged in as ``1 -
 
 * ``trinary``: ``occ > occupied_thresh`` -> 100, ``occ < free_thresh`` -> 0, else -1;
 * ``scale``: a transparent pixel -> -1, else as trinary but values in between become
-  ``rint(99 * (occ - free) / (occupied - free))``... clipped to 1..99;
+  ``rint(100 * (occ - free) / (occupied - free))``;
 * ``raw``: the pixel value ``round(255 * shade)`` itself when in 0..100, else -1.
 
 Image row 0 is the top of the map; the grid keeps row 0 at the bottom, so rows are flipped.
@@ -161,8 +161,9 @@ def load_map(yaml_path: str | Path) -> OccupancyMap:
 def save_map(occupancy: OccupancyMap, yaml_path: str | Path, image_format: str = "pgm") -> Path:
     """Write ``yaml_path`` and its image (map_saver's trinary convention: 254 free, 0 occupied, 205 unknown).
 
-    The YAML uses mode trinary, negate 0, occupied_thresh 0.65, free_thresh 0.25, so that loading
-    it back gives the same grid (values between free and occupied are written as unknown).
+    The YAML uses mode trinary, negate 0, occupied_thresh 0.65 and free_thresh 0.196 (as ROS map_saver
+    does, so pixel 205 stays unknown); loading it back gives the same grid (scale-mode values in
+    between free and occupied are written as occupied or free by the 50 split of ``OccupancyMap``).
     """
     path = Path(yaml_path)
     if image_format not in ("pgm", "png"):
@@ -180,7 +181,7 @@ def save_map(occupancy: OccupancyMap, yaml_path: str | Path, image_format: str =
         "origin": [float(v) for v in occupancy.origin],
         "negate": 0,
         "occupied_thresh": 0.65,
-        "free_thresh": 0.25,
+        "free_thresh": 0.196,
     }
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(yaml.safe_dump(meta, sort_keys=False))
