@@ -1,0 +1,336 @@
+"""The paper's evaluation metrics (Section 5, Appendix E), pure numpy over whole trajectories.
+
+A trajectory is evaluated frame by frame against ground truth in the map frame, with no alignment:
+a localizer must be right in the map, not up to a rigid transform. Estimates are ``(N, 3)`` arrays
+with a NaN row wherever the localizer gave no pose; such frames are never converged.
+
+Choices the paper leaves open (also in ``docs/evaluation.md``):
+
+* The 95 % cutoff is measured in time since the first frame (``t_i - t_0 <= 0.95 (t_end - t_0)``),
+  which is robust to varying frame rates; without timestamps the frame index is used instead.
+* G-error, W-ATE and time-to-converge are defined only for globally successful runs, T-ATE only for
+  tracking-successful runs (a run whose first convergence comes after the cutoff has no G-error).
+* W-ATE skips frames without an estimate after the first convergence (an error cannot be computed for
+  them); how many were skipped is reported as ``w_coverage``. For tracking such frames are failures.
+* Rotation RMSE is the RMS of the wrapped heading error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vlmgloc.errors import TrajectoryError
+from vlmgloc.geometry import angle_diff
+
+__all__ = [
+    "TRANSLATION_THRESHOLD_M",
+    "ROTATION_THRESHOLD_RAD",
+    "CUTOFF_FRACTION",
+    "SWEEP_THRESHOLDS_M",
+    "pose_errors",
+    "convergence_mask",
+    "within_cutoff",
+    "rmse",
+    "translation_ate",
+    "TrajectoryMetrics",
+    "trajectory_metrics",
+    "threshold_sweep",
+    "MethodSummary",
+    "aggregate",
+    "aggregate_sweep",
+    "success_curve",
+]
+
+TRANSLATION_THRESHOLD_M = 0.7
+ROTATION_THRESHOLD_RAD = math.pi / 4.0
+CUTOFF_FRACTION = 0.95
+SWEEP_THRESHOLDS_M = (0.7, 0.8, 0.9)
+
+FloatArray = NDArray[np.float64]
+
+
+def _poses(values: ArrayLike, name: str) -> FloatArray:
+    poses = np.asarray(values, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3:
+        raise TrajectoryError(f"{name} must be an (N, 3) array of [x, y, theta], got shape {poses.shape}")
+    return poses
+
+
+def _check_inputs(est: ArrayLike, gt: ArrayLike, t: ArrayLike | None) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+    est_a = _poses(est, "estimate")
+    gt_a = _poses(gt, "ground truth")
+    if len(est_a) != len(gt_a):
+        raise TrajectoryError(f"{len(est_a)} estimates but {len(gt_a)} ground-truth poses")
+    if not np.all(np.isfinite(gt_a)):
+        raise TrajectoryError("ground truth has NaN or infinite poses")
+    t_a = None
+    if t is not None:
+        t_a = np.asarray(t, dtype=np.float64).reshape(-1)
+        if len(t_a) != len(gt_a):
+            raise TrajectoryError(f"{len(t_a)} timestamps but {len(gt_a)} poses")
+        if not np.all(np.isfinite(t_a)) or np.any(np.diff(t_a) < 0):
+            raise TrajectoryError("timestamps must be finite and non-decreasing")
+    return est_a, gt_a, t_a
+
+
+def pose_errors(est: ArrayLike, gt: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Per-frame translation error (m) and absolute wrapped heading error (rad); NaN where no estimate."""
+    est_a, gt_a, _ = _check_inputs(est, gt, None)
+    missing = ~np.all(np.isfinite(est_a), axis=1)
+    trans = np.hypot(est_a[:, 0] - gt_a[:, 0], est_a[:, 1] - gt_a[:, 1])
+    with np.errstate(invalid="ignore"):
+        rot = np.abs(angle_diff(est_a[:, 2], gt_a[:, 2]))
+    trans[missing] = np.nan
+    rot[missing] = np.nan
+    return trans, rot
+
+
+def convergence_mask(
+    est: ArrayLike,
+    gt: ArrayLike,
+    t_thresh: float = TRANSLATION_THRESHOLD_M,
+    r_thresh: float = ROTATION_THRESHOLD_RAD,
+) -> NDArray[np.bool_]:
+    """Frames where the estimate is within ``t_thresh`` metres and ``r_thresh`` radians (both strict).
+
+    ``r_thresh = inf`` gives the translation-only criterion of Appendix E. No estimate -> False.
+    """
+    trans, rot = pose_errors(est, gt)
+    with np.errstate(invalid="ignore"):
+        return (trans < t_thresh) & (rot < r_thresh)
+
+
+def within_cutoff(n: int, t: ArrayLike | None = None, fraction: float = CUTOFF_FRACTION) -> NDArray[np.bool_]:
+    """Frames inside the first ``fraction`` of the trajectory: by time if ``t`` is given, else by index."""
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    if t is None:
+        progress = np.arange(n, dtype=np.float64) / max(n - 1, 1)
+    else:
+        t_a = np.asarray(t, dtype=np.float64).reshape(-1)
+        span = t_a[-1] - t_a[0]
+        progress = (t_a - t_a[0]) / span if span > 0 else np.zeros(n)
+    return progress <= fraction + 1e-12
+
+
+def rmse(values: ArrayLike) -> float:
+    """Root mean square of the finite values (NaN when there are none)."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(np.sqrt(np.mean(v * v))) if len(v) else float("nan")
+
+
+def translation_ate(est: ArrayLike, gt: ArrayLike) -> float:
+    """Translation RMSE over every frame with an estimate (evo's APE, translation part, no alignment)."""
+    trans, _ = pose_errors(est, gt)
+    return rmse(trans)
+
+
+def _pair(a: float, b: float) -> tuple[float, float] | None:
+    return None if not (math.isfinite(a) and math.isfinite(b)) else (float(a), float(b))
+
+
+@dataclass(frozen=True)
+class TrajectoryMetrics:
+    """Every Section 5 metric of one run; errors are ``(translation m, rotation rad)`` or None.
+
+    Attributes:
+        global_success: the first convergence lies within the first 95 % of the trajectory.
+        first_converged: frame index of the first convergence (None if never).
+        time_to_converge_s: seconds from the first frame to that convergence (successful runs only).
+        g_error: errors at the first convergence (successful runs only).
+        w_ate: RMSE from the first convergence to the end, over frames with an estimate.
+        w_coverage: share of frames from the first convergence on that had an estimate.
+        tracking_success: the converged final stretch starts within the cutoff.
+        tracking_start: frame index where that final stretch starts (None if the last frame is not converged).
+        t_ate: RMSE over the final stretch (tracking-successful runs only).
+        ate_tracking_success: globally successful and W-ATE translation below the threshold (the paper's
+            lenient "ATE threshold" tracking, Section 6).
+        n_frames, n_estimated, duration_s: trajectory size, frames with a pose, time span.
+    """
+
+    global_success: bool
+    first_converged: int | None
+    time_to_converge_s: float | None
+    g_error: tuple[float, float] | None
+    w_ate: tuple[float, float] | None
+    w_coverage: float | None
+    tracking_success: bool
+    tracking_start: int | None
+    t_ate: tuple[float, float] | None
+    ate_tracking_success: bool
+    n_frames: int
+    n_estimated: int
+    duration_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        for key in ("g_error", "w_ate", "t_ate"):
+            if data[key] is not None:
+                data[key] = list(data[key])
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrajectoryMetrics":
+        values = dict(data)
+        for key in ("g_error", "w_ate", "t_ate"):
+            if values.get(key) is not None:
+                values[key] = tuple(float(v) for v in values[key])
+        return cls(**values)
+
+
+def trajectory_metrics(
+    est: ArrayLike,
+    gt: ArrayLike,
+    t: ArrayLike | None = None,
+    t_thresh: float = TRANSLATION_THRESHOLD_M,
+    r_thresh: float = ROTATION_THRESHOLD_RAD,
+    cutoff: float = CUTOFF_FRACTION,
+) -> TrajectoryMetrics:
+    """The paper's metrics for one run (estimate rows NaN where the localizer gave no pose)."""
+    est_a, gt_a, t_a = _check_inputs(est, gt, t)
+    n = len(gt_a)
+    times = t_a if t_a is not None else np.arange(n, dtype=np.float64)
+    trans, rot = pose_errors(est_a, gt_a)
+    with np.errstate(invalid="ignore"):
+        converged = (trans < t_thresh) & (rot < r_thresh)
+    inside = within_cutoff(n, t_a, cutoff)
+    n_estimated = int(np.sum(np.isfinite(trans)))
+    duration = float(times[-1] - times[0]) if n else 0.0
+
+    hits = np.flatnonzero(converged)
+    first = int(hits[0]) if len(hits) else None
+    global_success = first is not None and bool(inside[first])
+    g_error = w_ate = None
+    w_coverage = time_to_converge = None
+    if global_success:
+        g_error = _pair(trans[first], rot[first])
+        w_ate = _pair(rmse(trans[first:]), rmse(rot[first:]))
+        w_coverage = float(np.mean(np.isfinite(trans[first:])))
+        time_to_converge = float(times[first] - times[0])
+
+    not_converged = np.flatnonzero(~converged)
+    if n == 0 or (len(not_converged) and not_converged[-1] == n - 1):
+        start = None
+    else:
+        start = int(not_converged[-1] + 1) if len(not_converged) else 0
+    tracking_success = start is not None and bool(inside[start])
+    t_ate = _pair(rmse(trans[start:]), rmse(rot[start:])) if tracking_success else None
+    ate_tracking = bool(global_success and w_ate is not None and w_ate[0] < t_thresh)
+    return TrajectoryMetrics(
+        global_success=bool(global_success),
+        first_converged=first,
+        time_to_converge_s=time_to_converge,
+        g_error=g_error,
+        w_ate=w_ate,
+        w_coverage=w_coverage,
+        tracking_success=bool(tracking_success),
+        tracking_start=start,
+        t_ate=t_ate,
+        ate_tracking_success=ate_tracking,
+        n_frames=n,
+        n_estimated=n_estimated,
+        duration_s=duration,
+    )
+
+
+def threshold_sweep(
+    est: ArrayLike,
+    gt: ArrayLike,
+    t: ArrayLike | None = None,
+    thresholds_m: Sequence[float] = SWEEP_THRESHOLDS_M,
+    r_thresh: float = ROTATION_THRESHOLD_RAD,
+    cutoff: float = CUTOFF_FRACTION,
+) -> dict[str, dict[str, dict[str, bool]]]:
+    """Appendix E: global and tracking success at each translation threshold, translation-only and joint.
+
+    Returns ``{"translation_only" | "joint": {"0.7": {"global": bool, "tracking": bool}, ...}}``.
+    """
+    result: dict[str, dict[str, dict[str, bool]]] = {}
+    for mode, rot in (("translation_only", math.inf), ("joint", r_thresh)):
+        result[mode] = {}
+        for threshold in thresholds_m:
+            m = trajectory_metrics(est, gt, t, t_thresh=threshold, r_thresh=rot, cutoff=cutoff)
+            result[mode][f"{threshold:g}"] = {"global": m.global_success, "tracking": m.tracking_success}
+    return result
+
+
+def _mean_pair(pairs: Iterable[tuple[float, float] | None]) -> list[float] | None:
+    kept = [p for p in pairs if p is not None]
+    if not kept:
+        return None
+    arr = np.asarray(kept, dtype=np.float64)
+    return [float(v) for v in arr.mean(axis=0)]
+
+
+@dataclass
+class MethodSummary:
+    """Means over runs: success rates over all runs, errors over the runs where they are defined."""
+
+    global_success: float | None
+    g_error: list[float] | None
+    w_ate: list[float] | None
+    tracking_success: float | None
+    t_ate: list[float] | None
+    ate_tracking_success: float | None
+    time_to_converge_s: float | None
+    runs: int
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        extra = data.pop("extra")
+        data.update(extra)
+        return data
+
+
+def aggregate(runs: Sequence[TrajectoryMetrics]) -> MethodSummary:
+    """Mean success over all runs; mean of G-error/W-ATE over globally successful runs, T-ATE over
+    tracking-successful runs; None where no run qualifies (or there are no runs)."""
+    if not runs:
+        return MethodSummary(None, None, None, None, None, None, None, 0)
+    ttc = [r.time_to_converge_s for r in runs if r.time_to_converge_s is not None]
+    return MethodSummary(
+        global_success=float(np.mean([r.global_success for r in runs])),
+        g_error=_mean_pair(r.g_error for r in runs),
+        w_ate=_mean_pair(r.w_ate for r in runs),
+        tracking_success=float(np.mean([r.tracking_success for r in runs])),
+        t_ate=_mean_pair(r.t_ate for r in runs),
+        ate_tracking_success=float(np.mean([r.ate_tracking_success for r in runs])),
+        time_to_converge_s=float(np.mean(ttc)) if ttc else None,
+        runs=len(runs),
+    )
+
+
+def aggregate_sweep(sweeps: Sequence[dict[str, dict[str, dict[str, bool]]]]) -> dict[str, dict[str, dict[str, float]]]:
+    """Mean success per sweep cell over runs (same layout as :func:`threshold_sweep`, floats 0..1)."""
+    if not sweeps:
+        return {}
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for mode, cells in sweeps[0].items():
+        out[mode] = {}
+        for threshold, keys in cells.items():
+            out[mode][threshold] = {
+                key: float(np.mean([s[mode][threshold][key] for s in sweeps])) for key in keys
+            }
+    return out
+
+
+def success_curve(
+    times_to_converge: Sequence[float | None], horizon_s: float, n_points: int = 200
+) -> tuple[FloatArray, FloatArray]:
+    """Share of runs whose first (successful) convergence happened by each time since start.
+
+    ``None`` entries are runs that never succeeded; they keep the curve below 1.
+    """
+    grid = np.linspace(0.0, max(horizon_s, 1e-9), n_points)
+    if not times_to_converge:
+        return grid, np.zeros(n_points)
+    ttc = np.asarray([np.inf if v is None else v for v in times_to_converge], dtype=np.float64)
+    share = np.mean(ttc[None, :] <= grid[:, None], axis=1)
+    return grid, share

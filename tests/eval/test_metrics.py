@@ -1,0 +1,209 @@
+"""Metrics on hand-made trajectories with known answers, and a cross-check against evo."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vlmgloc.data.tum import write_tum
+from vlmgloc.errors import TrajectoryError
+from vlmgloc.eval.metrics import (
+    aggregate,
+    aggregate_sweep,
+    convergence_mask,
+    success_curve,
+    threshold_sweep,
+    trajectory_metrics,
+    translation_ate,
+    within_cutoff,
+)
+
+
+def straight(n: int = 101) -> tuple[np.ndarray, np.ndarray]:
+    """Ground truth along x at 0.1 m per frame, 1 s per frame, heading 0."""
+    t = np.arange(n, dtype=float)
+    gt = np.column_stack([0.1 * t, np.zeros(n), np.zeros(n)])
+    return t, gt
+
+
+def offset(gt: np.ndarray, dx: float = 0.0, dy: float = 0.0, dtheta: float = 0.0) -> np.ndarray:
+    est = gt.copy()
+    est[:, 0] += dx
+    est[:, 1] += dy
+    est[:, 2] += dtheta
+    return est
+
+
+def test_converges_at_frame_k_and_stays() -> None:
+    t, gt = straight()
+    est = offset(gt, dx=5.0)
+    k = 30
+    est[k:] = offset(gt[k:], dy=0.3, dtheta=0.1)
+    m = trajectory_metrics(est, gt, t)
+    assert m.global_success and m.first_converged == k
+    assert m.time_to_converge_s == pytest.approx(30.0)
+    assert m.g_error == pytest.approx((0.3, 0.1))
+    assert m.w_ate == pytest.approx((0.3, 0.1))
+    assert m.w_coverage == 1.0
+    assert m.tracking_success and m.tracking_start == k
+    assert m.t_ate == pytest.approx((0.3, 0.1))
+    assert m.ate_tracking_success
+
+
+def test_never_converges() -> None:
+    t, gt = straight()
+    m = trajectory_metrics(offset(gt, dx=2.0), gt, t)
+    assert not m.global_success and not m.tracking_success
+    assert m.first_converged is None and m.g_error is None and m.w_ate is None and m.t_ate is None
+    assert m.time_to_converge_s is None
+
+
+def test_converges_then_diverges() -> None:
+    t, gt = straight()
+    est = offset(gt, dx=3.0)
+    est[10:60] = offset(gt[10:60], dx=0.4)
+    m = trajectory_metrics(est, gt, t)
+    assert m.global_success and m.first_converged == 10
+    assert m.g_error == pytest.approx((0.4, 0.0))
+    # W-ATE from frame 10 to the end: 50 frames at 0.4 m, 41 at 3.0 m.
+    expected = math.sqrt((50 * 0.4**2 + 41 * 3.0**2) / 91)
+    assert m.w_ate[0] == pytest.approx(expected)
+    assert not m.tracking_success and m.tracking_start is None and m.t_ate is None
+    assert not m.ate_tracking_success
+
+
+def test_converges_after_the_cutoff_is_a_failure() -> None:
+    t, gt = straight(101)  # 0..100 s: the cutoff is 95 s
+    est = offset(gt, dx=3.0)
+    est[96:] = gt[96:]
+    m = trajectory_metrics(est, gt, t)
+    assert m.first_converged == 96
+    assert not m.global_success and not m.tracking_success
+    assert m.g_error is None and m.t_ate is None
+    est[95:] = gt[95:]
+    m = trajectory_metrics(est, gt, t)
+    assert m.global_success and m.tracking_success and m.tracking_start == 95
+
+
+def test_cutoff_uses_time_not_frame_index() -> None:
+    # 60 frames in the first 10 s, then 40 frames over the next 90 s: frame 60 is at 10 % of the time
+    # (inside the cutoff), frame 97 is past 95 % of the time even though it is the 98th frame of 100.
+    t = np.concatenate([np.linspace(0.0, 9.9, 60), np.linspace(10.0, 100.0, 40)])
+    inside = within_cutoff(len(t), t)
+    assert inside[60] and not inside[-2]
+    assert within_cutoff(100)[94] and not within_cutoff(100)[95]  # index-based: 94/99 <= 0.95 < 95/99
+
+
+def test_nan_estimates_are_not_converged_and_skipped_in_w_ate() -> None:
+    t, gt = straight()
+    est = gt.copy()
+    est[:5] = np.nan
+    est[50:55] = np.nan
+    m = trajectory_metrics(est, gt, t)
+    assert m.first_converged == 5 and m.global_success
+    assert m.w_ate == pytest.approx((0.0, 0.0))
+    assert m.w_coverage == pytest.approx(91 / 96)
+    assert m.tracking_start == 55 and m.tracking_success
+    assert m.n_estimated == 91
+    est[-1] = np.nan
+    assert not trajectory_metrics(est, gt, t).tracking_success
+
+
+def test_heading_error_wraps_around_pi() -> None:
+    t, gt = straight(11)
+    gt[:, 2] = math.pi - 0.05
+    est = gt.copy()
+    est[:, 2] = -math.pi + 0.05  # 0.1 rad away across the wrap, not 2 pi - 0.1
+    m = trajectory_metrics(est, gt, t)
+    assert m.global_success and m.g_error[1] == pytest.approx(0.1)
+    est[:, 2] = gt[:, 2] + math.pi / 4 + 0.01
+    assert not convergence_mask(est, gt).any()
+    est[:, 2] = gt[:, 2] - math.pi / 4 + 0.01
+    assert convergence_mask(est, gt).all()
+
+
+def test_thresholds_are_strict() -> None:
+    _, gt = straight(5)
+    assert not convergence_mask(offset(gt, dx=0.7), gt).any()
+    assert convergence_mask(offset(gt, dx=0.699), gt).all()
+
+
+def test_threshold_sweep_translation_only_and_joint() -> None:
+    t, gt = straight()
+    est = offset(gt, dx=0.75, dtheta=math.pi / 2)  # translation 0.75 m, heading mirrored-ish
+    sweep = threshold_sweep(est, gt, t)
+    assert sweep["translation_only"]["0.7"] == {"global": False, "tracking": False}
+    assert sweep["translation_only"]["0.8"] == {"global": True, "tracking": True}
+    assert sweep["translation_only"]["0.9"] == {"global": True, "tracking": True}
+    assert all(cell == {"global": False, "tracking": False} for cell in sweep["joint"].values())
+    summary = aggregate_sweep([sweep, threshold_sweep(gt.copy(), gt, t)])
+    assert summary["translation_only"]["0.7"]["global"] == 0.5
+    assert summary["translation_only"]["0.8"]["tracking"] == 1.0
+    assert summary["joint"]["0.9"]["global"] == 0.5
+
+
+def test_aggregate_means_and_nulls() -> None:
+    t, gt = straight()
+    good = trajectory_metrics(offset(gt, dx=0.2, dtheta=0.1), gt, t)
+    also_good = trajectory_metrics(offset(gt, dx=0.4, dtheta=0.3), gt, t)
+    bad = trajectory_metrics(offset(gt, dx=5.0), gt, t)
+    s = aggregate([good, also_good, bad, bad])
+    assert s.global_success == 0.5 and s.tracking_success == 0.5 and s.runs == 4
+    assert s.g_error == pytest.approx([0.3, 0.2])
+    assert s.t_ate == pytest.approx([0.3, 0.2])
+    none = aggregate([bad, bad])
+    assert none.global_success == 0.0 and none.g_error is None and none.w_ate is None and none.t_ate is None
+    assert none.time_to_converge_s is None
+    empty = aggregate([])
+    assert empty.runs == 0 and empty.global_success is None
+
+
+def test_metrics_round_trip_through_dict() -> None:
+    t, gt = straight()
+    m = trajectory_metrics(offset(gt, dx=0.2), gt, t)
+    assert type(m).from_dict(m.to_dict()) == m
+
+
+def test_bad_input_is_a_clear_error() -> None:
+    _, gt = straight(10)
+    with pytest.raises(TrajectoryError, match="10 ground-truth"):
+        trajectory_metrics(np.zeros((9, 3)), gt)
+    with pytest.raises(TrajectoryError, match=r"\(N, 3\)"):
+        trajectory_metrics(np.zeros((10, 2)), gt)
+    with pytest.raises(TrajectoryError, match="non-decreasing"):
+        trajectory_metrics(gt, gt, t=np.arange(10)[::-1])
+
+
+def test_success_curve_counts_first_convergences() -> None:
+    grid, share = success_curve([1.0, 3.0, None, None], horizon_s=4.0, n_points=5)
+    assert grid.tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+    assert share.tolist() == [0.0, 0.25, 0.25, 0.5, 0.5]
+
+
+def test_translation_ate_matches_evo_ape(tmp_path) -> None:
+    evo_metrics = pytest.importorskip("evo.core.metrics")
+    from evo.core import sync
+    from evo.tools import file_interface
+
+    rng = np.random.default_rng(7)
+    t, gt = straight(200)
+    gt[:, 1] = np.sin(0.05 * t)
+    gt[:, 2] = rng.uniform(-np.pi, np.pi, len(t))
+    est = gt + np.column_stack([rng.normal(0, 0.3, len(t)), rng.normal(0, 0.3, len(t)), rng.normal(0, 0.2, len(t))])
+    est[:20] = np.nan  # frames before the first estimate are absent from the TUM file
+    keep = np.all(np.isfinite(est), axis=1)
+    write_tum(tmp_path / "gt.tum", t, gt)
+    write_tum(tmp_path / "est.tum", t[keep], est[keep])
+    ref = file_interface.read_tum_trajectory_file(str(tmp_path / "gt.tum"))
+    est_traj = file_interface.read_tum_trajectory_file(str(tmp_path / "est.tum"))
+    ref, est_traj = sync.associate_trajectories(ref, est_traj)
+    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est_traj))
+    evo_rmse = ape.get_statistic(evo_metrics.StatisticsType.rmse)
+    assert translation_ate(est, gt) == pytest.approx(evo_rmse, abs=1e-5)
+    rot = evo_metrics.APE(evo_metrics.PoseRelation.rotation_angle_rad)
+    rot.process_data((ref, est_traj))
+    ours = trajectory_metrics(est, gt, t, t_thresh=1e9, r_thresh=1e9)
+    assert ours.w_ate[1] == pytest.approx(rot.get_statistic(evo_metrics.StatisticsType.rmse), abs=1e-5)
