@@ -1,0 +1,370 @@
+"""The offline semantic map M_text = {(p_i, T_i, e_i)} over a pose grid in free space (Section 4.1).
+
+Pose cells are a regular (x, y) lattice over free space (``grid_spacing_m``) times ``heading_bins``
+headings. Cell ``c`` is ``xy_index * heading_bins + heading_bin``. Each cell points into a table of
+distinct scene strings and their embeddings (neighbouring cells usually share one), so a query is
+scored once per distinct string and gathered to cells: ``similarity`` for thousands of particles is
+a table lookup, and ``cell_of`` is pure index arithmetic through a dense (rows, cols) table.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vlmgloc.errors import SemanticMapError
+from vlmgloc.maps import OccupancyMap
+from vlmgloc.semantic.landmarks import Landmark
+from vlmgloc.semantic.retrieval import FaissStringIndex, canonical_top_k, string_scores
+
+__all__ = ["PoseGrid", "SemanticMap", "FORMAT_VERSION", "ARRAYS_FILE", "META_FILE"]
+
+FORMAT_VERSION = 1
+ARRAYS_FILE = "arrays.npz"
+META_FILE = "meta.json"
+
+
+@dataclass(eq=False)
+class PoseGrid:
+    """A lattice of (x, y) points with a dense lookup table, times evenly spaced headings.
+
+    Attributes:
+        origin: world (x, y) of lattice point (col 0, row 0).
+        spacing: metres between lattice points.
+        heading_bins: headings per point; bin ``h`` is centred on ``h * 2 pi / heading_bins`` (wrapped).
+        xy_index: (rows, cols) int32: the xy-cell index of each lattice point, -1 where there is no cell.
+    """
+
+    origin: tuple[float, float]
+    spacing: float
+    heading_bins: int
+    xy_index: NDArray[np.int32]
+
+    def __post_init__(self) -> None:
+        self.origin = (float(self.origin[0]), float(self.origin[1]))
+        self.spacing = float(self.spacing)
+        self.heading_bins = int(self.heading_bins)
+        self.xy_index = np.ascontiguousarray(self.xy_index, dtype=np.int32)
+        if not (math.isfinite(self.spacing) and self.spacing > 0):
+            raise SemanticMapError(f"grid spacing must be positive, got {self.spacing}")
+        if self.heading_bins < 1:
+            raise SemanticMapError(f"heading_bins must be >= 1, got {self.heading_bins}")
+        if self.xy_index.ndim != 2:
+            raise SemanticMapError(f"xy_index must be a 2D table, got shape {self.xy_index.shape}")
+        valid = self.xy_index[self.xy_index >= 0]
+        if valid.size and not np.array_equal(np.sort(valid), np.arange(valid.size)):
+            raise SemanticMapError("xy_index must number its cells 0..K-1 exactly once each")
+        rows, cols = np.nonzero(self.xy_index >= 0)
+        order = np.argsort(self.xy_index[rows, cols])
+        self._rows, self._cols = rows[order], cols[order]
+
+    @classmethod
+    def over_free_space(cls, occupancy_map: OccupancyMap, spacing: float, heading_bins: int,
+                        clearance_m: float = 0.0) -> "PoseGrid":
+        """Lattice points at ``spacing`` over the map's extent that fall in free cells (with clearance)."""
+        h, w = occupancy_map.height, occupancy_map.width
+        corners = occupancy_map.cell_to_world(np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]]))
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
+        origin = lo + 0.5 * spacing
+        n_cols = max(int(math.floor((hi[0] - origin[0]) / spacing)) + 1, 1)
+        n_rows = max(int(math.floor((hi[1] - origin[1]) / spacing)) + 1, 1)
+        gx, gy = np.meshgrid(origin[0] + spacing * np.arange(n_cols), origin[1] + spacing * np.arange(n_rows))
+        xy = np.stack([gx, gy], axis=-1)
+        keep = occupancy_map.is_free(xy)
+        if clearance_m > 0.0:
+            keep &= occupancy_map.distance_at(xy, outside=0.0) >= clearance_m
+        xy_index = np.full((n_rows, n_cols), -1, dtype=np.int32)
+        xy_index[keep] = np.arange(int(keep.sum()), dtype=np.int32)
+        return cls((float(origin[0]), float(origin[1])), spacing, heading_bins, xy_index)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.xy_index.shape[0]), int(self.xy_index.shape[1])
+
+    @property
+    def n_xy(self) -> int:
+        return int(self._rows.size)
+
+    @property
+    def n_cells(self) -> int:
+        return self.n_xy * self.heading_bins
+
+    @property
+    def headings(self) -> NDArray[np.float64]:
+        """(B,) heading-bin centres in [-pi, pi)."""
+        theta = 2.0 * np.pi * np.arange(self.heading_bins) / self.heading_bins
+        return (theta + np.pi) % (2.0 * np.pi) - np.pi
+
+    @property
+    def xy(self) -> NDArray[np.float64]:
+        """(K, 2) world positions of the xy cells, in xy-index order."""
+        return np.column_stack([self.origin[0] + self.spacing * self._cols, self.origin[1] + self.spacing * self._rows])
+
+    @property
+    def lattice_rc(self) -> NDArray[np.int64]:
+        """(K, 2) (row, col) of each xy cell in the lattice."""
+        return np.column_stack([self._rows, self._cols]).astype(np.int64)
+
+    def poses(self) -> NDArray[np.float64]:
+        """(M, 3) pose of every cell, cell ``c = xy * B + h``."""
+        xy = np.repeat(self.xy, self.heading_bins, axis=0)
+        theta = np.tile(self.headings, self.n_xy)
+        return np.column_stack([xy, theta])
+
+    def heading_bin(self, theta: ArrayLike) -> NDArray[np.int64]:
+        """Nearest heading bin of angles (any range)."""
+        step = 2.0 * np.pi / self.heading_bins
+        return np.mod(np.rint(np.asarray(theta, dtype=np.float64) / step).astype(np.int64), self.heading_bins)
+
+    def cell_of(self, poses: ArrayLike) -> NDArray[np.int64]:
+        """(N,) cell of each pose (nearest lattice point + nearest heading bin), -1 off the grid."""
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.ndim != 2 or poses.shape[1] != 3:
+            raise SemanticMapError(f"poses must be an (N, 3) array, got shape {poses.shape}")
+        col = np.rint((poses[:, 0] - self.origin[0]) / self.spacing)
+        row = np.rint((poses[:, 1] - self.origin[1]) / self.spacing)
+        n_rows, n_cols = self.xy_index.shape
+        inside = (col >= 0) & (col < n_cols) & (row >= 0) & (row < n_rows)  # NaN compares False
+        col_i = np.where(inside, col, 0).astype(np.int64)
+        row_i = np.where(inside, row, 0).astype(np.int64)
+        xy = np.where(inside, self.xy_index[row_i, col_i], -1).astype(np.int64)
+        theta = np.where(np.isfinite(poses[:, 2]), poses[:, 2], 0.0)
+        return np.where(xy >= 0, xy * self.heading_bins + self.heading_bin(theta), -1)
+
+
+def _pack_strings(strings: list[str]) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+    encoded = [s.encode("utf-8") for s in strings]
+    offsets = np.zeros(len(encoded) + 1, dtype=np.int64)
+    offsets[1:] = np.cumsum([len(b) for b in encoded])
+    return np.frombuffer(b"".join(encoded), dtype=np.uint8).copy(), offsets
+
+
+def _unpack_strings(data: NDArray[np.uint8], offsets: NDArray[np.int64]) -> list[str]:
+    raw = data.tobytes()
+    return [raw[offsets[i]:offsets[i + 1]].decode("utf-8") for i in range(len(offsets) - 1)]
+
+
+@dataclass(eq=False)
+class SemanticMap:
+    """Pose cells, their scene strings and embeddings, and the FCS-MCL class vectors.
+
+    Attributes:
+        grid: the pose grid (cells ``M = grid.n_cells``).
+        string_index: (M,) index of each cell's scene string.
+        strings: the U distinct scene strings ("" = nothing visible).
+        string_embeddings: (U, D) float32 unit rows (the row of "" is zero).
+        class_names: C fixed classes of the FCS-MCL vectors.
+        class_vectors: (M, C, 3) float32 per class (count, mean distance m, mean relative bearing rad).
+        landmarks: the fused landmarks the map was built from.
+        encoder_name, encoder_fingerprint: the encoder that made the embeddings.
+        map_hash: ``content_hash`` of the occupancy map the cells were raycast in.
+        config: the resolved configuration used to build it (JSON-safe dict).
+    """
+
+    grid: PoseGrid
+    string_index: NDArray[np.int32]
+    strings: list[str]
+    string_embeddings: NDArray[np.float32]
+    class_names: list[str] = field(default_factory=list)
+    class_vectors: NDArray[np.float32] | None = None
+    landmarks: list[Landmark] = field(default_factory=list)
+    encoder_name: str = ""
+    encoder_fingerprint: str = ""
+    map_hash: str | None = None
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        m = self.grid.n_cells
+        self.string_index = np.ascontiguousarray(self.string_index, dtype=np.int32).reshape(-1)
+        self.strings = [str(s) for s in self.strings]
+        emb = np.asarray(self.string_embeddings, dtype=np.float32)
+        if emb.ndim != 2 or emb.shape[0] != len(self.strings):
+            raise SemanticMapError(f"string_embeddings must be ({len(self.strings)}, D), got shape {emb.shape}")
+        if not np.all(np.isfinite(emb)):
+            raise SemanticMapError("string_embeddings hold NaN or infinite values")
+        norms = np.linalg.norm(emb, axis=1, keepdims=True)
+        self.string_embeddings = np.ascontiguousarray(np.divide(emb, norms, out=np.zeros_like(emb), where=norms > 0))
+        for i, text in enumerate(self.strings):
+            if text == "" and norms[i, 0] > 0:
+                raise SemanticMapError(f"the embedding of the empty scene string (row {i}) must be zero")
+        if self.string_index.shape[0] != m:
+            raise SemanticMapError(f"string_index has {self.string_index.shape[0]} entries for {m} pose cells")
+        if m and (self.string_index.min() < 0 or self.string_index.max() >= len(self.strings)):
+            raise SemanticMapError("string_index points outside the string table")
+        self.class_names = [str(c) for c in self.class_names]
+        if self.class_vectors is None:
+            self.class_vectors = np.zeros((m, len(self.class_names), 3), dtype=np.float32)
+        self.class_vectors = np.ascontiguousarray(self.class_vectors, dtype=np.float32)
+        if self.class_vectors.shape != (m, len(self.class_names), 3):
+            raise SemanticMapError(
+                f"class_vectors must have shape ({m}, {len(self.class_names)}, 3), got {self.class_vectors.shape}"
+            )
+        self._poses: NDArray[np.float64] | None = None
+        self._faiss: FaissStringIndex | None = None
+
+    # ----------------------------------------------------------------- shape
+    @property
+    def n_cells(self) -> int:
+        return self.grid.n_cells
+
+    @property
+    def dim(self) -> int:
+        return int(self.string_embeddings.shape[1])
+
+    @property
+    def poses(self) -> NDArray[np.float64]:
+        """(M, 3) cell poses."""
+        if self._poses is None:
+            self._poses = self.grid.poses()
+        return self._poses
+
+    @property
+    def cell_strings(self) -> list[str]:
+        """The scene string T_i of every cell (M entries; built on demand)."""
+        return [self.strings[i] for i in self.string_index]
+
+    # ----------------------------------------------------------------- lookup
+    def cell_of(self, poses: ArrayLike) -> NDArray[np.int64]:
+        """(N,) cell of each continuous pose (nearest lattice point + heading bin), -1 outside."""
+        return self.grid.cell_of(poses)
+
+    def embedding_at(self, poses: ArrayLike) -> NDArray[np.float32]:
+        """E_M(x): (N, D) embedding of the cell of each pose; zero rows outside the grid."""
+        cells = self.cell_of(poses)
+        out = np.zeros((cells.shape[0], self.dim), dtype=np.float32)
+        inside = cells >= 0
+        out[inside] = self.string_embeddings[self.string_index[cells[inside]]]
+        return out
+
+    def string_scores(self, query: ArrayLike) -> NDArray[np.float32]:
+        """(U,) cosine of a query embedding against each distinct string (0 for "" and a zero query)."""
+        return string_scores(self.string_embeddings, np.asarray(query))
+
+    def similarity(self, query: ArrayLike, poses: ArrayLike) -> NDArray[np.float32]:
+        """(N,) cosine between a query embedding and E_M at each pose; 0 outside or where nothing is visible."""
+        per_string = self.string_scores(query)
+        cells = self.cell_of(poses)
+        inside = cells >= 0
+        return np.where(inside, per_string[self.string_index[np.where(inside, cells, 0)]], np.float32(0.0))
+
+    def scores(self, query: ArrayLike) -> NDArray[np.float32]:
+        """(M,) cosine of a query against every cell."""
+        return self.string_scores(query)[self.string_index]
+
+    def top_k(self, query: ArrayLike, k: int, backend: str = "numpy") -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+        """The ``k`` most similar cells: (cell indices, cosines), score descending then index ascending.
+
+        ``backend="faiss"`` uses an exact faiss index over the distinct strings (same answer; for huge maps).
+        """
+        if backend == "numpy":
+            return canonical_top_k(self.scores(query), k)
+        if backend == "faiss":
+            if self._faiss is None:
+                self._faiss = FaissStringIndex(self.string_embeddings, self.string_index)
+            q = np.asarray(query, dtype=np.float32).reshape(-1)
+            if q.shape[0] != self.dim:
+                raise SemanticMapError(f"query has dimension {q.shape[0]} but the map's embeddings have {self.dim}")
+            return self._faiss.top_k(q, k)
+        raise SemanticMapError(f"unknown retrieval backend '{backend}' (choose numpy or faiss)")
+
+    def class_vectors_at(self, poses: ArrayLike) -> NDArray[np.float32]:
+        """(N, C, 3) class vectors of the cell of each pose; zeros outside the grid."""
+        cells = self.cell_of(poses)
+        assert self.class_vectors is not None
+        out = np.zeros((cells.shape[0],) + self.class_vectors.shape[1:], dtype=np.float32)
+        inside = cells >= 0
+        out[inside] = self.class_vectors[cells[inside]]
+        return out
+
+    # ----------------------------------------------------------------- persistence
+    def save(self, folder: str | Path) -> Path:
+        """Write ``arrays.npz`` (no pickles) and ``meta.json`` into ``folder``; returns the folder."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        data, offsets = _pack_strings(self.strings)
+        arrays = {
+            "xy_index": self.grid.xy_index,
+            "string_index": self.string_index,
+            "string_embeddings": self.string_embeddings,
+            "class_vectors": self.class_vectors,
+            "strings_utf8": data,
+            "string_offsets": offsets,
+        }
+        tmp = folder / (ARRAYS_FILE + ".tmp.npz")
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(folder / ARRAYS_FILE)
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "grid": {"origin": list(self.grid.origin), "spacing": self.grid.spacing,
+                     "heading_bins": self.grid.heading_bins, "shape": list(self.grid.shape)},
+            "n_cells": self.n_cells,
+            "n_strings": len(self.strings),
+            "dim": self.dim,
+            "class_names": self.class_names,
+            "encoder": {"name": self.encoder_name, "fingerprint": self.encoder_fingerprint},
+            "map_hash": self.map_hash,
+            "config": self.config,
+            "landmarks": [lm.to_dict() for lm in self.landmarks],
+        }
+        tmp_meta = folder / (META_FILE + ".tmp")
+        tmp_meta.write_text(json.dumps(meta, indent=1))
+        tmp_meta.replace(folder / META_FILE)
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | Path, occupancy_map: OccupancyMap | None = None,
+             encoder_fingerprint: str | None = None) -> "SemanticMap":
+        """Read a saved map; with ``occupancy_map`` / ``encoder_fingerprint`` given, refuse a mismatch."""
+        folder = Path(folder)
+        meta_path, arrays_path = folder / META_FILE, folder / ARRAYS_FILE
+        for path in (meta_path, arrays_path):
+            if not path.is_file():
+                raise SemanticMapError(f"not a semantic map folder: {path.name} is missing", path=folder)
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as error:
+            raise SemanticMapError(f"not valid JSON ({error.msg})", path=meta_path, line=error.lineno) from None
+        if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
+            raise SemanticMapError(
+                f"unsupported semantic map format_version {meta.get('format_version') if isinstance(meta, dict) else None!r}"
+                f" (this vlmgloc reads {FORMAT_VERSION})", path=meta_path,
+            )
+        fingerprint = str(meta.get("encoder", {}).get("fingerprint", ""))
+        if encoder_fingerprint is not None and encoder_fingerprint != fingerprint:
+            raise SemanticMapError(
+                f"semantic map was built with encoder '{fingerprint}', but the encoder in use is "
+                f"'{encoder_fingerprint}': rebuild the map (vlmgloc build-map) with this encoder", path=folder,
+            )
+        map_hash = meta.get("map_hash")
+        if occupancy_map is not None and map_hash != occupancy_map.content_hash:
+            raise SemanticMapError(
+                f"semantic map was built for occupancy map {map_hash}, but this occupancy map is "
+                f"{occupancy_map.content_hash}" + (f" ({occupancy_map.source})" if occupancy_map.source else "")
+                + ": rebuild the map (vlmgloc build-map)", path=folder,
+            )
+        try:
+            with np.load(arrays_path, allow_pickle=False) as npz:
+                arrays = {name: npz[name] for name in npz.files}
+            grid_meta = meta["grid"]
+            grid = PoseGrid(tuple(grid_meta["origin"]), grid_meta["spacing"], grid_meta["heading_bins"],  # type: ignore[arg-type]
+                            arrays["xy_index"])
+            strings = _unpack_strings(arrays["strings_utf8"], arrays["string_offsets"])
+            landmarks = [Landmark.from_dict(d) for d in meta.get("landmarks", [])]
+            return cls(
+                grid=grid, string_index=arrays["string_index"], strings=strings,
+                string_embeddings=arrays["string_embeddings"], class_names=list(meta.get("class_names", [])),
+                class_vectors=arrays["class_vectors"], landmarks=landmarks,
+                encoder_name=str(meta.get("encoder", {}).get("name", "")), encoder_fingerprint=fingerprint,
+                map_hash=map_hash, config=dict(meta.get("config", {})),
+            )
+        except SemanticMapError as error:
+            raise SemanticMapError(error.message, path=folder) from None
+        except (KeyError, ValueError, TypeError, OSError, UnicodeDecodeError, zipfile.BadZipFile) as error:
+            raise SemanticMapError(f"corrupt semantic map: {type(error).__name__}: {error}", path=folder) from None
