@@ -61,7 +61,7 @@ for _module in COMMAND_MODULES:
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; a :class:`VlmGlocError` becomes one red line and exit code 1."""
     try:
-        app(args=argv, standalone_mode=False)
+        result = app(args=argv, standalone_mode=False)
     except VlmGlocError as error:
         err_console.print(f"[bold red]error:[/] {error}", highlight=False, markup=True, soft_wrap=True)
         return 1
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             click_error.show()
             return click_error.exit_code
         raise
-    return 0
+    return result if isinstance(result, int) else 0
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ def validate(
     if report.ok:
         console.print("[green]dataset is valid[/]")
         return
-    err = Console(stderr=True)
+    err = Console(stderr=True, soft_wrap=True)
     for problem in report.problems[:max_problems]:
         err.print(str(problem), style="red", highlight=False, markup=False)
     err.print(f"[bold red]{len(report.problems)} problem(s) found[/]")

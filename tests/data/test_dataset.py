@@ -1,0 +1,165 @@
+"""The dataset contract: writing, streaming, validation of good and bad datasets."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from vlmgloc.data import CameraModel, Dataset, DatasetWriter, Frame, validate_dataset
+from vlmgloc.errors import DatasetError
+from vlmgloc.maps import OccupancyMap
+
+CAMERA = {"hfov_deg": 80.5, "width": 640, "height": 480, "max_range_m": 10.0}
+
+
+def small_map() -> OccupancyMap:
+    grid = np.zeros((40, 60), np.int8)
+    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = 100
+    return OccupancyMap.from_array(grid, 0.05)
+
+
+def frame(t: float, x: float = 1.0, **extra) -> dict:
+    base = {
+        "t": t,
+        "odom": [x, 0.5, 0.1],
+        "gt": [x + 0.1, 1.0, 0.0],
+        "scan": {"angle_min": -1.0, "angle_increment": 0.5, "range_min": 0.05, "range_max": 8.0,
+                 "ranges": [1.0, None, 2.5, 8.0, float("nan")]},
+        "annotation": {"objects": [{"box": [100, 200, 300, 400], "label": "black mesh office chair",
+                                    "perm": "QS", "conf": 0.9, "depth_m": 2.0}]},
+    }
+    base.update(extra)
+    return base
+
+
+def make_dataset(root: Path, frames_by_seq: dict[str, list[dict]] | None = None) -> Dataset:
+    writer = DatasetWriter(root, "tiny", "lab", CAMERA, small_map())
+    frames_by_seq = frames_by_seq or {"mapping": [frame(i * 0.2, 1 + i * 0.1) for i in range(5)],
+                                      "test_00": [frame(i * 0.2) for i in range(3)]}
+    for name, frames in frames_by_seq.items():
+        writer.write_sequence(name, frames, kind="mapping" if name == "mapping" else "test")
+    return writer.close()
+
+
+def test_write_read_round_trip(tmp_path):
+    ds = make_dataset(tmp_path / "ds")
+    again = Dataset.open(tmp_path / "ds")
+    assert again.name == "tiny" and again.domain == "lab"
+    assert again.mapping_names == ["mapping"] and again.test_names == ["test_00"]
+    np.testing.assert_array_equal(again.map.grid, ds.map.grid)
+    frames = again.sequence("mapping").load()
+    assert [f.t for f in frames] == pytest.approx([0.0, 0.2, 0.4, 0.6, 0.8])
+    f = frames[1]
+    assert f.odom == pytest.approx((1.1, 0.5, 0.1)) and f.gt == pytest.approx((1.2, 1.0, 0.0))
+    r = f.scan.ranges_array()
+    # null and NaN are no-returns; 8.0 == range_max is outside [range_min, range_max)
+    assert r[0] == 1.0 and r[2] == 2.5 and np.isnan(r[[1, 3, 4]]).all()
+    np.testing.assert_allclose(f.scan.angles(), [-1.0, -0.5, 0.0, 0.5, 1.0])
+    assert f.annotation["objects"][0]["label"] == "black mesh office chair"
+    # NaN was written as null: every line is strict JSON
+    for line in (tmp_path / "ds/sequences/mapping/frames.jsonl").read_text().splitlines():
+        json.loads(line, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+
+
+def test_camera_model_bearings():
+    cam = CameraModel(**CAMERA)
+    assert cam.fx == pytest.approx(320 / math.tan(math.radians(80.5 / 2)))
+    # a box left of centre has a positive (counter-clockwise) bearing
+    assert float(cam.bearing_of_box([0, 100, 100, 200])) > 0
+    assert float(cam.bearing_of_box([0, 450, 100, 550])) == pytest.approx(0.0)
+    # the image edge is half the field of view away
+    assert float(cam.bearing_of_pixel(0.0)) == pytest.approx(math.radians(80.5 / 2))
+    assert float(cam.pixel_of_bearing(cam.bearing_of_pixel(123.0))) == pytest.approx(123.0)
+
+
+def test_validate_good_dataset_summary(tmp_path):
+    make_dataset(tmp_path / "ds")
+    report = validate_dataset(tmp_path / "ds")
+    assert report.ok, report.problems
+    mapping = report.sequences[0]
+    assert (mapping.frames, mapping.scan_beams, mapping.annotated, mapping.with_gt) == (5, 5, 5, 5)
+    assert mapping.duration_s == pytest.approx(0.8)
+
+
+def write_lines(path: Path, lines: list[str]) -> None:
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_bad_frames_are_reported_with_lines_and_skipped_when_streaming(tmp_path, caplog):
+    ds = make_dataset(tmp_path / "ds")
+    good = [json.dumps(frame(t)) for t in (0.0, 0.1)]
+    lines = [
+        good[0],
+        "{not json",                                                        # 2 malformed JSON
+        json.dumps(frame(0.1, odom=[1.0, float("nan"), 0.0])).replace("NaN", "NaN"),  # 3 NaN pose
+        good[1],                                                            # 4 ok
+        json.dumps(frame(0.1)),                                             # 5 duplicate t
+        json.dumps(frame(0.05)),                                            # 6 out of order
+        json.dumps(frame(0.3, scan={"angle_min": 0, "angle_increment": 0.1, "range_max": 5, "ranges": [1, 2]})),  # 7
+        json.dumps(frame(0.4, image="../../../../etc/passwd")),            # 8 leaves dataset
+        json.dumps(frame(0.5, odom=[1, 2])),                                # 9 short pose
+        json.dumps([1, 2, 3]),                                              # 10 not an object
+        json.dumps(frame(0.6, scan={"angle_min": 0, "angle_increment": 0.1, "angle_max": 0.5,
+                                    "range_max": 5, "ranges": [1, 2, 3]})),  # 11 count vs angle_max
+        json.dumps(frame(0.7)),                                             # 12 ok
+    ]
+    path = tmp_path / "ds/sequences/test_00/frames.jsonl"
+    write_lines(path, lines)
+    report = validate_dataset(tmp_path / "ds")
+    bad_lines = sorted(p.line for p in report.problems)
+    assert bad_lines == [2, 3, 5, 6, 7, 8, 9, 10, 11]
+    messages = {p.line: p.message for p in report.problems}
+    assert "malformed JSON" in messages[2]
+    assert "NaN" in messages[3]
+    assert "duplicate" in messages[5] and "out-of-order" in messages[6]
+    assert "ranges" in messages[7] and "leaves the dataset" in messages[8]
+    assert all(str(p.path).endswith("test_00/frames.jsonl") for p in report.problems)
+    frames = list(ds.sequence("test_00").frames())
+    assert [f.t for f in frames] == [0.0, 0.1, 0.7]
+    assert "frames.jsonl:2" in caplog.text
+
+
+def test_bad_dataset_yaml(tmp_path):
+    with pytest.raises(DatasetError, match="not found"):
+        Dataset.open(tmp_path / "nothing")
+    (tmp_path / "a").mkdir()
+    with pytest.raises(DatasetError, match="no dataset.yaml"):
+        Dataset.open(tmp_path / "a")
+    make_dataset(tmp_path / "ds")
+    meta = yaml.safe_load((tmp_path / "ds/dataset.yaml").read_text())
+    meta["domain"] = "kitchen"
+    (tmp_path / "ds/dataset.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(DatasetError, match="domain"):
+        Dataset.open(tmp_path / "ds")
+    report = validate_dataset(tmp_path / "ds")
+    assert not report.ok and "dataset.yaml" in str(report.problems[0])
+
+
+def test_missing_sequence_and_map(tmp_path):
+    ds = make_dataset(tmp_path / "ds")
+    with pytest.raises(DatasetError, match="no sequence 'nope'"):
+        ds.sequence("nope")
+    (tmp_path / "ds/map.pgm").unlink()
+    (tmp_path / "ds/sequences/test_00/frames.jsonl").unlink()
+    report = validate_dataset(tmp_path / "ds")
+    text = "\n".join(str(p) for p in report.problems)
+    assert "map image" in text and "has no frames.jsonl" in text
+
+
+def test_extra_keys_are_kept(tmp_path):
+    make_dataset(tmp_path / "ds", {"mapping": [frame(0.0, vendor_field={"a": 1})]})
+    f = Dataset.open(tmp_path / "ds").sequence("mapping").load()[0]
+    assert f.model_extra["vendor_field"] == {"a": 1}
+    assert f.to_json_dict()["vendor_field"] == {"a": 1}
+
+
+def test_frames_stream_lazily(tmp_path):
+    make_dataset(tmp_path / "ds", {"mapping": [frame(i * 0.1) for i in range(1000)]})
+    stream = Dataset.open(tmp_path / "ds").sequence("mapping").frames()
+    first = next(stream)
+    assert isinstance(first, Frame) and first.t == 0.0

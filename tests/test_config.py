@@ -1,0 +1,64 @@
+"""Presets from the paper's Appendix A, YAML overrides, and clear errors."""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from vlmgloc.config import Config, load_config, preset, save_config
+from vlmgloc.errors import ConfigError
+
+
+def test_presets_carry_the_paper_values():
+    lab = preset("lab")
+    assert (lab.semantic_map.heading_bins, lab.semantic_map.fov_deg, lab.semantic_map.max_range_m) == (24, 80.5, 10.0)
+    assert lab.semantic_map.min_observations == 3 and lab.semantic.top_k == 400
+    assert lab.semantic.range_mode == "rerank" and lab.semantic.rerank_top_k == 10
+    grocery = preset("grocery")
+    assert (grocery.semantic_map.heading_bins, grocery.semantic_map.fov_deg, grocery.semantic_map.max_range_m) == (8, 60.0, 6.0)
+    assert grocery.semantic.beta_after == 0.10 and grocery.semantic.range_log_cap == 0.5
+    for cfg in (lab, grocery):
+        assert cfg.motion.alphas == (0.05, 0.02, 0.02, 0.01)
+        assert (cfg.particles.min_particles, cfg.particles.max_particles) == (200, 1500)
+        assert cfg.range_model.sigma_hit == 0.30 and cfg.estimate.dbscan_eps == 1.0
+        assert cfg.semantic.temperature == 10.0 and cfg.semantic.semantic_interval == 5
+        assert (cfg.semantic.seed_sigma_xy_m, cfg.semantic.seed_sigma_theta_rad) == (0.30, 0.16)
+        assert cfg.semantic.convergence_spread_m == 3.0 and cfg.perception.min_confidence == 0.3
+        assert not cfg.recovery.enabled
+    ft = lab.finetune
+    assert (ft.rank, ft.lora_alpha, ft.lora_dropout, ft.margin, ft.epochs, ft.batch_size, ft.learning_rate) == (
+        16, 32, 0.1, 0.5, 30, 32, 2e-5)
+
+
+def test_yaml_override_and_round_trip(tmp_path):
+    path = tmp_path / "my.yaml"
+    path.write_text("preset: grocery\nparticles:\n  max_particles: 3000\nrecovery:\n  enabled: true\n")
+    cfg = load_config(path=path, overrides={"semantic": {"top_k": 50}})
+    assert cfg.preset == "grocery" and cfg.particles.max_particles == 3000 and cfg.recovery.enabled
+    assert cfg.semantic.top_k == 50 and cfg.semantic_map.heading_bins == 8
+    saved = save_config(cfg, tmp_path / "out" / "config.yaml")
+    assert Config.model_validate(yaml.safe_load(saved.read_text())) == cfg
+    assert load_config(path=saved) == cfg
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("particles:\n  max_particles: -5\n", "particles.max_particles"),
+        ("particles:\n  max_particle: 5\n", "max_particle"),
+        ("- a\n- b\n", "must be a YAML mapping"),
+        ("preset: kitchen\n", "unknown preset"),
+        ("particles: [1,\n", "not valid YAML"),
+    ],
+)
+def test_bad_config_files(tmp_path, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message) as info:
+        load_config(path=path)
+    assert "bad.yaml" in str(info.value)
+
+
+def test_unknown_preset_name():
+    with pytest.raises(ConfigError, match="unknown preset"):
+        preset("office")
