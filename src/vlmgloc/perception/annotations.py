@@ -1,0 +1,532 @@
+"""Typed VLM annotations (lab objects, grocery products) and their lenient parsing.
+
+Two schemas come from the dataset contract (``docs/dataset-format.md``):
+
+- lab: ``{"objects": [{"box": [y1, x1, y2, x2], "label", "perm": "S"|"QS"|"D", "conf", "depth_m"?}]}``
+  (the paper's prompt asks for the bare array, so a top-level list is accepted too);
+- grocery: ``{"products": [{"id", "product_name", "brand", "category", "is_blurry", "box", "depth_m"}],
+  "suitable_for_localization": bool}``.
+
+:func:`parse_vlm_text` reads raw VLM text; :func:`annotation_from_dict` reads a dataset frame's
+already-parsed ``annotation``. Both keep each item whose fields can be trusted (after repairing
+spelling and types), drop the others, and say why. Neither raises for a broken answer unless the
+caller asks for ``strict``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Union
+
+from vlmgloc.errors import AnnotationError
+from vlmgloc.perception.parsing import extract_json, is_cut
+
+__all__ = [
+    "Perm",
+    "PERM_CODES",
+    "PERM_TAGS",
+    "Box",
+    "LabObject",
+    "GroceryProduct",
+    "LabAnnotation",
+    "GroceryAnnotation",
+    "Annotation",
+    "ParseResult",
+    "parse_vlm_text",
+    "parse_annotation_data",
+    "annotation_from_dict",
+    "annotation_to_dict",
+    "normalize_perm",
+    "empty_annotation",
+]
+
+logger = logging.getLogger(__name__)
+
+Perm = Literal["S", "QS", "D"]
+PERM_CODES: tuple[str, ...] = ("S", "QS", "D")
+PERM_TAGS: dict[str, str] = {"S": "Static", "QS": "Quasi-Static", "D": "Dynamic"}
+Box = tuple[float, float, float, float]
+"""``(y1, x1, y2, x2)`` in normalized 0-1000 image coordinates, y1 <= y2 and x1 <= x2."""
+
+_DOMAINS = ("lab", "grocery")
+_BOX_KEYS = ("box", "box_2d", "bbox", "bounding_box", "box2d")
+_LABEL_KEYS = ("label", "description", "name", "object")
+_PERM_KEYS = ("perm", "permanence", "permanence_tag", "tag")
+_CONF_KEYS = ("conf", "confidence", "score")
+_DEPTH_KEYS = ("depth_m", "depth", "distance_m", "distance")
+_NAME_KEYS = ("product_name", "name", "product", "label")
+_BLUR_KEYS = ("is_blurry", "blurry", "blur")
+_SUITABLE_KEYS = ("suitable_for_localization", "suitable", "suitable_for_localisation")
+_LAB_LIST_KEYS = ("objects", "detections", "items", "results")
+_GROCERY_LIST_KEYS = ("products", "items", "detections", "results")
+_NULL_WORDS = frozenset({"", "null", "none", "n/a", "na", "nil", "unknown", "not visible", "unreadable",
+                         "not readable", "-", "--", "?", "unidentified", "unbranded", "no brand"})
+_PERM_WORDS: dict[str, str] = {
+    "s": "S", "static": "S", "structural": "S", "structure": "S", "permanent": "S", "fixed": "S",
+    "qs": "QS", "quasistatic": "QS", "quasi": "QS", "semistatic": "QS", "movable": "QS", "moveable": "QS",
+    "d": "D", "dynamic": "D", "transient": "D",
+}
+_LABEL_TAG = re.compile(
+    r"^\s*(?:\[\s*(static|quasi[-\s]?static|dynamic|qs|s|d)\s*\]|(static|quasi[-\s]?static|dynamic)\s*:)\s*[:\-]?\s*",
+    re.IGNORECASE,
+)
+_BOX_STRING = re.compile(r"[\s\[\]\(\),;:+\-.\d]*")
+_BOX_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)")
+_TRUE_WORDS = frozenset({"true", "yes", "y", "1", "blurry", "t"})
+_FALSE_WORDS = frozenset({"false", "no", "n", "0", "sharp", "clear", "f"})
+
+
+@dataclass(frozen=True, slots=True)
+class LabObject:
+    """One lab/office detection: box (0-1000, ``[y1, x1, y2, x2]``), rich label, permanence, confidence."""
+
+    box: Box | None
+    label: str
+    perm: Perm
+    conf: float
+    depth_m: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class GroceryProduct:
+    """One grocery product crop as the VLM identified it."""
+
+    id: str
+    product_name: str
+    brand: str | None
+    category: str | None
+    is_blurry: bool
+    box: Box | None = None
+    depth_m: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class LabAnnotation:
+    """All objects the VLM reported in one lab frame."""
+
+    objects: tuple[LabObject, ...] = ()
+    domain: Literal["lab"] = field(default="lab", init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "objects", tuple(self.objects))
+
+
+@dataclass(frozen=True, slots=True)
+class GroceryAnnotation:
+    """All products the VLM identified in one grocery frame's crop grid."""
+
+    products: tuple[GroceryProduct, ...] = ()
+    suitable_for_localization: bool = True
+    domain: Literal["grocery"] = field(default="grocery", init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "products", tuple(self.products))
+
+
+Annotation = Union[LabAnnotation, GroceryAnnotation]
+
+
+@dataclass
+class ParseResult:
+    """A parsed annotation and the account of how it was obtained.
+
+    ``kept``/``dropped`` count items (objects or products); ``problems`` says why each dropped item
+    was dropped and names any field or structure that was discarded; ``repairs`` lists the
+    syntax fixes applied to the text (fences removed, trailing commas, ...).
+    """
+
+    annotation: Annotation
+    kept: int
+    dropped: int
+    problems: list[str] = field(default_factory=list)
+    repairs: list[str] = field(default_factory=list)
+    truncated: bool = False
+
+    @property
+    def clean(self) -> bool:
+        """True when nothing was dropped or discarded."""
+        return not self.problems
+
+
+def _check_domain(domain: str) -> None:
+    if domain not in _DOMAINS:
+        raise AnnotationError(f"unknown annotation domain '{domain}' (choose 'lab' or 'grocery')")
+
+
+def empty_annotation(domain: str) -> Annotation:
+    """An annotation with nothing in it (grocery: not suitable for localization)."""
+    _check_domain(domain)
+    return LabAnnotation(()) if domain == "lab" else GroceryAnnotation((), suitable_for_localization=False)
+
+
+def _pick(item: dict[str, Any], keys: tuple[str, ...]) -> tuple[bool, Any]:
+    """The first of ``keys`` present in ``item`` (keys compared case-insensitively)."""
+    for key in keys:
+        if key in item:
+            return True, item[key]
+    lowered = {str(k).strip().lower(): v for k, v in item.items()}
+    for key in keys:
+        if key in lowered:
+            return True, lowered[key]
+    return False, None
+
+
+def _clean_text(value: Any) -> str | None:
+    """Whitespace-collapsed text, or None for missing/placeholder values."""
+    if value is None or isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        value = str(value)
+    if not isinstance(value, str):
+        return None
+    text = " ".join(value.split())
+    return None if text.lower() in _NULL_WORDS else text
+
+
+def _number(value: Any, allow_percent: bool = False, allow_unit: str | None = None) -> tuple[float | None, bool]:
+    """Read a number from a JSON value or a string; returns (number, was_percent)."""
+    if isinstance(value, bool) or value is None:
+        return None, False
+    if isinstance(value, (int, float)):
+        return float(value), False
+    if not isinstance(value, str):
+        return None, False
+    text = value.strip().lower()
+    percent = False
+    if allow_percent and text.endswith("%"):
+        text, percent = text[:-1].strip(), True
+    if allow_unit is not None:
+        text = re.sub(r"\s*(m|meters?|metres?)$", "", text)
+    try:
+        number = float(text)
+    except ValueError:
+        return None, False
+    return number, percent
+
+
+def normalize_perm(value: Any) -> str | None:
+    """``"S"``/``"QS"``/``"D"`` for any usual spelling (``[Static]``, ``quasi static``, ``QS``), else None."""
+    if not isinstance(value, str):
+        return None
+    key = re.sub(r"[^a-z]", "", value.lower())
+    return _PERM_WORDS.get(key)
+
+
+def _box(value: Any) -> tuple[Box | None, str | None]:
+    """A validated box, or (None, reason). Only unambiguous layouts are accepted."""
+    numbers: list[Any]
+    if isinstance(value, str):
+        if not _BOX_STRING.fullmatch(value):
+            return None, f"box {value!r} is not four numbers"
+        numbers = _BOX_NUMBER.findall(value)
+    elif isinstance(value, dict):
+        lowered = {str(k).lower(): v for k, v in value.items()}
+        layouts = (("ymin", "xmin", "ymax", "xmax"), ("y1", "x1", "y2", "x2"), ("top", "left", "bottom", "right"))
+        for names in layouts:
+            if all(name in lowered for name in names):
+                numbers = [lowered[name] for name in names]
+                break
+        else:
+            return None, f"box {value!r} has no unambiguous corner names"
+    elif isinstance(value, (list, tuple)):
+        numbers = list(value)
+        if len(numbers) == 1 and isinstance(numbers[0], (list, tuple, str)):
+            return _box(numbers[0])
+    else:
+        return None, f"box {value!r} is not a list of four numbers"
+    if len(numbers) != 4:
+        return None, f"box has {len(numbers)} values, not 4"
+    coords: list[float] = []
+    for raw in numbers:
+        number, _ = _number(raw)
+        if number is None:
+            return None, f"box value {raw!r} is not a number"
+        if not math.isfinite(number):
+            return None, "box has NaN or infinite values"
+        coords.append(number)
+    if any(c < 0.0 or c > 1000.0 for c in coords):
+        return None, f"box {coords} is outside the 0-1000 range"
+    y1, x1, y2, x2 = coords
+    if y1 > y2 or x1 > x2:
+        return None, f"box {coords} is not [y1, x1, y2, x2] with y1 <= y2 and x1 <= x2"
+    return (y1, x1, y2, x2), None
+
+
+def _depth(item: dict[str, Any], problems: list[str], where: str) -> float | None:
+    present, raw = _pick(item, _DEPTH_KEYS)
+    if not present or raw is None:
+        return None
+    depth, _ = _number(raw, allow_unit="m")
+    if depth is None or not math.isfinite(depth) or depth <= 0.0:
+        problems.append(f"{where}: depth_m {raw!r} discarded (not a positive finite number)")
+        return None
+    return depth
+
+
+def _bool(value: Any) -> bool | None:
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, (int, float)) and value in (0, 1):
+        return bool(value)
+    if isinstance(value, str):
+        word = value.strip().lower()
+        if word in _TRUE_WORDS:
+            return True
+        if word in _FALSE_WORDS:
+            return False
+    return None
+
+
+def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
+    if not isinstance(item, dict):
+        problems.append(f"{where}: dropped, not an object ({type(item).__name__})")
+        return None
+    if is_cut(item):
+        problems.append(f"{where}: dropped, cut off by the end of the answer")
+        return None
+    _, raw_label = _pick(item, _LABEL_KEYS)
+    label = _clean_text(raw_label)
+    tag_perm: str | None = None
+    if label is not None:
+        match = _LABEL_TAG.match(label)
+        if match:
+            tag_perm = normalize_perm(match.group(1) or match.group(2))
+            label = _clean_text(label[match.end():])
+    if label is None:
+        problems.append(f"{where}: dropped, no label")
+        return None
+    has_perm, raw_perm = _pick(item, _PERM_KEYS)
+    perm = normalize_perm(raw_perm) if has_perm and raw_perm is not None else tag_perm
+    if perm is None:
+        reason = f"unknown permanence {raw_perm!r}" if has_perm and raw_perm is not None else "no permanence"
+        problems.append(f"{where}: dropped, {reason} ('{label}')")
+        return None
+    has_conf, raw_conf = _pick(item, _CONF_KEYS)
+    if not has_conf or raw_conf is None:
+        conf = 1.0
+        problems.append(f"{where}: no confidence, taken as 1.0 ('{label}')")
+    else:
+        number, percent = _number(raw_conf, allow_percent=True)
+        if number is None or not math.isfinite(number):
+            problems.append(f"{where}: dropped, confidence {raw_conf!r} is not a number ('{label}')")
+            return None
+        if percent or 1.0 < number <= 100.0:
+            number /= 100.0
+        if not 0.0 <= number <= 1.0:
+            problems.append(f"{where}: dropped, confidence {raw_conf!r} outside 0..1 ('{label}')")
+            return None
+        conf = number
+    has_box, raw_box = _pick(item, _BOX_KEYS)
+    box: Box | None = None
+    if has_box and raw_box is not None:
+        box, reason = _box(raw_box)
+        if box is None:
+            problems.append(f"{where}: dropped, {reason} ('{label}')")
+            return None
+    return LabObject(box=box, label=label, perm=perm, conf=conf, depth_m=_depth(item, problems, where))  # type: ignore[arg-type]
+
+
+def _grocery_product(item: Any, index: int, where: str, problems: list[str]) -> GroceryProduct | None:
+    if not isinstance(item, dict):
+        problems.append(f"{where}: dropped, not an object ({type(item).__name__})")
+        return None
+    if is_cut(item):
+        problems.append(f"{where}: dropped, cut off by the end of the answer")
+        return None
+    _, raw_name = _pick(item, _NAME_KEYS)
+    name = _clean_text(raw_name)
+    if name is None:
+        problems.append(f"{where}: dropped, no product_name")
+        return None
+    _, raw_id = _pick(item, ("id",))
+    product_id = _clean_text(raw_id)
+    if product_id is None:
+        product_id = f"#{index}"
+        problems.append(f"{where}: no id, named '{product_id}' ('{name}')")
+    has_blur, raw_blur = _pick(item, _BLUR_KEYS)
+    blurry = _bool(raw_blur) if has_blur else False
+    if blurry is None:
+        problems.append(f"{where}: dropped, is_blurry {raw_blur!r} is not true/false ('{name}')")
+        return None
+    has_box, raw_box = _pick(item, _BOX_KEYS)
+    box: Box | None = None
+    if has_box and raw_box is not None:
+        box, reason = _box(raw_box)
+        if box is None:
+            problems.append(f"{where}: dropped, {reason} ('{name}')")
+            return None
+    _, raw_brand = _pick(item, ("brand",))
+    _, raw_category = _pick(item, ("category",))
+    return GroceryProduct(
+        id=product_id,
+        product_name=name,
+        brand=_clean_text(raw_brand),
+        category=_clean_text(raw_category),
+        is_blurry=blurry,
+        box=box,
+        depth_m=_depth(item, problems, where),
+    )
+
+
+def _items_of(data: Any, domain: str, problems: list[str]) -> tuple[list[Any], dict[str, Any] | None]:
+    """The list of items in a top-level value, and the top-level object it came from (if any)."""
+    list_keys = _LAB_LIST_KEYS if domain == "lab" else _GROCERY_LIST_KEYS
+    item_keys = _LABEL_KEYS if domain == "lab" else _NAME_KEYS
+    if isinstance(data, list):
+        return data, None
+    if not isinstance(data, dict):
+        problems.append(f"answer is a {type(data).__name__}, not a JSON object or array")
+        return [], None
+    present, items = _pick(data, list_keys)
+    if present:
+        if items is None:
+            return [], data
+        if isinstance(items, list):
+            return items, data
+        if isinstance(items, dict):
+            return [items], data
+        problems.append(f"'{list_keys[0]}' is a {type(items).__name__}, not a list")
+        return [], data
+    if _pick(data, item_keys)[0]:
+        return [data], None
+    lists = [value for value in data.values() if isinstance(value, list) and any(isinstance(v, dict) for v in value)]
+    if len(lists) == 1:
+        return lists[0], data
+    if data:
+        problems.append(f"answer has no '{list_keys[0]}' list (keys: {', '.join(map(str, list(data)[:8]))})")
+    return [], data
+
+
+def _build(data: Any, domain: str, problems: list[str]) -> tuple[Annotation, int, int]:
+    items, top = _items_of(data, domain, problems)
+    kept: list[Any] = []
+    dropped = 0
+    for index, item in enumerate(items):
+        where = f"item {index}"
+        parsed = _lab_object(item, where, problems) if domain == "lab" else _grocery_product(item, index, where, problems)
+        if parsed is None:
+            dropped += 1
+        else:
+            kept.append(parsed)
+    if domain == "lab":
+        return LabAnnotation(tuple(kept)), len(kept), dropped
+    suitable: bool | None = None
+    if top is not None:
+        present, raw = _pick(top, _SUITABLE_KEYS)
+        if present:
+            suitable = _bool(raw)
+            if suitable is None:
+                problems.append(f"suitable_for_localization {raw!r} is not true/false; decided by the products")
+    if suitable is None:
+        suitable = bool(kept)
+    return GroceryAnnotation(tuple(kept), suitable_for_localization=suitable), len(kept), dropped
+
+
+def _raise_if_strict(result: ParseResult, strict: bool, path: str | Path | None, line: int | None) -> ParseResult:
+    if strict and result.problems:
+        shown = "; ".join(result.problems[:5])
+        more = f" (+{len(result.problems) - 5} more)" if len(result.problems) > 5 else ""
+        raise AnnotationError(f"annotation rejected: {shown}{more}", path=path, line=line)
+    return result
+
+
+def parse_vlm_text(
+    text: str | None,
+    domain: str,
+    *,
+    strict: bool = False,
+    path: str | Path | None = None,
+    line: int | None = None,
+) -> ParseResult:
+    """Parse a raw VLM answer for ``domain`` ("lab" or "grocery").
+
+    Never raises for a broken answer: an unreadable one gives an empty annotation with the reason in
+    ``problems``. With ``strict=True`` any problem raises :class:`AnnotationError` (naming ``path``
+    and ``line`` when given).
+    """
+    _check_domain(domain)
+    problems: list[str] = []
+    if text is None or not str(text).strip():
+        problems.append("empty answer")
+        return _raise_if_strict(ParseResult(empty_annotation(domain), 0, 0, problems), strict, path, line)
+    extraction = extract_json(str(text))
+    if not extraction.found:
+        problems.append("no JSON object or array found in the answer")
+        return _raise_if_strict(ParseResult(empty_annotation(domain), 0, 0, problems), strict, path, line)
+    if extraction.truncated:
+        problems.append("answer was cut off; kept the items completed before the cut")
+    annotation, kept, dropped = _build(extraction.value, domain, problems)
+    result = ParseResult(annotation, kept, dropped, problems, extraction.repairs, extraction.truncated)
+    return _raise_if_strict(result, strict, path, line)
+
+
+def parse_annotation_data(
+    data: Any,
+    domain: str,
+    *,
+    strict: bool = False,
+    path: str | Path | None = None,
+    line: int | None = None,
+) -> ParseResult:
+    """Like :func:`parse_vlm_text` for an already-decoded value (a dataset frame's ``annotation``)."""
+    _check_domain(domain)
+    problems: list[str] = []
+    if data is None:
+        return ParseResult(empty_annotation(domain), 0, 0, problems)
+    if isinstance(data, str):
+        return parse_vlm_text(data, domain, strict=strict, path=path, line=line)
+    annotation, kept, dropped = _build(data, domain, problems)
+    return _raise_if_strict(ParseResult(annotation, kept, dropped, problems), strict, path, line)
+
+
+def annotation_from_dict(
+    data: Any,
+    domain: str,
+    *,
+    strict: bool = False,
+    path: str | Path | None = None,
+    line: int | None = None,
+) -> Annotation:
+    """The typed annotation of a dataset frame's ``annotation`` dict (lenient; dropped items logged)."""
+    result = parse_annotation_data(data, domain, strict=strict, path=path, line=line)
+    if result.problems:
+        where = "" if path is None else (f"{path}:{line}: " if line is not None else f"{path}: ")
+        logger.debug("%sannotation: kept %d, dropped %d: %s", where, result.kept, result.dropped,
+                     "; ".join(result.problems))
+    return result.annotation
+
+
+def annotation_to_dict(annotation: Annotation) -> dict[str, Any]:
+    """The annotation in the dataset contract's schema (JSON-ready; inverse of :func:`annotation_from_dict`)."""
+    if isinstance(annotation, LabAnnotation):
+        objects = []
+        for obj in annotation.objects:
+            entry: dict[str, Any] = {}
+            if obj.box is not None:
+                entry["box"] = [float(v) for v in obj.box]
+            entry.update(label=obj.label, perm=obj.perm, conf=float(obj.conf))
+            if obj.depth_m is not None:
+                entry["depth_m"] = float(obj.depth_m)
+            objects.append(entry)
+        return {"objects": objects}
+    if isinstance(annotation, GroceryAnnotation):
+        products = [
+            {
+                "id": p.id,
+                "product_name": p.product_name,
+                "brand": p.brand,
+                "category": p.category,
+                "is_blurry": bool(p.is_blurry),
+                "box": None if p.box is None else [float(v) for v in p.box],
+                "depth_m": None if p.depth_m is None else float(p.depth_m),
+            }
+            for p in annotation.products
+        ]
+        return {"products": products, "suitable_for_localization": bool(annotation.suitable_for_localization)}
+    raise AnnotationError(f"not an annotation: {type(annotation).__name__}")

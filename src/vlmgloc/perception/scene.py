@@ -1,0 +1,136 @@
+"""Scene strings: the visible items' descriptions joined into one text that the encoder embeds.
+
+Map building (per pose cell), live queries and fine-tuning must all produce strings the same way,
+so they all go through :func:`scene_items` + :func:`scene_string` (or the one-call
+:func:`scene_string_from_annotation`). The format (``docs/perception.md``):
+
+- lab item: its label, prefixed ``[Static] ``/``[Quasi-Static] ``/``[Dynamic] `` when tags are on;
+- grocery item: ``product_name, brand, category`` (missing parts skipped), no tag;
+- items joined with ``"; "``; whitespace collapsed, trailing ``.,;:`` trimmed, case kept;
+- order: alphabetical by item text (case-folded; viewpoint-independent) or by bearing, left to right;
+- at most ``max_items`` items: the nearest ones where depth is known (unknown depth counts as far);
+- nothing visible gives ``""``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from vlmgloc.config import PerceptionConfig
+from vlmgloc.errors import AnnotationError
+from vlmgloc.perception.annotations import PERM_TAGS, Annotation, GroceryAnnotation, LabAnnotation
+from vlmgloc.perception.classes import grocery_category_of, lab_class_of
+from vlmgloc.perception.filtering import filter_annotation
+
+__all__ = [
+    "SceneItem",
+    "SCENE_ORDERS",
+    "ITEM_SEPARATOR",
+    "normalize_item_text",
+    "item_string",
+    "scene_items",
+    "scene_string",
+    "scene_string_from_annotation",
+]
+
+ITEM_SEPARATOR = "; "
+SCENE_ORDERS = ("alphabetical", "bearing")
+_TRAILING = re.compile(r"[\s.,;:]+$")
+_LEADING = re.compile(r"^[\s\-*\u2022.,;:]+")
+
+
+@dataclass(frozen=True, slots=True)
+class SceneItem:
+    """One visible item of a scene: its description (without tag), permanence, generic class,
+    bearing in the camera frame (radians, counter-clockwise positive) and range (metres), where known."""
+
+    text: str
+    perm: str | None = None
+    cls: str | None = None
+    bearing: float | None = None
+    depth: float | None = None
+
+
+def normalize_item_text(text: str) -> str:
+    """Collapse whitespace, turn ``;`` into ``,`` (``;`` separates items), trim edge punctuation."""
+    collapsed = " ".join(str(text).replace(";", ",").split())
+    return _LEADING.sub("", _TRAILING.sub("", collapsed))
+
+
+def item_string(item: SceneItem, include_perm_tags: bool = True) -> str:
+    """The item as it appears in a scene string (``[Quasi-Static] yellow metal cabinet``)."""
+    if include_perm_tags and item.perm in PERM_TAGS:
+        return f"[{PERM_TAGS[item.perm]}] {item.text}"
+    return item.text
+
+
+def _bearing(camera: Any, box: Any) -> float | None:
+    if camera is None or box is None:
+        return None
+    value = float(camera.bearing_of_box(box))
+    return value if math.isfinite(value) else None
+
+
+def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: Any = None) -> list[SceneItem]:
+    """The items of an (already filtered) annotation, in annotation order.
+
+    ``camera`` (a :class:`vlmgloc.data.CameraModel`) gives each boxed item its bearing. Items whose
+    text normalizes to nothing are left out.
+    """
+    items: list[SceneItem] = []
+    if isinstance(annotation, LabAnnotation):
+        for obj in annotation.objects:
+            text = normalize_item_text(obj.label)
+            if text:
+                items.append(SceneItem(text, obj.perm, lab_class_of(obj.label), _bearing(camera, obj.box), obj.depth_m))
+        return items
+    if isinstance(annotation, GroceryAnnotation):
+        for product in annotation.products:
+            parts = [product.product_name]
+            if cfg.include_brand_category:
+                parts += [product.brand, product.category]
+            text = ", ".join(t for t in (normalize_item_text(p) for p in parts if p) if t)
+            if text:
+                cls = grocery_category_of(product.category) or grocery_category_of(product.product_name)
+                items.append(SceneItem(text, None, cls, _bearing(camera, product.box), product.depth_m))
+        return items
+    raise AnnotationError(f"not an annotation: {type(annotation).__name__}")
+
+
+def _text_key(item: SceneItem) -> tuple[str, str, str]:
+    return (item.text.casefold(), item.text, item.perm or "")
+
+
+def scene_string(
+    items: Iterable[SceneItem],
+    include_perm_tags: bool = True,
+    order: str = "alphabetical",
+    max_items: int | None = None,
+) -> str:
+    """The unified scene string of ``items`` (deterministic for the same multiset of items)."""
+    if order not in SCENE_ORDERS:
+        raise AnnotationError(f"unknown scene order '{order}' (choose from {', '.join(SCENE_ORDERS)})")
+    chosen = [item for item in items if item.text]
+    if max_items is not None and len(chosen) > max_items:
+        chosen.sort(key=lambda it: (it.depth is None, it.depth if it.depth is not None else 0.0, *_text_key(it)))
+        chosen = chosen[: max(max_items, 0)]
+    if order == "alphabetical":
+        chosen.sort(key=_text_key)
+    else:
+        chosen.sort(key=lambda it: (it.bearing is None, -(it.bearing or 0.0), *_text_key(it)))
+    return ITEM_SEPARATOR.join(item_string(item, include_perm_tags) for item in chosen)
+
+
+def scene_string_from_annotation(annotation: Annotation, perception_cfg: PerceptionConfig, camera: Any = None) -> str:
+    """Filter, list and join in one call: the scene string of one frame's annotation."""
+    items = scene_items(filter_annotation(annotation, perception_cfg), perception_cfg, camera)
+    return scene_string(
+        items,
+        include_perm_tags=perception_cfg.include_perm_tags,
+        order=perception_cfg.scene_order,
+        max_items=perception_cfg.max_scene_items,
+    )
