@@ -1,0 +1,85 @@
+"""results.json assembly against the public schema, and the report's tables."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from vlmgloc.config import preset
+from vlmgloc.errors import ConfigError, VlmGlocError
+from vlmgloc.eval.ablations import BASELINE, resolve_ablations
+from vlmgloc.eval.report import build_results, check_results, load_results, render_report, write_results
+
+from tests.eval.synthetic import records
+
+METHODS = ["vlmgloc", "amcl", "fcs"]
+
+
+def results(**kwargs) -> dict:
+    return build_results(
+        dataset={"name": "toy", "domain": "lab"}, config=preset("lab").to_dict(),
+        protocol={"seeds": [0, 1, 2, 3], "trajectories": 1}, records=records(), methods=METHODS,
+        ablations=["no-perm-tags"], skipped_ablations={"frozen-minilm": "needs an adapter"},
+        runtime_extra={"workers": 2, "wall_s": 3.0}, **kwargs)
+
+
+def test_results_follow_the_public_schema(tmp_path) -> None:
+    data = results()
+    assert check_results(data) == []
+    vlm, amcl, fcs = (data["methods"][m] for m in METHODS)
+    assert vlm["global_success"] == 1.0 and vlm["runs"] == 4 and vlm["g_error"] == pytest.approx([0.2, 0.0])
+    assert amcl["global_success"] == 0.0 and amcl["g_error"] is None and amcl["w_ate"] is None and amcl["t_ate"] is None
+    assert fcs["global_success"] == 0.5 and fcs["t_ate"] == pytest.approx([0.4, 0.0])
+    assert data["sensitivity"]["fcs"]["joint"]["0.7"]["global"] == 0.5
+    assert data["runtime"]["pf_hz"] == pytest.approx(1000.0)
+    ablation = data["ablations"]["no-perm-tags"]
+    assert ablation["global_success"] == 0.75 and ablation["reference_global_success"] == 1.0
+    assert ablation["relative_change"] == pytest.approx(-0.25)
+    assert data["ablations"]["frozen-minilm"]["skipped"] == "needs an adapter"
+    assert "MiniLM" in data["ablations"]["frozen-minilm"]["label"]
+    path = write_results(tmp_path / "results.json", data)
+    assert load_results(path) == json.loads(path.read_text())
+
+
+def test_schema_check_catches_bad_documents(tmp_path) -> None:
+    data = results()
+    data["methods"]["amcl"]["g_error"] = [0.1]
+    data["methods"]["vlmgloc"]["global_success"] = 1.5
+    del data["methods"]["fcs"]["runs"]
+    problems = check_results(data)
+    assert any("amcl.g_error" in p for p in problems)
+    assert any("vlmgloc.global_success" in p for p in problems)
+    assert any("fcs.runs" in p for p in problems)
+    with pytest.raises(VlmGlocError, match="schema"):
+        write_results(tmp_path / "r.json", data)
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(VlmGlocError, match="bad.json"):
+        load_results(tmp_path / "bad.json")
+
+
+def test_report_has_the_paper_tables() -> None:
+    text = render_report(results(), plots={"Trajectories": "plots/trajectories.png"})
+    assert "## Table 1: lab evaluation" in text
+    assert "| VLM-GLoc | 100% | 0.20 / 0.00 |" in text
+    assert "| AMCL | 0% | n/a | n/a | 0% | n/a | 4 |" in text
+    assert "Table 4" in text and "-25.0%" in text and "-8.0%" in text
+    assert "Appendix E" in text and "| FCS-MCL | 50 / 50 / 50 |" in text
+    assert "Cached PF Hz" in text and "1000.0" in text
+    assert "![Trajectories](plots/trajectories.png)" in text
+
+
+def test_ablation_plan_pairs_aliases_and_skips() -> None:
+    base = preset("lab")
+    plan = resolve_ablations(["recovery-on", "frozen-minilm", "retained-blurry"], base, "lab")
+    assert set(plan.configs) == {BASELINE, "recovery-on", "recovery-off"}
+    assert plan.configs["recovery-on"].recovery.enabled and not plan.configs["recovery-off"].recovery.enabled
+    assert plan.canonical("recovery-off") == BASELINE  # the preset has recovery off: same runs
+    assert plan.canonical("recovery-on") == "recovery-on"
+    assert "adapter" in plan.skipped["frozen-minilm"] and "adapter" in plan.skipped["lora"]
+    assert "grocery" in plan.skipped["retained-blurry"]
+    with_adapter = resolve_ablations(["lora"], base, "lab", adapter="/tmp/adapter")
+    assert with_adapter.configs["lora"].encoder.adapter == "/tmp/adapter"
+    assert with_adapter.canonical("frozen-minilm") == BASELINE
+    with pytest.raises(ConfigError, match="unknown ablation"):
+        resolve_ablations(["nope"], base, "lab")
