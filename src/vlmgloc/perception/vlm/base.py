@@ -1,0 +1,198 @@
+"""What every VLM back end shares: the protocol, the response record, the error kinds, image encoding.
+
+A back end turns images + a prompt (+ an optional JSON schema) into raw text and metadata. It does
+not parse the text (``perception.annotations.parse_vlm_text`` does) and does not retry (``retry.py``
+does, uniformly for every back end). Errors are sorted into two kinds so the retry loop can decide:
+:class:`TransientVlmError` (429, 5xx, timeouts, dropped connections: try again later) and
+:class:`PermanentVlmError` (bad request, bad key, refused content: trying again cannot help).
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import io
+import math
+from dataclasses import dataclass, field
+from email.utils import parsedate_to_datetime
+from typing import TYPE_CHECKING, Any, Protocol, Union, runtime_checkable
+
+from vlmgloc.errors import VlmBackendError
+
+if TYPE_CHECKING:
+    from PIL import Image
+
+__all__ = [
+    "ImageInput",
+    "VlmResponse",
+    "VlmBackend",
+    "TransientVlmError",
+    "PermanentVlmError",
+    "image_bytes",
+    "image_mime_type",
+    "images_digest",
+    "redact",
+    "parse_retry_after",
+]
+
+ImageInput = Union[bytes, "Image.Image"]
+
+TRUNCATED = "truncated"
+"""``VlmResponse.finish_reason`` when the model hit its output-token limit (the text may be cut)."""
+
+
+@dataclass(frozen=True)
+class VlmResponse:
+    """One VLM answer.
+
+    Attributes:
+        text: the raw text the model returned (may be fenced, malformed or truncated).
+        model: the model that answered (the server's model version where it reports one).
+        latency_s: wall-clock seconds of the successful request.
+        input_tokens / output_tokens: usage the server reported (None where it reports none).
+        finish_reason: ``"stop"`` for a natural end, ``"truncated"`` for an output-token limit,
+            else the server's own reason in lower case.
+        raw_metadata: small JSON-safe extras (response id, server finish reason, ...); never secrets.
+    """
+
+    text: str
+    model: str
+    latency_s: float
+    input_tokens: int | None = None
+    output_tokens: int | None = None
+    finish_reason: str = "stop"
+    raw_metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def truncated(self) -> bool:
+        return self.finish_reason == TRUNCATED
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "text": self.text, "model": self.model, "latency_s": self.latency_s,
+            "input_tokens": self.input_tokens, "output_tokens": self.output_tokens,
+            "finish_reason": self.finish_reason, "raw_metadata": self.raw_metadata,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "VlmResponse":
+        return cls(
+            text=str(data["text"]), model=str(data["model"]), latency_s=float(data.get("latency_s", 0.0)),
+            input_tokens=data.get("input_tokens"), output_tokens=data.get("output_tokens"),
+            finish_reason=str(data.get("finish_reason", "stop")), raw_metadata=dict(data.get("raw_metadata") or {}),
+        )
+
+
+@runtime_checkable
+class VlmBackend(Protocol):
+    """Images + prompt (+ JSON schema) -> raw text and metadata, one request (no retries)."""
+
+    name: str
+    model: str
+
+    def generate(self, images: list[ImageInput], prompt: str, schema: dict[str, Any] | None = None) -> VlmResponse:
+        """Send one request; raise :class:`TransientVlmError` or :class:`PermanentVlmError` on failure."""
+        ...
+
+    def parameters(self) -> dict[str, Any]:
+        """Everything besides images, prompt and model that changes the answer (part of the cache key)."""
+        ...
+
+
+class TransientVlmError(VlmBackendError):
+    """A failure worth retrying: rate limit, server error, timeout, dropped connection.
+
+    Attributes:
+        status: the HTTP status, or None for timeouts and connection errors.
+        retry_after_s: the server's ``Retry-After``, in seconds, where it sent one.
+    """
+
+    def __init__(self, message: str, status: int | None = None, retry_after_s: float | None = None):
+        super().__init__(message)
+        self.status = status
+        self.retry_after_s = retry_after_s
+
+
+class PermanentVlmError(VlmBackendError):
+    """A failure retrying cannot fix: bad request, rejected key, content refused by a safety filter.
+
+    Attributes:
+        status: the HTTP status where there is one.
+        reason: a short machine-readable reason (``"safety"``, ``"bad_request"``, ``"auth"``, ...).
+        text: whatever text the model produced before it was stopped ("" if none).
+        paid: the model processed the request and declined (a safety stop, a refusal): the answer
+            is cached, since asking again costs again and will most likely be declined again.
+        fatal: no later request can succeed either (rejected key, unknown model, no quota): a run stops.
+    """
+
+    def __init__(self, message: str, status: int | None = None, reason: str = "error", text: str = "",
+                 paid: bool = False, fatal: bool = False):
+        super().__init__(message)
+        self.status = status
+        self.reason = reason
+        self.text = text
+        self.paid = paid
+        self.fatal = fatal
+
+
+def image_bytes(image: ImageInput, jpeg_quality: int = 90) -> bytes:
+    """Encoded bytes of an image: bytes pass through unchanged, a PIL image becomes a JPEG (PNG if it has alpha)."""
+    if isinstance(image, (bytes, bytearray, memoryview)):
+        return bytes(image)
+    buffer = io.BytesIO()
+    if image.mode in ("RGBA", "LA") or (image.mode == "P" and "transparency" in image.info):
+        image.save(buffer, format="PNG")
+    else:
+        image.convert("RGB").save(buffer, format="JPEG", quality=jpeg_quality)
+    return buffer.getvalue()
+
+
+def image_mime_type(data: bytes) -> str:
+    """MIME type of encoded image bytes from their magic number."""
+    if data.startswith(b"\x89PNG\r\n\x1a\n"):
+        return "image/png"
+    if data.startswith(b"\xff\xd8\xff"):
+        return "image/jpeg"
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "image/webp"
+    if data[:6] in (b"GIF87a", b"GIF89a"):
+        return "image/gif"
+    if data[4:12] in (b"ftypheic", b"ftypheix", b"ftypmif1"):
+        return "image/heic"
+    raise VlmBackendError("image is not PNG, JPEG, WebP, GIF or HEIC (unknown file signature)")
+
+
+def images_digest(images: list[bytes]) -> str:
+    """SHA-256 over the encoded images, in order (the image part of a cache key)."""
+    digest = hashlib.sha256()
+    for data in images:
+        digest.update(hashlib.sha256(data).digest())
+    return digest.hexdigest()
+
+
+def redact(text: str, secrets: list[str | None]) -> str:
+    """``text`` with every secret (API keys) replaced by ``***`` so it is safe to log or raise."""
+    for secret in secrets:
+        if secret:
+            text = text.replace(secret, "***")
+    return text
+
+
+def parse_retry_after(value: str | None) -> float | None:
+    """Seconds to wait from a ``Retry-After`` header (delta-seconds or an HTTP date); None if absent/bad."""
+    if value is None:
+        return None
+    value = value.strip()
+    try:
+        seconds = float(value)
+    except ValueError:
+        try:
+            when = parsedate_to_datetime(value)
+        except (TypeError, ValueError, IndexError):
+            return None
+        if when.tzinfo is None:
+            when = when.replace(tzinfo=datetime.timezone.utc)
+        seconds = (when - datetime.datetime.now(datetime.timezone.utc)).total_seconds()
+    if not math.isfinite(seconds):
+        return None
+    return max(0.0, seconds)
