@@ -122,6 +122,8 @@ def singular(word: str) -> str:
         return word
     if word.endswith("ies"):
         return word[:-3] + "y"
+    if word.endswith("lves") and not word.endswith("alves"):
+        return word[:-3] + "f"
     if word.endswith(("xes", "ches", "shes", "sses", "zes")):
         return word[:-2]
     if word.endswith("s"):
