@@ -20,6 +20,7 @@ __all__ = ["app", "main"]
 
 COMMAND_MODULES: tuple[str, ...] = (
     "vlmgloc.commands.validate",
+    "vlmgloc.commands.import_carmen",
 )
 
 err_console = Console(stderr=True)

@@ -247,6 +247,9 @@ def read_carmen_log(path: str | Path, clock: Clock = "auto", max_range_m: float 
                 if not fields or fields[0].startswith("#"):
                     continue
                 kind = fields[0]
+                if not _MESSAGE_NAME.match(kind):
+                    report.note(path, number, f"not a CARMEN message: {kind[:20]!r}")
+                    continue
                 report.messages[kind] += 1
                 if kind == "PARAM":
                     if len(fields) >= 3:
@@ -260,8 +263,6 @@ def read_carmen_log(path: str | Path, clock: Clock = "auto", max_range_m: float 
                     report.rear_laser_ignored += 1
                     continue
                 if kind != "FLASER":
-                    if not _MESSAGE_NAME.match(kind):
-                        report.note(path, number, f"not a CARMEN message: '{kind[:20]}'")
                     continue
                 try:
                     ranges, pose_values, stamp = _parse_laser(fields)
@@ -280,8 +281,9 @@ def read_carmen_log(path: str | Path, clock: Clock = "auto", max_range_m: float 
     except (OSError, EOFError, gzip.BadGzipFile) as error:
         raise ImportDataError(f"cannot read CARMEN log: {error}", path=path) from None
     if not rows_t:
-        found = ", ".join(f"{k} {v}" for k, v in sorted(report.messages.items())) or "no messages"
-        raise ImportDataError(f"no usable FLASER scans in this log (found: {found})", path=path)
+        found = ", ".join(f"{k} {v}" for k, v in sorted(report.messages.items())) or "no CARMEN messages at all"
+        bad = f"; {report.malformed} malformed line(s), first: {report.problems[0]}" if report.problems else ""
+        raise ImportDataError(f"no usable FLASER scans in this log (found: {found}{bad})", path=path)
     values = np.asarray(rows_pose, dtype=np.float64)
     t = np.asarray(rows_t, dtype=np.float64)
     ranges = np.vstack(rows_ranges)
