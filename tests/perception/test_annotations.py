@@ -121,3 +121,12 @@ def test_lab_round_trip_property(objects: list[LabObject]) -> None:
     data = annotation_to_dict(annotation)
     result = parse_vlm_text(json.dumps(data), "lab")
     assert result.annotation == annotation, result.problems
+
+
+def test_lab_blur_flag_is_written_only_when_set() -> None:
+    annotation = LabAnnotation((LabObject((0.0, 0.0, 1.0, 1.0), "smeared poster", "QS", 0.4, is_blurry=True),
+                                LabObject(None, "door", "S", 0.9)))
+    data = annotation_to_dict(annotation)
+    assert data["objects"][0]["is_blurry"] is True and "is_blurry" not in data["objects"][1]
+    assert "box" not in data["objects"][1]
+    assert annotation_from_dict(data, "lab") == annotation

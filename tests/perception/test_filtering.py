@@ -54,3 +54,10 @@ def test_blurry_switch_and_grocery_ignores_confidence() -> None:
 def test_blur_switch_does_not_touch_lab_and_lab_switches_do_not_touch_grocery() -> None:
     assert filter_annotation(LAB, PerceptionConfig(drop_blurry=False)) == filter_annotation(LAB, PerceptionConfig())
     assert filter_annotation(GROCERY, PerceptionConfig(drop_dynamic=False)) == filter_annotation(GROCERY, PerceptionConfig())
+
+
+def test_lab_objects_tagged_blurry_follow_the_blur_switch() -> None:
+    annotation = LabAnnotation((LabObject((0, 0, 10, 10), "smeared poster", "QS", 0.9, is_blurry=True),
+                                LabObject((0, 0, 10, 10), "wooden door", "S", 0.9)))
+    assert _labels(filter_annotation(annotation, PerceptionConfig())) == ["wooden door"]
+    assert filter_annotation(annotation, PerceptionConfig(drop_blurry=False)) == annotation

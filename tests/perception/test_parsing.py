@@ -46,6 +46,8 @@ def test_corpus_answer(name: str) -> None:
             assert [o.conf for o in objects] == pytest.approx(expected["confs"])
         if "depths" in expected:
             assert [o.depth_m for o in objects] == expected["depths"]
+        if "blurry" in expected:
+            assert [o.is_blurry for o in objects] == expected["blurry"]
     else:
         products = annotation.products
         assert len(products) == expected["kept"]
@@ -106,6 +108,12 @@ def test_extract_prefers_fenced_objects_over_prose_brackets() -> None:
 def test_extract_falls_back_to_an_empty_array() -> None:
     found = extract_json("No objects were detected: []")
     assert found.found and found.value == []
+
+
+def test_absurdly_deep_nesting_is_a_problem_not_a_crash() -> None:
+    for text in ("[" * 5000, "[" * 5000 + "]" * 5000, '{"objects": ' + "[" * 5000):
+        result = parse_vlm_text(text, "lab")
+        assert result.kept == 0 and result.problems
 
 
 def _full_lab_answer() -> tuple[str, list[dict]]:

@@ -15,6 +15,7 @@ caller asks for ``strict``.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import re
@@ -71,9 +72,11 @@ _PERM_WORDS: dict[str, str] = {
     "d": "D", "dynamic": "D", "transient": "D",
 }
 _LABEL_TAG = re.compile(
-    r"^\s*(?:\[\s*(static|quasi[-\s]?static|dynamic|qs|s|d)\s*\]|(static|quasi[-\s]?static|dynamic)\s*:)\s*[:\-]?\s*",
+    r"^\s*(?:\[\s*(static|quasi[-\s_]?static|dynamic|qs|s|d|blurry|blurred|unclear|unreadable)\s*\]"
+    r"|(static|quasi[-\s_]?static|dynamic)\s*:)\s*[:\-]?\s*",
     re.IGNORECASE,
 )
+_BLUR_TAGS = frozenset({"blurry", "blurred", "unclear", "unreadable"})
 _BOX_STRING = re.compile(r"[\s\[\]\(\),;:+\-.\d]*")
 _BOX_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)")
 _TRUE_WORDS = frozenset({"true", "yes", "y", "1", "blurry", "t"})
@@ -82,13 +85,18 @@ _FALSE_WORDS = frozenset({"false", "no", "n", "0", "sharp", "clear", "f"})
 
 @dataclass(frozen=True, slots=True)
 class LabObject:
-    """One lab/office detection: box (0-1000, ``[y1, x1, y2, x2]``), rich label, permanence, confidence."""
+    """One lab/office detection: box (0-1000, ``[y1, x1, y2, x2]``), rich label, permanence, confidence.
+
+    ``is_blurry`` is set when the VLM tagged the object ``[Blurry]`` (or gave ``is_blurry: true``);
+    it is not part of the paper's lab schema and is written back only when true.
+    """
 
     box: Box | None
     label: str
     perm: Perm
     conf: float
     depth_m: float | None = None
+    is_blurry: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -255,6 +263,8 @@ def _box(value: Any) -> tuple[Box | None, str | None]:
     y1, x1, y2, x2 = coords
     if y1 > y2 or x1 > x2:
         return None, f"box {coords} is not [y1, x1, y2, x2] with y1 <= y2 and x1 <= x2"
+    if max(coords) <= 1.0 and not all(c.is_integer() for c in coords):
+        return None, f"box {coords} looks normalized to 0-1, not 0-1000"
     return (y1, x1, y2, x2), None
 
 
@@ -293,11 +303,14 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
     _, raw_label = _pick(item, _LABEL_KEYS)
     label = _clean_text(raw_label)
     tag_perm: str | None = None
-    if label is not None:
-        match = _LABEL_TAG.match(label)
-        if match:
-            tag_perm = normalize_perm(match.group(1) or match.group(2))
-            label = _clean_text(label[match.end():])
+    tag_blurry = False
+    while label is not None and (match := _LABEL_TAG.match(label)):
+        tag = (match.group(1) or match.group(2)).lower()
+        if tag in _BLUR_TAGS:
+            tag_blurry = True
+        else:
+            tag_perm = tag_perm or normalize_perm(tag)
+        label = _clean_text(label[match.end():])
     if label is None:
         problems.append(f"{where}: dropped, no label")
         return None
@@ -316,7 +329,7 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
         if number is None or not math.isfinite(number):
             problems.append(f"{where}: dropped, confidence {raw_conf!r} is not a number ('{label}')")
             return None
-        if percent or 1.0 < number <= 100.0:
+        if percent or (1.0 < number <= 100.0 and (number.is_integer() or number >= 10.0)):
             number /= 100.0
         if not 0.0 <= number <= 1.0:
             problems.append(f"{where}: dropped, confidence {raw_conf!r} outside 0..1 ('{label}')")
@@ -329,7 +342,16 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
         if box is None:
             problems.append(f"{where}: dropped, {reason} ('{label}')")
             return None
-    return LabObject(box=box, label=label, perm=perm, conf=conf, depth_m=_depth(item, problems, where))  # type: ignore[arg-type]
+    blurry = tag_blurry
+    has_blur, raw_blur = _pick(item, _BLUR_KEYS)
+    if has_blur and raw_blur is not None:
+        flag = _bool(raw_blur)
+        if flag is None:
+            problems.append(f"{where}: dropped, is_blurry {raw_blur!r} is not true/false ('{label}')")
+            return None
+        blurry = blurry or flag
+    return LabObject(box=box, label=label, perm=perm, conf=conf,  # type: ignore[arg-type]
+                     depth_m=_depth(item, problems, where), is_blurry=blurry)
 
 
 def _grocery_product(item: Any, index: int, where: str, problems: list[str]) -> GroceryProduct | None:
@@ -374,7 +396,7 @@ def _grocery_product(item: Any, index: int, where: str, problems: list[str]) -> 
     )
 
 
-def _items_of(data: Any, domain: str, problems: list[str]) -> tuple[list[Any], dict[str, Any] | None]:
+def _items_of(data: Any, domain: str, problems: list[str], repairs: list[str]) -> tuple[list[Any], dict[str, Any] | None]:
     """The list of items in a top-level value, and the top-level object it came from (if any)."""
     list_keys = _LAB_LIST_KEYS if domain == "lab" else _GROCERY_LIST_KEYS
     item_keys = _LABEL_KEYS if domain == "lab" else _NAME_KEYS
@@ -390,21 +412,25 @@ def _items_of(data: Any, domain: str, problems: list[str]) -> tuple[list[Any], d
         if isinstance(items, list):
             return items, data
         if isinstance(items, dict):
+            repairs.append("read a single item outside a list")
             return [items], data
         problems.append(f"'{list_keys[0]}' is a {type(items).__name__}, not a list")
         return [], data
     if _pick(data, item_keys)[0]:
+        repairs.append("read a single item outside a list")
         return [data], None
-    lists = [value for value in data.values() if isinstance(value, list) and any(isinstance(v, dict) for v in value)]
+    lists = [(key, value) for key, value in data.items()
+             if isinstance(value, list) and any(isinstance(v, dict) for v in value)]
     if len(lists) == 1:
-        return lists[0], data
+        repairs.append(f"read the items from '{lists[0][0]}'")
+        return lists[0][1], data
     if data:
         problems.append(f"answer has no '{list_keys[0]}' list (keys: {', '.join(map(str, list(data)[:8]))})")
     return [], data
 
 
-def _build(data: Any, domain: str, problems: list[str]) -> tuple[Annotation, int, int]:
-    items, top = _items_of(data, domain, problems)
+def _build(data: Any, domain: str, problems: list[str], repairs: list[str]) -> tuple[Annotation, int, int]:
+    items, top = _items_of(data, domain, problems, repairs)
     kept: list[Any] = []
     dropped = 0
     for index, item in enumerate(items):
@@ -436,6 +462,19 @@ def _raise_if_strict(result: ParseResult, strict: bool, path: str | Path | None,
     return result
 
 
+def _unwrap_json_string(text: str) -> str:
+    """The inner text of an answer that is one JSON string holding the JSON (``"[{\\"box\\": ...}]"``)."""
+    stripped = text.strip()
+    if len(stripped) >= 2 and stripped[0] == '"' and stripped[-1] == '"':
+        try:
+            inner = json.loads(stripped)
+        except ValueError:
+            return text
+        if isinstance(inner, str) and inner.strip()[:1] in ("[", "{"):
+            return inner
+    return text
+
+
 def parse_vlm_text(
     text: str | None,
     domain: str,
@@ -455,14 +494,18 @@ def parse_vlm_text(
     if text is None or not str(text).strip():
         problems.append("empty answer")
         return _raise_if_strict(ParseResult(empty_annotation(domain), 0, 0, problems), strict, path, line)
-    extraction = extract_json(str(text))
+    inner = _unwrap_json_string(str(text))
+    extraction = extract_json(inner)
     if not extraction.found:
         problems.append("no JSON object or array found in the answer")
         return _raise_if_strict(ParseResult(empty_annotation(domain), 0, 0, problems), strict, path, line)
     if extraction.truncated:
         problems.append("answer was cut off; kept the items completed before the cut")
-    annotation, kept, dropped = _build(extraction.value, domain, problems)
-    result = ParseResult(annotation, kept, dropped, problems, extraction.repairs, extraction.truncated)
+    repairs = list(extraction.repairs)
+    if inner is not text:
+        repairs.insert(0, "decoded an answer given as one JSON string")
+    annotation, kept, dropped = _build(extraction.value, domain, problems, repairs)
+    result = ParseResult(annotation, kept, dropped, problems, repairs, extraction.truncated)
     return _raise_if_strict(result, strict, path, line)
 
 
@@ -481,8 +524,9 @@ def parse_annotation_data(
         return ParseResult(empty_annotation(domain), 0, 0, problems)
     if isinstance(data, str):
         return parse_vlm_text(data, domain, strict=strict, path=path, line=line)
-    annotation, kept, dropped = _build(data, domain, problems)
-    return _raise_if_strict(ParseResult(annotation, kept, dropped, problems), strict, path, line)
+    repairs: list[str] = []
+    annotation, kept, dropped = _build(data, domain, problems, repairs)
+    return _raise_if_strict(ParseResult(annotation, kept, dropped, problems, repairs), strict, path, line)
 
 
 def annotation_from_dict(
@@ -513,6 +557,8 @@ def annotation_to_dict(annotation: Annotation) -> dict[str, Any]:
             entry.update(label=obj.label, perm=obj.perm, conf=float(obj.conf))
             if obj.depth_m is not None:
                 entry["depth_m"] = float(obj.depth_m)
+            if obj.is_blurry:
+                entry["is_blurry"] = True
             objects.append(entry)
         return {"objects": objects}
     if isinstance(annotation, GroceryAnnotation):

@@ -1,6 +1,7 @@
 """Which VLM detections are trusted (the paper's Section 4.1 filters), each switchable for ablations.
 
-- lab: detections with ``conf < min_confidence`` (0.3) are dropped, and ``[Dynamic]`` ones (people);
+- lab: detections with ``conf < min_confidence`` (0.3) are dropped, and ``[Dynamic]`` ones (people),
+  and those the VLM tagged ``[Blurry]`` (the paper: "[Dynamic] [Blurry] objects are filtered");
 - grocery: ``is_blurry`` crops are dropped (off = the paper's "retained blurry crops" ablation);
   grocery products carry no confidence, so ``min_confidence`` does not apply to them.
 
@@ -17,8 +18,10 @@ __all__ = ["filter_annotation", "keep_lab_object"]
 
 
 def keep_lab_object(obj: LabObject, cfg: PerceptionConfig) -> bool:
-    """True if a lab detection passes the confidence and permanence filters."""
+    """True if a lab detection passes the confidence, blur and permanence filters."""
     if obj.conf < cfg.min_confidence:
+        return False
+    if cfg.drop_blurry and obj.is_blurry:
         return False
     return not (cfg.drop_dynamic and obj.perm == "D")
 

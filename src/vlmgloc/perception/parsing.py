@@ -347,7 +347,7 @@ def extract_json(text: str) -> JsonExtraction:
                 complete = True
                 if candidate[:start].strip() or candidate[end:].strip():
                     repairs.append("ignored text around the JSON")
-            except ValueError:
+            except (ValueError, RecursionError):
                 try:
                     value, complete, fixes = loads_lenient(candidate, start)
                 except ValueError:
