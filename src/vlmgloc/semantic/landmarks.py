@@ -1,21 +1,57 @@
 """Landmarks: VLM detections from the mapping run, placed in the map frame and fused per object.
 
 A detection's bearing comes from its box centre (camera model) and its range from ``depth_m`` (or the
-median valid depth in its box); with the frame's ``gt`` pose this gives a map-frame point. Detections
-of one object are fused by spatial proximity plus label similarity (character-trigram Jaccard: no
-encoder needed), and objects seen fewer than ``min_observations`` times are dropped.
+median valid depth in its box, :func:`box_depth`); with the frame's ``gt`` pose this gives a map-frame
+point. Detections of one object are fused by spatial proximity plus label similarity (token Dice, with a
+class gate: no encoder needed), and objects seen in fewer than ``min_observations`` frames are dropped.
+Every label variant is kept (the fine-tuning positives); the representative label is the medoid variant.
 """
 
 from __future__ import annotations
 
+import logging
+import math
+import re
+from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
+from scipy import sparse
+from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
-from vlmgloc.errors import SemanticMapError
+from vlmgloc.config import PerceptionConfig, SemanticMapConfig
+from vlmgloc.errors import DatasetError, SemanticMapError
 
-__all__ = ["Landmark"]
+__all__ = [
+    "Landmark",
+    "Detections",
+    "label_tokens",
+    "label_similarity",
+    "pairwise_label_similarity",
+    "load_depth_image",
+    "box_depth",
+    "detections_from_frames",
+    "detections_from_dataset",
+    "fuse_detections",
+    "build_landmarks",
+]
+
+log = logging.getLogger(__name__)
+
+_WORD = re.compile(r"[a-z0-9]+")
+_STOPWORDS = frozenset(
+    "a an the and or of with on in at to for from by near beside behind under over above below next its "
+    "is are has have that this some two three one".split()
+)
+_MAX_LINKAGE_POINTS = 2500
+"""Larger connected groups are pre-aggregated on a fine grid before hierarchical clustering."""
+_MICRO_CELL_M = 0.05
 
 
 @dataclass
@@ -26,7 +62,7 @@ class Landmark:
         id: index in the landmark table.
         x, y: fused map-frame position (metres).
         label: representative description (the medoid of the label variants).
-        perm: permanence "S" or "QS" (majority of the sightings).
+        perm: permanence "S" or "QS" (majority of the sightings); None for grocery products.
         cls: fixed class (lab class or grocery category) by majority, or None.
         n_observations: sightings fused into this object.
         variants: every distinct label seen for it, most frequent first (for fine-tuning).
@@ -37,7 +73,7 @@ class Landmark:
     x: float
     y: float
     label: str
-    perm: str = "S"
+    perm: str | None = None
     cls: str | None = None
     n_observations: int = 1
     variants: list[str] = field(default_factory=list)
@@ -59,10 +95,391 @@ class Landmark:
         try:
             return cls(
                 id=int(data["id"]), x=float(data["x"]), y=float(data["y"]), label=str(data["label"]),
-                perm=str(data.get("perm", "S")), cls=data.get("cls"),
+                perm=None if data.get("perm") is None else str(data["perm"]), cls=data.get("cls"),
                 n_observations=int(data.get("n_observations", 1)),
                 variants=[str(v) for v in data.get("variants", [])],
                 variant_counts=[int(c) for c in data.get("variant_counts", [])],
             )
         except (KeyError, TypeError, ValueError) as error:
             raise SemanticMapError(f"bad landmark record {data!r}: {error}") from None
+
+
+# --------------------------------------------------------------------------- label similarity
+def _singular(word: str) -> str:
+    if len(word) > 4 and word.endswith("ies"):
+        return word[:-3] + "y"
+    if len(word) > 3 and word.endswith("s") and not word.endswith("ss"):
+        return word[:-1]
+    return word
+
+
+def label_tokens(label: str) -> frozenset[str]:
+    """Content words of a label: lower case, singular, stop words and permanence tags removed."""
+    text = re.sub(r"^\s*\[[^\]]*\]\s*", "", str(label)).lower()
+    return frozenset(_singular(w) for w in _WORD.findall(text) if w not in _STOPWORDS)
+
+
+def label_similarity(a: str, b: str) -> float:
+    """Token Dice coefficient 2|A & B| / (|A| + |B|) of two labels' content words (0 if either is empty)."""
+    ta, tb = label_tokens(a), label_tokens(b)
+    if not ta or not tb:
+        return 0.0
+    return 2.0 * len(ta & tb) / (len(ta) + len(tb))
+
+
+def _token_matrix(texts: list[str]) -> sparse.csr_matrix:
+    vocabulary: dict[str, int] = {}
+    rows, cols = [], []
+    for row, text in enumerate(texts):
+        for token in label_tokens(text):
+            rows.append(row)
+            cols.append(vocabulary.setdefault(token, len(vocabulary)))
+    data = np.ones(len(rows), dtype=np.float32)
+    return sparse.csr_matrix((data, (rows, cols)), shape=(len(texts), max(len(vocabulary), 1)))
+
+
+def pairwise_label_similarity(tokens: sparse.csr_matrix, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Token Dice of label pairs ``(a[i], b[i])`` given a binary (labels x vocabulary) matrix, vectorized."""
+    if a.size == 0:
+        return np.zeros(0, dtype=np.float64)
+    sizes = np.asarray(tokens.sum(axis=1)).ravel()
+    inter = np.asarray(tokens[a].multiply(tokens[b]).sum(axis=1)).ravel()
+    total = sizes[a] + sizes[b]
+    return np.divide(2.0 * inter, total, out=np.zeros_like(inter, dtype=np.float64), where=total > 0)
+
+
+# --------------------------------------------------------------------------- depth
+def load_depth_image(path: str | Path) -> NDArray[np.float32]:
+    """A depth image in metres (NaN where invalid): 16-bit PNG in millimetres, 32-bit float metres, or .npy."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError("depth image not found", path=path)
+    try:
+        if path.suffix.lower() == ".npy":
+            depth = np.load(path, allow_pickle=False).astype(np.float32)
+        else:
+            from PIL import Image
+
+            with Image.open(path) as image:
+                mode = image.mode
+                depth = np.asarray(image)
+            if mode.startswith("I;16") or depth.dtype == np.uint16 or (mode == "I" and depth.dtype != np.float32):
+                depth = depth.astype(np.float32) / 1000.0
+            elif mode == "F" or depth.dtype.kind == "f":
+                depth = depth.astype(np.float32)
+            else:
+                raise DatasetError(
+                    f"depth image must be 16-bit (millimetres) or 32-bit float (metres), got mode {mode}", path=path
+                )
+    except DatasetError:
+        raise
+    except Exception as error:
+        raise DatasetError(f"cannot read depth image: {error}", path=path) from None
+    if depth.ndim != 2:
+        raise DatasetError(f"depth image must be single-channel, got shape {depth.shape}", path=path)
+    depth = depth.astype(np.float32, copy=True)
+    depth[~np.isfinite(depth) | (depth <= 0.0)] = np.nan
+    return depth
+
+
+def box_depth(depth_image: NDArray[np.floating], box: Any) -> float | None:
+    """Median of the valid (finite, > 0) depths inside a ``[y1, x1, y2, x2]`` 0-1000 box; None if none."""
+    height, width = depth_image.shape[:2]
+    y1, x1, y2, x2 = (float(v) for v in box)
+    r0 = int(np.clip(math.floor(min(y1, y2) / 1000.0 * height), 0, height - 1))
+    r1 = int(np.clip(math.ceil(max(y1, y2) / 1000.0 * height), r0 + 1, height))
+    c0 = int(np.clip(math.floor(min(x1, x2) / 1000.0 * width), 0, width - 1))
+    c1 = int(np.clip(math.ceil(max(x1, x2) / 1000.0 * width), c0 + 1, width))
+    patch = np.asarray(depth_image[r0:r1, c0:c1], dtype=np.float64)
+    valid = patch[np.isfinite(patch) & (patch > 0.0)]
+    return float(np.median(valid)) if valid.size else None
+
+
+# --------------------------------------------------------------------------- detections
+@dataclass
+class Detections:
+    """Detections of the mapping run placed in the map frame (one row each).
+
+    Attributes:
+        xy: (N, 2) map-frame positions.
+        texts: item texts (as scene strings write them, without tag).
+        perms: permanence codes ("S"/"QS") or None.
+        classes: fixed class of each item, or None.
+        frames: (N,) global frame number (sightings are counted in distinct frames).
+        passes: (N,) 0 for the main annotation, k for ``extra_annotations[k-1]``.
+        domain: "lab" or "grocery" (grocery labels are compared by product name only).
+        skipped: reasons and counts of the detections that could not be placed.
+    """
+
+    xy: NDArray[np.float64]
+    texts: list[str]
+    perms: list[str | None]
+    classes: list[str | None]
+    frames: NDArray[np.int64]
+    passes: NDArray[np.int64]
+    domain: str = "lab"
+    skipped: Counter[str] = field(default_factory=Counter)
+
+    def __len__(self) -> int:
+        return len(self.texts)
+
+
+def detections_from_frames(
+    frames: Iterable[Any],
+    camera: Any,
+    domain: str,
+    perception: PerceptionConfig,
+    depth_path_of: Any = None,
+    first_frame: int = 0,
+    skipped: Counter[str] | None = None,
+) -> Detections:
+    """Place every trusted, boxed detection of frames with a ``gt`` pose in the map frame.
+
+    Args:
+        frames: :class:`vlmgloc.data.Frame` objects (time order).
+        camera: the dataset's :class:`vlmgloc.data.CameraModel`.
+        domain: "lab" or "grocery" (the annotation schema).
+        perception: the trust filters and scene-text options (shared with queries).
+        depth_path_of: ``frame -> Path | None`` of its depth image (for items without ``depth_m``).
+        first_frame: number given to the first frame (to keep numbers unique across sequences).
+        skipped: counter the reasons for unplaceable detections are added to.
+    """
+    from vlmgloc.perception.annotations import GroceryAnnotation, LabAnnotation, annotation_from_dict
+    from vlmgloc.perception.filtering import filter_annotation
+    from vlmgloc.perception.scene import scene_items
+
+    skipped = Counter() if skipped is None else skipped
+    pose_rows: list[tuple[float, float, float]] = []
+    bearings: list[float] = []
+    ranges: list[float] = []
+    texts: list[str] = []
+    perms: list[str | None] = []
+    classes: list[str | None] = []
+    frame_ids: list[int] = []
+    passes: list[int] = []
+    max_range = float(camera.max_range_m)
+    for number, frame in enumerate(frames, start=first_frame):
+        answers = [frame.annotation] + list(frame.extra_annotations or [])
+        if all(a is None for a in answers):
+            continue
+        if frame.gt is None:
+            skipped["frame without gt pose"] += 1
+            continue
+        depth_image = None
+        depth_loaded = False
+        for pass_number, data in enumerate(answers):
+            if data is None:
+                continue
+            annotation = filter_annotation(annotation_from_dict(data, domain), perception)
+            members = annotation.objects if isinstance(annotation, LabAnnotation) else annotation.products
+            wrap = LabAnnotation if isinstance(annotation, LabAnnotation) else GroceryAnnotation
+            for member in members:
+                if member.box is None:
+                    skipped["no box"] += 1
+                    continue
+                items = scene_items(wrap((member,)), perception, camera)
+                if not items:
+                    skipped["empty label"] += 1
+                    continue
+                item = items[0]
+                distance = member.depth_m
+                if distance is None and depth_path_of is not None:
+                    if not depth_loaded:
+                        depth_loaded = True
+                        path = depth_path_of(frame)
+                        if path is not None:
+                            try:
+                                depth_image = load_depth_image(path)
+                            except DatasetError as error:
+                                log.warning("%s; its detections have no range", error)
+                    if depth_image is not None:
+                        distance = box_depth(depth_image, member.box)
+                if distance is None or not math.isfinite(distance) or distance <= 0.0:
+                    skipped["no range"] += 1
+                    continue
+                if distance > max_range:
+                    skipped["beyond camera max_range_m"] += 1
+                    continue
+                if item.bearing is None:
+                    skipped["no bearing"] += 1
+                    continue
+                pose_rows.append(frame.gt)
+                bearings.append(item.bearing)
+                ranges.append(float(distance))
+                texts.append(item.text)
+                perms.append(item.perm)
+                classes.append(item.cls)
+                frame_ids.append(number)
+                passes.append(pass_number)
+    poses = np.asarray(pose_rows, dtype=np.float64).reshape(-1, 3)
+    direction = poses[:, 2] + np.asarray(bearings, dtype=np.float64)
+    r = np.asarray(ranges, dtype=np.float64)
+    xy = poses[:, :2] + r[:, None] * np.column_stack([np.cos(direction), np.sin(direction)])
+    return Detections(xy, texts, perms, classes, np.asarray(frame_ids, dtype=np.int64),
+                      np.asarray(passes, dtype=np.int64), domain, skipped)
+
+
+def detections_from_dataset(dataset: Any, perception: PerceptionConfig, progress: bool = False) -> Detections:
+    """:func:`detections_from_frames` over all mapping sequences of a :class:`vlmgloc.data.Dataset`."""
+    sequences = dataset.mapping_sequences()
+    if not sequences:
+        raise SemanticMapError("the dataset has no mapping sequence to build landmarks from", path=dataset.root)
+    parts: list[Detections] = []
+    skipped: Counter[str] = Counter()
+    offset = 0
+    for sequence in sequences:
+        frames = list(sequence.frames())
+        iterator: Iterable[Any] = frames
+        if progress:
+            from rich.progress import track
+
+            iterator = track(frames, description=f"detections {sequence.name}", transient=True)
+        parts.append(detections_from_frames(iterator, dataset.camera, dataset.domain, perception,
+                                            depth_path_of=sequence.depth_path, first_frame=offset, skipped=skipped))
+        offset += len(frames)
+    merged = Detections(
+        np.concatenate([p.xy for p in parts]), [t for p in parts for t in p.texts],
+        [t for p in parts for t in p.perms], [c for p in parts for c in p.classes],
+        np.concatenate([p.frames for p in parts]), np.concatenate([p.passes for p in parts]), dataset.domain,
+        skipped,
+    )
+    if skipped:
+        log.info("detections not placed: %s", ", ".join(f"{k}: {v}" for k, v in sorted(skipped.items())))
+    return merged
+
+
+# --------------------------------------------------------------------------- fusion
+def _compared_text(text: str, domain: str) -> str:
+    """The part of an item text that identifies the object: a grocery item's product name (before
+    ", brand, category", which neighbours on a shelf share), a lab item's whole label."""
+    return text.split(", ")[0] if domain == "grocery" else text
+
+
+def _majority(values: list[Any], preference: tuple[Any, ...] = ()) -> Any:
+    """Most common non-None value; ties go to the earliest in ``preference``, then the smallest."""
+    counts = Counter(v for v in values if v is not None)
+    if not counts:
+        return None
+    best = max(counts.values())
+    tied = [v for v, c in counts.items() if c == best]
+    ranked = [v for v in preference if v in tied]
+    return ranked[0] if ranked else sorted(tied, key=str)[0]
+
+
+def _split_component(xy: NDArray[np.float64], radius: float) -> NDArray[np.int64]:
+    """Cluster labels within one label-connected group: average linkage cut at ``radius``."""
+    n = xy.shape[0]
+    if n == 1:
+        return np.zeros(1, dtype=np.int64)
+    centre = np.median(xy, axis=0)
+    if np.max(np.linalg.norm(xy - centre, axis=1)) <= 0.5 * radius:
+        return np.zeros(n, dtype=np.int64)
+    points, inverse = xy, np.arange(n)
+    if n > _MAX_LINKAGE_POINTS:
+        keys = np.floor(xy / _MICRO_CELL_M).astype(np.int64)
+        _, inverse = np.unique(keys, axis=0, return_inverse=True)
+        inverse = inverse.ravel()
+        counts = np.bincount(inverse)
+        points = np.column_stack([np.bincount(inverse, xy[:, 0]), np.bincount(inverse, xy[:, 1])]) / counts[:, None]
+        if points.shape[0] > _MAX_LINKAGE_POINTS:
+            keys = np.floor(xy / (0.25 * radius)).astype(np.int64)
+            _, inverse = np.unique(keys, axis=0, return_inverse=True)
+            inverse = inverse.ravel()
+            counts = np.bincount(inverse)
+            points = np.column_stack([np.bincount(inverse, xy[:, 0]), np.bincount(inverse, xy[:, 1])]) / counts[:, None]
+    if points.shape[0] == 1:
+        return np.zeros(n, dtype=np.int64)
+    tree = linkage(points, method="average")
+    labels = fcluster(tree, t=radius, criterion="distance").astype(np.int64) - 1
+    return labels[inverse]
+
+
+def _robust_centre(xy: NDArray[np.float64], radius: float) -> NDArray[np.float64]:
+    """Mean of the points within ``radius`` of the coordinate-wise median (the median if none)."""
+    centre = np.median(xy, axis=0)
+    near = np.linalg.norm(xy - centre, axis=1) <= radius
+    return xy[near].mean(axis=0) if near.any() else centre
+
+
+def _medoid(variants: list[str], counts: list[int]) -> str:
+    """The variant with the highest count-weighted label similarity to all sightings (ties: most seen)."""
+    if len(variants) == 1:
+        return variants[0]
+    weights = np.asarray(counts, dtype=np.float64)
+    scores = [sum(w * label_similarity(v, u) for u, w in zip(variants, weights)) for v in variants]
+    return variants[int(np.argmax(scores))]
+
+
+def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Landmark]:
+    """Fuse detections of the same object into landmarks seen in >= ``cfg.min_observations`` frames.
+
+    Two detections are linked when they lie within ``cfg.fusion_radius_m`` of each other, their label
+    similarity is >= ``cfg.label_similarity`` (half of it for two lab labels of the same fixed class)
+    and their fixed classes do not disagree. Each linked group
+    is split by average-linkage clustering at ``fusion_radius_m`` (so a row of similar chairs does
+    not chain into one object). Landmarks are numbered in order of their first sighting.
+    """
+    n = len(detections)
+    if n == 0:
+        return []
+    radius = cfg.fusion_radius_m
+    unique_texts, text_id = np.unique(np.asarray(detections.texts, dtype=object), return_inverse=True)
+    unique_texts = [str(t) for t in unique_texts]
+    text_id = text_id.ravel().astype(np.int64)
+    compared = [_compared_text(t, detections.domain) for t in unique_texts]
+    tokens = _token_matrix(compared)
+    class_codes = {c: i for i, c in enumerate(sorted({c for c in detections.classes if c is not None}))}
+    cls_id = np.array([-1 if c is None else class_codes[c] for c in detections.classes], dtype=np.int64)
+
+    pairs = cKDTree(detections.xy).query_pairs(radius, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+    a, b = pairs[:, 0], pairs[:, 1]
+    same_text = text_id[a] == text_id[b]
+    similar = same_text.copy()
+    if (~same_text).any():
+        ta, tb = text_id[a[~same_text]], text_id[b[~same_text]]
+        keys, inverse = np.unique(np.column_stack([np.minimum(ta, tb), np.maximum(ta, tb)]), axis=0, return_inverse=True)
+        sims = pairwise_label_similarity(tokens, keys[:, 0], keys[:, 1])[inverse.ravel()]
+        similar[~same_text] = sims >= cfg.label_similarity
+    same_class = (cls_id[a] >= 0) & (cls_id[a] == cls_id[b])
+    compatible = (cls_id[a] < 0) | (cls_id[b] < 0) | same_class
+    keep = similar & compatible
+    if detections.domain == "lab" and (same_class & ~similar).any():
+        # VLM rewordings of one lab object can share few words; its class vouches for it
+        relief = same_class & ~similar
+        ta, tb = text_id[a[relief]], text_id[b[relief]]
+        keep[relief] = pairwise_label_similarity(tokens, ta, tb) >= 0.5 * cfg.label_similarity
+    graph = sparse.coo_matrix((np.ones(int(keep.sum())), (a[keep], b[keep])), shape=(n, n))
+    n_groups, group = connected_components(graph, directed=False)
+
+    order = np.argsort(group, kind="stable")
+    bounds = np.flatnonzero(np.diff(group[order])) + 1
+    clusters: list[NDArray[np.int64]] = []
+    for members in np.split(order, bounds):
+        sub = _split_component(detections.xy[members], radius)
+        for label in np.unique(sub):
+            clusters.append(members[sub == label])
+
+    landmarks: list[Landmark] = []
+    for members in sorted(clusters, key=lambda m: int(m.min())):
+        n_frames = int(np.unique(detections.frames[members]).size)
+        if n_frames < cfg.min_observations:
+            continue
+        counted = Counter(unique_texts[t] for t in text_id[members])
+        ranked = sorted(counted.items(), key=lambda kv: (-kv[1], kv[0]))
+        variants = [v for v, _ in ranked]
+        counts = [c for _, c in ranked]
+        x, y = _robust_centre(detections.xy[members], radius)
+        landmarks.append(Landmark(
+            id=len(landmarks), x=float(x), y=float(y), label=_medoid(variants, counts),
+            perm=_majority([detections.perms[i] for i in members], preference=("QS", "S")),
+            cls=_majority([detections.classes[i] for i in members]), n_observations=n_frames,
+            variants=variants, variant_counts=counts,
+        ))
+    log.info("fused %d detections into %d landmarks (>= %d sightings)", n, len(landmarks), cfg.min_observations)
+    return landmarks
+
+
+def build_landmarks(dataset: Any, perception: PerceptionConfig, cfg: SemanticMapConfig,
+                    progress: bool = False) -> list[Landmark]:
+    """Detections of a dataset's mapping sequences, fused into landmarks."""
+    return fuse_detections(detections_from_dataset(dataset, perception, progress=progress), cfg)

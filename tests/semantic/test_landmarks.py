@@ -1,0 +1,113 @@
+"""Landmark fusion on a hand-built world with known object positions; depth helpers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from vlmgloc.config import PerceptionConfig, SemanticMapConfig
+from vlmgloc.errors import DatasetError
+from vlmgloc.semantic.landmarks import (
+    Detections,
+    box_depth,
+    detections_from_frames,
+    fuse_detections,
+    label_similarity,
+    load_depth_image,
+)
+from tests.semantic.worlds import CAMERA, OBJECTS, POSTER, mapping_frames
+
+
+def test_label_similarity():
+    assert label_similarity("black mesh office chair", "Black mesh office chairs") == 1.0
+    assert label_similarity("[Quasi-Static] red chair", "red chair") == 1.0
+    assert label_similarity("black office chair", "black mesh office chair with wheels") == pytest.approx(2 * 3 / 8)
+    assert label_similarity("yellow cabinet", "wooden door") == 0.0
+    assert label_similarity("", "chair") == 0.0
+
+
+def test_detections_are_placed_and_filtered():
+    frames = mapping_frames(np.random.default_rng(0), depth_sigma=0.0)
+    det = detections_from_frames(frames, CAMERA, "lab", PerceptionConfig())
+    assert "person walking" not in det.texts and "blurry thing" not in det.texts
+    assert set(det.passes.tolist()) == {0, 1}
+    truth = {v: (x, y) for x, y, _, variants in OBJECTS.values() for v in variants}
+    truth[POSTER[3]] = POSTER[:2]
+    error = [np.hypot(*(det.xy[i] - truth[t])) for i, t in enumerate(det.texts) if truth.get(t) and t.startswith("yellow")]
+    assert error and max(error) < 0.15  # only the 3-pixel noise on the box centre
+
+
+def test_fusion_recovers_known_objects():
+    frames = mapping_frames(np.random.default_rng(1))
+    det = detections_from_frames(frames, CAMERA, "lab", PerceptionConfig())
+    landmarks = fuse_detections(det, SemanticMapConfig(min_observations=3))
+    assert len(landmarks) == len(OBJECTS)  # the poster (2 sightings) is dropped
+    for name, (x, y, perm, variants) in OBJECTS.items():
+        dist = [np.hypot(lm.x - x, lm.y - y) for lm in landmarks]
+        lm = landmarks[int(np.argmin(dist))]
+        assert min(dist) < 0.2, name
+        assert set(lm.variants) == set(variants), name  # every variant kept, none of a neighbour's
+        assert lm.label in variants and lm.perm == perm
+        assert sum(lm.variant_counts) >= lm.n_observations >= 3
+    classes = sorted(lm.cls or "" for lm in landmarks)
+    assert classes.count("chair") == 2 and "cabinet" in classes and "desk" in classes and "door" in classes
+    assert [lm.id for lm in landmarks] == list(range(len(landmarks)))
+
+
+def test_min_observations_counts_frames_not_passes():
+    det = Detections(np.array([[1.0, 1.0], [1.05, 1.0], [1.0, 1.02]]), ["red chair", "red chair", "red chair"],
+                     ["QS", "QS", "S"], ["chair"] * 3, np.array([0, 0, 1]), np.array([0, 1, 0]))
+    assert fuse_detections(det, SemanticMapConfig(min_observations=3)) == []
+    (lm,) = fuse_detections(det, SemanticMapConfig(min_observations=2))
+    assert lm.n_observations == 2 and lm.variant_counts == [3] and lm.perm == "QS"
+    assert lm.x == pytest.approx(1.05 / 3 + 2 / 3) and lm.y == pytest.approx(3.02 / 3)
+
+
+def test_medoid_is_the_central_variant():
+    texts = ["black mesh office chair", "black office chair", "black mesh office chair with wheels", "chair"]
+    det = Detections(np.zeros((4, 2)), texts, ["QS"] * 4, ["chair"] * 4, np.arange(4), np.zeros(4, dtype=np.int64))
+    (lm,) = fuse_detections(det, SemanticMapConfig(min_observations=1, label_similarity=0.3))
+    assert lm.label == "black mesh office chair"
+    assert sorted(lm.variants) == sorted(texts)
+
+
+def test_box_depth_median_of_valid_pixels():
+    depth = np.full((100, 200), np.nan, dtype=np.float32)
+    depth[40:60, 50:100] = 2.0
+    depth[40:45, 50:100] = 3.0
+    depth[50, 60] = 0.0
+    # box rows 40-60 (y 400-600 of 1000), cols 50-100 (x 250-500)
+    assert box_depth(depth, [400, 250, 600, 500]) == pytest.approx(2.0)
+    assert box_depth(depth, [0, 0, 100, 100]) is None
+
+
+def test_load_depth_image_formats(tmp_path):
+    mm = np.array([[0, 1500], [2500, 65535]], dtype=np.uint16)
+    Image.fromarray(mm).save(tmp_path / "d.png")
+    depth = load_depth_image(tmp_path / "d.png")
+    assert np.isnan(depth[0, 0]) and depth[0, 1] == pytest.approx(1.5) and depth[1, 0] == pytest.approx(2.5)
+    np.save(tmp_path / "d.npy", np.array([[1.25, -1.0]], dtype=np.float32))
+    depth = load_depth_image(tmp_path / "d.npy")
+    assert depth[0, 0] == pytest.approx(1.25) and np.isnan(depth[0, 1])
+    Image.fromarray(np.zeros((2, 2, 3), dtype=np.uint8)).save(tmp_path / "rgb.png")
+    with pytest.raises(DatasetError, match="16-bit"):
+        load_depth_image(tmp_path / "rgb.png")
+    with pytest.raises(DatasetError, match="not found"):
+        load_depth_image(tmp_path / "missing.png")
+
+
+def test_depth_image_used_when_depth_m_missing(tmp_path):
+    frames = mapping_frames(np.random.default_rng(2), n=4)
+    frame = frames[0]
+    for obj in frame.annotation["objects"]:
+        obj.pop("depth_m")
+    frame.extra_annotations = None
+    depth = np.full((CAMERA.height, CAMERA.width), 2500, dtype=np.uint16)
+    Image.fromarray(depth).save(tmp_path / "d0.png")
+    det = detections_from_frames([frame], CAMERA, "lab", PerceptionConfig(), depth_path_of=lambda f: tmp_path / "d0.png")
+    assert len(det) > 0
+    pose = np.array(frame.gt)
+    assert np.allclose(np.hypot(*(det.xy - pose[:2]).T), 2.5)
+    no_depth = detections_from_frames([frame], CAMERA, "lab", PerceptionConfig())
+    assert len(no_depth) == 0 and no_depth.skipped["no range"] > 0

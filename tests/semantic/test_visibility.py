@@ -1,0 +1,80 @@
+"""Visibility: FOV, range and occlusion against hand-worked cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vlmgloc.maps import OccupancyMap
+from vlmgloc.semantic.visibility import visible_landmarks
+
+
+def walled_map() -> OccupancyMap:
+    """12 m x 6 m at 0.1 m, free except a block x in [6.0, 6.5), y in [2.0, 4.0)."""
+    grid = np.zeros((60, 120), dtype=np.int8)
+    grid[20:40, 60:65] = 100
+    return OccupancyMap.from_array(grid, 0.1)
+
+
+POINT = np.array([[1.0, 3.0]])
+LANDMARKS = np.array([
+    [4.0, 3.0],                                                        # 0: 3 m straight ahead
+    [1.0 + 2 * math.cos(math.radians(35)), 3.0 + 2 * math.sin(math.radians(35))],  # 1: 35 deg left
+    [1.0 + 2 * math.cos(math.radians(45)), 3.0 + 2 * math.sin(math.radians(45))],  # 2: 45 deg: no bin sees it
+    [6.02, 3.0],                                                       # 3: on the block's face (2 cm inside)
+    [8.0, 3.0],                                                        # 4: behind the block
+    [1.0, 5.5],                                                        # 5: 2.5 m to the left (90 deg)
+    [0.5, 3.0],                                                        # 6: 0.5 m behind
+    [1.0, 3.0 - 11.0],                                                 # 7: beyond the 10 m range
+])
+
+
+def entries(table) -> set[tuple[int, int]]:
+    return set(zip(table.cell.tolist(), table.landmark.tolist()))
+
+
+def test_fov_range_and_occlusion_hand_worked():
+    table = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0)
+    # heading bins: 0 -> 0 rad, 1 -> pi/2, 2 -> pi, 3 -> -pi/2
+    assert entries(table) == {(0, 0), (0, 1), (0, 3), (1, 5), (2, 6)}
+    by_pair = {(c, l): (d, b) for c, l, d, b in zip(table.cell, table.landmark, table.distance, table.bearing)}
+    assert by_pair[(0, 0)][0] == np.float64(3.0)
+    assert math.isclose(by_pair[(0, 1)][1], math.radians(35), abs_tol=1e-9)
+    assert math.isclose(by_pair[(0, 1)][0], 2.0, abs_tol=1e-9)
+    assert math.isclose(by_pair[(1, 5)][1], 0.0, abs_tol=1e-9)
+    assert math.isclose(abs(by_pair[(2, 6)][1]), 0.0, abs_tol=1e-9)
+    # sorted by cell, then distance
+    assert np.all(np.diff(table.cell) >= 0)
+    assert table.of_cell(0).tolist() == [1, 0, 3]
+
+
+def test_fov_edge_and_wide_fov():
+    # at fov 90 deg the 45-degree landmark sits exactly on the edge of bins 0 and 1: both see it
+    table = visible_landmarks(POINT, 4, LANDMARKS[[2]], walled_map(), fov_deg=90.0, max_range_m=10.0)
+    assert entries(table) == {(0, 0), (1, 0)}
+    bearings = sorted(table.bearing.tolist())
+    assert np.allclose(bearings, [-math.pi / 4, math.pi / 4])
+    # a 360-degree camera sees every unoccluded landmark in range from every heading, once
+    table = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=360.0, max_range_m=10.0)
+    assert entries(table) == {(h, l) for h in range(4) for l in (0, 1, 2, 3, 5, 6)}
+
+
+def test_tolerance_decides_face_landmarks():
+    deep = np.array([[6.45, 3.0]])  # 0.45 m inside the block: further than the 0.3 m tolerance
+    assert len(visible_landmarks(POINT, 4, deep, walled_map(), 80.0, 10.0)) == 0
+    assert len(visible_landmarks(POINT, 4, deep, walled_map(), 80.0, 10.0, tolerance_m=0.5)) == 1
+
+
+def test_many_points_match_one_by_one():
+    occ = walled_map()
+    rng = np.random.default_rng(3)
+    points = np.column_stack([rng.uniform(0.2, 5.8, 30), rng.uniform(0.2, 5.8, 30)])
+    landmarks = np.column_stack([rng.uniform(0, 12, 15), rng.uniform(0, 6, 15)])
+    together = visible_landmarks(points, 8, landmarks, occ, 60.0, 6.0)
+    single = set()
+    for k, p in enumerate(points):
+        t = visible_landmarks(p[None], 8, landmarks, occ, 60.0, 6.0)
+        single |= {(k * 8 + c, l) for c, l in entries(t)}
+    assert entries(together) == single
+    assert len(together) > 0
