@@ -211,7 +211,9 @@ class SemanticMap:
         if not np.all(np.isfinite(emb)):
             raise SemanticMapError("string_embeddings hold NaN or infinite values")
         norms = np.linalg.norm(emb, axis=1, keepdims=True)
-        self.string_embeddings = np.ascontiguousarray(np.divide(emb, norms, out=np.zeros_like(emb), where=norms > 0))
+        if not np.all((norms == 0) | (np.abs(norms - 1.0) <= 1e-5)):
+            emb = np.divide(emb, norms, out=np.zeros_like(emb), where=norms > 0)
+        self.string_embeddings = np.ascontiguousarray(emb)
         for i, text in enumerate(self.strings):
             if text == "" and norms[i, 0] > 0:
                 raise SemanticMapError(f"the embedding of the empty scene string (row {i}) must be zero")

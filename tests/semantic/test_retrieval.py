@@ -1,0 +1,49 @@
+"""Top-K retrieval: numpy canonical order, faiss agreement on the same data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vlmgloc.semantic.retrieval import canonical_top_k
+from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
+
+
+def random_map(rng: np.random.Generator, n_xy: int = 600, bins: int = 8, n_strings: int = 300) -> SemanticMap:
+    xy_index = np.arange(n_xy, dtype=np.int32).reshape(20, n_xy // 20)
+    grid = PoseGrid((0.0, 0.0), 0.5, bins, xy_index)
+    emb = rng.normal(size=(n_strings, 384)).astype(np.float32)
+    emb[0] = 0.0
+    strings = [""] + [f"s{i}" for i in range(1, n_strings)]
+    string_index = rng.integers(0, n_strings, grid.n_cells)
+    return SemanticMap(grid, string_index, strings, emb)
+
+
+def test_canonical_top_k_breaks_ties_by_index():
+    scores = np.array([0.5, 0.9, 0.5, 0.9, 0.1, 0.5])
+    idx, top = canonical_top_k(scores, 4)
+    assert idx.tolist() == [1, 3, 0, 2] and top.tolist() == pytest.approx([0.9, 0.9, 0.5, 0.5])
+    assert canonical_top_k(scores, 100)[0].tolist() == [1, 3, 0, 2, 5, 4]
+    assert canonical_top_k(scores, 0)[0].size == 0
+
+
+@pytest.mark.parametrize("k", [1, 7, 400, 5000])
+def test_faiss_matches_numpy(k):
+    rng = np.random.default_rng(k)
+    sm = random_map(rng)
+    for _ in range(3):
+        query = rng.normal(size=384)
+        idx_np, s_np = sm.top_k(query, k)
+        idx_fa, s_fa = sm.top_k(query, k, backend="faiss")
+        assert np.array_equal(idx_np, idx_fa)
+        np.testing.assert_allclose(s_np, s_fa, atol=1e-5)
+        full = sm.scores(query)
+        assert np.all(full[idx_np] == s_np)
+        assert s_np[-1] >= np.sort(full)[-min(k, full.size)] - 1e-7
+
+
+def test_zero_query_returns_first_cells():
+    sm = random_map(np.random.default_rng(0))
+    for backend in ("numpy", "faiss"):
+        idx, scores = sm.top_k(np.zeros(384), 5, backend=backend)
+        assert idx.tolist() == [0, 1, 2, 3, 4] and np.all(scores == 0)
