@@ -155,3 +155,18 @@ def test_any_json_value_never_raises(value: object) -> None:
     text = json.dumps(value)
     for domain in ("lab", "grocery"):
         parse_vlm_text(text, domain)
+
+
+def test_grocery_truncation_keeps_the_completed_products_and_a_consistent_flag() -> None:
+    products = [{"id": f"C{i}", "product_name": f"Laxmi Moong Dal {i} kg", "brand": "Laxmi", "category": "Lentils",
+                 "is_blurry": i % 2 == 1} for i in range(4)]
+    text = json.dumps({"products": products, "suitable_for_localization": False})
+    full = parse_vlm_text(text, "grocery").annotation
+    assert len(full.products) == 4 and full.suitable_for_localization is False
+    flag_at = text.index('"suitable_for_localization"')
+    for cut in range(1, len(text)):
+        annotation = parse_vlm_text(text[:cut], "grocery").annotation
+        assert annotation.products == full.products[: len(annotation.products)], cut
+        if cut < flag_at:
+            assert annotation.suitable_for_localization is bool(annotation.products), cut
+    assert parse_vlm_text(text[:-1], "grocery").annotation == full
