@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "vlmgloc.commands.validate",
     "vlmgloc.commands.import_carmen",
     "vlmgloc.commands.annotate",
+    "vlmgloc.commands.build_map",
 )
 
 err_console = Console(stderr=True)

@@ -297,6 +297,14 @@ class SemanticMap:
             return self._faiss.top_k(q, k)
         raise SemanticMapError(f"unknown retrieval backend '{backend}' (choose numpy or faiss)")
 
+    def xy_max_scores(self, query: ArrayLike) -> NDArray[np.float32]:
+        """(rows, cols) best cosine over headings at each lattice point (NaN where there is no cell): Figure 4."""
+        per_cell = self.scores(query).reshape(self.grid.n_xy, self.grid.heading_bins).max(axis=1)
+        out = np.full(self.grid.shape, np.nan, dtype=np.float32)
+        rc = self.grid.lattice_rc
+        out[rc[:, 0], rc[:, 1]] = per_cell
+        return out
+
     def class_vectors_at(self, poses: ArrayLike) -> NDArray[np.float32]:
         """(N, C, 3) class vectors of the cell of each pose; zeros outside the grid."""
         cells = self.cell_of(poses)
