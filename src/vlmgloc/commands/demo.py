@@ -1,0 +1,49 @@
+"""`vlmgloc demo`: simulate the grocery and lab worlds and reproduce the paper's two result tables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+__all__ = ["register"]
+
+
+def demo(
+    out: Path = typer.Option(Path("vlmgloc-demo"), "--out", "-o", help="output folder (rerun into it to reuse steps)"),
+    quick: bool = typer.Option(False, help="a few-minute version: fewer trajectories and seeds"),
+    ablations: str | None = typer.Option(None, help="also run these ablations (comma-separated, or 'all')"),
+    workers: int | None = typer.Option(None, help="parallel workers (default: one per core)"),
+) -> None:
+    """Simulate both worlds, build their semantic maps, run VLM-GLoc, AMCL and FCS-MCL, print the tables."""
+    from rich.console import Console
+
+    from vlmgloc.commands.evaluate import _split, print_results
+    from vlmgloc.eval.ablations import ABLATIONS
+    from vlmgloc.eval.demo import full_settings, quick_settings, run_demo
+
+    names = _split(ablations)
+    if names == ["all"]:
+        names = list(ABLATIONS)
+    settings = quick_settings(names) if quick else full_settings(names)
+    console = Console()
+    console.print(f"[bold]vlmgloc demo[/]: {settings.trajectories} trajectories x {settings.runs} seeds x "
+                  f"{len(settings.methods)} methods per world, into {out}")
+    result = run_demo(out, settings, workers=workers)
+    titles = {"grocery": "Grocery store (simulated), cf. the paper's Table 2",
+              "lab": "Lab one month after mapping (simulated), cf. the paper's Table 1"}
+    for domain, evaluation in result.evaluations.items():
+        console.print()
+        print_results(evaluation.results, title=titles.get(domain), console=console)
+        console.print(f"report: {evaluation.report_path}   plots: {evaluation.report_path.parent / 'plots'}")
+    console.print(f"\nsummary: {result.summary_path}  ({result.seconds / 60:.1f} min)")
+    console.print("These numbers come from the simulator, not from the paper's real store and lab.")
+    failures = sum(e.failures for e in result.evaluations.values())
+    if failures:
+        from vlmgloc.errors import VlmGlocError
+
+        raise VlmGlocError(f"{failures} run(s) failed (see the log); rerun the same command to retry them")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("demo")(demo)

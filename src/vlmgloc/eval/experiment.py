@@ -1,0 +1,469 @@
+"""One evaluation of a dataset: maps, observation caches, the runs, results.json, report.md and plots.
+
+The pipeline is: resolve the configuration and the variants (baseline + ablations) -> build or reuse a
+semantic map per map-side configuration (``OUT/maps/<variant>``) -> compute the query observations of
+each test sequence once per (sequence, encoder, perception settings) (``OUT/cache``) -> run methods x
+sequences x seeds through :mod:`vlmgloc.eval.runner` (resumable, parallel) -> aggregate, write, plot.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from vlmgloc.config import Config, load_config, save_config
+from vlmgloc.data.dataset import Dataset
+from vlmgloc.data.tum import read_tum, write_tum
+from vlmgloc.errors import DatasetError, VlmGlocError
+from vlmgloc.eval.ablations import BASELINE, VariantPlan, map_side_settings, resolve_ablations
+from vlmgloc.eval.metrics import (
+    CUTOFF_FRACTION,
+    ROTATION_THRESHOLD_RAD,
+    TRANSLATION_THRESHOLD_M,
+    TrajectoryMetrics,
+    success_curve,
+    threshold_sweep,
+    trajectory_metrics,
+)
+from vlmgloc.eval.observations import ObservationTable
+from vlmgloc.eval.report import METHOD_LABELS, build_results, render_report, write_results
+from vlmgloc.eval.runner import Executor, RunSpec, RunStore, config_hash, default_workers, execute_runs
+
+__all__ = [
+    "METHODS",
+    "SEMANTIC_METHODS",
+    "EvaluationRequest",
+    "EvaluationResult",
+    "evaluate",
+    "run_task",
+    "estimate_path",
+]
+
+log = logging.getLogger(__name__)
+
+METHODS = ("vlmgloc", "amcl", "fcs")
+SEMANTIC_METHODS = ("vlmgloc", "fcs")
+
+
+@dataclass
+class EvaluationRequest:
+    """What to evaluate and where to write it.
+
+    Attributes:
+        dataset: dataset folder.
+        out_dir: output folder (rerunning into it resumes).
+        methods: localizers to compare (``vlmgloc``, ``amcl``, ``fcs``).
+        runs: seeds per trajectory (seeds ``first_seed .. first_seed + runs - 1``).
+        trajectories: use the first N test sequences (None: all).
+        ablations: ablation names (see :data:`vlmgloc.eval.ablations.ABLATIONS`).
+        adapter: LoRA adapter folder for the ``lora`` / ``frozen-minilm`` pair.
+        config: the resolved baseline configuration (None: the preset of the dataset's domain).
+        workers, executor: parallelism (None: one worker per core; ``local`` or ``ray``).
+        plots: draw the figures; progress: show progress bars.
+    """
+
+    dataset: Path
+    out_dir: Path
+    methods: Sequence[str] = METHODS
+    runs: int = 5
+    trajectories: int | None = None
+    ablations: Sequence[str] = ()
+    adapter: str | None = None
+    config: Config | None = None
+    workers: int | None = None
+    executor: Executor = "local"
+    first_seed: int = 0
+    plots: bool = True
+    progress: bool = True
+
+
+@dataclass
+class EvaluationResult:
+    results: dict[str, Any]
+    results_path: Path
+    report_path: Path
+    plots: dict[str, Path] = field(default_factory=dict)
+    failures: int = 0
+
+
+@dataclass(frozen=True)
+class _VariantContext:
+    config: dict[str, Any]
+    map_folder: str | None
+    observations: dict[str, str]
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What every worker loads once: the dataset, the variants' configs, maps and observation caches."""
+
+    key: str
+    dataset_root: str
+    out_dir: str
+    variants: dict[str, _VariantContext]
+
+
+def _file_hash(path: Path) -> str:
+    digest = hashlib.sha1()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+def estimate_path(out_dir: Path, method: str, variant: str, sequence: str, seed: int) -> Path:
+    """Where a run's TUM estimate goes (baseline runs under ``estimates/<method>/``)."""
+    base = out_dir / "estimates"
+    if variant != BASELINE:
+        base = base / "ablations" / variant
+    return base / method / f"{sequence}_seed{seed}.tum"
+
+
+# ----------------------------------------------------------------------------------------- worker side
+class _WorkerState:
+    """Per-process memo: each worker reads the dataset, maps and observations once, not per run."""
+
+    def __init__(self, context: _Context):
+        self.context = context
+        self.dataset = Dataset.open(context.dataset_root)
+        self.occupancy_map = self.dataset.map
+        self._frames: dict[str, list[Any]] = {}
+        self._maps: dict[str, Any] = {}
+        self._observations: dict[str, list[Any]] = {}
+
+    def frames(self, sequence: str) -> list[Any]:
+        if sequence not in self._frames:
+            self._frames[sequence] = self.dataset.sequence(sequence).load()
+        return self._frames[sequence]
+
+    def semantic_map(self, folder: str) -> Any:
+        if folder not in self._maps:
+            from vlmgloc.semantic.semantic_map import SemanticMap
+
+            self._maps[folder] = SemanticMap.load(folder, occupancy_map=self.occupancy_map)
+        return self._maps[folder]
+
+    def observations(self, path: str) -> list[Any]:
+        if path not in self._observations:
+            self._observations[path] = ObservationTable.load(path).observations()
+        return self._observations[path]
+
+
+_STATES: dict[str, _WorkerState] = {}
+
+
+def _state(context: _Context) -> _WorkerState:
+    if context.key not in _STATES:
+        _STATES.clear()
+        _STATES[context.key] = _WorkerState(context)
+    return _STATES[context.key]
+
+
+def _ground_truth(frames: Sequence[Any], sequence: str, root: str) -> tuple[np.ndarray, np.ndarray]:
+    missing = [i for i, f in enumerate(frames) if f.gt is None]
+    if missing:
+        raise DatasetError(f"test sequence '{sequence}' has {len(missing)} frame(s) without gt (first: frame "
+                           f"{missing[0]}); evaluation needs ground truth", path=Path(root) / "sequences" / sequence)
+    t = np.array([f.t for f in frames], dtype=np.float64)
+    return t, np.array([f.gt for f in frames], dtype=np.float64)
+
+
+def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
+    """One run in a worker: localize the sequence, write the TUM estimate, compute the metrics."""
+    from vlmgloc.filter.localizer import make_localizer
+
+    state = _state(context)
+    variant = context.variants[spec.variant]
+    config = Config.model_validate(variant.config)
+    frames = state.frames(spec.sequence)
+    if not frames:
+        raise DatasetError(f"test sequence '{spec.sequence}' has no frames", path=state.dataset.root)
+    t, gt = _ground_truth(frames, spec.sequence, context.dataset_root)
+    semantic_map = None
+    observations: list[Any] = [None] * len(frames)
+    if spec.method in SEMANTIC_METHODS:
+        if variant.map_folder is None:
+            raise VlmGlocError(f"method {spec.method} needs a semantic map but none was prepared")
+        semantic_map = state.semantic_map(variant.map_folder)
+        observations = state.observations(variant.observations[spec.sequence])
+    rng = np.random.default_rng(spec.seed)
+    localizer = make_localizer(spec.method, state.occupancy_map, semantic_map, config, rng)
+    estimates = np.full((len(frames), 3), np.nan)
+    step_s = 0.0
+    semantic_steps = 0
+    for i, frame in enumerate(frames):
+        observation = observations[i]
+        started = time.perf_counter()
+        estimate = localizer.step(frame.odom_array(), frame.scan, observation)
+        step_s += time.perf_counter() - started
+        semantic_steps += observation is not None
+        if estimate.pose is not None:
+            estimates[i] = estimate.pose
+    has_pose = np.all(np.isfinite(estimates), axis=1)
+    out = estimate_path(Path(context.out_dir), spec.method, spec.variant, spec.sequence, spec.seed)
+    write_tum(out, t[has_pose], estimates[has_pose])
+    metrics = trajectory_metrics(estimates, gt, t)
+    return {
+        "metrics": metrics.to_dict(),
+        "sweep": threshold_sweep(estimates, gt, t),
+        "timing": {"steps": len(frames), "step_s": step_s, "semantic_steps": semantic_steps},
+        "estimate": str(out.relative_to(context.out_dir)),
+    }
+
+
+# ----------------------------------------------------------------------------------------- main side
+def _resolve_config(request: EvaluationRequest, dataset: Dataset) -> Config:
+    if request.config is not None:
+        if request.config.preset != dataset.domain:
+            log.warning("config preset '%s' differs from the dataset's domain '%s'", request.config.preset,
+                        dataset.domain)
+        return request.config
+    return load_config(dataset.domain)
+
+
+def _check_methods(methods: Sequence[str]) -> list[str]:
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise VlmGlocError(f"unknown method(s) {', '.join(unknown)} (choose from {', '.join(METHODS)})")
+    if not methods:
+        raise VlmGlocError("no method to evaluate")
+    return list(dict.fromkeys(methods))
+
+
+def _encoder_identity(config: Config) -> dict[str, Any]:
+    identity: dict[str, Any] = config.encoder.model_dump(mode="json", exclude={"batch_size", "device"})
+    if config.encoder.adapter:
+        from vlmgloc.semantic.encoder import adapter_fingerprint
+
+        identity["adapter"] = adapter_fingerprint(config.encoder.adapter)
+    return identity
+
+
+class _Encoders:
+    """Loads each distinct encoder once, only if something must be built."""
+
+    def __init__(self) -> None:
+        self._loaded: dict[str, Any] = {}
+
+    def get(self, config: Config) -> Any:
+        key = config_hash(config.encoder.model_dump(mode="json"))
+        if key not in self._loaded:
+            from vlmgloc.semantic.encoder import load_encoder
+
+            log.info("loading encoder %s%s", config.encoder.model,
+                     f" + adapter {config.encoder.adapter}" if config.encoder.adapter else "")
+            self._loaded[key] = load_encoder(config.encoder)
+        return self._loaded[key]
+
+
+def _prepare_map(dataset: Dataset, variant: str, config: Config, key: str, out_dir: Path, encoders: _Encoders,
+                 progress: bool) -> Path:
+    """Build (or reuse) the semantic map for a map-side configuration under ``OUT/maps/<variant>``."""
+    from vlmgloc.semantic.semantic_map import SemanticMap, build_semantic_map
+
+    folder = out_dir / "maps" / variant
+    key_file = folder / "evaluation-key.txt"
+    if key_file.is_file() and key_file.read_text().strip() == key:
+        try:
+            SemanticMap.load(folder, occupancy_map=dataset.map)
+            log.info("reusing semantic map %s", folder)
+            return folder
+        except VlmGlocError as error:
+            log.warning("rebuilding semantic map: %s", error)
+    log.info("building semantic map for variant '%s' in %s", variant, folder)
+    started = time.perf_counter()
+    semantic_map = build_semantic_map(dataset, config, encoders.get(config), progress=progress)
+    semantic_map.save(folder)
+    key_file.write_text(key + "\n")
+    log.info("semantic map built in %.1f s (%d cells, %d strings)", time.perf_counter() - started,
+             semantic_map.n_cells, len(semantic_map.strings))
+    return folder
+
+
+def _prepare_observations(dataset: Dataset, sequence: str, config: Config, semantic_map_folder: Path, key: str,
+                          path: Path, encoders: _Encoders) -> Path:
+    """Compute (or reuse) one sequence's query observations for one encoder + perception configuration."""
+    if ObservationTable.key_of(path) == key:
+        return path
+    from vlmgloc.pipeline import SemanticObservationBuilder
+    from vlmgloc.semantic.semantic_map import SemanticMap
+
+    semantic_map = SemanticMap.load(semantic_map_folder)
+    builder = SemanticObservationBuilder(config, encoders.get(config), semantic_map.class_names, dataset.camera,
+                                         dataset.domain)
+    frames = dataset.sequence(sequence).load()
+    observations = builder.build_sequence(frames)
+    table = ObservationTable.from_observations(observations, [f.t for f in frames], semantic_map.dim,
+                                               len(semantic_map.class_names))
+    return table.save(path, key)
+
+
+def _plan(request: EvaluationRequest, dataset: Dataset, baseline: Config) -> tuple[VariantPlan, list[str], list[str]]:
+    methods = _check_methods(request.methods)
+    plan = resolve_ablations(list(request.ablations), baseline, dataset.domain, adapter=request.adapter)
+    sequences = dataset.test_names
+    if not sequences:
+        raise DatasetError("the dataset lists no test sequences", path=dataset.root / "dataset.yaml")
+    if request.trajectories is not None:
+        if request.trajectories < 1:
+            raise VlmGlocError("--trajectories must be at least 1")
+        sequences = sequences[: request.trajectories]
+    if request.runs < 1:
+        raise VlmGlocError("--runs must be at least 1")
+    return plan, methods, sequences
+
+
+def evaluate(request: EvaluationRequest) -> EvaluationResult:
+    """Run (or resume) a whole evaluation and write results.json, report.md, estimates and plots."""
+    wall_started = time.perf_counter()
+    dataset = Dataset.open(request.dataset)
+    out_dir = Path(request.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    baseline = _resolve_config(request, dataset)
+    plan, methods, sequences = _plan(request, dataset, baseline)
+    save_config(baseline, out_dir / "config.yaml")
+    seeds = list(range(request.first_seed, request.first_seed + request.runs))
+    occupancy_hash = dataset.map.content_hash
+    mapping_hash = config_hash([_file_hash(s.frames_path) for s in dataset.mapping_sequences() if s.frames_path.is_file()])
+    sequence_hash = {s: _file_hash(dataset.sequence(s).frames_path) for s in sequences}
+
+    # Which variant runs which methods: the baseline runs every method, ablations VLM-GLoc only.
+    runs_of: dict[str, list[str]] = {BASELINE: methods}
+    for name in plan.ablations:
+        canonical = plan.canonical(name)
+        if canonical == name:
+            runs_of[name] = ["vlmgloc"]
+        elif "vlmgloc" not in runs_of.get(canonical, []):
+            runs_of.setdefault(canonical, []).append("vlmgloc")
+
+    encoders = _Encoders()
+    map_folders: dict[str, Path] = {}
+    variant_contexts: dict[str, _VariantContext] = {}
+    variant_keys: dict[str, str] = {}
+    for variant, variant_methods in runs_of.items():
+        config = plan.configs[variant]
+        needs_semantics = any(m in SEMANTIC_METHODS for m in variant_methods)
+        map_folder = None
+        observation_paths: dict[str, str] = {}
+        encoder_id = _encoder_identity(config) if needs_semantics else None
+        if needs_semantics:
+            map_key = config_hash(map_side_settings(config), encoder_id, occupancy_hash, mapping_hash)
+            if map_key not in map_folders:
+                map_folders[map_key] = _prepare_map(dataset, variant, config, map_key, out_dir, encoders,
+                                                    request.progress)
+            map_folder = map_folders[map_key]
+            for sequence in sequences:
+                obs_key = config_hash(config.perception.model_dump(mode="json"), encoder_id, sequence_hash[sequence],
+                                      dataset.domain, dataset.camera.model_dump(mode="json"))
+                path = out_dir / "cache" / f"observations-{sequence}-{obs_key}.npz"
+                _prepare_observations(dataset, sequence, config, map_folder, obs_key, path, encoders)
+                observation_paths[sequence] = str(path)
+        variant_contexts[variant] = _VariantContext(config.to_dict(), None if map_folder is None else str(map_folder),
+                                                    observation_paths)
+        variant_keys[variant] = config_hash(config.to_dict(), encoder_id, occupancy_hash, mapping_hash)
+
+    context = _Context(key=config_hash(str(dataset.root), variant_keys), dataset_root=str(dataset.root),
+                       out_dir=str(out_dir), variants=variant_contexts)
+    specs = [RunSpec(method, variant, sequence, seed, config_hash(variant_keys[variant], method, sequence_hash[sequence]))
+             for variant, variant_methods in runs_of.items() for method in variant_methods
+             for sequence in sequences for seed in seeds]
+    store = RunStore(out_dir)
+    failures = execute_runs(specs, run_task, context, store, executor=request.executor, workers=request.workers,
+                            progress=request.progress, description=f"{dataset.name}: localization runs")
+    failed = {f.spec for f in failures}
+    records = []
+    for spec in specs:
+        if spec not in failed:
+            records.append(store.load(spec))
+    wall_s = time.perf_counter() - wall_started
+    results = build_results(
+        dataset={"name": dataset.name, "domain": dataset.domain, "root": str(dataset.root),
+                 "test_sequences": sequences, "source": dataset.info.model_extra.get("source")
+                 if dataset.info.model_extra else None},
+        config=baseline.to_dict(),
+        protocol={"seeds": seeds, "trajectories": len(sequences), "translation_threshold_m": TRANSLATION_THRESHOLD_M,
+                  "rotation_threshold_rad": ROTATION_THRESHOLD_RAD, "cutoff_fraction": CUTOFF_FRACTION,
+                  "cutoff_by": "time"},
+        records=records, methods=methods, ablations=plan.ablations, skipped_ablations=plan.skipped,
+        aliases=plan.aliases,
+        runtime_extra={"workers": request.workers or default_workers(), "executor": request.executor,
+                       "wall_s": wall_s, "failed_runs": len(failures)},
+    )
+    results_path = write_results(out_dir / "results.json", results)
+    plots: dict[str, Path] = {}
+    if request.plots:
+        plots = _make_plots(dataset, out_dir, records, methods, sequences, seeds, map_folders, variant_contexts)
+    report = render_report(results, {title: str(p.relative_to(out_dir)) for title, p in plots.items()})
+    report_path = out_dir / "report.md"
+    report_path.write_text(report)
+    if failures:
+        log.error("%d run(s) failed; rerun the same command to retry them. First: %s: %s", len(failures),
+                  failures[0].spec.run_id, failures[0].message)
+    return EvaluationResult(results, results_path, report_path, plots, len(failures))
+
+
+# ----------------------------------------------------------------------------------------- plots
+def _make_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, Any]], methods: list[str],
+                sequences: list[str], seeds: list[int], map_folders: dict[str, Path],
+                variants: dict[str, _VariantContext]) -> dict[str, Path]:
+    from vlmgloc.eval.plots import (
+        ProposalFrame,
+        TrajectoryPanel,
+        plot_proposals,
+        plot_success_curves,
+        plot_trajectories,
+    )
+
+    plots: dict[str, Path] = {}
+    plot_dir = out_dir / "plots"
+    baseline = [r for r in records if r["variant"] == BASELINE]
+    horizon = max((TrajectoryMetrics.from_dict(r["metrics"]).duration_s for r in baseline), default=1.0)
+    curves = {}
+    for method in methods:
+        ttc = [TrajectoryMetrics.from_dict(r["metrics"]).time_to_converge_s for r in baseline if r["method"] == method]
+        curves[METHOD_LABELS.get(method, method)] = success_curve(ttc, horizon)
+    plots["Global localization success vs time since start"] = plot_success_curves(
+        curves, plot_dir / "success_vs_time.png", title=f"{dataset.name} ({dataset.domain})")
+
+    shown = "vlmgloc" if "vlmgloc" in methods else methods[0]
+    panels = []
+    for sequence in sequences[:4]:
+        frames = dataset.sequence(sequence).load()
+        t, gt = _ground_truth(frames, sequence, str(dataset.root))
+        est_file = estimate_path(out_dir, shown, BASELINE, sequence, seeds[0])
+        if not est_file.is_file():
+            continue
+        estimate = np.full_like(gt, np.nan)
+        if est_file.stat().st_size:
+            traj = read_tum(est_file)
+            index = np.searchsorted(t, traj.t)
+            ok = (index < len(t)) & (np.abs(t[np.minimum(index, len(t) - 1)] - traj.t) < 1e-6)
+            estimate[index[ok]] = traj.poses[ok]
+        panels.append(TrajectoryPanel(f"{sequence}, seed {seeds[0]}", gt, estimate,
+                                      label=f"{METHOD_LABELS.get(shown, shown)} estimate"))
+    if panels:
+        plots["Trajectories: ground truth vs estimate (Figure 5)"] = plot_trajectories(
+            dataset.map, panels, plot_dir / "trajectories.png")
+
+    base_variant = variants.get(BASELINE)
+    if base_variant is not None and base_variant.map_folder is not None and sequences:
+        from vlmgloc.semantic.semantic_map import SemanticMap
+
+        semantic_map = SemanticMap.load(base_variant.map_folder)
+        sequence = sequences[0]
+        table = ObservationTable.load(base_variant.observations[sequence])
+        frames = dataset.sequence(sequence).load()
+        usable = np.flatnonzero(table.has_embedding & np.any(table.embeddings != 0, axis=1))
+        if len(usable):
+            picks = usable[np.linspace(0, len(usable) - 1, min(3, len(usable))).round().astype(int)]
+            chosen = [ProposalFrame(f"{sequence} frame {i} (t = {frames[i].t:.1f} s)", table.texts[i],
+                                    table.embeddings[i], np.asarray(frames[i].gt, dtype=np.float64)) for i in picks]
+            plots["Top-10 inverse semantic proposals (Figure 4)"] = plot_proposals(
+                dataset.map, semantic_map, chosen, plot_dir / "proposals.png")
+    return plots
