@@ -144,3 +144,9 @@ def test_map_and_query_strings_agree_for_the_same_scene() -> None:
 def test_unknown_order_is_an_error() -> None:
     with pytest.raises(AnnotationError, match="unknown scene order"):
         scene_string([SceneItem("a")], order="random")
+
+
+def test_hand_built_items_are_normalized_like_parsed_ones() -> None:
+    raw = [SceneItem(" door  with glass. ", "S"), SceneItem("   ", "QS"), SceneItem("chair;", "QS")]
+    clean = [SceneItem("door with glass", "S"), SceneItem("chair", "QS")]
+    assert scene_string(raw) == scene_string(clean) == "[Quasi-Static] chair; [Static] door with glass"

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from vlmgloc.config import PerceptionConfig
@@ -63,9 +63,10 @@ def normalize_item_text(text: str) -> str:
 
 def item_string(item: SceneItem, include_perm_tags: bool = True) -> str:
     """The item as it appears in a scene string (``[Quasi-Static] yellow metal cabinet``)."""
+    text = normalize_item_text(item.text)
     if include_perm_tags and item.perm in PERM_TAGS:
-        return f"[{PERM_TAGS[item.perm]}] {item.text}"
-    return item.text
+        return f"[{PERM_TAGS[item.perm]}] {text}"
+    return text
 
 
 def _bearing(camera: Any, box: Any) -> float | None:
@@ -111,10 +112,16 @@ def scene_string(
     order: str = "alphabetical",
     max_items: int | None = None,
 ) -> str:
-    """The unified scene string of ``items`` (deterministic for the same multiset of items)."""
+    """The unified scene string of ``items`` (deterministic for the same multiset of items).
+
+    Item texts are normalized here too (idempotent), so hand-built items give the same string as
+    items from :func:`scene_items`.
+    """
     if order not in SCENE_ORDERS:
         raise AnnotationError(f"unknown scene order '{order}' (choose from {', '.join(SCENE_ORDERS)})")
-    chosen = [item for item in items if item.text]
+    chosen = [item if item.text == (clean := normalize_item_text(item.text)) else replace(item, text=clean)
+              for item in items]
+    chosen = [item for item in chosen if item.text]
     if max_items is not None and len(chosen) > max_items:
         chosen.sort(key=lambda it: (it.depth is None, it.depth if it.depth is not None else 0.0, *_text_key(it)))
         chosen = chosen[: max(max_items, 0)]
