@@ -96,6 +96,11 @@ class RangeModelConfig(_Section):
     max_beams: int = Field(60, ge=1, description="beam subsample per scan")
     max_distance_m: float = Field(2.0, gt=0.0, description="distance field is clipped here")
     beam_log_likelihood_floor: float = Field(-20.0, description="no beam adds less than this")
+    amcl_aggregation: Literal["cubed_sum", "product"] = Field(
+        "cubed_sum", description="AMCL baseline beam combination: ROS amcl's 1 + sum p^3, or the product of beams"
+    )
+    amcl_update_min_d_m: float = Field(0.25, ge=0.0, description="AMCL: range update after this much travel (Nav2 update_min_d)")
+    amcl_update_min_a_rad: float = Field(0.2, ge=0.0, description="AMCL: or this much rotation (Nav2 update_min_a)")
 
 
 class ParticleFilterConfig(_Section):
@@ -118,7 +123,7 @@ class EstimateConfig(_Section):
     dbscan_min_weight: float = Field(0.02, ge=0.0, description="min cluster weight fraction to count as a core")
     heading_scale_m: float = Field(1.0, gt=0.0, description="metres per radian of heading in the features")
     top_weight_fraction: float = Field(0.9, gt=0.0, le=1.0, description="cluster the particles carrying this much weight")
-    max_cluster_points: int = Field(600, ge=10)
+    max_cluster_points: int = Field(400, ge=10, description="cap on pooled voxels fed to DBSCAN")
     converged_spread_m: float = Field(1.0, gt=0.0, description="Estimate.converged when the mode is this tight")
     min_mode_weight: float = Field(0.3, ge=0.0, le=1.0, description="no pose until the dominant mode holds this much weight")
 
@@ -139,7 +144,14 @@ class SemanticFilterConfig(_Section):
     range_mode: Literal["reweight", "rerank"] = "reweight"
     beta_rerank: float = Field(1.0, ge=0.0)
     rerank_top_k: int = Field(10, ge=1)
-    range_log_cap: float | None = Field(0.5, description="grocery: cap on per-update range log-weight spread (per beam)")
+    range_log_cap: float | None = Field(
+        0.5, description="grocery: adaptive cap, the median particle's range log-weight gap to the best per update"
+    )
+    proposal_logits: Literal["tau_times_cos", "cos_over_tau"] = Field(
+        "tau_times_cos", description="inverse proposal mixture weights exp(tau*s) (default) or the literal exp(s/tau)"
+    )
+    rerank_heading_steps: int = Field(5, ge=1, description="rerank: headings tried across one heading bin")
+    rerank_xy_steps: int = Field(3, ge=1, description="rerank: positions tried per axis across one grid cell")
 
 
 class RecoveryConfig(_Section):
@@ -152,6 +164,11 @@ class RecoveryConfig(_Section):
     inject_fraction: float = Field(0.3, ge=0.0, le=1.0)
     uniform_share: float = Field(0.2, ge=0.0, le=1.0, description="of the injected particles, share drawn uniformly")
     cooldown: int = Field(10, ge=0, description="frames between two recoveries")
+    trigger: Literal["either", "both"] = Field(
+        "either", description="recover when the semantic or the range signal is low ('either'), or both"
+    )
+    alpha_slow: float = Field(0.001, gt=0.0, le=1.0, description="AMCL (Augmented MCL) long-term likelihood average rate")
+    alpha_fast: float = Field(0.1, gt=0.0, le=1.0, description="AMCL (Augmented MCL) short-term likelihood average rate")
 
 
 class FcsConfig(_Section):
@@ -161,6 +178,9 @@ class FcsConfig(_Section):
     sigma_distance_m: float = Field(1.5, gt=0.0)
     sigma_angle_rad: float = Field(0.5, gt=0.0)
     weight: float = Field(1.0, ge=0.0, description="exponent on the class-vector likelihood")
+    presence_penalty: float = Field(1.0, ge=0.0, description="log-likelihood cost per class seen in only one of query and map")
+    beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence (both presets)")
+    range_log_cap: float | None = Field(0.5, description="adaptive range cap, as semantic.range_log_cap")
 
 
 class FinetuneConfig(_Section):

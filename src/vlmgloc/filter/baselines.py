@@ -1,0 +1,98 @@
+"""The baselines on the same MCL infrastructure (Section 5).
+
+* AMCL: odometry + range only, uniform start, beta = 1 with ROS amcl's beam combination
+  (``range_model.amcl_aggregation``: ``1 + sum p^3`` by default, or the product of beams), range
+  updates only after ``amcl_update_min_d_m`` of travel or ``amcl_update_min_a_rad`` of turning
+  (Nav2's update_min_d / update_min_a), and Augmented MCL uniform injection when recovery is on.
+* FCS-MCL (ShelfAware-style fixed-class semantic MCL): uniform start (no text to seed from), the
+  class-vector likelihood of :func:`vlmgloc.filter.semantic_model.class_vector_log_likelihood` on
+  semantic frames, and the range model after spatial convergence with ``fcs.beta_after`` and
+  ``fcs.range_log_cap`` (the same schedule as VLM-GLoc's grocery preset, in both domains).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.config import Config
+from vlmgloc.errors import LocalizationError
+from vlmgloc.filter.mcl import MclLocalizer, capped_range_increment
+from vlmgloc.filter.range_model import PreparedScan
+from vlmgloc.filter.recovery import AugmentedMclMonitor
+from vlmgloc.filter.semantic_model import SemanticMapLike, class_vector_log_likelihood
+from vlmgloc.filter.types import SemanticObservation
+from vlmgloc.geometry import angle_diff
+from vlmgloc.maps import OccupancyMap
+
+__all__ = ["AmclLocalizer", "FcsLocalizer"]
+
+
+class AmclLocalizer(MclLocalizer):
+    """AMCL: the likelihood field with beta = 1, uniform initialization over free space."""
+
+    def _reset_state(self) -> None:
+        self.monitor = AugmentedMclMonitor(self.config.recovery)
+        self._odom_at_update: NDArray[np.float64] | None = None
+        self._moved = True
+
+    def _motion_since_update(self, odom: NDArray[np.float64]) -> None:
+        if self._odom_at_update is None:
+            self._odom_at_update = odom
+            self._moved = True
+            return
+        cfg = self.config.range_model
+        d = float(np.hypot(*(odom[:2] - self._odom_at_update[:2])))
+        a = abs(float(angle_diff(odom[2], self._odom_at_update[2])))
+        self._moved = d >= cfg.amcl_update_min_d_m or a >= cfg.amcl_update_min_a_rad
+
+    def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
+        if scan is None or scan.n_beams == 0 or not self._moved:
+            return
+        cubed = self.config.range_model.amcl_aggregation == "cubed_sum"
+        result = self.field.evaluate(self.particles.poses, scan, log_likelihood=not cubed, amcl_weight=cubed)
+        log_l = np.log(result.amcl_weight) if cubed else result.log_likelihood
+        if self.config.recovery.enabled:
+            # Geometric-mean beam likelihood per particle, so w_slow/w_fast do not depend on the beam count.
+            if cubed:
+                per_beam = ((result.amcl_weight - 1.0) / scan.n_beams) ** (1.0 / 3.0)
+            else:
+                per_beam = np.exp(result.log_likelihood / scan.n_beams)
+            self.monitor.observe(float(self.particles.weights() @ per_beam))
+        self.particles.add_log_likelihood(log_l)
+        self.info.range_beta = 1.0
+        self._odom_at_update = self.previous_odom
+        self._moved = False
+
+    def _injection_probability(self) -> float:
+        return self.monitor.injection_probability
+
+
+class FcsLocalizer(MclLocalizer):
+    """FCS-MCL: fixed-class vectors (count, mean distance, mean relative angle) per pose."""
+
+    def __init__(self, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike, config: Config,
+                 rng: np.random.Generator):
+        self.semantic_map = semantic_map
+        super().__init__(occupancy_map, config, rng)
+
+    def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
+        if semantic is not None and semantic.class_vector is not None:
+            query = np.asarray(semantic.class_vector, dtype=np.float64)
+            n_classes = len(self.semantic_map.class_names)
+            if query.shape != (n_classes, 3):
+                raise LocalizationError(
+                    f"class vector has shape {query.shape}, the semantic map has {n_classes} classes x 3")
+            map_vectors = self.semantic_map.class_vectors_at(self.particles.poses)
+            self.particles.add_log_likelihood(class_vector_log_likelihood(query, map_vectors, self.config.fcs))
+            self.info.semantic_update = True
+        cfg = self.config
+        if scan is None or scan.n_beams == 0 or cfg.fcs.beta_after == 0.0:
+            return
+        spread = self.cloud_spread()
+        self.info.spread_m = spread
+        beta = cfg.fcs.beta_after if spread < cfg.semantic.convergence_spread_m else cfg.semantic.beta_before
+        self.info.range_beta = beta
+        if beta > 0.0:
+            self.particles.add_log_likelihood(
+                capped_range_increment(self.range_log_likelihood(scan), beta, cfg.fcs.range_log_cap))

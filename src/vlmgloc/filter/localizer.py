@@ -1,0 +1,137 @@
+"""VLM-GLoc's hierarchical semantic MCL (Section 4.3, Appendix D) and ``make_localizer``.
+
+Per frame: odometry motion -> (semantic frame) seed from the inverse semantic proposal once, then
+``w *= exp(alpha * tau * cos(e_t, E_M(x)))`` -> range ``w *= L_range^beta_t`` with ``beta_t`` =
+``beta_before`` until the cloud's median spread falls below ``convergence_spread_m``, then
+``beta_after`` (adaptively capped by ``range_log_cap``) -> resample when ESS is low -> dominant
+DBSCAN mode. ``range_mode = "rerank"`` (lab) additionally lets the scan rerank the proposal's best
+candidates whenever particles are seeded. With ``recovery.enabled`` a wrong mode is left by
+re-injecting particles from the proposal of the current observation (``vlmgloc.filter.recovery``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.config import Config
+from vlmgloc.errors import LocalizationError
+from vlmgloc.filter.mcl import MclLocalizer, capped_range_increment
+from vlmgloc.filter.proposal import build_proposal, sample_proposal
+from vlmgloc.filter.range_model import PreparedScan
+from vlmgloc.filter.recovery import SemanticRecoveryMonitor
+from vlmgloc.filter.semantic_model import SemanticMapLike, SemanticQuery
+from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
+from vlmgloc.maps import OccupancyMap
+
+__all__ = ["SemanticObservation", "Estimate", "Localizer", "VlmGlocLocalizer", "make_localizer", "METHODS"]
+
+METHODS = ("vlmgloc", "amcl", "fcs")
+
+
+class VlmGlocLocalizer(MclLocalizer):
+    """VLM-GLoc: text-embedding semantics first, range once the cloud has converged."""
+
+    def __init__(self, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike, config: Config,
+                 rng: np.random.Generator):
+        self.semantic_map = semantic_map
+        super().__init__(occupancy_map, config, rng)
+
+    def _reset_state(self) -> None:
+        self.initialized = False
+        self.monitor = SemanticRecoveryMonitor(self.config.recovery)
+
+    # ----------------------------------------------------------------- proposal
+    def _range_scorer(self, scan: PreparedScan | None):
+        if scan is None or scan.n_beams == 0 or self.config.semantic.range_mode != "rerank":
+            return None
+        return lambda poses: self.field.evaluate(poses, scan).log_likelihood
+
+    def proposal_samples(self, embedding: NDArray[np.float32], n: int, scan: PreparedScan | None) -> NDArray[np.float64]:
+        """``n`` poses from the inverse semantic proposal of ``embedding`` ((0, 3) if it has none)."""
+        mixture = build_proposal(self.semantic_map, embedding, self.config.semantic, self._range_scorer(scan))
+        if mixture is None or n <= 0:
+            return np.zeros((0, 3))
+        return sample_proposal(mixture, n, self.config.semantic, self.rng, self.map)
+
+    def _seed(self, embedding: NDArray[np.float32], scan: PreparedScan | None) -> None:
+        n = int(round(self.config.semantic.seed_fraction * len(self.particles)))
+        seeds = self.proposal_samples(embedding, n, scan)
+        if len(seeds):
+            self.inject(seeds)
+            self.info.seeded = True
+        self.initialized = True
+
+    def _recover(self, embedding: NDArray[np.float32] | None, scan: PreparedScan | None) -> None:
+        cfg = self.config.recovery
+        n = int(round(cfg.inject_fraction * len(self.particles)))
+        n_uniform = int(round(cfg.uniform_share * n))
+        parts = [self.map.sample_free(n_uniform, self.rng)]
+        if embedding is not None:
+            parts.append(self.proposal_samples(embedding, n - n_uniform, scan))
+        fresh = np.concatenate(parts)
+        self.inject(fresh)
+        self.monitor.recovered(self.frame)
+        self.info.recovered = True
+
+    # ----------------------------------------------------------------- updates
+    def _semantic_log_likelihood(self, semantic: SemanticObservation) -> tuple[NDArray[np.float64], float | None]:
+        """(log L_sem^alpha at every particle, semantic gap for the recovery monitor)."""
+        query = SemanticQuery(self.semantic_map, semantic.embedding)  # type: ignore[arg-type]
+        cosine = query.cosine(self.particles.poses)
+        gap = None
+        if self.config.recovery.enabled:
+            gap = query.best_score - float(self.particles.weights() @ cosine)
+        cfg = self.config.semantic
+        return (cfg.alpha * cfg.temperature) * cosine, gap
+
+    def _range_beta(self, scan: PreparedScan | None) -> float:
+        cfg = self.config.semantic
+        if scan is None or scan.n_beams == 0 or cfg.beta_before == cfg.beta_after:
+            return cfg.beta_before if scan is not None else 0.0
+        spread = self.cloud_spread()
+        self.info.spread_m = spread
+        return cfg.beta_after if spread < cfg.convergence_spread_m else cfg.beta_before
+
+    def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
+        semantic_frame = semantic is not None and semantic.has_embedding
+        range_ll: NDArray[np.float64] | None = None
+        if semantic_frame:
+            assert semantic is not None
+            if not self.initialized:
+                self._seed(semantic.embedding, scan)  # type: ignore[arg-type]
+            log_sem, gap = self._semantic_log_likelihood(semantic)
+            range_health = None
+            if self.config.recovery.enabled and scan is not None and scan.n_beams:
+                range_ll = self.range_log_likelihood(scan)
+                range_health = float(self.particles.weights() @ range_ll) / scan.n_beams
+            self.monitor.observe(gap, range_health)
+            self.particles.add_log_likelihood(log_sem)
+            self.info.semantic_update = True
+        beta = self._range_beta(scan)
+        self.info.range_beta = beta
+        if beta > 0.0 and scan is not None and scan.n_beams:
+            if range_ll is None:
+                range_ll = self.range_log_likelihood(scan)
+            self.particles.add_log_likelihood(
+                capped_range_increment(range_ll, beta, self.config.semantic.range_log_cap))
+        if semantic_frame and self.monitor.should_recover(self.frame):
+            self._recover(semantic.embedding, scan)  # type: ignore[union-attr]
+
+
+def make_localizer(method: str, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike | None,
+                   config: Config, rng: np.random.Generator) -> MclLocalizer:
+    """A ready localizer: ``"vlmgloc"``, ``"amcl"`` (no semantic map needed) or ``"fcs"``."""
+    from vlmgloc.filter.baselines import AmclLocalizer, FcsLocalizer
+
+    if method not in METHODS:
+        raise LocalizationError(f"unknown localization method '{method}' (choose from {', '.join(METHODS)})")
+    if method == "amcl":
+        return AmclLocalizer(occupancy_map, config, rng)
+    if semantic_map is None:
+        raise LocalizationError(f"method '{method}' needs a semantic map (build one with `vlmgloc build-map`)")
+    if method == "fcs":
+        if not semantic_map.class_names:
+            raise LocalizationError("the semantic map has no FCS class vocabulary (class_names is empty)")
+        return FcsLocalizer(occupancy_map, semantic_map, config, rng)
+    return VlmGlocLocalizer(occupancy_map, semantic_map, config, rng)

@@ -1,0 +1,169 @@
+"""The Monte Carlo localization machinery every localizer shares.
+
+One step: odometry motion model -> measurement updates (the subclass's ``_measure``) -> normalize ->
+KLD-sized low-variance resampling when ESS/N falls below ``resample_ess_ratio`` -> dominant-mode
+estimate. Weights stay in log space; every draw comes from the generator given to ``reset``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.config import Config
+from vlmgloc.errors import LocalizationError
+from vlmgloc.filter.estimate import estimate_from_particles
+from vlmgloc.filter.kld import kld_sample_size
+from vlmgloc.filter.motion import sample_motion_model_odometry
+from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_normalize, weighted_median_spread
+from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
+from vlmgloc.filter.resampling import low_variance_resample
+from vlmgloc.filter.types import Estimate, SemanticObservation
+from vlmgloc.maps import OccupancyMap
+
+__all__ = ["MclLocalizer", "StepInfo", "capped_range_increment"]
+
+
+@dataclass
+class StepInfo:
+    """What happened inside the last step (for logs, plots and tests)."""
+
+    frame: int = 0
+    semantic_update: bool = False
+    seeded: bool = False
+    range_beta: float = 0.0
+    spread_m: float = math.inf
+    resampled: bool = False
+    recovered: bool = False
+    injection_probability: float = 0.0
+    ess_ratio: float = 1.0
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def capped_range_increment(log_likelihood: NDArray[np.float64], beta: float, cap: float | None) -> NDArray[np.float64]:
+    """The range log-weight increment ``beta * (L_n - max L)``, adaptively capped.
+
+    With ``cap`` set, the increment is scaled (never amplified) so that the *median* particle ends
+    at most ``cap`` log units below the best one: ``delta *= min(1, cap / -median(delta))``. The
+    ranking of particles is kept, but one scan can shift the weight of a typical particle by at most
+    a factor ``exp(cap)``, however many beams it has and however sharp sigma_hit is.
+    """
+    delta = beta * (log_likelihood - np.max(log_likelihood))
+    if cap is not None:
+        gap = -float(np.median(delta))
+        if gap > cap:
+            delta *= cap / gap
+    return delta
+
+
+def _as_odom(odom: object) -> NDArray[np.float64]:
+    value = np.asarray(odom, dtype=np.float64).reshape(-1)
+    if value.shape != (3,) or not np.all(np.isfinite(value)):
+        raise LocalizationError(f"odometry must be three finite numbers [x, y, theta], got {odom!r}")
+    return value
+
+
+class MclLocalizer:
+    """Particles, motion, resampling and the estimate; subclasses add the measurement updates.
+
+    Args:
+        occupancy_map: the prior map (free space for sampling, distance field for the range model).
+        config: the resolved configuration.
+        rng: the generator for every random draw (``reset`` may replace it).
+    """
+
+    def __init__(self, occupancy_map: OccupancyMap, config: Config, rng: np.random.Generator):
+        self.map = occupancy_map
+        self.config = config
+        self.field = LikelihoodField(occupancy_map, config.range_model)
+        self.reset(rng)
+
+    # ----------------------------------------------------------------- lifecycle
+    def reset(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        n = self.config.particles.initial_particles or self.config.particles.max_particles
+        self.particles = ParticleSet.uniform_weights(self.map.sample_free(n, rng))
+        self.previous_odom: NDArray[np.float64] | None = None
+        self.frame = 0
+        self.info = StepInfo()
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        """Subclass hook: forget method-specific state."""
+
+    def step(self, odom: NDArray[np.float64], scan: object | None = None,
+             semantic: SemanticObservation | None = None) -> Estimate:
+        odom = _as_odom(odom)
+        self.info = StepInfo(frame=self.frame)
+        if self.previous_odom is not None:
+            self.particles.poses = sample_motion_model_odometry(
+                self.particles.poses, self.previous_odom, odom, self.config.motion, self.rng)
+        self._motion_since_update(odom)
+        self.previous_odom = odom
+        prepared = self.prepare_scan(scan)
+        self._measure(prepared, semantic)
+        self._maybe_resample()
+        self.frame += 1
+        return estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
+
+    # ----------------------------------------------------------------- pieces
+    def prepare_scan(self, scan: object | None) -> PreparedScan | None:
+        """A :class:`PreparedScan` from a ``Scan`` (beam subsample), or the prepared scan itself."""
+        if scan is None or isinstance(scan, PreparedScan):
+            return scan
+        if not hasattr(scan, "ranges_array"):
+            raise LocalizationError(f"scan must be a vlmgloc.data.Scan or a PreparedScan, got {type(scan).__name__}")
+        return PreparedScan.from_scan(scan, self.config.range_model.max_beams)
+
+    def _motion_since_update(self, odom: NDArray[np.float64]) -> None:
+        """Subclass hook: see each raw odometry pose (AMCL's update thresholds)."""
+
+    def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
+        raise NotImplementedError
+
+    def cloud_spread(self) -> float:
+        """sigma_t: weighted median distance of particles from their coordinate-wise weighted median."""
+        return weighted_median_spread(self.particles.poses, self.particles.weights())
+
+    def range_log_likelihood(self, scan: PreparedScan) -> NDArray[np.float64]:
+        return self.field.evaluate(self.particles.poses, scan).log_likelihood  # type: ignore[return-value]
+
+    def _injection_probability(self) -> float:
+        """Subclass hook: share of resampled particles replaced by uniform ones (Augmented MCL)."""
+        return 0.0
+
+    def _maybe_resample(self) -> None:
+        weights = self.particles.weights()
+        n = len(weights)
+        ess_ratio = effective_sample_size(weights) / n
+        self.info.ess_ratio = ess_ratio
+        if ess_ratio >= self.config.particles.resample_ess_ratio:
+            return
+        cfg = self.config.particles
+        full = low_variance_resample(weights, cfg.max_particles, self.rng)
+        target = kld_sample_size(self.particles.poses[full], cfg)
+        idx = full if target == cfg.max_particles else low_variance_resample(weights, target, self.rng)
+        poses = self.particles.poses[idx]
+        p_inject = self._injection_probability()
+        self.info.injection_probability = p_inject
+        if p_inject > 0.0:
+            fresh = np.flatnonzero(self.rng.random(len(poses)) < p_inject)
+            if len(fresh):
+                poses[fresh] = self.map.sample_free(len(fresh), self.rng)
+        self.particles = ParticleSet.uniform_weights(poses)
+        self.info.resampled = True
+
+    def inject(self, new_poses: NDArray[np.float64]) -> None:
+        """Replace a random subset of particles by ``new_poses``, each given the mean weight 1/N."""
+        n = len(self.particles)
+        count = min(len(new_poses), n)
+        if count == 0:
+            return
+        idx = np.sort(self.rng.choice(n, size=count, replace=False))
+        self.particles.poses[idx] = new_poses[:count]
+        log_w = self.particles.log_weights.copy()
+        log_w[idx] = -np.log(n)
+        self.particles.log_weights = log_normalize(log_w)

@@ -1,0 +1,186 @@
+"""The likelihood field range model (Probabilistic Robotics 6.4), all particles in one call.
+
+Per beam ``p = z_hit * exp(-d^2 / (2 sigma_hit^2)) + z_rand / range_max`` where ``d`` is the map's
+distance field (clipped at ``max_distance_m``) at the beam endpoint; endpoints off the map get
+``z_rand / range_max`` only; NaN and max-range beams are skipped. The per-cell log likelihood is
+precomputed once per ``range_max`` as a float32 table, so the compiled kernel only transforms
+endpoints, indexes cells and adds. Two aggregations come out of the same pass:
+
+* ``log_likelihood``: ``sum_b log p_b`` (the textbook product of beams, used with an exponent beta);
+* ``amcl_weight``: ``1 + sum_b p_b^3`` (the ad-hoc combination ROS / Nav2 amcl multiply weights by).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.config import RangeModelConfig
+from vlmgloc.errors import LocalizationError
+from vlmgloc.maps import OccupancyMap
+
+__all__ = ["PreparedScan", "RangeLikelihood", "LikelihoodField"]
+
+
+@dataclass(frozen=True)
+class PreparedScan:
+    """A scan reduced to its usable beams: endpoints in the sensor (= robot) frame.
+
+    Attributes:
+        ranges: (B,) metres, all finite and below ``range_max``.
+        angles: (B,) beam angles relative to the robot heading.
+        range_max: the sensor's maximum range (sets the z_rand density).
+        local_xy: (B, 2) beam endpoints in the robot frame.
+    """
+
+    ranges: NDArray[np.float64]
+    angles: NDArray[np.float64]
+    range_max: float
+    local_xy: NDArray[np.float64]
+
+    @classmethod
+    def from_arrays(cls, ranges: NDArray[np.float64], angles: NDArray[np.float64], range_max: float,
+                    range_min: float = 0.0, max_beams: int | None = None) -> "PreparedScan":
+        """Keep beams with ``range_min <= r < range_max`` (NaN = no return), then ``max_beams`` of them
+        evenly spaced over the kept beams (so a scan with many no-returns still uses ``max_beams``)."""
+        ranges = np.asarray(ranges, dtype=np.float64)
+        angles = np.asarray(angles, dtype=np.float64)
+        if ranges.shape != angles.shape:
+            raise LocalizationError(f"scan has {ranges.size} ranges but {angles.size} angles")
+        if not np.isfinite(range_max) or range_max <= 0:
+            raise LocalizationError(f"scan range_max must be a positive number, got {range_max}")
+        with np.errstate(invalid="ignore"):
+            valid = np.flatnonzero(np.isfinite(ranges) & (ranges >= range_min) & (ranges < range_max))
+        if max_beams is not None and len(valid) > max_beams:
+            valid = valid[np.round(np.linspace(0, len(valid) - 1, max_beams)).astype(np.int64)]
+        r, a = ranges[valid], angles[valid]
+        local = np.column_stack([r * np.cos(a), r * np.sin(a)])
+        return cls(r, a, float(range_max), np.ascontiguousarray(local))
+
+    @classmethod
+    def from_scan(cls, scan: object, max_beams: int | None = None) -> "PreparedScan":
+        """From a ``vlmgloc.data.Scan`` (its ``ranges_array`` already marks no-returns as NaN)."""
+        return cls.from_arrays(scan.ranges_array(), scan.angles(), scan.range_max,  # type: ignore[attr-defined]
+                               scan.range_min, max_beams)  # type: ignore[attr-defined]
+
+    @property
+    def n_beams(self) -> int:
+        return int(len(self.ranges))
+
+
+@dataclass(frozen=True)
+class RangeLikelihood:
+    """Per-particle results of one scan.
+
+    Attributes:
+        log_likelihood: (N,) sum over beams of log p (None when not asked for).
+        amcl_weight: (N,) ``1 + sum p^3``, ROS amcl's combination (None when not asked for).
+        n_beams: beams used.
+    """
+
+    log_likelihood: NDArray[np.float64] | None
+    amcl_weight: NDArray[np.float64] | None
+    n_beams: int
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _field_kernel(poses, ox, oy, cos_yaw, sin_yaw, yaw, inv_res, local_x, local_y,
+                  table, off_value, cubed):  # pragma: no cover - compiled
+    """Sum of ``table`` (log p, or p^3 when ``cubed``) over beam endpoints, per particle."""
+    n = poses.shape[0]
+    b = local_x.shape[0]
+    height, width = table.shape
+    out = np.empty(n, dtype=np.float64)
+    for i in range(n):
+        dx = poses[i, 0] - ox
+        dy = poses[i, 1] - oy
+        x0 = (cos_yaw * dx + sin_yaw * dy) * inv_res
+        y0 = (-sin_yaw * dx + cos_yaw * dy) * inv_res
+        theta = poses[i, 2] - yaw
+        c = math.cos(theta)
+        s = math.sin(theta)
+        acc = 1.0 if cubed else 0.0
+        for j in range(b):
+            ex = x0 + c * local_x[j] - s * local_y[j]
+            ey = y0 + s * local_x[j] + c * local_y[j]
+            if ex >= 0.0 and ey >= 0.0:
+                col = int(ex)
+                row = int(ey)
+                if col < width and row < height:
+                    acc += table[row, col]
+                    continue
+            acc += off_value
+        out[i] = acc
+    return out
+
+
+class LikelihoodField:
+    """The map's likelihood field for one range model configuration.
+
+    Args:
+        occupancy_map: the prior map (its ``distance_field`` is clipped at ``max_distance_m``).
+        config: sigma_hit, z_hit, z_rand, max_distance_m, beam_log_likelihood_floor.
+    """
+
+    def __init__(self, occupancy_map: OccupancyMap, config: RangeModelConfig):
+        self.map = occupancy_map
+        self.config = config
+        field = np.asarray(occupancy_map.distance_field, dtype=np.float32)
+        self.distance = np.minimum(np.nan_to_num(field, posinf=config.max_distance_m), config.max_distance_m).astype(np.float32)
+        self._tables: dict[float, tuple[NDArray[np.float32], NDArray[np.float32], float, float]] = {}
+        ox, oy, yaw = occupancy_map.origin
+        self._origin = (float(ox), float(oy), float(yaw), float(np.cos(yaw)), float(np.sin(yaw)))
+        self._local_cache: tuple[int, PreparedScan, NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    def beam_probability(self, distance: NDArray[np.float64] | float, range_max: float) -> NDArray[np.float64]:
+        """``p`` of a beam whose endpoint lies ``distance`` metres from the nearest obstacle."""
+        cfg = self.config
+        d = np.minimum(np.asarray(distance, dtype=np.float64), cfg.max_distance_m)
+        return cfg.z_hit * np.exp(-(d * d) / (2.0 * cfg.sigma_hit**2)) + cfg.z_rand / range_max
+
+    def _tables_for(self, range_max: float) -> tuple[NDArray[np.float32], NDArray[np.float32], float, float]:
+        cached = self._tables.get(range_max)
+        if cached is None:
+            p = self.beam_probability(self.distance, range_max)
+            floor = self.config.beam_log_likelihood_floor
+            log_table = np.maximum(np.log(p), floor).astype(np.float32)
+            cube_table = (p**3).astype(np.float32)
+            off = self.config.z_rand / range_max
+            off_log = float(max(np.log(off), floor)) if off > 0 else floor
+            cached = (log_table, cube_table, off_log, float(off**3))
+            self._tables[range_max] = cached
+        return cached
+
+    def evaluate(self, poses: NDArray[np.float64], scan: PreparedScan, log_likelihood: bool = True,
+                 amcl_weight: bool = False) -> RangeLikelihood:
+        """Score every particle pose (N, 3) against one prepared scan.
+
+        Only the requested aggregations are computed (each is one pass over N x B endpoints);
+        the other comes back as None.
+        """
+        n = len(poses)
+        if scan.n_beams == 0:
+            return RangeLikelihood(np.zeros(n) if log_likelihood else None,
+                                   np.ones(n) if amcl_weight else None, 0)
+        log_table, cube_table, off_log, off_cube = self._tables_for(scan.range_max)
+        ox, oy, yaw, cy, sy = self._origin
+        inv = 1.0 / self.map.resolution
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        lx, ly = self._local_cells(scan, inv)
+        log_sum = _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, log_table, off_log, False) if log_likelihood else None
+        cube_sum = _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, cube_table, off_cube, True) if amcl_weight else None
+        return RangeLikelihood(log_sum, cube_sum, scan.n_beams)
+
+    def _local_cells(self, scan: PreparedScan, inv_res: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        key = id(scan)
+        cached = self._local_cache
+        if cached is not None and cached[0] == key and cached[1] is scan:
+            return cached[2], cached[3]
+        lx = np.ascontiguousarray(scan.local_xy[:, 0] * inv_res)
+        ly = np.ascontiguousarray(scan.local_xy[:, 1] * inv_res)
+        self._local_cache = (key, scan, lx, ly)
+        return lx, ly

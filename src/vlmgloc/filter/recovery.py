@@ -1,0 +1,99 @@
+"""Recovery from a wrong mode (beyond the paper; ``config.recovery``, off in the paper presets).
+
+* :class:`SemanticRecoveryMonitor` (VLM-GLoc, FCS-MCL): at every semantic update it records how much
+  worse the particles explain the query than the best map cell does (the *semantic gap*,
+  ``max_cells cos - sum_n w_n cos_n`` with the weights before the update) and how well they explain
+  the scan (weighted mean per-beam range log likelihood). When the gap averaged over the last
+  ``window`` updates exceeds ``semantic_drop``, or the averaged range health falls below
+  ``range_threshold`` (``trigger = "either"``; ``"both"`` needs both), it asks for an injection, at
+  most once per ``cooldown`` frames.
+* :class:`AugmentedMclMonitor` (AMCL): Probabilistic Robotics Table 8.3. Short- and long-term averages
+  ``w_fast``, ``w_slow`` of the mean measurement likelihood; at resampling each particle is replaced
+  by a uniform one with probability ``max(0, 1 - w_fast / w_slow)``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.config import RecoveryConfig
+
+__all__ = ["SemanticRecoveryMonitor", "AugmentedMclMonitor", "replacement_indices"]
+
+
+class SemanticRecoveryMonitor:
+    """Watches semantic gap and range health; says when to re-inject particles."""
+
+    def __init__(self, config: RecoveryConfig):
+        self.config = config
+        self._gaps: deque[float] = deque(maxlen=config.window)
+        self._range: deque[float] = deque(maxlen=config.window)
+        self._last_recovery: int | None = None
+
+    def observe(self, semantic_gap: float | None, range_health: float | None) -> None:
+        """Record one semantic update (either signal may be missing)."""
+        if semantic_gap is not None:
+            self._gaps.append(float(semantic_gap))
+        if range_health is not None:
+            self._range.append(float(range_health))
+
+    @property
+    def semantic_low(self) -> bool:
+        full = len(self._gaps) == self._gaps.maxlen
+        return full and float(np.mean(self._gaps)) > self.config.semantic_drop
+
+    @property
+    def range_low(self) -> bool:
+        full = len(self._range) == self._range.maxlen
+        return full and float(np.mean(self._range)) < self.config.range_threshold
+
+    def should_recover(self, frame: int) -> bool:
+        """True when recovery is enabled, the signals say so and the cooldown has passed."""
+        if not self.config.enabled:
+            return False
+        if self._last_recovery is not None and frame - self._last_recovery < self.config.cooldown:
+            return False
+        if self.config.trigger == "both":
+            return self.semantic_low and (self.range_low or len(self._range) == 0)
+        return self.semantic_low or self.range_low
+
+    def recovered(self, frame: int) -> None:
+        """Note an injection: the windows restart so the new particles get a fair hearing."""
+        self._last_recovery = frame
+        self._gaps.clear()
+        self._range.clear()
+
+
+class AugmentedMclMonitor:
+    """``w_slow`` / ``w_fast`` averages of the mean measurement likelihood (Table 8.3)."""
+
+    def __init__(self, config: RecoveryConfig):
+        self.config = config
+        self.w_slow = 0.0
+        self.w_fast = 0.0
+
+    def observe(self, mean_likelihood: float) -> None:
+        if not np.isfinite(mean_likelihood) or mean_likelihood <= 0.0:
+            return
+        if self.w_slow == 0.0:
+            self.w_slow = self.w_fast = float(mean_likelihood)
+            return
+        self.w_slow += self.config.alpha_slow * (mean_likelihood - self.w_slow)
+        self.w_fast += self.config.alpha_fast * (mean_likelihood - self.w_fast)
+
+    @property
+    def injection_probability(self) -> float:
+        if not self.config.enabled or self.w_slow <= 0.0:
+            return 0.0
+        return max(0.0, 1.0 - self.w_fast / self.w_slow)
+
+
+def replacement_indices(n: int, fraction: float, rng: np.random.Generator) -> NDArray[np.int64]:
+    """A random ``round(fraction * n)`` of the particle indices (without replacement)."""
+    count = int(round(fraction * n))
+    if count <= 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.sort(rng.choice(n, size=min(count, n), replace=False)).astype(np.int64)

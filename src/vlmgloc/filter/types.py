@@ -1,0 +1,80 @@
+"""The types that cross the filter's boundary: observations in, estimates out, the Localizer protocol.
+
+They live apart from the localizers so the pipeline, the evaluation runner and a robot driver can
+import them without pulling in any filter machinery; ``vlmgloc.filter.localizer`` re-exports them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["SemanticObservation", "Estimate", "Localizer"]
+
+
+@dataclass(frozen=True)
+class SemanticObservation:
+    """What the perception front end saw in one frame, ready for the filter.
+
+    Attributes:
+        embedding: (384,) L2-normalized query embedding of the scene string, or None (FCS-only
+            observations, or nothing usable). A zero vector (empty scene) carries no information.
+        class_vector: (C, 3) per-class (count, mean distance m, mean relative angle rad) in the
+            semantic map's ``class_names`` order, or None.
+        text: the scene string that was encoded ("" for nothing visible).
+        stamp: the frame time (seconds).
+    """
+
+    embedding: NDArray[np.float32] | None
+    class_vector: NDArray[np.float64] | None
+    text: str
+    stamp: float
+
+    @property
+    def has_embedding(self) -> bool:
+        """True when the embedding exists and is not the zero vector of an empty scene."""
+        return self.embedding is not None and bool(np.any(self.embedding))
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The filter's answer after one step.
+
+    Attributes:
+        pose: (3,) ``[x, y, theta]`` of the dominant particle mode, or None while no mode holds
+            ``estimate.min_mode_weight`` of the weight.
+        spread_m: weighted RMS distance (m) of the mode's particles from its mean (inf without a mode).
+        converged: True when a pose exists and ``spread_m < estimate.converged_spread_m``.
+        n_particles: particles in the filter after this step.
+        mode_weight: share of the total weight in the dominant mode (0..1).
+    """
+
+    pose: NDArray[np.float64] | None
+    spread_m: float
+    converged: bool
+    n_particles: int
+    mode_weight: float
+
+
+@runtime_checkable
+class Localizer(Protocol):
+    """A global localizer fed one frame at a time (recorded data, simulator or robot driver)."""
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Forget everything: particles uniform over free space again, drawn from ``rng``."""
+        ...
+
+    def step(self, odom: NDArray[np.float64], scan: object | None = None,
+             semantic: SemanticObservation | None = None) -> Estimate:
+        """Advance by one frame.
+
+        Args:
+            odom: (3,) raw odometry pose of this frame (only increments between frames matter;
+                the first frame after ``reset`` moves nothing).
+            scan: a ``vlmgloc.data.Scan`` or a ``vlmgloc.filter.range_model.PreparedScan``, or None.
+            semantic: this frame's semantic observation, or None.
+        """
+        ...
