@@ -21,6 +21,7 @@ __all__ = ["app", "main"]
 COMMAND_MODULES: tuple[str, ...] = (
     "vlmgloc.commands.validate",
     "vlmgloc.commands.import_carmen",
+    "vlmgloc.commands.import_bag",
     "vlmgloc.commands.annotate",
     "vlmgloc.commands.build_map",
 )
