@@ -140,12 +140,13 @@ def load_depth(path: Path, depth_scale_m: float) -> NDArray[np.float64]:
                 raw = np.asarray(image)
     except (OSError, ValueError) as error:
         raise DatasetError(f"cannot read depth image: {error}", path=path) from None
-    if raw.ndim == 3:
-        raw = raw[..., 0]
     if raw.ndim != 2:
-        raise DatasetError(f"depth image has shape {raw.shape}, expected (H, W)", path=path)
+        raise DatasetError(f"depth image must be single-channel, got shape {raw.shape}", path=path)
     if np.issubdtype(raw.dtype, np.floating):
         return raw.astype(np.float64)
+    if raw.dtype.itemsize < 2:
+        raise DatasetError("depth image must be 16-bit integer (units of --depth-scale) or float (metres), "
+                           f"got {raw.dtype}", path=path)
     return raw.astype(np.float64) * depth_scale_m
 
 

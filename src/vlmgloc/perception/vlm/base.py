@@ -33,6 +33,7 @@ __all__ = [
     "images_digest",
     "redact",
     "parse_retry_after",
+    "transport_exceptions",
 ]
 
 ImageInput = Union[bytes, "Image.Image"]
@@ -196,3 +197,17 @@ def parse_retry_after(value: str | None) -> float | None:
     if not math.isfinite(seconds):
         return None
     return max(0.0, seconds)
+
+
+def transport_exceptions() -> tuple[tuple[type[BaseException], ...], tuple[type[BaseException], ...]]:
+    """(timeout, transport) exception classes of the HTTP clients the SDKs use: ``httpx`` and/or ``httpx2``."""
+    timeouts: list[type[BaseException]] = []
+    transports: list[type[BaseException]] = []
+    for name in ("httpx", "httpx2"):
+        try:
+            module = __import__(name)
+        except ImportError:
+            continue
+        timeouts.append(module.TimeoutException)
+        transports.append(module.TransportError)
+    return tuple(timeouts), tuple(transports)

@@ -24,6 +24,7 @@ from vlmgloc.perception.vlm.base import (
     image_mime_type,
     parse_retry_after,
     redact,
+    transport_exceptions,
 )
 
 __all__ = ["GeminiBackend", "DEFAULT_GEMINI_MODEL", "gemini_api_key"]
@@ -119,17 +120,21 @@ class GeminiBackend:
             response_json_schema=schema if (schema is not None and self.structured) else None,
         )
         start = time.perf_counter()
+        failure: VlmBackendError | None = None
         try:
             response = self._client.models.generate_content(model=self.model, contents=parts, config=config)
-        except Exception as error:
-            raise self._translate(error) from None
+        except Exception as error:  # translated below, outside the handler, so no SDK text rides along
+            failure = self._translate(error)
+        if failure is not None:
+            raise failure
         latency = time.perf_counter() - start
         return self._response(response, latency)
 
     def _translate(self, error: Exception) -> VlmBackendError:
         """An SDK / transport exception as a transient or permanent error with a key-free message."""
-        import httpx
         from google.genai import errors as genai_errors
+
+        timeouts, transports = transport_exceptions()
 
         if isinstance(error, genai_errors.APIError):
             code = int(error.code or 0)
@@ -140,9 +145,9 @@ class GeminiBackend:
                 return TransientVlmError(message, status=code, retry_after_s=retry_after)
             reason = "auth" if code in (401, 403) else "bad_request" if code == 400 else f"http_{code}"
             return PermanentVlmError(message, status=code, reason=reason, fatal=code in (401, 403, 404))
-        if isinstance(error, httpx.TimeoutException):
+        if isinstance(error, timeouts):
             return TransientVlmError(f"Gemini request timed out after {self.timeout_s:g} s")
-        if isinstance(error, httpx.TransportError):
+        if isinstance(error, transports):
             return TransientVlmError(self._safe(f"Gemini connection failed: {type(error).__name__}: {error}"))
         return PermanentVlmError(self._safe(f"Gemini request failed: {type(error).__name__}: {error}"),
                                  reason="client_error")

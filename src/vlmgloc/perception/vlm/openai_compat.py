@@ -154,10 +154,13 @@ class OpenAICompatBackend:
         if response_format is not None:
             kwargs["response_format"] = response_format
         start = time.perf_counter()
+        failure: VlmBackendError | None = None
         try:
             completion = self._client.chat.completions.create(**kwargs)
-        except Exception as error:
-            raise self._translate(error) from None
+        except Exception as error:  # translated below, outside the handler, so no SDK text rides along
+            failure = self._translate(error)
+        if failure is not None:
+            raise failure
         latency = time.perf_counter() - start
         return self._response(completion, latency, response_format is not None)
 
