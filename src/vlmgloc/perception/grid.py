@@ -7,7 +7,7 @@ product the VLM names goes back to its box, hence to a bearing and a depth.
 
 Layout choices the paper leaves open (documented in ``docs/vlm.md``): each box is enlarged by
 ``pad`` of its size on every side (context helps reading a label), resized to fit a square tile
-keeping its aspect ratio, centred on a grey tile below a black label band with the white ID.
+keeping its aspect ratio, centred on a grey tile below a black label band with the white ID, cells parted by white gaps.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ Box = tuple[float, float, float, float]
 _BACKGROUND = (128, 128, 128)
 _BAND = (0, 0, 0)
 _TEXT = (255, 255, 255)
+_GAP = (255, 255, 255)
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def _font(size: int):  # noqa: ANN202 (PIL font types differ by build)
 
 
 def compose_grids(image: "Image.Image", boxes: list[Box], tile_px: int = 224, max_per_grid: int = 48,
-                  pad: float = 0.05, columns: int | None = None, prefix: str = "C") -> list[CropGrid]:
+                  pad: float = 0.05, columns: int | None = None, prefix: str = "C", gap_px: int = 6) -> list[CropGrid]:
     """Crop every box from ``image`` and tile the crops into labelled grids of at most ``max_per_grid``.
 
     Args:
@@ -98,6 +99,7 @@ def compose_grids(image: "Image.Image", boxes: list[Box], tile_px: int = 224, ma
         pad: box enlargement on every side, as a fraction of the box size.
         columns: tiles per row (default: ``ceil(sqrt(n))``).
         prefix: ID prefix (``C`` as in the paper's prompt).
+        gap_px: white space between cells, so no crop seems to belong to a neighbour's label.
 
     Returns:
         One :class:`CropGrid` per ``max_per_grid`` boxes (none for no boxes).
@@ -106,6 +108,8 @@ def compose_grids(image: "Image.Image", boxes: list[Box], tile_px: int = 224, ma
 
     if tile_px < 16:
         raise VlmGlocError(f"grid tile size must be at least 16 px, got {tile_px}")
+    if gap_px < 0:
+        raise VlmGlocError(f"grid gap must not be negative, got {gap_px}")
     if max_per_grid < 1:
         raise VlmGlocError(f"max crops per grid must be at least 1, got {max_per_grid}")
     source = image.convert("RGB")
@@ -120,13 +124,15 @@ def compose_grids(image: "Image.Image", boxes: list[Box], tile_px: int = 224, ma
         cols = max(1, min(cols, n))
         rows = int(math.ceil(n / cols))
         cell_w, cell_h = tile_px, tile_px + band
-        canvas = Image.new("RGB", (cols * cell_w, rows * cell_h), _BACKGROUND)
+        step_x, step_y = cell_w + gap_px, cell_h + gap_px
+        canvas = Image.new("RGB", (cols * step_x - gap_px, rows * step_y - gap_px), _GAP)
         draw = ImageDraw.Draw(canvas)
         cells: list[GridCell] = []
         for k, box in enumerate(chunk):
             crop_id = f"{prefix}{start + k}"
             row, col = divmod(k, cols)
-            x0, y0 = col * cell_w, row * cell_h
+            x0, y0 = col * step_x, row * step_y
+            draw.rectangle((x0, y0, x0 + cell_w - 1, y0 + cell_h - 1), fill=_BACKGROUND)
             crop = source.crop(crop_pixels(box, width, height, pad))
             scale = min(tile_px / crop.width, tile_px / crop.height)
             size = (max(1, round(crop.width * scale)), max(1, round(crop.height * scale)))
