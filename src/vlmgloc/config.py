@@ -184,19 +184,43 @@ class FcsConfig(_Section):
 
 
 class FinetuneConfig(_Section):
-    """LoRA triplet fine-tuning (Appendix A, 'Lab LoRA training')."""
+    """LoRA triplet fine-tuning (Appendix A, 'Lab LoRA training' and 'Lab text augmentation')."""
 
     rank: int = Field(16, ge=1)
     lora_alpha: int = Field(32, ge=1)
     lora_dropout: float = Field(0.1, ge=0.0, lt=1.0)
+    target_modules: tuple[str, ...] = Field(("query", "key", "value"), description="BERT attention projections given LoRA")
     margin: float = Field(0.5, gt=0.0)
+    distance: Literal["cosine", "euclidean"] = Field(
+        "cosine", description="triplet distance: 1 - cos (the filter's similarity) or |a - b| of unit vectors"
+    )
     epochs: int = Field(30, ge=1)
     batch_size: int = Field(32, ge=1)
     learning_rate: float = Field(2e-5, gt=0.0)
     negative_distance_m: float = Field(3.0, gt=0.0, description="T: negatives are scenes farther than this")
-    max_triplets: int = Field(4000, ge=1)
+    max_triplets: int = Field(256, ge=1, description="cap on training triplets (CPU budget; see docs/finetuning.md)")
     heldout_fraction: float = Field(0.2, ge=0.0, lt=1.0)
+    heldout_block_m: float = Field(4.0, gt=0.0, description="held-out poses are whole square blocks of this side")
     max_steps: int | None = Field(None, description="stop after this many optimizer steps (tests)")
+    augmentations: tuple[str, ...] = Field(
+        ("quasi_static_dropout", "dynamic_removal", "item_shuffle", "subset_drop", "composed_perturbation"),
+        description="positive-side perturbations (vlmgloc.semantic.augment.AUGMENTATIONS names)",
+    )
+    qs_variant_cap: int = Field(4, ge=0, description="exhaustive 1-2 quasi-static removals kept per positive")
+    drop_min: int = Field(1, ge=0, description="quasi-static and subset dropout remove drop_min..drop_max items")
+    drop_max: int = Field(2, ge=0)
+    pair_kinds: tuple[str, ...] = Field(("query_map", "vlm_pair", "same_cell"), description="positive pair sources")
+    query_map_weight: float = Field(2.0, ge=0.0, description="sampling weight of (VLM query, map string) pairs vs others")
+    hard_negative_top: int = Field(8, ge=1, description="hard negative drawn among this many most similar")
+    random_negative_fraction: float = Field(0.2, ge=0.0, le=1.0, description="share of uniformly random far negatives")
+    freeze_base_dropout: bool = Field(
+        True, description="switch off MiniLM's own dropout while training (LoRA dropout stays; ~3x faster on CPU)"
+    )
+    max_seq_length: int = Field(128, ge=8, description="token cap while training (MiniLM was trained at 128)")
+    eval_distance_m: float = Field(1.0, gt=0.0, description="retrieved cell is correct within this distance")
+    eval_angle_deg: float = Field(45.0, gt=0.0, le=180.0, description="and within this heading difference")
+    eval_max_queries: int = Field(400, ge=1, description="cap on held-out / test queries per evaluation")
+    seed: int = 0
 
 
 class Config(BaseModel):
