@@ -39,12 +39,13 @@ def test_each_tile_shows_its_own_crop_and_label():
     assert grid.boxes_by_id()["C3"] == boxes[3]
 
 
-def test_split_into_grids_with_continuing_ids():
+def test_split_into_grids_each_labelled_from_c0():
     image, boxes = shelf()
     grids = compose_grids(image, boxes, tile_px=32, max_per_grid=2)
     assert [g.n for g in grids] == [2, 2, 1]
-    assert [c.id for g in grids for c in g.cells] == [f"C{k}" for k in range(5)]
-    assert grids[2].boxes_by_id() == {"C4": boxes[4]}
+    assert [c.id for g in grids for c in g.cells] == ["C0", "C1", "C0", "C1", "C0"]
+    assert [c.index for g in grids for c in g.cells] == [0, 1, 2, 3, 4]
+    assert grids[2].boxes_by_id() == {"C0": boxes[4]}
     assert compose_grids(image, [], tile_px=32) == []
 
 

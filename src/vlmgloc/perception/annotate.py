@@ -310,19 +310,18 @@ class _FrameAnnotator:
             if result is None or needs_reask(result):
                 failures.append(answer)
                 continue
-            boxes = grid.boxes_by_id()
+            cells = grid.cells_by_id()
             info["dropped"] += result.dropped
             problems.extend(result.problems)
             assert isinstance(result.annotation, GroceryAnnotation)
             suitable = suitable or result.annotation.suitable_for_localization
             for product in result.annotation.products:
-                crop_id = normalize_crop_id(product.id)
-                box = boxes.get(crop_id)
-                if box is None:
+                cell = cells.get(normalize_crop_id(product.id))
+                if cell is None:
                     info["dropped"] += 1
                     problems.append(f"product '{product.product_name}' has id {product.id!r}, not a crop of this grid")
                     continue
-                products.append(replace(product, id=crop_id, box=box))
+                products.append(replace(product, id=f"C{cell.index}", box=cell.box))
         info["kept"] = len(products)
         if problems:
             info["problems"] = problems[:_MAX_PROBLEMS_KEPT]

@@ -2,8 +2,9 @@
 
 The paper sends the VLM one image holding all product crops of a frame, each labelled with an ID,
 and asks for one answer per ID. :func:`compose_grids` builds that image (several when a frame has
-more crops than fit one grid, IDs continuing across them) and keeps the ID -> box map, so each
-product the VLM names goes back to its box, hence to a bearing and a depth.
+more crops than fit one grid) and keeps the ID -> box map, so each
+product the VLM names goes back to its box, hence to a bearing and a depth. Each grid is labelled
+from C0, exactly as the prompt describes it; a cell's ``index`` is the box's place in the frame.
 
 Layout choices the paper leaves open (documented in ``docs/vlm.md``): each box is enlarged by
 ``pad`` of its size on every side (context helps reading a label), resized to fit a square tile
@@ -33,11 +34,13 @@ _GAP = (255, 255, 255)
 
 @dataclass(frozen=True)
 class GridCell:
-    """One tile: its ID, the source box (0-1000 ``[y1, x1, y2, x2]``) and where it sits in the grid (pixels)."""
+    """One tile: its label in this grid, the source box (0-1000 ``[y1, x1, y2, x2]``), where it sits
+    in the grid image (pixels) and the box's index in the frame's box list."""
 
     id: str
     box: Box
     tile: tuple[int, int, int, int]
+    index: int
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,9 @@ class CropGrid:
 
     def boxes_by_id(self) -> dict[str, Box]:
         return {cell.id: cell.box for cell in self.cells}
+
+    def cells_by_id(self) -> dict[str, GridCell]:
+        return {cell.id: cell for cell in self.cells}
 
 
 def normalize_crop_id(value: str, prefix: str = "C") -> str:
@@ -102,7 +108,7 @@ def compose_grids(image: "Image.Image", boxes: list[Box], tile_px: int = 224, ma
         gap_px: white space between cells, so no crop seems to belong to a neighbour's label.
 
     Returns:
-        One :class:`CropGrid` per ``max_per_grid`` boxes (none for no boxes).
+        One :class:`CropGrid` per ``max_per_grid`` boxes (none for no boxes), each labelled from C0.
     """
     from PIL import Image, ImageDraw
 
@@ -129,7 +135,7 @@ def compose_grids(image: "Image.Image", boxes: list[Box], tile_px: int = 224, ma
         draw = ImageDraw.Draw(canvas)
         cells: list[GridCell] = []
         for k, box in enumerate(chunk):
-            crop_id = f"{prefix}{start + k}"
+            crop_id = f"{prefix}{k}"
             row, col = divmod(k, cols)
             x0, y0 = col * step_x, row * step_y
             draw.rectangle((x0, y0, x0 + cell_w - 1, y0 + cell_h - 1), fill=_BACKGROUND)
@@ -140,6 +146,7 @@ def compose_grids(image: "Image.Image", boxes: list[Box], tile_px: int = 224, ma
             canvas.paste(crop, (x0 + (tile_px - size[0]) // 2, y0 + band + (tile_px - size[1]) // 2))
             draw.rectangle((x0, y0, x0 + cell_w - 1, y0 + band - 1), fill=_BAND)
             draw.text((x0 + 3, y0 + 1), crop_id, fill=_TEXT, font=font)
-            cells.append(GridCell(crop_id, tuple(float(v) for v in box), (x0, y0, x0 + cell_w, y0 + cell_h)))  # type: ignore[arg-type]
+            cells.append(GridCell(crop_id, tuple(float(v) for v in box),  # type: ignore[arg-type]
+                                  (x0, y0, x0 + cell_w, y0 + cell_h), start + k))
         grids.append(CropGrid(canvas, tuple(cells)))
     return grids

@@ -1,0 +1,287 @@
+"""The annotate pipeline end to end against loopback servers: lab and grocery, failures, resume, replay, CLI."""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from tests.perception.vlm.conftest import GEMINI_KEY, gemini_key  # noqa: F401 (fixture)
+from tests.perception.vlm.fake_servers import Recorded, Reply, ScriptedServer, gemini_body, gemini_error, openai_body
+from vlmgloc.cli import main
+from vlmgloc.data import CameraModel, Dataset, DatasetWriter, Frame
+from vlmgloc.maps import OccupancyMap
+from vlmgloc.perception.annotate import AnnotateOptions, annotate_sequence, box_median_depth, load_depth
+from vlmgloc.perception.cache import VlmCache
+from vlmgloc.perception.detector import BoxesFromFile
+from vlmgloc.perception.vlm.base import PermanentVlmError
+from vlmgloc.perception.vlm.client import VlmClient
+from vlmgloc.perception.vlm.gemini import GeminiBackend
+from vlmgloc.perception.vlm.prompts import REASK_SUFFIX
+from vlmgloc.perception.vlm.replay import ReplayBackend
+from vlmgloc.perception.vlm.retry import Retrier, RetryPolicy
+
+CAMERA = CameraModel(hfov_deg=60.0, width=80, height=40)
+LAB_ANSWER = json.dumps([
+    {"box": [0, 0, 500, 500], "label": "yellow flammables cabinet", "perm": "S", "conf": 0.9},
+    {"box": [500, 500, 1000, 1000], "label": "black mesh office chair", "perm": "QS", "conf": 0.8},
+])
+SHELF_BOXES = [[100, 50, 900, 300], [100, 350, 900, 600], [100, 650, 900, 950]]
+N_FRAMES = 6
+
+
+def depth_mm(i: int) -> np.ndarray:
+    """Left half 1000 + 100 i mm, right half 3000 mm, a strip of invalid zeros."""
+    depth = np.full((40, 80), 3000, dtype=np.uint16)
+    depth[:, :40] = 1000 + 100 * i
+    depth[:5, :] = 0
+    return depth
+
+
+def make_dataset(root: Path, domain: str = "lab", stored: bool = False) -> Path:
+    grid = np.zeros((20, 20), dtype=np.int8)
+    writer = DatasetWriter(root, "tiny", domain, CAMERA, OccupancyMap.from_array(grid, 0.1))
+    folder = root / "sequences" / "walk"
+    (folder / "images").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    frames = []
+    for i in range(N_FRAMES):
+        image = Image.new("RGB", (80, 40), (30 * i, 200 - 20 * i, 90))
+        image.save(folder / "images" / f"{i:04d}.png")
+        Image.fromarray(depth_mm(i)).save(folder / "depth" / f"{i:04d}.png")
+        annotation = None
+        if stored:
+            annotation = ({"objects": [{"box": [0, 0, 500, 500], "label": f"poster {i}", "perm": "S", "conf": 0.7,
+                                        "depth_m": 9.0}]} if domain == "lab" else
+                          {"products": [{"id": "C0", "product_name": f"tea {i}", "brand": None, "category": "Tea",
+                                         "is_blurry": False, "box": SHELF_BOXES[0], "depth_m": None}],
+                           "suitable_for_localization": True})
+        frames.append(Frame(t=float(i), odom=(0.1 * i, 0.0, 0.0), image=f"images/{i:04d}.png",
+                            depth=f"depth/{i:04d}.png", annotation=annotation))
+    writer.write_sequence("walk", frames, kind="mapping")
+    writer.close()
+    with (folder / "frames.jsonl").open("a") as handle:
+        handle.write("{this line is broken\n")
+    return root
+
+
+def read_lines(root: Path) -> list[str]:
+    return (root / "sequences" / "walk" / "frames.jsonl").read_text().splitlines()
+
+
+def frames_of(root: Path) -> list[dict]:
+    return [json.loads(line) for line in read_lines(root)[:N_FRAMES]]
+
+
+def client_for(url: str, cache_path: Path, attempts: int = 3) -> VlmClient:
+    return VlmClient(GeminiBackend(base_url=url, timeout_s=5), VlmCache(cache_path),
+                     Retrier(RetryPolicy(max_attempts=attempts), sleep=lambda s: None))
+
+
+def prompt_of(record: Recorded) -> str:
+    return record.body["contents"][0]["parts"][-1]["text"]
+
+
+def test_lab_frames_annotated_with_depth_and_written_atomically(tmp_path, gemini_key):
+    root = make_dataset(tmp_path / "ds")
+    before = read_lines(root)
+    with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
+        client = client_for(server.url, tmp_path / "cache.sqlite")
+        report = annotate_sequence(Dataset.open(root), "walk", client=client,
+                                   options=AnnotateOptions(max_concurrency=3))
+        hits = server.hits
+    assert hits == N_FRAMES and (report.ok, report.failed, report.frames) == (N_FRAMES, 0, N_FRAMES)
+    for i, frame in enumerate(frames_of(root)):
+        chair, cabinet = sorted(frame["annotation"]["objects"], key=lambda o: o["label"])
+        assert cabinet["label"] == "yellow flammables cabinet" and cabinet["perm"] == "S"
+        assert cabinet["depth_m"] == pytest.approx(1.0 + 0.1 * i)
+        assert chair["depth_m"] == pytest.approx(3.0)
+        assert frame["vlm"]["status"] == "ok" and frame["vlm"]["model"] == "gemini-3-flash-preview"
+        assert frame["vlm"]["cached"] is False
+    assert read_lines(root)[-1] == before[-1] == "{this line is broken"
+    assert not list((root / "sequences" / "walk").glob("*.bak"))
+    assert client.stats.input_tokens == N_FRAMES * 1200
+
+
+def test_unparsable_answer_is_reasked_once_then_failed_with_raw_text(tmp_path, gemini_key):
+    root = make_dataset(tmp_path / "ds")
+
+    def script(record: Recorded, index: int) -> Reply:
+        if prompt_of(record).endswith(REASK_SUFFIX) and index % 4 != 3:
+            return Reply(200, gemini_body(LAB_ANSWER))
+        return Reply(200, gemini_body("Sorry, I see a lab with some objects."))
+
+    with ScriptedServer(script) as server:
+        report = annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"),
+                                   options=AnnotateOptions(max_concurrency=1))
+        hits = server.hits
+    assert hits == 2 * N_FRAMES and report.reasked == N_FRAMES
+    frames = frames_of(root)
+    failed = [f for f in frames if f["vlm"]["status"] == "failed"]
+    assert report.failed == len(failed) >= 1 and report.ok == N_FRAMES - len(failed)
+    for frame in failed:
+        assert "annotation" not in frame
+        assert frame["vlm"]["raw_text"] == "Sorry, I see a lab with some objects."
+        assert frame["vlm"]["reasked"] is True
+    assert all(len(f["annotation"]["objects"]) == 2 for f in frames if f["vlm"]["status"] == "ok")
+
+
+def test_transient_failures_never_stop_the_run_and_are_not_cached(tmp_path, gemini_key):
+    root = make_dataset(tmp_path / "ds")
+    with ScriptedServer([Reply(503, gemini_error(503, "UNAVAILABLE", "overloaded"))]) as server:
+        report = annotate_sequence(Dataset.open(root), "walk",
+                                   client=client_for(server.url, tmp_path / "c.sqlite", attempts=2))
+        assert server.hits == 2 * N_FRAMES
+    assert report.failed == N_FRAMES
+    assert {f["vlm"]["failure"] for f in frames_of(root)} == {"transient"}
+    with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
+        report = annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"))
+        assert server.hits == N_FRAMES
+    assert report.ok == N_FRAMES
+
+
+def test_killed_run_resumes_without_repeating_a_request(tmp_path, gemini_key):
+    root = make_dataset(tmp_path / "ds")
+    original = read_lines(root)
+    done = []
+
+    def kill_after_three(outcome) -> None:
+        done.append(outcome)
+        if len(done) == 3:
+            raise KeyboardInterrupt
+
+    with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
+        with pytest.raises(KeyboardInterrupt):
+            annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"),
+                              options=AnnotateOptions(max_concurrency=1), on_frame=kill_after_three)
+        first_hits = server.hits
+    assert first_hits == 3 and read_lines(root) == original
+    with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
+        client = client_for(server.url, tmp_path / "c.sqlite")
+        report = annotate_sequence(Dataset.open(root), "walk", client=client)
+        second_hits = server.hits
+    assert second_hits == N_FRAMES - 3 and client.stats.cache_hits == 3
+    assert report.ok == N_FRAMES
+    assert sorted(f["vlm"]["cached"] for f in frames_of(root)) == [False] * 3 + [True] * 3
+
+
+def test_rejected_key_stops_the_run_and_the_key_never_leaks(tmp_path, gemini_key, caplog):
+    caplog.set_level(logging.DEBUG)
+    root = make_dataset(tmp_path / "ds")
+    original = read_lines(root)
+    with ScriptedServer([Reply(403, gemini_error(403, "PERMISSION_DENIED", f"key {gemini_key} rejected"))]) as server:
+        with pytest.raises(PermanentVlmError) as caught:
+            annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"))
+    assert read_lines(root) == original
+    assert gemini_key not in str(caught.value)
+    with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
+        annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"))
+    for path in [tmp_path / "c.sqlite", *tmp_path.glob("c.sqlite*"), root / "sequences" / "walk" / "frames.jsonl"]:
+        assert GEMINI_KEY.encode() not in path.read_bytes(), path
+    assert gemini_key not in caplog.text
+
+
+def grocery_script(record: Recorded, index: int) -> Reply:
+    """Names every crop of the grid the prompt announces, plus one ID that is not in the grid."""
+    n = int(re.search(r"a grid of (\d+) product images", prompt_of(record)).group(1))
+    products = [{"id": f"C{k}", "product_name": f"Product {k}", "brand": "Laxmi", "category": "Lentils",
+                 "is_blurry": False} for k in range(n)]
+    products.append({"id": "C99", "product_name": "ghost", "brand": None, "category": None, "is_blurry": False})
+    return Reply(200, gemini_body(json.dumps({"products": products, "suitable_for_localization": True})))
+
+
+def test_grocery_crops_go_back_to_their_boxes(tmp_path, gemini_key):
+    root = make_dataset(tmp_path / "ds", domain="grocery")
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps({f"images/{i:04d}.png": SHELF_BOXES for i in range(N_FRAMES - 1)}))
+    with ScriptedServer(grocery_script) as server:
+        report = annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"),
+                                   detector=BoxesFromFile(boxes), options=AnnotateOptions(max_crops_per_grid=2))
+        requests = list(server.requests)
+    assert len(requests) == 2 * (N_FRAMES - 1), "two grids per frame, none for the frame without boxes"
+    assert sorted(re.search(r"grid of (\d+)", prompt_of(r)).group(1) for r in requests) == ["1"] * 5 + ["2"] * 5
+    frames = frames_of(root)
+    for i, frame in enumerate(frames[:-1]):
+        products = frame["annotation"]["products"]
+        assert [p["id"] for p in products] == ["C0", "C1", "C2"]
+        assert [p["box"] for p in products] == SHELF_BOXES
+        assert [p["product_name"] for p in products] == ["Product 0", "Product 1", "Product 0"]
+        assert products[0]["depth_m"] == pytest.approx(1.0 + 0.1 * i)
+        assert products[2]["depth_m"] == pytest.approx(3.0)
+        assert frame["annotation"]["suitable_for_localization"] is True
+        assert frame["vlm"]["status"] == "partial" and frame["vlm"]["dropped"] == 2
+    assert frames[-1]["annotation"] == {"products": [], "suitable_for_localization": False}
+    assert report.partial == N_FRAMES - 1 and report.ok == 1
+
+
+def test_grocery_needs_a_detector(tmp_path, gemini_key):
+    root = make_dataset(tmp_path / "ds", domain="grocery")
+    with pytest.raises(Exception, match="detector"):
+        annotate_sequence(Dataset.open(root), "walk", client=client_for("http://127.0.0.1:9", tmp_path / "c.sqlite"))
+
+
+@pytest.mark.parametrize("domain", ["lab", "grocery"])
+def test_replay_runs_the_pipeline_offline(tmp_path, domain):
+    root = make_dataset(tmp_path / "ds", domain=domain, stored=True)
+    dataset = Dataset.open(root)
+    report = annotate_sequence(dataset, "walk", replay=ReplayBackend(dataset))
+    assert report.ok == N_FRAMES
+    for i, frame in enumerate(frames_of(root)):
+        if domain == "lab":
+            (obj,) = frame["annotation"]["objects"]
+            assert obj["label"] == f"poster {i}" and obj["depth_m"] == pytest.approx(1.0 + 0.1 * i)
+        else:
+            (product,) = frame["annotation"]["products"]
+            assert product["product_name"] == f"tea {i}" and product["box"] == SHELF_BOXES[0]
+            assert product["depth_m"] == pytest.approx(1.0 + 0.1 * i)
+        assert frame["vlm"]["backend"] == "replay"
+
+
+def test_replay_backend_generate_matches_by_image_bytes(tmp_path):
+    root = make_dataset(tmp_path / "ds", stored=True)
+    backend = ReplayBackend(Dataset.open(root))
+    image = (root / "sequences" / "walk" / "images" / "0003.png").read_bytes()
+    assert "poster 3" in backend.generate([image], "any prompt").text
+    with pytest.raises(PermanentVlmError):
+        backend.generate([Image.new("RGB", (5, 5))], "any prompt")
+
+
+def test_depth_helpers(tmp_path):
+    path = tmp_path / "d.png"
+    Image.fromarray(depth_mm(2)).save(path)
+    depth = load_depth(path, 0.001)
+    assert box_median_depth(depth, (0, 0, 1000, 500)) == pytest.approx(1.2)
+    assert box_median_depth(depth, (0, 0, 100, 1000)) is None
+    np.save(tmp_path / "f.npy", np.full((4, 4), 2.5, dtype=np.float32))
+    assert box_median_depth(load_depth(tmp_path / "f.npy", 0.001), (0, 0, 1000, 1000)) == 2.5
+    Image.new("L", (4, 4)).save(tmp_path / "eight.png")
+    with pytest.raises(Exception, match="16-bit"):
+        load_depth(tmp_path / "eight.png", 0.001)
+
+
+def test_cli_replay_and_gemini(tmp_path, gemini_key, monkeypatch):
+    root = make_dataset(tmp_path / "ds", stored=True)
+    assert main(["annotate", str(root), "--backend", "replay"]) == 0
+    assert frames_of(root)[0]["vlm"]["backend"] == "replay"
+    with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
+        code = main(["annotate", str(root), "--backend", "gemini", "--base-url", server.url,
+                     "--sequence", "walk", "--max-concurrency", "2", "--rpm", "6000"])
+        assert code == 0 and server.hits == N_FRAMES
+    assert (root / ".vlmgloc" / "vlm_cache.sqlite").is_file()
+    assert all(len(f["annotation"]["objects"]) == 2 for f in frames_of(root))
+    assert main(["annotate", str(root), "--backend", "gemini", "--sequence", "nope"]) == 1
+
+
+def test_cli_openai_compatible_local_server(tmp_path, monkeypatch):
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    root = make_dataset(tmp_path / "ds")
+    with ScriptedServer([Reply(200, openai_body(LAB_ANSWER))]) as server:
+        code = main(["annotate", str(root), "--backend", "openai", "--model", "qwen2.5-vl",
+                     "--base-url", server.url + "/v1", "--cache", str(tmp_path / "c.sqlite")])
+        assert code == 0 and server.hits == N_FRAMES
+    assert frames_of(root)[0]["vlm"]["model"] == "qwen2.5-vl"
