@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.data import Dataset, Frame
 from vlmgloc.data.dataset import Sequence
-from vlmgloc.errors import DatasetError, VlmGlocError
+from vlmgloc.errors import DatasetError, VlmBackendError, VlmGlocError
 from vlmgloc.perception.annotations import (
     GroceryAnnotation,
     GroceryProduct,
@@ -43,6 +43,7 @@ from vlmgloc.perception.annotations import (
 )
 from vlmgloc.perception.detector import Detector
 from vlmgloc.perception.grid import compose_grids, normalize_crop_id
+from vlmgloc.perception.vlm.base import image_mime_type
 from vlmgloc.perception.vlm.client import Answer, VlmClient
 from vlmgloc.perception.vlm.prompts import REASK_SUFFIX, load_prompt, render_prompt, response_schema
 from vlmgloc.perception.vlm.replay import ReplayBackend
@@ -176,6 +177,19 @@ def _with_depth(annotation: LabAnnotation | GroceryAnnotation, depth: NDArray[np
     ), suitable_for_localization=annotation.suitable_for_localization)
 
 
+def _sendable_image(path: Path) -> Any:
+    """The image file's bytes as they are when a VLM reads the format (PNG, JPEG, WebP, ...), else decoded."""
+    data = path.read_bytes()
+    try:
+        image_mime_type(data)
+        return data
+    except VlmBackendError:
+        from PIL import Image
+
+        with Image.open(path) as image:
+            return image.convert("RGB")
+
+
 def _summary(result: ParseResult) -> dict[str, Any]:
     info: dict[str, Any] = {"kept": result.kept, "dropped": result.dropped}
     if result.problems:
@@ -274,7 +288,7 @@ class _FrameAnnotator:
         if not path.is_file():
             return FrameOutcome(line, "failed", info={"failure": "missing_image", "message": f"{path} not found"})
         prompt = render_prompt(self.template)
-        answer, result, reasked = self._ask([path.read_bytes()], prompt)
+        answer, result, reasked = self._ask([_sendable_image(path)], prompt)
         if result is None or needs_reask(result):
             return self._failed(line, answer, result, reasked)
         annotation = _with_depth(result.annotation, self._depth(frame))
@@ -402,13 +416,16 @@ def annotate_sequence(dataset: Dataset, sequence_name: str, client: VlmClient | 
         for line, frame in jobs:
             run(line, frame)
     else:
-        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vlm") as pool:
+        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vlm")
+        try:
             futures = [pool.submit(run, line, frame) for line, frame in jobs]
-            done, pending = wait(futures, return_when=FIRST_EXCEPTION)
-            for future in pending:
-                future.cancel()
+            done, _ = wait(futures, return_when=FIRST_EXCEPTION)
             for future in done:
                 future.result()
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
     if write and outcomes:
         report.written = rewrite_frames(sequence.frames_path, outcomes)
     return report
