@@ -129,11 +129,13 @@ def waypoint_poses(waypoints=WAYPOINTS, step_m: float = 0.15) -> np.ndarray:
 
 def simulate_drive(occupancy_map: OccupancyMap, encoder: HashingEncoder, rng: np.random.Generator,
                    gt: np.ndarray | None = None, semantic_interval: int = 5, n_beams: int = 180,
-                   max_beams: int = 60, range_max: float = 8.0) -> Drive:
+                   max_beams: int = 60, range_max: float = 8.0, kidnap_at: int | None = None) -> Drive:
+    """Drive along ``gt`` (default: the waypoint loop). At ``kidnap_at`` the robot is carried to
+    ``gt[kidnap_at]`` while the odometry reports no motion."""
     gt = waypoint_poses() if gt is None else gt
     odom = [np.array([0.0, 0.0, 0.0])]
-    for a, b in zip(gt[:-1], gt[1:]):
-        rel = se2_relative(a, b)
+    for i, (a, b) in enumerate(zip(gt[:-1], gt[1:]), start=1):
+        rel = np.zeros(3) if i == kidnap_at else se2_relative(a, b)
         noisy = rel + rng.normal(0.0, [0.01, 0.005, 0.005])
         odom.append(se2_compose(odom[-1], noisy))
     angles = np.linspace(-np.pi, np.pi, n_beams, endpoint=False)

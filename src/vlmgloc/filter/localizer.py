@@ -22,6 +22,7 @@ from vlmgloc.filter.range_model import PreparedScan
 from vlmgloc.filter.recovery import SemanticRecoveryMonitor
 from vlmgloc.filter.semantic_model import SemanticMapLike, SemanticQuery
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
+from vlmgloc.geometry import angle_diff
 from vlmgloc.maps import OccupancyMap
 
 __all__ = ["SemanticObservation", "Estimate", "Localizer", "VlmGlocLocalizer", "make_localizer", "METHODS"]
@@ -75,23 +76,38 @@ class VlmGlocLocalizer(MclLocalizer):
         self.info.recovered = True
 
     # ----------------------------------------------------------------- updates
-    def _semantic_log_likelihood(self, semantic: SemanticObservation) -> tuple[NDArray[np.float64], float | None]:
-        """(log L_sem^alpha at every particle, semantic gap for the recovery monitor)."""
+    def _semantic_log_likelihood(
+        self, semantic: SemanticObservation
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """(log L_sem^alpha, cosine at every particle, the map's best cosine or NaN when not needed)."""
         query = SemanticQuery(self.semantic_map, semantic.embedding)  # type: ignore[arg-type]
         cosine = query.cosine(self.particles.poses)
-        gap = None
-        if self.config.recovery.enabled:
-            gap = query.best_score - float(self.particles.weights() @ cosine)
+        best = query.best_score if self.config.recovery.enabled else float("nan")
         cfg = self.config.semantic
-        return (cfg.alpha * cfg.temperature) * cosine, gap
+        return (cfg.alpha * cfg.temperature) * cosine, cosine, best
+
+    def _mode_members(self) -> NDArray[np.bool_] | None:
+        """Particles of the last estimate's mode (within eps in x, y and pi/4 in heading), or None
+        when recovery is off or there is no estimate yet (nothing to recover from)."""
+        estimate = self.last_estimate
+        if not self.config.recovery.enabled or estimate is None or estimate.pose is None:
+            return None
+        poses = self.particles.poses
+        near = np.hypot(poses[:, 0] - estimate.pose[0], poses[:, 1] - estimate.pose[1]) <= self.config.estimate.dbscan_eps
+        near &= np.abs(angle_diff(poses[:, 2], estimate.pose[2])) <= np.pi / 4
+        return near if near.any() else None
 
     def _range_beta(self, scan: PreparedScan | None) -> float:
         cfg = self.config.semantic
         if scan is None or scan.n_beams == 0 or cfg.beta_before == cfg.beta_after:
             return cfg.beta_before if scan is not None else 0.0
-        spread = self.cloud_spread()
-        self.info.spread_m = spread
-        return cfg.beta_after if spread < cfg.convergence_spread_m else cfg.beta_before
+        return cfg.beta_after if self._spread() < cfg.convergence_spread_m else cfg.beta_before
+
+    def _spread(self) -> float:
+        """sigma_t of the cloud as it is now (computed once per step, before the range update)."""
+        if not np.isfinite(self.info.spread_m):
+            self.info.spread_m = self.cloud_spread()
+        return self.info.spread_m
 
     def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
         semantic_frame = semantic is not None and semantic.has_embedding
@@ -100,12 +116,14 @@ class VlmGlocLocalizer(MclLocalizer):
             assert semantic is not None
             if not self.initialized:
                 self._seed(semantic.embedding, scan)  # type: ignore[arg-type]
-            log_sem, gap = self._semantic_log_likelihood(semantic)
-            range_health = None
-            if self.config.recovery.enabled and scan is not None and scan.n_beams:
-                range_ll = self.range_log_likelihood(scan)
-                range_health = float(self.particles.weights() @ range_ll) / scan.n_beams
-            self.monitor.observe(gap, range_health)
+            log_sem, cosine, best = self._semantic_log_likelihood(semantic)
+            mode = self._mode_members()
+            if mode is not None:
+                range_health = None
+                if scan is not None and scan.n_beams:
+                    range_ll = self.range_log_likelihood(scan)
+                    range_health = float(np.max(range_ll[mode])) / scan.n_beams
+                self.monitor.observe(best - float(np.max(cosine[mode])), range_health)
             self.particles.add_log_likelihood(log_sem)
             self.info.semantic_update = True
         beta = self._range_beta(scan)

@@ -89,6 +89,7 @@ class MclLocalizer:
         self.previous_odom: NDArray[np.float64] | None = None
         self.frame = 0
         self.info = StepInfo()
+        self.last_estimate: Estimate | None = None
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -107,7 +108,8 @@ class MclLocalizer:
         self._measure(prepared, semantic)
         self._maybe_resample()
         self.frame += 1
-        return estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
+        self.last_estimate = estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
+        return self.last_estimate
 
     # ----------------------------------------------------------------- pieces
     def prepare_scan(self, scan: object | None) -> PreparedScan | None:

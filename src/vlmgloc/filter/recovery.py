@@ -1,12 +1,15 @@
 """Recovery from a wrong mode (beyond the paper; ``config.recovery``, off in the paper presets).
 
-* :class:`SemanticRecoveryMonitor` (VLM-GLoc, FCS-MCL): at every semantic update it records how much
-  worse the particles explain the query than the best map cell does (the *semantic gap*,
-  ``max_cells cos - sum_n w_n cos_n`` with the weights before the update) and how well they explain
-  the scan (weighted mean per-beam range log likelihood). When the gap averaged over the last
-  ``window`` updates exceeds ``semantic_drop``, or the averaged range health falls below
-  ``range_threshold`` (``trigger = "either"``; ``"both"`` needs both), it asks for an injection, at
-  most once per ``cooldown`` frames.
+* :class:`SemanticRecoveryMonitor` (VLM-GLoc): at every semantic update *while there is an
+  estimate* (a wrong mode can only be left once one has been chosen) the localizer reports two
+  health signals of the estimate's mode (the particles within ``dbscan_eps`` and pi/4 of it): the
+  *semantic gap* ``max_cells cos(e_t, e_i) - max_mode cos(e_t, E_M(x_n))`` (how much better some map
+  cell explains the query than the best hypothesis of the mode) and the *range health*
+  ``max_mode L_range(z_t | x_n) / B`` (the best per-beam range log likelihood in the mode). When the
+  *median* gap of the last ``window`` updates exceeds ``semantic_drop``, or the median range health
+  falls below ``range_threshold`` (``trigger = "either"``; ``"both"`` needs both), it asks for an
+  injection, at most once per ``cooldown`` frames. Medians, not means: one odd VLM description or
+  one cluttered scan must not trigger it; a majority of the window must.
 * :class:`AugmentedMclMonitor` (AMCL): Probabilistic Robotics Table 8.3. Short- and long-term averages
   ``w_fast``, ``w_slow`` of the mean measurement likelihood; at resampling each particle is replaced
   by a uniform one with probability ``max(0, 1 - w_fast / w_slow)``.
@@ -43,12 +46,12 @@ class SemanticRecoveryMonitor:
     @property
     def semantic_low(self) -> bool:
         full = len(self._gaps) == self._gaps.maxlen
-        return full and float(np.mean(self._gaps)) > self.config.semantic_drop
+        return full and float(np.median(self._gaps)) > self.config.semantic_drop
 
     @property
     def range_low(self) -> bool:
         full = len(self._range) == self._range.maxlen
-        return full and float(np.mean(self._range)) < self.config.range_threshold
+        return full and float(np.median(self._range)) < self.config.range_threshold
 
     def should_recover(self, frame: int) -> bool:
         """True when recovery is enabled, the signals say so and the cooldown has passed."""

@@ -1,0 +1,122 @@
+import numpy as np
+import pytest
+
+from vlmgloc.config import preset
+from vlmgloc.errors import LocalizationError
+from vlmgloc.filter.localizer import make_localizer
+from vlmgloc.filter.mcl import capped_range_increment
+from vlmgloc.filter.types import Localizer
+from tests.filter import world
+
+
+@pytest.fixture(scope="module")
+def setting():
+    occupancy = world.build_map()
+    encoder = world.HashingEncoder()
+    smap = world.build_semantic_map(occupancy, encoder)
+    drive = world.simulate_drive(occupancy, encoder, np.random.default_rng(1))
+    return occupancy, encoder, smap, drive
+
+
+def converged_frames(estimates, gt, t_thresh=0.7, r_thresh=np.pi / 4):
+    return np.array([world.error(e, g)[0] < t_thresh and world.error(e, g)[1] < r_thresh for e, g in zip(estimates, gt)])
+
+
+@pytest.mark.parametrize("preset_name", ["grocery", "lab"])
+def test_vlmgloc_localizes_globally_from_semantics(setting, preset_name):
+    occupancy, _, smap, drive = setting
+    loc = make_localizer("vlmgloc", occupancy, smap, preset(preset_name), np.random.default_rng(0))
+    assert isinstance(loc, Localizer)
+    assert loc.step(drive.odom[0]).pose is None  # a uniform cloud is no answer
+    loc.reset(np.random.default_rng(0))
+    ests = world.run(loc, drive)
+    ok = converged_frames(ests, drive.gt)
+    assert ok[:40].any() and ok[-60:].mean() > 0.7
+    assert loc.config.semantic.range_mode != "reweight" or ok[-60:].all()
+
+
+def test_amcl_localizes_globally_from_a_uniform_start(setting):
+    occupancy, _, _, drive = setting
+    loc = make_localizer("amcl", occupancy, None, preset("grocery"), np.random.default_rng(0))
+    ests = world.run(loc, drive)
+    ok = converged_frames(ests, drive.gt)
+    assert not ok[:5].any() and ok[-80:].all()
+    assert len(loc.particles) < 1500  # KLD shrank the converged cloud
+
+
+def test_fcs_localizes_with_class_vectors(setting):
+    occupancy, _, smap, drive = setting
+    loc = make_localizer("fcs", occupancy, smap, preset("grocery"), np.random.default_rng(0))
+    ok = converged_frames(world.run(loc, drive), drive.gt)
+    assert ok[-60:].all()
+
+
+def test_hierarchy_uses_no_range_until_the_cloud_converges(setting):
+    occupancy, _, smap, drive = setting
+    loc = make_localizer("vlmgloc", occupancy, smap, preset("grocery"), np.random.default_rng(0))
+    betas, spreads = [], []
+    for i in range(60):  # the first semantic observation comes at frame 5: range alone must do nothing before
+        loc.step(drive.odom[i], drive.scans[i], drive.observations[i] if i >= 5 else None)
+        betas.append(loc.info.range_beta)
+        spreads.append(loc.info.spread_m)
+    betas, spreads = np.array(betas), np.array(spreads)
+    assert np.all(betas[:5] == 0.0) and np.all(spreads[:5] > 3.0)
+    assert np.all(betas[spreads >= 3.0] == 0.0) and np.all(betas[spreads < 3.0] == 0.10) and (spreads < 3.0).any()
+
+
+def test_same_seed_same_estimates(setting):
+    occupancy, _, smap, drive = setting
+    runs = []
+    for _ in range(2):
+        loc = make_localizer("vlmgloc", occupancy, smap, preset("grocery"), np.random.default_rng(5))
+        runs.append([e.pose for e in world.run(loc, drive, stop=40)])
+    assert all((a is None and b is None) or np.array_equal(a, b) for a, b in zip(*runs))
+
+
+@pytest.mark.parametrize("preset_name", ["grocery", "lab"])
+def test_kidnapped_robot_relocalizes_only_with_recovery(setting, preset_name):
+    occupancy, encoder, smap, _ = setting
+    base = world.waypoint_poses()
+    # Carried from frame 120 of the loop to frame 200 while odometry reports no motion. The lab preset
+    # has no online range weighting, so its semantic-only tracking gets a longer drive to settle.
+    gt = np.concatenate([base[:120], base[200:]] + ([base[:40]] if preset_name == "lab" else []))
+    drive = world.simulate_drive(occupancy, encoder, np.random.default_rng(1), gt=gt, kidnap_at=120)
+    results, recoveries = {}, {}
+    for enabled in (False, True):
+        loc = make_localizer("vlmgloc", occupancy, smap, preset(preset_name, recovery={"enabled": enabled}),
+                             np.random.default_rng(0))
+        ests, recovered = [], []
+        for i in range(len(gt)):
+            ests.append(loc.step(drive.odom[i], drive.scans[i], drive.observations[i]))
+            recovered.append(loc.info.recovered)
+        results[enabled], recoveries[enabled] = converged_frames(ests, drive.gt), np.flatnonzero(recovered)
+    for ok in results.values():
+        assert ok[90:120].all()  # localized before the kidnapping
+    assert not results[False][-30:].any() and len(recoveries[False]) == 0
+    assert any(120 < r <= 150 for r in recoveries[True])
+    assert results[True][-30:].all()
+
+
+def test_capped_range_increment():
+    ll = np.array([-10.0, -20.0, -30.0, -110.0])
+    assert capped_range_increment(ll, 0.1, None) == pytest.approx([0.0, -1.0, -2.0, -10.0])
+    # median gap (1.0 + 2.0) / 2 = 1.5 > cap 0.5: scaled by 1/3
+    assert capped_range_increment(ll, 0.1, 0.5) == pytest.approx([0.0, -1 / 3, -2 / 3, -10 / 3])
+    assert capped_range_increment(ll, 0.1, 5.0) == pytest.approx([0.0, -1.0, -2.0, -10.0])
+
+
+def test_bad_inputs_are_clear_errors(setting):
+    occupancy, _, smap, drive = setting
+    with pytest.raises(LocalizationError, match="unknown localization method"):
+        make_localizer("ekf", occupancy, smap, preset("lab"), np.random.default_rng(0))
+    with pytest.raises(LocalizationError, match="needs a semantic map"):
+        make_localizer("vlmgloc", occupancy, None, preset("lab"), np.random.default_rng(0))
+    loc = make_localizer("amcl", occupancy, None, preset("lab"), np.random.default_rng(0))
+    with pytest.raises(LocalizationError, match="odometry"):
+        loc.step(np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(LocalizationError, match="scan"):
+        loc.step(np.zeros(3), scan=[1.0, 2.0])
+    fcs = make_localizer("fcs", occupancy, smap, preset("lab"), np.random.default_rng(0))
+    bad = world.SemanticObservation(None, np.zeros((2, 3)), "", 0.0)
+    with pytest.raises(LocalizationError, match="class vector"):
+        fcs.step(np.zeros(3), semantic=bad)

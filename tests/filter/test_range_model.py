@@ -1,0 +1,77 @@
+import math
+
+import numpy as np
+import pytest
+
+from vlmgloc.config import RangeModelConfig
+from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
+from vlmgloc.maps import OccupancyMap
+
+RANGE_MAX = 8.0
+CFG = RangeModelConfig(sigma_hit=0.3, z_hit=0.95, z_rand=0.05, max_distance_m=2.0)
+RAND = 0.05 / RANGE_MAX
+
+
+def wall_map(origin=(0.0, 0.0, 0.0)) -> OccupancyMap:
+    """4 m x 4 m at 0.1 m; one occupied column at x in [3.0, 3.1)."""
+    grid = np.zeros((40, 40), dtype=np.int8)
+    grid[:, 30] = 100
+    return OccupancyMap.from_array(grid, 0.1, origin)
+
+
+def p_hit(d: float) -> float:
+    return 0.95 * math.exp(-d * d / (2 * 0.3**2)) + RAND
+
+
+def test_hand_worked_scan():
+    field = LikelihoodField(wall_map(), CFG)
+    pose = np.array([[1.05, 2.05, 0.0]])
+    # beam 0: 2.0 m ahead ends in the wall cell (d = 0); beam 1: 1.5 m ahead, 0.5 m from the wall;
+    # beam 2 (pi): 1.5 m back ends off the map (z_rand only); beam 3 (pi): 0.5 m back, 2.5 m from
+    # the wall, clipped to 2.0; beam 4: NaN (skipped); beam 5: max range (skipped).
+    ranges = np.array([2.0, 1.5, 1.5, 0.5, np.nan, RANGE_MAX])
+    angles = np.array([0.0, 0.0, np.pi, np.pi, 0.3, 0.6])
+    scan = PreparedScan.from_arrays(ranges, angles, RANGE_MAX)
+    assert scan.n_beams == 4
+    result = field.evaluate(pose, scan, log_likelihood=True, amcl_weight=True)
+    beams = [p_hit(0.0), p_hit(0.5), RAND, p_hit(2.0)]
+    assert result.n_beams == 4
+    assert result.log_likelihood[0] == pytest.approx(sum(math.log(p) for p in beams), rel=1e-5)
+    assert result.amcl_weight[0] == pytest.approx(1.0 + sum(p**3 for p in beams), rel=1e-5)
+
+
+def test_turned_pose_and_rotated_map_origin_agree_with_distance_lookup():
+    occupancy = wall_map(origin=(-1.0, 0.5, 0.4))
+    field = LikelihoodField(occupancy, CFG)
+    rng = np.random.default_rng(0)
+    poses = np.column_stack([rng.uniform(-1, 3, 50), rng.uniform(0, 4, 50), rng.uniform(-np.pi, np.pi, 50)])
+    angles = np.linspace(-np.pi, np.pi, 30, endpoint=False)
+    ranges = rng.uniform(0.2, 3.0, 30)
+    scan = PreparedScan.from_arrays(ranges, angles, RANGE_MAX)
+    got = field.evaluate(poses, scan).log_likelihood
+    c, s = np.cos(poses[:, 2:3] + angles), np.sin(poses[:, 2:3] + angles)
+    ends = np.stack([poses[:, 0:1] + ranges * c, poses[:, 1:2] + ranges * s], axis=-1)
+    d = occupancy.distance_at(ends, outside=np.nan)
+    p = np.where(np.isnan(d), RAND, 0.95 * np.exp(-np.minimum(d, 2.0) ** 2 / 0.18) + RAND)
+    assert got == pytest.approx(np.log(p).sum(axis=1), rel=1e-4)
+
+
+def test_true_pose_scores_best():
+    occupancy = wall_map()
+    field = LikelihoodField(occupancy, CFG)
+    truth = np.array([1.05, 2.05, 0.1])
+    angles = np.linspace(-0.6, 0.6, 25)
+    scan = PreparedScan.from_arrays(occupancy.raycast(truth, angles, RANGE_MAX), angles, RANGE_MAX)
+    poses = np.array([truth, truth + [0.5, 0, 0], truth + [0, 0, 0.3], truth - [0.4, 0, 0]])
+    ll = field.evaluate(poses, scan).log_likelihood
+    assert int(np.argmax(ll)) == 0
+
+
+def test_beam_subsample_is_even_over_valid_beams():
+    ranges = np.arange(1.0, 11.0)
+    ranges[[1, 4]] = np.nan
+    scan = PreparedScan.from_arrays(ranges, np.arange(10.0), 20.0, max_beams=3)
+    assert list(scan.angles) == [0.0, 6.0, 9.0]  # valid 0,2,3,5,6,7,8,9 -> positions 0, 3.5 (rounds to 4), 7
+    empty = PreparedScan.from_arrays(np.full(4, np.nan), np.zeros(4), 5.0)
+    result = LikelihoodField(wall_map(), CFG).evaluate(np.zeros((3, 3)), empty, amcl_weight=True)
+    assert result.n_beams == 0 and np.all(result.log_likelihood == 0) and np.all(result.amcl_weight == 1)
