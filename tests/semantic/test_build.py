@@ -77,3 +77,17 @@ def test_similarity_peaks_where_the_query_objects_are_seen():
     # the best cells look at the extinguisher (south wall, x = 2): heading points at it
     direction = np.arctan2(0.2 - best[:, 1], 2.0 - best[:, 0])
     assert np.all(np.abs((direction - best[:, 2] + np.pi) % (2 * np.pi) - np.pi) <= np.radians(40.25) + 1e-9)
+
+
+def test_build_map_command(built, tmp_path):
+    from vlmgloc.cli import main
+
+    dataset, _, _ = built
+    out = tmp_path / "cli_map"
+    rc = main(["build-map", str(dataset.root), "--encoder", "hashing", "--out", str(out), "--plot", "mapping:3",
+               "--no-progress"])
+    assert rc == 0
+    assert {p.name for p in out.iterdir()} >= {"arrays.npz", "meta.json", "config.yaml", "similarity.png"}
+    loaded = SemanticMap.load(out, occupancy_map=dataset.map, encoder_fingerprint="hashing-384:v1")
+    assert loaded.grid.heading_bins == 24  # the dataset's domain preset (lab)
+    assert main(["build-map", str(tmp_path / "missing"), "--encoder", "hashing"]) == 1

@@ -54,7 +54,7 @@ def test_over_free_space_keeps_free_lattice_points():
     grid_values[:, 22:24] = 100                       # a wall at x in [2.2, 2.4)
     occ = OccupancyMap.from_array(grid_values, 0.1, (0.0, 0.0, 0.0))
     grid = PoseGrid.over_free_space(occ, 0.5, 8)
-    assert grid.origin == (0.25, 0.25)
+    assert grid.origin == pytest.approx((0.25, 0.25))  # 0.1 m cells: the centre of cell (2, 2)
     assert grid.shape == (4, 8)
     xy = grid.xy
     assert np.all(occ.is_free(xy))

@@ -89,11 +89,17 @@ class PoseGrid:
     @classmethod
     def over_free_space(cls, occupancy_map: OccupancyMap, spacing: float, heading_bins: int,
                         clearance_m: float = 0.0) -> "PoseGrid":
-        """Lattice points at ``spacing`` over the map's extent that fall in free cells (with clearance)."""
+        """Lattice points at ``spacing`` over the map's extent that fall in free cells (with clearance).
+
+        The first point sits at the occupancy cell centre nearest to half a spacing in from the map's
+        corner, so (for spacings that are multiples of the map resolution) every lattice point is a cell
+        centre: never on a cell boundary, where a point's cell would be ambiguous.
+        """
         h, w = occupancy_map.height, occupancy_map.width
         corners = occupancy_map.cell_to_world(np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]]))
         lo, hi = corners.min(axis=0), corners.max(axis=0)
-        origin = lo + 0.5 * spacing
+        res = occupancy_map.resolution
+        origin = lo + (math.floor(0.5 * spacing / res) + 0.5) * res
         n_cols = max(int(math.floor((hi[0] - origin[0]) / spacing)) + 1, 1)
         n_rows = max(int(math.floor((hi[1] - origin[1]) / spacing)) + 1, 1)
         gx, gy = np.meshgrid(origin[0] + spacing * np.arange(n_cols), origin[1] + spacing * np.arange(n_rows))
