@@ -24,6 +24,11 @@ COMMAND_MODULES: tuple[str, ...] = (
     "vlmgloc.commands.import_bag",
     "vlmgloc.commands.annotate",
     "vlmgloc.commands.build_map",
+    "vlmgloc.commands.simulate",
+    "vlmgloc.commands.evaluate",
+    "vlmgloc.commands.demo",
+    "vlmgloc.commands.localize",
+    "vlmgloc.commands.finetune",
 )
 
 err_console = Console(stderr=True)

@@ -81,7 +81,7 @@ class MotionProfile(_Section):
     stop_duration_s: tuple[float, float] = (1.0, 4.0)
     look_around_probability: float = Field(0.25, ge=0.0, le=1.0, description="turn to look left and right at a waypoint")
     pan_amplitude_deg: float = Field(0.0, ge=0.0, description="handheld camera: std of heading offset from the path")
-    pan_time_constant_s: float = Field(2.5, gt=0.0, description="correlation time of the pan (Ornstein-Uhlenbeck)")
+    pan_period_s: tuple[float, float] = Field((5.0, 14.0), description="period range of the smooth pan components")
     heading_wobble_deg: float = Field(1.5, ge=0.0, description="gait / hand shake on the heading (white, per frame)")
     lateral_jitter_m: float = Field(0.25, ge=0.0, description="waypoints are moved this much off the centreline")
     clearance_m: float = Field(0.3, ge=0.0, description="path keeps this distance from occupied cells")
@@ -163,7 +163,7 @@ class GroceryVlmConfig(_Section):
     detector_miss: float = Field(0.12, ge=0.0, le=1.0, description="detector miss rate for a clear product")
     min_crop_px: float = Field(8.0, gt=0.0, description="products narrower than this in the image are not detected")
     blurry_crop_px: float = Field(28.0, gt=0.0, description="crops narrower than this are mostly unreadable")
-    blurry_small_crop: float = Field(0.65, ge=0.0, le=1.0, description="is_blurry chance of a small crop")
+    blurry_small_crop: float = Field(0.65, ge=0.0, le=1.0, description="added is_blurry chance of a crop at min_crop_px (linear to 0 at blurry_crop_px)")
     blurry_clear_crop: float = Field(0.05, ge=0.0, le=1.0, description="is_blurry chance of a large, sharp crop")
     blurry_oblique: float = Field(0.35, ge=0.0, le=1.0, description="added is_blurry chance at 80 deg to the shelf")
     blurry_frame: float = Field(0.85, ge=0.0, le=1.0, description="is_blurry chance in a motion-blurred frame")
@@ -243,16 +243,16 @@ def _grocery_defaults() -> dict[str, Any]:
         "domain": "grocery",
         "mapping_motion": {"speed_mps": 0.7, "turn_rate_rps": 1.0, "stop_probability": 0.0,
                            "look_around_probability": 0.0, "pan_amplitude_deg": 40.0,
-                           "pan_time_constant_s": 2.0, "heading_wobble_deg": 3.0},
+                           "pan_period_s": [5.0, 12.0], "heading_wobble_deg": 2.0},
         "test_motion": {"speed_mps": 1.0, "turn_rate_rps": 1.2, "stop_probability": 0.2,
                         "look_around_probability": 0.3, "pan_amplitude_deg": 30.0,
-                        "pan_time_constant_s": 2.5, "heading_wobble_deg": 3.0},
+                        "pan_period_s": [5.0, 14.0], "heading_wobble_deg": 2.0},
         "camera": {"hfov_deg": 60.0, "width": 640, "height": 480, "max_range_m": 6.0, "height_m": 1.4},
         "scan": {"fov_deg": 60.0, "beams": 64, "range_min_m": 0.2, "range_max_m": 5.0,
                  "sigma_m": 0.02, "sigma_per_m2": 0.01, "dropout": 0.05},
         "odometry": {"alphas": [0.03, 0.005, 0.01, 0.003], "scale_bias_std": 0.015,
                      "yaw_bias_std_rad_per_m": 0.002},
-        "vlm": {"blur_base": 0.06, "blur_per_rad_s": 0.3, "blur_per_m_s": 0.06, "text_read_range_m": 2.5},
+        "vlm": {"blur_base": 0.05, "blur_per_rad_s": 0.2, "blur_per_m_s": 0.05, "text_read_range_m": 2.5},
         "dynamics": {"people": [2, 5], "carts": [1, 3], "clutter_per_100m2": 0.0},
     }
 

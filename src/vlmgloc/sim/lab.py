@@ -33,6 +33,8 @@ __all__ = ["make_lab_world", "LabBuilder", "ROOM_TYPES"]
 
 WALL_M = 0.15
 PARTITION_M = 0.1
+POSTER_TITLES = ("ICRA 2025", "RSS WORKSHOP", "CORL 2024", "IROS 2024", "HUMANOIDS 2024", "GRAD SYMPOSIUM",
+                 "SEMINAR SERIES", "ROBOT LEARNING")
 ROOM_TYPES = ("robot_lab", "office", "meeting", "lounge", "storage")
 ROOM_NAMES = {"robot_lab": "ROBOTICS LAB", "office": "OFFICE", "meeting": "CONFERENCE",
               "lounge": "LOUNGE", "storage": "STORAGE"}
@@ -81,7 +83,7 @@ def _cubicle(b: LabBuilder, x_open: float, x_back: float, y0: float, y1: float, 
     yc = 0.5 * (y0 + y1)
     desk_x = back + sign * 0.375
     b.add("desk", desk_x, yc, "QS", (0.0, 0.75), y1 - y0 - 0.2, normal=facing,
-          footprint=(y1 - y0 - 0.2, 0.7, math.pi / 2), slack=0.05)
+          footprint=(y1 - y0 - 0.2, 0.7, math.pi / 2), slack=0.5)
     b.add("partition", back, yc, "S", (0.75, 1.5), y1 - y0 - 0.1, normal=facing, slack=0.8)
     offsets = (-0.3, 0.3) if rng.random() < cfg.second_monitor_probability else (float(rng.uniform(-0.2, 0.2)),)
     for off in offsets:
@@ -98,7 +100,7 @@ def _cubicle(b: LabBuilder, x_open: float, x_back: float, y0: float, y1: float, 
     if rng.random() < cfg.nameplate_probability:
         attrs = draw_attributes("nameplate", rng)
         attrs["text"] = _pick(rng, PERSON_NAMES)
-        b.add("nameplate", x_open, y0 + 0.12, "S", (1.2, 1.32), 0.22, normal=facing + math.pi, attrs=attrs)
+        b.add("nameplate", x_open, y0 + 0.12, "S", (1.2, 1.32), 0.22, normal=facing, attrs=attrs)
 
 
 def _wall_item(b: LabBuilder, cls: str, x: float, y: float, normal: float, z: tuple[float, float], width: float,
@@ -242,6 +244,9 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
         for j in range(k + 1):
             yj = by0 + j * cub_y
             canvas.wall(bx0, yj - 0.5 * PARTITION_M, bx0 + block_w, yj + 0.5 * PARTITION_M)
+            # the side panels as seen from the aisles (a VLM reports them as cubicle walls)
+            for x_end, inward in ((bx0, 1.0), (bx0 + block_w, -1.0)):
+                b.add("partition", x_end + inward * 0.5, yj, "S", (0.0, 1.5), 1.0, slack=0.6)
         for j in range(k):
             y0 = by0 + j * cub_y + 0.5 * PARTITION_M
             y1 = by0 + (j + 1) * cub_y - 0.5 * PARTITION_M
@@ -270,7 +275,7 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
         _wall_item(b, "bulletin", south[1], cy0, math.pi / 2, (1.0, 1.9), 1.2)
         _wall_item(b, "fountain", south[2], cy0, math.pi / 2, (0.6, 1.1), 0.5)
         poster = draw_attributes("banner", rng, {"banner": [MODELS["banner"][1]]})
-        poster["text"] = _pick(rng, ("ICRA 2025", "RSS WORKSHOP", "CORL 2024", "IROS 2024"))
+        poster["text"] = _pick(rng, POSTER_TITLES)
         if len(south) >= 4:
             _wall_item(b, "banner", south[3], cy0, math.pi / 2, (1.0, 2.0), 0.9, perm="QS", attrs=poster)
     for x in order[5:6]:
@@ -280,8 +285,16 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
     for j in range(int(rng.integers(2, 4))):
         _standing(b, "cabinet", t + 0.25, by0 + 0.6 + 0.55 * j, math.pi / 2, 0.5, 0.45, (0.0, 1.3), normal=0.0, model=0)
     _standing(b, "printer", W - t - 0.35, by0 + 0.6, math.pi / 2, 0.6, 0.5, (0.0, 1.0), normal=math.pi, model=0)
-    for x in rng.choice(np.linspace(t + 2.0, W - t - 2.0, 6), size=2, replace=False):
-        _wall_item(b, "whiteboard", float(x), t, math.pi / 2, (0.9, 2.0), 1.8)
+    boards = [float(x) for x in rng.choice(np.linspace(t + 2.0, W - t - 2.0, 6), size=2, replace=False)]
+    for x in boards:
+        _wall_item(b, "whiteboard", x, t, math.pi / 2, (0.9, 2.0), 1.8)
+    for x in np.arange(t + 1.5, W - t - 1.0, 3.0):
+        if all(abs(float(x) - bx) > 1.3 for bx in boards):
+            _wall_item(b, "window", float(x), t, math.pi / 2, (0.9, 2.2), 1.4)
+    for x in order[6:6 + int(rng.integers(2, 5))]:
+        poster = draw_attributes("banner", rng, {"banner": [MODELS["banner"][1]]})
+        poster["text"] = _pick(rng, POSTER_TITLES)
+        _wall_item(b, "banner", x, cy1, -math.pi / 2, (1.0, 2.0), 0.9, perm="QS", attrs=poster)
 
     # waypoint graph
     nodes: list[tuple[float, float]] = []

@@ -140,6 +140,10 @@ MODELS: dict[str, list[Model]] = {
         (0.2, {"noun": "plastic storage tote", "colour": "clear", "material": "plastic", "features": ["lid"]}),
     ],
     "bulletin": [(1.0, {"noun": "bulletin board", "colour": "brown", "material": "cork", "features": ["flyers"]})],
+    "window": [
+        (0.7, {"noun": "window", "colour": "white", "material": "", "features": ["blinds"]}),
+        (0.3, {"noun": "window", "colour": "", "material": "glass", "features": ["view outside"]}),
+    ],
     "fountain": [(1.0, {"noun": "water fountain", "colour": "silver", "material": "steel", "features": ["bottle filler"]})],
 }
 
@@ -243,6 +247,7 @@ NOUN_SYNONYMS: dict[str, tuple[str, ...]] = {
     "plastic storage tote": ("plastic bin", "storage box"),
     "bulletin board": ("cork board", "notice board"),
     "water fountain": ("drinking fountain", "bottle filling station"),
+    "window": ("window with blinds", "glass window", "large window"),
     "person": ("man", "woman", "person walking", "student"),
     "jacket": ("coat", "sweater"),
     "backpack": ("bag", "rucksack"),
@@ -254,7 +259,7 @@ NOUN_SYNONYMS: dict[str, tuple[str, ...]] = {
 COLOUR_SYNONYMS: dict[str, tuple[str, ...]] = {
     "gray": ("grey", "light gray", "dark gray"), "light-brown": ("tan", "light brown", "beige", "light wood"),
     "brown": ("dark brown", "wood-colored"), "black": ("dark", "matte black"), "white": ("off-white",),
-    "silver": ("metallic", "gray"), "blue": ("dark blue", "navy"), "white-blue": ("white and blue", "blue-white"),
+    "silver": ("silver-gray", "gray"), "blue": ("dark blue", "navy"), "white-blue": ("white and blue", "blue-white"),
     "blue-white": ("blue and white", "white-on-blue"), "orange-black": ("black and orange", "orange"),
     "yellow": ("bright yellow",), "red": ("bright red", "dark red"), "tan": ("light brown", "beige"),
     "green": ("dark green",), "clear": ("transparent",),

@@ -1,0 +1,46 @@
+"""`vlmgloc simulate`: write a simulated grocery or lab dataset (and optionally its picture)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+__all__ = ["register"]
+
+
+def simulate_command(
+    domain: str = typer.Option(..., "--domain", help="grocery or lab"),
+    out: Path = typer.Option(..., "--out", help="dataset folder to write"),
+    seed: int = typer.Option(0, "--seed", help="random seed (same seed, same dataset)"),
+    trajectories: int = typer.Option(20, "--trajectories", min=0, help="number of test trajectories"),
+    months_later: bool = typer.Option(False, "--months-later", help="record the tests after a month-later change"),
+    config: Path | None = typer.Option(None, "--config", help="YAML file of simulator settings to override"),
+    plot: bool = typer.Option(False, "--plot", help="also draw the world and trajectories to OUT/world.png"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+) -> None:
+    """Simulate a dataset in the public contract: map, mapping traversal, test trajectories, VLM annotations."""
+    from vlmgloc.errors import ConfigError
+    from vlmgloc.sim import load_sim_config, render_world, simulate
+
+    if domain not in ("grocery", "lab"):
+        raise ConfigError(f"--domain must be grocery or lab, got '{domain}'")
+    cfg = load_sim_config(domain, config)
+    console = Console()
+    started = time.perf_counter()
+    dataset = simulate(domain, out, seed=seed, n_trajectories=trajectories, months_later=months_later, config=cfg,
+                       progress=not quiet)
+    elapsed = time.perf_counter() - started
+    size = sum(p.stat().st_size for p in Path(out).rglob("*") if p.is_file())
+    console.print(f"[green]wrote[/] {dataset.root} ({domain}, seed {seed}, "
+                  f"{len(dataset.test_names)} test trajectories{', month-later change' if months_later else ''}) "
+                  f"in {elapsed:.1f} s, {size / 1e6:.1f} MB")
+    if plot:
+        picture = render_world(dataset, Path(out) / "world.png")
+        console.print(f"[green]picture[/] {picture}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("simulate")(simulate_command)

@@ -1,0 +1,115 @@
+"""Simulated odometry and planar range scans.
+
+Odometry follows ``sample_motion_model_odometry`` (Thrun, Burgard, Fox: Probabilistic Robotics,
+Table 5.6) applied to the ground-truth increments, plus a per-sequence scale bias and heading
+drift (a miscalibrated wheel/leg radius, a gyro bias); the noisy increments are accumulated into
+the raw ``odom`` pose, which starts at the origin of its own frame. Scans are raycast in the true
+world (walls, furniture footprints, people) with Gaussian range noise growing with range, random
+dropouts, and no-returns past the maximum range.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.geometry import se2_compose, se2_relative, wrap_angle
+from vlmgloc.maps import OccupancyMap
+from vlmgloc.sim.config import OdometryNoise, ScanConfig
+
+__all__ = ["odometry_increments", "sample_odometry_increments", "simulate_odometry", "scan_angles",
+           "simulate_scans", "ray_disc_ranges"]
+
+
+def odometry_increments(poses: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(T-1, 3)`` (rot1, trans, rot2) between consecutive poses (rot1 = 0 when not translating)."""
+    rel = se2_relative(poses[:-1], poses[1:])
+    trans = np.hypot(rel[:, 0], rel[:, 1])
+    moving = trans > 1e-6
+    rot1 = np.where(moving, np.arctan2(rel[:, 1], rel[:, 0]), 0.0)
+    rot2 = wrap_angle(rel[:, 2] - rot1)
+    return np.column_stack([rot1, trans, rot2])
+
+
+def sample_odometry_increments(increments: NDArray[np.float64], noise: OdometryNoise, rng: np.random.Generator,
+                               scale: float = 1.0, yaw_bias_per_m: float = 0.0) -> NDArray[np.float64]:
+    """Noisy (rot1, trans, rot2): Table 5.6 variances, then the scale bias and heading drift."""
+    a1, a2, a3, a4 = noise.alphas
+    rot1, trans, rot2 = increments[:, 0], increments[:, 1], increments[:, 2]
+    std_rot1 = np.sqrt(a1 * rot1**2 + a2 * trans**2)
+    std_trans = np.sqrt(a3 * trans**2 + a4 * (rot1**2 + rot2**2))
+    std_rot2 = np.sqrt(a1 * rot2**2 + a2 * trans**2)
+    draws = rng.standard_normal((len(increments), 3))
+    noisy = np.column_stack([
+        rot1 + std_rot1 * draws[:, 0],
+        (trans + std_trans * draws[:, 1]) * scale,
+        rot2 + std_rot2 * draws[:, 2] + yaw_bias_per_m * trans,
+    ])
+    return noisy
+
+
+def simulate_odometry(gt: NDArray[np.float64], noise: OdometryNoise, rng: np.random.Generator) -> NDArray[np.float64]:
+    """Raw odometry poses ``(T, 3)`` for ground-truth poses ``gt``; odom[0] = (0, 0, 0)."""
+    odom = np.zeros((len(gt), 3))
+    if len(gt) < 2:
+        return odom
+    scale = 1.0 + noise.scale_bias_std * float(rng.standard_normal())
+    yaw_bias = noise.yaw_bias_std_rad_per_m * float(rng.standard_normal())
+    inc = sample_odometry_increments(odometry_increments(gt), noise, rng, scale, yaw_bias)
+    steps = np.zeros((len(inc), 3))
+    steps[:, 0] = inc[:, 1] * np.cos(inc[:, 0])
+    steps[:, 1] = inc[:, 1] * np.sin(inc[:, 0])
+    steps[:, 2] = wrap_angle(inc[:, 0] + inc[:, 2])
+    pose = np.zeros(3)
+    for k, step in enumerate(steps, start=1):
+        pose = se2_compose(pose, step)
+        odom[k] = pose
+    return odom
+
+
+def scan_angles(cfg: ScanConfig) -> tuple[float, float, NDArray[np.float64]]:
+    """(angle_min, angle_increment, angles) of the beams: a full circle has no duplicate end beam."""
+    fov = np.radians(cfg.fov_deg)
+    if cfg.fov_deg >= 360.0:
+        inc = 2 * np.pi / cfg.beams
+        angle_min = -np.pi
+    else:
+        inc = fov / (cfg.beams - 1)
+        angle_min = -0.5 * fov
+    return float(angle_min), float(inc), angle_min + inc * np.arange(cfg.beams)
+
+
+def ray_disc_ranges(origins: NDArray[np.float64], angles: NDArray[np.float64], centres: NDArray[np.float64],
+                    radius: float) -> NDArray[np.float64]:
+    """Range along each ray to the nearest of the discs (inf where none is hit).
+
+    Args:
+        origins: (T, 2) ray origins; angles: (T, B) world-frame ray directions;
+        centres: (T, P, 2) disc centres per origin (NaN rows are ignored).
+    """
+    if centres.shape[1] == 0:
+        return np.full(angles.shape, np.inf)
+    dx, dy = np.cos(angles)[..., None], np.sin(angles)[..., None]                  # (T, B, 1)
+    ox = (centres[:, None, :, 0] - origins[:, None, None, 0])                       # (T, 1, P)
+    oy = (centres[:, None, :, 1] - origins[:, None, None, 1])
+    along = ox * dx + oy * dy                                                       # (T, B, P)
+    perp2 = ox**2 + oy**2 - along**2
+    half = np.sqrt(np.maximum(radius**2 - perp2, 0.0))
+    hit = (perp2 <= radius**2) & (along - half > 0.0)
+    dist = np.where(hit, along - half, np.inf)
+    return np.nanmin(np.where(np.isnan(dist), np.inf, dist), axis=-1)
+
+
+def simulate_scans(occ: OccupancyMap, poses: NDArray[np.float64], cfg: ScanConfig, rng: np.random.Generator,
+                   people: NDArray[np.float64] | None = None, person_radius: float = 0.25) -> NDArray[np.float64]:
+    """Ranges ``(T, B)`` with NaN for no-return; ``people`` (T, P, 2) are discs that block beams too."""
+    _, _, angles = scan_angles(cfg)
+    true = occ.raycast(poses, angles, cfg.range_max_m, unknown_blocks=True)
+    if people is not None and people.shape[1] > 0:
+        world_angles = poses[:, 2:3] + angles[None, :]
+        true = np.minimum(true, ray_disc_ranges(poses[:, :2], world_angles, people, person_radius))
+    sigma = cfg.sigma_m + cfg.sigma_per_m2 * true**2
+    ranges = true + sigma * rng.standard_normal(true.shape)
+    no_return = (true >= cfg.range_max_m - 1e-9) | (rng.random(true.shape) < cfg.dropout)
+    ranges = np.where(no_return | (ranges < cfg.range_min_m) | (ranges >= cfg.range_max_m), np.nan, ranges)
+    return ranges
