@@ -1,0 +1,102 @@
+"""`vlmgloc localize DATASET --sequence NAME --method vlmgloc|amcl|fcs --out EST.tum`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+__all__ = ["register", "localize"]
+
+
+def localize(
+    dataset: Path = typer.Argument(..., help="dataset folder (holding dataset.yaml)"),
+    sequence: str = typer.Option(..., "--sequence", help="the sequence to localize in"),
+    method: str = typer.Option("vlmgloc", "--method", help="vlmgloc, amcl or fcs"),
+    out: Path = typer.Option(..., "--out", help="estimate trajectory (TUM); the resolved config goes beside it"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the particle filter"),
+    preset: str | None = typer.Option(None, "--preset", help="lab or grocery (default: the dataset's domain)"),
+    config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
+    semantic_map_dir: Path | None = typer.Option(None, "--semantic-map",
+                                                 help="semantic map folder (default: DATASET/semantic_map)"),
+    encoder_name: str | None = typer.Option(None, "--encoder", help="minilm, hashing, or a LoRA adapter folder "
+                                            "(default: the encoder the semantic map was built with)"),
+    recovery: bool | None = typer.Option(None, "--recovery/--no-recovery",
+                                         help="re-inject particles from a wrong mode (default: the config's)"),
+    tune_fcs: bool = typer.Option(False, "--tune-fcs", help="fcs: choose its likelihood parameters on the "
+                                  "mapping sequences first"),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
+) -> None:
+    """Localize one sequence and write the estimate trajectory (frames before the first estimate are absent)."""
+    import numpy as np
+    from rich.console import Console
+
+    from vlmgloc.config import load_config, save_config
+    from vlmgloc.data import Dataset, write_tum
+    from vlmgloc.errors import LocalizationError
+    from vlmgloc.filter.localizer import METHODS, make_localizer
+    from vlmgloc.pipeline import SemanticObservationBuilder, run_sequence, tune_fcs_on_mapping
+
+    console = Console(stderr=True)
+    if method not in METHODS:
+        raise LocalizationError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
+    data = Dataset.open(dataset)
+    overrides = {} if recovery is None else {"recovery": {"enabled": recovery}}
+    config = load_config(preset or data.domain, config_file, overrides)
+    frames = data.sequence(sequence).load()
+    if not frames:
+        raise LocalizationError(f"sequence '{sequence}' has no usable frames", path=data.root)
+    semantic_map = None
+    observations = None
+    if method != "amcl":
+        from vlmgloc.semantic.semantic_map import SemanticMap
+
+        folder = semantic_map_dir if semantic_map_dir is not None else data.root / "semantic_map"
+        semantic_map = SemanticMap.load(folder, occupancy_map=data.map)
+        encoder = None
+        if method == "vlmgloc":
+            encoder = _encoder_for(config, semantic_map, encoder_name, folder)
+        if method == "fcs" and tune_fcs:
+            tuning = tune_fcs_on_mapping(data, semantic_map, config, np.random.default_rng(seed))
+            config.fcs = tuning.best
+            console.print(f"FCS-MCL tuned on {tuning.n_queries} mapping frames: "
+                          f"{tuning.best.model_dump()} (score {tuning.score:.3f})")
+        builder = SemanticObservationBuilder(config, encoder, semantic_map.class_names, data.camera, data.domain)
+        observations = builder.build_observations(frames)
+    localizer = make_localizer(method, data.map, semantic_map, config, np.random.default_rng(seed))
+    result = run_sequence(localizer, frames, observations, progress=progress)
+    has_pose = np.all(np.isfinite(result.estimates), axis=1)
+    write_tum(out, result.t[has_pose], result.estimates[has_pose])
+    config_path = save_config(config, out.with_name(out.stem + ".config.yaml"))
+    first = f"first estimate at t = {result.t[has_pose][0]:.2f} s" if has_pose.any() else "no estimate"
+    console.print(f"[green]{method}[/] on {sequence}: {len(frames)} frames, {int(has_pose.sum())} estimates "
+                  f"({first}), filter {result.hz:.0f} Hz; wrote {out} and {config_path}")
+
+
+def _encoder_for(config, semantic_map, encoder_name: str | None, folder: Path):
+    """The query encoder: ``--encoder``, else the one the map was built with; it must match the map."""
+    from vlmgloc.errors import SemanticMapError
+    from vlmgloc.semantic.encoder import load_encoder
+
+    if encoder_name is not None:
+        if encoder_name.lower() == "hashing":
+            config.encoder.model, config.encoder.adapter = "hashing", None
+        elif encoder_name.lower() in ("minilm", "all-minilm-l6-v2"):
+            config.encoder.model, config.encoder.adapter = "all-MiniLM-L6-v2", None
+        else:
+            config.encoder.adapter = str(Path(encoder_name).expanduser())
+    else:
+        built_with = semantic_map.config.get("encoder") if isinstance(semantic_map.config, dict) else None
+        if isinstance(built_with, dict):
+            config.encoder.model = str(built_with.get("model", config.encoder.model))
+            config.encoder.adapter = built_with.get("adapter")
+    encoder = load_encoder(config.encoder)
+    if semantic_map.encoder_fingerprint and encoder.fingerprint != semantic_map.encoder_fingerprint:
+        raise SemanticMapError(
+            f"semantic map was built with encoder '{semantic_map.encoder_fingerprint}', but the query encoder is "
+            f"'{encoder.fingerprint}': pass the matching --encoder or rebuild the map", path=folder)
+    return encoder
+
+
+def register(app: typer.Typer) -> None:
+    app.command("localize")(localize)

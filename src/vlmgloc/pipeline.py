@@ -1,0 +1,254 @@
+"""The glue between a dataset sequence and a localizer: frames' annotations -> semantic
+observations (perception filter -> scene string -> encoder, plus FCS class vectors), then one
+``step`` per frame.
+
+The localizer only sees what this module hands it, so it runs the same on recorded data, in the
+simulator or behind a robot driver. Used by ``vlmgloc localize`` and the evaluation runner.
+
+Which frames carry semantics: the frames that have an annotation, and of those every
+``semantic.semantic_interval``-th (the 1st, 6th, 11th, ... annotated frame); the others get None.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.config import Config
+from vlmgloc.errors import AnnotationError, LocalizationError
+from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
+
+__all__ = ["SemanticObservationBuilder", "semantic_frame_mask", "class_vector_of_items", "run_sequence",
+           "SequenceRun", "fcs_queries_from_frames", "tune_fcs_on_mapping"]
+
+log = logging.getLogger(__name__)
+
+
+def semantic_frame_mask(frames: Sequence[Any], interval: int) -> NDArray[np.bool_]:
+    """(N,) True on the frames that get a semantic observation: every ``interval``-th annotated frame."""
+    annotated = np.array([getattr(f, "annotation", None) is not None for f in frames], dtype=bool)
+    rank = np.cumsum(annotated) - 1
+    return annotated & (rank % max(int(interval), 1) == 0)
+
+
+def class_vector_of_items(items: Sequence[Any], class_names: Sequence[str]) -> NDArray[np.float64]:
+    """(C, 3) per class: count, mean depth (NaN when no item of the class has one), mean bearing (0 when none).
+
+    ``items`` are ``perception.scene.SceneItem``s (``cls``, ``depth``, ``bearing``); items of classes
+    outside ``class_names`` are ignored.
+    """
+    index = {name: i for i, name in enumerate(class_names)}
+    count = np.zeros(len(class_names))
+    depth_sum = np.zeros(len(class_names))
+    depth_n = np.zeros(len(class_names))
+    bearing_sum = np.zeros(len(class_names))
+    bearing_n = np.zeros(len(class_names))
+    for item in items:
+        c = index.get(item.cls) if item.cls is not None else None
+        if c is None:
+            continue
+        count[c] += 1
+        if item.depth is not None and math.isfinite(item.depth):
+            depth_sum[c] += item.depth
+            depth_n[c] += 1
+        if item.bearing is not None and math.isfinite(item.bearing):
+            bearing_sum[c] += item.bearing
+            bearing_n[c] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        depth = np.where(depth_n > 0, depth_sum / np.maximum(depth_n, 1), np.nan)
+        bearing = np.where(bearing_n > 0, bearing_sum / np.maximum(bearing_n, 1), 0.0)
+    return np.column_stack([count, depth, bearing])
+
+
+class SemanticObservationBuilder:
+    """Turns frames' annotations into :class:`SemanticObservation`s the way the map was built.
+
+    Args:
+        config: the resolved configuration (``perception`` for filtering and scene strings,
+            ``semantic.semantic_interval`` for which frames get one).
+        encoder: a ``TextEncoder`` (None: observations carry no embedding, enough for FCS-MCL).
+        class_names: the semantic map's FCS class vocabulary (empty: no class vectors).
+        camera: the dataset's ``CameraModel`` (box bearings for the class vectors), or None.
+        domain: ``"lab"`` or ``"grocery"`` (how annotations are read).
+
+    Grocery frames the VLM marked ``suitable_for_localization: false``, and frames whose trusted
+    items come to nothing, get an observation with an empty text, no embedding and no class vector
+    (nothing to weigh particles with); an annotation that cannot be read is skipped with a warning.
+    Embeddings are computed in batches, once per distinct scene string, and memoized.
+    """
+
+    def __init__(self, config: Config, encoder: Any | None, class_names: Sequence[str] | None,
+                 camera: Any | None, domain: str):
+        if domain not in ("lab", "grocery"):
+            raise LocalizationError(f"unknown domain '{domain}' (choose 'lab' or 'grocery')")
+        self.config = config
+        self.encoder = encoder
+        self.class_names = list(class_names or [])
+        self.camera = camera
+        self.domain = domain
+        self._embeddings: dict[str, NDArray[np.float32]] = {}
+
+    def scene(self, annotation: dict[str, Any] | None, where: str = "") -> tuple[str, NDArray[np.float64] | None] | None:
+        """(scene string, class vector or None) of one frame's annotation; None when unreadable."""
+        from vlmgloc.perception.annotations import GroceryAnnotation, annotation_from_dict
+        from vlmgloc.perception.filtering import filter_annotation
+        from vlmgloc.perception.scene import scene_items, scene_string_from_annotation
+
+        if annotation is None:
+            return None
+        try:
+            parsed = annotation_from_dict(annotation, self.domain)
+        except AnnotationError as error:
+            log.warning("%sskipping an unreadable annotation: %s", f"{where}: " if where else "", error)
+            return None
+        if isinstance(parsed, GroceryAnnotation) and parsed.suitable_for_localization is False:
+            return "", None
+        perception = self.config.perception
+        text = scene_string_from_annotation(parsed, perception, self.camera)
+        items = scene_items(filter_annotation(parsed, perception), perception, self.camera)
+        vector = class_vector_of_items(items, self.class_names) if self.class_names and items else None
+        return text, vector
+
+    def embed(self, texts: Sequence[str]) -> list[NDArray[np.float32] | None]:
+        """Embeddings of ``texts`` (None without an encoder), encoding each new distinct text once."""
+        if self.encoder is None:
+            return [None] * len(texts)
+        new = sorted({t for t in texts if t not in self._embeddings})
+        if new:
+            vectors = np.asarray(self.encoder.encode(new), dtype=np.float32)
+            for text, vector in zip(new, vectors):
+                self._embeddings[text] = vector
+        return [self._embeddings[t] for t in texts]
+
+    def build_observations(self, frames: Sequence[Any], progress: bool = False) -> list[SemanticObservation | None]:
+        """One entry per frame: an observation on the semantic frames, None elsewhere."""
+        mask = semantic_frame_mask(frames, self.config.semantic.semantic_interval)
+        scenes: list[tuple[int, str, NDArray[np.float64] | None]] = []
+        for i in np.flatnonzero(mask):
+            result = self.scene(frames[i].annotation, where=f"frame {i}")
+            if result is not None:
+                scenes.append((int(i), result[0], result[1]))
+        embeddings = self.embed([text for _, text, _ in scenes])
+        out: list[SemanticObservation | None] = [None] * len(frames)
+        for (i, text, vector), embedding in zip(scenes, embeddings):
+            out[i] = SemanticObservation(embedding if text else None, vector, text, float(frames[i].t))
+        return out
+
+    def build_sequence(self, frames: Sequence[Any], progress: bool = False) -> list[SemanticObservation | None]:
+        """Same as :meth:`build_observations` (the name the evaluation runner calls)."""
+        return self.build_observations(frames, progress)
+
+
+class SequenceRun:
+    """What :func:`run_sequence` returns; unpacks as ``t, estimates, per_frame``.
+
+    Attributes:
+        t: (N,) frame times.
+        estimates: (N, 3) estimated poses, NaN rows where the localizer had no estimate.
+        per_frame: the N :class:`Estimate`s.
+        step_s: seconds spent inside ``localizer.step`` (scan preparation included).
+    """
+
+    def __init__(self, t: NDArray[np.float64], estimates: NDArray[np.float64], per_frame: list[Estimate], step_s: float):
+        self.t = t
+        self.estimates = estimates
+        self.per_frame = per_frame
+        self.step_s = step_s
+
+    def __iter__(self):
+        return iter((self.t, self.estimates, self.per_frame))
+
+    @property
+    def hz(self) -> float:
+        return len(self.t) / self.step_s if self.step_s > 0 else math.inf
+
+
+def run_sequence(localizer: Localizer, frames: Sequence[Any], observations: Sequence[SemanticObservation | None] | None,
+                 progress: bool | Callable[[int], None] = False) -> SequenceRun:
+    """Step ``localizer`` through ``frames`` (odometry, scan, observation of each).
+
+    Args:
+        localizer: a fresh (or ``reset``) localizer.
+        frames: ``vlmgloc.data.Frame``s in time order.
+        observations: one entry per frame (from :meth:`SemanticObservationBuilder.build_observations`),
+            or None for none at all (AMCL).
+        progress: True for a rich progress bar, or a callback given the number of frames done.
+
+    Returns:
+        A :class:`SequenceRun` (``t, estimates, per_frame = run_sequence(...)``).
+    """
+    n = len(frames)
+    if observations is not None and len(observations) != n:
+        raise LocalizationError(f"{len(observations)} observations for {n} frames")
+    t = np.array([f.t for f in frames], dtype=np.float64)
+    estimates = np.full((n, 3), np.nan)
+    per_frame: list[Estimate] = []
+    step_s = 0.0
+    bar = None
+    if progress is True:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+        bar = Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                       TimeRemainingColumn(), transient=True)
+        task = bar.add_task("localizing", total=n)
+        bar.start()
+    try:
+        for i, frame in enumerate(frames):
+            observation = None if observations is None else observations[i]
+            started = time.perf_counter()
+            estimate = localizer.step(frame.odom_array(), frame.scan, observation)
+            step_s += time.perf_counter() - started
+            per_frame.append(estimate)
+            if estimate.pose is not None:
+                estimates[i] = estimate.pose
+            if bar is not None:
+                bar.update(task, advance=1)
+            elif callable(progress):
+                progress(i + 1)
+    finally:
+        if bar is not None:
+            bar.stop()
+    return SequenceRun(t, estimates, per_frame, step_s)
+
+
+def fcs_queries_from_frames(builder: SemanticObservationBuilder, frames: Sequence[Any],
+                            max_queries: int = 200) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(Q, C, 3) class vectors and (Q, 3) gt poses of annotated frames with ground truth (evenly
+    thinned to ``max_queries``): the tuning data for :func:`vlmgloc.filter.fcs.tune_fcs_parameters`."""
+    vectors, truths = [], []
+    for frame in frames:
+        if frame.gt is None or frame.annotation is None:
+            continue
+        scene = builder.scene(frame.annotation)
+        if scene is None or scene[1] is None:
+            continue
+        vectors.append(scene[1])
+        truths.append(frame.gt)
+    if len(vectors) > max_queries:
+        pick = np.linspace(0, len(vectors) - 1, max_queries).astype(np.int64)
+        vectors, truths = [vectors[i] for i in pick], [truths[i] for i in pick]
+    c = len(builder.class_names)
+    return np.asarray(vectors, dtype=np.float64).reshape(-1, c, 3), np.asarray(truths, dtype=np.float64).reshape(-1, 3)
+
+
+def tune_fcs_on_mapping(dataset: Any, semantic_map: Any, config: Config, rng: np.random.Generator,
+                        max_queries: int = 200) -> Any:
+    """Tune FCS-MCL on the dataset's mapping sequences (never its test trajectories).
+
+    Returns a :class:`vlmgloc.filter.fcs.FcsTuning`; ``.best`` goes into ``config.fcs``.
+    """
+    from vlmgloc.filter.fcs import tune_fcs_parameters
+
+    builder = SemanticObservationBuilder(config, None, semantic_map.class_names, dataset.camera, dataset.domain)
+    frames = [frame for sequence in dataset.mapping_sequences() for frame in sequence.frames()]
+    queries, truths = fcs_queries_from_frames(builder, frames, max_queries)
+    if len(queries) == 0:
+        raise LocalizationError("the mapping sequences have no annotated frames with gt to tune FCS-MCL on",
+                                path=dataset.root)
+    return tune_fcs_parameters(semantic_map, queries, truths, rng, base=config.fcs)
