@@ -217,6 +217,7 @@ class FinetuneConfig(_Section):
         True, description="switch off MiniLM's own dropout while training (LoRA dropout stays; ~3x faster on CPU)"
     )
     max_seq_length: int = Field(128, ge=8, description="token cap while training (MiniLM was trained at 128)")
+    torch_threads: int | None = Field(None, ge=1, description="torch CPU threads while training (None: torch default)")
     eval_distance_m: float = Field(1.0, gt=0.0, description="retrieved cell is correct within this distance")
     eval_angle_deg: float = Field(45.0, gt=0.0, le=180.0, description="and within this heading difference")
     eval_max_queries: int = Field(400, ge=1, description="cap on held-out / test queries per evaluation")

@@ -410,7 +410,7 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
         import torch
         from datasets import Dataset as HfDataset
         from peft import LoraConfig
-        from sentence_transformers import SentenceTransformerTrainer, SentenceTransformerTrainingArguments, losses
+        from sentence_transformers import losses
         from transformers import TrainerCallback, set_seed
     except ImportError as error:
         raise MissingDependencyError.for_extra(error.name or "peft", "train") from None
@@ -465,6 +465,24 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
             if self.bar is not None:
                 self.bar.stop()
 
+    threads = torch.get_num_threads()
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
+    try:
+        trainer_output, train_s = _run_trainer(model, data, loss, cfg, encoder_cfg, _Progress())
+    finally:
+        torch.set_num_threads(threads)
+    model.max_seq_length = inference_length
+    model.eval()
+    loss_after = _mean_loss(model, measured, cfg)
+    return TrainedAdapter(model, int(trainer_output.global_step), train_s, history, loss_before, loss_after)
+
+
+def _run_trainer(model: Any, data: Any, loss: Any, cfg: FinetuneConfig, encoder_cfg: EncoderConfig,
+                 callback: Any) -> tuple[Any, float]:
+    """One ``SentenceTransformerTrainer.train()`` in a scratch output folder (nothing is checkpointed)."""
+    from sentence_transformers import SentenceTransformerTrainer, SentenceTransformerTrainingArguments
+
     with tempfile.TemporaryDirectory(prefix="vlmgloc-finetune-") as scratch:
         args = SentenceTransformerTrainingArguments(
             output_dir=scratch, num_train_epochs=cfg.epochs, max_steps=cfg.max_steps if cfg.max_steps else -1,
@@ -473,14 +491,10 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
             use_cpu=encoder_cfg.device == "cpu", dataloader_num_workers=0,
         )
         trainer = SentenceTransformerTrainer(model=model, args=args, train_dataset=data, loss=loss,
-                                             callbacks=[_Progress()])
+                                             callbacks=[callback])
         started = time.perf_counter()
         output = trainer.train()
-        train_s = time.perf_counter() - started
-    model.max_seq_length = inference_length
-    model.eval()
-    loss_after = _mean_loss(model, measured, cfg)
-    return TrainedAdapter(model, int(output.global_step), train_s, history, loss_before, loss_after)
+        return output, time.perf_counter() - started
 
 
 # --------------------------------------------------------------------------- evaluation and saving
@@ -545,6 +559,7 @@ class FinetuneResult:
 
     adapter: Path
     manifest: dict[str, Any]
+    model: Any = None
 
     @property
     def metrics(self) -> dict[str, Any]:
@@ -660,4 +675,4 @@ def finetune(dataset_root: str | Path, out: str | Path, config: Config, semantic
     manifest["total_time_s"] = round(time.perf_counter() - started, 2)
     (folder / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
     say(f"adapter saved to {folder} (load check max |diff| {difference:.1e}; {manifest['total_time_s']:.0f} s total)")
-    return FinetuneResult(folder, manifest)
+    return FinetuneResult(folder, manifest, trained.model)

@@ -1,0 +1,126 @@
+"""LoRA fine-tuning: retrieval metric and triplet loss by hand, then one tiny real training on a small world
+(loss goes down, adapter round-trips through load_encoder, differs from the frozen model, CLI)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from vlmgloc.config import EncoderConfig, preset
+from vlmgloc.errors import ConfigError
+from vlmgloc.semantic.finetune import MANIFEST_NAME, retrieval_accuracy, triplet_losses
+
+from .worlds import write_dataset
+
+
+def unit(rows):
+    rows = np.asarray(rows, dtype=np.float32)
+    return rows / np.linalg.norm(rows, axis=1, keepdims=True)
+
+
+def test_retrieval_accuracy_hand_worked_with_ties():
+    # 4 cells: strings 0, 0, 1, 2; the query is at cell 1's pose; string 0 scores best and covers cells 0 and 1
+    strings = unit([[1, 0], [0.6, 0.8], [0, 1]])
+    index = np.array([0, 0, 1, 2])
+    cells = np.array([[10.0, 0, 0], [0.0, 0, 0], [0.5, 0, 0], [0.0, 0, math.pi]])
+    query = unit([[1, 0]])
+    out = retrieval_accuracy(query, np.array([[0.0, 0, 0]]), strings, index, cells, ks=(1, 2, 3))
+    # cell 1 ties with cell 0 (wrong, 10 m away): top-1 is a coin flip, top-2 certain
+    assert out["top1"] == pytest.approx(0.5)
+    assert out["top2"] == pytest.approx(1.0)
+    assert out["median_rank"] == 1.0
+    # heading off by pi at cell 3 is never correct; a query only cell 3 could match has no correct cell
+    far = retrieval_accuracy(query, np.array([[30.0, 0, 0]]), strings, index, cells, ks=(1,))
+    assert far["top1"] == 0.0 and far["no_correct_cell"] == 1.0
+    # the correct cell (2) behind two strictly better cells: top-1 and top-2 fail, top-3 succeeds
+    behind = retrieval_accuracy(query, np.array([[0.5, 3.0, 0]]), strings, index,
+                                np.array([[10.0, 0, 0], [9.0, 0, 0], [0.5, 3.0, 0], [0.0, 0, 0]]), ks=(1, 2, 3))
+    assert (behind["top1"], behind["top2"], behind["top3"]) == (0.0, 0.0, 1.0)
+    with pytest.raises(ConfigError):
+        retrieval_accuracy(query, np.zeros((2, 3)), strings, index, cells)
+
+
+def test_triplet_losses_cosine_and_euclidean():
+    a = unit([[1, 0], [1, 0]])
+    p = unit([[1, 0], [0, 1]])
+    n = unit([[0, 1], [1, 0]])
+    assert triplet_losses(a, p, n, "cosine", 0.5) == pytest.approx([0.0, 1.5])  # 0 - 1 + .5 -> 0 ; 1 - 0 + .5
+    assert triplet_losses(a, p, n, "euclidean", 0.5) == pytest.approx([0.0, math.sqrt(2) + 0.5])
+    with pytest.raises(ConfigError):
+        triplet_losses(a, p, n, "manhattan")
+
+
+TINY = {
+    "max_triplets": 16, "batch_size": 8, "max_steps": 4, "learning_rate": 1e-3, "epochs": 1,
+    "qs_variant_cap": 1, "eval_max_queries": 12, "torch_threads": 1, "negative_distance_m": 3.0,
+}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    pytest.importorskip("peft")
+    pytest.importorskip("datasets")
+    from vlmgloc.semantic.finetune import finetune
+
+    root = write_dataset(tmp_path_factory.mktemp("room") / "room", np.random.default_rng(0))
+    config = preset("lab", finetune=TINY)
+    result = finetune(root, tmp_path_factory.mktemp("adapter") / "lora", config, progress=False, evaluate_test=False)
+    return root, config, result
+
+
+def test_training_lowers_the_triplet_loss_and_records_it(trained):
+    _, _, result = trained
+    training = result.manifest["training"]
+    assert training["steps"] == 4
+    assert training["loss_after"] < training["loss_before"]
+    assert len(training["loss_history"]) == 4
+    assert result.manifest["triplets"]["triplets"] <= 16
+    assert "query_map" in result.manifest["triplets"]["by_kind"]
+
+
+def test_adapter_folder_loads_in_the_encoder_and_reproduces_the_trained_model(trained):
+    from vlmgloc.semantic.encoder import adapter_fingerprint, load_encoder
+    from vlmgloc.semantic.finetune import encode_with
+
+    _, _, result = trained
+    folder = result.adapter
+    assert {"adapter_config.json", "adapter_model.safetensors", MANIFEST_NAME} <= {p.name for p in folder.iterdir()}
+    manifest = json.loads((folder / MANIFEST_NAME).read_text())
+    assert manifest["base_model"] == "all-MiniLM-L6-v2"
+    assert manifest["adapter_sha256"] == adapter_fingerprint(folder)
+    assert len(manifest["dataset"]["data_hash"]) == 64
+    assert manifest["finetune"]["rank"] == 16 and manifest["distance"] == "cosine"
+    texts = ["[Quasi-Static] black mesh office chair; [Static] wooden door", "yellow flammables cabinet"]
+    tuned = load_encoder(EncoderConfig(adapter=str(folder)))
+    frozen = load_encoder(EncoderConfig())
+    assert tuned.fingerprint.endswith(manifest["adapter_sha256"])
+    np.testing.assert_allclose(tuned.encode(texts), encode_with(result.model, texts), atol=1e-5)
+    assert np.abs(tuned.encode(texts) - frozen.encode(texts)).max() > 1e-4
+    assert manifest["roundtrip_max_abs_diff"] < 1e-5
+
+
+def test_heldout_metrics_frozen_and_tuned_are_saved(trained):
+    _, _, result = trained
+    heldout = result.metrics["heldout"]
+    for side in ("frozen", "tuned"):
+        assert 0.0 <= heldout[side]["top1"] <= heldout[side]["top10"] <= 1.0
+        assert heldout[side]["n_queries"] > 0
+    assert result.manifest["triplets"]["heldout_frames"] > 0
+
+
+def test_finetune_command_runs_and_reports(trained, tmp_path, capsys):
+    from vlmgloc.cli import main
+
+    root, _, _ = trained
+    out = tmp_path / "cli-lora"
+    code = main(["finetune", str(root), "--out", str(out), "--max-steps", "1", "--max-triplets", "4",
+                 "--threads", "1", "--no-test-eval", "--no-progress"])
+    assert code == 0
+    assert (out / "adapter_model.safetensors").is_file()
+    assert json.loads((out / MANIFEST_NAME).read_text())["training"]["steps"] == 1
+    printed = capsys.readouterr().out
+    assert "heldout retrieval" in printed and "adapter saved" in printed
+    assert main(["finetune", str(tmp_path / "missing"), "--out", str(out)]) == 1
