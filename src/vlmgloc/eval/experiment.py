@@ -31,7 +31,7 @@ from vlmgloc.eval.metrics import (
     threshold_sweep,
     trajectory_metrics,
 )
-from vlmgloc.eval.observations import ObservationTable
+from vlmgloc.eval.observations import ObservationTable, build_observations
 from vlmgloc.eval.report import METHOD_LABELS, build_results, render_report, write_results
 from vlmgloc.eval.runner import Executor, RunSpec, RunStore, config_hash, default_workers, execute_runs
 
@@ -291,14 +291,12 @@ def _prepare_observations(dataset: Dataset, sequence: str, config: Config, seman
     """Compute (or reuse) one sequence's query observations for one encoder + perception configuration."""
     if ObservationTable.key_of(path) == key:
         return path
-    from vlmgloc.pipeline import SemanticObservationBuilder
     from vlmgloc.semantic.semantic_map import SemanticMap
 
     semantic_map = SemanticMap.load(semantic_map_folder)
-    builder = SemanticObservationBuilder(config, encoders.get(config), semantic_map.class_names, dataset.camera,
-                                         dataset.domain)
     frames = dataset.sequence(sequence).load()
-    observations = builder.build_sequence(frames)
+    observations = build_observations(frames, config, encoders.get(config), semantic_map.class_names,
+                                      dataset.camera, dataset.domain)
     table = ObservationTable.from_observations(observations, [f.t for f in frames], semantic_map.dim,
                                                len(semantic_map.class_names))
     return table.save(path, key)
@@ -360,6 +358,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
             map_folder = map_folders[map_key]
             for sequence in sequences:
                 obs_key = config_hash(config.perception.model_dump(mode="json"), encoder_id, sequence_hash[sequence],
+                                      config.semantic.semantic_interval,
                                       dataset.domain, dataset.camera.model_dump(mode="json"))
                 path = out_dir / "cache" / f"observations-{sequence}-{obs_key}.npz"
                 _prepare_observations(dataset, sequence, config, map_folder, obs_key, path, encoders)

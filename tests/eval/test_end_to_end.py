@@ -1,0 +1,96 @@
+"""A tiny simulated lab evaluated end to end: maps, caches, runs, results.json, report, plots, resume, CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from vlmgloc.config import load_config
+from vlmgloc.eval import experiment
+from vlmgloc.eval.experiment import EvaluationRequest, EvaluationResult, evaluate
+from vlmgloc.eval.report import check_results
+
+
+@pytest.fixture(scope="module")
+def tiny_lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from vlmgloc.sim.config import default_sim_config
+    from vlmgloc.sim.simulate import simulate
+
+    cfg = default_sim_config("lab", test_duration_s=(12.0, 16.0),
+                             lab={"width_m": 12.0, "height_m": 12.0, "n_rooms": 1, "n_cubicle_blocks": 1,
+                                  "corridor_y_m": 6.0, "cubicles_per_column": 2})
+    root = tmp_path_factory.mktemp("tiny-lab")
+    simulate("lab", root, seed=3, n_trajectories=2, months_later=True, config=cfg, progress=False)
+    return root
+
+
+def request_for(dataset: Path, out: Path) -> EvaluationRequest:
+    config = load_config("lab", overrides={"encoder": {"model": "hashing"},
+                                           "particles": {"max_particles": 300, "min_particles": 100}})
+    return EvaluationRequest(dataset=dataset, out_dir=out, runs=2, ablations=["recovery-on", "retained-blurry"],
+                             config=config, workers=1, progress=False)
+
+
+@pytest.fixture(scope="module")
+def evaluated(tiny_lab: Path, tmp_path_factory: pytest.TempPathFactory) -> EvaluationResult:
+    return evaluate(request_for(tiny_lab, tmp_path_factory.mktemp("eval")))
+
+
+def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
+    out = evaluated.results_path.parent
+    data = json.loads(evaluated.results_path.read_text())
+    assert check_results(data) == [] and data == evaluated.results
+    assert set(data["methods"]) == {"vlmgloc", "amcl", "fcs"}
+    assert all(m["runs"] == 4 for m in data["methods"].values())
+    assert data["ablations"]["recovery-off"]["same_as"] == "baseline"
+    assert data["ablations"]["recovery-on"]["summary"]["runs"] == 4
+    assert "grocery" in data["ablations"]["retained-blurry"]["skipped"]
+    assert data["runtime"]["pf_hz"] > 0
+    for method in ("vlmgloc", "amcl", "fcs"):
+        for seq in ("test_00", "test_01"):
+            for seed in (0, 1):
+                assert (out / "estimates" / method / f"{seq}_seed{seed}.tum").is_file()
+    assert (out / "estimates" / "ablations" / "recovery-on" / "vlmgloc" / "test_00_seed0.tum").is_file()
+    assert (out / "config.yaml").is_file() and (out / "maps" / "baseline" / "meta.json").is_file()
+    assert len(list((out / "cache").glob("observations-*.npz"))) == 2  # recovery does not change observations
+    assert len(list((out / "runs").glob("*.json"))) == 3 * 2 * 2 + 2 * 2
+    for name in ("success_vs_time.png", "trajectories.png", "proposals.png"):
+        assert (out / "plots" / name).stat().st_size > 1000
+    report = (out / "report.md").read_text()
+    assert "## Table 1: lab evaluation" in report and "plots/proposals.png" in report
+
+
+def test_rerun_resumes_without_recomputing(evaluated: EvaluationResult, tiny_lab: Path, monkeypatch) -> None:
+    calls = []
+    monkeypatch.setattr(experiment, "run_task", lambda context, spec: calls.append(spec) or {})
+    again = evaluate(request_for(tiny_lab, evaluated.results_path.parent))
+    assert calls == [] and again.results["methods"] == evaluated.results["methods"]
+
+
+def test_same_seed_same_numbers(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Path) -> None:
+    out = tmp_path / "again"
+    shutil.copytree(evaluated.results_path.parent / "maps", out / "maps")
+    shutil.copytree(evaluated.results_path.parent / "cache", out / "cache")
+    request = request_for(tiny_lab, out)
+    request.methods, request.ablations, request.runs, request.trajectories = ["vlmgloc"], [], 1, 1
+    evaluate(request)
+    name = "estimates/vlmgloc/test_00_seed0.tum"
+    assert (out / name).read_text() == (evaluated.results_path.parent / name).read_text()
+
+
+def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Path) -> None:
+    from vlmgloc.cli import main
+
+    config = tmp_path / "small.yaml"
+    config.write_text("encoder: {model: hashing}\nparticles: {max_particles: 200, min_particles: 100}\n")
+    out = tmp_path / "cli"
+    shutil.copytree(evaluated.results_path.parent / "maps", out / "maps")  # same map settings: reused by key
+    code = main(["evaluate", str(tiny_lab), "--out", str(out), "--methods", "amcl,vlmgloc", "--runs", "1",
+                 "--trajectories", "1", "--workers", "1", "--config", str(config), "--no-plots"])
+    assert code == 0
+    data = json.loads((out / "results.json").read_text())
+    assert set(data["methods"]) == {"amcl", "vlmgloc"} and data["methods"]["amcl"]["runs"] == 1
+    assert main(["evaluate", str(tiny_lab), "--out", str(out), "--methods", "nope"]) == 1
