@@ -128,3 +128,12 @@ def test_content_hash_changes_with_the_map():
     grid = a.grid.copy()
     grid[50, 50] = 100
     assert OccupancyMap.from_array(grid, 0.1).content_hash != a.content_hash
+
+
+def test_raycast_along_grid_lines_from_cell_corners():
+    """Rays starting on a cell boundary and running along a grid line must not crawl (regression)."""
+    m = box_world()
+    ranges = m.raycast([[5.0, 5.0, 0.0], [2.0, 3.0, 0.0], [2.0, 3.0, math.pi / 2]], [0.0, math.pi, -math.pi / 2], 20.0)
+    np.testing.assert_allclose(ranges[0], [4.9, 4.9, 4.9], atol=1e-6)
+    np.testing.assert_allclose(ranges[1], [7.9, 1.9, 2.9], atol=1e-6)
+    np.testing.assert_allclose(ranges[2], [6.9, 2.9, 7.9], atol=1e-6)

@@ -41,8 +41,9 @@ def _cast(safe_cells, gx, gy, angle, max_t):  # pragma: no cover - compiled
                 active[k] = True
                 dir_x[k] = math.cos(angle[i])
                 dir_y[k] = math.sin(angle[i])
-                inv_x[k] = 1.0 / dir_x[k] if abs(dir_x[k]) > 1e-12 else 1e30
-                inv_y[k] = 1.0 / dir_y[k] if abs(dir_y[k]) > 1e-12 else 1e30
+                # 0 marks an axis the ray never crosses (parallel to the grid lines)
+                inv_x[k] = 1.0 / dir_x[k] if abs(dir_x[k]) > 1e-12 else 0.0
+                inv_y[k] = 1.0 / dir_y[k] if abs(dir_y[k]) > 1e-12 else 0.0
                 next_x[k] = 1.0 if dir_x[k] > 0 else 0.0
                 next_y[k] = 1.0 if dir_y[k] > 0 else 0.0
                 out[i] = max_t
@@ -74,9 +75,9 @@ def _cast(safe_cells, gx, gy, angle, max_t):  # pragma: no cover - compiled
                             # the exact step to the next cell boundary along the ray
                             tx = (ci + next_x[k] - px) * inv_x[k]
                             ty = (ri + next_y[k] - py) * inv_y[k]
-                            if tx < 0.0:
+                            if tx < 0.0 or inv_x[k] == 0.0:
                                 tx = 1e30
-                            if ty < 0.0:
+                            if ty < 0.0 or inv_y[k] == 0.0:
                                 ty = 1e30
                             step = tx if tx < ty else ty
                             t[k] = tk + (jump if jump > step else step) + 1e-7
