@@ -31,7 +31,7 @@ def request_for(dataset: Path, out: Path) -> EvaluationRequest:
     config = load_config("lab", overrides={"encoder": {"model": "hashing"},
                                            "particles": {"max_particles": 300, "min_particles": 100}})
     return EvaluationRequest(dataset=dataset, out_dir=out, runs=2, ablations=["recovery-on", "retained-blurry"],
-                             config=config, workers=1, progress=False)
+                             config=config, workers=1, progress=False, tune_fcs=False)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Pat
     out = tmp_path / "cli"
     shutil.copytree(evaluated.results_path.parent / "maps", out / "maps")  # same map settings: reused by key
     code = main(["evaluate", str(tiny_lab), "--out", str(out), "--methods", "amcl,vlmgloc", "--runs", "1",
-                 "--trajectories", "1", "--workers", "1", "--config", str(config), "--no-plots"])
+                 "--trajectories", "1", "--workers", "1", "--config", str(config), "--no-plots", "--no-tune-fcs"])
     assert code == 0
     data = json.loads((out / "results.json").read_text())
     assert set(data["methods"]) == {"amcl", "vlmgloc"} and data["methods"]["amcl"]["runs"] == 1

@@ -58,6 +58,7 @@ def evaluate(
     workers: int | None = typer.Option(None, help="parallel workers (default: one per core)"),
     executor: str = typer.Option("local", help="local (process pool) or ray (the 'scale' extra)"),
     seed: int = typer.Option(0, help="first seed"),
+    tune_fcs: bool = typer.Option(True, help="choose FCS-MCL's likelihood parameters on the mapping sequences first"),
     plots: bool = typer.Option(True, help="draw the figures into OUT/plots"),
 ) -> None:
     """Run VLM-GLoc and the baselines on every test trajectory and write results.json, report.md and plots."""
@@ -81,7 +82,7 @@ def evaluate(
     request = EvaluationRequest(
         dataset=dataset, out_dir=out, methods=_split(methods), runs=runs, trajectories=trajectories,
         ablations=names, adapter=None if adapter is None else str(adapter), config=resolved, workers=workers,
-        executor=executor, first_seed=seed, plots=plots,  # type: ignore[arg-type]
+        executor=executor, first_seed=seed, tune_fcs=tune_fcs, plots=plots,  # type: ignore[arg-type]
     )
     result = run_evaluation(request)
     console = Console()

@@ -21,7 +21,7 @@ from vlmgloc.config import Config, load_config, save_config
 from vlmgloc.data.dataset import Dataset
 from vlmgloc.data.tum import read_tum, write_tum
 from vlmgloc.errors import DatasetError, VlmGlocError
-from vlmgloc.eval.ablations import BASELINE, VariantPlan, map_side_settings, resolve_ablations
+from vlmgloc.eval.ablations import BASELINE, map_side_settings, resolve_ablations
 from vlmgloc.eval.metrics import (
     CUTOFF_FRACTION,
     ROTATION_THRESHOLD_RAD,
@@ -31,7 +31,7 @@ from vlmgloc.eval.metrics import (
     threshold_sweep,
     trajectory_metrics,
 )
-from vlmgloc.eval.observations import ObservationTable, build_observations
+from vlmgloc.eval.observations import ObservationTable
 from vlmgloc.eval.report import METHOD_LABELS, build_results, render_report, write_results
 from vlmgloc.eval.runner import Executor, RunSpec, RunStore, config_hash, default_workers, execute_runs
 
@@ -65,6 +65,7 @@ class EvaluationRequest:
         adapter: LoRA adapter folder for the ``lora`` / ``frozen-minilm`` pair.
         config: the resolved baseline configuration (None: the preset of the dataset's domain).
         workers, executor: parallelism (None: one worker per core; ``local`` or ``ray``).
+        tune_fcs: choose FCS-MCL's likelihood parameters on the mapping sequences first (cached).
         plots: draw the figures; progress: show progress bars.
     """
 
@@ -79,6 +80,7 @@ class EvaluationRequest:
     workers: int | None = None
     executor: Executor = "local"
     first_seed: int = 0
+    tune_fcs: bool = True
     plots: bool = True
     progress: bool = True
 
@@ -177,6 +179,7 @@ def _ground_truth(frames: Sequence[Any], sequence: str, root: str) -> tuple[np.n
 def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
     """One run in a worker: localize the sequence, write the TUM estimate, compute the metrics."""
     from vlmgloc.filter.localizer import make_localizer
+    from vlmgloc.pipeline import run_sequence
 
     state = _state(context)
     variant = context.variants[spec.variant]
@@ -194,17 +197,8 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
         observations = state.observations(variant.observations[spec.sequence])
     rng = np.random.default_rng(spec.seed)
     localizer = make_localizer(spec.method, state.occupancy_map, semantic_map, config, rng)
-    estimates = np.full((len(frames), 3), np.nan)
-    step_s = 0.0
-    semantic_steps = 0
-    for i, frame in enumerate(frames):
-        observation = observations[i]
-        started = time.perf_counter()
-        estimate = localizer.step(frame.odom_array(), frame.scan, observation)
-        step_s += time.perf_counter() - started
-        semantic_steps += observation is not None
-        if estimate.pose is not None:
-            estimates[i] = estimate.pose
+    run = run_sequence(localizer, frames, observations)
+    estimates = run.estimates
     has_pose = np.all(np.isfinite(estimates), axis=1)
     out = estimate_path(Path(context.out_dir), spec.method, spec.variant, spec.sequence, spec.seed)
     write_tum(out, t[has_pose], estimates[has_pose])
@@ -212,7 +206,8 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
     return {
         "metrics": metrics.to_dict(),
         "sweep": threshold_sweep(estimates, gt, t),
-        "timing": {"steps": len(frames), "step_s": step_s, "semantic_steps": semantic_steps},
+        "timing": {"steps": len(frames), "step_s": run.step_s,
+                   "semantic_steps": sum(o is not None for o in observations)},
         "estimate": str(out.relative_to(context.out_dir)),
     }
 
@@ -291,20 +286,21 @@ def _prepare_observations(dataset: Dataset, sequence: str, config: Config, seman
     """Compute (or reuse) one sequence's query observations for one encoder + perception configuration."""
     if ObservationTable.key_of(path) == key:
         return path
+    from vlmgloc.pipeline import SemanticObservationBuilder
     from vlmgloc.semantic.semantic_map import SemanticMap
 
     semantic_map = SemanticMap.load(semantic_map_folder)
     frames = dataset.sequence(sequence).load()
-    observations = build_observations(frames, config, encoders.get(config), semantic_map.class_names,
-                                      dataset.camera, dataset.domain)
+    builder = SemanticObservationBuilder(config, encoders.get(config), semantic_map.class_names, dataset.camera,
+                                         dataset.domain)
+    observations = builder.build_observations(frames)
     table = ObservationTable.from_observations(observations, [f.t for f in frames], semantic_map.dim,
                                                len(semantic_map.class_names))
     return table.save(path, key)
 
 
-def _plan(request: EvaluationRequest, dataset: Dataset, baseline: Config) -> tuple[VariantPlan, list[str], list[str]]:
+def _selection(request: EvaluationRequest, dataset: Dataset) -> tuple[list[str], list[str]]:
     methods = _check_methods(request.methods)
-    plan = resolve_ablations(list(request.ablations), baseline, dataset.domain, adapter=request.adapter)
     sequences = dataset.test_names
     if not sequences:
         raise DatasetError("the dataset lists no test sequences", path=dataset.root / "dataset.yaml")
@@ -314,7 +310,52 @@ def _plan(request: EvaluationRequest, dataset: Dataset, baseline: Config) -> tup
         sequences = sequences[: request.trajectories]
     if request.runs < 1:
         raise VlmGlocError("--runs must be at least 1")
-    return plan, methods, sequences
+    return methods, sequences
+
+
+def _tuned_fcs(dataset: Dataset, config: Config, map_folder: Path, key: str) -> Config:
+    """``config`` with FCS-MCL's likelihood parameters chosen on the mapping sequences (cached by key)."""
+    import json
+
+    from vlmgloc.config import FcsConfig
+    from vlmgloc.pipeline import tune_fcs_on_mapping
+    from vlmgloc.semantic.semantic_map import SemanticMap
+
+    path = map_folder / f"fcs-tuning-{key}.json"
+    if path.is_file():
+        best = FcsConfig.model_validate(json.loads(path.read_text())["best"])
+    else:
+        log.info("tuning FCS-MCL's likelihood on the mapping sequences (never the test trajectories)")
+        started = time.perf_counter()
+        semantic_map = SemanticMap.load(map_folder, occupancy_map=dataset.map)
+        tuning = tune_fcs_on_mapping(dataset, semantic_map, config, np.random.default_rng(0))
+        best = tuning.best
+        path.write_text(json.dumps({"best": best.model_dump(mode="json"), "score": tuning.score,
+                                    "queries": tuning.n_queries}, indent=1))
+        log.info("FCS-MCL tuned in %.1f s: %s", time.perf_counter() - started, best.model_dump())
+    return config.model_copy(update={"fcs": best})
+
+
+class _Maps:
+    """Semantic maps of one evaluation, one per map-side configuration (built once, reused by key)."""
+
+    def __init__(self, dataset: Dataset, out_dir: Path, encoders: _Encoders, progress: bool):
+        self.dataset, self.out_dir, self.encoders, self.progress = dataset, out_dir, encoders, progress
+        self.occupancy_hash = dataset.map.content_hash
+        self.mapping_hash = config_hash([_file_hash(s.frames_path) for s in dataset.mapping_sequences()
+                                         if s.frames_path.is_file()])
+        self._folders: dict[str, Path] = {}
+
+    def key(self, config: Config) -> str:
+        return config_hash(map_side_settings(config), _encoder_identity(config), self.occupancy_hash,
+                           self.mapping_hash)
+
+    def folder(self, variant: str, config: Config) -> Path:
+        key = self.key(config)
+        if key not in self._folders:
+            self._folders[key] = _prepare_map(self.dataset, variant, config, key, self.out_dir, self.encoders,
+                                              self.progress)
+        return self._folders[key]
 
 
 def evaluate(request: EvaluationRequest) -> EvaluationResult:
@@ -324,11 +365,15 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     out_dir = Path(request.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     baseline = _resolve_config(request, dataset)
-    plan, methods, sequences = _plan(request, dataset, baseline)
-    save_config(baseline, out_dir / "config.yaml")
+    methods, sequences = _selection(request, dataset)
     seeds = list(range(request.first_seed, request.first_seed + request.runs))
-    occupancy_hash = dataset.map.content_hash
-    mapping_hash = config_hash([_file_hash(s.frames_path) for s in dataset.mapping_sequences() if s.frames_path.is_file()])
+    encoders = _Encoders()
+    maps = _Maps(dataset, out_dir, encoders, request.progress)
+    if "fcs" in methods and request.tune_fcs:
+        baseline = _tuned_fcs(dataset, baseline, maps.folder(BASELINE, baseline),
+                              config_hash(maps.key(baseline), baseline.fcs.model_dump(mode="json")))
+    save_config(baseline, out_dir / "config.yaml")
+    plan = resolve_ablations(list(request.ablations), baseline, dataset.domain, adapter=request.adapter)
     sequence_hash = {s: _file_hash(dataset.sequence(s).frames_path) for s in sequences}
 
     # Which variant runs which methods: the baseline runs every method, ablations VLM-GLoc only.
@@ -340,8 +385,6 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
         elif "vlmgloc" not in runs_of.get(canonical, []):
             runs_of.setdefault(canonical, []).append("vlmgloc")
 
-    encoders = _Encoders()
-    map_folders: dict[str, Path] = {}
     variant_contexts: dict[str, _VariantContext] = {}
     variant_keys: dict[str, str] = {}
     for variant, variant_methods in runs_of.items():
@@ -351,11 +394,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
         observation_paths: dict[str, str] = {}
         encoder_id = _encoder_identity(config) if needs_semantics else None
         if needs_semantics:
-            map_key = config_hash(map_side_settings(config), encoder_id, occupancy_hash, mapping_hash)
-            if map_key not in map_folders:
-                map_folders[map_key] = _prepare_map(dataset, variant, config, map_key, out_dir, encoders,
-                                                    request.progress)
-            map_folder = map_folders[map_key]
+            map_folder = maps.folder(variant, config)
             for sequence in sequences:
                 obs_key = config_hash(config.perception.model_dump(mode="json"), encoder_id, sequence_hash[sequence],
                                       config.semantic.semantic_interval,
@@ -365,7 +404,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
                 observation_paths[sequence] = str(path)
         variant_contexts[variant] = _VariantContext(config.to_dict(), None if map_folder is None else str(map_folder),
                                                     observation_paths)
-        variant_keys[variant] = config_hash(config.to_dict(), encoder_id, occupancy_hash, mapping_hash)
+        variant_keys[variant] = config_hash(config.to_dict(), encoder_id, maps.occupancy_hash, maps.mapping_hash)
 
     context = _Context(key=config_hash(str(dataset.root), variant_keys), dataset_root=str(dataset.root),
                        out_dir=str(out_dir), variants=variant_contexts)
@@ -397,7 +436,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     results_path = write_results(out_dir / "results.json", results)
     plots: dict[str, Path] = {}
     if request.plots:
-        plots = _make_plots(dataset, out_dir, records, methods, sequences, seeds, map_folders, variant_contexts)
+        plots = _make_plots(dataset, out_dir, records, methods, sequences, seeds, variant_contexts)
     report = render_report(results, {title: str(p.relative_to(out_dir)) for title, p in plots.items()})
     report_path = out_dir / "report.md"
     report_path.write_text(report)
@@ -409,8 +448,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
 
 # ----------------------------------------------------------------------------------------- plots
 def _make_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, Any]], methods: list[str],
-                sequences: list[str], seeds: list[int], map_folders: dict[str, Path],
-                variants: dict[str, _VariantContext]) -> dict[str, Path]:
+                sequences: list[str], seeds: list[int], variants: dict[str, _VariantContext]) -> dict[str, Path]:
     from vlmgloc.eval.plots import (
         ProposalFrame,
         TrajectoryPanel,

@@ -9,19 +9,17 @@ importing torch.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from vlmgloc.config import Config
 from vlmgloc.errors import VlmGlocError
 from vlmgloc.filter.types import SemanticObservation
 
-__all__ = ["ObservationTable", "query_class_vector", "build_observations"]
+__all__ = ["ObservationTable"]
 
 _FORMAT = 1
 
@@ -137,72 +135,3 @@ class ObservationTable:
         except (OSError, ValueError, KeyError):
             return None
 
-
-def query_class_vector(items: Sequence[Any], class_names: Sequence[str]) -> NDArray[np.float64]:
-    """(C, 3) per class of the visible items: count, mean depth (NaN when no item has one), mean bearing.
-
-    The same quantities the semantic map stores per pose cell (``SemanticMap.class_vectors``), measured
-    from the query's detections (``SceneItem.cls``, ``.depth``, ``.bearing`` in the camera frame).
-    """
-    code = {name: i for i, name in enumerate(class_names)}
-    out = np.zeros((len(class_names), 3), dtype=np.float64)
-    depth_sum = np.zeros(len(class_names))
-    depth_n = np.zeros(len(class_names))
-    bearing_sum = np.zeros(len(class_names))
-    bearing_n = np.zeros(len(class_names))
-    for item in items:
-        c = code.get(item.cls) if item.cls is not None else None
-        if c is None:
-            continue
-        out[c, 0] += 1
-        if item.depth is not None and math.isfinite(item.depth):
-            depth_sum[c] += item.depth
-            depth_n[c] += 1
-        if item.bearing is not None and math.isfinite(item.bearing):
-            bearing_sum[c] += item.bearing
-            bearing_n[c] += 1
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out[:, 1] = np.where(depth_n > 0, depth_sum / np.maximum(depth_n, 1), np.nan)
-        out[:, 2] = np.where(bearing_n > 0, bearing_sum / np.maximum(bearing_n, 1), 0.0)
-    out[out[:, 0] == 0, 1] = 0.0
-    return out
-
-
-def build_observations(frames: Sequence[Any], config: Config, encoder: Any, class_names: Sequence[str],
-                       camera: Any, domain: str) -> list[SemanticObservation | None]:
-    """Query observations of a test sequence, as the filter takes them.
-
-    Every ``semantic.semantic_interval``-th frame (counting from the first) that carries an annotation
-    gets one: the annotation is parsed, filtered with ``config.perception`` (the same filters the map
-    used), turned into the unified scene string and encoded; FCS-MCL's class vector comes from the
-    same items. Other frames get None. Distinct strings are encoded once, in one batch.
-    """
-    from vlmgloc.perception.annotations import annotation_from_dict
-    from vlmgloc.perception.filtering import filter_annotation
-    from vlmgloc.perception.scene import scene_items, scene_string
-
-    cfg = config.perception
-    interval = config.semantic.semantic_interval
-    texts: list[str | None] = []
-    vectors: list[NDArray[np.float64] | None] = []
-    for i, frame in enumerate(frames):
-        if i % interval or frame.annotation is None:
-            texts.append(None)
-            vectors.append(None)
-            continue
-        annotation = filter_annotation(annotation_from_dict(frame.annotation, domain), cfg)
-        items = scene_items(annotation, cfg, camera)
-        texts.append(scene_string(items, include_perm_tags=cfg.include_perm_tags, order=cfg.scene_order,
-                                  max_items=cfg.max_scene_items))
-        vectors.append(query_class_vector(items, class_names))
-    distinct = sorted({t for t in texts if t})
-    embedded = dict(zip(distinct, np.asarray(encoder.encode(distinct), dtype=np.float32))) if distinct else {}
-    dim = int(getattr(encoder, "dim", 384))
-    observations: list[SemanticObservation | None] = []
-    for frame, text, vector in zip(frames, texts, vectors):
-        if text is None:
-            observations.append(None)
-            continue
-        embedding = embedded[text] if text else np.zeros(dim, dtype=np.float32)
-        observations.append(SemanticObservation(embedding, vector, text, float(frame.t)))
-    return observations
