@@ -366,6 +366,16 @@ def _majority(values: list[Any], preference: tuple[Any, ...] = ()) -> Any:
     return ranked[0] if ranked else sorted(tied, key=str)[0]
 
 
+def _cell_groups(xy: NDArray[np.float64], size: float) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Group points by square cells of ``size``: (group of each point, (G, 2) group centroids)."""
+    cells = np.floor((xy - xy.min(axis=0)) / size).astype(np.int64)
+    _, inverse = np.unique(cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1], return_inverse=True)
+    inverse = inverse.ravel()
+    counts = np.bincount(inverse)
+    centroids = np.column_stack([np.bincount(inverse, xy[:, 0]), np.bincount(inverse, xy[:, 1])]) / counts[:, None]
+    return inverse, centroids
+
+
 def _split_component(xy: NDArray[np.float64], radius: float) -> NDArray[np.int64]:
     """Cluster labels within one label-connected group: average linkage cut at ``radius``."""
     n = xy.shape[0]
@@ -376,17 +386,9 @@ def _split_component(xy: NDArray[np.float64], radius: float) -> NDArray[np.int64
         return np.zeros(n, dtype=np.int64)
     points, inverse = xy, np.arange(n)
     if n > _MAX_LINKAGE_POINTS:
-        keys = np.floor(xy / _MICRO_CELL_M).astype(np.int64)
-        _, inverse = np.unique(keys, axis=0, return_inverse=True)
-        inverse = inverse.ravel()
-        counts = np.bincount(inverse)
-        points = np.column_stack([np.bincount(inverse, xy[:, 0]), np.bincount(inverse, xy[:, 1])]) / counts[:, None]
+        inverse, points = _cell_groups(xy, _MICRO_CELL_M)
         if points.shape[0] > _MAX_LINKAGE_POINTS:
-            keys = np.floor(xy / (0.25 * radius)).astype(np.int64)
-            _, inverse = np.unique(keys, axis=0, return_inverse=True)
-            inverse = inverse.ravel()
-            counts = np.bincount(inverse)
-            points = np.column_stack([np.bincount(inverse, xy[:, 0]), np.bincount(inverse, xy[:, 1])]) / counts[:, None]
+            inverse, points = _cell_groups(xy, 0.25 * radius)
     if points.shape[0] == 1:
         return np.zeros(n, dtype=np.int64)
     tree = linkage(points, method="average")
@@ -401,13 +403,16 @@ def _robust_centre(xy: NDArray[np.float64], radius: float) -> NDArray[np.float64
     return xy[near].mean(axis=0) if near.any() else centre
 
 
-def _medoid(variants: list[str], counts: list[int]) -> str:
-    """The variant with the highest count-weighted label similarity to all sightings (ties: most seen)."""
-    if len(variants) == 1:
-        return variants[0]
-    weights = np.asarray(counts, dtype=np.float64)
-    scores = [sum(w * label_similarity(v, u) for u, w in zip(variants, weights)) for v in variants]
-    return variants[int(np.argmax(scores))]
+def _medoid(text_ids: NDArray[np.int64], counts: NDArray[np.int64], tokens: sparse.csr_matrix) -> int:
+    """Index (into ``text_ids``) of the variant with the highest count-weighted token Dice to all sightings."""
+    if text_ids.size == 1:
+        return 0
+    rows = tokens[text_ids]
+    inter = (rows @ rows.T).toarray()
+    sizes = np.asarray(rows.sum(axis=1)).ravel()
+    total = sizes[:, None] + sizes[None, :]
+    dice = np.divide(2.0 * inter, total, out=np.zeros_like(inter, dtype=np.float64), where=total > 0)
+    return int(np.argmax(dice @ counts.astype(np.float64)))
 
 
 def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Landmark]:
@@ -437,8 +442,9 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     similar = same_text.copy()
     if (~same_text).any():
         ta, tb = text_id[a[~same_text]], text_id[b[~same_text]]
-        keys, inverse = np.unique(np.column_stack([np.minimum(ta, tb), np.maximum(ta, tb)]), axis=0, return_inverse=True)
-        sims = pairwise_label_similarity(tokens, keys[:, 0], keys[:, 1])[inverse.ravel()]
+        n_texts = len(unique_texts)
+        keys, inverse = np.unique(np.minimum(ta, tb) * n_texts + np.maximum(ta, tb), return_inverse=True)
+        sims = pairwise_label_similarity(tokens, keys // n_texts, keys % n_texts)[inverse.ravel()]
         similar[~same_text] = sims >= cfg.label_similarity
     same_class = (cls_id[a] >= 0) & (cls_id[a] == cls_id[b])
     compatible = (cls_id[a] < 0) | (cls_id[b] < 0) | same_class
@@ -453,27 +459,37 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
 
     order = np.argsort(group, kind="stable")
     bounds = np.flatnonzero(np.diff(group[order])) + 1
-    clusters: list[NDArray[np.int64]] = []
+    cluster = np.empty(n, dtype=np.int64)
+    n_clusters = 0
     for members in np.split(order, bounds):
-        sub = _split_component(detections.xy[members], radius)
-        for label in np.unique(sub):
-            clusters.append(members[sub == label])
+        sub = _split_component(detections.xy[members], radius) if members.size > 1 else np.zeros(1, np.int64)
+        cluster[members] = n_clusters + sub
+        n_clusters += int(sub.max()) + 1
+    # sightings = distinct frames per cluster; only clusters with enough of them become landmarks
+    frame_pairs = np.unique(cluster * (int(detections.frames.max()) + 1) + detections.frames)
+    n_frames_of = np.bincount(frame_pairs // (int(detections.frames.max()) + 1), minlength=n_clusters)
+    by_cluster = np.argsort(cluster, kind="stable")
+    starts = np.searchsorted(cluster[by_cluster], np.arange(n_clusters + 1))
+    first_seen = np.full(n_clusters, n, dtype=np.int64)
+    np.minimum.at(first_seen, cluster, np.arange(n))
 
     landmarks: list[Landmark] = []
-    for members in sorted(clusters, key=lambda m: int(m.min())):
-        n_frames = int(np.unique(detections.frames[members]).size)
+    for c in np.argsort(first_seen, kind="stable"):
+        n_frames = int(n_frames_of[c])
         if n_frames < cfg.min_observations:
             continue
-        counted = Counter(unique_texts[t] for t in text_id[members])
-        ranked = sorted(counted.items(), key=lambda kv: (-kv[1], kv[0]))
-        variants = [v for v, _ in ranked]
-        counts = [c for _, c in ranked]
+        members = by_cluster[starts[c]:starts[c + 1]]
+        ids, counts = np.unique(text_id[members], return_counts=True)
+        ranked = sorted(zip(ids.tolist(), counts.tolist()), key=lambda kv: (-kv[1], unique_texts[kv[0]]))
+        ids = np.array([i for i, _ in ranked], dtype=np.int64)
+        counts = np.array([c for _, c in ranked], dtype=np.int64)
+        variants = [unique_texts[i] for i in ids]
         x, y = _robust_centre(detections.xy[members], radius)
         landmarks.append(Landmark(
-            id=len(landmarks), x=float(x), y=float(y), label=_medoid(variants, counts),
+            id=len(landmarks), x=float(x), y=float(y), label=variants[_medoid(ids, counts, tokens)],
             perm=_majority([detections.perms[i] for i in members], preference=("QS", "S")),
             cls=_majority([detections.classes[i] for i in members]), n_observations=n_frames,
-            variants=variants, variant_counts=counts,
+            variants=variants, variant_counts=counts.tolist(),
         ))
     log.info("fused %d detections into %d landmarks (>= %d sightings)", n, len(landmarks), cfg.min_observations)
     return landmarks

@@ -237,6 +237,8 @@ class SemanticMap:
             )
         self._poses: NDArray[np.float64] | None = None
         self._faiss: FaissStringIndex | None = None
+        self._last_query: NDArray[np.float32] | None = None
+        self._last_scores: NDArray[np.float32] | None = None
 
     # ----------------------------------------------------------------- shape
     @property
@@ -273,8 +275,18 @@ class SemanticMap:
         return out
 
     def string_scores(self, query: ArrayLike) -> NDArray[np.float32]:
-        """(U,) cosine of a query embedding against each distinct string (0 for "" and a zero query)."""
-        return string_scores(self.string_embeddings, np.asarray(query))
+        """(U,) cosine of a query embedding against each distinct string (0 for "" and a zero query).
+
+        The last query's scores are kept: a filter step asks for the same query several times
+        (proposal, weights), and the (U, D) product is the only non-trivial cost.
+        """
+        q = np.asarray(query, dtype=np.float32).reshape(-1)
+        if self._last_query is not None and self._last_scores is not None and np.array_equal(q, self._last_query):
+            return self._last_scores
+        scores = string_scores(self.string_embeddings, q)
+        scores.setflags(write=False)
+        self._last_query, self._last_scores = q.copy(), scores
+        return scores
 
     def similarity(self, query: ArrayLike, poses: ArrayLike) -> NDArray[np.float32]:
         """(N,) cosine between a query embedding and E_M at each pose; 0 outside or where nothing is visible."""
