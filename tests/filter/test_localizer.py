@@ -31,8 +31,13 @@ def test_vlmgloc_localizes_globally_from_semantics(setting, preset_name):
     loc.reset(np.random.default_rng(0))
     ests = world.run(loc, drive)
     ok = converged_frames(ests, drive.gt)
-    assert ok[:40].any() and ok[-60:].mean() > 0.7
-    assert loc.config.semantic.range_mode != "reweight" or ok[-60:].all()
+    assert ok[:40].any()
+    if preset_name == "grocery":
+        assert ok[-60:].all()
+    else:
+        # No online range weighting: position is only pinned where the scene string changes (this world
+        # has ~35 distinct strings over 0.5 m cells), so tracking is looser but must stay within 1 m.
+        assert converged_frames(ests[-60:], drive.gt[-60:], t_thresh=1.0).all()
 
 
 def test_amcl_localizes_globally_from_a_uniform_start(setting):

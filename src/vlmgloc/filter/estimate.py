@@ -101,11 +101,18 @@ _HEADING_BINS = 24
 _VOXEL_FRACTION_OF_EPS = 0.25
 
 
-def _voxel_keys(poses: NDArray[np.float64], cell_xy: float, cell_theta: float) -> NDArray[np.int64]:
-    ix = ((poses[:, 0] - poses[:, 0].min()) / cell_xy).astype(np.int64)
-    iy = ((poses[:, 1] - poses[:, 1].min()) / cell_xy).astype(np.int64)
-    it = (np.mod(poses[:, 2], 2.0 * np.pi) / cell_theta).astype(np.int64)
-    return (ix << 40) | (iy << 16) | it
+@numba.njit(cache=True, nogil=True)
+def _voxel_keys(poses, cell_xy, cell_theta):  # pragma: no cover - compiled
+    n = poses.shape[0]
+    x_min = np.min(poses[:, 0])
+    y_min = np.min(poses[:, 1])
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        ix = np.int64((poses[i, 0] - x_min) / cell_xy)
+        iy = np.int64((poses[i, 1] - y_min) / cell_xy)
+        it = np.int64((poses[i, 2] % (2.0 * math.pi)) / cell_theta)
+        keys[i] = (ix << 40) | (iy << 16) | it
+    return keys
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
@@ -145,12 +152,59 @@ def _pool_voxels(poses: NDArray[np.float64], weights: NDArray[np.float64], cell_
     return _pool_sorted(poses, weights, keys, np.argsort(keys), scale)
 
 
-def _heavy_particles(weights: NDArray[np.float64], fraction: float) -> tuple[NDArray[np.int64], float]:
-    """Indices of the heaviest particles carrying ``fraction`` of the weight, and their exact share."""
-    order = np.argsort(-weights, kind="stable")
-    cdf = np.cumsum(weights[order])
-    keep = min(int(np.searchsorted(cdf, fraction * cdf[-1])) + 1, len(order))
-    return order[:keep], float(cdf[keep - 1] / cdf[-1])
+@numba.njit(cache=True, nogil=True)
+def _heavy_count(sorted_weights, fraction):  # pragma: no cover - compiled
+    """How many of the weights (sorted descending) carry ``fraction`` of the total, ties included."""
+    total = 0.0
+    for v in sorted_weights:
+        total += v
+    acc = 0.0
+    n = sorted_weights.shape[0]
+    keep = n
+    for i in range(n):
+        acc += sorted_weights[i]
+        if acc >= fraction * total:
+            keep = i + 1
+            break
+    while keep < n and sorted_weights[keep] == sorted_weights[keep - 1]:
+        keep += 1
+    return keep
+
+
+def _heavy_particles(weights: NDArray[np.float64], fraction: float) -> NDArray[np.int64]:
+    """Indices of the heaviest particles carrying ``fraction`` of the weight (equal weights all stay,
+    so the chosen set does not depend on how the sort orders ties)."""
+    order = np.argsort(weights)[::-1]
+    return order[:_heavy_count(weights[order], fraction)]
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _mode_stats(poses, weights, group, voxel_in_mode):  # pragma: no cover - compiled
+    """Weighted mean (circular heading), weighted RMS xy spread, weight and size of the mode's particles."""
+    wsum = 0.0
+    sx = 0.0
+    sy = 0.0
+    sc = 0.0
+    ss = 0.0
+    count = 0
+    for i in range(poses.shape[0]):
+        if voxel_in_mode[group[i]]:
+            wi = weights[i]
+            wsum += wi
+            sx += wi * poses[i, 0]
+            sy += wi * poses[i, 1]
+            sc += wi * math.cos(poses[i, 2])
+            ss += wi * math.sin(poses[i, 2])
+            count += 1
+    mx = sx / wsum
+    my = sy / wsum
+    acc = 0.0
+    for i in range(poses.shape[0]):
+        if voxel_in_mode[group[i]]:
+            dx = poses[i, 0] - mx
+            dy = poses[i, 1] - my
+            acc += weights[i] * (dx * dx + dy * dy)
+    return mx, my, math.atan2(ss, sc), math.sqrt(acc / wsum), wsum, count
 
 
 def dominant_mode(poses: NDArray[np.float64], weights: NDArray[np.float64],
@@ -162,33 +216,27 @@ def dominant_mode(poses: NDArray[np.float64], weights: NDArray[np.float64],
     total = float(np.sum(weights))
     if not total > 0.0:
         return None
-    chosen, _ = _heavy_particles(weights, config.top_weight_fraction)
+    chosen = _heavy_particles(weights, config.top_weight_fraction)
     p = np.ascontiguousarray(poses[chosen])
     w = weights[chosen] / total
     cell_xy = _VOXEL_FRACTION_OF_EPS * config.dbscan_eps
     features, voxel_weight, group = _pool_voxels(p, w, cell_xy, 2.0 * math.pi / _HEADING_BINS,
                                                  config.heading_scale_m)
-    clustered = np.arange(len(voxel_weight))
-    if len(clustered) > config.max_cluster_points:
+    n_voxels = len(voxel_weight)
+    clustered = np.arange(n_voxels)
+    if n_voxels > config.max_cluster_points:
         by_weight = np.argsort(-voxel_weight, kind="stable")
-        clustered = by_weight[np.linspace(0, len(by_weight) - 1, config.max_cluster_points).astype(np.int64)]
+        clustered = by_weight[np.linspace(0, n_voxels - 1, config.max_cluster_points).astype(np.int64)]
     cw = voxel_weight[clustered]
     labels = weighted_dbscan(features[clustered], cw / cw.sum(), config.dbscan_eps, config.dbscan_min_weight)
     if labels.max() < 0:
         return None
-    cluster_weight = np.bincount(labels[labels >= 0], weights=cw[labels >= 0])
-    best = int(np.argmax(cluster_weight))
-    voxel_in_mode = np.zeros(len(voxel_weight), dtype=bool)
+    member = labels >= 0
+    best = int(np.argmax(np.bincount(labels[member], weights=cw[member])))
+    voxel_in_mode = np.zeros(n_voxels, dtype=np.bool_)
     voxel_in_mode[clustered[labels == best]] = True
-    member = voxel_in_mode[group]
-    pm = p[member]
-    mode_weight = float(w[member].sum())
-    wm = w[member] / mode_weight
-    mean_xy = wm @ pm[:, :2]
-    heading = math.atan2(float(wm @ np.sin(pm[:, 2])), float(wm @ np.cos(pm[:, 2])))
-    d2 = (pm[:, 0] - mean_xy[0]) ** 2 + (pm[:, 1] - mean_xy[1]) ** 2
-    spread = math.sqrt(float(wm @ d2))
-    return ModeSummary(np.array([mean_xy[0], mean_xy[1], heading]), spread, mode_weight, int(member.sum()))
+    mx, my, heading, spread, mode_weight, count = _mode_stats(p, w, group, voxel_in_mode)
+    return ModeSummary(np.array([mx, my, heading]), spread, mode_weight, count)
 
 
 def estimate_from_particles(poses: NDArray[np.float64], weights: NDArray[np.float64],

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -53,10 +54,20 @@ def capped_range_increment(log_likelihood: NDArray[np.float64], beta: float, cap
     """
     delta = beta * (log_likelihood - np.max(log_likelihood))
     if cap is not None:
-        gap = -float(np.median(delta))
+        gap = -_median(delta)
         if gap > cap:
             delta *= cap / gap
     return delta
+
+
+@numba.njit(cache=True, nogil=True)
+def _median_kernel(values):  # pragma: no cover - compiled
+    return np.median(values)
+
+
+def _median(values: NDArray[np.float64]) -> float:
+    """np.median without its Python-level overhead (this runs every step)."""
+    return float(_median_kernel(np.ascontiguousarray(values, dtype=np.float64)))
 
 
 def _as_odom(odom: object) -> NDArray[np.float64]:
@@ -127,8 +138,8 @@ class MclLocalizer:
         raise NotImplementedError
 
     def cloud_spread(self) -> float:
-        """sigma_t: weighted median distance of particles from their coordinate-wise weighted median."""
-        return weighted_median_spread(self.particles.poses, self.particles.weights())
+        """sigma_t: median distance of particles from their coordinate-wise median (the paper's formula)."""
+        return weighted_median_spread(self.particles.poses)
 
     def range_log_likelihood(self, scan: PreparedScan) -> NDArray[np.float64]:
         return self.field.evaluate(self.particles.poses, scan).log_likelihood  # type: ignore[return-value]

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.config import MotionConfig
-from vlmgloc.geometry import angle_diff, wrap_angle
 
 __all__ = ["odometry_increment", "sample_motion_model_odometry"]
 
@@ -21,16 +23,38 @@ def odometry_increment(previous: NDArray[np.float64], current: NDArray[np.float6
     """
     dx = float(current[0] - previous[0])
     dy = float(current[1] - previous[1])
-    trans = float(np.hypot(dx, dy))
-    rot1 = float(angle_diff(np.arctan2(dy, dx), previous[2])) if trans > _STATIONARY_M else 0.0
-    rot2 = float(angle_diff(angle_diff(current[2], previous[2]), rot1))
+    trans = math.hypot(dx, dy)
+    rot1 = _wrap(math.atan2(dy, dx) - float(previous[2])) if trans > _STATIONARY_M else 0.0
+    rot2 = _wrap(_wrap(float(current[2]) - float(previous[2])) - rot1)
     return rot1, trans, rot2
+
+
+def _wrap(angle: float) -> float:
+    """A scalar angle in (-pi, pi] (scalar twin of ``geometry.wrap_angle``, without numpy overhead)."""
+    wrapped = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _apply_motion(poses, noise, rot1, trans, rot2, sd_rot1, sd_trans, sd_rot2):  # pragma: no cover - compiled
+    n = poses.shape[0]
+    out = np.empty_like(poses)
+    two_pi = 2.0 * math.pi
+    for i in range(n):
+        heading = poses[i, 2] + rot1 + sd_rot1 * noise[0, i]
+        tr = trans + sd_trans * noise[1, i]
+        out[i, 0] = poses[i, 0] + tr * math.cos(heading)
+        out[i, 1] = poses[i, 1] + tr * math.sin(heading)
+        theta = heading + rot2 + sd_rot2 * noise[2, i]
+        theta = (theta + math.pi) % two_pi - math.pi
+        out[i, 2] = theta if theta > -math.pi else math.pi
+    return out
 
 
 def _folded(rotation: float) -> float:
     """``min(|rotation|, |pi - |rotation||)``: a reversal is a small rotation for noise purposes."""
     r = abs(rotation)
-    return min(r, abs(np.pi - r))
+    return min(r, abs(math.pi - r))
 
 
 def sample_motion_model_odometry(
@@ -55,16 +79,9 @@ def sample_motion_model_odometry(
         return poses.copy()
     a1, a2, a3, a4 = config.alphas
     n_rot1, n_rot2 = _folded(rot1), _folded(rot2)
-    sd_rot1 = max(np.sqrt(a1 * n_rot1**2 + a2 * trans**2), config.min_rotation_std_rad)
-    sd_trans = max(np.sqrt(a3 * trans**2 + a4 * (n_rot1**2 + n_rot2**2)), config.min_translation_std_m)
-    sd_rot2 = max(np.sqrt(a1 * n_rot2**2 + a2 * trans**2), config.min_rotation_std_rad)
+    sd_rot1 = max(math.sqrt(a1 * n_rot1**2 + a2 * trans**2), config.min_rotation_std_rad)
+    sd_trans = max(math.sqrt(a3 * trans**2 + a4 * (n_rot1**2 + n_rot2**2)), config.min_translation_std_m)
+    sd_rot2 = max(math.sqrt(a1 * n_rot2**2 + a2 * trans**2), config.min_rotation_std_rad)
     noise = rng.standard_normal((3, n))
-    r1 = rot1 + sd_rot1 * noise[0]
-    tr = trans + sd_trans * noise[1]
-    r2 = rot2 + sd_rot2 * noise[2]
-    heading = poses[:, 2] + r1
-    out = np.empty_like(poses)
-    out[:, 0] = poses[:, 0] + tr * np.cos(heading)
-    out[:, 1] = poses[:, 1] + tr * np.sin(heading)
-    out[:, 2] = wrap_angle(heading + r2)
-    return out
+    return _apply_motion(np.ascontiguousarray(poses, dtype=np.float64), noise, rot1, trans, rot2,
+                         float(sd_rot1), float(sd_trans), float(sd_rot2))

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -32,42 +31,66 @@ def effective_sample_size(weights: NDArray[np.float64]) -> float:
     return float(1.0 / np.dot(weights, weights))
 
 
+@numba.njit(cache=True, nogil=True)
+def _median_spread(xy):  # pragma: no cover - compiled
+    mx = np.median(xy[:, 0])
+    my = np.median(xy[:, 1])
+    return np.median(np.hypot(xy[:, 0] - mx, xy[:, 1] - my))
+
+
 def _weighted_median(values: NDArray[np.float64], weights: NDArray[np.float64]) -> float:
     order = np.argsort(values)
     cdf = np.cumsum(weights[order])
     return float(values[order[min(int(np.searchsorted(cdf, 0.5 * cdf[-1])), len(values) - 1)]])
 
 
-def weighted_median_spread(poses: NDArray[np.float64], weights: NDArray[np.float64]) -> float:
+def weighted_median_spread(poses: NDArray[np.float64], weights: NDArray[np.float64] | None = None) -> float:
     """The paper's spread sigma_t: median distance of particles from the cloud's spatial median.
 
-    The spatial median is coordinate-wise; both medians are weighted (equal to the paper's
-    unweighted formula right after resampling, and not fooled by dead particles before it).
+    The spatial median is coordinate-wise. Without ``weights`` (the paper's formula, and what the
+    filters use: they resample whenever the weights degenerate) both medians are plain medians
+    (O(N) selection); with weights, weighted medians.
     """
+    if weights is None:
+        return float(_median_spread(np.ascontiguousarray(poses[:, :2])))
     mx = _weighted_median(poses[:, 0], weights)
     my = _weighted_median(poses[:, 1], weights)
     dist = np.hypot(poses[:, 0] - mx, poses[:, 1] - my)
     return _weighted_median(dist, weights)
 
 
-@dataclass
 class ParticleSet:
-    """Poses ``(N, 3)`` and log weights ``(N,)`` (normalized after every update)."""
+    """Poses ``(N, 3)`` and log weights ``(N,)`` (normalized after every update).
 
-    poses: NDArray[np.float64]
-    log_weights: NDArray[np.float64]
+    The linear weights are computed on demand and cached until the log weights change.
+    """
+
+    def __init__(self, poses: NDArray[np.float64], log_weights: NDArray[np.float64]):
+        self.poses = poses
+        self.log_weights = log_weights
 
     @classmethod
     def uniform_weights(cls, poses: NDArray[np.float64]) -> "ParticleSet":
         n = len(poses)
         return cls(np.ascontiguousarray(poses, dtype=np.float64), np.full(n, -np.log(n)))
 
+    @property
+    def log_weights(self) -> NDArray[np.float64]:
+        return self._log_weights
+
+    @log_weights.setter
+    def log_weights(self, value: NDArray[np.float64]) -> None:
+        self._log_weights = value
+        self._weights: NDArray[np.float64] | None = None
+
     def __len__(self) -> int:
         return len(self.poses)
 
     def add_log_likelihood(self, log_likelihood: NDArray[np.float64]) -> None:
         """Multiply the weights by a likelihood given in log space, then renormalize."""
-        self.log_weights = log_normalize(self.log_weights + log_likelihood)
+        self.log_weights = log_normalize(self._log_weights + log_likelihood)
 
     def weights(self) -> NDArray[np.float64]:
-        return normalized_weights(self.log_weights)
+        if self._weights is None:
+            self._weights = normalized_weights(self._log_weights)
+        return self._weights
