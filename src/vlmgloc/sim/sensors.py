@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from vlmgloc.geometry import se2_compose, se2_relative, wrap_angle
+from vlmgloc.geometry import se2_relative, wrap_angle
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.sim.config import OdometryNoise, ScanConfig
 
@@ -56,14 +56,11 @@ def simulate_odometry(gt: NDArray[np.float64], noise: OdometryNoise, rng: np.ran
     scale = 1.0 + noise.scale_bias_std * float(rng.standard_normal())
     yaw_bias = noise.yaw_bias_std_rad_per_m * float(rng.standard_normal())
     inc = sample_odometry_increments(odometry_increments(gt), noise, rng, scale, yaw_bias)
-    steps = np.zeros((len(inc), 3))
-    steps[:, 0] = inc[:, 1] * np.cos(inc[:, 0])
-    steps[:, 1] = inc[:, 1] * np.sin(inc[:, 0])
-    steps[:, 2] = wrap_angle(inc[:, 0] + inc[:, 2])
-    pose = np.zeros(3)
-    for k, step in enumerate(steps, start=1):
-        pose = se2_compose(pose, step)
-        odom[k] = pose
+    heading = np.concatenate([[0.0], np.cumsum(inc[:, 0] + inc[:, 2])])
+    direction = heading[:-1] + inc[:, 0]
+    odom[1:, 0] = np.cumsum(inc[:, 1] * np.cos(direction))
+    odom[1:, 1] = np.cumsum(inc[:, 1] * np.sin(direction))
+    odom[:, 2] = wrap_angle(heading)
     return odom
 
 
