@@ -111,7 +111,10 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     W, H, t = cfg.width_m, cfg.height_m, WALL_M
     ws, gd = cfg.wall_shelf_depth_m, cfg.gondola_depth_m
     n = cfg.n_gondolas
-    aisle = (W - 2 * t - 2 * ws - n * gd) / (n + 1)
+    res = 0.05
+    # aisle widths snapped to the grid so every gondola rasterizes identically (same cells, same scans)
+    aisle = math.floor((W - 2 * t - 2 * ws - n * gd) / (n + 1) / res + 1e-9) * res
+    side = round(0.5 * (W - 2 * t - 2 * ws - n * gd - (n + 1) * aisle) / res) * res
     if aisle < 1.0:
         raise ConfigError(f"{n} gondolas of {gd} m do not fit in {W} m with aisles >= 1 m (got {aisle:.2f} m)")
     g_y0 = cfg.front_zone_m
@@ -126,7 +129,7 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     canvas.wall(t, g_y0, t + ws, H - t)                      # left wall shelves
     canvas.wall(W - t - ws, g_y0, W - t, H - t)              # right wall coolers
     canvas.wall(t, H - t - ws, W - t, H - t)                 # back wall shelves
-    gondola_x = [t + ws + aisle + i * (gd + aisle) for i in range(n)]
+    gondola_x = [t + ws + side + aisle + i * (gd + aisle) for i in range(n)]
     for gx in gondola_x:
         canvas.wall(gx, g_y0, gx + gd, g_y1)
     counters = [(W * 0.58, 0.9, W * 0.58 + 1.9, 1.6), (W * 0.74, 0.9, W * 0.74 + 1.9, 1.6)]
@@ -202,7 +205,9 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
                 s += width
 
     # waypoint graph: one lane per aisle (front, middle, back) and the two cross aisles
-    aisle_x = [t + ws + 0.5 * aisle + i * (gd + aisle) for i in range(n + 1)]
+    aisle_x = [t + ws + side + 0.5 * aisle + i * (gd + aisle) for i in range(n + 1)]
+    aisle_x[0] -= 0.5 * side
+    aisle_x[-1] += 0.5 * side
     front_y = g_y0 - 0.9
     back_y = g_y1 + 0.5 * cfg.back_aisle_m
     nodes: list[tuple[float, float]] = []
@@ -230,7 +235,9 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     nearest = int(np.argmin([abs(aisle_x[i] - nodes[checkout][0]) for i in range(len(aisle_x))]))
     edges.append((checkout, front_ids[nearest]))
 
-    regions = {f"aisle_{i}": (x - 0.5 * aisle, g_y0, x + 0.5 * aisle, g_y1) for i, x in enumerate(aisle_x)}
+    regions = {f"aisle_{i}": (x - 0.5 * aisle, g_y0, x + 0.5 * aisle, g_y1)
+               for i, x in enumerate(aisle_x[:1] + [t + ws + side + 0.5 * aisle + i * (gd + aisle)
+                                                     for i in range(1, n)] + aisle_x[-1:])}
     regions.update({f"gondola_{i}": (gx, g_y0, gx + gd, g_y1) for i, gx in enumerate(gondola_x)})
     regions["checkout"] = (counters[0][0], 0.9, counters[1][2], 1.6)
     return World(

@@ -1,0 +1,120 @@
+"""World builders: stocked like a store / furnished like a lab, geometry aliased, month-later change."""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import numpy as np
+import pytest
+
+from vlmgloc.sim import apply_month_change, make_grocery_world, make_lab_world
+from vlmgloc.sim.catalog import PAPER_CATEGORIES
+from vlmgloc.sim.config import ChangeConfig, GroceryWorldConfig, LabWorldConfig
+from vlmgloc.sim.trajectory import euler_tour
+
+
+@pytest.fixture(scope="module")
+def grocery():
+    return make_grocery_world(GroceryWorldConfig(), np.random.default_rng(0))
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return make_lab_world(LabWorldConfig(), np.random.default_rng(0))
+
+
+def test_grocery_is_stocked_like_a_real_store(grocery) -> None:
+    products = [o for o in grocery.objects if o.cls == "product"]
+    names = {o.attributes["product_name"] for o in products}
+    brands = {o.attributes["brand"] for o in products}
+    categories = {o.attributes["category"] for o in products}
+    assert len(names) >= 300
+    assert len(brands) >= 20
+    assert set(PAPER_CATEGORIES) <= categories
+    assert all(o.normal is not None for o in products)
+    counts = collections.Counter(o.attributes["product_name"] for o in products)
+    assert sum(1 for c in counts.values() if c > 1) >= 10            # popular items stocked twice
+    # the same category in several aisles
+    aisle_of = {}
+    for o in products:
+        for name, (x0, y0, x1, y1) in grocery.regions.items():
+            if name.startswith("aisle_") and x0 - 0.7 <= o.x <= x1 + 0.7 and y0 <= o.y <= y1:
+                aisle_of.setdefault(o.attributes["category"], set()).add(name)
+    assert sum(1 for a in aisle_of.values() if len(a) >= 2) >= 8
+    area = grocery.size_m[0] * grocery.size_m[1]
+    assert 280 <= area <= 380
+
+
+def test_grocery_waypoints_are_in_free_space(grocery) -> None:
+    occ = grocery.occupancy()
+    assert (occ.distance_at(grocery.nodes) >= 0.4).all()
+    tour = euler_tour(len(grocery.nodes), grocery.edges, 0, np.random.default_rng(1))
+    assert len(tour) == 2 * len(grocery.edges) + 1
+    steps = collections.Counter(zip(tour[:-1], tour[1:]))
+    assert all(steps[(a, b)] == 1 and steps[(b, a)] == 1 for a, b in grocery.edges)
+
+
+def test_scans_in_different_aisles_are_nearly_identical(grocery) -> None:
+    """The aliasing that defeats AMCL: the same relative pose in two interior aisles scans the same."""
+    occ = grocery.occupancy()
+    aisles = sorted((v for k, v in grocery.regions.items() if k.startswith("aisle_")), key=lambda r: r[0])
+    bearings = np.radians(np.linspace(-30, 30, 64))
+    a, b = aisles[2], aisles[4]
+    sims = []
+    rng = np.random.default_rng(2)
+    for _ in range(40):
+        # a shopper in the aisle's middle part, phone towards either shelf (+-60 deg)
+        fx, fy = rng.uniform(0.3, 0.7), rng.uniform(0.25, 0.75)
+        theta = rng.choice([0.0, math.pi]) + rng.uniform(-math.pi / 3, math.pi / 3)
+        pa = [a[0] + fx * (a[2] - a[0]), a[1] + fy * (a[3] - a[1]), theta]
+        pb = [b[0] + fx * (b[2] - b[0]), b[1] + fy * (b[3] - b[1]), theta]
+        ra, rb = occ.raycast(np.array([pa, pb]), bearings, 5.0, unknown_blocks=True)
+        sims.append(np.mean(np.abs(ra - rb) < 0.05))
+    assert np.mean(sims) > 0.95
+
+
+def test_lab_repeats_classes_and_most_chairs_look_alike(lab) -> None:
+    classes = collections.Counter(o.cls for o in lab.objects)
+    for cls in ("chair", "desk", "monitor", "computer", "cabinet", "door", "whiteboard", "sign", "robot", "bike"):
+        assert classes[cls] >= 1, cls
+    assert classes["chair"] >= 20 and classes["monitor"] >= 20
+    chairs = collections.Counter(o.description for o in lab.objects if o.cls == "chair")
+    assert chairs.most_common(1)[0][1] >= 0.35 * classes["chair"]      # the same black mesh chair
+    assert len(chairs) >= 3                                              # but variants exist
+    assert {o.perm for o in lab.objects} == {"S", "QS"}
+    texts = [o.attributes["text"] for o in lab.objects if o.attributes.get("text")]
+    assert len(set(texts)) >= 6
+    area = lab.size_m[0] * lab.size_m[1]
+    assert 300 <= area <= 400
+    occ = lab.occupancy()
+    assert (occ.distance_at(lab.nodes) >= 0.3).all()
+
+
+def test_world_builders_are_deterministic() -> None:
+    a = make_lab_world(LabWorldConfig(), np.random.default_rng(7)).to_json()
+    b = make_lab_world(LabWorldConfig(), np.random.default_rng(7)).to_json()
+    c = make_lab_world(LabWorldConfig(), np.random.default_rng(8)).to_json()
+    assert a == b and a != c
+
+
+def test_month_later_moves_quasi_static_objects_only(lab) -> None:
+    cfg = ChangeConfig()
+    later, log = apply_month_change(lab, cfg, np.random.default_rng(3))
+    before, after = lab.by_id(), later.by_id()
+    assert log.moved and log.removed and log.added
+    for oid, obj in before.items():
+        if obj.perm == "S":
+            assert oid in after and (after[oid].x, after[oid].y) == (obj.x, obj.y)
+        if oid in after and (after[oid].x, after[oid].y) != (obj.x, obj.y):
+            assert obj.perm == "QS" and obj.cls in cfg.movable_classes
+    moved = {m["id"] for m in log.moved}
+    movable = [o for o in lab.objects if o.perm == "QS" and o.cls in cfg.movable_classes]
+    assert 0.05 * len(movable) <= len(moved) <= 0.4 * len(movable)
+    assert all(oid not in after for oid in log.removed)
+    assert np.array_equal(later.structure, lab.structure)
+    assert np.array_equal(lab.occupancy().grid, make_lab_world(LabWorldConfig(), np.random.default_rng(0)).occupancy().grid)
+    occ = later.occupancy()
+    for a, b in later.edges:
+        pts = later.nodes[a] + np.linspace(0, 1, 50)[:, None] * (later.nodes[b] - later.nodes[a])
+        assert (occ.distance_at(pts) > 0.2).all()
