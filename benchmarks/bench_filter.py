@@ -10,7 +10,8 @@ grid, 24 heading bins, one distinct string per 2 m x 2 m block and 45-degree sec
 strings), a 600-frame drive with 360-beam scans and noisy query embeddings.
 
 Run:  .venv/bin/python benchmarks/bench_filter.py [--quick]
-Timing is single-threaded (numba kernels are serial); the best of several repeats is reported.
+Timing is single-threaded (numba kernels are serial, BLAS pinned to one thread) and measured as CPU
+time of the process, the best of several repeats; on an idle machine it equals wall time.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ import platform
 import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # a threaded BLAS matvec is slower for one query
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
@@ -42,8 +45,8 @@ def build_world(rng: np.random.Generator) -> tuple[OccupancyMap, SemanticMap]:
     grid = np.zeros((int(H / RES), int(W / RES)), dtype=np.int8)
     grid[:4, :] = grid[-4:, :] = 100
     grid[:, :4] = grid[:, -4:] = 100
-    for _ in range(40):
-        x, y = rng.uniform(2, W - 4), rng.uniform(2, H - 4)
+    for _ in range(40):  # boxes inside, a clear 3 m lane around the edge for the drive
+        x, y = rng.uniform(4, W - 7), rng.uniform(4, H - 7)
         w, h = rng.uniform(0.4, 3.0), rng.uniform(0.4, 3.0)
         grid[int(y / RES):int((y + h) / RES), int(x / RES):int((x + w) / RES)] = 100
     occupancy = OccupancyMap.from_array(grid, RES)
@@ -64,15 +67,11 @@ def build_world(rng: np.random.Generator) -> tuple[OccupancyMap, SemanticMap]:
 
 def build_drive(occupancy: OccupancyMap, smap: SemanticMap, rng: np.random.Generator, frames: int,
                 max_beams: int):
-    free = occupancy.sample_free(40, rng)
-    path = [free[0, :2]]
-    for p in free[1:]:
-        if len(path) * 0 + sum(np.hypot(*(b - a)) for a, b in zip(path[:-1], path[1:])) > frames * 0.1:
-            break
-        path.append(p[:2])
+    corners = [(2.0, 2.0), (W - 2.0, 2.0), (W - 2.0, H - 2.0), (2.0, H - 2.0), (2.0, 2.0)]
     gt = []
-    for a, b in zip(path[:-1], path[1:]):
-        n = max(int(np.hypot(*(b - a)) / 0.1), 1)
+    for a, b in zip(corners[:-1], corners[1:]):
+        a, b = np.array(a), np.array(b)
+        n = int(np.hypot(*(b - a)) / 0.1)
         heading = np.arctan2(*(b - a)[::-1])
         gt += [(a[0] + (b - a)[0] * k / n, a[1] + (b - a)[1] * k / n, heading) for k in range(n)]
     gt = np.array(gt[:frames])
@@ -96,14 +95,19 @@ def build_drive(occupancy: OccupancyMap, smap: SemanticMap, rng: np.random.Gener
     return np.array(odom), scans, observations, gt
 
 
+def clock() -> float:
+    """CPU seconds of this process: on a shared machine, other jobs do not inflate it (one thread)."""
+    return time.process_time()
+
+
 def time_run(localizer, odom, scans, observations, start: int, stop: int) -> float:
-    """Seconds per step over frames [start, stop) (frames before ``start`` run untimed)."""
+    """CPU seconds per step over frames [start, stop) (frames before ``start`` run untimed)."""
     for i in range(start):
         localizer.step(odom[i], scans[i], observations[i])
-    t0 = time.perf_counter()
+    t0 = clock()
     for i in range(start, stop):
         localizer.step(odom[i], scans[i], observations[i])
-    return (time.perf_counter() - t0) / (stop - start)
+    return (clock() - t0) / (stop - start)
 
 
 def best_of(repeats: int, fn) -> float:
@@ -155,18 +159,18 @@ def main() -> None:
         time_run(loc, odom, scans, observations, 0, 150)
         poses, weights = loc.particles.poses, loc.particles.weights()
         k = 20
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(k):
             sample_motion_model_odometry(poses, odom[150], odom[151], cfg.motion, np.random.default_rng(0))
-        motion = (time.perf_counter() - t0) / k
-        t0 = time.perf_counter()
+        motion = (clock() - t0) / k
+        t0 = clock()
         for _ in range(k):
             loc.field.evaluate(poses, scans[150])
-        rng_s = (time.perf_counter() - t0) / k
-        t0 = time.perf_counter()
+        rng_s = (clock() - t0) / k
+        t0 = clock()
         for _ in range(k):
             estimate_from_particles(poses, weights, cfg.estimate)
-        est = (time.perf_counter() - t0) / k
+        est = (clock() - t0) / k
         print(f"{n:>10}{per_step * 1e3:>10.3f}{1 / per_step:>10.0f}{motion * 1e3:>11.3f}{rng_s * 1e3:>10.3f}{est * 1e3:>13.3f}")
 
     print("\nstep time vs beams (fixed 1500 particles, vlmgloc grocery; mean over frames 100..300)")
@@ -178,12 +182,13 @@ def main() -> None:
                                                                     np.random.default_rng(0)),
                                                      odom_b, scans_b, obs_b, 100, 300))
         loc = make_localizer("vlmgloc", occupancy, smap, cfg, np.random.default_rng(0))
+        time_run(loc, odom_b, scans_b, obs_b, 0, 150)
         k = 20
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(k):
             loc.field.evaluate(loc.particles.poses, scans_b[150])
         print(f"{scans_b[150].n_beams:>10}{per_step * 1e3:>10.3f}{1 / per_step:>10.0f}"
-              f"{(time.perf_counter() - t0) / k * 1e3:>10.3f}")
+              f"{(clock() - t0) / k * 1e3:>10.3f}")
 
 
 if __name__ == "__main__":
