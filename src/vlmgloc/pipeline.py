@@ -79,7 +79,8 @@ class SemanticObservationBuilder:
 
     Grocery frames the VLM marked ``suitable_for_localization: false``, and frames whose trusted
     items come to nothing, get an observation with an empty text, no embedding and no class vector
-    (nothing to weigh particles with); an annotation that cannot be read is skipped with a warning.
+    (nothing to weigh particles with); frames with no item of the class vocabulary get no class
+    vector; an annotation that cannot be read is skipped with a warning.
     Embeddings are computed in batches, once per distinct scene string, and memoized.
     """
 
@@ -113,6 +114,8 @@ class SemanticObservationBuilder:
         text = scene_string_from_annotation(parsed, perception, self.camera)
         items = scene_items(filter_annotation(parsed, perception), perception, self.camera)
         vector = class_vector_of_items(items, self.class_names) if self.class_names and items else None
+        if vector is not None and not vector[:, 0].any():
+            vector = None  # nothing of the vocabulary seen: no evidence either way
         return text, vector
 
     def embed(self, texts: Sequence[str]) -> list[NDArray[np.float32] | None]:
