@@ -174,3 +174,18 @@ def test_describe_product_variants_keep_the_identity_mostly() -> None:
 
 def test_catalogue_covers_the_paper() -> None:
     assert set(PAPER_CATEGORIES) <= set(CATEGORIES) and len(CATEGORIES) == 20
+
+
+@pytest.mark.parametrize("kind", ["z", "range"])
+def test_depth_is_the_box_median_depth_or_the_range(kind: str) -> None:
+    rng = np.random.default_rng(10)
+    camera = CameraModel(hfov_deg=80.5, width=640, height=480)
+    cfg = VlmNoiseConfig(hallucinations_per_frame=0.0, miss_base=0.0, miss_at_max_range=0.0, miss_at_fov_edge=0.0,
+                         depth_sigma_m=0.0, depth_sigma_per_m2=0.0, depth_background=0.0, depth_missing=0.0,
+                         depth_kind=kind)
+    obj = chair()
+    obj.x, obj.y = 3.0, 2.0
+    s = sighting(obj, camera, LAB_CAM)
+    depth = lab_annotation([s], False, LAB_CAM, cfg, rng)["objects"][0]["depth_m"]
+    expected = 3.0 if kind == "z" else math.hypot(3.0, 2.0)
+    assert depth == pytest.approx(expected, abs=0.01)

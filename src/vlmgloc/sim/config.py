@@ -148,6 +148,8 @@ class VlmNoiseConfig(_Section):
     dynamic_as_qs: float = Field(0.15, ge=0.0, le=1.0, description="a dynamic object tagged QS instead of D")
     hallucinations_per_frame: float = Field(0.25, ge=0.0, description="Poisson mean of invented objects")
     hallucination_conf: tuple[float, float] = Field((0.25, 0.7))
+    depth_kind: Literal["z", "range"] = Field(
+        "z", description="depth_m as a depth camera's median box depth (z, along the optical axis) or as range")
     depth_sigma_m: float = Field(0.03, ge=0.0, description="depth_m noise std at 0 m")
     depth_sigma_per_m2: float = Field(0.012, ge=0.0, description="extra std growing with depth^2")
     depth_background: float = Field(0.08, ge=0.0, le=1.0, description="median box depth lands on the background")

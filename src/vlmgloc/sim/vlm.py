@@ -8,7 +8,8 @@ are missed (more at distance, at the image edge, small ones, on blurred frames),
 mis-tagged and re-worded on every call; see ``docs/simulator.md`` for every rate.
 
 ``depth_m`` is the median depth in the box as a depth camera measures it: the distance along the
-optical axis (z-depth), not the Euclidean range; range = depth_m / cos(bearing).
+optical axis (z-depth), not the Euclidean range; range = depth_m / cos(bearing). Set
+``VlmNoiseConfig.depth_kind = "range"`` to write the range instead.
 """
 
 from __future__ import annotations
@@ -130,7 +131,7 @@ def lab_annotation(sightings: list[Sighting], blurred: bool, cam: CameraConfig, 
             "perm": _perm_tag(obj, rng, cfg),
             "conf": round(conf, 2),
         }
-        depth = noisy_depth(z, rng, cfg, cam.max_range_m)
+        depth = noisy_depth(z if cfg.depth_kind == "z" else distance, rng, cfg, cam.max_range_m)
         if depth is not None:
             item["depth_m"] = depth
         found.append(((box[2] - box[0]) * (box[3] - box[1]) * float(rng.uniform(0.5, 1.5)), item))
@@ -157,6 +158,7 @@ def grocery_annotation(pose: np.ndarray, sightings: list[Sighting], blurred: boo
     hfov = math.radians(cam.hfov_deg)
     crops: list[tuple[float, WorldObject | None, list[float], float, float]] = []
     for obj, distance, bearing, box, z in sightings:
+        z = z if cfg.depth_kind == "z" else distance
         width_px = (box[3] - box[1]) / 1000.0 * camera.width
         if width_px < gcfg.min_crop_px:
             continue
