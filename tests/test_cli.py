@@ -46,3 +46,15 @@ def test_user_error_is_one_red_line_not_a_traceback(tmp_path):
     assert out.returncode == 1
     assert "Traceback" not in out.stderr
     assert "dataset folder not found" in out.stderr and str(tmp_path / "missing") in out.stderr
+
+
+def test_usage_errors_and_bracketed_messages_print_cleanly(tmp_path, capsys):
+    assert main(["no-such-command"]) == 2
+    assert "No such command" in capsys.readouterr().err
+    bad = tmp_path / "map.yaml"
+    bad.write_text("image: m.pgm\nresolution: 0.1\norigin: [0, 0]\n")
+    (tmp_path / "dataset.yaml").write_text(
+        "name: x\ndomain: lab\ncamera: {hfov_deg: 60, width: 64, height: 48}\nsequences: {mapping: [], test: []}\n"
+    )
+    out = run_cli("validate", str(tmp_path))
+    assert out.returncode == 1 and "[x, y, yaw]" in out.stderr and "Traceback" not in out.stderr

@@ -12,6 +12,7 @@ import sys
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from vlmgloc import __version__
 from vlmgloc.errors import VlmGlocError
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = app(args=argv, standalone_mode=False)
     except VlmGlocError as error:
-        err_console.print(f"[bold red]error:[/] {error}", highlight=False, markup=True, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] [red]{escape(str(error))}[/]", highlight=False, soft_wrap=True)
         return 1
     except typer.Exit as done:
         return done.exit_code
@@ -82,12 +83,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         err_console.print("[red]interrupted[/]")
         return 130
-    except Exception as click_error:  # click usage errors carry their own exit code
-        import click
-
-        if isinstance(click_error, click.ClickException):
-            click_error.show()
-            return click_error.exit_code
+    except Exception as usage_error:
+        # usage errors (unknown command, bad option) come from the click bundled with typer
+        show, exit_code = getattr(usage_error, "show", None), getattr(usage_error, "exit_code", None)
+        if callable(show) and isinstance(exit_code, int):
+            show()
+            return exit_code
         raise
     return result if isinstance(result, int) else 0
 
