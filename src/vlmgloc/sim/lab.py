@@ -70,11 +70,16 @@ class LabBuilder:
         return obj
 
 
+def _copy(attrs: dict[str, Any]) -> dict[str, Any]:
+    return {k: (list(v) if isinstance(v, list) else v) for k, v in attrs.items()}
+
+
 def _pick(rng: np.random.Generator, items: tuple[str, ...] | list[str]) -> str:
     return str(items[int(rng.integers(len(items)))])
 
 
-def _cubicle(b: LabBuilder, x_open: float, x_back: float, y0: float, y1: float, cfg: LabWorldConfig) -> None:
+def _cubicle(b: LabBuilder, x_open: float, x_back: float, y0: float, y1: float, cfg: LabWorldConfig,
+             panel: dict[str, Any]) -> None:
     """Desk against the back partition, monitors, tower, chair, partition panel, name card."""
     rng = b.rng
     facing = math.pi if x_open < x_back else 0.0        # direction from the desk towards the opening
@@ -84,7 +89,7 @@ def _cubicle(b: LabBuilder, x_open: float, x_back: float, y0: float, y1: float, 
     desk_x = back + sign * 0.375
     b.add("desk", desk_x, yc, "QS", (0.0, 0.75), y1 - y0 - 0.2, normal=facing,
           footprint=(y1 - y0 - 0.2, 0.7, math.pi / 2), slack=0.5)
-    b.add("partition", back, yc, "S", (0.75, 1.5), y1 - y0 - 0.1, normal=facing, slack=0.8)
+    b.add("partition", back, yc, "S", (0.75, 1.5), y1 - y0 - 0.1, normal=facing, slack=0.8, attrs=_copy(panel))
     offsets = (-0.3, 0.3) if rng.random() < cfg.second_monitor_probability else (float(rng.uniform(-0.2, 0.2)),)
     for off in offsets:
         b.add("monitor", back + sign * 0.2, yc + off, "QS", (0.95, 1.35), 0.55, normal=facing, slack=0.8)
@@ -240,18 +245,19 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
     for i in range(nb):
         bx0 = t + aisle + i * (block_w + aisle)
         mid = bx0 + cub_x
+        panel = draw_attributes("partition", rng)      # one fabric per block, as offices are furnished
         canvas.wall(mid - 0.5 * PARTITION_M, by0, mid + 0.5 * PARTITION_M, by1)
         for j in range(k + 1):
             yj = by0 + j * cub_y
             canvas.wall(bx0, yj - 0.5 * PARTITION_M, bx0 + block_w, yj + 0.5 * PARTITION_M)
             # the side panels as seen from the aisles (a VLM reports them as cubicle walls)
             for x_end, inward in ((bx0, 1.0), (bx0 + block_w, -1.0)):
-                b.add("partition", x_end + inward * 0.5, yj, "S", (0.0, 1.5), 1.0, slack=0.6)
+                b.add("partition", x_end + inward * 0.5, yj, "S", (0.0, 1.5), 1.0, slack=0.6, attrs=_copy(panel))
         for j in range(k):
             y0 = by0 + j * cub_y + 0.5 * PARTITION_M
             y1 = by0 + (j + 1) * cub_y - 0.5 * PARTITION_M
-            _cubicle(b, bx0, mid, y0, y1, cfg)
-            _cubicle(b, bx0 + block_w, mid, y0, y1, cfg)
+            _cubicle(b, bx0, mid, y0, y1, cfg, panel)
+            _cubicle(b, bx0 + block_w, mid, y0, y1, cfg, panel)
 
     # corridor furnishings
     cmid = 0.5 * (cy0 + cy1)
