@@ -163,3 +163,13 @@ def test_frames_stream_lazily(tmp_path):
     stream = Dataset.open(tmp_path / "ds").sequence("mapping").frames()
     first = next(stream)
     assert isinstance(first, Frame) and first.t == 0.0
+
+
+def test_write_frames_cleans_numpy_and_nan(tmp_path):
+    from vlmgloc.data import write_frames
+
+    path = tmp_path / "f.jsonl"
+    write_frames(path, [{"t": np.float64(0.5), "odom": np.array([1.0, 2.0, 0.0]), "x": [float("inf"), 1]},
+                        {"t": 1.0, "odom": [0, 0, 0]}])
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    assert lines == [{"t": 0.5, "odom": [1.0, 2.0, 0.0], "x": [None, 1]}, {"t": 1.0, "odom": [0, 0, 0]}]

@@ -253,7 +253,11 @@ def write_frames(path: str | Path, frames: Iterable[Frame | dict[str, Any]]) -> 
     with tmp.open("w", encoding="utf-8") as handle:
         for frame in frames:
             data = frame.to_json_dict() if isinstance(frame, Frame) else frame
-            handle.write(json.dumps(_json_safe(data), separators=(",", ":"), allow_nan=False))
+            try:  # fast path: plain JSON values only
+                line = json.dumps(data, separators=(",", ":"), allow_nan=False)
+            except (TypeError, ValueError):  # NaN/inf or numpy values: clean them first
+                line = json.dumps(_json_safe(data), separators=(",", ":"), allow_nan=False)
+            handle.write(line)
             handle.write("\n")
             count += 1
     tmp.replace(path)
