@@ -127,21 +127,22 @@ def plot_proposals(
     w, h = occupancy_map.size_m
     map_width = 6.0
     map_height = max(2.5, map_width * h / max(w, 1e-9))
-    fig, axes = plt.subplots(rows, 2, figsize=(map_width + 4.5, map_height * rows + 0.4), squeeze=False,
-                             gridspec_kw={"width_ratios": [4.5, map_width]})
+    fig, axes = plt.subplots(rows, 2, figsize=(map_width + 3.5, map_height * rows + 0.4), squeeze=False,
+                             gridspec_kw={"width_ratios": [3.5, map_width]})
     poses = np.asarray(semantic_map.poses)
     for row, frame in zip(axes, frames):
         text_ax, map_ax = row
         text_ax.axis("off")
-        wrapped = "\n".join(textwrap.wrap(frame.text or "(nothing visible)", width=52)[:30])
+        wrapped = "\n".join(textwrap.wrap(frame.text or "(nothing visible)", width=44)[:34])
         text_ax.text(0.0, 1.0, f"{frame.title}\n\n{wrapped}", va="top", ha="left", family="monospace", fontsize=7,
                      transform=text_ax.transAxes)
         _draw_map(map_ax, occupancy_map)
         scores = np.asarray(semantic_map.scores(frame.embedding), dtype=np.float64)
         xy, best = max_over_headings(poses, scores)
+        low = float(np.percentile(best, 5)) if len(best) else 0.0  # contrast: most cells share a baseline score
         heat = map_ax.scatter(xy[:, 0], xy[:, 1], c=best, cmap="viridis", marker="s",
-                              s=_cell_marker_size(map_ax, xy), linewidths=0, alpha=0.85, vmin=min(0.0, best.min()),
-                              vmax=max(best.max(), 1e-6))
+                              s=_cell_marker_size(map_ax, xy), linewidths=0, alpha=0.85, vmin=low,
+                              vmax=max(float(best.max()), low + 1e-6))
         idx, _ = semantic_map.top_k(frame.embedding, k)
         top = poses[np.asarray(idx, dtype=np.int64)]
         map_ax.scatter(top[:, 0], top[:, 1], color="orange", edgecolors="black", s=40, zorder=3,

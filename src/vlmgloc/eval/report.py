@@ -253,8 +253,11 @@ def render_report(results: dict[str, Any], plots: dict[str, str] | None = None) 
         f"{100 * protocol.get('cutoff_fraction', 0.95):.0f}% of the trajectory (by {protocol.get('cutoff_by', 'time')}). "
         "Errors are translation (m) / rotation (rad), means over the successful runs; n/a where none succeeded.",
     ]
-    if dataset.get("source"):
-        lines += ["", f"Data: {dataset['source']}"]
+    source = dataset.get("source")
+    if isinstance(source, dict) and source:
+        lines += ["", "Data source: " + ", ".join(f"{k} {v}" for k, v in source.items()) + "."]
+    elif source:
+        lines += ["", f"Data source: {source}."]
     header, rows = method_table(results)
     lines += ["", f"## Table {number}: {domain} evaluation", "", _markdown_table(header, rows)]
 
