@@ -65,7 +65,8 @@ def test_builder_filters_like_the_map_and_encodes_each_text_once():
     assert encoder.calls == [["[Static] yellow flammables cabinet"]]
     assert np.allclose(obs[0].embedding, HashingEncoder().encode([obs[0].text])[0])
     bearing = math.atan((320 - 0.5 * (100 + 300) / 1000 * 640) / CAMERA.fx)
-    assert obs[5].class_vector[0] == pytest.approx([1.0, 3.0, bearing])
+    # depth_m 3.0 is z-depth: the class vector holds the ground-plane range 3 / cos(bearing)
+    assert obs[5].class_vector[0] == pytest.approx([1.0, 3.0 / math.cos(bearing), bearing])
     assert obs[5].class_vector[1, 0] == 0 and obs[0].stamp == 0.0
     empty = builder.build_observations([lab_frame(0.0, [])])[0]
     assert empty.text == "" and empty.embedding is None and empty.class_vector is None

@@ -150,3 +150,22 @@ def test_hand_built_items_are_normalized_like_parsed_ones() -> None:
     raw = [SceneItem(" door  with glass. ", "S"), SceneItem("   ", "QS"), SceneItem("chair;", "QS")]
     clean = [SceneItem("door with glass", "S"), SceneItem("chair", "QS")]
     assert scene_string(raw) == scene_string(clean) == "[Quasi-Static] chair; [Static] door with glass"
+
+
+def test_item_range_comes_from_z_depth_and_bearing():
+    """depth_m is z-depth along the optical axis; an item at the view's edge is farther (regression)."""
+    import math
+
+    from vlmgloc.data import CameraModel
+    from vlmgloc.perception.scene import range_of_depth
+
+    cam = CameraModel(hfov_deg=90.0, width=1000, height=500)
+    ann = annotation_from_dict({"objects": [
+        {"box": [0, 0, 100, 2], "label": "door at the left edge", "perm": "S", "conf": 0.9, "depth_m": 3.0},
+        {"box": [0, 499, 100, 501], "label": "sign in the centre", "perm": "S", "conf": 0.9, "depth_m": 3.0},
+    ]}, "lab")
+    edge, centre = scene_items(ann, PerceptionConfig(), cam)
+    assert edge.bearing == pytest.approx(math.pi / 4, abs=1e-2)
+    assert edge.depth == pytest.approx(3.0 / math.cos(edge.bearing))
+    assert centre.depth == pytest.approx(3.0)
+    assert range_of_depth(None, 0.3) is None and range_of_depth(2.0, None) == 2.0

@@ -108,6 +108,9 @@ def test_depth_image_used_when_depth_m_missing(tmp_path):
     det = detections_from_frames([frame], CAMERA, "lab", PerceptionConfig(), depth_path_of=lambda f: tmp_path / "d0.png")
     assert len(det) > 0
     pose = np.array(frame.gt)
-    assert np.allclose(np.hypot(*(det.xy - pose[:2]).T), 2.5)
+    # the image holds z-depth 2.5 m: each detection lies 2.5 m ahead along the optical axis
+    offset = det.xy - pose[:2]
+    forward = offset @ np.array([np.cos(pose[2]), np.sin(pose[2])])
+    assert np.allclose(forward, 2.5)
     no_depth = detections_from_frames([frame], CAMERA, "lab", PerceptionConfig())
     assert len(no_depth) == 0 and no_depth.skipped["no range"] > 0

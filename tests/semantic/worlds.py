@@ -50,12 +50,12 @@ def mapping_frames(rng: np.random.Generator, n: int = 24, depth_sigma: float = 0
                     continue
                 label = variants[(i + pass_number) % len(variants)]
                 objects.append({"box": box_for(b, rng), "label": label, "perm": perm, "conf": 0.9,
-                                "depth_m": d + rng.normal(0.0, depth_sigma)})
+                                "depth_m": d * math.cos(b) + rng.normal(0.0, depth_sigma)})  # z-depth
             if pass_number == 0 and i in (0, 1):  # the poster: two sightings only
                 d = math.hypot(POSTER[0] - x, POSTER[1] - y)
                 b = math.atan2(POSTER[1] - y, POSTER[0] - x) - theta
                 objects.append({"box": box_for(b, rng), "label": POSTER[3], "perm": "S", "conf": 0.9,
-                                "depth_m": d})
+                                "depth_m": d * math.cos(b)})
             objects.append({"box": [0, 0, 100, 100], "label": "person walking", "perm": "D", "conf": 0.9,
                             "depth_m": 2.0})
             objects.append({"box": [0, 0, 100, 100], "label": "blurry thing", "perm": "S", "conf": 0.1,

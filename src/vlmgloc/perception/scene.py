@@ -35,6 +35,7 @@ __all__ = [
     "scene_items",
     "scene_string",
     "scene_string_from_annotation",
+    "range_of_depth",
 ]
 
 ITEM_SEPARATOR = "; "
@@ -46,7 +47,8 @@ _LEADING = re.compile(r"^[\s\-*\u2022.,;:]+")
 @dataclass(frozen=True, slots=True)
 class SceneItem:
     """One visible item of a scene: its description (without tag), permanence, generic class,
-    bearing in the camera frame (radians, counter-clockwise positive) and range (metres), where known."""
+    bearing in the camera frame (radians, counter-clockwise positive) and ground-plane range (metres,
+    from the box's z-depth, see :func:`range_of_depth`), where known."""
 
     text: str
     perm: str | None = None
@@ -76,6 +78,20 @@ def _bearing(camera: Any, box: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def range_of_depth(depth: float | None, bearing: float | None) -> float | None:
+    """Ground-plane range of an item from its box depth.
+
+    ``depth_m`` is what a depth camera measures: distance along the optical axis (z-depth), so an item
+    at bearing ``b`` lies at range ``depth / cos(b)``. Without a bearing the depth is the best range
+    estimate there is.
+    """
+    if depth is None or not math.isfinite(depth):
+        return None
+    if bearing is None:
+        return float(depth)
+    return float(depth) / max(math.cos(bearing), 1e-3)
+
+
 def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: Any = None) -> list[SceneItem]:
     """The items of an (already filtered) annotation, in annotation order.
 
@@ -87,7 +103,9 @@ def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: Any = Non
         for obj in annotation.objects:
             text = normalize_item_text(obj.label)
             if text:
-                items.append(SceneItem(text, obj.perm, lab_class_of(obj.label), _bearing(camera, obj.box), obj.depth_m))
+                bearing = _bearing(camera, obj.box)
+                items.append(SceneItem(text, obj.perm, lab_class_of(obj.label), bearing,
+                                       range_of_depth(obj.depth_m, bearing)))
         return items
     if isinstance(annotation, GroceryAnnotation):
         for product in annotation.products:
@@ -97,7 +115,8 @@ def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: Any = Non
             text = ", ".join(t for t in (normalize_item_text(p) for p in parts if p) if t)
             if text:
                 cls = grocery_category_of(product.category) or grocery_category_of(product.product_name)
-                items.append(SceneItem(text, None, cls, _bearing(camera, product.box), product.depth_m))
+                bearing = _bearing(camera, product.box)
+                items.append(SceneItem(text, None, cls, bearing, range_of_depth(product.depth_m, bearing)))
         return items
     raise AnnotationError(f"not an annotation: {type(annotation).__name__}")
 

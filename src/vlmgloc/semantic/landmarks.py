@@ -246,7 +246,7 @@ def detections_from_frames(
     """
     from vlmgloc.perception.annotations import GroceryAnnotation, LabAnnotation, annotation_from_dict
     from vlmgloc.perception.filtering import filter_annotation
-    from vlmgloc.perception.scene import scene_items
+    from vlmgloc.perception.scene import range_of_depth, scene_items
 
     skipped = Counter() if skipped is None else skipped
     pose_rows: list[tuple[float, float, float]] = []
@@ -282,7 +282,7 @@ def detections_from_frames(
                     skipped["empty label"] += 1
                     continue
                 item = items[0]
-                distance = member.depth_m
+                distance = item.depth
                 if distance is None and depth_path_of is not None:
                     if not depth_loaded:
                         depth_loaded = True
@@ -293,7 +293,7 @@ def detections_from_frames(
                             except DatasetError as error:
                                 log.warning("%s; its detections have no range", error)
                     if depth_image is not None:
-                        distance = box_depth(depth_image, member.box)
+                        distance = range_of_depth(box_depth(depth_image, member.box), item.bearing)
                 if distance is None or not math.isfinite(distance) or distance <= 0.0:
                     skipped["no range"] += 1
                     continue
