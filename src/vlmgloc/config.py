@@ -77,6 +77,11 @@ class EncoderConfig(_Section):
     adapter: str | None = Field(None, description="folder of a LoRA adapter made by `vlmgloc finetune`")
     batch_size: int = Field(64, ge=1)
     device: str = "cpu"
+    embedding_cache: str | None = Field(
+        None,
+        description="SQLite file caching embeddings by encoder fingerprint + text; None: $VLMGLOC_EMBEDDING_CACHE "
+        "or ~/.cache/vlmgloc/embeddings.sqlite; 'off': no cache",
+    )
 
 
 class MotionConfig(_Section):

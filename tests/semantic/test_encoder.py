@@ -68,3 +68,39 @@ def test_lora_adapter_folder(minilm, tmp_path):
     (tmp_path / "adapter" / "manifest.json").write_text(json.dumps({"base_model": "bert-base-uncased"}))
     with pytest.raises(EncoderError, match="base model"):
         load_encoder(EncoderConfig(adapter=str(tmp_path / "adapter")))
+
+
+def test_embedding_cache_returns_the_same_rows_and_skips_known_texts(tmp_path):
+    from vlmgloc.semantic.encoder import CachedEncoder, EmbeddingCache, HashingEncoder
+
+    class CountingEncoder(HashingEncoder):
+        def __init__(self):
+            super().__init__()
+            self.seen: list[str] = []
+
+        def encode(self, texts, progress=False):
+            self.seen.extend(texts)
+            return super().encode(texts, progress)
+
+    inner = CountingEncoder()
+    cached = CachedEncoder(inner, EmbeddingCache(tmp_path / "emb.sqlite"))
+    texts = ["red chair", "blue door", "red chair", ""]
+    first = cached.encode(texts)
+    np.testing.assert_array_equal(first, HashingEncoder().encode(texts))
+    again = CachedEncoder(CountingEncoder(), EmbeddingCache(tmp_path / "emb.sqlite"))
+    np.testing.assert_array_equal(again.encode(["blue door", "green bin"]), HashingEncoder().encode(["blue door", "green bin"]))
+    assert again.inner.seen == ["green bin"]
+    assert cached.fingerprint == inner.fingerprint
+
+
+def test_cache_path_resolution(monkeypatch, tmp_path):
+    from vlmgloc.config import EncoderConfig
+    from vlmgloc.semantic.encoder import default_cache_path
+
+    assert default_cache_path(EncoderConfig(embedding_cache="off")) is None
+    assert default_cache_path(EncoderConfig(embedding_cache=str(tmp_path / "a.sqlite"))) == tmp_path / "a.sqlite"
+    monkeypatch.setenv("VLMGLOC_EMBEDDING_CACHE", str(tmp_path / "b.sqlite"))
+    assert default_cache_path(EncoderConfig()) == tmp_path / "b.sqlite"
+    monkeypatch.delenv("VLMGLOC_EMBEDDING_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert default_cache_path(EncoderConfig()) == tmp_path / "vlmgloc" / "embeddings.sqlite"

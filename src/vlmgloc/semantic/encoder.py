@@ -30,6 +30,9 @@ __all__ = [
     "TextEncoder",
     "HashingEncoder",
     "SentenceTransformerEncoder",
+    "EmbeddingCache",
+    "CachedEncoder",
+    "default_cache_path",
     "load_encoder",
     "minilm_model_path",
     "adapter_fingerprint",
@@ -228,12 +231,100 @@ class SentenceTransformerEncoder:
         return _normalize_rows(out)
 
 
+class EmbeddingCache:
+    """Embeddings on disk (SQLite, WAL) keyed by sha256(encoder fingerprint, text).
+
+    Encoding thousands of scene strings with MiniLM on a CPU takes minutes; rebuilding a map, an
+    ablation sharing strings, or a rerun of the evaluation then costs nothing. Safe for several
+    processes at once (each write is one transaction).
+    """
+
+    def __init__(self, path: str | Path):
+        import sqlite3
+
+        self.path = Path(path).expanduser()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._db = sqlite3.connect(str(self.path), timeout=60.0, check_same_thread=False)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("CREATE TABLE IF NOT EXISTS embeddings (key BLOB PRIMARY KEY, vector BLOB NOT NULL)")
+            self._db.commit()
+        except (OSError, sqlite3.Error) as error:
+            raise EncoderError(f"cannot open the embedding cache: {error}", path=self.path) from None
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _key(fingerprint: str, text: str) -> bytes:
+        return hashlib.sha256(f"{fingerprint}\0{text}".encode("utf-8")).digest()
+
+    def get(self, fingerprint: str, texts: list[str], dim: int) -> dict[int, NDArray[np.float32]]:
+        """The cached rows of ``texts`` by position (misses absent)."""
+        found: dict[int, NDArray[np.float32]] = {}
+        keys = [self._key(fingerprint, t) for t in texts]
+        with self._lock:
+            for start in range(0, len(keys), 500):
+                chunk = keys[start:start + 500]
+                marks = ",".join("?" * len(chunk))
+                rows = self._db.execute(f"SELECT key, vector FROM embeddings WHERE key IN ({marks})", chunk).fetchall()
+                by_key = {bytes(k): v for k, v in rows}
+                for offset, key in enumerate(chunk):
+                    blob = by_key.get(key)
+                    if blob is not None and len(blob) == 4 * dim:
+                        found[start + offset] = np.frombuffer(blob, dtype=np.float32)
+        return found
+
+    def put(self, fingerprint: str, texts: list[str], vectors: NDArray[np.float32]) -> None:
+        rows = [(self._key(fingerprint, t), np.asarray(v, dtype=np.float32).tobytes()) for t, v in zip(texts, vectors)]
+        with self._lock:
+            self._db.executemany("INSERT OR REPLACE INTO embeddings (key, vector) VALUES (?, ?)", rows)
+            self._db.commit()
+
+
+class CachedEncoder:
+    """An encoder whose embeddings are remembered in an :class:`EmbeddingCache` (same outputs)."""
+
+    def __init__(self, encoder: TextEncoder, cache: EmbeddingCache):
+        self.inner = encoder
+        self.cache = cache
+        self.name = encoder.name
+        self.fingerprint = encoder.fingerprint
+        self.dim = encoder.dim
+
+    def encode(self, texts: list[str], progress: bool = False) -> NDArray[np.float32]:
+        texts = [str(t) for t in texts]
+        out = np.zeros((len(texts), self.dim), dtype=np.float32)
+        cached = self.cache.get(self.fingerprint, texts, self.dim)
+        for row, vector in cached.items():
+            out[row] = vector
+        missing = [i for i in range(len(texts)) if i not in cached]
+        if missing:
+            fresh = self.inner.encode([texts[i] for i in missing], progress=progress)
+            out[missing] = fresh
+            self.cache.put(self.fingerprint, [texts[i] for i in missing], fresh)
+        return out
+
+
+def default_cache_path(config: EncoderConfig) -> Path | None:
+    """Where embeddings are cached: the config's ``embedding_cache``, else ``$VLMGLOC_EMBEDDING_CACHE``,
+    else ``~/.cache/vlmgloc/embeddings.sqlite``; ``off`` (or an empty value) disables caching."""
+    value = config.embedding_cache
+    if value is None:
+        value = os.environ.get("VLMGLOC_EMBEDDING_CACHE")
+    if value is None:
+        base = Path(os.environ.get("XDG_CACHE_HOME", "~/.cache")).expanduser()
+        return base / "vlmgloc" / "embeddings.sqlite"
+    if value.strip().lower() in ("", "off", "none", "false", "0"):
+        return None
+    return Path(value).expanduser()
+
+
 def load_encoder(config: EncoderConfig | None = None) -> TextEncoder:
     """The encoder a configuration names: packaged MiniLM (or a local model folder), plus its adapter.
 
     ``config.model`` is ``all-MiniLM-L6-v2`` (or ``minilm``) for the packaged model, ``hashing`` for
     the test encoder, or a path to a local sentence-transformers folder. ``config.adapter`` is a
     folder with ``adapter_config.json`` + ``adapter_model.safetensors`` (peft) and ``manifest.json``.
+    Model encoders are wrapped in a :class:`CachedEncoder` (see :func:`default_cache_path`).
     """
     config = config or EncoderConfig()
     name = config.model
@@ -252,4 +343,6 @@ def load_encoder(config: EncoderConfig | None = None) -> TextEncoder:
             )
         model_name = model_path.name
     adapter = None if config.adapter is None else Path(config.adapter).expanduser()
-    return SentenceTransformerEncoder(model_path, model_name, adapter, config.batch_size, config.device)
+    encoder = SentenceTransformerEncoder(model_path, model_name, adapter, config.batch_size, config.device)
+    cache_path = default_cache_path(config)
+    return encoder if cache_path is None else CachedEncoder(encoder, EmbeddingCache(cache_path))
