@@ -86,3 +86,11 @@ def test_lab_class_table(label: str | None, cls: str | None) -> None:
                                               ("bus", "bus"), ("tea", "tea"), ("bookshelves", "bookshelf"), ("valves", "valve")])
 def test_singular(word: str, single: str) -> None:
     assert singular(word) == single
+
+
+def test_every_simulated_store_category_has_a_class():
+    """The simulator's category names (what a VLM says in an Indian grocery) all map (regression: Papad)."""
+    from vlmgloc.sim.catalog import CATEGORIES
+
+    for category in CATEGORIES:
+        assert grocery_category_of(category) is not None, category

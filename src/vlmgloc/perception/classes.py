@@ -39,7 +39,7 @@ GROCERY_SYNONYMS: dict[str, tuple[str, ...]] = {
     "Beverages": ("beverage", "drink", "soft drink", "juice", "soda", "coffee", "water", "energy drink",
                   "cold drink", "sharbat", "syrup"),
     "Snacks": ("snack", "namkeen", "chip", "crisp", "biscuit", "cookie", "cracker", "wafer", "mixture",
-               "bhujia", "savory", "savoury"),
+               "bhujia", "savory", "savoury", "papad", "papadum", "appalam"),
     "Oil": ("oil", "edible oil", "cooking oil", "ghee oil", "vanaspati"),
     "Tea": ("tea", "chai", "green tea", "tea bag"),
     "Rice": ("rice", "basmati", "poha"),
