@@ -23,6 +23,7 @@ import logging
 import math
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,40 +32,11 @@ from vlmgloc.config import preset
 from vlmgloc.data import Dataset
 from vlmgloc.eval.metrics import trajectory_metrics
 from vlmgloc.filter.localizer import VlmGlocLocalizer
-from vlmgloc.filter.semantic_model import SemanticQuery
 from vlmgloc.filter.types import SemanticObservation
 from vlmgloc.perception import annotation_from_dict, scene_string_from_annotation
-from vlmgloc.perception.vlm.async_update import AsyncSemanticUpdater, capture_time_poses, carry_forward
+from vlmgloc.perception.vlm.async_update import AsyncSemanticUpdater
 
 MODES = ("blocking", "async-naive", "async-delayed")
-
-
-class DelayAwareLocalizer(VlmGlocLocalizer):
-    """VLM-GLoc with the delayed-measurement hook: ``capture_offset`` (Δ) set for one step."""
-
-    capture_offset: np.ndarray | None = None
-
-    def _semantic_log_likelihood(self, semantic: SemanticObservation):  # noqa: ANN202
-        if self.capture_offset is None:
-            return super()._semantic_log_likelihood(semantic)
-        query = SemanticQuery(self.semantic_map, semantic.embedding)  # type: ignore[arg-type]
-        cosine = query.cosine(capture_time_poses(self.particles.poses, self.capture_offset))
-        best = query.best_score if self.config.recovery.enabled else float("nan")
-        cfg = self.config.semantic
-        return (cfg.alpha * cfg.temperature) * cosine, cosine, best
-
-    def proposal_samples(self, embedding, n, scan):  # noqa: ANN001, ANN201
-        seeds = super().proposal_samples(embedding, n, scan)
-        if self.capture_offset is None or not len(seeds):
-            return seeds
-        return carry_forward(seeds, self.capture_offset)
-
-    def _range_scorer(self, scan):  # noqa: ANN001, ANN202
-        scorer = super()._range_scorer(scan)
-        if scorer is None or self.capture_offset is None:
-            return scorer
-        offset = self.capture_offset
-        return lambda poses: scorer(carry_forward(poses, offset))
 
 
 def observations_for(dataset: Dataset, name: str, config, encoder) -> tuple[list, list[SemanticObservation]]:  # noqa: ANN001
@@ -80,7 +52,7 @@ def observations_for(dataset: Dataset, name: str, config, encoder) -> tuple[list
 
 def run(mode: str, latency: float, frames, observations, occ, semantic_map, config, seed: int) -> np.ndarray:  # noqa: ANN001
     """Estimates (N, 3) as available at each frame's time (NaN rows: none)."""
-    localizer = DelayAwareLocalizer(occ, semantic_map, config, np.random.default_rng(seed))
+    localizer = VlmGlocLocalizer(occ, semantic_map, config, np.random.default_rng(seed))
     interval = config.semantic.semantic_interval
     n = len(frames)
     estimates = np.full((n, 3), np.nan)
@@ -112,14 +84,12 @@ def run(mode: str, latency: float, frames, observations, occ, semantic_map, conf
             updater.submit(i, frame.t, odom)
         ready = updater.poll(frame.t, odom)
         semantic = None
-        localizer.capture_offset = None
         if ready:
             result = ready[-1]
             semantic = result.value
             if mode == "async-delayed":
-                localizer.capture_offset = result.increment
+                semantic = replace(semantic, capture_offset=result.increment)
         estimate = localizer.step(odom, frame.scan, semantic)
-        localizer.capture_offset = None
         if estimate.pose is not None:
             estimates[i] = estimate.pose
     return estimates

@@ -125,3 +125,36 @@ def test_bad_inputs_are_clear_errors(setting):
     bad = world.SemanticObservation(None, np.zeros((2, 3)), "", 0.0)
     with pytest.raises(LocalizationError, match="class vector"):
         fcs.step(np.zeros(3), semantic=bad)
+
+
+def test_delayed_descriptions_with_capture_offset_still_localize(setting):
+    """A description applied 10 frames after its image, with the odometry since capture as
+    ``capture_offset``, is evaluated where the particles stood at capture time."""
+    from dataclasses import replace
+
+    from vlmgloc.geometry import se2_relative
+
+    occupancy, _, smap, drive = setting
+    delay = 10
+    delayed: list = [None] * len(drive.gt)
+    for i, obs in enumerate(drive.observations):
+        if obs is not None and i + delay < len(drive.gt):
+            delta = se2_relative(drive.odom[i], drive.odom[i + delay])
+            delayed[i + delay] = replace(obs, capture_offset=delta)
+    late = world.Drive(drive.gt, drive.odom, drive.scans, delayed)
+    loc = make_localizer("vlmgloc", occupancy, smap, preset("grocery"), np.random.default_rng(0))
+    ok = converged_frames(world.run(loc, late), drive.gt)
+    assert ok[:60].any() and ok[-60:].all()
+
+
+def test_capture_offset_round_trip():
+    from vlmgloc.filter.types import SemanticObservation
+
+    obs = SemanticObservation(None, None, "", 0.0, capture_offset=np.array([1.0, 0.5, 0.3]))
+    poses = np.array([[2.0, 1.0, 0.2], [-1.0, 4.0, -2.0]])
+    np.testing.assert_allclose(obs.carried_forward(obs.poses_at_capture(poses)), poses, atol=1e-12)
+    # at capture the robot was 1 m behind along its heading at the time (pure forward motion)
+    forward = SemanticObservation(None, None, "", 0.0, capture_offset=np.array([1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(forward.poses_at_capture(np.array([[5.0, 2.0, np.pi / 2]])), [[5.0, 1.0, np.pi / 2]])
+    still = SemanticObservation(None, None, "", 0.0)
+    assert still.poses_at_capture(poses) is poses

@@ -83,7 +83,7 @@ class FcsLocalizer(MclLocalizer):
             if query.shape != (n_classes, 3):
                 raise LocalizationError(
                     f"class vector has shape {query.shape}, the semantic map has {n_classes} classes x 3")
-            map_vectors = self.semantic_map.class_vectors_at(self.particles.poses)
+            map_vectors = self.semantic_map.class_vectors_at(semantic.poses_at_capture(self.particles.poses))
             self.particles.add_log_likelihood(class_vector_log_likelihood(query, map_vectors, self.config.fcs))
             self.info.semantic_update = True
         cfg = self.config

@@ -41,19 +41,26 @@ class VlmGlocLocalizer(MclLocalizer):
     def _reset_state(self) -> None:
         self.initialized = False
         self.monitor = SemanticRecoveryMonitor(self.config.recovery)
+        self._observation: SemanticObservation | None = None
 
     # ----------------------------------------------------------------- proposal
     def _range_scorer(self, scan: PreparedScan | None):
         if scan is None or scan.n_beams == 0 or self.config.semantic.range_mode != "rerank":
             return None
+        observation = self._observation
+        if observation is not None and observation.capture_offset is not None:
+            # candidates are capture-time poses; the scan is of now
+            return lambda poses: self.field.evaluate(observation.carried_forward(poses), scan).log_likelihood
         return lambda poses: self.field.evaluate(poses, scan).log_likelihood
 
     def proposal_samples(self, embedding: NDArray[np.float32], n: int, scan: PreparedScan | None) -> NDArray[np.float64]:
-        """``n`` poses from the inverse semantic proposal of ``embedding`` ((0, 3) if it has none)."""
+        """``n`` poses from the inverse semantic proposal of ``embedding`` ((0, 3) if it has none),
+        carried forward to now when the observation being applied is a delayed one."""
         mixture = build_proposal(self.semantic_map, embedding, self.config.semantic, self._range_scorer(scan))
         if mixture is None or n <= 0:
             return np.zeros((0, 3))
-        return sample_proposal(mixture, n, self.config.semantic, self.rng, self.map)
+        seeds = sample_proposal(mixture, n, self.config.semantic, self.rng, self.map)
+        return seeds if self._observation is None else self._observation.carried_forward(seeds)
 
     def _seed(self, embedding: NDArray[np.float32], scan: PreparedScan | None) -> None:
         n = int(round(self.config.semantic.seed_fraction * len(self.particles)))
@@ -81,7 +88,7 @@ class VlmGlocLocalizer(MclLocalizer):
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
         """(log L_sem^alpha, cosine at every particle, the map's best cosine or NaN when not needed)."""
         query = SemanticQuery(self.semantic_map, semantic.embedding)  # type: ignore[arg-type]
-        cosine = query.cosine(self.particles.poses)
+        cosine = query.cosine(semantic.poses_at_capture(self.particles.poses))
         best = query.best_score if self.config.recovery.enabled else float("nan")
         cfg = self.config.semantic
         return (cfg.alpha * cfg.temperature) * cosine, cosine, best
@@ -110,6 +117,13 @@ class VlmGlocLocalizer(MclLocalizer):
         return self.info.spread_m
 
     def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
+        self._observation = semantic
+        try:
+            self._measure_observation(scan, semantic)
+        finally:
+            self._observation = None
+
+    def _measure_observation(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
         semantic_frame = semantic is not None and semantic.has_embedding
         range_ll: NDArray[np.float64] | None = None
         if semantic_frame:

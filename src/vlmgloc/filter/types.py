@@ -12,6 +12,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.geometry import se2_compose, se2_inverse
+
 __all__ = ["SemanticObservation", "Estimate", "Localizer"]
 
 
@@ -26,12 +28,29 @@ class SemanticObservation:
             semantic map's ``class_names`` order, or None.
         text: the scene string that was encoded ("" for nothing visible).
         stamp: the frame time (seconds).
+        capture_offset: for a description that arrives late (asynchronous VLM), the odometry
+            increment ``Δ = odom_capture⁻¹ ⊕ odom_now`` from the image's capture to the frame it is
+            applied at; the likelihood is then evaluated where each particle stood at capture
+            (``x ⊕ Δ⁻¹``) and proposal seeds are carried forward (``x_c ⊕ Δ``). None: taken now.
     """
 
     embedding: NDArray[np.float32] | None
     class_vector: NDArray[np.float64] | None
     text: str
     stamp: float
+    capture_offset: NDArray[np.float64] | None = None
+
+    def poses_at_capture(self, poses: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Particle poses (N, 3) moved back to the image's capture time (unchanged when not delayed)."""
+        if self.capture_offset is None:
+            return poses
+        return se2_compose(poses, se2_inverse(np.asarray(self.capture_offset, dtype=np.float64)))
+
+    def carried_forward(self, poses_at_capture: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Capture-time poses (proposal seeds) moved on to now (unchanged when not delayed)."""
+        if self.capture_offset is None or not len(poses_at_capture):
+            return poses_at_capture
+        return se2_compose(poses_at_capture, np.asarray(self.capture_offset, dtype=np.float64))
 
     @property
     def has_embedding(self) -> bool:
