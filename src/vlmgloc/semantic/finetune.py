@@ -482,6 +482,7 @@ def _run_trainer(model: Any, data: Any, loss: Any, cfg: FinetuneConfig, encoder_
                  callback: Any) -> tuple[Any, float]:
     """One ``SentenceTransformerTrainer.train()`` in a scratch output folder (nothing is checkpointed)."""
     from sentence_transformers import SentenceTransformerTrainer, SentenceTransformerTrainingArguments
+    from transformers.trainer_callback import PrinterCallback
 
     with tempfile.TemporaryDirectory(prefix="vlmgloc-finetune-") as scratch:
         args = SentenceTransformerTrainingArguments(
@@ -492,6 +493,7 @@ def _run_trainer(model: Any, data: Any, loss: Any, cfg: FinetuneConfig, encoder_
         )
         trainer = SentenceTransformerTrainer(model=model, args=args, train_dataset=data, loss=loss,
                                              callbacks=[callback])
+        trainer.remove_callback(PrinterCallback)  # our progress bar shows the loss; no dict per step on stdout
         started = time.perf_counter()
         output = trainer.train()
         return output, time.perf_counter() - started
