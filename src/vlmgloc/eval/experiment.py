@@ -281,21 +281,17 @@ def _prepare_map(dataset: Dataset, variant: str, config: Config, key: str, out_d
     return folder
 
 
-def _prepare_observations(dataset: Dataset, sequence: str, config: Config, semantic_map_folder: Path, key: str,
-                          path: Path, encoders: _Encoders) -> Path:
+def _prepare_observations(dataset: Dataset, sequence: str, config: Config, class_names: Sequence[str], dim: int,
+                          key: str, path: Path, encoders: _Encoders) -> Path:
     """Compute (or reuse) one sequence's query observations for one encoder + perception configuration."""
     if ObservationTable.key_of(path) == key:
         return path
     from vlmgloc.pipeline import SemanticObservationBuilder
-    from vlmgloc.semantic.semantic_map import SemanticMap
 
-    semantic_map = SemanticMap.load(semantic_map_folder)
     frames = dataset.sequence(sequence).load()
-    builder = SemanticObservationBuilder(config, encoders.get(config), semantic_map.class_names, dataset.camera,
-                                         dataset.domain)
+    builder = SemanticObservationBuilder(config, encoders.get(config), class_names, dataset.camera, dataset.domain)
     observations = builder.build_observations(frames)
-    table = ObservationTable.from_observations(observations, [f.t for f in frames], semantic_map.dim,
-                                               len(semantic_map.class_names))
+    table = ObservationTable.from_observations(observations, [f.t for f in frames], dim, len(class_names))
     return table.save(path, key)
 
 
@@ -334,6 +330,14 @@ def _tuned_fcs(dataset: Dataset, config: Config, map_folder: Path, key: str) -> 
                                     "queries": tuning.n_queries}, indent=1))
         log.info("FCS-MCL tuned in %.1f s: %s", time.perf_counter() - started, best.model_dump())
     return config.model_copy(update={"fcs": best})
+
+
+def _map_vocabulary(folder: Path) -> tuple[list[str], int]:
+    """The FCS class names and embedding size of a saved semantic map (what the observations must match)."""
+    from vlmgloc.semantic.semantic_map import SemanticMap
+
+    semantic_map = SemanticMap.load(folder)
+    return list(semantic_map.class_names), semantic_map.dim
 
 
 class _Maps:
@@ -395,12 +399,13 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
         encoder_id = _encoder_identity(config) if needs_semantics else None
         if needs_semantics:
             map_folder = maps.folder(variant, config)
+            class_names, dim = _map_vocabulary(map_folder)
             for sequence in sequences:
                 obs_key = config_hash(config.perception.model_dump(mode="json"), encoder_id, sequence_hash[sequence],
                                       config.semantic.semantic_interval,
                                       dataset.domain, dataset.camera.model_dump(mode="json"))
                 path = out_dir / "cache" / f"observations-{sequence}-{obs_key}.npz"
-                _prepare_observations(dataset, sequence, config, map_folder, obs_key, path, encoders)
+                _prepare_observations(dataset, sequence, config, class_names, dim, obs_key, path, encoders)
                 observation_paths[sequence] = str(path)
         variant_contexts[variant] = _VariantContext(config.to_dict(), None if map_folder is None else str(map_folder),
                                                     observation_paths)
