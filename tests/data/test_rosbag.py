@@ -34,7 +34,7 @@ from vlmgloc.data.rosbag import (  # noqa: E402
 from vlmgloc.errors import ImportDataError  # noqa: E402
 from vlmgloc.geometry import yaw_to_quaternion  # noqa: E402
 from vlmgloc.maps import OccupancyMap, save_map  # noqa: E402
-from vlmgloc.semantic.landmarks import box_depth, load_depth_image  # noqa: E402
+from vlmgloc.data.depth import box_depth, load_depth_image  # noqa: E402
 
 T0 = 1_700_000_000.0
 WIDTH, HEIGHT = 32, 24

@@ -16,7 +16,8 @@ from tests.perception.vlm.fake_servers import Recorded, Reply, ScriptedServer, g
 from vlmgloc.cli import main
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter, Frame
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.perception.annotate import AnnotateOptions, annotate_sequence, box_median_depth, load_depth
+from vlmgloc.data.depth import box_depth, load_depth_image
+from vlmgloc.perception.annotate import AnnotateOptions, annotate_sequence
 from vlmgloc.perception.cache import VlmCache
 from vlmgloc.perception.detector import BoxesFromFile
 from vlmgloc.perception.vlm.base import PermanentVlmError
@@ -254,14 +255,14 @@ def test_replay_backend_generate_matches_by_image_bytes(tmp_path):
 def test_depth_helpers(tmp_path):
     path = tmp_path / "d.png"
     Image.fromarray(depth_mm(2)).save(path)
-    depth = load_depth(path, 0.001)
-    assert box_median_depth(depth, (0, 0, 1000, 500)) == pytest.approx(1.2)
-    assert box_median_depth(depth, (0, 0, 100, 1000)) is None
+    depth = load_depth_image(path, 0.001)
+    assert box_depth(depth, (0, 0, 1000, 500)) == pytest.approx(1.2)
+    assert box_depth(depth, (0, 0, 100, 1000)) is None
     np.save(tmp_path / "f.npy", np.full((4, 4), 2.5, dtype=np.float32))
-    assert box_median_depth(load_depth(tmp_path / "f.npy", 0.001), (0, 0, 1000, 1000)) == 2.5
+    assert box_depth(load_depth_image(tmp_path / "f.npy", 0.001), (0, 0, 1000, 1000)) == 2.5
     Image.new("L", (4, 4)).save(tmp_path / "eight.png")
     with pytest.raises(Exception, match="16-bit"):
-        load_depth(tmp_path / "eight.png", 0.001)
+        load_depth_image(tmp_path / "eight.png", 0.001)
 
 
 def test_cli_replay_and_gemini(tmp_path, gemini_key, monkeypatch):

@@ -8,13 +8,12 @@ from PIL import Image
 
 from vlmgloc.config import PerceptionConfig, SemanticMapConfig
 from vlmgloc.errors import DatasetError
+from vlmgloc.data.depth import box_depth, load_depth_image
 from vlmgloc.semantic.landmarks import (
     Detections,
-    box_depth,
     detections_from_frames,
     fuse_detections,
     label_similarity,
-    load_depth_image,
 )
 from tests.semantic.worlds import CAMERA, OBJECTS, POSTER, mapping_frames
 

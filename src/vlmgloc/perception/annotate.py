@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import shutil
 import threading
 from collections.abc import Callable
@@ -32,6 +31,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.data import Dataset, Frame
 from vlmgloc.data.dataset import Sequence
+from vlmgloc.data.depth import box_depth, load_depth_image
 from vlmgloc.errors import DatasetError, VlmBackendError, VlmGlocError
 from vlmgloc.perception.annotations import (
     GroceryAnnotation,
@@ -55,8 +55,6 @@ __all__ = [
     "annotate_sequence",
     "annotate_dataset",
     "needs_reask",
-    "load_depth",
-    "box_median_depth",
     "rewrite_frames",
 ]
 
@@ -127,52 +125,17 @@ def needs_reask(result: ParseResult) -> bool:
     return result.kept == 0 and bool(result.problems)
 
 
-def load_depth(path: Path, depth_scale_m: float) -> NDArray[np.float64]:
-    """A depth image in metres: ``.npy`` (float = metres, integer = units), 16-bit PNG (units), float TIFF (metres)."""
-    if not path.is_file():
-        raise DatasetError("depth image not found", path=path)
-    try:
-        if path.suffix.lower() == ".npy":
-            raw = np.load(path, allow_pickle=False)
-        else:
-            from PIL import Image
-
-            with Image.open(path) as image:
-                raw = np.asarray(image)
-    except (OSError, ValueError) as error:
-        raise DatasetError(f"cannot read depth image: {error}", path=path) from None
-    if raw.ndim != 2:
-        raise DatasetError(f"depth image must be single-channel, got shape {raw.shape}", path=path)
-    if np.issubdtype(raw.dtype, np.floating):
-        return raw.astype(np.float64)
-    if raw.dtype.itemsize < 2:
-        raise DatasetError("depth image must be 16-bit integer (units of --depth-scale) or float (metres), "
-                           f"got {raw.dtype}", path=path)
-    return raw.astype(np.float64) * depth_scale_m
-
-
-def box_median_depth(depth: NDArray[np.float64], box: tuple[float, float, float, float]) -> float | None:
-    """Median of the valid (finite, positive) depth pixels inside a 0-1000 ``[y1, x1, y2, x2]`` box."""
-    height, width = depth.shape
-    y1, x1, y2, x2 = box
-    top, bottom = int(math.floor(y1 / 1000.0 * height)), int(math.ceil(y2 / 1000.0 * height))
-    left, right = int(math.floor(x1 / 1000.0 * width)), int(math.ceil(x2 / 1000.0 * width))
-    patch = depth[max(0, top):min(height, max(bottom, top + 1)), max(0, left):min(width, max(right, left + 1))]
-    valid = patch[np.isfinite(patch) & (patch > 0.0)]
-    return float(np.median(valid)) if valid.size else None
-
-
 def _with_depth(annotation: LabAnnotation | GroceryAnnotation, depth: NDArray[np.float64] | None):  # noqa: ANN202
     """The annotation with each boxed item's ``depth_m`` measured from ``depth`` (kept where none is valid)."""
     if depth is None:
         return annotation
     if isinstance(annotation, LabAnnotation):
         return LabAnnotation(tuple(
-            replace(o, depth_m=box_median_depth(depth, o.box) or o.depth_m) if o.box is not None else o
+            replace(o, depth_m=box_depth(depth, o.box) or o.depth_m) if o.box is not None else o
             for o in annotation.objects
         ))
     return GroceryAnnotation(tuple(
-        replace(p, depth_m=box_median_depth(depth, p.box) or p.depth_m) if p.box is not None else p
+        replace(p, depth_m=box_depth(depth, p.box) or p.depth_m) if p.box is not None else p
         for p in annotation.products
     ), suitable_for_localization=annotation.suitable_for_localization)
 
@@ -234,7 +197,7 @@ class _FrameAnnotator:
         if path is None:
             return None
         try:
-            return load_depth(path, self.options.depth_scale_m)
+            return load_depth_image(path, self.options.depth_scale_m)
         except DatasetError as error:
             log.warning("%s; depth_m left as the answer gave it", error)
             return None

@@ -15,7 +15,6 @@ import re
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,6 +25,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from vlmgloc.config import PerceptionConfig, SemanticMapConfig
+from vlmgloc.data.depth import box_depth, load_depth_image
 from vlmgloc.errors import DatasetError, SemanticMapError
 
 __all__ = [
@@ -34,8 +34,6 @@ __all__ = [
     "label_tokens",
     "label_similarity",
     "pairwise_label_similarity",
-    "load_depth_image",
-    "box_depth",
     "detections_from_frames",
     "detections_from_dataset",
     "fuse_detections",
@@ -146,53 +144,6 @@ def pairwise_label_similarity(tokens: sparse.csr_matrix, a: NDArray[np.int64], b
     inter = np.asarray(tokens[a].multiply(tokens[b]).sum(axis=1)).ravel()
     total = sizes[a] + sizes[b]
     return np.divide(2.0 * inter, total, out=np.zeros_like(inter, dtype=np.float64), where=total > 0)
-
-
-# --------------------------------------------------------------------------- depth
-def load_depth_image(path: str | Path) -> NDArray[np.float32]:
-    """A depth image in metres (NaN where invalid): 16-bit PNG in millimetres, 32-bit float metres, or .npy."""
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError("depth image not found", path=path)
-    try:
-        if path.suffix.lower() == ".npy":
-            depth = np.load(path, allow_pickle=False).astype(np.float32)
-        else:
-            from PIL import Image
-
-            with Image.open(path) as image:
-                mode = image.mode
-                depth = np.asarray(image)
-            if mode.startswith("I;16") or depth.dtype == np.uint16 or (mode == "I" and depth.dtype != np.float32):
-                depth = depth.astype(np.float32) / 1000.0
-            elif mode == "F" or depth.dtype.kind == "f":
-                depth = depth.astype(np.float32)
-            else:
-                raise DatasetError(
-                    f"depth image must be 16-bit (millimetres) or 32-bit float (metres), got mode {mode}", path=path
-                )
-    except DatasetError:
-        raise
-    except Exception as error:
-        raise DatasetError(f"cannot read depth image: {error}", path=path) from None
-    if depth.ndim != 2:
-        raise DatasetError(f"depth image must be single-channel, got shape {depth.shape}", path=path)
-    depth = depth.astype(np.float32, copy=True)
-    depth[~np.isfinite(depth) | (depth <= 0.0)] = np.nan
-    return depth
-
-
-def box_depth(depth_image: NDArray[np.floating], box: Any) -> float | None:
-    """Median of the valid (finite, > 0) depths inside a ``[y1, x1, y2, x2]`` 0-1000 box; None if none."""
-    height, width = depth_image.shape[:2]
-    y1, x1, y2, x2 = (float(v) for v in box)
-    r0 = int(np.clip(math.floor(min(y1, y2) / 1000.0 * height), 0, height - 1))
-    r1 = int(np.clip(math.ceil(max(y1, y2) / 1000.0 * height), r0 + 1, height))
-    c0 = int(np.clip(math.floor(min(x1, x2) / 1000.0 * width), 0, width - 1))
-    c1 = int(np.clip(math.ceil(max(x1, x2) / 1000.0 * width), c0 + 1, width))
-    patch = np.asarray(depth_image[r0:r1, c0:c1], dtype=np.float64)
-    valid = patch[np.isfinite(patch) & (patch > 0.0)]
-    return float(np.median(valid)) if valid.size else None
 
 
 # --------------------------------------------------------------------------- detections
