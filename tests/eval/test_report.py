@@ -83,3 +83,14 @@ def test_ablation_plan_pairs_aliases_and_skips() -> None:
     assert with_adapter.canonical("frozen-minilm") == BASELINE
     with pytest.raises(ConfigError, match="unknown ablation"):
         resolve_ablations(["nope"], base, "lab")
+
+
+def test_result_neutral_settings_do_not_change_keys() -> None:
+    from vlmgloc.eval.ablations import map_side_settings, result_settings
+
+    base = preset("lab")
+    faster = preset("lab", encoder={"batch_size": 7, "embedding_cache": "off"}, finetune={"epochs": 1})
+    assert result_settings(base) == result_settings(faster)
+    assert map_side_settings(base) == map_side_settings(faster)
+    assert map_side_settings(base) != map_side_settings(preset("lab", perception={"drop_blurry": False}))
+    assert map_side_settings(base) == map_side_settings(preset("lab", recovery={"enabled": True}))

@@ -19,6 +19,8 @@ __all__ = [
     "Ablation",
     "ABLATIONS",
     "MAP_SIDE_SECTIONS",
+    "RESULT_NEUTRAL",
+    "result_settings",
     "VariantPlan",
     "resolve_ablations",
     "map_side_settings",
@@ -28,6 +30,7 @@ log = logging.getLogger(__name__)
 
 BASELINE = "baseline"
 MAP_SIDE_SECTIONS = ("perception", "semantic_map", "encoder")
+RESULT_NEUTRAL: dict[str, set[str]] = {"encoder": {"batch_size", "device", "embedding_cache"}}
 
 
 @dataclass(frozen=True)
@@ -66,9 +69,19 @@ ABLATIONS: dict[str, Ablation] = {
 }
 
 
+def result_settings(config: Config) -> dict[str, Any]:
+    """The resolved config minus what never changes a number: where/how fast things are computed
+    (:data:`RESULT_NEUTRAL`) and the offline fine-tuning section. Run and cache keys hash this."""
+    data = config.to_dict()
+    data.pop("finetune", None)
+    for section, keys in RESULT_NEUTRAL.items():
+        data[section] = {k: v for k, v in data.get(section, {}).items() if k not in keys}
+    return data
+
+
 def map_side_settings(config: Config) -> dict[str, Any]:
     """The settings a semantic map depends on (two configs with equal values share one map)."""
-    data = config.to_dict()
+    data = result_settings(config)
     return {"preset": data["preset"], **{k: data[k] for k in MAP_SIDE_SECTIONS}}
 
 

@@ -21,7 +21,7 @@ from vlmgloc.config import Config, load_config, save_config
 from vlmgloc.data.dataset import Dataset
 from vlmgloc.data.tum import read_tum, write_tum
 from vlmgloc.errors import DatasetError, VlmGlocError
-from vlmgloc.eval.ablations import BASELINE, map_side_settings, resolve_ablations
+from vlmgloc.eval.ablations import BASELINE, map_side_settings, resolve_ablations, result_settings
 from vlmgloc.eval.metrics import (
     CUTOFF_FRACTION,
     ROTATION_THRESHOLD_RAD,
@@ -232,7 +232,7 @@ def _check_methods(methods: Sequence[str]) -> list[str]:
 
 
 def _encoder_identity(config: Config) -> dict[str, Any]:
-    identity: dict[str, Any] = config.encoder.model_dump(mode="json", exclude={"batch_size", "device"})
+    identity: dict[str, Any] = result_settings(config)["encoder"]
     if config.encoder.adapter:
         from vlmgloc.semantic.encoder import adapter_fingerprint
 
@@ -409,7 +409,8 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
                 observation_paths[sequence] = str(path)
         variant_contexts[variant] = _VariantContext(config.to_dict(), None if map_folder is None else str(map_folder),
                                                     observation_paths)
-        variant_keys[variant] = config_hash(config.to_dict(), encoder_id, maps.occupancy_hash, maps.mapping_hash)
+        variant_keys[variant] = config_hash(result_settings(config), encoder_id, maps.occupancy_hash,
+                                            maps.mapping_hash)
 
     context = _Context(key=config_hash(str(dataset.root), variant_keys), dataset_root=str(dataset.root),
                        out_dir=str(out_dir), variants=variant_contexts)
