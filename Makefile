@@ -31,7 +31,8 @@ test: $(STAMP)
 	$(PY) -m pytest -q -n 2 -p no:cacheprovider tests
 
 bench: $(STAMP)
-	$(PY) benchmarks/run_all.py
+	$(PY) benchmarks/bench_raycast.py
+	$(PY) benchmarks/bench_filter.py --quick
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
