@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from vlmgloc.errors import TrajectoryError
 from vlmgloc.geometry import quaternion_to_yaw, yaw_to_quaternion
