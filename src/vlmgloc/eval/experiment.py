@@ -504,7 +504,9 @@ def _make_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, Any]], 
         frames = dataset.sequence(sequence).load()
         usable = np.flatnonzero(table.has_embedding & np.any(table.embeddings != 0, axis=1))
         if len(usable):
-            picks = usable[np.linspace(0, len(usable) - 1, min(3, len(usable))).round().astype(int)]
+            # The most detailed description in each third of the sequence: what the figure is about.
+            picks = [int(max(part, key=lambda i: len(table.texts[i])))
+                     for part in np.array_split(usable, min(3, len(usable))) if len(part)]
             chosen = [ProposalFrame(f"{sequence} frame {i} (t = {frames[i].t:.1f} s)", table.texts[i],
                                     table.embeddings[i], np.asarray(frames[i].gt, dtype=np.float64)) for i in picks]
             plots["Top-10 inverse semantic proposals (Figure 4)"] = plot_proposals(
