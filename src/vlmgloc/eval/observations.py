@@ -18,22 +18,11 @@ from numpy.typing import NDArray
 
 from vlmgloc.errors import VlmGlocError
 from vlmgloc.filter.types import SemanticObservation
+from vlmgloc.semantic.semantic_map import pack_strings, unpack_strings
 
 __all__ = ["ObservationTable"]
 
 _FORMAT = 1
-
-
-def _pack(texts: Sequence[str]) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
-    encoded = [t.encode("utf-8") for t in texts]
-    offsets = np.zeros(len(encoded) + 1, dtype=np.int64)
-    offsets[1:] = np.cumsum([len(e) for e in encoded])
-    return np.frombuffer(b"".join(encoded), dtype=np.uint8).copy(), offsets
-
-
-def _unpack(data: NDArray[np.uint8], offsets: NDArray[np.int64]) -> list[str]:
-    raw = data.tobytes()
-    return [raw[offsets[i]:offsets[i + 1]].decode("utf-8") for i in range(len(offsets) - 1)]
 
 
 @dataclass
@@ -100,7 +89,7 @@ class ObservationTable:
     def save(self, path: str | Path, key: str) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        data, offsets = _pack(self.texts)
+        data, offsets = pack_strings(self.texts)
         tmp = path.with_name(f".{path.name}.tmp.npz")
         np.savez_compressed(tmp, meta=np.frombuffer(json.dumps({"format": _FORMAT, "key": key}).encode(), dtype=np.uint8),
                             present=self.present, stamps=self.stamps, texts_utf8=data, text_offsets=offsets,
@@ -122,7 +111,7 @@ class ObservationTable:
         if meta.get("format") != _FORMAT or (key is not None and meta.get("key") != key):
             raise VlmGlocError("observation cache was made for other inputs; delete it to rebuild", path=path)
         return cls(present=arrays["present"], stamps=arrays["stamps"],
-                   texts=_unpack(arrays["texts_utf8"], arrays["text_offsets"]), embeddings=arrays["embeddings"],
+                   texts=unpack_strings(arrays["texts_utf8"], arrays["text_offsets"]), embeddings=arrays["embeddings"],
                    has_embedding=arrays["has_embedding"], class_vectors=arrays["class_vectors"],
                    has_class_vector=arrays["has_class_vector"])
 

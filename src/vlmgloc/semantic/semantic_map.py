@@ -34,6 +34,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "pack_strings",
+    "unpack_strings",
     "PoseGrid",
     "SemanticMap",
     "CellScenes",
@@ -166,14 +168,16 @@ class PoseGrid:
         return np.where(xy >= 0, xy * self.heading_bins + self.heading_bin(theta), -1)
 
 
-def _pack_strings(strings: list[str]) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+def pack_strings(strings: list[str]) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+    """Strings as one UTF-8 byte array + offsets, so ``.npz`` files hold text without pickles."""
     encoded = [s.encode("utf-8") for s in strings]
     offsets = np.zeros(len(encoded) + 1, dtype=np.int64)
     offsets[1:] = np.cumsum([len(b) for b in encoded])
     return np.frombuffer(b"".join(encoded), dtype=np.uint8).copy(), offsets
 
 
-def _unpack_strings(data: NDArray[np.uint8], offsets: NDArray[np.int64]) -> list[str]:
+def unpack_strings(data: NDArray[np.uint8], offsets: NDArray[np.int64]) -> list[str]:
+    """The inverse of :func:`pack_strings`."""
     raw = data.tobytes()
     return [raw[offsets[i]:offsets[i + 1]].decode("utf-8") for i in range(len(offsets) - 1)]
 
@@ -337,7 +341,7 @@ class SemanticMap:
         """Write ``arrays.npz`` (no pickles) and ``meta.json`` into ``folder``; returns the folder."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        data, offsets = _pack_strings(self.strings)
+        data, offsets = pack_strings(self.strings)
         arrays = {
             "xy_index": self.grid.xy_index,
             "string_index": self.string_index,
@@ -404,7 +408,7 @@ class SemanticMap:
             grid_meta = meta["grid"]
             grid = PoseGrid(tuple(grid_meta["origin"]), grid_meta["spacing"], grid_meta["heading_bins"],  # type: ignore[arg-type]
                             arrays["xy_index"])
-            strings = _unpack_strings(arrays["strings_utf8"], arrays["string_offsets"])
+            strings = unpack_strings(arrays["strings_utf8"], arrays["string_offsets"])
             landmarks = [Landmark.from_dict(d) for d in meta.get("landmarks", [])]
             return cls(
                 grid=grid, string_index=arrays["string_index"], strings=strings,
