@@ -11,6 +11,8 @@ import pytest
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+# pytest -n 2 runs two workers on two cores: one math thread each, not two that fight
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 # embeddings computed by tests stay out of the user's cache
 os.environ["VLMGLOC_EMBEDDING_CACHE"] = "off"
 
