@@ -293,12 +293,19 @@ def _bool(value: Any) -> bool | None:
     return None
 
 
-def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
+def _usable_item(item: Any, where: str, problems: list[str]) -> bool:
+    """Whether an answer item is a complete JSON object (else the reason is noted in ``problems``)."""
     if not isinstance(item, dict):
         problems.append(f"{where}: dropped, not an object ({type(item).__name__})")
-        return None
+        return False
     if is_cut(item):
         problems.append(f"{where}: dropped, cut off by the end of the answer")
+        return False
+    return True
+
+
+def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
+    if not _usable_item(item, where, problems):
         return None
     _, raw_label = _pick(item, _LABEL_KEYS)
     label = _clean_text(raw_label)
@@ -355,11 +362,7 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
 
 
 def _grocery_product(item: Any, index: int, where: str, problems: list[str]) -> GroceryProduct | None:
-    if not isinstance(item, dict):
-        problems.append(f"{where}: dropped, not an object ({type(item).__name__})")
-        return None
-    if is_cut(item):
-        problems.append(f"{where}: dropped, cut off by the end of the answer")
+    if not _usable_item(item, where, problems):
         return None
     _, raw_name = _pick(item, _NAME_KEYS)
     name = _clean_text(raw_name)
