@@ -9,13 +9,14 @@ from vlmgloc.config import Config, load_config, preset, save_config
 from vlmgloc.errors import ConfigError
 
 
-def test_presets_carry_the_paper_values():
-    lab = preset("lab")
-    assert (lab.semantic_map.heading_bins, lab.semantic_map.fov_deg, lab.semantic_map.max_range_m) == (24, 80.5, 10.0)
+def test_paper_presets_carry_the_paper_values():
+    lab = preset("paper-lab")
+    assert (lab.semantic_map.heading_bins, lab.semantic_map.default_max_range_m) == (24, 10.0)
     assert lab.semantic_map.min_observations == 3 and lab.semantic.top_k == 400
     assert lab.semantic.range_mode == "rerank" and lab.semantic.rerank_top_k == 10
-    grocery = preset("grocery")
-    assert (grocery.semantic_map.heading_bins, grocery.semantic_map.fov_deg, grocery.semantic_map.max_range_m) == (8, 60.0, 6.0)
+    assert lab.semantic.beta_after == 0.0 and lab.semantic.range_log_cap is None  # the lab headline setting
+    grocery = preset("paper-grocery")
+    assert (grocery.semantic_map.heading_bins, grocery.semantic_map.default_max_range_m) == (8, 6.0)
     assert grocery.semantic.beta_after == 0.10 and grocery.semantic.range_log_cap == 0.5
     for cfg in (lab, grocery):
         assert cfg.motion.alphas == (0.05, 0.02, 0.02, 0.01)
@@ -25,9 +26,26 @@ def test_presets_carry_the_paper_values():
         assert (cfg.semantic.seed_sigma_xy_m, cfg.semantic.seed_sigma_theta_rad) == (0.30, 0.16)
         assert cfg.semantic.convergence_spread_m == 3.0 and cfg.perception.min_confidence == 0.3
         assert not cfg.recovery.enabled
+        # the camera cone is the data's, never a preset's
+        assert cfg.semantic_map.fov_deg is None and cfg.semantic_map.max_range_m is None
     ft = lab.finetune
     assert (ft.rank, ft.lora_alpha, ft.lora_dropout, ft.margin, ft.epochs, ft.batch_size, ft.learning_rate) == (
         16, 32, 0.1, 0.5, 30, 32, 2e-5)
+
+
+def test_recommended_presets_hold_the_pose():
+    for name, domain in (("lab", "lab"), ("grocery", "grocery")):
+        cfg = preset(name)
+        paper = preset(f"paper-{name}")
+        assert cfg.domain == paper.domain == domain
+        assert cfg.recovery.enabled and cfg.semantic.beta_after > 0.0 and cfg.semantic.range_log_cap is not None
+        assert cfg.semantic_map == paper.semantic_map  # the same semantic map serves both operating points
+        assert cfg.semantic_map.fov_deg is None and cfg.semantic_map.max_range_m is None
+
+
+def test_bare_config_is_the_recommended_lab_preset():
+    assert Config() == preset("lab")
+    assert load_config() == preset("lab")
 
 
 def test_yaml_override_and_round_trip(tmp_path):

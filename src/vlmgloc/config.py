@@ -1,6 +1,13 @@
-"""Typed, nested settings with the paper's two presets (Appendix A, Table 5) as code defaults.
+"""Typed, nested settings and the four presets: two operating points per domain.
 
-A run's configuration is ``preset defaults <- YAML file <- command-line overrides``; the resolved
+* ``paper-lab`` / ``paper-grocery`` reproduce the paper's headline settings (Appendix A, Table 5).
+* ``lab`` / ``grocery`` are the recommended settings a user gets by default: what holds the pose best in
+  our measurements (``docs/localization.md`` lists every difference from the paper with its reason).
+
+The bare ``Config()`` equals ``preset("lab")``: the section defaults are the recommended lab values and
+the other presets are overrides on top. What belongs to the data (the camera model behind the semantic
+map's visibility) is not a preset value: ``semantic_map.fov_deg`` / ``max_range_m`` default to the
+dataset's camera. A run's configuration is ``preset <- YAML file <- command-line overrides``; the resolved
 result is written beside every output (``config.yaml``) so any number can be traced to its settings.
 """
 
@@ -17,6 +24,9 @@ from vlmgloc.errors import ConfigError
 
 __all__ = [
     "Domain",
+    "PresetName",
+    "PRESET_DOMAIN",
+    "paper_preset_of",
     "PerceptionConfig",
     "SemanticMapConfig",
     "EncoderConfig",
@@ -37,6 +47,8 @@ __all__ = [
 ]
 
 Domain = Literal["lab", "grocery"]
+PresetName = Literal["lab", "grocery", "paper-lab", "paper-grocery"]
+PRESET_DOMAIN: dict[str, Domain] = {"lab": "lab", "grocery": "grocery", "paper-lab": "lab", "paper-grocery": "grocery"}
 
 
 class _Section(BaseModel):
@@ -62,8 +74,12 @@ class SemanticMapConfig(_Section):
 
     grid_spacing_m: float = Field(0.5, gt=0.0)
     heading_bins: int = Field(24, ge=1)
-    fov_deg: float = Field(80.5, gt=0.0, le=360.0)
-    max_range_m: float = Field(10.0, gt=0.0)
+    fov_deg: float | None = Field(
+        None, gt=0.0, le=360.0, description="visibility FOV; None: the dataset camera's (set it only to override the data)")
+    max_range_m: float | None = Field(
+        None, gt=0.0, description="visibility range; None: the dataset camera's max_range_m, else default_max_range_m")
+    default_max_range_m: float = Field(
+        10.0, gt=0.0, description="visibility range where neither this config nor the dataset camera states one")
     min_observations: int = Field(3, ge=1, description="landmarks kept after this many mapping sightings")
     fusion_radius_m: float = Field(0.75, gt=0.0, description="detections closer than this may be one object")
     label_similarity: float = Field(0.55, ge=0.0, le=1.0, description="min label similarity to fuse")
@@ -146,7 +162,8 @@ class SemanticFilterConfig(_Section):
     convergence_spread_m: float = Field(3.0, gt=0.0, description="sigma_conv on the median spread")
     beta_before: float = Field(0.0, ge=0.0, description="range exponent before spatial convergence")
     beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence")
-    range_mode: Literal["reweight", "rerank"] = "reweight"
+    range_mode: Literal["reweight", "rerank"] = Field(
+        "rerank", description="rerank: the scan also reranks the proposal's candidates whenever particles are seeded")
     beta_rerank: float = Field(1.0, ge=0.0)
     rerank_top_k: int = Field(10, ge=1)
     range_log_cap: float | None = Field(
@@ -160,9 +177,9 @@ class SemanticFilterConfig(_Section):
 
 
 class RecoveryConfig(_Section):
-    """Re-injection from a wrong mode (beyond the paper; off in the paper presets)."""
+    """Re-injection from a wrong mode (beyond the paper; on in the recommended presets, off in paper-*)."""
 
-    enabled: bool = False
+    enabled: bool = True
     window: int = Field(5, ge=1, description="semantic updates averaged for the health signal")
     semantic_drop: float = Field(0.15, ge=0.0, description="recover when mean best cosine at the particles is this far below the map's best")
     range_threshold: float = Field(-2.5, description="recover when mean per-beam range log-likelihood falls below")
@@ -234,7 +251,7 @@ class Config(BaseModel):
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
-    preset: Domain = "lab"
+    preset: PresetName = "lab"
     perception: PerceptionConfig = Field(default_factory=PerceptionConfig)
     semantic_map: SemanticMapConfig = Field(default_factory=SemanticMapConfig)
     encoder: EncoderConfig = Field(default_factory=EncoderConfig)
@@ -247,31 +264,54 @@ class Config(BaseModel):
     fcs: FcsConfig = Field(default_factory=FcsConfig)
     finetune: FinetuneConfig = Field(default_factory=FinetuneConfig)
 
+    @property
+    def domain(self) -> Domain:
+        """The domain (front end, class vocabulary) of this configuration's preset."""
+        return PRESET_DOMAIN[self.preset]
+
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")
 
 
 def _lab() -> dict[str, Any]:
-    return {
-        "preset": "lab",
-        "semantic_map": {"grid_spacing_m": 0.5, "heading_bins": 24, "fov_deg": 80.5, "max_range_m": 10.0,
-                         "min_observations": 3},
-        "semantic": {"semantic_interval": 5, "temperature": 10.0, "top_k": 400, "range_mode": "rerank",
-                     "beta_after": 0.0, "beta_rerank": 1.0, "rerank_top_k": 10, "range_log_cap": None},
-    }
+    """Recommended lab settings: the section defaults (range after convergence, recovery on)."""
+    return {"preset": "lab"}
 
 
 def _grocery() -> dict[str, Any]:
+    """Recommended grocery settings: the paper's grocery map and reweighting, recovery on."""
     return {
         "preset": "grocery",
-        "semantic_map": {"grid_spacing_m": 0.5, "heading_bins": 8, "fov_deg": 60.0, "max_range_m": 6.0,
-                         "min_observations": 2},
-        "semantic": {"semantic_interval": 5, "temperature": 10.0, "top_k": 400, "range_mode": "reweight",
-                     "beta_after": 0.10, "range_log_cap": 0.5},
+        "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
+        "semantic": {"range_mode": "reweight"},
     }
 
 
-PRESETS: dict[str, Any] = {"lab": _lab, "grocery": _grocery}
+def _paper_lab() -> dict[str, Any]:
+    """The paper's lab headline setting: no online range weighting, lidar reranks the proposal only."""
+    return {
+        "preset": "paper-lab",
+        "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None},
+        "recovery": {"enabled": False},
+    }
+
+
+def _paper_grocery() -> dict[str, Any]:
+    """The paper's grocery setting: range reweighting after convergence with the adaptive 0.5 cap."""
+    return {
+        "preset": "paper-grocery",
+        "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
+        "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5},
+        "recovery": {"enabled": False},
+    }
+
+
+PRESETS: dict[str, Any] = {"lab": _lab, "grocery": _grocery, "paper-lab": _paper_lab, "paper-grocery": _paper_grocery}
+
+
+def paper_preset_of(domain: str) -> str:
+    """The paper-faithful preset of a domain (``paper-lab`` / ``paper-grocery``)."""
+    return f"paper-{PRESET_DOMAIN.get(domain, domain)}"
 
 
 def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
@@ -294,7 +334,7 @@ def _validation_message(error: ValidationError) -> str:
 
 
 def preset(name: str, **overrides: Any) -> Config:
-    """The paper's preset ``lab`` or ``grocery``, with optional nested overrides."""
+    """A named preset (``lab``, ``grocery``, ``paper-lab``, ``paper-grocery``) with optional nested overrides."""
     if name not in PRESETS:
         raise ConfigError(f"unknown preset '{name}' (choose from {', '.join(PRESETS)})")
     data = deep_merge(PRESETS[name](), overrides)

@@ -45,15 +45,15 @@ def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
     assert check_results(data) == [] and data == evaluated.results
     assert set(data["methods"]) == {"vlmgloc", "amcl", "fcs"}
     assert all(m["runs"] == 4 for m in data["methods"].values())
-    assert data["ablations"]["recovery-off"]["same_as"] == "baseline"
-    assert data["ablations"]["recovery-on"]["summary"]["runs"] == 4
+    assert data["ablations"]["recovery-on"]["same_as"] == "baseline"  # the recommended preset recovers
+    assert data["ablations"]["recovery-off"]["summary"]["runs"] == 4
     assert "grocery" in data["ablations"]["retained-blurry"]["skipped"]
     assert data["runtime"]["pf_hz"] > 0
     for method in ("vlmgloc", "amcl", "fcs"):
         for seq in ("test_00", "test_01"):
             for seed in (0, 1):
                 assert (out / "estimates" / method / f"{seq}_seed{seed}.tum").is_file()
-    assert (out / "estimates" / "ablations" / "recovery-on" / "vlmgloc" / "test_00_seed0.tum").is_file()
+    assert (out / "estimates" / "ablations" / "recovery-off" / "vlmgloc" / "test_00_seed0.tum").is_file()
     assert (out / "config.yaml").is_file() and (out / "maps" / "baseline" / "meta.json").is_file()
     assert len(list((out / "cache").glob("observations-*.npz"))) == 2  # recovery does not change observations
     assert len(list((out / "runs").glob("*.json"))) == 3 * 2 * 2 + 2 * 2

@@ -74,8 +74,8 @@ def test_ablation_plan_pairs_aliases_and_skips() -> None:
     plan = resolve_ablations(["recovery-on", "frozen-minilm", "retained-blurry"], base, "lab")
     assert set(plan.configs) == {BASELINE, "recovery-on", "recovery-off"}
     assert plan.configs["recovery-on"].recovery.enabled and not plan.configs["recovery-off"].recovery.enabled
-    assert plan.canonical("recovery-off") == BASELINE  # the preset has recovery off: same runs
-    assert plan.canonical("recovery-on") == "recovery-on"
+    assert plan.canonical("recovery-on") == BASELINE  # the recommended preset recovers: same runs
+    assert plan.canonical("recovery-off") == "recovery-off"
     assert "adapter" in plan.skipped["frozen-minilm"] and "adapter" in plan.skipped["lora"]
     assert "grocery" in plan.skipped["retained-blurry"]
     with_adapter = resolve_ablations(["lora"], base, "lab", adapter="/tmp/adapter")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vlmgloc.config import preset
-from vlmgloc.data import Dataset
+from vlmgloc.data import CameraModel, Dataset
 from vlmgloc.perception.classes import class_vocabulary
 from vlmgloc.perception.scene import SceneItem, scene_string
 from vlmgloc.semantic.encoder import HashingEncoder
@@ -32,7 +32,7 @@ def test_build_strings_match_the_shared_scene_string(built):
     assert sm.strings[0] == "" and not np.any(sm.string_embeddings[0])
     assert len(set(sm.strings)) == len(sm.strings)
     table = visible_landmarks(sm.grid.xy, 8, np.array([[lm.x, lm.y] for lm in sm.landmarks]), dataset.map,
-                              config.semantic_map.fov_deg, config.semantic_map.max_range_m)
+                              sm.visibility.fov_deg, sm.visibility.max_range_m)
     rng = np.random.default_rng(0)
     for cell in rng.choice(sm.n_cells, 40, replace=False):
         visible = table.of_cell(int(cell))
@@ -53,7 +53,7 @@ def test_class_vectors_count_visible_classes(built):
     assert np.all(sm.class_vectors[zero][:, 1:] == 0)
     present = ~zero
     assert np.all(sm.class_vectors[present][:, 1] > 0)
-    assert np.all(np.abs(sm.class_vectors[present][:, 2]) <= np.radians(config.semantic_map.fov_deg) / 2 + 1e-6)
+    assert np.all(np.abs(sm.class_vectors[present][:, 2]) <= np.radians(sm.visibility.fov_deg) / 2 + 1e-6)
 
 
 def test_save_load_keeps_built_map(built, tmp_path):
@@ -69,7 +69,8 @@ def test_save_load_keeps_built_map(built, tmp_path):
 def test_similarity_peaks_where_the_query_objects_are_seen():
     occ = room_map()
     landmarks = [Landmark(0, 2.0, 0.2, "red fire extinguisher", "S"), Landmark(1, 8.0, 6.8, "blue recycling bin", "QS")]
-    sm = semantic_map_from_landmarks(occ, landmarks, preset("lab"), HashingEncoder(), progress=False)
+    camera = CameraModel(hfov_deg=80.5, width=640, height=480, max_range_m=10.0)
+    sm = semantic_map_from_landmarks(occ, landmarks, preset("lab"), HashingEncoder(), progress=False, camera=camera)
     query = HashingEncoder().encode(["[Static] red fire extinguisher"])[0]
     idx, scores = sm.top_k(query, 10)
     assert scores[0] == pytest.approx(1.0, abs=1e-6)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.visibility import visible_landmarks
@@ -78,3 +79,49 @@ def test_many_points_match_one_by_one():
         single |= {(k * 8 + c, l) for c, l in entries(t)}
     assert entries(together) == single
     assert len(together) > 0
+
+
+# --------------------------------------------------------------------------- the camera model behind the map
+def test_map_visibility_comes_from_the_dataset_camera(caplog):
+    from vlmgloc.config import SemanticMapConfig, preset
+    from vlmgloc.data import CameraModel
+    from vlmgloc.semantic.encoder import HashingEncoder
+    from vlmgloc.semantic.landmarks import Landmark
+    from vlmgloc.semantic.semantic_map import semantic_map_from_landmarks
+    from vlmgloc.semantic.visibility import resolve_camera_visibility
+
+    wide = CameraModel(hfov_deg=80.5, width=640, height=480, max_range_m=10.0)
+    narrow = CameraModel(hfov_deg=60.0, width=640, height=480, max_range_m=6.0)
+    assert resolve_camera_visibility(SemanticMapConfig(), narrow).fov_deg == pytest.approx(60.0)
+    assert resolve_camera_visibility(SemanticMapConfig(), narrow).fov_source == "dataset camera"
+    # the same landmarks seen through the two cameras: the 35 deg one only fits the wide cone
+    # (half-FOV 40.25 deg vs 30 deg), the 3 m one is seen by both
+    occ = walled_map()
+    landmarks = [Landmark(i, float(x), float(y), f"object {i}", "S") for i, (x, y) in enumerate(LANDMARKS[:2])]
+    maps = {cam.hfov_deg: semantic_map_from_landmarks(occ, landmarks, preset("lab"), HashingEncoder(),
+                                                      progress=False, camera=cam) for cam in (wide, narrow)}
+    assert maps[60.0].visibility.fov_deg == pytest.approx(60.0) and maps[60.0].visibility.max_range_m == 6.0
+    cell = int(maps[80.5].cell_of(np.array([[1.0, 3.0, 0.0]]))[0])
+    assert maps[80.5].strings[maps[80.5].string_index[cell]] == "[Static] object 0; [Static] object 1"
+    assert maps[60.0].strings[maps[60.0].string_index[cell]] == "[Static] object 0"
+    # an explicit setting wins and says so when it disagrees with the data
+    with caplog.at_level("WARNING"):
+        forced = resolve_camera_visibility(SemanticMapConfig(fov_deg=80.5), narrow)
+    assert forced.fov_deg == 80.5 and forced.fov_source == "config"
+    assert "set explicitly but the dataset camera spans 60.0 deg: using 80.5" in caplog.text
+
+
+def test_camera_fov_follows_the_intrinsics_and_range_defaults():
+    from vlmgloc.config import SemanticMapConfig
+    from vlmgloc.data import CameraModel
+    from vlmgloc.errors import SemanticMapError
+    from vlmgloc.semantic.visibility import camera_fov_deg, resolve_camera_visibility
+
+    # fx = 320 on a 640-wide image: atan(1) + atan(1) = 90 deg, whatever hfov_deg says
+    calibrated = CameraModel(hfov_deg=70.0, width=640, height=480, fx=320.0)
+    assert camera_fov_deg(calibrated) == pytest.approx(90.0)
+    # no max_range_m in the dataset: the config's default (6 m for the grocery presets)
+    unstated = resolve_camera_visibility(SemanticMapConfig(default_max_range_m=6.0), calibrated)
+    assert (unstated.max_range_m, unstated.range_source) == (6.0, "default")
+    with pytest.raises(SemanticMapError, match="field of view is unknown"):
+        resolve_camera_visibility(SemanticMapConfig(), None)

@@ -78,7 +78,7 @@ def plot_similarity(semantic_map: Any, occupancy_map: Any, query: Any, path: Pat
 
 def build_map(
     dataset: Path = typer.Argument(..., help="dataset folder (holding dataset.yaml)"),
-    preset: str | None = typer.Option(None, "--preset", help="lab or grocery (default: the dataset's domain)"),
+    preset: str | None = typer.Option(None, "--preset", help="lab, grocery (recommended), paper-lab or paper-grocery (default: the dataset's domain's)"),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
     encoder_name: str = typer.Option("minilm", "--encoder",
                                      help="minilm, hashing (tests), or the folder of a LoRA adapter"),
@@ -114,7 +114,9 @@ def build_map(
         f"[green]semantic map saved[/] to {folder}: {semantic_map.n_cells} cells "
         f"({semantic_map.grid.n_xy} positions x {semantic_map.grid.heading_bins} headings), "
         f"{len(semantic_map.landmarks)} landmarks, {len(semantic_map.strings) - 1} distinct scene strings, "
-        f"encoder {semantic_map.encoder_fingerprint} ({time.perf_counter() - started:.1f} s)"
+        f"encoder {semantic_map.encoder_fingerprint}, camera {semantic_map.visibility.fov_deg:.1f} deg / "
+        f"{semantic_map.visibility.max_range_m:.1f} m ({semantic_map.visibility.fov_source}) "
+        f"({time.perf_counter() - started:.1f} s)"
     )
     if plot is not None:
         embedding, text = query_embedding(plot, data, config, encoder)

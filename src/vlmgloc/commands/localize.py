@@ -15,7 +15,7 @@ def localize(
     method: str = typer.Option("vlmgloc", "--method", help="vlmgloc, amcl or fcs"),
     out: Path = typer.Option(..., "--out", help="estimate trajectory (TUM); the resolved config goes beside it"),
     seed: int = typer.Option(0, "--seed", help="random seed of the particle filter"),
-    preset: str | None = typer.Option(None, "--preset", help="lab or grocery (default: the dataset's domain)"),
+    preset: str | None = typer.Option(None, "--preset", help="lab, grocery (recommended), paper-lab or paper-grocery (default: the dataset's domain's)"),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
     semantic_map_dir: Path | None = typer.Option(None, "--semantic-map",
                                                  help="semantic map folder (default: DATASET/semantic_map)"),
@@ -30,6 +30,7 @@ def localize(
     """Localize one sequence and write the estimate trajectory (frames before the first estimate are absent)."""
     import numpy as np
     from rich.console import Console
+    from rich.markup import escape
 
     from vlmgloc.config import load_config, save_config
     from vlmgloc.data import Dataset, write_tum
@@ -53,6 +54,11 @@ def localize(
 
         folder = semantic_map_dir if semantic_map_dir is not None else data.root / "semantic_map"
         semantic_map = SemanticMap.load(folder, occupancy_map=data.map)
+        from vlmgloc.semantic.visibility import map_camera_mismatch
+
+        mismatch = map_camera_mismatch(semantic_map.visibility, data.camera)
+        if mismatch is not None:
+            console.print(f"[yellow]warning:[/] {escape(mismatch)}")
         encoder = None
         if method == "vlmgloc":
             encoder = _encoder_for(config, semantic_map, encoder_name, folder)

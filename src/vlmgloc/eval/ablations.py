@@ -80,9 +80,10 @@ def result_settings(config: Config) -> dict[str, Any]:
 
 
 def map_side_settings(config: Config) -> dict[str, Any]:
-    """The settings a semantic map depends on (two configs with equal values share one map)."""
+    """The settings a semantic map depends on (two configs with equal values share one map: the paper
+    and recommended presets of a domain differ only online, so they share theirs)."""
     data = result_settings(config)
-    return {"preset": data["preset"], **{k: data[k] for k in MAP_SIDE_SECTIONS}}
+    return {"domain": config.domain, **{k: data[k] for k in MAP_SIDE_SECTIONS}}
 
 
 @dataclass

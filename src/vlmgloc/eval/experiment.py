@@ -215,9 +215,9 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
 # ----------------------------------------------------------------------------------------- main side
 def _resolve_config(request: EvaluationRequest, dataset: Dataset) -> Config:
     if request.config is not None:
-        if request.config.preset != dataset.domain:
-            log.warning("config preset '%s' differs from the dataset's domain '%s'", request.config.preset,
-                        dataset.domain)
+        if request.config.domain != dataset.domain:
+            log.warning("config preset '%s' is for the %s domain but the dataset is %s", request.config.preset,
+                        request.config.domain, dataset.domain)
         return request.config
     return load_config(dataset.domain)
 

@@ -22,11 +22,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vlmgloc.config import Config
+from vlmgloc.data.contract import CameraModel
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.landmarks import Landmark, build_landmarks
 from vlmgloc.semantic.retrieval import FaissStringIndex, canonical_top_k, string_scores
-from vlmgloc.semantic.visibility import VisibilityTable, visible_landmarks
+from vlmgloc.semantic.visibility import (
+    CameraVisibility,
+    VisibilityTable,
+    resolve_camera_visibility,
+    visible_landmarks,
+)
 
 if TYPE_CHECKING:
     from vlmgloc.semantic.encoder import TextEncoder
@@ -210,6 +216,7 @@ class SemanticMap:
     encoder_fingerprint: str = ""
     map_hash: str | None = None
     config: dict[str, Any] = field(default_factory=dict)
+    visibility: CameraVisibility | None = None
 
     def __post_init__(self) -> None:
         m = self.grid.n_cells
@@ -364,6 +371,7 @@ class SemanticMap:
             "encoder": {"name": self.encoder_name, "fingerprint": self.encoder_fingerprint},
             "map_hash": self.map_hash,
             "config": self.config,
+            "visibility": None if self.visibility is None else self.visibility.to_dict(),
             "landmarks": [lm.to_dict() for lm in self.landmarks],
         }
         tmp_meta = folder / (META_FILE + ".tmp")
@@ -416,6 +424,7 @@ class SemanticMap:
                 class_vectors=arrays["class_vectors"], landmarks=landmarks,
                 encoder_name=str(meta.get("encoder", {}).get("name", "")), encoder_fingerprint=fingerprint,
                 map_hash=map_hash, config=dict(meta.get("config", {})),
+                visibility=CameraVisibility.from_dict(meta["visibility"]) if meta.get("visibility") else None,
             )
         except SemanticMapError as error:
             raise SemanticMapError(error.message, path=folder) from None
@@ -574,19 +583,26 @@ def semantic_map_from_landmarks(
     domain: str | None = None,
     progress: bool = True,
     grid: PoseGrid | None = None,
+    camera: CameraModel | None = None,
 ) -> SemanticMap:
-    """The semantic map of known landmarks: pose grid, FOV raycast, scene strings, embeddings, class vectors."""
+    """The semantic map of known landmarks: pose grid, FOV raycast, scene strings, embeddings, class vectors.
+
+    Visibility uses ``camera``'s field of view and range (the dataset's camera model) unless the config
+    sets ``semantic_map.fov_deg`` / ``max_range_m`` explicitly (:func:`resolve_camera_visibility`).
+    """
     from vlmgloc.perception.classes import class_vocabulary
 
     cfg = config.semantic_map
-    domain = domain or config.preset
+    domain = domain or config.domain
+    visibility = resolve_camera_visibility(cfg, camera)
     started = time.perf_counter()
     if grid is None:
         grid = PoseGrid.over_free_space(occupancy_map, cfg.grid_spacing_m, cfg.heading_bins, cfg.clearance_m)
     if grid.n_xy == 0:
         raise SemanticMapError("the occupancy map has no free lattice point for the pose grid", path=occupancy_map.source)
     landmarks_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
-    table = visible_landmarks(grid.xy, grid.heading_bins, landmarks_xy, occupancy_map, cfg.fov_deg, cfg.max_range_m)
+    table = visible_landmarks(grid.xy, grid.heading_bins, landmarks_xy, occupancy_map, visibility.fov_deg,
+                              visibility.max_range_m)
     p = config.perception
     scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.scene_order, p.max_scene_items)
     raycast_s = time.perf_counter() - started
@@ -594,14 +610,15 @@ def semantic_map_from_landmarks(
                                progress=progress)
     class_names = class_vocabulary(domain)
     vectors = class_vectors_of(table, grid.n_cells, landmarks, class_names)
-    log.info("semantic map: %d cells, %d landmarks, %d visible entries, %d distinct strings "
-             "(%.1f s visibility + strings, %.1f s total)", grid.n_cells, len(landmarks), len(table),
-             len(scenes.strings) - 1, raycast_s, time.perf_counter() - started)
+    log.info("semantic map: %d cells, %d landmarks, %d visible entries, %d distinct strings, camera %.1f deg / "
+             "%.1f m (%s) (%.1f s visibility + strings, %.1f s total)", grid.n_cells, len(landmarks), len(table),
+             len(scenes.strings) - 1, visibility.fov_deg, visibility.max_range_m, visibility.fov_source, raycast_s,
+             time.perf_counter() - started)
     return SemanticMap(
         grid=grid, string_index=scenes.string_index, strings=scenes.strings, string_embeddings=embeddings,
         class_names=class_names, class_vectors=vectors, landmarks=list(landmarks),
         encoder_name=encoder.name, encoder_fingerprint=encoder.fingerprint, map_hash=occupancy_map.content_hash,
-        config=config.to_dict(),
+        config=config.to_dict(), visibility=visibility,
     )
 
 
@@ -613,4 +630,5 @@ def build_semantic_map(dataset: Any, config: Config, encoder: "TextEncoder", pro
             f"no landmark was seen in >= {config.semantic_map.min_observations} mapping frames "
             "(annotations with boxes, ranges and gt poses are needed)", path=dataset.root,
         )
-    return semantic_map_from_landmarks(dataset.map, landmarks, config, encoder, dataset.domain, progress)
+    return semantic_map_from_landmarks(dataset.map, landmarks, config, encoder, dataset.domain, progress,
+                                       camera=dataset.camera)

@@ -10,16 +10,122 @@ it: a contiguous run of bins, computed arithmetically (no per-heading loop).
 
 from __future__ import annotations
 
+import logging
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from vlmgloc.config import SemanticMapConfig
+from vlmgloc.data.contract import CameraModel
+from vlmgloc.errors import SemanticMapError
 from vlmgloc.maps import OccupancyMap
 
-__all__ = ["VisibilityTable", "default_tolerance", "unoccluded_pairs", "visible_landmarks"]
+__all__ = [
+    "CameraVisibility",
+    "camera_fov_deg",
+    "resolve_camera_visibility",
+    "map_camera_mismatch",
+    "VisibilityTable",
+    "default_tolerance",
+    "unoccluded_pairs",
+    "visible_landmarks",
+]
+
+log = logging.getLogger(__name__)
+
+_FOV_TOLERANCE_DEG = 0.5
+_RANGE_TOLERANCE_M = 0.05
+
+
+@dataclass(frozen=True)
+class CameraVisibility:
+    """The camera cone a semantic map is raycast with, and where each value came from.
+
+    ``fov_source`` / ``range_source`` are ``"dataset camera"``, ``"config"`` (an explicit setting) or
+    ``"default"`` (``semantic_map.default_max_range_m``: neither the config nor the dataset states a range).
+    """
+
+    fov_deg: float
+    max_range_m: float
+    fov_source: str
+    range_source: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "CameraVisibility":
+        return cls(float(data["fov_deg"]), float(data["max_range_m"]), str(data["fov_source"]),
+                   str(data["range_source"]))
+
+    def differs_from(self, other: "CameraVisibility") -> bool:
+        return (abs(self.fov_deg - other.fov_deg) > _FOV_TOLERANCE_DEG
+                or abs(self.max_range_m - other.max_range_m) > _RANGE_TOLERANCE_M)
+
+
+def camera_fov_deg(camera: CameraModel) -> float:
+    """The horizontal FOV the intrinsics span: ``atan(cx / fx) + atan((width - cx) / fx)`` in degrees.
+
+    This is what bearings are computed with (``CameraModel.bearing_of_box``); it equals ``hfov_deg``
+    when ``fx`` / ``cx`` were derived from it, and differs when a calibration states other intrinsics.
+    """
+    assert camera.fx is not None and camera.cx is not None
+    return math.degrees(math.atan(camera.cx / camera.fx) + math.atan((camera.width - camera.cx) / camera.fx))
+
+
+def resolve_camera_visibility(config: SemanticMapConfig, camera: CameraModel | None) -> CameraVisibility:
+    """The FOV and range a semantic map sees with: the dataset camera's, unless the config sets them.
+
+    An explicit ``semantic_map.fov_deg`` / ``max_range_m`` wins, with a warning when it disagrees with
+    the dataset camera (the map then sees something the camera cannot, or misses what it can). Without
+    a camera (maps built from landmarks alone) the config's values or its range default are used.
+    """
+    data_fov = camera_fov_deg(camera) if camera is not None else None
+    data_range = camera.max_range_m if camera is not None and "max_range_m" in camera.model_fields_set else None
+    if camera is not None and abs(data_fov - camera.hfov_deg) > _FOV_TOLERANCE_DEG:  # type: ignore[operator]
+        log.warning("dataset camera: hfov_deg %.1f disagrees with its intrinsics (fx %.1f, cx %.1f, width %d "
+                    "span %.1f deg); the map uses the intrinsics' %.1f deg, as bearings do", camera.hfov_deg,
+                    camera.fx, camera.cx, camera.width, data_fov, data_fov)
+    if config.fov_deg is not None:
+        fov, fov_source = float(config.fov_deg), "config"
+        if data_fov is not None and abs(fov - data_fov) > _FOV_TOLERANCE_DEG:
+            log.warning("semantic_map.fov_deg = %.1f is set explicitly but the dataset camera spans %.1f deg: "
+                        "using %.1f (the config)", fov, data_fov, fov)
+    elif data_fov is not None:
+        fov, fov_source = data_fov, "dataset camera"
+    else:
+        raise SemanticMapError("no camera model and no semantic_map.fov_deg: the map's field of view is unknown "
+                               "(pass the dataset's camera, or set semantic_map.fov_deg)")
+    if config.max_range_m is not None:
+        max_range, range_source = float(config.max_range_m), "config"
+        if data_range is not None and abs(max_range - data_range) > _RANGE_TOLERANCE_M:
+            log.warning("semantic_map.max_range_m = %.2f is set explicitly but the dataset camera states "
+                        "max_range_m %.2f: using %.2f (the config)", max_range, data_range, max_range)
+    elif data_range is not None:
+        max_range, range_source = float(data_range), "dataset camera"
+    else:
+        max_range, range_source = float(config.default_max_range_m), "default"
+    return CameraVisibility(fov, max_range, fov_source, range_source)
+
+
+def map_camera_mismatch(built: CameraVisibility | None, camera: CameraModel) -> str | None:
+    """Why a semantic map does not fit the camera it is about to be queried with (None: it fits).
+
+    A map raycast with another field of view or range describes scenes the live camera never sees
+    whole (or sees more of), which biases every cosine; ``localize`` warns with this text.
+    """
+    if built is None:
+        return "the semantic map records no camera model (built by an older vlmgloc): rebuild it with build-map"
+    expected = resolve_camera_visibility(SemanticMapConfig(), camera)
+    if not built.differs_from(expected):
+        return None
+    return (f"the semantic map was built for a {built.fov_deg:.1f} deg / {built.max_range_m:.1f} m camera "
+            f"({built.fov_source}), but this dataset's camera is {expected.fov_deg:.1f} deg / "
+            f"{expected.max_range_m:.1f} m: rebuild it with build-map unless that is intended")
 
 
 @dataclass
