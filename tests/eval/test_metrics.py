@@ -207,3 +207,48 @@ def test_translation_ate_matches_evo_ape(tmp_path) -> None:
     rot.process_data((ref, est_traj))
     ours = trajectory_metrics(est, gt, t, t_thresh=1e9, r_thresh=1e9)
     assert ours.w_ate[1] == pytest.approx(rot.get_statistic(evo_metrics.StatisticsType.rmse), abs=1e-5)
+
+
+# --------------------------------------------------------------------------- kidnapped robot, coverage
+def _kidnap_run(recover_at: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """20 frames at 1 s; the robot is carried from x = 0 to x = 10 at t = 10. The estimate converges
+    at t = 2, stays at the old place after the kidnap (no pose for t = 10..12, wrong at 13) and is
+    right again from ``recover_at`` on."""
+    t = np.arange(20, dtype=np.float64)
+    gt = np.zeros((20, 3))
+    gt[10:, 0] = 10.0
+    est = np.full((20, 3), np.nan)
+    est[2:10] = 0.0
+    est[13:] = 0.0
+    est[t >= recover_at] = gt[t >= recover_at]
+    return est, gt, t
+
+
+def test_kidnap_metrics_by_hand() -> None:
+    from vlmgloc.eval.metrics import KidnapMetrics, aggregate_kidnap, kidnap_metrics
+
+    est, gt, t = _kidnap_run(14.0)
+    m = kidnap_metrics(est, gt, t, kidnap_t=10.0)
+    # after the kidnap: t = 10..19 (9 s); 80 % -> recovered by t = 17.2; first convergence t = 14
+    assert m.localized_before and m.recovered and m.time_to_recover_s == pytest.approx(4.0)
+    assert m.tracked_after  # converged from 14 to the end, 14 <= 10 + 0.95 * 9
+    assert m.coverage_after == pytest.approx(0.7)  # 13..19 of 10..19 had a pose
+    late = kidnap_metrics(*_kidnap_run(18.0), kidnap_t=10.0)
+    assert not late.recovered and late.time_to_recover_s is None and late.tracked_after  # 18 > 17.2, 18 <= 18.55
+    summary = aggregate_kidnap([m, late])
+    assert (summary.recovered, summary.median_time_to_recover_s, summary.tracked_after) == (0.5, 4.0, 1.0)
+    assert KidnapMetrics.from_dict(m.to_dict()) == m
+    with pytest.raises(TrajectoryError, match="after the last frame"):
+        kidnap_metrics(est, gt, t, kidnap_t=30.0)
+
+
+def test_zero_time_span_cutoff_falls_back_to_frame_index() -> None:
+    np.testing.assert_array_equal(within_cutoff(5, np.ones(5), 0.5), [True, True, True, False, False])
+
+
+def test_coverage_is_the_share_of_frames_with_an_estimate_after_convergence() -> None:
+    est, gt, t = _kidnap_run(14.0)
+    m = trajectory_metrics(est, gt, t)
+    # first convergence at frame 2; frames 10, 11, 12 of 2..19 have no pose: 15 / 18
+    assert m.w_coverage == pytest.approx(15 / 18)
+    assert aggregate([m]).coverage == pytest.approx(15 / 18)

@@ -17,6 +17,8 @@ def simulate_command(
     seed: int = typer.Option(0, "--seed", help="random seed (same seed, same dataset)"),
     trajectories: int = typer.Option(20, "--trajectories", min=0, help="number of test trajectories"),
     months_later: bool = typer.Option(False, "--months-later", help="record the tests after a month-later change"),
+    kidnap: bool = typer.Option(False, "--kidnap", help="kidnapped-robot test trajectories: after 60-90 s the "
+                                "robot is carried >= 8 m away unseen by odometry, then drives 60 s more"),
     config: Path | None = typer.Option(None, "--config", help="YAML file of simulator settings to override"),
     plot: bool = typer.Option(False, "--plot", help="also draw the world and trajectories to OUT/world.png"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
@@ -31,11 +33,12 @@ def simulate_command(
     console = Console()
     started = time.perf_counter()
     dataset = simulate(domain, out, seed=seed, n_trajectories=trajectories, months_later=months_later, config=cfg,
-                       progress=not quiet)
+                       progress=not quiet, kidnap=kidnap)
     elapsed = time.perf_counter() - started
     size = sum(p.stat().st_size for p in Path(out).rglob("*") if p.is_file())
     console.print(f"[green]wrote[/] {dataset.root} ({domain}, seed {seed}, "
-                  f"{len(dataset.test_names)} test trajectories{', month-later change' if months_later else ''}) "
+                  f"{len(dataset.test_names)} test trajectories{', month-later change' if months_later else ''}"
+                  f"{', kidnapped robot' if kidnap else ''}) "
                   f"in {elapsed:.1f} s, {size / 1e6:.1f} MB")
     if plot:
         picture = render_world(dataset, Path(out) / "world.png")

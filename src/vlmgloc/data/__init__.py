@@ -1,10 +1,10 @@
 """The dataset contract (reading, streaming, writing, validation), TUM trajectories and importers."""
 
-from vlmgloc.data.contract import CameraModel, DatasetInfo, Frame, Scan
+from vlmgloc.data.contract import CameraModel, DatasetInfo, Frame, Scan, SequenceEvent
 from vlmgloc.data.dataset import Dataset, DatasetWriter, Sequence, validate_dataset, write_frames
 from vlmgloc.data.tum import Trajectory, read_tum, write_tum
 
 __all__ = [
-    "CameraModel", "DatasetInfo", "Frame", "Scan", "Dataset", "DatasetWriter", "Sequence",
+    "CameraModel", "DatasetInfo", "Frame", "Scan", "SequenceEvent", "Dataset", "DatasetWriter", "Sequence",
     "validate_dataset", "write_frames", "Trajectory", "read_tum", "write_tum",
 ]

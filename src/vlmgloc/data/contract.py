@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-__all__ = ["CameraModel", "SequenceLists", "DatasetInfo", "Scan", "Frame", "Domain"]
+__all__ = ["CameraModel", "SequenceLists", "DatasetInfo", "SequenceEvent", "Scan", "Frame", "Domain"]
 
 Domain = Literal["lab", "grocery"]
 
@@ -75,6 +75,26 @@ class SequenceLists(BaseModel):
         return names
 
 
+class SequenceEvent(BaseModel):
+    """Something that happened during a sequence, at time ``t`` (seconds, the frames' clock).
+
+    ``kind: kidnap`` marks the robot being carried away unseen by odometry (the evaluation reports how
+    each method recovers from it); other kinds are kept and ignored by vlmgloc.
+    """
+
+    model_config = ConfigDict(extra="allow")
+
+    t: float
+    kind: str = Field(min_length=1)
+
+    @field_validator("t")
+    @classmethod
+    def _finite(cls, value: float) -> float:
+        if not math.isfinite(value):
+            raise ValueError("event time t must be finite")
+        return value
+
+
 class DatasetInfo(BaseModel):
     """``dataset.yaml``."""
 
@@ -86,6 +106,16 @@ class DatasetInfo(BaseModel):
     sequences: SequenceLists
     map: str = "map.yaml"
     format_version: int = 1
+    events: dict[str, list[SequenceEvent]] = Field(
+        default_factory=dict, description="optional per-sequence events, e.g. {test_00: [{t: 75.0, kind: kidnap}]}")
+
+    @model_validator(mode="after")
+    def _events_name_sequences(self) -> "DatasetInfo":
+        listed = set(self.sequences.mapping) | set(self.sequences.test)
+        unknown = sorted(set(self.events) - listed)
+        if unknown:
+            raise ValueError(f"events name sequence(s) {', '.join(unknown)} that the dataset does not list")
+        return self
 
 
 class Scan(BaseModel):

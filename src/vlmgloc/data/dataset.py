@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from vlmgloc.data.contract import CameraModel, DatasetInfo, Frame
+from vlmgloc.data.contract import CameraModel, DatasetInfo, Frame, SequenceEvent
 from vlmgloc.errors import DatasetError, MapError
 from vlmgloc.maps import OccupancyMap, load_map, save_map
 
@@ -76,6 +76,15 @@ class Sequence:
 
     def __repr__(self) -> str:
         return f"Sequence({self.name!r}, {self.frames_path})"
+
+    @property
+    def events(self) -> list[SequenceEvent]:
+        """This sequence's events from ``dataset.yaml`` (empty when it lists none), in time order."""
+        return sorted(self.dataset.info.events.get(self.name, []), key=lambda e: e.t)
+
+    def event_times(self, kind: str) -> list[float]:
+        """Times of this sequence's events of one ``kind`` (e.g. ``"kidnap"``)."""
+        return [e.t for e in self.events if e.kind == kind]
 
     def _resolve(self, relative: str, line: int, key: str) -> Path:
         if os.path.isabs(relative):
@@ -277,14 +286,22 @@ class DatasetWriter:
         self.extra = dict(extra or {})
         self.mapping: list[str] = []
         self.test: list[str] = []
+        self.events: dict[str, list[SequenceEvent]] = {}
         save_map(occupancy_map, self.root / "map.yaml")
 
-    def write_sequence(self, name: str, frames: Iterable[Frame | dict[str, Any]], kind: str = "test") -> Path:
-        """Write ``sequences/NAME/frames.jsonl`` and register it as a ``mapping`` or ``test`` sequence."""
+    def write_sequence(self, name: str, frames: Iterable[Frame | dict[str, Any]], kind: str = "test",
+                       events: Iterable[SequenceEvent | dict[str, Any]] = ()) -> Path:
+        """Write ``sequences/NAME/frames.jsonl`` and register it as a ``mapping`` or ``test`` sequence
+        (with its ``events``, e.g. ``[{"t": 75.0, "kind": "kidnap"}]``, listed in ``dataset.yaml``)."""
         if kind not in ("mapping", "test"):
             raise DatasetError(f"sequence kind must be 'mapping' or 'test', got '{kind}'")
         path = self.root / "sequences" / name / FRAMES_FILE
         write_frames(path, frames)
+        checked = [e if isinstance(e, SequenceEvent) else SequenceEvent.model_validate(e) for e in events]
+        if checked:
+            self.events[name] = checked
+        else:
+            self.events.pop(name, None)
         target = self.mapping if kind == "mapping" else self.test
         if name not in target:
             target.append(name)
@@ -294,9 +311,12 @@ class DatasetWriter:
         """Write ``dataset.yaml`` and return the opened dataset."""
         info = DatasetInfo(
             name=self.name, domain=self.domain, camera=self.camera,  # type: ignore[arg-type]
-            sequences={"mapping": self.mapping, "test": self.test}, map="map.yaml", **self.extra,
+            sequences={"mapping": self.mapping, "test": self.test}, map="map.yaml", events=self.events,
+            **self.extra,
         )
         data = info.model_dump(mode="json")
+        if not data["events"]:
+            del data["events"]
         path = self.root / DATASET_FILE
         tmp = path.with_suffix(".yaml.tmp")
         tmp.write_text(yaml.safe_dump(data, sort_keys=False))

@@ -7,11 +7,17 @@ with a NaN row wherever the localizer gave no pose; such frames are never conver
 Choices the paper leaves open (also in ``docs/evaluation.md``):
 
 * The 95 % cutoff is measured in time since the first frame (``t_i - t_0 <= 0.95 (t_end - t_0)``),
-  which is robust to varying frame rates; without timestamps the frame index is used instead.
+  which is robust to varying frame rates; without timestamps, or when they span no time at all, the
+  frame index is used instead.
 * G-error, W-ATE and time-to-converge are defined only for globally successful runs, T-ATE only for
   tracking-successful runs (a run whose first convergence comes after the cutoff has no G-error).
 * W-ATE skips frames without an estimate after the first convergence (an error cannot be computed for
-  them); how many were skipped is reported as ``w_coverage``. For tracking such frames are failures.
+  them); the share that had one is reported beside it as ``w_coverage`` (a localizer cannot look good
+  by withholding its pose). For tracking such frames are failures.
+* Kidnapped robot (a ``kidnap`` event in the dataset): *recovered* when the estimate converges again
+  within the first 80 % of the time left after the kidnap; *time to recover* from the kidnap to that
+  convergence; *tracked after* when the run's final converged stretch starts after the kidnap and
+  within the 95 % cutoff of the time after it.
 * Rotation RMSE is the RMS of the wrapped heading error.
 """
 
@@ -39,6 +45,11 @@ __all__ = [
     "translation_ate",
     "TrajectoryMetrics",
     "trajectory_metrics",
+    "KIDNAP_RECOVERY_FRACTION",
+    "KidnapMetrics",
+    "kidnap_metrics",
+    "KidnapSummary",
+    "aggregate_kidnap",
     "threshold_sweep",
     "MethodSummary",
     "aggregate",
@@ -50,6 +61,7 @@ TRANSLATION_THRESHOLD_M = 0.7
 ROTATION_THRESHOLD_RAD = math.pi / 4.0
 CUTOFF_FRACTION = 0.95
 SWEEP_THRESHOLDS_M = (0.7, 0.8, 0.9)
+KIDNAP_RECOVERY_FRACTION = 0.8
 
 FloatArray = NDArray[np.float64]
 
@@ -109,12 +121,11 @@ def within_cutoff(n: int, t: ArrayLike | None = None, fraction: float = CUTOFF_F
     """Frames inside the first ``fraction`` of the trajectory: by time if ``t`` is given, else by index."""
     if n == 0:
         return np.zeros(0, dtype=bool)
-    if t is None:
+    t_a = None if t is None else np.asarray(t, dtype=np.float64).reshape(-1)
+    if t_a is None or not t_a[-1] - t_a[0] > 0:
         progress = np.arange(n, dtype=np.float64) / max(n - 1, 1)
     else:
-        t_a = np.asarray(t, dtype=np.float64).reshape(-1)
-        span = t_a[-1] - t_a[0]
-        progress = (t_a - t_a[0]) / span if span > 0 else np.zeros(n)
+        progress = (t_a - t_a[0]) / (t_a[-1] - t_a[0])
     return progress <= fraction + 1e-12
 
 
@@ -239,6 +250,94 @@ def trajectory_metrics(
     )
 
 
+@dataclass(frozen=True)
+class KidnapMetrics:
+    """How one run handled a kidnap at ``kidnap_t`` (see the module notes for the definitions).
+
+    Attributes:
+        localized_before: the estimate had converged at some frame before the kidnap.
+        recovered: converged again within the first 80 % of the time left after the kidnap.
+        time_to_recover_s: kidnap to first convergence after it (recovered runs only).
+        tracked_after: the final converged stretch starts after the kidnap, within its 95 % cutoff.
+        coverage_after: share of frames after the kidnap with an estimate.
+    """
+
+    kidnap_t: float
+    localized_before: bool
+    recovered: bool
+    time_to_recover_s: float | None
+    tracked_after: bool
+    coverage_after: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "KidnapMetrics":
+        return cls(**data)
+
+
+def kidnap_metrics(
+    est: ArrayLike,
+    gt: ArrayLike,
+    t: ArrayLike,
+    kidnap_t: float,
+    t_thresh: float = TRANSLATION_THRESHOLD_M,
+    r_thresh: float = ROTATION_THRESHOLD_RAD,
+    recovery_fraction: float = KIDNAP_RECOVERY_FRACTION,
+    cutoff: float = CUTOFF_FRACTION,
+) -> KidnapMetrics:
+    """Recovery from a kidnap at time ``kidnap_t`` (frames at or after it are the robot's new place)."""
+    est_a, gt_a, t_a = _check_inputs(est, gt, t)
+    assert t_a is not None
+    after = t_a >= kidnap_t
+    if not after.any():
+        raise TrajectoryError(f"the kidnap at t = {kidnap_t} lies after the last frame (t = {t_a[-1]})")
+    converged = convergence_mask(est_a, gt_a, t_thresh, r_thresh)
+    k = int(np.argmax(after))
+    post = trajectory_metrics(est_a[k:], gt_a[k:], t_a[k:], t_thresh, r_thresh, cutoff)
+    recovered_within = within_cutoff(len(t_a) - k, t_a[k:], recovery_fraction)
+    first = post.first_converged
+    recovered = first is not None and bool(recovered_within[first])
+    return KidnapMetrics(
+        kidnap_t=float(kidnap_t),
+        localized_before=bool(converged[:k].any()),
+        recovered=recovered,
+        time_to_recover_s=float(t_a[k + first] - kidnap_t) if recovered and first is not None else None,
+        tracked_after=post.tracking_success,
+        coverage_after=float(post.n_estimated / post.n_frames) if post.n_frames else 0.0,
+    )
+
+
+@dataclass
+class KidnapSummary:
+    """Kidnap results over runs: rates over all runs, the median time over the recovered ones."""
+
+    recovered: float | None
+    median_time_to_recover_s: float | None
+    tracked_after: float | None
+    localized_before: float | None
+    coverage_after: float | None
+    runs: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def aggregate_kidnap(runs: Sequence[KidnapMetrics]) -> KidnapSummary:
+    if not runs:
+        return KidnapSummary(None, None, None, None, None, 0)
+    times = [r.time_to_recover_s for r in runs if r.time_to_recover_s is not None]
+    return KidnapSummary(
+        recovered=float(np.mean([r.recovered for r in runs])),
+        median_time_to_recover_s=float(np.median(times)) if times else None,
+        tracked_after=float(np.mean([r.tracked_after for r in runs])),
+        localized_before=float(np.mean([r.localized_before for r in runs])),
+        coverage_after=float(np.mean([r.coverage_after for r in runs])),
+        runs=len(runs),
+    )
+
+
 def threshold_sweep(
     est: ArrayLike,
     gt: ArrayLike,
@@ -270,7 +369,11 @@ def _mean_pair(pairs: Iterable[tuple[float, float] | None]) -> list[float] | Non
 
 @dataclass
 class MethodSummary:
-    """Means over runs: success rates over all runs, errors over the runs where they are defined."""
+    """Means over runs: success rates over all runs, errors over the runs where they are defined.
+
+    ``coverage`` is the mean ``w_coverage`` of the globally successful runs: the share of frames after
+    the first convergence that had an estimate, i.e. the frames W-ATE is computed over.
+    """
 
     global_success: float | None
     g_error: list[float] | None
@@ -280,6 +383,7 @@ class MethodSummary:
     ate_tracking_success: float | None
     time_to_converge_s: float | None
     runs: int
+    coverage: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -295,6 +399,7 @@ def aggregate(runs: Sequence[TrajectoryMetrics]) -> MethodSummary:
     if not runs:
         return MethodSummary(None, None, None, None, None, None, None, 0)
     ttc = [r.time_to_converge_s for r in runs if r.time_to_converge_s is not None]
+    coverage = [r.w_coverage for r in runs if r.w_coverage is not None]
     return MethodSummary(
         global_success=float(np.mean([r.global_success for r in runs])),
         g_error=_mean_pair(r.g_error for r in runs),
@@ -304,6 +409,7 @@ def aggregate(runs: Sequence[TrajectoryMetrics]) -> MethodSummary:
         ate_tracking_success=float(np.mean([r.ate_tracking_success for r in runs])),
         time_to_converge_s=float(np.mean(ttc)) if ttc else None,
         runs=len(runs),
+        coverage=float(np.mean(coverage)) if coverage else None,
     )
 
 

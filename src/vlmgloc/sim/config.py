@@ -200,12 +200,22 @@ class DynamicConfig(_Section):
     clutter_per_100m2: float = Field(2.0, ge=0.0, description="jackets, backpacks, mugs, bags per 100 m^2")
 
 
+class KidnapConfig(_Section):
+    """Kidnapped-robot test trajectories (``simulate --kidnap``): carried away unseen by odometry."""
+
+    after_s: tuple[float, float] = Field((60.0, 90.0), description="the robot is carried away after this long")
+    min_distance_m: float = Field(8.0, gt=0.0, description="it lands at least this far from where it was")
+    tail_s: float = Field(60.0, gt=0.0, description="then drives on for this long")
+    max_tries: int = Field(40, ge=1, description="draws of a landing trajectory before giving up")
+
+
 class SimConfig(_Section):
     """One domain's simulator settings."""
 
     domain: Literal["lab", "grocery"]
     frame_rate_hz: float = Field(5.0, gt=0.0)
     test_duration_s: tuple[float, float] = Field((60.0, 120.0), description="length range of a test chunk")
+    kidnap: KidnapConfig = Field(default_factory=KidnapConfig)
     mapping_look_around: bool = Field(True, description="mapping turns to look at every waypoint")
     mapping_motion: MotionProfile
     test_motion: MotionProfile

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter
 from vlmgloc.errors import ConfigError
+from vlmgloc.geometry import se2_compose, se2_relative
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.sim.change import apply_month_change
 from vlmgloc.sim.config import MotionProfile, SimConfig, default_sim_config
@@ -33,13 +34,13 @@ from vlmgloc.sim.visibility import object_arrays, visible_explicit, visible_pair
 from vlmgloc.sim.vlm import Sighting, grocery_annotation, lab_annotation, project_boxes
 from vlmgloc.sim.world import World
 
-__all__ = ["simulate", "make_world", "stream", "plan_mapping", "plan_test", "SequencePlan", "render_sequence",
-           "camera_model", "SIMULATOR_VERSION"]
+__all__ = ["simulate", "make_world", "stream", "plan_mapping", "plan_test", "plan_kidnap_test", "SequencePlan",
+           "render_sequence", "camera_model", "SIMULATOR_VERSION"]
 
 log = logging.getLogger(__name__)
 
 SIMULATOR_VERSION = 1
-STREAM_WORLD, STREAM_CHANGE, STREAM_MAPPING, STREAM_TEST = 0, 1, 2, 100
+STREAM_WORLD, STREAM_CHANGE, STREAM_MAPPING, STREAM_TEST, STREAM_KIDNAP = 0, 1, 2, 100, 1000
 
 
 def stream(seed: int, *key: int) -> np.random.Generator:
@@ -49,12 +50,15 @@ def stream(seed: int, *key: int) -> np.random.Generator:
 
 @dataclasses.dataclass
 class SequencePlan:
-    """Ground truth of one sequence: frame times, poses, raw odometry, smooth camera turn rate."""
+    """Ground truth of one sequence: frame times, poses, raw odometry, smooth camera turn rate
+    (and, for a kidnapped-robot trajectory, when the robot was carried away)."""
 
     times: NDArray[np.float64]
     gt: NDArray[np.float64]
     odom: NDArray[np.float64]
     turn_rate: NDArray[np.float64]
+    kidnap_t: float | None = None
+    kidnap_distance_m: float | None = None
 
 
 def make_world(cfg: SimConfig, rng: np.random.Generator) -> World:
@@ -87,9 +91,11 @@ def plan_mapping(world: World, cfg: SimConfig, rng: np.random.Generator) -> Sequ
     return SequencePlan(times, gt, simulate_odometry(gt, cfg.odometry, rng), rate)
 
 
-def plan_test(world: World, cfg: SimConfig, rng: np.random.Generator) -> SequencePlan:
-    """A random chunk (``test_duration_s``) of a further random traversal from a random waypoint."""
-    duration = float(rng.uniform(*cfg.test_duration_s))
+def plan_test(world: World, cfg: SimConfig, rng: np.random.Generator, duration: float | None = None) -> SequencePlan:
+    """A random chunk (``duration``, default drawn from ``test_duration_s``) of a further random traversal
+    from a random waypoint."""
+    if duration is None:
+        duration = float(rng.uniform(*cfg.test_duration_s))
     occ = world.occupancy()
     length = cfg.test_motion.speed_mps * (duration + 40.0) * 1.4
     for _ in range(6):
@@ -102,6 +108,34 @@ def plan_test(world: World, cfg: SimConfig, rng: np.random.Generator) -> Sequenc
     n = min(len(times), int(round(duration * cfg.frame_rate_hz)))
     start = int(rng.integers(0, len(times) - n + 1))
     return SequencePlan(times[start:start + n], gt[start:start + n], odom[start:start + n], rate[start:start + n])
+
+
+def plan_kidnap_test(world: World, cfg: SimConfig, rng: np.random.Generator,
+                     landing_rng: np.random.Generator) -> SequencePlan:
+    """A kidnapped-robot trajectory: drive ``kidnap.after_s``, be carried at least ``min_distance_m``
+    away between two frames, drive ``tail_s`` more.
+
+    The odometry is continuous across the jump (the carried robot's wheels do not turn): the raw
+    odometry of the landing part is re-anchored at the last pose before the kidnap, so the increment
+    over the jump is exactly zero while the ground truth jumps.
+    """
+    k = cfg.kidnap
+    before = plan_test(world, cfg, rng, duration=float(rng.uniform(*k.after_s)))
+    end = before.gt[-1, :2]
+    for _ in range(k.max_tries):
+        after = plan_test(world, cfg, landing_rng, duration=k.tail_s)
+        distance = float(np.hypot(*(after.gt[0, :2] - end)))
+        if distance >= k.min_distance_m:
+            break
+    else:
+        raise ConfigError(f"no landing pose {k.min_distance_m} m away from the kidnap in {k.max_tries} tries: "
+                          "the world is too small for this kidnap.min_distance_m")
+    period = 1.0 / cfg.frame_rate_hz
+    kidnap_t = float(before.times[-1] + period)
+    times = np.concatenate([before.times, kidnap_t + (after.times - after.times[0])])
+    odom_after = se2_compose(before.odom[-1], se2_relative(after.odom[0], after.odom))
+    return SequencePlan(times, np.vstack([before.gt, after.gt]), np.vstack([before.odom, odom_after]),
+                        np.concatenate([before.turn_rate, after.turn_rate]), kidnap_t, distance)
 
 
 def _blurred(plan: SequencePlan, cfg: SimConfig, rng: np.random.Generator) -> NDArray[np.bool_]:
@@ -231,13 +265,15 @@ class _Progress:
 
 
 def simulate(domain: str, out_dir: str | Path, seed: int = 0, n_trajectories: int = 20, months_later: bool = False,
-             config: SimConfig | None = None, progress: bool = True) -> Dataset:
+             config: SimConfig | None = None, progress: bool = True, kidnap: bool = False) -> Dataset:
     """Simulate a ``lab`` or ``grocery`` dataset into ``out_dir`` and return it opened.
 
     Writes the mapping sequence (two independent VLM passes per frame), ``n_trajectories`` test
     sequences ``test_00``... (after the month-later change when ``months_later``), the published
     occupancy map (the mapping world), and ``sim/`` with the ground truth (``world.json``; after a
     change also ``world_test.json`` and the change log) and ``config.json`` (seed + resolved config).
+    With ``kidnap`` every test trajectory is a kidnapped-robot one (:func:`plan_kidnap_test`), its jump
+    listed in ``dataset.yaml`` as a ``kidnap`` event.
     """
     cfg = config if config is not None else default_sim_config(domain)
     if cfg.domain != domain:
@@ -251,12 +287,17 @@ def simulate(domain: str, out_dir: str | Path, seed: int = 0, n_trajectories: in
     if months_later:
         test_world, change_log = apply_month_change(world, cfg.change, stream(seed, STREAM_CHANGE))
     mapping_plan = plan_mapping(world, cfg, stream(seed, STREAM_MAPPING))
-    test_plans = [plan_test(test_world, cfg, stream(seed, STREAM_TEST + i)) for i in range(n_trajectories)]
+    if kidnap:
+        test_plans = [plan_kidnap_test(test_world, cfg, stream(seed, STREAM_TEST + i), stream(seed, STREAM_KIDNAP + i))
+                      for i in range(n_trajectories)]
+    else:
+        test_plans = [plan_test(test_world, cfg, stream(seed, STREAM_TEST + i)) for i in range(n_trajectories)]
     writer = DatasetWriter(
-        out, name=f"sim-{domain}-seed{seed}{'-month' if months_later else ''}", domain=domain,
+        out, name=f"sim-{domain}-seed{seed}{'-month' if months_later else ''}{'-kidnap' if kidnap else ''}",
+        domain=domain,
         camera=camera_model(cfg), occupancy_map=world.occupancy(),
         extra={"source": {"generator": "vlmgloc.sim", "version": SIMULATOR_VERSION, "seed": seed,
-                          "months_later": months_later, "ground_truth": "sim/world.json"}},
+                          "months_later": months_later, "kidnap": kidnap, "ground_truth": "sim/world.json"}},
     )
     total = len(mapping_plan.times) + sum(len(p.times) for p in test_plans)
     with _Progress(progress, f"simulating {domain}") as bar:
@@ -266,9 +307,11 @@ def simulate(domain: str, out_dir: str | Path, seed: int = 0, n_trajectories: in
                                                          passes=2, on_frame=bar.advance), kind="mapping")
         for i, plan in enumerate(test_plans):
             bar.describe(f"{domain}: test_{i:02d}")
+            events = [] if plan.kidnap_t is None else [
+                {"t": round(plan.kidnap_t, 3), "kind": "kidnap", "distance_m": round(plan.kidnap_distance_m or 0.0, 3)}]
             writer.write_sequence(f"test_{i:02d}", render_sequence(test_world, plan, cfg,
                                                                    stream(seed, STREAM_TEST + i, 1),
-                                                                   on_frame=bar.advance), kind="test")
+                                                                   on_frame=bar.advance), kind="test", events=events)
     sim_dir = out / "sim"
     world.save_json(sim_dir / "world.json")
     if change_log is not None:
@@ -276,7 +319,8 @@ def simulate(domain: str, out_dir: str | Path, seed: int = 0, n_trajectories: in
         data["changes"] = change_log.to_json()
         (sim_dir / "world_test.json").write_text(json.dumps(data, separators=(",", ":")))
     (sim_dir / "config.json").write_text(json.dumps({
-        "seed": seed, "domain": domain, "months_later": months_later, "n_trajectories": n_trajectories,
+        "seed": seed, "domain": domain, "months_later": months_later, "kidnap": kidnap,
+        "n_trajectories": n_trajectories,
         "version": SIMULATOR_VERSION, "config": cfg.to_dict()}, indent=1))
     dataset = writer.close()
     log.info("simulated %s (%d frames) into %s in %.1f s", domain, total, out, time.perf_counter() - started)
