@@ -80,3 +80,15 @@ def test_bad_config_files(tmp_path, text, message):
 def test_unknown_preset_name():
     with pytest.raises(ConfigError, match="unknown preset"):
         preset("office")
+
+
+def test_switch_preset_keeps_user_overrides():
+    from vlmgloc.config import switch_preset
+
+    mine = preset("lab", particles={"max_particles": 300}, encoder={"model": "hashing"})
+    paper = switch_preset(mine, "paper-lab")
+    assert paper.preset == "paper-lab" and not paper.recovery.enabled and paper.semantic.beta_after == 0.0
+    assert paper.particles.max_particles == 300 and paper.encoder.model == "hashing"
+    assert switch_preset(paper, "lab") == mine
+    grocery = switch_preset(preset("paper-grocery", semantic={"top_k": 50}), "grocery")
+    assert grocery == preset("grocery", semantic={"top_k": 50})

@@ -44,6 +44,7 @@ __all__ = [
     "load_config",
     "save_config",
     "deep_merge",
+    "switch_preset",
 ]
 
 Domain = Literal["lab", "grocery"]
@@ -323,6 +324,33 @@ def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]
         else:
             merged[key] = value
     return merged
+
+
+def _changed(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    """The entries of ``new`` that differ from ``old`` (recursively for mappings)."""
+    out: dict[str, Any] = {}
+    for key, value in new.items():
+        if isinstance(value, dict) and isinstance(old.get(key), dict):
+            nested = _changed(old[key], value)
+            if nested:
+                out[key] = nested
+        elif old.get(key) != value:
+            out[key] = value
+    return out
+
+
+def switch_preset(config: Config, name: str) -> Config:
+    """``config`` moved to preset ``name``: every setting in which the two presets differ takes the new
+    preset's value, everything else (a user's own overrides: particle counts, encoder, ...) is kept.
+
+    This is how an evaluation runs the paper's operating point beside the recommended one on the same
+    user settings.
+    """
+    changes = _changed(preset(config.preset).to_dict(), preset(name).to_dict())
+    try:
+        return Config.model_validate(deep_merge(config.to_dict(), changes))
+    except ValidationError as error:
+        raise ConfigError(f"invalid configuration: {_validation_message(error)}") from None
 
 
 def _validation_message(error: ValidationError) -> str:

@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import yaml
 
 from vlmgloc.config import load_config
 from vlmgloc.eval import experiment
@@ -43,8 +44,12 @@ def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
     out = evaluated.results_path.parent
     data = json.loads(evaluated.results_path.read_text())
     assert check_results(data) == [] and data == evaluated.results
-    assert set(data["methods"]) == {"vlmgloc", "amcl", "fcs"}
+    assert list(data["methods"]) == ["vlmgloc", "vlmgloc-paper", "amcl", "fcs"]  # paper row below ours
     assert all(m["runs"] == 4 for m in data["methods"].values())
+    assert all(m["coverage"] is None or 0.0 <= m["coverage"] <= 1.0 for m in data["methods"].values())
+    paper_config = yaml.safe_load((out / "maps" / "baseline" / "meta.json").read_text())  # json is yaml
+    assert paper_config["visibility"]["fov_source"] == "dataset camera"
+    assert data["kidnap"] == {}  # no kidnap events in this dataset
     assert data["ablations"]["recovery-on"]["same_as"] == "baseline"  # the recommended preset recovers
     assert data["ablations"]["recovery-off"]["summary"]["runs"] == 4
     assert "grocery" in data["ablations"]["retained-blurry"]["skipped"]
@@ -56,11 +61,13 @@ def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
     assert (out / "estimates" / "ablations" / "recovery-off" / "vlmgloc" / "test_00_seed0.tum").is_file()
     assert (out / "config.yaml").is_file() and (out / "maps" / "baseline" / "meta.json").is_file()
     assert len(list((out / "cache").glob("observations-*.npz"))) == 2  # recovery does not change observations
-    assert len(list((out / "runs").glob("*.json"))) == 3 * 2 * 2 + 2 * 2
+    assert len(list((out / "runs").glob("*.json"))) == 3 * 2 * 2 + 2 * 2 + 2 * 2  # + paper + recovery-off
+    assert (out / "estimates" / "ablations" / "paper" / "vlmgloc" / "test_00_seed0.tum").is_file()
     for name in ("success_vs_time.png", "trajectories.png", "proposals.png"):
         assert (out / "plots" / name).stat().st_size > 1000
     report = (out / "report.md").read_text()
     assert "## Table 1: lab evaluation" in report and "plots/proposals.png" in report
+    assert "| VLM-GLoc (paper) |" in report and "Coverage %" in report
 
 
 def test_rerun_resumes_without_recomputing(evaluated: EvaluationResult, tiny_lab: Path, monkeypatch) -> None:
@@ -92,5 +99,5 @@ def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Pat
                  "--trajectories", "1", "--workers", "1", "--config", str(config), "--no-plots", "--no-tune-fcs"])
     assert code == 0
     data = json.loads((out / "results.json").read_text())
-    assert set(data["methods"]) == {"amcl", "vlmgloc"} and data["methods"]["amcl"]["runs"] == 1
+    assert set(data["methods"]) == {"amcl", "vlmgloc", "vlmgloc-paper"} and data["methods"]["amcl"]["runs"] == 1
     assert main(["evaluate", str(tiny_lab), "--out", str(out), "--methods", "nope"]) == 1

@@ -62,7 +62,7 @@ def test_report_has_the_paper_tables() -> None:
     text = render_report(results(), plots={"Trajectories": "plots/trajectories.png"})
     assert "## Table 1: lab evaluation" in text
     assert "| VLM-GLoc | 100% | 0.20 / 0.00 |" in text
-    assert "| AMCL | 0% | n/a | n/a | 0% | n/a | 4 |" in text
+    assert "| AMCL | 0% | n/a | n/a | n/a | 0% | n/a | 4 |" in text
     assert "Table 4" in text and "-25.0%" in text and "-8.0%" in text
     assert "Appendix E" in text and "| FCS-MCL | 50 / 50 / 50 |" in text
     assert "Cached PF Hz" in text and "1000.0" in text
@@ -94,3 +94,32 @@ def test_result_neutral_settings_do_not_change_keys() -> None:
     assert map_side_settings(base) == map_side_settings(faster)
     assert map_side_settings(base) != map_side_settings(preset("lab", perception={"drop_blurry": False}))
     assert map_side_settings(base) == map_side_settings(preset("lab", recovery={"enabled": True}))
+
+
+def test_paper_row_and_kidnap_table() -> None:
+    from tests.eval.synthetic import record
+
+    from vlmgloc.eval.metrics import KidnapMetrics
+
+    runs = records()
+    for seed in range(4):
+        runs.append(record("vlmgloc", "paper", seed, 50 if seed < 2 else None))
+    recovered = KidnapMetrics(60.0, True, True, 12.0, True, 0.9).to_dict()
+    lost = KidnapMetrics(60.0, True, False, None, False, 0.4).to_dict()
+    for run in runs:
+        if run["variant"] == "baseline" and run["method"] in ("vlmgloc", "amcl"):
+            run["kidnap"] = recovered if run["method"] == "vlmgloc" or run["seed"] % 2 else lost
+    data = build_results(
+        dataset={"name": "toy", "domain": "lab"}, config=preset("lab").to_dict(),
+        protocol={"seeds": [0, 1, 2, 3], "trajectories": 1}, records=runs,
+        methods=["vlmgloc", "vlmgloc-paper", "amcl", "fcs"])
+    assert check_results(data) == []
+    assert data["methods"]["vlmgloc-paper"]["global_success"] == 0.5  # the paper variant's VLM-GLoc runs
+    assert data["methods"]["vlmgloc"]["coverage"] == 1.0
+    assert data["kidnap"]["vlmgloc"]["recovered"] == 1.0 and data["kidnap"]["vlmgloc"]["median_time_to_recover_s"] == 12.0
+    assert 0.0 < data["kidnap"]["amcl"]["recovered"] < 1.0 and "fcs" not in data["kidnap"]
+    report = render_report(data)
+    assert "| VLM-GLoc (paper) | 50% |" in report
+    assert "## Kidnapped robot" in report and "| VLM-GLoc | 100% | 100% | 12.0 | 100% | 90% | 4 |" in report
+    data["kidnap"]["amcl"]["recovered"] = 1.5
+    assert any("kidnap.amcl.recovered" in p for p in check_results(data))

@@ -144,3 +144,46 @@ def test_render_world_draws_a_world(tmp_path: Path) -> None:
     world = make_world(small_config("lab"), stream(0, 0))
     path = render_world(world, tmp_path / "lab.png")
     assert path.stat().st_size > 10_000
+
+
+def test_kidnapped_robot_trajectories(tmp_path: Path) -> None:
+    cfg = small_config("grocery", kidnap={"after_s": [8.0, 10.0], "tail_s": 6.0, "min_distance_m": 5.0})
+    dataset = simulate("grocery", tmp_path / "kid", seed=4, n_trajectories=2, config=cfg, progress=False,
+                       kidnap=True)
+    assert validate_dataset(dataset.root).ok
+    for sequence in dataset.test_sequences():
+        frames = sequence.load()
+        t = np.array([f.t for f in frames])
+        gt = np.array([f.gt for f in frames])
+        odom = np.array([f.odom for f in frames])
+        (kidnap_t,) = sequence.event_times("kidnap")
+        k = int(np.searchsorted(t, kidnap_t))
+        assert 8.0 <= kidnap_t - t[0] <= 10.0 + 0.2 and t[-1] - kidnap_t == pytest.approx(6.0 - 0.2, abs=0.21)
+        assert np.hypot(*(gt[k, :2] - gt[k - 1, :2])) >= 5.0  # the ground truth jumps
+        np.testing.assert_array_equal(odom[k], odom[k - 1])  # odometry sees no motion across it
+        steps = np.hypot(*np.diff(odom[:, :2], axis=0).T)
+        assert steps.max() < 0.5  # and stays continuous everywhere
+        assert np.all(np.diff(t) > 0)
+    again = simulate("grocery", tmp_path / "kid2", seed=4, n_trajectories=2, config=cfg, progress=False, kidnap=True)
+    assert (again.root / "sequences/test_01/frames.jsonl").read_bytes() == (
+        dataset.root / "sequences/test_01/frames.jsonl").read_bytes()
+    info = yaml.safe_load((dataset.root / "dataset.yaml").read_text())
+    assert set(info["events"]) == {"test_00", "test_01"} and info["events"]["test_00"][0]["kind"] == "kidnap"
+
+
+def test_events_must_name_listed_sequences(small_lab: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from vlmgloc.errors import DatasetError
+
+    root = tmp_path / "copy"
+    shutil.copytree(small_lab, root)
+    info = yaml.safe_load((root / "dataset.yaml").read_text())
+    info["events"] = {"test_99": [{"t": 1.0, "kind": "kidnap"}]}
+    (root / "dataset.yaml").write_text(yaml.safe_dump(info))
+    with pytest.raises(DatasetError, match="test_99"):
+        Dataset.open(root)
+    info["events"] = {"test_00": [{"t": 3.0, "kind": "kidnap"}]}
+    (root / "dataset.yaml").write_text(yaml.safe_dump(info))
+    assert Dataset.open(root).sequence("test_00").event_times("kidnap") == [3.0]
+    assert Dataset.open(root).sequence("test_01").events == []

@@ -18,7 +18,7 @@ def print_results(results: dict, title: str | None = None, console=None) -> None
     from rich.console import Console
     from rich.table import Table
 
-    from vlmgloc.eval.report import format_pct, method_table
+    from vlmgloc.eval.report import format_pct, kidnap_table, method_table
 
     console = console or Console()
     header, rows = method_table(results)
@@ -39,6 +39,12 @@ def print_results(results: dict, title: str | None = None, console=None) -> None
             ab.add_row(name, format_pct(a["global_success"]), a["reference"], format_pct(a["reference_global_success"]),
                        change)
         console.print(ab)
+    header, rows = kidnap_table(results)
+    if rows:
+        kidnap = Table(*header, title="Kidnapped robot", title_justify="left")
+        for row in rows:
+            kidnap.add_row(*row)
+        console.print(kidnap)
     hz = results["runtime"].get("pf_hz")
     if hz is not None:
         console.print(f"cached particle filter: {hz:.0f} Hz (VLM-GLoc, per step, one core)")
@@ -54,7 +60,12 @@ def evaluate(
         None, help="comma-separated: retained-blurry, no-perm-tags, frozen-minilm, lora, recovery-on, recovery-off, "
                    "or 'all'"),
     adapter: Path | None = typer.Option(None, help="LoRA adapter folder (for the lora / frozen-minilm ablation)"),
-    config: Path | None = typer.Option(None, help="YAML config on top of the dataset's preset"),
+    preset: str | None = typer.Option(None, help="lab, grocery (recommended), paper-lab or paper-grocery "
+                                      "(default: the recommended preset of the dataset's domain)"),
+    config: Path | None = typer.Option(None, help="YAML config on top of the preset"),
+    paper: bool = typer.Option(True, help="also run VLM-GLoc at the paper's operating point (row 'VLM-GLoc (paper)')"),
+    paper_adapter: Path | None = typer.Option(None, help="LoRA adapter for the paper row (the paper fine-tunes "
+                                              "the lab encoder)"),
     workers: int | None = typer.Option(None, help="parallel workers (default: one per core)"),
     executor: str = typer.Option("local", help="local (process pool) or ray (the 'scale' extra)"),
     seed: int = typer.Option(0, help="first seed"),
@@ -77,12 +88,13 @@ def evaluate(
     if names == ["all"]:
         names = list(ABLATIONS)
     resolved = None
-    if config is not None:
-        resolved = load_config(Dataset.open(dataset).domain, config)
+    if config is not None or preset is not None:
+        resolved = load_config(preset or Dataset.open(dataset).domain, config)
     request = EvaluationRequest(
         dataset=dataset, out_dir=out, methods=_split(methods), runs=runs, trajectories=trajectories,
         ablations=names, adapter=None if adapter is None else str(adapter), config=resolved, workers=workers,
         executor=executor, first_seed=seed, tune_fcs=tune_fcs, plots=plots,  # type: ignore[arg-type]
+        paper=paper, paper_adapter=None if paper_adapter is None else str(paper_adapter),
     )
     result = run_evaluation(request)
     console = Console()

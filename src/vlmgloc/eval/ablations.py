@@ -16,6 +16,8 @@ from vlmgloc.errors import ConfigError
 
 __all__ = [
     "BASELINE",
+    "PAPER",
+    "PAPER_METHOD",
     "Ablation",
     "ABLATIONS",
     "MAP_SIDE_SECTIONS",
@@ -29,6 +31,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 BASELINE = "baseline"
+PAPER = "paper"
+PAPER_METHOD = "vlmgloc-paper"
+"""The variant running VLM-GLoc at the paper's operating point (``paper-<domain>``), reported as the
+row ``vlmgloc-paper`` ("VLM-GLoc (paper)") beside the recommended ``vlmgloc``."""
 MAP_SIDE_SECTIONS = ("perception", "semantic_map", "encoder")
 RESULT_NEUTRAL: dict[str, set[str]] = {"encoder": {"batch_size", "device", "embedding_cache"}}
 

@@ -17,22 +17,30 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from vlmgloc.config import Config, load_config, save_config
+from vlmgloc.config import Config, load_config, paper_preset_of, save_config, switch_preset
 from vlmgloc.data.dataset import Dataset
 from vlmgloc.data.tum import read_tum, write_tum
 from vlmgloc.errors import DatasetError, VlmGlocError
-from vlmgloc.eval.ablations import BASELINE, map_side_settings, resolve_ablations, result_settings
+from vlmgloc.eval.ablations import (
+    BASELINE,
+    PAPER,
+    PAPER_METHOD,
+    map_side_settings,
+    resolve_ablations,
+    result_settings,
+)
 from vlmgloc.eval.metrics import (
     CUTOFF_FRACTION,
     ROTATION_THRESHOLD_RAD,
     TRANSLATION_THRESHOLD_M,
     TrajectoryMetrics,
+    kidnap_metrics,
     success_curve,
     threshold_sweep,
     trajectory_metrics,
 )
 from vlmgloc.eval.observations import ObservationTable
-from vlmgloc.eval.report import METHOD_LABELS, build_results, render_report, write_results
+from vlmgloc.eval.report import METHOD_LABELS, build_results, render_report, select_runs, write_results
 from vlmgloc.eval.runner import Executor, RunSpec, RunStore, config_hash, default_workers, execute_runs
 
 __all__ = [
@@ -63,7 +71,10 @@ class EvaluationRequest:
         trajectories: use the first N test sequences (None: all).
         ablations: ablation names (see :data:`vlmgloc.eval.ablations.ABLATIONS`).
         adapter: LoRA adapter folder for the ``lora`` / ``frozen-minilm`` pair.
-        config: the resolved baseline configuration (None: the preset of the dataset's domain).
+        config: the resolved baseline configuration (None: the recommended preset of the dataset's domain).
+        paper: also run VLM-GLoc at the paper's operating point (``paper-<domain>`` on the same user
+            settings), reported as the row ``vlmgloc-paper``; ``paper_adapter`` is its LoRA adapter (the
+            paper fine-tunes the lab encoder; None: the baseline's encoder).
         workers, executor: parallelism (None: one worker per core; ``local`` or ``ray``).
         tune_fcs: choose FCS-MCL's likelihood parameters on the mapping sequences first (cached).
         plots: draw the figures; progress: show progress bars.
@@ -77,6 +88,8 @@ class EvaluationRequest:
     ablations: Sequence[str] = ()
     adapter: str | None = None
     config: Config | None = None
+    paper: bool = True
+    paper_adapter: str | None = None
     workers: int | None = None
     executor: Executor = "local"
     first_seed: int = 0
@@ -203,8 +216,11 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
     out = estimate_path(Path(context.out_dir), spec.method, spec.variant, spec.sequence, spec.seed)
     write_tum(out, t[has_pose], estimates[has_pose])
     metrics = trajectory_metrics(estimates, gt, t)
+    kidnaps = state.dataset.sequence(spec.sequence).event_times("kidnap")
+    kidnap = kidnap_metrics(estimates, gt, t, kidnaps[0]).to_dict() if kidnaps else None
     return {
         "metrics": metrics.to_dict(),
+        "kidnap": kidnap,
         "sweep": threshold_sweep(estimates, gt, t),
         "timing": {"steps": len(frames), "step_s": run.step_s,
                    "semantic_steps": sum(o is not None for o in observations)},
@@ -220,6 +236,16 @@ def _resolve_config(request: EvaluationRequest, dataset: Dataset) -> Config:
                         request.config.domain, dataset.domain)
         return request.config
     return load_config(dataset.domain)
+
+
+def _paper_config(request: EvaluationRequest, baseline: Config, domain: str) -> Config | None:
+    """The paper's operating point on the baseline's user settings (None when not requested)."""
+    if not request.paper or baseline.preset == paper_preset_of(domain):
+        return None
+    config = switch_preset(baseline, paper_preset_of(domain))
+    if request.paper_adapter is not None:
+        config.encoder.adapter = str(request.paper_adapter)
+    return config
 
 
 def _check_methods(methods: Sequence[str]) -> list[str]:
@@ -378,10 +404,15 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
                               config_hash(maps.key(baseline), baseline.fcs.model_dump(mode="json")))
     save_config(baseline, out_dir / "config.yaml")
     plan = resolve_ablations(list(request.ablations), baseline, dataset.domain, adapter=request.adapter)
+    paper_config = _paper_config(request, baseline, dataset.domain) if "vlmgloc" in methods else None
+    if paper_config is not None:
+        plan.configs[PAPER] = paper_config
     sequence_hash = {s: _file_hash(dataset.sequence(s).frames_path) for s in sequences}
 
     # Which variant runs which methods: the baseline runs every method, ablations VLM-GLoc only.
     runs_of: dict[str, list[str]] = {BASELINE: methods}
+    if paper_config is not None:
+        runs_of[PAPER] = ["vlmgloc"]
     for name in plan.ablations:
         canonical = plan.canonical(name)
         if canonical == name:
@@ -425,6 +456,9 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     for spec in specs:
         if spec not in failed:
             records.append(store.load(spec))
+    rows: list[str] = []  # the report's rows: the paper's operating point right below the recommended one
+    for method in methods:
+        rows += [method, PAPER_METHOD] if method == "vlmgloc" and paper_config is not None else [method]
     wall_s = time.perf_counter() - wall_started
     results = build_results(
         dataset={"name": dataset.name, "domain": dataset.domain, "root": str(dataset.root),
@@ -434,7 +468,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
         protocol={"seeds": seeds, "trajectories": len(sequences), "translation_threshold_m": TRANSLATION_THRESHOLD_M,
                   "rotation_threshold_rad": ROTATION_THRESHOLD_RAD, "cutoff_fraction": CUTOFF_FRACTION,
                   "cutoff_by": "time"},
-        records=records, methods=methods, ablations=plan.ablations, skipped_ablations=plan.skipped,
+        records=records, methods=rows, ablations=plan.ablations, skipped_ablations=plan.skipped,
         aliases=plan.aliases,
         runtime_extra={"workers": request.workers or default_workers(), "executor": request.executor,
                        "wall_s": wall_s, "failed_runs": len(failures)},
@@ -442,7 +476,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     results_path = write_results(out_dir / "results.json", results)
     plots: dict[str, Path] = {}
     if request.plots:
-        plots = _make_plots(dataset, out_dir, records, methods, sequences, seeds, variant_contexts)
+        plots = _make_plots(dataset, out_dir, records, rows, sequences, seeds, variant_contexts)
     report = render_report(results, {title: str(p.relative_to(out_dir)) for title, p in plots.items()})
     report_path = out_dir / "report.md"
     report_path.write_text(report)
@@ -469,7 +503,8 @@ def _make_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, Any]], 
     horizon = max((TrajectoryMetrics.from_dict(r["metrics"]).duration_s for r in baseline), default=1.0)
     curves = {}
     for method in methods:
-        ttc = [TrajectoryMetrics.from_dict(r["metrics"]).time_to_converge_s for r in baseline if r["method"] == method]
+        ttc = [TrajectoryMetrics.from_dict(r["metrics"]).time_to_converge_s
+               for r in select_runs(records, BASELINE, method)]
         curves[METHOD_LABELS.get(method, method)] = success_curve(ttc, horizon)
     plots["Global localization success vs time since start"] = plot_success_curves(
         curves, plot_dir / "success_vs_time.png", title=f"{dataset.name} ({dataset.domain})")

@@ -14,13 +14,21 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from vlmgloc.errors import VlmGlocError
-from vlmgloc.eval.ablations import ABLATIONS, BASELINE
-from vlmgloc.eval.metrics import SWEEP_THRESHOLDS_M, TrajectoryMetrics, aggregate, aggregate_sweep
+from vlmgloc.eval.ablations import ABLATIONS, BASELINE, PAPER, PAPER_METHOD
+from vlmgloc.eval.metrics import (
+    SWEEP_THRESHOLDS_M,
+    KidnapMetrics,
+    TrajectoryMetrics,
+    aggregate,
+    aggregate_kidnap,
+    aggregate_sweep,
+)
 from vlmgloc.eval.runner import atomic_write_text
 
 __all__ = [
     "METHOD_LABELS",
     "SCHEMA_VERSION",
+    "select_runs",
     "summarize_methods",
     "runtime_summary",
     "build_results",
@@ -29,12 +37,14 @@ __all__ = [
     "load_results",
     "render_report",
     "method_table",
+    "kidnap_table",
+    "summarize_kidnap",
     "format_pct",
     "format_pair",
 ]
 
 SCHEMA_VERSION = 1
-METHOD_LABELS = {"vlmgloc": "VLM-GLoc", "amcl": "AMCL", "fcs": "FCS-MCL"}
+METHOD_LABELS = {"vlmgloc": "VLM-GLoc", PAPER_METHOD: "VLM-GLoc (paper)", "amcl": "AMCL", "fcs": "FCS-MCL"}
 _METHOD_KEYS = ("global_success", "g_error", "w_ate", "tracking_success", "t_ate", "runs")
 
 
@@ -42,7 +52,10 @@ def _label(method: str) -> str:
     return METHOD_LABELS.get(method, method)
 
 
-def _select(records: Iterable[dict[str, Any]], variant: str, method: str | None = None) -> list[dict[str, Any]]:
+def select_runs(records: Iterable[dict[str, Any]], variant: str, method: str | None = None) -> list[dict[str, Any]]:
+    """One row's runs: ``vlmgloc-paper`` of the baseline means VLM-GLoc runs of the paper variant."""
+    if variant == BASELINE and method == PAPER_METHOD:
+        variant, method = PAPER, "vlmgloc"
     return [r for r in records if r["variant"] == variant and (method is None or r["method"] == method)]
 
 
@@ -50,13 +63,23 @@ def summarize_methods(records: Sequence[dict[str, Any]], variant: str, methods: 
     """``{method: summary}`` over one variant's runs (the ``methods`` block of results.json)."""
     out: dict[str, Any] = {}
     for method in methods:
-        runs = _select(records, variant, method)
+        runs = select_runs(records, variant, method)
         out[method] = aggregate([TrajectoryMetrics.from_dict(r["metrics"]) for r in runs]).to_dict()
     return out
 
 
+def summarize_kidnap(records: Sequence[dict[str, Any]], methods: Sequence[str]) -> dict[str, Any]:
+    """``{method: kidnap summary}`` over the baseline runs of sequences with a kidnap event ({} if none)."""
+    out: dict[str, Any] = {}
+    for method in methods:
+        runs = [KidnapMetrics.from_dict(r["kidnap"]) for r in select_runs(records, BASELINE, method) if r.get("kidnap")]
+        if runs:
+            out[method] = aggregate_kidnap(runs).to_dict()
+    return out
+
+
 def _sensitivity(records: Sequence[dict[str, Any]], methods: Sequence[str]) -> dict[str, Any]:
-    return {m: aggregate_sweep([r["sweep"] for r in _select(records, BASELINE, m)]) for m in methods}
+    return {m: aggregate_sweep([r["sweep"] for r in select_runs(records, BASELINE, m)]) for m in methods}
 
 
 def runtime_summary(records: Sequence[dict[str, Any]], methods: Sequence[str]) -> dict[str, Any]:
@@ -64,7 +87,7 @@ def runtime_summary(records: Sequence[dict[str, Any]], methods: Sequence[str]) -
     by_method: dict[str, float | None] = {}
     step_ms: dict[str, float | None] = {}
     for method in methods:
-        runs = _select(records, BASELINE, method)
+        runs = select_runs(records, BASELINE, method)
         steps = sum(int(r.get("timing", {}).get("steps", 0)) for r in runs)
         seconds = sum(float(r.get("timing", {}).get("step_s", 0.0)) for r in runs)
         ok = steps > 0 and seconds > 0
@@ -122,6 +145,7 @@ def build_results(
         "methods": method_block,
         "sensitivity": _sensitivity(records, methods),
         "ablations": ablation_block,
+        "kidnap": summarize_kidnap(records, methods),
         "runtime": runtime,
     }
 
@@ -150,7 +174,7 @@ def check_results(data: Any) -> list[str]:
         for key in _METHOD_KEYS:
             if key not in summary:
                 problems.append(f"methods.{name}.{key} is missing")
-        for key in ("global_success", "tracking_success"):
+        for key in ("global_success", "tracking_success", "coverage"):
             if not _is_rate(summary.get(key)):
                 problems.append(f"methods.{name}.{key} must be a number in 0..1 or null")
         for key in ("g_error", "w_ate", "t_ate"):
@@ -162,6 +186,10 @@ def check_results(data: Any) -> list[str]:
             problems.append(f"methods.{name}: no runs but a success rate")
         if summary.get("global_success") == 0 and summary.get("g_error") is not None:
             problems.append(f"methods.{name}: g_error must be null when no run succeeded")
+    for name, summary in (data.get("kidnap") or {}).items():
+        for key in ("recovered", "tracked_after", "localized_before", "coverage_after"):
+            if not isinstance(summary, dict) or not _is_rate(summary.get(key)):
+                problems.append(f"kidnap.{name}.{key} must be a number in 0..1 or null")
     runtime = data.get("runtime") or {}
     pf_hz = runtime.get("pf_hz")
     if "pf_hz" not in runtime or not (pf_hz is None or (isinstance(pf_hz, (int, float)) and pf_hz > 0)):
@@ -203,12 +231,26 @@ def _signed_pct(value: float | None) -> str:
 
 def method_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the paper's Table 1/2 layout."""
-    header = ["Method", "Global %", "G-error (t/r)", "W-ATE (t/r)", "Tracking %", "T-ATE (t/r)", "Runs"]
+    header = ["Method", "Global %", "G-error (t/r)", "W-ATE (t/r)", "Coverage %", "Tracking %", "T-ATE (t/r)",
+              "Runs"]
     rows = []
     for method, s in results["methods"].items():
         rows.append([_label(method), format_pct(s["global_success"]), format_pair(s["g_error"]),
-                     format_pair(s["w_ate"]), format_pct(s["tracking_success"]), format_pair(s["t_ate"]),
-                     str(s["runs"])])
+                     format_pair(s["w_ate"]), format_pct(s.get("coverage")), format_pct(s["tracking_success"]),
+                     format_pair(s["t_ate"]), str(s["runs"])])
+    return header, rows
+
+
+def kidnap_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the kidnapped-robot table (empty rows when no sequence had a kidnap)."""
+    header = ["Method", "Localized before %", "Recovered %", "Median time to recover (s)", "Tracked after %",
+              "Coverage after %", "Runs"]
+    rows = []
+    for method, s in (results.get("kidnap") or {}).items():
+        median = s.get("median_time_to_recover_s")
+        rows.append([_label(method), format_pct(s["localized_before"]), format_pct(s["recovered"]),
+                     "n/a" if median is None else f"{median:.1f}", format_pct(s["tracked_after"]),
+                     format_pct(s["coverage_after"]), str(s["runs"])])
     return header, rows
 
 
@@ -266,9 +308,18 @@ def render_report(results: dict[str, Any], plots: dict[str, str] | None = None) 
         ttc = s.get("time_to_converge_s")
         extra_rows.append([_label(method), "n/a" if ttc is None else f"{ttc:.1f}",
                            format_pct(s.get("ate_tracking_success"))])
-    lines += ["", "Time to converge (s, successful runs) and the lenient tracking rate of Section 6 "
+    lines += ["", "Coverage: share of frames with an estimate from the first convergence on (the frames W-ATE "
+              "is computed over). Time to converge (s, successful runs) and the lenient tracking rate of Section 6 "
               "(globally successful with W-ATE translation below the threshold):", "",
               _markdown_table(["Method", "Time to converge (s)", "ATE-threshold tracking %"], extra_rows)]
+
+    header, rows = kidnap_table(results)
+    if rows:
+        lines += ["", "## Kidnapped robot", "",
+                  "Each test sequence has a kidnap event (the robot carried away unseen by odometry). Recovered: "
+                  "converged again within the first 80% of the time left after the kidnap; tracked after: the final "
+                  "converged stretch starts after the kidnap, within its 95% cutoff.", "",
+                  _markdown_table(header, rows)]
 
     ablation_rows = _ablation_rows(results)
     if ablation_rows:
