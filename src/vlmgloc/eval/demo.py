@@ -1,8 +1,11 @@
-"""The one-command demo: simulate both worlds, build their semantic maps, evaluate the three methods.
+"""The one-command demo: simulate both worlds, build their semantic maps, evaluate the methods.
 
+Per world: the test trajectories (lab: after a month-later change) and a kidnapped-robot set, each
+evaluated with VLM-GLoc at the recommended settings, VLM-GLoc at the paper's ("VLM-GLoc (paper)"; for
+the lab with a LoRA adapter fine-tuned on the mapping run, as the paper does), AMCL and FCS-MCL.
 Everything ships with the package (simulator, packaged MiniLM): no network, no API key. Each step is
-reused when the demo is rerun into the same folder (datasets by their recorded settings, maps and
-observation caches by their keys, runs by their records).
+reused when the demo is rerun into the same folder (datasets by their recorded settings, the adapter by
+the mapping data's hash, maps and observation caches by their keys, runs by their records).
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from typing import Sequence
 from vlmgloc.eval.experiment import METHODS, EvaluationRequest, EvaluationResult, evaluate
 from vlmgloc.eval.runner import atomic_write_text
 
-__all__ = ["DemoSettings", "DemoResult", "DOMAINS", "full_settings", "quick_settings", "run_demo", "simulate_once"]
+__all__ = ["DemoSettings", "DemoResult", "DOMAINS", "full_settings", "quick_settings", "run_demo", "simulate_once",
+           "adapter_once"]
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +39,8 @@ class DemoSettings:
     methods: tuple[str, ...] = METHODS
     ablations: tuple[str, ...] = ()
     domains: tuple[str, ...] = DOMAINS
+    kidnap: bool = True
+    paper_lora: bool = True
 
 
 def full_settings(ablations: Sequence[str] = ()) -> DemoSettings:
@@ -42,8 +48,9 @@ def full_settings(ablations: Sequence[str] = ()) -> DemoSettings:
 
 
 def quick_settings(ablations: Sequence[str] = ()) -> DemoSettings:
-    """A few-minute version: fewer trajectories and seeds, same worlds."""
-    return DemoSettings(trajectories=6, runs=2, ablations=tuple(ablations))
+    """A few-minute version: fewer trajectories and seeds, same worlds, no LoRA training (the lab's
+    paper row then uses the frozen encoder)."""
+    return DemoSettings(trajectories=6, runs=2, ablations=tuple(ablations), paper_lora=False)
 
 
 @dataclass
@@ -54,7 +61,7 @@ class DemoResult:
     summary_path: Path | None = None
 
 
-def simulate_once(domain: str, folder: Path, trajectories: int) -> Path:
+def simulate_once(domain: str, folder: Path, trajectories: int, kidnap: bool = False) -> Path:
     """Simulate ``domain`` into ``folder`` unless a dataset made with the same settings is already there.
 
     The month-later change is on for the lab (the paper's lab test runs were recorded a month after mapping).
@@ -62,7 +69,7 @@ def simulate_once(domain: str, folder: Path, trajectories: int) -> Path:
     from vlmgloc.sim import simulate
 
     settings = {"domain": domain, "seed": _SIM_SEEDS[domain], "n_trajectories": trajectories,
-                "months_later": domain == "lab"}
+                "months_later": domain == "lab", "kidnap": kidnap}
     marker = folder / "demo-simulation.json"
     if marker.is_file() and (folder / "dataset.yaml").is_file():
         try:
@@ -74,15 +81,42 @@ def simulate_once(domain: str, folder: Path, trajectories: int) -> Path:
     log.info("simulating the %s world into %s", domain, folder)
     started = time.perf_counter()
     simulate(domain, folder, seed=settings["seed"], n_trajectories=trajectories,
-             months_later=settings["months_later"])
+             months_later=settings["months_later"], kidnap=kidnap)
     atomic_write_text(marker, json.dumps(settings))
     log.info("simulated %s in %.1f s", domain, time.perf_counter() - started)
     return folder
 
 
+def adapter_once(dataset: Path, folder: Path, progress: bool = True) -> Path:
+    """A LoRA adapter fine-tuned on ``dataset``'s mapping run with the preset's (the paper's) training
+    settings, reused while the mapping data and those settings are unchanged (manifest ``data_hash``)."""
+    from vlmgloc.config import load_config
+    from vlmgloc.data import Dataset
+    from vlmgloc.semantic.finetune import MANIFEST_NAME, dataset_hash, finetune
+
+    data = Dataset.open(dataset)
+    config = load_config(data.domain)
+    wanted = config.finetune.model_dump(mode="json")
+    manifest_path = folder / MANIFEST_NAME
+    if manifest_path.is_file():
+        try:
+            manifest = json.loads(manifest_path.read_text())
+            if manifest["dataset"]["data_hash"] == dataset_hash(data) and manifest["finetune"] == wanted:
+                log.info("reusing the LoRA adapter in %s", folder)
+                return folder
+        except (json.JSONDecodeError, KeyError, TypeError):
+            pass
+    log.info("fine-tuning a LoRA adapter on the %s mapping run into %s", data.domain, folder)
+    started = time.perf_counter()
+    finetune(dataset, folder, config, progress=progress, evaluate_test=False)
+    log.info("LoRA adapter trained in %.1f s", time.perf_counter() - started)
+    return folder
+
+
 def run_demo(out_dir: str | Path, settings: DemoSettings, workers: int | None = None,
              progress: bool = True) -> DemoResult:
-    """Simulate, map and evaluate each domain into ``out_dir/<domain>``; write ``out_dir/summary.md``."""
+    """Simulate, map and evaluate each domain into ``out_dir/<domain>`` (and its kidnapped-robot set into
+    ``out_dir/<domain>-kidnap``); write ``out_dir/summary.md``."""
     from vlmgloc.eval.report import render_report
 
     out = Path(out_dir)
@@ -91,9 +125,18 @@ def run_demo(out_dir: str | Path, settings: DemoSettings, workers: int | None = 
     for domain in settings.domains:
         # The simulator always writes the paper's 20 test trajectories; --quick evaluates fewer of them.
         dataset = simulate_once(domain, out / "datasets" / domain, max(settings.trajectories, 20))
-        result.evaluations[domain] = evaluate(EvaluationRequest(
-            dataset=dataset, out_dir=out / domain, methods=settings.methods, runs=settings.runs,
-            trajectories=settings.trajectories, ablations=settings.ablations, workers=workers, progress=progress))
+        adapter = None
+        if domain == "lab" and settings.paper_lora and "vlmgloc" in settings.methods:
+            adapter = str(adapter_once(dataset, out / "adapters" / domain, progress=progress))
+        sets = [(domain, dataset, settings.ablations)]
+        if settings.kidnap:
+            sets.append((f"{domain}-kidnap", simulate_once(domain, out / "datasets" / f"{domain}-kidnap",
+                                                           max(settings.trajectories, 20), kidnap=True), ()))
+        for name, folder, ablations in sets:
+            result.evaluations[name] = evaluate(EvaluationRequest(
+                dataset=folder, out_dir=out / name, methods=settings.methods, runs=settings.runs,
+                trajectories=settings.trajectories, ablations=ablations, paper_adapter=adapter, workers=workers,
+                progress=progress))
     result.seconds = time.perf_counter() - started
     sections = ["# vlmgloc demo", "",
                 "Numbers measured on the simulator's grocery and lab worlds (lab: month-later change on), "
