@@ -121,5 +121,6 @@ def test_paper_row_and_kidnap_table() -> None:
     report = render_report(data)
     assert "| VLM-GLoc (paper) | 50% |" in report
     assert "## Kidnapped robot" in report and "| VLM-GLoc | 100% | 100% | 12.0 | 100% | 90% | 4 |" in report
+    assert "| paper (VLM-GLoc (paper)) | 50% |" in report and "| recommended (VLM-GLoc) | 100% |" in report
     data["kidnap"]["amcl"]["recovered"] = 1.5
     assert any("kidnap.amcl.recovered" in p for p in check_results(data))

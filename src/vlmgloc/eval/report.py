@@ -38,6 +38,7 @@ __all__ = [
     "render_report",
     "method_table",
     "kidnap_table",
+    "operating_point_table",
     "summarize_kidnap",
     "format_pct",
     "format_pair",
@@ -241,6 +242,23 @@ def method_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+def operating_point_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """VLM-GLoc at the paper's and at the recommended operating point, side by side (no rows without both)."""
+    methods, kidnap = results["methods"], results.get("kidnap") or {}
+    if PAPER_METHOD not in methods or "vlmgloc" not in methods:
+        return [], []
+    header = ["Operating point", "Global %", "Tracking %", "T-ATE (t/r)", "Coverage %", "Kidnap recovered %",
+              "Median time to recover (s)"]
+    rows = []
+    for method, name in ((PAPER_METHOD, f"paper ({_label(PAPER_METHOD)})"), ("vlmgloc", "recommended (VLM-GLoc)")):
+        s, k = methods[method], kidnap.get(method, {})
+        median = k.get("median_time_to_recover_s")
+        rows.append([name, format_pct(s["global_success"]), format_pct(s["tracking_success"]), format_pair(s["t_ate"]),
+                     format_pct(s.get("coverage")), format_pct(k.get("recovered")),
+                     "n/a" if median is None else f"{median:.1f}"])
+    return header, rows
+
+
 def kidnap_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the kidnapped-robot table (empty rows when no sequence had a kidnap)."""
     header = ["Method", "Localized before %", "Recovered %", "Median time to recover (s)", "Tracked after %",
@@ -319,6 +337,13 @@ def render_report(results: dict[str, Any], plots: dict[str, str] | None = None) 
                   "Each test sequence has a kidnap event (the robot carried away unseen by odometry). Recovered: "
                   "converged again within the first 80% of the time left after the kidnap; tracked after: the final "
                   "converged stretch starts after the kidnap, within its 95% cutoff.", "",
+                  _markdown_table(header, rows)]
+
+    header, rows = operating_point_table(results)
+    if rows:
+        lines += ["", "## Operating points: the paper's settings vs the recommended ones (VLM-GLoc)", "",
+                  "Same runs as above; `paper-*` reproduces the paper's Appendix A, the recommended preset keeps "
+                  "range weighting after convergence and recovers from wrong modes (docs/localization.md).", "",
                   _markdown_table(header, rows)]
 
     ablation_rows = _ablation_rows(results)
