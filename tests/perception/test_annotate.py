@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.perception.vlm.conftest import GEMINI_KEY, gemini_key  # noqa: F401 (fixture)
+from tests.perception.vlm.conftest import GEMINI_KEY, dead_url, gemini_key  # noqa: F401 (fixtures)
 from tests.perception.vlm.fake_servers import Recorded, Reply, ScriptedServer, gemini_body, gemini_error, openai_body
 from vlmgloc.cli import main
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter, Frame
@@ -286,3 +286,113 @@ def test_cli_openai_compatible_local_server(tmp_path, monkeypatch):
                      "--base-url", server.url + "/v1", "--cache", str(tmp_path / "c.sqlite")])
         assert code == 0 and server.hits == N_FRAMES
     assert frames_of(root)[0]["vlm"]["model"] == "qwen2.5-vl"
+
+
+# ------------------------------------------------------------------ never lose an annotation (issue 15)
+def stored_annotations(root: Path) -> list[dict]:
+    return [f["annotation"] for f in frames_of(root)]
+
+
+@pytest.mark.parametrize("reply", [
+    "unreachable",
+    Reply(500, gemini_error(500, "INTERNAL", "boom")),
+    Reply(200, gemini_body("no JSON here at all")),
+    Reply(200, gemini_body("[]")),
+])
+def test_a_failed_or_empty_answer_never_replaces_an_annotation_on_disk(tmp_path, gemini_key, dead_url, reply):
+    root = make_dataset(tmp_path / "ds", stored=True)
+    before = stored_annotations(root)
+    if reply == "unreachable":
+        report = annotate_sequence(Dataset.open(root), "walk", client=client_for(dead_url, tmp_path / "c.sqlite", 1))
+    else:
+        with ScriptedServer([reply]) as server:
+            report = annotate_sequence(Dataset.open(root), "walk",
+                                       client=client_for(server.url, tmp_path / "c.sqlite", 1))
+    assert stored_annotations(root) == before
+    attempts = [f["vlm_last_attempt"] for f in frames_of(root)]
+    assert {a["status"] for a in attempts} == ({"empty"} if reply != "unreachable" and reply.body == gemini_body("[]")
+                                               else {"failed"})
+    assert report.failed == (0 if attempts[0]["status"] == "empty" else N_FRAMES)
+    with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:  # a later good answer replaces it
+        annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c2.sqlite"))
+    assert all(len(a["objects"]) == 2 for a in stored_annotations(root))
+    assert not any("vlm_last_attempt" in f for f in frames_of(root))
+
+
+def test_cli_exits_non_zero_with_a_count_when_frames_fail(tmp_path, monkeypatch, dead_url, capsys):
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    root = make_dataset(tmp_path / "ds", stored=True)
+    before = stored_annotations(root)
+    code = main(["annotate", str(root), "--sequence", "walk", "--backend", "openai", "--base-url", dead_url + "/v1",
+                 "--model", "m", "--max-attempts", "1", "--cache", str(tmp_path / "c.sqlite")])
+    assert code == 1
+    assert f"{N_FRAMES} of {N_FRAMES} frames failed" in capsys.readouterr().err
+    assert stored_annotations(root) == before
+
+
+def test_nan_scan_ranges_are_written_as_null_and_no_temp_file_is_left(tmp_path, gemini_key):
+    root = make_dataset(tmp_path / "ds")
+    path = root / "sequences" / "walk" / "frames.jsonl"
+    lines = path.read_text().splitlines()
+    first = json.loads(lines[0])
+    first["scan"] = {"angle_min": -1.0, "angle_increment": 1.0, "range_max": 10.0, "ranges": [1.0, None, 2.0]}
+    lines[0] = json.dumps(first).replace('"ranges": [1.0, null, 2.0]', '"ranges": [1.0, NaN, 2.0]')
+    assert "NaN" in lines[0]
+    path.write_text("\n".join(lines) + "\n")
+    with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
+        report = annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"))
+    assert report.ok == N_FRAMES
+    written = path.read_text().splitlines()[0]
+    assert "NaN" not in written and json.loads(written)["scan"]["ranges"] == [1.0, None, 2.0]
+    assert sorted(p.name for p in path.parent.iterdir()) == ["depth", "frames.jsonl", "images"]
+
+
+# ------------------------------------------------------------------ one writer per sequence (issue 15)
+def test_a_second_annotate_of_the_same_sequence_is_refused_naming_the_owner_pid(tmp_path, gemini_key):
+    import subprocess
+    import sys
+
+    root = make_dataset(tmp_path / "ds", stored=True)
+    frames_path = root / "sequences" / "walk" / "frames.jsonl"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; "
+         "from vlmgloc.perception.annotate import SequenceLock; "
+         f"lock = SequenceLock(Path({str(frames_path)!r})).acquire(); print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(Exception, match=f"already being annotated by pid {holder.pid}"):
+            annotate_sequence(Dataset.open(root), "walk", client=client_for("http://127.0.0.1:9", tmp_path / "c"))
+    finally:
+        holder.kill()
+        holder.wait()
+    with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:  # a killed owner leaves no stale lock
+        report = annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"))
+    assert report.ok == N_FRAMES
+
+
+def test_concurrent_annotate_runs_one_writer_the_file_stays_valid(tmp_path, gemini_key):
+    import threading
+
+    root = make_dataset(tmp_path / "ds")
+    errors: list[str] = []
+    reports = []
+
+    def one_run(index: int) -> None:
+        try:
+            with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER), delay_s=0.05)]) as server:
+                reports.append(annotate_sequence(Dataset.open(root), "walk",
+                                                 client=client_for(server.url, tmp_path / f"c{index}.sqlite")))
+        except Exception as error:  # noqa: BLE001 (collected and checked below)
+            errors.append(str(error))
+
+    threads = [threading.Thread(target=one_run, args=(i,)) for i in range(3)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert len(reports) >= 1 and len(reports) + len(errors) == 3
+    assert all("already being annotated" in e for e in errors)
+    assert all(len(f["annotation"]["objects"]) == 2 for f in frames_of(root))
+    assert read_lines(root)[-1] == "{this line is broken"
+    assert sorted(p.name for p in (root / "sequences" / "walk").iterdir()) == ["depth", "frames.jsonl", "images"]

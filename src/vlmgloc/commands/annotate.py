@@ -44,6 +44,8 @@ def annotate(
     """Run every frame of the dataset through a VLM and write the parsed annotations into frames.jsonl.
 
     Answers are cached: a run stopped halfway resumes where it stopped, and no request is sent twice.
+    A failed or empty answer never replaces an annotation already on disk; the exit code is 1 when
+    any frame failed.
     """
     import numpy as np
     from rich.console import Console
@@ -121,6 +123,13 @@ def annotate(
     Console().print(table)
     if client is not None:
         console.print(stats_text())
+    failed = sum(r.failed for r in reports)
+    if failed:
+        from vlmgloc.errors import VlmBackendError
+
+        total = sum(r.frames for r in reports)
+        raise VlmBackendError(f"{failed} of {total} frames failed (annotations already on disk were kept; "
+                              "see vlm_last_attempt / vlm.status in frames.jsonl): run annotate again to retry them")
 
 
 def register(app: typer.Typer) -> None:

@@ -9,16 +9,17 @@ image (median of the valid pixels in the box) when the frame has one.
 Every answer goes through the SQLite cache, so a run killed halfway resumes where it stopped
 without a repeated request. A frame that fails is marked (``vlm.status = "failed"``, the raw text
 kept) and never stops the run; only a back end that cannot work at all (rejected key, unknown
-model) stops it. ``frames.jsonl`` is rewritten atomically once a sequence is done, the original
-kept as ``frames.jsonl.bak`` until the new file is in place; lines this pipeline cannot read are
-written back unchanged.
+model) stops it. A failed or empty answer never replaces an annotation already on disk (the
+outcome goes to ``vlm_last_attempt`` instead). One run at a time may annotate a sequence
+(:class:`SequenceLock`); ``frames.jsonl`` is rewritten atomically (unique temp file, rename) once
+the sequence is done, and lines this pipeline cannot read are written back unchanged.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import shutil
+import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
@@ -56,6 +57,7 @@ __all__ = [
     "annotate_dataset",
     "needs_reask",
     "rewrite_frames",
+    "SequenceLock",
 ]
 
 log = logging.getLogger(__name__)
@@ -314,33 +316,122 @@ class _FrameAnnotator:
         return FrameOutcome(line, status, annotation_to_dict(annotation), info)
 
 
-def rewrite_frames(path: Path, outcomes: dict[int, FrameOutcome]) -> Path:
-    """Write ``outcomes`` into ``frames.jsonl`` atomically; the original stays as ``.bak`` until done.
+def _item_count(annotation: Any) -> int:
+    """Objects or products in a stored annotation (0 for anything unreadable)."""
+    if not isinstance(annotation, dict):
+        return 0
+    items = annotation.get("objects", annotation.get("products"))
+    return len(items) if isinstance(items, list) else 0
 
-    A skipped frame keeps whatever annotation it had; a failed one loses it (the run's answer is
-    "none") and gets ``vlm.status = "failed"`` with the raw text; lines without an outcome (ones the
-    dataset reader skips) are copied unchanged.
+
+def _keeps_previous(outcome: FrameOutcome, previous: Any) -> bool:
+    """Whether this run's outcome must not replace the annotation already on disk.
+
+    A failed frame, a frame whose grids partly failed, and an empty answer never replace an
+    annotation that holds items: nothing already annotated is ever lost to a bad run.
     """
-    backup = path.with_name(path.name + ".bak")
-    tmp = path.with_name(path.name + ".tmp")
-    shutil.copy2(path, backup)
-    with path.open("r", encoding="utf-8", errors="replace") as source, tmp.open("w", encoding="utf-8") as target:
+    if _item_count(previous) == 0:
+        return False
+    if outcome.status == "failed" or outcome.info.get("failed_grids"):
+        return True
+    return outcome.annotation is not None and _item_count(outcome.annotation) == 0
+
+
+def rewrite_frames(path: Path, outcomes: dict[int, FrameOutcome]) -> Path:
+    """Write ``outcomes`` into ``frames.jsonl`` atomically (unique temp file, fsync, rename).
+
+    A skipped frame keeps its line unchanged. A new answer replaces the annotation with
+    ``vlm = {"status": ..., ...}``; a failed (or empty) answer never replaces an annotation already
+    on disk: that annotation and its ``vlm`` record stay, and the run's outcome goes to
+    ``vlm_last_attempt`` (a failed frame without an earlier annotation gets ``vlm.status =
+    "failed"`` with the raw text). Lines without an outcome (ones the dataset reader skips) are
+    copied unchanged. Call it only under :class:`SequenceLock`.
+    """
+    from vlmgloc.jsonio import atomic_write_text, dumps_json
+
+    lines: list[str] = []
+    with path.open("r", encoding="utf-8", errors="surrogateescape") as source:
         for number, raw in enumerate(source, start=1):
             outcome = outcomes.get(number)
             if outcome is None or outcome.status == "skipped":
-                target.write(raw if raw.endswith("\n") else raw + "\n")
+                lines.append(raw if raw.endswith("\n") else raw + "\n")
                 continue
             data = json.loads(raw)
-            if outcome.annotation is None:
-                data.pop("annotation", None)
+            record = {"status": outcome.status} | outcome.info
+            if _keeps_previous(outcome, data.get("annotation")):
+                data["vlm_last_attempt"] = record | ({"status": "empty"} if outcome.status != "failed"
+                                                     and not outcome.info.get("failed_grids") else {})
             else:
-                data["annotation"] = outcome.annotation
-            data["vlm"] = {"status": outcome.status} | outcome.info
-            target.write(json.dumps(data, ensure_ascii=False, separators=(",", ":"), allow_nan=False))
-            target.write("\n")
-    tmp.replace(path)
-    backup.unlink()
+                if outcome.annotation is None:
+                    data.pop("annotation", None)
+                else:
+                    data["annotation"] = outcome.annotation
+                data["vlm"] = record
+                data.pop("vlm_last_attempt", None)
+            lines.append(dumps_json(data) + "\n")
+    atomic_write_text(path, "".join(lines), encoding="utf-8", errors="surrogateescape")
     return path
+
+
+class SequenceLock:
+    """One annotate writer per sequence: an exclusive ``flock`` on ``.frames.jsonl.lock`` beside the frames.
+
+    The lock file holds the owner's pid, so a second run fails at once with "already being
+    annotated by pid N". The operating system drops the lock when its process dies (even by
+    ``kill -9``), so a stale lock file never blocks a later run.
+    """
+
+    def __init__(self, frames_path: Path):
+        self.frames_path = frames_path
+        self.path = frames_path.with_name("." + frames_path.name + ".lock")
+        self._handle: Any = None
+
+    def _owner(self) -> str:
+        try:
+            text = self.path.read_text(encoding="utf-8").strip()
+        except OSError:
+            return "another process"
+        return f"pid {text}" if text.isdigit() else "another process"
+
+    def acquire(self) -> "SequenceLock":
+        import fcntl
+
+        while True:
+            handle = open(self.path, "a+", encoding="utf-8")  # noqa: SIM115 (held until release)
+            try:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                handle.close()
+                raise DatasetError(f"this sequence is already being annotated by {self._owner()}; wait for it "
+                                   "to finish (or stop it) and run again", path=self.frames_path) from None
+            try:
+                same = os.fstat(handle.fileno()).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:  # not a lock file the previous owner unlinked after we opened it
+                break
+            handle.close()
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        self._handle = handle
+        return self
+
+    def release(self) -> None:
+        if self._handle is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+        finally:
+            self._handle.close()
+            self._handle = None
+
+    def __enter__(self) -> "SequenceLock":
+        return self.acquire()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.release()
 
 
 ProgressCallback = Callable[[FrameOutcome], None]
@@ -360,9 +451,16 @@ def annotate_sequence(dataset: Dataset, sequence_name: str, client: VlmClient | 
     if dataset.domain == "grocery" and replay is None and detector is None:
         raise VlmGlocError("grocery frames need a product detector (--detector-weights or --boxes-file)")
     sequence = dataset.sequence(sequence_name)
-    annotator = _FrameAnnotator(sequence, dataset.domain, client, replay, detector, options)
+    with SequenceLock(sequence.frames_path):
+        return _annotate_locked(sequence, dataset.domain, client, replay, detector, options, on_frame, write)
+
+
+def _annotate_locked(sequence: Sequence, domain: str, client: VlmClient | None, replay: ReplayBackend | None,
+                     detector: Detector | None, options: AnnotateOptions, on_frame: ProgressCallback | None,
+                     write: bool) -> SequenceReport:
+    annotator = _FrameAnnotator(sequence, domain, client, replay, detector, options)
     jobs = [(line, frame) for line, frame, _ in sequence.iter_checked() if frame is not None]
-    report = SequenceReport(sequence_name)
+    report = SequenceReport(sequence.name)
     outcomes: dict[int, FrameOutcome] = {}
     lock = threading.Lock()
 
@@ -375,20 +473,27 @@ def annotate_sequence(dataset: Dataset, sequence_name: str, client: VlmClient | 
             on_frame(outcome)
 
     workers = max(1, int(options.max_concurrency)) if replay is None else 1
-    if workers == 1:
-        for line, frame in jobs:
-            run(line, frame)
-    else:
-        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vlm")
-        try:
-            futures = [pool.submit(run, line, frame) for line, frame in jobs]
-            done, _ = wait(futures, return_when=FIRST_EXCEPTION)
-            for future in done:
-                future.result()
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
-        pool.shutdown(wait=True)
+    try:
+        if workers == 1:
+            for line, frame in jobs:
+                run(line, frame)
+        else:
+            pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vlm")
+            try:
+                futures = [pool.submit(run, line, frame) for line, frame in jobs]
+                done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+                for future in done:
+                    future.result()
+            except BaseException:
+                if client is not None:
+                    client.cancel()  # in-flight requests stop within a fraction of a second, no more retries
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+            pool.shutdown(wait=True)
+    except BaseException:
+        if client is not None:
+            client.cancel()
+        raise
     if write and outcomes:
         report.written = rewrite_frames(sequence.frames_path, outcomes)
     return report

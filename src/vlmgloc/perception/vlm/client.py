@@ -111,6 +111,15 @@ class VlmClient:
         self.retrier = retrier or Retrier()
         self.rate_limiter = rate_limiter
         self.stats = CallStats()
+        self.cancelled = threading.Event()
+
+    def cancel(self) -> None:
+        """Stop: no new request, no further retry, and in-flight requests end as soon as they can (Ctrl-C)."""
+        self.cancelled.set()
+        self.retrier.cancel()
+        stop = getattr(self.backend, "cancel", None)
+        if callable(stop):
+            stop()
 
     def request_key(self, images: list[bytes], prompt: str, schema: dict[str, Any] | None) -> tuple[str, dict[str, Any]]:
         """Cache key and the parameters it covers for one request."""

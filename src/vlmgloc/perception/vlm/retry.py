@@ -88,6 +88,11 @@ class Retrier:
         self.sleep = sleep
         self._lock = threading.Lock()
         self.retries = 0
+        self.cancelled = threading.Event()
+
+    def cancel(self) -> None:
+        """No further retry; a wait in progress ends at once (Ctrl-C)."""
+        self.cancelled.set()
 
     def _draw(self) -> float | None:
         if self.rng is None:
