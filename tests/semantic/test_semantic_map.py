@@ -143,3 +143,49 @@ def test_constructor_rejects_inconsistent_arrays():
         SemanticMap(grid, np.zeros(grid.n_cells), ["", "a"], np.ones((2, 384)))
     with pytest.raises(SemanticMapError, match="outside"):
         SemanticMap(grid, np.full(grid.n_cells, 2), ["", "a"], emb)
+
+
+def _other_map() -> SemanticMap:
+    """The small map with different strings per cell (a map of another building, say)."""
+    sm = small_map()
+    return SemanticMap(grid=sm.grid, string_index=sm.string_index[::-1].copy(), strings=sm.strings,
+                       string_embeddings=sm.string_embeddings, class_names=sm.class_names,
+                       class_vectors=sm.class_vectors[::-1].copy(), landmarks=sm.landmarks,
+                       encoder_name=sm.encoder_name, encoder_fingerprint=sm.encoder_fingerprint,
+                       map_hash=sm.map_hash, config=sm.config)
+
+
+@pytest.mark.parametrize("killed_at", [1, 2])
+def test_a_save_killed_between_its_renames_never_loads_as_a_valid_map(tmp_path, monkeypatch, killed_at):
+    """Fault injection: the process dies at the first or second rename of a save over an older map."""
+    import os
+
+    folder = small_map().save(tmp_path / "m")
+    real_replace = os.replace
+    calls = {"n": 0}
+
+    def dying_replace(src, dst):
+        calls["n"] += 1
+        if calls["n"] == killed_at:
+            raise KeyboardInterrupt("killed")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", dying_replace)
+    with pytest.raises(KeyboardInterrupt):
+        _other_map().save(folder)
+    monkeypatch.setattr(os, "replace", real_replace)
+    if killed_at == 1:  # nothing renamed yet: the old map is intact
+        assert np.array_equal(SemanticMap.load(folder).string_index, small_map().string_index)
+    else:  # new arrays beside the old meta: refused, never a silently wrong map
+        with pytest.raises(SemanticMapError, match="does not belong"):
+            SemanticMap.load(folder)
+    assert not [p.name for p in folder.iterdir() if p.name.endswith(".tmp")]
+    _other_map().save(folder)
+    assert np.array_equal(SemanticMap.load(folder).string_index, _other_map().string_index)
+
+
+def test_arrays_copied_from_another_map_are_refused(tmp_path):
+    first, second = small_map().save(tmp_path / "a"), _other_map().save(tmp_path / "b")
+    (first / "arrays.npz").write_bytes((second / "arrays.npz").read_bytes())
+    with pytest.raises(SemanticMapError, match="content hash"):
+        SemanticMap.load(first)

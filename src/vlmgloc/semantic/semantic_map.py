@@ -345,7 +345,19 @@ class SemanticMap:
 
     # ----------------------------------------------------------------- persistence
     def save(self, folder: str | Path) -> Path:
-        """Write ``arrays.npz`` (no pickles) and ``meta.json`` into ``folder``; returns the folder."""
+        """Write ``arrays.npz`` (no pickles) and ``meta.json`` into ``folder`` as one unit; returns the folder.
+
+        ``meta.json`` records the SHA-256 of the ``arrays.npz`` it belongs to, and :meth:`load`
+        checks it: a save killed between the two renames (new arrays, old meta) is refused at load
+        instead of loading as a valid but wrong map. Both files are written completely under unique
+        temporary names before either is renamed into place.
+        """
+        import hashlib
+        import os
+        import tempfile
+
+        from vlmgloc.jsonio import atomic_write_text, dumps_json
+
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         data, offsets = pack_strings(self.strings)
@@ -357,26 +369,35 @@ class SemanticMap:
             "strings_utf8": data,
             "string_offsets": offsets,
         }
-        tmp = folder / (ARRAYS_FILE + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(folder / ARRAYS_FILE)
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "grid": {"origin": list(self.grid.origin), "spacing": self.grid.spacing,
-                     "heading_bins": self.grid.heading_bins, "shape": list(self.grid.shape)},
-            "n_cells": self.n_cells,
-            "n_strings": len(self.strings),
-            "dim": self.dim,
-            "class_names": self.class_names,
-            "encoder": {"name": self.encoder_name, "fingerprint": self.encoder_fingerprint},
-            "map_hash": self.map_hash,
-            "config": self.config,
-            "visibility": None if self.visibility is None else self.visibility.to_dict(),
-            "landmarks": [lm.to_dict() for lm in self.landmarks],
-        }
-        tmp_meta = folder / (META_FILE + ".tmp")
-        tmp_meta.write_text(json.dumps(meta, indent=1))
-        tmp_meta.replace(folder / META_FILE)
+        handle, tmp_name = tempfile.mkstemp(dir=folder, prefix="." + ARRAYS_FILE + ".", suffix=".tmp")
+        tmp = Path(tmp_name)
+        try:
+            with os.fdopen(handle, "wb") as out:
+                np.savez_compressed(out, **arrays)
+                out.flush()
+                os.fsync(out.fileno())
+            digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
+            meta = {
+                "format_version": FORMAT_VERSION,
+                "arrays_sha256": digest,
+                "grid": {"origin": list(self.grid.origin), "spacing": self.grid.spacing,
+                         "heading_bins": self.grid.heading_bins, "shape": list(self.grid.shape)},
+                "n_cells": self.n_cells,
+                "n_strings": len(self.strings),
+                "dim": self.dim,
+                "class_names": self.class_names,
+                "encoder": {"name": self.encoder_name, "fingerprint": self.encoder_fingerprint},
+                "map_hash": self.map_hash,
+                "config": self.config,
+                "visibility": None if self.visibility is None else self.visibility.to_dict(),
+                "landmarks": [lm.to_dict() for lm in self.landmarks],
+            }
+            meta_text = dumps_json(meta, indent=1)
+            tmp.replace(folder / ARRAYS_FILE)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        atomic_write_text(folder / META_FILE, meta_text)
         return folder
 
     @classmethod
@@ -389,9 +410,11 @@ class SemanticMap:
             if not path.is_file():
                 raise SemanticMapError(f"not a semantic map folder: {path.name} is missing", path=folder)
         try:
-            meta = json.loads(meta_path.read_text())
+            meta = json.loads(meta_path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as error:
             raise SemanticMapError(f"not valid JSON ({error.msg})", path=meta_path, line=error.lineno) from None
+        except (UnicodeDecodeError, RecursionError, OSError) as error:
+            raise SemanticMapError(f"cannot read: {type(error).__name__}", path=meta_path) from None
         if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
             raise SemanticMapError(
                 f"unsupported semantic map format_version {meta.get('format_version') if isinstance(meta, dict) else None!r}"
@@ -410,6 +433,18 @@ class SemanticMap:
                 f"{occupancy_map.content_hash}" + (f" ({occupancy_map.source})" if occupancy_map.source else "")
                 + ": rebuild the map (vlmgloc build-map)", path=folder,
             )
+        expected = meta.get("arrays_sha256")
+        if expected is not None:
+            import hashlib
+
+            try:
+                actual = hashlib.sha256(arrays_path.read_bytes()).hexdigest()
+            except OSError as error:
+                raise SemanticMapError(f"cannot read {ARRAYS_FILE}: {error}", path=folder) from None
+            if actual != expected:
+                raise SemanticMapError(
+                    f"{ARRAYS_FILE} does not belong to {META_FILE} (content hash differs: an interrupted save or a "
+                    "file copied from another map): rebuild the map (vlmgloc build-map)", path=folder)
         try:
             with np.load(arrays_path, allow_pickle=False) as npz:
                 arrays = {name: npz[name] for name in npz.files}
