@@ -99,6 +99,7 @@ def build_map(
 
     console = Console()
     data = Dataset.open(dataset)
+    folder = data.check_output(out if out is not None else data.root / "semantic_map", folder=True)
     config = load_config(preset or data.domain, config_file)
     if encoder_name.lower() == "hashing":
         config.encoder.model = "hashing"
@@ -107,7 +108,6 @@ def build_map(
     started = time.perf_counter()
     encoder = load_encoder(config.encoder)
     semantic_map = build_semantic_map(data, config, encoder, progress=progress)
-    folder = out if out is not None else data.root / "semantic_map"
     semantic_map.save(folder)
     save_config(config, folder / "config.yaml")
     console.print(

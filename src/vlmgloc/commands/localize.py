@@ -14,7 +14,7 @@ def localize(
     sequence: str = typer.Option(..., "--sequence", help="the sequence to localize in"),
     method: str = typer.Option("vlmgloc", "--method", help="vlmgloc, amcl or fcs"),
     out: Path = typer.Option(..., "--out", help="estimate trajectory (TUM); the resolved config goes beside it"),
-    seed: int = typer.Option(0, "--seed", help="random seed of the particle filter"),
+    seed: int = typer.Option(0, "--seed", min=0, help="random seed of the particle filter (>= 0)"),
     preset: str | None = typer.Option(None, "--preset", help="lab, grocery (recommended), paper-lab or paper-grocery (default: the dataset's domain's)"),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
     semantic_map_dir: Path | None = typer.Option(None, "--semantic-map",
@@ -42,6 +42,8 @@ def localize(
     if method not in METHODS:
         raise LocalizationError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
     data = Dataset.open(dataset)
+    data.check_output(out)
+    data.check_output(out.with_name(out.stem + ".config.yaml"))
     overrides = {} if recovery is None else {"recovery": {"enabled": recovery}}
     config = load_config(preset or data.domain, config_file, overrides)
     frames = data.sequence(sequence).load()

@@ -8,15 +8,22 @@ writer never breaks an older reader.
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator, model_validator
 
-__all__ = ["CameraModel", "SequenceLists", "DatasetInfo", "SequenceEvent", "Scan", "Frame", "Domain"]
+__all__ = ["CameraModel", "SequenceLists", "DatasetInfo", "SequenceEvent", "Scan", "Frame", "Domain",
+           "FORMAT_VERSION", "MAX_POSITION_M", "KNOWN_FRAME_KEYS"]
 
 Domain = Literal["lab", "grocery"]
+FORMAT_VERSION = 1
+"""The newest ``dataset.yaml`` ``format_version`` this reader understands."""
+MAX_POSITION_M = 1.0e7
+"""Largest |x| or |y| of a pose (10 000 km): anything beyond is a unit or parsing error, not a building."""
+StrictFloat = Annotated[float, Strict()]
+"""A JSON number (an integer is fine); ``true`` and ``"1.0"`` are refused, not silently converted."""
 
 
 class CameraModel(BaseModel):
@@ -105,7 +112,7 @@ class DatasetInfo(BaseModel):
     camera: CameraModel
     sequences: SequenceLists
     map: str = "map.yaml"
-    format_version: int = 1
+    format_version: int = FORMAT_VERSION
     events: dict[str, list[SequenceEvent]] = Field(
         default_factory=dict, description="optional per-sequence events, e.g. {test_00: [{t: 75.0, kind: kidnap}]}")
 
@@ -117,18 +124,28 @@ class DatasetInfo(BaseModel):
             raise ValueError(f"events name sequence(s) {', '.join(unknown)} that the dataset does not list")
         return self
 
+    @field_validator("format_version", mode="before")
+    @classmethod
+    def _known_version(cls, value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"format_version must be an integer, got {value!r}")
+        if not 1 <= value <= FORMAT_VERSION:
+            raise ValueError(f"format_version {value} is not one this vlmgloc reads (1..{FORMAT_VERSION}): "
+                             "upgrade vlmgloc, or check the file")
+        return value
+
 
 class Scan(BaseModel):
     """A planar range scan; ``None``/NaN ranges are no-returns."""
 
     model_config = ConfigDict(extra="allow")
 
-    angle_min: float
-    angle_increment: float
-    range_min: float = Field(0.0, ge=0.0)
-    range_max: float = Field(gt=0.0)
-    ranges: list[float | None]
-    angle_max: float | None = None
+    angle_min: StrictFloat
+    angle_increment: StrictFloat
+    range_min: StrictFloat = Field(0.0, ge=0.0)
+    range_max: StrictFloat = Field(gt=0.0)
+    ranges: list[StrictFloat | None]
+    angle_max: StrictFloat | None = None
 
     @model_validator(mode="after")
     def _check(self) -> "Scan":
@@ -162,14 +179,31 @@ def _pose(value: Any, name: str) -> tuple[float, float, float]:
     if value is None:
         raise ValueError(f"{name} is null")
     if not isinstance(value, (list, tuple)) or len(value) != 3:
-        raise ValueError(f"{name} must be [x, y, theta], got {value!r}")
+        raise ValueError(f"{name} must be [x, y, theta], got {_short(value)}")
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+        raise ValueError(f"{name} must hold three numbers, got {_short(value)}")
     try:
         pose = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must hold three numbers, got {value!r}") from None
+    except OverflowError:
+        raise ValueError(f"{name} has a number too large: {_short(value)}") from None
     if not all(math.isfinite(v) for v in pose):
-        raise ValueError(f"{name} has NaN or infinite values: {value!r}")
+        raise ValueError(f"{name} has NaN or infinite values: {_short(value)}")
+    if max(abs(pose[0]), abs(pose[1])) > MAX_POSITION_M:
+        raise ValueError(f"{name} position {_short(value)} is more than {MAX_POSITION_M:g} m from the origin")
     return pose  # type: ignore[return-value]
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    try:
+        text = repr(value)
+    except ValueError:
+        return "<a number too long to print>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+KNOWN_FRAME_KEYS = frozenset({"t", "odom", "gt", "scan", "image", "depth", "annotation", "extra_annotations",
+                              "vlm", "vlm_last_attempt"})
+"""Frame keys the contract defines or vlmgloc writes (others are kept, and reported once per sequence)."""
 
 
 class Frame(BaseModel):
@@ -177,7 +211,7 @@ class Frame(BaseModel):
 
     model_config = ConfigDict(extra="allow")
 
-    t: float
+    t: StrictFloat
     odom: tuple[float, float, float]
     gt: tuple[float, float, float] | None = None
     scan: Scan | None = None

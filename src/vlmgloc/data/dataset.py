@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -19,12 +18,12 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from vlmgloc.data.contract import CameraModel, DatasetInfo, Frame, SequenceEvent
+from vlmgloc.data.contract import KNOWN_FRAME_KEYS, CameraModel, DatasetInfo, Frame, SequenceEvent
 from vlmgloc.errors import DatasetError, MapError
+from vlmgloc.jsonio import dumps_json
 from vlmgloc.maps import OccupancyMap, load_map, save_map
 
 __all__ = [
@@ -54,6 +53,27 @@ class Problem:
 
     def __str__(self) -> str:
         return f"{self.path}:{self.line}: {self.message}" if self.line is not None else f"{self.path}: {self.message}"
+
+
+MAX_NESTING = 64
+"""Deepest nesting of lists/objects a frame may hold (deeper: the frame is skipped with a reason)."""
+
+
+def _nesting_exceeds(value: Any, limit: int) -> bool:
+    """Whether ``value`` nests lists/dicts more than ``limit`` levels deep (iterative: no recursion)."""
+    stack = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, dict):
+            children = item.values()
+        elif isinstance(item, list):
+            children = item
+        else:
+            continue
+        if depth > limit:
+            return True
+        stack.extend((child, depth + 1) for child in children if isinstance(child, (dict, list)))
+    return False
 
 
 def _pydantic_message(error: ValidationError) -> str:
@@ -101,6 +121,7 @@ class Sequence:
             raise DatasetError(f"sequence '{self.name}' has no {FRAMES_FILE}", path=self.frames_path)
         last_t: float | None = None
         n_ranges: int | None = None
+        warned: set[str] = set()
         with self.frames_path.open("r", encoding="utf-8", errors="replace") as handle:
             for number, raw in enumerate(handle, start=1):
                 text = raw.strip()
@@ -111,9 +132,20 @@ class Sequence:
                 except json.JSONDecodeError as error:
                     yield number, None, f"malformed JSON ({error.msg} at column {error.colno})"
                     continue
+                except RecursionError:
+                    yield number, None, f"nested more than {MAX_NESTING} levels deep"
+                    continue
                 if not isinstance(data, dict):
                     yield number, None, f"a frame must be a JSON object, got {type(data).__name__}"
                     continue
+                if _nesting_exceeds([v for k, v in data.items() if k != "scan"], MAX_NESTING):
+                    yield number, None, f"nested more than {MAX_NESTING} levels deep"
+                    continue
+                unknown = set(data) - KNOWN_FRAME_KEYS - warned
+                if unknown:
+                    warned |= unknown
+                    log.warning("%s:%d: unknown frame key(s) %s kept but not used (reported once per sequence)",
+                                self.frames_path, number, ", ".join(sorted(map(str, unknown))))
                 try:
                     frame = Frame.model_validate(data)
                 except ValidationError as error:
@@ -183,7 +215,12 @@ class Dataset:
         if not path.is_file():
             raise DatasetError(f"not a dataset: no {DATASET_FILE} in this folder", path=root)
         try:
-            data = yaml.safe_load(path.read_text())
+            data = yaml.safe_load(path.read_bytes().decode("utf-8"))
+        except UnicodeDecodeError as error:
+            raise DatasetError(f"not UTF-8 text (byte 0x{error.object[error.start]:02x} at offset {error.start})",
+                               path=path) from None
+        except RecursionError:
+            raise DatasetError("nested too deeply", path=path) from None
         except yaml.YAMLError as error:
             mark = getattr(error, "problem_mark", None)
             raise DatasetError(f"not valid YAML: {getattr(error, 'problem', error)}", path=path,
@@ -194,6 +231,11 @@ class Dataset:
             info = DatasetInfo.model_validate(data)
         except ValidationError as error:
             raise DatasetError(_pydantic_message(error), path=path) from None
+        unknown = sorted(str(k) for k in (info.model_extra or {}))
+        unknown += sorted(f"camera.{k}" for k in (info.camera.model_extra or {}))
+        if unknown:
+            log.warning("%s: unknown key(s) %s kept but not used (a typo, or a newer format?)", path,
+                        ", ".join(unknown))
         return cls(root, info)
 
     @property
@@ -232,6 +274,38 @@ class Dataset:
             )
         return Sequence(self, name)
 
+    def protected_paths(self) -> list[Path]:
+        """The dataset's own files (``dataset.yaml``, the map YAML and image), resolved."""
+        paths = [(self.root / DATASET_FILE).resolve(), self.map_path.resolve()]
+        try:
+            from vlmgloc.maps import load_map_metadata
+
+            paths.append(Path(load_map_metadata(self.map_path)["image"]).resolve())
+        except MapError:
+            pass
+        return paths
+
+    def check_output(self, path: str | Path, folder: bool = False, option: str = "--out") -> Path:
+        """Refuse an output path that would overwrite the recording; returns ``path``.
+
+        Refused: ``dataset.yaml``, the map files, anything under ``sequences/`` (frames, images,
+        depth) and the dataset folder itself; an existing folder where a file is written
+        (``folder=False``) or an existing file where a folder is written (``folder=True``).
+        """
+        path = Path(path)
+        resolved = path.resolve()
+        root = self.root.resolve()
+        sequences = root / "sequences"
+        if resolved == root or resolved in self.protected_paths() or sequences == resolved \
+                or sequences in resolved.parents:
+            raise DatasetError(f"{option} {path} would overwrite the dataset's own files; write outside "
+                               f"{DATASET_FILE}, the map and sequences/ (e.g. {self.root / 'runs'})", path=path)
+        if not folder and path.is_dir():
+            raise DatasetError(f"{option} is a folder; give a file name (e.g. {path / 'estimate.tum'})", path=path)
+        if folder and path.exists() and not path.is_dir():
+            raise DatasetError(f"{option} is a file, but a folder is written here; give a folder name", path=path)
+        return path
+
     def mapping_sequences(self) -> list[Sequence]:
         return [Sequence(self, n) for n in self.mapping_names]
 
@@ -239,37 +313,27 @@ class Dataset:
         return [Sequence(self, n) for n in self.test_names]
 
 
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        return _json_safe(value.item())
-    if isinstance(value, np.ndarray):
-        return _json_safe(value.tolist())
-    return value
-
-
 def write_frames(path: str | Path, frames: Iterable[Frame | dict[str, Any]]) -> int:
     """Write ``frames.jsonl`` atomically (temp file + rename); NaN/inf become ``null``. Returns the count."""
+    import tempfile
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
+    handle_fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     count = 0
-    with tmp.open("w", encoding="utf-8") as handle:
-        for frame in frames:
-            data = frame.to_json_dict() if isinstance(frame, Frame) else frame
-            try:  # fast path: plain JSON values only
-                line = json.dumps(data, separators=(",", ":"), allow_nan=False)
-            except (TypeError, ValueError):  # NaN/inf or numpy values: clean them first
-                line = json.dumps(_json_safe(data), separators=(",", ":"), allow_nan=False)
-            handle.write(line)
-            handle.write("\n")
-            count += 1
-    tmp.replace(path)
+    try:
+        with os.fdopen(handle_fd, "w", encoding="utf-8") as handle:
+            for frame in frames:
+                data = frame.to_json_dict() if isinstance(frame, Frame) else frame
+                handle.write(dumps_json(data, ensure_ascii=True))
+                handle.write("\n")
+                count += 1
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
     return count
 
 

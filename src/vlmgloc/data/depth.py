@@ -6,6 +6,9 @@ Depth values are what a depth camera measures: distance along the optical axis (
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -14,10 +17,33 @@ from numpy.typing import NDArray
 
 from vlmgloc.errors import DatasetError
 
-__all__ = ["load_depth_image", "box_depth", "MILLIMETRES"]
+__all__ = ["load_depth_image", "box_depth", "open_image", "MILLIMETRES", "MAX_IMAGE_PIXELS"]
 
 MILLIMETRES = 0.001
 """The usual scale of integer depth images (ROS 16UC1, RealSense, the bag importer's PNGs)."""
+MAX_IMAGE_PIXELS = 50_000_000
+"""Largest camera or depth image read (50 megapixels, ~8 200 x 6 100). Checked from the file header
+before decoding, so a small file that claims a huge size (a decompression bomb) is refused."""
+
+
+@contextmanager
+def open_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> Iterator[Any]:
+    """``PIL.Image.open`` with the pixel limit checked before decoding; bad files raise :class:`DatasetError`."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our own limit applies
+            image = Image.open(path)
+    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as error:
+        raise DatasetError(f"cannot read image: {error}", path=path) from None
+    with image:
+        width, height = image.size
+        if width * height > max_pixels:
+            raise DatasetError(f"image is {width} x {height} pixels, more than the {max_pixels:,} accepted "
+                               "(data.depth.MAX_IMAGE_PIXELS)", path=path)
+        yield image
 
 
 def load_depth_image(path: str | Path, depth_scale_m: float = MILLIMETRES) -> NDArray[np.float32]:
@@ -32,11 +58,13 @@ def load_depth_image(path: str | Path, depth_scale_m: float = MILLIMETRES) -> ND
         raise DatasetError("depth image not found", path=path)
     try:
         if path.suffix.lower() == ".npy":
-            raw = np.load(path, allow_pickle=False)
+            mapped = np.load(path, allow_pickle=False, mmap_mode="r")
+            if mapped.size > MAX_IMAGE_PIXELS:
+                raise DatasetError(f"depth array has {mapped.size:,} values, more than the {MAX_IMAGE_PIXELS:,} "
+                                   "accepted (data.depth.MAX_IMAGE_PIXELS)", path=path)
+            raw = np.array(mapped)
         else:
-            from PIL import Image
-
-            with Image.open(path) as image:
+            with open_image(path) as image:
                 raw = np.asarray(image)
     except (OSError, ValueError) as error:
         raise DatasetError(f"cannot read depth image: {error}", path=path) from None

@@ -14,6 +14,7 @@ Image row 0 is the top of the map; the grid keeps row 0 at the bottom, so rows a
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -24,9 +25,18 @@ from PIL import Image, UnidentifiedImageError
 from vlmgloc.errors import MapError
 from vlmgloc.maps.occupancy import OCCUPIED, UNKNOWN, OccupancyMap
 
-__all__ = ["MapMetadata", "load_map", "load_map_metadata", "save_map", "MODES"]
+__all__ = ["MapMetadata", "load_map", "load_map_metadata", "save_map", "MODES", "MAX_MAP_PIXELS",
+           "RESOLUTION_RANGE_M", "MAX_ORIGIN_M"]
 
 MODES = ("trinary", "scale", "raw")
+MAX_MAP_PIXELS = 100_000_000
+"""Largest map image read (100 megapixels: 10 000 x 10 000 cells, a 500 m square at 5 cm; loading one
+that size takes about 3 GB). The size is checked from the image header before any pixel is decoded,
+so a small file that claims a huge size (a decompression bomb) is refused without allocating it."""
+RESOLUTION_RANGE_M = (1e-4, 1e3)
+"""Accepted ``resolution`` in metres per cell: 0.1 mm to 1 km (anything outside is a unit error)."""
+MAX_ORIGIN_M = 1e7
+"""Largest |x| or |y| of the map ``origin`` (10 000 km)."""
 
 
 class MapMetadata(dict):
@@ -70,6 +80,10 @@ def load_map_metadata(yaml_path: str | Path) -> MapMetadata:
     resolution = _number(data, "resolution", path)
     if resolution <= 0:
         raise MapError(f"'resolution' must be positive, got {resolution}", path=path)
+    low, high = RESOLUTION_RANGE_M
+    if not low <= resolution <= high:
+        raise MapError(f"'resolution' {resolution:g} m/cell is outside {low:g}..{high:g} m/cell "
+                       "(metres per cell, e.g. 0.05)", path=path)
     origin = data.get("origin")
     if origin is None:
         raise MapError("missing required key 'origin' [x, y, yaw]", path=path)
@@ -81,6 +95,8 @@ def load_map_metadata(yaml_path: str | Path) -> MapMetadata:
         raise MapError(f"'origin' must hold three numbers, got {origin!r}", path=path) from None
     if not all(np.isfinite(origin_values)):
         raise MapError(f"'origin' must be finite, got {origin!r}", path=path)
+    if max(abs(origin_values[0]), abs(origin_values[1])) > MAX_ORIGIN_M:
+        raise MapError(f"'origin' {origin!r} is more than {MAX_ORIGIN_M:g} m from (0, 0)", path=path)
     occupied = _number(data, "occupied_thresh", path, 0.65)
     free = _number(data, "free_thresh", path, 0.196)
     if not (0.0 <= free <= 1.0 and 0.0 <= occupied <= 1.0):
@@ -109,7 +125,12 @@ def _read_pixels(image_path: Path, yaml_path: Path) -> tuple[np.ndarray, np.ndar
     if not image_path.is_file():
         raise MapError(f"map image '{image_path.name}' not found (looked in {image_path.parent})", path=yaml_path)
     try:
-        with Image.open(image_path) as img:
+        with warnings.catch_warnings(), Image.open(image_path) as img:
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our own limit applies below
+            width, height = img.size
+            if width * height > MAX_MAP_PIXELS:
+                raise MapError(f"map image '{image_path.name}' is {width} x {height} pixels, more than the "
+                               f"{MAX_MAP_PIXELS:,} this reader accepts (maps.io.MAX_MAP_PIXELS)", path=yaml_path)
             img.load()
             mode = img.mode
             if mode in ("I", "I;16", "I;16B", "I;16L"):
@@ -124,7 +145,7 @@ def _read_pixels(image_path: Path, yaml_path: Path) -> tuple[np.ndarray, np.ndar
                 channels = np.asarray(img.convert("L"), dtype=np.float64)[..., None] / 255.0
             else:
                 channels = np.asarray(img.convert("RGB"), dtype=np.float64) / 255.0
-    except (UnidentifiedImageError, OSError) as error:
+    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as error:
         raise MapError(f"cannot read map image '{image_path.name}': {error}", path=yaml_path) from None
     return channels, alpha
 

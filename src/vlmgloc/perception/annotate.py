@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.data import Dataset, Frame
 from vlmgloc.data.dataset import Sequence
-from vlmgloc.data.depth import box_depth, load_depth_image
+from vlmgloc.data.depth import box_depth, load_depth_image, open_image
 from vlmgloc.errors import DatasetError, VlmBackendError, VlmGlocError
 from vlmgloc.perception.annotations import (
     GroceryAnnotation,
@@ -144,14 +144,12 @@ def _with_depth(annotation: LabAnnotation | GroceryAnnotation, depth: NDArray[np
 
 def _sendable_image(path: Path) -> Any:
     """The image file's bytes as they are when a VLM reads the format (PNG, JPEG, WebP, ...), else decoded."""
-    data = path.read_bytes()
-    try:
-        image_mime_type(data)
-        return data
-    except VlmBackendError:
-        from PIL import Image
-
-        with Image.open(path) as image:
+    with open_image(path) as image:  # the pixel limit, checked before anything is decoded or sent
+        data = path.read_bytes()
+        try:
+            image_mime_type(data)
+            return data
+        except VlmBackendError:
             return image.convert("RGB")
 
 
@@ -261,13 +259,11 @@ class _FrameAnnotator:
         return FrameOutcome(line, "partial" if result.dropped else "ok", annotation_to_dict(annotation), info)
 
     def _grocery(self, line: int, frame: Frame) -> FrameOutcome:
-        from PIL import Image
-
         path = self.sequence.image_path(frame)
         assert path is not None
         if not path.is_file():
             return FrameOutcome(line, "failed", info={"failure": "missing_image", "message": f"{path} not found"})
-        with Image.open(path) as opened:
+        with open_image(path) as opened:
             image = opened.convert("RGB")
         detections = self.detector.detect(image, key=f"{self.sequence.name}/{frame.image}")
         if not detections:

@@ -43,6 +43,7 @@ __all__ = [
     "annotation_to_dict",
     "normalize_perm",
     "empty_annotation",
+    "strip_control",
 ]
 
 logger = logging.getLogger(__name__)
@@ -79,6 +80,8 @@ _LABEL_TAG = re.compile(
 _BLUR_TAGS = frozenset({"blurry", "blurred", "unclear", "unreadable"})
 _BOX_STRING = re.compile(r"[\s\[\]\(\),;:+\-.\d]*")
 _BOX_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)")
+_ESCAPE = re.compile(r"\x1b(?:\[[0-?]*[ -/]*[@-~]|\][^\x07\x1b]*(?:\x07|\x1b\\)?|[@-Z\\-_])|\x9b[0-?]*[ -/]*[@-~]")
+_CONTROL = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u200e\u200f\u202a-\u202e\u2066-\u2069]")
 _TRUE_WORDS = frozenset({"true", "yes", "y", "1", "blurry", "t"})
 _FALSE_WORDS = frozenset({"false", "no", "n", "0", "sharp", "clear", "f"})
 
@@ -183,6 +186,24 @@ def _pick(item: dict[str, Any], keys: tuple[str, ...]) -> tuple[bool, Any]:
     return False, None
 
 
+def _show(value: Any, limit: int = 40) -> str:
+    """A short printable repr of an answer value for a problem message."""
+    try:
+        text = repr(value)
+    except ValueError:  # an integer too long to print
+        return "<a number too long to print>"
+    return strip_control(text if len(text) <= limit else text[: limit - 3] + "...")
+
+
+def strip_control(text: str) -> str:
+    """``text`` without terminal escape sequences, control characters or bidi overrides (each becomes a space).
+
+    VLM answers (and hand-edited datasets) can carry ANSI colour codes or cursor movements that would
+    be stored verbatim and replayed on the user's terminal when a label is printed.
+    """
+    return _CONTROL.sub(" ", _ESCAPE.sub(" ", text))
+
+
 def _clean_text(value: Any) -> str | None:
     """Whitespace-collapsed text, or None for missing/placeholder values."""
     if value is None or isinstance(value, bool):
@@ -190,10 +211,13 @@ def _clean_text(value: Any) -> str | None:
     if isinstance(value, (int, float)):
         if isinstance(value, float) and not math.isfinite(value):
             return None
-        value = str(value)
+        try:
+            value = str(value)
+        except ValueError:  # an integer too long to print
+            return None
     if not isinstance(value, str):
         return None
-    text = " ".join(value.split())
+    text = " ".join(strip_control(value).split())
     return None if text.lower() in _NULL_WORDS else text
 
 
@@ -202,7 +226,10 @@ def _number(value: Any, allow_percent: bool = False, allow_unit: str | None = No
     if isinstance(value, bool) or value is None:
         return None, False
     if isinstance(value, (int, float)):
-        return float(value), False
+        try:
+            return float(value), False
+        except OverflowError:  # a 400-digit integer: not a usable number (the caller drops it with a reason)
+            return math.inf, False
     if not isinstance(value, str):
         return None, False
     text = value.strip().lower()
@@ -231,7 +258,7 @@ def _box(value: Any) -> tuple[Box | None, str | None]:
     numbers: list[Any]
     if isinstance(value, str):
         if not _BOX_STRING.fullmatch(value):
-            return None, f"box {value!r} is not four numbers"
+            return None, f"box {_show(value)} is not four numbers"
         numbers = _BOX_NUMBER.findall(value)
     elif isinstance(value, dict):
         lowered = {str(k).lower(): v for k, v in value.items()}
@@ -241,20 +268,20 @@ def _box(value: Any) -> tuple[Box | None, str | None]:
                 numbers = [lowered[name] for name in names]
                 break
         else:
-            return None, f"box {value!r} has no unambiguous corner names"
+            return None, f"box {_show(value)} has no unambiguous corner names"
     elif isinstance(value, (list, tuple)):
         numbers = list(value)
         if len(numbers) == 1 and isinstance(numbers[0], (list, tuple, str)):
             return _box(numbers[0])
     else:
-        return None, f"box {value!r} is not a list of four numbers"
+        return None, f"box {_show(value)} is not a list of four numbers"
     if len(numbers) != 4:
         return None, f"box has {len(numbers)} values, not 4"
     coords: list[float] = []
     for raw in numbers:
         number, _ = _number(raw)
         if number is None:
-            return None, f"box value {raw!r} is not a number"
+            return None, f"box value {_show(raw)} is not a number"
         if not math.isfinite(number):
             return None, "box has NaN or infinite values"
         coords.append(number)
@@ -274,7 +301,7 @@ def _depth(item: dict[str, Any], problems: list[str], where: str) -> float | Non
         return None
     depth, _ = _number(raw, allow_unit="m")
     if depth is None or not math.isfinite(depth) or depth <= 0.0:
-        problems.append(f"{where}: depth_m {raw!r} discarded (not a positive finite number)")
+        problems.append(f"{where}: depth_m {_show(raw)} discarded (not a positive finite number)")
         return None
     return depth
 
@@ -324,7 +351,7 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
     has_perm, raw_perm = _pick(item, _PERM_KEYS)
     perm = normalize_perm(raw_perm) if has_perm and raw_perm is not None else tag_perm
     if perm is None:
-        reason = f"unknown permanence {raw_perm!r}" if has_perm and raw_perm is not None else "no permanence"
+        reason = f"unknown permanence {_show(raw_perm)}" if has_perm and raw_perm is not None else "no permanence"
         problems.append(f"{where}: dropped, {reason} ('{label}')")
         return None
     has_conf, raw_conf = _pick(item, _CONF_KEYS)
@@ -334,12 +361,12 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
     else:
         number, percent = _number(raw_conf, allow_percent=True)
         if number is None or not math.isfinite(number):
-            problems.append(f"{where}: dropped, confidence {raw_conf!r} is not a number ('{label}')")
+            problems.append(f"{where}: dropped, confidence {_show(raw_conf)} is not a number ('{label}')")
             return None
         if percent or (1.0 < number <= 100.0 and (number.is_integer() or number >= 10.0)):
             number /= 100.0
         if not 0.0 <= number <= 1.0:
-            problems.append(f"{where}: dropped, confidence {raw_conf!r} outside 0..1 ('{label}')")
+            problems.append(f"{where}: dropped, confidence {_show(raw_conf)} outside 0..1 ('{label}')")
             return None
         conf = number
     has_box, raw_box = _pick(item, _BOX_KEYS)
@@ -354,7 +381,7 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
     if has_blur and raw_blur is not None:
         flag = _bool(raw_blur)
         if flag is None:
-            problems.append(f"{where}: dropped, is_blurry {raw_blur!r} is not true/false ('{label}')")
+            problems.append(f"{where}: dropped, is_blurry {_show(raw_blur)} is not true/false ('{label}')")
             return None
         blurry = blurry or flag
     return LabObject(box=box, label=label, perm=perm, conf=conf,  # type: ignore[arg-type]
@@ -377,7 +404,7 @@ def _grocery_product(item: Any, index: int, where: str, problems: list[str]) -> 
     has_blur, raw_blur = _pick(item, _BLUR_KEYS)
     blurry = _bool(raw_blur) if has_blur else False
     if blurry is None:
-        problems.append(f"{where}: dropped, is_blurry {raw_blur!r} is not true/false ('{name}')")
+        problems.append(f"{where}: dropped, is_blurry {_show(raw_blur)} is not true/false ('{name}')")
         return None
     has_box, raw_box = _pick(item, _BOX_KEYS)
     box: Box | None = None
@@ -451,7 +478,7 @@ def _build(data: Any, domain: str, problems: list[str], repairs: list[str]) -> t
         if present:
             suitable = _bool(raw)
             if suitable is None:
-                problems.append(f"suitable_for_localization {raw!r} is not true/false; decided by the products")
+                problems.append(f"suitable_for_localization {_show(raw)} is not true/false; decided by the products")
     if suitable is None:
         suitable = bool(kept)
     return GroceryAnnotation(tuple(kept), suitable_for_localization=suitable), len(kept), dropped

@@ -20,6 +20,7 @@ from typing import Any
 __all__ = ["CutList", "CutDict", "is_cut", "JsonExtraction", "extract_json", "loads_lenient"]
 
 _MAX_START_POSITIONS = 64
+_MAX_INT_DIGITS = 400
 _FENCE = re.compile(r"```[ \t]*([A-Za-z0-9_+-]*)[ \t]*\r?\n?(.*?)(```|\Z)", re.DOTALL)
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _IDENT = re.compile(r"[A-Za-z_$][A-Za-z0-9_$-]*")
@@ -146,9 +147,9 @@ class _Reader:
             self.pos += 1
             self.repairs.add("quoted percentages")
             return token + "%", True
-        if re.fullmatch(r"[+-]?\d+", token):
+        if re.fullmatch(r"[+-]?\d+", token) and len(token) <= _MAX_INT_DIGITS:
             return int(token), True
-        return float(token), True
+        return float(token), True  # a longer integer reads as a float (inf when too large)
 
     def string(self) -> str:
         quote = self.text[self.pos]
