@@ -22,6 +22,8 @@ def annotate(
     sequence: list[str] = typer.Option(None, "--sequence", help="sequence to annotate (repeatable; default: all)"),
     model: str = typer.Option(None, "--model", help="model name (gemini: gemini-3-flash-preview; openai: gpt-4o-mini)"),
     base_url: str = typer.Option(None, "--base-url", help="API endpoint (local server, e.g. http://localhost:8000/v1)"),
+    api_key_env: str = typer.Option(None, "--api-key-env", help="environment variable holding the key for a "
+                                    "--base-url server (a provider's own key goes only to that provider)"),
     replay_from: Path = typer.Option(None, "--replay-from", help="replay: dataset holding the stored annotations (default: DATASET)"),
     detector_weights: Path = typer.Option(None, "--detector-weights", help="grocery: YOLO detector exported to ONNX"),
     boxes_file: Path = typer.Option(None, "--boxes-file", help="grocery: JSON of product boxes per image instead of a detector"),
@@ -32,14 +34,15 @@ def annotate(
     cache: Path = typer.Option(None, "--cache", help="answer cache (SQLite; default DATASET/.vlmgloc/vlm_cache.sqlite)"),
     prompt_file: Path = typer.Option(None, "--prompt-file", help="prompt replacing the paper's (grocery: may use {n})"),
     temperature: float = typer.Option(0.3, help="sampling temperature (the paper: 0.3)"),
-    timeout: float = typer.Option(120.0, help="seconds per request"),
+    timeout: float = typer.Option(120.0, min=0.001, help="seconds per request, all of it (connect, upload, answer); "
+                                  "also the longest Retry-After waited for"),
     max_attempts: int = typer.Option(5, min=1, help="attempts per request on 429/5xx/timeouts (first included)"),
     structured: bool = typer.Option(True, "--structured/--no-structured", help="send the answer's JSON schema"),
     reask: bool = typer.Option(True, "--reask/--no-reask", help="ask once more when nothing could be parsed"),
     depth_scale: float = typer.Option(0.001, help="metres per unit of integer depth images"),
     price_in: float = typer.Option(None, help="USD per million input tokens (for the cost estimate)"),
     price_out: float = typer.Option(None, help="USD per million output tokens (for the cost estimate)"),
-    seed: int = typer.Option(0, help="seed of the retry jitter"),
+    seed: int = typer.Option(0, min=0, help="seed of the retry jitter (>= 0)"),
 ) -> None:
     """Run every frame of the dataset through a VLM and write the parsed annotations into frames.jsonl.
 
@@ -82,10 +85,12 @@ def annotate(
         source = Dataset.open(replay_from) if replay_from is not None else data
         replay = ReplayBackend(source)
     else:
-        options_kw = {"temperature": temperature, "timeout_s": timeout, "structured": structured}
+        options_kw = {"temperature": temperature, "timeout_s": timeout, "structured": structured,
+                      "api_key_env": api_key_env}
         vlm = make_backend(backend.value, model=model, base_url=base_url, **options_kw)
         answer_cache = VlmCache(cache or data.root / ".vlmgloc" / "vlm_cache.sqlite")
-        client = VlmClient(vlm, answer_cache, Retrier(RetryPolicy(max_attempts=max_attempts), np.random.default_rng(seed)),
+        policy = RetryPolicy(max_attempts=max_attempts, max_retry_after_s=timeout)
+        client = VlmClient(vlm, answer_cache, Retrier(policy, np.random.default_rng(seed)),
                            TokenBucket(rpm) if rpm else None)
 
     console = Console(stderr=True)

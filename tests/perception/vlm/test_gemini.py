@@ -21,7 +21,7 @@ PATH = "/v1beta/models/gemini-3-flash-preview:generateContent"
 
 def test_success_sends_image_prompt_schema_and_reads_usage(gemini_key, png_bytes):
     with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER, prompt_tokens=1234, output_tokens=56))]) as server:
-        backend = GeminiBackend(base_url=server.url, timeout_s=5)
+        backend = GeminiBackend(base_url=server.url, timeout_s=5, api_key_env="GEMINI_API_KEY")
         response = backend.generate([png_bytes], load_prompt("lab"), response_schema("lab"))
         request = server.requests[0]
     assert request.path == PATH
@@ -134,7 +134,9 @@ def test_missing_key_is_a_clear_error(monkeypatch):
 
 def test_google_api_key_is_the_fallback(monkeypatch, png_bytes):
     monkeypatch.delenv("GEMINI_API_KEY", raising=False)
+    monkeypatch.delenv("GOOGLE_GEMINI_BASE_URL", raising=False)
     monkeypatch.setenv("GOOGLE_API_KEY", "google-key-xyz")
+    assert GeminiBackend()._key == "google-key-xyz"  # the official endpoint (no request sent)
     with ScriptedServer([Reply(200, gemini_body("[]"))]) as server:
-        GeminiBackend(base_url=server.url, timeout_s=5).generate([png_bytes], "p", None)
+        GeminiBackend(base_url=server.url, timeout_s=5, api_key_env="GOOGLE_API_KEY").generate([png_bytes], "p", None)
         assert server.requests[0].headers["x-goog-api-key"] == "google-key-xyz"

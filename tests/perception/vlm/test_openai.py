@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import os
 import logging
 
 import pytest
@@ -20,6 +21,8 @@ GROCERY_ANSWER = ('{"products": [{"id": "C0", "product_name": "MDH Chana Masala"
 
 
 def backend(url: str, **kw) -> OpenAICompatBackend:
+    """A back end for a loopback server; it gets the test key only by naming its variable (as a user must)."""
+    kw.setdefault("api_key_env", "OPENAI_API_KEY" if os.environ.get("OPENAI_API_KEY") else None)
     return OpenAICompatBackend(model="Qwen/Qwen2.5-VL-7B-Instruct", base_url=url + "/v1", timeout_s=5, **kw)
 
 

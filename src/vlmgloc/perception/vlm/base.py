@@ -13,6 +13,7 @@ import datetime
 import hashlib
 import io
 import math
+import os
 from dataclasses import dataclass, field
 from email.utils import parsedate_to_datetime
 from typing import TYPE_CHECKING, Any, Protocol, Union, runtime_checkable
@@ -32,6 +33,11 @@ __all__ = [
     "image_mime_type",
     "images_digest",
     "redact",
+    "redact_response",
+    "known_secrets",
+    "KEY_VARIABLES",
+    "is_official_endpoint",
+    "endpoint_key",
     "parse_retry_after",
     "transport_exceptions",
 ]
@@ -171,12 +177,77 @@ def images_digest(images: list[bytes]) -> str:
     return digest.hexdigest()
 
 
+KEY_VARIABLES = ("OPENAI_API_KEY", "OPENAI_ADMIN_KEY", "GEMINI_API_KEY", "GOOGLE_API_KEY")
+"""Environment variables holding provider API keys: their values are redacted from everything written."""
+_MIN_SECRET_LENGTH = 8
+
+
 def redact(text: str, secrets: list[str | None]) -> str:
-    """``text`` with every secret (API keys) replaced by ``***`` so it is safe to log or raise."""
+    """``text`` with every secret (API keys) replaced by ``***`` so it is safe to log, raise or store."""
     for secret in secrets:
-        if secret:
+        if secret and len(secret) >= _MIN_SECRET_LENGTH:
             text = text.replace(secret, "***")
     return text
+
+
+def known_secrets(extra: list[str | None] | None = None) -> list[str]:
+    """The API keys this process knows: the provider variables' values and ``extra`` (a named variable's)."""
+    values = [os.environ.get(name, "").strip() for name in KEY_VARIABLES] + list(extra or [])
+    return sorted({v for v in values if v and len(v) >= _MIN_SECRET_LENGTH}, key=len, reverse=True)
+
+
+def redact_response(response: "VlmResponse", secrets: list[str]) -> "VlmResponse":
+    """``response`` with every secret removed from its text, model name and metadata (a server may echo keys)."""
+    if not secrets:
+        return response
+
+    def clean(value: Any) -> Any:
+        if isinstance(value, str):
+            return redact(value, list(secrets))
+        if isinstance(value, dict):
+            return {clean(k): clean(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [clean(v) for v in value]
+        return value
+
+    return VlmResponse(text=clean(response.text), model=clean(response.model), latency_s=response.latency_s,
+                       input_tokens=response.input_tokens, output_tokens=response.output_tokens,
+                       finish_reason=clean(response.finish_reason), raw_metadata=clean(response.raw_metadata))
+
+
+def is_official_endpoint(url: str, hosts: frozenset[str]) -> bool:
+    """Whether ``url`` is ``https://`` on one of a provider's own ``hosts`` (default port)."""
+    from urllib.parse import urlsplit
+
+    try:
+        parts = urlsplit(url.strip())
+        port = parts.port
+    except ValueError:
+        return False
+    return parts.scheme == "https" and (parts.hostname or "").lower() in hosts and port in (None, 443)
+
+
+def endpoint_key(url: str, official_hosts: frozenset[str], provider_variables: tuple[str, ...],
+                 api_key_env: str | None) -> str | None:
+    """The API key to send to ``url``, or None to send none.
+
+    A provider's key (``provider_variables``) goes only to that provider's own endpoint
+    (``official_hosts``, https). A custom server gets a key only from the variable the user names
+    (``api_key_env``): a local or third-party server never receives the real provider key by accident.
+    """
+    if api_key_env is not None:
+        name = api_key_env.strip()
+        value = os.environ.get(name, "").strip() if name else ""
+        if not value:
+            raise VlmBackendError(f"--api-key-env {api_key_env}: that environment variable is not set (or is empty)")
+        return value
+    if not is_official_endpoint(url, official_hosts):
+        return None
+    for name in provider_variables:
+        value = os.environ.get(name, "").strip()
+        if value:
+            return value
+    return None
 
 
 def parse_retry_after(value: str | None) -> float | None:

@@ -4,7 +4,8 @@
 requests-per-minute bucket, calls the back end under the retry policy and stores the answer. It
 never raises for one request going wrong (the frame is marked failed instead), except when the
 back end says no request can work (a rejected key, an unknown model): then it raises, because
-every other frame would fail the same way.
+every other frame would fail the same way. Every known API key value is redacted from an answer
+before it is cached or returned (a server that echoes the key never gets it written to disk).
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ from vlmgloc.perception.vlm.base import (
     VlmResponse,
     image_bytes,
     images_digest,
+    known_secrets,
+    redact,
+    redact_response,
 )
 from vlmgloc.perception.vlm.prompts import prompt_digest
 from vlmgloc.perception.vlm.retry import Retrier, TokenBucket
@@ -132,8 +136,14 @@ class VlmClient:
             self.rate_limiter.acquire()
         return self.backend.generate(images, prompt, schema)
 
+    def _secrets(self) -> list[str]:
+        own = getattr(self.backend, "secrets", None)
+        return known_secrets(own() if callable(own) else None)
+
     def ask(self, images: list[ImageInput], prompt: str, schema: dict[str, Any] | None = None) -> Answer:
         """The answer to one request: from the cache, else from the back end (then cached)."""
+        if self.cancelled.is_set():
+            return Answer(None, failure="cancelled", message="the run was cancelled")
         encoded = [image_bytes(image) for image in images]
         key, parameters = self.request_key(encoded, prompt, schema)
         meta = {"backend": self.backend.name, "images_digest": images_digest(encoded),
@@ -156,9 +166,12 @@ class VlmClient:
             self.stats.add(failures=1)
             if error.fatal:
                 raise
+            secrets = self._secrets()
+            message, text = redact(error.message, list(secrets)), redact(error.text, list(secrets))
             if error.paid and self.cache is not None:
-                self.cache.put_refusal(key, error.reason, error.message, error.text, **meta)
-            return Answer(None, failure=error.reason, message=error.message, text=error.text)
+                self.cache.put_refusal(key, error.reason, message, text, **meta)
+            return Answer(None, failure=error.reason, message=message, text=text)
+        response = redact_response(response, self._secrets())
         self.stats.add_response(response)
         if self.cache is not None:
             self.cache.put_response(key, response, **meta)

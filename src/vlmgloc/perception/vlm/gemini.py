@@ -2,14 +2,21 @@
 
 One ``generateContent`` request per call: the images as inline parts, then the prompt, JSON response
 mode with the answer's JSON schema. The SDK's own retries are switched off (``attempts=1``) because
-``retry.py`` retries every back end the same way; the request timeout is explicit. The API key comes
-from ``GEMINI_API_KEY`` or ``GOOGLE_API_KEY`` only and is scrubbed from every message this module
-raises or logs.
+``retry.py`` retries every back end the same way; every request has a total deadline (``timeout_s``)
+and a response size cap (``transport.py``).
+
+Keys: ``GEMINI_API_KEY`` (else ``GOOGLE_API_KEY``) goes only to
+``https://generativelanguage.googleapis.com``. Any other ``base_url`` (a proxy, a test server) gets
+the key in the variable the user names (``api_key_env``), else the placeholder ``EMPTY``; the SDK's
+``GOOGLE_GEMINI_BASE_URL`` fallback is resolved here so it cannot redirect a key. Keys are scrubbed
+from every message this module raises or logs.
 """
 
 from __future__ import annotations
 
+import logging
 import os
+import threading
 import time
 from typing import Any
 
@@ -21,16 +28,30 @@ from vlmgloc.perception.vlm.base import (
     TransientVlmError,
     VlmResponse,
     image_bytes,
+    endpoint_key,
     image_mime_type,
+    is_official_endpoint,
+    known_secrets,
     parse_retry_after,
     redact,
     transport_exceptions,
 )
+from vlmgloc.perception.vlm.transport import (
+    DEFAULT_MAX_RESPONSE_BYTES,
+    bounded_http_client,
+    budget_failure,
+    request_budget,
+)
 
-__all__ = ["GeminiBackend", "DEFAULT_GEMINI_MODEL", "gemini_api_key"]
+__all__ = ["GeminiBackend", "DEFAULT_GEMINI_MODEL", "GEMINI_URL", "gemini_api_key"]
 
+log = logging.getLogger(__name__)
 DEFAULT_GEMINI_MODEL = "gemini-3-flash-preview"
+GEMINI_URL = "https://generativelanguage.googleapis.com/"
+_GEMINI_HOSTS = frozenset({"generativelanguage.googleapis.com"})
 KEY_VARIABLES = ("GEMINI_API_KEY", "GOOGLE_API_KEY")
+PLACEHOLDER_KEY = "EMPTY"
+"""Sent to a custom endpoint when the user named no key variable (the SDK insists on some key)."""
 _RETRYABLE_STATUS = frozenset({408, 429, 500, 502, 503, 504, 529})
 _OK_FINISH = frozenset({"STOP", "FINISH_REASON_UNSPECIFIED", ""})
 
@@ -61,45 +82,72 @@ class GeminiBackend:
         api_version: REST API version in the path (``/v1beta/models/{model}:generateContent``).
         max_output_tokens: output cap (None: the model's default).
         structured: send the answer's JSON schema (``response_json_schema``) when one is given.
+        api_key_env: the environment variable holding the key for a custom ``base_url`` (None: send none).
+        max_response_bytes: the largest response accepted.
     """
 
     name = "gemini"
 
     def __init__(self, model: str = DEFAULT_GEMINI_MODEL, temperature: float = 0.3, timeout_s: float = 120.0,
                  base_url: str | None = None, api_version: str = "v1beta", max_output_tokens: int | None = None,
-                 structured: bool = True):
+                 structured: bool = True, api_key_env: str | None = None,
+                 max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES):
         try:
             from google import genai
             from google.genai import types
         except ImportError:
             raise MissingDependencyError.for_extra("google-genai", "vlm") from None
-        if timeout_s <= 0:
+        if not timeout_s > 0:
             raise VlmBackendError(f"timeout must be positive, got {timeout_s} s")
+        url = base_url or os.environ.get("GOOGLE_GEMINI_BASE_URL", "").strip() or GEMINI_URL
+        official = is_official_endpoint(url, _GEMINI_HOSTS)
+        key = endpoint_key(url, _GEMINI_HOSTS, KEY_VARIABLES, api_key_env)
+        if key is None:
+            if official:
+                key = gemini_api_key()  # raises the clear "set GEMINI_API_KEY" error
+            else:
+                if any(os.environ.get(name, "").strip() for name in KEY_VARIABLES):
+                    log.info("not sending GEMINI_API_KEY to %s (not generativelanguage.googleapis.com); name a "
+                             "variable with --api-key-env to send a key to this server", url)
+                key = PLACEHOLDER_KEY
         self.model = model
         self.temperature = float(temperature)
         self.timeout_s = float(timeout_s)
         self.base_url = base_url
+        self.url = url
         self.api_version = api_version
         self.max_output_tokens = max_output_tokens
         self.structured = structured
+        self.max_response_bytes = int(max_response_bytes)
+        self.cancelled = threading.Event()
         self._types = types
-        self._key = gemini_api_key()
-        options = types.HttpOptions(
-            base_url=base_url,
-            api_version=api_version,
-            timeout=int(round(self.timeout_s * 1000.0)),
-            retry_options=types.HttpRetryOptions(attempts=1),
-        )
+        self._key = key
+        self._secrets = known_secrets([key if key != PLACEHOLDER_KEY else None])
         try:
+            options = types.HttpOptions(
+                base_url=url,
+                api_version=api_version,
+                timeout=int(round(self.timeout_s * 1000.0)),
+                retry_options=types.HttpRetryOptions(attempts=1),
+                httpx_client=bounded_http_client(url),
+            )
             self._client = genai.Client(api_key=self._key, http_options=options)
         except Exception as error:  # the SDK raises ValueError and friends for bad options
             raise VlmBackendError(f"cannot create the Gemini client: {self._safe(str(error))}") from None
+
+    def cancel(self) -> None:
+        """Abandon in-flight requests (they end within ``transport.POLL_S``) and refuse new ones."""
+        self.cancelled.set()
+
+    def secrets(self) -> list[str]:
+        """Key values to redact from anything stored (this back end's key and the provider variables')."""
+        return list(self._secrets)
 
     def __repr__(self) -> str:
         return f"GeminiBackend(model={self.model!r}, base_url={self.base_url!r})"
 
     def _safe(self, text: str) -> str:
-        return redact(text, [self._key])
+        return redact(text, list(self._secrets) + [self._key if self._key != PLACEHOLDER_KEY else None])
 
     def parameters(self) -> dict[str, Any]:
         return {"backend": self.name, "temperature": self.temperature, "max_output_tokens": self.max_output_tokens,
@@ -120,11 +168,12 @@ class GeminiBackend:
             response_json_schema=schema if (schema is not None and self.structured) else None,
         )
         start = time.perf_counter()
-        failure: VlmBackendError | None = None
-        try:
-            response = self._client.models.generate_content(model=self.model, contents=parts, config=config)
-        except Exception as error:  # translated below, outside the handler, so no SDK text rides along
-            failure = self._translate(error)
+        failure: Exception | None = None
+        with request_budget(self.timeout_s, self.max_response_bytes, self.cancelled) as budget:
+            try:
+                response = self._client.models.generate_content(model=self.model, contents=parts, config=config)
+            except Exception as error:  # translated below, outside the handler, so no SDK text rides along
+                failure = budget_failure(budget, self.url, self.timeout_s) or self._translate(error)
         if failure is not None:
             raise failure
         latency = time.perf_counter() - start

@@ -5,13 +5,20 @@ Images go as base64 ``data:`` URLs in one user message; the answer's JSON schema
 ``response_format={"type": "json_schema", ...}``. A server that rejects that (HTTP 400) is asked again
 without it (the prompts already demand plain JSON), and the back end remembers, so later requests go
 plain at once. The SDK's own retries are off (``max_retries=0``); ``retry.py`` retries every back end
-alike. The key comes from ``OPENAI_API_KEY`` (local servers need none) and is scrubbed from messages.
+alike. Every request has a total deadline (``timeout_s``) and a response size cap (``transport.py``).
+
+Keys: ``OPENAI_API_KEY`` goes only to ``https://api.openai.com``. Any other ``base_url`` (a local
+vLLM, a proxy) gets the key in the variable the user names (``api_key_env``), else the placeholder
+``EMPTY``; the SDK's own environment fallbacks (``OPENAI_BASE_URL``, ``OPENAI_ADMIN_KEY``,
+``OPENAI_ORG_ID``, ``OPENAI_PROJECT_ID``) are resolved here so they cannot redirect a key. Keys are
+scrubbed from every message.
 """
 
 from __future__ import annotations
 
 import base64
 import copy
+import logging
 import os
 import threading
 import time
@@ -25,16 +32,28 @@ from vlmgloc.perception.vlm.base import (
     TransientVlmError,
     VlmResponse,
     image_bytes,
+    endpoint_key,
     image_mime_type,
+    is_official_endpoint,
+    known_secrets,
     parse_retry_after,
     redact,
 )
+from vlmgloc.perception.vlm.transport import (
+    DEFAULT_MAX_RESPONSE_BYTES,
+    bounded_http_client,
+    budget_failure,
+    request_budget,
+)
 
-__all__ = ["OpenAICompatBackend", "DEFAULT_OPENAI_MODEL", "LOCAL_SERVER_KEY", "strict_schema"]
+__all__ = ["OpenAICompatBackend", "DEFAULT_OPENAI_MODEL", "LOCAL_SERVER_KEY", "OPENAI_URL", "strict_schema"]
 
 DEFAULT_OPENAI_MODEL = "gpt-4o-mini"
+OPENAI_URL = "https://api.openai.com/v1"
+_OPENAI_HOSTS = frozenset({"api.openai.com"})
 LOCAL_SERVER_KEY = "EMPTY"
 """Sent as the bearer token when a local server needs no key (the vLLM convention)."""
+log = logging.getLogger(__name__)
 _RETRYABLE_STATUS = frozenset({408, 409, 429, 500, 502, 503, 504, 529})
 _UNSUPPORTED_STRICT_KEYWORDS = ("minItems", "maxItems", "minLength", "maxLength", "pattern", "format")
 
@@ -70,37 +89,64 @@ class OpenAICompatBackend:
         max_tokens: output cap (None: the server's default).
         structured: send ``response_format`` json_schema when a schema is given.
         image_detail: OpenAI's ``detail`` for images (``auto``, ``low``, ``high``).
+        api_key_env: the environment variable holding the key for a custom ``base_url`` (None: send none).
+        max_response_bytes: the largest response accepted.
     """
 
     name = "openai"
 
     def __init__(self, model: str = DEFAULT_OPENAI_MODEL, base_url: str | None = None, temperature: float = 0.3,
                  timeout_s: float = 120.0, max_tokens: int | None = None, structured: bool = True,
-                 image_detail: str = "auto"):
+                 image_detail: str = "auto", api_key_env: str | None = None,
+                 max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES):
         try:
             import openai
         except ImportError:
             raise MissingDependencyError.for_extra("openai", "vlm") from None
-        if timeout_s <= 0:
+        if not timeout_s > 0:
             raise VlmBackendError(f"timeout must be positive, got {timeout_s} s")
-        key = os.environ.get("OPENAI_API_KEY", "").strip()
-        if not key:
-            if base_url is None:
+        url = (base_url or os.environ.get("OPENAI_BASE_URL", "").strip() or OPENAI_URL).rstrip("/")
+        official = is_official_endpoint(url, _OPENAI_HOSTS)
+        key = endpoint_key(url, _OPENAI_HOSTS, ("OPENAI_API_KEY",), api_key_env)
+        if key is None:
+            if official:
                 raise VlmBackendError(
                     "the OpenAI back end needs OPENAI_API_KEY (or --base-url for a local server that needs no key)"
                 )
+            if os.environ.get("OPENAI_API_KEY", "").strip():
+                log.info("not sending OPENAI_API_KEY to %s (not api.openai.com); name a variable with "
+                         "--api-key-env to send a key to this server", url)
             key = LOCAL_SERVER_KEY
         self._key = key
+        self._secrets = known_secrets([key if key != LOCAL_SERVER_KEY else None])
         self.model = model
         self.base_url = base_url
+        self.url = url
         self.temperature = float(temperature)
         self.timeout_s = float(timeout_s)
         self.max_tokens = max_tokens
         self.structured = structured
         self.image_detail = image_detail
+        self.max_response_bytes = int(max_response_bytes)
+        self.cancelled = threading.Event()
         self._schema_supported: bool | None = None
         self._lock = threading.Lock()
-        self._client = openai.OpenAI(base_url=base_url, api_key=key, timeout=self.timeout_s, max_retries=0)
+        self._client = openai.OpenAI(base_url=url, api_key=key, timeout=self.timeout_s, max_retries=0,
+                                     organization=os.environ.get("OPENAI_ORG_ID") if official else None,
+                                     project=os.environ.get("OPENAI_PROJECT_ID") if official else None,
+                                     http_client=bounded_http_client(url))
+        if not official:  # the SDK reads these from the environment when given None: never to a custom server
+            self._client.admin_api_key = None
+            self._client.organization = None
+            self._client.project = None
+
+    def cancel(self) -> None:
+        """Abandon in-flight requests (they end within ``transport.POLL_S``) and refuse new ones."""
+        self.cancelled.set()
+
+    def secrets(self) -> list[str]:
+        """Key values to redact from anything stored (this back end's key and the provider variables')."""
+        return list(self._secrets)
 
     def __repr__(self) -> str:
         return f"OpenAICompatBackend(model={self.model!r}, base_url={self.base_url!r})"
@@ -111,7 +157,7 @@ class OpenAICompatBackend:
         return self._schema_supported
 
     def _safe(self, text: str) -> str:
-        return redact(text, [self._key if self._key != LOCAL_SERVER_KEY else None])
+        return redact(text, list(self._secrets))
 
     def parameters(self) -> dict[str, Any]:
         return {"backend": self.name, "temperature": self.temperature, "max_tokens": self.max_tokens,
@@ -154,11 +200,12 @@ class OpenAICompatBackend:
         if response_format is not None:
             kwargs["response_format"] = response_format
         start = time.perf_counter()
-        failure: VlmBackendError | None = None
-        try:
-            completion = self._client.chat.completions.create(**kwargs)
-        except Exception as error:  # translated below, outside the handler, so no SDK text rides along
-            failure = self._translate(error)
+        failure: Exception | None = None
+        with request_budget(self.timeout_s, self.max_response_bytes, self.cancelled) as budget:
+            try:
+                completion = self._client.chat.completions.create(**kwargs)
+            except Exception as error:  # translated below, outside the handler, so no SDK text rides along
+                failure = budget_failure(budget, self._where(), self.timeout_s) or self._translate(error)
         if failure is not None:
             raise failure
         latency = time.perf_counter() - start
@@ -190,7 +237,7 @@ class OpenAICompatBackend:
                                  reason="client_error")
 
     def _where(self) -> str:
-        return self.base_url or "api.openai.com"
+        return self.base_url or self.url
 
     def _response(self, completion: Any, latency: float, structured: bool) -> VlmResponse:
         choices = getattr(completion, "choices", None) or []

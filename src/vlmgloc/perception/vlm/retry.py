@@ -5,7 +5,10 @@ multiply): a :class:`~vlmgloc.perception.vlm.base.TransientVlmError` (429, 5xx, 
 connection) is retried up to ``max_attempts`` times in all; the wait before retry ``k`` is
 ``min(max_delay, initial_delay * multiplier**(k-1))`` shrunk by a random jitter factor drawn from
 an explicit ``np.random.Generator`` (no generator: no jitter, fully deterministic), and never
-shorter than the server's ``Retry-After``. A :class:`PermanentVlmError` is raised at once.
+shorter than the server's ``Retry-After``. A ``Retry-After`` longer than ``max_retry_after_s`` (the
+CLI sets it to the user's ``--timeout``) is not waited for at all: the request fails at once, so
+a server asking for 99999 s never stalls a run. A :class:`PermanentVlmError` is raised at once, and
+after :meth:`Retrier.cancel` (Ctrl-C) no wait or retry happens.
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ class RetryPolicy:
         max_delay_s: cap on the exponential wait.
         multiplier: growth of the wait per retry.
         jitter: the wait is multiplied by ``1 - jitter * u``, ``u ~ U(0, 1)`` (0 = none).
-        max_retry_after_s: a server's ``Retry-After`` is honoured up to this many seconds.
+        max_retry_after_s: a server's ``Retry-After`` is honoured up to this many seconds; a longer one
+            fails the request at once instead of waiting.
     """
 
     max_attempts: int = 5
@@ -100,6 +104,12 @@ class Retrier:
         with self._lock:
             return float(self.rng.random())
 
+    def _wait(self, seconds: float) -> None:
+        if self.sleep is time.sleep:  # the real clock: a cancel ends the wait at once
+            self.cancelled.wait(seconds)
+        else:
+            self.sleep(seconds)
+
     def call(self, fn: Callable[[], T], what: str = "VLM request") -> T:
         """``fn()``, retried on :class:`TransientVlmError`; the last one is raised when attempts run out."""
         attempt = 1
@@ -107,7 +117,14 @@ class Retrier:
             try:
                 return fn()
             except TransientVlmError as error:
-                if attempt >= self.policy.max_attempts:
+                asked = error.retry_after_s
+                if asked is not None and asked > self.policy.max_retry_after_s:
+                    raise TransientVlmError(
+                        f"{what} failed: the server asked to wait {asked:.0f} s before retrying, more than the "
+                        f"{self.policy.max_retry_after_s:g} s allowed: {error.message}",
+                        status=error.status, retry_after_s=asked,
+                    ) from None
+                if attempt >= self.policy.max_attempts or self.cancelled.is_set():
                     raise TransientVlmError(
                         f"{what} failed after {attempt} attempt(s): {error.message}",
                         status=error.status, retry_after_s=error.retry_after_s,
@@ -117,7 +134,9 @@ class Retrier:
                          self.policy.max_attempts - 1, wait)
                 with self._lock:
                     self.retries += 1
-                self.sleep(wait)
+                self._wait(wait)
+                if self.cancelled.is_set():
+                    raise TransientVlmError(f"{what} cancelled: {error.message}", status=error.status) from None
                 attempt += 1
 
 
