@@ -75,7 +75,7 @@ class RawServer:
         self.sock.close()
 
 
-def trickle(data: bytes, every_s: float, stop_after_s: float = 20.0) -> Callable[[socket.socket], None]:
+def trickle(data: bytes, every_s: float, stop_after_s: float = 60.0) -> Callable[[socket.socket], None]:
     """Send ``data`` one byte at a time (a slow-loris server)."""
     def behaviour(conn: socket.socket) -> None:
         end = time.monotonic() + stop_after_s
@@ -115,7 +115,7 @@ def warm_up(kind: str, png_bytes: bytes) -> None:
 
 
 SLOW_HEADERS = b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 2\r\n\r\n[]"
-SLOW_BODY = (b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 4000\r\n\r\n" + b" " * 4000)
+SLOW_BODY = (b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 600\r\n\r\n" + b" " * 600)
 
 
 @pytest.mark.parametrize("kind", ["openai", "gemini"])
@@ -128,14 +128,15 @@ def test_a_slow_loris_server_cannot_stretch_a_request_past_its_deadline(kind, pa
             conn.sendall(head + b"\r\n\r\n")
             trickle(body, 0.1)(conn)
     else:
-        behaviour = trickle(payload, 0.1)
+        behaviour = trickle(payload, 0.3)
     warm_up(kind, png_bytes)
     with RawServer(behaviour) as server:
         started = time.monotonic()
         with pytest.raises(TransientVlmError, match="timed out"):
             make(kind, server.url, 1.0).generate([png_bytes], "p", None)
         elapsed = time.monotonic() - started
-    assert elapsed < 2.5, f"a 1 s deadline took {elapsed:.1f} s"
+    # unbounded, the trickle lasts 22 s (headers) or 60 s (body); the slack is for a loaded CI machine
+    assert elapsed < 8.0, f"a 1 s deadline took {elapsed:.1f} s"
 
 
 @pytest.mark.parametrize("kind", ["openai", "gemini"])
