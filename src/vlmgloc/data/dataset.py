@@ -278,7 +278,7 @@ class Dataset:
         """The dataset's own files (``dataset.yaml``, the map YAML and image), resolved."""
         paths = [(self.root / DATASET_FILE).resolve(), self.map_path.resolve()]
         try:
-            from vlmgloc.maps import load_map_metadata
+            from vlmgloc.maps.io import load_map_metadata
 
             paths.append(Path(load_map_metadata(self.map_path)["image"]).resolve())
         except MapError:

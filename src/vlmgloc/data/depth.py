@@ -36,12 +36,15 @@ def open_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> Iterator
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our own limit applies
             image = Image.open(path)
-    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as error:
+    except Image.DecompressionBombError:  # PIL's own limit is above ours: this image is over ours too
+        raise DatasetError(f"image is more than the {max_pixels:,} pixels accepted (data.depth.MAX_IMAGE_PIXELS)",
+                           path=path) from None
+    except (UnidentifiedImageError, OSError, ValueError) as error:
         raise DatasetError(f"cannot read image: {error}", path=path) from None
     with image:
         width, height = image.size
         if width * height > max_pixels:
-            raise DatasetError(f"image is {width} x {height} pixels, more than the {max_pixels:,} accepted "
+            raise DatasetError(f"image is {width} x {height} pixels, more than the {max_pixels:,} pixels accepted "
                                "(data.depth.MAX_IMAGE_PIXELS)", path=path)
         yield image
 

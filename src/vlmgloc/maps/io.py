@@ -130,7 +130,7 @@ def _read_pixels(image_path: Path, yaml_path: Path) -> tuple[np.ndarray, np.ndar
             width, height = img.size
             if width * height > MAX_MAP_PIXELS:
                 raise MapError(f"map image '{image_path.name}' is {width} x {height} pixels, more than the "
-                               f"{MAX_MAP_PIXELS:,} this reader accepts (maps.io.MAX_MAP_PIXELS)", path=yaml_path)
+                               f"{MAX_MAP_PIXELS:,} pixels accepted (maps.io.MAX_MAP_PIXELS)", path=yaml_path)
             img.load()
             mode = img.mode
             if mode in ("I", "I;16", "I;16B", "I;16L"):
@@ -145,7 +145,10 @@ def _read_pixels(image_path: Path, yaml_path: Path) -> tuple[np.ndarray, np.ndar
                 channels = np.asarray(img.convert("L"), dtype=np.float64)[..., None] / 255.0
             else:
                 channels = np.asarray(img.convert("RGB"), dtype=np.float64) / 255.0
-    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as error:
+    except Image.DecompressionBombError:  # PIL's own limit is above ours: this image is over ours too
+        raise MapError(f"map image '{image_path.name}' is more than the {MAX_MAP_PIXELS:,} pixels accepted "
+                       "(maps.io.MAX_MAP_PIXELS)", path=yaml_path) from None
+    except (UnidentifiedImageError, OSError, ValueError) as error:
         raise MapError(f"cannot read map image '{image_path.name}': {error}", path=yaml_path) from None
     return channels, alpha
 
