@@ -7,10 +7,9 @@ import sys
 
 import pytest
 
+from tests.data.test_dataset import make_dataset
 from vlmgloc import __version__
 from vlmgloc.cli import COMMAND_MODULES, main
-
-from tests.data.test_dataset import make_dataset
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:

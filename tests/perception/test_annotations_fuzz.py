@@ -8,7 +8,11 @@ import math
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vlmgloc.perception.annotations import annotation_from_dict, annotation_to_dict, parse_vlm_text
+from vlmgloc.perception.annotations import (
+    annotation_from_dict,
+    annotation_to_dict,
+    parse_vlm_text,
+)
 from vlmgloc.perception.parsing import extract_json
 
 SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from vlmgloc.errors import VlmBackendError
+from vlmgloc.jsonio import dumps_json
 from vlmgloc.perception.vlm.base import VlmResponse
 
 __all__ = ["VlmCache", "CacheEntry", "cache_key"]
@@ -112,8 +113,8 @@ class VlmCache:
 
     def _write(self, key: str, backend: str, model: str, images_digest: str, prompt_digest: str,
                parameters: dict[str, Any], kind: str, payload: dict[str, Any]) -> None:
-        row = (key, backend, model, images_digest, prompt_digest, json.dumps(parameters, sort_keys=True, default=str),
-               kind, json.dumps(payload, sort_keys=True, default=str), time.time())
+        row = (key, backend, model, images_digest, prompt_digest, dumps_json(parameters, sort_keys=True, default=str),
+               kind, dumps_json(payload, sort_keys=True, default=str), time.time())
         with self._lock:
             try:
                 self._conn.execute("BEGIN IMMEDIATE")

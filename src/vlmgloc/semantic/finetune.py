@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.config import Config, EncoderConfig, FinetuneConfig
 from vlmgloc.errors import AnnotationError, ConfigError, EncoderError, MissingDependencyError
+from vlmgloc.jsonio import write_json
 from vlmgloc.semantic.augment import parse_scene_string
 from vlmgloc.semantic.triplets import (
     AugmentPlan,
@@ -675,6 +676,6 @@ def finetune(dataset_root: str | Path, out: str | Path, config: Config, semantic
     manifest = json.loads((folder / MANIFEST_NAME).read_text())
     manifest["roundtrip_max_abs_diff"] = difference
     manifest["total_time_s"] = round(time.perf_counter() - started, 2)
-    (folder / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
+    write_json(folder / MANIFEST_NAME, manifest, indent=2)
     say(f"adapter saved to {folder} (load check max |diff| {difference:.1e}; {manifest['total_time_s']:.0f} s total)")
     return FinetuneResult(folder, manifest, trained.model)

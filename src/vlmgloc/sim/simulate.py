@@ -8,7 +8,6 @@ trajectories leaves the others untouched.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import time
@@ -22,6 +21,7 @@ from numpy.typing import NDArray
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter
 from vlmgloc.errors import ConfigError
 from vlmgloc.geometry import se2_compose, se2_relative
+from vlmgloc.jsonio import dumps_json
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.sim.change import apply_month_change
 from vlmgloc.sim.config import MotionProfile, SimConfig, default_sim_config
@@ -317,11 +317,11 @@ def simulate(domain: str, out_dir: str | Path, seed: int = 0, n_trajectories: in
     if change_log is not None:
         data = test_world.to_json()
         data["changes"] = change_log.to_json()
-        (sim_dir / "world_test.json").write_text(json.dumps(data, separators=(",", ":")))
-    (sim_dir / "config.json").write_text(json.dumps({
+        (sim_dir / "world_test.json").write_text(dumps_json(data, ensure_ascii=True))
+    (sim_dir / "config.json").write_text(dumps_json({
         "seed": seed, "domain": domain, "months_later": months_later, "kidnap": kidnap,
         "n_trajectories": n_trajectories,
-        "version": SIMULATOR_VERSION, "config": cfg.to_dict()}, indent=1))
+        "version": SIMULATOR_VERSION, "config": cfg.to_dict()}, indent=1, ensure_ascii=True))
     dataset = writer.close()
     log.info("simulated %s (%d frames) into %s in %.1f s", domain, total, out, time.perf_counter() - started)
     return dataset

@@ -8,7 +8,6 @@ the *true* occupancy (used to raycast scans) differs from the published one, as 
 from __future__ import annotations
 
 import copy
-import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -18,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from vlmgloc.jsonio import dumps_json
 
 __all__ = ["WorldObject", "World", "GridCanvas", "PERMS"]
 
@@ -199,7 +199,7 @@ class World:
     def save_json(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_json(), separators=(",", ":")))
+        path.write_text(dumps_json(self.to_json(), ensure_ascii=True))
         return path
 
     @property

@@ -10,8 +10,16 @@ from collections.abc import Callable
 
 import pytest
 
-from tests.perception.vlm.conftest import GEMINI_KEY, OPENAI_KEY, gemini_key, openai_key, png_bytes  # noqa: F401
-from tests.perception.vlm.fake_servers import Recorded, Reply, ScriptedServer, gemini_body, openai_body, openai_error
+from tests.perception.vlm.conftest import GEMINI_KEY, OPENAI_KEY
+from tests.perception.vlm.fake_servers import (
+    Recorded,
+    Reply,
+    ScriptedServer,
+    gemini_body,
+    openai_body,
+    openai_error,
+)
+from vlmgloc.errors import VlmGlocError
 from vlmgloc.perception.cache import VlmCache
 from vlmgloc.perception.vlm.base import PermanentVlmError, TransientVlmError
 from vlmgloc.perception.vlm.client import VlmClient
@@ -65,7 +73,7 @@ class RawServer:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.sock.getsockname()[1]}"
 
-    def __enter__(self) -> "RawServer":
+    def __enter__(self) -> RawServer:
         self.thread.start()
         return self
 
@@ -110,7 +118,7 @@ def warm_up(kind: str, png_bytes: bytes) -> None:
         make(kind, server.url, 30.0).generate([png_bytes], "p", None)
         try:
             make(kind, server.url + "/missing", 30.0).generate([png_bytes], "p", None)
-        except Exception:  # noqa: BLE001 (only the error path's imports matter here)
+        except VlmGlocError:  # expected: only the error path's imports matter here
             pass
 
 

@@ -11,13 +11,18 @@ from __future__ import annotations
 
 import bisect
 import hashlib
-import json
 import threading
 from typing import Any
 
 from vlmgloc.data import Dataset, Frame
 from vlmgloc.errors import VlmBackendError
-from vlmgloc.perception.vlm.base import ImageInput, PermanentVlmError, VlmResponse, image_bytes
+from vlmgloc.jsonio import dumps_json
+from vlmgloc.perception.vlm.base import (
+    ImageInput,
+    PermanentVlmError,
+    VlmResponse,
+    image_bytes,
+)
 
 __all__ = ["ReplayBackend", "annotation_as_answer_text"]
 
@@ -28,11 +33,11 @@ def annotation_as_answer_text(annotation: dict[str, Any], domain: str) -> str:
     """The answer text the domain's prompt asks for, rebuilt from a stored annotation dict."""
     if domain == "lab":
         objects = annotation.get("objects", annotation if isinstance(annotation, list) else [])
-        return json.dumps(objects, ensure_ascii=False)
-    return json.dumps({
+        return dumps_json(objects, compact=False)
+    return dumps_json({
         "products": annotation.get("products", []),
         "suitable_for_localization": bool(annotation.get("suitable_for_localization", bool(annotation.get("products")))),
-    }, ensure_ascii=False)
+    }, compact=False)
 
 
 class ReplayBackend:
