@@ -396,3 +396,53 @@ def test_concurrent_annotate_runs_one_writer_the_file_stays_valid(tmp_path, gemi
     assert all(len(f["annotation"]["objects"]) == 2 for f in frames_of(root))
     assert read_lines(root)[-1] == "{this line is broken"
     assert sorted(p.name for p in (root / "sequences" / "walk").iterdir()) == ["depth", "frames.jsonl", "images"]
+
+
+# ------------------------------------------------------------------ Ctrl-C and keys through the pipeline (issue 15)
+def test_ctrl_c_cancels_in_flight_requests_and_writes_nothing(tmp_path, gemini_key):
+    import time
+
+    root = make_dataset(tmp_path / "ds", stored=True)
+    original = read_lines(root)
+
+    def script(record: Recorded, index: int) -> Reply:
+        return Reply(200, gemini_body(LAB_ANSWER), delay_s=0.0 if index == 0 else 8.0)
+
+    def interrupt(outcome) -> None:
+        raise KeyboardInterrupt
+
+    with ScriptedServer(script) as server:
+        client = VlmClient(GeminiBackend(base_url=server.url, timeout_s=30), VlmCache(tmp_path / "c.sqlite"),
+                           Retrier(RetryPolicy(max_attempts=5)))
+        started = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            annotate_sequence(Dataset.open(root), "walk", client=client, options=AnnotateOptions(max_concurrency=3),
+                              on_frame=interrupt)
+        elapsed = time.monotonic() - started
+        hits = server.hits
+    assert elapsed < 5.0, f"Ctrl-C took {elapsed:.1f} s to stop (in-flight requests kept running)"
+    assert hits <= 4 and read_lines(root) == original
+    assert not list((root / "sequences" / "walk").glob(".frames.jsonl.lock"))
+
+
+def test_keys_never_reach_a_custom_server_or_the_frames(tmp_path, monkeypatch, gemini_key):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-real-openai-key-0123456789")
+    monkeypatch.setenv("LOCAL_VLM_KEY", "local-server-key-ABCDEFGH")
+    root = make_dataset(tmp_path / "ds")
+
+    def echo(record: Recorded, index: int) -> Reply:
+        token = record.headers.get("authorization", "")
+        return Reply(200, openai_body(json.dumps([{"label": f"door {token}", "perm": "S", "conf": 0.9}])))
+
+    with ScriptedServer(echo) as server:
+        assert main(["annotate", str(root), "--backend", "openai", "--model", "m", "--base-url", server.url + "/v1",
+                     "--cache", str(tmp_path / "c.sqlite")]) == 0
+        first = [r.headers["authorization"] for r in server.requests]
+        assert main(["annotate", str(root), "--backend", "openai", "--model", "m2", "--base-url", server.url + "/v1",
+                     "--cache", str(tmp_path / "c.sqlite"), "--api-key-env", "LOCAL_VLM_KEY"]) == 0
+        second = [r.headers["authorization"] for r in server.requests[len(first):]]
+    assert set(first) == {"Bearer EMPTY"} and set(second) == {"Bearer local-server-key-ABCDEFGH"}
+    assert frames_of(root)[0]["annotation"]["objects"][0]["label"] == "door Bearer ***"
+    for path in [root / "sequences" / "walk" / "frames.jsonl", *tmp_path.glob("c.sqlite*")]:
+        data = path.read_bytes()
+        assert b"local-server-key-ABCDEFGH" not in data and b"sk-real-openai-key" not in data, path
