@@ -1,9 +1,10 @@
 """Monte Carlo localization: VLM-GLoc's hierarchical semantic filter and the AMCL / FCS-MCL baselines.
 
-Import the localizers from ``vlmgloc.filter.localizer`` (``make_localizer``); the observation and
-estimate types also live in ``vlmgloc.filter.types``. No heavy dependency is imported here.
+``make_localizer`` (also in ``vlmgloc.filter.localizer``) builds any of them; the observation and
+estimate types live in ``vlmgloc.filter.types``. No heavy dependency (torch) is imported here.
 """
 
+from vlmgloc.filter.localizer import METHODS, make_localizer
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
 
-__all__ = ["Estimate", "Localizer", "SemanticObservation"]
+__all__ = ["Estimate", "Localizer", "SemanticObservation", "METHODS", "make_localizer"]

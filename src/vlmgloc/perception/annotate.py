@@ -31,21 +31,22 @@ from numpy.typing import NDArray
 
 from vlmgloc.data import Dataset, Frame
 from vlmgloc.data.dataset import Sequence
-from vlmgloc.data.depth import box_depth, load_depth_image
+from vlmgloc.data.depth import load_depth_image
 from vlmgloc.errors import DatasetError, VlmBackendError, VlmGlocError
 from vlmgloc.perception.annotations import (
     GroceryAnnotation,
     GroceryProduct,
-    LabAnnotation,
     ParseResult,
     annotation_to_dict,
     parse_vlm_text,
 )
 from vlmgloc.perception.detector import Detector
 from vlmgloc.perception.grid import compose_grids, normalize_crop_id
+from vlmgloc.perception.perceiver import ask_parsed, needs_reask
+from vlmgloc.perception.perceiver import with_depth as _with_depth
 from vlmgloc.perception.vlm.base import image_mime_type
 from vlmgloc.perception.vlm.client import Answer, VlmClient
-from vlmgloc.perception.vlm.prompts import REASK_SUFFIX, load_prompt, render_prompt, response_schema
+from vlmgloc.perception.vlm.prompts import load_prompt, render_prompt, response_schema
 from vlmgloc.perception.vlm.replay import ReplayBackend
 
 __all__ = [
@@ -117,29 +118,6 @@ class SequenceReport:
             self.reasked += 1
 
 
-def needs_reask(result: ParseResult) -> bool:
-    """True when nothing trustworthy was parsed: no item kept and something was wrong.
-
-    A clean empty answer (``[]``, or no products and not suitable) is a real answer, not a failure.
-    """
-    return result.kept == 0 and bool(result.problems)
-
-
-def _with_depth(annotation: LabAnnotation | GroceryAnnotation, depth: NDArray[np.float64] | None):  # noqa: ANN202
-    """The annotation with each boxed item's ``depth_m`` measured from ``depth`` (kept where none is valid)."""
-    if depth is None:
-        return annotation
-    if isinstance(annotation, LabAnnotation):
-        return LabAnnotation(tuple(
-            replace(o, depth_m=box_depth(depth, o.box) or o.depth_m) if o.box is not None else o
-            for o in annotation.objects
-        ))
-    return GroceryAnnotation(tuple(
-        replace(p, depth_m=box_depth(depth, p.box) or p.depth_m) if p.box is not None else p
-        for p in annotation.products
-    ), suitable_for_localization=annotation.suitable_for_localization)
-
-
 def _sendable_image(path: Path) -> Any:
     """The image file's bytes as they are when a VLM reads the format (PNG, JPEG, WebP, ...), else decoded."""
     data = path.read_bytes()
@@ -181,16 +159,7 @@ class _FrameAnnotator:
     def _ask(self, images: list[Any], prompt: str) -> tuple[Answer, ParseResult | None, bool]:
         """Ask, parse, and re-ask once if nothing trustworthy came back; (answer, parse, re-asked)."""
         assert self.client is not None
-        answer = self.client.ask(images, prompt, self.schema)
-        if not answer.ok:
-            return answer, None, False
-        result = parse_vlm_text(answer.text, self.domain)
-        if not (self.options.reask and needs_reask(result)):
-            return answer, result, False
-        second = self.client.ask(images, prompt + REASK_SUFFIX, self.schema)
-        if not second.ok:
-            return answer, result, True
-        return second, parse_vlm_text(second.text, self.domain), True
+        return ask_parsed(self.client, images, prompt, self.domain, self.schema, self.options.reask)
 
     def _depth(self, frame: Frame) -> NDArray[np.float64] | None:
         path = self.sequence.depth_path(frame)

@@ -1,0 +1,13 @@
+"""The live localizer: timestamped odometry, scans and images in; stamped pose, covariance, state,
+map->odom and the particle cloud out. Every robot interface (``vlmgloc.ros``) and bag replay drives it.
+
+``LiveLocalizer`` is the loop, ``Perceiver`` the one-call image -> semantic observation step,
+``LivePose`` / ``LiveState`` / ``LiveParams`` its types. Nothing heavy is imported here.
+"""
+
+from vlmgloc.live.localizer import LiveLocalizer, Observer, mode_covariance
+from vlmgloc.live.perceiver import Perceiver
+from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3, covariance_6x6, load_live_params
+
+__all__ = ["LiveLocalizer", "Observer", "mode_covariance", "Perceiver", "LiveParams", "LivePose", "LiveState",
+           "covariance_3x3", "covariance_6x6", "load_live_params"]

@@ -1,0 +1,73 @@
+"""One-call perception for a live robot: ``Perceiver.describe(image, depth) -> SemanticObservation``.
+
+backend -> lenient parse -> (depth fill) -> perception filters -> scene string -> embedding (+ FCS
+class vector), exactly as the semantic map's strings were made (``vlmgloc.pipeline``'s builder).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.config import Config
+from vlmgloc.filter.types import SemanticObservation
+
+__all__ = ["Perceiver"]
+
+
+class Perceiver:
+    """Camera image in, semantic observation out.
+
+    Args:
+        annotator: a ``vlmgloc.perception.perceiver.ImageAnnotator`` (None: only
+            :meth:`observation` of ready-made annotations works).
+        config: the resolved configuration (perception filters and scene strings).
+        encoder: the query ``TextEncoder`` (must be the semantic map's; None: no embeddings, FCS only).
+        class_names: the semantic map's FCS class vocabulary.
+        camera: the ``CameraModel`` (box bearings), or None.
+        domain: ``"lab"`` or ``"grocery"``.
+    """
+
+    def __init__(self, annotator: Any | None, config: Config, encoder: Any | None, class_names: Sequence[str] | None,
+                 camera: Any | None, domain: str):
+        from vlmgloc.pipeline import SemanticObservationBuilder
+
+        self.annotator = annotator
+        self.builder = SemanticObservationBuilder(config, encoder, class_names, camera, domain)
+        self.last_info: dict[str, Any] = {}
+
+    @classmethod
+    def for_map(cls, annotator: Any | None, config: Config, encoder: Any | None, semantic_map: Any,
+                camera: Any | None, domain: str) -> "Perceiver":
+        """A perceiver whose class vocabulary is the semantic map's."""
+        return cls(annotator, config, encoder, getattr(semantic_map, "class_names", None), camera, domain)
+
+    def observation(self, annotation: dict[str, Any] | None, stamp: float) -> SemanticObservation | None:
+        """The observation of a ready-made annotation dict (the contract's ``annotation``); None when
+        it cannot be read (logged)."""
+        scene = self.builder.scene(annotation, where=f"annotation at {stamp:.3f} s")
+        if scene is None:
+            return None
+        text, vector = scene
+        embedding = self.builder.embed([text])[0] if text else None
+        return SemanticObservation(embedding, vector, text, float(stamp))
+
+    def describe(self, image: Any, depth: NDArray[np.float64] | None = None, stamp: float = 0.0,
+                 key: str | None = None) -> SemanticObservation | None:
+        """Ask the VLM about ``image`` (encoded bytes or PIL) and return what the filter needs.
+
+        None when the VLM failed (``last_info`` says why); an empty scene gives an observation with
+        an empty text and no embedding.
+        """
+        from vlmgloc.errors import VlmGlocError
+        from vlmgloc.perception.annotations import annotation_to_dict
+
+        if self.annotator is None:
+            raise VlmGlocError("this perceiver has no VLM (annotator=None): pass annotations instead")
+        result = self.annotator.annotate(image, depth, key=key)
+        self.last_info = dict(result.info) | {"status": result.status}
+        if result.annotation is None:
+            return None
+        return self.observation(annotation_to_dict(result.annotation), stamp)

@@ -1,0 +1,67 @@
+"""One image through a loopback OpenAI-compatible server: ask, lenient parse, re-ask, depth fill."""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from tests.perception.vlm.fake_servers import Reply, ScriptedServer, openai_body
+from vlmgloc.errors import VlmGlocError
+from vlmgloc.perception.annotations import LabAnnotation
+from vlmgloc.perception.perceiver import ImageAnnotator
+from vlmgloc.perception.vlm import make_backend
+from vlmgloc.perception.vlm.client import VlmClient
+from vlmgloc.perception.vlm.prompts import REASK_SUFFIX
+
+ANSWER = json.dumps([
+    {"box": [0, 0, 1000, 500], "label": "yellow flammables cabinet", "perm": "S", "conf": 0.9},
+    {"box": [0, 500, 1000, 1000], "label": "black mesh office chair", "perm": "QS", "conf": 0.8},
+])
+
+
+def png() -> bytes:
+    buffer = io.BytesIO()
+    Image.new("RGB", (40, 20), (10, 120, 200)).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def annotator(server: ScriptedServer, **kw) -> ImageAnnotator:
+    backend = make_backend("openai", model="loopback-vl", base_url=server.url + "/v1", timeout_s=5.0)
+    return ImageAnnotator(VlmClient(backend), "lab", **kw)
+
+
+def test_lab_image_is_parsed_and_depth_filled():
+    depth = np.full((20, 40), 2.0)
+    depth[:, 20:] = 4.0
+    with ScriptedServer([Reply(body=openai_body(ANSWER))]) as server:
+        result = annotator(server).annotate(png(), depth)
+        sent = server.requests[0].body
+    assert result.status == "ok" and isinstance(result.annotation, LabAnnotation)
+    labels = {o.label: o.depth_m for o in result.annotation.objects}
+    assert labels == {"yellow flammables cabinet": 2.0, "black mesh office chair": 4.0}
+    assert "data:image/png;base64," + base64.b64encode(png()).decode() in json.dumps(sent)  # the bytes as given
+
+
+def test_garbage_is_asked_again_once():
+    with ScriptedServer([Reply(body=openai_body("I cannot see anything useful {")), Reply(body=openai_body(ANSWER))]) as server:
+        result = annotator(server).annotate(png())
+        prompts = [json.dumps(r.body) for r in server.requests]
+    assert result.status == "ok" and len(prompts) == 2
+    assert json.dumps(REASK_SUFFIX)[1:-1][:20] in prompts[1]
+
+
+def test_failed_request_gives_no_annotation():
+    with ScriptedServer([Reply(status=400, body={"error": {"message": "bad image", "type": "invalid_request_error"}})]) as server:
+        result = annotator(server, reask=False).annotate(png())
+    assert result.annotation is None and result.status == "failed" and result.info["failure"]
+
+
+def test_grocery_needs_a_detector():
+    with ScriptedServer([Reply(body=openai_body(ANSWER))]) as server:
+        with pytest.raises(VlmGlocError, match="detector"):
+            ImageAnnotator(VlmClient(make_backend("openai", base_url=server.url + "/v1")), "grocery")
