@@ -10,7 +10,13 @@ export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 export TOKENIZERS_PARALLELISM := false
 
-.PHONY: install demo demo-quick test bench clean
+# ROS 1 from Debian for the node and its tests (no rclpy exists on these machines). The venv reaches
+# /usr/lib/python3/dist-packages through a .pth file, appended after its own site-packages.
+ROS_DEBS := ros-core python3-rospy python3-tf2-ros python3-sensor-msgs python3-geometry-msgs \
+	python3-nav-msgs python3-std-srvs python3-std-msgs python3-visualization-msgs
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: install system-deps demo demo-quick test bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,13 +27,19 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+system-deps: $(STAMP)
+	@dpkg -s $(ROS_DEBS) >/dev/null 2>&1 || { $(SUDO) apt-get update && \
+		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y --no-install-recommends $(ROS_DEBS); }
+	@echo /usr/lib/python3/dist-packages > "$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/debian-ros.pth"
+	@$(PY) -c 'import rospy, tf2_ros' && echo "ROS 1 (Debian) reachable from $(VENV)"
+
 demo: $(STAMP)
 	$(VENV)/bin/vlmgloc demo --out out/demo
 
 demo-quick: $(STAMP)
 	$(VENV)/bin/vlmgloc demo --quick --out out/demo-quick
 
-test: $(STAMP)
+test: $(STAMP) system-deps
 	$(PY) -m pytest -q -n 2 -p no:cacheprovider tests
 
 bench: $(STAMP)

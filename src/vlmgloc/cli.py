@@ -30,6 +30,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "vlmgloc.commands.demo",
     "vlmgloc.commands.localize",
     "vlmgloc.commands.finetune",
+    "vlmgloc.commands.ros1",
 )
 
 err_console = Console(stderr=True)

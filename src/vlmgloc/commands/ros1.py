@@ -1,0 +1,42 @@
+"""`vlmgloc ros1 --dataset DS [--semantic-map DIR] [--params node.yaml]`: the ROS 1 localization node."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+__all__ = ["register"]
+
+
+def ros1(
+    dataset: Path = typer.Option(..., "--dataset", help="dataset folder: its map, camera and semantic map"),
+    semantic_map_dir: Path | None = typer.Option(None, "--semantic-map", help="semantic map folder "
+                                                 "(default: DATASET/semantic_map)"),
+    params_file: Path | None = typer.Option(None, "--params", help="node parameters YAML (nav2_amcl names, "
+                                            "see docs/robot.md); ~private ROS parameters override it"),
+    method: str = typer.Option("vlmgloc", "--method", help="vlmgloc, amcl or fcs"),
+    vlm: str = typer.Option("replay", "--vlm", help="replay (the dataset's stored answers), openai, gemini, none"),
+    model: str | None = typer.Option(None, "--model", help="VLM model name"),
+    base_url: str | None = typer.Option(None, "--base-url", help="VLM endpoint (a local OpenAI-compatible server)"),
+    preset: str | None = typer.Option(None, "--preset", help="filter preset (default: the dataset's domain)"),
+    config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
+    node_name: str = typer.Option("vlmgloc", "--name", help="ROS node name"),
+) -> None:
+    """Run vlmgloc as a ROS 1 node (needs a running roscore; ROS from Debian: `make system-deps`)."""
+    from vlmgloc.ros.params import load_node_params
+    from vlmgloc.ros.ros1 import import_rospy, run_node
+    from vlmgloc.ros.setup import build_live
+
+    import_rospy()  # a clear error before anything is loaded
+    params = load_node_params(params_file)
+
+    def build(resolved):
+        return build_live(dataset, resolved, semantic_map_dir, method=method, vlm=vlm, model=model,
+                          base_url=base_url, preset_name=preset, config_file=config_file, threaded=True)
+
+    run_node(params, build, node_name)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("ros1")(ros1)

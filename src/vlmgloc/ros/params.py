@@ -1,0 +1,101 @@
+"""The robot node's parameters, named as nav2_amcl names them where they mean the same thing.
+
+``NodeParams.from_mapping`` reads a flat YAML mapping (``--params node.yaml``) or a ROS 1 private
+parameter namespace; ``live_params`` and ``apply_to_config`` hand the filter-side values to the live
+core and the filter configuration. The full mapping is in ``docs/robot.md``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from vlmgloc.config import Config
+from vlmgloc.errors import ConfigError
+from vlmgloc.live.types import LiveParams
+
+__all__ = ["NodeParams", "load_node_params"]
+
+
+class NodeParams(BaseModel):
+    """Frames, topics, transform broadcast, particle counts and update thresholds of the node."""
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+    global_frame_id: str = "map"
+    odom_frame_id: str = "odom"
+    base_frame_id: str = "base_link"
+    scan_topic: str = "scan"
+    odom_topic: str = "odom"
+    odom_from_tf: bool = Field(False, description="read odom -> base from TF at each scan instead of odom_topic")
+    image_topic: str = "camera/color/image_raw/compressed"
+    camera_info_topic: str = "camera/color/camera_info"
+    initial_pose_topic: str = "initialpose"
+    tf_broadcast: bool = True
+    transform_tolerance: float = Field(1.0, ge=0.0, description="s the map -> odom transform is post-dated by")
+    update_min_d: float = Field(0.1, ge=0.0)
+    update_min_a: float = Field(0.1, ge=0.0)
+    min_particles: int | None = Field(None, ge=1)
+    max_particles: int | None = Field(None, ge=1)
+    random_seed: int = 0
+    set_initial_pose: bool = False
+    initial_pose_x: float = 0.0
+    initial_pose_y: float = 0.0
+    initial_pose_a: float = 0.0
+    initial_cov_xx: float = Field(0.25, ge=0.0)
+    initial_cov_yy: float = Field(0.25, ge=0.0)
+    initial_cov_aa: float = Field(0.0685, ge=0.0)
+    vlm_period_s: float = Field(1.0, ge=0.0, description="at most one image to the VLM per this many seconds")
+    vlm_max_in_flight: int = Field(1, ge=1)
+    lost_after_updates: int = Field(5, ge=1)
+
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any], where: str | Path | None = None) -> "NodeParams":
+        flat = dict(data)
+        nested = flat.pop("initial_pose", None)  # nav2 style: initial_pose: {x, y, yaw}
+        if isinstance(nested, dict):
+            for key, name in (("x", "initial_pose_x"), ("y", "initial_pose_y"), ("yaw", "initial_pose_a")):
+                if key in nested:
+                    flat[name] = nested[key]
+        try:
+            return cls(**flat)
+        except ValidationError as error:
+            problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in error.errors())
+            raise ConfigError(f"invalid node parameters: {problems}", path=where) from None
+
+    def live_params(self, method: str = "vlmgloc") -> LiveParams:
+        return LiveParams(method=method, update_min_d=self.update_min_d, update_min_a=self.update_min_a,
+                          vlm_period_s=self.vlm_period_s, vlm_max_in_flight=self.vlm_max_in_flight,
+                          lost_after_updates=self.lost_after_updates, seed=self.random_seed)
+
+    def apply_to_config(self, config: Config) -> Config:
+        """``config`` with ``min_particles`` / ``max_particles`` taken from the node parameters when set."""
+        particles = config.particles.model_copy(update={
+            k: v for k, v in (("min_particles", self.min_particles), ("max_particles", self.max_particles))
+            if v is not None})
+        if particles.min_particles > particles.max_particles:
+            raise ConfigError(f"min_particles ({particles.min_particles}) exceeds max_particles ({particles.max_particles})")
+        return config.model_copy(update={"particles": particles})
+
+
+def load_node_params(path: str | Path | None) -> NodeParams:
+    """Node parameters from a YAML file (flat, or under a ``vlmgloc:`` / ``ros__parameters`` key)."""
+    import yaml
+
+    if path is None:
+        return NodeParams()
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as error:
+        raise ConfigError(f"cannot read node parameters: {error}", path=path) from None
+    if not isinstance(data, dict):
+        raise ConfigError("node parameters must be a YAML mapping", path=path)
+    for key in ("vlmgloc", "ros__parameters"):
+        if isinstance(data.get(key), dict):
+            data = data[key]
+    if isinstance(data.get("ros__parameters"), dict):
+        data = data["ros__parameters"]
+    return NodeParams.from_mapping(data, where=path)

@@ -1,0 +1,92 @@
+"""Wiring shared by the ROS 1 node and ``localize-bag``: dataset + semantic map + VLM -> LiveLocalizer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from vlmgloc.errors import ConfigError, SemanticMapError
+from vlmgloc.live import LiveLocalizer, Perceiver
+from vlmgloc.ros.params import NodeParams
+
+__all__ = ["LiveSetup", "build_live", "VLM_CHOICES"]
+
+VLM_CHOICES = ("replay", "openai", "gemini", "none")
+
+
+@dataclass
+class LiveSetup:
+    """What :func:`build_live` made."""
+
+    live: LiveLocalizer
+    dataset: Any
+    semantic_map: Any | None
+    config: Any
+
+
+def _encoder(config: Any, semantic_map: Any, folder: Path) -> Any:
+    """The query encoder the semantic map was built with (it must match the map's fingerprint)."""
+    from vlmgloc.semantic.encoder import load_encoder
+
+    built_with = semantic_map.config.get("encoder") if isinstance(semantic_map.config, dict) else None
+    if isinstance(built_with, dict):
+        config.encoder.model = str(built_with.get("model", config.encoder.model))
+        config.encoder.adapter = built_with.get("adapter")
+    encoder = load_encoder(config.encoder)
+    if semantic_map.encoder_fingerprint and encoder.fingerprint != semantic_map.encoder_fingerprint:
+        raise SemanticMapError(f"semantic map was built with encoder '{semantic_map.encoder_fingerprint}', "
+                               f"but '{encoder.fingerprint}' loads here: rebuild the map", path=folder)
+    return encoder
+
+
+def build_live(dataset_dir: str | Path, node: NodeParams, semantic_map_dir: str | Path | None = None,
+               method: str = "vlmgloc", vlm: str = "replay", model: str | None = None, base_url: str | None = None,
+               preset_name: str | None = None, config_file: str | Path | None = None, threaded: bool = True,
+               vlm_latency_s: float = 0.0, timeout_s: float = 60.0) -> LiveSetup:
+    """A ready :class:`LiveLocalizer` for the dataset's map.
+
+    ``vlm``: ``replay`` (the dataset's stored annotations, matched by image bytes), ``openai`` /
+    ``gemini`` (a live VLM), or ``none`` (images ignored: scans only). ``threaded``: VLM requests on
+    worker threads (a robot) or inline at bag time (``vlm_latency_s`` after capture).
+    """
+    from vlmgloc.config import load_config
+    from vlmgloc.data import Dataset
+
+    if vlm not in VLM_CHOICES:
+        raise ConfigError(f"unknown VLM '{vlm}' (choose from {', '.join(VLM_CHOICES)})")
+    data = Dataset.open(dataset_dir)
+    config = node.apply_to_config(load_config(preset_name or data.domain, config_file, None))
+    semantic_map = None
+    perceiver = None
+    if method != "amcl":
+        from vlmgloc.semantic.semantic_map import SemanticMap
+
+        folder = Path(semantic_map_dir) if semantic_map_dir is not None else data.root / "semantic_map"
+        semantic_map = SemanticMap.load(folder, occupancy_map=data.map)
+        encoder = _encoder(config, semantic_map, folder) if method == "vlmgloc" else None
+        annotator = None
+        if vlm != "none":
+            annotator = _annotator(data, vlm, model, base_url, timeout_s)
+        perceiver = Perceiver.for_map(annotator, config, encoder, semantic_map, data.camera, data.domain)
+    params = node.live_params(method).model_copy(update={"vlm_latency_s": vlm_latency_s})
+    live = LiveLocalizer(data.map, semantic_map, config, perceiver, params, threaded=threaded)
+    return LiveSetup(live, data, semantic_map, config)
+
+
+def _annotator(data: Any, vlm: str, model: str | None, base_url: str | None, timeout_s: float) -> Any:
+    from vlmgloc.perception.perceiver import ImageAnnotator
+    from vlmgloc.perception.vlm.client import VlmClient
+
+    if vlm == "replay":
+        from vlmgloc.perception.vlm.replay import ReplayBackend
+
+        backend: Any = ReplayBackend(data)
+    else:
+        from vlmgloc.perception.vlm import make_backend
+
+        backend = make_backend(vlm, model=model, base_url=base_url, timeout_s=timeout_s)
+    if data.domain == "grocery":
+        raise ConfigError("live grocery images need the product detector; this build wires the lab front end only "
+                          "(give annotations, or use --vlm none)")
+    return ImageAnnotator(VlmClient(backend), data.domain)

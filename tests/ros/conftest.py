@@ -1,0 +1,28 @@
+"""Fixtures of the ROS tests: the tiny simulated lab (once per session) and a running ROS 1 master."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from tests.ros.harness import ros_master, ros_missing, tiny_lab
+
+
+@pytest.fixture(scope="session")
+def tiny_lab_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tiny_lab(tmp_path_factory.mktemp("ros") / "lab")
+
+
+@pytest.fixture(scope="module")
+def ros_env(tmp_path_factory: pytest.TempPathFactory):
+    """A rosmaster on a free loopback port; skips without ROS 1, fails in CI (where it must be installed)."""
+    why = ros_missing()
+    if why is not None:
+        message = f"ROS 1 is not available ({why}): run `make system-deps`"
+        if os.environ.get("CI"):
+            pytest.fail(message + " (CI must run the ROS tests)")
+        pytest.skip(message)
+    with ros_master(tmp_path_factory.mktemp("roshome")) as env:
+        yield env

@@ -1,0 +1,249 @@
+"""A real ROS 1 master, a tiny simulated lab, a loopback fake VLM, and a publisher that replays a
+sequence into topics while recording what the node sends back. Shared by the ROS tests and
+``benchmarks/bench_live.py``."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+TINY_LAB = {"lab": {"width_m": 12.0, "height_m": 13.0, "n_rooms": 2, "n_cubicle_blocks": 2},
+            "test_duration_s": [26.0, 30.0], "mapping_look_around": False}
+
+
+def ros_missing() -> str | None:
+    """Why ROS 1 cannot be used here, or None when rospy, tf2_ros and rosmaster are all there."""
+    if shutil.which("rosmaster") is None:
+        return "rosmaster not found"
+    try:
+        import rospy  # noqa: F401
+        import tf2_ros  # noqa: F401
+    except ImportError as error:
+        return f"cannot import ROS 1 Python packages ({error})"
+    return None
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def ros_env(port: int, home: Path) -> dict[str, str]:
+    """Environment of a process talking to the master on ``port`` over loopback only."""
+    env = dict(os.environ)
+    env.update(ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_IP="127.0.0.1", ROS_HOSTNAME="127.0.0.1",
+               ROS_HOME=str(home), ROS_LOG_DIR=str(home / "log"), PYTHONUNBUFFERED="1",
+               PYTHONPATH=str(REPO / "src"))
+    return env
+
+
+@contextlib.contextmanager
+def ros_master(home: Path) -> Iterator[dict[str, str]]:
+    """A ``rosmaster --core`` on a free loopback port; yields the environment that reaches it."""
+    import xmlrpc.client
+
+    port = free_port()
+    env = ros_env(port, home)
+    home.mkdir(parents=True, exist_ok=True)
+    master = subprocess.Popen(["rosmaster", "--core", "-p", str(port)], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while True:
+            try:
+                xmlrpc.client.ServerProxy(env["ROS_MASTER_URI"]).getPid("/probe")
+                break
+            except OSError:
+                if time.monotonic() > deadline or master.poll() is not None:
+                    raise RuntimeError("rosmaster did not come up") from None
+                time.sleep(0.1)
+        yield env
+    finally:
+        master.terminate()
+        try:
+            master.wait(10)
+        except subprocess.TimeoutExpired:
+            master.kill()
+
+
+def tiny_lab(root: Path) -> Path:
+    """A small simulated lab (one 26-30 s test run) with its semantic map (HashingEncoder)."""
+    from vlmgloc.config import preset
+    from vlmgloc.sim import default_sim_config, simulate
+    from vlmgloc.semantic.encoder import HashingEncoder
+    from vlmgloc.semantic.semantic_map import build_semantic_map
+
+    config = default_sim_config("lab", **TINY_LAB)
+    dataset = simulate("lab", root, seed=3, n_trajectories=1, config=config, progress=False)
+    lab = preset("lab")
+    lab.encoder.model = "hashing"
+    build_semantic_map(dataset, lab, HashingEncoder()).save(root / "semantic_map")
+    return root
+
+
+def frame_image(index: int) -> bytes:
+    """A small PNG unique to frame ``index`` (the simulator has no camera images)."""
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    rgb = (index % 251, (index // 251) % 251, 77)
+    Image.new("RGB", (16, 12), rgb).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def fake_vlm(frames: list[Any], domain: str) -> Any:
+    """A loopback OpenAI-compatible server answering each frame's image with its stored annotation."""
+    import base64
+
+    from tests.perception.vlm.fake_servers import Reply, ScriptedServer, openai_body, openai_error
+    from vlmgloc.perception.vlm.replay import annotation_as_answer_text
+
+    answers = {hashlib.sha256(frame_image(i)).hexdigest(): annotation_as_answer_text(f.annotation, domain)
+               for i, f in enumerate(frames) if f.annotation is not None}
+
+    def answer(record: Any, _index: int) -> Reply:
+        text = json.dumps(record.body)
+        start = text.find("base64,")
+        end = text.find('"', start)
+        digest = hashlib.sha256(base64.b64decode(text[start + 7:end])).hexdigest() if start >= 0 else ""
+        if digest not in answers:
+            return Reply(status=400, body=openai_error("unknown image"))
+        return Reply(body=openai_body(answers[digest]))
+
+    return ScriptedServer(answer)
+
+
+def start_node(env: dict[str, str], dataset: Path, vlm_url: str, params: dict[str, Any], log_path: Path,
+               name: str = "vlmgloc") -> subprocess.Popen:
+    """``vlmgloc ros1`` in its own process (stdout and stderr into ``log_path``)."""
+    params_path = log_path.with_suffix(".yaml")
+    params_path.write_text(json.dumps(params))
+    env = dict(env, OPENAI_API_KEY="sk-loopback")
+    command = [sys.executable, "-m", "vlmgloc.cli", "ros1", "--dataset", str(dataset), "--vlm", "openai",
+               "--base-url", vlm_url + "/v1", "--params", str(params_path), "--name", name]
+    return subprocess.Popen(command, env=env, stdout=log_path.open("w"), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+class Replayer:
+    """Publishes frames (odometry, image, scan) like a robot would and records the node's answers.
+
+    ``tf[stamp]`` holds each ``map -> odom`` received (stamp minus the transform tolerance is the
+    scan stamp it answers) with its wall receive time; ``sent[stamp]`` the wall time each scan left.
+    """
+
+    def __init__(self, tolerance_s: float):
+        import rospy
+        from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
+        from nav_msgs.msg import Odometry
+        from sensor_msgs.msg import CompressedImage, LaserScan
+        from std_msgs.msg import String
+        from tf2_msgs.msg import TFMessage
+
+        self.rospy = rospy
+        self.tolerance_s = tolerance_s
+        self.odom_pub = rospy.Publisher("odom", Odometry, queue_size=50)
+        self.scan_pub = rospy.Publisher("scan", LaserScan, queue_size=10)
+        self.image_pub = rospy.Publisher("camera/color/image_raw/compressed", CompressedImage, queue_size=5)
+        self.initial_pub = rospy.Publisher("initialpose", PoseWithCovarianceStamped, queue_size=1, latch=True)
+        self.tf: dict[float, tuple[np.ndarray, float]] = {}
+        self.sent: dict[float, float] = {}
+        self.poses: list[Any] = []
+        self.clouds: list[Any] = []
+        self.states: list[str] = []
+        self.texts: list[str] = []
+        self._subs = [
+            rospy.Subscriber("/tf", TFMessage, self._on_tf, queue_size=200),
+            rospy.Subscriber("pose", PoseWithCovarianceStamped, self.poses.append, queue_size=50),
+            rospy.Subscriber("particle_cloud", PoseArray, self.clouds.append, queue_size=5),
+            rospy.Subscriber("vlmgloc/state", String, lambda m: self.states.append(m.data), queue_size=20),
+            rospy.Subscriber("vlmgloc/scene_text", String, lambda m: self.texts.append(m.data), queue_size=50),
+        ]
+
+    def _on_tf(self, msg: Any) -> None:
+        from vlmgloc.ros.messages import pose_of, stamp_seconds
+
+        now = time.perf_counter()
+        for t in msg.transforms:
+            if t.header.frame_id == "map" and t.child_frame_id == "odom":
+                stamp = round(stamp_seconds(t.header.stamp) - self.tolerance_s, 6)
+                self.tf[stamp] = (pose_of(t.transform), now)
+
+    def wait_connected(self, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.scan_pub.get_num_connections() and self.odom_pub.get_num_connections() \
+                    and self.image_pub.get_num_connections() and self._subs[0].get_num_connections():
+                return
+            time.sleep(0.05)
+        raise TimeoutError("the node did not connect to the replay topics")
+
+    def publish_frame(self, index: int, frame: Any, stamp: float, image: bool = True) -> None:
+        from geometry_msgs.msg import Quaternion
+        from nav_msgs.msg import Odometry
+        from sensor_msgs.msg import CompressedImage, LaserScan
+
+        from vlmgloc.ros.messages import quaternion_xyzw
+
+        rospy = self.rospy
+        t = rospy.Time.from_sec(stamp)
+        odom = Odometry()
+        odom.header.stamp, odom.header.frame_id, odom.child_frame_id = t, "odom", "base_link"
+        x, y, theta = frame.odom
+        odom.pose.pose.position.x, odom.pose.pose.position.y = float(x), float(y)
+        odom.pose.pose.orientation = Quaternion(*map(float, quaternion_xyzw(theta)))
+        self.odom_pub.publish(odom)
+        if image:
+            img = CompressedImage()
+            img.header.stamp, img.header.frame_id, img.format = t, "camera", "png"
+            img.data = frame_image(index)
+            self.image_pub.publish(img)
+        time.sleep(0.003)  # odometry first, as a robot's odometry runs ahead of its scans
+        scan = LaserScan()
+        scan.header.stamp, scan.header.frame_id = t, "base_link"
+        s = frame.scan
+        scan.angle_min, scan.angle_increment = s.angle_min, s.angle_increment
+        scan.angle_max = s.angle_min + s.angle_increment * (len(s.ranges) - 1)
+        scan.range_min, scan.range_max = s.range_min, s.range_max
+        scan.ranges = [float("inf") if r is None else float(r) for r in s.ranges]
+        self.sent[round(stamp, 6)] = time.perf_counter()
+        self.scan_pub.publish(scan)
+
+    def publish_initial_pose(self, pose: np.ndarray, sigma_xy: float, sigma_theta: float, stamp: float) -> None:
+        from geometry_msgs.msg import PoseWithCovarianceStamped, Quaternion
+
+        from vlmgloc.ros.messages import quaternion_xyzw
+
+        msg = PoseWithCovarianceStamped()
+        msg.header.stamp, msg.header.frame_id = self.rospy.Time.from_sec(stamp), "map"
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(pose[0]), float(pose[1])
+        msg.pose.pose.orientation = Quaternion(*map(float, quaternion_xyzw(pose[2])))
+        cov = np.zeros((6, 6))
+        cov[0, 0] = cov[1, 1] = sigma_xy ** 2
+        cov[5, 5] = sigma_theta ** 2
+        msg.pose.covariance = cov.reshape(-1).tolist()
+        self.initial_pub.publish(msg)
+
+    def latencies_s(self) -> np.ndarray:
+        """Wall seconds from each scan leaving to its map -> odom arriving."""
+        return np.array([self.tf[s][1] - sent for s, sent in self.sent.items() if s in self.tf])
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.unregister()
+        for pub in (self.odom_pub, self.scan_pub, self.image_pub, self.initial_pub):
+            pub.unregister()

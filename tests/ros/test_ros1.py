@@ -1,0 +1,115 @@
+"""The ROS 1 node against a real master: a simulated run replayed into topics, images answered by a
+loopback fake VLM; convergence checked on the map -> odom TF the node broadcasts, then initialpose,
+global_localization and a clean shutdown."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from tests.ros.harness import Replayer, fake_vlm, start_node
+from vlmgloc.data import Dataset
+from vlmgloc.geometry import se2_compose
+
+TOLERANCE_S = 0.5
+PLAYBACK_RATE = 2.0
+
+
+def wait_for(condition, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def session(ros_env, tiny_lab_dataset, tmp_path_factory):
+    """The node running, the test's own rospy node replaying, the frames of the test run."""
+    os.environ.update({k: ros_env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOSTNAME", "ROS_HOME", "ROS_LOG_DIR")})
+    import rospy
+
+    frames = Dataset.open(tiny_lab_dataset).sequence("test_00").load()
+    log_path = tmp_path_factory.mktemp("node") / "node.log"
+    with fake_vlm(frames, "lab") as vlm:
+        node = start_node(ros_env, tiny_lab_dataset, vlm.url, {"transform_tolerance": TOLERANCE_S}, log_path)
+        try:
+            rospy.init_node("vlmgloc_test_replay", anonymous=True, disable_signals=True)
+            replayer = Replayer(TOLERANCE_S)
+            rospy.wait_for_service("global_localization", timeout=120.0)
+            replayer.wait_connected()
+            yield node, replayer, frames, vlm, log_path
+        finally:
+            if node.poll() is None:
+                node.kill()
+                node.wait(10)
+
+
+def test_node_converges_on_a_replayed_run(session):
+    node, replayer, frames, vlm, log_path = session
+    dt = np.diff([f.t for f in frames], prepend=frames[0].t)
+    for i, frame in enumerate(frames):
+        time.sleep(dt[i] / PLAYBACK_RATE)
+        replayer.publish_frame(i, frame, frame.t)
+    wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 10.0, "the last map -> odom")
+    assert node.poll() is None, log_path.read_text()
+    assert vlm.hits > 0 and replayer.texts, "no image reached the VLM or no scene text came back"
+    assert "converged" in replayer.states
+    stamps = {round(f.t, 6): f for f in frames}
+    errors = []
+    for stamp, (map_to_odom, _) in sorted(replayer.tf.items()):
+        frame = stamps[stamp]
+        base = se2_compose(map_to_odom, np.asarray(frame.odom))
+        errors.append((stamp, math.hypot(base[0] - frame.gt[0], base[1] - frame.gt[1])))
+    first = min(s for s, _ in errors)
+    tail = [e for s, e in errors if s >= first + 0.5 * (frames[-1].t - first)]
+    assert len(tail) > 20 and max(tail) < 0.5, f"map -> odom error after convergence: max {max(tail):.2f} m"
+    pose = replayer.poses[-1]
+    assert pose.header.frame_id == "map" and pose.pose.covariance[0] > 0.0 and pose.pose.covariance[35] > 0.0
+    assert replayer.clouds and replayer.clouds[-1].header.frame_id == "map" and len(replayer.clouds[-1].poses) > 0
+    assert np.percentile(replayer.latencies_s(), 50) < 1.0
+
+
+def test_initialpose_and_global_localization(session):
+    import rospy
+    from std_srvs.srv import Empty
+
+    node, replayer, frames, _, log_path = session
+    last = frames[-1]
+    target = np.array([last.gt[0] + 1.5, last.gt[1], last.gt[2]])  # somewhere the robot is not
+    t0 = last.t + 1.0
+    replayer.publish_initial_pose(target, 0.05, 0.02, t0)
+    wait_for(lambda: replayer.states[-1] == "searching", 10.0, "the state after an initial pose")
+    replayer.publish_frame(len(frames) - 1, last, t0, image=False)
+    wait_for(lambda: round(t0, 6) in replayer.tf, 10.0, "map -> odom after the initial pose")
+    base = se2_compose(replayer.tf[round(t0, 6)][0], np.asarray(last.odom))
+    assert math.hypot(*(base[:2] - target[:2])) < 0.3  # the cloud was placed where it was told
+
+    rospy.ServiceProxy("global_localization", Empty)()
+    rospy.ServiceProxy("request_nomotion_update", Empty)()
+    n_clouds = len(replayer.clouds)
+    replayer.publish_frame(len(frames) - 1, last, t0 + 0.2, image=False)
+    wait_for(lambda: len(replayer.clouds) > n_clouds, 10.0, "a particle cloud after global localization")
+    cloud = np.array([[p.position.x, p.position.y] for p in replayer.clouds[-1].poses])
+    assert cloud.std(axis=0).min() > 2.0  # spread over the whole map again
+    assert replayer.states[-1] == "searching"
+    assert node.poll() is None, log_path.read_text()
+
+
+def test_clean_shutdown(session):
+    node, replayer, _, _, log_path = session
+    replayer.close()
+    os.killpg(node.pid, signal.SIGINT)
+    try:
+        code = node.wait(20)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the node did not stop within 20 s of SIGINT:\n" + log_path.read_text())
+    text = log_path.read_text()
+    assert code == 0 and "Traceback" not in text, text
