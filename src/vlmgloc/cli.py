@@ -31,6 +31,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "vlmgloc.commands.localize",
     "vlmgloc.commands.finetune",
     "vlmgloc.commands.ros1",
+    "vlmgloc.commands.localize_bag",
 )
 
 err_console = Console(stderr=True)

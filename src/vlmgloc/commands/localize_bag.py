@@ -1,0 +1,57 @@
+"""`vlmgloc localize-bag BAG --dataset DS --out OUT [--vlm replay|openai|gemini|none]`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+__all__ = ["register"]
+
+
+def localize_bag(
+    bag: list[Path] = typer.Argument(..., help="a ROS 2 bag folder (sqlite3 or MCAP) or ROS 1 .bag file(s)"),
+    dataset: Path = typer.Option(..., "--dataset", help="dataset folder: its map, camera and semantic map"),
+    out: Path = typer.Option(..., "--out", help="output rosbag2 folder (holds OUT.mcap + metadata.yaml); "
+                             "a trailing .mcap is dropped from the folder name"),
+    semantic_map_dir: Path | None = typer.Option(None, "--semantic-map", help="semantic map folder "
+                                                 "(default: DATASET/semantic_map)"),
+    params_file: Path | None = typer.Option(None, "--params", help="node parameters YAML (as for `vlmgloc ros1`)"),
+    method: str = typer.Option("vlmgloc", "--method", help="vlmgloc, amcl or fcs"),
+    vlm: str = typer.Option("replay", "--vlm", help="replay (the dataset's stored answers, matched by image "
+                            "bytes), openai, gemini, or none"),
+    model: str | None = typer.Option(None, "--model", help="VLM model name"),
+    base_url: str | None = typer.Option(None, "--base-url", help="VLM endpoint"),
+    vlm_latency: float = typer.Option(0.0, "--vlm-latency", min=0.0, help="apply each answer this many bag "
+                                      "seconds after its image (what a real VLM would cost)"),
+    scan_topic: str = typer.Option("/scan", "--scan-topic"),
+    odom_topic: str = typer.Option("/odom", "--odom-topic"),
+    image_topic: str = typer.Option("/camera/color/image_raw/compressed", "--image-topic"),
+    preset: str | None = typer.Option(None, "--preset", help="filter preset (default: the dataset's domain)"),
+    config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
+) -> None:
+    """Localize a recorded bag at bag time and write the node's topics, /tf, /map and landmarks as MCAP."""
+    from rich.console import Console
+
+    from vlmgloc.ros.bag import BagTopics, localize_bag as run_bag
+    from vlmgloc.ros.params import load_node_params
+    from vlmgloc.ros.setup import build_live
+
+    console = Console(stderr=True)
+    params = load_node_params(params_file)
+    if out.suffix == ".mcap":
+        out = out.with_suffix("")
+    setup = build_live(dataset, params, semantic_map_dir, method=method, vlm=vlm, model=model, base_url=base_url,
+                       preset_name=preset, config_file=config_file, threaded=False, vlm_latency_s=vlm_latency)
+    landmarks = getattr(setup.semantic_map, "landmarks", None)
+    run = run_bag(list(bag), setup.live, out, BagTopics(scan_topic, odom_topic, image_topic), setup.dataset.map,
+                  landmarks, transform_tolerance_s=params.transform_tolerance)
+    converged = sum(p.converged for p in run.poses)
+    first = next((p.stamp for p in run.poses if p.converged), None)
+    when = f"first converged at t = {first:.2f} s" if first is not None else "never converged"
+    console.print(f"[green]localize-bag[/]: {run.scans} scans, {run.odometry} odometry, {run.images} images; "
+                  f"{converged} converged answers ({when}); wrote {out / (out.name + '.mcap')}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("localize-bag")(localize_bag)

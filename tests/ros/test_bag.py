@@ -1,0 +1,166 @@
+"""localize-bag: a ROS 2 bag (MCAP and sqlite3) and a ROS 1 bag of a simulated run in, a rosbag2 MCAP
+out, read back with rosbags: topics, types, stamps, frames, latched map, and the pose against truth."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.ros.harness import frame_image
+from vlmgloc.cli import main
+from vlmgloc.data import Dataset
+from vlmgloc.geometry import se2_compose
+from vlmgloc.ros.bag import OUTPUT_TOPICS, message
+from vlmgloc.ros.messages import pose_of, quaternion_xyzw, split_stamp, stamp_seconds
+
+pytest.importorskip("rosbags")
+
+
+@pytest.fixture(scope="module")
+def lab_with_images(tiny_lab_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny lab with a PNG per test frame, so the replay VLM can match bag images to stored answers."""
+    root = tmp_path_factory.mktemp("bag") / "lab"
+    shutil.copytree(tiny_lab_dataset, root)
+    folder = root / "sequences" / "test_00"
+    (folder / "images").mkdir()
+    lines = (folder / "frames.jsonl").read_text().splitlines()
+    out = []
+    for i, line in enumerate(lines):
+        data = json.loads(line)
+        (folder / "images" / f"{i:04d}.png").write_bytes(frame_image(i))
+        data["image"] = f"images/{i:04d}.png"
+        out.append(json.dumps(data))
+    (folder / "frames.jsonl").write_text("\n".join(out) + "\n")
+    return root
+
+
+def _header(ts, stamp: float, frame: str):
+    sec, nsec = split_stamp(stamp)
+    return message(ts, "std_msgs/msg/Header", stamp=message(ts, "builtin_interfaces/msg/Time", sec=sec, nanosec=nsec),
+                   frame_id=frame)
+
+
+def write_input_bag(path: Path, frames, storage: str) -> Path:
+    """odom, compressed image and scan of every frame, stamped with the frame time."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ros1 = storage == "ros1"
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    types = {"/odom": "nav_msgs/msg/Odometry", "/camera/color/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+             "/scan": "sensor_msgs/msg/LaserScan"}
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+        writer.open()
+        conns = {t: writer.add_connection(t, m, typestore=ts) for t, m in types.items()}
+        serialize = ts.serialize_ros1
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
+        writer.open()
+        conns = {t: writer.add_connection(t, m, typestore=ts) for t, m in types.items()}
+        serialize = ts.serialize_cdr
+    for i, f in enumerate(frames):
+        ns = int(round(f.t * 1e9))
+        q = quaternion_xyzw(f.odom[2])
+        pose = message(ts, "geometry_msgs/msg/Pose",
+                       position=message(ts, "geometry_msgs/msg/Point", x=f.odom[0], y=f.odom[1], z=0.0),
+                       orientation=message(ts, "geometry_msgs/msg/Quaternion", x=q[0], y=q[1], z=q[2], w=q[3]))
+        odom = message(ts, "nav_msgs/msg/Odometry", header=_header(ts, f.t, "odom"), child_frame_id="base_link",
+                       pose=message(ts, "geometry_msgs/msg/PoseWithCovariance", pose=pose))
+        image = message(ts, "sensor_msgs/msg/CompressedImage", header=_header(ts, f.t, "camera"), format="png",
+                        data=np.frombuffer(frame_image(i), dtype=np.uint8).copy())
+        s = f.scan
+        scan = message(ts, "sensor_msgs/msg/LaserScan", header=_header(ts, f.t, "base_link"),
+                       angle_min=s.angle_min, angle_max=s.angle_min + s.angle_increment * (len(s.ranges) - 1),
+                       angle_increment=s.angle_increment, range_min=s.range_min, range_max=s.range_max,
+                       ranges=np.array([np.inf if r is None else r for r in s.ranges], dtype=np.float32))
+        for topic, msg, offset in (("/odom", odom, 0), ("/camera/color/image_raw/compressed", image, 1),
+                                   ("/scan", scan, 2)):
+            writer.write(conns[topic], ns + offset, serialize(msg, types[topic]))
+    writer.close()
+    return path
+
+
+def read_output(path: Path):
+    from rosbags.highlevel import AnyReader
+
+    out: dict[str, list] = {}
+    with AnyReader([path]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        for connection, ns, raw in reader.messages():
+            out.setdefault(connection.topic, []).append((ns, reader.deserialize(raw, connection.msgtype)))
+    return types, qos, out
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3", "ros1"])
+def test_localize_bag_writes_a_playable_mcap(storage, lab_with_images: Path, tmp_path: Path, capsys):
+    frames = Dataset.open(lab_with_images).sequence("test_00").load()
+    if storage != "mcap":
+        frames = frames[:60]  # the other readers: a shorter run is enough
+    bag = write_input_bag(tmp_path / ("in.bag" if storage == "ros1" else "in"), frames, storage)
+    out = tmp_path / "out.mcap"
+    assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(out)]) == 0
+    folder = tmp_path / "out"
+    assert (folder / "out.mcap").is_file() and (folder / "metadata.yaml").is_file()
+    assert "first converged at t =" in capsys.readouterr().err
+    types, qos, msgs = read_output(folder)
+    assert types == OUTPUT_TOPICS
+    assert qos["/map"][0].durability.name == "TRANSIENT_LOCAL"
+    (map_ns, grid), = msgs["/map"]
+    occupancy = Dataset.open(lab_with_images).map
+    assert (grid.info.width, grid.info.height) == occupancy.grid.shape[::-1]
+    assert np.array_equal(grid.data.reshape(occupancy.grid.shape), occupancy.grid) and grid.header.frame_id == "map"
+    markers = msgs["/vlmgloc/landmarks"][0][1].markers
+    assert len(markers) > 10 and any(m.text for m in markers)
+    stamps = {round(f.t, 6): f for f in frames}
+    poses = msgs["/pose"]
+    assert poses and all(m.header.frame_id == "map" for _, m in poses)
+    assert all(ns == int(round(stamp_seconds(m.header.stamp) * 1e9)) for ns, m in poses)  # log time = header stamp
+    assert all(round(stamp_seconds(m.header.stamp), 6) in stamps for _, m in poses)
+    if storage != "mcap":
+        return
+    errors = []
+    tf_map_odom = []
+    for _, tf in msgs["/tf"]:
+        for t in tf.transforms:
+            if t.child_frame_id == "odom":
+                assert t.header.frame_id == "map"
+                tf_map_odom.append((stamp_seconds(t.header.stamp) - 1.0, pose_of(t.transform)))
+            else:
+                assert (t.header.frame_id, t.child_frame_id) == ("odom", "base_link")
+    states = [m.data for _, m in msgs["/vlmgloc/state"]]
+    assert states[0] == "searching" and "converged" in states
+    for stamp, map_to_odom in tf_map_odom:
+        f = stamps[round(stamp, 6)]
+        base = se2_compose(map_to_odom, np.asarray(f.odom))
+        errors.append(math.hypot(base[0] - f.gt[0], base[1] - f.gt[1]))
+    second_half = errors[len(errors) // 2:]
+    assert len(second_half) > 20 and max(second_half) < 0.5
+    last_pose = poses[-1][1]
+    f = stamps[round(stamp_seconds(last_pose.header.stamp), 6)]
+    assert math.hypot(last_pose.pose.pose.position.x - f.gt[0], last_pose.pose.pose.position.y - f.gt[1]) < 0.5
+    assert msgs["/vlmgloc/scene_text"] and msgs["/particle_cloud"]
+
+
+def test_bad_bags_are_clear_errors(lab_with_images: Path, tmp_path: Path, capsys):
+    assert main(["localize-bag", str(tmp_path / "missing"), "--dataset", str(lab_with_images),
+                 "--out", str(tmp_path / "o1")]) == 1
+    assert "cannot read the bag" in capsys.readouterr().err
+    frames = Dataset.open(lab_with_images).sequence("test_00").load()[:5]
+    bag = write_input_bag(tmp_path / "in", frames, "mcap")
+    assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "o2"),
+                 "--scan-topic", "/front_scan"]) == 1
+    err = capsys.readouterr().err
+    assert "no scan topic '/front_scan'" in err and "/scan (sensor_msgs/msg/LaserScan)" in err
+    (tmp_path / "o3").mkdir()
+    assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "o3")]) == 1
+    assert "exists already" in capsys.readouterr().err
