@@ -111,7 +111,7 @@ def test_localize_bag_writes_a_playable_mcap(storage, lab_with_images: Path, tmp
     assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(out)]) == 0
     folder = tmp_path / "out"
     assert (folder / "out.mcap").is_file() and (folder / "metadata.yaml").is_file()
-    assert "first converged at t =" in capsys.readouterr().err
+    assert "first converged at t =" in " ".join(capsys.readouterr().err.split())
     types, qos, msgs = read_output(folder)
     assert types == OUTPUT_TOPICS
     assert qos["/map"][0].durability.name == "TRANSIENT_LOCAL"
@@ -154,13 +154,13 @@ def test_localize_bag_writes_a_playable_mcap(storage, lab_with_images: Path, tmp
 def test_bad_bags_are_clear_errors(lab_with_images: Path, tmp_path: Path, capsys):
     assert main(["localize-bag", str(tmp_path / "missing"), "--dataset", str(lab_with_images),
                  "--out", str(tmp_path / "o1")]) == 1
-    assert "cannot read the bag" in capsys.readouterr().err
+    assert "cannot read the bag" in " ".join(capsys.readouterr().err.split())
     frames = Dataset.open(lab_with_images).sequence("test_00").load()[:5]
     bag = write_input_bag(tmp_path / "in", frames, "mcap")
     assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "o2"),
                  "--scan-topic", "/front_scan"]) == 1
-    err = capsys.readouterr().err
+    err = " ".join(capsys.readouterr().err.split())
     assert "no scan topic '/front_scan'" in err and "/scan (sensor_msgs/msg/LaserScan)" in err
     (tmp_path / "o3").mkdir()
     assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "o3")]) == 1
-    assert "exists already" in capsys.readouterr().err
+    assert "exists already" in " ".join(capsys.readouterr().err.split())
