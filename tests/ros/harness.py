@@ -146,7 +146,7 @@ class Replayer:
     scan stamp it answers) with its wall receive time; ``sent[stamp]`` the wall time each scan left.
     """
 
-    def __init__(self, tolerance_s: float):
+    def __init__(self, tolerance_s: float, cloud: bool = True):
         import rospy
         from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
         from nav_msgs.msg import Odometry
@@ -169,10 +169,11 @@ class Replayer:
         self._subs = [
             rospy.Subscriber("/tf", TFMessage, self._on_tf, queue_size=200),
             rospy.Subscriber("pose", PoseWithCovarianceStamped, self.poses.append, queue_size=50),
-            rospy.Subscriber("particle_cloud", PoseArray, self.clouds.append, queue_size=5),
             rospy.Subscriber("vlmgloc/state", String, lambda m: self.states.append(m.data), queue_size=20),
             rospy.Subscriber("vlmgloc/scene_text", String, lambda m: self.texts.append(m.data), queue_size=50),
         ]
+        if cloud:  # a subscriber makes the node build and send the 1500-pose cloud at every step
+            self._subs.append(rospy.Subscriber("particle_cloud", PoseArray, self.clouds.append, queue_size=5))
 
     def _on_tf(self, msg: Any) -> None:
         from vlmgloc.ros.messages import pose_of, stamp_seconds

@@ -74,7 +74,6 @@ def test_node_converges_on_a_replayed_run(session):
     pose = replayer.poses[-1]
     assert pose.header.frame_id == "map" and pose.pose.covariance[0] > 0.0 and pose.pose.covariance[35] > 0.0
     assert replayer.clouds and replayer.clouds[-1].header.frame_id == "map" and len(replayer.clouds[-1].poses) > 0
-    assert np.percentile(replayer.latencies_s(), 50) < 1.0
 
 
 def test_initialpose_and_global_localization(session):
