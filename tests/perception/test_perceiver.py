@@ -65,3 +65,37 @@ def test_grocery_needs_a_detector():
     with ScriptedServer([Reply(body=openai_body(ANSWER))]) as server:
         with pytest.raises(VlmGlocError, match="detector"):
             ImageAnnotator(VlmClient(make_backend("openai", base_url=server.url + "/v1")), "grocery")
+
+
+SHELF = [[100, 50, 900, 300], [100, 350, 900, 600], [100, 650, 900, 950]]
+
+
+def test_grocery_crops_are_named_back_to_their_boxes(tmp_path):
+    import re
+
+    from vlmgloc.perception.annotations import GroceryAnnotation
+    from vlmgloc.perception.detector import BoxesFromFile
+
+    def name_every_crop(record, _index):
+        n = int(re.search(r"a grid of (\d+) product images", json.dumps(record.body)).group(1))
+        products = [{"id": f"C{k}", "product_name": f"Product {k}", "brand": "Laxmi", "category": "Lentils",
+                     "is_blurry": False} for k in range(n)]
+        products.append({"id": "C99", "product_name": "ghost", "brand": None, "category": None, "is_blurry": False})
+        return Reply(body=openai_body(json.dumps({"products": products, "suitable_for_localization": True})))
+
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps({"shelf.png": SHELF}))
+    image = Image.new("RGB", (80, 40), (200, 180, 90))
+    depth = np.full((40, 80), 3.0)
+    depth[:, :40] = 1.5
+    with ScriptedServer(name_every_crop) as server:
+        backend = make_backend("openai", model="loopback-vl", base_url=server.url + "/v1", timeout_s=5.0)
+        result = ImageAnnotator(VlmClient(backend), "grocery", detector=BoxesFromFile(boxes),
+                                max_crops_per_grid=2).annotate(image, depth, key="shelf.png")
+        assert server.hits == 2  # three crops, two per grid
+        empty = ImageAnnotator(VlmClient(backend), "grocery", detector=BoxesFromFile(boxes)).annotate(image, key="x.png")
+    assert isinstance(result.annotation, GroceryAnnotation) and result.annotation.suitable_for_localization
+    assert [p.id for p in result.annotation.products] == ["C0", "C1", "C2"]
+    assert [list(p.box) for p in result.annotation.products] == SHELF
+    assert [p.depth_m for p in result.annotation.products] == [1.5, 1.5, 3.0]  # the middle box: 12 of 20 columns at 1.5 m
+    assert empty.annotation == GroceryAnnotation((), suitable_for_localization=False)

@@ -1,0 +1,46 @@
+"""Node parameters: nav2_amcl names, nested initial_pose, unknown names rejected, particles into the config."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from vlmgloc.config import preset
+from vlmgloc.errors import ConfigError, MissingDependencyError
+from vlmgloc.ros.params import NodeParams, load_node_params
+
+
+def test_nav2_style_yaml(tmp_path):
+    path = tmp_path / "node.yaml"
+    path.write_text("vlmgloc:\n  ros__parameters:\n    base_frame_id: base_footprint\n    update_min_d: 0.25\n"
+                    "    max_particles: 900\n    min_particles: 100\n    initial_pose: {x: 1.5, y: -2.0, yaw: 0.3}\n"
+                    "    set_initial_pose: true\n")
+    params = load_node_params(path)
+    assert params.base_frame_id == "base_footprint" and params.initial_pose_x == 1.5 and params.initial_pose_a == 0.3
+    live = params.live_params()
+    assert live.update_min_d == 0.25 and live.update_min_a == 0.1
+    config = params.apply_to_config(preset("lab"))
+    assert (config.particles.min_particles, config.particles.max_particles) == (100, 900)
+    assert preset("lab").particles.max_particles == 1500  # the preset itself is untouched
+
+
+def test_bad_parameters_are_clear_errors(tmp_path):
+    path = tmp_path / "node.yaml"
+    path.write_text("update_min_dd: 0.3\n")
+    with pytest.raises(ConfigError, match="update_min_dd") as error:
+        load_node_params(path)
+    assert str(path) in str(error.value)
+    with pytest.raises(ConfigError, match="exceeds max_particles"):
+        NodeParams(min_particles=2000).apply_to_config(preset("lab"))
+    path.write_text("- a list\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_node_params(path)
+
+
+def test_ros1_command_without_rospy_says_how_to_install(monkeypatch):
+    from vlmgloc.ros.ros1 import import_rospy
+
+    monkeypatch.setitem(sys.modules, "rospy", None)  # import rospy now raises ImportError
+    with pytest.raises(MissingDependencyError, match="make system-deps"):
+        import_rospy()
