@@ -128,11 +128,13 @@ def fake_vlm(frames: list[Any], domain: str) -> Any:
 
 
 def start_node(env: dict[str, str], dataset: Path, vlm_url: str, params: dict[str, Any], log_path: Path,
-               name: str = "vlmgloc") -> subprocess.Popen:
+               name: str = "vlmgloc", namespace: str | None = None) -> subprocess.Popen:
     """``vlmgloc ros1`` in its own process (stdout and stderr into ``log_path``)."""
     params_path = log_path.with_suffix(".yaml")
     params_path.write_text(json.dumps(params))
     env = dict(env, OPENAI_API_KEY="sk-loopback")
+    if namespace:
+        env["ROS_NAMESPACE"] = namespace
     command = [sys.executable, "-m", "vlmgloc.cli", "ros1", "--dataset", str(dataset), "--vlm", "openai",
                "--base-url", vlm_url + "/v1", "--params", str(params_path), "--name", name]
     return subprocess.Popen(command, env=env, stdout=log_path.open("w"), stderr=subprocess.STDOUT,
@@ -146,7 +148,8 @@ class Replayer:
     scan stamp it answers) with its wall receive time; ``sent[stamp]`` the wall time each scan left.
     """
 
-    def __init__(self, tolerance_s: float, cloud: bool = True):
+    def __init__(self, tolerance_s: float, cloud: bool = True, ns: str = "", frames: tuple[str, str, str] =
+                 ("map", "odom", "base_link"), odom_via_tf: bool = False):
         import rospy
         from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
         from nav_msgs.msg import Odometry
@@ -156,10 +159,14 @@ class Replayer:
 
         self.rospy = rospy
         self.tolerance_s = tolerance_s
-        self.odom_pub = rospy.Publisher("odom", Odometry, queue_size=50)
-        self.scan_pub = rospy.Publisher("scan", LaserScan, queue_size=10)
-        self.image_pub = rospy.Publisher("camera/color/image_raw/compressed", CompressedImage, queue_size=5)
-        self.initial_pub = rospy.Publisher("initialpose", PoseWithCovarianceStamped, queue_size=1, latch=True)
+        self.frames = frames
+        self.odom_via_tf = odom_via_tf
+        ns = ns.rstrip("/") + "/" if ns else ""
+        self.odom_pub = (rospy.Publisher("/tf", TFMessage, queue_size=50) if odom_via_tf
+                         else rospy.Publisher(ns + "odom", Odometry, queue_size=50))
+        self.scan_pub = rospy.Publisher(ns + "scan", LaserScan, queue_size=10)
+        self.image_pub = rospy.Publisher(ns + "camera/color/image_raw/compressed", CompressedImage, queue_size=5)
+        self.initial_pub = rospy.Publisher(ns + "initialpose", PoseWithCovarianceStamped, queue_size=1, latch=True)
         self.tf: dict[float, tuple[np.ndarray, float]] = {}
         self.sent: dict[float, float] = {}
         self.poses: list[Any] = []
@@ -168,19 +175,19 @@ class Replayer:
         self.texts: list[str] = []
         self._subs = [
             rospy.Subscriber("/tf", TFMessage, self._on_tf, queue_size=200),
-            rospy.Subscriber("pose", PoseWithCovarianceStamped, self.poses.append, queue_size=50),
-            rospy.Subscriber("vlmgloc/state", String, lambda m: self.states.append(m.data), queue_size=20),
-            rospy.Subscriber("vlmgloc/scene_text", String, lambda m: self.texts.append(m.data), queue_size=50),
+            rospy.Subscriber(ns + "pose", PoseWithCovarianceStamped, self.poses.append, queue_size=50),
+            rospy.Subscriber(ns + "vlmgloc/state", String, lambda m: self.states.append(m.data), queue_size=20),
+            rospy.Subscriber(ns + "vlmgloc/scene_text", String, lambda m: self.texts.append(m.data), queue_size=50),
         ]
         if cloud:  # a subscriber makes the node build and send the 1500-pose cloud at every step
-            self._subs.append(rospy.Subscriber("particle_cloud", PoseArray, self.clouds.append, queue_size=5))
+            self._subs.append(rospy.Subscriber(ns + "particle_cloud", PoseArray, self.clouds.append, queue_size=5))
 
     def _on_tf(self, msg: Any) -> None:
         from vlmgloc.ros.messages import pose_of, stamp_seconds
 
         now = time.perf_counter()
         for t in msg.transforms:
-            if t.header.frame_id == "map" and t.child_frame_id == "odom":
+            if (t.header.frame_id, t.child_frame_id) == self.frames[:2]:
                 stamp = round(stamp_seconds(t.header.stamp) - self.tolerance_s, 6)
                 self.tf[stamp] = (pose_of(t.transform), now)
 
@@ -188,7 +195,8 @@ class Replayer:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.scan_pub.get_num_connections() and self.odom_pub.get_num_connections() \
-                    and self.image_pub.get_num_connections() and self._subs[0].get_num_connections():
+                    and (self.odom_via_tf or self.image_pub.get_num_connections()) \
+                    and self._subs[0].get_num_connections():
                 return
             time.sleep(0.05)
         raise TimeoutError("the node did not connect to the replay topics")
@@ -202,12 +210,22 @@ class Replayer:
 
         rospy = self.rospy
         t = rospy.Time.from_sec(stamp)
-        odom = Odometry()
-        odom.header.stamp, odom.header.frame_id, odom.child_frame_id = t, "odom", "base_link"
         x, y, theta = frame.odom
-        odom.pose.pose.position.x, odom.pose.pose.position.y = float(x), float(y)
-        odom.pose.pose.orientation = Quaternion(*map(float, quaternion_xyzw(theta)))
-        self.odom_pub.publish(odom)
+        if self.odom_via_tf:
+            from geometry_msgs.msg import TransformStamped
+            from tf2_msgs.msg import TFMessage
+
+            tf = TransformStamped()
+            tf.header.stamp, tf.header.frame_id, tf.child_frame_id = t, self.frames[1], self.frames[2]
+            tf.transform.translation.x, tf.transform.translation.y = float(x), float(y)
+            tf.transform.rotation = Quaternion(*map(float, quaternion_xyzw(theta)))
+            self.odom_pub.publish(TFMessage(transforms=[tf]))
+        else:
+            odom = Odometry()
+            odom.header.stamp, odom.header.frame_id, odom.child_frame_id = t, self.frames[1], self.frames[2]
+            odom.pose.pose.position.x, odom.pose.pose.position.y = float(x), float(y)
+            odom.pose.pose.orientation = Quaternion(*map(float, quaternion_xyzw(theta)))
+            self.odom_pub.publish(odom)
         if image:
             img = CompressedImage()
             img.header.stamp, img.header.frame_id, img.format = t, "camera", "png"
@@ -215,7 +233,7 @@ class Replayer:
             self.image_pub.publish(img)
         time.sleep(0.003)  # odometry first, as a robot's odometry runs ahead of its scans
         scan = LaserScan()
-        scan.header.stamp, scan.header.frame_id = t, "base_link"
+        scan.header.stamp, scan.header.frame_id = t, self.frames[2]
         s = frame.scan
         scan.angle_min, scan.angle_increment = s.angle_min, s.angle_increment
         scan.angle_max = s.angle_min + s.angle_increment * (len(s.ranges) - 1)
@@ -230,7 +248,7 @@ class Replayer:
         from vlmgloc.ros.messages import quaternion_xyzw
 
         msg = PoseWithCovarianceStamped()
-        msg.header.stamp, msg.header.frame_id = self.rospy.Time.from_sec(stamp), "map"
+        msg.header.stamp, msg.header.frame_id = self.rospy.Time.from_sec(stamp), self.frames[0]
         msg.pose.pose.position.x, msg.pose.pose.position.y = float(pose[0]), float(pose[1])
         msg.pose.pose.orientation = Quaternion(*map(float, quaternion_xyzw(pose[2])))
         cov = np.zeros((6, 6))

@@ -68,9 +68,11 @@ def test_node_converges_on_a_replayed_run(session):
         frame = stamps[stamp]
         base = se2_compose(map_to_odom, np.asarray(frame.odom))
         errors.append((stamp, math.hypot(base[0] - frame.gt[0], base[1] - frame.gt[1])))
-    first = min(s for s, _ in errors)
-    tail = [e for s, e in errors if s >= first + 0.5 * (frames[-1].t - first)]
-    assert len(tail) > 20 and max(tail) < 0.5, f"map -> odom error after convergence: max {max(tail):.2f} m"
+    # settled: the last 40% of the run (the first transform comes at the first convergence, 6-10 s in)
+    settled = frames[0].t + 0.6 * (frames[-1].t - frames[0].t)
+    tail = [e for s, e in errors if s >= settled]
+    trace = ", ".join(f"{s:.1f}:{e:.2f}" for s, e in errors)
+    assert len(tail) > 20 and max(tail) < 0.5, f"map -> odom error (stamp:metres) {trace}"
     pose = replayer.poses[-1]
     assert pose.header.frame_id == "map" and pose.pose.covariance[0] > 0.0 and pose.pose.covariance[35] > 0.0
     assert replayer.clouds and replayer.clouds[-1].header.frame_id == "map" and len(replayer.clouds[-1].poses) > 0
@@ -93,13 +95,52 @@ def test_initialpose_and_global_localization(session):
 
     rospy.ServiceProxy("global_localization", Empty)()
     rospy.ServiceProxy("request_nomotion_update", Empty)()
-    n_clouds = len(replayer.clouds)
-    replayer.publish_frame(len(frames) - 1, last, t0 + 0.2, image=False)
-    wait_for(lambda: len(replayer.clouds) > n_clouds, 10.0, "a particle cloud after global localization")
-    cloud = np.array([[p.position.x, p.position.y] for p in replayer.clouds[-1].poses])
+    t1 = t0 + 0.2
+    replayer.publish_frame(len(frames) - 1, last, t1, image=False)
+
+    def cloud_at_t1():
+        return next((c for c in replayer.clouds if abs(c.header.stamp.to_sec() - t1) < 1e-6), None)
+
+    wait_for(lambda: cloud_at_t1() is not None, 10.0, "the particle cloud after global localization")
+    cloud = np.array([[p.position.x, p.position.y] for p in cloud_at_t1().poses])
     assert cloud.std(axis=0).min() > 2.0  # spread over the whole map again
-    assert replayer.states[-1] == "searching"
+    wait_for(lambda: replayer.states[-1] == "searching", 10.0, "the state after global localization")
     assert node.poll() is None, log_path.read_text()
+
+
+def test_odometry_from_tf_and_initial_pose_parameters(session, ros_env, tiny_lab_dataset, tmp_path):
+    """A second node in its own namespace and frames: odom -> base from TF, started at a given pose."""
+    _, _, frames, vlm, _ = session
+    frames = frames[:60]  # the first second or so goes to the node's first (compiling) filter step
+    start = frames[0].gt
+    params = {"transform_tolerance": TOLERANCE_S, "odom_from_tf": True, "global_frame_id": "map_tf",
+              "odom_frame_id": "odom_tf", "base_frame_id": "base_tf", "set_initial_pose": True,
+              "initial_pose": {"x": float(start[0]), "y": float(start[1]), "yaw": float(start[2])},
+              "initial_cov_xx": 0.01, "initial_cov_yy": 0.01, "initial_cov_aa": 0.005}
+    import rospy
+
+    node = start_node(ros_env, tiny_lab_dataset, vlm.url, params, tmp_path / "tf.log", name="vlmgloc_tf",
+                      namespace="tfodom")
+    replayer = Replayer(TOLERANCE_S, cloud=False, ns="/tfodom", frames=("map_tf", "odom_tf", "base_tf"),
+                        odom_via_tf=True)
+    try:
+        rospy.wait_for_service("/tfodom/global_localization", timeout=120.0)
+        replayer.wait_connected()
+        for i, frame in enumerate(frames):
+            time.sleep(0.1)
+            replayer.publish_frame(i, frame, frame.t, image=False)
+        wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 20.0, "the last map_tf -> odom_tf")
+        assert len(replayer.tf) >= 20
+        stamps = {round(f.t, 6): f for f in frames}
+        for stamp, (map_to_odom, _) in replayer.tf.items():
+            f = stamps[stamp]
+            base = se2_compose(map_to_odom, np.asarray(f.odom))
+            assert math.hypot(base[0] - f.gt[0], base[1] - f.gt[1]) < 0.5
+    finally:
+        replayer.close()
+        os.killpg(node.pid, signal.SIGINT)
+        node.wait(20)
+    assert node.returncode == 0, (tmp_path / "tf.log").read_text()
 
 
 def test_clean_shutdown(session):
