@@ -113,6 +113,8 @@ class DatasetInfo(BaseModel):
     sequences: SequenceLists
     map: str = "map.yaml"
     format_version: int = FORMAT_VERSION
+    source: dict[str, Any] | str | None = Field(
+        None, description="optional provenance (generator, version, seed, original files); reports quote it")
     events: dict[str, list[SequenceEvent]] = Field(
         default_factory=dict, description="optional per-sequence events, e.g. {test_00: [{t: 75.0, kind: kidnap}]}")
 

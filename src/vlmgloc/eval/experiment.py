@@ -462,8 +462,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     wall_s = time.perf_counter() - wall_started
     results = build_results(
         dataset={"name": dataset.name, "domain": dataset.domain, "root": str(dataset.root),
-                 "test_sequences": sequences, "source": dataset.info.model_extra.get("source")
-                 if dataset.info.model_extra else None},
+                 "test_sequences": sequences, "source": dataset.info.source},
         config=baseline.to_dict(),
         protocol={"seeds": seeds, "trajectories": len(sequences), "translation_threshold_m": TRANSLATION_THRESHOLD_M,
                   "rotation_threshold_rad": ROTATION_THRESHOLD_RAD, "cutoff_fraction": CUTOFF_FRACTION,
