@@ -20,6 +20,7 @@ __all__ = [
     "LocalizationError",
     "VlmBackendError",
     "ImportDataError",
+    "VisualizationError",
     "MissingDependencyError",
 ]
 
@@ -84,6 +85,10 @@ class VlmBackendError(VlmGlocError):
 
 class ImportDataError(VlmGlocError):
     """A ROS bag, CARMEN log or other foreign recording cannot be imported."""
+
+
+class VisualizationError(VlmGlocError):
+    """A live view, replay, recording or map page cannot be made from what was given."""
 
 
 class MissingDependencyError(VlmGlocError):

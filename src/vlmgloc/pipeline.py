@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from vlmgloc.config import Config
 from vlmgloc.errors import AnnotationError, LocalizationError
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
+from vlmgloc.steps import StepObserver, step_record
 
 __all__ = ["SemanticObservationBuilder", "semantic_frame_mask", "class_vector_of_items", "run_sequence",
            "SequenceRun", "fcs_queries_from_frames", "tune_fcs_on_mapping"]
@@ -174,7 +175,8 @@ class SequenceRun:
 
 
 def run_sequence(localizer: Localizer, frames: Sequence[Any], observations: Sequence[SemanticObservation | None] | None,
-                 progress: bool | Callable[[int], None] = False) -> SequenceRun:
+                 progress: bool | Callable[[int], None] = False, observer: StepObserver | None = None,
+                 image_of: Callable[[Any], Any] | None = None) -> SequenceRun:
     """Step ``localizer`` through ``frames`` (odometry, scan, observation of each).
 
     Args:
@@ -183,6 +185,9 @@ def run_sequence(localizer: Localizer, frames: Sequence[Any], observations: Sequ
         observations: one entry per frame (from :meth:`SemanticObservationBuilder.build_observations`),
             or None for none at all (AMCL).
         progress: True for a rich progress bar, or a callback given the number of frames done.
+        observer: given a :class:`vlmgloc.steps.StepRecord` after each step (live view, particle
+            recorder; outside the timed filter step). The caller closes it.
+        image_of: the image file of a frame (e.g. ``Sequence.image_path``), for the observer.
 
     Returns:
         A :class:`SequenceRun` (``t, estimates, per_frame = run_sequence(...)``).
@@ -215,6 +220,9 @@ def run_sequence(localizer: Localizer, frames: Sequence[Any], observations: Sequ
             per_frame.append(estimate)
             if estimate.pose is not None:
                 estimates[i] = estimate.pose
+            if observer is not None:
+                image = image_of(frame) if image_of is not None else None
+                observer.on_step(step_record(i, frame, estimate, localizer, observation, image))
             if bar is not None:
                 bar.update(task, advance=1)
             elif callable(progress):
