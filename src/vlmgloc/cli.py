@@ -32,6 +32,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "vlmgloc.commands.finetune",
     "vlmgloc.commands.ros1",
     "vlmgloc.commands.localize_bag",
+    "vlmgloc.commands.replay",
+    "vlmgloc.commands.show_map",
 )
 
 err_console = Console(stderr=True)

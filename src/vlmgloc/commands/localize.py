@@ -26,6 +26,14 @@ def localize(
     tune_fcs: bool = typer.Option(False, "--tune-fcs", help="fcs: choose its likelihood parameters on the "
                                   "mapping sequences first"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
+    foxglove: bool = typer.Option(False, "--foxglove", help="serve the live view to Foxglove on ws://127.0.0.1:PORT"),
+    foxglove_port: int = typer.Option(8765, "--foxglove-port", help="port of the Foxglove live view"),
+    foxglove_speed: float | None = typer.Option(None, "--foxglove-speed", help="play at this multiple of data time "
+                                                "(default 1 with --foxglove, 0 = as fast as possible)"),
+    record: Path | None = typer.Option(None, "--record", help="write the live view's channels to this MCAP file"),
+    save_particles: Path | None = typer.Option(None, "--save-particles",
+                                               help="write per-frame particle clouds here (.npz, for replay)"),
+    particles_cap: int = typer.Option(1000, "--particles-cap", help="at most this many particles per saved frame"),
 ) -> None:
     """Localize one sequence and write the estimate trajectory (frames before the first estimate are absent)."""
     import numpy as np
@@ -72,7 +80,13 @@ def localize(
         builder = SemanticObservationBuilder(config, encoder, semantic_map.class_names, data.camera, data.domain)
         observations = builder.build_observations(frames)
     localizer = make_localizer(method, data.map, semantic_map, config, np.random.default_rng(seed))
-    result = run_sequence(localizer, frames, observations, progress=progress)
+    from vlmgloc.viz.observers import run_observers
+
+    with run_observers(data.map, semantic_map.landmarks if semantic_map is not None else (), foxglove=foxglove,
+                       foxglove_port=foxglove_port, foxglove_speed=foxglove_speed, record=record,
+                       save_particles=save_particles, particles_cap=particles_cap, say=console.print) as observer:
+        result = run_sequence(localizer, frames, observations, progress=progress, observer=observer or None,
+                              image_of=data.sequence(sequence).image_path)
     has_pose = np.all(np.isfinite(result.estimates), axis=1)
     write_tum(out, result.t[has_pose], result.estimates[has_pose])
     config_path = save_config(config, out.with_name(out.stem + ".config.yaml"))

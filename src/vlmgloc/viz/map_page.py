@@ -1,0 +1,150 @@
+"""The semantic map as a page to look at: ``vlmgloc show-map DIR --out map.html``.
+
+One self-contained HTML file (plotly, with plotly.js inlined: no server, no network): the occupancy
+map as the background image, every landmark as a marker (hover: label, permanence, class,
+sightings, label variants) and every pose-grid point of the semantic map as a small square (hover:
+what is visible from there, per heading; colour: how many items the richest heading sees).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+import textwrap
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.errors import MissingDependencyError, VisualizationError
+from vlmgloc.maps import OccupancyMap
+from vlmgloc.viz.drawing import PERMANENCE_COLORS, PERMANENCE_NAMES, occupancy_rgba
+
+__all__ = ["cell_hover_texts", "heading_name", "map_figure", "write_map_page", "items_in"]
+
+_COMPASS = ("E", "NE", "N", "NW", "W", "SW", "S", "SE")
+
+
+def heading_name(theta: float) -> str:
+    """Compass name of a heading (0 = +x = "E", pi/2 = +y = "N") with its degrees, e.g. ``"N 90°"``."""
+    degrees = math.degrees(theta) % 360.0
+    return f"{_COMPASS[int(round(degrees / 45.0)) % 8]} {degrees:.0f}°"
+
+
+def items_in(scene: str) -> int:
+    """Number of items in a scene string ("" has none)."""
+    from vlmgloc.perception.scene import ITEM_SEPARATOR
+
+    return 0 if not scene else scene.count(ITEM_SEPARATOR) + 1
+
+
+def _wrap_html(text: str, width: int = 70, max_lines: int = 6) -> str:
+    lines = textwrap.wrap(text, width=width)
+    if len(lines) > max_lines:
+        lines = lines[:max_lines] + ["…"]
+    return "<br>   ".join(html.escape(line) for line in lines)
+
+
+def cell_hover_texts(xy: NDArray[np.float64], headings: NDArray[np.float64], strings: Sequence[str],
+                     string_index: NDArray[np.int32]) -> tuple[list[str], NDArray[np.int64]]:
+    """Hover text and item count of each xy point of a semantic map's pose grid.
+
+    ``string_index`` is (K * B,) in the map's cell order (``xy * B + heading``). Headings that see the
+    same string are listed together, so a point that sees one shelf all round shows one line.
+    """
+    k, b = len(xy), len(headings)
+    table = np.asarray(string_index).reshape(k, b)
+    names = [heading_name(float(h)) for h in headings]
+    counts = np.array([items_in(s) for s in strings], dtype=np.int64)
+    texts: list[str] = []
+    for i in range(k):
+        groups: dict[int, list[str]] = {}
+        for j in range(b):
+            groups.setdefault(int(table[i, j]), []).append(names[j])
+        lines = [f"<b>x {xy[i, 0]:.2f}, y {xy[i, 1]:.2f}</b> — visible from here:"]
+        for s, facing in groups.items():
+            seen = strings[s]
+            lines.append(f"<i>facing {', '.join(facing)}</i>: " + (_wrap_html(seen) if seen else "nothing"))
+        texts.append("<br>".join(lines))
+    return texts, counts[table].max(axis=1) if k else np.zeros(0, dtype=np.int64)
+
+
+def _map_image_uri(occupancy_map: OccupancyMap) -> str:
+    from PIL import Image
+
+    rgba = occupancy_rgba(occupancy_map)[::-1]  # image row 0 is the top (highest y)
+    buffer = io.BytesIO()
+    Image.fromarray(rgba, "RGBA").save(buffer, format="PNG", optimize=True)
+    return "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
+
+
+def map_figure(occupancy_map: OccupancyMap, semantic_map: Any, title: str = "") -> Any:
+    """The plotly figure: map image, pose-grid points with what is visible, landmarks by permanence."""
+    try:
+        import plotly.graph_objects as go
+    except ImportError:
+        raise MissingDependencyError.for_extra("plotly", "viz") from None
+    ox, oy, _ = occupancy_map.origin
+    w, h = occupancy_map.size_m
+    fig = go.Figure()
+    grid = semantic_map.grid
+    xy = grid.xy
+    texts, counts = cell_hover_texts(xy, grid.headings, semantic_map.strings, semantic_map.string_index)
+    if len(xy):
+        fig.add_trace(go.Scattergl(
+            x=xy[:, 0], y=xy[:, 1], mode="markers", name="pose grid (hover: what is visible)",
+            marker=dict(symbol="square", size=5, color=counts, colorscale="Viridis", opacity=0.55,
+                        colorbar=dict(title="items visible<br>(best heading)", x=1.0, len=0.6, y=0.3)),
+            hovertext=texts, hoverinfo="text"))
+    by_perm: dict[str | None, list[Any]] = {}
+    for lm in semantic_map.landmarks:
+        by_perm.setdefault(lm.perm, []).append(lm)
+    for perm, group in sorted(by_perm.items(), key=lambda kv: str(kv[0])):
+        hover = []
+        for lm in group:
+            variants = ", ".join(lm.variants[:5]) + (" …" if len(lm.variants) > 5 else "")
+            hover.append("<br>".join([
+                f"<b>{html.escape(lm.label)}</b>",
+                f"permanence: {PERMANENCE_NAMES.get(perm, str(perm))}" + (f" ({perm})" if perm else ""),
+                f"class: {html.escape(lm.cls or '-')}",
+                f"sightings: {lm.n_observations}",
+                f"at x {lm.x:.2f}, y {lm.y:.2f}",
+                f"also called: {html.escape(variants)}" if len(lm.variants) > 1 else "",
+            ]))
+        fig.add_trace(go.Scatter(
+            x=[lm.x for lm in group], y=[lm.y for lm in group], mode="markers",
+            name=f"landmarks: {PERMANENCE_NAMES.get(perm, str(perm))} ({len(group)})",
+            marker=dict(size=10, color=PERMANENCE_COLORS.get(perm, PERMANENCE_COLORS[None]),
+                        line=dict(color="black", width=1), symbol="circle"),
+            hovertext=hover, hoverinfo="text"))
+    fig.add_layout_image(dict(source=_map_image_uri(occupancy_map), xref="x", yref="y", x=ox, y=oy + h,
+                              sizex=w, sizey=h, sizing="stretch", layer="below", opacity=1.0))
+    heading = title or "semantic map"
+    fig.update_layout(
+        title=dict(text=f"{html.escape(heading)} — {len(semantic_map.landmarks)} landmarks, {len(xy)} grid points, "
+                        f"{grid.heading_bins} headings, {len(semantic_map.strings)} distinct scenes"),
+        xaxis=dict(title="x (m)", range=[ox, ox + w], showgrid=False, zeroline=False, constrain="domain"),
+        yaxis=dict(title="y (m)", range=[oy, oy + h], showgrid=False, zeroline=False, scaleanchor="x", scaleratio=1),
+        plot_bgcolor="white", hoverlabel=dict(align="left", font=dict(family="monospace", size=11)),
+        legend=dict(orientation="h", y=-0.12), margin=dict(l=60, r=40, t=60, b=40), height=800)
+    return fig
+
+
+def write_map_page(occupancy_map: OccupancyMap, semantic_map: Any, out: str | Path, title: str = "") -> Path:
+    """Write the self-contained page (plotly.js inlined) atomically; returns its path."""
+    out = Path(out)
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise VisualizationError("the map page must end in .html", path=out)
+    if semantic_map.map_hash is not None and semantic_map.map_hash != occupancy_map.content_hash:
+        raise VisualizationError(f"the semantic map was built for occupancy map {semantic_map.map_hash}, not this "
+                                 f"one ({occupancy_map.content_hash}): pass the map it was built on")
+    fig = map_figure(occupancy_map, semantic_map, title)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    fig.write_html(tmp, include_plotlyjs=True, full_html=True, config={"scrollZoom": True, "displaylogo": False})
+    tmp.replace(out)
+    return out
