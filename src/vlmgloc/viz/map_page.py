@@ -3,7 +3,7 @@
 One self-contained HTML file (plotly, with plotly.js inlined: no server, no network): the occupancy
 map as the background image, every landmark as a marker (hover: label, permanence, class,
 sightings, label variants) and every pose-grid point of the semantic map as a small square (hover:
-what is visible from there, per heading; colour: how many items the richest heading sees).
+the items visible from there and the headings they are seen at; colour: how many items).
 """
 
 from __future__ import annotations
@@ -11,8 +11,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import math
-import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,53 +22,57 @@ from vlmgloc.errors import MissingDependencyError, VisualizationError
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.viz.drawing import PERMANENCE_COLORS, PERMANENCE_NAMES, occupancy_rgba
 
-__all__ = ["cell_hover_texts", "heading_name", "map_figure", "write_map_page", "items_in"]
-
-_COMPASS = ("E", "NE", "N", "NW", "W", "SW", "S", "SE")
+__all__ = ["cell_hover_texts", "map_figure", "write_map_page"]
 
 
-def heading_name(theta: float) -> str:
-    """Compass name of a heading (0 = +x = "E", pi/2 = +y = "N") with its degrees, e.g. ``"N 90°"``."""
-    degrees = math.degrees(theta) % 360.0
-    return f"{_COMPASS[int(round(degrees / 45.0)) % 8]} {degrees:.0f}°"
-
-
-def items_in(scene: str) -> int:
-    """Number of items in a scene string ("" has none)."""
-    from vlmgloc.perception.scene import ITEM_SEPARATOR
-
-    return 0 if not scene else scene.count(ITEM_SEPARATOR) + 1
-
-
-def _wrap_html(text: str, width: int = 70, max_lines: int = 6) -> str:
-    lines = textwrap.wrap(text, width=width)
-    if len(lines) > max_lines:
-        lines = lines[:max_lines] + ["…"]
-    return "<br>   ".join(html.escape(line) for line in lines)
+def _direction_spans(bins: Sequence[int], n_bins: int) -> str:
+    """Heading bins as compact circular degree ranges: ``"all round"``, ``"90°"``, ``"345°–30°, 180°"``."""
+    if len(bins) >= n_bins:
+        return "all round"
+    step = 360.0 / n_bins
+    present = np.zeros(n_bins, dtype=bool)
+    present[list(bins)] = True
+    starts = [b for b in range(n_bins) if present[b] and not present[b - 1]]
+    spans = []
+    for first in starts:
+        last = first
+        while present[(last + 1) % n_bins] and (last + 1) % n_bins != first:
+            last = (last + 1) % n_bins
+        a, b = (first * step) % 360.0, (last * step) % 360.0
+        spans.append(f"{a:.0f}°" if first == last else f"{a:.0f}°–{b:.0f}°")
+    return ", ".join(spans)
 
 
 def cell_hover_texts(xy: NDArray[np.float64], headings: NDArray[np.float64], strings: Sequence[str],
-                     string_index: NDArray[np.int32]) -> tuple[list[str], NDArray[np.int64]]:
-    """Hover text and item count of each xy point of a semantic map's pose grid.
+                     string_index: NDArray[np.int32], max_items: int = 40) -> tuple[list[str], NDArray[np.int64]]:
+    """Hover text and number of distinct visible items of each xy point of a semantic map's pose grid.
 
-    ``string_index`` is (K * B,) in the map's cell order (``xy * B + heading``). Headings that see the
-    same string are listed together, so a point that sees one shelf all round shows one line.
+    ``string_index`` is (K * B,) in the map's cell order (``xy * B + heading``, heading bin ``h`` at
+    ``h * 360° / B``). The text lists each item seen from the point (in any heading) with the headings
+    it is seen at (0° = +x, 90° = +y), at most ``max_items`` of them.
     """
+    from vlmgloc.perception.scene import ITEM_SEPARATOR
+
     k, b = len(xy), len(headings)
     table = np.asarray(string_index).reshape(k, b)
-    names = [heading_name(float(h)) for h in headings]
-    counts = np.array([items_in(s) for s in strings], dtype=np.int64)
+    split = [tuple(s.split(ITEM_SEPARATOR)) if s else () for s in strings]
     texts: list[str] = []
+    counts = np.zeros(k, dtype=np.int64)
     for i in range(k):
-        groups: dict[int, list[str]] = {}
+        seen: dict[str, list[int]] = {}
         for j in range(b):
-            groups.setdefault(int(table[i, j]), []).append(names[j])
-        lines = [f"<b>x {xy[i, 0]:.2f}, y {xy[i, 1]:.2f}</b> — visible from here:"]
-        for s, facing in groups.items():
-            seen = strings[s]
-            lines.append(f"<i>facing {', '.join(facing)}</i>: " + (_wrap_html(seen) if seen else "nothing"))
+            for item in split[int(table[i, j])]:
+                seen.setdefault(item, []).append(j)
+        counts[i] = len(seen)
+        lines = [f"<b>x {xy[i, 0]:.2f}, y {xy[i, 1]:.2f}</b>: {len(seen)} items visible (heading 0° = +x, 90° = +y)"]
+        for item in sorted(seen)[:max_items]:
+            lines.append(f"{html.escape(item)} <i>({_direction_spans(seen[item], b)})</i>")
+        if len(seen) > max_items:
+            lines.append(f"… and {len(seen) - max_items} more")
+        if not seen:
+            lines.append("nothing")
         texts.append("<br>".join(lines))
-    return texts, counts[table].max(axis=1) if k else np.zeros(0, dtype=np.int64)
+    return texts, counts
 
 
 def _map_image_uri(occupancy_map: OccupancyMap) -> str:
@@ -95,10 +97,10 @@ def map_figure(occupancy_map: OccupancyMap, semantic_map: Any, title: str = "") 
     xy = grid.xy
     texts, counts = cell_hover_texts(xy, grid.headings, semantic_map.strings, semantic_map.string_index)
     if len(xy):
-        fig.add_trace(go.Scattergl(
+        fig.add_trace(go.Scatter(
             x=xy[:, 0], y=xy[:, 1], mode="markers", name="pose grid (hover: what is visible)",
             marker=dict(symbol="square", size=5, color=counts, colorscale="Viridis", opacity=0.55,
-                        colorbar=dict(title="items visible<br>(best heading)", x=1.0, len=0.6, y=0.3)),
+                        colorbar=dict(title="items visible<br>(any heading)", x=1.0, len=0.6, y=0.3)),
             hovertext=texts, hoverinfo="text"))
     by_perm: dict[str | None, list[Any]] = {}
     for lm in semantic_map.landmarks:
