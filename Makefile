@@ -14,6 +14,10 @@ export TOKENIZERS_PARALLELISM := false
 # /usr/lib/python3/dist-packages through a .pth file, appended after its own site-packages.
 ROS_DEBS := ros-core python3-rospy python3-tf2-ros python3-sensor-msgs python3-geometry-msgs \
 	python3-nav-msgs python3-std-srvs python3-std-msgs python3-visualization-msgs
+
+# Debian packages for the viz tests and commands: headless Chromium screenshots the show-map page,
+# ffmpeg writes `vlmgloc replay --out run.mp4`. Without them those tests skip with a message.
+VIZ_DEBS := chromium ffmpeg
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: install system-deps demo demo-quick test bench clean
@@ -28,8 +32,8 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 system-deps: $(STAMP)
-	@dpkg -s $(ROS_DEBS) >/dev/null 2>&1 || { $(SUDO) apt-get update && \
-		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y --no-install-recommends $(ROS_DEBS); }
+	@dpkg -s $(ROS_DEBS) $(VIZ_DEBS) >/dev/null 2>&1 || { $(SUDO) apt-get update && \
+		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y --no-install-recommends $(ROS_DEBS) $(VIZ_DEBS); }
 	@echo /usr/lib/python3/dist-packages > "$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/debian-ros.pth"
 	@$(PY) -c 'import rospy, tf2_ros' && echo "ROS 1 (Debian) reachable from $(VENV)"
 

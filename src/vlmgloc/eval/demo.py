@@ -10,6 +10,7 @@ the mapping data's hash, maps and observation caches by their keys, runs by thei
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import logging
 import re
@@ -20,6 +21,7 @@ from typing import Sequence
 
 from vlmgloc.eval.experiment import METHODS, EvaluationRequest, EvaluationResult, evaluate
 from vlmgloc.eval.runner import atomic_write_text
+from vlmgloc.viz.demo_replay import write_demo_replay
 
 __all__ = ["DemoSettings", "DemoResult", "DOMAINS", "full_settings", "quick_settings", "run_demo", "simulate_once",
            "adapter_once"]
@@ -137,6 +139,8 @@ def run_demo(out_dir: str | Path, settings: DemoSettings, workers: int | None = 
                 dataset=folder, out_dir=out / name, methods=settings.methods, runs=settings.runs,
                 trajectories=settings.trajectories, ablations=ablations, paper_adapter=adapter, workers=workers,
                 progress=progress))
+        if "vlmgloc" in settings.methods and importlib.util.find_spec("matplotlib") is not None:  # viz extra
+            write_demo_replay(dataset, out / domain, out / f"replay-{domain}.gif")
     result.seconds = time.perf_counter() - started
     sections = ["# vlmgloc demo", "",
                 "Numbers measured on the simulator's grocery and lab worlds (lab: month-later change on), "

@@ -55,14 +55,14 @@ class ParticleRecorder:
     """Collects per-step particle clouds and writes them to ``path`` on ``close``.
 
     Args:
-        path: the ``.npz`` to write (parent folders are made).
+        path: the ``.npz`` to write (parent folders are made); None keeps the run in memory only (:meth:`run`).
         cap: at most this many particles per frame (0: keep all).
     """
 
-    def __init__(self, path: str | Path, cap: int = DEFAULT_CAP):
+    def __init__(self, path: str | Path | None, cap: int = DEFAULT_CAP):
         if cap < 0:
             raise VisualizationError(f"the particle cap must be >= 0, got {cap}")
-        self.path = Path(path)
+        self.path = None if path is None else Path(path)
         self.cap = int(cap)
         self._t: list[float] = []
         self._poses: list[NDArray[np.float32]] = []
@@ -86,27 +86,35 @@ class ParticleRecorder:
         self._gt.append(np.full(3, np.nan) if record.gt is None else np.asarray(record.gt, dtype=np.float64))
         self._text.append(record.scene_text)
 
+    def run(self) -> ParticleRun:
+        """What was recorded so far, in memory (what :func:`load_particle_run` gives back from the file)."""
+        counts = np.array([len(p) for p in self._poses], dtype=np.int64)
+        return ParticleRun(
+            t=np.array(self._t, dtype=np.float64), offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+            poses=np.concatenate(self._poses).reshape(-1, 3) if self._poses else np.zeros((0, 3), np.float32),
+            weights=np.concatenate(self._weights) if self._weights else np.zeros(0, np.float32),
+            estimate=np.stack(self._estimate) if self._estimate else np.zeros((0, 3)),
+            gt=np.stack(self._gt) if self._gt else np.zeros((0, 3)), scene_text=list(self._text), cap=self.cap)
+
     def close(self) -> None:
-        """Write the file (atomically); a recorder that saw no step writes nothing."""
+        """Write the file (atomically); a recorder that saw no step, or has no path, writes nothing."""
         if self.closed:
             return
         self.closed = True
-        if not self._t:
+        if not self._t or self.path is None:
             return
-        counts = np.array([len(p) for p in self._poses], dtype=np.int64)
-        offsets = np.concatenate([[0], np.cumsum(counts)])
-        has_scene = np.array([s is not None for s in self._text], dtype=bool)
+        run = self.run()
         arrays = {
             "format_version": np.array(FORMAT_VERSION),
             "cap": np.array(self.cap),
-            "t": np.array(self._t, dtype=np.float64),
-            "offsets": offsets,
-            "poses": np.concatenate(self._poses).reshape(-1, 3),
-            "weights": np.concatenate(self._weights),
-            "estimate": np.stack(self._estimate),
-            "gt": np.stack(self._gt),
-            "scene_text": np.array([s or "" for s in self._text], dtype=str),
-            "has_scene": has_scene,
+            "t": run.t,
+            "offsets": run.offsets,
+            "poses": run.poses,
+            "weights": run.weights,
+            "estimate": run.estimate,
+            "gt": run.gt,
+            "scene_text": np.array([s or "" for s in run.scene_text], dtype=str),
+            "has_scene": np.array([s is not None for s in run.scene_text], dtype=bool),
         }
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".tmp.npz")
