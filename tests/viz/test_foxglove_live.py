@@ -162,3 +162,16 @@ def test_pacing_follows_data_time_and_bad_setups_are_clear_errors(tmp_path: Path
         assert not (tmp_path / "busy.mcap").exists() and not (tmp_path / "busy.mcap.partial").exists()
     finally:
         first.close()
+
+
+def test_the_shipped_layout_is_the_generated_one_and_shows_every_channel() -> None:
+    from vlmgloc.viz.foxglove_layout import layout_json
+
+    shipped = Path(__file__).resolve().parents[2] / "docs" / "foxglove-layout.json"
+    assert shipped.read_text() == layout_json(), "regenerate: python -m vlmgloc.viz.foxglove_layout"
+    layout = json.loads(layout_json())
+    three_d, side = layout["content"]["items"][0]["content"], layout["content"]["items"][1]["content"]
+    shown = set(three_d["config"]["topics"]) | {"/tf"}  # the 3D panel reads transforms itself
+    shown |= {side["items"][0]["content"]["config"]["imageMode"]["imageTopic"],
+              side["items"][1]["content"]["config"]["topicToRender"]}
+    assert shown == set(TOPICS)
