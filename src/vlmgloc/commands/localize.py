@@ -33,7 +33,7 @@ def localize(
     record: Path | None = typer.Option(None, "--record", help="write the live view's channels to this MCAP file"),
     save_particles: Path | None = typer.Option(None, "--save-particles",
                                                help="write per-frame particle clouds here (.npz, for replay)"),
-    particles_cap: int = typer.Option(1000, "--particles-cap", help="at most this many particles per saved frame"),
+    particles_cap: int = typer.Option(1000, "--particles-cap", help="at most this many particles per saved frame (0: all)"),
 ) -> None:
     """Localize one sequence and write the estimate trajectory (frames before the first estimate are absent)."""
     import numpy as np

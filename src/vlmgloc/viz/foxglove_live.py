@@ -94,7 +94,8 @@ class FoxglovePublisher:
         record: also write every message into this MCAP file (written as ``OUT.partial`` and
             renamed when closed, so an interrupted run never clobbers an earlier recording).
         speed: pace steps to ``speed`` x data time (0: as fast as the filter runs). The view of a
-            recorded run is only watchable paced; the recording is the same either way.
+            recorded run is only watchable paced; the recording is the same either way. A gap in the
+            data longer than 5 s of wall time is not waited out in full.
         static_every: republish the map and landmarks every this many steps.
         max_particles: at most this many particles per cloud message (evenly thinned).
         name: the server name Foxglove shows.
