@@ -7,15 +7,18 @@ the group to whatever steps the localizer; the group is a context manager that c
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from vlmgloc.errors import VisualizationError
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.steps import ObserverGroup, StepObserver
+from vlmgloc.steps import ObserverGroup, StepObserver, StepRecord, scan_points_in_robot_frame
 
-__all__ = ["run_observers"]
+__all__ = ["run_observers", "LivePoseFeed"]
 
 
 def run_observers(occupancy_map: OccupancyMap, landmarks: Sequence[Any] = (), *, foxglove: bool = False,
@@ -55,3 +58,48 @@ def run_observers(occupancy_map: OccupancyMap, landmarks: Sequence[Any] = (), *,
         ObserverGroup(observers).close()
         raise
     return ObserverGroup(observers)
+
+
+class LivePoseFeed:
+    """Turns the live core's per-scan answers into :class:`StepRecord`s for an observer.
+
+    ``vlmgloc.live.LiveLocalizer.add_observer(LivePoseFeed(live, observer))``: each ``LivePose``
+    (stamp, pose, covariance, state, spread, scene text, semantic delay) becomes one record, with the
+    particle cloud from ``live.particle_cloud()``. The live core does not hand its scan or image to
+    observers, so the driver passes them on as they arrive (:meth:`scan`, :meth:`image`); the latest of
+    each goes into the next record. The VLM latency published is the live core's semantic delay: scan
+    stamp minus image capture stamp of the description applied.
+    """
+
+    def __init__(self, live: Any, observer: StepObserver):
+        self.live = live
+        self.observer = observer
+        self.steps = 0
+        self._scan_points: np.ndarray | None = None
+        self._image: tuple[bytes, str] | None = None
+
+    def scan(self, scan: Any) -> None:
+        """The scan the live core is about to be given (a ``vlmgloc.data.Scan``)."""
+        self._scan_points = scan_points_in_robot_frame(scan)
+
+    def image(self, data: bytes, image_format: str = "jpeg") -> None:
+        """A camera image (encoded bytes) to publish with the next step."""
+        self._image = (bytes(data), image_format)
+
+    def __call__(self, live_pose: Any) -> None:
+        particles = weights = None
+        cloud = getattr(self.live, "particle_cloud", None)
+        if callable(cloud):
+            particles, weights = cloud()
+        applied = bool(getattr(live_pose, "semantic_applied", False))
+        delay = float(getattr(live_pose, "semantic_delay_s", math.nan))
+        image, self._image = self._image, None
+        pose = getattr(live_pose, "pose", None)
+        self.observer.on_step(StepRecord(
+            index=self.steps, t=float(live_pose.stamp), pose=None if pose is None else np.asarray(pose, dtype=float),
+            covariance=getattr(live_pose, "covariance", None), converged=bool(getattr(live_pose, "converged", False)),
+            spread_m=float(getattr(live_pose, "spread_m", math.inf)), particles=particles, weights=weights,
+            scan_points=self._scan_points, scene_text=str(live_pose.scene_text) if applied else None,
+            vlm_latency_s=delay if applied and math.isfinite(delay) else None,
+            image=None if image is None else image[0], image_format=None if image is None else image[1]))
+        self.steps += 1

@@ -1,0 +1,71 @@
+"""The observer group the CLI flags make, and the feed from the live core's answers."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vlmgloc.data import Scan
+from vlmgloc.errors import VisualizationError
+from vlmgloc.maps import OccupancyMap
+from vlmgloc.steps import StepRecord
+from vlmgloc.viz.observers import LivePoseFeed, run_observers
+
+
+def test_flags_make_the_observers_and_wrong_suffixes_are_refused(tmp_path: Path) -> None:
+    occupancy = OccupancyMap.from_array(np.zeros((10, 10), dtype=np.int8), 0.1, (0.0, 0.0, 0.0))
+    assert not run_observers(occupancy)
+    with pytest.raises(VisualizationError, match=r"\.mcap"):
+        run_observers(occupancy, record=tmp_path / "run.bag")
+    with pytest.raises(VisualizationError, match=r"\.npz"):
+        run_observers(occupancy, save_particles=tmp_path / "run.npy")
+    pytest.importorskip("foxglove")
+    said = []
+    with run_observers(occupancy, foxglove=True, foxglove_port=0, record=tmp_path / "run.mcap",
+                       save_particles=tmp_path / "run.npz", say=said.append) as group:
+        assert [type(o).__name__ for o in group.observers] == ["FoxglovePublisher", "ParticleRecorder"]
+        assert group.observers[0].speed == 1.0  # serving: paced to data time
+        group.on_step(StepRecord(0, 0.0, particles=np.zeros((5, 3))))
+    assert "ws://127.0.0.1:" in said[0] and (tmp_path / "run.mcap").is_file() and (tmp_path / "run.npz").is_file()
+
+
+@dataclass
+class FakeLivePose:  # the fields of vlmgloc.live.LivePose the feed reads
+    stamp: float
+    pose: np.ndarray | None
+    covariance: np.ndarray | None
+    spread_m: float
+    converged: bool
+    scene_text: str
+    semantic_applied: bool
+    semantic_delay_s: float
+
+
+def test_live_pose_feed_builds_records_with_the_latest_scan_and_image() -> None:
+    class Live:
+        def particle_cloud(self):
+            return np.ones((4, 3)), np.full(4, 0.25)
+
+    seen: list[StepRecord] = []
+
+    class Collect:
+        def on_step(self, record):
+            seen.append(record)
+
+        def close(self):
+            pass
+
+    feed = LivePoseFeed(Live(), Collect())
+    feed.scan(Scan(angle_min=0.0, angle_increment=math.pi / 2, range_max=5.0, ranges=[1.0, 2.0]))
+    feed.image(b"jpegbytes")
+    feed(FakeLivePose(1.5, np.array([1.0, 2.0, 0.5]), np.eye(3) * 0.01, 0.2, True, "a door", True, 3.2))
+    feed(FakeLivePose(1.6, None, None, math.inf, False, "a door", False, math.nan))
+    first, second = seen
+    assert first.index == 0 and first.t == 1.5 and first.converged and first.particles.shape == (4, 3)
+    assert first.scene_text == "a door" and first.vlm_latency_s == 3.2 and first.image == b"jpegbytes"
+    assert first.scan_points == pytest.approx(np.array([[1.0, 0.0], [0.0, 2.0]]))
+    assert second.index == 1 and second.pose is None and second.scene_text is None and second.image is None
