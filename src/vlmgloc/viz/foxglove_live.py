@@ -113,6 +113,7 @@ class FoxglovePublisher:
 
         self._fg = fg
         self.map = occupancy_map
+        self.host = host
         self.landmarks = list(landmarks)
         self.speed = float(speed)
         self.static_every = max(int(static_every), 1)
@@ -162,7 +163,7 @@ class FoxglovePublisher:
     @property
     def url(self) -> str | None:
         """``ws://host:port`` of the server (what to open in Foxglove), None without one."""
-        return None if self.server is None else f"ws://127.0.0.1:{self.port}"
+        return None if self.server is None else f"ws://{self.host}:{self.port}"
 
     def on_step(self, record: StepRecord) -> None:
         """Publish one step (and the map + landmarks on the first and every ``static_every``-th)."""

@@ -242,29 +242,30 @@ def render_replay(inputs: ReplayInputs, out: str | Path, fps: float = 10.0, stri
     plt = _pyplot()
     occupancy_map = inputs.occupancy_map
     w, h = occupancy_map.size_m
-    map_w_in = 6.0
-    map_h_in = float(np.clip(map_w_in * h / max(w, 1e-9), 3.0, 7.0))
-    dpi = 80.0
-    fig_w_in = width_px / dpi
-    fig = plt.figure(figsize=(fig_w_in, map_h_in + 0.6), dpi=dpi)
+    fig_w_in = 9.0  # drawn at a fixed size in inches, scaled to width_px by the dpi: same look at any width
+    map_h_in = float(np.clip(0.58 * fig_w_in * h / max(w, 1e-9), 3.0, 9.0))
+    fig = plt.figure(figsize=(fig_w_in, map_h_in / 0.84), dpi=width_px / fig_w_in)
     ax = fig.add_axes((0.06, 0.09, 0.58, 0.84))
     text_ax = fig.add_axes((0.66, 0.02, 0.33, 0.96))
     text_ax.axis("off")
     _draw_map(ax, occupancy_map)
     if inputs.title:
-        ax.set_title(inputs.title, fontsize=10)
+        ax.set_title(inputs.title, fontsize=11)
+    ax.tick_params(labelsize=9)
+    ax.xaxis.label.set_size(9)
+    ax.yaxis.label.set_size(9)
     arrow = 0.06 * max(w, h)
     cloud = ax.scatter([], [], s=3, c=_PARTICLES, alpha=0.35, linewidths=0, label="particles")
     (gt_line,) = ax.plot([], [], color=_GT, lw=2.0, label="ground truth")
     (est_line,) = ax.plot([], [], color=_EST, lw=1.6, label="estimate")
-    gt_arrow = ax.quiver([0.0], [0.0], [1.0], [0.0], color=_GT, angles="xy", scale_units="xy", scale=1.0 / arrow, width=0.008,
-                         zorder=4)
-    est_arrow = ax.quiver([0.0], [0.0], [1.0], [0.0], color=_EST, angles="xy", scale_units="xy", scale=1.0 / arrow, width=0.008,
-                          zorder=5)
-    ax.legend(loc="upper right", fontsize=7, markerscale=3)
-    status = text_ax.text(0.0, 1.0, "", va="top", ha="left", family="monospace", fontsize=8,
+    gt_arrow = ax.quiver([0.0], [0.0], [1.0], [0.0], color=_GT, angles="xy", scale_units="xy", scale=1.0 / arrow,
+                         width=0.008, zorder=4)
+    est_arrow = ax.quiver([0.0], [0.0], [1.0], [0.0], color=_EST, angles="xy", scale_units="xy", scale=1.0 / arrow,
+                          width=0.008, zorder=5)
+    ax.legend(loc="upper right", fontsize=8, markerscale=3)
+    status = text_ax.text(0.0, 1.0, "", va="top", ha="left", family="monospace", fontsize=10,
                           transform=text_ax.transAxes)
-    description = text_ax.text(0.0, 0.9, "", va="top", ha="left", family="monospace", fontsize=8,
+    description = text_ax.text(0.0, 0.86, "", va="top", ha="left", family="monospace", fontsize=9,
                                transform=text_ax.transAxes)
     last_text = last_scene_texts(inputs.scene_texts)
     error = np.hypot(*(inputs.estimate[:, :2] - inputs.gt[:, :2]).T)
@@ -333,4 +334,4 @@ def _description_text(inputs: ReplayInputs, last: tuple[int, str] | None) -> str
     if last is None:
         return "no semantic update yet"
     j, text = last
-    return f"last VLM description (t = {inputs.t[j] - inputs.t[0]:.1f} s):\n" + _wrap(text, 40, 26)
+    return f"last VLM description (t = {inputs.t[j] - inputs.t[0]:.1f} s):\n" + _wrap(text, 36, 24)
