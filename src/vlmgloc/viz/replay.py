@@ -240,10 +240,13 @@ def render_replay(inputs: ReplayInputs, out: str | Path, fps: float = 10.0, stri
     n = len(inputs.t)
     indices = frame_selection(n, stride, max_frames, start, stop)
     plt = _pyplot()
+    from matplotlib.transforms import offset_copy
+
     occupancy_map = inputs.occupancy_map
     w, h = occupancy_map.size_m
     fig_w_in = 9.0  # drawn at a fixed size in inches, scaled to width_px by the dpi: same look at any width
-    map_h_in = float(np.clip(0.58 * fig_w_in * h / max(w, 1e-9), 3.0, 9.0))
+    # at least 5 in tall so the text panel fits; a wide map is letterboxed in its (equal-aspect) axes
+    map_h_in = float(np.clip(0.58 * fig_w_in * h / max(w, 1e-9), 4.2, 9.0))
     fig = plt.figure(figsize=(fig_w_in, map_h_in / 0.84), dpi=width_px / fig_w_in)
     ax = fig.add_axes((0.06, 0.09, 0.58, 0.84))
     text_ax = fig.add_axes((0.66, 0.02, 0.33, 0.96))
@@ -265,8 +268,8 @@ def render_replay(inputs: ReplayInputs, out: str | Path, fps: float = 10.0, stri
     ax.legend(loc="upper right", fontsize=8, markerscale=3)
     status = text_ax.text(0.0, 1.0, "", va="top", ha="left", family="monospace", fontsize=10,
                           transform=text_ax.transAxes)
-    description = text_ax.text(0.0, 0.86, "", va="top", ha="left", family="monospace", fontsize=9,
-                               transform=text_ax.transAxes)
+    description = text_ax.text(0.0, 1.0, "", va="top", ha="left", family="monospace", fontsize=9,
+                               transform=offset_copy(text_ax.transAxes, fig, y=-52, units="points"))
     last_text = last_scene_texts(inputs.scene_texts)
     error = np.hypot(*(inputs.estimate[:, :2] - inputs.gt[:, :2]).T)
     moving = [cloud, gt_line, est_line, gt_arrow, est_arrow]
