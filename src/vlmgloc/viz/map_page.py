@@ -1,9 +1,10 @@
 """The semantic map as a page to look at: ``vlmgloc show-map DIR --out map.html``.
 
 One self-contained HTML file (plotly, with plotly.js inlined: no server, no network): the occupancy
-map as the background image, every landmark as a marker (hover: label, permanence, class,
-sightings, label variants) and every pose-grid point of the semantic map as a small square (hover:
-the items visible from there and the headings they are seen at; colour: how many items).
+map as the background image, every landmark as a marker coloured by permanence (grocery products,
+which have none, by category; hover: label, permanence, class, sightings, label variants) and every
+pose-grid point of the semantic map as a small square (hover: the items visible from there and the
+headings they are seen at; colour: how many items).
 """
 
 from __future__ import annotations
@@ -102,27 +103,30 @@ def map_figure(occupancy_map: OccupancyMap, semantic_map: Any, title: str = "") 
             marker=dict(symbol="square", size=5, color=counts, colorscale="Viridis", opacity=0.55,
                         colorbar=dict(title="items visible<br>(any heading)", x=1.0, len=0.6, y=0.3)),
             hovertext=texts, hoverinfo="text"))
-    by_perm: dict[str | None, list[Any]] = {}
+    # lab landmarks are grouped (and coloured) by permanence; grocery products, which have none, by category
+    by_permanence = any(lm.perm is not None for lm in semantic_map.landmarks)
+    groups: dict[str, list[Any]] = {}
     for lm in semantic_map.landmarks:
-        by_perm.setdefault(lm.perm, []).append(lm)
-    for perm, group in sorted(by_perm.items(), key=lambda kv: str(kv[0])):
+        key = PERMANENCE_NAMES.get(lm.perm, str(lm.perm)) if by_permanence else (lm.cls or "other")
+        groups.setdefault(key, []).append(lm)
+    for name, group in sorted(groups.items()):
         hover = []
         for lm in group:
             variants = ", ".join(lm.variants[:5]) + (" …" if len(lm.variants) > 5 else "")
-            hover.append("<br>".join([
+            hover.append("<br>".join(line for line in [
                 f"<b>{html.escape(lm.label)}</b>",
-                f"permanence: {PERMANENCE_NAMES.get(perm, str(perm))}" + (f" ({perm})" if perm else ""),
+                f"permanence: {PERMANENCE_NAMES.get(lm.perm, str(lm.perm))}" + (f" ({lm.perm})" if lm.perm else ""),
                 f"class: {html.escape(lm.cls or '-')}",
                 f"sightings: {lm.n_observations}",
                 f"at x {lm.x:.2f}, y {lm.y:.2f}",
                 f"also called: {html.escape(variants)}" if len(lm.variants) > 1 else "",
-            ]))
+            ] if line))
+        marker = dict(size=10, line=dict(color="black", width=1), symbol="circle")
+        if by_permanence:
+            marker["color"] = PERMANENCE_COLORS.get(group[0].perm, PERMANENCE_COLORS[None])
         fig.add_trace(go.Scatter(
             x=[lm.x for lm in group], y=[lm.y for lm in group], mode="markers",
-            name=f"landmarks: {PERMANENCE_NAMES.get(perm, str(perm))} ({len(group)})",
-            marker=dict(size=10, color=PERMANENCE_COLORS.get(perm, PERMANENCE_COLORS[None]),
-                        line=dict(color="black", width=1), symbol="circle"),
-            hovertext=hover, hoverinfo="text"))
+            name=f"landmarks: {html.escape(name)} ({len(group)})", marker=marker, hovertext=hover, hoverinfo="text"))
     fig.add_layout_image(dict(source=_map_image_uri(occupancy_map), xref="x", yref="y", x=ox, y=oy + h,
                               sizex=w, sizey=h, sizing="stretch", layer="below", opacity=1.0))
     heading = title or "semantic map"
