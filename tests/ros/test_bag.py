@@ -164,3 +164,24 @@ def test_bad_bags_are_clear_errors(lab_with_images: Path, tmp_path: Path, capsys
     (tmp_path / "o3").mkdir()
     assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "o3")]) == 1
     assert "exists already" in " ".join(capsys.readouterr().err.split())
+
+
+def test_localize_bag_records_the_foxglove_view(lab_with_images: Path, tmp_path: Path):
+    mcap_reader = pytest.importorskip("mcap.reader")
+    pytest.importorskip("foxglove")
+    from vlmgloc.viz.foxglove_live import TOPICS
+
+    frames = Dataset.open(lab_with_images).sequence("test_00").load()[:60]
+    bag = write_input_bag(tmp_path / "in", frames, "mcap")
+    view = tmp_path / "view.mcap"
+    assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "out"),
+                 "--record", str(view)]) == 0
+    counts: dict[str, int] = {}
+    times = []
+    with view.open("rb") as handle:
+        for _, channel, msg in mcap_reader.make_reader(handle).iter_messages(log_time_order=False):
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            times.append(msg.log_time)
+    assert set(counts) == set(TOPICS) - {"/ground_truth"}  # a bag has no ground truth
+    assert counts["/particles"] == 60 and counts["/camera/image"] == 60 and counts["/vlm"] >= 1
+    assert times == sorted(times) and times[0] == int(round(frames[0].t * 1e9))

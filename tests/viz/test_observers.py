@@ -69,3 +69,30 @@ def test_live_pose_feed_builds_records_with_the_latest_scan_and_image() -> None:
     assert first.scene_text == "a door" and first.vlm_latency_s == 3.2 and first.image == b"jpegbytes"
     assert first.scan_points == pytest.approx(np.array([[1.0, 0.0], [0.0, 2.0]]))
     assert second.index == 1 and second.pose is None and second.scene_text is None and second.image is None
+
+
+def test_the_ros1_command_attaches_the_view_to_the_live_core(viz_lab: Path, tmp_path: Path) -> None:
+    """What `vlmgloc ros1 --record` wires up, driven here without ROS: odometry and scans into the tapped core."""
+    mcap_reader = pytest.importorskip("mcap.reader")
+    pytest.importorskip("foxglove")
+    from vlmgloc.commands.ros1 import _with_view
+    from vlmgloc.data import Dataset
+    from vlmgloc.ros.params import load_node_params
+    from vlmgloc.ros.setup import build_live
+
+    setup = build_live(viz_lab, load_node_params(None), vlm="none", threaded=False)
+    views: list = []
+    assert _with_view(setup, views, False, 0, None) is setup and views == []  # nothing asked: untouched
+    tapped = _with_view(setup, views, False, 0, tmp_path / "node.mcap")
+    frames = Dataset.open(viz_lab).sequence("test_00").load()[:30]
+    answers = 0
+    for frame in frames:
+        tapped.live.on_odometry(frame.t, frame.odom_array())
+        answers += tapped.live.on_scan(frame.t, frame.scan) is not None
+    for view in views:
+        view.close()
+    counts: dict[str, int] = {}
+    with (tmp_path / "node.mcap").open("rb") as handle:
+        for _, channel, _ in mcap_reader.make_reader(handle).iter_messages(log_time_order=False):
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert answers == 30 and counts["/particles"] == 30 and counts["/map"] == 1

@@ -29,6 +29,11 @@ def localize_bag(
     image_topic: str = typer.Option("/camera/color/image_raw/compressed", "--image-topic"),
     preset: str | None = typer.Option(None, "--preset", help="filter preset (default: the dataset's domain)"),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
+    foxglove: bool = typer.Option(False, "--foxglove", help="serve the live view to Foxglove on ws://127.0.0.1:PORT"),
+    foxglove_port: int = typer.Option(8765, "--foxglove-port", help="port of the Foxglove live view"),
+    foxglove_speed: float | None = typer.Option(None, "--foxglove-speed", help="play at this multiple of bag time "
+                                                "(default 1 with --foxglove, 0 = as fast as possible)"),
+    record: Path | None = typer.Option(None, "--record", help="also write the live view's channels to this MCAP"),
 ) -> None:
     """Localize a recorded bag at bag time and write the node's topics, /tf, /map and landmarks as MCAP."""
     from rich.console import Console
@@ -44,8 +49,14 @@ def localize_bag(
     setup = build_live(dataset, params, semantic_map_dir, method=method, vlm=vlm, model=model, base_url=base_url,
                        preset_name=preset, config_file=config_file, threaded=False, vlm_latency_s=vlm_latency)
     landmarks = getattr(setup.semantic_map, "landmarks", None)
-    run = run_bag(list(bag), setup.live, out, BagTopics(scan_topic, odom_topic, image_topic), setup.dataset.map,
-                  landmarks, transform_tolerance_s=params.transform_tolerance)
+    from vlmgloc.viz.observers import LivePoseFeed, run_observers
+
+    with run_observers(setup.dataset.map, landmarks or (), foxglove=foxglove, foxglove_port=foxglove_port,
+                       foxglove_speed=foxglove_speed, record=record, say=console.print) as view:
+        feed = LivePoseFeed(setup.live, view) if view else None
+        run = run_bag(list(bag), feed.tap(setup.live) if feed else setup.live, out,
+                      BagTopics(scan_topic, odom_topic, image_topic), setup.dataset.map, landmarks,
+                      transform_tolerance_s=params.transform_tolerance, on_pose=feed)
     converged = sum(p.converged for p in run.poses)
     first = next((p.stamp for p in run.poses if p.converged), None)
     when = f"first converged at t = {first:.2f} s" if first is not None else "never converged"

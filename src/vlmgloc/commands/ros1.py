@@ -22,6 +22,10 @@ def ros1(
     preset: str | None = typer.Option(None, "--preset", help="filter preset (default: the dataset's domain)"),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
     node_name: str = typer.Option("vlmgloc", "--name", help="ROS node name"),
+    foxglove: bool = typer.Option(False, "--foxglove", help="also serve the live view to Foxglove on "
+                                  "ws://127.0.0.1:PORT"),
+    foxglove_port: int = typer.Option(8765, "--foxglove-port", help="port of the Foxglove live view"),
+    record: Path | None = typer.Option(None, "--record", help="write the live view's channels to this MCAP"),
 ) -> None:
     """Run vlmgloc as a ROS 1 node (needs a running roscore; ROS from Debian: `make system-deps`)."""
     from vlmgloc.ros.params import load_node_params
@@ -31,11 +35,34 @@ def ros1(
     import_rospy()  # a clear error before anything is loaded
     params = load_node_params(params_file)
 
-    def build(resolved):
-        return build_live(dataset, resolved, semantic_map_dir, method=method, vlm=vlm, model=model,
-                          base_url=base_url, preset_name=preset, config_file=config_file, threaded=True)
+    views = []
 
-    run_node(params, build, node_name)
+    def build(resolved):
+        setup = build_live(dataset, resolved, semantic_map_dir, method=method, vlm=vlm, model=model,
+                           base_url=base_url, preset_name=preset, config_file=config_file, threaded=True)
+        return _with_view(setup, views, foxglove, foxglove_port, record)
+
+    try:
+        run_node(params, build, node_name)
+    finally:
+        for view in views:
+            view.close()
+
+
+def _with_view(setup, views: list, foxglove: bool, port: int, record: Path | None):
+    """The setup with the Foxglove view attached (never paced: the data is live), or as it is."""
+    from dataclasses import replace
+
+    from vlmgloc.viz.observers import LivePoseFeed, run_observers
+
+    view = run_observers(setup.dataset.map, getattr(setup.semantic_map, "landmarks", None) or (), foxglove=foxglove,
+                         foxglove_port=port, foxglove_speed=0.0, record=record, say=print)
+    if not view:
+        return setup
+    views.append(view)
+    feed = LivePoseFeed(setup.live, view)
+    setup.live.add_observer(feed)
+    return replace(setup, live=feed.tap(setup.live))
 
 
 def register(app: typer.Typer) -> None:

@@ -82,9 +82,15 @@ class LivePoseFeed:
         """The scan the live core is about to be given (a ``vlmgloc.data.Scan``)."""
         self._scan_points = scan_points_in_robot_frame(scan)
 
-    def image(self, data: bytes, image_format: str = "jpeg") -> None:
-        """A camera image (encoded bytes) to publish with the next step."""
-        self._image = (bytes(data), image_format)
+    def image(self, data: bytes, image_format: str | None = None) -> None:
+        """A camera image (encoded bytes; format sniffed when not given) to publish with the next step."""
+        data = bytes(data)
+        self._image = (data, image_format or _image_format(data))
+
+    def tap(self, live: Any) -> Any:
+        """``live`` as the driver should see it: the same object, except that the scans and images it is
+        given also reach this feed (for drivers that call ``on_scan``/``on_image`` themselves)."""
+        return _LiveTap(live, self)
 
     def __call__(self, live_pose: Any) -> None:
         particles = weights = None
@@ -103,3 +109,32 @@ class LivePoseFeed:
             vlm_latency_s=delay if applied and math.isfinite(delay) else None,
             image=None if image is None else image[0], image_format=None if image is None else image[1]))
         self.steps += 1
+
+
+def _image_format(data: bytes) -> str:
+    """``"png"``, ``"webp"`` or ``"jpeg"`` from an encoded image's first bytes (JPEG when unsure)."""
+    if data.startswith(b"\x89PNG"):
+        return "png"
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "webp"
+    return "jpeg"
+
+
+class _LiveTap:
+    """Forwards everything to a live localizer; hands the scans and encoded images to a feed first."""
+
+    def __init__(self, live: Any, feed: LivePoseFeed):
+        self._live = live
+        self._feed = feed
+
+    def on_scan(self, stamp: float, scan: Any) -> Any:
+        self._feed.scan(scan)
+        return self._live.on_scan(stamp, scan)
+
+    def on_image(self, stamp: float, image: Any, *args: Any, **kwargs: Any) -> Any:
+        if isinstance(image, (bytes, bytearray, memoryview)):
+            self._feed.image(bytes(image))
+        return self._live.on_image(stamp, image, *args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._live, name)
