@@ -75,3 +75,45 @@ def test_beam_subsample_is_even_over_valid_beams():
     empty = PreparedScan.from_arrays(np.full(4, np.nan), np.zeros(4), 5.0)
     result = LikelihoodField(wall_map(), CFG).evaluate(np.zeros((3, 3)), empty, amcl_weight=True)
     assert result.n_beams == 0 and np.all(result.log_likelihood == 0) and np.all(result.amcl_weight == 1)
+
+
+def test_mounted_sensor_hand_worked():
+    """A lidar 0.5 m ahead of the robot, turned 90 deg left: a 1.45 m beam at sensor angle -90 deg
+    points along the robot's heading and ends 1.95 m ahead of the robot (x = 1.05), in the wall."""
+    field = LikelihoodField(wall_map(), CFG)
+    scan = PreparedScan.from_arrays(np.array([1.45, 1.0]), np.array([-np.pi / 2, 0.0]), RANGE_MAX,
+                                    mount=(0.5, 0.0, np.pi / 2))
+    np.testing.assert_allclose(scan.local_xy, [[1.95, 0.0], [0.5, 1.0]], atol=1e-12)
+    np.testing.assert_allclose(scan.angles, [0.0, np.pi / 2])
+    got = field.evaluate(np.array([[1.05, 2.05, 0.0]]), scan).log_likelihood[0]
+    # beam 2 ends at (1.55, 3.05), in the cell whose centre is 1.5 m from the wall cell's centre
+    assert got == pytest.approx(math.log(p_hit(0.0)) + math.log(p_hit(1.5)), rel=1e-5)
+
+
+def test_mount_equals_scoring_the_sensor_pose():
+    """Scoring robot poses with a mounted scan = scoring the composed sensor poses with an unmounted one."""
+    occupancy = wall_map()
+    field = LikelihoodField(occupancy, CFG)
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.uniform(0.5, 2.5, 40), rng.uniform(0.5, 3.5, 40), rng.uniform(-np.pi, np.pi, 40)])
+    angles = np.linspace(-2.3, 2.3, 25)
+    ranges = rng.uniform(0.3, 3.0, 25)
+    mount = (0.10, -0.04, 0.3)
+    mounted = field.evaluate(poses, PreparedScan.from_arrays(ranges, angles, RANGE_MAX, mount=mount)).log_likelihood
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    sensor = np.column_stack([poses[:, 0] + c * mount[0] - s * mount[1], poses[:, 1] + s * mount[0] + c * mount[1],
+                              poses[:, 2] + mount[2]])
+    plain = field.evaluate(sensor, PreparedScan.from_arrays(ranges, angles, RANGE_MAX)).log_likelihood
+    assert mounted == pytest.approx(plain, rel=1e-4)
+
+
+def test_from_scan_reads_the_scan_mount_and_rejects_nan():
+    from vlmgloc.data.contract import Scan
+
+    scan = Scan(angle_min=0.0, angle_increment=0.1, range_max=8.0, ranges=[1.0], mount=[0.1, 0.0, 0.0])
+    np.testing.assert_allclose(PreparedScan.from_scan(scan).local_xy, [[1.1, 0.0]])
+    assert PreparedScan.from_scan(Scan(angle_min=0.0, angle_increment=0.1, range_max=8.0, ranges=[1.0])).local_xy[0, 0] == 1.0
+    from vlmgloc.errors import LocalizationError
+
+    with pytest.raises(LocalizationError, match="mount"):
+        PreparedScan.from_arrays(np.array([1.0]), np.array([0.0]), RANGE_MAX, mount=(np.nan, 0.0, 0.0))

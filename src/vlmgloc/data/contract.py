@@ -14,7 +14,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-__all__ = ["CameraModel", "SequenceLists", "DatasetInfo", "SequenceEvent", "Scan", "Frame", "Domain"]
+__all__ = ["CameraModel", "SensorMount", "Extrinsics", "SequenceLists", "DatasetInfo", "SequenceEvent", "Scan",
+           "Frame", "Domain"]
 
 Domain = Literal["lab", "grocery"]
 
@@ -58,6 +59,45 @@ class CameraModel(BaseModel):
     def pixel_of_bearing(self, bearing: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Image column of a bearing (inverse of :meth:`bearing_of_pixel`)."""
         return self.cx - self.fx * np.tan(np.asarray(bearing, dtype=np.float64))
+
+
+class SensorMount(BaseModel):
+    """A sensor's pose in the robot (base) frame; the planar localizer uses ``x``, ``y`` and ``yaw``.
+
+    ``yaw`` is the direction the sensor looks (a camera's optical axis, a lidar's 0-angle beam);
+    ``z``, ``roll`` and ``pitch`` are kept for tools that need them (depth slicing, 3-D viewers).
+    """
+
+    model_config = ConfigDict(extra="allow")
+
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+    frame: str | None = None
+
+    @model_validator(mode="after")
+    def _finite(self) -> "SensorMount":
+        for name in ("x", "y", "z", "roll", "pitch", "yaw"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite")
+        return self
+
+    def planar(self) -> tuple[float, float, float]:
+        """``(x, y, yaw)``: the mount as an SE(2) pose in the robot frame."""
+        return (self.x, self.y, self.yaw)
+
+
+class Extrinsics(BaseModel):
+    """Optional ``dataset.yaml`` block: where the sensors sit on the robot (absent = at the robot's origin)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    base_frame: str | None = None
+    laser: SensorMount | None = None
+    camera: SensorMount | None = None
 
 
 class SequenceLists(BaseModel):
@@ -106,6 +146,7 @@ class DatasetInfo(BaseModel):
     sequences: SequenceLists
     map: str = "map.yaml"
     format_version: int = 1
+    extrinsics: Extrinsics | None = None
     events: dict[str, list[SequenceEvent]] = Field(
         default_factory=dict, description="optional per-sequence events, e.g. {test_00: [{t: 75.0, kind: kidnap}]}")
 
@@ -119,7 +160,11 @@ class DatasetInfo(BaseModel):
 
 
 class Scan(BaseModel):
-    """A planar range scan; ``None``/NaN ranges are no-returns."""
+    """A planar range scan; ``None``/NaN ranges are no-returns.
+
+    ``mount`` is the sensor's pose ``[x, y, yaw]`` in the robot frame when the scan was taken (beam
+    angles are relative to it); absent, the dataset's ``extrinsics.laser`` applies, else the robot frame.
+    """
 
     model_config = ConfigDict(extra="allow")
 
@@ -129,6 +174,12 @@ class Scan(BaseModel):
     range_max: float = Field(gt=0.0)
     ranges: list[float | None]
     angle_max: float | None = None
+    mount: tuple[float, float, float] | None = None
+
+    @field_validator("mount", mode="before")
+    @classmethod
+    def _mount(cls, value: Any) -> tuple[float, float, float] | None:
+        return None if value is None else _pose(value, "mount")
 
     @model_validator(mode="after")
     def _check(self) -> "Scan":

@@ -101,6 +101,8 @@ class Sequence:
             raise DatasetError(f"sequence '{self.name}' has no {FRAMES_FILE}", path=self.frames_path)
         last_t: float | None = None
         n_ranges: int | None = None
+        extrinsics = self.dataset.info.extrinsics
+        laser = None if extrinsics is None or extrinsics.laser is None else extrinsics.laser.planar()
         with self.frames_path.open("r", encoding="utf-8", errors="replace") as handle:
             for number, raw in enumerate(handle, start=1):
                 text = raw.strip()
@@ -140,6 +142,8 @@ class Sequence:
                     yield number, None, f"{kind} timestamp {frame.t} (previous frame: {last_t})"
                     continue
                 last_t = frame.t
+                if frame.scan is not None and frame.scan.mount is None and laser is not None:
+                    frame.scan.mount = laser
                 yield number, frame, None
 
     def frames(self, on_skip: Callable[[Problem], None] | None = None) -> Iterator[Frame]:

@@ -28,11 +28,15 @@ __all__ = ["PreparedScan", "RangeLikelihood", "LikelihoodField"]
 
 @dataclass(frozen=True)
 class PreparedScan:
-    """A scan reduced to its usable beams: endpoints in the sensor (= robot) frame.
+    """A scan reduced to its usable beams: endpoints in the robot frame.
+
+    A scan taken by a sensor mounted at ``mount = (x, y, yaw)`` in the robot frame (a lidar ahead of
+    ``base_link``) has its endpoints moved by that pose once here, so the per-particle kernel is the
+    same for every mount.
 
     Attributes:
         ranges: (B,) metres, all finite and below ``range_max``.
-        angles: (B,) beam angles relative to the robot heading.
+        angles: (B,) beam angles relative to the robot heading (sensor angle + mount yaw).
         range_max: the sensor's maximum range (sets the z_rand density).
         local_xy: (B, 2) beam endpoints in the robot frame.
     """
@@ -44,9 +48,11 @@ class PreparedScan:
 
     @classmethod
     def from_arrays(cls, ranges: NDArray[np.float64], angles: NDArray[np.float64], range_max: float,
-                    range_min: float = 0.0, max_beams: int | None = None) -> "PreparedScan":
+                    range_min: float = 0.0, max_beams: int | None = None,
+                    mount: tuple[float, float, float] | None = None) -> "PreparedScan":
         """Keep beams with ``range_min <= r < range_max`` (NaN = no return), then ``max_beams`` of them
-        evenly spaced over the kept beams (so a scan with many no-returns still uses ``max_beams``)."""
+        evenly spaced over the kept beams (so a scan with many no-returns still uses ``max_beams``);
+        ``mount`` is the sensor's ``(x, y, yaw)`` in the robot frame (None: at the robot's origin)."""
         ranges = np.asarray(ranges, dtype=np.float64)
         angles = np.asarray(angles, dtype=np.float64)
         if ranges.shape != angles.shape:
@@ -58,14 +64,19 @@ class PreparedScan:
         if max_beams is not None and len(valid) > max_beams:
             valid = valid[np.round(np.linspace(0, len(valid) - 1, max_beams)).astype(np.int64)]
         r, a = ranges[valid], angles[valid]
-        local = np.column_stack([r * np.cos(a), r * np.sin(a)])
+        mx, my, myaw = (0.0, 0.0, 0.0) if mount is None else (float(v) for v in mount)
+        if not (math.isfinite(mx) and math.isfinite(my) and math.isfinite(myaw)):
+            raise LocalizationError(f"scan mount must be three finite numbers, got {mount}")
+        a = a + myaw
+        local = np.column_stack([mx + r * np.cos(a), my + r * np.sin(a)])
         return cls(r, a, float(range_max), np.ascontiguousarray(local))
 
     @classmethod
     def from_scan(cls, scan: object, max_beams: int | None = None) -> "PreparedScan":
-        """From a ``vlmgloc.data.Scan`` (its ``ranges_array`` already marks no-returns as NaN)."""
+        """From a ``vlmgloc.data.Scan`` (its ``ranges_array`` already marks no-returns as NaN; its
+        ``mount``, when set, places the sensor on the robot)."""
         return cls.from_arrays(scan.ranges_array(), scan.angles(), scan.range_max,  # type: ignore[attr-defined]
-                               scan.range_min, max_beams)  # type: ignore[attr-defined]
+                               scan.range_min, max_beams, getattr(scan, "mount", None))  # type: ignore[attr-defined]
 
     @property
     def n_beams(self) -> int:
