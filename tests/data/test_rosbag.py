@@ -32,7 +32,7 @@ from vlmgloc.data.rosbag import (  # noqa: E402
     pointcloud_to_scan,
 )
 from vlmgloc.errors import ImportDataError  # noqa: E402
-from vlmgloc.geometry import yaw_to_quaternion  # noqa: E402
+from vlmgloc.geometry import se2_relative, yaw_to_quaternion  # noqa: E402
 from vlmgloc.maps import OccupancyMap, save_map  # noqa: E402
 from vlmgloc.data.depth import box_depth, load_depth_image  # noqa: E402
 
@@ -183,13 +183,14 @@ CAMERA_TOPICS = BagTopics(image="/camera/image/compressed", depth="/camera/depth
                           odom="/odom", scan="/scan")
 
 
-def check_camera_dataset(root: Path, n: int, ros1: bool) -> None:
+def check_camera_dataset(root: Path, n: int, seq_name: str) -> None:
     assert validate_dataset(root).ok
     ds = Dataset.open(root)
     cam = ds.camera
     assert (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy) == (WIDTH, HEIGHT, FX, FY, CX, CY)
     assert cam.hfov_deg == pytest.approx(math.degrees(2 * math.atan(WIDTH / (2 * FX))))
-    seq = ds.test_sequences()[0]
+    assert ds.mapping_names == [seq_name] and ds.test_names == []  # the first sequence of a dataset maps
+    seq = ds.mapping_sequences()[0]
     frames = seq.load()
     assert len(frames) == n
     for i, f in enumerate(frames):
@@ -209,8 +210,11 @@ def check_camera_dataset(root: Path, n: int, ros1: bool) -> None:
         assert r[4] is None  # 12 m > range_max 10 m
         assert (f.scan.angle_min, f.scan.angle_increment, f.scan.range_min, f.scan.range_max) == pytest.approx(
             (-1.0, 0.5, 0.1, 10.0))
+        # the scan is 20 ms older than the image: the robot's motion since then places the sensor
+        np.testing.assert_allclose(f.scan.mount, se2_relative(np.array(true_pose(t)), np.array(true_pose(t - 0.02))),
+                                   atol=1e-6)
     source = ds.info.model_extra["source"]
-    assert source["format"] == "rosbag" and source["topics"]["odom"] == "/odom"
+    assert source["format"] == "rosbag" and source["sequences"][seq_name]["topics"]["odom"] == "/odom"
 
 
 def test_ros1_bag_round_trip_every_field(tmp_path):
@@ -219,7 +223,7 @@ def test_ros1_bag_round_trip_every_field(tmp_path):
     summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", CAMERA_TOPICS)
     assert summary.written == 10 and summary.candidates == 10 and not summary.dropped
     assert summary.sequence == "run"
-    check_camera_dataset(tmp_path / "ds", 10, ros1=True)
+    check_camera_dataset(tmp_path / "ds", 10, "run")
 
 
 @pytest.mark.parametrize("storage", [StoragePlugin.SQLITE3, StoragePlugin.MCAP])
@@ -228,7 +232,7 @@ def test_ros2_bag_round_trip_every_field(tmp_path, storage):
     bag = write_bag(tmp_path / "run2", m, camera_bag_items(m), storage=storage)
     summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", CAMERA_TOPICS)
     assert summary.written == 10
-    check_camera_dataset(tmp_path / "ds", 10, ros1=False)
+    check_camera_dataset(tmp_path / "ds", 10, "run2")
 
 
 def test_ros2_tf_chain_raw_images_float_depth_point_cloud_and_gt(tmp_path):
@@ -307,7 +311,7 @@ def test_unsynchronized_frames_and_gaps_are_dropped_and_warned(tmp_path, caplog)
     bag = write_bag(tmp_path / "gappy.bag", m, items)
     summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", CAMERA_TOPICS,
                          BagImportOptions(max_gap_s=0.5))
-    assert summary.dropped["no scan within 0.05 s"] == 1
+    assert summary.dropped["no scan within 0.100 s"] == 1  # half the 5 Hz period
     assert summary.dropped["no odometry at that time"] == 3  # t0 + 1.0, 1.2, 1.4 fall in the gap
     assert summary.written == 6
     assert summary.gaps == ["odometry stream has a 0.60 s gap after t = 1700000000.900 s"]
@@ -324,9 +328,11 @@ def test_missing_topics_wrong_types_and_bad_bags_are_clear_errors(tmp_path):
     with pytest.raises(ImportDataError, match="'/scan' has type sensor_msgs/LaserScan, but image needs"):
         import_bag([bag], map_yaml, tmp_path / "b", BagTopics(odom="/odom", image="/scan", camera_info="/camera/info"))
     with pytest.raises(ImportDataError, match="camera-info-topic"):
-        import_bag([bag], map_yaml, tmp_path / "c", BagTopics(odom="/odom", image="/camera/image/compressed"))
-    with pytest.raises(ImportDataError, match="odom-topic is required"):
-        import_bag([bag], map_yaml, tmp_path / "d", BagTopics(scan="/scan"))
+        import_bag([bag], map_yaml, tmp_path / "c", BagTopics(odom="/odom", image="/camera/image/compressed",
+                                                              camera_info="none"))
+    no_odom = write_bag(tmp_path / "no_odom.bag", m, [i for i in camera_bag_items(m, n=2) if i[0] != "/odom"])
+    with pytest.raises(ImportDataError, match="no_odom.bag: no odometry: the bag has no nav_msgs/Odometry topic"):
+        import_bag([no_odom], map_yaml, tmp_path / "d")
     with pytest.raises(ImportDataError, match="bag not found"):
         import_bag([tmp_path / "none.bag"], map_yaml, tmp_path / "e", BagTopics(odom="/odom", scan="/scan"))
     junk = tmp_path / "junk.bag"
@@ -353,7 +359,7 @@ def test_unsupported_encodings_name_the_bag_and_topic(tmp_path):
     with pytest.raises(ImportDataError, match="neither JPEG nor PNG"):
         import_bag([bag], map_yaml, tmp_path / "b", BagTopics(image="/tiff", **topics))
     with pytest.raises(ImportDataError, match="unsupported depth encoding 'yuv422'"):
-        import_bag([bag], map_yaml, tmp_path / "c", BagTopics(scan="/scan", depth="/yuv", odom="/odom"))
+        import_bag([bag], map_yaml, tmp_path / "c", BagTopics(scan="/scan", depth="/yuv", odom="/odom", image="none"))
     assert not (tmp_path / "c").exists()  # checked before anything is written
 
 

@@ -36,6 +36,7 @@ __all__ = [
     "ValidationReport",
     "validate_dataset",
     "write_frames",
+    "write_dataset_info",
 ]
 
 log = logging.getLogger(__name__)
@@ -318,14 +319,22 @@ class DatasetWriter:
             sequences={"mapping": self.mapping, "test": self.test}, map="map.yaml", events=self.events,
             **self.extra,
         )
-        data = info.model_dump(mode="json")
-        if not data["events"]:
-            del data["events"]
-        path = self.root / DATASET_FILE
-        tmp = path.with_suffix(".yaml.tmp")
-        tmp.write_text(yaml.safe_dump(data, sort_keys=False))
-        tmp.replace(path)
+        write_dataset_info(self.root, info)
         return Dataset.open(self.root)
+
+
+def write_dataset_info(root: str | Path, info: DatasetInfo) -> Path:
+    """Write ``root/dataset.yaml`` atomically (temp file + rename); optional blocks that are unset are left out."""
+    data = info.model_dump(mode="json")
+    if data.get("extrinsics") is None:
+        data.pop("extrinsics", None)
+    if not data.get("events"):
+        data.pop("events", None)
+    path = Path(root) / DATASET_FILE
+    tmp = path.with_suffix(".yaml.tmp")
+    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
+    tmp.replace(path)
+    return path
 
 
 @dataclass
