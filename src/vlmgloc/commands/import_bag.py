@@ -82,7 +82,7 @@ def import_bag_command(
     summary = import_bag(bags, map_yaml, out, topics, options, gt_tum=gt)
     console = Console()
     for line in summary.lines():
-        console.print(line, highlight=False, markup=False)
+        console.print(line, highlight=False, markup=False, soft_wrap=True)
     console.print(f"[green]wrote {summary.dataset.root}[/]")
 
 

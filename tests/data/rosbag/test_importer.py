@@ -1,0 +1,277 @@
+"""import-bag on user-style bags written with rosbags' writers: appending, topic detection, rate-aware sync,
+clock skew, extrinsics, depth-only robots, ground truth from a topic or tf, MCAP with zstd chunks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("rosbags")
+
+from rosbags.rosbag2 import StoragePlugin, Writer as Writer2  # noqa: E402
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode  # noqa: E402
+
+from tests.data.test_rosbag import (  # noqa: E402
+    CX, CY, FX, FY, HEIGHT, T0, WIDTH, Msgs, jpeg, tiny_map, true_pose, write_bag,
+)
+from vlmgloc.data import Dataset, validate_dataset  # noqa: E402
+from vlmgloc.data.rosbag import BagImportOptions, BagTopics, import_bag  # noqa: E402
+from vlmgloc.errors import ImportDataError  # noqa: E402
+from vlmgloc.geometry import se2_compose, se2_relative  # noqa: E402
+from vlmgloc.maps import OccupancyMap, save_map  # noqa: E402
+
+LIDAR_X = 0.10
+
+
+def static_tf(m: Msgs, t: float):
+    """base_link -> laser 0.10 m ahead; base_link -> camera_link 0.05 ahead, 0.3 up, turned 0.1 rad; its optical frame."""
+    optical = m.transform(t, "camera_link", "camera_optical_frame", 0.0, 0.0, 0.0)
+    q = (-0.5, 0.5, -0.5, 0.5)  # the ROS optical rotation (rpy -pi/2, 0, -pi/2)
+    optical.transform.rotation = m.T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])
+    camera = m.transform(t, "base_link", "camera_link", 0.05, 0.0, 0.1)
+    camera.transform.translation.z = 0.3
+    return m.tf([m.transform(t, "base_link", "laser", LIDAR_X, 0.0, 0.0), camera, optical])
+
+
+def scan_msg(m: Msgs, t: float, frame="laser", ranges=(1.0, 2.0, 3.0, 2.0, 1.0)):
+    msg = m.scan(t, list(ranges))
+    msg.header.frame_id = frame
+    return msg
+
+
+def turtlebot_items(m: Msgs, seconds=3.0, camera_skew=0.0, scan_jitter=0.0, seed=0):
+    """10 Hz compressed camera, 5 Hz lidar, 20 Hz /odom, /tf_static; bag time = true time (+ small latency)."""
+    rng = np.random.default_rng(seed)
+    items = [("/tf_static", "tf2_msgs/msg/TFMessage", T0 - 0.5, static_tf(m, T0 - 0.5))]
+    for k in range(int(seconds * 20) + 6):
+        t = T0 - 0.1 + 0.05 * k
+        items.append(("/odom", "nav_msgs/msg/Odometry", t + 0.002, m.odometry(t)))
+    for i in range(int(seconds * 10)):
+        t = T0 + 0.1 * i
+        image = m.compressed(t + camera_skew, jpeg(i))
+        image.header.frame_id = "camera_optical_frame"
+        items.append(("/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage", t + 0.01, image))
+        info = m.camera_info(t + camera_skew)
+        items.append(("/camera/camera_info", "sensor_msgs/msg/CameraInfo", t + 0.01, info))
+    for j in range(int(seconds * 5)):
+        t = T0 + 0.033 + 0.2 * j + rng.uniform(-scan_jitter, scan_jitter)
+        items.append(("/scan", "sensor_msgs/msg/LaserScan", t + 0.005, scan_msg(m, t)))
+    return items
+
+
+def test_no_topic_flags_detects_everything_and_reads_extrinsics(tmp_path):
+    m = Msgs(ros1=True)
+    bag = write_bag(tmp_path / "tb.bag", m, turtlebot_items(m))
+    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds")
+    assert summary.topics == {"image": "/camera/image_raw/compressed", "camera_info": "/camera/camera_info",
+                              "odom": "/odom", "scan": "/scan"}
+    assert set(summary.detected) == set(summary.topics)
+    assert summary.kind == "mapping" and "no mapping sequence yet" in summary.kind_reason
+    # 10 Hz camera, 5 Hz lidar: each image takes the nearest scan within half the lidar's 0.2 s period
+    assert summary.tolerances["scan"] == pytest.approx(0.1, abs=1e-6)
+    assert summary.written == summary.candidates == 30 and not summary.dropped
+    assert summary.rates_hz["image"] == pytest.approx(10.0) and summary.rates_hz["scan"] == pytest.approx(5.0)
+    ds = Dataset.open(tmp_path / "ds")
+    ext = ds.info.extrinsics
+    assert ext.base_frame == "base_link"
+    assert (ext.laser.x, ext.laser.y, ext.laser.z, ext.laser.yaw, ext.laser.frame) == pytest.approx(
+        (LIDAR_X, 0.0, 0.0, 0.0, "laser"))
+    cam = ext.camera
+    assert (cam.x, cam.y, cam.z, cam.yaw, cam.roll, cam.pitch) == pytest.approx((0.05, 0.0, 0.3, 0.1, 0.0, 0.0),
+                                                                                 abs=1e-6)
+    assert cam.frame == "camera_optical_frame"
+    raw = yaml.safe_load((tmp_path / "ds" / "dataset.yaml").read_text())
+    assert raw["extrinsics"]["laser"]["x"] == pytest.approx(LIDAR_X)
+    frames = ds.mapping_sequences()[0].load()
+    scan_times = T0 + 0.033 + 0.2 * np.arange(15)
+    for f in frames:
+        t_scan = scan_times[np.argmin(np.abs(scan_times - f.t))]
+        assert abs(t_scan - f.t) <= 0.1 + 1e-9
+        motion = se2_relative(np.array(true_pose(f.t)), np.array(true_pose(t_scan)))
+        expected = se2_compose(motion, np.array([LIDAR_X, 0.0, 0.0]))
+        np.testing.assert_allclose(f.scan.mount, expected, atol=1e-6)
+        np.testing.assert_allclose(f.odom[:2], true_pose(f.t)[:2], atol=1e-6)
+    assert any("laser 'laser' at x +0.100" in line for line in summary.lines())
+
+
+def test_fixed_tolerance_drops_what_rate_aware_pairing_keeps(tmp_path):
+    """The old 50 ms default lost every other frame of a 10 Hz camera with a 5 Hz lidar; every drop is counted."""
+    m = Msgs(ros1=False)
+    bag = write_bag(tmp_path / "rates", m, turtlebot_items(m, scan_jitter=0.01, seed=2))
+    rate_aware = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "a")
+    fixed = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "b",
+                       options=BagImportOptions(sync_tolerance_s=0.05, every=2))
+    assert rate_aware.written == 30 and not rate_aware.dropped
+    assert fixed.dropped["no scan within 0.050 s"] >= 10
+    assert fixed.written + sum(fixed.dropped.values()) == fixed.candidates == 30
+    assert fixed.dropped["left out by --every 2"] > 0
+
+
+def test_second_import_appends_and_a_clash_needs_replace(tmp_path):
+    m = Msgs(ros1=True)
+    map_yaml = tiny_map(tmp_path / "map.yaml")
+    first = write_bag(tmp_path / "first.bag", m, turtlebot_items(m, seconds=1.0))
+    second = write_bag(tmp_path / "second.bag", m, turtlebot_items(m, seconds=2.0))
+    out = tmp_path / "ds"
+    import_bag([first], map_yaml, out)
+    summary = import_bag([second], None, out)  # the dataset's own map is used
+    assert summary.kind == "test" and summary.action == "appended to"
+    ds = Dataset.open(out)
+    assert ds.mapping_names == ["first"] and ds.test_names == ["second"]
+    assert len(ds.sequence("first").load()) == 10 and len(ds.sequence("second").load()) == 20
+    assert set(ds.info.model_extra["source"]["sequences"]) == {"first", "second"}
+    assert validate_dataset(out).ok
+    before = (out / "dataset.yaml").read_text()
+    with pytest.raises(ImportDataError, match="already has a sequence 'first'.*--replace"):
+        import_bag([second], None, out, options=BagImportOptions(sequence="first"))
+    assert (out / "dataset.yaml").read_text() == before and len(ds.sequence("first").load()) == 10
+    replaced = import_bag([second], None, out, options=BagImportOptions(sequence="first", replace=True))
+    assert replaced.action == "sequence replaced" and replaced.kind == "test"
+    ds = Dataset.open(out)
+    assert ds.mapping_names == [] and ds.test_names == ["second", "first"]
+    assert len(ds.sequence("first").load()) == 20 and validate_dataset(out).ok
+    assert not list((out / "sequences").glob(".*"))  # no staging leftovers
+    grid = np.zeros((40, 60), np.int8)
+    grid[10, 10] = 100
+    other = save_map(OccupancyMap.from_array(grid, 0.1), tmp_path / "other.yaml")
+    with pytest.raises(ImportDataError, match="differs from the dataset's"):
+        import_bag([second], other, out, options=BagImportOptions(sequence="third"))
+    with pytest.raises(ImportDataError, match="--map is required to create a new dataset"):
+        import_bag([second], None, tmp_path / "fresh")
+
+
+def test_camera_clock_skew_is_warned_and_corrected(tmp_path, caplog):
+    m = Msgs(ros1=True)
+    bag = write_bag(tmp_path / "skew.bag", m, turtlebot_items(m, camera_skew=0.3))
+    topic = "/camera/image_raw/compressed"
+    skewed = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "a")
+    assert len(skewed.clock) == 1 and f"'{topic}' header stamps are 0.29 s later" in skewed.clock[0]
+    assert f"--time-offset {topic}=-0.29" in skewed.clock[0]
+    assert "clock" in caplog.text
+    fixed = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "b",
+                       options=BagImportOptions(time_offsets={topic: -0.3}))
+    assert fixed.clock == [f"clock: '{topic}' stamps shifted by -0.300 s (--time-offset)"]
+    frames = Dataset.open(tmp_path / "b").mapping_sequences()[0].load()
+    assert frames[0].t == pytest.approx(T0, abs=1e-6)
+    for f in frames:
+        np.testing.assert_allclose(f.odom[:2], true_pose(f.t)[:2], atol=1e-6)
+
+
+def test_ambiguous_topics_list_the_candidates_and_camera_size_is_checked(tmp_path):
+    m = Msgs(ros1=True)
+    items = turtlebot_items(m, seconds=1.0)
+    items += [("/scan2", "sensor_msgs/msg/LaserScan", T0 + 0.1 * i, scan_msg(m, T0 + 0.1 * i)) for i in range(3)]
+    bag = write_bag(tmp_path / "two.bag", m, items)
+    map_yaml = tiny_map(tmp_path / "map.yaml")
+    with pytest.raises(ImportDataError, match=r"several topics could be the laser scan: /scan, /scan2; choose one "
+                                              r"with --scan-topic"):
+        import_bag([bag], map_yaml, tmp_path / "a")
+    assert import_bag([bag], map_yaml, tmp_path / "b", BagTopics(scan="/scan2")).topics["scan"] == "/scan2"
+    wrong = [item for item in turtlebot_items(m, seconds=1.0) if item[0] != "/camera/camera_info"]
+    for i in range(2):
+        info = m.camera_info(T0 + 0.1 * i)
+        info.width, info.height = 2 * WIDTH, 2 * HEIGHT
+        wrong.append(("/camera/camera_info", "sensor_msgs/msg/CameraInfo", T0 + 0.1 * i, info))
+    bag = write_bag(tmp_path / "size.bag", m, wrong)
+    with pytest.raises(ImportDataError, match=rf"10 images on '/camera/image_raw/compressed' are {WIDTH}x{HEIGHT}, "
+                                              rf"but camera info '/camera/camera_info' says {2 * WIDTH}x{2 * HEIGHT}"):
+        import_bag([bag], map_yaml, tmp_path / "c")
+    assert not (tmp_path / "c" / "dataset.yaml").exists()
+
+
+def test_ground_truth_from_a_pose_topic_and_from_tf(tmp_path):
+    m = Msgs(ros1=False)
+    items = turtlebot_items(m, seconds=1.0)
+    offset = np.array([2.0, -1.0, 0.5])  # map -> odom
+
+    def in_map(t):
+        return se2_compose(offset, np.array(true_pose(t)))
+
+    for k in range(12):  # a 10 Hz reference localizer, and map -> odom on /tf with odom -> base_link
+        t = T0 - 0.05 + 0.1 * k
+        x, y, yaw = in_map(t)
+        header = m.header(t, "map")
+        items.append(("/ground_truth", "geometry_msgs/msg/PoseStamped", t,
+                      m.T["geometry_msgs/msg/PoseStamped"](header=header, pose=m.pose(x, y, yaw))))
+        items.append(("/tf", "tf2_msgs/msg/TFMessage", t, m.tf([
+            m.transform(t, "map", "odom", *offset), m.transform(t, "odom", "base_link", *true_pose(t))])))
+    bag = write_bag(tmp_path / "gt", m, items)
+    map_yaml = tiny_map(tmp_path / "map.yaml")
+    by_topic = import_bag([bag], map_yaml, tmp_path / "a", BagTopics(gt="/ground_truth"))
+    by_tf = import_bag([bag], map_yaml, tmp_path / "b", options=BagImportOptions(gt_frames=("map", "base_link")))
+    for root, summary in ((tmp_path / "a", by_topic), (tmp_path / "b", by_tf)):
+        assert summary.written == 10
+        for f in Dataset.open(root).mapping_sequences()[0].load():
+            expected = in_map(f.t)
+            np.testing.assert_allclose(f.gt[:2], expected[:2], atol=2e-3)  # linear interpolation of an arc
+            assert math.remainder(f.gt[2] - expected[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-3)
+    with pytest.raises(ImportDataError, match="tf has no chain from 'world' to 'base_link'"):
+        import_bag([bag], map_yaml, tmp_path / "c", options=BagImportOptions(gt_frames=("world", "base_link")))
+    with pytest.raises(ImportDataError, match="one ground-truth source"):
+        import_bag([bag], map_yaml, tmp_path / "d", BagTopics(gt="/ground_truth"),
+                   BagImportOptions(gt_frames=("map", "base_link")))
+
+
+def test_depth_only_robot_gets_a_scan_from_depth_in_an_mcap_bag_with_zstd_chunks(tmp_path):
+    """No LaserScan: the depth camera (0.05 m ahead, 0.3 m up, looking at a wall 2 m ahead) makes the scan."""
+    m = Msgs(ros1=False)
+    items = [item for item in turtlebot_items(m, seconds=1.0)
+             if item[0] in ("/odom", "/tf_static", "/camera/camera_info")]
+    for i in range(10):
+        t = T0 + 0.1 * i
+        depth = np.full((HEIGHT, WIDTH), 2000, dtype=np.uint16)
+        msg = m.image(t, depth, "16UC1")
+        msg.header.frame_id = "camera_optical_frame"
+        items.append(("/camera/depth/image_raw", "sensor_msgs/msg/Image", t, msg))
+    path = tmp_path / "depth_only"
+    writer = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with writer:
+        connections = {}
+        for topic, msgtype, t, message in sorted(items, key=lambda item: item[2]):
+            if topic not in connections:
+                connections[topic] = writer.add_connection(topic, msgtype, typestore=m.store)
+            writer.write(connections[topic], int(round(t * 1e9)), m.store.serialize_cdr(message, msgtype))
+    assert b"zstd" in next(path.glob("*.mcap")).read_bytes()
+    summary = import_bag([path], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds")
+    assert summary.topics == {"depth": "/camera/depth/image_raw", "camera_info": "/camera/camera_info",
+                              "odom": "/odom"}
+    assert summary.reference == "depth" and summary.written == 10
+    ds = Dataset.open(tmp_path / "ds")
+    assert validate_dataset(tmp_path / "ds").ok
+    assert ds.info.extrinsics.camera.z == pytest.approx(0.3) and ds.info.extrinsics.laser is None
+    for f in ds.mapping_sequences()[0].load():
+        assert f.depth is not None and f.image is None
+        np.testing.assert_allclose(f.scan.mount, [0.05, 0.0, 0.1], atol=1e-6)
+        ranges, angles = f.scan.ranges_array(), f.scan.angles()
+        assert np.isfinite(ranges).all()
+        centre = np.argmin(np.abs(angles))
+        assert ranges[centre] == pytest.approx(2.0, rel=0.01)
+        assert np.all(ranges >= 2.0 - 1e-9) and np.all(ranges <= 2.0 / math.cos(abs(angles).max()) + 1e-6)
+    assert FX and FY and CX and CY  # the intrinsics the depth was back-projected with (CameraInfo of the bag)
+
+
+def test_cli_import_bag_appends_with_flags(tmp_path, capsys):
+    from vlmgloc.cli import main
+
+    m = Msgs(ros1=True)
+    bag = write_bag(tmp_path / "tb.bag", m, turtlebot_items(m, seconds=1.0))
+    map_yaml = str(tiny_map(tmp_path / "map.yaml"))
+    out = str(tmp_path / "ds")
+    assert main(["import-bag", str(bag), "--map", map_yaml, "--out", out, "--domain", "grocery",
+                 "--max-range", "4"]) == 0
+    text = capsys.readouterr().out
+    assert "10 of 10 image frames written to mapping sequence 'tb'" in text and "(detected)" in text
+    assert main(["import-bag", str(bag), "--out", out, "--sequence", "again", "--time-offset", "/scan=0.01"]) == 0
+    assert "kind test: the dataset already has a mapping sequence" in capsys.readouterr().out
+    ds = Dataset.open(out)
+    assert ds.domain == "grocery" and ds.camera.max_range_m == 4.0 and ds.test_names == ["again"]
+    assert main(["import-bag", str(bag), "--out", out, "--time-offset", "/scan"]) == 1
+    assert "--time-offset wants TOPIC=SECONDS" in capsys.readouterr().err
+    assert main(["import-bag", str(bag), "--out", out]) == 1
+    assert "already has a sequence 'tb'" in capsys.readouterr().err
+    assert main(["import-bag", str(bag), "--out", out, "--sequence", "x", "--max-range", "6"]) == 1
+    assert "differs from the dataset's camera.max_range_m 4" in capsys.readouterr().err
