@@ -132,7 +132,7 @@ def test_localize_command_reports_bad_input(tiny_lab: Path, tmp_path: Path, caps
     assert "no sequence 'nope'" in capsys.readouterr().err
     assert main(["localize", str(tiny_lab), "--sequence", "test_00", "--method", "fcs",
                  "--semantic-map", str(tmp_path / "missing"), "--out", str(tmp_path / "x.tum"), "--no-progress"]) == 1
-    assert "not a semantic map folder" in capsys.readouterr().err
+    assert "meta.json is missing): build one with `vlmgloc build-map DATASET`" in capsys.readouterr().err
     assert main(["localize", str(tiny_lab), "--sequence", "test_00", "--method", "ekf",
                  "--out", str(tmp_path / "x.tum"), "--no-progress"]) == 1
 

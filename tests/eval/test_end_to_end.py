@@ -101,3 +101,22 @@ def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Pat
     data = json.loads((out / "results.json").read_text())
     assert set(data["methods"]) == {"amcl", "vlmgloc", "vlmgloc-paper"} and data["methods"]["amcl"]["runs"] == 1
     assert main(["evaluate", str(tiny_lab), "--out", str(out), "--methods", "nope"]) == 1
+
+
+def test_given_semantic_map_is_used_instead_of_building(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Path,
+                                                        monkeypatch) -> None:
+    from vlmgloc.cli import main
+
+    given = tmp_path / "prebuilt"
+    shutil.copytree(evaluated.results_path.parent / "maps" / "baseline", given)
+    monkeypatch.setattr(experiment, "_prepare_map", lambda *args, **kwargs: pytest.fail("the map was rebuilt"))
+    request = request_for(tiny_lab, tmp_path / "given")
+    request.methods, request.ablations, request.runs, request.trajectories = ["vlmgloc"], [], 1, 1
+    request.semantic_map = given
+    evaluate(request)
+    assert not (tmp_path / "given" / "maps").exists()
+    name = "estimates/vlmgloc/test_00_seed0.tum"
+    assert (tmp_path / "given" / name).read_text() == (evaluated.results_path.parent / name).read_text()
+    code = main(["evaluate", str(tiny_lab), "--out", str(tmp_path / "x"), "--methods", "vlmgloc", "--runs", "1",
+                 "--semantic-map", str(tmp_path / "nothing")])
+    assert code == 1

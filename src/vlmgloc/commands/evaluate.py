@@ -71,6 +71,9 @@ def evaluate(
     seed: int = typer.Option(0, help="first seed"),
     tune_fcs: bool = typer.Option(True, help="choose FCS-MCL's likelihood parameters on the mapping sequences first"),
     plots: bool = typer.Option(True, help="draw the figures into OUT/plots"),
+    semantic_map: Path | None = typer.Option(None, "--semantic-map",
+                                             help="use this saved semantic map (vlmgloc build-map) instead of "
+                                                  "building one into OUT/maps"),
 ) -> None:
     """Run VLM-GLoc and the baselines on every test trajectory and write results.json, report.md and plots."""
     from rich.console import Console
@@ -95,6 +98,7 @@ def evaluate(
         ablations=names, adapter=None if adapter is None else str(adapter), config=resolved, workers=workers,
         executor=executor, first_seed=seed, tune_fcs=tune_fcs, plots=plots,  # type: ignore[arg-type]
         paper=paper, paper_adapter=None if paper_adapter is None else str(paper_adapter),
+        semantic_map=semantic_map,
     )
     result = run_evaluation(request)
     console = Console()

@@ -78,6 +78,8 @@ class EvaluationRequest:
         workers, executor: parallelism (None: one worker per core; ``local`` or ``ray``).
         tune_fcs: choose FCS-MCL's likelihood parameters on the mapping sequences first (cached).
         plots: draw the figures; progress: show progress bars.
+        semantic_map: a saved semantic map folder the baseline uses instead of building one (checked
+            against the dataset's occupancy map); ablations that change the map still build theirs.
     """
 
     dataset: Path
@@ -96,6 +98,7 @@ class EvaluationRequest:
     tune_fcs: bool = True
     plots: bool = True
     progress: bool = True
+    semantic_map: Path | None = None
 
 
 @dataclass
@@ -369,8 +372,10 @@ def _map_vocabulary(folder: Path) -> tuple[list[str], int]:
 class _Maps:
     """Semantic maps of one evaluation, one per map-side configuration (built once, reused by key)."""
 
-    def __init__(self, dataset: Dataset, out_dir: Path, encoders: _Encoders, progress: bool):
+    def __init__(self, dataset: Dataset, out_dir: Path, encoders: _Encoders, progress: bool,
+                 given: Path | None = None):
         self.dataset, self.out_dir, self.encoders, self.progress = dataset, out_dir, encoders, progress
+        self.given = given
         self.occupancy_hash = dataset.map.content_hash
         self.mapping_hash = config_hash([_file_hash(s.frames_path) for s in dataset.mapping_sequences()
                                          if s.frames_path.is_file()])
@@ -382,6 +387,12 @@ class _Maps:
 
     def folder(self, variant: str, config: Config) -> Path:
         key = self.key(config)
+        if key not in self._folders and self.given is not None and variant == BASELINE:
+            from vlmgloc.semantic.semantic_map import SemanticMap
+
+            SemanticMap.load(self.given, occupancy_map=self.dataset.map)
+            log.info("using the given semantic map %s", self.given)
+            self._folders[key] = Path(self.given)
         if key not in self._folders:
             self._folders[key] = _prepare_map(self.dataset, variant, config, key, self.out_dir, self.encoders,
                                               self.progress)
@@ -398,7 +409,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     methods, sequences = _selection(request, dataset)
     seeds = list(range(request.first_seed, request.first_seed + request.runs))
     encoders = _Encoders()
-    maps = _Maps(dataset, out_dir, encoders, request.progress)
+    maps = _Maps(dataset, out_dir, encoders, request.progress, request.semantic_map)
     if "fcs" in methods and request.tune_fcs:
         baseline = _tuned_fcs(dataset, baseline, maps.folder(BASELINE, baseline),
                               config_hash(maps.key(baseline), baseline.fcs.model_dump(mode="json")))

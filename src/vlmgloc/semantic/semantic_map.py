@@ -387,7 +387,9 @@ class SemanticMap:
         meta_path, arrays_path = folder / META_FILE, folder / ARRAYS_FILE
         for path in (meta_path, arrays_path):
             if not path.is_file():
-                raise SemanticMapError(f"not a semantic map folder: {path.name} is missing", path=folder)
+                dataset = folder.parent if (folder.parent / "dataset.yaml").is_file() else "DATASET"
+                raise SemanticMapError(f"no semantic map here ({path.name} is missing): build one with "
+                                       f"`vlmgloc build-map {dataset}`", path=folder)
         try:
             meta = json.loads(meta_path.read_text())
         except json.JSONDecodeError as error:
