@@ -113,3 +113,19 @@ def test_depth_image_used_when_depth_m_missing(tmp_path):
     assert np.allclose(forward, 2.5)
     no_depth = detections_from_frames([frame], CAMERA, "lab", PerceptionConfig())
     assert len(no_depth) == 0 and no_depth.skipped["no range"] > 0
+
+
+def test_camera_mount_places_detections_from_the_camera():
+    """Robot poses that put a mounted camera where the unmounted one was give the same detections."""
+    from vlmgloc.geometry import se2_compose, se2_inverse
+
+    frames = mapping_frames(np.random.default_rng(0), depth_sigma=0.0)
+    plain = detections_from_frames(frames, CAMERA, "lab", PerceptionConfig())
+    mount = np.array([0.3, -0.1, 0.2])
+    moved = [f.model_copy(update={"gt": tuple(se2_compose(np.asarray(f.gt), se2_inverse(mount))) if f.gt else None})
+             for f in frames]
+    mounted = detections_from_frames(moved, CAMERA, "lab", PerceptionConfig(), camera_mount=tuple(mount))
+    assert mounted.texts == plain.texts
+    np.testing.assert_allclose(mounted.xy, plain.xy, atol=1e-9)
+    unmounted = detections_from_frames(moved, CAMERA, "lab", PerceptionConfig())
+    assert np.abs(unmounted.xy - plain.xy).max() > 0.1

@@ -125,3 +125,24 @@ def test_camera_fov_follows_the_intrinsics_and_range_defaults():
     assert (unstated.max_range_m, unstated.range_source) == (6.0, "default")
     with pytest.raises(SemanticMapError, match="field of view is unknown"):
         resolve_camera_visibility(SemanticMapConfig(), None)
+
+
+def test_mounted_camera_hand_worked_and_consistent():
+    # a mount with no offset gives the same table as none
+    plain = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0)
+    same = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0, mount=(1e-12, 0.0, 0.0))
+    assert entries(same) == entries(plain)
+    np.testing.assert_allclose(same.distance, plain.distance, atol=1e-9)
+    np.testing.assert_allclose(same.bearing, plain.bearing, atol=1e-9)
+    # camera 1 m ahead of the robot: from heading 0 it is at (2, 3), 2 m from landmark 0; from heading pi it is
+    # at (0, 3), already past landmark 6 (0.5 m behind the robot, now behind the camera); from pi/2 at (1, 4),
+    # 1.5 m from landmark 5
+    table = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0, mount=(1.0, 0.0, 0.0))
+    by_pair = {(c, l): (d, b) for c, l, d, b in zip(table.cell, table.landmark, table.distance, table.bearing)}
+    assert by_pair[(0, 0)][0] == np.float64(2.0) and (2, 6) in entries(plain) and (2, 6) not in by_pair
+    assert math.isclose(by_pair[(1, 5)][0], 1.5, abs_tol=1e-9)
+    # a camera turned 90 deg left on a robot facing 0 looks along pi/2: landmark 5 straight ahead
+    turned = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0,
+                               mount=(0.0, 0.0, math.pi / 2))
+    by_pair = {(c, l): b for c, l, b in zip(turned.cell, turned.landmark, turned.bearing)}
+    assert math.isclose(by_pair[(0, 5)], 0.0, abs_tol=1e-9) and (0, 0) not in by_pair

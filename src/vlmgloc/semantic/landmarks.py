@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from vlmgloc.config import PerceptionConfig, SemanticMapConfig
 from vlmgloc.data.depth import box_depth, load_depth_image
 from vlmgloc.errors import DatasetError, SemanticMapError
+from vlmgloc.geometry import se2_compose
 
 __all__ = [
     "Landmark",
@@ -35,6 +36,7 @@ __all__ = [
     "label_similarity",
     "pairwise_label_similarity",
     "detections_from_frames",
+    "camera_mount_of",
     "detections_from_dataset",
     "fuse_detections",
     "build_landmarks",
@@ -183,6 +185,7 @@ def detections_from_frames(
     depth_path_of: Any = None,
     first_frame: int = 0,
     skipped: Counter[str] | None = None,
+    camera_mount: tuple[float, float, float] | None = None,
 ) -> Detections:
     """Place every trusted, boxed detection of frames with a ``gt`` pose in the map frame.
 
@@ -194,6 +197,8 @@ def detections_from_frames(
         depth_path_of: ``frame -> Path | None`` of its depth image (for items without ``depth_m``).
         first_frame: number given to the first frame (to keep numbers unique across sequences).
         skipped: counter the reasons for unplaceable detections are added to.
+        camera_mount: the camera's ``(x, y, yaw)`` in the robot frame (``extrinsics.camera``; None: at the
+            robot's origin, looking forward); bearings and ranges are measured from it.
     """
     from vlmgloc.perception.annotations import GroceryAnnotation, LabAnnotation, annotation_from_dict
     from vlmgloc.perception.filtering import filter_annotation
@@ -263,11 +268,19 @@ def detections_from_frames(
                 frame_ids.append(number)
                 passes.append(pass_number)
     poses = np.asarray(pose_rows, dtype=np.float64).reshape(-1, 3)
+    if camera_mount is not None:
+        poses = se2_compose(poses, np.asarray(camera_mount, dtype=np.float64))
     direction = poses[:, 2] + np.asarray(bearings, dtype=np.float64)
     r = np.asarray(ranges, dtype=np.float64)
     xy = poses[:, :2] + r[:, None] * np.column_stack([np.cos(direction), np.sin(direction)])
     return Detections(xy, texts, perms, classes, np.asarray(frame_ids, dtype=np.int64),
                       np.asarray(passes, dtype=np.int64), domain, skipped)
+
+
+def camera_mount_of(dataset: Any) -> tuple[float, float, float] | None:
+    """The dataset's ``extrinsics.camera`` as ``(x, y, yaw)``, or None when it has none."""
+    extrinsics = getattr(dataset.info, "extrinsics", None)
+    return None if extrinsics is None or extrinsics.camera is None else extrinsics.camera.planar()
 
 
 def detections_from_dataset(dataset: Any, perception: PerceptionConfig, progress: bool = False) -> Detections:
@@ -286,7 +299,8 @@ def detections_from_dataset(dataset: Any, perception: PerceptionConfig, progress
 
             iterator = track(frames, description=f"detections {sequence.name}", transient=True)
         parts.append(detections_from_frames(iterator, dataset.camera, dataset.domain, perception,
-                                            depth_path_of=sequence.depth_path, first_frame=offset, skipped=skipped))
+                                            depth_path_of=sequence.depth_path, first_frame=offset, skipped=skipped,
+                                            camera_mount=camera_mount_of(dataset)))
         offset += len(frames)
     merged = Detections(
         np.concatenate([p.xy for p in parts]), [t for p in parts for t in p.texts],

@@ -25,7 +25,7 @@ from vlmgloc.config import Config
 from vlmgloc.data.contract import CameraModel
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.semantic.landmarks import Landmark, build_landmarks
+from vlmgloc.semantic.landmarks import Landmark, build_landmarks, camera_mount_of
 from vlmgloc.semantic.retrieval import FaissStringIndex, canonical_top_k, string_scores
 from vlmgloc.semantic.visibility import (
     CameraVisibility,
@@ -586,11 +586,14 @@ def semantic_map_from_landmarks(
     progress: bool = True,
     grid: PoseGrid | None = None,
     camera: CameraModel | None = None,
+    camera_mount: tuple[float, float, float] | None = None,
 ) -> SemanticMap:
     """The semantic map of known landmarks: pose grid, FOV raycast, scene strings, embeddings, class vectors.
 
     Visibility uses ``camera``'s field of view and range (the dataset's camera model) unless the config
     sets ``semantic_map.fov_deg`` / ``max_range_m`` explicitly (:func:`resolve_camera_visibility`).
+    ``camera_mount`` (the dataset's ``extrinsics.camera`` as ``(x, y, yaw)``) places the camera on the robot
+    for the visibility test; None means at the pose, looking along its heading.
     """
     from vlmgloc.perception.classes import class_vocabulary
 
@@ -604,7 +607,7 @@ def semantic_map_from_landmarks(
         raise SemanticMapError("the occupancy map has no free lattice point for the pose grid", path=occupancy_map.source)
     landmarks_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
     table = visible_landmarks(grid.xy, grid.heading_bins, landmarks_xy, occupancy_map, visibility.fov_deg,
-                              visibility.max_range_m)
+                              visibility.max_range_m, mount=camera_mount)
     p = config.perception
     scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.scene_order, p.max_scene_items)
     raycast_s = time.perf_counter() - started
@@ -633,4 +636,4 @@ def build_semantic_map(dataset: Any, config: Config, encoder: "TextEncoder", pro
             "(annotations with boxes, ranges and gt poses are needed)", path=dataset.root,
         )
     return semantic_map_from_landmarks(dataset.map, landmarks, config, encoder, dataset.domain, progress,
-                                       camera=dataset.camera)
+                                       camera=dataset.camera, camera_mount=camera_mount_of(dataset))

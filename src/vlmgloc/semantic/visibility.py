@@ -6,6 +6,9 @@ all in one vectorized raycast call. A landmark counts as unoccluded when the ray
 desks and walls (or a few centimetres inside them), and their own surface must not hide them.
 The field-of-view test then expands each unoccluded pair to the heading bins whose camera cone holds
 it: a contiguous run of bins, computed arithmetically (no per-heading loop).
+
+A camera mounted off the robot's origin (``mount``, from the dataset's extrinsics) sits at a different
+point for each heading, so then the rays are cast once per heading bin from the camera's position.
 """
 
 from __future__ import annotations
@@ -196,6 +199,7 @@ def visible_landmarks(
     max_range_m: float,
     tolerance_m: float | None = None,
     unknown_blocks: bool = False,
+    mount: tuple[float, float, float] | None = None,
 ) -> VisibilityTable:
     """Landmarks inside the camera FOV, within ``max_range_m`` and not occluded, for every pose cell.
 
@@ -208,7 +212,12 @@ def visible_landmarks(
         max_range_m: r_max.
         tolerance_m: how close the ray must come to the landmark (default :func:`default_tolerance`).
         unknown_blocks: whether unknown map cells stop rays.
+        mount: the camera's ``(x, y, yaw)`` in the robot frame (None: at the lattice point, looking along
+            the heading); distances and bearings are then the camera's.
     """
+    if mount is not None and any(abs(float(v)) > 0.0 for v in mount):
+        return _visible_from_mount(xy, heading_bins, landmarks_xy, occupancy_map, fov_deg, max_range_m,
+                                   tolerance_m, unknown_blocks, mount)
     point, landmark, distance, angle = unoccluded_pairs(
         xy, landmarks_xy, occupancy_map, max_range_m, tolerance_m, unknown_blocks
     )
@@ -228,3 +237,26 @@ def visible_landmarks(
     cell = point[pair] * heading_bins + heading
     order = np.lexsort((landmark[pair], distance[pair], cell))
     return VisibilityTable(cell[order], landmark[pair][order], distance[pair][order], relative[order])
+
+
+def _visible_from_mount(xy: NDArray[np.floating], heading_bins: int, landmarks_xy: NDArray[np.floating],
+                        occupancy_map: OccupancyMap, fov_deg: float, max_range_m: float, tolerance_m: float | None,
+                        unknown_blocks: bool, mount: tuple[float, float, float]) -> VisibilityTable:
+    """:func:`visible_landmarks` for a camera at ``mount``: one raycast per heading bin, from the camera."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    mx, my, myaw = (float(v) for v in mount)
+    half = 0.5 * math.radians(fov_deg)
+    parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]] = []
+    for h in range(heading_bins):
+        heading = h * 2.0 * math.pi / heading_bins
+        c, s = math.cos(heading), math.sin(heading)
+        camera_xy = xy + np.array([c * mx - s * my, s * mx + c * my])
+        point, landmark, distance, angle = unoccluded_pairs(camera_xy, landmarks_xy, occupancy_map, max_range_m,
+                                                            tolerance_m, unknown_blocks)
+        relative = (angle - heading - myaw + math.pi) % (2.0 * math.pi) - math.pi
+        inside = np.abs(relative) <= half + 1e-9
+        parts.append((point[inside] * heading_bins + h, landmark[inside], distance[inside], relative[inside]))
+    cell, landmark, distance, bearing = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    order = np.lexsort((landmark, distance, cell))
+    return VisibilityTable(cell[order].astype(np.int64), landmark[order].astype(np.int64), distance[order],
+                           bearing[order])
