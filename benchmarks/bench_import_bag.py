@@ -153,8 +153,15 @@ def rate_aware_pairs(camera_times, lidar_times, odom_times) -> int:
     return int(((nearest <= tol + 1e-9) & covered).sum())
 
 
-def localize(occupancy, frames, truth, seed: int, strip_mounts: bool) -> float | None:
-    """AMCL (preset lab) from a uniform start; share of frames within 0.7 m after the first convergence."""
+VARIANTS = {
+    "as imported": "laser mount + the robot's motion between scan and image stamps",
+    "laser mount only": "extrinsics.laser, no motion compensation",
+    "mounts stripped": "beams from base_link, as the importer did before",
+}
+
+
+def localize(occupancy, frames, truth, seed: int, variant: str, laser: tuple[float, float, float]):
+    """AMCL (preset lab) from a uniform start: (share within 0.7 m after the first convergence, median error)."""
     from vlmgloc.config import preset
     from vlmgloc.eval.metrics import pose_errors
     from vlmgloc.filter.localizer import make_localizer
@@ -163,8 +170,8 @@ def localize(occupancy, frames, truth, seed: int, strip_mounts: bool) -> float |
     estimates = np.full((len(frames), 3), np.nan)
     for i, frame in enumerate(frames):
         scan = frame.scan
-        if strip_mounts and scan is not None:
-            scan = scan.model_copy(update={"mount": None})
+        if variant != "as imported" and scan is not None:
+            scan = scan.model_copy(update={"mount": laser if variant == "laser mount only" else None})
         estimate = localizer.step(frame.odom_array(), scan, None)
         if estimate.pose is not None:
             estimates[i] = estimate.pose
@@ -174,6 +181,31 @@ def localize(occupancy, frames, truth, seed: int, strip_mounts: bool) -> float |
         return None
     after = trans[converged[0]:]
     return float(np.mean(np.nan_to_num(after, nan=np.inf) < 0.7)), float(np.nanmedian(after))
+
+
+def alignment_bias(occupancy, frames, truth, variant: str, laser, n_frames: int = 60) -> tuple[float, float]:
+    """Mean distance (m) and mean |heading| offset (rad) of the best-scoring pose from the truth, over a grid
+    of +-0.2 m / +-0.1 rad around it (likelihood field, lab preset): a scan placed right scores best at the truth."""
+    from vlmgloc.config import preset
+    from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
+
+    field = LikelihoodField(occupancy, preset("lab").range_model)
+    steps = np.arange(-0.2, 0.2 + 1e-9, 0.01)
+    turns = np.arange(-0.1, 0.1 + 1e-9, 0.01)
+    dx, dy, dth = (g.ravel() for g in np.meshgrid(steps, steps, turns, indexing="ij"))
+    picks = np.linspace(0, len(frames) - 1, n_frames).astype(int)
+    offsets, headings = [], []
+    for i in picks:
+        scan = frames[i].scan
+        if variant != "as imported":
+            scan = scan.model_copy(update={"mount": laser if variant == "laser mount only" else None})
+        prepared = PreparedScan.from_scan(scan)
+        x, y, th = truth[i]
+        poses = np.column_stack([x + dx, y + dy, th + dth])
+        best = int(np.argmax(field.evaluate(poses, prepared).log_likelihood))
+        offsets.append(math.hypot(dx[best], dy[best]))
+        headings.append(abs(dth[best]))
+    return float(np.mean(offsets)), float(np.mean(headings))
 
 
 def main() -> None:
@@ -210,20 +242,24 @@ def main() -> None:
           f"pairing computed independently) vs {fixed.written} (fixed 50 ms tolerance); frames lost to sync that "
           f"the pairing keeps: {max(0, expected - summary.written)}")
     truth = interpolate(times, gt, np.array([f.t for f in frames]) - t0)
-    print("\nAMCL, preset lab, uniform start | seed | share within 0.7 m after first convergence | median error (m)")
-    for strip in (False, True):
-        shares = []
-        for seed in range(args.seeds):
-            result = localize(occupancy, frames, truth, seed, strip)
-            label = "mounts stripped (beams from base_link)" if strip else "as imported (laser mount + motion)"
-            if result is None:
-                print(f"{label} | {seed} | never converged | -")
-                continue
-            shares.append(result[0])
-            print(f"{label} | {seed} | {100 * result[0]:.1f} % | {result[1]:.3f}")
-        if shares:
-            print(f"{label}: mean share {100 * np.mean(shares):.1f} % over {len(shares)} converged runs "
-                  f"of {args.seeds}\n")
+    laser = summary.dataset.info.extrinsics.laser.planar()
+    print("\nScan-to-map alignment: the best-scoring pose near the truth (60 frames, +-0.2 m / +-0.1 rad grid)")
+    print("| scans | mean offset from the truth (m) | mean heading offset (rad) |")
+    print("|---|---|---|")
+    for variant in VARIANTS:
+        offset, heading = alignment_bias(occupancy, frames, truth, variant, laser)
+        print(f"| {variant} | {offset:.3f} | {heading:.3f} |")
+    print(f"\nAMCL, preset lab, uniform start, seeds 0..{args.seeds - 1}: share of frames within 0.7 m after the "
+          "first convergence / median translation error after it (m)")
+    print("| scans | what | converged runs | mean share | mean median error (m) | per seed |")
+    print("|---|---|---|---|---|---|")
+    for variant, what in VARIANTS.items():
+        results = [localize(occupancy, frames, truth, seed, variant, laser) for seed in range(args.seeds)]
+        done = [r for r in results if r is not None]
+        per_seed = ", ".join("-" if r is None else f"{100 * r[0]:.0f} %/{r[1]:.2f}" for r in results)
+        share = f"{100 * np.mean([r[0] for r in done]):.1f} %" if done else "-"
+        error = f"{np.mean([r[1] for r in done]):.3f}" if done else "-"
+        print(f"| {variant} | {what} | {len(done)} of {args.seeds} | {share} | {error} | {per_seed} |")
 
 
 if __name__ == "__main__":

@@ -173,3 +173,28 @@ def test_write_frames_cleans_numpy_and_nan(tmp_path):
                         {"t": 1.0, "odom": [0, 0, 0]}])
     lines = [json.loads(line) for line in path.read_text().splitlines()]
     assert lines == [{"t": 0.5, "odom": [1.0, 2.0, 0.0], "x": [None, 1]}, {"t": 1.0, "odom": [0, 0, 0]}]
+
+
+def test_extrinsics_are_optional_and_give_scans_their_mount(tmp_path):
+    ds = make_dataset(tmp_path / "plain")
+    assert ds.info.extrinsics is None
+    assert "extrinsics" not in yaml.safe_load((tmp_path / "plain" / "dataset.yaml").read_text())
+    assert ds.sequence("mapping").load()[0].scan.mount is None
+    root = tmp_path / "mounted"
+    writer = DatasetWriter(root, "tiny", "lab", CAMERA, small_map(),
+                           extra={"extrinsics": {"base_frame": "base_link", "laser": {"x": 0.1, "yaw": 0.05},
+                                                 "camera": {"x": 0.03, "z": 0.25, "frame": "camera_optical_frame"}}})
+    own = frame(0.4)
+    own["scan"] = dict(own["scan"], mount=[0.2, 0.0, 0.0])
+    writer.write_sequence("mapping", [frame(0.0), frame(0.2), own], kind="mapping")
+    ds = writer.close()
+    assert validate_dataset(root).ok
+    ext = ds.info.extrinsics
+    assert ext.laser.planar() == (0.1, 0.0, 0.05) and ext.camera.z == 0.25 and ext.camera.frame == "camera_optical_frame"
+    frames = ds.sequence("mapping").load()
+    assert [f.scan.mount for f in frames] == [(0.1, 0.0, 0.05), (0.1, 0.0, 0.05), (0.2, 0.0, 0.0)]
+    bad = yaml.safe_load((root / "dataset.yaml").read_text())
+    bad["extrinsics"]["laser"]["x"] = float("nan")
+    (root / "dataset.yaml").write_text(yaml.safe_dump(bad))
+    with pytest.raises(DatasetError, match="extrinsics.laser: x must be finite"):
+        Dataset.open(root)

@@ -382,8 +382,13 @@ class _Maps:
         self._folders: dict[str, Path] = {}
 
     def key(self, config: Config) -> str:
-        return config_hash(map_side_settings(config), _encoder_identity(config), self.occupancy_hash,
-                           self.mapping_hash)
+        from vlmgloc.semantic.landmarks import camera_mount_of
+
+        parts = [map_side_settings(config), _encoder_identity(config), self.occupancy_hash, self.mapping_hash]
+        mount = camera_mount_of(self.dataset)
+        if mount is not None:  # only datasets with extrinsics: the keys of the others stay as they were
+            parts.append(list(mount))
+        return config_hash(*parts)
 
     def folder(self, variant: str, config: Config) -> Path:
         key = self.key(config)

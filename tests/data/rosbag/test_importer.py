@@ -275,3 +275,25 @@ def test_cli_import_bag_appends_with_flags(tmp_path, capsys):
     assert "already has a sequence 'tb'" in capsys.readouterr().err
     assert main(["import-bag", str(bag), "--out", out, "--sequence", "x", "--max-range", "6"]) == 1
     assert "differs from the dataset's camera.max_range_m 4" in capsys.readouterr().err
+
+
+def test_upside_down_lidar_is_mirrored_and_a_failed_import_leaves_nothing(tmp_path):
+    m = Msgs(ros1=True)
+    items = [item for item in turtlebot_items(m, seconds=1.0) if item[0] not in ("/tf_static", "/scan")]
+    flipped = m.transform(T0 - 0.5, "base_link", "laser", LIDAR_X, 0.0, 0.0)
+    flipped.transform.rotation = m.T["geometry_msgs/msg/Quaternion"](x=1.0, y=0.0, z=0.0, w=0.0)  # roll = pi
+    items.append(("/tf_static", "tf2_msgs/msg/TFMessage", T0 - 0.5, m.tf([flipped])))
+    for i in range(10):
+        t = T0 + 0.1 * i
+        items.append(("/scan", "sensor_msgs/msg/LaserScan", t, scan_msg(m, t, ranges=(1.0, 2.0, 3.0, 4.0, 5.0))))
+    bag = write_bag(tmp_path / "flip.bag", m, items)
+    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds")
+    assert any("upside down: scan mirrored" in note for note in summary.extrinsics)
+    for f in Dataset.open(tmp_path / "ds").mapping_sequences()[0].load():
+        # seen from above, the beam the sensor calls +1 rad (5 m) points to the robot's right (-1 rad)
+        assert f.scan.angle_min == pytest.approx(-1.0) and f.scan.ranges == pytest.approx([5.0, 4.0, 3.0, 2.0, 1.0])
+        assert f.scan.mount == pytest.approx([LIDAR_X, 0.0, 0.0], abs=1e-9)
+    with pytest.raises(ImportDataError, match="no frame could be synchronized"):
+        import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "new", BagTopics(scan="/scan"),
+                   BagImportOptions(sync_tolerance_s=0.0, time_offsets={"/scan": 0.05}))
+    assert not (tmp_path / "new").exists()
