@@ -263,7 +263,8 @@ def test_ros2_tf_chain_raw_images_float_depth_point_cloud_and_gt(tmp_path):
                          BagImportOptions(cloud=CloudSlice(z_band_m=0.1, beams=8), kind="mapping"),
                          gt_tum=tmp_path / "gt.tum")
     assert summary.written == 5
-    assert summary.dropped["frames without ground truth (outside the TUM file)"] == 1
+    assert summary.without_gt == 1 and not summary.dropped
+    assert "ground truth from the TUM file: 4 frames, 1 outside it (written without gt)" in summary.lines()
     ds = Dataset.open(tmp_path / "ds")
     assert ds.mapping_names == ["tfbag"]
     seq = ds.mapping_sequences()[0]

@@ -91,6 +91,8 @@ class BagImportSummary:
     clock: list[str] = field(default_factory=list)
     extrinsics: list[str] = field(default_factory=list)
     action: str = "created"
+    gt_source: str | None = None
+    without_gt: int = 0
 
     def lines(self) -> list[str]:
         used = ", ".join(f"{k} {v}" + (" (detected)" if k in self.detected else "") for k, v in self.topics.items())
@@ -106,6 +108,9 @@ class BagImportSummary:
                    f"'{self.sequence}' ({self.duration_s:.1f} s; kind {self.kind_reason}; dataset {self.action})")
         if self.dropped:
             out.append("dropped: " + ", ".join(f"{n} {why}" for why, n in self.dropped.most_common()))
+        if self.gt_source is not None:
+            out.append(f"ground truth from {self.gt_source}: {self.written - self.without_gt} frames"
+                       + (f", {self.without_gt} outside it (written without gt)" if self.without_gt else ""))
         out.extend(self.gaps)
         c = self.camera
         out.append(f"camera: {c.width}x{c.height}, fx {c.fx:.1f}, fy {c.fy:.1f}, cx {c.cx:.1f}, cy {c.cy:.1f}, "
@@ -219,7 +224,7 @@ def _camera(first: FirstPass, topics: BagTopics, options: BagImportOptions, targ
         max_range = target.existing.camera.max_range_m
     else:
         max_range = 10.0
-    if topics.image is None and topics.depth is None or topics.camera_info is None:
+    if (topics.image is None and topics.depth is None) or topics.camera_info is None:
         return CameraModel.model_validate({**NO_IMAGE_CAMERA, "max_range_m": max_range})
     if topics.camera_info not in first.cameras:
         raise ImportDataError(f"no camera info on '{topics.camera_info}'", path=label)
@@ -294,10 +299,10 @@ def import_bag(
     reader.close()
     try:
         gt = _ground_truth(first, topics, options, gt_tum, plan.t[plan.selected], label)
+        gt_source, without_gt = None, 0
         if gt is not None:
             gt_poses, gt_ok, gt_source = gt
-            if (~gt_ok).any():
-                plan.dropped[f"frames without ground truth (outside {gt_source})"] += int((~gt_ok).sum())
+            without_gt = int((~gt_ok).sum())
             for i, frame in enumerate(frames):
                 if gt_ok[i]:
                     frame["gt"] = [float(v) for v in gt_poses[i]]
@@ -317,8 +322,14 @@ def import_bag(
             shutil.rmtree(old)
         if final.exists():
             final.replace(old)
-        staging.replace(final)
-        write_dataset_info(target.root, info)
+        try:
+            staging.replace(final)
+            write_dataset_info(target.root, info)
+        except BaseException:
+            if old.exists():  # put the replaced sequence back
+                shutil.rmtree(final, ignore_errors=True)
+                old.replace(final)
+            raise
         shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         _clean_up(staging, target.root if created and not (target.root / DATASET_FILE).exists() else None)
@@ -332,7 +343,8 @@ def import_bag(
         dataset=dataset, sequence=sequence, kind=kind, kind_reason=kind_reason, bags=paths, topics=topics.used(),
         detected=detected, reference=plan.reference, candidates=len(plan.t), written=len(frames),
         dropped=plan.dropped, gaps=gaps, camera=camera, duration_s=float(t_sel[-1] - t_sel[0]),
-        tolerances=plan.tolerances, rates_hz=plan.rates_hz, clock=clock, extrinsics=mounts.notes, action=action)
+        tolerances=plan.tolerances, rates_hz=plan.rates_hz, clock=clock, extrinsics=mounts.notes, action=action,
+        gt_source=gt_source, without_gt=without_gt)
 
 
 def _clean_up(staging: Path, created_root: Path | None) -> None:
