@@ -128,7 +128,11 @@ def test_second_import_appends_and_a_clash_needs_replace(tmp_path):
     with pytest.raises(ImportDataError, match="already has a sequence 'first'.*--replace"):
         import_bag([second], None, out, options=BagImportOptions(sequence="first"))
     assert (out / "dataset.yaml").read_text() == before and len(ds.sequence("first").load()) == 10
+    info = yaml.safe_load((out / "dataset.yaml").read_text())
+    info["events"] = {"first": [{"t": T0 + 0.5, "kind": "kidnap"}], "second": [{"t": T0 + 1.0, "kind": "kidnap"}]}
+    (out / "dataset.yaml").write_text(yaml.safe_dump(info))
     replaced = import_bag([second], None, out, options=BagImportOptions(sequence="first", replace=True))
+    assert set(Dataset.open(out).info.events) == {"second"}  # the replaced recording's events are gone
     assert replaced.action == "sequence replaced" and replaced.kind == "test"
     ds = Dataset.open(out)
     assert ds.mapping_names == [] and ds.test_names == ["second", "first"]

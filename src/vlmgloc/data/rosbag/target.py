@@ -98,6 +98,7 @@ def dataset_info(target: Target, sequence: str, kind: str, camera: CameraModel, 
             data["extrinsics"] = merged.model_dump(mode="json", exclude_none=True)
         for listed in ("mapping", "test"):
             data["sequences"][listed] = [n for n in data["sequences"][listed] if n != sequence]
+        (data.get("events") or {}).pop(sequence, None)  # a replaced recording's events no longer apply
     data["sequences"][kind].append(sequence)
     sources = dict((data.get("source") or {}).get("sequences", {})) if target.existing is not None else {}
     sources[sequence] = source
