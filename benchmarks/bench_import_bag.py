@@ -85,7 +85,8 @@ def write_turtlebot_bag(path: Path, storage: str, occupancy, times, gt, odom, rn
     zero = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
     cov = np.zeros(36)
     for t, (x, y, yaw) in zip(times, odom):
-        pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=quat(yaw))
+        point = T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0)
+        pose = T["geometry_msgs/msg/Pose"](position=point, orientation=quat(yaw))
         msg = T["nav_msgs/msg/Odometry"](
             header=header(t, "odom"), child_frame_id="base_link",
             pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
@@ -132,7 +133,8 @@ def write_turtlebot_bag(path: Path, storage: str, occupancy, times, gt, odom, rn
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        writer = Writer(path, version=9, storage_plugin=plugin)
         if storage == "mcap":
             writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     with writer:

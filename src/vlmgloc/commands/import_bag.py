@@ -26,14 +26,16 @@ def import_bag_command(
     gt: Path | None = typer.Option(None, "--gt", help="ground truth: poses in the map frame (TUM file)"),
     gt_topic: str | None = typer.Option(None, "--gt-topic", help="ground truth: PoseStamped, "
                                                                  "PoseWithCovarianceStamped or Odometry topic"),
-    gt_frames: str | None = typer.Option(None, "--gt-frames", help="ground truth: tf chain MAP:BASE, e.g. map:base_link"),
+    gt_frames: str | None = typer.Option(None, "--gt-frames",
+                                         help="ground truth: tf chain MAP:BASE, e.g. map:base_link"),
     every: int = typer.Option(1, help="keep every Nth synchronized frame"),
     sync_tolerance: float | None = typer.Option(None, "--sync-tolerance",
                                                 help="max stamp difference of paired messages (s; default: half the "
                                                      "slower period of each pair)"),
     time_offset: list[str] = typer.Option([], "--time-offset", help="TOPIC=SECONDS added to a topic's header stamps "
                                                                     "(repeatable)"),
-    max_gap: float = typer.Option(1.0, "--max-gap", help="warn about, and never interpolate across, gaps longer than this (s)"),
+    max_gap: float = typer.Option(1.0, "--max-gap",
+                                  help="warn about, and never interpolate across, gaps longer than this (s)"),
     odom_frame: str = typer.Option("odom", help="tf: parent frame of the odometry"),
     base_frame: str | None = typer.Option(None, help="robot frame (default: the odometry's child_frame_id, else "
                                                      "base_link)"),

@@ -11,11 +11,23 @@ import yaml
 
 pytest.importorskip("rosbags")
 
-from rosbags.rosbag2 import StoragePlugin, Writer as Writer2  # noqa: E402
+from rosbags.rosbag2 import StoragePlugin  # noqa: E402
+from rosbags.rosbag2 import Writer as Writer2
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode  # noqa: E402
 
 from tests.data.test_rosbag import (  # noqa: E402
-    CX, CY, FX, FY, HEIGHT, T0, WIDTH, Msgs, jpeg, tiny_map, true_pose, write_bag,
+    CX,
+    CY,
+    FX,
+    FY,
+    HEIGHT,
+    T0,
+    WIDTH,
+    Msgs,
+    jpeg,
+    tiny_map,
+    true_pose,
+    write_bag,
 )
 from vlmgloc.data import Dataset, validate_dataset  # noqa: E402
 from vlmgloc.data.rosbag import BagImportOptions, BagTopics, import_bag  # noqa: E402
@@ -27,7 +39,7 @@ LIDAR_X = 0.10
 
 
 def static_tf(m: Msgs, t: float):
-    """base_link -> laser 0.10 m ahead; base_link -> camera_link 0.05 ahead, 0.3 up, turned 0.1 rad; its optical frame."""
+    """base_link -> laser 0.10 m ahead; base_link -> camera_link 0.05 ahead, 0.3 up, turned 0.1 rad; optical frame."""
     optical = m.transform(t, "camera_link", "camera_optical_frame", 0.0, 0.0, 0.0)
     q = (-0.5, 0.5, -0.5, 0.5)  # the ROS optical rotation (rpy -pi/2, 0, -pi/2)
     optical.transform.rotation = m.T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])

@@ -17,7 +17,8 @@ REALSENSE = {
 
 def test_detects_each_role_and_the_camera_info_of_the_image():
     topics = detect_topics(REALSENSE, BagTopics())
-    assert topics.used() == {"image": "/camera/color/image_raw/compressed", "depth": "/camera/aligned_depth_to_color/image_raw",
+    assert topics.used() == {"image": "/camera/color/image_raw/compressed",
+                             "depth": "/camera/aligned_depth_to_color/image_raw",
                              "camera_info": "/camera/color/camera_info", "odom": "/odom",
                              "pointcloud": "/velodyne_points"}
     infos = [t for t, kind in REALSENSE.items() if kind.endswith("CameraInfo")]

@@ -236,7 +236,7 @@ def synchronize(first: FirstPass, topics: BagTopics, options: BagImportOptions, 
             reason = "no odometry at the scan's time"
         elif not depth_motion_ok[k]:
             reason = "no odometry at the depth image's time"
-        elif scans is not None and len(scans.items[scan_pick[k]]["ranges"]) != beams:
+        elif scans is not None and scan_pick is not None and len(scans.items[scan_pick[k]]["ranges"]) != beams:
             reason = "scan with an unusual beam count"
         elif ref.items and ref_beams is not None and len(ref.items[order[k]]["ranges"]) != ref_beams:
             reason = "scan with an unusual beam count"

@@ -385,7 +385,7 @@ def _frames(reader: Any, first: FirstPass, topics: BagTopics, plan: Plan, mounts
     if topics.image is not None:
         chosen = {int(plan.order[k]): f"{i:06d}" for i, k in enumerate(plan.selected)}
         image_files = _write_pixels(reader, topics.image, "image", chosen, folder / "images", label)
-    if depth_stream is not None:
+    if depth_stream is not None and topics.depth is not None:
         picks = plan.order if plan.reference == "depth" else plan.depth_pick
         chosen = {int(picks[k]): f"{i:06d}" for i, k in enumerate(plan.selected)}  # type: ignore[index]
         info = first.cameras[first.depth_info][0] if first.depth_info in first.cameras else camera
@@ -397,8 +397,9 @@ def _frames(reader: Any, first: FirstPass, topics: BagTopics, plan: Plan, mounts
             if depth.shape != (info.height, info.width):
                 raise ValueError(f"depth image is {depth.shape[1]}x{depth.shape[0]}, but its camera info says "
                                  f"{info.width}x{info.height}")
-            depth_scans[ordinal] = depth_to_scan(depth, info.fx, info.fy, info.cx, info.cy, optical.rotation,
-                                                 optical.translation, options.depth_slice)
+            fx, fy, cx, cy = (float(v) for v in (info.fx, info.fy, info.cx, info.cy))  # type: ignore[arg-type]
+            depth_scans[ordinal] = depth_to_scan(depth, fx, fy, cx, cy, optical.rotation, optical.translation,
+                                                 options.depth_slice)
 
         depth_files = _write_pixels(reader, topics.depth, "depth", chosen, folder / "depth", label, on_depth)
     scan_stream = first.streams.get("scan") or first.streams.get("pointcloud")

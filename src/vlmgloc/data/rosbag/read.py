@@ -218,5 +218,6 @@ def _read_item(role: str, msg: Any, stream: Stream, out: FirstPass, options: Bag
             stream.items.append((float(p.x), float(p.y), float(quaternion_to_yaw([q.x, q.y, q.z, q.w]))))
         else:
             stream.items.append(odometry_pose(msg))
-        if role == "odom" and out.odom_child is None and getattr(msg, "child_frame_id", ""):
-            out.odom_child = strip_frame(msg.child_frame_id)
+        child = str(getattr(msg, "child_frame_id", "") or "")
+        if role == "odom" and out.odom_child is None and child:
+            out.odom_child = strip_frame(child)

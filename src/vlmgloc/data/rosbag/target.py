@@ -3,6 +3,7 @@ the ``dataset.yaml`` it leads to (sequences appended, camera / map / mounts / do
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,8 +49,10 @@ def open_target(out: Path, map_yaml: str | Path | None, label: Path) -> Target:
 
 
 def _same_camera(a: CameraModel, b: CameraModel) -> bool:
-    pairs = [(a.width, b.width), (a.height, b.height), (a.fx, b.fx), (a.fy, b.fy), (a.cx, b.cx), (a.cy, b.cy)]
-    return all(abs(float(x) - float(y)) <= MOUNT_TOLERANCE * max(1.0, abs(float(x))) for x, y in pairs)
+    def values(c: CameraModel) -> list[float]:
+        return [float(v if v is not None else math.nan) for v in (c.width, c.height, c.fx, c.fy, c.cx, c.cy)]
+
+    return all(abs(x - y) <= MOUNT_TOLERANCE * max(1.0, abs(x)) for x, y in zip(values(a), values(b), strict=True))
 
 
 def _same_mount(a: SensorMount | None, b: SensorMount | None) -> bool:

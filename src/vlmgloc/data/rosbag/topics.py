@@ -126,4 +126,5 @@ def detect_topics(types: Mapping[str, str], requested: BagTopics) -> BagTopics:
         infos = by_type.get("sensor_msgs/CameraInfo", [])
         chosen["camera_info"] = camera_info_for(chosen["depth"], infos) or _one("camera info", infos,
                                                                                 flags["camera_info"])
-    return replace(requested, **chosen)
+    return replace(requested, image=chosen["image"], depth=chosen["depth"], camera_info=chosen["camera_info"],
+                   odom=chosen["odom"], scan=chosen["scan"], pointcloud=chosen["pointcloud"], gt=chosen["gt"])
