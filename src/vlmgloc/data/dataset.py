@@ -35,6 +35,7 @@ __all__ = [
     "ValidationReport",
     "validate_dataset",
     "write_frames",
+    "write_dataset_info",
 ]
 
 log = logging.getLogger(__name__)
@@ -122,6 +123,8 @@ class Sequence:
         last_t: float | None = None
         n_ranges: int | None = None
         warned: set[str] = set()
+        extrinsics = self.dataset.info.extrinsics
+        laser = None if extrinsics is None or extrinsics.laser is None else extrinsics.laser.planar()
         with self.frames_path.open("r", encoding="utf-8", errors="replace") as handle:
             for number, raw in enumerate(handle, start=1):
                 text = raw.strip()
@@ -172,6 +175,8 @@ class Sequence:
                     yield number, None, f"{kind} timestamp {frame.t} (previous frame: {last_t})"
                     continue
                 last_t = frame.t
+                if frame.scan is not None and frame.scan.mount is None and laser is not None:
+                    frame.scan.mount = laser
                 yield number, frame, None
 
     def frames(self, on_skip: Callable[[Problem], None] | None = None) -> Iterator[Frame]:
@@ -378,14 +383,22 @@ class DatasetWriter:
             sequences={"mapping": self.mapping, "test": self.test}, map="map.yaml", events=self.events,
             **self.extra,
         )
-        data = info.model_dump(mode="json")
-        if not data["events"]:
-            del data["events"]
-        path = self.root / DATASET_FILE
-        tmp = path.with_suffix(".yaml.tmp")
-        tmp.write_text(yaml.safe_dump(data, sort_keys=False))
-        tmp.replace(path)
+        write_dataset_info(self.root, info)
         return Dataset.open(self.root)
+
+
+def write_dataset_info(root: str | Path, info: DatasetInfo) -> Path:
+    """Write ``root/dataset.yaml`` atomically (temp file + rename); optional blocks that are unset are left out."""
+    data = info.model_dump(mode="json")
+    if data.get("extrinsics") is None:
+        data.pop("extrinsics", None)
+    if not data.get("events"):
+        data.pop("events", None)
+    path = Path(root) / DATASET_FILE
+    tmp = path.with_suffix(".yaml.tmp")
+    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
+    tmp.replace(path)
+    return path
 
 
 @dataclass

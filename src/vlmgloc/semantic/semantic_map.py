@@ -25,7 +25,7 @@ from vlmgloc.config import Config
 from vlmgloc.data.contract import CameraModel
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.semantic.landmarks import Landmark, build_landmarks
+from vlmgloc.semantic.landmarks import Landmark, build_landmarks, camera_mount_of
 from vlmgloc.semantic.retrieval import FaissStringIndex, canonical_top_k, string_scores
 from vlmgloc.semantic.visibility import (
     CameraVisibility,
@@ -408,7 +408,9 @@ class SemanticMap:
         meta_path, arrays_path = folder / META_FILE, folder / ARRAYS_FILE
         for path in (meta_path, arrays_path):
             if not path.is_file():
-                raise SemanticMapError(f"not a semantic map folder: {path.name} is missing", path=folder)
+                dataset = folder.parent if (folder.parent / "dataset.yaml").is_file() else "DATASET"
+                raise SemanticMapError(f"no semantic map here ({path.name} is missing): build one with "
+                                       f"`vlmgloc build-map {dataset}`", path=folder)
         try:
             meta = json.loads(meta_path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as error:
@@ -619,11 +621,14 @@ def semantic_map_from_landmarks(
     progress: bool = True,
     grid: PoseGrid | None = None,
     camera: CameraModel | None = None,
+    camera_mount: tuple[float, float, float] | None = None,
 ) -> SemanticMap:
     """The semantic map of known landmarks: pose grid, FOV raycast, scene strings, embeddings, class vectors.
 
     Visibility uses ``camera``'s field of view and range (the dataset's camera model) unless the config
     sets ``semantic_map.fov_deg`` / ``max_range_m`` explicitly (:func:`resolve_camera_visibility`).
+    ``camera_mount`` (the dataset's ``extrinsics.camera`` as ``(x, y, yaw)``) places the camera on the robot
+    for the visibility test; None means at the pose, looking along its heading.
     """
     from vlmgloc.perception.classes import class_vocabulary
 
@@ -637,7 +642,7 @@ def semantic_map_from_landmarks(
         raise SemanticMapError("the occupancy map has no free lattice point for the pose grid", path=occupancy_map.source)
     landmarks_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
     table = visible_landmarks(grid.xy, grid.heading_bins, landmarks_xy, occupancy_map, visibility.fov_deg,
-                              visibility.max_range_m)
+                              visibility.max_range_m, mount=camera_mount)
     p = config.perception
     scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.scene_order, p.max_scene_items)
     raycast_s = time.perf_counter() - started
@@ -666,4 +671,4 @@ def build_semantic_map(dataset: Any, config: Config, encoder: "TextEncoder", pro
             "(annotations with boxes, ranges and gt poses are needed)", path=dataset.root,
         )
     return semantic_map_from_landmarks(dataset.map, landmarks, config, encoder, dataset.domain, progress,
-                                       camera=dataset.camera)
+                                       camera=dataset.camera, camera_mount=camera_mount_of(dataset))
