@@ -213,7 +213,7 @@ def check_camera_dataset(root: Path, n: int, seq_name: str) -> None:
         # the scan is 20 ms older than the image: the robot's motion since then places the sensor
         np.testing.assert_allclose(f.scan.mount, se2_relative(np.array(true_pose(t)), np.array(true_pose(t - 0.02))),
                                    atol=1e-6)
-    source = ds.info.model_extra["source"]
+    source = ds.info.source
     assert source["format"] == "rosbag" and source["sequences"][seq_name]["topics"]["odom"] == "/odom"
 
 

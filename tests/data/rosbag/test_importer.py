@@ -134,7 +134,7 @@ def test_second_import_appends_and_a_clash_needs_replace(tmp_path):
     ds = Dataset.open(out)
     assert ds.mapping_names == ["first"] and ds.test_names == ["second"]
     assert len(ds.sequence("first").load()) == 10 and len(ds.sequence("second").load()) == 20
-    assert set(ds.info.model_extra["source"]["sequences"]) == {"first", "second"}
+    assert set(ds.info.source["sequences"]) == {"first", "second"}
     assert validate_dataset(out).ok
     before = (out / "dataset.yaml").read_text()
     with pytest.raises(ImportDataError, match="already has a sequence 'first'.*--replace"):
