@@ -77,6 +77,11 @@ class EncoderConfig(_Section):
     adapter: str | None = Field(None, description="folder of a LoRA adapter made by `vlmgloc finetune`")
     batch_size: int = Field(64, ge=1)
     device: str = "cpu"
+    precision: Literal["auto", "fp32", "bf16", "fp16"] = Field(
+        "auto",
+        description="inference arithmetic: auto = bf16 on a CPU with native bf16 (AVX512-BF16/AMX), fp16 on CUDA, "
+        "else fp32; bf16/fp16 run under torch.autocast (cosine to fp32 >= 0.9999)",
+    )
     embedding_cache: str | None = Field(
         None,
         description="SQLite file caching embeddings by encoder fingerprint + text; None: $VLMGLOC_EMBEDDING_CACHE "

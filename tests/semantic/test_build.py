@@ -29,6 +29,7 @@ def test_build_strings_match_the_shared_scene_string(built):
     assert len(sm.landmarks) == 5
     assert sm.grid.heading_bins == 8 and sm.n_cells == sm.grid.n_xy * 8
     assert sm.map_hash == dataset.map.content_hash and sm.encoder_fingerprint == "hashing-384:v1"
+    assert sm.encoder_precision == "fp32"  # recorded in meta.json beside the fingerprint
     assert sm.strings[0] == "" and not np.any(sm.string_embeddings[0])
     assert len(set(sm.strings)) == len(sm.strings)
     table = visible_landmarks(sm.grid.xy, 8, np.array([[lm.x, lm.y] for lm in sm.landmarks]), dataset.map,

@@ -104,3 +104,104 @@ def test_cache_path_resolution(monkeypatch, tmp_path):
     monkeypatch.delenv("VLMGLOC_EMBEDDING_CACHE")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert default_cache_path(EncoderConfig()) == tmp_path / "vlmgloc" / "embeddings.sqlite"
+
+
+def test_precision_resolution():
+    from vlmgloc.semantic.encoder import PRECISIONS, native_bf16_cpu, resolve_precision
+
+    assert PRECISIONS == ("auto", "fp32", "bf16", "fp16")
+    assert resolve_precision("auto", "cpu") == ("bf16" if native_bf16_cpu() else "fp32")
+    assert resolve_precision("auto", "cuda:0") == "fp16"
+    assert [resolve_precision(p, "cpu") for p in ("fp32", "BF16", "fp16")] == ["fp32", "bf16", "fp16"]
+    with pytest.raises(EncoderError, match="unknown encoder precision 'int8'"):
+        resolve_precision("int8", "cpu")
+    with pytest.raises(EncoderError, match="fp32 only"):
+        load_encoder(EncoderConfig(model="hashing", precision="bf16"))
+    assert load_encoder(EncoderConfig(model="hashing", precision="auto")).precision == "fp32"
+
+
+def test_cache_keeps_precisions_apart(tmp_path):
+    """A bf16 embedding is never served for an fp32 request (or back); fp32 keeps the old key."""
+    from vlmgloc.semantic.encoder import CachedEncoder, EmbeddingCache, cache_key_of
+
+    class ScaledEncoder(HashingEncoder):
+        """A stand-in low-precision encoder whose rows differ from the fp32 ones."""
+
+        def __init__(self, precision: str):
+            super().__init__()
+            self.precision = precision
+
+        def encode(self, texts, progress=False):
+            out = super().encode(texts, progress)
+            return out[:, ::-1].copy() if self.precision == "bf16" else out
+
+    cache = EmbeddingCache(tmp_path / "emb.sqlite")
+    fp32, bf16 = CachedEncoder(ScaledEncoder("fp32"), cache), CachedEncoder(ScaledEncoder("bf16"), cache)
+    assert cache_key_of(fp32) == fp32.fingerprint and cache_key_of(bf16) == f"{bf16.fingerprint}@bf16"
+    assert fp32.fingerprint == bf16.fingerprint and bf16.precision == "bf16"
+    a = fp32.encode(["red chair"])
+    b = bf16.encode(["red chair"])
+    np.testing.assert_array_equal(b, a[:, ::-1])
+    np.testing.assert_array_equal(fp32.encode(["red chair"]), a)
+
+
+LAB_SCENES = [
+    "[Quasi-Static] black mesh office chair, [Static] grey metal filing cabinet, [Static] white door",
+    "[Quasi-Static] blue recycling bin, [Static] glass window, [Static] wooden bookshelf with binders",
+    "[Static] stainless steel refrigerator, [Static] microwave oven on a counter, [Quasi-Static] coffee maker",
+    "[Static] large whiteboard with writing, [Quasi-Static] grey office chair, [Static] ceiling projector screen",
+    "[Quasi-Static] computer monitor on a desk, [Quasi-Static] black keyboard, [Static] beige cubicle partition",
+    "[Static] red fire extinguisher on the wall, [Static] exit sign above a door, [Static] light switch",
+    "[Quasi-Static] potted green plant, [Static] glass window, [Quasi-Static] round wooden table",
+    "[Static] laser printer on a cabinet, [Quasi-Static] cardboard box, [Static] metal shelving unit",
+]
+
+
+def scene_sample() -> tuple[list[str], list[str]]:
+    """Map-like strings (pairs of scenes) and query-like strings (single scenes, items dropped)."""
+    database = [f"{a}, {b}" for i, a in enumerate(LAB_SCENES) for b in LAB_SCENES[i + 1:]]
+    queries = [", ".join(s.split(", ")[k:k + 2]) for s in LAB_SCENES for k in (0, 1)]
+    return database, queries
+
+
+def test_low_precision_matches_fp32_embeddings_and_retrieval(minilm):
+    """Parity of bf16 (autocast) with fp32: cosine per string and the top-10 retrieved strings."""
+    from vlmgloc.semantic.encoder import SentenceTransformerEncoder
+
+    precision = "bf16"
+
+    ref = SentenceTransformerEncoder(minilm.model_path, minilm.name, precision="fp32")
+    low = SentenceTransformerEncoder(minilm.model_path, minilm.name, precision=precision)
+    assert low._model is ref._model and low.fingerprint == ref.fingerprint and low.precision == precision
+    database, queries = scene_sample()
+    ref_db, low_db = ref.encode(database), low.encode(database)
+    ref_q, low_q = ref.encode(queries), low.encode(queries)
+    assert low_db.dtype == np.float32 and np.allclose(np.linalg.norm(low_db, axis=1), 1.0, atol=1e-5)
+    assert np.min(np.sum(ref_db * low_db, axis=1)) >= 0.999
+    assert np.min(np.sum(ref_q * low_q, axis=1)) >= 0.999
+    ref_top = np.argsort(-(ref_q @ ref_db.T), axis=1, kind="stable")[:, :10]
+    low_top = np.argsort(-(low_q @ low_db.T), axis=1, kind="stable")[:, :10]
+    same = [set(a) == set(b) for a, b in zip(ref_top, low_top)]
+    assert np.mean(same) >= 0.9  # 16 queries: at most one top-10 set may differ by a near tie
+
+
+def test_fp16_on_cpu_matches_fp32(minilm):
+    """fp16 autocast runs on a CPU too (emulated: slow, so only a few strings here)."""
+    from vlmgloc.semantic.encoder import SentenceTransformerEncoder
+
+    texts = LAB_SCENES[:3]
+    ref = SentenceTransformerEncoder(minilm.model_path, minilm.name, precision="fp32").encode(texts)
+    low = SentenceTransformerEncoder(minilm.model_path, minilm.name, precision="fp16").encode(texts)
+    assert low.dtype == np.float32 and np.min(np.sum(ref * low, axis=1)) >= 0.999
+
+
+def test_sharded_encoding_equals_one_pass(minilm):
+    """Splitting a batch over worker threads (one torch thread each) gives the same rows."""
+    from vlmgloc.semantic.encoder import SentenceTransformerEncoder
+
+    database, _ = scene_sample()
+    texts = database[:12] + [""] + database[12:20]
+    one = SentenceTransformerEncoder(minilm.model_path, minilm.name, batch_size=4, encode_workers=1)
+    two = SentenceTransformerEncoder(minilm.model_path, minilm.name, batch_size=4, encode_workers=2)
+    np.testing.assert_allclose(two.encode(texts), one.encode(texts), atol=1e-5)
+    assert not np.any(two.encode(texts)[12])

@@ -28,7 +28,8 @@ def small_map() -> SemanticMap:
     class_vectors = np.arange(grid.n_cells * 2 * 3, dtype=np.float32).reshape(grid.n_cells, 2, 3)
     return SemanticMap(grid, string_index, strings, emb, ["chair", "door"], class_vectors,
                        landmarks=[Landmark(0, 1.5, 2.0, "red chair", "QS", "chair", 4, ["red chair"], [4])],
-                       encoder_name="hashing-384", encoder_fingerprint="hashing-384:v1", map_hash="abc",
+                       encoder_name="hashing-384", encoder_fingerprint="hashing-384:v1",
+                       encoder_precision="fp32", map_hash="abc",
                        config={"semantic_map": {"heading_bins": 4}})
 
 
@@ -111,6 +112,7 @@ def test_save_load_round_trip(tmp_path):
     assert back.grid.origin == sm.grid.origin and back.grid.heading_bins == 4
     assert back.landmarks == sm.landmarks
     assert back.class_names == ["chair", "door"] and back.config == sm.config
+    assert back.encoder_precision == "fp32"
     assert np.array_equal(back.poses, sm.poses)
 
 

@@ -114,7 +114,8 @@ def build_map(
         f"[green]semantic map saved[/] to {folder}: {semantic_map.n_cells} cells "
         f"({semantic_map.grid.n_xy} positions x {semantic_map.grid.heading_bins} headings), "
         f"{len(semantic_map.landmarks)} landmarks, {len(semantic_map.strings) - 1} distinct scene strings, "
-        f"encoder {semantic_map.encoder_fingerprint} ({time.perf_counter() - started:.1f} s)"
+        f"encoder {semantic_map.encoder_fingerprint} in {semantic_map.encoder_precision} "
+        f"({time.perf_counter() - started:.1f} s)"
     )
     if plot is not None:
         embedding, text = query_embedding(plot, data, config, encoder)

@@ -6,6 +6,17 @@
 
 Every encoder maps ``""`` to the zero vector (cosine 0 with everything), so "nothing visible" never
 looks like a scene. Heavy imports (torch, sentence-transformers, peft) happen inside functions.
+
+Precision (``encoder.precision``): ``fp32``, or ``bf16`` / ``fp16`` under ``torch.autocast`` (weights stay
+fp32, matrix products run in the low precision, layer norms and softmax in fp32); ``auto`` picks bf16 on
+a CPU with native bf16 arithmetic (AVX512-BF16 or AMX), fp16 on CUDA, fp32 elsewhere (bf16 without native
+support is emulated and slower than fp32). An encoder's ``precision`` is the resolved one; it is part of
+the embedding cache key but not of ``fingerprint``, since embeddings of one model at two precisions agree
+to a cosine of >= 0.9999 and a map built in bf16 is searched with fp32 queries (and vice versa) as is.
+
+Large CPU batches are split over ``encode_workers`` Python threads, each running torch with one intra-op
+thread: the shards run side by side without a barrier per operation, so a busy core slows one shard down
+instead of stalling both (see ``benchmarks/bench_encoder.py``).
 """
 
 from __future__ import annotations
@@ -16,6 +27,8 @@ import logging
 import os
 import re
 import threading
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -38,6 +51,10 @@ __all__ = [
     "adapter_fingerprint",
     "ADAPTER_FILES",
     "MINILM_NAMES",
+    "PRECISIONS",
+    "resolve_precision",
+    "native_bf16_cpu",
+    "cache_key_of",
 ]
 
 log = logging.getLogger(__name__)
@@ -52,6 +69,9 @@ ADAPTER_MANIFEST = "manifest.json"
 
 _TOKEN = re.compile(r"[a-z0-9]+")
 
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+"""Values of ``encoder.precision``; encoders report one of the last three."""
+
 
 @runtime_checkable
 class TextEncoder(Protocol):
@@ -60,6 +80,8 @@ class TextEncoder(Protocol):
     name: str
     fingerprint: str
     dim: int
+
+    # Optional: ``precision`` ("fp32" when absent), the arithmetic the embeddings were computed in.
 
     def encode(self, texts: list[str], progress: bool = False) -> NDArray[np.float32]:
         """(n, dim) float32 embeddings, rows unit length except the zero row of an empty text."""
@@ -85,6 +107,7 @@ class HashingEncoder:
         self.dim = int(dim)
         self.name = f"hashing-{self.dim}"
         self.fingerprint = f"{self.name}:v1"
+        self.precision = "fp32"
 
     def _token_slot(self, token: str) -> tuple[int, float]:
         digest = hashlib.blake2b(token.encode("utf-8"), digest_size=8).digest()
@@ -113,6 +136,44 @@ def minilm_model_path() -> Path:
     if not (path / "modules.json").is_file():
         raise EncoderError("the packaged MiniLM model folder is incomplete (no modules.json)", path=path)
     return path
+
+
+def native_bf16_cpu() -> bool:
+    """Whether this CPU multiplies bf16 natively (AVX512-BF16 or AMX tiles), as torch sees it."""
+    try:
+        import torch
+    except ImportError:
+        return False
+    checks = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    try:
+        return any(bool(check()) for check in checks if check is not None)
+    except Exception:  # a private torch helper changed: fall back to the safe answer
+        return False
+
+
+def resolve_precision(precision: str, device: str) -> str:
+    """The arithmetic an encoder on ``device`` uses for ``precision`` (``auto`` resolved; unsupported refused)."""
+    value = str(precision).lower()
+    if value not in PRECISIONS:
+        raise EncoderError(f"unknown encoder precision '{precision}' (choose one of {', '.join(PRECISIONS)})")
+    on_cuda = str(device).lower().startswith("cuda")
+    if value == "auto":
+        if on_cuda:
+            return "fp16"
+        return "bf16" if native_bf16_cpu() else "fp32"
+    if value == "bf16" and on_cuda:
+        import torch
+
+        if not torch.cuda.is_bf16_supported():
+            raise EncoderError(f"device {device} has no bf16 support: use encoder.precision fp16 or fp32")
+    return value
+
+
+def cache_key_of(encoder: Any) -> str:
+    """The embedding-cache namespace of an encoder: its fingerprint, plus ``@precision`` unless fp32
+    (so caches written before precisions existed stay valid)."""
+    precision = getattr(encoder, "precision", "fp32")
+    return encoder.fingerprint if precision == "fp32" else f"{encoder.fingerprint}@{precision}"
 
 
 def _sha256_file(path: Path) -> str:
@@ -195,11 +256,14 @@ class SentenceTransformerEncoder:
     """A sentence-transformers model (MiniLM by default) with an optional merged LoRA adapter."""
 
     def __init__(self, model_path: Path, model_name: str, adapter: Path | None = None,
-                 batch_size: int = 64, device: str = "cpu"):
+                 batch_size: int = 64, device: str = "cpu", precision: str = "fp32",
+                 encode_workers: int | None = None):
         self.model_path = Path(model_path)
         self.adapter = None if adapter is None else Path(adapter)
         self.batch_size = int(batch_size)
         self.device = device
+        self.precision = resolve_precision(precision, device)
+        self.encode_workers = encode_workers
         self.dim = EMBEDDING_DIM
         if self.adapter is None:
             self.name = model_name
@@ -218,16 +282,53 @@ class SentenceTransformerEncoder:
         dimension = getattr(self._model, "get_embedding_dimension", None) or self._model.get_sentence_embedding_dimension
         self.dim = int(dimension() or EMBEDDING_DIM)
 
+    def _workers(self) -> int:
+        """Shards a large CPU batch is split into: ``encode_workers``, else one per torch thread and usable
+        core (so ``OMP_NUM_THREADS=1``, as in evaluation workers and tests, means no split)."""
+        if self.encode_workers is not None:
+            return max(1, int(self.encode_workers))
+        if str(self.device).lower() != "cpu":
+            return 1
+        import torch
+
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return max(1, min(cores, torch.get_num_threads()))
+
+    def _encode_rows(self, texts: list[str]) -> NDArray[np.float32]:
+        import torch
+
+        autocast = nullcontext() if self.precision == "fp32" else torch.autocast(
+            device_type="cuda" if str(self.device).lower().startswith("cuda") else "cpu",
+            dtype=torch.bfloat16 if self.precision == "bf16" else torch.float16,
+        )
+        with autocast:
+            vectors = self._model.encode(texts, batch_size=self.batch_size, convert_to_numpy=False,
+                                         convert_to_tensor=True, normalize_embeddings=True,
+                                         show_progress_bar=False)
+        return vectors.float().cpu().numpy()
+
     def encode(self, texts: list[str], progress: bool = False) -> NDArray[np.float32]:
         texts = [str(t) for t in texts]
         out = np.zeros((len(texts), self.dim), dtype=np.float32)
         rows = [i for i, t in enumerate(texts) if t.strip()]
-        if rows:
-            vectors = self._model.encode(
-                [texts[i] for i in rows], batch_size=self.batch_size, convert_to_numpy=True,
-                normalize_embeddings=True, show_progress_bar=False,
-            )
-            out[rows] = np.asarray(vectors, dtype=np.float32)
+        if not rows:
+            return out
+        workers = min(self._workers(), len(rows) // self.batch_size)
+        if workers <= 1:
+            out[rows] = self._encode_rows([texts[i] for i in rows])
+            return _normalize_rows(out)
+        import torch
+
+        # Interleaved shards keep similar lengths together (callers sort by length: less padding).
+        shards = [rows[k::workers] for k in range(workers)]
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with ThreadPoolExecutor(workers, thread_name_prefix="vlmgloc-encode") as pool:
+                for shard, vectors in zip(shards, pool.map(lambda s: self._encode_rows([texts[i] for i in s]), shards)):
+                    out[shard] = vectors
+        finally:
+            torch.set_num_threads(threads)
         return _normalize_rows(out)
 
 
@@ -288,19 +389,21 @@ class CachedEncoder:
         self.cache = cache
         self.name = encoder.name
         self.fingerprint = encoder.fingerprint
+        self.precision = getattr(encoder, "precision", "fp32")
         self.dim = encoder.dim
 
     def encode(self, texts: list[str], progress: bool = False) -> NDArray[np.float32]:
         texts = [str(t) for t in texts]
         out = np.zeros((len(texts), self.dim), dtype=np.float32)
-        cached = self.cache.get(self.fingerprint, texts, self.dim)
+        key = cache_key_of(self)
+        cached = self.cache.get(key, texts, self.dim)
         for row, vector in cached.items():
             out[row] = vector
         missing = [i for i in range(len(texts)) if i not in cached]
         if missing:
             fresh = self.inner.encode([texts[i] for i in missing], progress=progress)
             out[missing] = fresh
-            self.cache.put(self.fingerprint, [texts[i] for i in missing], fresh)
+            self.cache.put(key, [texts[i] for i in missing], fresh)
         return out
 
 
@@ -331,6 +434,8 @@ def load_encoder(config: EncoderConfig | None = None) -> TextEncoder:
     if name.lower() in ("hashing", "hashing-384"):
         if config.adapter is not None:
             raise EncoderError("the hashing test encoder cannot take a LoRA adapter")
+        if config.precision not in ("auto", "fp32"):
+            raise EncoderError(f"the hashing test encoder computes in fp32 only (encoder.precision {config.precision})")
         return HashingEncoder()
     if name.lower() in MINILM_NAMES:
         model_path, model_name = minilm_model_path(), "all-MiniLM-L6-v2"
@@ -343,6 +448,7 @@ def load_encoder(config: EncoderConfig | None = None) -> TextEncoder:
             )
         model_name = model_path.name
     adapter = None if config.adapter is None else Path(config.adapter).expanduser()
-    encoder = SentenceTransformerEncoder(model_path, model_name, adapter, config.batch_size, config.device)
+    encoder = SentenceTransformerEncoder(model_path, model_name, adapter, config.batch_size, config.device,
+                                         config.precision)
     cache_path = default_cache_path(config)
     return encoder if cache_path is None else CachedEncoder(encoder, EmbeddingCache(cache_path))

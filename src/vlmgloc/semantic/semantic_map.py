@@ -195,6 +195,7 @@ class SemanticMap:
         class_vectors: (M, C, 3) float32 per class (count, mean distance m, mean relative bearing rad).
         landmarks: the fused landmarks the map was built from.
         encoder_name, encoder_fingerprint: the encoder that made the embeddings.
+        encoder_precision: the arithmetic it ran in (``fp32``/``bf16``/``fp16``; "" for maps saved before).
         map_hash: ``content_hash`` of the occupancy map the cells were raycast in.
         config: the resolved configuration used to build it (JSON-safe dict).
     """
@@ -208,6 +209,7 @@ class SemanticMap:
     landmarks: list[Landmark] = field(default_factory=list)
     encoder_name: str = ""
     encoder_fingerprint: str = ""
+    encoder_precision: str = ""
     map_hash: str | None = None
     config: dict[str, Any] = field(default_factory=dict)
 
@@ -361,7 +363,8 @@ class SemanticMap:
             "n_strings": len(self.strings),
             "dim": self.dim,
             "class_names": self.class_names,
-            "encoder": {"name": self.encoder_name, "fingerprint": self.encoder_fingerprint},
+            "encoder": {"name": self.encoder_name, "fingerprint": self.encoder_fingerprint,
+                        "precision": self.encoder_precision},
             "map_hash": self.map_hash,
             "config": self.config,
             "landmarks": [lm.to_dict() for lm in self.landmarks],
@@ -415,6 +418,7 @@ class SemanticMap:
                 string_embeddings=arrays["string_embeddings"], class_names=list(meta.get("class_names", [])),
                 class_vectors=arrays["class_vectors"], landmarks=landmarks,
                 encoder_name=str(meta.get("encoder", {}).get("name", "")), encoder_fingerprint=fingerprint,
+                encoder_precision=str(meta.get("encoder", {}).get("precision", "")),
                 map_hash=map_hash, config=dict(meta.get("config", {})),
             )
         except SemanticMapError as error:
@@ -600,7 +604,8 @@ def semantic_map_from_landmarks(
     return SemanticMap(
         grid=grid, string_index=scenes.string_index, strings=scenes.strings, string_embeddings=embeddings,
         class_names=class_names, class_vectors=vectors, landmarks=list(landmarks),
-        encoder_name=encoder.name, encoder_fingerprint=encoder.fingerprint, map_hash=occupancy_map.content_hash,
+        encoder_name=encoder.name, encoder_fingerprint=encoder.fingerprint,
+        encoder_precision=getattr(encoder, "precision", "fp32"), map_hash=occupancy_map.content_hash,
         config=config.to_dict(),
     )
 
