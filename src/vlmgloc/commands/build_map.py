@@ -114,8 +114,9 @@ def build_map(
         f"[green]semantic map saved[/] to {folder}: {semantic_map.n_cells} cells "
         f"({semantic_map.grid.n_xy} positions x {semantic_map.grid.heading_bins} headings), "
         f"{len(semantic_map.landmarks)} landmarks, {len(semantic_map.strings) - 1} distinct scene strings, "
-        f"encoder {semantic_map.encoder_fingerprint}, camera {semantic_map.visibility.fov_deg:.1f} deg / "
-        f"{semantic_map.visibility.max_range_m:.1f} m ({semantic_map.visibility.fov_source}) "
+        f"encoder {semantic_map.encoder_fingerprint} in {semantic_map.encoder_precision}, camera "
+        f"{semantic_map.visibility.fov_deg:.1f} deg / {semantic_map.visibility.max_range_m:.1f} m "
+        f"({semantic_map.visibility.fov_source}) "
         f"({time.perf_counter() - started:.1f} s)"
     )
     if plot is not None:
