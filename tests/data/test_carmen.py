@@ -200,7 +200,7 @@ def test_import_writes_a_valid_dataset_with_a_map_and_chunks(tmp_path):
     ds = Dataset.open(tmp_path / "ds")
     assert ds.name == "room-corrected" and ds.domain == "lab"
     assert ds.mapping_names == ["mapping"] and ds.test_names == [f"chunk_{i:02d}" for i in range(4)]
-    source = ds.info.model_extra["source"]
+    source = ds.info.source
     assert source["format"] == "carmen" and source["clock"] == "log" and source["seed"] == 7
     mapping = ds.sequence("mapping").load()
     assert len(mapping) == 120

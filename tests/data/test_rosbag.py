@@ -209,7 +209,7 @@ def check_camera_dataset(root: Path, n: int, ros1: bool) -> None:
         assert r[4] is None  # 12 m > range_max 10 m
         assert (f.scan.angle_min, f.scan.angle_increment, f.scan.range_min, f.scan.range_max) == pytest.approx(
             (-1.0, 0.5, 0.1, 10.0))
-    source = ds.info.model_extra["source"]
+    source = ds.info.source
     assert source["format"] == "rosbag" and source["topics"]["odom"] == "/odom"
 
 
