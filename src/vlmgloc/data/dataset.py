@@ -394,6 +394,8 @@ def write_dataset_info(root: str | Path, info: DatasetInfo) -> Path:
         data.pop("extrinsics", None)
     if not data.get("events"):
         data.pop("events", None)
+    if data.get("source") is None:
+        data.pop("source", None)
     path = Path(root) / DATASET_FILE
     tmp = path.with_suffix(".yaml.tmp")
     tmp.write_text(yaml.safe_dump(data, sort_keys=False))

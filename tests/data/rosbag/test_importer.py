@@ -313,3 +313,20 @@ def test_upside_down_lidar_is_mirrored_and_a_failed_import_leaves_nothing(tmp_pa
         import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "new", BagTopics(scan="/scan"),
                    BagImportOptions(sync_tolerance_s=0.0, time_offsets={"/scan": 0.05}))
     assert not (tmp_path / "new").exists()
+
+
+def test_appending_to_a_dataset_from_another_tool_keeps_its_provenance(tmp_path):
+    from vlmgloc.data import DatasetWriter
+
+    m = Msgs(ros1=True)
+    camera = {"hfov_deg": 56.0, "width": WIDTH, "height": HEIGHT, "fx": FX, "fy": FY, "cx": CX, "cy": CY}
+    occupancy = Dataset.open(import_bag([write_bag(tmp_path / "x.bag", m, turtlebot_items(m, seconds=0.5))],
+                                        tiny_map(tmp_path / "map.yaml"), tmp_path / "scratch").dataset.root).map
+    writer = DatasetWriter(tmp_path / "ds", "hand", "lab", camera, occupancy, extra={"source": "recorded by hand"})
+    writer.write_sequence("walk", [{"t": 0.0, "odom": [0, 0, 0], "gt": [1, 1, 0]}], kind="mapping")
+    writer.close()
+    summary = import_bag([write_bag(tmp_path / "tb.bag", m, turtlebot_items(m, seconds=1.0))], None, tmp_path / "ds")
+    assert summary.kind == "test"
+    info = Dataset.open(tmp_path / "ds").info
+    assert info.source["description"] == "recorded by hand" and set(info.source["sequences"]) == {"tb"}
+    assert info.sequences.mapping == ["walk"] and info.sequences.test == ["tb"]

@@ -103,10 +103,23 @@ def dataset_info(target: Target, sequence: str, kind: str, camera: CameraModel, 
             data["sequences"][listed] = [n for n in data["sequences"][listed] if n != sequence]
         (data.get("events") or {}).pop(sequence, None)  # a replaced recording's events no longer apply
     data["sequences"][kind].append(sequence)
-    sources = dict((data.get("source") or {}).get("sequences", {})) if target.existing is not None else {}
-    sources[sequence] = source
-    data["source"] = {"format": "rosbag", "sequences": sources}
+    data["source"] = _with_sequence_source(data.get("source") if target.existing is not None else None, sequence,
+                                           source)
     return DatasetInfo.model_validate(data)
+
+
+def _with_sequence_source(previous: Any, sequence: str, source: dict[str, Any]) -> dict[str, Any]:
+    """The dataset's provenance with this import under ``sequences.NAME``; what was there before is kept
+    (a provenance string becomes ``description``, another tool's keys stay)."""
+    if previous is None:
+        merged: dict[str, Any] = {"format": "rosbag"}
+    elif isinstance(previous, dict):
+        merged = dict(previous)
+    else:
+        merged = {"description": str(previous)}
+    sequences = merged.get("sequences")
+    merged["sequences"] = {**(sequences if isinstance(sequences, dict) else {}), sequence: source}
+    return merged
 
 
 def choose_kind(options: BagImportOptions, target: Target) -> tuple[str, str]:
