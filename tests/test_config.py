@@ -25,7 +25,7 @@ def test_paper_presets_carry_the_paper_values():
         assert cfg.semantic.temperature == 10.0 and cfg.semantic.semantic_interval == 5
         assert (cfg.semantic.seed_sigma_xy_m, cfg.semantic.seed_sigma_theta_rad) == (0.30, 0.16)
         assert cfg.semantic.convergence_spread_m == 3.0 and cfg.perception.min_confidence == 0.3
-        assert not cfg.recovery.enabled
+        assert not cfg.recovery.enabled and cfg.estimate.min_mode_weight == 0.3
         # the camera cone is the data's, never a preset's
         assert cfg.semantic_map.fov_deg is None and cfg.semantic_map.max_range_m is None
     ft = lab.finetune
@@ -39,6 +39,7 @@ def test_recommended_presets_hold_the_pose():
         paper = preset(f"paper-{name}")
         assert cfg.domain == paper.domain == domain
         assert cfg.recovery.enabled and cfg.semantic.beta_after > 0.0 and cfg.semantic.range_log_cap is not None
+        assert (cfg.recovery.window, cfg.recovery.inject_fraction, cfg.estimate.min_mode_weight) == (3, 0.5, 0.1)
         assert cfg.semantic_map == paper.semantic_map  # the same semantic map serves both operating points
         assert cfg.semantic_map.fov_deg is None and cfg.semantic_map.max_range_m is None
 

@@ -152,7 +152,8 @@ class EstimateConfig(_Section):
     top_weight_fraction: float = Field(0.9, gt=0.0, le=1.0, description="cluster the particles carrying this much weight")
     max_cluster_points: int = Field(400, ge=10, description="cap on pooled voxels fed to DBSCAN")
     converged_spread_m: float = Field(1.0, gt=0.0, description="Estimate.converged when the mode is this tight")
-    min_mode_weight: float = Field(0.3, ge=0.0, le=1.0, description="no pose until the dominant mode holds this much weight")
+    min_mode_weight: float = Field(
+        0.1, ge=0.0, le=1.0, description="no pose while the dominant mode holds less weight (paper presets: 0.3)")
 
 
 class SemanticFilterConfig(_Section):
@@ -186,10 +187,10 @@ class RecoveryConfig(_Section):
     """Re-injection from a wrong mode (beyond the paper; on in the recommended presets, off in paper-*)."""
 
     enabled: bool = True
-    window: int = Field(5, ge=1, description="semantic updates averaged for the health signal")
+    window: int = Field(3, ge=1, description="semantic updates whose median health signal decides")
     semantic_drop: float = Field(0.15, ge=0.0, description="recover when mean best cosine at the particles is this far below the map's best")
     range_threshold: float = Field(-2.5, description="recover when mean per-beam range log-likelihood falls below")
-    inject_fraction: float = Field(0.3, ge=0.0, le=1.0)
+    inject_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the particles replaced per recovery")
     uniform_share: float = Field(0.2, ge=0.0, le=1.0, description="of the injected particles, share drawn uniformly")
     cooldown: int = Field(10, ge=0, description="frames between two recoveries")
     trigger: Literal["either", "both"] = Field(
@@ -298,7 +299,8 @@ def _paper_lab() -> dict[str, Any]:
     return {
         "preset": "paper-lab",
         "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None},
-        "recovery": {"enabled": False},
+        "estimate": {"min_mode_weight": 0.3},
+        "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
     }
 
 
@@ -308,7 +310,8 @@ def _paper_grocery() -> dict[str, Any]:
         "preset": "paper-grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
         "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5},
-        "recovery": {"enabled": False},
+        "estimate": {"min_mode_weight": 0.3},
+        "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
     }
 
 

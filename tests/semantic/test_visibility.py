@@ -146,3 +146,14 @@ def test_mounted_camera_hand_worked_and_consistent():
                                mount=(0.0, 0.0, math.pi / 2))
     by_pair = {(c, l): b for c, l, b in zip(turned.cell, turned.landmark, turned.bearing)}
     assert math.isclose(by_pair[(0, 5)], 0.0, abs_tol=1e-9) and (0, 0) not in by_pair
+
+
+def test_a_map_built_for_another_camera_is_reported():
+    from vlmgloc.data import CameraModel
+    from vlmgloc.semantic.visibility import CameraVisibility, map_camera_mismatch
+
+    built = CameraVisibility(80.5, 10.0, "dataset camera", "dataset camera")
+    assert map_camera_mismatch(built, CameraModel(hfov_deg=80.5, width=640, height=480, max_range_m=10.0)) is None
+    text = map_camera_mismatch(built, CameraModel(hfov_deg=60.0, width=640, height=480, max_range_m=6.0))
+    assert "80.5 deg / 10.0 m" in text and "60.0 deg / 6.0 m" in text and "build-map" in text
+    assert "records no camera model" in map_camera_mismatch(None, CameraModel(hfov_deg=60.0, width=640, height=480))
