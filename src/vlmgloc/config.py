@@ -286,11 +286,11 @@ def _lab() -> dict[str, Any]:
 
 
 def _grocery() -> dict[str, Any]:
-    """Recommended grocery settings: the paper's grocery map and reweighting, recovery on."""
+    """Recommended grocery settings: the paper's grocery map and reweighting (cap 1.0), recovery on."""
     return {
         "preset": "grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
-        "semantic": {"range_mode": "reweight"},
+        "semantic": {"range_mode": "reweight", "range_log_cap": 1.0},
     }
 
 
