@@ -33,3 +33,21 @@ def test_failed_vlm_gives_none_and_annotations_work_without_a_vlm():
     offline = Perceiver(None, preset("lab"), HashingEncoder(), None, None, "lab")
     empty = offline.observation({"objects": []}, 1.0)
     assert empty.text == "" and empty.embedding is None and not empty.has_embedding
+
+
+def test_embeddings_are_cached_with_a_bound(monkeypatch):
+    import vlmgloc.live.perceiver as module
+
+    class Counting(HashingEncoder):
+        calls = 0
+
+        def encode(self, texts):
+            Counting.calls += len(texts)
+            return super().encode(texts)
+
+    monkeypatch.setattr(module, "EMBEDDING_CACHE_SIZE", 2)
+    perceiver = Perceiver(None, preset("lab"), Counting(), None, None, "lab")
+    for text in ["a", "b", "a", "c", "a", "b"]:
+        np.testing.assert_allclose(perceiver.embed(text), HashingEncoder().encode([text])[0])
+    assert Counting.calls == 4  # a, b, c, then b again (dropped when c came in; a was used more recently)
+    assert perceiver.embed("") is None

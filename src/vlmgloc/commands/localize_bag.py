@@ -60,8 +60,12 @@ def localize_bag(
     converged = sum(p.converged for p in run.poses)
     first = next((p.stamp for p in run.poses if p.converged), None)
     when = f"first converged at t = {first:.2f} s" if first is not None else "never converged"
-    console.print(f"[green]localize-bag[/]: {run.scans} scans, {run.odometry} odometry, {run.images} images; "
-                  f"{converged} converged answers ({when}); wrote {out / (out.name + '.mcap')}")
+    vlm_counts = setup.live.perception.counts
+    skipped = run.bad_scans + setup.live.skipped_scans
+    console.print(f"[green]localize-bag[/]: {run.scans} scans ({skipped} skipped), {run.odometry} odometry, "
+                  f"{run.images} images ({vlm_counts.submitted} to the VLM, {vlm_counts.failed} unanswered, "
+                  f"{vlm_counts.applied} applied); {converged} converged answers ({when}); "
+                  f"wrote {out / (out.name + '.mcap')}")
 
 
 def register(app: typer.Typer) -> None:

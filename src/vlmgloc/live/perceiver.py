@@ -6,6 +6,7 @@ class vector), exactly as the semantic map's strings were made (``vlmgloc.pipeli
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import Any, Sequence
 
 import numpy as np
@@ -14,7 +15,11 @@ from numpy.typing import NDArray
 from vlmgloc.config import Config
 from vlmgloc.filter.types import SemanticObservation
 
-__all__ = ["Perceiver"]
+__all__ = ["Perceiver", "EMBEDDING_CACHE_SIZE"]
+
+EMBEDDING_CACHE_SIZE = 4096
+"""Distinct scene strings whose embeddings are kept (least recently used dropped): a robot running for
+days sees ever new strings, and each one costs 1.5 KB."""
 
 
 class Perceiver:
@@ -35,8 +40,10 @@ class Perceiver:
         from vlmgloc.pipeline import SemanticObservationBuilder
 
         self.annotator = annotator
-        self.builder = SemanticObservationBuilder(config, encoder, class_names, camera, domain)
+        self.encoder = encoder
+        self.builder = SemanticObservationBuilder(config, None, class_names, camera, domain)
         self.last_info: dict[str, Any] = {}
+        self._embeddings: OrderedDict[str, NDArray[np.float32]] = OrderedDict()
 
     @classmethod
     def for_map(cls, annotator: Any | None, config: Config, encoder: Any | None, semantic_map: Any,
@@ -51,8 +58,21 @@ class Perceiver:
         if scene is None:
             return None
         text, vector = scene
-        embedding = self.builder.embed([text])[0] if text else None
-        return SemanticObservation(embedding, vector, text, float(stamp))
+        return SemanticObservation(self.embed(text), vector, text, float(stamp))
+
+    def embed(self, text: str) -> NDArray[np.float32] | None:
+        """The encoder's embedding of ``text`` (None for "" or without an encoder), LRU-cached."""
+        if not text or self.encoder is None:
+            return None
+        cached = self._embeddings.get(text)
+        if cached is not None:
+            self._embeddings.move_to_end(text)
+            return cached
+        vector = np.asarray(self.encoder.encode([text]), dtype=np.float32)[0]
+        self._embeddings[text] = vector
+        if len(self._embeddings) > EMBEDDING_CACHE_SIZE:
+            self._embeddings.popitem(last=False)
+        return vector
 
     def describe(self, image: Any, depth: NDArray[np.float64] | None = None, stamp: float = 0.0,
                  key: str | None = None) -> SemanticObservation | None:

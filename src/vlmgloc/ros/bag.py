@@ -96,6 +96,7 @@ class BagRun:
     """Counts of one ``localize_bag`` run."""
 
     scans: int = 0
+    bad_scans: int = 0
     odometry: int = 0
     images: int = 0
     poses: list[LivePose] = field(default_factory=list)
@@ -275,7 +276,14 @@ def localize_bag(bags: list[Path], live: LiveLocalizer, out: Path, topics: BagTo
                 run.images += 1
             else:
                 run.scans += 1
-                pose = live.on_scan(stamp, scan_of_laserscan(msg))
+                try:
+                    scan = scan_of_laserscan(msg)
+                except ValueError as error:  # pydantic's ValidationError is one
+                    run.bad_scans += 1
+                    if run.bad_scans == 1:
+                        log.warning("%s: skipping a scan at %.3f s that cannot be read: %s", bags[0], stamp, error)
+                    continue
+                pose = live.on_scan(stamp, scan)
                 if pose is None:
                     continue
                 steps += int(pose.updated)
