@@ -173,11 +173,13 @@ class Replayer:
         self.clouds: list[Any] = []
         self.states: list[str] = []
         self.texts: list[str] = []
+        self.done: set[float] = set()
         self._subs = [
             rospy.Subscriber("/tf", TFMessage, self._on_tf, queue_size=200),
             rospy.Subscriber(ns + "pose", PoseWithCovarianceStamped, self.poses.append, queue_size=50),
             rospy.Subscriber(ns + "vlmgloc/state", String, lambda m: self.states.append(m.data), queue_size=20),
             rospy.Subscriber(ns + "vlmgloc/scene_text", String, lambda m: self.texts.append(m.data), queue_size=50),
+            rospy.Subscriber(ns + "vlmgloc/status", String, self._on_status, queue_size=50),
         ]
         if cloud:  # a subscriber makes the node build and send the 1500-pose cloud at every step
             self._subs.append(rospy.Subscriber(ns + "particle_cloud", PoseArray, self.clouds.append, queue_size=5))
@@ -191,17 +193,32 @@ class Replayer:
                 stamp = round(stamp_seconds(t.header.stamp) - self.tolerance_s, 6)
                 self.tf[stamp] = (pose_of(t.transform), now)
 
+    def _on_status(self, msg: Any) -> None:
+        self.done.add(round(json.loads(msg.data)["stamp"], 6))
+
+    def wait_done(self, stamp: float, timeout_s: float = 30.0) -> bool:
+        """Block until the node has answered the scan at ``stamp`` (its ``vlmgloc/status`` line)."""
+        deadline = time.monotonic() + timeout_s
+        key = round(stamp, 6)
+        while key not in self.done:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.002)
+        return True
+
     def wait_connected(self, timeout_s: float = 60.0) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.scan_pub.get_num_connections() and self.odom_pub.get_num_connections() \
                     and (self.odom_via_tf or self.image_pub.get_num_connections()) \
-                    and self._subs[0].get_num_connections():
+                    and self._subs[0].get_num_connections() and self._subs[4].get_num_connections():
                 return
             time.sleep(0.05)
         raise TimeoutError("the node did not connect to the replay topics")
 
-    def publish_frame(self, index: int, frame: Any, stamp: float, image: bool = True) -> None:
+    def publish_frame(self, index: int, frame: Any, stamp: float, image: bool = True, lockstep: bool = True) -> None:
+        """Publish one frame; with ``lockstep``, return only once the node answered its scan (so a busy
+        machine slows the replay instead of making the node drop scans)."""
         from geometry_msgs.msg import Quaternion
         from nav_msgs.msg import Odometry
         from sensor_msgs.msg import CompressedImage, LaserScan
@@ -241,6 +258,8 @@ class Replayer:
         scan.ranges = [float("inf") if r is None else float(r) for r in s.ranges]
         self.sent[round(stamp, 6)] = time.perf_counter()
         self.scan_pub.publish(scan)
+        if lockstep and not self.wait_done(stamp):
+            raise TimeoutError(f"the node did not answer the scan at {stamp:.3f} s within 30 s")
 
     def publish_initial_pose(self, pose: np.ndarray, sigma_xy: float, sigma_theta: float, stamp: float) -> None:
         from geometry_msgs.msg import PoseWithCovarianceStamped, Quaternion

@@ -58,7 +58,7 @@ def test_node_converges_on_a_replayed_run(session):
     for i, frame in enumerate(frames):
         time.sleep(dt[i] / PLAYBACK_RATE)
         replayer.publish_frame(i, frame, frame.t)
-    wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 10.0, "the last map -> odom")
+    wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map -> odom")
     assert node.poll() is None, log_path.read_text()
     assert vlm.hits > 0 and replayer.texts, "no image reached the VLM or no scene text came back"
     assert "converged" in replayer.states
@@ -129,7 +129,7 @@ def test_odometry_from_tf_and_initial_pose_parameters(session, ros_env, tiny_lab
         for i, frame in enumerate(frames):
             time.sleep(0.1)
             replayer.publish_frame(i, frame, frame.t, image=False)
-        wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 20.0, "the last map_tf -> odom_tf")
+        wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map_tf -> odom_tf")
         assert len(replayer.tf) >= 20
         stamps = {round(f.t, 6): f for f in frames}
         for stamp, (map_to_odom, _) in replayer.tf.items():

@@ -4,7 +4,8 @@ Subscribes ``scan`` (LaserScan), ``odom`` (Odometry; or odom -> base from TF wit
 ``camera/color/image_raw/compressed`` (CompressedImage), ``camera/color/camera_info`` and
 ``initialpose`` (PoseWithCovarianceStamped). Publishes ``pose`` (PoseWithCovarianceStamped, latched,
 like ``amcl_pose``), ``particle_cloud`` (PoseArray), ``vlmgloc/scene_text`` and ``vlmgloc/state``
-(String), and the ``map -> odom`` TF post-dated by ``transform_tolerance``. Services
+(String), ``vlmgloc/status`` (String, one JSON line per scan: stamp, state, timing), and the
+``map -> odom`` TF post-dated by ``transform_tolerance``. Services
 ``global_localization`` and ``request_nomotion_update`` (std_srvs/Empty).
 
 Each subscriber runs in its own rospy thread; the live core is thread-safe, so the callbacks only
@@ -23,6 +24,11 @@ from vlmgloc.ros.messages import image_bytes_of_compressed, pose_of, quaternion_
 from vlmgloc.ros.params import NodeParams
 
 __all__ = ["import_rospy", "Ros1Node", "run_node", "DEBIAN_PACKAGES"]
+
+SCAN_QUEUE = 10
+"""Scans waiting for the filter: like amcl's message-filter queue, a burst (a slow step, a busy CPU)
+is worked off in order instead of dropped; only a node slower than the scan rate for a whole second
+loses the oldest ones."""
 
 DEBIAN_PACKAGES = ("ros-core python3-rospy python3-tf2-ros python3-sensor-msgs python3-geometry-msgs "
                    "python3-nav-msgs python3-std-srvs python3-std-msgs python3-visualization-msgs")
@@ -61,14 +67,15 @@ class Ros1Node:
         self.cloud_pub = rospy.Publisher("particle_cloud", PoseArray, queue_size=2)
         self.text_pub = rospy.Publisher("vlmgloc/scene_text", String, queue_size=5)
         self.state_pub = rospy.Publisher("vlmgloc/state", String, queue_size=5, latch=True)
+        self.status_pub = rospy.Publisher("vlmgloc/status", String, queue_size=20)
         self.tf = tf2_ros.TransformBroadcaster()
         self.tf_buffer = None
         if params.odom_from_tf:
             self.tf_buffer = tf2_ros.Buffer(rospy.Duration(30.0))
             self._tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.subscribers = [
-            rospy.Subscriber(params.scan_topic, LaserScan, self._on_scan, queue_size=1, buff_size=2 ** 22),
-            rospy.Subscriber(params.image_topic, CompressedImage, self._on_image, queue_size=1, buff_size=2 ** 24),
+            rospy.Subscriber(params.scan_topic, LaserScan, self._on_scan, queue_size=SCAN_QUEUE, buff_size=2 ** 22),
+            rospy.Subscriber(params.image_topic, CompressedImage, self._on_image, queue_size=2, buff_size=2 ** 24),
             rospy.Subscriber(params.camera_info_topic, CameraInfo, self._on_camera_info, queue_size=1),
             rospy.Subscriber(params.initial_pose_topic, PoseWithCovarianceStamped, self._on_initial_pose, queue_size=1),
         ]
@@ -111,6 +118,8 @@ class Ros1Node:
         live = self.live.on_scan(stamp_seconds(msg.header.stamp), scan)
         if live is not None:
             self.publish(live, msg.header.stamp)
+        else:
+            self._publish_status({"stamp": stamp_seconds(msg.header.stamp), "skipped": "no odometry at this stamp"})
 
     def _on_image(self, msg: Any) -> None:
         data = image_bytes_of_compressed(msg)
@@ -187,6 +196,16 @@ class Ros1Node:
         if live.semantic_applied:
             self.text_pub.publish(self._msgs["String"](data=live.scene_text))
         self._publish_state(live.state)
+        self._publish_status({"stamp": live.stamp, "state": live.state.value, "updated": live.updated,
+                              "particles": live.n_particles, "mode_weight": round(live.mode_weight, 4),
+                              "filter_ms": round(1e3 * live.filter_s, 3), "total_ms": round(1e3 * live.total_s, 3),
+                              "semantic_applied": live.semantic_applied})
+
+    def _publish_status(self, status: dict[str, Any]) -> None:
+        """One JSON line per scan on ``vlmgloc/status`` (diagnostics; replays pace themselves on it)."""
+        import json
+
+        self.status_pub.publish(self._msgs["String"](data=json.dumps(status)))
 
     def shutdown(self) -> None:
         for subscriber in self.subscribers:
