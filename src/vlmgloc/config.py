@@ -21,6 +21,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from vlmgloc.errors import ConfigError
+from vlmgloc.odometry import Alphas, OdometryNoise
 
 __all__ = [
     "Domain",
@@ -106,10 +107,10 @@ class EncoderConfig(_Section):
     )
 
 
-class MotionConfig(_Section):
-    """sample_motion_model_odometry noise (alpha1..alpha4, Probabilistic Robotics Table 5.6)."""
+class MotionConfig(OdometryNoise):
+    """The filter's odometry noise (:class:`vlmgloc.odometry.OdometryNoise` with the filter's defaults)."""
 
-    alphas: tuple[float, float, float, float] = (0.05, 0.02, 0.02, 0.01)
+    alphas: Alphas = (0.05, 0.02, 0.02, 0.01)
     min_translation_std_m: float = Field(0.005, ge=0.0, description="floor on translation noise per step")
     min_rotation_std_rad: float = Field(0.002, ge=0.0, description="floor on rotation noise per step")
 

@@ -1,4 +1,4 @@
-"""CARMEN logs: parsing every field and every kind of bad line, the motion clock, synthesized odometry,
+"""CARMEN logs: parsing every field and every kind of bad line, the motion clock,
 the full import (map + mapping run + chunks) of a simulated log, the CLI, and the real Radish logs."""
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from vlmgloc.data.carmen import (
     read_carmen_log,
 )
 from vlmgloc.data.gridmap import GridMappingConfig
-from vlmgloc.data.odometry import OdometryNoise, odometry_increments, synthesize_odometry
 from vlmgloc.errors import ImportDataError, TrajectoryError
 from vlmgloc.geometry import angle_diff, se2_relative
 from vlmgloc.maps import OccupancyMap
@@ -127,43 +126,6 @@ def test_unreadable_input_names_the_file(tmp_path):
     broken.write_bytes(gzip.compress(b"FLASER 1 1.0 0 0 0 0 0 0 1 h 1\n" * 100)[:60])
     with pytest.raises(ImportDataError, match="broken.log.gz"):
         read_carmen_log(broken)
-
-
-# ------------------------------------------------------------------ synthesized odometry
-
-def test_noise_free_odometry_is_the_trajectory_moved_rigidly(rng):
-    poses = np.column_stack([np.cumsum(rng.uniform(0, 0.3, 50)), np.cumsum(rng.uniform(-0.1, 0.1, 50)),
-                             rng.uniform(-np.pi, np.pi, 50)])
-    zero = OdometryNoise(0.0, 0.0, 0.0, 0.0)
-    odom = synthesize_odometry(poses, zero, rng, start=(5.0, -1.0, 1.0))
-    np.testing.assert_allclose(odom[0], [5.0, -1.0, 1.0])
-    np.testing.assert_allclose(se2_relative(odom[:-1], odom[1:]), se2_relative(poses[:-1], poses[1:]), atol=1e-9)
-
-
-def test_odometry_is_seeded_and_drifts_with_the_stated_variance():
-    straight = np.column_stack([np.arange(2001, dtype=float), np.zeros(2001), np.zeros(2001)])
-    noise = OdometryNoise(alpha1=0.0, alpha2=0.0, alpha3=0.01, alpha4=0.0)
-    a = synthesize_odometry(straight, noise, np.random.default_rng(3))
-    b = synthesize_odometry(straight, noise, np.random.default_rng(3))
-    np.testing.assert_array_equal(a, b)
-    steps = np.diff(a[:, 0])
-    assert np.std(steps) == pytest.approx(0.1, rel=0.1)  # sqrt(alpha3 * 1 m^2)
-    assert np.allclose(a[:, 1], 0.0) and np.allclose(a[:, 2], 0.0)
-    turning = OdometryNoise(alpha1=0.0, alpha2=0.0025, alpha3=0.0, alpha4=0.0)
-    c = synthesize_odometry(straight, turning, np.random.default_rng(4))
-    heading_steps = angle_diff(c[1:, 2], c[:-1, 2])
-    assert np.std(heading_steps) == pytest.approx(math.sqrt(2 * 0.0025), rel=0.1)  # rot1 and rot2
-    assert np.abs(c[-1, 1]) > 1.0  # heading noise bends the path: it drifts
-
-
-def test_backwards_steps_are_reverse_motion_not_half_turns():
-    steps = odometry_increments([[0.0, 0.0, 0.0], [-0.5, 0.0, 0.0], [-0.5, 0.0, 0.3]])
-    np.testing.assert_allclose(steps[0], [0.0, -0.5, 0.0], atol=1e-12)
-    np.testing.assert_allclose(steps[1], [0.0, 0.0, 0.3], atol=1e-12)
-    with pytest.raises(TrajectoryError):
-        OdometryNoise(alpha1=-1.0)
-    with pytest.raises(TrajectoryError):
-        synthesize_odometry([[0.0, np.nan, 0.0]], OdometryNoise(), np.random.default_rng(0))
 
 
 # ------------------------------------------------------------------ the whole import

@@ -2,17 +2,7 @@ import numpy as np
 import pytest
 
 from vlmgloc.config import MotionConfig
-from vlmgloc.filter.motion import odometry_increment, sample_motion_model_odometry
-
-
-def test_increment_of_forward_motion_turn_and_reverse():
-    assert odometry_increment(np.array([1.0, 2.0, 0.0]), np.array([2.0, 2.0, 0.0])) == pytest.approx((0.0, 1.0, 0.0))
-    rot1, trans, rot2 = odometry_increment(np.array([0.0, 0.0, np.pi / 2]), np.array([1.0, 1.0, np.pi]))
-    assert (rot1, trans, rot2) == pytest.approx((-np.pi / 4, np.sqrt(2), 3 * np.pi / 4))
-    # Pure rotation: no spurious first rotation from atan2 of a zero translation.
-    assert odometry_increment(np.zeros(3), np.array([0.0, 0.0, 0.5])) == pytest.approx((0.0, 0.0, 0.5))
-    rot1, trans, _ = odometry_increment(np.zeros(3), np.array([-1.0, 0.0, 0.0]))
-    assert abs(rot1) == pytest.approx(np.pi) and trans == pytest.approx(1.0)
+from vlmgloc.filter.motion import sample_motion_model_odometry
 
 
 def test_noise_free_motion_is_exact_composition():

@@ -9,53 +9,25 @@ import pytest
 
 from vlmgloc.geometry import se2_compose, se2_inverse, se2_relative
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.sim.config import OdometryNoise, ScanConfig
-from vlmgloc.sim.sensors import (
-    odometry_increments, ray_disc_ranges, sample_odometry_increments, scan_angles, simulate_odometry, simulate_scans,
-)
-
-
-def test_increments_round_trip() -> None:
-    rng = np.random.default_rng(0)
-    gt = np.cumsum(rng.normal(0, 0.1, (50, 3)), axis=0)
-    inc = odometry_increments(gt)
-    steps = np.column_stack([inc[:, 1] * np.cos(inc[:, 0]), inc[:, 1] * np.sin(inc[:, 0]), inc[:, 0] + inc[:, 2]])
-    np.testing.assert_allclose(se2_compose(gt[:-1], steps)[:, :2], gt[1:, :2], atol=1e-9)
+from vlmgloc.sim.config import OdometryDrift, ScanConfig
+from vlmgloc.sim.sensors import ray_disc_ranges, scan_angles, simulate_odometry, simulate_scans
 
 
 def test_noise_free_odometry_is_gt_in_the_odometry_frame() -> None:
     rng = np.random.default_rng(1)
     gt = np.column_stack([np.linspace(2, 8, 40), 3 + np.sin(np.linspace(0, 3, 40)), np.linspace(0.2, 1.5, 40)])
-    odom = simulate_odometry(gt, OdometryNoise(alphas=(0, 0, 0, 0), scale_bias_std=0, yaw_bias_std_rad_per_m=0), rng)
+    odom = simulate_odometry(gt, OdometryDrift(alphas=(0, 0, 0, 0), scale_bias_std=0, yaw_bias_std_rad_per_m=0), rng)
     expected = se2_compose(se2_inverse(gt[0]), gt)
     np.testing.assert_allclose(odom, expected, atol=1e-9)
-
-
-@pytest.mark.parametrize("alphas", [(0.05, 0.01, 0.02, 0.005), (0.2, 0.05, 0.1, 0.02)])
-def test_odometry_noise_matches_the_motion_model(alphas: tuple[float, float, float, float]) -> None:
-    rng = np.random.default_rng(2)
-    noise = OdometryNoise(alphas=alphas)
-    n = 20000
-    straight = np.tile([0.0, 0.5, 0.0], (n, 1))
-    turn = np.tile([0.4, 0.0, 0.3], (n, 1))
-    a1, a2, a3, a4 = alphas
-    s = sample_odometry_increments(straight, noise, rng)
-    assert np.std(s[:, 1]) == pytest.approx(math.sqrt(a3) * 0.5, rel=0.05)
-    assert np.std(s[:, 0]) == pytest.approx(math.sqrt(a2) * 0.5, rel=0.05)
-    t = sample_odometry_increments(turn, noise, rng)
-    assert np.std(t[:, 0]) == pytest.approx(math.sqrt(a1) * 0.4, rel=0.05)
-    assert np.std(t[:, 2]) == pytest.approx(math.sqrt(a1) * 0.3, rel=0.05)
-    assert np.std(t[:, 1]) == pytest.approx(math.sqrt(a4 * (0.4**2 + 0.3**2)), rel=0.05)
-    assert abs(np.mean(s[:, 1]) - 0.5) < 4 * math.sqrt(a3) * 0.5 / math.sqrt(n)
 
 
 def test_odometry_drifts_like_its_bias() -> None:
     rng = np.random.default_rng(3)
     gt = np.column_stack([np.linspace(0, 50, 501), np.zeros(501), np.zeros(501)])
-    noise = OdometryNoise(alphas=(0, 0, 0, 0), scale_bias_std=0.02, yaw_bias_std_rad_per_m=0.0)
+    noise = OdometryDrift(alphas=(0, 0, 0, 0), scale_bias_std=0.02, yaw_bias_std_rad_per_m=0.0)
     lengths = [np.hypot(*simulate_odometry(gt, noise, rng)[-1, :2]) for _ in range(400)]
     assert np.std(lengths) / 50.0 == pytest.approx(0.02, rel=0.15)
-    noisy = OdometryNoise()
+    noisy = OdometryDrift()
     end = [se2_relative(np.zeros(3), simulate_odometry(gt, noisy, rng)[-1]) for _ in range(100)]
     assert np.mean([np.hypot(e[0] - 50, e[1]) for e in end]) > 0.05   # it really drifts
 

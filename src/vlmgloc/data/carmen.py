@@ -14,7 +14,7 @@ become no-returns (``null``).
 
 The Radish ``*-corrected.log`` files store the SLAM-corrected pose in *both* pose fields, so there
 is no real odometry: :func:`import_carmen` keeps the corrected pose as ground truth and synthesizes
-drifting odometry from it (:mod:`vlmgloc.data.odometry`, seeded). Some logs' timestamps are
+drifting odometry from it (:mod:`vlmgloc.odometry`, seeded). Some logs' timestamps are
 printed with six significant digits (``1.13486e+09``: a 10 000 s resolution) and cannot order the
 scans; with ``clock="auto"`` such a log gets a motion clock instead (each step takes
 ``max(trans / 0.3 m/s, |rotation| / 0.5 rad/s, 0.1 s)``), and the import says so.
@@ -37,10 +37,10 @@ from numpy.typing import NDArray
 from vlmgloc.data.contract import CameraModel
 from vlmgloc.data.dataset import Dataset, DatasetWriter
 from vlmgloc.data.gridmap import GridMappingConfig, build_occupancy_map
-from vlmgloc.data.odometry import OdometryNoise, synthesize_odometry
 from vlmgloc.errors import ImportDataError
 from vlmgloc.geometry import angle_diff, wrap_angle
 from vlmgloc.maps import OccupancyMap
+from vlmgloc.odometry import OdometryNoise, synthesize_odometry
 
 __all__ = [
     "CarmenLog",
@@ -439,7 +439,7 @@ def import_carmen(
         "time_offset_s": log_data.time_offset_s,
         "gt": "corrected laser pose from the log",
         "odom": "synthesized from gt with the odometry motion model (corrected logs hold no raw odometry)",
-        "odometry_noise": noise.as_dict(),
+        "odometry_noise": noise.model_dump(),
         "seed": seed,
         "every": every,
         "chunk_length_s": chunk_length_s,

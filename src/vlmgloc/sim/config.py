@@ -16,12 +16,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from vlmgloc.config import deep_merge
 from vlmgloc.errors import ConfigError
+from vlmgloc.odometry import Alphas, OdometryNoise
 
 __all__ = [
     "GroceryWorldConfig",
     "LabWorldConfig",
     "MotionProfile",
-    "OdometryNoise",
+    "OdometryDrift",
     "ScanConfig",
     "CameraConfig",
     "VlmNoiseConfig",
@@ -87,14 +88,10 @@ class MotionProfile(_Section):
     clearance_m: float = Field(0.3, ge=0.0, description="path keeps this distance from occupied cells")
 
 
-class OdometryNoise(_Section):
-    """sample_motion_model_odometry (Probabilistic Robotics, Table 5.6) plus a per-sequence scale bias.
+class OdometryDrift(OdometryNoise):
+    """The odometry model's noise (:class:`vlmgloc.odometry.OdometryNoise`) plus per-sequence systematic errors."""
 
-    Variances per step: rot1 ~ a1*rot1^2 + a2*trans^2, trans ~ a3*trans^2 + a4*(rot1^2 + rot2^2),
-    rot2 ~ a1*rot2^2 + a2*trans^2.
-    """
-
-    alphas: tuple[float, float, float, float] = (0.05, 0.01, 0.02, 0.005)
+    alphas: Alphas = (0.05, 0.01, 0.02, 0.005)
     scale_bias_std: float = Field(0.02, ge=0.0, description="per-sequence multiplicative error on distance")
     yaw_bias_std_rad_per_m: float = Field(0.003, ge=0.0, description="per-sequence heading drift per metre")
 
@@ -221,7 +218,7 @@ class SimConfig(_Section):
     test_motion: MotionProfile
     camera: CameraConfig
     scan: ScanConfig
-    odometry: OdometryNoise
+    odometry: OdometryDrift
     vlm: VlmNoiseConfig = Field(default_factory=VlmNoiseConfig)
     grocery_vlm: GroceryVlmConfig = Field(default_factory=GroceryVlmConfig)
     dynamics: DynamicConfig = Field(default_factory=DynamicConfig)

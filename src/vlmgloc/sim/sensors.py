@@ -1,8 +1,8 @@
 """Simulated odometry and planar range scans.
 
-Odometry follows ``sample_motion_model_odometry`` (Thrun, Burgard, Fox: Probabilistic Robotics,
-Table 5.6) applied to the ground-truth increments, plus a per-sequence scale bias and heading
-drift (a miscalibrated wheel/leg radius, a gyro bias); the noisy increments are accumulated into
+Odometry follows the shared odometry motion model (:mod:`vlmgloc.odometry`; Thrun, Burgard, Fox:
+Probabilistic Robotics, Table 5.6) applied to the ground-truth increments, plus a per-sequence
+scale bias and heading drift (a miscalibrated wheel/leg radius, a gyro bias); the noisy increments are accumulated into
 the raw ``odom`` pose, which starts at the origin of its own frame. Scans are raycast in the true
 world (walls, furniture footprints, people) with Gaussian range noise growing with range, random
 dropouts, and no-returns past the maximum range.
@@ -13,55 +13,23 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from vlmgloc.geometry import se2_relative, wrap_angle
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.sim.config import OdometryNoise, ScanConfig
+from vlmgloc.odometry import synthesize_odometry
+from vlmgloc.sim.config import OdometryDrift, ScanConfig
 
-__all__ = ["odometry_increments", "sample_odometry_increments", "simulate_odometry", "scan_angles",
-           "simulate_scans", "ray_disc_ranges"]
-
-
-def odometry_increments(poses: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(T-1, 3)`` (rot1, trans, rot2) between consecutive poses (rot1 = 0 when not translating)."""
-    rel = se2_relative(poses[:-1], poses[1:])
-    trans = np.hypot(rel[:, 0], rel[:, 1])
-    moving = trans > 1e-6
-    rot1 = np.where(moving, np.arctan2(rel[:, 1], rel[:, 0]), 0.0)
-    rot2 = wrap_angle(rel[:, 2] - rot1)
-    return np.column_stack([rot1, trans, rot2])
+__all__ = ["simulate_odometry", "scan_angles", "simulate_scans", "ray_disc_ranges"]
 
 
-def sample_odometry_increments(increments: NDArray[np.float64], noise: OdometryNoise, rng: np.random.Generator,
-                               scale: float = 1.0, yaw_bias_per_m: float = 0.0) -> NDArray[np.float64]:
-    """Noisy (rot1, trans, rot2): Table 5.6 variances, then the scale bias and heading drift."""
-    a1, a2, a3, a4 = noise.alphas
-    rot1, trans, rot2 = increments[:, 0], increments[:, 1], increments[:, 2]
-    std_rot1 = np.sqrt(a1 * rot1**2 + a2 * trans**2)
-    std_trans = np.sqrt(a3 * trans**2 + a4 * (rot1**2 + rot2**2))
-    std_rot2 = np.sqrt(a1 * rot2**2 + a2 * trans**2)
-    draws = rng.standard_normal((len(increments), 3))
-    noisy = np.column_stack([
-        rot1 + std_rot1 * draws[:, 0],
-        (trans + std_trans * draws[:, 1]) * scale,
-        rot2 + std_rot2 * draws[:, 2] + yaw_bias_per_m * trans,
-    ])
-    return noisy
+def simulate_odometry(gt: NDArray[np.float64], noise: OdometryDrift, rng: np.random.Generator) -> NDArray[np.float64]:
+    """Raw odometry poses ``(T, 3)`` for ground-truth poses ``gt``; odom[0] = (0, 0, 0).
 
-
-def simulate_odometry(gt: NDArray[np.float64], noise: OdometryNoise, rng: np.random.Generator) -> NDArray[np.float64]:
-    """Raw odometry poses ``(T, 3)`` for ground-truth poses ``gt``; odom[0] = (0, 0, 0)."""
-    odom = np.zeros((len(gt), 3))
+    Draws the sequence's scale bias and heading drift, then the per-step noise of the shared model.
+    """
     if len(gt) < 2:
-        return odom
+        return np.zeros((len(gt), 3))
     scale = 1.0 + noise.scale_bias_std * float(rng.standard_normal())
     yaw_bias = noise.yaw_bias_std_rad_per_m * float(rng.standard_normal())
-    inc = sample_odometry_increments(odometry_increments(gt), noise, rng, scale, yaw_bias)
-    heading = np.concatenate([[0.0], np.cumsum(inc[:, 0] + inc[:, 2])])
-    direction = heading[:-1] + inc[:, 0]
-    odom[1:, 0] = np.cumsum(inc[:, 1] * np.cos(direction))
-    odom[1:, 1] = np.cumsum(inc[:, 1] * np.sin(direction))
-    odom[:, 2] = wrap_angle(heading)
-    return odom
+    return synthesize_odometry(gt, noise, rng, scale=scale, yaw_bias_per_m=yaw_bias)
 
 
 def scan_angles(cfg: ScanConfig) -> tuple[float, float, NDArray[np.float64]]:
