@@ -70,7 +70,6 @@ def test_builder_filters_like_the_map_and_encodes_each_text_once():
     assert obs[5].class_vector[1, 0] == 0 and obs[0].stamp == 0.0
     empty = builder.build_observations([lab_frame(0.0, [])])[0]
     assert empty.text == "" and empty.embedding is None and empty.class_vector is None
-    assert builder.build_sequence(frames)[5].text == obs[5].text
 
 
 def test_run_sequence_returns_nan_rows_before_the_first_estimate():

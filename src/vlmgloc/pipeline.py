@@ -130,7 +130,7 @@ class SemanticObservationBuilder:
                 self._embeddings[text] = vector
         return [self._embeddings[t] for t in texts]
 
-    def build_observations(self, frames: Sequence[Any], progress: bool = False) -> list[SemanticObservation | None]:
+    def build_observations(self, frames: Sequence[Any]) -> list[SemanticObservation | None]:
         """One entry per frame: an observation on the semantic frames, None elsewhere."""
         mask = semantic_frame_mask(frames, self.config.semantic.semantic_interval)
         scenes: list[tuple[int, str, NDArray[np.float64] | None]] = []
@@ -143,10 +143,6 @@ class SemanticObservationBuilder:
         for (i, text, vector), embedding in zip(scenes, embeddings):
             out[i] = SemanticObservation(embedding if text else None, vector, text, float(frames[i].t))
         return out
-
-    def build_sequence(self, frames: Sequence[Any], progress: bool = False) -> list[SemanticObservation | None]:
-        """Same as :meth:`build_observations` (the name the evaluation runner calls)."""
-        return self.build_observations(frames, progress)
 
 
 class SequenceRun:

@@ -20,7 +20,7 @@ from vlmgloc.data.carmen import (
     read_carmen_log,
 )
 from vlmgloc.data.gridmap import GridMappingConfig
-from vlmgloc.errors import ImportDataError, TrajectoryError
+from vlmgloc.errors import ImportDataError
 from vlmgloc.geometry import angle_diff, se2_relative
 from vlmgloc.maps import OccupancyMap
 

@@ -18,6 +18,7 @@ from vlmgloc.perception import (
     SceneItem,
     annotation_from_dict,
     normalize_item_text,
+    parse_scene_string,
     parse_vlm_text,
     scene_items,
     scene_string,
@@ -169,3 +170,13 @@ def test_item_range_comes_from_z_depth_and_bearing():
     assert edge.depth == pytest.approx(3.0 / math.cos(edge.bearing))
     assert centre.depth == pytest.approx(3.0)
     assert range_of_depth(None, 0.3) is None and range_of_depth(2.0, None) == 2.0
+
+
+def test_parse_scene_string_reads_back_what_scene_string_wrote():
+    items = [SceneItem("light-brown wooden door", "S"), SceneItem("black mesh office chair", "QS"),
+             SceneItem("person in a red jacket", "D")]
+    text = scene_string(items)
+    assert sorted((i.text, i.perm) for i in parse_scene_string(text)) == sorted((i.text, i.perm) for i in items)
+    assert parse_scene_string("") == []
+    untagged = parse_scene_string("red banner; grey cabinet")
+    assert [(i.text, i.perm) for i in untagged] == [("red banner", None), ("grey cabinet", None)]

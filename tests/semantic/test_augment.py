@@ -8,14 +8,13 @@ import numpy as np
 import pytest
 
 from vlmgloc.errors import ConfigError
-from vlmgloc.perception.scene import SceneItem, scene_string
+from vlmgloc.perception.scene import SceneItem, parse_scene_string, scene_string
 from vlmgloc.semantic.augment import (
     AUGMENTATIONS,
     augment_positive,
     composed_perturbation,
     dynamic_removal,
     item_shuffle,
-    parse_scene_string,
     quasi_static_dropout,
     quasi_static_variants,
     render_items,
@@ -150,6 +149,3 @@ def test_render_and_parse_round_trip():
     parsed = parse_scene_string(text)
     assert sorted((i.text, i.perm) for i in parsed) == sorted((i.text, i.perm) for i in ITEMS)
     assert render_items(ITEMS, keep_order=True).startswith("[Static] light-brown wooden door")
-    assert parse_scene_string("") == []
-    untagged = parse_scene_string("red banner; grey cabinet")
-    assert [(i.text, i.perm) for i in untagged] == [("red banner", None), ("grey cabinet", None)]

@@ -294,9 +294,6 @@ class Frame(BaseModel):
     def odom_array(self) -> NDArray[np.float64]:
         return np.asarray(self.odom, dtype=np.float64)
 
-    def gt_array(self) -> NDArray[np.float64] | None:
-        return None if self.gt is None else np.asarray(self.gt, dtype=np.float64)
-
     def to_json_dict(self) -> dict[str, Any]:
         """The frame as written to ``frames.jsonl`` (absent optional fields left out)."""
         return self.model_dump(mode="json", exclude_none=True)

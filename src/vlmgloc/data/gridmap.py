@@ -185,10 +185,6 @@ class LogOddsGrid:
         """Cells any beam has touched."""
         return self._stamp > 0
 
-    def probabilities(self) -> NDArray[np.float64]:
-        """Occupancy probability ``1 - 1 / (1 + exp(l))`` per cell (0.5 where never observed)."""
-        return 1.0 - 1.0 / (1.0 + np.exp(self.logodds.astype(np.float64)))
-
     def to_occupancy_map(self) -> OccupancyMap:
         """Threshold into a trinary :class:`OccupancyMap` (0 free, 100 occupied, -1 unknown)."""
         grid = np.full(self.logodds.shape, UNKNOWN, dtype=np.int8)

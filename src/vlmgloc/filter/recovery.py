@@ -20,11 +20,10 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-from numpy.typing import NDArray
 
 from vlmgloc.config import RecoveryConfig
 
-__all__ = ["SemanticRecoveryMonitor", "AugmentedMclMonitor", "replacement_indices"]
+__all__ = ["SemanticRecoveryMonitor", "AugmentedMclMonitor"]
 
 
 class SemanticRecoveryMonitor:
@@ -92,11 +91,3 @@ class AugmentedMclMonitor:
         if not self.config.enabled or self.w_slow <= 0.0:
             return 0.0
         return max(0.0, 1.0 - self.w_fast / self.w_slow)
-
-
-def replacement_indices(n: int, fraction: float, rng: np.random.Generator) -> NDArray[np.int64]:
-    """A random ``round(fraction * n)`` of the particle indices (without replacement)."""
-    count = int(round(fraction * n))
-    if count <= 0:
-        return np.zeros(0, dtype=np.int64)
-    return np.sort(rng.choice(n, size=min(count, n), replace=False)).astype(np.int64)

@@ -30,6 +30,7 @@ from vlmgloc.perception.scene import (
     scene_items,
     scene_string,
     scene_string_from_annotation,
+    parse_scene_string,
 )
 
 __all__ = [
@@ -39,5 +40,5 @@ __all__ = [
     "GROCERY_CATEGORIES", "LAB_CLASSES", "class_vocabulary", "grocery_category_of", "lab_class_of",
     "filter_annotation",
     "SceneItem", "item_string", "normalize_item_text", "scene_items", "scene_string",
-    "scene_string_from_annotation",
+    "scene_string_from_annotation", "parse_scene_string",
 ]

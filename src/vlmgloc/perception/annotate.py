@@ -55,7 +55,6 @@ __all__ = [
     "FrameOutcome",
     "SequenceReport",
     "annotate_sequence",
-    "annotate_dataset",
     "needs_reask",
     "rewrite_frames",
     "SequenceLock",
@@ -462,12 +461,3 @@ def _annotate_locked(sequence: Sequence, domain: str, client: VlmClient | None, 
     if write and outcomes:
         report.written = rewrite_frames(sequence.frames_path, outcomes)
     return report
-
-
-def annotate_dataset(dataset: Dataset, sequences: list[str] | None = None, client: VlmClient | None = None,
-                     replay: ReplayBackend | None = None, detector: Detector | None = None,
-                     options: AnnotateOptions | None = None, on_frame: ProgressCallback | None = None,
-                     write: bool = True) -> list[SequenceReport]:
-    """Annotate the named sequences (default: the mapping sequences, then the test ones)."""
-    names = sequences or (dataset.mapping_names + dataset.test_names)
-    return [annotate_sequence(dataset, name, client, replay, detector, options, on_frame, write) for name in names]

@@ -34,6 +34,7 @@ __all__ = [
     "item_string",
     "scene_items",
     "scene_string",
+    "parse_scene_string",
     "scene_string_from_annotation",
     "range_of_depth",
 ]
@@ -149,6 +150,24 @@ def scene_string(
     else:
         chosen.sort(key=lambda it: (it.bearing is None, -(it.bearing or 0.0), *_text_key(it)))
     return ITEM_SEPARATOR.join(item_string(item, include_perm_tags) for item in chosen)
+
+
+def parse_scene_string(text: str) -> list[SceneItem]:
+    """Items of a string written by :func:`scene_string` (tags back to permanence; untagged items have none).
+
+    Lets map-side strings, which exist only as text, be perturbed like annotation items.
+    """
+    perm_of_tag = {f"[{tag}] ": perm for perm, tag in PERM_TAGS.items()}
+    items: list[SceneItem] = []
+    for part in text.split(ITEM_SEPARATOR) if text else []:
+        perm = None
+        for tag, code in perm_of_tag.items():
+            if part.startswith(tag):
+                perm, part = code, part[len(tag):]
+                break
+        if part:
+            items.append(SceneItem(part, perm))
+    return items
 
 
 def scene_string_from_annotation(annotation: Annotation, perception_cfg: PerceptionConfig, camera: Any = None) -> str:

@@ -37,7 +37,6 @@ __all__ = [
     "AUGMENTATIONS",
     "ORDER_SENSITIVE",
     "augment_positive",
-    "parse_scene_string",
     "render_items",
 ]
 
@@ -195,27 +194,6 @@ def augment_positive(items: Sequence["SceneItem"], rng: np.random.Generator, nam
         for variant in quasi_static_variants(items, rng, max_removed=high, cap=qs_variant_cap):
             add("quasi_static_variant", variant)
     return out
-
-
-def parse_scene_string(text: str) -> list["SceneItem"]:
-    """Items of a scene string written by ``scene_string`` (tags back to permanence; untagged items have none).
-
-    Lets map-side strings, which exist only as text, be perturbed like annotation items.
-    """
-    from vlmgloc.perception.annotations import PERM_TAGS
-    from vlmgloc.perception.scene import ITEM_SEPARATOR, SceneItem
-
-    perm_of_tag = {f"[{tag}] ": perm for perm, tag in PERM_TAGS.items()}
-    items: list[SceneItem] = []
-    for part in text.split(ITEM_SEPARATOR) if text else []:
-        perm = None
-        for tag, code in perm_of_tag.items():
-            if part.startswith(tag):
-                perm, part = code, part[len(tag):]
-                break
-        if part:
-            items.append(SceneItem(part, perm))
-    return items
 
 
 def render_items(items: Sequence["SceneItem"], include_perm_tags: bool = True, order: str = "alphabetical",

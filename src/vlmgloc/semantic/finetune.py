@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from vlmgloc.config import Config, EncoderConfig, FinetuneConfig
 from vlmgloc.errors import AnnotationError, ConfigError, EncoderError, MissingDependencyError
 from vlmgloc.jsonio import write_json
-from vlmgloc.semantic.augment import parse_scene_string
+from vlmgloc.perception.scene import parse_scene_string
 from vlmgloc.semantic.triplets import (
     AugmentPlan,
     BlockSplit,

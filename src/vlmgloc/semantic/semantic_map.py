@@ -269,11 +269,6 @@ class SemanticMap:
             self._poses = self.grid.poses()
         return self._poses
 
-    @property
-    def cell_strings(self) -> list[str]:
-        """The scene string T_i of every cell (M entries; built on demand)."""
-        return [self.strings[i] for i in self.string_index]
-
     # ----------------------------------------------------------------- lookup
     def cell_of(self, poses: ArrayLike) -> NDArray[np.int64]:
         """(N,) cell of each continuous pose (nearest lattice point + heading bin), -1 outside."""

@@ -20,7 +20,6 @@ __all__ = [
     "Product",
     "CategorySpec",
     "CATALOGUE",
-    "all_brands",
     "draw_products",
 ]
 
@@ -227,10 +226,6 @@ class Product:
     def name(self) -> str:
         """The name on the package, ``brand + product`` (``MDH Pav Bhaji Masala``)."""
         return f"{self.brand} {self.base}"
-
-
-def all_brands() -> list[str]:
-    return sorted({b for spec in CATALOGUE.values() for b in spec.brands})
 
 
 def draw_products(counts: dict[str, int], rng: np.random.Generator) -> list[Product]:

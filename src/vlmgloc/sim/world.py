@@ -108,9 +108,6 @@ class GridCanvas:
     def wall(self, x0: float, y0: float, x1: float, y1: float) -> None:
         self.rect(x0, y0, x1, y1, OCCUPIED)
 
-    def to_map(self) -> OccupancyMap:
-        return OccupancyMap(self.grid.copy(), self.resolution, self.origin)
-
 
 def _footprint_cells(occ_shape: tuple[int, int], resolution: float, origin: tuple[float, float, float],
                      obj: WorldObject) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -201,7 +198,3 @@ class World:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(dumps_json(self.to_json(), ensure_ascii=True))
         return path
-
-    @property
-    def edge_length_m(self) -> float:
-        return float(sum(np.linalg.norm(self.nodes[a] - self.nodes[b]) for a, b in self.edges))
