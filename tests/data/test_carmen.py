@@ -19,10 +19,10 @@ from vlmgloc.data.carmen import (
     motion_clock,
     read_carmen_log,
 )
-from vlmgloc.data.gridmap import GridMappingConfig
 from vlmgloc.errors import ImportDataError
 from vlmgloc.geometry import angle_diff, se2_relative
 from vlmgloc.maps import OccupancyMap
+from vlmgloc.maps.gridmap import GridMappingConfig
 
 
 def flaser(ranges, pose, t, odom=None) -> str:

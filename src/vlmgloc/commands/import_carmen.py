@@ -25,7 +25,7 @@ def import_carmen_command(
 ) -> None:
     """Build an occupancy map from the log's corrected scans and write a dataset (odometry synthesized)."""
     from vlmgloc.data.carmen import import_carmen
-    from vlmgloc.data.gridmap import GridMappingConfig
+    from vlmgloc.maps.gridmap import GridMappingConfig
 
     mapping = GridMappingConfig(resolution=resolution, max_usable_range_m=max_usable_range)
     summary = import_carmen(log, out, every=every, seed=seed, mapping=mapping, n_chunks=chunks,

@@ -36,10 +36,10 @@ from numpy.typing import NDArray
 
 from vlmgloc.data.contract import CameraModel
 from vlmgloc.data.dataset import Dataset, DatasetWriter
-from vlmgloc.data.gridmap import GridMappingConfig, build_occupancy_map
 from vlmgloc.errors import ImportDataError
 from vlmgloc.geometry import angle_diff, wrap_angle
 from vlmgloc.maps import OccupancyMap
+from vlmgloc.maps.gridmap import GridMappingConfig, build_occupancy_map
 from vlmgloc.odometry import OdometryNoise, synthesize_odometry
 
 __all__ = [
