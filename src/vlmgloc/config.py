@@ -20,7 +20,9 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from vlmgloc.categories import Domain, RangeMode
 from vlmgloc.errors import ConfigError
+from vlmgloc.files import read_mapping
 from vlmgloc.odometry import Alphas, OdometryNoise
 
 __all__ = [
@@ -48,9 +50,10 @@ __all__ = [
     "switch_preset",
 ]
 
-Domain = Literal["lab", "grocery"]
 PresetName = Literal["lab", "grocery", "paper-lab", "paper-grocery"]
-PRESET_DOMAIN: dict[str, Domain] = {"lab": "lab", "grocery": "grocery", "paper-lab": "lab", "paper-grocery": "grocery"}
+PRESET_DOMAIN: dict[str, Domain] = {
+    "lab": Domain.LAB, "grocery": Domain.GROCERY, "paper-lab": Domain.LAB, "paper-grocery": Domain.GROCERY,
+}
 
 
 class _Section(BaseModel):
@@ -169,8 +172,8 @@ class SemanticFilterConfig(_Section):
     convergence_spread_m: float = Field(3.0, gt=0.0, description="sigma_conv on the median spread")
     beta_before: float = Field(0.0, ge=0.0, description="range exponent before spatial convergence")
     beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence")
-    range_mode: Literal["reweight", "rerank"] = Field(
-        "rerank", description="rerank: the scan also reranks the proposal's candidates whenever particles are seeded")
+    range_mode: RangeMode = Field(
+        RangeMode.RERANK, description="rerank: the scan also reranks the proposal's candidates whenever particles are seeded")
     beta_rerank: float = Field(1.0, ge=0.0)
     rerank_top_k: int = Field(10, ge=1)
     range_log_cap: float | None = Field(
@@ -390,18 +393,7 @@ def load_config(
     file_data: dict[str, Any] = {}
     if path is not None:
         path = Path(path)
-        if not path.is_file():
-            raise ConfigError("config file not found", path=path)
-        try:
-            loaded = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as error:
-            line = getattr(getattr(error, "problem_mark", None), "line", None)
-            raise ConfigError(f"not valid YAML: {error}", path=path, line=None if line is None else line + 1) from None
-        if loaded is None:
-            loaded = {}
-        if not isinstance(loaded, dict):
-            raise ConfigError("config must be a YAML mapping", path=path)
-        file_data = loaded
+        file_data = read_mapping(path, ConfigError, what="config file", empty_ok=True)
     name = preset_name or file_data.get("preset") or "lab"
     if name not in PRESETS:
         raise ConfigError(f"unknown preset '{name}' (choose from {', '.join(PRESETS)})", path=path)

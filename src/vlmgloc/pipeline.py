@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import Domain, choices
 from vlmgloc.config import Config
 from vlmgloc.errors import AnnotationError, LocalizationError
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
@@ -87,8 +88,8 @@ class SemanticObservationBuilder:
 
     def __init__(self, config: Config, encoder: Any | None, class_names: Sequence[str] | None,
                  camera: Any | None, domain: str):
-        if domain not in ("lab", "grocery"):
-            raise LocalizationError(f"unknown domain '{domain}' (choose 'lab' or 'grocery')")
+        if domain not in tuple(Domain):
+            raise LocalizationError(f"unknown domain '{domain}' (choose {choices(Domain)})")
         self.config = config
         self.encoder = encoder
         self.class_names = list(class_names or [])

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from vlmgloc.categories import Method
+
 __all__ = ["register", "localize"]
 
 
@@ -59,7 +61,7 @@ def localize(
         raise LocalizationError(f"sequence '{sequence}' has no usable frames", path=data.root)
     semantic_map = None
     observations = None
-    if method != "amcl":
+    if method != Method.AMCL:
         from vlmgloc.semantic.semantic_map import SemanticMap
 
         folder = semantic_map_dir if semantic_map_dir is not None else data.root / "semantic_map"
@@ -70,9 +72,9 @@ def localize(
         if mismatch is not None:
             console.print(f"[yellow]warning:[/] {escape(mismatch)}")
         encoder = None
-        if method == "vlmgloc":
+        if method == Method.VLMGLOC:
             encoder = _encoder_for(config, semantic_map, encoder_name, folder)
-        if method == "fcs" and tune_fcs:
+        if method == Method.FCS and tune_fcs:
             tuning = tune_fcs_on_mapping(data, semantic_map, config, np.random.default_rng(seed))
             config.fcs = tuning.best
             console.print(f"FCS-MCL tuned on {tuning.n_queries} mapping frames: "

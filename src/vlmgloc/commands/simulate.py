@@ -8,6 +8,8 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from vlmgloc.categories import Domain, choices
+
 __all__ = ["register"]
 
 
@@ -27,8 +29,8 @@ def simulate_command(
     from vlmgloc.errors import ConfigError
     from vlmgloc.sim import load_sim_config, render_world, simulate
 
-    if domain not in ("grocery", "lab"):
-        raise ConfigError(f"--domain must be grocery or lab, got '{domain}'")
+    if domain not in tuple(Domain):
+        raise ConfigError(f"--domain must be {choices(Domain)}, got '{domain}'")
     cfg = load_sim_config(domain, config)
     console = Console()
     started = time.perf_counter()

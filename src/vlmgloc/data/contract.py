@@ -8,16 +8,17 @@ writer never breaks an older reader.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator, model_validator
 
+from vlmgloc.categories import Domain
+
 __all__ = ["CameraModel", "SensorMount", "Extrinsics", "SequenceLists", "DatasetInfo", "SequenceEvent", "Scan",
            "Frame", "Domain", "FORMAT_VERSION", "MAX_POSITION_M", "KNOWN_FRAME_KEYS"]
 
-Domain = Literal["lab", "grocery"]
 FORMAT_VERSION = 1
 """The newest ``dataset.yaml`` ``format_version`` this reader understands."""
 MAX_POSITION_M = 1.0e7

@@ -23,6 +23,7 @@ from pydantic import ValidationError
 
 from vlmgloc.data.contract import KNOWN_FRAME_KEYS, CameraModel, DatasetInfo, Frame, SequenceEvent
 from vlmgloc.errors import DatasetError, MapError
+from vlmgloc.files import read_mapping
 from vlmgloc.jsonio import dumps_json
 from vlmgloc.maps import OccupancyMap, load_map, save_map
 
@@ -219,19 +220,7 @@ class Dataset:
         path = root / DATASET_FILE
         if not path.is_file():
             raise DatasetError(f"not a dataset: no {DATASET_FILE} in this folder", path=root)
-        try:
-            data = yaml.safe_load(path.read_bytes().decode("utf-8"))
-        except UnicodeDecodeError as error:
-            raise DatasetError(f"not UTF-8 text (byte 0x{error.object[error.start]:02x} at offset {error.start})",
-                               path=path) from None
-        except RecursionError:
-            raise DatasetError("nested too deeply", path=path) from None
-        except yaml.YAMLError as error:
-            mark = getattr(error, "problem_mark", None)
-            raise DatasetError(f"not valid YAML: {getattr(error, 'problem', error)}", path=path,
-                               line=None if mark is None else mark.line + 1) from None
-        if not isinstance(data, dict):
-            raise DatasetError("dataset.yaml must be a mapping", path=path)
+        data = read_mapping(path, DatasetError, what=DATASET_FILE)
         try:
             info = DatasetInfo.model_validate(data)
         except ValidationError as error:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from vlmgloc.categories import Domain
 from vlmgloc.eval.experiment import METHODS, EvaluationRequest, EvaluationResult, evaluate
 from vlmgloc.eval.runner import atomic_write_text
 from vlmgloc.viz.demo_replay import write_demo_replay
@@ -28,7 +29,8 @@ __all__ = ["DemoSettings", "DemoResult", "DOMAINS", "full_settings", "quick_sett
 
 log = logging.getLogger(__name__)
 
-DOMAINS = ("grocery", "lab")
+DOMAINS = (Domain.GROCERY, Domain.LAB)
+"""The demo runs grocery first."""
 _SIM_SEEDS = {"grocery": 1, "lab": 2}
 
 
@@ -71,7 +73,7 @@ def simulate_once(domain: str, folder: Path, trajectories: int, kidnap: bool = F
     from vlmgloc.sim import simulate
 
     settings = {"domain": domain, "seed": _SIM_SEEDS[domain], "n_trajectories": trajectories,
-                "months_later": domain == "lab", "kidnap": kidnap}
+                "months_later": domain == Domain.LAB, "kidnap": kidnap}
     marker = folder / "demo-simulation.json"
     if marker.is_file() and (folder / "dataset.yaml").is_file():
         try:

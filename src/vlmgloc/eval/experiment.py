@@ -17,6 +17,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from vlmgloc.categories import SEMANTIC_METHODS, Method
 from vlmgloc.config import Config, load_config, paper_preset_of, save_config, switch_preset
 from vlmgloc.data.dataset import Dataset
 from vlmgloc.data.tum import read_tum, write_tum
@@ -55,8 +56,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-METHODS = ("vlmgloc", "amcl", "fcs")
-SEMANTIC_METHODS = ("vlmgloc", "fcs")
+METHODS: tuple[Method, ...] = tuple(Method)
 
 
 @dataclass

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import Method, RangeMode
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.mcl import MclLocalizer, capped_range_increment
@@ -27,7 +28,7 @@ from vlmgloc.maps import OccupancyMap
 
 __all__ = ["SemanticObservation", "Estimate", "Localizer", "VlmGlocLocalizer", "make_localizer", "METHODS"]
 
-METHODS = ("vlmgloc", "amcl", "fcs")
+METHODS: tuple[Method, ...] = tuple(Method)
 
 
 class VlmGlocLocalizer(MclLocalizer):
@@ -45,7 +46,7 @@ class VlmGlocLocalizer(MclLocalizer):
 
     # ----------------------------------------------------------------- proposal
     def _range_scorer(self, scan: PreparedScan | None):
-        if scan is None or scan.n_beams == 0 or self.config.semantic.range_mode != "rerank":
+        if scan is None or scan.n_beams == 0 or self.config.semantic.range_mode != RangeMode.RERANK:
             return None
         observation = self._observation
         if observation is not None and observation.capture_offset is not None:
@@ -158,11 +159,11 @@ def make_localizer(method: str, occupancy_map: OccupancyMap, semantic_map: Seman
 
     if method not in METHODS:
         raise LocalizationError(f"unknown localization method '{method}' (choose from {', '.join(METHODS)})")
-    if method == "amcl":
+    if method == Method.AMCL:
         return AmclLocalizer(occupancy_map, config, rng)
     if semantic_map is None:
         raise LocalizationError(f"method '{method}' needs a semantic map (build one with `vlmgloc build-map`)")
-    if method == "fcs":
+    if method == Method.FCS:
         if not semantic_map.class_names:
             raise LocalizationError("the semantic map has no FCS class vocabulary (class_names is empty)")
         return FcsLocalizer(occupancy_map, semantic_map, config, rng)

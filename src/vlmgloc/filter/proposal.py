@@ -15,10 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import RangeMode
 from vlmgloc.config import SemanticFilterConfig
+from vlmgloc.filter.semantic_model import SemanticMapLike
 from vlmgloc.geometry import wrap_angle
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.filter.semantic_model import SemanticMapLike
 
 __all__ = ["ProposalMixture", "build_proposal", "rerank_candidates", "sample_proposal"]
 
@@ -84,7 +85,7 @@ def build_proposal(semantic_map: SemanticMapLike, embedding: NDArray[np.float32]
     means = np.array(semantic_map.poses[idx], dtype=np.float64)
     tau = config.temperature
     logits = tau * scores if config.proposal_logits == "tau_times_cos" else scores / tau
-    if range_scorer is not None and config.range_mode == "rerank":
+    if range_scorer is not None and config.range_mode == RangeMode.RERANK:
         grid = getattr(semantic_map, "grid", None)
         heading_bin = 2.0 * np.pi / grid.heading_bins if grid is not None else 2.0 * np.pi
         cell = grid.spacing if grid is not None else 0.0

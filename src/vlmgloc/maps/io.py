@@ -23,6 +23,7 @@ import yaml
 from PIL import Image, UnidentifiedImageError
 
 from vlmgloc.errors import MapError
+from vlmgloc.files import read_mapping
 from vlmgloc.maps.occupancy import OCCUPIED, UNKNOWN, OccupancyMap
 
 __all__ = ["MapMetadata", "load_map", "load_map_metadata", "save_map", "MODES", "MAX_MAP_PIXELS",
@@ -63,18 +64,7 @@ def _number(data: dict[str, Any], key: str, path: Path, default: float | None = 
 def load_map_metadata(yaml_path: str | Path) -> MapMetadata:
     """Parse and check a map YAML without reading the image."""
     path = Path(yaml_path)
-    if not path.is_file():
-        raise MapError("map YAML not found", path=path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        raise MapError(f"not valid YAML: {getattr(error, 'problem', error)}", path=path,
-                       line=None if mark is None else mark.line + 1) from None
-    except UnicodeDecodeError:
-        raise MapError("not a text YAML file", path=path) from None
-    if not isinstance(data, dict):
-        raise MapError(f"map YAML must be a mapping, got {type(data).__name__}", path=path)
+    data = read_mapping(path, MapError, what="map YAML")
     if "image" not in data or not isinstance(data["image"], str) or not data["image"].strip():
         raise MapError("missing required key 'image' (the PGM/PNG file name)", path=path)
     resolution = _number(data, "resolution", path)

@@ -27,10 +27,10 @@ from vlmgloc.perception.scene import (
     SceneItem,
     item_string,
     normalize_item_text,
+    parse_scene_string,
     scene_items,
     scene_string,
     scene_string_from_annotation,
-    parse_scene_string,
 )
 
 __all__ = [

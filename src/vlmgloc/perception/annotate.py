@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import Domain
 from vlmgloc.data import Dataset, Frame
 from vlmgloc.data.dataset import Sequence
 from vlmgloc.data.depth import load_depth_image, open_image
@@ -184,7 +185,7 @@ class _FrameAnnotator:
                 return self._replayed(line, frame)
             if frame.image is None:
                 return FrameOutcome(line, "skipped", info={"reason": "no image"})
-            if self.domain == "lab":
+            if self.domain == Domain.LAB:
                 return self._lab(line, frame)
             return self._grocery(line, frame)
         except (VlmGlocError, OSError) as error:
@@ -412,7 +413,7 @@ def annotate_sequence(dataset: Dataset, sequence_name: str, client: VlmClient | 
     if (client is None) == (replay is None):
         raise VlmGlocError("annotate needs exactly one of a VLM client or a replay source")
     options = options or AnnotateOptions()
-    if dataset.domain == "grocery" and replay is None and detector is None:
+    if dataset.domain == Domain.GROCERY and replay is None and detector is None:
         raise VlmGlocError("grocery frames need a product detector (--detector-weights or --boxes-file)")
     sequence = dataset.sequence(sequence_name)
     with SequenceLock(sequence.frames_path):

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Union
 
+from vlmgloc.categories import Domain, Perm, choices
 from vlmgloc.errors import AnnotationError
 from vlmgloc.perception.parsing import extract_json, is_cut
 
@@ -48,13 +49,11 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-Perm = Literal["S", "QS", "D"]
-PERM_CODES: tuple[str, ...] = ("S", "QS", "D")
-PERM_TAGS: dict[str, str] = {"S": "Static", "QS": "Quasi-Static", "D": "Dynamic"}
+PERM_CODES: tuple[Perm, ...] = tuple(Perm)
+PERM_TAGS: dict[Perm, str] = {perm: perm.tag for perm in Perm}
 Box = tuple[float, float, float, float]
 """``(y1, x1, y2, x2)`` in normalized 0-1000 image coordinates, y1 <= y2 and x1 <= x2."""
 
-_DOMAINS = ("lab", "grocery")
 _BOX_KEYS = ("box", "box_2d", "bbox", "bounding_box", "box2d")
 _LABEL_KEYS = ("label", "description", "name", "object")
 _PERM_KEYS = ("perm", "permanence", "permanence_tag", "tag")
@@ -67,10 +66,10 @@ _LAB_LIST_KEYS = ("objects", "detections", "items", "results")
 _GROCERY_LIST_KEYS = ("products", "items", "detections", "results")
 _NULL_WORDS = frozenset({"", "null", "none", "n/a", "na", "nil", "unknown", "not visible", "unreadable",
                          "not readable", "-", "--", "?", "unidentified", "unbranded", "no brand"})
-_PERM_WORDS: dict[str, str] = {
-    "s": "S", "static": "S", "structural": "S", "structure": "S", "permanent": "S", "fixed": "S",
-    "qs": "QS", "quasistatic": "QS", "quasi": "QS", "semistatic": "QS", "movable": "QS", "moveable": "QS",
-    "d": "D", "dynamic": "D", "transient": "D",
+_PERM_WORDS: dict[str, Perm] = {
+    **dict.fromkeys(("s", "static", "structural", "structure", "permanent", "fixed"), Perm.STATIC),
+    **dict.fromkeys(("qs", "quasistatic", "quasi", "semistatic", "movable", "moveable"), Perm.QUASI_STATIC),
+    **dict.fromkeys(("d", "dynamic", "transient"), Perm.DYNAMIC),
 }
 _LABEL_TAG = re.compile(
     r"^\s*(?:\[\s*(static|quasi[-\s_]?static|dynamic|qs|s|d|blurry|blurred|unclear|unreadable)\s*\]"
@@ -164,14 +163,14 @@ class ParseResult:
 
 
 def _check_domain(domain: str) -> None:
-    if domain not in _DOMAINS:
-        raise AnnotationError(f"unknown annotation domain '{domain}' (choose 'lab' or 'grocery')")
+    if domain not in tuple(Domain):
+        raise AnnotationError(f"unknown annotation domain '{domain}' (choose {choices(Domain)})")
 
 
 def empty_annotation(domain: str) -> Annotation:
     """An annotation with nothing in it (grocery: not suitable for localization)."""
     _check_domain(domain)
-    return LabAnnotation(()) if domain == "lab" else GroceryAnnotation((), suitable_for_localization=False)
+    return LabAnnotation(()) if domain == Domain.LAB else GroceryAnnotation((), suitable_for_localization=False)
 
 
 def _pick(item: dict[str, Any], keys: tuple[str, ...]) -> tuple[bool, Any]:
@@ -245,7 +244,7 @@ def _number(value: Any, allow_percent: bool = False, allow_unit: str | None = No
     return number, percent
 
 
-def normalize_perm(value: Any) -> str | None:
+def normalize_perm(value: Any) -> Perm | None:
     """``"S"``/``"QS"``/``"D"`` for any usual spelling (``[Static]``, ``quasi static``, ``QS``), else None."""
     if not isinstance(value, str):
         return None
@@ -428,8 +427,8 @@ def _grocery_product(item: Any, index: int, where: str, problems: list[str]) -> 
 
 def _items_of(data: Any, domain: str, problems: list[str], repairs: list[str]) -> tuple[list[Any], dict[str, Any] | None]:
     """The list of items in a top-level value, and the top-level object it came from (if any)."""
-    list_keys = _LAB_LIST_KEYS if domain == "lab" else _GROCERY_LIST_KEYS
-    item_keys = _LABEL_KEYS if domain == "lab" else _NAME_KEYS
+    list_keys = _LAB_LIST_KEYS if domain == Domain.LAB else _GROCERY_LIST_KEYS
+    item_keys = _LABEL_KEYS if domain == Domain.LAB else _NAME_KEYS
     if isinstance(data, list):
         return data, None
     if not isinstance(data, dict):
@@ -465,12 +464,12 @@ def _build(data: Any, domain: str, problems: list[str], repairs: list[str]) -> t
     dropped = 0
     for index, item in enumerate(items):
         where = f"item {index}"
-        parsed = _lab_object(item, where, problems) if domain == "lab" else _grocery_product(item, index, where, problems)
+        parsed = _lab_object(item, where, problems) if domain == Domain.LAB else _grocery_product(item, index, where, problems)
         if parsed is None:
             dropped += 1
         else:
             kept.append(parsed)
-    if domain == "lab":
+    if domain == Domain.LAB:
         return LabAnnotation(tuple(kept)), len(kept), dropped
     suitable: bool | None = None
     if top is not None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 
+from vlmgloc.categories import Domain
 from vlmgloc.errors import AnnotationError
 
 __all__ = [
@@ -207,8 +208,8 @@ def grocery_category_of(text: str | None) -> str | None:
 
 def class_vocabulary(domain: str) -> list[str]:
     """The fixed class list of a domain, in a stable order (the FCS class-vector axis)."""
-    if domain == "lab":
+    if domain == Domain.LAB:
         return list(LAB_CLASSES)
-    if domain == "grocery":
+    if domain == Domain.GROCERY:
         return list(GROCERY_CATEGORIES)
     raise AnnotationError(f"unknown domain '{domain}' (choose 'lab' or 'grocery')")

@@ -15,7 +15,6 @@ candidate axis; ``layout`` forces one where a model is ambiguous.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.errors import MissingDependencyError, VlmGlocError
+from vlmgloc.files import read_mapping
 
 if TYPE_CHECKING:
     from PIL import Image
@@ -255,14 +255,7 @@ class BoxesFromFile:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        if not self.path.is_file():
-            raise VlmGlocError("boxes file not found", path=self.path)
-        try:
-            data = json.loads(self.path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as error:
-            raise VlmGlocError(f"not valid JSON ({error.msg})", path=self.path, line=error.lineno) from None
-        if not isinstance(data, dict):
-            raise VlmGlocError("a boxes file must be a JSON object mapping image paths to box lists", path=self.path)
+        data = read_mapping(self.path, VlmGlocError, what="boxes file (image path -> box list)", file_format="json")
         self.boxes: dict[str, list[Detection]] = {}
         for image, boxes in data.items():
             if not isinstance(boxes, list):

@@ -22,7 +22,6 @@ instead of stalling both (see ``benchmarks/bench_encoder.py``).
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import os
 import re
@@ -37,6 +36,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.config import EncoderConfig
 from vlmgloc.errors import EncoderError, MissingDependencyError
+from vlmgloc.files import read_mapping
 
 __all__ = [
     "EMBEDDING_DIM",
@@ -206,13 +206,7 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
     path = folder / ADAPTER_MANIFEST
     if not path.is_file():
         raise EncoderError(f"adapter folder has no {ADAPTER_MANIFEST}", path=folder)
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise EncoderError(f"not valid JSON ({error.msg})", path=path, line=error.lineno) from None
-    if not isinstance(data, dict):
-        raise EncoderError("manifest must be a JSON object", path=path)
-    return data
+    return read_mapping(path, EncoderError, what="manifest")
 
 
 _MODEL_CACHE: dict[tuple[str, str | None, str], Any] = {}

@@ -24,6 +24,7 @@ from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from vlmgloc.categories import Domain
 from vlmgloc.config import PerceptionConfig, SemanticMapConfig
 from vlmgloc.data.depth import box_depth, load_depth_image
 from vlmgloc.errors import DatasetError, SemanticMapError
@@ -317,7 +318,7 @@ def detections_from_dataset(dataset: Any, perception: PerceptionConfig, progress
 def _compared_text(text: str, domain: str) -> str:
     """The part of an item text that identifies the object: a grocery item's product name (before
     ", brand, category", which neighbours on a shelf share), a lab item's whole label."""
-    return text.split(", ")[0] if domain == "grocery" else text
+    return text.split(", ")[0] if domain == Domain.GROCERY else text
 
 
 def _majority(values: list[Any], preference: tuple[Any, ...] = ()) -> Any:
@@ -414,7 +415,7 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     same_class = (cls_id[a] >= 0) & (cls_id[a] == cls_id[b])
     compatible = (cls_id[a] < 0) | (cls_id[b] < 0) | same_class
     keep = similar & compatible
-    if detections.domain == "lab" and (same_class & ~similar).any():
+    if detections.domain == Domain.LAB and (same_class & ~similar).any():
         # VLM rewordings of one lab object can share few words; its class vouches for it
         relief = same_class & ~similar
         ta, tb = text_id[a[relief]], text_id[b[relief]]

@@ -9,7 +9,6 @@ a table lookup, and ``cell_of`` is pure index arithmetic through a dense (rows, 
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
@@ -24,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from vlmgloc.config import Config
 from vlmgloc.data.contract import CameraModel
 from vlmgloc.errors import SemanticMapError
+from vlmgloc.files import read_mapping
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.landmarks import Landmark, build_landmarks, camera_mount_of
 from vlmgloc.semantic.retrieval import FaissStringIndex, canonical_top_k, string_scores
@@ -409,15 +409,10 @@ class SemanticMap:
                 dataset = folder.parent if (folder.parent / "dataset.yaml").is_file() else "DATASET"
                 raise SemanticMapError(f"no semantic map here ({path.name} is missing): build one with "
                                        f"`vlmgloc build-map {dataset}`", path=folder)
-        try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as error:
-            raise SemanticMapError(f"not valid JSON ({error.msg})", path=meta_path, line=error.lineno) from None
-        except (UnicodeDecodeError, RecursionError, OSError) as error:
-            raise SemanticMapError(f"cannot read: {type(error).__name__}", path=meta_path) from None
-        if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
+        meta = read_mapping(meta_path, SemanticMapError, what=META_FILE)
+        if meta.get("format_version") != FORMAT_VERSION:
             raise SemanticMapError(
-                f"unsupported semantic map format_version {meta.get('format_version') if isinstance(meta, dict) else None!r}"
+                f"unsupported semantic map format_version {meta.get('format_version')!r}"
                 f" (this vlmgloc reads {FORMAT_VERSION})", path=meta_path,
             )
         fingerprint = str(meta.get("encoder", {}).get("fingerprint", ""))

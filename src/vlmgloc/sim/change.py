@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from vlmgloc.categories import Domain
 from vlmgloc.sim.catalog import CATALOGUE
 from vlmgloc.sim.config import ChangeConfig
 from vlmgloc.sim.lab_vocab import MONITOR_STATES, WHITEBOARD_NOTES, canonical_description, draw_attributes
@@ -161,7 +162,7 @@ def apply_month_change(world: World, cfg: ChangeConfig, rng: np.random.Generator
     log.removed = sorted(removed_ids)
 
     added: list[WorldObject] = []
-    if world.domain == "grocery":
+    if world.domain == Domain.GROCERY:
         stocked = {o.attributes["product_name"] for o in new.objects if o.cls == "product"}
         slots = [o for o in to_remove if o.cls == "product"]
         for k, slot in enumerate(slots[:n_add]):

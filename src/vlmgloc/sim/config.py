@@ -11,11 +11,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from vlmgloc.categories import Domain
 from vlmgloc.config import deep_merge
 from vlmgloc.errors import ConfigError
+from vlmgloc.files import read_mapping
 from vlmgloc.odometry import Alphas, OdometryNoise
 
 __all__ = [
@@ -209,7 +210,7 @@ class KidnapConfig(_Section):
 class SimConfig(_Section):
     """One domain's simulator settings."""
 
-    domain: Literal["lab", "grocery"]
+    domain: Domain
     frame_rate_hz: float = Field(5.0, gt=0.0)
     test_duration_s: tuple[float, float] = Field((60.0, 120.0), description="length range of a test chunk")
     kidnap: KidnapConfig = Field(default_factory=KidnapConfig)
@@ -291,16 +292,7 @@ def load_sim_config(domain: str, path: str | Path | None = None, overrides: dict
     data = _DEFAULTS[domain]()
     if path is not None:
         path = Path(path)
-        if not path.is_file():
-            raise ConfigError("simulator config file not found", path=path)
-        try:
-            loaded = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as error:
-            mark = getattr(error, "problem_mark", None)
-            raise ConfigError(f"not valid YAML: {getattr(error, 'problem', error)}", path=path,
-                              line=None if mark is None else mark.line + 1) from None
-        if not isinstance(loaded, dict):
-            raise ConfigError("simulator config must be a YAML mapping", path=path)
+        loaded = read_mapping(path, ConfigError, what="simulator config file", empty_ok=True)
         if loaded.get("domain", domain) != domain:
             raise ConfigError(f"config is for domain '{loaded['domain']}', not '{domain}'", path=path)
         data = deep_merge(data, loaded)

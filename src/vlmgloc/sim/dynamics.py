@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import Domain
 from vlmgloc.sim.config import MotionProfile, SimConfig
 from vlmgloc.sim.lab_vocab import DYNAMIC_MODELS, canonical_description, draw_attributes
 from vlmgloc.sim.trajectory import random_route, route_keyframes
@@ -90,7 +91,7 @@ def draw_dynamics(world: World, cfg: SimConfig, duration_s: float, rng: np.rando
         kf = route_keyframes(world.nodes[route], walker, rng)
         kf[:, 0] -= float(rng.uniform(0.0, min(20.0, kf[-1, 0])))
         dyn.tracks.append(kf)
-        if world.domain == "lab":
+        if world.domain == Domain.LAB:
             dyn.people.append(_dyn("person", p, 0.0, 0.0, (0.0, 1.75), 0.5, rng))
     discs = []
     n_carts = int(rng.integers(dcfg.carts[0], dcfg.carts[1] + 1))
@@ -100,7 +101,7 @@ def draw_dynamics(world: World, cfg: SimConfig, duration_s: float, rng: np.rando
         if spot is None:
             continue
         discs.append(spot)
-        if world.domain == "lab":
+        if world.domain == Domain.LAB:
             dyn.objects.append(_dyn("cart", c, spot[0], spot[1], (0.0, 0.95), 0.8, rng, slack=0.4))
         elif products:
             for k in range(int(rng.integers(3, 7))):
@@ -110,7 +111,7 @@ def draw_dynamics(world: World, cfg: SimConfig, duration_s: float, rng: np.rando
                     y=spot[1] + float(rng.normal(0, 0.08)), perm="D", z=(0.55, 0.85), width_m=0.2,
                     attributes=dict(src.attributes), slack_m=0.4, description=src.description))
     dyn.discs = np.asarray(discs, dtype=np.float64).reshape(-1, 2)
-    if world.domain == "lab":
+    if world.domain == Domain.LAB:
         free_area = occ.free_area_m2
         chairs = [o for o in world.objects if o.cls == "chair"]
         desks_items = [o for o in world.objects if o.cls == "monitor"]

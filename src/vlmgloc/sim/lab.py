@@ -25,7 +25,12 @@ import numpy as np
 from vlmgloc.errors import ConfigError
 from vlmgloc.sim.config import LabWorldConfig
 from vlmgloc.sim.lab_vocab import (
-    BANNER_TEXTS, MODELS, PERSON_NAMES, WHITEBOARD_NOTES, canonical_description, draw_attributes,
+    BANNER_TEXTS,
+    MODELS,
+    PERSON_NAMES,
+    WHITEBOARD_NOTES,
+    canonical_description,
+    draw_attributes,
 )
 from vlmgloc.sim.world import GridCanvas, World, WorldObject
 

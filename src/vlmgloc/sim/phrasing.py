@@ -19,7 +19,12 @@ import numpy as np
 from vlmgloc.sim.catalog import BRAND_VARIANTS, CATALOGUE, CATEGORY_NEIGHBOURS, NAME_VARIANTS
 from vlmgloc.sim.config import GroceryVlmConfig, VlmNoiseConfig
 from vlmgloc.sim.lab_vocab import (
-    CLASS_CONFUSIONS, COLOUR_CONFUSIONS, COLOUR_SYNONYMS, HALLUCINATIONS, MATERIAL_SYNONYMS, NOUN_SYNONYMS,
+    CLASS_CONFUSIONS,
+    COLOUR_CONFUSIONS,
+    COLOUR_SYNONYMS,
+    HALLUCINATIONS,
+    MATERIAL_SYNONYMS,
+    NOUN_SYNONYMS,
 )
 
 __all__ = ["misread", "garble", "describe_lab", "describe_product", "wrong_product_guess", "false_crop",

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from vlmgloc.categories import Domain
 from vlmgloc.data import Dataset
 from vlmgloc.errors import DatasetError, MissingDependencyError
 from vlmgloc.maps import OccupancyMap
@@ -80,14 +81,14 @@ def render_world(dataset_or_world: Dataset | World | str | Path, path: str | Pat
     extent = (x0, x0 + occ.width * occ.resolution, y0, y0 + occ.height * occ.resolution)
     ax.imshow(shade, origin="lower", cmap="gray", vmin=0, vmax=1, extent=extent, interpolation="nearest")
 
-    key = "category" if domain == "grocery" else None
+    key = "category" if domain == Domain.GROCERY else None
     labels = [str(o.attributes.get(key, o.cls)) if key else o.cls for o in objects]
     classes = sorted(set(labels))
     colours = _class_colours(classes)
     xy = np.array([[o.x, o.y] for o in objects]).reshape(-1, 2)
     for cls in classes:
         mask = np.array([lab == cls for lab in labels])
-        ax.scatter(xy[mask, 0], xy[mask, 1], s=9 if domain == "grocery" else 22, color=colours[cls],
+        ax.scatter(xy[mask, 0], xy[mask, 1], s=9 if domain == Domain.GROCERY else 22, color=colours[cls],
                    label=f"{cls} ({int(mask.sum())})", edgecolors="none", zorder=3)
     if graph is not None:
         nodes, edges = graph

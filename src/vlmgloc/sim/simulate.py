@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import Domain
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter
 from vlmgloc.errors import ConfigError
 from vlmgloc.geometry import se2_compose, se2_relative
@@ -62,7 +63,7 @@ class SequencePlan:
 
 
 def make_world(cfg: SimConfig, rng: np.random.Generator) -> World:
-    return make_grocery_world(cfg.grocery, rng) if cfg.domain == "grocery" else make_lab_world(cfg.lab, rng)
+    return make_grocery_world(cfg.grocery, rng) if cfg.domain == Domain.GROCERY else make_lab_world(cfg.lab, rng)
 
 
 def camera_model(cfg: SimConfig) -> CameraModel:
@@ -209,7 +210,7 @@ def render_sequence(world: World, plan: SequencePlan, cfg: SimConfig, rng: np.ra
         pose = plan.gt[f]
         anns = []
         for _ in range(passes):
-            if cfg.domain == "lab":
+            if cfg.domain == Domain.LAB:
                 anns.append(lab_annotation(sightings[f], bool(blurred[f]), cfg.camera, cfg.vlm, rng))
             else:
                 anns.append(grocery_annotation(pose, sightings[f], bool(blurred[f]), camera, cfg.camera, cfg.vlm,

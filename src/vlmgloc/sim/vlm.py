@@ -23,7 +23,11 @@ from numpy.typing import NDArray
 from vlmgloc.data import CameraModel
 from vlmgloc.sim.config import CameraConfig, GroceryVlmConfig, VlmNoiseConfig
 from vlmgloc.sim.phrasing import (
-    describe_lab, describe_product, false_crop, hallucinated_label, wrong_product_guess,
+    describe_lab,
+    describe_product,
+    false_crop,
+    hallucinated_label,
+    wrong_product_guess,
 )
 from vlmgloc.sim.world import WorldObject
 

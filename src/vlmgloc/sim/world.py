@@ -19,10 +19,7 @@ from numpy.typing import NDArray
 from vlmgloc.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 from vlmgloc.jsonio import dumps_json
 
-__all__ = ["WorldObject", "World", "GridCanvas", "PERMS"]
-
-PERMS = ("S", "QS", "D")
-
+__all__ = ["WorldObject", "World", "GridCanvas"]
 
 @dataclass
 class WorldObject:

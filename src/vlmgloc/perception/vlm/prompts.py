@@ -14,6 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from vlmgloc.categories import Domain
 from vlmgloc.errors import ConfigError
 
 __all__ = [
@@ -26,7 +27,7 @@ __all__ = [
     "response_schema",
 ]
 
-DOMAINS = ("lab", "grocery")
+DOMAINS: tuple[Domain, ...] = tuple(Domain)
 
 REASK_SUFFIX = (
     "\n\nYour previous answer could not be read as the JSON requested above. "
@@ -108,7 +109,7 @@ _GROCERY_PRODUCT: dict[str, Any] = {
 def response_schema(domain: str) -> dict[str, Any]:
     """JSON schema of the answer each prompt asks for (lab: an array of objects; grocery: an object)."""
     _check_domain(domain)
-    if domain == "lab":
+    if domain == Domain.LAB:
         return {"type": "array", "items": copy.deepcopy(_LAB_OBJECT)}
     return copy.deepcopy({
         "type": "object",

@@ -14,6 +14,7 @@ import hashlib
 import threading
 from typing import Any
 
+from vlmgloc.categories import Domain
 from vlmgloc.data import Dataset, Frame
 from vlmgloc.errors import VlmBackendError
 from vlmgloc.jsonio import dumps_json
@@ -31,7 +32,7 @@ _TIME_TOLERANCE_S = 1e-6
 
 def annotation_as_answer_text(annotation: dict[str, Any], domain: str) -> str:
     """The answer text the domain's prompt asks for, rebuilt from a stored annotation dict."""
-    if domain == "lab":
+    if domain == Domain.LAB:
         objects = annotation.get("objects", annotation if isinstance(annotation, list) else [])
         return dumps_json(objects, compact=False)
     return dumps_json({

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import Domain
 from vlmgloc.config import Config
 from vlmgloc.errors import AnnotationError, ConfigError
 from vlmgloc.perception.scene import parse_scene_string
@@ -47,7 +48,7 @@ __all__ = [
 def _class_function(domain: str) -> Callable[[str], str | None]:
     from vlmgloc.perception.classes import grocery_category_of, lab_class_of
 
-    return lab_class_of if domain == "lab" else grocery_category_of
+    return lab_class_of if domain == Domain.LAB else grocery_category_of
 
 
 def render_style(config: Config) -> RenderStyle:

@@ -1,0 +1,60 @@
+"""The project's closed sets of names, defined once as ``str``-valued enums.
+
+Each member *is* its string (``Domain.LAB == "lab"``, ``f"{Domain.LAB}" == "lab"``), so YAML, JSON
+and command-line values keep working unchanged; pydantic fields of these types accept the plain
+strings and reject anything else with the list of choices.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+__all__ = ["Domain", "Method", "SEMANTIC_METHODS", "RangeMode", "Perm", "choices"]
+
+
+class Domain(StrEnum):
+    """The two kinds of environment, which differ in their VLM front end and parameter preset."""
+
+    LAB = "lab"
+    GROCERY = "grocery"
+
+
+class Method(StrEnum):
+    """Localization methods: ours, the range-only AMCL baseline, and the FCS-MCL class-vector baseline."""
+
+    VLMGLOC = "vlmgloc"
+    AMCL = "amcl"
+    FCS = "fcs"
+
+
+SEMANTIC_METHODS: tuple[Method, ...] = (Method.VLMGLOC, Method.FCS)
+"""The methods that need a semantic map."""
+
+
+class RangeMode(StrEnum):
+    """How the range model enters VLM-GLoc's weights (``config.semantic.range_mode``)."""
+
+    REWEIGHT = "reweight"
+    RERANK = "rerank"
+
+
+class Perm(StrEnum):
+    """Permanence of a lab object (Section 4.1): static, quasi-static (moves between visits), dynamic."""
+
+    STATIC = "S"
+    QUASI_STATIC = "QS"
+    DYNAMIC = "D"
+
+    @property
+    def tag(self) -> str:
+        """The word written in scene strings: ``[Static]``, ``[Quasi-Static]``, ``[Dynamic]``."""
+        return _TAGS[self]
+
+
+_TAGS = {Perm.STATIC: "Static", Perm.QUASI_STATIC: "Quasi-Static", Perm.DYNAMIC: "Dynamic"}
+
+
+def choices(kind: type[StrEnum]) -> str:
+    """``"a, b or c"``: the members of ``kind`` for an error message."""
+    values = [member.value for member in kind]
+    return values[0] if len(values) == 1 else ", ".join(values[:-1]) + " or " + values[-1]

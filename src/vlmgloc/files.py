@@ -1,0 +1,69 @@
+"""Reading the YAML and JSON files of the project with ``path:line`` errors, in one place.
+
+Every reader of a settings, dataset, map, manifest or boxes file goes through :func:`read_mapping`,
+so a broken file always gives the same kind of message (``path:line: not valid YAML: ...``) in the
+error type of the reader's layer.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from vlmgloc.errors import VlmGlocError
+
+__all__ = ["read_mapping"]
+
+
+def read_mapping(
+    path: str | Path,
+    error_type: type[VlmGlocError],
+    *,
+    what: str = "file",
+    empty_ok: bool = False,
+    missing_path: str | Path | None = None,
+    file_format: Literal["yaml", "json"] | None = None,
+) -> dict[str, Any]:
+    """The top-level mapping of a YAML file, or of a JSON file (``.json``), as a dict.
+
+    Args:
+        path: the file.
+        error_type: the :class:`VlmGlocError` subclass to raise.
+        what: the file's name in messages (``"config file"`` -> ``config file not found``).
+        empty_ok: an empty YAML file is ``{}`` instead of an error.
+        missing_path: the path a "not found" error names (default: ``path``; e.g. the folder that lacks it).
+        file_format: ``"yaml"`` or ``"json"`` whatever the suffix (default: JSON for ``.json``, else YAML).
+
+    Raises:
+        error_type: the file is missing, not text, not valid YAML/JSON (with its line), or not a mapping.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise error_type(f"{what} not found", path=missing_path if missing_path is not None else path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise error_type("not a text file", path=path) from None
+    data: Any
+    if (file_format or ("json" if path.suffix.lower() == ".json" else "yaml")) == "json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise error_type(f"not valid JSON ({error.msg})", path=path, line=error.lineno) from None
+        kind = "a JSON object"
+    else:
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            mark = getattr(error, "problem_mark", None)
+            raise error_type(f"not valid YAML: {getattr(error, 'problem', None) or error}", path=path,
+                             line=None if mark is None else mark.line + 1) from None
+        kind = "a YAML mapping"
+    if data is None and empty_ok:
+        return {}
+    if not isinstance(data, dict):
+        raise error_type(f"{what} must be {kind}, got {type(data).__name__}", path=path)
+    return data
