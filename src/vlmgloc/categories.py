@@ -8,18 +8,36 @@ strings and reject anything else with the list of choices.
 from __future__ import annotations
 
 from enum import StrEnum
+from typing import Any
 
 __all__ = ["Domain", "Method", "SEMANTIC_METHODS", "RangeMode", "Perm", "choices"]
 
 
-class Domain(StrEnum):
+class _Category(StrEnum):
+    """A ``StrEnum`` that pydantic validates as an enum and serializes as its plain string.
+
+    Serializing by value also accepts a field whose default was given as the bare string.
+    """
+
+    @classmethod
+    def __get_pydantic_core_schema__(cls, source: type[Any], handler: Any) -> Any:
+        from pydantic_core import core_schema
+
+        schema = handler(source)
+        schema["serialization"] = core_schema.plain_serializer_function_ser_schema(
+            lambda value, info: str(value) if info.mode == "json" else value, info_arg=True
+        )
+        return schema
+
+
+class Domain(_Category):
     """The two kinds of environment, which differ in their VLM front end and parameter preset."""
 
     LAB = "lab"
     GROCERY = "grocery"
 
 
-class Method(StrEnum):
+class Method(_Category):
     """Localization methods: ours, the range-only AMCL baseline, and the FCS-MCL class-vector baseline."""
 
     VLMGLOC = "vlmgloc"
@@ -31,14 +49,14 @@ SEMANTIC_METHODS: tuple[Method, ...] = (Method.VLMGLOC, Method.FCS)
 """The methods that need a semantic map."""
 
 
-class RangeMode(StrEnum):
+class RangeMode(_Category):
     """How the range model enters VLM-GLoc's weights (``config.semantic.range_mode``)."""
 
     REWEIGHT = "reweight"
     RERANK = "rerank"
 
 
-class Perm(StrEnum):
+class Perm(_Category):
     """Permanence of a lab object (Section 4.1): static, quasi-static (moves between visits), dynamic."""
 
     STATIC = "S"

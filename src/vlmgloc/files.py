@@ -24,7 +24,6 @@ def read_mapping(
     *,
     what: str = "file",
     empty_ok: bool = False,
-    missing_path: str | Path | None = None,
     file_format: Literal["yaml", "json"] | None = None,
 ) -> dict[str, Any]:
     """The top-level mapping of a YAML file, or of a JSON file (``.json``), as a dict.
@@ -34,7 +33,6 @@ def read_mapping(
         error_type: the :class:`VlmGlocError` subclass to raise.
         what: the file's name in messages (``"config file"`` -> ``config file not found``).
         empty_ok: an empty YAML file is ``{}`` instead of an error.
-        missing_path: the path a "not found" error names (default: ``path``; e.g. the folder that lacks it).
         file_format: ``"yaml"`` or ``"json"`` whatever the suffix (default: JSON for ``.json``, else YAML).
 
     Raises:
@@ -42,7 +40,7 @@ def read_mapping(
     """
     path = Path(path)
     if not path.is_file():
-        raise error_type(f"{what} not found", path=missing_path if missing_path is not None else path)
+        raise error_type(f"{what} not found", path=path)
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
@@ -61,7 +59,7 @@ def read_mapping(
             mark = getattr(error, "problem_mark", None)
             raise error_type(f"not valid YAML: {getattr(error, 'problem', None) or error}", path=path,
                              line=None if mark is None else mark.line + 1) from None
-        kind = "a YAML mapping"
+        kind = "a mapping"
     if data is None and empty_ok:
         return {}
     if not isinstance(data, dict):
