@@ -103,7 +103,7 @@ def main() -> int:
                           occupancy, cfg.fov_deg, cfg.max_range_m)
     p = config.perception
     scenes, t_str = _timed("scene strings", cell_scenes, table, grid.n_cells, landmarks, p.include_perm_tags,
-                           p.scene_order, p.max_scene_items)
+                           p.max_scene_items)
     embeddings, t_enc = _timed("encoding distinct strings", encode_unique, scenes.strings, encoder, 256, False)
     from vlmgloc.perception.classes import class_vocabulary
 

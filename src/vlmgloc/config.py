@@ -68,9 +68,6 @@ class PerceptionConfig(_Section):
     drop_blurry: bool = Field(True, description="grocery: drop is_blurry crops (off = 'retained blurry crops' ablation)")
     include_perm_tags: bool = Field(True, description="prefix items with [Static]/[Quasi-Static] tags")
     include_brand_category: bool = Field(True, description="grocery: 'name, brand, category' per product")
-    scene_order: Literal["alphabetical", "bearing"] = Field(
-        "alphabetical", description="item order in a scene string (alphabetical is viewpoint-independent)"
-    )
     max_scene_items: int = Field(24, ge=1, description="keep the nearest N items (MiniLM reads 256 tokens)")
 
 
@@ -179,9 +176,6 @@ class SemanticFilterConfig(_Section):
     range_log_cap: float | None = Field(
         0.5, description="grocery: adaptive cap, the median particle's range log-weight gap to the best per update"
     )
-    proposal_logits: Literal["tau_times_cos", "cos_over_tau"] = Field(
-        "tau_times_cos", description="inverse proposal mixture weights exp(tau*s) (default) or the literal exp(s/tau)"
-    )
     rerank_heading_steps: int = Field(5, ge=1, description="rerank: headings tried across one heading bin")
     rerank_xy_steps: int = Field(3, ge=1, description="rerank: positions tried per axis across one grid cell")
 
@@ -196,9 +190,6 @@ class RecoveryConfig(_Section):
     inject_fraction: float = Field(0.3, ge=0.0, le=1.0)
     uniform_share: float = Field(0.2, ge=0.0, le=1.0, description="of the injected particles, share drawn uniformly")
     cooldown: int = Field(10, ge=0, description="frames between two recoveries")
-    trigger: Literal["either", "both"] = Field(
-        "either", description="recover when the semantic or the range signal is low ('either'), or both"
-    )
     alpha_slow: float = Field(0.001, gt=0.0, le=1.0, description="AMCL (Augmented MCL) long-term likelihood average rate")
     alpha_fast: float = Field(0.1, gt=0.0, le=1.0, description="AMCL (Augmented MCL) short-term likelihood average rate")
 
@@ -223,9 +214,6 @@ class FinetuneConfig(_Section):
     lora_dropout: float = Field(0.1, ge=0.0, lt=1.0)
     target_modules: tuple[str, ...] = Field(("query", "key", "value"), description="BERT attention projections given LoRA")
     margin: float = Field(0.5, gt=0.0)
-    distance: Literal["cosine", "euclidean"] = Field(
-        "cosine", description="triplet distance: 1 - cos (the filter's similarity) or |a - b| of unit vectors"
-    )
     epochs: int = Field(30, ge=1)
     batch_size: int = Field(32, ge=1)
     learning_rate: float = Field(2e-5, gt=0.0)

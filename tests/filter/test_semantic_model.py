@@ -40,15 +40,12 @@ def test_semantic_log_likelihood_is_tau_times_cosine(setting):
     assert cos[2] == 0.0 and query.best_score == pytest.approx(1.0, abs=1e-6)
 
 
-def test_proposal_weights_sharp_by_default_and_nearly_flat_when_literal(setting):
+def test_proposal_weights_are_as_sharp_as_the_likelihood(setting):
     occupancy, encoder, smap = setting
     emb = encoder.encode([world.scene_texts(occupancy, np.array([[1.5, 1.2, 0.0]]))[0]])[0]
     sharp = build_proposal(smap, emb, SemanticFilterConfig())
-    literal = build_proposal(smap, emb, SemanticFilterConfig(proposal_logits="cos_over_tau"))
     assert sharp.weights.sum() == pytest.approx(1.0) and len(sharp.weights) == 400
     ratio_sharp = sharp.weights.max() / sharp.weights.min()
-    ratio_literal = literal.weights.max() / literal.weights.min()
-    assert ratio_literal == pytest.approx(np.exp((sharp.scores.max() - sharp.scores.min()) / 10.0), rel=1e-6)
     assert ratio_sharp == pytest.approx(np.exp(10.0 * (sharp.scores.max() - sharp.scores.min())), rel=1e-5)
     samples = sample_proposal(sharp, 2000, SemanticFilterConfig(), np.random.default_rng(0), occupancy)
     assert occupancy.is_free(samples[:, :2]).all()

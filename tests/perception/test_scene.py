@@ -9,7 +9,6 @@ import pytest
 
 from vlmgloc.config import PerceptionConfig, preset
 from vlmgloc.data import CameraModel
-from vlmgloc.errors import AnnotationError
 from vlmgloc.perception import (
     GroceryAnnotation,
     GroceryProduct,
@@ -60,26 +59,20 @@ def test_order_is_independent_of_annotation_order() -> None:
     cfg = preset("lab").perception
     strings = {scene_string_from_annotation(LabAnnotation(perm), cfg) for perm in itertools.permutations(LAB.objects)}
     assert len(strings) == 1
-    bearing_cfg = PerceptionConfig(scene_order="bearing")
-    strings = {scene_string_from_annotation(LabAnnotation(p), bearing_cfg, CAMERA) for p in itertools.permutations(LAB.objects)}
-    assert len(strings) == 1
 
 
-def test_bearing_order_is_left_to_right() -> None:
+def test_items_carry_their_bearing_from_the_camera_model() -> None:
     items = scene_items(LAB, PerceptionConfig(), CAMERA)
     bearings = {item.text: item.bearing for item in items}
     assert bearings["light-brown wooden door with metal kick plate"] == pytest.approx(math.atan(400 / 500))
     assert bearings["Black mesh office chair"] == pytest.approx(0.0)
-    text = scene_string(items, include_perm_tags=False, order="bearing")
-    assert text.split("; ")[0] == "light-brown wooden door with metal kick plate"
-    assert text.split("; ")[-1].startswith("yellow metal")
 
 
-def test_items_without_camera_have_no_bearing_and_sort_after() -> None:
+def test_items_without_camera_have_no_bearing() -> None:
     items = scene_items(LAB, PerceptionConfig())
     assert all(item.bearing is None for item in items)
     mixed = [SceneItem("b", "S", None, None), SceneItem("a", "S", None, None), SceneItem("z", "S", None, 0.2)]
-    assert scene_string(mixed, include_perm_tags=False, order="bearing") == "z; a; b"
+    assert scene_string(mixed, include_perm_tags=False) == "a; b; z"
 
 
 def test_max_items_keeps_the_nearest() -> None:
@@ -140,11 +133,6 @@ def test_map_and_query_strings_agree_for_the_same_scene() -> None:
     expected = scene_string_from_annotation(LAB, cfg)
     assert scene_string_from_annotation(annotation_from_dict(as_dict, "lab"), cfg) == expected
     assert scene_string_from_annotation(from_text.annotation, cfg) == expected
-
-
-def test_unknown_order_is_an_error() -> None:
-    with pytest.raises(AnnotationError, match="unknown scene order"):
-        scene_string([SceneItem("a")], order="random")
 
 
 def test_hand_built_items_are_normalized_like_parsed_ones() -> None:

@@ -38,7 +38,7 @@ def test_build_strings_match_the_shared_scene_string(built):
     for cell in rng.choice(sm.n_cells, 40, replace=False):
         visible = table.of_cell(int(cell))
         items = [SceneItem(sm.landmarks[j].label, sm.landmarks[j].perm) for j in visible]
-        assert sm.strings[sm.string_index[cell]] == scene_string(items, True, "alphabetical", 24)
+        assert sm.strings[sm.string_index[cell]] == scene_string(items, True, 24)
     np.testing.assert_allclose(sm.string_embeddings, HashingEncoder().encode(sm.strings), atol=1e-6)
 
 

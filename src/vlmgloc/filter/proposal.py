@@ -1,9 +1,8 @@
 """The inverse semantic proposal q(x | I_t): a Gaussian mixture around the top-K map cells.
 
-Mixture weights are ``pi_k ∝ exp(tau * s_k)`` by default (``proposal_logits = "tau_times_cos"``), the
-same sharpness as the semantic likelihood ``exp(tau * cos)``; ``"cos_over_tau"`` gives the paper's
-literal ``exp(s_k / tau)``, which with cosines in [-1, 1] and tau = 10 is nearly uniform over the
-top-K. In the lab preset (``range_mode = "rerank"``) the current scan re-scores the best
+Mixture weights are ``pi_k ∝ exp(tau * s_k)``, the same sharpness as the semantic likelihood
+``exp(tau * cos)`` (the paper's literal ``exp(s_k / tau)`` would, with cosines in [-1, 1] and
+tau = 10, be nearly uniform over the top-K; see ``docs/localization.md``). In the lab preset (``range_mode = "rerank"``) the current scan re-scores the best
 ``rerank_top_k`` candidates before sampling (see :func:`rerank_candidates`).
 """
 
@@ -84,7 +83,7 @@ def build_proposal(semantic_map: SemanticMapLike, embedding: NDArray[np.float32]
     scores = np.asarray(scores, dtype=np.float64)
     means = np.array(semantic_map.poses[idx], dtype=np.float64)
     tau = config.temperature
-    logits = tau * scores if config.proposal_logits == "tau_times_cos" else scores / tau
+    logits = tau * scores
     if range_scorer is not None and config.range_mode == RangeMode.RERANK:
         grid = getattr(semantic_map, "grid", None)
         heading_bin = 2.0 * np.pi / grid.heading_bins if grid is not None else 2.0 * np.pi

@@ -7,7 +7,7 @@
   cell explains the query than the best hypothesis of the mode) and the *range health*
   ``max_mode L_range(z_t | x_n) / B`` (the best per-beam range log likelihood in the mode). When the
   *median* gap of the last ``window`` updates exceeds ``semantic_drop``, or the median range health
-  falls below ``range_threshold`` (``trigger = "either"``; ``"both"`` needs both), it asks for an
+  falls below ``range_threshold`` (either signal suffices), it asks for an
   injection, at most once per ``cooldown`` frames. Medians, not means: one odd VLM description or
   one cluttered scan must not trigger it; a majority of the window must.
 * :class:`AugmentedMclMonitor` (AMCL): Probabilistic Robotics Table 8.3. Short- and long-term averages
@@ -58,8 +58,6 @@ class SemanticRecoveryMonitor:
             return False
         if self._last_recovery is not None and frame - self._last_recovery < self.config.cooldown:
             return False
-        if self.config.trigger == "both":
-            return self.semantic_low and (self.range_low or len(self._range) == 0)
         return self.semantic_low or self.range_low
 
     def recovered(self, frame: int) -> None:

@@ -7,7 +7,7 @@ so they all go through :func:`scene_items` + :func:`scene_string` (or the one-ca
 - lab item: its label, prefixed ``[Static] ``/``[Quasi-Static] ``/``[Dynamic] `` when tags are on;
 - grocery item: ``product_name, brand, category`` (missing parts skipped), no tag;
 - items joined with ``"; "``; whitespace collapsed, trailing ``.,;:`` trimmed, case kept;
-- order: alphabetical by item text (case-folded; viewpoint-independent) or by bearing, left to right;
+- order: alphabetical by item text (case-folded), so the string does not depend on the viewpoint;
 - at most ``max_items`` items: the nearest ones where depth is known (unknown depth counts as far);
 - nothing visible gives ``""``.
 """
@@ -28,7 +28,6 @@ from vlmgloc.perception.filtering import filter_annotation
 
 __all__ = [
     "SceneItem",
-    "SCENE_ORDERS",
     "ITEM_SEPARATOR",
     "normalize_item_text",
     "item_string",
@@ -40,7 +39,6 @@ __all__ = [
 ]
 
 ITEM_SEPARATOR = "; "
-SCENE_ORDERS = ("alphabetical", "bearing")
 _TRAILING = re.compile(r"[\s.,;:]+$")
 _LEADING = re.compile(r"^[\s\-*\u2022.,;:]+")
 
@@ -129,7 +127,6 @@ def _text_key(item: SceneItem) -> tuple[str, str, str]:
 def scene_string(
     items: Iterable[SceneItem],
     include_perm_tags: bool = True,
-    order: str = "alphabetical",
     max_items: int | None = None,
 ) -> str:
     """The unified scene string of ``items`` (deterministic for the same multiset of items).
@@ -137,18 +134,13 @@ def scene_string(
     Item texts are normalized here too (idempotent), so hand-built items give the same string as
     items from :func:`scene_items`.
     """
-    if order not in SCENE_ORDERS:
-        raise AnnotationError(f"unknown scene order '{order}' (choose from {', '.join(SCENE_ORDERS)})")
     chosen = [item if item.text == (clean := normalize_item_text(item.text)) else replace(item, text=clean)
               for item in items]
     chosen = [item for item in chosen if item.text]
     if max_items is not None and len(chosen) > max_items:
         chosen.sort(key=lambda it: (it.depth is None, it.depth if it.depth is not None else 0.0, *_text_key(it)))
         chosen = chosen[: max(max_items, 0)]
-    if order == "alphabetical":
-        chosen.sort(key=_text_key)
-    else:
-        chosen.sort(key=lambda it: (it.bearing is None, -(it.bearing or 0.0), *_text_key(it)))
+    chosen.sort(key=_text_key)
     return ITEM_SEPARATOR.join(item_string(item, include_perm_tags) for item in chosen)
 
 
@@ -176,6 +168,5 @@ def scene_string_from_annotation(annotation: Annotation, perception_cfg: Percept
     return scene_string(
         items,
         include_perm_tags=perception_cfg.include_perm_tags,
-        order=perception_cfg.scene_order,
         max_items=perception_cfg.max_scene_items,
     )

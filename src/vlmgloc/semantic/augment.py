@@ -157,8 +157,7 @@ ORDER_SENSITIVE = frozenset({"item_shuffle", "composed_perturbation"})
 
 def augment_positive(items: Sequence["SceneItem"], rng: np.random.Generator, names: Sequence[str],
                      qs_variant_cap: int = 0, drop_range: tuple[int, int] = (1, 2),
-                     include_perm_tags: bool = True, order: str = "alphabetical",
-                     max_items: int | None = None) -> list[tuple[str, str]]:
+                     include_perm_tags: bool = True, max_items: int | None = None) -> list[tuple[str, str]]:
     """Distinct perturbed texts of a positive as ``(augmentation name, text)``.
 
     One copy per named augmentation, then up to ``qs_variant_cap`` exhaustive QS variants (named
@@ -172,7 +171,7 @@ def augment_positive(items: Sequence["SceneItem"], rng: np.random.Generator, nam
     low, high = drop_range
 
     def text_of(candidate: Sequence["SceneItem"], keep_order: bool) -> str:
-        return render_items(candidate, include_perm_tags, order, max_items, keep_order=keep_order)
+        return render_items(candidate, include_perm_tags, max_items, keep_order=keep_order)
 
     seen = {text_of(items, False), ""}
     out: list[tuple[str, str]] = []
@@ -196,13 +195,13 @@ def augment_positive(items: Sequence["SceneItem"], rng: np.random.Generator, nam
     return out
 
 
-def render_items(items: Sequence["SceneItem"], include_perm_tags: bool = True, order: str = "alphabetical",
-                 max_items: int | None = None, keep_order: bool = False) -> str:
+def render_items(items: Sequence["SceneItem"], include_perm_tags: bool = True, max_items: int | None = None,
+                 keep_order: bool = False) -> str:
     """Text of an item list: the shared ``scene_string`` (sorted), or joined as given with ``keep_order``."""
     from vlmgloc.perception.scene import ITEM_SEPARATOR, item_string, scene_string
 
     if not keep_order:
-        return scene_string(items, include_perm_tags=include_perm_tags, order=order, max_items=max_items)
+        return scene_string(items, include_perm_tags=include_perm_tags, max_items=max_items)
     chosen = [item for item in items if item.text]
     if max_items is not None:
         chosen = chosen[:max_items]

@@ -486,12 +486,12 @@ class CellScenes:
 
 
 def cell_scenes(table: VisibilityTable, n_cells: int, landmarks: list[Landmark], include_perm_tags: bool,
-                order: str, max_items: int | None) -> CellScenes:
+                max_items: int | None) -> CellScenes:
     """Each cell's scene string via the shared ``perception.scene.scene_string``, built once per distinct set.
 
     The nearest ``max_items`` landmarks of a cell are kept (ties by label), then cells with the same kept
-    set (and, for ``order="bearing"``, the same left-to-right order) share one string, which is made
-    from one representative cell. Identical strings of different sets are merged as well.
+    set share one string, which is made from one representative cell. Identical strings of different
+    sets are merged as well.
     """
     from vlmgloc.perception.scene import SceneItem, scene_string
 
@@ -505,14 +505,7 @@ def cell_scenes(table: VisibilityTable, n_cells: int, landmarks: list[Landmark],
     rank = np.arange(n_entries) - starts
     kept = keep_order if max_items is None else keep_order[rank < max_items]
     cell = table.cell[kept]
-    lm = table.landmark[kept].astype(np.uint64)
-    if order == "bearing":
-        by_bearing = np.lexsort((label_rank[table.landmark[kept]], -table.bearing[kept], cell))
-        kept, cell, lm = kept[by_bearing], cell[by_bearing], lm[by_bearing]
-        position = (np.arange(cell.shape[0]) - np.searchsorted(cell, cell, side="left")).astype(np.uint64)
-        token = lm * np.uint64(1024) + position
-    else:
-        token = lm
+    token = table.landmark[kept].astype(np.uint64)
     h1 = _splitmix64(token)
     h2 = _splitmix64(token ^ np.uint64(0x5DEECE66D))
     first = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])
@@ -536,7 +529,7 @@ def cell_scenes(table: VisibilityTable, n_cells: int, landmarks: list[Landmark],
             for j, b, d in zip(table.landmark[kept[lo:hi]].tolist(), table.bearing[kept[lo:hi]].tolist(),
                                table.distance[kept[lo:hi]].tolist())
         ]
-        text = scene_string(items, include_perm_tags=include_perm_tags, order=order, max_items=max_items)
+        text = scene_string(items, include_perm_tags=include_perm_tags, max_items=max_items)
         index = seen.get(text)
         if index is None:
             index = seen[text] = len(strings)
@@ -638,7 +631,7 @@ def semantic_map_from_landmarks(
     table = visible_landmarks(grid.xy, grid.heading_bins, landmarks_xy, occupancy_map, visibility.fov_deg,
                               visibility.max_range_m, mount=camera_mount)
     p = config.perception
-    scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.scene_order, p.max_scene_items)
+    scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.max_scene_items)
     raycast_s = time.perf_counter() - started
     embeddings = encode_unique(scenes.strings, encoder, batch_size=max(config.encoder.batch_size, 256),
                                progress=progress)

@@ -100,11 +100,10 @@ class RenderStyle:
     """How item lists become text (the perception config's scene-string settings)."""
 
     include_perm_tags: bool = True
-    order: str = "alphabetical"
     max_items: int | None = None
 
     def text(self, items: Sequence["SceneItem"]) -> str:
-        return render_items(items, self.include_perm_tags, self.order, self.max_items)
+        return render_items(items, self.include_perm_tags, self.max_items)
 
 
 @dataclass(frozen=True)
@@ -155,7 +154,7 @@ def build_pairs(frames: Sequence[FrameScenes], style: RenderStyle, plan: Augment
         if not plan.names and plan.qs_variant_cap <= 0:
             return []
         return augment_positive(items, rng, plan.names, plan.qs_variant_cap, plan.drop_range,
-                                style.include_perm_tags, style.order, style.max_items)
+                                style.include_perm_tags, style.max_items)
 
     def add(anchor: str, positive: str, frame: FrameScenes, classes: frozenset[str], kind: str, base: int,
             augmentation: str = "") -> None:

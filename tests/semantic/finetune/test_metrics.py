@@ -38,11 +38,9 @@ def test_retrieval_accuracy_hand_worked_with_ties():
         retrieval_accuracy(query, np.zeros((2, 3)), strings, index, cells)
 
 
-def test_triplet_losses_cosine_and_euclidean():
+def test_triplet_losses_on_cosine_distance():
     a = unit([[1, 0], [1, 0]])
     p = unit([[1, 0], [0, 1]])
     n = unit([[0, 1], [1, 0]])
-    assert triplet_losses(a, p, n, "cosine", 0.5) == pytest.approx([0.0, 1.5])  # 0 - 1 + .5 -> 0 ; 1 - 0 + .5
-    assert triplet_losses(a, p, n, "euclidean", 0.5) == pytest.approx([0.0, math.sqrt(2) + 0.5])
-    with pytest.raises(ConfigError):
-        triplet_losses(a, p, n, "manhattan")
+    assert triplet_losses(a, p, n, 0.5) == pytest.approx([0.0, 1.5])  # 0 - 1 + .5 -> 0 ; 1 - 0 + .5
+    assert triplet_losses(a, p, n, 0.0) == pytest.approx([0.0, 1.0])

@@ -91,13 +91,8 @@ def retrieval_accuracy(
 
 
 def triplet_losses(anchor: NDArray[np.floating], positive: NDArray[np.floating], negative: NDArray[np.floating],
-                   distance: str = "cosine", margin: float = 0.5) -> NDArray[np.float64]:
-    """Per-triplet ``max(d(a, p) - d(a, n) + margin, 0)`` on unit rows; ``d`` = 1 - cos or Euclidean."""
+                   margin: float = 0.5) -> NDArray[np.float64]:
+    """Per-triplet ``max(d(a, p) - d(a, n) + margin, 0)`` on unit rows with ``d = 1 - cos`` (the filter's similarity)."""
     a, p, n = (np.asarray(x, dtype=np.float64) for x in (anchor, positive, negative))
-    if distance == "cosine":
-        d_pos, d_neg = 1.0 - np.sum(a * p, axis=1), 1.0 - np.sum(a * n, axis=1)
-    elif distance == "euclidean":
-        d_pos, d_neg = np.linalg.norm(a - p, axis=1), np.linalg.norm(a - n, axis=1)
-    else:
-        raise ConfigError(f"unknown triplet distance '{distance}' (choose cosine or euclidean)")
+    d_pos, d_neg = 1.0 - np.sum(a * p, axis=1), 1.0 - np.sum(a * n, axis=1)
     return np.maximum(d_pos - d_neg + margin, 0.0)

@@ -162,7 +162,7 @@ def finetune(dataset_root: str | Path, out: str | Path, config: Config, semantic
         "vlmgloc_version": __version__,
         "dataset": {"name": dataset.name, "root": str(Path(dataset_root).resolve()), "domain": dataset.domain,
                     "data_hash": dataset_hash(dataset), "triplets_sha256": triplets_hash(data.triplets)},
-        "distance": ft.distance,
+        "distance": "cosine",
         "finetune": ft.model_dump(mode="json"),
         "perception": config.perception.model_dump(mode="json"),
         "semantic_map": {"n_cells": semantic_map.n_cells, "n_strings": len(semantic_map.strings),

@@ -53,7 +53,7 @@ def _class_function(domain: str) -> Callable[[str], str | None]:
 
 def render_style(config: Config) -> RenderStyle:
     p = config.perception
-    return RenderStyle(p.include_perm_tags, p.scene_order, p.max_scene_items)
+    return RenderStyle(p.include_perm_tags, p.max_scene_items)
 
 
 def frame_scenes(sequence: Any, dataset: Any, config: Config, semantic_map: "SemanticMap",

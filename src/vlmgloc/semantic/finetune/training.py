@@ -75,7 +75,7 @@ def _mean_loss(model: Any, triplets: Sequence[Triplet], cfg: FinetuneConfig) -> 
     a = encode_with(model, [t.anchor for t in triplets])
     p = encode_with(model, [t.positive for t in triplets])
     n = encode_with(model, [t.negative for t in triplets])
-    return float(triplet_losses(a, p, n, cfg.distance, cfg.margin).mean())
+    return float(triplet_losses(a, p, n, cfg.margin).mean())
 
 
 def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: EncoderConfig | None = None,
@@ -112,8 +112,7 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
     model.max_seq_length = min(cfg.max_seq_length, inference_length)
     data = HfDataset.from_dict({"anchor": [t.anchor for t in triplets], "positive": [t.positive for t in triplets],
                                 "negative": [t.negative for t in triplets]})
-    metric = (losses.TripletDistanceMetric.COSINE if cfg.distance == "cosine"
-              else losses.TripletDistanceMetric.EUCLIDEAN)
+    metric = losses.TripletDistanceMetric.COSINE
     loss = losses.TripletLoss(model, distance_metric=metric, triplet_margin=cfg.margin)
     history: list[float] = []
 
