@@ -52,8 +52,7 @@ def main() -> int:
     from vlmgloc.config import EncoderConfig, preset
     from vlmgloc.semantic.encoder import load_encoder
     from vlmgloc.semantic.landmarks import Landmark, build_landmarks
-    from vlmgloc.semantic.semantic_map import PoseGrid, cell_scenes, class_vectors_of, encode_unique
-    from vlmgloc.semantic.semantic_map import SemanticMap
+    from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap, cell_scenes, class_vectors_of, encode_unique
     from vlmgloc.semantic.visibility import visible_landmarks
 
     config = preset("lab")

@@ -16,8 +16,13 @@ from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.geometry import angle_diff
 from vlmgloc.perception.scene import SceneItem
-from vlmgloc.pipeline import (SemanticObservationBuilder, class_vector_of_items, run_sequence,
-                              semantic_frame_mask, tune_fcs_on_mapping)
+from vlmgloc.pipeline import (
+    SemanticObservationBuilder,
+    class_vector_of_items,
+    run_sequence,
+    semantic_frame_mask,
+    tune_fcs_on_mapping,
+)
 from vlmgloc.semantic.encoder import HashingEncoder
 
 CAMERA = CameraModel(hfov_deg=90.0, width=640, height=480)

@@ -95,7 +95,7 @@ class MissingDependencyError(VlmGlocError):
     """An optional dependency (an extra) is needed for this feature but is not installed."""
 
     @classmethod
-    def for_extra(cls, package: str, extra: str) -> "MissingDependencyError":
+    def for_extra(cls, package: str, extra: str) -> MissingDependencyError:
         return cls(
             f"this feature needs the '{package}' package: install it with "
             f"pip install 'vlmgloc[{extra}]'"

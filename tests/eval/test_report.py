@@ -6,12 +6,11 @@ import json
 
 import pytest
 
+from tests.eval.synthetic import records
 from vlmgloc.config import preset
 from vlmgloc.errors import ConfigError, VlmGlocError
 from vlmgloc.eval.ablations import BASELINE, resolve_ablations
 from vlmgloc.eval.report import build_results, check_results, load_results, render_report, write_results
-
-from tests.eval.synthetic import records
 
 METHODS = ["vlmgloc", "amcl", "fcs"]
 

@@ -1,12 +1,12 @@
 import numpy as np
 import pytest
 
+from tests.filter import world
 from vlmgloc.config import preset
 from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.filter.mcl import capped_range_increment
 from vlmgloc.filter.types import Localizer
-from tests.filter import world
 
 
 @pytest.fixture(scope="module")

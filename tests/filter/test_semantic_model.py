@@ -1,12 +1,11 @@
 import numpy as np
 import pytest
 
-from vlmgloc.config import FcsConfig, SemanticFilterConfig
+from tests.filter import world
+from vlmgloc.config import FcsConfig, RangeModelConfig, SemanticFilterConfig
 from vlmgloc.filter.proposal import build_proposal, sample_proposal
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
 from vlmgloc.filter.semantic_model import SemanticQuery, class_vector_log_likelihood
-from vlmgloc.config import RangeModelConfig
-from tests.filter import world
 
 
 @pytest.fixture(scope="module")

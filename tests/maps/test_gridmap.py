@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from vlmgloc.maps.gridmap import GridMappingConfig, LogOddsGrid, build_occupancy_map, map_bounds
 from vlmgloc.errors import MapError
 from vlmgloc.maps import OccupancyMap
+from vlmgloc.maps.gridmap import GridMappingConfig, LogOddsGrid, build_occupancy_map, map_bounds
 
 
 def _cell(grid: LogOddsGrid, x: float, y: float) -> tuple[int, int]:

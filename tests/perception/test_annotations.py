@@ -9,7 +9,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vlmgloc.errors import AnnotationError
-from vlmgloc.perception.annotations import _NULL_WORDS
 from vlmgloc.perception import (
     GroceryAnnotation,
     GroceryProduct,
@@ -22,6 +21,7 @@ from vlmgloc.perception import (
     parse_annotation_data,
     parse_vlm_text,
 )
+from vlmgloc.perception.annotations import _NULL_WORDS
 
 LAB_DICT = {
     "objects": [

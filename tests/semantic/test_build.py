@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.semantic.worlds import room_map, write_dataset
 from vlmgloc.config import preset
 from vlmgloc.data import CameraModel, Dataset
 from vlmgloc.perception.classes import class_vocabulary
@@ -13,7 +14,6 @@ from vlmgloc.semantic.encoder import HashingEncoder
 from vlmgloc.semantic.landmarks import Landmark
 from vlmgloc.semantic.semantic_map import SemanticMap, build_semantic_map, semantic_map_from_landmarks
 from vlmgloc.semantic.visibility import visible_landmarks
-from tests.semantic.worlds import room_map, write_dataset
 
 
 @pytest.fixture(scope="module")

@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests.semantic.worlds import CAMERA, OBJECTS, POSTER, mapping_frames
 from vlmgloc.config import PerceptionConfig, SemanticMapConfig
-from vlmgloc.errors import DatasetError
 from vlmgloc.data.depth import box_depth, load_depth_image
+from vlmgloc.errors import DatasetError
 from vlmgloc.semantic.landmarks import (
     Detections,
     detections_from_frames,
     fuse_detections,
     label_similarity,
 )
-from tests.semantic.worlds import CAMERA, OBJECTS, POSTER, mapping_frames
 
 
 def test_label_similarity():

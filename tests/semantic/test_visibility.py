@@ -39,7 +39,7 @@ def test_fov_range_and_occlusion_hand_worked():
     table = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0)
     # heading bins: 0 -> 0 rad, 1 -> pi/2, 2 -> pi, 3 -> -pi/2
     assert entries(table) == {(0, 0), (0, 1), (0, 3), (1, 5), (2, 6)}
-    by_pair = {(c, l): (d, b) for c, l, d, b in zip(table.cell, table.landmark, table.distance, table.bearing)}
+    by_pair = {(c, lm): (d, b) for c, lm, d, b in zip(table.cell, table.landmark, table.distance, table.bearing)}
     assert by_pair[(0, 0)][0] == np.float64(3.0)
     assert math.isclose(by_pair[(0, 1)][1], math.radians(35), abs_tol=1e-9)
     assert math.isclose(by_pair[(0, 1)][0], 2.0, abs_tol=1e-9)
@@ -58,7 +58,7 @@ def test_fov_edge_and_wide_fov():
     assert np.allclose(bearings, [-math.pi / 4, math.pi / 4])
     # a 360-degree camera sees every unoccluded landmark in range from every heading, once
     table = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=360.0, max_range_m=10.0)
-    assert entries(table) == {(h, l) for h in range(4) for l in (0, 1, 2, 3, 5, 6)}
+    assert entries(table) == {(h, lm) for h in range(4) for lm in (0, 1, 2, 3, 5, 6)}
 
 
 def test_tolerance_decides_face_landmarks():
@@ -76,7 +76,7 @@ def test_many_points_match_one_by_one():
     single = set()
     for k, p in enumerate(points):
         t = visible_landmarks(p[None], 8, landmarks, occ, 60.0, 6.0)
-        single |= {(k * 8 + c, l) for c, l in entries(t)}
+        single |= {(k * 8 + c, lm) for c, lm in entries(t)}
     assert entries(together) == single
     assert len(together) > 0
 

@@ -42,7 +42,7 @@ def mapping_frames(rng: np.random.Generator, n: int = 24, depth_sigma: float = 0
         passes = []
         for pass_number in range(2):
             objects = []
-            for name, (ox, oy, perm, variants) in OBJECTS.items():
+            for ox, oy, perm, variants in OBJECTS.values():
                 d = math.hypot(ox - x, oy - y)
                 b = math.atan2(oy - y, ox - x) - theta
                 b = (b + math.pi) % (2 * math.pi) - math.pi

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 
 import typer
@@ -10,7 +10,7 @@ import typer
 __all__ = ["register"]
 
 
-class BackendName(str, Enum):
+class BackendName(StrEnum):
     gemini = "gemini"
     openai = "openai"
     replay = "replay"

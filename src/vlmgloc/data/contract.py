@@ -42,7 +42,7 @@ class CameraModel(BaseModel):
     max_range_m: float = Field(10.0, gt=0.0)
 
     @model_validator(mode="after")
-    def _fill_intrinsics(self) -> "CameraModel":
+    def _fill_intrinsics(self) -> CameraModel:
         if self.fx is None:
             self.fx = 0.5 * self.width / math.tan(math.radians(self.hfov_deg) / 2.0)
         if self.fy is None:
@@ -201,7 +201,7 @@ class Scan(BaseModel):
         return None if value is None else _pose(value, "mount")
 
     @model_validator(mode="after")
-    def _check(self) -> "Scan":
+    def _check(self) -> Scan:
         for name in ("angle_min", "angle_increment", "range_min", "range_max"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite")

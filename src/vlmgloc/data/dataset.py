@@ -90,7 +90,7 @@ def _pydantic_message(error: ValidationError) -> str:
 class Sequence:
     """One recorded sequence: ``sequences/NAME/frames.jsonl``, streamed lazily in time order."""
 
-    def __init__(self, dataset: "Dataset", name: str):
+    def __init__(self, dataset: Dataset, name: str):
         self.dataset = dataset
         self.name = name
         self.folder = dataset.root / "sequences" / name
@@ -210,7 +210,7 @@ class Dataset:
         self.info = info
 
     @classmethod
-    def open(cls, root: str | Path) -> "Dataset":
+    def open(cls, root: str | Path) -> Dataset:
         """Open and check ``root/dataset.yaml`` (the map and frames are read lazily)."""
         root = Path(root)
         if not root.exists():

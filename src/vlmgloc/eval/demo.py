@@ -15,9 +15,9 @@ import json
 import logging
 import re
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 from vlmgloc.categories import Domain
 from vlmgloc.eval.experiment import METHODS, EvaluationRequest, EvaluationResult, evaluate

@@ -24,8 +24,9 @@ Choices the paper leaves open (also in ``docs/evaluation.md``):
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -187,7 +188,7 @@ class TrajectoryMetrics:
         return data
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "TrajectoryMetrics":
+    def from_dict(cls, data: dict[str, Any]) -> TrajectoryMetrics:
         values = dict(data)
         for key in ("g_error", "w_ate", "t_ate"):
             if values.get(key) is not None:

@@ -9,9 +9,9 @@ importing torch.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,7 +49,7 @@ class ObservationTable:
 
     @classmethod
     def from_observations(cls, observations: Sequence[SemanticObservation | None], stamps: Sequence[float],
-                          dim: int, n_classes: int) -> "ObservationTable":
+                          dim: int, n_classes: int) -> ObservationTable:
         n = len(observations)
         table = cls(
             present=np.array([o is not None for o in observations], dtype=bool),
@@ -99,7 +99,7 @@ class ObservationTable:
         return path
 
     @classmethod
-    def load(cls, path: str | Path, key: str | None = None) -> "ObservationTable":
+    def load(cls, path: str | Path, key: str | None = None) -> ObservationTable:
         """Read a cache file; with ``key`` given, a file made for other inputs is an error."""
         path = Path(path)
         try:

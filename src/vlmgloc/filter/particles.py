@@ -70,7 +70,7 @@ class ParticleSet:
         self.log_weights = log_weights
 
     @classmethod
-    def uniform_weights(cls, poses: NDArray[np.float64]) -> "ParticleSet":
+    def uniform_weights(cls, poses: NDArray[np.float64]) -> ParticleSet:
         n = len(poses)
         return cls(np.ascontiguousarray(poses, dtype=np.float64), np.full(n, -np.log(n)))
 

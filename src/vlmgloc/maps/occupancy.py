@@ -57,7 +57,7 @@ class OccupancyMap:
     @classmethod
     def from_array(
         cls, grid: ArrayLike, resolution: float, origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    ) -> "OccupancyMap":
+    ) -> OccupancyMap:
         """A map from an array laid out with row 0 at the lowest y (``grid[row, col]``)."""
         return cls(np.asarray(grid, dtype=np.int8), resolution, origin)
 

@@ -21,7 +21,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import Any, Literal
 
 from vlmgloc.categories import Domain, Perm, choices
 from vlmgloc.errors import AnnotationError
@@ -137,7 +137,7 @@ class GroceryAnnotation:
         object.__setattr__(self, "products", tuple(self.products))
 
 
-Annotation = Union[LabAnnotation, GroceryAnnotation]
+Annotation = LabAnnotation | GroceryAnnotation
 
 
 @dataclass

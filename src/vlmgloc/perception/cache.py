@@ -78,7 +78,7 @@ class VlmCache:
             raise VlmBackendError(f"cannot open the VLM answer cache: {error}", path=self.path) from None
         self._lock = threading.Lock()
 
-    def __enter__(self) -> "VlmCache":
+    def __enter__(self) -> VlmCache:
         return self
 
     def __exit__(self, *exc: Any) -> None:

@@ -60,7 +60,7 @@ class Detection:
 class Detector(Protocol):
     """Image -> product boxes. ``key`` names the image (its path in the sequence) for file-based detectors."""
 
-    def detect(self, image: "Image.Image", key: str | None = None) -> list[Detection]:
+    def detect(self, image: Image.Image, key: str | None = None) -> list[Detection]:
         ...
 
 
@@ -75,7 +75,7 @@ class Letterbox:
     height: int
 
 
-def letterbox(image: "Image.Image", size: tuple[int, int], fill: int = 114) -> tuple[NDArray[np.float32], Letterbox]:
+def letterbox(image: Image.Image, size: tuple[int, int], fill: int = 114) -> tuple[NDArray[np.float32], Letterbox]:
     """Resize keeping the aspect ratio, pad to ``size = (height, width)`` centred; NCHW float32 RGB in [0, 1]."""
     from PIL import Image as PILImage
 
@@ -202,7 +202,7 @@ class OnnxYoloDetector:
     def __repr__(self) -> str:
         return f"OnnxYoloDetector({self.weights.name}, input={self.input_size})"
 
-    def detect(self, image: "Image.Image", key: str | None = None) -> list[Detection]:
+    def detect(self, image: Image.Image, key: str | None = None) -> list[Detection]:
         """Products in ``image``, best score first."""
         tensor, fit = letterbox(image, self.input_size)
         output = self.session.run(None, {self.input_name: tensor})[0]
@@ -265,7 +265,7 @@ class BoxesFromFile:
     def __repr__(self) -> str:
         return f"BoxesFromFile({self.path})"
 
-    def detect(self, image: "Image.Image", key: str | None = None) -> list[Detection]:
+    def detect(self, image: Image.Image, key: str | None = None) -> list[Detection]:
         """The file's boxes for ``key`` (``SEQUENCE/IMAGE`` tried before ``IMAGE``)."""
         if key is None:
             return []

@@ -47,7 +47,7 @@ class GridCell:
 class CropGrid:
     """A grid image and its cells, in ID order."""
 
-    image: "Image.Image"
+    image: Image.Image
     cells: tuple[GridCell, ...]
 
     @property
@@ -93,7 +93,7 @@ def _font(size: int):  # noqa: ANN202 (PIL font types differ by build)
         return ImageFont.load_default()
 
 
-def compose_grids(image: "Image.Image", boxes: list[Box], tile_px: int = 224, max_per_grid: int = 48,
+def compose_grids(image: Image.Image, boxes: list[Box], tile_px: int = 224, max_per_grid: int = 48,
                   pad: float = 0.05, columns: int | None = None, prefix: str = "C", gap_px: int = 6) -> list[CropGrid]:
     """Crop every box from ``image`` and tile the crops into labelled grids of at most ``max_per_grid``.
 

@@ -350,7 +350,7 @@ class EmbeddingCache:
 
     @staticmethod
     def _key(fingerprint: str, text: str) -> bytes:
-        return hashlib.sha256(f"{fingerprint}\0{text}".encode("utf-8")).digest()
+        return hashlib.sha256(f"{fingerprint}\0{text}".encode()).digest()
 
     def get(self, fingerprint: str, texts: list[str], dim: int) -> dict[int, NDArray[np.float32]]:
         """The cached rows of ``texts`` by position (misses absent)."""

@@ -92,7 +92,7 @@ class Landmark:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Landmark":
+    def from_dict(cls, data: dict[str, Any]) -> Landmark:
         try:
             return cls(
                 id=int(data["id"]), x=float(data["x"]), y=float(data["y"]), label=str(data["label"]),

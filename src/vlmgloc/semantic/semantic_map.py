@@ -96,7 +96,7 @@ class PoseGrid:
 
     @classmethod
     def over_free_space(cls, occupancy_map: OccupancyMap, spacing: float, heading_bins: int,
-                        clearance_m: float = 0.0) -> "PoseGrid":
+                        clearance_m: float = 0.0) -> PoseGrid:
         """Lattice points at ``spacing`` over the map's extent that fall in free cells (with clearance).
 
         The first point sits at the occupancy cell centre nearest to half a spacing in from the map's
@@ -400,7 +400,7 @@ class SemanticMap:
 
     @classmethod
     def load(cls, folder: str | Path, occupancy_map: OccupancyMap | None = None,
-             encoder_fingerprint: str | None = None) -> "SemanticMap":
+             encoder_fingerprint: str | None = None) -> SemanticMap:
         """Read a saved map; with ``occupancy_map`` / ``encoder_fingerprint`` given, refuse a mismatch."""
         folder = Path(folder)
         meta_path, arrays_path = folder / META_FILE, folder / ARRAYS_FILE
@@ -573,7 +573,7 @@ def class_vectors_of(table: VisibilityTable, n_cells: int, landmarks: list[Landm
     return out
 
 
-def encode_unique(strings: list[str], encoder: "TextEncoder", batch_size: int = 256,
+def encode_unique(strings: list[str], encoder: TextEncoder, batch_size: int = 256,
                   progress: bool = True) -> NDArray[np.float32]:
     """Embeddings of distinct strings, encoded shortest first in batches (less padding), with a progress bar."""
     if not strings:
@@ -603,7 +603,7 @@ def semantic_map_from_landmarks(
     occupancy_map: OccupancyMap,
     landmarks: list[Landmark],
     config: Config,
-    encoder: "TextEncoder",
+    encoder: TextEncoder,
     domain: str | None = None,
     progress: bool = True,
     grid: PoseGrid | None = None,
@@ -650,7 +650,7 @@ def semantic_map_from_landmarks(
     )
 
 
-def build_semantic_map(dataset: Any, config: Config, encoder: "TextEncoder", progress: bool = True) -> SemanticMap:
+def build_semantic_map(dataset: Any, config: Config, encoder: TextEncoder, progress: bool = True) -> SemanticMap:
     """Landmarks from the dataset's mapping sequences, then :func:`semantic_map_from_landmarks`."""
     landmarks = build_landmarks(dataset, config.perception, config.semantic_map, progress=progress)
     if not landmarks:

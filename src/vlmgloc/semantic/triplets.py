@@ -91,7 +91,7 @@ class FrameScenes:
     index: int
     pose: tuple[float, float, float]
     cell: int
-    passes: tuple[tuple["SceneItem", ...], ...]
+    passes: tuple[tuple[SceneItem, ...], ...]
     map_text: str = ""
 
 
@@ -102,7 +102,7 @@ class RenderStyle:
     include_perm_tags: bool = True
     max_items: int | None = None
 
-    def text(self, items: Sequence["SceneItem"]) -> str:
+    def text(self, items: Sequence[SceneItem]) -> str:
         return render_items(items, self.include_perm_tags, self.max_items)
 
 
@@ -132,7 +132,7 @@ class AnchorTable:
         return index
 
 
-def _classes(items: Sequence["SceneItem"]) -> frozenset[str]:
+def _classes(items: Sequence[SceneItem]) -> frozenset[str]:
     return frozenset(item.cls for item in items if item.cls)
 
 
@@ -150,7 +150,7 @@ def build_pairs(frames: Sequence[FrameScenes], style: RenderStyle, plan: Augment
     table = AnchorTable()
     pairs: list[PositivePair] = []
 
-    def perturbed(items: Sequence["SceneItem"]) -> list[tuple[str, str]]:
+    def perturbed(items: Sequence[SceneItem]) -> list[tuple[str, str]]:
         if not plan.names and plan.qs_variant_cap <= 0:
             return []
         return augment_positive(items, rng, plan.names, plan.qs_variant_cap, plan.drop_range,

@@ -314,19 +314,27 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
     bottoms, tops, corridor_nodes = [], [], []
     for ax in aisle_x:
         ids = []
-        ids.append(len(nodes)); nodes.append((ax, t + 0.5 * south_aisle))
+        ids.append(len(nodes))
+        nodes.append((ax, t + 0.5 * south_aisle))
         for j in range(k):
-            ids.append(len(nodes)); nodes.append((ax, by0 + (j + 0.5) * cub_y))
+            ids.append(len(nodes))
+            nodes.append((ax, by0 + (j + 0.5) * cub_y))
             look.append(ids[-1])
-        ids.append(len(nodes)); nodes.append((ax, 0.5 * (by1 + cy0 - t)))
-        ids.append(len(nodes)); nodes.append((ax, cmid))
+        ids.append(len(nodes))
+        nodes.append((ax, 0.5 * (by1 + cy0 - t)))
+        ids.append(len(nodes))
+        nodes.append((ax, cmid))
         edges.extend(zip(ids[:-1], ids[1:]))
-        bottoms.append(ids[0]); tops.append(ids[-2]); corridor_nodes.append((ax, ids[-1]))
+        bottoms.append(ids[0])
+        tops.append(ids[-2])
+        corridor_nodes.append((ax, ids[-1]))
     edges.extend(zip(bottoms[:-1], bottoms[1:]))
     edges.extend(zip(tops[:-1], tops[1:]))
     for r, dx in enumerate(door_xs):
-        cid = len(nodes); nodes.append((dx, cmid))
-        entry = len(nodes); nodes.append((dx, ry0 + 0.9))
+        cid = len(nodes)
+        nodes.append((dx, cmid))
+        entry = len(nodes)
+        nodes.append((dx, ry0 + 0.9))
         inside = len(nodes)
         rx0 = t + r * room_w
         nodes.append((rx0 + 0.5 * room_w, ry0 + 0.45 * (ry1 - ry0)))

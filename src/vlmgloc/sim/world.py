@@ -59,7 +59,7 @@ class WorldObject:
         return (self.x, self.y)
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> "WorldObject":
+    def from_json(cls, data: dict[str, Any]) -> WorldObject:
         """Inverse of :meth:`to_json`."""
         values = dict(data)
         values["z"] = tuple(values["z"])
@@ -170,7 +170,7 @@ class World:
     def structure_map(self) -> OccupancyMap:
         return OccupancyMap(self.structure.copy(), self.resolution, self.origin)
 
-    def copy(self) -> "World":
+    def copy(self) -> World:
         return copy.deepcopy(self)
 
     def by_id(self) -> dict[str, WorldObject]:

@@ -10,9 +10,10 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Any, Callable
+from typing import Any
 
 __all__ = ["Reply", "Recorded", "ScriptedServer", "gemini_body", "openai_body", "gemini_error", "openai_error"]
 
@@ -100,7 +101,7 @@ class ScriptedServer:
         with self._lock:
             return len(self.requests)
 
-    def __enter__(self) -> "ScriptedServer":
+    def __enter__(self) -> ScriptedServer:
         self.thread.start()
         return self
 

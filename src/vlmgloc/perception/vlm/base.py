@@ -82,7 +82,7 @@ class VlmResponse:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "VlmResponse":
+    def from_dict(cls, data: dict[str, Any]) -> VlmResponse:
         return cls(
             text=str(data["text"]), model=str(data["model"]), latency_s=float(data.get("latency_s", 0.0)),
             input_tokens=data.get("input_tokens"), output_tokens=data.get("output_tokens"),
@@ -263,8 +263,8 @@ def parse_retry_after(value: str | None) -> float | None:
         except (TypeError, ValueError, IndexError):
             return None
         if when.tzinfo is None:
-            when = when.replace(tzinfo=datetime.timezone.utc)
-        seconds = (when - datetime.datetime.now(datetime.timezone.utc)).total_seconds()
+            when = when.replace(tzinfo=datetime.UTC)
+        seconds = (when - datetime.datetime.now(datetime.UTC)).total_seconds()
     if not math.isfinite(seconds):
         return None
     return max(0.0, seconds)

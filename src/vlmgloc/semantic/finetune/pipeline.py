@@ -9,7 +9,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -57,8 +57,8 @@ class FinetuneResult:
         return self.manifest["metrics"]
 
 
-def evaluate_encoders(queries: QuerySet, semantic_map: "SemanticMap", frozen_map_embeddings: NDArray[np.float32],
-                      frozen: "TextEncoder", tuned_model: Any | None, cfg: FinetuneConfig,
+def evaluate_encoders(queries: QuerySet, semantic_map: SemanticMap, frozen_map_embeddings: NDArray[np.float32],
+                      frozen: TextEncoder, tuned_model: Any | None, cfg: FinetuneConfig,
                       tuned_map_embeddings: NDArray[np.float32] | None = None) -> dict[str, dict[str, float]]:
     """Retrieval accuracy of ``queries`` against the map's cells, frozen (and tuned) encoder.
 
@@ -77,8 +77,8 @@ def evaluate_encoders(queries: QuerySet, semantic_map: "SemanticMap", frozen_map
     return result
 
 
-def _map_for(dataset: Any, config: Config, frozen: "TextEncoder", semantic_map: "SemanticMap | None",
-             progress: bool) -> tuple["SemanticMap", NDArray[np.float32]]:
+def _map_for(dataset: Any, config: Config, frozen: TextEncoder, semantic_map: SemanticMap | None,
+             progress: bool) -> tuple[SemanticMap, NDArray[np.float32]]:
     """The mapping run's semantic map and its string embeddings under the frozen encoder."""
     from vlmgloc.semantic.semantic_map import build_semantic_map, encode_unique
 
@@ -94,7 +94,7 @@ def _map_for(dataset: Any, config: Config, frozen: "TextEncoder", semantic_map: 
     return semantic_map, embeddings
 
 
-def finetune(dataset_root: str | Path, out: str | Path, config: Config, semantic_map: "SemanticMap | None" = None,
+def finetune(dataset_root: str | Path, out: str | Path, config: Config, semantic_map: SemanticMap | None = None,
              progress: bool = True, evaluate_test: bool = True, report: Callable[[str], None] | None = None,
              ) -> FinetuneResult:
     """Fine-tune the encoder on a dataset's mapping run and save the adapter folder ``out``.
@@ -158,7 +158,7 @@ def finetune(dataset_root: str | Path, out: str | Path, config: Config, semantic
     manifest = {
         "format": MANIFEST_FORMAT,
         "base_model": BASE_MODEL,
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "vlmgloc_version": __version__,
         "dataset": {"name": dataset.name, "root": str(Path(dataset_root).resolve()), "domain": dataset.domain,
                     "data_hash": dataset_hash(dataset), "triplets_sha256": triplets_hash(data.triplets)},

@@ -56,7 +56,7 @@ def render_style(config: Config) -> RenderStyle:
     return RenderStyle(p.include_perm_tags, p.max_scene_items)
 
 
-def frame_scenes(sequence: Any, dataset: Any, config: Config, semantic_map: "SemanticMap",
+def frame_scenes(sequence: Any, dataset: Any, config: Config, semantic_map: SemanticMap,
                  first_index: int = 0, skipped: Counter[str] | None = None) -> list[FrameScenes]:
     """Items of every VLM pass of each frame with a ``gt`` pose, and its cell's map string.
 
@@ -153,8 +153,8 @@ def _distinct(texts: Sequence[str]) -> tuple[list[str], dict[str, int]]:
     return list(index), index
 
 
-def prepare_triplets(frames: Sequence[FrameScenes], semantic_map: "SemanticMap", config: Config,
-                     encoder: "TextEncoder", domain: str, rng: np.random.Generator) -> TripletData:
+def prepare_triplets(frames: Sequence[FrameScenes], semantic_map: SemanticMap, config: Config,
+                     encoder: TextEncoder, domain: str, rng: np.random.Generator) -> TripletData:
     """Split ``frames`` by position blocks, build and cap the pairs, and mine one negative per pair.
 
     ``encoder`` is the frozen encoder: it ranks hard negatives (the map's own embeddings are used
