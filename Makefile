@@ -20,7 +20,7 @@ ROS_DEBS := ros-core python3-rospy python3-tf2-ros python3-sensor-msgs python3-g
 VIZ_DEBS := chromium ffmpeg
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: install system-deps demo demo-quick test bench clean
+.PHONY: install system-deps demo demo-quick test lint format bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -45,6 +45,14 @@ demo-quick: $(STAMP)
 
 test: $(STAMP) system-deps
 	$(PY) -m pytest -q -n 2 -p no:cacheprovider tests
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_raycast.py
