@@ -96,7 +96,7 @@ def yaw_to_quaternion(yaw: ArrayLike) -> FloatArray:
 
 def quaternion_to_yaw(q: ArrayLike) -> FloatArray:
     """Yaw (rotation about +z) of quaternions ``(..., 4)`` ordered ``(qx, qy, qz, qw)``, any norm."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    quaternions = np.asarray(q, dtype=np.float64)
+    unit: FloatArray = quaternions / np.linalg.norm(quaternions, axis=-1, keepdims=True)
+    qx, qy, qz, qw = unit[..., 0], unit[..., 1], unit[..., 2], unit[..., 3]
     return wrap_angle(np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))

@@ -29,7 +29,7 @@ import re
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TextIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -92,7 +92,7 @@ def carmen_beam_angles(n_beams: int) -> tuple[float, float]:
 class CarmenReadReport:
     """What reading a log kept, dropped and why (first few problems with ``file:line``)."""
 
-    messages: Counter = field(default_factory=Counter)
+    messages: Counter[str] = field(default_factory=Counter)
     malformed: int = 0
     problems: list[str] = field(default_factory=list)
     time_dropped: int = 0
@@ -178,7 +178,7 @@ class CarmenLog:
         return float(np.hypot(*np.diff(self.poses[:, :2], axis=0).T).sum()) if len(self.t) > 1 else 0.0
 
 
-def _open_text(path: Path):
+def _open_text(path: Path) -> TextIO:
     with path.open("rb") as probe:
         magic = probe.read(2)
     if magic == b"\x1f\x8b":

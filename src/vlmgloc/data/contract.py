@@ -11,7 +11,7 @@ import math
 from typing import Annotated, Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator, model_validator
 
 from vlmgloc.categories import Domain
@@ -53,11 +53,18 @@ class CameraModel(BaseModel):
             self.cy = 0.5 * self.height
         return self
 
+    def intrinsics(self) -> tuple[float, float, float, float]:
+        """``(fx, fy, cx, cy)`` in pixels (the validator fills any that the data left out)."""
+        if self.fx is None or self.fy is None or self.cx is None or self.cy is None:  # pragma: no cover
+            raise ValueError("camera intrinsics were not filled in")
+        return self.fx, self.fy, self.cx, self.cy
+
     def bearing_of_pixel(self, u: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Bearing (radians, counter-clockwise positive) of image column ``u``: ``atan((cx - u) / fx)``."""
-        return np.arctan((self.cx - np.asarray(u, dtype=np.float64)) / self.fx)
+        fx, _, cx, _ = self.intrinsics()
+        return np.arctan((cx - np.asarray(u, dtype=np.float64)) / fx)
 
-    def bearing_of_box(self, box: Any) -> NDArray[np.float64]:
+    def bearing_of_box(self, box: ArrayLike) -> NDArray[np.float64]:
         """Bearing of the centre of boxes ``[y1, x1, y2, x2]`` in 0-1000 normalized coordinates."""
         b = np.asarray(box, dtype=np.float64)
         u = 0.5 * (b[..., 1] + b[..., 3]) / 1000.0 * self.width
@@ -65,7 +72,8 @@ class CameraModel(BaseModel):
 
     def pixel_of_bearing(self, bearing: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Image column of a bearing (inverse of :meth:`bearing_of_pixel`)."""
-        return self.cx - self.fx * np.tan(np.asarray(bearing, dtype=np.float64))
+        fx, _, cx, _ = self.intrinsics()
+        return cx - fx * np.tan(np.asarray(bearing, dtype=np.float64))
 
 
 class SensorMount(BaseModel):

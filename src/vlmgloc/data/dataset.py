@@ -368,7 +368,7 @@ class DatasetWriter:
     def close(self) -> Dataset:
         """Write ``dataset.yaml`` and return the opened dataset."""
         info = DatasetInfo(
-            name=self.name, domain=self.domain, camera=self.camera,  # type: ignore[arg-type]
+            name=self.name, domain=self.domain, camera=self.camera,
             sequences={"mapping": self.mapping, "test": self.test}, map="map.yaml", events=self.events,
             **self.extra,
         )

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, SupportsFloat
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -143,8 +143,9 @@ def translation_ate(est: ArrayLike, gt: ArrayLike) -> float:
     return rmse(trans)
 
 
-def _pair(a: float, b: float) -> tuple[float, float] | None:
-    return None if not (math.isfinite(a) and math.isfinite(b)) else (float(a), float(b))
+def _pair(a: SupportsFloat, b: SupportsFloat) -> tuple[float, float] | None:
+    x, y = float(a), float(b)
+    return None if not (math.isfinite(x) and math.isfinite(y)) else (x, y)
 
 
 @dataclass(frozen=True)

@@ -247,7 +247,7 @@ def execute_runs(
             pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context(mp_context),
                                        initializer=_init_worker, initargs=(context,))
             try:
-                pending: set[Future] = {pool.submit(_worker_call, task, spec) for spec in todo}
+                pending: set[Future[tuple[RunSpec, dict[str, Any] | None, str | None]]] = {pool.submit(_worker_call, task, spec) for spec in todo}
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for future in done:

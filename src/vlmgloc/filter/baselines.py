@@ -51,13 +51,13 @@ class AmclLocalizer(MclLocalizer):
             return
         cubed = self.config.range_model.amcl_aggregation == "cubed_sum"
         result = self.field.evaluate(self.particles.poses, scan, log_likelihood=not cubed, amcl_weight=cubed)
-        log_l = np.log(result.amcl_weight) if cubed else result.log_likelihood
+        log_l = np.log(result.amcl_weights()) if cubed else result.log_likelihoods()
         if self.config.recovery.enabled:
             # Geometric-mean beam likelihood per particle, so w_slow/w_fast do not depend on the beam count.
             if cubed:
-                per_beam = ((result.amcl_weight - 1.0) / scan.n_beams) ** (1.0 / 3.0)
+                per_beam = ((result.amcl_weights() - 1.0) / scan.n_beams) ** (1.0 / 3.0)
             else:
-                per_beam = np.exp(result.log_likelihood / scan.n_beams)
+                per_beam = np.exp(result.log_likelihoods() / scan.n_beams)
             self.monitor.observe(float(self.particles.weights() @ per_beam))
         self.particles.add_log_likelihood(log_l)
         self.info.range_beta = 1.0

@@ -32,7 +32,7 @@ __all__ = ["weighted_dbscan", "dominant_mode", "ModeSummary", "estimate_from_par
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _dbscan_kernel(features, weights, eps, min_weight):  # pragma: no cover - compiled
+def _dbscan_kernel(features: NDArray[np.float64], weights: NDArray[np.float64], eps: float, min_weight: float) -> NDArray[np.int64]:  # pragma: no cover - compiled
     n = features.shape[0]
     d = features.shape[1]
     eps2 = eps * eps
@@ -102,7 +102,7 @@ _VOXEL_FRACTION_OF_EPS = 0.25
 
 
 @numba.njit(cache=True, nogil=True)
-def _voxel_keys(poses, cell_xy, cell_theta):  # pragma: no cover - compiled
+def _voxel_keys(poses: NDArray[np.float64], cell_xy: float, cell_theta: float) -> NDArray[np.int64]:  # pragma: no cover - compiled
     n = poses.shape[0]
     x_min = np.min(poses[:, 0])
     y_min = np.min(poses[:, 1])
@@ -116,7 +116,8 @@ def _voxel_keys(poses, cell_xy, cell_theta):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _pool_sorted(poses, weights, keys, order, scale):  # pragma: no cover - compiled
+def _pool_sorted(poses: NDArray[np.float64], weights: NDArray[np.float64], keys: NDArray[np.int64], order: NDArray[np.int64], scale: float
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:  # pragma: no cover - compiled
     """Per-voxel weighted feature centroid and weight (voxels in key order), and each particle's voxel."""
     n = poses.shape[0]
     group = np.empty(n, dtype=np.int64)
@@ -153,7 +154,7 @@ def _pool_voxels(poses: NDArray[np.float64], weights: NDArray[np.float64], cell_
 
 
 @numba.njit(cache=True, nogil=True)
-def _heavy_count(sorted_weights, fraction):  # pragma: no cover - compiled
+def _heavy_count(sorted_weights: NDArray[np.float64], fraction: float) -> int:  # pragma: no cover - compiled
     """How many of the weights (sorted descending) carry ``fraction`` of the total, ties included."""
     total = 0.0
     for v in sorted_weights:
@@ -179,7 +180,8 @@ def _heavy_particles(weights: NDArray[np.float64], fraction: float) -> NDArray[n
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _mode_stats(poses, weights, group, voxel_in_mode):  # pragma: no cover - compiled
+def _mode_stats(poses: NDArray[np.float64], weights: NDArray[np.float64], group: NDArray[np.int64], voxel_in_mode: NDArray[np.bool_]
+                ) -> tuple[float, float, float, float, float, int]:  # pragma: no cover - compiled
     """Weighted mean (circular heading), weighted RMS xy spread, weight and size of the mode's particles."""
     wsum = 0.0
     sx = 0.0

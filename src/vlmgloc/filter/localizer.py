@@ -18,7 +18,7 @@ from vlmgloc.categories import Method, RangeMode
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.mcl import MclLocalizer, capped_range_increment
-from vlmgloc.filter.proposal import build_proposal, sample_proposal
+from vlmgloc.filter.proposal import RangeScorer, build_proposal, sample_proposal
 from vlmgloc.filter.range_model import PreparedScan
 from vlmgloc.filter.recovery import SemanticRecoveryMonitor
 from vlmgloc.filter.semantic_model import SemanticMapLike, SemanticQuery
@@ -45,14 +45,14 @@ class VlmGlocLocalizer(MclLocalizer):
         self._observation: SemanticObservation | None = None
 
     # ----------------------------------------------------------------- proposal
-    def _range_scorer(self, scan: PreparedScan | None):
+    def _range_scorer(self, scan: PreparedScan | None) -> RangeScorer | None:
         if scan is None or scan.n_beams == 0 or self.config.semantic.range_mode != RangeMode.RERANK:
             return None
         observation = self._observation
         if observation is not None and observation.capture_offset is not None:
             # candidates are capture-time poses; the scan is of now
-            return lambda poses: self.field.evaluate(observation.carried_forward(poses), scan).log_likelihood
-        return lambda poses: self.field.evaluate(poses, scan).log_likelihood
+            return lambda poses: self.field.evaluate(observation.carried_forward(poses), scan).log_likelihoods()
+        return lambda poses: self.field.evaluate(poses, scan).log_likelihoods()
 
     def proposal_samples(self, embedding: NDArray[np.float32], n: int, scan: PreparedScan | None) -> NDArray[np.float64]:
         """``n`` poses from the inverse semantic proposal of ``embedding`` ((0, 3) if it has none),

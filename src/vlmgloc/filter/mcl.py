@@ -61,7 +61,7 @@ def capped_range_increment(log_likelihood: NDArray[np.float64], beta: float, cap
 
 
 @numba.njit(cache=True, nogil=True)
-def _median_kernel(values):  # pragma: no cover - compiled
+def _median_kernel(values: NDArray[np.float64]) -> float:  # pragma: no cover - compiled
     return np.median(values)
 
 
@@ -142,7 +142,7 @@ class MclLocalizer:
         return weighted_median_spread(self.particles.poses)
 
     def range_log_likelihood(self, scan: PreparedScan) -> NDArray[np.float64]:
-        return self.field.evaluate(self.particles.poses, scan).log_likelihood  # type: ignore[return-value]
+        return self.field.evaluate(self.particles.poses, scan).log_likelihoods()
 
     def _injection_probability(self) -> float:
         """Subclass hook: share of resampled particles replaced by uniform ones (Augmented MCL)."""

@@ -15,7 +15,8 @@ __all__ = ["odometry_increment", "sample_motion_model_odometry"]
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _apply_motion(poses, noise, rot1, trans, rot2, sd_rot1, sd_trans, sd_rot2):  # pragma: no cover - compiled
+def _apply_motion(poses: NDArray[np.float64], noise: NDArray[np.float64], rot1: float, trans: float, rot2: float, sd_rot1: float,
+                  sd_trans: float, sd_rot2: float) -> NDArray[np.float64]:  # pragma: no cover - compiled
     n = poses.shape[0]
     out = np.empty_like(poses)
     two_pi = 2.0 * math.pi

@@ -32,7 +32,7 @@ def effective_sample_size(weights: NDArray[np.float64]) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
-def _median_spread(xy):  # pragma: no cover - compiled
+def _median_spread(xy: NDArray[np.float64]) -> float:  # pragma: no cover - compiled
     mx = np.median(xy[:, 0])
     my = np.median(xy[:, 1])
     return np.median(np.hypot(xy[:, 0] - mx, xy[:, 1] - my))

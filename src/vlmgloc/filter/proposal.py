@@ -77,13 +77,13 @@ def build_proposal(semantic_map: SemanticMapLike, embedding: NDArray[np.float32]
     """The mixture for one query embedding (None when the map has no cell or the query is empty)."""
     if embedding is None or not np.any(embedding):
         return None
-    idx, scores = semantic_map.top_k(embedding, config.top_k)
+    idx, top_scores = semantic_map.top_k(embedding, config.top_k)
     if len(idx) == 0:
         return None
-    scores = np.asarray(scores, dtype=np.float64)
+    scores = np.asarray(top_scores, dtype=np.float64)
     means = np.array(semantic_map.poses[idx], dtype=np.float64)
     tau = config.temperature
-    logits = tau * scores
+    logits: NDArray[np.float64] = tau * scores
     if range_scorer is not None and config.range_mode == RangeMode.RERANK:
         grid = getattr(semantic_map, "grid", None)
         heading_bin = 2.0 * np.pi / grid.heading_bins if grid is not None else 2.0 * np.pi

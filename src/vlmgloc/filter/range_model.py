@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -97,10 +98,24 @@ class RangeLikelihood:
     amcl_weight: NDArray[np.float64] | None
     n_beams: int
 
+    def log_likelihoods(self) -> NDArray[np.float64]:
+        """``log_likelihood``, which the caller asked for (an error if it did not)."""
+        if self.log_likelihood is None:
+            raise ValueError("the log likelihood was not computed (evaluate(..., log_likelihood=True))")
+        return self.log_likelihood
+
+    def amcl_weights(self) -> NDArray[np.float64]:
+        """``amcl_weight``, which the caller asked for (an error if it did not)."""
+        if self.amcl_weight is None:
+            raise ValueError("the AMCL weight was not computed (evaluate(..., amcl_weight=True))")
+        return self.amcl_weight
+
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _field_kernel(poses, ox, oy, cos_yaw, sin_yaw, yaw, inv_res, local_x, local_y,
-                  table, off_value, cubed):  # pragma: no cover - compiled
+def _field_kernel(poses: NDArray[np.float64], ox: float, oy: float, cos_yaw: float, sin_yaw: float, yaw: float,
+                  inv_res: float, local_x: NDArray[np.float64], local_y: NDArray[np.float64],
+                  table: NDArray[np.float32], off_value: float, cubed: bool
+                  ) -> NDArray[np.float64]:  # pragma: no cover - compiled
     """Sum of ``table`` (log p, or p^3 when ``cubed``) over beam endpoints, per particle."""
     n = poses.shape[0]
     b = local_x.shape[0]
@@ -147,7 +162,7 @@ class LikelihoodField:
         self._origin = (float(ox), float(oy), float(yaw), float(np.cos(yaw)), float(np.sin(yaw)))
         self._local_cache: tuple[int, PreparedScan, NDArray[np.float64], NDArray[np.float64]] | None = None
 
-    def beam_probability(self, distance: NDArray[np.float64] | float, range_max: float) -> NDArray[np.float64]:
+    def beam_probability(self, distance: NDArray[np.floating[Any]] | float, range_max: float) -> NDArray[np.float64]:
         """``p`` of a beam whose endpoint lies ``distance`` metres from the nearest obstacle."""
         cfg = self.config
         d = np.minimum(np.asarray(distance, dtype=np.float64), cfg.max_distance_m)

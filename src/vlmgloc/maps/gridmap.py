@@ -105,7 +105,9 @@ def map_bounds(
 
 
 @numba.njit(cache=True, nogil=True)
-def _integrate_scan(logodds, stamp, scan_id, c0, r0, end_c, end_r, hit, l_occ, l_free, l_min, l_max):  # pragma: no cover - compiled
+def _integrate_scan(logodds: NDArray[np.float32], stamp: NDArray[np.int32], scan_id: np.int32, c0: int, r0: int,
+                    end_c: NDArray[np.int64], end_r: NDArray[np.int64], hit: NDArray[np.bool_], l_occ: np.float32,
+                    l_free: np.float32, l_min: np.float32, l_max: np.float32) -> None:  # pragma: no cover - compiled
     height, width = logodds.shape
     n = end_c.shape[0]
     for b in range(n):

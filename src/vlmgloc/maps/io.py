@@ -40,7 +40,7 @@ MAX_ORIGIN_M = 1e7
 """Largest |x| or |y| of the map ``origin`` (10 000 km)."""
 
 
-class MapMetadata(dict):
+class MapMetadata(dict[str, Any]):
     """The parsed map YAML (image path resolved to an absolute path)."""
 
 

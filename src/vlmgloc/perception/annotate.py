@@ -34,7 +34,7 @@ from vlmgloc.categories import Domain
 from vlmgloc.data import Dataset, Frame
 from vlmgloc.data.dataset import Sequence
 from vlmgloc.data.depth import load_depth_image, open_image
-from vlmgloc.errors import DatasetError, VlmBackendError, VlmGlocError
+from vlmgloc.errors import AnnotationError, DatasetError, VlmBackendError, VlmGlocError
 from vlmgloc.perception.annotations import (
     GroceryAnnotation,
     GroceryProduct,
@@ -161,7 +161,7 @@ class _FrameAnnotator:
         assert self.client is not None
         return ask_parsed(self.client, images, prompt, self.domain, self.schema, self.options.reask)
 
-    def _depth(self, frame: Frame) -> NDArray[np.float64] | None:
+    def _depth(self, frame: Frame) -> NDArray[np.float32] | None:
         path = self.sequence.depth_path(frame)
         if path is None:
             return None
@@ -234,6 +234,8 @@ class _FrameAnnotator:
             return FrameOutcome(line, "failed", info={"failure": "missing_image", "message": f"{path} not found"})
         with open_image(path) as opened:
             image = opened.convert("RGB")
+        if self.detector is None:
+            raise AnnotationError("the grocery front end needs a product detector (--detector or --boxes)")
         detections = self.detector.detect(image, key=f"{self.sequence.name}/{frame.image}")
         if not detections:
             empty = GroceryAnnotation((), suitable_for_localization=False)

@@ -50,7 +50,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 PERM_CODES: tuple[Perm, ...] = tuple(Perm)
-PERM_TAGS: dict[Perm, str] = {perm: perm.tag for perm in Perm}
+PERM_TAGS: dict[str, str] = {perm: perm.tag for perm in Perm}
 Box = tuple[float, float, float, float]
 """``(y1, x1, y2, x2)`` in normalized 0-1000 image coordinates, y1 <= y2 and x1 <= x2."""
 
@@ -350,8 +350,8 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
     has_perm, raw_perm = _pick(item, _PERM_KEYS)
     perm = normalize_perm(raw_perm) if has_perm and raw_perm is not None else tag_perm
     if perm is None:
-        reason = f"unknown permanence {_show(raw_perm)}" if has_perm and raw_perm is not None else "no permanence"
-        problems.append(f"{where}: dropped, {reason} ('{label}')")
+        why = f"unknown permanence {_show(raw_perm)}" if has_perm and raw_perm is not None else "no permanence"
+        problems.append(f"{where}: dropped, {why} ('{label}')")
         return None
     has_conf, raw_conf = _pick(item, _CONF_KEYS)
     if not has_conf or raw_conf is None:

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 from vlmgloc.errors import VlmGlocError
 
 if TYPE_CHECKING:
-    from PIL import Image
+    from PIL import Image, ImageFont
 
 __all__ = ["GridCell", "CropGrid", "compose_grids", "crop_pixels", "normalize_crop_id"]
 
@@ -84,7 +84,7 @@ def crop_pixels(box: Box, width: int, height: int, pad: float) -> tuple[int, int
     return left_px, top_px, max(right_px, left_px + 1), max(bottom_px, top_px + 1)
 
 
-def _font(size: int):  # noqa: ANN202 (PIL font types differ by build)
+def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
     from PIL import ImageFont
 
     try:

@@ -108,7 +108,7 @@ def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: Any = Non
         return items
     if isinstance(annotation, GroceryAnnotation):
         for product in annotation.products:
-            parts = [product.product_name]
+            parts: list[str | None] = [product.product_name]
             if cfg.include_brand_category:
                 parts += [product.brand, product.category]
             text = ", ".join(t for t in (normalize_item_text(p) for p in parts if p) if t)

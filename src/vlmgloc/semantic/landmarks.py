@@ -13,9 +13,9 @@ import logging
 import math
 import re
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +29,11 @@ from vlmgloc.config import PerceptionConfig, SemanticMapConfig
 from vlmgloc.data.depth import box_depth, load_depth_image
 from vlmgloc.errors import DatasetError, SemanticMapError
 from vlmgloc.geometry import se2_compose
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from vlmgloc.data import CameraModel, Dataset, Frame
 
 __all__ = [
     "Landmark",
@@ -179,11 +184,11 @@ class Detections:
 
 
 def detections_from_frames(
-    frames: Iterable[Any],
-    camera: Any,
+    frames: Iterable[Frame],
+    camera: CameraModel | None,
     domain: str,
     perception: PerceptionConfig,
-    depth_path_of: Any = None,
+    depth_path_of: Callable[[Frame], Path | None] | None = None,
     first_frame: int = 0,
     skipped: Counter[str] | None = None,
     camera_mount: tuple[float, float, float] | None = None,
@@ -201,7 +206,7 @@ def detections_from_frames(
         camera_mount: the camera's ``(x, y, yaw)`` in the robot frame (``extrinsics.camera``; None: at the
             robot's origin, looking forward); bearings and ranges are measured from it.
     """
-    from vlmgloc.perception.annotations import GroceryAnnotation, LabAnnotation, annotation_from_dict
+    from vlmgloc.perception.annotations import Annotation, GroceryAnnotation, LabAnnotation, annotation_from_dict
     from vlmgloc.perception.filtering import filter_annotation
     from vlmgloc.perception.scene import range_of_depth, scene_items
 
@@ -228,13 +233,15 @@ def detections_from_frames(
             if data is None:
                 continue
             annotation = filter_annotation(annotation_from_dict(data, domain), perception)
-            members = annotation.objects if isinstance(annotation, LabAnnotation) else annotation.products
-            wrap = LabAnnotation if isinstance(annotation, LabAnnotation) else GroceryAnnotation
-            for member in members:
+            singles: list[Annotation] = (
+                [LabAnnotation((o,)) for o in annotation.objects] if isinstance(annotation, LabAnnotation)
+                else [GroceryAnnotation((p,)) for p in annotation.products])
+            for single in singles:
+                member = single.objects[0] if isinstance(single, LabAnnotation) else single.products[0]
                 if member.box is None:
                     skipped["no box"] += 1
                     continue
-                items = scene_items(wrap((member,)), perception, camera)
+                items = scene_items(single, perception, camera)
                 if not items:
                     skipped["empty label"] += 1
                     continue
@@ -278,13 +285,13 @@ def detections_from_frames(
                       np.asarray(passes, dtype=np.int64), domain, skipped)
 
 
-def camera_mount_of(dataset: Any) -> tuple[float, float, float] | None:
+def camera_mount_of(dataset: Dataset) -> tuple[float, float, float] | None:
     """The dataset's ``extrinsics.camera`` as ``(x, y, yaw)``, or None when it has none."""
     extrinsics = getattr(dataset.info, "extrinsics", None)
     return None if extrinsics is None or extrinsics.camera is None else extrinsics.camera.planar()
 
 
-def detections_from_dataset(dataset: Any, perception: PerceptionConfig, progress: bool = False) -> Detections:
+def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, progress: bool = False) -> Detections:
     """:func:`detections_from_frames` over all mapping sequences of a :class:`vlmgloc.data.Dataset`."""
     sequences = dataset.mapping_sequences()
     if not sequences:
@@ -394,8 +401,8 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     if n == 0:
         return []
     radius = cfg.fusion_radius_m
-    unique_texts, text_id = np.unique(np.asarray(detections.texts, dtype=object), return_inverse=True)
-    unique_texts = [str(t) for t in unique_texts]
+    unique, text_id = np.unique(np.asarray(detections.texts, dtype=object), return_inverse=True)
+    unique_texts = [str(t) for t in unique]
     text_id = text_id.ravel().astype(np.int64)
     compared = [_compared_text(t, detections.domain) for t in unique_texts]
     tokens = _token_matrix(compared)
@@ -461,7 +468,7 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     return landmarks
 
 
-def build_landmarks(dataset: Any, perception: PerceptionConfig, cfg: SemanticMapConfig,
+def build_landmarks(dataset: Dataset, perception: PerceptionConfig, cfg: SemanticMapConfig,
                     progress: bool = False) -> list[Landmark]:
     """Detections of a dataset's mapping sequences, fused into landmarks."""
     return fuse_detections(detections_from_dataset(dataset, perception, progress=progress), cfg)

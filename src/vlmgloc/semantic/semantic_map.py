@@ -35,6 +35,7 @@ from vlmgloc.semantic.visibility import (
 )
 
 if TYPE_CHECKING:
+    from vlmgloc.data import Dataset
     from vlmgloc.semantic.encoder import TextEncoder
 
 log = logging.getLogger(__name__)
@@ -358,7 +359,7 @@ class SemanticMap:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         data, offsets = pack_strings(self.strings)
-        arrays = {
+        arrays: dict[str, NDArray[Any]] = {
             "xy_index": self.grid.xy_index,
             "string_index": self.string_index,
             "string_embeddings": self.string_embeddings,
@@ -444,7 +445,7 @@ class SemanticMap:
             with np.load(arrays_path, allow_pickle=False) as npz:
                 arrays = {name: npz[name] for name in npz.files}
             grid_meta = meta["grid"]
-            grid = PoseGrid(tuple(grid_meta["origin"]), grid_meta["spacing"], grid_meta["heading_bins"],  # type: ignore[arg-type]
+            grid = PoseGrid(tuple(grid_meta["origin"]), grid_meta["spacing"], grid_meta["heading_bins"],
                             arrays["xy_index"])
             strings = unpack_strings(arrays["strings_utf8"], arrays["string_offsets"])
             landmarks = [Landmark.from_dict(d) for d in meta.get("landmarks", [])]
@@ -650,7 +651,7 @@ def semantic_map_from_landmarks(
     )
 
 
-def build_semantic_map(dataset: Any, config: Config, encoder: TextEncoder, progress: bool = True) -> SemanticMap:
+def build_semantic_map(dataset: Dataset, config: Config, encoder: TextEncoder, progress: bool = True) -> SemanticMap:
     """Landmarks from the dataset's mapping sequences, then :func:`semantic_map_from_landmarks`."""
     landmarks = build_landmarks(dataset, config.perception, config.semantic_map, progress=progress)
     if not landmarks:

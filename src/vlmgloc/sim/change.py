@@ -13,10 +13,12 @@ sold-out slot).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vlmgloc.categories import Domain
 from vlmgloc.sim.catalog import CATALOGUE
@@ -51,7 +53,7 @@ class ChangeLog:
         return {"moved": self.moved, "removed": self.removed, "added": self.added, "state_changed": self.state_changed}
 
 
-def _segment_blocked(distance_at, a: np.ndarray, b: np.ndarray, clearance: float) -> bool:
+def _segment_blocked(distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]], a: np.ndarray, b: np.ndarray, clearance: float) -> bool:
     n = max(2, int(np.linalg.norm(b - a) / 0.05) + 1)
     pts = a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
     return bool(np.any(distance_at(pts) < clearance))
@@ -71,7 +73,8 @@ def _place(obj: WorldObject, x: float, y: float, normal: float | None) -> None:
     obj.normal = normal
 
 
-def _shift(obj: WorldObject, world: World, distance_at, rng: np.random.Generator) -> bool:
+def _shift(obj: WorldObject, world: World, distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+           rng: np.random.Generator) -> bool:
     """Move ``obj`` 0.5-2.5 m to a free spot (along its wall when it stands against one)."""
     radius = 0.5 * math.hypot(obj.footprint[0], obj.footprint[1]) if obj.footprint else 0.15
     for _ in range(25):

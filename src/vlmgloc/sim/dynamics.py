@@ -10,6 +10,7 @@ mugs on desks.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,7 +61,8 @@ def _dyn(cls: str, index: int, x: float, y: float, z: tuple[float, float], width
                        attributes=attrs, slack_m=slack, description=canonical_description(attrs))
 
 
-def _beside_path(world: World, rng: np.random.Generator, distance_at, offset: float, clearance: float
+def _beside_path(world: World, rng: np.random.Generator,
+                 distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]], offset: float, clearance: float
                  ) -> tuple[float, float] | None:
     for _ in range(20):
         a, b = world.edges[int(rng.integers(len(world.edges)))]

@@ -18,9 +18,11 @@ tell them apart.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vlmgloc.errors import ConfigError
 from vlmgloc.sim.config import LabWorldConfig
@@ -184,7 +186,7 @@ def _room(b: LabBuilder, kind: str, x0: float, y0: float, x1: float, y1: float, 
         raise ConfigError("room door outside its room (internal layout error)")
 
 
-def _segment_clear(occ_distance, a: np.ndarray, b: np.ndarray, clearance: float) -> bool:
+def _segment_clear(occ_distance: Callable[[NDArray[np.float64]], NDArray[np.float64]], a: np.ndarray, b: np.ndarray, clearance: float) -> bool:
     n = max(2, int(np.linalg.norm(b - a) / 0.05) + 1)
     pts = a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
     return bool(np.all(occ_distance(pts) >= clearance))

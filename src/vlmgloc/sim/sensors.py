@@ -41,7 +41,7 @@ def scan_angles(cfg: ScanConfig) -> tuple[float, float, NDArray[np.float64]]:
     else:
         inc = fov / (cfg.beams - 1)
         angle_min = -0.5 * fov
-    return float(angle_min), float(inc), angle_min + inc * np.arange(cfg.beams)
+    return float(angle_min), float(inc), np.asarray(angle_min + inc * np.arange(cfg.beams), dtype=np.float64)
 
 
 def ray_disc_ranges(origins: NDArray[np.float64], angles: NDArray[np.float64], centres: NDArray[np.float64],

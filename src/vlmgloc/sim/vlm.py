@@ -55,18 +55,19 @@ def project_boxes(cams: NDArray[np.float64], xy: NDArray[np.float64], normal: ND
     n = np.where(faced, normal, 0.0)
     tx = np.where(faced, -np.sin(n), -dy / r)
     ty = np.where(faced, np.cos(n), dx / r)
+    fx, fy, cx, cy = camera.intrinsics()
     us = []
     for sign in (-1.0, 1.0):
         ex, ey = dx + sign * 0.5 * width * tx, dy + sign * 0.5 * width * ty
         f = c * ex + s * ey
         lat = -s * ex + c * ey
         bearing = np.clip(np.arctan2(lat, np.maximum(f, 1e-3)), -1.45, 1.45)
-        us.append(camera.cx - camera.fx * np.tan(bearing))
+        us.append(cx - fx * np.tan(bearing))
     u1 = np.maximum(0.0, np.minimum(us[0], us[1]))
     u2 = np.minimum(float(camera.width), np.maximum(us[0], us[1]))
     safe = np.maximum(forward, 1e-3)
-    v1 = np.maximum(0.0, camera.cy - camera.fy * (z[:, 1] - cam_height) / safe)
-    v2 = np.minimum(float(camera.height), camera.cy - camera.fy * (z[:, 0] - cam_height) / safe)
+    v1 = np.maximum(0.0, cy - fy * (z[:, 1] - cam_height) / safe)
+    v2 = np.minimum(float(camera.height), cy - fy * (z[:, 0] - cam_height) / safe)
     valid = (forward > 0.05) & (u2 - u1 >= 1.0) & (v2 - v1 >= 1.0)
     boxes = np.column_stack([v1 / camera.height, u1 / camera.width, v2 / camera.height, u2 / camera.width]) * 1000.0
     return boxes, forward, valid

@@ -134,7 +134,8 @@ class VlmClient:
     def _send(self, images: list[bytes], prompt: str, schema: dict[str, Any] | None) -> VlmResponse:
         if self.rate_limiter is not None:
             self.rate_limiter.acquire()
-        return self.backend.generate(images, prompt, schema)
+        request: list[ImageInput] = list(images)
+        return self.backend.generate(request, prompt, schema)
 
     def _secrets(self) -> list[str]:
         own = getattr(self.backend, "secrets", None)

@@ -178,7 +178,7 @@ class OpenAICompatBackend:
         use_schema = schema is not None and self.structured and self._schema_supported is not False
         if use_schema:
             response_format = {"type": "json_schema",
-                               "json_schema": {"name": "vlm_annotation", "schema": strict_schema(schema), "strict": True}}
+                               "json_schema": {"name": "vlm_annotation", "schema": strict_schema(schema or {}), "strict": True}}
             try:
                 result = self._request(messages, response_format)
             except PermanentVlmError as error:

@@ -65,15 +65,16 @@ def evaluate_encoders(queries: QuerySet, semantic_map: SemanticMap, frozen_map_e
     The tuned side re-embeds the map's strings with the tuned model (pass ``tuned_map_embeddings``
     to reuse them), as a map rebuilt with the adapter would hold.
     """
-    kwargs = dict(distance_m=cfg.eval_distance_m, angle_rad=math.radians(cfg.eval_angle_deg))
+    distance_m, angle_rad = cfg.eval_distance_m, math.radians(cfg.eval_angle_deg)
     result = {"frozen": retrieval_accuracy(frozen.encode(queries.texts), queries.poses, frozen_map_embeddings,
-                                           semantic_map.string_index, semantic_map.poses, **kwargs)}
+                                           semantic_map.string_index, semantic_map.poses,
+                                           distance_m=distance_m, angle_rad=angle_rad)}
     if tuned_model is not None:
         if tuned_map_embeddings is None:
             tuned_map_embeddings = encode_with(tuned_model, semantic_map.strings)
         result["tuned"] = retrieval_accuracy(encode_with(tuned_model, queries.texts), queries.poses,
                                              tuned_map_embeddings, semantic_map.string_index, semantic_map.poses,
-                                             **kwargs)
+                                             distance_m=distance_m, angle_rad=angle_rad)
     return result
 
 

@@ -31,6 +31,9 @@ from vlmgloc.semantic.triplets import (
 )
 
 if TYPE_CHECKING:
+    from vlmgloc.data import Dataset
+    from vlmgloc.data.dataset import Sequence as DatasetSequence
+    from vlmgloc.perception.scene import SceneItem
     from vlmgloc.semantic.encoder import TextEncoder
     from vlmgloc.semantic.semantic_map import SemanticMap
 
@@ -56,7 +59,7 @@ def render_style(config: Config) -> RenderStyle:
     return RenderStyle(p.include_perm_tags, p.max_scene_items)
 
 
-def frame_scenes(sequence: Any, dataset: Any, config: Config, semantic_map: SemanticMap,
+def frame_scenes(sequence: DatasetSequence, dataset: Dataset, config: Config, semantic_map: SemanticMap,
                  first_index: int = 0, skipped: Counter[str] | None = None) -> list[FrameScenes]:
     """Items of every VLM pass of each frame with a ``gt`` pose, and its cell's map string.
 
@@ -69,7 +72,7 @@ def frame_scenes(sequence: Any, dataset: Any, config: Config, semantic_map: Sema
 
     skipped = Counter() if skipped is None else skipped
     out: list[FrameScenes] = []
-    rows: list[tuple[int, tuple[float, float, float], tuple[tuple[Any, ...], ...]]] = []
+    rows: list[tuple[int, tuple[float, float, float], tuple[tuple[SceneItem, ...], ...]]] = []
     for number, frame in enumerate(sequence.frames(), start=first_index):
         answers = [a for a in [frame.annotation, *(frame.extra_annotations or [])] if a is not None]
         if not answers:
@@ -77,7 +80,7 @@ def frame_scenes(sequence: Any, dataset: Any, config: Config, semantic_map: Sema
         if frame.gt is None:
             skipped["frame without gt pose"] += 1
             continue
-        passes = []
+        passes: list[tuple[SceneItem, ...]] = []
         for data in answers:
             try:
                 annotation = filter_annotation(annotation_from_dict(data, dataset.domain), config.perception)
@@ -86,14 +89,15 @@ def frame_scenes(sequence: Any, dataset: Any, config: Config, semantic_map: Sema
                 continue
             passes.append(tuple(scene_items(annotation, config.perception, dataset.camera)))
         if passes:
-            rows.append((number, tuple(float(v) for v in frame.gt), tuple(passes)))  # type: ignore[misc]
+            x, y, theta = (float(v) for v in frame.gt)
+            rows.append((number, (x, y, theta), tuple(passes)))
     if not rows:
         return out
     cells = semantic_map.cell_of(np.array([r[1] for r in rows], dtype=np.float64))
     strings, index = semantic_map.strings, semantic_map.string_index
-    for (number, pose, passes), cell in zip(rows, cells.tolist()):
+    for (number, pose, frame_passes), cell in zip(rows, cells.tolist()):
         map_text = strings[index[cell]] if cell >= 0 else ""
-        out.append(FrameScenes(number, pose, int(cell), passes, map_text))
+        out.append(FrameScenes(number, pose, int(cell), frame_passes, map_text))
     return out
 
 

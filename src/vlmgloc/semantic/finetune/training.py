@@ -92,7 +92,7 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
         import torch
         from datasets import Dataset as HfDataset
         from peft import LoraConfig
-        from sentence_transformers import losses
+        from sentence_transformers.losses import TripletDistanceMetric, TripletLoss
         from transformers import TrainerCallback, set_seed
     except ImportError as error:
         raise MissingDependencyError.for_extra(error.name or "peft", "train") from None
@@ -112,8 +112,7 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
     model.max_seq_length = min(cfg.max_seq_length, inference_length)
     data = HfDataset.from_dict({"anchor": [t.anchor for t in triplets], "positive": [t.positive for t in triplets],
                                 "negative": [t.negative for t in triplets]})
-    metric = losses.TripletDistanceMetric.COSINE
-    loss = losses.TripletLoss(model, distance_metric=metric, triplet_margin=cfg.margin)
+    loss = TripletLoss(model, distance_metric=TripletDistanceMetric.COSINE, triplet_margin=cfg.margin)
     history: list[float] = []
 
     class _Progress(TrainerCallback):
