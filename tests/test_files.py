@@ -35,6 +35,9 @@ def test_each_bad_file_is_one_error_of_the_callers_type_with_path_and_line(tmp_p
     (tmp_path / "empty.yaml").write_text("")
     with pytest.raises(ConfigError, match="got NoneType"):
         read_mapping(tmp_path / "empty.yaml", ConfigError)
-    (tmp_path / "binary.yaml").write_bytes(b"\xff\xfe\x00bad")
-    with pytest.raises(MapError, match="not a text file"):
+    (tmp_path / "binary.yaml").write_bytes(b"a: caf\xe9\n")
+    with pytest.raises(MapError, match="not UTF-8 text \\(byte 0xe9 at offset 6\\)"):
         read_mapping(tmp_path / "binary.yaml", MapError)
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        read_mapping(tmp_path / "deep.json", ConfigError)

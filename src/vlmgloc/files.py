@@ -36,30 +36,37 @@ def read_mapping(
         file_format: ``"yaml"`` or ``"json"`` whatever the suffix (default: JSON for ``.json``, else YAML).
 
     Raises:
-        error_type: the file is missing, not text, not valid YAML/JSON (with its line), or not a mapping.
+        error_type: the file is missing, unreadable, not UTF-8, not valid YAML/JSON (with its line), nested
+            too deeply, or not a mapping.
     """
     path = Path(path)
     if not path.is_file():
         raise error_type(f"{what} not found", path=path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise error_type("not a text file", path=path) from None
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise error_type(f"not UTF-8 text (byte 0x{error.object[error.start]:02x} at offset {error.start})",
+                         path=path) from None
+    except OSError as error:
+        raise error_type(f"cannot read: {type(error).__name__}", path=path) from None
     data: Any
-    if (file_format or ("json" if path.suffix.lower() == ".json" else "yaml")) == "json":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as error:
-            raise error_type(f"not valid JSON ({error.msg})", path=path, line=error.lineno) from None
-        kind = "a JSON object"
-    else:
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            mark = getattr(error, "problem_mark", None)
-            raise error_type(f"not valid YAML: {getattr(error, 'problem', None) or error}", path=path,
-                             line=None if mark is None else mark.line + 1) from None
-        kind = "a mapping"
+    try:
+        if (file_format or ("json" if path.suffix.lower() == ".json" else "yaml")) == "json":
+            kind = "a JSON object"
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as error:
+                raise error_type(f"not valid JSON ({error.msg})", path=path, line=error.lineno) from None
+        else:
+            kind = "a mapping"
+            try:
+                data = yaml.safe_load(text)
+            except yaml.YAMLError as error:
+                mark = getattr(error, "problem_mark", None)
+                raise error_type(f"not valid YAML: {getattr(error, 'problem', None) or error}", path=path,
+                                 line=None if mark is None else mark.line + 1) from None
+    except RecursionError:
+        raise error_type("nested too deeply", path=path) from None
     if data is None and empty_ok:
         return {}
     if not isinstance(data, dict):

@@ -56,7 +56,7 @@ def test_the_frame_reader_skips_any_bad_line_with_a_reason(tmp_path_factory, lin
     except (UnicodeEncodeError, ValueError):
         return
     try:
-        for number, frame, problem in Dataset.open(root).sequence("s").iter_checked():
+        for _number, frame, problem in Dataset.open(root).sequence("s").iter_checked():
             assert (frame is None) == (problem is not None)
             if frame is not None:
                 assert math.isfinite(frame.t) and all(math.isfinite(v) for v in frame.odom)

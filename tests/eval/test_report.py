@@ -97,7 +97,6 @@ def test_result_neutral_settings_do_not_change_keys() -> None:
 
 def test_paper_row_and_kidnap_table() -> None:
     from tests.eval.synthetic import record
-
     from vlmgloc.eval.metrics import KidnapMetrics
 
     runs = records()

@@ -3,12 +3,12 @@ import math
 import numpy as np
 import pytest
 
+from tests.filter import world
 from vlmgloc.config import preset
 from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.types import Estimate
 from vlmgloc.geometry import se2_compose, wrap_angle
 from vlmgloc.live import LiveLocalizer, LiveParams, LiveState, covariance_6x6
-from tests.filter import world
 
 SCAN_DT = 0.2
 

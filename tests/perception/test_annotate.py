@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.perception.vlm.conftest import GEMINI_KEY, dead_url, gemini_key  # noqa: F401 (fixtures)
+from tests.perception.vlm.conftest import GEMINI_KEY
 from tests.perception.vlm.fake_servers import Recorded, Reply, ScriptedServer, gemini_body, gemini_error, openai_body
 from vlmgloc.cli import main
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter, Frame
-from vlmgloc.maps import OccupancyMap
 from vlmgloc.data.depth import box_depth, load_depth_image
+from vlmgloc.maps import OccupancyMap
 from vlmgloc.perception.annotate import AnnotateOptions, annotate_sequence
 from vlmgloc.perception.cache import VlmCache
 from vlmgloc.perception.detector import BoxesFromFile

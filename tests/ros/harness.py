@@ -14,8 +14,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -83,9 +84,9 @@ def ros_master(home: Path) -> Iterator[dict[str, str]]:
 def tiny_lab(root: Path) -> Path:
     """A small simulated lab (one 26-30 s test run) with its semantic map (HashingEncoder)."""
     from vlmgloc.config import preset
-    from vlmgloc.sim import default_sim_config, simulate
     from vlmgloc.semantic.encoder import HashingEncoder
     from vlmgloc.semantic.semantic_map import build_semantic_map
+    from vlmgloc.sim import default_sim_config, simulate
 
     config = default_sim_config("lab", **TINY_LAB)
     dataset = simulate("lab", root, seed=3, n_trajectories=1, config=config, progress=False)

@@ -38,7 +38,8 @@ def localize_bag(
     """Localize a recorded bag at bag time and write the node's topics, /tf, /map and landmarks as MCAP."""
     from rich.console import Console
 
-    from vlmgloc.ros.bag import BagTopics, localize_bag as run_bag
+    from vlmgloc.ros.bag import BagTopics
+    from vlmgloc.ros.bag import localize_bag as run_bag
     from vlmgloc.ros.params import load_node_params
     from vlmgloc.ros.setup import build_live
 

@@ -168,7 +168,7 @@ class DatasetInfo(BaseModel):
         default_factory=dict, description="optional per-sequence events, e.g. {test_00: [{t: 75.0, kind: kidnap}]}")
 
     @model_validator(mode="after")
-    def _events_name_sequences(self) -> "DatasetInfo":
+    def _events_name_sequences(self) -> DatasetInfo:
         listed = set(self.sequences.mapping) | set(self.sequences.test)
         unknown = sorted(set(self.events) - listed)
         if unknown:

@@ -130,7 +130,7 @@ def run_demo(out_dir: str | Path, settings: DemoSettings, workers: int | None = 
         # The simulator always writes the paper's 20 test trajectories; --quick evaluates fewer of them.
         dataset = simulate_once(domain, out / "datasets" / domain, max(settings.trajectories, 20))
         adapter = None
-        if domain == "lab" and settings.paper_lora and "vlmgloc" in settings.methods:
+        if domain == Domain.LAB and settings.paper_lora and "vlmgloc" in settings.methods:
             adapter = str(adapter_once(dataset, out / "adapters" / domain, progress=progress))
         sets = [(domain, dataset, settings.ablations)]
         if settings.kidnap:

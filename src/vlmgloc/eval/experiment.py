@@ -475,7 +475,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
             records.append(store.load(spec))
     rows: list[str] = []  # the report's rows: the paper's operating point right below the recommended one
     for method in methods:
-        rows += [method, PAPER_METHOD] if method == "vlmgloc" and paper_config is not None else [method]
+        rows += [method, PAPER_METHOD] if method == Method.VLMGLOC and paper_config is not None else [method]
     wall_s = time.perf_counter() - wall_started
     results = build_results(
         dataset={"name": dataset.name, "domain": dataset.domain, "root": str(dataset.root),

@@ -275,7 +275,7 @@ class KidnapMetrics:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "KidnapMetrics":
+    def from_dict(cls, data: dict[str, Any]) -> KidnapMetrics:
         return cls(**data)
 
 

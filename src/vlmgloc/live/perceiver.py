@@ -6,7 +6,8 @@ class vector), exactly as the semantic map's strings were made (``vlmgloc.pipeli
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,7 +41,7 @@ class Perceiver:
 
     @classmethod
     def for_map(cls, annotator: Any | None, config: Config, encoder: Any | None, semantic_map: Any,
-                camera: Any | None, domain: str) -> "Perceiver":
+                camera: Any | None, domain: str) -> Perceiver:
         """A perceiver whose class vocabulary is the semantic map's."""
         return cls(annotator, config, encoder, getattr(semantic_map, "class_names", None), camera, domain)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Any, Literal
 
@@ -21,7 +21,7 @@ from vlmgloc.errors import ConfigError
 __all__ = ["LiveState", "LivePose", "LiveParams", "load_live_params", "covariance_6x6", "covariance_3x3"]
 
 
-class LiveState(str, Enum):
+class LiveState(StrEnum):
     """Where the live localizer stands.
 
     ``searching``: no converged estimate since start, ``relocalize`` or a new initial pose.

@@ -360,7 +360,7 @@ class SequenceLock:
             return "another process"
         return f"pid {text}" if text.isdigit() else "another process"
 
-    def acquire(self) -> "SequenceLock":
+    def acquire(self) -> SequenceLock:
         import fcntl
 
         while True:
@@ -394,7 +394,7 @@ class SequenceLock:
             self._handle.close()
             self._handle = None
 
-    def __enter__(self) -> "SequenceLock":
+    def __enter__(self) -> SequenceLock:
         return self.acquire()
 
     def __exit__(self, *exc: Any) -> None:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import Domain, choices
 from vlmgloc.data.depth import box_depth
 from vlmgloc.errors import VlmGlocError
 from vlmgloc.perception.annotations import (
@@ -110,9 +111,9 @@ class ImageAnnotator:
                  tile_px: int = 224, max_crops_per_grid: int = 48, crop_pad: float = 0.05):
         from vlmgloc.perception.vlm.prompts import load_prompt, response_schema
 
-        if domain not in ("lab", "grocery"):
-            raise VlmGlocError(f"unknown domain '{domain}' (choose 'lab' or 'grocery')")
-        if domain == "grocery" and detector is None:
+        if domain not in tuple(Domain):
+            raise VlmGlocError(f"unknown domain '{domain}' (choose {choices(Domain)})")
+        if domain == Domain.GROCERY and detector is None:
             raise VlmGlocError("grocery images need a product detector (--detector-weights or --boxes-file)")
         self.client = client
         self.domain = domain
@@ -127,7 +128,7 @@ class ImageAnnotator:
 
         ``key`` names the image for a detector that looks boxes up by name (``BoxesFromFile``).
         """
-        if self.domain == "lab":
+        if self.domain == Domain.LAB:
             return self._lab(image, depth)
         return self._grocery(image, depth, key)
 

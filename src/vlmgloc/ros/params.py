@@ -52,7 +52,7 @@ class NodeParams(BaseModel):
     lost_after_updates: int = Field(5, ge=1)
 
     @classmethod
-    def from_mapping(cls, data: dict[str, Any], where: str | Path | None = None) -> "NodeParams":
+    def from_mapping(cls, data: dict[str, Any], where: str | Path | None = None) -> NodeParams:
         flat = dict(data)
         nested = flat.pop("initial_pose", None)  # nav2 style: initial_pose: {x, y, yaw}
         if isinstance(nested, dict):

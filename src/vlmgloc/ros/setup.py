@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from vlmgloc.categories import Domain, Method
 from vlmgloc.errors import ConfigError, SemanticMapError
 from vlmgloc.live import LiveLocalizer, Perceiver
 from vlmgloc.ros.params import NodeParams
@@ -59,12 +60,12 @@ def build_live(dataset_dir: str | Path, node: NodeParams, semantic_map_dir: str 
     config = node.apply_to_config(load_config(preset_name or data.domain, config_file, None))
     semantic_map = None
     perceiver = None
-    if method != "amcl":
+    if method != Method.AMCL:
         from vlmgloc.semantic.semantic_map import SemanticMap
 
         folder = Path(semantic_map_dir) if semantic_map_dir is not None else data.root / "semantic_map"
         semantic_map = SemanticMap.load(folder, occupancy_map=data.map)
-        encoder = _encoder(config, semantic_map, folder) if method == "vlmgloc" else None
+        encoder = _encoder(config, semantic_map, folder) if method == Method.VLMGLOC else None
         annotator = None
         if vlm != "none":
             annotator = _annotator(data, vlm, model, base_url, timeout_s)
@@ -86,7 +87,7 @@ def _annotator(data: Any, vlm: str, model: str | None, base_url: str | None, tim
         from vlmgloc.perception.vlm import make_backend
 
         backend = make_backend(vlm, model=model, base_url=base_url, timeout_s=timeout_s)
-    if data.domain == "grocery":
+    if data.domain == Domain.GROCERY:
         raise ConfigError("live grocery images need the product detector; this build wires the lab front end only "
                           "(give annotations, or use --vlm none)")
     return ImageAnnotator(VlmClient(backend), data.domain)

@@ -61,11 +61,11 @@ class CameraVisibility:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "CameraVisibility":
+    def from_dict(cls, data: dict[str, Any]) -> CameraVisibility:
         return cls(float(data["fov_deg"]), float(data["max_range_m"]), str(data["fov_source"]),
                    str(data["range_source"]))
 
-    def differs_from(self, other: "CameraVisibility") -> bool:
+    def differs_from(self, other: CameraVisibility) -> bool:
         return (abs(self.fov_deg - other.fov_deg) > _FOV_TOLERANCE_DEG
                 or abs(self.max_range_m - other.max_range_m) > _RANGE_TOLERANCE_M)
 

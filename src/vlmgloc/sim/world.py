@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vlmgloc.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 from vlmgloc.jsonio import dumps_json
+from vlmgloc.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
 __all__ = ["WorldObject", "World", "GridCanvas"]
 

@@ -196,7 +196,7 @@ def known_secrets(extra: list[str | None] | None = None) -> list[str]:
     return sorted({v for v in values if v and len(v) >= _MIN_SECRET_LENGTH}, key=len, reverse=True)
 
 
-def redact_response(response: "VlmResponse", secrets: list[str]) -> "VlmResponse":
+def redact_response(response: VlmResponse, secrets: list[str]) -> VlmResponse:
     """``response`` with every secret removed from its text, model name and metadata (a server may echo keys)."""
     if not secrets:
         return response
