@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import typer
+
+if TYPE_CHECKING:
+    from rich.console import Console
 
 __all__ = ["register", "print_results"]
 
@@ -13,7 +17,7 @@ def _split(value: str | None) -> list[str]:
     return [v.strip() for v in (value or "").split(",") if v.strip()]
 
 
-def print_results(results: dict, title: str | None = None, console=None) -> None:  # noqa: ANN001 (rich Console)
+def print_results(results: dict[str, Any], title: str | None = None, console: Console | None = None) -> None:
     """Print the Table 1/2 layout (and the ablations, if any) with rich."""
     from rich.console import Console
     from rich.table import Table

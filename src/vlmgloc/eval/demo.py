@@ -72,8 +72,9 @@ def simulate_once(domain: str, folder: Path, trajectories: int, kidnap: bool = F
     """
     from vlmgloc.sim import simulate
 
-    settings = {"domain": domain, "seed": _SIM_SEEDS[domain], "n_trajectories": trajectories,
-                "months_later": domain == Domain.LAB, "kidnap": kidnap}
+    seed, months_later = _SIM_SEEDS[domain], domain == Domain.LAB
+    settings = {"domain": domain, "seed": seed, "n_trajectories": trajectories, "months_later": months_later,
+                "kidnap": kidnap}
     marker = folder / "demo-simulation.json"
     if marker.is_file() and (folder / "dataset.yaml").is_file():
         try:
@@ -84,8 +85,7 @@ def simulate_once(domain: str, folder: Path, trajectories: int, kidnap: bool = F
             pass
     log.info("simulating the %s world into %s", domain, folder)
     started = time.perf_counter()
-    simulate(domain, folder, seed=settings["seed"], n_trajectories=trajectories,
-             months_later=settings["months_later"], kidnap=kidnap)
+    simulate(domain, folder, seed=seed, n_trajectories=trajectories, months_later=months_later, kidnap=kidnap)
     atomic_write_text(marker, json.dumps(settings))
     log.info("simulated %s in %.1f s", domain, time.perf_counter() - started)
     return folder

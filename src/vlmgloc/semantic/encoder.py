@@ -29,7 +29,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,6 +37,9 @@ from numpy.typing import NDArray
 from vlmgloc.config import EncoderConfig
 from vlmgloc.errors import EncoderError, MissingDependencyError
 from vlmgloc.files import read_mapping
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = [
     "EMBEDDING_DIM",
@@ -237,7 +240,8 @@ def _load_sentence_transformer(model_path: Path, adapter: Path | None, device: s
                 raise MissingDependencyError.for_extra("peft", "finetune") from None
             transformer = model[0]
             try:
-                peft_model = PeftModel.from_pretrained(transformer.auto_model, str(adapter), is_trainable=False)
+                base = cast("torch.nn.Module", transformer.auto_model)
+                peft_model = PeftModel.from_pretrained(base, str(adapter), is_trainable=False)
             except Exception as error:
                 raise EncoderError(f"cannot apply LoRA adapter: {error}", path=adapter) from None
             transformer.auto_model = peft_model.merge_and_unload()

@@ -177,8 +177,8 @@ def apply_month_change(world: World, cfg: ChangeConfig, rng: np.random.Generator
             cls = classes[int(rng.integers(len(classes)))]
             z, width, fp = NEW_LAB_CLASSES[cls]
             for _ in range(20):
-                a, b = new.edges[int(rng.integers(len(new.edges)))]
-                p, q = new.nodes[a], new.nodes[b]
+                start, end = new.edges[int(rng.integers(len(new.edges)))]
+                p, q = new.nodes[start], new.nodes[end]
                 d = q - p
                 length = float(np.hypot(*d))
                 if length < 1e-6:

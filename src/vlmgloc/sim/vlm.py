@@ -183,9 +183,9 @@ def grocery_annotation(pose: np.ndarray, sightings: list[Sighting], blurred: boo
         crops.append((float(rng.uniform(0, 3000)), None, box, float(rng.uniform(0.6, cam.max_range_m)), 0.0))
     crops.sort(key=lambda c: -c[0])
     products: list[dict[str, Any]] = []
-    for index, (_, obj, box, z, incidence) in enumerate(crops[: gcfg.max_crops]):
+    for index, (_, crop_obj, box, z, incidence) in enumerate(crops[: gcfg.max_crops]):
         width_px = (box[3] - box[1]) / 1000.0 * camera.width
-        if obj is None:
+        if crop_obj is None:
             name, brand, category = false_crop(rng)
             blurry = bool(rng.random() < 0.4)
         else:
@@ -197,9 +197,9 @@ def grocery_annotation(pose: np.ndarray, sightings: list[Sighting], blurred: boo
                 p_blurry += gcfg.blurry_oblique * min(1.0, incidence / math.radians(80.0)) ** 2
             blurry = bool(rng.random() < p_blurry)
             if blurry and rng.random() >= gcfg.blurry_correct_guess:
-                name, brand, category = wrong_product_guess(obj.attributes, rng, gcfg)
+                name, brand, category = wrong_product_guess(crop_obj.attributes, rng, gcfg)
             else:
-                name, brand, category = describe_product(obj.attributes, rng, gcfg, sharp=not blurry)
+                name, brand, category = describe_product(crop_obj.attributes, rng, gcfg, sharp=not blurry)
         item: dict[str, Any] = {"id": f"C{index}", "product_name": name, "brand": brand, "category": category,
                                 "is_blurry": blurry, "box": _jitter_box(box, rng, cfg.box_jitter)}
         depth = noisy_depth(z, rng, cfg, cam.max_range_m)
