@@ -35,9 +35,10 @@ def main() -> None:
 
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
+    from vlmgloc.semantic.build import build_semantic_map
     from vlmgloc.semantic.encoder import load_encoder
     from vlmgloc.semantic.finetune import finetune
-    from vlmgloc.semantic.semantic_map import SemanticMap, build_semantic_map
+    from vlmgloc.semantic.semantic_map import SemanticMap
 
     args.out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}

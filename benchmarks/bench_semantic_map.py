@@ -50,9 +50,10 @@ def main() -> int:
     args = parser.parse_args()
 
     from vlmgloc.config import EncoderConfig, preset
+    from vlmgloc.semantic.build import cell_scenes, class_vectors_of, encode_unique
     from vlmgloc.semantic.encoder import load_encoder
     from vlmgloc.semantic.landmarks import Landmark, build_landmarks
-    from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap, cell_scenes, class_vectors_of, encode_unique
+    from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
     from vlmgloc.semantic.visibility import visible_landmarks
 
     config = preset("lab")

@@ -107,7 +107,7 @@ def main() -> None:
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
 
-    from vlmgloc.semantic.semantic_map import build_semantic_map
+    from vlmgloc.semantic.build import build_semantic_map
     from vlmgloc.sim import simulate
 
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="bench_vlm_latency_"))

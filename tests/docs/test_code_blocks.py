@@ -41,8 +41,8 @@ def namespace(tmp_path_factory: pytest.TempPathFactory) -> dict:
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
     from vlmgloc.maps import save_map
+    from vlmgloc.semantic.build import build_semantic_map
     from vlmgloc.semantic.encoder import HashingEncoder
-    from vlmgloc.semantic.semantic_map import build_semantic_map
 
     root = tmp_path_factory.mktemp("docs")
     dataset = Dataset.open(write_dataset(root / "room", np.random.default_rng(0)))

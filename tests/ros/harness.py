@@ -84,8 +84,8 @@ def ros_master(home: Path) -> Iterator[dict[str, str]]:
 def tiny_lab(root: Path) -> Path:
     """A small simulated lab (one 26-30 s test run) with its semantic map (HashingEncoder)."""
     from vlmgloc.config import preset
+    from vlmgloc.semantic.build import build_semantic_map
     from vlmgloc.semantic.encoder import HashingEncoder
-    from vlmgloc.semantic.semantic_map import build_semantic_map
     from vlmgloc.sim import default_sim_config, simulate
 
     config = default_sim_config("lab", **TINY_LAB)

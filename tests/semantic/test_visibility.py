@@ -85,9 +85,9 @@ def test_many_points_match_one_by_one():
 def test_map_visibility_comes_from_the_dataset_camera(caplog):
     from vlmgloc.config import SemanticMapConfig, preset
     from vlmgloc.data import CameraModel
+    from vlmgloc.semantic.build import semantic_map_from_landmarks
     from vlmgloc.semantic.encoder import HashingEncoder
     from vlmgloc.semantic.landmarks import Landmark
-    from vlmgloc.semantic.semantic_map import semantic_map_from_landmarks
     from vlmgloc.semantic.visibility import resolve_camera_visibility
 
     wide = CameraModel(hfov_deg=80.5, width=640, height=480, max_range_m=10.0)

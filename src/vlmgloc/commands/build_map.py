@@ -94,8 +94,8 @@ def build_map(
 
     from vlmgloc.config import load_config, save_config
     from vlmgloc.data import Dataset
+    from vlmgloc.semantic.build import build_semantic_map
     from vlmgloc.semantic.encoder import load_encoder
-    from vlmgloc.semantic.semantic_map import build_semantic_map
 
     console = Console()
     data = Dataset.open(dataset)

@@ -290,7 +290,8 @@ class _Encoders:
 def _prepare_map(dataset: Dataset, variant: str, config: Config, key: str, out_dir: Path, encoders: _Encoders,
                  progress: bool) -> Path:
     """Build (or reuse) the semantic map for a map-side configuration under ``OUT/maps/<variant>``."""
-    from vlmgloc.semantic.semantic_map import SemanticMap, build_semantic_map
+    from vlmgloc.semantic.build import build_semantic_map
+    from vlmgloc.semantic.semantic_map import SemanticMap
 
     folder = out_dir / "maps" / variant
     key_file = folder / "evaluation-key.txt"

@@ -81,7 +81,7 @@ def evaluate_encoders(queries: QuerySet, semantic_map: SemanticMap, frozen_map_e
 def _map_for(dataset: Any, config: Config, frozen: TextEncoder, semantic_map: SemanticMap | None,
              progress: bool) -> tuple[SemanticMap, NDArray[np.float32]]:
     """The mapping run's semantic map and its string embeddings under the frozen encoder."""
-    from vlmgloc.semantic.semantic_map import build_semantic_map, encode_unique
+    from vlmgloc.semantic.build import build_semantic_map, encode_unique
 
     if semantic_map is None:
         semantic_map = build_semantic_map(dataset, config, frozen, progress=progress)
