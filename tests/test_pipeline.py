@@ -21,7 +21,6 @@ from vlmgloc.pipeline import (
     class_vector_of_items,
     run_sequence,
     semantic_frame_mask,
-    tune_fcs_on_mapping,
 )
 from vlmgloc.semantic.encoder import HashingEncoder
 
@@ -92,20 +91,6 @@ def test_run_sequence_returns_nan_rows_before_the_first_estimate():
         run_sequence(loc, frames, [None])
 
 
-@pytest.fixture(scope="module")
-def tiny_lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from vlmgloc.sim.config import default_sim_config
-    from vlmgloc.sim.simulate import simulate
-
-    cfg = default_sim_config("lab", test_duration_s=(20.0, 24.0),
-                             lab={"width_m": 12.0, "height_m": 12.0, "n_rooms": 1, "n_cubicle_blocks": 1,
-                                  "corridor_y_m": 6.0, "cubicles_per_column": 2})
-    root = tmp_path_factory.mktemp("tiny-lab")
-    simulate("lab", root, seed=3, n_trajectories=1, config=cfg, progress=False)
-    assert main(["build-map", str(root), "--encoder", "hashing", "--no-progress"]) == 0
-    return root
-
-
 def errors(root: Path, estimate: Path) -> tuple[np.ndarray, np.ndarray]:
     frames = Dataset.open(root).sequence("test_00").load()
     gt = {round(f.t, 6): np.array(f.gt) for f in frames}
@@ -141,14 +126,25 @@ def test_localize_command_reports_bad_input(tiny_lab: Path, tmp_path: Path, caps
                  "--out", str(tmp_path / "x.tum"), "--no-progress"]) == 1
 
 
-def test_fcs_tuning_on_the_mapping_sequence(tiny_lab: Path):
+def test_the_driver_is_what_localize_and_the_evaluation_run(tiny_lab: Path, tmp_path: Path):
+    from vlmgloc import pipeline
     from vlmgloc.semantic.semantic_map import SemanticMap
 
     dataset = Dataset.open(tiny_lab)
+    config = load_config("lab")
+    result = pipeline.run(dataset, "test_00", "vlmgloc", config, seed=4, out=tmp_path / "est.tum")
+    assert config.encoder.model == "hashing"  # the encoder the map was built with
+    assert result.estimate_path.is_file() and result.config_path == tmp_path / "est.config.yaml"
+    assert len(read_tum(result.estimate_path).t) == int(result.has_pose.sum()) > 0
+    assert 0 < result.semantic_steps < len(result.run.t)
+    # the same steps by hand, with the same seed: the same estimates
+    frames = dataset.sequence("test_00").load()
     smap = SemanticMap.load(tiny_lab / "semantic_map", occupancy_map=dataset.map)
-    tuning = tune_fcs_on_mapping(dataset, smap, load_config("lab"), np.random.default_rng(0), max_queries=40)
-    scores = [row["score"] for row in tuning.table]
-    assert tuning.score == max(scores) and len(scores) == 162 and tuning.n_queries > 10
-    assert tuning.score > np.median(scores)
-    assert {k: getattr(tuning.best, k) for k in tuning.table[0] if k != "score"} == {
-        k: v for k, v in max(tuning.table, key=lambda r: r["score"]).items() if k != "score"}
+    observations = pipeline.build_observations(dataset, frames, config, smap, HashingEncoder())
+    by_hand = run_sequence(make_localizer("vlmgloc", dataset.map, smap, config, np.random.default_rng(4)),
+                           frames, observations)
+    np.testing.assert_array_equal(by_hand.estimates, result.run.estimates)
+    amcl = pipeline.run(dataset, "test_00", "amcl", config, seed=4)
+    assert amcl.observations is None and amcl.estimate_path is None and amcl.semantic_steps == 0
+    with pytest.raises(LocalizationError, match="unknown method 'ekf'"):
+        pipeline.run(dataset, "test_00", "ekf", config)

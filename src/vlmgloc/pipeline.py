@@ -3,7 +3,10 @@ observations (perception filter -> scene string -> encoder, plus FCS class vecto
 ``step`` per frame.
 
 The localizer only sees what this module hands it, so it runs the same on recorded data, in the
-simulator or behind a robot driver. Used by ``vlmgloc localize`` and the evaluation runner.
+simulator or behind a robot driver. :func:`run` is the one driver of a recorded sequence (kiss-icp's
+``pipeline.run()`` is the model): load the semantic map and the query encoder -> observations ->
+localize -> write the TUM estimate and the resolved config. ``vlmgloc localize`` and the
+evaluation's runs (``eval.experiment.run_task``) both call it.
 
 Which frames carry semantics: the frames that have an annotation, and of those every
 ``semantic.semantic_interval``-th (the 1st, 6th, 11th, ... annotated frame); the others get None.
@@ -15,19 +18,27 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from vlmgloc.categories import Domain, choices
+from vlmgloc.categories import SEMANTIC_METHODS, Domain, Method, choices
 from vlmgloc.config import Config
 from vlmgloc.errors import AnnotationError, LocalizationError
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
 from vlmgloc.steps import StepObserver, step_record
 
 __all__ = ["SemanticObservationBuilder", "semantic_frame_mask", "class_vector_of_items", "run_sequence",
-           "SequenceRun", "fcs_queries_from_frames", "tune_fcs_on_mapping"]
+           "SequenceRun", "PipelineResult", "load_semantic_map", "load_query_encoder", "build_observations",
+           "write_estimate", "run"]
+
+if TYPE_CHECKING:
+    from vlmgloc.data import Dataset, Frame
+    from vlmgloc.semantic.encoder import TextEncoder
+    from vlmgloc.semantic.semantic_map import SemanticMap
 
 log = logging.getLogger(__name__)
 
@@ -230,38 +241,141 @@ def run_sequence(localizer: Localizer, frames: Sequence[Any], observations: Sequ
     return SequenceRun(t, estimates, per_frame, step_s)
 
 
-def fcs_queries_from_frames(builder: SemanticObservationBuilder, frames: Sequence[Any],
-                            max_queries: int = 200) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(Q, C, 3) class vectors and (Q, 3) gt poses of annotated frames with ground truth (evenly
-    thinned to ``max_queries``): the tuning data for :func:`vlmgloc.filter.fcs.tune_fcs_parameters`."""
-    vectors, truths = [], []
-    for frame in frames:
-        if frame.gt is None or frame.annotation is None:
-            continue
-        scene = builder.scene(frame.annotation)
-        if scene is None or scene[1] is None:
-            continue
-        vectors.append(scene[1])
-        truths.append(frame.gt)
-    if len(vectors) > max_queries:
-        pick = np.linspace(0, len(vectors) - 1, max_queries).astype(np.int64)
-        vectors, truths = [vectors[i] for i in pick], [truths[i] for i in pick]
-    c = len(builder.class_names)
-    return np.asarray(vectors, dtype=np.float64).reshape(-1, c, 3), np.asarray(truths, dtype=np.float64).reshape(-1, 3)
+# --------------------------------------------------------------------------- the driver
+@dataclass
+class PipelineResult:
+    """What :func:`run` did: the run itself and the files it wrote."""
+
+    run: SequenceRun
+    method: Method
+    observations: list[SemanticObservation | None] | None
+    estimate_path: Path | None = None
+    config_path: Path | None = None
+
+    @property
+    def has_pose(self) -> NDArray[np.bool_]:
+        """(N,) frames with an estimate."""
+        return np.all(np.isfinite(self.run.estimates), axis=1)
+
+    @property
+    def semantic_steps(self) -> int:
+        return 0 if self.observations is None else sum(o is not None for o in self.observations)
 
 
-def tune_fcs_on_mapping(dataset: Any, semantic_map: Any, config: Config, rng: np.random.Generator,
-                        max_queries: int = 200) -> Any:
-    """Tune FCS-MCL on the dataset's mapping sequences (never its test trajectories).
+def load_semantic_map(dataset: Dataset, folder: Path | None = None,
+                      warn: Callable[[str], None] | None = None) -> SemanticMap:
+    """The dataset's semantic map (default ``DATASET/semantic_map``), checked against its occupancy map.
 
-    Returns a :class:`vlmgloc.filter.fcs.FcsTuning`; ``.best`` goes into ``config.fcs``.
+    A map built for another camera than the dataset's is used with a warning (``warn``, default: the log).
     """
-    from vlmgloc.filter.fcs import tune_fcs_parameters
+    from vlmgloc.semantic.semantic_map import SemanticMap
+    from vlmgloc.semantic.visibility import map_camera_mismatch
 
-    builder = SemanticObservationBuilder(config, None, semantic_map.class_names, dataset.camera, dataset.domain)
-    frames = [frame for sequence in dataset.mapping_sequences() for frame in sequence.frames()]
-    queries, truths = fcs_queries_from_frames(builder, frames, max_queries)
-    if len(queries) == 0:
-        raise LocalizationError("the mapping sequences have no annotated frames with gt to tune FCS-MCL on",
-                                path=dataset.root)
-    return tune_fcs_parameters(semantic_map, queries, truths, rng, base=config.fcs)
+    semantic_map = SemanticMap.load(folder if folder is not None else dataset.root / "semantic_map",
+                                    occupancy_map=dataset.map)
+    mismatch = map_camera_mismatch(semantic_map.visibility, dataset.camera)
+    if mismatch is not None:
+        (warn or log.warning)(mismatch)
+    return semantic_map
+
+
+def load_query_encoder(config: Config, semantic_map: SemanticMap, encoder_name: str | None = None,
+                       folder: Path | None = None) -> TextEncoder:
+    """The query encoder: ``encoder_name`` (minilm, hashing or a LoRA adapter folder), else the one the
+    map was built with; it must match the map's. ``config.encoder`` is updated to what was loaded."""
+    from vlmgloc.errors import SemanticMapError
+    from vlmgloc.semantic.encoder import load_encoder
+
+    if encoder_name is not None:
+        if encoder_name.lower() == "hashing":
+            config.encoder.model, config.encoder.adapter = "hashing", None
+        elif encoder_name.lower() in ("minilm", "all-minilm-l6-v2"):
+            config.encoder.model, config.encoder.adapter = "all-MiniLM-L6-v2", None
+        else:
+            config.encoder.adapter = str(Path(encoder_name).expanduser())
+    else:
+        built_with = semantic_map.config.get("encoder") if isinstance(semantic_map.config, dict) else None
+        if isinstance(built_with, dict):
+            config.encoder.model = str(built_with.get("model", config.encoder.model))
+            config.encoder.adapter = built_with.get("adapter")
+    encoder = load_encoder(config.encoder)
+    if semantic_map.encoder_fingerprint and encoder.fingerprint != semantic_map.encoder_fingerprint:
+        raise SemanticMapError(
+            f"semantic map was built with encoder '{semantic_map.encoder_fingerprint}', but the query encoder is "
+            f"'{encoder.fingerprint}': pass the matching --encoder or rebuild the map", path=folder)
+    return encoder
+
+
+def build_observations(dataset: Dataset, frames: Sequence[Frame], config: Config, semantic_map: SemanticMap,
+                       encoder: TextEncoder | None) -> list[SemanticObservation | None]:
+    """One semantic observation per frame (None off the semantic interval); no encoder: class vectors only."""
+    builder = SemanticObservationBuilder(config, encoder, semantic_map.class_names, dataset.camera, dataset.domain)
+    return builder.build_observations(frames)
+
+
+def write_estimate(out: Path, run: SequenceRun, config: Config | None = None) -> tuple[Path, Path | None]:
+    """The TUM estimate (frames before the first estimate are absent) and, given ``config``, the resolved
+    config beside it as ``<stem>.config.yaml``."""
+    from vlmgloc.config import save_config
+    from vlmgloc.data import write_tum
+
+    has_pose = np.all(np.isfinite(run.estimates), axis=1)
+    write_tum(out, run.t[has_pose], run.estimates[has_pose])
+    config_path = None if config is None else save_config(config, out.with_name(out.stem + ".config.yaml"))
+    return out, config_path
+
+
+def run(
+    dataset: Dataset,
+    sequence: str,
+    method: str,
+    config: Config,
+    *,
+    seed: int = 0,
+    out: Path | None = None,
+    save_config: bool = True,
+    frames: Sequence[Frame] | None = None,
+    semantic_map: SemanticMap | None = None,
+    encoder: TextEncoder | None = None,
+    observations: Sequence[SemanticObservation | None] | None = None,
+    progress: bool | Callable[[int], None] = False,
+    observer: StepObserver | None = None,
+) -> PipelineResult:
+    """Localize one recorded sequence: load -> observations -> localize -> write.
+
+    Whatever the caller already holds is used as given (the evaluation passes its cached frames,
+    semantic map and observations); the rest is loaded here: the sequence's frames, the dataset's
+    semantic map (semantic methods), the encoder the map was built with (VLM-GLoc) and the
+    observations. The filter's random draws all come from ``np.random.default_rng(seed)``.
+
+    Args:
+        out: write the estimate trajectory here (TUM) and, with ``save_config``, the resolved config beside it.
+        observer: given each step (:func:`run_sequence`; the live view, particle recordings).
+    """
+    from vlmgloc.filter.localizer import make_localizer
+
+    if method not in tuple(Method):
+        raise LocalizationError(f"unknown method '{method}' (choose from {', '.join(Method)})")
+    chosen = Method(method)
+    if frames is None:
+        frames = dataset.sequence(sequence).load()
+    if not frames:
+        raise LocalizationError(f"sequence '{sequence}' has no usable frames", path=dataset.root)
+    if chosen in SEMANTIC_METHODS:
+        if semantic_map is None:
+            semantic_map = load_semantic_map(dataset)
+        if observations is None:
+            if chosen == Method.VLMGLOC and encoder is None:
+                encoder = load_query_encoder(config, semantic_map)
+            observations = build_observations(dataset, frames, config, semantic_map,
+                                              encoder if chosen == Method.VLMGLOC else None)
+    else:
+        semantic_map, observations = None, None
+    localizer = make_localizer(chosen, dataset.map, semantic_map, config, np.random.default_rng(seed))
+    result = run_sequence(localizer, frames, observations, progress=progress, observer=observer,
+                          image_of=dataset.sequence(sequence).image_path if observer is not None else None)
+    estimate_path = config_path = None
+    if out is not None:
+        estimate_path, config_path = write_estimate(out, result, config if save_config else None)
+    return PipelineResult(result, chosen, None if observations is None else list(observations),
+                          estimate_path, config_path)

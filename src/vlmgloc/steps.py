@@ -92,7 +92,7 @@ class ObserverGroup:
         if errors:
             raise errors[0]
 
-    def __enter__(self) -> "ObserverGroup":
+    def __enter__(self) -> ObserverGroup:
         return self
 
     def __exit__(self, *exc: object) -> None:

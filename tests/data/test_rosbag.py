@@ -15,11 +15,13 @@ from PIL import Image
 pytest.importorskip("rosbags")
 
 from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
-from rosbags.rosbag2 import StoragePlugin, Writer as Writer2  # noqa: E402
+from rosbags.rosbag2 import StoragePlugin  # noqa: E402
+from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 
 from vlmgloc.cli import main  # noqa: E402
 from vlmgloc.data import Dataset, validate_dataset, write_tum  # noqa: E402
+from vlmgloc.data.depth import box_depth, load_depth_image  # noqa: E402
 from vlmgloc.data.rosbag import (  # noqa: E402
     BagImportOptions,
     BagTopics,
@@ -34,7 +36,6 @@ from vlmgloc.data.rosbag import (  # noqa: E402
 from vlmgloc.errors import ImportDataError  # noqa: E402
 from vlmgloc.geometry import se2_relative, yaw_to_quaternion  # noqa: E402
 from vlmgloc.maps import OccupancyMap, save_map  # noqa: E402
-from vlmgloc.data.depth import box_depth, load_depth_image  # noqa: E402
 
 T0 = 1_700_000_000.0
 WIDTH, HEIGHT = 32, 24

@@ -42,15 +42,14 @@ def localize(
     from rich.console import Console
     from rich.markup import escape
 
-    from vlmgloc.config import load_config, save_config
-    from vlmgloc.data import Dataset, write_tum
+    from vlmgloc import pipeline
+    from vlmgloc.config import load_config
+    from vlmgloc.data import Dataset
     from vlmgloc.errors import LocalizationError
-    from vlmgloc.filter.localizer import METHODS, make_localizer
-    from vlmgloc.pipeline import SemanticObservationBuilder, run_sequence, tune_fcs_on_mapping
 
     console = Console(stderr=True)
-    if method not in METHODS:
-        raise LocalizationError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
+    if method not in tuple(Method):
+        raise LocalizationError(f"unknown method '{method}' (choose from {', '.join(Method)})")
     data = Dataset.open(dataset)
     data.check_output(out)
     data.check_output(out.with_name(out.stem + ".config.yaml"))
@@ -59,67 +58,32 @@ def localize(
     frames = data.sequence(sequence).load()
     if not frames:
         raise LocalizationError(f"sequence '{sequence}' has no usable frames", path=data.root)
-    semantic_map = None
-    observations = None
+    semantic_map = encoder = None
     if method != Method.AMCL:
-        from vlmgloc.semantic.semantic_map import SemanticMap
-
         folder = semantic_map_dir if semantic_map_dir is not None else data.root / "semantic_map"
-        semantic_map = SemanticMap.load(folder, occupancy_map=data.map)
-        from vlmgloc.semantic.visibility import map_camera_mismatch
-
-        mismatch = map_camera_mismatch(semantic_map.visibility, data.camera)
-        if mismatch is not None:
-            console.print(f"[yellow]warning:[/] {escape(mismatch)}")
-        encoder = None
+        semantic_map = pipeline.load_semantic_map(
+            data, folder, warn=lambda text: console.print(f"[yellow]warning:[/] {escape(text)}"))
         if method == Method.VLMGLOC:
-            encoder = _encoder_for(config, semantic_map, encoder_name, folder)
+            encoder = pipeline.load_query_encoder(config, semantic_map, encoder_name, folder)
         if method == Method.FCS and tune_fcs:
+            from vlmgloc.eval.fcs_tuning import tune_fcs_on_mapping
+
             tuning = tune_fcs_on_mapping(data, semantic_map, config, np.random.default_rng(seed))
             config.fcs = tuning.best
             console.print(f"FCS-MCL tuned on {tuning.n_queries} mapping frames: "
                           f"{tuning.best.model_dump()} (score {tuning.score:.3f})")
-        builder = SemanticObservationBuilder(config, encoder, semantic_map.class_names, data.camera, data.domain)
-        observations = builder.build_observations(frames)
-    localizer = make_localizer(method, data.map, semantic_map, config, np.random.default_rng(seed))
     from vlmgloc.viz.observers import run_observers
 
     with run_observers(data.map, semantic_map.landmarks if semantic_map is not None else (), foxglove=foxglove,
                        foxglove_port=foxglove_port, foxglove_speed=foxglove_speed, record=record,
                        save_particles=save_particles, particles_cap=particles_cap, say=console.print) as observer:
-        result = run_sequence(localizer, frames, observations, progress=progress, observer=observer or None,
-                              image_of=data.sequence(sequence).image_path)
-    has_pose = np.all(np.isfinite(result.estimates), axis=1)
-    write_tum(out, result.t[has_pose], result.estimates[has_pose])
-    config_path = save_config(config, out.with_name(out.stem + ".config.yaml"))
-    first = f"first estimate at t = {result.t[has_pose][0]:.2f} s" if has_pose.any() else "no estimate"
+        result = pipeline.run(data, sequence, method, config, seed=seed, out=out, frames=frames,
+                              semantic_map=semantic_map, encoder=encoder, progress=progress,
+                              observer=observer or None)
+    has_pose = result.has_pose
+    first = f"first estimate at t = {result.run.t[has_pose][0]:.2f} s" if has_pose.any() else "no estimate"
     console.print(f"[green]{method}[/] on {sequence}: {len(frames)} frames, {int(has_pose.sum())} estimates "
-                  f"({first}), filter {result.hz:.0f} Hz; wrote {out} and {config_path}")
-
-
-def _encoder_for(config, semantic_map, encoder_name: str | None, folder: Path):
-    """The query encoder: ``--encoder``, else the one the map was built with; it must match the map."""
-    from vlmgloc.errors import SemanticMapError
-    from vlmgloc.semantic.encoder import load_encoder
-
-    if encoder_name is not None:
-        if encoder_name.lower() == "hashing":
-            config.encoder.model, config.encoder.adapter = "hashing", None
-        elif encoder_name.lower() in ("minilm", "all-minilm-l6-v2"):
-            config.encoder.model, config.encoder.adapter = "all-MiniLM-L6-v2", None
-        else:
-            config.encoder.adapter = str(Path(encoder_name).expanduser())
-    else:
-        built_with = semantic_map.config.get("encoder") if isinstance(semantic_map.config, dict) else None
-        if isinstance(built_with, dict):
-            config.encoder.model = str(built_with.get("model", config.encoder.model))
-            config.encoder.adapter = built_with.get("adapter")
-    encoder = load_encoder(config.encoder)
-    if semantic_map.encoder_fingerprint and encoder.fingerprint != semantic_map.encoder_fingerprint:
-        raise SemanticMapError(
-            f"semantic map was built with encoder '{semantic_map.encoder_fingerprint}', but the query encoder is "
-            f"'{encoder.fingerprint}': pass the matching --encoder or rebuild the map", path=folder)
-    return encoder
+                  f"({first}), filter {result.run.hz:.0f} Hz; wrote {out} and {result.config_path}")
 
 
 def register(app: typer.Typer) -> None:

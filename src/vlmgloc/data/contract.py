@@ -94,7 +94,7 @@ class SensorMount(BaseModel):
     frame: str | None = None
 
     @model_validator(mode="after")
-    def _finite(self) -> "SensorMount":
+    def _finite(self) -> SensorMount:
         for name in ("x", "y", "z", "roll", "pitch", "yaw"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite")

@@ -2,13 +2,14 @@
 
 The pipeline is: resolve the configuration and the variants (baseline + ablations) -> build or reuse a
 semantic map per map-side configuration (``OUT/maps/<variant>``) -> compute the query observations of
-each test sequence once per (sequence, encoder, perception settings) (``OUT/cache``) -> run methods x
-sequences x seeds through :mod:`vlmgloc.eval.runner` (resumable, parallel) -> aggregate, write, plot.
+each test sequence once per (sequence, encoder, perception settings) (``OUT/cache``) (both in
+:mod:`vlmgloc.eval.preparation`) -> run methods x sequences x seeds through :mod:`vlmgloc.eval.runner`
+(resumable, parallel; each run is :func:`vlmgloc.pipeline.run`) -> aggregate, write, plot
+(:func:`vlmgloc.eval.plots.evaluation_plots`).
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import time
 from collections.abc import Sequence
@@ -16,18 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from vlmgloc.categories import SEMANTIC_METHODS, Method
 from vlmgloc.config import Config, load_config, paper_preset_of, save_config, switch_preset
 from vlmgloc.data.dataset import Dataset
-from vlmgloc.data.tum import read_tum, write_tum
 from vlmgloc.errors import DatasetError, VlmGlocError
 from vlmgloc.eval.ablations import (
     BASELINE,
     PAPER,
     PAPER_METHOD,
-    map_side_settings,
     resolve_ablations,
     result_settings,
 )
@@ -35,14 +32,24 @@ from vlmgloc.eval.metrics import (
     CUTOFF_FRACTION,
     ROTATION_THRESHOLD_RAD,
     TRANSLATION_THRESHOLD_M,
-    TrajectoryMetrics,
     kidnap_metrics,
-    success_curve,
     threshold_sweep,
     trajectory_metrics,
 )
 from vlmgloc.eval.observations import ObservationTable
-from vlmgloc.eval.report import METHOD_LABELS, build_results, render_report, select_runs, write_results
+from vlmgloc.eval.plots import evaluation_plots
+from vlmgloc.eval.preparation import (
+    Encoders,
+    Maps,
+    encoder_identity,
+    estimate_path,
+    file_hash,
+    ground_truth,
+    map_vocabulary,
+    prepare_observations,
+    tuned_fcs,
+)
+from vlmgloc.eval.report import build_results, render_report, write_results
 from vlmgloc.eval.runner import Executor, RunSpec, RunStore, config_hash, default_workers, execute_runs
 
 __all__ = [
@@ -128,22 +135,6 @@ class _Context:
     variants: dict[str, _VariantContext]
 
 
-def _file_hash(path: Path) -> str:
-    digest = hashlib.sha1()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()[:16]
-
-
-def estimate_path(out_dir: Path, method: str, variant: str, sequence: str, seed: int) -> Path:
-    """Where a run's TUM estimate goes (baseline runs under ``estimates/<method>/``)."""
-    base = out_dir / "estimates"
-    if variant != BASELINE:
-        base = base / "ablations" / variant
-    return base / method / f"{sequence}_seed{seed}.tum"
-
-
 # ----------------------------------------------------------------------------------------- worker side
 class _WorkerState:
     """Per-process memo: each worker reads the dataset, maps and observations once, not per run."""
@@ -184,19 +175,9 @@ def _state(context: _Context) -> _WorkerState:
     return _STATES[context.key]
 
 
-def _ground_truth(frames: Sequence[Any], sequence: str, root: str) -> tuple[np.ndarray, np.ndarray]:
-    missing = [i for i, f in enumerate(frames) if f.gt is None]
-    if missing:
-        raise DatasetError(f"test sequence '{sequence}' has {len(missing)} frame(s) without gt (first: frame "
-                           f"{missing[0]}); evaluation needs ground truth", path=Path(root) / "sequences" / sequence)
-    t = np.array([f.t for f in frames], dtype=np.float64)
-    return t, np.array([f.gt for f in frames], dtype=np.float64)
-
-
 def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
-    """One run in a worker: localize the sequence, write the TUM estimate, compute the metrics."""
-    from vlmgloc.filter.localizer import make_localizer
-    from vlmgloc.pipeline import run_sequence
+    """One run in a worker: localize the sequence (:func:`vlmgloc.pipeline.run`), compute the metrics."""
+    from vlmgloc import pipeline
 
     state = _state(context)
     variant = context.variants[spec.variant]
@@ -204,7 +185,7 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
     frames = state.frames(spec.sequence)
     if not frames:
         raise DatasetError(f"test sequence '{spec.sequence}' has no frames", path=state.dataset.root)
-    t, gt = _ground_truth(frames, spec.sequence, context.dataset_root)
+    t, gt = ground_truth(frames, spec.sequence, context.dataset_root)
     semantic_map = None
     observations: list[Any] = [None] * len(frames)
     if spec.method in SEMANTIC_METHODS:
@@ -212,13 +193,11 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
             raise VlmGlocError(f"method {spec.method} needs a semantic map but none was prepared")
         semantic_map = state.semantic_map(variant.map_folder)
         observations = state.observations(variant.observations[spec.sequence])
-    rng = np.random.default_rng(spec.seed)
-    localizer = make_localizer(spec.method, state.occupancy_map, semantic_map, config, rng)
-    run = run_sequence(localizer, frames, observations)
-    estimates = run.estimates
-    has_pose = np.all(np.isfinite(estimates), axis=1)
     out = estimate_path(Path(context.out_dir), spec.method, spec.variant, spec.sequence, spec.seed)
-    write_tum(out, t[has_pose], estimates[has_pose])
+    result = pipeline.run(state.dataset, spec.sequence, spec.method, config, seed=spec.seed, out=out,
+                          save_config=False, frames=frames, semantic_map=semantic_map, observations=observations)
+    run = result.run
+    estimates = run.estimates
     metrics = trajectory_metrics(estimates, gt, t)
     kidnaps = state.dataset.sequence(spec.sequence).event_times("kidnap")
     kidnap = kidnap_metrics(estimates, gt, t, kidnaps[0]).to_dict() if kidnaps else None
@@ -261,71 +240,6 @@ def _check_methods(methods: Sequence[str]) -> list[str]:
     return list(dict.fromkeys(methods))
 
 
-def _encoder_identity(config: Config) -> dict[str, Any]:
-    identity: dict[str, Any] = result_settings(config)["encoder"]
-    if config.encoder.adapter:
-        from vlmgloc.semantic.encoder import adapter_fingerprint
-
-        identity["adapter"] = adapter_fingerprint(config.encoder.adapter)
-    return identity
-
-
-class _Encoders:
-    """Loads each distinct encoder once, only if something must be built."""
-
-    def __init__(self) -> None:
-        self._loaded: dict[str, Any] = {}
-
-    def get(self, config: Config) -> Any:
-        key = config_hash(config.encoder.model_dump(mode="json"))
-        if key not in self._loaded:
-            from vlmgloc.semantic.encoder import load_encoder
-
-            log.info("loading encoder %s%s", config.encoder.model,
-                     f" + adapter {config.encoder.adapter}" if config.encoder.adapter else "")
-            self._loaded[key] = load_encoder(config.encoder)
-        return self._loaded[key]
-
-
-def _prepare_map(dataset: Dataset, variant: str, config: Config, key: str, out_dir: Path, encoders: _Encoders,
-                 progress: bool) -> Path:
-    """Build (or reuse) the semantic map for a map-side configuration under ``OUT/maps/<variant>``."""
-    from vlmgloc.semantic.build import build_semantic_map
-    from vlmgloc.semantic.semantic_map import SemanticMap
-
-    folder = out_dir / "maps" / variant
-    key_file = folder / "evaluation-key.txt"
-    if key_file.is_file() and key_file.read_text().strip() == key:
-        try:
-            SemanticMap.load(folder, occupancy_map=dataset.map)
-            log.info("reusing semantic map %s", folder)
-            return folder
-        except VlmGlocError as error:
-            log.warning("rebuilding semantic map: %s", error)
-    log.info("building semantic map for variant '%s' in %s", variant, folder)
-    started = time.perf_counter()
-    semantic_map = build_semantic_map(dataset, config, encoders.get(config), progress=progress)
-    semantic_map.save(folder)
-    key_file.write_text(key + "\n")
-    log.info("semantic map built in %.1f s (%d cells, %d strings)", time.perf_counter() - started,
-             semantic_map.n_cells, len(semantic_map.strings))
-    return folder
-
-
-def _prepare_observations(dataset: Dataset, sequence: str, config: Config, class_names: Sequence[str], dim: int,
-                          key: str, path: Path, encoders: _Encoders) -> Path:
-    """Compute (or reuse) one sequence's query observations for one encoder + perception configuration."""
-    if ObservationTable.key_of(path) == key:
-        return path
-    from vlmgloc.pipeline import SemanticObservationBuilder
-
-    frames = dataset.sequence(sequence).load()
-    builder = SemanticObservationBuilder(config, encoders.get(config), class_names, dataset.camera, dataset.domain)
-    observations = builder.build_observations(frames)
-    table = ObservationTable.from_observations(observations, [f.t for f in frames], dim, len(class_names))
-    return table.save(path, key)
-
-
 def _selection(request: EvaluationRequest, dataset: Dataset) -> tuple[list[str], list[str]]:
     methods = _check_methods(request.methods)
     sequences = dataset.test_names
@@ -340,72 +254,6 @@ def _selection(request: EvaluationRequest, dataset: Dataset) -> tuple[list[str],
     return methods, sequences
 
 
-def _tuned_fcs(dataset: Dataset, config: Config, map_folder: Path, key: str) -> Config:
-    """``config`` with FCS-MCL's likelihood parameters chosen on the mapping sequences (cached by key)."""
-    import json
-
-    from vlmgloc.config import FcsConfig
-    from vlmgloc.pipeline import tune_fcs_on_mapping
-    from vlmgloc.semantic.semantic_map import SemanticMap
-
-    path = map_folder / f"fcs-tuning-{key}.json"
-    if path.is_file():
-        best = FcsConfig.model_validate(json.loads(path.read_text())["best"])
-    else:
-        log.info("tuning FCS-MCL's likelihood on the mapping sequences (never the test trajectories)")
-        started = time.perf_counter()
-        semantic_map = SemanticMap.load(map_folder, occupancy_map=dataset.map)
-        tuning = tune_fcs_on_mapping(dataset, semantic_map, config, np.random.default_rng(0))
-        best = tuning.best
-        path.write_text(json.dumps({"best": best.model_dump(mode="json"), "score": tuning.score,
-                                    "queries": tuning.n_queries}, indent=1))
-        log.info("FCS-MCL tuned in %.1f s: %s", time.perf_counter() - started, best.model_dump())
-    return config.model_copy(update={"fcs": best})
-
-
-def _map_vocabulary(folder: Path) -> tuple[list[str], int]:
-    """The FCS class names and embedding size of a saved semantic map (what the observations must match)."""
-    from vlmgloc.semantic.semantic_map import SemanticMap
-
-    semantic_map = SemanticMap.load(folder)
-    return list(semantic_map.class_names), semantic_map.dim
-
-
-class _Maps:
-    """Semantic maps of one evaluation, one per map-side configuration (built once, reused by key)."""
-
-    def __init__(self, dataset: Dataset, out_dir: Path, encoders: _Encoders, progress: bool,
-                 given: Path | None = None):
-        self.dataset, self.out_dir, self.encoders, self.progress = dataset, out_dir, encoders, progress
-        self.given = given
-        self.occupancy_hash = dataset.map.content_hash
-        self.mapping_hash = config_hash([_file_hash(s.frames_path) for s in dataset.mapping_sequences()
-                                         if s.frames_path.is_file()])
-        self._folders: dict[str, Path] = {}
-
-    def key(self, config: Config) -> str:
-        from vlmgloc.semantic.landmarks import camera_mount_of
-
-        parts = [map_side_settings(config), _encoder_identity(config), self.occupancy_hash, self.mapping_hash]
-        mount = camera_mount_of(self.dataset)
-        if mount is not None:  # only datasets with extrinsics: the keys of the others stay as they were
-            parts.append(list(mount))
-        return config_hash(*parts)
-
-    def folder(self, variant: str, config: Config) -> Path:
-        key = self.key(config)
-        if key not in self._folders and self.given is not None and variant == BASELINE:
-            from vlmgloc.semantic.semantic_map import SemanticMap
-
-            SemanticMap.load(self.given, occupancy_map=self.dataset.map)
-            log.info("using the given semantic map %s", self.given)
-            self._folders[key] = Path(self.given)
-        if key not in self._folders:
-            self._folders[key] = _prepare_map(self.dataset, variant, config, key, self.out_dir, self.encoders,
-                                              self.progress)
-        return self._folders[key]
-
-
 def evaluate(request: EvaluationRequest) -> EvaluationResult:
     """Run (or resume) a whole evaluation and write results.json, report.md, estimates and plots."""
     wall_started = time.perf_counter()
@@ -415,17 +263,17 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     baseline = _resolve_config(request, dataset)
     methods, sequences = _selection(request, dataset)
     seeds = list(range(request.first_seed, request.first_seed + request.runs))
-    encoders = _Encoders()
-    maps = _Maps(dataset, out_dir, encoders, request.progress, request.semantic_map)
+    encoders = Encoders()
+    maps = Maps(dataset, out_dir, encoders, request.progress, request.semantic_map)
     if "fcs" in methods and request.tune_fcs:
-        baseline = _tuned_fcs(dataset, baseline, maps.folder(BASELINE, baseline),
+        baseline = tuned_fcs(dataset, baseline, maps.folder(BASELINE, baseline),
                               config_hash(maps.key(baseline), baseline.fcs.model_dump(mode="json")))
     save_config(baseline, out_dir / "config.yaml")
     plan = resolve_ablations(list(request.ablations), baseline, dataset.domain, adapter=request.adapter)
     paper_config = _paper_config(request, baseline, dataset.domain) if "vlmgloc" in methods else None
     if paper_config is not None:
         plan.configs[PAPER] = paper_config
-    sequence_hash = {s: _file_hash(dataset.sequence(s).frames_path) for s in sequences}
+    sequence_hash = {s: file_hash(dataset.sequence(s).frames_path) for s in sequences}
 
     # Which variant runs which methods: the baseline runs every method, ablations VLM-GLoc only.
     runs_of: dict[str, list[str]] = {BASELINE: methods}
@@ -445,16 +293,16 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
         needs_semantics = any(m in SEMANTIC_METHODS for m in variant_methods)
         map_folder = None
         observation_paths: dict[str, str] = {}
-        encoder_id = _encoder_identity(config) if needs_semantics else None
+        encoder_id = encoder_identity(config) if needs_semantics else None
         if needs_semantics:
             map_folder = maps.folder(variant, config)
-            class_names, dim = _map_vocabulary(map_folder)
+            class_names, dim = map_vocabulary(map_folder)
             for sequence in sequences:
                 obs_key = config_hash(config.perception.model_dump(mode="json"), encoder_id, sequence_hash[sequence],
                                       config.semantic.semantic_interval,
                                       dataset.domain, dataset.camera.model_dump(mode="json"))
                 path = out_dir / "cache" / f"observations-{sequence}-{obs_key}.npz"
-                _prepare_observations(dataset, sequence, config, class_names, dim, obs_key, path, encoders)
+                prepare_observations(dataset, sequence, config, class_names, dim, obs_key, path, encoders)
                 observation_paths[sequence] = str(path)
         variant_contexts[variant] = _VariantContext(config.to_dict(), None if map_folder is None else str(map_folder),
                                                     observation_paths)
@@ -493,7 +341,10 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     results_path = write_results(out_dir / "results.json", results)
     plots: dict[str, Path] = {}
     if request.plots:
-        plots = _make_plots(dataset, out_dir, records, rows, sequences, seeds, variant_contexts)
+        base_variant = variant_contexts.get(BASELINE)
+        plots = evaluation_plots(dataset, out_dir, records, rows, sequences, seeds,
+                                 None if base_variant is None else base_variant.map_folder,
+                                 {} if base_variant is None else base_variant.observations)
     report = render_report(results, {title: str(p.relative_to(out_dir)) for title, p in plots.items()})
     report_path = out_dir / "report.md"
     report_path.write_text(report)
@@ -504,63 +355,3 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
 
 
 # ----------------------------------------------------------------------------------------- plots
-def _make_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, Any]], methods: list[str],
-                sequences: list[str], seeds: list[int], variants: dict[str, _VariantContext]) -> dict[str, Path]:
-    from vlmgloc.eval.plots import (
-        ProposalFrame,
-        TrajectoryPanel,
-        plot_proposals,
-        plot_success_curves,
-        plot_trajectories,
-    )
-
-    plots: dict[str, Path] = {}
-    plot_dir = out_dir / "plots"
-    baseline = [r for r in records if r["variant"] == BASELINE]
-    horizon = max((TrajectoryMetrics.from_dict(r["metrics"]).duration_s for r in baseline), default=1.0)
-    curves = {}
-    for method in methods:
-        ttc = [TrajectoryMetrics.from_dict(r["metrics"]).time_to_converge_s
-               for r in select_runs(records, BASELINE, method)]
-        curves[METHOD_LABELS.get(method, method)] = success_curve(ttc, horizon)
-    plots["Global localization success vs time since start"] = plot_success_curves(
-        curves, plot_dir / "success_vs_time.png", title=f"{dataset.name} ({dataset.domain})")
-
-    shown = "vlmgloc" if "vlmgloc" in methods else methods[0]
-    panels = []
-    for sequence in sequences[:4]:
-        frames = dataset.sequence(sequence).load()
-        t, gt = _ground_truth(frames, sequence, str(dataset.root))
-        est_file = estimate_path(out_dir, shown, BASELINE, sequence, seeds[0])
-        if not est_file.is_file():
-            continue
-        estimate = np.full_like(gt, np.nan)
-        if est_file.stat().st_size:
-            traj = read_tum(est_file)
-            index = np.searchsorted(t, traj.t)
-            ok = (index < len(t)) & (np.abs(t[np.minimum(index, len(t) - 1)] - traj.t) < 1e-6)
-            estimate[index[ok]] = traj.poses[ok]
-        panels.append(TrajectoryPanel(f"{sequence}, seed {seeds[0]}", gt, estimate,
-                                      label=f"{METHOD_LABELS.get(shown, shown)} estimate"))
-    if panels:
-        plots["Trajectories: ground truth vs estimate (Figure 5)"] = plot_trajectories(
-            dataset.map, panels, plot_dir / "trajectories.png")
-
-    base_variant = variants.get(BASELINE)
-    if base_variant is not None and base_variant.map_folder is not None and sequences:
-        from vlmgloc.semantic.semantic_map import SemanticMap
-
-        semantic_map = SemanticMap.load(base_variant.map_folder)
-        sequence = sequences[0]
-        table = ObservationTable.load(base_variant.observations[sequence])
-        frames = dataset.sequence(sequence).load()
-        usable = np.flatnonzero(table.has_embedding & np.any(table.embeddings != 0, axis=1))
-        if len(usable):
-            # The most detailed description in each third of the sequence: what the figure is about.
-            picks = [int(max(part, key=lambda i: len(table.texts[i])))
-                     for part in np.array_split(usable, min(3, len(usable))) if len(part)]
-            chosen = [ProposalFrame(f"{sequence} frame {i} (t = {frames[i].t:.1f} s)", table.texts[i],
-                                    table.embeddings[i], np.asarray(frames[i].gt, dtype=np.float64)) for i in picks]
-            plots["Top-10 inverse semantic proposals (Figure 4)"] = plot_proposals(
-                dataset.map, semantic_map, chosen, plot_dir / "proposals.png")
-    return plots

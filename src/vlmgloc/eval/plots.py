@@ -4,6 +4,7 @@
   heatmap (max over headings), the top-10 inverse semantic proposals and the ground truth.
 * :func:`plot_trajectories` — Figure 5: ground truth vs estimate, thin to thick as time goes on.
 * :func:`plot_success_curves` — share of runs globally localized by each time since start, per method.
+* :func:`evaluation_plots` — the three for one finished evaluation, as ``vlmgloc evaluate`` writes them.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,7 +21,11 @@ from numpy.typing import NDArray
 from vlmgloc.errors import MissingDependencyError
 from vlmgloc.maps.occupancy import OccupancyMap
 
+if TYPE_CHECKING:
+    from vlmgloc.data.dataset import Dataset
+
 __all__ = [
+    "evaluation_plots",
     "ProposalFrame",
     "TrajectoryPanel",
     "RetrievalMap",
@@ -228,3 +233,65 @@ def plot_success_curves(curves: dict[str, tuple[NDArray[np.float64], NDArray[np.
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def evaluation_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, Any]], methods: list[str],
+                     sequences: list[str], seeds: list[int], map_folder: str | None,
+                     observations: dict[str, str]) -> dict[str, Path]:
+    """The evaluation's figures under ``OUT/plots``: success vs time, trajectories (Figure 5), proposals (Figure 4)."""
+    from vlmgloc.data.tum import read_tum
+    from vlmgloc.eval.ablations import BASELINE
+    from vlmgloc.eval.metrics import TrajectoryMetrics, success_curve
+    from vlmgloc.eval.observations import ObservationTable
+    from vlmgloc.eval.preparation import estimate_path, ground_truth
+    from vlmgloc.eval.report import METHOD_LABELS, select_runs
+
+    plots: dict[str, Path] = {}
+    plot_dir = out_dir / "plots"
+    baseline = [r for r in records if r["variant"] == BASELINE]
+    horizon = max((TrajectoryMetrics.from_dict(r["metrics"]).duration_s for r in baseline), default=1.0)
+    curves = {}
+    for method in methods:
+        ttc = [TrajectoryMetrics.from_dict(r["metrics"]).time_to_converge_s
+               for r in select_runs(records, BASELINE, method)]
+        curves[METHOD_LABELS.get(method, method)] = success_curve(ttc, horizon)
+    plots["Global localization success vs time since start"] = plot_success_curves(
+        curves, plot_dir / "success_vs_time.png", title=f"{dataset.name} ({dataset.domain})")
+
+    shown = "vlmgloc" if "vlmgloc" in methods else methods[0]
+    panels = []
+    for sequence in sequences[:4]:
+        frames = dataset.sequence(sequence).load()
+        t, gt = ground_truth(frames, sequence, str(dataset.root))
+        est_file = estimate_path(out_dir, shown, BASELINE, sequence, seeds[0])
+        if not est_file.is_file():
+            continue
+        estimate = np.full_like(gt, np.nan)
+        if est_file.stat().st_size:
+            traj = read_tum(est_file)
+            index = np.searchsorted(t, traj.t)
+            ok = (index < len(t)) & (np.abs(t[np.minimum(index, len(t) - 1)] - traj.t) < 1e-6)
+            estimate[index[ok]] = traj.poses[ok]
+        panels.append(TrajectoryPanel(f"{sequence}, seed {seeds[0]}", gt, estimate,
+                                      label=f"{METHOD_LABELS.get(shown, shown)} estimate"))
+    if panels:
+        plots["Trajectories: ground truth vs estimate (Figure 5)"] = plot_trajectories(
+            dataset.map, panels, plot_dir / "trajectories.png")
+
+    if map_folder is not None and sequences:
+        from vlmgloc.semantic.semantic_map import SemanticMap
+
+        semantic_map = SemanticMap.load(map_folder)
+        sequence = sequences[0]
+        table = ObservationTable.load(observations[sequence])
+        frames = dataset.sequence(sequence).load()
+        usable = np.flatnonzero(table.has_embedding & np.any(table.embeddings != 0, axis=1))
+        if len(usable):
+            # The most detailed description in each third of the sequence: what the figure is about.
+            picks = [int(max(part, key=lambda i: len(table.texts[i])))
+                     for part in np.array_split(usable, min(3, len(usable))) if len(part)]
+            chosen = [ProposalFrame(f"{sequence} frame {i} (t = {frames[i].t:.1f} s)", table.texts[i],
+                                    table.embeddings[i], np.asarray(frames[i].gt, dtype=np.float64)) for i in picks]
+            plots["Top-10 inverse semantic proposals (Figure 4)"] = plot_proposals(
+                dataset.map, semantic_map, chosen, plot_dir / "proposals.png")
+    return plots

@@ -50,7 +50,7 @@ class PreparedScan:
     @classmethod
     def from_arrays(cls, ranges: NDArray[np.float64], angles: NDArray[np.float64], range_max: float,
                     range_min: float = 0.0, max_beams: int | None = None,
-                    mount: tuple[float, float, float] | None = None) -> "PreparedScan":
+                    mount: tuple[float, float, float] | None = None) -> PreparedScan:
         """Keep beams with ``range_min <= r < range_max`` (NaN = no return), then ``max_beams`` of them
         evenly spaced over the kept beams (so a scan with many no-returns still uses ``max_beams``);
         ``mount`` is the sensor's ``(x, y, yaw)`` in the robot frame (None: at the robot's origin)."""
@@ -73,7 +73,7 @@ class PreparedScan:
         return cls(r, a, float(range_max), np.ascontiguousarray(local))
 
     @classmethod
-    def from_scan(cls, scan: object, max_beams: int | None = None) -> "PreparedScan":
+    def from_scan(cls, scan: object, max_beams: int | None = None) -> PreparedScan:
         """From a ``vlmgloc.data.Scan`` (its ``ranges_array`` already marks no-returns as NaN; its
         ``mount``, when set, places the sensor on the robot)."""
         return cls.from_arrays(scan.ranges_array(), scan.angles(), scan.range_max,  # type: ignore[attr-defined]

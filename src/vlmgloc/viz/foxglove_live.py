@@ -42,8 +42,14 @@ from vlmgloc.errors import MissingDependencyError, VisualizationError
 from vlmgloc.geometry import yaw_to_quaternion
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.steps import StepRecord
-from vlmgloc.viz.drawing import PERMANENCE_COLORS, PERMANENCE_NAMES, covariance_ellipse, display_subset, \
-    occupancy_rgba, scan_in_map
+from vlmgloc.viz.drawing import (
+    PERMANENCE_COLORS,
+    PERMANENCE_NAMES,
+    covariance_ellipse,
+    display_subset,
+    occupancy_rgba,
+    scan_in_map,
+)
 
 __all__ = ["FoxglovePublisher", "TOPICS", "MAP_FRAME", "ROBOT_FRAME", "DEFAULT_PORT"]
 
@@ -203,7 +209,7 @@ class FoxglovePublisher:
             self.server = None
         self._close_writer(keep=True)
 
-    def __enter__(self) -> "FoxglovePublisher":
+    def __enter__(self) -> FoxglovePublisher:
         return self
 
     def __exit__(self, *exc: object) -> None:
