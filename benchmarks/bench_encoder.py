@@ -35,8 +35,9 @@ def lab_strings(folder: Path) -> list[str]:
     """The distinct scene strings the lab's semantic map would encode (simulating the lab if needed)."""
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
+    from vlmgloc.semantic.build import cell_scenes
     from vlmgloc.semantic.landmarks import build_landmarks
-    from vlmgloc.semantic.semantic_map import PoseGrid, cell_scenes
+    from vlmgloc.semantic.semantic_map import PoseGrid
     from vlmgloc.semantic.visibility import visible_landmarks
 
     if not (folder / "dataset.yaml").is_file():
@@ -51,7 +52,7 @@ def lab_strings(folder: Path) -> list[str]:
     grid = PoseGrid.over_free_space(dataset.map, cfg.grid_spacing_m, cfg.heading_bins, cfg.clearance_m)
     xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
     table = visible_landmarks(grid.xy, grid.heading_bins, xy, dataset.map, cfg.fov_deg, cfg.max_range_m)
-    scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.scene_order, p.max_scene_items)
+    scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.max_scene_items)
     return [s for s in scenes.strings if s]
 
 

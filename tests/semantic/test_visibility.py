@@ -138,11 +138,11 @@ def test_mounted_camera_hand_worked_and_consistent():
     # at (0, 3), already past landmark 6 (0.5 m behind the robot, now behind the camera); from pi/2 at (1, 4),
     # 1.5 m from landmark 5
     table = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0, mount=(1.0, 0.0, 0.0))
-    by_pair = {(c, l): (d, b) for c, l, d, b in zip(table.cell, table.landmark, table.distance, table.bearing)}
+    by_pair = {(c, lm): (d, b) for c, lm, d, b in zip(table.cell, table.landmark, table.distance, table.bearing)}
     assert by_pair[(0, 0)][0] == np.float64(2.0) and (2, 6) in entries(plain) and (2, 6) not in by_pair
     assert math.isclose(by_pair[(1, 5)][0], 1.5, abs_tol=1e-9)
     # a camera turned 90 deg left on a robot facing 0 looks along pi/2: landmark 5 straight ahead
     turned = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0,
                                mount=(0.0, 0.0, math.pi / 2))
-    by_pair = {(c, l): b for c, l, b in zip(turned.cell, turned.landmark, turned.bearing)}
+    by_pair = {(c, lm): b for c, lm, b in zip(turned.cell, turned.landmark, turned.bearing)}
     assert math.isclose(by_pair[(0, 5)], 0.0, abs_tol=1e-9) and (0, 0) not in by_pair

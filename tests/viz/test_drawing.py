@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.viz.drawing import FREE_RGBA, OCCUPIED_RGBA, UNKNOWN_RGBA, covariance_ellipse, display_subset, \
-    occupancy_rgba, scan_in_map
+from vlmgloc.viz.drawing import (
+    FREE_RGBA,
+    OCCUPIED_RGBA,
+    UNKNOWN_RGBA,
+    covariance_ellipse,
+    display_subset,
+    occupancy_rgba,
+    scan_in_map,
+)
 
 
 def test_covariance_ellipse_axes_and_direction() -> None:
