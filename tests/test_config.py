@@ -64,7 +64,7 @@ def test_yaml_override_and_round_trip(tmp_path):
     [
         ("particles:\n  max_particles: -5\n", "particles.max_particles"),
         ("particles:\n  max_particle: 5\n", "max_particle"),
-        ("- a\n- b\n", "must be a YAML mapping"),
+        ("- a\n- b\n", "must be a mapping"),
         ("preset: kitchen\n", "unknown preset"),
         ("particles: [1,\n", "not valid YAML"),
     ],
