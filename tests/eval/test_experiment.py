@@ -109,7 +109,9 @@ def test_given_semantic_map_is_used_instead_of_building(evaluated: EvaluationRes
 
     given = tmp_path / "prebuilt"
     shutil.copytree(evaluated.results_path.parent / "maps" / "baseline", given)
-    monkeypatch.setattr(experiment, "_prepare_map", lambda *args, **kwargs: pytest.fail("the map was rebuilt"))
+    from vlmgloc.eval import preparation
+
+    monkeypatch.setattr(preparation, "prepare_map", lambda *args, **kwargs: pytest.fail("the map was rebuilt"))
     request = request_for(tiny_lab, tmp_path / "given")
     request.methods, request.ablations, request.runs, request.trajectories = ["vlmgloc"], [], 1, 1
     request.semantic_map = given
