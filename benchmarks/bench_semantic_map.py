@@ -50,10 +50,10 @@ def main() -> int:
     args = parser.parse_args()
 
     from vlmgloc.config import EncoderConfig, preset
+    from vlmgloc.semantic.build import cell_scenes, class_vectors_of, encode_unique
     from vlmgloc.semantic.encoder import load_encoder
     from vlmgloc.semantic.landmarks import Landmark, build_landmarks
-    from vlmgloc.semantic.semantic_map import PoseGrid, cell_scenes, class_vectors_of, encode_unique
-    from vlmgloc.semantic.semantic_map import SemanticMap
+    from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
     from vlmgloc.semantic.visibility import visible_landmarks
 
     config = preset("lab")
@@ -103,7 +103,7 @@ def main() -> int:
                           occupancy, cfg.fov_deg, cfg.max_range_m)
     p = config.perception
     scenes, t_str = _timed("scene strings", cell_scenes, table, grid.n_cells, landmarks, p.include_perm_tags,
-                           p.scene_order, p.max_scene_items)
+                           p.max_scene_items)
     embeddings, t_enc = _timed("encoding distinct strings", encode_unique, scenes.strings, encoder, 256, False)
     from vlmgloc.perception.classes import class_vocabulary
 

@@ -20,7 +20,10 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from vlmgloc.categories import Domain, RangeMode
 from vlmgloc.errors import ConfigError
+from vlmgloc.files import read_mapping
+from vlmgloc.odometry import Alphas, OdometryNoise
 
 __all__ = [
     "Domain",
@@ -47,9 +50,10 @@ __all__ = [
     "switch_preset",
 ]
 
-Domain = Literal["lab", "grocery"]
 PresetName = Literal["lab", "grocery", "paper-lab", "paper-grocery"]
-PRESET_DOMAIN: dict[str, Domain] = {"lab": "lab", "grocery": "grocery", "paper-lab": "lab", "paper-grocery": "grocery"}
+PRESET_DOMAIN: dict[str, Domain] = {
+    "lab": Domain.LAB, "grocery": Domain.GROCERY, "paper-lab": Domain.LAB, "paper-grocery": Domain.GROCERY,
+}
 
 
 class _Section(BaseModel):
@@ -64,9 +68,6 @@ class PerceptionConfig(_Section):
     drop_blurry: bool = Field(True, description="grocery: drop is_blurry crops (off = 'retained blurry crops' ablation)")
     include_perm_tags: bool = Field(True, description="prefix items with [Static]/[Quasi-Static] tags")
     include_brand_category: bool = Field(True, description="grocery: 'name, brand, category' per product")
-    scene_order: Literal["alphabetical", "bearing"] = Field(
-        "alphabetical", description="item order in a scene string (alphabetical is viewpoint-independent)"
-    )
     max_scene_items: int = Field(24, ge=1, description="keep the nearest N items (MiniLM reads 256 tokens)")
 
 
@@ -106,10 +107,10 @@ class EncoderConfig(_Section):
     )
 
 
-class MotionConfig(_Section):
-    """sample_motion_model_odometry noise (alpha1..alpha4, Probabilistic Robotics Table 5.6)."""
+class MotionConfig(OdometryNoise):
+    """The filter's odometry noise (:class:`vlmgloc.odometry.OdometryNoise` with the filter's defaults)."""
 
-    alphas: tuple[float, float, float, float] = (0.05, 0.02, 0.02, 0.01)
+    alphas: Alphas = (0.05, 0.02, 0.02, 0.01)
     min_translation_std_m: float = Field(0.005, ge=0.0, description="floor on translation noise per step")
     min_rotation_std_rad: float = Field(0.002, ge=0.0, description="floor on rotation noise per step")
 
@@ -169,15 +170,12 @@ class SemanticFilterConfig(_Section):
     convergence_spread_m: float = Field(3.0, gt=0.0, description="sigma_conv on the median spread")
     beta_before: float = Field(0.0, ge=0.0, description="range exponent before spatial convergence")
     beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence")
-    range_mode: Literal["reweight", "rerank"] = Field(
-        "rerank", description="rerank: the scan also reranks the proposal's candidates whenever particles are seeded")
+    range_mode: RangeMode = Field(
+        RangeMode.RERANK, description="rerank: the scan also reranks the proposal's candidates whenever particles are seeded")
     beta_rerank: float = Field(1.0, ge=0.0)
     rerank_top_k: int = Field(10, ge=1)
     range_log_cap: float | None = Field(
         0.5, description="grocery: adaptive cap, the median particle's range log-weight gap to the best per update"
-    )
-    proposal_logits: Literal["tau_times_cos", "cos_over_tau"] = Field(
-        "tau_times_cos", description="inverse proposal mixture weights exp(tau*s) (default) or the literal exp(s/tau)"
     )
     rerank_heading_steps: int = Field(5, ge=1, description="rerank: headings tried across one heading bin")
     rerank_xy_steps: int = Field(3, ge=1, description="rerank: positions tried per axis across one grid cell")
@@ -193,9 +191,6 @@ class RecoveryConfig(_Section):
     inject_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the particles replaced per recovery")
     uniform_share: float = Field(0.2, ge=0.0, le=1.0, description="of the injected particles, share drawn uniformly")
     cooldown: int = Field(10, ge=0, description="frames between two recoveries")
-    trigger: Literal["either", "both"] = Field(
-        "either", description="recover when the semantic or the range signal is low ('either'), or both"
-    )
     alpha_slow: float = Field(0.001, gt=0.0, le=1.0, description="AMCL (Augmented MCL) long-term likelihood average rate")
     alpha_fast: float = Field(0.1, gt=0.0, le=1.0, description="AMCL (Augmented MCL) short-term likelihood average rate")
 
@@ -220,9 +215,6 @@ class FinetuneConfig(_Section):
     lora_dropout: float = Field(0.1, ge=0.0, lt=1.0)
     target_modules: tuple[str, ...] = Field(("query", "key", "value"), description="BERT attention projections given LoRA")
     margin: float = Field(0.5, gt=0.0)
-    distance: Literal["cosine", "euclidean"] = Field(
-        "cosine", description="triplet distance: 1 - cos (the filter's similarity) or |a - b| of unit vectors"
-    )
     epochs: int = Field(30, ge=1)
     batch_size: int = Field(32, ge=1)
     learning_rate: float = Field(2e-5, gt=0.0)
@@ -392,18 +384,7 @@ def load_config(
     file_data: dict[str, Any] = {}
     if path is not None:
         path = Path(path)
-        if not path.is_file():
-            raise ConfigError("config file not found", path=path)
-        try:
-            loaded = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as error:
-            line = getattr(getattr(error, "problem_mark", None), "line", None)
-            raise ConfigError(f"not valid YAML: {error}", path=path, line=None if line is None else line + 1) from None
-        if loaded is None:
-            loaded = {}
-        if not isinstance(loaded, dict):
-            raise ConfigError("config must be a YAML mapping", path=path)
-        file_data = loaded
+        file_data = read_mapping(path, ConfigError, what="config file", empty_ok=True)
     name = preset_name or file_data.get("preset") or "lab"
     if name not in PRESETS:
         raise ConfigError(f"unknown preset '{name}' (choose from {', '.join(PRESETS)})", path=path)

@@ -9,7 +9,6 @@ import pytest
 
 from vlmgloc.config import PerceptionConfig, preset
 from vlmgloc.data import CameraModel
-from vlmgloc.errors import AnnotationError
 from vlmgloc.perception import (
     GroceryAnnotation,
     GroceryProduct,
@@ -18,6 +17,7 @@ from vlmgloc.perception import (
     SceneItem,
     annotation_from_dict,
     normalize_item_text,
+    parse_scene_string,
     parse_vlm_text,
     scene_items,
     scene_string,
@@ -59,26 +59,20 @@ def test_order_is_independent_of_annotation_order() -> None:
     cfg = preset("lab").perception
     strings = {scene_string_from_annotation(LabAnnotation(perm), cfg) for perm in itertools.permutations(LAB.objects)}
     assert len(strings) == 1
-    bearing_cfg = PerceptionConfig(scene_order="bearing")
-    strings = {scene_string_from_annotation(LabAnnotation(p), bearing_cfg, CAMERA) for p in itertools.permutations(LAB.objects)}
-    assert len(strings) == 1
 
 
-def test_bearing_order_is_left_to_right() -> None:
+def test_items_carry_their_bearing_from_the_camera_model() -> None:
     items = scene_items(LAB, PerceptionConfig(), CAMERA)
     bearings = {item.text: item.bearing for item in items}
     assert bearings["light-brown wooden door with metal kick plate"] == pytest.approx(math.atan(400 / 500))
     assert bearings["Black mesh office chair"] == pytest.approx(0.0)
-    text = scene_string(items, include_perm_tags=False, order="bearing")
-    assert text.split("; ")[0] == "light-brown wooden door with metal kick plate"
-    assert text.split("; ")[-1].startswith("yellow metal")
 
 
-def test_items_without_camera_have_no_bearing_and_sort_after() -> None:
+def test_items_without_camera_have_no_bearing() -> None:
     items = scene_items(LAB, PerceptionConfig())
     assert all(item.bearing is None for item in items)
     mixed = [SceneItem("b", "S", None, None), SceneItem("a", "S", None, None), SceneItem("z", "S", None, 0.2)]
-    assert scene_string(mixed, include_perm_tags=False, order="bearing") == "z; a; b"
+    assert scene_string(mixed, include_perm_tags=False) == "a; b; z"
 
 
 def test_max_items_keeps_the_nearest() -> None:
@@ -141,11 +135,6 @@ def test_map_and_query_strings_agree_for_the_same_scene() -> None:
     assert scene_string_from_annotation(from_text.annotation, cfg) == expected
 
 
-def test_unknown_order_is_an_error() -> None:
-    with pytest.raises(AnnotationError, match="unknown scene order"):
-        scene_string([SceneItem("a")], order="random")
-
-
 def test_hand_built_items_are_normalized_like_parsed_ones() -> None:
     raw = [SceneItem(" door  with glass. ", "S"), SceneItem("   ", "QS"), SceneItem("chair;", "QS")]
     clean = [SceneItem("door with glass", "S"), SceneItem("chair", "QS")]
@@ -169,3 +158,13 @@ def test_item_range_comes_from_z_depth_and_bearing():
     assert edge.depth == pytest.approx(3.0 / math.cos(edge.bearing))
     assert centre.depth == pytest.approx(3.0)
     assert range_of_depth(None, 0.3) is None and range_of_depth(2.0, None) == 2.0
+
+
+def test_parse_scene_string_reads_back_what_scene_string_wrote():
+    items = [SceneItem("light-brown wooden door", "S"), SceneItem("black mesh office chair", "QS"),
+             SceneItem("person in a red jacket", "D")]
+    text = scene_string(items)
+    assert sorted((i.text, i.perm) for i in parse_scene_string(text)) == sorted((i.text, i.perm) for i in items)
+    assert parse_scene_string("") == []
+    untagged = parse_scene_string("red banner; grey cabinet")
+    assert [(i.text, i.perm) for i in untagged] == [("red banner", None), ("grey cabinet", None)]

@@ -5,15 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.semantic.worlds import room_map, write_dataset
 from vlmgloc.config import preset
 from vlmgloc.data import CameraModel, Dataset
 from vlmgloc.perception.classes import class_vocabulary
 from vlmgloc.perception.scene import SceneItem, scene_string
+from vlmgloc.semantic.build import build_semantic_map, semantic_map_from_landmarks
 from vlmgloc.semantic.encoder import HashingEncoder
 from vlmgloc.semantic.landmarks import Landmark
-from vlmgloc.semantic.semantic_map import SemanticMap, build_semantic_map, semantic_map_from_landmarks
+from vlmgloc.semantic.semantic_map import SemanticMap
 from vlmgloc.semantic.visibility import visible_landmarks
-from tests.semantic.worlds import room_map, write_dataset
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def test_build_strings_match_the_shared_scene_string(built):
     for cell in rng.choice(sm.n_cells, 40, replace=False):
         visible = table.of_cell(int(cell))
         items = [SceneItem(sm.landmarks[j].label, sm.landmarks[j].perm) for j in visible]
-        assert sm.strings[sm.string_index[cell]] == scene_string(items, True, "alphabetical", 24)
+        assert sm.strings[sm.string_index[cell]] == scene_string(items, True, 24)
     np.testing.assert_allclose(sm.string_embeddings, HashingEncoder().encode(sm.strings), atol=1e-6)
 
 
@@ -93,3 +94,14 @@ def test_build_map_command(built, tmp_path):
     loaded = SemanticMap.load(out, occupancy_map=dataset.map, encoder_fingerprint="hashing-384:v1")
     assert loaded.grid.heading_bins == 24  # the dataset's domain preset (lab)
     assert main(["build-map", str(tmp_path / "missing"), "--encoder", "hashing"]) == 1
+
+
+def test_the_building_functions_keep_their_old_import_path():
+    from vlmgloc.semantic import build
+    from vlmgloc.semantic.semantic_map import build_semantic_map as old
+
+    assert old is build.build_semantic_map
+    with pytest.raises(AttributeError):
+        from vlmgloc.semantic import semantic_map
+
+        semantic_map.no_such_function  # noqa: B018

@@ -8,16 +8,17 @@ writer never breaks an older reader.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator, model_validator
+
+from vlmgloc.categories import Domain
 
 __all__ = ["CameraModel", "SensorMount", "Extrinsics", "SequenceLists", "DatasetInfo", "SequenceEvent", "Scan",
            "Frame", "Domain", "FORMAT_VERSION", "MAX_POSITION_M", "KNOWN_FRAME_KEYS"]
 
-Domain = Literal["lab", "grocery"]
 FORMAT_VERSION = 1
 """The newest ``dataset.yaml`` ``format_version`` this reader understands."""
 MAX_POSITION_M = 1.0e7
@@ -41,7 +42,7 @@ class CameraModel(BaseModel):
     max_range_m: float = Field(10.0, gt=0.0)
 
     @model_validator(mode="after")
-    def _fill_intrinsics(self) -> "CameraModel":
+    def _fill_intrinsics(self) -> CameraModel:
         if self.fx is None:
             self.fx = 0.5 * self.width / math.tan(math.radians(self.hfov_deg) / 2.0)
         if self.fy is None:
@@ -52,11 +53,18 @@ class CameraModel(BaseModel):
             self.cy = 0.5 * self.height
         return self
 
+    def intrinsics(self) -> tuple[float, float, float, float]:
+        """``(fx, fy, cx, cy)`` in pixels (the validator fills any that the data left out)."""
+        if self.fx is None or self.fy is None or self.cx is None or self.cy is None:  # pragma: no cover
+            raise ValueError("camera intrinsics were not filled in")
+        return self.fx, self.fy, self.cx, self.cy
+
     def bearing_of_pixel(self, u: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Bearing (radians, counter-clockwise positive) of image column ``u``: ``atan((cx - u) / fx)``."""
-        return np.arctan((self.cx - np.asarray(u, dtype=np.float64)) / self.fx)
+        fx, _, cx, _ = self.intrinsics()
+        return np.arctan((cx - np.asarray(u, dtype=np.float64)) / fx)
 
-    def bearing_of_box(self, box: Any) -> NDArray[np.float64]:
+    def bearing_of_box(self, box: ArrayLike) -> NDArray[np.float64]:
         """Bearing of the centre of boxes ``[y1, x1, y2, x2]`` in 0-1000 normalized coordinates."""
         b = np.asarray(box, dtype=np.float64)
         u = 0.5 * (b[..., 1] + b[..., 3]) / 1000.0 * self.width
@@ -64,7 +72,8 @@ class CameraModel(BaseModel):
 
     def pixel_of_bearing(self, bearing: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Image column of a bearing (inverse of :meth:`bearing_of_pixel`)."""
-        return self.cx - self.fx * np.tan(np.asarray(bearing, dtype=np.float64))
+        fx, _, cx, _ = self.intrinsics()
+        return cx - fx * np.tan(np.asarray(bearing, dtype=np.float64))
 
 
 class SensorMount(BaseModel):
@@ -85,7 +94,7 @@ class SensorMount(BaseModel):
     frame: str | None = None
 
     @model_validator(mode="after")
-    def _finite(self) -> "SensorMount":
+    def _finite(self) -> SensorMount:
         for name in ("x", "y", "z", "roll", "pitch", "yaw"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite")
@@ -159,7 +168,7 @@ class DatasetInfo(BaseModel):
         default_factory=dict, description="optional per-sequence events, e.g. {test_00: [{t: 75.0, kind: kidnap}]}")
 
     @model_validator(mode="after")
-    def _events_name_sequences(self) -> "DatasetInfo":
+    def _events_name_sequences(self) -> DatasetInfo:
         listed = set(self.sequences.mapping) | set(self.sequences.test)
         unknown = sorted(set(self.events) - listed)
         if unknown:
@@ -200,7 +209,7 @@ class Scan(BaseModel):
         return None if value is None else _pose(value, "mount")
 
     @model_validator(mode="after")
-    def _check(self) -> "Scan":
+    def _check(self) -> Scan:
         for name in ("angle_min", "angle_increment", "range_min", "range_max"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite")
@@ -293,9 +302,6 @@ class Frame(BaseModel):
 
     def odom_array(self) -> NDArray[np.float64]:
         return np.asarray(self.odom, dtype=np.float64)
-
-    def gt_array(self) -> NDArray[np.float64] | None:
-        return None if self.gt is None else np.asarray(self.gt, dtype=np.float64)
 
     def to_json_dict(self) -> dict[str, Any]:
         """The frame as written to ``frames.jsonl`` (absent optional fields left out)."""

@@ -15,10 +15,11 @@ import json
 import logging
 import re
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
+from vlmgloc.categories import Domain
 from vlmgloc.eval.experiment import METHODS, EvaluationRequest, EvaluationResult, evaluate
 from vlmgloc.eval.runner import atomic_write_text
 from vlmgloc.viz.demo_replay import write_demo_replay
@@ -28,7 +29,8 @@ __all__ = ["DemoSettings", "DemoResult", "DOMAINS", "full_settings", "quick_sett
 
 log = logging.getLogger(__name__)
 
-DOMAINS = ("grocery", "lab")
+DOMAINS = (Domain.GROCERY, Domain.LAB)
+"""The demo runs grocery first."""
 _SIM_SEEDS = {"grocery": 1, "lab": 2}
 
 
@@ -70,8 +72,9 @@ def simulate_once(domain: str, folder: Path, trajectories: int, kidnap: bool = F
     """
     from vlmgloc.sim import simulate
 
-    settings = {"domain": domain, "seed": _SIM_SEEDS[domain], "n_trajectories": trajectories,
-                "months_later": domain == "lab", "kidnap": kidnap}
+    seed, months_later = _SIM_SEEDS[domain], domain == Domain.LAB
+    settings = {"domain": domain, "seed": seed, "n_trajectories": trajectories, "months_later": months_later,
+                "kidnap": kidnap}
     marker = folder / "demo-simulation.json"
     if marker.is_file() and (folder / "dataset.yaml").is_file():
         try:
@@ -82,8 +85,7 @@ def simulate_once(domain: str, folder: Path, trajectories: int, kidnap: bool = F
             pass
     log.info("simulating the %s world into %s", domain, folder)
     started = time.perf_counter()
-    simulate(domain, folder, seed=settings["seed"], n_trajectories=trajectories,
-             months_later=settings["months_later"], kidnap=kidnap)
+    simulate(domain, folder, seed=seed, n_trajectories=trajectories, months_later=months_later, kidnap=kidnap)
     atomic_write_text(marker, json.dumps(settings))
     log.info("simulated %s in %.1f s", domain, time.perf_counter() - started)
     return folder
@@ -128,7 +130,7 @@ def run_demo(out_dir: str | Path, settings: DemoSettings, workers: int | None = 
         # The simulator always writes the paper's 20 test trajectories; --quick evaluates fewer of them.
         dataset = simulate_once(domain, out / "datasets" / domain, max(settings.trajectories, 20))
         adapter = None
-        if domain == "lab" and settings.paper_lora and "vlmgloc" in settings.methods:
+        if domain == Domain.LAB and settings.paper_lora and "vlmgloc" in settings.methods:
             adapter = str(adapter_once(dataset, out / "adapters" / domain, progress=progress))
         sets = [(domain, dataset, settings.ablations)]
         if settings.kidnap:

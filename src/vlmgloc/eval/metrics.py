@@ -24,8 +24,9 @@ Choices the paper leaves open (also in ``docs/evaluation.md``):
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any, SupportsFloat
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -142,8 +143,9 @@ def translation_ate(est: ArrayLike, gt: ArrayLike) -> float:
     return rmse(trans)
 
 
-def _pair(a: float, b: float) -> tuple[float, float] | None:
-    return None if not (math.isfinite(a) and math.isfinite(b)) else (float(a), float(b))
+def _pair(a: SupportsFloat, b: SupportsFloat) -> tuple[float, float] | None:
+    x, y = float(a), float(b)
+    return None if not (math.isfinite(x) and math.isfinite(y)) else (x, y)
 
 
 @dataclass(frozen=True)
@@ -187,7 +189,7 @@ class TrajectoryMetrics:
         return data
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "TrajectoryMetrics":
+    def from_dict(cls, data: dict[str, Any]) -> TrajectoryMetrics:
         values = dict(data)
         for key in ("g_error", "w_ate", "t_ate"):
             if values.get(key) is not None:
@@ -273,7 +275,7 @@ class KidnapMetrics:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "KidnapMetrics":
+    def from_dict(cls, data: dict[str, Any]) -> KidnapMetrics:
         return cls(**data)
 
 

@@ -19,11 +19,12 @@ import logging
 import os
 import time
 import traceback
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, Literal, Sequence
+from typing import Any, Literal
 
 from vlmgloc.errors import MissingDependencyError, VlmGlocError
 
@@ -174,7 +175,14 @@ def _progress(total: int, description: str, enabled: bool) -> Iterator[Callable[
     if not enabled or total == 0:
         yield lambda: None
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
@@ -239,7 +247,7 @@ def execute_runs(
             pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context(mp_context),
                                        initializer=_init_worker, initargs=(context,))
             try:
-                pending: set[Future] = {pool.submit(_worker_call, task, spec) for spec in todo}
+                pending: set[Future[tuple[RunSpec, dict[str, Any] | None, str | None]]] = {pool.submit(_worker_call, task, spec) for spec in todo}
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for future in done:

@@ -32,7 +32,7 @@ def effective_sample_size(weights: NDArray[np.float64]) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
-def _median_spread(xy):  # pragma: no cover - compiled
+def _median_spread(xy: NDArray[np.float64]) -> float:  # pragma: no cover - compiled
     mx = np.median(xy[:, 0])
     my = np.median(xy[:, 1])
     return np.median(np.hypot(xy[:, 0] - mx, xy[:, 1] - my))
@@ -70,7 +70,7 @@ class ParticleSet:
         self.log_weights = log_weights
 
     @classmethod
-    def uniform_weights(cls, poses: NDArray[np.float64]) -> "ParticleSet":
+    def uniform_weights(cls, poses: NDArray[np.float64]) -> ParticleSet:
         n = len(poses)
         return cls(np.ascontiguousarray(poses, dtype=np.float64), np.full(n, -np.log(n)))
 

@@ -1,9 +1,8 @@
 """The inverse semantic proposal q(x | I_t): a Gaussian mixture around the top-K map cells.
 
-Mixture weights are ``pi_k ∝ exp(tau * s_k)`` by default (``proposal_logits = "tau_times_cos"``), the
-same sharpness as the semantic likelihood ``exp(tau * cos)``; ``"cos_over_tau"`` gives the paper's
-literal ``exp(s_k / tau)``, which with cosines in [-1, 1] and tau = 10 is nearly uniform over the
-top-K. In the lab preset (``range_mode = "rerank"``) the current scan re-scores the best
+Mixture weights are ``pi_k ∝ exp(tau * s_k)``, the same sharpness as the semantic likelihood
+``exp(tau * cos)`` (the paper's literal ``exp(s_k / tau)`` would, with cosines in [-1, 1] and
+tau = 10, be nearly uniform over the top-K; see ``docs/localization.md``). In the lab preset (``range_mode = "rerank"``) the current scan re-scores the best
 ``rerank_top_k`` candidates before sampling (see :func:`rerank_candidates`).
 """
 
@@ -15,10 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import RangeMode
 from vlmgloc.config import SemanticFilterConfig
+from vlmgloc.filter.semantic_model import SemanticMapLike
 from vlmgloc.geometry import wrap_angle
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.filter.semantic_model import SemanticMapLike
 
 __all__ = ["ProposalMixture", "build_proposal", "rerank_candidates", "sample_proposal"]
 
@@ -77,14 +77,14 @@ def build_proposal(semantic_map: SemanticMapLike, embedding: NDArray[np.float32]
     """The mixture for one query embedding (None when the map has no cell or the query is empty)."""
     if embedding is None or not np.any(embedding):
         return None
-    idx, scores = semantic_map.top_k(embedding, config.top_k)
+    idx, top_scores = semantic_map.top_k(embedding, config.top_k)
     if len(idx) == 0:
         return None
-    scores = np.asarray(scores, dtype=np.float64)
+    scores = np.asarray(top_scores, dtype=np.float64)
     means = np.array(semantic_map.poses[idx], dtype=np.float64)
     tau = config.temperature
-    logits = tau * scores if config.proposal_logits == "tau_times_cos" else scores / tau
-    if range_scorer is not None and config.range_mode == "rerank":
+    logits: NDArray[np.float64] = tau * scores
+    if range_scorer is not None and config.range_mode == RangeMode.RERANK:
         grid = getattr(semantic_map, "grid", None)
         heading_bin = 2.0 * np.pi / grid.heading_bins if grid is not None else 2.0 * np.pi
         cell = grid.spacing if grid is not None else 0.0

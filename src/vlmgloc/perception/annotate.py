@@ -30,10 +30,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import Domain
 from vlmgloc.data import Dataset, Frame
 from vlmgloc.data.dataset import Sequence
 from vlmgloc.data.depth import load_depth_image, open_image
-from vlmgloc.errors import DatasetError, VlmBackendError, VlmGlocError
+from vlmgloc.errors import AnnotationError, DatasetError, VlmBackendError, VlmGlocError
 from vlmgloc.perception.annotations import (
     GroceryAnnotation,
     GroceryProduct,
@@ -55,7 +56,6 @@ __all__ = [
     "FrameOutcome",
     "SequenceReport",
     "annotate_sequence",
-    "annotate_dataset",
     "needs_reask",
     "rewrite_frames",
     "SequenceLock",
@@ -161,7 +161,7 @@ class _FrameAnnotator:
         assert self.client is not None
         return ask_parsed(self.client, images, prompt, self.domain, self.schema, self.options.reask)
 
-    def _depth(self, frame: Frame) -> NDArray[np.float64] | None:
+    def _depth(self, frame: Frame) -> NDArray[np.float32] | None:
         path = self.sequence.depth_path(frame)
         if path is None:
             return None
@@ -185,7 +185,7 @@ class _FrameAnnotator:
                 return self._replayed(line, frame)
             if frame.image is None:
                 return FrameOutcome(line, "skipped", info={"reason": "no image"})
-            if self.domain == "lab":
+            if self.domain == Domain.LAB:
                 return self._lab(line, frame)
             return self._grocery(line, frame)
         except (VlmGlocError, OSError) as error:
@@ -234,6 +234,8 @@ class _FrameAnnotator:
             return FrameOutcome(line, "failed", info={"failure": "missing_image", "message": f"{path} not found"})
         with open_image(path) as opened:
             image = opened.convert("RGB")
+        if self.detector is None:
+            raise AnnotationError("the grocery front end needs a product detector (--detector or --boxes)")
         detections = self.detector.detect(image, key=f"{self.sequence.name}/{frame.image}")
         if not detections:
             empty = GroceryAnnotation((), suitable_for_localization=False)
@@ -358,7 +360,7 @@ class SequenceLock:
             return "another process"
         return f"pid {text}" if text.isdigit() else "another process"
 
-    def acquire(self) -> "SequenceLock":
+    def acquire(self) -> SequenceLock:
         import fcntl
 
         while True:
@@ -392,7 +394,7 @@ class SequenceLock:
             self._handle.close()
             self._handle = None
 
-    def __enter__(self) -> "SequenceLock":
+    def __enter__(self) -> SequenceLock:
         return self.acquire()
 
     def __exit__(self, *exc: Any) -> None:
@@ -413,7 +415,7 @@ def annotate_sequence(dataset: Dataset, sequence_name: str, client: VlmClient | 
     if (client is None) == (replay is None):
         raise VlmGlocError("annotate needs exactly one of a VLM client or a replay source")
     options = options or AnnotateOptions()
-    if dataset.domain == "grocery" and replay is None and detector is None:
+    if dataset.domain == Domain.GROCERY and replay is None and detector is None:
         raise VlmGlocError("grocery frames need a product detector (--detector-weights or --boxes-file)")
     sequence = dataset.sequence(sequence_name)
     with SequenceLock(sequence.frames_path):
@@ -462,12 +464,3 @@ def _annotate_locked(sequence: Sequence, domain: str, client: VlmClient | None, 
     if write and outcomes:
         report.written = rewrite_frames(sequence.frames_path, outcomes)
     return report
-
-
-def annotate_dataset(dataset: Dataset, sequences: list[str] | None = None, client: VlmClient | None = None,
-                     replay: ReplayBackend | None = None, detector: Detector | None = None,
-                     options: AnnotateOptions | None = None, on_frame: ProgressCallback | None = None,
-                     write: bool = True) -> list[SequenceReport]:
-    """Annotate the named sequences (default: the mapping sequences, then the test ones)."""
-    names = sequences or (dataset.mapping_names + dataset.test_names)
-    return [annotate_sequence(dataset, name, client, replay, detector, options, on_frame, write) for name in names]

@@ -15,7 +15,6 @@ candidate axis; ``layout`` forces one where a model is ambiguous.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.errors import MissingDependencyError, VlmGlocError
+from vlmgloc.files import read_mapping
 
 if TYPE_CHECKING:
     from PIL import Image
@@ -60,7 +60,7 @@ class Detection:
 class Detector(Protocol):
     """Image -> product boxes. ``key`` names the image (its path in the sequence) for file-based detectors."""
 
-    def detect(self, image: "Image.Image", key: str | None = None) -> list[Detection]:
+    def detect(self, image: Image.Image, key: str | None = None) -> list[Detection]:
         ...
 
 
@@ -75,7 +75,7 @@ class Letterbox:
     height: int
 
 
-def letterbox(image: "Image.Image", size: tuple[int, int], fill: int = 114) -> tuple[NDArray[np.float32], Letterbox]:
+def letterbox(image: Image.Image, size: tuple[int, int], fill: int = 114) -> tuple[NDArray[np.float32], Letterbox]:
     """Resize keeping the aspect ratio, pad to ``size = (height, width)`` centred; NCHW float32 RGB in [0, 1]."""
     from PIL import Image as PILImage
 
@@ -202,7 +202,7 @@ class OnnxYoloDetector:
     def __repr__(self) -> str:
         return f"OnnxYoloDetector({self.weights.name}, input={self.input_size})"
 
-    def detect(self, image: "Image.Image", key: str | None = None) -> list[Detection]:
+    def detect(self, image: Image.Image, key: str | None = None) -> list[Detection]:
         """Products in ``image``, best score first."""
         tensor, fit = letterbox(image, self.input_size)
         output = self.session.run(None, {self.input_name: tensor})[0]
@@ -255,14 +255,7 @@ class BoxesFromFile:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        if not self.path.is_file():
-            raise VlmGlocError("boxes file not found", path=self.path)
-        try:
-            data = json.loads(self.path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as error:
-            raise VlmGlocError(f"not valid JSON ({error.msg})", path=self.path, line=error.lineno) from None
-        if not isinstance(data, dict):
-            raise VlmGlocError("a boxes file must be a JSON object mapping image paths to box lists", path=self.path)
+        data = read_mapping(self.path, VlmGlocError, what="boxes file (image path -> box list)", file_format="json")
         self.boxes: dict[str, list[Detection]] = {}
         for image, boxes in data.items():
             if not isinstance(boxes, list):
@@ -272,7 +265,7 @@ class BoxesFromFile:
     def __repr__(self) -> str:
         return f"BoxesFromFile({self.path})"
 
-    def detect(self, image: "Image.Image", key: str | None = None) -> list[Detection]:
+    def detect(self, image: Image.Image, key: str | None = None) -> list[Detection]:
         """The file's boxes for ``key`` (``SEQUENCE/IMAGE`` tried before ``IMAGE``)."""
         if key is None:
             return []

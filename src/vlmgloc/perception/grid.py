@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 from vlmgloc.errors import VlmGlocError
 
 if TYPE_CHECKING:
-    from PIL import Image
+    from PIL import Image, ImageFont
 
 __all__ = ["GridCell", "CropGrid", "compose_grids", "crop_pixels", "normalize_crop_id"]
 
@@ -47,7 +47,7 @@ class GridCell:
 class CropGrid:
     """A grid image and its cells, in ID order."""
 
-    image: "Image.Image"
+    image: Image.Image
     cells: tuple[GridCell, ...]
 
     @property
@@ -84,7 +84,7 @@ def crop_pixels(box: Box, width: int, height: int, pad: float) -> tuple[int, int
     return left_px, top_px, max(right_px, left_px + 1), max(bottom_px, top_px + 1)
 
 
-def _font(size: int):  # noqa: ANN202 (PIL font types differ by build)
+def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
     from PIL import ImageFont
 
     try:
@@ -93,7 +93,7 @@ def _font(size: int):  # noqa: ANN202 (PIL font types differ by build)
         return ImageFont.load_default()
 
 
-def compose_grids(image: "Image.Image", boxes: list[Box], tile_px: int = 224, max_per_grid: int = 48,
+def compose_grids(image: Image.Image, boxes: list[Box], tile_px: int = 224, max_per_grid: int = 48,
                   pad: float = 0.05, columns: int | None = None, prefix: str = "C", gap_px: int = 6) -> list[CropGrid]:
     """Crop every box from ``image`` and tile the crops into labelled grids of at most ``max_per_grid``.
 

@@ -7,7 +7,7 @@ so they all go through :func:`scene_items` + :func:`scene_string` (or the one-ca
 - lab item: its label, prefixed ``[Static] ``/``[Quasi-Static] ``/``[Dynamic] `` when tags are on;
 - grocery item: ``product_name, brand, category`` (missing parts skipped), no tag;
 - items joined with ``"; "``; whitespace collapsed, trailing ``.,;:`` trimmed, case kept;
-- order: alphabetical by item text (case-folded; viewpoint-independent) or by bearing, left to right;
+- order: alphabetical by item text (case-folded), so the string does not depend on the viewpoint;
 - at most ``max_items`` items: the nearest ones where depth is known (unknown depth counts as far);
 - nothing visible gives ``""``.
 """
@@ -28,18 +28,17 @@ from vlmgloc.perception.filtering import filter_annotation
 
 __all__ = [
     "SceneItem",
-    "SCENE_ORDERS",
     "ITEM_SEPARATOR",
     "normalize_item_text",
     "item_string",
     "scene_items",
     "scene_string",
+    "parse_scene_string",
     "scene_string_from_annotation",
     "range_of_depth",
 ]
 
 ITEM_SEPARATOR = "; "
-SCENE_ORDERS = ("alphabetical", "bearing")
 _TRAILING = re.compile(r"[\s.,;:]+$")
 _LEADING = re.compile(r"^[\s\-*\u2022.,;:]+")
 
@@ -109,7 +108,7 @@ def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: Any = Non
         return items
     if isinstance(annotation, GroceryAnnotation):
         for product in annotation.products:
-            parts = [product.product_name]
+            parts: list[str | None] = [product.product_name]
             if cfg.include_brand_category:
                 parts += [product.brand, product.category]
             text = ", ".join(t for t in (normalize_item_text(p) for p in parts if p) if t)
@@ -128,7 +127,6 @@ def _text_key(item: SceneItem) -> tuple[str, str, str]:
 def scene_string(
     items: Iterable[SceneItem],
     include_perm_tags: bool = True,
-    order: str = "alphabetical",
     max_items: int | None = None,
 ) -> str:
     """The unified scene string of ``items`` (deterministic for the same multiset of items).
@@ -136,19 +134,32 @@ def scene_string(
     Item texts are normalized here too (idempotent), so hand-built items give the same string as
     items from :func:`scene_items`.
     """
-    if order not in SCENE_ORDERS:
-        raise AnnotationError(f"unknown scene order '{order}' (choose from {', '.join(SCENE_ORDERS)})")
     chosen = [item if item.text == (clean := normalize_item_text(item.text)) else replace(item, text=clean)
               for item in items]
     chosen = [item for item in chosen if item.text]
     if max_items is not None and len(chosen) > max_items:
         chosen.sort(key=lambda it: (it.depth is None, it.depth if it.depth is not None else 0.0, *_text_key(it)))
         chosen = chosen[: max(max_items, 0)]
-    if order == "alphabetical":
-        chosen.sort(key=_text_key)
-    else:
-        chosen.sort(key=lambda it: (it.bearing is None, -(it.bearing or 0.0), *_text_key(it)))
+    chosen.sort(key=_text_key)
     return ITEM_SEPARATOR.join(item_string(item, include_perm_tags) for item in chosen)
+
+
+def parse_scene_string(text: str) -> list[SceneItem]:
+    """Items of a string written by :func:`scene_string` (tags back to permanence; untagged items have none).
+
+    Lets map-side strings, which exist only as text, be perturbed like annotation items.
+    """
+    perm_of_tag = {f"[{tag}] ": perm for perm, tag in PERM_TAGS.items()}
+    items: list[SceneItem] = []
+    for part in text.split(ITEM_SEPARATOR) if text else []:
+        perm = None
+        for tag, code in perm_of_tag.items():
+            if part.startswith(tag):
+                perm, part = code, part[len(tag):]
+                break
+        if part:
+            items.append(SceneItem(part, perm))
+    return items
 
 
 def scene_string_from_annotation(annotation: Annotation, perception_cfg: PerceptionConfig, camera: Any = None) -> str:
@@ -157,6 +168,5 @@ def scene_string_from_annotation(annotation: Annotation, perception_cfg: Percept
     return scene_string(
         items,
         include_perm_tags=perception_cfg.include_perm_tags,
-        order=perception_cfg.scene_order,
         max_items=perception_cfg.max_scene_items,
     )

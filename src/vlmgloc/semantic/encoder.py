@@ -22,7 +22,6 @@ instead of stalling both (see ``benchmarks/bench_encoder.py``).
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import os
 import re
@@ -30,13 +29,17 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.config import EncoderConfig
 from vlmgloc.errors import EncoderError, MissingDependencyError
+from vlmgloc.files import read_mapping
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = [
     "EMBEDDING_DIM",
@@ -206,13 +209,7 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
     path = folder / ADAPTER_MANIFEST
     if not path.is_file():
         raise EncoderError(f"adapter folder has no {ADAPTER_MANIFEST}", path=folder)
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise EncoderError(f"not valid JSON ({error.msg})", path=path, line=error.lineno) from None
-    if not isinstance(data, dict):
-        raise EncoderError("manifest must be a JSON object", path=path)
-    return data
+    return read_mapping(path, EncoderError, what="manifest")
 
 
 _MODEL_CACHE: dict[tuple[str, str | None, str], Any] = {}
@@ -243,7 +240,8 @@ def _load_sentence_transformer(model_path: Path, adapter: Path | None, device: s
                 raise MissingDependencyError.for_extra("peft", "finetune") from None
             transformer = model[0]
             try:
-                peft_model = PeftModel.from_pretrained(transformer.auto_model, str(adapter), is_trainable=False)
+                base = cast("torch.nn.Module", transformer.auto_model)
+                peft_model = PeftModel.from_pretrained(base, str(adapter), is_trainable=False)
             except Exception as error:
                 raise EncoderError(f"cannot apply LoRA adapter: {error}", path=adapter) from None
             transformer.auto_model = peft_model.merge_and_unload()
@@ -356,7 +354,7 @@ class EmbeddingCache:
 
     @staticmethod
     def _key(fingerprint: str, text: str) -> bytes:
-        return hashlib.sha256(f"{fingerprint}\0{text}".encode("utf-8")).digest()
+        return hashlib.sha256(f"{fingerprint}\0{text}".encode()).digest()
 
     def get(self, fingerprint: str, texts: list[str], dim: int) -> dict[int, NDArray[np.float32]]:
         """The cached rows of ``texts`` by position (misses absent)."""

@@ -13,9 +13,9 @@ import logging
 import math
 import re
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,10 +24,16 @@ from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from vlmgloc.categories import Domain
 from vlmgloc.config import PerceptionConfig, SemanticMapConfig
 from vlmgloc.data.depth import box_depth, load_depth_image
 from vlmgloc.errors import DatasetError, SemanticMapError
 from vlmgloc.geometry import se2_compose
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from vlmgloc.data import CameraModel, Dataset, Frame
 
 __all__ = [
     "Landmark",
@@ -91,7 +97,7 @@ class Landmark:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Landmark":
+    def from_dict(cls, data: dict[str, Any]) -> Landmark:
         try:
             return cls(
                 id=int(data["id"]), x=float(data["x"]), y=float(data["y"]), label=str(data["label"]),
@@ -178,11 +184,11 @@ class Detections:
 
 
 def detections_from_frames(
-    frames: Iterable[Any],
-    camera: Any,
+    frames: Iterable[Frame],
+    camera: CameraModel | None,
     domain: str,
     perception: PerceptionConfig,
-    depth_path_of: Any = None,
+    depth_path_of: Callable[[Frame], Path | None] | None = None,
     first_frame: int = 0,
     skipped: Counter[str] | None = None,
     camera_mount: tuple[float, float, float] | None = None,
@@ -200,7 +206,7 @@ def detections_from_frames(
         camera_mount: the camera's ``(x, y, yaw)`` in the robot frame (``extrinsics.camera``; None: at the
             robot's origin, looking forward); bearings and ranges are measured from it.
     """
-    from vlmgloc.perception.annotations import GroceryAnnotation, LabAnnotation, annotation_from_dict
+    from vlmgloc.perception.annotations import Annotation, GroceryAnnotation, LabAnnotation, annotation_from_dict
     from vlmgloc.perception.filtering import filter_annotation
     from vlmgloc.perception.scene import range_of_depth, scene_items
 
@@ -227,13 +233,15 @@ def detections_from_frames(
             if data is None:
                 continue
             annotation = filter_annotation(annotation_from_dict(data, domain), perception)
-            members = annotation.objects if isinstance(annotation, LabAnnotation) else annotation.products
-            wrap = LabAnnotation if isinstance(annotation, LabAnnotation) else GroceryAnnotation
-            for member in members:
+            singles: list[Annotation] = (
+                [LabAnnotation((o,)) for o in annotation.objects] if isinstance(annotation, LabAnnotation)
+                else [GroceryAnnotation((p,)) for p in annotation.products])
+            for single in singles:
+                member = single.objects[0] if isinstance(single, LabAnnotation) else single.products[0]
                 if member.box is None:
                     skipped["no box"] += 1
                     continue
-                items = scene_items(wrap((member,)), perception, camera)
+                items = scene_items(single, perception, camera)
                 if not items:
                     skipped["empty label"] += 1
                     continue
@@ -277,13 +285,13 @@ def detections_from_frames(
                       np.asarray(passes, dtype=np.int64), domain, skipped)
 
 
-def camera_mount_of(dataset: Any) -> tuple[float, float, float] | None:
+def camera_mount_of(dataset: Dataset) -> tuple[float, float, float] | None:
     """The dataset's ``extrinsics.camera`` as ``(x, y, yaw)``, or None when it has none."""
     extrinsics = getattr(dataset.info, "extrinsics", None)
     return None if extrinsics is None or extrinsics.camera is None else extrinsics.camera.planar()
 
 
-def detections_from_dataset(dataset: Any, perception: PerceptionConfig, progress: bool = False) -> Detections:
+def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, progress: bool = False) -> Detections:
     """:func:`detections_from_frames` over all mapping sequences of a :class:`vlmgloc.data.Dataset`."""
     sequences = dataset.mapping_sequences()
     if not sequences:
@@ -317,7 +325,7 @@ def detections_from_dataset(dataset: Any, perception: PerceptionConfig, progress
 def _compared_text(text: str, domain: str) -> str:
     """The part of an item text that identifies the object: a grocery item's product name (before
     ", brand, category", which neighbours on a shelf share), a lab item's whole label."""
-    return text.split(", ")[0] if domain == "grocery" else text
+    return text.split(", ")[0] if domain == Domain.GROCERY else text
 
 
 def _majority(values: list[Any], preference: tuple[Any, ...] = ()) -> Any:
@@ -393,8 +401,8 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     if n == 0:
         return []
     radius = cfg.fusion_radius_m
-    unique_texts, text_id = np.unique(np.asarray(detections.texts, dtype=object), return_inverse=True)
-    unique_texts = [str(t) for t in unique_texts]
+    unique, text_id = np.unique(np.asarray(detections.texts, dtype=object), return_inverse=True)
+    unique_texts = [str(t) for t in unique]
     text_id = text_id.ravel().astype(np.int64)
     compared = [_compared_text(t, detections.domain) for t in unique_texts]
     tokens = _token_matrix(compared)
@@ -414,7 +422,7 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     same_class = (cls_id[a] >= 0) & (cls_id[a] == cls_id[b])
     compatible = (cls_id[a] < 0) | (cls_id[b] < 0) | same_class
     keep = similar & compatible
-    if detections.domain == "lab" and (same_class & ~similar).any():
+    if detections.domain == Domain.LAB and (same_class & ~similar).any():
         # VLM rewordings of one lab object can share few words; its class vouches for it
         relief = same_class & ~similar
         ta, tb = text_id[a[relief]], text_id[b[relief]]
@@ -460,7 +468,7 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     return landmarks
 
 
-def build_landmarks(dataset: Any, perception: PerceptionConfig, cfg: SemanticMapConfig,
+def build_landmarks(dataset: Dataset, perception: PerceptionConfig, cfg: SemanticMapConfig,
                     progress: bool = False) -> list[Landmark]:
     """Detections of a dataset's mapping sequences, fused into landmarks."""
     return fuse_detections(detections_from_dataset(dataset, perception, progress=progress), cfg)

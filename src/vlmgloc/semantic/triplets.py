@@ -91,7 +91,7 @@ class FrameScenes:
     index: int
     pose: tuple[float, float, float]
     cell: int
-    passes: tuple[tuple["SceneItem", ...], ...]
+    passes: tuple[tuple[SceneItem, ...], ...]
     map_text: str = ""
 
 
@@ -100,11 +100,10 @@ class RenderStyle:
     """How item lists become text (the perception config's scene-string settings)."""
 
     include_perm_tags: bool = True
-    order: str = "alphabetical"
     max_items: int | None = None
 
-    def text(self, items: Sequence["SceneItem"]) -> str:
-        return render_items(items, self.include_perm_tags, self.order, self.max_items)
+    def text(self, items: Sequence[SceneItem]) -> str:
+        return render_items(items, self.include_perm_tags, self.max_items)
 
 
 @dataclass(frozen=True)
@@ -133,7 +132,7 @@ class AnchorTable:
         return index
 
 
-def _classes(items: Sequence["SceneItem"]) -> frozenset[str]:
+def _classes(items: Sequence[SceneItem]) -> frozenset[str]:
     return frozenset(item.cls for item in items if item.cls)
 
 
@@ -151,11 +150,11 @@ def build_pairs(frames: Sequence[FrameScenes], style: RenderStyle, plan: Augment
     table = AnchorTable()
     pairs: list[PositivePair] = []
 
-    def perturbed(items: Sequence["SceneItem"]) -> list[tuple[str, str]]:
+    def perturbed(items: Sequence[SceneItem]) -> list[tuple[str, str]]:
         if not plan.names and plan.qs_variant_cap <= 0:
             return []
         return augment_positive(items, rng, plan.names, plan.qs_variant_cap, plan.drop_range,
-                                style.include_perm_tags, style.order, style.max_items)
+                                style.include_perm_tags, style.max_items)
 
     def add(anchor: str, positive: str, frame: FrameScenes, classes: frozenset[str], kind: str, base: int,
             augmentation: str = "") -> None:

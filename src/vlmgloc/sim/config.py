@@ -11,17 +11,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from vlmgloc.categories import Domain
 from vlmgloc.config import deep_merge
 from vlmgloc.errors import ConfigError
+from vlmgloc.files import read_mapping
+from vlmgloc.odometry import Alphas, OdometryNoise
 
 __all__ = [
     "GroceryWorldConfig",
     "LabWorldConfig",
     "MotionProfile",
-    "OdometryNoise",
+    "OdometryDrift",
     "ScanConfig",
     "CameraConfig",
     "VlmNoiseConfig",
@@ -87,14 +89,10 @@ class MotionProfile(_Section):
     clearance_m: float = Field(0.3, ge=0.0, description="path keeps this distance from occupied cells")
 
 
-class OdometryNoise(_Section):
-    """sample_motion_model_odometry (Probabilistic Robotics, Table 5.6) plus a per-sequence scale bias.
+class OdometryDrift(OdometryNoise):
+    """The odometry model's noise (:class:`vlmgloc.odometry.OdometryNoise`) plus per-sequence systematic errors."""
 
-    Variances per step: rot1 ~ a1*rot1^2 + a2*trans^2, trans ~ a3*trans^2 + a4*(rot1^2 + rot2^2),
-    rot2 ~ a1*rot2^2 + a2*trans^2.
-    """
-
-    alphas: tuple[float, float, float, float] = (0.05, 0.01, 0.02, 0.005)
+    alphas: Alphas = (0.05, 0.01, 0.02, 0.005)
     scale_bias_std: float = Field(0.02, ge=0.0, description="per-sequence multiplicative error on distance")
     yaw_bias_std_rad_per_m: float = Field(0.003, ge=0.0, description="per-sequence heading drift per metre")
 
@@ -212,7 +210,7 @@ class KidnapConfig(_Section):
 class SimConfig(_Section):
     """One domain's simulator settings."""
 
-    domain: Literal["lab", "grocery"]
+    domain: Domain
     frame_rate_hz: float = Field(5.0, gt=0.0)
     test_duration_s: tuple[float, float] = Field((60.0, 120.0), description="length range of a test chunk")
     kidnap: KidnapConfig = Field(default_factory=KidnapConfig)
@@ -221,7 +219,7 @@ class SimConfig(_Section):
     test_motion: MotionProfile
     camera: CameraConfig
     scan: ScanConfig
-    odometry: OdometryNoise
+    odometry: OdometryDrift
     vlm: VlmNoiseConfig = Field(default_factory=VlmNoiseConfig)
     grocery_vlm: GroceryVlmConfig = Field(default_factory=GroceryVlmConfig)
     dynamics: DynamicConfig = Field(default_factory=DynamicConfig)
@@ -294,16 +292,7 @@ def load_sim_config(domain: str, path: str | Path | None = None, overrides: dict
     data = _DEFAULTS[domain]()
     if path is not None:
         path = Path(path)
-        if not path.is_file():
-            raise ConfigError("simulator config file not found", path=path)
-        try:
-            loaded = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as error:
-            mark = getattr(error, "problem_mark", None)
-            raise ConfigError(f"not valid YAML: {getattr(error, 'problem', error)}", path=path,
-                              line=None if mark is None else mark.line + 1) from None
-        if not isinstance(loaded, dict):
-            raise ConfigError("simulator config must be a YAML mapping", path=path)
+        loaded = read_mapping(path, ConfigError, what="simulator config file", empty_ok=True)
         if loaded.get("domain", domain) != domain:
             raise ConfigError(f"config is for domain '{loaded['domain']}', not '{domain}'", path=path)
         data = deep_merge(data, loaded)

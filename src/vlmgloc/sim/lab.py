@@ -18,14 +18,21 @@ tell them apart.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vlmgloc.errors import ConfigError
 from vlmgloc.sim.config import LabWorldConfig
 from vlmgloc.sim.lab_vocab import (
-    BANNER_TEXTS, MODELS, PERSON_NAMES, WHITEBOARD_NOTES, canonical_description, draw_attributes,
+    BANNER_TEXTS,
+    MODELS,
+    PERSON_NAMES,
+    WHITEBOARD_NOTES,
+    canonical_description,
+    draw_attributes,
 )
 from vlmgloc.sim.world import GridCanvas, World, WorldObject
 
@@ -179,7 +186,7 @@ def _room(b: LabBuilder, kind: str, x0: float, y0: float, x1: float, y1: float, 
         raise ConfigError("room door outside its room (internal layout error)")
 
 
-def _segment_clear(occ_distance, a: np.ndarray, b: np.ndarray, clearance: float) -> bool:
+def _segment_clear(occ_distance: Callable[[NDArray[np.float64]], NDArray[np.float64]], a: np.ndarray, b: np.ndarray, clearance: float) -> bool:
     n = max(2, int(np.linalg.norm(b - a) / 0.05) + 1)
     pts = a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
     return bool(np.all(occ_distance(pts) >= clearance))
@@ -309,19 +316,27 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
     bottoms, tops, corridor_nodes = [], [], []
     for ax in aisle_x:
         ids = []
-        ids.append(len(nodes)); nodes.append((ax, t + 0.5 * south_aisle))
+        ids.append(len(nodes))
+        nodes.append((ax, t + 0.5 * south_aisle))
         for j in range(k):
-            ids.append(len(nodes)); nodes.append((ax, by0 + (j + 0.5) * cub_y))
+            ids.append(len(nodes))
+            nodes.append((ax, by0 + (j + 0.5) * cub_y))
             look.append(ids[-1])
-        ids.append(len(nodes)); nodes.append((ax, 0.5 * (by1 + cy0 - t)))
-        ids.append(len(nodes)); nodes.append((ax, cmid))
+        ids.append(len(nodes))
+        nodes.append((ax, 0.5 * (by1 + cy0 - t)))
+        ids.append(len(nodes))
+        nodes.append((ax, cmid))
         edges.extend(zip(ids[:-1], ids[1:]))
-        bottoms.append(ids[0]); tops.append(ids[-2]); corridor_nodes.append((ax, ids[-1]))
+        bottoms.append(ids[0])
+        tops.append(ids[-2])
+        corridor_nodes.append((ax, ids[-1]))
     edges.extend(zip(bottoms[:-1], bottoms[1:]))
     edges.extend(zip(tops[:-1], tops[1:]))
     for r, dx in enumerate(door_xs):
-        cid = len(nodes); nodes.append((dx, cmid))
-        entry = len(nodes); nodes.append((dx, ry0 + 0.9))
+        cid = len(nodes)
+        nodes.append((dx, cmid))
+        entry = len(nodes)
+        nodes.append((dx, ry0 + 0.9))
         inside = len(nodes)
         rx0 = t + r * room_w
         nodes.append((rx0 + 0.5 * room_w, ry0 + 0.45 * (ry1 - ry0)))

@@ -23,7 +23,11 @@ from numpy.typing import NDArray
 from vlmgloc.data import CameraModel
 from vlmgloc.sim.config import CameraConfig, GroceryVlmConfig, VlmNoiseConfig
 from vlmgloc.sim.phrasing import (
-    describe_lab, describe_product, false_crop, hallucinated_label, wrong_product_guess,
+    describe_lab,
+    describe_product,
+    false_crop,
+    hallucinated_label,
+    wrong_product_guess,
 )
 from vlmgloc.sim.world import WorldObject
 
@@ -51,18 +55,19 @@ def project_boxes(cams: NDArray[np.float64], xy: NDArray[np.float64], normal: ND
     n = np.where(faced, normal, 0.0)
     tx = np.where(faced, -np.sin(n), -dy / r)
     ty = np.where(faced, np.cos(n), dx / r)
+    fx, fy, cx, cy = camera.intrinsics()
     us = []
     for sign in (-1.0, 1.0):
         ex, ey = dx + sign * 0.5 * width * tx, dy + sign * 0.5 * width * ty
         f = c * ex + s * ey
         lat = -s * ex + c * ey
         bearing = np.clip(np.arctan2(lat, np.maximum(f, 1e-3)), -1.45, 1.45)
-        us.append(camera.cx - camera.fx * np.tan(bearing))
+        us.append(cx - fx * np.tan(bearing))
     u1 = np.maximum(0.0, np.minimum(us[0], us[1]))
     u2 = np.minimum(float(camera.width), np.maximum(us[0], us[1]))
     safe = np.maximum(forward, 1e-3)
-    v1 = np.maximum(0.0, camera.cy - camera.fy * (z[:, 1] - cam_height) / safe)
-    v2 = np.minimum(float(camera.height), camera.cy - camera.fy * (z[:, 0] - cam_height) / safe)
+    v1 = np.maximum(0.0, cy - fy * (z[:, 1] - cam_height) / safe)
+    v2 = np.minimum(float(camera.height), cy - fy * (z[:, 0] - cam_height) / safe)
     valid = (forward > 0.05) & (u2 - u1 >= 1.0) & (v2 - v1 >= 1.0)
     boxes = np.column_stack([v1 / camera.height, u1 / camera.width, v2 / camera.height, u2 / camera.width]) * 1000.0
     return boxes, forward, valid
@@ -178,9 +183,9 @@ def grocery_annotation(pose: np.ndarray, sightings: list[Sighting], blurred: boo
         crops.append((float(rng.uniform(0, 3000)), None, box, float(rng.uniform(0.6, cam.max_range_m)), 0.0))
     crops.sort(key=lambda c: -c[0])
     products: list[dict[str, Any]] = []
-    for index, (_, obj, box, z, incidence) in enumerate(crops[: gcfg.max_crops]):
+    for index, (_, crop_obj, box, z, incidence) in enumerate(crops[: gcfg.max_crops]):
         width_px = (box[3] - box[1]) / 1000.0 * camera.width
-        if obj is None:
+        if crop_obj is None:
             name, brand, category = false_crop(rng)
             blurry = bool(rng.random() < 0.4)
         else:
@@ -192,9 +197,9 @@ def grocery_annotation(pose: np.ndarray, sightings: list[Sighting], blurred: boo
                 p_blurry += gcfg.blurry_oblique * min(1.0, incidence / math.radians(80.0)) ** 2
             blurry = bool(rng.random() < p_blurry)
             if blurry and rng.random() >= gcfg.blurry_correct_guess:
-                name, brand, category = wrong_product_guess(obj.attributes, rng, gcfg)
+                name, brand, category = wrong_product_guess(crop_obj.attributes, rng, gcfg)
             else:
-                name, brand, category = describe_product(obj.attributes, rng, gcfg, sharp=not blurry)
+                name, brand, category = describe_product(crop_obj.attributes, rng, gcfg, sharp=not blurry)
         item: dict[str, Any] = {"id": f"C{index}", "product_name": name, "brand": brand, "category": category,
                                 "is_blurry": blurry, "box": _jitter_box(box, rng, cfg.box_jitter)}
         depth = noisy_depth(z, rng, cfg, cam.max_range_m)

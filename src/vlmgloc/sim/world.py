@@ -16,13 +16,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vlmgloc.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 from vlmgloc.jsonio import dumps_json
+from vlmgloc.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
-__all__ = ["WorldObject", "World", "GridCanvas", "PERMS"]
-
-PERMS = ("S", "QS", "D")
-
+__all__ = ["WorldObject", "World", "GridCanvas"]
 
 @dataclass
 class WorldObject:
@@ -62,7 +59,7 @@ class WorldObject:
         return (self.x, self.y)
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> "WorldObject":
+    def from_json(cls, data: dict[str, Any]) -> WorldObject:
         """Inverse of :meth:`to_json`."""
         values = dict(data)
         values["z"] = tuple(values["z"])
@@ -107,9 +104,6 @@ class GridCanvas:
 
     def wall(self, x0: float, y0: float, x1: float, y1: float) -> None:
         self.rect(x0, y0, x1, y1, OCCUPIED)
-
-    def to_map(self) -> OccupancyMap:
-        return OccupancyMap(self.grid.copy(), self.resolution, self.origin)
 
 
 def _footprint_cells(occ_shape: tuple[int, int], resolution: float, origin: tuple[float, float, float],
@@ -176,7 +170,7 @@ class World:
     def structure_map(self) -> OccupancyMap:
         return OccupancyMap(self.structure.copy(), self.resolution, self.origin)
 
-    def copy(self) -> "World":
+    def copy(self) -> World:
         return copy.deepcopy(self)
 
     def by_id(self) -> dict[str, WorldObject]:
@@ -201,7 +195,3 @@ class World:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(dumps_json(self.to_json(), ensure_ascii=True))
         return path
-
-    @property
-    def edge_length_m(self) -> float:
-        return float(sum(np.linalg.norm(self.nodes[a] - self.nodes[b]) for a, b in self.edges))
