@@ -19,7 +19,7 @@ from vlmgloc.viz.observers import LivePoseFeed, run_observers
 def test_flags_make_the_observers_and_wrong_suffixes_are_refused(tmp_path: Path) -> None:
     occupancy = OccupancyMap.from_array(np.zeros((10, 10), dtype=np.int8), 0.1, (0.0, 0.0, 0.0))
     assert not run_observers(occupancy)
-    with pytest.raises(VisualizationError, match=r"\.mcap"):
+    with pytest.raises(VisualizationError, match=r"--record must name a \.mcap file"):
         run_observers(occupancy, record=tmp_path / "run.bag")
     with pytest.raises(VisualizationError, match=r"\.npz"):
         run_observers(occupancy, save_particles=tmp_path / "run.npy")
@@ -96,3 +96,14 @@ def test_the_ros1_command_attaches_the_view_to_the_live_core(viz_lab: Path, tmp_
         for _, channel, _ in mcap_reader.make_reader(handle).iter_messages(log_time_order=False):
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     assert answers == 30 and counts["/particles"] == 30 and counts["/map"] == 1
+
+
+def test_localize_refuses_bad_view_outputs_before_any_work(viz_lab: Path, tmp_path: Path, capsys) -> None:
+    from vlmgloc.cli import main
+
+    base = ["localize", str(viz_lab), "--sequence", "test_00", "--out", str(tmp_path / "e.tum"), "--no-progress"]
+    assert main(base + ["--record", str(viz_lab / "sequences" / "test_00" / "view.mcap")]) == 1
+    assert "would overwrite the dataset's own files" in capsys.readouterr().err
+    assert main(base + ["--save-particles", str(tmp_path / "run.npy")]) == 1
+    assert "--save-particles must name a .npz file" in capsys.readouterr().err
+    assert not (tmp_path / "e.tum").exists()

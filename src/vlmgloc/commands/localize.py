@@ -52,6 +52,12 @@ def localize(
     data = Dataset.open(dataset)
     data.check_output(out)
     data.check_output(out.with_name(out.stem + ".config.yaml"))
+    from vlmgloc.viz.observers import check_output_names, run_observers
+
+    check_output_names(record, save_particles)
+    for option, path in (("--record", record), ("--save-particles", save_particles)):
+        if path is not None:
+            data.check_output(path, option=option)
     overrides = {} if recovery is None else {"recovery": {"enabled": recovery}}
     config = load_config(preset or data.domain, config_file, overrides)
     frames = data.sequence(sequence).load()
@@ -80,8 +86,6 @@ def localize(
         builder = SemanticObservationBuilder(config, encoder, semantic_map.class_names, data.camera, data.domain)
         observations = builder.build_observations(frames)
     localizer = make_localizer(method, data.map, semantic_map, config, np.random.default_rng(seed))
-    from vlmgloc.viz.observers import run_observers
-
     with run_observers(data.map, semantic_map.landmarks if semantic_map is not None else (), foxglove=foxglove,
                        foxglove_port=foxglove_port, foxglove_speed=foxglove_speed, record=record,
                        save_particles=save_particles, particles_cap=particles_cap, say=console.print) as observer:

@@ -40,6 +40,7 @@ def replay(
     if out.suffix.lower() not in REPLAY_SUFFIXES:
         raise VisualizationError(f"--out must end in {' or '.join(REPLAY_SUFFIXES)}", path=out)
     data = Dataset.open(dataset)
+    data.check_output(out)
     frames = data.sequence(sequence).load()
     trajectory = read_tum(est)
     run = load_particle_run(particles) if particles is not None else None

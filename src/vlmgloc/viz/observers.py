@@ -18,7 +18,15 @@ from vlmgloc.errors import VisualizationError
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.steps import ObserverGroup, StepObserver, StepRecord, scan_points_in_robot_frame
 
-__all__ = ["run_observers", "LivePoseFeed"]
+__all__ = ["run_observers", "check_output_names", "LivePoseFeed"]
+
+
+def check_output_names(record: Path | None = None, save_particles: Path | None = None) -> None:
+    """Refuse a ``--record`` that is not ``.mcap`` or a ``--save-particles`` that is not ``.npz`` (call it
+    before the slow work, so a typo costs nothing)."""
+    for path, suffix, option in ((record, ".mcap", "--record"), (save_particles, ".npz", "--save-particles")):
+        if path is not None and Path(path).suffix.lower() != suffix:
+            raise VisualizationError(f"{option} must name a {suffix} file", path=path)
 
 
 def run_observers(occupancy_map: OccupancyMap, landmarks: Sequence[Any] = (), *, foxglove: bool = False,
@@ -36,9 +44,7 @@ def run_observers(occupancy_map: OccupancyMap, landmarks: Sequence[Any] = (), *,
         say: where to print the URL to open (e.g. a console's print).
     """
     observers: list[StepObserver] = []
-    for path, suffix in ((record, ".mcap"), (save_particles, ".npz")):
-        if path is not None and path.suffix.lower() != suffix:
-            raise VisualizationError(f"this file must end in {suffix}", path=path)
+    check_output_names(record, save_particles)
     try:
         if foxglove or record is not None:
             from vlmgloc.viz.foxglove_live import FoxglovePublisher
