@@ -53,6 +53,12 @@ def localize(
     data = Dataset.open(dataset)
     data.check_output(out)
     data.check_output(out.with_name(out.stem + ".config.yaml"))
+    from vlmgloc.viz.observers import check_output_names, run_observers
+
+    check_output_names(record, save_particles)
+    for option, path in (("--record", record), ("--save-particles", save_particles)):
+        if path is not None:
+            data.check_output(path, option=option)
     overrides = {} if recovery is None else {"recovery": {"enabled": recovery}}
     config = load_config(preset or data.domain, config_file, overrides)
     frames = data.sequence(sequence).load()
