@@ -78,7 +78,6 @@ def localize(
             config.fcs = tuning.best
             console.print(f"FCS-MCL tuned on {tuning.n_queries} mapping frames: "
                           f"{tuning.best.model_dump()} (score {tuning.score:.3f})")
-    from vlmgloc.viz.observers import run_observers
 
     with run_observers(data.map, semantic_map.landmarks if semantic_map is not None else (), foxglove=foxglove,
                        foxglove_port=foxglove_port, foxglove_speed=foxglove_speed, record=record,
