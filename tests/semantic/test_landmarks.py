@@ -13,6 +13,7 @@ from vlmgloc.semantic.landmarks import (
     Detections,
     detections_from_frames,
     fuse_detections,
+    fuse_detections_with_members,
     label_similarity,
 )
 from tests.semantic.worlds import CAMERA, OBJECTS, POSTER, mapping_frames
@@ -69,6 +70,65 @@ def test_medoid_is_the_central_variant():
     (lm,) = fuse_detections(det, SemanticMapConfig(min_observations=1, label_similarity=0.3))
     assert lm.label == "black mesh office chair"
     assert sorted(lm.variants) == sorted(texts)
+
+
+def _sightings(points: list[tuple[float, float, int]], width: float, label: str = "white window with blinds",
+               first_frame: int = 0) -> Detections:
+    """``n`` detections at each (x, y) in their own frames, all of one label and box width."""
+    xy = np.array([(x, y) for x, y, n in points for _ in range(n)], dtype=np.float64)
+    n = xy.shape[0]
+    return Detections(xy, [label] * n, ["S"] * n, ["window"] * n, np.arange(first_frame, first_frame + n),
+                      np.zeros(n, dtype=np.int64), "lab", widths=np.full(n, width))
+
+
+def test_wide_object_is_one_landmark_by_extent():
+    """A 2 m window: a main cluster at its centre, clipped views 0.9 m along it (inside its extent) and
+    background-depth readings up to 1.2 m behind it (a minor satellite) are one landmark. The sparse
+    readings in between link them into one label group, which average linkage alone cuts apart."""
+    det = _sightings([(5.0, 5.0, 40), (5.45, 5.0, 1), (5.9, 5.0, 12), (5.0, 5.6, 1), (5.0, 6.2, 4)], width=2.0)
+    cfg = SemanticMapConfig(min_observations=3)
+    split, _ = fuse_detections_with_members(det, cfg, merge_by_extent=False)
+    assert len(split) == 3  # centre distance alone: three landmarks
+    (lm,), member_of = fuse_detections_with_members(det, cfg)
+    assert lm.n_observations == 58 and np.all(member_of == 0)
+    # the robust centre: mean of the points within 0.75 m of the median (5, 5): the 40, (5.45, 5), (5, 5.6)
+    assert lm.x == pytest.approx((41 * 5.0 + 5.45) / 42) and lm.y == pytest.approx((41 * 5.0 + 5.6) / 42)
+
+
+def test_neighbours_of_similar_counts_stay_apart():
+    """Two 0.6 m chairs 1.0 m apart, seen 30 and 20 times (one stray reading between links them into one
+    label group): not inside each other, neither minor."""
+    det = _sightings([(1.0, 1.0, 30), (1.5, 1.0, 1), (2.0, 1.0, 20)], width=0.6, label="black office chair")
+    landmarks, member_of = fuse_detections_with_members(det, SemanticMapConfig(min_observations=3))
+    assert sorted(lm.n_observations for lm in landmarks) == [20, 31]
+    assert set(member_of[:30].tolist()).isdisjoint(member_of[31:].tolist())
+    # a chair seen 5 times beside one seen 30 times (<= 20 %) within half width + radius is its satellite
+    det = _sightings([(1.0, 1.0, 30), (1.5, 1.0, 1), (2.0, 1.0, 5)], width=0.6, label="black office chair")
+    assert [lm.n_observations for lm in fuse_detections(det, SemanticMapConfig(min_observations=3))] == [36]
+    # ... but not beyond that reach (0.3 + 0.75 m)
+    det = _sightings([(1.0, 1.0, 30), (1.6, 1.0, 1), (2.2, 1.0, 5)], width=0.6, label="black office chair")
+    assert len(fuse_detections(det, SemanticMapConfig(min_observations=3))) == 2
+
+
+def test_detections_reject_mismatched_widths():
+    from vlmgloc.errors import SemanticMapError
+
+    with pytest.raises(SemanticMapError, match="2 texts but 3 widths"):
+        Detections(np.zeros((2, 2)), ["a", "b"], [None, None], [None, None], np.arange(2), np.zeros(2, np.int64),
+                   widths=np.ones(3))
+
+
+def test_detection_widths_come_from_box_and_range():
+    frames = mapping_frames(np.random.default_rng(0), depth_sigma=0.0)
+    det = detections_from_frames(frames, CAMERA, "lab", PerceptionConfig())
+    assert det.widths.shape == (len(det),) and np.all(det.widths > 0)
+    frame = next(f for f in frames if f.annotation and f.annotation["objects"])
+    one = detections_from_frames([frame], CAMERA, "lab", PerceptionConfig())
+    obj = next(o for o in frame.annotation["objects"] if o["label"] == one.texts[0])
+    pose = np.asarray(frame.gt)
+    distance = np.hypot(*(one.xy[0] - pose[:2]))
+    span = abs(float(np.subtract(*CAMERA.bearing_of_pixel(np.array([obj["box"][1], obj["box"][3]]) / 1000 * CAMERA.width))))
+    assert one.widths[0] == pytest.approx(distance * span)
 
 
 def test_box_depth_median_of_valid_pixels():

@@ -20,6 +20,8 @@ def simulate_command(
     kidnap: bool = typer.Option(False, "--kidnap", help="kidnapped-robot test trajectories: after 60-90 s the "
                                 "robot is carried >= 8 m away unseen by odometry, then drives 60 s more"),
     config: Path | None = typer.Option(None, "--config", help="YAML file of simulator settings to override"),
+    scale: int = typer.Option(1, "--scale", min=1,
+                              help="grocery: a store of K x K default blocks (area about K^2 x 325 m2)"),
     plot: bool = typer.Option(False, "--plot", help="also draw the world and trajectories to OUT/world.png"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
@@ -30,6 +32,12 @@ def simulate_command(
     if domain not in ("grocery", "lab"):
         raise ConfigError(f"--domain must be grocery or lab, got '{domain}'")
     cfg = load_sim_config(domain, config)
+    if scale > 1:
+        if domain != "grocery":
+            raise ConfigError(f"--scale grows the grocery store only, not the {domain} world")
+        from vlmgloc.sim.grocery import scaled_grocery_config
+
+        cfg = cfg.model_copy(update={"grocery": scaled_grocery_config(cfg.grocery, scale)})
     console = Console()
     started = time.perf_counter()
     dataset = simulate(domain, out, seed=seed, n_trajectories=trajectories, months_later=months_later, config=cfg,

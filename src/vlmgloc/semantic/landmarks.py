@@ -5,6 +5,12 @@ median valid depth in its box, :func:`box_depth`); with the frame's ``gt`` pose 
 point. Detections of one object are fused by spatial proximity plus label similarity (token Dice, with a
 class gate: no encoder needed), and objects seen in fewer than ``min_observations`` frames are dropped.
 Every label variant is kept (the fine-tuning positives); the representative label is the medoid variant.
+
+Clusters of one label group are then merged by extent: each detection's box width at its range gives the
+object's width, and a cluster whose centre lies inside a larger cluster's extent, or a minor cluster
+(few sightings) just beyond it, is the same object seen from the side, clipped by the image edge, or
+placed behind it by a background depth reading. Without this step a 1.4 m window or a partition seen
+from all around split into two to five landmarks.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ __all__ = [
     "camera_mount_of",
     "detections_from_dataset",
     "fuse_detections",
+    "fuse_detections_with_members",
     "build_landmarks",
 ]
 
@@ -52,6 +59,13 @@ _STOPWORDS = frozenset(
 _MAX_LINKAGE_POINTS = 2500
 """Larger connected groups are pre-aggregated on a fine grid before hierarchical clustering."""
 _MICRO_CELL_M = 0.05
+_EXTENT_QUANTILE = 75.0
+"""A cluster's width is this percentile of its detections' widths (clipped views are narrower)."""
+_INSIDE_TOLERANCE = 0.25
+"""A cluster centre within ``half width + this x fusion_radius_m`` of a larger cluster is inside it."""
+_MINOR_RATIO = 0.2
+"""A cluster with at most this share of a neighbour's sightings is a satellite of it within
+``half width + fusion_radius_m`` (outlier depths, clipped boxes); neighbours of similar counts stay apart."""
 
 
 @dataclass
@@ -162,6 +176,7 @@ class Detections:
         passes: (N,) 0 for the main annotation, k for ``extra_annotations[k-1]``.
         domain: "lab" or "grocery" (grocery labels are compared by product name only).
         skipped: reasons and counts of the detections that could not be placed.
+        widths: (N,) horizontal width (m) of each detection's box at its range; None: unknown (0).
     """
 
     xy: NDArray[np.float64]
@@ -172,6 +187,14 @@ class Detections:
     passes: NDArray[np.int64]
     domain: str = "lab"
     skipped: Counter[str] = field(default_factory=Counter)
+    widths: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.texts)
+        self.widths = (np.zeros(n, dtype=np.float64) if self.widths is None
+                       else np.asarray(self.widths, dtype=np.float64).reshape(-1))
+        if self.widths.shape[0] != n:
+            raise SemanticMapError(f"detections have {n} texts but {self.widths.shape[0]} widths")
 
     def __len__(self) -> int:
         return len(self.texts)
@@ -213,6 +236,7 @@ def detections_from_frames(
     classes: list[str | None] = []
     frame_ids: list[int] = []
     passes: list[int] = []
+    spans: list[float] = []
     max_range = float(camera.max_range_m)
     for number, frame in enumerate(frames, start=first_frame):
         answers = [frame.annotation] + list(frame.extra_annotations or [])
@@ -267,14 +291,17 @@ def detections_from_frames(
                 classes.append(item.cls)
                 frame_ids.append(number)
                 passes.append(pass_number)
+                left, right = camera.bearing_of_pixel(np.array([member.box[1], member.box[3]]) / 1000.0 * camera.width)
+                spans.append(abs(float(left - right)))
     poses = np.asarray(pose_rows, dtype=np.float64).reshape(-1, 3)
     if camera_mount is not None:
         poses = se2_compose(poses, np.asarray(camera_mount, dtype=np.float64))
     direction = poses[:, 2] + np.asarray(bearings, dtype=np.float64)
     r = np.asarray(ranges, dtype=np.float64)
     xy = poses[:, :2] + r[:, None] * np.column_stack([np.cos(direction), np.sin(direction)])
+    widths = r * np.asarray(spans, dtype=np.float64)
     return Detections(xy, texts, perms, classes, np.asarray(frame_ids, dtype=np.int64),
-                      np.asarray(passes, dtype=np.int64), domain, skipped)
+                      np.asarray(passes, dtype=np.int64), domain, skipped, widths)
 
 
 def camera_mount_of(dataset: Any) -> tuple[float, float, float] | None:
@@ -306,7 +333,7 @@ def detections_from_dataset(dataset: Any, perception: PerceptionConfig, progress
         np.concatenate([p.xy for p in parts]), [t for p in parts for t in p.texts],
         [t for p in parts for t in p.perms], [c for p in parts for c in p.classes],
         np.concatenate([p.frames for p in parts]), np.concatenate([p.passes for p in parts]), dataset.domain,
-        skipped,
+        skipped, np.concatenate([p.widths for p in parts]),
     )
     if skipped:
         log.info("detections not placed: %s", ", ".join(f"{k}: {v}" for k, v in sorted(skipped.items())))
@@ -361,6 +388,46 @@ def _split_component(xy: NDArray[np.float64], radius: float) -> NDArray[np.int64
     return labels[inverse]
 
 
+def _merge_by_extent(xy: NDArray[np.float64], widths: NDArray[np.float64], frames: NDArray[np.int64],
+                     cluster: NDArray[np.int64], radius: float) -> NDArray[np.int64]:
+    """Merge the clusters of one label group that are one object by extent (see the module docstring).
+
+    Clusters are visited by sightings, most first; each later one joins the nearest earlier host whose
+    extent holds its centre (``half width + _INSIDE_TOLERANCE * radius``), or, when it has at most
+    ``_MINOR_RATIO`` of the host's sightings, lies within ``half width + radius`` of it. Returns new
+    cluster labels ``0..K-1`` for the members (``cluster`` labels are ``0..k-1``).
+    """
+    k = int(cluster.max()) + 1
+    if k == 1:
+        return cluster
+    by_cluster = np.argsort(cluster, kind="stable")
+    bounds = np.searchsorted(cluster[by_cluster], np.arange(k + 1))
+    centres = np.empty((k, 2), dtype=np.float64)
+    half = np.empty(k, dtype=np.float64)
+    sightings = np.empty(k, dtype=np.int64)
+    for c in range(k):
+        members = by_cluster[bounds[c]:bounds[c + 1]]
+        centres[c] = _robust_centre(xy[members], radius)
+        half[c] = 0.5 * float(np.percentile(widths[members], _EXTENT_QUANTILE))
+        sightings[c] = np.unique(frames[members]).size
+    order = np.lexsort((np.arange(k), -sightings))
+    owner = np.arange(k)
+    hosts: list[int] = []
+    for c in order.tolist():
+        if hosts:
+            candidates = np.asarray(hosts)
+            distance = np.linalg.norm(centres[candidates] - centres[c], axis=1)
+            inside = distance <= half[candidates] + _INSIDE_TOLERANCE * radius
+            minor = (sightings[c] <= _MINOR_RATIO * sightings[candidates]) & (distance <= half[candidates] + radius)
+            joined = inside | minor
+            if joined.any():
+                owner[c] = int(candidates[joined][np.argmin(distance[joined])])
+                continue
+        hosts.append(c)
+    _, relabel = np.unique(owner, return_inverse=True)
+    return relabel.ravel().astype(np.int64)[cluster]
+
+
 def _robust_centre(xy: NDArray[np.float64], radius: float) -> NDArray[np.float64]:
     """Mean of the points within ``radius`` of the coordinate-wise median (the median if none)."""
     centre = np.median(xy, axis=0)
@@ -381,17 +448,26 @@ def _medoid(text_ids: NDArray[np.int64], counts: NDArray[np.int64], tokens: spar
 
 
 def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Landmark]:
+    """The landmarks of :func:`fuse_detections_with_members`."""
+    return fuse_detections_with_members(detections, cfg)[0]
+
+
+def fuse_detections_with_members(detections: Detections, cfg: SemanticMapConfig,
+                                 merge_by_extent: bool = True) -> tuple[list[Landmark], NDArray[np.int64]]:
     """Fuse detections of the same object into landmarks seen in >= ``cfg.min_observations`` frames.
 
     Two detections are linked when they lie within ``cfg.fusion_radius_m`` of each other, their label
     similarity is >= ``cfg.label_similarity`` (half of it for two lab labels of the same fixed class)
     and their fixed classes do not disagree. Each linked group
     is split by average-linkage clustering at ``fusion_radius_m`` (so a row of similar chairs does
-    not chain into one object). Landmarks are numbered in order of their first sighting.
+    not chain into one object), then clusters that are one object by extent are merged again
+    (:func:`_merge_by_extent`). Landmarks are numbered in order of their first sighting.
+    Also returns the landmark id of each detection (-1: its cluster had too few sightings).
+    ``merge_by_extent=False`` skips the extent merge (centre distance only; for comparisons).
     """
     n = len(detections)
     if n == 0:
-        return []
+        return [], np.zeros(0, dtype=np.int64)
     radius = cfg.fusion_radius_m
     unique_texts, text_id = np.unique(np.asarray(detections.texts, dtype=object), return_inverse=True)
     unique_texts = [str(t) for t in unique_texts]
@@ -428,6 +504,9 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     n_clusters = 0
     for members in np.split(order, bounds):
         sub = _split_component(detections.xy[members], radius) if members.size > 1 else np.zeros(1, np.int64)
+        if merge_by_extent and sub.max() > 0:
+            sub = _merge_by_extent(detections.xy[members], detections.widths[members], detections.frames[members],
+                                   sub, radius)
         cluster[members] = n_clusters + sub
         n_clusters += int(sub.max()) + 1
     # sightings = distinct frames per cluster; only clusters with enough of them become landmarks
@@ -439,11 +518,13 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     np.minimum.at(first_seen, cluster, np.arange(n))
 
     landmarks: list[Landmark] = []
+    member_of = np.full(n, -1, dtype=np.int64)
     for c in np.argsort(first_seen, kind="stable"):
         n_frames = int(n_frames_of[c])
         if n_frames < cfg.min_observations:
             continue
         members = by_cluster[starts[c]:starts[c + 1]]
+        member_of[members] = len(landmarks)
         ids, counts = np.unique(text_id[members], return_counts=True)
         ranked = sorted(zip(ids.tolist(), counts.tolist()), key=lambda kv: (-kv[1], unique_texts[kv[0]]))
         ids = np.array([i for i, _ in ranked], dtype=np.int64)
@@ -457,7 +538,7 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
             variants=variants, variant_counts=counts.tolist(),
         ))
     log.info("fused %d detections into %d landmarks (>= %d sightings)", n, len(landmarks), cfg.min_observations)
-    return landmarks
+    return landmarks, member_of
 
 
 def build_landmarks(dataset: Any, perception: PerceptionConfig, cfg: SemanticMapConfig,

@@ -54,6 +54,7 @@ class GroceryWorldConfig(_Section):
     n_products: int | None = Field(None, ge=20, description="cap on distinct products (None: one per shelf block)")
     popular_fraction: float = Field(0.08, ge=0.0, le=1.0, description="products stocked in 2-3 places")
     endcaps: bool = Field(True, description="promotion displays on the gondola ends (popular items)")
+    gondola_rows: int = Field(1, ge=1, description="rows of gondolas front to back, cross aisles of back_aisle_m between")
 
 
 class LabWorldConfig(_Section):

@@ -14,6 +14,10 @@ Layout (x to the right, y to the back of the store)::
 Each shelf face is cut into category sections (2-4 m); a category fills several sections in different
 aisles; each section is stocked level by level with product blocks (one product's facings, 0.25-0.75 m
 wide). Popular products are stocked a second time elsewhere and on the gondola end caps.
+
+A larger store (``scaled_grocery_config(cfg, k)``, ``vlmgloc simulate --scale K``) is K x K blocks of
+the default one: K times the gondolas across and K rows of gondolas front to back, separated by cross
+aisles, with one set of perimeter shelves, coolers and checkout.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from vlmgloc.sim.catalog import CATEGORIES, Product, draw_products
 from vlmgloc.sim.config import GroceryWorldConfig
 from vlmgloc.sim.world import GridCanvas, World, WorldObject
 
-__all__ = ["make_grocery_world", "ShelfFace", "SHELF_WEIGHTS", "product_object"]
+__all__ = ["make_grocery_world", "scaled_grocery_config", "ShelfFace", "SHELF_WEIGHTS", "product_object"]
 
 WALL_M = 0.15
 COOLER_CATEGORIES = ("Frozen", "Dairy", "Beverages")
@@ -106,6 +110,19 @@ def _category_sequence(n_sections: int, rng: np.random.Generator) -> list[str]:
     return sequence[:n_sections]
 
 
+def scaled_grocery_config(cfg: GroceryWorldConfig, k: int) -> GroceryWorldConfig:
+    """``cfg`` grown to K x K blocks: K times the width and gondolas, K gondola rows (area about K^2)."""
+    if k < 1:
+        raise ConfigError(f"the store scale must be >= 1, got {k}")
+    if k == 1:
+        return cfg
+    row_length = cfg.height_m - WALL_M - cfg.wall_shelf_depth_m - cfg.back_aisle_m - cfg.front_zone_m
+    rows = cfg.gondola_rows * k
+    height = cfg.height_m + (rows - cfg.gondola_rows) * (row_length / cfg.gondola_rows + cfg.back_aisle_m)
+    return cfg.model_copy(update={"width_m": cfg.width_m * k, "n_gondolas": cfg.n_gondolas * k,
+                                  "gondola_rows": rows, "height_m": round(height, 2)})
+
+
 def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> World:
     """Build a store from ``cfg`` with random stock drawn from ``rng`` (the geometry is deterministic)."""
     W, H, t = cfg.width_m, cfg.height_m, WALL_M
@@ -119,8 +136,13 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
         raise ConfigError(f"{n} gondolas of {gd} m do not fit in {W} m with aisles >= 1 m (got {aisle:.2f} m)")
     g_y0 = cfg.front_zone_m
     g_y1 = H - t - ws - cfg.back_aisle_m
-    if g_y1 - g_y0 < 2.0:
+    n_rows = cfg.gondola_rows
+    row_length = (g_y1 - g_y0 - (n_rows - 1) * cfg.back_aisle_m) / n_rows
+    if row_length < 2.0:
         raise ConfigError("the store is too shallow for gondolas: enlarge height_m or shrink the aisles")
+    # (start, end) in y of each gondola row
+    rows = [(g_y0 + r * (row_length + cfg.back_aisle_m), g_y0 + r * (row_length + cfg.back_aisle_m) + row_length)
+            for r in range(n_rows - 1)] + [(g_y0 + (n_rows - 1) * (row_length + cfg.back_aisle_m), g_y1)]
 
     canvas = GridCanvas(W, H)
     canvas.free(0.0, 0.0, W, H)
@@ -131,7 +153,8 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     canvas.wall(t, H - t - ws, W - t, H - t)                 # back wall shelves
     gondola_x = [t + ws + side + aisle + i * (gd + aisle) for i in range(n)]
     for gx in gondola_x:
-        canvas.wall(gx, g_y0, gx + gd, g_y1)
+        for r0, r1 in rows:
+            canvas.wall(gx, r0, gx + gd, r1)
     counters = [(W * 0.58, 0.9, W * 0.58 + 1.9, 1.6), (W * 0.74, 0.9, W * 0.74 + 1.9, 1.6)]
     for rect in counters:
         canvas.wall(*rect)
@@ -140,15 +163,17 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     faces: list[ShelfFace] = []
     faces.append(ShelfFace(t + ws, g_y0, t + ws, H - t - ws, 0.0, "wall"))
     for gx in gondola_x:
-        faces.append(ShelfFace(gx, g_y0, gx, g_y1, math.pi, "gondola"))
-        faces.append(ShelfFace(gx + gd, g_y0, gx + gd, g_y1, 0.0, "gondola"))
+        for r0, r1 in rows:
+            faces.append(ShelfFace(gx, r0, gx, r1, math.pi, "gondola"))
+            faces.append(ShelfFace(gx + gd, r0, gx + gd, r1, 0.0, "gondola"))
     faces.append(ShelfFace(t + ws, H - t - ws, W - t - ws, H - t - ws, -math.pi / 2, "wall"))
     cooler = ShelfFace(W - t - ws, g_y0, W - t - ws, H - t - ws, math.pi, "cooler")
     endcaps = []
     if cfg.endcaps:
         for gx in gondola_x:
-            endcaps.append(ShelfFace(gx, g_y0, gx + gd, g_y0, -math.pi / 2, "endcap"))
-            endcaps.append(ShelfFace(gx, g_y1, gx + gd, g_y1, math.pi / 2, "endcap"))
+            for r0, r1 in rows:
+                endcaps.append(ShelfFace(gx, r0, gx + gd, r0, -math.pi / 2, "endcap"))
+                endcaps.append(ShelfFace(gx, r1, gx + gd, r1, math.pi / 2, "endcap"))
 
     face_sections = [(f, s) for f in faces for s in _sections(f, cfg.section_length_m, rng)]
     categories = _category_sequence(len(face_sections), rng)
@@ -209,24 +234,30 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     aisle_x[0] -= 0.5 * side
     aisle_x[-1] += 0.5 * side
     front_y = g_y0 - 0.9
-    back_y = g_y1 + 0.5 * cfg.back_aisle_m
+    cross_y = [r1 + 0.5 * cfg.back_aisle_m for _, r1 in rows]  # the last one is the back cross aisle
     nodes: list[tuple[float, float]] = []
     edges: list[tuple[int, int]] = []
     look: list[int] = []
-    front_ids, back_ids = [], []
+    front_ids: list[int] = []
+    cross_ids: list[list[int]] = [[] for _ in rows]
     for x in aisle_x:
         base = len(nodes)
-        mids = np.linspace(g_y0 + 1.0, g_y1 - 1.0, max(1, int(round((g_y1 - g_y0) / 3.0))))
         nodes.append((x, front_y))
-        nodes.extend((x, float(y)) for y in mids)
-        nodes.append((x, back_y))
+        lane_cross = []
+        for r, (r0, r1) in enumerate(rows):
+            mids = np.linspace(r0 + 1.0, r1 - 1.0, max(1, int(round((r1 - r0) / 3.0))))
+            look.extend(range(len(nodes), len(nodes) + len(mids)))
+            nodes.extend((x, float(y)) for y in mids)
+            lane_cross.append(len(nodes))
+            nodes.append((x, cross_y[r]))
         ids = list(range(base, len(nodes)))
         edges.extend(zip(ids[:-1], ids[1:]))
-        look.extend(ids[1:-1])
         front_ids.append(ids[0])
-        back_ids.append(ids[-1])
+        for r, node in enumerate(lane_cross):
+            cross_ids[r].append(node)
     edges.extend(zip(front_ids[:-1], front_ids[1:]))
-    edges.extend(zip(back_ids[:-1], back_ids[1:]))
+    for ids in cross_ids:
+        edges.extend(zip(ids[:-1], ids[1:]))
     entrance = len(nodes)
     nodes.append((aisle_x[1] + 0.5, 1.0))
     edges.append((entrance, front_ids[1]))
@@ -238,7 +269,8 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     regions = {f"aisle_{i}": (x - 0.5 * aisle, g_y0, x + 0.5 * aisle, g_y1)
                for i, x in enumerate(aisle_x[:1] + [t + ws + side + 0.5 * aisle + i * (gd + aisle)
                                                      for i in range(1, n)] + aisle_x[-1:])}
-    regions.update({f"gondola_{i}": (gx, g_y0, gx + gd, g_y1) for i, gx in enumerate(gondola_x)})
+    regions.update({f"gondola_{i}" + (f"_row_{r}" if n_rows > 1 else ""): (gx, r0, gx + gd, r1)
+                    for i, gx in enumerate(gondola_x) for r, (r0, r1) in enumerate(rows)})
     regions["checkout"] = (counters[0][0], 0.9, counters[1][2], 1.6)
     return World(
         domain="grocery", structure=canvas.grid, resolution=canvas.resolution, origin=canvas.origin,
