@@ -118,3 +118,32 @@ def test_month_later_moves_quasi_static_objects_only(lab) -> None:
     for a, b in later.edges:
         pts = later.nodes[a] + np.linspace(0, 1, 50)[:, None] * (later.nodes[b] - later.nodes[a])
         assert (occ.distance_at(pts) > 0.2).all()
+
+
+def test_scaled_grocery_is_k_by_k_blocks() -> None:
+    """K = 2: twice the width and gondolas, two gondola rows with a cross aisle; waypoints connected and free."""
+    from vlmgloc.errors import ConfigError
+    from vlmgloc.sim.grocery import scaled_grocery_config
+
+    base = GroceryWorldConfig()
+    assert scaled_grocery_config(base, 1) is base
+    with pytest.raises(ConfigError, match="scale must be >= 1"):
+        scaled_grocery_config(base, 0)
+    cfg = scaled_grocery_config(base, 2)
+    assert (cfg.width_m, cfg.n_gondolas, cfg.gondola_rows) == (50.0, 14, 2)
+    # one gondola row of the default store (13 - 0.15 - 0.6 - 1.8 - 3.6 = 6.85 m) plus a 1.8 m cross aisle
+    assert cfg.height_m == pytest.approx(13.0 + 6.85 + 1.8)
+    world = make_grocery_world(cfg, np.random.default_rng(0))
+    gondolas = [name for name in world.regions if name.startswith("gondola_")]
+    assert len(gondolas) == 28 and "gondola_13_row_1" in gondolas
+    (r0_lo, _, r0_hi, r0_top), (_, r1_bottom, _, _) = world.regions["gondola_0_row_0"], world.regions["gondola_0_row_1"]
+    assert r1_bottom - r0_top == pytest.approx(cfg.back_aisle_m)  # the cross aisle between the rows
+    occ = world.occupancy()
+    assert (occ.distance_at(world.nodes) >= 0.4).all()
+    tour = euler_tour(len(world.nodes), world.edges, 0, np.random.default_rng(1))
+    assert set(tour) == set(range(len(world.nodes)))  # one connected waypoint graph
+    x_mid = 0.5 * (r0_lo + world.regions["gondola_0_row_0"][2])
+    assert occ.is_free(np.array([[x_mid, 0.5 * (r0_top + r1_bottom)]]))[0]  # walkable between the rows
+    assert not occ.is_free(np.array([[x_mid, r0_top - 1.0]]))[0]  # inside the gondola
+    default = make_grocery_world(base, np.random.default_rng(0))
+    assert len(world.objects) > 3 * len(default.objects)

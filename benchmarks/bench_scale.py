@@ -1,0 +1,224 @@
+"""Building scale: cost and accuracy of vlmgloc on grocery stores of K x K default blocks.
+
+For each K: the simulated store (``vlmgloc simulate --domain grocery --scale K``, simulated into
+``--data`` once, not timed), then in a fresh process per K: semantic-map build time and peak memory
+(``ru_maxrss``), the map's size (cells, distinct strings, MB in memory and on disk), proposal time
+for the filter's top-K query (numpy over all cells, faiss exact over the distinct strings, faiss HNSW
+and IVF with their top-K recall against exact), and an evaluation of the vlmgloc localizer on the first
+``--trajectories`` test trajectories (global / tracking success, cached particle-filter Hz).
+
+    .venv/bin/python benchmarks/bench_scale.py [--scales 1,2,4] [--trajectories 4] [--runs 1]
+        [--encoder hashing|minilm] [--data DIR] [--plot docs/img/scale.png]
+
+The default encoder is the hashing test encoder, because MiniLM at K = 4 means about 15x the default
+store's strings (minutes to hours on a busy 2-core CPU: see benchmarks/bench_encoder.py for strings/s);
+the map build time printed is then visibility + strings + hashing; the table also prints the distinct
+string count, from which a MiniLM build time follows at the measured strings/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+
+SEED = 1  # the demo's grocery seed
+
+
+def simulated(data: Path, k: int, trajectories: int) -> Path:
+    folder = data / f"grocery-k{k}"
+    if not (folder / "dataset.yaml").is_file():
+        from vlmgloc.sim import default_sim_config, simulate
+        from vlmgloc.sim.grocery import scaled_grocery_config
+
+        cfg = default_sim_config("grocery")
+        cfg = cfg.model_copy(update={"grocery": scaled_grocery_config(cfg.grocery, k)})
+        print(f"simulating the K = {k} store into {folder} (not timed) ...", flush=True)
+        simulate("grocery", folder, seed=SEED, n_trajectories=trajectories, config=cfg, progress=False)
+    return folder
+
+
+def _median_ms(fn, queries: list[np.ndarray]) -> float:
+    fn(queries[0])
+    times = []
+    for q in queries:
+        started = time.perf_counter()
+        fn(q)
+        times.append(time.perf_counter() - started)
+    return 1e3 * statistics.median(times)
+
+
+def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str, float]:
+    """Median ms of the filter's top-k cells per query, per back end, and the approximate indexes' recall."""
+    import faiss
+
+    from vlmgloc.semantic.retrieval import canonical_top_k
+
+    out = {"numpy ms": _median_ms(lambda q: semantic_map.top_k(q, k), queries),
+           "faiss exact ms": _median_ms(lambda q: semantic_map.top_k(q, k, backend="faiss"), queries)}
+    emb = np.ascontiguousarray(semantic_map.string_embeddings, dtype=np.float32)
+    string_index = semantic_map.string_index
+    order = np.argsort(string_index, kind="stable")
+    counts = np.bincount(string_index, minlength=emb.shape[0])
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    n_strings = min(emb.shape[0], 4 * k)
+
+    def cells_of(index):
+        def run(q):
+            scores, ids = index.search(q[None, :].astype(np.float32), n_strings)
+            ids, scores = ids[0][ids[0] >= 0], scores[0][ids[0] >= 0]
+            cells = np.concatenate([order[starts[i]:starts[i + 1]] for i in ids]) if len(ids) else np.zeros(0, int)
+            cell_scores = np.repeat(scores, counts[ids])
+            return canonical_top_k(cell_scores, k, candidates=cells)
+        return run
+
+    hnsw = faiss.IndexHNSWFlat(emb.shape[1], 32, faiss.METRIC_INNER_PRODUCT)
+    hnsw.hnsw.efSearch = 128
+    hnsw.add(emb)
+    n_lists = max(1, int(np.sqrt(emb.shape[0])))
+    quantizer = faiss.IndexFlatIP(emb.shape[1])
+    ivf = faiss.IndexIVFFlat(quantizer, emb.shape[1], n_lists, faiss.METRIC_INNER_PRODUCT)
+    ivf.train(emb)
+    ivf.add(emb)
+    ivf.nprobe = max(1, n_lists // 8)
+    for name, index in (("hnsw", hnsw), ("ivf", ivf)):
+        run = cells_of(index)
+        out[f"faiss {name} ms"] = _median_ms(run, queries)
+        recall = []
+        for q in queries:
+            exact = set(semantic_map.top_k(q, k)[0].tolist())
+            recall.append(len(exact & set(run(q)[0].tolist())) / max(len(exact), 1))
+        out[f"faiss {name} recall"] = float(np.mean(recall))
+    return out
+
+
+def measure_one(folder: Path, encoder_name: str, trajectories: int, runs: int, out: Path) -> dict:
+    """Everything for one store, in this (fresh) process."""
+    from vlmgloc.config import preset
+    from vlmgloc.data import Dataset
+    from vlmgloc.eval.experiment import EvaluationRequest, evaluate
+    from vlmgloc.pipeline import SemanticObservationBuilder
+    from vlmgloc.semantic.encoder import load_encoder
+    from vlmgloc.semantic.semantic_map import build_semantic_map
+
+    dataset = Dataset.open(folder)
+    config = preset("grocery")
+    if encoder_name == "hashing":
+        config.encoder.model = "hashing"
+    encoder = load_encoder(config.encoder)
+    base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    started = time.perf_counter()
+    semantic_map = build_semantic_map(dataset, config, encoder, progress=False)
+    build_s = time.perf_counter() - started
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    map_dir = semantic_map.save(out / "semantic_map")
+    disk_mb = sum(p.stat().st_size for p in map_dir.iterdir()) / 1e6
+    memory_mb = (semantic_map.string_embeddings.nbytes + semantic_map.string_index.nbytes
+                 + semantic_map.class_vectors.nbytes + semantic_map.grid.xy_index.nbytes) / 1e6
+    occ = dataset.map
+    free_m2 = float(occ.free_mask.sum()) * occ.resolution ** 2
+    builder = SemanticObservationBuilder(config, encoder, semantic_map.class_names, dataset.camera, dataset.domain)
+    frames = list(dataset.sequence(dataset.test_names[0]).frames())
+    queries = [o.embedding for o in builder.build_observations(frames)
+               if o is not None and o.embedding is not None and np.any(o.embedding)][:30]
+    proposal = proposal_times(semantic_map, queries, config.semantic.top_k)
+    result = evaluate(EvaluationRequest(dataset=folder, out_dir=out / "evaluation", methods=("vlmgloc",), runs=runs,
+                                        trajectories=trajectories, config=config, workers=1, tune_fcs=False,
+                                        plots=False, progress=False))
+    method = result.results["methods"]["vlmgloc"]
+    return {
+        "free m2": round(free_m2), "cells": semantic_map.n_cells, "landmarks": len(semantic_map.landmarks),
+        "strings": len(semantic_map.strings) - 1, "build s": round(build_s, 1), "peak MB": round(peak_mb),
+        "baseline MB": round(base_rss / 1024.0), "map MB (memory)": round(memory_mb, 1), "map MB (disk)": round(disk_mb, 1),
+        **{key: round(value, 3) for key, value in proposal.items()},
+        "filter Hz": result.results["runtime"].get("pf_hz_by_method", {}).get("vlmgloc"),
+        "global success": method["global_success"], "tracking success": method["tracking_success"],
+        "runs": method.get("runs"),
+    }
+
+
+def plot(rows: dict[int, dict], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ks = sorted(rows)
+    area = [rows[k]["free m2"] for k in ks]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    axes[0].plot(area, [rows[k]["build s"] for k in ks], "o-", label="map build (s)")
+    axes[0].plot(area, [rows[k]["peak MB"] / 1000 for k in ks], "s-", label="peak memory (GB)")
+    axes[0].set_xlabel("free floor area (m²)")
+    axes[0].legend()
+    for key in ("numpy ms", "faiss exact ms", "faiss hnsw ms", "faiss ivf ms"):
+        axes[1].plot(area, [rows[k][key] for k in ks], "o-", label=key.replace(" ms", ""))
+    axes[1].set_xlabel("free floor area (m²)")
+    axes[1].set_ylabel("top-K proposal query (ms)")
+    axes[1].legend()
+    axes[2].plot(area, [100 * (rows[k]["global success"] or 0) for k in ks], "o-", label="global success %")
+    axes[2].plot(area, [100 * (rows[k]["tracking success"] or 0) for k in ks], "s-", label="tracking success %")
+    axes[2].set_xlabel("free floor area (m²)")
+    axes[2].set_ylim(0, 100)
+    axes[2].legend()
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scales", default="1,2,4")
+    parser.add_argument("--trajectories", type=int, default=4)
+    parser.add_argument("--runs", type=int, default=1)
+    parser.add_argument("--encoder", default="hashing", choices=["hashing", "minilm"])
+    parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "vlmgloc-bench-scale")
+    parser.add_argument("--plot", type=Path, default=None, help="write the cost-vs-area figure here")
+    parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+
+    if args.one is not None:
+        folder = simulated(args.data, args.one, args.trajectories)
+        out = Path(tempfile.mkdtemp(prefix=f"bench-scale-k{args.one}-"))
+        print(json.dumps(measure_one(folder, args.encoder, args.trajectories, args.runs, out)))
+        return 0
+    rows: dict[int, dict] = {}
+    for k in [int(s) for s in args.scales.split(",") if s.strip()]:
+        simulated(args.data, k, args.trajectories)  # in this process: its memory is not the build's
+        command = [sys.executable, __file__, "--one", str(k), "--trajectories", str(args.trajectories),
+                   "--runs", str(args.runs), "--encoder", args.encoder, "--data", str(args.data)]
+        started = time.perf_counter()
+        done = subprocess.run(command, capture_output=True, text=True)
+        if done.returncode != 0:
+            print(f"K = {k} failed:\n{done.stderr[-3000:]}")
+            return 1
+        rows[k] = json.loads(done.stdout.strip().splitlines()[-1])
+        print(f"K = {k}: {rows[k]} ({time.perf_counter() - started:.0f} s)", flush=True)
+    keys = list(next(iter(rows.values())))
+    print(f"\nencoder {args.encoder}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores\n")
+    print("| " + " | ".join(["K"] + keys) + " |")
+    print("|" + "---|" * (len(keys) + 1))
+    for k, row in rows.items():
+        print("| " + " | ".join([str(k)] + [str(row[key]) for key in keys]) + " |")
+    if args.plot is not None:
+        print(f"plot: {plot(rows, args.plot)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
