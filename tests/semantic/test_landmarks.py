@@ -82,22 +82,22 @@ def _sightings(points: list[tuple[float, float, int]], width: float, label: str 
 
 
 def test_wide_object_is_one_landmark_by_extent():
-    """A 2 m window: a main cluster at its centre, clipped views 0.9 m along it (inside its extent) and
-    background-depth readings up to 1.2 m behind it (a minor satellite) are one landmark. The sparse
+    """A 2 m window: a main cluster at its centre, clipped views 0.9 m along it and background-depth
+    readings up to 1.2 m behind it (minor clusters within 1 m + 0.75 m) are one landmark. The sparse
     readings in between link them into one label group, which average linkage alone cuts apart."""
-    det = _sightings([(5.0, 5.0, 40), (5.45, 5.0, 1), (5.9, 5.0, 12), (5.0, 5.6, 1), (5.0, 6.2, 4)], width=2.0)
+    det = _sightings([(5.0, 5.0, 40), (5.45, 5.0, 1), (5.9, 5.0, 8), (5.0, 5.6, 1), (5.0, 6.2, 4)], width=2.0)
     cfg = SemanticMapConfig(min_observations=3)
     split, _ = fuse_detections_with_members(det, cfg, merge_by_extent=False)
     assert len(split) == 3  # centre distance alone: three landmarks
     (lm,), member_of = fuse_detections_with_members(det, cfg)
-    assert lm.n_observations == 58 and np.all(member_of == 0)
+    assert lm.n_observations == 54 and np.all(member_of == 0)
     # the robust centre: mean of the points within 0.75 m of the median (5, 5): the 40, (5.45, 5), (5, 5.6)
     assert lm.x == pytest.approx((41 * 5.0 + 5.45) / 42) and lm.y == pytest.approx((41 * 5.0 + 5.6) / 42)
 
 
 def test_neighbours_of_similar_counts_stay_apart():
     """Two 0.6 m chairs 1.0 m apart, seen 30 and 20 times (one stray reading between links them into one
-    label group): not inside each other, neither minor."""
+    label group): neither is minor, so they stay two."""
     det = _sightings([(1.0, 1.0, 30), (1.5, 1.0, 1), (2.0, 1.0, 20)], width=0.6, label="black office chair")
     landmarks, member_of = fuse_detections_with_members(det, SemanticMapConfig(min_observations=3))
     assert sorted(lm.n_observations for lm in landmarks) == [20, 31]

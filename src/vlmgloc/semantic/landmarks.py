@@ -7,10 +7,10 @@ class gate: no encoder needed), and objects seen in fewer than ``min_observation
 Every label variant is kept (the fine-tuning positives); the representative label is the medoid variant.
 
 Clusters of one label group are then merged by extent: each detection's box width at its range gives the
-object's width, and a cluster whose centre lies inside a larger cluster's extent, or a minor cluster
-(few sightings) just beyond it, is the same object seen from the side, clipped by the image edge, or
-placed behind it by a background depth reading. Without this step a 1.4 m window or a partition seen
-from all around split into two to five landmarks.
+object's width, and a minor cluster (few sightings) within a larger cluster's half width plus
+``fusion_radius_m`` is the same object seen clipped by the image edge, from the side, or placed behind it
+by a background depth reading. Without this step a 1.4 m window or a partition seen from all around
+split into two to five landmarks (see ``docs/semantic-map.md`` for the measured effect).
 """
 
 from __future__ import annotations
@@ -61,8 +61,6 @@ _MAX_LINKAGE_POINTS = 2500
 _MICRO_CELL_M = 0.05
 _EXTENT_QUANTILE = 75.0
 """A cluster's width is this percentile of its detections' widths (clipped views are narrower)."""
-_INSIDE_TOLERANCE = 0.25
-"""A cluster centre within ``half width + this x fusion_radius_m`` of a larger cluster is inside it."""
 _MINOR_RATIO = 0.2
 """A cluster with at most this share of a neighbour's sightings is a satellite of it within
 ``half width + fusion_radius_m`` (outlier depths, clipped boxes); neighbours of similar counts stay apart."""
@@ -392,10 +390,14 @@ def _merge_by_extent(xy: NDArray[np.float64], widths: NDArray[np.float64], frame
                      cluster: NDArray[np.int64], radius: float) -> NDArray[np.int64]:
     """Merge the clusters of one label group that are one object by extent (see the module docstring).
 
-    Clusters are visited by sightings, most first; each later one joins the nearest earlier host whose
-    extent holds its centre (``half width + _INSIDE_TOLERANCE * radius``), or, when it has at most
-    ``_MINOR_RATIO`` of the host's sightings, lies within ``half width + radius`` of it. Returns new
-    cluster labels ``0..K-1`` for the members (``cluster`` labels are ``0..k-1``).
+    Clusters are visited by sightings, most first; each later one joins the nearest earlier host of
+    which it has at most ``_MINOR_RATIO`` of the sightings and whose centre is within its half width
+    (``_EXTENT_QUANTILE`` of its detections' widths) + ``radius``. Returns new cluster labels
+    ``0..K-1`` for the members (``cluster`` labels are ``0..k-1``).
+
+    A rule merging any cluster whose centre lies inside a host's extent, whatever its sightings, was
+    measured too: it merged neighbouring chairs and monitors (box widths overestimate objects seen
+    with background depth), absorbing 21 more ground-truth objects for 2 fewer extra landmarks.
     """
     k = int(cluster.max()) + 1
     if k == 1:
@@ -417,9 +419,7 @@ def _merge_by_extent(xy: NDArray[np.float64], widths: NDArray[np.float64], frame
         if hosts:
             candidates = np.asarray(hosts)
             distance = np.linalg.norm(centres[candidates] - centres[c], axis=1)
-            inside = distance <= half[candidates] + _INSIDE_TOLERANCE * radius
-            minor = (sightings[c] <= _MINOR_RATIO * sightings[candidates]) & (distance <= half[candidates] + radius)
-            joined = inside | minor
+            joined = (sightings[c] <= _MINOR_RATIO * sightings[candidates]) & (distance <= half[candidates] + radius)
             if joined.any():
                 owner[c] = int(candidates[joined][np.argmin(distance[joined])])
                 continue
