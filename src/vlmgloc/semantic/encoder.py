@@ -14,9 +14,9 @@ support is emulated and slower than fp32). An encoder's ``precision`` is the res
 the embedding cache key but not of ``fingerprint``, since embeddings of one model at two precisions agree
 to a cosine of >= 0.9999 and a map built in bf16 is searched with fp32 queries (and vice versa) as is.
 
-Large CPU batches are split over ``encode_workers`` Python threads, each running torch with one intra-op
-thread: the shards run side by side without a barrier per operation, so a busy core slows one shard down
-instead of stalling both (see ``benchmarks/bench_encoder.py``).
+``encode_workers > 1`` splits a large CPU batch over that many Python threads, each running torch with
+one intra-op thread (no barrier per operation between the shards). The default is 1: torch's own
+intra-op threads, which measured faster on the shared 2-core machine (``benchmarks/bench_encoder.py``).
 """
 
 from __future__ import annotations
@@ -257,13 +257,13 @@ class SentenceTransformerEncoder:
 
     def __init__(self, model_path: Path, model_name: str, adapter: Path | None = None,
                  batch_size: int = 64, device: str = "cpu", precision: str = "fp32",
-                 encode_workers: int | None = None):
+                 encode_workers: int = 1):
         self.model_path = Path(model_path)
         self.adapter = None if adapter is None else Path(adapter)
         self.batch_size = int(batch_size)
         self.device = device
         self.precision = resolve_precision(precision, device)
-        self.encode_workers = encode_workers
+        self.encode_workers = max(1, int(encode_workers))
         self.dim = EMBEDDING_DIM
         if self.adapter is None:
             self.name = model_name
@@ -281,18 +281,6 @@ class SentenceTransformerEncoder:
         self._model = _load_sentence_transformer(self.model_path, self.adapter, device)
         dimension = getattr(self._model, "get_embedding_dimension", None) or self._model.get_sentence_embedding_dimension
         self.dim = int(dimension() or EMBEDDING_DIM)
-
-    def _workers(self) -> int:
-        """Shards a large CPU batch is split into: ``encode_workers``, else one per torch thread and usable
-        core (so ``OMP_NUM_THREADS=1``, as in evaluation workers and tests, means no split)."""
-        if self.encode_workers is not None:
-            return max(1, int(self.encode_workers))
-        if str(self.device).lower() != "cpu":
-            return 1
-        import torch
-
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        return max(1, min(cores, torch.get_num_threads()))
 
     def _encode_rows(self, texts: list[str]) -> NDArray[np.float32]:
         import torch
@@ -313,7 +301,8 @@ class SentenceTransformerEncoder:
         rows = [i for i, t in enumerate(texts) if t.strip()]
         if not rows:
             return out
-        workers = min(self._workers(), len(rows) // self.batch_size)
+        on_cpu = str(self.device).lower() == "cpu"
+        workers = min(self.encode_workers if on_cpu else 1, len(rows) // self.batch_size)
         if workers <= 1:
             out[rows] = self._encode_rows([texts[i] for i in rows])
             return _normalize_rows(out)
