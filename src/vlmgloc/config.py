@@ -85,6 +85,9 @@ class SemanticMapConfig(_Section):
     min_observations: int = Field(3, ge=1, description="landmarks kept after this many mapping sightings")
     fusion_radius_m: float = Field(0.75, gt=0.0, description="detections closer than this may be one object")
     label_similarity: float = Field(0.55, ge=0.0, le=1.0, description="min label similarity to fuse")
+    merge_by_extent: bool = Field(
+        False, description="absorb minor satellite clusters within an object's extent (fewer split landmarks; "
+        "measured on landmark counts, not yet on localization, so off by default)")
     clearance_m: float = Field(0.0, ge=0.0, description="pose cells need this much free space around them")
 
 

@@ -86,7 +86,7 @@ def test_wide_object_is_one_landmark_by_extent():
     readings up to 1.2 m behind it (minor clusters within 1 m + 0.75 m) are one landmark. The sparse
     readings in between link them into one label group, which average linkage alone cuts apart."""
     det = _sightings([(5.0, 5.0, 40), (5.45, 5.0, 1), (5.9, 5.0, 8), (5.0, 5.6, 1), (5.0, 6.2, 4)], width=2.0)
-    cfg = SemanticMapConfig(min_observations=3)
+    cfg = SemanticMapConfig(min_observations=3, merge_by_extent=True)
     split, _ = fuse_detections_with_members(det, cfg, merge_by_extent=False)
     assert len(split) == 3  # centre distance alone: three landmarks
     (lm,), member_of = fuse_detections_with_members(det, cfg)
@@ -99,15 +99,15 @@ def test_neighbours_of_similar_counts_stay_apart():
     """Two 0.6 m chairs 1.0 m apart, seen 30 and 20 times (one stray reading between links them into one
     label group): neither is minor, so they stay two."""
     det = _sightings([(1.0, 1.0, 30), (1.5, 1.0, 1), (2.0, 1.0, 20)], width=0.6, label="black office chair")
-    landmarks, member_of = fuse_detections_with_members(det, SemanticMapConfig(min_observations=3))
+    landmarks, member_of = fuse_detections_with_members(det, SemanticMapConfig(min_observations=3, merge_by_extent=True))
     assert sorted(lm.n_observations for lm in landmarks) == [20, 31]
     assert set(member_of[:30].tolist()).isdisjoint(member_of[31:].tolist())
     # a chair seen 5 times beside one seen 30 times (<= 20 %) within half width + radius is its satellite
     det = _sightings([(1.0, 1.0, 30), (1.5, 1.0, 1), (2.0, 1.0, 5)], width=0.6, label="black office chair")
-    assert [lm.n_observations for lm in fuse_detections(det, SemanticMapConfig(min_observations=3))] == [36]
+    assert [lm.n_observations for lm in fuse_detections(det, SemanticMapConfig(min_observations=3, merge_by_extent=True))] == [36]
     # ... but not beyond that reach (0.3 + 0.75 m)
     det = _sightings([(1.0, 1.0, 30), (1.6, 1.0, 1), (2.2, 1.0, 5)], width=0.6, label="black office chair")
-    assert len(fuse_detections(det, SemanticMapConfig(min_observations=3))) == 2
+    assert len(fuse_detections(det, SemanticMapConfig(min_observations=3, merge_by_extent=True))) == 2
 
 
 def test_detections_reject_mismatched_widths():

@@ -79,7 +79,7 @@ def test_scaled_grocery_is_k_by_k_blocks() -> None:
     world = make_grocery_world(cfg, np.random.default_rng(0))
     gondolas = [name for name in world.regions if name.startswith("gondola_")]
     assert len(gondolas) == 28 and "gondola_13_row_1" in gondolas
-    (r0_lo, _, r0_hi, r0_top), (_, r1_bottom, _, _) = world.regions["gondola_0_row_0"], world.regions["gondola_0_row_1"]
+    (r0_lo, _, _, r0_top), (_, r1_bottom, _, _) = world.regions["gondola_0_row_0"], world.regions["gondola_0_row_1"]
     assert r1_bottom - r0_top == pytest.approx(cfg.back_aisle_m)  # the cross aisle between the rows
     occ = world.occupancy()
     assert (occ.distance_at(world.nodes) >= 0.4).all()

@@ -461,7 +461,7 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
 
 
 def fuse_detections_with_members(detections: Detections, cfg: SemanticMapConfig,
-                                 merge_by_extent: bool = True) -> tuple[list[Landmark], NDArray[np.int64]]:
+                                 merge_by_extent: bool | None = None) -> tuple[list[Landmark], NDArray[np.int64]]:
     """Fuse detections of the same object into landmarks seen in >= ``cfg.min_observations`` frames.
 
     Two detections are linked when they lie within ``cfg.fusion_radius_m`` of each other, their label
@@ -471,7 +471,7 @@ def fuse_detections_with_members(detections: Detections, cfg: SemanticMapConfig,
     not chain into one object), then clusters that are one object by extent are merged again
     (:func:`_merge_by_extent`). Landmarks are numbered in order of their first sighting.
     Also returns the landmark id of each detection (-1: its cluster had too few sightings).
-    ``merge_by_extent=False`` skips the extent merge (centre distance only; for comparisons).
+    ``merge_by_extent`` (default: ``cfg.merge_by_extent``) switches the extent merge on or off.
     """
     n = len(detections)
     if n == 0:
@@ -512,7 +512,7 @@ def fuse_detections_with_members(detections: Detections, cfg: SemanticMapConfig,
     n_clusters = 0
     for members in np.split(order, bounds):
         sub = _split_component(detections.xy[members], radius) if members.size > 1 else np.zeros(1, np.int64)
-        if merge_by_extent and sub.max() > 0:
+        if (cfg.merge_by_extent if merge_by_extent is None else merge_by_extent) and sub.max() > 0:
             sub = _merge_by_extent(detections.xy[members], detections.widths[members], detections.frames[members],
                                    sub, radius)
         cluster[members] = n_clusters + sub
