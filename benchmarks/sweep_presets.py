@@ -23,11 +23,11 @@ from vlmgloc.eval.metrics import aggregate, aggregate_kidnap, kidnap_metrics, tr
 
 _S = {}
 
-def _setup(ds, mapdir, obsdir, encoder_cfg):
+def _setup(ds, mapdir, obsdir):
     from vlmgloc.semantic.semantic_map import SemanticMap
     d = Dataset.open(ds)
     sm = SemanticMap.load(mapdir, occupancy_map=d.map)
-    _S.update(d=d, sm=sm, obsdir=obsdir, enc=encoder_cfg, obs={}, frames={})
+    _S.update(d=d, sm=sm, obsdir=obsdir, obs={}, frames={})
 
 def _obs(seq):
     from vlmgloc.eval.observations import ObservationTable
@@ -76,7 +76,7 @@ def main():
     Path(obsdir).mkdir(parents=True, exist_ok=True)
     seqs = d.test_names[:nseq]
     # precompute observations once (single process)
-    _setup(ds, mapdir, obsdir, None)
+    _setup(ds, mapdir, obsdir)
     for s in seqs:
         _obs(s)
     jobs = []
@@ -87,7 +87,7 @@ def main():
                 jobs.append((name, cfg.to_dict(), s, seed, spec.get("method", "vlmgloc")))
     t0 = time.time()
     res = {}
-    with ProcessPoolExecutor(2, initializer=_setup, initargs=(ds, mapdir, obsdir, None)) as ex:
+    with ProcessPoolExecutor(2, initializer=_setup, initargs=(ds, mapdir, obsdir)) as ex:
         for name, m, km in ex.map(run_one, jobs, chunksize=2):
             res.setdefault(name, ([], []))[0].append(m)
             if km:

@@ -128,14 +128,15 @@ def run_demo(out_dir: str | Path, settings: DemoSettings, workers: int | None = 
     result = DemoResult(out)
     for domain in settings.domains:
         # The simulator always writes the paper's 20 test trajectories; --quick evaluates fewer of them.
-        dataset = simulate_once(domain, out / "datasets" / domain, max(settings.trajectories, 20))
+        simulated = max(settings.trajectories, 20)
+        dataset = simulate_once(domain, out / "datasets" / domain, simulated)
         adapter = None
         if domain == Domain.LAB and settings.paper_lora and "vlmgloc" in settings.methods:
             adapter = str(adapter_once(dataset, out / "adapters" / domain, progress=progress))
         sets = [(domain, dataset, settings.ablations)]
         if settings.kidnap:
-            sets.append((f"{domain}-kidnap", simulate_once(domain, out / "datasets" / f"{domain}-kidnap",
-                                                           max(settings.trajectories, 20), kidnap=True), ()))
+            kidnap_set = simulate_once(domain, out / "datasets" / f"{domain}-kidnap", simulated, kidnap=True)
+            sets.append((f"{domain}-kidnap", kidnap_set, ()))
         for name, folder, ablations in sets:
             result.evaluations[name] = evaluate(EvaluationRequest(
                 dataset=folder, out_dir=out / name, methods=settings.methods, runs=settings.runs,

@@ -227,6 +227,10 @@ def format_pair(pair: Sequence[float] | None) -> str:
     return "n/a" if pair is None else f"{pair[0]:.2f} / {pair[1]:.2f}"
 
 
+def _format_seconds(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f}"
+
+
 def _signed_pct(value: float | None) -> str:
     return "n/a" if value is None else f"{100.0 * value:+.1f}%"
 
@@ -253,10 +257,9 @@ def operating_point_table(results: dict[str, Any]) -> tuple[list[str], list[list
     rows = []
     for method, name in ((PAPER_METHOD, f"paper ({_label(PAPER_METHOD)})"), ("vlmgloc", "recommended (VLM-GLoc)")):
         s, k = methods[method], kidnap.get(method, {})
-        median = k.get("median_time_to_recover_s")
         rows.append([name, format_pct(s["global_success"]), format_pct(s["tracking_success"]), format_pair(s["t_ate"]),
                      format_pct(s.get("coverage")), format_pct(k.get("recovered")),
-                     "n/a" if median is None else f"{median:.1f}"])
+                     _format_seconds(k.get("median_time_to_recover_s"))])
     return header, rows
 
 
@@ -266,9 +269,8 @@ def kidnap_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
               "Coverage after %", "Runs"]
     rows = []
     for method, s in (results.get("kidnap") or {}).items():
-        median = s.get("median_time_to_recover_s")
         rows.append([_label(method), format_pct(s["localized_before"]), format_pct(s["recovered"]),
-                     "n/a" if median is None else f"{median:.1f}", format_pct(s["tracked_after"]),
+                     _format_seconds(s.get("median_time_to_recover_s")), format_pct(s["tracked_after"]),
                      format_pct(s["coverage_after"]), str(s["runs"])])
     return header, rows
 
