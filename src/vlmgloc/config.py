@@ -126,6 +126,12 @@ class RangeModelConfig(_Section):
     z_rand: float = Field(0.05, ge=0.0, le=1.0)
     max_beams: int = Field(60, ge=1, description="beam subsample per scan")
     max_distance_m: float = Field(2.0, gt=0.0, description="distance field is clipped here")
+    field: Literal["auto", "surface", "obstacle"] = Field(
+        "auto",
+        description="obstacle: the classic likelihood field (distance 0 anywhere inside an occupied region); "
+        "surface: distance to the obstacle surface, inside obstacles too; auto: surface for a scan whose beams "
+        "all point into one half-plane (a forward depth camera), obstacle otherwise (docs/localization.md)",
+    )
     beam_log_likelihood_floor: float = Field(-20.0, description="no beam adds less than this")
     amcl_aggregation: Literal["cubed_sum", "product"] = Field(
         "cubed_sum", description="AMCL baseline beam combination: ROS amcl's 1 + sum p^3, or the product of beams"
@@ -293,6 +299,7 @@ def _paper_lab() -> dict[str, Any]:
     """The paper's lab headline setting: no online range weighting, lidar reranks the proposal only."""
     return {
         "preset": "paper-lab",
+        "range_model": {"field": "obstacle"},
         "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None},
         "estimate": {"min_mode_weight": 0.3},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
@@ -304,6 +311,7 @@ def _paper_grocery() -> dict[str, Any]:
     return {
         "preset": "paper-grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
+        "range_model": {"field": "obstacle"},
         "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5},
         "estimate": {"min_mode_weight": 0.3},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},

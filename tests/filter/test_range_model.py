@@ -117,3 +117,49 @@ def test_from_scan_reads_the_scan_mount_and_rejects_nan():
 
     with pytest.raises(LocalizationError, match="mount"):
         PreparedScan.from_arrays(np.array([1.0]), np.array([0.0]), RANGE_MAX, mount=(np.nan, 0.0, 0.0))
+
+
+def thick_block_map() -> OccupancyMap:
+    """6 m x 4 m at 0.1 m; a block 1.5 m thick at x in [3.0, 4.5) fills the whole height."""
+    grid = np.zeros((40, 60), dtype=np.int8)
+    grid[:, 30:45] = 100
+    return OccupancyMap.from_array(grid, 0.1)
+
+
+def test_surface_field_measures_depth_inside_obstacles():
+    occupancy = thick_block_map()
+    surface = occupancy.surface_distance_field
+    classic = occupancy.distance_field
+    assert surface[20, 30] == 0.0 and surface[20, 44] == 0.0  # the boundary layers
+    assert surface[20, 32] == pytest.approx(0.2) and surface[20, 37] == pytest.approx(0.7)
+    assert classic[20, 37] == 0.0
+    assert np.array_equal(surface[:, :30], classic[:, :30])  # free space is unchanged
+
+
+@pytest.mark.parametrize(("angles", "one_sided"), [
+    (np.radians(np.linspace(-30, 30, 64)), True),
+    (np.linspace(-np.pi, np.pi, 90, endpoint=False), False),
+    (np.array([0.0, np.pi - 0.1, -np.pi + 0.1]), False),
+    (np.radians([170.0, -170.0]), True),  # 20 deg across the +-180 deg seam
+])
+def test_one_sided_scans(angles, one_sided):
+    scan = PreparedScan.from_arrays(np.full(len(angles), 2.0), angles, RANGE_MAX)
+    assert scan.one_sided is one_sided
+
+
+def test_forward_camera_scan_is_not_pulled_into_a_thick_obstacle():
+    """The bug the surface field fixes: a 60 deg depth row facing a thick block scores a pose 0.2 m
+    *ahead* of the true one as well as the true one on the classic field (its endpoints sink into the
+    block at no cost), so the filter drifted forward; the surface field keeps the true pose best."""
+    occupancy = thick_block_map()
+    true_pose = np.array([1.0, 2.0, 0.0])
+    angles = np.radians(np.linspace(-30, 30, 31))
+    ranges = occupancy.raycast(true_pose[None], angles, RANGE_MAX)[0]
+    scan = PreparedScan.from_arrays(ranges, angles, RANGE_MAX)
+    poses = np.array([true_pose + [shift, 0.0, 0.0] for shift in (0.0, 0.2, 0.4)])
+    classic = LikelihoodField(occupancy, CFG.model_copy(update={"field": "obstacle"})).evaluate(poses, scan).log_likelihood
+    surface = LikelihoodField(occupancy, CFG.model_copy(update={"field": "surface"})).evaluate(poses, scan).log_likelihood
+    auto = LikelihoodField(occupancy, CFG.model_copy(update={"field": "auto"})).evaluate(poses, scan).log_likelihood
+    assert classic[1] >= classic[0] - 1e-6 and classic[2] >= classic[0] - 1e-6
+    assert surface[0] > surface[1] > surface[2]
+    assert auto == pytest.approx(surface)

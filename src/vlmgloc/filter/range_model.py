@@ -3,8 +3,15 @@
 Per beam ``p = z_hit * exp(-d^2 / (2 sigma_hit^2)) + z_rand / range_max`` where ``d`` is the map's
 distance field (clipped at ``max_distance_m``) at the beam endpoint; endpoints off the map get
 ``z_rand / range_max`` only; NaN and max-range beams are skipped. The per-cell log likelihood is
-precomputed once per ``range_max`` as a float32 table, so the compiled kernel only transforms
-endpoints, indexes cells and adds. Two aggregations come out of the same pass:
+precomputed once per ``range_max`` and field as a float32 table, so the compiled kernel only
+transforms endpoints, indexes cells and adds.
+
+The classic field is 0 anywhere inside an occupied region, so an endpoint pushed *into* a thick
+obstacle costs nothing while one left short of it is penalized. With a lidar sweep the two sides
+cancel; with a forward depth camera (every beam in one half-plane) they do not, and the filter's pose
+slides forward until the endpoints sink into what lies ahead. ``range_model.field`` chooses: the surface
+field (the distance to the obstacle surface, inside obstacles too), the classic one, or ``auto``
+(surface for one-sided scans). Two aggregations come out of the same pass:
 
 * ``log_likelihood``: ``sum_b log p_b`` (the textbook product of beams, used with an exponent beta);
 * ``amcl_weight``: ``1 + sum_b p_b^3`` (the ad-hoc combination ROS / Nav2 amcl multiply weights by).
@@ -14,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numba
@@ -83,6 +91,17 @@ class PreparedScan:
     def n_beams(self) -> int:
         return int(len(self.ranges))
 
+    @cached_property
+    def one_sided(self) -> bool:
+        """True when every beam points into one half-plane (the largest gap between beam directions
+        exceeds 180 deg): a forward camera's depth row, not a lidar sweep. Moving such a scan forward
+        pushes all its endpoints into what lies ahead at once."""
+        if self.n_beams < 2:
+            return self.n_beams == 1
+        directions = np.sort(np.mod(self.angles, 2.0 * np.pi))
+        gaps = np.diff(np.concatenate([directions, directions[:1] + 2.0 * np.pi]))
+        return bool(gaps.max() > np.pi)
+
 
 @dataclass(frozen=True)
 class RangeLikelihood:
@@ -148,19 +167,38 @@ class LikelihoodField:
     """The map's likelihood field for one range model configuration.
 
     Args:
-        occupancy_map: the prior map (its ``distance_field`` is clipped at ``max_distance_m``).
-        config: sigma_hit, z_hit, z_rand, max_distance_m, beam_log_likelihood_floor.
+        occupancy_map: the prior map (its surface or obstacle distance field, per ``config.field``,
+            clipped at ``max_distance_m``).
+        config: sigma_hit, z_hit, z_rand, max_distance_m, field, beam_log_likelihood_floor.
     """
 
     def __init__(self, occupancy_map: OccupancyMap, config: RangeModelConfig):
         self.map = occupancy_map
         self.config = config
-        field = np.asarray(occupancy_map.distance_field, dtype=np.float32)
-        self.distance = np.minimum(np.nan_to_num(field, posinf=config.max_distance_m), config.max_distance_m).astype(np.float32)
-        self._tables: dict[float, tuple[NDArray[np.float32], NDArray[np.float32], float, float]] = {}
+        self._tables: dict[tuple[float, bool], tuple[NDArray[np.float32], NDArray[np.float32], float, float]] = {}
         ox, oy, yaw = occupancy_map.origin
         self._origin = (float(ox), float(oy), float(yaw), float(np.cos(yaw)), float(np.sin(yaw)))
         self._local_cache: tuple[int, PreparedScan, NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    def uses_surface(self, scan: PreparedScan) -> bool:
+        """Whether ``scan`` is scored on the surface distance field (``config.field``; auto: one-sided scans)."""
+        if self.config.field == "auto":
+            return scan.one_sided
+        return self.config.field == "surface"
+
+    @cached_property
+    def obstacle_distance(self) -> NDArray[np.float32]:
+        """The classic field: metres to the nearest occupied cell, clipped at ``max_distance_m``."""
+        return self._clipped(self.map.distance_field)
+
+    @cached_property
+    def surface_distance(self) -> NDArray[np.float32]:
+        """Metres to the nearest obstacle surface (inside obstacles too), clipped at ``max_distance_m``."""
+        return self._clipped(self.map.surface_distance_field)
+
+    def _clipped(self, field: NDArray[np.float32]) -> NDArray[np.float32]:
+        limit = self.config.max_distance_m
+        return np.minimum(np.nan_to_num(np.asarray(field, dtype=np.float32), posinf=limit), limit).astype(np.float32)
 
     def beam_probability(self, distance: NDArray[np.floating[Any]] | float, range_max: float) -> NDArray[np.float64]:
         """``p`` of a beam whose endpoint lies ``distance`` metres from the nearest obstacle."""
@@ -168,17 +206,17 @@ class LikelihoodField:
         d = np.minimum(np.asarray(distance, dtype=np.float64), cfg.max_distance_m)
         return cfg.z_hit * np.exp(-(d * d) / (2.0 * cfg.sigma_hit**2)) + cfg.z_rand / range_max
 
-    def _tables_for(self, range_max: float) -> tuple[NDArray[np.float32], NDArray[np.float32], float, float]:
-        cached = self._tables.get(range_max)
+    def _tables_for(self, range_max: float, surface: bool) -> tuple[NDArray[np.float32], NDArray[np.float32], float, float]:
+        cached = self._tables.get((range_max, surface))
         if cached is None:
-            p = self.beam_probability(self.distance, range_max)
+            p = self.beam_probability(self.surface_distance if surface else self.obstacle_distance, range_max)
             floor = self.config.beam_log_likelihood_floor
             log_table = np.maximum(np.log(p), floor).astype(np.float32)
             cube_table = (p**3).astype(np.float32)
             off = self.config.z_rand / range_max
             off_log = float(max(np.log(off), floor)) if off > 0 else floor
             cached = (log_table, cube_table, off_log, float(off**3))
-            self._tables[range_max] = cached
+            self._tables[(range_max, surface)] = cached
         return cached
 
     def evaluate(self, poses: NDArray[np.float64], scan: PreparedScan, log_likelihood: bool = True,
@@ -192,7 +230,7 @@ class LikelihoodField:
         if scan.n_beams == 0:
             return RangeLikelihood(np.zeros(n) if log_likelihood else None,
                                    np.ones(n) if amcl_weight else None, 0)
-        log_table, cube_table, off_log, off_cube = self._tables_for(scan.range_max)
+        log_table, cube_table, off_log, off_cube = self._tables_for(scan.range_max, self.uses_surface(scan))
         ox, oy, yaw, cy, sy = self._origin
         inv = 1.0 / self.map.resolution
         poses = np.ascontiguousarray(poses, dtype=np.float64)

@@ -147,6 +147,20 @@ class OccupancyMap:
         dist = ndimage.distance_transform_edt(~self.occupied_mask)
         return (dist * self.resolution).astype(np.float32)
 
+    @cached_property
+    def surface_distance_field(self) -> NDArray[np.float32]:
+        """(H, W) metres from each cell centre to the nearest obstacle *surface*.
+
+        Outside obstacles it is :attr:`distance_field`; inside an occupied region it is the depth below
+        the region's boundary layer (0 in the occupied cells next to non-occupied ones), so a point
+        pushed into a thick obstacle is as far from the surface as one left short of it.
+        """
+        outside = self.distance_field
+        if not self.occupied_mask.any() or self.occupied_mask.all():
+            return outside
+        depth = np.maximum(ndimage.distance_transform_edt(self.occupied_mask) - 1.0, 0.0) * self.resolution
+        return np.where(self.occupied_mask, depth, outside).astype(np.float32)
+
     def distance_at(self, xy: ArrayLike, outside: float = np.inf) -> NDArray[np.float64]:
         """Distance field at world points ``(..., 2)``; ``outside`` off the map."""
         return self._lookup(self.distance_field, xy, outside).astype(np.float64)
