@@ -22,6 +22,8 @@ def localize_bag(
                             "bytes), openai, gemini, or none"),
     model: str | None = typer.Option(None, "--model", help="VLM model name"),
     base_url: str | None = typer.Option(None, "--base-url", help="VLM endpoint"),
+    api_key_env: str | None = typer.Option(None, "--api-key-env", help="environment variable holding the key "
+                                           "for a --base-url server (a provider's own key goes only to that provider)"),
     vlm_latency: float = typer.Option(0.0, "--vlm-latency", min=0.0, help="apply each answer this many bag "
                                       "seconds after its image (what a real VLM would cost)"),
     scan_topic: str = typer.Option("/scan", "--scan-topic"),
@@ -48,7 +50,8 @@ def localize_bag(
     if out.suffix == ".mcap":
         out = out.with_suffix("")
     setup = build_live(dataset, params, semantic_map_dir, method=method, vlm=vlm, model=model, base_url=base_url,
-                       preset_name=preset, config_file=config_file, threaded=False, vlm_latency_s=vlm_latency)
+                       preset_name=preset, config_file=config_file, threaded=False, vlm_latency_s=vlm_latency,
+                       api_key_env=api_key_env)
     landmarks = getattr(setup.semantic_map, "landmarks", None)
     from vlmgloc.viz.observers import LivePoseFeed, run_observers
 

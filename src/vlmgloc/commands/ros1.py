@@ -19,6 +19,8 @@ def ros1(
     vlm: str = typer.Option("replay", "--vlm", help="replay (the dataset's stored answers), openai, gemini, none"),
     model: str | None = typer.Option(None, "--model", help="VLM model name"),
     base_url: str | None = typer.Option(None, "--base-url", help="VLM endpoint (a local OpenAI-compatible server)"),
+    api_key_env: str | None = typer.Option(None, "--api-key-env", help="environment variable holding the key "
+                                           "for a --base-url server (a provider's own key goes only to that provider)"),
     preset: str | None = typer.Option(None, "--preset", help="filter preset (default: the dataset's domain)"),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
     node_name: str = typer.Option("vlmgloc", "--name", help="ROS node name"),
@@ -39,7 +41,8 @@ def ros1(
 
     def build(resolved):
         setup = build_live(dataset, resolved, semantic_map_dir, method=method, vlm=vlm, model=model,
-                           base_url=base_url, preset_name=preset, config_file=config_file, threaded=True)
+                           base_url=base_url, preset_name=preset, config_file=config_file, threaded=True,
+                           api_key_env=api_key_env)
         return _with_view(setup, views, foxglove, foxglove_port, record)
 
     try:

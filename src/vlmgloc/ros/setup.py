@@ -44,12 +44,14 @@ def _encoder(config: Any, semantic_map: Any, folder: Path) -> Any:
 def build_live(dataset_dir: str | Path, node: NodeParams, semantic_map_dir: str | Path | None = None,
                method: str = "vlmgloc", vlm: str = "replay", model: str | None = None, base_url: str | None = None,
                preset_name: str | None = None, config_file: str | Path | None = None, threaded: bool = True,
-               vlm_latency_s: float = 0.0, timeout_s: float = 60.0) -> LiveSetup:
+               vlm_latency_s: float = 0.0, timeout_s: float = 60.0, api_key_env: str | None = None) -> LiveSetup:
     """A ready :class:`LiveLocalizer` for the dataset's map.
 
     ``vlm``: ``replay`` (the dataset's stored annotations, matched by image bytes), ``openai`` /
     ``gemini`` (a live VLM), or ``none`` (images ignored: scans only). ``threaded``: VLM requests on
-    worker threads (a robot) or inline at bag time (``vlm_latency_s`` after capture).
+    worker threads (a robot) or inline at bag time (``vlm_latency_s`` after capture). ``api_key_env``:
+    the environment variable holding the key for a ``base_url`` server (a provider's own key goes only
+    to that provider).
     """
     from vlmgloc.config import load_config
     from vlmgloc.data import Dataset
@@ -68,14 +70,15 @@ def build_live(dataset_dir: str | Path, node: NodeParams, semantic_map_dir: str 
         encoder = _encoder(config, semantic_map, folder) if method == Method.VLMGLOC else None
         annotator = None
         if vlm != "none":
-            annotator = _annotator(data, vlm, model, base_url, timeout_s)
+            annotator = _annotator(data, vlm, model, base_url, timeout_s, api_key_env)
         perceiver = Perceiver.for_map(annotator, config, encoder, semantic_map, data.camera, data.domain)
     params = node.live_params(method).model_copy(update={"vlm_latency_s": vlm_latency_s})
     live = LiveLocalizer(data.map, semantic_map, config, perceiver, params, threaded=threaded)
     return LiveSetup(live, data, semantic_map, config)
 
 
-def _annotator(data: Any, vlm: str, model: str | None, base_url: str | None, timeout_s: float) -> Any:
+def _annotator(data: Any, vlm: str, model: str | None, base_url: str | None, timeout_s: float,
+               api_key_env: str | None = None) -> Any:
     from vlmgloc.perception.perceiver import ImageAnnotator
     from vlmgloc.perception.vlm.client import VlmClient
 
@@ -86,7 +89,7 @@ def _annotator(data: Any, vlm: str, model: str | None, base_url: str | None, tim
     else:
         from vlmgloc.perception.vlm import make_backend
 
-        backend = make_backend(vlm, model=model, base_url=base_url, timeout_s=timeout_s)
+        backend = make_backend(vlm, model=model, base_url=base_url, timeout_s=timeout_s, api_key_env=api_key_env)
     if data.domain == Domain.GROCERY:
         raise ConfigError("live grocery images need the product detector; this build wires the lab front end only "
                           "(give annotations, or use --vlm none)")
