@@ -141,6 +141,8 @@ def test_surface_field_measures_depth_inside_obstacles():
     (np.linspace(-np.pi, np.pi, 90, endpoint=False), False),
     (np.array([0.0, np.pi - 0.1, -np.pi + 0.1]), False),
     (np.radians([170.0, -170.0]), True),  # 20 deg across the +-180 deg seam
+    (np.radians(np.linspace(-90, 90, 181)), True),  # a 180 deg front lidar
+    (np.radians(np.linspace(-100, 100, 201)), False),
 ])
 def test_one_sided_scans(angles, one_sided):
     scan = PreparedScan.from_arrays(np.full(len(angles), 2.0), angles, RANGE_MAX)

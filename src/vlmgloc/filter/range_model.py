@@ -93,14 +93,14 @@ class PreparedScan:
 
     @cached_property
     def one_sided(self) -> bool:
-        """True when every beam points into one half-plane (the largest gap between beam directions
-        exceeds 180 deg): a forward camera's depth row, not a lidar sweep. Moving such a scan forward
-        pushes all its endpoints into what lies ahead at once."""
+        """True when every beam points into one closed half-plane (the largest gap between beam
+        directions is at least 180 deg): a forward camera's depth row or a 180 deg front lidar, not a
+        360 deg sweep. Moving such a scan forward pushes all its endpoints into what lies ahead at once."""
         if self.n_beams < 2:
             return self.n_beams == 1
         directions = np.sort(np.mod(self.angles, 2.0 * np.pi))
         gaps = np.diff(np.concatenate([directions, directions[:1] + 2.0 * np.pi]))
-        return bool(gaps.max() > np.pi)
+        return bool(gaps.max() >= np.pi - 1e-9)
 
 
 @dataclass(frozen=True)
