@@ -119,10 +119,14 @@ def main() -> None:
     parser.add_argument("--chunk-length-s", type=float, default=120.0)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--only", nargs="*", default=list(LOGS), help="log names to run")
+    parser.add_argument("--field", choices=["auto", "surface", "obstacle"], default="auto",
+                        help="range_model.field of every variant (auto: the preset's)")
+    parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="variants to run")
     parser.add_argument("--figures", type=Path, default=None, help="write real-<log>.png map figures here")
     parser.add_argument("--no-runs", action="store_true", help="only import the logs (and draw the figures)")
     args = parser.parse_args()
 
+    from vlmgloc.config import deep_merge
     from vlmgloc.data.carmen import import_carmen
     from vlmgloc.eval.metrics import TrajectoryMetrics, aggregate
 
@@ -144,8 +148,9 @@ def main() -> None:
     if args.no_runs:
         return
 
-    tasks = [(log, variant, f"chunk_{c:02d}", seed, overrides)
-             for log in args.only for variant, overrides in VARIANTS.items()
+    field = {"range_model": {"field": args.field}}
+    tasks = [(log, variant, f"chunk_{c:02d}", seed, deep_merge(VARIANTS[variant], field))
+             for log in args.only for variant in args.variants
              for c in range(args.chunks) for seed in range(args.seeds)]
     results: dict[tuple[str, str], list[TrajectoryMetrics]] = {}
     step_time: dict[tuple[str, str], float] = {}
@@ -168,7 +173,7 @@ def main() -> None:
               f"{_fmt_pair(s.w_ate)} | {100 * s.tracking_success:.0f} % | {_fmt_pair(s.t_ate)} | {ttc} | {per_run:.2f} |")
         rows.append({"log": log, "method": variant, **s.to_dict(), "cpu_s_per_run": per_run})
     total = time.perf_counter() - started
-    print(f"\n{len(tasks)} runs on {args.jobs} worker(s): import {import_s:.0f} s, runs {run_s:.0f} s, total {total:.0f} s")
+    print(f"\nrange_model.field {args.field}; {len(tasks)} runs on {args.jobs} worker(s): import {import_s:.0f} s, runs {run_s:.0f} s, total {total:.0f} s")
     args.work.mkdir(parents=True, exist_ok=True)
     (args.work / "results.json").write_text(json.dumps({"rows": rows, "runs": len(tasks), "jobs": args.jobs,
                                                         "import_s": import_s, "runs_s": run_s, "total_s": total,

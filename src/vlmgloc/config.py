@@ -129,8 +129,8 @@ class RangeModelConfig(_Section):
     field: Literal["auto", "surface", "obstacle"] = Field(
         "auto",
         description="obstacle: the classic likelihood field (distance 0 anywhere inside an occupied region); "
-        "surface: distance to the obstacle surface, inside obstacles too; auto: surface for a scan whose beams "
-        "all point into one half-plane (a forward depth camera), obstacle otherwise (docs/localization.md)",
+        "surface: distance to the obstacle surface, inside obstacles too; auto: surface for a scan narrower "
+        "than 180 deg (a forward depth camera), obstacle otherwise (docs/localization.md)",
     )
     beam_log_likelihood_floor: float = Field(-20.0, description="no beam adds less than this")
     amcl_aggregation: Literal["cubed_sum", "product"] = Field(

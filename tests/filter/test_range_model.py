@@ -141,12 +141,18 @@ def test_surface_field_measures_depth_inside_obstacles():
     (np.linspace(-np.pi, np.pi, 90, endpoint=False), False),
     (np.array([0.0, np.pi - 0.1, -np.pi + 0.1]), False),
     (np.radians([170.0, -170.0]), True),  # 20 deg across the +-180 deg seam
-    (np.radians(np.linspace(-90, 90, 181)), True),  # a 180 deg front lidar
-    (np.radians(np.linspace(-100, 100, 201)), False),
+    (np.radians(np.linspace(-90, 90, 181)), False),  # a 180 deg front lidar
+    (np.radians(np.linspace(-80, 80, 161)), True),
 ])
 def test_one_sided_scans(angles, one_sided):
     scan = PreparedScan.from_arrays(np.full(len(angles), 2.0), angles, RANGE_MAX)
     assert scan.one_sided is one_sided
+
+
+def test_one_sided_is_the_sensors_coverage_not_the_beams_that_returned():
+    angles = np.linspace(-np.pi, np.pi, 90, endpoint=False)
+    ranges = np.where(np.abs(angles) < 0.5, 2.0, np.nan)  # only the forward beams hit anything
+    assert PreparedScan.from_arrays(ranges, angles, RANGE_MAX).one_sided is False
 
 
 def test_forward_camera_scan_is_not_pulled_into_a_thick_obstacle():

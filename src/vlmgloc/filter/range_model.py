@@ -8,7 +8,7 @@ transforms endpoints, indexes cells and adds.
 
 The classic field is 0 anywhere inside an occupied region, so an endpoint pushed *into* a thick
 obstacle costs nothing while one left short of it is penalized. With a lidar sweep the two sides
-cancel; with a forward depth camera (every beam in one half-plane) they do not, and the filter's pose
+cancel; with a forward depth camera (beams narrower than 180 deg) they do not, and the filter's pose
 slides forward until the endpoints sink into what lies ahead. ``range_model.field`` chooses: the surface
 field (the distance to the obstacle surface, inside obstacles too), the classic one, or ``auto``
 (surface for one-sided scans). Two aggregations come out of the same pass:
@@ -48,12 +48,17 @@ class PreparedScan:
         angles: (B,) beam angles relative to the robot heading (sensor angle + mount yaw).
         range_max: the sensor's maximum range (sets the z_rand density).
         local_xy: (B, 2) beam endpoints in the robot frame.
+        one_sided: the sensor's beams (all of them, returns or not) point into one open half-plane: the
+            largest gap between beam directions exceeds 180 deg. A forward camera's depth row is; a
+            180 deg front lidar and a 360 deg sweep are not. Moving a one-sided scan forward pushes all
+            its endpoints into what lies ahead at once (see ``range_model.field``).
     """
 
     ranges: NDArray[np.float64]
     angles: NDArray[np.float64]
     range_max: float
     local_xy: NDArray[np.float64]
+    one_sided: bool = False
 
     @classmethod
     def from_arrays(cls, ranges: NDArray[np.float64], angles: NDArray[np.float64], range_max: float,
@@ -78,7 +83,7 @@ class PreparedScan:
             raise LocalizationError(f"scan mount must be three finite numbers, got {mount}")
         a = a + myaw
         local = np.column_stack([mx + r * np.cos(a), my + r * np.sin(a)])
-        return cls(r, a, float(range_max), np.ascontiguousarray(local))
+        return cls(r, a, float(range_max), np.ascontiguousarray(local), _one_sided(angles))
 
     @classmethod
     def from_scan(cls, scan: object, max_beams: int | None = None) -> PreparedScan:
@@ -91,16 +96,16 @@ class PreparedScan:
     def n_beams(self) -> int:
         return int(len(self.ranges))
 
-    @cached_property
-    def one_sided(self) -> bool:
-        """True when every beam points into one closed half-plane (the largest gap between beam
-        directions is at least 180 deg): a forward camera's depth row or a 180 deg front lidar, not a
-        360 deg sweep. Moving such a scan forward pushes all its endpoints into what lies ahead at once."""
-        if self.n_beams < 2:
-            return self.n_beams == 1
-        directions = np.sort(np.mod(self.angles, 2.0 * np.pi))
-        gaps = np.diff(np.concatenate([directions, directions[:1] + 2.0 * np.pi]))
-        return bool(gaps.max() >= np.pi - 1e-9)
+
+def _one_sided(angles: NDArray[np.float64]) -> bool:
+    """Whether beam directions leave a gap of more than 180 deg (1e-6 rad tolerance: a 180 deg lidar
+    whose end beams are exactly opposite is not one-sided)."""
+    finite = angles[np.isfinite(angles)]
+    if len(finite) < 2:
+        return len(finite) == 1
+    directions = np.sort(np.mod(finite, 2.0 * np.pi))
+    gaps = np.diff(np.concatenate([directions, directions[:1] + 2.0 * np.pi]))
+    return bool(gaps.max() > np.pi + 1e-6)
 
 
 @dataclass(frozen=True)
