@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vlmgloc.errors import MissingDependencyError
@@ -108,8 +109,10 @@ def test_records_are_strict_json(tmp_path: Path) -> None:
     spec = specs(1)[0]
     store.save(spec, {"x": [1.0, None]})
     assert json.loads(store.path(spec).read_text())["x"] == [1.0, None]
-    with pytest.raises(ValueError):
-        store.save(spec, {"x": float("nan")})
+    store.save(spec, {"x": float("nan"), "y": np.float64(np.inf)})  # a NaN metric never loses the run
+    text = store.path(spec).read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text)["x"] is None and json.loads(text)["y"] is None
 
 
 def test_ray_executor_runs_and_resumes(tmp_path: Path) -> None:

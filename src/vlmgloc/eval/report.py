@@ -25,6 +25,7 @@ from vlmgloc.eval.metrics import (
     aggregate_sweep,
 )
 from vlmgloc.eval.runner import atomic_write_text
+from vlmgloc.jsonio import dumps_json
 
 __all__ = [
     "METHOD_LABELS",
@@ -200,11 +201,11 @@ def check_results(data: Any) -> list[str]:
 
 
 def write_results(path: str | Path, results: dict[str, Any]) -> Path:
-    """Write results.json (strict JSON: no NaN) after checking it against the schema."""
+    """Write results.json after checking it against the schema (strict JSON: a NaN or inf becomes null)."""
     problems = check_results(results)
     if problems:
         raise VlmGlocError("results do not match the schema: " + "; ".join(problems), path=path)
-    return atomic_write_text(Path(path), json.dumps(results, indent=2, allow_nan=False))
+    return atomic_write_text(Path(path), dumps_json(results, indent=2))
 
 
 def load_results(path: str | Path) -> dict[str, Any]:

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vlmgloc.errors import MissingDependencyError, VlmGlocError
+from vlmgloc.jsonio import dumps_json
 
 __all__ = [
     "RunSpec",
@@ -97,7 +98,7 @@ class RunStore:
 
     def save(self, spec: RunSpec, record: dict[str, Any]) -> Path:
         data = {**record, **spec.to_dict()}
-        return atomic_write_text(self.path(spec), json.dumps(data, indent=1, allow_nan=False, default=_json_default))
+        return atomic_write_text(self.path(spec), dumps_json(data, indent=1, default=_json_default))
 
     def load(self, spec: RunSpec) -> dict[str, Any]:
         path = self.path(spec)
