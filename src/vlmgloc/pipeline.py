@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -36,21 +36,22 @@ __all__ = ["SemanticObservationBuilder", "semantic_frame_mask", "class_vector_of
            "write_estimate", "run"]
 
 if TYPE_CHECKING:
-    from vlmgloc.data import Dataset, Frame
+    from vlmgloc.data import CameraModel, Dataset, Frame
+    from vlmgloc.perception.scene import SceneItem
     from vlmgloc.semantic.encoder import TextEncoder
     from vlmgloc.semantic.semantic_map import SemanticMap
 
 log = logging.getLogger(__name__)
 
 
-def semantic_frame_mask(frames: Sequence[Any], interval: int) -> NDArray[np.bool_]:
+def semantic_frame_mask(frames: Sequence[Frame], interval: int) -> NDArray[np.bool_]:
     """(N,) True on the frames that get a semantic observation: every ``interval``-th annotated frame."""
     annotated = np.array([getattr(f, "annotation", None) is not None for f in frames], dtype=bool)
     rank = np.cumsum(annotated) - 1
     return annotated & (rank % max(int(interval), 1) == 0)
 
 
-def class_vector_of_items(items: Sequence[Any], class_names: Sequence[str]) -> NDArray[np.float64]:
+def class_vector_of_items(items: Sequence[SceneItem], class_names: Sequence[str]) -> NDArray[np.float64]:
     """(C, 3) per class: count, mean depth (NaN when no item of the class has one), mean bearing (0 when none).
 
     ``items`` are ``perception.scene.SceneItem``s (``cls``, ``depth``, ``bearing``); items of classes
@@ -97,8 +98,8 @@ class SemanticObservationBuilder:
     Embeddings are computed in batches, once per distinct scene string, and memoized.
     """
 
-    def __init__(self, config: Config, encoder: Any | None, class_names: Sequence[str] | None,
-                 camera: Any | None, domain: str):
+    def __init__(self, config: Config, encoder: TextEncoder | None, class_names: Sequence[str] | None,
+                 camera: CameraModel | None, domain: str):
         if domain not in tuple(Domain):
             raise LocalizationError(f"unknown domain '{domain}' (choose {choices(Domain)})")
         self.config = config
@@ -142,14 +143,14 @@ class SemanticObservationBuilder:
                 self._embeddings[text] = vector
         return [self._embeddings[t] for t in texts]
 
-    def build_observations(self, frames: Sequence[Any]) -> list[SemanticObservation | None]:
+    def build_observations(self, frames: Sequence[Frame]) -> list[SemanticObservation | None]:
         """One entry per frame: an observation on the semantic frames, None elsewhere."""
         mask = semantic_frame_mask(frames, self.config.semantic.semantic_interval)
         scenes: list[tuple[int, str, NDArray[np.float64] | None]] = []
-        for i in np.flatnonzero(mask):
+        for i in map(int, np.flatnonzero(mask)):
             result = self.scene(frames[i].annotation, where=f"frame {i}")
             if result is not None:
-                scenes.append((int(i), result[0], result[1]))
+                scenes.append((i, result[0], result[1]))
         embeddings = self.embed([text for _, text, _ in scenes])
         out: list[SemanticObservation | None] = [None] * len(frames)
         for (i, text, vector), embedding in zip(scenes, embeddings):
@@ -174,7 +175,7 @@ class SequenceRun:
         self.per_frame = per_frame
         self.step_s = step_s
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[NDArray[np.float64] | list[Estimate]]:
         return iter((self.t, self.estimates, self.per_frame))
 
     @property
@@ -182,9 +183,9 @@ class SequenceRun:
         return len(self.t) / self.step_s if self.step_s > 0 else math.inf
 
 
-def run_sequence(localizer: Localizer, frames: Sequence[Any], observations: Sequence[SemanticObservation | None] | None,
+def run_sequence(localizer: Localizer, frames: Sequence[Frame], observations: Sequence[SemanticObservation | None] | None,
                  progress: bool | Callable[[int], None] = False, observer: StepObserver | None = None,
-                 image_of: Callable[[Any], Any] | None = None) -> SequenceRun:
+                 image_of: Callable[[Frame], Path | None] | None = None) -> SequenceRun:
     """Step ``localizer`` through ``frames`` (odometry, scan, observation of each).
 
     Args:

@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import typer
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from vlmgloc.config import Config
+    from vlmgloc.data import Dataset
+    from vlmgloc.maps import OccupancyMap
+    from vlmgloc.semantic.encoder import TextEncoder
+    from vlmgloc.semantic.semantic_map import SemanticMap
 
 __all__ = ["register", "build_map", "plot_similarity", "query_embedding"]
 
 
-def query_embedding(query: str, dataset: Any, config: Any, encoder: Any) -> tuple[Any, str]:
+def query_embedding(query: str, dataset: Dataset, config: Config, encoder: TextEncoder) -> tuple[NDArray[np.float32], str]:
     """The embedding of ``--plot``'s argument: ``SEQUENCE:INDEX`` (that frame's annotation) or a text."""
     from vlmgloc.errors import DatasetError
     from vlmgloc.perception.annotations import annotation_from_dict
@@ -34,8 +44,8 @@ def query_embedding(query: str, dataset: Any, config: Any, encoder: Any) -> tupl
     return encoder.encode([text])[0], text
 
 
-def plot_similarity(semantic_map: Any, occupancy_map: Any, query: Any, path: Path, title: str = "",
-                    top: int = 10) -> Path:
+def plot_similarity(semantic_map: SemanticMap, occupancy_map: OccupancyMap, query: NDArray[np.float32], path: Path,
+                    title: str = "", top: int = 10) -> Path:
     """Occupancy map with the max-over-headings cosine heatmap of a query and its top cells (paper Figure 4)."""
     import matplotlib
 
@@ -110,13 +120,14 @@ def build_map(
     semantic_map = build_semantic_map(data, config, encoder, progress=progress)
     semantic_map.save(folder)
     save_config(config, folder / "config.yaml")
+    visibility = semantic_map.visibility
+    camera = ("unknown" if visibility is None else
+              f"{visibility.fov_deg:.1f} deg / {visibility.max_range_m:.1f} m ({visibility.fov_source})")
     console.print(
         f"[green]semantic map saved[/] to {folder}: {semantic_map.n_cells} cells "
         f"({semantic_map.grid.n_xy} positions x {semantic_map.grid.heading_bins} headings), "
         f"{len(semantic_map.landmarks)} landmarks, {len(semantic_map.strings) - 1} distinct scene strings, "
-        f"encoder {semantic_map.encoder_fingerprint} in {semantic_map.encoder_precision}, camera "
-        f"{semantic_map.visibility.fov_deg:.1f} deg / {semantic_map.visibility.max_range_m:.1f} m "
-        f"({semantic_map.visibility.fov_source}) "
+        f"encoder {semantic_map.encoder_fingerprint} in {semantic_map.encoder_precision}, camera {camera} "
         f"({time.perf_counter() - started:.1f} s)"
     )
     if plot is not None:

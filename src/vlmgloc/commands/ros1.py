@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
+
+if TYPE_CHECKING:
+    from vlmgloc.ros.params import NodeParams
+    from vlmgloc.ros.setup import LiveSetup
+    from vlmgloc.steps import ObserverGroup
 
 __all__ = ["register"]
 
@@ -37,9 +43,9 @@ def ros1(
     import_rospy()  # a clear error before anything is loaded
     params = load_node_params(params_file)
 
-    views = []
+    views: list[ObserverGroup] = []
 
-    def build(resolved):
+    def build(resolved: NodeParams) -> LiveSetup:
         setup = build_live(dataset, resolved, semantic_map_dir, method=method, vlm=vlm, model=model,
                            base_url=base_url, preset_name=preset, config_file=config_file, threaded=True,
                            api_key_env=api_key_env)
@@ -52,7 +58,8 @@ def ros1(
             view.close()
 
 
-def _with_view(setup, views: list, foxglove: bool, port: int, record: Path | None):
+def _with_view(setup: LiveSetup, views: list[ObserverGroup], foxglove: bool, port: int,
+               record: Path | None) -> LiveSetup:
     """The setup with the Foxglove view attached (never paced: the data is live), or as it is."""
     from dataclasses import replace
 

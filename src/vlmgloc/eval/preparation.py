@@ -167,7 +167,8 @@ class Maps:
     def key(self, config: Config) -> str:
         from vlmgloc.semantic.landmarks import camera_mount_of
 
-        parts = [map_side_settings(config), encoder_identity(config), self.occupancy_hash, self.mapping_hash]
+        parts: list[object] = [map_side_settings(config), encoder_identity(config), self.occupancy_hash,
+                               self.mapping_hash]
         mount = camera_mount_of(self.dataset)
         if mount is not None:  # only datasets with extrinsics: the keys of the others stay as they were
             parts.append(list(mount))

@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from vlmgloc.config import FcsConfig
 from vlmgloc.errors import LocalizationError
@@ -20,14 +20,21 @@ __all__ = ["SemanticMapLike", "SemanticQuery", "class_vector_log_likelihood"]
 class SemanticMapLike(Protocol):
     """What the filter needs of ``vlmgloc.semantic.SemanticMap``."""
 
-    poses: NDArray[np.float64]
-    class_names: list[str]
+    @property
+    def poses(self) -> NDArray[np.float64]:
+        """(M, 3) pose of every map cell."""
+        ...
 
-    def similarity(self, query: Any, poses: Any) -> NDArray[np.float32]: ...
+    @property
+    def class_names(self) -> list[str]:
+        """The FCS-MCL class vocabulary of ``class_vectors_at``."""
+        ...
 
-    def top_k(self, query: Any, k: int) -> tuple[NDArray[np.int64], NDArray[np.float32]]: ...
+    def similarity(self, query: ArrayLike, poses: ArrayLike) -> NDArray[np.float32]: ...
 
-    def class_vectors_at(self, poses: Any) -> NDArray[np.float32]: ...
+    def top_k(self, query: ArrayLike, k: int) -> tuple[NDArray[np.int64], NDArray[np.float32]]: ...
+
+    def class_vectors_at(self, poses: ArrayLike) -> NDArray[np.float32]: ...
 
 
 class SemanticQuery:

@@ -236,10 +236,8 @@ class LiveLocalizer:
         if at_capture is None:
             at_capture = odom  # captured before the odometry history began: taken as now
         offset = se2_relative(at_capture, odom)
-        if np.allclose(offset, 0.0):
-            offset = None
         return SemanticObservation(observation.embedding, observation.class_vector, observation.text,
-                                   pending.capture_stamp, capture_offset=offset)
+                                   pending.capture_stamp, capture_offset=None if np.allclose(offset, 0.0) else offset)
 
     def on_scan(self, stamp: float, scan: Any) -> LivePose | None:
         """One range scan (a ``vlmgloc.data.Scan`` or ``PreparedScan``) at ``stamp``.

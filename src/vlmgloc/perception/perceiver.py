@@ -63,7 +63,7 @@ def ask_parsed(client: VlmClient, images: list[Any], prompt: str, domain: str, s
     return second, parse_vlm_text(second.text, domain), True
 
 
-def with_depth(annotation: Annotation, depth: NDArray[np.float64] | None) -> Annotation:
+def with_depth(annotation: Annotation, depth: NDArray[np.floating] | None) -> Annotation:
     """The annotation with each boxed item's ``depth_m`` measured from ``depth`` (kept where none is valid)."""
     if depth is None:
         return annotation

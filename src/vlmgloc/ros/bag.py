@@ -263,7 +263,7 @@ def localize_bag(bags: list[Path], live: LiveLocalizer, out: Path, topics: BagTo
         last_state = None
         steps = 0
         for connection, bag_ns, raw in reader.messages(connections=scans + odoms + images):
-            msg = reader.deserialize(raw, connection.msgtype)
+            msg: Any = reader.deserialize(raw, connection.msgtype)  # a LaserScan, Odometry or CompressedImage
             stamp = stamp_seconds(msg.header.stamp) or bag_ns * 1e-9
             kind = kinds[connection.id]
             if kind == "odom":

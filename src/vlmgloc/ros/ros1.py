@@ -14,7 +14,8 @@ convert messages and call it.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +23,9 @@ from vlmgloc.errors import MissingDependencyError
 from vlmgloc.live import LiveLocalizer, LivePose, LiveState
 from vlmgloc.ros.messages import image_bytes_of_compressed, pose_of, quaternion_xyzw, scan_of_laserscan, stamp_seconds
 from vlmgloc.ros.params import NodeParams
+
+if TYPE_CHECKING:
+    from vlmgloc.ros.setup import LiveSetup
 
 __all__ = ["import_rospy", "Ros1Node", "run_node", "DEBIAN_PACKAGES"]
 
@@ -69,7 +73,7 @@ class Ros1Node:
         self.state_pub = rospy.Publisher("vlmgloc/state", String, queue_size=5, latch=True)
         self.status_pub = rospy.Publisher("vlmgloc/status", String, queue_size=20)
         self.tf = tf2_ros.TransformBroadcaster()
-        self.tf_buffer = None
+        self.tf_buffer: Any | None = None  # a tf2_ros.Buffer when odometry comes from /tf
         if params.odom_from_tf:
             self.tf_buffer = tf2_ros.Buffer(rospy.Duration(30.0))
             self._tf_listener = tf2_ros.TransformListener(self.tf_buffer)
@@ -96,11 +100,11 @@ class Ros1Node:
     def _on_odom(self, msg: Any) -> None:
         self.live.on_odometry(stamp_seconds(msg.header.stamp), pose_of(msg.pose.pose))
 
-    def _odom_from_tf(self, stamp: Any) -> None:
+    def _odom_from_tf(self, tf_buffer: Any, stamp: Any) -> None:
         import tf2_ros
 
         try:
-            transform = self.tf_buffer.lookup_transform(self.params.odom_frame_id, self.params.base_frame_id, stamp,
+            transform = tf_buffer.lookup_transform(self.params.odom_frame_id, self.params.base_frame_id, stamp,
                                                         self.rospy.Duration(self.params.transform_tolerance))
         except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException) as error:
             self.rospy.logwarn_throttle(5.0, f"no {self.params.odom_frame_id} -> {self.params.base_frame_id}: {error}")
@@ -109,7 +113,7 @@ class Ros1Node:
 
     def _on_scan(self, msg: Any) -> None:
         if self.tf_buffer is not None:
-            self._odom_from_tf(msg.header.stamp)
+            self._odom_from_tf(self.tf_buffer, msg.header.stamp)
         try:
             scan = scan_of_laserscan(msg)
         except ValueError as error:
@@ -222,7 +226,7 @@ def _fill_pose(pose: Any, xyt: np.ndarray) -> Any:
     return pose
 
 
-def run_node(params: NodeParams, build: Any, node_name: str = "vlmgloc") -> None:
+def run_node(params: NodeParams, build: Callable[[NodeParams], LiveSetup], node_name: str = "vlmgloc") -> None:
     """Start the node and block until ROS shuts it down (Ctrl-C, rosnode kill); cleans up on the way out.
 
     ``build(params) -> LiveSetup`` makes the live core once the private parameters (``~name``,

@@ -4,12 +4,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from vlmgloc.categories import Domain, Method
 from vlmgloc.errors import ConfigError, SemanticMapError
 from vlmgloc.live import LiveLocalizer, Perceiver
 from vlmgloc.ros.params import NodeParams
+
+if TYPE_CHECKING:
+    from vlmgloc.config import Config
+    from vlmgloc.data import Dataset
+    from vlmgloc.perception.perceiver import ImageAnnotator
+    from vlmgloc.perception.vlm.base import VlmBackend
+    from vlmgloc.semantic.encoder import TextEncoder
+    from vlmgloc.semantic.semantic_map import SemanticMap
 
 __all__ = ["LiveSetup", "build_live", "VLM_CHOICES"]
 
@@ -21,12 +29,12 @@ class LiveSetup:
     """What :func:`build_live` made."""
 
     live: LiveLocalizer
-    dataset: Any
-    semantic_map: Any | None
-    config: Any
+    dataset: Dataset
+    semantic_map: SemanticMap | None
+    config: Config
 
 
-def _encoder(config: Any, semantic_map: Any, folder: Path) -> Any:
+def _encoder(config: Config, semantic_map: SemanticMap, folder: Path) -> TextEncoder:
     """The query encoder the semantic map was built with (it must match the map's fingerprint)."""
     from vlmgloc.semantic.encoder import load_encoder
 
@@ -77,15 +85,15 @@ def build_live(dataset_dir: str | Path, node: NodeParams, semantic_map_dir: str 
     return LiveSetup(live, data, semantic_map, config)
 
 
-def _annotator(data: Any, vlm: str, model: str | None, base_url: str | None, timeout_s: float,
-               api_key_env: str | None = None) -> Any:
+def _annotator(data: Dataset, vlm: str, model: str | None, base_url: str | None, timeout_s: float,
+               api_key_env: str | None = None) -> ImageAnnotator:
     from vlmgloc.perception.perceiver import ImageAnnotator
     from vlmgloc.perception.vlm.client import VlmClient
 
     if vlm == "replay":
         from vlmgloc.perception.vlm.replay import ReplayBackend
 
-        backend: Any = ReplayBackend(data)
+        backend: VlmBackend = ReplayBackend(data)
     else:
         from vlmgloc.perception.vlm import make_backend
 

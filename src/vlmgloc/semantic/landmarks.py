@@ -180,7 +180,7 @@ class Detections:
         passes: (N,) 0 for the main annotation, k for ``extra_annotations[k-1]``.
         domain: "lab" or "grocery" (grocery labels are compared by product name only).
         skipped: reasons and counts of the detections that could not be placed.
-        widths: (N,) horizontal width (m) of each detection's box at its range; None: unknown (0).
+        widths: (N,) horizontal width (m) of each detection's box at its range; empty (the default): unknown (0).
     """
 
     xy: NDArray[np.float64]
@@ -191,12 +191,13 @@ class Detections:
     passes: NDArray[np.int64]
     domain: str = "lab"
     skipped: Counter[str] = field(default_factory=Counter)
-    widths: NDArray[np.float64] | None = None
+    widths: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0, dtype=np.float64))
 
     def __post_init__(self) -> None:
         n = len(self.texts)
-        self.widths = (np.zeros(n, dtype=np.float64) if self.widths is None
-                       else np.asarray(self.widths, dtype=np.float64).reshape(-1))
+        self.widths = np.asarray(self.widths, dtype=np.float64).reshape(-1)
+        if self.widths.size == 0:
+            self.widths = np.zeros(n, dtype=np.float64)
         if self.widths.shape[0] != n:
             raise SemanticMapError(f"detections have {n} texts but {self.widths.shape[0]} widths")
 
@@ -206,7 +207,7 @@ class Detections:
 
 def detections_from_frames(
     frames: Iterable[Frame],
-    camera: CameraModel | None,
+    camera: CameraModel,
     domain: str,
     perception: PerceptionConfig,
     depth_path_of: Callable[[Frame], Path | None] | None = None,
@@ -326,7 +327,7 @@ def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, prog
     offset = 0
     for sequence in sequences:
         frames = list(sequence.frames())
-        iterator: Iterable[Any] = frames
+        iterator: Iterable[Frame] = frames
         if progress:
             from rich.progress import track
 

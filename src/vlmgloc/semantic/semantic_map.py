@@ -188,7 +188,8 @@ class SemanticMap:
         strings: the U distinct scene strings ("" = nothing visible).
         string_embeddings: (U, D) float32 unit rows (the row of "" is zero).
         class_names: C fixed classes of the FCS-MCL vectors.
-        class_vectors: (M, C, 3) float32 per class (count, mean distance m, mean relative bearing rad).
+        class_vectors: (M, C, 3) float32 per class (count, mean distance m, mean relative bearing rad);
+            empty (the default): all zeros.
         landmarks: the fused landmarks the map was built from.
         encoder_name, encoder_fingerprint: the encoder that made the embeddings.
         encoder_precision: the arithmetic it ran in (``fp32``/``bf16``/``fp16``; "" for maps saved before).
@@ -201,7 +202,7 @@ class SemanticMap:
     strings: list[str]
     string_embeddings: NDArray[np.float32]
     class_names: list[str] = field(default_factory=list)
-    class_vectors: NDArray[np.float32] | None = None
+    class_vectors: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0, 0, 3), dtype=np.float32))
     landmarks: list[Landmark] = field(default_factory=list)
     encoder_name: str = ""
     encoder_fingerprint: str = ""
@@ -231,9 +232,9 @@ class SemanticMap:
         if m and (self.string_index.min() < 0 or self.string_index.max() >= len(self.strings)):
             raise SemanticMapError("string_index points outside the string table")
         self.class_names = [str(c) for c in self.class_names]
-        if self.class_vectors is None:
-            self.class_vectors = np.zeros((m, len(self.class_names), 3), dtype=np.float32)
         self.class_vectors = np.ascontiguousarray(self.class_vectors, dtype=np.float32)
+        if self.class_vectors.size == 0:
+            self.class_vectors = np.zeros((m, len(self.class_names), 3), dtype=np.float32)
         if self.class_vectors.shape != (m, len(self.class_names), 3):
             raise SemanticMapError(
                 f"class_vectors must have shape ({m}, {len(self.class_names)}, 3), got {self.class_vectors.shape}"
@@ -324,7 +325,6 @@ class SemanticMap:
     def class_vectors_at(self, poses: ArrayLike) -> NDArray[np.float32]:
         """(N, C, 3) class vectors of the cell of each pose; zeros outside the grid."""
         cells = self.cell_of(poses)
-        assert self.class_vectors is not None
         out = np.zeros((cells.shape[0],) + self.class_vectors.shape[1:], dtype=np.float32)
         inside = cells >= 0
         out[inside] = self.class_vectors[cells[inside]]
@@ -348,19 +348,13 @@ class SemanticMap:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         data, offsets = pack_strings(self.strings)
-        arrays: dict[str, NDArray[Any]] = {
-            "xy_index": self.grid.xy_index,
-            "string_index": self.string_index,
-            "string_embeddings": self.string_embeddings,
-            "class_vectors": self.class_vectors,
-            "strings_utf8": data,
-            "string_offsets": offsets,
-        }
         handle, tmp_name = tempfile.mkstemp(dir=folder, prefix="." + ARRAYS_FILE + ".", suffix=".tmp")
         tmp = Path(tmp_name)
         try:
             with os.fdopen(handle, "wb") as out:
-                np.savez_compressed(out, **arrays)
+                np.savez_compressed(out, xy_index=self.grid.xy_index, string_index=self.string_index,
+                                    string_embeddings=self.string_embeddings, class_vectors=self.class_vectors,
+                                    strings_utf8=data, string_offsets=offsets)
                 out.flush()
                 os.fsync(out.fileno())
             digest = hashlib.sha256(tmp.read_bytes()).hexdigest()

@@ -12,19 +12,22 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from vlmgloc.viz.foxglove_live import MAP_FRAME, _foxglove
+
+if TYPE_CHECKING:
+    from foxglove.layouts import Layout
 
 __all__ = ["foxglove_layout", "layout_json", "write_foxglove_layout"]
 
 
-def foxglove_layout() -> Any:
+def foxglove_layout() -> Layout:
     """The layout as a ``foxglove.layouts.Layout``."""
     _foxglove()
     import foxglove.layouts as fl
 
-    topics = {
+    topics: dict[str, fl.BaseRendererTopicSettings] = {
         "/map": fl.BaseRendererGridTopicSettings(visible=True, color_mode="rgba-fields", draw_behind=True,
                                                  interpolation_method="nearestNeighbor"),
         "/particles": fl.BaseRendererPointCloudTopicSettings(visible=True, point_size=3.0, color_mode="colormap",

@@ -34,7 +34,7 @@ import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -73,6 +73,12 @@ TOPICS = {
 """Every topic the publisher advertises, with its schema name."""
 
 _IMAGE_FORMATS = {".jpg": "jpeg", ".jpeg": "jpeg", ".png": "png", ".webp": "webp"}
+
+
+class _Channel(Protocol):
+    """What the publisher uses of a ``foxglove.channels`` channel (each takes its own message type)."""
+
+    def log(self, message: Any, *, log_time: int | None = None) -> None: ...
 
 
 def _foxglove() -> Any:
@@ -136,7 +142,7 @@ class FoxglovePublisher:
                 self._writer = fg.open_mcap(self._partial_path, allow_overwrite=True, context=self.context)
             except Exception as error:  # the SDK raises its own FoxgloveError
                 raise VisualizationError(f"cannot write an MCAP file here: {error}", path=self.record_path) from None
-        self.channels = {
+        self.channels: dict[str, _Channel] = {
             "/map": ch.GridChannel("/map", context=self.context),
             "/landmarks": ch.SceneUpdateChannel("/landmarks", context=self.context),
             "/particles": ch.PointCloudChannel("/particles", context=self.context),
@@ -331,10 +337,14 @@ class FoxglovePublisher:
         return m.SceneUpdate(deletions=deletions, entities=[entity])
 
     def _image(self, record: StepRecord, stamp: Any) -> Any:
-        if isinstance(record.image, (bytes, bytearray)):
-            data, fmt = bytes(record.image), record.image_format or "jpeg"
+        image = record.image
+        if image is None:
+            return None
+        fmt: str | None
+        if isinstance(image, (bytes, bytearray)):
+            data, fmt = bytes(image), record.image_format or "jpeg"
         else:
-            path = Path(record.image)  # type: ignore[arg-type]
+            path = Path(image)
             fmt = record.image_format or _IMAGE_FORMATS.get(path.suffix.lower())
             try:
                 data = path.read_bytes()
@@ -342,9 +352,10 @@ class FoxglovePublisher:
                 log.warning("%s: camera image not published (%s)", path, error.strerror or error)
                 return None
             if fmt is None:
-                data, fmt = _as_jpeg(data, path), "jpeg"
-                if data is None:
+                jpeg = _as_jpeg(data, path)
+                if jpeg is None:
                     return None
+                data, fmt = jpeg, "jpeg"
         return self._fg.messages.CompressedImage(timestamp=stamp, frame_id="camera", data=data, format=fmt)
 
     def _vlm_log(self, record: StepRecord, stamp: Any) -> Any:

@@ -104,21 +104,21 @@ class ParticleRecorder:
         if not self._t or self.path is None:
             return
         run = self.run()
-        arrays = {
-            "format_version": np.array(FORMAT_VERSION),
-            "cap": np.array(self.cap),
-            "t": run.t,
-            "offsets": run.offsets,
-            "poses": run.poses,
-            "weights": run.weights,
-            "estimate": run.estimate,
-            "gt": run.gt,
-            "scene_text": np.array([s or "" for s in run.scene_text], dtype=str),
-            "has_scene": np.array([s is not None for s in run.scene_text], dtype=bool),
-        }
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
+        np.savez_compressed(
+            tmp,
+            format_version=np.array(FORMAT_VERSION),
+            cap=np.array(self.cap),
+            t=run.t,
+            offsets=run.offsets,
+            poses=run.poses,
+            weights=run.weights,
+            estimate=run.estimate,
+            gt=run.gt,
+            scene_text=np.array([s or "" for s in run.scene_text], dtype=str),
+            has_scene=np.array([s is not None for s in run.scene_text], dtype=bool),
+        )
         tmp.replace(self.path)
 
 

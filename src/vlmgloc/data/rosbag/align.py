@@ -145,7 +145,7 @@ class Plan:
     scan_motion: NDArray[np.float64] | None
     depth_pick: NDArray[np.int64] | None
     depth_motion: NDArray[np.float64] | None
-    dropped: Counter
+    dropped: Counter[str]
     tolerances: dict[str, float]
     rates_hz: dict[str, float]
 
@@ -219,7 +219,7 @@ def synchronize(first: FirstPass, topics: BagTopics, options: BagImportOptions, 
             depth_motion = se2_relative(np.nan_to_num(odom), np.nan_to_num(at_depth))
     beams = _usual_beam_count(scans.items) if scans is not None else None
     ref_beams = _usual_beam_count(ref.items)
-    dropped: Counter = Counter()
+    dropped: Counter[str] = Counter()
     selected: list[int] = []
     last_t = -math.inf
     for k in range(len(t)):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import io
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,7 +53,10 @@ def stamp_ns(msg: Any, bag_ns: int) -> int:
     return ns if ns > 0 else bag_ns
 
 
-def _pixels(msg: Any, dtype: np.dtype, channels: int) -> NDArray[Any]:
+_Pixel = TypeVar("_Pixel", bound=np.generic)
+
+
+def _pixels(msg: Any, dtype: type[_Pixel], channels: int) -> NDArray[_Pixel]:
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     item = np.dtype(dtype).itemsize * channels
     data = np.asarray(msg.data, dtype=np.uint8)
@@ -181,7 +184,7 @@ def pointcloud_to_scan(msg: Any, config: CloudSlice = CloudSlice()) -> dict[str,
     missing = [name for name in ("x", "y", "z") if name not in fields]
     if missing:
         raise ValueError(f"point cloud has no {', '.join(missing)} field (has: {', '.join(fields) or 'none'})")
-    order = ">" if msg.is_bigendian else "<"
+    order: Literal[">", "<"] = ">" if msg.is_bigendian else "<"
     names, formats, offsets = [], [], []
     for name in ("x", "y", "z"):
         f = fields[name]

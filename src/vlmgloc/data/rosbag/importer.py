@@ -82,7 +82,7 @@ class BagImportSummary:
     reference: str
     candidates: int
     written: int
-    dropped: Counter
+    dropped: Counter[str]
     gaps: list[str]
     camera: CameraModel
     duration_s: float

@@ -62,8 +62,8 @@ class FirstPass:
     tree: TfTree = field(default_factory=TfTree)
     tf_lag: list[float] = field(default_factory=list)
     cameras: dict[str, tuple[CameraModel, str | None]] = field(default_factory=dict)
-    image_sizes: Counter = field(default_factory=Counter)
-    depth_sizes: Counter = field(default_factory=Counter)
+    image_sizes: Counter[tuple[int, int]] = field(default_factory=Counter)
+    depth_sizes: Counter[tuple[int, int]] = field(default_factory=Counter)
     odom_child: str | None = None
     depth_info: str | None = None
 

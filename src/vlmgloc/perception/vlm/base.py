@@ -14,6 +14,7 @@ import hashlib
 import io
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from email.utils import parsedate_to_datetime
 from typing import TYPE_CHECKING, Any, Protocol, Union, runtime_checkable
@@ -182,7 +183,7 @@ KEY_VARIABLES = ("OPENAI_API_KEY", "OPENAI_ADMIN_KEY", "GEMINI_API_KEY", "GOOGLE
 _MIN_SECRET_LENGTH = 8
 
 
-def redact(text: str, secrets: list[str | None]) -> str:
+def redact(text: str, secrets: Sequence[str | None]) -> str:
     """``text`` with every secret (API keys) replaced by ``***`` so it is safe to log, raise or store."""
     for secret in secrets:
         if secret and len(secret) >= _MIN_SECRET_LENGTH:

@@ -14,7 +14,7 @@ import hashlib
 import json
 import threading
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypedDict
 
 from vlmgloc.perception.cache import VlmCache, cache_key
 from vlmgloc.perception.vlm.base import (
@@ -33,6 +33,16 @@ from vlmgloc.perception.vlm.prompts import prompt_digest
 from vlmgloc.perception.vlm.retry import Retrier, TokenBucket
 
 __all__ = ["Answer", "CallStats", "VlmClient"]
+
+
+class _CacheMeta(TypedDict):
+    """What the answer cache stores beside each answer (the keyword arguments of ``VlmCache.put_*``)."""
+
+    backend: str
+    images_digest: str
+    prompt_digest: str
+    parameters: dict[str, Any]
+    model: str
 
 
 @dataclass(frozen=True)
@@ -147,8 +157,9 @@ class VlmClient:
             return Answer(None, failure="cancelled", message="the run was cancelled")
         encoded = [image_bytes(image) for image in images]
         key, parameters = self.request_key(encoded, prompt, schema)
-        meta = {"backend": self.backend.name, "images_digest": images_digest(encoded),
-                "prompt_digest": prompt_digest(prompt), "parameters": parameters, "model": self.backend.model}
+        meta: _CacheMeta = {"backend": self.backend.name, "images_digest": images_digest(encoded),
+                             "prompt_digest": prompt_digest(prompt), "parameters": parameters,
+                             "model": self.backend.model}
         if self.cache is not None:
             entry = self.cache.get(key)
             if entry is not None:

@@ -147,7 +147,7 @@ class GeminiBackend:
         return f"GeminiBackend(model={self.model!r}, base_url={self.base_url!r})"
 
     def _safe(self, text: str) -> str:
-        return redact(text, list(self._secrets) + [self._key if self._key != PLACEHOLDER_KEY else None])
+        return redact(text, [*self._secrets, self._key if self._key != PLACEHOLDER_KEY else None])
 
     def parameters(self) -> dict[str, Any]:
         return {"backend": self.name, "temperature": self.temperature, "max_output_tokens": self.max_output_tokens,

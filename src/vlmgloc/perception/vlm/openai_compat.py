@@ -71,7 +71,7 @@ def strict_schema(schema: dict[str, Any]) -> dict[str, Any]:
             return [strip(v) for v in node]
         return node
 
-    cleaned = strip(copy.deepcopy(schema))
+    cleaned: dict[str, Any] = strip(copy.deepcopy(schema))
     if cleaned.get("type") != "object":
         cleaned = {"type": "object", "properties": {"objects": cleaned}, "required": ["objects"],
                    "additionalProperties": False}

@@ -26,8 +26,15 @@ import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
+
+if TYPE_CHECKING:
+    import ssl
+    from collections.abc import Callable, Iterable
+
+    import httpcore2
+    import httpx2
 
 __all__ = ["RequestBudget", "request_budget", "current_budget", "bounded_http_client", "budget_failure", "POLL_S",
            "DEFAULT_MAX_RESPONSE_BYTES"]
@@ -113,13 +120,13 @@ def budget_failure(budget: RequestBudget, where: str, timeout_s: float) -> Excep
     return None
 
 
-def _stream_class() -> type:
+def _stream_class() -> Callable[[httpcore2.NetworkStream], httpcore2.NetworkStream]:
     import httpcore2
 
     class BoundedStream(httpcore2.NetworkStream):
         """A network stream whose reads and writes respect the thread's request budget."""
 
-        def __init__(self, inner: Any) -> None:
+        def __init__(self, inner: httpcore2.NetworkStream) -> None:
             self._inner = inner
 
         def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
@@ -152,8 +159,8 @@ def _stream_class() -> type:
         def close(self) -> None:
             self._inner.close()
 
-        def start_tls(self, ssl_context: Any, server_hostname: str | None = None,
-                      timeout: float | None = None) -> Any:
+        def start_tls(self, ssl_context: ssl.SSLContext, server_hostname: str | None = None,
+                      timeout: float | None = None) -> httpcore2.NetworkStream:
             budget = current_budget()
             if budget is not None:
                 budget.check(httpcore2.ConnectTimeout)
@@ -166,7 +173,7 @@ def _stream_class() -> type:
     return BoundedStream
 
 
-def _backend(inner: Any) -> Any:
+def _backend(inner: httpcore2.NetworkBackend) -> httpcore2.NetworkBackend:
     import httpcore2
 
     stream_class = _stream_class()
@@ -182,11 +189,12 @@ def _backend(inner: Any) -> Any:
             return budget.remaining_s() if timeout is None else min(timeout, budget.remaining_s())
 
         def connect_tcp(self, host: str, port: int, timeout: float | None = None, local_address: str | None = None,
-                        socket_options: Any = None) -> Any:
+                        socket_options: Iterable[httpcore2.SOCKET_OPTION] | None = None) -> httpcore2.NetworkStream:
             stream = inner.connect_tcp(host, port, self._connect_timeout(timeout), local_address, socket_options)
             return stream_class(stream)
 
-        def connect_unix_socket(self, path: str, timeout: float | None = None, socket_options: Any = None) -> Any:
+        def connect_unix_socket(self, path: str, timeout: float | None = None,
+                                socket_options: Iterable[httpcore2.SOCKET_OPTION] | None = None) -> httpcore2.NetworkStream:
             return stream_class(inner.connect_unix_socket(path, self._connect_timeout(timeout), socket_options))
 
         def sleep(self, seconds: float) -> None:
@@ -206,7 +214,7 @@ def _environment_proxy(url: str) -> str | None:
     return proxy
 
 
-def bounded_http_client(base_url: str) -> Any:
+def bounded_http_client(base_url: str) -> httpx2.Client:
     """An ``httpx2.Client`` for ``base_url`` whose requests obey :func:`request_budget` (see the module doc)."""
     import httpx2
 

@@ -115,7 +115,7 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
     loss = TripletLoss(model, distance_metric=TripletDistanceMetric.COSINE, triplet_margin=cfg.margin)
     history: list[float] = []
 
-    class _Progress(TrainerCallback):
+    class _Progress(TrainerCallback):  # type: ignore[misc]  # transformers is Any to mypy (not followed)
         """Rich progress bar over optimizer steps, with the running loss; collects the loss history."""
 
         def __init__(self) -> None:
