@@ -1,4 +1,4 @@
-# Two entry points for a fresh machine: `make demo` (install + run the main job) and `make test`.
+# Two entry points for a fresh machine: `make demo` (install + run the main job) and `make test` (lint + tests).
 # Both build .venv in the repo; torch==2.13.0 (CPU build) is installed before anything that pulls torch in.
 PYTHON ?= python3
 VENV := .venv
@@ -43,9 +43,11 @@ demo: $(STAMP)
 demo-quick: $(STAMP)
 	$(VENV)/bin/vlmgloc demo --quick --out out/demo-quick
 
-test: $(STAMP) system-deps
+# The linters first (a lint failure fails the run before the slow part), then the whole suite.
+test: $(STAMP) lint system-deps
 	$(PY) -m pytest -q -n 2 -p no:cacheprovider tests
 
+# ruff (pyflakes, isort, bugbear, pyupgrade) and mypy (strict over src/vlmgloc), both configured in pyproject.toml.
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
