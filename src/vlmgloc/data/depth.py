@@ -7,15 +7,18 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.errors import DatasetError
+
+if TYPE_CHECKING:
+    from PIL.Image import Image as PilImage
 
 __all__ = ["load_depth_image", "box_depth", "open_image", "MILLIMETRES", "MAX_IMAGE_PIXELS"]
 
@@ -27,7 +30,7 @@ before decoding, so a small file that claims a huge size (a decompression bomb) 
 
 
 @contextmanager
-def open_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> Iterator[Any]:
+def open_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> Iterator[PilImage]:
     """``PIL.Image.open`` with the pixel limit checked before decoding; bad files raise :class:`DatasetError`."""
     from PIL import Image, UnidentifiedImageError
 
@@ -88,7 +91,7 @@ def load_depth_image(path: str | Path, depth_scale_m: float = MILLIMETRES) -> ND
     return depth
 
 
-def box_depth(depth_image: NDArray[np.floating], box: Any) -> float | None:
+def box_depth(depth_image: NDArray[np.floating], box: Sequence[float]) -> float | None:
     """Median of the valid (finite, > 0) depths inside a ``[y1, x1, y2, x2]`` 0-1000 box; None if none."""
     height, width = depth_image.shape[:2]
     y1, x1, y2, x2 = (float(v) for v in box)

@@ -15,7 +15,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from vlmgloc.categories import SEMANTIC_METHODS, Method
 from vlmgloc.config import Config, load_config, paper_preset_of, save_config, switch_preset
@@ -51,6 +51,11 @@ from vlmgloc.eval.preparation import (
 )
 from vlmgloc.eval.report import build_results, render_report, write_results
 from vlmgloc.eval.runner import Executor, RunSpec, RunStore, config_hash, default_workers, execute_runs
+
+if TYPE_CHECKING:
+    from vlmgloc.data import Frame
+    from vlmgloc.filter.types import SemanticObservation
+    from vlmgloc.semantic.semantic_map import SemanticMap
 
 __all__ = [
     "METHODS",
@@ -143,23 +148,23 @@ class _WorkerState:
         self.context = context
         self.dataset = Dataset.open(context.dataset_root)
         self.occupancy_map = self.dataset.map
-        self._frames: dict[str, list[Any]] = {}
-        self._maps: dict[str, Any] = {}
-        self._observations: dict[str, list[Any]] = {}
+        self._frames: dict[str, list[Frame]] = {}
+        self._maps: dict[str, SemanticMap] = {}
+        self._observations: dict[str, list[SemanticObservation | None]] = {}
 
-    def frames(self, sequence: str) -> list[Any]:
+    def frames(self, sequence: str) -> list[Frame]:
         if sequence not in self._frames:
             self._frames[sequence] = self.dataset.sequence(sequence).load()
         return self._frames[sequence]
 
-    def semantic_map(self, folder: str) -> Any:
+    def semantic_map(self, folder: str) -> SemanticMap:
         if folder not in self._maps:
             from vlmgloc.semantic.semantic_map import SemanticMap
 
             self._maps[folder] = SemanticMap.load(folder, occupancy_map=self.occupancy_map)
         return self._maps[folder]
 
-    def observations(self, path: str) -> list[Any]:
+    def observations(self, path: str) -> list[SemanticObservation | None]:
         if path not in self._observations:
             self._observations[path] = ObservationTable.load(path).observations()
         return self._observations[path]
@@ -187,7 +192,7 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
         raise DatasetError(f"test sequence '{spec.sequence}' has no frames", path=state.dataset.root)
     t, gt = ground_truth(frames, spec.sequence, context.dataset_root)
     semantic_map = None
-    observations: list[Any] = [None] * len(frames)
+    observations: list[SemanticObservation | None] = [None] * len(frames)
     if spec.method in SEMANTIC_METHODS:
         if variant.map_folder is None:
             raise VlmGlocError(f"method {spec.method} needs a semantic map but none was prepared")

@@ -18,8 +18,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vlmgloc.config import Config
+from vlmgloc.data.contract import Frame
 from vlmgloc.data.dataset import Dataset
 from vlmgloc.errors import DatasetError, VlmGlocError
 from vlmgloc.eval.ablations import BASELINE, map_side_settings, result_settings
@@ -48,7 +50,7 @@ def estimate_path(out_dir: Path, method: str, variant: str, sequence: str, seed:
     return base / method / f"{sequence}_seed{seed}.tum"
 
 
-def ground_truth(frames: Sequence[Any], sequence: str, root: str) -> tuple[np.ndarray, np.ndarray]:
+def ground_truth(frames: Sequence[Frame], sequence: str, root: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     missing = [i for i, f in enumerate(frames) if f.gt is None]
     if missing:
         raise DatasetError(f"test sequence '{sequence}' has {len(missing)} frame(s) without gt (first: frame "

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +22,7 @@ from vlmgloc.config import FcsConfig
 from vlmgloc.errors import LocalizationError
 from vlmgloc.geometry import angle_diff
 
-__all__ = ["DEFAULT_GRID", "FcsTuning", "tune_fcs_parameters"]
+__all__ = ["DEFAULT_GRID", "FcsMapLike", "FcsTuning", "tune_fcs_parameters"]
 
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "sigma_count": (0.5, 1.0, 2.0),
@@ -56,7 +56,17 @@ def _terms(query: NDArray[np.float64], cells: NDArray[np.float64]) -> NDArray[np
     return np.stack([count, presence, dist, angle])
 
 
-def tune_fcs_parameters(semantic_map: Any, queries: NDArray[np.float64], truths: NDArray[np.float64],
+class FcsMapLike(Protocol):
+    """What the tuning reads of ``vlmgloc.semantic.SemanticMap``: cell poses and class vectors."""
+
+    @property
+    def poses(self) -> NDArray[np.float64]: ...
+
+    @property
+    def class_vectors(self) -> NDArray[np.float32]: ...
+
+
+def tune_fcs_parameters(semantic_map: FcsMapLike, queries: NDArray[np.float64], truths: NDArray[np.float64],
                         rng: np.random.Generator, base: FcsConfig | None = None,
                         grid: dict[str, tuple[float, ...]] | None = None, max_cells: int = 20000,
                         radius_m: float = 1.0) -> FcsTuning:

@@ -172,7 +172,7 @@ def resolve_precision(precision: str, device: str) -> str:
     return value
 
 
-def cache_key_of(encoder: Any) -> str:
+def cache_key_of(encoder: TextEncoder) -> str:
     """The embedding-cache namespace of an encoder: its fingerprint, plus ``@precision`` unless fp32
     (so caches written before precisions existed stay valid)."""
     precision = getattr(encoder, "precision", "fp32")

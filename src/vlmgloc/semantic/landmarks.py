@@ -354,7 +354,7 @@ def _compared_text(text: str, domain: str) -> str:
     return text.split(", ")[0] if domain == Domain.GROCERY else text
 
 
-def _majority(values: list[Any], preference: tuple[Any, ...] = ()) -> Any:
+def _majority(values: list[str | None], preference: tuple[str, ...] = ()) -> str | None:
     """Most common non-None value; ties go to the earliest in ``preference``, then the smallest."""
     counts = Counter(v for v in values if v is not None)
     if not counts:

@@ -6,10 +6,13 @@ import hashlib
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from vlmgloc.semantic.finetune.training import TrainedAdapter
 from vlmgloc.semantic.triplets import Triplet
+
+if TYPE_CHECKING:
+    from vlmgloc.data import Dataset
 
 __all__ = [
     "MANIFEST_NAME",
@@ -23,7 +26,7 @@ MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = "vlmgloc-lora-adapter/1"
 
 
-def dataset_hash(dataset: Any) -> str:
+def dataset_hash(dataset: Dataset) -> str:
     """sha256 over the occupancy map's content hash and every mapping sequence's ``frames.jsonl``."""
     digest = hashlib.sha256(str(dataset.map.content_hash).encode())
     for sequence in dataset.mapping_sequences():

@@ -32,6 +32,7 @@ from vlmgloc.semantic.finetune.training import BASE_MODEL, encode_with, train_lo
 from vlmgloc.semantic.triplets import FrameScenes
 
 if TYPE_CHECKING:
+    from vlmgloc.data import Dataset
     from vlmgloc.semantic.encoder import TextEncoder
     from vlmgloc.semantic.semantic_map import SemanticMap
 
@@ -78,7 +79,7 @@ def evaluate_encoders(queries: QuerySet, semantic_map: SemanticMap, frozen_map_e
     return result
 
 
-def _map_for(dataset: Any, config: Config, frozen: TextEncoder, semantic_map: SemanticMap | None,
+def _map_for(dataset: Dataset, config: Config, frozen: TextEncoder, semantic_map: SemanticMap | None,
              progress: bool) -> tuple[SemanticMap, NDArray[np.float32]]:
     """The mapping run's semantic map and its string embeddings under the frozen encoder."""
     from vlmgloc.semantic.build import build_semantic_map, encode_unique
