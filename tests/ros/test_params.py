@@ -36,6 +36,12 @@ def test_bad_parameters_are_clear_errors(tmp_path):
     path.write_text("- a list\n")
     with pytest.raises(ConfigError, match="mapping"):
         load_node_params(path)
+    path.write_text("update_min_d: 0.3\ninitial_pose: {x: 1\n")
+    with pytest.raises(ConfigError, match="not valid YAML") as error:
+        load_node_params(path)
+    assert str(error.value).startswith(f"{path}:")  # path:line, like every other YAML the project reads
+    with pytest.raises(ConfigError, match="not found"):
+        load_node_params(tmp_path / "missing.yaml")
 
 
 def test_ros1_command_without_rospy_says_how_to_install(monkeypatch):

@@ -35,7 +35,7 @@ def simulate_command(
         raise ConfigError(f"--domain must be {choices(Domain)}, got '{domain}'")
     cfg = load_sim_config(domain, config)
     if scale > 1:
-        if domain != "grocery":
+        if domain != Domain.GROCERY:
             raise ConfigError(f"--scale grows the grocery store only, not the {domain} world")
         from vlmgloc.sim.grocery import scaled_grocery_config
 

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from vlmgloc.config import Config
 from vlmgloc.errors import ConfigError
+from vlmgloc.files import read_mapping
 from vlmgloc.live.types import LiveParams
 
 __all__ = ["NodeParams", "load_node_params"]
@@ -82,17 +83,10 @@ class NodeParams(BaseModel):
 
 def load_node_params(path: str | Path | None) -> NodeParams:
     """Node parameters from a YAML file (flat, or under a ``vlmgloc:`` / ``ros__parameters`` key)."""
-    import yaml
-
     if path is None:
         return NodeParams()
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as error:
-        raise ConfigError(f"cannot read node parameters: {error}", path=path) from None
-    if not isinstance(data, dict):
-        raise ConfigError("node parameters must be a YAML mapping", path=path)
+    data = read_mapping(path, ConfigError, what="node parameters", empty_ok=True)
     for key in ("vlmgloc", "ros__parameters"):
         if isinstance(data.get(key), dict):
             data = data[key]

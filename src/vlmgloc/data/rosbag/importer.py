@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vlmgloc.categories import Domain, choices
 from vlmgloc.data.contract import CameraModel, Extrinsics
 from vlmgloc.data.dataset import DATASET_FILE, Dataset, write_dataset_info, write_frames
 from vlmgloc.data.depth_scan import depth_to_scan
@@ -208,8 +209,8 @@ def _check_options(options: BagImportOptions, label: Path) -> None:
                               f"{options.sync_tolerance_s}, {options.max_gap_s}", path=label)
     if options.camera_max_range_m is not None and not options.camera_max_range_m > 0:
         raise ImportDataError(f"--max-range must be positive, got {options.camera_max_range_m}", path=label)
-    if options.domain is not None and options.domain not in ("lab", "grocery"):
-        raise ImportDataError(f"--domain must be lab or grocery, got '{options.domain}'", path=label)
+    if options.domain is not None and options.domain not in tuple(Domain):
+        raise ImportDataError(f"--domain must be {choices(Domain)}, got '{options.domain}'", path=label)
     try:
         options.depth_slice.check()
     except ValueError as error:
