@@ -1,13 +1,16 @@
 """import-bag on user-style bags written with rosbags' writers: appending, topic detection, rate-aware sync,
-clock skew, extrinsics, depth-only robots, ground truth from a topic or tf, MCAP with zstd chunks."""
+clock skew, extrinsics, depth-only robots, ground truth from a topic or tf, MCAP with zstd chunks; ROS 1 and
+ROS 2 round trips of every field, and bad input."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 import yaml
+from PIL import Image
 
 pytest.importorskip("rosbags")
 
@@ -15,7 +18,8 @@ from rosbags.rosbag2 import StoragePlugin  # noqa: E402
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode  # noqa: E402
 
-from tests.data.test_rosbag import (  # noqa: E402
+from tests.data.rosbag.bags import (  # noqa: E402
+    CAMERA_TOPICS,
     CX,
     CY,
     FX,
@@ -24,13 +28,17 @@ from tests.data.test_rosbag import (  # noqa: E402
     T0,
     WIDTH,
     Msgs,
+    camera_bag_items,
+    check_camera_dataset,
     jpeg,
     tiny_map,
     true_pose,
     write_bag,
 )
-from vlmgloc.data import Dataset, validate_dataset  # noqa: E402
-from vlmgloc.data.rosbag import BagImportOptions, BagTopics, import_bag  # noqa: E402
+from vlmgloc.cli import main  # noqa: E402
+from vlmgloc.data import Dataset, validate_dataset, write_tum  # noqa: E402
+from vlmgloc.data.depth import load_depth_image  # noqa: E402
+from vlmgloc.data.rosbag import BagImportOptions, BagTopics, CloudSlice, import_bag  # noqa: E402
 from vlmgloc.errors import ImportDataError  # noqa: E402
 from vlmgloc.geometry import se2_compose, se2_relative  # noqa: E402
 from vlmgloc.maps import OccupancyMap, save_map  # noqa: E402
@@ -330,3 +338,168 @@ def test_appending_to_a_dataset_from_another_tool_keeps_its_provenance(tmp_path)
     info = Dataset.open(tmp_path / "ds").info
     assert info.source["description"] == "recorded by hand" and set(info.source["sequences"]) == {"tb"}
     assert info.sequences.mapping == ["walk"] and info.sequences.test == ["tb"]
+
+
+# ------------------------------------------------------------------ round trips of every field, bad input
+
+def test_ros1_bag_round_trip_every_field(tmp_path):
+    m = Msgs(ros1=True)
+    bag = write_bag(tmp_path / "run.bag", m, camera_bag_items(m))
+    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", CAMERA_TOPICS)
+    assert summary.written == 10 and summary.candidates == 10 and not summary.dropped
+    assert summary.sequence == "run"
+    check_camera_dataset(tmp_path / "ds", 10, "run")
+
+
+@pytest.mark.parametrize("storage", [StoragePlugin.SQLITE3, StoragePlugin.MCAP])
+def test_ros2_bag_round_trip_every_field(tmp_path, storage):
+    m = Msgs(ros1=False)
+    bag = write_bag(tmp_path / "run2", m, camera_bag_items(m), storage=storage)
+    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", CAMERA_TOPICS)
+    assert summary.written == 10
+    check_camera_dataset(tmp_path / "ds", 10, "run2")
+
+
+def test_ros2_tf_chain_raw_images_float_depth_point_cloud_and_gt(tmp_path):
+    m = Msgs(ros1=False)
+    items = [("/tf_static", "tf2_msgs/msg/TFMessage", T0 - 1.0,
+              m.tf([m.transform(T0 - 1.0, "base_footprint", "base_link", 0.2, 0.0, math.pi / 2)]))]
+    for k in range(40):
+        t = T0 - 0.1 + 0.05 * k
+        x, y, yaw = true_pose(t)
+        items.append(("/tf", "tf2_msgs/msg/TFMessage", t, m.tf([m.transform(t, "odom", "base_footprint", x, y, yaw)])))
+    rgb = np.random.default_rng(1).integers(0, 255, (HEIGHT, WIDTH, 3), dtype=np.uint8)
+    cloud = np.array([[2.0, 0.0, 0.0], [3.0, 0.0, 0.05], [0.0, 1.5, -0.05], [0.0, -1.0, 0.5], [-4.0, 0.0, 0.0]])
+    for i in range(5):
+        t = T0 + 0.3 * i
+        bgr = rgb[..., ::-1]
+        items.append(("/image_raw", "sensor_msgs/msg/Image", t, m.image(t, bgr, "bgr8", step_pad=4)))
+        depth = np.full((HEIGHT, WIDTH), 2.0 + i, np.float32)
+        depth[0, 0] = np.nan
+        items.append(("/depth", "sensor_msgs/msg/Image", t, m.image(t, depth, "32FC1", bigendian=True)))
+        items.append(("/points", "sensor_msgs/msg/PointCloud2", t + 0.01, m.cloud(t + 0.01, cloud)))
+        items.append(("/info", "sensor_msgs/msg/CameraInfo", t, m.camera_info(t)))
+    bag = write_bag(tmp_path / "tfbag", m, items)
+    gt_t = T0 + np.arange(0.0, 0.95, 0.1)
+    write_tum(tmp_path / "gt.tum", gt_t, np.column_stack([gt_t - T0, np.zeros(len(gt_t)), np.full(len(gt_t), 0.5)]))
+    topics = BagTopics(image="/image_raw", depth="/depth", camera_info="/info", odom="/tf", pointcloud="/points",
+                       odom_frame="odom", base_frame="base_link")
+    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", topics,
+                         BagImportOptions(cloud=CloudSlice(z_band_m=0.1, beams=8), kind="mapping"),
+                         gt_tum=tmp_path / "gt.tum")
+    assert summary.written == 5
+    assert summary.without_gt == 1 and not summary.dropped
+    assert "ground truth from the TUM file: 4 frames, 1 outside it (written without gt)" in summary.lines()
+    ds = Dataset.open(tmp_path / "ds")
+    assert ds.mapping_names == ["tfbag"]
+    seq = ds.mapping_sequences()[0]
+    frames = seq.load()
+    for i, f in enumerate(frames):
+        t = T0 + 0.3 * i
+        x, y, yaw = true_pose(t)
+        expected = (x + 0.2 * math.cos(yaw), y + 0.2 * math.sin(yaw), yaw + math.pi / 2)  # odom->footprint->base_link
+        np.testing.assert_allclose(f.odom[:2], expected[:2], atol=1e-6)
+        assert math.remainder(f.odom[2] - expected[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-6)
+        if i < 4:
+            assert f.gt == pytest.approx((0.3 * i, 0.0, 0.5), abs=1e-6)
+        else:
+            assert f.gt is None
+        assert f.image.endswith(".png")
+        np.testing.assert_array_equal(np.asarray(Image.open(seq.folder / f.image)), rgb)
+        depth = load_depth_image(seq.folder / f.depth)
+        assert np.isnan(depth[0, 0]) and np.nanmedian(depth) == pytest.approx(2.0 + i)
+        scan = f.scan
+        assert len(scan.ranges) == 8 and scan.angle_increment == pytest.approx(math.pi / 4)
+        angles = scan.angles()
+        ranges = scan.ranges_array()
+        assert ranges[np.argmin(np.abs(angles - math.pi / 8))] == pytest.approx(2.0)  # min of the two ahead
+        assert ranges[np.argmin(np.abs(angles - 5 * math.pi / 8))] == pytest.approx(1.5)
+        assert ranges[np.argmin(np.abs(angles + 7 * math.pi / 8))] == pytest.approx(4.0)
+        assert np.isnan(ranges).sum() == 5  # the point at z = 0.5 is outside the slice
+
+
+def test_laser_only_bag_uses_scans_as_reference_and_every_n(tmp_path):
+    m = Msgs(ros1=True)
+    items = [item for item in camera_bag_items(m) if item[0] in ("/odom", "/scan")]
+    bag = write_bag(tmp_path / "laser.bag", m, items)
+    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds",
+                         BagTopics(odom="/odom", scan="/scan"), BagImportOptions(every=3, sequence="walk"))
+    assert summary.reference == "scan" and summary.written == 4
+    frames = Dataset.open(tmp_path / "ds").sequence("walk").load()
+    assert [f.t for f in frames] == pytest.approx([T0 - 0.02 + 0.6 * k for k in range(4)], abs=1e-6)
+    assert all(f.image is None for f in frames)
+
+
+def test_unsynchronized_frames_and_gaps_are_dropped_and_warned(tmp_path, caplog):
+    m = Msgs(ros1=True)
+    items = [item for item in camera_bag_items(m) if not (item[0] == "/scan" and abs(item[2] - (T0 + 0.38)) < 1e-6)]
+    items = [item for item in items if not (item[0] == "/odom" and T0 + 0.9 < item[2] < T0 + 1.5)]
+    bag = write_bag(tmp_path / "gappy.bag", m, items)
+    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", CAMERA_TOPICS,
+                         BagImportOptions(max_gap_s=0.5))
+    assert summary.dropped["no scan within 0.100 s"] == 1  # half the 5 Hz period
+    assert summary.dropped["no odometry at that time"] == 3  # t0 + 1.0, 1.2, 1.4 fall in the gap
+    assert summary.written == 6
+    assert summary.gaps == ["odometry stream has a 0.60 s gap after t = 1700000000.900 s"]
+    assert "gap" in caplog.text
+
+
+def test_missing_topics_wrong_types_and_bad_bags_are_clear_errors(tmp_path):
+    m = Msgs(ros1=True)
+    bag = write_bag(tmp_path / "run.bag", m, camera_bag_items(m, n=2))
+    map_yaml = tiny_map(tmp_path / "map.yaml")
+    with pytest.raises(ImportDataError, match=r"run.bag: topic '/nope' .* not in the bag; it has: /camera/depth "
+                                              r"\(sensor_msgs/msg/Image, 2 msgs\)"):
+        import_bag([bag], map_yaml, tmp_path / "a", BagTopics(odom="/nope", scan="/scan"))
+    with pytest.raises(ImportDataError, match="'/scan' has type sensor_msgs/LaserScan, but image needs"):
+        import_bag([bag], map_yaml, tmp_path / "b", BagTopics(odom="/odom", image="/scan", camera_info="/camera/info"))
+    with pytest.raises(ImportDataError, match="camera-info-topic"):
+        import_bag([bag], map_yaml, tmp_path / "c", BagTopics(odom="/odom", image="/camera/image/compressed",
+                                                              camera_info="none"))
+    no_odom = write_bag(tmp_path / "no_odom.bag", m, [i for i in camera_bag_items(m, n=2) if i[0] != "/odom"])
+    with pytest.raises(ImportDataError, match="no_odom.bag: no odometry: the bag has no nav_msgs/Odometry topic"):
+        import_bag([no_odom], map_yaml, tmp_path / "d")
+    with pytest.raises(ImportDataError, match="bag not found"):
+        import_bag([tmp_path / "none.bag"], map_yaml, tmp_path / "e", BagTopics(odom="/odom", scan="/scan"))
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(b"not a bag at all")
+    with pytest.raises(ImportDataError, match="junk.bag: cannot open bag"):
+        import_bag([junk], map_yaml, tmp_path / "f", BagTopics(odom="/odom", scan="/scan"))
+    empty = write_bag(tmp_path / "empty.bag", m, [])
+    with pytest.raises(ImportDataError, match="empty.bag: bag is empty"):
+        import_bag([empty], map_yaml, tmp_path / "g", BagTopics(odom="/odom", scan="/scan"))
+
+
+def test_unsupported_encodings_name_the_bag_and_topic(tmp_path):
+    m = Msgs(ros1=True)
+    items = [item for item in camera_bag_items(m, n=2) if item[0] != "/camera/image/compressed"]
+    for i in range(2):
+        t = T0 + 0.2 * i
+        items.append(("/yuv", "sensor_msgs/msg/Image", t, m.image(t, np.zeros((HEIGHT, WIDTH, 2), np.uint8), "yuv422")))
+        items.append(("/tiff", "sensor_msgs/msg/CompressedImage", t, m.compressed(t, b"II*\x00" + bytes(20), "tiff")))
+    bag = write_bag(tmp_path / "enc.bag", m, items)
+    map_yaml = tiny_map(tmp_path / "map.yaml")
+    topics = dict(odom="/odom", camera_info="/camera/info")
+    with pytest.raises(ImportDataError, match=r"enc.bag: topic '/yuv': unsupported image encoding 'yuv422'"):
+        import_bag([bag], map_yaml, tmp_path / "a", BagTopics(image="/yuv", **topics))
+    with pytest.raises(ImportDataError, match="neither JPEG nor PNG"):
+        import_bag([bag], map_yaml, tmp_path / "b", BagTopics(image="/tiff", **topics))
+    with pytest.raises(ImportDataError, match="unsupported depth encoding 'yuv422'"):
+        import_bag([bag], map_yaml, tmp_path / "c", BagTopics(scan="/scan", depth="/yuv", odom="/odom", image="none"))
+    assert not (tmp_path / "c").exists()  # checked before anything is written
+
+
+def test_cli_import_bag(tmp_path, capsys):
+    m = Msgs(ros1=True)
+    bag = write_bag(tmp_path / "run.bag", m, camera_bag_items(m, n=4))
+    args = ["import-bag", str(bag), "--map", str(tiny_map(tmp_path / "map.yaml")), "--out", str(tmp_path / "ds"),
+            "--image-topic", "/camera/image/compressed", "--depth-topic", "/camera/depth",
+            "--camera-info-topic", "/camera/info", "--odom-topic", "/odom", "--scan-topic", "/scan",
+            "--sync-tolerance", "0.03", "--every", "2"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "2 of 4 image frames written" in out and "fx 30.0" in out
+    lines = (tmp_path / "ds" / "sequences" / "run" / "frames.jsonl").read_text().splitlines()
+    assert [json.loads(line)["image"] for line in lines] == ["images/000000.jpg", "images/000001.jpg"]
+    assert main(args[:-4] + ["--out", str(tmp_path / "x"), "--odom-topic", "/missing"]) == 1
+    assert "not in the bag" in capsys.readouterr().err
