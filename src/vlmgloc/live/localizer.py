@@ -19,10 +19,10 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
@@ -34,6 +34,13 @@ from vlmgloc.live.odometry import OdometryBuffer
 from vlmgloc.live.queue import InlinePerception, PendingObservation, ThreadedPerception
 from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3
 from vlmgloc.maps import OccupancyMap
+
+if TYPE_CHECKING:
+    from vlmgloc.data import Scan
+    from vlmgloc.filter.range_model import PreparedScan
+    from vlmgloc.filter.semantic_model import SemanticMapLike
+    from vlmgloc.live.perceiver import Perceiver
+    from vlmgloc.perception.vlm.base import ImageInput
 
 __all__ = ["LiveLocalizer", "Observer", "mode_covariance"]
 
@@ -81,8 +88,8 @@ class LiveLocalizer:
         clock: wall clock for the timing fields (``time.perf_counter``).
     """
 
-    def __init__(self, occupancy_map: OccupancyMap, semantic_map: Any | None, config: Config,
-                 perceiver: Any | None = None, params: LiveParams | None = None, threaded: bool = False,
+    def __init__(self, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike | None, config: Config,
+                 perceiver: Perceiver | None = None, params: LiveParams | None = None, threaded: bool = False,
                  clock: Callable[[], float] = time.perf_counter):
         self.map = occupancy_map
         self.semantic_map = semantic_map
@@ -149,7 +156,7 @@ class LiveLocalizer:
             return self.filter.particles.poses.copy(), self.filter.particles.weights().copy()
 
     # ----------------------------------------------------------------- inputs
-    def on_odometry(self, stamp: float, pose: Any) -> None:
+    def on_odometry(self, stamp: float, pose: ArrayLike) -> None:
         """One odometry pose ``[x, y, theta]`` of the base in the odometry frame at ``stamp`` (s)."""
         value = np.asarray(pose, dtype=np.float64).reshape(-1)
         if value.shape != (3,) or not np.all(np.isfinite(value)) or not math.isfinite(stamp):
@@ -160,7 +167,7 @@ class LiveLocalizer:
                 self._last_update_odom = None
                 self.perception.clear()
 
-    def on_image(self, stamp: float, image: Any, depth: NDArray[np.float64] | None = None,
+    def on_image(self, stamp: float, image: ImageInput, depth: NDArray[np.float64] | None = None,
                  key: str | None = None) -> bool:
         """Offer one camera image (encoded bytes or PIL) captured at ``stamp``; False when rate-limited."""
         if self.perceiver is None:
@@ -179,7 +186,7 @@ class LiveLocalizer:
         """Offer a finished semantic observation of an image captured at ``stamp``."""
         return self.perception.submit(float(stamp), lambda: observation)
 
-    def set_initial_pose(self, pose: Any, covariance: Any, stamp: float | None = None) -> None:
+    def set_initial_pose(self, pose: ArrayLike, covariance: ArrayLike, stamp: float | None = None) -> None:
         """Restart the cloud as a Gaussian around ``pose`` (``covariance``: 3x3, 9 or ROS 36 floats).
 
         Like AMCL's ``initialpose``: the semantic seeding of a fresh start is skipped, the state is
@@ -239,7 +246,7 @@ class LiveLocalizer:
         return SemanticObservation(observation.embedding, observation.class_vector, observation.text,
                                    pending.capture_stamp, capture_offset=None if np.allclose(offset, 0.0) else offset)
 
-    def on_scan(self, stamp: float, scan: Any) -> LivePose | None:
+    def on_scan(self, stamp: float, scan: Scan | PreparedScan) -> LivePose | None:
         """One range scan (a ``vlmgloc.data.Scan`` or ``PreparedScan``) at ``stamp``.
 
         Returns the :class:`LivePose` of this scan, or None when no odometry covers ``stamp`` (the

@@ -8,13 +8,20 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.config import Config
 from vlmgloc.filter.types import SemanticObservation
+
+if TYPE_CHECKING:
+    from vlmgloc.data import CameraModel
+    from vlmgloc.filter.semantic_model import SemanticMapLike
+    from vlmgloc.perception.perceiver import ImageAnnotator
+    from vlmgloc.perception.vlm.base import ImageInput
+    from vlmgloc.semantic.encoder import TextEncoder
 
 __all__ = ["Perceiver", "EMBEDDING_CACHE_SIZE"]
 
@@ -36,8 +43,8 @@ class Perceiver:
         domain: ``"lab"`` or ``"grocery"``.
     """
 
-    def __init__(self, annotator: Any | None, config: Config, encoder: Any | None, class_names: Sequence[str] | None,
-                 camera: Any | None, domain: str):
+    def __init__(self, annotator: ImageAnnotator | None, config: Config, encoder: TextEncoder | None,
+                 class_names: Sequence[str] | None, camera: CameraModel | None, domain: str):
         from vlmgloc.pipeline import SemanticObservationBuilder
 
         self.annotator = annotator
@@ -47,8 +54,8 @@ class Perceiver:
         self._embeddings: OrderedDict[str, NDArray[np.float32]] = OrderedDict()
 
     @classmethod
-    def for_map(cls, annotator: Any | None, config: Config, encoder: Any | None, semantic_map: Any,
-                camera: Any | None, domain: str) -> Perceiver:
+    def for_map(cls, annotator: ImageAnnotator | None, config: Config, encoder: TextEncoder | None,
+                semantic_map: SemanticMapLike | None, camera: CameraModel | None, domain: str) -> Perceiver:
         """A perceiver whose class vocabulary is the semantic map's."""
         return cls(annotator, config, encoder, getattr(semantic_map, "class_names", None), camera, domain)
 
@@ -75,7 +82,7 @@ class Perceiver:
             self._embeddings.popitem(last=False)
         return vector
 
-    def describe(self, image: Any, depth: NDArray[np.float64] | None = None, stamp: float = 0.0,
+    def describe(self, image: ImageInput, depth: NDArray[np.float64] | None = None, stamp: float = 0.0,
                  key: str | None = None) -> SemanticObservation | None:
         """Ask the VLM about ``image`` (encoded bytes or PIL) and return what the filter needs.
 

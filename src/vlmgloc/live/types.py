@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from vlmgloc.errors import ConfigError
@@ -54,7 +54,7 @@ def covariance_6x6(cov: NDArray[np.float64]) -> list[float]:
     return [float(v) for v in out.reshape(-1)]
 
 
-def covariance_3x3(values: Any) -> NDArray[np.float64]:
+def covariance_3x3(values: ArrayLike) -> NDArray[np.float64]:
     """A ``(x, y, theta)`` covariance from 9 or 36 floats (ROS layout) or a 3x3 / 6x6 array."""
     arr = np.asarray(values, dtype=np.float64)
     if arr.size == 36:

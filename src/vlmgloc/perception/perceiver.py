@@ -28,6 +28,7 @@ from vlmgloc.perception.annotations import (
     ParseResult,
     parse_vlm_text,
 )
+from vlmgloc.perception.vlm.base import ImageInput
 from vlmgloc.perception.vlm.client import Answer, VlmClient
 
 __all__ = ["ask_parsed", "needs_reask", "with_depth", "ImageAnnotator", "ImageAnnotation"]
@@ -123,7 +124,8 @@ class ImageAnnotator:
         self.schema = response_schema(domain) if structured else None
         self.tile_px, self.max_crops_per_grid, self.crop_pad = tile_px, max_crops_per_grid, crop_pad
 
-    def annotate(self, image: Any, depth: NDArray[np.float64] | None = None, key: str | None = None) -> ImageAnnotation:
+    def annotate(self, image: ImageInput, depth: NDArray[np.float64] | None = None,
+                 key: str | None = None) -> ImageAnnotation:
         """Annotate one image (encoded bytes or a PIL image); ``depth`` in metres fills ``depth_m``.
 
         ``key`` names the image for a detector that looks boxes up by name (``BoxesFromFile``).
