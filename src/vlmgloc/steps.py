@@ -153,11 +153,11 @@ def step_record(index: int, frame: Any, estimate: Any, localizer: Any = None, ob
         particles = np.array(cloud.poses, dtype=np.float64)
         weights = np.array(cloud.weights(), dtype=np.float64)
     pose = None if estimate is None or estimate.pose is None else np.array(estimate.pose, dtype=np.float64)
-    if pose is not None and particles is not None:
+    if pose is not None and particles is not None and weights is not None:
         if covariance_radius_m is None:
             estimate_config = getattr(getattr(localizer, "config", None), "estimate", None)
             covariance_radius_m = float(getattr(estimate_config, "dbscan_eps", 1.0))
-        covariance = mode_covariance(particles, weights, pose, covariance_radius_m)  # type: ignore[arg-type]
+        covariance = mode_covariance(particles, weights, pose, covariance_radius_m)
     gt = getattr(frame, "gt", None)
     return StepRecord(
         index=int(index), t=float(frame.t), pose=pose, covariance=covariance,

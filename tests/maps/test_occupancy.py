@@ -117,6 +117,8 @@ def test_bad_maps_rejected():
         OccupancyMap.from_array(np.zeros((0, 3), np.int8), 0.1)
     with pytest.raises(MapError):
         OccupancyMap.from_array(np.zeros((3, 3), np.int8), -1.0)
+    with pytest.raises(MapError, match=r"origin must be \(x, y, yaw\)"):
+        OccupancyMap.from_array(np.zeros((3, 3), np.int8), 0.1, origin=(1.0, 2.0))
     with pytest.raises(MapError):
         OccupancyMap.from_array(np.full((3, 3), 100, np.int8), 0.1).sample_free(1, np.random.default_rng(0))
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import typer
 
@@ -88,6 +88,7 @@ def evaluate(
     from vlmgloc.eval.ablations import ABLATIONS
     from vlmgloc.eval.experiment import EvaluationRequest
     from vlmgloc.eval.experiment import evaluate as run_evaluation
+    from vlmgloc.eval.runner import Executor
 
     if executor not in ("local", "ray"):
         raise VlmGlocError(f"unknown executor '{executor}' (choose local or ray)")
@@ -100,7 +101,7 @@ def evaluate(
     request = EvaluationRequest(
         dataset=dataset, out_dir=out, methods=_split(methods), runs=runs, trajectories=trajectories,
         ablations=names, adapter=None if adapter is None else str(adapter), config=resolved, workers=workers,
-        executor=executor, first_seed=seed, tune_fcs=tune_fcs, plots=plots,  # type: ignore[arg-type]
+        executor=cast(Executor, executor), first_seed=seed, tune_fcs=tune_fcs, plots=plots,  # checked above
         paper=paper, paper_adapter=None if paper_adapter is None else str(paper_adapter),
         semantic_map=semantic_map,
     )

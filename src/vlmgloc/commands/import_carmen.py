@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import typer
 from rich.console import Console
@@ -24,13 +25,13 @@ def import_carmen_command(
     name: str | None = typer.Option(None, help="dataset name (default: the log's name)"),
 ) -> None:
     """Build an occupancy map from the log's corrected scans and write a dataset (odometry synthesized)."""
-    from vlmgloc.data.carmen import import_carmen
+    from vlmgloc.data.carmen import Clock, import_carmen
     from vlmgloc.maps.gridmap import GridMappingConfig
 
     mapping = GridMappingConfig(resolution=resolution, max_usable_range_m=max_usable_range)
     summary = import_carmen(log, out, every=every, seed=seed, mapping=mapping, n_chunks=chunks,
-                            chunk_length_s=chunk_length_s, clock=clock, max_range_m=max_range,  # type: ignore[arg-type]
-                            name=name)
+                            chunk_length_s=chunk_length_s, clock=cast(Clock, clock),  # import_carmen checks it
+                            max_range_m=max_range, name=name)
     console = Console()
     for line in summary.lines():
         console.print(line, highlight=False, markup=False)

@@ -244,14 +244,15 @@ def _pose(value: Any, name: str) -> tuple[float, float, float]:
     if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
         raise ValueError(f"{name} must hold three numbers, got {_short(value)}")
     try:
-        pose = tuple(float(v) for v in value)
+        x, y, theta = (float(v) for v in value)  # three numbers, checked above
     except OverflowError:
         raise ValueError(f"{name} has a number too large: {_short(value)}") from None
+    pose = (x, y, theta)
     if not all(math.isfinite(v) for v in pose):
         raise ValueError(f"{name} has NaN or infinite values: {_short(value)}")
     if max(abs(pose[0]), abs(pose[1])) > MAX_POSITION_M:
         raise ValueError(f"{name} position {_short(value)} is more than {MAX_POSITION_M:g} m from the origin")
-    return pose  # type: ignore[return-value]
+    return pose
 
 
 def _short(value: Any, limit: int = 60) -> str:

@@ -85,10 +85,10 @@ class VlmGlocLocalizer(MclLocalizer):
 
     # ----------------------------------------------------------------- updates
     def _semantic_log_likelihood(
-        self, semantic: SemanticObservation
+        self, semantic: SemanticObservation, embedding: NDArray[np.float32]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
         """(log L_sem^alpha, cosine at every particle, the map's best cosine or NaN when not needed)."""
-        query = SemanticQuery(self.semantic_map, semantic.embedding)  # type: ignore[arg-type]
+        query = SemanticQuery(self.semantic_map, embedding)
         cosine = query.cosine(semantic.poses_at_capture(self.particles.poses))
         best = query.best_score if self.config.recovery.enabled else float("nan")
         cfg = self.config.semantic
@@ -125,13 +125,12 @@ class VlmGlocLocalizer(MclLocalizer):
             self._observation = None
 
     def _measure_observation(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
-        semantic_frame = semantic is not None and semantic.has_embedding
+        embedding = semantic.embedding if semantic is not None and semantic.has_embedding else None
         range_ll: NDArray[np.float64] | None = None
-        if semantic_frame:
-            assert semantic is not None
+        if semantic is not None and embedding is not None:
             if not self.initialized:
-                self._seed(semantic.embedding, scan)  # type: ignore[arg-type]
-            log_sem, cosine, best = self._semantic_log_likelihood(semantic)
+                self._seed(embedding, scan)
+            log_sem, cosine, best = self._semantic_log_likelihood(semantic, embedding)
             mode = self._mode_members()
             if mode is not None:
                 range_health = None
@@ -148,8 +147,8 @@ class VlmGlocLocalizer(MclLocalizer):
                 range_ll = self.range_log_likelihood(scan)
             self.particles.add_log_likelihood(
                 capped_range_increment(range_ll, beta, self.config.semantic.range_log_cap))
-        if semantic_frame and self.monitor.should_recover(self.frame):
-            self._recover(semantic.embedding, scan)  # type: ignore[union-attr]
+        if embedding is not None and self.monitor.should_recover(self.frame):
+            self._recover(embedding, scan)
 
 
 def make_localizer(method: str, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike | None,

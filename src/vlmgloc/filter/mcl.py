@@ -20,7 +20,7 @@ from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
 from vlmgloc.filter.motion import sample_motion_model_odometry
 from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_normalize, weighted_median_spread
-from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
+from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, ScanLike
 from vlmgloc.filter.resampling import low_variance_resample
 from vlmgloc.filter.types import Estimate, SemanticObservation
 from vlmgloc.maps import OccupancyMap
@@ -127,7 +127,7 @@ class MclLocalizer:
         """A :class:`PreparedScan` from a ``Scan`` (beam subsample), or the prepared scan itself."""
         if scan is None or isinstance(scan, PreparedScan):
             return scan
-        if not hasattr(scan, "ranges_array"):
+        if not isinstance(scan, ScanLike):
             raise LocalizationError(f"scan must be a vlmgloc.data.Scan or a PreparedScan, got {type(scan).__name__}")
         return PreparedScan.from_scan(scan, self.config.range_model.max_beams)
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numba
 import numpy as np
@@ -32,7 +32,19 @@ from vlmgloc.config import RangeModelConfig
 from vlmgloc.errors import LocalizationError
 from vlmgloc.maps import OccupancyMap
 
-__all__ = ["PreparedScan", "RangeLikelihood", "LikelihoodField"]
+__all__ = ["ScanLike", "PreparedScan", "RangeLikelihood", "LikelihoodField"]
+
+
+@runtime_checkable
+class ScanLike(Protocol):
+    """What :meth:`PreparedScan.from_scan` reads of a ``vlmgloc.data.Scan`` (the filter does not import data)."""
+
+    range_min: float
+    range_max: float
+
+    def ranges_array(self) -> NDArray[np.float64]: ...
+
+    def angles(self) -> NDArray[np.float64]: ...
 
 
 @dataclass(frozen=True)
@@ -86,11 +98,11 @@ class PreparedScan:
         return cls(r, a, float(range_max), np.ascontiguousarray(local), _one_sided(angles))
 
     @classmethod
-    def from_scan(cls, scan: object, max_beams: int | None = None) -> PreparedScan:
+    def from_scan(cls, scan: ScanLike, max_beams: int | None = None) -> PreparedScan:
         """From a ``vlmgloc.data.Scan`` (its ``ranges_array`` already marks no-returns as NaN; its
         ``mount``, when set, places the sensor on the robot)."""
-        return cls.from_arrays(scan.ranges_array(), scan.angles(), scan.range_max,  # type: ignore[attr-defined]
-                               scan.range_min, max_beams, getattr(scan, "mount", None))  # type: ignore[attr-defined]
+        return cls.from_arrays(scan.ranges_array(), scan.angles(), scan.range_max,
+                               scan.range_min, max_beams, getattr(scan, "mount", None))
 
     @property
     def n_beams(self) -> int:

@@ -52,7 +52,10 @@ class OccupancyMap:
             raise MapError(f"resolution must be a positive number, got {self.resolution}", path=self.source)
         self.grid = np.ascontiguousarray(grid, dtype=np.int8)
         self.resolution = float(self.resolution)
-        self.origin = tuple(float(v) for v in self.origin)  # type: ignore[assignment]
+        if len(self.origin) != 3:
+            raise MapError(f"origin must be (x, y, yaw), got {self.origin!r}", path=self.source)
+        x, y, yaw = (float(v) for v in self.origin)
+        self.origin = (x, y, yaw)
 
     @classmethod
     def from_array(

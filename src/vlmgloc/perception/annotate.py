@@ -172,8 +172,12 @@ class _FrameAnnotator:
             return None
 
     def _meta(self, answer: Answer | None) -> dict[str, Any]:
-        backend = self.replay if self.replay is not None else self.client.backend  # type: ignore[union-attr]
-        info: dict[str, Any] = {"backend": backend.name, "model": backend.model}
+        if self.replay is not None:
+            name, model = self.replay.name, self.replay.model
+        else:
+            assert self.client is not None  # the annotator has a replay or a client
+            name, model = self.client.backend.name, self.client.backend.model
+        info: dict[str, Any] = {"backend": name, "model": model}
         if answer is not None and answer.response is not None:
             info.update(cached=answer.cached, latency_s=round(answer.response.latency_s, 3),
                         finish_reason=answer.response.finish_reason)

@@ -335,7 +335,7 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
         return None
     _, raw_label = _pick(item, _LABEL_KEYS)
     label = _clean_text(raw_label)
-    tag_perm: str | None = None
+    tag_perm: Perm | None = None
     tag_blurry = False
     while label is not None and (match := _LABEL_TAG.match(label)):
         tag = (match.group(1) or match.group(2)).lower()
@@ -383,7 +383,7 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
             problems.append(f"{where}: dropped, is_blurry {_show(raw_blur)} is not true/false ('{label}')")
             return None
         blurry = blurry or flag
-    return LabObject(box=box, label=label, perm=perm, conf=conf,  # type: ignore[arg-type]
+    return LabObject(box=box, label=label, perm=perm, conf=conf,
                      depth_m=_depth(item, problems, where), is_blurry=blurry)
 
 

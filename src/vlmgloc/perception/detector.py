@@ -223,7 +223,7 @@ class OnnxYoloDetector:
         boxes = boxes_to_normalized(xyxy[keep], fit)
         size_px = (boxes[:, 2:] - boxes[:, :2]) / 1000.0 * np.array([fit.height, fit.width])
         big_enough = np.all(size_px >= self.min_box_px, axis=1)
-        return [Detection(tuple(float(v) for v in box), float(score), int(cls))  # type: ignore[arg-type]
+        return [Detection((float(box[0]), float(box[1]), float(box[2]), float(box[3])), float(score), int(cls))
                 for box, score, cls, ok in zip(boxes, scores[keep], class_ids[keep], big_enough) if ok]
 
 

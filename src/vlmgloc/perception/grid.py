@@ -146,7 +146,7 @@ def compose_grids(image: Image.Image, boxes: list[Box], tile_px: int = 224, max_
             canvas.paste(crop, (x0 + (tile_px - size[0]) // 2, y0 + band + (tile_px - size[1]) // 2))
             draw.rectangle((x0, y0, x0 + cell_w - 1, y0 + band - 1), fill=_BAND)
             draw.text((x0 + 3, y0 + 1), crop_id, fill=_TEXT, font=font)
-            cells.append(GridCell(crop_id, tuple(float(v) for v in box),  # type: ignore[arg-type]
-                                  (x0, y0, x0 + cell_w, y0 + cell_h), start + k))
+            y1, x1, y2, x2 = (float(v) for v in box)
+            cells.append(GridCell(crop_id, (y1, x1, y2, x2), (x0, y0, x0 + cell_w, y0 + cell_h), start + k))
         grids.append(CropGrid(canvas, tuple(cells)))
     return grids

@@ -35,11 +35,11 @@ _LITERALS: dict[str, Any] = {
 _CLOSERS = ",:}]"
 
 
-class CutList(list):  # type: ignore[type-arg]
+class CutList(list[Any]):
     """A JSON array whose text ended before its closing bracket."""
 
 
-class CutDict(dict):  # type: ignore[type-arg]
+class CutDict(dict[str, Any]):
     """A JSON object whose text ended before its closing brace."""
 
 

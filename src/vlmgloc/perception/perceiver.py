@@ -28,6 +28,7 @@ from vlmgloc.perception.annotations import (
     ParseResult,
     parse_vlm_text,
 )
+from vlmgloc.perception.detector import Detector
 from vlmgloc.perception.vlm.base import ImageInput
 from vlmgloc.perception.vlm.client import Answer, VlmClient
 
@@ -107,7 +108,7 @@ class ImageAnnotator:
         tile_px / max_crops_per_grid / crop_pad: grocery grid layout.
     """
 
-    def __init__(self, client: VlmClient, domain: str, detector: Any | None = None,
+    def __init__(self, client: VlmClient, domain: str, detector: Detector | None = None,
                  prompt_path: str | Path | None = None, structured: bool = True, reask: bool = True,
                  tile_px: int = 224, max_crops_per_grid: int = 48, crop_pad: float = 0.05):
         from vlmgloc.perception.vlm.prompts import load_prompt, response_schema
@@ -167,7 +168,8 @@ class ImageAnnotator:
         if isinstance(image, (bytes, bytearray, memoryview)):
             with Image.open(io.BytesIO(bytes(image))) as opened:
                 image = opened.convert("RGB")
-        detections = self.detector.detect(image, key=key)  # type: ignore[union-attr]
+        assert self.detector is not None  # __init__ refuses the grocery domain without one
+        detections = self.detector.detect(image, key=key)
         if not detections:
             return ImageAnnotation(GroceryAnnotation((), suitable_for_localization=False), "ok", {"crops": 0})
         grids = compose_grids(image, [d.box for d in detections], tile_px=self.tile_px,

@@ -18,13 +18,16 @@ import math
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING
 
 from vlmgloc.config import PerceptionConfig
 from vlmgloc.errors import AnnotationError
-from vlmgloc.perception.annotations import PERM_TAGS, Annotation, GroceryAnnotation, LabAnnotation
+from vlmgloc.perception.annotations import PERM_TAGS, Annotation, Box, GroceryAnnotation, LabAnnotation
 from vlmgloc.perception.classes import grocery_category_of, lab_class_of
 from vlmgloc.perception.filtering import filter_annotation
+
+if TYPE_CHECKING:
+    from vlmgloc.data import CameraModel
 
 __all__ = [
     "SceneItem",
@@ -70,7 +73,7 @@ def item_string(item: SceneItem, include_perm_tags: bool = True) -> str:
     return text
 
 
-def _bearing(camera: Any, box: Any) -> float | None:
+def _bearing(camera: CameraModel | None, box: Box | None) -> float | None:
     if camera is None or box is None:
         return None
     value = float(camera.bearing_of_box(box))
@@ -91,7 +94,7 @@ def range_of_depth(depth: float | None, bearing: float | None) -> float | None:
     return float(depth) / max(math.cos(bearing), 1e-3)
 
 
-def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: Any = None) -> list[SceneItem]:
+def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: CameraModel | None = None) -> list[SceneItem]:
     """The items of an (already filtered) annotation, in annotation order.
 
     ``camera`` (a :class:`vlmgloc.data.CameraModel`) gives each boxed item its bearing. Items whose
@@ -162,7 +165,8 @@ def parse_scene_string(text: str) -> list[SceneItem]:
     return items
 
 
-def scene_string_from_annotation(annotation: Annotation, perception_cfg: PerceptionConfig, camera: Any = None) -> str:
+def scene_string_from_annotation(annotation: Annotation, perception_cfg: PerceptionConfig,
+                                 camera: CameraModel | None = None) -> str:
     """Filter, list and join in one call: the scene string of one frame's annotation."""
     items = scene_items(filter_annotation(annotation, perception_cfg), perception_cfg, camera)
     return scene_string(

@@ -89,7 +89,7 @@ def resolve_camera_visibility(config: SemanticMapConfig, camera: CameraModel | N
     """
     data_fov = camera_fov_deg(camera) if camera is not None else None
     data_range = camera.max_range_m if camera is not None and "max_range_m" in camera.model_fields_set else None
-    if camera is not None and abs(data_fov - camera.hfov_deg) > _FOV_TOLERANCE_DEG:  # type: ignore[operator]
+    if camera is not None and data_fov is not None and abs(data_fov - camera.hfov_deg) > _FOV_TOLERANCE_DEG:
         log.warning("dataset camera: hfov_deg %.1f disagrees with its intrinsics (fx %.1f, cx %.1f, width %d "
                     "span %.1f deg); the map uses the intrinsics' %.1f deg, as bearings do", camera.hfov_deg,
                     camera.fx, camera.cx, camera.width, data_fov, data_fov)

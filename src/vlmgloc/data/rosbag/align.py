@@ -149,6 +149,31 @@ class Plan:
     tolerances: dict[str, float]
     rates_hz: dict[str, float]
 
+    def depth_ordinal(self, k: int) -> int:
+        """The depth message of reference message ``k``: itself when depth is the reference, else its match."""
+        if self.reference == "depth":
+            return int(self.order[k])
+        if self.depth_pick is None:
+            raise ValueError("the plan has no depth stream")
+        return int(self.depth_pick[k])
+
+    def depth_motion_at(self, k: int) -> NDArray[np.float64]:
+        """The robot's motion from reference message ``k`` to its depth image (zero when depth is the reference)."""
+        if self.reference == "depth":
+            return np.zeros(3)
+        if self.depth_motion is None:
+            raise ValueError("the plan has no depth motion (no depth scans asked for)")
+        return self.depth_motion[k]
+
+    def scan_match(self, k: int) -> tuple[int, NDArray[np.float64]]:
+        """(scan message, the robot's motion from reference message ``k`` to it): the reference itself when
+        scans are the reference."""
+        if self.reference == "scan":
+            return int(self.order[k]), np.zeros(3)
+        if self.scan_pick is None or self.scan_motion is None:
+            raise ValueError("the plan has no scan stream")
+        return int(self.scan_pick[k]), self.scan_motion[k]
+
 
 def tolerance(options: BagImportOptions, *streams: Stream | None) -> float:
     if options.sync_tolerance_s is not None:

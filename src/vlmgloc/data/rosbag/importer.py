@@ -191,7 +191,8 @@ def _ground_truth(first: FirstPass, topics: BagTopics, options: BagImportOptions
         tol = tolerance(options, stream)
         poses, ok = interpolate_poses(gt_t[keep], poses[keep], t, tol, options.max_gap_s)
         return poses, ok, f"'{topics.gt}'"
-    parent, child = options.gt_frames  # type: ignore[misc]
+    assert options.gt_frames is not None  # the one source left (checked above)
+    parent, child = options.gt_frames
     tol = options.sync_tolerance_s if options.sync_tolerance_s is not None else 0.5 * ref_period
     try:
         poses, ok = first.tree.planar_poses(parent, child, t, tol, options.max_gap_s)
@@ -387,8 +388,7 @@ def _frames(reader: Any, first: FirstPass, topics: BagTopics, plan: Plan, mounts
         chosen = {int(plan.order[k]): f"{i:06d}" for i, k in enumerate(plan.selected)}
         image_files = _write_pixels(reader, topics.image, "image", chosen, folder / "images", label)
     if depth_stream is not None and topics.depth is not None:
-        picks = plan.order if plan.reference == "depth" else plan.depth_pick
-        chosen = {int(picks[k]): f"{i:06d}" for i, k in enumerate(plan.selected)}  # type: ignore[index]
+        chosen = {plan.depth_ordinal(k): f"{i:06d}" for i, k in enumerate(plan.selected)}
         info = first.cameras[first.depth_info][0] if first.depth_info in first.cameras else camera
         optical = mounts.depth_optical or Transform(rotation=OPTICAL_IN_BODY)
 
@@ -398,7 +398,7 @@ def _frames(reader: Any, first: FirstPass, topics: BagTopics, plan: Plan, mounts
             if depth.shape != (info.height, info.width):
                 raise ValueError(f"depth image is {depth.shape[1]}x{depth.shape[0]}, but its camera info says "
                                  f"{info.width}x{info.height}")
-            fx, fy, cx, cy = (float(v) for v in (info.fx, info.fy, info.cx, info.cy))  # type: ignore[arg-type]
+            fx, fy, cx, cy = (float(v) for v in info.intrinsics())
             depth_scans[ordinal] = depth_to_scan(depth, fx, fy, cx, cy, optical.rotation, optical.translation,
                                                  options.depth_slice)
 
@@ -408,21 +408,18 @@ def _frames(reader: Any, first: FirstPass, topics: BagTopics, plan: Plan, mounts
     for k in plan.selected:
         frame: dict[str, Any] = {"t": float(plan.t[k]), "odom": [float(v) for v in plan.odom[k]]}
         if depth_scan and depth_stream is not None:
-            ordinal = int(plan.order[k]) if plan.reference == "depth" else int(plan.depth_pick[k])  # type: ignore[index]
-            scan, camera_mount = depth_scans[ordinal]
-            motion = np.zeros(3) if plan.reference == "depth" else plan.depth_motion[k]  # type: ignore[index]
+            scan, camera_mount = depth_scans[plan.depth_ordinal(k)]
+            motion = plan.depth_motion_at(k)
             frame["scan"] = _with_mount(scan, se2_compose(motion, camera_mount))
         elif scan_stream is not None and scan_stream.items:
-            if plan.reference == "scan":
-                scan, motion = scan_stream.items[int(plan.order[k])], np.zeros(3)
-            else:
-                scan, motion = scan_stream.items[int(plan.scan_pick[k])], plan.scan_motion[k]  # type: ignore[index]
+            ordinal, motion = plan.scan_match(k)
+            scan = scan_stream.items[ordinal]
             scan = flip_scan(scan) if mounts.laser_flipped else scan
             frame["scan"] = _with_mount(scan, se2_compose(motion, laser))
         if topics.image is not None:
             frame["image"] = image_files[int(plan.order[k])]
         if depth_stream is not None:
-            frame["depth"] = depth_files[int(plan.order[k]) if plan.reference == "depth" else int(plan.depth_pick[k])]  # type: ignore[index]
+            frame["depth"] = depth_files[plan.depth_ordinal(k)]
         frames.append(frame)
     return frames
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,9 +45,9 @@ class Transform:
     rotation: NDArray[np.float64] = field(default_factory=lambda: np.eye(3))
 
     @classmethod
-    def from_msg(cls, transform: object) -> Transform:
-        """From a ``geometry_msgs/Transform``."""
-        t, q = transform.translation, transform.rotation  # type: ignore[attr-defined]
+    def from_msg(cls, transform: Any) -> Transform:
+        """From a ``geometry_msgs/Transform`` (a deserialized rosbags message)."""
+        t, q = transform.translation, transform.rotation
         return cls(np.array([float(t.x), float(t.y), float(t.z)]), quaternion_matrix((q.x, q.y, q.z, q.w)))
 
     def compose(self, other: Transform) -> Transform:
