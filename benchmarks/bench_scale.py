@@ -5,10 +5,18 @@ For each K: the simulated store (``vlmgloc simulate --domain grocery --scale K``
 (``ru_maxrss``), the map's size (cells, distinct strings, MB in memory and on disk), proposal time
 for the filter's top-K query (numpy over all cells, faiss exact over the distinct strings, faiss HNSW
 and IVF with their top-K recall against exact), and an evaluation of the vlmgloc localizer on the first
-``--trajectories`` test trajectories (global / tracking success, cached particle-filter Hz).
+``--trajectories`` test trajectories (global / tracking success, cached particle-filter Hz), which
+reuses the map just built (``EvaluationRequest.semantic_map``) and runs only the recommended
+``vlmgloc`` row (no paper operating point).
 
     .venv/bin/python benchmarks/bench_scale.py [--scales 1,2,4] [--trajectories 4] [--runs 1]
-        [--encoder hashing|minilm] [--data DIR] [--plot docs/img/scale.png]
+        [--encoder hashing|minilm] [--data DIR] [--plot docs/img/scale.png] [--json rows.json]
+
+Besides wall seconds, each row has the build's CPU seconds (``time.process_time``, all threads) and the
+1-minute load average when the K began and ended: on a shared machine the wall time is mostly waiting
+for a core, the CPU seconds are what the work costs. ``--json`` keeps every finished row (written after
+each K, so a run stopped at a larger K keeps the smaller ones) and skips the K already in it on a rerun;
+the table and the plot are made from all of its rows.
 
 The default encoder is the hashing test encoder, because MiniLM at K = 4 means about 15x the default
 store's strings (minutes to hours on a busy 2-core CPU: see benchmarks/bench_encoder.py for strings/s);
@@ -120,9 +128,10 @@ def measure_one(folder: Path, encoder_name: str, trajectories: int, runs: int, o
         config.encoder.model = "hashing"
     encoder = load_encoder(config.encoder)
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    started = time.perf_counter()
+    load_start = os.getloadavg()[0]
+    started, cpu_started = time.perf_counter(), time.process_time()
     semantic_map = build_semantic_map(dataset, config, encoder, progress=False)
-    build_s = time.perf_counter() - started
+    build_s, build_cpu_s = time.perf_counter() - started, time.process_time() - cpu_started
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     map_dir = semantic_map.save(out / "semantic_map")
     disk_mb = sum(p.stat().st_size for p in map_dir.iterdir()) / 1e6
@@ -135,19 +144,55 @@ def measure_one(folder: Path, encoder_name: str, trajectories: int, runs: int, o
     queries = [o.embedding for o in builder.build_observations(frames)
                if o is not None and o.embedding is not None and np.any(o.embedding)][:30]
     proposal = proposal_times(semantic_map, queries, config.semantic.top_k)
+    started = time.perf_counter()
     result = evaluate(EvaluationRequest(dataset=folder, out_dir=out / "evaluation", methods=("vlmgloc",), runs=runs,
-                                        trajectories=trajectories, config=config, workers=1, tune_fcs=False,
-                                        plots=False, progress=False))
+                                        trajectories=trajectories, config=config, paper=False, workers=1,
+                                        tune_fcs=False, plots=False, progress=False, semantic_map=map_dir))
+    evaluation_s = time.perf_counter() - started
+    hz = result.results["runtime"].get("pf_hz_by_method", {}).get("vlmgloc")
     method = result.results["methods"]["vlmgloc"]
     return {
         "free m2": round(free_m2), "cells": semantic_map.n_cells, "landmarks": len(semantic_map.landmarks),
-        "strings": len(semantic_map.strings) - 1, "build s": round(build_s, 1), "peak MB": round(peak_mb),
+        "strings": len(semantic_map.strings) - 1, "build s": round(build_s, 1), "build cpu s": round(build_cpu_s, 1),
+        "peak MB": round(peak_mb),
         "baseline MB": round(base_rss / 1024.0), "map MB (memory)": round(memory_mb, 1), "map MB (disk)": round(disk_mb, 1),
         **{key: round(value, 3) for key, value in proposal.items()},
-        "filter Hz": result.results["runtime"].get("pf_hz_by_method", {}).get("vlmgloc"),
+        "filter Hz": None if hz is None else round(hz, 1),
         "global success": method["global_success"], "tracking success": method["tracking_success"],
-        "runs": method.get("runs"),
+        "runs": method.get("runs"), "evaluation s": round(evaluation_s, 1),
+        "peak MB (whole run)": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0),
+        "load start": round(load_start, 1), "load end": round(os.getloadavg()[0], 1),
     }
+
+
+def read_rows(path: Path | None) -> dict[int, dict]:
+    """The rows kept in ``path`` by K (none when there is no such file)."""
+    if path is None or not path.is_file():
+        return {}
+    try:
+        return {int(k): row for k, row in json.loads(path.read_text()).items()}
+    except (ValueError, AttributeError) as error:
+        raise SystemExit(f"{path}: not a bench_scale rows file ({error})") from None
+
+
+def write_rows(path: Path | None, rows: dict[int, dict]) -> None:
+    """Replace ``path`` with all rows (through a temporary file: a kill never leaves half a file)."""
+    if path is None:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps({str(k): rows[k] for k in sorted(rows)}, indent=1) + "\n")
+    partial.replace(path)
+
+
+def markdown_table(rows: dict[int, dict]) -> str:
+    """Every column of every row, in K order; a column a row lacks (an older rows file) reads "-"."""
+    keys: list[str] = []
+    for k in sorted(rows):
+        keys += [key for key in rows[k] if key not in keys]
+    lines = ["| " + " | ".join(["K"] + keys) + " |", "|" + "---|" * (len(keys) + 1)]
+    lines += ["| " + " | ".join([str(k)] + [str(rows[k].get(key, "-")) for key in keys]) + " |" for k in sorted(rows)]
+    return "\n".join(lines)
 
 
 def plot(rows: dict[int, dict], path: Path) -> Path:
@@ -159,7 +204,9 @@ def plot(rows: dict[int, dict], path: Path) -> Path:
     ks = sorted(rows)
     area = [rows[k]["free m2"] for k in ks]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    axes[0].plot(area, [rows[k]["build s"] for k in ks], "o-", label="map build (s)")
+    axes[0].plot(area, [rows[k]["build s"] for k in ks], "o-", label="map build, wall (s)")
+    if all("build cpu s" in rows[k] for k in ks):
+        axes[0].plot(area, [rows[k]["build cpu s"] for k in ks], "^-", label="map build, CPU (s)")
     axes[0].plot(area, [rows[k]["peak MB"] / 1000 for k in ks], "s-", label="peak memory (GB)")
     axes[0].set_xlabel("free floor area (m²)")
     axes[0].legend()
@@ -189,6 +236,8 @@ def main() -> int:
     parser.add_argument("--encoder", default="hashing", choices=["hashing", "minilm"])
     parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "vlmgloc-bench-scale")
     parser.add_argument("--plot", type=Path, default=None, help="write the cost-vs-area figure here")
+    parser.add_argument("--json", type=Path, default=None,
+                        help="keep the rows here (written after each K; K already in it are not rerun)")
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
 
@@ -197,8 +246,12 @@ def main() -> int:
         out = Path(tempfile.mkdtemp(prefix=f"bench-scale-k{args.one}-"))
         print(json.dumps(measure_one(folder, args.encoder, args.trajectories, args.runs, out)))
         return 0
-    rows: dict[int, dict] = {}
+    rows = read_rows(args.json)
+    failed = False
     for k in [int(s) for s in args.scales.split(",") if s.strip()]:
+        if k in rows:
+            print(f"K = {k}: kept from {args.json}", flush=True)
+            continue
         simulated(args.data, k, args.trajectories)  # in this process: its memory is not the build's
         command = [sys.executable, __file__, "--one", str(k), "--trajectories", str(args.trajectories),
                    "--runs", str(args.runs), "--encoder", args.encoder, "--data", str(args.data)]
@@ -206,18 +259,17 @@ def main() -> int:
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode != 0:
             print(f"K = {k} failed:\n{done.stderr[-3000:]}")
-            return 1
+            failed = True
+            break
         rows[k] = json.loads(done.stdout.strip().splitlines()[-1])
+        write_rows(args.json, rows)
         print(f"K = {k}: {rows[k]} ({time.perf_counter() - started:.0f} s)", flush=True)
-    keys = list(next(iter(rows.values())))
-    print(f"\nencoder {args.encoder}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores\n")
-    print("| " + " | ".join(["K"] + keys) + " |")
-    print("|" + "---|" * (len(keys) + 1))
-    for k, row in rows.items():
-        print("| " + " | ".join([str(k)] + [str(row[key]) for key in keys]) + " |")
-    if args.plot is not None:
-        print(f"plot: {plot(rows, args.plot)}")
-    return 0
+    if rows:
+        print(f"\nencoder {args.encoder}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores\n")
+        print(markdown_table(rows))
+        if args.plot is not None:
+            print(f"plot: {plot(rows, args.plot)}")
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
