@@ -198,3 +198,47 @@ def test_extrinsics_are_optional_and_give_scans_their_mount(tmp_path):
     (root / "dataset.yaml").write_text(yaml.safe_dump(bad))
     with pytest.raises(DatasetError, match="extrinsics.laser: x must be finite"):
         Dataset.open(root)
+
+
+def _nested(depth: int, leaf: object = 1) -> object:
+    """A value ``depth`` levels of alternating lists and objects deep around ``leaf``."""
+    value = leaf
+    for level in range(depth):
+        value = [value] if level % 2 else {"k": value}
+    return value
+
+
+def _random_json(rng: np.random.Generator, depth: int = 0) -> object:
+    """A random JSON value whose strings are full of brackets, quotes and backslashes."""
+    kind = rng.integers(0, 4 if depth < 6 else 2)
+    if kind == 0:
+        return float(rng.normal())
+    if kind == 1:
+        return "".join(rng.choice(list('ab[]{}"\\ ,:'), size=int(rng.integers(0, 8))))
+    children = [_random_json(rng, depth + 1) for _ in range(int(rng.integers(0, 4)))]
+    return children if kind == 2 else {f"k{i}]{{": c for i, c in enumerate(children)}
+
+
+def test_text_nesting_is_the_decoded_nesting():
+    """The text-level depth (the reader's fast path) equals the walk's over decoded values, strings with
+    brackets, quotes and escapes included, so skipping the walk when the text is shallow changes nothing."""
+    from vlmgloc.data.dataset import _nesting_exceeds, _text_nesting
+
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        value = _random_json(rng)
+        depth = _text_nesting(json.dumps(value))
+        wrapped = [value]  # the reader walks a list of the frame's values: the frame itself is level 1
+        assert not _nesting_exceeds(wrapped, depth + 1)
+        assert depth == 0 or _nesting_exceeds(wrapped, depth)
+    assert _text_nesting(json.dumps({"a": "]]]]", "b": _nested(5)})) == 6
+
+
+def test_deeply_nested_frames_are_skipped_even_behind_closing_brackets_in_strings(tmp_path, caplog):
+    ds = make_dataset(tmp_path / "ds")
+    deep = frame(0.1, annotation={"objects": [{"label": "]]]]}}}}" * 20, "box": [1, 2, 3, 4], "x": _nested(70)}]})
+    lines = [json.dumps(frame(0.0)), json.dumps(deep), json.dumps(frame(0.2, annotation={"objects": [], "x": _nested(55)}))]
+    write_lines(tmp_path / "ds/sequences/test_00/frames.jsonl", lines)
+    report = validate_dataset(tmp_path / "ds")
+    assert [(p.line, "nested more than 64 levels deep" in p.message) for p in report.problems] == [(2, True)]
+    assert [f.t for f in ds.sequence("test_00").frames()] == [0.0, 0.2]

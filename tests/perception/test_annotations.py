@@ -130,3 +130,11 @@ def test_lab_blur_flag_is_written_only_when_set() -> None:
     assert data["objects"][0]["is_blurry"] is True and "is_blurry" not in data["objects"][1]
     assert "box" not in data["objects"][1]
     assert annotation_from_dict(data, "lab") == annotation
+
+
+def test_clean_text_keeps_numbers_of_equal_hash_apart():
+    """``_clean_text`` caches strings only: 1, 1.0 and True hash alike but read differently."""
+    from vlmgloc.perception.annotations import _clean_text
+
+    assert [_clean_text(v) for v in (1, 1.0, True, "1", " 1 ", "null", "  Aashirvaad\tAtta ")] == \
+        ["1", "1.0", None, "1", "1", None, "Aashirvaad Atta"]

@@ -168,3 +168,10 @@ def test_parse_scene_string_reads_back_what_scene_string_wrote():
     assert parse_scene_string("") == []
     untagged = parse_scene_string("red banner; grey cabinet")
     assert [(i.text, i.perm) for i in untagged] == [("red banner", None), ("grey cabinet", None)]
+
+
+def test_normalize_item_text_of_non_strings_and_repeats():
+    from vlmgloc.perception.scene import normalize_item_text
+
+    assert normalize_item_text(12) == "12" and normalize_item_text(12.5) == "12.5"
+    assert [normalize_item_text(" - red  chair; left. ") for _ in range(2)] == ["red chair, left"] * 2

@@ -189,3 +189,43 @@ def test_camera_mount_places_detections_from_the_camera():
     np.testing.assert_allclose(mounted.xy, plain.xy, atol=1e-9)
     unmounted = detections_from_frames(moved, CAMERA, "lab", PerceptionConfig())
     assert np.abs(unmounted.xy - plain.xy).max() > 0.1
+
+
+def _reference_clusters(detections: Detections, group: np.ndarray, radius: float, merge: bool) -> np.ndarray:
+    """The cluster numbering as fusion computed it before singleton groups were skipped: every group visited."""
+    from vlmgloc.semantic.landmarks import _merge_by_extent, _split_component
+
+    order = np.argsort(group, kind="stable")
+    cluster = np.empty(group.shape[0], dtype=np.int64)
+    n_clusters = 0
+    for members in np.split(order, np.flatnonzero(np.diff(group[order])) + 1):
+        sub = _split_component(detections.xy[members], radius) if members.size > 1 else np.zeros(1, np.int64)
+        if merge and sub.max() > 0:
+            sub = _merge_by_extent(detections.xy[members], detections.widths[members], detections.frames[members],
+                                   sub, radius)
+        cluster[members] = n_clusters + sub
+        n_clusters += int(sub.max()) + 1
+    return cluster
+
+
+@pytest.mark.parametrize("merge", [False, True])
+def test_clusters_of_groups_number_clusters_as_visiting_every_group(merge):
+    """Groups of one detection interleaved with groups that split (and merge by extent) get the same
+    cluster numbers as the visit of every group, so the landmarks and their order are unchanged."""
+    from vlmgloc.semantic.landmarks import _clusters_of_groups
+
+    rng = np.random.default_rng(5)
+    n = 400
+    centres = rng.uniform(0, 20, size=(60, 2))
+    group = rng.integers(0, 60, size=n)
+    xy = centres[group] + rng.normal(scale=0.6, size=(n, 2))
+    group[rng.random(n) < 0.3] = -1
+    singles = np.flatnonzero(group < 0)
+    group[singles] = 60 + np.arange(singles.size)  # groups of one, numbered among the others
+    group = np.unique(group, return_inverse=True)[1].ravel().astype(np.int64)
+    det = Detections(xy, ["white shelf"] * n, [None] * n, [None] * n, rng.integers(0, 150, size=n),
+                     np.zeros(n, dtype=np.int64), "lab", widths=rng.uniform(0.2, 2.0, size=n))
+    cluster, n_clusters = _clusters_of_groups(det, group, int(group.max()) + 1, 0.75, merge)
+    expected = _reference_clusters(det, group, 0.75, merge)
+    np.testing.assert_array_equal(cluster, expected)
+    assert n_clusters == int(expected.max()) + 1 and n_clusters > int(group.max()) + 1  # some groups split

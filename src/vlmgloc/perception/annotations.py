@@ -20,6 +20,7 @@ import logging
 import math
 import re
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal
 
@@ -216,6 +217,12 @@ def _clean_text(value: Any) -> str | None:
             return None
     if not isinstance(value, str):
         return None
+    return _clean_string(value)
+
+
+@lru_cache(maxsize=1 << 16)
+def _clean_string(value: str) -> str | None:
+    """:func:`_clean_text` of a string (cached: a mapping run repeats its names, brands and ids)."""
     text = " ".join(strip_control(value).split())
     return None if text.lower() in _NULL_WORDS else text
 

@@ -9,6 +9,7 @@ matched on lower-cased, singularized word tokens, so it is deterministic and dep
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 
 from vlmgloc.categories import Domain
 from vlmgloc.errors import AnnotationError
@@ -168,6 +169,7 @@ def _strip_tag(label: str) -> str:
     return re.sub(r"^\s*\[[^\]]*\]\s*", "", label)
 
 
+@lru_cache(maxsize=1 << 16)
 def lab_class_of(label: str | None) -> str | None:
     """The generic lab class of a free-text label, or None.
 
@@ -187,6 +189,7 @@ def lab_class_of(label: str | None) -> str | None:
     return all_matches[0][2] if all_matches else None
 
 
+@lru_cache(maxsize=1 << 16)
 def grocery_category_of(text: str | None) -> str | None:
     """One of :data:`GROCERY_CATEGORIES` for a VLM category string, or None.
 

@@ -18,6 +18,7 @@ import math
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 from vlmgloc.config import PerceptionConfig
@@ -61,7 +62,13 @@ class SceneItem:
 
 def normalize_item_text(text: str) -> str:
     """Collapse whitespace, turn ``;`` into ``,`` (``;`` separates items), trim edge punctuation."""
-    collapsed = " ".join(str(text).replace(";", ",").split())
+    return _normalized(text) if type(text) is str else _normalized.__wrapped__(str(text))
+
+
+@lru_cache(maxsize=1 << 16)
+def _normalized(text: str) -> str:
+    """:func:`normalize_item_text` of a ``str`` (cached: map building normalizes the same texts again and again)."""
+    collapsed = " ".join(text.replace(";", ",").split())
     return _LEADING.sub("", _TRAILING.sub("", collapsed))
 
 

@@ -437,6 +437,33 @@ def _merge_by_extent(xy: NDArray[np.float64], widths: NDArray[np.float64], frame
     return relabel.ravel().astype(np.int64)[cluster]
 
 
+def _clusters_of_groups(detections: Detections, group: NDArray[np.int64], n_groups: int, radius: float,
+                        merge_by_extent: bool) -> tuple[NDArray[np.int64], int]:
+    """Cluster of each detection and the cluster count: each linked group split (and merged by extent).
+
+    Clusters are numbered group by group (groups in id order, a group's own clusters from 0); a group
+    of one detection is one cluster and needs no work, so only the larger groups are visited.
+    """
+    order = np.argsort(group, kind="stable")
+    sizes = np.bincount(group, minlength=n_groups)
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    n_sub = np.ones(n_groups, dtype=np.int64)
+    subs: dict[int, NDArray[np.int64]] = {}
+    for g in np.flatnonzero(sizes > 1).tolist():
+        members = order[starts[g]:starts[g + 1]]
+        sub = _split_component(detections.xy[members], radius)
+        if merge_by_extent and sub.max() > 0:
+            sub = _merge_by_extent(detections.xy[members], detections.widths[members], detections.frames[members],
+                                   sub, radius)
+        subs[g] = sub
+        n_sub[g] = int(sub.max()) + 1
+    first_cluster = np.cumsum(n_sub) - n_sub
+    cluster = first_cluster[group].astype(np.int64)
+    for g, sub in subs.items():
+        cluster[order[starts[g]:starts[g + 1]]] += sub
+    return cluster, int(n_sub.sum())
+
+
 def _robust_centre(xy: NDArray[np.float64], radius: float) -> NDArray[np.float64]:
     """Mean of the points within ``radius`` of the coordinate-wise median (the median if none)."""
     centre = np.median(xy, axis=0)
@@ -507,17 +534,8 @@ def fuse_detections_with_members(detections: Detections, cfg: SemanticMapConfig,
     graph = sparse.coo_matrix((np.ones(int(keep.sum())), (a[keep], b[keep])), shape=(n, n))
     n_groups, group = connected_components(graph, directed=False)
 
-    order = np.argsort(group, kind="stable")
-    bounds = np.flatnonzero(np.diff(group[order])) + 1
-    cluster = np.empty(n, dtype=np.int64)
-    n_clusters = 0
-    for members in np.split(order, bounds):
-        sub = _split_component(detections.xy[members], radius) if members.size > 1 else np.zeros(1, np.int64)
-        if (cfg.merge_by_extent if merge_by_extent is None else merge_by_extent) and sub.max() > 0:
-            sub = _merge_by_extent(detections.xy[members], detections.widths[members], detections.frames[members],
-                                   sub, radius)
-        cluster[members] = n_clusters + sub
-        n_clusters += int(sub.max()) + 1
+    cluster, n_clusters = _clusters_of_groups(
+        detections, group, n_groups, radius, cfg.merge_by_extent if merge_by_extent is None else merge_by_extent)
     # sightings = distinct frames per cluster; only clusters with enough of them become landmarks
     frame_pairs = np.unique(cluster * (int(detections.frames.max()) + 1) + detections.frames)
     n_frames_of = np.bincount(frame_pairs // (int(detections.frames.max()) + 1), minlength=n_clusters)
