@@ -11,6 +11,7 @@ reuses the map just built (``EvaluationRequest.semantic_map``) and runs only the
 
     .venv/bin/python benchmarks/bench_scale.py [--scales 1,2,4] [--trajectories 4] [--runs 1]
         [--encoder hashing|minilm] [--data DIR] [--plot docs/img/scale.png] [--json rows.json]
+        [--no-evaluation]
 
 Besides wall seconds, each row has the build's CPU seconds (``time.process_time``, all threads) and the
 1-minute load average when the K began and ended: on a shared machine the wall time is mostly waiting
@@ -113,8 +114,9 @@ def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str,
     return out
 
 
-def measure_one(folder: Path, encoder_name: str, trajectories: int, runs: int, out: Path) -> dict:
-    """Everything for one store, in this (fresh) process."""
+def measure_one(folder: Path, encoder_name: str, trajectories: int, runs: int, out: Path,
+                evaluation: bool = True) -> dict:
+    """Everything for one store, in this (fresh) process (``evaluation=False``: map build and proposal only)."""
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
     from vlmgloc.eval.experiment import EvaluationRequest, evaluate
@@ -144,6 +146,15 @@ def measure_one(folder: Path, encoder_name: str, trajectories: int, runs: int, o
     queries = [o.embedding for o in builder.build_observations(frames)
                if o is not None and o.embedding is not None and np.any(o.embedding)][:30]
     proposal = proposal_times(semantic_map, queries, config.semantic.top_k)
+    row = {
+        "free m2": round(free_m2), "cells": semantic_map.n_cells, "landmarks": len(semantic_map.landmarks),
+        "strings": len(semantic_map.strings) - 1, "build s": round(build_s, 1), "build cpu s": round(build_cpu_s, 1),
+        "peak MB": round(peak_mb),
+        "baseline MB": round(base_rss / 1024.0), "map MB (memory)": round(memory_mb, 1), "map MB (disk)": round(disk_mb, 1),
+        **{key: round(value, 3) for key, value in proposal.items()},
+    }
+    if not evaluation:
+        return {**row, "load start": round(load_start, 1), "load end": round(os.getloadavg()[0], 1)}
     started = time.perf_counter()
     result = evaluate(EvaluationRequest(dataset=folder, out_dir=out / "evaluation", methods=("vlmgloc",), runs=runs,
                                         trajectories=trajectories, config=config, paper=False, workers=1,
@@ -152,11 +163,7 @@ def measure_one(folder: Path, encoder_name: str, trajectories: int, runs: int, o
     hz = result.results["runtime"].get("pf_hz_by_method", {}).get("vlmgloc")
     method = result.results["methods"]["vlmgloc"]
     return {
-        "free m2": round(free_m2), "cells": semantic_map.n_cells, "landmarks": len(semantic_map.landmarks),
-        "strings": len(semantic_map.strings) - 1, "build s": round(build_s, 1), "build cpu s": round(build_cpu_s, 1),
-        "peak MB": round(peak_mb),
-        "baseline MB": round(base_rss / 1024.0), "map MB (memory)": round(memory_mb, 1), "map MB (disk)": round(disk_mb, 1),
-        **{key: round(value, 3) for key, value in proposal.items()},
+        **row,
         "filter Hz": None if hz is None else round(hz, 1),
         "global success": method["global_success"], "tracking success": method["tracking_success"],
         "runs": method.get("runs"), "evaluation s": round(evaluation_s, 1),
@@ -215,8 +222,11 @@ def plot(rows: dict[int, dict], path: Path) -> Path:
     axes[1].set_xlabel("free floor area (m²)")
     axes[1].set_ylabel("top-K proposal query (ms)")
     axes[1].legend()
-    axes[2].plot(area, [100 * (rows[k]["global success"] or 0) for k in ks], "o-", label="global success %")
-    axes[2].plot(area, [100 * (rows[k]["tracking success"] or 0) for k in ks], "s-", label="tracking success %")
+    evaluated = [k for k in ks if rows[k].get("global success") is not None]
+    evaluated_area = [rows[k]["free m2"] for k in evaluated]
+    axes[2].plot(evaluated_area, [100 * rows[k]["global success"] for k in evaluated], "o-", label="global success %")
+    axes[2].plot(evaluated_area, [100 * (rows[k]["tracking success"] or 0) for k in evaluated], "s-",
+                 label="tracking success %")
     axes[2].set_xlabel("free floor area (m²)")
     axes[2].set_ylim(0, 100)
     axes[2].legend()
@@ -238,13 +248,16 @@ def main() -> int:
     parser.add_argument("--plot", type=Path, default=None, help="write the cost-vs-area figure here")
     parser.add_argument("--json", type=Path, default=None,
                         help="keep the rows here (written after each K; K already in it are not rerun)")
+    parser.add_argument("--no-evaluation", action="store_true",
+                        help="map build and proposal only (no localization runs: no filter Hz or success)")
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
 
     if args.one is not None:
         folder = simulated(args.data, args.one, args.trajectories)
         out = Path(tempfile.mkdtemp(prefix=f"bench-scale-k{args.one}-"))
-        print(json.dumps(measure_one(folder, args.encoder, args.trajectories, args.runs, out)))
+        print(json.dumps(measure_one(folder, args.encoder, args.trajectories, args.runs, out,
+                                     evaluation=not args.no_evaluation)))
         return 0
     rows = read_rows(args.json)
     failed = False
@@ -255,6 +268,7 @@ def main() -> int:
         simulated(args.data, k, args.trajectories)  # in this process: its memory is not the build's
         command = [sys.executable, __file__, "--one", str(k), "--trajectories", str(args.trajectories),
                    "--runs", str(args.runs), "--encoder", args.encoder, "--data", str(args.data)]
+        command += ["--no-evaluation"] if args.no_evaluation else []
         started = time.perf_counter()
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode != 0:
