@@ -210,28 +210,28 @@ def plot(rows: dict[int, dict], path: Path) -> Path:
 
     ks = sorted(rows)
     area = [rows[k]["free m2"] for k in ks]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    axes[0].plot(area, [rows[k]["build s"] for k in ks], "o-", label="map build, wall (s)")
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
+    axes[0].plot(area, [rows[k]["build s"] for k in ks], "o-", label="wall")
     if all("build cpu s" in rows[k] for k in ks):
-        axes[0].plot(area, [rows[k]["build cpu s"] for k in ks], "^-", label="map build, CPU (s)")
-    axes[0].plot(area, [rows[k]["peak MB"] / 1000 for k in ks], "s-", label="peak memory (GB)")
-    axes[0].set_xlabel("free floor area (m²)")
-    axes[0].legend()
+        axes[0].plot(area, [rows[k]["build cpu s"] for k in ks], "^-", label="CPU")
+    axes[0].set_ylabel("semantic-map build (s)")
+    axes[1].plot(area, [rows[k]["peak MB"] / 1000 for k in ks], "s-", label="peak RSS of the build")
+    axes[1].set_ylabel("memory (GB)")
     for key in ("numpy ms", "faiss exact ms", "faiss hnsw ms", "faiss ivf ms"):
-        axes[1].plot(area, [rows[k][key] for k in ks], "o-", label=key.replace(" ms", ""))
-    axes[1].set_xlabel("free floor area (m²)")
-    axes[1].set_ylabel("top-K proposal query (ms)")
-    axes[1].legend()
+        axes[2].plot(area, [rows[k][key] for k in ks], "o-", label=key.replace(" ms", ""))
+    axes[2].set_ylabel("top-K proposal query (ms)")
     evaluated = [k for k in ks if rows[k].get("global success") is not None]
     evaluated_area = [rows[k]["free m2"] for k in evaluated]
-    axes[2].plot(evaluated_area, [100 * rows[k]["global success"] for k in evaluated], "o-", label="global success %")
-    axes[2].plot(evaluated_area, [100 * (rows[k]["tracking success"] or 0) for k in evaluated], "s-",
+    axes[3].plot(evaluated_area, [100 * rows[k]["global success"] for k in evaluated], "o", ms=9,
+                 label="global success %")
+    axes[3].plot(evaluated_area, [100 * (rows[k]["tracking success"] or 0) for k in evaluated], "s",
                  label="tracking success %")
-    axes[2].set_xlabel("free floor area (m²)")
-    axes[2].set_ylim(0, 100)
-    axes[2].legend()
+    axes[3].set_ylim(0, 105)
     for ax in axes:
+        ax.set_xlabel("free floor area (m²)")
+        ax.set_xlim(0, 1.1 * max(area))
         ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
