@@ -47,9 +47,10 @@ demo-quick: $(STAMP)
 test: $(STAMP) lint system-deps
 	$(PY) -m pytest -q -n 2 -p no:cacheprovider tests
 
-# ruff (pyflakes, isort, bugbear, pyupgrade) and mypy (strict over src/vlmgloc), both configured in pyproject.toml.
+# ruff (pyflakes, isort, bugbear, pyupgrade), ruff format and mypy (strict over src/vlmgloc), configured in pyproject.toml.
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
 
 format: $(STAMP)

@@ -72,25 +72,34 @@ def main() -> int:
 
     strings = lab_strings(args.data)
     rng = np.random.default_rng(args.seed)
-    sample = sorted((strings[i] for i in rng.choice(len(strings), min(args.n, len(strings)), replace=False)),
-                    key=len)
+    sample = sorted((strings[i] for i in rng.choice(len(strings), min(args.n, len(strings)), replace=False)), key=len)
     lengths = [len(s) for s in sample]
-    print(f"{len(strings)} distinct lab scene strings; sample of {len(sample)} (median {int(np.median(lengths))} "
-          f"characters); torch {torch.__version__}, {os.cpu_count()} cores, native bf16: {native_bf16_cpu()}")
+    print(
+        f"{len(strings)} distinct lab scene strings; sample of {len(sample)} (median {int(np.median(lengths))} "
+        f"characters); torch {torch.__version__}, {os.cpu_count()} cores, native bf16: {native_bf16_cpu()}"
+    )
 
     path = minilm_model_path()
     precisions = [p.strip() for p in args.precisions.split(",") if p.strip()]
     layouts: dict[str, tuple[SentenceTransformerEncoder, int]] = {}
     for precision in precisions:
-        layouts[f"{precision} 1 thread"] = (SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision=precision,
-                                                                       encode_workers=1), 1)
-    layouts["fp32 2 intra-op threads"] = (SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="fp32",
-                                                                     encode_workers=1), 2)
-    layouts["fp32 2 shards x 1 thread"] = (SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="fp32",
-                                                                      encode_workers=2), 1)
+        layouts[f"{precision} 1 thread"] = (
+            SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision=precision, encode_workers=1),
+            1,
+        )
+    layouts["fp32 2 intra-op threads"] = (
+        SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="fp32", encode_workers=1),
+        2,
+    )
+    layouts["fp32 2 shards x 1 thread"] = (
+        SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="fp32", encode_workers=2),
+        1,
+    )
     if "bf16" in precisions:
-        layouts["bf16 2 shards x 1 thread"] = (SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="bf16",
-                                                                          encode_workers=2), 1)
+        layouts["bf16 2 shards x 1 thread"] = (
+            SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="bf16", encode_workers=2),
+            1,
+        )
     for encoder, _ in layouts.values():
         encoder.encode(sample[:4])  # warm-up: kernels, autocast caches
     rates: dict[str, list[float]] = {name: [] for name in layouts}
@@ -106,8 +115,10 @@ def main() -> int:
         loads.append(os.getloadavg()[0])
         print(f"round {round_ + 1}/{args.rounds} done (load average {loads[-1]:.1f})", flush=True)
     torch.set_num_threads(2)
-    print(f"\nstrings/s over {args.rounds} interleaved rounds, load average {min(loads):.1f}-{max(loads):.1f} "
-          f"on {os.cpu_count()} cores:")
+    print(
+        f"\nstrings/s over {args.rounds} interleaved rounds, load average {min(loads):.1f}-{max(loads):.1f} "
+        f"on {os.cpu_count()} cores:"
+    )
     print(f"  {'layout':<28s} {'best':>7s} {'median':>7s}")
     for name, values in rates.items():
         print(f"  {name:<28s} {max(values):7.1f} {statistics.median(values):7.1f}")
@@ -127,8 +138,10 @@ def main() -> int:
         low_queries = layouts[f"{precision} 1 thread"][0].encode(queries)
         low_top = np.argsort(-(low_queries @ low.T), axis=1, kind="stable")[:, :10]
         same = np.mean([set(a) == set(b) for a, b in zip(ref_top, low_top)])
-        print(f"  {precision}: cosine min {cosine.min():.6f} mean {cosine.mean():.6f}; "
-              f"top-10 set identical on {100 * same:.1f}% of queries")
+        print(
+            f"  {precision}: cosine min {cosine.min():.6f} mean {cosine.mean():.6f}; "
+            f"top-10 set identical on {100 * same:.1f}% of queries"
+        )
     return 0
 
 

@@ -48,25 +48,30 @@ def build_world(rng: np.random.Generator) -> tuple[OccupancyMap, SemanticMap]:
     for _ in range(40):  # boxes inside, a clear 3 m lane around the edge for the drive
         x, y = rng.uniform(4, W - 7), rng.uniform(4, H - 7)
         w, h = rng.uniform(0.4, 3.0), rng.uniform(0.4, 3.0)
-        grid[int(y / RES):int((y + h) / RES), int(x / RES):int((x + w) / RES)] = 100
+        grid[int(y / RES) : int((y + h) / RES), int(x / RES) : int((x + w) / RES)] = 100
     occupancy = OccupancyMap.from_array(grid, RES)
     pose_grid = PoseGrid.over_free_space(occupancy, 0.5, 24, clearance_m=0.2)
     poses = pose_grid.poses()
     block = (np.floor(poses[:, 0] / 2.0) * 100 + np.floor(poses[:, 1] / 2.0)) * 8 + np.floor(
-        np.mod(poses[:, 2], 2 * np.pi) / (np.pi / 4))
+        np.mod(poses[:, 2], 2 * np.pi) / (np.pi / 4)
+    )
     keys, index = np.unique(block, return_inverse=True)
     emb = rng.normal(size=(len(keys) + 1, 384)).astype(np.float32)
     emb[0] = 0.0
     strings = [""] + [f"scene {k}" for k in range(len(keys))]
-    smap = SemanticMap(grid=pose_grid, string_index=index + 1, strings=strings, string_embeddings=emb,
-                       class_names=[f"c{i}" for i in range(20)],
-                       class_vectors=rng.integers(0, 3, size=(len(poses), 20, 3)).astype(np.float32),
-                       map_hash=occupancy.content_hash)
+    smap = SemanticMap(
+        grid=pose_grid,
+        string_index=index + 1,
+        strings=strings,
+        string_embeddings=emb,
+        class_names=[f"c{i}" for i in range(20)],
+        class_vectors=rng.integers(0, 3, size=(len(poses), 20, 3)).astype(np.float32),
+        map_hash=occupancy.content_hash,
+    )
     return occupancy, smap
 
 
-def build_drive(occupancy: OccupancyMap, smap: SemanticMap, rng: np.random.Generator, frames: int,
-                max_beams: int):
+def build_drive(occupancy: OccupancyMap, smap: SemanticMap, rng: np.random.Generator, frames: int, max_beams: int):
     corners = [(2.0, 2.0), (W - 2.0, 2.0), (W - 2.0, H - 2.0), (2.0, H - 2.0), (2.0, 2.0)]
     gt = []
     for a, b in zip(corners[:-1], corners[1:]):
@@ -90,8 +95,9 @@ def build_drive(occupancy: OccupancyMap, smap: SemanticMap, rng: np.random.Gener
             continue
         q = truth[i] + rng.normal(0, 0.02, 384).astype(np.float32)
         q /= np.linalg.norm(q)
-        observations.append(SemanticObservation(q, smap.class_vectors_at(gt[i:i + 1])[0].astype(np.float64),
-                                                "", float(i)))
+        observations.append(
+            SemanticObservation(q, smap.class_vectors_at(gt[i : i + 1])[0].astype(np.float64), "", float(i))
+        )
     return np.array(odom), scans, observations, gt
 
 
@@ -123,10 +129,14 @@ def main() -> None:
     occupancy, smap = build_world(rng)
     frames = 600
     odom, scans, observations, gt = build_drive(occupancy, smap, np.random.default_rng(1), frames, 60)
-    print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
-          f"numba threads {os.environ.get('NUMBA_NUM_THREADS')}")
-    print(f"world {W:.0f} x {H:.0f} m @ {RES} m, semantic map {smap.n_cells} cells / {len(smap.strings)} strings, "
-          f"drive {len(gt)} frames, 60 of 360 beams, semantics every 5th frame\n")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
+        f"numba threads {os.environ.get('NUMBA_NUM_THREADS')}"
+    )
+    print(
+        f"world {W:.0f} x {H:.0f} m @ {RES} m, semantic map {smap.n_cells} cells / {len(smap.strings)} strings, "
+        f"drive {len(gt)} frames, 60 of 360 beams, semantics every 5th frame\n"
+    )
 
     print("cached filter step, whole sequence from a uniform start (KLD 200..1500 particles)")
     print(f"{'method':<22}{'Hz (all frames)':>16}{'Hz (converged, last 300)':>26}{'particles at end':>18}")
@@ -152,9 +162,17 @@ def main() -> None:
     sizes = (200, 1500, 10000, 50000) if args.quick else (200, 500, 1500, 5000, 10000, 20000, 50000)
     for n in sizes:
         cfg = preset("grocery", particles={"max_particles": n, "min_particles": n, "initial_particles": n})
-        per_step = best_of(repeats, lambda: time_run(make_localizer("vlmgloc", occupancy, smap, cfg,
-                                                                    np.random.default_rng(0)),
-                                                     odom, scans, observations, 100, 300))
+        per_step = best_of(
+            repeats,
+            lambda: time_run(
+                make_localizer("vlmgloc", occupancy, smap, cfg, np.random.default_rng(0)),
+                odom,
+                scans,
+                observations,
+                100,
+                300,
+            ),
+        )
         loc = make_localizer("vlmgloc", occupancy, smap, cfg, np.random.default_rng(0))
         time_run(loc, odom, scans, observations, 0, 150)
         poses, weights = loc.particles.poses, loc.particles.weights()
@@ -171,24 +189,35 @@ def main() -> None:
         for _ in range(k):
             estimate_from_particles(poses, weights, cfg.estimate)
         est = (clock() - t0) / k
-        print(f"{n:>10}{per_step * 1e3:>10.3f}{1 / per_step:>10.0f}{motion * 1e3:>11.3f}{rng_s * 1e3:>10.3f}{est * 1e3:>13.3f}")
+        print(
+            f"{n:>10}{per_step * 1e3:>10.3f}{1 / per_step:>10.0f}{motion * 1e3:>11.3f}{rng_s * 1e3:>10.3f}{est * 1e3:>13.3f}"
+        )
 
     print("\nstep time vs beams (fixed 1500 particles, vlmgloc grocery; mean over frames 100..300)")
     print(f"{'beams':>10}{'ms/step':>10}{'Hz':>10}{'range ms':>10}")
     cfg = preset("grocery", particles={"max_particles": 1500, "min_particles": 1500})
-    for beams in ((15, 60, 240) if args.quick else (15, 30, 60, 120, 240, 360)):
+    for beams in (15, 60, 240) if args.quick else (15, 30, 60, 120, 240, 360):
         odom_b, scans_b, obs_b, _ = build_drive(occupancy, smap, np.random.default_rng(1), frames, beams)
-        per_step = best_of(repeats, lambda: time_run(make_localizer("vlmgloc", occupancy, smap, cfg,
-                                                                    np.random.default_rng(0)),
-                                                     odom_b, scans_b, obs_b, 100, 300))
+        per_step = best_of(
+            repeats,
+            lambda: time_run(
+                make_localizer("vlmgloc", occupancy, smap, cfg, np.random.default_rng(0)),
+                odom_b,
+                scans_b,
+                obs_b,
+                100,
+                300,
+            ),
+        )
         loc = make_localizer("vlmgloc", occupancy, smap, cfg, np.random.default_rng(0))
         time_run(loc, odom_b, scans_b, obs_b, 0, 150)
         k = 20
         t0 = clock()
         for _ in range(k):
             loc.field.evaluate(loc.particles.poses, scans_b[150])
-        print(f"{scans_b[150].n_beams:>10}{per_step * 1e3:>10.3f}{1 / per_step:>10.0f}"
-              f"{(clock() - t0) / k * 1e3:>10.3f}")
+        print(
+            f"{scans_b[150].n_beams:>10}{per_step * 1e3:>10.3f}{1 / per_step:>10.0f}{(clock() - t0) / k * 1e3:>10.3f}"
+        )
 
 
 if __name__ == "__main__":

@@ -49,13 +49,23 @@ def main() -> None:
         dataset_root = args.out / "lab_month"
         if not (dataset_root / "dataset.yaml").is_file():
             started = time.perf_counter()
-            simulate("lab", dataset_root, seed=args.seed, n_trajectories=args.trajectories, months_later=True,
-                     progress=False)
+            simulate(
+                "lab", dataset_root, seed=args.seed, n_trajectories=args.trajectories, months_later=True, progress=False
+            )
             timings["simulate_s"] = time.perf_counter() - started
     dataset = Dataset.open(dataset_root)
-    overrides = {k: v for k, v in {"max_triplets": args.max_triplets, "epochs": args.epochs,
-                                   "max_steps": args.max_steps, "learning_rate": args.lr,
-                                   "torch_threads": args.threads, "seed": args.seed}.items() if v is not None}
+    overrides = {
+        k: v
+        for k, v in {
+            "max_triplets": args.max_triplets,
+            "epochs": args.epochs,
+            "max_steps": args.max_steps,
+            "learning_rate": args.lr,
+            "torch_threads": args.threads,
+            "seed": args.seed,
+        }.items()
+        if v is not None
+    }
     config = preset("lab", finetune=overrides)
     frozen = load_encoder(config.encoder)
     map_folder = args.out / "map_frozen"
@@ -67,31 +77,50 @@ def main() -> None:
         semantic_map.save(map_folder)
     timings["frozen_map_s"] = time.perf_counter() - started
     started = time.perf_counter()
-    result = finetune(dataset_root, args.out / "lora", config, semantic_map=semantic_map, progress=False,
-                      report=print)
+    result = finetune(dataset_root, args.out / "lora", config, semantic_map=semantic_map, progress=False, report=print)
     timings["finetune_total_s"] = time.perf_counter() - started
     training = result.manifest["training"]
     timings["train_s"] = training["train_time_s"]
-    print(f"\nmap: {semantic_map.n_cells} cells, {len(semantic_map.strings) - 1} strings; "
-          f"triplets {result.manifest['triplets']['triplets']} ({result.manifest['triplets']['by_kind']})")
-    print(f"training: {training['steps']} steps in {training['train_time_s']:.0f} s "
-          f"({training['steps'] / max(training['train_time_s'], 1e-9):.2f} steps/s), "
-          f"loss {training['loss_before']:.4f} -> {training['loss_after']:.4f}")
+    print(
+        f"\nmap: {semantic_map.n_cells} cells, {len(semantic_map.strings) - 1} strings; "
+        f"triplets {result.manifest['triplets']['triplets']} ({result.manifest['triplets']['by_kind']})"
+    )
+    print(
+        f"training: {training['steps']} steps in {training['train_time_s']:.0f} s "
+        f"({training['steps'] / max(training['train_time_s'], 1e-9):.2f} steps/s), "
+        f"loss {training['loss_before']:.4f} -> {training['loss_after']:.4f}"
+    )
     for split, sides in result.metrics.items():
         f, t = sides["frozen"], sides["tuned"]
-        print(f"{split:8s} retrieval n={int(f['n_queries'])}: top-1 {f['top1']:.3f} -> {t['top1']:.3f}   "
-              f"top-10 {f['top10']:.3f} -> {t['top10']:.3f}   median rank {f['median_rank']:.0f} -> "
-              f"{t['median_rank']:.0f}")
-    summary: dict[str, object] = {"timings": timings, "metrics": result.metrics, "training": training,
-                                  "triplets": result.manifest["triplets"]}
+        print(
+            f"{split:8s} retrieval n={int(f['n_queries'])}: top-1 {f['top1']:.3f} -> {t['top1']:.3f}   "
+            f"top-10 {f['top10']:.3f} -> {t['top10']:.3f}   median rank {f['median_rank']:.0f} -> "
+            f"{t['median_rank']:.0f}"
+        )
+    summary: dict[str, object] = {
+        "timings": timings,
+        "metrics": result.metrics,
+        "training": training,
+        "triplets": result.manifest["triplets"],
+    }
     if args.localize > 0:
         from vlmgloc.eval.experiment import EvaluationRequest, evaluate
 
         started = time.perf_counter()
-        evaluation = evaluate(EvaluationRequest(
-            dataset=dataset_root, out_dir=args.out / "ablation", methods=("vlmgloc",), runs=args.runs,
-            trajectories=args.localize, ablations=("frozen-minilm",), adapter=str(result.adapter),
-            tune_fcs=False, plots=False, progress=False))
+        evaluation = evaluate(
+            EvaluationRequest(
+                dataset=dataset_root,
+                out_dir=args.out / "ablation",
+                methods=("vlmgloc",),
+                runs=args.runs,
+                trajectories=args.localize,
+                ablations=("frozen-minilm",),
+                adapter=str(result.adapter),
+                tune_fcs=False,
+                plots=False,
+                progress=False,
+            )
+        )
         timings["localization_s"] = time.perf_counter() - started
         summary["localization_results"] = str(evaluation.results_path)
         print(f"localization ablation written to {evaluation.report_path}")

@@ -36,10 +36,20 @@ def simulated_truth(seconds: float, seed: int):
     from vlmgloc.sim.config import default_sim_config
     from vlmgloc.sim.simulate import make_world, plan_test, stream
 
-    cfg = default_sim_config("lab", frame_rate_hz=ODOM_HZ, test_duration_s=(seconds, seconds),
-                             test_motion={"heading_wobble_deg": 0.0},
-                             lab={"width_m": 16.0, "height_m": 12.0, "n_rooms": 2, "n_cubicle_blocks": 1,
-                                  "corridor_y_m": 6.0, "cubicles_per_column": 2})
+    cfg = default_sim_config(
+        "lab",
+        frame_rate_hz=ODOM_HZ,
+        test_duration_s=(seconds, seconds),
+        test_motion={"heading_wobble_deg": 0.0},
+        lab={
+            "width_m": 16.0,
+            "height_m": 12.0,
+            "n_rooms": 2,
+            "n_cubicle_blocks": 1,
+            "corridor_y_m": 6.0,
+            "cubicles_per_column": 2,
+        },
+    )
     world = make_world(cfg, stream(seed, 0))
     plan = plan_test(world, cfg, stream(seed, 1))
     return world.occupancy(), plan.times - plan.times[0], plan.gt, plan.odom
@@ -47,8 +57,9 @@ def simulated_truth(seconds: float, seed: int):
 
 def interpolate(times, poses, query):
     theta = np.unwrap(poses[:, 2])
-    return np.column_stack([np.interp(query, times, poses[:, 0]), np.interp(query, times, poses[:, 1]),
-                            np.interp(query, times, theta)])
+    return np.column_stack(
+        [np.interp(query, times, poses[:, 0]), np.interp(query, times, poses[:, 1]), np.interp(query, times, theta)]
+    )
 
 
 def write_turtlebot_bag(path: Path, storage: str, occupancy, times, gt, odom, rng: np.random.Generator) -> Path:
@@ -78,23 +89,44 @@ def write_turtlebot_bag(path: Path, storage: str, occupancy, times, gt, odom, rn
         return T["geometry_msgs/msg/TransformStamped"](header=header(t, parent), child_frame_id=child, transform=tr)
 
     items = []
-    items.append(("/tf_static", "tf2_msgs/msg/TFMessage", 0.0, T["tf2_msgs/msg/TFMessage"](transforms=[
-        transform(0.0, "base_link", "laser", LIDAR_X, 0.0, 0.18, quat(0.0)),
-        transform(0.0, "base_link", "camera_link", 0.03, 0.0, 0.25, quat(0.0)),
-        transform(0.0, "camera_link", "camera_optical_frame", 0.0, 0.0, 0.0, quat(0.0, (-0.5, 0.5, -0.5, 0.5)))])))
+    items.append(
+        (
+            "/tf_static",
+            "tf2_msgs/msg/TFMessage",
+            0.0,
+            T["tf2_msgs/msg/TFMessage"](
+                transforms=[
+                    transform(0.0, "base_link", "laser", LIDAR_X, 0.0, 0.18, quat(0.0)),
+                    transform(0.0, "base_link", "camera_link", 0.03, 0.0, 0.25, quat(0.0)),
+                    transform(
+                        0.0, "camera_link", "camera_optical_frame", 0.0, 0.0, 0.0, quat(0.0, (-0.5, 0.5, -0.5, 0.5))
+                    ),
+                ]
+            ),
+        )
+    )
     zero = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
     cov = np.zeros(36)
     for t, (x, y, yaw) in zip(times, odom):
         point = T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0)
         pose = T["geometry_msgs/msg/Pose"](position=point, orientation=quat(yaw))
         msg = T["nav_msgs/msg/Odometry"](
-            header=header(t, "odom"), child_frame_id="base_link",
+            header=header(t, "odom"),
+            child_frame_id="base_link",
             pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
             twist=T["geometry_msgs/msg/TwistWithCovariance"](
-                twist=T["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=cov))
+                twist=T["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=cov
+            ),
+        )
         items.append(("/odom", "nav_msgs/msg/Odometry", t + 0.003, msg))
-        items.append(("/tf", "tf2_msgs/msg/TFMessage", t + 0.003, T["tf2_msgs/msg/TFMessage"](
-            transforms=[transform(t, "odom", "base_link", x, y, 0.0, quat(yaw))])))
+        items.append(
+            (
+                "/tf",
+                "tf2_msgs/msg/TFMessage",
+                t + 0.003,
+                T["tf2_msgs/msg/TFMessage"](transforms=[transform(t, "odom", "base_link", x, y, 0.0, quat(yaw))]),
+            )
+        )
     width, height, fx = 64, 48, 40.0
     buffer = io.BytesIO()
     Image.fromarray(np.full((height, width, 3), 128, np.uint8)).save(buffer, format="JPEG")
@@ -104,12 +136,33 @@ def write_turtlebot_bag(path: Path, storage: str, occupancy, times, gt, odom, rn
     names = ("D", "K", "R", "P") if ros1 else ("d", "k", "r", "p")
     camera_times = np.arange(times[0], times[-1], 1.0 / CAMERA_HZ)
     for t in camera_times:
-        items.append(("/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage", t + 0.02,
-                      T["sensor_msgs/msg/CompressedImage"](header=header(t, "camera_optical_frame"), format="jpeg",
-                                                           data=jpeg)))
-        items.append(("/camera/camera_info", "sensor_msgs/msg/CameraInfo", t + 0.02, T["sensor_msgs/msg/CameraInfo"](
-            header=header(t, "camera_optical_frame"), height=height, width=width, distortion_model="plumb_bob",
-            binning_x=0, binning_y=0, roi=roi, **dict(zip(names, (np.zeros(5), k, np.eye(3).ravel(), np.zeros(12)))))))
+        items.append(
+            (
+                "/camera/image_raw/compressed",
+                "sensor_msgs/msg/CompressedImage",
+                t + 0.02,
+                T["sensor_msgs/msg/CompressedImage"](
+                    header=header(t, "camera_optical_frame"), format="jpeg", data=jpeg
+                ),
+            )
+        )
+        items.append(
+            (
+                "/camera/camera_info",
+                "sensor_msgs/msg/CameraInfo",
+                t + 0.02,
+                T["sensor_msgs/msg/CameraInfo"](
+                    header=header(t, "camera_optical_frame"),
+                    height=height,
+                    width=width,
+                    distortion_model="plumb_bob",
+                    binning_x=0,
+                    binning_y=0,
+                    roi=roi,
+                    **dict(zip(names, (np.zeros(5), k, np.eye(3).ravel(), np.zeros(12)))),
+                ),
+            )
+        )
     angles = np.radians(np.arange(-135.0, 135.0 + 1e-9, 1.0))
     lidar_times = np.arange(times[0] + 0.037, times[-1], 1.0 / LIDAR_HZ) + rng.uniform(-0.005, 0.005)
     lidar_times = lidar_times[(lidar_times > times[0]) & (lidar_times < times[-1])]
@@ -119,10 +172,25 @@ def write_turtlebot_bag(path: Path, storage: str, occupancy, times, gt, odom, rn
     ranges = occupancy.raycast(laser, angles, 10.0) + rng.normal(0.0, 0.01, (len(laser), len(angles)))
     ranges[ranges >= 9.99] = np.inf
     for t, r in zip(lidar_times, ranges):
-        items.append(("/scan", "sensor_msgs/msg/LaserScan", t + 0.008, T["sensor_msgs/msg/LaserScan"](
-            header=header(t, "laser"), angle_min=float(angles[0]), angle_max=float(angles[-1]),
-            angle_increment=float(angles[1] - angles[0]), time_increment=0.0, scan_time=0.2, range_min=0.12,
-            range_max=10.0, ranges=r.astype(np.float32), intensities=np.zeros(0, np.float32))))
+        items.append(
+            (
+                "/scan",
+                "sensor_msgs/msg/LaserScan",
+                t + 0.008,
+                T["sensor_msgs/msg/LaserScan"](
+                    header=header(t, "laser"),
+                    angle_min=float(angles[0]),
+                    angle_max=float(angles[-1]),
+                    angle_increment=float(angles[1] - angles[0]),
+                    time_increment=0.0,
+                    scan_time=0.2,
+                    range_min=0.12,
+                    range_max=10.0,
+                    ranges=r.astype(np.float32),
+                    intensities=np.zeros(0, np.float32),
+                ),
+            )
+        )
     items.sort(key=lambda item: item[2])
     if ros1:
         from rosbags.rosbag1 import Writer
@@ -181,7 +249,7 @@ def localize(occupancy, frames, truth, seed: int, variant: str, laser: tuple[flo
     converged = np.flatnonzero((trans < 0.7) & (rot < math.pi / 4))
     if not len(converged):
         return None
-    after = trans[converged[0]:]
+    after = trans[converged[0] :]
     return float(np.mean(np.nan_to_num(after, nan=np.inf) < 0.7)), float(np.nanmedian(after))
 
 
@@ -226,8 +294,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         started = time.perf_counter()
-        bag, t0, camera_times, lidar_times = write_turtlebot_bag(tmp / "turtlebot", args.format, occupancy, times, gt,
-                                                                 odom, np.random.default_rng(args.world_seed))
+        bag, t0, camera_times, lidar_times = write_turtlebot_bag(
+            tmp / "turtlebot", args.format, occupancy, times, gt, odom, np.random.default_rng(args.world_seed)
+        )
         written_s = time.perf_counter() - started
         map_yaml = save_map(occupancy, tmp / "map.yaml")
         started = time.perf_counter()
@@ -236,13 +305,17 @@ def main() -> None:
         fixed = import_bag([bag], map_yaml, tmp / "fixed", options=BagImportOptions(sync_tolerance_s=0.05))
         frames = Dataset.open(tmp / "ds").sequence(summary.sequence).load()
     expected = rate_aware_pairs(camera_times, lidar_times, times)
-    print(f"bag: {args.format}, {args.seconds:.0f} s, {len(camera_times)} images, {len(lidar_times)} scans, "
-          f"{len(times)} odometry messages (written in {written_s:.1f} s)")
+    print(
+        f"bag: {args.format}, {args.seconds:.0f} s, {len(camera_times)} images, {len(lidar_times)} scans, "
+        f"{len(times)} odometry messages (written in {written_s:.1f} s)"
+    )
     for line in summary.lines():
         print("  " + line)
-    print(f"frames kept: {summary.written} (import, no topic flags, {import_s:.1f} s) vs {expected} (rate-aware "
-          f"pairing computed independently) vs {fixed.written} (fixed 50 ms tolerance); frames lost to sync that "
-          f"the pairing keeps: {max(0, expected - summary.written)}")
+    print(
+        f"frames kept: {summary.written} (import, no topic flags, {import_s:.1f} s) vs {expected} (rate-aware "
+        f"pairing computed independently) vs {fixed.written} (fixed 50 ms tolerance); frames lost to sync that "
+        f"the pairing keeps: {max(0, expected - summary.written)}"
+    )
     truth = interpolate(times, gt, np.array([f.t for f in frames]) - t0)
     laser = summary.dataset.info.extrinsics.laser.planar()
     print("\nScan-to-map alignment: the best-scoring pose near the truth (60 frames, +-0.2 m / +-0.1 rad grid)")
@@ -251,8 +324,10 @@ def main() -> None:
     for variant in VARIANTS:
         offset, heading = alignment_bias(occupancy, frames, truth, variant, laser)
         print(f"| {variant} | {offset:.3f} | {heading:.3f} |")
-    print(f"\nAMCL, preset lab, uniform start, seeds 0..{args.seeds - 1}: share of frames within 0.7 m after the "
-          "first convergence / median translation error after it (m)")
+    print(
+        f"\nAMCL, preset lab, uniform start, seeds 0..{args.seeds - 1}: share of frames within 0.7 m after the "
+        "first convergence / median translation error after it (m)"
+    )
     print("| scans | what | converged runs | mean share | mean median error (m) | per seed |")
     print("|---|---|---|---|---|---|")
     for variant, what in VARIANTS.items():

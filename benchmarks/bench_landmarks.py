@@ -75,9 +75,12 @@ def score(member_of: np.ndarray, truth: np.ndarray, frames: np.ndarray, n_landma
             if obj not in represented and np.unique(frames[inside & (truth == obj)]).size >= 3:
                 absorbed.add(obj)
     return {
-        "landmarks": n_landmarks, "objects represented": len(represented),
-        "objects split": sum(v >= 2 for v in counts.values()), "extra landmarks": sum(v - 1 for v in counts.values()),
-        "objects absorbed": len(absorbed), "landmarks of no object": int(np.sum(majority < 0)),
+        "landmarks": n_landmarks,
+        "objects represented": len(represented),
+        "objects split": sum(v >= 2 for v in counts.values()),
+        "extra landmarks": sum(v - 1 for v in counts.values()),
+        "objects absorbed": len(absorbed),
+        "landmarks of no object": int(np.sum(majority < 0)),
     }
 
 
@@ -98,8 +101,9 @@ def main() -> int:
         from vlmgloc.sim import simulate
 
         print(f"simulating the lab (seed {args.seed}) into {args.data} (not timed) ...")
-        simulate("lab", args.data, seed=args.seed, n_trajectories=1, months_later=not args.no_months_later,
-                 progress=False)
+        simulate(
+            "lab", args.data, seed=args.seed, n_trajectories=1, months_later=not args.no_months_later, progress=False
+        )
     dataset = Dataset.open(args.data)
     world = args.data / "sim" / "world.json"
     if not world.is_file():
@@ -110,8 +114,10 @@ def main() -> int:
     cfg, p = config.semantic_map, config.perception
     started = time.perf_counter()
     detections = detections_from_dataset(dataset, p)
-    print(f"{dataset.root}: {len(objects)} ground-truth objects, {len(detections)} placed detections "
-          f"({time.perf_counter() - started:.1f} s)")
+    print(
+        f"{dataset.root}: {len(objects)} ground-truth objects, {len(detections)} placed detections "
+        f"({time.perf_counter() - started:.1f} s)"
+    )
     truth = attribute(detections, objects)
     print(f"detections attributed to an object: {100 * np.mean(truth >= 0):.1f}%")
     grid = PoseGrid.over_free_space(dataset.map, cfg.grid_spacing_m, cfg.heading_bins, cfg.clearance_m)
@@ -123,8 +129,11 @@ def main() -> int:
         xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
         table = visible_landmarks(grid.xy, grid.heading_bins, xy, dataset.map, cfg.fov_deg, cfg.max_range_m)
         scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.scene_order, p.max_scene_items)
-        rows[name] = {**score(member_of, truth, detections.frames, len(landmarks)),
-                      "distinct scene strings": len(scenes.strings) - 1, "fusion s": round(seconds, 1)}
+        rows[name] = {
+            **score(member_of, truth, detections.frames, len(landmarks)),
+            "distinct scene strings": len(scenes.strings) - 1,
+            "fusion s": round(seconds, 1),
+        }
     names = list(rows)
     print(f"\n{'':<26s}" + "".join(f"{n:>24s}" for n in names))
     for key in rows[names[0]]:

@@ -41,8 +41,13 @@ def overhead(frames: int) -> None:
     occupancy, smap = build_world(np.random.default_rng(0))
     odom, scans, observations, _ = build_drive(occupancy, smap, np.random.default_rng(1), frames, 60)
     cfg = preset("grocery", particles={"max_particles": 1500, "min_particles": 1500, "initial_particles": 1500})
-    live = LiveLocalizer(occupancy, smap, cfg, params=LiveParams(update_min_d=0.0, update_min_a=0.0, vlm_period_s=0.0),
-                         clock=time.process_time)
+    live = LiveLocalizer(
+        occupancy,
+        smap,
+        cfg,
+        params=LiveParams(update_min_d=0.0, update_min_a=0.0, vlm_period_s=0.0),
+        clock=time.process_time,
+    )
     extra, steps, cov = [], [], []
     for i in range(len(odom)):
         t = 0.2 * i
@@ -58,12 +63,15 @@ def overhead(frames: int) -> None:
             cov.append(pose.converged)
     extra_ms, step_ms = 1e3 * np.array(extra), 1e3 * np.array(steps)
     print(f"live overhead per scan at 1500 particles, {len(extra)} scans ({int(np.sum(cov))} converged):")
-    print(f"  overhead   p50 {np.percentile(extra_ms, 50):.3f} ms   p99 {np.percentile(extra_ms, 99):.3f} ms   "
-          f"max {extra_ms.max():.3f} ms")
+    print(
+        f"  overhead   p50 {np.percentile(extra_ms, 50):.3f} ms   p99 {np.percentile(extra_ms, 99):.3f} ms   "
+        f"max {extra_ms.max():.3f} ms"
+    )
     print(f"  filter     p50 {np.percentile(step_ms, 50):.3f} ms   p99 {np.percentile(step_ms, 99):.3f} ms")
 
-    still = LiveLocalizer(occupancy, smap, cfg, params=LiveParams(update_min_d=0.25, update_min_a=0.2),
-                          clock=time.process_time)
+    still = LiveLocalizer(
+        occupancy, smap, cfg, params=LiveParams(update_min_d=0.25, update_min_a=0.2), clock=time.process_time
+    )
     still.on_odometry(0.0, odom[0])
     still.on_scan(0.0, scans[0])
     skipped = []
@@ -71,8 +79,10 @@ def overhead(frames: int) -> None:
         still.on_odometry(0.1 * k, odom[0])
         skipped.append(still.on_scan(0.1 * k, scans[0]).total_s)
     skipped_ms = 1e3 * np.array(skipped)
-    print(f"  a scan without a filter step (robot still): p50 {np.percentile(skipped_ms, 50):.3f} ms   "
-          f"p99 {np.percentile(skipped_ms, 99):.3f} ms")
+    print(
+        f"  a scan without a filter step (robot still): p50 {np.percentile(skipped_ms, 50):.3f} ms   "
+        f"p99 {np.percentile(skipped_ms, 99):.3f} ms"
+    )
 
 
 def ros_latency(cloud: bool) -> None:
@@ -91,10 +101,14 @@ def ros_latency(cloud: bool) -> None:
         started = time.perf_counter()
         dataset = tiny_lab(root / "lab")
         frames = Dataset.open(dataset).sequence("test_00").load()
-        print(f"\nscan-to-TF through `vlmgloc ros1` (tiny lab built in {time.perf_counter() - started:.0f} s, "
-              f"{len(frames)} scans at 2x real time, particle_cloud {'subscribed' if cloud else 'not subscribed'})")
+        print(
+            f"\nscan-to-TF through `vlmgloc ros1` (tiny lab built in {time.perf_counter() - started:.0f} s, "
+            f"{len(frames)} scans at 2x real time, particle_cloud {'subscribed' if cloud else 'not subscribed'})"
+        )
         with ros_master(root / "home") as env, fake_vlm(frames, "lab") as vlm:
-            os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOSTNAME", "ROS_HOME", "ROS_LOG_DIR")})
+            os.environ.update(
+                {k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOSTNAME", "ROS_HOME", "ROS_LOG_DIR")}
+            )
             node = start_node(env, dataset, vlm.url, {"transform_tolerance": 0.5}, root / "node.log")
             try:
                 rospy.init_node("bench_live", anonymous=True, disable_signals=True)
@@ -110,8 +124,10 @@ def ros_latency(cloud: bool) -> None:
             finally:
                 node.terminate()
                 node.wait(20)
-        print(f"  {len(latency_ms)} of {len(frames)} scans answered; latency p50 {np.percentile(latency_ms, 50):.1f} ms"
-              f"   p99 {np.percentile(latency_ms, 99):.1f} ms   max {latency_ms.max():.1f} ms; VLM requests {vlm.hits}")
+        print(
+            f"  {len(latency_ms)} of {len(frames)} scans answered; latency p50 {np.percentile(latency_ms, 50):.1f} ms"
+            f"   p99 {np.percentile(latency_ms, 99):.1f} ms   max {latency_ms.max():.1f} ms; VLM requests {vlm.hits}"
+        )
 
 
 def main() -> None:
@@ -120,8 +136,10 @@ def main() -> None:
     parser.add_argument("--ros", action="store_true", help="also measure scan-to-TF through a ROS 1 node")
     parser.add_argument("--no-cloud", action="store_true", help="--ros: nobody subscribes to particle_cloud")
     args = parser.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
-          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
+    )
     overhead(args.frames)
     if args.ros:
         ros_latency(cloud=not args.no_cloud)

@@ -25,7 +25,7 @@ def aisle_map() -> OccupancyMap:
     grid[:3, :] = grid[-3:, :] = grid[:, :3] = grid[:, -3:] = 100
     for k in range(8):
         col = 60 + k * 50
-        grid[40:220, col:col + 20] = 100
+        grid[40:220, col : col + 20] = 100
     return OccupancyMap.from_array(grid, 0.05)
 
 

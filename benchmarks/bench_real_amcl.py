@@ -92,8 +92,9 @@ def render_map_figure(dataset_root: Path, reference_png: Path, out_png: Path, ti
     width, height = w * occupancy.resolution, h * occupancy.resolution
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     x0, y0 = occupancy.origin[0], occupancy.origin[1]
-    axes[0].imshow(np.flipud(shade), cmap="gray", vmin=0, vmax=1, extent=(x0, x0 + width, y0, y0 + height),
-                   interpolation="nearest")
+    axes[0].imshow(
+        np.flipud(shade), cmap="gray", vmin=0, vmax=1, extent=(x0, x0 + width, y0, y0 + height), interpolation="nearest"
+    )
     axes[0].set_title(f"{title}: built here ({occupancy.resolution} m cells)")
     axes[0].set_xlabel("x (m)")
     axes[0].set_ylabel("y (m)")
@@ -119,8 +120,12 @@ def main() -> None:
     parser.add_argument("--chunk-length-s", type=float, default=120.0)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--only", nargs="*", default=list(LOGS), help="log names to run")
-    parser.add_argument("--field", choices=["auto", "surface", "obstacle"], default="auto",
-                        help="range_model.field of every variant (auto: the preset's)")
+    parser.add_argument(
+        "--field",
+        choices=["auto", "surface", "obstacle"],
+        default="auto",
+        help="range_model.field of every variant (auto: the preset's)",
+    )
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="variants to run")
     parser.add_argument("--figures", type=Path, default=None, help="write real-<log>.png map figures here")
     parser.add_argument("--no-runs", action="store_true", help="only import the logs (and draw the figures)")
@@ -136,11 +141,14 @@ def main() -> None:
         path = args.logs / f"{log}-corrected.log.gz"
         root = args.work / log
         t0 = time.perf_counter()
-        summary = import_carmen(path, root, every=LOGS[log], seed=0, n_chunks=args.chunks,
-                                chunk_length_s=args.chunk_length_s)
+        summary = import_carmen(
+            path, root, every=LOGS[log], seed=0, n_chunks=args.chunks, chunk_length_s=args.chunk_length_s
+        )
         frames = [c[3] for c in summary.chunks]
-        print(f"{log}: imported in {time.perf_counter() - t0:.1f} s; map {summary.map.width}x{summary.map.height}, "
-              f"clock {summary.log.report.clock}, chunks of {min(frames)}-{max(frames)} frames")
+        print(
+            f"{log}: imported in {time.perf_counter() - t0:.1f} s; map {summary.map.width}x{summary.map.height}, "
+            f"clock {summary.log.report.clock}, chunks of {min(frames)}-{max(frames)} frames"
+        )
         roots[log] = str(root)
         if args.figures is not None:
             render_map_figure(root, args.logs / f"{log}-corrected.png", args.figures / f"real-{log}.png", log)
@@ -149,9 +157,13 @@ def main() -> None:
         return
 
     field = {"range_model": {"field": args.field}}
-    tasks = [(log, variant, f"chunk_{c:02d}", seed, deep_merge(VARIANTS[variant], field))
-             for log in args.only for variant in args.variants
-             for c in range(args.chunks) for seed in range(args.seeds)]
+    tasks = [
+        (log, variant, f"chunk_{c:02d}", seed, deep_merge(VARIANTS[variant], field))
+        for log in args.only
+        for variant in args.variants
+        for c in range(args.chunks)
+        for seed in range(args.seeds)
+    ]
     results: dict[tuple[str, str], list[TrajectoryMetrics]] = {}
     step_time: dict[tuple[str, str], float] = {}
     t0 = time.perf_counter()
@@ -162,23 +174,41 @@ def main() -> None:
     run_s = time.perf_counter() - t0
 
     rows = []
-    print("\n| log | method | runs | global success | G-error (m / rad) | W-ATE (m / rad) | tracking success "
-          "| T-ATE (m / rad) | time to converge (s) | CPU s / run |")
+    print(
+        "\n| log | method | runs | global success | G-error (m / rad) | W-ATE (m / rad) | tracking success "
+        "| T-ATE (m / rad) | time to converge (s) | CPU s / run |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for (log, variant), runs in results.items():
         s = aggregate(runs)
         ttc = "-" if s.time_to_converge_s is None else f"{s.time_to_converge_s:.1f}"
         per_run = step_time[(log, variant)] / len(runs)
-        print(f"| {log} | {variant} | {s.runs} | {100 * s.global_success:.0f} % | {_fmt_pair(s.g_error)} | "
-              f"{_fmt_pair(s.w_ate)} | {100 * s.tracking_success:.0f} % | {_fmt_pair(s.t_ate)} | {ttc} | {per_run:.2f} |")
+        print(
+            f"| {log} | {variant} | {s.runs} | {100 * s.global_success:.0f} % | {_fmt_pair(s.g_error)} | "
+            f"{_fmt_pair(s.w_ate)} | {100 * s.tracking_success:.0f} % | {_fmt_pair(s.t_ate)} | {ttc} | {per_run:.2f} |"
+        )
         rows.append({"log": log, "method": variant, **s.to_dict(), "cpu_s_per_run": per_run})
     total = time.perf_counter() - started
-    print(f"\nrange_model.field {args.field}; {len(tasks)} runs on {args.jobs} worker(s): import {import_s:.0f} s, runs {run_s:.0f} s, total {total:.0f} s")
+    print(
+        f"\nrange_model.field {args.field}; {len(tasks)} runs on {args.jobs} worker(s): import {import_s:.0f} s, runs {run_s:.0f} s, total {total:.0f} s"
+    )
     args.work.mkdir(parents=True, exist_ok=True)
-    (args.work / "results.json").write_text(json.dumps({"rows": rows, "runs": len(tasks), "jobs": args.jobs,
-                                                        "import_s": import_s, "runs_s": run_s, "total_s": total,
-                                                        "chunk_length_s": args.chunk_length_s,
-                                                        "seeds": args.seeds, "chunks": args.chunks}, indent=2))
+    (args.work / "results.json").write_text(
+        json.dumps(
+            {
+                "rows": rows,
+                "runs": len(tasks),
+                "jobs": args.jobs,
+                "import_s": import_s,
+                "runs_s": run_s,
+                "total_s": total,
+                "chunk_length_s": args.chunk_length_s,
+                "seeds": args.seeds,
+                "chunks": args.chunks,
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -76,8 +76,10 @@ def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str,
 
     from vlmgloc.semantic.retrieval import canonical_top_k
 
-    out = {"numpy ms": _median_ms(lambda q: semantic_map.top_k(q, k), queries),
-           "faiss exact ms": _median_ms(lambda q: semantic_map.top_k(q, k, backend="faiss"), queries)}
+    out = {
+        "numpy ms": _median_ms(lambda q: semantic_map.top_k(q, k), queries),
+        "faiss exact ms": _median_ms(lambda q: semantic_map.top_k(q, k, backend="faiss"), queries),
+    }
     emb = np.ascontiguousarray(semantic_map.string_embeddings, dtype=np.float32)
     string_index = semantic_map.string_index
     order = np.argsort(string_index, kind="stable")
@@ -89,9 +91,10 @@ def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str,
         def run(q):
             scores, ids = index.search(q[None, :].astype(np.float32), n_strings)
             ids, scores = ids[0][ids[0] >= 0], scores[0][ids[0] >= 0]
-            cells = np.concatenate([order[starts[i]:starts[i + 1]] for i in ids]) if len(ids) else np.zeros(0, int)
+            cells = np.concatenate([order[starts[i] : starts[i + 1]] for i in ids]) if len(ids) else np.zeros(0, int)
             cell_scores = np.repeat(scores, counts[ids])
             return canonical_top_k(cell_scores, k, candidates=cells)
+
         return run
 
     hnsw = faiss.IndexHNSWFlat(emb.shape[1], 32, faiss.METRIC_INNER_PRODUCT)
@@ -114,8 +117,9 @@ def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str,
     return out
 
 
-def measure_one(folder: Path, encoder_name: str, trajectories: int, runs: int, out: Path,
-                evaluation: bool = True) -> dict:
+def measure_one(
+    folder: Path, encoder_name: str, trajectories: int, runs: int, out: Path, evaluation: bool = True
+) -> dict:
     """Everything for one store, in this (fresh) process (``evaluation=False``: map build and proposal only)."""
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
@@ -137,38 +141,67 @@ def measure_one(folder: Path, encoder_name: str, trajectories: int, runs: int, o
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     map_dir = semantic_map.save(out / "semantic_map")
     disk_mb = sum(p.stat().st_size for p in map_dir.iterdir()) / 1e6
-    memory_mb = (semantic_map.string_embeddings.nbytes + semantic_map.string_index.nbytes
-                 + semantic_map.class_vectors.nbytes + semantic_map.grid.xy_index.nbytes) / 1e6
+    memory_mb = (
+        semantic_map.string_embeddings.nbytes
+        + semantic_map.string_index.nbytes
+        + semantic_map.class_vectors.nbytes
+        + semantic_map.grid.xy_index.nbytes
+    ) / 1e6
     occ = dataset.map
-    free_m2 = float(occ.free_mask.sum()) * occ.resolution ** 2
+    free_m2 = float(occ.free_mask.sum()) * occ.resolution**2
     builder = SemanticObservationBuilder(config, encoder, semantic_map.class_names, dataset.camera, dataset.domain)
     frames = list(dataset.sequence(dataset.test_names[0]).frames())
-    queries = [o.embedding for o in builder.build_observations(frames)
-               if o is not None and o.embedding is not None and np.any(o.embedding)][:30]
+    queries = [
+        o.embedding
+        for o in builder.build_observations(frames)
+        if o is not None and o.embedding is not None and np.any(o.embedding)
+    ][:30]
     proposal = proposal_times(semantic_map, queries, config.semantic.top_k)
     row = {
-        "free m2": round(free_m2), "cells": semantic_map.n_cells, "landmarks": len(semantic_map.landmarks),
-        "strings": len(semantic_map.strings) - 1, "build s": round(build_s, 1), "build cpu s": round(build_cpu_s, 1),
+        "free m2": round(free_m2),
+        "cells": semantic_map.n_cells,
+        "landmarks": len(semantic_map.landmarks),
+        "strings": len(semantic_map.strings) - 1,
+        "build s": round(build_s, 1),
+        "build cpu s": round(build_cpu_s, 1),
         "peak MB": round(peak_mb),
-        "baseline MB": round(base_rss / 1024.0), "map MB (memory)": round(memory_mb, 1), "map MB (disk)": round(disk_mb, 1),
+        "baseline MB": round(base_rss / 1024.0),
+        "map MB (memory)": round(memory_mb, 1),
+        "map MB (disk)": round(disk_mb, 1),
         **{key: round(value, 3) for key, value in proposal.items()},
     }
     if not evaluation:
         return {**row, "load start": round(load_start, 1), "load end": round(os.getloadavg()[0], 1)}
     started = time.perf_counter()
-    result = evaluate(EvaluationRequest(dataset=folder, out_dir=out / "evaluation", methods=("vlmgloc",), runs=runs,
-                                        trajectories=trajectories, config=config, paper=False, workers=1,
-                                        tune_fcs=False, plots=False, progress=False, semantic_map=map_dir))
+    result = evaluate(
+        EvaluationRequest(
+            dataset=folder,
+            out_dir=out / "evaluation",
+            methods=("vlmgloc",),
+            runs=runs,
+            trajectories=trajectories,
+            config=config,
+            paper=False,
+            workers=1,
+            tune_fcs=False,
+            plots=False,
+            progress=False,
+            semantic_map=map_dir,
+        )
+    )
     evaluation_s = time.perf_counter() - started
     hz = result.results["runtime"].get("pf_hz_by_method", {}).get("vlmgloc")
     method = result.results["methods"]["vlmgloc"]
     return {
         **row,
         "filter Hz": None if hz is None else round(hz, 1),
-        "global success": method["global_success"], "tracking success": method["tracking_success"],
-        "runs": method.get("runs"), "evaluation s": round(evaluation_s, 1),
+        "global success": method["global_success"],
+        "tracking success": method["tracking_success"],
+        "runs": method.get("runs"),
+        "evaluation s": round(evaluation_s, 1),
         "peak MB (whole run)": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0),
-        "load start": round(load_start, 1), "load end": round(os.getloadavg()[0], 1),
+        "load start": round(load_start, 1),
+        "load end": round(os.getloadavg()[0], 1),
     }
 
 
@@ -222,10 +255,12 @@ def plot(rows: dict[int, dict], path: Path) -> Path:
     axes[2].set_ylabel("top-K proposal query (ms)")
     evaluated = [k for k in ks if rows[k].get("global success") is not None]
     evaluated_area = [rows[k]["free m2"] for k in evaluated]
-    axes[3].plot(evaluated_area, [100 * rows[k]["global success"] for k in evaluated], "o", ms=9,
-                 label="global success %")
-    axes[3].plot(evaluated_area, [100 * (rows[k]["tracking success"] or 0) for k in evaluated], "s",
-                 label="tracking success %")
+    axes[3].plot(
+        evaluated_area, [100 * rows[k]["global success"] for k in evaluated], "o", ms=9, label="global success %"
+    )
+    axes[3].plot(
+        evaluated_area, [100 * (rows[k]["tracking success"] or 0) for k in evaluated], "s", label="tracking success %"
+    )
     axes[3].set_ylim(0, 105)
     for ax in axes:
         ax.set_xlabel("free floor area (m²)")
@@ -246,18 +281,28 @@ def main() -> int:
     parser.add_argument("--encoder", default="hashing", choices=["hashing", "minilm"])
     parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "vlmgloc-bench-scale")
     parser.add_argument("--plot", type=Path, default=None, help="write the cost-vs-area figure here")
-    parser.add_argument("--json", type=Path, default=None,
-                        help="keep the rows here (written after each K; K already in it are not rerun)")
-    parser.add_argument("--no-evaluation", action="store_true",
-                        help="map build and proposal only (no localization runs: no filter Hz or success)")
+    parser.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        help="keep the rows here (written after each K; K already in it are not rerun)",
+    )
+    parser.add_argument(
+        "--no-evaluation",
+        action="store_true",
+        help="map build and proposal only (no localization runs: no filter Hz or success)",
+    )
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
 
     if args.one is not None:
         folder = simulated(args.data, args.one, args.trajectories)
         out = Path(tempfile.mkdtemp(prefix=f"bench-scale-k{args.one}-"))
-        print(json.dumps(measure_one(folder, args.encoder, args.trajectories, args.runs, out,
-                                     evaluation=not args.no_evaluation)))
+        print(
+            json.dumps(
+                measure_one(folder, args.encoder, args.trajectories, args.runs, out, evaluation=not args.no_evaluation)
+            )
+        )
         return 0
     rows = read_rows(args.json)
     failed = False
@@ -266,8 +311,20 @@ def main() -> int:
             print(f"K = {k}: kept from {args.json}", flush=True)
             continue
         simulated(args.data, k, args.trajectories)  # in this process: its memory is not the build's
-        command = [sys.executable, __file__, "--one", str(k), "--trajectories", str(args.trajectories),
-                   "--runs", str(args.runs), "--encoder", args.encoder, "--data", str(args.data)]
+        command = [
+            sys.executable,
+            __file__,
+            "--one",
+            str(k),
+            "--trajectories",
+            str(args.trajectories),
+            "--runs",
+            str(args.runs),
+            "--encoder",
+            args.encoder,
+            "--data",
+            str(args.data),
+        ]
         command += ["--no-evaluation"] if args.no_evaluation else []
         started = time.perf_counter()
         done = subprocess.run(command, capture_output=True, text=True)

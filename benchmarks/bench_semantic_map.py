@@ -86,40 +86,70 @@ def main() -> int:
         source = "lab world objects (vlmgloc.sim.make_lab_world; no VLM, no fusion)"
 
     print(f"source: {source}")
-    print(f"map: {occupancy.width}x{occupancy.height} cells at {occupancy.resolution} m; "
-          f"grid {cfg.grid_spacing_m} m x {cfg.heading_bins} headings; encoder {args.encoder}")
+    print(
+        f"map: {occupancy.width}x{occupancy.height} cells at {occupancy.resolution} m; "
+        f"grid {cfg.grid_spacing_m} m x {cfg.heading_bins} headings; encoder {args.encoder}"
+    )
     total_started = time.perf_counter()
-    encoder, t_load = _timed("load encoder", load_encoder,
-                             EncoderConfig(model="hashing" if args.encoder == "hashing" else "all-MiniLM-L6-v2"))
+    encoder, t_load = _timed(
+        "load encoder",
+        load_encoder,
+        EncoderConfig(model="hashing" if args.encoder == "hashing" else "all-MiniLM-L6-v2"),
+    )
     if dataset is not None:
         landmarks, t_fuse = _timed("detections + landmark fusion", build_landmarks, dataset, config.perception, cfg)
     else:
-        landmarks = [Landmark(i, o.x, o.y, o.description, o.perm, o.cls)
-                     for i, o in enumerate(world.objects) if o.perm != "D"]
+        landmarks = [
+            Landmark(i, o.x, o.y, o.description, o.perm, o.cls) for i, o in enumerate(world.objects) if o.perm != "D"
+        ]
         t_fuse = 0.0
     grid = PoseGrid.over_free_space(occupancy, cfg.grid_spacing_m, cfg.heading_bins, cfg.clearance_m)
     xy = np.array([[lm.x, lm.y] for lm in landmarks])
-    table, t_vis = _timed("visibility (FOV + raycast)", visible_landmarks, grid.xy, grid.heading_bins, xy,
-                          occupancy, cfg.fov_deg, cfg.max_range_m)
+    table, t_vis = _timed(
+        "visibility (FOV + raycast)",
+        visible_landmarks,
+        grid.xy,
+        grid.heading_bins,
+        xy,
+        occupancy,
+        cfg.fov_deg,
+        cfg.max_range_m,
+    )
     p = config.perception
-    scenes, t_str = _timed("scene strings", cell_scenes, table, grid.n_cells, landmarks, p.include_perm_tags,
-                           p.max_scene_items)
+    scenes, t_str = _timed(
+        "scene strings", cell_scenes, table, grid.n_cells, landmarks, p.include_perm_tags, p.max_scene_items
+    )
     embeddings, t_enc = _timed("encoding distinct strings", encode_unique, scenes.strings, encoder, 256, False)
     from vlmgloc.perception.classes import class_vocabulary
 
-    vectors, t_cls = _timed("class vectors", class_vectors_of, table, grid.n_cells, landmarks,
-                            class_vocabulary("lab"))
-    semantic_map = SemanticMap(grid, scenes.string_index, scenes.strings, embeddings, class_vocabulary("lab"), vectors,
-                               landmarks, encoder.name, encoder.fingerprint, occupancy.content_hash)
+    vectors, t_cls = _timed("class vectors", class_vectors_of, table, grid.n_cells, landmarks, class_vocabulary("lab"))
+    semantic_map = SemanticMap(
+        grid,
+        scenes.string_index,
+        scenes.strings,
+        embeddings,
+        class_vocabulary("lab"),
+        vectors,
+        landmarks,
+        encoder.name,
+        encoder.fingerprint,
+        occupancy.content_hash,
+    )
     total = time.perf_counter() - total_started
     n_strings = len(scenes.strings) - 1
     lengths = [len(s) for s in scenes.strings[1:]] or [0]
-    print(f"cells: {semantic_map.n_cells} ({grid.n_xy} positions), landmarks: {len(landmarks)}, "
-          f"visible entries: {len(table)}")
-    print(f"distinct scene strings encoded: {n_strings} (mean {np.mean(lengths):.0f} chars, "
-          f"{n_strings / max(t_enc, 1e-9):.0f} strings/s)")
-    print(f"BUILD TOTAL: {total:.1f} s (encoder load {t_load:.1f}, fusion {t_fuse:.1f}, visibility {t_vis:.1f}, "
-          f"strings {t_str:.1f}, encoding {t_enc:.1f}, class vectors {t_cls:.1f})")
+    print(
+        f"cells: {semantic_map.n_cells} ({grid.n_xy} positions), landmarks: {len(landmarks)}, "
+        f"visible entries: {len(table)}"
+    )
+    print(
+        f"distinct scene strings encoded: {n_strings} (mean {np.mean(lengths):.0f} chars, "
+        f"{n_strings / max(t_enc, 1e-9):.0f} strings/s)"
+    )
+    print(
+        f"BUILD TOTAL: {total:.1f} s (encoder load {t_load:.1f}, fusion {t_fuse:.1f}, visibility {t_vis:.1f}, "
+        f"strings {t_str:.1f}, encoding {t_enc:.1f}, class vectors {t_cls:.1f})"
+    )
 
     rng = np.random.default_rng(1)
     query = embeddings[rng.integers(1, len(scenes.strings))] + 0.1 * rng.normal(size=embeddings.shape[1])

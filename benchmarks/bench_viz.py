@@ -28,9 +28,11 @@ def world(rng: np.random.Generator) -> tuple[OccupancyMap, list[Landmark]]:
     grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = 100
     for _ in range(60):
         r, c = rng.integers(20, 560), rng.integers(20, 760)
-        grid[r:r + 30, c:c + 30] = 100
-    landmarks = [Landmark(i, float(rng.uniform(1, 39)), float(rng.uniform(1, 29)), f"object {i}", "S", None, 3)
-                 for i in range(120)]
+        grid[r : r + 30, c : c + 30] = 100
+    landmarks = [
+        Landmark(i, float(rng.uniform(1, 39)), float(rng.uniform(1, 29)), f"object {i}", "S", None, 3)
+        for i in range(120)
+    ]
     return OccupancyMap.from_array(grid, 0.05, (0.0, 0.0, 0.0)), landmarks
 
 
@@ -40,9 +42,19 @@ def records(n: int, particles: int, rng: np.random.Generator) -> list[StepRecord
     out = []
     for i in range(n):
         cloud = rng.normal([20, 15, 0], [3, 2, 0.5], size=(particles, 3))
-        out.append(StepRecord(i, 0.1 * i, pose=np.array([20.0, 15.0, 0.0]), covariance=np.diag([0.1, 0.05, 0.01]),
-                              particles=cloud, weights=np.full(particles, 1 / particles), scan_points=scan,
-                              gt=np.array([20.1, 15.0, 0.0]), scene_text="a red chair; a desk" if i % 5 == 0 else None))
+        out.append(
+            StepRecord(
+                i,
+                0.1 * i,
+                pose=np.array([20.0, 15.0, 0.0]),
+                covariance=np.diag([0.1, 0.05, 0.01]),
+                particles=cloud,
+                weights=np.full(particles, 1 / particles),
+                scan_points=scan,
+                gt=np.array([20.1, 15.0, 0.0]),
+                scene_text="a red chair; a desk" if i % 5 == 0 else None,
+            )
+        )
     return out
 
 
@@ -81,8 +93,10 @@ def main() -> None:
                     recorder.on_step(r)
                 recorder.close()
 
-            print(f"{particles} particles: Foxglove publish + MCAP {1e3 * cpu(publish) / steps:.2f} ms/step, "
-                  f"particle recording (cap 1000) {1e3 * cpu(record) / steps:.2f} ms/step")
+            print(
+                f"{particles} particles: Foxglove publish + MCAP {1e3 * cpu(publish) / steps:.2f} ms/step, "
+                f"particle recording (cap 1000) {1e3 * cpu(record) / steps:.2f} ms/step"
+            )
         recs = records(40, 1500, rng)
         recorder = ParticleRecorder(None, cap=1000)
         for r in recs:

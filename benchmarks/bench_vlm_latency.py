@@ -44,8 +44,9 @@ def observations_for(dataset: Dataset, name: str, config, encoder) -> tuple[list
     texts = []
     for frame in frames:
         annotation = annotation_from_dict(frame.annotation, dataset.domain) if frame.annotation else None
-        texts.append("" if annotation is None else scene_string_from_annotation(annotation, config.perception,
-                                                                                 dataset.camera))
+        texts.append(
+            "" if annotation is None else scene_string_from_annotation(annotation, config.perception, dataset.camera)
+        )
     embeddings = encoder.encode(texts)
     return frames, [SemanticObservation(e, None, s, f.t) for e, s, f in zip(embeddings, texts, frames)]
 
@@ -113,9 +114,18 @@ def main() -> None:
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="bench_vlm_latency_"))
     folder = workdir / f"{args.domain}-{args.sim_seed}-{args.trajectories}"
     started = time.perf_counter()
-    dataset = (Dataset.open(folder) if (folder / "dataset.yaml").is_file() else
-               simulate(args.domain, folder, seed=args.sim_seed, n_trajectories=args.trajectories,
-                        months_later=args.domain == "lab", progress=False))
+    dataset = (
+        Dataset.open(folder)
+        if (folder / "dataset.yaml").is_file()
+        else simulate(
+            args.domain,
+            folder,
+            seed=args.sim_seed,
+            n_trajectories=args.trajectories,
+            months_later=args.domain == "lab",
+            progress=False,
+        )
+    )
     config = preset(args.domain)
     if args.encoder == "hashing":
         from vlmgloc.semantic.encoder import HashingEncoder
@@ -127,8 +137,10 @@ def main() -> None:
         encoder = load_encoder(config.encoder)
     semantic_map = build_semantic_map(dataset, config, encoder, progress=False)
     sequences = [observations_for(dataset, name, config, encoder) for name in dataset.test_names]
-    print(f"# {args.domain}: {len(sequences)} test trajectories x {args.seeds} seeds, encoder {args.encoder}, "
-          f"setup {time.perf_counter() - started:.0f} s")
+    print(
+        f"# {args.domain}: {len(sequences)} test trajectories x {args.seeds} seeds, encoder {args.encoder}, "
+        f"setup {time.perf_counter() - started:.0f} s"
+    )
     latencies = [float(v) for v in args.latencies.split(",")]
     print(f"{'latency_s':>9} {'mode':>14} {'global_success':>14} {'median_ttc_s':>12} {'runs':>5}")
     for latency in latencies:

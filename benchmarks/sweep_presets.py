@@ -9,6 +9,7 @@ VARIANTS.json maps a name to {"preset": ..., "overrides": {...}, "method": "vlmg
 one ``obs-<sequence>.npz`` per test sequence (missing ones are computed with MiniLM). Prints global /
 tracking success, T-ATE, W-ATE, coverage, time to converge and, for kidnap datasets, recovery figures.
 """
+
 import json
 import sys
 import time
@@ -23,14 +24,18 @@ from vlmgloc.eval.metrics import aggregate, aggregate_kidnap, kidnap_metrics, tr
 
 _S = {}
 
+
 def _setup(ds, mapdir, obsdir):
     from vlmgloc.semantic.semantic_map import SemanticMap
+
     d = Dataset.open(ds)
     sm = SemanticMap.load(mapdir, occupancy_map=d.map)
     _S.update(d=d, sm=sm, obsdir=obsdir, obs={}, frames={})
 
+
 def _obs(seq):
     from vlmgloc.eval.observations import ObservationTable
+
     if seq not in _S["obs"]:
         path = Path(_S["obsdir"]) / f"obs-{seq}.npz"
         if path.is_file():
@@ -38,6 +43,7 @@ def _obs(seq):
         else:
             from vlmgloc.pipeline import SemanticObservationBuilder
             from vlmgloc.semantic.encoder import load_encoder
+
             d = _S["d"]
             frames = _S["frames"].get(seq) or d.sequence(seq).load()
             cfg = load_config(d.domain)
@@ -48,15 +54,18 @@ def _obs(seq):
             _S["obs"][seq] = ObservationTable.load(path).observations()
     return _S["obs"][seq]
 
+
 def _frames(seq):
     if seq not in _S["frames"]:
         _S["frames"][seq] = _S["d"].sequence(seq).load()
     return _S["frames"][seq]
 
+
 def run_one(args):
     name, cfg_dict, seq, seed, method = args
     from vlmgloc.filter.localizer import make_localizer
     from vlmgloc.pipeline import run_sequence
+
     cfg = Config.model_validate(cfg_dict)
     fr = _frames(seq)
     obs = _obs(seq) if method != "amcl" else [None] * len(fr)
@@ -68,6 +77,7 @@ def run_one(args):
     k = _S["d"].sequence(seq).event_times("kidnap")
     km = kidnap_metrics(run.estimates, gt, t, k[0]) if k else None
     return name, m, km
+
 
 def main():
     ds, mapdir, obsdir, nseq, nseed = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
@@ -94,14 +104,17 @@ def main():
                 res[name][1].append(km)
     for name, (ms, ks) in res.items():
         a = aggregate(ms)
-        line = (f"{name:28s} glob {a.global_success:.2f} track {a.tracking_success:.2f} "
-                f"tate {a.t_ate[0] if a.t_ate else float('nan'):.3f} wate {a.w_ate[0] if a.w_ate else float('nan'):.2f} "
-                f"cov {a.coverage or float('nan'):.3f} ttc {a.time_to_converge_s or float('nan'):.1f}")
+        line = (
+            f"{name:28s} glob {a.global_success:.2f} track {a.tracking_success:.2f} "
+            f"tate {a.t_ate[0] if a.t_ate else float('nan'):.3f} wate {a.w_ate[0] if a.w_ate else float('nan'):.2f} "
+            f"cov {a.coverage or float('nan'):.3f} ttc {a.time_to_converge_s or float('nan'):.1f}"
+        )
         if ks:
             k = aggregate_kidnap(ks)
             line += f" | kid rec {k.recovered:.2f} med {k.median_time_to_recover_s or float('nan'):.1f}s trackafter {k.tracked_after:.2f} before {k.localized_before:.2f}"
         print(line, flush=True)
-    print(f"{len(jobs)} runs in {time.time()-t0:.0f} s")
+    print(f"{len(jobs)} runs in {time.time() - t0:.0f} s")
+
 
 if __name__ == "__main__":
     main()

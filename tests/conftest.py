@@ -49,9 +49,18 @@ def tiny_lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from vlmgloc.sim.config import default_sim_config
     from vlmgloc.sim.simulate import simulate
 
-    cfg = default_sim_config("lab", test_duration_s=(20.0, 24.0),
-                             lab={"width_m": 12.0, "height_m": 12.0, "n_rooms": 1, "n_cubicle_blocks": 1,
-                                  "corridor_y_m": 6.0, "cubicles_per_column": 2})
+    cfg = default_sim_config(
+        "lab",
+        test_duration_s=(20.0, 24.0),
+        lab={
+            "width_m": 12.0,
+            "height_m": 12.0,
+            "n_rooms": 1,
+            "n_cubicle_blocks": 1,
+            "corridor_y_m": 6.0,
+            "cubicles_per_column": 2,
+        },
+    )
     root = tmp_path_factory.mktemp("tiny-lab")
     simulate("lab", root, seed=3, n_trajectories=1, config=cfg, progress=False)
     assert main(["build-map", str(root), "--encoder", "hashing", "--no-progress"]) == 0

@@ -71,8 +71,12 @@ def _png_claiming(width: int, height: int) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
     header = struct.pack(">IIBBBBB", width, height, 16, 0, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"\x00" * 1000))
-            + chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", header)
+        + chunk(b"IDAT", zlib.compress(b"\x00" * 1000))
+        + chunk(b"IEND", b"")
+    )
 
 
 def _set_yaml(root, path: str, key: str, value) -> None:
@@ -105,19 +109,31 @@ def _bomb_map(root) -> None:
 BAD_DATASETS = [
     # (case, break the dataset, what the one error line must say)
     ("frame nested 1200 deep", lambda r: _first_frame(r, _deep), "frames.jsonl:1: nested more than 64"),
-    ("non-UTF-8 dataset.yaml", lambda r: (r / "dataset.yaml").write_bytes(
-        (r / "dataset.yaml").read_bytes() + b"\nnote: caf\xe9\n"), "not UTF-8 text (byte 0xe9"),
+    (
+        "non-UTF-8 dataset.yaml",
+        lambda r: (r / "dataset.yaml").write_bytes((r / "dataset.yaml").read_bytes() + b"\nnote: caf\xe9\n"),
+        "not UTF-8 text (byte 0xe9",
+    ),
     ("resolution 1e300", lambda r: _set_yaml(r, "map.yaml", "resolution", 1e300), "'resolution' 1e+300"),
     ("resolution 1e-300", lambda r: _set_yaml(r, "map.yaml", "resolution", 1e-300), "'resolution' 1e-300"),
     ("origin 1e308", lambda r: _set_yaml(r, "map.yaml", "origin", [1e308, 0.0, 0.0]), "'origin'"),
     ("format_version 99", lambda r: _set_yaml(r, "dataset.yaml", "format_version", 99), "format_version 99"),
     ('"t": true', lambda r: _first_frame(r, lambda d: __import__("json").dumps(d | {"t": True})), "frames.jsonl:1: t"),
-    ('"t": "1.0"', lambda r: _first_frame(r, lambda d: __import__("json").dumps(d | {"t": "1.0"})),
-     "frames.jsonl:1: t"),
-    ("400-digit t", lambda r: _first_frame(r, lambda d: __import__("json").dumps(d)
-                                           .replace('"t": 0.0', '"t": ' + "9" * 400)), "frames.jsonl:1: t"),
-    ("odom 1e308", lambda r: _first_frame(r, lambda d: __import__("json").dumps(d | {"odom": [1e308, 0, 0]})),
-     "frames.jsonl:1: odom"),
+    (
+        '"t": "1.0"',
+        lambda r: _first_frame(r, lambda d: __import__("json").dumps(d | {"t": "1.0"})),
+        "frames.jsonl:1: t",
+    ),
+    (
+        "400-digit t",
+        lambda r: _first_frame(r, lambda d: __import__("json").dumps(d).replace('"t": 0.0', '"t": ' + "9" * 400)),
+        "frames.jsonl:1: t",
+    ),
+    (
+        "odom 1e308",
+        lambda r: _first_frame(r, lambda d: __import__("json").dumps(d | {"odom": [1e308, 0, 0]})),
+        "frames.jsonl:1: odom",
+    ),
     ("20000^2 map PGM", _bomb_map, "pixels accepted (maps.io.MAX_MAP_PIXELS)"),
 ]
 
@@ -142,18 +158,46 @@ def test_unknown_keys_are_kept_and_reported_once(tmp_path, caplog):
 
 
 BAD_OUTPUTS = [
-    ("localize --seed -1", ["localize", "{ds}", "--sequence", "test_00", "--method", "amcl", "--seed", "-1",
-                            "--out", "{tmp}/e.tum"], 2, "'--seed'"),
-    ("localize --out DIR", ["localize", "{ds}", "--sequence", "test_00", "--method", "amcl", "--out", "{tmp}"],
-     1, "is a folder"),
-    ("localize --out frames.jsonl", ["localize", "{ds}", "--sequence", "test_00", "--method", "amcl", "--out",
-                                     "{ds}/sequences/test_00/frames.jsonl"], 1, "would overwrite the dataset"),
-    ("localize --out dataset.yaml", ["localize", "{ds}", "--sequence", "test_00", "--method", "amcl", "--out",
-                                     "{ds}/dataset.yaml"], 1, "would overwrite the dataset"),
-    ("build-map --out FILE", ["build-map", "{ds}", "--encoder", "hashing", "--out", "{tmp}/file.txt"], 1,
-     "is a file"),
-    ("build-map --out sequences", ["build-map", "{ds}", "--encoder", "hashing", "--out", "{ds}/sequences/x"], 1,
-     "would overwrite the dataset"),
+    (
+        "localize --seed -1",
+        ["localize", "{ds}", "--sequence", "test_00", "--method", "amcl", "--seed", "-1", "--out", "{tmp}/e.tum"],
+        2,
+        "'--seed'",
+    ),
+    (
+        "localize --out DIR",
+        ["localize", "{ds}", "--sequence", "test_00", "--method", "amcl", "--out", "{tmp}"],
+        1,
+        "is a folder",
+    ),
+    (
+        "localize --out frames.jsonl",
+        [
+            "localize",
+            "{ds}",
+            "--sequence",
+            "test_00",
+            "--method",
+            "amcl",
+            "--out",
+            "{ds}/sequences/test_00/frames.jsonl",
+        ],
+        1,
+        "would overwrite the dataset",
+    ),
+    (
+        "localize --out dataset.yaml",
+        ["localize", "{ds}", "--sequence", "test_00", "--method", "amcl", "--out", "{ds}/dataset.yaml"],
+        1,
+        "would overwrite the dataset",
+    ),
+    ("build-map --out FILE", ["build-map", "{ds}", "--encoder", "hashing", "--out", "{tmp}/file.txt"], 1, "is a file"),
+    (
+        "build-map --out sequences",
+        ["build-map", "{ds}", "--encoder", "hashing", "--out", "{ds}/sequences/x"],
+        1,
+        "would overwrite the dataset",
+    ),
     ("annotate --seed -1", ["annotate", "{ds}", "--backend", "replay", "--seed", "-1"], 2, "'--seed'"),
 ]
 
@@ -185,8 +229,12 @@ def test_bad_images_and_answers_are_clean_errors_or_drops(tmp_path):
     huge = "9" * 400
     result = parse_vlm_text(f'[{{"label": "door", "perm": "S", "conf": {huge}}}]', "lab")
     assert result.kept == 0 and "confidence" in result.problems[0] and len(result.problems[0]) < 200
-    assert annotation_from_dict({"objects": [{"label": "door", "perm": "S", "conf": 10 ** 400}]}, "lab").objects == ()
-    assert annotation_from_dict({"objects": [{"label": "door", "perm": "S", "conf": 0.5,
-                                              "box": [10 ** 400, 0, 1, 1]}]}, "lab").objects == ()
+    assert annotation_from_dict({"objects": [{"label": "door", "perm": "S", "conf": 10**400}]}, "lab").objects == ()
+    assert (
+        annotation_from_dict(
+            {"objects": [{"label": "door", "perm": "S", "conf": 0.5, "box": [10**400, 0, 1, 1]}]}, "lab"
+        ).objects
+        == ()
+    )
     text = parse_vlm_text('[{"label": "\\u001b[31mred\\u001b[0m door\\u0007\\u202e", "perm": "S", "conf": 1}]', "lab")
     assert text.annotation.objects[0].label == "red door"

@@ -30,7 +30,14 @@ def test_paper_presets_carry_the_paper_values():
         assert cfg.semantic_map.fov_deg is None and cfg.semantic_map.max_range_m is None
     ft = lab.finetune
     assert (ft.rank, ft.lora_alpha, ft.lora_dropout, ft.margin, ft.epochs, ft.batch_size, ft.learning_rate) == (
-        16, 32, 0.1, 0.5, 30, 32, 2e-5)
+        16,
+        32,
+        0.1,
+        0.5,
+        30,
+        32,
+        2e-5,
+    )
 
 
 def test_recommended_presets_hold_the_pose():

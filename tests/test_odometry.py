@@ -31,16 +31,16 @@ def test_increments_round_trip() -> None:
     inc = odometry_increments(gt)
     steps = np.column_stack([inc[:, 1] * np.cos(inc[:, 0]), inc[:, 1] * np.sin(inc[:, 0]), inc[:, 0] + inc[:, 2]])
     np.testing.assert_allclose(se2_compose(gt[:-1], steps)[:, :2], gt[1:, :2], atol=1e-9)
-    np.testing.assert_allclose(integrate_increments(inc, gt[0]), np.column_stack([gt[:, :2],
-                                                                                   angle_diff(gt[:, 2], 0.0)]),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        integrate_increments(inc, gt[0]), np.column_stack([gt[:, :2], angle_diff(gt[:, 2], 0.0)]), atol=1e-9
+    )
 
 
 def test_scalar_and_vector_increments_agree() -> None:
     rng = np.random.default_rng(5)
     poses = np.column_stack([rng.uniform(-3, 3, 200), rng.uniform(-3, 3, 200), rng.uniform(-np.pi, np.pi, 200)])
-    poses[10] = poses[9]                       # still
-    poses[20, :2] = poses[19, :2]              # pure rotation
+    poses[10] = poses[9]  # still
+    poses[20, :2] = poses[19, :2]  # pure rotation
     vector = odometry_increments(poses)
     scalar = np.array([odometry_increment(poses[i], poses[i + 1]) for i in range(len(poses) - 1)])
     np.testing.assert_allclose(angle_diff(vector[:, [0, 2]], scalar[:, [0, 2]]), 0.0, atol=1e-9)
@@ -66,7 +66,7 @@ def test_reversing_is_a_small_rotation_for_the_noise() -> None:
     assert folded_rotation(0.4) == 0.4
     noise = OdometryNoise(alphas=(0.1, 0.0, 0.0, 1.0))
     _, sd_trans, _ = increment_std(steps[:, 0], steps[:, 1], steps[:, 2], noise)
-    assert sd_trans == pytest.approx([0.0], abs=1e-9)   # a4 (rot1^2 + rot2^2) with both folded to 0
+    assert sd_trans == pytest.approx([0.0], abs=1e-9)  # a4 (rot1^2 + rot2^2) with both folded to 0
 
 
 def test_scalar_and_array_standard_deviations_agree_and_are_floored() -> None:
@@ -106,8 +106,9 @@ def test_scale_and_heading_bias_are_systematic() -> None:
 
 def test_noise_free_odometry_is_the_trajectory_moved_rigidly() -> None:
     rng = np.random.default_rng(1)
-    poses = np.column_stack([np.cumsum(rng.uniform(0, 0.3, 50)), np.cumsum(rng.uniform(-0.1, 0.1, 50)),
-                             rng.uniform(-np.pi, np.pi, 50)])
+    poses = np.column_stack(
+        [np.cumsum(rng.uniform(0, 0.3, 50)), np.cumsum(rng.uniform(-0.1, 0.1, 50)), rng.uniform(-np.pi, np.pi, 50)]
+    )
     zero = OdometryNoise(alphas=(0.0, 0.0, 0.0, 0.0))
     odom = synthesize_odometry(poses, zero, rng, start=(5.0, -1.0, 1.0))
     np.testing.assert_allclose(odom[0], [5.0, -1.0, 1.0])

@@ -39,8 +39,12 @@ def test_semantic_frames_are_every_nth_annotated_frame():
 
 
 def test_class_vector_of_items_hand_worked():
-    items = [SceneItem("a", cls="chair", bearing=0.2, depth=2.0), SceneItem("b", cls="chair", bearing=-0.4, depth=None),
-             SceneItem("c", cls="door", bearing=None, depth=4.0), SceneItem("d", cls="plant", bearing=0.1, depth=1.0)]
+    items = [
+        SceneItem("a", cls="chair", bearing=0.2, depth=2.0),
+        SceneItem("b", cls="chair", bearing=-0.4, depth=None),
+        SceneItem("c", cls="door", bearing=None, depth=4.0),
+        SceneItem("d", cls="plant", bearing=0.1, depth=1.0),
+    ]
     vec = class_vector_of_items(items, ["chair", "desk", "door"])
     assert vec[0] == pytest.approx([2.0, 2.0, -0.1])
     assert vec[1, 0] == 0 and math.isnan(vec[1, 1])
@@ -56,10 +60,11 @@ def test_builder_filters_like_the_map_and_encodes_each_text_once():
             return super().encode(texts)
 
     encoder = CountingEncoder()
-    objects = [{"box": [100, 100, 400, 300], "label": "yellow flammables cabinet", "perm": "S", "conf": 0.9,
-                "depth_m": 3.0},
-               {"box": [100, 600, 400, 800], "label": "person walking", "perm": "D", "conf": 0.9},
-               {"box": [100, 400, 400, 500], "label": "office chair", "perm": "QS", "conf": 0.1}]
+    objects = [
+        {"box": [100, 100, 400, 300], "label": "yellow flammables cabinet", "perm": "S", "conf": 0.9, "depth_m": 3.0},
+        {"box": [100, 600, 400, 800], "label": "person walking", "perm": "D", "conf": 0.9},
+        {"box": [100, 400, 400, 500], "label": "office chair", "perm": "QS", "conf": 0.1},
+    ]
     frames = [lab_frame(float(i), objects) for i in range(11)] + [lab_frame(11.0, [])]
     config = preset("lab", semantic={"semantic_interval": 5})
     builder = SemanticObservationBuilder(config, encoder, ["cabinet", "chair", "door"], CAMERA, "lab")
@@ -101,8 +106,23 @@ def errors(root: Path, estimate: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def test_localize_command_end_to_end(tiny_lab: Path, tmp_path: Path):
     out = tmp_path / "vlm.tum"
-    assert main(["localize", str(tiny_lab), "--sequence", "test_00", "--method", "vlmgloc", "--recovery",
-                 "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "localize",
+                str(tiny_lab),
+                "--sequence",
+                "test_00",
+                "--method",
+                "vlmgloc",
+                "--recovery",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     config = load_config(path=tmp_path / "vlm.config.yaml")
     assert config.recovery.enabled and config.encoder.model == "hashing"
     t_err, r_err = errors(tiny_lab, out)
@@ -110,20 +130,80 @@ def test_localize_command_end_to_end(tiny_lab: Path, tmp_path: Path):
     assert 0 < len(t_err) <= n_frames
     assert t_err[-10:].max() < 1.0 and r_err[-10:].max() < np.pi / 4
     amcl = tmp_path / "amcl.tum"
-    assert main(["localize", str(tiny_lab), "--sequence", "test_00", "--method", "amcl", "--seed", "1",
-                 "--out", str(amcl), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "localize",
+                str(tiny_lab),
+                "--sequence",
+                "test_00",
+                "--method",
+                "amcl",
+                "--seed",
+                "1",
+                "--out",
+                str(amcl),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert amcl.is_file() and (tmp_path / "amcl.config.yaml").is_file()
 
 
 def test_localize_command_reports_bad_input(tiny_lab: Path, tmp_path: Path, capsys):
-    assert main(["localize", str(tiny_lab), "--sequence", "nope", "--method", "amcl",
-                 "--out", str(tmp_path / "x.tum"), "--no-progress"]) == 1
+    assert (
+        main(
+            [
+                "localize",
+                str(tiny_lab),
+                "--sequence",
+                "nope",
+                "--method",
+                "amcl",
+                "--out",
+                str(tmp_path / "x.tum"),
+                "--no-progress",
+            ]
+        )
+        == 1
+    )
     assert "no sequence 'nope'" in capsys.readouterr().err
-    assert main(["localize", str(tiny_lab), "--sequence", "test_00", "--method", "fcs",
-                 "--semantic-map", str(tmp_path / "missing"), "--out", str(tmp_path / "x.tum"), "--no-progress"]) == 1
+    assert (
+        main(
+            [
+                "localize",
+                str(tiny_lab),
+                "--sequence",
+                "test_00",
+                "--method",
+                "fcs",
+                "--semantic-map",
+                str(tmp_path / "missing"),
+                "--out",
+                str(tmp_path / "x.tum"),
+                "--no-progress",
+            ]
+        )
+        == 1
+    )
     assert "meta.json is missing): build one with `vlmgloc build-map DATASET`" in capsys.readouterr().err
-    assert main(["localize", str(tiny_lab), "--sequence", "test_00", "--method", "ekf",
-                 "--out", str(tmp_path / "x.tum"), "--no-progress"]) == 1
+    assert (
+        main(
+            [
+                "localize",
+                str(tiny_lab),
+                "--sequence",
+                "test_00",
+                "--method",
+                "ekf",
+                "--out",
+                str(tmp_path / "x.tum"),
+                "--no-progress",
+            ]
+        )
+        == 1
+    )
 
 
 def test_the_driver_is_what_localize_and_the_evaluation_run(tiny_lab: Path, tmp_path: Path):
@@ -141,8 +221,9 @@ def test_the_driver_is_what_localize_and_the_evaluation_run(tiny_lab: Path, tmp_
     frames = dataset.sequence("test_00").load()
     smap = SemanticMap.load(tiny_lab / "semantic_map", occupancy_map=dataset.map)
     observations = pipeline.build_observations(dataset, frames, config, smap, HashingEncoder())
-    by_hand = run_sequence(make_localizer("vlmgloc", dataset.map, smap, config, np.random.default_rng(4)),
-                           frames, observations)
+    by_hand = run_sequence(
+        make_localizer("vlmgloc", dataset.map, smap, config, np.random.default_rng(4)), frames, observations
+    )
     np.testing.assert_array_equal(by_hand.estimates, result.run.estimates)
     amcl = pipeline.run(dataset, "test_00", "amcl", config, seed=4)
     assert amcl.observations is None and amcl.estimate_path is None and amcl.semantic_steps == 0

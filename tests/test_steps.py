@@ -11,8 +11,9 @@ from vlmgloc.steps import ObserverGroup, StepRecord, mode_covariance, scan_point
 
 def test_mode_covariance_known_answer_and_wrapped_headings() -> None:
     center = np.array([1.0, 1.0, np.pi - 0.05])
-    poses = np.array([[0.9, 1.0, np.pi - 0.1], [1.1, 1.0, -np.pi + 0.1], [1.0, 1.2, np.pi], [1.0, 0.8, np.pi],
-                      [9.0, 9.0, 0.0]])  # the last one is another mode, out of reach
+    poses = np.array(
+        [[0.9, 1.0, np.pi - 0.1], [1.1, 1.0, -np.pi + 0.1], [1.0, 1.2, np.pi], [1.0, 0.8, np.pi], [9.0, 9.0, 0.0]]
+    )  # the last one is another mode, out of reach
     cov = mode_covariance(poses, np.array([0.25, 0.25, 0.25, 0.25, 10.0]), center, radius_m=1.0)
     assert cov[0, 0] == pytest.approx(0.005) and cov[1, 1] == pytest.approx(0.02) and cov[0, 1] == pytest.approx(0.0)
     # headings straddle +-pi: as differences to the centre they are -0.05, 0.15, 0.05, 0.05 (mean 0.05)

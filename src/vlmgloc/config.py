@@ -52,7 +52,10 @@ __all__ = [
 
 PresetName = Literal["lab", "grocery", "paper-lab", "paper-grocery"]
 PRESET_DOMAIN: dict[str, Domain] = {
-    "lab": Domain.LAB, "grocery": Domain.GROCERY, "paper-lab": Domain.LAB, "paper-grocery": Domain.GROCERY,
+    "lab": Domain.LAB,
+    "grocery": Domain.GROCERY,
+    "paper-lab": Domain.LAB,
+    "paper-grocery": Domain.GROCERY,
 }
 
 
@@ -65,7 +68,9 @@ class PerceptionConfig(_Section):
 
     min_confidence: float = Field(0.3, ge=0.0, le=1.0, description="drop detections below this confidence")
     drop_dynamic: bool = Field(True, description="drop [Dynamic] items (people, carts)")
-    drop_blurry: bool = Field(True, description="grocery: drop is_blurry crops (off = 'retained blurry crops' ablation)")
+    drop_blurry: bool = Field(
+        True, description="grocery: drop is_blurry crops (off = 'retained blurry crops' ablation)"
+    )
     include_perm_tags: bool = Field(True, description="prefix items with [Static]/[Quasi-Static] tags")
     include_brand_category: bool = Field(True, description="grocery: 'name, brand, category' per product")
     max_scene_items: int = Field(24, ge=1, description="keep the nearest N items (MiniLM reads 256 tokens)")
@@ -77,17 +82,25 @@ class SemanticMapConfig(_Section):
     grid_spacing_m: float = Field(0.5, gt=0.0)
     heading_bins: int = Field(24, ge=1)
     fov_deg: float | None = Field(
-        None, gt=0.0, le=360.0, description="visibility FOV; None: the dataset camera's (set it only to override the data)")
+        None,
+        gt=0.0,
+        le=360.0,
+        description="visibility FOV; None: the dataset camera's (set it only to override the data)",
+    )
     max_range_m: float | None = Field(
-        None, gt=0.0, description="visibility range; None: the dataset camera's max_range_m, else default_max_range_m")
+        None, gt=0.0, description="visibility range; None: the dataset camera's max_range_m, else default_max_range_m"
+    )
     default_max_range_m: float = Field(
-        10.0, gt=0.0, description="visibility range where neither this config nor the dataset camera states one")
+        10.0, gt=0.0, description="visibility range where neither this config nor the dataset camera states one"
+    )
     min_observations: int = Field(3, ge=1, description="landmarks kept after this many mapping sightings")
     fusion_radius_m: float = Field(0.75, gt=0.0, description="detections closer than this may be one object")
     label_similarity: float = Field(0.55, ge=0.0, le=1.0, description="min label similarity to fuse")
     merge_by_extent: bool = Field(
-        False, description="absorb minor satellite clusters within an object's extent (fewer split landmarks; "
-        "measured on landmark counts, not yet on localization, so off by default)")
+        False,
+        description="absorb minor satellite clusters within an object's extent (fewer split landmarks; "
+        "measured on landmark counts, not yet on localization, so off by default)",
+    )
     clearance_m: float = Field(0.0, ge=0.0, description="pose cells need this much free space around them")
 
 
@@ -136,7 +149,9 @@ class RangeModelConfig(_Section):
     amcl_aggregation: Literal["cubed_sum", "product"] = Field(
         "cubed_sum", description="AMCL baseline beam combination: ROS amcl's 1 + sum p^3, or the product of beams"
     )
-    amcl_update_min_d_m: float = Field(0.25, ge=0.0, description="AMCL: range update after this much travel (Nav2 update_min_d)")
+    amcl_update_min_d_m: float = Field(
+        0.25, ge=0.0, description="AMCL: range update after this much travel (Nav2 update_min_d)"
+    )
     amcl_update_min_a_rad: float = Field(0.2, ge=0.0, description="AMCL: or this much rotation (Nav2 update_min_a)")
 
 
@@ -159,11 +174,14 @@ class EstimateConfig(_Section):
     dbscan_eps: float = Field(1.0, gt=0.0)
     dbscan_min_weight: float = Field(0.02, ge=0.0, description="min cluster weight fraction to count as a core")
     heading_scale_m: float = Field(1.0, gt=0.0, description="metres per radian of heading in the features")
-    top_weight_fraction: float = Field(0.9, gt=0.0, le=1.0, description="cluster the particles carrying this much weight")
+    top_weight_fraction: float = Field(
+        0.9, gt=0.0, le=1.0, description="cluster the particles carrying this much weight"
+    )
     max_cluster_points: int = Field(400, ge=10, description="cap on pooled voxels fed to DBSCAN")
     converged_spread_m: float = Field(1.0, gt=0.0, description="Estimate.converged when the mode is this tight")
     min_mode_weight: float = Field(
-        0.1, ge=0.0, le=1.0, description="no pose while the dominant mode holds less weight (paper presets: 0.3)")
+        0.1, ge=0.0, le=1.0, description="no pose while the dominant mode holds less weight (paper presets: 0.3)"
+    )
 
 
 class SemanticFilterConfig(_Section):
@@ -180,7 +198,9 @@ class SemanticFilterConfig(_Section):
     beta_before: float = Field(0.0, ge=0.0, description="range exponent before spatial convergence")
     beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence")
     range_mode: RangeMode = Field(
-        RangeMode.RERANK, description="rerank: the scan also reranks the proposal's candidates whenever particles are seeded")
+        RangeMode.RERANK,
+        description="rerank: the scan also reranks the proposal's candidates whenever particles are seeded",
+    )
     beta_rerank: float = Field(1.0, ge=0.0)
     rerank_top_k: int = Field(10, ge=1)
     range_log_cap: float | None = Field(
@@ -195,13 +215,19 @@ class RecoveryConfig(_Section):
 
     enabled: bool = True
     window: int = Field(3, ge=1, description="semantic updates whose median health signal decides")
-    semantic_drop: float = Field(0.15, ge=0.0, description="recover when mean best cosine at the particles is this far below the map's best")
+    semantic_drop: float = Field(
+        0.15, ge=0.0, description="recover when mean best cosine at the particles is this far below the map's best"
+    )
     range_threshold: float = Field(-2.5, description="recover when mean per-beam range log-likelihood falls below")
     inject_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the particles replaced per recovery")
     uniform_share: float = Field(0.2, ge=0.0, le=1.0, description="of the injected particles, share drawn uniformly")
     cooldown: int = Field(10, ge=0, description="frames between two recoveries")
-    alpha_slow: float = Field(0.001, gt=0.0, le=1.0, description="AMCL (Augmented MCL) long-term likelihood average rate")
-    alpha_fast: float = Field(0.1, gt=0.0, le=1.0, description="AMCL (Augmented MCL) short-term likelihood average rate")
+    alpha_slow: float = Field(
+        0.001, gt=0.0, le=1.0, description="AMCL (Augmented MCL) long-term likelihood average rate"
+    )
+    alpha_fast: float = Field(
+        0.1, gt=0.0, le=1.0, description="AMCL (Augmented MCL) short-term likelihood average rate"
+    )
 
 
 class FcsConfig(_Section):
@@ -211,7 +237,9 @@ class FcsConfig(_Section):
     sigma_distance_m: float = Field(1.5, gt=0.0)
     sigma_angle_rad: float = Field(0.5, gt=0.0)
     weight: float = Field(1.0, ge=0.0, description="exponent on the class-vector likelihood")
-    presence_penalty: float = Field(1.0, ge=0.0, description="log-likelihood cost per class seen in only one of query and map")
+    presence_penalty: float = Field(
+        1.0, ge=0.0, description="log-likelihood cost per class seen in only one of query and map"
+    )
     beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence (both presets)")
     range_log_cap: float | None = Field(0.5, description="adaptive range cap, as semantic.range_log_cap")
 
@@ -222,7 +250,9 @@ class FinetuneConfig(_Section):
     rank: int = Field(16, ge=1)
     lora_alpha: int = Field(32, ge=1)
     lora_dropout: float = Field(0.1, ge=0.0, lt=1.0)
-    target_modules: tuple[str, ...] = Field(("query", "key", "value"), description="BERT attention projections given LoRA")
+    target_modules: tuple[str, ...] = Field(
+        ("query", "key", "value"), description="BERT attention projections given LoRA"
+    )
     margin: float = Field(0.5, gt=0.0)
     epochs: int = Field(30, ge=1)
     batch_size: int = Field(32, ge=1)
@@ -240,7 +270,9 @@ class FinetuneConfig(_Section):
     drop_min: int = Field(1, ge=0, description="quasi-static and subset dropout remove drop_min..drop_max items")
     drop_max: int = Field(2, ge=0)
     pair_kinds: tuple[str, ...] = Field(("query_map", "vlm_pair", "same_cell"), description="positive pair sources")
-    query_map_weight: float = Field(2.0, ge=0.0, description="sampling weight of (VLM query, map string) pairs vs others")
+    query_map_weight: float = Field(
+        2.0, ge=0.0, description="sampling weight of (VLM query, map string) pairs vs others"
+    )
     hard_negative_top: int = Field(8, ge=1, description="hard negative drawn among this many most similar")
     random_negative_fraction: float = Field(0.2, ge=0.0, le=1.0, description="share of uniformly random far negatives")
     freeze_base_dropout: bool = Field(

@@ -96,7 +96,4 @@ class MissingDependencyError(VlmGlocError):
 
     @classmethod
     def for_extra(cls, package: str, extra: str) -> MissingDependencyError:
-        return cls(
-            f"this feature needs the '{package}' package: install it with "
-            f"pip install 'vlmgloc[{extra}]'"
-        )
+        return cls(f"this feature needs the '{package}' package: install it with pip install 'vlmgloc[{extra}]'")

@@ -45,8 +45,9 @@ def read_mapping(
     try:
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as error:
-        raise error_type(f"not UTF-8 text (byte 0x{error.object[error.start]:02x} at offset {error.start})",
-                         path=path) from None
+        raise error_type(
+            f"not UTF-8 text (byte 0x{error.object[error.start]:02x} at offset {error.start})", path=path
+        ) from None
     except OSError as error:
         raise error_type(f"cannot read: {type(error).__name__}", path=path) from None
     data: Any
@@ -63,8 +64,11 @@ def read_mapping(
                 data = yaml.safe_load(text)
             except yaml.YAMLError as error:
                 mark = getattr(error, "problem_mark", None)
-                raise error_type(f"not valid YAML: {getattr(error, 'problem', None) or error}", path=path,
-                                 line=None if mark is None else mark.line + 1) from None
+                raise error_type(
+                    f"not valid YAML: {getattr(error, 'problem', None) or error}",
+                    path=path,
+                    line=None if mark is None else mark.line + 1,
+                ) from None
     except RecursionError:
         raise error_type("nested too deeply", path=path) from None
     if data is None and empty_ok:

@@ -76,9 +76,7 @@ def se2_apply(pose: ArrayLike, points: ArrayLike) -> FloatArray:
     return np.stack([x, y], axis=-1)
 
 
-def circular_mean(
-    angles: ArrayLike, weights: ArrayLike | None = None, axis: int | None = None
-) -> FloatArray:
+def circular_mean(angles: ArrayLike, weights: ArrayLike | None = None, axis: int | None = None) -> FloatArray:
     """Weighted circular mean of angles, in ``(-pi, pi]`` (0 where the resultant vanishes)."""
     a = np.asarray(angles, dtype=np.float64)
     w = np.ones_like(a) if weights is None else np.broadcast_to(np.asarray(weights, dtype=np.float64), a.shape)

@@ -37,15 +37,28 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def dumps_json(value: Any, *, indent: int | None = None, compact: bool = True, ensure_ascii: bool = False,
-               sort_keys: bool = False, default: Any = None) -> str:
+def dumps_json(
+    value: Any,
+    *,
+    indent: int | None = None,
+    compact: bool = True,
+    ensure_ascii: bool = False,
+    sort_keys: bool = False,
+    default: Any = None,
+) -> str:
     """Strict JSON text of ``value`` (NaN/inf written as ``null``; never ``NaN``, never an exception for them).
 
     ``compact`` drops the spaces after separators (one-line records such as ``frames.jsonl``).
     """
     separators = (",", ":") if compact and indent is None else None
-    options: dict[str, Any] = {"indent": indent, "separators": separators, "ensure_ascii": ensure_ascii,
-                               "sort_keys": sort_keys, "default": default, "allow_nan": False}
+    options: dict[str, Any] = {
+        "indent": indent,
+        "separators": separators,
+        "ensure_ascii": ensure_ascii,
+        "sort_keys": sort_keys,
+        "default": default,
+        "allow_nan": False,
+    }
     try:  # fast path: plain JSON values only
         return json.dumps(value, **options)
     except (TypeError, ValueError):  # NaN/inf or numpy values: clean them first

@@ -117,9 +117,11 @@ def increment_std(rot1: _Value, trans: _Value, rot2: _Value, noise: OdometryNois
         sd_trans = np.maximum(np.sqrt(a3 * trans**2 + a4 * (r1**2 + r2**2)), noise.min_translation_std_m)
         sd_rot2 = np.maximum(np.sqrt(a1 * r2**2 + a2 * trans**2), noise.min_rotation_std_rad)
         return sd_rot1, sd_trans, sd_rot2
-    return (max(math.sqrt(a1 * r1**2 + a2 * trans**2), noise.min_rotation_std_rad),
-            max(math.sqrt(a3 * trans**2 + a4 * (r1**2 + r2**2)), noise.min_translation_std_m),
-            max(math.sqrt(a1 * r2**2 + a2 * trans**2), noise.min_rotation_std_rad))
+    return (
+        max(math.sqrt(a1 * r1**2 + a2 * trans**2), noise.min_rotation_std_rad),
+        max(math.sqrt(a3 * trans**2 + a4 * (r1**2 + r2**2)), noise.min_translation_std_m),
+        max(math.sqrt(a1 * r2**2 + a2 * trans**2), noise.min_rotation_std_rad),
+    )
 
 
 def sample_increments(
@@ -137,11 +139,13 @@ def sample_increments(
     rot1, trans, rot2 = increments[:, 0], increments[:, 1], increments[:, 2]
     std_rot1, std_trans, std_rot2 = increment_std(rot1, trans, rot2, noise)
     draws = rng.standard_normal((len(increments), 3))
-    return np.column_stack([
-        rot1 + std_rot1 * draws[:, 0],
-        (trans + std_trans * draws[:, 1]) * scale,
-        rot2 + std_rot2 * draws[:, 2] + yaw_bias_per_m * trans,
-    ])
+    return np.column_stack(
+        [
+            rot1 + std_rot1 * draws[:, 0],
+            (trans + std_trans * draws[:, 1]) * scale,
+            rot2 + std_rot2 * draws[:, 2] + yaw_bias_per_m * trans,
+        ]
+    )
 
 
 def integrate_increments(increments: NDArray[np.float64], start: ArrayLike = (0.0, 0.0, 0.0)) -> NDArray[np.float64]:

@@ -31,9 +31,19 @@ from vlmgloc.errors import AnnotationError, LocalizationError
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
 from vlmgloc.steps import StepObserver, step_record
 
-__all__ = ["SemanticObservationBuilder", "semantic_frame_mask", "class_vector_of_items", "run_sequence",
-           "SequenceRun", "PipelineResult", "load_semantic_map", "load_query_encoder", "build_observations",
-           "write_estimate", "run"]
+__all__ = [
+    "SemanticObservationBuilder",
+    "semantic_frame_mask",
+    "class_vector_of_items",
+    "run_sequence",
+    "SequenceRun",
+    "PipelineResult",
+    "load_semantic_map",
+    "load_query_encoder",
+    "build_observations",
+    "write_estimate",
+    "run",
+]
 
 if TYPE_CHECKING:
     from vlmgloc.data import CameraModel, Dataset, Frame
@@ -98,8 +108,14 @@ class SemanticObservationBuilder:
     Embeddings are computed in batches, once per distinct scene string, and memoized.
     """
 
-    def __init__(self, config: Config, encoder: TextEncoder | None, class_names: Sequence[str] | None,
-                 camera: CameraModel | None, domain: str):
+    def __init__(
+        self,
+        config: Config,
+        encoder: TextEncoder | None,
+        class_names: Sequence[str] | None,
+        camera: CameraModel | None,
+        domain: str,
+    ):
         if domain not in tuple(Domain):
             raise LocalizationError(f"unknown domain '{domain}' (choose {choices(Domain)})")
         self.config = config
@@ -109,7 +125,9 @@ class SemanticObservationBuilder:
         self.domain = domain
         self._embeddings: dict[str, NDArray[np.float32]] = {}
 
-    def scene(self, annotation: dict[str, Any] | None, where: str = "") -> tuple[str, NDArray[np.float64] | None] | None:
+    def scene(
+        self, annotation: dict[str, Any] | None, where: str = ""
+    ) -> tuple[str, NDArray[np.float64] | None] | None:
         """(scene string, class vector or None) of one frame's annotation; None when unreadable."""
         from vlmgloc.perception.annotations import GroceryAnnotation, annotation_from_dict
         from vlmgloc.perception.filtering import filter_annotation
@@ -169,7 +187,9 @@ class SequenceRun:
             ``PreparedScan``s, the beam subsample, before the clock starts).
     """
 
-    def __init__(self, t: NDArray[np.float64], estimates: NDArray[np.float64], per_frame: list[Estimate], step_s: float):
+    def __init__(
+        self, t: NDArray[np.float64], estimates: NDArray[np.float64], per_frame: list[Estimate], step_s: float
+    ):
         self.t = t
         self.estimates = estimates
         self.per_frame = per_frame
@@ -183,9 +203,14 @@ class SequenceRun:
         return len(self.t) / self.step_s if self.step_s > 0 else math.inf
 
 
-def run_sequence(localizer: Localizer, frames: Sequence[Frame], observations: Sequence[SemanticObservation | None] | None,
-                 progress: bool | Callable[[int], None] = False, observer: StepObserver | None = None,
-                 image_of: Callable[[Frame], Path | None] | None = None) -> SequenceRun:
+def run_sequence(
+    localizer: Localizer,
+    frames: Sequence[Frame],
+    observations: Sequence[SemanticObservation | None] | None,
+    progress: bool | Callable[[int], None] = False,
+    observer: StepObserver | None = None,
+    image_of: Callable[[Frame], Path | None] | None = None,
+) -> SequenceRun:
     """Step ``localizer`` through ``frames`` (odometry, scan, observation of each).
 
     Args:
@@ -212,8 +237,13 @@ def run_sequence(localizer: Localizer, frames: Sequence[Frame], observations: Se
     if progress is True:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-        bar = Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                       TimeRemainingColumn(), transient=True)
+        bar = Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeRemainingColumn(),
+            transient=True,
+        )
         task = bar.add_task("localizing", total=n)
         bar.start()
     try:
@@ -263,8 +293,9 @@ class PipelineResult:
         return 0 if self.observations is None else sum(o is not None for o in self.observations)
 
 
-def load_semantic_map(dataset: Dataset, folder: Path | None = None,
-                      warn: Callable[[str], None] | None = None) -> SemanticMap:
+def load_semantic_map(
+    dataset: Dataset, folder: Path | None = None, warn: Callable[[str], None] | None = None
+) -> SemanticMap:
     """The dataset's semantic map (default ``DATASET/semantic_map``), checked against its occupancy map.
 
     A map built for another camera than the dataset's is used with a warning (``warn``, default: the log).
@@ -272,16 +303,18 @@ def load_semantic_map(dataset: Dataset, folder: Path | None = None,
     from vlmgloc.semantic.semantic_map import SemanticMap
     from vlmgloc.semantic.visibility import map_camera_mismatch
 
-    semantic_map = SemanticMap.load(folder if folder is not None else dataset.root / "semantic_map",
-                                    occupancy_map=dataset.map)
+    semantic_map = SemanticMap.load(
+        folder if folder is not None else dataset.root / "semantic_map", occupancy_map=dataset.map
+    )
     mismatch = map_camera_mismatch(semantic_map.visibility, dataset.camera)
     if mismatch is not None:
         (warn or log.warning)(mismatch)
     return semantic_map
 
 
-def load_query_encoder(config: Config, semantic_map: SemanticMap, encoder_name: str | None = None,
-                       folder: Path | None = None) -> TextEncoder:
+def load_query_encoder(
+    config: Config, semantic_map: SemanticMap, encoder_name: str | None = None, folder: Path | None = None
+) -> TextEncoder:
     """The query encoder: ``encoder_name`` (minilm, hashing or a LoRA adapter folder), else the one the
     map was built with; it must match the map's. ``config.encoder`` is updated to what was loaded."""
     from vlmgloc.errors import SemanticMapError
@@ -303,12 +336,15 @@ def load_query_encoder(config: Config, semantic_map: SemanticMap, encoder_name: 
     if semantic_map.encoder_fingerprint and encoder.fingerprint != semantic_map.encoder_fingerprint:
         raise SemanticMapError(
             f"semantic map was built with encoder '{semantic_map.encoder_fingerprint}', but the query encoder is "
-            f"'{encoder.fingerprint}': pass the matching --encoder or rebuild the map", path=folder)
+            f"'{encoder.fingerprint}': pass the matching --encoder or rebuild the map",
+            path=folder,
+        )
     return encoder
 
 
-def build_observations(dataset: Dataset, frames: Sequence[Frame], config: Config, semantic_map: SemanticMap,
-                       encoder: TextEncoder | None) -> list[SemanticObservation | None]:
+def build_observations(
+    dataset: Dataset, frames: Sequence[Frame], config: Config, semantic_map: SemanticMap, encoder: TextEncoder | None
+) -> list[SemanticObservation | None]:
     """One semantic observation per frame (None off the semantic interval); no encoder: class vectors only."""
     builder = SemanticObservationBuilder(config, encoder, semantic_map.class_names, dataset.camera, dataset.domain)
     return builder.build_observations(frames)
@@ -368,15 +404,23 @@ def run(
         if observations is None:
             if chosen == Method.VLMGLOC and encoder is None:
                 encoder = load_query_encoder(config, semantic_map)
-            observations = build_observations(dataset, frames, config, semantic_map,
-                                              encoder if chosen == Method.VLMGLOC else None)
+            observations = build_observations(
+                dataset, frames, config, semantic_map, encoder if chosen == Method.VLMGLOC else None
+            )
     else:
         semantic_map, observations = None, None
     localizer = make_localizer(chosen, dataset.map, semantic_map, config, np.random.default_rng(seed))
-    result = run_sequence(localizer, frames, observations, progress=progress, observer=observer,
-                          image_of=dataset.sequence(sequence).image_path if observer is not None else None)
+    result = run_sequence(
+        localizer,
+        frames,
+        observations,
+        progress=progress,
+        observer=observer,
+        image_of=dataset.sequence(sequence).image_path if observer is not None else None,
+    )
     estimate_path = config_path = None
     if out is not None:
         estimate_path, config_path = write_estimate(out, result, config if save_config else None)
-    return PipelineResult(result, chosen, None if observations is None else list(observations),
-                          estimate_path, config_path)
+    return PipelineResult(
+        result, chosen, None if observations is None else list(observations), estimate_path, config_path
+    )

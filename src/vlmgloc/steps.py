@@ -18,8 +18,15 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["StepRecord", "StepObserver", "ObserverGroup", "step_record", "mode_covariance",
-           "scan_points_in_robot_frame", "vlm_latency_of"]
+__all__ = [
+    "StepRecord",
+    "StepObserver",
+    "ObserverGroup",
+    "step_record",
+    "mode_covariance",
+    "scan_points_in_robot_frame",
+    "vlm_latency_of",
+]
 
 
 @dataclass(frozen=True)
@@ -99,8 +106,9 @@ class ObserverGroup:
         self.close()
 
 
-def mode_covariance(poses: NDArray[np.float64], weights: NDArray[np.float64], center: NDArray[np.float64],
-                    radius_m: float) -> NDArray[np.float64] | None:
+def mode_covariance(
+    poses: NDArray[np.float64], weights: NDArray[np.float64], center: NDArray[np.float64], radius_m: float
+) -> NDArray[np.float64] | None:
     """(3, 3) weighted covariance of the particles within ``radius_m`` of ``center`` (x, y, theta).
 
     Headings enter as their difference to ``center``'s heading (wrapped), so a cloud straddling
@@ -138,8 +146,15 @@ def vlm_latency_of(frame: Any) -> float | None:
     return None
 
 
-def step_record(index: int, frame: Any, estimate: Any, localizer: Any = None, observation: Any = None,
-                image: Path | bytes | None = None, covariance_radius_m: float | None = None) -> StepRecord:
+def step_record(
+    index: int,
+    frame: Any,
+    estimate: Any,
+    localizer: Any = None,
+    observation: Any = None,
+    image: Path | bytes | None = None,
+    covariance_radius_m: float | None = None,
+) -> StepRecord:
     """The record of one step of ``localizer`` on ``frame`` (a ``vlmgloc.data.Frame`` or alike).
 
     Particles come from ``localizer.particles`` (``poses``, ``weights()``) where it has them; the
@@ -160,10 +175,15 @@ def step_record(index: int, frame: Any, estimate: Any, localizer: Any = None, ob
         covariance = mode_covariance(particles, weights, pose, covariance_radius_m)
     gt = getattr(frame, "gt", None)
     return StepRecord(
-        index=int(index), t=float(frame.t), pose=pose, covariance=covariance,
+        index=int(index),
+        t=float(frame.t),
+        pose=pose,
+        covariance=covariance,
         converged=bool(getattr(estimate, "converged", False)),
         spread_m=float(getattr(estimate, "spread_m", math.inf)),
-        particles=particles, weights=weights, scan_points=scan_points_in_robot_frame(getattr(frame, "scan", None)),
+        particles=particles,
+        weights=weights,
+        scan_points=scan_points_in_robot_frame(getattr(frame, "scan", None)),
         gt=None if gt is None else np.asarray(gt, dtype=np.float64),
         scene_text=None if observation is None else str(observation.text),
         vlm_latency_s=vlm_latency_of(frame) if observation is not None else None,

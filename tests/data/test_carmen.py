@@ -49,16 +49,16 @@ def _messy_log() -> list[str]:
         "# message formats defined: PARAM SYNC ODOM FLASER",
         "PARAM robot_front_laser_max 50 nohost 0",
         "ODOM 0 0 0 0 0 0 0.5 pippo 0.5",
-        flaser(r, [1.0, 2.0, 0.5], 10.0),                # line 4: kept
-        "ODOM 1 2 0.5 0 0 0 0 pippo 0",                   # echo with a zero timestamp
+        flaser(r, [1.0, 2.0, 0.5], 10.0),  # line 4: kept
+        "ODOM 1 2 0.5 0 0 0 0 pippo 0",  # echo with a zero timestamp
         "NEFF 14.5",
-        flaser(r, [1.5, 2.0, 7.0], 11.0),                # line 7: unwrapped angle
-        flaser(r, [1.6, 2.0, 0.1], 11.0),                # line 8: duplicate timestamp
-        flaser(r, [1.7, 2.0, 0.1], 10.5),                # line 9: backwards timestamp
-        "FLASER 5 1.0 2.0 3.0",                           # line 10: truncated
+        flaser(r, [1.5, 2.0, 7.0], 11.0),  # line 7: unwrapped angle
+        flaser(r, [1.6, 2.0, 0.1], 11.0),  # line 8: duplicate timestamp
+        flaser(r, [1.7, 2.0, 0.1], 10.5),  # line 9: backwards timestamp
+        "FLASER 5 1.0 2.0 3.0",  # line 10: truncated
         flaser(r, [1.8, 2.0, 0.1], 12.0).replace("3.5", "abc"),  # line 11: not a number
         "RLASER 2 1 1 0 0 0 0 0 0 13 pippo 13",
-        "\x00\x01garbage",                               # line 13
+        "\x00\x01garbage",  # line 13
         flaser(r, [2.0, 2.5, -3.0], 13.0, odom=[9.0, 9.0, 1.0]),  # line 14: kept
     ]
 
@@ -130,6 +130,7 @@ def test_unreadable_input_names_the_file(tmp_path):
 
 # ------------------------------------------------------------------ the whole import
 
+
 def _room() -> OccupancyMap:
     grid = np.zeros((100, 160), np.int8)
     grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = 100
@@ -156,8 +157,15 @@ def _simulated_log(path: Path, n: int = 240) -> np.ndarray:
 def test_import_writes_a_valid_dataset_with_a_map_and_chunks(tmp_path):
     log_path = tmp_path / "room-corrected.log.gz"
     truth = _simulated_log(log_path)
-    summary = import_carmen(log_path, tmp_path / "ds", every=2, seed=7, n_chunks=4, chunk_length_s=30.0,
-                            mapping=GridMappingConfig(resolution=0.05))
+    summary = import_carmen(
+        log_path,
+        tmp_path / "ds",
+        every=2,
+        seed=7,
+        n_chunks=4,
+        chunk_length_s=30.0,
+        mapping=GridMappingConfig(resolution=0.05),
+    )
     assert validate_dataset(tmp_path / "ds").ok
     ds = Dataset.open(tmp_path / "ds")
     assert ds.name == "room-corrected" and ds.domain == "lab"
@@ -201,8 +209,20 @@ def test_choose_chunks_fixed_length_within_the_log(rng):
 def test_cli_import_carmen(tmp_path, capsys):
     log_path = tmp_path / "room.log.gz"
     _simulated_log(log_path, n=80)
-    code = main(["import-carmen", str(log_path), "--out", str(tmp_path / "ds"), "--chunks", "2",
-                 "--chunk-length-s", "10", "--resolution", "0.1"])
+    code = main(
+        [
+            "import-carmen",
+            str(log_path),
+            "--out",
+            str(tmp_path / "ds"),
+            "--chunks",
+            "2",
+            "--chunk-length-s",
+            "10",
+            "--resolution",
+            "0.1",
+        ]
+    )
     assert code == 0
     out = capsys.readouterr().out
     assert "80 scans x 181 beams" in out and "2 test chunks" in out
@@ -213,6 +233,7 @@ def test_cli_import_carmen(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ the real Radish logs
+
 
 def test_real_intel_and_csail_logs(carmen_dir):
     intel = read_carmen_log(carmen_dir / "intel-corrected.log.gz")

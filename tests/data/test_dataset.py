@@ -28,10 +28,24 @@ def frame(t: float, x: float = 1.0, **extra) -> dict:
         "t": t,
         "odom": [x, 0.5, 0.1],
         "gt": [x + 0.1, 1.0, 0.0],
-        "scan": {"angle_min": -1.0, "angle_increment": 0.5, "range_min": 0.05, "range_max": 8.0,
-                 "ranges": [1.0, None, 2.5, 8.0, float("nan")]},
-        "annotation": {"objects": [{"box": [100, 200, 300, 400], "label": "black mesh office chair",
-                                    "perm": "QS", "conf": 0.9, "depth_m": 2.0}]},
+        "scan": {
+            "angle_min": -1.0,
+            "angle_increment": 0.5,
+            "range_min": 0.05,
+            "range_max": 8.0,
+            "ranges": [1.0, None, 2.5, 8.0, float("nan")],
+        },
+        "annotation": {
+            "objects": [
+                {
+                    "box": [100, 200, 300, 400],
+                    "label": "black mesh office chair",
+                    "perm": "QS",
+                    "conf": 0.9,
+                    "depth_m": 2.0,
+                }
+            ]
+        },
     }
     base.update(extra)
     return base
@@ -39,8 +53,10 @@ def frame(t: float, x: float = 1.0, **extra) -> dict:
 
 def make_dataset(root: Path, frames_by_seq: dict[str, list[dict]] | None = None) -> Dataset:
     writer = DatasetWriter(root, "tiny", "lab", CAMERA, small_map())
-    frames_by_seq = frames_by_seq or {"mapping": [frame(i * 0.2, 1 + i * 0.1) for i in range(5)],
-                                      "test_00": [frame(i * 0.2) for i in range(3)]}
+    frames_by_seq = frames_by_seq or {
+        "mapping": [frame(i * 0.2, 1 + i * 0.1) for i in range(5)],
+        "test_00": [frame(i * 0.2) for i in range(3)],
+    }
     for name, frames in frames_by_seq.items():
         writer.write_sequence(name, frames, kind="mapping" if name == "mapping" else "test")
     return writer.close()
@@ -95,18 +111,22 @@ def test_bad_frames_are_reported_with_lines_and_skipped_when_streaming(tmp_path,
     good = [json.dumps(frame(t)) for t in (0.0, 0.1)]
     lines = [
         good[0],
-        "{not json",                                                        # 2 malformed JSON
+        "{not json",  # 2 malformed JSON
         json.dumps(frame(0.1, odom=[1.0, float("nan"), 0.0])).replace("NaN", "NaN"),  # 3 NaN pose
-        good[1],                                                            # 4 ok
-        json.dumps(frame(0.1)),                                             # 5 duplicate t
-        json.dumps(frame(0.05)),                                            # 6 out of order
+        good[1],  # 4 ok
+        json.dumps(frame(0.1)),  # 5 duplicate t
+        json.dumps(frame(0.05)),  # 6 out of order
         json.dumps(frame(0.3, scan={"angle_min": 0, "angle_increment": 0.1, "range_max": 5, "ranges": [1, 2]})),  # 7
-        json.dumps(frame(0.4, image="../../../../etc/passwd")),            # 8 leaves dataset
-        json.dumps(frame(0.5, odom=[1, 2])),                                # 9 short pose
-        json.dumps([1, 2, 3]),                                              # 10 not an object
-        json.dumps(frame(0.6, scan={"angle_min": 0, "angle_increment": 0.1, "angle_max": 0.5,
-                                    "range_max": 5, "ranges": [1, 2, 3]})),  # 11 count vs angle_max
-        json.dumps(frame(0.7)),                                             # 12 ok
+        json.dumps(frame(0.4, image="../../../../etc/passwd")),  # 8 leaves dataset
+        json.dumps(frame(0.5, odom=[1, 2])),  # 9 short pose
+        json.dumps([1, 2, 3]),  # 10 not an object
+        json.dumps(
+            frame(
+                0.6,
+                scan={"angle_min": 0, "angle_increment": 0.1, "angle_max": 0.5, "range_max": 5, "ranges": [1, 2, 3]},
+            )
+        ),  # 11 count vs angle_max
+        json.dumps(frame(0.7)),  # 12 ok
     ]
     path = tmp_path / "ds/sequences/test_00/frames.jsonl"
     write_lines(path, lines)
@@ -169,8 +189,13 @@ def test_write_frames_cleans_numpy_and_nan(tmp_path):
     from vlmgloc.data import write_frames
 
     path = tmp_path / "f.jsonl"
-    write_frames(path, [{"t": np.float64(0.5), "odom": np.array([1.0, 2.0, 0.0]), "x": [float("inf"), 1]},
-                        {"t": 1.0, "odom": [0, 0, 0]}])
+    write_frames(
+        path,
+        [
+            {"t": np.float64(0.5), "odom": np.array([1.0, 2.0, 0.0]), "x": [float("inf"), 1]},
+            {"t": 1.0, "odom": [0, 0, 0]},
+        ],
+    )
     lines = [json.loads(line) for line in path.read_text().splitlines()]
     assert lines == [{"t": 0.5, "odom": [1.0, 2.0, 0.0], "x": [None, 1]}, {"t": 1.0, "odom": [0, 0, 0]}]
 
@@ -181,16 +206,29 @@ def test_extrinsics_are_optional_and_give_scans_their_mount(tmp_path):
     assert "extrinsics" not in yaml.safe_load((tmp_path / "plain" / "dataset.yaml").read_text())
     assert ds.sequence("mapping").load()[0].scan.mount is None
     root = tmp_path / "mounted"
-    writer = DatasetWriter(root, "tiny", "lab", CAMERA, small_map(),
-                           extra={"extrinsics": {"base_frame": "base_link", "laser": {"x": 0.1, "yaw": 0.05},
-                                                 "camera": {"x": 0.03, "z": 0.25, "frame": "camera_optical_frame"}}})
+    writer = DatasetWriter(
+        root,
+        "tiny",
+        "lab",
+        CAMERA,
+        small_map(),
+        extra={
+            "extrinsics": {
+                "base_frame": "base_link",
+                "laser": {"x": 0.1, "yaw": 0.05},
+                "camera": {"x": 0.03, "z": 0.25, "frame": "camera_optical_frame"},
+            }
+        },
+    )
     own = frame(0.4)
     own["scan"] = dict(own["scan"], mount=[0.2, 0.0, 0.0])
     writer.write_sequence("mapping", [frame(0.0), frame(0.2), own], kind="mapping")
     ds = writer.close()
     assert validate_dataset(root).ok
     ext = ds.info.extrinsics
-    assert ext.laser.planar() == (0.1, 0.0, 0.05) and ext.camera.z == 0.25 and ext.camera.frame == "camera_optical_frame"
+    assert (
+        ext.laser.planar() == (0.1, 0.0, 0.05) and ext.camera.z == 0.25 and ext.camera.frame == "camera_optical_frame"
+    )
     frames = ds.sequence("mapping").load()
     assert [f.scan.mount for f in frames] == [(0.1, 0.0, 0.05), (0.1, 0.0, 0.05), (0.2, 0.0, 0.0)]
     bad = yaml.safe_load((root / "dataset.yaml").read_text())
@@ -237,7 +275,11 @@ def test_text_nesting_is_the_decoded_nesting():
 def test_deeply_nested_frames_are_skipped_even_behind_closing_brackets_in_strings(tmp_path, caplog):
     ds = make_dataset(tmp_path / "ds")
     deep = frame(0.1, annotation={"objects": [{"label": "]]]]}}}}" * 20, "box": [1, 2, 3, 4], "x": _nested(70)}]})
-    lines = [json.dumps(frame(0.0)), json.dumps(deep), json.dumps(frame(0.2, annotation={"objects": [], "x": _nested(55)}))]
+    lines = [
+        json.dumps(frame(0.0)),
+        json.dumps(deep),
+        json.dumps(frame(0.2, annotation={"objects": [], "x": _nested(55)})),
+    ]
     write_lines(tmp_path / "ds/sequences/test_00/frames.jsonl", lines)
     report = validate_dataset(tmp_path / "ds")
     assert [(p.line, "nested more than 64 levels deep" in p.message) for p in report.problems] == [(2, True)]

@@ -13,28 +13,67 @@ from vlmgloc.errors import VlmGlocError
 from vlmgloc.maps import OccupancyMap
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(min_value=-(10 ** 500), max_value=10 ** 500)
-    | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=30),
+    st.none()
+    | st.booleans()
+    | st.integers(min_value=-(10**500), max_value=10**500)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=30),
     lambda children: st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=12), children, max_size=5),
     max_leaves=30,
 )
-fragments = st.sampled_from(["```json\n", "```", "[", "]", "{", "}", ",", ":", '"', "'", "NaN", "-Infinity",
-                             "True", "None", "//", "/*", "\\u", "\\", "9" * 450, "1e999", "\x1b[31m", "%", " "])
-
+fragments = st.sampled_from(
+    [
+        "```json\n",
+        "```",
+        "[",
+        "]",
+        "{",
+        "}",
+        ",",
+        ":",
+        '"',
+        "'",
+        "NaN",
+        "-Infinity",
+        "True",
+        "None",
+        "//",
+        "/*",
+        "\\u",
+        "\\",
+        "9" * 450,
+        "1e999",
+        "\x1b[31m",
+        "%",
+        " ",
+    ]
+)
 
 
 def _dataset(root):
-    writer = DatasetWriter(root, "fuzz", "lab", CameraModel(hfov_deg=60.0, width=64, height=48),
-                           OccupancyMap.from_array([[0] * 8] * 8, 0.1))
+    writer = DatasetWriter(
+        root,
+        "fuzz",
+        "lab",
+        CameraModel(hfov_deg=60.0, width=64, height=48),
+        OccupancyMap.from_array([[0] * 8] * 8, 0.1),
+    )
     writer.write_sequence("s", [{"t": 0.0, "odom": [0, 0, 0]}], kind="test")
     return writer.close()
 
 
 frame_keys = st.sampled_from(["t", "odom", "gt", "scan", "image", "depth", "annotation", "extra_annotations", "vlm"])
-scan_values = st.fixed_dictionaries({}, optional={
-    "angle_min": json_values, "angle_increment": json_values, "range_min": json_values, "range_max": json_values,
-    "ranges": st.lists(st.one_of(st.none(), st.floats(), st.text(max_size=3), st.booleans()), max_size=6),
-    "angle_max": json_values})
+scan_values = st.fixed_dictionaries(
+    {},
+    optional={
+        "angle_min": json_values,
+        "angle_increment": json_values,
+        "range_min": json_values,
+        "range_max": json_values,
+        "ranges": st.lists(st.one_of(st.none(), st.floats(), st.text(max_size=3), st.booleans()), max_size=6),
+        "angle_max": json_values,
+    },
+)
 frames = st.dictionaries(frame_keys, st.one_of(json_values, scan_values), max_size=8)
 raw_lines = st.one_of(
     frames.map(lambda f: json.dumps(f, allow_nan=True, default=str)),
@@ -44,8 +83,9 @@ raw_lines = st.one_of(
 )
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                 HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 @given(st.lists(raw_lines, min_size=1, max_size=6))
 def test_the_frame_reader_skips_any_bad_line_with_a_reason(tmp_path_factory, lines):
     root = tmp_path_factory.mktemp("ds")

@@ -19,8 +19,16 @@ def rot_y(angle):
 def test_level_camera_facing_a_wall():
     """A wall 2 m ahead (z-depth 2 everywhere): each bin's nearest point is 2 / cos(bearing) away."""
     depth = np.full((H, W), 2.0)
-    scan, mount = depth_to_scan(depth, FX, FY, CX, CY, OPTICAL_IN_BODY, np.array([0.2, 0.1, 0.5]),
-                                DepthSlice(min_height_m=0.1, max_height_m=1.5, beams=10))
+    scan, mount = depth_to_scan(
+        depth,
+        FX,
+        FY,
+        CX,
+        CY,
+        OPTICAL_IN_BODY,
+        np.array([0.2, 0.1, 0.5]),
+        DepthSlice(min_height_m=0.1, max_height_m=1.5, beams=10),
+    )
     assert mount == pytest.approx((0.2, 0.1, 0.0))
     ranges = np.array([np.nan if r is None else r for r in scan["ranges"]])
     angles = scan["angle_min"] + scan["angle_increment"] * np.arange(10)
@@ -36,10 +44,18 @@ def test_level_camera_facing_a_wall():
 def test_floor_and_high_points_are_left_out():
     depth = np.full((H, W), np.nan)
     depth[H - 1, :] = 1.0  # bottom row: 1 m ahead, (14.5 / 20) m below the camera at 0.5 m -> height -0.225
-    depth[0, :] = 1.0      # top row: 0.725 m above the camera -> height 1.225, inside the band
-    depth[1, :W // 2] = 0.5
-    scan, _ = depth_to_scan(depth, FX, FY, CX, CY, OPTICAL_IN_BODY, np.array([0.0, 0.0, 0.5]),
-                            DepthSlice(min_height_m=0.1, max_height_m=1.0, beams=4))
+    depth[0, :] = 1.0  # top row: 0.725 m above the camera -> height 1.225, inside the band
+    depth[1, : W // 2] = 0.5
+    scan, _ = depth_to_scan(
+        depth,
+        FX,
+        FY,
+        CX,
+        CY,
+        OPTICAL_IN_BODY,
+        np.array([0.0, 0.0, 0.5]),
+        DepthSlice(min_height_m=0.1, max_height_m=1.0, beams=4),
+    )
     # the top row (1.225 m) is above the band; row 1 at 0.5 m depth is at 0.5 + 13.5 / 20 * 0.5 = 0.84 m: kept.
     # Its left half (u < cx: positive bearings) fills the upper two of the four bins, the right half stays empty.
     ranges = scan["ranges"]

@@ -51,14 +51,24 @@ def namespace(tmp_path_factory: pytest.TempPathFactory) -> dict:
     semantic_map = build_semantic_map(dataset, config, encoder)
     frames = dataset.sequence("mapping").load()
     save_map(dataset.map, root / "my_map.yaml")
-    return {"np": np, "dataset": dataset, "config": config, "encoder": encoder, "semantic_map": semantic_map,
-            "frames": frames, "frame": frames[0], "seed": 0, "workdir": root,
-            "raw_text": '[{"box": [0, 0, 500, 500], "label": "red fire extinguisher", "perm": "S", "conf": 0.9}]'}
+    return {
+        "np": np,
+        "dataset": dataset,
+        "config": config,
+        "encoder": encoder,
+        "semantic_map": semantic_map,
+        "frames": frames,
+        "frame": frames[0],
+        "seed": 0,
+        "workdir": root,
+        "raw_text": '[{"box": [0, 0, 500, 500], "label": "red fire extinguisher", "perm": "S", "conf": 0.9}]',
+    }
 
 
 @pytest.mark.parametrize("name,line,code", BLOCKS, ids=[f"{n}:{line}" for n, line, _ in BLOCKS])
-def test_code_block_runs(name: str, line: int, code: str, namespace: dict, monkeypatch: pytest.MonkeyPatch,
-                         tmp_path: Path):
+def test_code_block_runs(
+    name: str, line: int, code: str, namespace: dict, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+):
     import shutil
 
     shutil.copy(namespace["workdir"] / "my_map.yaml", tmp_path)

@@ -20,19 +20,37 @@ def tiny_lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from vlmgloc.sim.config import default_sim_config
     from vlmgloc.sim.simulate import simulate
 
-    cfg = default_sim_config("lab", test_duration_s=(12.0, 16.0),
-                             lab={"width_m": 12.0, "height_m": 12.0, "n_rooms": 1, "n_cubicle_blocks": 1,
-                                  "corridor_y_m": 6.0, "cubicles_per_column": 2})
+    cfg = default_sim_config(
+        "lab",
+        test_duration_s=(12.0, 16.0),
+        lab={
+            "width_m": 12.0,
+            "height_m": 12.0,
+            "n_rooms": 1,
+            "n_cubicle_blocks": 1,
+            "corridor_y_m": 6.0,
+            "cubicles_per_column": 2,
+        },
+    )
     root = tmp_path_factory.mktemp("tiny-lab")
     simulate("lab", root, seed=3, n_trajectories=2, months_later=True, config=cfg, progress=False)
     return root
 
 
 def request_for(dataset: Path, out: Path) -> EvaluationRequest:
-    config = load_config("lab", overrides={"encoder": {"model": "hashing"},
-                                           "particles": {"max_particles": 300, "min_particles": 100}})
-    return EvaluationRequest(dataset=dataset, out_dir=out, runs=2, ablations=["recovery-on", "retained-blurry"],
-                             config=config, workers=1, progress=False, tune_fcs=False)
+    config = load_config(
+        "lab", overrides={"encoder": {"model": "hashing"}, "particles": {"max_particles": 300, "min_particles": 100}}
+    )
+    return EvaluationRequest(
+        dataset=dataset,
+        out_dir=out,
+        runs=2,
+        ablations=["recovery-on", "retained-blurry"],
+        config=config,
+        workers=1,
+        progress=False,
+        tune_fcs=False,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -95,16 +113,35 @@ def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Pat
     config.write_text("encoder: {model: hashing}\nparticles: {max_particles: 200, min_particles: 100}\n")
     out = tmp_path / "cli"
     shutil.copytree(evaluated.results_path.parent / "maps", out / "maps")  # same map settings: reused by key
-    code = main(["evaluate", str(tiny_lab), "--out", str(out), "--methods", "amcl,vlmgloc", "--runs", "1",
-                 "--trajectories", "1", "--workers", "1", "--config", str(config), "--no-plots", "--no-tune-fcs"])
+    code = main(
+        [
+            "evaluate",
+            str(tiny_lab),
+            "--out",
+            str(out),
+            "--methods",
+            "amcl,vlmgloc",
+            "--runs",
+            "1",
+            "--trajectories",
+            "1",
+            "--workers",
+            "1",
+            "--config",
+            str(config),
+            "--no-plots",
+            "--no-tune-fcs",
+        ]
+    )
     assert code == 0
     data = json.loads((out / "results.json").read_text())
     assert set(data["methods"]) == {"amcl", "vlmgloc", "vlmgloc-paper"} and data["methods"]["amcl"]["runs"] == 1
     assert main(["evaluate", str(tiny_lab), "--out", str(out), "--methods", "nope"]) == 1
 
 
-def test_given_semantic_map_is_used_instead_of_building(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Path,
-                                                        monkeypatch) -> None:
+def test_given_semantic_map_is_used_instead_of_building(
+    evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Path, monkeypatch
+) -> None:
     from vlmgloc.cli import main
 
     given = tmp_path / "prebuilt"
@@ -119,6 +156,18 @@ def test_given_semantic_map_is_used_instead_of_building(evaluated: EvaluationRes
     assert not (tmp_path / "given" / "maps").exists()
     name = "estimates/vlmgloc/test_00_seed0.tum"
     assert (tmp_path / "given" / name).read_text() == (evaluated.results_path.parent / name).read_text()
-    code = main(["evaluate", str(tiny_lab), "--out", str(tmp_path / "x"), "--methods", "vlmgloc", "--runs", "1",
-                 "--semantic-map", str(tmp_path / "nothing")])
+    code = main(
+        [
+            "evaluate",
+            str(tiny_lab),
+            "--out",
+            str(tmp_path / "x"),
+            "--methods",
+            "vlmgloc",
+            "--runs",
+            "1",
+            "--semantic-map",
+            str(tmp_path / "nothing"),
+        ]
+    )
     assert code == 1

@@ -21,4 +21,5 @@ def test_fcs_tuning_on_the_mapping_sequence(tiny_lab: Path):
     assert tuning.score == max(scores) and len(scores) == 162 and tuning.n_queries > 10
     assert tuning.score > np.median(scores)
     assert {k: getattr(tuning.best, k) for k in tuning.table[0] if k != "score"} == {
-        k: v for k, v in max(tuning.table, key=lambda r: r["score"]).items() if k != "score"}
+        k: v for k, v in max(tuning.table, key=lambda r: r["score"]).items() if k != "score"
+    }

@@ -57,9 +57,15 @@ def test_max_over_headings_keeps_the_best_heading() -> None:
 
 
 def test_figure4_proposals(tmp_path) -> None:
-    frames = [ProposalFrame("frame 3", "[Static] light-brown wooden door with glass panel; " * 4,
-                            np.array([2.0, 0, 0], dtype=np.float32), np.array([2.0, 1.0, 0.3])),
-              ProposalFrame("frame 9", "", np.array([5.0, 0, 0], dtype=np.float32), np.array([5.0, 3.0, -1.0]))]
+    frames = [
+        ProposalFrame(
+            "frame 3",
+            "[Static] light-brown wooden door with glass panel; " * 4,
+            np.array([2.0, 0, 0], dtype=np.float32),
+            np.array([2.0, 1.0, 0.3]),
+        ),
+        ProposalFrame("frame 9", "", np.array([5.0, 0, 0], dtype=np.float32), np.array([5.0, 3.0, -1.0])),
+    ]
     w, h = is_png(plot_proposals(box_map(), LineMap(), frames, tmp_path / "fig4.png"))
     assert w > 600 and h > 300
 

@@ -17,10 +17,16 @@ METHODS = ["vlmgloc", "amcl", "fcs"]
 
 def results(**kwargs) -> dict:
     return build_results(
-        dataset={"name": "toy", "domain": "lab"}, config=preset("lab").to_dict(),
-        protocol={"seeds": [0, 1, 2, 3], "trajectories": 1}, records=records(), methods=METHODS,
-        ablations=["no-perm-tags"], skipped_ablations={"frozen-minilm": "needs an adapter"},
-        runtime_extra={"workers": 2, "wall_s": 3.0}, **kwargs)
+        dataset={"name": "toy", "domain": "lab"},
+        config=preset("lab").to_dict(),
+        protocol={"seeds": [0, 1, 2, 3], "trajectories": 1},
+        records=records(),
+        methods=METHODS,
+        ablations=["no-perm-tags"],
+        skipped_ablations={"frozen-minilm": "needs an adapter"},
+        runtime_extra={"workers": 2, "wall_s": 3.0},
+        **kwargs,
+    )
 
 
 def test_results_follow_the_public_schema(tmp_path) -> None:
@@ -108,13 +114,18 @@ def test_paper_row_and_kidnap_table() -> None:
         if run["variant"] == "baseline" and run["method"] in ("vlmgloc", "amcl"):
             run["kidnap"] = recovered if run["method"] == "vlmgloc" or run["seed"] % 2 else lost
     data = build_results(
-        dataset={"name": "toy", "domain": "lab"}, config=preset("lab").to_dict(),
-        protocol={"seeds": [0, 1, 2, 3], "trajectories": 1}, records=runs,
-        methods=["vlmgloc", "vlmgloc-paper", "amcl", "fcs"])
+        dataset={"name": "toy", "domain": "lab"},
+        config=preset("lab").to_dict(),
+        protocol={"seeds": [0, 1, 2, 3], "trajectories": 1},
+        records=runs,
+        methods=["vlmgloc", "vlmgloc-paper", "amcl", "fcs"],
+    )
     assert check_results(data) == []
     assert data["methods"]["vlmgloc-paper"]["global_success"] == 0.5  # the paper variant's VLM-GLoc runs
     assert data["methods"]["vlmgloc"]["coverage"] == 1.0
-    assert data["kidnap"]["vlmgloc"]["recovered"] == 1.0 and data["kidnap"]["vlmgloc"]["median_time_to_recover_s"] == 12.0
+    assert (
+        data["kidnap"]["vlmgloc"]["recovered"] == 1.0 and data["kidnap"]["vlmgloc"]["median_time_to_recover_s"] == 12.0
+    )
     assert 0.0 < data["kidnap"]["amcl"]["recovered"] < 1.0 and "fcs" not in data["kidnap"]
     report = render_report(data)
     assert "| VLM-GLoc (paper) | 50% |" in report

@@ -81,8 +81,9 @@ def test_a_changed_config_hash_is_a_new_run(tmp_path: Path) -> None:
 def test_failing_run_is_reported_and_retried(tmp_path: Path) -> None:
     store = RunStore(tmp_path / "out")
     plan = specs(2)
-    failures = execute_runs(plan, counting_task, {"calls": str(tmp_path / "c"), "fail_on_seeds": (1,)}, store,
-                            workers=1, progress=False)
+    failures = execute_runs(
+        plan, counting_task, {"calls": str(tmp_path / "c"), "fail_on_seeds": (1,)}, store, workers=1, progress=False
+    )
     assert sorted(f.spec.method for f in failures) == ["amcl", "vlmgloc"]
     assert all("bad seed 1" in f.message for f in failures)
     assert store.pending(plan) == [f.spec for f in sorted(failures, key=lambda f: f.spec)]
@@ -100,8 +101,9 @@ def test_corrupt_record_names_the_file(tmp_path: Path) -> None:
 def test_ray_missing_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(MissingDependencyError, match=r"vlmgloc\[scale\]"):
-        execute_runs(specs(1), counting_task, {"calls": str(tmp_path / "c")}, RunStore(tmp_path), executor="ray",
-                     progress=False)
+        execute_runs(
+            specs(1), counting_task, {"calls": str(tmp_path / "c")}, RunStore(tmp_path), executor="ray", progress=False
+        )
 
 
 def test_records_are_strict_json(tmp_path: Path) -> None:
@@ -119,10 +121,12 @@ def test_ray_executor_runs_and_resumes(tmp_path: Path) -> None:
     pytest.importorskip("ray")
     store = RunStore(tmp_path / "out")
     plan = specs(2)
-    failures = execute_runs(plan, counting_task, {"calls": str(tmp_path / "c")}, store, executor="ray", workers=2,
-                            progress=False)
+    failures = execute_runs(
+        plan, counting_task, {"calls": str(tmp_path / "c")}, store, executor="ray", workers=2, progress=False
+    )
     assert failures == [] and all(store.is_done(s) for s in plan)
     assert n_calls(tmp_path / "c") == len(plan)
-    assert execute_runs(plan, counting_task, {"calls": str(tmp_path / "c2")}, store, executor="ray",
-                        progress=False) == []
+    assert (
+        execute_runs(plan, counting_task, {"calls": str(tmp_path / "c2")}, store, executor="ray", progress=False) == []
+    )
     assert n_calls(tmp_path / "c2") == 0

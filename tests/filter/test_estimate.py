@@ -48,7 +48,9 @@ def test_no_pose_for_a_uniform_cloud_and_not_converged_for_a_loose_mode():
 
 
 def test_weighted_dbscan_labels():
-    features = np.array([[0.0, 0, 0, 0], [0.5, 0, 0, 0], [0.9, 0, 0, 0], [5.0, 0, 0, 0], [5.4, 0, 0, 0], [20.0, 0, 0, 0]])
+    features = np.array(
+        [[0.0, 0, 0, 0], [0.5, 0, 0, 0], [0.9, 0, 0, 0], [5.0, 0, 0, 0], [5.4, 0, 0, 0], [20.0, 0, 0, 0]]
+    )
     weights = np.array([0.2, 0.2, 0.01, 0.25, 0.25, 0.09])
     labels = weighted_dbscan(features, weights, eps=1.0, min_weight=0.3)
     # points 0, 1 are cores (0.4 in their balls), 2 is a border point of their cluster, 3-4 a second cluster,

@@ -35,7 +35,9 @@ def test_kld_bound_with_nav2s_quirk_would_differ():
 
 
 def test_occupied_bins_and_clamped_sample_size():
-    poses = np.array([[0.1, 0.1, 0.05], [0.2, 0.3, 0.1], [0.7, 0.1, 0.05], [0.1, 0.1, np.pi], [0.1, 0.1, -np.pi + 0.01]])
+    poses = np.array(
+        [[0.1, 0.1, 0.05], [0.2, 0.3, 0.1], [0.7, 0.1, 0.05], [0.1, 0.1, np.pi], [0.1, 0.1, -np.pi + 0.01]]
+    )
     # bins (0.5 m, 10 deg): (0,0,0) x2, (1,0,0), (0,0,18), (0,0,18) -> 3
     assert occupied_bins(poses, 0.5, math.radians(10)) == 3
     cfg = ParticleFilterConfig()

@@ -19,7 +19,9 @@ def setting():
 
 
 def converged_frames(estimates, gt, t_thresh=0.7, r_thresh=np.pi / 4):
-    return np.array([world.error(e, g)[0] < t_thresh and world.error(e, g)[1] < r_thresh for e, g in zip(estimates, gt)])
+    return np.array(
+        [world.error(e, g)[0] < t_thresh and world.error(e, g)[1] < r_thresh for e, g in zip(estimates, gt)]
+    )
 
 
 @pytest.mark.parametrize("preset_name", ["grocery", "lab"])
@@ -88,8 +90,9 @@ def test_kidnapped_robot_relocalizes_only_with_recovery(setting, preset_name):
     drive = world.simulate_drive(occupancy, encoder, np.random.default_rng(1), gt=gt, kidnap_at=120)
     results, recoveries = {}, {}
     for enabled in (False, True):
-        loc = make_localizer("vlmgloc", occupancy, smap, preset(preset_name, recovery={"enabled": enabled}),
-                             np.random.default_rng(0))
+        loc = make_localizer(
+            "vlmgloc", occupancy, smap, preset(preset_name, recovery={"enabled": enabled}), np.random.default_rng(0)
+        )
         ests, recovered = [], []
         for i in range(len(gt)):
             ests.append(loc.step(drive.odom[i], drive.scans[i], drive.observations[i]))

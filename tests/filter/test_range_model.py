@@ -52,7 +52,7 @@ def test_turned_pose_and_rotated_map_origin_agree_with_distance_lookup():
     c, s = np.cos(poses[:, 2:3] + angles), np.sin(poses[:, 2:3] + angles)
     ends = np.stack([poses[:, 0:1] + ranges * c, poses[:, 1:2] + ranges * s], axis=-1)
     d = occupancy.distance_at(ends, outside=np.nan)
-    p = np.where(np.isnan(d), RAND, 0.95 * np.exp(-np.minimum(d, 2.0) ** 2 / 0.18) + RAND)
+    p = np.where(np.isnan(d), RAND, 0.95 * np.exp(-(np.minimum(d, 2.0) ** 2) / 0.18) + RAND)
     assert got == pytest.approx(np.log(p).sum(axis=1), rel=1e-4)
 
 
@@ -81,8 +81,9 @@ def test_mounted_sensor_hand_worked():
     """A lidar 0.5 m ahead of the robot, turned 90 deg left: a 1.45 m beam at sensor angle -90 deg
     points along the robot's heading and ends 1.95 m ahead of the robot (x = 1.05), in the wall."""
     field = LikelihoodField(wall_map(), CFG)
-    scan = PreparedScan.from_arrays(np.array([1.45, 1.0]), np.array([-np.pi / 2, 0.0]), RANGE_MAX,
-                                    mount=(0.5, 0.0, np.pi / 2))
+    scan = PreparedScan.from_arrays(
+        np.array([1.45, 1.0]), np.array([-np.pi / 2, 0.0]), RANGE_MAX, mount=(0.5, 0.0, np.pi / 2)
+    )
     np.testing.assert_allclose(scan.local_xy, [[1.95, 0.0], [0.5, 1.0]], atol=1e-12)
     np.testing.assert_allclose(scan.angles, [0.0, np.pi / 2])
     got = field.evaluate(np.array([[1.05, 2.05, 0.0]]), scan).log_likelihood[0]
@@ -101,8 +102,9 @@ def test_mount_equals_scoring_the_sensor_pose():
     mount = (0.10, -0.04, 0.3)
     mounted = field.evaluate(poses, PreparedScan.from_arrays(ranges, angles, RANGE_MAX, mount=mount)).log_likelihood
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    sensor = np.column_stack([poses[:, 0] + c * mount[0] - s * mount[1], poses[:, 1] + s * mount[0] + c * mount[1],
-                              poses[:, 2] + mount[2]])
+    sensor = np.column_stack(
+        [poses[:, 0] + c * mount[0] - s * mount[1], poses[:, 1] + s * mount[0] + c * mount[1], poses[:, 2] + mount[2]]
+    )
     plain = field.evaluate(sensor, PreparedScan.from_arrays(ranges, angles, RANGE_MAX)).log_likelihood
     assert mounted == pytest.approx(plain, rel=1e-4)
 
@@ -112,7 +114,10 @@ def test_from_scan_reads_the_scan_mount_and_rejects_nan():
 
     scan = Scan(angle_min=0.0, angle_increment=0.1, range_max=8.0, ranges=[1.0], mount=[0.1, 0.0, 0.0])
     np.testing.assert_allclose(PreparedScan.from_scan(scan).local_xy, [[1.1, 0.0]])
-    assert PreparedScan.from_scan(Scan(angle_min=0.0, angle_increment=0.1, range_max=8.0, ranges=[1.0])).local_xy[0, 0] == 1.0
+    assert (
+        PreparedScan.from_scan(Scan(angle_min=0.0, angle_increment=0.1, range_max=8.0, ranges=[1.0])).local_xy[0, 0]
+        == 1.0
+    )
     from vlmgloc.errors import LocalizationError
 
     with pytest.raises(LocalizationError, match="mount"):
@@ -136,14 +141,17 @@ def test_surface_field_measures_depth_inside_obstacles():
     assert np.array_equal(surface[:, :30], classic[:, :30])  # free space is unchanged
 
 
-@pytest.mark.parametrize(("angles", "one_sided"), [
-    (np.radians(np.linspace(-30, 30, 64)), True),
-    (np.linspace(-np.pi, np.pi, 90, endpoint=False), False),
-    (np.array([0.0, np.pi - 0.1, -np.pi + 0.1]), False),
-    (np.radians([170.0, -170.0]), True),  # 20 deg across the +-180 deg seam
-    (np.radians(np.linspace(-90, 90, 181)), False),  # a 180 deg front lidar
-    (np.radians(np.linspace(-80, 80, 161)), True),
-])
+@pytest.mark.parametrize(
+    ("angles", "one_sided"),
+    [
+        (np.radians(np.linspace(-30, 30, 64)), True),
+        (np.linspace(-np.pi, np.pi, 90, endpoint=False), False),
+        (np.array([0.0, np.pi - 0.1, -np.pi + 0.1]), False),
+        (np.radians([170.0, -170.0]), True),  # 20 deg across the +-180 deg seam
+        (np.radians(np.linspace(-90, 90, 181)), False),  # a 180 deg front lidar
+        (np.radians(np.linspace(-80, 80, 161)), True),
+    ],
+)
 def test_one_sided_scans(angles, one_sided):
     scan = PreparedScan.from_arrays(np.full(len(angles), 2.0), angles, RANGE_MAX)
     assert scan.one_sided is one_sided
@@ -165,8 +173,12 @@ def test_forward_camera_scan_is_not_pulled_into_a_thick_obstacle():
     ranges = occupancy.raycast(true_pose[None], angles, RANGE_MAX)[0]
     scan = PreparedScan.from_arrays(ranges, angles, RANGE_MAX)
     poses = np.array([true_pose + [shift, 0.0, 0.0] for shift in (0.0, 0.2, 0.4)])
-    classic = LikelihoodField(occupancy, CFG.model_copy(update={"field": "obstacle"})).evaluate(poses, scan).log_likelihood
-    surface = LikelihoodField(occupancy, CFG.model_copy(update={"field": "surface"})).evaluate(poses, scan).log_likelihood
+    classic = (
+        LikelihoodField(occupancy, CFG.model_copy(update={"field": "obstacle"})).evaluate(poses, scan).log_likelihood
+    )
+    surface = (
+        LikelihoodField(occupancy, CFG.model_copy(update={"field": "surface"})).evaluate(poses, scan).log_likelihood
+    )
     auto = LikelihoodField(occupancy, CFG.model_copy(update={"field": "auto"})).evaluate(poses, scan).log_likelihood
     assert classic[1] >= classic[0] - 1e-6 and classic[2] >= classic[0] - 1e-6
     assert surface[0] > surface[1] > surface[2]

@@ -18,10 +18,12 @@ def setting():
 def test_class_vector_likelihood_hand_worked():
     cfg = FcsConfig(sigma_count=1.0, sigma_distance_m=2.0, sigma_angle_rad=0.5, presence_penalty=1.5, weight=2.0)
     query = np.array([[2, 3.0, 0.2], [0, 0.0, 0.0], [1, np.nan, -0.1]])
-    maps = np.array([
-        [[2, 4.0, 0.0], [0, 0.0, 0.0], [1, 9.0, 0.4]],   # counts equal; d err 1 (class 0), class 2 depth unknown
-        [[1, 3.0, 0.2], [1, 2.0, 0.0], [0, 0.0, 0.0]],   # count errs 1, 1, 1; class 1 and 2 presence mismatch
-    ])
+    maps = np.array(
+        [
+            [[2, 4.0, 0.0], [0, 0.0, 0.0], [1, 9.0, 0.4]],  # counts equal; d err 1 (class 0), class 2 depth unknown
+            [[1, 3.0, 0.2], [1, 2.0, 0.0], [0, 0.0, 0.0]],  # count errs 1, 1, 1; class 1 and 2 presence mismatch
+        ]
+    )
     got = class_vector_log_likelihood(query, maps, cfg)
     first = -(1.0**2) / (2 * 4.0) - (0.2**2) / (2 * 0.25) - (0.5**2) / (2 * 0.25)
     second = -3 / 2.0 - 2 * 1.5
@@ -49,7 +51,9 @@ def test_proposal_weights_are_as_sharp_as_the_likelihood(setting):
     samples = sample_proposal(sharp, 2000, SemanticFilterConfig(), np.random.default_rng(0), occupancy)
     assert occupancy.is_free(samples[:, :2]).all()
     top_means = sharp.means[sharp.scores >= sharp.scores.max() - 1e-6]
-    d = np.min(np.hypot(samples[:, None, 0] - top_means[None, :, 0], samples[:, None, 1] - top_means[None, :, 1]), axis=1)
+    d = np.min(
+        np.hypot(samples[:, None, 0] - top_means[None, :, 0], samples[:, None, 1] - top_means[None, :, 1]), axis=1
+    )
     assert np.mean(d < 1.0) > 0.9
 
 
@@ -69,6 +73,8 @@ def test_rerank_moves_mass_to_the_candidate_the_scan_fits(setting):
     assert np.ptp(plain.weights[top]) < 1e-9
     best = int(np.argmax(field.evaluate(reranked.means[top], scan).log_likelihood))
     assert reranked.weights[best] > 0.9 * reranked.weights[top].sum()
-    assert reranked.weights[10:] / reranked.weights[10:].sum() == pytest.approx(plain.weights[10:] / plain.weights[10:].sum())
+    assert reranked.weights[10:] / reranked.weights[10:].sum() == pytest.approx(
+        plain.weights[10:] / plain.weights[10:].sum()
+    )
     moved = np.hypot(*(reranked.means[top, :2] - plain.means[top, :2]).T)
     assert np.all(moved <= 0.5 * np.sqrt(2) / 3 * 2 + 1e-9) and moved.max() > 0

@@ -42,17 +42,17 @@ def build_map() -> OccupancyMap:
     grid = np.zeros((h, w), dtype=np.int8)
 
     def block(x0, y0, x1, y1):
-        grid[int(y0 / RESOLUTION):int(y1 / RESOLUTION), int(x0 / RESOLUTION):int(x1 / RESOLUTION)] = 100
+        grid[int(y0 / RESOLUTION) : int(y1 / RESOLUTION), int(x0 / RESOLUTION) : int(x1 / RESOLUTION)] = 100
 
     block(0, 0, SIZE_M[0], 0.2)
     block(0, SIZE_M[1] - 0.2, SIZE_M[0], SIZE_M[1])
     block(0, 0, 0.2, SIZE_M[1])
     block(SIZE_M[0] - 0.2, 0, SIZE_M[0], SIZE_M[1])
-    block(3.0, 2.0, 5.0, 3.0)      # box
-    block(9.0, 5.0, 10.0, 8.0)     # pillar block
-    block(6.0, 4.0, 6.3, 7.5)      # wall stub
-    block(12.0, 1.5, 14.0, 2.5)    # low shelf
-    block(1.5, 7.0, 3.5, 7.3)      # partition
+    block(3.0, 2.0, 5.0, 3.0)  # box
+    block(9.0, 5.0, 10.0, 8.0)  # pillar block
+    block(6.0, 4.0, 6.3, 7.5)  # wall stub
+    block(12.0, 1.5, 14.0, 2.5)  # low shelf
+    block(1.5, 7.0, 3.5, 7.3)  # partition
     return OccupancyMap.from_array(grid, RESOLUTION)
 
 
@@ -98,22 +98,37 @@ def build_semantic_map(occupancy_map: OccupancyMap, encoder: HashingEncoder, hea
     strings = sorted(set(texts) | {""})
     index = {s: i for i, s in enumerate(strings)}
     return SemanticMap(
-        grid=grid, string_index=np.array([index[t] for t in texts]), strings=strings,
-        string_embeddings=encoder.encode(strings), class_names=list(CLASSES),
-        class_vectors=class_vectors(occupancy_map, poses), map_hash=occupancy_map.content_hash,
+        grid=grid,
+        string_index=np.array([index[t] for t in texts]),
+        strings=strings,
+        string_embeddings=encoder.encode(strings),
+        class_names=list(CLASSES),
+        class_vectors=class_vectors(occupancy_map, poses),
+        map_hash=occupancy_map.content_hash,
     )
 
 
 @dataclass
 class Drive:
-    gt: np.ndarray            # (T, 3)
-    odom: np.ndarray          # (T, 3)
+    gt: np.ndarray  # (T, 3)
+    odom: np.ndarray  # (T, 3)
     scans: list[PreparedScan]
     observations: list[SemanticObservation | None]
 
 
-WAYPOINTS = [(1.5, 1.2), (7.5, 1.2), (11.0, 3.5), (14.5, 4.0), (14.5, 8.5), (10.8, 8.8), (7.5, 8.5), (7.5, 3.5),
-             (4.5, 4.5), (1.2, 5.0), (1.2, 1.5)]
+WAYPOINTS = [
+    (1.5, 1.2),
+    (7.5, 1.2),
+    (11.0, 3.5),
+    (14.5, 4.0),
+    (14.5, 8.5),
+    (10.8, 8.8),
+    (7.5, 8.5),
+    (7.5, 3.5),
+    (4.5, 4.5),
+    (1.2, 5.0),
+    (1.2, 1.5),
+]
 
 
 def waypoint_poses(waypoints=WAYPOINTS, step_m: float = 0.15) -> np.ndarray:
@@ -127,9 +142,17 @@ def waypoint_poses(waypoints=WAYPOINTS, step_m: float = 0.15) -> np.ndarray:
     return np.array(poses)
 
 
-def simulate_drive(occupancy_map: OccupancyMap, encoder: HashingEncoder, rng: np.random.Generator,
-                   gt: np.ndarray | None = None, semantic_interval: int = 5, n_beams: int = 180,
-                   max_beams: int = 60, range_max: float = 8.0, kidnap_at: int | None = None) -> Drive:
+def simulate_drive(
+    occupancy_map: OccupancyMap,
+    encoder: HashingEncoder,
+    rng: np.random.Generator,
+    gt: np.ndarray | None = None,
+    semantic_interval: int = 5,
+    n_beams: int = 180,
+    max_beams: int = 60,
+    range_max: float = 8.0,
+    kidnap_at: int | None = None,
+) -> Drive:
     """Drive along ``gt`` (default: the waypoint loop). At ``kidnap_at`` the robot is carried to
     ``gt[kidnap_at]`` while the odometry reports no motion."""
     gt = waypoint_poses() if gt is None else gt

@@ -126,9 +126,9 @@ def test_scans_without_odometry_are_skipped(setting):
     live = LiveLocalizer(occupancy, smap, preset("grocery"))
     assert live.on_scan(0.0, drive.scans[0]) is None
     live.on_odometry(1.0, [0.0, 0.0, 0.0])
-    assert live.on_scan(0.5, drive.scans[0]) is None          # before the history
+    assert live.on_scan(0.5, drive.scans[0]) is None  # before the history
     assert live.on_scan(1.0 + 0.2, drive.scans[0]) is not None  # within odom_tolerance_s of the newest
-    assert live.on_scan(1.0 + 1.0, drive.scans[0]) is None     # too far past it
+    assert live.on_scan(1.0 + 1.0, drive.scans[0]) is None  # too far past it
     assert live.skipped_scans == 3
     with pytest.raises(LocalizationError):
         live.on_odometry(2.0, [0.0, float("nan"), 0.0])
@@ -161,10 +161,28 @@ def test_state_machine(setting):
     occupancy, smap, _ = setting
     live = LiveLocalizer(occupancy, smap, preset("grocery"), params=LiveParams(lost_after_updates=3))
     states = []
-    for converged, recovered in [(False, False), (True, False), (False, False), (False, False), (False, False),
-                                 (True, False), (True, True), (False, False), (True, False)]:
+    for converged, recovered in [
+        (False, False),
+        (True, False),
+        (False, False),
+        (False, False),
+        (False, False),
+        (True, False),
+        (True, True),
+        (False, False),
+        (True, False),
+    ]:
         live.filter.info.recovered = recovered
         live._advance_state(_estimate(converged))
         states.append(live.state.value)
-    assert states == ["searching", "converged", "converged", "converged", "lost",
-                      "converged", "recovering", "recovering", "converged"]
+    assert states == [
+        "searching",
+        "converged",
+        "converged",
+        "converged",
+        "lost",
+        "converged",
+        "recovering",
+        "recovering",
+        "converged",
+    ]

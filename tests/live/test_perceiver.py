@@ -27,7 +27,9 @@ def test_describe_gives_the_map_builders_string_and_its_embedding():
 
 
 def test_failed_vlm_gives_none_and_annotations_work_without_a_vlm():
-    with ScriptedServer([Reply(status=400, body={"error": {"message": "no", "type": "invalid_request_error"}})]) as server:
+    with ScriptedServer(
+        [Reply(status=400, body={"error": {"message": "no", "type": "invalid_request_error"}})]
+    ) as server:
         perceiver = Perceiver(annotator(server, reask=False), preset("lab"), HashingEncoder(), None, None, "lab")
         assert perceiver.describe(png()) is None and perceiver.last_info["status"] == "failed"
     offline = Perceiver(None, preset("lab"), HashingEncoder(), None, None, "lab")

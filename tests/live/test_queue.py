@@ -13,10 +13,10 @@ def obs(stamp: float) -> SemanticObservation:
 def test_inline_rate_limit_latency_and_latest_wins():
     q = InlinePerception(period_s=1.0, max_age_s=10.0, latency_s=0.5)
     assert q.submit(0.0, lambda: obs(0.0))
-    assert not q.submit(0.4, lambda: obs(0.4))          # within the period
+    assert not q.submit(0.4, lambda: obs(0.4))  # within the period
     assert q.submit(1.0, lambda: obs(1.0))
-    assert q.take(0.3) is None                          # not answered yet at bag time 0.3
-    got = q.take(1.6)                                   # both answers ready: the newest wins
+    assert q.take(0.3) is None  # not answered yet at bag time 0.3
+    got = q.take(1.6)  # both answers ready: the newest wins
     assert got.capture_stamp == 1.0 and got.ready_stamp == 1.5
     assert q.counts.superseded == 1 and q.counts.rate_limited == 1 and q.take(2.0) is None
 
@@ -44,6 +44,7 @@ def test_threaded_keeps_one_waiting_image_newest_first():
             started.append(stamp)
             release.wait(5.0)
             return obs(stamp)
+
         return run
 
     try:

@@ -27,7 +27,7 @@ def test_single_beam_marks_free_cells_then_the_endpoint():
     start_col = _cell(grid, 0.05, 0.05)[1]
     np.testing.assert_allclose(along[start_col:end_col], config.l_free)
     assert along[end_col] == pytest.approx(config.l_occ)
-    assert np.all(along[end_col + 1:] == 0.0) and np.all(along[:start_col] == 0.0)
+    assert np.all(along[end_col + 1 :] == 0.0) and np.all(along[:start_col] == 0.0)
     occupancy = grid.to_occupancy_map()
     row = _cell(grid, 0.05, 0.05)[0]
     assert occupancy.grid[row, end_col] == 100

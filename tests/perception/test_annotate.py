@@ -28,10 +28,12 @@ from vlmgloc.perception.vlm.replay import ReplayBackend
 from vlmgloc.perception.vlm.retry import Retrier, RetryPolicy
 
 CAMERA = CameraModel(hfov_deg=60.0, width=80, height=40)
-LAB_ANSWER = json.dumps([
-    {"box": [0, 0, 500, 500], "label": "yellow flammables cabinet", "perm": "S", "conf": 0.9},
-    {"box": [500, 500, 1000, 1000], "label": "black mesh office chair", "perm": "QS", "conf": 0.8},
-])
+LAB_ANSWER = json.dumps(
+    [
+        {"box": [0, 0, 500, 500], "label": "yellow flammables cabinet", "perm": "S", "conf": 0.9},
+        {"box": [500, 500, 1000, 1000], "label": "black mesh office chair", "perm": "QS", "conf": 0.8},
+    ]
+)
 SHELF_BOXES = [[100, 50, 900, 300], [100, 350, 900, 600], [100, 650, 900, 950]]
 N_FRAMES = 6
 
@@ -57,13 +59,37 @@ def make_dataset(root: Path, domain: str = "lab", stored: bool = False) -> Path:
         Image.fromarray(depth_mm(i)).save(folder / "depth" / f"{i:04d}.png")
         annotation = None
         if stored:
-            annotation = ({"objects": [{"box": [0, 0, 500, 500], "label": f"poster {i}", "perm": "S", "conf": 0.7,
-                                        "depth_m": 9.0}]} if domain == "lab" else
-                          {"products": [{"id": "C0", "product_name": f"tea {i}", "brand": None, "category": "Tea",
-                                         "is_blurry": False, "box": SHELF_BOXES[0], "depth_m": None}],
-                           "suitable_for_localization": True})
-        frames.append(Frame(t=float(i), odom=(0.1 * i, 0.0, 0.0), image=f"images/{i:04d}.png",
-                            depth=f"depth/{i:04d}.png", annotation=annotation))
+            annotation = (
+                {
+                    "objects": [
+                        {"box": [0, 0, 500, 500], "label": f"poster {i}", "perm": "S", "conf": 0.7, "depth_m": 9.0}
+                    ]
+                }
+                if domain == "lab"
+                else {
+                    "products": [
+                        {
+                            "id": "C0",
+                            "product_name": f"tea {i}",
+                            "brand": None,
+                            "category": "Tea",
+                            "is_blurry": False,
+                            "box": SHELF_BOXES[0],
+                            "depth_m": None,
+                        }
+                    ],
+                    "suitable_for_localization": True,
+                }
+            )
+        frames.append(
+            Frame(
+                t=float(i),
+                odom=(0.1 * i, 0.0, 0.0),
+                image=f"images/{i:04d}.png",
+                depth=f"depth/{i:04d}.png",
+                annotation=annotation,
+            )
+        )
     writer.write_sequence("walk", frames, kind="mapping")
     writer.close()
     with (folder / "frames.jsonl").open("a") as handle:
@@ -80,8 +106,11 @@ def frames_of(root: Path) -> list[dict]:
 
 
 def client_for(url: str, cache_path: Path, attempts: int = 3) -> VlmClient:
-    return VlmClient(GeminiBackend(base_url=url, timeout_s=5), VlmCache(cache_path),
-                     Retrier(RetryPolicy(max_attempts=attempts), sleep=lambda s: None))
+    return VlmClient(
+        GeminiBackend(base_url=url, timeout_s=5),
+        VlmCache(cache_path),
+        Retrier(RetryPolicy(max_attempts=attempts), sleep=lambda s: None),
+    )
 
 
 def prompt_of(record: Recorded) -> str:
@@ -93,8 +122,9 @@ def test_lab_frames_annotated_with_depth_and_written_atomically(tmp_path, gemini
     before = read_lines(root)
     with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
         client = client_for(server.url, tmp_path / "cache.sqlite")
-        report = annotate_sequence(Dataset.open(root), "walk", client=client,
-                                   options=AnnotateOptions(max_concurrency=3))
+        report = annotate_sequence(
+            Dataset.open(root), "walk", client=client, options=AnnotateOptions(max_concurrency=3)
+        )
         hits = server.hits
     assert hits == N_FRAMES and (report.ok, report.failed, report.frames) == (N_FRAMES, 0, N_FRAMES)
     for i, frame in enumerate(frames_of(root)):
@@ -118,8 +148,12 @@ def test_unparsable_answer_is_reasked_once_then_failed_with_raw_text(tmp_path, g
         return Reply(200, gemini_body("Sorry, I see a lab with some objects."))
 
     with ScriptedServer(script) as server:
-        report = annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"),
-                                   options=AnnotateOptions(max_concurrency=1))
+        report = annotate_sequence(
+            Dataset.open(root),
+            "walk",
+            client=client_for(server.url, tmp_path / "c.sqlite"),
+            options=AnnotateOptions(max_concurrency=1),
+        )
         hits = server.hits
     assert hits == 2 * N_FRAMES and report.reasked == N_FRAMES
     frames = frames_of(root)
@@ -135,8 +169,9 @@ def test_unparsable_answer_is_reasked_once_then_failed_with_raw_text(tmp_path, g
 def test_transient_failures_never_stop_the_run_and_are_not_cached(tmp_path, gemini_key):
     root = make_dataset(tmp_path / "ds")
     with ScriptedServer([Reply(503, gemini_error(503, "UNAVAILABLE", "overloaded"))]) as server:
-        report = annotate_sequence(Dataset.open(root), "walk",
-                                   client=client_for(server.url, tmp_path / "c.sqlite", attempts=2))
+        report = annotate_sequence(
+            Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite", attempts=2)
+        )
         assert server.hits == 2 * N_FRAMES
     assert report.failed == N_FRAMES
     assert {f["vlm"]["failure"] for f in frames_of(root)} == {"transient"}
@@ -158,8 +193,13 @@ def test_killed_run_resumes_without_repeating_a_request(tmp_path, gemini_key):
 
     with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
         with pytest.raises(KeyboardInterrupt):
-            annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"),
-                              options=AnnotateOptions(max_concurrency=1), on_frame=kill_after_three)
+            annotate_sequence(
+                Dataset.open(root),
+                "walk",
+                client=client_for(server.url, tmp_path / "c.sqlite"),
+                options=AnnotateOptions(max_concurrency=1),
+                on_frame=kill_after_three,
+            )
         first_hits = server.hits
     assert first_hits == 3 and read_lines(root) == original
     with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
@@ -190,8 +230,10 @@ def test_rejected_key_stops_the_run_and_the_key_never_leaks(tmp_path, gemini_key
 def grocery_script(record: Recorded, index: int) -> Reply:
     """Names every crop of the grid the prompt announces, plus one ID that is not in the grid."""
     n = int(re.search(r"a grid of (\d+) product images", prompt_of(record)).group(1))
-    products = [{"id": f"C{k}", "product_name": f"Product {k}", "brand": "Laxmi", "category": "Lentils",
-                 "is_blurry": False} for k in range(n)]
+    products = [
+        {"id": f"C{k}", "product_name": f"Product {k}", "brand": "Laxmi", "category": "Lentils", "is_blurry": False}
+        for k in range(n)
+    ]
     products.append({"id": "C99", "product_name": "ghost", "brand": None, "category": None, "is_blurry": False})
     return Reply(200, gemini_body(json.dumps({"products": products, "suitable_for_localization": True})))
 
@@ -201,8 +243,13 @@ def test_grocery_crops_go_back_to_their_boxes(tmp_path, gemini_key):
     boxes = tmp_path / "boxes.json"
     boxes.write_text(json.dumps({f"images/{i:04d}.png": SHELF_BOXES for i in range(N_FRAMES - 1)}))
     with ScriptedServer(grocery_script) as server:
-        report = annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite"),
-                                   detector=BoxesFromFile(boxes), options=AnnotateOptions(max_crops_per_grid=2))
+        report = annotate_sequence(
+            Dataset.open(root),
+            "walk",
+            client=client_for(server.url, tmp_path / "c.sqlite"),
+            detector=BoxesFromFile(boxes),
+            options=AnnotateOptions(max_crops_per_grid=2),
+        )
         requests = list(server.requests)
     assert len(requests) == 2 * (N_FRAMES - 1), "two grids per frame, none for the frame without boxes"
     assert sorted(re.search(r"grid of (\d+)", prompt_of(r)).group(1) for r in requests) == ["1"] * 5 + ["2"] * 5
@@ -270,8 +317,22 @@ def test_cli_replay_and_gemini(tmp_path, gemini_key, monkeypatch):
     assert main(["annotate", str(root), "--backend", "replay"]) == 0
     assert frames_of(root)[0]["vlm"]["backend"] == "replay"
     with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:
-        code = main(["annotate", str(root), "--backend", "gemini", "--base-url", server.url,
-                     "--sequence", "walk", "--max-concurrency", "2", "--rpm", "6000"])
+        code = main(
+            [
+                "annotate",
+                str(root),
+                "--backend",
+                "gemini",
+                "--base-url",
+                server.url,
+                "--sequence",
+                "walk",
+                "--max-concurrency",
+                "2",
+                "--rpm",
+                "6000",
+            ]
+        )
         assert code == 0 and server.hits == N_FRAMES
     assert (root / ".vlmgloc" / "vlm_cache.sqlite").is_file()
     assert all(len(f["annotation"]["objects"]) == 2 for f in frames_of(root))
@@ -282,8 +343,20 @@ def test_cli_openai_compatible_local_server(tmp_path, monkeypatch):
     monkeypatch.delenv("OPENAI_API_KEY", raising=False)
     root = make_dataset(tmp_path / "ds")
     with ScriptedServer([Reply(200, openai_body(LAB_ANSWER))]) as server:
-        code = main(["annotate", str(root), "--backend", "openai", "--model", "qwen2.5-vl",
-                     "--base-url", server.url + "/v1", "--cache", str(tmp_path / "c.sqlite")])
+        code = main(
+            [
+                "annotate",
+                str(root),
+                "--backend",
+                "openai",
+                "--model",
+                "qwen2.5-vl",
+                "--base-url",
+                server.url + "/v1",
+                "--cache",
+                str(tmp_path / "c.sqlite"),
+            ]
+        )
         assert code == 0 and server.hits == N_FRAMES
     assert frames_of(root)[0]["vlm"]["model"] == "qwen2.5-vl"
 
@@ -293,12 +366,15 @@ def stored_annotations(root: Path) -> list[dict]:
     return [f["annotation"] for f in frames_of(root)]
 
 
-@pytest.mark.parametrize("reply", [
-    "unreachable",
-    Reply(500, gemini_error(500, "INTERNAL", "boom")),
-    Reply(200, gemini_body("no JSON here at all")),
-    Reply(200, gemini_body("[]")),
-])
+@pytest.mark.parametrize(
+    "reply",
+    [
+        "unreachable",
+        Reply(500, gemini_error(500, "INTERNAL", "boom")),
+        Reply(200, gemini_body("no JSON here at all")),
+        Reply(200, gemini_body("[]")),
+    ],
+)
 def test_a_failed_or_empty_answer_never_replaces_an_annotation_on_disk(tmp_path, gemini_key, dead_url, reply):
     root = make_dataset(tmp_path / "ds", stored=True)
     before = stored_annotations(root)
@@ -306,12 +382,14 @@ def test_a_failed_or_empty_answer_never_replaces_an_annotation_on_disk(tmp_path,
         report = annotate_sequence(Dataset.open(root), "walk", client=client_for(dead_url, tmp_path / "c.sqlite", 1))
     else:
         with ScriptedServer([reply]) as server:
-            report = annotate_sequence(Dataset.open(root), "walk",
-                                       client=client_for(server.url, tmp_path / "c.sqlite", 1))
+            report = annotate_sequence(
+                Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c.sqlite", 1)
+            )
     assert stored_annotations(root) == before
     attempts = [f["vlm_last_attempt"] for f in frames_of(root)]
-    assert {a["status"] for a in attempts} == ({"empty"} if reply != "unreachable" and reply.body == gemini_body("[]")
-                                               else {"failed"})
+    assert {a["status"] for a in attempts} == (
+        {"empty"} if reply != "unreachable" and reply.body == gemini_body("[]") else {"failed"}
+    )
     assert report.failed == (0 if attempts[0]["status"] == "empty" else N_FRAMES)
     with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER))]) as server:  # a later good answer replaces it
         annotate_sequence(Dataset.open(root), "walk", client=client_for(server.url, tmp_path / "c2.sqlite"))
@@ -323,8 +401,24 @@ def test_cli_exits_non_zero_with_a_count_when_frames_fail(tmp_path, monkeypatch,
     monkeypatch.delenv("OPENAI_API_KEY", raising=False)
     root = make_dataset(tmp_path / "ds", stored=True)
     before = stored_annotations(root)
-    code = main(["annotate", str(root), "--sequence", "walk", "--backend", "openai", "--base-url", dead_url + "/v1",
-                 "--model", "m", "--max-attempts", "1", "--cache", str(tmp_path / "c.sqlite")])
+    code = main(
+        [
+            "annotate",
+            str(root),
+            "--sequence",
+            "walk",
+            "--backend",
+            "openai",
+            "--base-url",
+            dead_url + "/v1",
+            "--model",
+            "m",
+            "--max-attempts",
+            "1",
+            "--cache",
+            str(tmp_path / "c.sqlite"),
+        ]
+    )
     assert code == 1
     assert f"{N_FRAMES} of {N_FRAMES} frames failed" in capsys.readouterr().err
     assert stored_annotations(root) == before
@@ -355,10 +449,16 @@ def test_a_second_annotate_of_the_same_sequence_is_refused_naming_the_owner_pid(
     root = make_dataset(tmp_path / "ds", stored=True)
     frames_path = root / "sequences" / "walk" / "frames.jsonl"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from pathlib import Path; "
-         "from vlmgloc.perception.annotate import SequenceLock; "
-         f"lock = SequenceLock(Path({str(frames_path)!r})).acquire(); print('held', flush=True); time.sleep(60)"],
-        stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from pathlib import Path; "
+            "from vlmgloc.perception.annotate import SequenceLock; "
+            f"lock = SequenceLock(Path({str(frames_path)!r})).acquire(); print('held', flush=True); time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         with pytest.raises(Exception, match=f"already being annotated by pid {holder.pid}"):
@@ -381,8 +481,11 @@ def test_concurrent_annotate_runs_one_writer_the_file_stays_valid(tmp_path, gemi
     def one_run(index: int) -> None:
         try:
             with ScriptedServer([Reply(200, gemini_body(LAB_ANSWER), delay_s=0.05)]) as server:
-                reports.append(annotate_sequence(Dataset.open(root), "walk",
-                                                 client=client_for(server.url, tmp_path / f"c{index}.sqlite")))
+                reports.append(
+                    annotate_sequence(
+                        Dataset.open(root), "walk", client=client_for(server.url, tmp_path / f"c{index}.sqlite")
+                    )
+                )
         except Exception as error:  # noqa: BLE001 (collected and checked below)
             errors.append(str(error))
 
@@ -412,12 +515,20 @@ def test_ctrl_c_cancels_in_flight_requests_and_writes_nothing(tmp_path, gemini_k
         raise KeyboardInterrupt
 
     with ScriptedServer(script) as server:
-        client = VlmClient(GeminiBackend(base_url=server.url, timeout_s=30), VlmCache(tmp_path / "c.sqlite"),
-                           Retrier(RetryPolicy(max_attempts=5)))
+        client = VlmClient(
+            GeminiBackend(base_url=server.url, timeout_s=30),
+            VlmCache(tmp_path / "c.sqlite"),
+            Retrier(RetryPolicy(max_attempts=5)),
+        )
         started = time.monotonic()
         with pytest.raises(KeyboardInterrupt):
-            annotate_sequence(Dataset.open(root), "walk", client=client, options=AnnotateOptions(max_concurrency=3),
-                              on_frame=interrupt)
+            annotate_sequence(
+                Dataset.open(root),
+                "walk",
+                client=client,
+                options=AnnotateOptions(max_concurrency=3),
+                on_frame=interrupt,
+            )
         elapsed = time.monotonic() - started
         hits = server.hits
     assert elapsed < 5.0, f"Ctrl-C took {elapsed:.1f} s to stop (in-flight requests kept running)"
@@ -435,12 +546,44 @@ def test_keys_never_reach_a_custom_server_or_the_frames(tmp_path, monkeypatch, g
         return Reply(200, openai_body(json.dumps([{"label": f"door {token}", "perm": "S", "conf": 0.9}])))
 
     with ScriptedServer(echo) as server:
-        assert main(["annotate", str(root), "--backend", "openai", "--model", "m", "--base-url", server.url + "/v1",
-                     "--cache", str(tmp_path / "c.sqlite")]) == 0
+        assert (
+            main(
+                [
+                    "annotate",
+                    str(root),
+                    "--backend",
+                    "openai",
+                    "--model",
+                    "m",
+                    "--base-url",
+                    server.url + "/v1",
+                    "--cache",
+                    str(tmp_path / "c.sqlite"),
+                ]
+            )
+            == 0
+        )
         first = [r.headers["authorization"] for r in server.requests]
-        assert main(["annotate", str(root), "--backend", "openai", "--model", "m2", "--base-url", server.url + "/v1",
-                     "--cache", str(tmp_path / "c.sqlite"), "--api-key-env", "LOCAL_VLM_KEY"]) == 0
-        second = [r.headers["authorization"] for r in server.requests[len(first):]]
+        assert (
+            main(
+                [
+                    "annotate",
+                    str(root),
+                    "--backend",
+                    "openai",
+                    "--model",
+                    "m2",
+                    "--base-url",
+                    server.url + "/v1",
+                    "--cache",
+                    str(tmp_path / "c.sqlite"),
+                    "--api-key-env",
+                    "LOCAL_VLM_KEY",
+                ]
+            )
+            == 0
+        )
+        second = [r.headers["authorization"] for r in server.requests[len(first) :]]
     assert set(first) == {"Bearer EMPTY"} and set(second) == {"Bearer local-server-key-ABCDEFGH"}
     assert frames_of(root)[0]["annotation"]["objects"][0]["label"] == "door Bearer ***"
     for path in [root / "sequences" / "walk" / "frames.jsonl", *tmp_path.glob("c.sqlite*")]:

@@ -25,16 +25,36 @@ from vlmgloc.perception.annotations import _NULL_WORDS
 
 LAB_DICT = {
     "objects": [
-        {"box": [120.0, 40.0, 880.0, 310.0], "label": "black mesh office chair", "perm": "QS", "conf": 0.92, "depth_m": 2.4},
+        {
+            "box": [120.0, 40.0, 880.0, 310.0],
+            "label": "black mesh office chair",
+            "perm": "QS",
+            "conf": 0.92,
+            "depth_m": 2.4,
+        },
         {"box": [30.0, 500.0, 990.0, 760.0], "label": "light-brown wooden door", "perm": "S", "conf": 0.88},
     ]
 }
 GROCERY_DICT = {
     "products": [
-        {"id": "C0", "product_name": "MDH Pav Bhaji Masala", "brand": "MDH", "category": "Spices",
-         "is_blurry": False, "box": [100.0, 0.0, 300.0, 200.0], "depth_m": 1.2},
-        {"id": "C1", "product_name": "Jiva Organic Mustard Oil", "brand": None, "category": None,
-         "is_blurry": True, "box": None, "depth_m": None},
+        {
+            "id": "C0",
+            "product_name": "MDH Pav Bhaji Masala",
+            "brand": "MDH",
+            "category": "Spices",
+            "is_blurry": False,
+            "box": [100.0, 0.0, 300.0, 200.0],
+            "depth_m": 1.2,
+        },
+        {
+            "id": "C1",
+            "product_name": "Jiva Organic Mustard Oil",
+            "brand": None,
+            "category": None,
+            "is_blurry": True,
+            "box": None,
+            "depth_m": None,
+        },
     ],
     "suitable_for_localization": True,
 }
@@ -62,8 +82,12 @@ def test_text_round_trip_through_json() -> None:
 
 
 def test_from_dict_is_lenient_like_the_text_parser() -> None:
-    data = {"objects": [{"box": "10,20,30,40", "label": " chair ", "perm": "Quasi-Static", "conf": "90%"},
-                        {"label": "", "perm": "S", "conf": 0.9}]}
+    data = {
+        "objects": [
+            {"box": "10,20,30,40", "label": " chair ", "perm": "Quasi-Static", "conf": "90%"},
+            {"label": "", "perm": "S", "conf": 0.9},
+        ]
+    }
     result = parse_annotation_data(data, "lab")
     assert (result.kept, result.dropped) == (1, 1)
     assert result.annotation.objects[0] == LabObject((10.0, 20.0, 30.0, 40.0), "chair", "QS", 0.9)
@@ -72,8 +96,9 @@ def test_from_dict_is_lenient_like_the_text_parser() -> None:
 
 def test_from_dict_strict_names_the_file_and_line() -> None:
     with pytest.raises(AnnotationError, match=r"seq/frames.jsonl:3: .*no label"):
-        annotation_from_dict({"objects": [{"perm": "S", "conf": 0.9}]}, "lab", strict=True,
-                             path="seq/frames.jsonl", line=3)
+        annotation_from_dict(
+            {"objects": [{"perm": "S", "conf": 0.9}]}, "lab", strict=True, path="seq/frames.jsonl", line=3
+        )
 
 
 def test_none_is_an_empty_annotation() -> None:
@@ -91,10 +116,29 @@ def test_annotations_are_immutable_and_hashable() -> None:
 
 @pytest.mark.parametrize(
     ("spelling", "code"),
-    [("S", "S"), ("s", "S"), ("Static", "S"), ("[Static]", "S"), ("[S]", "S"), ("structural", "S"),
-     ("QS", "QS"), ("qs", "QS"), ("[QS]", "QS"), ("Quasi-Static", "QS"), ("quasi static", "QS"),
-     ("quasi_static", "QS"), ("[Quasi-Static]", "QS"), ("Dynamic", "D"), ("D", "D"), ("[Dynamic]", "D"),
-     ("S/QS/D", None), ("static-ish", None), ("", None), (None, None), (1, None)],
+    [
+        ("S", "S"),
+        ("s", "S"),
+        ("Static", "S"),
+        ("[Static]", "S"),
+        ("[S]", "S"),
+        ("structural", "S"),
+        ("QS", "QS"),
+        ("qs", "QS"),
+        ("[QS]", "QS"),
+        ("Quasi-Static", "QS"),
+        ("quasi static", "QS"),
+        ("quasi_static", "QS"),
+        ("[Quasi-Static]", "QS"),
+        ("Dynamic", "D"),
+        ("D", "D"),
+        ("[Dynamic]", "D"),
+        ("S/QS/D", None),
+        ("static-ish", None),
+        ("", None),
+        (None, None),
+        (1, None),
+    ],
 )
 def test_permanence_spellings(spelling: object, code: str | None) -> None:
     assert normalize_perm(spelling) == code
@@ -106,12 +150,27 @@ def test_to_dict_rejects_other_types() -> None:
 
 
 _coord = st.integers(0, 1000).map(float)
-_box = st.tuples(_coord, _coord, _coord, _coord).map(lambda b: (min(b[0], b[2]), min(b[1], b[3]), max(b[0], b[2]), max(b[1], b[3])))
-_text = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cc", "Cs", "Zs", "Zl", "Zp")), min_size=1, max_size=20)
-_label = _text.filter(lambda t: t.lower() not in _NULL_WORDS and not t.startswith("[")
-                      and not t.lower().startswith(("static", "quasi", "dynamic")))
-_lab_object = st.builds(LabObject, st.none() | _box, _label,
-                        st.sampled_from(["S", "QS", "D"]), st.floats(0.0, 1.0), st.none() | st.floats(0.01, 50.0))
+_box = st.tuples(_coord, _coord, _coord, _coord).map(
+    lambda b: (min(b[0], b[2]), min(b[1], b[3]), max(b[0], b[2]), max(b[1], b[3]))
+)
+_text = st.text(
+    alphabet=st.characters(codec="utf-8", exclude_categories=("Cc", "Cs", "Zs", "Zl", "Zp")), min_size=1, max_size=20
+)
+_label = _text.filter(
+    lambda t: (
+        t.lower() not in _NULL_WORDS
+        and not t.startswith("[")
+        and not t.lower().startswith(("static", "quasi", "dynamic"))
+    )
+)
+_lab_object = st.builds(
+    LabObject,
+    st.none() | _box,
+    _label,
+    st.sampled_from(["S", "QS", "D"]),
+    st.floats(0.0, 1.0),
+    st.none() | st.floats(0.01, 50.0),
+)
 
 
 @settings(max_examples=60, deadline=None)
@@ -124,8 +183,12 @@ def test_lab_round_trip_property(objects: list[LabObject]) -> None:
 
 
 def test_lab_blur_flag_is_written_only_when_set() -> None:
-    annotation = LabAnnotation((LabObject((0.0, 0.0, 1.0, 1.0), "smeared poster", "QS", 0.4, is_blurry=True),
-                                LabObject(None, "door", "S", 0.9)))
+    annotation = LabAnnotation(
+        (
+            LabObject((0.0, 0.0, 1.0, 1.0), "smeared poster", "QS", 0.4, is_blurry=True),
+            LabObject(None, "door", "S", 0.9),
+        )
+    )
     data = annotation_to_dict(annotation)
     assert data["objects"][0]["is_blurry"] is True and "is_blurry" not in data["objects"][1]
     assert "box" not in data["objects"][1]
@@ -136,5 +199,12 @@ def test_clean_text_keeps_numbers_of_equal_hash_apart():
     """``_clean_text`` caches strings only: 1, 1.0 and True hash alike but read differently."""
     from vlmgloc.perception.annotations import _clean_text
 
-    assert [_clean_text(v) for v in (1, 1.0, True, "1", " 1 ", "null", "  Aashirvaad\tAtta ")] == \
-        ["1", "1.0", None, "1", "1", None, "Aashirvaad Atta"]
+    assert [_clean_text(v) for v in (1, 1.0, True, "1", " 1 ", "null", "  Aashirvaad\tAtta ")] == [
+        "1",
+        "1.0",
+        None,
+        "1",
+        "1",
+        None,
+        "Aashirvaad Atta",
+    ]

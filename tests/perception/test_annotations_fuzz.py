@@ -18,23 +18,70 @@ from vlmgloc.perception.parsing import extract_json
 SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(min_value=-(10 ** 500), max_value=10 ** 500)
-    | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=30),
+    st.none()
+    | st.booleans()
+    | st.integers(min_value=-(10**500), max_value=10**500)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=30),
     lambda children: st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=12), children, max_size=5),
     max_leaves=30,
 )
-lab_keys = st.sampled_from(["box", "label", "perm", "conf", "depth_m", "is_blurry", "objects", "products", "id",
-                            "product_name", "brand", "category", "suitable_for_localization", "box_2d"])
+lab_keys = st.sampled_from(
+    [
+        "box",
+        "label",
+        "perm",
+        "conf",
+        "depth_m",
+        "is_blurry",
+        "objects",
+        "products",
+        "id",
+        "product_name",
+        "brand",
+        "category",
+        "suitable_for_localization",
+        "box_2d",
+    ]
+)
 answer_items = st.dictionaries(lab_keys, json_values, max_size=8)
 answers = st.one_of(
     st.lists(answer_items, max_size=4),
     st.builds(lambda items: {"objects": items}, st.lists(answer_items, max_size=4)),
-    st.builds(lambda items, s: {"products": items, "suitable_for_localization": s}, st.lists(answer_items, max_size=4),
-              json_values),
+    st.builds(
+        lambda items, s: {"products": items, "suitable_for_localization": s},
+        st.lists(answer_items, max_size=4),
+        json_values,
+    ),
     json_values,
 )
-fragments = st.sampled_from(["```json\n", "```", "[", "]", "{", "}", ",", ":", '"', "'", "NaN", "-Infinity",
-                             "True", "None", "//", "/*", "\\u", "\\", "9" * 450, "1e999", "\x1b[31m", "%", " "])
+fragments = st.sampled_from(
+    [
+        "```json\n",
+        "```",
+        "[",
+        "]",
+        "{",
+        "}",
+        ",",
+        ":",
+        '"',
+        "'",
+        "NaN",
+        "-Infinity",
+        "True",
+        "None",
+        "//",
+        "/*",
+        "\\u",
+        "\\",
+        "9" * 450,
+        "1e999",
+        "\x1b[31m",
+        "%",
+        " ",
+    ]
+)
 
 
 def render(value) -> str:

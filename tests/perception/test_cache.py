@@ -8,20 +8,42 @@ import threading
 from vlmgloc.perception.cache import VlmCache, cache_key
 from vlmgloc.perception.vlm.base import VlmResponse
 
-META = {"backend": "gemini", "images_digest": "img", "prompt_digest": "prm", "model": "m",
-        "parameters": {"temperature": 0.3}}
+META = {
+    "backend": "gemini",
+    "images_digest": "img",
+    "prompt_digest": "prm",
+    "model": "m",
+    "parameters": {"temperature": 0.3},
+}
 
 
 def response(text: str = "[]") -> VlmResponse:
-    return VlmResponse(text=text, model="m-001", latency_s=1.25, input_tokens=10, output_tokens=3,
-                       finish_reason="stop", raw_metadata={"response_id": "r1"})
+    return VlmResponse(
+        text=text,
+        model="m-001",
+        latency_s=1.25,
+        input_tokens=10,
+        output_tokens=3,
+        finish_reason="stop",
+        raw_metadata={"response_id": "r1"},
+    )
 
 
 def test_key_ignores_parameter_order_and_sees_every_part():
     base = cache_key("i", "p", "m", {"a": 1, "b": 2})
     assert base == cache_key("i", "p", "m", {"b": 2, "a": 1})
-    assert len({base, cache_key("j", "p", "m", {"a": 1, "b": 2}), cache_key("i", "q", "m", {"a": 1, "b": 2}),
-                cache_key("i", "p", "n", {"a": 1, "b": 2}), cache_key("i", "p", "m", {"a": 1, "b": 3})}) == 5
+    assert (
+        len(
+            {
+                base,
+                cache_key("j", "p", "m", {"a": 1, "b": 2}),
+                cache_key("i", "q", "m", {"a": 1, "b": 2}),
+                cache_key("i", "p", "n", {"a": 1, "b": 2}),
+                cache_key("i", "p", "m", {"a": 1, "b": 3}),
+            }
+        )
+        == 5
+    )
 
 
 def test_round_trip_and_persistence(tmp_path):

@@ -15,12 +15,15 @@ from vlmgloc.errors import VlmGlocError
 from vlmgloc.perception.detector import BoxesFromFile, OnnxYoloDetector, decode_yolo, letterbox, nms
 
 # Candidates in network-input pixels (64 x 64): cx, cy, w, h, objectness, class 0, class 1.
-CANDIDATES = np.array([
-    [16.0, 32.0, 16.0, 16.0, 0.9, 0.9, 0.1],   # A: score 0.81, class 0
-    [17.0, 32.0, 16.0, 16.0, 0.8, 0.7, 0.1],   # A': overlaps A (IoU ~0.88), weaker: suppressed
-    [48.0, 32.0, 8.0, 16.0, 0.8, 0.2, 0.7],    # B: score 0.56, class 1
-    [40.0, 20.0, 10.0, 10.0, 0.1, 0.5, 0.5],   # C: score 0.05, below threshold
-], dtype=np.float32)
+CANDIDATES = np.array(
+    [
+        [16.0, 32.0, 16.0, 16.0, 0.9, 0.9, 0.1],  # A: score 0.81, class 0
+        [17.0, 32.0, 16.0, 16.0, 0.8, 0.7, 0.1],  # A': overlaps A (IoU ~0.88), weaker: suppressed
+        [48.0, 32.0, 8.0, 16.0, 0.8, 0.2, 0.7],  # B: score 0.56, class 1
+        [40.0, 20.0, 10.0, 10.0, 0.1, 0.5, 0.5],  # C: score 0.05, below threshold
+    ],
+    dtype=np.float32,
+)
 # Real heads have thousands of candidates, so the candidate axis is the long one: pad to N = 16.
 V5 = np.concatenate([CANDIDATES, np.zeros((12, 7), dtype=np.float32)])
 # A 128 x 64 image letterboxed to 64 x 64: scale 0.5, 16 px padding above and below.
@@ -85,8 +88,9 @@ def test_normalized_output_coordinates_are_scaled_to_the_input(tmp_path):
 def test_scores_follow_the_input_image(tmp_path):
     raw = V5.copy()
     raw[:, 4] = 0.0
-    detector = OnnxYoloDetector(save_model(tmp_path / "in.onnx", raw[None], objectness_from_input=(0, slice(None), 4)),
-                                conf_threshold=0.3)
+    detector = OnnxYoloDetector(
+        save_model(tmp_path / "in.onnx", raw[None], objectness_from_input=(0, slice(None), 4)), conf_threshold=0.3
+    )
     assert detector.detect(wide_image(0)) == []
     bright = detector.detect(wide_image(255))
     assert boxes(bright)[0] == EXPECTED_A and len(bright) == 3, "zero-score padding rows stay out"
@@ -128,8 +132,14 @@ def test_bad_weights_are_clear_errors(tmp_path):
 
 def test_boxes_from_file(tmp_path):
     path = tmp_path / "boxes.json"
-    path.write_text(json.dumps({"images/0001.jpg": [[100, 200, 300, 400], {"box": [0, 0, 10, 10], "score": 0.4}],
-                                "aisle2/images/0001.jpg": [[1, 2, 3, 4]]}))
+    path.write_text(
+        json.dumps(
+            {
+                "images/0001.jpg": [[100, 200, 300, 400], {"box": [0, 0, 10, 10], "score": 0.4}],
+                "aisle2/images/0001.jpg": [[1, 2, 3, 4]],
+            }
+        )
+    )
     detector = BoxesFromFile(path)
     found = detector.detect(wide_image(), key="aisle1/images/0001.jpg")
     assert [d.box for d in found] == [(100.0, 200.0, 300.0, 400.0), (0.0, 0.0, 10.0, 10.0)]
@@ -138,13 +148,16 @@ def test_boxes_from_file(tmp_path):
     assert detector.detect(wide_image(), key="aisle1/images/9999.jpg") == []
 
 
-@pytest.mark.parametrize("content, message", [
-    ("{not json", "not valid JSON"),
-    ("[1, 2]", "JSON object"),
-    ('{"a.jpg": [[1, 2, 3]]}', "y1, x1, y2, x2"),
-    ('{"a.jpg": [[300, 0, 100, 10]]}', "inside 0-1000"),
-    ('{"a.jpg": 5}', "list of boxes"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("{not json", "not valid JSON"),
+        ("[1, 2]", "JSON object"),
+        ('{"a.jpg": [[1, 2, 3]]}', "y1, x1, y2, x2"),
+        ('{"a.jpg": [[300, 0, 100, 10]]}', "inside 0-1000"),
+        ('{"a.jpg": 5}', "list of boxes"),
+    ],
+)
 def test_bad_boxes_files(tmp_path, content, message):
     path = tmp_path / "b.json"
     path.write_text(content)

@@ -33,7 +33,7 @@ def test_each_tile_shows_its_own_crop_and_label():
         x0, y0, x1, y1 = cell.tile
         centre = pixels[(y0 + 14 + y1) // 2, (x0 + x1) // 2]
         assert tuple(centre) == colour
-        band = pixels[y0:y0 + 14, x0:x1]
+        band = pixels[y0 : y0 + 14, x0:x1]
         assert (band == 0).all(axis=2).mean() > 0.5, "label band is black"
         assert band.max() > 200, "white ID text drawn in the band"
     assert grid.boxes_by_id()["C3"] == boxes[3]
@@ -65,8 +65,19 @@ def test_aspect_ratio_is_kept():
     assert 18 <= len(rows) <= 22, "a 4:1 crop fitted to 80 px is 20 px tall"
 
 
-@pytest.mark.parametrize("raw, expected", [("C12", "C12"), ("c12", "C12"), (" C 3 ", "C3"), ("[C-7]", "C7"),
-                                           ("5", "C5"), ("C05", "C5"), ("#2", "C2"), ("X1", "X1")])
+@pytest.mark.parametrize(
+    "raw, expected",
+    [
+        ("C12", "C12"),
+        ("c12", "C12"),
+        (" C 3 ", "C3"),
+        ("[C-7]", "C7"),
+        ("5", "C5"),
+        ("C05", "C5"),
+        ("#2", "C2"),
+        ("X1", "X1"),
+    ],
+)
 def test_normalize_crop_id(raw, expected):
     assert normalize_crop_id(raw) == expected
 

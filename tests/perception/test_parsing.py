@@ -60,8 +60,17 @@ def test_corpus_answer(name: str) -> None:
 def test_problems_name_the_reason() -> None:
     result = parse_vlm_text((CORPUS / "lab_bad_values.txt").read_text(), "lab")
     text = "\n".join(result.problems)
-    for reason in ("outside the 0-1000 range", "y1 <= y2", "NaN", "no label", "'high' is not a number",
-                   "outside 0..1", "not an object (str)", "not an object (int)", "depth_m"):
+    for reason in (
+        "outside the 0-1000 range",
+        "y1 <= y2",
+        "NaN",
+        "no label",
+        "'high' is not a number",
+        "outside 0..1",
+        "not an object (str)",
+        "not an object (int)",
+        "depth_m",
+    ):
         assert reason in text
 
 
@@ -100,7 +109,7 @@ def test_lenient_reader_literals_and_quotes() -> None:
 
 
 def test_extract_prefers_fenced_objects_over_prose_brackets() -> None:
-    text = "Codes: [S], [QS].\n```json\n[{\"label\": \"door\"}]\n```\nAlso [D]."
+    text = 'Codes: [S], [QS].\n```json\n[{"label": "door"}]\n```\nAlso [D].'
     found = extract_json(text)
     assert found.found and found.value == [{"label": "door"}]
 
@@ -118,8 +127,13 @@ def test_absurdly_deep_nesting_is_a_problem_not_a_crash() -> None:
 
 def _full_lab_answer() -> tuple[str, list[dict]]:
     objects = [
-        {"box": [10 * i, 20, 10 * i + 50, 400], "label": f"grey storage cabinet number {i}", "perm": "QS",
-         "conf": 0.5 + 0.01 * i, "depth_m": 1.0 + i}
+        {
+            "box": [10 * i, 20, 10 * i + 50, 400],
+            "label": f"grey storage cabinet number {i}",
+            "perm": "QS",
+            "conf": 0.5 + 0.01 * i,
+            "depth_m": 1.0 + i,
+        }
         for i in range(6)
     ]
     return json.dumps(objects, indent=1), objects
@@ -148,9 +162,13 @@ def test_garbage_never_raises(text: str) -> None:
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.recursive(st.none() | st.booleans() | st.floats(allow_nan=True) | st.text(max_size=8) | st.integers(),
-                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
-                    max_leaves=12))
+@given(
+    st.recursive(
+        st.none() | st.booleans() | st.floats(allow_nan=True) | st.text(max_size=8) | st.integers(),
+        lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+        max_leaves=12,
+    )
+)
 def test_any_json_value_never_raises(value: object) -> None:
     text = json.dumps(value)
     for domain in ("lab", "grocery"):
@@ -158,8 +176,16 @@ def test_any_json_value_never_raises(value: object) -> None:
 
 
 def test_grocery_truncation_keeps_the_completed_products_and_a_consistent_flag() -> None:
-    products = [{"id": f"C{i}", "product_name": f"Laxmi Moong Dal {i} kg", "brand": "Laxmi", "category": "Lentils",
-                 "is_blurry": i % 2 == 1} for i in range(4)]
+    products = [
+        {
+            "id": f"C{i}",
+            "product_name": f"Laxmi Moong Dal {i} kg",
+            "brand": "Laxmi",
+            "category": "Lentils",
+            "is_blurry": i % 2 == 1,
+        }
+        for i in range(4)
+    ]
     text = json.dumps({"products": products, "suitable_for_localization": False})
     full = parse_vlm_text(text, "grocery").annotation
     assert len(full.products) == 4 and full.suitable_for_localization is False

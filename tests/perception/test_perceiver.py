@@ -18,10 +18,12 @@ from vlmgloc.perception.vlm import make_backend
 from vlmgloc.perception.vlm.client import VlmClient
 from vlmgloc.perception.vlm.prompts import REASK_SUFFIX
 
-ANSWER = json.dumps([
-    {"box": [0, 0, 1000, 500], "label": "yellow flammables cabinet", "perm": "S", "conf": 0.9},
-    {"box": [0, 500, 1000, 1000], "label": "black mesh office chair", "perm": "QS", "conf": 0.8},
-])
+ANSWER = json.dumps(
+    [
+        {"box": [0, 0, 1000, 500], "label": "yellow flammables cabinet", "perm": "S", "conf": 0.9},
+        {"box": [0, 500, 1000, 1000], "label": "black mesh office chair", "perm": "QS", "conf": 0.8},
+    ]
+)
 
 
 def png() -> bytes:
@@ -48,7 +50,9 @@ def test_lab_image_is_parsed_and_depth_filled():
 
 
 def test_garbage_is_asked_again_once():
-    with ScriptedServer([Reply(body=openai_body("I cannot see anything useful {")), Reply(body=openai_body(ANSWER))]) as server:
+    with ScriptedServer(
+        [Reply(body=openai_body("I cannot see anything useful {")), Reply(body=openai_body(ANSWER))]
+    ) as server:
         result = annotator(server).annotate(png())
         prompts = [json.dumps(r.body) for r in server.requests]
     assert result.status == "ok" and len(prompts) == 2
@@ -56,7 +60,9 @@ def test_garbage_is_asked_again_once():
 
 
 def test_failed_request_gives_no_annotation():
-    with ScriptedServer([Reply(status=400, body={"error": {"message": "bad image", "type": "invalid_request_error"}})]) as server:
+    with ScriptedServer(
+        [Reply(status=400, body={"error": {"message": "bad image", "type": "invalid_request_error"}})]
+    ) as server:
         result = annotator(server, reask=False).annotate(png())
     assert result.annotation is None and result.status == "failed" and result.info["failure"]
 
@@ -78,8 +84,10 @@ def test_grocery_crops_are_named_back_to_their_boxes(tmp_path):
 
     def name_every_crop(record, _index):
         n = int(re.search(r"a grid of (\d+) product images", json.dumps(record.body)).group(1))
-        products = [{"id": f"C{k}", "product_name": f"Product {k}", "brand": "Laxmi", "category": "Lentils",
-                     "is_blurry": False} for k in range(n)]
+        products = [
+            {"id": f"C{k}", "product_name": f"Product {k}", "brand": "Laxmi", "category": "Lentils", "is_blurry": False}
+            for k in range(n)
+        ]
         products.append({"id": "C99", "product_name": "ghost", "brand": None, "category": None, "is_blurry": False})
         return Reply(body=openai_body(json.dumps({"products": products, "suitable_for_localization": True})))
 
@@ -90,12 +98,19 @@ def test_grocery_crops_are_named_back_to_their_boxes(tmp_path):
     depth[:, :40] = 1.5
     with ScriptedServer(name_every_crop) as server:
         backend = make_backend("openai", model="loopback-vl", base_url=server.url + "/v1", timeout_s=5.0)
-        result = ImageAnnotator(VlmClient(backend), "grocery", detector=BoxesFromFile(boxes),
-                                max_crops_per_grid=2).annotate(image, depth, key="shelf.png")
+        result = ImageAnnotator(
+            VlmClient(backend), "grocery", detector=BoxesFromFile(boxes), max_crops_per_grid=2
+        ).annotate(image, depth, key="shelf.png")
         assert server.hits == 2  # three crops, two per grid
-        empty = ImageAnnotator(VlmClient(backend), "grocery", detector=BoxesFromFile(boxes)).annotate(image, key="x.png")
+        empty = ImageAnnotator(VlmClient(backend), "grocery", detector=BoxesFromFile(boxes)).annotate(
+            image, key="x.png"
+        )
     assert isinstance(result.annotation, GroceryAnnotation) and result.annotation.suitable_for_localization
     assert [p.id for p in result.annotation.products] == ["C0", "C1", "C2"]
     assert [list(p.box) for p in result.annotation.products] == SHELF
-    assert [p.depth_m for p in result.annotation.products] == [1.5, 1.5, 3.0]  # the middle box: 12 of 20 columns at 1.5 m
+    assert [p.depth_m for p in result.annotation.products] == [
+        1.5,
+        1.5,
+        3.0,
+    ]  # the middle box: 12 of 20 columns at 1.5 m
     assert empty.annotation == GroceryAnnotation((), suitable_for_localization=False)

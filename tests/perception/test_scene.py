@@ -25,12 +25,20 @@ from vlmgloc.perception import (
 )
 
 CAMERA = CameraModel(hfov_deg=90.0, width=1000, height=500)
-LAB = LabAnnotation((
-    LabObject((0, 600, 500, 1000), "yellow metal  JUSTRITE flammables storage cabinet with warning labels.", "QS", 0.9, 3.0),
-    LabObject((0, 0, 500, 200), "light-brown wooden door with metal kick plate", "S", 0.8, 5.0),
-    LabObject((0, 400, 500, 600), "Black mesh office chair", "QS", 0.7, 1.5),
-    LabObject((0, 400, 500, 600), "person walking", "D", 0.9, 2.0),
-))
+LAB = LabAnnotation(
+    (
+        LabObject(
+            (0, 600, 500, 1000),
+            "yellow metal  JUSTRITE flammables storage cabinet with warning labels.",
+            "QS",
+            0.9,
+            3.0,
+        ),
+        LabObject((0, 0, 500, 200), "light-brown wooden door with metal kick plate", "S", 0.8, 5.0),
+        LabObject((0, 400, 500, 600), "Black mesh office chair", "QS", 0.7, 1.5),
+        LabObject((0, 400, 500, 600), "person walking", "D", 0.9, 2.0),
+    )
+)
 
 
 def test_lab_scene_string_paper_format() -> None:
@@ -76,20 +84,26 @@ def test_items_without_camera_have_no_bearing() -> None:
 
 
 def test_max_items_keeps_the_nearest() -> None:
-    items = [SceneItem("far", "S", depth=9.0), SceneItem("unknown", "S"), SceneItem("near", "S", depth=1.0),
-             SceneItem("middle", "S", depth=4.0)]
+    items = [
+        SceneItem("far", "S", depth=9.0),
+        SceneItem("unknown", "S"),
+        SceneItem("near", "S", depth=1.0),
+        SceneItem("middle", "S", depth=4.0),
+    ]
     assert scene_string(items, include_perm_tags=False, max_items=2) == "middle; near"
     assert scene_string(items, include_perm_tags=False, max_items=3) == "far; middle; near"
     assert scene_string(items, include_perm_tags=False, max_items=10) == "far; middle; near; unknown"
 
 
 def test_grocery_items_are_name_brand_category() -> None:
-    annotation = GroceryAnnotation((
-        GroceryProduct("C0", "MDH Pav Bhaji Masala", "MDH", "Spices", False),
-        GroceryProduct("C1", "Swad Yellow Vatana (Peas)", "Swad", "Lentils", False),
-        GroceryProduct("C2", "Loose  tea packet.", None, None, False),
-        GroceryProduct("C3", "Blurry thing", None, "Snacks", True),
-    ))
+    annotation = GroceryAnnotation(
+        (
+            GroceryProduct("C0", "MDH Pav Bhaji Masala", "MDH", "Spices", False),
+            GroceryProduct("C1", "Swad Yellow Vatana (Peas)", "Swad", "Lentils", False),
+            GroceryProduct("C2", "Loose  tea packet.", None, None, False),
+            GroceryProduct("C3", "Blurry thing", None, "Snacks", True),
+        )
+    )
     cfg = preset("grocery").perception
     assert scene_string_from_annotation(annotation, cfg) == (
         "Loose tea packet; MDH Pav Bhaji Masala, MDH, Spices; Swad Yellow Vatana (Peas), Swad, Lentils"
@@ -114,8 +128,15 @@ def test_empty_scene_is_empty_string() -> None:
 
 @pytest.mark.parametrize(
     ("raw", "clean"),
-    [("  door  with\n glass. ", "door with glass"), ("chair;", "chair"), ("a; b", "a, b"), ("- sign:", "sign"),
-     ("Swad Yellow Vatana (Peas).", "Swad Yellow Vatana (Peas)"), ("CASE Kept", "CASE Kept"), ("...", "")],
+    [
+        ("  door  with\n glass. ", "door with glass"),
+        ("chair;", "chair"),
+        ("a; b", "a, b"),
+        ("- sign:", "sign"),
+        ("Swad Yellow Vatana (Peas).", "Swad Yellow Vatana (Peas)"),
+        ("CASE Kept", "CASE Kept"),
+        ("...", ""),
+    ],
 )
 def test_item_text_normalization(raw: str, clean: str) -> None:
     assert normalize_item_text(raw) == clean
@@ -123,11 +144,17 @@ def test_item_text_normalization(raw: str, clean: str) -> None:
 
 def test_map_and_query_strings_agree_for_the_same_scene() -> None:
     cfg = preset("lab").perception
-    as_dict = {"objects": [{"box": [0, 600, 500, 1000], "label": o.label, "perm": o.perm, "conf": o.conf}
-                           for o in reversed(LAB.objects)]}
+    as_dict = {
+        "objects": [
+            {"box": [0, 600, 500, 1000], "label": o.label, "perm": o.perm, "conf": o.conf}
+            for o in reversed(LAB.objects)
+        ]
+    }
     spelled = {"S": "[Static]", "QS": "Quasi-Static", "D": "dynamic"}
-    entries = [f"{{'box': '0,600,500,1000', 'label': '{o.label}', 'perm': '{spelled[o.perm]}', 'conf': '{o.conf * 100:.0f}%'}}"
-               for o in LAB.objects]
+    entries = [
+        f"{{'box': '0,600,500,1000', 'label': '{o.label}', 'perm': '{spelled[o.perm]}', 'conf': '{o.conf * 100:.0f}%'}}"
+        for o in LAB.objects
+    ]
     from_text = parse_vlm_text("```json\n[" + ", ".join(entries) + ",]\n```", "lab")
     assert from_text.kept == 4, from_text.problems
     expected = scene_string_from_annotation(LAB, cfg)
@@ -149,10 +176,15 @@ def test_item_range_comes_from_z_depth_and_bearing():
     from vlmgloc.perception.scene import range_of_depth
 
     cam = CameraModel(hfov_deg=90.0, width=1000, height=500)
-    ann = annotation_from_dict({"objects": [
-        {"box": [0, 0, 100, 2], "label": "door at the left edge", "perm": "S", "conf": 0.9, "depth_m": 3.0},
-        {"box": [0, 499, 100, 501], "label": "sign in the centre", "perm": "S", "conf": 0.9, "depth_m": 3.0},
-    ]}, "lab")
+    ann = annotation_from_dict(
+        {
+            "objects": [
+                {"box": [0, 0, 100, 2], "label": "door at the left edge", "perm": "S", "conf": 0.9, "depth_m": 3.0},
+                {"box": [0, 499, 100, 501], "label": "sign in the centre", "perm": "S", "conf": 0.9, "depth_m": 3.0},
+            ]
+        },
+        "lab",
+    )
     edge, centre = scene_items(ann, PerceptionConfig(), cam)
     assert edge.bearing == pytest.approx(math.pi / 4, abs=1e-2)
     assert edge.depth == pytest.approx(3.0 / math.cos(edge.bearing))
@@ -161,8 +193,11 @@ def test_item_range_comes_from_z_depth_and_bearing():
 
 
 def test_parse_scene_string_reads_back_what_scene_string_wrote():
-    items = [SceneItem("light-brown wooden door", "S"), SceneItem("black mesh office chair", "QS"),
-             SceneItem("person in a red jacket", "D")]
+    items = [
+        SceneItem("light-brown wooden door", "S"),
+        SceneItem("black mesh office chair", "QS"),
+        SceneItem("person in a red jacket", "D"),
+    ]
     text = scene_string(items)
     assert sorted((i.text, i.perm) for i in parse_scene_string(text)) == sorted((i.text, i.perm) for i in items)
     assert parse_scene_string("") == []

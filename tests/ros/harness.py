@@ -21,8 +21,11 @@ from typing import Any
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
-TINY_LAB = {"lab": {"width_m": 12.0, "height_m": 13.0, "n_rooms": 2, "n_cubicle_blocks": 2},
-            "test_duration_s": [26.0, 30.0], "mapping_look_around": False}
+TINY_LAB = {
+    "lab": {"width_m": 12.0, "height_m": 13.0, "n_rooms": 2, "n_cubicle_blocks": 2},
+    "test_duration_s": [26.0, 30.0],
+    "mapping_look_around": False,
+}
 
 
 def ros_missing() -> str | None:
@@ -46,9 +49,15 @@ def free_port() -> int:
 def ros_env(port: int, home: Path) -> dict[str, str]:
     """Environment of a process talking to the master on ``port`` over loopback only."""
     env = dict(os.environ)
-    env.update(ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_IP="127.0.0.1", ROS_HOSTNAME="127.0.0.1",
-               ROS_HOME=str(home), ROS_LOG_DIR=str(home / "log"), PYTHONUNBUFFERED="1",
-               PYTHONPATH=str(REPO / "src"))
+    env.update(
+        ROS_MASTER_URI=f"http://127.0.0.1:{port}",
+        ROS_IP="127.0.0.1",
+        ROS_HOSTNAME="127.0.0.1",
+        ROS_HOME=str(home),
+        ROS_LOG_DIR=str(home / "log"),
+        PYTHONUNBUFFERED="1",
+        PYTHONPATH=str(REPO / "src"),
+    )
     return env
 
 
@@ -60,8 +69,13 @@ def ros_master(home: Path) -> Iterator[dict[str, str]]:
     port = free_port()
     env = ros_env(port, home)
     home.mkdir(parents=True, exist_ok=True)
-    master = subprocess.Popen(["rosmaster", "--core", "-p", str(port)], env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL, start_new_session=True)
+    master = subprocess.Popen(
+        ["rosmaster", "--core", "-p", str(port)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 30.0
         while True:
@@ -113,14 +127,17 @@ def fake_vlm(frames: list[Any], domain: str) -> Any:
     from tests.perception.vlm.fake_servers import Reply, ScriptedServer, openai_body, openai_error
     from vlmgloc.perception.vlm.replay import annotation_as_answer_text
 
-    answers = {hashlib.sha256(frame_image(i)).hexdigest(): annotation_as_answer_text(f.annotation, domain)
-               for i, f in enumerate(frames) if f.annotation is not None}
+    answers = {
+        hashlib.sha256(frame_image(i)).hexdigest(): annotation_as_answer_text(f.annotation, domain)
+        for i, f in enumerate(frames)
+        if f.annotation is not None
+    }
 
     def answer(record: Any, _index: int) -> Reply:
         text = json.dumps(record.body)
         start = text.find("base64,")
         end = text.find('"', start)
-        digest = hashlib.sha256(base64.b64decode(text[start + 7:end])).hexdigest() if start >= 0 else ""
+        digest = hashlib.sha256(base64.b64decode(text[start + 7 : end])).hexdigest() if start >= 0 else ""
         if digest not in answers:
             return Reply(status=400, body=openai_error("unknown image"))
         return Reply(body=openai_body(answers[digest]))
@@ -128,18 +145,40 @@ def fake_vlm(frames: list[Any], domain: str) -> Any:
     return ScriptedServer(answer)
 
 
-def start_node(env: dict[str, str], dataset: Path, vlm_url: str, params: dict[str, Any], log_path: Path,
-               name: str = "vlmgloc", namespace: str | None = None) -> subprocess.Popen:
+def start_node(
+    env: dict[str, str],
+    dataset: Path,
+    vlm_url: str,
+    params: dict[str, Any],
+    log_path: Path,
+    name: str = "vlmgloc",
+    namespace: str | None = None,
+) -> subprocess.Popen:
     """``vlmgloc ros1`` in its own process (stdout and stderr into ``log_path``)."""
     params_path = log_path.with_suffix(".yaml")
     params_path.write_text(json.dumps(params))
     env = dict(env, OPENAI_API_KEY="sk-loopback")
     if namespace:
         env["ROS_NAMESPACE"] = namespace
-    command = [sys.executable, "-m", "vlmgloc.cli", "ros1", "--dataset", str(dataset), "--vlm", "openai",
-               "--base-url", vlm_url + "/v1", "--params", str(params_path), "--name", name]
-    return subprocess.Popen(command, env=env, stdout=log_path.open("w"), stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    command = [
+        sys.executable,
+        "-m",
+        "vlmgloc.cli",
+        "ros1",
+        "--dataset",
+        str(dataset),
+        "--vlm",
+        "openai",
+        "--base-url",
+        vlm_url + "/v1",
+        "--params",
+        str(params_path),
+        "--name",
+        name,
+    ]
+    return subprocess.Popen(
+        command, env=env, stdout=log_path.open("w"), stderr=subprocess.STDOUT, start_new_session=True
+    )
 
 
 class Replayer:
@@ -149,8 +188,14 @@ class Replayer:
     scan stamp it answers) with its wall receive time; ``sent[stamp]`` the wall time each scan left.
     """
 
-    def __init__(self, tolerance_s: float, cloud: bool = True, ns: str = "", frames: tuple[str, str, str] =
-                 ("map", "odom", "base_link"), odom_via_tf: bool = False):
+    def __init__(
+        self,
+        tolerance_s: float,
+        cloud: bool = True,
+        ns: str = "",
+        frames: tuple[str, str, str] = ("map", "odom", "base_link"),
+        odom_via_tf: bool = False,
+    ):
         import rospy
         from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
         from nav_msgs.msg import Odometry
@@ -163,8 +208,11 @@ class Replayer:
         self.frames = frames
         self.odom_via_tf = odom_via_tf
         ns = ns.rstrip("/") + "/" if ns else ""
-        self.odom_pub = (rospy.Publisher("/tf", TFMessage, queue_size=50) if odom_via_tf
-                         else rospy.Publisher(ns + "odom", Odometry, queue_size=50))
+        self.odom_pub = (
+            rospy.Publisher("/tf", TFMessage, queue_size=50)
+            if odom_via_tf
+            else rospy.Publisher(ns + "odom", Odometry, queue_size=50)
+        )
         self.scan_pub = rospy.Publisher(ns + "scan", LaserScan, queue_size=10)
         self.image_pub = rospy.Publisher(ns + "camera/color/image_raw/compressed", CompressedImage, queue_size=5)
         self.initial_pub = rospy.Publisher(ns + "initialpose", PoseWithCovarianceStamped, queue_size=1, latch=True)
@@ -210,9 +258,13 @@ class Replayer:
     def wait_connected(self, timeout_s: float = 60.0) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if self.scan_pub.get_num_connections() and self.odom_pub.get_num_connections() \
-                    and (self.odom_via_tf or self.image_pub.get_num_connections()) \
-                    and self._subs[0].get_num_connections() and self._subs[4].get_num_connections():
+            if (
+                self.scan_pub.get_num_connections()
+                and self.odom_pub.get_num_connections()
+                and (self.odom_via_tf or self.image_pub.get_num_connections())
+                and self._subs[0].get_num_connections()
+                and self._subs[4].get_num_connections()
+            ):
                 return
             time.sleep(0.05)
         raise TimeoutError("the node did not connect to the replay topics")
@@ -272,8 +324,8 @@ class Replayer:
         msg.pose.pose.position.x, msg.pose.pose.position.y = float(pose[0]), float(pose[1])
         msg.pose.pose.orientation = Quaternion(*map(float, quaternion_xyzw(pose[2])))
         cov = np.zeros((6, 6))
-        cov[0, 0] = cov[1, 1] = sigma_xy ** 2
-        cov[5, 5] = sigma_theta ** 2
+        cov[0, 0] = cov[1, 1] = sigma_xy**2
+        cov[5, 5] = sigma_theta**2
         msg.pose.covariance = cov.reshape(-1).tolist()
         self.initial_pub.publish(msg)
 

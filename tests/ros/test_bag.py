@@ -41,8 +41,12 @@ def lab_with_images(tiny_lab_dataset: Path, tmp_path_factory: pytest.TempPathFac
 
 def _header(ts, stamp: float, frame: str):
     sec, nsec = split_stamp(stamp)
-    return message(ts, "std_msgs/msg/Header", stamp=message(ts, "builtin_interfaces/msg/Time", sec=sec, nanosec=nsec),
-                   frame_id=frame)
+    return message(
+        ts,
+        "std_msgs/msg/Header",
+        stamp=message(ts, "builtin_interfaces/msg/Time", sec=sec, nanosec=nsec),
+        frame_id=frame,
+    )
 
 
 def write_input_bag(path: Path, frames, storage: str) -> Path:
@@ -51,8 +55,11 @@ def write_input_bag(path: Path, frames, storage: str) -> Path:
 
     ros1 = storage == "ros1"
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    types = {"/odom": "nav_msgs/msg/Odometry", "/camera/color/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
-             "/scan": "sensor_msgs/msg/LaserScan"}
+    types = {
+        "/odom": "nav_msgs/msg/Odometry",
+        "/camera/color/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+        "/scan": "sensor_msgs/msg/LaserScan",
+    }
     if ros1:
         from rosbags.rosbag1 import Writer
 
@@ -63,27 +70,52 @@ def write_input_bag(path: Path, frames, storage: str) -> Path:
     else:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
+        writer = Writer(
+            path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        )
         writer.open()
         conns = {t: writer.add_connection(t, m, typestore=ts) for t, m in types.items()}
         serialize = ts.serialize_cdr
     for i, f in enumerate(frames):
         ns = int(round(f.t * 1e9))
         q = quaternion_xyzw(f.odom[2])
-        pose = message(ts, "geometry_msgs/msg/Pose",
-                       position=message(ts, "geometry_msgs/msg/Point", x=f.odom[0], y=f.odom[1], z=0.0),
-                       orientation=message(ts, "geometry_msgs/msg/Quaternion", x=q[0], y=q[1], z=q[2], w=q[3]))
-        odom = message(ts, "nav_msgs/msg/Odometry", header=_header(ts, f.t, "odom"), child_frame_id="base_link",
-                       pose=message(ts, "geometry_msgs/msg/PoseWithCovariance", pose=pose))
-        image = message(ts, "sensor_msgs/msg/CompressedImage", header=_header(ts, f.t, "camera"), format="png",
-                        data=np.frombuffer(frame_image(i), dtype=np.uint8).copy())
+        pose = message(
+            ts,
+            "geometry_msgs/msg/Pose",
+            position=message(ts, "geometry_msgs/msg/Point", x=f.odom[0], y=f.odom[1], z=0.0),
+            orientation=message(ts, "geometry_msgs/msg/Quaternion", x=q[0], y=q[1], z=q[2], w=q[3]),
+        )
+        odom = message(
+            ts,
+            "nav_msgs/msg/Odometry",
+            header=_header(ts, f.t, "odom"),
+            child_frame_id="base_link",
+            pose=message(ts, "geometry_msgs/msg/PoseWithCovariance", pose=pose),
+        )
+        image = message(
+            ts,
+            "sensor_msgs/msg/CompressedImage",
+            header=_header(ts, f.t, "camera"),
+            format="png",
+            data=np.frombuffer(frame_image(i), dtype=np.uint8).copy(),
+        )
         s = f.scan
-        scan = message(ts, "sensor_msgs/msg/LaserScan", header=_header(ts, f.t, "base_link"),
-                       angle_min=s.angle_min, angle_max=s.angle_min + s.angle_increment * (len(s.ranges) - 1),
-                       angle_increment=s.angle_increment, range_min=s.range_min, range_max=s.range_max,
-                       ranges=np.array([np.inf if r is None else r for r in s.ranges], dtype=np.float32))
-        for topic, msg, offset in (("/odom", odom, 0), ("/camera/color/image_raw/compressed", image, 1),
-                                   ("/scan", scan, 2)):
+        scan = message(
+            ts,
+            "sensor_msgs/msg/LaserScan",
+            header=_header(ts, f.t, "base_link"),
+            angle_min=s.angle_min,
+            angle_max=s.angle_min + s.angle_increment * (len(s.ranges) - 1),
+            angle_increment=s.angle_increment,
+            range_min=s.range_min,
+            range_max=s.range_max,
+            ranges=np.array([np.inf if r is None else r for r in s.ranges], dtype=np.float32),
+        )
+        for topic, msg, offset in (
+            ("/odom", odom, 0),
+            ("/camera/color/image_raw/compressed", image, 1),
+            ("/scan", scan, 2),
+        ):
             writer.write(conns[topic], ns + offset, serialize(msg, types[topic]))
     writer.close()
     return path
@@ -115,7 +147,7 @@ def test_localize_bag_writes_a_playable_mcap(storage, lab_with_images: Path, tmp
     types, qos, msgs = read_output(folder)
     assert types == OUTPUT_TOPICS
     assert qos["/map"][0].durability.name == "TRANSIENT_LOCAL"
-    (map_ns, grid), = msgs["/map"]
+    ((map_ns, grid),) = msgs["/map"]
     occupancy = Dataset.open(lab_with_images).map
     assert (grid.info.width, grid.info.height) == occupancy.grid.shape[::-1]
     assert np.array_equal(grid.data.reshape(occupancy.grid.shape), occupancy.grid) and grid.header.frame_id == "map"
@@ -143,7 +175,7 @@ def test_localize_bag_writes_a_playable_mcap(storage, lab_with_images: Path, tmp
         f = stamps[round(stamp, 6)]
         base = se2_compose(map_to_odom, np.asarray(f.odom))
         errors.append(math.hypot(base[0] - f.gt[0], base[1] - f.gt[1]))
-    second_half = errors[len(errors) // 2:]
+    second_half = errors[len(errors) // 2 :]
     assert len(second_half) > 20 and max(second_half) < 0.5
     last_pose = poses[-1][1]
     f = stamps[round(stamp_seconds(last_pose.header.stamp), 6)]
@@ -152,13 +184,37 @@ def test_localize_bag_writes_a_playable_mcap(storage, lab_with_images: Path, tmp
 
 
 def test_bad_bags_are_clear_errors(lab_with_images: Path, tmp_path: Path, capsys):
-    assert main(["localize-bag", str(tmp_path / "missing"), "--dataset", str(lab_with_images),
-                 "--out", str(tmp_path / "o1")]) == 1
+    assert (
+        main(
+            [
+                "localize-bag",
+                str(tmp_path / "missing"),
+                "--dataset",
+                str(lab_with_images),
+                "--out",
+                str(tmp_path / "o1"),
+            ]
+        )
+        == 1
+    )
     assert "cannot read the bag" in " ".join(capsys.readouterr().err.split())
     frames = Dataset.open(lab_with_images).sequence("test_00").load()[:5]
     bag = write_input_bag(tmp_path / "in", frames, "mcap")
-    assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "o2"),
-                 "--scan-topic", "/front_scan"]) == 1
+    assert (
+        main(
+            [
+                "localize-bag",
+                str(bag),
+                "--dataset",
+                str(lab_with_images),
+                "--out",
+                str(tmp_path / "o2"),
+                "--scan-topic",
+                "/front_scan",
+            ]
+        )
+        == 1
+    )
     err = " ".join(capsys.readouterr().err.split())
     assert "no scan topic '/front_scan'" in err and "/scan (sensor_msgs/msg/LaserScan)" in err
     (tmp_path / "o3").mkdir()
@@ -174,8 +230,21 @@ def test_localize_bag_records_the_foxglove_view(lab_with_images: Path, tmp_path:
     frames = Dataset.open(lab_with_images).sequence("test_00").load()[:60]
     bag = write_input_bag(tmp_path / "in", frames, "mcap")
     view = tmp_path / "view.mcap"
-    assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "out"),
-                 "--record", str(view)]) == 0
+    assert (
+        main(
+            [
+                "localize-bag",
+                str(bag),
+                "--dataset",
+                str(lab_with_images),
+                "--out",
+                str(tmp_path / "out"),
+                "--record",
+                str(view),
+            ]
+        )
+        == 0
+    )
     counts: dict[str, int] = {}
     times = []
     with view.open("rb") as handle:

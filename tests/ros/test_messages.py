@@ -35,8 +35,13 @@ def test_pose_of_pose_and_transform():
 
 
 def test_laserscan_no_returns_become_none():
-    msg = NS(angle_min=-1.0, angle_increment=0.5, range_min=0.2, range_max=10.0,
-             ranges=np.array([0.1, 1.0, math.inf, math.nan, 10.0, 9.99], dtype=np.float32))
+    msg = NS(
+        angle_min=-1.0,
+        angle_increment=0.5,
+        range_min=0.2,
+        range_max=10.0,
+        ranges=np.array([0.1, 1.0, math.inf, math.nan, 10.0, 9.99], dtype=np.float32),
+    )
     scan = scan_of_laserscan(msg)
     assert scan.ranges[0] is None and scan.ranges[2] is None and scan.ranges[3] is None and scan.ranges[4] is None
     assert scan.ranges[1] == 1.0 and scan.ranges[5] == pytest.approx(9.99, abs=1e-5)
@@ -46,5 +51,8 @@ def test_laserscan_no_returns_become_none():
 def test_compressed_image_bytes_only_for_jpeg_or_png():
     png = b"\x89PNG\r\n\x1a\n" + b"rest"
     assert image_bytes_of_compressed(NS(data=png)) == png
-    assert image_bytes_of_compressed(NS(data=np.frombuffer(b"\xff\xd8\xff\xe0xx", dtype=np.uint8))) == b"\xff\xd8\xff\xe0xx"
+    assert (
+        image_bytes_of_compressed(NS(data=np.frombuffer(b"\xff\xd8\xff\xe0xx", dtype=np.uint8)))
+        == b"\xff\xd8\xff\xe0xx"
+    )
     assert image_bytes_of_compressed(NS(data=b"RIFFxxxxWEBP")) is None

@@ -13,9 +13,11 @@ from vlmgloc.ros.params import NodeParams, load_node_params
 
 def test_nav2_style_yaml(tmp_path):
     path = tmp_path / "node.yaml"
-    path.write_text("vlmgloc:\n  ros__parameters:\n    base_frame_id: base_footprint\n    update_min_d: 0.25\n"
-                    "    max_particles: 900\n    min_particles: 100\n    initial_pose: {x: 1.5, y: -2.0, yaw: 0.3}\n"
-                    "    set_initial_pose: true\n")
+    path.write_text(
+        "vlmgloc:\n  ros__parameters:\n    base_frame_id: base_footprint\n    update_min_d: 0.25\n"
+        "    max_particles: 900\n    min_particles: 100\n    initial_pose: {x: 1.5, y: -2.0, yaw: 0.3}\n"
+        "    set_initial_pose: true\n"
+    )
     params = load_node_params(path)
     assert params.base_frame_id == "base_footprint" and params.initial_pose_x == 1.5 and params.initial_pose_a == 0.3
     live = params.live_params()

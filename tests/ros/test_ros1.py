@@ -113,16 +113,26 @@ def test_odometry_from_tf_and_initial_pose_parameters(session, ros_env, tiny_lab
     _, _, frames, vlm, _ = session
     frames = frames[:60]  # the first second or so goes to the node's first (compiling) filter step
     start = frames[0].gt
-    params = {"transform_tolerance": TOLERANCE_S, "odom_from_tf": True, "global_frame_id": "map_tf",
-              "odom_frame_id": "odom_tf", "base_frame_id": "base_tf", "set_initial_pose": True,
-              "initial_pose": {"x": float(start[0]), "y": float(start[1]), "yaw": float(start[2])},
-              "initial_cov_xx": 0.01, "initial_cov_yy": 0.01, "initial_cov_aa": 0.005}
+    params = {
+        "transform_tolerance": TOLERANCE_S,
+        "odom_from_tf": True,
+        "global_frame_id": "map_tf",
+        "odom_frame_id": "odom_tf",
+        "base_frame_id": "base_tf",
+        "set_initial_pose": True,
+        "initial_pose": {"x": float(start[0]), "y": float(start[1]), "yaw": float(start[2])},
+        "initial_cov_xx": 0.01,
+        "initial_cov_yy": 0.01,
+        "initial_cov_aa": 0.005,
+    }
     import rospy
 
-    node = start_node(ros_env, tiny_lab_dataset, vlm.url, params, tmp_path / "tf.log", name="vlmgloc_tf",
-                      namespace="tfodom")
-    replayer = Replayer(TOLERANCE_S, cloud=False, ns="/tfodom", frames=("map_tf", "odom_tf", "base_tf"),
-                        odom_via_tf=True)
+    node = start_node(
+        ros_env, tiny_lab_dataset, vlm.url, params, tmp_path / "tf.log", name="vlmgloc_tf", namespace="tfodom"
+    )
+    replayer = Replayer(
+        TOLERANCE_S, cloud=False, ns="/tfodom", frames=("map_tf", "odom_tf", "base_tf"), odom_via_tf=True
+    )
     try:
         rospy.wait_for_service("/tfodom/global_localization", timeout=120.0)
         replayer.wait_connected()

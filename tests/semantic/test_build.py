@@ -33,8 +33,14 @@ def test_build_strings_match_the_shared_scene_string(built):
     assert sm.encoder_precision == "fp32"  # recorded in meta.json beside the fingerprint
     assert sm.strings[0] == "" and not np.any(sm.string_embeddings[0])
     assert len(set(sm.strings)) == len(sm.strings)
-    table = visible_landmarks(sm.grid.xy, 8, np.array([[lm.x, lm.y] for lm in sm.landmarks]), dataset.map,
-                              sm.visibility.fov_deg, sm.visibility.max_range_m)
+    table = visible_landmarks(
+        sm.grid.xy,
+        8,
+        np.array([[lm.x, lm.y] for lm in sm.landmarks]),
+        dataset.map,
+        sm.visibility.fov_deg,
+        sm.visibility.max_range_m,
+    )
     rng = np.random.default_rng(0)
     for cell in rng.choice(sm.n_cells, 40, replace=False):
         visible = table.of_cell(int(cell))
@@ -87,8 +93,19 @@ def test_build_map_command(built, tmp_path):
 
     dataset, _, _ = built
     out = tmp_path / "cli_map"
-    rc = main(["build-map", str(dataset.root), "--encoder", "hashing", "--out", str(out), "--plot", "mapping:3",
-               "--no-progress"])
+    rc = main(
+        [
+            "build-map",
+            str(dataset.root),
+            "--encoder",
+            "hashing",
+            "--out",
+            str(out),
+            "--plot",
+            "mapping:3",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     assert {p.name for p in out.iterdir()} >= {"arrays.npz", "meta.json", "config.yaml", "similarity.png"}
     loaded = SemanticMap.load(out, occupancy_map=dataset.map, encoder_fingerprint="hashing-384:v1")

@@ -88,7 +88,9 @@ def test_embedding_cache_returns_the_same_rows_and_skips_known_texts(tmp_path):
     first = cached.encode(texts)
     np.testing.assert_array_equal(first, HashingEncoder().encode(texts))
     again = CachedEncoder(CountingEncoder(), EmbeddingCache(tmp_path / "emb.sqlite"))
-    np.testing.assert_array_equal(again.encode(["blue door", "green bin"]), HashingEncoder().encode(["blue door", "green bin"]))
+    np.testing.assert_array_equal(
+        again.encode(["blue door", "green bin"]), HashingEncoder().encode(["blue door", "green bin"])
+    )
     assert again.inner.seen == ["green bin"]
     assert cached.fingerprint == inner.fingerprint
 
@@ -159,8 +161,8 @@ LAB_SCENES = [
 
 def scene_sample() -> tuple[list[str], list[str]]:
     """Map-like strings (pairs of scenes) and query-like strings (single scenes, items dropped)."""
-    database = [f"{a}, {b}" for i, a in enumerate(LAB_SCENES) for b in LAB_SCENES[i + 1:]]
-    queries = [", ".join(s.split(", ")[k:k + 2]) for s in LAB_SCENES for k in (0, 1)]
+    database = [f"{a}, {b}" for i, a in enumerate(LAB_SCENES) for b in LAB_SCENES[i + 1 :]]
+    queries = [", ".join(s.split(", ")[k : k + 2]) for s in LAB_SCENES for k in (0, 1)]
     return database, queries
 
 

@@ -34,7 +34,9 @@ def test_detections_are_placed_and_filtered():
     assert set(det.passes.tolist()) == {0, 1}
     truth = {v: (x, y) for x, y, _, variants in OBJECTS.values() for v in variants}
     truth[POSTER[3]] = POSTER[:2]
-    error = [np.hypot(*(det.xy[i] - truth[t])) for i, t in enumerate(det.texts) if truth.get(t) and t.startswith("yellow")]
+    error = [
+        np.hypot(*(det.xy[i] - truth[t])) for i, t in enumerate(det.texts) if truth.get(t) and t.startswith("yellow")
+    ]
     assert error and max(error) < 0.15  # only the 3-pixel noise on the box centre
 
 
@@ -56,8 +58,14 @@ def test_fusion_recovers_known_objects():
 
 
 def test_min_observations_counts_frames_not_passes():
-    det = Detections(np.array([[1.0, 1.0], [1.05, 1.0], [1.0, 1.02]]), ["red chair", "red chair", "red chair"],
-                     ["QS", "QS", "S"], ["chair"] * 3, np.array([0, 0, 1]), np.array([0, 1, 0]))
+    det = Detections(
+        np.array([[1.0, 1.0], [1.05, 1.0], [1.0, 1.02]]),
+        ["red chair", "red chair", "red chair"],
+        ["QS", "QS", "S"],
+        ["chair"] * 3,
+        np.array([0, 0, 1]),
+        np.array([0, 1, 0]),
+    )
     assert fuse_detections(det, SemanticMapConfig(min_observations=3)) == []
     (lm,) = fuse_detections(det, SemanticMapConfig(min_observations=2))
     assert lm.n_observations == 2 and lm.variant_counts == [3] and lm.perm == "QS"
@@ -72,13 +80,22 @@ def test_medoid_is_the_central_variant():
     assert sorted(lm.variants) == sorted(texts)
 
 
-def _sightings(points: list[tuple[float, float, int]], width: float, label: str = "white window with blinds",
-               first_frame: int = 0) -> Detections:
+def _sightings(
+    points: list[tuple[float, float, int]], width: float, label: str = "white window with blinds", first_frame: int = 0
+) -> Detections:
     """``n`` detections at each (x, y) in their own frames, all of one label and box width."""
     xy = np.array([(x, y) for x, y, n in points for _ in range(n)], dtype=np.float64)
     n = xy.shape[0]
-    return Detections(xy, [label] * n, ["S"] * n, ["window"] * n, np.arange(first_frame, first_frame + n),
-                      np.zeros(n, dtype=np.int64), "lab", widths=np.full(n, width))
+    return Detections(
+        xy,
+        [label] * n,
+        ["S"] * n,
+        ["window"] * n,
+        np.arange(first_frame, first_frame + n),
+        np.zeros(n, dtype=np.int64),
+        "lab",
+        widths=np.full(n, width),
+    )
 
 
 def test_wide_object_is_one_landmark_by_extent():
@@ -99,12 +116,16 @@ def test_neighbours_of_similar_counts_stay_apart():
     """Two 0.6 m chairs 1.0 m apart, seen 30 and 20 times (one stray reading between links them into one
     label group): neither is minor, so they stay two."""
     det = _sightings([(1.0, 1.0, 30), (1.5, 1.0, 1), (2.0, 1.0, 20)], width=0.6, label="black office chair")
-    landmarks, member_of = fuse_detections_with_members(det, SemanticMapConfig(min_observations=3, merge_by_extent=True))
+    landmarks, member_of = fuse_detections_with_members(
+        det, SemanticMapConfig(min_observations=3, merge_by_extent=True)
+    )
     assert sorted(lm.n_observations for lm in landmarks) == [20, 31]
     assert set(member_of[:30].tolist()).isdisjoint(member_of[31:].tolist())
     # a chair seen 5 times beside one seen 30 times (<= 20 %) within half width + radius is its satellite
     det = _sightings([(1.0, 1.0, 30), (1.5, 1.0, 1), (2.0, 1.0, 5)], width=0.6, label="black office chair")
-    assert [lm.n_observations for lm in fuse_detections(det, SemanticMapConfig(min_observations=3, merge_by_extent=True))] == [36]
+    assert [
+        lm.n_observations for lm in fuse_detections(det, SemanticMapConfig(min_observations=3, merge_by_extent=True))
+    ] == [36]
     # ... but not beyond that reach (0.3 + 0.75 m)
     det = _sightings([(1.0, 1.0, 30), (1.6, 1.0, 1), (2.2, 1.0, 5)], width=0.6, label="black office chair")
     assert len(fuse_detections(det, SemanticMapConfig(min_observations=3, merge_by_extent=True))) == 2
@@ -114,8 +135,15 @@ def test_detections_reject_mismatched_widths():
     from vlmgloc.errors import SemanticMapError
 
     with pytest.raises(SemanticMapError, match="2 texts but 3 widths"):
-        Detections(np.zeros((2, 2)), ["a", "b"], [None, None], [None, None], np.arange(2), np.zeros(2, np.int64),
-                   widths=np.ones(3))
+        Detections(
+            np.zeros((2, 2)),
+            ["a", "b"],
+            [None, None],
+            [None, None],
+            np.arange(2),
+            np.zeros(2, np.int64),
+            widths=np.ones(3),
+        )
 
 
 def test_detection_widths_come_from_box_and_range():
@@ -127,7 +155,9 @@ def test_detection_widths_come_from_box_and_range():
     obj = next(o for o in frame.annotation["objects"] if o["label"] == one.texts[0])
     pose = np.asarray(frame.gt)
     distance = np.hypot(*(one.xy[0] - pose[:2]))
-    span = abs(float(np.subtract(*CAMERA.bearing_of_pixel(np.array([obj["box"][1], obj["box"][3]]) / 1000 * CAMERA.width))))
+    span = abs(
+        float(np.subtract(*CAMERA.bearing_of_pixel(np.array([obj["box"][1], obj["box"][3]]) / 1000 * CAMERA.width)))
+    )
     assert one.widths[0] == pytest.approx(distance * span)
 
 
@@ -164,7 +194,9 @@ def test_depth_image_used_when_depth_m_missing(tmp_path):
     frame.extra_annotations = None
     depth = np.full((CAMERA.height, CAMERA.width), 2500, dtype=np.uint16)
     Image.fromarray(depth).save(tmp_path / "d0.png")
-    det = detections_from_frames([frame], CAMERA, "lab", PerceptionConfig(), depth_path_of=lambda f: tmp_path / "d0.png")
+    det = detections_from_frames(
+        [frame], CAMERA, "lab", PerceptionConfig(), depth_path_of=lambda f: tmp_path / "d0.png"
+    )
     assert len(det) > 0
     pose = np.array(frame.gt)
     # the image holds z-depth 2.5 m: each detection lies 2.5 m ahead along the optical axis
@@ -182,8 +214,10 @@ def test_camera_mount_places_detections_from_the_camera():
     frames = mapping_frames(np.random.default_rng(0), depth_sigma=0.0)
     plain = detections_from_frames(frames, CAMERA, "lab", PerceptionConfig())
     mount = np.array([0.3, -0.1, 0.2])
-    moved = [f.model_copy(update={"gt": tuple(se2_compose(np.asarray(f.gt), se2_inverse(mount))) if f.gt else None})
-             for f in frames]
+    moved = [
+        f.model_copy(update={"gt": tuple(se2_compose(np.asarray(f.gt), se2_inverse(mount))) if f.gt else None})
+        for f in frames
+    ]
     mounted = detections_from_frames(moved, CAMERA, "lab", PerceptionConfig(), camera_mount=tuple(mount))
     assert mounted.texts == plain.texts
     np.testing.assert_allclose(mounted.xy, plain.xy, atol=1e-9)
@@ -201,8 +235,9 @@ def _reference_clusters(detections: Detections, group: np.ndarray, radius: float
     for members in np.split(order, np.flatnonzero(np.diff(group[order])) + 1):
         sub = _split_component(detections.xy[members], radius) if members.size > 1 else np.zeros(1, np.int64)
         if merge and sub.max() > 0:
-            sub = _merge_by_extent(detections.xy[members], detections.widths[members], detections.frames[members],
-                                   sub, radius)
+            sub = _merge_by_extent(
+                detections.xy[members], detections.widths[members], detections.frames[members], sub, radius
+            )
         cluster[members] = n_clusters + sub
         n_clusters += int(sub.max()) + 1
     return cluster
@@ -223,8 +258,16 @@ def test_clusters_of_groups_number_clusters_as_visiting_every_group(merge):
     singles = np.flatnonzero(group < 0)
     group[singles] = 60 + np.arange(singles.size)  # groups of one, numbered among the others
     group = np.unique(group, return_inverse=True)[1].ravel().astype(np.int64)
-    det = Detections(xy, ["white shelf"] * n, [None] * n, [None] * n, rng.integers(0, 150, size=n),
-                     np.zeros(n, dtype=np.int64), "lab", widths=rng.uniform(0.2, 2.0, size=n))
+    det = Detections(
+        xy,
+        ["white shelf"] * n,
+        [None] * n,
+        [None] * n,
+        rng.integers(0, 150, size=n),
+        np.zeros(n, dtype=np.int64),
+        "lab",
+        widths=rng.uniform(0.2, 2.0, size=n),
+    )
     cluster, n_clusters = _clusters_of_groups(det, group, int(group.max()) + 1, 0.75, merge)
     expected = _reference_clusters(det, group, 0.75, merge)
     np.testing.assert_array_equal(cluster, expected)

@@ -26,25 +26,36 @@ def small_map() -> SemanticMap:
     emb = HashingEncoder().encode(strings)
     string_index = np.arange(grid.n_cells) % len(strings)
     class_vectors = np.arange(grid.n_cells * 2 * 3, dtype=np.float32).reshape(grid.n_cells, 2, 3)
-    return SemanticMap(grid, string_index, strings, emb, ["chair", "door"], class_vectors,
-                       landmarks=[Landmark(0, 1.5, 2.0, "red chair", "QS", "chair", 4, ["red chair"], [4])],
-                       encoder_name="hashing-384", encoder_fingerprint="hashing-384:v1",
-                       encoder_precision="fp32", map_hash="abc",
-                       config={"semantic_map": {"heading_bins": 4}})
+    return SemanticMap(
+        grid,
+        string_index,
+        strings,
+        emb,
+        ["chair", "door"],
+        class_vectors,
+        landmarks=[Landmark(0, 1.5, 2.0, "red chair", "QS", "chair", 4, ["red chair"], [4])],
+        encoder_name="hashing-384",
+        encoder_fingerprint="hashing-384:v1",
+        encoder_precision="fp32",
+        map_hash="abc",
+        config={"semantic_map": {"heading_bins": 4}},
+    )
 
 
 def test_cell_of_known_answers():
     grid = small_grid()
-    poses = np.array([
-        [1.0, 2.0, 0.0],          # lattice (0, 0), heading 0 -> cell 0
-        [1.74, 2.26, np.pi / 2],  # nearest lattice (row 1, col 1) = xy 4, heading bin 1 -> 17
-        [1.5, 2.0, -np.pi / 2],   # xy 1, bin 3 -> 7
-        [1.5, 2.0, np.pi],        # xy 1, bin 2 -> 6
-        [1.5, 2.0, -3.0],         # -3 rad is nearest to pi -> bin 2 -> 6
-        [2.0, 2.5, 0.0],          # lattice (1, 2) has no cell
-        [0.6, 2.0, 0.0],          # left of the lattice
-        [np.nan, 2.0, 0.0],
-    ])
+    poses = np.array(
+        [
+            [1.0, 2.0, 0.0],  # lattice (0, 0), heading 0 -> cell 0
+            [1.74, 2.26, np.pi / 2],  # nearest lattice (row 1, col 1) = xy 4, heading bin 1 -> 17
+            [1.5, 2.0, -np.pi / 2],  # xy 1, bin 3 -> 7
+            [1.5, 2.0, np.pi],  # xy 1, bin 2 -> 6
+            [1.5, 2.0, -3.0],  # -3 rad is nearest to pi -> bin 2 -> 6
+            [2.0, 2.5, 0.0],  # lattice (1, 2) has no cell
+            [0.6, 2.0, 0.0],  # left of the lattice
+            [np.nan, 2.0, 0.0],
+        ]
+    )
     assert grid.cell_of(poses).tolist() == [0, 17, 7, 6, 6, -1, -1, -1]
     # every cell's own pose maps back to it
     assert np.array_equal(grid.cell_of(grid.poses()), np.arange(grid.n_cells))
@@ -52,7 +63,7 @@ def test_cell_of_known_answers():
 
 def test_over_free_space_keeps_free_lattice_points():
     grid_values = np.zeros((20, 40), dtype=np.int8)  # 2 m x 4 m at 0.1 m
-    grid_values[:, 22:24] = 100                       # a wall at x in [2.2, 2.4)
+    grid_values[:, 22:24] = 100  # a wall at x in [2.2, 2.4)
     occ = OccupancyMap.from_array(grid_values, 0.1, (0.0, 0.0, 0.0))
     grid = PoseGrid.over_free_space(occ, 0.5, 8)
     assert grid.origin == pytest.approx((0.25, 0.25))  # 0.1 m cells: the centre of cell (2, 2)
@@ -71,8 +82,7 @@ def test_similarity_and_scores_gather_per_string():
     assert expected_per_string[0] == 0.0 and expected_per_string[1] == pytest.approx(1.0)
     np.testing.assert_allclose(sm.scores(query), expected_per_string[sm.string_index], atol=1e-6)
     poses = sm.poses[[1, 5, 2]]
-    np.testing.assert_allclose(sm.similarity(query, poses), expected_per_string[sm.string_index[[1, 5, 2]]],
-                               atol=1e-6)
+    np.testing.assert_allclose(sm.similarity(query, poses), expected_per_string[sm.string_index[[1, 5, 2]]], atol=1e-6)
     outside = np.array([[100.0, 0.0, 0.0], [2.0, 2.5, 0.0]])
     assert np.all(sm.similarity(query, outside) == 0.0)
     assert np.all(sm.similarity(np.zeros(384), poses) == 0.0)
@@ -150,11 +160,19 @@ def test_constructor_rejects_inconsistent_arrays():
 def _other_map() -> SemanticMap:
     """The small map with different strings per cell (a map of another building, say)."""
     sm = small_map()
-    return SemanticMap(grid=sm.grid, string_index=sm.string_index[::-1].copy(), strings=sm.strings,
-                       string_embeddings=sm.string_embeddings, class_names=sm.class_names,
-                       class_vectors=sm.class_vectors[::-1].copy(), landmarks=sm.landmarks,
-                       encoder_name=sm.encoder_name, encoder_fingerprint=sm.encoder_fingerprint,
-                       map_hash=sm.map_hash, config=sm.config)
+    return SemanticMap(
+        grid=sm.grid,
+        string_index=sm.string_index[::-1].copy(),
+        strings=sm.strings,
+        string_embeddings=sm.string_embeddings,
+        class_names=sm.class_names,
+        class_vectors=sm.class_vectors[::-1].copy(),
+        landmarks=sm.landmarks,
+        encoder_name=sm.encoder_name,
+        encoder_fingerprint=sm.encoder_fingerprint,
+        map_hash=sm.map_hash,
+        config=sm.config,
+    )
 
 
 @pytest.mark.parametrize("killed_at", [1, 2])

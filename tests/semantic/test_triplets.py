@@ -34,7 +34,9 @@ def frame(index, x, cell, passes, map_text=""):
 
 def test_build_pairs_makes_each_kind_with_the_right_sides():
     frames = [
-        frame(0, 0.0, 7, [[CHAIR, DESK, DOOR], [CHAIR, DOOR]], "[Static] brown wooden door; [Quasi-Static] wooden desk"),
+        frame(
+            0, 0.0, 7, [[CHAIR, DESK, DOOR], [CHAIR, DOOR]], "[Static] brown wooden door; [Quasi-Static] wooden desk"
+        ),
         frame(1, 0.1, 7, [[CHAIR, DOOR, BAG], [CHAIR, DOOR, BAG]]),
     ]
     pairs, table = build_pairs(frames, STYLE, AugmentPlan(), np.random.default_rng(0))
@@ -102,33 +104,53 @@ def test_hard_negatives_are_far_similar_class_sharing_and_never_held_out():
     pair = PositivePair("anchor", "positive", (0.0, 0.0), frozenset({"chair"}), "query_map", 0)
     anchors = unit([[1, 0, 0]])
     anchor_classes = class_matrix([{"chair"}], ["chair", "door"])
-    out = mine_negatives([pair] * 20, anchors, pool, anchor_classes, 3.0, np.random.default_rng(3),
-                         hard_top=1, random_fraction=0.0)
+    out = mine_negatives(
+        [pair] * 20, anchors, pool, anchor_classes, 3.0, np.random.default_rng(3), hard_top=1, random_fraction=0.0
+    )
     assert {t.negative for t in out} == {"far chair twin"}  # not "far door" (more similar, no shared class)
     assert all(t.hard for t in out)
-    wide = mine_negatives([pair] * 200, anchors, pool, anchor_classes, 3.0, np.random.default_rng(4),
-                          hard_top=8, random_fraction=0.5)
+    wide = mine_negatives(
+        [pair] * 200, anchors, pool, anchor_classes, 3.0, np.random.default_rng(4), hard_top=8, random_fraction=0.5
+    )
     assert {t.negative for t in wide} == {"far chair", "far chair twin", "far door"}
     assert {t.negative for t in wide if t.hard} == {"far chair", "far chair twin"}
 
 
 def test_a_text_that_also_occurs_near_the_anchor_is_not_a_negative():
     pool = make_pool()
-    pool = ScenePool(pool.texts, pool.embeddings, pool.classes, np.vstack([pool.location_xy, [[2.0, 0]]]),
-                     np.r_[pool.location_text, 3], np.r_[pool.trainable, True])
+    pool = ScenePool(
+        pool.texts,
+        pool.embeddings,
+        pool.classes,
+        np.vstack([pool.location_xy, [[2.0, 0]]]),
+        np.r_[pool.location_text, 3],
+        np.r_[pool.trainable, True],
+    )
     pair = PositivePair("far chair", "positive", (0.0, 0.0), frozenset({"chair"}), "vlm_pair", 0)
-    out = mine_negatives([pair] * 30, unit([[1, 0, 0]]), pool, class_matrix([{"chair"}], ["chair", "door"]),
-                         3.0, np.random.default_rng(5), hard_top=8, random_fraction=0.0)
+    out = mine_negatives(
+        [pair] * 30,
+        unit([[1, 0, 0]]),
+        pool,
+        class_matrix([{"chair"}], ["chair", "door"]),
+        3.0,
+        np.random.default_rng(5),
+        hard_top=8,
+        random_fraction=0.0,
+    )
     # "far chair" equals the anchor, the twin also occurs 2 m away, so only the door (no shared class) is left
     assert len(out) == 30 and {t.negative for t in out} == {"far door"}
     lonely = PositivePair("a", "b", (100.0, 100.0), frozenset(), "vlm_pair", 0)
-    assert len(mine_negatives([lonely], unit([[1, 0, 0]]), pool, np.zeros((1, 2), bool), 500.0,
-                              np.random.default_rng(6))) == 0
+    assert (
+        len(mine_negatives([lonely], unit([[1, 0, 0]]), pool, np.zeros((1, 2), bool), 500.0, np.random.default_rng(6)))
+        == 0
+    )
 
 
 def test_sample_pairs_caps_and_prefers_query_map():
-    pairs = [PositivePair(f"a{i}", f"p{i}", (0.0, 0.0), frozenset(), "query_map" if i % 2 else "vlm_pair", i)
-             for i in range(2000)]
+    pairs = [
+        PositivePair(f"a{i}", f"p{i}", (0.0, 0.0), frozenset(), "query_map" if i % 2 else "vlm_pair", i)
+        for i in range(2000)
+    ]
     kept = sample_pairs(pairs, 500, np.random.default_rng(7))
     assert len(kept) == 500 and len({p.anchor for p in kept}) == 500
     share = np.mean([p.kind == "query_map" for p in kept])

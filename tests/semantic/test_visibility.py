@@ -19,16 +19,18 @@ def walled_map() -> OccupancyMap:
 
 
 POINT = np.array([[1.0, 3.0]])
-LANDMARKS = np.array([
-    [4.0, 3.0],                                                        # 0: 3 m straight ahead
-    [1.0 + 2 * math.cos(math.radians(35)), 3.0 + 2 * math.sin(math.radians(35))],  # 1: 35 deg left
-    [1.0 + 2 * math.cos(math.radians(45)), 3.0 + 2 * math.sin(math.radians(45))],  # 2: 45 deg: no bin sees it
-    [6.02, 3.0],                                                       # 3: on the block's face (2 cm inside)
-    [8.0, 3.0],                                                        # 4: behind the block
-    [1.0, 5.5],                                                        # 5: 2.5 m to the left (90 deg)
-    [0.5, 3.0],                                                        # 6: 0.5 m behind
-    [1.0, 3.0 - 11.0],                                                 # 7: beyond the 10 m range
-])
+LANDMARKS = np.array(
+    [
+        [4.0, 3.0],  # 0: 3 m straight ahead
+        [1.0 + 2 * math.cos(math.radians(35)), 3.0 + 2 * math.sin(math.radians(35))],  # 1: 35 deg left
+        [1.0 + 2 * math.cos(math.radians(45)), 3.0 + 2 * math.sin(math.radians(45))],  # 2: 45 deg: no bin sees it
+        [6.02, 3.0],  # 3: on the block's face (2 cm inside)
+        [8.0, 3.0],  # 4: behind the block
+        [1.0, 5.5],  # 5: 2.5 m to the left (90 deg)
+        [0.5, 3.0],  # 6: 0.5 m behind
+        [1.0, 3.0 - 11.0],  # 7: beyond the 10 m range
+    ]
+)
 
 
 def entries(table) -> set[tuple[int, int]]:
@@ -98,8 +100,12 @@ def test_map_visibility_comes_from_the_dataset_camera(caplog):
     # (half-FOV 40.25 deg vs 30 deg), the 3 m one is seen by both
     occ = walled_map()
     landmarks = [Landmark(i, float(x), float(y), f"object {i}", "S") for i, (x, y) in enumerate(LANDMARKS[:2])]
-    maps = {cam.hfov_deg: semantic_map_from_landmarks(occ, landmarks, preset("lab"), HashingEncoder(),
-                                                      progress=False, camera=cam) for cam in (wide, narrow)}
+    maps = {
+        cam.hfov_deg: semantic_map_from_landmarks(
+            occ, landmarks, preset("lab"), HashingEncoder(), progress=False, camera=cam
+        )
+        for cam in (wide, narrow)
+    }
     assert maps[60.0].visibility.fov_deg == pytest.approx(60.0) and maps[60.0].visibility.max_range_m == 6.0
     cell = int(maps[80.5].cell_of(np.array([[1.0, 3.0, 0.0]]))[0])
     assert maps[80.5].strings[maps[80.5].string_index[cell]] == "[Static] object 0; [Static] object 1"
@@ -142,8 +148,9 @@ def test_mounted_camera_hand_worked_and_consistent():
     assert by_pair[(0, 0)][0] == np.float64(2.0) and (2, 6) in entries(plain) and (2, 6) not in by_pair
     assert math.isclose(by_pair[(1, 5)][0], 1.5, abs_tol=1e-9)
     # a camera turned 90 deg left on a robot facing 0 looks along pi/2: landmark 5 straight ahead
-    turned = visible_landmarks(POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0,
-                               mount=(0.0, 0.0, math.pi / 2))
+    turned = visible_landmarks(
+        POINT, 4, LANDMARKS, walled_map(), fov_deg=80.0, max_range_m=10.0, mount=(0.0, 0.0, math.pi / 2)
+    )
     by_pair = {(c, lm): b for c, lm, b in zip(turned.cell, turned.landmark, turned.bearing)}
     assert math.isclose(by_pair[(0, 5)], 0.0, abs_tol=1e-9) and (0, 0) not in by_pair
 

@@ -15,8 +15,12 @@ CAMERA = CameraModel(hfov_deg=80.5, width=640, height=480, max_range_m=10.0)
 # name: (x, y, perm, label variants); the two chairs are 1.2 m apart with near-identical labels,
 # the desk sits 0.4 m from chair A, the poster is seen in only two frames.
 OBJECTS: dict[str, tuple[float, float, str, list[str]]] = {
-    "chair_a": (3.0, 2.0, "QS", ["black mesh office chair", "black office chair with mesh back",
-                                 "black mesh office chair with wheels"]),
+    "chair_a": (
+        3.0,
+        2.0,
+        "QS",
+        ["black mesh office chair", "black office chair with mesh back", "black mesh office chair with wheels"],
+    ),
     "chair_b": (4.2, 2.0, "QS", ["black mesh office chair", "black office chair, mesh back"]),
     "desk": (3.3, 2.3, "QS", ["wooden desk with metal legs", "light wooden office desk"]),
     "cabinet": (6.0, 4.0, "S", ["yellow metal JUSTRITE flammables cabinet", "yellow flammables storage cabinet"]),
@@ -49,20 +53,29 @@ def mapping_frames(rng: np.random.Generator, n: int = 24, depth_sigma: float = 0
                 if abs(b) > math.radians(38) or d > 9.0:
                     continue
                 label = variants[(i + pass_number) % len(variants)]
-                objects.append({"box": box_for(b, rng), "label": label, "perm": perm, "conf": 0.9,
-                                "depth_m": d * math.cos(b) + rng.normal(0.0, depth_sigma)})  # z-depth
+                objects.append(
+                    {
+                        "box": box_for(b, rng),
+                        "label": label,
+                        "perm": perm,
+                        "conf": 0.9,
+                        "depth_m": d * math.cos(b) + rng.normal(0.0, depth_sigma),
+                    }
+                )  # z-depth
             if pass_number == 0 and i in (0, 1):  # the poster: two sightings only
                 d = math.hypot(POSTER[0] - x, POSTER[1] - y)
                 b = math.atan2(POSTER[1] - y, POSTER[0] - x) - theta
-                objects.append({"box": box_for(b, rng), "label": POSTER[3], "perm": "S", "conf": 0.9,
-                                "depth_m": d * math.cos(b)})
-            objects.append({"box": [0, 0, 100, 100], "label": "person walking", "perm": "D", "conf": 0.9,
-                            "depth_m": 2.0})
-            objects.append({"box": [0, 0, 100, 100], "label": "blurry thing", "perm": "S", "conf": 0.1,
-                            "depth_m": 2.0})
+                objects.append(
+                    {"box": box_for(b, rng), "label": POSTER[3], "perm": "S", "conf": 0.9, "depth_m": d * math.cos(b)}
+                )
+            objects.append(
+                {"box": [0, 0, 100, 100], "label": "person walking", "perm": "D", "conf": 0.9, "depth_m": 2.0}
+            )
+            objects.append({"box": [0, 0, 100, 100], "label": "blurry thing", "perm": "S", "conf": 0.1, "depth_m": 2.0})
             passes.append({"objects": objects})
-        frames.append(Frame(t=float(i), odom=(x, y, theta), gt=(x, y, theta), annotation=passes[0],
-                            extra_annotations=passes[1:]))
+        frames.append(
+            Frame(t=float(i), odom=(x, y, theta), gt=(x, y, theta), annotation=passes[0], extra_annotations=passes[1:])
+        )
     return frames
 
 

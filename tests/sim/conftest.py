@@ -12,10 +12,11 @@ from vlmgloc.sim import SimConfig, World, default_sim_config, make_grocery_world
 from vlmgloc.sim.config import GroceryWorldConfig, LabWorldConfig
 
 SMALL: dict[str, dict[str, Any]] = {
-    "lab": {"lab": {"width_m": 12.0, "height_m": 13.0, "n_rooms": 2, "n_cubicle_blocks": 2},
-            "test_duration_s": [12.0, 16.0]},
-    "grocery": {"grocery": {"width_m": 12.0, "height_m": 10.0, "n_gondolas": 3},
-                "test_duration_s": [12.0, 16.0]},
+    "lab": {
+        "lab": {"width_m": 12.0, "height_m": 13.0, "n_rooms": 2, "n_cubicle_blocks": 2},
+        "test_duration_s": [12.0, 16.0],
+    },
+    "grocery": {"grocery": {"width_m": 12.0, "height_m": 10.0, "n_gondolas": 3}, "test_duration_s": [12.0, 16.0]},
 }
 
 

@@ -23,7 +23,9 @@ def test_month_later_moves_quasi_static_objects_only(lab) -> None:
     assert 0.05 * len(movable) <= len(moved) <= 0.4 * len(movable)
     assert all(oid not in after for oid in log.removed)
     assert np.array_equal(later.structure, lab.structure)
-    assert np.array_equal(lab.occupancy().grid, make_lab_world(LabWorldConfig(), np.random.default_rng(0)).occupancy().grid)
+    assert np.array_equal(
+        lab.occupancy().grid, make_lab_world(LabWorldConfig(), np.random.default_rng(0)).occupancy().grid
+    )
     occ = later.occupancy()
     for a, b in later.edges:
         pts = later.nodes[a] + np.linspace(0, 1, 50)[:, None] * (later.nodes[b] - later.nodes[a])

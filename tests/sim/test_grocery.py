@@ -24,7 +24,7 @@ def test_grocery_is_stocked_like_a_real_store(grocery) -> None:
     assert set(PAPER_CATEGORIES) <= categories
     assert all(o.normal is not None for o in products)
     counts = collections.Counter(o.attributes["product_name"] for o in products)
-    assert sum(1 for c in counts.values() if c > 1) >= 10            # popular items stocked twice
+    assert sum(1 for c in counts.values() if c > 1) >= 10  # popular items stocked twice
     # the same category in several aisles
     aisle_of = {}
     for o in products:
@@ -62,6 +62,7 @@ def test_scans_in_different_aisles_are_nearly_identical(grocery) -> None:
         ra, rb = occ.raycast(np.array([pa, pb]), bearings, 5.0, unknown_blocks=True)
         sims.append(np.mean(np.abs(ra - rb) < 0.05))
     assert np.mean(sims) > 0.95
+
 
 def test_scaled_grocery_is_k_by_k_blocks() -> None:
     """K = 2: twice the width and gondolas, two gondola rows with a cross aisle; waypoints connected and free."""

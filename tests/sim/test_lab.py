@@ -16,8 +16,8 @@ def test_lab_repeats_classes_and_most_chairs_look_alike(lab) -> None:
         assert classes[cls] >= 1, cls
     assert classes["chair"] >= 20 and classes["monitor"] >= 20
     chairs = collections.Counter(o.description for o in lab.objects if o.cls == "chair")
-    assert chairs.most_common(1)[0][1] >= 0.35 * classes["chair"]      # the same black mesh chair
-    assert len(chairs) >= 3                                              # but variants exist
+    assert chairs.most_common(1)[0][1] >= 0.35 * classes["chair"]  # the same black mesh chair
+    assert len(chairs) >= 3  # but variants exist
     assert {o.perm for o in lab.objects} == {"S", "QS"}
     texts = [o.attributes["text"] for o in lab.objects if o.attributes.get("text")]
     assert len(set(texts)) >= 6

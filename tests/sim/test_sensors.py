@@ -29,12 +29,12 @@ def test_odometry_drifts_like_its_bias() -> None:
     assert np.std(lengths) / 50.0 == pytest.approx(0.02, rel=0.15)
     noisy = OdometryDrift()
     end = [se2_relative(np.zeros(3), simulate_odometry(gt, noisy, rng)[-1]) for _ in range(100)]
-    assert np.mean([np.hypot(e[0] - 50, e[1]) for e in end]) > 0.05   # it really drifts
+    assert np.mean([np.hypot(e[0] - 50, e[1]) for e in end]) > 0.05  # it really drifts
 
 
 def wall_map(distance: float) -> OccupancyMap:
     grid = np.zeros((200, 400), dtype=np.int8)
-    grid[:, int(round(distance / 0.05)):] = 100
+    grid[:, int(round(distance / 0.05)) :] = 100
     return OccupancyMap.from_array(grid, 0.05, origin=(0.0, -5.0, 0.0))
 
 
@@ -49,12 +49,14 @@ def test_scan_noise_dropout_and_max_range() -> None:
     assert np.std(valid) == pytest.approx(0.03, rel=0.08)
     assert np.mean(valid) == pytest.approx(3.0, abs=0.01)
     far = simulate_scans(wall_map(9.0), poses[:50], cfg, rng)
-    assert np.isnan(far).all()                       # past range_max: no return, never a fake max reading
+    assert np.isnan(far).all()  # past range_max: no return, never a fake max reading
 
 
 def test_depth_camera_noise_grows_with_range() -> None:
     rng = np.random.default_rng(5)
-    cfg = ScanConfig(fov_deg=10.0, beams=3, range_min_m=0.2, range_max_m=5.0, sigma_m=0.02, sigma_per_m2=0.01, dropout=0.0)
+    cfg = ScanConfig(
+        fov_deg=10.0, beams=3, range_min_m=0.2, range_max_m=5.0, sigma_m=0.02, sigma_per_m2=0.01, dropout=0.0
+    )
     near = simulate_scans(wall_map(1.0), np.zeros((3000, 3)), cfg, rng)[:, 1]
     far = simulate_scans(wall_map(4.0), np.zeros((3000, 3)), cfg, rng)[:, 1]
     assert np.std(near) == pytest.approx(0.03, rel=0.1)
@@ -62,8 +64,9 @@ def test_depth_camera_noise_grows_with_range() -> None:
 
 
 def test_full_circle_scan_has_no_duplicate_beam() -> None:
-    angle_min, inc, angles = scan_angles(ScanConfig(fov_deg=360, beams=180, range_min_m=0.3, range_max_m=30,
-                                                    sigma_m=0.03, dropout=0.0))
+    angle_min, inc, angles = scan_angles(
+        ScanConfig(fov_deg=360, beams=180, range_min_m=0.3, range_max_m=30, sigma_m=0.03, dropout=0.0)
+    )
     assert angle_min == pytest.approx(-math.pi)
     assert angles[-1] + inc == pytest.approx(math.pi)
 

@@ -42,9 +42,14 @@ def test_mapping_has_two_independent_passes_that_are_phrased_differently(small_l
     first = [o["label"] for f in frames for o in f.annotation["objects"]]
     second = [o["label"] for f in frames for o in f.extra_annotations[0]["objects"]]
     assert len(first) > 500 and len(second) > 500
-    same_frames = np.mean([sorted(o["label"] for o in f.annotation["objects"])
-                           == sorted(o["label"] for o in f.extra_annotations[0]["objects"])
-                           for f in frames if f.annotation["objects"]])
+    same_frames = np.mean(
+        [
+            sorted(o["label"] for o in f.annotation["objects"])
+            == sorted(o["label"] for o in f.extra_annotations[0]["objects"])
+            for f in frames
+            if f.annotation["objects"]
+        ]
+    )
     assert same_frames < 0.3
     assert len(set(first) & set(second)) < 0.8 * len(set(first))
     tests = Dataset.open(small_lab).sequence("test_00").load()
@@ -53,8 +58,12 @@ def test_mapping_has_two_independent_passes_that_are_phrased_differently(small_l
 
 def test_lab_frames_look_like_vlm_output(small_lab: Path) -> None:
     dataset = Dataset.open(small_lab)
-    objs = [o for s in dataset.test_sequences() + dataset.mapping_sequences() for f in s.frames()
-            for o in f.annotation["objects"]]
+    objs = [
+        o
+        for s in dataset.test_sequences() + dataset.mapping_sequences()
+        for f in s.frames()
+        for o in f.annotation["objects"]
+    ]
     perms = {o["perm"] for o in objs}
     assert perms == {"S", "QS", "D"}
     assert all(0 <= v <= 1000 for o in objs for v in o["box"])
@@ -127,11 +136,27 @@ def test_bad_arguments_are_clear_errors(tmp_path: Path) -> None:
 
 def test_cli_writes_a_valid_dataset_and_a_picture(tmp_path: Path) -> None:
     cfg_file = tmp_path / "small.yaml"
-    cfg_file.write_text(yaml.safe_dump({"grocery": {"n_gondolas": 2, "width_m": 9.0, "height_m": 8.6},
-                                        "test_duration_s": [10.0, 12.0]}))
+    cfg_file.write_text(
+        yaml.safe_dump({"grocery": {"n_gondolas": 2, "width_m": 9.0, "height_m": 8.6}, "test_duration_s": [10.0, 12.0]})
+    )
     out = tmp_path / "ds"
-    code = main(["simulate", "--domain", "grocery", "--out", str(out), "--seed", "2", "--trajectories", "1",
-                 "--config", str(cfg_file), "--plot", "--quiet"])
+    code = main(
+        [
+            "simulate",
+            "--domain",
+            "grocery",
+            "--out",
+            str(out),
+            "--seed",
+            "2",
+            "--trajectories",
+            "1",
+            "--config",
+            str(cfg_file),
+            "--plot",
+            "--quiet",
+        ]
+    )
     assert code == 0
     assert validate_dataset(out).ok
     assert (out / "world.png").stat().st_size > 10_000
@@ -148,8 +173,7 @@ def test_render_world_draws_a_world(tmp_path: Path) -> None:
 
 def test_kidnapped_robot_trajectories(tmp_path: Path) -> None:
     cfg = small_config("grocery", kidnap={"after_s": [8.0, 10.0], "tail_s": 6.0, "min_distance_m": 5.0})
-    dataset = simulate("grocery", tmp_path / "kid", seed=4, n_trajectories=2, config=cfg, progress=False,
-                       kidnap=True)
+    dataset = simulate("grocery", tmp_path / "kid", seed=4, n_trajectories=2, config=cfg, progress=False, kidnap=True)
     assert validate_dataset(dataset.root).ok
     for sequence in dataset.test_sequences():
         frames = sequence.load()
@@ -166,7 +190,8 @@ def test_kidnapped_robot_trajectories(tmp_path: Path) -> None:
         assert np.all(np.diff(t) > 0)
     again = simulate("grocery", tmp_path / "kid2", seed=4, n_trajectories=2, config=cfg, progress=False, kidnap=True)
     assert (again.root / "sequences/test_01/frames.jsonl").read_bytes() == (
-        dataset.root / "sequences/test_01/frames.jsonl").read_bytes()
+        dataset.root / "sequences/test_01/frames.jsonl"
+    ).read_bytes()
     info = yaml.safe_load((dataset.root / "dataset.yaml").read_text())
     assert set(info["events"]) == {"test_00", "test_01"} and info["events"]["test_00"][0]["kind"] == "kidnap"
 

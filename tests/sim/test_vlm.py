@@ -21,16 +21,36 @@ QUIET = VlmNoiseConfig(hallucinations_per_frame=0.0)
 
 
 def chair(**attrs) -> WorldObject:
-    base = {"noun": "office chair", "colour": "black", "material": "mesh", "features": ["orange seat cushion", "wheels"]}
+    base = {
+        "noun": "office chair",
+        "colour": "black",
+        "material": "mesh",
+        "features": ["orange seat cushion", "wheels"],
+    }
     base.update(attrs)
-    return WorldObject(id="chair_000", cls="chair", x=2.0, y=0.0, perm="QS", z=(0.0, 1.1), width_m=0.6,
-                       attributes=base, description="black mesh office chair with orange seat cushion and wheels")
+    return WorldObject(
+        id="chair_000",
+        cls="chair",
+        x=2.0,
+        y=0.0,
+        perm="QS",
+        z=(0.0, 1.1),
+        width_m=0.6,
+        attributes=base,
+        description="black mesh office chair with orange seat cushion and wheels",
+    )
 
 
 def sighting(obj: WorldObject, camera: CameraModel, cam: CameraConfig, pose=(0.0, 0.0, 0.0)):
-    boxes, depth, valid = project_boxes(np.array([pose]), np.array([[obj.x, obj.y]]),
-                                        np.array([np.nan if obj.normal is None else obj.normal]),
-                                        np.array([obj.width_m]), np.array([obj.z]), camera, cam.height_m)
+    boxes, depth, valid = project_boxes(
+        np.array([pose]),
+        np.array([[obj.x, obj.y]]),
+        np.array([np.nan if obj.normal is None else obj.normal]),
+        np.array([obj.width_m]),
+        np.array([obj.z]),
+        camera,
+        cam.height_m,
+    )
     assert valid[0]
     d = math.hypot(obj.x - pose[0], obj.y - pose[1])
     return (obj, d, math.atan2(obj.y - pose[1], obj.x - pose[0]) - pose[2], boxes[0].tolist(), float(depth[0]))
@@ -52,7 +72,9 @@ def test_misses_grow_with_distance_edge_and_blur() -> None:
     assert miss_probability(9.0, 0.0, 0.6, False, QUIET, 10.0, hfov) > base + 0.4
     assert miss_probability(1.0, 0.99 * hfov / 2, 0.6, False, QUIET, 10.0, hfov) > base + 0.25
     assert miss_probability(1.0, 0.0, 0.6, True, QUIET, 10.0, hfov) > base + 0.2
-    assert miss_probability(4.0, 0.0, 0.1, False, QUIET, 10.0, hfov) > miss_probability(4.0, 0.0, 0.6, False, QUIET, 10.0, hfov)
+    assert miss_probability(4.0, 0.0, 0.1, False, QUIET, 10.0, hfov) > miss_probability(
+        4.0, 0.0, 0.6, False, QUIET, 10.0, hfov
+    )
 
 
 def test_phrasing_differs_between_calls_and_rarely_copies_the_canonical_text() -> None:
@@ -69,8 +91,14 @@ def test_phrasing_differs_between_calls_and_rarely_copies_the_canonical_text() -
 
 def test_text_is_read_only_close_enough_and_sometimes_misread() -> None:
     rng = np.random.default_rng(2)
-    sign = {"noun": "sign", "colour": "blue-white", "material": "plastic", "features": [], "text": "2104 ROBOTICS LAB",
-            "text_scale": 1.0}
+    sign = {
+        "noun": "sign",
+        "colour": "blue-white",
+        "material": "plastic",
+        "features": [],
+        "text": "2104 ROBOTICS LAB",
+        "text_scale": 1.0,
+    }
     close = [describe_lab(sign, rng, QUIET, 1.5, 10.0, False) for _ in range(400)]
     far = [describe_lab(sign, rng, QUIET, 6.0, 10.0, False) for _ in range(400)]
     blurred = [describe_lab(sign, rng, QUIET, 1.5, 10.0, True) for _ in range(400)]
@@ -84,16 +112,30 @@ def test_dynamic_objects_are_mostly_tagged_d_and_static_sometimes_mistagged() ->
     rng = np.random.default_rng(4)
     camera = CameraModel(hfov_deg=80.5, width=640, height=480)
     cfg = VlmNoiseConfig(hallucinations_per_frame=0.0, miss_base=0.0, miss_at_max_range=0.0)
-    person = WorldObject(id="p", cls="person", x=2.0, y=0.0, perm="D", z=(0.0, 1.75), width_m=0.5,
-                         attributes={"noun": "person", "colour": "blue", "material": "", "features": ["hoodie"]})
-    tags = [o["perm"] for _ in range(3000) for o in lab_annotation([sighting(person, camera, LAB_CAM)], False, LAB_CAM,
-                                                                    cfg, rng)["objects"]]
+    person = WorldObject(
+        id="p",
+        cls="person",
+        x=2.0,
+        y=0.0,
+        perm="D",
+        z=(0.0, 1.75),
+        width_m=0.5,
+        attributes={"noun": "person", "colour": "blue", "material": "", "features": ["hoodie"]},
+    )
+    tags = [
+        o["perm"]
+        for _ in range(3000)
+        for o in lab_annotation([sighting(person, camera, LAB_CAM)], False, LAB_CAM, cfg, rng)["objects"]
+    ]
     assert np.mean([t == "QS" for t in tags]) == pytest.approx(cfg.dynamic_as_qs, abs=0.025)
     assert set(tags) <= {"D", "QS"}
     static = chair()
     static.perm = "S"
-    tags = [o["perm"] for _ in range(3000) for o in lab_annotation([sighting(static, camera, LAB_CAM)], False, LAB_CAM,
-                                                                    cfg, rng)["objects"]]
+    tags = [
+        o["perm"]
+        for _ in range(3000)
+        for o in lab_annotation([sighting(static, camera, LAB_CAM)], False, LAB_CAM, cfg, rng)["objects"]
+    ]
     assert np.mean([t == "QS" for t in tags]) == pytest.approx(cfg.perm_mistag, abs=0.02)
 
 
@@ -146,24 +188,37 @@ def test_grocery_blur_and_misreads() -> None:
     camera = CameraModel(hfov_deg=60.0, width=640, height=480)
     gcfg = GroceryVlmConfig(false_crops_per_frame=0.0)
     sightings = grocery_sightings(products_on_a_shelf(6, rng), camera)
-    sharp = [p for _ in range(300) for p in grocery_annotation(np.zeros(3), sightings, False, camera, GROCERY_CAM,
-                                                                QUIET, gcfg, rng)["products"]]
-    blurred = [p for _ in range(300) for p in grocery_annotation(np.zeros(3), sightings, True, camera, GROCERY_CAM,
-                                                                  QUIET, gcfg, rng)["products"]]
+    sharp = [
+        p
+        for _ in range(300)
+        for p in grocery_annotation(np.zeros(3), sightings, False, camera, GROCERY_CAM, QUIET, gcfg, rng)["products"]
+    ]
+    blurred = [
+        p
+        for _ in range(300)
+        for p in grocery_annotation(np.zeros(3), sightings, True, camera, GROCERY_CAM, QUIET, gcfg, rng)["products"]
+    ]
     assert np.mean([p["is_blurry"] for p in blurred]) == pytest.approx(gcfg.blurry_frame, abs=0.05)
     assert np.mean([p["is_blurry"] for p in sharp]) < 0.2
     truth = {"MDH Pav Bhaji Masala", "MDH Chana Masala"}
     exact = np.mean([p["product_name"] in truth for p in sharp if not p["is_blurry"]])
-    assert 0.3 < exact < 0.8                      # often verbatim, often not
-    wrong = np.mean([not any(k in p["product_name"].lower() for k in ("pav", "chana", "channa"))
-                     for p in blurred if p["is_blurry"]])
-    assert wrong > 0.4                            # blurry crops: mostly a wrong or garbled guess
+    assert 0.3 < exact < 0.8  # often verbatim, often not
+    wrong = np.mean(
+        [not any(k in p["product_name"].lower() for k in ("pav", "chana", "channa")) for p in blurred if p["is_blurry"]]
+    )
+    assert wrong > 0.4  # blurry crops: mostly a wrong or garbled guess
 
 
 def test_describe_product_variants_keep_the_identity_mostly() -> None:
     rng = np.random.default_rng(9)
-    attrs = {"brand": "Swad", "base": "Yellow Vatana (Peas)", "category": "Lentils", "size": "4lb", "colour": "yellow",
-             "product_name": "Swad Yellow Vatana (Peas)"}
+    attrs = {
+        "brand": "Swad",
+        "base": "Yellow Vatana (Peas)",
+        "category": "Lentils",
+        "size": "4lb",
+        "colour": "yellow",
+        "product_name": "Swad Yellow Vatana (Peas)",
+    }
     out = [describe_product(attrs, rng, GroceryVlmConfig()) for _ in range(500)]
     names = {o[0] for o in out}
     assert len(names) > 8
@@ -180,9 +235,17 @@ def test_catalogue_covers_the_paper() -> None:
 def test_depth_is_the_box_median_depth_or_the_range(kind: str) -> None:
     rng = np.random.default_rng(10)
     camera = CameraModel(hfov_deg=80.5, width=640, height=480)
-    cfg = VlmNoiseConfig(hallucinations_per_frame=0.0, miss_base=0.0, miss_at_max_range=0.0, miss_at_fov_edge=0.0,
-                         depth_sigma_m=0.0, depth_sigma_per_m2=0.0, depth_background=0.0, depth_missing=0.0,
-                         depth_kind=kind)
+    cfg = VlmNoiseConfig(
+        hallucinations_per_frame=0.0,
+        miss_base=0.0,
+        miss_at_max_range=0.0,
+        miss_at_fov_edge=0.0,
+        depth_sigma_m=0.0,
+        depth_sigma_per_m2=0.0,
+        depth_background=0.0,
+        depth_missing=0.0,
+        depth_kind=kind,
+    )
     obj = chair()
     obj.x, obj.y = 3.0, 2.0
     s = sighting(obj, camera, LAB_CAM)

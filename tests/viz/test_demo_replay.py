@@ -18,8 +18,10 @@ pytest.importorskip("matplotlib")
 def test_demo_replay_from_an_evaluation_folder(viz_lab: Path, tmp_path: Path) -> None:
     evaluation = tmp_path / "lab"
     shutil.copytree(viz_lab / "semantic_map", evaluation / "maps" / "baseline")  # what `evaluate` leaves there
-    save_config(load_config("lab", overrides={"particles": {"max_particles": 400, "min_particles": 100}}),
-                evaluation / "config.yaml")
+    save_config(
+        load_config("lab", overrides={"particles": {"max_particles": 400, "min_particles": 100}}),
+        evaluation / "config.yaml",
+    )
     gif = write_demo_replay(viz_lab, evaluation, tmp_path / "replay-lab.gif", max_frames=6, width_px=400)
     with Image.open(gif) as image:
         assert image.n_frames == 6 and image.size[0] == 400

@@ -32,17 +32,31 @@ def small_map() -> OccupancyMap:
     return OccupancyMap.from_array(grid, 0.1, (-1.0, 0.5, 0.0))
 
 
-LANDMARKS = [Landmark(0, 1.0, 1.5, "red fire extinguisher", "S", "extinguisher", 5),
-             Landmark(1, 2.0, 2.0, "office chair", "QS", "chair", 3)]
+LANDMARKS = [
+    Landmark(0, 1.0, 1.5, "red fire extinguisher", "S", "extinguisher", 5),
+    Landmark(1, 2.0, 2.0, "office chair", "QS", "chair", 3),
+]
 
 
 def record(i: int, t: float, text: str | None = "red fire extinguisher; office chair") -> StepRecord:
     rng = np.random.default_rng(i)
     particles = rng.normal([1.5, 1.5, 0.3], [0.2, 0.1, 0.05], size=(200, 3))
-    return StepRecord(index=i, t=t, pose=np.array([1.5, 1.5, 0.3]), covariance=np.diag([0.04, 0.01, 0.0025]),
-                      converged=True, spread_m=0.2, particles=particles, weights=np.full(200, 1 / 200),
-                      scan_points=np.array([[1.0, 0.0], [0.0, 2.0]]), gt=np.array([1.6, 1.4, 0.25]),
-                      scene_text=text, vlm_latency_s=1.25, image=JPEG, image_format="jpeg")
+    return StepRecord(
+        index=i,
+        t=t,
+        pose=np.array([1.5, 1.5, 0.3]),
+        covariance=np.diag([0.04, 0.01, 0.0025]),
+        converged=True,
+        spread_m=0.2,
+        particles=particles,
+        weights=np.full(200, 1 / 200),
+        scan_points=np.array([[1.0, 0.0], [0.0, 2.0]]),
+        gt=np.array([1.6, 1.4, 0.25]),
+        scene_text=text,
+        vlm_latency_s=1.25,
+        image=JPEG,
+        image_format="jpeg",
+    )
 
 
 def protobuf_class(channel: dict):
@@ -64,8 +78,9 @@ async def watch(publisher: FoxglovePublisher, steps: list[StepRecord]) -> tuple[
             message = json.loads(await asyncio.wait_for(ws.recv(), 5))
             if message["op"] == "advertise":
                 channels.update({c["id"]: c for c in message["channels"]})
-        await ws.send(json.dumps({"op": "subscribe",
-                                  "subscriptions": [{"id": cid, "channelId": cid} for cid in channels]}))
+        await ws.send(
+            json.dumps({"op": "subscribe", "subscriptions": [{"id": cid, "channelId": cid} for cid in channels]})
+        )
         await asyncio.sleep(0.3)  # the server processes the subscription
         for step in steps:
             publisher.on_step(step)
@@ -172,6 +187,8 @@ def test_the_shipped_layout_is_the_generated_one_and_shows_every_channel() -> No
     layout = json.loads(layout_json())
     three_d, side = layout["content"]["items"][0]["content"], layout["content"]["items"][1]["content"]
     shown = set(three_d["config"]["topics"]) | {"/tf"}  # the 3D panel reads transforms itself
-    shown |= {side["items"][0]["content"]["config"]["imageMode"]["imageTopic"],
-              side["items"][1]["content"]["config"]["topicToRender"]}
+    shown |= {
+        side["items"][0]["content"]["config"]["imageMode"]["imageTopic"],
+        side["items"][1]["content"]["config"]["topicToRender"],
+    }
     assert shown == set(TOPICS)

@@ -25,8 +25,14 @@ def test_flags_make_the_observers_and_wrong_suffixes_are_refused(tmp_path: Path)
         run_observers(occupancy, save_particles=tmp_path / "run.npy")
     pytest.importorskip("foxglove")
     said = []
-    with run_observers(occupancy, foxglove=True, foxglove_port=0, record=tmp_path / "run.mcap",
-                       save_particles=tmp_path / "run.npz", say=said.append) as group:
+    with run_observers(
+        occupancy,
+        foxglove=True,
+        foxglove_port=0,
+        record=tmp_path / "run.mcap",
+        save_particles=tmp_path / "run.npz",
+        say=said.append,
+    ) as group:
         assert [type(o).__name__ for o in group.observers] == ["FoxglovePublisher", "ParticleRecorder"]
         assert group.observers[0].speed == 1.0  # serving: paced to data time
         group.on_step(StepRecord(0, 0.0, particles=np.zeros((5, 3))))

@@ -19,8 +19,17 @@ def test_round_trip_with_cap_and_renormalized_weights(tmp_path: Path) -> None:
     clouds = [rng.normal(size=(200, 3)), rng.normal(size=(20, 3)), None]
     for i, cloud in enumerate(clouds):
         weights = None if cloud is None else rng.random(len(cloud))
-        recorder.on_step(StepRecord(i, 0.5 * i, pose=np.array([1.0, 2.0, 0.1]) if i else None, particles=cloud,
-                                    weights=weights, gt=np.array([1.1, 2.0, 0.0]), scene_text="a shelf" if i == 1 else None))
+        recorder.on_step(
+            StepRecord(
+                i,
+                0.5 * i,
+                pose=np.array([1.0, 2.0, 0.1]) if i else None,
+                particles=cloud,
+                weights=weights,
+                gt=np.array([1.1, 2.0, 0.0]),
+                scene_text="a shelf" if i == 1 else None,
+            )
+        )
     assert not path.exists()
     recorder.close()
     run = load_particle_run(path)

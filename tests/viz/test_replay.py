@@ -40,8 +40,9 @@ def square_map() -> OccupancyMap:
 def test_estimates_are_matched_to_frames_by_time() -> None:
     t = np.arange(6) * 0.2
     gt = np.column_stack([t, t, np.zeros(6)])
-    inputs = replay_inputs(square_map(), t, gt, np.array([0.4 + 1e-7, 1.0]), np.array([[1, 1, 0], [2, 2, 0.0]]),
-                           [None] * 6)
+    inputs = replay_inputs(
+        square_map(), t, gt, np.array([0.4 + 1e-7, 1.0]), np.array([[1, 1, 0], [2, 2, 0.0]]), [None] * 6
+    )
     assert np.isnan(inputs.estimate[[0, 1, 3, 4]]).all()
     assert list(inputs.estimate[2]) == [1, 1, 0] and list(inputs.estimate[5]) == [2, 2, 0]
     with pytest.raises(VisualizationError, match="matches no frame"):
@@ -77,17 +78,67 @@ def test_replay_command_on_a_localized_run(localized_run, tmp_path: Path, capsys
 
     n = len(Dataset.open(localized_run.dataset).sequence("test_00").load())
     out = tmp_path / "run.gif"
-    assert main(["replay", str(localized_run.dataset), "--sequence", "test_00", "--est", str(localized_run.estimate),
-                 "--particles", str(localized_run.particles), "--out", str(out), "--stride", "5",
-                 "--width", "480"]) == 0
+    assert (
+        main(
+            [
+                "replay",
+                str(localized_run.dataset),
+                "--sequence",
+                "test_00",
+                "--est",
+                str(localized_run.estimate),
+                "--particles",
+                str(localized_run.particles),
+                "--out",
+                str(out),
+                "--stride",
+                "5",
+                "--width",
+                "480",
+            ]
+        )
+        == 0
+    )
     with Image.open(out) as gif:
         assert gif.n_frames == len(frame_selection(n, stride=5))
     # without particles the scene texts come from the dataset and the config beside the estimate
-    assert main(["replay", str(localized_run.dataset), "--sequence", "test_00", "--est", str(localized_run.estimate),
-                 "--out", str(tmp_path / "plain.gif"), "--max-frames", "3", "--width", "400"]) == 0
+    assert (
+        main(
+            [
+                "replay",
+                str(localized_run.dataset),
+                "--sequence",
+                "test_00",
+                "--est",
+                str(localized_run.estimate),
+                "--out",
+                str(tmp_path / "plain.gif"),
+                "--max-frames",
+                "3",
+                "--width",
+                "400",
+            ]
+        )
+        == 0
+    )
     with Image.open(tmp_path / "plain.gif") as gif:
         assert gif.n_frames == 3
     capsys.readouterr()
-    assert main(["replay", str(localized_run.dataset), "--sequence", "test_00", "--est", str(localized_run.estimate),
-                 "--particles", str(localized_run.estimate), "--out", str(tmp_path / "x.gif")]) == 1
+    assert (
+        main(
+            [
+                "replay",
+                str(localized_run.dataset),
+                "--sequence",
+                "test_00",
+                "--est",
+                str(localized_run.estimate),
+                "--particles",
+                str(localized_run.estimate),
+                "--out",
+                str(tmp_path / "x.gif"),
+            ]
+        )
+        == 1
+    )
     assert "not a particle recording" in capsys.readouterr().err

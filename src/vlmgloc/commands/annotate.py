@@ -18,24 +18,39 @@ class BackendName(StrEnum):
 
 def annotate(
     dataset: Path = typer.Argument(..., help="dataset folder (holding dataset.yaml)"),
-    backend: BackendName = typer.Option(..., "--backend", help="gemini, openai (any OpenAI-compatible server) or replay"),
+    backend: BackendName = typer.Option(
+        ..., "--backend", help="gemini, openai (any OpenAI-compatible server) or replay"
+    ),
     sequence: list[str] = typer.Option(None, "--sequence", help="sequence to annotate (repeatable; default: all)"),
     model: str = typer.Option(None, "--model", help="model name (gemini: gemini-3-flash-preview; openai: gpt-4o-mini)"),
     base_url: str = typer.Option(None, "--base-url", help="API endpoint (local server, e.g. http://localhost:8000/v1)"),
-    api_key_env: str = typer.Option(None, "--api-key-env", help="environment variable holding the key for a "
-                                    "--base-url server (a provider's own key goes only to that provider)"),
-    replay_from: Path = typer.Option(None, "--replay-from", help="replay: dataset holding the stored annotations (default: DATASET)"),
+    api_key_env: str = typer.Option(
+        None,
+        "--api-key-env",
+        help="environment variable holding the key for a "
+        "--base-url server (a provider's own key goes only to that provider)",
+    ),
+    replay_from: Path = typer.Option(
+        None, "--replay-from", help="replay: dataset holding the stored annotations (default: DATASET)"
+    ),
     detector_weights: Path = typer.Option(None, "--detector-weights", help="grocery: YOLO detector exported to ONNX"),
-    boxes_file: Path = typer.Option(None, "--boxes-file", help="grocery: JSON of product boxes per image instead of a detector"),
+    boxes_file: Path = typer.Option(
+        None, "--boxes-file", help="grocery: JSON of product boxes per image instead of a detector"
+    ),
     conf_threshold: float = typer.Option(0.25, help="detector score threshold"),
     iou_threshold: float = typer.Option(0.45, help="detector NMS IoU threshold"),
     max_concurrency: int = typer.Option(4, "--max-concurrency", min=1, help="requests in flight at once"),
     rpm: float = typer.Option(None, "--rpm", help="requests-per-minute limit (API quota)"),
-    cache: Path = typer.Option(None, "--cache", help="answer cache (SQLite; default DATASET/.vlmgloc/vlm_cache.sqlite)"),
+    cache: Path = typer.Option(
+        None, "--cache", help="answer cache (SQLite; default DATASET/.vlmgloc/vlm_cache.sqlite)"
+    ),
     prompt_file: Path = typer.Option(None, "--prompt-file", help="prompt replacing the paper's (grocery: may use {n})"),
     temperature: float = typer.Option(0.3, help="sampling temperature (the paper: 0.3)"),
-    timeout: float = typer.Option(120.0, min=0.001, help="seconds per request, all of it (connect, upload, answer); "
-                                  "also the longest Retry-After waited for"),
+    timeout: float = typer.Option(
+        120.0,
+        min=0.001,
+        help="seconds per request, all of it (connect, upload, answer); also the longest Retry-After waited for",
+    ),
     max_attempts: int = typer.Option(5, min=1, help="attempts per request on 429/5xx/timeouts (first included)"),
     structured: bool = typer.Option(True, "--structured/--no-structured", help="send the answer's JSON schema"),
     reask: bool = typer.Option(True, "--reask/--no-reask", help="ask once more when nothing could be parsed"),
@@ -76,8 +91,13 @@ def annotate(
         detector = OnnxYoloDetector(detector_weights, conf_threshold=conf_threshold, iou_threshold=iou_threshold)
     elif boxes_file is not None:
         detector = BoxesFromFile(boxes_file)
-    options = AnnotateOptions(prompt_path=prompt_file, structured=structured, reask=reask,
-                              max_concurrency=max_concurrency, depth_scale_m=depth_scale)
+    options = AnnotateOptions(
+        prompt_path=prompt_file,
+        structured=structured,
+        reask=reask,
+        max_concurrency=max_concurrency,
+        depth_scale_m=depth_scale,
+    )
     client = None
     replay = None
     answer_cache = None
@@ -85,13 +105,18 @@ def annotate(
         source = Dataset.open(replay_from) if replay_from is not None else data
         replay = ReplayBackend(source)
     else:
-        options_kw = {"temperature": temperature, "timeout_s": timeout, "structured": structured,
-                      "api_key_env": api_key_env}
+        options_kw = {
+            "temperature": temperature,
+            "timeout_s": timeout,
+            "structured": structured,
+            "api_key_env": api_key_env,
+        }
         vlm = make_backend(backend.value, model=model, base_url=base_url, **options_kw)
         answer_cache = VlmCache(cache or data.root / ".vlmgloc" / "vlm_cache.sqlite")
         policy = RetryPolicy(max_attempts=max_attempts, max_retry_after_s=timeout)
-        client = VlmClient(vlm, answer_cache, Retrier(policy, np.random.default_rng(seed)),
-                           TokenBucket(rpm) if rpm else None)
+        client = VlmClient(
+            vlm, answer_cache, Retrier(policy, np.random.default_rng(seed)), TokenBucket(rpm) if rpm else None
+        )
 
     console = Console(stderr=True)
 
@@ -99,8 +124,10 @@ def annotate(
         if client is None:
             return "replay"
         s = client.stats
-        text = (f"calls {s.requests} · cached {s.cache_hits} · failed {s.failures} · retries {client.retrier.retries}"
-                f" · {s.mean_latency_s:.1f} s/call · tokens {s.input_tokens}/{s.output_tokens}")
+        text = (
+            f"calls {s.requests} · cached {s.cache_hits} · failed {s.failures} · retries {client.retrier.retries}"
+            f" · {s.mean_latency_s:.1f} s/call · tokens {s.input_tokens}/{s.output_tokens}"
+        )
         if price_in is not None or price_out is not None:
             cost = (s.input_tokens * (price_in or 0.0) + s.output_tokens * (price_out or 0.0)) / 1e6
             text += f" · ${cost:.2f}"
@@ -108,8 +135,15 @@ def annotate(
 
     reports = []
     try:
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                      TextColumn("{task.fields[stats]}"), console=console, transient=False) as progress:
+        with Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("{task.fields[stats]}"),
+            console=console,
+            transient=False,
+        ) as progress:
             for name in names:
                 total = sum(1 for _, frame, _ in data.sequence(name).iter_checked() if frame is not None)
                 task = progress.add_task(name, total=total, stats=stats_text())
@@ -117,8 +151,11 @@ def annotate(
                 def advance(_outcome: object, task_id: int = task) -> None:
                     progress.update(task_id, advance=1, stats=stats_text())
 
-                reports.append(annotate_sequence(data, name, client=client, replay=replay, detector=detector,
-                                                 options=options, on_frame=advance))
+                reports.append(
+                    annotate_sequence(
+                        data, name, client=client, replay=replay, detector=detector, options=options, on_frame=advance
+                    )
+                )
     finally:
         if answer_cache is not None:
             answer_cache.close()
@@ -133,8 +170,10 @@ def annotate(
         from vlmgloc.errors import VlmBackendError
 
         total = sum(r.frames for r in reports)
-        raise VlmBackendError(f"{failed} of {total} frames failed (annotations already on disk were kept; "
-                              "see vlm_last_attempt / vlm.status in frames.jsonl): run annotate again to retry them")
+        raise VlmBackendError(
+            f"{failed} of {total} frames failed (annotations already on disk were kept; "
+            "see vlm_last_attempt / vlm.status in frames.jsonl): run annotate again to retry them"
+        )
 
 
 def register(app: typer.Typer) -> None:

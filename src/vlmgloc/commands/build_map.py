@@ -20,7 +20,9 @@ if TYPE_CHECKING:
 __all__ = ["register", "build_map", "plot_similarity", "query_embedding"]
 
 
-def query_embedding(query: str, dataset: Dataset, config: Config, encoder: TextEncoder) -> tuple[NDArray[np.float32], str]:
+def query_embedding(
+    query: str, dataset: Dataset, config: Config, encoder: TextEncoder
+) -> tuple[NDArray[np.float32], str]:
     """The embedding of ``--plot``'s argument: ``SEQUENCE:INDEX`` (that frame's annotation) or a text."""
     from vlmgloc.errors import DatasetError
     from vlmgloc.perception.annotations import annotation_from_dict
@@ -31,21 +33,31 @@ def query_embedding(query: str, dataset: Dataset, config: Config, encoder: TextE
         frames = dataset.sequence(name).load()
         number = int(index)
         if number >= len(frames):
-            raise DatasetError(f"sequence '{name}' has {len(frames)} frames, no frame {number}",
-                               path=dataset.sequence(name).frames_path)
+            raise DatasetError(
+                f"sequence '{name}' has {len(frames)} frames, no frame {number}",
+                path=dataset.sequence(name).frames_path,
+            )
         frame = frames[number]
         if frame.annotation is None:
-            raise DatasetError(f"frame {number} of '{name}' has no annotation to query with",
-                               path=dataset.sequence(name).frames_path)
-        text = scene_string_from_annotation(annotation_from_dict(frame.annotation, dataset.domain),
-                                            config.perception, dataset.camera)
+            raise DatasetError(
+                f"frame {number} of '{name}' has no annotation to query with", path=dataset.sequence(name).frames_path
+            )
+        text = scene_string_from_annotation(
+            annotation_from_dict(frame.annotation, dataset.domain), config.perception, dataset.camera
+        )
     else:
         text = query
     return encoder.encode([text])[0], text
 
 
-def plot_similarity(semantic_map: SemanticMap, occupancy_map: OccupancyMap, query: NDArray[np.float32], path: Path,
-                    title: str = "", top: int = 10) -> Path:
+def plot_similarity(
+    semantic_map: SemanticMap,
+    occupancy_map: OccupancyMap,
+    query: NDArray[np.float32],
+    path: Path,
+    title: str = "",
+    top: int = 10,
+) -> Path:
     """Occupancy map with the max-over-headings cosine heatmap of a query and its top cells (paper Figure 4)."""
     import matplotlib
 
@@ -59,22 +71,47 @@ def plot_similarity(semantic_map: SemanticMap, occupancy_map: OccupancyMap, quer
     corners = occupancy_map.cell_to_world(np.array([[-0.5, -0.5], [w - 0.5, h - 0.5]]))
     background = np.where(occupancy_map.occupied_mask, 0.0, np.where(occupancy_map.unknown_mask, 0.6, 1.0))
     fig, ax = plt.subplots(figsize=(10, 10 * h / max(w, 1) + 1))
-    ax.imshow(background, origin="lower", cmap="gray", vmin=0, vmax=1,
-              extent=(corners[0, 0], corners[1, 0], corners[0, 1], corners[1, 1]))
+    ax.imshow(
+        background,
+        origin="lower",
+        cmap="gray",
+        vmin=0,
+        vmax=1,
+        extent=(corners[0, 0], corners[1, 0], corners[0, 1], corners[1, 1]),
+    )
     half = 0.5 * grid.spacing
     rows, cols = heat.shape
-    extent = (grid.origin[0] - half, grid.origin[0] + (cols - 0.5) * grid.spacing,
-              grid.origin[1] - half, grid.origin[1] + (rows - 0.5) * grid.spacing)
-    shown = ax.imshow(np.ma.masked_invalid(heat), origin="lower", cmap="viridis", alpha=0.75, extent=extent,
-                      vmin=min(0.0, float(np.nanmin(heat)) if np.isfinite(heat).any() else 0.0), vmax=1.0)
+    extent = (
+        grid.origin[0] - half,
+        grid.origin[0] + (cols - 0.5) * grid.spacing,
+        grid.origin[1] - half,
+        grid.origin[1] + (rows - 0.5) * grid.spacing,
+    )
+    shown = ax.imshow(
+        np.ma.masked_invalid(heat),
+        origin="lower",
+        cmap="viridis",
+        alpha=0.75,
+        extent=extent,
+        vmin=min(0.0, float(np.nanmin(heat)) if np.isfinite(heat).any() else 0.0),
+        vmax=1.0,
+    )
     fig.colorbar(shown, ax=ax, fraction=0.03, label="cosine similarity (max over headings)")
     if semantic_map.landmarks:
         xy = np.array([[lm.x, lm.y] for lm in semantic_map.landmarks])
         ax.scatter(xy[:, 0], xy[:, 1], s=6, c="tab:orange", label="landmarks")
     idx, _ = semantic_map.top_k(query, top)
     poses = semantic_map.poses[idx]
-    ax.quiver(poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]), color="red", scale=25,
-              width=0.004, label=f"top-{top} cells")
+    ax.quiver(
+        poses[:, 0],
+        poses[:, 1],
+        np.cos(poses[:, 2]),
+        np.sin(poses[:, 2]),
+        color="red",
+        scale=25,
+        width=0.004,
+        label=f"top-{top} cells",
+    )
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal")
@@ -88,13 +125,21 @@ def plot_similarity(semantic_map: SemanticMap, occupancy_map: OccupancyMap, quer
 
 def build_map(
     dataset: Path = typer.Argument(..., help="dataset folder (holding dataset.yaml)"),
-    preset: str | None = typer.Option(None, "--preset", help="lab, grocery (recommended), paper-lab or paper-grocery (default: the dataset's domain's)"),
+    preset: str | None = typer.Option(
+        None,
+        "--preset",
+        help="lab, grocery (recommended), paper-lab or paper-grocery (default: the dataset's domain's)",
+    ),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
-    encoder_name: str = typer.Option("minilm", "--encoder",
-                                     help="minilm, hashing (tests), or the folder of a LoRA adapter"),
+    encoder_name: str = typer.Option(
+        "minilm", "--encoder", help="minilm, hashing (tests), or the folder of a LoRA adapter"
+    ),
     out: Path | None = typer.Option(None, "--out", help="output folder (default: DATASET/semantic_map)"),
-    plot: str | None = typer.Option(None, "--plot", help="query text, or SEQUENCE:INDEX of an annotated frame, "
-                                    "to draw as a similarity heatmap (similarity.png)"),
+    plot: str | None = typer.Option(
+        None,
+        "--plot",
+        help="query text, or SEQUENCE:INDEX of an annotated frame, to draw as a similarity heatmap (similarity.png)",
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show progress bars"),
 ) -> None:
     """Build the semantic map of a dataset's mapping sequences and save it as one folder."""
@@ -121,8 +166,11 @@ def build_map(
     semantic_map.save(folder)
     save_config(config, folder / "config.yaml")
     visibility = semantic_map.visibility
-    camera = ("unknown" if visibility is None else
-              f"{visibility.fov_deg:.1f} deg / {visibility.max_range_m:.1f} m ({visibility.fov_source})")
+    camera = (
+        "unknown"
+        if visibility is None
+        else f"{visibility.fov_deg:.1f} deg / {visibility.max_range_m:.1f} m ({visibility.fov_source})"
+    )
     console.print(
         f"[green]semantic map saved[/] to {folder}: {semantic_map.n_cells} cells "
         f"({semantic_map.grid.n_xy} positions x {semantic_map.grid.heading_bins} headings), "

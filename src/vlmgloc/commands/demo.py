@@ -15,8 +15,9 @@ def demo(
     ablations: str | None = typer.Option(None, help="also run these ablations (comma-separated, or 'all')"),
     workers: int | None = typer.Option(None, help="parallel workers (default: one per core)"),
     kidnap: bool = typer.Option(True, help="also evaluate a kidnapped-robot set per world"),
-    lora: bool | None = typer.Option(None, help="fine-tune a LoRA adapter for the lab's paper row "
-                                     "(default: on, off with --quick)"),
+    lora: bool | None = typer.Option(
+        None, help="fine-tune a LoRA adapter for the lab's paper row (default: on, off with --quick)"
+    ),
 ) -> None:
     """Simulate both worlds, build their semantic maps, run VLM-GLoc, AMCL and FCS-MCL, print the tables."""
     from rich.console import Console
@@ -33,13 +34,17 @@ def demo(
     settings = quick_settings(names) if quick else full_settings(names)
     settings = dataclasses.replace(settings, kidnap=kidnap, paper_lora=settings.paper_lora if lora is None else lora)
     console = Console()
-    console.print(f"[bold]vlmgloc demo[/]: {settings.trajectories} trajectories x {settings.runs} seeds x "
-                  f"{len(settings.methods)} methods per world, into {out}")
+    console.print(
+        f"[bold]vlmgloc demo[/]: {settings.trajectories} trajectories x {settings.runs} seeds x "
+        f"{len(settings.methods)} methods per world, into {out}"
+    )
     result = run_demo(out, settings, workers=workers)
-    titles = {"grocery": "Grocery store (simulated), cf. the paper's Table 2",
-              "lab": "Lab one month after mapping (simulated), cf. the paper's Table 1",
-              "grocery-kidnap": "Grocery store, kidnapped robot (simulated)",
-              "lab-kidnap": "Lab one month after mapping, kidnapped robot (simulated)"}
+    titles = {
+        "grocery": "Grocery store (simulated), cf. the paper's Table 2",
+        "lab": "Lab one month after mapping (simulated), cf. the paper's Table 1",
+        "grocery-kidnap": "Grocery store, kidnapped robot (simulated)",
+        "lab-kidnap": "Lab one month after mapping, kidnapped robot (simulated)",
+    }
     for domain, evaluation in result.evaluations.items():
         console.print()
         print_results(evaluation.results, title=titles.get(domain), console=console)

@@ -33,15 +33,23 @@ def print_results(results: dict[str, Any], title: str | None = None, console: Co
     console.print(table)
     ablations = [(name, a) for name, a in results["ablations"].items() if "skipped" in a or a.get("reference")]
     if ablations:
-        ab = Table("Ablation", "Global %", "Reference", "Reference %", "Relative change", title="Ablations (VLM-GLoc)",
-                   title_justify="left")
+        ab = Table(
+            "Ablation",
+            "Global %",
+            "Reference",
+            "Reference %",
+            "Relative change",
+            title="Ablations (VLM-GLoc)",
+            title_justify="left",
+        )
         for name, a in ablations:
             if "skipped" in a:
                 ab.add_row(name, "skipped", "", "", a["skipped"])
                 continue
             change = "n/a" if a["relative_change"] is None else f"{100 * a['relative_change']:+.1f}%"
-            ab.add_row(name, format_pct(a["global_success"]), a["reference"], format_pct(a["reference_global_success"]),
-                       change)
+            ab.add_row(
+                name, format_pct(a["global_success"]), a["reference"], format_pct(a["reference_global_success"]), change
+            )
         console.print(ab)
     header, rows = kidnap_table(results)
     if rows:
@@ -61,23 +69,30 @@ def evaluate(
     runs: int = typer.Option(5, help="seeds per trajectory"),
     trajectories: int | None = typer.Option(None, help="evaluate the first N test trajectories (default: all)"),
     ablations: str | None = typer.Option(
-        None, help="comma-separated: retained-blurry, no-perm-tags, frozen-minilm, lora, recovery-on, recovery-off, "
-                   "or 'all'"),
+        None,
+        help="comma-separated: retained-blurry, no-perm-tags, frozen-minilm, lora, recovery-on, recovery-off, or 'all'",
+    ),
     adapter: Path | None = typer.Option(None, help="LoRA adapter folder (for the lora / frozen-minilm ablation)"),
-    preset: str | None = typer.Option(None, help="lab, grocery (recommended), paper-lab or paper-grocery "
-                                      "(default: the recommended preset of the dataset's domain)"),
+    preset: str | None = typer.Option(
+        None,
+        help="lab, grocery (recommended), paper-lab or paper-grocery "
+        "(default: the recommended preset of the dataset's domain)",
+    ),
     config: Path | None = typer.Option(None, help="YAML config on top of the preset"),
     paper: bool = typer.Option(True, help="also run VLM-GLoc at the paper's operating point (row 'VLM-GLoc (paper)')"),
-    paper_adapter: Path | None = typer.Option(None, help="LoRA adapter for the paper row (the paper fine-tunes "
-                                              "the lab encoder)"),
+    paper_adapter: Path | None = typer.Option(
+        None, help="LoRA adapter for the paper row (the paper fine-tunes the lab encoder)"
+    ),
     workers: int | None = typer.Option(None, help="parallel workers (default: one per core)"),
     executor: str = typer.Option("local", help="local (process pool) or ray (the 'scale' extra)"),
     seed: int = typer.Option(0, help="first seed"),
     tune_fcs: bool = typer.Option(True, help="choose FCS-MCL's likelihood parameters on the mapping sequences first"),
     plots: bool = typer.Option(True, help="draw the figures into OUT/plots"),
-    semantic_map: Path | None = typer.Option(None, "--semantic-map",
-                                             help="use this saved semantic map (vlmgloc build-map) instead of "
-                                                  "building one into OUT/maps"),
+    semantic_map: Path | None = typer.Option(
+        None,
+        "--semantic-map",
+        help="use this saved semantic map (vlmgloc build-map) instead of building one into OUT/maps",
+    ),
 ) -> None:
     """Run VLM-GLoc and the baselines on every test trajectory and write results.json, report.md and plots."""
     from rich.console import Console
@@ -99,10 +114,21 @@ def evaluate(
     if config is not None or preset is not None:
         resolved = load_config(preset or Dataset.open(dataset).domain, config)
     request = EvaluationRequest(
-        dataset=dataset, out_dir=out, methods=_split(methods), runs=runs, trajectories=trajectories,
-        ablations=names, adapter=None if adapter is None else str(adapter), config=resolved, workers=workers,
-        executor=cast(Executor, executor), first_seed=seed, tune_fcs=tune_fcs, plots=plots,  # checked above
-        paper=paper, paper_adapter=None if paper_adapter is None else str(paper_adapter),
+        dataset=dataset,
+        out_dir=out,
+        methods=_split(methods),
+        runs=runs,
+        trajectories=trajectories,
+        ablations=names,
+        adapter=None if adapter is None else str(adapter),
+        config=resolved,
+        workers=workers,
+        executor=cast(Executor, executor),
+        first_seed=seed,
+        tune_fcs=tune_fcs,
+        plots=plots,  # checked above
+        paper=paper,
+        paper_adapter=None if paper_adapter is None else str(paper_adapter),
         semantic_map=semantic_map,
     )
     result = run_evaluation(request)

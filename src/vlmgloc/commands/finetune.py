@@ -20,10 +20,12 @@ def finetune_command(
     learning_rate: float | None = typer.Option(None, "--lr", help="learning rate (paper: 2e-5)"),
     threads: int | None = typer.Option(None, "--threads", min=1, help="torch CPU threads while training"),
     seed: int | None = typer.Option(None, "--seed", help="seed of the split, mining and training"),
-    semantic_map: Path | None = typer.Option(None, "--map", help="reuse a semantic map folder of this dataset "
-                                             "(else one is built with the frozen encoder)"),
-    test_eval: bool = typer.Option(True, "--test-eval/--no-test-eval",
-                                   help="also measure retrieval on the test sequences' annotations"),
+    semantic_map: Path | None = typer.Option(
+        None, "--map", help="reuse a semantic map folder of this dataset (else one is built with the frozen encoder)"
+    ),
+    test_eval: bool = typer.Option(
+        True, "--test-eval/--no-test-eval", help="also measure retrieval on the test sequences' annotations"
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show progress bars"),
 ) -> None:
     """Train a LoRA adapter for MiniLM with quasi-static augmented triplets; print held-out retrieval, frozen vs tuned."""
@@ -35,17 +37,33 @@ def finetune_command(
 
     console = Console()
     data = Dataset.open(dataset)
-    overrides = {key: value for key, value in {
-        "epochs": epochs, "max_steps": max_steps, "max_triplets": max_triplets, "learning_rate": learning_rate,
-        "torch_threads": threads, "seed": seed}.items() if value is not None}
+    overrides = {
+        key: value
+        for key, value in {
+            "epochs": epochs,
+            "max_steps": max_steps,
+            "max_triplets": max_triplets,
+            "learning_rate": learning_rate,
+            "torch_threads": threads,
+            "seed": seed,
+        }.items()
+        if value is not None
+    }
     config = load_config(preset or data.domain, config_file, {"finetune": overrides} if overrides else None)
     loaded_map = None
     if semantic_map is not None:
         from vlmgloc.semantic.semantic_map import SemanticMap
 
         loaded_map = SemanticMap.load(semantic_map, occupancy_map=data.map)
-    result = finetune(dataset, out, config, semantic_map=loaded_map, progress=progress, evaluate_test=test_eval,
-                      report=lambda line: console.print(line, highlight=False, markup=False))
+    result = finetune(
+        dataset,
+        out,
+        config,
+        semantic_map=loaded_map,
+        progress=progress,
+        evaluate_test=test_eval,
+        report=lambda line: console.print(line, highlight=False, markup=False),
+    )
     save_config(config, result.adapter / "config.yaml")
 
 

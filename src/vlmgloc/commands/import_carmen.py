@@ -21,7 +21,9 @@ def import_carmen_command(
     chunk_length_s: float = typer.Option(90.0, "--chunk-length-s", help="duration of each test sequence (s)"),
     clock: str = typer.Option("auto", help="time source: auto, log (the log's timestamps) or motion"),
     max_range: float = typer.Option(50.0, "--max-range", help="ranges at or above this are no-returns (m)"),
-    max_usable_range: float = typer.Option(30.0, "--max-usable-range", help="mapping: longer beams only clear free space"),
+    max_usable_range: float = typer.Option(
+        30.0, "--max-usable-range", help="mapping: longer beams only clear free space"
+    ),
     name: str | None = typer.Option(None, help="dataset name (default: the log's name)"),
 ) -> None:
     """Build an occupancy map from the log's corrected scans and write a dataset (odometry synthesized)."""
@@ -29,9 +31,18 @@ def import_carmen_command(
     from vlmgloc.maps.gridmap import GridMappingConfig
 
     mapping = GridMappingConfig(resolution=resolution, max_usable_range_m=max_usable_range)
-    summary = import_carmen(log, out, every=every, seed=seed, mapping=mapping, n_chunks=chunks,
-                            chunk_length_s=chunk_length_s, clock=cast(Clock, clock),  # import_carmen checks it
-                            max_range_m=max_range, name=name)
+    summary = import_carmen(
+        log,
+        out,
+        every=every,
+        seed=seed,
+        mapping=mapping,
+        n_chunks=chunks,
+        chunk_length_s=chunk_length_s,
+        clock=cast(Clock, clock),  # import_carmen checks it
+        max_range_m=max_range,
+        name=name,
+    )
     console = Console()
     for line in summary.lines():
         console.print(line, highlight=False, markup=False)

@@ -17,25 +17,41 @@ def localize(
     method: str = typer.Option("vlmgloc", "--method", help="vlmgloc, amcl or fcs"),
     out: Path = typer.Option(..., "--out", help="estimate trajectory (TUM); the resolved config goes beside it"),
     seed: int = typer.Option(0, "--seed", min=0, help="random seed of the particle filter (>= 0)"),
-    preset: str | None = typer.Option(None, "--preset", help="lab, grocery (recommended), paper-lab or paper-grocery (default: the dataset's domain's)"),
+    preset: str | None = typer.Option(
+        None,
+        "--preset",
+        help="lab, grocery (recommended), paper-lab or paper-grocery (default: the dataset's domain's)",
+    ),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
-    semantic_map_dir: Path | None = typer.Option(None, "--semantic-map",
-                                                 help="semantic map folder (default: DATASET/semantic_map)"),
-    encoder_name: str | None = typer.Option(None, "--encoder", help="minilm, hashing, or a LoRA adapter folder "
-                                            "(default: the encoder the semantic map was built with)"),
-    recovery: bool | None = typer.Option(None, "--recovery/--no-recovery",
-                                         help="re-inject particles from a wrong mode (default: the config's)"),
-    tune_fcs: bool = typer.Option(False, "--tune-fcs", help="fcs: choose its likelihood parameters on the "
-                                  "mapping sequences first"),
+    semantic_map_dir: Path | None = typer.Option(
+        None, "--semantic-map", help="semantic map folder (default: DATASET/semantic_map)"
+    ),
+    encoder_name: str | None = typer.Option(
+        None,
+        "--encoder",
+        help="minilm, hashing, or a LoRA adapter folder (default: the encoder the semantic map was built with)",
+    ),
+    recovery: bool | None = typer.Option(
+        None, "--recovery/--no-recovery", help="re-inject particles from a wrong mode (default: the config's)"
+    ),
+    tune_fcs: bool = typer.Option(
+        False, "--tune-fcs", help="fcs: choose its likelihood parameters on the mapping sequences first"
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
     foxglove: bool = typer.Option(False, "--foxglove", help="serve the live view to Foxglove on ws://127.0.0.1:PORT"),
     foxglove_port: int = typer.Option(8765, "--foxglove-port", help="port of the Foxglove live view"),
-    foxglove_speed: float | None = typer.Option(None, "--foxglove-speed", help="play at this multiple of data time "
-                                                "(default 1 with --foxglove, 0 = as fast as possible)"),
+    foxglove_speed: float | None = typer.Option(
+        None,
+        "--foxglove-speed",
+        help="play at this multiple of data time (default 1 with --foxglove, 0 = as fast as possible)",
+    ),
     record: Path | None = typer.Option(None, "--record", help="write the live view's channels to this MCAP file"),
-    save_particles: Path | None = typer.Option(None, "--save-particles",
-                                               help="write per-frame particle clouds here (.npz, for replay)"),
-    particles_cap: int = typer.Option(1000, "--particles-cap", help="at most this many particles per saved frame (0: all)"),
+    save_particles: Path | None = typer.Option(
+        None, "--save-particles", help="write per-frame particle clouds here (.npz, for replay)"
+    ),
+    particles_cap: int = typer.Option(
+        1000, "--particles-cap", help="at most this many particles per saved frame (0: all)"
+    ),
 ) -> None:
     """Localize one sequence and write the estimate trajectory (frames before the first estimate are absent)."""
     import numpy as np
@@ -68,7 +84,8 @@ def localize(
     if method != Method.AMCL:
         folder = semantic_map_dir if semantic_map_dir is not None else data.root / "semantic_map"
         semantic_map = pipeline.load_semantic_map(
-            data, folder, warn=lambda text: console.print(f"[yellow]warning:[/] {escape(text)}"))
+            data, folder, warn=lambda text: console.print(f"[yellow]warning:[/] {escape(text)}")
+        )
         if method == Method.VLMGLOC:
             encoder = pipeline.load_query_encoder(config, semantic_map, encoder_name, folder)
         if method == Method.FCS and tune_fcs:
@@ -76,19 +93,41 @@ def localize(
 
             tuning = tune_fcs_on_mapping(data, semantic_map, config, np.random.default_rng(seed))
             config.fcs = tuning.best
-            console.print(f"FCS-MCL tuned on {tuning.n_queries} mapping frames: "
-                          f"{tuning.best.model_dump()} (score {tuning.score:.3f})")
+            console.print(
+                f"FCS-MCL tuned on {tuning.n_queries} mapping frames: "
+                f"{tuning.best.model_dump()} (score {tuning.score:.3f})"
+            )
 
-    with run_observers(data.map, semantic_map.landmarks if semantic_map is not None else (), foxglove=foxglove,
-                       foxglove_port=foxglove_port, foxglove_speed=foxglove_speed, record=record,
-                       save_particles=save_particles, particles_cap=particles_cap, say=console.print) as observer:
-        result = pipeline.run(data, sequence, method, config, seed=seed, out=out, frames=frames,
-                              semantic_map=semantic_map, encoder=encoder, progress=progress,
-                              observer=observer or None)
+    with run_observers(
+        data.map,
+        semantic_map.landmarks if semantic_map is not None else (),
+        foxglove=foxglove,
+        foxglove_port=foxglove_port,
+        foxglove_speed=foxglove_speed,
+        record=record,
+        save_particles=save_particles,
+        particles_cap=particles_cap,
+        say=console.print,
+    ) as observer:
+        result = pipeline.run(
+            data,
+            sequence,
+            method,
+            config,
+            seed=seed,
+            out=out,
+            frames=frames,
+            semantic_map=semantic_map,
+            encoder=encoder,
+            progress=progress,
+            observer=observer or None,
+        )
     has_pose = result.has_pose
     first = f"first estimate at t = {result.run.t[has_pose][0]:.2f} s" if has_pose.any() else "no estimate"
-    console.print(f"[green]{method}[/] on {sequence}: {len(frames)} frames, {int(has_pose.sum())} estimates "
-                  f"({first}), filter {result.run.hz:.0f} Hz; wrote {out} and {result.config_path}")
+    console.print(
+        f"[green]{method}[/] on {sequence}: {len(frames)} frames, {int(has_pose.sum())} estimates "
+        f"({first}), filter {result.run.hz:.0f} Hz; wrote {out} and {result.config_path}"
+    )
 
 
 def register(app: typer.Typer) -> None:

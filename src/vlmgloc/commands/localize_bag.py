@@ -12,20 +12,33 @@ __all__ = ["register"]
 def localize_bag(
     bag: list[Path] = typer.Argument(..., help="a ROS 2 bag folder (sqlite3 or MCAP) or ROS 1 .bag file(s)"),
     dataset: Path = typer.Option(..., "--dataset", help="dataset folder: its map, camera and semantic map"),
-    out: Path = typer.Option(..., "--out", help="output rosbag2 folder (holds OUT.mcap + metadata.yaml); "
-                             "a trailing .mcap is dropped from the folder name"),
-    semantic_map_dir: Path | None = typer.Option(None, "--semantic-map", help="semantic map folder "
-                                                 "(default: DATASET/semantic_map)"),
+    out: Path = typer.Option(
+        ...,
+        "--out",
+        help="output rosbag2 folder (holds OUT.mcap + metadata.yaml); a trailing .mcap is dropped from the folder name",
+    ),
+    semantic_map_dir: Path | None = typer.Option(
+        None, "--semantic-map", help="semantic map folder (default: DATASET/semantic_map)"
+    ),
     params_file: Path | None = typer.Option(None, "--params", help="node parameters YAML (as for `vlmgloc ros1`)"),
     method: str = typer.Option("vlmgloc", "--method", help="vlmgloc, amcl or fcs"),
-    vlm: str = typer.Option("replay", "--vlm", help="replay (the dataset's stored answers, matched by image "
-                            "bytes), openai, gemini, or none"),
+    vlm: str = typer.Option(
+        "replay", "--vlm", help="replay (the dataset's stored answers, matched by image bytes), openai, gemini, or none"
+    ),
     model: str | None = typer.Option(None, "--model", help="VLM model name"),
     base_url: str | None = typer.Option(None, "--base-url", help="VLM endpoint"),
-    api_key_env: str | None = typer.Option(None, "--api-key-env", help="environment variable holding the key "
-                                           "for a --base-url server (a provider's own key goes only to that provider)"),
-    vlm_latency: float = typer.Option(0.0, "--vlm-latency", min=0.0, help="apply each answer this many bag "
-                                      "seconds after its image (what a real VLM would cost)"),
+    api_key_env: str | None = typer.Option(
+        None,
+        "--api-key-env",
+        help="environment variable holding the key "
+        "for a --base-url server (a provider's own key goes only to that provider)",
+    ),
+    vlm_latency: float = typer.Option(
+        0.0,
+        "--vlm-latency",
+        min=0.0,
+        help="apply each answer this many bag seconds after its image (what a real VLM would cost)",
+    ),
     scan_topic: str = typer.Option("/scan", "--scan-topic"),
     odom_topic: str = typer.Option("/odom", "--odom-topic"),
     image_topic: str = typer.Option("/camera/color/image_raw/compressed", "--image-topic"),
@@ -33,8 +46,11 @@ def localize_bag(
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
     foxglove: bool = typer.Option(False, "--foxglove", help="serve the live view to Foxglove on ws://127.0.0.1:PORT"),
     foxglove_port: int = typer.Option(8765, "--foxglove-port", help="port of the Foxglove live view"),
-    foxglove_speed: float | None = typer.Option(None, "--foxglove-speed", help="play at this multiple of bag time "
-                                                "(default 1 with --foxglove, 0 = as fast as possible)"),
+    foxglove_speed: float | None = typer.Option(
+        None,
+        "--foxglove-speed",
+        help="play at this multiple of bag time (default 1 with --foxglove, 0 = as fast as possible)",
+    ),
     record: Path | None = typer.Option(None, "--record", help="also write the live view's channels to this MCAP"),
 ) -> None:
     """Localize a recorded bag at bag time and write the node's topics, /tf, /map and landmarks as MCAP."""
@@ -49,27 +65,54 @@ def localize_bag(
     params = load_node_params(params_file)
     if out.suffix == ".mcap":
         out = out.with_suffix("")
-    setup = build_live(dataset, params, semantic_map_dir, method=method, vlm=vlm, model=model, base_url=base_url,
-                       preset_name=preset, config_file=config_file, threaded=False, vlm_latency_s=vlm_latency,
-                       api_key_env=api_key_env)
+    setup = build_live(
+        dataset,
+        params,
+        semantic_map_dir,
+        method=method,
+        vlm=vlm,
+        model=model,
+        base_url=base_url,
+        preset_name=preset,
+        config_file=config_file,
+        threaded=False,
+        vlm_latency_s=vlm_latency,
+        api_key_env=api_key_env,
+    )
     landmarks = getattr(setup.semantic_map, "landmarks", None)
     from vlmgloc.viz.observers import LivePoseFeed, run_observers
 
-    with run_observers(setup.dataset.map, landmarks or (), foxglove=foxglove, foxglove_port=foxglove_port,
-                       foxglove_speed=foxglove_speed, record=record, say=console.print) as view:
+    with run_observers(
+        setup.dataset.map,
+        landmarks or (),
+        foxglove=foxglove,
+        foxglove_port=foxglove_port,
+        foxglove_speed=foxglove_speed,
+        record=record,
+        say=console.print,
+    ) as view:
         feed = LivePoseFeed(setup.live, view) if view else None
-        run = run_bag(list(bag), feed.tap(setup.live) if feed else setup.live, out,
-                      BagTopics(scan_topic, odom_topic, image_topic), setup.dataset.map, landmarks,
-                      transform_tolerance_s=params.transform_tolerance, on_pose=feed)
+        run = run_bag(
+            list(bag),
+            feed.tap(setup.live) if feed else setup.live,
+            out,
+            BagTopics(scan_topic, odom_topic, image_topic),
+            setup.dataset.map,
+            landmarks,
+            transform_tolerance_s=params.transform_tolerance,
+            on_pose=feed,
+        )
     converged = sum(p.converged for p in run.poses)
     first = next((p.stamp for p in run.poses if p.converged), None)
     when = f"first converged at t = {first:.2f} s" if first is not None else "never converged"
     vlm_counts = setup.live.perception.counts
     skipped = run.bad_scans + setup.live.skipped_scans
-    console.print(f"[green]localize-bag[/]: {run.scans} scans ({skipped} skipped), {run.odometry} odometry, "
-                  f"{run.images} images ({vlm_counts.submitted} to the VLM, {vlm_counts.failed} unanswered, "
-                  f"{vlm_counts.applied} applied); {converged} converged answers ({when}); "
-                  f"wrote {out / (out.name + '.mcap')}")
+    console.print(
+        f"[green]localize-bag[/]: {run.scans} scans ({skipped} skipped), {run.odometry} odometry, "
+        f"{run.images} images ({vlm_counts.submitted} to the VLM, {vlm_counts.failed} unanswered, "
+        f"{vlm_counts.applied} applied); {converged} converged answers ({when}); "
+        f"wrote {out / (out.name + '.mcap')}"
+    )
 
 
 def register(app: typer.Typer) -> None:

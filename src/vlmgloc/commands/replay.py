@@ -13,8 +13,9 @@ def replay(
     dataset: Path = typer.Argument(..., help="dataset folder (holding dataset.yaml)"),
     sequence: str = typer.Option(..., "--sequence", help="the sequence that was localized"),
     est: Path = typer.Option(..., "--est", help="estimate trajectory (TUM) written by `vlmgloc localize`"),
-    particles: Path | None = typer.Option(None, "--particles", help="particle recording from "
-                                          "`vlmgloc localize --save-particles`"),
+    particles: Path | None = typer.Option(
+        None, "--particles", help="particle recording from `vlmgloc localize --save-particles`"
+    ),
     out: Path = typer.Option(..., "--out", help="the animation: .gif or .mp4 (mp4 needs ffmpeg)"),
     fps: float = typer.Option(10.0, "--fps", help="animation frames per second"),
     stride: int = typer.Option(1, "--stride", help="draw every N-th frame"),
@@ -22,8 +23,11 @@ def replay(
     start: int = typer.Option(0, "--start", help="first frame to draw"),
     stop: int | None = typer.Option(None, "--stop", help="draw frames before this one"),
     width: int = typer.Option(960, "--width", help="animation width in pixels"),
-    config_file: Path | None = typer.Option(None, "--config", help="configuration the run used (default: "
-                                            "EST.config.yaml beside the estimate, else the domain preset)"),
+    config_file: Path | None = typer.Option(
+        None,
+        "--config",
+        help="configuration the run used (default: EST.config.yaml beside the estimate, else the domain preset)",
+    ),
 ) -> None:
     """Animate a run: map, particles, estimate vs ground truth and the last VLM description."""
     import numpy as np
@@ -54,11 +58,20 @@ def replay(
         builder = SemanticObservationBuilder(config, None, [], data.camera, data.domain)
         texts = [None if o is None else o.text for o in builder.build_observations(frames)]
     gt = np.array([f.gt if f.gt is not None else (np.nan, np.nan, np.nan) for f in frames], dtype=np.float64)
-    inputs = replay_inputs(data.map, np.array([f.t for f in frames]), gt, trajectory.t, trajectory.poses, texts,
-                           run, title=f"{data.name} / {sequence}",
-                           est_source=est)
-    result = render_replay(inputs, out, fps=fps, stride=stride, max_frames=max_frames, start=start, stop=stop,
-                           width_px=width)
+    inputs = replay_inputs(
+        data.map,
+        np.array([f.t for f in frames]),
+        gt,
+        trajectory.t,
+        trajectory.poses,
+        texts,
+        run,
+        title=f"{data.name} / {sequence}",
+        est_source=est,
+    )
+    result = render_replay(
+        inputs, out, fps=fps, stride=stride, max_frames=max_frames, start=start, stop=stop, width_px=width
+    )
     console.print(f"[green]replay[/] of {sequence}: {result.frames} frames at {fps:g} fps; wrote {result.path}")
 
 

@@ -17,21 +17,30 @@ __all__ = ["register"]
 
 def ros1(
     dataset: Path = typer.Option(..., "--dataset", help="dataset folder: its map, camera and semantic map"),
-    semantic_map_dir: Path | None = typer.Option(None, "--semantic-map", help="semantic map folder "
-                                                 "(default: DATASET/semantic_map)"),
-    params_file: Path | None = typer.Option(None, "--params", help="node parameters YAML (nav2_amcl names, "
-                                            "see docs/robot.md); ~private ROS parameters override it"),
+    semantic_map_dir: Path | None = typer.Option(
+        None, "--semantic-map", help="semantic map folder (default: DATASET/semantic_map)"
+    ),
+    params_file: Path | None = typer.Option(
+        None,
+        "--params",
+        help="node parameters YAML (nav2_amcl names, see docs/robot.md); ~private ROS parameters override it",
+    ),
     method: str = typer.Option("vlmgloc", "--method", help="vlmgloc, amcl or fcs"),
     vlm: str = typer.Option("replay", "--vlm", help="replay (the dataset's stored answers), openai, gemini, none"),
     model: str | None = typer.Option(None, "--model", help="VLM model name"),
     base_url: str | None = typer.Option(None, "--base-url", help="VLM endpoint (a local OpenAI-compatible server)"),
-    api_key_env: str | None = typer.Option(None, "--api-key-env", help="environment variable holding the key "
-                                           "for a --base-url server (a provider's own key goes only to that provider)"),
+    api_key_env: str | None = typer.Option(
+        None,
+        "--api-key-env",
+        help="environment variable holding the key "
+        "for a --base-url server (a provider's own key goes only to that provider)",
+    ),
     preset: str | None = typer.Option(None, "--preset", help="filter preset (default: the dataset's domain)"),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
     node_name: str = typer.Option("vlmgloc", "--name", help="ROS node name"),
-    foxglove: bool = typer.Option(False, "--foxglove", help="also serve the live view to Foxglove on "
-                                  "ws://127.0.0.1:PORT"),
+    foxglove: bool = typer.Option(
+        False, "--foxglove", help="also serve the live view to Foxglove on ws://127.0.0.1:PORT"
+    ),
     foxglove_port: int = typer.Option(8765, "--foxglove-port", help="port of the Foxglove live view"),
     record: Path | None = typer.Option(None, "--record", help="write the live view's channels to this MCAP"),
 ) -> None:
@@ -46,9 +55,19 @@ def ros1(
     views: list[ObserverGroup] = []
 
     def build(resolved: NodeParams) -> LiveSetup:
-        setup = build_live(dataset, resolved, semantic_map_dir, method=method, vlm=vlm, model=model,
-                           base_url=base_url, preset_name=preset, config_file=config_file, threaded=True,
-                           api_key_env=api_key_env)
+        setup = build_live(
+            dataset,
+            resolved,
+            semantic_map_dir,
+            method=method,
+            vlm=vlm,
+            model=model,
+            base_url=base_url,
+            preset_name=preset,
+            config_file=config_file,
+            threaded=True,
+            api_key_env=api_key_env,
+        )
         return _with_view(setup, views, foxglove, foxglove_port, record)
 
     try:
@@ -58,15 +77,23 @@ def ros1(
             view.close()
 
 
-def _with_view(setup: LiveSetup, views: list[ObserverGroup], foxglove: bool, port: int,
-               record: Path | None) -> LiveSetup:
+def _with_view(
+    setup: LiveSetup, views: list[ObserverGroup], foxglove: bool, port: int, record: Path | None
+) -> LiveSetup:
     """The setup with the Foxglove view attached (never paced: the data is live), or as it is."""
     from dataclasses import replace
 
     from vlmgloc.viz.observers import LivePoseFeed, run_observers
 
-    view = run_observers(setup.dataset.map, getattr(setup.semantic_map, "landmarks", None) or (), foxglove=foxglove,
-                         foxglove_port=port, foxglove_speed=0.0, record=record, say=print)
+    view = run_observers(
+        setup.dataset.map,
+        getattr(setup.semantic_map, "landmarks", None) or (),
+        foxglove=foxglove,
+        foxglove_port=port,
+        foxglove_speed=0.0,
+        record=record,
+        say=print,
+    )
     if not view:
         return setup
     views.append(view)

@@ -12,8 +12,11 @@ __all__ = ["register", "show_map"]
 def show_map(
     folder: Path = typer.Argument(..., help="a dataset folder (its semantic_map/ is shown) or a semantic map folder"),
     out: Path = typer.Option(..., "--out", help="the page to write (.html; opens in any browser, offline)"),
-    map_yaml: Path | None = typer.Option(None, "--map", help="occupancy map YAML (default: the dataset's map; needed "
-                                         "for a semantic map folder outside a dataset)"),
+    map_yaml: Path | None = typer.Option(
+        None,
+        "--map",
+        help="occupancy map YAML (default: the dataset's map; needed for a semantic map folder outside a dataset)",
+    ),
 ) -> None:
     """Occupancy map, every landmark and per-cell 'what is visible from here', in one HTML page."""
     from rich.console import Console
@@ -39,12 +42,15 @@ def show_map(
         data = Dataset.open(dataset_root)
         occupancy_map, title = data.map, data.name
     else:
-        raise VisualizationError("not a dataset folder and not inside one: pass the occupancy map with --map MAP.yaml",
-                                 path=folder)
+        raise VisualizationError(
+            "not a dataset folder and not inside one: pass the occupancy map with --map MAP.yaml", path=folder
+        )
     semantic_map = SemanticMap.load(map_folder)
     page = write_map_page(occupancy_map, semantic_map, out, title=title)
-    console.print(f"[green]show-map[/]: {len(semantic_map.landmarks)} landmarks, {semantic_map.grid.n_xy} grid points; "
-                  f"wrote {page} ({page.stat().st_size / 1e6:.1f} MB)")
+    console.print(
+        f"[green]show-map[/]: {len(semantic_map.landmarks)} landmarks, {semantic_map.grid.n_xy} grid points; "
+        f"wrote {page} ({page.stat().st_size / 1e6:.1f} MB)"
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -19,11 +19,16 @@ def simulate_command(
     seed: int = typer.Option(0, "--seed", help="random seed (same seed, same dataset)"),
     trajectories: int = typer.Option(20, "--trajectories", min=0, help="number of test trajectories"),
     months_later: bool = typer.Option(False, "--months-later", help="record the tests after a month-later change"),
-    kidnap: bool = typer.Option(False, "--kidnap", help="kidnapped-robot test trajectories: after 60-90 s the "
-                                "robot is carried >= 8 m away unseen by odometry, then drives 60 s more"),
+    kidnap: bool = typer.Option(
+        False,
+        "--kidnap",
+        help="kidnapped-robot test trajectories: after 60-90 s the "
+        "robot is carried >= 8 m away unseen by odometry, then drives 60 s more",
+    ),
     config: Path | None = typer.Option(None, "--config", help="YAML file of simulator settings to override"),
-    scale: int = typer.Option(1, "--scale", min=1,
-                              help="grocery: a store of K x K default blocks (area about K^2 x 325 m2)"),
+    scale: int = typer.Option(
+        1, "--scale", min=1, help="grocery: a store of K x K default blocks (area about K^2 x 325 m2)"
+    ),
     plot: bool = typer.Option(False, "--plot", help="also draw the world and trajectories to OUT/world.png"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
@@ -42,14 +47,24 @@ def simulate_command(
         cfg = cfg.model_copy(update={"grocery": scaled_grocery_config(cfg.grocery, scale)})
     console = Console()
     started = time.perf_counter()
-    dataset = simulate(domain, out, seed=seed, n_trajectories=trajectories, months_later=months_later, config=cfg,
-                       progress=not quiet, kidnap=kidnap)
+    dataset = simulate(
+        domain,
+        out,
+        seed=seed,
+        n_trajectories=trajectories,
+        months_later=months_later,
+        config=cfg,
+        progress=not quiet,
+        kidnap=kidnap,
+    )
     elapsed = time.perf_counter() - started
     size = sum(p.stat().st_size for p in Path(out).rglob("*") if p.is_file())
-    console.print(f"[green]wrote[/] {dataset.root} ({domain}, seed {seed}, "
-                  f"{len(dataset.test_names)} test trajectories{', month-later change' if months_later else ''}"
-                  f"{', kidnapped robot' if kidnap else ''}) "
-                  f"in {elapsed:.1f} s, {size / 1e6:.1f} MB")
+    console.print(
+        f"[green]wrote[/] {dataset.root} ({domain}, seed {seed}, "
+        f"{len(dataset.test_names)} test trajectories{', month-later change' if months_later else ''}"
+        f"{', kidnapped robot' if kidnap else ''}) "
+        f"in {elapsed:.1f} s, {size / 1e6:.1f} MB"
+    )
     if plot:
         picture = render_world(dataset, Path(out) / "world.png")
         console.print(f"[green]picture[/] {picture}")

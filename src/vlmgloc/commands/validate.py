@@ -21,14 +21,27 @@ def validate(
     report = validate_dataset(dataset, max_problems=max_problems)
     console = Console()
     if report.name is not None:
-        size = f"{report.map_size[0]}x{report.map_size[1]} cells @ {report.resolution} m" if report.map_size else "unreadable"
+        size = (
+            f"{report.map_size[0]}x{report.map_size[1]} cells @ {report.resolution} m"
+            if report.map_size
+            else "unreadable"
+        )
         console.print(f"[bold]{report.name}[/] ({report.domain}), map {size}")
     if report.sequences:
         table = Table("sequence", "kind", "frames", "skipped", "scan beams", "annotated", "gt", "images", "time span")
         for s in report.sequences:
             span = f"{s.t_start:.2f}-{s.t_end:.2f} s ({s.duration_s:.1f} s)" if s.t_start is not None else "-"
-            table.add_row(s.name, s.kind, str(s.frames), str(s.skipped), str(s.scan_beams or "-"),
-                          str(s.annotated), str(s.with_gt), str(s.images), span)
+            table.add_row(
+                s.name,
+                s.kind,
+                str(s.frames),
+                str(s.skipped),
+                str(s.scan_beams or "-"),
+                str(s.annotated),
+                str(s.with_gt),
+                str(s.images),
+                span,
+            )
         console.print(table)
     if report.ok:
         console.print("[green]dataset is valid[/]")

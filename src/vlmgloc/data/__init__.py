@@ -5,6 +5,17 @@ from vlmgloc.data.dataset import Dataset, DatasetWriter, Sequence, validate_data
 from vlmgloc.data.tum import Trajectory, read_tum, write_tum
 
 __all__ = [
-    "CameraModel", "DatasetInfo", "Frame", "Scan", "SequenceEvent", "Dataset", "DatasetWriter", "Sequence",
-    "validate_dataset", "write_frames", "Trajectory", "read_tum", "write_tum",
+    "CameraModel",
+    "DatasetInfo",
+    "Frame",
+    "Scan",
+    "SequenceEvent",
+    "Dataset",
+    "DatasetWriter",
+    "Sequence",
+    "validate_dataset",
+    "write_frames",
+    "Trajectory",
+    "read_tum",
+    "write_tum",
 ]

@@ -126,7 +126,9 @@ class CarmenReadReport:
         if self.angles_wrapped:
             out.append(f"{self.angles_wrapped} pose angle(s) outside (-pi, pi] wrapped")
         if self.beams:
-            out.append(f"{self.no_returns} of {self.beams} beams are no-returns ({100.0 * self.no_returns / self.beams:.1f} %)")
+            out.append(
+                f"{self.no_returns} of {self.beams} beams are no-returns ({100.0 * self.no_returns / self.beams:.1f} %)"
+            )
         out.append(f"clock: {self.clock}")
         return out
 
@@ -192,8 +194,13 @@ def motion_clock(poses: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.zeros(0)
     step = np.hypot(*np.diff(poses[:, :2], axis=0).T)
     turn = np.abs(angle_diff(poses[1:, 2], poses[:-1, 2]))
-    dt = np.maximum.reduce([step / MOTION_CLOCK_SPEED_MPS, turn / MOTION_CLOCK_TURN_RATE_RADPS,
-                            np.full(len(step), MOTION_CLOCK_MIN_STEP_S)])
+    dt = np.maximum.reduce(
+        [
+            step / MOTION_CLOCK_SPEED_MPS,
+            turn / MOTION_CLOCK_TURN_RATE_RADPS,
+            np.full(len(step), MOTION_CLOCK_MIN_STEP_S),
+        ]
+    )
     return np.concatenate([[0.0], np.cumsum(dt)])
 
 
@@ -211,8 +218,8 @@ def _parse_laser(fields: list[str]) -> tuple[NDArray[np.float64], list[float], f
         raise ValueError(f"implausible beam count {n}")
     if len(fields) < n + 9:
         raise ValueError(f"{len(fields)} fields, but {n} beams need at least {n + 9}")
-    ranges = np.asarray(fields[2:2 + n], dtype=np.float64)
-    tail = [float(v) for v in fields[2 + n:2 + n + 7]]
+    ranges = np.asarray(fields[2 : 2 + n], dtype=np.float64)
+    tail = [float(v) for v in fields[2 + n : 2 + n + 7]]
     if not all(math.isfinite(v) for v in tail) or not np.all(np.isfinite(ranges)):
         raise ValueError("NaN or infinite value")
     return ranges, tail[:6], tail[6]
@@ -301,16 +308,26 @@ def read_carmen_log(path: str | Path, clock: Clock = "auto", max_range_m: float 
         report.time_dropped = int(not_after.sum())
         if report.time_dropped:
             first = ", ".join(f"{path}:{n}" for n in lines[not_after][:MAX_REPORTED_PROBLEMS])
-            log.warning("%s: %d scan(s) with a duplicate or backwards timestamp dropped (first: %s)",
-                        path, report.time_dropped, first)
+            log.warning(
+                "%s: %d scan(s) with a duplicate or backwards timestamp dropped (first: %s)",
+                path,
+                report.time_dropped,
+                first,
+            )
         t, poses, odom, ranges, lines = t[keep], poses[keep], odom[keep], ranges[keep], lines[keep]
         offset = float(t[0])
         t = t - offset
         report.clock = "log"
     else:
-        log.warning("%s: %d of %d scan timestamps are not after their predecessor (printed with too few "
-                    "digits?); using a motion clock (%.1f m/s, %.1f rad/s) instead",
-                    path, int(not_after.sum()), len(t), MOTION_CLOCK_SPEED_MPS, MOTION_CLOCK_TURN_RATE_RADPS)
+        log.warning(
+            "%s: %d of %d scan timestamps are not after their predecessor (printed with too few "
+            "digits?); using a motion clock (%.1f m/s, %.1f rad/s) instead",
+            path,
+            int(not_after.sum()),
+            len(t),
+            MOTION_CLOCK_SPEED_MPS,
+            MOTION_CLOCK_TURN_RATE_RADPS,
+        )
         t = motion_clock(poses)
         offset = 0.0
         report.clock = "motion"
@@ -322,12 +339,25 @@ def read_carmen_log(path: str | Path, clock: Clock = "auto", max_range_m: float 
     if report.malformed:
         log.warning("%s: %d malformed line(s) skipped; first: %s", path, report.malformed, "; ".join(report.problems))
     angle_min, step = carmen_beam_angles(ranges.shape[1])
-    return CarmenLog(path=path, t=t, poses=poses, log_odom=odom, ranges=ranges, lines=lines,
-                     angle_min=angle_min, angle_increment=step, max_range_m=float(max_range_m),
-                     time_offset_s=offset, params=params, report=report)
+    return CarmenLog(
+        path=path,
+        t=t,
+        poses=poses,
+        log_odom=odom,
+        ranges=ranges,
+        lines=lines,
+        angle_min=angle_min,
+        angle_increment=step,
+        max_range_m=float(max_range_m),
+        time_offset_s=offset,
+        params=params,
+        report=report,
+    )
 
 
-def choose_chunks(t: NDArray[np.float64], n_chunks: int, length_s: float, rng: np.random.Generator) -> list[tuple[int, int]]:
+def choose_chunks(
+    t: NDArray[np.float64], n_chunks: int, length_s: float, rng: np.random.Generator
+) -> list[tuple[int, int]]:
     """``n_chunks`` index ranges ``[start, stop)`` of ``length_s`` seconds at random start times.
 
     Start times are drawn uniformly over the part of the log that leaves a whole chunk after them;
@@ -374,19 +404,21 @@ class CarmenImportSummary:
 def _frames(log_data: CarmenLog, odom: NDArray[np.float64], index: NDArray[np.int64]) -> list[dict[str, Any]]:
     frames = []
     for i in index:
-        frames.append({
-            "t": float(log_data.t[i]),
-            "odom": [float(v) for v in odom[i]],
-            "gt": [float(v) for v in log_data.poses[i]],
-            "scan": {
-                "angle_min": log_data.angle_min,
-                "angle_increment": log_data.angle_increment,
-                "range_min": 0.0,
-                "range_max": log_data.max_range_m,
-                "ranges": [None if not math.isfinite(r) else round(float(r), 4) for r in log_data.ranges[i]],
-            },
-            "source_line": int(log_data.lines[i]),
-        })
+        frames.append(
+            {
+                "t": float(log_data.t[i]),
+                "odom": [float(v) for v in odom[i]],
+                "gt": [float(v) for v in log_data.poses[i]],
+                "scan": {
+                    "angle_min": log_data.angle_min,
+                    "angle_increment": log_data.angle_increment,
+                    "range_min": 0.0,
+                    "range_max": log_data.max_range_m,
+                    "ranges": [None if not math.isfinite(r) else round(float(r), 4) for r in log_data.ranges[i]],
+                },
+                "source_line": int(log_data.lines[i]),
+            }
+        )
     return frames
 
 
@@ -445,8 +477,9 @@ def import_carmen(
         "chunk_length_s": chunk_length_s,
         "grid_mapping": {k: getattr(mapping, k) for k in mapping.__dataclass_fields__},
     }
-    writer = DatasetWriter(out, name or stem, "lab", CameraModel.model_validate(NOMINAL_CAMERA), occupancy,
-                           extra={"source": source})
+    writer = DatasetWriter(
+        out, name or stem, "lab", CameraModel.model_validate(NOMINAL_CAMERA), occupancy, extra={"source": source}
+    )
     writer.write_sequence("mapping", _frames(log_data, odom, kept), kind="mapping")
     chunks = []
     for number, (i, j) in enumerate(choose_chunks(log_data.t[kept], n_chunks, chunk_length_s, rng)):

@@ -16,8 +16,20 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator, mode
 
 from vlmgloc.categories import Domain
 
-__all__ = ["CameraModel", "SensorMount", "Extrinsics", "SequenceLists", "DatasetInfo", "SequenceEvent", "Scan",
-           "Frame", "Domain", "FORMAT_VERSION", "MAX_POSITION_M", "KNOWN_FRAME_KEYS"]
+__all__ = [
+    "CameraModel",
+    "SensorMount",
+    "Extrinsics",
+    "SequenceLists",
+    "DatasetInfo",
+    "SequenceEvent",
+    "Scan",
+    "Frame",
+    "Domain",
+    "FORMAT_VERSION",
+    "MAX_POSITION_M",
+    "KNOWN_FRAME_KEYS",
+]
 
 FORMAT_VERSION = 1
 """The newest ``dataset.yaml`` ``format_version`` this reader understands."""
@@ -162,10 +174,12 @@ class DatasetInfo(BaseModel):
     map: str = "map.yaml"
     format_version: int = FORMAT_VERSION
     source: dict[str, Any] | str | None = Field(
-        None, description="optional provenance (generator, version, seed, original files); reports quote it")
+        None, description="optional provenance (generator, version, seed, original files); reports quote it"
+    )
     extrinsics: Extrinsics | None = None
     events: dict[str, list[SequenceEvent]] = Field(
-        default_factory=dict, description="optional per-sequence events, e.g. {test_00: [{t: 75.0, kind: kidnap}]}")
+        default_factory=dict, description="optional per-sequence events, e.g. {test_00: [{t: 75.0, kind: kidnap}]}"
+    )
 
     @model_validator(mode="after")
     def _events_name_sequences(self) -> DatasetInfo:
@@ -181,8 +195,10 @@ class DatasetInfo(BaseModel):
         if isinstance(value, bool) or not isinstance(value, int):
             raise ValueError(f"format_version must be an integer, got {value!r}")
         if not 1 <= value <= FORMAT_VERSION:
-            raise ValueError(f"format_version {value} is not one this vlmgloc reads (1..{FORMAT_VERSION}): "
-                             "upgrade vlmgloc, or check the file")
+            raise ValueError(
+                f"format_version {value} is not one this vlmgloc reads (1..{FORMAT_VERSION}): "
+                "upgrade vlmgloc, or check the file"
+            )
         return value
 
 
@@ -220,9 +236,7 @@ class Scan(BaseModel):
         if self.angle_max is not None and self.angle_increment != 0.0:
             expected = int(round((self.angle_max - self.angle_min) / self.angle_increment)) + 1
             if expected != len(self.ranges):
-                raise ValueError(
-                    f"{len(self.ranges)} ranges, but angle_min/angle_max/angle_increment give {expected}"
-                )
+                raise ValueError(f"{len(self.ranges)} ranges, but angle_min/angle_max/angle_increment give {expected}")
         return self
 
     def ranges_array(self) -> NDArray[np.float64]:
@@ -263,8 +277,9 @@ def _short(value: Any, limit: int = 60) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-KNOWN_FRAME_KEYS = frozenset({"t", "odom", "gt", "scan", "image", "depth", "annotation", "extra_annotations",
-                              "vlm", "vlm_last_attempt"})
+KNOWN_FRAME_KEYS = frozenset(
+    {"t", "odom", "gt", "scan", "image", "depth", "annotation", "extra_annotations", "vlm", "vlm_last_attempt"}
+)
 """Frame keys the contract defines or vlmgloc writes (others are kept, and reported once per sequence)."""
 
 

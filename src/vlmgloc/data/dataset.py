@@ -164,15 +164,20 @@ class Sequence:
                 if not isinstance(data, dict):
                     yield number, None, f"a frame must be a JSON object, got {type(data).__name__}"
                     continue
-                if (_text_nesting(text) > MAX_NESTING
-                        and _nesting_exceeds([v for k, v in data.items() if k != "scan"], MAX_NESTING)):
+                if _text_nesting(text) > MAX_NESTING and _nesting_exceeds(
+                    [v for k, v in data.items() if k != "scan"], MAX_NESTING
+                ):
                     yield number, None, f"nested more than {MAX_NESTING} levels deep"
                     continue
                 unknown = set(data) - KNOWN_FRAME_KEYS - warned
                 if unknown:
                     warned |= unknown
-                    log.warning("%s:%d: unknown frame key(s) %s kept but not used (reported once per sequence)",
-                                self.frames_path, number, ", ".join(sorted(map(str, unknown))))
+                    log.warning(
+                        "%s:%d: unknown frame key(s) %s kept but not used (reported once per sequence)",
+                        self.frames_path,
+                        number,
+                        ", ".join(sorted(map(str, unknown))),
+                    )
                 try:
                     frame = Frame.model_validate(data)
                 except ValidationError as error:
@@ -190,8 +195,10 @@ class Sequence:
                     if n_ranges is None:
                         n_ranges = len(frame.scan.ranges)
                     elif len(frame.scan.ranges) != n_ranges:
-                        yield number, None, (
-                            f"scan has {len(frame.scan.ranges)} ranges but this sequence's scans have {n_ranges}"
+                        yield (
+                            number,
+                            None,
+                            (f"scan has {len(frame.scan.ranges)} ranges but this sequence's scans have {n_ranges}"),
                         )
                         continue
                 if last_t is not None and frame.t <= last_t:
@@ -251,8 +258,9 @@ class Dataset:
         unknown = sorted(str(k) for k in (info.model_extra or {}))
         unknown += sorted(f"camera.{k}" for k in (info.camera.model_extra or {}))
         if unknown:
-            log.warning("%s: unknown key(s) %s kept but not used (a typo, or a newer format?)", path,
-                        ", ".join(unknown))
+            log.warning(
+                "%s: unknown key(s) %s kept but not used (a typo, or a newer format?)", path, ", ".join(unknown)
+            )
         return cls(root, info)
 
     @property
@@ -313,10 +321,17 @@ class Dataset:
         resolved = path.resolve()
         root = self.root.resolve()
         sequences = root / "sequences"
-        if resolved == root or resolved in self.protected_paths() or sequences == resolved \
-                or sequences in resolved.parents:
-            raise DatasetError(f"{option} {path} would overwrite the dataset's own files; write outside "
-                               f"{DATASET_FILE}, the map and sequences/ (e.g. {self.root / 'runs'})", path=path)
+        if (
+            resolved == root
+            or resolved in self.protected_paths()
+            or sequences == resolved
+            or sequences in resolved.parents
+        ):
+            raise DatasetError(
+                f"{option} {path} would overwrite the dataset's own files; write outside "
+                f"{DATASET_FILE}, the map and sequences/ (e.g. {self.root / 'runs'})",
+                path=path,
+            )
         if not folder and path.is_dir():
             raise DatasetError(f"{option} is a folder; give a file name (e.g. {path / 'estimate.tum'})", path=path)
         if folder and path.exists() and not path.is_dir():
@@ -357,8 +372,15 @@ def write_frames(path: str | Path, frames: Iterable[Frame | dict[str, Any]]) -> 
 class DatasetWriter:
     """Create a dataset folder: the map, sequences, then ``dataset.yaml`` listing them."""
 
-    def __init__(self, root: str | Path, name: str, domain: str, camera: CameraModel | dict[str, Any],
-                 occupancy_map: OccupancyMap, extra: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        root: str | Path,
+        name: str,
+        domain: str,
+        camera: CameraModel | dict[str, Any],
+        occupancy_map: OccupancyMap,
+        extra: dict[str, Any] | None = None,
+    ):
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.name = name
@@ -370,8 +392,13 @@ class DatasetWriter:
         self.events: dict[str, list[SequenceEvent]] = {}
         save_map(occupancy_map, self.root / "map.yaml")
 
-    def write_sequence(self, name: str, frames: Iterable[Frame | dict[str, Any]], kind: str = "test",
-                       events: Iterable[SequenceEvent | dict[str, Any]] = ()) -> Path:
+    def write_sequence(
+        self,
+        name: str,
+        frames: Iterable[Frame | dict[str, Any]],
+        kind: str = "test",
+        events: Iterable[SequenceEvent | dict[str, Any]] = (),
+    ) -> Path:
         """Write ``sequences/NAME/frames.jsonl`` and register it as a ``mapping`` or ``test`` sequence
         (with its ``events``, e.g. ``[{"t": 75.0, "kind": "kidnap"}]``, listed in ``dataset.yaml``)."""
         if kind not in ("mapping", "test"):
@@ -391,8 +418,12 @@ class DatasetWriter:
     def close(self) -> Dataset:
         """Write ``dataset.yaml`` and return the opened dataset."""
         info = DatasetInfo(
-            name=self.name, domain=self.domain, camera=self.camera,
-            sequences={"mapping": self.mapping, "test": self.test}, map="map.yaml", events=self.events,
+            name=self.name,
+            domain=self.domain,
+            camera=self.camera,
+            sequences={"mapping": self.mapping, "test": self.test},
+            map="map.yaml",
+            events=self.events,
             **self.extra,
         )
         write_dataset_info(self.root, info)

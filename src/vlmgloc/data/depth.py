@@ -40,15 +40,19 @@ def open_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> Iterator
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our own limit applies
             image = Image.open(path)
     except Image.DecompressionBombError:  # PIL's own limit is above ours: this image is over ours too
-        raise DatasetError(f"image is more than the {max_pixels:,} pixels accepted (data.depth.MAX_IMAGE_PIXELS)",
-                           path=path) from None
+        raise DatasetError(
+            f"image is more than the {max_pixels:,} pixels accepted (data.depth.MAX_IMAGE_PIXELS)", path=path
+        ) from None
     except (UnidentifiedImageError, OSError, ValueError) as error:
         raise DatasetError(f"cannot read image: {error}", path=path) from None
     with image:
         width, height = image.size
         if width * height > max_pixels:
-            raise DatasetError(f"image is {width} x {height} pixels, more than the {max_pixels:,} pixels accepted "
-                               "(data.depth.MAX_IMAGE_PIXELS)", path=path)
+            raise DatasetError(
+                f"image is {width} x {height} pixels, more than the {max_pixels:,} pixels accepted "
+                "(data.depth.MAX_IMAGE_PIXELS)",
+                path=path,
+            )
         yield image
 
 
@@ -66,8 +70,11 @@ def load_depth_image(path: str | Path, depth_scale_m: float = MILLIMETRES) -> ND
         if path.suffix.lower() == ".npy":
             mapped = np.load(path, allow_pickle=False, mmap_mode="r")
             if mapped.size > MAX_IMAGE_PIXELS:
-                raise DatasetError(f"depth array has {mapped.size:,} values, more than the {MAX_IMAGE_PIXELS:,} "
-                                   "accepted (data.depth.MAX_IMAGE_PIXELS)", path=path)
+                raise DatasetError(
+                    f"depth array has {mapped.size:,} values, more than the {MAX_IMAGE_PIXELS:,} "
+                    "accepted (data.depth.MAX_IMAGE_PIXELS)",
+                    path=path,
+                )
             raw = np.array(mapped)
         else:
             with open_image(path) as image:

@@ -86,8 +86,13 @@ def depth_to_scan(
     along, left = c * dx + s * dy, -s * dx + c * dy
     planar = np.hypot(along, left)
     bearing = np.arctan2(left, along)
-    keep = ((base[2] >= config.min_height_m) & (base[2] <= config.max_height_m) & (planar >= config.range_min_m)
-            & (planar < config.range_max_m) & (np.abs(bearing) < half_fov))
+    keep = (
+        (base[2] >= config.min_height_m)
+        & (base[2] <= config.max_height_m)
+        & (planar >= config.range_min_m)
+        & (planar < config.range_max_m)
+        & (np.abs(bearing) < half_fov)
+    )
     bins = np.clip(np.floor((bearing[keep] + half_fov) / step).astype(np.int64), 0, beams - 1)
     nearest = np.full(beams, np.inf)
     np.minimum.at(nearest, bins, planar[keep])

@@ -69,7 +69,9 @@ def read_tum(path: str | Path) -> Trajectory:
         if norm < 1e-9:
             raise TrajectoryError("zero quaternion", path=path, line=number)
         if times and values[0] <= times[-1]:
-            raise TrajectoryError(f"timestamp {values[0]} is not after the previous {times[-1]}", path=path, line=number)
+            raise TrajectoryError(
+                f"timestamp {values[0]} is not after the previous {times[-1]}", path=path, line=number
+            )
         times.append(values[0])
         rows.append(values[1:8])
     data = np.asarray(rows, dtype=np.float64).reshape(-1, 7)

@@ -60,16 +60,48 @@ class Ablation:
 ABLATIONS: dict[str, Ablation] = {
     a.name: a
     for a in (
-        Ablation("retained-blurry", "Retained blurry crops (quality filtering off)",
-                 {"perception": {"drop_blurry": False}}, BASELINE, domain="grocery", paper_relative_change=-0.29),
-        Ablation("no-perm-tags", "Removed permanence tags (permanence reasoning off)",
-                 {"perception": {"include_perm_tags": False}}, BASELINE, domain="lab", paper_relative_change=-0.08),
-        Ablation("frozen-minilm", "Frozen MiniLM vs LoRA with augmentation", {"encoder": {"adapter": None}},
-                 "lora", domain="lab", partner="lora", needs_adapter=True, paper_relative_change=-0.1875),
-        Ablation("lora", "LoRA adapter with augmentation", {}, None, domain="lab", partner="frozen-minilm",
-                 needs_adapter=True),
-        Ablation("recovery-on", "Recovery on vs off (beyond the paper)", {"recovery": {"enabled": True}},
-                 "recovery-off", partner="recovery-off"),
+        Ablation(
+            "retained-blurry",
+            "Retained blurry crops (quality filtering off)",
+            {"perception": {"drop_blurry": False}},
+            BASELINE,
+            domain="grocery",
+            paper_relative_change=-0.29,
+        ),
+        Ablation(
+            "no-perm-tags",
+            "Removed permanence tags (permanence reasoning off)",
+            {"perception": {"include_perm_tags": False}},
+            BASELINE,
+            domain="lab",
+            paper_relative_change=-0.08,
+        ),
+        Ablation(
+            "frozen-minilm",
+            "Frozen MiniLM vs LoRA with augmentation",
+            {"encoder": {"adapter": None}},
+            "lora",
+            domain="lab",
+            partner="lora",
+            needs_adapter=True,
+            paper_relative_change=-0.1875,
+        ),
+        Ablation(
+            "lora",
+            "LoRA adapter with augmentation",
+            {},
+            None,
+            domain="lab",
+            partner="frozen-minilm",
+            needs_adapter=True,
+        ),
+        Ablation(
+            "recovery-on",
+            "Recovery on vs off (beyond the paper)",
+            {"recovery": {"enabled": True}},
+            "recovery-off",
+            partner="recovery-off",
+        ),
         Ablation("recovery-off", "Recovery off", {"recovery": {"enabled": False}}, None, partner="recovery-on"),
     )
 }
@@ -106,9 +138,7 @@ class VariantPlan:
         return self.aliases.get(variant, variant)
 
 
-def resolve_ablations(
-    names: list[str], baseline: Config, domain: str, adapter: str | None = None
-) -> VariantPlan:
+def resolve_ablations(names: list[str], baseline: Config, domain: str, adapter: str | None = None) -> VariantPlan:
     """Turn ablation names into configs: add pair partners, skip (with a logged note) what cannot run.
 
     Variants whose resolved config equals another one's are aliases: they reuse its runs.

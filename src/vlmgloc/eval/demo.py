@@ -24,8 +24,16 @@ from vlmgloc.eval.experiment import METHODS, EvaluationRequest, EvaluationResult
 from vlmgloc.eval.runner import atomic_write_text
 from vlmgloc.viz.demo_replay import write_demo_replay
 
-__all__ = ["DemoSettings", "DemoResult", "DOMAINS", "full_settings", "quick_settings", "run_demo", "simulate_once",
-           "adapter_once"]
+__all__ = [
+    "DemoSettings",
+    "DemoResult",
+    "DOMAINS",
+    "full_settings",
+    "quick_settings",
+    "run_demo",
+    "simulate_once",
+    "adapter_once",
+]
 
 log = logging.getLogger(__name__)
 
@@ -73,8 +81,13 @@ def simulate_once(domain: str, folder: Path, trajectories: int, kidnap: bool = F
     from vlmgloc.sim import simulate
 
     seed, months_later = _SIM_SEEDS[domain], domain == Domain.LAB
-    settings = {"domain": domain, "seed": seed, "n_trajectories": trajectories, "months_later": months_later,
-                "kidnap": kidnap}
+    settings = {
+        "domain": domain,
+        "seed": seed,
+        "n_trajectories": trajectories,
+        "months_later": months_later,
+        "kidnap": kidnap,
+    }
     marker = folder / "demo-simulation.json"
     if marker.is_file() and (folder / "dataset.yaml").is_file():
         try:
@@ -117,8 +130,9 @@ def adapter_once(dataset: Path, folder: Path, progress: bool = True) -> Path:
     return folder
 
 
-def run_demo(out_dir: str | Path, settings: DemoSettings, workers: int | None = None,
-             progress: bool = True) -> DemoResult:
+def run_demo(
+    out_dir: str | Path, settings: DemoSettings, workers: int | None = None, progress: bool = True
+) -> DemoResult:
     """Simulate, map and evaluate each domain into ``out_dir/<domain>`` (and its kidnapped-robot set into
     ``out_dir/<domain>-kidnap``); write ``out_dir/summary.md``."""
     from vlmgloc.eval.report import render_report
@@ -138,21 +152,36 @@ def run_demo(out_dir: str | Path, settings: DemoSettings, workers: int | None = 
             kidnap_set = simulate_once(domain, out / "datasets" / f"{domain}-kidnap", simulated, kidnap=True)
             sets.append((f"{domain}-kidnap", kidnap_set, ()))
         for name, folder, ablations in sets:
-            result.evaluations[name] = evaluate(EvaluationRequest(
-                dataset=folder, out_dir=out / name, methods=settings.methods, runs=settings.runs,
-                trajectories=settings.trajectories, ablations=ablations, paper_adapter=adapter, workers=workers,
-                progress=progress))
+            result.evaluations[name] = evaluate(
+                EvaluationRequest(
+                    dataset=folder,
+                    out_dir=out / name,
+                    methods=settings.methods,
+                    runs=settings.runs,
+                    trajectories=settings.trajectories,
+                    ablations=ablations,
+                    paper_adapter=adapter,
+                    workers=workers,
+                    progress=progress,
+                )
+            )
         if "vlmgloc" in settings.methods and importlib.util.find_spec("matplotlib") is not None:  # viz extra
             write_demo_replay(dataset, out / domain, out / f"replay-{domain}.gif")
     result.seconds = time.perf_counter() - started
-    sections = ["# vlmgloc demo", "",
-                "Numbers measured on the simulator's grocery and lab worlds (lab: month-later change on), "
-                "not on the paper's real store and lab.", "",
-                f"Total wall time: {result.seconds:.0f} s ({settings.trajectories} trajectories x {settings.runs} "
-                "seeds per world).", ""]
+    sections = [
+        "# vlmgloc demo",
+        "",
+        "Numbers measured on the simulator's grocery and lab worlds (lab: month-later change on), "
+        "not on the paper's real store and lab.",
+        "",
+        f"Total wall time: {result.seconds:.0f} s ({settings.trajectories} trajectories x {settings.runs} "
+        "seeds per world).",
+        "",
+    ]
     for domain, evaluation in result.evaluations.items():
-        body = render_report(evaluation.results, {t: f"{domain}/{p.relative_to(out / domain)}"
-                                                  for t, p in evaluation.plots.items()})
+        body = render_report(
+            evaluation.results, {t: f"{domain}/{p.relative_to(out / domain)}" for t, p in evaluation.plots.items()}
+        )
         sections += [re.sub(r"^(#+) ", r"#\1 ", body, flags=re.MULTILINE), ""]
     result.summary_path = atomic_write_text(out / "summary.md", "\n".join(sections))
     return result

@@ -199,8 +199,18 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
         semantic_map = state.semantic_map(variant.map_folder)
         observations = state.observations(variant.observations[spec.sequence])
     out = estimate_path(Path(context.out_dir), spec.method, spec.variant, spec.sequence, spec.seed)
-    result = pipeline.run(state.dataset, spec.sequence, spec.method, config, seed=spec.seed, out=out,
-                          save_config=False, frames=frames, semantic_map=semantic_map, observations=observations)
+    result = pipeline.run(
+        state.dataset,
+        spec.sequence,
+        spec.method,
+        config,
+        seed=spec.seed,
+        out=out,
+        save_config=False,
+        frames=frames,
+        semantic_map=semantic_map,
+        observations=observations,
+    )
     run = result.run
     estimates = run.estimates
     metrics = trajectory_metrics(estimates, gt, t)
@@ -210,8 +220,11 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
         "metrics": metrics.to_dict(),
         "kidnap": kidnap,
         "sweep": threshold_sweep(estimates, gt, t),
-        "timing": {"steps": len(frames), "step_s": run.step_s,
-                   "semantic_steps": sum(o is not None for o in observations)},
+        "timing": {
+            "steps": len(frames),
+            "step_s": run.step_s,
+            "semantic_steps": sum(o is not None for o in observations),
+        },
         "estimate": str(out.relative_to(context.out_dir)),
     }
 
@@ -220,8 +233,12 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
 def _resolve_config(request: EvaluationRequest, dataset: Dataset) -> Config:
     if request.config is not None:
         if request.config.domain != dataset.domain:
-            log.warning("config preset '%s' is for the %s domain but the dataset is %s", request.config.preset,
-                        request.config.domain, dataset.domain)
+            log.warning(
+                "config preset '%s' is for the %s domain but the dataset is %s",
+                request.config.preset,
+                request.config.domain,
+                dataset.domain,
+            )
         return request.config
     return load_config(dataset.domain)
 
@@ -271,8 +288,12 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     encoders = Encoders()
     maps = Maps(dataset, out_dir, encoders, request.progress, request.semantic_map)
     if "fcs" in methods and request.tune_fcs:
-        baseline = tuned_fcs(dataset, baseline, maps.folder(BASELINE, baseline),
-                              config_hash(maps.key(baseline), baseline.fcs.model_dump(mode="json")))
+        baseline = tuned_fcs(
+            dataset,
+            baseline,
+            maps.folder(BASELINE, baseline),
+            config_hash(maps.key(baseline), baseline.fcs.model_dump(mode="json")),
+        )
     save_config(baseline, out_dir / "config.yaml")
     plan = resolve_ablations(list(request.ablations), baseline, dataset.domain, adapter=request.adapter)
     paper_config = _paper_config(request, baseline, dataset.domain) if "vlmgloc" in methods else None
@@ -303,25 +324,46 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
             map_folder = maps.folder(variant, config)
             class_names, dim = map_vocabulary(map_folder)
             for sequence in sequences:
-                obs_key = config_hash(config.perception.model_dump(mode="json"), encoder_id, sequence_hash[sequence],
-                                      config.semantic.semantic_interval,
-                                      dataset.domain, dataset.camera.model_dump(mode="json"))
+                obs_key = config_hash(
+                    config.perception.model_dump(mode="json"),
+                    encoder_id,
+                    sequence_hash[sequence],
+                    config.semantic.semantic_interval,
+                    dataset.domain,
+                    dataset.camera.model_dump(mode="json"),
+                )
                 path = out_dir / "cache" / f"observations-{sequence}-{obs_key}.npz"
                 prepare_observations(dataset, sequence, config, class_names, dim, obs_key, path, encoders)
                 observation_paths[sequence] = str(path)
-        variant_contexts[variant] = _VariantContext(config.to_dict(), None if map_folder is None else str(map_folder),
-                                                    observation_paths)
-        variant_keys[variant] = config_hash(result_settings(config), encoder_id, maps.occupancy_hash,
-                                            maps.mapping_hash)
+        variant_contexts[variant] = _VariantContext(
+            config.to_dict(), None if map_folder is None else str(map_folder), observation_paths
+        )
+        variant_keys[variant] = config_hash(result_settings(config), encoder_id, maps.occupancy_hash, maps.mapping_hash)
 
-    context = _Context(key=config_hash(str(dataset.root), variant_keys), dataset_root=str(dataset.root),
-                       out_dir=str(out_dir), variants=variant_contexts)
-    specs = [RunSpec(method, variant, sequence, seed, config_hash(variant_keys[variant], method, sequence_hash[sequence]))
-             for variant, variant_methods in runs_of.items() for method in variant_methods
-             for sequence in sequences for seed in seeds]
+    context = _Context(
+        key=config_hash(str(dataset.root), variant_keys),
+        dataset_root=str(dataset.root),
+        out_dir=str(out_dir),
+        variants=variant_contexts,
+    )
+    specs = [
+        RunSpec(method, variant, sequence, seed, config_hash(variant_keys[variant], method, sequence_hash[sequence]))
+        for variant, variant_methods in runs_of.items()
+        for method in variant_methods
+        for sequence in sequences
+        for seed in seeds
+    ]
     store = RunStore(out_dir)
-    failures = execute_runs(specs, run_task, context, store, executor=request.executor, workers=request.workers,
-                            progress=request.progress, description=f"{dataset.name}: localization runs")
+    failures = execute_runs(
+        specs,
+        run_task,
+        context,
+        store,
+        executor=request.executor,
+        workers=request.workers,
+        progress=request.progress,
+        description=f"{dataset.name}: localization runs",
+    )
     failed = {f.spec for f in failures}
     records = []
     for spec in specs:
@@ -332,30 +374,58 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
         rows += [method, PAPER_METHOD] if method == Method.VLMGLOC and paper_config is not None else [method]
     wall_s = time.perf_counter() - wall_started
     results = build_results(
-        dataset={"name": dataset.name, "domain": dataset.domain, "root": str(dataset.root),
-                 "test_sequences": sequences, "source": dataset.info.source},
+        dataset={
+            "name": dataset.name,
+            "domain": dataset.domain,
+            "root": str(dataset.root),
+            "test_sequences": sequences,
+            "source": dataset.info.source,
+        },
         config=baseline.to_dict(),
-        protocol={"seeds": seeds, "trajectories": len(sequences), "translation_threshold_m": TRANSLATION_THRESHOLD_M,
-                  "rotation_threshold_rad": ROTATION_THRESHOLD_RAD, "cutoff_fraction": CUTOFF_FRACTION,
-                  "cutoff_by": "time"},
-        records=records, methods=rows, ablations=plan.ablations, skipped_ablations=plan.skipped,
+        protocol={
+            "seeds": seeds,
+            "trajectories": len(sequences),
+            "translation_threshold_m": TRANSLATION_THRESHOLD_M,
+            "rotation_threshold_rad": ROTATION_THRESHOLD_RAD,
+            "cutoff_fraction": CUTOFF_FRACTION,
+            "cutoff_by": "time",
+        },
+        records=records,
+        methods=rows,
+        ablations=plan.ablations,
+        skipped_ablations=plan.skipped,
         aliases=plan.aliases,
-        runtime_extra={"workers": request.workers or default_workers(), "executor": request.executor,
-                       "wall_s": wall_s, "failed_runs": len(failures)},
+        runtime_extra={
+            "workers": request.workers or default_workers(),
+            "executor": request.executor,
+            "wall_s": wall_s,
+            "failed_runs": len(failures),
+        },
     )
     results_path = write_results(out_dir / "results.json", results)
     plots: dict[str, Path] = {}
     if request.plots:
         base_variant = variant_contexts.get(BASELINE)
-        plots = evaluation_plots(dataset, out_dir, records, rows, sequences, seeds,
-                                 None if base_variant is None else base_variant.map_folder,
-                                 {} if base_variant is None else base_variant.observations)
+        plots = evaluation_plots(
+            dataset,
+            out_dir,
+            records,
+            rows,
+            sequences,
+            seeds,
+            None if base_variant is None else base_variant.map_folder,
+            {} if base_variant is None else base_variant.observations,
+        )
     report = render_report(results, {title: str(p.relative_to(out_dir)) for title, p in plots.items()})
     report_path = out_dir / "report.md"
     report_path.write_text(report)
     if failures:
-        log.error("%d run(s) failed; rerun the same command to retry them. First: %s: %s", len(failures),
-                  failures[0].spec.run_id, failures[0].message)
+        log.error(
+            "%d run(s) failed; rerun the same command to retry them. First: %s: %s",
+            len(failures),
+            failures[0].spec.run_id,
+            failures[0].message,
+        )
     return EvaluationResult(results, results_path, report_path, plots, len(failures))
 
 

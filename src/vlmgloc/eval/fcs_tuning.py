@@ -25,8 +25,9 @@ if TYPE_CHECKING:
 __all__ = ["fcs_queries_from_frames", "tune_fcs_on_mapping"]
 
 
-def fcs_queries_from_frames(builder: SemanticObservationBuilder, frames: Sequence[Frame],
-                            max_queries: int = 200) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def fcs_queries_from_frames(
+    builder: SemanticObservationBuilder, frames: Sequence[Frame], max_queries: int = 200
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(Q, C, 3) class vectors and (Q, 3) gt poses of annotated frames with ground truth (evenly
     thinned to ``max_queries``): the tuning data for :func:`vlmgloc.filter.fcs.tune_fcs_parameters`."""
     vectors, truths = [], []
@@ -45,8 +46,9 @@ def fcs_queries_from_frames(builder: SemanticObservationBuilder, frames: Sequenc
     return np.asarray(vectors, dtype=np.float64).reshape(-1, c, 3), np.asarray(truths, dtype=np.float64).reshape(-1, 3)
 
 
-def tune_fcs_on_mapping(dataset: Dataset, semantic_map: SemanticMap, config: Config, rng: np.random.Generator,
-                        max_queries: int = 200) -> FcsTuning:
+def tune_fcs_on_mapping(
+    dataset: Dataset, semantic_map: SemanticMap, config: Config, rng: np.random.Generator, max_queries: int = 200
+) -> FcsTuning:
     """Tune FCS-MCL on the dataset's mapping sequences (never its test trajectories).
 
     Returns a :class:`vlmgloc.filter.fcs.FcsTuning`; ``.best`` goes into ``config.fcs``.
@@ -57,6 +59,7 @@ def tune_fcs_on_mapping(dataset: Dataset, semantic_map: SemanticMap, config: Con
     frames = [frame for sequence in dataset.mapping_sequences() for frame in sequence.frames()]
     queries, truths = fcs_queries_from_frames(builder, frames, max_queries)
     if len(queries) == 0:
-        raise LocalizationError("the mapping sequences have no annotated frames with gt to tune FCS-MCL on",
-                                path=dataset.root)
+        raise LocalizationError(
+            "the mapping sequences have no annotated frames with gt to tune FCS-MCL on", path=dataset.root
+        )
     return tune_fcs_parameters(semantic_map, queries, truths, rng, base=config.fcs)

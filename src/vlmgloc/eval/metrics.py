@@ -74,7 +74,9 @@ def _poses(values: ArrayLike, name: str) -> FloatArray:
     return poses
 
 
-def _check_inputs(est: ArrayLike, gt: ArrayLike, t: ArrayLike | None) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+def _check_inputs(
+    est: ArrayLike, gt: ArrayLike, t: ArrayLike | None
+) -> tuple[FloatArray, FloatArray, FloatArray | None]:
     est_a = _poses(est, "estimate")
     gt_a = _poses(gt, "ground truth")
     if len(est_a) != len(gt_a):
@@ -423,9 +425,7 @@ def aggregate_sweep(sweeps: Sequence[dict[str, dict[str, dict[str, bool]]]]) -> 
     for mode, cells in sweeps[0].items():
         out[mode] = {}
         for threshold, keys in cells.items():
-            out[mode][threshold] = {
-                key: float(np.mean([s[mode][threshold][key] for s in sweeps])) for key in keys
-            }
+            out[mode][threshold] = {key: float(np.mean([s[mode][threshold][key] for s in sweeps])) for key in keys}
     return out
 
 

@@ -48,8 +48,9 @@ class ObservationTable:
     has_class_vector: NDArray[np.bool_]
 
     @classmethod
-    def from_observations(cls, observations: Sequence[SemanticObservation | None], stamps: Sequence[float],
-                          dim: int, n_classes: int) -> ObservationTable:
+    def from_observations(
+        cls, observations: Sequence[SemanticObservation | None], stamps: Sequence[float], dim: int, n_classes: int
+    ) -> ObservationTable:
         n = len(observations)
         table = cls(
             present=np.array([o is not None for o in observations], dtype=bool),
@@ -81,7 +82,9 @@ class ObservationTable:
         return SemanticObservation(
             embedding=self.embeddings[i] if self.has_embedding[i] else None,
             class_vector=self.class_vectors[i] if self.has_class_vector[i] else None,
-            text=self.texts[i], stamp=float(self.stamps[i]))
+            text=self.texts[i],
+            stamp=float(self.stamps[i]),
+        )
 
     def observations(self) -> list[SemanticObservation | None]:
         return [self.observation(i) for i in range(len(self))]
@@ -91,10 +94,18 @@ class ObservationTable:
         path.parent.mkdir(parents=True, exist_ok=True)
         data, offsets = pack_strings(self.texts)
         tmp = path.with_name(f".{path.name}.tmp.npz")
-        np.savez_compressed(tmp, meta=np.frombuffer(json.dumps({"format": _FORMAT, "key": key}).encode(), dtype=np.uint8),
-                            present=self.present, stamps=self.stamps, texts_utf8=data, text_offsets=offsets,
-                            embeddings=self.embeddings, has_embedding=self.has_embedding,
-                            class_vectors=self.class_vectors, has_class_vector=self.has_class_vector)
+        np.savez_compressed(
+            tmp,
+            meta=np.frombuffer(json.dumps({"format": _FORMAT, "key": key}).encode(), dtype=np.uint8),
+            present=self.present,
+            stamps=self.stamps,
+            texts_utf8=data,
+            text_offsets=offsets,
+            embeddings=self.embeddings,
+            has_embedding=self.has_embedding,
+            class_vectors=self.class_vectors,
+            has_class_vector=self.has_class_vector,
+        )
         tmp.replace(path)
         return path
 
@@ -110,10 +121,15 @@ class ObservationTable:
             raise VlmGlocError(f"unreadable observation cache ({error}); delete it to rebuild", path=path) from None
         if meta.get("format") != _FORMAT or (key is not None and meta.get("key") != key):
             raise VlmGlocError("observation cache was made for other inputs; delete it to rebuild", path=path)
-        return cls(present=arrays["present"], stamps=arrays["stamps"],
-                   texts=unpack_strings(arrays["texts_utf8"], arrays["text_offsets"]), embeddings=arrays["embeddings"],
-                   has_embedding=arrays["has_embedding"], class_vectors=arrays["class_vectors"],
-                   has_class_vector=arrays["has_class_vector"])
+        return cls(
+            present=arrays["present"],
+            stamps=arrays["stamps"],
+            texts=unpack_strings(arrays["texts_utf8"], arrays["text_offsets"]),
+            embeddings=arrays["embeddings"],
+            has_embedding=arrays["has_embedding"],
+            class_vectors=arrays["class_vectors"],
+            has_class_vector=arrays["has_class_vector"],
+        )
 
     @staticmethod
     def key_of(path: str | Path) -> str | None:
@@ -123,4 +139,3 @@ class ObservationTable:
                 return json.loads(npz["meta"].tobytes().decode()).get("key")
         except (OSError, ValueError, KeyError):
             return None
-

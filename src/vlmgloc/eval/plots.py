@@ -88,14 +88,17 @@ def _draw_map(ax: Any, occupancy_map: OccupancyMap) -> None:
     image[occupancy_map.occupied_mask] = 0.15
     ox, oy, _ = occupancy_map.origin
     w, h = occupancy_map.size_m
-    ax.imshow(image, origin="lower", cmap="gray", vmin=0.0, vmax=1.0, extent=(ox, ox + w, oy, oy + h),
-              interpolation="nearest")
+    ax.imshow(
+        image, origin="lower", cmap="gray", vmin=0.0, vmax=1.0, extent=(ox, ox + w, oy, oy + h), interpolation="nearest"
+    )
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
 
 
-def max_over_headings(poses: NDArray[np.float64], scores: NDArray[np.floating]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def max_over_headings(
+    poses: NDArray[np.float64], scores: NDArray[np.floating]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Collapse per-(x, y, heading) scores to the best heading at each (x, y): ``(xy (P, 2), score (P,))``."""
     xy = np.round(np.asarray(poses)[:, :2], 6)
     unique, inverse = np.unique(xy, axis=0, return_inverse=True)
@@ -118,12 +121,25 @@ def _cell_marker_size(ax: Any, xy: NDArray[np.float64]) -> float:
 
 
 def _arrows(ax: Any, poses: NDArray[np.float64], color: str, length: float, **kwargs: Any) -> None:
-    ax.quiver(poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]), color=color, angles="xy",
-              scale_units="xy", scale=1.0 / length, width=0.006, **kwargs)
+    ax.quiver(
+        poses[:, 0],
+        poses[:, 1],
+        np.cos(poses[:, 2]),
+        np.sin(poses[:, 2]),
+        color=color,
+        angles="xy",
+        scale_units="xy",
+        scale=1.0 / length,
+        width=0.006,
+        **kwargs,
+    )
 
 
 def plot_proposals(
-    occupancy_map: OccupancyMap, semantic_map: RetrievalMap, frames: Sequence[ProposalFrame], path: str | Path,
+    occupancy_map: OccupancyMap,
+    semantic_map: RetrievalMap,
+    frames: Sequence[ProposalFrame],
+    path: str | Path,
     k: int = 10,
 ) -> Path:
     """Figure 4: per frame, the description (left) and the map with heatmap, top-k and ground truth (right)."""
@@ -133,34 +149,58 @@ def plot_proposals(
     w, h = occupancy_map.size_m
     map_width = 6.0
     map_height = max(2.5, map_width * h / max(w, 1e-9))
-    fig, axes = plt.subplots(rows, 2, figsize=(map_width + 3.5, map_height * rows + 0.4), squeeze=False,
-                             gridspec_kw={"width_ratios": [3.5, map_width]})
+    fig, axes = plt.subplots(
+        rows,
+        2,
+        figsize=(map_width + 3.5, map_height * rows + 0.4),
+        squeeze=False,
+        gridspec_kw={"width_ratios": [3.5, map_width]},
+    )
     poses = np.asarray(semantic_map.poses)
     for row, frame in zip(axes, frames):
         text_ax, map_ax = row
         text_ax.axis("off")
         wrapped = "\n".join(textwrap.wrap(frame.text or "(nothing visible)", width=44)[:34])
-        text_ax.text(0.0, 1.0, f"{frame.title}\n\n{wrapped}", va="top", ha="left", family="monospace", fontsize=7,
-                     transform=text_ax.transAxes)
+        text_ax.text(
+            0.0,
+            1.0,
+            f"{frame.title}\n\n{wrapped}",
+            va="top",
+            ha="left",
+            family="monospace",
+            fontsize=7,
+            transform=text_ax.transAxes,
+        )
         _draw_map(map_ax, occupancy_map)
         scores = np.asarray(semantic_map.scores(frame.embedding), dtype=np.float64)
         xy, best = max_over_headings(poses, scores)
         low = float(np.percentile(best, 5)) if len(best) else 0.0  # contrast: most cells share a baseline score
-        heat = map_ax.scatter(xy[:, 0], xy[:, 1], c=best, cmap="viridis", marker="s",
-                              s=_cell_marker_size(map_ax, xy), linewidths=0, alpha=0.85, vmin=low,
-                              vmax=max(float(best.max()), low + 1e-6))
+        heat = map_ax.scatter(
+            xy[:, 0],
+            xy[:, 1],
+            c=best,
+            cmap="viridis",
+            marker="s",
+            s=_cell_marker_size(map_ax, xy),
+            linewidths=0,
+            alpha=0.85,
+            vmin=low,
+            vmax=max(float(best.max()), low + 1e-6),
+        )
         idx, _ = semantic_map.top_k(frame.embedding, k)
         top = poses[np.asarray(idx, dtype=np.int64)]
-        map_ax.scatter(top[:, 0], top[:, 1], color="orange", edgecolors="black", s=40, zorder=3,
-                       label=f"top-{k} proposals")
+        map_ax.scatter(
+            top[:, 0], top[:, 1], color="orange", edgecolors="black", s=40, zorder=3, label=f"top-{k} proposals"
+        )
         _arrows(map_ax, top, "orange", 0.8, zorder=3)
         gt = np.asarray(frame.gt, dtype=np.float64).reshape(1, 3)
-        map_ax.scatter(gt[:, 0], gt[:, 1], color=_GT, marker="*", edgecolors="black", s=180, zorder=4,
-                       label="ground truth")
+        map_ax.scatter(
+            gt[:, 0], gt[:, 1], color=_GT, marker="*", edgecolors="black", s=180, zorder=4, label="ground truth"
+        )
         _arrows(map_ax, gt, _GT, 1.2, zorder=4)
         fig.colorbar(heat, ax=map_ax, fraction=0.03, pad=0.01, label="cosine (max over headings)")
         map_ax.legend(loc="upper right", fontsize=7)
-    for row in axes[len(frames):]:
+    for row in axes[len(frames) :]:
         for ax in row:
             ax.axis("off")
     fig.tight_layout()
@@ -178,14 +218,15 @@ def _thickening_line(ax: Any, xy: NDArray[np.float64], color: str, label: str, w
     n = len(xy)
     for i in range(n - 1):
         if finite[i] and finite[i + 1]:
-            segments.append(xy[i:i + 2])
+            segments.append(xy[i : i + 2])
             lw.append(widths[0] + (widths[1] - widths[0]) * i / max(n - 2, 1))
     if segments:
         ax.add_collection(LineCollection(segments, colors=color, linewidths=lw, label=label, capstyle="round"))
 
 
-def plot_trajectories(occupancy_map: OccupancyMap, panels: Sequence[TrajectoryPanel], path: str | Path,
-                      columns: int = 2) -> Path:
+def plot_trajectories(
+    occupancy_map: OccupancyMap, panels: Sequence[TrajectoryPanel], path: str | Path, columns: int = 2
+) -> Path:
     """Figure 5: ground truth and estimate per panel, lines thickening with time."""
     plt = _pyplot()
     path = Path(path)
@@ -204,7 +245,7 @@ def plot_trajectories(occupancy_map: OccupancyMap, panels: Sequence[TrajectoryPa
         ax.scatter([start[0]], [start[1]], color=_GT, marker="o", s=30, zorder=3)
         ax.set_title(panel.title, fontsize=9)
         ax.legend(loc="upper right", fontsize=7)
-    for ax in axes.ravel()[len(panels):]:
+    for ax in axes.ravel()[len(panels) :]:
         ax.axis("off")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -213,8 +254,9 @@ def plot_trajectories(occupancy_map: OccupancyMap, panels: Sequence[TrajectoryPa
     return path
 
 
-def plot_success_curves(curves: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]], path: str | Path,
-                        title: str = "") -> Path:
+def plot_success_curves(
+    curves: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]], path: str | Path, title: str = ""
+) -> Path:
     """Share of runs globally localized (first convergence inside the cutoff) by time since start."""
     plt = _pyplot()
     path = Path(path)
@@ -235,9 +277,16 @@ def plot_success_curves(curves: dict[str, tuple[NDArray[np.float64], NDArray[np.
     return path
 
 
-def evaluation_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, Any]], methods: list[str],
-                     sequences: list[str], seeds: list[int], map_folder: str | None,
-                     observations: dict[str, str]) -> dict[str, Path]:
+def evaluation_plots(
+    dataset: Dataset,
+    out_dir: Path,
+    records: list[dict[str, Any]],
+    methods: list[str],
+    sequences: list[str],
+    seeds: list[int],
+    map_folder: str | None,
+    observations: dict[str, str],
+) -> dict[str, Path]:
     """The evaluation's figures under ``OUT/plots``: success vs time, trajectories (Figure 5), proposals (Figure 4)."""
     from vlmgloc.data.tum import read_tum
     from vlmgloc.eval.ablations import BASELINE
@@ -252,11 +301,13 @@ def evaluation_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, An
     horizon = max((TrajectoryMetrics.from_dict(r["metrics"]).duration_s for r in baseline), default=1.0)
     curves = {}
     for method in methods:
-        ttc = [TrajectoryMetrics.from_dict(r["metrics"]).time_to_converge_s
-               for r in select_runs(records, BASELINE, method)]
+        ttc = [
+            TrajectoryMetrics.from_dict(r["metrics"]).time_to_converge_s for r in select_runs(records, BASELINE, method)
+        ]
         curves[METHOD_LABELS.get(method, method)] = success_curve(ttc, horizon)
     plots["Global localization success vs time since start"] = plot_success_curves(
-        curves, plot_dir / "success_vs_time.png", title=f"{dataset.name} ({dataset.domain})")
+        curves, plot_dir / "success_vs_time.png", title=f"{dataset.name} ({dataset.domain})"
+    )
 
     shown = "vlmgloc" if "vlmgloc" in methods else methods[0]
     panels = []
@@ -272,11 +323,15 @@ def evaluation_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, An
             index = np.searchsorted(t, traj.t)
             ok = (index < len(t)) & (np.abs(t[np.minimum(index, len(t) - 1)] - traj.t) < 1e-6)
             estimate[index[ok]] = traj.poses[ok]
-        panels.append(TrajectoryPanel(f"{sequence}, seed {seeds[0]}", gt, estimate,
-                                      label=f"{METHOD_LABELS.get(shown, shown)} estimate"))
+        panels.append(
+            TrajectoryPanel(
+                f"{sequence}, seed {seeds[0]}", gt, estimate, label=f"{METHOD_LABELS.get(shown, shown)} estimate"
+            )
+        )
     if panels:
         plots["Trajectories: ground truth vs estimate (Figure 5)"] = plot_trajectories(
-            dataset.map, panels, plot_dir / "trajectories.png")
+            dataset.map, panels, plot_dir / "trajectories.png"
+        )
 
     if map_folder is not None and sequences:
         from vlmgloc.semantic.semantic_map import SemanticMap
@@ -288,10 +343,21 @@ def evaluation_plots(dataset: Dataset, out_dir: Path, records: list[dict[str, An
         usable = np.flatnonzero(table.has_embedding & np.any(table.embeddings != 0, axis=1))
         if len(usable):
             # The most detailed description in each third of the sequence: what the figure is about.
-            picks = [int(max(part, key=lambda i: len(table.texts[i])))
-                     for part in np.array_split(usable, min(3, len(usable))) if len(part)]
-            chosen = [ProposalFrame(f"{sequence} frame {i} (t = {frames[i].t:.1f} s)", table.texts[i],
-                                    table.embeddings[i], np.asarray(frames[i].gt, dtype=np.float64)) for i in picks]
+            picks = [
+                int(max(part, key=lambda i: len(table.texts[i])))
+                for part in np.array_split(usable, min(3, len(usable)))
+                if len(part)
+            ]
+            chosen = [
+                ProposalFrame(
+                    f"{sequence} frame {i} (t = {frames[i].t:.1f} s)",
+                    table.texts[i],
+                    table.embeddings[i],
+                    np.asarray(frames[i].gt, dtype=np.float64),
+                )
+                for i in picks
+            ]
             plots["Top-10 inverse semantic proposals (Figure 4)"] = plot_proposals(
-                dataset.map, semantic_map, chosen, plot_dir / "proposals.png")
+                dataset.map, semantic_map, chosen, plot_dir / "proposals.png"
+            )
     return plots

@@ -28,8 +28,18 @@ from vlmgloc.eval.ablations import BASELINE, map_side_settings, result_settings
 from vlmgloc.eval.observations import ObservationTable
 from vlmgloc.eval.runner import config_hash
 
-__all__ = ["file_hash", "estimate_path", "ground_truth", "encoder_identity", "Encoders", "prepare_map",
-           "prepare_observations", "tuned_fcs", "map_vocabulary", "Maps"]
+__all__ = [
+    "file_hash",
+    "estimate_path",
+    "ground_truth",
+    "encoder_identity",
+    "Encoders",
+    "prepare_map",
+    "prepare_observations",
+    "tuned_fcs",
+    "map_vocabulary",
+    "Maps",
+]
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +63,11 @@ def estimate_path(out_dir: Path, method: str, variant: str, sequence: str, seed:
 def ground_truth(frames: Sequence[Frame], sequence: str, root: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     missing = [i for i, f in enumerate(frames) if f.gt is None]
     if missing:
-        raise DatasetError(f"test sequence '{sequence}' has {len(missing)} frame(s) without gt (first: frame "
-                           f"{missing[0]}); evaluation needs ground truth", path=Path(root) / "sequences" / sequence)
+        raise DatasetError(
+            f"test sequence '{sequence}' has {len(missing)} frame(s) without gt (first: frame "
+            f"{missing[0]}); evaluation needs ground truth",
+            path=Path(root) / "sequences" / sequence,
+        )
     t = np.array([f.t for f in frames], dtype=np.float64)
     return t, np.array([f.gt for f in frames], dtype=np.float64)
 
@@ -79,14 +92,18 @@ class Encoders:
         if key not in self._loaded:
             from vlmgloc.semantic.encoder import load_encoder
 
-            log.info("loading encoder %s%s", config.encoder.model,
-                     f" + adapter {config.encoder.adapter}" if config.encoder.adapter else "")
+            log.info(
+                "loading encoder %s%s",
+                config.encoder.model,
+                f" + adapter {config.encoder.adapter}" if config.encoder.adapter else "",
+            )
             self._loaded[key] = load_encoder(config.encoder)
         return self._loaded[key]
 
 
-def prepare_map(dataset: Dataset, variant: str, config: Config, key: str, out_dir: Path, encoders: Encoders,
-                 progress: bool) -> Path:
+def prepare_map(
+    dataset: Dataset, variant: str, config: Config, key: str, out_dir: Path, encoders: Encoders, progress: bool
+) -> Path:
     """Build (or reuse) the semantic map for a map-side configuration under ``OUT/maps/<variant>``."""
     from vlmgloc.semantic.build import build_semantic_map
     from vlmgloc.semantic.semantic_map import SemanticMap
@@ -105,13 +122,25 @@ def prepare_map(dataset: Dataset, variant: str, config: Config, key: str, out_di
     semantic_map = build_semantic_map(dataset, config, encoders.get(config), progress=progress)
     semantic_map.save(folder)
     key_file.write_text(key + "\n")
-    log.info("semantic map built in %.1f s (%d cells, %d strings)", time.perf_counter() - started,
-             semantic_map.n_cells, len(semantic_map.strings))
+    log.info(
+        "semantic map built in %.1f s (%d cells, %d strings)",
+        time.perf_counter() - started,
+        semantic_map.n_cells,
+        len(semantic_map.strings),
+    )
     return folder
 
 
-def prepare_observations(dataset: Dataset, sequence: str, config: Config, class_names: Sequence[str], dim: int,
-                          key: str, path: Path, encoders: Encoders) -> Path:
+def prepare_observations(
+    dataset: Dataset,
+    sequence: str,
+    config: Config,
+    class_names: Sequence[str],
+    dim: int,
+    key: str,
+    path: Path,
+    encoders: Encoders,
+) -> Path:
     """Compute (or reuse) one sequence's query observations for one encoder + perception configuration."""
     if ObservationTable.key_of(path) == key:
         return path
@@ -140,8 +169,11 @@ def tuned_fcs(dataset: Dataset, config: Config, map_folder: Path, key: str) -> C
         semantic_map = SemanticMap.load(map_folder, occupancy_map=dataset.map)
         tuning = tune_fcs_on_mapping(dataset, semantic_map, config, np.random.default_rng(0))
         best = tuning.best
-        path.write_text(json.dumps({"best": best.model_dump(mode="json"), "score": tuning.score,
-                                    "queries": tuning.n_queries}, indent=1))
+        path.write_text(
+            json.dumps(
+                {"best": best.model_dump(mode="json"), "score": tuning.score, "queries": tuning.n_queries}, indent=1
+            )
+        )
         log.info("FCS-MCL tuned in %.1f s: %s", time.perf_counter() - started, best.model_dump())
     return config.model_copy(update={"fcs": best})
 
@@ -157,20 +189,24 @@ def map_vocabulary(folder: Path) -> tuple[list[str], int]:
 class Maps:
     """Semantic maps of one evaluation, one per map-side configuration (built once, reused by key)."""
 
-    def __init__(self, dataset: Dataset, out_dir: Path, encoders: Encoders, progress: bool,
-                 given: Path | None = None):
+    def __init__(self, dataset: Dataset, out_dir: Path, encoders: Encoders, progress: bool, given: Path | None = None):
         self.dataset, self.out_dir, self.encoders, self.progress = dataset, out_dir, encoders, progress
         self.given = given
         self.occupancy_hash = dataset.map.content_hash
-        self.mapping_hash = config_hash([file_hash(s.frames_path) for s in dataset.mapping_sequences()
-                                         if s.frames_path.is_file()])
+        self.mapping_hash = config_hash(
+            [file_hash(s.frames_path) for s in dataset.mapping_sequences() if s.frames_path.is_file()]
+        )
         self._folders: dict[str, Path] = {}
 
     def key(self, config: Config) -> str:
         from vlmgloc.semantic.landmarks import camera_mount_of
 
-        parts: list[object] = [map_side_settings(config), encoder_identity(config), self.occupancy_hash,
-                               self.mapping_hash]
+        parts: list[object] = [
+            map_side_settings(config),
+            encoder_identity(config),
+            self.occupancy_hash,
+            self.mapping_hash,
+        ]
         mount = camera_mount_of(self.dataset)
         if mount is not None:  # only datasets with extrinsics: the keys of the others stay as they were
             parts.append(list(mount))
@@ -185,6 +221,7 @@ class Maps:
             log.info("using the given semantic map %s", self.given)
             self._folders[key] = Path(self.given)
         if key not in self._folders:
-            self._folders[key] = prepare_map(self.dataset, variant, config, key, self.out_dir, self.encoders,
-                                              self.progress)
+            self._folders[key] = prepare_map(
+                self.dataset, variant, config, key, self.out_dir, self.encoders, self.progress
+            )
         return self._folders[key]

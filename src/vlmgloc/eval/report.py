@@ -125,10 +125,16 @@ def build_results(
         ablation = ABLATIONS[name]
         summary = variant_summary[name]
         entry: dict[str, Any] = {
-            "label": ablation.label, "domain": ablation.domain, "method": "vlmgloc",
-            "reference": ablation.reference, "same_as": aliases.get(name),
-            "global_success": summary["global_success"], "reference_global_success": None,
-            "relative_change": None, "paper_relative_change": ablation.paper_relative_change, "summary": summary,
+            "label": ablation.label,
+            "domain": ablation.domain,
+            "method": "vlmgloc",
+            "reference": ablation.reference,
+            "same_as": aliases.get(name),
+            "global_success": summary["global_success"],
+            "reference_global_success": None,
+            "relative_change": None,
+            "paper_relative_change": ablation.paper_relative_change,
+            "summary": summary,
         }
         if ablation.reference is not None and ablation.reference in variant_summary:
             ref = variant_summary[ablation.reference]["global_success"]
@@ -154,8 +160,11 @@ def build_results(
 
 
 def _is_pair(value: Any) -> bool:
-    return value is None or (isinstance(value, list) and len(value) == 2
-                             and all(isinstance(v, (int, float)) and math.isfinite(v) for v in value))
+    return value is None or (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
+    )
 
 
 def _is_rate(value: Any) -> bool:
@@ -238,13 +247,21 @@ def _signed_pct(value: float | None) -> str:
 
 def method_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the paper's Table 1/2 layout."""
-    header = ["Method", "Global %", "G-error (t/r)", "W-ATE (t/r)", "Coverage %", "Tracking %", "T-ATE (t/r)",
-              "Runs"]
+    header = ["Method", "Global %", "G-error (t/r)", "W-ATE (t/r)", "Coverage %", "Tracking %", "T-ATE (t/r)", "Runs"]
     rows = []
     for method, s in results["methods"].items():
-        rows.append([_label(method), format_pct(s["global_success"]), format_pair(s["g_error"]),
-                     format_pair(s["w_ate"]), format_pct(s.get("coverage")), format_pct(s["tracking_success"]),
-                     format_pair(s["t_ate"]), str(s["runs"])])
+        rows.append(
+            [
+                _label(method),
+                format_pct(s["global_success"]),
+                format_pair(s["g_error"]),
+                format_pair(s["w_ate"]),
+                format_pct(s.get("coverage")),
+                format_pct(s["tracking_success"]),
+                format_pair(s["t_ate"]),
+                str(s["runs"]),
+            ]
+        )
     return header, rows
 
 
@@ -253,26 +270,56 @@ def operating_point_table(results: dict[str, Any]) -> tuple[list[str], list[list
     methods, kidnap = results["methods"], results.get("kidnap") or {}
     if PAPER_METHOD not in methods or "vlmgloc" not in methods:
         return [], []
-    header = ["Operating point", "Global %", "Tracking %", "T-ATE (t/r)", "Coverage %", "Kidnap recovered %",
-              "Median time to recover (s)"]
+    header = [
+        "Operating point",
+        "Global %",
+        "Tracking %",
+        "T-ATE (t/r)",
+        "Coverage %",
+        "Kidnap recovered %",
+        "Median time to recover (s)",
+    ]
     rows = []
     for method, name in ((PAPER_METHOD, f"paper ({_label(PAPER_METHOD)})"), ("vlmgloc", "recommended (VLM-GLoc)")):
         s, k = methods[method], kidnap.get(method, {})
-        rows.append([name, format_pct(s["global_success"]), format_pct(s["tracking_success"]), format_pair(s["t_ate"]),
-                     format_pct(s.get("coverage")), format_pct(k.get("recovered")),
-                     _format_seconds(k.get("median_time_to_recover_s"))])
+        rows.append(
+            [
+                name,
+                format_pct(s["global_success"]),
+                format_pct(s["tracking_success"]),
+                format_pair(s["t_ate"]),
+                format_pct(s.get("coverage")),
+                format_pct(k.get("recovered")),
+                _format_seconds(k.get("median_time_to_recover_s")),
+            ]
+        )
     return header, rows
 
 
 def kidnap_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the kidnapped-robot table (empty rows when no sequence had a kidnap)."""
-    header = ["Method", "Localized before %", "Recovered %", "Median time to recover (s)", "Tracked after %",
-              "Coverage after %", "Runs"]
+    header = [
+        "Method",
+        "Localized before %",
+        "Recovered %",
+        "Median time to recover (s)",
+        "Tracked after %",
+        "Coverage after %",
+        "Runs",
+    ]
     rows = []
     for method, s in (results.get("kidnap") or {}).items():
-        rows.append([_label(method), format_pct(s["localized_before"]), format_pct(s["recovered"]),
-                     _format_seconds(s.get("median_time_to_recover_s")), format_pct(s["tracked_after"]),
-                     format_pct(s["coverage_after"]), str(s["runs"])])
+        rows.append(
+            [
+                _label(method),
+                format_pct(s["localized_before"]),
+                format_pct(s["recovered"]),
+                _format_seconds(s.get("median_time_to_recover_s")),
+                format_pct(s["tracked_after"]),
+                format_pct(s["coverage_after"]),
+                str(s["runs"]),
+            ]
+        )
     return header, rows
 
 
@@ -296,9 +343,16 @@ def _ablation_rows(results: dict[str, Any]) -> list[list[str]]:
         if entry["reference"] is None:
             continue
         same = f" (same config as {entry['same_as']})" if entry.get("same_as") else ""
-        rows.append([f"{entry['label']} [`{name}`]{same}", format_pct(entry["global_success"]),
-                     entry["reference"], format_pct(entry["reference_global_success"]),
-                     _signed_pct(entry["relative_change"]), _signed_pct(entry["paper_relative_change"])])
+        rows.append(
+            [
+                f"{entry['label']} [`{name}`]{same}",
+                format_pct(entry["global_success"]),
+                entry["reference"],
+                format_pct(entry["reference_global_success"]),
+                _signed_pct(entry["relative_change"]),
+                _signed_pct(entry["paper_relative_change"]),
+            ]
+        )
     return rows
 
 
@@ -328,55 +382,99 @@ def render_report(results: dict[str, Any], plots: dict[str, str] | None = None) 
     extra_rows = []
     for method, s in results["methods"].items():
         ttc = s.get("time_to_converge_s")
-        extra_rows.append([_label(method), "n/a" if ttc is None else f"{ttc:.1f}",
-                           format_pct(s.get("ate_tracking_success"))])
-    lines += ["", "Coverage: share of frames with an estimate from the first convergence on (the frames W-ATE "
-              "is computed over). Time to converge (s, successful runs) and the lenient tracking rate of Section 6 "
-              "(globally successful with W-ATE translation below the threshold):", "",
-              _markdown_table(["Method", "Time to converge (s)", "ATE-threshold tracking %"], extra_rows)]
+        extra_rows.append(
+            [_label(method), "n/a" if ttc is None else f"{ttc:.1f}", format_pct(s.get("ate_tracking_success"))]
+        )
+    lines += [
+        "",
+        "Coverage: share of frames with an estimate from the first convergence on (the frames W-ATE "
+        "is computed over). Time to converge (s, successful runs) and the lenient tracking rate of Section 6 "
+        "(globally successful with W-ATE translation below the threshold):",
+        "",
+        _markdown_table(["Method", "Time to converge (s)", "ATE-threshold tracking %"], extra_rows),
+    ]
 
     header, rows = kidnap_table(results)
     if rows:
-        lines += ["", "## Kidnapped robot", "",
-                  "Each test sequence has a kidnap event (the robot carried away unseen by odometry). Recovered: "
-                  "converged again within the first 80% of the time left after the kidnap; tracked after: the final "
-                  "converged stretch starts after the kidnap, within its 95% cutoff.", "",
-                  _markdown_table(header, rows)]
+        lines += [
+            "",
+            "## Kidnapped robot",
+            "",
+            "Each test sequence has a kidnap event (the robot carried away unseen by odometry). Recovered: "
+            "converged again within the first 80% of the time left after the kidnap; tracked after: the final "
+            "converged stretch starts after the kidnap, within its 95% cutoff.",
+            "",
+            _markdown_table(header, rows),
+        ]
 
     header, rows = operating_point_table(results)
     if rows:
-        lines += ["", "## Operating points: the paper's settings vs the recommended ones (VLM-GLoc)", "",
-                  "Same runs as above; `paper-*` reproduces the paper's Appendix A, the recommended preset keeps "
-                  "range weighting after convergence and recovers from wrong modes (docs/localization.md).", "",
-                  _markdown_table(header, rows)]
+        lines += [
+            "",
+            "## Operating points: the paper's settings vs the recommended ones (VLM-GLoc)",
+            "",
+            "Same runs as above; `paper-*` reproduces the paper's Appendix A, the recommended preset keeps "
+            "range weighting after convergence and recovers from wrong modes (docs/localization.md).",
+            "",
+            _markdown_table(header, rows),
+        ]
 
     ablation_rows = _ablation_rows(results)
     if ablation_rows:
-        lines += ["", "## Table 4: ablations (VLM-GLoc global localization success)", "",
-                  _markdown_table(["Condition", "Global %", "Reference", "Reference %", "Relative change", "Paper"],
-                                  ablation_rows)]
+        lines += [
+            "",
+            "## Table 4: ablations (VLM-GLoc global localization success)",
+            "",
+            _markdown_table(
+                ["Condition", "Global %", "Reference", "Reference %", "Relative change", "Paper"], ablation_rows
+            ),
+        ]
 
     sweep_rows = []
     for method, cells in results["sensitivity"].items():
         if not cells:
             continue
-        sweep_rows.append([_label(method), _sweep_cell(cells["translation_only"], "global"),
-                           _sweep_cell(cells["translation_only"], "tracking"),
-                           _sweep_cell(cells["joint"], "global"), _sweep_cell(cells["joint"], "tracking")])
+        sweep_rows.append(
+            [
+                _label(method),
+                _sweep_cell(cells["translation_only"], "global"),
+                _sweep_cell(cells["translation_only"], "tracking"),
+                _sweep_cell(cells["joint"], "global"),
+                _sweep_cell(cells["joint"], "tracking"),
+            ]
+        )
     if sweep_rows:
         thresholds = " / ".join(f"{t:g} m" for t in SWEEP_THRESHOLDS_M)
-        lines += ["", f"## Appendix E: threshold sensitivity ({thresholds}; heading pi/4 in joint)", "",
-                  _markdown_table(["Method", "Translation-only global %", "Translation-only tracking %",
-                                   "Joint global %", "Joint tracking %"], sweep_rows)]
+        lines += [
+            "",
+            f"## Appendix E: threshold sensitivity ({thresholds}; heading pi/4 in joint)",
+            "",
+            _markdown_table(
+                [
+                    "Method",
+                    "Translation-only global %",
+                    "Translation-only tracking %",
+                    "Joint global %",
+                    "Joint tracking %",
+                ],
+                sweep_rows,
+            ),
+        ]
 
     runtime = results["runtime"]
     runtime_rows = []
     for method, hz in runtime.get("pf_hz_by_method", {}).items():
         ms = runtime.get("step_ms_by_method", {}).get(method)
-        runtime_rows.append([_label(method), "n/a" if hz is None else f"{hz:.1f}", "n/a" if ms is None else f"{ms:.2f}"])
+        runtime_rows.append(
+            [_label(method), "n/a" if hz is None else f"{hz:.1f}", "n/a" if ms is None else f"{ms:.2f}"]
+        )
     if runtime_rows:
-        lines += ["", "## Runtime (Appendix B: cached particle filter, live VLM excluded)", "",
-                  _markdown_table(["Method", "Cached PF Hz", "Step (ms)"], runtime_rows)]
+        lines += [
+            "",
+            "## Runtime (Appendix B: cached particle filter, live VLM excluded)",
+            "",
+            _markdown_table(["Method", "Cached PF Hz", "Step (ms)"], runtime_rows),
+        ]
         notes = []
         if runtime.get("workers"):
             notes.append(f"{runtime['workers']} parallel worker(s)")

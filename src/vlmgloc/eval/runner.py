@@ -79,8 +79,14 @@ class RunSpec:
         return f"{self.method}__{self.variant}__{self.sequence}__seed{self.seed}__{self.config_hash}"
 
     def to_dict(self) -> dict[str, Any]:
-        return {"run_id": self.run_id, "method": self.method, "variant": self.variant,
-                "sequence": self.sequence, "seed": self.seed, "config_hash": self.config_hash}
+        return {
+            "run_id": self.run_id,
+            "method": self.method,
+            "variant": self.variant,
+            "sequence": self.sequence,
+            "seed": self.seed,
+            "config_hash": self.config_hash,
+        }
 
 
 class RunStore:
@@ -185,8 +191,14 @@ def _progress(total: int, description: str, enabled: bool) -> Iterator[Callable[
         TimeRemainingColumn,
     )
 
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+    )
     with Progress(*columns, transient=False) as bar:
         handle = bar.add_task(description, total=total)
         yield lambda: bar.advance(handle)
@@ -219,7 +231,13 @@ def execute_runs(
     todo = store.pending(unique)
     skipped = len(unique) - len(todo)
     if skipped:
-        log.info("%d of %d runs already finished in %s; running the other %d", skipped, len(unique), store.runs_dir, len(todo))
+        log.info(
+            "%d of %d runs already finished in %s; running the other %d",
+            skipped,
+            len(unique),
+            store.runs_dir,
+            len(todo),
+        )
     if not todo:
         return []
     n_workers = max(1, min(workers or default_workers(), len(todo)))
@@ -229,6 +247,7 @@ def execute_runs(
         raise VlmGlocError(f"unknown executor '{executor}' (choose local or ray)")
     failures: list[RunFailure] = []
     with _progress(len(todo), description, progress) as advance:
+
         def finish(result: tuple[RunSpec, dict[str, Any] | None, str | None]) -> None:
             spec, record, error = result
             if error is not None:
@@ -245,10 +264,16 @@ def execute_runs(
         import multiprocessing
 
         with _single_threaded_children():
-            pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context(mp_context),
-                                       initializer=_init_worker, initargs=(context,))
+            pool = ProcessPoolExecutor(
+                max_workers=n_workers,
+                mp_context=multiprocessing.get_context(mp_context),
+                initializer=_init_worker,
+                initargs=(context,),
+            )
             try:
-                pending: set[Future[tuple[RunSpec, dict[str, Any] | None, str | None]]] = {pool.submit(_worker_call, task, spec) for spec in todo}
+                pending: set[Future[tuple[RunSpec, dict[str, Any] | None, str | None]]] = {
+                    pool.submit(_worker_call, task, spec) for spec in todo
+                }
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for future in done:
@@ -269,8 +294,12 @@ def _execute_ray(
         raise MissingDependencyError.for_extra("ray", "scale") from None
     started_here = not ray.is_initialized()
     if started_here:
-        ray.init(num_cpus=n_workers, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {k: "1" for k in _THREAD_ENV}})
+        ray.init(
+            num_cpus=n_workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            runtime_env={"env_vars": {k: "1" for k in _THREAD_ENV}},
+        )
     remote = ray.remote(num_cpus=1)(_guarded)
     context_ref = ray.put(context)
     failures: list[RunFailure] = []
@@ -292,4 +321,3 @@ def _execute_ray(
             ray.shutdown()
     log.debug("ray executed %d runs in %.1f s", len(todo), time.perf_counter() - started)
     return failures
-

@@ -71,8 +71,9 @@ class AmclLocalizer(MclLocalizer):
 class FcsLocalizer(MclLocalizer):
     """FCS-MCL: fixed-class vectors (count, mean distance, mean relative angle) per pose."""
 
-    def __init__(self, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike, config: Config,
-                 rng: np.random.Generator):
+    def __init__(
+        self, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike, config: Config, rng: np.random.Generator
+    ):
         self.semantic_map = semantic_map
         super().__init__(occupancy_map, config, rng)
 
@@ -82,7 +83,8 @@ class FcsLocalizer(MclLocalizer):
             n_classes = len(self.semantic_map.class_names)
             if query.shape != (n_classes, 3):
                 raise LocalizationError(
-                    f"class vector has shape {query.shape}, the semantic map has {n_classes} classes x 3")
+                    f"class vector has shape {query.shape}, the semantic map has {n_classes} classes x 3"
+                )
             map_vectors = self.semantic_map.class_vectors_at(semantic.poses_at_capture(self.particles.poses))
             self.particles.add_log_likelihood(class_vector_log_likelihood(query, map_vectors, self.config.fcs))
             self.info.semantic_update = True
@@ -95,4 +97,5 @@ class FcsLocalizer(MclLocalizer):
         self.info.range_beta = beta
         if beta > 0.0:
             self.particles.add_log_likelihood(
-                capped_range_increment(self.range_log_likelihood(scan), beta, cfg.fcs.range_log_cap))
+                capped_range_increment(self.range_log_likelihood(scan), beta, cfg.fcs.range_log_cap)
+            )

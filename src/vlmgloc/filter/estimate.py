@@ -32,7 +32,9 @@ __all__ = ["weighted_dbscan", "dominant_mode", "ModeSummary", "estimate_from_par
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _dbscan_kernel(features: NDArray[np.float64], weights: NDArray[np.float64], eps: float, min_weight: float) -> NDArray[np.int64]:  # pragma: no cover - compiled
+def _dbscan_kernel(
+    features: NDArray[np.float64], weights: NDArray[np.float64], eps: float, min_weight: float
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
     n = features.shape[0]
     d = features.shape[1]
     eps2 = eps * eps
@@ -77,12 +79,17 @@ def _dbscan_kernel(features: NDArray[np.float64], weights: NDArray[np.float64], 
     return labels
 
 
-def weighted_dbscan(features: NDArray[np.float64], weights: NDArray[np.float64], eps: float,
-                    min_weight: float) -> NDArray[np.int64]:
+def weighted_dbscan(
+    features: NDArray[np.float64], weights: NDArray[np.float64], eps: float, min_weight: float
+) -> NDArray[np.int64]:
     """DBSCAN labels (-1 noise) where core points need ``min_weight`` of weight within ``eps``
     (the point itself included); border points join the first cluster that reaches them."""
-    return _dbscan_kernel(np.ascontiguousarray(features, dtype=np.float64),
-                          np.ascontiguousarray(weights, dtype=np.float64), float(eps), float(min_weight))
+    return _dbscan_kernel(
+        np.ascontiguousarray(features, dtype=np.float64),
+        np.ascontiguousarray(weights, dtype=np.float64),
+        float(eps),
+        float(min_weight),
+    )
 
 
 class ModeSummary:
@@ -102,7 +109,9 @@ _VOXEL_FRACTION_OF_EPS = 0.25
 
 
 @numba.njit(cache=True, nogil=True)
-def _voxel_keys(poses: NDArray[np.float64], cell_xy: float, cell_theta: float) -> NDArray[np.int64]:  # pragma: no cover - compiled
+def _voxel_keys(
+    poses: NDArray[np.float64], cell_xy: float, cell_theta: float
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
     n = poses.shape[0]
     x_min = np.min(poses[:, 0])
     y_min = np.min(poses[:, 1])
@@ -116,8 +125,13 @@ def _voxel_keys(poses: NDArray[np.float64], cell_xy: float, cell_theta: float) -
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _pool_sorted(poses: NDArray[np.float64], weights: NDArray[np.float64], keys: NDArray[np.int64], order: NDArray[np.int64], scale: float
-                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:  # pragma: no cover - compiled
+def _pool_sorted(
+    poses: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    keys: NDArray[np.int64],
+    order: NDArray[np.int64],
+    scale: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:  # pragma: no cover - compiled
     """Per-voxel weighted feature centroid and weight (voxels in key order), and each particle's voxel."""
     n = poses.shape[0]
     group = np.empty(n, dtype=np.int64)
@@ -145,8 +159,9 @@ def _pool_sorted(poses: NDArray[np.float64], weights: NDArray[np.float64], keys:
     return features[:m], weight[:m], group
 
 
-def _pool_voxels(poses: NDArray[np.float64], weights: NDArray[np.float64], cell_xy: float, cell_theta: float,
-                 scale: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+def _pool_voxels(
+    poses: NDArray[np.float64], weights: NDArray[np.float64], cell_xy: float, cell_theta: float, scale: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
     """Group particles by (x, y, heading) voxel (numpy's introsort copes with the many equal keys
     of a converged cloud, which numba's quicksort does not)."""
     keys = _voxel_keys(poses, cell_xy, cell_theta)
@@ -176,12 +191,13 @@ def _heavy_particles(weights: NDArray[np.float64], fraction: float) -> NDArray[n
     """Indices of the heaviest particles carrying ``fraction`` of the weight (equal weights all stay,
     so the chosen set does not depend on how the sort orders ties)."""
     order = np.argsort(weights)[::-1]
-    return order[:_heavy_count(weights[order], fraction)]
+    return order[: _heavy_count(weights[order], fraction)]
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _mode_stats(poses: NDArray[np.float64], weights: NDArray[np.float64], group: NDArray[np.int64], voxel_in_mode: NDArray[np.bool_]
-                ) -> tuple[float, float, float, float, float, int]:  # pragma: no cover - compiled
+def _mode_stats(
+    poses: NDArray[np.float64], weights: NDArray[np.float64], group: NDArray[np.int64], voxel_in_mode: NDArray[np.bool_]
+) -> tuple[float, float, float, float, float, int]:  # pragma: no cover - compiled
     """Weighted mean (circular heading), weighted RMS xy spread, weight and size of the mode's particles."""
     wsum = 0.0
     sx = 0.0
@@ -209,8 +225,9 @@ def _mode_stats(poses: NDArray[np.float64], weights: NDArray[np.float64], group:
     return mx, my, math.atan2(ss, sc), math.sqrt(acc / wsum), wsum, count
 
 
-def dominant_mode(poses: NDArray[np.float64], weights: NDArray[np.float64],
-                  config: EstimateConfig) -> ModeSummary | None:
+def dominant_mode(
+    poses: NDArray[np.float64], weights: NDArray[np.float64], config: EstimateConfig
+) -> ModeSummary | None:
     """The heaviest DBSCAN cluster of the high-weight particles, or None when every point is noise.
 
     Its ``weight`` is the summed normalized weight of its member particles (a share of all weight).
@@ -222,8 +239,7 @@ def dominant_mode(poses: NDArray[np.float64], weights: NDArray[np.float64],
     p = np.ascontiguousarray(poses[chosen])
     w = weights[chosen] / total
     cell_xy = _VOXEL_FRACTION_OF_EPS * config.dbscan_eps
-    features, voxel_weight, group = _pool_voxels(p, w, cell_xy, 2.0 * math.pi / _HEADING_BINS,
-                                                 config.heading_scale_m)
+    features, voxel_weight, group = _pool_voxels(p, w, cell_xy, 2.0 * math.pi / _HEADING_BINS, config.heading_scale_m)
     n_voxels = len(voxel_weight)
     clustered = np.arange(n_voxels)
     if n_voxels > config.max_cluster_points:
@@ -241,8 +257,9 @@ def dominant_mode(poses: NDArray[np.float64], weights: NDArray[np.float64],
     return ModeSummary(np.array([mx, my, heading]), spread, mode_weight, count)
 
 
-def estimate_from_particles(poses: NDArray[np.float64], weights: NDArray[np.float64],
-                            config: EstimateConfig) -> Estimate:
+def estimate_from_particles(
+    poses: NDArray[np.float64], weights: NDArray[np.float64], config: EstimateConfig
+) -> Estimate:
     """The :class:`Estimate` of a weighted particle set (pose None until a mode holds ``min_mode_weight``)."""
     mode = dominant_mode(poses, weights, config)
     n = len(poses)

@@ -66,10 +66,16 @@ class FcsMapLike(Protocol):
     def class_vectors(self) -> NDArray[np.float32]: ...
 
 
-def tune_fcs_parameters(semantic_map: FcsMapLike, queries: NDArray[np.float64], truths: NDArray[np.float64],
-                        rng: np.random.Generator, base: FcsConfig | None = None,
-                        grid: dict[str, tuple[float, ...]] | None = None, max_cells: int = 20000,
-                        radius_m: float = 1.0) -> FcsTuning:
+def tune_fcs_parameters(
+    semantic_map: FcsMapLike,
+    queries: NDArray[np.float64],
+    truths: NDArray[np.float64],
+    rng: np.random.Generator,
+    base: FcsConfig | None = None,
+    grid: dict[str, tuple[float, ...]] | None = None,
+    max_cells: int = 20000,
+    radius_m: float = 1.0,
+) -> FcsTuning:
     """Grid-search the FCS likelihood parameters.
 
     Args:
@@ -89,8 +95,9 @@ def tune_fcs_parameters(semantic_map: FcsMapLike, queries: NDArray[np.float64], 
     grid = dict(grid or DEFAULT_GRID)
     poses = np.asarray(semantic_map.poses)
     vectors = np.asarray(semantic_map.class_vectors, dtype=np.float64)
-    near = ((np.hypot(poses[None, :, 0] - truths[:, None, 0], poses[None, :, 1] - truths[:, None, 1]) <= radius_m)
-            & (np.abs(angle_diff(poses[None, :, 2], truths[:, None, 2])) <= np.pi / 4))
+    near = (np.hypot(poses[None, :, 0] - truths[:, None, 0], poses[None, :, 1] - truths[:, None, 1]) <= radius_m) & (
+        np.abs(angle_diff(poses[None, :, 2], truths[:, None, 2])) <= np.pi / 4
+    )
     keep = np.arange(len(poses))
     if len(poses) > max_cells:
         keep = np.union1d(rng.choice(len(poses), size=max_cells, replace=False), np.flatnonzero(near.any(axis=0)))
@@ -105,8 +112,12 @@ def tune_fcs_parameters(semantic_map: FcsMapLike, queries: NDArray[np.float64], 
     names = list(grid)
     for values in itertools.product(*(grid[name] for name in names)):
         params = base.model_copy(update=dict(zip(names, values)))
-        log_l = -params.weight * (terms[0] / (2 * params.sigma_count**2) + params.presence_penalty * terms[1]
-                                  + terms[2] / (2 * params.sigma_distance_m**2) + terms[3] / (2 * params.sigma_angle_rad**2))
+        log_l = -params.weight * (
+            terms[0] / (2 * params.sigma_count**2)
+            + params.presence_penalty * terms[1]
+            + terms[2] / (2 * params.sigma_distance_m**2)
+            + terms[3] / (2 * params.sigma_angle_rad**2)
+        )
         log_l -= log_l.max(axis=1, keepdims=True)
         mass = np.where(near, np.exp(log_l), 0.0).sum(axis=1) / np.exp(log_l).sum(axis=1)
         score = float(np.mean(np.log(np.maximum(mass, 1e-300))))

@@ -34,8 +34,9 @@ METHODS: tuple[Method, ...] = tuple(Method)
 class VlmGlocLocalizer(MclLocalizer):
     """VLM-GLoc: text-embedding semantics first, range once the cloud has converged."""
 
-    def __init__(self, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike, config: Config,
-                 rng: np.random.Generator):
+    def __init__(
+        self, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike, config: Config, rng: np.random.Generator
+    ):
         self.semantic_map = semantic_map
         super().__init__(occupancy_map, config, rng)
 
@@ -54,7 +55,9 @@ class VlmGlocLocalizer(MclLocalizer):
             return lambda poses: self.field.evaluate(observation.carried_forward(poses), scan).log_likelihoods()
         return lambda poses: self.field.evaluate(poses, scan).log_likelihoods()
 
-    def proposal_samples(self, embedding: NDArray[np.float32], n: int, scan: PreparedScan | None) -> NDArray[np.float64]:
+    def proposal_samples(
+        self, embedding: NDArray[np.float32], n: int, scan: PreparedScan | None
+    ) -> NDArray[np.float64]:
         """``n`` poses from the inverse semantic proposal of ``embedding`` ((0, 3) if it has none),
         carried forward to now when the observation being applied is a delayed one."""
         mixture = build_proposal(self.semantic_map, embedding, self.config.semantic, self._range_scorer(scan))
@@ -101,7 +104,9 @@ class VlmGlocLocalizer(MclLocalizer):
         if not self.config.recovery.enabled or estimate is None or estimate.pose is None:
             return None
         poses = self.particles.poses
-        near = np.hypot(poses[:, 0] - estimate.pose[0], poses[:, 1] - estimate.pose[1]) <= self.config.estimate.dbscan_eps
+        near = (
+            np.hypot(poses[:, 0] - estimate.pose[0], poses[:, 1] - estimate.pose[1]) <= self.config.estimate.dbscan_eps
+        )
         near &= np.abs(angle_diff(poses[:, 2], estimate.pose[2])) <= np.pi / 4
         return near if near.any() else None
 
@@ -146,13 +151,19 @@ class VlmGlocLocalizer(MclLocalizer):
             if range_ll is None:
                 range_ll = self.range_log_likelihood(scan)
             self.particles.add_log_likelihood(
-                capped_range_increment(range_ll, beta, self.config.semantic.range_log_cap))
+                capped_range_increment(range_ll, beta, self.config.semantic.range_log_cap)
+            )
         if embedding is not None and self.monitor.should_recover(self.frame):
             self._recover(embedding, scan)
 
 
-def make_localizer(method: str, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike | None,
-                   config: Config, rng: np.random.Generator) -> MclLocalizer:
+def make_localizer(
+    method: str,
+    occupancy_map: OccupancyMap,
+    semantic_map: SemanticMapLike | None,
+    config: Config,
+    rng: np.random.Generator,
+) -> MclLocalizer:
     """A ready localizer: ``"vlmgloc"``, ``"amcl"`` (no semantic map needed) or ``"fcs"``."""
     from vlmgloc.filter.baselines import AmclLocalizer, FcsLocalizer
 

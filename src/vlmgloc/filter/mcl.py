@@ -106,20 +106,24 @@ class MclLocalizer:
     def _reset_state(self) -> None:
         """Subclass hook: forget method-specific state."""
 
-    def step(self, odom: NDArray[np.float64], scan: object | None = None,
-             semantic: SemanticObservation | None = None) -> Estimate:
+    def step(
+        self, odom: NDArray[np.float64], scan: object | None = None, semantic: SemanticObservation | None = None
+    ) -> Estimate:
         odom = _as_odom(odom)
         self.info = StepInfo(frame=self.frame)
         if self.previous_odom is not None:
             self.particles.poses = sample_motion_model_odometry(
-                self.particles.poses, self.previous_odom, odom, self.config.motion, self.rng)
+                self.particles.poses, self.previous_odom, odom, self.config.motion, self.rng
+            )
         self._motion_since_update(odom)
         self.previous_odom = odom
         prepared = self.prepare_scan(scan)
         self._measure(prepared, semantic)
         self._maybe_resample()
         self.frame += 1
-        self.last_estimate = estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
+        self.last_estimate = estimate_from_particles(
+            self.particles.poses, self.particles.weights(), self.config.estimate
+        )
         return self.last_estimate
 
     # ----------------------------------------------------------------- pieces

@@ -15,8 +15,16 @@ __all__ = ["odometry_increment", "sample_motion_model_odometry"]
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _apply_motion(poses: NDArray[np.float64], noise: NDArray[np.float64], rot1: float, trans: float, rot2: float, sd_rot1: float,
-                  sd_trans: float, sd_rot2: float) -> NDArray[np.float64]:  # pragma: no cover - compiled
+def _apply_motion(
+    poses: NDArray[np.float64],
+    noise: NDArray[np.float64],
+    rot1: float,
+    trans: float,
+    rot2: float,
+    sd_rot1: float,
+    sd_trans: float,
+    sd_rot2: float,
+) -> NDArray[np.float64]:  # pragma: no cover - compiled
     n = poses.shape[0]
     out = np.empty_like(poses)
     two_pi = 2.0 * math.pi
@@ -50,5 +58,13 @@ def sample_motion_model_odometry(
         return poses.copy()
     sd_rot1, sd_trans, sd_rot2 = increment_std(rot1, trans, rot2, config)
     noise = rng.standard_normal((3, n))
-    return _apply_motion(np.ascontiguousarray(poses, dtype=np.float64), noise, rot1, trans, rot2,
-                         float(sd_rot1), float(sd_trans), float(sd_rot2))
+    return _apply_motion(
+        np.ascontiguousarray(poses, dtype=np.float64),
+        noise,
+        rot1,
+        trans,
+        rot2,
+        float(sd_rot1),
+        float(sd_trans),
+        float(sd_rot2),
+    )

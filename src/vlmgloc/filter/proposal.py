@@ -42,8 +42,14 @@ def _softmax(logits: NDArray[np.float64]) -> NDArray[np.float64]:
     return e / e.sum()
 
 
-def rerank_candidates(means: NDArray[np.float64], logits: NDArray[np.float64], scorer: RangeScorer,
-                      config: SemanticFilterConfig, heading_bin_rad: float, cell_m: float) -> NDArray[np.float64]:
+def rerank_candidates(
+    means: NDArray[np.float64],
+    logits: NDArray[np.float64],
+    scorer: RangeScorer,
+    config: SemanticFilterConfig,
+    heading_bin_rad: float,
+    cell_m: float,
+) -> NDArray[np.float64]:
     """Lab preset: let the scan re-score the ``rerank_top_k`` best candidates (in place on ``means``).
 
     Each candidate's pose is only known to its map cell (grid spacing ``cell_m``, heading bin
@@ -72,8 +78,12 @@ def rerank_candidates(means: NDArray[np.float64], logits: NDArray[np.float64], s
     return out
 
 
-def build_proposal(semantic_map: SemanticMapLike, embedding: NDArray[np.float32], config: SemanticFilterConfig,
-                   range_scorer: RangeScorer | None = None) -> ProposalMixture | None:
+def build_proposal(
+    semantic_map: SemanticMapLike,
+    embedding: NDArray[np.float32],
+    config: SemanticFilterConfig,
+    range_scorer: RangeScorer | None = None,
+) -> ProposalMixture | None:
     """The mixture for one query embedding (None when the map has no cell or the query is empty)."""
     if embedding is None or not np.any(embedding):
         return None
@@ -92,8 +102,13 @@ def build_proposal(semantic_map: SemanticMapLike, embedding: NDArray[np.float32]
     return ProposalMixture(means, _softmax(logits), scores)
 
 
-def sample_proposal(mixture: ProposalMixture, n: int, config: SemanticFilterConfig, rng: np.random.Generator,
-                    occupancy_map: OccupancyMap | None = None) -> NDArray[np.float64]:
+def sample_proposal(
+    mixture: ProposalMixture,
+    n: int,
+    config: SemanticFilterConfig,
+    rng: np.random.Generator,
+    occupancy_map: OccupancyMap | None = None,
+) -> NDArray[np.float64]:
     """``n`` poses from the mixture with Gaussian noise (sigma_xy, sigma_xy, sigma_theta).
 
     With a map, samples whose noise put them outside free space are redrawn (up to a few times),

@@ -73,9 +73,15 @@ class PreparedScan:
     one_sided: bool = False
 
     @classmethod
-    def from_arrays(cls, ranges: NDArray[np.float64], angles: NDArray[np.float64], range_max: float,
-                    range_min: float = 0.0, max_beams: int | None = None,
-                    mount: tuple[float, float, float] | None = None) -> PreparedScan:
+    def from_arrays(
+        cls,
+        ranges: NDArray[np.float64],
+        angles: NDArray[np.float64],
+        range_max: float,
+        range_min: float = 0.0,
+        max_beams: int | None = None,
+        mount: tuple[float, float, float] | None = None,
+    ) -> PreparedScan:
         """Keep beams with ``range_min <= r < range_max`` (NaN = no return), then ``max_beams`` of them
         evenly spaced over the kept beams (so a scan with many no-returns still uses ``max_beams``);
         ``mount`` is the sensor's ``(x, y, yaw)`` in the robot frame (None: at the robot's origin)."""
@@ -101,8 +107,9 @@ class PreparedScan:
     def from_scan(cls, scan: ScanLike, max_beams: int | None = None) -> PreparedScan:
         """From a ``vlmgloc.data.Scan`` (its ``ranges_array`` already marks no-returns as NaN; its
         ``mount``, when set, places the sensor on the robot)."""
-        return cls.from_arrays(scan.ranges_array(), scan.angles(), scan.range_max,
-                               scan.range_min, max_beams, getattr(scan, "mount", None))
+        return cls.from_arrays(
+            scan.ranges_array(), scan.angles(), scan.range_max, scan.range_min, max_beams, getattr(scan, "mount", None)
+        )
 
     @property
     def n_beams(self) -> int:
@@ -148,10 +155,20 @@ class RangeLikelihood:
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _field_kernel(poses: NDArray[np.float64], ox: float, oy: float, cos_yaw: float, sin_yaw: float, yaw: float,
-                  inv_res: float, local_x: NDArray[np.float64], local_y: NDArray[np.float64],
-                  table: NDArray[np.float32], off_value: float, cubed: bool
-                  ) -> NDArray[np.float64]:  # pragma: no cover - compiled
+def _field_kernel(
+    poses: NDArray[np.float64],
+    ox: float,
+    oy: float,
+    cos_yaw: float,
+    sin_yaw: float,
+    yaw: float,
+    inv_res: float,
+    local_x: NDArray[np.float64],
+    local_y: NDArray[np.float64],
+    table: NDArray[np.float32],
+    off_value: float,
+    cubed: bool,
+) -> NDArray[np.float64]:  # pragma: no cover - compiled
     """Sum of ``table`` (log p, or p^3 when ``cubed``) over beam endpoints, per particle."""
     n = poses.shape[0]
     b = local_x.shape[0]
@@ -223,7 +240,9 @@ class LikelihoodField:
         d = np.minimum(np.asarray(distance, dtype=np.float64), cfg.max_distance_m)
         return cfg.z_hit * np.exp(-(d * d) / (2.0 * cfg.sigma_hit**2)) + cfg.z_rand / range_max
 
-    def _tables_for(self, range_max: float, surface: bool) -> tuple[NDArray[np.float32], NDArray[np.float32], float, float]:
+    def _tables_for(
+        self, range_max: float, surface: bool
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32], float, float]:
         cached = self._tables.get((range_max, surface))
         if cached is None:
             p = self.beam_probability(self.surface_distance if surface else self.obstacle_distance, range_max)
@@ -236,8 +255,9 @@ class LikelihoodField:
             self._tables[(range_max, surface)] = cached
         return cached
 
-    def evaluate(self, poses: NDArray[np.float64], scan: PreparedScan, log_likelihood: bool = True,
-                 amcl_weight: bool = False) -> RangeLikelihood:
+    def evaluate(
+        self, poses: NDArray[np.float64], scan: PreparedScan, log_likelihood: bool = True, amcl_weight: bool = False
+    ) -> RangeLikelihood:
         """Score every particle pose (N, 3) against one prepared scan.
 
         Only the requested aggregations are computed (each is one pass over N x B endpoints);
@@ -245,15 +265,20 @@ class LikelihoodField:
         """
         n = len(poses)
         if scan.n_beams == 0:
-            return RangeLikelihood(np.zeros(n) if log_likelihood else None,
-                                   np.ones(n) if amcl_weight else None, 0)
+            return RangeLikelihood(np.zeros(n) if log_likelihood else None, np.ones(n) if amcl_weight else None, 0)
         log_table, cube_table, off_log, off_cube = self._tables_for(scan.range_max, self.uses_surface(scan))
         ox, oy, yaw, cy, sy = self._origin
         inv = 1.0 / self.map.resolution
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         lx, ly = self._local_cells(scan, inv)
-        log_sum = _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, log_table, off_log, False) if log_likelihood else None
-        cube_sum = _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, cube_table, off_cube, True) if amcl_weight else None
+        log_sum = (
+            _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, log_table, off_log, False)
+            if log_likelihood
+            else None
+        )
+        cube_sum = (
+            _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, cube_table, off_cube, True) if amcl_weight else None
+        )
         return RangeLikelihood(log_sum, cube_sum, scan.n_beams)
 
     def _local_cells(self, scan: PreparedScan, inv_res: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -68,8 +68,9 @@ class SemanticQuery:
         return (alpha * temperature) * self.cosine(poses)
 
 
-def class_vector_log_likelihood(query: NDArray[np.float64], map_vectors: NDArray[np.floating[Any]],
-                                config: FcsConfig) -> NDArray[np.float64]:
+def class_vector_log_likelihood(
+    query: NDArray[np.float64], map_vectors: NDArray[np.floating[Any]], config: FcsConfig
+) -> NDArray[np.float64]:
     """FCS-MCL log likelihood of a query class vector against the map's vectors at N poses.
 
     Args:

@@ -86,8 +86,9 @@ class Localizer(Protocol):
         """Forget everything: particles uniform over free space again, drawn from ``rng``."""
         ...
 
-    def step(self, odom: NDArray[np.float64], scan: object | None = None,
-             semantic: SemanticObservation | None = None) -> Estimate:
+    def step(
+        self, odom: NDArray[np.float64], scan: object | None = None, semantic: SemanticObservation | None = None
+    ) -> Estimate:
         """Advance by one frame.
 
         Args:

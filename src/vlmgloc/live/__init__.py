@@ -9,5 +9,15 @@ from vlmgloc.live.localizer import LiveLocalizer, Observer, mode_covariance
 from vlmgloc.live.perceiver import Perceiver
 from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3, covariance_6x6, load_live_params
 
-__all__ = ["LiveLocalizer", "Observer", "mode_covariance", "Perceiver", "LiveParams", "LivePose", "LiveState",
-           "covariance_3x3", "covariance_6x6", "load_live_params"]
+__all__ = [
+    "LiveLocalizer",
+    "Observer",
+    "mode_covariance",
+    "Perceiver",
+    "LiveParams",
+    "LivePose",
+    "LiveState",
+    "covariance_3x3",
+    "covariance_6x6",
+    "load_live_params",
+]

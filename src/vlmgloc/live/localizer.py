@@ -50,8 +50,9 @@ Observer = Callable[[LivePose], None]
 """Called with every :class:`LivePose`, in the thread that delivered the scan."""
 
 
-def mode_covariance(poses: NDArray[np.float64], weights: NDArray[np.float64], center: NDArray[np.float64],
-                    radius_m: float) -> NDArray[np.float64] | None:
+def mode_covariance(
+    poses: NDArray[np.float64], weights: NDArray[np.float64], center: NDArray[np.float64], radius_m: float
+) -> NDArray[np.float64] | None:
     """Weighted 3x3 covariance of the particles within ``radius_m`` and pi/4 of ``center``.
 
     Heading deviations are taken around ``center``'s heading (wrapped), so a mode across +-pi is
@@ -88,22 +89,32 @@ class LiveLocalizer:
         clock: wall clock for the timing fields (``time.perf_counter``).
     """
 
-    def __init__(self, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike | None, config: Config,
-                 perceiver: Perceiver | None = None, params: LiveParams | None = None, threaded: bool = False,
-                 clock: Callable[[], float] = time.perf_counter):
+    def __init__(
+        self,
+        occupancy_map: OccupancyMap,
+        semantic_map: SemanticMapLike | None,
+        config: Config,
+        perceiver: Perceiver | None = None,
+        params: LiveParams | None = None,
+        threaded: bool = False,
+        clock: Callable[[], float] = time.perf_counter,
+    ):
         self.map = occupancy_map
         self.semantic_map = semantic_map
         self.config = config
         self.perceiver = perceiver
         self.params = params or LiveParams()
         self.clock = clock
-        self.filter = make_localizer(self.params.method, occupancy_map, semantic_map, config,
-                                     np.random.default_rng(self.params.seed))
+        self.filter = make_localizer(
+            self.params.method, occupancy_map, semantic_map, config, np.random.default_rng(self.params.seed)
+        )
         self.odometry = OdometryBuffer(self.params.odom_buffer_s)
         p = self.params
         self.perception: InlinePerception | ThreadedPerception = (
-            ThreadedPerception(p.vlm_period_s, p.vlm_max_age_s, p.vlm_max_in_flight) if threaded
-            else InlinePerception(p.vlm_period_s, p.vlm_max_age_s, p.vlm_latency_s))
+            ThreadedPerception(p.vlm_period_s, p.vlm_max_age_s, p.vlm_max_in_flight)
+            if threaded
+            else InlinePerception(p.vlm_period_s, p.vlm_max_age_s, p.vlm_latency_s)
+        )
         self._lock = threading.RLock()
         self._observers: list[Observer] = []
         self.skipped_scans = 0
@@ -167,8 +178,9 @@ class LiveLocalizer:
                 self._last_update_odom = None
                 self.perception.clear()
 
-    def on_image(self, stamp: float, image: ImageInput, depth: NDArray[np.float64] | None = None,
-                 key: str | None = None) -> bool:
+    def on_image(
+        self, stamp: float, image: ImageInput, depth: NDArray[np.float64] | None = None, key: str | None = None
+    ) -> bool:
         """Offer one camera image (encoded bytes or PIL) captured at ``stamp``; False when rate-limited."""
         if self.perceiver is None:
             raise LocalizationError("on_image needs a perceiver (LiveLocalizer(..., perceiver=Perceiver(...)))")
@@ -202,7 +214,9 @@ class LiveLocalizer:
             raise LocalizationError(f"initial pose covariance is not positive semi-definite (eigenvalues {eigen})")
         with self._lock:
             n = self.config.particles.max_particles
-            samples = self.filter.rng.multivariate_normal(mean, cov, size=n, method="cholesky" if eigen.min() > 0 else "eigh")
+            samples = self.filter.rng.multivariate_normal(
+                mean, cov, size=n, method="cholesky" if eigen.min() > 0 else "eigh"
+            )
             samples[:, 2] = wrap_angle(samples[:, 2])
             self.filter.particles = ParticleSet.uniform_weights(samples)
             if hasattr(self.filter, "initialized"):
@@ -212,8 +226,9 @@ class LiveLocalizer:
             self.filter.previous_odom = odom if odom is not None else (latest[1] if latest else None)
             self._restart()
             self._force_update = True
-            self._map_to_odom = (None if self.filter.previous_odom is None
-                                 else se2_compose(mean, se2_inverse(self.filter.previous_odom)))
+            self._map_to_odom = (
+                None if self.filter.previous_odom is None else se2_compose(mean, se2_inverse(self.filter.previous_odom))
+            )
 
     def relocalize(self) -> None:
         """Forget the pose: particles uniform over free space again (AMCL's ``global_localization``)."""
@@ -233,8 +248,10 @@ class LiveLocalizer:
         if self._last_update_odom is None:
             return True
         delta = se2_relative(self._last_update_odom, odom)
-        return bool(math.hypot(delta[0], delta[1]) >= self.params.update_min_d
-                    or abs(wrap_angle(odom[2] - self._last_update_odom[2])) >= self.params.update_min_a)
+        return bool(
+            math.hypot(delta[0], delta[1]) >= self.params.update_min_d
+            or abs(wrap_angle(odom[2] - self._last_update_odom[2])) >= self.params.update_min_a
+        )
 
     def _semantic_at(self, pending: PendingObservation, odom: NDArray[np.float64]) -> SemanticObservation:
         """The pending observation with the capture-to-now odometry offset (None when taken now)."""
@@ -243,8 +260,13 @@ class LiveLocalizer:
         if at_capture is None:
             at_capture = odom  # captured before the odometry history began: taken as now
         offset = se2_relative(at_capture, odom)
-        return SemanticObservation(observation.embedding, observation.class_vector, observation.text,
-                                   pending.capture_stamp, capture_offset=None if np.allclose(offset, 0.0) else offset)
+        return SemanticObservation(
+            observation.embedding,
+            observation.class_vector,
+            observation.text,
+            pending.capture_stamp,
+            capture_offset=None if np.allclose(offset, 0.0) else offset,
+        )
 
     def on_scan(self, stamp: float, scan: Scan | PreparedScan) -> LivePose | None:
         """One range scan (a ``vlmgloc.data.Scan`` or ``PreparedScan``) at ``stamp``.
@@ -259,8 +281,9 @@ class LiveLocalizer:
             if odom is None:
                 self.skipped_scans += 1
                 if self.skipped_scans in (1, 10, 100) or self.skipped_scans % 1000 == 0:
-                    log.warning("scan at %.3f s: no odometry at that time (%d scans skipped so far)",
-                                stamp, self.skipped_scans)
+                    log.warning(
+                        "scan at %.3f s: no odometry at that time (%d scans skipped so far)", stamp, self.skipped_scans
+                    )
                 return None
             pending = self.perception.take(stamp)
             semantic = self._semantic_at(pending, odom) if pending is not None else None
@@ -300,9 +323,17 @@ class LiveLocalizer:
         elif self._unconverged >= self.params.lost_after_updates:
             self._state = LiveState.lost
 
-    def _answer(self, stamp: float, odom: NDArray[np.float64], estimate: Estimate | None, updated: bool,
-                semantic: SemanticObservation | None, pending: PendingObservation | None, filter_s: float,
-                started: float) -> LivePose:
+    def _answer(
+        self,
+        stamp: float,
+        odom: NDArray[np.float64],
+        estimate: Estimate | None,
+        updated: bool,
+        semantic: SemanticObservation | None,
+        pending: PendingObservation | None,
+        filter_s: float,
+        started: float,
+    ) -> LivePose:
         pose = None if estimate is None or estimate.pose is None else np.asarray(estimate.pose, dtype=np.float64)
         covariance = None
         if pose is not None:
@@ -315,14 +346,22 @@ class LiveLocalizer:
             if self._map_to_odom is not None and self._state is LiveState.converged:
                 pose = se2_compose(self._map_to_odom, odom)  # between steps the pose follows odometry
         return LivePose(
-            stamp=stamp, pose=pose, covariance=covariance, state=self._state,
-            map_to_odom=None if self._map_to_odom is None else self._map_to_odom.copy(), odom=odom.copy(),
+            stamp=stamp,
+            pose=pose,
+            covariance=covariance,
+            state=self._state,
+            map_to_odom=None if self._map_to_odom is None else self._map_to_odom.copy(),
+            odom=odom.copy(),
             mode_weight=float(estimate.mode_weight) if estimate is not None else 0.0,
             spread_m=float(estimate.spread_m) if estimate is not None else math.inf,
-            n_particles=len(self.filter.particles), updated=updated, scene_text=self._scene_text,
+            n_particles=len(self.filter.particles),
+            updated=updated,
+            scene_text=self._scene_text,
             semantic_applied=semantic is not None,
             semantic_delay_s=stamp - pending.capture_stamp if pending is not None else math.nan,
-            filter_s=filter_s, total_s=self.clock() - started)
+            filter_s=filter_s,
+            total_s=self.clock() - started,
+        )
 
     def close(self) -> None:
         """Stop the VLM workers (a running request finishes, its answer is dropped)."""

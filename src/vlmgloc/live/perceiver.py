@@ -43,8 +43,15 @@ class Perceiver:
         domain: ``"lab"`` or ``"grocery"``.
     """
 
-    def __init__(self, annotator: ImageAnnotator | None, config: Config, encoder: TextEncoder | None,
-                 class_names: Sequence[str] | None, camera: CameraModel | None, domain: str):
+    def __init__(
+        self,
+        annotator: ImageAnnotator | None,
+        config: Config,
+        encoder: TextEncoder | None,
+        class_names: Sequence[str] | None,
+        camera: CameraModel | None,
+        domain: str,
+    ):
         from vlmgloc.pipeline import SemanticObservationBuilder
 
         self.annotator = annotator
@@ -54,8 +61,15 @@ class Perceiver:
         self._embeddings: OrderedDict[str, NDArray[np.float32]] = OrderedDict()
 
     @classmethod
-    def for_map(cls, annotator: ImageAnnotator | None, config: Config, encoder: TextEncoder | None,
-                semantic_map: SemanticMapLike | None, camera: CameraModel | None, domain: str) -> Perceiver:
+    def for_map(
+        cls,
+        annotator: ImageAnnotator | None,
+        config: Config,
+        encoder: TextEncoder | None,
+        semantic_map: SemanticMapLike | None,
+        camera: CameraModel | None,
+        domain: str,
+    ) -> Perceiver:
         """A perceiver whose class vocabulary is the semantic map's."""
         return cls(annotator, config, encoder, getattr(semantic_map, "class_names", None), camera, domain)
 
@@ -82,8 +96,9 @@ class Perceiver:
             self._embeddings.popitem(last=False)
         return vector
 
-    def describe(self, image: ImageInput, depth: NDArray[np.float64] | None = None, stamp: float = 0.0,
-                 key: str | None = None) -> SemanticObservation | None:
+    def describe(
+        self, image: ImageInput, depth: NDArray[np.float64] | None = None, stamp: float = 0.0, key: str | None = None
+    ) -> SemanticObservation | None:
         """Ask the VLM about ``image`` (encoded bytes or PIL) and return what the filter needs.
 
         None when the VLM failed (``last_info`` says why); an empty scene gives an observation with

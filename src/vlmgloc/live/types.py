@@ -125,7 +125,9 @@ class LiveParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     method: Literal["vlmgloc", "amcl", "fcs"] = "vlmgloc"
-    update_min_d: float = Field(0.1, ge=0.0, description="a scan runs a filter step after this much travel (m) since the last step")
+    update_min_d: float = Field(
+        0.1, ge=0.0, description="a scan runs a filter step after this much travel (m) since the last step"
+    )
     update_min_a: float = Field(0.1, ge=0.0, description="or after this much rotation (rad)")
     odom_tolerance_s: float = Field(0.25, ge=0.0, description="a scan may be this much newer than the newest odometry")
     odom_buffer_s: float = Field(30.0, gt=0.0, description="odometry history kept for interpolation")

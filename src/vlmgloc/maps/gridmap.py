@@ -82,7 +82,9 @@ def scan_endpoints(
     r = np.asarray(ranges, dtype=np.float64)
     no_return = ~np.isfinite(r)
     hit = ~no_return & (r < config.max_usable_range_m)
-    length = np.where(no_return, config.no_return_free_m, np.minimum(np.where(no_return, 0.0, r), config.max_usable_range_m))
+    length = np.where(
+        no_return, config.no_return_free_m, np.minimum(np.where(no_return, 0.0, r), config.max_usable_range_m)
+    )
     heading = pose[2] + angles
     xy = np.stack([pose[0] + length * np.cos(heading), pose[1] + length * np.sin(heading)], axis=-1)
     return xy, hit
@@ -105,9 +107,20 @@ def map_bounds(
 
 
 @numba.njit(cache=True, nogil=True)
-def _integrate_scan(logodds: NDArray[np.float32], stamp: NDArray[np.int32], scan_id: np.int32, c0: int, r0: int,
-                    end_c: NDArray[np.int64], end_r: NDArray[np.int64], hit: NDArray[np.bool_], l_occ: np.float32,
-                    l_free: np.float32, l_min: np.float32, l_max: np.float32) -> None:  # pragma: no cover - compiled
+def _integrate_scan(
+    logodds: NDArray[np.float32],
+    stamp: NDArray[np.int32],
+    scan_id: np.int32,
+    c0: int,
+    r0: int,
+    end_c: NDArray[np.int64],
+    end_r: NDArray[np.int64],
+    hit: NDArray[np.bool_],
+    l_occ: np.float32,
+    l_free: np.float32,
+    l_min: np.float32,
+    l_max: np.float32,
+) -> None:  # pragma: no cover - compiled
     height, width = logodds.shape
     n = end_c.shape[0]
     for b in range(n):
@@ -178,9 +191,20 @@ class LogOddsGrid:
         c0, r0 = self._cells(pose[:2])
         self.scans_integrated += 1
         scan_id = self.scans_integrated
-        _integrate_scan(self.logodds, self._stamp, np.int32(scan_id), int(c0), int(r0), end_c, end_r, hit,
-                        np.float32(self.config.l_occ), np.float32(self.config.l_free),
-                        np.float32(self.config.l_min), np.float32(self.config.l_max))
+        _integrate_scan(
+            self.logodds,
+            self._stamp,
+            np.int32(scan_id),
+            int(c0),
+            int(r0),
+            end_c,
+            end_r,
+            hit,
+            np.float32(self.config.l_occ),
+            np.float32(self.config.l_free),
+            np.float32(self.config.l_min),
+            np.float32(self.config.l_max),
+        )
 
     @property
     def observed(self) -> NDArray[np.bool_]:

@@ -26,8 +26,16 @@ from vlmgloc.errors import MapError
 from vlmgloc.files import read_mapping
 from vlmgloc.maps.occupancy import OCCUPIED, UNKNOWN, OccupancyMap
 
-__all__ = ["MapMetadata", "load_map", "load_map_metadata", "save_map", "MODES", "MAX_MAP_PIXELS",
-           "RESOLUTION_RANGE_M", "MAX_ORIGIN_M"]
+__all__ = [
+    "MapMetadata",
+    "load_map",
+    "load_map_metadata",
+    "save_map",
+    "MODES",
+    "MAX_MAP_PIXELS",
+    "RESOLUTION_RANGE_M",
+    "MAX_ORIGIN_M",
+]
 
 MODES = ("trinary", "scale", "raw")
 MAX_MAP_PIXELS = 100_000_000
@@ -72,8 +80,10 @@ def load_map_metadata(yaml_path: str | Path) -> MapMetadata:
         raise MapError(f"'resolution' must be positive, got {resolution}", path=path)
     low, high = RESOLUTION_RANGE_M
     if not low <= resolution <= high:
-        raise MapError(f"'resolution' {resolution:g} m/cell is outside {low:g}..{high:g} m/cell "
-                       "(metres per cell, e.g. 0.05)", path=path)
+        raise MapError(
+            f"'resolution' {resolution:g} m/cell is outside {low:g}..{high:g} m/cell (metres per cell, e.g. 0.05)",
+            path=path,
+        )
     origin = data.get("origin")
     if origin is None:
         raise MapError("missing required key 'origin' [x, y, yaw]", path=path)
@@ -105,8 +115,13 @@ def load_map_metadata(yaml_path: str | Path) -> MapMetadata:
     if not image.is_absolute():
         image = path.parent / image
     return MapMetadata(
-        image=image, resolution=resolution, origin=tuple(origin_values), negate=int(negate),
-        occupied_thresh=occupied, free_thresh=free, mode=mode,
+        image=image,
+        resolution=resolution,
+        origin=tuple(origin_values),
+        negate=int(negate),
+        occupied_thresh=occupied,
+        free_thresh=free,
+        mode=mode,
     )
 
 
@@ -119,8 +134,11 @@ def _read_pixels(image_path: Path, yaml_path: Path) -> tuple[np.ndarray, np.ndar
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our own limit applies below
             width, height = img.size
             if width * height > MAX_MAP_PIXELS:
-                raise MapError(f"map image '{image_path.name}' is {width} x {height} pixels, more than the "
-                               f"{MAX_MAP_PIXELS:,} pixels accepted (maps.io.MAX_MAP_PIXELS)", path=yaml_path)
+                raise MapError(
+                    f"map image '{image_path.name}' is {width} x {height} pixels, more than the "
+                    f"{MAX_MAP_PIXELS:,} pixels accepted (maps.io.MAX_MAP_PIXELS)",
+                    path=yaml_path,
+                )
             img.load()
             mode = img.mode
             if mode in ("I", "I;16", "I;16B", "I;16L"):
@@ -136,8 +154,11 @@ def _read_pixels(image_path: Path, yaml_path: Path) -> tuple[np.ndarray, np.ndar
             else:
                 channels = np.asarray(img.convert("RGB"), dtype=np.float64) / 255.0
     except Image.DecompressionBombError:  # PIL's own limit is above ours: this image is over ours too
-        raise MapError(f"map image '{image_path.name}' is more than the {MAX_MAP_PIXELS:,} pixels accepted "
-                       "(maps.io.MAX_MAP_PIXELS)", path=yaml_path) from None
+        raise MapError(
+            f"map image '{image_path.name}' is more than the {MAX_MAP_PIXELS:,} pixels accepted "
+            "(maps.io.MAX_MAP_PIXELS)",
+            path=yaml_path,
+        ) from None
     except (UnidentifiedImageError, OSError, ValueError) as error:
         raise MapError(f"cannot read map image '{image_path.name}': {error}", path=yaml_path) from None
     return channels, alpha

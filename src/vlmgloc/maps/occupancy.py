@@ -122,7 +122,9 @@ class OccupancyMap:
 
     def in_bounds(self, cells: ArrayLike) -> NDArray[np.bool_]:
         cells = np.asarray(cells)
-        return (cells[..., 0] >= 0) & (cells[..., 0] < self.width) & (cells[..., 1] >= 0) & (cells[..., 1] < self.height)
+        return (
+            (cells[..., 0] >= 0) & (cells[..., 0] < self.width) & (cells[..., 1] >= 0) & (cells[..., 1] < self.height)
+        )
 
     def _lookup(self, values: np.ndarray, xy: ArrayLike, outside: float | bool) -> np.ndarray:
         cells = self.world_to_cell(xy)

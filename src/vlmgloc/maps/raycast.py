@@ -21,7 +21,13 @@ _LANES = 8
 
 
 @numba.njit(cache=True, parallel=True, fastmath=True, nogil=True)
-def _cast(safe_cells: NDArray[np.float32], gx: NDArray[np.float64], gy: NDArray[np.float64], angle: NDArray[np.float64], max_t: float) -> NDArray[np.float64]:  # pragma: no cover - compiled
+def _cast(
+    safe_cells: NDArray[np.float32],
+    gx: NDArray[np.float64],
+    gy: NDArray[np.float64],
+    angle: NDArray[np.float64],
+    max_t: float,
+) -> NDArray[np.float64]:  # pragma: no cover - compiled
     n = gx.shape[0]
     height, width = safe_cells.shape
     out = np.empty(n, dtype=np.float64)

@@ -145,8 +145,15 @@ def _summary(result: ParseResult) -> dict[str, Any]:
 class _FrameAnnotator:
     """Turns one frame into a :class:`FrameOutcome` (thread-safe: no shared mutable state but the client)."""
 
-    def __init__(self, sequence: Sequence, domain: str, client: VlmClient | None, replay: ReplayBackend | None,
-                 detector: Detector | None, options: AnnotateOptions):
+    def __init__(
+        self,
+        sequence: Sequence,
+        domain: str,
+        client: VlmClient | None,
+        replay: ReplayBackend | None,
+        detector: Detector | None,
+        options: AnnotateOptions,
+    ):
         self.sequence = sequence
         self.domain = domain
         self.client = client
@@ -179,8 +186,11 @@ class _FrameAnnotator:
             name, model = self.client.backend.name, self.client.backend.model
         info: dict[str, Any] = {"backend": name, "model": model}
         if answer is not None and answer.response is not None:
-            info.update(cached=answer.cached, latency_s=round(answer.response.latency_s, 3),
-                        finish_reason=answer.response.finish_reason)
+            info.update(
+                cached=answer.cached,
+                latency_s=round(answer.response.latency_s, 3),
+                finish_reason=answer.response.finish_reason,
+            )
         return info
 
     def __call__(self, line: int, frame: Frame) -> FrameOutcome:
@@ -244,8 +254,13 @@ class _FrameAnnotator:
         if not detections:
             empty = GroceryAnnotation((), suitable_for_localization=False)
             return FrameOutcome(line, "ok", annotation_to_dict(empty), self._meta(None) | {"crops": 0})
-        grids = compose_grids(image, [d.box for d in detections], tile_px=self.options.tile_px,
-                              max_per_grid=self.options.max_crops_per_grid, pad=self.options.crop_pad)
+        grids = compose_grids(
+            image,
+            [d.box for d in detections],
+            tile_px=self.options.tile_px,
+            max_per_grid=self.options.max_crops_per_grid,
+            pad=self.options.crop_pad,
+        )
         products: list[GroceryProduct] = []
         suitable = False
         failures: list[Answer] = []
@@ -277,8 +292,10 @@ class _FrameAnnotator:
             info["problems"] = problems[:_MAX_PROBLEMS_KEPT]
         if len(failures) == len(grids):
             return self._failed(line, failures[0], None, bool(info.get("reasked")))
-        annotation = _with_depth(GroceryAnnotation(tuple(products), suitable_for_localization=suitable and bool(products)),
-                                 self._depth(frame))
+        annotation = _with_depth(
+            GroceryAnnotation(tuple(products), suitable_for_localization=suitable and bool(products)),
+            self._depth(frame),
+        )
         info = self._meta(last) | info
         status = "partial" if failures or info["dropped"] else "ok"
         if failures:
@@ -330,8 +347,9 @@ def rewrite_frames(path: Path, outcomes: dict[int, FrameOutcome]) -> Path:
             data = json.loads(raw)
             record = {"status": outcome.status} | outcome.info
             if _keeps_previous(outcome, data.get("annotation")):
-                data["vlm_last_attempt"] = record | ({"status": "empty"} if outcome.status != "failed"
-                                                     and not outcome.info.get("failed_grids") else {})
+                data["vlm_last_attempt"] = record | (
+                    {"status": "empty"} if outcome.status != "failed" and not outcome.info.get("failed_grids") else {}
+                )
             else:
                 if outcome.annotation is None:
                     data.pop("annotation", None)
@@ -373,8 +391,11 @@ class SequenceLock:
                 fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
                 handle.close()
-                raise DatasetError(f"this sequence is already being annotated by {self._owner()}; wait for it "
-                                   "to finish (or stop it) and run again", path=self.frames_path) from None
+                raise DatasetError(
+                    f"this sequence is already being annotated by {self._owner()}; wait for it "
+                    "to finish (or stop it) and run again",
+                    path=self.frames_path,
+                ) from None
             try:
                 same = os.fstat(handle.fileno()).st_ino == os.stat(self.path).st_ino
             except FileNotFoundError:
@@ -408,10 +429,16 @@ class SequenceLock:
 ProgressCallback = Callable[[FrameOutcome], None]
 
 
-def annotate_sequence(dataset: Dataset, sequence_name: str, client: VlmClient | None = None,
-                      replay: ReplayBackend | None = None, detector: Detector | None = None,
-                      options: AnnotateOptions | None = None, on_frame: ProgressCallback | None = None,
-                      write: bool = True) -> SequenceReport:
+def annotate_sequence(
+    dataset: Dataset,
+    sequence_name: str,
+    client: VlmClient | None = None,
+    replay: ReplayBackend | None = None,
+    detector: Detector | None = None,
+    options: AnnotateOptions | None = None,
+    on_frame: ProgressCallback | None = None,
+    write: bool = True,
+) -> SequenceReport:
     """Annotate every readable frame of one sequence; ``frames.jsonl`` rewritten at the end if ``write``.
 
     Exactly one of ``client`` (a real back end behind the cache) and ``replay`` is given.
@@ -426,9 +453,16 @@ def annotate_sequence(dataset: Dataset, sequence_name: str, client: VlmClient | 
         return _annotate_locked(sequence, dataset.domain, client, replay, detector, options, on_frame, write)
 
 
-def _annotate_locked(sequence: Sequence, domain: str, client: VlmClient | None, replay: ReplayBackend | None,
-                     detector: Detector | None, options: AnnotateOptions, on_frame: ProgressCallback | None,
-                     write: bool) -> SequenceReport:
+def _annotate_locked(
+    sequence: Sequence,
+    domain: str,
+    client: VlmClient | None,
+    replay: ReplayBackend | None,
+    detector: Detector | None,
+    options: AnnotateOptions,
+    on_frame: ProgressCallback | None,
+    write: bool,
+) -> SequenceReport:
     annotator = _FrameAnnotator(sequence, domain, client, replay, detector, options)
     jobs = [(line, frame) for line, frame, _ in sequence.iter_checked() if frame is not None]
     report = SequenceReport(sequence.name)

@@ -65,8 +65,26 @@ _BLUR_KEYS = ("is_blurry", "blurry", "blur")
 _SUITABLE_KEYS = ("suitable_for_localization", "suitable", "suitable_for_localisation")
 _LAB_LIST_KEYS = ("objects", "detections", "items", "results")
 _GROCERY_LIST_KEYS = ("products", "items", "detections", "results")
-_NULL_WORDS = frozenset({"", "null", "none", "n/a", "na", "nil", "unknown", "not visible", "unreadable",
-                         "not readable", "-", "--", "?", "unidentified", "unbranded", "no brand"})
+_NULL_WORDS = frozenset(
+    {
+        "",
+        "null",
+        "none",
+        "n/a",
+        "na",
+        "nil",
+        "unknown",
+        "not visible",
+        "unreadable",
+        "not readable",
+        "-",
+        "--",
+        "?",
+        "unidentified",
+        "unbranded",
+        "no brand",
+    }
+)
 _PERM_WORDS: dict[str, Perm] = {
     **dict.fromkeys(("s", "static", "structural", "structure", "permanent", "fixed"), Perm.STATIC),
     **dict.fromkeys(("qs", "quasistatic", "quasi", "semistatic", "movable", "moveable"), Perm.QUASI_STATIC),
@@ -350,7 +368,7 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
             tag_blurry = True
         else:
             tag_perm = tag_perm or normalize_perm(tag)
-        label = _clean_text(label[match.end():])
+        label = _clean_text(label[match.end() :])
     if label is None:
         problems.append(f"{where}: dropped, no label")
         return None
@@ -390,8 +408,9 @@ def _lab_object(item: Any, where: str, problems: list[str]) -> LabObject | None:
             problems.append(f"{where}: dropped, is_blurry {_show(raw_blur)} is not true/false ('{label}')")
             return None
         blurry = blurry or flag
-    return LabObject(box=box, label=label, perm=perm, conf=conf,
-                     depth_m=_depth(item, problems, where), is_blurry=blurry)
+    return LabObject(
+        box=box, label=label, perm=perm, conf=conf, depth_m=_depth(item, problems, where), is_blurry=blurry
+    )
 
 
 def _grocery_product(item: Any, index: int, where: str, problems: list[str]) -> GroceryProduct | None:
@@ -432,7 +451,9 @@ def _grocery_product(item: Any, index: int, where: str, problems: list[str]) -> 
     )
 
 
-def _items_of(data: Any, domain: str, problems: list[str], repairs: list[str]) -> tuple[list[Any], dict[str, Any] | None]:
+def _items_of(
+    data: Any, domain: str, problems: list[str], repairs: list[str]
+) -> tuple[list[Any], dict[str, Any] | None]:
     """The list of items in a top-level value, and the top-level object it came from (if any)."""
     list_keys = _LAB_LIST_KEYS if domain == Domain.LAB else _GROCERY_LIST_KEYS
     item_keys = _LABEL_KEYS if domain == Domain.LAB else _NAME_KEYS
@@ -455,8 +476,11 @@ def _items_of(data: Any, domain: str, problems: list[str], repairs: list[str]) -
     if _pick(data, item_keys)[0]:
         repairs.append("read a single item outside a list")
         return [data], None
-    lists = [(key, value) for key, value in data.items()
-             if isinstance(value, list) and any(isinstance(v, dict) for v in value)]
+    lists = [
+        (key, value)
+        for key, value in data.items()
+        if isinstance(value, list) and any(isinstance(v, dict) for v in value)
+    ]
     if len(lists) == 1:
         repairs.append(f"read the items from '{lists[0][0]}'")
         return lists[0][1], data
@@ -471,7 +495,11 @@ def _build(data: Any, domain: str, problems: list[str], repairs: list[str]) -> t
     dropped = 0
     for index, item in enumerate(items):
         where = f"item {index}"
-        parsed = _lab_object(item, where, problems) if domain == Domain.LAB else _grocery_product(item, index, where, problems)
+        parsed = (
+            _lab_object(item, where, problems)
+            if domain == Domain.LAB
+            else _grocery_product(item, index, where, problems)
+        )
         if parsed is None:
             dropped += 1
         else:
@@ -577,8 +605,9 @@ def annotation_from_dict(
     result = parse_annotation_data(data, domain, strict=strict, path=path, line=line)
     if result.problems:
         where = "" if path is None else (f"{path}:{line}: " if line is not None else f"{path}: ")
-        logger.debug("%sannotation: kept %d, dropped %d: %s", where, result.kept, result.dropped,
-                     "; ".join(result.problems))
+        logger.debug(
+            "%sannotation: kept %d, dropped %d: %s", where, result.kept, result.dropped, "; ".join(result.problems)
+        )
     return result.annotation
 
 

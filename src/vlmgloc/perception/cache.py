@@ -43,7 +43,9 @@ def cache_key(images_digest: str, prompt_digest: str, model: str, parameters: di
     """The cache key of one request (parameters as sorted JSON, so dict order never matters)."""
     blob = json.dumps(
         {"images": images_digest, "prompt": prompt_digest, "model": model, "parameters": parameters},
-        sort_keys=True, separators=(",", ":"), default=str,
+        sort_keys=True,
+        separators=(",", ":"),
+        default=str,
     )
     return hashlib.sha256(blob.encode("utf-8")).hexdigest()
 
@@ -69,8 +71,7 @@ class VlmCache:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._conn = sqlite3.connect(str(self.path), timeout=30.0, check_same_thread=False,
-                                         isolation_level=None)
+            self._conn = sqlite3.connect(str(self.path), timeout=30.0, check_same_thread=False, isolation_level=None)
             self._conn.execute("PRAGMA journal_mode=WAL")
             self._conn.execute("PRAGMA synchronous=NORMAL")
             self._conn.execute(_SCHEMA)
@@ -106,15 +107,34 @@ class VlmCache:
             data = json.loads(payload)
             if kind == "response":
                 return CacheEntry(response=VlmResponse.from_dict(data))
-            return CacheEntry(reason=str(data["reason"]), message=str(data.get("message", "")),
-                              text=str(data.get("text", "")))
+            return CacheEntry(
+                reason=str(data["reason"]), message=str(data.get("message", "")), text=str(data.get("text", ""))
+            )
         except (json.JSONDecodeError, KeyError, TypeError, ValueError):
             return None
 
-    def _write(self, key: str, backend: str, model: str, images_digest: str, prompt_digest: str,
-               parameters: dict[str, Any], kind: str, payload: dict[str, Any]) -> None:
-        row = (key, backend, model, images_digest, prompt_digest, dumps_json(parameters, sort_keys=True, default=str),
-               kind, dumps_json(payload, sort_keys=True, default=str), time.time())
+    def _write(
+        self,
+        key: str,
+        backend: str,
+        model: str,
+        images_digest: str,
+        prompt_digest: str,
+        parameters: dict[str, Any],
+        kind: str,
+        payload: dict[str, Any],
+    ) -> None:
+        row = (
+            key,
+            backend,
+            model,
+            images_digest,
+            prompt_digest,
+            dumps_json(parameters, sort_keys=True, default=str),
+            kind,
+            dumps_json(payload, sort_keys=True, default=str),
+            time.time(),
+        )
         with self._lock:
             try:
                 self._conn.execute("BEGIN IMMEDIATE")
@@ -125,16 +145,44 @@ class VlmCache:
                     self._conn.execute("ROLLBACK")
                 raise VlmBackendError(f"cannot write to the VLM answer cache: {error}", path=self.path) from None
 
-    def put_response(self, key: str, response: VlmResponse, *, backend: str, images_digest: str,
-                     prompt_digest: str, parameters: dict[str, Any], model: str) -> None:
+    def put_response(
+        self,
+        key: str,
+        response: VlmResponse,
+        *,
+        backend: str,
+        images_digest: str,
+        prompt_digest: str,
+        parameters: dict[str, Any],
+        model: str,
+    ) -> None:
         """Store a model answer (whatever its text: the parser decides later what it is worth)."""
         self._write(key, backend, model, images_digest, prompt_digest, parameters, "response", response.to_dict())
 
-    def put_refusal(self, key: str, reason: str, message: str, text: str, *, backend: str, images_digest: str,
-                    prompt_digest: str, parameters: dict[str, Any], model: str) -> None:
+    def put_refusal(
+        self,
+        key: str,
+        reason: str,
+        message: str,
+        text: str,
+        *,
+        backend: str,
+        images_digest: str,
+        prompt_digest: str,
+        parameters: dict[str, Any],
+        model: str,
+    ) -> None:
         """Store a paid-for refusal (safety stop, content filter) so it is not asked again."""
-        self._write(key, backend, model, images_digest, prompt_digest, parameters, "refusal",
-                    {"reason": reason, "message": message, "text": text})
+        self._write(
+            key,
+            backend,
+            model,
+            images_digest,
+            prompt_digest,
+            parameters,
+            "refusal",
+            {"reason": reason, "message": message, "text": text},
+        )
 
     def delete(self, key: str) -> None:
         with self._lock:

@@ -60,8 +60,7 @@ class Detection:
 class Detector(Protocol):
     """Image -> product boxes. ``key`` names the image (its path in the sequence) for file-based detectors."""
 
-    def detect(self, image: Image.Image, key: str | None = None) -> list[Detection]:
-        ...
+    def detect(self, image: Image.Image, key: str | None = None) -> list[Detection]: ...
 
 
 @dataclass(frozen=True)
@@ -92,7 +91,9 @@ def letterbox(image: Image.Image, size: tuple[int, int], fill: int = 114) -> tup
     return np.ascontiguousarray(array), Letterbox(scale, float(pad_x), float(pad_y), width, height)
 
 
-def decode_yolo(output: NDArray[Any], layout: Layout = "auto") -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+def decode_yolo(
+    output: NDArray[Any], layout: Layout = "auto"
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
     """Raw YOLO head -> (``(N, 4)`` xyxy in input pixels, ``(N,)`` scores, ``(N,)`` class ids)."""
     raw = np.asarray(output, dtype=np.float64)
     if raw.ndim == 3:
@@ -167,9 +168,17 @@ class OnnxYoloDetector:
         min_box_px: drop boxes narrower or shorter than this in the original image.
     """
 
-    def __init__(self, weights: str | Path, conf_threshold: float = 0.25, iou_threshold: float = 0.45,
-                 class_agnostic: bool = True, max_detections: int = 300, layout: Layout = "auto",
-                 input_size: tuple[int, int] | None = None, min_box_px: float = 2.0):
+    def __init__(
+        self,
+        weights: str | Path,
+        conf_threshold: float = 0.25,
+        iou_threshold: float = 0.45,
+        class_agnostic: bool = True,
+        max_detections: int = 300,
+        layout: Layout = "auto",
+        input_size: tuple[int, int] | None = None,
+        min_box_px: float = 2.0,
+    ):
         try:
             import onnxruntime as ort
         except ImportError:
@@ -180,10 +189,13 @@ class OnnxYoloDetector:
         options = ort.SessionOptions()
         options.log_severity_level = 3
         try:
-            self.session = ort.InferenceSession(str(self.weights), sess_options=options,
-                                                providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(
+                str(self.weights), sess_options=options, providers=["CPUExecutionProvider"]
+            )
         except Exception as error:  # onnxruntime raises its own exception types for bad files
-            raise VlmGlocError(f"cannot load the ONNX detector: {str(error).splitlines()[0]}", path=self.weights) from None
+            raise VlmGlocError(
+                f"cannot load the ONNX detector: {str(error).splitlines()[0]}", path=self.weights
+            ) from None
         model_input = self.session.get_inputs()[0]
         self.input_name = model_input.name
         shape = list(model_input.shape)
@@ -223,8 +235,11 @@ class OnnxYoloDetector:
         boxes = boxes_to_normalized(xyxy[keep], fit)
         size_px = (boxes[:, 2:] - boxes[:, :2]) / 1000.0 * np.array([fit.height, fit.width])
         big_enough = np.all(size_px >= self.min_box_px, axis=1)
-        return [Detection((float(box[0]), float(box[1]), float(box[2]), float(box[3])), float(score), int(cls))
-                for box, score, cls, ok in zip(boxes, scores[keep], class_ids[keep], big_enough) if ok]
+        return [
+            Detection((float(box[0]), float(box[1]), float(box[2]), float(box[3])), float(score), int(cls))
+            for box, score, cls, ok in zip(boxes, scores[keep], class_ids[keep], big_enough)
+            if ok
+        ]
 
 
 def _read_box(value: Any, where: str, path: Path) -> Detection:

@@ -66,8 +66,8 @@ def normalize_crop_id(value: str, prefix: str = "C") -> str:
     text = "".join(ch for ch in str(value).strip().upper() if ch.isalnum())
     if text.isdigit():
         return f"{prefix.upper()}{int(text)}"
-    if text.startswith(prefix.upper()) and text[len(prefix):].isdigit():
-        return f"{prefix.upper()}{int(text[len(prefix):])}"
+    if text.startswith(prefix.upper()) and text[len(prefix) :].isdigit():
+        return f"{prefix.upper()}{int(text[len(prefix) :])}"
     return text
 
 
@@ -93,8 +93,16 @@ def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
         return ImageFont.load_default()
 
 
-def compose_grids(image: Image.Image, boxes: list[Box], tile_px: int = 224, max_per_grid: int = 48,
-                  pad: float = 0.05, columns: int | None = None, prefix: str = "C", gap_px: int = 6) -> list[CropGrid]:
+def compose_grids(
+    image: Image.Image,
+    boxes: list[Box],
+    tile_px: int = 224,
+    max_per_grid: int = 48,
+    pad: float = 0.05,
+    columns: int | None = None,
+    prefix: str = "C",
+    gap_px: int = 6,
+) -> list[CropGrid]:
     """Crop every box from ``image`` and tile the crops into labelled grids of at most ``max_per_grid``.
 
     Args:
@@ -124,7 +132,7 @@ def compose_grids(image: Image.Image, boxes: list[Box], tile_px: int = 224, max_
     font = _font(int(band * 0.8))
     grids: list[CropGrid] = []
     for start in range(0, len(boxes), max_per_grid):
-        chunk = boxes[start:start + max_per_grid]
+        chunk = boxes[start : start + max_per_grid]
         n = len(chunk)
         cols = columns or int(math.ceil(math.sqrt(n)))
         cols = max(1, min(cols, n))

@@ -25,11 +25,19 @@ _FENCE = re.compile(r"```[ \t]*([A-Za-z0-9_+-]*)[ \t]*\r?\n?(.*?)(```|\Z)", re.D
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _IDENT = re.compile(r"[A-Za-z_$][A-Za-z0-9_$-]*")
 _LITERALS: dict[str, Any] = {
-    "true": True, "false": False, "null": None,
-    "True": True, "False": False, "None": None,
-    "TRUE": True, "FALSE": False, "NULL": None,
-    "NaN": float("nan"), "nan": float("nan"),
-    "Infinity": float("inf"), "inf": float("inf"),
+    "true": True,
+    "false": False,
+    "null": None,
+    "True": True,
+    "False": False,
+    "None": None,
+    "TRUE": True,
+    "FALSE": False,
+    "NULL": None,
+    "NaN": float("nan"),
+    "nan": float("nan"),
+    "Infinity": float("inf"),
+    "inf": float("inf"),
     "undefined": None,
 }
 _CLOSERS = ",:}]"
@@ -138,7 +146,7 @@ class _Reader:
             return float("-inf"), True
         match = _NUMBER.match(self.text, self.pos)
         if match is None:
-            raise _Syntax(f"bad number at {self.text[self.pos:self.pos + 10]!r}")
+            raise _Syntax(f"bad number at {self.text[self.pos : self.pos + 10]!r}")
         self.pos = match.end()
         if self.at_end():
             raise _EndOfText  # the number may have been cut mid-digits

@@ -45,8 +45,9 @@ def needs_reask(result: ParseResult) -> bool:
     return result.kept == 0 and bool(result.problems)
 
 
-def ask_parsed(client: VlmClient, images: list[Any], prompt: str, domain: str, schema: dict[str, Any] | None,
-               reask: bool = True) -> tuple[Answer, ParseResult | None, bool]:
+def ask_parsed(
+    client: VlmClient, images: list[Any], prompt: str, domain: str, schema: dict[str, Any] | None, reask: bool = True
+) -> tuple[Answer, ParseResult | None, bool]:
     """Ask, parse leniently, and ask once more if nothing trustworthy came back.
 
     Returns ``(answer, parse or None when the request failed, whether it re-asked)``.
@@ -70,14 +71,19 @@ def with_depth(annotation: Annotation, depth: NDArray[np.floating] | None) -> An
     if depth is None:
         return annotation
     if isinstance(annotation, LabAnnotation):
-        return LabAnnotation(tuple(
-            replace(o, depth_m=box_depth(depth, o.box) or o.depth_m) if o.box is not None else o
-            for o in annotation.objects
-        ))
-    return GroceryAnnotation(tuple(
-        replace(p, depth_m=box_depth(depth, p.box) or p.depth_m) if p.box is not None else p
-        for p in annotation.products
-    ), suitable_for_localization=annotation.suitable_for_localization)
+        return LabAnnotation(
+            tuple(
+                replace(o, depth_m=box_depth(depth, o.box) or o.depth_m) if o.box is not None else o
+                for o in annotation.objects
+            )
+        )
+    return GroceryAnnotation(
+        tuple(
+            replace(p, depth_m=box_depth(depth, p.box) or p.depth_m) if p.box is not None else p
+            for p in annotation.products
+        ),
+        suitable_for_localization=annotation.suitable_for_localization,
+    )
 
 
 @dataclass(frozen=True)
@@ -108,9 +114,18 @@ class ImageAnnotator:
         tile_px / max_crops_per_grid / crop_pad: grocery grid layout.
     """
 
-    def __init__(self, client: VlmClient, domain: str, detector: Detector | None = None,
-                 prompt_path: str | Path | None = None, structured: bool = True, reask: bool = True,
-                 tile_px: int = 224, max_crops_per_grid: int = 48, crop_pad: float = 0.05):
+    def __init__(
+        self,
+        client: VlmClient,
+        domain: str,
+        detector: Detector | None = None,
+        prompt_path: str | Path | None = None,
+        structured: bool = True,
+        reask: bool = True,
+        tile_px: int = 224,
+        max_crops_per_grid: int = 48,
+        crop_pad: float = 0.05,
+    ):
         from vlmgloc.perception.vlm.prompts import load_prompt, response_schema
 
         if domain not in tuple(Domain):
@@ -125,8 +140,9 @@ class ImageAnnotator:
         self.schema = response_schema(domain) if structured else None
         self.tile_px, self.max_crops_per_grid, self.crop_pad = tile_px, max_crops_per_grid, crop_pad
 
-    def annotate(self, image: ImageInput, depth: NDArray[np.float64] | None = None,
-                 key: str | None = None) -> ImageAnnotation:
+    def annotate(
+        self, image: ImageInput, depth: NDArray[np.float64] | None = None, key: str | None = None
+    ) -> ImageAnnotation:
         """Annotate one image (encoded bytes or a PIL image); ``depth`` in metres fills ``depth_m``.
 
         ``key`` names the image for a detector that looks boxes up by name (``BoxesFromFile``).
@@ -150,8 +166,9 @@ class ImageAnnotator:
     def _lab(self, image: Any, depth: NDArray[np.float64] | None) -> ImageAnnotation:
         from vlmgloc.perception.vlm.prompts import render_prompt
 
-        answer, result, reasked = ask_parsed(self.client, [image], render_prompt(self.template), self.domain,
-                                             self.schema, self.reask)
+        answer, result, reasked = ask_parsed(
+            self.client, [image], render_prompt(self.template), self.domain, self.schema, self.reask
+        )
         if result is None or needs_reask(result):
             return self._failed(answer, reasked)
         info = self._meta(answer) | {"kept": result.kept, "dropped": result.dropped}
@@ -172,13 +189,19 @@ class ImageAnnotator:
         detections = self.detector.detect(image, key=key)
         if not detections:
             return ImageAnnotation(GroceryAnnotation((), suitable_for_localization=False), "ok", {"crops": 0})
-        grids = compose_grids(image, [d.box for d in detections], tile_px=self.tile_px,
-                              max_per_grid=self.max_crops_per_grid, pad=self.crop_pad)
+        grids = compose_grids(
+            image,
+            [d.box for d in detections],
+            tile_px=self.tile_px,
+            max_per_grid=self.max_crops_per_grid,
+            pad=self.crop_pad,
+        )
         products: list[GroceryProduct] = []
         suitable, failures, last = False, [], None
         for grid in grids:
-            answer, result, reasked = ask_parsed(self.client, [grid.image], render_prompt(self.template, n=grid.n),
-                                                 self.domain, self.schema, self.reask)
+            answer, result, reasked = ask_parsed(
+                self.client, [grid.image], render_prompt(self.template, n=grid.n), self.domain, self.schema, self.reask
+            )
             last = answer
             if result is None or needs_reask(result):
                 failures.append(answer)

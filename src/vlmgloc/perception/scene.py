@@ -113,8 +113,9 @@ def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: CameraMod
             text = normalize_item_text(obj.label)
             if text:
                 bearing = _bearing(camera, obj.box)
-                items.append(SceneItem(text, obj.perm, lab_class_of(obj.label), bearing,
-                                       range_of_depth(obj.depth_m, bearing)))
+                items.append(
+                    SceneItem(text, obj.perm, lab_class_of(obj.label), bearing, range_of_depth(obj.depth_m, bearing))
+                )
         return items
     if isinstance(annotation, GroceryAnnotation):
         for product in annotation.products:
@@ -144,8 +145,9 @@ def scene_string(
     Item texts are normalized here too (idempotent), so hand-built items give the same string as
     items from :func:`scene_items`.
     """
-    chosen = [item if item.text == (clean := normalize_item_text(item.text)) else replace(item, text=clean)
-              for item in items]
+    chosen = [
+        item if item.text == (clean := normalize_item_text(item.text)) else replace(item, text=clean) for item in items
+    ]
     chosen = [item for item in chosen if item.text]
     if max_items is not None and len(chosen) > max_items:
         chosen.sort(key=lambda it: (it.depth is None, it.depth if it.depth is not None else 0.0, *_text_key(it)))
@@ -165,15 +167,16 @@ def parse_scene_string(text: str) -> list[SceneItem]:
         perm = None
         for tag, code in perm_of_tag.items():
             if part.startswith(tag):
-                perm, part = code, part[len(tag):]
+                perm, part = code, part[len(tag) :]
                 break
         if part:
             items.append(SceneItem(part, perm))
     return items
 
 
-def scene_string_from_annotation(annotation: Annotation, perception_cfg: PerceptionConfig,
-                                 camera: CameraModel | None = None) -> str:
+def scene_string_from_annotation(
+    annotation: Annotation, perception_cfg: PerceptionConfig, camera: CameraModel | None = None
+) -> str:
     """Filter, list and join in one call: the scene string of one frame's annotation."""
     items = scene_items(filter_annotation(annotation, perception_cfg), perception_cfg, camera)
     return scene_string(

@@ -45,9 +45,21 @@ OUTPUT_TOPICS = {
 }
 LATCHED = ("/map", "/vlmgloc/landmarks")
 
-_DTYPES = {"float64": np.float64, "float32": np.float32, "int8": np.int8, "int16": np.int16, "int32": np.int32,
-           "int64": np.int64, "uint8": np.uint8, "uint16": np.uint16, "uint32": np.uint32, "uint64": np.uint64,
-           "byte": np.uint8, "char": np.uint8, "bool": np.bool_}
+_DTYPES = {
+    "float64": np.float64,
+    "float32": np.float32,
+    "int8": np.int8,
+    "int16": np.int16,
+    "int32": np.int32,
+    "int64": np.int64,
+    "uint8": np.uint8,
+    "uint16": np.uint16,
+    "uint32": np.uint32,
+    "uint64": np.uint64,
+    "byte": np.uint8,
+    "char": np.uint8,
+    "bool": np.bool_,
+}
 
 
 def _rosbags() -> Any:
@@ -107,8 +119,14 @@ class BagRun:
 class McapOutput:
     """A rosbag2 MCAP writer for the node's topics (ROS 2 Humble message types)."""
 
-    def __init__(self, path: Path, global_frame: str = "map", odom_frame: str = "odom", base_frame: str = "base_link",
-                 transform_tolerance_s: float = 1.0):
+    def __init__(
+        self,
+        path: Path,
+        global_frame: str = "map",
+        odom_frame: str = "odom",
+        base_frame: str = "base_link",
+        transform_tolerance_s: float = 1.0,
+    ):
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.ts = _rosbags()
@@ -117,9 +135,10 @@ class McapOutput:
         self.tolerance_s = transform_tolerance_s
         self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
-        self.connections = {topic: self.writer.add_connection(topic, msgtype, typestore=self.ts,
-                                                              offered_qos_profiles=_qos(topic))
-                            for topic, msgtype in OUTPUT_TOPICS.items()}
+        self.connections = {
+            topic: self.writer.add_connection(topic, msgtype, typestore=self.ts, offered_qos_profiles=_qos(topic))
+            for topic, msgtype in OUTPUT_TOPICS.items()
+        }
         self.counts = {topic: 0 for topic in OUTPUT_TOPICS}
 
     def _m(self, msgtype: str, **values: Any) -> Any:
@@ -127,24 +146,34 @@ class McapOutput:
 
     def _header(self, stamp: float, frame: str) -> Any:
         sec, nsec = split_stamp(stamp)
-        return self._m("std_msgs/msg/Header", stamp=self._m("builtin_interfaces/msg/Time", sec=sec, nanosec=nsec),
-                       frame_id=frame)
+        return self._m(
+            "std_msgs/msg/Header", stamp=self._m("builtin_interfaces/msg/Time", sec=sec, nanosec=nsec), frame_id=frame
+        )
 
     def _pose(self, xyt: Any) -> Any:
         q = quaternion_xyzw(float(xyt[2]))
-        return self._m("geometry_msgs/msg/Pose", position=self._m("geometry_msgs/msg/Point", x=float(xyt[0]),
-                                                                   y=float(xyt[1]), z=0.0),
-                       orientation=self._m("geometry_msgs/msg/Quaternion", x=float(q[0]), y=float(q[1]),
-                                           z=float(q[2]), w=float(q[3])))
+        return self._m(
+            "geometry_msgs/msg/Pose",
+            position=self._m("geometry_msgs/msg/Point", x=float(xyt[0]), y=float(xyt[1]), z=0.0),
+            orientation=self._m(
+                "geometry_msgs/msg/Quaternion", x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+            ),
+        )
 
     def _transform(self, stamp: float, parent: str, child: str, xyt: Any) -> Any:
         q = quaternion_xyzw(float(xyt[2]))
-        return self._m("geometry_msgs/msg/TransformStamped", header=self._header(stamp, parent), child_frame_id=child,
-                       transform=self._m("geometry_msgs/msg/Transform",
-                                         translation=self._m("geometry_msgs/msg/Vector3", x=float(xyt[0]),
-                                                             y=float(xyt[1]), z=0.0),
-                                         rotation=self._m("geometry_msgs/msg/Quaternion", x=float(q[0]),
-                                                          y=float(q[1]), z=float(q[2]), w=float(q[3]))))
+        return self._m(
+            "geometry_msgs/msg/TransformStamped",
+            header=self._header(stamp, parent),
+            child_frame_id=child,
+            transform=self._m(
+                "geometry_msgs/msg/Transform",
+                translation=self._m("geometry_msgs/msg/Vector3", x=float(xyt[0]), y=float(xyt[1]), z=0.0),
+                rotation=self._m(
+                    "geometry_msgs/msg/Quaternion", x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+                ),
+            ),
+        )
 
     def write(self, topic: str, stamp: float, msg: Any) -> None:
         data = self.ts.serialize_cdr(msg, OUTPUT_TOPICS[topic])
@@ -156,10 +185,23 @@ class McapOutput:
         grid = np.asarray(occupancy_map.grid, dtype=np.int8)
         height, width = grid.shape
         origin = getattr(occupancy_map, "origin", (0.0, 0.0, 0.0))
-        info = self._m("nav_msgs/msg/MapMetaData", resolution=float(occupancy_map.resolution), width=width,
-                       height=height, origin=self._pose(origin))
-        self.write("/map", stamp, self._m("nav_msgs/msg/OccupancyGrid", header=self._header(stamp, self.frames[0]),
-                                          info=info, data=grid.reshape(-1).copy()))
+        info = self._m(
+            "nav_msgs/msg/MapMetaData",
+            resolution=float(occupancy_map.resolution),
+            width=width,
+            height=height,
+            origin=self._pose(origin),
+        )
+        self.write(
+            "/map",
+            stamp,
+            self._m(
+                "nav_msgs/msg/OccupancyGrid",
+                header=self._header(stamp, self.frames[0]),
+                info=info,
+                data=grid.reshape(-1).copy(),
+            ),
+        )
 
     def write_landmarks(self, landmarks: list[Any], stamp: float) -> None:
         """``/vlmgloc/landmarks``: a sphere and a text label per fused landmark of the semantic map."""
@@ -170,12 +212,33 @@ class McapOutput:
             r, g, b = colors.get(lm.perm or "", (0.3, 0.8, 0.3))
             color = self._m("std_msgs/msg/ColorRGBA", r=r, g=g, b=b, a=0.9)
             pose = self._pose((lm.x, lm.y, 0.0))
-            markers.append(self._m("visualization_msgs/msg/Marker", header=header, ns="landmarks", id=int(lm.id),
-                                   type=2, action=0, pose=pose, color=color,
-                                   scale=self._m("geometry_msgs/msg/Vector3", x=0.25, y=0.25, z=0.25)))
-            markers.append(self._m("visualization_msgs/msg/Marker", header=header, ns="labels", id=int(lm.id),
-                                   type=9, action=0, pose=self._pose((lm.x, lm.y + 0.3, 0.0)), color=color,
-                                   scale=self._m("geometry_msgs/msg/Vector3", x=0.0, y=0.0, z=0.2), text=lm.label))
+            markers.append(
+                self._m(
+                    "visualization_msgs/msg/Marker",
+                    header=header,
+                    ns="landmarks",
+                    id=int(lm.id),
+                    type=2,
+                    action=0,
+                    pose=pose,
+                    color=color,
+                    scale=self._m("geometry_msgs/msg/Vector3", x=0.25, y=0.25, z=0.25),
+                )
+            )
+            markers.append(
+                self._m(
+                    "visualization_msgs/msg/Marker",
+                    header=header,
+                    ns="labels",
+                    id=int(lm.id),
+                    type=9,
+                    action=0,
+                    pose=self._pose((lm.x, lm.y + 0.3, 0.0)),
+                    color=color,
+                    scale=self._m("geometry_msgs/msg/Vector3", x=0.0, y=0.0, z=0.2),
+                    text=lm.label,
+                )
+            )
         self.write("/vlmgloc/landmarks", stamp, self._m("visualization_msgs/msg/MarkerArray", markers=markers))
 
     def write_pose(self, live: LivePose, cloud: np.ndarray | None, state_changed: bool) -> None:
@@ -187,14 +250,28 @@ class McapOutput:
             transforms.append(self._transform(stamp + self.tolerance_s, global_frame, odom_frame, live.map_to_odom))
         self.write("/tf", stamp, self._m("tf2_msgs/msg/TFMessage", transforms=transforms))
         if live.updated and live.pose is not None and live.covariance is not None:
-            pose = self._m("geometry_msgs/msg/PoseWithCovariance", pose=self._pose(live.pose),
-                           covariance=np.asarray(live.covariance_6x6(), dtype=np.float64))
-            self.write("/pose", stamp, self._m("geometry_msgs/msg/PoseWithCovarianceStamped",
-                                               header=self._header(stamp, global_frame), pose=pose))
+            pose = self._m(
+                "geometry_msgs/msg/PoseWithCovariance",
+                pose=self._pose(live.pose),
+                covariance=np.asarray(live.covariance_6x6(), dtype=np.float64),
+            )
+            self.write(
+                "/pose",
+                stamp,
+                self._m(
+                    "geometry_msgs/msg/PoseWithCovarianceStamped", header=self._header(stamp, global_frame), pose=pose
+                ),
+            )
         if live.updated and cloud is not None:
-            self.write("/particle_cloud", stamp, self._m("geometry_msgs/msg/PoseArray",
-                                                         header=self._header(stamp, global_frame),
-                                                         poses=[self._pose(p) for p in cloud]))
+            self.write(
+                "/particle_cloud",
+                stamp,
+                self._m(
+                    "geometry_msgs/msg/PoseArray",
+                    header=self._header(stamp, global_frame),
+                    poses=[self._pose(p) for p in cloud],
+                ),
+            )
         if live.semantic_applied:
             self.write("/vlmgloc/scene_text", stamp, self._m("std_msgs/msg/String", data=live.scene_text))
         if state_changed:
@@ -210,10 +287,19 @@ def _qos(topic: str) -> list[Any]:
 
     durability = QosDurability.TRANSIENT_LOCAL if topic in LATCHED else QosDurability.VOLATILE
     forever = QosTime(sec=0, nsec=0)  # rosbag2's 'infinite' default
-    return [Qos(history=QosHistory.KEEP_LAST, depth=1 if topic in LATCHED else 10,
-                reliability=QosReliability.RELIABLE, durability=durability, deadline=forever, lifespan=forever,
-                liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=forever,
-                avoid_ros_namespace_conventions=False)]
+    return [
+        Qos(
+            history=QosHistory.KEEP_LAST,
+            depth=1 if topic in LATCHED else 10,
+            reliability=QosReliability.RELIABLE,
+            durability=durability,
+            deadline=forever,
+            lifespan=forever,
+            liveliness=QosLiveliness.AUTOMATIC,
+            liveliness_lease_duration=forever,
+            avoid_ros_namespace_conventions=False,
+        )
+    ]
 
 
 def _resolve(reader: Any, wanted: str, path: Path, role: str, required: bool) -> list[Any]:
@@ -225,9 +311,17 @@ def _resolve(reader: Any, wanted: str, path: Path, role: str, required: bool) ->
     return connections
 
 
-def localize_bag(bags: list[Path], live: LiveLocalizer, out: Path, topics: BagTopics = BagTopics(),
-                 occupancy_map: Any | None = None, landmarks: list[Any] | None = None, cloud_every: int = 5,
-                 transform_tolerance_s: float = 1.0, on_pose: Callable[[LivePose], None] | None = None) -> BagRun:
+def localize_bag(
+    bags: list[Path],
+    live: LiveLocalizer,
+    out: Path,
+    topics: BagTopics = BagTopics(),
+    occupancy_map: Any | None = None,
+    landmarks: list[Any] | None = None,
+    cloud_every: int = 5,
+    transform_tolerance_s: float = 1.0,
+    on_pose: Callable[[LivePose], None] | None = None,
+) -> BagRun:
     """Run ``live`` over the bag at bag time and write the answers into the rosbag2 MCAP folder ``out``.
 
     Args:

@@ -13,8 +13,15 @@ from numpy.typing import NDArray
 
 from vlmgloc.geometry import quaternion_to_yaw, yaw_to_quaternion
 
-__all__ = ["stamp_seconds", "split_stamp", "yaw_of", "pose_of", "scan_of_laserscan", "quaternion_xyzw",
-           "image_bytes_of_compressed"]
+__all__ = [
+    "stamp_seconds",
+    "split_stamp",
+    "yaw_of",
+    "pose_of",
+    "scan_of_laserscan",
+    "quaternion_xyzw",
+    "image_bytes_of_compressed",
+]
 
 
 def stamp_seconds(stamp: Any) -> float:
@@ -56,8 +63,13 @@ def scan_of_laserscan(msg: Any) -> Any:
     ranges = np.asarray(msg.ranges, dtype=np.float64)
     range_min, range_max = max(float(msg.range_min), 0.0), float(msg.range_max)
     valid = np.isfinite(ranges) & (ranges >= range_min) & (ranges < range_max)
-    return Scan(angle_min=float(msg.angle_min), angle_increment=float(msg.angle_increment), range_min=range_min,
-                range_max=range_max, ranges=[float(r) if v else None for r, v in zip(ranges, valid)])
+    return Scan(
+        angle_min=float(msg.angle_min),
+        angle_increment=float(msg.angle_increment),
+        range_min=range_min,
+        range_max=range_max,
+        ranges=[float(r) if v else None for r, v in zip(ranges, valid)],
+    )
 
 
 def image_bytes_of_compressed(msg: Any) -> bytes | None:
@@ -66,4 +78,3 @@ def image_bytes_of_compressed(msg: Any) -> bytes | None:
     if data[:3] == b"\xff\xd8\xff" or data[:8] == b"\x89PNG\r\n\x1a\n":
         return data
     return None
-

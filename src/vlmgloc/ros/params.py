@@ -67,17 +67,29 @@ class NodeParams(BaseModel):
             raise ConfigError(f"invalid node parameters: {problems}", path=where) from None
 
     def live_params(self, method: str = "vlmgloc") -> LiveParams:
-        return LiveParams(method=method, update_min_d=self.update_min_d, update_min_a=self.update_min_a,
-                          vlm_period_s=self.vlm_period_s, vlm_max_in_flight=self.vlm_max_in_flight,
-                          lost_after_updates=self.lost_after_updates, seed=self.random_seed)
+        return LiveParams(
+            method=method,
+            update_min_d=self.update_min_d,
+            update_min_a=self.update_min_a,
+            vlm_period_s=self.vlm_period_s,
+            vlm_max_in_flight=self.vlm_max_in_flight,
+            lost_after_updates=self.lost_after_updates,
+            seed=self.random_seed,
+        )
 
     def apply_to_config(self, config: Config) -> Config:
         """``config`` with ``min_particles`` / ``max_particles`` taken from the node parameters when set."""
-        particles = config.particles.model_copy(update={
-            k: v for k, v in (("min_particles", self.min_particles), ("max_particles", self.max_particles))
-            if v is not None})
+        particles = config.particles.model_copy(
+            update={
+                k: v
+                for k, v in (("min_particles", self.min_particles), ("max_particles", self.max_particles))
+                if v is not None
+            }
+        )
         if particles.min_particles > particles.max_particles:
-            raise ConfigError(f"min_particles ({particles.min_particles}) exceeds max_particles ({particles.max_particles})")
+            raise ConfigError(
+                f"min_particles ({particles.min_particles}) exceeds max_particles ({particles.max_particles})"
+            )
         return config.model_copy(update={"particles": particles})
 
 

@@ -34,8 +34,10 @@ SCAN_QUEUE = 10
 is worked off in order instead of dropped; only a node slower than the scan rate for a whole second
 loses the oldest ones."""
 
-DEBIAN_PACKAGES = ("ros-core python3-rospy python3-tf2-ros python3-sensor-msgs python3-geometry-msgs "
-                   "python3-nav-msgs python3-std-srvs python3-std-msgs python3-visualization-msgs")
+DEBIAN_PACKAGES = (
+    "ros-core python3-rospy python3-tf2-ros python3-sensor-msgs python3-geometry-msgs "
+    "python3-nav-msgs python3-std-srvs python3-std-msgs python3-visualization-msgs"
+)
 
 
 def import_rospy() -> Any:
@@ -45,7 +47,8 @@ def import_rospy() -> Any:
     except ImportError:
         raise MissingDependencyError(
             "the ROS 1 node needs rospy: run `make system-deps` (Debian: apt-get install "
-            f"{DEBIAN_PACKAGES}; the venv reaches /usr/lib/python3/dist-packages through a .pth file)") from None
+            f"{DEBIAN_PACKAGES}; the venv reaches /usr/lib/python3/dist-packages through a .pth file)"
+        ) from None
     return rospy
 
 
@@ -78,8 +81,8 @@ class Ros1Node:
             self.tf_buffer = tf2_ros.Buffer(rospy.Duration(30.0))
             self._tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.subscribers = [
-            rospy.Subscriber(params.scan_topic, LaserScan, self._on_scan, queue_size=SCAN_QUEUE, buff_size=2 ** 22),
-            rospy.Subscriber(params.image_topic, CompressedImage, self._on_image, queue_size=2, buff_size=2 ** 24),
+            rospy.Subscriber(params.scan_topic, LaserScan, self._on_scan, queue_size=SCAN_QUEUE, buff_size=2**22),
+            rospy.Subscriber(params.image_topic, CompressedImage, self._on_image, queue_size=2, buff_size=2**24),
             rospy.Subscriber(params.camera_info_topic, CameraInfo, self._on_camera_info, queue_size=1),
             rospy.Subscriber(params.initial_pose_topic, PoseWithCovarianceStamped, self._on_initial_pose, queue_size=1),
         ]
@@ -89,11 +92,17 @@ class Ros1Node:
             rospy.Service("global_localization", Empty, self._global_localization),
             rospy.Service("request_nomotion_update", Empty, self._nomotion_update),
         ]
-        self._msgs = {"PoseWithCovarianceStamped": PoseWithCovarianceStamped, "PoseArray": PoseArray,
-                      "String": String, "Empty": Empty}
+        self._msgs = {
+            "PoseWithCovarianceStamped": PoseWithCovarianceStamped,
+            "PoseArray": PoseArray,
+            "String": String,
+            "Empty": Empty,
+        }
         if params.set_initial_pose:
-            live.set_initial_pose([params.initial_pose_x, params.initial_pose_y, params.initial_pose_a],
-                                  np.diag([params.initial_cov_xx, params.initial_cov_yy, params.initial_cov_aa]))
+            live.set_initial_pose(
+                [params.initial_pose_x, params.initial_pose_y, params.initial_pose_a],
+                np.diag([params.initial_cov_xx, params.initial_cov_yy, params.initial_cov_aa]),
+            )
         self._publish_state(live.state)
 
     # ----------------------------------------------------------------- callbacks
@@ -104,8 +113,12 @@ class Ros1Node:
         import tf2_ros
 
         try:
-            transform = tf_buffer.lookup_transform(self.params.odom_frame_id, self.params.base_frame_id, stamp,
-                                                        self.rospy.Duration(self.params.transform_tolerance))
+            transform = tf_buffer.lookup_transform(
+                self.params.odom_frame_id,
+                self.params.base_frame_id,
+                stamp,
+                self.rospy.Duration(self.params.transform_tolerance),
+            )
         except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException) as error:
             self.rospy.logwarn_throttle(5.0, f"no {self.params.odom_frame_id} -> {self.params.base_frame_id}: {error}")
             return
@@ -139,13 +152,17 @@ class Ros1Node:
         self._camera_checked = True
         k = list(msg.K)
         if k[0] > 0 and abs(k[0] - float(self.camera.fx)) > 0.02 * float(self.camera.fx):
-            self.rospy.logwarn(f"camera_info fx {k[0]:.1f} differs from the map's camera fx {self.camera.fx:.1f}: "
-                               "bearings of boxes will not match the semantic map")
+            self.rospy.logwarn(
+                f"camera_info fx {k[0]:.1f} differs from the map's camera fx {self.camera.fx:.1f}: "
+                "bearings of boxes will not match the semantic map"
+            )
 
     def _on_initial_pose(self, msg: Any) -> None:
         frame = msg.header.frame_id.lstrip("/")
         if frame and frame != self.params.global_frame_id:
-            self.rospy.logwarn(f"ignoring an initial pose in frame '{frame}' (expected '{self.params.global_frame_id}')")
+            self.rospy.logwarn(
+                f"ignoring an initial pose in frame '{frame}' (expected '{self.params.global_frame_id}')"
+            )
             return
         stamp = stamp_seconds(msg.header.stamp)
         self.live.set_initial_pose(pose_of(msg.pose.pose), list(msg.pose.covariance), stamp if stamp > 0 else None)
@@ -178,9 +195,14 @@ class Ros1Node:
             t.header.stamp = stamp + rospy.Duration(self.params.transform_tolerance)
             t.header.frame_id = self.params.global_frame_id
             t.child_frame_id = self.params.odom_frame_id
-            t.transform.translation.x, t.transform.translation.y = float(live.map_to_odom[0]), float(live.map_to_odom[1])
+            t.transform.translation.x, t.transform.translation.y = (
+                float(live.map_to_odom[0]),
+                float(live.map_to_odom[1]),
+            )
             q = quaternion_xyzw(float(live.map_to_odom[2]))
-            t.transform.rotation.x, t.transform.rotation.y, t.transform.rotation.z, t.transform.rotation.w = map(float, q)
+            t.transform.rotation.x, t.transform.rotation.y, t.transform.rotation.z, t.transform.rotation.w = map(
+                float, q
+            )
             self.tf.sendTransform(t)
         if live.updated:
             if live.pose is not None and live.covariance is not None:
@@ -200,10 +222,18 @@ class Ros1Node:
         if live.semantic_applied:
             self.text_pub.publish(self._msgs["String"](data=live.scene_text))
         self._publish_state(live.state)
-        self._publish_status({"stamp": live.stamp, "state": live.state.value, "updated": live.updated,
-                              "particles": live.n_particles, "mode_weight": round(live.mode_weight, 4),
-                              "filter_ms": round(1e3 * live.filter_s, 3), "total_ms": round(1e3 * live.total_s, 3),
-                              "semantic_applied": live.semantic_applied})
+        self._publish_status(
+            {
+                "stamp": live.stamp,
+                "state": live.state.value,
+                "updated": live.updated,
+                "particles": live.n_particles,
+                "mode_weight": round(live.mode_weight, 4),
+                "filter_ms": round(1e3 * live.filter_s, 3),
+                "total_ms": round(1e3 * live.total_s, 3),
+                "semantic_applied": live.semantic_applied,
+            }
+        )
 
     def _publish_status(self, status: dict[str, Any]) -> None:
         """One JSON line per scan on ``vlmgloc/status`` (diagnostics; replays pace themselves on it)."""
@@ -240,6 +270,11 @@ def run_node(params: NodeParams, build: Callable[[NodeParams], LiveSetup], node_
     setup = build(params)
     node = Ros1Node(setup.live, params, getattr(setup.dataset, "camera", None))
     rospy.on_shutdown(node.shutdown)
-    rospy.loginfo("vlmgloc ready: %s -> %s, %d particles, state %s", params.global_frame_id, params.odom_frame_id,
-                  len(setup.live.filter.particles), setup.live.state.value)
+    rospy.loginfo(
+        "vlmgloc ready: %s -> %s, %d particles, state %s",
+        params.global_frame_id,
+        params.odom_frame_id,
+        len(setup.live.filter.particles),
+        setup.live.state.value,
+    )
     rospy.spin()

@@ -44,15 +44,29 @@ def _encoder(config: Config, semantic_map: SemanticMap, folder: Path) -> TextEnc
         config.encoder.adapter = built_with.get("adapter")
     encoder = load_encoder(config.encoder)
     if semantic_map.encoder_fingerprint and encoder.fingerprint != semantic_map.encoder_fingerprint:
-        raise SemanticMapError(f"semantic map was built with encoder '{semantic_map.encoder_fingerprint}', "
-                               f"but '{encoder.fingerprint}' loads here: rebuild the map", path=folder)
+        raise SemanticMapError(
+            f"semantic map was built with encoder '{semantic_map.encoder_fingerprint}', "
+            f"but '{encoder.fingerprint}' loads here: rebuild the map",
+            path=folder,
+        )
     return encoder
 
 
-def build_live(dataset_dir: str | Path, node: NodeParams, semantic_map_dir: str | Path | None = None,
-               method: str = "vlmgloc", vlm: str = "replay", model: str | None = None, base_url: str | None = None,
-               preset_name: str | None = None, config_file: str | Path | None = None, threaded: bool = True,
-               vlm_latency_s: float = 0.0, timeout_s: float = 60.0, api_key_env: str | None = None) -> LiveSetup:
+def build_live(
+    dataset_dir: str | Path,
+    node: NodeParams,
+    semantic_map_dir: str | Path | None = None,
+    method: str = "vlmgloc",
+    vlm: str = "replay",
+    model: str | None = None,
+    base_url: str | None = None,
+    preset_name: str | None = None,
+    config_file: str | Path | None = None,
+    threaded: bool = True,
+    vlm_latency_s: float = 0.0,
+    timeout_s: float = 60.0,
+    api_key_env: str | None = None,
+) -> LiveSetup:
     """A ready :class:`LiveLocalizer` for the dataset's map.
 
     ``vlm``: ``replay`` (the dataset's stored annotations, matched by image bytes), ``openai`` /
@@ -85,8 +99,9 @@ def build_live(dataset_dir: str | Path, node: NodeParams, semantic_map_dir: str 
     return LiveSetup(live, data, semantic_map, config)
 
 
-def _annotator(data: Dataset, vlm: str, model: str | None, base_url: str | None, timeout_s: float,
-               api_key_env: str | None = None) -> ImageAnnotator:
+def _annotator(
+    data: Dataset, vlm: str, model: str | None, base_url: str | None, timeout_s: float, api_key_env: str | None = None
+) -> ImageAnnotator:
     from vlmgloc.perception.perceiver import ImageAnnotator
     from vlmgloc.perception.vlm.client import VlmClient
 
@@ -99,6 +114,8 @@ def _annotator(data: Dataset, vlm: str, model: str | None, base_url: str | None,
 
         backend = make_backend(vlm, model=model, base_url=base_url, timeout_s=timeout_s, api_key_env=api_key_env)
     if data.domain == Domain.GROCERY:
-        raise ConfigError("live grocery images need the product detector; this build wires the lab front end only "
-                          "(give annotations, or use --vlm none)")
+        raise ConfigError(
+            "live grocery images need the product detector; this build wires the lab front end only "
+            "(give annotations, or use --vlm none)"
+        )
     return ImageAnnotator(VlmClient(backend), data.domain)

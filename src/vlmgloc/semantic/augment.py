@@ -52,8 +52,9 @@ def _check_range(low: int, high: int) -> None:
         raise ConfigError(f"item drop range must satisfy 0 <= low <= high, got ({low}, {high})")
 
 
-def _drop_indices(items: Sequence[SceneItem], candidates: list[int], rng: np.random.Generator,
-                  low: int, high: int, keep_at_least: int) -> list[SceneItem]:
+def _drop_indices(
+    items: Sequence[SceneItem], candidates: list[int], rng: np.random.Generator, low: int, high: int, keep_at_least: int
+) -> list[SceneItem]:
     """Remove between ``low`` and ``high`` of ``candidates`` (never leaving fewer than ``keep_at_least`` items)."""
     _check_range(low, high)
     most = min(high, len(candidates), max(len(items) - keep_at_least, 0))
@@ -67,8 +68,9 @@ def _drop_indices(items: Sequence[SceneItem], candidates: list[int], rng: np.ran
     return [item for i, item in enumerate(items) if i not in dropped]
 
 
-def quasi_static_dropout(items: Sequence[SceneItem], rng: np.random.Generator,
-                         low: int = 1, high: int = 2) -> list[SceneItem]:
+def quasi_static_dropout(
+    items: Sequence[SceneItem], rng: np.random.Generator, low: int = 1, high: int = 2
+) -> list[SceneItem]:
     """Remove ``low``..``high`` random quasi-static items: the month-later scene without a moved chair or bag.
 
     With fewer QS items than ``low`` all of them go, except that one item of the scene always stays.
@@ -91,14 +93,14 @@ def item_shuffle(items: Sequence[SceneItem], rng: np.random.Generator) -> list[S
     return [items[i] for i in order.tolist()]
 
 
-def subset_drop(items: Sequence[SceneItem], rng: np.random.Generator,
-                low: int = 1, high: int = 2) -> list[SceneItem]:
+def subset_drop(items: Sequence[SceneItem], rng: np.random.Generator, low: int = 1, high: int = 2) -> list[SceneItem]:
     """Remove ``low``..``high`` random items of any permanence (a missed detection), keeping at least one."""
     return _drop_indices(items, list(range(len(items))), rng, low, high, keep_at_least=1)
 
 
-def composed_perturbation(items: Sequence[SceneItem], rng: np.random.Generator,
-                          probability: float = 0.5) -> list[SceneItem]:
+def composed_perturbation(
+    items: Sequence[SceneItem], rng: np.random.Generator, probability: float = 0.5
+) -> list[SceneItem]:
     """Dynamic removal, then each of QS dropout, subset drop and shuffle with ``probability``.
 
     At least one of the three random steps is applied, so the result is a real perturbation
@@ -117,8 +119,9 @@ def composed_perturbation(items: Sequence[SceneItem], rng: np.random.Generator,
     return out
 
 
-def quasi_static_variants(items: Sequence[SceneItem], rng: np.random.Generator,
-                          max_removed: int = 2, cap: int = 8) -> list[list[SceneItem]]:
+def quasi_static_variants(
+    items: Sequence[SceneItem], rng: np.random.Generator, max_removed: int = 2, cap: int = 8
+) -> list[list[SceneItem]]:
     """Every variant with 1..``max_removed`` quasi-static items removed (at most ``cap``, drawn without replacement).
 
     Variants are enumerated single removals first, then pairs, each in index order; when there are
@@ -155,9 +158,15 @@ ORDER_SENSITIVE = frozenset({"item_shuffle", "composed_perturbation"})
 """Augmentations whose item order is part of the result (rendered with ``keep_order``)."""
 
 
-def augment_positive(items: Sequence[SceneItem], rng: np.random.Generator, names: Sequence[str],
-                     qs_variant_cap: int = 0, drop_range: tuple[int, int] = (1, 2),
-                     include_perm_tags: bool = True, max_items: int | None = None) -> list[tuple[str, str]]:
+def augment_positive(
+    items: Sequence[SceneItem],
+    rng: np.random.Generator,
+    names: Sequence[str],
+    qs_variant_cap: int = 0,
+    drop_range: tuple[int, int] = (1, 2),
+    include_perm_tags: bool = True,
+    max_items: int | None = None,
+) -> list[tuple[str, str]]:
     """Distinct perturbed texts of a positive as ``(augmentation name, text)``.
 
     One copy per named augmentation, then up to ``qs_variant_cap`` exhaustive QS variants (named
@@ -195,8 +204,9 @@ def augment_positive(items: Sequence[SceneItem], rng: np.random.Generator, names
     return out
 
 
-def render_items(items: Sequence[SceneItem], include_perm_tags: bool = True, max_items: int | None = None,
-                 keep_order: bool = False) -> str:
+def render_items(
+    items: Sequence[SceneItem], include_perm_tags: bool = True, max_items: int | None = None, keep_order: bool = False
+) -> str:
     """Text of an item list: the shared ``scene_string`` (sorted), or joined as given with ``keep_order``."""
     from vlmgloc.perception.scene import ITEM_SEPARATOR, item_string, scene_string
 

@@ -64,8 +64,9 @@ class CellScenes:
     n_keys: int
 
 
-def cell_scenes(table: VisibilityTable, n_cells: int, landmarks: list[Landmark], include_perm_tags: bool,
-                max_items: int | None) -> CellScenes:
+def cell_scenes(
+    table: VisibilityTable, n_cells: int, landmarks: list[Landmark], include_perm_tags: bool, max_items: int | None
+) -> CellScenes:
     """Each cell's scene string via the shared ``perception.scene.scene_string``, built once per distinct set.
 
     The nearest ``max_items`` landmarks of a cell are kept (ties by label), then cells with the same kept
@@ -105,8 +106,11 @@ def cell_scenes(table: VisibilityTable, n_cells: int, landmarks: list[Landmark],
         lo, hi = entry_bounds[rep]
         items = [
             SceneItem(landmarks[j].label, landmarks[j].perm, landmarks[j].cls, float(b), float(d))
-            for j, b, d in zip(table.landmark[kept[lo:hi]].tolist(), table.bearing[kept[lo:hi]].tolist(),
-                               table.distance[kept[lo:hi]].tolist())
+            for j, b, d in zip(
+                table.landmark[kept[lo:hi]].tolist(),
+                table.bearing[kept[lo:hi]].tolist(),
+                table.distance[kept[lo:hi]].tolist(),
+            )
         ]
         text = scene_string(items, include_perm_tags=include_perm_tags, max_items=max_items)
         index = seen.get(text)
@@ -120,15 +124,18 @@ def cell_scenes(table: VisibilityTable, n_cells: int, landmarks: list[Landmark],
 
 def _label_rank(landmarks: list[Landmark]) -> NDArray[np.int64]:
     """Rank of each landmark by (case-folded label, label, perm): the scene-string tie order."""
-    order = sorted(range(len(landmarks)), key=lambda i: (landmarks[i].label.casefold(), landmarks[i].label,
-                                                         landmarks[i].perm or "", i))
+    order = sorted(
+        range(len(landmarks)),
+        key=lambda i: (landmarks[i].label.casefold(), landmarks[i].label, landmarks[i].perm or "", i),
+    )
     rank = np.empty(len(landmarks), dtype=np.int64)
     rank[order] = np.arange(len(landmarks))
     return rank
 
 
-def class_vectors_of(table: VisibilityTable, n_cells: int, landmarks: list[Landmark],
-                     class_names: list[str]) -> NDArray[np.float32]:
+def class_vectors_of(
+    table: VisibilityTable, n_cells: int, landmarks: list[Landmark], class_names: list[str]
+) -> NDArray[np.float32]:
     """(M, C, 3) per cell and class: count, mean distance (m), mean relative bearing (rad); 0 where count is 0."""
     n_classes = len(class_names)
     out = np.zeros((n_cells, n_classes, 3), dtype=np.float32)
@@ -152,8 +159,9 @@ def class_vectors_of(table: VisibilityTable, n_cells: int, landmarks: list[Landm
     return out
 
 
-def encode_unique(strings: list[str], encoder: TextEncoder, batch_size: int = 256,
-                  progress: bool = True) -> NDArray[np.float32]:
+def encode_unique(
+    strings: list[str], encoder: TextEncoder, batch_size: int = 256, progress: bool = True
+) -> NDArray[np.float32]:
     """Embeddings of distinct strings, encoded shortest first in batches (less padding), with a progress bar."""
     if not strings:
         return np.zeros((0, getattr(encoder, "dim", 384)), dtype=np.float32)
@@ -162,7 +170,7 @@ def encode_unique(strings: list[str], encoder: TextEncoder, batch_size: int = 25
     out = np.zeros((len(strings), dim), dtype=np.float32)
     if not order:
         return out
-    chunks = [order[i:i + batch_size] for i in range(0, len(order), batch_size)]
+    chunks = [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -205,27 +213,54 @@ def semantic_map_from_landmarks(
     if grid is None:
         grid = PoseGrid.over_free_space(occupancy_map, cfg.grid_spacing_m, cfg.heading_bins, cfg.clearance_m)
     if grid.n_xy == 0:
-        raise SemanticMapError("the occupancy map has no free lattice point for the pose grid", path=occupancy_map.source)
+        raise SemanticMapError(
+            "the occupancy map has no free lattice point for the pose grid", path=occupancy_map.source
+        )
     landmarks_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
-    table = visible_landmarks(grid.xy, grid.heading_bins, landmarks_xy, occupancy_map, visibility.fov_deg,
-                              visibility.max_range_m, mount=camera_mount)
+    table = visible_landmarks(
+        grid.xy,
+        grid.heading_bins,
+        landmarks_xy,
+        occupancy_map,
+        visibility.fov_deg,
+        visibility.max_range_m,
+        mount=camera_mount,
+    )
     p = config.perception
     scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.max_scene_items)
     raycast_s = time.perf_counter() - started
-    embeddings = encode_unique(scenes.strings, encoder, batch_size=max(config.encoder.batch_size, 256),
-                               progress=progress)
+    embeddings = encode_unique(
+        scenes.strings, encoder, batch_size=max(config.encoder.batch_size, 256), progress=progress
+    )
     class_names = class_vocabulary(domain)
     vectors = class_vectors_of(table, grid.n_cells, landmarks, class_names)
-    log.info("semantic map: %d cells, %d landmarks, %d visible entries, %d distinct strings, camera %.1f deg / "
-             "%.1f m (%s) (%.1f s visibility + strings, %.1f s total)", grid.n_cells, len(landmarks), len(table),
-             len(scenes.strings) - 1, visibility.fov_deg, visibility.max_range_m, visibility.fov_source, raycast_s,
-             time.perf_counter() - started)
+    log.info(
+        "semantic map: %d cells, %d landmarks, %d visible entries, %d distinct strings, camera %.1f deg / "
+        "%.1f m (%s) (%.1f s visibility + strings, %.1f s total)",
+        grid.n_cells,
+        len(landmarks),
+        len(table),
+        len(scenes.strings) - 1,
+        visibility.fov_deg,
+        visibility.max_range_m,
+        visibility.fov_source,
+        raycast_s,
+        time.perf_counter() - started,
+    )
     return SemanticMap(
-        grid=grid, string_index=scenes.string_index, strings=scenes.strings, string_embeddings=embeddings,
-        class_names=class_names, class_vectors=vectors, landmarks=list(landmarks),
-        encoder_name=encoder.name, encoder_fingerprint=encoder.fingerprint,
-        encoder_precision=getattr(encoder, "precision", "fp32"), map_hash=occupancy_map.content_hash,
-        config=config.to_dict(), visibility=visibility,
+        grid=grid,
+        string_index=scenes.string_index,
+        strings=scenes.strings,
+        string_embeddings=embeddings,
+        class_names=class_names,
+        class_vectors=vectors,
+        landmarks=list(landmarks),
+        encoder_name=encoder.name,
+        encoder_fingerprint=encoder.fingerprint,
+        encoder_precision=getattr(encoder, "precision", "fp32"),
+        map_hash=occupancy_map.content_hash,
+        config=config.to_dict(),
+        visibility=visibility,
     )
 
 
@@ -235,7 +270,16 @@ def build_semantic_map(dataset: Dataset, config: Config, encoder: TextEncoder, p
     if not landmarks:
         raise SemanticMapError(
             f"no landmark was seen in >= {config.semantic_map.min_observations} mapping frames "
-            "(annotations with boxes, ranges and gt poses are needed)", path=dataset.root,
+            "(annotations with boxes, ranges and gt poses are needed)",
+            path=dataset.root,
         )
-    return semantic_map_from_landmarks(dataset.map, landmarks, config, encoder, dataset.domain, progress,
-                                       camera=dataset.camera, camera_mount=camera_mount_of(dataset))
+    return semantic_map_from_landmarks(
+        dataset.map,
+        landmarks,
+        config,
+        encoder,
+        dataset.domain,
+        progress,
+        camera=dataset.camera,
+        camera_mount=camera_mount_of(dataset),
+    )

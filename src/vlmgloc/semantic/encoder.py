@@ -253,9 +253,16 @@ def _load_sentence_transformer(model_path: Path, adapter: Path | None, device: s
 class SentenceTransformerEncoder:
     """A sentence-transformers model (MiniLM by default) with an optional merged LoRA adapter."""
 
-    def __init__(self, model_path: Path, model_name: str, adapter: Path | None = None,
-                 batch_size: int = 64, device: str = "cpu", precision: str = "fp32",
-                 encode_workers: int = 1):
+    def __init__(
+        self,
+        model_path: Path,
+        model_name: str,
+        adapter: Path | None = None,
+        batch_size: int = 64,
+        device: str = "cpu",
+        precision: str = "fp32",
+        encode_workers: int = 1,
+    ):
         self.model_path = Path(model_path)
         self.adapter = None if adapter is None else Path(adapter)
         self.batch_size = int(batch_size)
@@ -272,25 +279,37 @@ class SentenceTransformerEncoder:
             base = manifest.get("base_model")
             if isinstance(base, str) and base.lower() not in MINILM_NAMES | {model_name.lower()}:
                 raise EncoderError(
-                    f"adapter was trained for base model '{base}', not '{model_name}'", path=self.adapter / ADAPTER_MANIFEST
+                    f"adapter was trained for base model '{base}', not '{model_name}'",
+                    path=self.adapter / ADAPTER_MANIFEST,
                 )
             self.name = f"{model_name}+lora"
             self.fingerprint = f"{model_name}+lora:{digest}"
         self._model = _load_sentence_transformer(self.model_path, self.adapter, device)
-        dimension = getattr(self._model, "get_embedding_dimension", None) or self._model.get_sentence_embedding_dimension
+        dimension = (
+            getattr(self._model, "get_embedding_dimension", None) or self._model.get_sentence_embedding_dimension
+        )
         self.dim = int(dimension() or EMBEDDING_DIM)
 
     def _encode_rows(self, texts: list[str]) -> NDArray[np.float32]:
         import torch
 
-        autocast = nullcontext() if self.precision == "fp32" else torch.autocast(
-            device_type="cuda" if str(self.device).lower().startswith("cuda") else "cpu",
-            dtype=torch.bfloat16 if self.precision == "bf16" else torch.float16,
+        autocast = (
+            nullcontext()
+            if self.precision == "fp32"
+            else torch.autocast(
+                device_type="cuda" if str(self.device).lower().startswith("cuda") else "cpu",
+                dtype=torch.bfloat16 if self.precision == "bf16" else torch.float16,
+            )
         )
         with autocast:
-            vectors = self._model.encode(texts, batch_size=self.batch_size, convert_to_numpy=False,
-                                         convert_to_tensor=True, normalize_embeddings=True,
-                                         show_progress_bar=False)
+            vectors = self._model.encode(
+                texts,
+                batch_size=self.batch_size,
+                convert_to_numpy=False,
+                convert_to_tensor=True,
+                normalize_embeddings=True,
+                show_progress_bar=False,
+            )
         return vectors.float().cpu().numpy()
 
     def encode(self, texts: list[str], progress: bool = False) -> NDArray[np.float32]:
@@ -351,7 +370,7 @@ class EmbeddingCache:
         keys = [self._key(fingerprint, t) for t in texts]
         with self._lock:
             for start in range(0, len(keys), 500):
-                chunk = keys[start:start + 500]
+                chunk = keys[start : start + 500]
                 marks = ",".join("?" * len(chunk))
                 rows = self._db.execute(f"SELECT key, vector FROM embeddings WHERE key IN ({marks})", chunk).fetchall()
                 by_key = {bytes(k): v for k, v in rows}
@@ -435,7 +454,8 @@ def load_encoder(config: EncoderConfig | None = None) -> TextEncoder:
             )
         model_name = model_path.name
     adapter = None if config.adapter is None else Path(config.adapter).expanduser()
-    encoder = SentenceTransformerEncoder(model_path, model_name, adapter, config.batch_size, config.device,
-                                         config.precision)
+    encoder = SentenceTransformerEncoder(
+        model_path, model_name, adapter, config.batch_size, config.device, config.precision
+    )
     cache_path = default_cache_path(config)
     return encoder if cache_path is None else CachedEncoder(encoder, EmbeddingCache(cache_path))

@@ -103,8 +103,14 @@ class Landmark:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "id": self.id, "x": self.x, "y": self.y, "label": self.label, "perm": self.perm, "cls": self.cls,
-            "n_observations": self.n_observations, "variants": list(self.variants),
+            "id": self.id,
+            "x": self.x,
+            "y": self.y,
+            "label": self.label,
+            "perm": self.perm,
+            "cls": self.cls,
+            "n_observations": self.n_observations,
+            "variants": list(self.variants),
             "variant_counts": list(self.variant_counts),
         }
 
@@ -112,8 +118,12 @@ class Landmark:
     def from_dict(cls, data: dict[str, Any]) -> Landmark:
         try:
             return cls(
-                id=int(data["id"]), x=float(data["x"]), y=float(data["y"]), label=str(data["label"]),
-                perm=None if data.get("perm") is None else str(data["perm"]), cls=data.get("cls"),
+                id=int(data["id"]),
+                x=float(data["x"]),
+                y=float(data["y"]),
+                label=str(data["label"]),
+                perm=None if data.get("perm") is None else str(data["perm"]),
+                cls=data.get("cls"),
                 n_observations=int(data.get("n_observations", 1)),
                 variants=[str(v) for v in data.get("variants", [])],
                 variant_counts=[int(c) for c in data.get("variant_counts", [])],
@@ -156,7 +166,9 @@ def _token_matrix(texts: list[str]) -> sparse.csr_matrix:
     return sparse.csr_matrix((data, (rows, cols)), shape=(len(texts), max(len(vocabulary), 1)))
 
 
-def pairwise_label_similarity(tokens: sparse.csr_matrix, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.float64]:
+def pairwise_label_similarity(
+    tokens: sparse.csr_matrix, a: NDArray[np.int64], b: NDArray[np.int64]
+) -> NDArray[np.float64]:
     """Token Dice of label pairs ``(a[i], b[i])`` given a binary (labels x vocabulary) matrix, vectorized."""
     if a.size == 0:
         return np.zeros(0, dtype=np.float64)
@@ -257,8 +269,10 @@ def detections_from_frames(
                 continue
             annotation = filter_annotation(annotation_from_dict(data, domain), perception)
             singles: list[Annotation] = (
-                [LabAnnotation((o,)) for o in annotation.objects] if isinstance(annotation, LabAnnotation)
-                else [GroceryAnnotation((p,)) for p in annotation.products])
+                [LabAnnotation((o,)) for o in annotation.objects]
+                if isinstance(annotation, LabAnnotation)
+                else [GroceryAnnotation((p,)) for p in annotation.products]
+            )
             for single in singles:
                 member = single.objects[0] if isinstance(single, LabAnnotation) else single.products[0]
                 if member.box is None:
@@ -307,8 +321,17 @@ def detections_from_frames(
     r = np.asarray(ranges, dtype=np.float64)
     xy = poses[:, :2] + r[:, None] * np.column_stack([np.cos(direction), np.sin(direction)])
     widths = r * np.asarray(spans, dtype=np.float64)
-    return Detections(xy, texts, perms, classes, np.asarray(frame_ids, dtype=np.int64),
-                      np.asarray(passes, dtype=np.int64), domain, skipped, widths)
+    return Detections(
+        xy,
+        texts,
+        perms,
+        classes,
+        np.asarray(frame_ids, dtype=np.int64),
+        np.asarray(passes, dtype=np.int64),
+        domain,
+        skipped,
+        widths,
+    )
 
 
 def camera_mount_of(dataset: Dataset) -> tuple[float, float, float] | None:
@@ -332,15 +355,29 @@ def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, prog
             from rich.progress import track
 
             iterator = track(frames, description=f"detections {sequence.name}", transient=True)
-        parts.append(detections_from_frames(iterator, dataset.camera, dataset.domain, perception,
-                                            depth_path_of=sequence.depth_path, first_frame=offset, skipped=skipped,
-                                            camera_mount=camera_mount_of(dataset)))
+        parts.append(
+            detections_from_frames(
+                iterator,
+                dataset.camera,
+                dataset.domain,
+                perception,
+                depth_path_of=sequence.depth_path,
+                first_frame=offset,
+                skipped=skipped,
+                camera_mount=camera_mount_of(dataset),
+            )
+        )
         offset += len(frames)
     merged = Detections(
-        np.concatenate([p.xy for p in parts]), [t for p in parts for t in p.texts],
-        [t for p in parts for t in p.perms], [c for p in parts for c in p.classes],
-        np.concatenate([p.frames for p in parts]), np.concatenate([p.passes for p in parts]), dataset.domain,
-        skipped, np.concatenate([p.widths for p in parts]),
+        np.concatenate([p.xy for p in parts]),
+        [t for p in parts for t in p.texts],
+        [t for p in parts for t in p.perms],
+        [c for p in parts for c in p.classes],
+        np.concatenate([p.frames for p in parts]),
+        np.concatenate([p.passes for p in parts]),
+        dataset.domain,
+        skipped,
+        np.concatenate([p.widths for p in parts]),
     )
     if skipped:
         log.info("detections not placed: %s", ", ".join(f"{k}: {v}" for k, v in sorted(skipped.items())))
@@ -395,8 +432,13 @@ def _split_component(xy: NDArray[np.float64], radius: float) -> NDArray[np.int64
     return labels[inverse]
 
 
-def _merge_by_extent(xy: NDArray[np.float64], widths: NDArray[np.float64], frames: NDArray[np.int64],
-                     cluster: NDArray[np.int64], radius: float) -> NDArray[np.int64]:
+def _merge_by_extent(
+    xy: NDArray[np.float64],
+    widths: NDArray[np.float64],
+    frames: NDArray[np.int64],
+    cluster: NDArray[np.int64],
+    radius: float,
+) -> NDArray[np.int64]:
     """Merge the clusters of one label group that are one object by extent (see the module docstring).
 
     Clusters are visited by sightings, most first; each later one joins the nearest earlier host of
@@ -417,7 +459,7 @@ def _merge_by_extent(xy: NDArray[np.float64], widths: NDArray[np.float64], frame
     half = np.empty(k, dtype=np.float64)
     sightings = np.empty(k, dtype=np.int64)
     for c in range(k):
-        members = by_cluster[bounds[c]:bounds[c + 1]]
+        members = by_cluster[bounds[c] : bounds[c + 1]]
         centres[c] = _robust_centre(xy[members], radius)
         half[c] = 0.5 * float(np.percentile(widths[members], _EXTENT_QUANTILE))
         sightings[c] = np.unique(frames[members]).size
@@ -437,8 +479,9 @@ def _merge_by_extent(xy: NDArray[np.float64], widths: NDArray[np.float64], frame
     return relabel.ravel().astype(np.int64)[cluster]
 
 
-def _clusters_of_groups(detections: Detections, group: NDArray[np.int64], n_groups: int, radius: float,
-                        merge_by_extent: bool) -> tuple[NDArray[np.int64], int]:
+def _clusters_of_groups(
+    detections: Detections, group: NDArray[np.int64], n_groups: int, radius: float, merge_by_extent: bool
+) -> tuple[NDArray[np.int64], int]:
     """Cluster of each detection and the cluster count: each linked group split (and merged by extent).
 
     Clusters are numbered group by group (groups in id order, a group's own clusters from 0); a group
@@ -450,17 +493,18 @@ def _clusters_of_groups(detections: Detections, group: NDArray[np.int64], n_grou
     n_sub = np.ones(n_groups, dtype=np.int64)
     subs: dict[int, NDArray[np.int64]] = {}
     for g in np.flatnonzero(sizes > 1).tolist():
-        members = order[starts[g]:starts[g + 1]]
+        members = order[starts[g] : starts[g + 1]]
         sub = _split_component(detections.xy[members], radius)
         if merge_by_extent and sub.max() > 0:
-            sub = _merge_by_extent(detections.xy[members], detections.widths[members], detections.frames[members],
-                                   sub, radius)
+            sub = _merge_by_extent(
+                detections.xy[members], detections.widths[members], detections.frames[members], sub, radius
+            )
         subs[g] = sub
         n_sub[g] = int(sub.max()) + 1
     first_cluster = np.cumsum(n_sub) - n_sub
     cluster = first_cluster[group].astype(np.int64)
     for g, sub in subs.items():
-        cluster[order[starts[g]:starts[g + 1]]] += sub
+        cluster[order[starts[g] : starts[g + 1]]] += sub
     return cluster, int(n_sub.sum())
 
 
@@ -488,8 +532,9 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     return fuse_detections_with_members(detections, cfg)[0]
 
 
-def fuse_detections_with_members(detections: Detections, cfg: SemanticMapConfig,
-                                 merge_by_extent: bool | None = None) -> tuple[list[Landmark], NDArray[np.int64]]:
+def fuse_detections_with_members(
+    detections: Detections, cfg: SemanticMapConfig, merge_by_extent: bool | None = None
+) -> tuple[list[Landmark], NDArray[np.int64]]:
     """Fuse detections of the same object into landmarks seen in >= ``cfg.min_observations`` frames.
 
     Two detections are linked when they lie within ``cfg.fusion_radius_m`` of each other, their label
@@ -535,7 +580,8 @@ def fuse_detections_with_members(detections: Detections, cfg: SemanticMapConfig,
     n_groups, group = connected_components(graph, directed=False)
 
     cluster, n_clusters = _clusters_of_groups(
-        detections, group, n_groups, radius, cfg.merge_by_extent if merge_by_extent is None else merge_by_extent)
+        detections, group, n_groups, radius, cfg.merge_by_extent if merge_by_extent is None else merge_by_extent
+    )
     # sightings = distinct frames per cluster; only clusters with enough of them become landmarks
     frame_pairs = np.unique(cluster * (int(detections.frames.max()) + 1) + detections.frames)
     n_frames_of = np.bincount(frame_pairs // (int(detections.frames.max()) + 1), minlength=n_clusters)
@@ -550,7 +596,7 @@ def fuse_detections_with_members(detections: Detections, cfg: SemanticMapConfig,
         n_frames = int(n_frames_of[c])
         if n_frames < cfg.min_observations:
             continue
-        members = by_cluster[starts[c]:starts[c + 1]]
+        members = by_cluster[starts[c] : starts[c + 1]]
         member_of[members] = len(landmarks)
         ids, counts = np.unique(text_id[members], return_counts=True)
         ranked = sorted(zip(ids.tolist(), counts.tolist()), key=lambda kv: (-kv[1], unique_texts[kv[0]]))
@@ -558,17 +604,25 @@ def fuse_detections_with_members(detections: Detections, cfg: SemanticMapConfig,
         counts = np.array([c for _, c in ranked], dtype=np.int64)
         variants = [unique_texts[i] for i in ids]
         x, y = _robust_centre(detections.xy[members], radius)
-        landmarks.append(Landmark(
-            id=len(landmarks), x=float(x), y=float(y), label=variants[_medoid(ids, counts, tokens)],
-            perm=_majority([detections.perms[i] for i in members], preference=("QS", "S")),
-            cls=_majority([detections.classes[i] for i in members]), n_observations=n_frames,
-            variants=variants, variant_counts=counts.tolist(),
-        ))
+        landmarks.append(
+            Landmark(
+                id=len(landmarks),
+                x=float(x),
+                y=float(y),
+                label=variants[_medoid(ids, counts, tokens)],
+                perm=_majority([detections.perms[i] for i in members], preference=("QS", "S")),
+                cls=_majority([detections.classes[i] for i in members]),
+                n_observations=n_frames,
+                variants=variants,
+                variant_counts=counts.tolist(),
+            )
+        )
     log.info("fused %d detections into %d landmarks (>= %d sightings)", n, len(landmarks), cfg.min_observations)
     return landmarks, member_of
 
 
-def build_landmarks(dataset: Dataset, perception: PerceptionConfig, cfg: SemanticMapConfig,
-                    progress: bool = False) -> list[Landmark]:
+def build_landmarks(
+    dataset: Dataset, perception: PerceptionConfig, cfg: SemanticMapConfig, progress: bool = False
+) -> list[Landmark]:
     """Detections of a dataset's mapping sequences, fused into landmarks."""
     return fuse_detections(detections_from_dataset(dataset, perception, progress=progress), cfg)

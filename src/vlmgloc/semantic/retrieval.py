@@ -36,8 +36,11 @@ def string_scores(string_embeddings: NDArray[np.float32], query: NDArray[np.floa
     return string_embeddings @ (q / norm)
 
 
-def canonical_top_k(scores: NDArray[np.floating], k: int, candidates: NDArray[np.int64] | None = None,
-                    ) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+def canonical_top_k(
+    scores: NDArray[np.floating],
+    k: int,
+    candidates: NDArray[np.int64] | None = None,
+) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
     """The ``k`` best entries by (score desc, index asc) with argpartition (O(n) + O(k log k)).
 
     Args:

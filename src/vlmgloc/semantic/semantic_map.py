@@ -85,8 +85,9 @@ class PoseGrid:
         self._rows, self._cols = rows[order], cols[order]
 
     @classmethod
-    def over_free_space(cls, occupancy_map: OccupancyMap, spacing: float, heading_bins: int,
-                        clearance_m: float = 0.0) -> PoseGrid:
+    def over_free_space(
+        cls, occupancy_map: OccupancyMap, spacing: float, heading_bins: int, clearance_m: float = 0.0
+    ) -> PoseGrid:
         """Lattice points at ``spacing`` over the map's extent that fall in free cells (with clearance).
 
         The first point sits at the occupancy cell centre nearest to half a spacing in from the map's
@@ -94,7 +95,9 @@ class PoseGrid:
         centre: never on a cell boundary, where a point's cell would be ambiguous.
         """
         h, w = occupancy_map.height, occupancy_map.width
-        corners = occupancy_map.cell_to_world(np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]]))
+        corners = occupancy_map.cell_to_world(
+            np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
+        )
         lo, hi = corners.min(axis=0), corners.max(axis=0)
         res = occupancy_map.resolution
         origin = lo + (math.floor(0.5 * spacing / res) + 0.5) * res
@@ -175,7 +178,7 @@ def pack_strings(strings: list[str]) -> tuple[NDArray[np.uint8], NDArray[np.int6
 def unpack_strings(data: NDArray[np.uint8], offsets: NDArray[np.int64]) -> list[str]:
     """The inverse of :func:`pack_strings`."""
     raw = data.tobytes()
-    return [raw[offsets[i]:offsets[i + 1]].decode("utf-8") for i in range(len(offsets) - 1)]
+    return [raw[offsets[i] : offsets[i + 1]].decode("utf-8") for i in range(len(offsets) - 1)]
 
 
 @dataclass(eq=False)
@@ -352,23 +355,36 @@ class SemanticMap:
         tmp = Path(tmp_name)
         try:
             with os.fdopen(handle, "wb") as out:
-                np.savez_compressed(out, xy_index=self.grid.xy_index, string_index=self.string_index,
-                                    string_embeddings=self.string_embeddings, class_vectors=self.class_vectors,
-                                    strings_utf8=data, string_offsets=offsets)
+                np.savez_compressed(
+                    out,
+                    xy_index=self.grid.xy_index,
+                    string_index=self.string_index,
+                    string_embeddings=self.string_embeddings,
+                    class_vectors=self.class_vectors,
+                    strings_utf8=data,
+                    string_offsets=offsets,
+                )
                 out.flush()
                 os.fsync(out.fileno())
             digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
             meta = {
                 "format_version": FORMAT_VERSION,
                 "arrays_sha256": digest,
-                "grid": {"origin": list(self.grid.origin), "spacing": self.grid.spacing,
-                         "heading_bins": self.grid.heading_bins, "shape": list(self.grid.shape)},
+                "grid": {
+                    "origin": list(self.grid.origin),
+                    "spacing": self.grid.spacing,
+                    "heading_bins": self.grid.heading_bins,
+                    "shape": list(self.grid.shape),
+                },
                 "n_cells": self.n_cells,
                 "n_strings": len(self.strings),
                 "dim": self.dim,
                 "class_names": self.class_names,
-                "encoder": {"name": self.encoder_name, "fingerprint": self.encoder_fingerprint,
-                            "precision": self.encoder_precision},
+                "encoder": {
+                    "name": self.encoder_name,
+                    "fingerprint": self.encoder_fingerprint,
+                    "precision": self.encoder_precision,
+                },
                 "map_hash": self.map_hash,
                 "config": self.config,
                 "visibility": None if self.visibility is None else self.visibility.to_dict(),
@@ -383,34 +399,41 @@ class SemanticMap:
         return folder
 
     @classmethod
-    def load(cls, folder: str | Path, occupancy_map: OccupancyMap | None = None,
-             encoder_fingerprint: str | None = None) -> SemanticMap:
+    def load(
+        cls, folder: str | Path, occupancy_map: OccupancyMap | None = None, encoder_fingerprint: str | None = None
+    ) -> SemanticMap:
         """Read a saved map; with ``occupancy_map`` / ``encoder_fingerprint`` given, refuse a mismatch."""
         folder = Path(folder)
         meta_path, arrays_path = folder / META_FILE, folder / ARRAYS_FILE
         for path in (meta_path, arrays_path):
             if not path.is_file():
                 dataset = folder.parent if (folder.parent / "dataset.yaml").is_file() else "DATASET"
-                raise SemanticMapError(f"no semantic map here ({path.name} is missing): build one with "
-                                       f"`vlmgloc build-map {dataset}`", path=folder)
+                raise SemanticMapError(
+                    f"no semantic map here ({path.name} is missing): build one with `vlmgloc build-map {dataset}`",
+                    path=folder,
+                )
         meta = read_mapping(meta_path, SemanticMapError, what=META_FILE)
         if meta.get("format_version") != FORMAT_VERSION:
             raise SemanticMapError(
                 f"unsupported semantic map format_version {meta.get('format_version')!r}"
-                f" (this vlmgloc reads {FORMAT_VERSION})", path=meta_path,
+                f" (this vlmgloc reads {FORMAT_VERSION})",
+                path=meta_path,
             )
         fingerprint = str(meta.get("encoder", {}).get("fingerprint", ""))
         if encoder_fingerprint is not None and encoder_fingerprint != fingerprint:
             raise SemanticMapError(
                 f"semantic map was built with encoder '{fingerprint}', but the encoder in use is "
-                f"'{encoder_fingerprint}': rebuild the map (vlmgloc build-map) with this encoder", path=folder,
+                f"'{encoder_fingerprint}': rebuild the map (vlmgloc build-map) with this encoder",
+                path=folder,
             )
         map_hash = meta.get("map_hash")
         if occupancy_map is not None and map_hash != occupancy_map.content_hash:
             raise SemanticMapError(
                 f"semantic map was built for occupancy map {map_hash}, but this occupancy map is "
-                f"{occupancy_map.content_hash}" + (f" ({occupancy_map.source})" if occupancy_map.source else "")
-                + ": rebuild the map (vlmgloc build-map)", path=folder,
+                f"{occupancy_map.content_hash}"
+                + (f" ({occupancy_map.source})" if occupancy_map.source else "")
+                + ": rebuild the map (vlmgloc build-map)",
+                path=folder,
             )
         expected = meta.get("arrays_sha256")
         if expected is not None:
@@ -423,22 +446,31 @@ class SemanticMap:
             if actual != expected:
                 raise SemanticMapError(
                     f"{ARRAYS_FILE} does not belong to {META_FILE} (content hash differs: an interrupted save or a "
-                    "file copied from another map): rebuild the map (vlmgloc build-map)", path=folder)
+                    "file copied from another map): rebuild the map (vlmgloc build-map)",
+                    path=folder,
+                )
         try:
             with np.load(arrays_path, allow_pickle=False) as npz:
                 arrays = {name: npz[name] for name in npz.files}
             grid_meta = meta["grid"]
-            grid = PoseGrid(tuple(grid_meta["origin"]), grid_meta["spacing"], grid_meta["heading_bins"],
-                            arrays["xy_index"])
+            grid = PoseGrid(
+                tuple(grid_meta["origin"]), grid_meta["spacing"], grid_meta["heading_bins"], arrays["xy_index"]
+            )
             strings = unpack_strings(arrays["strings_utf8"], arrays["string_offsets"])
             landmarks = [Landmark.from_dict(d) for d in meta.get("landmarks", [])]
             return cls(
-                grid=grid, string_index=arrays["string_index"], strings=strings,
-                string_embeddings=arrays["string_embeddings"], class_names=list(meta.get("class_names", [])),
-                class_vectors=arrays["class_vectors"], landmarks=landmarks,
-                encoder_name=str(meta.get("encoder", {}).get("name", "")), encoder_fingerprint=fingerprint,
+                grid=grid,
+                string_index=arrays["string_index"],
+                strings=strings,
+                string_embeddings=arrays["string_embeddings"],
+                class_names=list(meta.get("class_names", [])),
+                class_vectors=arrays["class_vectors"],
+                landmarks=landmarks,
+                encoder_name=str(meta.get("encoder", {}).get("name", "")),
+                encoder_fingerprint=fingerprint,
                 encoder_precision=str(meta.get("encoder", {}).get("precision", "")),
-                map_hash=map_hash, config=dict(meta.get("config", {})),
+                map_hash=map_hash,
+                config=dict(meta.get("config", {})),
                 visibility=CameraVisibility.from_dict(meta["visibility"]) if meta.get("visibility") else None,
             )
         except SemanticMapError as error:
@@ -447,8 +479,16 @@ class SemanticMap:
             raise SemanticMapError(f"corrupt semantic map: {type(error).__name__}: {error}", path=folder) from None
 
 
-_MOVED_TO_BUILD = frozenset({"CellScenes", "cell_scenes", "class_vectors_of", "encode_unique",
-                             "semantic_map_from_landmarks", "build_semantic_map"})
+_MOVED_TO_BUILD = frozenset(
+    {
+        "CellScenes",
+        "cell_scenes",
+        "class_vectors_of",
+        "encode_unique",
+        "semantic_map_from_landmarks",
+        "build_semantic_map",
+    }
+)
 
 
 def __getattr__(name: str) -> Any:

@@ -136,8 +136,14 @@ def _classes(items: Sequence[SceneItem]) -> frozenset[str]:
     return frozenset(item.cls for item in items if item.cls)
 
 
-def build_pairs(frames: Sequence[FrameScenes], style: RenderStyle, plan: AugmentPlan, rng: np.random.Generator,
-                kinds: Sequence[str] = PAIR_KINDS, same_cell_partners: int = 2) -> tuple[list[PositivePair], AnchorTable]:
+def build_pairs(
+    frames: Sequence[FrameScenes],
+    style: RenderStyle,
+    plan: AugmentPlan,
+    rng: np.random.Generator,
+    kinds: Sequence[str] = PAIR_KINDS,
+    same_cell_partners: int = 2,
+) -> tuple[list[PositivePair], AnchorTable]:
     """Positive pairs of every kind (module docstring), unperturbed and perturbed, plus their anchor table.
 
     ``query_map`` pairs perturb the anchor (the query side), ``vlm_pair`` pairs the positive (second
@@ -153,13 +159,23 @@ def build_pairs(frames: Sequence[FrameScenes], style: RenderStyle, plan: Augment
     def perturbed(items: Sequence[SceneItem]) -> list[tuple[str, str]]:
         if not plan.names and plan.qs_variant_cap <= 0:
             return []
-        return augment_positive(items, rng, plan.names, plan.qs_variant_cap, plan.drop_range,
-                                style.include_perm_tags, style.max_items)
+        return augment_positive(
+            items, rng, plan.names, plan.qs_variant_cap, plan.drop_range, style.include_perm_tags, style.max_items
+        )
 
-    def add(anchor: str, positive: str, frame: FrameScenes, classes: frozenset[str], kind: str, base: int,
-            augmentation: str = "") -> None:
+    def add(
+        anchor: str,
+        positive: str,
+        frame: FrameScenes,
+        classes: frozenset[str],
+        kind: str,
+        base: int,
+        augmentation: str = "",
+    ) -> None:
         if anchor and positive and anchor != positive:
-            pairs.append(PositivePair(anchor, positive, (frame.pose[0], frame.pose[1]), classes, kind, base, augmentation))
+            pairs.append(
+                PositivePair(anchor, positive, (frame.pose[0], frame.pose[1]), classes, kind, base, augmentation)
+            )
 
     for frame in frames:
         texts = [style.text(items) for items in frame.passes]
@@ -191,7 +207,7 @@ def build_pairs(frames: Sequence[FrameScenes], style: RenderStyle, plan: Augment
                     continue
                 classes = _classes(frame.passes[0])
                 base = table.add(anchor, classes)
-                for other in members[i + 1:i + 1 + same_cell_partners]:
+                for other in members[i + 1 : i + 1 + same_cell_partners]:
                     add(anchor, style.text(other.passes[0]), frame, classes, "same_cell", base)
     return pairs, table
 
@@ -311,8 +327,12 @@ def class_matrix(class_sets: Sequence[frozenset[str] | set[str]], vocabulary: Se
     return out
 
 
-def sample_pairs(pairs: Sequence[PositivePair], max_pairs: int, rng: np.random.Generator,
-                 kind_weights: dict[str, float] | None = None) -> list[PositivePair]:
+def sample_pairs(
+    pairs: Sequence[PositivePair],
+    max_pairs: int,
+    rng: np.random.Generator,
+    kind_weights: dict[str, float] | None = None,
+) -> list[PositivePair]:
     """At most ``max_pairs`` pairs drawn without replacement, each kind weighted by ``kind_weights``.
 
     With the default weights a ``query_map`` pair is twice as likely to be kept as another pair.

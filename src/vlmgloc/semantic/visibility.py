@@ -62,12 +62,15 @@ class CameraVisibility:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CameraVisibility:
-        return cls(float(data["fov_deg"]), float(data["max_range_m"]), str(data["fov_source"]),
-                   str(data["range_source"]))
+        return cls(
+            float(data["fov_deg"]), float(data["max_range_m"]), str(data["fov_source"]), str(data["range_source"])
+        )
 
     def differs_from(self, other: CameraVisibility) -> bool:
-        return (abs(self.fov_deg - other.fov_deg) > _FOV_TOLERANCE_DEG
-                or abs(self.max_range_m - other.max_range_m) > _RANGE_TOLERANCE_M)
+        return (
+            abs(self.fov_deg - other.fov_deg) > _FOV_TOLERANCE_DEG
+            or abs(self.max_range_m - other.max_range_m) > _RANGE_TOLERANCE_M
+        )
 
 
 def camera_fov_deg(camera: CameraModel) -> float:
@@ -90,24 +93,43 @@ def resolve_camera_visibility(config: SemanticMapConfig, camera: CameraModel | N
     data_fov = camera_fov_deg(camera) if camera is not None else None
     data_range = camera.max_range_m if camera is not None and "max_range_m" in camera.model_fields_set else None
     if camera is not None and data_fov is not None and abs(data_fov - camera.hfov_deg) > _FOV_TOLERANCE_DEG:
-        log.warning("dataset camera: hfov_deg %.1f disagrees with its intrinsics (fx %.1f, cx %.1f, width %d "
-                    "span %.1f deg); the map uses the intrinsics' %.1f deg, as bearings do", camera.hfov_deg,
-                    camera.fx, camera.cx, camera.width, data_fov, data_fov)
+        log.warning(
+            "dataset camera: hfov_deg %.1f disagrees with its intrinsics (fx %.1f, cx %.1f, width %d "
+            "span %.1f deg); the map uses the intrinsics' %.1f deg, as bearings do",
+            camera.hfov_deg,
+            camera.fx,
+            camera.cx,
+            camera.width,
+            data_fov,
+            data_fov,
+        )
     if config.fov_deg is not None:
         fov, fov_source = float(config.fov_deg), "config"
         if data_fov is not None and abs(fov - data_fov) > _FOV_TOLERANCE_DEG:
-            log.warning("semantic_map.fov_deg = %.1f is set explicitly but the dataset camera spans %.1f deg: "
-                        "using %.1f (the config)", fov, data_fov, fov)
+            log.warning(
+                "semantic_map.fov_deg = %.1f is set explicitly but the dataset camera spans %.1f deg: "
+                "using %.1f (the config)",
+                fov,
+                data_fov,
+                fov,
+            )
     elif data_fov is not None:
         fov, fov_source = data_fov, "dataset camera"
     else:
-        raise SemanticMapError("no camera model and no semantic_map.fov_deg: the map's field of view is unknown "
-                               "(pass the dataset's camera, or set semantic_map.fov_deg)")
+        raise SemanticMapError(
+            "no camera model and no semantic_map.fov_deg: the map's field of view is unknown "
+            "(pass the dataset's camera, or set semantic_map.fov_deg)"
+        )
     if config.max_range_m is not None:
         max_range, range_source = float(config.max_range_m), "config"
         if data_range is not None and abs(max_range - data_range) > _RANGE_TOLERANCE_M:
-            log.warning("semantic_map.max_range_m = %.2f is set explicitly but the dataset camera states "
-                        "max_range_m %.2f: using %.2f (the config)", max_range, data_range, max_range)
+            log.warning(
+                "semantic_map.max_range_m = %.2f is set explicitly but the dataset camera states "
+                "max_range_m %.2f: using %.2f (the config)",
+                max_range,
+                data_range,
+                max_range,
+            )
     elif data_range is not None:
         max_range, range_source = float(data_range), "dataset camera"
     else:
@@ -126,9 +148,11 @@ def map_camera_mismatch(built: CameraVisibility | None, camera: CameraModel) -> 
     expected = resolve_camera_visibility(SemanticMapConfig(), camera)
     if not built.differs_from(expected):
         return None
-    return (f"the semantic map was built for a {built.fov_deg:.1f} deg / {built.max_range_m:.1f} m camera "
-            f"({built.fov_source}), but this dataset's camera is {expected.fov_deg:.1f} deg / "
-            f"{expected.max_range_m:.1f} m: rebuild it with build-map unless that is intended")
+    return (
+        f"the semantic map was built for a {built.fov_deg:.1f} deg / {built.max_range_m:.1f} m camera "
+        f"({built.fov_source}), but this dataset's camera is {expected.fov_deg:.1f} deg / "
+        f"{expected.max_range_m:.1f} m: rebuild it with build-map unless that is intended"
+    )
 
 
 @dataclass
@@ -216,8 +240,9 @@ def visible_landmarks(
             the heading); distances and bearings are then the camera's.
     """
     if mount is not None and any(abs(float(v)) > 0.0 for v in mount):
-        return _visible_from_mount(xy, heading_bins, landmarks_xy, occupancy_map, fov_deg, max_range_m,
-                                   tolerance_m, unknown_blocks, mount)
+        return _visible_from_mount(
+            xy, heading_bins, landmarks_xy, occupancy_map, fov_deg, max_range_m, tolerance_m, unknown_blocks, mount
+        )
     point, landmark, distance, angle = unoccluded_pairs(
         xy, landmarks_xy, occupancy_map, max_range_m, tolerance_m, unknown_blocks
     )
@@ -239,9 +264,17 @@ def visible_landmarks(
     return VisibilityTable(cell[order], landmark[pair][order], distance[pair][order], relative[order])
 
 
-def _visible_from_mount(xy: NDArray[np.floating], heading_bins: int, landmarks_xy: NDArray[np.floating],
-                        occupancy_map: OccupancyMap, fov_deg: float, max_range_m: float, tolerance_m: float | None,
-                        unknown_blocks: bool, mount: tuple[float, float, float]) -> VisibilityTable:
+def _visible_from_mount(
+    xy: NDArray[np.floating],
+    heading_bins: int,
+    landmarks_xy: NDArray[np.floating],
+    occupancy_map: OccupancyMap,
+    fov_deg: float,
+    max_range_m: float,
+    tolerance_m: float | None,
+    unknown_blocks: bool,
+    mount: tuple[float, float, float],
+) -> VisibilityTable:
     """:func:`visible_landmarks` for a camera at ``mount``: one raycast per heading bin, from the camera."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     mx, my, myaw = (float(v) for v in mount)
@@ -251,12 +284,14 @@ def _visible_from_mount(xy: NDArray[np.floating], heading_bins: int, landmarks_x
         heading = h * 2.0 * math.pi / heading_bins
         c, s = math.cos(heading), math.sin(heading)
         camera_xy = xy + np.array([c * mx - s * my, s * mx + c * my])
-        point, landmark, distance, angle = unoccluded_pairs(camera_xy, landmarks_xy, occupancy_map, max_range_m,
-                                                            tolerance_m, unknown_blocks)
+        point, landmark, distance, angle = unoccluded_pairs(
+            camera_xy, landmarks_xy, occupancy_map, max_range_m, tolerance_m, unknown_blocks
+        )
         relative = (angle - heading - myaw + math.pi) % (2.0 * math.pi) - math.pi
         inside = np.abs(relative) <= half + 1e-9
         parts.append((point[inside] * heading_bins + h, landmark[inside], distance[inside], relative[inside]))
     cell, landmark, distance, bearing = (np.concatenate([p[i] for p in parts]) for i in range(4))
     order = np.lexsort((landmark, distance, cell))
-    return VisibilityTable(cell[order].astype(np.int64), landmark[order].astype(np.int64), distance[order],
-                           bearing[order])
+    return VisibilityTable(
+        cell[order].astype(np.int64), landmark[order].astype(np.int64), distance[order], bearing[order]
+    )

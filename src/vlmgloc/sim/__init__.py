@@ -10,6 +10,15 @@ from vlmgloc.sim.simulate import simulate
 from vlmgloc.sim.world import World, WorldObject
 
 __all__ = [
-    "simulate", "make_grocery_world", "make_lab_world", "render_world", "World", "WorldObject",
-    "SimConfig", "default_sim_config", "load_sim_config", "apply_month_change", "ChangeLog",
+    "simulate",
+    "make_grocery_world",
+    "make_lab_world",
+    "render_world",
+    "World",
+    "WorldObject",
+    "SimConfig",
+    "default_sim_config",
+    "load_sim_config",
+    "apply_month_change",
+    "ChangeLog",
 ]

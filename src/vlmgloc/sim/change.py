@@ -53,7 +53,9 @@ class ChangeLog:
         return {"moved": self.moved, "removed": self.removed, "added": self.added, "state_changed": self.state_changed}
 
 
-def _segment_blocked(distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]], a: np.ndarray, b: np.ndarray, clearance: float) -> bool:
+def _segment_blocked(
+    distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]], a: np.ndarray, b: np.ndarray, clearance: float
+) -> bool:
     n = max(2, int(np.linalg.norm(b - a) / 0.05) + 1)
     pts = a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
     return bool(np.any(distance_at(pts) < clearance))
@@ -73,8 +75,12 @@ def _place(obj: WorldObject, x: float, y: float, normal: float | None) -> None:
     obj.normal = normal
 
 
-def _shift(obj: WorldObject, world: World, distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]],
-           rng: np.random.Generator) -> bool:
+def _shift(
+    obj: WorldObject,
+    world: World,
+    distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    rng: np.random.Generator,
+) -> bool:
     """Move ``obj`` 0.5-2.5 m to a free spot (along its wall when it stands against one)."""
     radius = 0.5 * math.hypot(obj.footprint[0], obj.footprint[1]) if obj.footprint else 0.15
     for _ in range(25):
@@ -115,8 +121,11 @@ def _change_state(obj: WorldObject, rng: np.random.Generator) -> dict[str, Any] 
     obj.description = canonical_description(obj.attributes) if obj.cls != "product" else obj.description
     if before == obj.attributes:
         return None
-    return {"id": obj.id, "before": before.get("text", before.get("state")),
-            "after": obj.attributes.get("text", obj.attributes.get("state"))}
+    return {
+        "id": obj.id,
+        "before": before.get("text", before.get("state")),
+        "after": obj.attributes.get("text", obj.attributes.get("state")),
+    }
 
 
 def _new_product(slot: WorldObject, index: int, rng: np.random.Generator, stocked: set[str]) -> WorldObject:
@@ -127,10 +136,26 @@ def _new_product(slot: WorldObject, index: int, rng: np.random.Generator, stocke
         base = str(spec.bases[int(rng.integers(len(spec.bases)))])
         if f"{brand} {base}" not in stocked:
             break
-    attrs = {**slot.attributes, "brand": brand, "base": base, "product_name": f"{brand} {base}", "sku": f"new{index:04d}"}
-    return WorldObject(id=f"new_p{index:04d}", cls="product", x=slot.x, y=slot.y, perm="QS", z=slot.z,
-                       width_m=slot.width_m, normal=slot.normal, attributes=attrs, slack_m=slot.slack_m,
-                       description=f"{brand} {base}, {brand}, {category}")
+    attrs = {
+        **slot.attributes,
+        "brand": brand,
+        "base": base,
+        "product_name": f"{brand} {base}",
+        "sku": f"new{index:04d}",
+    }
+    return WorldObject(
+        id=f"new_p{index:04d}",
+        cls="product",
+        x=slot.x,
+        y=slot.y,
+        perm="QS",
+        z=slot.z,
+        width_m=slot.width_m,
+        normal=slot.normal,
+        attributes=attrs,
+        slack_m=slot.slack_m,
+        description=f"{brand} {base}, {brand}, {category}",
+    )
 
 
 def apply_month_change(world: World, cfg: ChangeConfig, rng: np.random.Generator) -> tuple[World, ChangeLog]:
@@ -146,13 +171,16 @@ def apply_month_change(world: World, cfg: ChangeConfig, rng: np.random.Generator
     n_add = int(round(cfg.add_fraction * len(order)))
     moved_ids: set[str] = set()
     to_move = order[:n_move]
-    to_remove = order[n_move:n_move + n_remove]
+    to_remove = order[n_move : n_move + n_remove]
     removed_ids = {o.id for o in to_remove}
     for obj in to_move:
         if obj.id in moved_ids:
             continue
-        partners = [o for o in movable if o.cls == obj.cls and o.id != obj.id and o.id not in moved_ids
-                    and o.id not in removed_ids]
+        partners = [
+            o
+            for o in movable
+            if o.cls == obj.cls and o.id != obj.id and o.id not in moved_ids and o.id not in removed_ids
+        ]
         if partners and (obj.cls == "product" or rng.random() < 0.5):
             other = partners[int(rng.integers(len(partners)))]
             a, b = (obj.x, obj.y, obj.normal), (other.x, other.y, other.normal)
@@ -189,10 +217,21 @@ def apply_month_change(world: World, cfg: ChangeConfig, rng: np.random.Generator
                 if float(occ.distance_at(point[None])[0]) >= radius + 0.05:
                     attrs = draw_attributes(cls, rng)
                     yaw = math.atan2(d[1], d[0])
-                    added.append(WorldObject(
-                        id=f"new_{cls}_{k:02d}", cls=cls, x=float(point[0]), y=float(point[1]), perm="QS", z=z,
-                        width_m=width, attributes=attrs, footprint=None if fp is None else (fp[0], fp[1], yaw),
-                        slack_m=0.5 * (fp[1] if fp else 0.0) + 0.1, description=canonical_description(attrs)))
+                    added.append(
+                        WorldObject(
+                            id=f"new_{cls}_{k:02d}",
+                            cls=cls,
+                            x=float(point[0]),
+                            y=float(point[1]),
+                            perm="QS",
+                            z=z,
+                            width_m=width,
+                            attributes=attrs,
+                            footprint=None if fp is None else (fp[0], fp[1], yaw),
+                            slack_m=0.5 * (fp[1] if fp else 0.0) + 0.1,
+                            description=canonical_description(attrs),
+                        )
+                    )
                     break
     new.objects.extend(added)
 
@@ -200,12 +239,20 @@ def apply_month_change(world: World, cfg: ChangeConfig, rng: np.random.Generator
     changed = moved_ids | {o.id for o in added}
     for _ in range(50):
         occ = new.occupancy()
-        blocked = [(new.nodes[a], new.nodes[b]) for a, b in new.edges
-                   if _segment_blocked(occ.distance_at, new.nodes[a], new.nodes[b], 0.3)]
+        blocked = [
+            (new.nodes[a], new.nodes[b])
+            for a, b in new.edges
+            if _segment_blocked(occ.distance_at, new.nodes[a], new.nodes[b], 0.3)
+        ]
         if not blocked:
             break
-        culprits = {o.id for o in new.objects if o.id in changed and o.footprint is not None
-                    and any(_point_segment_distance(np.array([o.x, o.y]), p, q) < 1.5 for p, q in blocked)}
+        culprits = {
+            o.id
+            for o in new.objects
+            if o.id in changed
+            and o.footprint is not None
+            and any(_point_segment_distance(np.array([o.x, o.y]), p, q) < 1.5 for p, q in blocked)
+        }
         if not culprits:
             break
         for obj in list(new.objects):

@@ -56,7 +56,9 @@ class GroceryWorldConfig(_Section):
     n_products: int | None = Field(None, ge=20, description="cap on distinct products (None: one per shelf block)")
     popular_fraction: float = Field(0.08, ge=0.0, le=1.0, description="products stocked in 2-3 places")
     endcaps: bool = Field(True, description="promotion displays on the gondola ends (popular items)")
-    gondola_rows: int = Field(1, ge=1, description="rows of gondolas front to back, cross aisles of back_aisle_m between")
+    gondola_rows: int = Field(
+        1, ge=1, description="rows of gondolas front to back, cross aisles of back_aisle_m between"
+    )
 
 
 class LabWorldConfig(_Section):
@@ -82,7 +84,9 @@ class MotionProfile(_Section):
     turn_rate_rps: float = Field(gt=0.0, description="in-place turn rate at corners")
     stop_probability: float = Field(0.15, ge=0.0, le=1.0, description="chance of a pause at a waypoint")
     stop_duration_s: tuple[float, float] = (1.0, 4.0)
-    look_around_probability: float = Field(0.25, ge=0.0, le=1.0, description="turn to look left and right at a waypoint")
+    look_around_probability: float = Field(
+        0.25, ge=0.0, le=1.0, description="turn to look left and right at a waypoint"
+    )
     pan_amplitude_deg: float = Field(0.0, ge=0.0, description="handheld camera: std of heading offset from the path")
     pan_period_s: tuple[float, float] = Field((5.0, 14.0), description="period range of the smooth pan components")
     heading_wobble_deg: float = Field(1.5, ge=0.0, description="gait / hand shake on the heading (white, per frame)")
@@ -148,7 +152,8 @@ class VlmNoiseConfig(_Section):
     hallucinations_per_frame: float = Field(0.25, ge=0.0, description="Poisson mean of invented objects")
     hallucination_conf: tuple[float, float] = Field((0.25, 0.7))
     depth_kind: Literal["z", "range"] = Field(
-        "z", description="depth_m as a depth camera's median box depth (z, along the optical axis) or as range")
+        "z", description="depth_m as a depth camera's median box depth (z, along the optical axis) or as range"
+    )
     depth_sigma_m: float = Field(0.03, ge=0.0, description="depth_m noise std at 0 m")
     depth_sigma_per_m2: float = Field(0.012, ge=0.0, description="extra std growing with depth^2")
     depth_background: float = Field(0.08, ge=0.0, le=1.0, description="median box depth lands on the background")
@@ -164,7 +169,12 @@ class GroceryVlmConfig(_Section):
     detector_miss: float = Field(0.12, ge=0.0, le=1.0, description="detector miss rate for a clear product")
     min_crop_px: float = Field(8.0, gt=0.0, description="products narrower than this in the image are not detected")
     blurry_crop_px: float = Field(28.0, gt=0.0, description="crops narrower than this are mostly unreadable")
-    blurry_small_crop: float = Field(0.65, ge=0.0, le=1.0, description="added is_blurry chance of a crop at min_crop_px (linear to 0 at blurry_crop_px)")
+    blurry_small_crop: float = Field(
+        0.65,
+        ge=0.0,
+        le=1.0,
+        description="added is_blurry chance of a crop at min_crop_px (linear to 0 at blurry_crop_px)",
+    )
     blurry_clear_crop: float = Field(0.05, ge=0.0, le=1.0, description="is_blurry chance of a large, sharp crop")
     blurry_oblique: float = Field(0.35, ge=0.0, le=1.0, description="added is_blurry chance at 80 deg to the shelf")
     blurry_frame: float = Field(0.85, ge=0.0, le=1.0, description="is_blurry chance in a motion-blurred frame")
@@ -184,7 +194,16 @@ class ChangeConfig(_Section):
     add_fraction: float = Field(0.08, ge=0.0, le=1.0, description="new objects, as a share of movable ones")
     state_change_fraction: float = Field(0.2, ge=0.0, le=1.0, description="whiteboard text, monitor screen, door state")
     movable_classes: tuple[str, ...] = (
-        "bike", "whiteboard", "robot", "computer", "monitor", "chair", "box", "cart", "plant", "bin",
+        "bike",
+        "whiteboard",
+        "robot",
+        "computer",
+        "monitor",
+        "chair",
+        "box",
+        "cart",
+        "plant",
+        "bin",
         "product",
     )
 
@@ -235,15 +254,31 @@ class SimConfig(_Section):
 def _lab_defaults() -> dict[str, Any]:
     return {
         "domain": "lab",
-        "mapping_motion": {"speed_mps": 0.5, "turn_rate_rps": 0.6, "stop_probability": 0.0,
-                           "look_around_probability": 1.0, "heading_wobble_deg": 1.5},
-        "test_motion": {"speed_mps": 0.5, "turn_rate_rps": 0.6, "stop_probability": 0.15,
-                        "look_around_probability": 0.25, "heading_wobble_deg": 1.5},
+        "mapping_motion": {
+            "speed_mps": 0.5,
+            "turn_rate_rps": 0.6,
+            "stop_probability": 0.0,
+            "look_around_probability": 1.0,
+            "heading_wobble_deg": 1.5,
+        },
+        "test_motion": {
+            "speed_mps": 0.5,
+            "turn_rate_rps": 0.6,
+            "stop_probability": 0.15,
+            "look_around_probability": 0.25,
+            "heading_wobble_deg": 1.5,
+        },
         "camera": {"hfov_deg": 80.5, "width": 640, "height": 480, "max_range_m": 10.0, "height_m": 0.45},
-        "scan": {"fov_deg": 360.0, "beams": 180, "range_min_m": 0.3, "range_max_m": 30.0,
-                 "sigma_m": 0.03, "sigma_per_m2": 0.0, "dropout": 0.02},
-        "odometry": {"alphas": [0.06, 0.015, 0.03, 0.008], "scale_bias_std": 0.03,
-                     "yaw_bias_std_rad_per_m": 0.005},
+        "scan": {
+            "fov_deg": 360.0,
+            "beams": 180,
+            "range_min_m": 0.3,
+            "range_max_m": 30.0,
+            "sigma_m": 0.03,
+            "sigma_per_m2": 0.0,
+            "dropout": 0.02,
+        },
+        "odometry": {"alphas": [0.06, 0.015, 0.03, 0.008], "scale_bias_std": 0.03, "yaw_bias_std_rad_per_m": 0.005},
         "vlm": {"blur_per_rad_s": 0.25, "text_read_range_m": 3.5},
         "dynamics": {"people": [1, 3], "carts": [0, 2], "clutter_per_100m2": 2.5},
     }
@@ -252,17 +287,35 @@ def _lab_defaults() -> dict[str, Any]:
 def _grocery_defaults() -> dict[str, Any]:
     return {
         "domain": "grocery",
-        "mapping_motion": {"speed_mps": 0.7, "turn_rate_rps": 1.0, "stop_probability": 0.0,
-                           "look_around_probability": 0.0, "pan_amplitude_deg": 40.0,
-                           "pan_period_s": [5.0, 12.0], "heading_wobble_deg": 2.0},
-        "test_motion": {"speed_mps": 1.0, "turn_rate_rps": 1.2, "stop_probability": 0.2,
-                        "look_around_probability": 0.3, "pan_amplitude_deg": 30.0,
-                        "pan_period_s": [5.0, 14.0], "heading_wobble_deg": 2.0},
+        "mapping_motion": {
+            "speed_mps": 0.7,
+            "turn_rate_rps": 1.0,
+            "stop_probability": 0.0,
+            "look_around_probability": 0.0,
+            "pan_amplitude_deg": 40.0,
+            "pan_period_s": [5.0, 12.0],
+            "heading_wobble_deg": 2.0,
+        },
+        "test_motion": {
+            "speed_mps": 1.0,
+            "turn_rate_rps": 1.2,
+            "stop_probability": 0.2,
+            "look_around_probability": 0.3,
+            "pan_amplitude_deg": 30.0,
+            "pan_period_s": [5.0, 14.0],
+            "heading_wobble_deg": 2.0,
+        },
         "camera": {"hfov_deg": 60.0, "width": 640, "height": 480, "max_range_m": 6.0, "height_m": 1.4},
-        "scan": {"fov_deg": 60.0, "beams": 64, "range_min_m": 0.2, "range_max_m": 5.0,
-                 "sigma_m": 0.02, "sigma_per_m2": 0.01, "dropout": 0.05},
-        "odometry": {"alphas": [0.03, 0.005, 0.01, 0.003], "scale_bias_std": 0.015,
-                     "yaw_bias_std_rad_per_m": 0.002},
+        "scan": {
+            "fov_deg": 60.0,
+            "beams": 64,
+            "range_min_m": 0.2,
+            "range_max_m": 5.0,
+            "sigma_m": 0.02,
+            "sigma_per_m2": 0.01,
+            "dropout": 0.05,
+        },
+        "odometry": {"alphas": [0.03, 0.005, 0.01, 0.003], "scale_bias_std": 0.015, "yaw_bias_std_rad_per_m": 0.002},
         "vlm": {"blur_base": 0.05, "blur_per_rad_s": 0.2, "blur_per_m_s": 0.05, "text_read_range_m": 2.5},
         "dynamics": {"people": [2, 5], "carts": [1, 3], "clutter_per_100m2": 0.0},
     }
@@ -301,4 +354,3 @@ def load_sim_config(domain: str, path: str | Path | None = None, overrides: dict
         data = deep_merge(data, overrides)
     data["domain"] = domain
     return _validate(data, path)
-

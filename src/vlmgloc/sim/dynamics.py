@@ -43,8 +43,9 @@ class Dynamics:
 
     def occluders(self, times: NDArray[np.float64]) -> NDArray[np.float64]:
         """(F, P + C, 2) occluding disc centres at ``times`` (people then parked carts)."""
-        return np.concatenate([self.people_positions(times),
-                               np.broadcast_to(self.discs[None], (len(times), len(self.discs), 2))], axis=1)
+        return np.concatenate(
+            [self.people_positions(times), np.broadcast_to(self.discs[None], (len(times), len(self.discs), 2))], axis=1
+        )
 
     def people_positions(self, times: NDArray[np.float64]) -> NDArray[np.float64]:
         out = np.zeros((len(times), len(self.tracks), 2))
@@ -54,16 +55,38 @@ class Dynamics:
         return out
 
 
-def _dyn(cls: str, index: int, x: float, y: float, z: tuple[float, float], width: float, rng: np.random.Generator,
-         slack: float = 0.0) -> WorldObject:
+def _dyn(
+    cls: str,
+    index: int,
+    x: float,
+    y: float,
+    z: tuple[float, float],
+    width: float,
+    rng: np.random.Generator,
+    slack: float = 0.0,
+) -> WorldObject:
     attrs = draw_attributes(cls, rng, DYNAMIC_MODELS)
-    return WorldObject(id=f"dyn_{cls}_{index:02d}", cls=cls, x=x, y=y, perm="D", z=z, width_m=width,
-                       attributes=attrs, slack_m=slack, description=canonical_description(attrs))
+    return WorldObject(
+        id=f"dyn_{cls}_{index:02d}",
+        cls=cls,
+        x=x,
+        y=y,
+        perm="D",
+        z=z,
+        width_m=width,
+        attributes=attrs,
+        slack_m=slack,
+        description=canonical_description(attrs),
+    )
 
 
-def _beside_path(world: World, rng: np.random.Generator,
-                 distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]], offset: float, clearance: float
-                 ) -> tuple[float, float] | None:
+def _beside_path(
+    world: World,
+    rng: np.random.Generator,
+    distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    offset: float,
+    clearance: float,
+) -> tuple[float, float] | None:
     for _ in range(20):
         a, b = world.edges[int(rng.integers(len(world.edges)))]
         p, q = world.nodes[a], world.nodes[b]
@@ -84,8 +107,14 @@ def draw_dynamics(world: World, cfg: SimConfig, duration_s: float, rng: np.rando
     dyn = Dynamics()
     dcfg = cfg.dynamics
     occ = world.occupancy()
-    walker = MotionProfile(speed_mps=dcfg.person_speed_mps, turn_rate_rps=1.5, stop_probability=0.3,
-                           stop_duration_s=(2.0, 8.0), look_around_probability=0.0, lateral_jitter_m=0.0)
+    walker = MotionProfile(
+        speed_mps=dcfg.person_speed_mps,
+        turn_rate_rps=1.5,
+        stop_probability=0.3,
+        stop_duration_s=(2.0, 8.0),
+        look_around_probability=0.0,
+        lateral_jitter_m=0.0,
+    )
     n_people = int(rng.integers(dcfg.people[0], dcfg.people[1] + 1))
     for p in range(n_people):
         start = int(rng.integers(len(world.nodes)))
@@ -108,10 +137,20 @@ def draw_dynamics(world: World, cfg: SimConfig, duration_s: float, rng: np.rando
         elif products:
             for k in range(int(rng.integers(3, 7))):
                 src = products[int(rng.integers(len(products)))]
-                dyn.objects.append(WorldObject(
-                    id=f"dyn_cart{c}_item{k}", cls="product", x=spot[0] + float(rng.normal(0, 0.08)),
-                    y=spot[1] + float(rng.normal(0, 0.08)), perm="D", z=(0.55, 0.85), width_m=0.2,
-                    attributes=dict(src.attributes), slack_m=0.4, description=src.description))
+                dyn.objects.append(
+                    WorldObject(
+                        id=f"dyn_cart{c}_item{k}",
+                        cls="product",
+                        x=spot[0] + float(rng.normal(0, 0.08)),
+                        y=spot[1] + float(rng.normal(0, 0.08)),
+                        perm="D",
+                        z=(0.55, 0.85),
+                        width_m=0.2,
+                        attributes=dict(src.attributes),
+                        slack_m=0.4,
+                        description=src.description,
+                    )
+                )
     dyn.discs = np.asarray(discs, dtype=np.float64).reshape(-1, 2)
     if world.domain == Domain.LAB:
         free_area = occ.free_area_m2
@@ -126,12 +165,30 @@ def draw_dynamics(world: World, cfg: SimConfig, duration_s: float, rng: np.rando
             elif kind == "backpack" and chairs:
                 chair = chairs[int(rng.integers(len(chairs)))]
                 ang = float(rng.uniform(-math.pi, math.pi))
-                dyn.objects.append(_dyn("backpack", k, chair.x + 0.35 * math.cos(ang), chair.y + 0.35 * math.sin(ang),
-                                        (0.0, 0.45), 0.35, rng))
+                dyn.objects.append(
+                    _dyn(
+                        "backpack",
+                        k,
+                        chair.x + 0.35 * math.cos(ang),
+                        chair.y + 0.35 * math.sin(ang),
+                        (0.0, 0.45),
+                        0.35,
+                        rng,
+                    )
+                )
             elif desks_items:
                 mon = desks_items[int(rng.integers(len(desks_items)))]
                 facing = mon.normal if mon.normal is not None else 0.0
-                dyn.objects.append(_dyn("mug", k, mon.x + 0.3 * math.cos(facing),
-                                        mon.y + 0.3 * math.sin(facing) + float(rng.uniform(-0.4, 0.4)),
-                                        (0.75, 0.86), 0.1, rng, slack=0.8))
+                dyn.objects.append(
+                    _dyn(
+                        "mug",
+                        k,
+                        mon.x + 0.3 * math.cos(facing),
+                        mon.y + 0.3 * math.sin(facing) + float(rng.uniform(-0.4, 0.4)),
+                        (0.75, 0.86),
+                        0.1,
+                        rng,
+                        slack=0.8,
+                    )
+                )
     return dyn

@@ -37,10 +37,26 @@ __all__ = ["make_grocery_world", "scaled_grocery_config", "ShelfFace", "SHELF_WE
 WALL_M = 0.15
 COOLER_CATEGORIES = ("Frozen", "Dairy", "Beverages")
 SHELF_WEIGHTS: dict[str, float] = {
-    "Spices": 3.0, "Lentils": 2.2, "Snacks": 2.0, "Rice": 1.0, "Flour": 1.2, "Oil": 1.0, "Tea": 0.9,
-    "Beverages": 0.6, "Sweets": 1.0, "Condiments": 1.4, "Frozen": 0.0, "Dairy": 0.0,
-    "Personal Care": 0.9, "Household": 0.8, "Noodles": 0.6, "Ready-to-Eat": 1.2, "Biscuits": 1.0,
-    "Dry Fruits": 0.8, "Pooja Items": 0.5, "Papad": 0.5,
+    "Spices": 3.0,
+    "Lentils": 2.2,
+    "Snacks": 2.0,
+    "Rice": 1.0,
+    "Flour": 1.2,
+    "Oil": 1.0,
+    "Tea": 0.9,
+    "Beverages": 0.6,
+    "Sweets": 1.0,
+    "Condiments": 1.4,
+    "Frozen": 0.0,
+    "Dairy": 0.0,
+    "Personal Care": 0.9,
+    "Household": 0.8,
+    "Noodles": 0.6,
+    "Ready-to-Eat": 1.2,
+    "Biscuits": 1.0,
+    "Dry Fruits": 0.8,
+    "Pooja Items": 0.5,
+    "Papad": 0.5,
 }
 """Relative shelf space per category outside the coolers (spices, lentils and snacks largest)."""
 
@@ -65,16 +81,37 @@ class ShelfFace:
         return (self.x0 + f * (self.x1 - self.x0), self.y0 + f * (self.y1 - self.y0))
 
 
-def product_object(obj_id: str, product: Product, x: float, y: float, level: float, width: float,
-                   normal: float | None, rng: np.random.Generator) -> WorldObject:
+def product_object(
+    obj_id: str,
+    product: Product,
+    x: float,
+    y: float,
+    level: float,
+    width: float,
+    normal: float | None,
+    rng: np.random.Generator,
+) -> WorldObject:
     """A block of one product's facings on a shelf (or a package in a cart when ``normal`` is None)."""
     height = float(rng.uniform(0.18, 0.32))
     return WorldObject(
-        id=obj_id, cls="product", x=x, y=y, perm="QS", z=(level, level + height), width_m=width,
-        normal=normal, slack_m=0.06,
-        attributes={"product_name": product.name, "brand": product.brand, "category": product.category,
-                    "base": product.base, "size": product.size, "colour": product.colour,
-                    "sku": product.product_id},
+        id=obj_id,
+        cls="product",
+        x=x,
+        y=y,
+        perm="QS",
+        z=(level, level + height),
+        width_m=width,
+        normal=normal,
+        slack_m=0.06,
+        attributes={
+            "product_name": product.name,
+            "brand": product.brand,
+            "category": product.category,
+            "base": product.base,
+            "size": product.size,
+            "colour": product.colour,
+            "sku": product.product_id,
+        },
         description=f"{product.name}, {product.brand}, {product.category}",
     )
 
@@ -119,8 +156,14 @@ def scaled_grocery_config(cfg: GroceryWorldConfig, k: int) -> GroceryWorldConfig
     row_length = cfg.height_m - WALL_M - cfg.wall_shelf_depth_m - cfg.back_aisle_m - cfg.front_zone_m
     rows = cfg.gondola_rows * k
     height = cfg.height_m + (rows - cfg.gondola_rows) * (row_length / cfg.gondola_rows + cfg.back_aisle_m)
-    return cfg.model_copy(update={"width_m": cfg.width_m * k, "n_gondolas": cfg.n_gondolas * k,
-                                  "gondola_rows": rows, "height_m": round(height, 2)})
+    return cfg.model_copy(
+        update={
+            "width_m": cfg.width_m * k,
+            "n_gondolas": cfg.n_gondolas * k,
+            "gondola_rows": rows,
+            "height_m": round(height, 2),
+        }
+    )
 
 
 def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> World:
@@ -141,16 +184,18 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     if row_length < 2.0:
         raise ConfigError("the store is too shallow for gondolas: enlarge height_m or shrink the aisles")
     # (start, end) in y of each gondola row
-    rows = [(g_y0 + r * (row_length + cfg.back_aisle_m), g_y0 + r * (row_length + cfg.back_aisle_m) + row_length)
-            for r in range(n_rows - 1)] + [(g_y0 + (n_rows - 1) * (row_length + cfg.back_aisle_m), g_y1)]
+    rows = [
+        (g_y0 + r * (row_length + cfg.back_aisle_m), g_y0 + r * (row_length + cfg.back_aisle_m) + row_length)
+        for r in range(n_rows - 1)
+    ] + [(g_y0 + (n_rows - 1) * (row_length + cfg.back_aisle_m), g_y1)]
 
     canvas = GridCanvas(W, H)
     canvas.free(0.0, 0.0, W, H)
     for x0, y0, x1, y1 in ((0, 0, W, t), (0, H - t, W, H), (0, 0, t, H), (W - t, 0, W, H)):
         canvas.wall(x0, y0, x1, y1)
-    canvas.wall(t, g_y0, t + ws, H - t)                      # left wall shelves
-    canvas.wall(W - t - ws, g_y0, W - t, H - t)              # right wall coolers
-    canvas.wall(t, H - t - ws, W - t, H - t)                 # back wall shelves
+    canvas.wall(t, g_y0, t + ws, H - t)  # left wall shelves
+    canvas.wall(W - t - ws, g_y0, W - t, H - t)  # right wall coolers
+    canvas.wall(t, H - t - ws, W - t, H - t)  # back wall shelves
     gondola_x = [t + ws + side + aisle + i * (gd + aisle) for i in range(n)]
     for gx in gondola_x:
         for r0, r1 in rows:
@@ -158,7 +203,7 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     counters = [(W * 0.58, 0.9, W * 0.58 + 1.9, 1.6), (W * 0.74, 0.9, W * 0.74 + 1.9, 1.6)]
     for rect in counters:
         canvas.wall(*rect)
-    canvas.wall(W * 0.42, 0.9, W * 0.42 + 1.2, 1.5)          # a produce / promo table near the entrance
+    canvas.wall(W * 0.42, 0.9, W * 0.42 + 1.2, 1.5)  # a produce / promo table near the entrance
 
     faces: list[ShelfFace] = []
     faces.append(ShelfFace(t + ws, g_y0, t + ws, H - t - ws, 0.0, "wall"))
@@ -212,7 +257,9 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
         pool = pools[category]
         if popular and rng.random() < 0.5 * cfg.popular_fraction:
             same = [p for p in popular if p.category == category]
-            product = same[popular_cursor % len(same)] if same else pool[int(order[category][used[category] % len(pool)])]
+            product = (
+                same[popular_cursor % len(same)] if same else pool[int(order[category][used[category] % len(pool)])]
+            )
             popular_cursor += 1
         else:
             product = pool[int(order[category][used[category] % len(pool)])]
@@ -266,14 +313,29 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
     nearest = int(np.argmin([abs(aisle_x[i] - nodes[checkout][0]) for i in range(len(aisle_x))]))
     edges.append((checkout, front_ids[nearest]))
 
-    regions = {f"aisle_{i}": (x - 0.5 * aisle, g_y0, x + 0.5 * aisle, g_y1)
-               for i, x in enumerate(aisle_x[:1] + [t + ws + side + 0.5 * aisle + i * (gd + aisle)
-                                                     for i in range(1, n)] + aisle_x[-1:])}
-    regions.update({f"gondola_{i}" + (f"_row_{r}" if n_rows > 1 else ""): (gx, r0, gx + gd, r1)
-                    for i, gx in enumerate(gondola_x) for r, (r0, r1) in enumerate(rows)})
+    regions = {
+        f"aisle_{i}": (x - 0.5 * aisle, g_y0, x + 0.5 * aisle, g_y1)
+        for i, x in enumerate(
+            aisle_x[:1] + [t + ws + side + 0.5 * aisle + i * (gd + aisle) for i in range(1, n)] + aisle_x[-1:]
+        )
+    }
+    regions.update(
+        {
+            f"gondola_{i}" + (f"_row_{r}" if n_rows > 1 else ""): (gx, r0, gx + gd, r1)
+            for i, gx in enumerate(gondola_x)
+            for r, (r0, r1) in enumerate(rows)
+        }
+    )
     regions["checkout"] = (counters[0][0], 0.9, counters[1][2], 1.6)
     return World(
-        domain="grocery", structure=canvas.grid, resolution=canvas.resolution, origin=canvas.origin,
-        objects=objects, nodes=np.asarray(nodes, dtype=np.float64), edges=edges, look_nodes=look,
-        size_m=(W, H), regions=regions,
+        domain="grocery",
+        structure=canvas.grid,
+        resolution=canvas.resolution,
+        origin=canvas.origin,
+        objects=objects,
+        nodes=np.asarray(nodes, dtype=np.float64),
+        edges=edges,
+        look_nodes=look,
+        size_m=(W, H),
+        regions=regions,
     )

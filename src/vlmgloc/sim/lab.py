@@ -40,11 +40,24 @@ __all__ = ["make_lab_world", "LabBuilder", "ROOM_TYPES"]
 
 WALL_M = 0.15
 PARTITION_M = 0.1
-POSTER_TITLES = ("ICRA 2025", "RSS WORKSHOP", "CORL 2024", "IROS 2024", "HUMANOIDS 2024", "GRAD SYMPOSIUM",
-                 "SEMINAR SERIES", "ROBOT LEARNING")
+POSTER_TITLES = (
+    "ICRA 2025",
+    "RSS WORKSHOP",
+    "CORL 2024",
+    "IROS 2024",
+    "HUMANOIDS 2024",
+    "GRAD SYMPOSIUM",
+    "SEMINAR SERIES",
+    "ROBOT LEARNING",
+)
 ROOM_TYPES = ("robot_lab", "office", "meeting", "lounge", "storage")
-ROOM_NAMES = {"robot_lab": "ROBOTICS LAB", "office": "OFFICE", "meeting": "CONFERENCE",
-              "lounge": "LOUNGE", "storage": "STORAGE"}
+ROOM_NAMES = {
+    "robot_lab": "ROBOTICS LAB",
+    "office": "OFFICE",
+    "meeting": "CONFERENCE",
+    "lounge": "LOUNGE",
+    "storage": "STORAGE",
+}
 
 
 class LabBuilder:
@@ -55,24 +68,59 @@ class LabBuilder:
         self.objects: list[WorldObject] = []
         self.counts: dict[str, int] = {}
 
-    def add(self, cls: str, x: float, y: float, perm: str, z: tuple[float, float], width: float, *,
-            normal: float | None = None, footprint: tuple[float, float, float] | None = None,
-            slack: float = 0.0, attrs: dict[str, Any] | None = None, model: int | None = None) -> WorldObject:
+    def add(
+        self,
+        cls: str,
+        x: float,
+        y: float,
+        perm: str,
+        z: tuple[float, float],
+        width: float,
+        *,
+        normal: float | None = None,
+        footprint: tuple[float, float, float] | None = None,
+        slack: float = 0.0,
+        attrs: dict[str, Any] | None = None,
+        model: int | None = None,
+    ) -> WorldObject:
         if attrs is None:
-            attrs = draw_attributes(cls, self.rng) if model is None else {
-                k: (list(v) if isinstance(v, list) else v) for k, v in MODELS[cls][model][1].items()}
+            attrs = (
+                draw_attributes(cls, self.rng)
+                if model is None
+                else {k: (list(v) if isinstance(v, list) else v) for k, v in MODELS[cls][model][1].items()}
+            )
             attrs.setdefault("features", [])
         if cls == "monitor" and "state" not in attrs:
-            attrs["state"] = _pick(self.rng, ("screen off", "showing code", "showing a terminal", "showing RViz",
-                                              "showing a spreadsheet", "showing a desktop wallpaper"))
+            attrs["state"] = _pick(
+                self.rng,
+                (
+                    "screen off",
+                    "showing code",
+                    "showing a terminal",
+                    "showing RViz",
+                    "showing a spreadsheet",
+                    "showing a desktop wallpaper",
+                ),
+            )
         if cls == "whiteboard" and "text" not in attrs and self.rng.random() < 0.7:
             attrs["text"] = _pick(self.rng, WHITEBOARD_NOTES)
             attrs["text_scale"] = 1.0
         number = self.counts.get(cls, 0)
         self.counts[cls] = number + 1
-        obj = WorldObject(id=f"{cls}_{number:03d}", cls=cls, x=float(x), y=float(y), perm=perm, z=z,
-                          width_m=float(width), normal=normal, attributes=attrs, footprint=footprint,
-                          slack_m=slack, description=canonical_description(attrs))
+        obj = WorldObject(
+            id=f"{cls}_{number:03d}",
+            cls=cls,
+            x=float(x),
+            y=float(y),
+            perm=perm,
+            z=z,
+            width_m=float(width),
+            normal=normal,
+            attributes=attrs,
+            footprint=footprint,
+            slack_m=slack,
+            description=canonical_description(attrs),
+        )
         self.objects.append(obj)
         return obj
 
@@ -85,17 +133,27 @@ def _pick(rng: np.random.Generator, items: tuple[str, ...] | list[str]) -> str:
     return str(items[int(rng.integers(len(items)))])
 
 
-def _cubicle(b: LabBuilder, x_open: float, x_back: float, y0: float, y1: float, cfg: LabWorldConfig,
-             panel: dict[str, Any]) -> None:
+def _cubicle(
+    b: LabBuilder, x_open: float, x_back: float, y0: float, y1: float, cfg: LabWorldConfig, panel: dict[str, Any]
+) -> None:
     """Desk against the back partition, monitors, tower, chair, partition panel, name card."""
     rng = b.rng
-    facing = math.pi if x_open < x_back else 0.0        # direction from the desk towards the opening
-    sign = -1.0 if x_open < x_back else 1.0              # +x when the opening is east
+    facing = math.pi if x_open < x_back else 0.0  # direction from the desk towards the opening
+    sign = -1.0 if x_open < x_back else 1.0  # +x when the opening is east
     back = x_back + sign * 0.5 * PARTITION_M
     yc = 0.5 * (y0 + y1)
     desk_x = back + sign * 0.375
-    b.add("desk", desk_x, yc, "QS", (0.0, 0.75), y1 - y0 - 0.2, normal=facing,
-          footprint=(y1 - y0 - 0.2, 0.7, math.pi / 2), slack=0.5)
+    b.add(
+        "desk",
+        desk_x,
+        yc,
+        "QS",
+        (0.0, 0.75),
+        y1 - y0 - 0.2,
+        normal=facing,
+        footprint=(y1 - y0 - 0.2, 0.7, math.pi / 2),
+        slack=0.5,
+    )
     b.add("partition", back, yc, "S", (0.75, 1.5), y1 - y0 - 0.1, normal=facing, slack=0.8, attrs=_copy(panel))
     offsets = (-0.3, 0.3) if rng.random() < cfg.second_monitor_probability else (float(rng.uniform(-0.2, 0.2)),)
     for off in offsets:
@@ -105,8 +163,16 @@ def _cubicle(b: LabBuilder, x_open: float, x_back: float, y0: float, y1: float, 
     chair_x = back + sign * (0.7 + 0.45 + float(rng.uniform(-0.1, 0.15)))
     b.add("chair", chair_x, yc + float(rng.uniform(-0.35, 0.35)), "QS", (0.0, 1.1), 0.6)
     if rng.random() < 0.5:
-        b.add("bin", desk_x - sign * 0.2, y1 - 0.35 if tower_y < yc else y0 + 0.35, "QS", (0.0, 0.4), 0.3,
-              model=0, slack=0.8)
+        b.add(
+            "bin",
+            desk_x - sign * 0.2,
+            y1 - 0.35 if tower_y < yc else y0 + 0.35,
+            "QS",
+            (0.0, 0.4),
+            0.3,
+            model=0,
+            slack=0.8,
+        )
     if rng.random() < 0.2:
         b.add("plant", back + sign * 0.15, yc + float(rng.choice([-0.6, 0.6])), "QS", (0.75, 1.2), 0.25, slack=0.8)
     if rng.random() < cfg.nameplate_probability:
@@ -115,16 +181,37 @@ def _cubicle(b: LabBuilder, x_open: float, x_back: float, y0: float, y1: float, 
         b.add("nameplate", x_open, y0 + 0.12, "S", (1.2, 1.32), 0.22, normal=facing, attrs=attrs)
 
 
-def _wall_item(b: LabBuilder, cls: str, x: float, y: float, normal: float, z: tuple[float, float], width: float,
-               perm: str = "S", **kwargs: Any) -> WorldObject:
+def _wall_item(
+    b: LabBuilder,
+    cls: str,
+    x: float,
+    y: float,
+    normal: float,
+    z: tuple[float, float],
+    width: float,
+    perm: str = "S",
+    **kwargs: Any,
+) -> WorldObject:
     return b.add(cls, x, y, perm, z, width, normal=normal, **kwargs)
 
 
-def _standing(b: LabBuilder, cls: str, x: float, y: float, yaw: float, length: float, depth: float,
-              z: tuple[float, float], perm: str = "QS", normal: float | None = None, **kwargs: Any) -> WorldObject:
+def _standing(
+    b: LabBuilder,
+    cls: str,
+    x: float,
+    y: float,
+    yaw: float,
+    length: float,
+    depth: float,
+    z: tuple[float, float],
+    perm: str = "QS",
+    normal: float | None = None,
+    **kwargs: Any,
+) -> WorldObject:
     """A free-standing object whose footprint a planar lidar sees."""
-    return b.add(cls, x, y, perm, z, length, normal=normal, footprint=(length, depth, yaw), slack=0.5 * depth + 0.1,
-                 **kwargs)
+    return b.add(
+        cls, x, y, perm, z, length, normal=normal, footprint=(length, depth, yaw), slack=0.5 * depth + 0.1, **kwargs
+    )
 
 
 def _room(b: LabBuilder, kind: str, x0: float, y0: float, x1: float, y1: float, door_x: float) -> None:
@@ -162,9 +249,22 @@ def _room(b: LabBuilder, kind: str, x0: float, y0: float, x1: float, y1: float, 
         for k in range(int(rng.integers(4, 7))):
             side = 1.0 if k % 2 == 0 else -1.0
             b.add("chair", wcx - 0.9 + 0.6 * (k // 2), table_y + side * 0.8, "QS", (0.0, 1.1), 0.6, model=0)
-        _wall_item(b, "tv", x0, table_y, 0.0, (1.0, 1.8), 1.4, attrs={
-            "noun": "wall-mounted TV", "colour": "black", "material": "", "features": [],
-            "state": _pick(rng, ("showing slides", "screen off", "showing a video call"))})
+        _wall_item(
+            b,
+            "tv",
+            x0,
+            table_y,
+            0.0,
+            (1.0, 1.8),
+            1.4,
+            attrs={
+                "noun": "wall-mounted TV",
+                "colour": "black",
+                "material": "",
+                "features": [],
+                "state": _pick(rng, ("showing slides", "screen off", "showing a video call")),
+            },
+        )
         _wall_item(b, "whiteboard", x1, table_y, math.pi, (0.9, 2.0), 1.8)
     elif kind == "lounge":
         _standing(b, "fridge", x0 + 0.4, north - 0.4, 0.0, 0.7, 0.7, (0.0, 1.8), normal=-math.pi / 2)
@@ -175,18 +275,38 @@ def _room(b: LabBuilder, kind: str, x0: float, y0: float, x1: float, y1: float, 
         _wall_item(b, "bulletin", x1, 0.5 * (y0 + y1) - 0.5, math.pi, (1.0, 1.9), 1.2)
     else:  # storage
         for k in range(int(rng.integers(2, 4))):
-            _standing(b, "bookshelf", x0 + 0.8 + 1.3 * k, north - 0.25, 0.0, 1.2, 0.45, (0.0, 1.9),
-                      normal=-math.pi / 2, model=1)
+            _standing(
+                b,
+                "bookshelf",
+                x0 + 0.8 + 1.3 * k,
+                north - 0.25,
+                0.0,
+                1.2,
+                0.45,
+                (0.0, 1.9),
+                normal=-math.pi / 2,
+                model=1,
+            )
         for _ in range(int(rng.integers(3, 6))):
-            _standing(b, "box", float(rng.uniform(x1 - 1.2, x1 - 0.4)), float(rng.uniform(y0 + 0.4, y0 + 2.4)),
-                      0.0, 0.5, 0.5, (0.0, 0.5))
+            _standing(
+                b,
+                "box",
+                float(rng.uniform(x1 - 1.2, x1 - 0.4)),
+                float(rng.uniform(y0 + 0.4, y0 + 2.4)),
+                0.0,
+                0.5,
+                0.5,
+                (0.0, 0.5),
+            )
         _standing(b, "cabinet", x0 + 0.3, y0 + 1.0, math.pi / 2, 0.9, 0.5, (0.0, 1.8), normal=0.0, model=1)
         _standing(b, "box", x0 + 0.35, y0 + 2.3, 0.0, 0.6, 0.6, (0.0, 0.7), model=1)
     if door_x < x0 + 0.5 or door_x > x1 - 0.5:
         raise ConfigError("room door outside its room (internal layout error)")
 
 
-def _segment_clear(occ_distance: Callable[[NDArray[np.float64]], NDArray[np.float64]], a: np.ndarray, b: np.ndarray, clearance: float) -> bool:
+def _segment_clear(
+    occ_distance: Callable[[NDArray[np.float64]], NDArray[np.float64]], a: np.ndarray, b: np.ndarray, clearance: float
+) -> bool:
     n = max(2, int(np.linalg.norm(b - a) / 0.05) + 1)
     pts = a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
     return bool(np.all(occ_distance(pts) >= clearance))
@@ -240,8 +360,16 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
         door_x = float(rng.uniform(inner0 + 0.9, inner1 - 1.9)) + 0.5
         door_xs.append(door_x)
         canvas.free(door_x - 0.5, cy1, door_x + 0.5, cy1 + t)
-        b.add("door", door_x, cy1 + 0.5 * t, "S", (0.0, 2.1), 0.9, slack=0.2,
-              attrs={**draw_attributes("door", rng), "state": _pick(rng, ("open", "propped open", "half open"))})
+        b.add(
+            "door",
+            door_x,
+            cy1 + 0.5 * t,
+            "S",
+            (0.0, 2.1),
+            0.9,
+            slack=0.2,
+            attrs={**draw_attributes("door", rng), "state": _pick(rng, ("open", "propped open", "half open"))},
+        )
         sign_attrs = draw_attributes("sign", rng)
         sign_attrs["text"] = f"{2102 + 2 * r} {ROOM_NAMES[kinds[r]]}"
         sign_x = door_x - 0.8 if door_x - 0.8 > inner0 + 0.2 else door_x + 0.8
@@ -252,7 +380,7 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
     for i in range(nb):
         bx0 = t + aisle + i * (block_w + aisle)
         mid = bx0 + cub_x
-        panel = draw_attributes("partition", rng)      # one fabric per block, as offices are furnished
+        panel = draw_attributes("partition", rng)  # one fabric per block, as offices are furnished
         canvas.wall(mid - 0.5 * PARTITION_M, by0, mid + 0.5 * PARTITION_M, by1)
         for j in range(k + 1):
             yj = by0 + j * cub_y
@@ -268,18 +396,33 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
 
     # corridor furnishings
     cmid = 0.5 * (cy0 + cy1)
-    b.add("sign", t, cmid, "S", (1.9, 2.2), 0.4, normal=0.0,
-          attrs={"noun": "exit sign", "colour": "red", "material": "", "features": [], "text": "EXIT", "text_scale": 1.5})
-    b.add("sign", W - t, cmid, "S", (1.9, 2.2), 0.4, normal=math.pi,
-          attrs={"noun": "exit sign", "colour": "red", "material": "", "features": [], "text": "EXIT", "text_scale": 1.5})
-    wall_spots = [x for x in np.linspace(t + 1.2, W - t - 1.2, 14)
-                  if all(abs(x - d) > 1.1 for d in door_xs)]
+    b.add(
+        "sign",
+        t,
+        cmid,
+        "S",
+        (1.9, 2.2),
+        0.4,
+        normal=0.0,
+        attrs={"noun": "exit sign", "colour": "red", "material": "", "features": [], "text": "EXIT", "text_scale": 1.5},
+    )
+    b.add(
+        "sign",
+        W - t,
+        cmid,
+        "S",
+        (1.9, 2.2),
+        0.4,
+        normal=math.pi,
+        attrs={"noun": "exit sign", "colour": "red", "material": "", "features": [], "text": "EXIT", "text_scale": 1.5},
+    )
+    wall_spots = [x for x in np.linspace(t + 1.2, W - t - 1.2, 14) if all(abs(x - d) > 1.1 for d in door_xs)]
     south_spots = [x for x in np.linspace(t + 1.2, W - t - 1.2, 14) if all(abs(x - a) > 1.3 for a in aisle_x)]
     order = [wall_spots[int(i)] for i in rng.permutation(len(wall_spots))]
     south = [south_spots[int(i)] for i in rng.permutation(len(south_spots))]
     for x in order[:2]:
         _wall_item(b, "extinguisher", x, cy1, -math.pi / 2, (0.8, 1.5), 0.5)
-    for x in order[2:2 + int(rng.integers(1, 4))]:
+    for x in order[2 : 2 + int(rng.integers(1, 4))]:
         _standing(b, "bike", x, cy1 - 0.27, 0.0, 1.7, 0.45, (0.0, 1.05), normal=-math.pi / 2)
     if len(south) >= 3:
         banner = draw_attributes("banner", rng, {"banner": [MODELS["banner"][0]]})
@@ -304,7 +447,7 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
     for x in np.arange(t + 1.5, W - t - 1.0, 3.0):
         if all(abs(float(x) - bx) > 1.3 for bx in boards):
             _wall_item(b, "window", float(x), t, math.pi / 2, (0.9, 2.2), 1.4)
-    for x in order[6:6 + int(rng.integers(2, 5))]:
+    for x in order[6 : 6 + int(rng.integers(2, 5))]:
         poster = draw_attributes("banner", rng, {"banner": [MODELS["banner"][1]]})
         poster["text"] = _pick(rng, POSTER_TITLES)
         _wall_item(b, "banner", x, cy1, -math.pi / 2, (1.0, 2.0), 0.9, perm="QS", attrs=poster)
@@ -349,14 +492,25 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
     corridor_nodes.sort()
     edges.extend((a, c) for (_, a), (_, c) in zip(corridor_nodes[:-1], corridor_nodes[1:]))
 
-    world = World(domain="lab", structure=canvas.grid, resolution=canvas.resolution, origin=canvas.origin,
-                  objects=b.objects, nodes=np.asarray(nodes, dtype=np.float64), edges=edges, look_nodes=look,
-                  size_m=(W, H),
-                  regions={"corridor": (0.0, cy0, W, cy1),
-                           **{f"room_{r}_{kinds[r]}": (t + r * room_w, ry0, t + (r + 1) * room_w, ry1)
-                              for r in range(cfg.n_rooms)},
-                           **{f"block_{i}": (t + aisle + i * (block_w + aisle), by0,
-                                             t + aisle + i * (block_w + aisle) + block_w, by1) for i in range(nb)}})
+    world = World(
+        domain="lab",
+        structure=canvas.grid,
+        resolution=canvas.resolution,
+        origin=canvas.origin,
+        objects=b.objects,
+        nodes=np.asarray(nodes, dtype=np.float64),
+        edges=edges,
+        look_nodes=look,
+        size_m=(W, H),
+        regions={
+            "corridor": (0.0, cy0, W, cy1),
+            **{f"room_{r}_{kinds[r]}": (t + r * room_w, ry0, t + (r + 1) * room_w, ry1) for r in range(cfg.n_rooms)},
+            **{
+                f"block_{i}": (t + aisle + i * (block_w + aisle), by0, t + aisle + i * (block_w + aisle) + block_w, by1)
+                for i in range(nb)
+            },
+        },
+    )
     occ = world.occupancy()
     keep = [e for e in world.edges if _segment_clear(occ.distance_at, world.nodes[e[0]], world.nodes[e[1]], 0.3)]
     return _compact(world, keep)

@@ -15,20 +15,47 @@ from typing import Any
 import numpy as np
 
 __all__ = [
-    "MODELS", "draw_attributes", "canonical_description", "PERSON_NAMES", "WHITEBOARD_NOTES",
-    "BANNER_TEXTS", "DYNAMIC_MODELS", "HALLUCINATIONS", "NOUN_SYNONYMS", "COLOUR_SYNONYMS",
-    "COLOUR_CONFUSIONS", "MATERIAL_SYNONYMS", "CLASS_CONFUSIONS", "MONITOR_STATES",
+    "MODELS",
+    "draw_attributes",
+    "canonical_description",
+    "PERSON_NAMES",
+    "WHITEBOARD_NOTES",
+    "BANNER_TEXTS",
+    "DYNAMIC_MODELS",
+    "HALLUCINATIONS",
+    "NOUN_SYNONYMS",
+    "COLOUR_SYNONYMS",
+    "COLOUR_CONFUSIONS",
+    "MATERIAL_SYNONYMS",
+    "CLASS_CONFUSIONS",
+    "MONITOR_STATES",
 ]
 
 Model = tuple[float, dict[str, Any]]
 
-MONITOR_STATES = ("screen off", "showing code", "showing a terminal", "showing RViz", "showing a spreadsheet",
-                  "showing a desktop wallpaper", "showing a video call", "showing a plot")
+MONITOR_STATES = (
+    "screen off",
+    "showing code",
+    "showing a terminal",
+    "showing RViz",
+    "showing a spreadsheet",
+    "showing a desktop wallpaper",
+    "showing a video call",
+    "showing a plot",
+)
 
 MODELS: dict[str, list[Model]] = {
     "chair": [
         (0.55, {"noun": "office chair", "colour": "black", "material": "mesh", "features": ["wheels", "armrests"]}),
-        (0.12, {"noun": "office chair", "colour": "black", "material": "mesh", "features": ["orange seat cushion", "wheels"]}),
+        (
+            0.12,
+            {
+                "noun": "office chair",
+                "colour": "black",
+                "material": "mesh",
+                "features": ["orange seat cushion", "wheels"],
+            },
+        ),
         (0.10, {"noun": "office chair", "colour": "blue", "material": "fabric", "features": ["wheels"]}),
         (0.08, {"noun": "office chair", "colour": "gray", "material": "fabric", "features": ["armrests", "wheels"]}),
         (0.05, {"noun": "executive chair", "colour": "black", "material": "leather", "features": ["high back"]}),
@@ -44,8 +71,26 @@ MODELS: dict[str, list[Model]] = {
         (0.55, {"noun": "monitor", "colour": "black", "material": "", "brand": "Dell", "features": []}),
         (0.15, {"noun": "monitor", "colour": "black", "material": "", "brand": "LG", "features": []}),
         (0.10, {"noun": "monitor", "colour": "silver", "material": "", "brand": "Samsung", "features": ["thin bezel"]}),
-        (0.10, {"noun": "monitor", "colour": "black", "material": "", "brand": "Dell", "features": ["sticky notes on the bezel"]}),
-        (0.10, {"noun": "ultrawide monitor", "colour": "black", "material": "", "brand": "LG", "features": ["curved screen"]}),
+        (
+            0.10,
+            {
+                "noun": "monitor",
+                "colour": "black",
+                "material": "",
+                "brand": "Dell",
+                "features": ["sticky notes on the bezel"],
+            },
+        ),
+        (
+            0.10,
+            {
+                "noun": "ultrawide monitor",
+                "colour": "black",
+                "material": "",
+                "brand": "LG",
+                "features": ["curved screen"],
+            },
+        ),
     ],
     "computer": [
         (0.65, {"noun": "computer tower", "colour": "black", "material": "", "brand": "Dell", "features": []}),
@@ -56,8 +101,17 @@ MODELS: dict[str, list[Model]] = {
     "cabinet": [
         (0.40, {"noun": "filing cabinet", "colour": "gray", "material": "metal", "features": ["drawers"]}),
         (0.25, {"noun": "storage cabinet", "colour": "gray", "material": "metal", "features": ["two doors"]}),
-        (0.10, {"noun": "flammables storage cabinet", "colour": "yellow", "material": "metal",
-                "features": ["warning labels"], "text": "JUSTRITE FLAMMABLE KEEP FIRE AWAY", "text_scale": 1.0}),
+        (
+            0.10,
+            {
+                "noun": "flammables storage cabinet",
+                "colour": "yellow",
+                "material": "metal",
+                "features": ["warning labels"],
+                "text": "JUSTRITE FLAMMABLE KEEP FIRE AWAY",
+                "text_scale": 1.0,
+            },
+        ),
         (0.10, {"noun": "tool cabinet", "colour": "red", "material": "metal", "features": ["wheels", "drawers"]}),
         (0.15, {"noun": "cabinet", "colour": "light-brown", "material": "wooden", "features": ["doors"]}),
     ],
@@ -67,16 +121,49 @@ MODELS: dict[str, list[Model]] = {
         (0.2, {"noun": "rolling whiteboard", "colour": "white", "material": "", "features": ["metal frame", "wheels"]}),
     ],
     "door": [
-        (0.55, {"noun": "door", "colour": "light-brown", "material": "wooden",
-                "features": ["rectangular glass panel", "silver handle", "metal kick plate"]}),
+        (
+            0.55,
+            {
+                "noun": "door",
+                "colour": "light-brown",
+                "material": "wooden",
+                "features": ["rectangular glass panel", "silver handle", "metal kick plate"],
+            },
+        ),
         (0.25, {"noun": "door", "colour": "brown", "material": "wooden", "features": ["silver handle"]}),
         (0.10, {"noun": "door", "colour": "orange", "material": "wooden", "features": ["metal kick plate"]}),
         (0.10, {"noun": "door", "colour": "gray", "material": "metal", "features": ["push bar"]}),
     ],
     "robot": [
-        (0.30, {"noun": "quadruped robot", "colour": "black", "material": "", "brand": "Unitree", "features": ["four legs"]}),
-        (0.25, {"noun": "mobile robot base", "colour": "white-blue", "material": "", "features": ["red robotic arm", "blue cables"]}),
-        (0.20, {"noun": "robotic arm", "colour": "gray", "material": "metal", "brand": "UR5", "features": ["blue joint caps"]}),
+        (
+            0.30,
+            {
+                "noun": "quadruped robot",
+                "colour": "black",
+                "material": "",
+                "brand": "Unitree",
+                "features": ["four legs"],
+            },
+        ),
+        (
+            0.25,
+            {
+                "noun": "mobile robot base",
+                "colour": "white-blue",
+                "material": "",
+                "features": ["red robotic arm", "blue cables"],
+            },
+        ),
+        (
+            0.20,
+            {
+                "noun": "robotic arm",
+                "colour": "gray",
+                "material": "metal",
+                "brand": "UR5",
+                "features": ["blue joint caps"],
+            },
+        ),
         (0.15, {"noun": "TurtleBot", "colour": "black", "material": "", "features": ["lidar on top"]}),
         (0.10, {"noun": "humanoid robot", "colour": "white", "material": "", "features": ["black face screen"]}),
     ],
@@ -88,11 +175,30 @@ MODELS: dict[str, list[Model]] = {
     ],
     "banner": [
         (0.6, {"noun": "banner", "colour": "red", "material": "fabric", "features": [], "text_scale": 2.5}),
-        (0.4, {"noun": "research poster", "colour": "white", "material": "paper", "features": ["plots and figures"], "text_scale": 1.2}),
+        (
+            0.4,
+            {
+                "noun": "research poster",
+                "colour": "white",
+                "material": "paper",
+                "features": ["plots and figures"],
+                "text_scale": 1.2,
+            },
+        ),
     ],
     "bin": [
         (0.5, {"noun": "trash bin", "colour": "gray", "material": "plastic", "features": []}),
-        (0.3, {"noun": "recycling bin", "colour": "blue", "material": "plastic", "features": [], "text": "RECYCLE", "text_scale": 0.8}),
+        (
+            0.3,
+            {
+                "noun": "recycling bin",
+                "colour": "blue",
+                "material": "plastic",
+                "features": [],
+                "text": "RECYCLE",
+                "text_scale": 0.8,
+            },
+        ),
         (0.2, {"noun": "storage bin", "colour": "black", "material": "plastic", "features": ["lid"]}),
     ],
     "sign": [
@@ -115,10 +221,27 @@ MODELS: dict[str, list[Model]] = {
     ],
     "printer": [
         (0.6, {"noun": "laser printer", "colour": "white", "material": "", "brand": "HP", "features": ["paper tray"]}),
-        (0.4, {"noun": "3D printer", "colour": "orange-black", "material": "", "brand": "Prusa", "features": ["filament spool"]}),
+        (
+            0.4,
+            {
+                "noun": "3D printer",
+                "colour": "orange-black",
+                "material": "",
+                "brand": "Prusa",
+                "features": ["filament spool"],
+            },
+        ),
     ],
     "workbench": [
-        (1.0, {"noun": "workbench", "colour": "light-brown", "material": "wood and metal", "features": ["tools", "pegboard"]}),
+        (
+            1.0,
+            {
+                "noun": "workbench",
+                "colour": "light-brown",
+                "material": "wood and metal",
+                "features": ["tools", "pegboard"],
+            },
+        ),
     ],
     "bookshelf": [
         (0.6, {"noun": "bookshelf", "colour": "light-brown", "material": "wooden", "features": ["books", "binders"]}),
@@ -144,7 +267,9 @@ MODELS: dict[str, list[Model]] = {
         (0.7, {"noun": "window", "colour": "white", "material": "", "features": ["blinds"]}),
         (0.3, {"noun": "window", "colour": "", "material": "glass", "features": ["view outside"]}),
     ],
-    "fountain": [(1.0, {"noun": "water fountain", "colour": "silver", "material": "steel", "features": ["bottle filler"]})],
+    "fountain": [
+        (1.0, {"noun": "water fountain", "colour": "silver", "material": "steel", "features": ["bottle filler"]})
+    ],
 }
 
 DYNAMIC_MODELS: dict[str, list[Model]] = {
@@ -171,23 +296,74 @@ DYNAMIC_MODELS: dict[str, list[Model]] = {
 }
 
 PERSON_NAMES = (
-    "A. Sharma", "J. Chen", "M. Garcia", "P. Iyer", "S. Okafor", "L. Novak", "R. Kim", "T. Nguyen",
-    "D. Cohen", "K. Patel", "E. Rossi", "H. Tanaka", "N. Singh", "O. Adeyemi", "F. Muller", "C. Silva",
-    "B. Haddad", "Y. Zhang", "V. Petrov", "I. Costa", "G. Moreau", "Z. Ali", "W. Brown", "Q. Le",
+    "A. Sharma",
+    "J. Chen",
+    "M. Garcia",
+    "P. Iyer",
+    "S. Okafor",
+    "L. Novak",
+    "R. Kim",
+    "T. Nguyen",
+    "D. Cohen",
+    "K. Patel",
+    "E. Rossi",
+    "H. Tanaka",
+    "N. Singh",
+    "O. Adeyemi",
+    "F. Muller",
+    "C. Silva",
+    "B. Haddad",
+    "Y. Zhang",
+    "V. Petrov",
+    "I. Costa",
+    "G. Moreau",
+    "Z. Ali",
+    "W. Brown",
+    "Q. Le",
 )
 WHITEBOARD_NOTES = (
-    "VLA", "ROS2 TODO", "SLAM", "DEADLINE FRI", "LAB MEETING 3PM", "KALMAN FILTER", "MPC", "PARTICLE FILTER",
-    "ICRA", "GO1 GAIT", "DIFFUSION POLICY", "CALIBRATION", "SIM2REAL", "BUG BASH", "DEMO DAY",
+    "VLA",
+    "ROS2 TODO",
+    "SLAM",
+    "DEADLINE FRI",
+    "LAB MEETING 3PM",
+    "KALMAN FILTER",
+    "MPC",
+    "PARTICLE FILTER",
+    "ICRA",
+    "GO1 GAIT",
+    "DIFFUSION POLICY",
+    "CALIBRATION",
+    "SIM2REAL",
+    "BUG BASH",
+    "DEMO DAY",
 )
 BANNER_TEXTS = (
-    "WE DO THIS NOT BECAUSE IT IS EASY", "ROBOTICS LAB", "THINK BIG BUILD SMALL", "HACKATHON 2024",
-    "WELCOME TO THE AUTONOMY LAB", "SAFETY FIRST",
+    "WE DO THIS NOT BECAUSE IT IS EASY",
+    "ROBOTICS LAB",
+    "THINK BIG BUILD SMALL",
+    "HACKATHON 2024",
+    "WELCOME TO THE AUTONOMY LAB",
+    "SAFETY FIRST",
 )
 
 HALLUCINATIONS = (
-    "gray storage cabinet", "black office chair", "cardboard box", "wall outlet", "power strip",
-    "ceiling light panel", "bundle of cables", "poster on the wall", "black computer tower", "white cabinet",
-    "window blinds", "ventilation grille", "light switch", "gray desk", "small shelf", "thermostat",
+    "gray storage cabinet",
+    "black office chair",
+    "cardboard box",
+    "wall outlet",
+    "power strip",
+    "ceiling light panel",
+    "bundle of cables",
+    "poster on the wall",
+    "black computer tower",
+    "white cabinet",
+    "window blinds",
+    "ventilation grille",
+    "light switch",
+    "gray desk",
+    "small shelf",
+    "thermostat",
 )
 """Plausible objects a VLM invents (shadows, reflections, wall texture read as an object)."""
 
@@ -257,30 +433,59 @@ NOUN_SYNONYMS: dict[str, tuple[str, ...]] = {
 }
 
 COLOUR_SYNONYMS: dict[str, tuple[str, ...]] = {
-    "gray": ("grey", "light gray", "dark gray"), "light-brown": ("tan", "light brown", "beige", "light wood"),
-    "brown": ("dark brown", "wood-colored"), "black": ("dark", "matte black"), "white": ("off-white",),
-    "silver": ("silver-gray", "gray"), "blue": ("dark blue", "navy"), "white-blue": ("white and blue", "blue-white"),
-    "blue-white": ("blue and white", "white-on-blue"), "orange-black": ("black and orange", "orange"),
-    "yellow": ("bright yellow",), "red": ("bright red", "dark red"), "tan": ("light brown", "beige"),
-    "green": ("dark green",), "clear": ("transparent",),
+    "gray": ("grey", "light gray", "dark gray"),
+    "light-brown": ("tan", "light brown", "beige", "light wood"),
+    "brown": ("dark brown", "wood-colored"),
+    "black": ("dark", "matte black"),
+    "white": ("off-white",),
+    "silver": ("silver-gray", "gray"),
+    "blue": ("dark blue", "navy"),
+    "white-blue": ("white and blue", "blue-white"),
+    "blue-white": ("blue and white", "white-on-blue"),
+    "orange-black": ("black and orange", "orange"),
+    "yellow": ("bright yellow",),
+    "red": ("bright red", "dark red"),
+    "tan": ("light brown", "beige"),
+    "green": ("dark green",),
+    "clear": ("transparent",),
 }
 COLOUR_CONFUSIONS: dict[str, tuple[str, ...]] = {
-    "gray": ("silver", "black", "white"), "black": ("gray", "dark blue"), "light-brown": ("orange", "brown"),
-    "brown": ("light-brown", "orange"), "white": ("gray", "silver"), "silver": ("gray", "white"),
-    "blue": ("black", "gray"), "orange": ("light-brown", "red"), "red": ("orange",), "yellow": ("orange",),
+    "gray": ("silver", "black", "white"),
+    "black": ("gray", "dark blue"),
+    "light-brown": ("orange", "brown"),
+    "brown": ("light-brown", "orange"),
+    "white": ("gray", "silver"),
+    "silver": ("gray", "white"),
+    "blue": ("black", "gray"),
+    "orange": ("light-brown", "red"),
+    "red": ("orange",),
+    "yellow": ("orange",),
 }
 MATERIAL_SYNONYMS: dict[str, tuple[str, ...]] = {
-    "mesh": ("mesh-back", "mesh backed"), "wooden": ("wood", "wood-grain"), "metal": ("steel", "metallic"),
-    "laminate": ("laminated", "melamine"), "fabric": ("upholstered", "cloth"), "plastic": ("molded plastic",),
-    "leather": ("faux leather",), "padded": ("cushioned",), "cardboard": ("corrugated",),
+    "mesh": ("mesh-back", "mesh backed"),
+    "wooden": ("wood", "wood-grain"),
+    "metal": ("steel", "metallic"),
+    "laminate": ("laminated", "melamine"),
+    "fabric": ("upholstered", "cloth"),
+    "plastic": ("molded plastic",),
+    "leather": ("faux leather",),
+    "padded": ("cushioned",),
+    "cardboard": ("corrugated",),
 }
 CLASS_CONFUSIONS: dict[str, tuple[str, ...]] = {
-    "filing cabinet": ("dresser", "locker"), "storage cabinet": ("locker", "wardrobe"),
-    "monitor": ("TV", "laptop screen"), "whiteboard": ("projector screen", "bulletin board"),
-    "cubicle desk": ("table", "counter"), "computer tower": ("speaker", "printer"),
-    "office chair": ("stool", "armchair"), "cubicle partition": ("wall panel", "whiteboard"),
-    "trash bin": ("bucket", "storage bin"), "bookshelf": ("cabinet",), "sign": ("poster", "label"),
-    "door": ("wall panel", "cabinet door"), "refrigerator": ("cabinet", "locker"),
+    "filing cabinet": ("dresser", "locker"),
+    "storage cabinet": ("locker", "wardrobe"),
+    "monitor": ("TV", "laptop screen"),
+    "whiteboard": ("projector screen", "bulletin board"),
+    "cubicle desk": ("table", "counter"),
+    "computer tower": ("speaker", "printer"),
+    "office chair": ("stool", "armchair"),
+    "cubicle partition": ("wall panel", "whiteboard"),
+    "trash bin": ("bucket", "storage bin"),
+    "bookshelf": ("cabinet",),
+    "sign": ("poster", "label"),
+    "door": ("wall panel", "cabinet door"),
+    "refrigerator": ("cabinet", "locker"),
 }
 
 

@@ -27,27 +27,98 @@ from vlmgloc.sim.lab_vocab import (
     NOUN_SYNONYMS,
 )
 
-__all__ = ["misread", "garble", "describe_lab", "describe_product", "wrong_product_guess", "false_crop",
-           "hallucinated_label", "GENERIC_PACKAGES"]
+__all__ = [
+    "misread",
+    "garble",
+    "describe_lab",
+    "describe_product",
+    "wrong_product_guess",
+    "false_crop",
+    "hallucinated_label",
+    "GENERIC_PACKAGES",
+]
 
 LOOKALIKE = {
-    "O": "0", "0": "O", "I": "1", "1": "I", "E": "F", "S": "5", "5": "S", "B": "8", "8": "B", "A": "4",
-    "L": "I", "R": "P", "C": "G", "G": "C", "M": "N", "N": "M", "U": "V", "T": "I", "Z": "2", "2": "Z",
-    "H": "N", "D": "O", "P": "R", "K": "X", "a": "o", "o": "a", "e": "c", "c": "e", "l": "1", "i": "l",
-    "n": "m", "m": "n", "u": "v", "h": "b", "t": "f", "r": "n",
+    "O": "0",
+    "0": "O",
+    "I": "1",
+    "1": "I",
+    "E": "F",
+    "S": "5",
+    "5": "S",
+    "B": "8",
+    "8": "B",
+    "A": "4",
+    "L": "I",
+    "R": "P",
+    "C": "G",
+    "G": "C",
+    "M": "N",
+    "N": "M",
+    "U": "V",
+    "T": "I",
+    "Z": "2",
+    "2": "Z",
+    "H": "N",
+    "D": "O",
+    "P": "R",
+    "K": "X",
+    "a": "o",
+    "o": "a",
+    "e": "c",
+    "c": "e",
+    "l": "1",
+    "i": "l",
+    "n": "m",
+    "m": "n",
+    "u": "v",
+    "h": "b",
+    "t": "f",
+    "r": "n",
 }
 GENERIC_PACKAGES = {
-    "Spices": "spice box", "Lentils": "dal packet", "Snacks": "snack packet", "Rice": "rice bag",
-    "Flour": "flour bag", "Oil": "oil bottle", "Tea": "tea box", "Beverages": "drink bottle",
-    "Sweets": "sweets box", "Condiments": "pickle jar", "Frozen": "frozen food packet", "Dairy": "dairy tub",
-    "Personal Care": "personal care bottle", "Household": "cleaning product", "Noodles": "noodle packet",
-    "Ready-to-Eat": "ready meal pouch", "Biscuits": "biscuit packet", "Dry Fruits": "dry fruit pack",
-    "Pooja Items": "incense box", "Papad": "papad packet",
+    "Spices": "spice box",
+    "Lentils": "dal packet",
+    "Snacks": "snack packet",
+    "Rice": "rice bag",
+    "Flour": "flour bag",
+    "Oil": "oil bottle",
+    "Tea": "tea box",
+    "Beverages": "drink bottle",
+    "Sweets": "sweets box",
+    "Condiments": "pickle jar",
+    "Frozen": "frozen food packet",
+    "Dairy": "dairy tub",
+    "Personal Care": "personal care bottle",
+    "Household": "cleaning product",
+    "Noodles": "noodle packet",
+    "Ready-to-Eat": "ready meal pouch",
+    "Biscuits": "biscuit packet",
+    "Dry Fruits": "dry fruit pack",
+    "Pooja Items": "incense box",
+    "Papad": "papad packet",
 }
-FALSE_CROPS = ("Price tag", "Shelf label", "Empty shelf space", "Promotional sign", "Shelf edge strip",
-               "Unidentified item", "SALE sign", "Shopping basket", "Hand holding product", "Store flyer")
-TEXT_PHRASES = (" reading '{}'", " labeled \"{}\"", " with text '{}'", " with '{}' written on it", " ('{}')",
-                " that says {}", " marked {}")
+FALSE_CROPS = (
+    "Price tag",
+    "Shelf label",
+    "Empty shelf space",
+    "Promotional sign",
+    "Shelf edge strip",
+    "Unidentified item",
+    "SALE sign",
+    "Shopping basket",
+    "Hand holding product",
+    "Store flyer",
+)
+TEXT_PHRASES = (
+    " reading '{}'",
+    ' labeled "{}"',
+    " with text '{}'",
+    " with '{}' written on it",
+    " ('{}')",
+    " that says {}",
+    " marked {}",
+)
 
 
 def _choice(rng: np.random.Generator, items: tuple[str, ...] | list[str]) -> str:
@@ -73,7 +144,7 @@ def garble(text: str, rng: np.random.Generator) -> str:
     """What blur leaves of printed text: a fragment with several characters wrong."""
     keep = max(2, int(len(text) * rng.uniform(0.3, 0.7)))
     start = int(rng.integers(0, max(1, len(text) - keep + 1)))
-    return misread(text[start:start + keep], rng, n_chars=3).strip() or text[:2]
+    return misread(text[start : start + keep], rng, n_chars=3).strip() or text[:2]
 
 
 def _join(parts: list[str], rng: np.random.Generator) -> str:
@@ -84,8 +155,14 @@ def _join(parts: list[str], rng: np.random.Generator) -> str:
     return " and ".join(parts) if len(parts) == 2 else ", ".join(parts)
 
 
-def describe_lab(attrs: dict[str, Any], rng: np.random.Generator, cfg: VlmNoiseConfig, distance: float,
-                 max_range: float, blurred: bool) -> str:
+def describe_lab(
+    attrs: dict[str, Any],
+    rng: np.random.Generator,
+    cfg: VlmNoiseConfig,
+    distance: float,
+    max_range: float,
+    blurred: bool,
+) -> str:
     """A fresh 3-15 word label for a lab object seen at ``distance`` (the paper's prompt asks for
     colour + material + object type + any readable text, 5-15 words)."""
     detail = float(np.clip(1.1 - distance / max_range, 0.25, 1.0)) * (0.5 if blurred else 1.0)
@@ -191,8 +268,9 @@ def _category_out(category: str, rng: np.random.Generator, cfg: GroceryVlmConfig
     return category
 
 
-def describe_product(attrs: dict[str, Any], rng: np.random.Generator, cfg: GroceryVlmConfig,
-                     sharp: bool = True) -> tuple[str, str | None, str]:
+def describe_product(
+    attrs: dict[str, Any], rng: np.random.Generator, cfg: GroceryVlmConfig, sharp: bool = True
+) -> tuple[str, str | None, str]:
     """(product_name, brand, category) read off a crop; ``sharp`` crops may still be misidentified."""
     brand, base, category = attrs["brand"], attrs["base"], attrs["category"]
     if sharp and rng.random() < cfg.misidentify:
@@ -209,20 +287,31 @@ def describe_product(attrs: dict[str, Any], rng: np.random.Generator, cfg: Groce
             shown = re.sub(r"\s*\([^)]*\)", "", shown)
         form = int(rng.integers(6))
         brand_text = _choice(rng, BRAND_VARIANTS[brand]) if brand in BRAND_VARIANTS and rng.random() < 0.3 else brand
-        name = (f"{brand_text} {shown}", f"{brand_text} {shown} {attrs.get('size', '')}".strip(), shown,
-                f"{shown} ({brand_text})", f"{brand_text} {shown} Pack", f"{brand_text} {shown}".upper())[form]
+        name = (
+            f"{brand_text} {shown}",
+            f"{brand_text} {shown} {attrs.get('size', '')}".strip(),
+            shown,
+            f"{shown} ({brand_text})",
+            f"{brand_text} {shown} Pack",
+            f"{brand_text} {shown}".upper(),
+        )[form]
     return name, _brand_out(brand, rng, cfg), _category_out(category, rng, cfg)
 
 
-def wrong_product_guess(attrs: dict[str, Any], rng: np.random.Generator, cfg: GroceryVlmConfig
-                        ) -> tuple[str, str | None, str | None]:
+def wrong_product_guess(
+    attrs: dict[str, Any], rng: np.random.Generator, cfg: GroceryVlmConfig
+) -> tuple[str, str | None, str | None]:
     """A blurry crop's best guess: another product of the category, a generic package, or a fragment."""
     category = attrs["category"]
     roll = rng.random()
     if roll < 0.5:
         spec = CATALOGUE[category]
         brand = _choice(rng, spec.brands)
-        return f"{brand} {_choice(rng, spec.bases)}", brand if rng.random() < 0.6 else None, _category_out(category, rng, cfg)
+        return (
+            f"{brand} {_choice(rng, spec.bases)}",
+            brand if rng.random() < 0.6 else None,
+            _category_out(category, rng, cfg),
+        )
     if roll < 0.85:
         colour = attrs.get("colour", "")
         return f"{colour} {GENERIC_PACKAGES[category]}".strip(), None, category if rng.random() < 0.7 else None

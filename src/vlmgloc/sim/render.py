@@ -42,8 +42,9 @@ def _class_colours(classes: list[str]) -> dict[str, Any]:
     return {c: cmap(i % 20) for i, c in enumerate(classes)}
 
 
-def render_world(dataset_or_world: Dataset | World | str | Path, path: str | Path, max_test: int = 20,
-                 dpi: int = 130) -> Path:
+def render_world(
+    dataset_or_world: Dataset | World | str | Path, path: str | Path, max_test: int = 20, dpi: int = 130
+) -> Path:
     """Draw the occupancy map, every object (coloured by class, or by category for products), the
     mapping traversal and the test trajectories; save a PNG to ``path``."""
     try:
@@ -88,8 +89,15 @@ def render_world(dataset_or_world: Dataset | World | str | Path, path: str | Pat
     xy = np.array([[o.x, o.y] for o in objects]).reshape(-1, 2)
     for cls in classes:
         mask = np.array([lab == cls for lab in labels])
-        ax.scatter(xy[mask, 0], xy[mask, 1], s=9 if domain == Domain.GROCERY else 22, color=colours[cls],
-                   label=f"{cls} ({int(mask.sum())})", edgecolors="none", zorder=3)
+        ax.scatter(
+            xy[mask, 0],
+            xy[mask, 1],
+            s=9 if domain == Domain.GROCERY else 22,
+            color=colours[cls],
+            label=f"{cls} ({int(mask.sum())})",
+            edgecolors="none",
+            zorder=3,
+        )
     if graph is not None:
         nodes, edges = graph
         for a, b in edges:
@@ -99,8 +107,15 @@ def render_world(dataset_or_world: Dataset | World | str | Path, path: str | Pat
         if len(poses) == 0:
             continue
         mapping = not name.startswith("test")
-        ax.plot(poses[:, 0], poses[:, 1], lw=1.6 if mapping else 0.9, alpha=0.35 if mapping else 0.8,
-                color="black" if mapping else None, zorder=4, label="mapping traversal" if mapping else None)
+        ax.plot(
+            poses[:, 0],
+            poses[:, 1],
+            lw=1.6 if mapping else 0.9,
+            alpha=0.35 if mapping else 0.8,
+            color="black" if mapping else None,
+            zorder=4,
+            label="mapping traversal" if mapping else None,
+        )
         if not mapping:
             ax.scatter(poses[0, 0], poses[0, 1], s=14, marker="o", color="black", zorder=5)
     ax.set_xlim(extent[0], extent[1])
@@ -108,7 +123,9 @@ def render_world(dataset_or_world: Dataset | World | str | Path, path: str | Pat
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title + f": {len(objects)} objects" + (f", {len(trajectories) - 1} test trajectories" if trajectories else ""))
+    ax.set_title(
+        title + f": {len(objects)} objects" + (f", {len(trajectories) - 1} test trajectories" if trajectories else "")
+    )
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False, ncol=1)
     fig.tight_layout()
     path = Path(path)

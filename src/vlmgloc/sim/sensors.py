@@ -44,8 +44,9 @@ def scan_angles(cfg: ScanConfig) -> tuple[float, float, NDArray[np.float64]]:
     return float(angle_min), float(inc), np.asarray(angle_min + inc * np.arange(cfg.beams), dtype=np.float64)
 
 
-def ray_disc_ranges(origins: NDArray[np.float64], angles: NDArray[np.float64], centres: NDArray[np.float64],
-                    radius: float) -> NDArray[np.float64]:
+def ray_disc_ranges(
+    origins: NDArray[np.float64], angles: NDArray[np.float64], centres: NDArray[np.float64], radius: float
+) -> NDArray[np.float64]:
     """Range along each ray to the nearest of the discs (inf where none is hit).
 
     Args:
@@ -54,10 +55,10 @@ def ray_disc_ranges(origins: NDArray[np.float64], angles: NDArray[np.float64], c
     """
     if centres.shape[1] == 0:
         return np.full(angles.shape, np.inf)
-    dx, dy = np.cos(angles)[..., None], np.sin(angles)[..., None]                  # (T, B, 1)
-    ox = (centres[:, None, :, 0] - origins[:, None, None, 0])                       # (T, 1, P)
-    oy = (centres[:, None, :, 1] - origins[:, None, None, 1])
-    along = ox * dx + oy * dy                                                       # (T, B, P)
+    dx, dy = np.cos(angles)[..., None], np.sin(angles)[..., None]  # (T, B, 1)
+    ox = centres[:, None, :, 0] - origins[:, None, None, 0]  # (T, 1, P)
+    oy = centres[:, None, :, 1] - origins[:, None, None, 1]
+    along = ox * dx + oy * dy  # (T, B, P)
     perp2 = ox**2 + oy**2 - along**2
     half = np.sqrt(np.maximum(radius**2 - perp2, 0.0))
     hit = (perp2 <= radius**2) & (along - half > 0.0)
@@ -65,8 +66,14 @@ def ray_disc_ranges(origins: NDArray[np.float64], angles: NDArray[np.float64], c
     return np.nanmin(np.where(np.isnan(dist), np.inf, dist), axis=-1)
 
 
-def simulate_scans(occ: OccupancyMap, poses: NDArray[np.float64], cfg: ScanConfig, rng: np.random.Generator,
-                   people: NDArray[np.float64] | None = None, person_radius: float = 0.25) -> NDArray[np.float64]:
+def simulate_scans(
+    occ: OccupancyMap,
+    poses: NDArray[np.float64],
+    cfg: ScanConfig,
+    rng: np.random.Generator,
+    people: NDArray[np.float64] | None = None,
+    person_radius: float = 0.25,
+) -> NDArray[np.float64]:
     """Ranges ``(T, B)`` with NaN for no-return; ``people`` (T, P, 2) are discs that block beams too."""
     _, _, angles = scan_angles(cfg)
     true = occ.raycast(poses, angles, cfg.range_max_m, unknown_blocks=True)

@@ -35,8 +35,18 @@ from vlmgloc.sim.visibility import object_arrays, visible_explicit, visible_pair
 from vlmgloc.sim.vlm import Sighting, grocery_annotation, lab_annotation, project_boxes
 from vlmgloc.sim.world import World
 
-__all__ = ["simulate", "make_world", "stream", "plan_mapping", "plan_test", "plan_kidnap_test", "SequencePlan",
-           "render_sequence", "camera_model", "SIMULATOR_VERSION"]
+__all__ = [
+    "simulate",
+    "make_world",
+    "stream",
+    "plan_mapping",
+    "plan_test",
+    "plan_kidnap_test",
+    "SequencePlan",
+    "render_sequence",
+    "camera_model",
+    "SIMULATOR_VERSION",
+]
 
 log = logging.getLogger(__name__)
 
@@ -71,9 +81,16 @@ def camera_model(cfg: SimConfig) -> CameraModel:
     return CameraModel(hfov_deg=cam.hfov_deg, width=cam.width, height=cam.height, max_range_m=cam.max_range_m)
 
 
-def _traverse(world: World, occ: OccupancyMap, route: list[int], profile: MotionProfile, cfg: SimConfig,
-              rng: np.random.Generator, look: bool, look_once: bool = False
-              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def _traverse(
+    world: World,
+    occ: OccupancyMap,
+    route: list[int],
+    profile: MotionProfile,
+    cfg: SimConfig,
+    rng: np.random.Generator,
+    look: bool,
+    look_once: bool = False,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     points = jitter_route(world.nodes[route], profile.lateral_jitter_m, profile.clearance_m, occ.distance_at, rng)
     flags = np.isin(route, world.look_nodes) if look else None
     if look_once:
@@ -87,8 +104,9 @@ def _traverse(world: World, occ: OccupancyMap, route: list[int], profile: Motion
 def plan_mapping(world: World, cfg: SimConfig, rng: np.random.Generator) -> SequencePlan:
     """The exhaustive traversal: every waypoint edge both ways, looking around at look nodes."""
     route = euler_tour(len(world.nodes), world.edges, 0, rng)
-    times, gt, rate = _traverse(world, world.occupancy(), route, cfg.mapping_motion, cfg, rng,
-                                cfg.mapping_look_around, look_once=True)
+    times, gt, rate = _traverse(
+        world, world.occupancy(), route, cfg.mapping_motion, cfg, rng, cfg.mapping_look_around, look_once=True
+    )
     return SequencePlan(times, gt, simulate_odometry(gt, cfg.odometry, rng), rate)
 
 
@@ -108,11 +126,14 @@ def plan_test(world: World, cfg: SimConfig, rng: np.random.Generator, duration: 
     odom = simulate_odometry(gt, cfg.odometry, rng)
     n = min(len(times), int(round(duration * cfg.frame_rate_hz)))
     start = int(rng.integers(0, len(times) - n + 1))
-    return SequencePlan(times[start:start + n], gt[start:start + n], odom[start:start + n], rate[start:start + n])
+    return SequencePlan(
+        times[start : start + n], gt[start : start + n], odom[start : start + n], rate[start : start + n]
+    )
 
 
-def plan_kidnap_test(world: World, cfg: SimConfig, rng: np.random.Generator,
-                     landing_rng: np.random.Generator) -> SequencePlan:
+def plan_kidnap_test(
+    world: World, cfg: SimConfig, rng: np.random.Generator, landing_rng: np.random.Generator
+) -> SequencePlan:
     """A kidnapped-robot trajectory: drive ``kidnap.after_s``, be carried at least ``min_distance_m``
     away between two frames, drive ``tail_s`` more.
 
@@ -129,14 +150,22 @@ def plan_kidnap_test(world: World, cfg: SimConfig, rng: np.random.Generator,
         if distance >= k.min_distance_m:
             break
     else:
-        raise ConfigError(f"no landing pose {k.min_distance_m} m away from the kidnap in {k.max_tries} tries: "
-                          "the world is too small for this kidnap.min_distance_m")
+        raise ConfigError(
+            f"no landing pose {k.min_distance_m} m away from the kidnap in {k.max_tries} tries: "
+            "the world is too small for this kidnap.min_distance_m"
+        )
     period = 1.0 / cfg.frame_rate_hz
     kidnap_t = float(before.times[-1] + period)
     times = np.concatenate([before.times, kidnap_t + (after.times - after.times[0])])
     odom_after = se2_compose(before.odom[-1], se2_relative(after.odom[0], after.odom))
-    return SequencePlan(times, np.vstack([before.gt, after.gt]), np.vstack([before.odom, odom_after]),
-                        np.concatenate([before.turn_rate, after.turn_rate]), kidnap_t, distance)
+    return SequencePlan(
+        times,
+        np.vstack([before.gt, after.gt]),
+        np.vstack([before.odom, odom_after]),
+        np.concatenate([before.turn_rate, after.turn_rate]),
+        kidnap_t,
+        distance,
+    )
 
 
 def _blurred(plan: SequencePlan, cfg: SimConfig, rng: np.random.Generator) -> NDArray[np.bool_]:
@@ -150,8 +179,9 @@ def _blurred(plan: SequencePlan, cfg: SimConfig, rng: np.random.Generator) -> ND
     return rng.random(len(gt)) < p
 
 
-def _sightings(world: World, dyn: Dynamics, occ: OccupancyMap, plan: SequencePlan, cfg: SimConfig
-               ) -> list[list[Sighting]]:
+def _sightings(
+    world: World, dyn: Dynamics, occ: OccupancyMap, plan: SequencePlan, cfg: SimConfig
+) -> list[list[Sighting]]:
     """Visible objects per frame with their image boxes (static and transient objects, then people)."""
     cam = cfg.camera
     fov = math.radians(cam.hfov_deg)
@@ -160,14 +190,14 @@ def _sightings(world: World, dyn: Dynamics, occ: OccupancyMap, plan: SequencePla
     occluders = dyn.occluders(rel)
     objects = [*world.objects, *dyn.objects]
     arrays = object_arrays(objects)
-    fi, oi, rr, bb = visible_pairs(occ, plan.gt, arrays, fov, cam.max_range_m, occluders,
-                                   cfg.dynamics.person_radius_m)
+    fi, oi, rr, bb = visible_pairs(occ, plan.gt, arrays, fov, cam.max_range_m, occluders, cfg.dynamics.person_radius_m)
     order = np.lexsort((oi, fi))
     fi, oi, rr, bb = fi[order], oi[order], rr[order], bb[order]
     widths = np.array([o.width_m for o in objects])
     zs = np.array([o.z for o in objects], dtype=np.float64).reshape(-1, 2)
-    boxes, depth, valid = project_boxes(plan.gt[fi], arrays.xy[oi], arrays.normal[oi], widths[oi], zs[oi],
-                                        camera, cam.height_m)
+    boxes, depth, valid = project_boxes(
+        plan.gt[fi], arrays.xy[oi], arrays.normal[oi], widths[oi], zs[oi], camera, cam.height_m
+    )
     per_frame: list[list[Sighting]] = [[] for _ in range(len(plan.gt))]
     box_rows = boxes.tolist()
     for k in np.nonzero(valid)[0].tolist():
@@ -178,9 +208,15 @@ def _sightings(world: World, dyn: Dynamics, occ: OccupancyMap, plan: SequencePla
             xy = positions[:, p, :]
             nan = np.full(len(xy), np.nan)
             vis, rng_m, bearing = visible_explicit(occ, plan.gt, xy, nan, np.zeros(len(xy)), fov, cam.max_range_m)
-            pb, pz, pvalid = project_boxes(plan.gt, xy, nan, np.full(len(xy), person.width_m),
-                                           np.tile(np.asarray(person.z, dtype=np.float64), (len(xy), 1)),
-                                           camera, cam.height_m)
+            pb, pz, pvalid = project_boxes(
+                plan.gt,
+                xy,
+                nan,
+                np.full(len(xy), person.width_m),
+                np.tile(np.asarray(person.z, dtype=np.float64), (len(xy), 1)),
+                camera,
+                cam.height_m,
+            )
             for f in np.nonzero(vis & pvalid)[0].tolist():
                 moved = dataclasses.replace(person, x=float(xy[f, 0]), y=float(xy[f, 1]))
                 per_frame[f].append((moved, float(rng_m[f]), float(bearing[f]), pb[f].tolist(), float(pz[f])))
@@ -189,13 +225,23 @@ def _sightings(world: World, dyn: Dynamics, occ: OccupancyMap, plan: SequencePla
 
 def _scan_dict(ranges: NDArray[np.float64], angle_min: float, increment: float, cfg: SimConfig) -> dict[str, Any]:
     values = np.round(ranges, 3).tolist()
-    return {"angle_min": round(angle_min, 6), "angle_increment": round(increment, 8),
-            "range_min": cfg.scan.range_min_m, "range_max": cfg.scan.range_max_m,
-            "ranges": [None if v != v else v for v in values]}
+    return {
+        "angle_min": round(angle_min, 6),
+        "angle_increment": round(increment, 8),
+        "range_min": cfg.scan.range_min_m,
+        "range_max": cfg.scan.range_max_m,
+        "ranges": [None if v != v else v for v in values],
+    }
 
 
-def render_sequence(world: World, plan: SequencePlan, cfg: SimConfig, rng: np.random.Generator, passes: int = 1,
-                    on_frame: Callable[[], None] | None = None) -> Iterator[dict[str, Any]]:
+def render_sequence(
+    world: World,
+    plan: SequencePlan,
+    cfg: SimConfig,
+    rng: np.random.Generator,
+    passes: int = 1,
+    on_frame: Callable[[], None] | None = None,
+) -> Iterator[dict[str, Any]]:
     """Frames of one sequence in the dataset contract: t, odom, gt, scan, annotation (+ extra passes)."""
     duration = float(plan.times[-1] - plan.times[0]) + 1.0 if len(plan.times) else 1.0
     dyn = draw_dynamics(world, cfg, duration, rng)
@@ -213,8 +259,11 @@ def render_sequence(world: World, plan: SequencePlan, cfg: SimConfig, rng: np.ra
             if cfg.domain == Domain.LAB:
                 anns.append(lab_annotation(sightings[f], bool(blurred[f]), cfg.camera, cfg.vlm, rng))
             else:
-                anns.append(grocery_annotation(pose, sightings[f], bool(blurred[f]), camera, cfg.camera, cfg.vlm,
-                                               cfg.grocery_vlm, rng))
+                anns.append(
+                    grocery_annotation(
+                        pose, sightings[f], bool(blurred[f]), camera, cfg.camera, cfg.vlm, cfg.grocery_vlm, rng
+                    )
+                )
         frame: dict[str, Any] = {
             "t": round(float(plan.times[f]), 3),
             "odom": [round(float(v), 4) for v in plan.odom[f]],
@@ -242,8 +291,13 @@ class _Progress:
         if self.enabled:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-            self._bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                 TimeElapsedColumn(), transient=False)
+            self._bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                transient=False,
+            )
             self._bar.__enter__()
             self._task = self._bar.add_task(self.description, total=None)
         return self
@@ -265,8 +319,16 @@ class _Progress:
             self._bar.__exit__(*exc)
 
 
-def simulate(domain: str, out_dir: str | Path, seed: int = 0, n_trajectories: int = 20, months_later: bool = False,
-             config: SimConfig | None = None, progress: bool = True, kidnap: bool = False) -> Dataset:
+def simulate(
+    domain: str,
+    out_dir: str | Path,
+    seed: int = 0,
+    n_trajectories: int = 20,
+    months_later: bool = False,
+    config: SimConfig | None = None,
+    progress: bool = True,
+    kidnap: bool = False,
+) -> Dataset:
     """Simulate a ``lab`` or ``grocery`` dataset into ``out_dir`` and return it opened.
 
     Writes the mapping sequence (two independent VLM passes per frame), ``n_trajectories`` test
@@ -289,40 +351,78 @@ def simulate(domain: str, out_dir: str | Path, seed: int = 0, n_trajectories: in
         test_world, change_log = apply_month_change(world, cfg.change, stream(seed, STREAM_CHANGE))
     mapping_plan = plan_mapping(world, cfg, stream(seed, STREAM_MAPPING))
     if kidnap:
-        test_plans = [plan_kidnap_test(test_world, cfg, stream(seed, STREAM_TEST + i), stream(seed, STREAM_KIDNAP + i))
-                      for i in range(n_trajectories)]
+        test_plans = [
+            plan_kidnap_test(test_world, cfg, stream(seed, STREAM_TEST + i), stream(seed, STREAM_KIDNAP + i))
+            for i in range(n_trajectories)
+        ]
     else:
         test_plans = [plan_test(test_world, cfg, stream(seed, STREAM_TEST + i)) for i in range(n_trajectories)]
     writer = DatasetWriter(
-        out, name=f"sim-{domain}-seed{seed}{'-month' if months_later else ''}{'-kidnap' if kidnap else ''}",
+        out,
+        name=f"sim-{domain}-seed{seed}{'-month' if months_later else ''}{'-kidnap' if kidnap else ''}",
         domain=domain,
-        camera=camera_model(cfg), occupancy_map=world.occupancy(),
-        extra={"source": {"generator": "vlmgloc.sim", "version": SIMULATOR_VERSION, "seed": seed,
-                          "months_later": months_later, "kidnap": kidnap, "ground_truth": "sim/world.json"}},
+        camera=camera_model(cfg),
+        occupancy_map=world.occupancy(),
+        extra={
+            "source": {
+                "generator": "vlmgloc.sim",
+                "version": SIMULATOR_VERSION,
+                "seed": seed,
+                "months_later": months_later,
+                "kidnap": kidnap,
+                "ground_truth": "sim/world.json",
+            }
+        },
     )
     total = len(mapping_plan.times) + sum(len(p.times) for p in test_plans)
     with _Progress(progress, f"simulating {domain}") as bar:
         bar.total(total)
         bar.describe(f"{domain}: mapping")
-        writer.write_sequence("mapping", render_sequence(world, mapping_plan, cfg, stream(seed, STREAM_MAPPING, 1),
-                                                         passes=2, on_frame=bar.advance), kind="mapping")
+        writer.write_sequence(
+            "mapping",
+            render_sequence(world, mapping_plan, cfg, stream(seed, STREAM_MAPPING, 1), passes=2, on_frame=bar.advance),
+            kind="mapping",
+        )
         for i, plan in enumerate(test_plans):
             bar.describe(f"{domain}: test_{i:02d}")
-            events = [] if plan.kidnap_t is None else [
-                {"t": round(plan.kidnap_t, 3), "kind": "kidnap", "distance_m": round(plan.kidnap_distance_m or 0.0, 3)}]
-            writer.write_sequence(f"test_{i:02d}", render_sequence(test_world, plan, cfg,
-                                                                   stream(seed, STREAM_TEST + i, 1),
-                                                                   on_frame=bar.advance), kind="test", events=events)
+            events = (
+                []
+                if plan.kidnap_t is None
+                else [
+                    {
+                        "t": round(plan.kidnap_t, 3),
+                        "kind": "kidnap",
+                        "distance_m": round(plan.kidnap_distance_m or 0.0, 3),
+                    }
+                ]
+            )
+            writer.write_sequence(
+                f"test_{i:02d}",
+                render_sequence(test_world, plan, cfg, stream(seed, STREAM_TEST + i, 1), on_frame=bar.advance),
+                kind="test",
+                events=events,
+            )
     sim_dir = out / "sim"
     world.save_json(sim_dir / "world.json")
     if change_log is not None:
         data = test_world.to_json()
         data["changes"] = change_log.to_json()
         (sim_dir / "world_test.json").write_text(dumps_json(data, ensure_ascii=True))
-    (sim_dir / "config.json").write_text(dumps_json({
-        "seed": seed, "domain": domain, "months_later": months_later, "kidnap": kidnap,
-        "n_trajectories": n_trajectories,
-        "version": SIMULATOR_VERSION, "config": cfg.to_dict()}, indent=1, ensure_ascii=True))
+    (sim_dir / "config.json").write_text(
+        dumps_json(
+            {
+                "seed": seed,
+                "domain": domain,
+                "months_later": months_later,
+                "kidnap": kidnap,
+                "n_trajectories": n_trajectories,
+                "version": SIMULATOR_VERSION,
+                "config": cfg.to_dict(),
+            },
+            indent=1,
+            ensure_ascii=True,
+        )
+    )
     dataset = writer.close()
     log.info("simulated %s (%d frames) into %s in %.1f s", domain, total, out, time.perf_counter() - started)
     return dataset

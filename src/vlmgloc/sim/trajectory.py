@@ -48,8 +48,9 @@ def euler_tour(n_nodes: int, edges: list[tuple[int, int]], start: int, rng: np.r
     return tour[::-1]
 
 
-def random_route(nodes: NDArray[np.float64], edges: list[tuple[int, int]], start: int, length_m: float,
-                 rng: np.random.Generator) -> list[int]:
+def random_route(
+    nodes: NDArray[np.float64], edges: list[tuple[int, int]], start: int, length_m: float, rng: np.random.Generator
+) -> list[int]:
     """A random walk from ``start`` at least ``length_m`` long that only turns back at dead ends."""
     nbrs = adjacency(len(nodes), edges)
     route, travelled = [start], 0.0
@@ -62,9 +63,13 @@ def random_route(nodes: NDArray[np.float64], edges: list[tuple[int, int]], start
     return route
 
 
-def jitter_route(points: NDArray[np.float64], sigma: float, clearance: float,
-                 distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]],
-                 rng: np.random.Generator) -> NDArray[np.float64]:
+def jitter_route(
+    points: NDArray[np.float64],
+    sigma: float,
+    clearance: float,
+    distance_at: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    rng: np.random.Generator,
+) -> NDArray[np.float64]:
     """Move waypoints off the centreline by up to ``2 sigma`` where the free space allows it."""
     out = points.copy()
     if sigma <= 0 or len(points) == 0:
@@ -88,9 +93,14 @@ def jitter_route(points: NDArray[np.float64], sigma: float, clearance: float,
     return out
 
 
-def route_keyframes(points: NDArray[np.float64], profile: MotionProfile, rng: np.random.Generator,
-                    look: NDArray[np.bool_] | None = None, look_angle: float = math.pi / 2,
-                    look_once: bool = False) -> NDArray[np.float64]:
+def route_keyframes(
+    points: NDArray[np.float64],
+    profile: MotionProfile,
+    rng: np.random.Generator,
+    look: NDArray[np.bool_] | None = None,
+    look_angle: float = math.pi / 2,
+    look_once: bool = False,
+) -> NDArray[np.float64]:
     """Timed keyframes ``(K, 4)``: ``t, x, y, theta`` with theta unwrapped (so it interpolates linearly).
 
     At each interior waypoint the platform may pause and may look around (turn ``look_angle`` to one
@@ -146,8 +156,9 @@ def route_keyframes(points: NDArray[np.float64], profile: MotionProfile, rng: np
     return np.asarray(frames, dtype=np.float64)
 
 
-def sample_poses(keyframes: NDArray[np.float64], times: NDArray[np.float64], profile: MotionProfile,
-                 rng: np.random.Generator) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def sample_poses(
+    keyframes: NDArray[np.float64], times: NDArray[np.float64], profile: MotionProfile, rng: np.random.Generator
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Poses ``(T, 3)`` at ``times`` and the camera's smooth turn rate ``(T,)`` (rad/s).
 
     The keyframes are interpolated; a handheld camera adds a smooth pan (three sinusoids with random

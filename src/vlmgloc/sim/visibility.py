@@ -45,11 +45,19 @@ def object_arrays(objects: list[WorldObject]) -> ObjectArrays:
     )
 
 
-def visible_explicit(occ: OccupancyMap, cams: NDArray[np.float64], xy: NDArray[np.float64],
-                     normal: NDArray[np.float64], slack: NDArray[np.float64], fov_rad: float, max_range: float,
-                     occluders: NDArray[np.float64] | None = None, occluder_radius: float = 0.25,
-                     face_offset: float = FACE_OFFSET_M, max_incidence: float = MAX_INCIDENCE_RAD,
-                     ) -> tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]:
+def visible_explicit(
+    occ: OccupancyMap,
+    cams: NDArray[np.float64],
+    xy: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    slack: NDArray[np.float64],
+    fov_rad: float,
+    max_range: float,
+    occluders: NDArray[np.float64] | None = None,
+    occluder_radius: float = 0.25,
+    face_offset: float = FACE_OFFSET_M,
+    max_incidence: float = MAX_INCIDENCE_RAD,
+) -> tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]:
     """Visibility of object ``i`` from camera ``i`` for N explicit pairs.
 
     Args:
@@ -84,10 +92,16 @@ def visible_explicit(occ: OccupancyMap, cams: NDArray[np.float64], xy: NDArray[n
     return ok, rng_m, bearing
 
 
-def visible_pairs(occ: OccupancyMap, poses: NDArray[np.float64], objects: ObjectArrays, fov_rad: float,
-                  max_range: float, people: NDArray[np.float64] | None = None, person_radius: float = 0.25,
-                  chunk_pairs: int = 2_000_000,
-                  ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+def visible_pairs(
+    occ: OccupancyMap,
+    poses: NDArray[np.float64],
+    objects: ObjectArrays,
+    fov_rad: float,
+    max_range: float,
+    people: NDArray[np.float64] | None = None,
+    person_radius: float = 0.25,
+    chunk_pairs: int = 2_000_000,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
     """All visible (frame, object) pairs for poses (F, 3): ``(frame_idx, obj_idx, range, bearing)``.
 
     ``people`` (F, P, 2) are per-frame occluding discs (NaN where absent).
@@ -99,7 +113,7 @@ def visible_pairs(occ: OccupancyMap, poses: NDArray[np.float64], objects: Object
         return empty_i, empty_i, np.zeros(0), np.zeros(0)
     step = max(1, chunk_pairs // n_obj)
     for f0 in range(0, len(poses), step):
-        block = poses[f0:f0 + step]
+        block = poses[f0 : f0 + step]
         d = objects.xy[None, :, :] - block[:, None, :2]
         r = np.hypot(d[..., 0], d[..., 1])
         b = wrap_angle(np.arctan2(d[..., 1], d[..., 0]) - block[:, 2:3])
@@ -108,8 +122,17 @@ def visible_pairs(occ: OccupancyMap, poses: NDArray[np.float64], objects: Object
         if len(fi) == 0:
             continue
         occl = None if people is None else people[f0 + fi]
-        vis, rr, bb = visible_explicit(occ, block[fi], objects.xy[oi], objects.normal[oi], objects.slack[oi],
-                                       fov_rad, max_range, occl, person_radius)
+        vis, rr, bb = visible_explicit(
+            occ,
+            block[fi],
+            objects.xy[oi],
+            objects.normal[oi],
+            objects.slack[oi],
+            fov_rad,
+            max_range,
+            occl,
+            person_radius,
+        )
         out_f.append(fi[vis] + f0)
         out_o.append(oi[vis])
         out_r.append(rr[vis])
@@ -117,5 +140,9 @@ def visible_pairs(occ: OccupancyMap, poses: NDArray[np.float64], objects: Object
     if not out_f:
         empty_i = np.zeros(0, dtype=np.int64)
         return empty_i, empty_i, np.zeros(0), np.zeros(0)
-    return (np.concatenate(out_f).astype(np.int64), np.concatenate(out_o).astype(np.int64),
-            np.concatenate(out_r), np.concatenate(out_b))
+    return (
+        np.concatenate(out_f).astype(np.int64),
+        np.concatenate(out_o).astype(np.int64),
+        np.concatenate(out_r),
+        np.concatenate(out_b),
+    )

@@ -37,9 +37,15 @@ Sighting = tuple[WorldObject, float, float, list[float], float]
 """(object, range m, bearing rad, box [y1, x1, y2, x2] 0-1000 before noise, z-depth m) of one visible object."""
 
 
-def project_boxes(cams: NDArray[np.float64], xy: NDArray[np.float64], normal: NDArray[np.float64],
-                  width: NDArray[np.float64], z: NDArray[np.float64], camera: CameraModel, cam_height: float
-                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+def project_boxes(
+    cams: NDArray[np.float64],
+    xy: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    width: NDArray[np.float64],
+    z: NDArray[np.float64],
+    camera: CameraModel,
+    cam_height: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """Image boxes of N objects seen from N camera poses (pinhole, clipped to the image).
 
     The box spans the bearings of the object's two horizontal ends (along its surface when it has a
@@ -96,8 +102,16 @@ def noisy_depth(z: float, rng: np.random.Generator, cfg: VlmNoiseConfig, max_ran
     return round(min(max(depth, 0.1), max_range * 1.5), 2)
 
 
-def miss_probability(distance: float, bearing: float, size_m: float, blurred: bool, cfg: VlmNoiseConfig,
-                     max_range: float, hfov_rad: float, base: float | None = None) -> float:
+def miss_probability(
+    distance: float,
+    bearing: float,
+    size_m: float,
+    blurred: bool,
+    cfg: VlmNoiseConfig,
+    max_range: float,
+    hfov_rad: float,
+    base: float | None = None,
+) -> float:
     """Chance an object in view is left out: base + linear in range + at the image edge + small + blur."""
     p = cfg.miss_base if base is None else base
     p += cfg.miss_at_max_range * min(1.0, distance / max_range)
@@ -119,8 +133,9 @@ def _perm_tag(obj: WorldObject, rng: np.random.Generator, cfg: VlmNoiseConfig) -
     return obj.perm
 
 
-def lab_annotation(sightings: list[Sighting], blurred: bool, cam: CameraConfig, cfg: VlmNoiseConfig,
-                   rng: np.random.Generator) -> dict[str, Any]:
+def lab_annotation(
+    sightings: list[Sighting], blurred: bool, cam: CameraConfig, cfg: VlmNoiseConfig, rng: np.random.Generator
+) -> dict[str, Any]:
     """One lab-prompt answer: ``{"objects": [{box, label, perm, conf, depth_m?}, ...]}``."""
     hfov = math.radians(cam.hfov_deg)
     found: list[tuple[float, dict[str, Any]]] = []
@@ -144,20 +159,32 @@ def lab_annotation(sightings: list[Sighting], blurred: bool, cam: CameraConfig, 
         x1 = float(rng.uniform(0, 900))
         y1 = float(rng.uniform(0, 800))
         box = [y1, x1, y1 + float(rng.uniform(40, 200)), x1 + float(rng.uniform(30, 150))]
-        found.append((float(rng.uniform(0, 5000)), {
-            "box": _jitter_box(box, rng, 0.0),
-            "label": hallucinated_label(rng),
-            "perm": "S" if rng.random() < 0.3 else "QS",
-            "conf": round(float(rng.uniform(*cfg.hallucination_conf)), 2),
-            "depth_m": round(float(rng.uniform(0.5, cam.max_range_m)), 2),
-        }))
+        found.append(
+            (
+                float(rng.uniform(0, 5000)),
+                {
+                    "box": _jitter_box(box, rng, 0.0),
+                    "label": hallucinated_label(rng),
+                    "perm": "S" if rng.random() < 0.3 else "QS",
+                    "conf": round(float(rng.uniform(*cfg.hallucination_conf)), 2),
+                    "depth_m": round(float(rng.uniform(0.5, cam.max_range_m)), 2),
+                },
+            )
+        )
     found.sort(key=lambda pair: -pair[0])
     return {"objects": [item for _, item in found[: cfg.max_objects]]}
 
 
-def grocery_annotation(pose: np.ndarray, sightings: list[Sighting], blurred: bool, camera: CameraModel,
-                       cam: CameraConfig, cfg: VlmNoiseConfig, gcfg: GroceryVlmConfig, rng: np.random.Generator
-                       ) -> dict[str, Any]:
+def grocery_annotation(
+    pose: np.ndarray,
+    sightings: list[Sighting],
+    blurred: bool,
+    camera: CameraModel,
+    cam: CameraConfig,
+    cfg: VlmNoiseConfig,
+    gcfg: GroceryVlmConfig,
+    rng: np.random.Generator,
+) -> dict[str, Any]:
     """One grocery-prompt answer over the detector's crop grid:
     ``{"products": [{id, product_name, brand, category, is_blurry, box, depth_m}], "suitable_for_localization"}``."""
     hfov = math.radians(cam.hfov_deg)
@@ -167,8 +194,9 @@ def grocery_annotation(pose: np.ndarray, sightings: list[Sighting], blurred: boo
         width_px = (box[3] - box[1]) / 1000.0 * camera.width
         if width_px < gcfg.min_crop_px:
             continue
-        p_miss = miss_probability(distance, bearing, obj.width_m, blurred, cfg, cam.max_range_m, hfov,
-                                  base=gcfg.detector_miss)
+        p_miss = miss_probability(
+            distance, bearing, obj.width_m, blurred, cfg, cam.max_range_m, hfov, base=gcfg.detector_miss
+        )
         if rng.random() < p_miss:
             continue
         incidence = 0.0
@@ -200,8 +228,14 @@ def grocery_annotation(pose: np.ndarray, sightings: list[Sighting], blurred: boo
                 name, brand, category = wrong_product_guess(crop_obj.attributes, rng, gcfg)
             else:
                 name, brand, category = describe_product(crop_obj.attributes, rng, gcfg, sharp=not blurry)
-        item: dict[str, Any] = {"id": f"C{index}", "product_name": name, "brand": brand, "category": category,
-                                "is_blurry": blurry, "box": _jitter_box(box, rng, cfg.box_jitter)}
+        item: dict[str, Any] = {
+            "id": f"C{index}",
+            "product_name": name,
+            "brand": brand,
+            "category": category,
+            "is_blurry": blurry,
+            "box": _jitter_box(box, rng, cfg.box_jitter),
+        }
         depth = noisy_depth(z, rng, cfg, cam.max_range_m)
         if depth is not None:
             item["depth_m"] = depth

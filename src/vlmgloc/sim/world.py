@@ -21,6 +21,7 @@ from vlmgloc.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
 __all__ = ["WorldObject", "World", "GridCanvas"]
 
+
 @dataclass
 class WorldObject:
     """One thing in the world.
@@ -106,8 +107,9 @@ class GridCanvas:
         self.rect(x0, y0, x1, y1, OCCUPIED)
 
 
-def _footprint_cells(occ_shape: tuple[int, int], resolution: float, origin: tuple[float, float, float],
-                     obj: WorldObject) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _footprint_cells(
+    occ_shape: tuple[int, int], resolution: float, origin: tuple[float, float, float], obj: WorldObject
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """(rows, cols) of the cells whose centres fall inside an object's footprint rectangle."""
     assert obj.footprint is not None
     length, depth, yaw = obj.footprint

@@ -20,9 +20,17 @@ __all__ = ["write_demo_replay"]
 log = logging.getLogger(__name__)
 
 
-def write_demo_replay(dataset: str | Path, evaluation_dir: str | Path, out: str | Path, sequence: str | None = None,
-                      seed: int = 0, max_frames: int = 90, fps: float = 8.0, width_px: int = 720,
-                      particles_cap: int = 800) -> Path:
+def write_demo_replay(
+    dataset: str | Path,
+    evaluation_dir: str | Path,
+    out: str | Path,
+    sequence: str | None = None,
+    seed: int = 0,
+    max_frames: int = 90,
+    fps: float = 8.0,
+    width_px: int = 720,
+    particles_cap: int = 800,
+) -> Path:
     """Localize ``sequence`` (default: the first test sequence) and write its replay GIF to ``out``.
 
     Args:
@@ -65,9 +73,23 @@ def write_demo_replay(dataset: str | Path, evaluation_dir: str | Path, out: str 
     run = recorder.run()
     has_pose = np.all(np.isfinite(result.estimates), axis=1)
     gt = np.array([f.gt if f.gt is not None else (np.nan,) * 3 for f in frames], dtype=np.float64)
-    inputs = replay_inputs(data.map, result.t, gt, result.t[has_pose], result.estimates[has_pose], run.scene_text,
-                           run, title=f"VLM-GLoc on {data.name} / {sequence} (seed {seed})")
+    inputs = replay_inputs(
+        data.map,
+        result.t,
+        gt,
+        result.t[has_pose],
+        result.estimates[has_pose],
+        run.scene_text,
+        run,
+        title=f"VLM-GLoc on {data.name} / {sequence} (seed {seed})",
+    )
     replay = render_replay(inputs, out, fps=fps, max_frames=max_frames, width_px=width_px)
-    log.info("replay of %s/%s: %d frames -> %s (%.1f s)", data.name, sequence, replay.frames, replay.path,
-             time.perf_counter() - started)
+    log.info(
+        "replay of %s/%s: %d frames -> %s (%.1f s)",
+        data.name,
+        sequence,
+        replay.frames,
+        replay.path,
+        time.perf_counter() - started,
+    )
     return replay.path

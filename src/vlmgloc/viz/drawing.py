@@ -11,8 +11,17 @@ from numpy.typing import NDArray
 from vlmgloc.geometry import se2_apply
 from vlmgloc.maps import OccupancyMap
 
-__all__ = ["OCCUPIED_RGBA", "FREE_RGBA", "UNKNOWN_RGBA", "PERMANENCE_COLORS", "PERMANENCE_NAMES",
-           "occupancy_rgba", "covariance_ellipse", "scan_in_map", "display_subset"]
+__all__ = [
+    "OCCUPIED_RGBA",
+    "FREE_RGBA",
+    "UNKNOWN_RGBA",
+    "PERMANENCE_COLORS",
+    "PERMANENCE_NAMES",
+    "occupancy_rgba",
+    "covariance_ellipse",
+    "scan_in_map",
+    "display_subset",
+]
 
 OCCUPIED_RGBA = (38, 38, 38, 255)
 FREE_RGBA = (255, 255, 255, 255)

@@ -28,36 +28,57 @@ def foxglove_layout() -> Layout:
     import foxglove.layouts as fl
 
     topics: dict[str, fl.BaseRendererTopicSettings] = {
-        "/map": fl.BaseRendererGridTopicSettings(visible=True, color_mode="rgba-fields", draw_behind=True,
-                                                 interpolation_method="nearestNeighbor"),
-        "/particles": fl.BaseRendererPointCloudTopicSettings(visible=True, point_size=3.0, color_mode="colormap",
-                                                             color_field="weight", color_map="turbo"),
-        "/scan": fl.BaseRendererPointCloudTopicSettings(visible=True, point_size=4.0, color_mode="flat",
-                                                        flat_color="#d7191c"),
-        "/estimate": fl.BaseRendererPoseTopicSettings(visible=True, type="arrow", color="#f46d43",
-                                                      arrow_scale=(0.8, 0.15, 0.15)),
-        "/ground_truth": fl.BaseRendererPoseTopicSettings(visible=True, type="arrow", color="#1a9850",
-                                                          arrow_scale=(0.8, 0.15, 0.15)),
+        "/map": fl.BaseRendererGridTopicSettings(
+            visible=True, color_mode="rgba-fields", draw_behind=True, interpolation_method="nearestNeighbor"
+        ),
+        "/particles": fl.BaseRendererPointCloudTopicSettings(
+            visible=True, point_size=3.0, color_mode="colormap", color_field="weight", color_map="turbo"
+        ),
+        "/scan": fl.BaseRendererPointCloudTopicSettings(
+            visible=True, point_size=4.0, color_mode="flat", flat_color="#d7191c"
+        ),
+        "/estimate": fl.BaseRendererPoseTopicSettings(
+            visible=True, type="arrow", color="#f46d43", arrow_scale=(0.8, 0.15, 0.15)
+        ),
+        "/ground_truth": fl.BaseRendererPoseTopicSettings(
+            visible=True, type="arrow", color="#1a9850", arrow_scale=(0.8, 0.15, 0.15)
+        ),
         "/estimate/covariance": fl.BaseRendererSceneUpdateTopicSettings(visible=True),
         "/landmarks": fl.BaseRendererSceneUpdateTopicSettings(visible=True),
     }
     three_d = fl.ThreeDeePanel(
         title="map frame",
         config=fl.ThreeDeeConfig(
-            fixed_frame=MAP_FRAME, follow_tf=MAP_FRAME, follow_mode="follow-none", topics=topics,
+            fixed_frame=MAP_FRAME,
+            follow_tf=MAP_FRAME,
+            follow_mode="follow-none",
+            topics=topics,
             camera_state=fl.ThreeDeeCameraState(perspective=False, distance=40.0, phi=0.0, theta_offset=0.0),
             scene=fl.BaseRendererSceneSettings(background_color="#f0f0f0"),
         ),
     )
-    image = fl.ImagePanel(title="camera", config=fl.ImageConfig(image_mode=fl.ImageModeConfig(image_topic="/camera/image")))
+    image = fl.ImagePanel(
+        title="camera", config=fl.ImageConfig(image_mode=fl.ImageModeConfig(image_topic="/camera/image"))
+    )
     vlm_log = fl.LogPanel(title="VLM descriptions", config=fl.LogConfig(topic_to_render="/vlm", show_name=False))
-    return fl.Layout(content=fl.SplitContainer(direction="row", items=[
-        fl.SplitItem(proportion=3, content=three_d),
-        fl.SplitItem(proportion=2, content=fl.SplitContainer(direction="column", items=[
-            fl.SplitItem(proportion=1, content=image),
-            fl.SplitItem(proportion=1, content=vlm_log),
-        ])),
-    ]))
+    return fl.Layout(
+        content=fl.SplitContainer(
+            direction="row",
+            items=[
+                fl.SplitItem(proportion=3, content=three_d),
+                fl.SplitItem(
+                    proportion=2,
+                    content=fl.SplitContainer(
+                        direction="column",
+                        items=[
+                            fl.SplitItem(proportion=1, content=image),
+                            fl.SplitItem(proportion=1, content=vlm_log),
+                        ],
+                    ),
+                ),
+            ],
+        )
+    )
 
 
 def layout_json() -> str:

@@ -113,9 +113,19 @@ class FoxglovePublisher:
         name: the server name Foxglove shows.
     """
 
-    def __init__(self, occupancy_map: OccupancyMap, landmarks: Sequence[Any] = (), *, port: int | None = DEFAULT_PORT,
-                 host: str = "127.0.0.1", record: str | Path | None = None, speed: float = 0.0,
-                 static_every: int = 50, max_particles: int = 5000, name: str = "vlmgloc"):
+    def __init__(
+        self,
+        occupancy_map: OccupancyMap,
+        landmarks: Sequence[Any] = (),
+        *,
+        port: int | None = DEFAULT_PORT,
+        host: str = "127.0.0.1",
+        record: str | Path | None = None,
+        speed: float = 0.0,
+        static_every: int = 50,
+        max_particles: int = 5000,
+        name: str = "vlmgloc",
+    ):
         if port is None and record is None:
             raise VisualizationError("the Foxglove publisher needs a port to serve on or an MCAP file to record into")
         if not (math.isfinite(speed) and speed >= 0.0):
@@ -254,18 +264,29 @@ class FoxglovePublisher:
     def _pose(self, x: float, y: float, yaw: float, z: float = 0.0) -> Any:
         m = self._fg.messages
         q = yaw_to_quaternion(float(yaw))
-        return m.Pose(position=m.Vector3(x=float(x), y=float(y), z=float(z)),
-                      orientation=m.Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+        return m.Pose(
+            position=m.Vector3(x=float(x), y=float(y), z=float(z)),
+            orientation=m.Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+        )
 
     def _map_grid(self, stamp: Any = None) -> Any:
         m = self._fg.messages
         ox, oy, yaw = self.map.origin
         u8 = m.PackedElementFieldNumericType.Uint8
-        fields = [m.PackedElementField(name=c, offset=i, type=u8) for i, c in enumerate(("red", "green", "blue", "alpha"))]
-        return m.Grid(timestamp=stamp, frame_id=MAP_FRAME, pose=self._pose(ox, oy, yaw, z=-0.01),
-                      column_count=self.map.width,
-                      cell_size=m.Vector2(x=self.map.resolution, y=self.map.resolution),
-                      row_stride=4 * self.map.width, cell_stride=4, fields=fields, data=self._map_bytes)
+        fields = [
+            m.PackedElementField(name=c, offset=i, type=u8) for i, c in enumerate(("red", "green", "blue", "alpha"))
+        ]
+        return m.Grid(
+            timestamp=stamp,
+            frame_id=MAP_FRAME,
+            pose=self._pose(ox, oy, yaw, z=-0.01),
+            column_count=self.map.width,
+            cell_size=m.Vector2(x=self.map.resolution, y=self.map.resolution),
+            row_stride=4 * self.map.width,
+            cell_stride=4,
+            fields=fields,
+            data=self._map_bytes,
+        )
 
     def _landmark_scene(self) -> Any:
         m = self._fg.messages
@@ -275,16 +296,32 @@ class FoxglovePublisher:
             r, g, b, a = _hex_rgba(PERMANENCE_COLORS.get(perm, PERMANENCE_COLORS[None]))
             color = m.Color(r=r, g=g, b=b, a=a)
             label = f"{lm.label} ({PERMANENCE_NAMES.get(perm, 'product')}, seen {lm.n_observations}x)"
-            entities.append(m.SceneEntity(
-                frame_id=MAP_FRAME, id=f"landmark-{lm.id}",
-                metadata=[m.KeyValuePair(key="label", value=str(lm.label)),
-                          m.KeyValuePair(key="permanence", value=str(perm)),
-                          m.KeyValuePair(key="sightings", value=str(lm.n_observations))],
-                spheres=[m.SpherePrimitive(pose=self._pose(lm.x, lm.y, 0.0, z=0.15),
-                                           size=m.Vector3(x=0.3, y=0.3, z=0.3), color=color)],
-                texts=[m.TextPrimitive(pose=self._pose(lm.x, lm.y, 0.0, z=0.45), billboard=True, font_size=12.0,
-                                       scale_invariant=True, color=m.Color(r=0.1, g=0.1, b=0.1, a=1.0), text=label)],
-            ))
+            entities.append(
+                m.SceneEntity(
+                    frame_id=MAP_FRAME,
+                    id=f"landmark-{lm.id}",
+                    metadata=[
+                        m.KeyValuePair(key="label", value=str(lm.label)),
+                        m.KeyValuePair(key="permanence", value=str(perm)),
+                        m.KeyValuePair(key="sightings", value=str(lm.n_observations)),
+                    ],
+                    spheres=[
+                        m.SpherePrimitive(
+                            pose=self._pose(lm.x, lm.y, 0.0, z=0.15), size=m.Vector3(x=0.3, y=0.3, z=0.3), color=color
+                        )
+                    ],
+                    texts=[
+                        m.TextPrimitive(
+                            pose=self._pose(lm.x, lm.y, 0.0, z=0.45),
+                            billboard=True,
+                            font_size=12.0,
+                            scale_invariant=True,
+                            color=m.Color(r=0.1, g=0.1, b=0.1, a=1.0),
+                            text=label,
+                        )
+                    ],
+                )
+            )
         deletions = [m.SceneEntityDeletion(type=m.SceneEntityDeletionType.All)]
         return m.SceneUpdate(deletions=deletions, entities=entities)
 
@@ -293,32 +330,47 @@ class FoxglovePublisher:
         f32 = m.PackedElementFieldNumericType.Float32
         data = np.ascontiguousarray(np.column_stack(columns), dtype="<f4")
         fields = [m.PackedElementField(name=n, offset=4 * i, type=f32) for i, n in enumerate(names)]
-        return m.PointCloud(timestamp=stamp, frame_id=MAP_FRAME, pose=self._pose(0.0, 0.0, 0.0),
-                            point_stride=4 * len(names), fields=fields, data=data.tobytes())
+        return m.PointCloud(
+            timestamp=stamp,
+            frame_id=MAP_FRAME,
+            pose=self._pose(0.0, 0.0, 0.0),
+            point_stride=4 * len(names),
+            fields=fields,
+            data=data.tobytes(),
+        )
 
     def _particle_cloud(self, record: StepRecord, stamp: Any) -> Any:
         poses = np.asarray(record.particles)
         pick = display_subset(len(poses), self.max_particles)
         poses = poses[pick]
-        weights = (np.full(len(pick), 1.0 / max(len(pick), 1)) if record.weights is None
-                   else np.asarray(record.weights)[pick])
-        return self._cloud(stamp, [poses[:, 0], poses[:, 1], np.full(len(poses), 0.05), poses[:, 2], weights],
-                           ("x", "y", "z", "theta", "weight"))
+        weights = (
+            np.full(len(pick), 1.0 / max(len(pick), 1)) if record.weights is None else np.asarray(record.weights)[pick]
+        )
+        return self._cloud(
+            stamp,
+            [poses[:, 0], poses[:, 1], np.full(len(poses), 0.05), poses[:, 2], weights],
+            ("x", "y", "z", "theta", "weight"),
+        )
 
     def _scan_cloud(self, record: StepRecord, stamp: Any) -> Any:
         xy = scan_in_map(np.asarray(record.scan_points), np.asarray(record.pose))
         return self._cloud(stamp, [xy[:, 0], xy[:, 1], np.full(len(xy), 0.1)], ("x", "y", "z"))
 
     def _pose_in_frame(self, pose: np.ndarray, stamp: Any) -> Any:
-        return self._fg.messages.PoseInFrame(timestamp=stamp, frame_id=MAP_FRAME,
-                                             pose=self._pose(pose[0], pose[1], pose[2]))
+        return self._fg.messages.PoseInFrame(
+            timestamp=stamp, frame_id=MAP_FRAME, pose=self._pose(pose[0], pose[1], pose[2])
+        )
 
     def _transform(self, pose: np.ndarray, stamp: Any) -> Any:
         m = self._fg.messages
         q = yaw_to_quaternion(float(pose[2]))
-        return m.FrameTransform(timestamp=stamp, parent_frame_id=MAP_FRAME, child_frame_id=ROBOT_FRAME,
-                                translation=m.Vector3(x=float(pose[0]), y=float(pose[1]), z=0.0),
-                                rotation=m.Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+        return m.FrameTransform(
+            timestamp=stamp,
+            parent_frame_id=MAP_FRAME,
+            child_frame_id=ROBOT_FRAME,
+            translation=m.Vector3(x=float(pose[0]), y=float(pose[1]), z=0.0),
+            rotation=m.Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+        )
 
     def _covariance_scene(self, record: StepRecord, stamp: Any) -> Any:
         """The 2-sigma ellipse as a flat sphere; an empty update (clearing it) without an estimate."""
@@ -328,12 +380,21 @@ class FoxglovePublisher:
             return m.SceneUpdate(deletions=deletions)
         major, minor, angle = covariance_ellipse(np.asarray(record.covariance)[:2, :2])
         sigma_theta = math.sqrt(max(float(np.asarray(record.covariance)[2, 2]), 0.0))
-        ellipse = m.SpherePrimitive(pose=self._pose(record.pose[0], record.pose[1], angle, z=0.02),
-                                    size=m.Vector3(x=max(major, 0.02), y=max(minor, 0.02), z=0.02),
-                                    color=m.Color(r=0.96, g=0.43, b=0.26, a=0.45))
-        entity = m.SceneEntity(timestamp=stamp, frame_id=MAP_FRAME, id="estimate-covariance", spheres=[ellipse],
-                               metadata=[m.KeyValuePair(key="sigma_theta_deg", value=f"{math.degrees(sigma_theta):.1f}"),
-                                         m.KeyValuePair(key="converged", value=str(record.converged).lower())])
+        ellipse = m.SpherePrimitive(
+            pose=self._pose(record.pose[0], record.pose[1], angle, z=0.02),
+            size=m.Vector3(x=max(major, 0.02), y=max(minor, 0.02), z=0.02),
+            color=m.Color(r=0.96, g=0.43, b=0.26, a=0.45),
+        )
+        entity = m.SceneEntity(
+            timestamp=stamp,
+            frame_id=MAP_FRAME,
+            id="estimate-covariance",
+            spheres=[ellipse],
+            metadata=[
+                m.KeyValuePair(key="sigma_theta_deg", value=f"{math.degrees(sigma_theta):.1f}"),
+                m.KeyValuePair(key="converged", value=str(record.converged).lower()),
+            ],
+        )
         return m.SceneUpdate(deletions=deletions, entities=[entity])
 
     def _image(self, record: StepRecord, stamp: Any) -> Any:
@@ -362,8 +423,9 @@ class FoxglovePublisher:
         m = self._fg.messages
         latency = "latency unknown" if record.vlm_latency_s is None else f"latency {record.vlm_latency_s:.2f} s"
         text = record.scene_text or "(nothing visible)"
-        return m.Log(timestamp=stamp, level=m.LogLevel.Info, name="vlm",
-                     message=f"t={record.t:.2f} s, {latency}: {text}")
+        return m.Log(
+            timestamp=stamp, level=m.LogLevel.Info, name="vlm", message=f"t={record.t:.2f} s, {latency}: {text}"
+        )
 
 
 def _as_jpeg(data: bytes, path: Path) -> bytes | None:

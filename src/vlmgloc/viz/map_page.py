@@ -44,8 +44,13 @@ def _direction_spans(bins: Sequence[int], n_bins: int) -> str:
     return ", ".join(spans)
 
 
-def cell_hover_texts(xy: NDArray[np.float64], headings: NDArray[np.float64], strings: Sequence[str],
-                     string_index: NDArray[np.int32], max_items: int = 40) -> tuple[list[str], NDArray[np.int64]]:
+def cell_hover_texts(
+    xy: NDArray[np.float64],
+    headings: NDArray[np.float64],
+    strings: Sequence[str],
+    string_index: NDArray[np.int32],
+    max_items: int = 40,
+) -> tuple[list[str], NDArray[np.int64]]:
     """Hover text and number of distinct visible items of each xy point of a semantic map's pose grid.
 
     ``string_index`` is (K * B,) in the map's cell order (``xy * B + heading``, heading bin ``h`` at
@@ -98,11 +103,24 @@ def map_figure(occupancy_map: OccupancyMap, semantic_map: Any, title: str = "") 
     xy = grid.xy
     texts, counts = cell_hover_texts(xy, grid.headings, semantic_map.strings, semantic_map.string_index)
     if len(xy):
-        fig.add_trace(go.Scatter(
-            x=xy[:, 0], y=xy[:, 1], mode="markers", name="pose grid (hover: what is visible)",
-            marker=dict(symbol="square", size=5, color=counts, colorscale="Viridis", opacity=0.55,
-                        colorbar=dict(title="items visible<br>(any heading)", x=1.0, len=0.6, y=0.3)),
-            hovertext=texts, hoverinfo="text"))
+        fig.add_trace(
+            go.Scatter(
+                x=xy[:, 0],
+                y=xy[:, 1],
+                mode="markers",
+                name="pose grid (hover: what is visible)",
+                marker=dict(
+                    symbol="square",
+                    size=5,
+                    color=counts,
+                    colorscale="Viridis",
+                    opacity=0.55,
+                    colorbar=dict(title="items visible<br>(any heading)", x=1.0, len=0.6, y=0.3),
+                ),
+                hovertext=texts,
+                hoverinfo="text",
+            )
+        )
     # lab landmarks are grouped (and coloured) by permanence; grocery products, which have none, by category
     by_permanence = any(lm.perm is not None for lm in semantic_map.landmarks)
     groups: dict[str, list[Any]] = {}
@@ -113,30 +131,63 @@ def map_figure(occupancy_map: OccupancyMap, semantic_map: Any, title: str = "") 
         hover = []
         for lm in group:
             variants = ", ".join(lm.variants[:5]) + (" …" if len(lm.variants) > 5 else "")
-            hover.append("<br>".join(line for line in [
-                f"<b>{html.escape(lm.label)}</b>",
-                f"permanence: {PERMANENCE_NAMES.get(lm.perm, str(lm.perm))}" + (f" ({lm.perm})" if lm.perm else ""),
-                f"class: {html.escape(lm.cls or '-')}",
-                f"sightings: {lm.n_observations}",
-                f"at x {lm.x:.2f}, y {lm.y:.2f}",
-                f"also called: {html.escape(variants)}" if len(lm.variants) > 1 else "",
-            ] if line))
+            hover.append(
+                "<br>".join(
+                    line
+                    for line in [
+                        f"<b>{html.escape(lm.label)}</b>",
+                        f"permanence: {PERMANENCE_NAMES.get(lm.perm, str(lm.perm))}"
+                        + (f" ({lm.perm})" if lm.perm else ""),
+                        f"class: {html.escape(lm.cls or '-')}",
+                        f"sightings: {lm.n_observations}",
+                        f"at x {lm.x:.2f}, y {lm.y:.2f}",
+                        f"also called: {html.escape(variants)}" if len(lm.variants) > 1 else "",
+                    ]
+                    if line
+                )
+            )
         marker = dict(size=10, line=dict(color="black", width=1), symbol="circle")
         if by_permanence:
             marker["color"] = PERMANENCE_COLORS.get(group[0].perm, PERMANENCE_COLORS[None])
-        fig.add_trace(go.Scatter(
-            x=[lm.x for lm in group], y=[lm.y for lm in group], mode="markers",
-            name=f"landmarks: {html.escape(name)} ({len(group)})", marker=marker, hovertext=hover, hoverinfo="text"))
-    fig.add_layout_image(dict(source=_map_image_uri(occupancy_map), xref="x", yref="y", x=ox, y=oy + h,
-                              sizex=w, sizey=h, sizing="stretch", layer="below", opacity=1.0))
+        fig.add_trace(
+            go.Scatter(
+                x=[lm.x for lm in group],
+                y=[lm.y for lm in group],
+                mode="markers",
+                name=f"landmarks: {html.escape(name)} ({len(group)})",
+                marker=marker,
+                hovertext=hover,
+                hoverinfo="text",
+            )
+        )
+    fig.add_layout_image(
+        dict(
+            source=_map_image_uri(occupancy_map),
+            xref="x",
+            yref="y",
+            x=ox,
+            y=oy + h,
+            sizex=w,
+            sizey=h,
+            sizing="stretch",
+            layer="below",
+            opacity=1.0,
+        )
+    )
     heading = title or "semantic map"
     fig.update_layout(
-        title=dict(text=f"{html.escape(heading)} — {len(semantic_map.landmarks)} landmarks, {len(xy)} grid points, "
-                        f"{grid.heading_bins} headings, {len(semantic_map.strings)} distinct scenes"),
+        title=dict(
+            text=f"{html.escape(heading)} — {len(semantic_map.landmarks)} landmarks, {len(xy)} grid points, "
+            f"{grid.heading_bins} headings, {len(semantic_map.strings)} distinct scenes"
+        ),
         xaxis=dict(title="x (m)", range=[ox, ox + w], showgrid=False, zeroline=False, constrain="domain"),
         yaxis=dict(title="y (m)", range=[oy, oy + h], showgrid=False, zeroline=False, scaleanchor="x", scaleratio=1),
-        plot_bgcolor="white", hoverlabel=dict(align="left", font=dict(family="monospace", size=11)),
-        legend=dict(orientation="h", y=-0.12), margin=dict(l=60, r=40, t=60, b=40), height=800)
+        plot_bgcolor="white",
+        hoverlabel=dict(align="left", font=dict(family="monospace", size=11)),
+        legend=dict(orientation="h", y=-0.12),
+        margin=dict(l=60, r=40, t=60, b=40),
+        height=800,
+    )
     return fig
 
 
@@ -146,8 +197,10 @@ def write_map_page(occupancy_map: OccupancyMap, semantic_map: Any, out: str | Pa
     if out.suffix.lower() not in (".html", ".htm"):
         raise VisualizationError("the map page must end in .html", path=out)
     if semantic_map.map_hash is not None and semantic_map.map_hash != occupancy_map.content_hash:
-        raise VisualizationError(f"the semantic map was built for occupancy map {semantic_map.map_hash}, not this "
-                                 f"one ({occupancy_map.content_hash}): pass the map it was built on")
+        raise VisualizationError(
+            f"the semantic map was built for occupancy map {semantic_map.map_hash}, not this "
+            f"one ({occupancy_map.content_hash}): pass the map it was built on"
+        )
     fig = map_figure(occupancy_map, semantic_map, title)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")

@@ -29,10 +29,18 @@ def check_output_names(record: Path | None = None, save_particles: Path | None =
             raise VisualizationError(f"{option} must name a {suffix} file", path=path)
 
 
-def run_observers(occupancy_map: OccupancyMap, landmarks: Sequence[Any] = (), *, foxglove: bool = False,
-                  foxglove_port: int = 8765, foxglove_speed: float | None = None, record: Path | None = None,
-                  save_particles: Path | None = None, particles_cap: int = 1000,
-                  say: Callable[[str], None] | None = None) -> ObserverGroup:
+def run_observers(
+    occupancy_map: OccupancyMap,
+    landmarks: Sequence[Any] = (),
+    *,
+    foxglove: bool = False,
+    foxglove_port: int = 8765,
+    foxglove_speed: float | None = None,
+    record: Path | None = None,
+    save_particles: Path | None = None,
+    particles_cap: int = 1000,
+    say: Callable[[str], None] | None = None,
+) -> ObserverGroup:
     """An :class:`ObserverGroup` of what was asked for (empty, and falsy, when nothing was).
 
     Args:
@@ -50,12 +58,15 @@ def run_observers(occupancy_map: OccupancyMap, landmarks: Sequence[Any] = (), *,
             from vlmgloc.viz.foxglove_live import FoxglovePublisher
 
             speed = foxglove_speed if foxglove_speed is not None else (1.0 if foxglove else 0.0)
-            publisher = FoxglovePublisher(occupancy_map, landmarks, port=foxglove_port if foxglove else None,
-                                          record=record, speed=speed)
+            publisher = FoxglovePublisher(
+                occupancy_map, landmarks, port=foxglove_port if foxglove else None, record=record, speed=speed
+            )
             observers.append(publisher)
             if say is not None and publisher.url is not None:
-                say(f"Foxglove live view on {publisher.url} (Foxglove: Open connection > Foxglove WebSocket; "
-                    "layout: docs/foxglove-layout.json)")
+                say(
+                    f"Foxglove live view on {publisher.url} (Foxglove: Open connection > Foxglove WebSocket; "
+                    "layout: docs/foxglove-layout.json)"
+                )
         if save_particles is not None:
             from vlmgloc.viz.particle_run import ParticleRecorder
 
@@ -107,13 +118,23 @@ class LivePoseFeed:
         delay = float(getattr(live_pose, "semantic_delay_s", math.nan))
         image, self._image = self._image, None
         pose = getattr(live_pose, "pose", None)
-        self.observer.on_step(StepRecord(
-            index=self.steps, t=float(live_pose.stamp), pose=None if pose is None else np.asarray(pose, dtype=float),
-            covariance=getattr(live_pose, "covariance", None), converged=bool(getattr(live_pose, "converged", False)),
-            spread_m=float(getattr(live_pose, "spread_m", math.inf)), particles=particles, weights=weights,
-            scan_points=self._scan_points, scene_text=str(live_pose.scene_text) if applied else None,
-            vlm_latency_s=delay if applied and math.isfinite(delay) else None,
-            image=None if image is None else image[0], image_format=None if image is None else image[1]))
+        self.observer.on_step(
+            StepRecord(
+                index=self.steps,
+                t=float(live_pose.stamp),
+                pose=None if pose is None else np.asarray(pose, dtype=float),
+                covariance=getattr(live_pose, "covariance", None),
+                converged=bool(getattr(live_pose, "converged", False)),
+                spread_m=float(getattr(live_pose, "spread_m", math.inf)),
+                particles=particles,
+                weights=weights,
+                scan_points=self._scan_points,
+                scene_text=str(live_pose.scene_text) if applied else None,
+                vlm_latency_s=delay if applied and math.isfinite(delay) else None,
+                image=None if image is None else image[0],
+                image_format=None if image is None else image[1],
+            )
+        )
         self.steps += 1
 
 

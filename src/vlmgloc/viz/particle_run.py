@@ -74,7 +74,9 @@ class ParticleRecorder:
 
     def on_step(self, record: StepRecord) -> None:
         poses = np.zeros((0, 3)) if record.particles is None else np.asarray(record.particles)
-        weights = np.full(len(poses), 1.0 / max(len(poses), 1)) if record.weights is None else np.asarray(record.weights)
+        weights = (
+            np.full(len(poses), 1.0 / max(len(poses), 1)) if record.weights is None else np.asarray(record.weights)
+        )
         pick = display_subset(len(poses), self.cap)
         kept_w = weights[pick].astype(np.float64)
         total = kept_w.sum()
@@ -90,11 +92,15 @@ class ParticleRecorder:
         """What was recorded so far, in memory (what :func:`load_particle_run` gives back from the file)."""
         counts = np.array([len(p) for p in self._poses], dtype=np.int64)
         return ParticleRun(
-            t=np.array(self._t, dtype=np.float64), offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+            t=np.array(self._t, dtype=np.float64),
+            offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
             poses=np.concatenate(self._poses).reshape(-1, 3) if self._poses else np.zeros((0, 3), np.float32),
             weights=np.concatenate(self._weights) if self._weights else np.zeros(0, np.float32),
             estimate=np.stack(self._estimate) if self._estimate else np.zeros((0, 3)),
-            gt=np.stack(self._gt) if self._gt else np.zeros((0, 3)), scene_text=list(self._text), cap=self.cap)
+            gt=np.stack(self._gt) if self._gt else np.zeros((0, 3)),
+            scene_text=list(self._text),
+            cap=self.cap,
+        )
 
     def close(self) -> None:
         """Write the file (atomically); a recorder that saw no step, or has no path, writes nothing."""
@@ -132,22 +138,46 @@ def load_particle_run(path: str | Path) -> ParticleRun:
             data = {name: npz[name] for name in npz.files}
     except (OSError, ValueError, zipfile.BadZipFile) as error:
         raise VisualizationError(f"not a particle recording ({error})", path=path) from None
-    missing = {"format_version", "t", "offsets", "poses", "weights", "estimate", "gt", "scene_text", "has_scene"} - set(data)
+    missing = {"format_version", "t", "offsets", "poses", "weights", "estimate", "gt", "scene_text", "has_scene"} - set(
+        data
+    )
     if missing:
-        raise VisualizationError(f"not a particle recording (missing {', '.join(sorted(missing))}); "
-                                 "write one with `vlmgloc localize --save-particles`", path=path)
+        raise VisualizationError(
+            f"not a particle recording (missing {', '.join(sorted(missing))}); "
+            "write one with `vlmgloc localize --save-particles`",
+            path=path,
+        )
     if int(data["format_version"]) != FORMAT_VERSION:
-        raise VisualizationError(f"unsupported particle recording format_version {int(data['format_version'])} "
-                                 f"(this vlmgloc reads {FORMAT_VERSION})", path=path)
+        raise VisualizationError(
+            f"unsupported particle recording format_version {int(data['format_version'])} "
+            f"(this vlmgloc reads {FORMAT_VERSION})",
+            path=path,
+        )
     t, offsets = np.asarray(data["t"], dtype=np.float64), np.asarray(data["offsets"], dtype=np.int64)
     n = len(t)
     poses = np.asarray(data["poses"], dtype=np.float32)
-    if (offsets.shape != (n + 1,) or offsets[0] != 0 or np.any(np.diff(offsets) < 0) or offsets[-1] != len(poses)
-            or poses.ndim != 2 or poses.shape[1] != 3 or len(data["weights"]) != len(poses)
-            or data["estimate"].shape != (n, 3) or data["gt"].shape != (n, 3) or len(data["scene_text"]) != n):
+    if (
+        offsets.shape != (n + 1,)
+        or offsets[0] != 0
+        or np.any(np.diff(offsets) < 0)
+        or offsets[-1] != len(poses)
+        or poses.ndim != 2
+        or poses.shape[1] != 3
+        or len(data["weights"]) != len(poses)
+        or data["estimate"].shape != (n, 3)
+        or data["gt"].shape != (n, 3)
+        or len(data["scene_text"]) != n
+    ):
         raise VisualizationError("particle recording is inconsistent (array sizes do not match)", path=path)
     texts = [str(s) if has else None for s, has in zip(data["scene_text"], data["has_scene"])]
     cap = int(data["cap"]) if "cap" in data else 0
-    return ParticleRun(t, offsets, poses, np.asarray(data["weights"], dtype=np.float32),
-                       np.asarray(data["estimate"], dtype=np.float64), np.asarray(data["gt"], dtype=np.float64),
-                       texts, cap)
+    return ParticleRun(
+        t,
+        offsets,
+        poses,
+        np.asarray(data["weights"], dtype=np.float32),
+        np.asarray(data["estimate"], dtype=np.float64),
+        np.asarray(data["gt"], dtype=np.float64),
+        texts,
+        cap,
+    )

@@ -24,8 +24,15 @@ from vlmgloc.errors import MissingDependencyError, VisualizationError
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.viz.particle_run import ParticleRun
 
-__all__ = ["ReplayInputs", "ReplayResult", "replay_inputs", "frame_selection", "last_scene_texts", "render_replay",
-           "REPLAY_SUFFIXES"]
+__all__ = [
+    "ReplayInputs",
+    "ReplayResult",
+    "replay_inputs",
+    "frame_selection",
+    "last_scene_texts",
+    "render_replay",
+    "REPLAY_SUFFIXES",
+]
 
 log = logging.getLogger(__name__)
 
@@ -76,9 +83,17 @@ def _match_times(reference: NDArray[np.float64], times: NDArray[np.float64], tol
     return np.where(np.abs(ref[pick] - times) <= tolerance, order[pick], -1)
 
 
-def replay_inputs(occupancy_map: OccupancyMap, frame_t: NDArray[np.float64], frame_gt: NDArray[np.float64],
-                  est_t: NDArray[np.float64], est_poses: NDArray[np.float64], scene_texts: Sequence[str | None],
-                  particles: ParticleRun | None = None, title: str = "", est_source: str | Path = "") -> ReplayInputs:
+def replay_inputs(
+    occupancy_map: OccupancyMap,
+    frame_t: NDArray[np.float64],
+    frame_gt: NDArray[np.float64],
+    est_t: NDArray[np.float64],
+    est_poses: NDArray[np.float64],
+    scene_texts: Sequence[str | None],
+    particles: ParticleRun | None = None,
+    title: str = "",
+    est_source: str | Path = "",
+) -> ReplayInputs:
     """Line up an estimate trajectory with the frames of a sequence by time.
 
     Estimate rows are matched to the nearest frame within a quarter of the median frame period
@@ -97,23 +112,30 @@ def replay_inputs(occupancy_map: OccupancyMap, frame_t: NDArray[np.float64], fra
         at = _match_times(frame_t, np.asarray(est_t, dtype=np.float64), tolerance)
         if np.any(at < 0):
             bad = float(np.asarray(est_t)[np.flatnonzero(at < 0)[0]])
-            raise VisualizationError(f"estimate at t = {bad:.3f} s matches no frame of the sequence: is it the "
-                                     "estimate of another sequence?", path=est_source or None)
+            raise VisualizationError(
+                f"estimate at t = {bad:.3f} s matches no frame of the sequence: is it the "
+                "estimate of another sequence?",
+                path=est_source or None,
+            )
         estimate[at] = np.asarray(est_poses, dtype=np.float64)
     texts = list(scene_texts)
     if particles is not None:
         if len(particles) != n or not np.allclose(particles.t, frame_t, atol=tolerance):
-            raise VisualizationError(f"the particle recording has {len(particles)} frames that do not line up with "
-                                     f"the sequence's {n}: record it on the same sequence")
+            raise VisualizationError(
+                f"the particle recording has {len(particles)} frames that do not line up with "
+                f"the sequence's {n}: record it on the same sequence"
+            )
         texts = list(particles.scene_text)
     if len(texts) != n:
         raise VisualizationError(f"{len(texts)} scene texts for {n} frames")
-    return ReplayInputs(occupancy_map, frame_t, estimate, np.asarray(frame_gt, dtype=np.float64).reshape(n, 3),
-                        texts, particles, title)
+    return ReplayInputs(
+        occupancy_map, frame_t, estimate, np.asarray(frame_gt, dtype=np.float64).reshape(n, 3), texts, particles, title
+    )
 
 
-def frame_selection(n: int, stride: int = 1, max_frames: int | None = None,
-                    start: int = 0, stop: int | None = None) -> NDArray[np.int64]:
+def frame_selection(
+    n: int, stride: int = 1, max_frames: int | None = None, start: int = 0, stop: int | None = None
+) -> NDArray[np.int64]:
     """The frame indices a replay draws: every ``stride``-th of ``[start, stop)``, evenly thinned to
     ``max_frames``; the last frame of the range is always included."""
     if stride < 1:
@@ -183,14 +205,37 @@ class _Frames:
 
             exe = shutil.which("ffmpeg")
             if exe is None:
-                raise MissingDependencyError("writing .mp4 needs ffmpeg on PATH (Debian: apt-get install ffmpeg); "
-                                             "or write a .gif")
+                raise MissingDependencyError(
+                    "writing .mp4 needs ffmpeg on PATH (Debian: apt-get install ffmpeg); or write a .gif"
+                )
             w, h = size
             self._tmp = path.with_name(path.stem + ".partial.mp4")
             self._ffmpeg = subprocess.Popen(
-                [exe, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
-                 "-r", f"{fps}", "-i", "-", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-pix_fmt", "yuv420p",
-                 "-c:v", "libx264", str(self._tmp)], stdin=subprocess.PIPE)
+                [
+                    exe,
+                    "-y",
+                    "-loglevel",
+                    "error",
+                    "-f",
+                    "rawvideo",
+                    "-pix_fmt",
+                    "rgb24",
+                    "-s",
+                    f"{w}x{h}",
+                    "-r",
+                    f"{fps}",
+                    "-i",
+                    "-",
+                    "-vf",
+                    "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+                    "-pix_fmt",
+                    "yuv420p",
+                    "-c:v",
+                    "libx264",
+                    str(self._tmp),
+                ],
+                stdin=subprocess.PIPE,
+            )
 
     def add(self, rgb: NDArray[np.uint8]) -> None:
         if self._ffmpeg is not None:
@@ -212,8 +257,9 @@ class _Frames:
             return
         tmp = self.path.with_name(self.path.stem + ".partial.gif")
         duration = max(int(round(1000.0 / self.fps)), 20)
-        self.images[0].save(tmp, save_all=True, append_images=self.images[1:], duration=duration, loop=0,
-                            optimize=False, disposal=1)
+        self.images[0].save(
+            tmp, save_all=True, append_images=self.images[1:], duration=duration, loop=0, optimize=False, disposal=1
+        )
         tmp.replace(self.path)
 
     def abort(self) -> None:
@@ -223,9 +269,16 @@ class _Frames:
             self._tmp.unlink(missing_ok=True)
 
 
-def render_replay(inputs: ReplayInputs, out: str | Path, fps: float = 10.0, stride: int = 1,
-                  max_frames: int | None = None, start: int = 0, stop: int | None = None,
-                  width_px: int = 960) -> ReplayResult:
+def render_replay(
+    inputs: ReplayInputs,
+    out: str | Path,
+    fps: float = 10.0,
+    stride: int = 1,
+    max_frames: int | None = None,
+    start: int = 0,
+    stop: int | None = None,
+    width_px: int = 960,
+) -> ReplayResult:
     """Draw the replay into ``out`` (``.gif`` or ``.mp4``); one animation frame per selected frame.
 
     Each frame shows the particles of that frame (when recorded), the ground truth and the estimate so
@@ -261,15 +314,26 @@ def render_replay(inputs: ReplayInputs, out: str | Path, fps: float = 10.0, stri
     cloud = ax.scatter([], [], s=3, c=_PARTICLES, alpha=0.35, linewidths=0, label="particles")
     (gt_line,) = ax.plot([], [], color=_GT, lw=2.0, label="ground truth")
     (est_line,) = ax.plot([], [], color=_EST, lw=1.6, label="estimate")
-    gt_arrow = ax.quiver([0.0], [0.0], [1.0], [0.0], color=_GT, angles="xy", scale_units="xy", scale=1.0 / arrow,
-                         width=0.008, zorder=4)
-    est_arrow = ax.quiver([0.0], [0.0], [1.0], [0.0], color=_EST, angles="xy", scale_units="xy", scale=1.0 / arrow,
-                          width=0.008, zorder=5)
+    gt_arrow = ax.quiver(
+        [0.0], [0.0], [1.0], [0.0], color=_GT, angles="xy", scale_units="xy", scale=1.0 / arrow, width=0.008, zorder=4
+    )
+    est_arrow = ax.quiver(
+        [0.0], [0.0], [1.0], [0.0], color=_EST, angles="xy", scale_units="xy", scale=1.0 / arrow, width=0.008, zorder=5
+    )
     ax.legend(loc="upper right", fontsize=8, markerscale=3)
-    status = text_ax.text(0.0, 1.0, "", va="top", ha="left", family="monospace", fontsize=10,
-                          transform=text_ax.transAxes)
-    description = text_ax.text(0.0, 1.0, "", va="top", ha="left", family="monospace", fontsize=9,
-                               transform=offset_copy(text_ax.transAxes, fig, y=-52, units="points"))
+    status = text_ax.text(
+        0.0, 1.0, "", va="top", ha="left", family="monospace", fontsize=10, transform=text_ax.transAxes
+    )
+    description = text_ax.text(
+        0.0,
+        1.0,
+        "",
+        va="top",
+        ha="left",
+        family="monospace",
+        fontsize=9,
+        transform=offset_copy(text_ax.transAxes, fig, y=-52, units="points"),
+    )
     last_text = last_scene_texts(inputs.scene_texts)
     error = np.hypot(*(inputs.estimate[:, :2] - inputs.gt[:, :2]).T)
     moving = [cloud, gt_line, est_line, gt_arrow, est_arrow]

@@ -42,7 +42,9 @@ class Msgs:
         self.ros1 = ros1
         self.store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
         if "tf2_msgs/msg/TFMessage" not in self.store.types:
-            self.store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+            self.store.register(
+                get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+            )
         self.T = self.store.types
 
     def header(self, t: float, frame: str = "base_link"):
@@ -63,28 +65,43 @@ class Msgs:
         pose = self.T["geometry_msgs/msg/PoseWithCovariance"](pose=self.pose(*true_pose(t)), covariance=cov)
         zero = self.T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
         twist = self.T["geometry_msgs/msg/TwistWithCovariance"](
-            twist=self.T["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=cov)
-        return self.T["nav_msgs/msg/Odometry"](header=self.header(t, "odom"), child_frame_id="base_link", pose=pose, twist=twist)
+            twist=self.T["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=cov
+        )
+        return self.T["nav_msgs/msg/Odometry"](
+            header=self.header(t, "odom"), child_frame_id="base_link", pose=pose, twist=twist
+        )
 
     def transform(self, t, parent, child, x, y, yaw):
         q = yaw_to_quaternion(yaw)
         tr = self.T["geometry_msgs/msg/Transform"](
             translation=self.T["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
-            rotation=self.T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
-        return self.T["geometry_msgs/msg/TransformStamped"](header=self.header(t, parent), child_frame_id=child, transform=tr)
+            rotation=self.T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+        )
+        return self.T["geometry_msgs/msg/TransformStamped"](
+            header=self.header(t, parent), child_frame_id=child, transform=tr
+        )
 
     def tf(self, transforms):
         return self.T["tf2_msgs/msg/TFMessage"](transforms=transforms)
 
     def scan(self, t, ranges):
         return self.T["sensor_msgs/msg/LaserScan"](
-            header=self.header(t, "laser"), angle_min=-1.0, angle_max=1.0, angle_increment=0.5, time_increment=0.0,
-            scan_time=0.1, range_min=0.1, range_max=10.0, ranges=np.asarray(ranges, dtype=np.float32),
-            intensities=np.zeros(0, dtype=np.float32))
+            header=self.header(t, "laser"),
+            angle_min=-1.0,
+            angle_max=1.0,
+            angle_increment=0.5,
+            time_increment=0.0,
+            scan_time=0.1,
+            range_min=0.1,
+            range_max=10.0,
+            ranges=np.asarray(ranges, dtype=np.float32),
+            intensities=np.zeros(0, dtype=np.float32),
+        )
 
     def compressed(self, t, data: bytes, fmt="jpeg"):
-        return self.T["sensor_msgs/msg/CompressedImage"](header=self.header(t, "camera"), format=fmt,
-                                                          data=np.frombuffer(data, dtype=np.uint8))
+        return self.T["sensor_msgs/msg/CompressedImage"](
+            header=self.header(t, "camera"), format=fmt, data=np.frombuffer(data, dtype=np.uint8)
+        )
 
     def image(self, t, array: np.ndarray, encoding: str, step_pad: int = 0, bigendian: bool = False):
         arr = np.ascontiguousarray(array)
@@ -93,31 +110,53 @@ class Msgs:
             row = np.ascontiguousarray(arr.astype(arr.dtype.newbyteorder(">"))).reshape(arr.shape[0], -1).view(np.uint8)
         if step_pad:
             row = np.hstack([row, np.zeros((row.shape[0], step_pad), np.uint8)])
-        return self.T["sensor_msgs/msg/Image"](header=self.header(t, "camera"), height=arr.shape[0], width=arr.shape[1],
-                                                encoding=encoding, is_bigendian=int(bigendian), step=row.shape[1],
-                                                data=row.reshape(-1).copy())
+        return self.T["sensor_msgs/msg/Image"](
+            header=self.header(t, "camera"),
+            height=arr.shape[0],
+            width=arr.shape[1],
+            encoding=encoding,
+            is_bigendian=int(bigendian),
+            step=row.shape[1],
+            data=row.reshape(-1).copy(),
+        )
 
     def camera_info(self, t):
         k = np.array([FX, 0.0, CX, 0.0, FY, CY, 0.0, 0.0, 1.0])
         roi = self.T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
         names = ("D", "K", "R", "P") if self.ros1 else ("d", "k", "r", "p")
         values = dict(zip(names, (np.zeros(5), k, np.eye(3).reshape(-1), np.zeros(12))))
-        return self.T["sensor_msgs/msg/CameraInfo"](header=self.header(t, "camera"), height=HEIGHT, width=WIDTH,
-                                                     distortion_model="plumb_bob", binning_x=0, binning_y=0, roi=roi,
-                                                     **values)
+        return self.T["sensor_msgs/msg/CameraInfo"](
+            header=self.header(t, "camera"),
+            height=HEIGHT,
+            width=WIDTH,
+            distortion_model="plumb_bob",
+            binning_x=0,
+            binning_y=0,
+            roi=roi,
+            **values,
+        )
 
     def cloud(self, t, points: np.ndarray):
         F = self.T["sensor_msgs/msg/PointField"]
         fields = [F(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate("xyz")]
         fields.append(F(name="intensity", offset=12, datatype=7, count=1))
         data = np.column_stack([points, np.ones(len(points))]).astype("<f4").tobytes()
-        return self.T["sensor_msgs/msg/PointCloud2"](header=self.header(t, "velodyne"), height=1, width=len(points),
-                                                      fields=fields, is_bigendian=False, point_step=16,
-                                                      row_step=16 * len(points), data=np.frombuffer(data, np.uint8),
-                                                      is_dense=True)
+        return self.T["sensor_msgs/msg/PointCloud2"](
+            header=self.header(t, "velodyne"),
+            height=1,
+            width=len(points),
+            fields=fields,
+            is_bigendian=False,
+            point_step=16,
+            row_step=16 * len(points),
+            data=np.frombuffer(data, np.uint8),
+            is_dense=True,
+        )
 
 
-def write_bag(path: Path, msgs: Msgs, items: list[tuple[str, str, float, object]], storage=StoragePlugin.SQLITE3) -> Path:
+def write_bag(
+    path: Path, msgs: Msgs, items: list[tuple[str, str, float, object]], storage=StoragePlugin.SQLITE3
+) -> Path:
     """Write ``(topic, msgtype, t, message)`` items (bag time = t)."""
     writer = Writer1(path) if msgs.ros1 else Writer2(path, version=9, storage_plugin=storage)
     with writer:
@@ -125,7 +164,9 @@ def write_bag(path: Path, msgs: Msgs, items: list[tuple[str, str, float, object]
         for topic, msgtype, t, message in sorted(items, key=lambda item: item[2]):
             if topic not in connections:
                 connections[topic] = writer.add_connection(topic, msgtype, typestore=msgs.store)
-            raw = msgs.store.serialize_ros1(message, msgtype) if msgs.ros1 else msgs.store.serialize_cdr(message, msgtype)
+            raw = (
+                msgs.store.serialize_ros1(message, msgtype) if msgs.ros1 else msgs.store.serialize_cdr(message, msgtype)
+            )
             writer.write(connections[topic], int(round(t * 1e9)), raw)
     return path
 
@@ -167,8 +208,9 @@ def camera_bag_items(m: Msgs, n: int = 10) -> list:
     return items
 
 
-CAMERA_TOPICS = BagTopics(image="/camera/image/compressed", depth="/camera/depth", camera_info="/camera/info",
-                          odom="/odom", scan="/scan")
+CAMERA_TOPICS = BagTopics(
+    image="/camera/image/compressed", depth="/camera/depth", camera_info="/camera/info", odom="/odom", scan="/scan"
+)
 
 
 def check_camera_dataset(root: Path, n: int, seq_name: str) -> None:
@@ -197,9 +239,11 @@ def check_camera_dataset(root: Path, n: int, seq_name: str) -> None:
         assert r[0] == pytest.approx(1.0 + 0.5 * i) and r[1] is None and r[2] == pytest.approx(2.5) and r[3] is None
         assert r[4] is None  # 12 m > range_max 10 m
         assert (f.scan.angle_min, f.scan.angle_increment, f.scan.range_min, f.scan.range_max) == pytest.approx(
-            (-1.0, 0.5, 0.1, 10.0))
+            (-1.0, 0.5, 0.1, 10.0)
+        )
         # the scan is 20 ms older than the image: the robot's motion since then places the sensor
-        np.testing.assert_allclose(f.scan.mount, se2_relative(np.array(true_pose(t)), np.array(true_pose(t - 0.02))),
-                                   atol=1e-6)
+        np.testing.assert_allclose(
+            f.scan.mount, se2_relative(np.array(true_pose(t)), np.array(true_pose(t - 0.02))), atol=1e-6
+        )
     source = ds.info.source
     assert source["format"] == "rosbag" and source["sequences"][seq_name]["topics"]["odom"] == "/odom"

@@ -30,7 +30,8 @@ def test_image_decoders_handle_padding_byte_order_and_grey():
 
 def test_point_cloud_slice_without_points_in_band():
     m = Msgs(ros1=False)
-    scan = pointcloud_to_scan(m.cloud(0.0, np.array([[1.0, 0.0, 1.0], [np.nan, 0.0, 0.0], [0.1, 0.0, 0.0]])),
-                              CloudSlice(beams=4))
+    scan = pointcloud_to_scan(
+        m.cloud(0.0, np.array([[1.0, 0.0, 1.0], [np.nan, 0.0, 0.0], [0.1, 0.0, 0.0]])), CloudSlice(beams=4)
+    )
     assert scan["ranges"] == [None, None, None, None]
     assert scan["angle_min"] == pytest.approx(-3 * math.pi / 4)

@@ -86,8 +86,12 @@ def test_no_topic_flags_detects_everything_and_reads_extrinsics(tmp_path):
     m = Msgs(ros1=True)
     bag = write_bag(tmp_path / "tb.bag", m, turtlebot_items(m))
     summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds")
-    assert summary.topics == {"image": "/camera/image_raw/compressed", "camera_info": "/camera/camera_info",
-                              "odom": "/odom", "scan": "/scan"}
+    assert summary.topics == {
+        "image": "/camera/image_raw/compressed",
+        "camera_info": "/camera/camera_info",
+        "odom": "/odom",
+        "scan": "/scan",
+    }
     assert set(summary.detected) == set(summary.topics)
     assert summary.kind == "mapping" and "no mapping sequence yet" in summary.kind_reason
     # 10 Hz camera, 5 Hz lidar: each image takes the nearest scan within half the lidar's 0.2 s period
@@ -98,10 +102,12 @@ def test_no_topic_flags_detects_everything_and_reads_extrinsics(tmp_path):
     ext = ds.info.extrinsics
     assert ext.base_frame == "base_link"
     assert (ext.laser.x, ext.laser.y, ext.laser.z, ext.laser.yaw, ext.laser.frame) == pytest.approx(
-        (LIDAR_X, 0.0, 0.0, 0.0, "laser"))
+        (LIDAR_X, 0.0, 0.0, 0.0, "laser")
+    )
     cam = ext.camera
-    assert (cam.x, cam.y, cam.z, cam.yaw, cam.roll, cam.pitch) == pytest.approx((0.05, 0.0, 0.3, 0.1, 0.0, 0.0),
-                                                                                 abs=1e-6)
+    assert (cam.x, cam.y, cam.z, cam.yaw, cam.roll, cam.pitch) == pytest.approx(
+        (0.05, 0.0, 0.3, 0.1, 0.0, 0.0), abs=1e-6
+    )
     assert cam.frame == "camera_optical_frame"
     raw = yaml.safe_load((tmp_path / "ds" / "dataset.yaml").read_text())
     assert raw["extrinsics"]["laser"]["x"] == pytest.approx(LIDAR_X)
@@ -122,8 +128,9 @@ def test_fixed_tolerance_drops_what_rate_aware_pairing_keeps(tmp_path):
     m = Msgs(ros1=False)
     bag = write_bag(tmp_path / "rates", m, turtlebot_items(m, scan_jitter=0.01, seed=2))
     rate_aware = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "a")
-    fixed = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "b",
-                       options=BagImportOptions(sync_tolerance_s=0.05, every=2))
+    fixed = import_bag(
+        [bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "b", options=BagImportOptions(sync_tolerance_s=0.05, every=2)
+    )
     assert rate_aware.written == 30 and not rate_aware.dropped
     assert fixed.dropped["no scan within 0.050 s"] >= 10
     assert fixed.written + sum(fixed.dropped.values()) == fixed.candidates == 30
@@ -175,8 +182,9 @@ def test_camera_clock_skew_is_warned_and_corrected(tmp_path, caplog):
     assert len(skewed.clock) == 1 and f"'{topic}' header stamps are 0.29 s later" in skewed.clock[0]
     assert f"--time-offset {topic}=-0.29" in skewed.clock[0]
     assert "clock" in caplog.text
-    fixed = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "b",
-                       options=BagImportOptions(time_offsets={topic: -0.3}))
+    fixed = import_bag(
+        [bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "b", options=BagImportOptions(time_offsets={topic: -0.3})
+    )
     assert fixed.clock == [f"clock: '{topic}' stamps shifted by -0.300 s (--time-offset)"]
     frames = Dataset.open(tmp_path / "b").mapping_sequences()[0].load()
     assert frames[0].t == pytest.approx(T0, abs=1e-6)
@@ -190,8 +198,11 @@ def test_ambiguous_topics_list_the_candidates_and_camera_size_is_checked(tmp_pat
     items += [("/scan2", "sensor_msgs/msg/LaserScan", T0 + 0.1 * i, scan_msg(m, T0 + 0.1 * i)) for i in range(3)]
     bag = write_bag(tmp_path / "two.bag", m, items)
     map_yaml = tiny_map(tmp_path / "map.yaml")
-    with pytest.raises(ImportDataError, match=r"several topics could be the laser scan: /scan, /scan2; choose one "
-                                              r"with --scan-topic"):
+    with pytest.raises(
+        ImportDataError,
+        match=r"several topics could be the laser scan: /scan, /scan2; choose one "
+        r"with --scan-topic",
+    ):
         import_bag([bag], map_yaml, tmp_path / "a")
     assert import_bag([bag], map_yaml, tmp_path / "b", BagTopics(scan="/scan2")).topics["scan"] == "/scan2"
     wrong = [item for item in turtlebot_items(m, seconds=1.0) if item[0] != "/camera/camera_info"]
@@ -200,8 +211,11 @@ def test_ambiguous_topics_list_the_candidates_and_camera_size_is_checked(tmp_pat
         info.width, info.height = 2 * WIDTH, 2 * HEIGHT
         wrong.append(("/camera/camera_info", "sensor_msgs/msg/CameraInfo", T0 + 0.1 * i, info))
     bag = write_bag(tmp_path / "size.bag", m, wrong)
-    with pytest.raises(ImportDataError, match=rf"10 images on '/camera/image_raw/compressed' are {WIDTH}x{HEIGHT}, "
-                                              rf"but camera info '/camera/camera_info' says {2 * WIDTH}x{2 * HEIGHT}"):
+    with pytest.raises(
+        ImportDataError,
+        match=rf"10 images on '/camera/image_raw/compressed' are {WIDTH}x{HEIGHT}, "
+        rf"but camera info '/camera/camera_info' says {2 * WIDTH}x{2 * HEIGHT}",
+    ):
         import_bag([bag], map_yaml, tmp_path / "c")
     assert not (tmp_path / "c" / "dataset.yaml").exists()
 
@@ -218,10 +232,22 @@ def test_ground_truth_from_a_pose_topic_and_from_tf(tmp_path):
         t = T0 - 0.05 + 0.1 * k
         x, y, yaw = in_map(t)
         header = m.header(t, "map")
-        items.append(("/ground_truth", "geometry_msgs/msg/PoseStamped", t,
-                      m.T["geometry_msgs/msg/PoseStamped"](header=header, pose=m.pose(x, y, yaw))))
-        items.append(("/tf", "tf2_msgs/msg/TFMessage", t, m.tf([
-            m.transform(t, "map", "odom", *offset), m.transform(t, "odom", "base_link", *true_pose(t))])))
+        items.append(
+            (
+                "/ground_truth",
+                "geometry_msgs/msg/PoseStamped",
+                t,
+                m.T["geometry_msgs/msg/PoseStamped"](header=header, pose=m.pose(x, y, yaw)),
+            )
+        )
+        items.append(
+            (
+                "/tf",
+                "tf2_msgs/msg/TFMessage",
+                t,
+                m.tf([m.transform(t, "map", "odom", *offset), m.transform(t, "odom", "base_link", *true_pose(t))]),
+            )
+        )
     bag = write_bag(tmp_path / "gt", m, items)
     map_yaml = tiny_map(tmp_path / "map.yaml")
     by_topic = import_bag([bag], map_yaml, tmp_path / "a", BagTopics(gt="/ground_truth"))
@@ -235,15 +261,21 @@ def test_ground_truth_from_a_pose_topic_and_from_tf(tmp_path):
     with pytest.raises(ImportDataError, match="tf has no chain from 'world' to 'base_link'"):
         import_bag([bag], map_yaml, tmp_path / "c", options=BagImportOptions(gt_frames=("world", "base_link")))
     with pytest.raises(ImportDataError, match="one ground-truth source"):
-        import_bag([bag], map_yaml, tmp_path / "d", BagTopics(gt="/ground_truth"),
-                   BagImportOptions(gt_frames=("map", "base_link")))
+        import_bag(
+            [bag],
+            map_yaml,
+            tmp_path / "d",
+            BagTopics(gt="/ground_truth"),
+            BagImportOptions(gt_frames=("map", "base_link")),
+        )
 
 
 def test_depth_only_robot_gets_a_scan_from_depth_in_an_mcap_bag_with_zstd_chunks(tmp_path):
     """No LaserScan: the depth camera (0.05 m ahead, 0.3 m up, looking at a wall 2 m ahead) makes the scan."""
     m = Msgs(ros1=False)
-    items = [item for item in turtlebot_items(m, seconds=1.0)
-             if item[0] in ("/odom", "/tf_static", "/camera/camera_info")]
+    items = [
+        item for item in turtlebot_items(m, seconds=1.0) if item[0] in ("/odom", "/tf_static", "/camera/camera_info")
+    ]
     for i in range(10):
         t = T0 + 0.1 * i
         depth = np.full((HEIGHT, WIDTH), 2000, dtype=np.uint16)
@@ -261,8 +293,7 @@ def test_depth_only_robot_gets_a_scan_from_depth_in_an_mcap_bag_with_zstd_chunks
             writer.write(connections[topic], int(round(t * 1e9)), m.store.serialize_cdr(message, msgtype))
     assert b"zstd" in next(path.glob("*.mcap")).read_bytes()
     summary = import_bag([path], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds")
-    assert summary.topics == {"depth": "/camera/depth/image_raw", "camera_info": "/camera/camera_info",
-                              "odom": "/odom"}
+    assert summary.topics == {"depth": "/camera/depth/image_raw", "camera_info": "/camera/camera_info", "odom": "/odom"}
     assert summary.reference == "depth" and summary.written == 10
     ds = Dataset.open(tmp_path / "ds")
     assert validate_dataset(tmp_path / "ds").ok
@@ -285,8 +316,9 @@ def test_cli_import_bag_appends_with_flags(tmp_path, capsys):
     bag = write_bag(tmp_path / "tb.bag", m, turtlebot_items(m, seconds=1.0))
     map_yaml = str(tiny_map(tmp_path / "map.yaml"))
     out = str(tmp_path / "ds")
-    assert main(["import-bag", str(bag), "--map", map_yaml, "--out", out, "--domain", "grocery",
-                 "--max-range", "4"]) == 0
+    assert (
+        main(["import-bag", str(bag), "--map", map_yaml, "--out", out, "--domain", "grocery", "--max-range", "4"]) == 0
+    )
     text = capsys.readouterr().out
     assert "10 of 10 image frames written to mapping sequence 'tb'" in text and "(detected)" in text
     assert main(["import-bag", str(bag), "--out", out, "--sequence", "again", "--time-offset", "/scan=0.01"]) == 0
@@ -318,8 +350,13 @@ def test_upside_down_lidar_is_mirrored_and_a_failed_import_leaves_nothing(tmp_pa
         assert f.scan.angle_min == pytest.approx(-1.0) and f.scan.ranges == pytest.approx([5.0, 4.0, 3.0, 2.0, 1.0])
         assert f.scan.mount == pytest.approx([LIDAR_X, 0.0, 0.0], abs=1e-9)
     with pytest.raises(ImportDataError, match="no frame could be synchronized"):
-        import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "new", BagTopics(scan="/scan"),
-                   BagImportOptions(sync_tolerance_s=0.0, time_offsets={"/scan": 0.05}))
+        import_bag(
+            [bag],
+            tiny_map(tmp_path / "map.yaml"),
+            tmp_path / "new",
+            BagTopics(scan="/scan"),
+            BagImportOptions(sync_tolerance_s=0.0, time_offsets={"/scan": 0.05}),
+        )
     assert not (tmp_path / "new").exists()
 
 
@@ -328,8 +365,13 @@ def test_appending_to_a_dataset_from_another_tool_keeps_its_provenance(tmp_path)
 
     m = Msgs(ros1=True)
     camera = {"hfov_deg": 56.0, "width": WIDTH, "height": HEIGHT, "fx": FX, "fy": FY, "cx": CX, "cy": CY}
-    occupancy = Dataset.open(import_bag([write_bag(tmp_path / "x.bag", m, turtlebot_items(m, seconds=0.5))],
-                                        tiny_map(tmp_path / "map.yaml"), tmp_path / "scratch").dataset.root).map
+    occupancy = Dataset.open(
+        import_bag(
+            [write_bag(tmp_path / "x.bag", m, turtlebot_items(m, seconds=0.5))],
+            tiny_map(tmp_path / "map.yaml"),
+            tmp_path / "scratch",
+        ).dataset.root
+    ).map
     writer = DatasetWriter(tmp_path / "ds", "hand", "lab", camera, occupancy, extra={"source": "recorded by hand"})
     writer.write_sequence("walk", [{"t": 0.0, "odom": [0, 0, 0], "gt": [1, 1, 0]}], kind="mapping")
     writer.close()
@@ -341,6 +383,7 @@ def test_appending_to_a_dataset_from_another_tool_keeps_its_provenance(tmp_path)
 
 
 # ------------------------------------------------------------------ round trips of every field, bad input
+
 
 def test_ros1_bag_round_trip_every_field(tmp_path):
     m = Msgs(ros1=True)
@@ -362,8 +405,14 @@ def test_ros2_bag_round_trip_every_field(tmp_path, storage):
 
 def test_ros2_tf_chain_raw_images_float_depth_point_cloud_and_gt(tmp_path):
     m = Msgs(ros1=False)
-    items = [("/tf_static", "tf2_msgs/msg/TFMessage", T0 - 1.0,
-              m.tf([m.transform(T0 - 1.0, "base_footprint", "base_link", 0.2, 0.0, math.pi / 2)]))]
+    items = [
+        (
+            "/tf_static",
+            "tf2_msgs/msg/TFMessage",
+            T0 - 1.0,
+            m.tf([m.transform(T0 - 1.0, "base_footprint", "base_link", 0.2, 0.0, math.pi / 2)]),
+        )
+    ]
     for k in range(40):
         t = T0 - 0.1 + 0.05 * k
         x, y, yaw = true_pose(t)
@@ -382,11 +431,23 @@ def test_ros2_tf_chain_raw_images_float_depth_point_cloud_and_gt(tmp_path):
     bag = write_bag(tmp_path / "tfbag", m, items)
     gt_t = T0 + np.arange(0.0, 0.95, 0.1)
     write_tum(tmp_path / "gt.tum", gt_t, np.column_stack([gt_t - T0, np.zeros(len(gt_t)), np.full(len(gt_t), 0.5)]))
-    topics = BagTopics(image="/image_raw", depth="/depth", camera_info="/info", odom="/tf", pointcloud="/points",
-                       odom_frame="odom", base_frame="base_link")
-    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", topics,
-                         BagImportOptions(cloud=CloudSlice(z_band_m=0.1, beams=8), kind="mapping"),
-                         gt_tum=tmp_path / "gt.tum")
+    topics = BagTopics(
+        image="/image_raw",
+        depth="/depth",
+        camera_info="/info",
+        odom="/tf",
+        pointcloud="/points",
+        odom_frame="odom",
+        base_frame="base_link",
+    )
+    summary = import_bag(
+        [bag],
+        tiny_map(tmp_path / "map.yaml"),
+        tmp_path / "ds",
+        topics,
+        BagImportOptions(cloud=CloudSlice(z_band_m=0.1, beams=8), kind="mapping"),
+        gt_tum=tmp_path / "gt.tum",
+    )
     assert summary.written == 5
     assert summary.without_gt == 1 and not summary.dropped
     assert "ground truth from the TUM file: 4 frames, 1 outside it (written without gt)" in summary.lines()
@@ -422,8 +483,13 @@ def test_laser_only_bag_uses_scans_as_reference_and_every_n(tmp_path):
     m = Msgs(ros1=True)
     items = [item for item in camera_bag_items(m) if item[0] in ("/odom", "/scan")]
     bag = write_bag(tmp_path / "laser.bag", m, items)
-    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds",
-                         BagTopics(odom="/odom", scan="/scan"), BagImportOptions(every=3, sequence="walk"))
+    summary = import_bag(
+        [bag],
+        tiny_map(tmp_path / "map.yaml"),
+        tmp_path / "ds",
+        BagTopics(odom="/odom", scan="/scan"),
+        BagImportOptions(every=3, sequence="walk"),
+    )
     assert summary.reference == "scan" and summary.written == 4
     frames = Dataset.open(tmp_path / "ds").sequence("walk").load()
     assert [f.t for f in frames] == pytest.approx([T0 - 0.02 + 0.6 * k for k in range(4)], abs=1e-6)
@@ -435,8 +501,9 @@ def test_unsynchronized_frames_and_gaps_are_dropped_and_warned(tmp_path, caplog)
     items = [item for item in camera_bag_items(m) if not (item[0] == "/scan" and abs(item[2] - (T0 + 0.38)) < 1e-6)]
     items = [item for item in items if not (item[0] == "/odom" and T0 + 0.9 < item[2] < T0 + 1.5)]
     bag = write_bag(tmp_path / "gappy.bag", m, items)
-    summary = import_bag([bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", CAMERA_TOPICS,
-                         BagImportOptions(max_gap_s=0.5))
+    summary = import_bag(
+        [bag], tiny_map(tmp_path / "map.yaml"), tmp_path / "ds", CAMERA_TOPICS, BagImportOptions(max_gap_s=0.5)
+    )
     assert summary.dropped["no scan within 0.100 s"] == 1  # half the 5 Hz period
     assert summary.dropped["no odometry at that time"] == 3  # t0 + 1.0, 1.2, 1.4 fall in the gap
     assert summary.written == 6
@@ -448,14 +515,21 @@ def test_missing_topics_wrong_types_and_bad_bags_are_clear_errors(tmp_path):
     m = Msgs(ros1=True)
     bag = write_bag(tmp_path / "run.bag", m, camera_bag_items(m, n=2))
     map_yaml = tiny_map(tmp_path / "map.yaml")
-    with pytest.raises(ImportDataError, match=r"run.bag: topic '/nope' .* not in the bag; it has: /camera/depth "
-                                              r"\(sensor_msgs/msg/Image, 2 msgs\)"):
+    with pytest.raises(
+        ImportDataError,
+        match=r"run.bag: topic '/nope' .* not in the bag; it has: /camera/depth "
+        r"\(sensor_msgs/msg/Image, 2 msgs\)",
+    ):
         import_bag([bag], map_yaml, tmp_path / "a", BagTopics(odom="/nope", scan="/scan"))
     with pytest.raises(ImportDataError, match="'/scan' has type sensor_msgs/LaserScan, but image needs"):
         import_bag([bag], map_yaml, tmp_path / "b", BagTopics(odom="/odom", image="/scan", camera_info="/camera/info"))
     with pytest.raises(ImportDataError, match="camera-info-topic"):
-        import_bag([bag], map_yaml, tmp_path / "c", BagTopics(odom="/odom", image="/camera/image/compressed",
-                                                              camera_info="none"))
+        import_bag(
+            [bag],
+            map_yaml,
+            tmp_path / "c",
+            BagTopics(odom="/odom", image="/camera/image/compressed", camera_info="none"),
+        )
     no_odom = write_bag(tmp_path / "no_odom.bag", m, [i for i in camera_bag_items(m, n=2) if i[0] != "/odom"])
     with pytest.raises(ImportDataError, match="no_odom.bag: no odometry: the bag has no nav_msgs/Odometry topic"):
         import_bag([no_odom], map_yaml, tmp_path / "d")
@@ -492,10 +566,28 @@ def test_unsupported_encodings_name_the_bag_and_topic(tmp_path):
 def test_cli_import_bag(tmp_path, capsys):
     m = Msgs(ros1=True)
     bag = write_bag(tmp_path / "run.bag", m, camera_bag_items(m, n=4))
-    args = ["import-bag", str(bag), "--map", str(tiny_map(tmp_path / "map.yaml")), "--out", str(tmp_path / "ds"),
-            "--image-topic", "/camera/image/compressed", "--depth-topic", "/camera/depth",
-            "--camera-info-topic", "/camera/info", "--odom-topic", "/odom", "--scan-topic", "/scan",
-            "--sync-tolerance", "0.03", "--every", "2"]
+    args = [
+        "import-bag",
+        str(bag),
+        "--map",
+        str(tiny_map(tmp_path / "map.yaml")),
+        "--out",
+        str(tmp_path / "ds"),
+        "--image-topic",
+        "/camera/image/compressed",
+        "--depth-topic",
+        "/camera/depth",
+        "--camera-info-topic",
+        "/camera/info",
+        "--odom-topic",
+        "/odom",
+        "--scan-topic",
+        "/scan",
+        "--sync-tolerance",
+        "0.03",
+        "--every",
+        "2",
+    ]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "2 of 4 image frames written" in out and "fx 30.0" in out

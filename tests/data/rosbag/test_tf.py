@@ -17,8 +17,10 @@ def test_sibling_path_goes_up_then_down():
     tree = TfTree()
     tree.add("base_footprint", "base_link", planar(0.0, 0.0, 0.0, z=0.01))
     tree.add("/base_footprint", "base_scan", planar(-0.03, 0.0, math.pi / 2, z=0.17))
-    assert tree.path("base_link", "base_scan") == [("base_footprint", "base_link", False),
-                                                   ("base_footprint", "base_scan", True)]
+    assert tree.path("base_link", "base_scan") == [
+        ("base_footprint", "base_link", False),
+        ("base_footprint", "base_scan", True),
+    ]
     scan = tree.rest_transform("base_link", "base_scan")
     assert scan.planar() == pytest.approx((-0.03, 0.0, math.pi / 2))
     assert scan.translation[2] == pytest.approx(0.16)

@@ -113,15 +113,22 @@ class ScriptedServer:
         self.httpd.server_close()
 
 
-def gemini_body(text: str, finish_reason: str = "STOP", prompt_tokens: int = 1200,
-                output_tokens: int = 150, model_version: str = "gemini-3-flash-preview") -> dict[str, Any]:
+def gemini_body(
+    text: str,
+    finish_reason: str = "STOP",
+    prompt_tokens: int = 1200,
+    output_tokens: int = 150,
+    model_version: str = "gemini-3-flash-preview",
+) -> dict[str, Any]:
     """A generateContent response as the Gemini REST API returns it."""
     return {
-        "candidates": [{
-            "content": {"parts": [{"text": text}], "role": "model"},
-            "finishReason": finish_reason,
-            "index": 0,
-        }],
+        "candidates": [
+            {
+                "content": {"parts": [{"text": text}], "role": "model"},
+                "finishReason": finish_reason,
+                "index": 0,
+            }
+        ],
         "usageMetadata": {
             "promptTokenCount": prompt_tokens,
             "candidatesTokenCount": output_tokens,
@@ -136,21 +143,31 @@ def gemini_error(code: int, status: str, message: str) -> dict[str, Any]:
     return {"error": {"code": code, "message": message, "status": status}}
 
 
-def openai_body(text: str, finish_reason: str = "stop", model: str = "qwen2.5-vl",
-                prompt_tokens: int = 900, completion_tokens: int = 120) -> dict[str, Any]:
+def openai_body(
+    text: str,
+    finish_reason: str = "stop",
+    model: str = "qwen2.5-vl",
+    prompt_tokens: int = 900,
+    completion_tokens: int = 120,
+) -> dict[str, Any]:
     """A /v1/chat/completions response as OpenAI (and vLLM, Ollama, llama.cpp) return it."""
     return {
         "id": "chatcmpl-loopback",
         "object": "chat.completion",
         "created": 1700000000,
         "model": model,
-        "choices": [{
-            "index": 0,
-            "message": {"role": "assistant", "content": text},
-            "finish_reason": finish_reason,
-        }],
-        "usage": {"prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens,
-                  "total_tokens": prompt_tokens + completion_tokens},
+        "choices": [
+            {
+                "index": 0,
+                "message": {"role": "assistant", "content": text},
+                "finish_reason": finish_reason,
+            }
+        ],
+        "usage": {
+            "prompt_tokens": prompt_tokens,
+            "completion_tokens": completion_tokens,
+            "total_tokens": prompt_tokens + completion_tokens,
+        },
     }
 
 

@@ -73,9 +73,11 @@ def test_blocked_prompt_fails(gemini_key, png_bytes):
 
 
 def test_429_then_success_waits_for_retry_after(gemini_key, png_bytes):
-    script = [Reply(429, gemini_error(429, "RESOURCE_EXHAUSTED", "quota"), {"Retry-After": "7"}),
-              Reply(503, gemini_error(503, "UNAVAILABLE", "overloaded")),
-              Reply(200, gemini_body(LAB_ANSWER))]
+    script = [
+        Reply(429, gemini_error(429, "RESOURCE_EXHAUSTED", "quota"), {"Retry-After": "7"}),
+        Reply(503, gemini_error(503, "UNAVAILABLE", "overloaded")),
+        Reply(200, gemini_body(LAB_ANSWER)),
+    ]
     waits: list[float] = []
     with ScriptedServer(script) as server:
         backend = GeminiBackend(base_url=server.url, timeout_s=5)

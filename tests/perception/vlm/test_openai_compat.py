@@ -16,8 +16,10 @@ from vlmgloc.perception.vlm.openai_compat import LOCAL_SERVER_KEY, OpenAICompatB
 from vlmgloc.perception.vlm.prompts import response_schema
 from vlmgloc.perception.vlm.retry import Retrier, RetryPolicy
 
-GROCERY_ANSWER = ('{"products": [{"id": "C0", "product_name": "MDH Chana Masala", "brand": "MDH", '
-                  '"category": "Spices", "is_blurry": false}], "suitable_for_localization": true}')
+GROCERY_ANSWER = (
+    '{"products": [{"id": "C0", "product_name": "MDH Chana Masala", "brand": "MDH", '
+    '"category": "Spices", "is_blurry": false}], "suitable_for_localization": true}'
+)
 
 
 def backend(url: str, **kw) -> OpenAICompatBackend:
@@ -39,7 +41,7 @@ def test_success_sends_data_url_and_json_schema(openai_key, png_bytes):
     assert image["type"] == "image_url"
     prefix = "data:image/png;base64,"
     assert image["image_url"]["url"].startswith(prefix)
-    assert base64.b64decode(image["image_url"]["url"][len(prefix):]) == png_bytes
+    assert base64.b64decode(image["image_url"]["url"][len(prefix) :]) == png_bytes
     assert text == {"type": "text", "text": "describe"}
     assert body["response_format"]["type"] == "json_schema"
     assert body["response_format"]["json_schema"]["schema"] == strict_schema(response_schema("grocery"))
@@ -58,8 +60,11 @@ def test_lab_array_schema_is_wrapped_in_an_object_the_parser_reads():
 
 
 def test_schema_rejected_falls_back_to_plain_json_and_remembers(openai_key, png_bytes):
-    script = [Reply(400, openai_error("response_format 'json_schema' is not supported")),
-              Reply(200, openai_body("[]")), Reply(200, openai_body("[]"))]
+    script = [
+        Reply(400, openai_error("response_format 'json_schema' is not supported")),
+        Reply(200, openai_body("[]")),
+        Reply(200, openai_body("[]")),
+    ]
     with ScriptedServer(script) as server:
         b = backend(server.url)
         b.generate([png_bytes], "p", response_schema("lab"))
@@ -82,7 +87,9 @@ def test_other_bad_request_still_fails(openai_key, png_bytes):
 def test_fenced_and_truncated_answers(openai_key, png_bytes):
     fenced = "```json\n" + GROCERY_ANSWER + "\n```"
     cut = GROCERY_ANSWER[:-40]
-    with ScriptedServer([Reply(200, openai_body(fenced)), Reply(200, openai_body(cut, finish_reason="length"))]) as server:
+    with ScriptedServer(
+        [Reply(200, openai_body(fenced)), Reply(200, openai_body(cut, finish_reason="length"))]
+    ) as server:
         b = backend(server.url, structured=False)
         first = b.generate([png_bytes], "p", None)
         second = b.generate([png_bytes], "p", None)
@@ -104,9 +111,11 @@ def test_content_filter_and_refusal_fail(openai_key, png_bytes):
 
 
 def test_429_then_success_with_retry_after(openai_key, png_bytes):
-    script = [Reply(429, openai_error("Rate limit reached", "requests", "rate_limit_exceeded"), {"Retry-After": "4"}),
-              Reply(500, openai_error("server error", "server_error")),
-              Reply(200, openai_body("[]"))]
+    script = [
+        Reply(429, openai_error("Rate limit reached", "requests", "rate_limit_exceeded"), {"Retry-After": "4"}),
+        Reply(500, openai_error("server error", "server_error")),
+        Reply(200, openai_body("[]")),
+    ]
     waits: list[float] = []
     with ScriptedServer(script) as server:
         b = backend(server.url)
@@ -118,7 +127,9 @@ def test_429_then_success_with_retry_after(openai_key, png_bytes):
 
 
 def test_insufficient_quota_is_fatal_not_retried(openai_key, png_bytes):
-    with ScriptedServer([Reply(429, openai_error("You exceeded your quota", "insufficient_quota", "insufficient_quota"))]) as server:
+    with ScriptedServer(
+        [Reply(429, openai_error("You exceeded your quota", "insufficient_quota", "insufficient_quota"))]
+    ) as server:
         with pytest.raises(PermanentVlmError) as caught:
             backend(server.url).generate([png_bytes], "p", None)
     assert caught.value.fatal and caught.value.reason == "quota"
@@ -144,7 +155,9 @@ def test_local_server_needs_no_key(monkeypatch, png_bytes):
 
 def test_key_never_leaks_from_errors_or_logs(openai_key, png_bytes, caplog):
     caplog.set_level(logging.DEBUG)
-    with ScriptedServer([Reply(401, openai_error(f"Incorrect API key provided: {openai_key}", code="invalid_api_key"))]) as server:
+    with ScriptedServer(
+        [Reply(401, openai_error(f"Incorrect API key provided: {openai_key}", code="invalid_api_key"))]
+    ) as server:
         with pytest.raises(PermanentVlmError) as caught:
             backend(server.url).generate([png_bytes], "p", None)
     assert caught.value.fatal and caught.value.reason == "auth"

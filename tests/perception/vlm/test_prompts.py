@@ -17,7 +17,7 @@ def test_prompts_match_the_paper_verbatim():
     if not PAPER.is_file():
         pytest.skip(f"paper not found at {PAPER}")
     tex = PAPER.read_text(encoding="utf-8")
-    section = tex[tex.index(r"\label{app:gemini_prompts}"):]
+    section = tex[tex.index(r"\label{app:gemini_prompts}") :]
     lab, grocery = re.findall(r"\\begin\{verbatim\}\n(.*?)\\end\{verbatim\}", section, re.S)
     assert default_prompt("lab") == lab
     assert default_prompt("grocery") == grocery

@@ -59,8 +59,14 @@ class RawServer:
                     return
                 request += chunk
             head, _, body = request.partition(b"\r\n\r\n")
-            length = next((int(line.split(b":")[1]) for line in head.split(b"\r\n")
-                           if line.lower().startswith(b"content-length")), 0)
+            length = next(
+                (
+                    int(line.split(b":")[1])
+                    for line in head.split(b"\r\n")
+                    if line.lower().startswith(b"content-length")
+                ),
+                0,
+            )
             while len(body) < length:
                 body += conn.recv(65536)
             self.behaviour(conn)
@@ -85,6 +91,7 @@ class RawServer:
 
 def trickle(data: bytes, every_s: float, stop_after_s: float = 60.0) -> Callable[[socket.socket], None]:
     """Send ``data`` one byte at a time (a slow-loris server)."""
+
     def behaviour(conn: socket.socket) -> None:
         end = time.monotonic() + stop_after_s
         for byte in data:
@@ -92,6 +99,7 @@ def trickle(data: bytes, every_s: float, stop_after_s: float = 60.0) -> Callable
                 return
             conn.sendall(bytes([byte]))
             time.sleep(every_s)
+
     return behaviour
 
 
@@ -123,7 +131,7 @@ def warm_up(kind: str, png_bytes: bytes) -> None:
 
 
 SLOW_HEADERS = b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 2\r\n\r\n[]"
-SLOW_BODY = (b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 600\r\n\r\n" + b" " * 600)
+SLOW_BODY = b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 600\r\n\r\n" + b" " * 600
 
 
 @pytest.mark.parametrize("kind", ["openai", "gemini"])
@@ -168,8 +176,11 @@ def test_retry_after_beyond_the_budget_fails_at_once_instead_of_sleeping(png_byt
     assert not answer.ok and answer.failure == "transient" and "99999 s" in answer.message
     assert hits == 1 and waits == []
     with ScriptedServer([Reply(429, script[0].body, {"Retry-After": "2"}), Reply(200, openai_body("[]"))]) as server:
-        client = VlmClient(make("openai", server.url, 3.0), None,
-                           Retrier(RetryPolicy(max_attempts=5, max_retry_after_s=3.0), sleep=waits.append))
+        client = VlmClient(
+            make("openai", server.url, 3.0),
+            None,
+            Retrier(RetryPolicy(max_attempts=5, max_retry_after_s=3.0), sleep=waits.append),
+        )
         assert client.ask([png_bytes], "p").ok and waits == [2.0]
 
 
@@ -217,8 +228,9 @@ def test_a_provider_key_never_goes_to_a_custom_server(kind, png_bytes, openai_ke
 
 
 @pytest.mark.parametrize("kind", ["openai", "gemini"])
-def test_a_named_key_variable_is_sent_and_an_echoed_key_is_never_stored(kind, png_bytes, tmp_path, monkeypatch,
-                                                                         openai_key, gemini_key):
+def test_a_named_key_variable_is_sent_and_an_echoed_key_is_never_stored(
+    kind, png_bytes, tmp_path, monkeypatch, openai_key, gemini_key
+):
     secret = "sk-custom-server-secret-9Z"
     monkeypatch.setenv("MY_SERVER_KEY", secret)
     with ScriptedServer(echo_headers) as server:

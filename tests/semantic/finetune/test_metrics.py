@@ -31,8 +31,14 @@ def test_retrieval_accuracy_hand_worked_with_ties():
     far = retrieval_accuracy(query, np.array([[30.0, 0, 0]]), strings, index, cells, ks=(1,))
     assert far["top1"] == 0.0 and far["no_correct_cell"] == 1.0
     # the correct cell (2) behind two strictly better cells: top-1 and top-2 fail, top-3 succeeds
-    behind = retrieval_accuracy(query, np.array([[0.5, 3.0, 0]]), strings, index,
-                                np.array([[10.0, 0, 0], [9.0, 0, 0], [0.5, 3.0, 0], [0.0, 0, 0]]), ks=(1, 2, 3))
+    behind = retrieval_accuracy(
+        query,
+        np.array([[0.5, 3.0, 0]]),
+        strings,
+        index,
+        np.array([[10.0, 0, 0], [9.0, 0, 0], [0.5, 3.0, 0], [0.0, 0, 0]]),
+        ks=(1, 2, 3),
+    )
     assert (behind["top1"], behind["top2"], behind["top3"]) == (0.0, 0.0, 1.0)
     with pytest.raises(ConfigError):
         retrieval_accuracy(query, np.zeros((2, 3)), strings, index, cells)

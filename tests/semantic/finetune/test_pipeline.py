@@ -14,8 +14,15 @@ from vlmgloc.semantic.finetune import MANIFEST_NAME
 from ..worlds import write_dataset
 
 TINY = {
-    "max_triplets": 16, "batch_size": 8, "max_steps": 4, "learning_rate": 1e-3, "epochs": 1,
-    "qs_variant_cap": 1, "eval_max_queries": 12, "torch_threads": 1, "negative_distance_m": 3.0,
+    "max_triplets": 16,
+    "batch_size": 8,
+    "max_steps": 4,
+    "learning_rate": 1e-3,
+    "epochs": 1,
+    "qs_variant_cap": 1,
+    "eval_max_queries": 12,
+    "torch_threads": 1,
+    "negative_distance_m": 3.0,
 }
 
 
@@ -76,8 +83,22 @@ def test_finetune_command_runs_and_reports(trained, tmp_path, capsys):
 
     root, _, _ = trained
     out = tmp_path / "cli-lora"
-    code = main(["finetune", str(root), "--out", str(out), "--max-steps", "1", "--max-triplets", "4",
-                 "--threads", "1", "--no-test-eval", "--no-progress"])
+    code = main(
+        [
+            "finetune",
+            str(root),
+            "--out",
+            str(out),
+            "--max-steps",
+            "1",
+            "--max-triplets",
+            "4",
+            "--threads",
+            "1",
+            "--no-test-eval",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     assert (out / "adapter_model.safetensors").is_file()
     assert json.loads((out / MANIFEST_NAME).read_text())["training"]["steps"] == 1

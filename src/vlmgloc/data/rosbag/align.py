@@ -23,8 +23,17 @@ from vlmgloc.data.rosbag.topics import BagTopics
 from vlmgloc.errors import ImportDataError
 from vlmgloc.geometry import se2_relative
 
-__all__ = ["FALLBACK_PERIOD_S", "Mounts", "Plan", "clock_notes", "extrinsics_from_tf", "flip_scan", "odometry_at",
-           "synchronize", "tolerance"]
+__all__ = [
+    "FALLBACK_PERIOD_S",
+    "Mounts",
+    "Plan",
+    "clock_notes",
+    "extrinsics_from_tf",
+    "flip_scan",
+    "odometry_at",
+    "synchronize",
+    "tolerance",
+]
 
 FALLBACK_PERIOD_S = 0.1
 """The period assumed for a stream with a single message (its rate cannot be measured)."""
@@ -46,9 +55,11 @@ def clock_notes(first: FirstPass, options: BagImportOptions) -> list[str]:
     for topic, lag in lags.items():
         skew = reference - lag
         if abs(skew) > options.clock_warning_s:
-            note = (f"clock: '{topic}' header stamps are {abs(skew):.2f} s {'later' if skew > 0 else 'earlier'} than "
-                    f"its receive times suggest (its lag {lag:+.3f} s, the topics' median {reference:+.3f} s); "
-                    f"if its clock is off, correct it with --time-offset {topic}={-skew:+.2f}")
+            note = (
+                f"clock: '{topic}' header stamps are {abs(skew):.2f} s {'later' if skew > 0 else 'earlier'} than "
+                f"its receive times suggest (its lag {lag:+.3f} s, the topics' median {reference:+.3f} s); "
+                f"if its clock is off, correct it with --time-offset {topic}={-skew:+.2f}"
+            )
             notes.append(note)
     for topic, offset in options.time_offsets.items():
         notes.append(f"clock: '{topic}' stamps shifted by {offset:+.3f} s (--time-offset)")
@@ -91,30 +102,39 @@ def extrinsics_from_tf(first: FirstPass, topics: BagTopics) -> Mounts:
     if scan_stream is not None and scan_stream.frame_id:
         transform = _body_transform(tree, base, scan_stream.frame_id)
         if transform is None:
-            mounts.notes.append(f"extrinsics: laser frame '{scan_stream.frame_id}' is not linked to '{base}' in tf; "
-                                "scans are taken as mounted at the robot's origin")
+            mounts.notes.append(
+                f"extrinsics: laser frame '{scan_stream.frame_id}' is not linked to '{base}' in tf; "
+                "scans are taken as mounted at the robot's origin"
+            )
         else:
             up = transform.rotation[:, 2]
             mounts.laser_flipped = bool(up[2] < -0.9)
             if abs(up[2]) < 0.9:
                 tilt = math.degrees(math.acos(min(1.0, abs(up[2]))))
-                mounts.notes.append(f"extrinsics: laser '{scan_stream.frame_id}' is tilted {tilt:.0f} deg; its scan "
-                                    "is used as planar")
+                mounts.notes.append(
+                    f"extrinsics: laser '{scan_stream.frame_id}' is tilted {tilt:.0f} deg; its scan is used as planar"
+                )
             mounts.laser = _mount(transform, scan_stream.frame_id)
-            mounts.notes.append(f"extrinsics: laser '{scan_stream.frame_id}' at x {mounts.laser.x:+.3f} y "
-                                f"{mounts.laser.y:+.3f} m, yaw {math.degrees(mounts.laser.yaw):+.1f} deg in '{base}'"
-                                + (" (upside down: scan mirrored)" if mounts.laser_flipped else ""))
+            mounts.notes.append(
+                f"extrinsics: laser '{scan_stream.frame_id}' at x {mounts.laser.x:+.3f} y "
+                f"{mounts.laser.y:+.3f} m, yaw {math.degrees(mounts.laser.yaw):+.1f} deg in '{base}'"
+                + (" (upside down: scan mirrored)" if mounts.laser_flipped else "")
+            )
     camera_stream = first.streams.get("image") or first.streams.get("depth")
     if camera_stream is not None and camera_stream.frame_id:
         transform = _body_transform(tree, base, camera_stream.frame_id)
         if transform is None:
-            mounts.notes.append(f"extrinsics: camera frame '{camera_stream.frame_id}' is not linked to '{base}' in tf; "
-                                "the camera is taken as looking forward from the robot's origin")
+            mounts.notes.append(
+                f"extrinsics: camera frame '{camera_stream.frame_id}' is not linked to '{base}' in tf; "
+                "the camera is taken as looking forward from the robot's origin"
+            )
         else:
             mounts.camera = _mount(transform, camera_stream.frame_id)
-            mounts.notes.append(f"extrinsics: camera '{camera_stream.frame_id}' at x {mounts.camera.x:+.3f} y "
-                                f"{mounts.camera.y:+.3f} z {mounts.camera.z:+.3f} m, yaw "
-                                f"{math.degrees(mounts.camera.yaw):+.1f} deg in '{base}'")
+            mounts.notes.append(
+                f"extrinsics: camera '{camera_stream.frame_id}' at x {mounts.camera.x:+.3f} y "
+                f"{mounts.camera.y:+.3f} z {mounts.camera.z:+.3f} m, yaw "
+                f"{math.degrees(mounts.camera.yaw):+.1f} deg in '{base}'"
+            )
     depth_stream = first.streams.get("depth")
     if depth_stream is not None:
         body = _body_transform(tree, base, depth_stream.frame_id) if depth_stream.frame_id else None
@@ -131,6 +151,7 @@ def flip_scan(scan: dict[str, Any]) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------ synchronization
+
 
 @dataclass
 class Plan:
@@ -182,8 +203,9 @@ def tolerance(options: BagImportOptions, *streams: Stream | None) -> float:
     return 0.5 * (max(periods) if periods else FALLBACK_PERIOD_S)
 
 
-def odometry_at(first: FirstPass, topics: BagTopics, base: str, times: NDArray[np.float64], tol: float,
-                 max_gap: float, label: Path) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+def odometry_at(
+    first: FirstPass, topics: BagTopics, base: str, times: NDArray[np.float64], tol: float, max_gap: float, label: Path
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     stream = first.streams.get("odom")
     if stream is not None:
         o = np.argsort(stream.times(), kind="stable")
@@ -201,8 +223,9 @@ def _usual_beam_count(scans: list[dict[str, Any]]) -> int | None:
     return Counter(len(s["ranges"]) for s in scans).most_common(1)[0][0] if scans else None
 
 
-def synchronize(first: FirstPass, topics: BagTopics, options: BagImportOptions, base: str, label: Path,
-                 depth_scan: bool) -> Plan:
+def synchronize(
+    first: FirstPass, topics: BagTopics, options: BagImportOptions, base: str, label: Path, depth_scan: bool
+) -> Plan:
     streams = first.streams
     reference = "image" if "image" in streams else "scan" if ("scan" in streams or "pointcloud" in streams) else "depth"
     ref = streams.get(reference) or streams.get("pointcloud")
@@ -227,8 +250,15 @@ def synchronize(first: FirstPass, topics: BagTopics, options: BagImportOptions, 
         nearest = nearest_within(scan_t[scan_order], t, tol)
         scan_pick = np.where(nearest >= 0, scan_order[np.maximum(nearest, 0)], -1)
         scan_ok = scan_pick >= 0
-        at_scan, motion_ok = odometry_at(first, topics, base, np.where(scan_ok, scan_t[np.maximum(scan_pick, 0)], t),
-                                          odom_tol, options.max_gap_s, label)
+        at_scan, motion_ok = odometry_at(
+            first,
+            topics,
+            base,
+            np.where(scan_ok, scan_t[np.maximum(scan_pick, 0)], t),
+            odom_tol,
+            options.max_gap_s,
+            label,
+        )
         scan_motion = se2_relative(np.nan_to_num(odom), np.nan_to_num(at_scan))
     if depth is not None:
         tolerances["depth"] = tol = tolerance(options, ref, depth)
@@ -238,9 +268,15 @@ def synchronize(first: FirstPass, topics: BagTopics, options: BagImportOptions, 
         depth_pick = np.where(nearest >= 0, depth_order[np.maximum(nearest, 0)], -1)
         depth_ok = depth_pick >= 0
         if depth_scan:
-            at_depth, depth_motion_ok = odometry_at(first, topics, base,
-                                                     np.where(depth_ok, depth_t[np.maximum(depth_pick, 0)], t),
-                                                     odom_tol, options.max_gap_s, label)
+            at_depth, depth_motion_ok = odometry_at(
+                first,
+                topics,
+                base,
+                np.where(depth_ok, depth_t[np.maximum(depth_pick, 0)], t),
+                odom_tol,
+                options.max_gap_s,
+                label,
+            )
             depth_motion = se2_relative(np.nan_to_num(odom), np.nan_to_num(at_depth))
     beams = _usual_beam_count(scans.items) if scans is not None else None
     ref_beams = _usual_beam_count(ref.items)
@@ -275,5 +311,17 @@ def synchronize(first: FirstPass, topics: BagTopics, options: BagImportOptions, 
         if len(selected) > len(kept):
             dropped[f"left out by --every {options.every}"] += len(selected) - len(kept)
         selected = kept
-    return Plan(reference, t, order, selected, odom, scan_pick, scan_motion, depth_pick, depth_motion, dropped,
-                 tolerances, rates)
+    return Plan(
+        reference,
+        t,
+        order,
+        selected,
+        odom,
+        scan_pick,
+        scan_motion,
+        depth_pick,
+        depth_motion,
+        dropped,
+        tolerances,
+        rates,
+    )

@@ -63,7 +63,9 @@ def _pixels(msg: Any, dtype: type[_Pixel], channels: int) -> NDArray[_Pixel]:
     if height <= 0 or width <= 0:
         raise ValueError(f"empty image {width}x{height}")
     if step < width * item or data.size < step * height:
-        raise ValueError(f"{data.size} bytes do not hold {height} rows of step {step} for {width} pixels of {item} bytes")
+        raise ValueError(
+            f"{data.size} bytes do not hold {height} rows of step {step} for {width} pixels of {item} bytes"
+        )
     rows = data[: step * height].reshape(height, step)[:, : width * item]
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     out = np.ascontiguousarray(rows).view(dt).reshape(height, width, channels)
@@ -174,8 +176,16 @@ class CloudSlice:
     range_max_m: float = 100.0
 
 
-_POINTFIELD_TYPES = {1: np.int8, 2: np.uint8, 3: np.int16, 4: np.uint16, 5: np.int32, 6: np.uint32,
-                     7: np.float32, 8: np.float64}
+_POINTFIELD_TYPES = {
+    1: np.int8,
+    2: np.uint8,
+    3: np.int16,
+    4: np.uint16,
+    5: np.int32,
+    6: np.uint32,
+    7: np.float32,
+    8: np.float64,
+}
 
 
 def pointcloud_to_scan(msg: Any, config: CloudSlice = CloudSlice()) -> dict[str, Any]:
@@ -206,8 +216,14 @@ def pointcloud_to_scan(msg: Any, config: CloudSlice = CloudSlice()) -> dict[str,
     points = np.frombuffer(data[: n_points * point_step].tobytes(), dtype=dtype)
     x, y, z = (points[n].astype(np.float64) for n in ("x", "y", "z"))
     planar = np.hypot(x, y)
-    keep = (np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & (np.abs(z - config.z_center_m) < config.z_band_m)
-            & (planar >= config.range_min_m) & (planar < config.range_max_m))
+    keep = (
+        np.isfinite(x)
+        & np.isfinite(y)
+        & np.isfinite(z)
+        & (np.abs(z - config.z_center_m) < config.z_band_m)
+        & (planar >= config.range_min_m)
+        & (planar < config.range_max_m)
+    )
     step = 2.0 * math.pi / config.beams
     bins = np.floor((np.arctan2(y[keep], x[keep]) + math.pi) / step).astype(np.int64) % config.beams
     nearest = np.full(config.beams, np.inf)

@@ -105,24 +105,32 @@ class BagImportSummary:
             out.append("sync: " + ", ".join(f"{k} within {t:.3f} s" for k, t in self.tolerances.items()))
         out.extend(self.clock)
         out.extend(self.extrinsics)
-        out.append(f"{self.written} of {self.candidates} {self.reference} frames written to {self.kind} sequence "
-                   f"'{self.sequence}' ({self.duration_s:.1f} s; kind {self.kind_reason}; dataset {self.action})")
+        out.append(
+            f"{self.written} of {self.candidates} {self.reference} frames written to {self.kind} sequence "
+            f"'{self.sequence}' ({self.duration_s:.1f} s; kind {self.kind_reason}; dataset {self.action})"
+        )
         if self.dropped:
             out.append("dropped: " + ", ".join(f"{n} {why}" for why, n in self.dropped.most_common()))
         if self.gt_source is not None:
-            out.append(f"ground truth from {self.gt_source}: {self.written - self.without_gt} frames"
-                       + (f", {self.without_gt} outside it (written without gt)" if self.without_gt else ""))
+            out.append(
+                f"ground truth from {self.gt_source}: {self.written - self.without_gt} frames"
+                + (f", {self.without_gt} outside it (written without gt)" if self.without_gt else "")
+            )
         out.extend(self.gaps)
         c = self.camera
-        out.append(f"camera: {c.width}x{c.height}, fx {c.fx:.1f}, fy {c.fy:.1f}, cx {c.cx:.1f}, cy {c.cy:.1f}, "
-                   f"hfov {c.hfov_deg:.1f} deg, max range {c.max_range_m:g} m")
+        out.append(
+            f"camera: {c.width}x{c.height}, fx {c.fx:.1f}, fy {c.fy:.1f}, cx {c.cx:.1f}, cy {c.cy:.1f}, "
+            f"hfov {c.hfov_deg:.1f} deg, max range {c.max_range_m:g} m"
+        )
         return out
 
 
 # ------------------------------------------------------------------ second pass: pixels
 
-def _write_pixels(reader: Any, topic: str, role: str, chosen: dict[int, str], folder: Path, label: Path,
-                  on_depth: Any = None) -> dict[int, str]:
+
+def _write_pixels(
+    reader: Any, topic: str, role: str, chosen: dict[int, str], folder: Path, label: Path, on_depth: Any = None
+) -> dict[int, str]:
     """Decode and write the chosen messages (ordinal -> file stem) of one topic; returns ordinal -> path.
 
     ``on_depth(ordinal, depth_m)`` sees each chosen depth image (depth -> scan).
@@ -165,10 +173,24 @@ def _write_pixels(reader: Any, topic: str, role: str, chosen: dict[int, str], fo
 
 # ------------------------------------------------------------------ ground truth
 
-def _ground_truth(first: FirstPass, topics: BagTopics, options: BagImportOptions, gt_tum: str | Path | None,
-                  t: NDArray[np.float64], label: Path) -> tuple[NDArray[np.float64], NDArray[np.bool_], str] | None:
-    sources = [s for s in (gt_tum is not None and "TUM", topics.gt is not None and "topic",
-                           options.gt_frames is not None and "tf") if s]
+
+def _ground_truth(
+    first: FirstPass,
+    topics: BagTopics,
+    options: BagImportOptions,
+    gt_tum: str | Path | None,
+    t: NDArray[np.float64],
+    label: Path,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], str] | None:
+    sources = [
+        s
+        for s in (
+            gt_tum is not None and "TUM",
+            topics.gt is not None and "topic",
+            options.gt_frames is not None and "tf",
+        )
+        if s
+    ]
     if len(sources) > 1:
         raise ImportDataError("give one ground-truth source: --gt, --gt-topic or --gt-frames", path=label)
     if not sources:
@@ -203,11 +225,18 @@ def _ground_truth(first: FirstPass, topics: BagTopics, options: BagImportOptions
 
 # ------------------------------------------------------------------ the import
 
+
 def _check_options(options: BagImportOptions, label: Path) -> None:
-    if options.every < 1 or options.max_gap_s <= 0 or (options.sync_tolerance_s is not None
-                                                       and options.sync_tolerance_s < 0):
-        raise ImportDataError(f"need every >= 1, sync tolerance >= 0 and max gap > 0, got {options.every}, "
-                              f"{options.sync_tolerance_s}, {options.max_gap_s}", path=label)
+    if (
+        options.every < 1
+        or options.max_gap_s <= 0
+        or (options.sync_tolerance_s is not None and options.sync_tolerance_s < 0)
+    ):
+        raise ImportDataError(
+            f"need every >= 1, sync tolerance >= 0 and max gap > 0, got {options.every}, "
+            f"{options.sync_tolerance_s}, {options.max_gap_s}",
+            path=label,
+        )
     if options.camera_max_range_m is not None and not options.camera_max_range_m > 0:
         raise ImportDataError(f"--max-range must be positive, got {options.camera_max_range_m}", path=label)
     if options.domain is not None and options.domain not in tuple(Domain):
@@ -218,8 +247,7 @@ def _check_options(options: BagImportOptions, label: Path) -> None:
         raise ImportDataError(str(error), path=label) from None
 
 
-def _camera(first: FirstPass, topics: BagTopics, options: BagImportOptions, target: Target,
-            label: Path) -> CameraModel:
+def _camera(first: FirstPass, topics: BagTopics, options: BagImportOptions, target: Target, label: Path) -> CameraModel:
     if options.camera_max_range_m is not None:
         max_range = options.camera_max_range_m
     elif target.existing is not None:
@@ -236,9 +264,12 @@ def _camera(first: FirstPass, topics: BagTopics, options: BagImportOptions, targ
     if wrong:
         (w, h), n = max(wrong.items(), key=lambda item: item[1])
         source = topics.image if topics.image is not None else topics.depth
-        raise ImportDataError(f"{n} images on '{source}' are {w}x{h}, but camera info '{topics.camera_info}' says "
-                              f"{camera.width}x{camera.height}: give the camera info of these images "
-                              "(--camera-info-topic)", path=label)
+        raise ImportDataError(
+            f"{n} images on '{source}' are {w}x{h}, but camera info '{topics.camera_info}' says "
+            f"{camera.width}x{camera.height}: give the camera info of these images "
+            "(--camera-info-topic)",
+            path=label,
+        )
     return camera
 
 
@@ -283,8 +314,9 @@ def import_bag(
         for note in clock:
             log.warning("%s: %s", label, note)
         mounts = extrinsics_from_tf(first, topics)
-        depth_scan = topics.depth is not None and (options.scan_from_depth or (topics.scan is None
-                                                                               and topics.pointcloud is None))
+        depth_scan = topics.depth is not None and (
+            options.scan_from_depth or (topics.scan is None and topics.pointcloud is None)
+        )
         plan = synchronize(first, topics, options, mounts.base, label, depth_scan)
         gaps = _gap_notes(first, options.max_gap_s, label)
         if not plan.selected:
@@ -311,9 +343,14 @@ def import_bag(
         extrinsics = None
         if mounts.laser is not None or mounts.camera is not None:
             extrinsics = Extrinsics(base_frame=mounts.base, laser=mounts.laser, camera=mounts.camera)
-        source = {"bags": [p.name for p in paths], "topics": topics.used(),
-                  "sync_tolerance_s": plan.tolerances, "every": options.every,
-                  "time_offsets": dict(options.time_offsets), "scan_from_depth": depth_scan}
+        source = {
+            "bags": [p.name for p in paths],
+            "topics": topics.used(),
+            "sync_tolerance_s": plan.tolerances,
+            "every": options.every,
+            "time_offsets": dict(options.time_offsets),
+            "scan_from_depth": depth_scan,
+        }
         info = dataset_info(target, sequence, kind, camera, extrinsics, options, source, label)
         write_frames(staging / "frames.jsonl", frames)
         if target.existing is None:
@@ -342,11 +379,28 @@ def import_bag(
     t_sel = plan.t[plan.selected]
     action = "created" if target.existing is None else ("sequence replaced" if replacing else "appended to")
     return BagImportSummary(
-        dataset=dataset, sequence=sequence, kind=kind, kind_reason=kind_reason, bags=paths, topics=topics.used(),
-        detected=detected, reference=plan.reference, candidates=len(plan.t), written=len(frames),
-        dropped=plan.dropped, gaps=gaps, camera=camera, duration_s=float(t_sel[-1] - t_sel[0]),
-        tolerances=plan.tolerances, rates_hz=plan.rates_hz, clock=clock, extrinsics=mounts.notes, action=action,
-        gt_source=gt_source, without_gt=without_gt)
+        dataset=dataset,
+        sequence=sequence,
+        kind=kind,
+        kind_reason=kind_reason,
+        bags=paths,
+        topics=topics.used(),
+        detected=detected,
+        reference=plan.reference,
+        candidates=len(plan.t),
+        written=len(frames),
+        dropped=plan.dropped,
+        gaps=gaps,
+        camera=camera,
+        duration_s=float(t_sel[-1] - t_sel[0]),
+        tolerances=plan.tolerances,
+        rates_hz=plan.rates_hz,
+        clock=clock,
+        extrinsics=mounts.notes,
+        action=action,
+        gt_source=gt_source,
+        without_gt=without_gt,
+    )
 
 
 def _clean_up(staging: Path, created_root: Path | None) -> None:
@@ -376,8 +430,18 @@ def _with_mount(scan: dict[str, Any], mount: NDArray[np.float64] | tuple[float, 
     return {**scan, "mount": values}
 
 
-def _frames(reader: Any, first: FirstPass, topics: BagTopics, plan: Plan, mounts: Mounts, camera: CameraModel,
-            depth_scan: bool, options: BagImportOptions, folder: Path, label: Path) -> list[dict[str, Any]]:
+def _frames(
+    reader: Any,
+    first: FirstPass,
+    topics: BagTopics,
+    plan: Plan,
+    mounts: Mounts,
+    camera: CameraModel,
+    depth_scan: bool,
+    options: BagImportOptions,
+    folder: Path,
+    label: Path,
+) -> list[dict[str, Any]]:
     """The frame dicts of the plan, with the chosen images and depth images written into ``folder``."""
     laser = mounts.laser.planar() if mounts.laser is not None else (0.0, 0.0, 0.0)
     depth_stream = first.streams.get("depth")
@@ -396,11 +460,14 @@ def _frames(reader: Any, first: FirstPass, topics: BagTopics, plan: Plan, mounts
             if not depth_scan:
                 return
             if depth.shape != (info.height, info.width):
-                raise ValueError(f"depth image is {depth.shape[1]}x{depth.shape[0]}, but its camera info says "
-                                 f"{info.width}x{info.height}")
+                raise ValueError(
+                    f"depth image is {depth.shape[1]}x{depth.shape[0]}, but its camera info says "
+                    f"{info.width}x{info.height}"
+                )
             fx, fy, cx, cy = (float(v) for v in info.intrinsics())
-            depth_scans[ordinal] = depth_to_scan(depth, fx, fy, cx, cy, optical.rotation, optical.translation,
-                                                 options.depth_slice)
+            depth_scans[ordinal] = depth_to_scan(
+                depth, fx, fy, cx, cy, optical.rotation, optical.translation, options.depth_slice
+            )
 
         depth_files = _write_pixels(reader, topics.depth, "depth", chosen, folder / "depth", label, on_depth)
     scan_stream = first.streams.get("scan") or first.streams.get("pointcloud")
@@ -422,4 +489,3 @@ def _frames(reader: Any, first: FirstPass, topics: BagTopics, plan: Plan, mounts
             frame["depth"] = depth_files[plan.depth_ordinal(k)]
         frames.append(frame)
     return frames
-

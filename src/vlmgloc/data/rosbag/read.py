@@ -119,20 +119,27 @@ def resolve_topics(reader: Any, requested: BagTopics, label: Path) -> tuple[BagT
     for role, topic in topics.used().items():
         flag = f"--{role.replace('_', '-')}-topic"
         if topic not in reader.topics:
-            raise ImportDataError(f"topic '{topic}' ({flag}) is not in the bag; it has: {_describe_topics(reader)}",
-                                  path=label)
+            raise ImportDataError(
+                f"topic '{topic}' ({flag}) is not in the bag; it has: {_describe_topics(reader)}", path=label
+            )
         kind = base_type(reader.topics[topic].msgtype)
         if kind not in ACCEPTED[role]:
-            raise ImportDataError(f"topic '{topic}' has type {kind}, but {role} needs {' or '.join(ACCEPTED[role])}",
-                                  path=label)
+            raise ImportDataError(
+                f"topic '{topic}' has type {kind}, but {role} needs {' or '.join(ACCEPTED[role])}", path=label
+            )
         if reader.topics[topic].msgcount == 0:
             raise ImportDataError(f"topic '{topic}' has no messages", path=label)
     if topics.odom is None:
-        raise ImportDataError("no odometry: the bag has no nav_msgs/Odometry topic and no /tf; it has: "
-                              f"{_describe_topics(reader)}", path=label)
+        raise ImportDataError(
+            f"no odometry: the bag has no nav_msgs/Odometry topic and no /tf; it has: {_describe_topics(reader)}",
+            path=label,
+        )
     if topics.image is None and topics.scan is None and topics.pointcloud is None and topics.depth is None:
-        raise ImportDataError("nothing to make frames from: no image, scan, point cloud or depth topic; it has: "
-                              f"{_describe_topics(reader)}", path=label)
+        raise ImportDataError(
+            "nothing to make frames from: no image, scan, point cloud or depth topic; it has: "
+            f"{_describe_topics(reader)}",
+            path=label,
+        )
     if topics.scan is not None and topics.pointcloud is not None:
         raise ImportDataError("give either --scan-topic or --pointcloud-topic, not both", path=label)
     if (topics.image is not None or topics.depth is not None) and topics.camera_info is None:
@@ -160,8 +167,9 @@ def read_first_pass(reader: Any, topics: BagTopics, options: BagImportOptions, l
         try:
             msg = reader.deserialize(raw, connection.msgtype)
         except Exception as error:
-            raise ImportDataError(f"cannot decode a {connection.msgtype} message on '{connection.topic}': {error}",
-                                  path=label) from None
+            raise ImportDataError(
+                f"cannot decode a {connection.msgtype} message on '{connection.topic}': {error}", path=label
+            ) from None
         offset = offsets.get(connection.topic, 0.0)
         try:
             if role in ("tf", "odom") and base_type(connection.msgtype) == "tf2_msgs/TFMessage":
@@ -170,8 +178,12 @@ def read_first_pass(reader: Any, topics: BagTopics, options: BagImportOptions, l
                     t = stamp_ns(transform, bag_ns) * 1e-9 + offset
                     if not static:
                         out.tf_lag.append(bag_ns * 1e-9 - t)
-                    out.tree.add(transform.header.frame_id, transform.child_frame_id,
-                                 Transform.from_msg(transform.transform), None if static else t)
+                    out.tree.add(
+                        transform.header.frame_id,
+                        transform.child_frame_id,
+                        Transform.from_msg(transform.transform),
+                        None if static else t,
+                    )
                 continue
             if role in ("camera_info", "depth_info"):
                 if connection.topic not in out.cameras:

@@ -43,8 +43,11 @@ def open_target(out: Path, map_yaml: str | Path | None, label: Path) -> Target:
     if map_yaml is not None:
         given = load_map(map_yaml)
         if given.content_hash != occupancy.content_hash:
-            raise ImportDataError(f"--map {map_yaml} differs from the dataset's {existing.map_path}; a dataset has one "
-                                  "map (leave --map out to use it, or import into a new --out)", path=label)
+            raise ImportDataError(
+                f"--map {map_yaml} differs from the dataset's {existing.map_path}; a dataset has one "
+                "map (leave --map out to use it, or import into a new --out)",
+                path=label,
+            )
     return Target(out, existing, occupancy)
 
 
@@ -65,46 +68,74 @@ def _describe_camera(c: CameraModel) -> str:
     return f"{c.width}x{c.height} fx {c.fx:.1f} fy {c.fy:.1f} cx {c.cx:.1f} cy {c.cy:.1f}"
 
 
-def dataset_info(target: Target, sequence: str, kind: str, camera: CameraModel, extrinsics: Extrinsics | None,
-                  options: BagImportOptions, source: dict[str, Any], label: Path) -> DatasetInfo:
+def dataset_info(
+    target: Target,
+    sequence: str,
+    kind: str,
+    camera: CameraModel,
+    extrinsics: Extrinsics | None,
+    options: BagImportOptions,
+    source: dict[str, Any],
+    label: Path,
+) -> DatasetInfo:
     """The new ``dataset.yaml``: the existing one with this sequence added (checked for agreement), or a fresh one."""
     if target.existing is None:
-        data: dict[str, Any] = {"name": options.name or sequence, "domain": options.domain or "lab",
-                                "camera": camera.model_dump(mode="json"), "sequences": {"mapping": [], "test": []},
-                                "map": "map.yaml", "format_version": 1}
+        data: dict[str, Any] = {
+            "name": options.name or sequence,
+            "domain": options.domain or "lab",
+            "camera": camera.model_dump(mode="json"),
+            "sequences": {"mapping": [], "test": []},
+            "map": "map.yaml",
+            "format_version": 1,
+        }
         if extrinsics is not None:
             data["extrinsics"] = extrinsics.model_dump(mode="json", exclude_none=True)
     else:
         info = target.existing.info
         if options.domain is not None and options.domain != info.domain:
-            raise ImportDataError(f"--domain {options.domain} differs from the dataset's domain {info.domain}",
-                                  path=label)
+            raise ImportDataError(
+                f"--domain {options.domain} differs from the dataset's domain {info.domain}", path=label
+            )
         if not _same_camera(camera, info.camera):
-            raise ImportDataError(f"this bag's camera ({_describe_camera(camera)}) differs from the dataset's "
-                                  f"({_describe_camera(info.camera)}); a dataset has one camera: import it into "
-                                  "another --out", path=label)
+            raise ImportDataError(
+                f"this bag's camera ({_describe_camera(camera)}) differs from the dataset's "
+                f"({_describe_camera(info.camera)}); a dataset has one camera: import it into "
+                "another --out",
+                path=label,
+            )
         if abs(camera.max_range_m - info.camera.max_range_m) > MOUNT_TOLERANCE:
-            raise ImportDataError(f"--max-range {camera.max_range_m:g} differs from the dataset's camera.max_range_m "
-                                  f"{info.camera.max_range_m:g}", path=label)
+            raise ImportDataError(
+                f"--max-range {camera.max_range_m:g} differs from the dataset's camera.max_range_m "
+                f"{info.camera.max_range_m:g}",
+                path=label,
+            )
         old = info.extrinsics or Extrinsics()
         new = extrinsics or Extrinsics()
         for name in ("laser", "camera"):
-            if getattr(old, name) is not None and getattr(new, name) is not None and \
-                    not _same_mount(getattr(old, name), getattr(new, name)):
-                raise ImportDataError(f"this bag's {name} mount {getattr(new, name).planar()} differs from the "
-                                      f"dataset's {getattr(old, name).planar()} (extrinsics.{name}); import it into "
-                                      "another --out", path=label)
+            if (
+                getattr(old, name) is not None
+                and getattr(new, name) is not None
+                and not _same_mount(getattr(old, name), getattr(new, name))
+            ):
+                raise ImportDataError(
+                    f"this bag's {name} mount {getattr(new, name).planar()} differs from the "
+                    f"dataset's {getattr(old, name).planar()} (extrinsics.{name}); import it into "
+                    "another --out",
+                    path=label,
+                )
         data = info.model_dump(mode="json")
-        merged = Extrinsics(base_frame=old.base_frame or new.base_frame, laser=old.laser or new.laser,
-                            camera=old.camera or new.camera)
+        merged = Extrinsics(
+            base_frame=old.base_frame or new.base_frame, laser=old.laser or new.laser, camera=old.camera or new.camera
+        )
         if merged.laser is not None or merged.camera is not None:
             data["extrinsics"] = merged.model_dump(mode="json", exclude_none=True)
         for listed in ("mapping", "test"):
             data["sequences"][listed] = [n for n in data["sequences"][listed] if n != sequence]
         (data.get("events") or {}).pop(sequence, None)  # a replaced recording's events no longer apply
     data["sequences"][kind].append(sequence)
-    data["source"] = _with_sequence_source(data.get("source") if target.existing is not None else None, sequence,
-                                           source)
+    data["source"] = _with_sequence_source(
+        data.get("source") if target.existing is not None else None, sequence, source
+    )
     return DatasetInfo.model_validate(data)
 
 
@@ -137,6 +168,9 @@ def check_clash(target: Target, sequence: str, replace: bool, label: Path) -> bo
     exists = target.existing is not None and sequence in target.existing.mapping_names + target.existing.test_names
     folder_exists = (target.root / "sequences" / sequence).exists()
     if (exists or folder_exists) and not replace:
-        raise ImportDataError(f"the dataset already has a sequence '{sequence}'; choose another --sequence, or pass "
-                              "--replace to overwrite it", path=label)
+        raise ImportDataError(
+            f"the dataset already has a sequence '{sequence}'; choose another --sequence, or pass "
+            "--replace to overwrite it",
+            path=label,
+        )
     return exists or folder_exists

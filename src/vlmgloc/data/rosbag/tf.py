@@ -30,11 +30,13 @@ def quaternion_matrix(q: tuple[float, float, float, float] | NDArray[np.float64]
     if n == 0.0 or not math.isfinite(n):
         return np.eye(3)
     x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 @dataclass(frozen=True)
@@ -152,14 +154,17 @@ class TfTree:
             out = out.compose(link if forward else link.inverse())
         return out
 
-    def planar_poses(self, source: str, target: str, times: NDArray[np.float64], tolerance_s: float,
-                     max_gap_s: float) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    def planar_poses(
+        self, source: str, target: str, times: NDArray[np.float64], tolerance_s: float, max_gap_s: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """SE(2) pose of ``target`` in ``source`` at each time (dynamic links interpolated); raises KeyError
         naming the two frames when the tree does not connect them."""
         edges = self.path(source, target)
         if edges is None:
-            raise KeyError(f"tf has no chain from '{strip_frame(source)}' to '{strip_frame(target)}' "
-                           f"(frames in the bag: {self.describe()})")
+            raise KeyError(
+                f"tf has no chain from '{strip_frame(source)}' to '{strip_frame(target)}' "
+                f"(frames in the bag: {self.describe()})"
+            )
         times = np.asarray(times, dtype=np.float64)
         poses = np.zeros((len(times), 3))
         valid = np.ones(len(times), dtype=bool)

@@ -66,8 +66,10 @@ def _is_depth_name(topic: str) -> bool:
 
 def _one(role: str, candidates: list[str], flag: str) -> str | None:
     if len(candidates) > 1:
-        raise TopicDetectionError(f"several topics could be the {role}: {', '.join(sorted(candidates))}; "
-                                  f"choose one with {flag} (or '{flag} none')")
+        raise TopicDetectionError(
+            f"several topics could be the {role}: {', '.join(sorted(candidates))}; "
+            f"choose one with {flag} (or '{flag} none')"
+        )
     return candidates[0] if candidates else None
 
 
@@ -120,11 +122,21 @@ def detect_topics(types: Mapping[str, str], requested: BagTopics) -> BagTopics:
         chosen["pointcloud"] = _one("point cloud", by_type.get("sensor_msgs/PointCloud2", []), flags["pointcloud"])
     if requested.camera_info is None and chosen["image"] is not None:
         infos = by_type.get("sensor_msgs/CameraInfo", [])
-        chosen["camera_info"] = camera_info_for(chosen["image"], infos) or _one("camera info", infos,
-                                                                                flags["camera_info"])
+        chosen["camera_info"] = camera_info_for(chosen["image"], infos) or _one(
+            "camera info", infos, flags["camera_info"]
+        )
     elif requested.camera_info is None and chosen["depth"] is not None:
         infos = by_type.get("sensor_msgs/CameraInfo", [])
-        chosen["camera_info"] = camera_info_for(chosen["depth"], infos) or _one("camera info", infos,
-                                                                                flags["camera_info"])
-    return replace(requested, image=chosen["image"], depth=chosen["depth"], camera_info=chosen["camera_info"],
-                   odom=chosen["odom"], scan=chosen["scan"], pointcloud=chosen["pointcloud"], gt=chosen["gt"])
+        chosen["camera_info"] = camera_info_for(chosen["depth"], infos) or _one(
+            "camera info", infos, flags["camera_info"]
+        )
+    return replace(
+        requested,
+        image=chosen["image"],
+        depth=chosen["depth"],
+        camera_info=chosen["camera_info"],
+        odom=chosen["odom"],
+        scan=chosen["scan"],
+        pointcloud=chosen["pointcloud"],
+        gt=chosen["gt"],
+    )

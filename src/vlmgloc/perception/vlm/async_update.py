@@ -98,8 +98,13 @@ class AsyncSemanticUpdater(Generic[T]):
         executor: where threaded jobs run (default: a private thread pool of ``max_in_flight``).
     """
 
-    def __init__(self, describe: Callable[[Any], T], latency_s: float | None = None, max_in_flight: int = 1,
-                 executor: Executor | None = None):
+    def __init__(
+        self,
+        describe: Callable[[Any], T],
+        latency_s: float | None = None,
+        max_in_flight: int = 1,
+        executor: Executor | None = None,
+    ):
         if latency_s is not None and latency_s < 0:
             raise ConfigError(f"simulated latency must be >= 0, got {latency_s}")
         if max_in_flight < 1:

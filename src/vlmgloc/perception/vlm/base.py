@@ -77,17 +77,25 @@ class VlmResponse:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "text": self.text, "model": self.model, "latency_s": self.latency_s,
-            "input_tokens": self.input_tokens, "output_tokens": self.output_tokens,
-            "finish_reason": self.finish_reason, "raw_metadata": self.raw_metadata,
+            "text": self.text,
+            "model": self.model,
+            "latency_s": self.latency_s,
+            "input_tokens": self.input_tokens,
+            "output_tokens": self.output_tokens,
+            "finish_reason": self.finish_reason,
+            "raw_metadata": self.raw_metadata,
         }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> VlmResponse:
         return cls(
-            text=str(data["text"]), model=str(data["model"]), latency_s=float(data.get("latency_s", 0.0)),
-            input_tokens=data.get("input_tokens"), output_tokens=data.get("output_tokens"),
-            finish_reason=str(data.get("finish_reason", "stop")), raw_metadata=dict(data.get("raw_metadata") or {}),
+            text=str(data["text"]),
+            model=str(data["model"]),
+            latency_s=float(data.get("latency_s", 0.0)),
+            input_tokens=data.get("input_tokens"),
+            output_tokens=data.get("output_tokens"),
+            finish_reason=str(data.get("finish_reason", "stop")),
+            raw_metadata=dict(data.get("raw_metadata") or {}),
         )
 
 
@@ -133,8 +141,15 @@ class PermanentVlmError(VlmBackendError):
         fatal: no later request can succeed either (rejected key, unknown model, no quota): a run stops.
     """
 
-    def __init__(self, message: str, status: int | None = None, reason: str = "error", text: str = "",
-                 paid: bool = False, fatal: bool = False):
+    def __init__(
+        self,
+        message: str,
+        status: int | None = None,
+        reason: str = "error",
+        text: str = "",
+        paid: bool = False,
+        fatal: bool = False,
+    ):
         super().__init__(message)
         self.status = status
         self.reason = reason
@@ -211,9 +226,15 @@ def redact_response(response: VlmResponse, secrets: list[str]) -> VlmResponse:
             return [clean(v) for v in value]
         return value
 
-    return VlmResponse(text=clean(response.text), model=clean(response.model), latency_s=response.latency_s,
-                       input_tokens=response.input_tokens, output_tokens=response.output_tokens,
-                       finish_reason=clean(response.finish_reason), raw_metadata=clean(response.raw_metadata))
+    return VlmResponse(
+        text=clean(response.text),
+        model=clean(response.model),
+        latency_s=response.latency_s,
+        input_tokens=response.input_tokens,
+        output_tokens=response.output_tokens,
+        finish_reason=clean(response.finish_reason),
+        raw_metadata=clean(response.raw_metadata),
+    )
 
 
 def is_official_endpoint(url: str, hosts: frozenset[str]) -> bool:
@@ -228,8 +249,9 @@ def is_official_endpoint(url: str, hosts: frozenset[str]) -> bool:
     return parts.scheme == "https" and (parts.hostname or "").lower() in hosts and port in (None, 443)
 
 
-def endpoint_key(url: str, official_hosts: frozenset[str], provider_variables: tuple[str, ...],
-                 api_key_env: str | None) -> str | None:
+def endpoint_key(
+    url: str, official_hosts: frozenset[str], provider_variables: tuple[str, ...], api_key_env: str | None
+) -> str | None:
     """The API key to send to ``url``, or None to send none.
 
     A provider's key (``provider_variables``) goes only to that provider's own endpoint

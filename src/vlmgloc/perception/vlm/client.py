@@ -97,9 +97,14 @@ class CallStats:
         return self.latency_s / self.requests if self.requests else 0.0
 
     def as_dict(self) -> dict[str, Any]:
-        return {"requests": self.requests, "cache_hits": self.cache_hits, "failures": self.failures,
-                "mean_latency_s": self.mean_latency_s,
-                "input_tokens": self.input_tokens, "output_tokens": self.output_tokens}
+        return {
+            "requests": self.requests,
+            "cache_hits": self.cache_hits,
+            "failures": self.failures,
+            "mean_latency_s": self.mean_latency_s,
+            "input_tokens": self.input_tokens,
+            "output_tokens": self.output_tokens,
+        }
 
 
 def _schema_digest(schema: dict[str, Any] | None) -> str | None:
@@ -118,8 +123,13 @@ class VlmClient:
         rate_limiter: a shared requests-per-minute bucket (None: no limit).
     """
 
-    def __init__(self, backend: VlmBackend, cache: VlmCache | None = None, retrier: Retrier | None = None,
-                 rate_limiter: TokenBucket | None = None):
+    def __init__(
+        self,
+        backend: VlmBackend,
+        cache: VlmCache | None = None,
+        retrier: Retrier | None = None,
+        rate_limiter: TokenBucket | None = None,
+    ):
         self.backend = backend
         self.cache = cache
         self.retrier = retrier or Retrier()
@@ -135,7 +145,9 @@ class VlmClient:
         if callable(stop):
             stop()
 
-    def request_key(self, images: list[bytes], prompt: str, schema: dict[str, Any] | None) -> tuple[str, dict[str, Any]]:
+    def request_key(
+        self, images: list[bytes], prompt: str, schema: dict[str, Any] | None
+    ) -> tuple[str, dict[str, Any]]:
         """Cache key and the parameters it covers for one request."""
         parameters = dict(self.backend.parameters())
         parameters["schema"] = _schema_digest(schema)
@@ -157,9 +169,13 @@ class VlmClient:
             return Answer(None, failure="cancelled", message="the run was cancelled")
         encoded = [image_bytes(image) for image in images]
         key, parameters = self.request_key(encoded, prompt, schema)
-        meta: _CacheMeta = {"backend": self.backend.name, "images_digest": images_digest(encoded),
-                             "prompt_digest": prompt_digest(prompt), "parameters": parameters,
-                             "model": self.backend.model}
+        meta: _CacheMeta = {
+            "backend": self.backend.name,
+            "images_digest": images_digest(encoded),
+            "prompt_digest": prompt_digest(prompt),
+            "parameters": parameters,
+            "model": self.backend.model,
+        }
         if self.cache is not None:
             entry = self.cache.get(key)
             if entry is not None:
@@ -169,8 +185,9 @@ class VlmClient:
                 self.stats.add(failures=1)
                 return Answer(None, cached=True, failure=entry.reason, message=entry.message, text=entry.text)
         try:
-            response = self.retrier.call(lambda: self._send(encoded, prompt, schema),
-                                         what=f"{self.backend.name} request")
+            response = self.retrier.call(
+                lambda: self._send(encoded, prompt, schema), what=f"{self.backend.name} request"
+            )
         except TransientVlmError as error:
             self.stats.add(failures=1)
             return Answer(None, failure="transient", message=error.message)

@@ -88,10 +88,18 @@ class GeminiBackend:
 
     name = "gemini"
 
-    def __init__(self, model: str = DEFAULT_GEMINI_MODEL, temperature: float = 0.3, timeout_s: float = 120.0,
-                 base_url: str | None = None, api_version: str = "v1beta", max_output_tokens: int | None = None,
-                 structured: bool = True, api_key_env: str | None = None,
-                 max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES):
+    def __init__(
+        self,
+        model: str = DEFAULT_GEMINI_MODEL,
+        temperature: float = 0.3,
+        timeout_s: float = 120.0,
+        base_url: str | None = None,
+        api_version: str = "v1beta",
+        max_output_tokens: int | None = None,
+        structured: bool = True,
+        api_key_env: str | None = None,
+        max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
+    ):
         try:
             from google import genai
             from google.genai import types
@@ -107,8 +115,11 @@ class GeminiBackend:
                 key = gemini_api_key()  # raises the clear "set GEMINI_API_KEY" error
             else:
                 if any(os.environ.get(name, "").strip() for name in KEY_VARIABLES):
-                    log.info("not sending GEMINI_API_KEY to %s (not generativelanguage.googleapis.com); name a "
-                             "variable with --api-key-env to send a key to this server", url)
+                    log.info(
+                        "not sending GEMINI_API_KEY to %s (not generativelanguage.googleapis.com); name a "
+                        "variable with --api-key-env to send a key to this server",
+                        url,
+                    )
                 key = PLACEHOLDER_KEY
         self.model = model
         self.temperature = float(temperature)
@@ -150,8 +161,12 @@ class GeminiBackend:
         return redact(text, [*self._secrets, self._key if self._key != PLACEHOLDER_KEY else None])
 
     def parameters(self) -> dict[str, Any]:
-        return {"backend": self.name, "temperature": self.temperature, "max_output_tokens": self.max_output_tokens,
-                "structured": self.structured}
+        return {
+            "backend": self.name,
+            "temperature": self.temperature,
+            "max_output_tokens": self.max_output_tokens,
+            "structured": self.structured,
+        }
 
     def generate(self, images: list[ImageInput], prompt: str, schema: dict[str, Any] | None = None) -> VlmResponse:
         """One generateContent request; see the module docstring for the error policy."""
@@ -198,23 +213,28 @@ class GeminiBackend:
             return TransientVlmError(f"Gemini request timed out after {self.timeout_s:g} s")
         if isinstance(error, transports):
             return TransientVlmError(self._safe(f"Gemini connection failed: {type(error).__name__}: {error}"))
-        return PermanentVlmError(self._safe(f"Gemini request failed: {type(error).__name__}: {error}"),
-                                 reason="client_error")
+        return PermanentVlmError(
+            self._safe(f"Gemini request failed: {type(error).__name__}: {error}"), reason="client_error"
+        )
 
     def _response(self, response: Any, latency: float) -> VlmResponse:
         """Check block and finish reasons and pull out the answer text and usage."""
         feedback = getattr(response, "prompt_feedback", None)
         block = _enum_name(getattr(feedback, "block_reason", None))
         if block and block != "BLOCKED_REASON_UNSPECIFIED":
-            raise PermanentVlmError(f"Gemini blocked the request ({block})", reason=f"blocked_{block.lower()}",
-                                    paid=True)
+            raise PermanentVlmError(
+                f"Gemini blocked the request ({block})", reason=f"blocked_{block.lower()}", paid=True
+            )
         candidates = getattr(response, "candidates", None) or []
         if not candidates:
             raise PermanentVlmError("Gemini returned no candidates", reason="empty")
         candidate = candidates[0]
         content = getattr(candidate, "content", None)
-        pieces = [p.text for p in (getattr(content, "parts", None) or [])
-                  if getattr(p, "text", None) and not getattr(p, "thought", False)]
+        pieces = [
+            p.text
+            for p in (getattr(content, "parts", None) or [])
+            if getattr(p, "text", None) and not getattr(p, "thought", False)
+        ]
         text = "".join(pieces)
         finish = _enum_name(getattr(candidate, "finish_reason", None))
         if finish == "MAX_TOKENS":
@@ -222,8 +242,9 @@ class GeminiBackend:
         elif finish in _OK_FINISH:
             finish_reason = "stop"
         else:
-            raise PermanentVlmError(f"Gemini stopped the answer ({finish})", reason=finish.lower(), text=text,
-                                    paid=True)
+            raise PermanentVlmError(
+                f"Gemini stopped the answer ({finish})", reason=finish.lower(), text=text, paid=True
+            )
         usage = getattr(response, "usage_metadata", None)
         metadata: dict[str, Any] = {"finish": finish or None, "response_id": getattr(response, "response_id", None)}
         thoughts = getattr(usage, "thoughts_token_count", None)

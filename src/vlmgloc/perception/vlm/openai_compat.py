@@ -64,6 +64,7 @@ def strict_schema(schema: dict[str, Any]) -> dict[str, Any]:
     A root array (the lab answer) is wrapped as ``{"objects": [...]}``, the form the dataset's lab
     annotations use, which the annotation parser reads as well as a bare array.
     """
+
     def strip(node: Any) -> Any:
         if isinstance(node, dict):
             return {k: strip(v) for k, v in node.items() if k not in _UNSUPPORTED_STRICT_KEYWORDS}
@@ -73,8 +74,12 @@ def strict_schema(schema: dict[str, Any]) -> dict[str, Any]:
 
     cleaned: dict[str, Any] = strip(copy.deepcopy(schema))
     if cleaned.get("type") != "object":
-        cleaned = {"type": "object", "properties": {"objects": cleaned}, "required": ["objects"],
-                   "additionalProperties": False}
+        cleaned = {
+            "type": "object",
+            "properties": {"objects": cleaned},
+            "required": ["objects"],
+            "additionalProperties": False,
+        }
     return cleaned
 
 
@@ -95,10 +100,18 @@ class OpenAICompatBackend:
 
     name = "openai"
 
-    def __init__(self, model: str = DEFAULT_OPENAI_MODEL, base_url: str | None = None, temperature: float = 0.3,
-                 timeout_s: float = 120.0, max_tokens: int | None = None, structured: bool = True,
-                 image_detail: str = "auto", api_key_env: str | None = None,
-                 max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES):
+    def __init__(
+        self,
+        model: str = DEFAULT_OPENAI_MODEL,
+        base_url: str | None = None,
+        temperature: float = 0.3,
+        timeout_s: float = 120.0,
+        max_tokens: int | None = None,
+        structured: bool = True,
+        image_detail: str = "auto",
+        api_key_env: str | None = None,
+        max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
+    ):
         try:
             import openai
         except ImportError:
@@ -114,8 +127,11 @@ class OpenAICompatBackend:
                     "the OpenAI back end needs OPENAI_API_KEY (or --base-url for a local server that needs no key)"
                 )
             if os.environ.get("OPENAI_API_KEY", "").strip():
-                log.info("not sending OPENAI_API_KEY to %s (not api.openai.com); name a variable with "
-                         "--api-key-env to send a key to this server", url)
+                log.info(
+                    "not sending OPENAI_API_KEY to %s (not api.openai.com); name a variable with "
+                    "--api-key-env to send a key to this server",
+                    url,
+                )
             key = LOCAL_SERVER_KEY
         self._key = key
         self._secrets = known_secrets([key if key != LOCAL_SERVER_KEY else None])
@@ -131,10 +147,15 @@ class OpenAICompatBackend:
         self.cancelled = threading.Event()
         self._schema_supported: bool | None = None
         self._lock = threading.Lock()
-        self._client = openai.OpenAI(base_url=url, api_key=key, timeout=self.timeout_s, max_retries=0,
-                                     organization=os.environ.get("OPENAI_ORG_ID") if official else None,
-                                     project=os.environ.get("OPENAI_PROJECT_ID") if official else None,
-                                     http_client=bounded_http_client(url))
+        self._client = openai.OpenAI(
+            base_url=url,
+            api_key=key,
+            timeout=self.timeout_s,
+            max_retries=0,
+            organization=os.environ.get("OPENAI_ORG_ID") if official else None,
+            project=os.environ.get("OPENAI_PROJECT_ID") if official else None,
+            http_client=bounded_http_client(url),
+        )
         if not official:  # the SDK reads these from the environment when given None: never to a custom server
             self._client.admin_api_key = None
             self._client.organization = None
@@ -160,8 +181,12 @@ class OpenAICompatBackend:
         return redact(text, list(self._secrets))
 
     def parameters(self) -> dict[str, Any]:
-        return {"backend": self.name, "temperature": self.temperature, "max_tokens": self.max_tokens,
-                "structured": self.structured}
+        return {
+            "backend": self.name,
+            "temperature": self.temperature,
+            "max_tokens": self.max_tokens,
+            "structured": self.structured,
+        }
 
     def _messages(self, images: list[ImageInput], prompt: str) -> list[dict[str, Any]]:
         content: list[dict[str, Any]] = []
@@ -177,8 +202,10 @@ class OpenAICompatBackend:
         messages = self._messages(images, prompt)
         use_schema = schema is not None and self.structured and self._schema_supported is not False
         if use_schema:
-            response_format = {"type": "json_schema",
-                               "json_schema": {"name": "vlm_annotation", "schema": strict_schema(schema or {}), "strict": True}}
+            response_format = {
+                "type": "json_schema",
+                "json_schema": {"name": "vlm_annotation", "schema": strict_schema(schema or {}), "strict": True},
+            }
             try:
                 result = self._request(messages, response_format)
             except PermanentVlmError as error:
@@ -231,10 +258,12 @@ class OpenAICompatBackend:
             reason = "auth" if status in (401, 403) else "bad_request" if status == 400 else f"http_{status}"
             if code == "insufficient_quota":
                 reason = "quota"
-            return PermanentVlmError(message, status=status, reason=reason,
-                                     fatal=status in (401, 403, 404) or reason == "quota")
-        return PermanentVlmError(self._safe(f"OpenAI-compatible request failed: {type(error).__name__}: {error}"),
-                                 reason="client_error")
+            return PermanentVlmError(
+                message, status=status, reason=reason, fatal=status in (401, 403, 404) or reason == "quota"
+            )
+        return PermanentVlmError(
+            self._safe(f"OpenAI-compatible request failed: {type(error).__name__}: {error}"), reason="client_error"
+        )
 
     def _where(self) -> str:
         return self.base_url or self.url
@@ -253,8 +282,9 @@ class OpenAICompatBackend:
         if finish == "length":
             finish_reason = TRUNCATED
         elif finish == "content_filter":
-            raise PermanentVlmError("the server's content filter stopped the answer", reason="content_filter",
-                                    text=text, paid=True)
+            raise PermanentVlmError(
+                "the server's content filter stopped the answer", reason="content_filter", text=text, paid=True
+            )
         else:
             finish_reason = "stop"
         usage = getattr(completion, "usage", None)
@@ -265,6 +295,5 @@ class OpenAICompatBackend:
             input_tokens=getattr(usage, "prompt_tokens", None),
             output_tokens=getattr(usage, "completion_tokens", None),
             finish_reason=finish_reason,
-            raw_metadata={"finish": finish, "response_id": getattr(completion, "id", None),
-                          "structured": structured},
+            raw_metadata={"finish": finish, "response_id": getattr(completion, "id", None), "structured": structured},
         )

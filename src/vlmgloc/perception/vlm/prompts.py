@@ -111,12 +111,14 @@ def response_schema(domain: str) -> dict[str, Any]:
     _check_domain(domain)
     if domain == Domain.LAB:
         return {"type": "array", "items": copy.deepcopy(_LAB_OBJECT)}
-    return copy.deepcopy({
-        "type": "object",
-        "properties": {
-            "products": {"type": "array", "items": _GROCERY_PRODUCT},
-            "suitable_for_localization": {"type": "boolean"},
-        },
-        "required": ["products", "suitable_for_localization"],
-        "additionalProperties": False,
-    })
+    return copy.deepcopy(
+        {
+            "type": "object",
+            "properties": {
+                "products": {"type": "array", "items": _GROCERY_PRODUCT},
+                "suitable_for_localization": {"type": "boolean"},
+            },
+            "required": ["products", "suitable_for_localization"],
+            "additionalProperties": False,
+        }
+    )

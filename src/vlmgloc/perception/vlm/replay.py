@@ -35,10 +35,15 @@ def annotation_as_answer_text(annotation: dict[str, Any], domain: str) -> str:
     if domain == Domain.LAB:
         objects = annotation.get("objects", annotation if isinstance(annotation, list) else [])
         return dumps_json(objects, compact=False)
-    return dumps_json({
-        "products": annotation.get("products", []),
-        "suitable_for_localization": bool(annotation.get("suitable_for_localization", bool(annotation.get("products")))),
-    }, compact=False)
+    return dumps_json(
+        {
+            "products": annotation.get("products", []),
+            "suitable_for_localization": bool(
+                annotation.get("suitable_for_localization", bool(annotation.get("products")))
+            ),
+        },
+        compact=False,
+    )
 
 
 class ReplayBackend:
@@ -80,8 +85,12 @@ class ReplayBackend:
         return {"backend": self.name}
 
     def _answer(self, annotation: dict[str, Any]) -> VlmResponse:
-        return VlmResponse(text=annotation_as_answer_text(annotation, self.domain), model=self.model, latency_s=0.0,
-                           raw_metadata={"replayed": True})
+        return VlmResponse(
+            text=annotation_as_answer_text(annotation, self.domain),
+            model=self.model,
+            latency_s=0.0,
+            raw_metadata={"replayed": True},
+        )
 
     def lookup(self, sequence: str, t: float) -> dict[str, Any] | None:
         """The stored annotation of the frame of ``sequence`` at time ``t``, or None."""

@@ -85,8 +85,12 @@ class Retrier:
         sleep: how to wait (tests pass a recorder instead of ``time.sleep``).
     """
 
-    def __init__(self, policy: RetryPolicy | None = None, rng: np.random.Generator | None = None,
-                 sleep: Callable[[float], None] = time.sleep):
+    def __init__(
+        self,
+        policy: RetryPolicy | None = None,
+        rng: np.random.Generator | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         self.policy = policy or RetryPolicy()
         self.rng = rng
         self.sleep = sleep
@@ -122,16 +126,19 @@ class Retrier:
                     raise TransientVlmError(
                         f"{what} failed: the server asked to wait {asked:.0f} s before retrying, more than the "
                         f"{self.policy.max_retry_after_s:g} s allowed: {error.message}",
-                        status=error.status, retry_after_s=asked,
+                        status=error.status,
+                        retry_after_s=asked,
                     ) from None
                 if attempt >= self.policy.max_attempts or self.cancelled.is_set():
                     raise TransientVlmError(
                         f"{what} failed after {attempt} attempt(s): {error.message}",
-                        status=error.status, retry_after_s=error.retry_after_s,
+                        status=error.status,
+                        retry_after_s=error.retry_after_s,
                     ) from None
                 wait = self.policy.delay_s(attempt, self._draw(), error.retry_after_s)
-                log.info("%s: %s; retry %d/%d in %.1f s", what, error.message, attempt,
-                         self.policy.max_attempts - 1, wait)
+                log.info(
+                    "%s: %s; retry %d/%d in %.1f s", what, error.message, attempt, self.policy.max_attempts - 1, wait
+                )
                 with self._lock:
                     self.retries += 1
                 self._wait(wait)
@@ -147,8 +154,13 @@ class TokenBucket:
     one, waiting as long as needed. ``capacity=1`` spreads requests evenly (no bursts).
     """
 
-    def __init__(self, rpm: float, capacity: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+    def __init__(
+        self,
+        rpm: float,
+        capacity: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         if not rpm > 0:
             raise ConfigError(f"requests per minute must be positive, got {rpm}")
         if capacity < 1.0:

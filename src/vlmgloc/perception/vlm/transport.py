@@ -36,8 +36,15 @@ if TYPE_CHECKING:
     import httpcore2
     import httpx2
 
-__all__ = ["RequestBudget", "request_budget", "current_budget", "bounded_http_client", "budget_failure", "POLL_S",
-           "DEFAULT_MAX_RESPONSE_BYTES"]
+__all__ = [
+    "RequestBudget",
+    "request_budget",
+    "current_budget",
+    "bounded_http_client",
+    "budget_failure",
+    "POLL_S",
+    "DEFAULT_MAX_RESPONSE_BYTES",
+]
 
 log = logging.getLogger(__name__)
 
@@ -93,8 +100,9 @@ def current_budget() -> RequestBudget | None:
 
 
 @contextmanager
-def request_budget(seconds: float, max_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
-                   cancelled: threading.Event | None = None) -> Iterator[RequestBudget]:
+def request_budget(
+    seconds: float, max_bytes: int = DEFAULT_MAX_RESPONSE_BYTES, cancelled: threading.Event | None = None
+) -> Iterator[RequestBudget]:
     """Run the requests made on this thread inside the block under one :class:`RequestBudget`."""
     budget = RequestBudget(time.monotonic() + float(seconds), int(max_bytes), cancelled or threading.Event())
     previous = current_budget()
@@ -110,11 +118,13 @@ def budget_failure(budget: RequestBudget, where: str, timeout_s: float) -> Excep
     from vlmgloc.perception.vlm.base import PermanentVlmError, TransientVlmError
 
     if budget.exceeded == "deadline":
-        return TransientVlmError(f"request to {where} timed out (no complete answer within its {timeout_s:g} s "
-                                 "deadline)")
+        return TransientVlmError(
+            f"request to {where} timed out (no complete answer within its {timeout_s:g} s deadline)"
+        )
     if budget.exceeded == "size":
-        return PermanentVlmError(f"{where} sent a response larger than {budget.max_bytes:,} bytes; abandoned",
-                                 reason="too_large")
+        return PermanentVlmError(
+            f"{where} sent a response larger than {budget.max_bytes:,} bytes; abandoned", reason="too_large"
+        )
     if budget.exceeded == "cancelled":
         return PermanentVlmError(f"request to {where} cancelled", reason="cancelled")
     return None
@@ -159,8 +169,9 @@ def _stream_class() -> Callable[[httpcore2.NetworkStream], httpcore2.NetworkStre
         def close(self) -> None:
             self._inner.close()
 
-        def start_tls(self, ssl_context: ssl.SSLContext, server_hostname: str | None = None,
-                      timeout: float | None = None) -> httpcore2.NetworkStream:
+        def start_tls(
+            self, ssl_context: ssl.SSLContext, server_hostname: str | None = None, timeout: float | None = None
+        ) -> httpcore2.NetworkStream:
             budget = current_budget()
             if budget is not None:
                 budget.check(httpcore2.ConnectTimeout)
@@ -188,13 +199,23 @@ def _backend(inner: httpcore2.NetworkBackend) -> httpcore2.NetworkBackend:
             budget.check(httpcore2.ConnectTimeout)
             return budget.remaining_s() if timeout is None else min(timeout, budget.remaining_s())
 
-        def connect_tcp(self, host: str, port: int, timeout: float | None = None, local_address: str | None = None,
-                        socket_options: Iterable[httpcore2.SOCKET_OPTION] | None = None) -> httpcore2.NetworkStream:
+        def connect_tcp(
+            self,
+            host: str,
+            port: int,
+            timeout: float | None = None,
+            local_address: str | None = None,
+            socket_options: Iterable[httpcore2.SOCKET_OPTION] | None = None,
+        ) -> httpcore2.NetworkStream:
             stream = inner.connect_tcp(host, port, self._connect_timeout(timeout), local_address, socket_options)
             return stream_class(stream)
 
-        def connect_unix_socket(self, path: str, timeout: float | None = None,
-                                socket_options: Iterable[httpcore2.SOCKET_OPTION] | None = None) -> httpcore2.NetworkStream:
+        def connect_unix_socket(
+            self,
+            path: str,
+            timeout: float | None = None,
+            socket_options: Iterable[httpcore2.SOCKET_OPTION] | None = None,
+        ) -> httpcore2.NetworkStream:
             return stream_class(inner.connect_unix_socket(path, self._connect_timeout(timeout), socket_options))
 
         def sleep(self, seconds: float) -> None:

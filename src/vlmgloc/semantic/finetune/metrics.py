@@ -90,8 +90,9 @@ def retrieval_accuracy(
     return out
 
 
-def triplet_losses(anchor: NDArray[np.floating], positive: NDArray[np.floating], negative: NDArray[np.floating],
-                   margin: float = 0.5) -> NDArray[np.float64]:
+def triplet_losses(
+    anchor: NDArray[np.floating], positive: NDArray[np.floating], negative: NDArray[np.floating], margin: float = 0.5
+) -> NDArray[np.float64]:
     """Per-triplet ``max(d(a, p) - d(a, n) + margin, 0)`` on unit rows with ``d = 1 - cos`` (the filter's similarity)."""
     a, p, n = (np.asarray(x, dtype=np.float64) for x in (anchor, positive, negative))
     d_pos, d_neg = 1.0 - np.sum(a * p, axis=1), 1.0 - np.sum(a * n, axis=1)

@@ -58,29 +58,50 @@ class FinetuneResult:
         return self.manifest["metrics"]
 
 
-def evaluate_encoders(queries: QuerySet, semantic_map: SemanticMap, frozen_map_embeddings: NDArray[np.float32],
-                      frozen: TextEncoder, tuned_model: Any | None, cfg: FinetuneConfig,
-                      tuned_map_embeddings: NDArray[np.float32] | None = None) -> dict[str, dict[str, float]]:
+def evaluate_encoders(
+    queries: QuerySet,
+    semantic_map: SemanticMap,
+    frozen_map_embeddings: NDArray[np.float32],
+    frozen: TextEncoder,
+    tuned_model: Any | None,
+    cfg: FinetuneConfig,
+    tuned_map_embeddings: NDArray[np.float32] | None = None,
+) -> dict[str, dict[str, float]]:
     """Retrieval accuracy of ``queries`` against the map's cells, frozen (and tuned) encoder.
 
     The tuned side re-embeds the map's strings with the tuned model (pass ``tuned_map_embeddings``
     to reuse them), as a map rebuilt with the adapter would hold.
     """
     distance_m, angle_rad = cfg.eval_distance_m, math.radians(cfg.eval_angle_deg)
-    result = {"frozen": retrieval_accuracy(frozen.encode(queries.texts), queries.poses, frozen_map_embeddings,
-                                           semantic_map.string_index, semantic_map.poses,
-                                           distance_m=distance_m, angle_rad=angle_rad)}
+    result = {
+        "frozen": retrieval_accuracy(
+            frozen.encode(queries.texts),
+            queries.poses,
+            frozen_map_embeddings,
+            semantic_map.string_index,
+            semantic_map.poses,
+            distance_m=distance_m,
+            angle_rad=angle_rad,
+        )
+    }
     if tuned_model is not None:
         if tuned_map_embeddings is None:
             tuned_map_embeddings = encode_with(tuned_model, semantic_map.strings)
-        result["tuned"] = retrieval_accuracy(encode_with(tuned_model, queries.texts), queries.poses,
-                                             tuned_map_embeddings, semantic_map.string_index, semantic_map.poses,
-                                             distance_m=distance_m, angle_rad=angle_rad)
+        result["tuned"] = retrieval_accuracy(
+            encode_with(tuned_model, queries.texts),
+            queries.poses,
+            tuned_map_embeddings,
+            semantic_map.string_index,
+            semantic_map.poses,
+            distance_m=distance_m,
+            angle_rad=angle_rad,
+        )
     return result
 
 
-def _map_for(dataset: Dataset, config: Config, frozen: TextEncoder, semantic_map: SemanticMap | None,
-             progress: bool) -> tuple[SemanticMap, NDArray[np.float32]]:
+def _map_for(
+    dataset: Dataset, config: Config, frozen: TextEncoder, semantic_map: SemanticMap | None, progress: bool
+) -> tuple[SemanticMap, NDArray[np.float32]]:
     """The mapping run's semantic map and its string embeddings under the frozen encoder."""
     from vlmgloc.semantic.build import build_semantic_map, encode_unique
 
@@ -88,17 +109,24 @@ def _map_for(dataset: Dataset, config: Config, frozen: TextEncoder, semantic_map
         semantic_map = build_semantic_map(dataset, config, frozen, progress=progress)
     if semantic_map.encoder_fingerprint == frozen.fingerprint:
         return semantic_map, semantic_map.string_embeddings
-    log.info("map was embedded by %s: re-embedding its strings with %s", semantic_map.encoder_fingerprint,
-             frozen.fingerprint)
+    log.info(
+        "map was embedded by %s: re-embedding its strings with %s", semantic_map.encoder_fingerprint, frozen.fingerprint
+    )
     embeddings = encode_unique(semantic_map.strings, frozen, progress=progress)
     semantic_map.string_embeddings = embeddings
     semantic_map.encoder_fingerprint = frozen.fingerprint
     return semantic_map, embeddings
 
 
-def finetune(dataset_root: str | Path, out: str | Path, config: Config, semantic_map: SemanticMap | None = None,
-             progress: bool = True, evaluate_test: bool = True, report: Callable[[str], None] | None = None,
-             ) -> FinetuneResult:
+def finetune(
+    dataset_root: str | Path,
+    out: str | Path,
+    config: Config,
+    semantic_map: SemanticMap | None = None,
+    progress: bool = True,
+    evaluate_test: bool = True,
+    report: Callable[[str], None] | None = None,
+) -> FinetuneResult:
     """Fine-tune the encoder on a dataset's mapping run and save the adapter folder ``out``.
 
     Args:
@@ -132,57 +160,78 @@ def finetune(dataset_root: str | Path, out: str | Path, config: Config, semantic
     second = sum(len(f.passes) > 1 for f in frames)
     say(f"mapping frames: {len(frames)} with annotations ({second} with a second VLM pass)")
     data = prepare_triplets(frames, semantic_map, config, frozen, dataset.domain, rng)
-    say(f"triplets: {len(data.triplets)} from {data.n_pairs} positive pairs "
+    say(
+        f"triplets: {len(data.triplets)} from {data.n_pairs} positive pairs "
         f"({', '.join(f'{k} {v}' for k, v in sorted(data.stats['by_kind'].items()))}); "
-        f"{len(data.train_frames)} train / {len(data.heldout_frames)} held-out frames")
+        f"{len(data.train_frames)} train / {len(data.heldout_frames)} held-out frames"
+    )
     style = render_style(config)
     heldout_queries = query_set(data.heldout_frames, style, ft.eval_max_queries, rng)
     trained = train_lora(data.triplets, ft, frozen_cfg, progress=progress)
-    say(f"trained {trained.steps} steps in {trained.train_s:.1f} s; mean triplet loss "
-        f"{trained.loss_before:.4f} -> {trained.loss_after:.4f}")
+    say(
+        f"trained {trained.steps} steps in {trained.train_s:.1f} s; mean triplet loss "
+        f"{trained.loss_before:.4f} -> {trained.loss_after:.4f}"
+    )
     tuned_map_embeddings = encode_with(trained.model, semantic_map.strings)
     metrics: dict[str, Any] = {}
     if len(heldout_queries):
-        metrics["heldout"] = evaluate_encoders(heldout_queries, semantic_map, frozen_map_embeddings, frozen,
-                                               trained.model, ft, tuned_map_embeddings)
+        metrics["heldout"] = evaluate_encoders(
+            heldout_queries, semantic_map, frozen_map_embeddings, frozen, trained.model, ft, tuned_map_embeddings
+        )
     if evaluate_test and dataset.test_sequences():
         test_frames: list[FrameScenes] = []
         for sequence in dataset.test_sequences():
             test_frames += frame_scenes(sequence, dataset, config, semantic_map, len(test_frames))
         test_queries = query_set(test_frames, style, ft.eval_max_queries, rng)
         if len(test_queries):
-            metrics["test"] = evaluate_encoders(test_queries, semantic_map, frozen_map_embeddings, frozen,
-                                                trained.model, ft, tuned_map_embeddings)
+            metrics["test"] = evaluate_encoders(
+                test_queries, semantic_map, frozen_map_embeddings, frozen, trained.model, ft, tuned_map_embeddings
+            )
     for split_name, result in metrics.items():
-        say(f"{split_name} retrieval ({int(result['frozen']['n_queries'])} queries): top-1 "
+        say(
+            f"{split_name} retrieval ({int(result['frozen']['n_queries'])} queries): top-1 "
             f"{result['frozen']['top1']:.3f} -> {result['tuned']['top1']:.3f}, top-10 "
-            f"{result['frozen']['top10']:.3f} -> {result['tuned']['top10']:.3f} (frozen -> tuned)")
+            f"{result['frozen']['top10']:.3f} -> {result['tuned']['top10']:.3f} (frozen -> tuned)"
+        )
     manifest = {
         "format": MANIFEST_FORMAT,
         "base_model": BASE_MODEL,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "vlmgloc_version": __version__,
-        "dataset": {"name": dataset.name, "root": str(Path(dataset_root).resolve()), "domain": dataset.domain,
-                    "data_hash": dataset_hash(dataset), "triplets_sha256": triplets_hash(data.triplets)},
+        "dataset": {
+            "name": dataset.name,
+            "root": str(Path(dataset_root).resolve()),
+            "domain": dataset.domain,
+            "data_hash": dataset_hash(dataset),
+            "triplets_sha256": triplets_hash(data.triplets),
+        },
         "distance": "cosine",
         "finetune": ft.model_dump(mode="json"),
         "perception": config.perception.model_dump(mode="json"),
-        "semantic_map": {"n_cells": semantic_map.n_cells, "n_strings": len(semantic_map.strings),
-                         "encoder_fingerprint": frozen.fingerprint},
+        "semantic_map": {
+            "n_cells": semantic_map.n_cells,
+            "n_strings": len(semantic_map.strings),
+            "encoder_fingerprint": frozen.fingerprint,
+        },
         "triplets": data.stats,
-        "training": {"steps": trained.steps, "train_time_s": round(trained.train_s, 2),
-                     "loss_before": trained.loss_before, "loss_after": trained.loss_after,
-                     "loss_history": trained.loss_history},
+        "training": {
+            "steps": trained.steps,
+            "train_time_s": round(trained.train_s, 2),
+            "loss_before": trained.loss_before,
+            "loss_after": trained.loss_after,
+            "loss_history": trained.loss_history,
+        },
         "metrics": metrics,
         "total_time_s": None,
     }
     folder = save_adapter(trained, out, manifest)
     check = load_encoder(config.encoder.model_copy(update={"adapter": str(folder)}))
-    probes = (heldout_queries.texts[:8] or [t.anchor for t in data.triplets[:8]])
+    probes = heldout_queries.texts[:8] or [t.anchor for t in data.triplets[:8]]
     difference = float(np.abs(check.encode(probes) - encode_with(trained.model, probes)).max()) if probes else 0.0
     if difference > 1e-3:
-        raise EncoderError(f"saved adapter does not reproduce the trained model (max |diff| {difference:.2e})",
-                           path=folder)
+        raise EncoderError(
+            f"saved adapter does not reproduce the trained model (max |diff| {difference:.2e})", path=folder
+        )
     manifest = json.loads((folder / MANIFEST_NAME).read_text())
     manifest["roundtrip_max_abs_diff"] = difference
     manifest["total_time_s"] = round(time.perf_counter() - started, 2)

@@ -59,8 +59,14 @@ def render_style(config: Config) -> RenderStyle:
     return RenderStyle(p.include_perm_tags, p.max_scene_items)
 
 
-def frame_scenes(sequence: DatasetSequence, dataset: Dataset, config: Config, semantic_map: SemanticMap,
-                 first_index: int = 0, skipped: Counter[str] | None = None) -> list[FrameScenes]:
+def frame_scenes(
+    sequence: DatasetSequence,
+    dataset: Dataset,
+    config: Config,
+    semantic_map: SemanticMap,
+    first_index: int = 0,
+    skipped: Counter[str] | None = None,
+) -> list[FrameScenes]:
     """Items of every VLM pass of each frame with a ``gt`` pose, and its cell's map string.
 
     Passes go through the same ``filter_annotation`` + ``scene_items`` as map building and live
@@ -112,8 +118,9 @@ class QuerySet:
         return len(self.texts)
 
 
-def query_set(frames: Sequence[FrameScenes], style: RenderStyle, max_queries: int,
-              rng: np.random.Generator) -> QuerySet:
+def query_set(
+    frames: Sequence[FrameScenes], style: RenderStyle, max_queries: int, rng: np.random.Generator
+) -> QuerySet:
     """Every non-empty pass string of ``frames``; at most ``max_queries`` drawn without replacement."""
     texts, poses = [], []
     for frame in frames:
@@ -128,14 +135,26 @@ def query_set(frames: Sequence[FrameScenes], style: RenderStyle, max_queries: in
     return QuerySet(texts, np.array(poses, dtype=np.float64).reshape(-1, 3))
 
 
-def scene_pool(texts: Sequence[str], embeddings: NDArray[np.floating], location_xy: NDArray[np.floating],
-               location_text: NDArray[np.integer], split: BlockSplit, class_of: Callable[[str], str | None],
-               vocabulary: Sequence[str]) -> ScenePool:
+def scene_pool(
+    texts: Sequence[str],
+    embeddings: NDArray[np.floating],
+    location_xy: NDArray[np.floating],
+    location_text: NDArray[np.integer],
+    split: BlockSplit,
+    class_of: Callable[[str], str | None],
+    vocabulary: Sequence[str],
+) -> ScenePool:
     """A negative pool over distinct texts; classes read back from each text's items, held-out places marked."""
     classes = [frozenset(c for c in (class_of(item.text) for item in parse_scene_string(t)) if c) for t in texts]
     xy = np.asarray(location_xy, dtype=np.float64).reshape(-1, 2)
-    return ScenePool(list(texts), np.asarray(embeddings, dtype=np.float32), class_matrix(classes, vocabulary),
-                     xy, np.asarray(location_text, dtype=np.int64), ~split.is_heldout(xy))
+    return ScenePool(
+        list(texts),
+        np.asarray(embeddings, dtype=np.float32),
+        class_matrix(classes, vocabulary),
+        xy,
+        np.asarray(location_text, dtype=np.int64),
+        ~split.is_heldout(xy),
+    )
 
 
 @dataclass
@@ -157,8 +176,14 @@ def _distinct(texts: Sequence[str]) -> tuple[list[str], dict[str, int]]:
     return list(index), index
 
 
-def prepare_triplets(frames: Sequence[FrameScenes], semantic_map: SemanticMap, config: Config,
-                     encoder: TextEncoder, domain: str, rng: np.random.Generator) -> TripletData:
+def prepare_triplets(
+    frames: Sequence[FrameScenes],
+    semantic_map: SemanticMap,
+    config: Config,
+    encoder: TextEncoder,
+    domain: str,
+    rng: np.random.Generator,
+) -> TripletData:
     """Split ``frames`` by position blocks, build and cap the pairs, and mine one negative per pair.
 
     ``encoder`` is the frozen encoder: it ranks hard negatives (the map's own embeddings are used
@@ -192,18 +217,44 @@ def prepare_triplets(frames: Sequence[FrameScenes], semantic_map: SemanticMap, c
     anchor_classes = class_matrix(table.classes, vocabulary)
     # map pool: each distinct string at each lattice point where some heading sees it
     grid_xy = semantic_map.poses[:, :2]
-    keys = np.unique(np.column_stack([np.arange(semantic_map.n_cells) // semantic_map.grid.heading_bins,
-                                      semantic_map.string_index]), axis=0)
-    map_pool = scene_pool(semantic_map.strings, semantic_map.string_embeddings,
-                          grid_xy[keys[:, 0] * semantic_map.grid.heading_bins], keys[:, 1], split, class_of, vocabulary)
+    keys = np.unique(
+        np.column_stack([np.arange(semantic_map.n_cells) // semantic_map.grid.heading_bins, semantic_map.string_index]),
+        axis=0,
+    )
+    map_pool = scene_pool(
+        semantic_map.strings,
+        semantic_map.string_embeddings,
+        grid_xy[keys[:, 0] * semantic_map.grid.heading_bins],
+        keys[:, 1],
+        split,
+        class_of,
+        vocabulary,
+    )
     locations = [(vlm_id[style.text(items)], f.pose[:2]) for f in train for items in f.passes if style.text(items)]
-    vlm_pool = scene_pool(vlm_texts, vlm_embeddings, np.array([xy for _, xy in locations]).reshape(-1, 2),
-                          np.array([t for t, _ in locations], dtype=np.int64), split, class_of, vocabulary)
+    vlm_pool = scene_pool(
+        vlm_texts,
+        vlm_embeddings,
+        np.array([xy for _, xy in locations]).reshape(-1, 2),
+        np.array([t for t, _ in locations], dtype=np.int64),
+        split,
+        class_of,
+        vocabulary,
+    )
     triplets: list[Triplet] = []
-    for pool, chosen in ((map_pool, [p for p in pairs if p.kind == "query_map"]),
-                         (vlm_pool, [p for p in pairs if p.kind != "query_map"])):
-        triplets += mine_negatives(chosen, anchor_embeddings, pool, anchor_classes, ft.negative_distance_m, rng,
-                                   ft.hard_negative_top, ft.random_negative_fraction)
+    for pool, chosen in (
+        (map_pool, [p for p in pairs if p.kind == "query_map"]),
+        (vlm_pool, [p for p in pairs if p.kind != "query_map"]),
+    ):
+        triplets += mine_negatives(
+            chosen,
+            anchor_embeddings,
+            pool,
+            anchor_classes,
+            ft.negative_distance_m,
+            rng,
+            ft.hard_negative_top,
+            ft.random_negative_fraction,
+        )
     order = rng.permutation(len(triplets))
     triplets = [triplets[i] for i in order.tolist()]
     stats = {

@@ -62,8 +62,16 @@ def encode_with(model: Any, texts: Sequence[str], batch_size: int = 64) -> NDArr
     if not rows:
         return np.zeros((len(texts), 384), dtype=np.float32)
     model.eval()
-    vectors = np.asarray(model.encode([texts[i] for i in rows], batch_size=batch_size, convert_to_numpy=True,
-                                      normalize_embeddings=True, show_progress_bar=False), dtype=np.float32)
+    vectors = np.asarray(
+        model.encode(
+            [texts[i] for i in rows],
+            batch_size=batch_size,
+            convert_to_numpy=True,
+            normalize_embeddings=True,
+            show_progress_bar=False,
+        ),
+        dtype=np.float32,
+    )
     out = np.zeros((len(texts), vectors.shape[1]), dtype=np.float32)
     out[rows] = vectors
     return out
@@ -78,8 +86,13 @@ def _mean_loss(model: Any, triplets: Sequence[Triplet], cfg: FinetuneConfig) -> 
     return float(triplet_losses(a, p, n, cfg.margin).mean())
 
 
-def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: EncoderConfig | None = None,
-               progress: bool = True, loss_triplets: Sequence[Triplet] | None = None) -> TrainedAdapter:
+def train_lora(
+    triplets: Sequence[Triplet],
+    cfg: FinetuneConfig,
+    encoder_cfg: EncoderConfig | None = None,
+    progress: bool = True,
+    loss_triplets: Sequence[Triplet] | None = None,
+) -> TrainedAdapter:
     """LoRA on the base model's attention ``target_modules`` with ``TripletLoss`` through ``SentenceTransformerTrainer``.
 
     The mean triplet loss (eval mode, no dropout) over ``loss_triplets`` (default: the training
@@ -107,11 +120,23 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
         for module in model.modules():
             if isinstance(module, torch.nn.Dropout):
                 module.p = 0.0
-    model.add_adapter(LoraConfig(r=cfg.rank, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
-                                 target_modules=list(cfg.target_modules), bias="none"))
+    model.add_adapter(
+        LoraConfig(
+            r=cfg.rank,
+            lora_alpha=cfg.lora_alpha,
+            lora_dropout=cfg.lora_dropout,
+            target_modules=list(cfg.target_modules),
+            bias="none",
+        )
+    )
     model.max_seq_length = min(cfg.max_seq_length, inference_length)
-    data = HfDataset.from_dict({"anchor": [t.anchor for t in triplets], "positive": [t.positive for t in triplets],
-                                "negative": [t.negative for t in triplets]})
+    data = HfDataset.from_dict(
+        {
+            "anchor": [t.anchor for t in triplets],
+            "positive": [t.positive for t in triplets],
+            "negative": [t.negative for t in triplets],
+        }
+    )
     loss = TripletLoss(model, distance_metric=TripletDistanceMetric.COSINE, triplet_margin=cfg.margin)
     history: list[float] = []
 
@@ -126,12 +151,20 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
             if progress:
                 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-                self.bar = Progress(TextColumn("fine-tuning LoRA"), BarColumn(), MofNCompleteColumn(),
-                                    TextColumn("loss {task.fields[loss]}"), TimeRemainingColumn(), transient=True)
+                self.bar = Progress(
+                    TextColumn("fine-tuning LoRA"),
+                    BarColumn(),
+                    MofNCompleteColumn(),
+                    TextColumn("loss {task.fields[loss]}"),
+                    TimeRemainingColumn(),
+                    transient=True,
+                )
                 self.bar.start()
                 self.task = self.bar.add_task("train", total=state.max_steps, loss="-")
 
-        def on_log(self, args: Any, state: Any, control: Any, logs: dict[str, Any] | None = None, **kwargs: Any) -> None:
+        def on_log(
+            self, args: Any, state: Any, control: Any, logs: dict[str, Any] | None = None, **kwargs: Any
+        ) -> None:
             if logs and "loss" in logs:
                 history.append(float(logs["loss"]))
                 if self.bar is not None:
@@ -158,21 +191,32 @@ def train_lora(triplets: Sequence[Triplet], cfg: FinetuneConfig, encoder_cfg: En
     return TrainedAdapter(model, int(trainer_output.global_step), train_s, history, loss_before, loss_after)
 
 
-def _run_trainer(model: Any, data: Any, loss: Any, cfg: FinetuneConfig, encoder_cfg: EncoderConfig,
-                 callback: Any) -> tuple[Any, float]:
+def _run_trainer(
+    model: Any, data: Any, loss: Any, cfg: FinetuneConfig, encoder_cfg: EncoderConfig, callback: Any
+) -> tuple[Any, float]:
     """One ``SentenceTransformerTrainer.train()`` in a scratch output folder (nothing is checkpointed)."""
     from sentence_transformers import SentenceTransformerTrainer, SentenceTransformerTrainingArguments
     from transformers.trainer_callback import PrinterCallback
 
     with tempfile.TemporaryDirectory(prefix="vlmgloc-finetune-") as scratch:
         args = SentenceTransformerTrainingArguments(
-            output_dir=scratch, num_train_epochs=cfg.epochs, max_steps=cfg.max_steps if cfg.max_steps else -1,
-            per_device_train_batch_size=cfg.batch_size, learning_rate=cfg.learning_rate, seed=cfg.seed,
-            data_seed=cfg.seed, save_strategy="no", report_to="none", logging_steps=1, disable_tqdm=True,
-            use_cpu=encoder_cfg.device == "cpu", dataloader_num_workers=0,
+            output_dir=scratch,
+            num_train_epochs=cfg.epochs,
+            max_steps=cfg.max_steps if cfg.max_steps else -1,
+            per_device_train_batch_size=cfg.batch_size,
+            learning_rate=cfg.learning_rate,
+            seed=cfg.seed,
+            data_seed=cfg.seed,
+            save_strategy="no",
+            report_to="none",
+            logging_steps=1,
+            disable_tqdm=True,
+            use_cpu=encoder_cfg.device == "cpu",
+            dataloader_num_workers=0,
         )
-        trainer = SentenceTransformerTrainer(model=model, args=args, train_dataset=data, loss=loss,
-                                             callbacks=[callback])
+        trainer = SentenceTransformerTrainer(
+            model=model, args=args, train_dataset=data, loss=loss, callbacks=[callback]
+        )
         trainer.remove_callback(PrinterCallback)  # our progress bar shows the loss; no dict per step on stdout
         started = time.perf_counter()
         output = trainer.train()
