@@ -19,21 +19,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sweep_presets as sp
-from vlmgloc.config import Config, load_config
+from vlmgloc.config import load_config
 from vlmgloc.eval.metrics import aggregate, pose_errors, trajectory_metrics
 
 
 def one(args):
     name, cfg_dict, seq, seed = args
-    from vlmgloc.filter.localizer import make_localizer
-    from vlmgloc.pipeline import run_sequence
-
-    cfg = Config.model_validate(cfg_dict)
-    fr = sp._frames(seq)
-    obs = sp._obs(seq)
-    loc = make_localizer("vlmgloc", sp._S["d"].map, sp._S["sm"], cfg, np.random.default_rng(seed))
-    run = run_sequence(loc, fr, obs)
-    gt = np.array([f.gt for f in fr])
+    run, gt = sp.localize(cfg_dict, seq, seed, "vlmgloc")
     est = run.estimates
     m = trajectory_metrics(est, gt, run.t)
     d = est[:, :2] - gt[:, :2]

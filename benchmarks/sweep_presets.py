@@ -61,8 +61,8 @@ def _frames(seq):
     return _S["frames"][seq]
 
 
-def run_one(args):
-    name, cfg_dict, seq, seed, method = args
+def localize(cfg_dict, seq, seed, method):
+    """One run of ``method`` on test sequence ``seq``: (the run, the ground-truth poses (N, 3))."""
     from vlmgloc.filter.localizer import make_localizer
     from vlmgloc.pipeline import run_sequence
 
@@ -70,8 +70,12 @@ def run_one(args):
     fr = _frames(seq)
     obs = _obs(seq) if method != "amcl" else [None] * len(fr)
     loc = make_localizer(method, _S["d"].map, _S["sm"], cfg, np.random.default_rng(seed))
-    run = run_sequence(loc, fr, obs)
-    gt = np.array([f.gt for f in fr])
+    return run_sequence(loc, fr, obs), np.array([f.gt for f in fr])
+
+
+def run_one(args):
+    name, cfg_dict, seq, seed, method = args
+    run, gt = localize(cfg_dict, seq, seed, method)
     t = run.t
     m = trajectory_metrics(run.estimates, gt, t)
     k = _S["d"].sequence(seq).event_times("kidnap")
