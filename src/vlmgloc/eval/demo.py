@@ -21,7 +21,7 @@ from pathlib import Path
 
 from vlmgloc.categories import Domain
 from vlmgloc.eval.experiment import METHODS, EvaluationRequest, EvaluationResult, evaluate
-from vlmgloc.eval.runner import atomic_write_text
+from vlmgloc.jsonio import atomic_write_text
 from vlmgloc.viz.demo_replay import write_demo_replay
 
 __all__ = [

@@ -24,8 +24,7 @@ from vlmgloc.eval.metrics import (
     aggregate_kidnap,
     aggregate_sweep,
 )
-from vlmgloc.eval.runner import atomic_write_text
-from vlmgloc.jsonio import dumps_json
+from vlmgloc.jsonio import atomic_write_text, dumps_json
 
 __all__ = [
     "METHOD_LABELS",

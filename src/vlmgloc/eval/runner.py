@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vlmgloc.errors import MissingDependencyError, VlmGlocError
-from vlmgloc.jsonio import dumps_json
+from vlmgloc.jsonio import atomic_write_text, dumps_json
 
 __all__ = [
     "RunSpec",
@@ -53,15 +53,6 @@ def config_hash(*parts: Any) -> str:
     """A short stable hash of JSON-serializable parts (sorted keys), for run identities and caches."""
     text = json.dumps(parts, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:12]
-
-
-def atomic_write_text(path: Path, text: str) -> Path:
-    """Write ``text`` so that a crash never leaves a half-written file behind."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path
 
 
 @dataclass(frozen=True, order=True)
@@ -104,7 +95,7 @@ class RunStore:
 
     def save(self, spec: RunSpec, record: dict[str, Any]) -> Path:
         data = {**record, **spec.to_dict()}
-        return atomic_write_text(self.path(spec), dumps_json(data, indent=1, default=_json_default))
+        return atomic_write_text(self.path(spec), dumps_json(data, indent=1))
 
     def load(self, spec: RunSpec) -> dict[str, Any]:
         path = self.path(spec)
@@ -115,12 +106,6 @@ class RunStore:
 
     def pending(self, specs: Sequence[RunSpec]) -> list[RunSpec]:
         return [s for s in specs if not self.is_done(s)]
-
-
-def _json_default(value: Any) -> Any:
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    raise TypeError(f"not JSON serializable: {type(value).__name__}")
 
 
 @dataclass(frozen=True)
