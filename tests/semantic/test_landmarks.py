@@ -272,3 +272,56 @@ def test_clusters_of_groups_number_clusters_as_visiting_every_group(merge):
     expected = _reference_clusters(det, group, 0.75, merge)
     np.testing.assert_array_equal(cluster, expected)
     assert n_clusters == int(expected.max()) + 1 and n_clusters > int(group.max()) + 1  # some groups split
+
+
+def test_tile_pairs_are_query_pairs_once():
+    """The tiled pair search gives every pair within the radius exactly once, across tile edges too
+    (points on a lattice put many pairs exactly at the radius and on tile borders)."""
+    from scipy.spatial import cKDTree
+
+    from vlmgloc.semantic.landmarks import _tile_pairs
+
+    rng = np.random.default_rng(11)
+    lattice = np.stack(np.meshgrid(np.arange(0, 6, 0.5), np.arange(0, 6, 0.5)), axis=-1).reshape(-1, 2)
+    xy = np.concatenate([rng.uniform(0, 12, size=(700, 2)), lattice, lattice[:5]])  # duplicates at distance 0
+    expected = {tuple(p) for p in cKDTree(xy).query_pairs(0.5, output_type="ndarray").tolist()}
+    blocks = list(_tile_pairs(xy, 0.5, 1.5))
+    found = np.concatenate(blocks)
+    assert len(blocks) > 20
+    assert np.all(found[:, 0] < found[:, 1])
+    assert len(found) == len(expected) and {tuple(p) for p in found.tolist()} == expected
+
+
+def test_linked_groups_equal_components_of_all_links():
+    """Linking one tile at a time and keeping a spanning forest per tile gives the connected components,
+    and scipy's numbering of them, of the graph of every linked pair (the former single-pass fusion)."""
+    from scipy import sparse
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    from vlmgloc.semantic import landmarks as lm
+
+    rng = np.random.default_rng(3)
+    n = 3000
+    labels = ["red chair", "blue chair", "red office chair", "white shelf", "oak desk", "window"]
+    texts = [labels[i] for i in rng.integers(0, len(labels), size=n)]
+    classes = [None if rng.random() < 0.5 else ["chair", "shelf"][int(rng.integers(0, 2))] for _ in range(n)]
+    det = Detections(
+        rng.uniform(0, 40, size=(n, 2)), texts, [None] * n, classes, np.arange(n), np.zeros(n, np.int64), "lab"
+    )
+    cfg = SemanticMapConfig(fusion_radius_m=0.75)
+    unique, text_id = np.unique(np.asarray(texts, dtype=object), return_inverse=True)
+    tokens = lm._token_matrix([str(t) for t in unique])
+    codes = {"chair": 0, "shelf": 1}
+    cls_id = np.array([-1 if c is None else codes[c] for c in classes], dtype=np.int64)
+    text_id = text_id.ravel().astype(np.int64)
+
+    pairs = cKDTree(det.xy).query_pairs(0.75, output_type="ndarray").astype(np.int64)
+    links = lm._linked_pairs(pairs, text_id, tokens, cls_id, "lab", cfg)
+    graph = sparse.coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(n, n))
+    n_expected, expected = connected_components(graph, directed=False)
+
+    n_groups, group = lm._linked_groups(det, text_id, tokens, cls_id, cfg)
+    assert 0 < len(links) < len(pairs)  # the label and class gates drop some pairs
+    assert n_groups == n_expected < n
+    np.testing.assert_array_equal(group, expected)

@@ -65,6 +65,8 @@ _STOPWORDS = frozenset(
 _MAX_LINKAGE_POINTS = 2500
 """Larger connected groups are pre-aggregated on a fine grid before hierarchical clustering."""
 _MICRO_CELL_M = 0.05
+_LINK_TILE_RADII = 8.0
+"""Detections are linked one square tile of this many fusion radii at a time (bounded memory)."""
 _EXTENT_QUANTILE = 75.0
 """A cluster's width is this percentile of its detections' widths (clipped views are narrower)."""
 _MINOR_RATIO = 0.2
@@ -527,6 +529,97 @@ def _medoid(text_ids: NDArray[np.int64], counts: NDArray[np.int64], tokens: spar
     return int(np.argmax(dice @ counts.astype(np.float64)))
 
 
+def _linked_pairs(
+    pairs: NDArray[np.int64],
+    text_id: NDArray[np.int64],
+    tokens: sparse.csr_matrix,
+    cls_id: NDArray[np.int64],
+    domain: str,
+    cfg: SemanticMapConfig,
+) -> NDArray[np.int64]:
+    """The pairs (rows of ``pairs``) whose detections are one object's by label and class (see fusion)."""
+    a, b = pairs[:, 0], pairs[:, 1]
+    same_text = text_id[a] == text_id[b]
+    similar = same_text.copy()
+    if (~same_text).any():
+        ta, tb = text_id[a[~same_text]], text_id[b[~same_text]]
+        n_texts = tokens.shape[0]
+        keys, inverse = np.unique(np.minimum(ta, tb) * n_texts + np.maximum(ta, tb), return_inverse=True)
+        sims = pairwise_label_similarity(tokens, keys // n_texts, keys % n_texts)[inverse.ravel()]
+        similar[~same_text] = sims >= cfg.label_similarity
+    same_class = (cls_id[a] >= 0) & (cls_id[a] == cls_id[b])
+    compatible = (cls_id[a] < 0) | (cls_id[b] < 0) | same_class
+    keep = similar & compatible
+    if domain == Domain.LAB and (same_class & ~similar).any():
+        # VLM rewordings of one lab object can share few words; its class vouches for it
+        relief = same_class & ~similar
+        ta, tb = text_id[a[relief]], text_id[b[relief]]
+        keep[relief] = pairwise_label_similarity(tokens, ta, tb) >= 0.5 * cfg.label_similarity
+    return pairs[keep]
+
+
+def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float) -> Iterable[NDArray[np.int64]]:
+    """Every pair ``i < j`` of points within ``radius``, once, as (P, 2) blocks one square tile at a time.
+
+    A tile's points are paired with the points of the tile grown by ``radius`` and a pair is kept
+    from the tile of its smaller index only, so the blocks together are ``query_pairs`` in another
+    order, while one block holds only one tile's pairs (memory bounded by the densest tile, not the map).
+    """
+    cells = np.floor((xy - xy.min(axis=0)) / tile).astype(np.int64)
+    span = int(cells[:, 1].max()) + 1
+    keys = cells[:, 0] * span + cells[:, 1]
+    order = np.argsort(keys, kind="stable")
+    tile_keys, starts = np.unique(keys[order], return_index=True)
+    bounds = np.append(starts, len(order))
+    tree = cKDTree(xy)
+    for t in range(len(tile_keys)):
+        members = order[bounds[t] : bounds[t + 1]]
+        lo = xy[members].min(axis=0) - radius
+        hi = xy[members].max(axis=0) + radius
+        near = np.asarray(tree.query_ball_point((lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)), dtype=np.int64)
+        near = near[np.all((xy[near] >= lo) & (xy[near] <= hi), axis=1)]
+        block = cKDTree(xy[members]).sparse_distance_matrix(cKDTree(xy[near]), radius, output_type="ndarray")
+        i, j = members[block["i"]], near[block["j"]]
+        smaller = i < j
+        yield np.column_stack([i[smaller], j[smaller]]).astype(np.int64)
+
+
+def _linked_groups(
+    detections: Detections,
+    text_id: NDArray[np.int64],
+    tokens: sparse.csr_matrix,
+    cls_id: NDArray[np.int64],
+    cfg: SemanticMapConfig,
+) -> tuple[int, NDArray[np.int64]]:
+    """Connected components of the linked-detection graph: (count, component of each detection).
+
+    The links are found one tile at a time (:func:`_tile_pairs`) and each tile keeps only a spanning
+    forest of its links (every node to the smallest node of its component), so memory grows with the
+    detections, not with the pairs (5.3 million within 0.75 m among the 31 000 detections of the default
+    store). The components, and scipy's numbering of them, are those of the whole graph.
+    """
+    n = len(detections)
+    tails: list[NDArray[np.int64]] = []
+    heads: list[NDArray[np.int64]] = []
+    for pairs in _tile_pairs(detections.xy, cfg.fusion_radius_m, _LINK_TILE_RADII * cfg.fusion_radius_m):
+        links = _linked_pairs(pairs, text_id, tokens, cls_id, detections.domain, cfg)
+        if links.size == 0:
+            continue
+        nodes, local = np.unique(links, return_inverse=True)
+        local = local.reshape(-1, 2)
+        graph = sparse.coo_matrix((np.ones(len(local)), (local[:, 0], local[:, 1])), shape=(len(nodes),) * 2)
+        _, component = connected_components(graph, directed=False)
+        root = np.full(int(component.max()) + 1, len(nodes), dtype=np.int64)
+        np.minimum.at(root, component, np.arange(len(nodes)))
+        tails.append(nodes)
+        heads.append(nodes[root[component]])
+    tail = np.concatenate(tails) if tails else np.zeros(0, dtype=np.int64)
+    head = np.concatenate(heads) if heads else np.zeros(0, dtype=np.int64)
+    forest = sparse.coo_matrix((np.ones(len(tail)), (tail, head)), shape=(n, n))
+    n_groups, group = connected_components(forest, directed=False)
+    return int(n_groups), group.astype(np.int64)
+
+
 def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Landmark]:
     """The landmarks of :func:`fuse_detections_with_members`."""
     return fuse_detections_with_members(detections, cfg)[0]
@@ -558,26 +651,7 @@ def fuse_detections_with_members(
     class_codes = {c: i for i, c in enumerate(sorted({c for c in detections.classes if c is not None}))}
     cls_id = np.array([-1 if c is None else class_codes[c] for c in detections.classes], dtype=np.int64)
 
-    pairs = cKDTree(detections.xy).query_pairs(radius, output_type="ndarray").astype(np.int64).reshape(-1, 2)
-    a, b = pairs[:, 0], pairs[:, 1]
-    same_text = text_id[a] == text_id[b]
-    similar = same_text.copy()
-    if (~same_text).any():
-        ta, tb = text_id[a[~same_text]], text_id[b[~same_text]]
-        n_texts = len(unique_texts)
-        keys, inverse = np.unique(np.minimum(ta, tb) * n_texts + np.maximum(ta, tb), return_inverse=True)
-        sims = pairwise_label_similarity(tokens, keys // n_texts, keys % n_texts)[inverse.ravel()]
-        similar[~same_text] = sims >= cfg.label_similarity
-    same_class = (cls_id[a] >= 0) & (cls_id[a] == cls_id[b])
-    compatible = (cls_id[a] < 0) | (cls_id[b] < 0) | same_class
-    keep = similar & compatible
-    if detections.domain == Domain.LAB and (same_class & ~similar).any():
-        # VLM rewordings of one lab object can share few words; its class vouches for it
-        relief = same_class & ~similar
-        ta, tb = text_id[a[relief]], text_id[b[relief]]
-        keep[relief] = pairwise_label_similarity(tokens, ta, tb) >= 0.5 * cfg.label_similarity
-    graph = sparse.coo_matrix((np.ones(int(keep.sum())), (a[keep], b[keep])), shape=(n, n))
-    n_groups, group = connected_components(graph, directed=False)
+    n_groups, group = _linked_groups(detections, text_id, tokens, cls_id, cfg)
 
     cluster, n_clusters = _clusters_of_groups(
         detections, group, n_groups, radius, cfg.merge_by_extent if merge_by_extent is None else merge_by_extent
