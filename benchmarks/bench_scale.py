@@ -118,7 +118,13 @@ def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str,
 
 
 def measure_one(
-    folder: Path, encoder_name: str, trajectories: int, runs: int, out: Path, evaluation: bool = True
+    folder: Path,
+    encoder_name: str,
+    trajectories: int,
+    runs: int,
+    out: Path,
+    evaluation: bool = True,
+    retrieval: str | None = None,
 ) -> dict:
     """Everything for one store, in this (fresh) process (``evaluation=False``: map build and proposal only)."""
     from vlmgloc.config import preset
@@ -132,6 +138,8 @@ def measure_one(
     config = preset("grocery")
     if encoder_name == "hashing":
         config.encoder.model = "hashing"
+    if retrieval is not None:
+        config.semantic.retrieval = retrieval
     encoder = load_encoder(config.encoder)
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     load_start = os.getloadavg()[0]
@@ -157,6 +165,12 @@ def measure_one(
         if o is not None and o.embedding is not None and np.any(o.embedding)
     ][:30]
     proposal = proposal_times(semantic_map, queries, config.semantic.top_k)
+    started = time.perf_counter()
+    semantic_map.string_index_of("hnsw")  # what a filter on this map with retrieval hnsw builds at its start
+    proposal["faiss hnsw build s"] = time.perf_counter() - started
+    used = semantic_map.with_retrieval(
+        config.semantic.retrieval, config.semantic.hnsw_min_strings, config.semantic.hnsw_ef_search
+    ).retrieval
     row = {
         "free m2": round(free_m2),
         "cells": semantic_map.n_cells,
@@ -169,6 +183,7 @@ def measure_one(
         "map MB (memory)": round(memory_mb, 1),
         "map MB (disk)": round(disk_mb, 1),
         **{key: round(value, 3) for key, value in proposal.items()},
+        "retrieval": used,
     }
     if not evaluation:
         return {**row, "load start": round(load_start, 1), "load end": round(os.getloadavg()[0], 1)}
@@ -292,6 +307,12 @@ def main() -> int:
         action="store_true",
         help="map build and proposal only (no localization runs: no filter Hz or success)",
     )
+    parser.add_argument(
+        "--retrieval",
+        choices=["auto", "exact", "hnsw"],
+        default=None,
+        help="the filter's retrieval (semantic.retrieval; default: the grocery preset's)",
+    )
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
 
@@ -300,7 +321,15 @@ def main() -> int:
         out = Path(tempfile.mkdtemp(prefix=f"bench-scale-k{args.one}-"))
         print(
             json.dumps(
-                measure_one(folder, args.encoder, args.trajectories, args.runs, out, evaluation=not args.no_evaluation)
+                measure_one(
+                    folder,
+                    args.encoder,
+                    args.trajectories,
+                    args.runs,
+                    out,
+                    evaluation=not args.no_evaluation,
+                    retrieval=args.retrieval,
+                )
             )
         )
         return 0
@@ -326,6 +355,7 @@ def main() -> int:
             str(args.data),
         ]
         command += ["--no-evaluation"] if args.no_evaluation else []
+        command += ["--retrieval", args.retrieval] if args.retrieval else []
         started = time.perf_counter()
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode != 0:

@@ -208,6 +208,14 @@ class SemanticFilterConfig(_Section):
     )
     rerank_heading_steps: int = Field(5, ge=1, description="rerank: headings tried across one heading bin")
     rerank_xy_steps: int = Field(3, ge=1, description="rerank: positions tried per axis across one grid cell")
+    retrieval: Literal["auto", "exact", "hnsw"] = Field(
+        "auto",
+        description="exact: each semantic update scans every distinct map string; hnsw: the proposal from an "
+        "approximate faiss HNSW index and the weights from the particles' strings only; auto: hnsw for maps of "
+        ">= hnsw_min_strings strings (docs/scale.md)",
+    )
+    hnsw_min_strings: int = Field(50_000, ge=0, description="retrieval auto: maps this large use hnsw")
+    hnsw_ef_search: int = Field(128, ge=1, description="hnsw: candidates per query (more: slower, higher recall)")
 
 
 class RecoveryConfig(_Section):
@@ -332,7 +340,7 @@ def _paper_lab() -> dict[str, Any]:
     return {
         "preset": "paper-lab",
         "range_model": {"field": "obstacle"},
-        "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None},
+        "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None, "retrieval": "exact"},
         "estimate": {"min_mode_weight": 0.3},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
     }
@@ -344,7 +352,7 @@ def _paper_grocery() -> dict[str, Any]:
         "preset": "paper-grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
         "range_model": {"field": "obstacle"},
-        "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5},
+        "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5, "retrieval": "exact"},
         "estimate": {"min_mode_weight": 0.3},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
     }

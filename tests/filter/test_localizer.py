@@ -161,3 +161,20 @@ def test_capture_offset_round_trip():
     np.testing.assert_allclose(forward.poses_at_capture(np.array([[5.0, 2.0, np.pi / 2]])), [[5.0, 1.0, np.pi / 2]])
     still = SemanticObservation(None, None, "", 0.0)
     assert still.poses_at_capture(poses) is poses
+
+
+def test_localizer_uses_the_configured_retrieval():
+    from vlmgloc.config import preset
+    from vlmgloc.filter.localizer import make_localizer
+    from vlmgloc.maps import OccupancyMap
+
+    from tests.semantic.test_retrieval import random_map
+
+    sm = random_map(np.random.default_rng(2))
+    occ = OccupancyMap(np.zeros((40, 80), dtype=np.uint8), 0.25, (0.0, 0.0, 0.0))
+    rng = np.random.default_rng(0)
+    for name, size, expected in (("lab", 300, "hnsw"), ("lab", 301, "exact"), ("paper-lab", 0, "exact")):
+        cfg = preset(name)
+        cfg.semantic.hnsw_min_strings = size
+        loc = make_localizer("vlmgloc", occ, sm, cfg, rng)
+        assert loc.semantic_map.retrieval == expected, (name, size)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vlmgloc.errors import SemanticMapError
 from vlmgloc.semantic.retrieval import canonical_top_k
 from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
 
@@ -47,3 +48,35 @@ def test_zero_query_returns_first_cells():
     for backend in ("numpy", "faiss"):
         idx, scores = sm.top_k(np.zeros(384), 5, backend=backend)
         assert idx.tolist() == [0, 1, 2, 3, 4] and np.all(scores == 0)
+
+
+def test_hnsw_view_weights_are_the_exact_cosines_and_its_top_k_is_near_exact():
+    """An ``hnsw`` view scores particles from their own strings (the same cosines as the full scan, 0 off
+    the grid) and answers top-K from the graph: canonical order, true cosines, nearly the exact cells."""
+    rng = np.random.default_rng(4)
+    sm = random_map(rng, n_xy=2000, n_strings=3000)
+    view = sm.with_retrieval("hnsw")
+    assert view.retrieval == "hnsw" and sm.retrieval == "exact"
+    assert view.string_embeddings is sm.string_embeddings  # a view: nothing copied
+    poses = np.column_stack([rng.uniform(-2, 60, 500), rng.uniform(-2, 12, 500), rng.uniform(-np.pi, np.pi, 500)])
+    recall = []
+    for _ in range(5):
+        query = rng.normal(size=384)
+        exact = sm.similarity(query, poses)
+        assert (exact == 0).any() and (exact != 0).any()  # some poses are off the grid
+        np.testing.assert_allclose(view.similarity(query, poses), exact, atol=1e-6)
+        idx, scores = view.top_k(query, 50)
+        np.testing.assert_allclose(scores, sm.scores(query)[idx], atol=1e-5)
+        assert np.array_equal(idx, canonical_top_k(scores, 50, candidates=idx)[0])
+        recall.append(len(set(idx.tolist()) & set(sm.top_k(query, 50)[0].tolist())) / 50)
+    assert np.mean(recall) >= 0.9
+    assert view.string_index_of("hnsw") is sm.string_index_of("hnsw")  # one index, built once
+
+
+def test_auto_retrieval_picks_hnsw_only_for_large_maps():
+    sm = random_map(np.random.default_rng(1))
+    assert sm.with_retrieval("auto", min_strings=301) is sm
+    assert sm.with_retrieval("auto", min_strings=300).retrieval == "hnsw"
+    assert sm.with_retrieval("exact") is sm
+    with pytest.raises(SemanticMapError, match="unknown retrieval"):
+        sm.with_retrieval("ivf")

@@ -37,6 +37,10 @@ class VlmGlocLocalizer(MclLocalizer):
     def __init__(
         self, occupancy_map: OccupancyMap, semantic_map: SemanticMapLike, config: Config, rng: np.random.Generator
     ):
+        cfg = config.semantic
+        with_retrieval = getattr(semantic_map, "with_retrieval", None)
+        if with_retrieval is not None:  # a SemanticMap: answer queries as configured (other maps are exact)
+            semantic_map = with_retrieval(cfg.retrieval, cfg.hnsw_min_strings, cfg.hnsw_ef_search)
         self.semantic_map = semantic_map
         super().__init__(occupancy_map, config, rng)
 

@@ -6,7 +6,9 @@ computed once per distinct string and gathered to cells, so the cost is O(U * D 
 
 The faiss back end indexes the U distinct string embeddings (``IndexFlatIP``, exact), asks for the
 best strings until they cover K cells, and expands them to cells through a CSR table; it never
-scores all M cells, which is what matters for maps of millions of cells.
+scores all M cells, which is what matters for maps of millions of cells. ``kind="hnsw"`` indexes them
+in a faiss HNSW graph instead: approximate (it may miss some of the best strings; its recall is
+measured in ``benchmarks/bench_scale.py``), but a query visits a few thousand strings, not all U.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.errors import MissingDependencyError, SemanticMapError
 
-__all__ = ["canonical_top_k", "string_scores", "FaissStringIndex"]
+__all__ = ["canonical_top_k", "string_scores", "FaissStringIndex", "INDEX_KINDS"]
 
 
 def string_scores(string_embeddings: NDArray[np.float32], query: NDArray[np.floating]) -> NDArray[np.float32]:
@@ -64,16 +66,38 @@ def canonical_top_k(
     return idx[order], scores[order]
 
 
-class FaissStringIndex:
-    """Exact top-K cells via a faiss inner-product index over the distinct string embeddings."""
+INDEX_KINDS = ("exact", "hnsw")
+"""Kinds of :class:`FaissStringIndex`: ``exact`` (flat inner product) or ``hnsw`` (approximate graph)."""
 
-    def __init__(self, string_embeddings: NDArray[np.float32], string_index: NDArray[np.integer]):
+
+class FaissStringIndex:
+    """Top-K cells via a faiss inner-product index over the distinct string embeddings.
+
+    ``kind="exact"`` gives the numpy answer; ``kind="hnsw"`` an approximate one from an HNSW graph of
+    ``hnsw_m`` links per string, searched with ``ef_search`` candidates (more: slower, higher recall).
+    """
+
+    def __init__(
+        self,
+        string_embeddings: NDArray[np.float32],
+        string_index: NDArray[np.integer],
+        kind: str = "exact",
+        hnsw_m: int = 32,
+        ef_search: int = 128,
+    ):
         try:
             import faiss
         except ImportError:
-            raise MissingDependencyError.for_extra("faiss-cpu", "faiss") from None
+            raise MissingDependencyError.for_extra("faiss-cpu", "scale") from None
+        if kind not in INDEX_KINDS:
+            raise SemanticMapError(f"unknown string index '{kind}' (choose one of {', '.join(INDEX_KINDS)})")
         embeddings = np.ascontiguousarray(string_embeddings, dtype=np.float32)
-        self._index: Any = faiss.IndexFlatIP(embeddings.shape[1])
+        self.kind = kind
+        if kind == "hnsw":
+            self._index: Any = faiss.IndexHNSWFlat(embeddings.shape[1], hnsw_m, faiss.METRIC_INNER_PRODUCT)
+            self._index.hnsw.efSearch = ef_search
+        else:
+            self._index = faiss.IndexFlatIP(embeddings.shape[1])
         self._index.add(embeddings)
         self.n_strings = embeddings.shape[0]
         string_index = np.asarray(string_index, dtype=np.int64)

@@ -11,8 +11,11 @@ This module is the map itself (lookup, save, load); :mod:`vlmgloc.semantic.build
 
 from __future__ import annotations
 
+import copy
+import importlib.util
 import logging
 import math
+import time
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vlmgloc.errors import SemanticMapError
+from vlmgloc.errors import MissingDependencyError, SemanticMapError
 from vlmgloc.files import read_mapping
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.landmarks import Landmark
@@ -243,7 +246,9 @@ class SemanticMap:
                 f"class_vectors must have shape ({m}, {len(self.class_names)}, 3), got {self.class_vectors.shape}"
             )
         self._poses: NDArray[np.float64] | None = None
-        self._faiss: FaissStringIndex | None = None
+        self._indexes: dict[tuple[str, int], FaissStringIndex] = {}
+        self.retrieval = "exact"
+        self.ef_search = 128
         self._last_query: NDArray[np.float32] | None = None
         self._last_scores: NDArray[np.float32] | None = None
 
@@ -291,31 +296,79 @@ class SemanticMap:
         return scores
 
     def similarity(self, query: ArrayLike, poses: ArrayLike) -> NDArray[np.float32]:
-        """(N,) cosine between a query embedding and E_M at each pose; 0 outside or where nothing is visible."""
-        per_string = self.string_scores(query)
+        """(N,) cosine between a query embedding and E_M at each pose; 0 outside or where nothing is visible.
+
+        With ``retrieval == "hnsw"`` only the strings at the poses are scored (the same cosines, without
+        the scan of every string that an exact map shares with its top-K query)."""
         cells = self.cell_of(poses)
         inside = cells >= 0
-        return np.where(inside, per_string[self.string_index[np.where(inside, cells, 0)]], np.float32(0.0))
+        strings = self.string_index[np.where(inside, cells, 0)]
+        if self.retrieval == "hnsw":
+            q = np.asarray(query, dtype=np.float32).reshape(-1)
+            needed, local = np.unique(strings, return_inverse=True)
+            per_needed = string_scores(self.string_embeddings[needed], q)
+            return np.where(inside, per_needed[local.ravel()], np.float32(0.0))
+        return np.where(inside, self.string_scores(query)[strings], np.float32(0.0))
 
     def scores(self, query: ArrayLike) -> NDArray[np.float32]:
         """(M,) cosine of a query against every cell."""
         return self.string_scores(query)[self.string_index]
 
-    def top_k(self, query: ArrayLike, k: int, backend: str = "numpy") -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+    def top_k(
+        self, query: ArrayLike, k: int, backend: str | None = None
+    ) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
         """The ``k`` most similar cells: (cell indices, cosines), score descending then index ascending.
 
-        ``backend="faiss"`` uses an exact faiss index over the distinct strings (same answer; for huge maps).
+        ``backend``: ``numpy`` (scan every string), ``faiss`` (an exact faiss index over the distinct
+        strings: the same answer), ``hnsw`` (an approximate faiss HNSW graph, :attr:`ef_search`
+        candidates per query); default: ``hnsw`` when :attr:`retrieval` is ``hnsw``, else ``numpy``.
         """
+        backend = backend or ("hnsw" if self.retrieval == "hnsw" else "numpy")
         if backend == "numpy":
             return canonical_top_k(self.scores(query), k)
-        if backend == "faiss":
-            if self._faiss is None:
-                self._faiss = FaissStringIndex(self.string_embeddings, self.string_index)
+        if backend in ("faiss", "hnsw"):
+            kind = "exact" if backend == "faiss" else "hnsw"
             q = np.asarray(query, dtype=np.float32).reshape(-1)
             if q.shape[0] != self.dim:
                 raise SemanticMapError(f"query has dimension {q.shape[0]} but the map's embeddings have {self.dim}")
-            return self._faiss.top_k(q, k)
-        raise SemanticMapError(f"unknown retrieval backend '{backend}' (choose numpy or faiss)")
+            return self.string_index_of(kind).top_k(q, k)
+        raise SemanticMapError(f"unknown retrieval backend '{backend}' (choose numpy, faiss or hnsw)")
+
+    def string_index_of(self, kind: str) -> FaissStringIndex:
+        """The faiss index of this map's strings of ``kind`` (exact / hnsw), built on first use and kept
+        (views made by :meth:`with_retrieval` share it)."""
+        key = (kind, self.ef_search if kind == "hnsw" else 0)
+        if key not in self._indexes:
+            started = time.perf_counter()
+            self._indexes[key] = FaissStringIndex(
+                self.string_embeddings, self.string_index, kind=kind, ef_search=self.ef_search
+            )
+            log.info("indexed %d strings (%s) in %.1f s", len(self.strings), kind, time.perf_counter() - started)
+        return self._indexes[key]
+
+    def with_retrieval(self, retrieval: str, min_strings: int = 0, ef_search: int = 128) -> SemanticMap:
+        """This map (arrays and indexes shared, nothing copied) with the filter's queries answered by ``retrieval``.
+
+        ``exact``: every query scans all distinct strings (the numpy answer). ``hnsw``: the top-K
+        proposal from an approximate HNSW index and the particle weights from the particles' own
+        strings, so no step scans the whole map. ``auto``: ``hnsw`` for a map of at least
+        ``min_strings`` distinct strings, else ``exact``.
+        """
+        if retrieval not in ("auto", "exact", "hnsw"):
+            raise SemanticMapError(f"unknown retrieval '{retrieval}' (choose auto, exact or hnsw)")
+        if retrieval == "auto":
+            retrieval = "hnsw" if len(self.strings) >= min_strings else "exact"
+            if retrieval == "hnsw" and importlib.util.find_spec("faiss") is None:
+                log.warning("%d map strings but no faiss (pip install faiss-cpu): exact retrieval", len(self.strings))
+                retrieval = "exact"
+        elif retrieval == "hnsw" and importlib.util.find_spec("faiss") is None:
+            raise MissingDependencyError.for_extra("faiss-cpu", "scale")
+        if retrieval == self.retrieval and (retrieval == "exact" or ef_search == self.ef_search):
+            return self
+        view = copy.copy(self)
+        view.retrieval, view.ef_search = retrieval, ef_search
+        view._last_query, view._last_scores = None, None
+        return view
 
     def xy_max_scores(self, query: ArrayLike) -> NDArray[np.float32]:
         """(rows, cols) best cosine over headings at each lattice point (NaN where there is no cell): Figure 4."""
