@@ -164,11 +164,10 @@ def test_capture_offset_round_trip():
 
 
 def test_localizer_uses_the_configured_retrieval():
+    from tests.semantic.test_retrieval import random_map
     from vlmgloc.config import preset
     from vlmgloc.filter.localizer import make_localizer
     from vlmgloc.maps import OccupancyMap
-
-    from tests.semantic.test_retrieval import random_map
 
     sm = random_map(np.random.default_rng(2))
     occ = OccupancyMap(np.zeros((40, 80), dtype=np.uint8), 0.25, (0.0, 0.0, 0.0))

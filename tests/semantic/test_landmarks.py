@@ -285,7 +285,7 @@ def test_tile_pairs_are_query_pairs_once():
     lattice = np.stack(np.meshgrid(np.arange(0, 6, 0.5), np.arange(0, 6, 0.5)), axis=-1).reshape(-1, 2)
     xy = np.concatenate([rng.uniform(0, 12, size=(700, 2)), lattice, lattice[:5]])  # duplicates at distance 0
     expected = {tuple(p) for p in cKDTree(xy).query_pairs(0.5, output_type="ndarray").tolist()}
-    blocks = list(_tile_pairs(xy, 0.5, 1.5))
+    blocks = list(_tile_pairs(xy, 0.5, 1.5, chunk=7))
     found = np.concatenate(blocks)
     assert len(blocks) > 20
     assert np.all(found[:, 0] < found[:, 1])
@@ -325,3 +325,35 @@ def test_linked_groups_equal_components_of_all_links():
     assert 0 < len(links) < len(pairs)  # the label and class gates drop some pairs
     assert n_groups == n_expected < n
     np.testing.assert_array_equal(group, expected)
+
+
+def test_detections_from_dataset_streams_the_mapping_frames(tmp_path, monkeypatch):
+    """The frames of a mapping sequence are read one at a time, not held as a list (a 10,000 m2
+    store's frames took gigabytes); the detections are the same."""
+    import gc
+    import weakref
+
+    from tests.semantic.worlds import write_dataset
+    from vlmgloc.data import Dataset
+    from vlmgloc.data.dataset import Sequence
+    from vlmgloc.semantic.landmarks import detections_from_dataset
+
+    dataset = Dataset.open(write_dataset(tmp_path / "room", np.random.default_rng(0)))
+    expected = detections_from_dataset(dataset, PerceptionConfig())
+    alive: list[weakref.ref] = []
+    most_alive = 0
+    original = Sequence.frames
+
+    def watched(self, on_skip=None):
+        nonlocal most_alive
+        for frame in original(self, on_skip):
+            gc.collect()
+            most_alive = max(most_alive, sum(ref() is not None for ref in alive))
+            alive.append(weakref.ref(frame))
+            yield frame
+
+    monkeypatch.setattr(Sequence, "frames", watched)
+    streamed = detections_from_dataset(dataset, PerceptionConfig())
+    assert len(alive) == 24 and most_alive <= 2
+    np.testing.assert_array_equal(streamed.xy, expected.xy)
+    np.testing.assert_array_equal(streamed.frames, expected.frames)

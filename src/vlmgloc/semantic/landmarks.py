@@ -342,6 +342,22 @@ def camera_mount_of(dataset: Dataset) -> tuple[float, float, float] | None:
     return None if extrinsics is None or extrinsics.camera is None else extrinsics.camera.planar()
 
 
+class _Counted:
+    """An iterator that counts what it has handed out."""
+
+    def __init__(self, items: Iterable[Frame]):
+        self._items = iter(items)
+        self.count = 0
+
+    def __iter__(self) -> _Counted:
+        return self
+
+    def __next__(self) -> Frame:
+        item = next(self._items)
+        self.count += 1
+        return item
+
+
 def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, progress: bool = False) -> Detections:
     """:func:`detections_from_frames` over all mapping sequences of a :class:`vlmgloc.data.Dataset`."""
     sequences = dataset.mapping_sequences()
@@ -351,7 +367,7 @@ def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, prog
     skipped: Counter[str] = Counter()
     offset = 0
     for sequence in sequences:
-        frames = list(sequence.frames())
+        frames = _Counted(sequence.frames())  # streamed: a large store's frames do not fit in memory
         iterator: Iterable[Frame] = frames
         if progress:
             from rich.progress import track
@@ -369,7 +385,7 @@ def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, prog
                 camera_mount=camera_mount_of(dataset),
             )
         )
-        offset += len(frames)
+        offset += frames.count
     merged = Detections(
         np.concatenate([p.xy for p in parts]),
         [t for p in parts for t in p.texts],
@@ -558,12 +574,13 @@ def _linked_pairs(
     return pairs[keep]
 
 
-def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float) -> Iterable[NDArray[np.int64]]:
-    """Every pair ``i < j`` of points within ``radius``, once, as (P, 2) blocks one square tile at a time.
+def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float, chunk: int = 1000) -> Iterable[NDArray[np.int64]]:
+    """Every pair ``i < j`` of points within ``radius``, once, as (P, 2) blocks of at most ``chunk`` points' pairs.
 
-    A tile's points are paired with the points of the tile grown by ``radius`` and a pair is kept
-    from the tile of its smaller index only, so the blocks together are ``query_pairs`` in another
-    order, while one block holds only one tile's pairs (memory bounded by the densest tile, not the map).
+    The points of one square tile are paired with the points of the tile grown by ``radius`` and a
+    pair is kept from the side of its smaller index only, so the blocks together are ``query_pairs``
+    in another order, while one block holds the pairs of ``chunk`` points (memory bounded by the
+    densest neighbourhood, not by the map: dense shelves give 300 pairs per detection).
     """
     cells = np.floor((xy - xy.min(axis=0)) / tile).astype(np.int64)
     span = int(cells[:, 1].max()) + 1
@@ -578,10 +595,13 @@ def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float) -> Iterable
         hi = xy[members].max(axis=0) + radius
         near = np.asarray(tree.query_ball_point((lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)), dtype=np.int64)
         near = near[np.all((xy[near] >= lo) & (xy[near] <= hi), axis=1)]
-        block = cKDTree(xy[members]).sparse_distance_matrix(cKDTree(xy[near]), radius, output_type="ndarray")
-        i, j = members[block["i"]], near[block["j"]]
-        smaller = i < j
-        yield np.column_stack([i[smaller], j[smaller]]).astype(np.int64)
+        near_tree = cKDTree(xy[near])
+        for first in range(0, len(members), chunk):
+            part = members[first : first + chunk]
+            block = cKDTree(xy[part]).sparse_distance_matrix(near_tree, radius, output_type="ndarray")
+            i, j = part[block["i"]], near[block["j"]]
+            smaller = i < j
+            yield np.column_stack([i[smaller], j[smaller]]).astype(np.int64)
 
 
 def _linked_groups(
