@@ -71,7 +71,11 @@ def _median_ms(fn, queries: list[np.ndarray]) -> float:
 
 
 def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str, float]:
-    """Median ms of the filter's top-k cells per query, per back end, and the approximate indexes' recall."""
+    """Median ms of the filter's top-k cells per query, per back end, and the approximate indexes' recall.
+
+    ``hnsw`` is the map's own index (``SemanticMap.top_k(backend="hnsw")``, what ``semantic.retrieval:
+    hnsw`` uses; its one-off build time too); IVF is a faiss ``IndexIVFFlat`` for comparison only.
+    """
     import faiss
 
     from vlmgloc.semantic.retrieval import canonical_top_k
@@ -80,6 +84,9 @@ def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str,
         "numpy ms": _median_ms(lambda q: semantic_map.top_k(q, k), queries),
         "faiss exact ms": _median_ms(lambda q: semantic_map.top_k(q, k, backend="faiss"), queries),
     }
+    started = time.perf_counter()
+    semantic_map.string_index_of("hnsw")
+    out["faiss hnsw build s"] = time.perf_counter() - started
     emb = np.ascontiguousarray(semantic_map.string_embeddings, dtype=np.float32)
     string_index = semantic_map.string_index
     order = np.argsort(string_index, kind="stable")
@@ -87,7 +94,7 @@ def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str,
     starts = np.concatenate([[0], np.cumsum(counts)])
     n_strings = min(emb.shape[0], 4 * k)
 
-    def cells_of(index):
+    def ivf_cells(index):
         def run(q):
             scores, ids = index.search(q[None, :].astype(np.float32), n_strings)
             ids, scores = ids[0][ids[0] >= 0], scores[0][ids[0] >= 0]
@@ -97,17 +104,13 @@ def proposal_times(semantic_map, queries: list[np.ndarray], k: int) -> dict[str,
 
         return run
 
-    hnsw = faiss.IndexHNSWFlat(emb.shape[1], 32, faiss.METRIC_INNER_PRODUCT)
-    hnsw.hnsw.efSearch = 128
-    hnsw.add(emb)
     n_lists = max(1, int(np.sqrt(emb.shape[0])))
     quantizer = faiss.IndexFlatIP(emb.shape[1])
     ivf = faiss.IndexIVFFlat(quantizer, emb.shape[1], n_lists, faiss.METRIC_INNER_PRODUCT)
     ivf.train(emb)
     ivf.add(emb)
     ivf.nprobe = max(1, n_lists // 8)
-    for name, index in (("hnsw", hnsw), ("ivf", ivf)):
-        run = cells_of(index)
+    for name, run in (("hnsw", lambda q: semantic_map.top_k(q, k, backend="hnsw")), ("ivf", ivf_cells(ivf))):
         out[f"faiss {name} ms"] = _median_ms(run, queries)
         recall = []
         for q in queries:
@@ -165,9 +168,6 @@ def measure_one(
         if o is not None and o.embedding is not None and np.any(o.embedding)
     ][:30]
     proposal = proposal_times(semantic_map, queries, config.semantic.top_k)
-    started = time.perf_counter()
-    semantic_map.string_index_of("hnsw")  # what a filter on this map with retrieval hnsw builds at its start
-    proposal["faiss hnsw build s"] = time.perf_counter() - started
     used = semantic_map.with_retrieval(
         config.semantic.retrieval, config.semantic.hnsw_min_strings, config.semantic.hnsw_ef_search
     ).retrieval
