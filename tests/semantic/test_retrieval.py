@@ -56,6 +56,7 @@ def test_hnsw_view_weights_are_the_exact_cosines_and_its_top_k_is_near_exact():
     rng = np.random.default_rng(4)
     sm = random_map(rng, n_xy=2000, n_strings=3000)
     view = sm.with_retrieval("hnsw")
+    assert ("hnsw", 128) in sm._indexes  # built with the view, so no filter step pays for it
     assert view.retrieval == "hnsw" and sm.retrieval == "exact"
     assert view.string_embeddings is sm.string_embeddings  # a view: nothing copied
     poses = np.column_stack([rng.uniform(-2, 60, 500), rng.uniform(-2, 12, 500), rng.uniform(-np.pi, np.pi, 500)])

@@ -351,7 +351,8 @@ class SemanticMap:
 
         ``exact``: every query scans all distinct strings (the numpy answer). ``hnsw``: the top-K
         proposal from an approximate HNSW index and the particle weights from the particles' own
-        strings, so no step scans the whole map. ``auto``: ``hnsw`` for a map of at least
+        strings, so no step scans the whole map (the index is built here, once per map: the filter's
+        start pays for it, not its first step). ``auto``: ``hnsw`` for a map of at least
         ``min_strings`` distinct strings, else ``exact``.
         """
         if retrieval not in ("auto", "exact", "hnsw"):
@@ -368,6 +369,8 @@ class SemanticMap:
         view = copy.copy(self)
         view.retrieval, view.ef_search = retrieval, ef_search
         view._last_query, view._last_scores = None, None
+        if retrieval == "hnsw":
+            view.string_index_of("hnsw")  # built now, not inside the first filter step that asks
         return view
 
     def xy_max_scores(self, query: ArrayLike) -> NDArray[np.float32]:
