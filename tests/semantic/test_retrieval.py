@@ -81,3 +81,24 @@ def test_auto_retrieval_picks_hnsw_only_for_large_maps():
     assert sm.with_retrieval("exact") is sm
     with pytest.raises(SemanticMapError, match="unknown retrieval"):
         sm.with_retrieval("ivf")
+
+
+@pytest.mark.parametrize("kind", ["exact", "hnsw"])
+def test_top_1_is_one_index_search(kind):
+    """The recovery monitor's map-wide best cosine (top-1 at every semantic step) costs one search,
+    not two: the first request holds one string more, so a lower last score settles the ties."""
+    sm = random_map(np.random.default_rng(0), n_xy=2000, n_strings=3000)
+    index = sm.string_index_of(kind)
+    searches = []
+    inner = index._index
+
+    class Counting:
+        def search(self, *args):
+            searches.append(args)
+            return inner.search(*args)
+
+    index._index = Counting()
+    for seed in range(10):
+        query = np.random.default_rng(seed).normal(size=384)
+        assert sm.top_k(query, 1, backend="faiss" if kind == "exact" else "hnsw")[1][0] <= sm.scores(query).max() + 1e-6
+    assert len(searches) == 10

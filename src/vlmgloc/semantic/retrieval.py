@@ -106,8 +106,11 @@ class FaissStringIndex:
         self._starts = np.concatenate([[0], np.cumsum(self._counts)])
 
     def _best_strings(self, query: NDArray[np.float32], k: int) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
-        """Enough best strings (with all ties of the last one) to cover ``k`` cells."""
-        n_ask = min(self.n_strings, max(k, 1))
+        """Enough best strings (with all ties of the last one) to cover ``k`` cells.
+
+        One string more than ``k`` is asked for first, so that a strictly lower last score can show that
+        no tie was cut off without a second search (the filter's map-wide best cosine asks for k = 1)."""
+        n_ask = min(self.n_strings, max(k, 1) + 1)
         while True:
             scores, ids = self._index.search(query[None, :], n_ask)
             scores, ids = scores[0], ids[0].astype(np.int64)
