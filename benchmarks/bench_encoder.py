@@ -36,9 +36,9 @@ def lab_strings(folder: Path) -> list[str]:
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
     from vlmgloc.semantic.build import cell_scenes
-    from vlmgloc.semantic.landmarks import build_landmarks
+    from vlmgloc.semantic.landmarks import build_landmarks, camera_mount_of
     from vlmgloc.semantic.semantic_map import PoseGrid
-    from vlmgloc.semantic.visibility import visible_landmarks
+    from vlmgloc.semantic.visibility import resolve_camera_visibility, visible_landmarks
 
     if not (folder / "dataset.yaml").is_file():
         from vlmgloc.sim import simulate
@@ -51,7 +51,10 @@ def lab_strings(folder: Path) -> list[str]:
     landmarks = build_landmarks(dataset, p, cfg, progress=False)
     grid = PoseGrid.over_free_space(dataset.map, cfg.grid_spacing_m, cfg.heading_bins, cfg.clearance_m)
     xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
-    table = visible_landmarks(grid.xy, grid.heading_bins, xy, dataset.map, cfg.fov_deg, cfg.max_range_m)
+    view = resolve_camera_visibility(cfg, dataset.camera)
+    table = visible_landmarks(
+        grid.xy, grid.heading_bins, xy, dataset.map, view.fov_deg, view.max_range_m, mount=camera_mount_of(dataset)
+    )
     scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.max_scene_items)
     return [s for s in scenes.strings if s]
 

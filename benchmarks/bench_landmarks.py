@@ -93,9 +93,10 @@ def main() -> int:
 
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
-    from vlmgloc.semantic.landmarks import detections_from_dataset, fuse_detections_with_members
-    from vlmgloc.semantic.semantic_map import PoseGrid, cell_scenes
-    from vlmgloc.semantic.visibility import visible_landmarks
+    from vlmgloc.semantic.build import cell_scenes
+    from vlmgloc.semantic.landmarks import camera_mount_of, detections_from_dataset, fuse_detections_with_members
+    from vlmgloc.semantic.semantic_map import PoseGrid
+    from vlmgloc.semantic.visibility import resolve_camera_visibility, visible_landmarks
 
     if not (args.data / "dataset.yaml").is_file():
         from vlmgloc.sim import simulate
@@ -121,14 +122,17 @@ def main() -> int:
     truth = attribute(detections, objects)
     print(f"detections attributed to an object: {100 * np.mean(truth >= 0):.1f}%")
     grid = PoseGrid.over_free_space(dataset.map, cfg.grid_spacing_m, cfg.heading_bins, cfg.clearance_m)
+    view = resolve_camera_visibility(cfg, dataset.camera)
     rows = {}
     for name, merge in (("centre distance only", False), ("merged by extent", True)):
         started = time.perf_counter()
         landmarks, member_of = fuse_detections_with_members(detections, cfg, merge_by_extent=merge)
         seconds = time.perf_counter() - started
         xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
-        table = visible_landmarks(grid.xy, grid.heading_bins, xy, dataset.map, cfg.fov_deg, cfg.max_range_m)
-        scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.scene_order, p.max_scene_items)
+        table = visible_landmarks(
+            grid.xy, grid.heading_bins, xy, dataset.map, view.fov_deg, view.max_range_m, mount=camera_mount_of(dataset)
+        )
+        scenes = cell_scenes(table, grid.n_cells, landmarks, p.include_perm_tags, p.max_scene_items)
         rows[name] = {
             **score(member_of, truth, detections.frames, len(landmarks)),
             "distinct scene strings": len(scenes.strings) - 1,
