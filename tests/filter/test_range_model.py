@@ -183,3 +183,26 @@ def test_forward_camera_scan_is_not_pulled_into_a_thick_obstacle():
     assert classic[1] >= classic[0] - 1e-6 and classic[2] >= classic[0] - 1e-6
     assert surface[0] > surface[1] > surface[2]
     assert auto == pytest.approx(surface)
+
+
+def test_fields_on_one_map_share_their_tables_and_keep_their_own_model():
+    """Every localizer of an evaluation run builds a field on the same map: the per-beam tables are
+    built once per map and model (not inside each run's first step), and a different sigma_hit or
+    another map gets its own, with the hand-worked values."""
+    occ = wall_map()
+    pose = np.array([[1.05, 2.05, 0.0]])
+    scan = PreparedScan.from_arrays(np.array([2.0, 1.5]), np.array([0.0, 0.0]), RANGE_MAX)
+    first, second = LikelihoodField(occ, CFG), LikelihoodField(occ, CFG)
+    a = first.evaluate(pose, scan).log_likelihood
+    assert second._tables_for(RANGE_MAX, False)[0] is first._tables_for(RANGE_MAX, False)[0]
+    np.testing.assert_allclose(second.evaluate(pose, scan).log_likelihood, a)
+    assert a[0] == pytest.approx(math.log(p_hit(0.0)) + math.log(p_hit(0.5)), rel=1e-5)
+
+    wide = LikelihoodField(occ, RangeModelConfig(sigma_hit=0.6, z_hit=0.95, z_rand=0.05, max_distance_m=2.0))
+    assert wide._tables_for(RANGE_MAX, False)[0] is not first._tables_for(RANGE_MAX, False)[0]
+    p_wide = 0.95 * math.exp(-0.25 / (2 * 0.6**2)) + RAND
+    assert wide.evaluate(pose, scan).log_likelihood[0] == pytest.approx(
+        math.log(p_hit(0.0)) + math.log(p_wide), rel=1e-5
+    )
+    other = LikelihoodField(wall_map(), CFG)
+    assert other._tables_for(RANGE_MAX, False)[0] is not first._tables_for(RANGE_MAX, False)[0]

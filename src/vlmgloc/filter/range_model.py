@@ -20,6 +20,7 @@ field (the distance to the obstacle surface, inside obstacles too), the classic 
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
@@ -197,6 +198,12 @@ def _field_kernel(
     return out
 
 
+_Tables = tuple[NDArray[np.float32], NDArray[np.float32], float, float]
+_SHARED_TABLES: weakref.WeakKeyDictionary[OccupancyMap, dict[tuple[float, ...], _Tables]] = weakref.WeakKeyDictionary()
+"""Per-beam lookup tables of each map, shared by every field on it: one localizer per run of an
+evaluation would otherwise rebuild them (a 6,000 m² store's map: 0.2 s, inside the first filter step)."""
+
+
 class LikelihoodField:
     """The map's likelihood field for one range model configuration.
 
@@ -209,7 +216,7 @@ class LikelihoodField:
     def __init__(self, occupancy_map: OccupancyMap, config: RangeModelConfig):
         self.map = occupancy_map
         self.config = config
-        self._tables: dict[tuple[float, bool], tuple[NDArray[np.float32], NDArray[np.float32], float, float]] = {}
+        self._tables = _SHARED_TABLES.setdefault(occupancy_map, {})
         ox, oy, yaw = occupancy_map.origin
         self._origin = (float(ox), float(oy), float(yaw), float(np.cos(yaw)), float(np.sin(yaw)))
         self._local_cache: tuple[int, PreparedScan, NDArray[np.float64], NDArray[np.float64]] | None = None
@@ -243,7 +250,17 @@ class LikelihoodField:
     def _tables_for(
         self, range_max: float, surface: bool
     ) -> tuple[NDArray[np.float32], NDArray[np.float32], float, float]:
-        cached = self._tables.get((range_max, surface))
+        cfg = self.config
+        key = (
+            range_max,
+            surface,
+            cfg.sigma_hit,
+            cfg.z_hit,
+            cfg.z_rand,
+            cfg.max_distance_m,
+            cfg.beam_log_likelihood_floor,
+        )
+        cached = self._tables.get(key)
         if cached is None:
             p = self.beam_probability(self.surface_distance if surface else self.obstacle_distance, range_max)
             floor = self.config.beam_log_likelihood_floor
@@ -252,7 +269,7 @@ class LikelihoodField:
             off = self.config.z_rand / range_max
             off_log = float(max(np.log(off), floor)) if off > 0 else floor
             cached = (log_table, cube_table, off_log, float(off**3))
-            self._tables[(range_max, surface)] = cached
+            self._tables[key] = cached
         return cached
 
     def evaluate(
