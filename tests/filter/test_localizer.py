@@ -177,3 +177,21 @@ def test_localizer_uses_the_configured_retrieval():
         cfg.semantic.hnsw_min_strings = size
         loc = make_localizer("vlmgloc", occ, sm, cfg, rng)
         assert loc.semantic_map.retrieval == expected, (name, size)
+
+
+def test_kernel_warm_up_runs_once_and_leaves_the_random_stream_alone(setting, monkeypatch):
+    """The first localizer of a process loads the step's compiled kernels (with a generator of its
+    own), so its estimates equal those of a localizer made after it with the same seed."""
+    from vlmgloc.filter import mcl
+
+    occupancy, _, smap, drive = setting
+    monkeypatch.setattr(mcl, "_step_kernels_loaded", False)
+    calls = []
+    original = mcl.sample_motion_model_odometry
+    monkeypatch.setattr(mcl, "sample_motion_model_odometry", lambda *a: calls.append(1) or original(*a))
+    first = make_localizer("vlmgloc", occupancy, smap, preset("grocery"), np.random.default_rng(5))
+    assert mcl._step_kernels_loaded and len(calls) == 1
+    second = make_localizer("vlmgloc", occupancy, smap, preset("grocery"), np.random.default_rng(5))
+    assert len(calls) == 1  # once per process
+    runs = [[e.pose for e in world.run(loc, drive, stop=30)] for loc in (first, second)]
+    assert all((a is None and b is None) or np.array_equal(a, b) for a, b in zip(*runs))

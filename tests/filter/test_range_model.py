@@ -206,3 +206,18 @@ def test_fields_on_one_map_share_their_tables_and_keep_their_own_model():
     )
     other = LikelihoodField(wall_map(), CFG)
     assert other._tables_for(RANGE_MAX, False)[0] is not first._tables_for(RANGE_MAX, False)[0]
+
+
+@pytest.mark.parametrize(
+    ("field", "computed"),
+    [("obstacle", {"distance_field"}), ("surface", {"surface_distance_field"}), ("auto", None)],
+)
+def test_field_computes_the_distance_fields_it_may_use_when_made(field, computed):
+    """A field computes its map's distance fields when it is made (not at the first scan, where a
+    large store's 0.7 s each would stall the filter), and only those its model may score on."""
+    occ = wall_map()
+    LikelihoodField(occ, RangeModelConfig(field=field))
+    cached = {name for name in ("distance_field", "surface_distance_field") if name in vars(occ)}
+    assert cached >= (computed or {"distance_field", "surface_distance_field"})
+    if field == "obstacle":
+        assert "surface_distance_field" not in cached

@@ -70,6 +70,35 @@ def _median(values: NDArray[np.float64]) -> float:
     return float(_median_kernel(np.ascontiguousarray(values, dtype=np.float64)))
 
 
+_step_kernels_loaded = False
+
+
+def _load_step_kernels(config: Config) -> None:
+    """Run each compiled kernel of a filter step once on a few throw-away particles, once per process.
+
+    numba loads a kernel from its on-disk cache at its first call (about 0.1 s each, 1 s for a step's
+    set): done here, a localizer's construction pays it instead of its first step (the first scan of a
+    robot, or the timed steps of an evaluation's first run). Draws come from a generator of its own,
+    so the localizer's random stream is untouched.
+    """
+    global _step_kernels_loaded
+    if _step_kernels_loaded:
+        return
+    rng = np.random.default_rng(0)
+    poses = np.column_stack([np.linspace(0.5, 1.5, 8), np.full(8, 1.5), np.zeros(8)])
+    weights = np.full(8, 1.0 / 8)
+    sample_motion_model_odometry(poses, np.zeros(3), np.array([0.1, 0.0, 0.01]), config.motion, rng)
+    weighted_median_spread(poses)
+    estimate_from_particles(poses, weights, config.estimate)
+    low_variance_resample(weights, 8, rng)
+    kld_sample_size(poses, config.particles)
+    _median(np.zeros(3))
+    room = OccupancyMap.from_array(np.pad(np.zeros((3, 3), dtype=np.int8), 1, constant_values=100), 1.0)
+    scan = PreparedScan.from_arrays(np.array([1.0]), np.array([0.0]), 4.0)
+    LikelihoodField(room, config.range_model).evaluate(poses, scan, log_likelihood=True, amcl_weight=True)
+    _step_kernels_loaded = True
+
+
 def _as_odom(odom: object) -> NDArray[np.float64]:
     value = np.asarray(odom, dtype=np.float64).reshape(-1)
     if value.shape != (3,) or not np.all(np.isfinite(value)):
@@ -91,6 +120,7 @@ class MclLocalizer:
         self.config = config
         self.field = LikelihoodField(occupancy_map, config.range_model)
         self.reset(rng)
+        _load_step_kernels(config)
 
     # ----------------------------------------------------------------- lifecycle
     def reset(self, rng: np.random.Generator) -> None:

@@ -217,6 +217,12 @@ class LikelihoodField:
         self.map = occupancy_map
         self.config = config
         self._tables = _SHARED_TABLES.setdefault(occupancy_map, {})
+        # the distance fields this model may score on, now rather than at the first scan (they are
+        # cached on the map: 0.7 s each for a 6,000 m2 store)
+        if config.field != "surface":
+            _ = occupancy_map.distance_field
+        if config.field != "obstacle":
+            _ = occupancy_map.surface_distance_field
         ox, oy, yaw = occupancy_map.origin
         self._origin = (float(ox), float(oy), float(yaw), float(np.cos(yaw)), float(np.sin(yaw)))
         self._local_cache: tuple[int, PreparedScan, NDArray[np.float64], NDArray[np.float64]] | None = None
