@@ -92,7 +92,6 @@ class FaissStringIndex:
         if kind not in INDEX_KINDS:
             raise SemanticMapError(f"unknown string index '{kind}' (choose one of {', '.join(INDEX_KINDS)})")
         embeddings = np.ascontiguousarray(string_embeddings, dtype=np.float32)
-        self.kind = kind
         if kind == "hnsw":
             self._index: Any = faiss.IndexHNSWFlat(embeddings.shape[1], hnsw_m, faiss.METRIC_INNER_PRODUCT)
             self._index.hnsw.efSearch = ef_search

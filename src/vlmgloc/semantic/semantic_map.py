@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vlmgloc.errors import MissingDependencyError, SemanticMapError
+from vlmgloc.errors import SemanticMapError
 from vlmgloc.files import read_mapping
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.landmarks import Landmark
@@ -362,15 +362,13 @@ class SemanticMap:
             if retrieval == "hnsw" and importlib.util.find_spec("faiss") is None:
                 log.warning("%d map strings but no faiss (pip install faiss-cpu): exact retrieval", len(self.strings))
                 retrieval = "exact"
-        elif retrieval == "hnsw" and importlib.util.find_spec("faiss") is None:
-            raise MissingDependencyError.for_extra("faiss-cpu", "scale")
         if retrieval == self.retrieval and (retrieval == "exact" or ef_search == self.ef_search):
             return self
         view = copy.copy(self)
         view.retrieval, view.ef_search = retrieval, ef_search
         view._last_query, view._last_scores = None, None
         if retrieval == "hnsw":
-            view.string_index_of("hnsw")  # built now, not inside the first filter step that asks
+            view.string_index_of("hnsw")  # built now, not in the first filter step (no faiss: raised here)
         return view
 
     def xy_max_scores(self, query: ArrayLike) -> NDArray[np.float32]:
