@@ -57,3 +57,116 @@ def test_weighted_dbscan_labels():
     # 5 is noise (0.09 < 0.3).
     assert labels[0] == labels[1] == labels[2] != labels[3] == labels[4]
     assert labels[5] == -1 and labels.max() == 1
+
+
+def reference_dbscan(features, weights, eps, min_weight):
+    """Weighted DBSCAN from a full distance matrix: seeds in index order, border points to the first
+    cluster that reaches them (what the grid kernel must reproduce exactly)."""
+    near = np.linalg.norm(features[:, None, :] - features[None, :, :], axis=2) <= eps
+    core = near.astype(float) @ weights >= min_weight
+    labels = np.full(len(features), -1)
+    cluster = 0
+    for seed in range(len(features)):
+        if labels[seed] != -1 or not core[seed]:
+            continue
+        labels[seed], stack = cluster, [seed]
+        while stack:
+            fresh = np.flatnonzero(near[stack.pop()] & (labels == -1))
+            labels[fresh] = cluster
+            stack.extend(int(j) for j in fresh if core[j])
+        cluster += 1
+    return labels
+
+
+@pytest.mark.parametrize("layout", ["spread", "clusters", "one_block", "on_cell_edges"])
+def test_grid_dbscan_equals_the_full_distance_matrix(layout):
+    rng = np.random.default_rng({"spread": 0, "clusters": 1, "one_block": 2, "on_cell_edges": 3}[layout])
+    for _ in range(40):
+        n = int(rng.integers(1, 300))
+        if layout == "spread":  # many grid cells, hash buckets shared by several cells
+            xy = rng.uniform(0, 60, (n, 2))
+        elif layout == "clusters":
+            centres = rng.uniform(0, 20, (4, 2))
+            xy = centres[rng.integers(0, 4, n)] + rng.normal(0, 0.6, (n, 2))
+        elif layout == "one_block":  # all within 3 x 3 cells: the dense path
+            xy = rng.uniform(0, 2.5, (n, 2))
+        else:  # exactly eps apart along the grid lines
+            xy = rng.integers(0, 8, (n, 2)).astype(float)
+        features = np.column_stack([xy, rng.uniform(-0.3, 0.3, (n, 2))])
+        weights = rng.random(n)
+        weights /= weights.sum()
+        min_weight = float(rng.uniform(0.005, 0.1))
+        np.testing.assert_array_equal(
+            weighted_dbscan(features, weights, 1.0, min_weight), reference_dbscan(features, weights, 1.0, min_weight)
+        )
+
+
+def reference_mode(poses, weights, config):
+    """Steps 1-4 of vlmgloc.filter.estimate written plainly (sorts, a distance matrix): the pose,
+    weight and member count the compiled estimate must give when no two weights are equal."""
+    w = weights / weights.sum()
+    order = np.argsort(-w)
+    keep = np.sort(order[: int(np.searchsorted(np.cumsum(w[order]), config.top_weight_fraction)) + 1])
+    p, w = poses[keep], w[keep]
+    cell = 0.25 * config.dbscan_eps
+    keys = np.column_stack(
+        [
+            ((p[:, 0] - p[:, 0].min()) / cell).astype(int),
+            ((p[:, 1] - p[:, 1].min()) / cell).astype(int),
+            (np.mod(p[:, 2], 2 * np.pi) / (2 * np.pi / 24)).astype(int),
+        ]
+    )
+    _, group = np.unique(keys, axis=0, return_inverse=True)
+    group = group.ravel()
+    s = config.heading_scale_m
+    unit = np.column_stack([p[:, :2], s * np.cos(p[:, 2]), s * np.sin(p[:, 2])])
+    voxel_weight = np.bincount(group, weights=w)
+    features = np.column_stack([np.bincount(group, weights=w * unit[:, c]) for c in range(4)]) / voxel_weight[:, None]
+    if len(voxel_weight) > config.max_cluster_points:
+        by_weight = np.argsort(-voxel_weight, kind="stable")
+        ranks = np.arange(config.max_cluster_points) * (len(voxel_weight) - 1) // (config.max_cluster_points - 1)
+        clustered = by_weight[ranks]
+    else:
+        clustered = np.arange(len(voxel_weight))
+    cw = voxel_weight[clustered]
+    labels = reference_dbscan(features[clustered], cw / cw.sum(), config.dbscan_eps, config.dbscan_min_weight)
+    if labels.max() < 0:
+        return None
+    best = np.argmax(np.bincount(labels[labels >= 0], weights=cw[labels >= 0]))
+    members = np.isin(group, clustered[labels == best])
+    mw = w[members]
+    heading = np.arctan2(np.sum(mw * np.sin(p[members, 2])), np.sum(mw * np.cos(p[members, 2])))
+    return np.append(np.average(p[members, :2], axis=0, weights=mw), heading), mw.sum(), int(members.sum())
+
+
+@pytest.mark.parametrize("cloud", ["converged", "two_modes", "spread_thinned"])
+def test_compiled_estimate_equals_the_plain_steps(cloud):
+    rng = np.random.default_rng(7)
+    config = EstimateConfig()
+    for _ in range(15):
+        n = int(rng.integers(200, 1500))
+        if cloud == "converged":
+            poses = np.column_stack([rng.normal(4, 0.3, n), rng.normal(3, 0.3, n), rng.normal(3.0, 0.2, n)])
+        elif cloud == "two_modes":
+            poses, _ = two_modes(rng)
+            n = len(poses)
+        else:  # more voxels than max_cluster_points: the heaviest are thinned by a stride
+            poses = np.column_stack([rng.uniform(0, 30, n), rng.uniform(0, 20, n), rng.uniform(-np.pi, np.pi, n)])
+            poses[: n // 3, :2] = rng.normal(10, 0.4, (n // 3, 2))
+        poses[:, 2] = np.angle(np.exp(1j * poses[:, 2]))
+        weights = rng.random(n) ** 3  # no ties, so the kept set and every order are unambiguous
+        mode = dominant_mode(poses, weights / weights.sum(), config)
+        expected = reference_mode(poses, weights, config)
+        if expected is None:
+            assert mode is None
+            continue
+        pose, weight, members = expected
+        assert mode is not None and mode.members == members
+        np.testing.assert_allclose(mode.pose, pose, atol=1e-9)
+        assert mode.weight == pytest.approx(weight, abs=1e-12)
+
+
+def test_weights_that_do_not_sum_to_a_positive_number_give_no_mode():
+    poses = np.zeros((5, 3))
+    for weights in (np.zeros(5), np.full(5, np.nan), np.array([0.5, np.nan, 0.1, 0.1, 0.3])):
+        assert dominant_mode(poses, weights, EstimateConfig()) is None

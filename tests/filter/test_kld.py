@@ -44,3 +44,22 @@ def test_occupied_bins_and_clamped_sample_size():
     assert kld_sample_size(poses, cfg) == cfg.min_particles
     spread = np.random.default_rng(0).uniform([-50, -50, -np.pi], [50, 50, np.pi], size=(3000, 3))
     assert kld_sample_size(spread, cfg) == cfg.max_particles
+
+
+def test_hashed_bin_count_equals_counting_distinct_bins():
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        n = int(rng.integers(1, 2000))
+        scale = 10 ** rng.uniform(-2, 2)
+        poses = np.column_stack([rng.normal(-3, scale, n), rng.normal(2, scale, n), rng.uniform(-7, 7, n)])
+        if trial % 2:
+            poses = np.round(poses, 1)  # many particles share a bin
+        bins = np.column_stack(
+            [
+                np.floor(poses[:, 0] / 0.5),
+                np.floor(poses[:, 1] / 0.5),
+                np.floor(np.mod(poses[:, 2], 2 * np.pi) / math.radians(10)),
+            ]
+        )
+        assert occupied_bins(poses, 0.5, math.radians(10)) == len(np.unique(bins, axis=0))
+    assert occupied_bins(np.zeros((0, 3)), 0.5, 0.1) == 0

@@ -195,3 +195,32 @@ def test_kernel_warm_up_runs_once_and_leaves_the_random_stream_alone(setting, mo
     assert len(calls) == 1  # once per process
     runs = [[e.pose for e in world.run(loc, drive, stop=30)] for loc in (first, second)]
     assert all((a is None and b is None) or np.array_equal(a, b) for a, b in zip(*runs))
+
+
+def test_the_map_wide_best_cosine_is_searched_for_only_when_recovery_looks_at_it(setting, monkeypatch):
+    """The recovery monitor compares the mode's cosine with the map's best; with no estimate yet
+    (or recovery off) that top-1 search is skipped, and the estimates do not change."""
+    occupancy, _, smap, drive = setting
+
+    def run_counting(config):
+        loc = make_localizer("vlmgloc", occupancy, smap, config, np.random.default_rng(3))
+        original, calls = loc.semantic_map.top_k, []
+
+        def counting_top_k(query, k, backend=None):
+            calls.append((loc.frame, k, loc.last_estimate is not None and loc.last_estimate.pose is not None))
+            return original(query, k, backend)
+
+        monkeypatch.setattr(loc.semantic_map, "top_k", counting_top_k)
+        estimates = [e.pose for e in world.run(loc, drive, stop=60)]
+        return [c for c in calls if c[1] == 1], estimates
+
+    config = preset("grocery")
+    assert config.recovery.enabled
+    best_searches, with_recovery = run_counting(config)
+    assert best_searches and all(had_estimate for _, _, had_estimate in best_searches)
+    semantic_frames_with_estimate = sum(
+        1 for i, o in enumerate(drive.observations[:60]) if o is not None and with_recovery[i - 1] is not None and i
+    )
+    assert len(best_searches) <= semantic_frames_with_estimate
+    config.recovery.enabled = False
+    assert run_counting(config)[0] == []

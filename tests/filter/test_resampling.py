@@ -44,3 +44,40 @@ def test_median_spread_of_a_known_cloud():
     poses = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [100, 0, 0]], dtype=float)
     # median x = 2; distances 2, 1, 0, 1, 98 -> median 1 (the outlier does not matter).
     assert weighted_median_spread(poses, np.full(5, 0.2)) == pytest.approx(1.0)
+
+
+def test_the_cdf_walk_equals_searchsorted():
+    """The compiled walk gives numpy's searchsorted answer for the same pointers, zeros and all."""
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        size = int(rng.integers(1, 400))
+        w = rng.random(size) ** int(rng.integers(1, 20))
+        if trial % 3 == 0:
+            w[rng.random(size) < 0.6] = 0.0
+            w[-1] += 1e-3
+        n = int(rng.integers(1, 600))
+        seed = int(rng.integers(0, 2**31))
+        cdf = np.cumsum(w)
+        cdf /= cdf[-1]
+        pointers = (np.random.default_rng(seed).random() + np.arange(n)) / n
+        expected = np.minimum(np.searchsorted(cdf, pointers, side="right"), size - 1)
+        np.testing.assert_array_equal(low_variance_resample(w, n, np.random.default_rng(seed)), expected)
+
+
+def test_normalizing_degenerate_log_weights_gives_uniform_weights():
+    for bad in ([-np.inf, -np.inf, -np.inf], [0.0, np.nan, 1.0], [0.0, np.inf, 1.0]):
+        np.testing.assert_allclose(normalized_weights(np.array(bad)), np.full(3, 1 / 3))
+        np.testing.assert_allclose(log_normalize(np.array(bad)), np.full(3, -np.log(3)))
+    # a particle at -inf keeps zero weight while the others are normalized
+    np.testing.assert_allclose(normalized_weights(np.array([0.0, -np.inf, np.log(3.0)])), [0.25, 0.0, 0.75])
+
+
+def test_adding_a_log_likelihood_renormalizes_and_caches_the_linear_weights():
+    from vlmgloc.filter.particles import ParticleSet
+
+    particles = ParticleSet.uniform_weights(np.zeros((4, 3)))
+    particles.add_log_likelihood(np.log(np.array([1.0, 2.0, 3.0, 4.0])))
+    np.testing.assert_allclose(particles.weights(), [0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_allclose(np.exp(particles.log_weights), [0.1, 0.2, 0.3, 0.4])
+    particles.add_log_likelihood(np.array([0.0, 0.0, 0.0, -np.inf]))
+    np.testing.assert_allclose(particles.weights(), [1 / 6, 2 / 6, 3 / 6, 0.0])

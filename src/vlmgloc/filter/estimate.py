@@ -31,25 +31,59 @@ from vlmgloc.filter.types import Estimate
 __all__ = ["weighted_dbscan", "dominant_mode", "ModeSummary", "estimate_from_particles"]
 
 
-@numba.njit(cache=True, fastmath=True, nogil=True)
-def _dbscan_kernel(
-    features: NDArray[np.float64], weights: NDArray[np.float64], eps: float, min_weight: float
+@numba.njit(cache=True, nogil=True)
+def _grid_buckets(
+    features: NDArray[np.float64], eps: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], int]:  # pragma: no cover - compiled
+    """Points hashed by their ``eps`` grid cell in (x, y): each point's cell, the points grouped by
+    bucket (a counting sort, stable) and each bucket's start. A point's neighbours within eps lie
+    in the 3 x 3 cells around its own, since the (x, y) distance never exceeds the full one."""
+    n = features.shape[0]
+    x_min = np.min(features[:, 0])
+    y_min = np.min(features[:, 1])
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    cell = np.empty((n, 2), dtype=np.int64)
+    bucket = np.empty(n, dtype=np.int64)
+    starts = np.zeros(size + 1, dtype=np.int64)
+    for i in range(n):
+        cell[i, 0] = np.int64((features[i, 0] - x_min) / eps)
+        cell[i, 1] = np.int64((features[i, 1] - y_min) / eps)
+        bucket[i] = _bucket_of(cell[i, 0], cell[i, 1], size)
+        starts[bucket[i] + 1] += 1
+    for b in range(size):
+        starts[b + 1] += starts[b]
+    fill = starts[:-1].copy()
+    members = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        members[fill[bucket[i]]] = i
+        fill[bucket[i]] += 1
+    return cell, members, starts, size
+
+
+@numba.njit(cache=True, nogil=True)
+def _bucket_of(cx: int, cy: int, size: int) -> int:  # pragma: no cover - compiled
+    return ((cx * 73856093) ^ (cy * 19349663)) & (size - 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _dense_dbscan(
+    features: NDArray[np.float64], weights: NDArray[np.float64], eps2: float, min_weight: float
 ) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    """The same DBSCAN without the grid, for points that all lie in one 3 x 3 block of its cells."""
     n = features.shape[0]
     d = features.shape[1]
-    eps2 = eps * eps
-    ball = np.zeros(n, dtype=np.float64)
+    ball = weights.copy()
     for i in range(n):
-        acc = weights[i]
         for j in range(i + 1, n):
             dist2 = 0.0
             for k in range(d):
                 diff = features[i, k] - features[j, k]
                 dist2 += diff * diff
             if dist2 <= eps2:
-                acc += weights[j]
+                ball[i] += weights[j]
                 ball[j] += weights[i]
-        ball[i] += acc
     labels = np.full(n, -1, dtype=np.int64)
     stack = np.empty(n, dtype=np.int64)
     cluster = 0
@@ -75,6 +109,69 @@ def _dbscan_kernel(
                     if ball[j] >= min_weight:
                         stack[top] = j
                         top += 1
+        cluster += 1
+    return labels
+
+
+@numba.njit(cache=True, nogil=True)
+def _dbscan_kernel(
+    features: NDArray[np.float64], weights: NDArray[np.float64], eps: float, min_weight: float
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    """Neighbours are looked up in the 3 x 3 grid cells around a point's own, and only among points
+    of the cell being visited (cells that share a bucket are not visited twice)."""
+    n = features.shape[0]
+    d = features.shape[1]
+    labels = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return labels
+    eps2 = eps * eps
+    cell, members, starts, size = _grid_buckets(features, eps)
+    if np.max(cell) <= 2:  # all in 3 x 3 cells: every point is a candidate neighbour of every other
+        return _dense_dbscan(features, weights, eps2, min_weight)
+    ball = weights.copy()  # weight within eps, each pair measured once
+    for i in range(n):
+        for gx in range(cell[i, 0] - 1, cell[i, 0] + 2):
+            for gy in range(cell[i, 1] - 1, cell[i, 1] + 2):
+                b = _bucket_of(gx, gy, size)
+                for r in range(starts[b], starts[b + 1]):
+                    j = members[r]
+                    if j <= i or cell[j, 0] != gx or cell[j, 1] != gy:
+                        continue
+                    dist2 = 0.0
+                    for k in range(d):
+                        diff = features[i, k] - features[j, k]
+                        dist2 += diff * diff
+                    if dist2 <= eps2:
+                        ball[i] += weights[j]
+                        ball[j] += weights[i]
+    stack = np.empty(n, dtype=np.int64)
+    cluster = 0
+    for i in range(n):
+        if labels[i] != -1 or ball[i] < min_weight:
+            continue
+        labels[i] = cluster
+        top = 0
+        stack[top] = i
+        top += 1
+        while top > 0:
+            top -= 1
+            p = stack[top]
+            for gx in range(cell[p, 0] - 1, cell[p, 0] + 2):
+                for gy in range(cell[p, 1] - 1, cell[p, 1] + 2):
+                    b = _bucket_of(gx, gy, size)
+                    for r in range(starts[b], starts[b + 1]):
+                        j = members[r]
+                        if labels[j] != -1 or cell[j, 0] != gx or cell[j, 1] != gy:
+                            continue
+                        dist2 = 0.0
+                        for k in range(d):
+                            diff = features[p, k] - features[j, k]
+                            dist2 += diff * diff
+                        if dist2 <= eps2:
+                            labels[j] = cluster
+                            if ball[j] >= min_weight:
+                                stack[top] = j
+                                top += 1
         cluster += 1
     return labels
 
@@ -125,25 +222,32 @@ def _voxel_keys(
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _pool_sorted(
-    poses: NDArray[np.float64],
-    weights: NDArray[np.float64],
-    keys: NDArray[np.int64],
-    order: NDArray[np.int64],
-    scale: float,
+def _pool_voxels(
+    poses: NDArray[np.float64], weights: NDArray[np.float64], keys: NDArray[np.int64], scale: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:  # pragma: no cover - compiled
-    """Per-voxel weighted feature centroid and weight (voxels in key order), and each particle's voxel."""
+    """Per-voxel weighted feature centroid and weight, and each particle's voxel. Voxels are found
+    in an open-addressing hash table of their keys (no sort) and numbered in particle order."""
     n = poses.shape[0]
+    bits = 1
+    while (1 << bits) < 2 * n:
+        bits += 1
+    size = 1 << bits
+    slot_key = np.full(size, -1, dtype=np.int64)  # keys are never negative
+    slot_group = np.empty(size, dtype=np.int64)
     group = np.empty(n, dtype=np.int64)
     features = np.zeros((n, 4), dtype=np.float64)
     weight = np.zeros(n, dtype=np.float64)
-    g = -1
-    last = -1
-    for r in range(n):
-        i = order[r]
-        if r == 0 or keys[i] != last:
-            g += 1
-            last = keys[i]
+    m = 0
+    for i in range(n):
+        key = keys[i]
+        slot = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+        while slot_key[slot] != -1 and slot_key[slot] != key:
+            slot = (slot + 1) & (size - 1)
+        if slot_key[slot] == -1:
+            slot_key[slot] = key
+            slot_group[slot] = m
+            m += 1
+        g = slot_group[slot]
         group[i] = g
         wi = weights[i]
         weight[g] += wi
@@ -151,21 +255,11 @@ def _pool_sorted(
         features[g, 1] += wi * poses[i, 1]
         features[g, 2] += wi * scale * math.cos(poses[i, 2])
         features[g, 3] += wi * scale * math.sin(poses[i, 2])
-    m = g + 1
     for k in range(m):
         if weight[k] > 0.0:
             for c in range(4):
                 features[k, c] /= weight[k]
     return features[:m], weight[:m], group
-
-
-def _pool_voxels(
-    poses: NDArray[np.float64], weights: NDArray[np.float64], cell_xy: float, cell_theta: float, scale: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
-    """Group particles by (x, y, heading) voxel (numpy's introsort copes with the many equal keys
-    of a converged cloud, which numba's quicksort does not)."""
-    keys = _voxel_keys(poses, cell_xy, cell_theta)
-    return _pool_sorted(poses, weights, keys, np.argsort(keys), scale)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -187,11 +281,23 @@ def _heavy_count(sorted_weights: NDArray[np.float64], fraction: float) -> int:  
     return keep
 
 
-def _heavy_particles(weights: NDArray[np.float64], fraction: float) -> NDArray[np.int64]:
-    """Indices of the heaviest particles carrying ``fraction`` of the weight (equal weights all stay,
-    so the chosen set does not depend on how the sort orders ties)."""
-    order = np.argsort(weights)[::-1]
-    return order[: _heavy_count(weights[order], fraction)]
+@numba.njit(cache=True, nogil=True)
+def _heavy_particles(
+    poses: NDArray[np.float64], weights: NDArray[np.float64], ascending: NDArray[np.float64], fraction: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:  # pragma: no cover - compiled
+    """Step 1: the poses and total-normalized weights of the heaviest particles carrying ``fraction``
+    of the weight, in particle order (none when the weights do not sum to a positive number).
+    ``ascending`` is the weights sorted. Every particle at least as heavy as the lightest one kept
+    stays, so the set does not depend on how a sort orders ties."""
+    total = 0.0
+    for v in weights:
+        total += v
+    if not total > 0.0:
+        return np.empty((0, 3), dtype=np.float64), np.empty(0, dtype=np.float64)
+    descending = ascending[::-1]
+    threshold = descending[_heavy_count(descending, fraction) - 1]
+    keep = np.flatnonzero(weights >= threshold)
+    return np.ascontiguousarray(poses[keep]), weights[keep] / total
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
@@ -225,35 +331,131 @@ def _mode_stats(
     return mx, my, math.atan2(ss, sc), math.sqrt(acc / wsum), wsum, count
 
 
+@numba.njit(cache=True, nogil=True)
+def _heaviest_cluster(
+    poses: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    group: NDArray[np.int64],
+    features: NDArray[np.float64],
+    voxel_weight: NDArray[np.float64],
+    clustered: NDArray[np.int64],
+    eps: float,
+    min_weight: float,
+) -> tuple[bool, tuple[float, float, float, float, float, int]]:  # pragma: no cover - compiled
+    """Steps 3 and 4 on the ``clustered`` voxels: found, and (x, y, heading, spread, weight, members)."""
+    cw = voxel_weight[clustered]
+    labels = _dbscan_kernel(np.ascontiguousarray(features[clustered]), cw / np.sum(cw), eps, min_weight)
+    n_clusters = np.max(labels) + 1
+    if n_clusters <= 0:
+        return False, (0.0, 0.0, 0.0, math.inf, 0.0, 0)
+    cluster_weight = np.zeros(n_clusters, dtype=np.float64)
+    for i in range(labels.shape[0]):
+        if labels[i] >= 0:
+            cluster_weight[labels[i]] += cw[i]
+    best = np.argmax(cluster_weight)
+    voxel_in_mode = np.zeros(voxel_weight.shape[0], dtype=np.bool_)
+    for i in range(labels.shape[0]):
+        if labels[i] == best:
+            voxel_in_mode[clustered[i]] = True
+    return True, _mode_stats(poses, weights, group, voxel_in_mode)
+
+
+_NO_MODE, _MODE, _THIN_FIRST = 0, 1, 2
+
+
+@numba.njit(cache=True, nogil=True)
+def _pooled_mode(
+    poses: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    ascending: NDArray[np.float64],
+    fraction: float,
+    cell_xy: float,
+    cell_theta: float,
+    scale: float,
+    max_points: int,
+    eps: float,
+    min_weight: float,
+) -> tuple[
+    int,
+    tuple[float, float, float, float, float, int],
+    tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]],
+]:  # pragma: no cover - compiled
+    """Steps 1-4 in one call when the voxels need no thinning (status ``_MODE`` or ``_NO_MODE``, and
+    the mode's (x, y, heading, spread, weight, members)); otherwise ``_THIN_FIRST``. Either way the
+    heavy particles and their voxels (poses, weights, features, voxel weights, groups) come back."""
+    p, w = _heavy_particles(poses, weights, ascending, fraction)
+    if p.shape[0] == 0:
+        return _NO_MODE, (0.0, 0.0, 0.0, math.inf, 0.0, 0), (p, w, np.empty((0, 4)), w, np.empty(0, dtype=np.int64))
+    features, voxel_weight, group = _pool_voxels(p, w, _voxel_keys(p, cell_xy, cell_theta), scale)
+    pooled = (p, w, features, voxel_weight, group)
+    if voxel_weight.shape[0] > max_points:
+        return _THIN_FIRST, (0.0, 0.0, 0.0, math.inf, 0.0, 0), pooled
+    found, mode = _heaviest_cluster(
+        p, w, group, features, voxel_weight, np.arange(voxel_weight.shape[0]), eps, min_weight
+    )
+    return _MODE if found else _NO_MODE, mode, pooled
+
+
+@numba.njit(cache=True, nogil=True)
+def _thinned_cluster(
+    poses: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    group: NDArray[np.int64],
+    features: NDArray[np.float64],
+    voxel_weight: NDArray[np.float64],
+    by_weight: NDArray[np.int64],
+    max_points: int,
+    eps: float,
+    min_weight: float,
+) -> tuple[bool, tuple[float, float, float, float, float, int]]:  # pragma: no cover - compiled
+    """Steps 3 and 4 on ``max_points`` of the voxels ranked heaviest first (``by_weight``), picked by
+    a regular stride over the ranking: ranks ``floor(i (V - 1) / (max_points - 1))``."""
+    n_voxels = by_weight.shape[0]
+    clustered = np.empty(max_points, dtype=np.int64)
+    for i in range(max_points):
+        clustered[i] = by_weight[(i * (n_voxels - 1)) // (max_points - 1)]
+    return _heaviest_cluster(poses, weights, group, features, voxel_weight, clustered, eps, min_weight)
+
+
 def dominant_mode(
     poses: NDArray[np.float64], weights: NDArray[np.float64], config: EstimateConfig
 ) -> ModeSummary | None:
     """The heaviest DBSCAN cluster of the high-weight particles, or None when every point is noise.
 
     Its ``weight`` is the summed normalized weight of its member particles (a share of all weight).
+    A filter step's cost is mostly per call, so this is one compiled call after numpy's sort of the
+    weights (several times faster than numba's), and two more when the voxels must be thinned.
     """
-    total = float(np.sum(weights))
-    if not total > 0.0:
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    eps, min_weight = float(config.dbscan_eps), float(config.dbscan_min_weight)
+    status, mode, (p, w, features, voxel_weight, group) = _pooled_mode(
+        np.ascontiguousarray(poses, dtype=np.float64),
+        weights,
+        np.sort(weights),
+        float(config.top_weight_fraction),
+        _VOXEL_FRACTION_OF_EPS * config.dbscan_eps,
+        2.0 * math.pi / _HEADING_BINS,
+        float(config.heading_scale_m),
+        int(config.max_cluster_points),
+        eps,
+        min_weight,
+    )
+    if status == _THIN_FIRST:
+        found, mode = _thinned_cluster(
+            p,
+            w,
+            group,
+            features,
+            voxel_weight,
+            np.argsort(-voxel_weight, kind="stable"),
+            config.max_cluster_points,
+            eps,
+            min_weight,
+        )
+        status = _MODE if found else _NO_MODE
+    if status == _NO_MODE:
         return None
-    chosen = _heavy_particles(weights, config.top_weight_fraction)
-    p = np.ascontiguousarray(poses[chosen])
-    w = weights[chosen] / total
-    cell_xy = _VOXEL_FRACTION_OF_EPS * config.dbscan_eps
-    features, voxel_weight, group = _pool_voxels(p, w, cell_xy, 2.0 * math.pi / _HEADING_BINS, config.heading_scale_m)
-    n_voxels = len(voxel_weight)
-    clustered = np.arange(n_voxels)
-    if n_voxels > config.max_cluster_points:
-        by_weight = np.argsort(-voxel_weight, kind="stable")
-        clustered = by_weight[np.linspace(0, n_voxels - 1, config.max_cluster_points).astype(np.int64)]
-    cw = voxel_weight[clustered]
-    labels = weighted_dbscan(features[clustered], cw / cw.sum(), config.dbscan_eps, config.dbscan_min_weight)
-    if labels.max() < 0:
-        return None
-    member = labels >= 0
-    best = int(np.argmax(np.bincount(labels[member], weights=cw[member])))
-    voxel_in_mode = np.zeros(n_voxels, dtype=np.bool_)
-    voxel_in_mode[clustered[labels == best]] = True
-    mx, my, heading, spread, mode_weight, count = _mode_stats(p, w, group, voxel_in_mode)
+    mx, my, heading, spread, mode_weight, count = mode
     return ModeSummary(np.array([mx, my, heading]), spread, mode_weight, count)
 
 

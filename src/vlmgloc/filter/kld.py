@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from statistics import NormalDist
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -13,6 +15,7 @@ from vlmgloc.config import ParticleFilterConfig
 __all__ = ["kld_bound", "occupied_bins", "kld_sample_size", "upper_normal_quantile"]
 
 
+@functools.lru_cache(maxsize=64)
 def upper_normal_quantile(delta: float) -> float:
     """``z_{1-delta}``: the standard normal quantile with ``delta`` probability above it.
 
@@ -34,15 +37,45 @@ def kld_bound(k: int, epsilon: float, delta: float) -> int:
     return int(math.ceil((k - 1) / (2.0 * epsilon) * (1.0 - a + math.sqrt(a) * z) ** 3))
 
 
+@numba.njit(cache=True, nogil=True)
+def _count_bins(
+    poses: NDArray[np.float64], bin_xy_m: float, bin_theta_rad: float
+) -> int:  # pragma: no cover - compiled
+    """Distinct (x, y, theta) bins, counted in an open-addressing hash set of packed bin keys."""
+    n = poses.shape[0]
+    if n == 0:
+        return 0
+    ix = np.empty(n, dtype=np.int64)
+    iy = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        ix[i] = np.int64(math.floor(poses[i, 0] / bin_xy_m))
+        iy[i] = np.int64(math.floor(poses[i, 1] / bin_xy_m))
+    x_min = np.min(ix)
+    y_min = np.min(iy)
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    empty = np.int64(-1)  # a packed key is never negative
+    table = np.full(size, empty, dtype=np.int64)
+    count = 0
+    for i in range(n):
+        it = np.int64(math.floor((poses[i, 2] % (2.0 * math.pi)) / bin_theta_rad))
+        # offsets keep indices non-negative; 2^21 bins per axis is ample
+        dx = ix[i] - x_min
+        dy = iy[i] - y_min
+        key = (dx << 42) | (dy << 21) | it
+        slot = ((dx * 73856093) ^ (dy * 19349663) ^ (it * 83492791)) & (size - 1)
+        while table[slot] != empty and table[slot] != key:
+            slot = (slot + 1) & (size - 1)
+        if table[slot] == empty:
+            table[slot] = key
+            count += 1
+    return count
+
+
 def occupied_bins(poses: NDArray[np.float64], bin_xy_m: float, bin_theta_rad: float) -> int:
     """Number of distinct (x, y, theta) histogram bins the poses fall into."""
-    ix = np.floor(poses[:, 0] / bin_xy_m).astype(np.int64)
-    iy = np.floor(poses[:, 1] / bin_xy_m).astype(np.int64)
-    it = np.floor(np.mod(poses[:, 2], 2.0 * np.pi) / bin_theta_rad).astype(np.int64)
-    # Cantor-free packing: offsets keep indices non-negative, 2^21 bins per axis is ample.
-    key = ((ix - ix.min()) << 42) | ((iy - iy.min()) << 21) | it
-    key.sort()
-    return int(1 + np.count_nonzero(key[1:] != key[:-1])) if len(key) else 0
+    return int(_count_bins(np.ascontiguousarray(poses, dtype=np.float64), float(bin_xy_m), float(bin_theta_rad)))
 
 
 def kld_sample_size(poses: NDArray[np.float64], config: ParticleFilterConfig) -> int:

@@ -93,13 +93,13 @@ class VlmGlocLocalizer(MclLocalizer):
     # ----------------------------------------------------------------- updates
     def _semantic_log_likelihood(
         self, semantic: SemanticObservation, embedding: NDArray[np.float32]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-        """(log L_sem^alpha, cosine at every particle, the map's best cosine or NaN when not needed)."""
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], SemanticQuery]:
+        """(log L_sem^alpha, cosine at every particle, the query: its map-wide best cosine is searched
+        for only when the recovery monitor asks for it)."""
         query = SemanticQuery(self.semantic_map, embedding)
         cosine = query.cosine(semantic.poses_at_capture(self.particles.poses))
-        best = query.best_score if self.config.recovery.enabled else float("nan")
         cfg = self.config.semantic
-        return (cfg.alpha * cfg.temperature) * cosine, cosine, best
+        return (cfg.alpha * cfg.temperature) * cosine, cosine, query
 
     def _mode_members(self) -> NDArray[np.bool_] | None:
         """Particles of the last estimate's mode (within eps in x, y and pi/4 in heading), or None
@@ -139,14 +139,14 @@ class VlmGlocLocalizer(MclLocalizer):
         if semantic is not None and embedding is not None:
             if not self.initialized:
                 self._seed(embedding, scan)
-            log_sem, cosine, best = self._semantic_log_likelihood(semantic, embedding)
+            log_sem, cosine, query = self._semantic_log_likelihood(semantic, embedding)
             mode = self._mode_members()
             if mode is not None:
                 range_health = None
                 if scan is not None and scan.n_beams:
                     range_ll = self.range_log_likelihood(scan)
                     range_health = float(np.max(range_ll[mode])) / scan.n_beams
-                self.monitor.observe(best - float(np.max(cosine[mode])), range_health)
+                self.monitor.observe(query.best_score - float(np.max(cosine[mode])), range_health)
             self.particles.add_log_likelihood(log_sem)
             self.info.semantic_update = True
         beta = self._range_beta(scan)

@@ -52,22 +52,20 @@ def capped_range_increment(log_likelihood: NDArray[np.float64], beta: float, cap
     ranking of particles is kept, but one scan can shift the weight of a typical particle by at most
     a factor ``exp(cap)``, however many beams it has and however sharp sigma_hit is.
     """
-    delta = beta * (log_likelihood - np.max(log_likelihood))
-    if cap is not None:
-        gap = -_median(delta)
-        if gap > cap:
-            delta *= cap / gap
-    return delta
+    return _capped_increment(
+        np.ascontiguousarray(log_likelihood, dtype=np.float64), float(beta), math.inf if cap is None else float(cap)
+    )
 
 
 @numba.njit(cache=True, nogil=True)
-def _median_kernel(values: NDArray[np.float64]) -> float:  # pragma: no cover - compiled
-    return np.median(values)
-
-
-def _median(values: NDArray[np.float64]) -> float:
-    """np.median without its Python-level overhead (this runs every step)."""
-    return float(_median_kernel(np.ascontiguousarray(values, dtype=np.float64)))
+def _capped_increment(
+    log_likelihood: NDArray[np.float64], beta: float, cap: float
+) -> NDArray[np.float64]:  # pragma: no cover
+    delta = beta * (log_likelihood - np.max(log_likelihood))
+    gap = -np.median(delta)
+    if gap > cap:
+        delta *= cap / gap
+    return delta
 
 
 _step_kernels_loaded = False
@@ -85,14 +83,18 @@ def _load_step_kernels(config: Config) -> None:
     if _step_kernels_loaded:
         return
     rng = np.random.default_rng(0)
-    poses = np.column_stack([np.linspace(0.5, 1.5, 8), np.full(8, 1.5), np.zeros(8)])
-    weights = np.full(8, 1.0 / 8)
+    poses = np.column_stack([np.linspace(0.5, 1.5, 16), np.tile([1.0, 2.0], 8), np.zeros(16)])
+    weights = np.full(16, 1.0 / 16)
     sample_motion_model_odometry(poses, np.zeros(3), np.array([0.1, 0.0, 0.01]), config.motion, rng)
     weighted_median_spread(poses)
     estimate_from_particles(poses, weights, config.estimate)
-    low_variance_resample(weights, 8, rng)
+    # and with more voxels than DBSCAN is given (the thinned path)
+    estimate_from_particles(poses, weights, config.estimate.model_copy(update={"max_cluster_points": 10}))
+    low_variance_resample(weights, 16, rng)
     kld_sample_size(poses, config.particles)
-    _median(np.zeros(3))
+    particles = ParticleSet.uniform_weights(poses)
+    particles.add_log_likelihood(capped_range_increment(np.zeros(16), 1.0, 1.0))
+    log_normalize(particles.log_weights)
     room = OccupancyMap.from_array(np.pad(np.zeros((3, 3), dtype=np.int8), 1, constant_values=100), 1.0)
     scan = PreparedScan.from_arrays(np.array([1.0]), np.array([0.0]), 4.0)
     LikelihoodField(room, config.range_model).evaluate(poses, scan, log_likelihood=True, amcl_weight=True)

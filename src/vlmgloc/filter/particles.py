@@ -9,21 +9,49 @@ from numpy.typing import NDArray
 __all__ = ["ParticleSet", "log_normalize", "normalized_weights", "effective_sample_size", "weighted_median_spread"]
 
 
-def log_normalize(log_weights: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Shift log weights so that ``sum(exp(w)) == 1`` (logsumexp; -inf stays -inf)."""
-    top = np.max(log_weights)
+@numba.njit(cache=True, nogil=True)
+def _normalized(
+    log_weights: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:  # pragma: no cover
+    """(log weights shifted so that ``sum(exp(w)) == 1``, the linear weights) in one pass of logsumexp;
+    uniform when the largest log weight is not finite (all -inf, or an inf or NaN anywhere)."""
+    n = log_weights.shape[0]
+    top = -np.inf
+    for v in log_weights:
+        if np.isnan(v):
+            top = v
+            break
+        top = max(top, v)
     if not np.isfinite(top):
-        return np.full_like(log_weights, -np.log(len(log_weights)))
-    return log_weights - (top + np.log(np.sum(np.exp(log_weights - top))))
+        return np.full(n, -np.log(n)), np.full(n, 1.0 / n)
+    weights = np.empty(n)
+    total = 0.0
+    for i in range(n):
+        weights[i] = np.exp(log_weights[i] - top)
+        total += weights[i]
+    shift = top + np.log(total)
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = log_weights[i] - shift
+        weights[i] /= total
+    return out, weights
+
+
+@numba.njit(cache=True, nogil=True)
+def _add_normalized(
+    log_weights: NDArray[np.float64], log_likelihood: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:  # pragma: no cover - compiled
+    return _normalized(log_weights + log_likelihood)
+
+
+def log_normalize(log_weights: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Shift log weights so that ``sum(exp(w)) == 1`` (logsumexp; all -inf gives uniform weights)."""
+    return _normalized(np.ascontiguousarray(log_weights, dtype=np.float64))[0]
 
 
 def normalized_weights(log_weights: NDArray[np.float64]) -> NDArray[np.float64]:
     """Linear weights summing to one."""
-    top = np.max(log_weights)
-    if not np.isfinite(top):
-        return np.full(len(log_weights), 1.0 / len(log_weights))
-    w = np.exp(log_weights - top)
-    return w / np.sum(w)
+    return _normalized(np.ascontiguousarray(log_weights, dtype=np.float64))[1]
 
 
 def effective_sample_size(weights: NDArray[np.float64]) -> float:
@@ -32,10 +60,10 @@ def effective_sample_size(weights: NDArray[np.float64]) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
-def _median_spread(xy: NDArray[np.float64]) -> float:  # pragma: no cover - compiled
-    mx = np.median(xy[:, 0])
-    my = np.median(xy[:, 1])
-    return np.median(np.hypot(xy[:, 0] - mx, xy[:, 1] - my))
+def _median_spread(poses: NDArray[np.float64]) -> float:  # pragma: no cover - compiled
+    mx = np.median(poses[:, 0])
+    my = np.median(poses[:, 1])
+    return np.median(np.hypot(poses[:, 0] - mx, poses[:, 1] - my))
 
 
 def _weighted_median(values: NDArray[np.float64], weights: NDArray[np.float64]) -> float:
@@ -52,7 +80,7 @@ def weighted_median_spread(poses: NDArray[np.float64], weights: NDArray[np.float
     (O(N) selection); with weights, weighted medians.
     """
     if weights is None:
-        return float(_median_spread(np.ascontiguousarray(poses[:, :2])))
+        return float(_median_spread(np.ascontiguousarray(poses, dtype=np.float64)))
     mx = _weighted_median(poses[:, 0], weights)
     my = _weighted_median(poses[:, 1], weights)
     dist = np.hypot(poses[:, 0] - mx, poses[:, 1] - my)
@@ -87,8 +115,13 @@ class ParticleSet:
         return len(self.poses)
 
     def add_log_likelihood(self, log_likelihood: NDArray[np.float64]) -> None:
-        """Multiply the weights by a likelihood given in log space, then renormalize."""
-        self.log_weights = log_normalize(self._log_weights + log_likelihood)
+        """Multiply the weights by a likelihood given in log space, then renormalize (one compiled
+        call, which also leaves the linear weights cached)."""
+        log_weights, weights = _add_normalized(
+            self._log_weights, np.ascontiguousarray(log_likelihood, dtype=np.float64)
+        )
+        self.log_weights = log_weights
+        self._weights = weights
 
     def weights(self) -> NDArray[np.float64]:
         if self._weights is None:
