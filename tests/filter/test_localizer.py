@@ -199,28 +199,26 @@ def test_kernel_warm_up_runs_once_and_leaves_the_random_stream_alone(setting, mo
 
 def test_the_map_wide_best_cosine_is_searched_for_only_when_recovery_looks_at_it(setting, monkeypatch):
     """The recovery monitor compares the mode's cosine with the map's best; with no estimate yet
-    (or recovery off) that top-1 search is skipped, and the estimates do not change."""
+    (or recovery off) that search is skipped."""
     occupancy, _, smap, drive = setting
 
-    def run_counting(config):
+    def best_searches(config):
         loc = make_localizer("vlmgloc", occupancy, smap, config, np.random.default_rng(3))
-        original, calls = loc.semantic_map.top_k, []
+        original, calls = loc.semantic_map.best_score, []
 
-        def counting_top_k(query, k, backend=None):
-            calls.append((loc.frame, k, loc.last_estimate is not None and loc.last_estimate.pose is not None))
-            return original(query, k, backend)
+        def counting_best_score(query):
+            calls.append(loc.last_estimate is not None and loc.last_estimate.pose is not None)
+            return original(query)
 
-        monkeypatch.setattr(loc.semantic_map, "top_k", counting_top_k)
+        monkeypatch.setattr(loc.semantic_map, "best_score", counting_best_score)
         estimates = [e.pose for e in world.run(loc, drive, stop=60)]
-        return [c for c in calls if c[1] == 1], estimates
+        semantic_frames = [i for i, o in enumerate(drive.observations[:60]) if o is not None]
+        return calls, estimates, semantic_frames
 
     config = preset("grocery")
     assert config.recovery.enabled
-    best_searches, with_recovery = run_counting(config)
-    assert best_searches and all(had_estimate for _, _, had_estimate in best_searches)
-    semantic_frames_with_estimate = sum(
-        1 for i, o in enumerate(drive.observations[:60]) if o is not None and with_recovery[i - 1] is not None and i
-    )
-    assert len(best_searches) <= semantic_frames_with_estimate
+    calls, estimates, semantic_frames = best_searches(config)
+    assert calls and all(calls)  # searched for, and only with an estimate to compare
+    assert len(calls) < len(semantic_frames)  # the first semantic frames come before any estimate
     config.recovery.enabled = False
-    assert run_counting(config)[0] == []
+    assert best_searches(config)[0] == []

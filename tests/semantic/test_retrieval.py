@@ -102,3 +102,19 @@ def test_top_1_is_one_index_search(kind):
         query = np.random.default_rng(seed).normal(size=384)
         assert sm.top_k(query, 1, backend="faiss" if kind == "exact" else "hnsw")[1][0] <= sm.scores(query).max() + 1e-6
     assert len(searches) == 10
+
+
+def test_best_score_is_the_score_of_the_top_cell_for_every_retrieval():
+    sm = random_map(np.random.default_rng(4), n_xy=2000, n_strings=3000)
+    # the best string of some queries has no cell: the answer must come from the strings in use
+    unused = np.setdiff1d(np.arange(len(sm.strings)), sm.string_index)
+    assert len(unused)
+    hnsw = sm.with_retrieval("hnsw", 0, 128)
+    rng = np.random.default_rng(5)
+    queries = [rng.normal(size=384) for _ in range(30)] + [sm.string_embeddings[i] for i in unused[:10]]
+    for query in queries:
+        assert sm.best_score(query) == pytest.approx(float(sm.top_k(query, 1)[1][0]), abs=1e-6)
+        assert sm.best_score(query) == pytest.approx(float(sm.scores(query).max()), abs=1e-6)
+        assert hnsw.best_score(query) == pytest.approx(float(hnsw.top_k(query, 1)[1][0]), abs=1e-6)
+    with pytest.raises(SemanticMapError, match="dimension"):
+        hnsw.best_score(np.ones(5))

@@ -225,7 +225,7 @@ class LikelihoodField:
             _ = occupancy_map.surface_distance_field
         ox, oy, yaw = occupancy_map.origin
         self._origin = (float(ox), float(oy), float(yaw), float(np.cos(yaw)), float(np.sin(yaw)))
-        self._local_cache: tuple[int, PreparedScan, NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._scan_cache: tuple[PreparedScan, NDArray[np.float64], NDArray[np.float64], _Tables] | None = None
 
     def uses_surface(self, scan: PreparedScan) -> bool:
         """Whether ``scan`` is scored on the surface distance field (``config.field``; auto: one-sided scans)."""
@@ -289,11 +289,10 @@ class LikelihoodField:
         n = len(poses)
         if scan.n_beams == 0:
             return RangeLikelihood(np.zeros(n) if log_likelihood else None, np.ones(n) if amcl_weight else None, 0)
-        log_table, cube_table, off_log, off_cube = self._tables_for(scan.range_max, self.uses_surface(scan))
         ox, oy, yaw, cy, sy = self._origin
         inv = 1.0 / self.map.resolution
         poses = np.ascontiguousarray(poses, dtype=np.float64)
-        lx, ly = self._local_cells(scan, inv)
+        lx, ly, (log_table, cube_table, off_log, off_cube) = self._scan_setup(scan, inv)
         log_sum = (
             _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, log_table, off_log, False)
             if log_likelihood
@@ -304,12 +303,16 @@ class LikelihoodField:
         )
         return RangeLikelihood(log_sum, cube_sum, scan.n_beams)
 
-    def _local_cells(self, scan: PreparedScan, inv_res: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        key = id(scan)
-        cached = self._local_cache
-        if cached is not None and cached[0] == key and cached[1] is scan:
-            return cached[2], cached[3]
+    def _scan_setup(
+        self, scan: PreparedScan, inv_res: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], _Tables]:
+        """The scan's endpoints in cells and its tables, kept for the last scan (a step scores one scan
+        more than once: the recovery monitor's health check, then the range update)."""
+        cached = self._scan_cache
+        if cached is not None and cached[0] is scan:
+            return cached[1], cached[2], cached[3]
         lx = np.ascontiguousarray(scan.local_xy[:, 0] * inv_res)
         ly = np.ascontiguousarray(scan.local_xy[:, 1] * inv_res)
-        self._local_cache = (key, scan, lx, ly)
-        return lx, ly
+        tables = self._tables_for(scan.range_max, self.uses_surface(scan))
+        self._scan_cache = (scan, lx, ly, tables)
+        return lx, ly, tables

@@ -56,8 +56,12 @@ class SemanticQuery:
     def best_score(self) -> float:
         """The highest cosine of the query over all map cells (the recovery monitor's reference)."""
         if self._best is None:
-            _, scores = self.map.top_k(self.embedding, 1)
-            self._best = float(scores[0]) if len(scores) else 0.0
+            best_score = getattr(self.map, "best_score", None)
+            if best_score is not None:
+                self._best = float(best_score(self.embedding))
+            else:
+                _, scores = self.map.top_k(self.embedding, 1)
+                self._best = float(scores[0]) if len(scores) else 0.0
         return self._best
 
     def cosine(self, poses: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -123,14 +123,25 @@ class FaissStringIndex:
                 return ids, scores
             n_ask = min(self.n_strings, 2 * n_ask)
 
-    def top_k(self, query: NDArray[np.floating], k: int) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
-        """(cells, scores) of the ``k`` best cells, canonical order (score desc, cell asc)."""
+    @staticmethod
+    def _unit(query: NDArray[np.floating]) -> NDArray[np.float32]:
         q = np.asarray(query, dtype=np.float32).reshape(-1)
         norm = float(np.linalg.norm(q))
-        if norm == 0.0:
-            q_unit = q
-        else:
-            q_unit = np.ascontiguousarray(q / norm, dtype=np.float32)
+        return q if norm == 0.0 else np.ascontiguousarray(q / norm, dtype=np.float32)
+
+    def best_score(self, query: NDArray[np.floating]) -> float:
+        """The score of :meth:`top_k`'s best cell (0.0 when there is none), from a single top-1 search
+        when its string has cells (an HNSW search's best is the same for k = 1 as for k = 2)."""
+        q_unit = self._unit(query)
+        scores, ids = self._index.search(q_unit[None, :], 1)
+        if ids[0, 0] >= 0 and self._counts[ids[0, 0]] > 0:
+            return float(scores[0, 0])
+        _, cell_scores = self.top_k(q_unit, 1)
+        return float(cell_scores[0]) if len(cell_scores) else 0.0
+
+    def top_k(self, query: NDArray[np.floating], k: int) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+        """(cells, scores) of the ``k`` best cells, canonical order (score desc, cell asc)."""
+        q_unit = self._unit(query)
         ids, scores = self._best_strings(q_unit, k)
         counts = self._counts[ids]
         if counts.sum() == 0:

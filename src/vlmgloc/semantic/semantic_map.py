@@ -251,6 +251,7 @@ class SemanticMap:
         self.ef_search = 128
         self._last_query: NDArray[np.float32] | None = None
         self._last_scores: NDArray[np.float32] | None = None
+        self._strings_in_use: NDArray[np.int32] | None = None
 
     # ----------------------------------------------------------------- shape
     @property
@@ -333,6 +334,20 @@ class SemanticMap:
                 raise SemanticMapError(f"query has dimension {q.shape[0]} but the map's embeddings have {self.dim}")
             return self.string_index_of(kind).top_k(q, k)
         raise SemanticMapError(f"unknown retrieval backend '{backend}' (choose numpy, faiss or hnsw)")
+
+    def best_score(self, query: ArrayLike) -> float:
+        """The highest cosine of a query over all cells (0.0 for a map without cells): ``top_k(query,
+        1)``'s score without the cells (the recovery monitor's reference, once per semantic frame)."""
+        if self.retrieval == "hnsw":
+            q = np.asarray(query, dtype=np.float32).reshape(-1)
+            if q.shape[0] != self.dim:
+                raise SemanticMapError(f"query has dimension {q.shape[0]} but the map's embeddings have {self.dim}")
+            return self.string_index_of("hnsw").best_score(q)
+        if self.string_index.shape[0] == 0:
+            return 0.0
+        if self._strings_in_use is None:
+            self._strings_in_use = np.unique(self.string_index)
+        return float(self.string_scores(query)[self._strings_in_use].max())
 
     def string_index_of(self, kind: str) -> FaissStringIndex:
         """The faiss index of this map's strings of ``kind`` (exact / hnsw), built on first use and kept
