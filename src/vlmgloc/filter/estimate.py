@@ -15,6 +15,11 @@ chord on a circle of radius ``s`` and wraps correctly. Steps:
 
 Pooling moves points by at most half a voxel diagonal (0.18 m and 7.5 degrees at eps = 1 m), small
 against eps, so the clusters are those of DBSCAN on the particles up to that tolerance.
+
+This runs at every filter step, where the cost is mostly per call: steps 1-4 are one compiled call
+after numpy's sort of the weights. Voxels are found by hashing their keys and numbered in particle
+order (ties in the thinning's weight ranking fall in that order); DBSCAN finds neighbours in an
+``eps`` grid of the (x, y) features, so a spread-out cloud costs O(n), not O(n^2).
 """
 
 from __future__ import annotations
@@ -205,41 +210,46 @@ _HEADING_BINS = 24
 _VOXEL_FRACTION_OF_EPS = 0.25
 
 
-@numba.njit(cache=True, nogil=True)
-def _voxel_keys(
-    poses: NDArray[np.float64], cell_xy: float, cell_theta: float
-) -> NDArray[np.int64]:  # pragma: no cover - compiled
-    n = poses.shape[0]
-    x_min = np.min(poses[:, 0])
-    y_min = np.min(poses[:, 1])
-    keys = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        ix = np.int64((poses[i, 0] - x_min) / cell_xy)
-        iy = np.int64((poses[i, 1] - y_min) / cell_xy)
-        it = np.int64((poses[i, 2] % (2.0 * math.pi)) / cell_theta)
-        keys[i] = (ix << 40) | (iy << 16) | it
-    return keys
-
-
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _pool_voxels(
-    poses: NDArray[np.float64], weights: NDArray[np.float64], keys: NDArray[np.int64], scale: float
+def _pool_heavy(
+    poses: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    threshold: float,
+    total: float,
+    cell_xy: float,
+    cell_theta: float,
+    scale: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:  # pragma: no cover - compiled
-    """Per-voxel weighted feature centroid and weight, and each particle's voxel. Voxels are found
-    in an open-addressing hash table of their keys (no sort) and numbered in particle order."""
+    """Step 2 for the particles of weight >= ``threshold``, without copying them: per-voxel weighted
+    feature centroid and weight (a share of ``total``), and each particle's voxel (-1: not pooled).
+    Voxels (anchored at the pooled particles' smallest x and y) are found in an open-addressing hash
+    table of their keys, no sort, and numbered in particle order."""
     n = poses.shape[0]
+    x_min = np.inf
+    y_min = np.inf
+    kept = 0
+    for i in range(n):
+        if weights[i] >= threshold:
+            x_min = min(x_min, poses[i, 0])
+            y_min = min(y_min, poses[i, 1])
+            kept += 1
     bits = 1
-    while (1 << bits) < 2 * n:
+    while (1 << bits) < 2 * kept:
         bits += 1
     size = 1 << bits
     slot_key = np.full(size, -1, dtype=np.int64)  # keys are never negative
     slot_group = np.empty(size, dtype=np.int64)
-    group = np.empty(n, dtype=np.int64)
-    features = np.zeros((n, 4), dtype=np.float64)
-    weight = np.zeros(n, dtype=np.float64)
+    group = np.full(n, -1, dtype=np.int64)
+    features = np.zeros((kept, 4), dtype=np.float64)
+    weight = np.zeros(kept, dtype=np.float64)
     m = 0
     for i in range(n):
-        key = keys[i]
+        if weights[i] < threshold:
+            continue
+        ix = np.int64((poses[i, 0] - x_min) / cell_xy)
+        iy = np.int64((poses[i, 1] - y_min) / cell_xy)
+        it = np.int64((poses[i, 2] % (2.0 * math.pi)) / cell_theta)
+        key = (ix << 40) | (iy << 16) | it
         slot = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
         while slot_key[slot] != -1 and slot_key[slot] != key:
             slot = (slot + 1) & (size - 1)
@@ -249,7 +259,7 @@ def _pool_voxels(
             m += 1
         g = slot_group[slot]
         group[i] = g
-        wi = weights[i]
+        wi = weights[i] / total
         weight[g] += wi
         features[g, 0] += wi * poses[i, 0]
         features[g, 1] += wi * poses[i, 1]
@@ -281,30 +291,16 @@ def _heavy_count(sorted_weights: NDArray[np.float64], fraction: float) -> int:  
     return keep
 
 
-@numba.njit(cache=True, nogil=True)
-def _heavy_particles(
-    poses: NDArray[np.float64], weights: NDArray[np.float64], ascending: NDArray[np.float64], fraction: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:  # pragma: no cover - compiled
-    """Step 1: the poses and total-normalized weights of the heaviest particles carrying ``fraction``
-    of the weight, in particle order (none when the weights do not sum to a positive number).
-    ``ascending`` is the weights sorted. Every particle at least as heavy as the lightest one kept
-    stays, so the set does not depend on how a sort orders ties."""
-    total = 0.0
-    for v in weights:
-        total += v
-    if not total > 0.0:
-        return np.empty((0, 3), dtype=np.float64), np.empty(0, dtype=np.float64)
-    descending = ascending[::-1]
-    threshold = descending[_heavy_count(descending, fraction) - 1]
-    keep = np.flatnonzero(weights >= threshold)
-    return np.ascontiguousarray(poses[keep]), weights[keep] / total
-
-
 @numba.njit(cache=True, fastmath=True, nogil=True)
 def _mode_stats(
-    poses: NDArray[np.float64], weights: NDArray[np.float64], group: NDArray[np.int64], voxel_in_mode: NDArray[np.bool_]
+    poses: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    total: float,
+    group: NDArray[np.int64],
+    voxel_in_mode: NDArray[np.bool_],
 ) -> tuple[float, float, float, float, float, int]:  # pragma: no cover - compiled
-    """Weighted mean (circular heading), weighted RMS xy spread, weight and size of the mode's particles."""
+    """Weighted mean (circular heading), weighted RMS xy spread, weight (a share of ``total``) and
+    size of the mode's particles."""
     wsum = 0.0
     sx = 0.0
     sy = 0.0
@@ -312,8 +308,8 @@ def _mode_stats(
     ss = 0.0
     count = 0
     for i in range(poses.shape[0]):
-        if voxel_in_mode[group[i]]:
-            wi = weights[i]
+        if group[i] >= 0 and voxel_in_mode[group[i]]:
+            wi = weights[i] / total
             wsum += wi
             sx += wi * poses[i, 0]
             sy += wi * poses[i, 1]
@@ -324,10 +320,10 @@ def _mode_stats(
     my = sy / wsum
     acc = 0.0
     for i in range(poses.shape[0]):
-        if voxel_in_mode[group[i]]:
+        if group[i] >= 0 and voxel_in_mode[group[i]]:
             dx = poses[i, 0] - mx
             dy = poses[i, 1] - my
-            acc += weights[i] * (dx * dx + dy * dy)
+            acc += weights[i] / total * (dx * dx + dy * dy)
     return mx, my, math.atan2(ss, sc), math.sqrt(acc / wsum), wsum, count
 
 
@@ -335,6 +331,7 @@ def _mode_stats(
 def _heaviest_cluster(
     poses: NDArray[np.float64],
     weights: NDArray[np.float64],
+    total: float,
     group: NDArray[np.int64],
     features: NDArray[np.float64],
     voxel_weight: NDArray[np.float64],
@@ -357,7 +354,7 @@ def _heaviest_cluster(
     for i in range(labels.shape[0]):
         if labels[i] == best:
             voxel_in_mode[clustered[i]] = True
-    return True, _mode_stats(poses, weights, group, voxel_in_mode)
+    return True, _mode_stats(poses, weights, total, group, voxel_in_mode)
 
 
 _NO_MODE, _MODE, _THIN_FIRST = 0, 1, 2
@@ -378,20 +375,29 @@ def _pooled_mode(
 ) -> tuple[
     int,
     tuple[float, float, float, float, float, int],
-    tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]],
+    tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64], float],
 ]:  # pragma: no cover - compiled
     """Steps 1-4 in one call when the voxels need no thinning (status ``_MODE`` or ``_NO_MODE``, and
     the mode's (x, y, heading, spread, weight, members)); otherwise ``_THIN_FIRST``. Either way the
-    heavy particles and their voxels (poses, weights, features, voxel weights, groups) come back."""
-    p, w = _heavy_particles(poses, weights, ascending, fraction)
-    if p.shape[0] == 0:
-        return _NO_MODE, (0.0, 0.0, 0.0, math.inf, 0.0, 0), (p, w, np.empty((0, 4)), w, np.empty(0, dtype=np.int64))
-    features, voxel_weight, group = _pool_voxels(p, w, _voxel_keys(p, cell_xy, cell_theta), scale)
-    pooled = (p, w, features, voxel_weight, group)
+    voxels (features, weights, each particle's voxel) and the total weight come back.
+
+    Step 1 keeps every particle at least as heavy as the lightest of the heaviest ones that carry
+    ``fraction`` of the weight (``ascending``: the weights sorted), so ties all stay and the kept
+    set does not depend on how a sort orders them."""
+    total = 0.0
+    for v in weights:
+        total += v
+    none = (0.0, 0.0, 0.0, math.inf, 0.0, 0)
+    if not total > 0.0:
+        return _NO_MODE, none, (np.empty((0, 4)), np.empty(0), np.full(poses.shape[0], -1, dtype=np.int64), total)
+    descending = ascending[::-1]
+    threshold = descending[_heavy_count(descending, fraction) - 1]
+    features, voxel_weight, group = _pool_heavy(poses, weights, threshold, total, cell_xy, cell_theta, scale)
+    pooled = (features, voxel_weight, group, total)
     if voxel_weight.shape[0] > max_points:
-        return _THIN_FIRST, (0.0, 0.0, 0.0, math.inf, 0.0, 0), pooled
+        return _THIN_FIRST, none, pooled
     found, mode = _heaviest_cluster(
-        p, w, group, features, voxel_weight, np.arange(voxel_weight.shape[0]), eps, min_weight
+        poses, weights, total, group, features, voxel_weight, np.arange(voxel_weight.shape[0]), eps, min_weight
     )
     return _MODE if found else _NO_MODE, mode, pooled
 
@@ -400,6 +406,7 @@ def _pooled_mode(
 def _thinned_cluster(
     poses: NDArray[np.float64],
     weights: NDArray[np.float64],
+    total: float,
     group: NDArray[np.int64],
     features: NDArray[np.float64],
     voxel_weight: NDArray[np.float64],
@@ -414,7 +421,7 @@ def _thinned_cluster(
     clustered = np.empty(max_points, dtype=np.int64)
     for i in range(max_points):
         clustered[i] = by_weight[(i * (n_voxels - 1)) // (max_points - 1)]
-    return _heaviest_cluster(poses, weights, group, features, voxel_weight, clustered, eps, min_weight)
+    return _heaviest_cluster(poses, weights, total, group, features, voxel_weight, clustered, eps, min_weight)
 
 
 def dominant_mode(
@@ -428,8 +435,9 @@ def dominant_mode(
     """
     weights = np.ascontiguousarray(weights, dtype=np.float64)
     eps, min_weight = float(config.dbscan_eps), float(config.dbscan_min_weight)
-    status, mode, (p, w, features, voxel_weight, group) = _pooled_mode(
-        np.ascontiguousarray(poses, dtype=np.float64),
+    poses = np.ascontiguousarray(poses, dtype=np.float64)
+    status, mode, (features, voxel_weight, group, total) = _pooled_mode(
+        poses,
         weights,
         np.sort(weights),
         float(config.top_weight_fraction),
@@ -442,8 +450,9 @@ def dominant_mode(
     )
     if status == _THIN_FIRST:
         found, mode = _thinned_cluster(
-            p,
-            w,
+            poses,
+            weights,
+            total,
             group,
             features,
             voxel_weight,

@@ -103,7 +103,7 @@ def _load_step_kernels(config: Config) -> None:
 
 def _as_odom(odom: object) -> NDArray[np.float64]:
     value = np.asarray(odom, dtype=np.float64).reshape(-1)
-    if value.shape != (3,) or not np.all(np.isfinite(value)):
+    if value.shape != (3,) or not all(math.isfinite(v) for v in value.tolist()):
         raise LocalizationError(f"odometry must be three finite numbers [x, y, theta], got {odom!r}")
     return value
 
