@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
@@ -15,6 +16,11 @@ os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 # embeddings computed by tests stay out of the user's cache
 os.environ["VLMGLOC_EMBEDDING_CACHE"] = "off"
+
+# Property tests check behaviour, never speed: on a loaded 2-core CI machine hypothesis's timing checks
+# (a slow first example, slow input generation) failed a correct test (tests/test_geometry.py, 2026-12-16).
+settings.register_profile("vlmgloc", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("vlmgloc")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
