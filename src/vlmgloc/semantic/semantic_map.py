@@ -329,25 +329,26 @@ class SemanticMap:
             return canonical_top_k(self.scores(query), k)
         if backend in ("faiss", "hnsw"):
             kind = "exact" if backend == "faiss" else "hnsw"
-            q = np.asarray(query, dtype=np.float32).reshape(-1)
-            if q.shape[0] != self.dim:
-                raise SemanticMapError(f"query has dimension {q.shape[0]} but the map's embeddings have {self.dim}")
-            return self.string_index_of(kind).top_k(q, k)
+            return self.string_index_of(kind).top_k(self._index_query(query), k)
         raise SemanticMapError(f"unknown retrieval backend '{backend}' (choose numpy, faiss or hnsw)")
 
     def best_score(self, query: ArrayLike) -> float:
         """The highest cosine of a query over all cells (0.0 for a map without cells): ``top_k(query,
         1)``'s score without the cells (the recovery monitor's reference, once per semantic frame)."""
         if self.retrieval == "hnsw":
-            q = np.asarray(query, dtype=np.float32).reshape(-1)
-            if q.shape[0] != self.dim:
-                raise SemanticMapError(f"query has dimension {q.shape[0]} but the map's embeddings have {self.dim}")
-            return self.string_index_of("hnsw").best_score(q)
+            return self.string_index_of("hnsw").best_score(self._index_query(query))
         if self.string_index.shape[0] == 0:
             return 0.0
         if self._strings_in_use is None:
             self._strings_in_use = np.unique(self.string_index)
         return float(self.string_scores(query)[self._strings_in_use].max())
+
+    def _index_query(self, query: ArrayLike) -> NDArray[np.float32]:
+        """A query as the faiss indexes take it: a float32 vector of the map's dimension (else an error)."""
+        q = np.asarray(query, dtype=np.float32).reshape(-1)
+        if q.shape[0] != self.dim:
+            raise SemanticMapError(f"query has dimension {q.shape[0]} but the map's embeddings have {self.dim}")
+        return q
 
     def string_index_of(self, kind: str) -> FaissStringIndex:
         """The faiss index of this map's strings of ``kind`` (exact / hnsw), built on first use and kept
