@@ -62,9 +62,10 @@ def _capped_increment(
     log_likelihood: NDArray[np.float64], beta: float, cap: float
 ) -> NDArray[np.float64]:  # pragma: no cover
     delta = beta * (log_likelihood - np.max(log_likelihood))
-    gap = -np.median(delta)
-    if gap > cap:
-        delta *= cap / gap
+    if cap < np.inf:  # no cap (paper-lab): no median to compute
+        gap = -np.median(delta)
+        if gap > cap:
+            delta *= cap / gap
     return delta
 
 
