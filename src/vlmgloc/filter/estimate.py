@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.config import EstimateConfig
+from vlmgloc.filter.hashing import EMPTY, key_slot, table_bits
 from vlmgloc.filter.types import Estimate
 
 __all__ = ["weighted_dbscan", "dominant_mode", "ModeSummary", "estimate_from_particles"]
@@ -233,12 +234,9 @@ def _pool_heavy(
             x_min = min(x_min, poses[i, 0])
             y_min = min(y_min, poses[i, 1])
             kept += 1
-    bits = 1
-    while (1 << bits) < 2 * kept:
-        bits += 1
-    size = 1 << bits
-    slot_key = np.full(size, -1, dtype=np.int64)  # keys are never negative
-    slot_group = np.empty(size, dtype=np.int64)
+    bits = table_bits(kept)
+    slot_key = np.full(1 << bits, EMPTY, dtype=np.int64)
+    slot_group = np.empty(1 << bits, dtype=np.int64)
     group = np.full(n, -1, dtype=np.int64)
     features = np.zeros((kept, 4), dtype=np.float64)
     weight = np.zeros(kept, dtype=np.float64)
@@ -250,10 +248,8 @@ def _pool_heavy(
         iy = np.int64((poses[i, 1] - y_min) / cell_xy)
         it = np.int64((poses[i, 2] % (2.0 * math.pi)) / cell_theta)
         key = (ix << 40) | (iy << 16) | it
-        slot = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
-        while slot_key[slot] != -1 and slot_key[slot] != key:
-            slot = (slot + 1) & (size - 1)
-        if slot_key[slot] == -1:
+        slot = key_slot(slot_key, key, bits)
+        if slot_key[slot] == EMPTY:
             slot_key[slot] = key
             slot_group[slot] = m
             m += 1

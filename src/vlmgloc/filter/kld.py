@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.config import ParticleFilterConfig
+from vlmgloc.filter.hashing import EMPTY, key_slot, table_bits
 
 __all__ = ["kld_bound", "occupied_bins", "kld_sample_size", "upper_normal_quantile"]
 
@@ -52,22 +53,15 @@ def _count_bins(
         iy[i] = np.int64(math.floor(poses[i, 1] / bin_xy_m))
     x_min = np.min(ix)
     y_min = np.min(iy)
-    size = 1
-    while size < 2 * n:
-        size *= 2
-    empty = np.int64(-1)  # a packed key is never negative
-    table = np.full(size, empty, dtype=np.int64)
+    bits = table_bits(n)
+    table = np.full(1 << bits, EMPTY, dtype=np.int64)
     count = 0
     for i in range(n):
         it = np.int64(math.floor((poses[i, 2] % (2.0 * math.pi)) / bin_theta_rad))
         # offsets keep indices non-negative; 2^21 bins per axis is ample
-        dx = ix[i] - x_min
-        dy = iy[i] - y_min
-        key = (dx << 42) | (dy << 21) | it
-        slot = ((dx * 73856093) ^ (dy * 19349663) ^ (it * 83492791)) & (size - 1)
-        while table[slot] != empty and table[slot] != key:
-            slot = (slot + 1) & (size - 1)
-        if table[slot] == empty:
+        key = ((ix[i] - x_min) << 42) | ((iy[i] - y_min) << 21) | it
+        slot = key_slot(table, key, bits)
+        if table[slot] == EMPTY:
             table[slot] = key
             count += 1
     return count
