@@ -23,7 +23,6 @@ __all__ = [
     "StepObserver",
     "ObserverGroup",
     "step_record",
-    "mode_covariance",
     "scan_points_in_robot_frame",
     "vlm_latency_of",
 ]
@@ -106,27 +105,6 @@ class ObserverGroup:
         self.close()
 
 
-def mode_covariance(
-    poses: NDArray[np.float64], weights: NDArray[np.float64], center: NDArray[np.float64], radius_m: float
-) -> NDArray[np.float64] | None:
-    """(3, 3) weighted covariance of the particles within ``radius_m`` of ``center`` (x, y, theta).
-
-    Headings enter as their difference to ``center``'s heading (wrapped), so a cloud straddling
-    +-pi gets a small theta variance. None when fewer than 3 particles (or no weight) are in reach.
-    """
-    poses = np.asarray(poses, dtype=np.float64)
-    w = np.asarray(weights, dtype=np.float64)
-    d = poses - np.asarray(center, dtype=np.float64)
-    d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
-    near = np.hypot(d[:, 0], d[:, 1]) <= radius_m
-    if np.count_nonzero(near) < 3 or not np.sum(w[near]) > 0:
-        return None
-    d, w = d[near], w[near] / np.sum(w[near])
-    mean = w @ d
-    centred = d - mean
-    return (centred * w[:, None]).T @ centred
-
-
 def scan_points_in_robot_frame(scan: Any) -> NDArray[np.float64] | None:
     """(B, 2) end points of a ``vlmgloc.data.Scan`` in the robot frame, no-returns dropped; None without one."""
     if scan is None or not hasattr(scan, "ranges_array"):
@@ -153,26 +131,20 @@ def step_record(
     localizer: Any = None,
     observation: Any = None,
     image: Path | bytes | None = None,
-    covariance_radius_m: float | None = None,
 ) -> StepRecord:
     """The record of one step of ``localizer`` on ``frame`` (a ``vlmgloc.data.Frame`` or alike).
 
     Particles come from ``localizer.particles`` (``poses``, ``weights()``) where it has them; the
-    covariance is that of the particles within ``covariance_radius_m`` of the estimate (default: the
-    localizer's ``estimate.dbscan_eps``, the reach of its mode clustering, else 1 m).
+    covariance is the estimate's own (``Estimate.covariance``, the one the localizer claims).
     ``image`` is the resolved image file (a dataset's frame holds a path relative to its sequence).
     """
-    particles = weights = covariance = None
+    particles = weights = None
     cloud = getattr(localizer, "particles", None)
     if cloud is not None and hasattr(cloud, "poses") and hasattr(cloud, "weights"):
         particles = np.array(cloud.poses, dtype=np.float64)
         weights = np.array(cloud.weights(), dtype=np.float64)
     pose = None if estimate is None or estimate.pose is None else np.array(estimate.pose, dtype=np.float64)
-    if pose is not None and particles is not None and weights is not None:
-        if covariance_radius_m is None:
-            estimate_config = getattr(getattr(localizer, "config", None), "estimate", None)
-            covariance_radius_m = float(getattr(estimate_config, "dbscan_eps", 1.0))
-        covariance = mode_covariance(particles, weights, pose, covariance_radius_m)
+    covariance = getattr(estimate, "covariance", None) if pose is not None else None
     gt = getattr(frame, "gt", None)
     return StepRecord(
         index=int(index),

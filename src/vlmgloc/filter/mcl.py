@@ -7,6 +7,7 @@ estimate. Weights stay in log space; every draw comes from the generator given t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -16,6 +17,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
+from vlmgloc.filter.covariance import mode_covariance
 from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
 from vlmgloc.filter.motion import sample_motion_model_odometry
@@ -154,10 +156,19 @@ class MclLocalizer:
         self._measure(prepared, semantic)
         self._maybe_resample()
         self.frame += 1
-        self.last_estimate = estimate_from_particles(
-            self.particles.poses, self.particles.weights(), self.config.estimate
+        self.last_estimate = self._with_covariance(
+            estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
         )
         return self.last_estimate
+
+    def _with_covariance(self, estimate: Estimate) -> Estimate:
+        """``estimate`` with the covariance of its mode's particles (``vlmgloc.filter.covariance``)."""
+        if estimate.pose is None:
+            return estimate
+        covariance = mode_covariance(
+            self.particles.poses, self.particles.weights(), estimate.pose, self.config.estimate.dbscan_eps
+        )
+        return dataclasses.replace(estimate, covariance=covariance)
 
     # ----------------------------------------------------------------- pieces
     def prepare_scan(self, scan: object | None) -> PreparedScan | None:

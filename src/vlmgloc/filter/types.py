@@ -69,6 +69,8 @@ class Estimate:
         converged: True when a pose exists and ``spread_m < estimate.converged_spread_m``.
         n_particles: particles in the filter after this step.
         mode_weight: share of the total weight in the dominant mode (0..1).
+        covariance: (3, 3) covariance the localizer claims for ``pose`` over ``(x, y, theta)``
+            (``vlmgloc.filter.covariance``), or None without a pose.
     """
 
     pose: NDArray[np.float64] | None
@@ -76,6 +78,7 @@ class Estimate:
     converged: bool
     n_particles: int
     mode_weight: float
+    covariance: NDArray[np.float64] | None = None
 
 
 @runtime_checkable

@@ -5,14 +5,13 @@ map->odom and the particle cloud out. Every robot interface (``vlmgloc.ros``) an
 ``LivePose`` / ``LiveState`` / ``LiveParams`` its types. Nothing heavy is imported here.
 """
 
-from vlmgloc.live.localizer import LiveLocalizer, Observer, mode_covariance
+from vlmgloc.live.localizer import LiveLocalizer, Observer
 from vlmgloc.live.perceiver import Perceiver
 from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3, covariance_6x6, load_live_params
 
 __all__ = [
     "LiveLocalizer",
     "Observer",
-    "mode_covariance",
     "Perceiver",
     "LiveParams",
     "LivePose",

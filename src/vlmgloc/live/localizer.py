@@ -29,7 +29,7 @@ from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.filter.particles import ParticleSet
 from vlmgloc.filter.types import Estimate, SemanticObservation
-from vlmgloc.geometry import angle_diff, se2_compose, se2_inverse, se2_relative, wrap_angle
+from vlmgloc.geometry import se2_compose, se2_inverse, se2_relative, wrap_angle
 from vlmgloc.live.odometry import OdometryBuffer
 from vlmgloc.live.queue import InlinePerception, PendingObservation, ThreadedPerception
 from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3
@@ -42,38 +42,12 @@ if TYPE_CHECKING:
     from vlmgloc.live.perceiver import Perceiver
     from vlmgloc.perception.vlm.base import ImageInput
 
-__all__ = ["LiveLocalizer", "Observer", "mode_covariance"]
+__all__ = ["LiveLocalizer", "Observer"]
 
 log = logging.getLogger(__name__)
 
 Observer = Callable[[LivePose], None]
 """Called with every :class:`LivePose`, in the thread that delivered the scan."""
-
-
-def mode_covariance(
-    poses: NDArray[np.float64], weights: NDArray[np.float64], center: NDArray[np.float64], radius_m: float
-) -> NDArray[np.float64] | None:
-    """Weighted 3x3 covariance of the particles within ``radius_m`` and pi/4 of ``center``.
-
-    Heading deviations are taken around ``center``'s heading (wrapped), so a mode across +-pi is
-    not torn apart. None when no particle is near.
-    """
-    near = np.hypot(poses[:, 0] - center[0], poses[:, 1] - center[1]) <= radius_m
-    dtheta = angle_diff(poses[:, 2], center[2])
-    near &= np.abs(dtheta) <= np.pi / 4
-    w = weights[near]
-    total = float(w.sum())
-    if not near.any() or total <= 0.0:
-        return None
-    w = w / total
-    dev = np.column_stack([poses[near, 0], poses[near, 1], center[2] + dtheta[near]])
-    mean = w @ dev
-    dev -= mean
-    cov = (dev * w[:, None]).T @ dev
-    effective = 1.0 / float(np.sum(w * w))
-    if effective > 1.0:
-        cov *= effective / (effective - 1.0)  # unbiased for the effective sample size
-    return 0.5 * (cov + cov.T)
 
 
 class LiveLocalizer:
@@ -335,10 +309,7 @@ class LiveLocalizer:
         started: float,
     ) -> LivePose:
         pose = None if estimate is None or estimate.pose is None else np.asarray(estimate.pose, dtype=np.float64)
-        covariance = None
-        if pose is not None:
-            poses, weights = self.filter.particles.poses, self.filter.particles.weights()
-            covariance = mode_covariance(poses, weights, pose, self.config.estimate.dbscan_eps)
+        covariance = None if pose is None or estimate is None else estimate.covariance
         if updated and pose is not None and self._state is LiveState.converged:
             self._map_to_odom = se2_compose(pose, se2_inverse(odom))
         elif not updated and self._last is not None and self._last.pose is not None:

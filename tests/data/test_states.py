@@ -1,0 +1,44 @@
+"""states.jsonl: write -> read round trip, arrays, and clear errors with file and line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path, write_states
+from vlmgloc.errors import TrajectoryError
+
+
+def test_round_trip_and_track(tmp_path) -> None:
+    states = [
+        FrameState(0.0, "searching"),
+        FrameState(0.5, "converged", np.array([1.0, 2.0, 0.5]), np.diag([0.01, 0.02, 0.03])),
+        FrameState(1.0, "lost", np.array([1.5, 2.0, 0.4]), None),
+    ]
+    path = write_states(tmp_path / "run.states.jsonl", states)
+    back = read_states(path)
+    assert [s.state for s in back] == ["searching", "converged", "lost"]
+    assert back[0].pose is None and back[0].covariance is None
+    assert np.allclose(back[1].covariance, np.diag([0.01, 0.02, 0.03])) and np.allclose(back[2].pose, [1.5, 2.0, 0.4])
+    track = StateTrack.from_states(back)
+    assert list(track.converged) == [False, True, False]
+    assert np.isnan(track.poses[0]).all() and np.isnan(track.covariances[2]).all()
+    assert states_path(tmp_path / "run.tum") == tmp_path / "run.states.jsonl"
+
+
+@pytest.mark.parametrize(
+    ("line", "message"),
+    [
+        ('{"t": 0, "state": "sure"}', "'state' must be one of"),
+        ('{"t": "x", "state": "lost"}', "'t' must be a finite number"),
+        ('{"t": 0, "state": "lost", "pose": [1, 2]}', "'pose' must be 3 finite numbers"),
+        ('{"t": 0, "state": "lost", "covariance": [[1]]}', "'covariance' must be 3 x 3 finite"),
+        ("not json", "not JSON"),
+    ],
+)
+def test_bad_lines_name_file_and_line(tmp_path, line: str, message: str) -> None:
+    path = tmp_path / "s.states.jsonl"
+    path.write_text('{"t": 0, "state": "searching", "pose": null, "covariance": null}\n' + line + "\n")
+    with pytest.raises(TrajectoryError, match=message) as info:
+        read_states(path)
+    assert info.value.path == path and info.value.line == 2
