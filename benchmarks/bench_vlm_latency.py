@@ -7,9 +7,12 @@ For each simulated latency L (seconds of data time from image capture to descrip
   reported meanwhile is the last one available.
 - async-naive: the filter steps every frame on odometry + range; a description arriving L s later
   is applied as if the image had just been taken.
-- async-delayed: as async, but applied as a delayed measurement (``perception.vlm.async_update``):
-  particles weighted at their capture-time poses ``x_t ⊕ Δ⁻¹``, proposal seeds carried forward
-  ``x_c ⊕ Δ``. The localizer hook this needs is the small subclass below.
+- async-delayed: as async, but applied as a delayed measurement (what the live core does:
+  ``SemanticObservation.capture_offset``): particles weighted at their capture-time poses ``x_t ⊕ Δ⁻¹``,
+  proposal seeds carried forward ``x_c ⊕ Δ``.
+
+Both async modes queue descriptions through the live core's bag-time queue
+(``vlmgloc.live.queue.InlinePerception``: answers usable ``latency`` s after capture, newest wins).
 
 Prints global success rate and median time to converge per mode and latency.
 
@@ -33,8 +36,9 @@ from vlmgloc.data import Dataset
 from vlmgloc.eval.metrics import trajectory_metrics
 from vlmgloc.filter.localizer import VlmGlocLocalizer
 from vlmgloc.filter.types import SemanticObservation
+from vlmgloc.geometry import se2_relative
+from vlmgloc.live.queue import InlinePerception
 from vlmgloc.perception import annotation_from_dict, scene_string_from_annotation
-from vlmgloc.perception.vlm.async_update import AsyncSemanticUpdater
 
 MODES = ("blocking", "async-naive", "async-delayed")
 
@@ -78,18 +82,20 @@ def run(mode: str, latency: float, frames, observations, occ, semantic_map, conf
                 estimates[i] = available
             i = j
         return estimates
-    updater = AsyncSemanticUpdater(lambda k: observations[k], latency_s=latency)
+    queue = InlinePerception(period_s=0.0, max_age_s=math.inf, latency_s=latency)
+    odom_at_capture: dict[float, np.ndarray] = {}
     for i, frame in enumerate(frames):
         odom = frame.odom_array()
         if i % interval == 0:
-            updater.submit(i, frame.t, odom)
-        ready = updater.poll(frame.t, odom)
+            odom_at_capture[frame.t] = odom
+            queue.submit(frame.t, lambda k=i: observations[k])
+        ready = queue.take(frame.t)
         semantic = None
-        if ready:
-            result = ready[-1]
-            semantic = result.value
-            if mode == "async-delayed":
-                semantic = replace(semantic, capture_offset=result.increment)
+        if ready is not None:
+            semantic = ready.observation
+            offset = se2_relative(odom_at_capture[ready.capture_stamp], odom)
+            if mode == "async-delayed" and not np.allclose(offset, 0.0):
+                semantic = replace(semantic, capture_offset=offset)
         estimate = localizer.step(odom, frame.scan, semantic)
         if estimate.pose is not None:
             estimates[i] = estimate.pose

@@ -112,10 +112,3 @@ def test_bad_input_is_a_map_error():
     grid = LogOddsGrid((0.0, 0.0, 1.0, 1.0), GridMappingConfig())
     with pytest.raises(MapError, match="angles"):
         grid.integrate([0.5, 0.5, 0.0], [1.0, 2.0], [0.0])
-
-
-def test_the_old_data_gridmap_import_path_still_works():
-    import vlmgloc.data.gridmap as old
-    import vlmgloc.maps.gridmap as new
-
-    assert old.build_occupancy_map is new.build_occupancy_map and old.GridMappingConfig is new.GridMappingConfig

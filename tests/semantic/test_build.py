@@ -111,14 +111,3 @@ def test_build_map_command(built, tmp_path):
     loaded = SemanticMap.load(out, occupancy_map=dataset.map, encoder_fingerprint="hashing-384:v1")
     assert loaded.grid.heading_bins == 24  # the dataset's domain preset (lab)
     assert main(["build-map", str(tmp_path / "missing"), "--encoder", "hashing"]) == 1
-
-
-def test_the_building_functions_keep_their_old_import_path():
-    from vlmgloc.semantic import build
-    from vlmgloc.semantic.semantic_map import build_semantic_map as old
-
-    assert old is build.build_semantic_map
-    with pytest.raises(AttributeError):
-        from vlmgloc.semantic import semantic_map
-
-        semantic_map.no_such_function  # noqa: B018

@@ -9,16 +9,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from vlmgloc.errors import ConfigError
 
-__all__ = ["LiveState", "LivePose", "LiveParams", "load_live_params", "covariance_6x6", "covariance_3x3"]
+__all__ = ["LiveState", "LivePose", "LiveParams", "covariance_6x6", "covariance_3x3"]
 
 
 class LiveState(StrEnum):
@@ -137,25 +136,3 @@ class LiveParams(BaseModel):
     vlm_latency_s: float = Field(0.0, ge=0.0, description="bag time: an answer is applied this long after capture")
     lost_after_updates: int = Field(5, ge=1, description="converged -> lost after this many unconverged updates")
     seed: int = Field(0, description="seed of the particle filter's generator")
-
-
-def load_live_params(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> LiveParams:
-    """``LiveParams`` from a YAML mapping (a ``live:`` section or the mapping itself) plus overrides."""
-    import yaml
-
-    data: dict[str, Any] = {}
-    if path is not None:
-        path = Path(path)
-        try:
-            loaded = yaml.safe_load(path.read_text()) or {}
-        except (OSError, yaml.YAMLError) as error:
-            raise ConfigError(f"cannot read live parameters: {error}", path=path) from None
-        if not isinstance(loaded, dict):
-            raise ConfigError("live parameters must be a YAML mapping", path=path)
-        data = dict(loaded.get("live", loaded))
-    data.update(overrides or {})
-    try:
-        return LiveParams(**data)
-    except ValidationError as error:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in error.errors())
-        raise ConfigError(f"invalid live parameters: {problems}", path=path) from None

@@ -547,24 +547,3 @@ class SemanticMap:
             raise SemanticMapError(error.message, path=folder) from None
         except (KeyError, ValueError, TypeError, OSError, UnicodeDecodeError, zipfile.BadZipFile) as error:
             raise SemanticMapError(f"corrupt semantic map: {type(error).__name__}: {error}", path=folder) from None
-
-
-_MOVED_TO_BUILD = frozenset(
-    {
-        "CellScenes",
-        "cell_scenes",
-        "class_vectors_of",
-        "encode_unique",
-        "semantic_map_from_landmarks",
-        "build_semantic_map",
-    }
-)
-
-
-def __getattr__(name: str) -> Any:
-    """The building functions moved to :mod:`vlmgloc.semantic.build`; their old import path still works."""
-    if name in _MOVED_TO_BUILD:
-        from vlmgloc.semantic import build
-
-        return getattr(build, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

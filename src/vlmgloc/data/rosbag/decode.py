@@ -32,7 +32,6 @@ __all__ = [
     "check_image",
     "check_depth",
     "odometry_pose",
-    "transform_pose",
 ]
 
 IMAGE_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "8UC1", "8UC3")
@@ -257,8 +256,3 @@ def check_depth(msg: Any) -> None:
 def odometry_pose(msg: Any) -> tuple[float, float, float]:
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     return float(p.x), float(p.y), float(quaternion_to_yaw([q.x, q.y, q.z, q.w]))
-
-
-def transform_pose(msg: Any) -> tuple[float, float, float]:
-    t, q = msg.transform.translation, msg.transform.rotation
-    return float(t.x), float(t.y), float(quaternion_to_yaw([q.x, q.y, q.z, q.w]))
