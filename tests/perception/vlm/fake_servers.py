@@ -44,6 +44,7 @@ class ScriptedServer:
         self.script = script
         self.requests: list[Recorded] = []
         self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
         outer = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -63,6 +64,7 @@ class ScriptedServer:
                 with outer._lock:
                     outer.requests.append(record)
                     index = len(outer.requests) - 1
+                    outer._arrived.notify_all()
                 reply = outer._reply(record, index)
                 if reply.delay_s:
                     time.sleep(reply.delay_s)
@@ -100,6 +102,11 @@ class ScriptedServer:
     def hits(self) -> int:
         with self._lock:
             return len(self.requests)
+
+    def wait_for_hits(self, count: int, timeout_s: float = 10.0) -> bool:
+        """Block until ``count`` requests have arrived (a condition, not a guessed sleep); False on timeout."""
+        with self._arrived:
+            return self._arrived.wait_for(lambda: len(self.requests) >= count, timeout_s)
 
     def __enter__(self) -> ScriptedServer:
         self.thread.start()

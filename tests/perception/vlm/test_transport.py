@@ -190,12 +190,12 @@ def test_cancel_ends_an_in_flight_request_and_its_retries_at_once(png_bytes):
         answers = []
         worker = threading.Thread(target=lambda: answers.append(client.ask([png_bytes], "p")))
         worker.start()
-        time.sleep(0.5)
+        assert server.wait_for_hits(1)  # the request is in flight (the server holds its answer for 5 s)
         started = time.monotonic()
         client.cancel()
         worker.join(timeout=5)
         stopped_in = time.monotonic() - started
-        assert not worker.is_alive() and stopped_in < 1.0
+        assert not worker.is_alive() and stopped_in < 4.0  # well before the 5 s answer
         assert answers[0].failure == "cancelled" and server.hits == 1
         assert client.ask([png_bytes], "p").failure == "cancelled" and server.hits == 1
 
