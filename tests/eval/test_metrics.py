@@ -252,3 +252,129 @@ def test_coverage_is_the_share_of_frames_with_an_estimate_after_convergence() ->
     # first convergence at frame 2; frames 10, 11, 12 of 2..19 have no pose: 15 / 18
     assert m.w_coverage == pytest.approx(15 / 18)
     assert aggregate([m]).coverage == pytest.approx(15 / 18)
+
+
+# --------------------------------------------------------------------------- trust: held, false-confident, ellipse
+def _trust_run() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """10 frames at 1 s along x. Per frame: error (m, x/y), heading error, state, x-y covariance.
+
+    frame  error            state      covariance xy        right  Mahalanobis^2 (covered if < 5.991)
+      0    no pose          searching  none                 no     -
+      1    3.0 x            converged  diag(.01, .01)       no     9 / .01 = 900        no
+      2    2.0 x            searching  diag(.01, .01)       no     -
+      3    0.3 x            searching  diag(.04, .04)       yes    -
+      4    0.5 x            converged  diag(.04, .04)       yes    .25 / .04 = 6.25     no
+      5    0.2 x            converged  diag(.04, .04)       yes    .04 / .04 = 1        yes
+      6    no pose          converged  none                 no     no pose              no
+      7    0.1 x, 1.0 rad   converged  diag(.04, .04)       no     .01 / .04 = .25      yes (x-y only)
+      8    0.4 y            converged  [[.04, 0], [0, 0]]   yes    singular             no
+      9    0.3 x, 0.4 y     converged  [[.09, .03],         yes    (.04*.09 - 2*.03*.3*.4 + .09*.16)
+                                        [.03, .04]]                / (.09*.04 - .03^2) = .0108/.0027 = 4   yes
+    """
+    t = np.arange(10, dtype=float)
+    gt = np.column_stack([t, np.zeros(10), np.zeros(10)])
+    err = np.array(
+        [[0, 0, 0], [3, 0, 0], [2, 0, 0], [0.3, 0, 0], [0.5, 0, 0], [0.2, 0, 0], [0, 0, 0], [0.1, 0, 1.0],
+         [0, 0.4, 0], [0.3, 0.4, 0]]
+    )  # fmt: skip
+    est = gt + err
+    est[[0, 6]] = np.nan
+    converged = np.array([False, True, False, False, True, True, True, True, True, True])
+    cov = np.full((10, 3, 3), np.nan)
+    for i, xy in {1: 0.01, 2: 0.01, 3: 0.04, 4: 0.04, 5: 0.04, 7: 0.04}.items():
+        cov[i] = np.diag([xy, xy, 0.1])
+    cov[8] = np.diag([0.04, 0.0, 0.1])
+    cov[9] = [[0.09, 0.03, 0.0], [0.03, 0.04, 0.0], [0.0, 0.0, 0.1]]
+    return t, est, gt, converged, cov
+
+
+def test_trust_metrics_by_hand() -> None:
+    from vlmgloc.eval.metrics import mahalanobis_xy, trust_metrics
+
+    t, est, gt, converged, cov = _trust_run()
+    d2 = mahalanobis_xy(est, gt, cov)
+    np.testing.assert_allclose(d2[[1, 4, 5, 7, 9]], [900.0, 6.25, 1.0, 0.25, 4.0])
+    assert np.isnan(d2[[0, 6, 8]]).all()  # no pose, no pose and no covariance, singular x-y block
+    m = trust_metrics(t, est, gt, converged, cov)
+    # right: 3, 4, 5, 8, 9; from the first right frame (3) on: frames 3..9 = 7, of which 5 right
+    assert (m.first_right, m.held_right, m.held_frames) == (3, 5, 7)
+    assert m.held_share == pytest.approx(5 / 7)
+    # confident from frame 1 (before the first right): window 1..9 = 9 frames; wrong and confident: 1, 6, 7
+    assert (m.first_confident, m.false_confident_frames, m.false_confident_window) == (1, 3, 9)
+    assert m.false_confident_share == pytest.approx(1 / 3)
+    # confident frames 1, 4, 5, 6, 7, 8, 9 = 7; inside their ellipse: 5, 7, 9; no usable ellipse: 6, 8
+    assert (m.ellipse_covered, m.confident_frames, m.no_ellipse_frames) == (3, 7, 2)
+    assert m.ellipse_coverage == pytest.approx(3 / 7)
+    assert (m.time_to_right_s, m.time_to_confident_s, m.confident_minus_right_s) == (3.0, 1.0, -2.0)
+    assert m.n_frames == 10
+
+
+def test_trust_metrics_edge_cases() -> None:
+    from vlmgloc.eval.metrics import trust_metrics
+
+    t, est, gt, converged, cov = _trust_run()
+    never_right = trust_metrics(t, est + [5.0, 0.0, 0.0], gt, converged, cov)
+    assert never_right.held_share is None and never_right.held_frames == 0 and never_right.first_right is None
+    # every confident frame is wrong; the window starts at the first confident frame (1): 7 of 9
+    assert never_right.false_confident_share == pytest.approx(7 / 9)
+    assert never_right.time_to_right_s is None and never_right.confident_minus_right_s is None
+    assert never_right.ellipse_coverage == 0.0  # 5 m outside every ellipse
+
+    silent = trust_metrics(t, est, gt, np.zeros(10, dtype=bool), cov)  # right but never confident
+    assert silent.held_share == pytest.approx(5 / 7)
+    assert silent.false_confident_share == 0.0 and silent.false_confident_window == 7  # from frame 3
+    assert silent.ellipse_coverage is None and silent.confident_frames == 0
+    assert silent.time_to_confident_s is None and silent.confident_minus_right_s is None
+
+    nothing = trust_metrics(t, np.full((10, 3), np.nan), gt, np.zeros(10, dtype=bool), np.full((10, 3, 3), np.nan))
+    assert nothing.held_share is None and nothing.false_confident_share is None and nothing.ellipse_coverage is None
+    assert nothing.false_confident_window == 0 and nothing.false_confident_frames == 0
+
+    blind = trust_metrics(t, np.full((10, 3), np.nan), gt, np.ones(10, dtype=bool), np.full((10, 3, 3), np.nan))
+    assert blind.false_confident_share == 1.0 and blind.ellipse_coverage == 0.0 and blind.no_ellipse_frames == 10
+
+    late = converged.copy()
+    late[:5] = False  # confident from frame 5, right from frame 3: the window still starts at 3
+    m = trust_metrics(t, est, gt, late, cov)
+    assert m.false_confident_window == 7 and m.false_confident_frames == 2  # frames 6 and 7
+    assert m.confident_minus_right_s == 2.0
+
+
+def test_trust_metrics_bad_input_is_a_clear_error() -> None:
+    from vlmgloc.eval.metrics import trust_metrics
+
+    t, est, gt, converged, cov = _trust_run()
+    with pytest.raises(TrajectoryError, match="converged must be an"):
+        trust_metrics(t, est, gt, converged[:9], cov)
+    with pytest.raises(TrajectoryError, match="converged must be an"):
+        trust_metrics(t, est, gt, converged.astype(float), cov)
+    with pytest.raises(TrajectoryError, match=r"\(N, 3, 3\)"):
+        trust_metrics(t, est, gt, converged, cov[:, :2, :2])
+    with pytest.raises(TrajectoryError, match="non-decreasing"):
+        trust_metrics(t[::-1], est, gt, converged, cov)
+
+
+def test_trust_round_trip_and_aggregate_by_hand() -> None:
+    from vlmgloc.eval.metrics import TrustMetrics, TrustSummary, aggregate_trust, trust_metrics
+
+    t, est, gt, converged, cov = _trust_run()
+    a = trust_metrics(t, est, gt, converged, cov)
+    assert TrustMetrics.from_dict(a.to_dict()) == a
+    # b: 4 frames 5 m off, all confident, unit covariance (25 > 5.991): never right
+    t4 = np.arange(4, dtype=float)
+    gt4 = np.zeros((4, 3))
+    b = trust_metrics(t4, gt4 + [5.0, 0.0, 0.0], gt4, np.ones(4, dtype=bool), np.tile(np.eye(3), (4, 1, 1)))
+    assert (b.held_share, b.false_confident_share, b.ellipse_coverage) == (None, 1.0, 0.0)
+    s = aggregate_trust([a, b])
+    assert s.held_share == pytest.approx(5 / 7) and s.held_share_pooled == pytest.approx(5 / 7)  # b has none
+    assert s.false_confident_share == pytest.approx((1 / 3 + 1.0) / 2)
+    assert s.false_confident_share_pooled == pytest.approx((3 + 4) / (9 + 4)) and s.false_confident_frames == 7
+    assert s.ellipse_coverage == pytest.approx((3 / 7 + 0.0) / 2)
+    assert s.ellipse_coverage_pooled == pytest.approx(3 / (7 + 4))
+    assert (s.time_to_right_s, s.time_to_confident_s, s.confident_minus_right_s) == (3.0, 0.5, -2.0)
+    assert s.runs == 2
+    assert TrustSummary.from_dict(s.to_dict()) == s
+    old = TrustSummary.from_dict({"held_share": 0.9, "runs": 3})  # a file written before the other keys
+    assert old.held_share == 0.9 and old.false_confident_share is None and old.false_confident_frames == 0
+    summary = aggregate([trajectory_metrics(est, gt, t)])
+    assert summary.trust is None and summary.to_dict()["trust"] is None

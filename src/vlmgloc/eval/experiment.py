@@ -51,6 +51,7 @@ from vlmgloc.eval.preparation import (
 )
 from vlmgloc.eval.report import build_results, render_report, write_results
 from vlmgloc.eval.runner import Executor, RunSpec, RunStore, config_hash, default_workers, execute_runs
+from vlmgloc.eval.trust import trust_of_run
 
 if TYPE_CHECKING:
     from vlmgloc.data import Frame
@@ -216,9 +217,11 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
     metrics = trajectory_metrics(estimates, gt, t)
     kidnaps = state.dataset.sequence(spec.sequence).event_times("kidnap")
     kidnap = kidnap_metrics(estimates, gt, t, kidnaps[0]).to_dict() if kidnaps else None
+    trust = trust_of_run(out, t, gt, run.per_frame)  # the states file beside `out`, else the filter's answers
     return {
         "metrics": metrics.to_dict(),
         "kidnap": kidnap,
+        "trust": None if trust is None else trust.to_dict(),
         "sweep": threshold_sweep(estimates, gt, t),
         "timing": {
             "steps": len(frames),

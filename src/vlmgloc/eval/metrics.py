@@ -19,6 +19,25 @@ Choices the paper leaves open (also in ``docs/evaluation.md``):
   convergence; *tracked after* when the run's final converged stretch starts after the kidnap and
   within the 95 % cutoff of the time after it.
 * Rotation RMSE is the RMS of the wrapped heading error.
+
+Trust metrics (:func:`trust_metrics`): whether what the localizer *claims* (its state and covariance,
+``OUT.states.jsonl``) can be acted on. A frame is *right* when :func:`convergence_mask` holds (within
+0.7 m and pi/4, strict; no pose is not right), *confident* when its state is ``converged``.
+
+* **Held share**: among the frames from the first right frame to the end, the share that are right.
+  Defined when the run has a right frame.
+* **False-confident share**: among the frames from the first confident or first right frame
+  (whichever is earlier) to the end, the share that are confident but not right (error >= 0.7 m or
+  >= pi/4, or no pose); the count of such frames is kept beside it. Defined when the run has a
+  confident or a right frame.
+* **95 % ellipse coverage**: among the confident frames, the share whose x-y error lies inside their
+  own 95 % ellipse: ``e^T S^-1 e < chi2_2(0.95) = -2 ln 0.05 = 5.991`` with ``e`` the x-y error and
+  ``S`` the covariance's x-y block. A confident frame without a pose, without a covariance or with a
+  singular (not positive definite) x-y block is not covered. Defined when the run has a confident frame.
+* **Time to right / time to confident**: seconds from the first frame to the first right / first
+  confident frame; **confident - right** is their difference (negative: confident before right).
+* Over runs (:func:`aggregate_trust`): the mean of each per-run value over the runs where it is
+  defined, and the *pooled* share (all runs' frames together) beside it.
 """
 
 from __future__ import annotations
@@ -56,6 +75,12 @@ __all__ = [
     "aggregate",
     "aggregate_sweep",
     "success_curve",
+    "ELLIPSE_CHI2_95",
+    "mahalanobis_xy",
+    "TrustMetrics",
+    "trust_metrics",
+    "TrustSummary",
+    "aggregate_trust",
 ]
 
 TRANSLATION_THRESHOLD_M = 0.7
@@ -63,6 +88,8 @@ ROTATION_THRESHOLD_RAD = math.pi / 4.0
 CUTOFF_FRACTION = 0.95
 SWEEP_THRESHOLDS_M = (0.7, 0.8, 0.9)
 KIDNAP_RECOVERY_FRACTION = 0.8
+ELLIPSE_CHI2_95 = -2.0 * math.log(0.05)
+"""chi-square quantile, 2 degrees of freedom, 0.95 (5.991): the 95 % ellipse of a 2-D Gaussian."""
 
 FloatArray = NDArray[np.float64]
 
@@ -363,6 +390,200 @@ def threshold_sweep(
     return result
 
 
+# --------------------------------------------------------------------------------------------- trust
+def mahalanobis_xy(est: ArrayLike, gt: ArrayLike, covariances: ArrayLike) -> FloatArray:
+    """Squared Mahalanobis distance of each frame's x-y error under its covariance's x-y block.
+
+    NaN where the frame has no pose or no covariance, or its x-y block is not positive definite.
+    """
+    est_a, gt_a, _ = _check_inputs(est, gt, None)
+    cov = np.asarray(covariances, dtype=np.float64)
+    if cov.shape != (len(est_a), 3, 3):
+        raise TrajectoryError(f"covariances must be an (N, 3, 3) array with N = {len(est_a)}, got shape {cov.shape}")
+    dx = est_a[:, 0] - gt_a[:, 0]
+    dy = est_a[:, 1] - gt_a[:, 1]
+    a, b, c = cov[:, 0, 0], 0.5 * (cov[:, 0, 1] + cov[:, 1, 0]), cov[:, 1, 1]
+    with np.errstate(invalid="ignore"):
+        det = a * c - b * b
+        usable = np.isfinite(dx) & np.isfinite(dy) & np.isfinite(det) & (a > 0) & (det > 0)
+    safe_det = np.where(usable, det, 1.0)
+    d2 = (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / safe_det
+    return np.where(usable, d2, np.nan)
+
+
+def _first(mask: NDArray[np.bool_]) -> int | None:
+    hits = np.flatnonzero(mask)
+    return int(hits[0]) if len(hits) else None
+
+
+def _share(numerator: int, denominator: int) -> float | None:
+    return numerator / denominator if denominator > 0 else None
+
+
+@dataclass(frozen=True)
+class TrustMetrics:
+    """How far one run's claims (state, covariance) can be trusted; see the module notes.
+
+    Attributes:
+        held_share: right frames / frames from the first right frame on (None if never right).
+        held_right, held_frames: that share's numerator and denominator.
+        false_confident_share: confident-but-not-right frames / frames from the first confident or
+            first right frame on (None if neither exists).
+        false_confident_frames, false_confident_window: that share's numerator and denominator.
+        ellipse_coverage: confident frames whose x-y error is inside their 95 % ellipse / confident
+            frames (None if never confident).
+        ellipse_covered, confident_frames: that share's numerator and denominator.
+        no_ellipse_frames: confident frames without a pose or a usable (positive definite) covariance.
+        first_right, first_confident: frame indices (None if never).
+        time_to_right_s, time_to_confident_s: seconds from the first frame to those frames.
+        confident_minus_right_s: ``time_to_confident_s - time_to_right_s`` (None unless both exist).
+        n_frames: frames in the run.
+    """
+
+    held_share: float | None
+    held_right: int
+    held_frames: int
+    false_confident_share: float | None
+    false_confident_frames: int
+    false_confident_window: int
+    ellipse_coverage: float | None
+    ellipse_covered: int
+    confident_frames: int
+    no_ellipse_frames: int
+    first_right: int | None
+    first_confident: int | None
+    time_to_right_s: float | None
+    time_to_confident_s: float | None
+    confident_minus_right_s: float | None
+    n_frames: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrustMetrics:
+        return cls(**data)
+
+
+def trust_metrics(
+    t: ArrayLike,
+    est: ArrayLike,
+    gt: ArrayLike,
+    converged: ArrayLike,
+    covariances: ArrayLike,
+    t_thresh: float = TRANSLATION_THRESHOLD_M,
+    r_thresh: float = ROTATION_THRESHOLD_RAD,
+) -> TrustMetrics:
+    """Trust metrics of one run: times ``t`` (N,), estimate (N, 3) with NaN rows, ground truth (N, 3),
+    the converged flags (N,) and the claimed covariances (N, 3, 3), NaN where a frame had none."""
+    est_a, gt_a, t_a = _check_inputs(est, gt, t)
+    assert t_a is not None
+    n = len(gt_a)
+    confident = np.asarray(converged)
+    if confident.shape != (n,) or confident.dtype != np.bool_:
+        raise TrajectoryError(
+            f"converged must be an (N,) bool array with N = {n}, got {confident.dtype} {confident.shape}"
+        )
+    right = convergence_mask(est_a, gt_a, t_thresh, r_thresh)
+    d2 = mahalanobis_xy(est_a, gt_a, covariances)
+
+    first_right = _first(right)
+    first_confident = _first(confident)
+    held_right = held_frames = 0
+    if first_right is not None:
+        held_right, held_frames = int(np.sum(right[first_right:])), n - first_right
+    starts = [i for i in (first_right, first_confident) if i is not None]
+    window = n - min(starts) if starts else 0
+    false_confident = int(np.sum(confident & ~right))
+    with np.errstate(invalid="ignore"):
+        covered = int(np.sum(confident & (d2 < ELLIPSE_CHI2_95)))
+    n_confident = int(np.sum(confident))
+
+    def since_start(index: int | None) -> float | None:
+        return None if index is None else float(t_a[index] - t_a[0])
+
+    time_right, time_confident = since_start(first_right), since_start(first_confident)
+    return TrustMetrics(
+        held_share=_share(held_right, held_frames),
+        held_right=held_right,
+        held_frames=held_frames,
+        false_confident_share=_share(false_confident, window),
+        false_confident_frames=false_confident,
+        false_confident_window=window,
+        ellipse_coverage=_share(covered, n_confident),
+        ellipse_covered=covered,
+        confident_frames=n_confident,
+        no_ellipse_frames=int(np.sum(confident & np.isnan(d2))),
+        first_right=first_right,
+        first_confident=first_confident,
+        time_to_right_s=time_right,
+        time_to_confident_s=time_confident,
+        confident_minus_right_s=(None if time_right is None or time_confident is None else time_confident - time_right),
+        n_frames=n,
+    )
+
+
+@dataclass(frozen=True)
+class TrustSummary:
+    """Trust metrics over runs: per-run means over the runs where each is defined, pooled frame shares.
+
+    Attributes:
+        held_share, false_confident_share, ellipse_coverage: means of the per-run shares.
+        held_share_pooled, false_confident_share_pooled, ellipse_coverage_pooled: the same shares over
+            all runs' frames together.
+        false_confident_frames: confident-but-not-right frames, summed over the runs.
+        time_to_right_s, time_to_confident_s, confident_minus_right_s: means over the runs where defined.
+        runs: runs with trust data.
+    """
+
+    held_share: float | None
+    held_share_pooled: float | None
+    false_confident_share: float | None
+    false_confident_share_pooled: float | None
+    false_confident_frames: int
+    ellipse_coverage: float | None
+    ellipse_coverage_pooled: float | None
+    time_to_right_s: float | None
+    time_to_confident_s: float | None
+    confident_minus_right_s: float | None
+    runs: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrustSummary:
+        """Missing keys (a results file written before a field existed) read as None / 0."""
+        values: dict[str, Any] = {f: data.get(f) for f in cls.__dataclass_fields__}
+        values["false_confident_frames"] = int(values["false_confident_frames"] or 0)
+        values["runs"] = int(values["runs"] or 0)
+        return cls(**values)
+
+
+def _mean(values: Iterable[float | None]) -> float | None:
+    kept = [v for v in values if v is not None]
+    return float(np.mean(kept)) if kept else None
+
+
+def aggregate_trust(runs: Sequence[TrustMetrics]) -> TrustSummary:
+    """Means of the per-run trust metrics (over the runs where each is defined) and pooled shares."""
+    return TrustSummary(
+        held_share=_mean(r.held_share for r in runs),
+        held_share_pooled=_share(sum(r.held_right for r in runs), sum(r.held_frames for r in runs)),
+        false_confident_share=_mean(r.false_confident_share for r in runs),
+        false_confident_share_pooled=_share(
+            sum(r.false_confident_frames for r in runs), sum(r.false_confident_window for r in runs)
+        ),
+        false_confident_frames=sum(r.false_confident_frames for r in runs),
+        ellipse_coverage=_mean(r.ellipse_coverage for r in runs),
+        ellipse_coverage_pooled=_share(sum(r.ellipse_covered for r in runs), sum(r.confident_frames for r in runs)),
+        time_to_right_s=_mean(r.time_to_right_s for r in runs),
+        time_to_confident_s=_mean(r.time_to_confident_s for r in runs),
+        confident_minus_right_s=_mean(r.confident_minus_right_s for r in runs),
+        runs=len(runs),
+    )
+
+
 def _mean_pair(pairs: Iterable[tuple[float, float] | None]) -> list[float] | None:
     kept = [p for p in pairs if p is not None]
     if not kept:
@@ -376,7 +597,8 @@ class MethodSummary:
     """Means over runs: success rates over all runs, errors over the runs where they are defined.
 
     ``coverage`` is the mean ``w_coverage`` of the globally successful runs: the share of frames after
-    the first convergence that had an estimate, i.e. the frames W-ATE is computed over.
+    the first convergence that had an estimate, i.e. the frames W-ATE is computed over. ``trust`` is
+    the :class:`TrustSummary` of the runs that recorded their states (None when none did).
     """
 
     global_success: float | None
@@ -388,6 +610,7 @@ class MethodSummary:
     time_to_converge_s: float | None
     runs: int
     coverage: float | None = None
+    trust: TrustSummary | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:

@@ -2,7 +2,9 @@
 
 A run record (one JSON per run, written by the runner) holds ``method``, ``variant``, ``sequence``,
 ``seed``, ``metrics`` (:class:`~vlmgloc.eval.metrics.TrajectoryMetrics` as a dict), ``sweep``
-(:func:`~vlmgloc.eval.metrics.threshold_sweep`) and ``timing`` (``steps``, ``step_s``). This module
+(:func:`~vlmgloc.eval.metrics.threshold_sweep`), ``timing`` (``steps``, ``step_s``) and ``trust``
+(:class:`~vlmgloc.eval.metrics.TrustMetrics` as a dict, or absent/null when the run recorded no
+states: its trust columns then read n/a). This module
 only aggregates and formats; it never runs anything. The schema is documented in ``docs/evaluation.md``.
 """
 
@@ -20,9 +22,11 @@ from vlmgloc.eval.metrics import (
     SWEEP_THRESHOLDS_M,
     KidnapMetrics,
     TrajectoryMetrics,
+    TrustMetrics,
     aggregate,
     aggregate_kidnap,
     aggregate_sweep,
+    aggregate_trust,
 )
 from vlmgloc.jsonio import atomic_write_text, dumps_json
 
@@ -42,7 +46,9 @@ __all__ = [
     "operating_point_table",
     "summarize_kidnap",
     "format_pct",
+    "format_pct1",
     "format_pair",
+    "trust_table",
 ]
 
 SCHEMA_VERSION = 1
@@ -66,7 +72,11 @@ def summarize_methods(records: Sequence[dict[str, Any]], variant: str, methods: 
     out: dict[str, Any] = {}
     for method in methods:
         runs = select_runs(records, variant, method)
-        out[method] = aggregate([TrajectoryMetrics.from_dict(r["metrics"]) for r in runs]).to_dict()
+        summary = aggregate([TrajectoryMetrics.from_dict(r["metrics"]) for r in runs])
+        trust = [TrustMetrics.from_dict(r["trust"]) for r in runs if r.get("trust")]
+        if trust:
+            summary.trust = aggregate_trust(trust)
+        out[method] = summary.to_dict()
     return out
 
 
@@ -170,6 +180,32 @@ def _is_rate(value: Any) -> bool:
     return value is None or (isinstance(value, (int, float)) and 0.0 <= value <= 1.0)
 
 
+_TRUST_RATES = (
+    "held_share",
+    "held_share_pooled",
+    "false_confident_share",
+    "false_confident_share_pooled",
+    "ellipse_coverage",
+    "ellipse_coverage_pooled",
+)
+
+
+def _trust_problems(where: str, trust: Any) -> list[str]:
+    """Problems with a method's ``trust`` block (absent or null is fine: the runs recorded no states)."""
+    if trust is None:
+        return []
+    if not isinstance(trust, dict):
+        return [f"{where} must be an object or null"]
+    problems = [
+        f"{where}.{key} must be a number in 0..1 or null" for key in _TRUST_RATES if not _is_rate(trust.get(key))
+    ]
+    for key in ("runs", "false_confident_frames"):
+        value = trust.get(key)
+        if value is not None and (not isinstance(value, int) or value < 0):
+            problems.append(f"{where}.{key} must be a non-negative integer")
+    return problems
+
+
 def check_results(data: Any) -> list[str]:
     """Problems with a results document against the public schema (empty list: it conforms)."""
     problems: list[str] = []
@@ -197,6 +233,7 @@ def check_results(data: Any) -> list[str]:
             problems.append(f"methods.{name}: no runs but a success rate")
         if summary.get("global_success") == 0 and summary.get("g_error") is not None:
             problems.append(f"methods.{name}: g_error must be null when no run succeeded")
+        problems += _trust_problems(f"methods.{name}.trust", summary.get("trust"))
     for name, summary in (data.get("kidnap") or {}).items():
         for key in ("recovered", "tracked_after", "localized_before", "coverage_after"):
             if not isinstance(summary, dict) or not _is_rate(summary.get(key)):
@@ -236,8 +273,23 @@ def format_pair(pair: Sequence[float] | None) -> str:
     return "n/a" if pair is None else f"{pair[0]:.2f} / {pair[1]:.2f}"
 
 
+def format_pct1(value: float | None) -> str:
+    """A share as a percentage with one decimal (the trust targets are 1 % and 97 %)."""
+    return "n/a" if value is None else f"{100.0 * value:.1f}%"
+
+
 def _format_seconds(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.1f}"
+
+
+def _signed_seconds(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:+.1f}"
+
+
+def _trust(summary: dict[str, Any]) -> dict[str, Any]:
+    """A method's trust block, ``{}`` when its runs recorded no states or the file predates it."""
+    trust = summary.get("trust")
+    return trust if isinstance(trust, dict) else {}
 
 
 def _signed_pct(value: float | None) -> str:
@@ -246,9 +298,23 @@ def _signed_pct(value: float | None) -> str:
 
 def method_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the paper's Table 1/2 layout."""
-    header = ["Method", "Global %", "G-error (t/r)", "W-ATE (t/r)", "Coverage %", "Tracking %", "T-ATE (t/r)", "Runs"]
+    header = [
+        "Method",
+        "Global %",
+        "G-error (t/r)",
+        "W-ATE (t/r)",
+        "Coverage %",
+        "Tracking %",
+        "T-ATE (t/r)",
+        "Held %",
+        "False-conf %",
+        "Ellipse 95 %",
+        "Confident - right (s)",
+        "Runs",
+    ]
     rows = []
     for method, s in results["methods"].items():
+        trust = _trust(s)
         rows.append(
             [
                 _label(method),
@@ -258,7 +324,44 @@ def method_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                 format_pct(s.get("coverage")),
                 format_pct(s["tracking_success"]),
                 format_pair(s["t_ate"]),
+                format_pct1(trust.get("held_share")),
+                format_pct1(trust.get("false_confident_share")),
+                format_pct1(trust.get("ellipse_coverage")),
+                _signed_seconds(trust.get("confident_minus_right_s")),
                 str(s["runs"]),
+            ]
+        )
+    return header, rows
+
+
+def trust_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the trust details: per-run means and pooled frame shares (no rows without states)."""
+    header = [
+        "Method",
+        "Held % (runs / frames)",
+        "False-conf % (runs / frames)",
+        "False-conf frames",
+        "Ellipse 95 % (runs / frames)",
+        "Time to right (s)",
+        "Time to confident (s)",
+        "Runs with states",
+    ]
+    rows = []
+    for method, s in results["methods"].items():
+        trust = _trust(s)
+        if not trust:
+            continue
+        rows.append(
+            [
+                _label(method),
+                f"{format_pct1(trust.get('held_share'))} / {format_pct1(trust.get('held_share_pooled'))}",
+                f"{format_pct1(trust.get('false_confident_share'))} / "
+                f"{format_pct1(trust.get('false_confident_share_pooled'))}",
+                str(trust.get("false_confident_frames", "n/a")),
+                f"{format_pct1(trust.get('ellipse_coverage'))} / {format_pct1(trust.get('ellipse_coverage_pooled'))}",
+                _format_seconds(trust.get("time_to_right_s")),
+                _format_seconds(trust.get("time_to_confident_s")),
+                str(trust.get("runs", "n/a")),
             ]
         )
     return header, rows
@@ -392,6 +495,22 @@ def render_report(results: dict[str, Any], plots: dict[str, str] | None = None) 
         "",
         _markdown_table(["Method", "Time to converge (s)", "ATE-threshold tracking %"], extra_rows),
     ]
+
+    header, rows = trust_table(results)
+    lines += [
+        "",
+        "## Trust: what the localizer claims",
+        "",
+        "Right: within the convergence thresholds (no pose is not right); confident: the published state "
+        "is `converged`. Held: right frames among those from the first right frame on. False-conf: "
+        "confident but not right, among the frames from the first confident or first right frame on. "
+        "Ellipse 95 %: confident frames whose x-y error lies inside their own 95 % covariance ellipse "
+        "(no or singular covariance: not covered). Confident - right: time of the first confident frame "
+        "minus time of the first right one (negative: confident before right). Means over the runs where "
+        "each is defined / the same share over all runs' frames together; n/a where the runs recorded no "
+        "states.",
+    ]
+    lines += ["", _markdown_table(header, rows) if rows else "No run recorded its states (`OUT.states.jsonl`)."]
 
     header, rows = kidnap_table(results)
     if rows:
