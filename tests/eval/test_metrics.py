@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from tests.eval.synthetic import trust_run
 from vlmgloc.data.tum import write_tum
 from vlmgloc.errors import TrajectoryError
 from vlmgloc.eval.metrics import (
@@ -255,43 +256,10 @@ def test_coverage_is_the_share_of_frames_with_an_estimate_after_convergence() ->
 
 
 # --------------------------------------------------------------------------- trust: held, false-confident, ellipse
-def _trust_run() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """10 frames at 1 s along x. Per frame: error (m, x/y), heading error, state, x-y covariance.
-
-    frame  error            state      covariance xy        right  Mahalanobis^2 (covered if < 5.991)
-      0    no pose          searching  none                 no     -
-      1    3.0 x            converged  diag(.01, .01)       no     9 / .01 = 900        no
-      2    2.0 x            searching  diag(.01, .01)       no     -
-      3    0.3 x            searching  diag(.04, .04)       yes    -
-      4    0.5 x            converged  diag(.04, .04)       yes    .25 / .04 = 6.25     no
-      5    0.2 x            converged  diag(.04, .04)       yes    .04 / .04 = 1        yes
-      6    no pose          converged  none                 no     no pose              no
-      7    0.1 x, 1.0 rad   converged  diag(.04, .04)       no     .01 / .04 = .25      yes (x-y only)
-      8    0.4 y            converged  [[.04, 0], [0, 0]]   yes    singular             no
-      9    0.3 x, 0.4 y     converged  [[.09, .03],         yes    (.04*.09 - 2*.03*.3*.4 + .09*.16)
-                                        [.03, .04]]                / (.09*.04 - .03^2) = .0108/.0027 = 4   yes
-    """
-    t = np.arange(10, dtype=float)
-    gt = np.column_stack([t, np.zeros(10), np.zeros(10)])
-    err = np.array(
-        [[0, 0, 0], [3, 0, 0], [2, 0, 0], [0.3, 0, 0], [0.5, 0, 0], [0.2, 0, 0], [0, 0, 0], [0.1, 0, 1.0],
-         [0, 0.4, 0], [0.3, 0.4, 0]]
-    )  # fmt: skip
-    est = gt + err
-    est[[0, 6]] = np.nan
-    converged = np.array([False, True, False, False, True, True, True, True, True, True])
-    cov = np.full((10, 3, 3), np.nan)
-    for i, xy in {1: 0.01, 2: 0.01, 3: 0.04, 4: 0.04, 5: 0.04, 7: 0.04}.items():
-        cov[i] = np.diag([xy, xy, 0.1])
-    cov[8] = np.diag([0.04, 0.0, 0.1])
-    cov[9] = [[0.09, 0.03, 0.0], [0.03, 0.04, 0.0], [0.0, 0.0, 0.1]]
-    return t, est, gt, converged, cov
-
-
 def test_trust_metrics_by_hand() -> None:
     from vlmgloc.eval.metrics import mahalanobis_xy, trust_metrics
 
-    t, est, gt, converged, cov = _trust_run()
+    t, est, gt, converged, cov = trust_run()
     d2 = mahalanobis_xy(est, gt, cov)
     np.testing.assert_allclose(d2[[1, 4, 5, 7, 9]], [900.0, 6.25, 1.0, 0.25, 4.0])
     assert np.isnan(d2[[0, 6, 8]]).all()  # no pose, no pose and no covariance, singular x-y block
@@ -312,7 +280,7 @@ def test_trust_metrics_by_hand() -> None:
 def test_trust_metrics_edge_cases() -> None:
     from vlmgloc.eval.metrics import trust_metrics
 
-    t, est, gt, converged, cov = _trust_run()
+    t, est, gt, converged, cov = trust_run()
     never_right = trust_metrics(t, est + [5.0, 0.0, 0.0], gt, converged, cov)
     assert never_right.held_share is None and never_right.held_frames == 0 and never_right.first_right is None
     # every confident frame is wrong; the window starts at the first confident frame (1): 7 of 9
@@ -343,7 +311,7 @@ def test_trust_metrics_edge_cases() -> None:
 def test_trust_metrics_bad_input_is_a_clear_error() -> None:
     from vlmgloc.eval.metrics import trust_metrics
 
-    t, est, gt, converged, cov = _trust_run()
+    t, est, gt, converged, cov = trust_run()
     with pytest.raises(TrajectoryError, match="converged must be an"):
         trust_metrics(t, est, gt, converged[:9], cov)
     with pytest.raises(TrajectoryError, match="converged must be an"):
@@ -357,7 +325,7 @@ def test_trust_metrics_bad_input_is_a_clear_error() -> None:
 def test_trust_round_trip_and_aggregate_by_hand() -> None:
     from vlmgloc.eval.metrics import TrustMetrics, TrustSummary, aggregate_trust, trust_metrics
 
-    t, est, gt, converged, cov = _trust_run()
+    t, est, gt, converged, cov = trust_run()
     a = trust_metrics(t, est, gt, converged, cov)
     assert TrustMetrics.from_dict(a.to_dict()) == a
     # b: 4 frames 5 m off, all confident, unit covariance (25 > 5.991): never right

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
-from tests.eval.synthetic import records
+from tests.eval.synthetic import records, trust_run
 from vlmgloc.config import preset
 from vlmgloc.errors import ConfigError, VlmGlocError
 from vlmgloc.eval.ablations import BASELINE, resolve_ablations
-from vlmgloc.eval.report import build_results, check_results, load_results, render_report, write_results
+from vlmgloc.eval.metrics import trust_metrics
+from vlmgloc.eval.report import build_results, check_results, load_results, method_table, render_report, write_results
 
 METHODS = ["vlmgloc", "amcl", "fcs"]
 
@@ -67,7 +69,7 @@ def test_report_has_the_paper_tables() -> None:
     text = render_report(results(), plots={"Trajectories": "plots/trajectories.png"})
     assert "## Table 1: lab evaluation" in text
     assert "| VLM-GLoc | 100% | 0.20 / 0.00 |" in text
-    assert "| AMCL | 0% | n/a | n/a | n/a | 0% | n/a | 4 |" in text
+    assert "| AMCL | 0% | n/a | n/a | n/a | 0% | n/a | n/a | n/a | n/a | n/a | 4 |" in text  # no states: no trust
     assert "Table 4" in text and "-25.0%" in text and "-8.0%" in text
     assert "Appendix E" in text and "| FCS-MCL | 50 / 50 / 50 |" in text
     assert "Cached PF Hz" in text and "1000.0" in text
@@ -133,3 +135,63 @@ def test_paper_row_and_kidnap_table() -> None:
     assert "| paper (VLM-GLoc (paper)) | 50% |" in report and "| recommended (VLM-GLoc) | 100% |" in report
     data["kidnap"]["amcl"]["recovered"] = 1.5
     assert any("kidnap.amcl.recovered" in p for p in check_results(data))
+
+
+def _with_trust(runs: list[dict]) -> list[dict]:
+    """VLM-GLoc's baseline runs recorded states: seeds 0, 1 the hand-made run of ``trust_run``, seeds 2, 3
+    a run never right and always confident (4 frames 5 m off, unit covariance)."""
+    t, est, gt, converged, cov = trust_run()
+    good = trust_metrics(t, est, gt, converged, cov).to_dict()
+    gt4 = np.zeros((4, 3))
+    bad = trust_metrics(
+        np.arange(4.0), gt4 + [5.0, 0.0, 0.0], gt4, np.ones(4, dtype=bool), np.tile(np.eye(3), (4, 1, 1))
+    ).to_dict()
+    for run in runs:
+        if run["method"] == "vlmgloc" and run["variant"] == "baseline":
+            run["trust"] = good if run["seed"] < 2 else bad
+        elif run["method"] == "fcs":
+            run["trust"] = None  # written by a run that had no states
+    return runs
+
+
+def test_trust_columns_in_results_report_and_tables() -> None:
+    data = build_results(
+        dataset={"name": "toy", "domain": "lab"},
+        config=preset("lab").to_dict(),
+        protocol={"seeds": [0, 1, 2, 3], "trajectories": 1},
+        records=_with_trust(records()),
+        methods=METHODS,
+    )
+    assert check_results(data) == []
+    trust = data["methods"]["vlmgloc"]["trust"]
+    # per run: held 5/7 (good runs only), false-conf 1/3 and 1, ellipse 3/7 and 0; pooled over 2 + 2 runs
+    assert trust["runs"] == 4 and trust["held_share"] == pytest.approx(5 / 7)
+    assert trust["false_confident_share"] == pytest.approx(2 / 3)
+    assert trust["false_confident_share_pooled"] == pytest.approx((2 * 3 + 2 * 4) / (2 * 9 + 2 * 4))
+    assert trust["false_confident_frames"] == 14
+    assert trust["ellipse_coverage_pooled"] == pytest.approx(6 / 22)
+    assert trust["confident_minus_right_s"] == -2.0
+    assert data["methods"]["amcl"]["trust"] is None and data["methods"]["fcs"]["trust"] is None
+    text = render_report(data)
+    header, rows = method_table(data)
+    assert header[7:11] == ["Held %", "False-conf %", "Ellipse 95 %", "Confident - right (s)"]
+    assert rows[0][7:11] == ["71.4%", "66.7%", "21.4%", "-2.0"] and rows[1][7:11] == ["n/a"] * 4
+    assert "| VLM-GLoc | 71.4% / 71.4% | 66.7% / 53.8% | 14 | 21.4% / 27.3% | 3.0 | 0.5 | 4 |" in text
+    assert "| AMCL | 71.4%" not in text  # no trust row for runs without states
+    bad = json.loads(json.dumps(data))
+    bad["methods"]["vlmgloc"]["trust"]["held_share"] = 1.2
+    bad["methods"]["amcl"]["trust"] = {"runs": -1}
+    problems = check_results(bad)
+    assert any("vlmgloc.trust.held_share" in p for p in problems) and any("amcl.trust.runs" in p for p in problems)
+
+
+def test_results_without_trust_still_load_and_render(tmp_path) -> None:
+    data = results()
+    for summary in data["methods"].values():
+        del summary["trust"]  # a results.json written before the trust metrics existed
+    path = write_results(tmp_path / "old.json", data)
+    old = load_results(path)
+    header, rows = method_table(old)
+    assert all(row[7:11] == ["n/a"] * 4 for row in rows)
+    text = render_report(old)
+    assert "## Trust" in text and "No run recorded its states" in text
