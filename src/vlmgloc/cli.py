@@ -11,11 +11,12 @@ import logging
 import sys
 
 import typer
-from rich.console import Console
+import typer.rich_utils
 from rich.markup import escape
 
 from vlmgloc import __version__
 from vlmgloc.errors import VlmGlocError
+from vlmgloc.terminal import output_console, piped_width
 
 __all__ = ["app", "main"]
 
@@ -36,7 +37,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "vlmgloc.commands.show_map",
 )
 
-err_console = Console(stderr=True)
+err_console = output_console(stderr=True)
 
 app = typer.Typer(
     name="vlmgloc",
@@ -74,6 +75,8 @@ for _module in COMMAND_MODULES:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; a :class:`VlmGlocError` becomes one red line and exit code 1."""
+    if typer.rich_utils.MAX_WIDTH is None:  # TERMINAL_WIDTH unset: help piped to a file is not cut at 80 columns
+        typer.rich_utils.MAX_WIDTH = piped_width()
     try:
         result = app(args=argv, standalone_mode=False)
     except VlmGlocError as error:

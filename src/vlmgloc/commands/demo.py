@@ -20,11 +20,10 @@ def demo(
     ),
 ) -> None:
     """Simulate both worlds, build their semantic maps, run VLM-GLoc, AMCL and FCS-MCL, print the tables."""
-    from rich.console import Console
-
     from vlmgloc.commands.evaluate import _split, print_results
     from vlmgloc.eval.ablations import ABLATIONS
     from vlmgloc.eval.demo import full_settings, quick_settings, run_demo
+    from vlmgloc.terminal import output_console
 
     names = _split(ablations)
     if names == ["all"]:
@@ -33,7 +32,7 @@ def demo(
 
     settings = quick_settings(names) if quick else full_settings(names)
     settings = dataclasses.replace(settings, kidnap=kidnap, paper_lora=settings.paper_lora if lora is None else lora)
-    console = Console()
+    console = output_console()
     console.print(
         f"[bold]vlmgloc demo[/]: {settings.trajectories} trajectories x {settings.runs} seeds x "
         f"{len(settings.methods)} methods per world, into {out}"

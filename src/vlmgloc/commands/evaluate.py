@@ -18,13 +18,13 @@ def _split(value: str | None) -> list[str]:
 
 
 def print_results(results: dict[str, Any], title: str | None = None, console: Console | None = None) -> None:
-    """Print the Table 1/2 layout (and the ablations, if any) with rich."""
-    from rich.console import Console
+    """Print the Table 1/2 layout (and the ablations, if any) with rich (not cut at 80 columns when piped)."""
     from rich.table import Table
 
     from vlmgloc.eval.report import format_pct, kidnap_table, method_table
+    from vlmgloc.terminal import output_console
 
-    console = console or Console()
+    console = console or output_console()
     header, rows = method_table(results)
     dataset = results["dataset"]
     table = Table(*header, title=title or f"{dataset.get('name')} ({dataset.get('domain')})", title_justify="left")
@@ -95,8 +95,6 @@ def evaluate(
     ),
 ) -> None:
     """Run VLM-GLoc and the baselines on every test trajectory and write results.json, report.md and plots."""
-    from rich.console import Console
-
     from vlmgloc.config import load_config
     from vlmgloc.data.dataset import Dataset
     from vlmgloc.errors import VlmGlocError
@@ -104,6 +102,7 @@ def evaluate(
     from vlmgloc.eval.experiment import EvaluationRequest
     from vlmgloc.eval.experiment import evaluate as run_evaluation
     from vlmgloc.eval.runner import Executor
+    from vlmgloc.terminal import output_console
 
     if executor not in ("local", "ray"):
         raise VlmGlocError(f"unknown executor '{executor}' (choose local or ray)")
@@ -132,7 +131,7 @@ def evaluate(
         semantic_map=semantic_map,
     )
     result = run_evaluation(request)
-    console = Console()
+    console = output_console()
     print_results(result.results, console=console)
     console.print(f"results: {result.results_path}\nreport:  {result.report_path}")
     if result.plots:
