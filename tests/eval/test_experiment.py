@@ -65,6 +65,7 @@ def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
     assert list(data["methods"]) == ["vlmgloc", "vlmgloc-paper", "amcl", "fcs"]  # paper row below ours
     assert all(m["runs"] == 4 for m in data["methods"].values())
     assert all(m["coverage"] is None or 0.0 <= m["coverage"] <= 1.0 for m in data["methods"].values())
+    assert all(m["trust"]["runs"] == 4 for m in data["methods"].values())  # every run measured its claims
     paper_config = yaml.safe_load((out / "maps" / "baseline" / "meta.json").read_text())  # json is yaml
     assert paper_config["visibility"]["fov_source"] == "dataset camera"
     assert data["kidnap"] == {}  # no kidnap events in this dataset
@@ -85,7 +86,7 @@ def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
         assert (out / "plots" / name).stat().st_size > 1000
     report = (out / "report.md").read_text()
     assert "## Table 1: lab evaluation" in report and "plots/proposals.png" in report
-    assert "| VLM-GLoc (paper) |" in report and "Coverage %" in report
+    assert "| VLM-GLoc (paper) |" in report and "Coverage %" in report and "Held %" in report
 
 
 def test_rerun_resumes_without_recomputing(evaluated: EvaluationResult, tiny_lab: Path, monkeypatch) -> None:
