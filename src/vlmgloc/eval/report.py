@@ -297,7 +297,7 @@ def _signed_pct(value: float | None) -> str:
 
 
 def method_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of the paper's Table 1/2 layout."""
+    """Header and rows of the paper's Table 1/2 layout, with the trust columns before ``Runs``."""
     header = [
         "Method",
         "Global %",
