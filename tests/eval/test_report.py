@@ -194,4 +194,4 @@ def test_results_without_trust_still_load_and_render(tmp_path) -> None:
     header, rows = method_table(old)
     assert all(row[7:11] == ["n/a"] * 4 for row in rows)
     text = render_report(old)
-    assert "## Trust" in text and "No run recorded its states" in text
+    assert "## Trust" in text and "No run has trust metrics" in text

@@ -344,7 +344,7 @@ def trust_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         "Ellipse 95 % (runs / frames)",
         "Time to right (s)",
         "Time to confident (s)",
-        "Runs with states",
+        "Runs measured",
     ]
     rows = []
     for method, s in results["methods"].items():
@@ -501,16 +501,16 @@ def render_report(results: dict[str, Any], plots: dict[str, str] | None = None) 
         "",
         "## Trust: what the localizer claims",
         "",
-        "Right: within the convergence thresholds (no pose is not right); confident: the published state "
-        "is `converged`. Held: right frames among those from the first right frame on. False-conf: "
-        "confident but not right, among the frames from the first confident or first right frame on. "
+        "Right: within the convergence thresholds (no pose is not right); confident: the run's states "
+        "file says `converged` (without one: the filter's own converged flag). Held: right frames among "
+        "those from the first right frame on. False-conf: confident but not right, among the frames from "
+        "the first confident or first right frame on. "
         "Ellipse 95 %: confident frames whose x-y error lies inside their own 95 % covariance ellipse "
         "(no or singular covariance: not covered). Confident - right: time of the first confident frame "
         "minus time of the first right one (negative: confident before right). Means over the runs where "
-        "each is defined / the same share over all runs' frames together; n/a where the runs recorded no "
-        "states.",
+        "each is defined / the same share over all runs' frames together; n/a where no run measured it.",
     ]
-    lines += ["", _markdown_table(header, rows) if rows else "No run recorded its states (`OUT.states.jsonl`)."]
+    lines += ["", _markdown_table(header, rows) if rows else "No run has trust metrics (its record predates them)."]
 
     header, rows = kidnap_table(results)
     if rows:
