@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vlmgloc.data.rosbag.sync import interpolate_poses, nearest_within
-from vlmgloc.data.states import StateTrack, read_states, states_path
+from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path
 from vlmgloc.data.tum import Trajectory, read_tum
 from vlmgloc.errors import TrajectoryError
 from vlmgloc.eval.metrics import TrustMetrics, trust_metrics
@@ -141,16 +141,13 @@ def trust_metrics_of_files(
 
 def trust_of_estimates(t: ArrayLike, gt: ArrayLike, per_frame: Sequence[Estimate]) -> TrustMetrics:
     """Trust metrics from a run's per-frame filter answers (``Estimate.converged``, ``.covariance``)."""
-    n = len(per_frame)
-    est = np.full((n, 3), np.nan)
-    covariances = np.full((n, 3, 3), np.nan)
-    for i, estimate in enumerate(per_frame):
-        if estimate.pose is not None:
-            est[i] = estimate.pose
-        if estimate.covariance is not None:
-            covariances[i] = estimate.covariance
-    converged = np.array([e.converged for e in per_frame], dtype=bool)
-    return trust_metrics(t, est, gt, converged, covariances)
+    times = np.asarray(t, dtype=np.float64).reshape(-1)
+    states = [
+        FrameState(float(ti), "converged" if e.converged else "searching", e.pose, e.covariance)
+        for ti, e in zip(times, per_frame, strict=True)
+    ]
+    track = StateTrack.from_states(states)
+    return trust_metrics(track.t, track.poses, gt, track.converged, track.covariances)
 
 
 def trust_of_run(
