@@ -223,15 +223,16 @@ class Replayer:
         self.states: list[str] = []
         self.texts: list[str] = []
         self.done: set[float] = set()
+        self.status: list[dict[str, Any]] = []
         self._subs = [
             rospy.Subscriber("/tf", TFMessage, self._on_tf, queue_size=200),
-            rospy.Subscriber(ns + "pose", PoseWithCovarianceStamped, self.poses.append, queue_size=50),
+            rospy.Subscriber(ns + "amcl_pose", PoseWithCovarianceStamped, self.poses.append, queue_size=50),
             rospy.Subscriber(ns + "vlmgloc/state", String, lambda m: self.states.append(m.data), queue_size=20),
             rospy.Subscriber(ns + "vlmgloc/scene_text", String, lambda m: self.texts.append(m.data), queue_size=50),
             rospy.Subscriber(ns + "vlmgloc/status", String, self._on_status, queue_size=50),
         ]
         if cloud:  # a subscriber makes the node build and send the 1500-pose cloud at every step
-            self._subs.append(rospy.Subscriber(ns + "particle_cloud", PoseArray, self.clouds.append, queue_size=5))
+            self._subs.append(rospy.Subscriber(ns + "particlecloud", PoseArray, self.clouds.append, queue_size=5))
 
     def _on_tf(self, msg: Any) -> None:
         from vlmgloc.ros.messages import pose_of, stamp_seconds
@@ -243,7 +244,9 @@ class Replayer:
                 self.tf[stamp] = (pose_of(t.transform), now)
 
     def _on_status(self, msg: Any) -> None:
-        self.done.add(round(json.loads(msg.data)["stamp"], 6))
+        status = json.loads(msg.data)
+        self.status.append(status)
+        self.done.add(round(status["stamp"], 6))
 
     def wait_done(self, stamp: float, timeout_s: float = 30.0) -> bool:
         """Block until the node has answered the scan at ``stamp`` (its ``vlmgloc/status`` line)."""
@@ -338,3 +341,118 @@ class Replayer:
             sub.unregister()
         for pub in (self.odom_pub, self.scan_pub, self.image_pub, self.initial_pub):
             pub.unregister()
+
+
+def with_frame_images(source: Path, root: Path, sequence: str = "test_00") -> Path:
+    """A copy of the dataset ``source`` at ``root`` with ``frame_image(i)`` stored for every frame of
+    ``sequence``, so the replay VLM can match bag images to the stored answers."""
+    shutil.copytree(source, root)
+    folder = root / "sequences" / sequence
+    (folder / "images").mkdir()
+    lines = (folder / "frames.jsonl").read_text().splitlines()
+    out = []
+    for i, line in enumerate(lines):
+        data = json.loads(line)
+        (folder / "images" / f"{i:04d}.png").write_bytes(frame_image(i))
+        data["image"] = f"images/{i:04d}.png"
+        out.append(json.dumps(data))
+    (folder / "frames.jsonl").write_text("\n".join(out) + "\n")
+    return root
+
+
+def write_input_bag(
+    path: Path,
+    frames: list[Any],
+    storage: str,
+    scan_topic: str = "/scan",
+    odom_frame: str = "odom",
+    base_frame: str = "base_link",
+    with_tf: bool = False,
+    time_offset_s: float = 0.0,
+    first_index: int = 0,
+) -> Path:
+    """odom, compressed image (``frame_image(first_index + i)``) and scan of every frame, stamped with the
+    frame time plus ``time_offset_s``; ``with_tf`` adds ``/tf`` odom -> base as a robot records it.
+    ``storage``: mcap or sqlite3 (ROS 2 folders) or ros1 (a .bag file)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from vlmgloc.ros.bag import message
+    from vlmgloc.ros.messages import quaternion_xyzw, split_stamp
+
+    ros1 = storage == "ros1"
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    types = {
+        "/odom": "nav_msgs/msg/Odometry",
+        "/camera/color/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+        scan_topic: "sensor_msgs/msg/LaserScan",
+    }
+    if with_tf:
+        types["/tf"] = "tf2_msgs/msg/TFMessage"
+
+    def header(stamp: float, frame: str) -> Any:
+        sec, nsec = split_stamp(stamp)
+        time_msg = message(ts, "builtin_interfaces/msg/Time", sec=sec, nanosec=nsec)
+        return message(ts, "std_msgs/msg/Header", stamp=time_msg, frame_id=frame)
+
+    if ros1:
+        from rosbags.rosbag1 import Writer as Ros1Writer
+
+        writer: Any = Ros1Writer(path)
+        serialize = ts.serialize_ros1
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        writer = Writer(path, version=9, storage_plugin=plugin)
+        serialize = ts.serialize_cdr
+    writer.open()
+    conns = {t: writer.add_connection(t, m, typestore=ts) for t, m in types.items()}
+    for i, f in enumerate(frames):
+        t = f.t + time_offset_s
+        ns = int(round(t * 1e9))
+        q = quaternion_xyzw(f.odom[2])
+        orientation = message(ts, "geometry_msgs/msg/Quaternion", x=q[0], y=q[1], z=q[2], w=q[3])
+        position = message(ts, "geometry_msgs/msg/Point", x=f.odom[0], y=f.odom[1], z=0.0)
+        pose = message(ts, "geometry_msgs/msg/Pose", position=position, orientation=orientation)
+        odom = message(
+            ts,
+            "nav_msgs/msg/Odometry",
+            header=header(t, odom_frame),
+            child_frame_id=base_frame,
+            pose=message(ts, "geometry_msgs/msg/PoseWithCovariance", pose=pose),
+        )
+        image = message(
+            ts,
+            "sensor_msgs/msg/CompressedImage",
+            header=header(t, "camera"),
+            format="png",
+            data=np.frombuffer(frame_image(first_index + i), dtype=np.uint8).copy(),
+        )
+        s = f.scan
+        scan = message(
+            ts,
+            "sensor_msgs/msg/LaserScan",
+            header=header(t, base_frame),
+            angle_min=s.angle_min,
+            angle_max=s.angle_min + s.angle_increment * (len(s.ranges) - 1),
+            angle_increment=s.angle_increment,
+            range_min=s.range_min,
+            range_max=s.range_max,
+            ranges=np.array([np.inf if r is None else r for r in s.ranges], dtype=np.float32),
+        )
+        written = [("/odom", odom, 0), ("/camera/color/image_raw/compressed", image, 1), (scan_topic, scan, 2)]
+        if with_tf:
+            translation = message(ts, "geometry_msgs/msg/Vector3", x=f.odom[0], y=f.odom[1], z=0.0)
+            transform = message(ts, "geometry_msgs/msg/Transform", translation=translation, rotation=orientation)
+            stamped = message(
+                ts,
+                "geometry_msgs/msg/TransformStamped",
+                header=header(t, odom_frame),
+                child_frame_id=base_frame,
+                transform=transform,
+            )
+            written.insert(0, ("/tf", message(ts, "tf2_msgs/msg/TFMessage", transforms=[stamped]), 0))
+        for topic, msg, offset in written:
+            writer.write(conns[topic], ns + offset, serialize(msg, types[topic]))
+    writer.close()
+    return path

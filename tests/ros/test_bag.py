@@ -3,20 +3,18 @@ out, read back with rosbags: topics, types, stamps, frames, latched map, and the
 
 from __future__ import annotations
 
-import json
 import math
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.ros.harness import frame_image
+from tests.ros.harness import with_frame_images, write_input_bag
 from vlmgloc.cli import main
 from vlmgloc.data import Dataset
 from vlmgloc.geometry import se2_compose
-from vlmgloc.ros.bag import OUTPUT_TOPICS, message
-from vlmgloc.ros.messages import pose_of, quaternion_xyzw, split_stamp, stamp_seconds
+from vlmgloc.ros.bag import OUTPUT_TOPICS
+from vlmgloc.ros.messages import pose_of, stamp_seconds
 
 pytest.importorskip("rosbags")
 
@@ -24,101 +22,7 @@ pytest.importorskip("rosbags")
 @pytest.fixture(scope="module")
 def lab_with_images(tiny_lab_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The tiny lab with a PNG per test frame, so the replay VLM can match bag images to stored answers."""
-    root = tmp_path_factory.mktemp("bag") / "lab"
-    shutil.copytree(tiny_lab_dataset, root)
-    folder = root / "sequences" / "test_00"
-    (folder / "images").mkdir()
-    lines = (folder / "frames.jsonl").read_text().splitlines()
-    out = []
-    for i, line in enumerate(lines):
-        data = json.loads(line)
-        (folder / "images" / f"{i:04d}.png").write_bytes(frame_image(i))
-        data["image"] = f"images/{i:04d}.png"
-        out.append(json.dumps(data))
-    (folder / "frames.jsonl").write_text("\n".join(out) + "\n")
-    return root
-
-
-def _header(ts, stamp: float, frame: str):
-    sec, nsec = split_stamp(stamp)
-    return message(
-        ts,
-        "std_msgs/msg/Header",
-        stamp=message(ts, "builtin_interfaces/msg/Time", sec=sec, nanosec=nsec),
-        frame_id=frame,
-    )
-
-
-def write_input_bag(path: Path, frames, storage: str) -> Path:
-    """odom, compressed image and scan of every frame, stamped with the frame time."""
-    from rosbags.typesys import Stores, get_typestore
-
-    ros1 = storage == "ros1"
-    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    types = {
-        "/odom": "nav_msgs/msg/Odometry",
-        "/camera/color/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
-        "/scan": "sensor_msgs/msg/LaserScan",
-    }
-    if ros1:
-        from rosbags.rosbag1 import Writer
-
-        writer = Writer(path)
-        writer.open()
-        conns = {t: writer.add_connection(t, m, typestore=ts) for t, m in types.items()}
-        serialize = ts.serialize_ros1
-    else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        writer = Writer(
-            path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-        )
-        writer.open()
-        conns = {t: writer.add_connection(t, m, typestore=ts) for t, m in types.items()}
-        serialize = ts.serialize_cdr
-    for i, f in enumerate(frames):
-        ns = int(round(f.t * 1e9))
-        q = quaternion_xyzw(f.odom[2])
-        pose = message(
-            ts,
-            "geometry_msgs/msg/Pose",
-            position=message(ts, "geometry_msgs/msg/Point", x=f.odom[0], y=f.odom[1], z=0.0),
-            orientation=message(ts, "geometry_msgs/msg/Quaternion", x=q[0], y=q[1], z=q[2], w=q[3]),
-        )
-        odom = message(
-            ts,
-            "nav_msgs/msg/Odometry",
-            header=_header(ts, f.t, "odom"),
-            child_frame_id="base_link",
-            pose=message(ts, "geometry_msgs/msg/PoseWithCovariance", pose=pose),
-        )
-        image = message(
-            ts,
-            "sensor_msgs/msg/CompressedImage",
-            header=_header(ts, f.t, "camera"),
-            format="png",
-            data=np.frombuffer(frame_image(i), dtype=np.uint8).copy(),
-        )
-        s = f.scan
-        scan = message(
-            ts,
-            "sensor_msgs/msg/LaserScan",
-            header=_header(ts, f.t, "base_link"),
-            angle_min=s.angle_min,
-            angle_max=s.angle_min + s.angle_increment * (len(s.ranges) - 1),
-            angle_increment=s.angle_increment,
-            range_min=s.range_min,
-            range_max=s.range_max,
-            ranges=np.array([np.inf if r is None else r for r in s.ranges], dtype=np.float32),
-        )
-        for topic, msg, offset in (
-            ("/odom", odom, 0),
-            ("/camera/color/image_raw/compressed", image, 1),
-            ("/scan", scan, 2),
-        ):
-            writer.write(conns[topic], ns + offset, serialize(msg, types[topic]))
-    writer.close()
-    return path
+    return with_frame_images(tiny_lab_dataset, tmp_path_factory.mktemp("bag") / "lab")
 
 
 def read_output(path: Path):

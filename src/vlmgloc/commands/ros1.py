@@ -1,4 +1,9 @@
-"""`vlmgloc ros1 --dataset DS [--semantic-map DIR] [--params node.yaml]`: the ROS 1 localization node."""
+"""`vlmgloc ros1 --dataset DS [--semantic-map DIR] [--params node.yaml] [ROS args]`: the ROS 1 node.
+
+ROS command-line arguments (``scan:=/base_scan``, ``__name:=loc``, ``__ns:=``, ``__log:=``,
+``_param:=value``), as roslaunch appends them, are taken apart from the options (``rospy.myargv``)
+and handed to ``rospy.init_node``; ``--package-path`` prints the ROS package that holds the launch file.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +20,32 @@ if TYPE_CHECKING:
 __all__ = ["register"]
 
 
+LAUNCH_PACKAGE = Path(__file__).resolve().parents[1] / "ros" / "launch"
+"""The ROS package (package.xml, vlmgloc.launch, the vlmgloc_node entry) roslaunch finds on ROS_PACKAGE_PATH."""
+
+
+def _print_package_path(value: bool) -> None:
+    if value:
+        typer.echo(str(LAUNCH_PACKAGE))
+        raise typer.Exit()
+
+
+def ros_arguments(extra: list[str]) -> list[str]:
+    """The ROS arguments among what typer left over; anything else is a clear error."""
+    from vlmgloc.errors import ConfigError
+    from vlmgloc.ros.ros1 import import_rospy
+
+    stray = import_rospy().myargv(extra)
+    if stray:
+        raise ConfigError(
+            f"unexpected argument(s) {' '.join(stray)}: `vlmgloc ros1` takes its options and ROS arguments "
+            "NAME:=VALUE (remaps such as scan:=/base_scan, __name:=, __ns:=, __log:=, private _param:=value)"
+        )
+    return list(extra)
+
+
 def ros1(
+    ctx: typer.Context,
     dataset: Path = typer.Option(..., "--dataset", help="dataset folder: its map, camera and semantic map"),
     semantic_map_dir: Path | None = typer.Option(
         None, "--semantic-map", help="semantic map folder (default: DATASET/semantic_map)"
@@ -43,13 +73,23 @@ def ros1(
     ),
     foxglove_port: int = typer.Option(8765, "--foxglove-port", help="port of the Foxglove live view"),
     record: Path | None = typer.Option(None, "--record", help="write the live view's channels to this MCAP"),
+    package_path: bool = typer.Option(
+        False,
+        "--package-path",
+        callback=_print_package_path,
+        is_eager=True,
+        help="print the ROS package folder with vlmgloc.launch (for ROS_PACKAGE_PATH) and exit",
+    ),
 ) -> None:
-    """Run vlmgloc as a ROS 1 node (needs a running roscore; ROS from Debian: `make system-deps`)."""
+    """Run vlmgloc as a ROS 1 node (needs a running roscore; ROS from Debian: `make system-deps`).
+
+    ROS arguments (scan:=/base_scan, __name:=loc, _base_frame_id:=base_footprint) may follow the options.
+    """
     from vlmgloc.ros.params import load_node_params
-    from vlmgloc.ros.ros1 import import_rospy, run_node
+    from vlmgloc.ros.ros1 import run_node
     from vlmgloc.ros.setup import build_live
 
-    import_rospy()  # a clear error before anything is loaded
+    ros_args = ros_arguments(ctx.args)  # a clear error (no rospy, a stray argument) before anything is loaded
     params = load_node_params(params_file)
 
     views: list[ObserverGroup] = []
@@ -71,7 +111,7 @@ def ros1(
         return _with_view(setup, views, foxglove, foxglove_port, record)
 
     try:
-        run_node(params, build, node_name)
+        run_node(params, build, node_name, ros_args)
     finally:
         for view in views:
             view.close()
@@ -103,4 +143,4 @@ def _with_view(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("ros1")(ros1)
+    app.command("ros1", context_settings={"allow_extra_args": True})(ros1)

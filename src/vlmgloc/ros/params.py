@@ -10,14 +10,20 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from vlmgloc.config import Config
 from vlmgloc.errors import ConfigError
 from vlmgloc.files import read_mapping
 from vlmgloc.live.types import LiveParams
 
-__all__ = ["NodeParams", "load_node_params"]
+__all__ = ["NodeParams", "load_node_params", "MAP_SOURCES", "ROS1_TOPICS", "NAV2_TOPICS"]
+
+MAP_SOURCES = ("dataset", "topic", "service")
+ROS1_TOPICS = {"pose": "amcl_pose", "particle_cloud": "particlecloud"}
+"""What ROS 1 amcl publishes (the ROS 1 node's defaults)."""
+NAV2_TOPICS = {"pose": "amcl_pose", "particle_cloud": "particle_cloud"}
+"""What nav2_amcl publishes (the defaults of ``localize-bag``'s ROS 2 MCAP)."""
 
 
 class NodeParams(BaseModel):
@@ -34,6 +40,19 @@ class NodeParams(BaseModel):
     image_topic: str = "camera/color/image_raw/compressed"
     camera_info_topic: str = "camera/color/camera_info"
     initial_pose_topic: str = "initialpose"
+    pose_topic: str = Field("amcl_pose", description="PoseWithCovarianceStamped out (amcl and nav2: amcl_pose)")
+    particle_cloud_topic: str | None = Field(
+        None, description="PoseArray out; default amcl's particlecloud (ROS 1 node), nav2's particle_cloud (MCAP)"
+    )
+    map_source: str = Field(
+        "dataset",
+        description="dataset (its own map), topic (latched map_topic, amcl's use_map_topic) or service "
+        "(map_service, amcl's static_map); a ROS map is checked against the dataset's",
+    )
+    use_map_topic: bool | None = Field(None, description="amcl's name: true = map_source topic, false = service")
+    map_topic: str = "map"
+    map_service: str = "static_map"
+    map_wait_s: float = Field(60.0, gt=0.0, description="s to wait for the ROS map before refusing to start")
     tf_broadcast: bool = True
     transform_tolerance: float = Field(1.0, ge=0.0, description="s the map -> odom transform is post-dated by")
     update_min_d: float = Field(0.1, ge=0.0)
@@ -51,6 +70,28 @@ class NodeParams(BaseModel):
     vlm_period_s: float = Field(1.0, ge=0.0, description="at most one image to the VLM per this many seconds")
     vlm_max_in_flight: int = Field(1, ge=1)
     lost_after_updates: int = Field(5, ge=1)
+    state_hold_updates: int = Field(
+        3, ge=1, description="filter updates a state other than converged must last before it is published"
+    )
+
+    @model_validator(mode="after")
+    def _one_map_source(self) -> NodeParams:
+        if self.map_source not in MAP_SOURCES:
+            raise ValueError(f"map_source must be one of {', '.join(MAP_SOURCES)}, got '{self.map_source}'")
+        if self.use_map_topic is not None:
+            implied = "topic" if self.use_map_topic else "service"
+            if self.map_source not in ("dataset", implied):
+                raise ValueError(
+                    f"use_map_topic: {str(self.use_map_topic).lower()} means map_source {implied}, "
+                    f"but map_source is {self.map_source}: set one of them"
+                )
+            self.map_source = implied
+        return self
+
+    def topic(self, name: str, defaults: dict[str, str]) -> str:
+        """The output topic ``name`` (pose, particle_cloud): the parameter when set, else ``defaults``'."""
+        chosen = self.pose_topic if name == "pose" else self.particle_cloud_topic
+        return chosen if chosen is not None else defaults[name]
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], where: str | Path | None = None) -> NodeParams:

@@ -1,12 +1,13 @@
-"""The ROS 1 node: topics and services in the shape of amcl / nav2_amcl, over ``vlmgloc.live``.
+"""The ROS 1 node: topics and services in the shape of ROS 1 amcl, over ``vlmgloc.live``.
 
 Subscribes ``scan`` (LaserScan), ``odom`` (Odometry; or odom -> base from TF with ``odom_from_tf``),
 ``camera/color/image_raw/compressed`` (CompressedImage), ``camera/color/camera_info`` and
-``initialpose`` (PoseWithCovarianceStamped). Publishes ``pose`` (PoseWithCovarianceStamped, latched,
-like ``amcl_pose``), ``particle_cloud`` (PoseArray), ``vlmgloc/scene_text`` and ``vlmgloc/state``
-(String), ``vlmgloc/status`` (String, one JSON line per scan: stamp, state, timing), and the
-``map -> odom`` TF post-dated by ``transform_tolerance``. Services
-``global_localization`` and ``request_nomotion_update`` (std_srvs/Empty).
+``initialpose`` (PoseWithCovarianceStamped). Publishes ``amcl_pose`` (PoseWithCovarianceStamped,
+latched), ``particlecloud`` (PoseArray, from its own thread, only while subscribed),
+``vlmgloc/scene_text`` and ``vlmgloc/state`` (String), ``vlmgloc/status`` (String, one JSON line per
+scan: stamp, state, timing), and the ``map -> odom`` TF post-dated by ``transform_tolerance``.
+Services ``global_localization`` and ``request_nomotion_update`` (std_srvs/Empty). The occupancy grid
+can come from the latched ``map`` topic or the ``static_map`` service, checked against the dataset's.
 
 Each subscriber runs in its own rospy thread; the live core is thread-safe, so the callbacks only
 convert messages and call it.
@@ -14,7 +15,9 @@ convert messages and call it.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import threading
+import time
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -22,17 +25,23 @@ import numpy as np
 from vlmgloc.errors import MissingDependencyError
 from vlmgloc.live import LiveLocalizer, LivePose, LiveState
 from vlmgloc.ros.messages import image_bytes_of_compressed, pose_of, quaternion_xyzw, scan_of_laserscan, stamp_seconds
-from vlmgloc.ros.params import NodeParams
+from vlmgloc.ros.params import ROS1_TOPICS, NodeParams
+from vlmgloc.ros.replay_watch import ReplayWatch
+from vlmgloc.ros.state import PublishedState
 
 if TYPE_CHECKING:
+    from vlmgloc.maps.occupancy import OccupancyMap
     from vlmgloc.ros.setup import LiveSetup
 
-__all__ = ["import_rospy", "Ros1Node", "run_node", "DEBIAN_PACKAGES"]
+__all__ = ["import_rospy", "Ros1Node", "CloudPublisher", "run_node", "DEBIAN_PACKAGES"]
 
 SCAN_QUEUE = 10
 """Scans waiting for the filter: like amcl's message-filter queue, a burst (a slow step, a busy CPU)
 is worked off in order instead of dropped; only a node slower than the scan rate for a whole second
 loses the oldest ones."""
+
+REPLAY_WARNING_PERIOD_S = 30.0
+"""While ``--vlm replay`` answers nothing, the warning is repeated this often (wall seconds)."""
 
 DEBIAN_PACKAGES = (
     "ros-core python3-rospy python3-tf2-ros python3-sensor-msgs python3-geometry-msgs "
@@ -52,6 +61,56 @@ def import_rospy() -> Any:
     return rospy
 
 
+class CloudPublisher:
+    """Publishes the particle cloud from its own thread, so building the ~1500-pose PoseArray and
+    serializing it never sits on the scan path. Latest wins: a cloud not yet sent is replaced."""
+
+    def __init__(self, publisher: Any, frame_id: str):
+        self.publisher = publisher
+        self.frame_id = frame_id
+        self._slot: tuple[Any, np.ndarray] | None = None
+        self._ready = threading.Condition()
+        self._stopped = False
+        self.sent = 0
+        self._thread = threading.Thread(target=self._run, name="vlmgloc-particlecloud", daemon=True)
+        self._thread.start()
+
+    def wanted(self) -> bool:
+        return bool(self.publisher.get_num_connections() > 0)
+
+    def offer(self, stamp: Any, poses: np.ndarray) -> None:
+        with self._ready:
+            self._slot = (stamp, poses)
+            self._ready.notify()
+
+    def _run(self) -> None:
+        from geometry_msgs.msg import Pose, PoseArray
+
+        while True:
+            with self._ready:
+                while self._slot is None and not self._stopped:
+                    self._ready.wait()
+                if self._stopped:
+                    return
+                assert self._slot is not None
+                stamp, poses = self._slot
+                self._slot = None
+            cloud = PoseArray()
+            cloud.header.stamp, cloud.header.frame_id = stamp, self.frame_id
+            cloud.poses = [_fill_pose(Pose(), p) for p in poses]
+            try:
+                self.publisher.publish(cloud)
+            except Exception:  # rospy.ROSException once the node shuts down
+                return
+            self.sent += 1
+
+    def close(self) -> None:
+        with self._ready:
+            self._stopped = True
+            self._ready.notify()
+        self._thread.join(5.0)
+
+
 class Ros1Node:
     """Wires one :class:`LiveLocalizer` to ROS 1 (call after ``rospy.init_node``)."""
 
@@ -69,9 +128,17 @@ class Ros1Node:
         self.params = params
         self.camera = camera
         self._camera_checked = False
-        self._last_state: LiveState | None = None
-        self.pose_pub = rospy.Publisher("pose", PoseWithCovarianceStamped, queue_size=2, latch=True)
-        self.cloud_pub = rospy.Publisher("particle_cloud", PoseArray, queue_size=2)
+        self._frames_checked: set[str] = set()
+        self.state = PublishedState(params.state_hold_updates)
+        self.replay = ReplayWatch.attach(live)
+        self._replay_warned = -REPLAY_WARNING_PERIOD_S
+        self.pose_pub = rospy.Publisher(
+            params.topic("pose", ROS1_TOPICS), PoseWithCovarianceStamped, queue_size=2, latch=True
+        )
+        self.cloud = CloudPublisher(
+            rospy.Publisher(params.topic("particle_cloud", ROS1_TOPICS), PoseArray, queue_size=2),
+            params.global_frame_id,
+        )
         self.text_pub = rospy.Publisher("vlmgloc/scene_text", String, queue_size=5)
         self.state_pub = rospy.Publisher("vlmgloc/state", String, queue_size=5, latch=True)
         self.status_pub = rospy.Publisher("vlmgloc/status", String, queue_size=20)
@@ -94,7 +161,6 @@ class Ros1Node:
         ]
         self._msgs = {
             "PoseWithCovarianceStamped": PoseWithCovarianceStamped,
-            "PoseArray": PoseArray,
             "String": String,
             "Empty": Empty,
         }
@@ -103,10 +169,33 @@ class Ros1Node:
                 [params.initial_pose_x, params.initial_pose_y, params.initial_pose_a],
                 np.diag([params.initial_cov_xx, params.initial_cov_yy, params.initial_cov_aa]),
             )
-        self._publish_state(live.state)
+        if self.replay is not None:
+            rospy.logwarn(self.replay.start_line())
+        self._publish_state(self.state.command(live.state))
 
     # ----------------------------------------------------------------- callbacks
+    def _check_frame(self, what: str, frame: str, expected: str, consequence: str) -> None:
+        """Warn once per input when its frame is not the configured one (the data decides; the setting
+        may be wrong)."""
+        frame = frame.lstrip("/")
+        if what in self._frames_checked or not frame:
+            return
+        self._frames_checked.add(what)
+        if frame != expected:
+            self.rospy.logwarn(
+                f"{what} is in frame '{frame}', but the node is configured for '{expected}': {consequence}"
+            )
+
     def _on_odom(self, msg: Any) -> None:
+        self._check_frame(
+            "odometry child_frame_id",
+            msg.child_frame_id,
+            self.params.base_frame_id,
+            "set base_frame_id to the robot's base frame",
+        )
+        self._check_frame(
+            "odometry header.frame_id", msg.header.frame_id, self.params.odom_frame_id, "map -> odom will not connect"
+        )
         self.live.on_odometry(stamp_seconds(msg.header.stamp), pose_of(msg.pose.pose))
 
     def _odom_from_tf(self, tf_buffer: Any, stamp: Any) -> None:
@@ -125,6 +214,13 @@ class Ros1Node:
         self.live.on_odometry(stamp_seconds(transform.header.stamp), pose_of(transform.transform))
 
     def _on_scan(self, msg: Any) -> None:
+        started = time.perf_counter()
+        self._check_frame(
+            "the scan",
+            msg.header.frame_id,
+            self.params.base_frame_id,
+            "vlmgloc takes the scan as taken at the base (no laser extrinsics)",
+        )
         if self.tf_buffer is not None:
             self._odom_from_tf(self.tf_buffer, msg.header.stamp)
         try:
@@ -134,7 +230,7 @@ class Ros1Node:
             return
         live = self.live.on_scan(stamp_seconds(msg.header.stamp), scan)
         if live is not None:
-            self.publish(live, msg.header.stamp)
+            self.publish(live, msg.header.stamp, started)
         else:
             self._publish_status({"stamp": stamp_seconds(msg.header.stamp), "skipped": "no odometry at this stamp"})
 
@@ -145,6 +241,17 @@ class Ros1Node:
             return
         if self.live.perceiver is not None and self.live.perceiver.annotator is not None:
             self.live.on_image(stamp_seconds(msg.header.stamp), data)
+        if self.replay is not None:
+            self._warn_replay()
+
+    def _warn_replay(self) -> None:
+        now = time.monotonic()
+        if self.replay is None or now - self._replay_warned < REPLAY_WARNING_PERIOD_S:
+            return
+        warning = self.replay.warning()
+        if warning is not None:
+            self._replay_warned = now
+            self.rospy.logwarn(warning)
 
     def _on_camera_info(self, msg: Any) -> None:
         if self._camera_checked or self.camera is None:
@@ -167,12 +274,12 @@ class Ros1Node:
         stamp = stamp_seconds(msg.header.stamp)
         self.live.set_initial_pose(pose_of(msg.pose.pose), list(msg.pose.covariance), stamp if stamp > 0 else None)
         self.rospy.loginfo("initial pose set: %s", np.round(pose_of(msg.pose.pose), 3).tolist())
-        self._publish_state(self.live.state)
+        self._publish_state(self.state.command(self.live.state))
 
     def _global_localization(self, _request: Any) -> Any:
         self.live.relocalize()
         self.rospy.loginfo("global localization: particles spread over the free space")
-        self._publish_state(self.live.state)
+        self._publish_state(self.state.command(self.live.state))
         return self._msgs["Empty"]._response_class()
 
     def _nomotion_update(self, _request: Any) -> Any:
@@ -180,13 +287,13 @@ class Ros1Node:
         return self._msgs["Empty"]._response_class()
 
     # ----------------------------------------------------------------- output
-    def _publish_state(self, state: LiveState) -> None:
-        if state is not self._last_state:
-            self._last_state = state
+    def _publish_state(self, state: LiveState | None) -> None:
+        if state is not None:
             self.state_pub.publish(self._msgs["String"](data=state.value))
 
-    def publish(self, live: LivePose, stamp: Any) -> None:
-        """Pose and cloud after a filter step, scene text when one was applied, TF at every scan."""
+    def publish(self, live: LivePose, stamp: Any, started: float | None = None) -> None:
+        """TF at every scan; pose after a filter step and the cloud handed to its thread; scene text when
+        one was applied; the state through its hysteresis."""
         rospy = self.rospy
         if self.params.tf_broadcast and live.map_to_odom is not None:
             from geometry_msgs.msg import TransformStamped
@@ -211,17 +318,11 @@ class Ros1Node:
                 _fill_pose(msg.pose.pose, live.pose)
                 msg.pose.covariance = live.covariance_6x6()
                 self.pose_pub.publish(msg)
-            if self.cloud_pub.get_num_connections() > 0:
-                from geometry_msgs.msg import Pose
-
-                poses, _ = self.live.particle_cloud()
-                cloud = self._msgs["PoseArray"]()
-                cloud.header.stamp, cloud.header.frame_id = stamp, self.params.global_frame_id
-                cloud.poses = [_fill_pose(Pose(), p) for p in poses]
-                self.cloud_pub.publish(cloud)
+            if self.cloud.wanted():
+                self.cloud.offer(stamp, self.live.particle_cloud()[0])
         if live.semantic_applied:
             self.text_pub.publish(self._msgs["String"](data=live.scene_text))
-        self._publish_state(live.state)
+        self._publish_state(self.state.observe(live.state, live.updated))
         self._publish_status(
             {
                 "stamp": live.stamp,
@@ -231,6 +332,7 @@ class Ros1Node:
                 "mode_weight": round(live.mode_weight, 4),
                 "filter_ms": round(1e3 * live.filter_s, 3),
                 "total_ms": round(1e3 * live.total_s, 3),
+                "node_ms": None if started is None else round(1e3 * (time.perf_counter() - started), 3),
                 "semantic_applied": live.semantic_applied,
             }
         )
@@ -246,6 +348,7 @@ class Ros1Node:
             subscriber.unregister()
         for service in self.services:
             service.shutdown("node stopping")
+        self.cloud.close()
         self.live.close()
 
 
@@ -256,25 +359,53 @@ def _fill_pose(pose: Any, xyt: np.ndarray) -> Any:
     return pose
 
 
-def run_node(params: NodeParams, build: Callable[[NodeParams], LiveSetup], node_name: str = "vlmgloc") -> None:
+def run_node(
+    params: NodeParams,
+    build: Callable[[NodeParams], LiveSetup],
+    node_name: str = "vlmgloc",
+    ros_args: Sequence[str] = (),
+) -> None:
     """Start the node and block until ROS shuts it down (Ctrl-C, rosnode kill); cleans up on the way out.
 
-    ``build(params) -> LiveSetup`` makes the live core once the private parameters (``~name``,
-    e.g. from a launch file) have been merged over ``params``.
+    ``ros_args``: ROS command-line arguments (``scan:=/base_scan``, ``__name:=``, ``__ns:=``,
+    ``__log:=``, ``_param:=value``), as roslaunch passes them. ``build(params) -> LiveSetup`` makes
+    the live core once the private parameters (``~name``: a launch file's ``<param>``, ``_name:=``)
+    have been merged over ``params``; with ``map_source`` topic or service the grid from ROS is
+    checked against the dataset's before the node subscribes to anything.
     """
+    import sys
+
+    from vlmgloc.ros.map_source import check_same_grid, wait_for_ros_map
+
     rospy = import_rospy()
-    rospy.init_node(node_name)
+    rospy.init_node(node_name, argv=[sys.argv[0], *ros_args])
     private = rospy.get_param("~", {})
     if private:
-        params = NodeParams.from_mapping(params.model_dump() | dict(private), where=f"ROS parameters ~ of {node_name}")
+        name = rospy.get_name()
+        params = NodeParams.from_mapping(params.model_dump() | dict(private), where=f"ROS parameters of {name}")
+    ros_map: OccupancyMap | None = None
+    if params.map_source != "dataset":
+        ros_map = wait_for_ros_map(rospy, params.map_source, params.map_topic, params.map_service, params.map_wait_s)
     setup = build(params)
+    if ros_map is not None:
+        try:
+            warning = check_same_grid(ros_map, setup.dataset.map)
+        except Exception:
+            setup.live.close()
+            raise
+        if warning is not None:
+            rospy.logwarn(warning)
+        else:
+            rospy.loginfo("the map from %s is the dataset's grid", ros_map.source)
     node = Ros1Node(setup.live, params, getattr(setup.dataset, "camera", None))
     rospy.on_shutdown(node.shutdown)
     rospy.loginfo(
-        "vlmgloc ready: %s -> %s, %d particles, state %s",
+        "vlmgloc ready: %s -> %s -> %s, %d particles, state %s, use_sim_time %s",
         params.global_frame_id,
         params.odom_frame_id,
+        params.base_frame_id,
         len(setup.live.filter.particles),
         setup.live.state.value,
+        bool(rospy.get_param("/use_sim_time", False)),
     )
     rospy.spin()

@@ -81,6 +81,11 @@ class ReplayBackend:
     def __len__(self) -> int:
         return sum(len(v) for v in self._by_time.values())
 
+    @property
+    def stored_images(self) -> int:
+        """How many annotated frames have an image file to match a request's bytes against."""
+        return len(self._image_paths)
+
     def parameters(self) -> dict[str, Any]:
         return {"backend": self.name}
 
