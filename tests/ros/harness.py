@@ -388,6 +388,10 @@ def write_input_bag(
     }
     if with_tf:
         types["/tf"] = "tf2_msgs/msg/TFMessage"
+        if "tf2_msgs/msg/TFMessage" not in ts.fielddefs:  # the ROS 1 store lacks tf2_msgs
+            from rosbags.typesys import get_types_from_msg
+
+            ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
 
     def header(stamp: float, frame: str) -> Any:
         sec, nsec = split_stamp(stamp)
