@@ -49,7 +49,7 @@ def test_localize_bag_writes_a_playable_mcap(storage, lab_with_images: Path, tmp
     assert (folder / "out.mcap").is_file() and (folder / "metadata.yaml").is_file()
     assert "first converged at t =" in " ".join(capsys.readouterr().err.split())
     types, qos, msgs = read_output(folder)
-    assert types == OUTPUT_TOPICS
+    assert types == OUTPUT_TOPICS and "/amcl_pose" in types and "/particle_cloud" in types  # nav2's names
     assert qos["/map"][0].durability.name == "TRANSIENT_LOCAL"
     ((map_ns, grid),) = msgs["/map"]
     occupancy = Dataset.open(lab_with_images).map
@@ -58,7 +58,7 @@ def test_localize_bag_writes_a_playable_mcap(storage, lab_with_images: Path, tmp
     markers = msgs["/vlmgloc/landmarks"][0][1].markers
     assert len(markers) > 10 and any(m.text for m in markers)
     stamps = {round(f.t, 6): f for f in frames}
-    poses = msgs["/pose"]
+    poses = msgs["/amcl_pose"]
     assert poses and all(m.header.frame_id == "map" for _, m in poses)
     assert all(ns == int(round(stamp_seconds(m.header.stamp) * 1e9)) for ns, m in poses)  # log time = header stamp
     assert all(round(stamp_seconds(m.header.stamp), 6) in stamps for _, m in poses)
@@ -158,3 +158,77 @@ def test_localize_bag_records_the_foxglove_view(lab_with_images: Path, tmp_path:
     assert set(counts) == set(TOPICS) - {"/ground_truth"}  # a bag has no ground truth
     assert counts["/particles"] == 60 and counts["/camera/image"] == 60 and counts["/vlm"] >= 1
     assert times == sorted(times) and times[0] == int(round(frames[0].t * 1e9))
+
+
+def test_frames_come_from_the_bag_and_topic_names_from_the_parameters(lab_with_images: Path, tmp_path: Path, caplog):
+    """A bag whose odometry is odom -> base_footprint: written as base_footprint whatever the parameters
+    say (a disagreeing explicit base_frame_id is warned about); pose and cloud topics renamed."""
+    frames = Dataset.open(lab_with_images).sequence("test_00").load()[:40]
+    bag = write_input_bag(tmp_path / "in", frames, "mcap", base_frame="base_footprint")
+    params = tmp_path / "node.yaml"
+    params.write_text("base_frame_id: base_link\npose_topic: /robot/amcl_pose\nparticle_cloud_topic: cloud\n")
+    out = tmp_path / "out"
+    with caplog.at_level("WARNING"):
+        code = main(
+            ["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(out), "--params", str(params)]
+        )
+    assert code == 0
+    assert "base_frame_id 'base_footprint'" in caplog.text and "'base_link'" in caplog.text
+    types, _, msgs = read_output(out)
+    assert "/robot/amcl_pose" in types and "/cloud" in types and "/amcl_pose" not in types
+    edges = {(t.header.frame_id, t.child_frame_id) for _, tf in msgs["/tf"] for t in tf.transforms}
+    assert ("odom", "base_footprint") in edges and ("odom", "base_link") not in edges
+
+    params.write_text("base_frame_id: base_footprint\n")  # agreeing: no warning, same frames
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        code = main(
+            [
+                "localize-bag",
+                str(bag),
+                "--dataset",
+                str(lab_with_images),
+                "--out",
+                str(tmp_path / "o2"),
+                "--params",
+                str(params),
+            ]
+        )
+    assert code == 0 and "base_frame_id" not in caplog.text
+    _, _, msgs = read_output(tmp_path / "o2")
+    assert ("odom", "base_footprint") in {
+        (t.header.frame_id, t.child_frame_id) for _, m in msgs["/tf"] for t in m.transforms
+    }
+
+
+def test_replay_on_images_the_dataset_never_saw_fails_loudly(
+    lab_with_images: Path, tiny_lab_dataset: Path, tmp_path: Path, capsys
+):
+    frames = Dataset.open(lab_with_images).sequence("test_00").load()[:30]
+    unseen = write_input_bag(tmp_path / "in", frames, "mcap", first_index=5000)  # images not in the dataset
+    out = tmp_path / "out"
+    assert main(["localize-bag", str(unseen), "--dataset", str(lab_with_images), "--out", str(out)]) == 1
+    err = " ".join(capsys.readouterr().err.split())
+    assert "--vlm replay: VLM answers come from the" in err  # said at the start
+    assert "warning: --vlm replay answered none of the" in err  # and while it lasts
+    assert "answered none of the bag's" in err and "--vlm openai" in err and "--vlm none" in err
+    assert (out / "out.mcap").is_file()  # what was written is kept
+    assert (
+        main(
+            [
+                "localize-bag",
+                str(unseen),
+                "--dataset",
+                str(lab_with_images),
+                "--out",
+                str(tmp_path / "o2"),
+                "--vlm",
+                "none",
+            ]
+        )
+        == 0
+    )  # saying so is fine
+    # a dataset with no stored image: nothing can answer, refused before the bag is read
+    assert main(["localize-bag", str(unseen), "--dataset", str(tiny_lab_dataset), "--out", str(tmp_path / "o3")]) == 1
+    assert "holds no annotated image" in " ".join(capsys.readouterr().err.split())
+    assert not (tmp_path / "o3").exists()

@@ -56,9 +56,11 @@ def localize_bag(
     """Localize a recorded bag at bag time and write the node's topics, /tf, /map and landmarks as MCAP."""
     from rich.console import Console
 
+    from vlmgloc.errors import VlmBackendError
     from vlmgloc.ros.bag import BagTopics
     from vlmgloc.ros.bag import localize_bag as run_bag
     from vlmgloc.ros.params import load_node_params
+    from vlmgloc.ros.replay_watch import INSTEAD, ReplayWatch
     from vlmgloc.ros.setup import build_live
 
     console = Console(stderr=True)
@@ -79,6 +81,13 @@ def localize_bag(
         vlm_latency_s=vlm_latency,
         api_key_env=api_key_env,
     )
+    try:
+        watch = ReplayWatch.attach(setup.live, every_misses=50)
+    except Exception:
+        setup.live.close()
+        raise
+    if watch is not None:
+        console.print(watch.start_line(), style="yellow", highlight=False, markup=False)
     landmarks = getattr(setup.semantic_map, "landmarks", None)
     from vlmgloc.viz.observers import LivePoseFeed, run_observers
 
@@ -92,6 +101,14 @@ def localize_bag(
         say=console.print,
     ) as view:
         feed = LivePoseFeed(setup.live, view) if view else None
+
+        def on_pose(pose: object) -> None:
+            if feed is not None:
+                feed(pose)
+            warning = watch.warning() if watch is not None else None
+            if warning is not None:
+                console.print(f"warning: {warning}", style="bold yellow", highlight=False, markup=False)
+
         run = run_bag(
             list(bag),
             feed.tap(setup.live) if feed else setup.live,
@@ -99,20 +116,32 @@ def localize_bag(
             BagTopics(scan_topic, odom_topic, image_topic),
             setup.dataset.map,
             landmarks,
-            transform_tolerance_s=params.transform_tolerance,
-            on_pose=feed,
+            params=params,
+            on_pose=on_pose,
         )
     converged = sum(p.converged for p in run.poses)
     first = next((p.stamp for p in run.poses if p.converged), None)
     when = f"first converged at t = {first:.2f} s" if first is not None else "never converged"
     vlm_counts = setup.live.perception.counts
+    frames = (
+        f"frames {run.frames.global_frame} -> {run.frames.odom_frame} -> {run.frames.base_frame} "
+        f"(odom and base from {run.frames.source})"
+        if run.frames is not None
+        else "no frames"
+    )
     skipped = run.bad_scans + setup.live.skipped_scans
     console.print(
         f"[green]localize-bag[/]: {run.scans} scans ({skipped} skipped), {run.odometry} odometry, "
         f"{run.images} images ({vlm_counts.submitted} to the VLM, {vlm_counts.failed} unanswered, "
         f"{vlm_counts.applied} applied); {converged} converged answers ({when}); "
+        f"{frames}; "
         f"wrote {out / (out.name + '.mcap')}"
     )
+    if watch is not None and watch.nothing_answered():
+        raise VlmBackendError(
+            f"--vlm replay answered none of the bag's {vlm_counts.failed} images: they are not stored in "
+            f"{dataset}, so {out} holds a scan-only localization; {INSTEAD}"
+        )
 
 
 def register(app: typer.Typer) -> None:

@@ -4,9 +4,10 @@ Reading uses ``rosbags``' ``AnyReader`` (ROS 1 ``.bag``, ROS 2 sqlite3 or MCAP f
 chunks included): ``nav_msgs/Odometry``, ``sensor_msgs/LaserScan`` and
 ``sensor_msgs/CompressedImage`` in bag order, each at its header stamp. The output is a rosbag2
 folder (``metadata.yaml`` + ``NAME.mcap``) of ROS 2 Humble messages that rviz2 and Foxglove play as
-they are: ``/pose``, ``/particle_cloud``, ``/vlmgloc/scene_text``, ``/vlmgloc/state``, ``/tf``
-(``map -> odom`` post-dated like the node's, and ``odom -> base`` from the odometry), and, latched
-(transient local) at the start, ``/map`` (OccupancyGrid) and ``/vlmgloc/landmarks`` (MarkerArray).
+they are, named as nav2_amcl names them: ``/amcl_pose``, ``/particle_cloud`` (both configurable),
+``/vlmgloc/scene_text``, ``/vlmgloc/state``, ``/tf`` (``map -> odom`` post-dated like the node's, and
+``odom -> base`` from the odometry, in the bag's own frames), and, latched (transient local) at the
+start, ``/map`` (OccupancyGrid) and ``/vlmgloc/landmarks`` (MarkerArray).
 """
 
 from __future__ import annotations
@@ -29,20 +30,38 @@ from vlmgloc.ros.messages import (
     split_stamp,
     stamp_seconds,
 )
+from vlmgloc.ros.params import NAV2_TOPICS, NodeParams
+from vlmgloc.ros.state import PublishedState
 
-__all__ = ["BagTopics", "BagRun", "McapOutput", "message", "localize_bag", "OUTPUT_TOPICS"]
+__all__ = [
+    "BagTopics",
+    "BagRun",
+    "BagFrames",
+    "McapOutput",
+    "message",
+    "localize_bag",
+    "output_topics",
+    "OUTPUT_TOPICS",
+]
 
 log = logging.getLogger(__name__)
 
-OUTPUT_TOPICS = {
-    "/pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
-    "/particle_cloud": "geometry_msgs/msg/PoseArray",
-    "/vlmgloc/scene_text": "std_msgs/msg/String",
-    "/vlmgloc/state": "std_msgs/msg/String",
-    "/tf": "tf2_msgs/msg/TFMessage",
-    "/map": "nav_msgs/msg/OccupancyGrid",
-    "/vlmgloc/landmarks": "visualization_msgs/msg/MarkerArray",
-}
+
+def output_topics(pose: str = NAV2_TOPICS["pose"], cloud: str = NAV2_TOPICS["particle_cloud"]) -> dict[str, str]:
+    """Topic -> ROS 2 type of the output bag, with the pose and cloud topics named ``pose`` / ``cloud``."""
+    return {
+        "/" + pose.lstrip("/"): "geometry_msgs/msg/PoseWithCovarianceStamped",
+        "/" + cloud.lstrip("/"): "geometry_msgs/msg/PoseArray",
+        "/vlmgloc/scene_text": "std_msgs/msg/String",
+        "/vlmgloc/state": "std_msgs/msg/String",
+        "/tf": "tf2_msgs/msg/TFMessage",
+        "/map": "nav_msgs/msg/OccupancyGrid",
+        "/vlmgloc/landmarks": "visualization_msgs/msg/MarkerArray",
+    }
+
+
+OUTPUT_TOPICS = output_topics()
+"""The output topics with nav2_amcl's names (the default)."""
 LATCHED = ("/map", "/vlmgloc/landmarks")
 
 _DTYPES = {
@@ -114,6 +133,7 @@ class BagRun:
     poses: list[LivePose] = field(default_factory=list)
     written: dict[str, int] = field(default_factory=dict)
     out: Path | None = None
+    frames: BagFrames | None = None
 
 
 class McapOutput:
@@ -126,6 +146,7 @@ class McapOutput:
         odom_frame: str = "odom",
         base_frame: str = "base_link",
         transform_tolerance_s: float = 1.0,
+        topics: dict[str, str] | None = None,
     ):
         from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -133,13 +154,15 @@ class McapOutput:
         self.path = Path(path)
         self.frames = (global_frame, odom_frame, base_frame)
         self.tolerance_s = transform_tolerance_s
+        self.topics = dict(topics or OUTPUT_TOPICS)
+        self.pose_topic, self.cloud_topic = list(self.topics)[:2]
         self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         self.connections = {
             topic: self.writer.add_connection(topic, msgtype, typestore=self.ts, offered_qos_profiles=_qos(topic))
-            for topic, msgtype in OUTPUT_TOPICS.items()
+            for topic, msgtype in self.topics.items()
         }
-        self.counts = {topic: 0 for topic in OUTPUT_TOPICS}
+        self.counts = {topic: 0 for topic in self.topics}
 
     def _m(self, msgtype: str, **values: Any) -> Any:
         return message(self.ts, msgtype, **values)
@@ -176,7 +199,7 @@ class McapOutput:
         )
 
     def write(self, topic: str, stamp: float, msg: Any) -> None:
-        data = self.ts.serialize_cdr(msg, OUTPUT_TOPICS[topic])
+        data = self.ts.serialize_cdr(msg, self.topics[topic])
         self.writer.write(self.connections[topic], int(round(stamp * 1e9)), data)
         self.counts[topic] += 1
 
@@ -241,8 +264,9 @@ class McapOutput:
             )
         self.write("/vlmgloc/landmarks", stamp, self._m("visualization_msgs/msg/MarkerArray", markers=markers))
 
-    def write_pose(self, live: LivePose, cloud: np.ndarray | None, state_changed: bool) -> None:
-        """One scan's answer: TF always (odom -> base; map -> odom once known), pose and cloud after a step."""
+    def write_pose(self, live: LivePose, cloud: np.ndarray | None, state: str | None) -> None:
+        """One scan's answer: TF always (odom -> base; map -> odom once known), pose and cloud after a
+        step, ``state`` when the published state changes."""
         stamp = live.stamp
         global_frame, odom_frame, base_frame = self.frames
         transforms = [self._transform(stamp, odom_frame, base_frame, live.odom)]
@@ -256,7 +280,7 @@ class McapOutput:
                 covariance=np.asarray(live.covariance_6x6(), dtype=np.float64),
             )
             self.write(
-                "/pose",
+                self.pose_topic,
                 stamp,
                 self._m(
                     "geometry_msgs/msg/PoseWithCovarianceStamped", header=self._header(stamp, global_frame), pose=pose
@@ -264,7 +288,7 @@ class McapOutput:
             )
         if live.updated and cloud is not None:
             self.write(
-                "/particle_cloud",
+                self.cloud_topic,
                 stamp,
                 self._m(
                     "geometry_msgs/msg/PoseArray",
@@ -274,8 +298,8 @@ class McapOutput:
             )
         if live.semantic_applied:
             self.write("/vlmgloc/scene_text", stamp, self._m("std_msgs/msg/String", data=live.scene_text))
-        if state_changed:
-            self.write("/vlmgloc/state", stamp, self._m("std_msgs/msg/String", data=live.state.value))
+        if state is not None:
+            self.write("/vlmgloc/state", stamp, self._m("std_msgs/msg/String", data=state))
 
     def close(self) -> None:
         self.writer.close()
@@ -311,6 +335,66 @@ def _resolve(reader: Any, wanted: str, path: Path, role: str, required: bool) ->
     return connections
 
 
+@dataclass(frozen=True)
+class BagFrames:
+    """The frames ``localize-bag`` writes, and how they were decided (``notes``: warnings to show)."""
+
+    global_frame: str
+    odom_frame: str
+    base_frame: str
+    source: str
+    notes: tuple[str, ...] = ()
+
+
+TF_TOPICS = ("/tf", "tf")
+TF_MESSAGES_SEARCHED = 200
+"""How many /tf messages are searched for the odom -> base edge when the odometry does not name its child."""
+
+
+def bag_frames(reader: Any, odoms: list[Any], params: NodeParams, where: Path) -> BagFrames:
+    """The odom and base frames of the bag's odometry (``header.frame_id``, ``child_frame_id``; else the
+    bag's ``/tf`` edge out of the odom frame), else the node parameters'. An explicit parameter that
+    disagrees with the bag is reported in ``notes``; the bag's frames are written, so the output's
+    ``odom -> base`` is the edge of the bag's own TF tree."""
+    odom_frame = base_frame = ""
+    for connection, _, raw in reader.messages(connections=odoms):
+        msg = reader.deserialize(raw, connection.msgtype)
+        odom_frame, base_frame = msg.header.frame_id.lstrip("/"), msg.child_frame_id.lstrip("/")
+        break
+    source = "the bag's odometry"
+    if odom_frame and not base_frame:
+        tf = [c for c in reader.connections if c.topic in TF_TOPICS]
+        for i, (connection, _, raw) in enumerate(reader.messages(connections=tf)):
+            edges = reader.deserialize(raw, connection.msgtype).transforms
+            child = next(
+                (t.child_frame_id.lstrip("/") for t in edges if t.header.frame_id.lstrip("/") == odom_frame), ""
+            )
+            if child or i >= TF_MESSAGES_SEARCHED:
+                base_frame, source = child, "the bag's /tf"
+                break
+    explicit = params.model_fields_set
+    notes = []
+    chosen = {}
+    for name, found in (("odom_frame_id", odom_frame), ("base_frame_id", base_frame)):
+        configured = getattr(params, name)
+        if not found:
+            chosen[name] = configured
+            continue
+        chosen[name] = found
+        if name in explicit and configured != found:
+            notes.append(
+                f"{where}: the bag's frames say {name} '{found}' ({source}), the parameters say '{configured}': "
+                f"writing '{found}', so the output's odom -> base joins the bag's own TF tree"
+            )
+    return BagFrames(
+        params.global_frame_id,
+        chosen["odom_frame_id"],
+        chosen["base_frame_id"],
+        source if odom_frame else "the node parameters",
+        tuple(notes),
+    )
+
+
 def localize_bag(
     bags: list[Path],
     live: LiveLocalizer,
@@ -319,7 +403,7 @@ def localize_bag(
     occupancy_map: Any | None = None,
     landmarks: list[Any] | None = None,
     cloud_every: int = 5,
-    transform_tolerance_s: float = 1.0,
+    params: NodeParams | None = None,
     on_pose: Callable[[LivePose], None] | None = None,
 ) -> BagRun:
     """Run ``live`` over the bag at bag time and write the answers into the rosbag2 MCAP folder ``out``.
@@ -329,8 +413,10 @@ def localize_bag(
         live: a LiveLocalizer in inline mode (``threaded=False``): VLM answers are bag-time events.
         out: the output bag folder (must not exist); the MCAP inside is named after it.
         cloud_every: write the particle cloud every N filter steps (0: never).
+        params: the node parameters (frames, output topic names, transform tolerance, state hysteresis).
         on_pose: called with every LivePose (a viewer, a progress bar).
     """
+    params = params if params is not None else NodeParams()
     from rosbags.highlevel import AnyReader
 
     _rosbags()
@@ -348,13 +434,23 @@ def localize_bag(
         odoms = _resolve(reader, topics.odom, bags[0], "odometry", True)
         images = _resolve(reader, topics.image, bags[0], "compressed image", False)
         kinds = {c.id: "scan" for c in scans} | {c.id: "odom" for c in odoms} | {c.id: "image" for c in images}
-        output = McapOutput(Path(out), transform_tolerance_s=transform_tolerance_s)
+        run.frames = bag_frames(reader, odoms, params, bags[0])
+        for note in run.frames.notes:
+            log.warning("%s", note)
+        output = McapOutput(
+            Path(out),
+            run.frames.global_frame,
+            run.frames.odom_frame,
+            run.frames.base_frame,
+            transform_tolerance_s=params.transform_tolerance,
+            topics=output_topics(params.topic("pose", NAV2_TOPICS), params.topic("particle_cloud", NAV2_TOPICS)),
+        )
         start = reader.start_time * 1e-9
         if occupancy_map is not None:
             output.write_map(occupancy_map, start)
         if landmarks:
             output.write_landmarks(landmarks, start)
-        last_state = None
+        state = PublishedState(params.state_hold_updates)
         steps = 0
         for connection, bag_ns, raw in reader.messages(connections=scans + odoms + images):
             msg: Any = reader.deserialize(raw, connection.msgtype)  # a LaserScan, Odometry or CompressedImage
@@ -384,8 +480,8 @@ def localize_bag(
                 cloud = None
                 if pose.updated and cloud_every and steps % cloud_every == 1 % cloud_every:
                     cloud = live.particle_cloud()[0]
-                output.write_pose(pose, cloud, pose.state is not last_state)
-                last_state = pose.state
+                changed = state.observe(pose.state, pose.updated)
+                output.write_pose(pose, cloud, None if changed is None else changed.value)
                 run.poses.append(pose)
                 if on_pose is not None:
                     on_pose(pose)
