@@ -52,3 +52,26 @@ def test_ros1_command_without_rospy_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "rospy", None)  # import rospy now raises ImportError
     with pytest.raises(MissingDependencyError, match="make system-deps"):
         import_rospy()
+
+
+def test_map_source_and_amcl_use_map_topic():
+    assert NodeParams().map_source == "dataset"
+    assert NodeParams(use_map_topic=True).map_source == "topic"
+    assert NodeParams(use_map_topic=False).map_source == "service"  # amcl: no map topic = the static_map service
+    assert NodeParams(map_source="topic", use_map_topic=True).map_source == "topic"
+    with pytest.raises(ConfigError, match="use_map_topic: true means map_source topic"):
+        NodeParams.from_mapping({"map_source": "service", "use_map_topic": True})
+    with pytest.raises(ConfigError, match="map_source must be one of dataset, topic, service"):
+        NodeParams.from_mapping({"map_source": "file"})
+
+
+def test_output_topic_names_default_to_amcl_and_nav2():
+    from vlmgloc.ros.params import NAV2_TOPICS, ROS1_TOPICS
+
+    params = NodeParams()
+    assert params.topic("pose", ROS1_TOPICS) == "amcl_pose" and params.topic("particle_cloud", ROS1_TOPICS) == (
+        "particlecloud"
+    )
+    assert params.topic("particle_cloud", NAV2_TOPICS) == "particle_cloud"
+    renamed = NodeParams(pose_topic="pose", particle_cloud_topic="cloud")
+    assert renamed.topic("pose", NAV2_TOPICS) == "pose" and renamed.topic("particle_cloud", ROS1_TOPICS) == "cloud"
