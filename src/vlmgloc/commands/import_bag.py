@@ -117,6 +117,15 @@ def import_bag_command(
     for line in summary.lines():
         console.print(line, highlight=False, markup=False, soft_wrap=True)
     console.print(f"[green]wrote {summary.dataset.root}[/]")
+    if summary.kind == "mapping" and (summary.gt_source is None or summary.written == summary.without_gt):
+        from vlmgloc.data.dataset import mapping_without_gt_warning
+
+        Console(stderr=True, soft_wrap=True).print(
+            f"warning: {mapping_without_gt_warning(summary.sequence)}",
+            style="bold yellow",
+            highlight=False,
+            markup=False,
+        )
 
 
 def register(app: typer.Typer) -> None:

@@ -43,6 +43,10 @@ def validate(
                 span,
             )
         console.print(table)
+    for warning in report.warnings:
+        Console(stderr=True, soft_wrap=True).print(
+            f"warning: {warning}", style="bold yellow", highlight=False, markup=False
+        )
     if report.ok:
         console.print("[green]dataset is valid[/]")
         return

@@ -474,10 +474,21 @@ class ValidationReport:
     resolution: float | None = None
     sequences: list[SequenceSummary] = field(default_factory=list)
     problems: list[Problem] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    """Valid but unusable for some step (a mapping run without ground truth cannot be mapped)."""
 
     @property
     def ok(self) -> bool:
         return not self.problems
+
+
+def mapping_without_gt_warning(sequence: str) -> str:
+    """What to say about a mapping sequence none of whose frames has a ground-truth pose."""
+    return (
+        f"mapping sequence '{sequence}' has no ground-truth pose: build-map places landmarks from the "
+        "ground-truth poses of mapping frames, so it will find no landmark there; import it again with "
+        "--gt poses.tum, --gt-topic TOPIC or --gt-frames map:base_link (or as --kind test)"
+    )
 
 
 def validate_dataset(root: str | Path, check_files: bool = True, max_problems: int = 1000) -> ValidationReport:
@@ -533,4 +544,6 @@ def validate_dataset(root: str | Path, check_files: bool = True, max_problems: i
                     report.problems.append(Problem(seq.frames_path, number, f"depth '{frame.depth}' not found"))
             if summary.frames == 0:
                 report.problems.append(Problem(seq.frames_path, None, "sequence has no valid frames"))
+            elif kind == "mapping" and summary.with_gt == 0:
+                report.warnings.append(mapping_without_gt_warning(name))
     return report

@@ -319,8 +319,14 @@ def test_cli_import_bag_appends_with_flags(tmp_path, capsys):
     assert (
         main(["import-bag", str(bag), "--map", map_yaml, "--out", out, "--domain", "grocery", "--max-range", "4"]) == 0
     )
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
     assert "10 of 10 image frames written to mapping sequence 'tb'" in text and "(detected)" in text
+    warning = "mapping sequence 'tb' has no ground-truth pose"
+    assert warning in " ".join(captured.err.split()) and "--gt-frames map:base_link" in captured.err
+    assert main(["validate", out]) == 0  # valid, but said loudly that it cannot be mapped
+    captured = capsys.readouterr()
+    assert "dataset is valid" in captured.out and warning in " ".join(captured.err.split())
     assert main(["import-bag", str(bag), "--out", out, "--sequence", "again", "--time-offset", "/scan=0.01"]) == 0
     assert "kind test: the dataset already has a mapping sequence" in capsys.readouterr().out
     ds = Dataset.open(out)
