@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any, TypedDict
 
@@ -32,7 +34,12 @@ from vlmgloc.perception.vlm.base import (
 from vlmgloc.perception.vlm.prompts import prompt_digest
 from vlmgloc.perception.vlm.retry import Retrier, TokenBucket
 
-__all__ = ["Answer", "CallStats", "VlmClient"]
+__all__ = ["Answer", "CallStats", "VlmClient", "SUMMARY_PERIOD_S"]
+
+log = logging.getLogger(__name__)
+
+SUMMARY_PERIOD_S = 60.0
+"""Requests are logged one by one at DEBUG only; at INFO, one summary line per this many seconds."""
 
 
 class _CacheMeta(TypedDict):
@@ -136,6 +143,8 @@ class VlmClient:
         self.rate_limiter = rate_limiter
         self.stats = CallStats()
         self.cancelled = threading.Event()
+        self._summary_at = time.monotonic()
+        self._summary_lock = threading.Lock()
 
     def cancel(self) -> None:
         """Stop: no new request, no further retry, and in-flight requests end as soon as they can (Ctrl-C)."""
@@ -165,6 +174,31 @@ class VlmClient:
 
     def ask(self, images: list[ImageInput], prompt: str, schema: dict[str, Any] | None = None) -> Answer:
         """The answer to one request: from the cache, else from the back end (then cached)."""
+        answer = self._ask(images, prompt, schema)
+        log.debug("%s request: %s", self.backend.name, "cached" if answer.cached else answer.failure or "answered")
+        self._log_summary()
+        return answer
+
+    def _log_summary(self, now: float | None = None) -> None:
+        """One INFO line with the running totals, at most every ``SUMMARY_PERIOD_S``."""
+        now = time.monotonic() if now is None else now
+        with self._summary_lock:
+            if now - self._summary_at < SUMMARY_PERIOD_S:
+                return
+            self._summary_at = now
+        s = self.stats
+        log.info(
+            "%s: %d requests (%d cached, %d failed), mean latency %.2f s, %d input / %d output tokens so far",
+            self.backend.name,
+            s.requests + s.cache_hits,
+            s.cache_hits,
+            s.failures,
+            s.mean_latency_s,
+            s.input_tokens,
+            s.output_tokens,
+        )
+
+    def _ask(self, images: list[ImageInput], prompt: str, schema: dict[str, Any] | None) -> Answer:
         if self.cancelled.is_set():
             return Answer(None, failure="cancelled", message="the run was cancelled")
         encoded = [image_bytes(image) for image in images]

@@ -37,6 +37,7 @@ if TYPE_CHECKING:
     import httpx2
 
 __all__ = [
+    "quiet_request_logs",
     "RequestBudget",
     "request_budget",
     "current_budget",
@@ -235,9 +236,37 @@ def _environment_proxy(url: str) -> str | None:
     return proxy
 
 
+REQUEST_LOGGERS = ("httpx", "httpx2", "openai", "google_genai")
+"""HTTP clients and SDKs that log one INFO line per request (thousands in one annotate run)."""
+
+
+class _InfoToDebug(logging.Filter):
+    """Turns a per-request INFO record into DEBUG: shown with ``-v`` (vlmgloc at DEBUG), dropped otherwise."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno != logging.INFO:
+            return True
+        record.levelno, record.levelname = logging.DEBUG, "DEBUG"
+        return logging.getLogger("vlmgloc").isEnabledFor(logging.DEBUG)
+
+
+_INFO_TO_DEBUG = _InfoToDebug()
+
+
+def quiet_request_logs() -> None:
+    """Per-request INFO lines of the HTTP clients and SDKs become DEBUG (``VlmClient`` logs a periodic
+    summary at INFO instead); idempotent."""
+    for name in REQUEST_LOGGERS:
+        logger = logging.getLogger(name)
+        if _INFO_TO_DEBUG not in logger.filters:
+            logger.addFilter(_INFO_TO_DEBUG)
+
+
 def bounded_http_client(base_url: str) -> httpx2.Client:
     """An ``httpx2.Client`` for ``base_url`` whose requests obey :func:`request_budget` (see the module doc)."""
     import httpx2
+
+    quiet_request_logs()
 
     proxy = _environment_proxy(base_url)
     try:
