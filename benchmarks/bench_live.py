@@ -7,9 +7,12 @@ odometry at twice the scan rate, a semantic observation every 5th scan, no VLM c
 are precomputed). CPU time of this process, one thread.
 
 ``--ros``: rosmaster + ``vlmgloc ros1`` + a replay of the tiny simulated lab of the ROS tests (images
-answered by a loopback fake VLM) at 2x real time; latency is wall time from publishing a scan to
-receiving the map -> odom TF that answers it, so it includes rospy serialization and the loopback
-network in both directions. Needs ROS 1 (``make system-deps``).
+answered by a loopback fake VLM) at 2x real time, once with nobody on ``particlecloud`` and once with
+a subscriber (a fresh node each). Scan-to-TF latency is wall time from publishing a scan to receiving
+the map -> odom TF that answers it, so it includes rospy serialization and the loopback network in
+both directions; node overhead per scan is the node's own callback time beyond the filter step
+(``node_ms - filter_ms`` of its ``vlmgloc/status`` line: message conversion, the live core's
+bookkeeping, TF, pose, handing the cloud to its publisher thread). Needs ROS 1 (``make system-deps``).
 
 Run:  .venv/bin/python benchmarks/bench_live.py [--ros] [--frames N]
 """
@@ -85,8 +88,8 @@ def overhead(frames: int) -> None:
     )
 
 
-def ros_latency(cloud: bool) -> None:
-    from tests.ros.harness import Replayer, fake_vlm, ros_master, ros_missing, start_node, tiny_lab
+def ros_latency() -> None:
+    from tests.ros.harness import ros_master, ros_missing, tiny_lab
 
     why = ros_missing()
     if why is not None:
@@ -102,39 +105,54 @@ def ros_latency(cloud: bool) -> None:
         dataset = tiny_lab(root / "lab")
         frames = Dataset.open(dataset).sequence("test_00").load()
         print(
-            f"\nscan-to-TF through `vlmgloc ros1` (tiny lab built in {time.perf_counter() - started:.0f} s, "
-            f"{len(frames)} scans at 2x real time, particle_cloud {'subscribed' if cloud else 'not subscribed'})"
+            f"\nthrough `vlmgloc ros1` (tiny lab built in {time.perf_counter() - started:.0f} s, "
+            f"{len(frames)} scans at 2x real time, lock-step, a fresh node per row)"
         )
-        with ros_master(root / "home") as env, fake_vlm(frames, "lab") as vlm:
+        with ros_master(root / "home") as env:
             os.environ.update(
                 {k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOSTNAME", "ROS_HOME", "ROS_LOG_DIR")}
             )
-            node = start_node(env, dataset, vlm.url, {"transform_tolerance": 0.5}, root / "node.log")
-            try:
-                rospy.init_node("bench_live", anonymous=True, disable_signals=True)
-                replayer = Replayer(0.5, cloud=cloud)
-                rospy.wait_for_service("global_localization", timeout=120.0)
-                replayer.wait_connected()
-                dt = np.diff([f.t for f in frames], prepend=frames[0].t)
-                for i, frame in enumerate(frames):
-                    time.sleep(dt[i] / 2.0)
-                    replayer.publish_frame(i, frame, frame.t)
-                time.sleep(2.0)
-                latency_ms = 1e3 * replayer.latencies_s()
-            finally:
-                node.terminate()
-                node.wait(20)
-        print(
-            f"  {len(latency_ms)} of {len(frames)} scans answered; latency p50 {np.percentile(latency_ms, 50):.1f} ms"
-            f"   p99 {np.percentile(latency_ms, 99):.1f} ms   max {latency_ms.max():.1f} ms; VLM requests {vlm.hits}"
-        )
+            rospy.init_node("bench_live", anonymous=True, disable_signals=True)
+            for cloud in (False, True):
+                _one_node(env, dataset, frames, root / f"node_{int(cloud)}.log", cloud)
+
+
+def _one_node(env: dict[str, str], dataset: Path, frames: list, log: Path, cloud: bool) -> None:
+    import rospy
+
+    from tests.ros.harness import Replayer, fake_vlm, start_node
+
+    with fake_vlm(frames, "lab") as vlm:
+        node = start_node(env, dataset, vlm.url, {"transform_tolerance": 0.5}, log)
+        replayer = Replayer(0.5, cloud=cloud)
+        try:
+            rospy.wait_for_service("global_localization", timeout=120.0)
+            replayer.wait_connected()
+            dt = np.diff([f.t for f in frames], prepend=frames[0].t)
+            for i, frame in enumerate(frames):
+                time.sleep(dt[i] / 2.0)
+                replayer.publish_frame(i, frame, frame.t)
+            time.sleep(2.0)
+            latency_ms = 1e3 * replayer.latencies_s()
+            answered = [s for s in replayer.status if s.get("node_ms") is not None]
+            overhead_ms = np.array([s["node_ms"] - s["filter_ms"] for s in answered[10:]])  # past numba compiling
+        finally:
+            replayer.close()
+            node.terminate()
+            node.wait(20)
+    who = f"particlecloud {'subscribed' if cloud else 'not subscribed'}"
+    print(
+        f"  {who:29s} scan-to-TF p50 {np.percentile(latency_ms, 50):5.1f} ms  p99 {np.percentile(latency_ms, 99):5.1f} ms"
+        f"  ({len(latency_ms)}/{len(frames)} answered);  node overhead per scan p50 "
+        f"{np.percentile(overhead_ms, 50):.2f} ms  p99 {np.percentile(overhead_ms, 99):.2f} ms ({len(overhead_ms)} scans);"
+        f"  clouds received {len(replayer.clouds)}; load {os.getloadavg()[0]:.1f}"
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=600, help="scans in the overhead run")
     parser.add_argument("--ros", action="store_true", help="also measure scan-to-TF through a ROS 1 node")
-    parser.add_argument("--no-cloud", action="store_true", help="--ros: nobody subscribes to particle_cloud")
     args = parser.parse_args()
     print(
         f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
@@ -142,7 +160,7 @@ def main() -> None:
     )
     overhead(args.frames)
     if args.ros:
-        ros_latency(cloud=not args.no_cloud)
+        ros_latency()
 
 
 if __name__ == "__main__":
