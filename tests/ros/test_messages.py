@@ -8,6 +8,7 @@ from types import SimpleNamespace as NS
 import numpy as np
 import pytest
 
+from tests.ros.harness import ros_missing
 from vlmgloc.ros.messages import (
     image_bytes_of_compressed,
     pose_of,
@@ -15,6 +16,7 @@ from vlmgloc.ros.messages import (
     scan_of_laserscan,
     split_stamp,
     stamp_seconds,
+    yaw_of,
 )
 
 
@@ -56,3 +58,26 @@ def test_compressed_image_bytes_only_for_jpeg_or_png():
         == b"\xff\xd8\xff\xe0xx"
     )
     assert image_bytes_of_compressed(NS(data=b"RIFFxxxxWEBP")) is None
+
+
+@pytest.mark.skipif(ros_missing() is not None, reason=f"ROS 1 is not available: {ros_missing()}")
+def test_the_packed_particle_cloud_is_a_pose_array_on_the_wire():
+    """The node's cloud serializes from one numpy array; a plain PoseArray reads the same poses back."""
+    import io
+
+    import rospy
+    from geometry_msgs.msg import PoseArray
+
+    from vlmgloc.ros.ros1 import packed_pose_array
+
+    poses = np.array([[1.0, -2.0, 0.3], [4.5, 0.25, -3.0], [0.0, 0.0, np.pi]])
+    cloud = packed_pose_array(rospy.Time(12, 500), "map", poses)
+    cloud.header.seq = 7  # rospy sets it at publish time
+    buffer = io.BytesIO()
+    cloud.serialize(buffer)
+    back = PoseArray().deserialize(buffer.getvalue())
+    assert back.header.seq == 7 and back.header.frame_id == "map" and back.header.stamp == rospy.Time(12, 500)
+    assert len(back.poses) == 3
+    for pose, (x, y, yaw) in zip(back.poses, poses):
+        assert (pose.position.x, pose.position.y, pose.position.z) == (x, y, 0.0)
+        assert yaw_of(pose.orientation) == pytest.approx(math.remainder(yaw, 2 * math.pi), abs=1e-12)

@@ -15,6 +15,8 @@ convert messages and call it.
 
 from __future__ import annotations
 
+import functools
+import struct
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -61,6 +63,37 @@ def import_rospy() -> Any:
     return rospy
 
 
+@functools.cache
+def _packed_pose_array_class() -> Any:
+    from geometry_msgs.msg import PoseArray
+
+    class PackedPoseArray(PoseArray):  # type: ignore[misc]
+        """A PoseArray whose poses are already in wire layout (``_wire``: count + 7 float64 each)."""
+
+        __slots__ = ("_wire",)
+
+        def serialize(self, buff: Any) -> None:
+            PoseArray(header=self.header).serialize(buff)  # the header (with rospy's seq) and a count of 0
+            buff.seek(-4, 1)
+            buff.write(self._wire)
+
+    return PackedPoseArray
+
+
+def packed_pose_array(stamp: Any, frame_id: str, poses: np.ndarray) -> Any:
+    """A ``geometry_msgs/PoseArray`` of ``[x, y, yaw]`` rows that serializes its poses from one numpy
+    array (7 float64 per pose, the wire layout) instead of one rospy ``Pose`` object each: the same
+    bytes on the wire, a fraction of the Python work for a 1500-particle cloud."""
+    packed = np.zeros((len(poses), 7), dtype="<f8")
+    packed[:, :2] = poses[:, :2]
+    packed[:, 5] = np.sin(0.5 * poses[:, 2])
+    packed[:, 6] = np.cos(0.5 * poses[:, 2])
+    cloud = _packed_pose_array_class()()
+    cloud.header.stamp, cloud.header.frame_id = stamp, frame_id
+    cloud._wire = struct.pack("<I", len(poses)) + packed.tobytes()
+    return cloud
+
+
 class CloudPublisher:
     """Publishes the particle cloud from its own thread, so building the ~1500-pose PoseArray and
     serializing it never sits on the scan path. Latest wins: a cloud not yet sent is replaced."""
@@ -84,8 +117,6 @@ class CloudPublisher:
             self._ready.notify()
 
     def _run(self) -> None:
-        from geometry_msgs.msg import Pose, PoseArray
-
         while True:
             with self._ready:
                 while self._slot is None and not self._stopped:
@@ -95,9 +126,7 @@ class CloudPublisher:
                 assert self._slot is not None
                 stamp, poses = self._slot
                 self._slot = None
-            cloud = PoseArray()
-            cloud.header.stamp, cloud.header.frame_id = stamp, self.frame_id
-            cloud.poses = [_fill_pose(Pose(), p) for p in poses]
+            cloud = packed_pose_array(stamp, self.frame_id, poses)
             try:
                 self.publisher.publish(cloud)
             except Exception:  # rospy.ROSException once the node shuts down

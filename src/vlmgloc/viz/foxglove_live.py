@@ -1,7 +1,8 @@
 """The live view: a :class:`~vlmgloc.steps.StepObserver` that publishes each step to Foxglove.
 
 It starts the foxglove-sdk WebSocket server on localhost (open ``ws://127.0.0.1:8765`` in the
-Foxglove app), and/or records the same channels into an MCAP file. Everything is in the ``map``
+Foxglove app; a relay in front of it accepts both the SDK's ``foxglove.sdk.v1`` subprotocol and the
+older ``foxglove.websocket.v1`` that earlier app releases offer, see ``viz.ws_subprotocol``), and/or records the same channels into an MCAP file. Everything is in the ``map``
 frame. Channels (schemas from ``foxglove.messages``, protobuf-encoded by the SDK):
 
 =========================  ==================  ==================================================
@@ -50,6 +51,7 @@ from vlmgloc.viz.drawing import (
     occupancy_rgba,
     scan_in_map,
 )
+from vlmgloc.viz.ws_subprotocol import SubprotocolRelay
 
 __all__ = ["FoxglovePublisher", "TOPICS", "MAP_FRAME", "ROBOT_FRAME", "DEFAULT_PORT"]
 
@@ -142,6 +144,7 @@ class FoxglovePublisher:
         self.max_particles = int(max_particles)
         self.context = fg.Context()
         self.server = None
+        self.relay: SubprotocolRelay | None = None  # in front of the server: also speaks foxglove.websocket.v1
         self._writer = None
         self.record_path = None if record is None else Path(record)
         self._partial_path: Path | None = None
@@ -166,8 +169,12 @@ class FoxglovePublisher:
         }
         if port is not None:
             try:
-                self.server = fg.start_server(name=name, host=host, port=int(port), context=self.context)
+                self.server = fg.start_server(name=name, host="127.0.0.1", port=0, context=self.context)
+                self.relay = SubprotocolRelay(int(self.server.port), host, int(port))
             except Exception as error:
+                if self.server is not None:
+                    self.server.stop()
+                    self.server = None
                 self._close_writer(keep=False)
                 raise VisualizationError(f"cannot start the Foxglove server on {host}:{port}: {error}") from None
         self._map_bytes = occupancy_rgba(self.map).tobytes()
@@ -180,7 +187,7 @@ class FoxglovePublisher:
     # ----------------------------------------------------------------- public
     @property
     def port(self) -> int | None:
-        return None if self.server is None else int(self.server.port)
+        return None if self.relay is None else self.relay.port
 
     @property
     def url(self) -> str | None:
@@ -220,6 +227,9 @@ class FoxglovePublisher:
         if self.closed:
             return
         self.closed = True
+        if self.relay is not None:
+            self.relay.close()
+            self.relay = None
         if self.server is not None:
             self.server.stop()
             self.server = None
