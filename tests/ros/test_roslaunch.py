@@ -268,8 +268,8 @@ def test_roslaunch_rosbag_play_clock_tf2(ros_env, lab: Path, tmp_path: Path):
 
 
 def test_a_map_of_another_grid_is_refused(ros_env, lab: Path, tmp_path: Path):
-    """The node started by hand with ROS arguments: private params select the map topic, and a grid whose
-    origin is 0.5 m off is refused with a message and exit code 1."""
+    """The node started by hand with ROS arguments (a namespace, its log file, private parameters naming a
+    relative map topic): a grid whose origin is 0.5 m off is refused with a message and exit code 1."""
     env = _env(ros_env)
     probe = Probe(
         [
@@ -278,7 +278,7 @@ def test_a_map_of_another_grid_is_refused(ros_env, lab: Path, tmp_path: Path):
             str(lab),
             SCAN_TOPIC,
             "--shifted-topic",
-            "/shifted_map",
+            "/robot/shifted_map",
         ],
         env,
         tmp_path / "probe.log",
@@ -297,8 +297,10 @@ def test_a_map_of_another_grid_is_refused(ros_env, lab: Path, tmp_path: Path):
                 "--vlm",
                 "none",
                 "_map_source:=topic",
-                "_map_topic:=/shifted_map",
+                "_map_topic:=shifted_map",  # relative: resolved in the namespace
+                "__ns:=/robot",
                 "__name:=vlmgloc_refused",
+                f"__log:={tmp_path / 'rospy.log'}",
             ],
             env,
             tmp_path / "node.log",
@@ -310,5 +312,6 @@ def test_a_map_of_another_grid_is_refused(ros_env, lab: Path, tmp_path: Path):
         probe.stop(signal.SIGINT, 20.0)
     text = " ".join(node.text().split())
     assert code == 1, text
-    assert "is not the grid the semantic map was built on" in text and "origin" in text, text
+    assert "the map from topic /robot/shifted_map is not the grid the semantic map was built on" in text, text
+    assert "origin (" in text and (tmp_path / "rospy.log").is_file()
     assert "Traceback" not in text
