@@ -133,8 +133,8 @@ def measure_one(
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
     from vlmgloc.eval.experiment import EvaluationRequest, evaluate
-    from vlmgloc.pipeline import SemanticObservationBuilder
     from vlmgloc.semantic.encoder import load_encoder
+    from vlmgloc.semantic.observations import SemanticObservationBuilder
     from vlmgloc.semantic.semantic_map import build_semantic_map
 
     dataset = Dataset.open(folder)

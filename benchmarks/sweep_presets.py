@@ -41,8 +41,8 @@ def _obs(seq):
         if path.is_file():
             _S["obs"][seq] = ObservationTable.load(path).observations()
         else:
-            from vlmgloc.pipeline import SemanticObservationBuilder
             from vlmgloc.semantic.encoder import load_encoder
+            from vlmgloc.semantic.observations import SemanticObservationBuilder
 
             d = _S["d"]
             frames = _S["frames"].get(seq) or d.sequence(seq).load()

@@ -1,5 +1,6 @@
-"""The pipeline: annotations -> semantic observations (as the map is built) -> localizer steps, and the
-`vlmgloc localize` command end to end on a tiny simulated lab with a real semantic map."""
+"""The pipeline: annotations -> semantic observations (as the map is built) -> recorded frames through
+the live core, and the `vlmgloc localize` command end to end on a tiny simulated lab with a real
+semantic map (estimate, states file, and the same poses as the live core fed by hand)."""
 
 from __future__ import annotations
 
@@ -13,16 +14,17 @@ from vlmgloc.cli import main
 from vlmgloc.config import load_config, preset
 from vlmgloc.data import CameraModel, Dataset, Frame, read_tum
 from vlmgloc.errors import LocalizationError
-from vlmgloc.filter.localizer import make_localizer
+from vlmgloc.data.states import read_states, states_path
 from vlmgloc.geometry import angle_diff
+from vlmgloc.live import LiveLocalizer, LiveParams
 from vlmgloc.perception.scene import SceneItem
-from vlmgloc.pipeline import (
+from vlmgloc.pipeline import replay_frames
+from vlmgloc.semantic.encoder import HashingEncoder
+from vlmgloc.semantic.observations import (
     SemanticObservationBuilder,
     class_vector_of_items,
-    run_sequence,
     semantic_frame_mask,
 )
-from vlmgloc.semantic.encoder import HashingEncoder
 
 CAMERA = CameraModel(hfov_deg=90.0, width=640, height=480)
 
@@ -81,19 +83,23 @@ def test_builder_filters_like_the_map_and_encodes_each_text_once():
     assert empty.text == "" and empty.embedding is None and empty.class_vector is None
 
 
-def test_run_sequence_returns_nan_rows_before_the_first_estimate():
+def test_frames_without_scans_still_step_and_give_nan_rows_without_a_pose():
     from tests.filter import world
 
     occupancy = world.build_map()
     drive = world.simulate_drive(occupancy, HashingEncoder(), np.random.default_rng(0))
     frames = [Frame(t=0.1 * i, odom=tuple(drive.odom[i])) for i in range(60)]
-    loc = make_localizer("amcl", occupancy, None, preset("grocery"), np.random.default_rng(0))
+    live = LiveLocalizer(occupancy, None, preset("grocery"), params=LiveParams(method="amcl"))
     # frames without scans: AMCL has nothing to weigh with and never commits to a pose
-    t, estimates, per_frame = run_sequence(loc, frames, None)
-    assert t == pytest.approx(0.1 * np.arange(60)) and len(per_frame) == 60
-    assert np.isnan(estimates).all() and all(e.pose is None for e in per_frame)
+    run = replay_frames(live, frames)
+    assert run.t == pytest.approx(0.1 * np.arange(60)) and len(run.poses) == 60
+    assert np.isnan(run.estimates).all() and all(p.pose is None for p in run.poses)
+    travelled = np.hypot(*np.diff(drive.odom[:60, :2], axis=0).T).sum()
+    # scan-less steps under AMCL's gate (0.25 m / 0.2 rad): the first frame, then one per gate crossing
+    assert 1 < run.updates <= 1 + travelled / 0.25 + np.abs(np.diff(drive.odom[:60, 2])).sum() / 0.2
+    assert [s.state for s in run.states()] == ["searching"] * 60
     with pytest.raises(LocalizationError, match="observations for"):
-        run_sequence(loc, frames, [None])
+        replay_frames(live, frames, [None])
 
 
 def errors(root: Path, estimate: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -206,25 +212,60 @@ def test_localize_command_reports_bad_input(tiny_lab: Path, tmp_path: Path, caps
     )
 
 
+def test_localize_writes_the_poses_the_live_core_gives_when_fed_by_hand(tiny_lab: Path, tmp_path: Path):
+    """docs/robot.md's loop (on_odometry, on_annotation, on_scan; default LiveParams, seed=S) gives
+    exactly the poses `vlmgloc localize --seed S` writes, and its states file holds every frame."""
+    from vlmgloc.localization import open_localization
+
+    out = tmp_path / "est.tum"
+    assert (
+        main(["localize", str(tiny_lab), "--sequence", "test_00", "--seed", "4", "--out", str(out), "--no-progress"])
+        == 0
+    )
+    dataset = Dataset.open(tiny_lab)
+    frames = dataset.sequence("test_00").load()
+    setup = open_localization(dataset, "vlmgloc", load_config("lab"))
+    assert setup.config.encoder.model == "hashing"  # the encoder the map was built with
+    perceiver = setup.perceiver()
+    live = LiveLocalizer(dataset.map, setup.semantic_map, setup.config, perceiver, LiveParams(), seed=4)
+    by_hand = []
+    for frame in frames:
+        live.on_odometry(frame.t, frame.odom)
+        if frame.annotation is not None:
+            live.on_annotation(frame.t, frame.annotation)
+        by_hand.append(live.on_scan(frame.t, frame.scan))
+    written = read_tum(out)
+    with_pose = [(f.t, p) for f, p in zip(frames, by_hand) if p.pose is not None]
+    assert len(written.t) == len(with_pose) > 0
+    np.testing.assert_array_equal(written.t, [t for t, _ in with_pose])
+    np.testing.assert_allclose(written.poses, [p.pose for _, p in with_pose], rtol=0, atol=1e-6)  # TUM: 6 decimals
+    assert sum(p.semantic_applied for p in by_hand) == semantic_frame_mask(frames, 5).sum()
+    states = read_states(states_path(out))
+    assert [s.t for s in states] == [f.t for f in frames]
+    assert [s.state for s in states] == [p.state.value for p in by_hand]
+    for s, p in zip(states, by_hand):  # full precision: the very same numbers
+        assert (s.pose is None) == (p.pose is None) and (s.covariance is None) == (p.covariance is None)
+        if p.pose is not None:
+            np.testing.assert_array_equal(s.pose, p.pose)
+        if p.covariance is not None:
+            np.testing.assert_array_equal(s.covariance, p.covariance)
+    assert any(s.state == "converged" for s in states)
+
+
 def test_the_driver_is_what_localize_and_the_evaluation_run(tiny_lab: Path, tmp_path: Path):
     from vlmgloc import pipeline
-    from vlmgloc.semantic.semantic_map import SemanticMap
 
     dataset = Dataset.open(tiny_lab)
     config = load_config("lab")
     result = pipeline.run(dataset, "test_00", "vlmgloc", config, seed=4, out=tmp_path / "est.tum")
     assert config.encoder.model == "hashing"  # the encoder the map was built with
     assert result.estimate_path.is_file() and result.config_path == tmp_path / "est.config.yaml"
+    assert result.states_path == tmp_path / "est.states.jsonl" and result.states_path.is_file()
     assert len(read_tum(result.estimate_path).t) == int(result.has_pose.sum()) > 0
     assert 0 < result.semantic_steps < len(result.run.t)
-    # the same steps by hand, with the same seed: the same estimates
-    frames = dataset.sequence("test_00").load()
-    smap = SemanticMap.load(tiny_lab / "semantic_map", occupancy_map=dataset.map)
-    observations = pipeline.build_observations(dataset, frames, config, smap, HashingEncoder())
-    by_hand = run_sequence(
-        make_localizer("vlmgloc", dataset.map, smap, config, np.random.default_rng(4)), frames, observations
-    )
-    np.testing.assert_array_equal(by_hand.estimates, result.run.estimates)
+    assert result.semantic_steps == sum(o is not None for o in result.observations)  # none dropped
+    again = pipeline.run(dataset, "test_00", "vlmgloc", config, seed=4)
+    np.testing.assert_array_equal(again.run.estimates, result.run.estimates)
     amcl = pipeline.run(dataset, "test_00", "amcl", config, seed=4)
     assert amcl.observations is None and amcl.estimate_path is None and amcl.semantic_steps == 0
     with pytest.raises(LocalizationError, match="unknown method 'ekf'"):

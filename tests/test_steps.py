@@ -23,12 +23,9 @@ def test_step_record_from_a_localizer() -> None:
         pose, converged, spread_m = np.array([0.05, 0.05, 0.0]), True, 0.1
         covariance = np.diag([0.01, 0.02, 0.03])
 
-    class Observation:
-        text = "a shelf"
-
     scan = Scan(angle_min=0.0, angle_increment=np.pi / 2, range_max=10.0, ranges=[1.0, None, 2.0])
     frame = Frame(t=3.0, odom=(0, 0, 0), gt=(0.1, 0.0, 0.0), scan=scan, vlm={"latency_s": 2.5})
-    rec = step_record(7, frame, Estimate(), Localizer(), Observation())
+    rec = step_record(7, frame, Estimate(), Localizer(), "a shelf")
     assert rec.index == 7 and rec.t == 3.0 and rec.converged and rec.scene_text == "a shelf"
     assert rec.vlm_latency_s == 2.5 and rec.particles.shape == (4, 3)
     assert rec.covariance is Estimate.covariance  # the estimate's own claim, not recomputed

@@ -35,6 +35,7 @@ __all__ = [
     "EncoderConfig",
     "MotionConfig",
     "RangeModelConfig",
+    "UpdateGateConfig",
     "ParticleFilterConfig",
     "EstimateConfig",
     "SemanticFilterConfig",
@@ -149,10 +150,23 @@ class RangeModelConfig(_Section):
     amcl_aggregation: Literal["cubed_sum", "product"] = Field(
         "cubed_sum", description="AMCL baseline beam combination: ROS amcl's 1 + sum p^3, or the product of beams"
     )
-    amcl_update_min_d_m: float = Field(
-        0.25, ge=0.0, description="AMCL: range update after this much travel (Nav2 update_min_d)"
-    )
-    amcl_update_min_a_rad: float = Field(0.2, ge=0.0, description="AMCL: or this much rotation (Nav2 update_min_a)")
+
+
+class UpdateGateConfig(_Section):
+    """The loop's one motion gate, nav2 amcl's ``update_min_d`` / ``update_min_a``: a frame runs a filter
+    step when the base moved this far or turned this much since the last step (the first frame, a
+    ready semantic observation and ``nomotion_update`` always step; ``docs/robot.md``)."""
+
+    update_min_d: float = Field(0.0, ge=0.0, description="VLM-GLoc and FCS-MCL: step after this much travel (m)")
+    update_min_a: float = Field(0.0, ge=0.0, description="VLM-GLoc and FCS-MCL: or this much rotation (rad)")
+    amcl_update_min_d: float = Field(0.25, ge=0.0, description="AMCL: step after this much travel (m), as nav2")
+    amcl_update_min_a: float = Field(0.2, ge=0.0, description="AMCL: or this much rotation (rad), as nav2")
+
+    def for_method(self, method: str) -> tuple[float, float]:
+        """(update_min_d, update_min_a) of ``method`` (``amcl``, ``vlmgloc`` or ``fcs``)."""
+        if method == "amcl":
+            return self.amcl_update_min_d, self.amcl_update_min_a
+        return self.update_min_d, self.update_min_a
 
 
 class ParticleFilterConfig(_Section):
@@ -305,6 +319,7 @@ class Config(BaseModel):
     encoder: EncoderConfig = Field(default_factory=EncoderConfig)
     motion: MotionConfig = Field(default_factory=MotionConfig)
     range_model: RangeModelConfig = Field(default_factory=RangeModelConfig)
+    gate: UpdateGateConfig = Field(default_factory=UpdateGateConfig)
     particles: ParticleFilterConfig = Field(default_factory=ParticleFilterConfig)
     estimate: EstimateConfig = Field(default_factory=EstimateConfig)
     semantic: SemanticFilterConfig = Field(default_factory=SemanticFilterConfig)
@@ -404,11 +419,19 @@ def switch_preset(config: Config, name: str) -> Config:
         raise ConfigError(f"invalid configuration: {_validation_message(error)}") from None
 
 
+RENAMED: dict[str, str] = {
+    "range_model.amcl_update_min_d_m": "gate.amcl_update_min_d",
+    "range_model.amcl_update_min_a_rad": "gate.amcl_update_min_a",
+}
+"""Settings that moved: a file still using the old name gets an error naming the new one."""
+
+
 def _validation_message(error: ValidationError) -> str:
     parts = []
     for item in error.errors():
         where = ".".join(str(p) for p in item["loc"]) or "(top level)"
-        parts.append(f"{where}: {item['msg']}")
+        renamed = RENAMED.get(where) if item["type"] == "extra_forbidden" else None
+        parts.append(f"{where}: renamed to {renamed}" if renamed else f"{where}: {item['msg']}")
     return "; ".join(parts)
 
 

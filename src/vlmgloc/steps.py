@@ -1,8 +1,8 @@
 """What one localization step looked like, handed to observers (live view, recorders) as it happens.
 
 A :class:`StepRecord` is plain data: the estimate, the particle cloud, the scan, the ground truth,
-the scene text and the camera image of one step. Whatever drives a localizer (``run_sequence`` on a
-dataset, the live core behind a ROS node) builds one per step with :func:`step_record` and passes it
+the scene text and the camera image of one step. Whatever drives the live core (``replay_frames`` on
+a dataset's frames, a ROS node) builds one per step with :func:`step_record` and passes it
 to every :class:`StepObserver`; the Foxglove publisher and the particle recorder of ``vlmgloc.viz``
 are such observers. This module imports only numpy so any layer can use it.
 """
@@ -129,14 +129,17 @@ def step_record(
     frame: Any,
     estimate: Any,
     localizer: Any = None,
-    observation: Any = None,
+    scene_text: str | None = None,
     image: Path | bytes | None = None,
 ) -> StepRecord:
     """The record of one step of ``localizer`` on ``frame`` (a ``vlmgloc.data.Frame`` or alike).
 
-    Particles come from ``localizer.particles`` (``poses``, ``weights()``) where it has them; the
-    covariance is the estimate's own (``Estimate.covariance``, the one the localizer claims).
-    ``image`` is the resolved image file (a dataset's frame holds a path relative to its sequence).
+    ``estimate`` is an ``Estimate`` or a ``vlmgloc.live.LivePose`` (``pose``, ``covariance``,
+    ``converged``, ``spread_m``). Particles come from ``localizer.particles`` (``poses``,
+    ``weights()``) where it has them; the covariance is the estimate's own (the one the localizer
+    claims). ``scene_text`` is the scene string applied at this step (None: no semantic
+    observation); ``image`` is the resolved image file (a dataset's frame holds a path relative to
+    its sequence).
     """
     particles = weights = None
     cloud = getattr(localizer, "particles", None)
@@ -157,7 +160,7 @@ def step_record(
         weights=weights,
         scan_points=scan_points_in_robot_frame(getattr(frame, "scan", None)),
         gt=None if gt is None else np.asarray(gt, dtype=np.float64),
-        scene_text=None if observation is None else str(observation.text),
-        vlm_latency_s=vlm_latency_of(frame) if observation is not None else None,
+        scene_text=None if scene_text is None else str(scene_text),
+        vlm_latency_s=vlm_latency_of(frame) if scene_text is not None else None,
         image=image,
     )

@@ -21,7 +21,7 @@ def test_nav2_style_yaml(tmp_path):
     params = load_node_params(path)
     assert params.base_frame_id == "base_footprint" and params.initial_pose_x == 1.5 and params.initial_pose_a == 0.3
     live = params.live_params()
-    assert live.update_min_d == 0.25 and live.update_min_a == 0.1
+    assert live.update_min_d == 0.25 and live.update_min_a is None  # None: the config's gate for the method
     config = params.apply_to_config(preset("lab"))
     assert (config.particles.min_particles, config.particles.max_particles) == (100, 900)
     assert preset("lab").particles.max_particles == 1500  # the preset itself is untouched

@@ -53,7 +53,8 @@ def localize(
         1000, "--particles-cap", help="at most this many particles per saved frame (0: all)"
     ),
 ) -> None:
-    """Localize one sequence and write the estimate trajectory (frames before the first estimate are absent)."""
+    """Localize one sequence through the live core and write the estimate trajectory (frames before the
+    first estimate are absent), OUT.states.jsonl (state, pose and covariance of every frame) and the config."""
     import numpy as np
     from rich.console import Console
     from rich.markup import escape
@@ -61,13 +62,15 @@ def localize(
     from vlmgloc import pipeline
     from vlmgloc.config import load_config
     from vlmgloc.data import Dataset
+    from vlmgloc.data.states import states_path
     from vlmgloc.errors import LocalizationError
+    from vlmgloc.localization import check_method, open_localization
 
     console = Console(stderr=True)
-    if method not in tuple(Method):
-        raise LocalizationError(f"unknown method '{method}' (choose from {', '.join(Method)})")
+    check_method(method)
     data = Dataset.open(dataset)
     data.check_output(out)
+    data.check_output(states_path(out))
     data.check_output(out.with_name(out.stem + ".config.yaml"))
     from vlmgloc.viz.observers import check_output_names, run_observers
 
@@ -80,14 +83,16 @@ def localize(
     frames = data.sequence(sequence).load()
     if not frames:
         raise LocalizationError(f"sequence '{sequence}' has no usable frames", path=data.root)
-    semantic_map = encoder = None
-    if method != Method.AMCL:
-        folder = semantic_map_dir if semantic_map_dir is not None else data.root / "semantic_map"
-        semantic_map = pipeline.load_semantic_map(
-            data, folder, warn=lambda text: console.print(f"[yellow]warning:[/] {escape(text)}")
-        )
-        if method == Method.VLMGLOC:
-            encoder = pipeline.load_query_encoder(config, semantic_map, encoder_name, folder)
+    setup = open_localization(
+        data,
+        method,
+        config,
+        semantic_map_dir=semantic_map_dir,
+        encoder=encoder_name,
+        warn=lambda text: console.print(f"[yellow]warning:[/] {escape(text)}"),
+    )
+    semantic_map = setup.semantic_map
+    if semantic_map is not None:
         if method == Method.FCS and tune_fcs:
             from vlmgloc.eval.fcs_tuning import tune_fcs_on_mapping
 
@@ -117,16 +122,16 @@ def localize(
             seed=seed,
             out=out,
             frames=frames,
-            semantic_map=semantic_map,
-            encoder=encoder,
+            localization=setup,
             progress=progress,
             observer=observer or None,
         )
     has_pose = result.has_pose
     first = f"first estimate at t = {result.run.t[has_pose][0]:.2f} s" if has_pose.any() else "no estimate"
     console.print(
-        f"[green]{method}[/] on {sequence}: {len(frames)} frames, {int(has_pose.sum())} estimates "
-        f"({first}), filter {result.run.hz:.0f} Hz; wrote {out} and {result.config_path}"
+        f"[green]{method}[/] on {sequence}: {len(frames)} frames, {result.run.updates} filter steps, "
+        f"{int(has_pose.sum())} estimates ({first}), filter {result.run.hz:.0f} Hz; "
+        f"wrote {out}, {result.states_path} and {result.config_path}"
     )
 
 

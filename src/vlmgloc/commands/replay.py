@@ -36,7 +36,7 @@ def replay(
     from vlmgloc.config import load_config
     from vlmgloc.data import Dataset, read_tum
     from vlmgloc.errors import VisualizationError
-    from vlmgloc.pipeline import SemanticObservationBuilder
+    from vlmgloc.semantic.observations import SemanticObservationBuilder
     from vlmgloc.viz.particle_run import load_particle_run
     from vlmgloc.viz.replay import REPLAY_SUFFIXES, render_replay, replay_inputs
 

@@ -4,7 +4,8 @@ The pipeline is: resolve the configuration and the variants (baseline + ablation
 semantic map per map-side configuration (``OUT/maps/<variant>``) -> compute the query observations of
 each test sequence once per (sequence, encoder, perception settings) (``OUT/cache``) (both in
 :mod:`vlmgloc.eval.preparation`) -> run methods x sequences x seeds through :mod:`vlmgloc.eval.runner`
-(resumable, parallel; each run is :func:`vlmgloc.pipeline.run`) -> aggregate, write, plot
+(resumable, parallel; each run is :func:`vlmgloc.pipeline.run`, recorded frames through the live core,
+writing the estimate and its ``.states.jsonl``) -> aggregate, write, plot
 (:func:`vlmgloc.eval.plots.evaluation_plots`).
 """
 
@@ -159,9 +160,9 @@ class _WorkerState:
 
     def semantic_map(self, folder: str) -> SemanticMap:
         if folder not in self._maps:
-            from vlmgloc.semantic.semantic_map import SemanticMap
+            from vlmgloc.localization import load_semantic_map
 
-            self._maps[folder] = SemanticMap.load(folder, occupancy_map=self.occupancy_map)
+            self._maps[folder] = load_semantic_map(self.dataset, folder)
         return self._maps[folder]
 
     def observations(self, path: str) -> list[SemanticObservation | None]:
@@ -181,8 +182,12 @@ def _state(context: _Context) -> _WorkerState:
 
 
 def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
-    """One run in a worker: localize the sequence (:func:`vlmgloc.pipeline.run`), compute the metrics."""
+    """One run in a worker: localize the sequence through the live core (:func:`vlmgloc.pipeline.run`),
+    compute the metrics. The record names the estimate and its states file (``"states"``: state, pose
+    and covariance per frame, ``vlmgloc.data.states``), both relative to the output folder."""
     from vlmgloc import pipeline
+    from vlmgloc.data.states import states_path
+    from vlmgloc.localization import open_localization
 
     state = _state(context)
     variant = context.variants[spec.variant]
@@ -192,12 +197,20 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
         raise DatasetError(f"test sequence '{spec.sequence}' has no frames", path=state.dataset.root)
     t, gt = ground_truth(frames, spec.sequence, context.dataset_root)
     semantic_map = None
-    observations: list[SemanticObservation | None] = [None] * len(frames)
+    observations: list[SemanticObservation | None] | None = None
     if spec.method in SEMANTIC_METHODS:
         if variant.map_folder is None:
             raise VlmGlocError(f"method {spec.method} needs a semantic map but none was prepared")
         semantic_map = state.semantic_map(variant.map_folder)
         observations = state.observations(variant.observations[spec.sequence])
+    setup = open_localization(
+        state.dataset,
+        spec.method,
+        config,
+        semantic_map_dir=variant.map_folder,
+        semantic_map=semantic_map,
+        observations_ready=True,
+    )
     out = estimate_path(Path(context.out_dir), spec.method, spec.variant, spec.sequence, spec.seed)
     result = pipeline.run(
         state.dataset,
@@ -208,7 +221,7 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
         out=out,
         save_config=False,
         frames=frames,
-        semantic_map=semantic_map,
+        localization=setup,
         observations=observations,
     )
     run = result.run
@@ -222,10 +235,12 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
         "sweep": threshold_sweep(estimates, gt, t),
         "timing": {
             "steps": len(frames),
+            "updates": run.updates,
             "step_s": run.step_s,
-            "semantic_steps": sum(o is not None for o in observations),
+            "semantic_steps": run.semantic_steps,
         },
         "estimate": str(out.relative_to(context.out_dir)),
+        "states": str(states_path(out).relative_to(context.out_dir)),
     }
 
 

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
-from vlmgloc.pipeline import SemanticObservationBuilder
+from vlmgloc.semantic.observations import SemanticObservationBuilder
 
 if TYPE_CHECKING:
     from vlmgloc.data import Dataset, Frame

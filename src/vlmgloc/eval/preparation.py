@@ -144,7 +144,7 @@ def prepare_observations(
     """Compute (or reuse) one sequence's query observations for one encoder + perception configuration."""
     if ObservationTable.key_of(path) == key:
         return path
-    from vlmgloc.pipeline import SemanticObservationBuilder
+    from vlmgloc.semantic.observations import SemanticObservationBuilder
 
     frames = dataset.sequence(sequence).load()
     builder = SemanticObservationBuilder(config, encoders.get(config), class_names, dataset.camera, dataset.domain)

@@ -1,9 +1,10 @@
 """The baselines on the same MCL infrastructure (Section 5).
 
 * AMCL: odometry + range only, uniform start, beta = 1 with ROS amcl's beam combination
-  (``range_model.amcl_aggregation``: ``1 + sum p^3`` by default, or the product of beams), range
-  updates only after ``amcl_update_min_d_m`` of travel or ``amcl_update_min_a_rad`` of turning
-  (Nav2's update_min_d / update_min_a), and Augmented MCL uniform injection when recovery is on.
+  (``range_model.amcl_aggregation``: ``1 + sum p^3`` by default, or the product of beams), a range
+  update at every step, and Augmented MCL uniform injection when recovery is on. Nav2's
+  update_min_d / update_min_a is the live core's motion gate (``gate.amcl_update_min_d`` / ``_a``):
+  the loop steps AMCL only after that much travel or turning (``vlmgloc.live``).
 * FCS-MCL (ShelfAware-style fixed-class semantic MCL): uniform start (no text to seed from), the
   class-vector likelihood of :func:`vlmgloc.filter.semantic_model.class_vector_log_likelihood` on
   semantic frames, and the range model after spatial convergence with ``fcs.beta_after`` and
@@ -13,7 +14,6 @@
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
@@ -22,7 +22,6 @@ from vlmgloc.filter.range_model import PreparedScan
 from vlmgloc.filter.recovery import AugmentedMclMonitor
 from vlmgloc.filter.semantic_model import SemanticMapLike, class_vector_log_likelihood
 from vlmgloc.filter.types import SemanticObservation
-from vlmgloc.geometry import angle_diff
 from vlmgloc.maps import OccupancyMap
 
 __all__ = ["AmclLocalizer", "FcsLocalizer"]
@@ -33,21 +32,9 @@ class AmclLocalizer(MclLocalizer):
 
     def _reset_state(self) -> None:
         self.monitor = AugmentedMclMonitor(self.config.recovery)
-        self._odom_at_update: NDArray[np.float64] | None = None
-        self._moved = True
-
-    def _motion_since_update(self, odom: NDArray[np.float64]) -> None:
-        if self._odom_at_update is None:
-            self._odom_at_update = odom
-            self._moved = True
-            return
-        cfg = self.config.range_model
-        d = float(np.hypot(*(odom[:2] - self._odom_at_update[:2])))
-        a = abs(float(angle_diff(odom[2], self._odom_at_update[2])))
-        self._moved = d >= cfg.amcl_update_min_d_m or a >= cfg.amcl_update_min_a_rad
 
     def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
-        if scan is None or scan.n_beams == 0 or not self._moved:
+        if scan is None or scan.n_beams == 0:
             return
         cubed = self.config.range_model.amcl_aggregation == "cubed_sum"
         result = self.field.evaluate(self.particles.poses, scan, log_likelihood=not cubed, amcl_weight=cubed)
@@ -61,8 +48,6 @@ class AmclLocalizer(MclLocalizer):
             self.monitor.observe(float(self.particles.weights() @ per_beam))
         self.particles.add_log_likelihood(log_l)
         self.info.range_beta = 1.0
-        self._odom_at_update = self.previous_odom
-        self._moved = False
 
     def _injection_probability(self) -> float:
         return self.monitor.injection_probability

@@ -49,6 +49,9 @@ class VlmGlocLocalizer(MclLocalizer):
         self.monitor = SemanticRecoveryMonitor(self.config.recovery)
         self._observation: SemanticObservation | None = None
 
+    def _given_pose(self) -> None:
+        self.initialized = True  # no inverse-semantic seeding over a given pose
+
     # ----------------------------------------------------------------- proposal
     def _range_scorer(self, scan: PreparedScan | None) -> RangeScorer | None:
         if scan is None or scan.n_beams == 0 or self.config.semantic.range_mode != RangeMode.RERANK:

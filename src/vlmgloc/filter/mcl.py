@@ -25,6 +25,7 @@ from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_nor
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, ScanLike
 from vlmgloc.filter.resampling import low_variance_resample
 from vlmgloc.filter.types import Estimate, SemanticObservation
+from vlmgloc.geometry import wrap_angle
 from vlmgloc.maps import OccupancyMap
 
 __all__ = ["MclLocalizer", "StepInfo", "capped_range_increment"]
@@ -141,6 +142,32 @@ class MclLocalizer:
     def _reset_state(self) -> None:
         """Subclass hook: forget method-specific state."""
 
+    def initialize(
+        self, pose: NDArray[np.float64], covariance: NDArray[np.float64], odom: NDArray[np.float64] | None = None
+    ) -> None:
+        """Start over from ``N(pose, covariance)`` (``max_particles`` draws from ``self.rng``), no global seeding."""
+        mean = _as_odom(pose)
+        cov = np.asarray(covariance, dtype=np.float64).reshape(3, 3)
+        eigen = np.linalg.eigvalsh(0.5 * (cov + cov.T))
+        if not np.all(np.isfinite(cov)) or eigen.min() < -1e-9:
+            raise LocalizationError(f"initial pose covariance is not positive semi-definite (eigenvalues {eigen})")
+        samples = self.rng.multivariate_normal(
+            mean, cov, size=self.config.particles.max_particles, method="cholesky" if eigen.min() > 0 else "eigh"
+        )
+        samples[:, 2] = wrap_angle(samples[:, 2])
+        self.particles = ParticleSet.uniform_weights(samples)
+        self.previous_odom = None if odom is None else _as_odom(odom)
+        self.info = StepInfo(frame=self.frame)
+        self.last_estimate = None
+        self._reset_state()
+        self._given_pose()
+
+    def _given_pose(self) -> None:
+        """Subclass hook: the cloud was set from a given pose (skip whatever seeds a global start)."""
+
+    def forget_odometry(self) -> None:
+        self.previous_odom = None
+
     def step(
         self, odom: NDArray[np.float64], scan: object | None = None, semantic: SemanticObservation | None = None
     ) -> Estimate:
@@ -150,7 +177,6 @@ class MclLocalizer:
             self.particles.poses = sample_motion_model_odometry(
                 self.particles.poses, self.previous_odom, odom, self.config.motion, self.rng
             )
-        self._motion_since_update(odom)
         self.previous_odom = odom
         prepared = self.prepare_scan(scan)
         self._measure(prepared, semantic)
@@ -178,9 +204,6 @@ class MclLocalizer:
         if not isinstance(scan, ScanLike):
             raise LocalizationError(f"scan must be a vlmgloc.data.Scan or a PreparedScan, got {type(scan).__name__}")
         return PreparedScan.from_scan(scan, self.config.range_model.max_beams)
-
-    def _motion_since_update(self, odom: NDArray[np.float64]) -> None:
-        """Subclass hook: see each raw odometry pose (AMCL's update thresholds)."""
 
     def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
         raise NotImplementedError

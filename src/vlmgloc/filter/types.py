@@ -7,12 +7,16 @@ import them without pulling in any filter machinery; ``vlmgloc.filter.localizer`
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.geometry import se2_compose, se2_inverse
+
+if TYPE_CHECKING:
+    from vlmgloc.filter.particles import ParticleSet
+    from vlmgloc.filter.range_model import PreparedScan
 
 __all__ = ["SemanticObservation", "Estimate", "Localizer"]
 
@@ -83,10 +87,39 @@ class Estimate:
 
 @runtime_checkable
 class Localizer(Protocol):
-    """A global localizer fed one frame at a time (recorded data, simulator or robot driver)."""
+    """A global localizer fed one frame at a time (recorded data, simulator or robot driver).
+
+    This is all the live core (``vlmgloc.live.LiveLocalizer``) uses of a localizer.
+    """
+
+    @property
+    def particles(self) -> ParticleSet:
+        """The particle cloud (read it; only the localizer changes it)."""
+        ...
+
+    @property
+    def last_estimate(self) -> Estimate | None:
+        """The estimate of the last step (None before the first)."""
+        ...
 
     def reset(self, rng: np.random.Generator) -> None:
         """Forget everything: particles uniform over free space again, drawn from ``rng``."""
+        ...
+
+    def initialize(
+        self, pose: NDArray[np.float64], covariance: NDArray[np.float64], odom: NDArray[np.float64] | None = None
+    ) -> None:
+        """Start over from a given pose (AMCL's ``initialpose``): particles drawn from the Gaussian
+        ``N(pose, covariance)`` (3x3, positive semi-definite) with the localizer's generator, no
+        global seeding; ``odom`` is the odometry pose at which ``pose`` held (None: the next step's)."""
+        ...
+
+    def forget_odometry(self) -> None:
+        """Odometry restarted: the next step moves nothing (no motion across the jump)."""
+        ...
+
+    def prepare_scan(self, scan: object | None) -> PreparedScan | None:
+        """The scan in the form ``step`` evaluates (a beam subsample), made outside the timed step."""
         ...
 
     def step(

@@ -7,7 +7,7 @@ map->odom and the particle cloud out. Every robot interface (``vlmgloc.ros``) an
 
 from vlmgloc.live.localizer import LiveLocalizer, Observer
 from vlmgloc.live.perceiver import Perceiver
-from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3, covariance_6x6, load_live_params
+from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3, covariance_6x6
 
 __all__ = [
     "LiveLocalizer",
@@ -18,5 +18,4 @@ __all__ = [
     "LiveState",
     "covariance_3x3",
     "covariance_6x6",
-    "load_live_params",
 ]

@@ -1,15 +1,20 @@
 """The transport-neutral live localizer: timestamped streams in, :class:`LivePose` out.
 
-Scans drive filter steps. Each scan takes the odometry interpolated at its stamp; the filter steps
-only when the base moved ``update_min_d`` / ``update_min_a`` since the last step (AMCL's rule), when
-a semantic observation is ready, or when :meth:`LiveLocalizer.nomotion_update` asked for one. Images
-go to the VLM through a rate-limited, latest-wins queue (``vlmgloc.live.queue``) and their answers
-are applied at the next scan with the filter's delayed-measurement correction: the likelihood is
-evaluated where each particle stood at the image's capture stamp.
+This is the one stepping loop of vlmgloc: the ROS node, ``localize-bag``, ``vlmgloc localize``, the
+evaluation and the demo all drive it (recorded frames through ``vlmgloc.pipeline.replay_frames``, at
+bag time, ``threaded=False``). Scans drive filter steps. Each scan takes the odometry interpolated
+at its stamp; the filter steps only when the base moved ``update_min_d`` / ``update_min_a`` since the
+last step (nav2 amcl's rule, one gate per method: ``config.gate``), when a semantic observation is
+ready, or when :meth:`LiveLocalizer.nomotion_update` asked for one. Images go to the VLM through a
+rate-limited, latest-wins queue (``vlmgloc.live.queue``) and their answers are applied at the next
+scan with the filter's delayed-measurement correction: the likelihood is evaluated where each
+particle stood at the image's capture stamp. Ready-made annotations follow the recorded-data rule
+instead (every ``semantic.semantic_interval``-th one is applied, none is rate-limited away).
 
 Every scan returns a :class:`LivePose` (also handed to observers added with
-:meth:`LiveLocalizer.add_observer`), including scans that only re-publish the last answer. All
-public methods are thread-safe (one lock), so a ROS node may call them from its callback threads.
+:meth:`LiveLocalizer.add_observer`), including scans that only carry the last answer along by
+odometry. All public methods are thread-safe (one lock), so a ROS node may call them from its
+callback threads.
 """
 
 from __future__ import annotations
@@ -27,8 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.localizer import make_localizer
-from vlmgloc.filter.particles import ParticleSet
-from vlmgloc.filter.types import Estimate, SemanticObservation
+from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
 from vlmgloc.geometry import se2_compose, se2_inverse, se2_relative, wrap_angle
 from vlmgloc.live.odometry import OdometryBuffer
 from vlmgloc.live.queue import InlinePerception, PendingObservation, ThreadedPerception
@@ -61,6 +65,8 @@ class LiveLocalizer:
         params: the live loop's settings (``LiveParams``).
         threaded: run VLM requests on worker threads (a robot) instead of inline at bag time.
         clock: wall clock for the timing fields (``time.perf_counter``).
+        seed: seed of the filter's generator (None: ``params.seed``); with ``threaded=False`` the same
+            seed and inputs give the same poses.
     """
 
     def __init__(
@@ -72,6 +78,7 @@ class LiveLocalizer:
         params: LiveParams | None = None,
         threaded: bool = False,
         clock: Callable[[], float] = time.perf_counter,
+        seed: int | None = None,
     ):
         self.map = occupancy_map
         self.semantic_map = semantic_map
@@ -79,9 +86,13 @@ class LiveLocalizer:
         self.perceiver = perceiver
         self.params = params or LiveParams()
         self.clock = clock
-        self.filter = make_localizer(
-            self.params.method, occupancy_map, semantic_map, config, np.random.default_rng(self.params.seed)
-        )
+        self.seed = self.params.seed if seed is None else int(seed)
+        self.rng = np.random.default_rng(self.seed)
+        self.filter: Localizer = make_localizer(self.params.method, occupancy_map, semantic_map, config, self.rng)
+        gate_d, gate_a = config.gate.for_method(self.params.method)
+        self.update_min_d = gate_d if self.params.update_min_d is None else self.params.update_min_d
+        self.update_min_a = gate_a if self.params.update_min_a is None else self.params.update_min_a
+        self.annotations_offered = 0
         self.odometry = OdometryBuffer(self.params.odom_buffer_s)
         p = self.params
         self.perception: InlinePerception | ThreadedPerception = (
@@ -124,6 +135,8 @@ class LiveLocalizer:
         self._state = LiveState.searching
         self._map_to_odom: NDArray[np.float64] | None = None
         self._last: LivePose | None = None
+        self._step_pose: NDArray[np.float64] | None = None
+        self._step_covariance: NDArray[np.float64] | None = None
         self._scene_text = ""
 
     @property
@@ -148,7 +161,7 @@ class LiveLocalizer:
             raise LocalizationError(f"odometry must be a finite stamp and [x, y, theta], got {stamp!r}, {pose!r}")
         with self._lock:
             if self.odometry.add(float(stamp), value):
-                self.filter.previous_odom = None  # odometry restarted: no motion across the jump
+                self.filter.forget_odometry()  # odometry restarted: no motion across the jump
                 self._last_update_odom = None
                 self.perception.clear()
 
@@ -162,15 +175,27 @@ class LiveLocalizer:
         return self.perception.submit(float(stamp), lambda: perceiver.describe(image, depth, float(stamp), key))
 
     def on_annotation(self, stamp: float, annotation: dict[str, Any]) -> bool:
-        """Offer a ready-made annotation (the contract's ``annotation`` dict) of an image at ``stamp``."""
+        """Offer a ready-made annotation (the contract's ``annotation`` dict) of an image at ``stamp``.
+
+        Recorded data's rule, the one ``vlmgloc localize`` and the evaluation apply: of the offered
+        annotations every ``semantic.semantic_interval``-th is used (the 1st, 6th, 11th, ...; False
+        for the others); ``vlm_period_s`` does not apply (no VLM request is made).
+        """
         if self.perceiver is None:
             raise LocalizationError("on_annotation needs a perceiver to turn annotations into observations")
         perceiver = self.perceiver
-        return self.perception.submit(float(stamp), lambda: perceiver.observation(annotation, float(stamp)))
+        with self._lock:
+            rank = self.annotations_offered
+            self.annotations_offered += 1
+        if rank % self.config.semantic.semantic_interval:
+            return False
+        job = lambda: perceiver.observation(annotation, float(stamp))  # noqa: E731
+        return self.perception.submit(float(stamp), job, limit_rate=False)
 
     def on_observation(self, stamp: float, observation: SemanticObservation) -> bool:
-        """Offer a finished semantic observation of an image captured at ``stamp``."""
-        return self.perception.submit(float(stamp), lambda: observation)
+        """Offer a finished semantic observation of an image captured at ``stamp`` (never rate-limited:
+        the caller chose it, e.g. a recorded sequence's observation of ``SemanticObservationBuilder``)."""
+        return self.perception.submit(float(stamp), lambda: observation, limit_rate=False)
 
     def set_initial_pose(self, pose: ArrayLike, covariance: ArrayLike, stamp: float | None = None) -> None:
         """Restart the cloud as a Gaussian around ``pose`` (``covariance``: 3x3, 9 or ROS 36 floats).
@@ -183,31 +208,19 @@ class LiveLocalizer:
         if mean.shape != (3,) or not np.all(np.isfinite(mean)):
             raise LocalizationError(f"initial pose must be three finite numbers [x, y, theta], got {pose!r}")
         cov = covariance_3x3(covariance)
-        eigen = np.linalg.eigvalsh(cov)
-        if eigen.min() < -1e-9:
-            raise LocalizationError(f"initial pose covariance is not positive semi-definite (eigenvalues {eigen})")
         with self._lock:
-            n = self.config.particles.max_particles
-            samples = self.filter.rng.multivariate_normal(
-                mean, cov, size=n, method="cholesky" if eigen.min() > 0 else "eigh"
-            )
-            samples[:, 2] = wrap_angle(samples[:, 2])
-            self.filter.particles = ParticleSet.uniform_weights(samples)
-            if hasattr(self.filter, "initialized"):
-                self.filter.initialized = True  # no inverse-semantic seeding over a given pose
             odom = self.odometry.at(stamp, self.params.odom_tolerance_s) if stamp is not None else None
             latest = self.odometry.latest
-            self.filter.previous_odom = odom if odom is not None else (latest[1] if latest else None)
+            odom = odom if odom is not None else (latest[1] if latest else None)
+            self.filter.initialize(mean, cov, odom)
             self._restart()
             self._force_update = True
-            self._map_to_odom = (
-                None if self.filter.previous_odom is None else se2_compose(mean, se2_inverse(self.filter.previous_odom))
-            )
+            self._map_to_odom = None if odom is None else se2_compose(mean, se2_inverse(odom))
 
     def relocalize(self) -> None:
         """Forget the pose: particles uniform over free space again (AMCL's ``global_localization``)."""
         with self._lock:
-            self.filter.reset(self.filter.rng)
+            self.filter.reset(self.rng)
             self.perception.clear()
             self._restart()
             self._force_update = True
@@ -223,8 +236,8 @@ class LiveLocalizer:
             return True
         delta = se2_relative(self._last_update_odom, odom)
         return bool(
-            math.hypot(delta[0], delta[1]) >= self.params.update_min_d
-            or abs(wrap_angle(odom[2] - self._last_update_odom[2])) >= self.params.update_min_a
+            math.hypot(delta[0], delta[1]) >= self.update_min_d
+            or abs(wrap_angle(odom[2] - self._last_update_odom[2])) >= self.update_min_a
         )
 
     def _semantic_at(self, pending: PendingObservation, odom: NDArray[np.float64]) -> SemanticObservation:
@@ -242,11 +255,13 @@ class LiveLocalizer:
             capture_offset=None if np.allclose(offset, 0.0) else offset,
         )
 
-    def on_scan(self, stamp: float, scan: Scan | PreparedScan) -> LivePose | None:
+    def on_scan(self, stamp: float, scan: Scan | PreparedScan | None) -> LivePose | None:
         """One range scan (a ``vlmgloc.data.Scan`` or ``PreparedScan``) at ``stamp``.
 
-        Returns the :class:`LivePose` of this scan, or None when no odometry covers ``stamp`` (the
-        scan is skipped and counted in ``skipped_scans``).
+        ``scan=None`` is a step without a range measurement, under the same rule (motion gate, ready
+        semantics): a frame of a recording with no scan, or a robot without a lidar, calls it at the
+        camera's or the odometry's rate. Returns the :class:`LivePose` of this scan, or None when no
+        odometry covers ``stamp`` (the scan is skipped and counted in ``skipped_scans``).
         """
         started = self.clock()
         stamp = float(stamp)
@@ -280,7 +295,7 @@ class LiveLocalizer:
         return live
 
     def _advance_state(self, estimate: Estimate) -> None:
-        recovered = bool(getattr(self.filter.info, "recovered", False))
+        recovered = bool(getattr(getattr(self.filter, "info", None), "recovered", False))
         if recovered and self._ever_converged:
             self._recovering = True
         if estimate.converged and not recovered:
@@ -308,14 +323,18 @@ class LiveLocalizer:
         filter_s: float,
         started: float,
     ) -> LivePose:
-        pose = None if estimate is None or estimate.pose is None else np.asarray(estimate.pose, dtype=np.float64)
-        covariance = None if pose is None or estimate is None else estimate.covariance
-        if updated and pose is not None and self._state is LiveState.converged:
-            self._map_to_odom = se2_compose(pose, se2_inverse(odom))
-        elif not updated and self._last is not None and self._last.pose is not None:
-            pose, covariance = self._last.pose, self._last.covariance
-            if self._map_to_odom is not None and self._state is LiveState.converged:
-                pose = se2_compose(self._map_to_odom, odom)  # between steps the pose follows odometry
+        pose: NDArray[np.float64] | None
+        covariance: NDArray[np.float64] | None
+        if updated:
+            pose = None if estimate is None or estimate.pose is None else np.asarray(estimate.pose, dtype=np.float64)
+            covariance = None if pose is None or estimate is None else estimate.covariance
+            self._step_pose, self._step_covariance = pose, covariance
+            if pose is not None and self._state is LiveState.converged:
+                self._map_to_odom = se2_compose(pose, se2_inverse(odom))
+        else:
+            pose, covariance = self._step_pose, self._step_covariance
+            if pose is not None and self._last_update_odom is not None:
+                pose = se2_compose(pose, se2_relative(self._last_update_odom, odom))  # carried along by odometry
         return LivePose(
             stamp=stamp,
             pose=pose,

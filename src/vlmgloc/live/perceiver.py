@@ -1,12 +1,12 @@
 """One-call perception for a live robot: ``Perceiver.describe(image, depth) -> SemanticObservation``.
 
 backend -> lenient parse -> (depth fill) -> perception filters -> scene string -> embedding (+ FCS
-class vector), exactly as the semantic map's strings were made (``vlmgloc.pipeline``'s builder).
+class vector), exactly as the semantic map's strings were made
+(``vlmgloc.semantic.observations.SemanticObservationBuilder``).
 """
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.config import Config
 from vlmgloc.filter.types import SemanticObservation
+from vlmgloc.semantic.observations import SemanticObservationBuilder
 
 if TYPE_CHECKING:
     from vlmgloc.data import CameraModel
@@ -23,11 +24,7 @@ if TYPE_CHECKING:
     from vlmgloc.perception.vlm.base import ImageInput
     from vlmgloc.semantic.encoder import TextEncoder
 
-__all__ = ["Perceiver", "EMBEDDING_CACHE_SIZE"]
-
-EMBEDDING_CACHE_SIZE = 4096
-"""Distinct scene strings whose embeddings are kept (least recently used dropped): a robot running for
-days sees ever new strings, and each one costs 1.5 KB."""
+__all__ = ["Perceiver"]
 
 
 class Perceiver:
@@ -41,6 +38,8 @@ class Perceiver:
         class_names: the semantic map's FCS class vocabulary.
         camera: the ``CameraModel`` (box bearings), or None.
         domain: ``"lab"`` or ``"grocery"``.
+        builder: an existing builder to share (its memo) instead of a new one from the arguments above
+            (``vlmgloc.localization.Localization.perceiver``).
     """
 
     def __init__(
@@ -51,14 +50,19 @@ class Perceiver:
         class_names: Sequence[str] | None,
         camera: CameraModel | None,
         domain: str,
+        *,
+        builder: SemanticObservationBuilder | None = None,
     ):
-        from vlmgloc.pipeline import SemanticObservationBuilder
-
         self.annotator = annotator
-        self.encoder = encoder
-        self.builder = SemanticObservationBuilder(config, None, class_names, camera, domain)
+        self.builder = builder or SemanticObservationBuilder(config, encoder, class_names, camera, domain)
+        self.encoder = self.builder.encoder
         self.last_info: dict[str, Any] = {}
-        self._embeddings: OrderedDict[str, NDArray[np.float32]] = OrderedDict()
+
+    @classmethod
+    def from_builder(cls, annotator: ImageAnnotator | None, builder: SemanticObservationBuilder) -> Perceiver:
+        """A perceiver that makes observations with ``builder`` (and shares its embedding memo)."""
+        b = builder
+        return cls(annotator, b.config, b.encoder, b.class_names, b.camera, b.domain, builder=b)
 
     @classmethod
     def for_map(
@@ -76,25 +80,11 @@ class Perceiver:
     def observation(self, annotation: dict[str, Any] | None, stamp: float) -> SemanticObservation | None:
         """The observation of a ready-made annotation dict (the contract's ``annotation``); None when
         it cannot be read (logged)."""
-        scene = self.builder.scene(annotation, where=f"annotation at {stamp:.3f} s")
-        if scene is None:
-            return None
-        text, vector = scene
-        return SemanticObservation(self.embed(text), vector, text, float(stamp))
+        return self.builder.observation(annotation, stamp)
 
     def embed(self, text: str) -> NDArray[np.float32] | None:
-        """The encoder's embedding of ``text`` (None for "" or without an encoder), LRU-cached."""
-        if not text or self.encoder is None:
-            return None
-        cached = self._embeddings.get(text)
-        if cached is not None:
-            self._embeddings.move_to_end(text)
-            return cached
-        vector = np.asarray(self.encoder.encode([text]), dtype=np.float32)[0]
-        self._embeddings[text] = vector
-        if len(self._embeddings) > EMBEDDING_CACHE_SIZE:
-            self._embeddings.popitem(last=False)
-        return vector
+        """The encoder's embedding of ``text`` (None for "" or without an encoder), memoized."""
+        return self.builder.embed([text])[0]
 
     def describe(
         self, image: ImageInput, depth: NDArray[np.float64] | None = None, stamp: float = 0.0, key: str | None = None

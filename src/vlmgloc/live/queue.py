@@ -1,7 +1,8 @@
 """The VLM side of the live loop: images in at sensor rate, observations out when ready.
 
-Both queues rate-limit by the images' own stamps (at most one per ``vlm_period_s``) and hand the
-filter the newest ready observation (older ready ones are superseded: latest wins).
+Both queues rate-limit images by their own stamps (at most one per ``vlm_period_s``; work that costs
+no VLM request, a ready-made annotation or observation, is offered with ``limit_rate=False``) and
+hand the filter the newest ready observation (older ready ones are superseded: latest wins).
 
 * :class:`InlinePerception` runs each job at once, in the caller's thread, and makes its answer
   usable ``vlm_latency_s`` after the capture stamp: bag time, deterministic (``localize-bag``, tests).
@@ -65,8 +66,10 @@ class _RateLimitedQueue:
         self._ready: list[PendingObservation] = []
         self._lock = threading.Lock()
 
-    def _accept(self, stamp: float) -> bool:
+    def _accept(self, stamp: float, limit_rate: bool = True) -> bool:
         self.counts.offered += 1
+        if not limit_rate:
+            return True
         if stamp < self._last_accepted:  # time restarted: start the rate limit over
             self._last_accepted = -math.inf
         if stamp - self._last_accepted < self.period_s:
@@ -122,9 +125,9 @@ class InlinePerception(_RateLimitedQueue):
         super().__init__(period_s, max_age_s)
         self.latency_s = float(latency_s)
 
-    def submit(self, stamp: float, job: Job) -> bool:
+    def submit(self, stamp: float, job: Job, limit_rate: bool = True) -> bool:
         """Run ``job`` for the image captured at ``stamp`` unless rate-limited; True when run."""
-        if not self._accept(stamp):
+        if not self._accept(stamp, limit_rate):
             return False
         self.counts.submitted += 1
         self._finish(stamp, job, stamp + self.latency_s)
@@ -147,10 +150,10 @@ class ThreadedPerception(_RateLimitedQueue):
         with self._lock:
             return self._in_flight
 
-    def submit(self, stamp: float, job: Job) -> bool:
+    def submit(self, stamp: float, job: Job, limit_rate: bool = True) -> bool:
         """Queue ``job`` for the image captured at ``stamp``; False when rate-limited or closed."""
         with self._lock:
-            if self._closed or not self._accept(stamp):
+            if self._closed or not self._accept(stamp, limit_rate):
                 return False
             if self._in_flight >= self.max_in_flight:
                 if self._waiting is not None:

@@ -9,16 +9,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from pathlib import Path
-from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
+from vlmgloc.categories import Method
 from vlmgloc.errors import ConfigError
 
-__all__ = ["LiveState", "LivePose", "LiveParams", "load_live_params", "covariance_6x6", "covariance_3x3"]
+__all__ = ["LiveState", "LivePose", "LiveParams", "covariance_6x6", "covariance_3x3"]
 
 
 class LiveState(StrEnum):
@@ -84,7 +83,8 @@ class LivePose:
         mode_weight: share of the particle weight in the dominant mode.
         spread_m: RMS spread of that mode (inf without a mode).
         n_particles: particles in the filter.
-        updated: True when this scan ran a filter step (False: below update_min_d/update_min_a).
+        updated: True when this scan ran a filter step (False: below update_min_d/update_min_a; the
+            pose is then the last step's carried along by the odometry since).
         scene_text: the scene string of the last semantic observation applied ("" before any).
         semantic_applied: True when a semantic observation was applied in this step.
         semantic_delay_s: for that observation, scan stamp minus image capture stamp.
@@ -124,11 +124,16 @@ class LiveParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    method: Literal["vlmgloc", "amcl", "fcs"] = "vlmgloc"
-    update_min_d: float = Field(
-        0.1, ge=0.0, description="a scan runs a filter step after this much travel (m) since the last step"
+    method: Method = Method.VLMGLOC
+    update_min_d: float | None = Field(
+        None,
+        ge=0.0,
+        description="a scan runs a filter step after this much travel (m) since the last step "
+        "(None: the config's gate for the method, gate.update_min_d or gate.amcl_update_min_d)",
     )
-    update_min_a: float = Field(0.1, ge=0.0, description="or after this much rotation (rad)")
+    update_min_a: float | None = Field(
+        None, ge=0.0, description="or after this much rotation (rad) (None: the config's)"
+    )
     odom_tolerance_s: float = Field(0.25, ge=0.0, description="a scan may be this much newer than the newest odometry")
     odom_buffer_s: float = Field(30.0, gt=0.0, description="odometry history kept for interpolation")
     vlm_period_s: float = Field(1.0, ge=0.0, description="at most one image to the VLM per this many seconds")
@@ -136,26 +141,4 @@ class LiveParams(BaseModel):
     vlm_max_age_s: float = Field(10.0, gt=0.0, description="answers about images older than this are dropped")
     vlm_latency_s: float = Field(0.0, ge=0.0, description="bag time: an answer is applied this long after capture")
     lost_after_updates: int = Field(5, ge=1, description="converged -> lost after this many unconverged updates")
-    seed: int = Field(0, description="seed of the particle filter's generator")
-
-
-def load_live_params(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> LiveParams:
-    """``LiveParams`` from a YAML mapping (a ``live:`` section or the mapping itself) plus overrides."""
-    import yaml
-
-    data: dict[str, Any] = {}
-    if path is not None:
-        path = Path(path)
-        try:
-            loaded = yaml.safe_load(path.read_text()) or {}
-        except (OSError, yaml.YAMLError) as error:
-            raise ConfigError(f"cannot read live parameters: {error}", path=path) from None
-        if not isinstance(loaded, dict):
-            raise ConfigError("live parameters must be a YAML mapping", path=path)
-        data = dict(loaded.get("live", loaded))
-    data.update(overrides or {})
-    try:
-        return LiveParams(**data)
-    except ValidationError as error:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in error.errors())
-        raise ConfigError(f"invalid live parameters: {problems}", path=path) from None
+    seed: int = Field(0, description="seed of the particle filter's generator (LiveLocalizer's seed= wins)")

@@ -36,8 +36,8 @@ class NodeParams(BaseModel):
     initial_pose_topic: str = "initialpose"
     tf_broadcast: bool = True
     transform_tolerance: float = Field(1.0, ge=0.0, description="s the map -> odom transform is post-dated by")
-    update_min_d: float = Field(0.1, ge=0.0)
-    update_min_a: float = Field(0.1, ge=0.0)
+    update_min_d: float | None = Field(None, ge=0.0, description="None: the config's gate for the method")
+    update_min_a: float | None = Field(None, ge=0.0, description="None: the config's gate for the method")
     min_particles: int | None = Field(None, ge=1)
     max_particles: int | None = Field(None, ge=1)
     random_seed: int = 0

@@ -7,8 +7,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from vlmgloc.categories import Domain, Method
-from vlmgloc.errors import ConfigError, SemanticMapError
-from vlmgloc.live import LiveLocalizer, Perceiver
+from vlmgloc.errors import ConfigError
+from vlmgloc.live import LiveLocalizer
+from vlmgloc.localization import Localization, open_localization
 from vlmgloc.ros.params import NodeParams
 
 if TYPE_CHECKING:
@@ -16,7 +17,6 @@ if TYPE_CHECKING:
     from vlmgloc.data import Dataset
     from vlmgloc.perception.perceiver import ImageAnnotator
     from vlmgloc.perception.vlm.base import VlmBackend
-    from vlmgloc.semantic.encoder import TextEncoder
     from vlmgloc.semantic.semantic_map import SemanticMap
 
 __all__ = ["LiveSetup", "build_live", "VLM_CHOICES"]
@@ -32,24 +32,7 @@ class LiveSetup:
     dataset: Dataset
     semantic_map: SemanticMap | None
     config: Config
-
-
-def _encoder(config: Config, semantic_map: SemanticMap, folder: Path) -> TextEncoder:
-    """The query encoder the semantic map was built with (it must match the map's fingerprint)."""
-    from vlmgloc.semantic.encoder import load_encoder
-
-    built_with = semantic_map.config.get("encoder") if isinstance(semantic_map.config, dict) else None
-    if isinstance(built_with, dict):
-        config.encoder.model = str(built_with.get("model", config.encoder.model))
-        config.encoder.adapter = built_with.get("adapter")
-    encoder = load_encoder(config.encoder)
-    if semantic_map.encoder_fingerprint and encoder.fingerprint != semantic_map.encoder_fingerprint:
-        raise SemanticMapError(
-            f"semantic map was built with encoder '{semantic_map.encoder_fingerprint}', "
-            f"but '{encoder.fingerprint}' loads here: rebuild the map",
-            path=folder,
-        )
-    return encoder
+    localization: Localization
 
 
 def build_live(
@@ -82,21 +65,14 @@ def build_live(
         raise ConfigError(f"unknown VLM '{vlm}' (choose from {', '.join(VLM_CHOICES)})")
     data = Dataset.open(dataset_dir)
     config = node.apply_to_config(load_config(preset_name or data.domain, config_file, None))
-    semantic_map = None
+    setup = open_localization(data, method, config, semantic_map_dir=semantic_map_dir)
     perceiver = None
-    if method != Method.AMCL:
-        from vlmgloc.semantic.semantic_map import SemanticMap
-
-        folder = Path(semantic_map_dir) if semantic_map_dir is not None else data.root / "semantic_map"
-        semantic_map = SemanticMap.load(folder, occupancy_map=data.map)
-        encoder = _encoder(config, semantic_map, folder) if method == Method.VLMGLOC else None
-        annotator = None
-        if vlm != "none":
-            annotator = _annotator(data, vlm, model, base_url, timeout_s, api_key_env)
-        perceiver = Perceiver.for_map(annotator, config, encoder, semantic_map, data.camera, data.domain)
+    if setup.method != Method.AMCL:
+        annotator = None if vlm == "none" else _annotator(data, vlm, model, base_url, timeout_s, api_key_env)
+        perceiver = setup.perceiver(annotator)
     params = node.live_params(method).model_copy(update={"vlm_latency_s": vlm_latency_s})
-    live = LiveLocalizer(data.map, semantic_map, config, perceiver, params, threaded=threaded)
-    return LiveSetup(live, data, semantic_map, config)
+    live = setup.live(params, perceiver=perceiver, threaded=threaded)
+    return LiveSetup(live, data, setup.semantic_map, setup.config, setup)
 
 
 def _annotator(

@@ -1,8 +1,9 @@
 """A short replay GIF of one evaluated run, for the demo's output folder (and the README's first picture).
 
 :func:`write_demo_replay` localizes one test sequence again with VLM-GLoc, exactly as the evaluation
-did (its ``config.yaml``, its baseline semantic map, the encoder the map was built with), records
-the particle clouds in memory and renders a thinned GIF of the run.
+did (its ``config.yaml``, its baseline semantic map, the encoder the map was built with, the same
+loop: ``vlmgloc.pipeline.run``), records the particle clouds in memory and renders a thinned GIF of
+the run.
 """
 
 from __future__ import annotations
@@ -40,12 +41,10 @@ def write_demo_replay(
         seed: the particle filter's seed (the evaluation's first seed is 0).
         max_frames: the run is thinned evenly to this many animation frames.
     """
+    from vlmgloc import pipeline
     from vlmgloc.config import load_config
     from vlmgloc.data import Dataset
-    from vlmgloc.filter.localizer import make_localizer
-    from vlmgloc.pipeline import SemanticObservationBuilder, run_sequence
-    from vlmgloc.semantic.encoder import load_encoder
-    from vlmgloc.semantic.semantic_map import SemanticMap
+    from vlmgloc.localization import open_localization
     from vlmgloc.viz.particle_run import ParticleRecorder
     from vlmgloc.viz.replay import render_replay, replay_inputs
 
@@ -53,23 +52,17 @@ def write_demo_replay(
     data = Dataset.open(dataset)
     evaluation_dir = Path(evaluation_dir)
     config = load_config(path=evaluation_dir / "config.yaml")
-    semantic_map = SemanticMap.load(evaluation_dir / "maps" / "baseline", occupancy_map=data.map)
-    built_with = semantic_map.config.get("encoder") if isinstance(semantic_map.config, dict) else None
-    if isinstance(built_with, dict):
-        config.encoder.model = str(built_with.get("model", config.encoder.model))
-        config.encoder.adapter = built_with.get("adapter")
-    encoder = load_encoder(config.encoder)
+    setup = open_localization(data, "vlmgloc", config, semantic_map_dir=evaluation_dir / "maps" / "baseline")
     names = [s.name for s in data.test_sequences()]
     if sequence is None:
         if not names:
             raise VisualizationError("the dataset has no test sequence to replay", path=data.root)
         sequence = names[0]
     frames = data.sequence(sequence).load()
-    builder = SemanticObservationBuilder(config, encoder, semantic_map.class_names, data.camera, data.domain)
-    observations = builder.build_observations(frames)
-    localizer = make_localizer("vlmgloc", data.map, semantic_map, config, np.random.default_rng(seed))
     recorder = ParticleRecorder(None, cap=particles_cap)
-    result = run_sequence(localizer, frames, observations, observer=recorder)
+    result = pipeline.run(
+        data, sequence, "vlmgloc", config, seed=seed, frames=frames, localization=setup, observer=recorder
+    ).run
     run = recorder.run()
     has_pose = np.all(np.isfinite(result.estimates), axis=1)
     gt = np.array([f.gt if f.gt is not None else (np.nan,) * 3 for f in frames], dtype=np.float64)
