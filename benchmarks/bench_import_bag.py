@@ -234,17 +234,17 @@ def localize(occupancy, frames, truth, seed: int, variant: str, laser: tuple[flo
     """AMCL (preset lab) from a uniform start: (share within 0.7 m after the first convergence, median error)."""
     from vlmgloc.config import preset
     from vlmgloc.eval.metrics import pose_errors
-    from vlmgloc.filter.localizer import make_localizer
+    from vlmgloc.live import LiveLocalizer, LiveParams
+    from vlmgloc.pipeline import replay_frames
 
-    localizer = make_localizer("amcl", occupancy, None, preset("lab"), np.random.default_rng(seed))
-    estimates = np.full((len(frames), 3), np.nan)
-    for i, frame in enumerate(frames):
-        scan = frame.scan
-        if variant != "as imported" and scan is not None:
-            scan = scan.model_copy(update={"mount": laser if variant == "laser mount only" else None})
-        estimate = localizer.step(frame.odom_array(), scan, None)
-        if estimate.pose is not None:
-            estimates[i] = estimate.pose
+    if variant != "as imported":
+        mount = laser if variant == "laser mount only" else None
+        frames = [
+            f if f.scan is None else f.model_copy(update={"scan": f.scan.model_copy(update={"mount": mount})})
+            for f in frames
+        ]
+    live = LiveLocalizer(occupancy, None, preset("lab"), params=LiveParams(method="amcl"), seed=seed)
+    estimates = replay_frames(live, frames).estimates  # the live core's loop: nav2's update_min_d / _a gate
     trans, rot = pose_errors(estimates, truth)
     converged = np.flatnonzero((trans < 0.7) & (rot < math.pi / 4))
     if not len(converged):

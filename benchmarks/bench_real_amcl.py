@@ -46,19 +46,16 @@ def _init_worker(dataset_roots: dict[str, str]) -> None:
 def _run(task: tuple[str, str, str, int, dict]) -> tuple[str, str, str, int, dict, float]:
     from vlmgloc.config import preset
     from vlmgloc.eval.metrics import trajectory_metrics
-    from vlmgloc.filter.localizer import make_localizer
+    from vlmgloc.live import LiveLocalizer, LiveParams
+    from vlmgloc.pipeline import replay_frames
 
     log, variant, sequence, seed, overrides = task
     occupancy, sequences = _WORKER[log]
     frames = sequences[sequence]
     config = preset("lab", **overrides)
     started = time.perf_counter()
-    localizer = make_localizer("amcl", occupancy, None, config, np.random.default_rng(seed))
-    estimates = np.full((len(frames), 3), np.nan)
-    for i, frame in enumerate(frames):
-        estimate = localizer.step(frame.odom_array(), frame.scan, None)
-        if estimate.pose is not None:
-            estimates[i] = estimate.pose
+    live = LiveLocalizer(occupancy, None, config, params=LiveParams(method="amcl"), seed=seed)
+    estimates = replay_frames(live, frames).estimates  # the live core's loop: nav2's update_min_d / _a gate
     elapsed = time.perf_counter() - started
     gt = np.array([f.gt for f in frames], dtype=np.float64)
     t = np.array([f.t for f in frames], dtype=np.float64)

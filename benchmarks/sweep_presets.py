@@ -63,14 +63,14 @@ def _frames(seq):
 
 def localize(cfg_dict, seq, seed, method):
     """One run of ``method`` on test sequence ``seq``: (the run, the ground-truth poses (N, 3))."""
-    from vlmgloc.filter.localizer import make_localizer
-    from vlmgloc.pipeline import run_sequence
+    from vlmgloc.live import LiveLocalizer, LiveParams
+    from vlmgloc.pipeline import replay_frames
 
     cfg = Config.model_validate(cfg_dict)
     fr = _frames(seq)
-    obs = _obs(seq) if method != "amcl" else [None] * len(fr)
-    loc = make_localizer(method, _S["d"].map, _S["sm"], cfg, np.random.default_rng(seed))
-    return run_sequence(loc, fr, obs), np.array([f.gt for f in fr])
+    obs = _obs(seq) if method != "amcl" else None
+    live = LiveLocalizer(_S["d"].map, _S["sm"], cfg, params=LiveParams(method=method), seed=seed)
+    return replay_frames(live, fr, obs), np.array([f.gt for f in fr])
 
 
 def run_one(args):

@@ -6,7 +6,7 @@ import pytest
 from tests.filter import world
 from vlmgloc.config import preset
 from vlmgloc.errors import LocalizationError
-from vlmgloc.filter.types import Estimate
+from vlmgloc.filter.types import Estimate, SemanticObservation
 from vlmgloc.geometry import se2_compose, wrap_angle
 from vlmgloc.live import LiveLocalizer, LiveParams, LiveState, covariance_6x6
 
@@ -186,3 +186,93 @@ def test_state_machine(setting):
         "recovering",
         "converged",
     ]
+
+
+def test_the_seed_is_a_constructor_argument(setting):
+    occupancy, smap, drive = setting
+    runs = []
+    for params, seed in ((LiveParams(seed=7), None), (LiveParams(seed=0), 7), (LiveParams(seed=7), 8)):
+        live = LiveLocalizer(occupancy, smap, preset("grocery"), params=params, seed=seed)
+        runs.append(np.array([p.pose if p.pose is not None else [np.nan] * 3 for p in feed(live, drive, stop=25)]))
+    np.testing.assert_array_equal(runs[0], runs[1])  # seed=7 wins over params.seed
+    assert not np.array_equal(runs[0], runs[2], equal_nan=True)
+
+
+def test_amcl_has_one_gate_the_live_cores_with_nav2_defaults(setting):
+    """AMCL steps (motion + range update) only after update_min_d / update_min_a, nav2's 0.25 m / 0.2 rad
+    from config.gate; AmclLocalizer itself weighs the scan at every step it is given."""
+    occupancy, _, drive = setting
+    config = preset("grocery")
+    live = LiveLocalizer(occupancy, None, config, params=LiveParams(method="amcl"))
+    assert (live.update_min_d, live.update_min_a) == (0.25, 0.2)
+    start = np.array([2.0, 2.0, 0.0])
+    live.on_odometry(0.0, start)
+    assert live.on_scan(0.0, drive.scans[0]).updated
+    cloud, weights = live.particle_cloud()
+    for i, (dx, dth) in enumerate([(0.1, 0.0), (0.2, 0.1), (0.24, 0.19)], start=1):
+        live.on_odometry(float(i), start + [dx, 0.0, dth])
+        pose = live.on_scan(float(i), drive.scans[i])
+        assert not pose.updated  # below both thresholds: no range update, the cloud untouched
+        now, now_w = live.particle_cloud()
+        np.testing.assert_array_equal(now, cloud)
+        np.testing.assert_array_equal(now_w, weights)
+    live.on_odometry(4.0, start + [0.26, 0.0, 0.0])
+    assert live.on_scan(4.0, drive.scans[4]).updated and live.filter.info.range_beta == 1.0
+    live.on_odometry(5.0, start + [0.26, 0.0, 0.25])  # a turn alone also steps
+    assert live.on_scan(5.0, drive.scans[5]).updated
+    # the config knob is the gate; no second gate inside the filter
+    tight = LiveLocalizer(
+        occupancy, None, preset("grocery", gate={"amcl_update_min_d": 0.0}), params=LiveParams(method="amcl")
+    )
+    amcl = tight.filter
+    for i in range(3):
+        amcl.step(start + [0.01 * i, 0.0, 0.0], drive.scans[i])
+        assert amcl.info.range_beta == 1.0  # every step weighs the scan
+    assert (
+        LiveLocalizer(occupancy, None, config, params=LiveParams(method="amcl", update_min_d=0.5)).update_min_d == 0.5
+    )
+
+
+def test_semantic_methods_step_every_frame_by_default(setting):
+    occupancy, smap, drive = setting
+    live = LiveLocalizer(occupancy, smap, preset("grocery"))
+    assert (live.update_min_d, live.update_min_a) == (0.0, 0.0)
+    assert all(p.updated for p in feed(live, drive, stop=20))
+
+
+def test_annotations_follow_the_semantic_interval_and_are_never_rate_limited(setting):
+    occupancy, smap, _ = setting
+
+    class Perceiver:
+        def observation(self, annotation, stamp):
+            return SemanticObservation(None, None, annotation["text"], stamp)
+
+    config = preset("grocery", semantic={"semantic_interval": 3})
+    live = LiveLocalizer(occupancy, smap, config, Perceiver(), LiveParams(vlm_period_s=10.0))
+    applied = []
+    for i in range(10):
+        t = 0.2 * i
+        live.on_odometry(t, [1.0 + 0.01 * i, 1.0, 0.0])
+        offered = live.on_annotation(t, {"text": f"frame {i}"})
+        pose = live.on_scan(t, None)
+        assert offered == (i % 3 == 0) and pose.semantic_applied == offered and pose.updated
+        if pose.semantic_applied:
+            applied.append(pose.scene_text)
+    assert applied == ["frame 0", "frame 3", "frame 6", "frame 9"]  # the 1st, 4th, 7th, 10th annotation
+    assert live.perception.counts.rate_limited == 0
+
+
+def test_between_steps_the_pose_follows_odometry(setting):
+    occupancy, smap, drive = setting
+    live = LiveLocalizer(occupancy, smap, preset("grocery"), params=LiveParams(update_min_d=5.0, update_min_a=5.0))
+    live.on_odometry(0.0, drive.odom[0])
+    live.set_initial_pose(drive.gt[0], np.diag([0.01, 0.01, 0.005]))
+    first = live.on_scan(0.0, drive.scans[0])
+    assert first.updated and first.pose is not None
+    for i in range(1, 6):
+        live.on_odometry(i * SCAN_DT, drive.odom[i])
+        pose = live.on_scan(i * SCAN_DT, drive.scans[i])
+        assert not pose.updated
+        expected = se2_compose(first.pose, world.se2_relative(drive.odom[0], drive.odom[i]))
+        np.testing.assert_allclose(pose.pose, expected, atol=1e-12)
+        assert pose.covariance is first.covariance

@@ -37,9 +37,7 @@ def test_failed_vlm_gives_none_and_annotations_work_without_a_vlm():
     assert empty.text == "" and empty.embedding is None and not empty.has_embedding
 
 
-def test_embeddings_are_cached_with_a_bound(monkeypatch):
-    import vlmgloc.live.perceiver as module
-
+def test_embeddings_are_cached_with_a_bound():
     class Counting(HashingEncoder):
         calls = 0
 
@@ -47,8 +45,8 @@ def test_embeddings_are_cached_with_a_bound(monkeypatch):
             Counting.calls += len(texts)
             return super().encode(texts)
 
-    monkeypatch.setattr(module, "EMBEDDING_CACHE_SIZE", 2)
     perceiver = Perceiver(None, preset("lab"), Counting(), None, None, "lab")
+    perceiver.builder.memo.capacity = 2  # the one memo: the builder's
     for text in ["a", "b", "a", "c", "a", "b"]:
         np.testing.assert_allclose(perceiver.embed(text), HashingEncoder().encode([text])[0])
     assert Counting.calls == 4  # a, b, c, then b again (dropped when c came in; a was used more recently)
