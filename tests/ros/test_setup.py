@@ -36,3 +36,23 @@ def test_api_key_env_names_the_key_of_a_custom_server(tiny_lab_dataset: Path, mo
         api_key_env="VLMGLOC_TEST_VLM_KEY",
     )
     assert setup.live.perception is not None
+
+
+def test_the_node_and_localize_open_the_same_setup(tiny_lab_dataset: Path):
+    """One setup (open_localization): the node's query encoder is the one localize loads, the one the
+    hashing map was built with, and its perceiver makes observations with that setup's builder."""
+    from vlmgloc.config import load_config
+    from vlmgloc.data import Dataset
+    from vlmgloc.localization import open_localization
+    from vlmgloc.semantic.encoder import HashingEncoder
+
+    node = build_live(tiny_lab_dataset, load_node_params(None), vlm="none", threaded=False)
+    dataset = Dataset.open(tiny_lab_dataset)
+    localize = open_localization(dataset, "vlmgloc", load_config(dataset.domain))
+    assert node.semantic_map is not None and node.semantic_map.encoder_fingerprint == HashingEncoder().fingerprint
+    assert node.localization.encoder.fingerprint == localize.encoder.fingerprint == HashingEncoder().fingerprint
+    assert node.config.encoder.model == localize.config.encoder.model == "hashing"
+    assert node.live.perceiver.builder is node.localization.builder  # one builder, one embedding memo
+    amcl = build_live(tiny_lab_dataset, load_node_params(None), method="amcl", vlm="none", threaded=False)
+    assert amcl.semantic_map is None and amcl.live.perceiver is None
+    assert (amcl.live.update_min_d, amcl.live.update_min_a) == (0.25, 0.2)  # nav2's gate, from config.gate
