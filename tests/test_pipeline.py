@@ -13,8 +13,8 @@ import pytest
 from vlmgloc.cli import main
 from vlmgloc.config import load_config, preset
 from vlmgloc.data import CameraModel, Dataset, Frame, read_tum
-from vlmgloc.errors import LocalizationError
 from vlmgloc.data.states import read_states, states_path
+from vlmgloc.errors import LocalizationError
 from vlmgloc.geometry import angle_diff
 from vlmgloc.live import LiveLocalizer, LiveParams
 from vlmgloc.perception.scene import SceneItem

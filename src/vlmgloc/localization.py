@@ -59,27 +59,38 @@ def load_semantic_map(
     return semantic_map
 
 
-def query_encoder(
-    config: Config, semantic_map: SemanticMap, name: str | None = None, folder: str | Path | None = None
-) -> TextEncoder:
-    """The query encoder: ``name`` (minilm, hashing or a LoRA adapter folder), else the encoder the map
-    was built with; it must match the map's fingerprint. ``config.encoder`` is updated to what was
-    loaded (so the config written beside a result names it)."""
-    from vlmgloc.semantic.encoder import load_encoder
-
-    if name is not None:
-        if name.lower() == "hashing":
-            config.encoder.model, config.encoder.adapter = "hashing", None
-        elif name.lower() in ("minilm", "all-minilm-l6-v2"):
-            config.encoder.model, config.encoder.adapter = "all-MiniLM-L6-v2", None
-        else:
-            config.encoder.adapter = str(Path(name).expanduser())
-    else:
+def _name_encoder(config: Config, semantic_map: SemanticMap, name: str | None) -> None:
+    """Set ``config.encoder`` to ``name`` (minilm, hashing or a LoRA adapter folder), else to the
+    encoder the map's own config names."""
+    if name is None:
         built_with = semantic_map.config.get("encoder") if isinstance(semantic_map.config, dict) else None
         if isinstance(built_with, dict):
             config.encoder.model = str(built_with.get("model", config.encoder.model))
             config.encoder.adapter = built_with.get("adapter")
-    encoder = load_encoder(config.encoder)
+    elif name.lower() == "hashing":
+        config.encoder.model, config.encoder.adapter = "hashing", None
+    elif name.lower() in ("minilm", "all-minilm-l6-v2"):
+        config.encoder.model, config.encoder.adapter = "all-MiniLM-L6-v2", None
+    else:
+        config.encoder.adapter = str(Path(name).expanduser())
+
+
+def query_encoder(
+    config: Config,
+    semantic_map: SemanticMap,
+    name: str | TextEncoder | None = None,
+    folder: str | Path | None = None,
+) -> TextEncoder:
+    """The query encoder: ``name`` (minilm, hashing or a LoRA adapter folder, or an encoder object used
+    as given), else the encoder the map was built with; it must match the map's fingerprint.
+    ``config.encoder`` is updated to what was loaded (so the config written beside a result names it)."""
+    from vlmgloc.semantic.encoder import load_encoder
+
+    if name is None or isinstance(name, str):
+        _name_encoder(config, semantic_map, name)
+        encoder = load_encoder(config.encoder)
+    else:
+        encoder = name
     if semantic_map.encoder_fingerprint and encoder.fingerprint != semantic_map.encoder_fingerprint:
         raise SemanticMapError(
             f"semantic map was built with encoder '{semantic_map.encoder_fingerprint}', but the query encoder is "
@@ -157,7 +168,7 @@ def open_localization(
     config: Config,
     *,
     semantic_map_dir: str | Path | None = None,
-    encoder: str | None = None,
+    encoder: str | TextEncoder | None = None,
     semantic_map: SemanticMap | None = None,
     warn: Callable[[str], None] | None = None,
     observations_ready: bool = False,
@@ -166,8 +177,8 @@ def open_localization(
 
     Args:
         semantic_map_dir: the semantic map folder (default ``DATASET/semantic_map``); semantic methods only.
-        encoder: the query encoder's name (minilm, hashing or a LoRA adapter folder; default: the one
-            the map was built with); VLM-GLoc only.
+        encoder: the query encoder's name (minilm, hashing or a LoRA adapter folder) or an encoder
+            object (default: the one the map was built with); VLM-GLoc only.
         semantic_map: an already loaded map (an evaluation worker's), used as given.
         warn: where a camera mismatch of the map is said (default: the log).
         observations_ready: the caller brings the observations (the evaluation's cache, made with the
