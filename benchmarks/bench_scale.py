@@ -133,9 +133,9 @@ def measure_one(
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
     from vlmgloc.eval.experiment import EvaluationRequest, evaluate
-    from vlmgloc.pipeline import SemanticObservationBuilder
     from vlmgloc.semantic.build import build_semantic_map
     from vlmgloc.semantic.encoder import load_encoder
+    from vlmgloc.semantic.observations import SemanticObservationBuilder
 
     dataset = Dataset.open(folder)
     config = preset("grocery")

@@ -41,8 +41,8 @@ def _obs(seq):
         if path.is_file():
             _S["obs"][seq] = ObservationTable.load(path).observations()
         else:
-            from vlmgloc.pipeline import SemanticObservationBuilder
             from vlmgloc.semantic.encoder import load_encoder
+            from vlmgloc.semantic.observations import SemanticObservationBuilder
 
             d = _S["d"]
             frames = _S["frames"].get(seq) or d.sequence(seq).load()
@@ -63,14 +63,14 @@ def _frames(seq):
 
 def localize(cfg_dict, seq, seed, method):
     """One run of ``method`` on test sequence ``seq``: (the run, the ground-truth poses (N, 3))."""
-    from vlmgloc.filter.localizer import make_localizer
-    from vlmgloc.pipeline import run_sequence
+    from vlmgloc.live import LiveLocalizer, LiveParams
+    from vlmgloc.pipeline import replay_frames
 
     cfg = Config.model_validate(cfg_dict)
     fr = _frames(seq)
-    obs = _obs(seq) if method != "amcl" else [None] * len(fr)
-    loc = make_localizer(method, _S["d"].map, _S["sm"], cfg, np.random.default_rng(seed))
-    return run_sequence(loc, fr, obs), np.array([f.gt for f in fr])
+    obs = _obs(seq) if method != "amcl" else None
+    live = LiveLocalizer(_S["d"].map, _S["sm"], cfg, params=LiveParams(method=method), seed=seed)
+    return replay_frames(live, fr, obs), np.array([f.gt for f in fr])
 
 
 def run_one(args):
