@@ -230,7 +230,7 @@ def run_task(context: _Context, spec: RunSpec) -> dict[str, Any]:
     metrics = trajectory_metrics(estimates, gt, t)
     kidnaps = state.dataset.sequence(spec.sequence).event_times("kidnap")
     kidnap = kidnap_metrics(estimates, gt, t, kidnaps[0]).to_dict() if kidnaps else None
-    trust = trust_of_run(out, t, gt, run.per_frame)  # the states file beside `out`, else the filter's answers
+    trust = trust_of_run(out, t, gt)  # from the states file the run wrote beside `out`
     return {
         "metrics": metrics.to_dict(),
         "kidnap": kidnap,
