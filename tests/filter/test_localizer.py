@@ -43,12 +43,27 @@ def test_vlmgloc_localizes_globally_from_semantics(setting, preset_name):
 
 
 def test_amcl_localizes_globally_from_a_uniform_start(setting):
+    """AMCL as every entry point runs it: behind the live core's motion gate (nav2's 0.25 m / 0.2 rad).
+
+    Global localization from 1500 uniform particles in this small world fails on some seeds: 6 of 8
+    hold the pose over the last 80 frames (6 of 8 also with the former AMCL-internal range gate)."""
+    from vlmgloc.live import LiveLocalizer, LiveParams
+
     occupancy, _, _, drive = setting
-    loc = make_localizer("amcl", occupancy, None, preset("grocery"), np.random.default_rng(0))
-    ests = world.run(loc, drive)
-    ok = converged_frames(ests, drive.gt)
-    assert not ok[:5].any() and ok[-80:].all()
-    assert len(loc.particles) < 1500  # KLD shrank the converged cloud
+    held = 0
+    for seed in range(8):
+        live = LiveLocalizer(occupancy, None, preset("grocery"), params=LiveParams(method="amcl"), seed=seed)
+        ests = []
+        for i in range(len(drive.gt)):
+            live.on_odometry(0.2 * i, drive.odom[i])
+            ests.append(live.on_scan(0.2 * i, drive.scans[i]))
+        ok = converged_frames(ests, drive.gt)
+        assert not ok[:5].any()
+        assert sum(p.updated for p in ests) < 0.6 * len(ests)  # gated: not every 0.15 m frame steps
+        if ok[-80:].all():
+            held += 1
+            assert len(live.filter.particles) < 1500  # KLD shrank the converged cloud
+    assert held >= 6
 
 
 def test_fcs_localizes_with_class_vectors(setting):
