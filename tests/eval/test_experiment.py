@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from vlmgloc.config import load_config
+from vlmgloc.data.states import STATES, read_states
 from vlmgloc.eval import experiment
 from vlmgloc.eval.experiment import EvaluationRequest, EvaluationResult, evaluate
 from vlmgloc.eval.report import check_results
@@ -78,6 +79,12 @@ def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
             for seed in (0, 1):
                 assert (out / "estimates" / method / f"{seq}_seed{seed}.tum").is_file()
     assert (out / "estimates" / "ablations" / "recovery-off" / "vlmgloc" / "test_00_seed0.tum").is_file()
+    run_files = sorted((out / "runs").glob("*.json"))
+    for record in (json.loads(p.read_text()) for p in run_files):  # each run's states beside its estimate
+        states = read_states(out / record["states"])
+        assert record["states"] == str(Path(record["estimate"]).with_suffix(".states.jsonl"))
+        assert len(states) == record["timing"]["steps"] and all(s.state in STATES for s in states)
+        assert 0 < record["timing"]["updates"] <= record["timing"]["steps"]
     assert (out / "config.yaml").is_file() and (out / "maps" / "baseline" / "meta.json").is_file()
     assert len(list((out / "cache").glob("observations-*.npz"))) == 2  # recovery does not change observations
     assert len(list((out / "runs").glob("*.json"))) == 3 * 2 * 2 + 2 * 2 + 2 * 2  # + paper + recovery-off
