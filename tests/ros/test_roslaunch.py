@@ -177,7 +177,7 @@ def lab(tiny_lab_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
 def _env(ros_env: dict[str, str]) -> dict[str, str]:
     env = dict(ros_env)
     env.update(
-        ROS_PACKAGE_PATH=f"{LAUNCH_PACKAGE}:{env.get('ROS_PACKAGE_PATH', '/usr/share')}",
+        ROS_PACKAGE_PATH=":".join(p for p in (str(LAUNCH_PACKAGE), env.get("ROS_PACKAGE_PATH")) if p),
         VLMGLOC_PYTHON=sys.executable,
         PYTHONPATH=f"{REPO}:{REPO / 'src'}",
         HF_HUB_OFFLINE="1",
