@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -175,6 +176,12 @@ def lab(tiny_lab_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
 
 
 def _env(ros_env: dict[str, str]) -> dict[str, str]:
+    missing = [tool for tool in ("roslaunch", "rosbag") if shutil.which(tool) is None]
+    if missing:
+        message = f"ROS 1 is not complete here ({', '.join(missing)} not found): run `make system-deps`"
+        if os.environ.get("CI"):
+            pytest.fail(message + " (CI must run the ROS tests)")
+        pytest.skip(message)
     env = dict(ros_env)
     env.update(
         ROS_PACKAGE_PATH=":".join(p for p in (str(LAUNCH_PACKAGE), env.get("ROS_PACKAGE_PATH")) if p),
