@@ -7,7 +7,7 @@ Every event is one JSON line on stdout. Commands (one per line on stdin):
 ``lookup TARGET SOURCE`` looks ``SOURCE`` up in ``TARGET`` at every scan stamp seen (tf2, no waiting);
 ``quit``.
 
-Run: python tests/ros/probe.py DATASET SCAN_TOPIC [--map-topic /map] [--shifted-topic /shifted_map]
+Run: python tests/ros/probe.py DATASET SCAN_TOPIC [--map-topic /map] [--shifted-topic T] [--service S]
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ def main() -> None:
     parser.add_argument("scan_topic")
     parser.add_argument("--map-topic", default="/map")
     parser.add_argument("--shifted-topic", help="also serve the map with its origin moved 0.5 m on this topic")
+    parser.add_argument("--service", help="also serve the map as a nav_msgs/GetMap service of this name")
     args = parser.parse_args()
 
     import rospy
@@ -48,7 +49,7 @@ def main() -> None:
     rospy.init_node("vlmgloc_probe", disable_signals=True)
     occupancy = Dataset.open(args.dataset).map
 
-    def serve_map(topic: str, shift_x: float) -> Any:
+    def grid_of(shift_x: float) -> Any:
         grid = OccupancyGrid()
         grid.header.frame_id = "map"
         grid.info.resolution = occupancy.resolution
@@ -57,13 +58,21 @@ def main() -> None:
         grid.info.origin.position.y = occupancy.origin[1]
         grid.info.origin.orientation = Quaternion(*map(float, quaternion_xyzw(occupancy.origin[2])))
         grid.data = occupancy.grid.reshape(-1).tolist()
+        return grid
+
+    def serve_map(topic: str, shift_x: float) -> Any:
         publisher = rospy.Publisher(topic, OccupancyGrid, queue_size=1, latch=True)
-        publisher.publish(grid)
+        publisher.publish(grid_of(shift_x))
         return publisher
 
     map_publishers = [serve_map(args.map_topic, 0.0)]
     if args.shifted_topic:
         map_publishers.append(serve_map(args.shifted_topic, 0.5))
+    if args.service:  # like map_server's static_map
+        from nav_msgs.srv import GetMap, GetMapResponse
+
+        dataset_grid = grid_of(0.0)
+        map_publishers.append(rospy.Service(args.service, GetMap, lambda _request: GetMapResponse(map=dataset_grid)))
 
     buffer = tf2_ros.Buffer(rospy.Duration(600.0))
     tf2_ros.TransformListener(buffer)

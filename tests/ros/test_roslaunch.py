@@ -322,3 +322,41 @@ def test_a_map_of_another_grid_is_refused(ros_env, lab: Path, tmp_path: Path):
     assert "the map from topic /robot/shifted_map is not the grid the semantic map was built on" in text, text
     assert "origin (" in text and (tmp_path / "rospy.log").is_file()
     assert "Traceback" not in text
+
+
+def test_the_map_from_the_static_map_service(ros_env, lab: Path, tmp_path: Path):
+    """amcl's other way: `use_map_topic: false` asks the static_map service; the dataset's grid passes the
+    check, the node comes up and stops cleanly on SIGINT."""
+    env = _env(ros_env)
+    probe = Probe(
+        [sys.executable, str(REPO / "tests" / "ros" / "probe.py"), str(lab), SCAN_TOPIC, "--service", "/static_map"],
+        env,
+        tmp_path / "probe.log",
+        stdin=True,
+    )
+    node = None
+    try:
+        probe.wait_event("ready", 60.0)
+        node = Process(
+            [
+                sys.executable,
+                "-m",
+                "vlmgloc.cli",
+                "ros1",
+                "--dataset",
+                str(lab),
+                "--vlm",
+                "none",
+                "_use_map_topic:=false",
+                "__name:=vlmgloc_service",
+            ],
+            env,
+            tmp_path / "node.log",
+        )
+        node.wait_line(lambda line: "the map from service /static_map is the dataset's grid" in line, 180.0, "the map")
+        node.wait_line(lambda line: "vlmgloc ready" in line, 60.0, "the node ready")
+    finally:
+        code = node.stop(signal.SIGINT, 30.0) if node is not None else None
+        probe.send("quit")
+        probe.stop(signal.SIGINT, 20.0)
+    assert code == 0 and "Traceback" not in node.text(), node.text()

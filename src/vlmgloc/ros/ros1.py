@@ -16,6 +16,7 @@ convert messages and call it.
 from __future__ import annotations
 
 import functools
+import signal
 import struct
 import threading
 import time
@@ -158,6 +159,7 @@ class Ros1Node:
         self.camera = camera
         self._camera_checked = False
         self._frames_checked: set[str] = set()
+        self._stopped = False
         self.state = PublishedState(params.state_hold_updates)
         self.replay = ReplayWatch.attach(live)
         self._replay_warned = -REPLAY_WARNING_PERIOD_S
@@ -373,6 +375,10 @@ class Ros1Node:
         self.status_pub.publish(self._msgs["String"](data=json.dumps(status)))
 
     def shutdown(self) -> None:
+        """Unsubscribe, stop the services and the cloud thread, close the live core (once)."""
+        if self._stopped:
+            return
+        self._stopped = True
         for subscriber in self.subscribers:
             subscriber.unregister()
         for service in self.services:
@@ -407,7 +413,10 @@ def run_node(
     from vlmgloc.ros.map_source import check_same_grid, wait_for_ros_map
 
     rospy = import_rospy()
-    rospy.init_node(node_name, argv=[sys.argv[0], *ros_args])
+    # rospy's own SIGINT handler runs the shutdown hooks inside the handler, which deadlocks when the
+    # signal lands during a call to the master (rospy holds the master proxy's lock there); the node
+    # keeps Python's KeyboardInterrupt while it loads and then stops from its own loop (below).
+    rospy.init_node(node_name, argv=[sys.argv[0], *ros_args], disable_signals=True)
     private = rospy.get_param("~", {})
     if private:
         name = rospy.get_name()
@@ -428,6 +437,18 @@ def run_node(
             rospy.loginfo("the map from %s is the dataset's grid", ros_map.source)
     node = Ros1Node(setup.live, params, getattr(setup.dataset, "camera", None))
     rospy.on_shutdown(node.shutdown)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        _serve(rospy, setup, params, stop)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        rospy.signal_shutdown("vlmgloc stopping")  # runs node.shutdown (a hook) in this thread, not a handler
+
+
+def _serve(rospy: Any, setup: LiveSetup, params: NodeParams, stop: threading.Event) -> None:
+    """Say the node is ready, then wait until a signal (``stop``) or ROS (``rosnode kill``) ends it."""
     rospy.loginfo(
         "vlmgloc ready: %s -> %s -> %s, %d particles, state %s, use_sim_time %s",
         params.global_frame_id,
@@ -437,4 +458,5 @@ def run_node(
         setup.live.state.value,
         bool(rospy.get_param("/use_sim_time", False)),
     )
-    rospy.spin()
+    while not stop.wait(0.2) and not rospy.is_shutdown():
+        pass
