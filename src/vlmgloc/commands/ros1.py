@@ -53,7 +53,7 @@ def ros1(
     params_file: Path | None = typer.Option(
         None,
         "--params",
-        help="node parameters YAML (nav2_amcl names, see docs/robot.md); ~private ROS parameters override it",
+        help="node parameters YAML (amcl / nav2_amcl names, see docs/robot.md); ~private ROS parameters override it",
     ),
     method: str = typer.Option("vlmgloc", "--method", help="vlmgloc, amcl or fcs"),
     vlm: str = typer.Option("replay", "--vlm", help="replay (the dataset's stored answers), openai, gemini, none"),
