@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -175,9 +176,15 @@ def lab(tiny_lab_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
 
 
 def _env(ros_env: dict[str, str]) -> dict[str, str]:
+    missing = [tool for tool in ("roslaunch", "rosbag") if shutil.which(tool) is None]
+    if missing:
+        message = f"ROS 1 is not complete here ({', '.join(missing)} not found): run `make system-deps`"
+        if os.environ.get("CI"):
+            pytest.fail(message + " (CI must run the ROS tests)")
+        pytest.skip(message)
     env = dict(ros_env)
     env.update(
-        ROS_PACKAGE_PATH=f"{LAUNCH_PACKAGE}:{env.get('ROS_PACKAGE_PATH', '/usr/share')}",
+        ROS_PACKAGE_PATH=":".join(p for p in (str(LAUNCH_PACKAGE), env.get("ROS_PACKAGE_PATH")) if p),
         VLMGLOC_PYTHON=sys.executable,
         PYTHONPATH=f"{REPO}:{REPO / 'src'}",
         HF_HUB_OFFLINE="1",
@@ -315,3 +322,41 @@ def test_a_map_of_another_grid_is_refused(ros_env, lab: Path, tmp_path: Path):
     assert "the map from topic /robot/shifted_map is not the grid the semantic map was built on" in text, text
     assert "origin (" in text and (tmp_path / "rospy.log").is_file()
     assert "Traceback" not in text
+
+
+def test_the_map_from_the_static_map_service(ros_env, lab: Path, tmp_path: Path):
+    """amcl's other way: `use_map_topic: false` asks the static_map service; the dataset's grid passes the
+    check, the node comes up and stops cleanly on SIGINT."""
+    env = _env(ros_env)
+    probe = Probe(
+        [sys.executable, str(REPO / "tests" / "ros" / "probe.py"), str(lab), SCAN_TOPIC, "--service", "/static_map"],
+        env,
+        tmp_path / "probe.log",
+        stdin=True,
+    )
+    node = None
+    try:
+        probe.wait_event("ready", 60.0)
+        node = Process(
+            [
+                sys.executable,
+                "-m",
+                "vlmgloc.cli",
+                "ros1",
+                "--dataset",
+                str(lab),
+                "--vlm",
+                "none",
+                "_use_map_topic:=false",
+                "__name:=vlmgloc_service",
+            ],
+            env,
+            tmp_path / "node.log",
+        )
+        node.wait_line(lambda line: "the map from service /static_map is the dataset's grid" in line, 180.0, "the map")
+        node.wait_line(lambda line: "vlmgloc ready" in line, 60.0, "the node ready")
+    finally:
+        code = node.stop(signal.SIGINT, 30.0) if node is not None else None
+        probe.send("quit")
+        probe.stop(signal.SIGINT, 20.0)
+    assert code == 0 and "Traceback" not in node.text(), node.text()
