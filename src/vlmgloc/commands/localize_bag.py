@@ -56,17 +56,22 @@ def localize_bag(
     """Localize a recorded bag at bag time and write the node's topics, /tf, /map and landmarks as MCAP."""
     from rich.console import Console
 
+    from vlmgloc.data import Dataset
     from vlmgloc.errors import VlmBackendError
     from vlmgloc.ros.bag import BagTopics
     from vlmgloc.ros.bag import localize_bag as run_bag
     from vlmgloc.ros.params import load_node_params
     from vlmgloc.ros.replay_watch import INSTEAD, ReplayWatch
     from vlmgloc.ros.setup import build_live
+    from vlmgloc.viz.observers import check_outputs
 
     console = Console(stderr=True)
     params = load_node_params(params_file)
     if out.suffix == ".mcap":
         out = out.with_suffix("")
+    data = Dataset.open(dataset)
+    data.check_output(out, folder=True)
+    check_outputs(record, inputs=[*bag, out], dataset=data)
     setup = build_live(
         dataset,
         params,

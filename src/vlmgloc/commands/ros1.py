@@ -85,11 +85,14 @@ def ros1(
 
     ROS arguments (scan:=/base_scan, __name:=loc, _base_frame_id:=base_footprint) may follow the options.
     """
+    from vlmgloc.data import Dataset
     from vlmgloc.ros.params import load_node_params
     from vlmgloc.ros.ros1 import run_node
     from vlmgloc.ros.setup import build_live
+    from vlmgloc.viz.observers import check_outputs
 
     ros_args = ros_arguments(ctx.args)  # a clear error (no rospy, a stray argument) before anything is loaded
+    check_outputs(record, dataset=Dataset.open(dataset))
     params = load_node_params(params_file)
 
     views: list[ObserverGroup] = []

@@ -315,9 +315,13 @@ class Dataset:
 
         Refused: ``dataset.yaml``, the map files, anything under ``sequences/`` (frames, images,
         depth) and the dataset folder itself; an existing folder where a file is written
-        (``folder=False``) or an existing file where a folder is written (``folder=True``).
+        (``folder=False``) or an existing file where a folder is written (``folder=True``), and a path
+        under a file (``run.tum/x``), which no folder can be made for.
         """
         path = Path(path)
+        under_file = next((p for p in path.absolute().parents if p.exists() and not p.is_dir()), None)
+        if under_file is not None:
+            raise DatasetError(f"{option} is under {under_file}, which is a file, not a folder", path=path)
         resolved = path.resolve()
         root = self.root.resolve()
         sequences = root / "sequences"

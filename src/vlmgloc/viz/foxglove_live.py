@@ -51,6 +51,7 @@ from vlmgloc.viz.drawing import (
     occupancy_rgba,
     scan_in_map,
 )
+from vlmgloc.viz.partial import finish_partial, partial_path
 from vlmgloc.viz.ws_subprotocol import SubprotocolRelay
 
 __all__ = ["FoxglovePublisher", "TOPICS", "MAP_FRAME", "ROBOT_FRAME", "DEFAULT_PORT"]
@@ -105,8 +106,9 @@ class FoxglovePublisher:
             ``perm``, ``n_observations``); empty for none.
         port: serve on this port (0: any free one), None: no server.
         host: the address to bind (localhost by default: the view is for this machine).
-        record: also write every message into this MCAP file (written as ``OUT.partial`` and
-            renamed when closed, so an interrupted run never clobbers an earlier recording).
+        record: also write every message into this MCAP file (written as ``OUT.partial``: :meth:`close`
+            renames it into place, :meth:`abandon` or leaving a ``with`` block on an exception keeps an
+            earlier ``OUT`` and puts what was recorded beside it, see :mod:`vlmgloc.viz.partial`).
         speed: pace steps to ``speed`` x data time (0: as fast as the filter runs). The view of a
             recorded run is only watchable paced; the recording is the same either way. A gap in the
             data longer than 5 s of wall time is not waited out in full.
@@ -148,9 +150,11 @@ class FoxglovePublisher:
         self._writer = None
         self.record_path = None if record is None else Path(record)
         self._partial_path: Path | None = None
+        self.steps = 0
+        self.closed = False
         if self.record_path is not None:
             self.record_path.parent.mkdir(parents=True, exist_ok=True)
-            self._partial_path = self.record_path.with_name(self.record_path.name + ".partial")
+            self._partial_path = partial_path(self.record_path)
             try:
                 self._writer = fg.open_mcap(self._partial_path, allow_overwrite=True, context=self.context)
             except Exception as error:  # the SDK raises its own FoxgloveError
@@ -175,14 +179,12 @@ class FoxglovePublisher:
                 if self.server is not None:
                     self.server.stop()
                     self.server = None
-                self._close_writer(keep=False)
+                self._close_writer(complete=False)
                 raise VisualizationError(f"cannot start the Foxglove server on {host}:{port}: {error}") from None
         self._map_bytes = occupancy_rgba(self.map).tobytes()
         self._landmark_message = self._landmark_scene()
         self._last_ns = 0
         self._pace: tuple[float, float] | None = None
-        self.steps = 0
-        self.closed = False
 
     # ----------------------------------------------------------------- public
     @property
@@ -223,7 +225,21 @@ class FoxglovePublisher:
         self.steps += 1
 
     def close(self) -> None:
-        """Stop the server and finish the MCAP file (renamed into place)."""
+        """Stop the server and finish the MCAP file of a run that ended well (renamed into place)."""
+        self._finish(complete=True)
+
+    def abandon(self) -> None:
+        """Stop the server and finish the MCAP file of a run that failed or was interrupted: an earlier
+        file at the record path is kept, the steps recorded go to ``STEM.interrupted.mcap`` beside it."""
+        self._finish(complete=False)
+
+    def __enter__(self) -> FoxglovePublisher:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        self._finish(complete=exc_type is None)
+
+    def _finish(self, complete: bool) -> None:
         if self.closed:
             return
         self.closed = True
@@ -233,13 +249,7 @@ class FoxglovePublisher:
         if self.server is not None:
             self.server.stop()
             self.server = None
-        self._close_writer(keep=True)
-
-    def __enter__(self) -> FoxglovePublisher:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        self._close_writer(complete)
 
     # ----------------------------------------------------------------- time
     def _log_time(self, t: float) -> int:
@@ -259,16 +269,13 @@ class FoxglovePublisher:
         if delay > 0:
             time.sleep(min(delay, 5.0))
 
-    def _close_writer(self, keep: bool) -> None:
+    def _close_writer(self, complete: bool) -> None:
         if self._writer is None:
             return
         self._writer.close()
         self._writer = None
         assert self._partial_path is not None and self.record_path is not None
-        if keep:
-            self._partial_path.replace(self.record_path)
-        else:
-            self._partial_path.unlink(missing_ok=True)
+        finish_partial(self._partial_path, self.record_path, complete, self.steps, "MCAP recording")
 
     # ----------------------------------------------------------------- messages
     def _pose(self, x: float, y: float, yaw: float, z: float = 0.0) -> Any:

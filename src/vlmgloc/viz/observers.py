@@ -1,8 +1,10 @@
 """The observers a command line asks for (live view, MCAP recording, particle recording), in one group.
 
-``localize``, ``localize-bag`` and the ROS node call :func:`run_observers` with their flags and hand
-the group to whatever steps the localizer; the group is a context manager that closes everything
-(stops the server, finishes the files) however the run ends.
+``localize``, ``localize-bag`` and the ROS node call :func:`check_outputs` before any slow work and
+:func:`run_observers` with their flags, and hand the group to whatever steps the localizer; the group
+is a context manager that closes everything (stops the server, finishes the files) however the run
+ends. Leaving it on an exception (an error, Ctrl-C) keeps every earlier recording and puts what this
+run recorded beside it (:mod:`vlmgloc.viz.partial`).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from vlmgloc.errors import VisualizationError
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.steps import ObserverGroup, StepObserver, StepRecord, scan_points_in_robot_frame
 
-__all__ = ["run_observers", "check_output_names", "LivePoseFeed"]
+__all__ = ["run_observers", "check_output_names", "check_outputs", "RecordingGroup", "LivePoseFeed"]
 
 
 def check_output_names(record: Path | None = None, save_particles: Path | None = None) -> None:
@@ -27,6 +29,60 @@ def check_output_names(record: Path | None = None, save_particles: Path | None =
     for path, suffix, option in ((record, ".mcap", "--record"), (save_particles, ".npz", "--save-particles")):
         if path is not None and Path(path).suffix.lower() != suffix:
             raise VisualizationError(f"{option} must name a {suffix} file", path=path)
+
+
+def check_outputs(
+    record: Path | None = None,
+    save_particles: Path | None = None,
+    *,
+    inputs: Sequence[Path] = (),
+    dataset: Any | None = None,
+) -> None:
+    """Refuse recordings with a wrong suffix, that are one of the run's ``inputs`` or inside one (an input
+    bag's folder or ``.mcap``, an output bag folder), or that :meth:`vlmgloc.data.Dataset.check_output`
+    refuses (the dataset's own files, ``sequences/``). Cheap: call it before anything slow."""
+    check_output_names(record, save_particles)
+    for path, option in ((record, "--record"), (save_particles, "--save-particles")):
+        if path is None:
+            continue
+        target = Path(path).resolve()
+        for item in inputs:
+            source = Path(item).resolve()
+            if target == source or source in target.parents:
+                raise VisualizationError(
+                    f"{option} {path} would write into {item}, which this run reads or writes; give a file outside it",
+                    path=path,
+                )
+        if dataset is not None:
+            dataset.check_output(path, option=option)
+
+
+class RecordingGroup(ObserverGroup):
+    """An :class:`ObserverGroup` whose ``with`` block, left on an exception, abandons the recordings
+    (earlier files kept, this run's steps beside them) instead of finishing them into place."""
+
+    def abandon(self) -> None:
+        errors: list[BaseException] = []
+        for observer in self.observers:
+            try:
+                abandon = getattr(observer, "abandon", None)
+                if callable(abandon):
+                    abandon()
+                else:
+                    observer.close()
+            except Exception as error:  # noqa: BLE001 - abandon the others, then re-raise the first
+                errors.append(error)
+        if errors:
+            raise errors[0]
+
+    def __enter__(self) -> RecordingGroup:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abandon()
 
 
 def run_observers(
@@ -40,8 +96,8 @@ def run_observers(
     save_particles: Path | None = None,
     particles_cap: int = 1000,
     say: Callable[[str], None] | None = None,
-) -> ObserverGroup:
-    """An :class:`ObserverGroup` of what was asked for (empty, and falsy, when nothing was).
+) -> RecordingGroup:
+    """A :class:`RecordingGroup` of what was asked for (empty, and falsy, when nothing was).
 
     Args:
         foxglove: serve the live view on ``ws://127.0.0.1:foxglove_port``.
@@ -72,9 +128,9 @@ def run_observers(
 
             observers.append(ParticleRecorder(save_particles, cap=particles_cap))
     except BaseException:
-        ObserverGroup(observers).close()
+        RecordingGroup(observers).abandon()
         raise
-    return ObserverGroup(observers)
+    return RecordingGroup(observers)
 
 
 class LivePoseFeed:

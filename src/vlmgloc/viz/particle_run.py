@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from vlmgloc.errors import VisualizationError
 from vlmgloc.steps import StepRecord
 from vlmgloc.viz.drawing import display_subset
+from vlmgloc.viz.partial import finish_partial
 
 __all__ = ["ParticleRecorder", "ParticleRun", "load_particle_run", "DEFAULT_CAP", "FORMAT_VERSION"]
 
@@ -104,6 +105,14 @@ class ParticleRecorder:
 
     def close(self) -> None:
         """Write the file (atomically); a recorder that saw no step, or has no path, writes nothing."""
+        self._finish(complete=True)
+
+    def abandon(self) -> None:
+        """The run failed or was interrupted: an earlier file at ``path`` is kept and the frames recorded
+        go to ``STEM.interrupted.npz`` beside it (see :mod:`vlmgloc.viz.partial`)."""
+        self._finish(complete=False)
+
+    def _finish(self, complete: bool) -> None:
         if self.closed:
             return
         self.closed = True
@@ -125,7 +134,7 @@ class ParticleRecorder:
             scene_text=np.array([s or "" for s in run.scene_text], dtype=str),
             has_scene=np.array([s is not None for s in run.scene_text], dtype=bool),
         )
-        tmp.replace(self.path)
+        finish_partial(tmp, self.path, complete, len(self._t), "particle recording")
 
 
 def load_particle_run(path: str | Path) -> ParticleRun:
