@@ -64,6 +64,9 @@ def import_bag_command(
     sequence: str | None = typer.Option(None, help="sequence name (default: the bag's name)"),
     kind: str | None = typer.Option(None, help="mapping or test (default: mapping when the dataset has none yet)"),
     replace: bool = typer.Option(False, "--replace", help="overwrite a sequence of the same name"),
+    allow_partial_bag: bool = typer.Option(
+        False, "--allow-partial-bag", help="import what can be read of a damaged bag (over 1 % lost is an error)"
+    ),
 ) -> None:
     """Synchronize a bag's streams to its images (or scans) and add them to a dataset as one sequence."""
     from vlmgloc.data.depth_scan import DepthSlice
@@ -111,6 +114,7 @@ def import_bag_command(
         replace=replace,
         time_offsets=parse_time_offsets(time_offset),
         gt_frames=frames,
+        allow_partial=allow_partial_bag,
     )
     summary = import_bag(bags, map_yaml, out, topics, options, gt_tum=gt)
     console = Console()

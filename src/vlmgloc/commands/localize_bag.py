@@ -52,6 +52,9 @@ def localize_bag(
         help="play at this multiple of bag time (default 1 with --foxglove, 0 = as fast as possible)",
     ),
     record: Path | None = typer.Option(None, "--record", help="also write the live view's channels to this MCAP"),
+    allow_partial_bag: bool = typer.Option(
+        False, "--allow-partial-bag", help="localize what can be read of a damaged bag (over 1 % lost is an error)"
+    ),
 ) -> None:
     """Localize a recorded bag at bag time and write the node's topics, /tf, /map and landmarks as MCAP."""
     from rich.console import Console
@@ -123,6 +126,7 @@ def localize_bag(
             landmarks,
             params=params,
             on_pose=on_pose,
+            allow_partial=allow_partial_bag,
         )
     converged = sum(p.converged for p in run.poses)
     first = next((p.stamp for p in run.poses if p.converged), None)

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from vlmgloc.data.rosbag.read import MessageTally, check_bag_complete, counted_messages
 from vlmgloc.errors import ImportDataError, MissingDependencyError
 from vlmgloc.live import LiveLocalizer, LivePose
 from vlmgloc.ros.messages import (
@@ -405,6 +406,7 @@ def localize_bag(
     cloud_every: int = 5,
     params: NodeParams | None = None,
     on_pose: Callable[[LivePose], None] | None = None,
+    allow_partial: bool = False,
 ) -> BagRun:
     """Run ``live`` over the bag at bag time and write the answers into the rosbag2 MCAP folder ``out``.
 
@@ -415,6 +417,8 @@ def localize_bag(
         cloud_every: write the particle cloud every N filter steps (0: never).
         params: the node parameters (frames, output topic names, transform tolerance, state hysteresis).
         on_pose: called with every LivePose (a viewer, a progress bar).
+        allow_partial: go on with what can be read of a damaged bag (checked against the bag's own
+            message counts before anything is written; over 1 % lost is an error otherwise).
     """
     params = params if params is not None else NodeParams()
     from rosbags.highlevel import AnyReader
@@ -434,6 +438,8 @@ def localize_bag(
         odoms = _resolve(reader, topics.odom, bags[0], "odometry", True)
         images = _resolve(reader, topics.image, bags[0], "compressed image", False)
         kinds = {c.id: "scan" for c in scans} | {c.id: "odom" for c in odoms} | {c.id: "image" for c in images}
+        wanted = scans + odoms + images
+        tally = check_bag_complete(reader, wanted, bags[0], allow_partial)
         run.frames = bag_frames(reader, odoms, params, bags[0])
         for note in run.frames.notes:
             log.warning("%s", note)
@@ -452,7 +458,7 @@ def localize_bag(
             output.write_landmarks(landmarks, start)
         state = PublishedState(params.state_hold_updates)
         steps = 0
-        for connection, bag_ns, raw in reader.messages(connections=scans + odoms + images):
+        for connection, bag_ns, raw in counted_messages(reader, wanted, MessageTally(tally.expected)):
             msg: Any = reader.deserialize(raw, connection.msgtype)  # a LaserScan, Odometry or CompressedImage
             stamp = stamp_seconds(msg.header.stamp) or bag_ns * 1e-9
             kind = kinds[connection.id]

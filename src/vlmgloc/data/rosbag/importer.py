@@ -48,7 +48,15 @@ from vlmgloc.data.rosbag.align import (
 )
 from vlmgloc.data.rosbag.decode import decode_compressed_image, decode_depth, decode_image
 from vlmgloc.data.rosbag.options import BagImportOptions, parse_time_offsets
-from vlmgloc.data.rosbag.read import FirstPass, bag_label, open_reader, read_first_pass, resolve_topics
+from vlmgloc.data.rosbag.read import (
+    FirstPass,
+    MessageTally,
+    bag_label,
+    counted_messages,
+    open_reader,
+    read_first_pass,
+    resolve_topics,
+)
 from vlmgloc.data.rosbag.sync import find_gaps, interpolate_poses
 from vlmgloc.data.rosbag.target import Target, check_clash, choose_kind, dataset_info, open_target
 from vlmgloc.data.rosbag.tf import OPTICAL_IN_BODY, Transform
@@ -143,7 +151,8 @@ def _write_pixels(
     folder.mkdir(parents=True, exist_ok=True)
     last = max(chosen)
     connections = [c for c in reader.connections if c.topic == topic]
-    for ordinal, (connection, _, raw) in enumerate(reader.messages(connections=connections)):
+    tally = MessageTally.of(connections)  # checked in the first pass; here a damaged chunk just ends the topic
+    for ordinal, (connection, _, raw) in enumerate(counted_messages(reader, connections, tally)):
         if ordinal > last:
             break
         stem = chosen.get(ordinal)

@@ -31,6 +31,8 @@ class BagImportOptions:
         time_offsets: topic -> seconds added to its header stamps.
         gt_frames: ``(map_frame, base_frame)`` for ground truth from the tf chain.
         clock_warning_s: warn about a topic whose clock lag differs from the others' by more than this.
+        allow_partial: import what can be read of a damaged bag (more than 1 % of its messages lost is
+            an error otherwise).
     """
 
     every: int = 1
@@ -48,6 +50,7 @@ class BagImportOptions:
     time_offsets: Mapping[str, float] = field(default_factory=dict)
     gt_frames: tuple[str, str] | None = None
     clock_warning_s: float = 0.1
+    allow_partial: bool = False
 
 
 def parse_time_offsets(values: SequenceType[str]) -> dict[str, float]:

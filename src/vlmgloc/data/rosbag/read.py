@@ -2,12 +2,20 @@
 
 The first pass keeps everything but the pixels: stamps (header, corrected by ``--time-offset``) and
 receive times per role, scans, odometry and ground-truth poses, the tf tree, camera infos and image sizes.
+
+A damaged bag (a corrupt MCAP chunk, garbage in a ROS 1 bag) is read by ``rosbags`` up to the damage,
+silently, or ends in an exception. :func:`counted_messages` reads through a :class:`MessageTally`
+that compares what was read with the bag's own counts (rosbag2 ``metadata.yaml`` / MCAP statistics,
+ROS 1 chunk index) and says per topic what was lost; more than :data:`MAX_LOST_SHARE` of the
+messages lost is an error unless the user accepts a partial bag (``--allow-partial-bag``).
 """
 
 from __future__ import annotations
 
 import io
+import logging
 from collections import Counter
+from collections.abc import Iterator
 from collections.abc import Sequence as SequenceType
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +42,84 @@ from vlmgloc.data.rosbag.topics import ACCEPTED, BagTopics, TopicDetectionError,
 from vlmgloc.errors import ImportDataError, MissingDependencyError, VlmGlocError
 from vlmgloc.geometry import quaternion_to_yaw
 
-__all__ = ["Stream", "FirstPass", "bag_label", "open_reader", "resolve_topics", "read_first_pass"]
+__all__ = [
+    "Stream",
+    "FirstPass",
+    "MessageTally",
+    "MAX_LOST_SHARE",
+    "bag_label",
+    "open_reader",
+    "resolve_topics",
+    "read_first_pass",
+    "counted_messages",
+    "check_bag_complete",
+]
+
+log = logging.getLogger(__name__)
+
+MAX_LOST_SHARE = 0.01
+"""More than this share of the wanted messages missing from a bag is an error (without ``allow_partial``)."""
+
+
+@dataclass
+class MessageTally:
+    """Messages read per topic against the bag's own counts, and the read error that ended a pass early."""
+
+    expected: dict[str, int]
+    read: Counter[str] = field(default_factory=Counter)
+    error: str | None = None
+
+    @classmethod
+    def of(cls, connections: SequenceType[Any]) -> MessageTally:
+        expected: Counter[str] = Counter()
+        for connection in connections:
+            expected[connection.topic] += int(getattr(connection, "msgcount", 0) or 0)
+        return cls(dict(expected))
+
+    def lost(self) -> dict[str, int]:
+        """Topic -> messages the bag's index counts that were not read (topics with none lost left out)."""
+        return {t: n - self.read[t] for t, n in sorted(self.expected.items()) if n > self.read[t]}
+
+    def describe(self) -> str:
+        parts = [f"{t}: {n} of {self.expected[t]} lost" for t, n in self.lost().items()]
+        read, total = sum(self.read.values()), sum(self.expected.values())
+        ended = f"; reading stopped at: {self.error}" if self.error else ""
+        return f"the bag is damaged: read {read} of the {total} messages its index counts ({'; '.join(parts)}){ended}"
+
+    def check(self, label: Path, allow_partial: bool) -> None:
+        """Warn about lost messages; raise past :data:`MAX_LOST_SHARE` unless ``allow_partial``."""
+        lost = sum(self.lost().values())
+        if lost == 0 and self.error is None:
+            return
+        total = max(sum(self.expected.values()), 1)
+        if lost > MAX_LOST_SHARE * total and not allow_partial:
+            raise ImportDataError(f"{self.describe()}; pass --allow-partial-bag to use what could be read", path=label)
+        log.warning("%s: %s; going on with what was read", label, self.describe())
+
+
+def counted_messages(reader: Any, connections: SequenceType[Any], tally: MessageTally) -> Iterator[Any]:
+    """``reader.messages(connections=...)``, counted into ``tally``; a read error ends it (kept in the tally)."""
+    messages = iter(reader.messages(connections=list(connections)))
+    while True:
+        try:
+            item = next(messages)
+        except StopIteration:
+            return
+        except Exception as error:  # rosbags raises ReaderError, ValueError, OverflowError... on damaged data
+            tally.error = f"{type(error).__name__}: {error}"
+            return
+        tally.read[item[0].topic] += 1
+        yield item
+
+
+def check_bag_complete(reader: Any, connections: SequenceType[Any], label: Path, allow_partial: bool) -> MessageTally:
+    """Read the ``connections``' messages once without decoding them and :meth:`MessageTally.check` the count
+    (before any work, for a reader that cannot undo what it did with the first messages)."""
+    tally = MessageTally.of(connections)
+    for _ in counted_messages(reader, connections, tally):
+        pass
+    tally.check(label, allow_partial)
+    return tally
 
 
 @dataclass
@@ -162,7 +247,8 @@ def read_first_pass(reader: Any, topics: BagTopics, options: BagImportOptions, l
             role_of[name] = "tf"
     wanted = [c for c in reader.connections if c.topic in role_of]
     offsets = dict(options.time_offsets)
-    for connection, bag_ns, raw in reader.messages(connections=wanted):
+    tally = MessageTally.of(wanted)
+    for connection, bag_ns, raw in counted_messages(reader, wanted, tally):
         role = role_of[connection.topic]
         try:
             msg = reader.deserialize(raw, connection.msgtype)
@@ -199,6 +285,7 @@ def read_first_pass(reader: Any, topics: BagTopics, options: BagImportOptions, l
             _read_item(role, msg, stream, out, options)
         except ValueError as error:
             raise ImportDataError(f"topic '{connection.topic}': {error}", path=label) from None
+    tally.check(label, options.allow_partial)
     return out
 
 
