@@ -35,6 +35,7 @@ from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
 from vlmgloc.geometry import se2_compose, se2_inverse, se2_relative, wrap_angle
 from vlmgloc.live.odometry import OdometryBuffer
+from vlmgloc.live.plausible import check_initial_covariance
 from vlmgloc.live.queue import InlinePerception, PendingObservation, ThreadedPerception
 from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3
 from vlmgloc.maps import OccupancyMap
@@ -52,6 +53,9 @@ log = logging.getLogger(__name__)
 
 Observer = Callable[[LivePose], None]
 """Called with every :class:`LivePose`, in the thread that delivered the scan."""
+
+RELOCALIZE_AFTER_LOST_UPDATES = 20
+"""Lost for this many filter updates in a row: the core starts global localization over by itself."""
 
 
 class LiveLocalizer:
@@ -103,6 +107,8 @@ class LiveLocalizer:
         self._lock = threading.RLock()
         self._observers: list[Observer] = []
         self.skipped_scans = 0
+        self.relocalizations = 0
+        self._lost_updates = 0
         self._restart()
 
     # ----------------------------------------------------------------- observers
@@ -208,6 +214,7 @@ class LiveLocalizer:
         if mean.shape != (3,) or not np.all(np.isfinite(mean)):
             raise LocalizationError(f"initial pose must be three finite numbers [x, y, theta], got {pose!r}")
         cov = covariance_3x3(covariance)
+        check_initial_covariance(cov, self.map)
         with self._lock:
             odom = self.odometry.at(stamp, self.params.odom_tolerance_s) if stamp is not None else None
             latest = self.odometry.latest
@@ -289,6 +296,7 @@ class LiveLocalizer:
                 if semantic is not None:
                     self._scene_text = semantic.text
                 self._advance_state(estimate)
+                self._relocalize_when_lost_too_long()
             live = self._answer(stamp, odom, estimate, update, semantic, pending, filter_s, started)
             self._last = live
         self._notify(live)
@@ -311,6 +319,19 @@ class LiveLocalizer:
             self._state = LiveState.recovering
         elif self._unconverged >= self.params.lost_after_updates:
             self._state = LiveState.lost
+
+    def _relocalize_when_lost_too_long(self) -> None:
+        """``lost`` recovers by itself: after :data:`RELOCALIZE_AFTER_LOST_UPDATES` lost updates the
+        particles are spread over the free space again (as :meth:`relocalize`, counted in ``relocalizations``)."""
+        self._lost_updates = self._lost_updates + 1 if self._state is LiveState.lost else 0
+        if self._lost_updates < RELOCALIZE_AFTER_LOST_UPDATES:
+            return
+        log.warning("lost for %d filter updates: starting global localization over", self._lost_updates)
+        self.filter.reset(self.filter.rng)
+        self._restart()
+        self._force_update = True
+        self._lost_updates = 0
+        self.relocalizations += 1
 
     def _answer(
         self,

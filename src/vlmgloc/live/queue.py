@@ -3,6 +3,10 @@
 Both queues rate-limit images by their own stamps (at most one per ``vlm_period_s``; work that costs
 no VLM request, a ready-made annotation or observation, is offered with ``limit_rate=False``) and
 hand the filter the newest ready observation (older ready ones are superseded: latest wins).
+An image stamped before the last one accepted is rate-limited like any other (cameras deliver
+out of order); only a jump back of more than ``TIME_JUMP_BACK_S`` (a bag loop, a simulator reset)
+starts the limit over. An image whose stamp is not a number is refused with a warning (counted in
+``bad_stamps``).
 
 * :class:`InlinePerception` runs each job at once, in the caller's thread, and makes its answer
   usable ``vlm_latency_s`` after the capture stamp: bag time, deterministic (``localize-bag``, tests).
@@ -21,6 +25,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from vlmgloc.filter.types import SemanticObservation
+from vlmgloc.live.odometry import TIME_JUMP_BACK_S
 
 __all__ = ["PendingObservation", "PerceptionCounts", "InlinePerception", "ThreadedPerception", "Job"]
 
@@ -51,6 +56,7 @@ class PerceptionCounts:
     superseded: int = 0
     too_old: int = 0
     applied: int = 0
+    bad_stamps: int = 0
     errors: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, int]:
@@ -68,9 +74,14 @@ class _RateLimitedQueue:
 
     def _accept(self, stamp: float, limit_rate: bool = True) -> bool:
         self.counts.offered += 1
+        if not math.isfinite(stamp):
+            self.counts.bad_stamps += 1
+            if self.counts.bad_stamps in (1, 10, 100) or self.counts.bad_stamps % 1000 == 0:
+                log.warning("image stamped %s: ignored (%d such images so far)", stamp, self.counts.bad_stamps)
+            return False
         if not limit_rate:
             return True
-        if stamp < self._last_accepted:  # time restarted: start the rate limit over
+        if stamp < self._last_accepted - TIME_JUMP_BACK_S:  # time restarted: start the rate limit over
             self._last_accepted = -math.inf
         if stamp - self._last_accepted < self.period_s:
             self.counts.rate_limited += 1

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from vlmgloc.data.rosbag.read import MessageTally, check_bag_complete, counted_messages
-from vlmgloc.errors import ImportDataError, MissingDependencyError
+from vlmgloc.errors import ImportDataError, MissingDependencyError, VlmGlocError
 from vlmgloc.live import LiveLocalizer, LivePose
 from vlmgloc.ros.messages import (
     image_bytes_of_compressed,
@@ -130,6 +130,7 @@ class BagRun:
     scans: int = 0
     bad_scans: int = 0
     odometry: int = 0
+    bad_odometry: int = 0
     images: int = 0
     poses: list[LivePose] = field(default_factory=list)
     written: dict[str, int] = field(default_factory=dict)
@@ -463,7 +464,13 @@ def localize_bag(
             stamp = stamp_seconds(msg.header.stamp) or bag_ns * 1e-9
             kind = kinds[connection.id]
             if kind == "odom":
-                live.on_odometry(stamp, pose_of(msg.pose.pose))
+                try:
+                    live.on_odometry(stamp, pose_of(msg.pose.pose))
+                except (ValueError, VlmGlocError) as error:  # a zero quaternion, a NaN
+                    run.bad_odometry += 1
+                    if run.bad_odometry == 1:
+                        log.warning("%s: skipping odometry at %.3f s: %s", bags[0], stamp, error)
+                    continue
                 run.odometry += 1
             elif kind == "image":
                 data = image_bytes_of_compressed(msg)

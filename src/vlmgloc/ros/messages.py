@@ -6,6 +6,7 @@ ROS 1 / ROS 2 message classes of ``rosbags`` (stamps: ``secs``/``nsecs`` or ``se
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -40,8 +41,12 @@ def split_stamp(seconds: float) -> tuple[int, int]:
 
 
 def yaw_of(orientation: Any) -> float:
-    """Yaw (rad) of a ``geometry_msgs/Quaternion``."""
-    return float(quaternion_to_yaw(np.array([orientation.x, orientation.y, orientation.z, orientation.w])))
+    """Yaw (rad) of a ``geometry_msgs/Quaternion`` (ValueError for a zero or non-finite one: no rotation)."""
+    q = np.array([orientation.x, orientation.y, orientation.z, orientation.w], dtype=np.float64)
+    norm = float(np.linalg.norm(q))
+    if not (math.isfinite(norm) and norm > 1e-12):
+        raise ValueError(f"the quaternion {q.tolist()} is not a rotation (zero or not finite)")
+    return float(quaternion_to_yaw(q))
 
 
 def quaternion_xyzw(yaw: float) -> NDArray[np.float64]:
@@ -59,7 +64,9 @@ def pose_of(pose: Any) -> NDArray[np.float64]:
 def scan_of_laserscan(msg: Any) -> Any:
     """A ``vlmgloc.data.Scan`` from a ``sensor_msgs/LaserScan`` (inf, NaN and out-of-range = no return)."""
     from vlmgloc.data import Scan
+    from vlmgloc.data.rosbag.decode import warn_if_scan_span_disagrees
 
+    warn_if_scan_span_disagrees(msg)
     ranges = np.asarray(msg.ranges, dtype=np.float64)
     range_min, range_max = max(float(msg.range_min), 0.0), float(msg.range_max)
     valid = np.isfinite(ranges) & (ranges >= range_min) & (ranges < range_max)

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from vlmgloc.errors import MissingDependencyError
+from vlmgloc.errors import MissingDependencyError, VlmGlocError
 from vlmgloc.live import LiveLocalizer, LivePose, LiveState
 from vlmgloc.ros.messages import image_bytes_of_compressed, pose_of, quaternion_xyzw, scan_of_laserscan, stamp_seconds
 from vlmgloc.ros.params import ROS1_TOPICS, NodeParams
@@ -225,7 +225,10 @@ class Ros1Node:
         self._check_frame(
             "odometry header.frame_id", msg.header.frame_id, self.params.odom_frame_id, "map -> odom will not connect"
         )
-        self.live.on_odometry(stamp_seconds(msg.header.stamp), pose_of(msg.pose.pose))
+        try:
+            self.live.on_odometry(stamp_seconds(msg.header.stamp), pose_of(msg.pose.pose))
+        except (ValueError, VlmGlocError) as error:  # a zero quaternion, a NaN: one line, not a traceback
+            self.rospy.logwarn_throttle(5.0, f"ignoring an odometry message: {error}")
 
     def _odom_from_tf(self, tf_buffer: Any, stamp: Any) -> None:
         import tf2_ros
@@ -240,7 +243,10 @@ class Ros1Node:
         except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException) as error:
             self.rospy.logwarn_throttle(5.0, f"no {self.params.odom_frame_id} -> {self.params.base_frame_id}: {error}")
             return
-        self.live.on_odometry(stamp_seconds(transform.header.stamp), pose_of(transform.transform))
+        try:
+            self.live.on_odometry(stamp_seconds(transform.header.stamp), pose_of(transform.transform))
+        except (ValueError, VlmGlocError) as error:
+            self.rospy.logwarn_throttle(5.0, f"ignoring an odometry transform: {error}")
 
     def _on_scan(self, msg: Any) -> None:
         started = time.perf_counter()
@@ -301,7 +307,11 @@ class Ros1Node:
             )
             return
         stamp = stamp_seconds(msg.header.stamp)
-        self.live.set_initial_pose(pose_of(msg.pose.pose), list(msg.pose.covariance), stamp if stamp > 0 else None)
+        try:
+            self.live.set_initial_pose(pose_of(msg.pose.pose), list(msg.pose.covariance), stamp if stamp > 0 else None)
+        except (ValueError, VlmGlocError) as error:
+            self.rospy.logwarn(f"ignoring an initial pose: {error}")
+            return
         self.rospy.loginfo("initial pose set: %s", np.round(pose_of(msg.pose.pose), 3).tolist())
         self._publish_state(self.state.command(self.live.state))
 

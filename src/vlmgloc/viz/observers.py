@@ -78,8 +78,8 @@ class RecordingGroup(ObserverGroup):
     def __enter__(self) -> RecordingGroup:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
-        if exc_type is None:
+    def __exit__(self, *exc: object) -> None:
+        if exc[0] is None:
             self.close()
         else:
             self.abandon()

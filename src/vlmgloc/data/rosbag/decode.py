@@ -6,7 +6,9 @@ raises ``ValueError`` with a plain reason when it cannot be decoded (the importe
 
 from __future__ import annotations
 
+import functools
 import io
+import logging
 import math
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
@@ -28,6 +30,8 @@ __all__ = [
     "decode_depth",
     "camera_from_info",
     "laserscan_to_scan",
+    "scan_span_disagreement",
+    "warn_if_scan_span_disagrees",
     "pointcloud_to_scan",
     "check_image",
     "check_depth",
@@ -135,6 +139,36 @@ def camera_from_info(msg: Any, max_range_m: float = 10.0) -> CameraModel:
     return CameraModel(hfov_deg=hfov, width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy, max_range_m=max_range_m)
 
 
+def scan_span_disagreement(msg: Any) -> str | None:
+    """Why a ``sensor_msgs/LaserScan``'s ranges count disagrees with ``angle_min..angle_max`` at its
+    ``angle_increment`` by more than one beam (None when they agree or cannot be compared)."""
+    if getattr(msg, "angle_max", None) is None:
+        return None
+    n = len(msg.ranges)
+    lo, hi, step = float(msg.angle_min), float(msg.angle_max), float(msg.angle_increment)
+    if n == 0 or not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(step)) or step == 0.0:
+        return None
+    if abs(lo + (n - 1) * step - hi) <= 1.01 * abs(step) + 1e-9:
+        return None
+    beams = int(round((hi - lo) / step)) + 1
+    return (
+        f"a LaserScan has {n} ranges, but angle_min {lo:.4f} to angle_max {hi:.4f} rad at angle_increment "
+        f"{step:.6f} is {beams} beams; the bearings used are angle_min + i * angle_increment"
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _warn_once(text: str) -> None:
+    logging.getLogger(__name__).warning("%s", text)
+
+
+def warn_if_scan_span_disagrees(msg: Any) -> None:
+    """Log :func:`scan_span_disagreement` once per distinct message geometry (not once per scan)."""
+    text = scan_span_disagreement(msg)
+    if text is not None:
+        _warn_once(text)
+
+
 def laserscan_to_scan(msg: Any) -> dict[str, Any]:
     """A ``sensor_msgs/LaserScan`` as a contract scan.
 
@@ -147,6 +181,7 @@ def laserscan_to_scan(msg: Any) -> dict[str, Any]:
         raise ValueError(f"laser scan has range_min {msg.range_min} and range_max {msg.range_max}")
     if not (math.isfinite(msg.angle_increment) and msg.angle_increment != 0.0):
         raise ValueError(f"laser scan has angle_increment {msg.angle_increment}")
+    warn_if_scan_span_disagrees(msg)
     valid = np.isfinite(ranges) & (ranges >= range_min) & (ranges < range_max)
     return {
         "angle_min": float(msg.angle_min),
