@@ -75,6 +75,12 @@ class PerceptionConfig(_Section):
     include_perm_tags: bool = Field(True, description="prefix items with [Static]/[Quasi-Static] tags")
     include_brand_category: bool = Field(True, description="grocery: 'name, brand, category' per product")
     max_scene_items: int = Field(24, ge=1, description="keep the nearest N items (MiniLM reads 256 tokens)")
+    max_objects_per_answer: int = Field(
+        200,
+        ge=1,
+        description="keep at most this many objects (products) of one VLM answer, the first ones; the rest are "
+        "counted and dropped (a runaway answer must not cost memory and time in every later step)",
+    )
 
 
 class SemanticMapConfig(_Section):

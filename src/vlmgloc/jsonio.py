@@ -6,20 +6,65 @@ JSON file and line the project writes goes through :func:`dumps_json`, so a NaN 
 NaN metric becomes ``null`` instead of either failure; :func:`atomic_write_text` writes a file
 through a uniquely named temporary file in the same folder and an atomic rename, so a crash leaves
 the old file or the new one, never half of one, and two writers never share a temporary file.
+A rewritten file keeps its permission bits and, where the OS allows, its owner and group
+(:func:`replace_keeping_attributes`); a path that is a symbolic link is written through: the file it
+points to is replaced and the link stays.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["json_safe", "dumps_json", "atomic_write_text", "write_json"]
+__all__ = ["json_safe", "dumps_json", "atomic_write_text", "write_json", "write_target", "replace_keeping_attributes"]
+
+log = logging.getLogger(__name__)
+
+
+def write_target(path: str | Path) -> Path:
+    """Where a write to ``path`` goes: the file a symbolic link points to (the link is kept), else ``path``."""
+    path = Path(path)
+    return path.resolve() if path.is_symlink() else path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def replace_keeping_attributes(tmp: str | Path, path: str | Path) -> None:
+    """``os.replace(tmp, path)`` after giving ``tmp`` the mode, owner and group of the ``path`` it replaces.
+
+    ``tempfile.mkstemp`` makes files 0600; without this a rewrite would take the group's and others'
+    read access away. A new file gets ``0666`` minus the umask, as ``open`` would give it. An owner
+    this process may not set (another user's file) is logged, and the group is kept where it can be.
+    """
+    try:
+        before = os.stat(path)
+    except FileNotFoundError:
+        os.chmod(tmp, 0o666 & ~_umask())
+    else:
+        os.chmod(tmp, stat.S_IMODE(before.st_mode))
+        mine = os.stat(tmp)
+        if (mine.st_uid, mine.st_gid) != (before.st_uid, before.st_gid):
+            try:
+                os.chown(tmp, before.st_uid, before.st_gid)
+            except PermissionError:
+                try:
+                    os.chown(tmp, -1, before.st_gid)
+                except PermissionError:
+                    pass
+                log.warning("%s: rewritten by uid %d; it was owned by uid %d", path, mine.st_uid, before.st_uid)
+    os.replace(tmp, path)
 
 
 def json_safe(value: Any) -> Any:
@@ -69,8 +114,9 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8", erro
     """Write ``text`` to ``path`` through a unique temporary file, fsync and an atomic rename.
 
     ``errors="surrogateescape"`` writes back undecodable bytes read with the same handler unchanged.
+    The file keeps its mode and owner; through a symbolic link the target is replaced (returned).
     """
-    path = Path(path)
+    path = write_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -78,7 +124,7 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8", erro
             out.write(text)
             out.flush()
             os.fsync(out.fileno())
-        os.replace(tmp_name, path)
+        replace_keeping_attributes(tmp_name, path)
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise

@@ -55,6 +55,12 @@ def annotate(
     structured: bool = typer.Option(True, "--structured/--no-structured", help="send the answer's JSON schema"),
     reask: bool = typer.Option(True, "--reask/--no-reask", help="ask once more when nothing could be parsed"),
     depth_scale: float = typer.Option(0.001, help="metres per unit of integer depth images"),
+    max_objects: int | None = typer.Option(
+        None,
+        "--max-objects",
+        min=1,
+        help="objects kept of one answer, the first ones (default: perception.max_objects_per_answer, 200)",
+    ),
     price_in: float = typer.Option(None, help="USD per million input tokens (for the cost estimate)"),
     price_out: float = typer.Option(None, help="USD per million output tokens (for the cost estimate)"),
     seed: int = typer.Option(0, min=0, help="seed of the retry jitter (>= 0)"),
@@ -98,6 +104,8 @@ def annotate(
         max_concurrency=max_concurrency,
         depth_scale_m=depth_scale,
     )
+    if max_objects is not None:
+        options.max_objects_per_answer = max_objects
     client = None
     replay = None
     answer_cache = None
@@ -159,13 +167,26 @@ def annotate(
     finally:
         if answer_cache is not None:
             answer_cache.close()
-    table = Table("sequence", "frames", "ok", "partial", "failed", "skipped", "re-asked")
+    table = Table("sequence", "frames", "ok", "partial", "failed", "skipped", "re-asked", "unreadable", "capped")
     for r in reports:
-        table.add_row(r.name, str(r.frames), str(r.ok), str(r.partial), str(r.failed), str(r.skipped), str(r.reasked))
+        counts = (r.frames, r.ok, r.partial, r.failed, r.skipped, r.reasked, r.unreadable, r.capped)
+        table.add_row(r.name, *map(str, counts))
     Console().print(table)
     if client is not None:
         console.print(stats_text())
     failed = sum(r.failed for r in reports)
+    unreadable = sum(r.unreadable for r in reports)
+    capped = sum(r.capped for r in reports)
+    if capped:
+        console.print(
+            f"[yellow]warning:[/] {capped} answers had more than {options.max_objects_per_answer} objects; "
+            "the first ones were kept (--max-objects)"
+        )
+    if unreadable:
+        console.print(
+            f"[yellow]warning:[/] {unreadable} frame lines could not be read and were not annotated "
+            "(left as they are; the warnings above name each line and why, `vlmgloc validate` lists them too)"
+        )
     if failed:
         from vlmgloc.errors import VlmBackendError
 

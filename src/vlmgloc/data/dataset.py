@@ -60,6 +60,9 @@ class Problem:
 
 MAX_NESTING = 64
 """Deepest nesting of lists/objects a frame may hold (deeper: the frame is skipped with a reason)."""
+MAX_FRAME_LINE_CHARS = 4 * 1024 * 1024
+"""A ``frames.jsonl`` line longer than this (4 Mi characters; a frame with a scan and a full answer is a
+few KB) is skipped with its length, never read whole: a runaway answer cannot fill memory."""
 
 
 _JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
@@ -149,7 +152,14 @@ class Sequence:
         extrinsics = self.dataset.info.extrinsics
         laser = None if extrinsics is None or extrinsics.laser is None else extrinsics.laser.planar()
         with self.frames_path.open("r", encoding="utf-8", errors="replace") as handle:
-            for number, raw in enumerate(handle, start=1):
+            for number, raw, size in _bounded_lines(handle, MAX_FRAME_LINE_CHARS):
+                if raw is None:
+                    yield (
+                        number,
+                        None,
+                        f"line is {size:,} characters long, more than the {MAX_FRAME_LINE_CHARS:,} a frame may have",
+                    )
+                    continue
                 text = raw.strip()
                 if not text:
                     continue
@@ -349,11 +359,35 @@ class Dataset:
         return [Sequence(self, n) for n in self.test_names]
 
 
+def _bounded_lines(handle: Any, limit: int) -> Iterator[tuple[int, str | None, int]]:
+    """``(number, line, length)`` of each line; a line longer than ``limit`` is ``(number, None, length)``,
+    read in ``limit``-sized pieces that are not kept."""
+    number = 0
+    while True:
+        line = handle.readline(limit + 1)
+        if not line:
+            return
+        number += 1
+        if len(line) <= limit or line.endswith("\n") and len(line) == limit + 1:
+            yield number, line, len(line)
+            continue
+        size = len(line)
+        while not line.endswith("\n"):
+            line = handle.readline(limit)
+            if not line:
+                break
+            size += len(line)
+        yield number, None, size
+
+
 def write_frames(path: str | Path, frames: Iterable[Frame | dict[str, Any]]) -> int:
-    """Write ``frames.jsonl`` atomically (temp file + rename); NaN/inf become ``null``. Returns the count."""
+    """Write ``frames.jsonl`` atomically (temp file + rename, mode and owner kept, through a symbolic link);
+    NaN/inf become ``null``. Returns the count."""
     import tempfile
 
-    path = Path(path)
+    from vlmgloc.jsonio import replace_keeping_attributes, write_target
+
+    path = write_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle_fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     count = 0
@@ -366,7 +400,7 @@ def write_frames(path: str | Path, frames: Iterable[Frame | dict[str, Any]]) -> 
                 count += 1
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(tmp_name, path)
+        replace_keeping_attributes(tmp_name, path)
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise

@@ -12,7 +12,9 @@ kept) and never stops the run; only a back end that cannot work at all (rejected
 model) stops it. A failed or empty answer never replaces an annotation already on disk (the
 outcome goes to ``vlm_last_attempt`` instead). One run at a time may annotate a sequence
 (:class:`SequenceLock`); ``frames.jsonl`` is rewritten atomically (unique temp file, rename) once
-the sequence is done, and lines this pipeline cannot read are written back unchanged.
+the sequence is done, keeping its mode and owner (a symbolic link is written through: the file it
+points to is replaced), and lines this pipeline cannot read are written back unchanged, each one
+reported (a warning naming the line and the reason, counted as ``unreadable``).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from vlmgloc.data.dataset import Sequence
 from vlmgloc.data.depth import load_depth_image, open_image
 from vlmgloc.errors import AnnotationError, DatasetError, VlmBackendError, VlmGlocError
 from vlmgloc.perception.annotations import (
+    MAX_ITEMS_PER_ANSWER,
     GroceryAnnotation,
     GroceryProduct,
     ParseResult,
@@ -77,6 +80,8 @@ class AnnotateOptions:
         max_concurrency: requests in flight at once.
         depth_scale_m: metres per unit of integer depth images (0.001: millimetres).
         tile_px / max_crops_per_grid / crop_pad: grocery grid layout (see ``perception.grid``).
+        max_objects_per_answer: objects kept of one answer, the first ones (``perception.max_objects_per_answer``);
+            an answer with more is stored capped and counted in the report's ``capped``.
     """
 
     prompt_path: str | Path | None = None
@@ -87,6 +92,7 @@ class AnnotateOptions:
     tile_px: int = 224
     max_crops_per_grid: int = 48
     crop_pad: float = 0.05
+    max_objects_per_answer: int = MAX_ITEMS_PER_ANSWER
 
 
 @dataclass
@@ -110,6 +116,8 @@ class SequenceReport:
     failed: int = 0
     skipped: int = 0
     reasked: int = 0
+    unreadable: int = 0
+    capped: int = 0
     written: Path | None = None
 
     def count(self, outcome: FrameOutcome) -> None:
@@ -118,6 +126,8 @@ class SequenceReport:
             setattr(self, outcome.status, getattr(self, outcome.status) + 1)
         if outcome.info.get("reasked"):
             self.reasked += 1
+        if outcome.info.get("capped"):
+            self.capped += 1
 
 
 def _sendable_image(path: Path) -> Any:
@@ -139,6 +149,8 @@ def _summary(result: ParseResult) -> dict[str, Any]:
         info["repairs"] = list(result.repairs)
     if result.truncated:
         info["truncated"] = True
+    if result.capped:
+        info["capped"] = result.capped
     return info
 
 
@@ -166,7 +178,10 @@ class _FrameAnnotator:
     def _ask(self, images: list[Any], prompt: str) -> tuple[Answer, ParseResult | None, bool]:
         """Ask, parse, and re-ask once if nothing trustworthy came back; (answer, parse, re-asked)."""
         assert self.client is not None
-        return ask_parsed(self.client, images, prompt, self.domain, self.schema, self.options.reask)
+        options = self.options
+        return ask_parsed(
+            self.client, images, prompt, self.domain, self.schema, options.reask, options.max_objects_per_answer
+        )
 
     def _depth(self, frame: Frame) -> NDArray[np.float32] | None:
         path = self.sequence.depth_path(frame)
@@ -213,7 +228,7 @@ class _FrameAnnotator:
         response = self.replay.response_for(self.sequence.name, frame)
         if response is None:
             return FrameOutcome(line, "skipped", info={"reason": "no stored annotation to replay"})
-        result = parse_vlm_text(response.text, self.domain)
+        result = parse_vlm_text(response.text, self.domain, max_items=self.options.max_objects_per_answer)
         annotation = _with_depth(result.annotation, self._depth(frame))
         info = self._meta(None) | _summary(result)
         return FrameOutcome(line, "partial" if result.dropped else "ok", annotation_to_dict(annotation), info)
@@ -358,8 +373,7 @@ def rewrite_frames(path: Path, outcomes: dict[int, FrameOutcome]) -> Path:
                 data["vlm"] = record
                 data.pop("vlm_last_attempt", None)
             lines.append(dumps_json(data) + "\n")
-    atomic_write_text(path, "".join(lines), encoding="utf-8", errors="surrogateescape")
-    return path
+    return atomic_write_text(path, "".join(lines), encoding="utf-8", errors="surrogateescape")
 
 
 class SequenceLock:
@@ -371,8 +385,11 @@ class SequenceLock:
     """
 
     def __init__(self, frames_path: Path):
+        from vlmgloc.jsonio import write_target
+
         self.frames_path = frames_path
-        self.path = frames_path.with_name("." + frames_path.name + ".lock")
+        target = write_target(frames_path)  # a symlinked frames.jsonl: the lock sits beside the file written
+        self.path = target.with_name("." + target.name + ".lock")
         self._handle: Any = None
 
     def _owner(self) -> str:
@@ -464,8 +481,14 @@ def _annotate_locked(
     write: bool,
 ) -> SequenceReport:
     annotator = _FrameAnnotator(sequence, domain, client, replay, detector, options)
-    jobs = [(line, frame) for line, frame, _ in sequence.iter_checked() if frame is not None]
     report = SequenceReport(sequence.name)
+    jobs: list[tuple[int, Frame]] = []
+    for line, frame, problem in sequence.iter_checked():
+        if frame is not None:
+            jobs.append((line, frame))
+        else:  # the line stays as it is in frames.jsonl; the user hears why it was not annotated
+            report.unreadable += 1
+            log.warning("%s:%d: frame not annotated (left as it is): %s", sequence.frames_path, line, problem)
     outcomes: dict[int, FrameOutcome] = {}
     lock = threading.Lock()
 

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vlmgloc.categories import Domain, Perm, choices
+from vlmgloc.config import PerceptionConfig
 from vlmgloc.errors import AnnotationError
 from vlmgloc.perception.parsing import extract_json, is_cut
 
@@ -159,6 +160,10 @@ class GroceryAnnotation:
 Annotation = LabAnnotation | GroceryAnnotation
 
 
+MAX_ITEMS_PER_ANSWER: int = PerceptionConfig.model_fields["max_objects_per_answer"].default
+"""The default cap on the objects of one answer (``perception.max_objects_per_answer``)."""
+
+
 @dataclass
 class ParseResult:
     """A parsed annotation and the account of how it was obtained.
@@ -174,6 +179,7 @@ class ParseResult:
     problems: list[str] = field(default_factory=list)
     repairs: list[str] = field(default_factory=list)
     truncated: bool = False
+    capped: int = 0
 
     @property
     def clean(self) -> bool:
@@ -489,11 +495,21 @@ def _items_of(
     return [], data
 
 
-def _build(data: Any, domain: str, problems: list[str], repairs: list[str]) -> tuple[Annotation, int, int]:
+def _build(
+    data: Any, domain: str, problems: list[str], repairs: list[str], max_items: int
+) -> tuple[Annotation, int, int, int]:
+    """(annotation, kept, dropped, capped): at most ``max_items`` items are kept, the rest counted as capped."""
     items, top = _items_of(data, domain, problems, repairs)
     kept: list[Any] = []
-    dropped = 0
+    dropped = capped = 0
     for index, item in enumerate(items):
+        if len(kept) >= max_items:
+            capped = len(items) - index
+            problems.append(
+                f"the answer has {len(items)} items; kept the first {max_items} "
+                f"(perception.max_objects_per_answer), ignored the other {capped}"
+            )
+            break
         where = f"item {index}"
         parsed = (
             _lab_object(item, where, problems)
@@ -505,7 +521,7 @@ def _build(data: Any, domain: str, problems: list[str], repairs: list[str]) -> t
         else:
             kept.append(parsed)
     if domain == Domain.LAB:
-        return LabAnnotation(tuple(kept)), len(kept), dropped
+        return LabAnnotation(tuple(kept)), len(kept), dropped, capped
     suitable: bool | None = None
     if top is not None:
         present, raw = _pick(top, _SUITABLE_KEYS)
@@ -515,7 +531,7 @@ def _build(data: Any, domain: str, problems: list[str], repairs: list[str]) -> t
                 problems.append(f"suitable_for_localization {_show(raw)} is not true/false; decided by the products")
     if suitable is None:
         suitable = bool(kept)
-    return GroceryAnnotation(tuple(kept), suitable_for_localization=suitable), len(kept), dropped
+    return GroceryAnnotation(tuple(kept), suitable_for_localization=suitable), len(kept), dropped, capped
 
 
 def _raise_if_strict(result: ParseResult, strict: bool, path: str | Path | None, line: int | None) -> ParseResult:
@@ -546,12 +562,13 @@ def parse_vlm_text(
     strict: bool = False,
     path: str | Path | None = None,
     line: int | None = None,
+    max_items: int = MAX_ITEMS_PER_ANSWER,
 ) -> ParseResult:
     """Parse a raw VLM answer for ``domain`` ("lab" or "grocery").
 
     Never raises for a broken answer: an unreadable one gives an empty annotation with the reason in
     ``problems``. With ``strict=True`` any problem raises :class:`AnnotationError` (naming ``path``
-    and ``line`` when given).
+    and ``line`` when given). At most ``max_items`` objects are kept (``capped`` counts the rest).
     """
     _check_domain(domain)
     problems: list[str] = []
@@ -568,8 +585,8 @@ def parse_vlm_text(
     repairs = list(extraction.repairs)
     if inner is not text:
         repairs.insert(0, "decoded an answer given as one JSON string")
-    annotation, kept, dropped = _build(extraction.value, domain, problems, repairs)
-    result = ParseResult(annotation, kept, dropped, problems, repairs, extraction.truncated)
+    annotation, kept, dropped, capped = _build(extraction.value, domain, problems, repairs, max_items)
+    result = ParseResult(annotation, kept, dropped, problems, repairs, extraction.truncated, capped)
     return _raise_if_strict(result, strict, path, line)
 
 
@@ -580,6 +597,7 @@ def parse_annotation_data(
     strict: bool = False,
     path: str | Path | None = None,
     line: int | None = None,
+    max_items: int = MAX_ITEMS_PER_ANSWER,
 ) -> ParseResult:
     """Like :func:`parse_vlm_text` for an already-decoded value (a dataset frame's ``annotation``)."""
     _check_domain(domain)
@@ -587,10 +605,11 @@ def parse_annotation_data(
     if data is None:
         return ParseResult(empty_annotation(domain), 0, 0, problems)
     if isinstance(data, str):
-        return parse_vlm_text(data, domain, strict=strict, path=path, line=line)
+        return parse_vlm_text(data, domain, strict=strict, path=path, line=line, max_items=max_items)
     repairs: list[str] = []
-    annotation, kept, dropped = _build(data, domain, problems, repairs)
-    return _raise_if_strict(ParseResult(annotation, kept, dropped, problems, repairs), strict, path, line)
+    annotation, kept, dropped, capped = _build(data, domain, problems, repairs, max_items)
+    result = ParseResult(annotation, kept, dropped, problems, repairs, capped=capped)
+    return _raise_if_strict(result, strict, path, line)
 
 
 def annotation_from_dict(
@@ -600,9 +619,14 @@ def annotation_from_dict(
     strict: bool = False,
     path: str | Path | None = None,
     line: int | None = None,
+    max_items: int = MAX_ITEMS_PER_ANSWER,
 ) -> Annotation:
-    """The typed annotation of a dataset frame's ``annotation`` dict (lenient; dropped items logged)."""
-    result = parse_annotation_data(data, domain, strict=strict, path=path, line=line)
+    """The typed annotation of a dataset frame's ``annotation`` dict (lenient; dropped items logged, items
+    past ``max_items`` ignored with a warning)."""
+    result = parse_annotation_data(data, domain, strict=strict, path=path, line=line, max_items=max_items)
+    if result.capped:
+        where = "" if path is None else (f"{path}:{line}: " if line is not None else f"{path}: ")
+        logger.warning("%sannotation: kept the first %d of %d objects", where, result.kept, result.kept + result.capped)
     if result.problems:
         where = "" if path is None else (f"{path}:{line}: " if line is not None else f"{path}: ")
         logger.debug(

@@ -21,6 +21,7 @@ from vlmgloc.categories import Domain, choices
 from vlmgloc.data.depth import box_depth
 from vlmgloc.errors import VlmGlocError
 from vlmgloc.perception.annotations import (
+    MAX_ITEMS_PER_ANSWER,
     Annotation,
     GroceryAnnotation,
     GroceryProduct,
@@ -46,9 +47,16 @@ def needs_reask(result: ParseResult) -> bool:
 
 
 def ask_parsed(
-    client: VlmClient, images: list[Any], prompt: str, domain: str, schema: dict[str, Any] | None, reask: bool = True
+    client: VlmClient,
+    images: list[Any],
+    prompt: str,
+    domain: str,
+    schema: dict[str, Any] | None,
+    reask: bool = True,
+    max_items: int = MAX_ITEMS_PER_ANSWER,
 ) -> tuple[Answer, ParseResult | None, bool]:
-    """Ask, parse leniently, and ask once more if nothing trustworthy came back.
+    """Ask, parse leniently (at most ``max_items`` objects kept), and ask once more if nothing trustworthy
+    came back.
 
     Returns ``(answer, parse or None when the request failed, whether it re-asked)``.
     """
@@ -57,13 +65,13 @@ def ask_parsed(
     answer = client.ask(images, prompt, schema)
     if not answer.ok:
         return answer, None, False
-    result = parse_vlm_text(answer.text, domain)
+    result = parse_vlm_text(answer.text, domain, max_items=max_items)
     if not (reask and needs_reask(result)):
         return answer, result, False
     second = client.ask(images, prompt + REASK_SUFFIX, schema)
     if not second.ok:
         return answer, result, True
-    return second, parse_vlm_text(second.text, domain), True
+    return second, parse_vlm_text(second.text, domain, max_items=max_items), True
 
 
 def with_depth(annotation: Annotation, depth: NDArray[np.floating] | None) -> Annotation:

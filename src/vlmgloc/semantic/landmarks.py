@@ -269,7 +269,8 @@ def detections_from_frames(
         for pass_number, data in enumerate(answers):
             if data is None:
                 continue
-            annotation = filter_annotation(annotation_from_dict(data, domain), perception)
+            parsed = annotation_from_dict(data, domain, max_items=perception.max_objects_per_answer)
+            annotation = filter_annotation(parsed, perception)
             singles: list[Annotation] = (
                 [LabAnnotation((o,)) for o in annotation.objects]
                 if isinstance(annotation, LabAnnotation)
