@@ -67,6 +67,11 @@ _MAX_LINKAGE_POINTS = 2500
 _MICRO_CELL_M = 0.05
 _LINK_TILE_RADII = 8.0
 """Detections are linked one square tile of this many fusion radii at a time (bounded memory)."""
+_PAIR_BUDGET = 1_000_000
+"""At most this many candidate pairs in one block of :func:`_tile_pairs` (thousands of detections of one
+frame stacked on one spot would otherwise make a block of tens of millions: memory grows with the square)."""
+_MEDOID_CANDIDATES = 256
+"""The representative label is chosen among this many most frequent variants (scored against all of them)."""
 _EXTENT_QUANTILE = 75.0
 """A cluster's width is this percentile of its detections' widths (clipped views are narrower)."""
 _MINOR_RATIO = 0.2
@@ -535,13 +540,18 @@ def _robust_centre(xy: NDArray[np.float64], radius: float) -> NDArray[np.float64
 
 
 def _medoid(text_ids: NDArray[np.int64], counts: NDArray[np.int64], tokens: sparse.csr_matrix) -> int:
-    """Index (into ``text_ids``) of the variant with the highest count-weighted token Dice to all sightings."""
+    """Index (into ``text_ids``) of the variant with the highest count-weighted token Dice to all sightings.
+
+    Only the first :data:`_MEDOID_CANDIDATES` variants (callers pass them most frequent first) are candidates,
+    so the work is (candidates x variants), not (variants x variants).
+    """
     if text_ids.size == 1:
         return 0
     rows = tokens[text_ids]
-    inter = (rows @ rows.T).toarray()
+    candidates = rows[:_MEDOID_CANDIDATES]
+    inter = (candidates @ rows.T).toarray()
     sizes = np.asarray(rows.sum(axis=1)).ravel()
-    total = sizes[:, None] + sizes[None, :]
+    total = sizes[: candidates.shape[0], None] + sizes[None, :]
     dice = np.divide(2.0 * inter, total, out=np.zeros_like(inter, dtype=np.float64), where=total > 0)
     return int(np.argmax(dice @ counts.astype(np.float64)))
 
@@ -580,8 +590,9 @@ def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float, chunk: int 
 
     The points of one square tile are paired with the points of the tile grown by ``radius`` and a
     pair is kept from the side of its smaller index only, so the blocks together are ``query_pairs``
-    in another order, while one block holds the pairs of ``chunk`` points (memory bounded by the
-    densest neighbourhood, not by the map: dense shelves give 300 pairs per detection).
+    in another order, while one block holds the pairs of ``chunk`` points, fewer where the tile's
+    neighbourhood is so dense that a block could hold more than :data:`_PAIR_BUDGET` pairs (memory
+    bounded by the budget, not by the map or the densest spot: dense shelves give 300 pairs per detection).
     """
     cells = np.floor((xy - xy.min(axis=0)) / tile).astype(np.int64)
     span = int(cells[:, 1].max()) + 1
@@ -597,8 +608,9 @@ def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float, chunk: int 
         near = np.asarray(tree.query_ball_point((lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)), dtype=np.int64)
         near = near[np.all((xy[near] >= lo) & (xy[near] <= hi), axis=1)]
         near_tree = cKDTree(xy[near])
-        for first in range(0, len(members), chunk):
-            part = members[first : first + chunk]
+        step = max(1, min(chunk, _PAIR_BUDGET // max(len(near), 1)))
+        for first in range(0, len(members), step):
+            part = members[first : first + step]
             block = cKDTree(xy[part]).sparse_distance_matrix(near_tree, radius, output_type="ndarray")
             i, j = part[block["i"]], near[block["j"]]
             smaller = i < j
