@@ -25,13 +25,17 @@ topic                      schema              what
 =========================  ==================  ==================================================
 
 Message log times are the data times of the steps (nanoseconds), kept non-decreasing.
-The foxglove SDK is imported when a publisher is made (the ``viz`` extra).
+The foxglove SDK is imported when a publisher is made (the ``viz`` extra). The SDK logs one ERROR per
+bad frame a client sends; :class:`SimilarMessagesFilter` keeps that to a few lines per kind every
+10 s (with a count of what it held back), so a client sending garbage cannot flood the log.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import re
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -54,7 +58,7 @@ from vlmgloc.viz.drawing import (
 from vlmgloc.viz.partial import finish_partial, partial_path
 from vlmgloc.viz.ws_subprotocol import SubprotocolRelay
 
-__all__ = ["FoxglovePublisher", "TOPICS", "MAP_FRAME", "ROBOT_FRAME", "DEFAULT_PORT"]
+__all__ = ["FoxglovePublisher", "TOPICS", "MAP_FRAME", "ROBOT_FRAME", "DEFAULT_PORT", "SimilarMessagesFilter"]
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +86,50 @@ class _Channel(Protocol):
     """What the publisher uses of a ``foxglove.channels`` channel (each takes its own message type)."""
 
     def log(self, message: Any, *, log_time: int | None = None) -> None: ...
+
+
+_SDK_CLIENT_LOGGERS = ("foxglove.websocket.connected_client", "foxglove.websocket.server")
+"""The SDK's loggers of per-client events (a message that cannot be read, an unknown channel)."""
+
+
+class SimilarMessagesFilter(logging.Filter):
+    """Lets at most ``burst`` records of one kind through per ``window_s`` seconds (kind: the message with
+    its numbers and addresses blanked); the next one let through says how many were held back."""
+
+    def __init__(self, burst: int = 3, window_s: float = 10.0, clock: Any = time.monotonic):
+        super().__init__()
+        self.burst, self.window_s, self.clock = int(burst), float(window_s), clock
+        self._kinds: dict[tuple[int, str], list[float]] = {}  # kind -> [window start, passed, held back]
+        self._lock = threading.Lock()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        kind = (record.levelno, re.sub(r"[0-9a-fA-F:.]*[0-9][0-9a-fA-F:.]*", "#", record.getMessage()))
+        now = self.clock()
+        with self._lock:
+            state = self._kinds.setdefault(kind, [now, 0, 0])
+            if now - state[0] >= self.window_s:
+                held, state[:] = int(state[2]), [now, 0, 0]
+            else:
+                held = 0
+            if state[1] >= self.burst:
+                state[2] += 1
+                return False
+            state[1] += 1
+            if len(self._kinds) > 1000:  # never grows without bound either
+                self._kinds = {kind: state}
+        if held:
+            record.msg, record.args = f"{record.getMessage()} ({held} similar messages held back)", None
+        return True
+
+
+_sdk_filter = SimilarMessagesFilter()
+
+
+def _limit_sdk_client_logs() -> None:
+    for name in _SDK_CLIENT_LOGGERS:
+        logger = logging.getLogger(name)
+        if _sdk_filter not in logger.filters:
+            logger.addFilter(_sdk_filter)
 
 
 def _foxglove() -> Any:
@@ -172,6 +220,7 @@ class FoxglovePublisher:
             "/vlm": ch.LogChannel("/vlm", context=self.context),
         }
         if port is not None:
+            _limit_sdk_client_logs()
             try:
                 self.server = fg.start_server(name=name, host="127.0.0.1", port=0, context=self.context)
                 self.relay = SubprotocolRelay(int(self.server.port), host, int(port))

@@ -196,13 +196,30 @@ def images_digest(images: list[bytes]) -> str:
 KEY_VARIABLES = ("OPENAI_API_KEY", "OPENAI_ADMIN_KEY", "GEMINI_API_KEY", "GOOGLE_API_KEY")
 """Environment variables holding provider API keys: their values are redacted from everything written."""
 _MIN_SECRET_LENGTH = 8
+_MIN_ECHO_LENGTH = 4
+"""In an error message, a secret's first characters, this many or more, count as an echo of it."""
 
 
-def redact(text: str, secrets: Sequence[str | None]) -> str:
-    """``text`` with every secret (API keys) replaced by ``***`` so it is safe to log, raise or store."""
+def redact(text: str, secrets: Sequence[str | None], echoes: bool = False) -> str:
+    """``text`` with every secret (API keys) replaced by ``***`` so it is safe to log, raise or store.
+
+    ``echoes`` (error messages): partial echoes go too. Providers answer a wrong key with its first
+    characters and a masked rest (``Incorrect API key provided: sk-loo*****3F1``), so any
+    :data:`_MIN_ECHO_LENGTH` or more leading characters of a secret, and its last four after a run of
+    ``*``, are replaced as well. Not for answers: four letters of a key may be part of a real label.
+    """
+    import re
+
     for secret in secrets:
-        if secret and len(secret) >= _MIN_SECRET_LENGTH:
-            text = text.replace(secret, "***")
+        if not secret or len(secret) < _MIN_SECRET_LENGTH:
+            continue
+        text = text.replace(secret, "***")
+        if not echoes:
+            continue
+        for k in range(len(secret) - 1, _MIN_ECHO_LENGTH - 1, -1):
+            if secret[:k] in text:
+                text = text.replace(secret[:k], "***")
+        text = re.sub(r"\*{3,}" + re.escape(secret[-4:]), "***", text)
     return text
 
 

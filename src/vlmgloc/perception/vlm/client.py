@@ -230,7 +230,7 @@ class VlmClient:
             if error.fatal:
                 raise
             secrets = self._secrets()
-            message, text = redact(error.message, list(secrets)), redact(error.text, list(secrets))
+            message, text = redact(error.message, list(secrets), echoes=True), redact(error.text, list(secrets))
             if error.paid and self.cache is not None:
                 self.cache.put_refusal(key, error.reason, message, text, **meta)
             return Answer(None, failure=error.reason, message=message, text=text)

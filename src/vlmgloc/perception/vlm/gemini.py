@@ -158,7 +158,7 @@ class GeminiBackend:
         return f"GeminiBackend(model={self.model!r}, base_url={self.base_url!r})"
 
     def _safe(self, text: str) -> str:
-        return redact(text, [*self._secrets, self._key if self._key != PLACEHOLDER_KEY else None])
+        return redact(text, [*self._secrets, self._key if self._key != PLACEHOLDER_KEY else None], echoes=True)
 
     def parameters(self) -> dict[str, Any]:
         return {

@@ -178,7 +178,7 @@ class OpenAICompatBackend:
         return self._schema_supported
 
     def _safe(self, text: str) -> str:
-        return redact(text, list(self._secrets))
+        return redact(text, list(self._secrets), echoes=True)
 
     def parameters(self) -> dict[str, Any]:
         return {
