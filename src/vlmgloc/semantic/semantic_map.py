@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import importlib.util
+import json
 import logging
 import math
 import time
@@ -416,7 +417,7 @@ class SemanticMap:
         import os
         import tempfile
 
-        from vlmgloc.jsonio import atomic_write_text, dumps_json
+        from vlmgloc.jsonio import atomic_write_text, dumps_json, replace_keeping_attributes
 
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
@@ -437,15 +438,21 @@ class SemanticMap:
                 out.flush()
                 os.fsync(out.fileno())
             digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
+            grid = json.loads(
+                dumps_json(
+                    {
+                        "origin": list(self.grid.origin),
+                        "spacing": self.grid.spacing,
+                        "heading_bins": self.grid.heading_bins,
+                        "shape": list(self.grid.shape),
+                    }
+                )
+            )
             meta = {
                 "format_version": FORMAT_VERSION,
                 "arrays_sha256": digest,
-                "grid": {
-                    "origin": list(self.grid.origin),
-                    "spacing": self.grid.spacing,
-                    "heading_bins": self.grid.heading_bins,
-                    "shape": list(self.grid.shape),
-                },
+                "grid_sha256": _grid_digest(grid),
+                "grid": grid,
                 "n_cells": self.n_cells,
                 "n_strings": len(self.strings),
                 "dim": self.dim,
@@ -461,7 +468,7 @@ class SemanticMap:
                 "landmarks": [lm.to_dict() for lm in self.landmarks],
             }
             meta_text = dumps_json(meta, indent=1)
-            tmp.replace(folder / ARRAYS_FILE)
+            replace_keeping_attributes(tmp, folder / ARRAYS_FILE)
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
@@ -519,6 +526,7 @@ class SemanticMap:
                     "file copied from another map): rebuild the map (vlmgloc build-map)",
                     path=folder,
                 )
+        _check_grid_digest(meta, folder)
         try:
             with np.load(arrays_path, allow_pickle=False) as npz:
                 arrays = {name: npz[name] for name in npz.files}
@@ -547,3 +555,37 @@ class SemanticMap:
             raise SemanticMapError(error.message, path=folder) from None
         except (KeyError, ValueError, TypeError, OSError, UnicodeDecodeError, zipfile.BadZipFile) as error:
             raise SemanticMapError(f"corrupt semantic map: {type(error).__name__}: {error}", path=folder) from None
+
+
+def _grid_digest(grid: Any) -> str:
+    """SHA-256 of the grid block of ``meta.json`` (canonical JSON: sorted keys, no spaces)."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(grid, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+_unchecked_grids: set[str] = set()
+
+
+def _check_grid_digest(meta: dict[str, Any], folder: Path) -> None:
+    """Refuse a ``meta.json`` whose grid (origin, spacing, heading bins, shape) is not the one it was saved
+    with: the arrays are indexed by that grid, so an edited spacing would load and move every cell.
+    A map saved before ``grid_sha256`` existed loads with one warning per folder."""
+    expected = meta.get("grid_sha256")
+    if expected is None:
+        key = str(folder.resolve())
+        if key not in _unchecked_grids:
+            _unchecked_grids.add(key)
+            log.warning(
+                "%s: this semantic map has no grid checksum (saved by an older vlmgloc): rebuild it with "
+                "build-map to have its grid checked",
+                folder,
+            )
+        return
+    if _grid_digest(meta.get("grid")) != expected:
+        raise SemanticMapError(
+            f"{META_FILE}'s grid (origin, spacing, heading bins, shape) is not the one the map was saved with "
+            "(edited by hand?); its cells would be misplaced: rebuild the map (vlmgloc build-map)",
+            path=folder,
+        )
+
