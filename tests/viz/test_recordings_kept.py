@@ -108,6 +108,7 @@ def test_an_interrupted_particle_recording_keeps_the_earlier_npz(tmp_path):
 def test_ctrl_c_in_localize_keeps_the_earlier_recording(viz_lab, tmp_path, monkeypatch):
     prev = tmp_path / "prev.mcap"
     before = earlier_recording(prev)
+    (tmp_path / "est.tum").write_text("# an earlier estimate\n1.0 0 0 0 0 0 0 1\n")
     real = FoxglovePublisher.on_step
 
     def interrupted_at_step_20(self, record):
@@ -119,6 +120,7 @@ def test_ctrl_c_in_localize_keeps_the_earlier_recording(viz_lab, tmp_path, monke
     args = ["localize", str(viz_lab), "--sequence", "test_00", "--out", str(tmp_path / "est.tum"), "--no-progress"]
     assert main([*args, "--record", str(prev)]) == 130
     assert digest(prev) == before
+    assert (tmp_path / "est.tum").read_text().startswith("# an earlier estimate")  # the estimate too
     assert estimates_in(tmp_path / "prev.interrupted.mcap") == 20
 
 
