@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import vlmgloc.live.localizer as live_module
-from tests.filter import world
+from tests.live import test_localizer
 from tests.live.test_localizer import SCAN_DT, feed, position_error
 from vlmgloc.config import preset
 from vlmgloc.errors import ConfigError, LocalizationError
@@ -19,14 +19,7 @@ from vlmgloc.live import LiveLocalizer, LiveParams, LiveState
 from vlmgloc.live.odometry import ODOM_RESET_SAMPLES, OdometryBuffer
 from vlmgloc.live.queue import InlinePerception, ThreadedPerception
 
-
-@pytest.fixture(scope="module")
-def setting():
-    occupancy = world.build_map()
-    encoder = world.HashingEncoder()
-    smap = world.build_semantic_map(occupancy, encoder)
-    drive = world.simulate_drive(occupancy, encoder, np.random.default_rng(1))
-    return occupancy, smap, drive
+setting = test_localizer.setting  # the module's simulated drive (a fixture)
 
 
 def test_impossible_odometry_is_refused_with_one_line_and_the_history_kept(caplog):

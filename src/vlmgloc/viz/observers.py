@@ -62,18 +62,8 @@ class RecordingGroup(ObserverGroup):
     (earlier files kept, this run's steps beside them) instead of finishing them into place."""
 
     def abandon(self) -> None:
-        errors: list[BaseException] = []
-        for observer in self.observers:
-            try:
-                abandon = getattr(observer, "abandon", None)
-                if callable(abandon):
-                    abandon()
-                else:
-                    observer.close()
-            except Exception as error:  # noqa: BLE001 - abandon the others, then re-raise the first
-                errors.append(error)
-        if errors:
-            raise errors[0]
+        """Abandon every observer that can be (``abandon()``), close the others; re-raise the first error."""
+        ObserverGroup([_Abandoning(observer) for observer in self.observers]).close()
 
     def __enter__(self) -> RecordingGroup:
         return self
@@ -83,6 +73,23 @@ class RecordingGroup(ObserverGroup):
             self.close()
         else:
             self.abandon()
+
+
+class _Abandoning:
+    """An observer whose ``close`` is its ``abandon`` (when it has one): what :class:`RecordingGroup` closes."""
+
+    def __init__(self, observer: StepObserver):
+        self.observer = observer
+
+    def on_step(self, record: StepRecord) -> None:
+        self.observer.on_step(record)
+
+    def close(self) -> None:
+        abandon = getattr(self.observer, "abandon", None)
+        if callable(abandon):
+            abandon()
+        else:
+            self.observer.close()
 
 
 def run_observers(
