@@ -327,7 +327,7 @@ class LiveLocalizer:
         if self._lost_updates < RELOCALIZE_AFTER_LOST_UPDATES:
             return
         log.warning("lost for %d filter updates: starting global localization over", self._lost_updates)
-        self.filter.reset(self.filter.rng)
+        self.filter.reset(self.rng)
         self._restart()
         self._force_update = True
         self._lost_updates = 0

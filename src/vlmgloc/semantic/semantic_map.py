@@ -588,4 +588,3 @@ def _check_grid_digest(meta: dict[str, Any], folder: Path) -> None:
             "(edited by hand?); its cells would be misplaced: rebuild the map (vlmgloc build-map)",
             path=folder,
         )
-
