@@ -26,6 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "vlmgloc.commands.import_bag",
     "vlmgloc.commands.annotate",
     "vlmgloc.commands.build_map",
+    "vlmgloc.commands.update_map",
     "vlmgloc.commands.simulate",
     "vlmgloc.commands.evaluate",
     "vlmgloc.commands.demo",

@@ -25,6 +25,17 @@ def simulate_command(
         help="kidnapped-robot test trajectories: after 60-90 s the "
         "robot is carried >= 8 m away unseen by odometry, then drives 60 s more",
     ),
+    change: float | None = typer.Option(
+        None,
+        "--change",
+        min=0.0,
+        max=1.0,
+        help="change series: move or remove this share of the quasi-static objects (a grocery: restock) "
+        "before the test and update runs",
+    ),
+    update_runs: int = typer.Option(
+        0, "--update-runs", min=0, help="update runs (no gt) of the test world, for vlmgloc update-map"
+    ),
     config: Path | None = typer.Option(None, "--config", help="YAML file of simulator settings to override"),
     scale: int = typer.Option(
         1, "--scale", min=1, help="grocery: a store of K x K default blocks (area about K^2 x 325 m2)"
@@ -56,13 +67,17 @@ def simulate_command(
         config=cfg,
         progress=not quiet,
         kidnap=kidnap,
+        change_fraction=change,
+        update_runs=update_runs,
     )
     elapsed = time.perf_counter() - started
     size = sum(p.stat().st_size for p in Path(out).rglob("*") if p.is_file())
     console.print(
         f"[green]wrote[/] {dataset.root} ({domain}, seed {seed}, "
         f"{len(dataset.test_names)} test trajectories{', month-later change' if months_later else ''}"
-        f"{', kidnapped robot' if kidnap else ''}) "
+        f"{', kidnapped robot' if kidnap else ''}"
+        f"{'' if change is None else f', {change:.0%} changed'}"
+        f"{f', {update_runs} update runs' if update_runs else ''}) "
         f"in {elapsed:.1f} s, {size / 1e6:.1f} MB"
     )
     if plot:

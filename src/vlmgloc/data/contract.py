@@ -128,12 +128,21 @@ class Extrinsics(BaseModel):
 
 
 class SequenceLists(BaseModel):
+    """The sequences of a dataset by kind.
+
+    ``mapping`` runs build the semantic map (they need ``gt``), ``test`` runs are localized and scored
+    against their ``gt``, ``update`` runs are later runs of the building with odometry, scans and
+    annotations but no ground truth (what a robot brings back from a shift; ``vlmgloc update-map``
+    refreshes the map from them, and ignores any ``gt`` they hold).
+    """
+
     model_config = ConfigDict(extra="forbid")
 
     mapping: list[str] = Field(default_factory=list)
     test: list[str] = Field(default_factory=list)
+    update: list[str] = Field(default_factory=list)
 
-    @field_validator("mapping", "test")
+    @field_validator("mapping", "test", "update")
     @classmethod
     def _names(cls, names: list[str]) -> list[str]:
         for name in names:
@@ -183,7 +192,7 @@ class DatasetInfo(BaseModel):
 
     @model_validator(mode="after")
     def _events_name_sequences(self) -> DatasetInfo:
-        listed = set(self.sequences.mapping) | set(self.sequences.test)
+        listed = set(self.sequences.mapping) | set(self.sequences.test) | set(self.sequences.update)
         unknown = sorted(set(self.events) - listed)
         if unknown:
             raise ValueError(f"events name sequence(s) {', '.join(unknown)} that the dataset does not list")

@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 
 DATASET_FILE = "dataset.yaml"
 FRAMES_FILE = "frames.jsonl"
+SEQUENCE_KINDS = ("mapping", "test", "update")
 
 
 @dataclass(frozen=True)
@@ -291,8 +292,13 @@ class Dataset:
     def test_names(self) -> list[str]:
         return list(self.info.sequences.test)
 
+    @property
+    def update_names(self) -> list[str]:
+        """The ``update`` runs: later runs without ground truth (``vlmgloc update-map``)."""
+        return list(self.info.sequences.update)
+
     def sequence(self, name: str) -> Sequence:
-        known = self.mapping_names + self.test_names
+        known = self.mapping_names + self.test_names + self.update_names
         if name not in known:
             raise DatasetError(
                 f"no sequence '{name}' (this dataset has: {', '.join(known) or 'none'})", path=self.root / DATASET_FILE
@@ -344,6 +350,9 @@ class Dataset:
     def test_sequences(self) -> list[Sequence]:
         return [Sequence(self, n) for n in self.test_names]
 
+    def update_sequences(self) -> list[Sequence]:
+        return [Sequence(self, n) for n in self.update_names]
+
 
 def write_frames(path: str | Path, frames: Iterable[Frame | dict[str, Any]]) -> int:
     """Write ``frames.jsonl`` atomically (temp file + rename); NaN/inf become ``null``. Returns the count."""
@@ -389,6 +398,7 @@ class DatasetWriter:
         self.extra = dict(extra or {})
         self.mapping: list[str] = []
         self.test: list[str] = []
+        self.update: list[str] = []
         self.events: dict[str, list[SequenceEvent]] = {}
         save_map(occupancy_map, self.root / "map.yaml")
 
@@ -399,10 +409,10 @@ class DatasetWriter:
         kind: str = "test",
         events: Iterable[SequenceEvent | dict[str, Any]] = (),
     ) -> Path:
-        """Write ``sequences/NAME/frames.jsonl`` and register it as a ``mapping`` or ``test`` sequence
-        (with its ``events``, e.g. ``[{"t": 75.0, "kind": "kidnap"}]``, listed in ``dataset.yaml``)."""
-        if kind not in ("mapping", "test"):
-            raise DatasetError(f"sequence kind must be 'mapping' or 'test', got '{kind}'")
+        """Write ``sequences/NAME/frames.jsonl`` and register it as a ``mapping``, ``test`` or ``update``
+        sequence (with its ``events``, e.g. ``[{"t": 75.0, "kind": "kidnap"}]``, listed in ``dataset.yaml``)."""
+        if kind not in SEQUENCE_KINDS:
+            raise DatasetError(f"sequence kind must be one of {', '.join(SEQUENCE_KINDS)}, got '{kind}'")
         path = self.root / "sequences" / name / FRAMES_FILE
         write_frames(path, frames)
         checked = [e if isinstance(e, SequenceEvent) else SequenceEvent.model_validate(e) for e in events]
@@ -410,7 +420,7 @@ class DatasetWriter:
             self.events[name] = checked
         else:
             self.events.pop(name, None)
-        target = self.mapping if kind == "mapping" else self.test
+        target = {"mapping": self.mapping, "test": self.test, "update": self.update}[kind]
         if name not in target:
             target.append(name)
         return path
@@ -421,7 +431,7 @@ class DatasetWriter:
             name=self.name,
             domain=self.domain,
             camera=self.camera,
-            sequences={"mapping": self.mapping, "test": self.test},
+            sequences={"mapping": self.mapping, "test": self.test, "update": self.update},
             map="map.yaml",
             events=self.events,
             **self.extra,
@@ -433,6 +443,8 @@ class DatasetWriter:
 def write_dataset_info(root: str | Path, info: DatasetInfo) -> Path:
     """Write ``root/dataset.yaml`` atomically (temp file + rename); optional blocks that are unset are left out."""
     data = info.model_dump(mode="json")
+    if not data["sequences"].get("update"):
+        data["sequences"].pop("update", None)
     if data.get("extrinsics") is None:
         data.pop("extrinsics", None)
     if not data.get("events"):
@@ -508,7 +520,11 @@ def validate_dataset(root: str | Path, check_files: bool = True, max_problems: i
     except MapError as error:
         report.problems.append(Problem(error.path or dataset.map_path, error.line, error.message))
     seen: set[str] = set()
-    for kind, names in (("mapping", dataset.mapping_names), ("test", dataset.test_names)):
+    for kind, names in (
+        ("mapping", dataset.mapping_names),
+        ("test", dataset.test_names),
+        ("update", dataset.update_names),
+    ):
         for name in names:
             if name in seen:
                 report.problems.append(Problem(root / DATASET_FILE, None, f"sequence '{name}' is listed twice"))

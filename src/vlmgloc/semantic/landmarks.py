@@ -52,6 +52,7 @@ __all__ = [
     "detections_from_dataset",
     "fuse_detections",
     "fuse_detections_with_members",
+    "same_object_pairs",
     "build_landmarks",
 ]
 
@@ -572,6 +573,23 @@ def _linked_pairs(
         ta, tb = text_id[a[relief]], text_id[b[relief]]
         keep[relief] = pairwise_label_similarity(tokens, ta, tb) >= 0.5 * cfg.label_similarity
     return pairs[keep]
+
+
+def same_object_pairs(
+    pairs: NDArray[np.int64], texts: list[str], classes: list[str | None], domain: str, cfg: SemanticMapConfig
+) -> NDArray[np.bool_]:
+    """(P,) whether each pair ``(i, j)`` of items (``texts[i]``, ``classes[i]``) names one object by the
+    fusion's label and class rules (the test :func:`fuse_detections_with_members` links detections by)."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if pairs.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    unique, text_id = np.unique(np.asarray(texts, dtype=object), return_inverse=True)
+    tokens = _token_matrix([_compared_text(str(t), domain) for t in unique])
+    codes = {c: i for i, c in enumerate(sorted({c for c in classes if c is not None}))}
+    cls_id = np.array([-1 if c is None else codes[c] for c in classes], dtype=np.int64)
+    kept = _linked_pairs(pairs, text_id.ravel().astype(np.int64), tokens, cls_id, domain, cfg)
+    index = {(int(a), int(b)) for a, b in kept}
+    return np.array([(int(a), int(b)) in index for a, b in pairs], dtype=bool)
 
 
 def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float, chunk: int = 1000) -> Iterable[NDArray[np.int64]]:

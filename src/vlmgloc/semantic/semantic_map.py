@@ -201,6 +201,8 @@ class SemanticMap:
         encoder_precision: the arithmetic it ran in (``fp32``/``bf16``/``fp16``; "" for maps saved before).
         map_hash: ``content_hash`` of the occupancy map the cells were raycast in.
         config: the resolved configuration used to build it (JSON-safe dict).
+        lineage: one JSON-safe record per ``update-map`` that made this map from its parent (parent
+            checksum, update sequences, time); empty for a map built by ``build-map``.
     """
 
     grid: PoseGrid
@@ -216,6 +218,7 @@ class SemanticMap:
     map_hash: str | None = None
     config: dict[str, Any] = field(default_factory=dict)
     visibility: CameraVisibility | None = None
+    lineage: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         m = self.grid.n_cells
@@ -459,6 +462,7 @@ class SemanticMap:
                 "config": self.config,
                 "visibility": None if self.visibility is None else self.visibility.to_dict(),
                 "landmarks": [lm.to_dict() for lm in self.landmarks],
+                "lineage": list(self.lineage),
             }
             meta_text = dumps_json(meta, indent=1)
             tmp.replace(folder / ARRAYS_FILE)
@@ -542,6 +546,7 @@ class SemanticMap:
                 map_hash=map_hash,
                 config=dict(meta.get("config", {})),
                 visibility=CameraVisibility.from_dict(meta["visibility"]) if meta.get("visibility") else None,
+                lineage=[dict(entry) for entry in meta.get("lineage", [])],
             )
         except SemanticMapError as error:
             raise SemanticMapError(error.message, path=folder) from None

@@ -26,7 +26,10 @@ from vlmgloc.sim.config import ChangeConfig
 from vlmgloc.sim.lab_vocab import MONITOR_STATES, WHITEBOARD_NOTES, canonical_description, draw_attributes
 from vlmgloc.sim.world import World, WorldObject
 
-__all__ = ["ChangeLog", "apply_month_change", "NEW_LAB_CLASSES"]
+__all__ = ["ChangeLog", "apply_month_change", "change_series_config", "NEW_LAB_CLASSES", "REMOVED_SHARE"]
+
+REMOVED_SHARE = 0.25
+"""Of a change series' changed objects, this share is removed (sold out) and the rest moved (re-shelved)."""
 
 NEW_LAB_CLASSES: dict[str, tuple[tuple[float, float], float, tuple[float, float] | None]] = {
     "box": ((0.0, 0.5), 0.5, (0.5, 0.5)),
@@ -155,6 +158,23 @@ def _new_product(slot: WorldObject, index: int, rng: np.random.Generator, stocke
         attributes=attrs,
         slack_m=slot.slack_m,
         description=f"{brand} {base}, {brand}, {category}",
+    )
+
+
+def change_series_config(base: ChangeConfig, domain: str, fraction: float) -> ChangeConfig:
+    """The change of a change series: ``fraction`` of the movable quasi-static objects moved or removed.
+
+    A quarter of the changed objects are removed and the rest moved (lab: swapped with another of their
+    class or shifted nearby; grocery: a restock, products re-shelved where another product stood); a lab
+    gets new objects for a third of the removed ones, a grocery refills every sold-out slot with a new
+    product. Door, monitor and whiteboard states change as in ``base``.
+    """
+    if not 0.0 <= fraction <= 1.0:
+        raise ValueError(f"change fraction must be within 0..1, got {fraction}")
+    removed = REMOVED_SHARE * fraction
+    added = removed if domain == Domain.GROCERY else removed / 3.0
+    return base.model_copy(
+        update={"move_fraction": fraction - removed, "remove_fraction": removed, "add_fraction": added}
     )
 
 

@@ -19,12 +19,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.categories import Domain
-from vlmgloc.data import CameraModel, Dataset, DatasetWriter
+from vlmgloc.data import CameraModel, Dataset, DatasetWriter, write_tum
 from vlmgloc.errors import ConfigError
 from vlmgloc.geometry import se2_compose, se2_relative
 from vlmgloc.jsonio import dumps_json
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.sim.change import apply_month_change
+from vlmgloc.sim.change import apply_month_change, change_series_config
 from vlmgloc.sim.config import MotionProfile, SimConfig, default_sim_config
 from vlmgloc.sim.dynamics import Dynamics, draw_dynamics
 from vlmgloc.sim.grocery import make_grocery_world
@@ -51,7 +51,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SIMULATOR_VERSION = 1
-STREAM_WORLD, STREAM_CHANGE, STREAM_MAPPING, STREAM_TEST, STREAM_KIDNAP = 0, 1, 2, 100, 1000
+STREAM_WORLD, STREAM_CHANGE, STREAM_MAPPING, STREAM_TEST, STREAM_KIDNAP, STREAM_UPDATE = 0, 1, 2, 100, 1000, 2000
+UPDATE_TRUTH_DIR = "sim/update_truth"
+"""Where the simulator keeps the ground truth of the update runs (``NAME.tum``), which their frames lack."""
 
 
 def stream(seed: int, *key: int) -> np.random.Generator:
@@ -328,6 +330,9 @@ def simulate(
     config: SimConfig | None = None,
     progress: bool = True,
     kidnap: bool = False,
+    change_fraction: float | None = None,
+    update_runs: int = 0,
+    update_duration_s: float = 300.0,
 ) -> Dataset:
     """Simulate a ``lab`` or ``grocery`` dataset into ``out_dir`` and return it opened.
 
@@ -337,6 +342,13 @@ def simulate(
     change also ``world_test.json`` and the change log) and ``config.json`` (seed + resolved config).
     With ``kidnap`` every test trajectory is a kidnapped-robot one (:func:`plan_kidnap_test`), its jump
     listed in ``dataset.yaml`` as a ``kidnap`` event.
+
+    A change series: ``change_fraction`` moves or removes that share of the movable quasi-static
+    objects (:func:`vlmgloc.sim.change.change_series_config`; a grocery restock) before the test runs,
+    and ``update_runs`` sequences ``update_00``... of ``update_duration_s`` are recorded in the same
+    (changed, or with no change the mapping) world without ``gt``: what a robot brings back from its
+    shifts. Their ground truth goes to ``sim/update_truth/NAME.tum``; the test runs, with ``gt``, score
+    a map against the changed world.
     """
     cfg = config if config is not None else default_sim_config(domain)
     if cfg.domain != domain:
@@ -347,8 +359,19 @@ def simulate(
     out = Path(out_dir)
     world = make_world(cfg, stream(seed, STREAM_WORLD))
     test_world, change_log = world, None
+    if months_later and change_fraction is not None:
+        raise ConfigError("months_later and change_fraction are two different changes: choose one")
+    if update_runs < 0:
+        raise ConfigError(f"update_runs must be >= 0, got {update_runs}")
     if months_later:
         test_world, change_log = apply_month_change(world, cfg.change, stream(seed, STREAM_CHANGE))
+    elif change_fraction is not None:
+        series = change_series_config(cfg.change, domain, change_fraction)
+        test_world, change_log = apply_month_change(world, series, stream(seed, STREAM_CHANGE))
+    update_plans = [
+        plan_test(test_world, cfg, stream(seed, STREAM_UPDATE + i), duration=update_duration_s)
+        for i in range(update_runs)
+    ]
     mapping_plan = plan_mapping(world, cfg, stream(seed, STREAM_MAPPING))
     if kidnap:
         test_plans = [
@@ -359,7 +382,8 @@ def simulate(
         test_plans = [plan_test(test_world, cfg, stream(seed, STREAM_TEST + i)) for i in range(n_trajectories)]
     writer = DatasetWriter(
         out,
-        name=f"sim-{domain}-seed{seed}{'-month' if months_later else ''}{'-kidnap' if kidnap else ''}",
+        name=f"sim-{domain}-seed{seed}{'-month' if months_later else ''}{'-kidnap' if kidnap else ''}"
+        + ("" if change_fraction is None else f"-change{round(100 * change_fraction)}"),
         domain=domain,
         camera=camera_model(cfg),
         occupancy_map=world.occupancy(),
@@ -370,11 +394,12 @@ def simulate(
                 "seed": seed,
                 "months_later": months_later,
                 "kidnap": kidnap,
+                "change_fraction": change_fraction,
                 "ground_truth": "sim/world.json",
             }
         },
     )
-    total = len(mapping_plan.times) + sum(len(p.times) for p in test_plans)
+    total = len(mapping_plan.times) + sum(len(p.times) for p in test_plans + update_plans)
     with _Progress(progress, f"simulating {domain}") as bar:
         bar.total(total)
         bar.describe(f"{domain}: mapping")
@@ -402,6 +427,12 @@ def simulate(
                 kind="test",
                 events=events,
             )
+        for i, plan in enumerate(update_plans):
+            name = f"update_{i:02d}"
+            bar.describe(f"{domain}: {name}")
+            rendered = render_sequence(test_world, plan, cfg, stream(seed, STREAM_UPDATE + i, 1), on_frame=bar.advance)
+            writer.write_sequence(name, ({k: v for k, v in f.items() if k != "gt"} for f in rendered), kind="update")
+            write_tum(out / UPDATE_TRUTH_DIR / f"{name}.tum", plan.times, plan.gt)
     sim_dir = out / "sim"
     world.save_json(sim_dir / "world.json")
     if change_log is not None:
@@ -415,6 +446,8 @@ def simulate(
                 "domain": domain,
                 "months_later": months_later,
                 "kidnap": kidnap,
+                "change_fraction": change_fraction,
+                "update_runs": update_runs,
                 "n_trajectories": n_trajectories,
                 "version": SIMULATOR_VERSION,
                 "config": cfg.to_dict(),

@@ -1,0 +1,188 @@
+"""``update-map`` on a dataset: the update runs' claimed poses, then :func:`vlmgloc.semantic.update.update_map`.
+
+Each update run's poses come from, in this order: ``ESTIMATES/NAME.states.jsonl`` (``--estimates``;
+what ``localize`` writes beside ``NAME.tum``), the run's own ``sequences/NAME/states.jsonl`` (what the
+live core's :class:`vlmgloc.live.shift_recorder.ShiftRecorder` records during a shift), or a fresh
+localization with the current map through :func:`vlmgloc.pipeline.run` (the one localization driver).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vlmgloc.categories import Method
+from vlmgloc.config import Config
+from vlmgloc.data.states import StateTrack, read_states
+from vlmgloc.errors import DatasetError, TrajectoryError
+from vlmgloc.semantic.landmarks import camera_mount_of
+from vlmgloc.semantic.update import ChangeReport, RunPoses, UpdateRules, map_checksum, update_map
+
+if TYPE_CHECKING:
+    from vlmgloc.data import Dataset, Frame
+    from vlmgloc.semantic.encoder import TextEncoder
+    from vlmgloc.semantic.semantic_map import SemanticMap
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "STATES_FILE",
+    "MATCH_TOLERANCE_S",
+    "UpdateResult",
+    "poses_from_states",
+    "localize_run",
+    "update_dataset_map",
+]
+
+STATES_FILE = "states.jsonl"
+"""A sequence folder's own record of the localizer's claims (written by the shift recorder)."""
+MATCH_TOLERANCE_S = 0.02
+"""A states line belongs to the frame within this many seconds of its ``t``."""
+
+
+@dataclass
+class UpdateResult:
+    semantic_map: SemanticMap
+    report: ChangeReport
+    out: Path
+
+
+def poses_from_states(name: str, frames: Sequence[Frame], path: Path) -> RunPoses:
+    """A run's claimed poses from a states file, matched to its frames by time (unmatched: not confident)."""
+    states = read_states(path)
+    if not states:
+        raise TrajectoryError("the states file is empty", path=path)
+    track = StateTrack.from_states(states)
+    t = np.array([f.t for f in frames], dtype=np.float64)
+    nearest = np.clip(np.searchsorted(track.t, t), 1, len(track.t) - 1) if len(track.t) > 1 else np.zeros(len(t), int)
+    if len(track.t) > 1:
+        left = nearest - 1
+        nearest = np.where(np.abs(track.t[left] - t) <= np.abs(track.t[nearest] - t), left, nearest)
+    found = np.abs(track.t[nearest] - t) <= MATCH_TOLERANCE_S
+    if not found.any():
+        raise TrajectoryError(
+            f"no line of the states file matches a frame time of sequence '{name}' "
+            f"(frames {t[0]:.3f}-{t[-1]:.3f} s, states {track.t[0]:.3f}-{track.t[-1]:.3f} s)",
+            path=path,
+        )
+    poses = np.where(found[:, None], track.poses[nearest], np.nan)
+    confident = found & track.converged[nearest]
+    sigma = np.where(found, RunPoses.sigma_of(track.covariances[nearest]), np.nan)
+    return RunPoses(name, frames, poses, confident, sigma, source=str(path))
+
+
+def localize_run(
+    dataset: Dataset,
+    name: str,
+    frames: Sequence[Frame],
+    semantic_map: SemanticMap,
+    encoder: TextEncoder,
+    config: Config,
+    seed: int,
+) -> RunPoses:
+    """Localize one update run with the current map (:func:`vlmgloc.pipeline.run`) and keep its claims."""
+    from vlmgloc import pipeline
+
+    result = pipeline.run(
+        dataset,
+        name,
+        Method.VLMGLOC,
+        config,
+        seed=seed,
+        frames=frames,
+        semantic_map=semantic_map,
+        encoder=encoder,
+        save_config=False,
+    )
+    per_frame = result.run.per_frame
+    confident = np.array([bool(e.converged and e.pose is not None) for e in per_frame], dtype=bool)
+    covariances = np.full((len(per_frame), 3, 3), np.nan)
+    for i, estimate in enumerate(per_frame):
+        if estimate.covariance is not None:
+            covariances[i] = estimate.covariance
+    return RunPoses(name, frames, result.run.estimates, confident, RunPoses.sigma_of(covariances))
+
+
+def update_dataset_map(
+    dataset: Dataset,
+    semantic_map: SemanticMap,
+    map_folder: Path,
+    out: Path,
+    config: Config,
+    encoder: TextEncoder,
+    sequences: Sequence[str] | None = None,
+    estimates: Path | None = None,
+    rules: UpdateRules | None = None,
+    seed: int = 0,
+    say: Callable[[str], None] | None = None,
+) -> UpdateResult:
+    """Update the map in ``map_folder`` from ``sequences`` (default: the dataset's update runs) into ``out``.
+
+    The parent map's folder is only read; ``out`` must be another folder.
+    """
+    names = list(sequences) if sequences else dataset.update_names
+    if not names:
+        raise DatasetError(
+            "no update run: the dataset lists no `update` sequences (dataset.yaml sequences.update) and none was "
+            "given with --sequence",
+            path=dataset.root / "dataset.yaml",
+        )
+    if out.resolve() == map_folder.resolve():
+        raise DatasetError("--out is the map being updated; the original map is never overwritten", path=out)
+    dataset.check_output(out, folder=True)
+    parent = map_checksum(map_folder)
+    runs: list[RunPoses] = []
+    started = time.perf_counter()
+    localize_s = 0.0
+    for i, name in enumerate(names):
+        sequence = dataset.sequence(name)
+        frames = sequence.load()
+        if not frames:
+            raise DatasetError(f"update run '{name}' has no usable frames", path=sequence.frames_path)
+        given = estimates / f"{name}.states.jsonl" if estimates is not None else None
+        if given is not None and not given.is_file():
+            raise TrajectoryError(
+                f"no states file for update run '{name}' in --estimates (expected {given.name}, written beside "
+                f"{name}.tum by localize)",
+                path=estimates,
+            )
+        recorded = sequence.folder / STATES_FILE
+        if given is not None:
+            run = poses_from_states(name, frames, given)
+        elif recorded.is_file():
+            run = poses_from_states(name, frames, recorded)
+        else:
+            if say is not None:
+                say(f"localizing update run {name} ({len(frames)} frames) with the current map")
+            t0 = time.perf_counter()
+            run = localize_run(dataset, name, frames, semantic_map, encoder, config, seed + i)
+            localize_s += time.perf_counter() - t0
+        runs.append(run)
+    read_s = time.perf_counter() - started - localize_s
+    updated, report = update_map(
+        semantic_map,
+        runs,
+        dataset.map,
+        dataset.camera,
+        config,
+        encoder,
+        dataset.domain,
+        rules,
+        camera_mount_of(dataset),
+        parent=parent,
+    )
+    report.localize_s = localize_s
+    report.evidence_s += read_s
+    updated.lineage[-1]["parent_folder"] = str(map_folder.resolve())
+    updated.save(out)
+    from vlmgloc.jsonio import atomic_write_text, dumps_json
+
+    atomic_write_text(out / "update_report.json", dumps_json(report.to_dict(), indent=1))
+    log.info("updated semantic map saved to %s", out)
+    return UpdateResult(updated, report, out)

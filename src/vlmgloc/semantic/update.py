@@ -1,0 +1,709 @@
+"""Refresh a semantic map from the robot's own later runs (``vlmgloc update-map``).
+
+An update run has odometry, scans and annotations but no ground truth, so its detections are placed
+with the poses the localizer itself claimed, and only where it claimed to be sure:
+
+1. **Confidence gate.** A frame counts only when its state is ``converged`` (``Estimate.converged``
+   or a states file's ``converged``) and, when a covariance is given, its position sigma is at most
+   ``max_position_sigma_m``. A stricter convergence rule only removes frames, never adds them.
+2. **Run sanity.** The run's confident sightings of landmarks that do not move (``S``; all landmarks
+   where the domain has no permanence tags) must agree with the map: the share that lands within
+   ``match_radius_m`` of a landmark of the same object is the run's *agreement*. A run below
+   ``min_agreement`` was localized wrongly (a kidnap, a wrong mode) and is rejected and reported;
+   windows of ``window_frames`` confident frames below it are dropped from accepted runs.
+3. **Consistency across runs.** A change counts only when ``min_runs`` accepted runs show it:
+   unmatched sightings fused into one object in ``min_runs`` runs are *added* (or *move* a retired
+   landmark of the same object); a landmark in view in a run's confident frames (within
+   ``view_range_m``, not occluded) but seen in at most ``miss_ratio`` of them is *missed* by that
+   run, and *retired* when ``min_runs`` runs miss it and more runs miss it than see it. A static
+   landmark needs ``static_min_runs`` missing runs and no run that saw it. Dynamic sightings (``D``)
+   are never mapped.
+4. **Partial rebuild.** Only the lattice points within the camera range of a changed position are
+   raycast again, and only scene strings the map does not hold yet are encoded
+   (:func:`update_semantic_map`); the result equals a full rebuild from the new landmarks.
+
+Pure map maths lives here; :mod:`vlmgloc.commands.update_map` does the I/O.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from vlmgloc.config import Config, SemanticMapConfig
+from vlmgloc.errors import SemanticMapError
+from vlmgloc.geometry import se2_compose
+from vlmgloc.semantic.build import cell_scenes, class_vectors_of, encode_unique
+from vlmgloc.semantic.landmarks import (
+    Detections,
+    Landmark,
+    detections_from_frames,
+    fuse_detections_with_members,
+    same_object_pairs,
+)
+from vlmgloc.semantic.semantic_map import META_FILE, SemanticMap
+from vlmgloc.semantic.visibility import unoccluded_pairs, visible_landmarks
+
+if TYPE_CHECKING:
+    from vlmgloc.data import CameraModel, Frame
+    from vlmgloc.maps import OccupancyMap
+    from vlmgloc.semantic.encoder import TextEncoder
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "UpdateRules",
+    "RunPoses",
+    "RunEvidence",
+    "ChangeReport",
+    "run_evidence",
+    "decide_changes",
+    "update_semantic_map",
+    "update_map",
+    "map_checksum",
+]
+
+
+@dataclass(frozen=True)
+class UpdateRules:
+    """The thresholds of an update (see the module docstring for what each rule does)."""
+
+    min_runs: int = 2
+    match_radius_m: float = 1.0
+    view_range_m: float = 6.0
+    min_in_view: int = 5
+    miss_ratio: float = 0.05
+    static_min_runs: int = 3
+    min_agreement: float = 0.3
+    window_frames: int = 50
+    min_window_sightings: int = 8
+    max_position_sigma_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.min_runs < 1 or self.static_min_runs < self.min_runs:
+            raise SemanticMapError(
+                f"min_runs must be >= 1 and static_min_runs >= min_runs, got {self.min_runs} / {self.static_min_runs}"
+            )
+        for name in ("match_radius_m", "view_range_m", "max_position_sigma_m"):
+            if not getattr(self, name) > 0.0:
+                raise SemanticMapError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("miss_ratio", "min_agreement"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise SemanticMapError(f"{name} must be within 0..1, got {getattr(self, name)}")
+
+
+@dataclass
+class RunPoses:
+    """One update run's frames with the poses its localizer claimed and whether it claimed certainty.
+
+    Attributes:
+        name: the sequence name.
+        frames: the run's frames (their ``gt``, if any, is ignored).
+        poses: (N, 3) claimed pose per frame, NaN where there was none.
+        confident: (N,) the localizer's own ``converged`` claim per frame.
+        sigma_m: (N,) position sigma of the claimed covariance (sqrt of the larger xy eigenvalue), NaN when unknown.
+        source: where the poses came from ("localized", or the states file).
+    """
+
+    name: str
+    frames: Sequence[Frame]
+    poses: NDArray[np.float64]
+    confident: NDArray[np.bool_]
+    sigma_m: NDArray[np.float64]
+    source: str = "localized"
+
+    def __post_init__(self) -> None:
+        n = len(self.frames)
+        self.poses = np.asarray(self.poses, dtype=np.float64).reshape(-1, 3)
+        self.confident = np.asarray(self.confident, dtype=bool).reshape(-1)
+        self.sigma_m = np.asarray(self.sigma_m, dtype=np.float64).reshape(-1)
+        if not (self.poses.shape[0] == self.confident.shape[0] == self.sigma_m.shape[0] == n):
+            raise SemanticMapError(
+                f"run '{self.name}': {n} frames but {self.poses.shape[0]} poses, {self.confident.shape[0]} states"
+            )
+
+    @staticmethod
+    def sigma_of(covariances: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N,) sqrt of the larger eigenvalue of each (N, 3, 3) covariance's xy block (NaN rows stay NaN)."""
+        cov = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)[:, :2, :2]
+        out = np.full(cov.shape[0], np.nan)
+        finite = np.all(np.isfinite(cov), axis=(1, 2))
+        if finite.any():
+            out[finite] = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[finite])[:, -1], 0.0))
+        return out
+
+
+@dataclass
+class RunEvidence:
+    """What one update run says about the map (landmark arrays are indexed like the map's landmarks).
+
+    Attributes:
+        name: the sequence.
+        n_frames, n_confident, n_used: frames, frames passing the confidence gate, frames kept after
+            the window check.
+        agreement: share of the run's confident static sightings that match a landmark (NaN: none to judge).
+        accepted: whether the run passed the sanity check; ``reason`` says why not.
+        in_view: (L,) used annotated frames in which each landmark was in view.
+        seen: (L,) of those, frames in which it was also sighted.
+        unmatched: the used sightings that match no landmark (candidates for new or moved objects).
+    """
+
+    name: str
+    n_frames: int
+    n_confident: int
+    n_used: int
+    agreement: float
+    accepted: bool
+    reason: str
+    in_view: NDArray[np.int64]
+    seen: NDArray[np.int64]
+    unmatched: Detections
+    windows_dropped: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "sequence": self.name,
+            "frames": self.n_frames,
+            "confident_frames": self.n_confident,
+            "used_frames": self.n_used,
+            "windows_dropped": self.windows_dropped,
+            "agreement": None if not math.isfinite(self.agreement) else round(self.agreement, 4),
+            "accepted": self.accepted,
+            "reason": self.reason,
+        }
+
+
+@dataclass
+class ChangeReport:
+    """What an update changed and what it cost."""
+
+    added: list[dict[str, Any]] = field(default_factory=list)
+    moved: list[dict[str, Any]] = field(default_factory=list)
+    retired: list[dict[str, Any]] = field(default_factory=list)
+    runs: list[dict[str, Any]] = field(default_factory=list)
+    cells_recomputed: int = 0
+    cells_total: int = 0
+    strings_encoded: int = 0
+    strings_total: int = 0
+    localize_s: float = 0.0
+    evidence_s: float = 0.0
+    rebuild_s: float = 0.0
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.added or self.moved or self.retired)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["counts"] = {"added": len(self.added), "moved": len(self.moved), "retired": len(self.retired)}
+        return data
+
+    def lines(self) -> list[str]:
+        """A short human summary (the command prints it)."""
+        out = [
+            f"{r['sequence']}: {r['confident_frames']}/{r['frames']} confident frames, agreement "
+            f"{'-' if r['agreement'] is None else format(r['agreement'], '.2f')}, "
+            + ("accepted" if r["accepted"] else f"REJECTED ({r['reason']})")
+            for r in self.runs
+        ]
+        out.append(f"added {len(self.added)}, moved {len(self.moved)}, retired {len(self.retired)} landmarks")
+        out.append(
+            f"re-raycast {self.cells_recomputed} of {self.cells_total} cells, encoded {self.strings_encoded} new "
+            f"strings ({self.strings_total} in the map); {self.localize_s:.1f} s localizing, "
+            f"{self.evidence_s + self.rebuild_s:.1f} s updating"
+        )
+        return out
+
+
+# --------------------------------------------------------------------------- evidence of one run
+def _camera_poses(poses: NDArray[np.float64], mount: tuple[float, float, float] | None) -> NDArray[np.float64]:
+    return poses if mount is None else se2_compose(poses, np.asarray(mount, dtype=np.float64))
+
+
+def _in_view_pairs(
+    camera_poses: NDArray[np.float64],
+    landmarks_xy: NDArray[np.float64],
+    occupancy_map: OccupancyMap,
+    fov_deg: float,
+    view_range_m: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(pose, landmark) pairs with the landmark inside the camera cone, within range and unoccluded."""
+    point, landmark, _, angle = unoccluded_pairs(camera_poses[:, :2], landmarks_xy, occupancy_map, view_range_m)
+    relative = (angle - camera_poses[point, 2] + math.pi) % (2.0 * math.pi) - math.pi
+    inside = np.abs(relative) <= 0.5 * math.radians(fov_deg)
+    return point[inside], landmark[inside]
+
+
+def _matches(
+    detections: Detections, landmarks: Sequence[Landmark], radius: float, cfg: SemanticMapConfig
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(detection, landmark) pairs within ``radius`` that name one object (label variants and class)."""
+    if len(detections) == 0 or not landmarks:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    lm_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64)
+    near = cKDTree(detections.xy).sparse_distance_matrix(cKDTree(lm_xy), radius, output_type="ndarray")
+    det, lm = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    if det.size == 0:
+        return det, lm
+    names: list[str] = []
+    name_classes: list[str | None] = []
+    name_of: list[int] = []
+    for j, landmark in enumerate(landmarks):
+        for text in dict.fromkeys([landmark.label, *landmark.variants[:3]]):
+            names.append(text)
+            name_classes.append(landmark.cls)
+            name_of.append(j)
+    name_owner = np.asarray(name_of, dtype=np.int64)
+    first_name = np.searchsorted(name_owner, np.arange(len(landmarks)))
+    n_names = np.bincount(name_owner, minlength=len(landmarks))
+    repeat = n_names[lm]
+    pair_det = np.repeat(det, repeat)
+    pair_lm = np.repeat(lm, repeat)
+    offsets = np.arange(pair_det.size) - np.repeat(np.cumsum(repeat) - repeat, repeat)
+    pair_name = first_name[pair_lm] + offsets
+    n = len(detections)
+    texts = list(detections.texts) + names
+    classes = list(detections.classes) + name_classes
+    same = same_object_pairs(np.column_stack([pair_det, n + pair_name]), texts, classes, detections.domain, cfg)
+    keys = np.unique(pair_det[same] * len(landmarks) + pair_lm[same])
+    return keys // len(landmarks), keys % len(landmarks)
+
+
+def _subset(detections: Detections, keep: NDArray[np.bool_]) -> Detections:
+    index = np.flatnonzero(keep)
+    return Detections(
+        detections.xy[index],
+        [detections.texts[i] for i in index],
+        [detections.perms[i] for i in index],
+        [detections.classes[i] for i in index],
+        detections.frames[index],
+        detections.passes[index],
+        detections.domain,
+        detections.skipped,
+        detections.widths[index],
+    )
+
+
+def _concat(parts: Sequence[Detections], domain: str) -> Detections:
+    if not parts:
+        return Detections(
+            np.zeros((0, 2)), [], [], [], np.zeros(0, np.int64), np.zeros(0, np.int64), domain, widths=np.zeros(0)
+        )
+    return Detections(
+        np.concatenate([p.xy for p in parts]),
+        [t for p in parts for t in p.texts],
+        [t for p in parts for t in p.perms],
+        [c for p in parts for c in p.classes],
+        np.concatenate([p.frames for p in parts]),
+        np.concatenate([p.passes for p in parts]),
+        domain,
+        widths=np.concatenate([p.widths for p in parts]),
+    )
+
+
+def _judged(landmarks: Sequence[Landmark]) -> NDArray[np.bool_]:
+    """(L,) landmarks a run's sanity is judged on: the static ones (all when no landmark is tagged S)."""
+    static = np.array([lm.perm == "S" for lm in landmarks], dtype=bool)
+    return static if static.any() else np.ones(len(landmarks), dtype=bool)
+
+
+def run_evidence(
+    run: RunPoses,
+    landmarks: Sequence[Landmark],
+    occupancy_map: OccupancyMap,
+    camera: CameraModel,
+    fov_deg: float,
+    config: Config,
+    rules: UpdateRules,
+    domain: str,
+    camera_mount: tuple[float, float, float] | None = None,
+    first_frame: int = 0,
+) -> RunEvidence:
+    """Place one run's confident sightings with its claimed poses and compare them with ``landmarks``.
+
+    Sightings are numbered from ``first_frame`` (frame ``first_frame + i`` is the run's frame ``i``), so
+    the unmatched sightings of several runs can be fused together.
+    """
+    n_lm = len(landmarks)
+    n = len(run.frames)
+    sigma_ok = ~(run.sigma_m > rules.max_position_sigma_m)  # NaN (unknown) passes
+    confident = run.confident & np.all(np.isfinite(run.poses), axis=1) & sigma_ok
+    index = np.flatnonzero(confident)
+    placed = [run.frames[int(i)].model_copy(update={"gt": tuple(float(v) for v in run.poses[int(i)])}) for i in index]
+    detections = detections_from_frames(placed, camera, domain, config.perception, camera_mount=camera_mount)
+    keep = np.array([p != "D" for p in detections.perms], dtype=bool)
+    detections = _subset(detections, keep)
+    local = detections.frames  # index into ``index``
+    det_idx, lm_idx = _matches(detections, landmarks, rules.match_radius_m, config.semantic_map)
+    matched = np.zeros(len(detections), dtype=bool)
+    matched[det_idx] = True
+    judged_lm = _judged(landmarks)
+    static_det = np.array(
+        [p == "S" for p in detections.perms] if judged_lm.sum() < n_lm else [True] * len(detections), dtype=bool
+    )
+    static_hit = np.zeros(len(detections), dtype=bool)
+    static_hit[det_idx[judged_lm[lm_idx]]] = True
+
+    # the window check: a stretch of confident frames whose static sightings disagree is dropped
+    window = local // max(rules.window_frames, 1) if len(index) else np.zeros(0, np.int64)
+    n_windows = int(window.max()) + 1 if window.size else 0
+    counts = np.bincount(window[static_det], minlength=n_windows)
+    hits = np.bincount(window[static_det & static_hit], minlength=n_windows)
+    bad_window = (counts >= rules.min_window_sightings) & (hits < rules.min_agreement * counts)
+    judged_total = int(counts.sum())
+    agreement = float(hits.sum() / judged_total) if judged_total else math.nan
+    reason = ""
+    if len(index) == 0:
+        reason = "no confident frame"
+    elif judged_total == 0:
+        reason = "no sighting of a static landmark to check the run's poses with"
+    elif agreement < rules.min_agreement:
+        reason = (
+            f"its confident sightings agree with {agreement:.0%} of the static landmarks' positions "
+            f"(< {rules.min_agreement:.0%}): localized wrongly"
+        )
+    accepted = not reason
+    used_det = ~bad_window[window] if window.size else np.zeros(0, dtype=bool)
+    used_frames = np.unique(local[used_det]) if accepted else np.zeros(0, dtype=np.int64)
+
+    in_view = np.zeros(n_lm, dtype=np.int64)
+    seen = np.zeros(n_lm, dtype=np.int64)
+    if accepted and used_frames.size and n_lm:
+        lm_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64)
+        cams = _camera_poses(run.poses[index[used_frames]], camera_mount)
+        point, lm = _in_view_pairs(cams, lm_xy, occupancy_map, fov_deg, rules.view_range_m)
+        view_keys = used_frames[point] * n_lm + lm
+        in_view = np.bincount(lm, minlength=n_lm).astype(np.int64)
+        used_match = used_det[det_idx]
+        seen_keys = np.unique(local[det_idx[used_match]] * n_lm + lm_idx[used_match])
+        both = np.intersect1d(np.unique(view_keys), seen_keys)
+        seen = np.bincount(both % n_lm, minlength=n_lm).astype(np.int64)
+    unmatched = _subset(detections, ~matched & used_det) if accepted else _subset(detections, np.zeros(0, bool))
+    unmatched.frames = unmatched.frames + first_frame
+    n_used = int(used_frames.size) if accepted else 0
+    log.info(
+        "update run %s: %d frames, %d confident, agreement %s, %s",
+        run.name,
+        n,
+        len(index),
+        "-" if math.isnan(agreement) else f"{agreement:.2f}",
+        "accepted" if accepted else f"rejected: {reason}",
+    )
+    return RunEvidence(
+        run.name,
+        n,
+        len(index),
+        n_used,
+        agreement,
+        accepted,
+        reason,
+        in_view,
+        seen,
+        unmatched,
+        int(bad_window.sum()) if accepted else 0,
+    )
+
+
+# --------------------------------------------------------------------------- deciding the changes
+def decide_changes(
+    landmarks: Sequence[Landmark],
+    evidence: Sequence[RunEvidence],
+    frame_runs: Sequence[tuple[int, int]],
+    config: Config,
+    rules: UpdateRules,
+    domain: str,
+) -> tuple[list[Landmark], ChangeReport]:
+    """The new landmark list (kept, moved, then added; ids renumbered) and the report of the changes.
+
+    ``frame_runs`` gives each run's ``(first_frame, end_frame)`` range of sighting numbers.
+    """
+    report = ChangeReport(runs=[e.summary() for e in evidence])
+    accepted = [e for e in evidence if e.accepted]
+    n_lm = len(landmarks)
+    missed_runs = np.zeros(n_lm, dtype=np.int64)
+    seen_runs = np.zeros(n_lm, dtype=np.int64)
+    for e in accepted:
+        judged = e.in_view >= rules.min_in_view
+        missed_runs += judged & (e.seen <= rules.miss_ratio * e.in_view)
+        seen_runs += judged & (e.seen > rules.miss_ratio * e.in_view)
+    static = np.array([lm.perm == "S" for lm in landmarks], dtype=bool)
+    retire = np.where(
+        static,
+        (missed_runs >= rules.static_min_runs) & (seen_runs == 0),
+        (missed_runs >= rules.min_runs) & (missed_runs > seen_runs),
+    )
+
+    # objects sighted consistently where the map has none
+    pooled = _concat([e.unmatched for e in accepted], domain)
+    starts = np.array([a for a, _ in frame_runs], dtype=np.int64)
+    candidates: list[tuple[Landmark, int]] = []
+    if len(pooled):
+        fused, member_of = fuse_detections_with_members(pooled, config.semantic_map)
+        run_of = np.searchsorted(starts, pooled.frames, side="right") - 1
+        for k, landmark in enumerate(fused):
+            members = member_of == k
+            n_runs = int(np.unique(run_of[members]).size)
+            if n_runs >= rules.min_runs and landmark.perm != "D":
+                candidates.append((landmark, n_runs))
+    moved_to: dict[int, tuple[float, float]] = {}
+    added: list[Landmark] = []
+    if candidates and n_lm:
+        lm_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64)
+        n = len(candidates)
+        cand = [c for c, _ in candidates]
+        texts = [c.label for c in cand] + [lm.label for lm in landmarks]
+        classes = [c.cls for c in cand] + [lm.cls for lm in landmarks]
+        pairs = np.array([(i, n + j) for i in range(n) for j in range(n_lm)], dtype=np.int64)
+        same = same_object_pairs(pairs, texts, classes, domain, config.semantic_map).reshape(n, n_lm)
+        for i, (candidate, n_runs) in enumerate(candidates):
+            distance = np.hypot(lm_xy[:, 0] - candidate.x, lm_xy[:, 1] - candidate.y)
+            nearby_kept = same[i] & ~retire & (distance <= 2.0 * rules.match_radius_m)
+            if nearby_kept.any():
+                continue  # the landmark is there, a little off: not a new object
+            movable = same[i] & retire & ~static & np.isin(np.arange(n_lm), list(moved_to), invert=True)
+            if movable.any():
+                j = int(np.flatnonzero(movable)[np.argmin(distance[movable])])
+                moved_to[j] = (candidate.x, candidate.y)
+                report.moved.append(
+                    {
+                        "id": landmarks[j].id,
+                        "label": landmarks[j].label,
+                        "from": [round(landmarks[j].x, 3), round(landmarks[j].y, 3)],
+                        "to": [round(candidate.x, 3), round(candidate.y, 3)],
+                        "runs": n_runs,
+                    }
+                )
+                continue
+            added.append(candidate)
+            report.added.append(
+                {
+                    "label": candidate.label,
+                    "cls": candidate.cls,
+                    "perm": candidate.perm,
+                    "xy": [round(candidate.x, 3), round(candidate.y, 3)],
+                    "runs": n_runs,
+                    "sightings": candidate.n_observations,
+                }
+            )
+    elif candidates:
+        added = [c for c, _ in candidates]
+        report.added = [{"label": c.label, "xy": [round(c.x, 3), round(c.y, 3)], "runs": r} for c, r in candidates]
+
+    out: list[Landmark] = []
+    for j, landmark in enumerate(landmarks):
+        if j in moved_to:
+            x, y = moved_to[j]
+            out.append(Landmark(**{**landmark.to_dict(), "id": len(out), "x": x, "y": y}))
+        elif retire[j]:
+            report.retired.append(
+                {
+                    "id": landmark.id,
+                    "label": landmark.label,
+                    "perm": landmark.perm,
+                    "xy": [round(landmark.x, 3), round(landmark.y, 3)],
+                    "missed_runs": int(missed_runs[j]),
+                    "seen_runs": int(seen_runs[j]),
+                }
+            )
+        else:
+            out.append(Landmark(**{**landmark.to_dict(), "id": len(out)}))
+    for landmark in added:
+        out.append(Landmark(**{**landmark.to_dict(), "id": len(out)}))
+    return out, report
+
+
+# --------------------------------------------------------------------------- the partial rebuild
+def _changed_positions(old: Sequence[Landmark], new: Sequence[Landmark]) -> NDArray[np.float64]:
+    """Positions (old and new) of every landmark that appeared, disappeared, moved or changed its text."""
+
+    def key(lm: Landmark) -> tuple[float, float, str, str | None, str | None]:
+        return (round(lm.x, 6), round(lm.y, 6), lm.label, lm.perm, lm.cls)
+
+    before = {key(lm) for lm in old}
+    after = {key(lm) for lm in new}
+    changed = before ^ after
+    return np.array([[k[0], k[1]] for k in changed], dtype=np.float64).reshape(-1, 2)
+
+
+def update_semantic_map(
+    semantic_map: SemanticMap,
+    landmarks: list[Landmark],
+    occupancy_map: OccupancyMap,
+    config: Config,
+    encoder: TextEncoder,
+    camera_mount: tuple[float, float, float] | None = None,
+    report: ChangeReport | None = None,
+) -> SemanticMap:
+    """``semantic_map`` with ``landmarks`` in place of its own, recomputing only what they change.
+
+    The lattice points within the visibility range (plus the occlusion tolerance and one grid step)
+    of a changed position are raycast again; their cells get new scene strings and class vectors, and
+    only strings the map does not hold yet are encoded. Every other cell keeps its string. The result
+    equals :func:`vlmgloc.semantic.build.semantic_map_from_landmarks` on the same landmarks.
+    """
+    visibility = semantic_map.visibility
+    if visibility is None:
+        raise SemanticMapError("the semantic map records no camera visibility (built by an older vlmgloc): rebuild it")
+    if encoder.fingerprint != semantic_map.encoder_fingerprint:
+        raise SemanticMapError(
+            f"the map was built with encoder '{semantic_map.encoder_fingerprint}', not '{encoder.fingerprint}': "
+            "update it with the encoder it was built with"
+        )
+    grid = semantic_map.grid
+    changed = _changed_positions(semantic_map.landmarks, landmarks)
+    reach = visibility.max_range_m + max(0.3, 2.0 * occupancy_map.resolution) + grid.spacing
+    if camera_mount is not None:
+        reach += math.hypot(camera_mount[0], camera_mount[1])
+    xy = grid.xy
+    if changed.shape[0] and xy.shape[0]:
+        near = cKDTree(xy).query_ball_point(changed, reach)
+        points = np.unique(np.concatenate([np.asarray(p, dtype=np.int64) for p in near] + [np.zeros(0, np.int64)]))
+    else:
+        points = np.zeros(0, dtype=np.int64)
+    bins = grid.heading_bins
+    cells = (points[:, None] * bins + np.arange(bins)[None, :]).reshape(-1)
+    string_index = semantic_map.string_index.copy()
+    class_vectors = semantic_map.class_vectors.copy()
+    strings = list(semantic_map.strings)
+    embeddings = semantic_map.string_embeddings
+    n_encoded = 0
+    if points.size:
+        landmarks_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
+        table = visible_landmarks(
+            xy[points],
+            bins,
+            landmarks_xy,
+            occupancy_map,
+            visibility.fov_deg,
+            visibility.max_range_m,
+            mount=camera_mount,
+        )
+        p = config.perception
+        scenes = cell_scenes(table, cells.size, landmarks, p.include_perm_tags, p.max_scene_items)
+        known = {text: i for i, text in enumerate(strings)}
+        fresh = [text for text in scenes.strings if text not in known]
+        if fresh:
+            vectors = encode_unique(fresh, encoder, batch_size=max(config.encoder.batch_size, 256), progress=False)
+            embeddings = np.vstack([embeddings, vectors])
+            for text in fresh:
+                known[text] = len(strings)
+                strings.append(text)
+        n_encoded = len(fresh)
+        remap = np.array([known[text] for text in scenes.strings], dtype=np.int32)
+        string_index[cells] = remap[scenes.string_index]
+        class_vectors[cells] = class_vectors_of(table, cells.size, landmarks, semantic_map.class_names)
+    # drop strings no cell uses any more ("" stays at row 0)
+    used = np.zeros(len(strings), dtype=bool)
+    used[string_index] = True
+    used[0] = True
+    new_row = np.cumsum(used) - 1
+    strings = [s for s, u in zip(strings, used) if u]
+    embeddings = embeddings[used]
+    string_index = new_row[string_index].astype(np.int32)
+    if report is not None:
+        report.cells_recomputed = int(cells.size)
+        report.cells_total = int(grid.n_cells)
+        report.strings_encoded = n_encoded
+        report.strings_total = len(strings) - 1
+    return SemanticMap(
+        grid=grid,
+        string_index=string_index,
+        strings=strings,
+        string_embeddings=embeddings,
+        class_names=list(semantic_map.class_names),
+        class_vectors=class_vectors,
+        landmarks=list(landmarks),
+        encoder_name=semantic_map.encoder_name,
+        encoder_fingerprint=semantic_map.encoder_fingerprint,
+        encoder_precision=semantic_map.encoder_precision,
+        map_hash=semantic_map.map_hash,
+        config=dict(semantic_map.config),
+        visibility=visibility,
+        lineage=list(semantic_map.lineage),
+    )
+
+
+def map_checksum(folder: str | Path) -> str:
+    """SHA-256 of a saved map's ``meta.json`` (which holds the checksum of its arrays): the map's identity."""
+    path = Path(folder) / META_FILE
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as error:
+        raise SemanticMapError(f"cannot read {META_FILE}: {error}", path=path) from None
+
+
+def update_map(
+    semantic_map: SemanticMap,
+    runs: Sequence[RunPoses],
+    occupancy_map: OccupancyMap,
+    camera: CameraModel,
+    config: Config,
+    encoder: TextEncoder,
+    domain: str,
+    rules: UpdateRules | None = None,
+    camera_mount: tuple[float, float, float] | None = None,
+    parent: str | None = None,
+) -> tuple[SemanticMap, ChangeReport]:
+    """Evidence of every run -> consistent changes -> partial rebuild, with the lineage recorded.
+
+    ``parent`` is the parent map's checksum (:func:`map_checksum`) for the lineage record. The input
+    map is not modified.
+    """
+    rules = rules or UpdateRules()
+    if semantic_map.visibility is None:
+        raise SemanticMapError("the semantic map records no camera visibility (built by an older vlmgloc): rebuild it")
+    started = time.perf_counter()
+    evidence: list[RunEvidence] = []
+    frame_runs: list[tuple[int, int]] = []
+    offset = 0
+    for run in runs:
+        evidence.append(
+            run_evidence(
+                run,
+                semantic_map.landmarks,
+                occupancy_map,
+                camera,
+                semantic_map.visibility.fov_deg,
+                config,
+                rules,
+                domain,
+                camera_mount,
+                first_frame=offset,
+            )
+        )
+        frame_runs.append((offset, offset + len(run.frames)))
+        offset += len(run.frames)
+    landmarks, report = decide_changes(semantic_map.landmarks, evidence, frame_runs, config, rules, domain)
+    report.evidence_s = time.perf_counter() - started
+    started = time.perf_counter()
+    if report.changed:
+        updated = update_semantic_map(semantic_map, landmarks, occupancy_map, config, encoder, camera_mount, report)
+    else:
+        updated = update_semantic_map(semantic_map, list(semantic_map.landmarks), occupancy_map, config, encoder)
+        report.cells_total = semantic_map.n_cells
+        report.strings_total = len(updated.strings) - 1
+    report.rebuild_s = time.perf_counter() - started
+    updated.lineage.append(
+        {
+            "parent_checksum": parent,
+            "update_sequences": [e.name for e in evidence if e.accepted],
+            "rejected_sequences": [e.name for e in evidence if not e.accepted],
+            "time": datetime.now(UTC).isoformat(timespec="seconds"),
+            "added": len(report.added),
+            "moved": len(report.moved),
+            "retired": len(report.retired),
+            "rules": asdict(rules),
+        }
+    )
+    return updated, report

@@ -1,0 +1,162 @@
+"""update-map's rules on a hand-built room: add, move, retire, permanence, confidence gating, a mislocalized run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.semantic.update_world import BEFORE, CAMERA, config, room_map, run_of, semantic_map_of
+from vlmgloc.errors import SemanticMapError
+from vlmgloc.semantic.build import semantic_map_from_landmarks
+from vlmgloc.semantic.encoder import load_encoder
+from vlmgloc.semantic.update import ChangeReport, RunPoses, UpdateRules, update_map, update_semantic_map
+
+
+@pytest.fixture(scope="module")
+def parent():
+    return semantic_map_of(BEFORE)
+
+
+def _update(parent, runs, rules=None):
+    cfg = config()
+    return update_map(parent, runs, room_map(), CAMERA, cfg, load_encoder(cfg.encoder), "lab", rules)
+
+
+def _without(*names):
+    return {k: v for k, v in BEFORE.items() if k not in names}
+
+
+def _labels(semantic_map):
+    return sorted(lm.label for lm in semantic_map.landmarks)
+
+
+def test_an_unchanged_world_changes_nothing(parent, rng):
+    updated, report = _update(parent, [run_of("u0", BEFORE, rng), run_of("u1", BEFORE, rng)])
+    assert not report.changed
+    assert all(r["accepted"] and r["agreement"] > 0.9 for r in report.runs)
+    assert _labels(updated) == _labels(parent)
+    assert np.array_equal(updated.string_index, parent.string_index) and updated.strings == parent.strings
+
+
+def test_a_removed_object_is_retired_once_two_runs_miss_it(parent, rng):
+    world = _without("box")
+    _, one = _update(parent, [run_of("u0", world, rng)])
+    assert one.retired == []  # one run is not enough
+    updated, two = _update(parent, [run_of("u0", world, rng), run_of("u1", world, rng)])
+    assert [r["label"] for r in two.retired] == ["brown cardboard box"]
+    assert "brown cardboard box" not in _labels(updated) and len(updated.landmarks) == len(BEFORE) - 1
+
+
+def test_a_new_object_is_added_only_when_two_runs_see_it(parent, rng):
+    world = dict(BEFORE, cone=(6.0, 2.0, "QS", "orange traffic cone"))
+    _, once = _update(parent, [run_of("u0", world, rng), run_of("u1", BEFORE, rng)])
+    assert once.added == []
+    updated, twice = _update(parent, [run_of("u0", world, rng), run_of("u1", world, rng)])
+    assert [a["label"] for a in twice.added] == ["orange traffic cone"]
+    cone = next(lm for lm in updated.landmarks if lm.label == "orange traffic cone")
+    assert np.hypot(cone.x - 6.0, cone.y - 2.0) < 0.3
+    assert cone.perm == "QS"
+
+
+def test_a_moved_object_moves_its_landmark(parent, rng):
+    world = dict(BEFORE, plant=(9.5, 5.0, "QS", "green potted plant"))
+    updated, report = _update(parent, [run_of("u0", world, rng), run_of("u1", world, rng)])
+    assert [m["label"] for m in report.moved] == ["green potted plant"]
+    assert report.moved[0]["from"] == [4.0, 7.0]
+    assert report.added == [] and report.retired == []
+    plant = next(lm for lm in updated.landmarks if lm.label == "green potted plant")
+    assert np.hypot(plant.x - 9.5, plant.y - 5.0) < 0.3
+    assert len(updated.landmarks) == len(parent.landmarks)
+
+
+def test_a_static_landmark_is_not_retired_by_a_few_misses(parent, rng):
+    world = _without("printer")
+    _, two = _update(parent, [run_of(f"u{i}", world, rng) for i in range(2)])
+    assert two.retired == []
+    _, three = _update(parent, [run_of(f"u{i}", world, rng) for i in range(3)])
+    assert [r["label"] for r in three.retired] == ["white laser printer on a stand"]
+
+
+def test_dynamic_objects_are_never_mapped(parent, rng):
+    world = dict(BEFORE, person=(6.0, 2.0, "D", "person in a red jacket"))
+    _, report = _update(parent, [run_of(f"u{i}", world, rng) for i in range(3)])
+    assert report.added == []
+
+
+def test_frames_the_localizer_was_not_sure_of_are_ignored(parent, rng):
+    world = _without("box")
+    unsure = run_of("u1", world, rng, confident=False)
+    _, report = _update(parent, [run_of("u0", world, rng), unsure])
+    assert report.retired == []
+    assert report.runs[1]["confident_frames"] == 0 and not report.runs[1]["accepted"]
+    wide = run_of("u1", world, rng, sigma_m=3.0)  # "converged", but its covariance says otherwise
+    _, report = _update(parent, [run_of("u0", world, rng), wide])
+    assert report.retired == [] and report.runs[1]["confident_frames"] == 0
+
+
+def test_a_mislocalized_run_is_rejected_and_does_not_touch_the_map(parent, rng):
+    world = _without("box")
+    shifted = run_of("kidnapped", world, rng, shift=(3.0, 1.5))
+    updated, report = _update(parent, [run_of("u0", world, rng), shifted, run_of("u2", world, rng)])
+    by_name = {r["sequence"]: r for r in report.runs}
+    assert not by_name["kidnapped"]["accepted"] and "localized wrongly" in by_name["kidnapped"]["reason"]
+    assert by_name["u0"]["accepted"] and by_name["u2"]["accepted"]
+    assert [r["label"] for r in report.retired] == ["brown cardboard box"]
+    assert report.added == [] and report.moved == []
+    assert updated.lineage[-1]["rejected_sequences"] == ["kidnapped"]
+    # two wrongly localized runs agreeing with each other still change nothing
+    _, report = _update(
+        parent, [run_of("a", BEFORE, rng, shift=(3.0, 1.5)), run_of("b", BEFORE, rng, shift=(3.0, 1.5))]
+    )
+    assert not report.changed and not any(r["accepted"] for r in report.runs)
+
+
+def test_a_run_within_the_agreement_limit_is_accepted_when_the_limit_is_lowered(parent, rng):
+    shifted = run_of("s", BEFORE, rng, shift=(3.0, 1.5))
+    _, strict = _update(parent, [shifted])
+    _, lax = _update(parent, [shifted], UpdateRules(min_agreement=0.0))
+    assert not strict.runs[0]["accepted"] and lax.runs[0]["accepted"]
+
+
+def test_the_partial_rebuild_equals_a_full_rebuild(parent, rng):
+    world = dict(_without("box"), plant=(9.5, 5.0, "QS", "green potted plant"), cone=(6.0, 2.0, "QS", "orange cone"))
+    updated, report = _update(parent, [run_of(f"u{i}", world, rng) for i in range(2)])
+    assert report.changed
+    cfg = config()
+    full = semantic_map_from_landmarks(
+        room_map(), updated.landmarks, cfg, load_encoder(cfg.encoder), "lab", progress=False, camera=CAMERA
+    )
+    strings = np.array(updated.strings, dtype=object)[updated.string_index]
+    assert list(strings) == list(np.array(full.strings, dtype=object)[full.string_index])
+    assert np.allclose(updated.class_vectors, full.class_vectors)
+    assert sorted(updated.strings) == sorted(full.strings)
+    assert 0 < report.cells_recomputed <= report.cells_total
+    assert report.strings_encoded <= len(set(updated.strings) - set(parent.strings))
+
+
+def test_only_cells_in_reach_of_a_change_are_recomputed(rng):
+    wide = semantic_map_of(BEFORE)
+    landmarks = list(wide.landmarks)
+    moved = landmarks[0]
+    landmarks[0] = type(moved)(**{**moved.to_dict(), "x": moved.x + 0.5})
+    cfg = config()
+    cfg_encoder = load_encoder(cfg.encoder)
+    report = ChangeReport()
+    update_semantic_map(wide, landmarks, room_map(), cfg, cfg_encoder, report=report)
+    reach = wide.visibility.max_range_m + 0.3 + wide.grid.spacing
+    in_reach = np.hypot(wide.grid.xy[:, 0] - moved.x, wide.grid.xy[:, 1] - moved.y) <= reach + 0.5
+    assert report.cells_recomputed <= int(in_reach.sum()) * wide.grid.heading_bins
+
+
+def test_the_parent_map_is_not_modified(parent, rng):
+    before = (list(parent.strings), parent.string_index.copy(), [lm.to_dict() for lm in parent.landmarks])
+    _update(parent, [run_of(f"u{i}", _without("box"), rng) for i in range(2)])
+    assert parent.strings == before[0] and np.array_equal(parent.string_index, before[1])
+    assert [lm.to_dict() for lm in parent.landmarks] == before[2] and parent.lineage == []
+
+
+def test_bad_rules_and_mismatched_runs_are_clear_errors(rng):
+    with pytest.raises(SemanticMapError, match="static_min_runs"):
+        UpdateRules(min_runs=3, static_min_runs=2)
+    with pytest.raises(SemanticMapError, match="frames but"):
+        RunPoses("r", run_of("r", BEFORE, rng).frames, np.zeros((3, 3)), np.ones(3, bool), np.zeros(3))
