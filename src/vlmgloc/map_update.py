@@ -19,7 +19,7 @@ import numpy as np
 
 from vlmgloc.categories import Method
 from vlmgloc.config import Config
-from vlmgloc.data.states import StateTrack, read_states
+from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path, write_states
 from vlmgloc.errors import DatasetError, TrajectoryError
 from vlmgloc.semantic.landmarks import camera_mount_of
 from vlmgloc.semantic.update import ChangeReport, RunPoses, UpdateRules, map_checksum, update_map
@@ -42,6 +42,8 @@ __all__ = [
 
 STATES_FILE = "states.jsonl"
 """A sequence folder's own record of the localizer's claims (written by the shift recorder)."""
+RUNS_DIR = "runs"
+"""Where ``update-map`` keeps the states of the runs it localized (reuse them with ``--estimates NEW_DIR/runs``)."""
 MATCH_TOLERANCE_S = 0.02
 """A states line belongs to the frame within this many seconds of its ``t``."""
 
@@ -85,8 +87,9 @@ def localize_run(
     encoder: TextEncoder,
     config: Config,
     seed: int,
-) -> RunPoses:
-    """Localize one update run with the current map (:func:`vlmgloc.pipeline.run`) and keep its claims."""
+) -> tuple[RunPoses, list[FrameState]]:
+    """Localize one update run with the current map (:func:`vlmgloc.pipeline.run`): its claims, and the
+    same as states-file lines (``update-map`` keeps them in ``NEW_DIR/runs`` for ``--estimates``)."""
     from vlmgloc import pipeline
 
     result = pipeline.run(
@@ -106,7 +109,17 @@ def localize_run(
     for i, estimate in enumerate(per_frame):
         if estimate.covariance is not None:
             covariances[i] = estimate.covariance
-    return RunPoses(name, frames, result.run.estimates, confident, RunPoses.sigma_of(covariances))
+    run = RunPoses(name, frames, result.run.estimates, confident, RunPoses.sigma_of(covariances))
+    states = [
+        FrameState(
+            float(frame.t),
+            "converged" if sure else "searching",
+            None if estimate.pose is None else np.asarray(estimate.pose, dtype=np.float64),
+            estimate.covariance,
+        )
+        for frame, estimate, sure in zip(frames, per_frame, confident)
+    ]
+    return run, states
 
 
 def update_dataset_map(
@@ -161,8 +174,9 @@ def update_dataset_map(
             if say is not None:
                 say(f"localizing update run {name} ({len(frames)} frames) with the current map")
             t0 = time.perf_counter()
-            run = localize_run(dataset, name, frames, semantic_map, encoder, config, seed + i)
+            run, states = localize_run(dataset, name, frames, semantic_map, encoder, config, seed + i)
             localize_s += time.perf_counter() - t0
+            write_states(states_path(out / RUNS_DIR / f"{name}.tum"), states)
         runs.append(run)
     read_s = time.perf_counter() - started - localize_s
     updated, report = update_map(

@@ -75,6 +75,10 @@ __all__ = [
 ]
 
 
+MAX_VARIANTS = 12
+"""A sighting matches a landmark when it names the same object as its label or one of its most frequent variants."""
+
+
 @dataclass(frozen=True)
 class UpdateRules:
     """The thresholds of an update (see the module docstring for what each rule does)."""
@@ -260,7 +264,7 @@ def _matches(
     name_classes: list[str | None] = []
     name_of: list[int] = []
     for j, landmark in enumerate(landmarks):
-        for text in dict.fromkeys([landmark.label, *landmark.variants[:3]]):
+        for text in dict.fromkeys([landmark.label, *landmark.variants[:MAX_VARIANTS]]):
             names.append(text)
             name_classes.append(landmark.cls)
             name_of.append(j)
@@ -468,9 +472,14 @@ def decide_changes(
         same = same_object_pairs(pairs, texts, classes, domain, config.semantic_map).reshape(n, n_lm)
         for i, (candidate, n_runs) in enumerate(candidates):
             distance = np.hypot(lm_xy[:, 0] - candidate.x, lm_xy[:, 1] - candidate.y)
-            nearby_kept = same[i] & ~retire & (distance <= 2.0 * rules.match_radius_m)
+            compatible = np.array(
+                [lm.cls is None or candidate.cls is None or lm.cls == candidate.cls for lm in landmarks]
+            )
+            nearby_kept = ~retire & (
+                (same[i] & (distance <= 2.0 * rules.match_radius_m)) | (compatible & (distance <= rules.match_radius_m))
+            )
             if nearby_kept.any():
-                continue  # the landmark is there, a little off: not a new object
+                continue  # a landmark is there (a little off, or named otherwise): not a new object
             movable = same[i] & retire & ~static & np.isin(np.arange(n_lm), list(moved_to), invert=True)
             if movable.any():
                 j = int(np.flatnonzero(movable)[np.argmin(distance[movable])])

@@ -1,0 +1,118 @@
+"""`vlmgloc update-map` end to end on a small dataset: update runs in the contract, estimates given, lineage."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.semantic.update_world import BEFORE, CAMERA, frames_seeing, loop_poses, room_map
+from vlmgloc.cli import main
+from vlmgloc.data import Dataset, DatasetWriter, validate_dataset
+from vlmgloc.data.states import FrameState, write_states
+from vlmgloc.errors import TrajectoryError
+from vlmgloc.map_update import poses_from_states
+from vlmgloc.semantic.semantic_map import SemanticMap
+
+REMOVED = {k: v for k, v in BEFORE.items() if k != "box"}
+
+
+def _mapping_frames(rng: np.random.Generator):
+    poses = loop_poses()
+    return [f.model_copy(update={"gt": tuple(p)}) for f, p in zip(frames_seeing(BEFORE, poses, rng), poses)]
+
+
+def _states(poses: np.ndarray, t: np.ndarray, state: str = "converged") -> list[FrameState]:
+    cov = np.diag([0.01, 0.01, 0.001])
+    return [FrameState(float(ti), state, p, cov) for ti, p in zip(t, poses)]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    rng = np.random.default_rng(5)
+    root = tmp_path_factory.mktemp("update-room")
+    writer = DatasetWriter(root, "room", "lab", CAMERA, room_map())
+    writer.write_sequence("mapping", _mapping_frames(rng), kind="mapping")
+    estimates = root / "runs"
+    for i in range(3):
+        frames = frames_seeing(REMOVED, loop_poses(), rng)
+        writer.write_sequence(f"update_{i:02d}", frames, kind="update")
+        t = np.array([f.t for f in frames])
+        write_states(estimates / f"update_{i:02d}.states.jsonl", _states(loop_poses(), t))
+    writer.close()
+    assert main(["build-map", str(root), "--encoder", "hashing", "--no-progress"]) == 0
+    return root
+
+
+def _digest(folder: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def test_update_runs_are_part_of_the_contract(dataset: Path) -> None:
+    data = Dataset.open(dataset)
+    assert data.update_names == ["update_00", "update_01", "update_02"]
+    assert all(f.gt is None for f in data.sequence("update_00").load())
+    report = validate_dataset(dataset)
+    assert report.ok, report.problems
+    kinds = {s.name: s.kind for s in report.sequences}
+    assert kinds["update_01"] == "update" and kinds["mapping"] == "mapping"
+    assert main(["validate", str(dataset)]) == 0
+
+
+def test_update_map_from_given_estimates(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    original = _digest(dataset / "semantic_map")
+    out = tmp_path / "updated"
+    code = main(["update-map", str(dataset), "--estimates", str(dataset / "runs"), "--out", str(out)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "retired 1" in printed and "re-raycast" in printed
+    assert _digest(dataset / "semantic_map") == original  # the original map is never touched
+    updated = SemanticMap.load(out)
+    assert "brown cardboard box" not in {lm.label for lm in updated.landmarks}
+    lineage = updated.lineage[-1]
+    parent = hashlib.sha256((dataset / "semantic_map" / "meta.json").read_bytes()).hexdigest()
+    assert lineage["parent_checksum"] == parent
+    assert lineage["update_sequences"] == ["update_00", "update_01", "update_02"]
+    assert lineage["time"].endswith("+00:00")
+    report = json.loads((out / "update_report.json").read_text())
+    assert report["counts"] == {"added": 0, "moved": 0, "retired": 1}
+    assert 0 < report["cells_recomputed"] <= report["cells_total"]  # a 12 m room is all within camera range
+    # a map updated twice keeps both records
+    again = tmp_path / "again"
+    assert main(["update-map", str(dataset), "--semantic-map", str(out), "--estimates", str(dataset / "runs"),
+                 "--out", str(again)]) == 0  # fmt: skip
+    assert len(SemanticMap.load(again).lineage) == 2
+
+
+def test_update_map_refuses_to_overwrite_the_map_it_updates(dataset: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    folder = dataset / "semantic_map"
+    code = main(["update-map", str(dataset), "--estimates", str(dataset / "runs"), "--out", str(folder)])
+    assert code == 1 and "never overwritten" in capsys.readouterr().err
+
+
+def test_missing_estimates_and_unknown_runs_are_clear_errors(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["update-map", str(dataset), "--estimates", str(tmp_path), "--out", str(tmp_path / "o")]) == 1
+    assert "update_00.states.jsonl" in capsys.readouterr().err
+    assert main(["update-map", str(dataset), "--sequence", "nope", "--out", str(tmp_path / "o")]) == 1
+    assert "no sequence 'nope'" in capsys.readouterr().err
+
+
+def test_states_are_matched_to_frames_by_time(dataset: Path, tmp_path: Path) -> None:
+    frames = Dataset.open(dataset).sequence("update_00").load()
+    t = np.array([f.t for f in frames])
+    poses = loop_poses()
+    states = _states(poses, t)
+    states[3] = FrameState(float(t[3]), "searching", poses[3], None)
+    path = write_states(tmp_path / "s.states.jsonl", states[:-5])
+    run = poses_from_states("update_00", frames, path)
+    assert run.confident.sum() == len(frames) - 6 and not run.confident[3] and not run.confident[-1]
+    assert np.allclose(run.poses[0], poses[0]) and math.isclose(run.sigma_m[0], 0.1)
+    late = write_states(tmp_path / "late.states.jsonl", _states(poses, t + 1000.0))
+    with pytest.raises(TrajectoryError, match="no line of the states file matches"):
+        poses_from_states("update_00", frames, late)
