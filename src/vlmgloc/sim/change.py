@@ -164,7 +164,8 @@ def _new_product(slot: WorldObject, index: int, rng: np.random.Generator, stocke
 def change_series_config(base: ChangeConfig, domain: str, fraction: float) -> ChangeConfig:
     """The change of a change series: ``fraction`` of the movable quasi-static objects moved or removed.
 
-    A quarter of the changed objects are removed and the rest moved (lab: swapped with another of their
+    A quarter of the changed objects are removed and the rest moved (about: the partner of a swap is
+    counted as moved, and a move that would block a route is undone) (lab: swapped with another of their
     class or shifted nearby; grocery: a restock, products re-shelved where another product stood); a lab
     gets new objects for a third of the removed ones, a grocery refills every sold-out slot with a new
     product. Door, monitor and whiteboard states change as in ``base``.
@@ -173,8 +174,14 @@ def change_series_config(base: ChangeConfig, domain: str, fraction: float) -> Ch
         raise ValueError(f"change fraction must be within 0..1, got {fraction}")
     removed = REMOVED_SHARE * fraction
     added = removed if domain == Domain.GROCERY else removed / 3.0
+    # a swap moves its partner too: products always swap, lab objects half of the time
+    objects_per_move = 2.0 if domain == Domain.GROCERY else 1.5
     return base.model_copy(
-        update={"move_fraction": fraction - removed, "remove_fraction": removed, "add_fraction": added}
+        update={
+            "move_fraction": (fraction - removed) / objects_per_move,
+            "remove_fraction": removed,
+            "add_fraction": added,
+        }
     )
 
 
