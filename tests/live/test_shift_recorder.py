@@ -119,3 +119,10 @@ def test_attached_to_the_live_core(tmp_path: Path) -> None:
     assert 1 <= len(lines) <= 6 and all('"t":2.0' not in line for line in lines)
     assert sum('"annotation"' in line for line in lines) == 1
     assert len(read_states(tmp_path / "shift" / STATES_FILE)) == len(lines)
+
+
+def test_the_ros_node_takes_a_record_shift_parameter(tmp_path: Path) -> None:
+    from vlmgloc.ros.params import NodeParams
+
+    assert NodeParams().record_shift is None
+    assert NodeParams.from_mapping({"record_shift": str(tmp_path / "shift")}).record_shift == str(tmp_path / "shift")

@@ -317,7 +317,7 @@ def test_linked_groups_equal_components_of_all_links():
     text_id = text_id.ravel().astype(np.int64)
 
     pairs = cKDTree(det.xy).query_pairs(0.75, output_type="ndarray").astype(np.int64)
-    links = lm._linked_pairs(pairs, text_id, tokens, cls_id, "lab", cfg)
+    links = pairs[lm._linked_mask(pairs, text_id, tokens, cls_id, "lab", cfg)]
     graph = sparse.coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(n, n))
     n_expected, expected = connected_components(graph, directed=False)
 

@@ -10,6 +10,7 @@ from vlmgloc.errors import SemanticMapError
 from vlmgloc.semantic.build import semantic_map_from_landmarks
 from vlmgloc.semantic.encoder import load_encoder
 from vlmgloc.semantic.update import ChangeReport, RunPoses, UpdateRules, update_map, update_semantic_map
+from vlmgloc.semantic.visibility import visible_landmarks
 
 
 @pytest.fixture(scope="module")
@@ -134,18 +135,32 @@ def test_the_partial_rebuild_equals_a_full_rebuild(parent, rng):
     assert report.strings_encoded <= len(set(updated.strings) - set(parent.strings))
 
 
-def test_only_cells_in_reach_of_a_change_are_recomputed(rng):
-    wide = semantic_map_of(BEFORE)
-    landmarks = list(wide.landmarks)
+def test_only_cells_whose_camera_sees_a_change_are_recomputed(parent):
+    landmarks = list(parent.landmarks)
     moved = landmarks[0]
     landmarks[0] = type(moved)(**{**moved.to_dict(), "x": moved.x + 0.5})
     cfg = config()
-    cfg_encoder = load_encoder(cfg.encoder)
     report = ChangeReport()
-    update_semantic_map(wide, landmarks, room_map(), cfg, cfg_encoder, report=report)
-    reach = wide.visibility.max_range_m + 0.3 + wide.grid.spacing
-    in_reach = np.hypot(wide.grid.xy[:, 0] - moved.x, wide.grid.xy[:, 1] - moved.y) <= reach + 0.5
-    assert report.cells_recomputed <= int(in_reach.sum()) * wide.grid.heading_bins
+    updated = update_semantic_map(parent, landmarks, room_map(), cfg, load_encoder(cfg.encoder), report=report)
+    spots = np.array([[moved.x, moved.y], [moved.x + 0.5, moved.y]])
+    seeing = visible_landmarks(parent.grid.xy, parent.grid.heading_bins, spots, room_map(), 80.5, 10.0)
+    assert report.cells_recomputed == np.unique(seeing.cell).size < report.cells_total
+    untouched = np.setdiff1d(np.arange(parent.n_cells), seeing.cell)
+    old = np.array(parent.strings, dtype=object)[parent.string_index[untouched]]
+    new = np.array(updated.strings, dtype=object)[updated.string_index[untouched]]
+    assert list(old) == list(new)
+
+
+def test_a_landmark_the_mapping_run_hardly_saw_is_not_retired(rng):
+    weak = semantic_map_of(BEFORE)
+    for landmark in weak.landmarks:
+        if landmark.label == "brown cardboard box":
+            landmark.n_observations = 4
+    world = _without("box")
+    _, report = _update(weak, [run_of(f"u{i}", world, rng) for i in range(3)])
+    assert report.retired == []
+    _, lowered = _update(weak, [run_of(f"u{i}", world, rng) for i in range(3)], UpdateRules(min_sightings_to_retire=3))
+    assert [r["label"] for r in lowered.retired] == ["brown cardboard box"]
 
 
 def test_the_parent_map_is_not_modified(parent, rng):

@@ -73,6 +73,9 @@ class NodeParams(BaseModel):
     state_hold_updates: int = Field(
         3, ge=1, description="filter updates a state other than converged must last before it is published"
     )
+    record_shift: str | None = Field(
+        None, description="folder to record the shift into as an update run for vlmgloc update-map (ShiftRecorder)"
+    )
 
     @model_validator(mode="after")
     def _one_map_source(self) -> NodeParams:

@@ -201,6 +201,12 @@ class Ros1Node:
         if self.replay is not None:
             rospy.logwarn(self.replay.start_line())
         self._publish_state(self.state.command(live.state))
+        self.recorder = None  # lifelong: ~record_shift saves the shift as an update run (vlmgloc update-map)
+        if params.record_shift:
+            from vlmgloc.live.shift_recorder import ShiftRecorder
+
+            self.recorder = ShiftRecorder(params.record_shift)
+            self.recorder.attach(live)
 
     # ----------------------------------------------------------------- callbacks
     def _check_frame(self, what: str, frame: str, expected: str, consequence: str) -> None:
@@ -257,6 +263,8 @@ class Ros1Node:
         except ValueError as error:
             self.rospy.logwarn_throttle(5.0, f"skipping a bad scan: {error}")
             return
+        if self.recorder is not None:
+            self.recorder.on_scan(stamp_seconds(msg.header.stamp), scan)
         live = self.live.on_scan(stamp_seconds(msg.header.stamp), scan)
         if live is not None:
             self.publish(live, msg.header.stamp, started)
@@ -379,6 +387,8 @@ class Ros1Node:
             service.shutdown("node stopping")
         self.cloud.close()
         self.live.close()
+        if self.recorder is not None:
+            self.recorder.close()
 
 
 def _fill_pose(pose: Any, xyt: np.ndarray) -> Any:

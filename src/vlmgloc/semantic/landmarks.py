@@ -546,15 +546,15 @@ def _medoid(text_ids: NDArray[np.int64], counts: NDArray[np.int64], tokens: spar
     return int(np.argmax(dice @ counts.astype(np.float64)))
 
 
-def _linked_pairs(
+def _linked_mask(
     pairs: NDArray[np.int64],
     text_id: NDArray[np.int64],
     tokens: sparse.csr_matrix,
     cls_id: NDArray[np.int64],
     domain: str,
     cfg: SemanticMapConfig,
-) -> NDArray[np.int64]:
-    """The pairs (rows of ``pairs``) whose detections are one object's by label and class (see fusion)."""
+) -> NDArray[np.bool_]:
+    """(P,) whether the detections of each pair (row of ``pairs``) are one object's by label and class (see fusion)."""
     a, b = pairs[:, 0], pairs[:, 1]
     same_text = text_id[a] == text_id[b]
     similar = same_text.copy()
@@ -572,7 +572,7 @@ def _linked_pairs(
         relief = same_class & ~similar
         ta, tb = text_id[a[relief]], text_id[b[relief]]
         keep[relief] = pairwise_label_similarity(tokens, ta, tb) >= 0.5 * cfg.label_similarity
-    return pairs[keep]
+    return keep
 
 
 def same_object_pairs(
@@ -587,9 +587,7 @@ def same_object_pairs(
     tokens = _token_matrix([_compared_text(str(t), domain) for t in unique])
     codes = {c: i for i, c in enumerate(sorted({c for c in classes if c is not None}))}
     cls_id = np.array([-1 if c is None else codes[c] for c in classes], dtype=np.int64)
-    kept = _linked_pairs(pairs, text_id.ravel().astype(np.int64), tokens, cls_id, domain, cfg)
-    index = {(int(a), int(b)) for a, b in kept}
-    return np.array([(int(a), int(b)) in index for a, b in pairs], dtype=bool)
+    return _linked_mask(pairs, text_id.ravel().astype(np.int64), tokens, cls_id, domain, cfg)
 
 
 def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float, chunk: int = 1000) -> Iterable[NDArray[np.int64]]:
@@ -640,7 +638,7 @@ def _linked_groups(
     tails: list[NDArray[np.int64]] = []
     heads: list[NDArray[np.int64]] = []
     for pairs in _tile_pairs(detections.xy, cfg.fusion_radius_m, _LINK_TILE_RADII * cfg.fusion_radius_m):
-        links = _linked_pairs(pairs, text_id, tokens, cls_id, detections.domain, cfg)
+        links = pairs[_linked_mask(pairs, text_id, tokens, cls_id, detections.domain, cfg)]
         if links.size == 0:
             continue
         nodes, local = np.unique(links, return_inverse=True)

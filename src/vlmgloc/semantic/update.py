@@ -16,8 +16,11 @@ with the poses the localizer itself claimed, and only where it claimed to be sur
    landmark of the same object); a landmark in view in a run's confident frames (within
    ``view_range_m``, not occluded) but seen in at most ``miss_ratio`` of them is *missed* by that
    run, and *retired* when ``min_runs`` runs miss it and more runs miss it than see it. A static
-   landmark needs ``static_min_runs`` missing runs and no run that saw it. Dynamic sightings (``D``)
-   are never mapped.
+   landmark needs ``static_min_runs`` missing runs and no run that saw it. A landmark the mapping run
+   itself saw fewer than ``min_sightings_to_retire`` times is never retired: it was hardly ever seen
+   when it was there either (on the simulated lab such landmarks are most of the false retirements of
+   an unchanged world, the removed objects' landmarks had 14 sightings or more). Dynamic sightings
+   (``D``) are never mapped.
 4. **Partial rebuild.** Only the lattice points within the camera range of a changed position are
    raycast again, and only scene strings the map does not hold yet are encoded
    (:func:`update_semantic_map`); the result equals a full rebuild from the new landmarks.
@@ -53,7 +56,7 @@ from vlmgloc.semantic.landmarks import (
     same_object_pairs,
 )
 from vlmgloc.semantic.semantic_map import META_FILE, SemanticMap
-from vlmgloc.semantic.visibility import unoccluded_pairs, visible_landmarks
+from vlmgloc.semantic.visibility import VisibilityTable, unoccluded_pairs, visible_landmarks
 
 if TYPE_CHECKING:
     from vlmgloc.data import CameraModel, Frame
@@ -90,6 +93,7 @@ class UpdateRules:
     miss_ratio: float = 0.05
     static_min_runs: int = 3
     min_agreement: float = 0.3
+    min_sightings_to_retire: int = 10
     window_frames: int = 50
     min_window_sightings: int = 8
     max_position_sigma_m: float = 1.0
@@ -442,7 +446,8 @@ def decide_changes(
         missed_runs += judged & (e.seen <= rules.miss_ratio * e.in_view)
         seen_runs += judged & (e.seen > rules.miss_ratio * e.in_view)
     static = np.array([lm.perm == "S" for lm in landmarks], dtype=bool)
-    retire = np.where(
+    reliable = np.array([lm.n_observations >= rules.min_sightings_to_retire for lm in landmarks], dtype=bool)
+    retire = reliable & np.where(
         static,
         (missed_runs >= rules.static_min_runs) & (seen_runs == 0),
         (missed_runs >= rules.min_runs) & (missed_runs > seen_runs),
@@ -556,9 +561,10 @@ def update_semantic_map(
 ) -> SemanticMap:
     """``semantic_map`` with ``landmarks`` in place of its own, recomputing only what they change.
 
-    The lattice points within the visibility range (plus the occlusion tolerance and one grid step)
-    of a changed position are raycast again; their cells get new scene strings and class vectors, and
-    only strings the map does not hold yet are encoded. Every other cell keeps its string. The result
+    The cells whose camera sees a changed position (a landmark's old or new place: in the field of view,
+    in range, not occluded) are the only ones whose visible set can change; their lattice points are
+    raycast again, these cells get new scene strings and class vectors, and only strings the map does
+    not hold yet are encoded. Every other cell keeps its string. The result
     equals :func:`vlmgloc.semantic.build.semantic_map_from_landmarks` on the same landmarks.
     """
     visibility = semantic_map.visibility
@@ -570,24 +576,23 @@ def update_semantic_map(
             "update it with the encoder it was built with"
         )
     grid = semantic_map.grid
-    changed = _changed_positions(semantic_map.landmarks, landmarks)
-    reach = visibility.max_range_m + max(0.3, 2.0 * occupancy_map.resolution) + grid.spacing
-    if camera_mount is not None:
-        reach += math.hypot(camera_mount[0], camera_mount[1])
-    xy = grid.xy
-    if changed.shape[0] and xy.shape[0]:
-        near = cKDTree(xy).query_ball_point(changed, reach)
-        points = np.unique(np.concatenate([np.asarray(p, dtype=np.int64) for p in near] + [np.zeros(0, np.int64)]))
-    else:
-        points = np.zeros(0, dtype=np.int64)
     bins = grid.heading_bins
-    cells = (points[:, None] * bins + np.arange(bins)[None, :]).reshape(-1)
+    changed = _changed_positions(semantic_map.landmarks, landmarks)
+    xy = grid.xy
     string_index = semantic_map.string_index.copy()
     class_vectors = semantic_map.class_vectors.copy()
     strings = list(semantic_map.strings)
     embeddings = semantic_map.string_embeddings
     n_encoded = 0
-    if points.size:
+    cells = np.zeros(0, dtype=np.int64)
+    if changed.shape[0] and xy.shape[0]:
+        # the cells whose camera sees a changed position (old or new) are the only ones whose visible set changes
+        hits = visible_landmarks(
+            xy, bins, changed, occupancy_map, visibility.fov_deg, visibility.max_range_m, mount=camera_mount
+        )
+        cells = np.unique(hits.cell)
+    if cells.size:
+        points = np.unique(cells // bins)
         landmarks_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64).reshape(-1, 2)
         table = visible_landmarks(
             xy[points],
@@ -598,6 +603,10 @@ def update_semantic_map(
             visibility.max_range_m,
             mount=camera_mount,
         )
+        global_cell = points[table.cell // bins] * bins + table.cell % bins
+        local = np.searchsorted(cells, global_cell)
+        keep = (local < cells.size) & (cells[np.minimum(local, cells.size - 1)] == global_cell)
+        table = VisibilityTable(local[keep], table.landmark[keep], table.distance[keep], table.bearing[keep])
         p = config.perception
         scenes = cell_scenes(table, cells.size, landmarks, p.include_perm_tags, p.max_scene_items)
         known = {text: i for i, text in enumerate(strings)}
