@@ -10,8 +10,9 @@ The map is built once from the mapping run; then VLM-GLoc localizes the test run
 - ``change`` with the built (stale) map and with the map updated from ``change``'s update runs
   (target: global and tracking success within 3 points of the reference).
 
-The update runs are localized with the built map through ``vlmgloc.map_update`` (the localizer's own
-confidence gates them). Also reported: the update's cost against the full build, and how well the
+The update runs are localized once with the built map through ``vlmgloc.map_update`` (the localizer's
+own confidence gates them; their states are kept in ``DATASET/update_estimates``), then the update is
+timed from those states (CPU seconds of this process, the same measure as the full build's). Also reported: the update's cost against the full build, and how well the
 landmarks agree with the changed world (present objects within 1 m of a landmark; landmarks left within
 1 m of a spot an object left, with no present object there).
 
@@ -28,14 +29,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from vlmgloc.config import load_config
 from vlmgloc.data import Dataset
 from vlmgloc.eval.metrics import trajectory_metrics
-from vlmgloc.map_update import update_dataset_map
+from vlmgloc.map_update import RUNS_DIR, update_dataset_map
 from vlmgloc.pipeline import run as localize
 from vlmgloc.semantic.build import build_semantic_map
 from vlmgloc.semantic.encoder import load_encoder
+from vlmgloc.semantic.landmarks import label_similarity
 from vlmgloc.semantic.semantic_map import SemanticMap
 from vlmgloc.sim.simulate import simulate
 
@@ -61,32 +64,57 @@ def _success(
     }
 
 
+def _names(domain: str, obj: dict[str, Any]) -> str:
+    return str(obj["attributes"].get("product_name", obj["description"])) if domain == "grocery" else obj["description"]
+
+
 def _agreement(root: Path, semantic_map: SemanticMap, radius: float = 1.0) -> dict[str, int]:
-    """Present objects of the test world with a landmark within ``radius``; landmarks left at vacated spots."""
+    """How many present objects of the test world a landmark within ``radius`` names (label similarity >=
+    0.5 to its label or a frequent variant), and how many landmarks within ``radius`` of a spot an object
+    left (removed or moved away) still name that object with no such object present there."""
+    domain = json.loads((root / "sim" / "world.json").read_text())["domain"]
     truth_path = root / "sim" / "world_test.json"
     if not truth_path.is_file():
         truth_path = root / "sim" / "world.json"
     truth = json.loads(truth_path.read_text())
-    present = np.array([[o["x"], o["y"]] for o in truth["objects"] if o["perm"] != "D"], dtype=np.float64)
+    present = [o for o in truth["objects"] if o["perm"] != "D"]
+    before = {o["id"]: o for o in json.loads((root / "sim" / "world.json").read_text())["objects"]}
     changes = truth.get("changes", {})
-    before = {o["id"]: (o["x"], o["y"]) for o in json.loads((root / "sim" / "world.json").read_text())["objects"]}
-    vacated = [before[i] for i in changes.get("removed", [])] + [tuple(m["from"]) for m in changes.get("moved", [])]
-    lm = np.array([[m.x, m.y] for m in semantic_map.landmarks], dtype=np.float64).reshape(-1, 2)
-    d_obj = np.linalg.norm(present[:, None, :] - lm[None, :, :], axis=2)
-    covered = int(np.sum(d_obj.min(axis=1) <= radius)) if lm.size else 0
-    stale = 0
-    if vacated and lm.size:
-        spots = np.asarray(vacated, dtype=np.float64)
-        near_spot = np.linalg.norm(lm[:, None, :] - spots[None, :, :], axis=2).min(axis=1) <= radius
-        near_object = d_obj.min(axis=0) <= radius
-        stale = int(np.sum(near_spot & ~near_object))
-    return {"present_objects": len(present), "present_covered": covered, "stale_landmarks": stale}
+    vacated = [(before[i], tuple(before[i][k] for k in ("x", "y"))) for i in changes.get("removed", [])]
+    vacated += [(before[m["id"]], tuple(m["from"])) for m in changes.get("moved", [])]
+    landmarks = semantic_map.landmarks
+    lm_xy = np.array([[m.x, m.y] for m in landmarks], dtype=np.float64).reshape(-1, 2)
+    texts = [[t.split(", ")[0] if domain == "grocery" else t for t in [m.label, *m.variants[:12]]] for m in landmarks]
+    tree = cKDTree(lm_xy)
+
+    def named_near(name: str, xy: tuple[float, float]) -> list[int]:
+        return [j for j in tree.query_ball_point(xy, radius) if max(label_similarity(name, t) for t in texts[j]) >= 0.5]
+
+    covered = sum(bool(named_near(_names(domain, o), (o["x"], o["y"]))) for o in present)
+    present_xy = np.array([[o["x"], o["y"]] for o in present], dtype=np.float64)
+    present_names = [_names(domain, o) for o in present]
+    stale: set[int] = set()
+    for obj, spot in vacated:
+        name = _names(domain, obj)
+        still_there = any(
+            label_similarity(name, present_names[k]) >= 0.5
+            for k in np.flatnonzero(np.linalg.norm(present_xy - np.asarray(spot), axis=1) <= radius)
+        )
+        if not still_there:
+            stale.update(named_near(name, spot))
+    return {
+        "present_objects": len(present),
+        "present_named": covered,
+        "vacated_spots": len(vacated),
+        "stale_landmarks": len(stale),
+    }
 
 
-def _timed_build(dataset: Dataset, config: Any, encoder: Any) -> tuple[SemanticMap, float]:
-    started = time.perf_counter()
+def _timed_build(dataset: Dataset, config: Any, encoder: Any) -> tuple[SemanticMap, float, float]:
+    """The full build of the map from the mapping run: the map, wall seconds, CPU seconds of this process."""
+    wall, cpu = time.perf_counter(), time.process_time()
     semantic_map = build_semantic_map(dataset, config, encoder, progress=False)
-    return semantic_map, time.perf_counter() - started
+    return semantic_map, time.perf_counter() - wall, time.process_time() - cpu
 
 
 def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
@@ -108,29 +136,43 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
     config = load_config(domain)
     config.encoder.model = "hashing" if args.encoder == "hashing" else config.encoder.model
     encoder = load_encoder(config.encoder)
-    built, build_s = _timed_build(same, config, encoder)
+    built, build_s, build_cpu = _timed_build(same, config, encoder)
     for root in roots.values():
         shutil.rmtree(root / "semantic_map", ignore_errors=True)
         built.save(root / "semantic_map")
-    result: dict[str, Any] = {"domain": domain, "encoder": encoder.fingerprint, "full_build_s": round(build_s, 2)}
+    result: dict[str, Any] = {
+        "domain": domain,
+        "encoder": encoder.fingerprint,
+        "full_build_s": round(build_s, 2),
+        "full_build_cpu_s": round(build_cpu, 2),
+        "map_strings": len(built.strings) - 1,
+        "map_cells": built.n_cells,
+    }
     for kind, dataset in (("same", same), ("change", change)):
         folder = dataset.root / "semantic_map"
         updated_dir = dataset.root / "semantic_map_updated"
+        estimates = dataset.root / "update_estimates"
+        if not estimates.is_dir():  # localize the update runs once with the built map, keep their states
+            shutil.rmtree(updated_dir, ignore_errors=True)
+            first = update_dataset_map(dataset, built, folder, updated_dir, config, encoder, seed=args.seed)
+            shutil.copytree(updated_dir / RUNS_DIR, estimates)
+            result[f"{kind}_localize_update_runs_s"] = round(first.report.localize_s, 2)
         shutil.rmtree(updated_dir, ignore_errors=True)
-        update = update_dataset_map(dataset, built, folder, updated_dir, config, encoder, seed=args.seed)
+        wall, cpu = time.perf_counter(), time.process_time()
+        update = update_dataset_map(dataset, built, folder, updated_dir, config, encoder, estimates=estimates)
+        update_s, update_cpu = time.perf_counter() - wall, time.process_time() - cpu
         report = update.report
         entry: dict[str, Any] = {
             "report": {k: v for k, v in report.to_dict().items() if k not in ("added", "moved", "retired")},
-            "update_s": round(report.evidence_s + report.rebuild_s, 2),
-            "update_over_build": round((report.evidence_s + report.rebuild_s) / build_s, 3),
-            "update_with_localization_over_build": round(
-                (report.localize_s + report.evidence_s + report.rebuild_s) / build_s, 3
-            ),
+            "update_s": round(update_s, 2),
+            "update_cpu_s": round(update_cpu, 2),
+            "update_over_build_cpu": round(update_cpu / build_cpu, 3),
             "agreement_before": _agreement(dataset.root, built),
             "agreement_after": _agreement(dataset.root, update.semantic_map),
-            "built_map": _success(dataset, built, encoder, config, args.trajectories),
-            "updated_map": _success(dataset, update.semantic_map, encoder, config, args.trajectories),
         }
+        if args.success:
+            entry["built_map"] = _success(dataset, built, encoder, config, args.trajectories)
+            entry["updated_map"] = _success(dataset, update.semantic_map, encoder, config, args.trajectories)
         result[kind] = entry
         print(json.dumps({domain: {kind: entry}}, indent=1), flush=True)
     return result
@@ -145,6 +187,12 @@ def main() -> None:
     parser.add_argument("--change", type=float, default=0.6)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--encoder", choices=("hashing", "minilm"), default="hashing")
+    parser.add_argument(
+        "--no-success",
+        dest="success",
+        action="store_false",
+        help="skip localizing the test runs (cost, landmarks only)",
+    )
     args = parser.parse_args()
     results = [bench_domain(domain, args) for domain in args.domains]
     path = Path(args.out) / "bench_update_map.json"
