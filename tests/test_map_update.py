@@ -13,7 +13,7 @@ import pytest
 from tests.semantic.update_world import BEFORE, CAMERA, frames_seeing, loop_poses, room_map
 from vlmgloc.cli import main
 from vlmgloc.data import Dataset, DatasetWriter, validate_dataset
-from vlmgloc.data.states import FrameState, write_states
+from vlmgloc.data.states import FrameState, read_states, write_states
 from vlmgloc.errors import TrajectoryError
 from vlmgloc.map_update import poses_from_states
 from vlmgloc.semantic.semantic_map import SemanticMap
@@ -116,3 +116,16 @@ def test_states_are_matched_to_frames_by_time(dataset: Path, tmp_path: Path) -> 
     late = write_states(tmp_path / "late.states.jsonl", _states(poses, t + 1000.0))
     with pytest.raises(TrajectoryError, match="no line of the states file matches"):
         poses_from_states("update_00", frames, late)
+
+
+def test_update_map_localizes_runs_it_has_no_estimates_for(tiny_lab: Path, tmp_path: Path) -> None:
+    out = tmp_path / "v2"
+    assert main(["update-map", str(tiny_lab), "--sequence", "test_00", "--out", str(out)]) == 0
+    report = json.loads((out / "update_report.json").read_text())
+    assert [r["sequence"] for r in report["runs"]] == ["test_00"]
+    assert report["runs"][0]["confident_frames"] > 0 and report["localize_s"] > 0
+    assert report["counts"] == {"added": 0, "moved": 0, "retired": 0}  # one run is never enough for a change
+    states = read_states(out / "runs" / "test_00.states.jsonl")  # kept for --estimates
+    frames = Dataset.open(tiny_lab).sequence("test_00").load()
+    assert [s.t for s in states] == [f.t for f in frames]
+    assert {s.state for s in states} <= {"converged", "searching"}
