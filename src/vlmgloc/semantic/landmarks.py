@@ -19,7 +19,7 @@ import logging
 import math
 import re
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -219,6 +219,36 @@ class Detections:
     def __len__(self) -> int:
         return len(self.texts)
 
+    def subset(self, keep: NDArray[np.bool_]) -> Detections:
+        """The detections where ``keep`` is True (same domain and skip counts)."""
+        index = np.flatnonzero(keep)
+        return Detections(
+            self.xy[index],
+            [self.texts[i] for i in index],
+            [self.perms[i] for i in index],
+            [self.classes[i] for i in index],
+            self.frames[index],
+            self.passes[index],
+            self.domain,
+            self.skipped,
+            self.widths[index],
+        )
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[Detections], domain: str, skipped: Counter[str] | None = None) -> Detections:
+        """All detections of ``parts`` in order (none: an empty set of ``domain``)."""
+        return cls(
+            np.concatenate([p.xy for p in parts]) if parts else np.zeros((0, 2)),
+            [t for p in parts for t in p.texts],
+            [t for p in parts for t in p.perms],
+            [c for p in parts for c in p.classes],
+            np.concatenate([p.frames for p in parts]) if parts else np.zeros(0, dtype=np.int64),
+            np.concatenate([p.passes for p in parts]) if parts else np.zeros(0, dtype=np.int64),
+            domain,
+            Counter() if skipped is None else skipped,
+            np.concatenate([p.widths for p in parts]) if parts else np.zeros(0),
+        )
+
 
 def detections_from_frames(
     frames: Iterable[Frame],
@@ -387,17 +417,7 @@ def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, prog
             )
         )
         offset += frames.count
-    merged = Detections(
-        np.concatenate([p.xy for p in parts]),
-        [t for p in parts for t in p.texts],
-        [t for p in parts for t in p.perms],
-        [c for p in parts for c in p.classes],
-        np.concatenate([p.frames for p in parts]),
-        np.concatenate([p.passes for p in parts]),
-        dataset.domain,
-        skipped,
-        np.concatenate([p.widths for p in parts]),
-    )
+    merged = Detections.concatenate(parts, dataset.domain, skipped)
     if skipped:
         log.info("detections not placed: %s", ", ".join(f"{k}: {v}" for k, v in sorted(skipped.items())))
     return merged

@@ -288,38 +288,6 @@ def _matches(
     return keys // len(landmarks), keys % len(landmarks)
 
 
-def _subset(detections: Detections, keep: NDArray[np.bool_]) -> Detections:
-    index = np.flatnonzero(keep)
-    return Detections(
-        detections.xy[index],
-        [detections.texts[i] for i in index],
-        [detections.perms[i] for i in index],
-        [detections.classes[i] for i in index],
-        detections.frames[index],
-        detections.passes[index],
-        detections.domain,
-        detections.skipped,
-        detections.widths[index],
-    )
-
-
-def _concat(parts: Sequence[Detections], domain: str) -> Detections:
-    if not parts:
-        return Detections(
-            np.zeros((0, 2)), [], [], [], np.zeros(0, np.int64), np.zeros(0, np.int64), domain, widths=np.zeros(0)
-        )
-    return Detections(
-        np.concatenate([p.xy for p in parts]),
-        [t for p in parts for t in p.texts],
-        [t for p in parts for t in p.perms],
-        [c for p in parts for c in p.classes],
-        np.concatenate([p.frames for p in parts]),
-        np.concatenate([p.passes for p in parts]),
-        domain,
-        widths=np.concatenate([p.widths for p in parts]),
-    )
-
-
 def _judged(landmarks: Sequence[Landmark]) -> NDArray[np.bool_]:
     """(L,) landmarks a run's sanity is judged on: the static ones (all when no landmark is tagged S)."""
     static = np.array([lm.perm == "S" for lm in landmarks], dtype=bool)
@@ -351,7 +319,7 @@ def run_evidence(
     placed = [run.frames[int(i)].model_copy(update={"gt": tuple(float(v) for v in run.poses[int(i)])}) for i in index]
     detections = detections_from_frames(placed, camera, domain, config.perception, camera_mount=camera_mount)
     keep = np.array([p != "D" for p in detections.perms], dtype=bool)
-    detections = _subset(detections, keep)
+    detections = detections.subset(keep)
     local = detections.frames  # index into ``index``
     det_idx, lm_idx = _matches(detections, landmarks, rules.match_radius_m, config.semantic_map)
     matched = np.zeros(len(detections), dtype=bool)
@@ -397,7 +365,9 @@ def run_evidence(
         seen_keys = np.unique(local[det_idx[used_match]] * n_lm + lm_idx[used_match])
         both = np.intersect1d(np.unique(view_keys), seen_keys)
         seen = np.bincount(both % n_lm, minlength=n_lm).astype(np.int64)
-    unmatched = _subset(detections, ~matched & used_det) if accepted else _subset(detections, np.zeros(0, bool))
+    unmatched = (
+        detections.subset(~matched & used_det) if accepted else detections.subset(np.zeros(len(detections), dtype=bool))
+    )
     unmatched.frames = unmatched.frames + first_frame
     n_used = int(used_frames.size) if accepted else 0
     log.info(
@@ -454,7 +424,7 @@ def decide_changes(
     )
 
     # objects sighted consistently where the map has none
-    pooled = _concat([e.unmatched for e in accepted], domain)
+    pooled = Detections.concatenate([e.unmatched for e in accepted], domain)
     starts = np.array([a for a, _ in frame_runs], dtype=np.int64)
     candidates: list[tuple[Landmark, int]] = []
     if len(pooled):
