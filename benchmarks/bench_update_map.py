@@ -34,6 +34,7 @@ from scipy.spatial import cKDTree
 from vlmgloc.config import load_config
 from vlmgloc.data import Dataset
 from vlmgloc.eval.metrics import trajectory_metrics
+from vlmgloc.localization import open_localization
 from vlmgloc.map_update import RUNS_DIR, update_dataset_map
 from vlmgloc.pipeline import run as localize
 from vlmgloc.semantic.build import build_semantic_map
@@ -51,9 +52,8 @@ def _success(
     runs = []
     for i, name in enumerate(names):
         frames = dataset.sequence(name).load()
-        result = localize(
-            dataset, name, "vlmgloc", config, seed=i, frames=frames, semantic_map=semantic_map, encoder=encoder
-        )
+        setup = open_localization(dataset, "vlmgloc", config, semantic_map=semantic_map, encoder=encoder)
+        result = localize(dataset, name, "vlmgloc", config, seed=i, frames=frames, localization=setup)
         gt = np.array([f.gt for f in frames], dtype=np.float64)
         runs.append(trajectory_metrics(result.run.estimates, gt, result.run.t))
     return {
@@ -150,16 +150,17 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
     }
     for kind, dataset in (("same", same), ("change", change)):
         folder = dataset.root / "semantic_map"
+        setup = open_localization(dataset, "vlmgloc", config, semantic_map=built, encoder=encoder)
         updated_dir = dataset.root / "semantic_map_updated"
         estimates = dataset.root / "update_estimates"
         if not estimates.is_dir():  # localize the update runs once with the built map, keep their states
             shutil.rmtree(updated_dir, ignore_errors=True)
-            first = update_dataset_map(dataset, built, folder, updated_dir, config, encoder, seed=args.seed)
+            first = update_dataset_map(dataset, setup, folder, updated_dir, seed=args.seed)
             shutil.copytree(updated_dir / RUNS_DIR, estimates)
             result[f"{kind}_localize_update_runs_s"] = round(first.report.localize_s, 2)
         shutil.rmtree(updated_dir, ignore_errors=True)
         wall, cpu = time.perf_counter(), time.process_time()
-        update = update_dataset_map(dataset, built, folder, updated_dir, config, encoder, estimates=estimates)
+        update = update_dataset_map(dataset, setup, folder, updated_dir, estimates=estimates)
         update_s, update_cpu = time.perf_counter() - wall, time.process_time() - cpu
         report = update.report
         entry: dict[str, Any] = {

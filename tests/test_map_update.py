@@ -13,7 +13,7 @@ import pytest
 from tests.semantic.update_world import BEFORE, CAMERA, frames_seeing, loop_poses, room_map
 from vlmgloc.cli import main
 from vlmgloc.data import Dataset, DatasetWriter, validate_dataset
-from vlmgloc.data.states import FrameState, read_states, write_states
+from vlmgloc.data.states import STATES, FrameState, read_states, write_states
 from vlmgloc.errors import TrajectoryError
 from vlmgloc.map_update import poses_from_states
 from vlmgloc.semantic.semantic_map import SemanticMap
@@ -128,4 +128,6 @@ def test_update_map_localizes_runs_it_has_no_estimates_for(tiny_lab: Path, tmp_p
     states = read_states(out / "runs" / "test_00.states.jsonl")  # kept for --estimates
     frames = Dataset.open(tiny_lab).sequence("test_00").load()
     assert [s.t for s in states] == [f.t for f in frames]
-    assert {s.state for s in states} <= {"converged", "searching"}
+    assert {s.state for s in states} <= set(STATES) and any(s.state == "converged" for s in states)
+    confident = sum(s.state == "converged" for s in states)
+    assert report["runs"][0]["confident_frames"] <= confident  # a claimed sigma above 1 m drops a frame too

@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vlmgloc.categories import Method
-from vlmgloc.config import Config
 from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path, write_states
 from vlmgloc.errors import DatasetError, TrajectoryError
 from vlmgloc.semantic.landmarks import camera_mount_of
@@ -26,7 +25,7 @@ from vlmgloc.semantic.update import ChangeReport, RunPoses, UpdateRules, map_che
 
 if TYPE_CHECKING:
     from vlmgloc.data import Dataset, Frame
-    from vlmgloc.semantic.encoder import TextEncoder
+    from vlmgloc.localization import Localization
     from vlmgloc.semantic.semantic_map import SemanticMap
 
 log = logging.getLogger(__name__)
@@ -55,11 +54,8 @@ class UpdateResult:
     out: Path
 
 
-def poses_from_states(name: str, frames: Sequence[Frame], path: Path) -> RunPoses:
-    """A run's claimed poses from a states file, matched to its frames by time (unmatched: not confident)."""
-    states = read_states(path)
-    if not states:
-        raise TrajectoryError("the states file is empty", path=path)
+def poses_from_track(name: str, frames: Sequence[Frame], states: Sequence[FrameState], source: str) -> RunPoses:
+    """A run's claimed poses from its states, matched to its frames by time (unmatched: not confident)."""
     track = StateTrack.from_states(states)
     t = np.array([f.t for f in frames], dtype=np.float64)
     nearest = np.clip(np.searchsorted(track.t, t), 1, len(track.t) - 1) if len(track.t) > 1 else np.zeros(len(t), int)
@@ -71,74 +67,64 @@ def poses_from_states(name: str, frames: Sequence[Frame], path: Path) -> RunPose
         raise TrajectoryError(
             f"no line of the states file matches a frame time of sequence '{name}' "
             f"(frames {t[0]:.3f}-{t[-1]:.3f} s, states {track.t[0]:.3f}-{track.t[-1]:.3f} s)",
-            path=path,
+            path=source,
         )
     poses = np.where(found[:, None], track.poses[nearest], np.nan)
     confident = found & track.converged[nearest]
     sigma = np.where(found, RunPoses.sigma_of(track.covariances[nearest]), np.nan)
-    return RunPoses(name, frames, poses, confident, sigma, source=str(path))
+    return RunPoses(name, frames, poses, confident, sigma, source=source)
+
+
+def poses_from_states(name: str, frames: Sequence[Frame], path: Path) -> RunPoses:
+    """A run's claimed poses from a states file (:func:`poses_from_track`)."""
+    states = read_states(path)
+    if not states:
+        raise TrajectoryError("the states file is empty", path=path)
+    return poses_from_track(name, frames, states, str(path))
 
 
 def localize_run(
-    dataset: Dataset,
-    name: str,
-    frames: Sequence[Frame],
-    semantic_map: SemanticMap,
-    encoder: TextEncoder,
-    config: Config,
-    seed: int,
+    dataset: Dataset, name: str, frames: Sequence[Frame], localization: Localization, seed: int
 ) -> tuple[RunPoses, list[FrameState]]:
-    """Localize one update run with the current map (:func:`vlmgloc.pipeline.run`): its claims, and the
-    same as states-file lines (``update-map`` keeps them in ``NEW_DIR/runs`` for ``--estimates``)."""
+    """Localize one update run with the current map through :func:`vlmgloc.pipeline.run` (the live core):
+    its claims, and its states (``update-map`` keeps them in ``NEW_DIR/runs`` for ``--estimates``)."""
     from vlmgloc import pipeline
 
     result = pipeline.run(
         dataset,
         name,
         Method.VLMGLOC,
-        config,
+        localization.config,
         seed=seed,
         frames=frames,
-        semantic_map=semantic_map,
-        encoder=encoder,
+        localization=localization,
         save_config=False,
     )
-    per_frame = result.run.per_frame
-    confident = np.array([bool(e.converged and e.pose is not None) for e in per_frame], dtype=bool)
-    covariances = np.full((len(per_frame), 3, 3), np.nan)
-    for i, estimate in enumerate(per_frame):
-        if estimate.covariance is not None:
-            covariances[i] = estimate.covariance
-    run = RunPoses(name, frames, result.run.estimates, confident, RunPoses.sigma_of(covariances))
-    states = [
-        FrameState(
-            float(frame.t),
-            "converged" if sure else "searching",
-            None if estimate.pose is None else np.asarray(estimate.pose, dtype=np.float64),
-            estimate.covariance,
-        )
-        for frame, estimate, sure in zip(frames, per_frame, confident)
-    ]
-    return run, states
+    states = result.run.states()
+    return poses_from_track(name, frames, states, "localized"), states
 
 
 def update_dataset_map(
     dataset: Dataset,
-    semantic_map: SemanticMap,
+    localization: Localization,
     map_folder: Path,
     out: Path,
-    config: Config,
-    encoder: TextEncoder,
     sequences: Sequence[str] | None = None,
     estimates: Path | None = None,
     rules: UpdateRules | None = None,
     seed: int = 0,
     say: Callable[[str], None] | None = None,
 ) -> UpdateResult:
-    """Update the map in ``map_folder`` from ``sequences`` (default: the dataset's update runs) into ``out``.
+    """Update ``localization``'s map (saved in ``map_folder``) from ``sequences`` (default: the dataset's
+    update runs) into ``out``.
 
-    The parent map's folder is only read; ``out`` must be another folder.
+    ``localization`` (:func:`vlmgloc.localization.open_localization` for VLM-GLoc) localizes runs that
+    come without estimates; its encoder encodes the new scene strings. The parent map's folder is only
+    read; ``out`` must be another folder.
     """
+    semantic_map, encoder, config = localization.semantic_map, localization.encoder, localization.config
+    if semantic_map is None or encoder is None:
+        raise DatasetError("update-map needs a VLM-GLoc setup (a semantic map and its encoder)", path=map_folder)
     names = list(sequences) if sequences else dataset.update_names
     if not names:
         raise DatasetError(
@@ -174,7 +160,7 @@ def update_dataset_map(
             if say is not None:
                 say(f"localizing update run {name} ({len(frames)} frames) with the current map")
             t0 = time.perf_counter()
-            run, states = localize_run(dataset, name, frames, semantic_map, encoder, config, seed + i)
+            run, states = localize_run(dataset, name, frames, localization, seed + i)
             localize_s += time.perf_counter() - t0
             write_states(states_path(out / RUNS_DIR / f"{name}.tum"), states)
         runs.append(run)

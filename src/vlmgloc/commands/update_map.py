@@ -46,9 +46,9 @@ def update_map_command(
     from rich.console import Console
     from rich.markup import escape
 
-    from vlmgloc import pipeline
     from vlmgloc.config import load_config
     from vlmgloc.data import Dataset
+    from vlmgloc.localization import open_localization
     from vlmgloc.map_update import update_dataset_map
     from vlmgloc.semantic.update import UpdateRules
 
@@ -56,18 +56,19 @@ def update_map_command(
     data = Dataset.open(dataset)
     folder = semantic_map_dir if semantic_map_dir is not None else data.root / "semantic_map"
     config = load_config(preset or data.domain, config_file)
-    semantic_map = pipeline.load_semantic_map(
-        data, folder, warn=lambda text: console.print(f"[yellow]warning:[/] {escape(text)}")
+    localization = open_localization(
+        data,
+        "vlmgloc",
+        config,
+        semantic_map_dir=folder,
+        warn=lambda text: console.print(f"[yellow]warning:[/] {escape(text)}"),
     )
-    encoder = pipeline.load_query_encoder(config, semantic_map, None, folder)
     rules = UpdateRules(min_runs=min_runs, static_min_runs=max(static_min_runs, min_runs), min_agreement=min_agreement)
     result = update_dataset_map(
         data,
-        semantic_map,
+        localization,
         folder,
         out,
-        config,
-        encoder,
         sequences=sequence or None,
         estimates=estimates,
         rules=rules,
