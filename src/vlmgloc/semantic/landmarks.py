@@ -19,7 +19,7 @@ import logging
 import math
 import re
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -52,6 +52,7 @@ __all__ = [
     "detections_from_dataset",
     "fuse_detections",
     "fuse_detections_with_members",
+    "same_object_pairs",
     "build_landmarks",
 ]
 
@@ -223,6 +224,36 @@ class Detections:
     def __len__(self) -> int:
         return len(self.texts)
 
+    def subset(self, keep: NDArray[np.bool_]) -> Detections:
+        """The detections where ``keep`` is True (same domain and skip counts)."""
+        index = np.flatnonzero(keep)
+        return Detections(
+            self.xy[index],
+            [self.texts[i] for i in index],
+            [self.perms[i] for i in index],
+            [self.classes[i] for i in index],
+            self.frames[index],
+            self.passes[index],
+            self.domain,
+            self.skipped,
+            self.widths[index],
+        )
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[Detections], domain: str, skipped: Counter[str] | None = None) -> Detections:
+        """All detections of ``parts`` in order (none: an empty set of ``domain``)."""
+        return cls(
+            np.concatenate([p.xy for p in parts]) if parts else np.zeros((0, 2)),
+            [t for p in parts for t in p.texts],
+            [t for p in parts for t in p.perms],
+            [c for p in parts for c in p.classes],
+            np.concatenate([p.frames for p in parts]) if parts else np.zeros(0, dtype=np.int64),
+            np.concatenate([p.passes for p in parts]) if parts else np.zeros(0, dtype=np.int64),
+            domain,
+            Counter() if skipped is None else skipped,
+            np.concatenate([p.widths for p in parts]) if parts else np.zeros(0),
+        )
+
 
 def detections_from_frames(
     frames: Iterable[Frame],
@@ -392,17 +423,7 @@ def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, prog
             )
         )
         offset += frames.count
-    merged = Detections(
-        np.concatenate([p.xy for p in parts]),
-        [t for p in parts for t in p.texts],
-        [t for p in parts for t in p.perms],
-        [c for p in parts for c in p.classes],
-        np.concatenate([p.frames for p in parts]),
-        np.concatenate([p.passes for p in parts]),
-        dataset.domain,
-        skipped,
-        np.concatenate([p.widths for p in parts]),
-    )
+    merged = Detections.concatenate(parts, dataset.domain, skipped)
     if skipped:
         log.info("detections not placed: %s", ", ".join(f"{k}: {v}" for k, v in sorted(skipped.items())))
     return merged
@@ -556,15 +577,15 @@ def _medoid(text_ids: NDArray[np.int64], counts: NDArray[np.int64], tokens: spar
     return int(np.argmax(dice @ counts.astype(np.float64)))
 
 
-def _linked_pairs(
+def _linked_mask(
     pairs: NDArray[np.int64],
     text_id: NDArray[np.int64],
     tokens: sparse.csr_matrix,
     cls_id: NDArray[np.int64],
     domain: str,
     cfg: SemanticMapConfig,
-) -> NDArray[np.int64]:
-    """The pairs (rows of ``pairs``) whose detections are one object's by label and class (see fusion)."""
+) -> NDArray[np.bool_]:
+    """(P,) whether the detections of each pair (row of ``pairs``) are one object's by label and class (see fusion)."""
     a, b = pairs[:, 0], pairs[:, 1]
     same_text = text_id[a] == text_id[b]
     similar = same_text.copy()
@@ -582,7 +603,22 @@ def _linked_pairs(
         relief = same_class & ~similar
         ta, tb = text_id[a[relief]], text_id[b[relief]]
         keep[relief] = pairwise_label_similarity(tokens, ta, tb) >= 0.5 * cfg.label_similarity
-    return pairs[keep]
+    return keep
+
+
+def same_object_pairs(
+    pairs: NDArray[np.int64], texts: list[str], classes: list[str | None], domain: str, cfg: SemanticMapConfig
+) -> NDArray[np.bool_]:
+    """(P,) whether each pair ``(i, j)`` of items (``texts[i]``, ``classes[i]``) names one object by the
+    fusion's label and class rules (the test :func:`fuse_detections_with_members` links detections by)."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if pairs.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    unique, text_id = np.unique(np.asarray(texts, dtype=object), return_inverse=True)
+    tokens = _token_matrix([_compared_text(str(t), domain) for t in unique])
+    codes = {c: i for i, c in enumerate(sorted({c for c in classes if c is not None}))}
+    cls_id = np.array([-1 if c is None else codes[c] for c in classes], dtype=np.int64)
+    return _linked_mask(pairs, text_id.ravel().astype(np.int64), tokens, cls_id, domain, cfg)
 
 
 def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float, chunk: int = 1000) -> Iterable[NDArray[np.int64]]:
@@ -635,7 +671,7 @@ def _linked_groups(
     tails: list[NDArray[np.int64]] = []
     heads: list[NDArray[np.int64]] = []
     for pairs in _tile_pairs(detections.xy, cfg.fusion_radius_m, _LINK_TILE_RADII * cfg.fusion_radius_m):
-        links = _linked_pairs(pairs, text_id, tokens, cls_id, detections.domain, cfg)
+        links = pairs[_linked_mask(pairs, text_id, tokens, cls_id, detections.domain, cfg)]
         if links.size == 0:
             continue
         nodes, local = np.unique(links, return_inverse=True)

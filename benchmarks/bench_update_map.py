@@ -1,0 +1,205 @@
+"""update-map on simulated change series: does refreshing the map from three update runs win back what change cost?
+
+For each domain two worlds are simulated from one seed (so the mapping run and the map are the same):
+``same`` (no change) and ``change`` (``--change`` of the quasi-static objects moved or removed; a grocery
+restock). Both record ``--update-runs`` update runs (no gt) and ``--trajectories`` test runs with gt.
+The map is built once from the mapping run; then VLM-GLoc localizes the test runs of
+
+- ``same`` with the built map (the reference) and with the map updated from ``same``'s own update runs
+  (no loss from updating),
+- ``change`` with the built (stale) map and with the map updated from ``change``'s update runs
+  (target: global and tracking success within 3 points of the reference).
+
+The update runs are localized once with the built map through ``vlmgloc.map_update`` (the localizer's
+own confidence gates them; their states are kept in ``DATASET/update_estimates``), then the update is
+timed from those states (CPU seconds of this process, the same measure as the full build's). Also reported: the update's cost against the full build, and how well the
+landmarks agree with the changed world (present objects within 1 m of a landmark; landmarks left within
+1 m of a spot an object left, with no present object there).
+
+    PYTHONPATH=src python benchmarks/bench_update_map.py --out /tmp/bench-update --domains lab grocery
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from vlmgloc.config import load_config
+from vlmgloc.data import Dataset
+from vlmgloc.eval.metrics import trajectory_metrics
+from vlmgloc.localization import open_localization
+from vlmgloc.map_update import RUNS_DIR, update_dataset_map
+from vlmgloc.pipeline import run as localize
+from vlmgloc.semantic.build import build_semantic_map
+from vlmgloc.semantic.encoder import load_encoder
+from vlmgloc.semantic.landmarks import label_similarity
+from vlmgloc.semantic.semantic_map import SemanticMap
+from vlmgloc.sim.simulate import simulate
+
+
+def _success(
+    dataset: Dataset, semantic_map: SemanticMap, encoder: Any, config: Any, limit: int | None
+) -> dict[str, Any]:
+    """Global and tracking success (share of test runs) and the mean time to converge."""
+    names = dataset.test_names[:limit] if limit else dataset.test_names
+    runs = []
+    for i, name in enumerate(names):
+        frames = dataset.sequence(name).load()
+        setup = open_localization(dataset, "vlmgloc", config, semantic_map=semantic_map, encoder=encoder)
+        result = localize(dataset, name, "vlmgloc", config, seed=i, frames=frames, localization=setup)
+        gt = np.array([f.gt for f in frames], dtype=np.float64)
+        runs.append(trajectory_metrics(result.run.estimates, gt, result.run.t))
+    return {
+        "runs": len(runs),
+        "global_success": float(np.mean([r.global_success for r in runs])),
+        "tracking_success": float(np.mean([r.tracking_success for r in runs])),
+        "per_run": [[bool(r.global_success), bool(r.tracking_success)] for r in runs],
+    }
+
+
+def _names(domain: str, obj: dict[str, Any]) -> str:
+    return str(obj["attributes"].get("product_name", obj["description"])) if domain == "grocery" else obj["description"]
+
+
+def _agreement(root: Path, semantic_map: SemanticMap, radius: float = 1.0) -> dict[str, int]:
+    """How many present objects of the test world a landmark within ``radius`` names (label similarity >=
+    0.5 to its label or a frequent variant), and how many landmarks within ``radius`` of a spot an object
+    left (removed or moved away) still name that object with no such object present there."""
+    domain = json.loads((root / "sim" / "world.json").read_text())["domain"]
+    truth_path = root / "sim" / "world_test.json"
+    if not truth_path.is_file():
+        truth_path = root / "sim" / "world.json"
+    truth = json.loads(truth_path.read_text())
+    present = [o for o in truth["objects"] if o["perm"] != "D"]
+    before = {o["id"]: o for o in json.loads((root / "sim" / "world.json").read_text())["objects"]}
+    changes = truth.get("changes", {})
+    vacated = [(before[i], tuple(before[i][k] for k in ("x", "y"))) for i in changes.get("removed", [])]
+    vacated += [(before[m["id"]], tuple(m["from"])) for m in changes.get("moved", [])]
+    landmarks = semantic_map.landmarks
+    lm_xy = np.array([[m.x, m.y] for m in landmarks], dtype=np.float64).reshape(-1, 2)
+    texts = [[t.split(", ")[0] if domain == "grocery" else t for t in [m.label, *m.variants[:12]]] for m in landmarks]
+    tree = cKDTree(lm_xy)
+
+    def named_near(name: str, xy: tuple[float, float]) -> list[int]:
+        return [j for j in tree.query_ball_point(xy, radius) if max(label_similarity(name, t) for t in texts[j]) >= 0.5]
+
+    covered = sum(bool(named_near(_names(domain, o), (o["x"], o["y"]))) for o in present)
+    present_xy = np.array([[o["x"], o["y"]] for o in present], dtype=np.float64)
+    present_names = [_names(domain, o) for o in present]
+    stale: set[int] = set()
+    for obj, spot in vacated:
+        name = _names(domain, obj)
+        still_there = any(
+            label_similarity(name, present_names[k]) >= 0.5
+            for k in np.flatnonzero(np.linalg.norm(present_xy - np.asarray(spot), axis=1) <= radius)
+        )
+        if not still_there:
+            stale.update(named_near(name, spot))
+    return {
+        "present_objects": len(present),
+        "present_named": covered,
+        "vacated_spots": len(vacated),
+        "stale_landmarks": len(stale),
+    }
+
+
+def _timed_build(dataset: Dataset, config: Any, encoder: Any) -> tuple[SemanticMap, float, float]:
+    """The full build of the map from the mapping run: the map, wall seconds, CPU seconds of this process."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    semantic_map = build_semantic_map(dataset, config, encoder, progress=False)
+    return semantic_map, time.perf_counter() - wall, time.process_time() - cpu
+
+
+def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
+    out = Path(args.out) / domain
+    roots = {"same": out / "same", "change": out / "change"}
+    for kind, root in roots.items():
+        if not (root / "dataset.yaml").is_file():
+            shutil.rmtree(root, ignore_errors=True)
+            simulate(
+                domain,
+                root,
+                seed=args.seed,
+                n_trajectories=args.trajectories,
+                change_fraction=args.change if kind == "change" else None,
+                update_runs=args.update_runs,
+                progress=False,
+            )
+    same, change = Dataset.open(roots["same"]), Dataset.open(roots["change"])
+    config = load_config(domain)
+    config.encoder.model = "hashing" if args.encoder == "hashing" else config.encoder.model
+    encoder = load_encoder(config.encoder)
+    built, build_s, build_cpu = _timed_build(same, config, encoder)
+    for root in roots.values():
+        shutil.rmtree(root / "semantic_map", ignore_errors=True)
+        built.save(root / "semantic_map")
+    result: dict[str, Any] = {
+        "domain": domain,
+        "encoder": encoder.fingerprint,
+        "full_build_s": round(build_s, 2),
+        "full_build_cpu_s": round(build_cpu, 2),
+        "map_strings": len(built.strings) - 1,
+        "map_cells": built.n_cells,
+    }
+    for kind, dataset in (("same", same), ("change", change)):
+        folder = dataset.root / "semantic_map"
+        setup = open_localization(dataset, "vlmgloc", config, semantic_map=built, encoder=encoder)
+        updated_dir = dataset.root / "semantic_map_updated"
+        estimates = dataset.root / "update_estimates"
+        if not estimates.is_dir():  # localize the update runs once with the built map, keep their states
+            shutil.rmtree(updated_dir, ignore_errors=True)
+            first = update_dataset_map(dataset, setup, folder, updated_dir, seed=args.seed)
+            shutil.copytree(updated_dir / RUNS_DIR, estimates)
+            result[f"{kind}_localize_update_runs_s"] = round(first.report.localize_s, 2)
+        shutil.rmtree(updated_dir, ignore_errors=True)
+        wall, cpu = time.perf_counter(), time.process_time()
+        update = update_dataset_map(dataset, setup, folder, updated_dir, estimates=estimates)
+        update_s, update_cpu = time.perf_counter() - wall, time.process_time() - cpu
+        report = update.report
+        entry: dict[str, Any] = {
+            "report": {k: v for k, v in report.to_dict().items() if k not in ("added", "moved", "retired")},
+            "update_s": round(update_s, 2),
+            "update_cpu_s": round(update_cpu, 2),
+            "update_over_build_cpu": round(update_cpu / build_cpu, 3),
+            "agreement_before": _agreement(dataset.root, built),
+            "agreement_after": _agreement(dataset.root, update.semantic_map),
+        }
+        if args.success:
+            entry["built_map"] = _success(dataset, built, encoder, config, args.trajectories)
+            entry["updated_map"] = _success(dataset, update.semantic_map, encoder, config, args.trajectories)
+        result[kind] = entry
+        print(json.dumps({domain: {kind: entry}}, indent=1), flush=True)
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", required=True, help="work folder (simulated datasets are reused when present)")
+    parser.add_argument("--domains", nargs="+", default=["lab", "grocery"])
+    parser.add_argument("--trajectories", type=int, default=8)
+    parser.add_argument("--update-runs", type=int, default=3)
+    parser.add_argument("--change", type=float, default=0.6)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--encoder", choices=("hashing", "minilm"), default="hashing")
+    parser.add_argument(
+        "--no-success",
+        dest="success",
+        action="store_false",
+        help="skip localizing the test runs (cost, landmarks only)",
+    )
+    args = parser.parse_args()
+    results = [bench_domain(domain, args) for domain in args.domains]
+    path = Path(args.out) / "bench_update_map.json"
+    path.write_text(json.dumps(results, indent=1))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

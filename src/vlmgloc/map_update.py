@@ -1,0 +1,188 @@
+"""``update-map`` on a dataset: the update runs' claimed poses, then :func:`vlmgloc.semantic.update.update_map`.
+
+Each update run's poses come from, in this order: ``ESTIMATES/NAME.states.jsonl`` (``--estimates``;
+what ``localize`` writes beside ``NAME.tum``), the run's own ``sequences/NAME/states.jsonl`` (what the
+live core's :class:`vlmgloc.live.shift_recorder.ShiftRecorder` records during a shift), or a fresh
+localization with the current map through :func:`vlmgloc.pipeline.run` (the one localization driver).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vlmgloc.categories import Method
+from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path, write_states
+from vlmgloc.errors import DatasetError, TrajectoryError
+from vlmgloc.semantic.landmarks import camera_mount_of
+from vlmgloc.semantic.update import ChangeReport, RunPoses, UpdateRules, map_checksum, update_map
+
+if TYPE_CHECKING:
+    from vlmgloc.data import Dataset, Frame
+    from vlmgloc.localization import Localization
+    from vlmgloc.semantic.semantic_map import SemanticMap
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "STATES_FILE",
+    "MATCH_TOLERANCE_S",
+    "UpdateResult",
+    "poses_from_states",
+    "localize_run",
+    "update_dataset_map",
+]
+
+STATES_FILE = "states.jsonl"
+"""A sequence folder's own record of the localizer's claims (written by the shift recorder)."""
+RUNS_DIR = "runs"
+"""Where ``update-map`` keeps the states of the runs it localized (reuse them with ``--estimates NEW_DIR/runs``)."""
+MATCH_TOLERANCE_S = 0.02
+"""A states line belongs to the frame within this many seconds of its ``t``."""
+
+
+@dataclass
+class UpdateResult:
+    semantic_map: SemanticMap
+    report: ChangeReport
+    out: Path
+
+
+def poses_from_track(name: str, frames: Sequence[Frame], states: Sequence[FrameState], source: str) -> RunPoses:
+    """A run's claimed poses from its states, matched to its frames by time (unmatched: not confident)."""
+    track = StateTrack.from_states(states)
+    t = np.array([f.t for f in frames], dtype=np.float64)
+    nearest = np.clip(np.searchsorted(track.t, t), 1, len(track.t) - 1) if len(track.t) > 1 else np.zeros(len(t), int)
+    if len(track.t) > 1:
+        left = nearest - 1
+        nearest = np.where(np.abs(track.t[left] - t) <= np.abs(track.t[nearest] - t), left, nearest)
+    found = np.abs(track.t[nearest] - t) <= MATCH_TOLERANCE_S
+    if not found.any():
+        raise TrajectoryError(
+            f"no line of the states file matches a frame time of sequence '{name}' "
+            f"(frames {t[0]:.3f}-{t[-1]:.3f} s, states {track.t[0]:.3f}-{track.t[-1]:.3f} s)",
+            path=source,
+        )
+    poses = np.where(found[:, None], track.poses[nearest], np.nan)
+    confident = found & track.converged[nearest]
+    sigma = np.where(found, RunPoses.sigma_of(track.covariances[nearest]), np.nan)
+    return RunPoses(name, frames, poses, confident, sigma, source=source)
+
+
+def poses_from_states(name: str, frames: Sequence[Frame], path: Path) -> RunPoses:
+    """A run's claimed poses from a states file (:func:`poses_from_track`)."""
+    states = read_states(path)
+    if not states:
+        raise TrajectoryError("the states file is empty", path=path)
+    return poses_from_track(name, frames, states, str(path))
+
+
+def localize_run(
+    dataset: Dataset, name: str, frames: Sequence[Frame], localization: Localization, seed: int
+) -> tuple[RunPoses, list[FrameState]]:
+    """Localize one update run with the current map through :func:`vlmgloc.pipeline.run` (the live core):
+    its claims, and its states (``update-map`` keeps them in ``NEW_DIR/runs`` for ``--estimates``)."""
+    from vlmgloc import pipeline
+
+    result = pipeline.run(
+        dataset,
+        name,
+        Method.VLMGLOC,
+        localization.config,
+        seed=seed,
+        frames=frames,
+        localization=localization,
+        save_config=False,
+    )
+    states = result.run.states()
+    return poses_from_track(name, frames, states, "localized"), states
+
+
+def update_dataset_map(
+    dataset: Dataset,
+    localization: Localization,
+    map_folder: Path,
+    out: Path,
+    sequences: Sequence[str] | None = None,
+    estimates: Path | None = None,
+    rules: UpdateRules | None = None,
+    seed: int = 0,
+    say: Callable[[str], None] | None = None,
+) -> UpdateResult:
+    """Update ``localization``'s map (saved in ``map_folder``) from ``sequences`` (default: the dataset's
+    update runs) into ``out``.
+
+    ``localization`` (:func:`vlmgloc.localization.open_localization` for VLM-GLoc) localizes runs that
+    come without estimates; its encoder encodes the new scene strings. The parent map's folder is only
+    read; ``out`` must be another folder.
+    """
+    semantic_map, encoder, config = localization.semantic_map, localization.encoder, localization.config
+    if semantic_map is None or encoder is None:
+        raise DatasetError("update-map needs a VLM-GLoc setup (a semantic map and its encoder)", path=map_folder)
+    names = list(sequences) if sequences else dataset.update_names
+    if not names:
+        raise DatasetError(
+            "no update run: the dataset lists no `update` sequences (dataset.yaml sequences.update) and none was "
+            "given with --sequence",
+            path=dataset.root / "dataset.yaml",
+        )
+    if out.resolve() == map_folder.resolve():
+        raise DatasetError("--out is the map being updated; the original map is never overwritten", path=out)
+    dataset.check_output(out, folder=True)
+    parent = map_checksum(map_folder)
+    runs: list[RunPoses] = []
+    started = time.perf_counter()
+    localize_s = 0.0
+    for i, name in enumerate(names):
+        sequence = dataset.sequence(name)
+        frames = sequence.load()
+        if not frames:
+            raise DatasetError(f"update run '{name}' has no usable frames", path=sequence.frames_path)
+        given = estimates / f"{name}.states.jsonl" if estimates is not None else None
+        if given is not None and not given.is_file():
+            raise TrajectoryError(
+                f"no states file for update run '{name}' in --estimates (expected {given.name}, written beside "
+                f"{name}.tum by localize)",
+                path=estimates,
+            )
+        recorded = sequence.folder / STATES_FILE
+        if given is not None:
+            run = poses_from_states(name, frames, given)
+        elif recorded.is_file():
+            run = poses_from_states(name, frames, recorded)
+        else:
+            if say is not None:
+                say(f"localizing update run {name} ({len(frames)} frames) with the current map")
+            t0 = time.perf_counter()
+            run, states = localize_run(dataset, name, frames, localization, seed + i)
+            localize_s += time.perf_counter() - t0
+            write_states(states_path(out / RUNS_DIR / f"{name}.tum"), states)
+        runs.append(run)
+    read_s = time.perf_counter() - started - localize_s
+    updated, report = update_map(
+        semantic_map,
+        runs,
+        dataset.map,
+        dataset.camera,
+        config,
+        encoder,
+        dataset.domain,
+        rules,
+        camera_mount_of(dataset),
+        parent=parent,
+    )
+    report.localize_s = localize_s
+    report.evidence_s += read_s
+    updated.lineage[-1]["parent_folder"] = str(map_folder.resolve())
+    updated.save(out)
+    from vlmgloc.jsonio import atomic_write_text, dumps_json
+
+    atomic_write_text(out / "update_report.json", dumps_json(report.to_dict(), indent=1))
+    log.info("updated semantic map saved to %s", out)
+    return UpdateResult(updated, report, out)
