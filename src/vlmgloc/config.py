@@ -192,10 +192,36 @@ class EstimateConfig(_Section):
         0.9, gt=0.0, le=1.0, description="cluster the particles carrying this much weight"
     )
     max_cluster_points: int = Field(400, ge=10, description="cap on pooled voxels fed to DBSCAN")
-    converged_spread_m: float = Field(1.0, gt=0.0, description="Estimate.converged when the mode is this tight")
+    converged_spread_m: float = Field(1.0, gt=0.0, description="Estimate.converged only while the mode is this tight")
     min_mode_weight: float = Field(
         0.1, ge=0.0, le=1.0, description="no pose while the dominant mode holds less weight (paper presets: 0.3)"
     )
+    max_competing_ratio: float = Field(
+        0.1,
+        ge=0.0,
+        description="Estimate.converged only while the heaviest competing mode holds at most this share of the "
+        "dominant mode's weight",
+    )
+    confirm_updates: int = Field(
+        3,
+        ge=0,
+        description="Estimate.converged once the tight, single mode has survived this many measurement updates in a "
+        "row without jumping (a freshly seeded cloud collapses in one resample)",
+    )
+    jump_m: float = Field(
+        1.0,
+        gt=0.0,
+        description="the mode jumped (confirmation restarts) when it moves this far from where odometry puts it",
+    )
+    min_range_health: float = Field(
+        -2.5,
+        description="Estimate.converged only while the median per-beam range log likelihood at the pose is at least this",
+    )
+    health_window: int = Field(3, ge=1, description="scans whose median range health decides")
+    covariance_floor_xy_m: float = Field(
+        0.0, ge=0.0, description="standard deviation added to the covariance in x and y (errors the cloud cannot see)"
+    )
+    covariance_floor_theta_rad: float = Field(0.0, ge=0.0, description="and in heading")
 
 
 class SemanticFilterConfig(_Section):

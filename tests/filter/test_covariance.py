@@ -1,4 +1,6 @@
-"""The one pose covariance: a known answer worked out by hand, wrapped headings, the estimate carries it."""
+"""The one pose covariance: a known answer worked out by hand, wrapped headings, the estimate carries it.
+
+(Competing modes: tests/filter/test_confidence.py.)"""
 
 from __future__ import annotations
 
@@ -21,8 +23,9 @@ def test_mode_covariance_known_answer_and_wrapped_headings() -> None:
     unbiased = 4.0 / 3.0  # four equal weights: effective sample size 4
     assert cov[0, 0] == pytest.approx(0.005 * unbiased) and cov[1, 1] == pytest.approx(0.02 * unbiased)
     assert cov[0, 1] == pytest.approx(0.0)
-    # headings straddle +-pi: as differences to the centre they are -0.05, 0.15, 0.05, 0.05 (mean 0.05)
-    assert cov[2, 2] == pytest.approx(np.mean(np.square([-0.1, 0.1, 0.0, 0.0])) * unbiased)
+    # headings straddle +-pi: as differences to the centre they are -0.05, 0.15, 0.05, 0.05, and the
+    # moment is taken about the reported pose (the centre), not about their mean
+    assert cov[2, 2] == pytest.approx(np.mean(np.square([-0.05, 0.15, 0.05, 0.05])) * unbiased)
     assert mode_covariance(poses, np.ones(5), np.array([5.0, 5.0, 0.0]), radius_m=1.0) is None
 
 
@@ -37,7 +40,12 @@ def test_the_estimate_carries_the_covariance_of_its_mode() -> None:
     estimate = localizer.step(np.zeros(3))
     assert estimate.pose is not None and estimate.covariance is not None
     expected = mode_covariance(
-        localizer.particles.poses, localizer.particles.weights(), estimate.pose, config.estimate.dbscan_eps
+        localizer.particles.poses,
+        localizer.particles.weights(),
+        estimate.pose,
+        config.estimate.dbscan_eps,
+        floor_xy_m=config.estimate.covariance_floor_xy_m,
+        floor_theta_rad=config.estimate.covariance_floor_theta_rad,
     )
     assert np.allclose(estimate.covariance, expected)
     assert np.all(np.linalg.eigvalsh(estimate.covariance) >= 0.0) and estimate.covariance[0, 0] < 0.01

@@ -22,7 +22,9 @@ def test_heavier_mode_wins_not_the_bigger_one_nor_the_global_mean():
     assert est.pose[:2] == pytest.approx([8.0, 5.0], abs=0.1)
     assert abs(np.angle(np.exp(1j * (est.pose[2] - np.pi)))) < 0.05
     assert est.mode_weight == pytest.approx(0.65, abs=0.02)
-    assert est.converged and est.n_particles == 1000
+    assert est.n_particles == 1000
+    # the other mode holds 0.35 against 0.65: the cloud has not decided, so it is not converged
+    assert est.competing_weight == pytest.approx(0.35, abs=0.02) and not est.converged
     poses, w = two_modes(np.random.default_rng(1), heavy_share=0.3)
     assert estimate_from_particles(poses, w, EstimateConfig()).pose[:2] == pytest.approx([2.0, 2.0], abs=0.1)
 

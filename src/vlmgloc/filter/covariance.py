@@ -2,6 +2,13 @@
 
 Every consumer (the live core's ``LivePose``, a step's ``StepRecord``, the ROS pose, states.jsonl)
 takes ``Estimate.covariance``, which the filter computes here once per step.
+
+It is the weighted second moment of the particles about the reported pose, over the particles of
+the dominant mode *and* of every competing mode: while another mode holds weight the pose may be
+there, and the covariance says so (two equally weighted modes ``d`` apart give a standard deviation
+of about ``0.7 d`` along the line joining them). A floor (``estimate.covariance_floor_xy_m``,
+``covariance_floor_theta_rad``) stands for what the particles cannot see: map and odometry errors
+shared by the whole cloud.
 """
 
 from __future__ import annotations
@@ -15,29 +22,43 @@ __all__ = ["mode_covariance"]
 
 
 def mode_covariance(
-    poses: NDArray[np.float64], weights: NDArray[np.float64], center: NDArray[np.float64], radius_m: float
+    poses: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    center: NDArray[np.float64],
+    radius_m: float,
+    competitors: NDArray[np.float64] | None = None,
+    floor_xy_m: float = 0.0,
+    floor_theta_rad: float = 0.0,
 ) -> NDArray[np.float64] | None:
-    """Weighted 3x3 covariance over ``(x, y, theta)`` of the particles within ``radius_m`` and pi/4 of ``center``.
+    """Weighted 3x3 second moment over ``(x, y, theta)`` about ``center`` of the particles within
+    ``radius_m`` and pi/4 of ``center`` or of one of the ``competitors`` ((K, >=3) mode poses).
 
     Heading deviations are taken around ``center``'s heading (wrapped), so a mode across +-pi is
-    not torn apart; the covariance is unbiased for the effective sample size. None when no
-    particle (or no weight) is near.
+    not torn apart; the moment is scaled by ``n / (n - 1)`` for the effective sample size ``n``, and
+    ``floor_xy_m**2`` / ``floor_theta_rad**2`` are added to the diagonal. None when no particle (or
+    no weight) is near.
     """
     poses = np.asarray(poses, dtype=np.float64)
     weights = np.asarray(weights, dtype=np.float64)
-    near = np.hypot(poses[:, 0] - center[0], poses[:, 1] - center[1]) <= radius_m
-    dtheta = angle_diff(poses[:, 2], center[2])
-    near &= np.abs(dtheta) <= np.pi / 4
+    centers = [np.asarray(center, dtype=np.float64)]
+    if competitors is not None:
+        centers += [np.asarray(c, dtype=np.float64) for c in competitors]
+    near = np.zeros(len(poses), dtype=bool)
+    for c in centers:
+        near |= (np.hypot(poses[:, 0] - c[0], poses[:, 1] - c[1]) <= radius_m) & (
+            np.abs(angle_diff(poses[:, 2], c[2])) <= np.pi / 4
+        )
     w = weights[near]
     total = float(w.sum())
     if not near.any() or not total > 0.0:
         return None
     w = w / total
-    dev = np.column_stack([poses[near, 0], poses[near, 1], center[2] + dtheta[near]])
-    mean = w @ dev
-    dev -= mean
+    dev = np.column_stack(
+        [poses[near, 0] - center[0], poses[near, 1] - center[1], angle_diff(poses[near, 2], center[2])]
+    )
     cov = (dev * w[:, None]).T @ dev
     effective = 1.0 / float(np.sum(w * w))
     if effective > 1.0:
         cov *= effective / (effective - 1.0)
+    cov += np.diag([floor_xy_m**2, floor_xy_m**2, floor_theta_rad**2])
     return 0.5 * (cov + cov.T)

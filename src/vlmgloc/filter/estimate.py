@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.config import EstimateConfig
+from vlmgloc.filter.covariance import mode_covariance
 from vlmgloc.filter.hashing import EMPTY, key_slot, table_bits
 from vlmgloc.filter.types import Estimate
 
@@ -196,15 +197,29 @@ def weighted_dbscan(
 
 
 class ModeSummary:
-    """The dominant mode: weighted mean pose, weighted RMS spread, weight share, member count."""
+    """The dominant mode: weighted mean pose, weighted RMS spread, weight share, member count, and the
+    competing modes (the other DBSCAN clusters) as rows ``(x, y, heading, weight share)``, heaviest first."""
 
-    __slots__ = ("pose", "spread_m", "weight", "members")
+    __slots__ = ("pose", "spread_m", "weight", "members", "competitors")
 
-    def __init__(self, pose: NDArray[np.float64], spread_m: float, weight: float, members: int):
+    def __init__(
+        self,
+        pose: NDArray[np.float64],
+        spread_m: float,
+        weight: float,
+        members: int,
+        competitors: NDArray[np.float64] | None = None,
+    ):
         self.pose = pose
         self.spread_m = spread_m
         self.weight = weight
         self.members = members
+        self.competitors = np.empty((0, 4)) if competitors is None else competitors
+
+    @property
+    def competing_weight(self) -> float:
+        """Weight share of the heaviest competing mode (0 when the dominant mode is the only one)."""
+        return float(self.competitors[0, 3]) if len(self.competitors) else 0.0
 
 
 _HEADING_BINS = 24
@@ -334,23 +349,39 @@ def _heaviest_cluster(
     clustered: NDArray[np.int64],
     eps: float,
     min_weight: float,
-) -> tuple[bool, tuple[float, float, float, float, float, int]]:  # pragma: no cover - compiled
-    """Steps 3 and 4 on the ``clustered`` voxels: found, and (x, y, heading, spread, weight, members)."""
+) -> tuple[bool, tuple[float, float, float, float, float, int], NDArray[np.float64]]:  # pragma: no cover
+    """Steps 3 and 4 on the ``clustered`` voxels: found, (x, y, heading, spread, weight, members) of
+    the heaviest cluster, and the other clusters as rows (x, y, heading, weight), heaviest first.
+
+    A cluster's centre comes from its voxels' weighted feature centroids, which is the weighted
+    mean of its particles (circular mean for the heading) without another pass over them."""
     cw = voxel_weight[clustered]
     labels = _dbscan_kernel(np.ascontiguousarray(features[clustered]), cw / np.sum(cw), eps, min_weight)
     n_clusters = np.max(labels) + 1
     if n_clusters <= 0:
-        return False, (0.0, 0.0, 0.0, math.inf, 0.0, 0)
-    cluster_weight = np.zeros(n_clusters, dtype=np.float64)
+        return False, (0.0, 0.0, 0.0, math.inf, 0.0, 0), np.empty((0, 4))
+    sums = np.zeros((n_clusters, 5), dtype=np.float64)  # weight, then weighted feature sums
     for i in range(labels.shape[0]):
         if labels[i] >= 0:
-            cluster_weight[labels[i]] += cw[i]
-    best = np.argmax(cluster_weight)
+            sums[labels[i], 0] += cw[i]
+            for c in range(4):
+                sums[labels[i], c + 1] += cw[i] * features[clustered[i], c]
+    best = np.argmax(sums[:, 0])
     voxel_in_mode = np.zeros(voxel_weight.shape[0], dtype=np.bool_)
     for i in range(labels.shape[0]):
         if labels[i] == best:
             voxel_in_mode[clustered[i]] = True
-    return True, _mode_stats(poses, weights, total, group, voxel_in_mode)
+    others = np.empty((n_clusters - 1, 4), dtype=np.float64)
+    k = 0
+    for c in np.argsort(-sums[:, 0]):
+        if c == best:
+            continue
+        others[k, 0] = sums[c, 1] / sums[c, 0]
+        others[k, 1] = sums[c, 2] / sums[c, 0]
+        others[k, 2] = math.atan2(sums[c, 4], sums[c, 3])
+        others[k, 3] = sums[c, 0]
+        k += 1
+    return True, _mode_stats(poses, weights, total, group, voxel_in_mode), others
 
 
 _NO_MODE, _MODE, _THIN_FIRST = 0, 1, 2
@@ -371,6 +402,7 @@ def _pooled_mode(
 ) -> tuple[
     int,
     tuple[float, float, float, float, float, int],
+    NDArray[np.float64],
     tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64], float],
 ]:  # pragma: no cover - compiled
     """Steps 1-4 in one call when the voxels need no thinning (status ``_MODE`` or ``_NO_MODE``, and
@@ -384,18 +416,20 @@ def _pooled_mode(
     for v in weights:
         total += v
     none = (0.0, 0.0, 0.0, math.inf, 0.0, 0)
+    no_others = np.empty((0, 4))
     if not total > 0.0:
-        return _NO_MODE, none, (np.empty((0, 4)), np.empty(0), np.full(poses.shape[0], -1, dtype=np.int64), total)
+        empty = (np.empty((0, 4)), np.empty(0), np.full(poses.shape[0], -1, dtype=np.int64), total)
+        return _NO_MODE, none, no_others, empty
     descending = ascending[::-1]
     threshold = descending[_heavy_count(descending, fraction) - 1]
     features, voxel_weight, group = _pool_heavy(poses, weights, threshold, total, cell_xy, cell_theta, scale)
     pooled = (features, voxel_weight, group, total)
     if voxel_weight.shape[0] > max_points:
-        return _THIN_FIRST, none, pooled
-    found, mode = _heaviest_cluster(
+        return _THIN_FIRST, none, no_others, pooled
+    found, mode, others = _heaviest_cluster(
         poses, weights, total, group, features, voxel_weight, np.arange(voxel_weight.shape[0]), eps, min_weight
     )
-    return _MODE if found else _NO_MODE, mode, pooled
+    return _MODE if found else _NO_MODE, mode, others, pooled
 
 
 @numba.njit(cache=True, nogil=True)
@@ -410,7 +444,7 @@ def _thinned_cluster(
     max_points: int,
     eps: float,
     min_weight: float,
-) -> tuple[bool, tuple[float, float, float, float, float, int]]:  # pragma: no cover - compiled
+) -> tuple[bool, tuple[float, float, float, float, float, int], NDArray[np.float64]]:  # pragma: no cover
     """Steps 3 and 4 on ``max_points`` of the voxels ranked heaviest first (``by_weight``), picked by
     a regular stride over the ranking: ranks ``floor(i (V - 1) / (max_points - 1))``."""
     n_voxels = by_weight.shape[0]
@@ -432,7 +466,7 @@ def dominant_mode(
     weights = np.ascontiguousarray(weights, dtype=np.float64)
     eps, min_weight = float(config.dbscan_eps), float(config.dbscan_min_weight)
     poses = np.ascontiguousarray(poses, dtype=np.float64)
-    status, mode, (features, voxel_weight, group, total) = _pooled_mode(
+    status, mode, others, (features, voxel_weight, group, total) = _pooled_mode(
         poses,
         weights,
         np.sort(weights),
@@ -445,7 +479,7 @@ def dominant_mode(
         min_weight,
     )
     if status == _THIN_FIRST:
-        found, mode = _thinned_cluster(
+        found, mode, others = _thinned_cluster(
             poses,
             weights,
             total,
@@ -461,15 +495,40 @@ def dominant_mode(
     if status == _NO_MODE:
         return None
     mx, my, heading, spread, mode_weight, count = mode
-    return ModeSummary(np.array([mx, my, heading]), spread, mode_weight, count)
+    return ModeSummary(np.array([mx, my, heading]), spread, mode_weight, count, others)
 
 
 def estimate_from_particles(
     poses: NDArray[np.float64], weights: NDArray[np.float64], config: EstimateConfig
 ) -> Estimate:
-    """The :class:`Estimate` of a weighted particle set (pose None until a mode holds ``min_mode_weight``)."""
+    """The :class:`Estimate` of a weighted particle set (pose None until a mode holds ``min_mode_weight``).
+
+    ``converged`` here is what one step's cloud can say: the mode is tight (``converged_spread_m``)
+    and no competing mode holds more than ``max_competing_ratio`` of its weight. The localizer adds
+    what needs a history (``vlmgloc.filter.confidence``). The covariance spans every mode that holds
+    weight (:func:`vlmgloc.filter.covariance.mode_covariance`).
+    """
     mode = dominant_mode(poses, weights, config)
     n = len(poses)
     if mode is None or mode.weight < config.min_mode_weight:
         return Estimate(None, math.inf, False, n, 0.0 if mode is None else mode.weight)
-    return Estimate(mode.pose, mode.spread_m, mode.spread_m < config.converged_spread_m, n, mode.weight)
+    competing = mode.competing_weight
+    single = competing <= config.max_competing_ratio * mode.weight
+    covariance = mode_covariance(
+        poses,
+        weights,
+        mode.pose,
+        config.dbscan_eps,
+        mode.competitors[:, :3],
+        config.covariance_floor_xy_m,
+        config.covariance_floor_theta_rad,
+    )
+    return Estimate(
+        mode.pose,
+        mode.spread_m,
+        single and mode.spread_m < config.converged_spread_m,
+        n,
+        mode.weight,
+        covariance,
+        competing,
+    )

@@ -106,9 +106,9 @@ class VlmGlocLocalizer(MclLocalizer):
 
     def _mode_members(self) -> NDArray[np.bool_] | None:
         """Particles of the last estimate's mode (within eps in x, y and pi/4 in heading), or None
-        when recovery is off or there is no estimate yet (nothing to recover from)."""
+        when there is no estimate yet (nothing to check or recover from)."""
         estimate = self.last_estimate
-        if not self.config.recovery.enabled or estimate is None or estimate.pose is None:
+        if estimate is None or estimate.pose is None:
             return None
         poses = self.particles.poses
         near = (
@@ -116,6 +116,12 @@ class VlmGlocLocalizer(MclLocalizer):
         )
         near &= np.abs(angle_diff(poses[:, 2], estimate.pose[2])) <= np.pi / 4
         return near if near.any() else None
+
+    def _evidence_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
+        """The scan's agreement (``MclLocalizer``) and the semantic one: the median semantic gap of the
+        mode over the last ``recovery.window`` semantic updates is within ``recovery.semantic_drop``
+        (some other map cell does not explain the descriptions clearly better)."""
+        return super()._evidence_agrees(pose, scan) and not self.monitor.semantic_low
 
     def _range_beta(self, scan: PreparedScan | None) -> float:
         cfg = self.config.semantic
@@ -146,7 +152,7 @@ class VlmGlocLocalizer(MclLocalizer):
             mode = self._mode_members()
             if mode is not None:
                 range_health = None
-                if scan is not None and scan.n_beams:
+                if self.config.recovery.enabled and scan is not None and scan.n_beams:
                     range_ll = self.range_log_likelihood(scan)
                     range_health = float(np.max(range_ll[mode])) / scan.n_beams
                 self.monitor.observe(query.best_score - float(np.max(cosine[mode])), range_health)

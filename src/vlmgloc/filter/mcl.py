@@ -7,8 +7,8 @@ estimate. Weights stay in log space; every draw comes from the generator given t
 
 from __future__ import annotations
 
-import dataclasses
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numba
@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
-from vlmgloc.filter.covariance import mode_covariance
+from vlmgloc.filter.confidence import ConfidenceTracker
 from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
 from vlmgloc.filter.motion import sample_motion_model_odometry
@@ -25,7 +25,7 @@ from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_nor
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, ScanLike
 from vlmgloc.filter.resampling import low_variance_resample
 from vlmgloc.filter.types import Estimate, SemanticObservation
-from vlmgloc.geometry import wrap_angle
+from vlmgloc.geometry import se2_relative, wrap_angle
 from vlmgloc.maps import OccupancyMap
 
 __all__ = ["MclLocalizer", "StepInfo", "capped_range_increment"]
@@ -137,6 +137,8 @@ class MclLocalizer:
         self.frame = 0
         self.info = StepInfo()
         self.last_estimate: Estimate | None = None
+        self.confidence = ConfidenceTracker(self.config.estimate)
+        self._range_health: deque[float] = deque(maxlen=self.config.estimate.health_window)
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -162,6 +164,9 @@ class MclLocalizer:
         self._reset_state()
         self._given_pose()
 
+    def _after_motion(self, previous_odom: NDArray[np.float64], odom: NDArray[np.float64]) -> None:
+        """Subclass hook: the particles were just moved from ``previous_odom`` to ``odom``."""
+
     def _given_pose(self) -> None:
         """Subclass hook: the cloud was set from a given pose (skip whatever seeds a global start)."""
 
@@ -173,28 +178,35 @@ class MclLocalizer:
     ) -> Estimate:
         odom = _as_odom(odom)
         self.info = StepInfo(frame=self.frame)
+        increment = None
         if self.previous_odom is not None:
             self.particles.poses = sample_motion_model_odometry(
                 self.particles.poses, self.previous_odom, odom, self.config.motion, self.rng
             )
+            increment = se2_relative(self.previous_odom, odom)
+            self._after_motion(self.previous_odom, odom)
         self.previous_odom = odom
         prepared = self.prepare_scan(scan)
         self._measure(prepared, semantic)
         self._maybe_resample()
         self.frame += 1
-        self.last_estimate = self._with_covariance(
-            estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
-        )
+        estimate = estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
+        measured = self.info.semantic_update or self.info.range_beta > 0.0
+        agrees = estimate.pose is None or self._evidence_agrees(estimate.pose, prepared)
+        self.last_estimate = self.confidence.update(estimate, increment, measured, agrees)
         return self.last_estimate
 
-    def _with_covariance(self, estimate: Estimate) -> Estimate:
-        """``estimate`` with the covariance of its mode's particles (``vlmgloc.filter.covariance``)."""
-        if estimate.pose is None:
-            return estimate
-        covariance = mode_covariance(
-            self.particles.poses, self.particles.weights(), estimate.pose, self.config.estimate.dbscan_eps
-        )
-        return dataclasses.replace(estimate, covariance=covariance)
+    def _evidence_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
+        """Whether this localizer's evidence agrees with the mode at ``pose``: the median per-beam range
+        log likelihood there over the last ``estimate.health_window`` scans is at least
+        ``estimate.min_range_health`` (True until a scan has been seen). Subclasses add their own."""
+        if scan is not None and scan.n_beams:
+            health = float(self.field.evaluate(pose[None, :], scan).log_likelihoods()[0]) / scan.n_beams
+            self._range_health.append(health)
+            self.info.extra["range_health"] = health
+        if not self._range_health:
+            return True
+        return float(np.median(self._range_health)) >= self.config.estimate.min_range_health
 
     # ----------------------------------------------------------------- pieces
     def prepare_scan(self, scan: object | None) -> PreparedScan | None:

@@ -70,11 +70,16 @@ class Estimate:
         pose: (3,) ``[x, y, theta]`` of the dominant particle mode, or None while no mode holds
             ``estimate.min_mode_weight`` of the weight.
         spread_m: weighted RMS distance (m) of the mode's particles from its mean (inf without a mode).
-        converged: True when a pose exists and ``spread_m < estimate.converged_spread_m``.
+        converged: True when the evidence supports this one pose: the mode is tight
+            (``estimate.converged_spread_m``), no competing mode holds more than
+            ``estimate.max_competing_ratio`` of its weight, and (from a localizer) the mode has
+            survived ``estimate.confirm_updates`` measurement updates in a row without jumping,
+            with its scan and semantic evidence agreeing (``vlmgloc.filter.confidence``).
         n_particles: particles in the filter after this step.
         mode_weight: share of the total weight in the dominant mode (0..1).
         covariance: (3, 3) covariance the localizer claims for ``pose`` over ``(x, y, theta)``
-            (``vlmgloc.filter.covariance``), or None without a pose.
+            (``vlmgloc.filter.covariance``): it spans the competing modes too, or None without a pose.
+        competing_weight: share of the total weight in the heaviest other mode (0 when there is none).
     """
 
     pose: NDArray[np.float64] | None
@@ -83,6 +88,7 @@ class Estimate:
     n_particles: int
     mode_weight: float
     covariance: NDArray[np.float64] | None = None
+    competing_weight: float = 0.0
 
 
 @runtime_checkable

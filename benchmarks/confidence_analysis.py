@@ -1,0 +1,166 @@
+"""Does a localizer stay on the pose once found, and is its confidence right? (docs/robot.md, "What converged means")
+
+The sweep of ``sweep_presets.py`` (same arguments, same cached map and observations), stepping each run frame by
+frame and keeping what the filter said at every frame. Per configuration it prints, over all runs:
+
+* held: share of the frames from the first right one (< 0.7 m and < pi/4) on that are right (no pose: not right);
+* W-ATE (m), global and tracking success (``vlmgloc.eval.metrics``);
+* false-confident: share of the frames from the first confident or first right one on (whichever comes first)
+  whose ``Estimate.converged`` is true while the pose is wrong;
+* ellipse: share of the confident frames whose x-y error lies inside their own 95 % covariance ellipse;
+* confident - right: mean seconds from the first right frame to the first confident one (runs with both);
+* left: how often a run leaves a right pose for a wrong one (per run), and how many of those leaves
+  follow a recovery injection within 10 frames.
+
+    python benchmarks/confidence_analysis.py DATASET EVAL_OUT/maps/baseline OBS_DIR N_TRAJ N_SEEDS VARIANTS.json [WORKERS]
+
+``--dump FILE.pkl`` as last argument also writes the per-frame records.
+"""
+
+import json
+import pickle
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import sweep_presets as sp
+from vlmgloc.config import Config, load_config
+from vlmgloc.eval.metrics import aggregate, pose_errors, trajectory_metrics
+
+CHI2_2DOF_95 = 5.991
+
+
+def run(args):
+    """One run, frame by frame: a dict of per-frame arrays."""
+    from vlmgloc.filter.localizer import make_localizer
+
+    name, cfg_dict, seq, seed, method = args
+    cfg = Config.model_validate(cfg_dict)
+    frames = sp._frames(seq)
+    obs = sp._obs(seq) if method != "amcl" else [None] * len(frames)
+    loc = make_localizer(method, sp._S["d"].map, sp._S["sm"], cfg, np.random.default_rng(seed))
+    n = len(frames)
+    rec = {
+        "t": np.array([f.t for f in frames]),
+        "gt": np.array([f.gt for f in frames]),
+        "odom": np.array([f.odom_array() for f in frames]),
+        "pose": np.full((n, 3), np.nan),
+        "cov": np.full((n, 3, 3), np.nan),
+        "converged": np.zeros(n, bool),
+        "spread": np.full(n, np.inf),
+        "mode_weight": np.zeros(n),
+        "competing": np.zeros(n),
+        "health": np.full(n, np.nan),
+        "recovered": np.zeros(n, bool),
+        "measured": np.zeros(n, bool),
+    }
+    for i, frame in enumerate(frames):
+        scan = loc.prepare_scan(frame.scan) if frame.scan is not None else None
+        e = loc.step(frame.odom_array(), scan, obs[i])
+        if e.pose is not None:
+            rec["pose"][i] = e.pose
+        if e.covariance is not None:
+            rec["cov"][i] = e.covariance
+        rec["converged"][i] = e.converged
+        rec["spread"][i] = e.spread_m
+        rec["mode_weight"][i] = e.mode_weight
+        rec["competing"][i] = e.competing_weight
+        rec["health"][i] = loc.info.extra.get("range_health", np.nan)
+        rec["recovered"][i] = loc.info.recovered
+        rec["measured"][i] = loc.info.semantic_update or loc.info.range_beta > 0
+    return name, seq, seed, rec
+
+
+def summarize(recs):
+    held_n = held_d = fc_n = fc_d = cov_n = cov_d = 0
+    delays, leaves, leaves_after_recovery = [], 0, 0
+    metrics = []
+    for r in recs:
+        trans, rot = pose_errors(r["pose"], r["gt"])
+        with np.errstate(invalid="ignore"):
+            right = (trans < 0.7) & (rot < np.pi / 4)
+        metrics.append(trajectory_metrics(np.where(np.isfinite(r["pose"]), r["pose"], np.nan), r["gt"], r["t"]))
+        first_right = int(np.argmax(right)) if right.any() else None
+        first_conf = int(np.argmax(r["converged"])) if r["converged"].any() else None
+        if first_right is not None:
+            held_n += int(right[first_right:].sum())
+            held_d += len(right) - first_right
+            was = right[first_right:]
+            idx = np.flatnonzero(was[:-1] & ~was[1:]) + first_right + 1
+            leaves += len(idx)
+            for k in idx:
+                if r["recovered"][max(0, k - 10) : k + 1].any():
+                    leaves_after_recovery += 1
+        starts = [s for s in (first_right, first_conf) if s is not None]
+        if starts:
+            s = min(starts)
+            fc_n += int((r["converged"][s:] & ~right[s:]).sum())
+            fc_d += len(right) - s
+        if first_right is not None and first_conf is not None:
+            delays.append(r["t"][first_conf] - r["t"][first_right])
+        conf = r["converged"] & np.isfinite(r["cov"][:, 0, 0])
+        for i in np.flatnonzero(conf):
+            d = r["pose"][i, :2] - r["gt"][i, :2]
+            c = r["cov"][i, :2, :2]
+            try:
+                m2 = float(d @ np.linalg.solve(c, d))
+            except np.linalg.LinAlgError:
+                m2 = np.inf
+            cov_n += int(m2 <= CHI2_2DOF_95)
+            cov_d += 1
+    a = aggregate(metrics)
+    return {
+        "runs": len(recs),
+        "global": a.global_success,
+        "tracking": a.tracking_success,
+        "w_ate": a.w_ate[0] if a.w_ate else float("nan"),
+        "held": held_n / max(held_d, 1),
+        "false_confident": fc_n / max(fc_d, 1),
+        "ellipse": cov_n / max(cov_d, 1),
+        "confident_frames": cov_d,
+        "confident_minus_right_s": float(np.mean(delays)) if delays else float("nan"),
+        "leaves_per_run": leaves / max(len(recs), 1),
+        "leaves_after_recovery": leaves_after_recovery,
+        "leaves": leaves,
+    }
+
+
+def main():
+    args = sys.argv[1:]
+    dump = None
+    if "--dump" in args:
+        dump = args[args.index("--dump") + 1]
+        args = args[: args.index("--dump")]
+    ds, mapdir, obsdir, nseq, nseed = args[:5]
+    variants = json.loads(Path(args[5]).read_text())
+    workers = int(args[6]) if len(args) > 6 else 1
+    d = sp.Dataset.open(ds)
+    sp._setup(ds, mapdir, obsdir)
+    jobs = []
+    for name, spec in variants.items():
+        cfg = load_config(spec.get("preset", d.domain), overrides=spec.get("overrides"))
+        for seq in d.test_names[: int(nseq)]:
+            for seed in range(int(nseed)):
+                jobs.append((name, cfg.to_dict(), seq, seed, spec.get("method", "vlmgloc")))
+    out = {}
+    with ProcessPoolExecutor(workers, initializer=sp._setup, initargs=(ds, mapdir, obsdir)) as ex:
+        for name, seq, seed, rec in ex.map(run, jobs):
+            out.setdefault(name, []).append({**rec, "sequence": seq, "seed": seed})
+    for name, recs in out.items():
+        s = summarize(recs)
+        print(
+            f"{name:26s} glob {s['global']:.2f} track {s['tracking']:.2f} wate {s['w_ate']:.2f} held {s['held']:.3f} "
+            f"falseconf {s['false_confident']:.3f} ellipse {s['ellipse']:.3f} (n {s['confident_frames']}) "
+            f"conf-right {s['confident_minus_right_s']:+.1f}s leaves/run {s['leaves_per_run']:.1f} "
+            f"(after recovery {s['leaves_after_recovery']}/{s['leaves']})",
+            flush=True,
+        )
+    if dump:
+        Path(dump).write_bytes(pickle.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,66 @@
+"""Whether the filter may say it knows the pose: ``Estimate.converged`` with a history.
+
+One step's cloud can tell whether its dominant mode is tight and alone
+(:func:`vlmgloc.filter.estimate.estimate_from_particles`); it cannot tell whether that mode has
+earned it. A freshly seeded cloud collapses onto one proposal candidate in a single resample, tight
+and alone, before any scan has had a chance to contradict it; a cloud that has just jumped to a
+new mode is in the same place. So the localizer's :class:`ConfidenceTracker` also asks that
+
+* the mode has survived ``estimate.confirm_updates`` measurement updates in a row, tight and alone,
+  without jumping (moving more than ``estimate.jump_m`` or pi/4 from where odometry carries it);
+* the localizer's own evidence agrees with the mode (its scan fits there, and for VLM-GLoc the
+  semantic evidence is not better explained elsewhere; see ``MclLocalizer._evidence_agrees``).
+
+A jump or a disagreement restarts the confirmation. This is the reliability estimate of als_ros
+(Akai, "Reliable Monte Carlo Localization for Mobile Robots") reduced to what a particle filter
+with semantic evidence can check without a trained classifier.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.config import EstimateConfig
+from vlmgloc.filter.types import Estimate
+from vlmgloc.geometry import angle_diff, se2_compose
+
+__all__ = ["ConfidenceTracker"]
+
+
+class ConfidenceTracker:
+    """Counts the measurement updates a tight, single, agreeing mode has survived without a jump."""
+
+    def __init__(self, config: EstimateConfig):
+        self.config = config
+        self.streak = 0
+        self._anchor: NDArray[np.float64] | None = None
+
+    def update(
+        self, estimate: Estimate, odom_increment: NDArray[np.float64] | None, measured: bool, agrees: bool
+    ) -> Estimate:
+        """``estimate`` with ``converged`` decided from this step and the ones before.
+
+        Args:
+            estimate: this step's estimate (``converged``: tight and alone in this cloud).
+            odom_increment: the odometry increment since the last step in the robot frame, or None.
+            measured: a measurement update (scan or semantics) reweighted the particles this step.
+            agrees: the localizer's evidence agrees with the mode.
+        """
+        pose = estimate.pose
+        if pose is None or not estimate.converged or not agrees:
+            self.streak = 0
+        elif self._anchor is not None:
+            expected = self._anchor if odom_increment is None else se2_compose(self._anchor, odom_increment)
+            jumped = (
+                float(np.hypot(*(pose[:2] - expected[:2]))) > self.config.jump_m
+                or abs(float(angle_diff(pose[2], expected[2]))) > np.pi / 4
+            )
+            self.streak = 0 if jumped else self.streak + int(measured)
+        else:
+            self.streak = int(measured)
+        self._anchor = None if pose is None else np.array(pose, dtype=np.float64)
+        converged = estimate.converged and agrees and self.streak >= self.config.confirm_updates
+        return estimate if converged == estimate.converged else dataclasses.replace(estimate, converged=converged)

@@ -1,0 +1,146 @@
+"""The filter's confidence: competing modes by hand, a covariance that spans them, two identical rooms,
+and the confirmation a freshly collapsed or jumped mode must earn."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vlmgloc.config import EstimateConfig, preset
+from vlmgloc.filter.confidence import ConfidenceTracker
+from vlmgloc.filter.covariance import mode_covariance
+from vlmgloc.filter.estimate import dominant_mode, estimate_from_particles
+from vlmgloc.filter.localizer import make_localizer
+from vlmgloc.filter.range_model import PreparedScan
+from vlmgloc.filter.types import Estimate
+from vlmgloc.geometry import se2_compose
+from vlmgloc.maps import OccupancyMap
+
+RES = 0.05
+
+
+def blob(rng, x, y, theta, n, sigma=0.05):
+    return np.column_stack([rng.normal(x, sigma, n), rng.normal(y, sigma, n), rng.normal(theta, 0.02, n)])
+
+
+def test_competing_weight_of_a_hand_built_cloud() -> None:
+    rng = np.random.default_rng(0)
+    poses = np.vstack([blob(rng, 1, 1, 0, 100), blob(rng, 6, 1, 0, 100), blob(rng, 6, 6, 2.0, 100)])
+    weights = np.concatenate([np.full(100, 0.6 / 100), np.full(100, 0.3 / 100), np.full(100, 0.1 / 100)])
+    config = EstimateConfig(top_weight_fraction=1.0)
+    mode = dominant_mode(poses, weights, config)
+    assert mode is not None and mode.weight == pytest.approx(0.6)
+    # the other two modes, heaviest first, with their centres
+    assert mode.competitors[:, 3] == pytest.approx([0.3, 0.1])
+    assert mode.competitors[0, :2] == pytest.approx([6.0, 1.0], abs=0.02)
+    assert mode.competitors[1, 2] == pytest.approx(2.0, abs=0.01)
+    estimate = estimate_from_particles(poses, weights, config)
+    assert estimate.competing_weight == pytest.approx(0.3)
+    # 0.3 against 0.6 is no decision; 0.05 against 0.9 is one (max_competing_ratio 0.1)
+    assert not estimate.converged
+    weights = np.concatenate([np.full(100, 0.9 / 100), np.full(100, 0.05 / 100), np.full(100, 0.05 / 100)])
+    estimate = estimate_from_particles(poses, weights, config)
+    assert estimate.competing_weight == pytest.approx(0.05) and estimate.converged
+
+
+def test_covariance_spans_both_modes_known_answer() -> None:
+    # 50 particles exactly at (0, 0, 0) and 50 at (4, 0, pi/2), equal weights; the pose reported is the first.
+    poses = np.vstack([np.zeros((50, 3)), np.tile([4.0, 0.0, np.pi / 2], (50, 1))])
+    weights = np.full(100, 0.01)
+    center = np.zeros(3)
+    alone = mode_covariance(poses, weights, center, 1.0)
+    assert alone is not None and np.allclose(alone, 0.0)
+    both = mode_covariance(poses, weights, center, 1.0, competitors=np.array([[4.0, 0.0, np.pi / 2]]))
+    assert both is not None
+    unbiased = 100 / 99  # effective sample size 100
+    # second moment about the reported pose: half the weight 4 m and pi/2 away
+    assert both[0, 0] == pytest.approx(0.5 * 16 * unbiased)
+    assert both[2, 2] == pytest.approx(0.5 * (np.pi / 2) ** 2 * unbiased)
+    assert both[0, 2] == pytest.approx(0.5 * 4 * np.pi / 2 * unbiased)
+    assert both[1, 1] == pytest.approx(0.0)
+    # the 95 % ellipse about the reported pose reaches the other mode (chi2 2 dof: 5.99)
+    assert 16.0 / both[0, 0] < 5.991
+    floored = mode_covariance(poses, weights, center, 1.0, floor_xy_m=0.2, floor_theta_rad=0.1)
+    assert floored is not None and np.diag(floored) == pytest.approx([0.04, 0.04, 0.01])
+
+
+def _tight(pose) -> Estimate:
+    return Estimate(np.asarray(pose, dtype=float), 0.1, True, 100, 0.95)
+
+
+def test_a_mode_must_survive_confirm_updates_in_a_row_without_jumping() -> None:
+    tracker = ConfidenceTracker(EstimateConfig(confirm_updates=3, jump_m=1.0))
+    step = np.array([0.2, 0.0, 0.0])
+    pose = np.array([1.0, 1.0, 0.0])
+    said = []
+    for measured in (True, False, True, True, True):
+        said.append(tracker.update(_tight(pose), step, measured, agrees=True).converged)
+        pose = se2_compose(pose, step)
+    # a frame without a measurement update does not count; the third update confirms
+    assert said == [False, False, False, True, True]
+    # a jump to a far pose restarts the confirmation, and so does disagreeing evidence
+    assert not tracker.update(_tight([8.0, 1.0, 0.0]), step, True, agrees=True).converged
+    assert tracker.streak == 0
+    for _ in range(3):
+        last = tracker.update(_tight([8.0, 1.0, 0.0]), np.zeros(3), True, agrees=True)
+    assert last.converged
+    assert not tracker.update(_tight([8.0, 1.0, 0.0]), np.zeros(3), True, agrees=False).converged
+    # a loose or contested mode (converged False from the cloud) is never made converged
+    loose = Estimate(np.array([8.0, 1.0, 0.0]), 2.0, False, 100, 0.5)
+    assert not tracker.update(loose, np.zeros(3), True, agrees=True).converged
+
+
+def two_identical_rooms() -> OccupancyMap:
+    """Two 4 m x 3 m rooms side by side (a solid 1 m wall between), each with the same box in the
+    same corner, so a scan taken in one fits the other exactly and nothing else."""
+    room = np.zeros((int(3.0 / RES), int(4.0 / RES)), dtype=np.int8)
+    room[int(0.4 / RES) : int(1.0 / RES), int(2.8 / RES) : int(3.5 / RES)] = 100  # the box
+    room[int(2.2 / RES) : int(2.5 / RES), int(0.3 / RES) : int(1.5 / RES)] = 100  # a shelf
+    wall = np.full((room.shape[0], int(1.0 / RES)), 100, dtype=np.int8)
+    grid = np.hstack([room, wall, room])
+    return OccupancyMap.from_array(np.pad(grid, int(0.2 / RES), constant_values=100), RES)
+
+
+def test_two_identical_rooms_are_never_converged_while_both_modes_hold_weight() -> None:
+    occupancy = two_identical_rooms()
+    config = preset(
+        "lab",
+        particles={"max_particles": 600, "min_particles": 600},
+        recovery={"enabled": False},
+        range_model={"amcl_update_min_d_m": 0.0, "amcl_update_min_a_rad": 0.0},  # a range update every step
+    )
+    localizer = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    offset = 5.0  # room B is room A shifted by 4 m of room and 1 m of wall
+    truth = np.array([0.2 + 1.0, 0.2 + 1.5, 0.0])
+    localizer.particles.poses = np.vstack(
+        [blob(rng, *truth, 300), blob(rng, truth[0] + offset, truth[1], truth[2], 300)]
+    )
+    angles = np.linspace(-np.pi, np.pi, 120, endpoint=False)
+    odom = np.zeros(3)
+    step = np.array([0.1, 0.0, 0.02])
+    for i in range(25):
+        ranges = occupancy.raycast(truth[None, :], angles, 6.0)[0] + rng.normal(0.0, 0.01, len(angles))
+        estimate = localizer.step(odom, PreparedScan.from_arrays(ranges, angles, 6.0, max_beams=60))
+        assert estimate.pose is not None
+        assert estimate.competing_weight > 0.3 * estimate.mode_weight, f"step {i}: a room lost its weight"
+        assert not estimate.converged, f"step {i}: converged with two rooms equally likely"
+        assert estimate.covariance is not None and estimate.covariance[0, 0] > 4.0  # spans 5 m between the rooms
+        truth, odom = se2_compose(truth, step), se2_compose(odom, step)
+    # now the evidence picks room A (say a door was seen): weight leaves room B
+    in_b = localizer.particles.poses[:, 0] > 4.7
+    log_w = localizer.particles.log_weights.copy()
+    log_w[in_b] += np.log(1e-4)
+    localizer.particles.log_weights = log_w - np.logaddexp.reduce(log_w)
+    said = []
+    for _ in range(6):
+        ranges = occupancy.raycast(truth[None, :], angles, 6.0)[0] + rng.normal(0.0, 0.01, len(angles))
+        estimate = localizer.step(odom, PreparedScan.from_arrays(ranges, angles, 6.0, max_beams=60))
+        said.append(estimate.converged)
+        truth, odom = se2_compose(truth, step), se2_compose(odom, step)
+    assert estimate.pose is not None and abs(estimate.pose[0] - truth[0]) < 0.3
+    assert estimate.competing_weight < 0.1 * estimate.mode_weight
+    # converged once the one mode has lasted confirm_updates measurement updates, and from then on
+    k = config.estimate.confirm_updates
+    assert not any(said[: k - 1]) and all(said[k - 1 :])
+    assert estimate.covariance is not None and estimate.covariance[0, 0] < 0.1
