@@ -14,7 +14,8 @@ frame and keeping what the filter said at every frame. Per configuration it prin
 
     python benchmarks/confidence_analysis.py DATASET EVAL_OUT/maps/baseline OBS_DIR N_TRAJ N_SEEDS VARIANTS.json [WORKERS]
 
-``--dump FILE.pkl`` as last argument also writes the per-frame records.
+``--dump FILE.pkl`` also writes the per-frame records; ``--encoder hashing`` computes missing observations
+with the hashing test encoder (for a map built with ``vlmgloc build-map --encoder hashing``).
 """
 
 import json
@@ -33,14 +34,35 @@ from vlmgloc.eval.metrics import aggregate, pose_errors, trajectory_metrics
 CHI2_2DOF_95 = 5.991
 
 
+def _observations(seq, encoder_model):
+    """The cached observations of ``seq`` (computed with ``encoder_model`` when missing)."""
+    if encoder_model is None:
+        return sp._obs(seq)
+    path = Path(sp._S["obsdir"]) / f"obs-{seq}.npz"
+    if not path.is_file():
+        from vlmgloc.eval.observations import ObservationTable
+        from vlmgloc.pipeline import SemanticObservationBuilder
+        from vlmgloc.semantic.encoder import load_encoder
+
+        d, sm = sp._S["d"], sp._S["sm"]
+        cfg = load_config(d.domain, overrides={"encoder": {"model": encoder_model}})
+        builder = SemanticObservationBuilder(cfg, load_encoder(cfg.encoder), sm.class_names, d.camera, d.domain)
+        frames = sp._frames(seq)
+        table = ObservationTable.from_observations(
+            builder.build_observations(frames), [f.t for f in frames], sm.dim, len(sm.class_names)
+        )
+        table.save(path, encoder_model)
+    return sp._obs(seq)
+
+
 def run(args):
     """One run, frame by frame: a dict of per-frame arrays."""
     from vlmgloc.filter.localizer import make_localizer
 
-    name, cfg_dict, seq, seed, method = args
+    name, cfg_dict, seq, seed, method, encoder_model = args
     cfg = Config.model_validate(cfg_dict)
     frames = sp._frames(seq)
-    obs = sp._obs(seq) if method != "amcl" else [None] * len(frames)
+    obs = _observations(seq, encoder_model) if method != "amcl" else [None] * len(frames)
     loc = make_localizer(method, sp._S["d"].map, sp._S["sm"], cfg, np.random.default_rng(seed))
     n = len(frames)
     rec = {
@@ -56,6 +78,8 @@ def run(args):
         "health": np.full(n, np.nan),
         "recovered": np.zeros(n, bool),
         "measured": np.zeros(n, bool),
+        "semantic_low": np.zeros(n, bool),
+        "challenged": np.zeros(n, bool),
     }
     for i, frame in enumerate(frames):
         scan = loc.prepare_scan(frame.scan) if frame.scan is not None else None
@@ -71,6 +95,9 @@ def run(args):
         rec["health"][i] = loc.info.extra.get("range_health", np.nan)
         rec["recovered"][i] = loc.info.recovered
         rec["measured"][i] = loc.info.semantic_update or loc.info.range_beta > 0
+        monitor = getattr(loc, "monitor", None)
+        rec["semantic_low"][i] = bool(getattr(monitor, "semantic_low", False))
+        rec["challenged"][i] = "challenge_started" in loc.info.extra
     return name, seq, seed, rec
 
 
@@ -130,21 +157,27 @@ def summarize(recs):
 
 def main():
     args = sys.argv[1:]
-    dump = None
-    if "--dump" in args:
-        dump = args[args.index("--dump") + 1]
-        args = args[: args.index("--dump")]
+    options = {}
+    for flag in ("--dump", "--encoder"):
+        if flag in args:
+            at = args.index(flag)
+            options[flag] = args[at + 1]
+            args = args[:at] + args[at + 2 :]
+    dump, encoder_model = options.get("--dump"), options.get("--encoder")
     ds, mapdir, obsdir, nseq, nseed = args[:5]
     variants = json.loads(Path(args[5]).read_text())
     workers = int(args[6]) if len(args) > 6 else 1
     d = sp.Dataset.open(ds)
     sp._setup(ds, mapdir, obsdir)
+    Path(obsdir).mkdir(parents=True, exist_ok=True)
+    for seq in d.test_names[: int(nseq)]:
+        _observations(seq, encoder_model)
     jobs = []
     for name, spec in variants.items():
         cfg = load_config(spec.get("preset", d.domain), overrides=spec.get("overrides"))
         for seq in d.test_names[: int(nseq)]:
             for seed in range(int(nseed)):
-                jobs.append((name, cfg.to_dict(), seq, seed, spec.get("method", "vlmgloc")))
+                jobs.append((name, cfg.to_dict(), seq, seed, spec.get("method", "vlmgloc"), encoder_model))
     out = {}
     with ProcessPoolExecutor(workers, initializer=sp._setup, initargs=(ds, mapdir, obsdir)) as ex:
         for name, seq, seed, rec in ex.map(run, jobs):

@@ -270,6 +270,15 @@ class RecoveryConfig(_Section):
     inject_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the particles replaced per recovery")
     uniform_share: float = Field(0.2, ge=0.0, le=1.0, description="of the injected particles, share drawn uniformly")
     cooldown: int = Field(10, ge=0, description="frames between two recoveries")
+    challenge_updates: int = Field(
+        3,
+        ge=0,
+        description="while the estimate is converged, recovery candidates are scored apart from the cloud for this "
+        "many semantic updates before they may enter it (0: they enter at once)",
+    )
+    challenge_log_ratio: float = Field(
+        3.0, ge=0.0, description="and enter only if the best explains the evidence this much (log) better than the mode"
+    )
     alpha_slow: float = Field(
         0.001, gt=0.0, le=1.0, description="AMCL (Augmented MCL) long-term likelihood average rate"
     )

@@ -12,9 +12,11 @@ from vlmgloc.filter.covariance import mode_covariance
 from vlmgloc.filter.estimate import dominant_mode, estimate_from_particles
 from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.filter.range_model import PreparedScan
-from vlmgloc.filter.types import Estimate
+from vlmgloc.filter.types import Estimate, SemanticObservation
 from vlmgloc.geometry import se2_compose
 from vlmgloc.maps import OccupancyMap
+from vlmgloc.semantic.encoder import HashingEncoder
+from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
 
 RES = 0.05
 
@@ -144,3 +146,73 @@ def test_two_identical_rooms_are_never_converged_while_both_modes_hold_weight() 
     k = config.estimate.confirm_updates
     assert not any(said[: k - 1]) and all(said[k - 1 :])
     assert estimate.covariance is not None and estimate.covariance[0, 0] < 0.1
+
+
+def room_texts(poses: np.ndarray) -> list[str]:
+    """What a camera reads at each pose of the two-room world: the room's sign, and the wall it faces."""
+    rooms = np.where(poses[:, 0] < 4.7, "amber", "violet")
+    facing = np.array(["east", "north", "west", "south"])[
+        np.round(np.mod(poses[:, 2], 2 * np.pi) / (np.pi / 2)).astype(int) % 4
+    ]
+    return [f"{room} room sign; {wall} wall" for room, wall in zip(rooms, facing)]
+
+
+def two_room_semantic_map(occupancy: OccupancyMap, encoder: HashingEncoder) -> SemanticMap:
+    grid = PoseGrid.over_free_space(occupancy, 0.5, 8, clearance_m=0.2)
+    texts = room_texts(grid.poses())
+    strings = sorted(set(texts))
+    index = {text: i for i, text in enumerate(strings)}
+    return SemanticMap(
+        grid=grid,
+        string_index=np.array([index[t] for t in texts]),
+        strings=strings,
+        string_embeddings=encoder.encode(strings),
+        class_names=[],
+        class_vectors=np.zeros((len(texts), 0, 3)),
+        map_hash=occupancy.content_hash,
+    )
+
+
+@pytest.mark.parametrize("challenge_updates", [0, 3])
+def test_recovery_candidates_with_a_better_semantic_score_do_not_take_a_confirmed_mode_at_once(challenge_updates):
+    """The robot holds its pose in the amber room; then the descriptions read like the violet room
+    (the signs were swapped since mapping), which the scans cannot tell from the amber one. The
+    recovery monitor draws candidates in the violet room, each with a higher semantic score than the
+    tracked mode. Entering the cloud at once with the mean weight (challenge_updates 0, the old rule)
+    they take the mode at the next semantic update; scored apart, they may not enter before
+    ``challenge_updates`` semantic updates have confirmed them."""
+    occupancy = two_identical_rooms()
+    encoder = HashingEncoder()
+    smap = two_room_semantic_map(occupancy, encoder)
+    config = preset("grocery", recovery={"challenge_updates": challenge_updates, "uniform_share": 0.0})
+    localizer = make_localizer("vlmgloc", occupancy, smap, config, np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    angles = np.linspace(-np.pi, np.pi, 120, endpoint=False)
+    truth, odom = np.array([1.0, 1.0, 0.0]), np.zeros(3)
+    swapped_from, asked, taken, held = 40, None, None, []
+    for i in range(120):
+        step = np.array([0.05, 0.0, 0.06])  # a slow circle inside the amber room
+        ranges = occupancy.raycast(truth[None, :], angles, 6.0)[0] + rng.normal(0.0, 0.01, len(angles))
+        observation = None
+        if i % 5 == 0:
+            seen = truth + np.array([5.0, 0.0, 0.0]) if i >= swapped_from else truth  # the violet room's reading
+            embedding = encoder.encode(room_texts(seen[None, :]))[0]
+            observation = SemanticObservation(embedding, None, "", float(i))
+        estimate = localizer.step(odom, PreparedScan.from_arrays(ranges, angles, 6.0, max_beams=60), observation)
+        in_amber = estimate.pose is not None and np.hypot(*(estimate.pose[:2] - truth[:2])) < 0.7
+        held.append(in_amber)
+        if (
+            asked is None
+            and i >= swapped_from
+            and (localizer.info.recovered or "challenge_started" in localizer.info.extra)
+        ):
+            asked = i
+        if asked is not None and taken is None and not in_amber:
+            taken = i
+        truth, odom = se2_compose(truth, step), se2_compose(odom, step)
+    assert all(held[25:swapped_from])  # the pose was held in the amber room before the swap
+    assert asked is not None  # the monitor asked for candidates
+    if challenge_updates == 0:
+        assert taken is not None and taken <= asked + 5  # the next semantic update took the mode
+    else:
+        assert taken is None or taken > asked + 5 * challenge_updates

@@ -8,12 +8,15 @@ new mode is in the same place. So the localizer's :class:`ConfidenceTracker` als
 
 * the mode has survived ``estimate.confirm_updates`` measurement updates in a row, tight and alone,
   without jumping (moving more than ``estimate.jump_m`` or pi/4 from where odometry carries it);
-* the localizer's own evidence agrees with the mode (its scan fits there, and for VLM-GLoc the
-  semantic evidence is not better explained elsewhere; see ``MclLocalizer._evidence_agrees``).
+* the scans agree with the mode (``MclLocalizer._scan_agrees``: the range likelihood at the pose).
 
-A jump or a disagreement restarts the confirmation. This is the reliability estimate of als_ros
-(Akai, "Reliable Monte Carlo Localization for Mobile Robots") reduced to what a particle filter
-with semantic evidence can check without a trained classifier.
+A jump or a disagreement restarts the confirmation; ``confirmed`` says whether the last update
+confirmed the mode. A localizer may then still withdraw ``converged`` where its own evidence
+disagrees (``MclLocalizer._vetoed``: VLM-GLoc's semantic gap) without restarting the count.
+
+This is the reliability estimate of als_ros (Akai, "Reliable Monte Carlo Localization for Mobile
+Robots") reduced to what a particle filter can check without a trained classifier, plus the
+semantic check it has no evidence for.
 """
 
 from __future__ import annotations
@@ -31,11 +34,12 @@ __all__ = ["ConfidenceTracker"]
 
 
 class ConfidenceTracker:
-    """Counts the measurement updates a tight, single, agreeing mode has survived without a jump."""
+    """Counts the measurement updates a tight, single mode the scans agree with has survived without a jump."""
 
     def __init__(self, config: EstimateConfig):
         self.config = config
         self.streak = 0
+        self.confirmed = False
         self._anchor: NDArray[np.float64] | None = None
 
     def update(
@@ -63,4 +67,5 @@ class ConfidenceTracker:
             self.streak = int(measured)
         self._anchor = None if pose is None else np.array(pose, dtype=np.float64)
         converged = estimate.converged and agrees and self.streak >= self.config.confirm_updates
+        self.confirmed = converged
         return estimate if converged == estimate.converged else dataclasses.replace(estimate, converged=converged)

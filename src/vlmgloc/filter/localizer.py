@@ -11,6 +11,8 @@ re-injecting particles from the proposal of the current observation (``vlmgloc.f
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -18,9 +20,10 @@ from vlmgloc.categories import Method, RangeMode
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.mcl import MclLocalizer, capped_range_increment
+from vlmgloc.filter.motion import sample_motion_model_odometry
 from vlmgloc.filter.proposal import RangeScorer, build_proposal, sample_proposal
 from vlmgloc.filter.range_model import PreparedScan
-from vlmgloc.filter.recovery import SemanticRecoveryMonitor
+from vlmgloc.filter.recovery import Challenge, SemanticRecoveryMonitor
 from vlmgloc.filter.semantic_model import SemanticMapLike, SemanticQuery
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
 from vlmgloc.geometry import angle_diff
@@ -47,10 +50,18 @@ class VlmGlocLocalizer(MclLocalizer):
     def _reset_state(self) -> None:
         self.initialized = False
         self.monitor = SemanticRecoveryMonitor(self.config.recovery)
+        self.challenge: Challenge | None = None
         self._observation: SemanticObservation | None = None
 
     def _given_pose(self) -> None:
         self.initialized = True  # no inverse-semantic seeding over a given pose
+
+    def _after_motion(self, previous_odom: NDArray[np.float64], odom: NDArray[np.float64]) -> None:
+        """Candidates under challenge move with the cloud."""
+        if self.challenge is not None:
+            self.challenge.poses = sample_motion_model_odometry(
+                self.challenge.poses, previous_odom, odom, self.config.motion, self.rng
+            )
 
     # ----------------------------------------------------------------- proposal
     def _range_scorer(self, scan: PreparedScan | None) -> RangeScorer | None:
@@ -89,9 +100,27 @@ class VlmGlocLocalizer(MclLocalizer):
         if embedding is not None:
             parts.append(self.proposal_samples(embedding, n - n_uniform, scan))
         fresh = np.concatenate(parts)
-        self.inject(fresh)
         self.monitor.recovered(self.frame)
+        if cfg.challenge_updates > 0 and self.confidence.confirmed:
+            self.challenge = Challenge(fresh, cfg)
+            self.info.extra["challenge_started"] = 1.0
+            return
+        self.inject(fresh)
         self.info.recovered = True
+
+    def _settle_challenge(self) -> None:
+        """Let the candidates under challenge in when they beat the mode (or the scans stopped
+        confirming the mode meanwhile), drop them when their updates are over and they did not."""
+        challenge = self.challenge
+        if challenge is None:
+            return
+        self.info.extra["challenge_margin"] = challenge.margin
+        if challenge.won or not self.confidence.confirmed:
+            self.inject(challenge.poses)
+            self.info.recovered = True
+            self.challenge = None
+        elif challenge.decided:
+            self.challenge = None
 
     # ----------------------------------------------------------------- updates
     def _semantic_log_likelihood(
@@ -106,9 +135,9 @@ class VlmGlocLocalizer(MclLocalizer):
 
     def _mode_members(self) -> NDArray[np.bool_] | None:
         """Particles of the last estimate's mode (within eps in x, y and pi/4 in heading), or None
-        when there is no estimate yet (nothing to check or recover from)."""
+        when recovery is off or there is no estimate yet (nothing to recover from)."""
         estimate = self.last_estimate
-        if estimate is None or estimate.pose is None:
+        if not self.config.recovery.enabled or estimate is None or estimate.pose is None:
             return None
         poses = self.particles.poses
         near = (
@@ -117,11 +146,13 @@ class VlmGlocLocalizer(MclLocalizer):
         near &= np.abs(angle_diff(poses[:, 2], estimate.pose[2])) <= np.pi / 4
         return near if near.any() else None
 
-    def _evidence_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
-        """The scan's agreement (``MclLocalizer``) and the semantic one: the median semantic gap of the
-        mode over the last ``recovery.window`` semantic updates is within ``recovery.semantic_drop``
-        (some other map cell does not explain the descriptions clearly better)."""
-        return super()._evidence_agrees(pose, scan) and not self.monitor.semantic_low
+    def _vetoed(self, estimate: Estimate) -> Estimate:
+        """Not converged while, with recovery on (its monitor keeps the signal), the median semantic
+        gap of the mode over the last ``recovery.window`` semantic updates exceeds
+        ``recovery.semantic_drop``: another map cell explains the descriptions clearly better."""
+        if estimate.converged and self.monitor.semantic_low:
+            return dataclasses.replace(estimate, converged=False)
+        return estimate
 
     def _range_beta(self, scan: PreparedScan | None) -> float:
         cfg = self.config.semantic
@@ -152,10 +183,14 @@ class VlmGlocLocalizer(MclLocalizer):
             mode = self._mode_members()
             if mode is not None:
                 range_health = None
-                if self.config.recovery.enabled and scan is not None and scan.n_beams:
+                if scan is not None and scan.n_beams:
                     range_ll = self.range_log_likelihood(scan)
                     range_health = float(np.max(range_ll[mode])) / scan.n_beams
                 self.monitor.observe(query.best_score - float(np.max(cosine[mode])), range_health)
+                if self.challenge is not None:
+                    scale = self.config.semantic.alpha * self.config.semantic.temperature
+                    candidates = scale * query.cosine(semantic.poses_at_capture(self.challenge.poses))
+                    self.challenge.add(candidates, log_sem[mode], self.particles.weights()[mode], semantic=True)
             self.particles.add_log_likelihood(log_sem)
             self.info.semantic_update = True
         beta = self._range_beta(scan)
@@ -163,11 +198,22 @@ class VlmGlocLocalizer(MclLocalizer):
         if beta > 0.0 and scan is not None and scan.n_beams:
             if range_ll is None:
                 range_ll = self.range_log_likelihood(scan)
+            self._challenge_range(scan, beta * range_ll)
             self.particles.add_log_likelihood(
                 capped_range_increment(range_ll, beta, self.config.semantic.range_log_cap)
             )
-        if embedding is not None and self.monitor.should_recover(self.frame):
+        self._settle_challenge()
+        if embedding is not None and self.challenge is None and self.monitor.should_recover(self.frame):
             self._recover(embedding, scan)
+
+    def _challenge_range(self, scan: PreparedScan, mode_increments: NDArray[np.float64]) -> None:
+        """The scan's (uncapped, tempered) log likelihood for the candidates under challenge and the mode."""
+        mode = self._mode_members() if self.challenge is not None else None
+        if self.challenge is None or mode is None:
+            return
+        candidates = self.config.semantic.beta_after * self.field.evaluate(self.challenge.poses, scan).log_likelihoods()
+        weights = self.particles.weights()[mode]
+        self.challenge.add(candidates, mode_increments[mode], weights, semantic=False)
 
 
 def make_localizer(

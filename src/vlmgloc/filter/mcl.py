@@ -192,14 +192,14 @@ class MclLocalizer:
         self.frame += 1
         estimate = estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
         measured = self.info.semantic_update or self.info.range_beta > 0.0
-        agrees = estimate.pose is None or self._evidence_agrees(estimate.pose, prepared)
-        self.last_estimate = self.confidence.update(estimate, increment, measured, agrees)
+        agrees = estimate.pose is None or self._scan_agrees(estimate.pose, prepared)
+        self.last_estimate = self._vetoed(self.confidence.update(estimate, increment, measured, agrees))
         return self.last_estimate
 
-    def _evidence_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
-        """Whether this localizer's evidence agrees with the mode at ``pose``: the median per-beam range
-        log likelihood there over the last ``estimate.health_window`` scans is at least
-        ``estimate.min_range_health`` (True until a scan has been seen). Subclasses add their own."""
+    def _scan_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
+        """Whether the scans agree with the mode at ``pose``: the median per-beam range log likelihood
+        there over the last ``estimate.health_window`` scans is at least ``estimate.min_range_health``
+        (True until a scan has been seen)."""
         if scan is not None and scan.n_beams:
             health = float(self.field.evaluate(pose[None, :], scan).log_likelihoods()[0]) / scan.n_beams
             self._range_health.append(health)
@@ -207,6 +207,11 @@ class MclLocalizer:
         if not self._range_health:
             return True
         return float(np.median(self._range_health)) >= self.config.estimate.min_range_health
+
+    def _vetoed(self, estimate: Estimate) -> Estimate:
+        """Subclass hook: ``estimate`` with ``converged`` withdrawn where the method's own evidence
+        disagrees with a mode the scans confirm (``self.confidence.confirmed``)."""
+        return estimate
 
     # ----------------------------------------------------------------- pieces
     def prepare_scan(self, scan: object | None) -> PreparedScan | None:

@@ -10,6 +10,19 @@
   falls below ``range_threshold`` (either signal suffices), it asks for an
   injection, at most once per ``cooldown`` frames. Medians, not means: one odd VLM description or
   one cluttered scan must not trigger it; a majority of the window must.
+* :class:`Challenge` (VLM-GLoc): while the estimate is confident (``Estimate.converged``), the
+  candidates a recovery draws do not enter the cloud at once. A candidate drawn from the semantic
+  proposal was chosen *because* it explains the latest description; given the mean weight 1/N and the
+  next semantic boost, half the particles at such places took the mode from a right pose whenever
+  the descriptions disagreed with the map (a month-later change, another camera or vocabulary).
+  They are tracked apart instead, moved by the same odometry and scored by the same semantic and
+  range terms as the cloud (the range term uncapped: it is a test between hypotheses, not a weight
+  update), and replace particles only when, after ``challenge_updates`` semantic updates, the best of
+  them explains the evidence by ``challenge_log_ratio`` better than the tracked mode (the mode's
+  weight-averaged likelihood). Otherwise they are dropped. This is als_ros's fusion of global
+  localization candidates by importance sampling (Akai, "Reliable Monte Carlo Localization for
+  Mobile Robots"), where a candidate far from the predictive distribution must bring overwhelming
+  likelihood, applied to semantic candidates over a window instead of one scan.
 * :class:`AugmentedMclMonitor` (AMCL): Probabilistic Robotics Table 8.3. Short- and long-term averages
   ``w_fast``, ``w_slow`` of the mean measurement likelihood; at resampling each particle is replaced
   by a uniform one with probability ``max(0, 1 - w_fast / w_slow)``.
@@ -20,10 +33,11 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vlmgloc.config import RecoveryConfig
 
-__all__ = ["SemanticRecoveryMonitor", "AugmentedMclMonitor"]
+__all__ = ["SemanticRecoveryMonitor", "Challenge", "AugmentedMclMonitor"]
 
 
 class SemanticRecoveryMonitor:
@@ -65,6 +79,48 @@ class SemanticRecoveryMonitor:
         self._last_recovery = frame
         self._gaps.clear()
         self._range.clear()
+
+
+class Challenge:
+    """Recovery candidates tracked apart from the cloud until they beat the tracked mode or give up.
+
+    ``margin`` is the log likelihood ratio of the best candidate over the mode summed over the
+    updates so far: ``max_j sum_t Delta_j(t) - sum_t log sum_{i in mode} w_i exp(Delta_i(t))``.
+    """
+
+    def __init__(self, poses: NDArray[np.float64], config: RecoveryConfig):
+        self.poses = np.array(poses, dtype=np.float64)
+        self.config = config
+        self.evidence = np.zeros(len(self.poses))
+        self.mode_evidence = 0.0
+        self.semantic_updates = 0
+
+    def add(
+        self,
+        candidate_increments: NDArray[np.float64],
+        mode_increments: NDArray[np.float64],
+        mode_weights: NDArray[np.float64],
+        semantic: bool,
+    ) -> None:
+        """One measurement (log likelihood increments of each candidate and of each mode particle,
+        with the mode particles' weights)."""
+        self.evidence += candidate_increments
+        w = mode_weights / mode_weights.sum()
+        top = float(np.max(mode_increments))
+        self.mode_evidence += top + float(np.log(np.sum(w * np.exp(mode_increments - top))))
+        self.semantic_updates += int(semantic)
+
+    @property
+    def margin(self) -> float:
+        return float(np.max(self.evidence)) - self.mode_evidence if len(self.evidence) else -np.inf
+
+    @property
+    def decided(self) -> bool:
+        return self.semantic_updates >= self.config.challenge_updates
+
+    @property
+    def won(self) -> bool:
+        return self.decided and self.margin >= self.config.challenge_log_ratio
 
 
 class AugmentedMclMonitor:
