@@ -80,6 +80,7 @@ def run(args):
         "measured": np.zeros(n, bool),
         "semantic_low": np.zeros(n, bool),
         "challenged": np.zeros(n, bool),
+        "semantic_gap": np.full(n, np.nan),
     }
     for i, frame in enumerate(frames):
         scan = loc.prepare_scan(frame.scan) if frame.scan is not None else None
@@ -98,6 +99,9 @@ def run(args):
         monitor = getattr(loc, "monitor", None)
         rec["semantic_low"][i] = bool(getattr(monitor, "semantic_low", False))
         rec["challenged"][i] = "challenge_started" in loc.info.extra
+        gaps = getattr(monitor, "_gaps", None)
+        if gaps:
+            rec["semantic_gap"][i] = float(np.median(gaps))
     return name, seq, seed, rec
 
 

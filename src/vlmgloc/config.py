@@ -203,7 +203,7 @@ class EstimateConfig(_Section):
         "dominant mode's weight",
     )
     confirm_updates: int = Field(
-        3,
+        6,
         ge=0,
         description="Estimate.converged once the tight, single mode has survived this many measurement updates in a "
         "row without jumping (a freshly seeded cloud collapses in one resample)",
@@ -214,12 +214,12 @@ class EstimateConfig(_Section):
         description="the mode jumped (confirmation restarts) when it moves this far from where odometry puts it",
     )
     min_range_health: float = Field(
-        -2.5,
+        -0.5,
         description="Estimate.converged only while the median per-beam range log likelihood at the pose is at least this",
     )
     health_window: int = Field(3, ge=1, description="scans whose median range health decides")
     covariance_floor_xy_m: float = Field(
-        0.0, ge=0.0, description="standard deviation added to the covariance in x and y (errors the cloud cannot see)"
+        0.05, ge=0.0, description="standard deviation added to the covariance in x and y (errors the cloud cannot see)"
     )
     covariance_floor_theta_rad: float = Field(0.0, ge=0.0, description="and in heading")
 

@@ -135,7 +135,7 @@ def test_two_identical_rooms_are_never_converged_while_both_modes_hold_weight() 
     log_w[in_b] += np.log(1e-4)
     localizer.particles.log_weights = log_w - np.logaddexp.reduce(log_w)
     said = []
-    for _ in range(6):
+    for _ in range(config.estimate.confirm_updates + 4):
         ranges = occupancy.raycast(truth[None, :], angles, 6.0)[0] + rng.normal(0.0, 0.01, len(angles))
         estimate = localizer.step(odom, PreparedScan.from_arrays(ranges, angles, 6.0, max_beams=60))
         said.append(estimate.converged)
