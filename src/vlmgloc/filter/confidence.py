@@ -11,7 +11,7 @@ new mode is in the same place. So the localizer's :class:`ConfidenceTracker` als
 * the scans agree with the mode (``MclLocalizer._scan_agrees``: the range likelihood at the pose).
 
 A jump or a disagreement restarts the confirmation; ``confirmed`` says whether the last update
-confirmed the mode. A localizer may then still withdraw ``converged`` where its own evidence
+confirmed the mode, ``held`` only that the cloud had a tight mode alone (1 without 2 and 3). A localizer may then still withdraw ``converged`` where its own evidence
 disagrees (``MclLocalizer._vetoed``: VLM-GLoc's semantic gap) without restarting the count.
 
 This is the reliability estimate of als_ros (Akai, "Reliable Monte Carlo Localization for Mobile
@@ -39,6 +39,7 @@ class ConfidenceTracker:
     def __init__(self, config: EstimateConfig):
         self.config = config
         self.streak = 0
+        self.held = False
         self.confirmed = False
         self._anchor: NDArray[np.float64] | None = None
 
@@ -54,6 +55,7 @@ class ConfidenceTracker:
             agrees: the localizer's evidence agrees with the mode.
         """
         pose = estimate.pose
+        self.held = pose is not None and estimate.converged
         if pose is None or not estimate.converged or not agrees:
             self.streak = 0
         elif self._anchor is not None:

@@ -101,21 +101,28 @@ class VlmGlocLocalizer(MclLocalizer):
             parts.append(self.proposal_samples(embedding, n - n_uniform, scan))
         fresh = np.concatenate(parts)
         self.monitor.recovered(self.frame)
-        if cfg.challenge_updates > 0 and self.confidence.confirmed:
+        if cfg.challenge_updates > 0 and self._mode_held():
             self.challenge = Challenge(fresh, cfg)
             self.info.extra["challenge_started"] = 1.0
             return
         self.inject(fresh)
         self.info.recovered = True
 
+    def _mode_held(self) -> bool:
+        """Whether recovery candidates must challenge the mode rather than enter at once: the cloud
+        has a tight mode with no competitor (``ConfidenceTracker.held``) and the scans do not reject
+        it (the monitor's range health is not low). Deliberately laxer than ``converged``: a right
+        mode the confidence has not confirmed yet is what an injection of half the cloud knocks off."""
+        return self.confidence.held and not self.monitor.range_low
+
     def _settle_challenge(self) -> None:
-        """Let the candidates under challenge in when they beat the mode (or the scans stopped
-        confirming the mode meanwhile), drop them when their updates are over and they did not."""
+        """Let the candidates under challenge in when they beat the mode (or the mode stopped being
+        held meanwhile), drop them when their updates are over and they did not."""
         challenge = self.challenge
         if challenge is None:
             return
         self.info.extra["challenge_margin"] = challenge.margin
-        if challenge.won or not self.confidence.confirmed:
+        if challenge.won or not self._mode_held():
             self.inject(challenge.poses)
             self.info.recovered = True
             self.challenge = None
