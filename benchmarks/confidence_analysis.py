@@ -41,8 +41,8 @@ def _observations(seq, encoder_model):
     path = Path(sp._S["obsdir"]) / f"obs-{seq}.npz"
     if not path.is_file():
         from vlmgloc.eval.observations import ObservationTable
-        from vlmgloc.pipeline import SemanticObservationBuilder
         from vlmgloc.semantic.encoder import load_encoder
+        from vlmgloc.semantic.observations import SemanticObservationBuilder
 
         d, sm = sp._S["d"], sp._S["sm"]
         cfg = load_config(d.domain, overrides={"encoder": {"model": encoder_model}})
