@@ -109,8 +109,7 @@ def test_two_identical_rooms_are_never_converged_while_both_modes_hold_weight() 
         "lab",
         particles={"max_particles": 600, "min_particles": 600},
         recovery={"enabled": False},
-        range_model={"amcl_update_min_d_m": 0.0, "amcl_update_min_a_rad": 0.0},  # a range update every step
-    )
+    )  # stepped directly, with no live-core motion gate: a range update every step
     localizer = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
     rng = np.random.default_rng(1)
     offset = 5.0  # room B is room A shifted by 4 m of room and 1 m of wall

@@ -3,6 +3,7 @@ out-of-order images; and ``lost`` recovering by itself."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 
@@ -137,3 +138,19 @@ def test_out_of_order_image_stamps_do_not_reset_the_rate_limit():
     queue = InlinePerception(period_s=1.0, max_age_s=5.0)
     sent = sum(queue.submit(float(s), lambda: None) for s in jittered)
     assert sent <= 21  # 20 s of images at one per second, however they arrive
+
+
+def test_a_tight_mode_in_free_space_is_never_wiped_for_being_unconfirmed(setting, monkeypatch):
+    """lost only because the confidence rule withholds `converged`: the pose is kept, not restarted."""
+    occupancy, smap, drive = setting
+    live = LiveLocalizer(occupancy, smap, preset("grocery"), params=LiveParams(vlm_period_s=0.0))
+    feed(live, drive, stop=120)
+    step = live.filter.step
+
+    def never_confirmed(*args, **kwargs):
+        return dataclasses.replace(step(*args, **kwargs), converged=False)
+
+    monkeypatch.setattr(live.filter, "step", never_confirmed)
+    poses = feed(live, drive, start=120)
+    assert poses[-1].state is LiveState.lost and live.relocalizations == 0
+    assert position_error(poses[-1].pose, drive.gt[-1]) < 0.5

@@ -296,7 +296,7 @@ class LiveLocalizer:
                 if semantic is not None:
                     self._scene_text = semantic.text
                 self._advance_state(estimate)
-                self._relocalize_when_lost_too_long()
+                self._relocalize_when_lost_too_long(estimate)
             live = self._answer(stamp, odom, estimate, update, semantic, pending, filter_s, started)
             self._last = live
         self._notify(live)
@@ -320,10 +320,18 @@ class LiveLocalizer:
         elif self._unconverged >= self.params.lost_after_updates:
             self._state = LiveState.lost
 
-    def _relocalize_when_lost_too_long(self) -> None:
-        """``lost`` recovers by itself: after :data:`RELOCALIZE_AFTER_LOST_UPDATES` lost updates the
-        particles are spread over the free space again (as :meth:`relocalize`, counted in ``relocalizations``)."""
-        self._lost_updates = self._lost_updates + 1 if self._state is LiveState.lost else 0
+    def _relocalize_when_lost_too_long(self, estimate: Estimate) -> None:
+        """``lost`` recovers by itself: after :data:`RELOCALIZE_AFTER_LOST_UPDATES` updates lost with
+        no usable mode (no pose, a spread wider than ``estimate.converged_spread_m``, or a pose outside
+        the map's free space) the particles are spread over the free space again (as :meth:`relocalize`,
+        counted in ``relocalizations``). A tight mode in free space that is merely not confirmed is left
+        to the filter's own recovery: wiping it would throw away a pose that may well be right."""
+        no_usable_mode = (
+            estimate.pose is None
+            or not estimate.spread_m < self.config.estimate.converged_spread_m
+            or not bool(self.map.is_free(np.asarray(estimate.pose[:2], dtype=np.float64)[None, :])[0])
+        )
+        self._lost_updates = self._lost_updates + 1 if self._state is LiveState.lost and no_usable_mode else 0
         if self._lost_updates < RELOCALIZE_AFTER_LOST_UPDATES:
             return
         log.warning("lost for %d filter updates: starting global localization over", self._lost_updates)
