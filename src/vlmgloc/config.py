@@ -209,7 +209,7 @@ class EstimateConfig(_Section):
         "dominant mode's weight",
     )
     confirm_updates: int = Field(
-        6,
+        8,
         ge=0,
         description="Estimate.converged once the tight, single mode has survived this many measurement updates in a "
         "row without jumping (a freshly seeded cloud collapses in one resample)",
@@ -220,8 +220,9 @@ class EstimateConfig(_Section):
         description="the mode jumped (confirmation restarts) when it moves this far from where odometry puts it",
     )
     min_range_health: float = Field(
-        -0.5,
-        description="Estimate.converged only while the median per-beam range log likelihood at the pose is at least this",
+        -0.4,
+        description="Estimate.converged only while the scans fit the pose: the mean per-beam range log likelihood "
+        "there, median over health_window scans, is at least this",
     )
     health_window: int = Field(3, ge=1, description="scans whose median range health decides")
     covariance_floor_xy_m: float = Field(
