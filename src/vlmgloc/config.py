@@ -220,7 +220,7 @@ class EstimateConfig(_Section):
         description="the mode jumped (confirmation restarts) when it moves this far from where odometry puts it",
     )
     min_range_health: float = Field(
-        -0.4,
+        -0.5,
         description="Estimate.converged only while the scans fit the pose: the mean per-beam range log likelihood "
         "there, median over health_window scans, is at least this",
     )
