@@ -140,5 +140,9 @@ class LiveParams(BaseModel):
     vlm_max_in_flight: int = Field(1, ge=1, description="VLM requests running at once (threaded mode)")
     vlm_max_age_s: float = Field(10.0, gt=0.0, description="answers about images older than this are dropped")
     vlm_latency_s: float = Field(0.0, ge=0.0, description="bag time: an answer is applied this long after capture")
-    lost_after_updates: int = Field(5, ge=1, description="converged -> lost after this many unconverged updates")
+    lost_after_updates: int = Field(
+        1,
+        ge=1,
+        description="converged -> lost after this many unconverged updates (1: the state is the filter's own claim; more holds converged after the filter withdrew it)",
+    )
     seed: int = Field(0, description="seed of the particle filter's generator (LiveLocalizer's seed= wins)")

@@ -69,7 +69,7 @@ class NodeParams(BaseModel):
     initial_cov_aa: float = Field(0.0685, ge=0.0)
     vlm_period_s: float = Field(1.0, ge=0.0, description="at most one image to the VLM per this many seconds")
     vlm_max_in_flight: int = Field(1, ge=1)
-    lost_after_updates: int = Field(5, ge=1)
+    lost_after_updates: int = Field(1, ge=1)
     state_hold_updates: int = Field(
         3, ge=1, description="filter updates a state other than converged must last before it is published"
     )
