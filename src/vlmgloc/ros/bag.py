@@ -359,14 +359,14 @@ def bag_frames(reader: Any, odoms: list[Any], params: NodeParams, where: Path) -
     disagrees with the bag is reported in ``notes``; the bag's frames are written, so the output's
     ``odom -> base`` is the edge of the bag's own TF tree."""
     odom_frame = base_frame = ""
-    for connection, _, raw in reader.messages(connections=odoms):
+    for connection, _, raw in counted_messages(reader, odoms, MessageTally.of(odoms)):  # damage: see check_bag_complete
         msg = reader.deserialize(raw, connection.msgtype)
         odom_frame, base_frame = msg.header.frame_id.lstrip("/"), msg.child_frame_id.lstrip("/")
         break
     source = "the bag's odometry"
     if odom_frame and not base_frame:
         tf = [c for c in reader.connections if c.topic in TF_TOPICS]
-        for i, (connection, _, raw) in enumerate(reader.messages(connections=tf)):
+        for i, (connection, _, raw) in enumerate(counted_messages(reader, tf, MessageTally.of(tf))):
             edges = reader.deserialize(raw, connection.msgtype).transforms
             child = next(
                 (t.child_frame_id.lstrip("/") for t in edges if t.header.frame_id.lstrip("/") == odom_frame), ""
