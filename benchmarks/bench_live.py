@@ -89,7 +89,8 @@ def overhead(frames: int) -> None:
 
 
 def ros_latency() -> None:
-    from tests.ros.harness import ros_master, ros_missing, tiny_lab
+    from tests.fixtures.worlds import ros_lab
+    from tests.ros.harness import ros_master, ros_missing
 
     why = ros_missing()
     if why is not None:
@@ -102,7 +103,7 @@ def ros_latency() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_live_") as tmp:
         root = Path(tmp)
         started = time.perf_counter()
-        dataset = tiny_lab(root / "lab")
+        dataset = ros_lab(root / "lab")
         frames = Dataset.open(dataset).sequence("test_00").load()
         print(
             f"\nthrough `vlmgloc ros1` (tiny lab built in {time.perf_counter() - started:.0f} s, "

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
+from tests.fixtures.worlds import one_room_lab, one_room_lab_with_map, ros_lab
+
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
@@ -51,23 +53,16 @@ def carmen_dir() -> Path:
 @pytest.fixture(scope="session")
 def tiny_lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A one-room simulated lab with one test sequence and a hashing-encoder semantic map."""
-    from vlmgloc.cli import main
-    from vlmgloc.sim.config import default_sim_config
-    from vlmgloc.sim.simulate import simulate
+    return one_room_lab_with_map(tmp_path_factory.mktemp("tiny-lab"))
 
-    cfg = default_sim_config(
-        "lab",
-        test_duration_s=(20.0, 24.0),
-        lab={
-            "width_m": 12.0,
-            "height_m": 12.0,
-            "n_rooms": 1,
-            "n_cubicle_blocks": 1,
-            "corridor_y_m": 6.0,
-            "cubicles_per_column": 2,
-        },
-    )
-    root = tmp_path_factory.mktemp("tiny-lab")
-    simulate("lab", root, seed=3, n_trajectories=1, config=cfg, progress=False)
-    assert main(["build-map", str(root), "--encoder", "hashing", "--no-progress"]) == 0
-    return root
+
+@pytest.fixture(scope="module")
+def tiny_lab_two_runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The one-room lab with two 12-16 s test runs and a months-later run, no semantic map."""
+    return one_room_lab(tmp_path_factory.mktemp("tiny-lab"), (12.0, 16.0), n_trajectories=2, months_later=True)
+
+
+@pytest.fixture(scope="session")
+def tiny_lab_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The ROS tests' lab (one 26-30 s test run) with its hashing semantic map."""
+    return ros_lab(tmp_path_factory.mktemp("ros") / "lab")

@@ -16,28 +16,6 @@ from vlmgloc.eval.experiment import EvaluationRequest, EvaluationResult, evaluat
 from vlmgloc.eval.report import check_results
 
 
-@pytest.fixture(scope="module")
-def tiny_lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from vlmgloc.sim.config import default_sim_config
-    from vlmgloc.sim.simulate import simulate
-
-    cfg = default_sim_config(
-        "lab",
-        test_duration_s=(12.0, 16.0),
-        lab={
-            "width_m": 12.0,
-            "height_m": 12.0,
-            "n_rooms": 1,
-            "n_cubicle_blocks": 1,
-            "corridor_y_m": 6.0,
-            "cubicles_per_column": 2,
-        },
-    )
-    root = tmp_path_factory.mktemp("tiny-lab")
-    simulate("lab", root, seed=3, n_trajectories=2, months_later=True, config=cfg, progress=False)
-    return root
-
-
 def request_for(dataset: Path, out: Path) -> EvaluationRequest:
     config = load_config(
         "lab", overrides={"encoder": {"model": "hashing"}, "particles": {"max_particles": 300, "min_particles": 100}}
@@ -55,8 +33,8 @@ def request_for(dataset: Path, out: Path) -> EvaluationRequest:
 
 
 @pytest.fixture(scope="module")
-def evaluated(tiny_lab: Path, tmp_path_factory: pytest.TempPathFactory) -> EvaluationResult:
-    return evaluate(request_for(tiny_lab, tmp_path_factory.mktemp("eval")))
+def evaluated(tiny_lab_two_runs: Path, tmp_path_factory: pytest.TempPathFactory) -> EvaluationResult:
+    return evaluate(request_for(tiny_lab_two_runs, tmp_path_factory.mktemp("eval")))
 
 
 def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
@@ -96,25 +74,25 @@ def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
     assert "| VLM-GLoc (paper) |" in report and "Coverage %" in report and "Held %" in report
 
 
-def test_rerun_resumes_without_recomputing(evaluated: EvaluationResult, tiny_lab: Path, monkeypatch) -> None:
+def test_rerun_resumes_without_recomputing(evaluated: EvaluationResult, tiny_lab_two_runs: Path, monkeypatch) -> None:
     calls = []
     monkeypatch.setattr(experiment, "run_task", lambda context, spec: calls.append(spec) or {})
-    again = evaluate(request_for(tiny_lab, evaluated.results_path.parent))
+    again = evaluate(request_for(tiny_lab_two_runs, evaluated.results_path.parent))
     assert calls == [] and again.results["methods"] == evaluated.results["methods"]
 
 
-def test_same_seed_same_numbers(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Path) -> None:
+def test_same_seed_same_numbers(evaluated: EvaluationResult, tiny_lab_two_runs: Path, tmp_path: Path) -> None:
     out = tmp_path / "again"
     shutil.copytree(evaluated.results_path.parent / "maps", out / "maps")
     shutil.copytree(evaluated.results_path.parent / "cache", out / "cache")
-    request = request_for(tiny_lab, out)
+    request = request_for(tiny_lab_two_runs, out)
     request.methods, request.ablations, request.runs, request.trajectories = ["vlmgloc"], [], 1, 1
     evaluate(request)
     name = "estimates/vlmgloc/test_00_seed0.tum"
     assert (out / name).read_text() == (evaluated.results_path.parent / name).read_text()
 
 
-def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Path) -> None:
+def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab_two_runs: Path, tmp_path: Path) -> None:
     from vlmgloc.cli import main
 
     config = tmp_path / "small.yaml"
@@ -124,7 +102,7 @@ def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Pat
     code = main(
         [
             "evaluate",
-            str(tiny_lab),
+            str(tiny_lab_two_runs),
             "--out",
             str(out),
             "--methods",
@@ -144,11 +122,11 @@ def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Pat
     assert code == 0
     data = json.loads((out / "results.json").read_text())
     assert set(data["methods"]) == {"amcl", "vlmgloc", "vlmgloc-paper"} and data["methods"]["amcl"]["runs"] == 1
-    assert main(["evaluate", str(tiny_lab), "--out", str(out), "--methods", "nope"]) == 1
+    assert main(["evaluate", str(tiny_lab_two_runs), "--out", str(out), "--methods", "nope"]) == 1
 
 
 def test_given_semantic_map_is_used_instead_of_building(
-    evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Path, monkeypatch
+    evaluated: EvaluationResult, tiny_lab_two_runs: Path, tmp_path: Path, monkeypatch
 ) -> None:
     from vlmgloc.cli import main
 
@@ -157,7 +135,7 @@ def test_given_semantic_map_is_used_instead_of_building(
     from vlmgloc.eval import preparation
 
     monkeypatch.setattr(preparation, "prepare_map", lambda *args, **kwargs: pytest.fail("the map was rebuilt"))
-    request = request_for(tiny_lab, tmp_path / "given")
+    request = request_for(tiny_lab_two_runs, tmp_path / "given")
     request.methods, request.ablations, request.runs, request.trajectories = ["vlmgloc"], [], 1, 1
     request.semantic_map = given
     evaluate(request)
@@ -167,7 +145,7 @@ def test_given_semantic_map_is_used_instead_of_building(
     code = main(
         [
             "evaluate",
-            str(tiny_lab),
+            str(tiny_lab_two_runs),
             "--out",
             str(tmp_path / "x"),
             "--methods",

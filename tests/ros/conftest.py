@@ -1,18 +1,12 @@
-"""Fixtures of the ROS tests: the tiny simulated lab (once per session) and a running ROS 1 master."""
+"""Fixtures of the ROS tests: a running ROS 1 master (the lab, `tiny_lab_dataset`, is in tests/conftest.py)."""
 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import pytest
 
-from tests.ros.harness import ros_master, ros_missing, tiny_lab
-
-
-@pytest.fixture(scope="session")
-def tiny_lab_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny_lab(tmp_path_factory.mktemp("ros") / "lab")
+from tests.ros.harness import ros_master, ros_missing
 
 
 @pytest.fixture(scope="module")

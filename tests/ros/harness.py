@@ -1,4 +1,4 @@
-"""A real ROS 1 master, a tiny simulated lab, a loopback fake VLM, and a publisher that replays a
+"""A real ROS 1 master, a loopback fake VLM, and a publisher that replays a
 sequence into topics while recording what the node sends back. Shared by the ROS tests and
 ``benchmarks/bench_live.py``."""
 
@@ -21,11 +21,6 @@ from typing import Any
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
-TINY_LAB = {
-    "lab": {"width_m": 12.0, "height_m": 13.0, "n_rooms": 2, "n_cubicle_blocks": 2},
-    "test_duration_s": [26.0, 30.0],
-    "mapping_look_around": False,
-}
 
 
 def ros_missing() -> str | None:
@@ -93,21 +88,6 @@ def ros_master(home: Path) -> Iterator[dict[str, str]]:
             master.wait(10)
         except subprocess.TimeoutExpired:
             master.kill()
-
-
-def tiny_lab(root: Path) -> Path:
-    """A small simulated lab (one 26-30 s test run) with its semantic map (HashingEncoder)."""
-    from vlmgloc.config import preset
-    from vlmgloc.semantic.build import build_semantic_map
-    from vlmgloc.semantic.encoder import HashingEncoder
-    from vlmgloc.sim import default_sim_config, simulate
-
-    config = default_sim_config("lab", **TINY_LAB)
-    dataset = simulate("lab", root, seed=3, n_trajectories=1, config=config, progress=False)
-    lab = preset("lab")
-    lab.encoder.model = "hashing"
-    build_semantic_map(dataset, lab, HashingEncoder()).save(root / "semantic_map")
-    return root
 
 
 def frame_image(index: int) -> bytes:

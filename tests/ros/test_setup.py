@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from vlmgloc.errors import VlmBackendError
+from vlmgloc.perception.vlm.openai_compat import OpenAICompatBackend
 from vlmgloc.ros.params import load_node_params
 from vlmgloc.ros.setup import build_live
 
@@ -35,7 +36,12 @@ def test_api_key_env_names_the_key_of_a_custom_server(tiny_lab_dataset: Path, mo
         threaded=False,
         api_key_env="VLMGLOC_TEST_VLM_KEY",
     )
-    assert setup.live.perception is not None
+    perceiver = setup.live.perceiver
+    assert perceiver is not None and perceiver.annotator is not None
+    backend = perceiver.annotator.client.backend
+    assert isinstance(backend, OpenAICompatBackend)
+    assert (backend.model, backend.url) == ("local-model", LOCAL)
+    assert backend._client.api_key == "sk-test-local"  # the named variable's key goes to the custom server
 
 
 def test_the_node_and_localize_open_the_same_setup(tiny_lab_dataset: Path):

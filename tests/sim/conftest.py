@@ -3,27 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from vlmgloc.sim import SimConfig, World, default_sim_config, make_grocery_world, make_lab_world, simulate
+from tests.fixtures.worlds import small_config
+from vlmgloc.sim import World, make_grocery_world, make_lab_world, simulate
 from vlmgloc.sim.config import GroceryWorldConfig, LabWorldConfig
-
-SMALL: dict[str, dict[str, Any]] = {
-    "lab": {
-        "lab": {"width_m": 12.0, "height_m": 13.0, "n_rooms": 2, "n_cubicle_blocks": 2},
-        "test_duration_s": [12.0, 16.0],
-    },
-    "grocery": {"grocery": {"width_m": 12.0, "height_m": 10.0, "n_gondolas": 3}, "test_duration_s": [12.0, 16.0]},
-}
-
-
-def small_config(domain: str, **overrides: Any) -> SimConfig:
-    from vlmgloc.config import deep_merge
-
-    return default_sim_config(domain, **deep_merge(SMALL[domain], overrides))
 
 
 @pytest.fixture(scope="session")

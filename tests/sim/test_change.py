@@ -49,7 +49,7 @@ def test_a_change_series_moves_or_removes_its_share(lab, grocery) -> None:
 
 
 def test_simulate_writes_update_runs_without_ground_truth(tmp_path) -> None:
-    from tests.sim.conftest import small_config
+    from tests.fixtures.worlds import small_config
     from vlmgloc.data import read_tum
     from vlmgloc.sim import simulate
 

@@ -9,13 +9,12 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.fixtures.worlds import small_config
 from vlmgloc.cli import main
 from vlmgloc.data import Dataset, validate_dataset
 from vlmgloc.errors import ConfigError
 from vlmgloc.sim import render_world, simulate
 from vlmgloc.sim.simulate import plan_test, stream
-
-from .conftest import small_config
 
 
 @pytest.mark.parametrize("fixture", ["small_lab", "small_grocery"])
