@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from tests.data.test_dataset import make_dataset
+from tests.fixtures.datasets import make_dataset
 from vlmgloc import __version__
 from vlmgloc.cli import COMMAND_MODULES, main
 

@@ -10,56 +10,9 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.fixtures.datasets import CAMERA, frame, make_dataset, small_map
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter, Frame, validate_dataset
 from vlmgloc.errors import DatasetError
-from vlmgloc.maps import OccupancyMap
-
-CAMERA = {"hfov_deg": 80.5, "width": 640, "height": 480, "max_range_m": 10.0}
-
-
-def small_map() -> OccupancyMap:
-    grid = np.zeros((40, 60), np.int8)
-    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = 100
-    return OccupancyMap.from_array(grid, 0.05)
-
-
-def frame(t: float, x: float = 1.0, **extra) -> dict:
-    base = {
-        "t": t,
-        "odom": [x, 0.5, 0.1],
-        "gt": [x + 0.1, 1.0, 0.0],
-        "scan": {
-            "angle_min": -1.0,
-            "angle_increment": 0.5,
-            "range_min": 0.05,
-            "range_max": 8.0,
-            "ranges": [1.0, None, 2.5, 8.0, float("nan")],
-        },
-        "annotation": {
-            "objects": [
-                {
-                    "box": [100, 200, 300, 400],
-                    "label": "black mesh office chair",
-                    "perm": "QS",
-                    "conf": 0.9,
-                    "depth_m": 2.0,
-                }
-            ]
-        },
-    }
-    base.update(extra)
-    return base
-
-
-def make_dataset(root: Path, frames_by_seq: dict[str, list[dict]] | None = None) -> Dataset:
-    writer = DatasetWriter(root, "tiny", "lab", CAMERA, small_map())
-    frames_by_seq = frames_by_seq or {
-        "mapping": [frame(i * 0.2, 1 + i * 0.1) for i in range(5)],
-        "test_00": [frame(i * 0.2) for i in range(3)],
-    }
-    for name, frames in frames_by_seq.items():
-        writer.write_sequence(name, frames, kind="mapping" if name == "mapping" else "test")
-    return writer.close()
 
 
 def test_write_read_round_trip(tmp_path):

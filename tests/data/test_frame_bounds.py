@@ -8,7 +8,7 @@ import logging
 
 import numpy as np
 
-from tests.data.test_dataset import frame, make_dataset
+from tests.fixtures.datasets import frame, make_dataset
 from vlmgloc.config import preset
 from vlmgloc.data import dataset as dataset_module
 from vlmgloc.data import validate_dataset

@@ -7,39 +7,11 @@ import json
 import numpy as np
 import pytest
 
+from tests.fixtures.semantic_maps import small_grid, small_map
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.encoder import HashingEncoder
-from vlmgloc.semantic.landmarks import Landmark
 from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
-
-
-def small_grid(heading_bins: int = 4) -> PoseGrid:
-    """A 2 x 3 lattice at 0.5 m from (1, 2) with lattice point (row 1, col 2) missing."""
-    xy_index = np.array([[0, 1, 2], [3, 4, -1]], dtype=np.int32)
-    return PoseGrid((1.0, 2.0), 0.5, heading_bins, xy_index)
-
-
-def small_map() -> SemanticMap:
-    grid = small_grid()
-    strings = ["", "red chair", "blue door", "red chair near blue door"]
-    emb = HashingEncoder().encode(strings)
-    string_index = np.arange(grid.n_cells) % len(strings)
-    class_vectors = np.arange(grid.n_cells * 2 * 3, dtype=np.float32).reshape(grid.n_cells, 2, 3)
-    return SemanticMap(
-        grid,
-        string_index,
-        strings,
-        emb,
-        ["chair", "door"],
-        class_vectors,
-        landmarks=[Landmark(0, 1.5, 2.0, "red chair", "QS", "chair", 4, ["red chair"], [4])],
-        encoder_name="hashing-384",
-        encoder_fingerprint="hashing-384:v1",
-        encoder_precision="fp32",
-        map_hash="abc",
-        config={"semantic_map": {"heading_bins": 4}},
-    )
 
 
 def test_cell_of_known_answers():

@@ -10,7 +10,7 @@ import stat
 
 import pytest
 
-from tests.semantic.test_semantic_map import small_map
+from tests.fixtures.semantic_maps import small_map
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.semantic.semantic_map import SemanticMap
 
