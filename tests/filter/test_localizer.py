@@ -179,7 +179,7 @@ def test_capture_offset_round_trip():
 
 
 def test_localizer_uses_the_configured_retrieval():
-    from tests.semantic.test_retrieval import random_map
+    from tests.fixtures.semantic_maps import random_map
     from vlmgloc.config import preset
     from vlmgloc.filter.localizer import make_localizer
     from vlmgloc.maps import OccupancyMap

@@ -4,42 +4,12 @@ import numpy as np
 import pytest
 
 from tests.filter import world
+from tests.live.streams import SCAN_DT, feed, position_error
 from vlmgloc.config import preset
 from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.types import Estimate, SemanticObservation
 from vlmgloc.geometry import se2_compose, wrap_angle
 from vlmgloc.live import LiveLocalizer, LiveParams, LiveState, covariance_6x6
-
-SCAN_DT = 0.2
-
-
-@pytest.fixture(scope="module")
-def setting():
-    occupancy = world.build_map()
-    encoder = world.HashingEncoder()
-    smap = world.build_semantic_map(occupancy, encoder)
-    drive = world.simulate_drive(occupancy, encoder, np.random.default_rng(1))
-    return occupancy, smap, drive
-
-
-def feed(live, drive, start=0, stop=None, t0=0.0, semantics=True):
-    """Odometry at twice the scan rate (the midpoints interpolated), a scan per frame, semantics as images arrive."""
-    out = []
-    stop = len(drive.gt) if stop is None else stop
-    for i in range(start, stop):
-        t = t0 + i * SCAN_DT
-        if i > start:
-            mid = se2_compose(drive.odom[i - 1], 0.5 * world.se2_relative(drive.odom[i - 1], drive.odom[i]))
-            live.on_odometry(t - SCAN_DT / 2, mid)
-        live.on_odometry(t, drive.odom[i])
-        if semantics and drive.observations[i] is not None:
-            live.on_observation(t, drive.observations[i])
-        out.append(live.on_scan(t, drive.scans[i]))
-    return out
-
-
-def position_error(pose, truth):
-    return math.hypot(pose[0] - truth[0], pose[1] - truth[1])
 
 
 def test_global_localization_from_streams(setting):

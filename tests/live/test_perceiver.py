@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.perception.test_perceiver import ANSWER, annotator, png
+from tests.fixtures.annotator import ANSWER, annotator, png
 from tests.perception.vlm.fake_servers import Reply, ScriptedServer, openai_body
 from vlmgloc.config import preset
 from vlmgloc.live import Perceiver

@@ -11,16 +11,13 @@ import numpy as np
 import pytest
 
 import vlmgloc.live.localizer as live_module
-from tests.live import test_localizer
-from tests.live.test_localizer import SCAN_DT, feed, position_error
+from tests.live.streams import SCAN_DT, feed, position_error
 from vlmgloc.config import preset
 from vlmgloc.errors import ConfigError, LocalizationError
 from vlmgloc.filter.particles import ParticleSet
 from vlmgloc.live import LiveLocalizer, LiveParams, LiveState
 from vlmgloc.live.odometry import ODOM_RESET_SAMPLES, OdometryBuffer
 from vlmgloc.live.queue import InlinePerception, ThreadedPerception
-
-setting = test_localizer.setting  # the module's simulated drive (a fixture)
 
 
 def test_impossible_odometry_is_refused_with_one_line_and_the_history_kept(caplog):

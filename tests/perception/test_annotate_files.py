@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.perception.test_annotate import LAB_ANSWER, N_FRAMES, client_for, frames_of, make_dataset
 from tests.perception.vlm.fake_servers import Reply, ScriptedServer, gemini_body
+from tests.perception.walk import LAB_ANSWER, N_FRAMES, client_for, frames_of, make_dataset
 from vlmgloc.cli import main
 from vlmgloc.data import Dataset, write_frames
 from vlmgloc.perception.annotate import AnnotateOptions, annotate_sequence

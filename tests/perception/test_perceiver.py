@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import base64
-import io
 import json
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from tests.fixtures.annotator import ANSWER, annotator, png
 from tests.perception.vlm.fake_servers import Reply, ScriptedServer, openai_body
 from vlmgloc.errors import VlmGlocError
 from vlmgloc.perception.annotations import LabAnnotation
@@ -17,24 +17,6 @@ from vlmgloc.perception.perceiver import ImageAnnotator
 from vlmgloc.perception.vlm import make_backend
 from vlmgloc.perception.vlm.client import VlmClient
 from vlmgloc.perception.vlm.prompts import REASK_SUFFIX
-
-ANSWER = json.dumps(
-    [
-        {"box": [0, 0, 1000, 500], "label": "yellow flammables cabinet", "perm": "S", "conf": 0.9},
-        {"box": [0, 500, 1000, 1000], "label": "black mesh office chair", "perm": "QS", "conf": 0.8},
-    ]
-)
-
-
-def png() -> bytes:
-    buffer = io.BytesIO()
-    Image.new("RGB", (40, 20), (10, 120, 200)).save(buffer, format="PNG")
-    return buffer.getvalue()
-
-
-def annotator(server: ScriptedServer, **kw) -> ImageAnnotator:
-    backend = make_backend("openai", model="loopback-vl", base_url=server.url + "/v1", timeout_s=5.0)
-    return ImageAnnotator(VlmClient(backend), "lab", **kw)
 
 
 def test_lab_image_is_parsed_and_depth_filled():

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.ros.harness import with_frame_images, write_input_bag
+from tests.ros.harness import write_input_bag
 from vlmgloc.cli import main
 from vlmgloc.data import Dataset
 from vlmgloc.geometry import se2_compose
@@ -17,12 +17,6 @@ from vlmgloc.ros.bag import OUTPUT_TOPICS
 from vlmgloc.ros.messages import pose_of, stamp_seconds
 
 pytest.importorskip("rosbags")
-
-
-@pytest.fixture(scope="module")
-def lab_with_images(tiny_lab_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The tiny lab with a PNG per test frame, so the replay VLM can match bag images to stored answers."""
-    return with_frame_images(tiny_lab_dataset, tmp_path_factory.mktemp("bag") / "lab")
 
 
 def read_output(path: Path):

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.data.rosbag.test_damaged_bags import garbage_in_the_middle
-from tests.ros.test_bag import lab_with_images, write_input_bag  # noqa: F401 - the fixture
+from tests.data.rosbag.bags import garbage_in_the_middle
+from tests.ros.harness import write_input_bag
 from vlmgloc.cli import main
 from vlmgloc.data import Dataset
 
@@ -17,7 +17,7 @@ pytest.importorskip("rosbags")
 
 
 def test_localize_bag_refuses_a_damaged_bag_unless_partial_bags_are_allowed(
-    lab_with_images: Path,  # noqa: F811
+    lab_with_images: Path,
     tmp_path,
     capsys,
     caplog,

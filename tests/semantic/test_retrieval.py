@@ -5,19 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.fixtures.semantic_maps import random_map
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.semantic.retrieval import canonical_top_k
-from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
-
-
-def random_map(rng: np.random.Generator, n_xy: int = 600, bins: int = 8, n_strings: int = 300) -> SemanticMap:
-    xy_index = np.arange(n_xy, dtype=np.int32).reshape(20, n_xy // 20)
-    grid = PoseGrid((0.0, 0.0), 0.5, bins, xy_index)
-    emb = rng.normal(size=(n_strings, 384)).astype(np.float32)
-    emb[0] = 0.0
-    strings = [""] + [f"s{i}" for i in range(1, n_strings)]
-    string_index = rng.integers(0, n_strings, grid.n_cells)
-    return SemanticMap(grid, string_index, strings, emb)
 
 
 def test_canonical_top_k_breaks_ties_by_index():

@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("foxglove")
 websockets = pytest.importorskip("websockets")
 
-from tests.viz.test_foxglove_live import small_map  # noqa: E402
+from tests.viz.steps import small_map  # noqa: E402
 from vlmgloc.viz.foxglove_live import FoxglovePublisher, SimilarMessagesFilter  # noqa: E402
 
 N_GARBAGE = 200

@@ -16,47 +16,16 @@ pytest.importorskip("foxglove")
 websockets = pytest.importorskip("websockets")
 mcap_reader = pytest.importorskip("mcap.reader")
 
+from tests.viz.steps import JPEG, record, small_map  # noqa: E402
 from vlmgloc.errors import VisualizationError  # noqa: E402
-from vlmgloc.maps import OccupancyMap  # noqa: E402
 from vlmgloc.semantic.landmarks import Landmark  # noqa: E402
 from vlmgloc.steps import StepRecord  # noqa: E402
 from vlmgloc.viz.foxglove_live import TOPICS, FoxglovePublisher  # noqa: E402
-
-JPEG = bytes.fromhex("ffd8ffe000104a46494600010100000100010000ffd9")  # a tiny JPEG byte string (header + EOI)
-
-
-def small_map() -> OccupancyMap:
-    grid = np.zeros((30, 40), dtype=np.int8)
-    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = 100
-    grid[10:15, 20:25] = -1
-    return OccupancyMap.from_array(grid, 0.1, (-1.0, 0.5, 0.0))
-
 
 LANDMARKS = [
     Landmark(0, 1.0, 1.5, "red fire extinguisher", "S", "extinguisher", 5),
     Landmark(1, 2.0, 2.0, "office chair", "QS", "chair", 3),
 ]
-
-
-def record(i: int, t: float, text: str | None = "red fire extinguisher; office chair") -> StepRecord:
-    rng = np.random.default_rng(i)
-    particles = rng.normal([1.5, 1.5, 0.3], [0.2, 0.1, 0.05], size=(200, 3))
-    return StepRecord(
-        index=i,
-        t=t,
-        pose=np.array([1.5, 1.5, 0.3]),
-        covariance=np.diag([0.04, 0.01, 0.0025]),
-        converged=True,
-        spread_m=0.2,
-        particles=particles,
-        weights=np.full(200, 1 / 200),
-        scan_points=np.array([[1.0, 0.0], [0.0, 2.0]]),
-        gt=np.array([1.6, 1.4, 0.25]),
-        scene_text=text,
-        vlm_latency_s=1.25,
-        image=JPEG,
-        image_format="jpeg",
-    )
 
 
 def protobuf_class(channel: dict):

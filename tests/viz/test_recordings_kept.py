@@ -15,8 +15,8 @@ import pytest
 pytest.importorskip("foxglove")
 mcap_reader = pytest.importorskip("mcap.reader")
 
-from tests.viz.test_foxglove_live import record as step  # noqa: E402
-from tests.viz.test_foxglove_live import small_map  # noqa: E402
+from tests.viz.steps import record as step  # noqa: E402
+from tests.viz.steps import small_map  # noqa: E402
 from vlmgloc.cli import main  # noqa: E402
 from vlmgloc.viz.foxglove_live import FoxglovePublisher  # noqa: E402
 from vlmgloc.viz.observers import run_observers  # noqa: E402

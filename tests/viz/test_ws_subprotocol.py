@@ -28,7 +28,7 @@ async def server_info(url: str, offered: list[str]) -> tuple[str | None, dict]:
     ],
 )
 def test_both_subprotocol_names_get_the_server_info(offered, chosen):
-    from tests.viz.test_foxglove_live import small_map
+    from tests.viz.steps import small_map
     from vlmgloc.viz.foxglove_live import FoxglovePublisher
 
     publisher = FoxglovePublisher(small_map(), port=0)

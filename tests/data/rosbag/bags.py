@@ -247,3 +247,49 @@ def check_camera_dataset(root: Path, n: int, seq_name: str) -> None:
         )
     source = ds.info.source
     assert source["format"] == "rosbag" and source["sequences"][seq_name]["topics"]["odom"] == "/odom"
+
+
+LIDAR_X = 0.10
+
+
+def static_tf(m: Msgs, t: float):
+    """base_link -> laser 0.10 m ahead; base_link -> camera_link 0.05 ahead, 0.3 up, turned 0.1 rad; optical frame."""
+    optical = m.transform(t, "camera_link", "camera_optical_frame", 0.0, 0.0, 0.0)
+    q = (-0.5, 0.5, -0.5, 0.5)  # the ROS optical rotation (rpy -pi/2, 0, -pi/2)
+    optical.transform.rotation = m.T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])
+    camera = m.transform(t, "base_link", "camera_link", 0.05, 0.0, 0.1)
+    camera.transform.translation.z = 0.3
+    return m.tf([m.transform(t, "base_link", "laser", LIDAR_X, 0.0, 0.0), camera, optical])
+
+
+def scan_msg(m: Msgs, t: float, frame="laser", ranges=(1.0, 2.0, 3.0, 2.0, 1.0)):
+    msg = m.scan(t, list(ranges))
+    msg.header.frame_id = frame
+    return msg
+
+
+def turtlebot_items(m: Msgs, seconds=3.0, camera_skew=0.0, scan_jitter=0.0, seed=0):
+    """10 Hz compressed camera, 5 Hz lidar, 20 Hz /odom, /tf_static; bag time = true time (+ small latency)."""
+    rng = np.random.default_rng(seed)
+    items = [("/tf_static", "tf2_msgs/msg/TFMessage", T0 - 0.5, static_tf(m, T0 - 0.5))]
+    for k in range(int(seconds * 20) + 6):
+        t = T0 - 0.1 + 0.05 * k
+        items.append(("/odom", "nav_msgs/msg/Odometry", t + 0.002, m.odometry(t)))
+    for i in range(int(seconds * 10)):
+        t = T0 + 0.1 * i
+        image = m.compressed(t + camera_skew, jpeg(i))
+        image.header.frame_id = "camera_optical_frame"
+        items.append(("/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage", t + 0.01, image))
+        info = m.camera_info(t + camera_skew)
+        items.append(("/camera/camera_info", "sensor_msgs/msg/CameraInfo", t + 0.01, info))
+    for j in range(int(seconds * 5)):
+        t = T0 + 0.033 + 0.2 * j + rng.uniform(-scan_jitter, scan_jitter)
+        items.append(("/scan", "sensor_msgs/msg/LaserScan", t + 0.005, scan_msg(m, t)))
+    return items
+
+
+def garbage_in_the_middle(path: Path, size: int = 20_000, at: float = 0.5) -> None:
+    data = bytearray(path.read_bytes())
+    middle = int(len(data) * at)
+    data[middle : middle + size] = np.random.default_rng(7).integers(0, 256, size, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(data))

@@ -7,11 +7,9 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from tests.data.rosbag.bags import Msgs, tiny_map, write_bag
-from tests.data.rosbag.test_importer import turtlebot_items
+from tests.data.rosbag.bags import Msgs, garbage_in_the_middle, tiny_map, turtlebot_items, write_bag
 from vlmgloc.cli import main
 from vlmgloc.data import Dataset
 from vlmgloc.data.rosbag import import_bag
@@ -22,13 +20,6 @@ from vlmgloc.errors import ImportDataError
 pytest.importorskip("rosbags")
 
 from rosbags.rosbag2 import StoragePlugin  # noqa: E402
-
-
-def garbage_in_the_middle(path: Path, size: int = 20_000, at: float = 0.5) -> None:
-    data = bytearray(path.read_bytes())
-    middle = int(len(data) * at)
-    data[middle : middle + size] = np.random.default_rng(7).integers(0, 256, size, dtype=np.uint8).tobytes()
-    path.write_bytes(bytes(data))
 
 
 def damaged_bag(tmp_path: Path, ros1: bool) -> Path:

@@ -8,14 +8,39 @@ tests can count hits and inspect what the SDK really sent.
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["Reply", "Recorded", "ScriptedServer", "gemini_body", "openai_body", "gemini_error", "openai_error"]
+if TYPE_CHECKING:
+    from vlmgloc.perception.vlm.openai_compat import OpenAICompatBackend
+
+__all__ = [
+    "GEMINI_KEY",
+    "OPENAI_KEY",
+    "Reply",
+    "Recorded",
+    "ScriptedServer",
+    "gemini_body",
+    "openai_body",
+    "gemini_error",
+    "openai_error",
+    "openai_backend",
+    "GROCERY_ANSWER",
+]
+
+# The keys the fixtures in tests/perception/conftest.py put in the environment: any leak of them is a failure.
+GEMINI_KEY = "AIzaSy-LOOPBACK-gemini-secret-7Q9"
+OPENAI_KEY = "sk-loopback-openai-secret-3F1"
+# A grocery answer in the prompt's JSON shape, as an OpenAI-compatible server returns it.
+GROCERY_ANSWER = (
+    '{"products": [{"id": "C0", "product_name": "MDH Chana Masala", "brand": "MDH", '
+    '"category": "Spices", "is_blurry": false}], "suitable_for_localization": true}'
+)
 
 
 @dataclass
@@ -180,3 +205,11 @@ def openai_body(
 
 def openai_error(message: str, kind: str = "invalid_request_error", code: str | None = None) -> dict[str, Any]:
     return {"error": {"message": message, "type": kind, "param": None, "code": code}}
+
+
+def openai_backend(url: str, **kw: Any) -> OpenAICompatBackend:
+    """A back end for a loopback server; it gets the test key only by naming its variable (as a user must)."""
+    from vlmgloc.perception.vlm.openai_compat import OpenAICompatBackend
+
+    kw.setdefault("api_key_env", "OPENAI_API_KEY" if os.environ.get("OPENAI_API_KEY") else None)
+    return OpenAICompatBackend(model="Qwen/Qwen2.5-VL-7B-Instruct", base_url=url + "/v1", timeout_s=5, **kw)

@@ -7,9 +7,15 @@ import logging
 
 import pytest
 
-from tests.perception.vlm.conftest import GEMINI_KEY, OPENAI_KEY
-from tests.perception.vlm.fake_servers import Reply, ScriptedServer, gemini_error, openai_error
-from tests.perception.vlm.test_openai_compat import backend as openai_backend
+from tests.perception.vlm.fake_servers import (
+    GEMINI_KEY,
+    OPENAI_KEY,
+    Reply,
+    ScriptedServer,
+    gemini_error,
+    openai_backend,
+    openai_error,
+)
 from vlmgloc.perception.vlm.base import PermanentVlmError, redact
 from vlmgloc.perception.vlm.gemini import GeminiBackend
 

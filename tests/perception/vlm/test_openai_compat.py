@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import base64
 import logging
-import os
 
 import pytest
 
-from tests.perception.vlm.fake_servers import Reply, ScriptedServer, openai_body, openai_error
+from tests.perception.vlm.fake_servers import (
+    GROCERY_ANSWER,
+    Reply,
+    ScriptedServer,
+    openai_backend,
+    openai_body,
+    openai_error,
+)
 from vlmgloc.errors import VlmBackendError
 from vlmgloc.perception.annotations import parse_vlm_text
 from vlmgloc.perception.vlm.base import PermanentVlmError, TransientVlmError
@@ -16,21 +22,10 @@ from vlmgloc.perception.vlm.openai_compat import LOCAL_SERVER_KEY, OpenAICompatB
 from vlmgloc.perception.vlm.prompts import response_schema
 from vlmgloc.perception.vlm.retry import Retrier, RetryPolicy
 
-GROCERY_ANSWER = (
-    '{"products": [{"id": "C0", "product_name": "MDH Chana Masala", "brand": "MDH", '
-    '"category": "Spices", "is_blurry": false}], "suitable_for_localization": true}'
-)
-
-
-def backend(url: str, **kw) -> OpenAICompatBackend:
-    """A back end for a loopback server; it gets the test key only by naming its variable (as a user must)."""
-    kw.setdefault("api_key_env", "OPENAI_API_KEY" if os.environ.get("OPENAI_API_KEY") else None)
-    return OpenAICompatBackend(model="Qwen/Qwen2.5-VL-7B-Instruct", base_url=url + "/v1", timeout_s=5, **kw)
-
 
 def test_success_sends_data_url_and_json_schema(openai_key, png_bytes):
     with ScriptedServer([Reply(200, openai_body(GROCERY_ANSWER))]) as server:
-        b = backend(server.url)
+        b = openai_backend(server.url)
         response = b.generate([png_bytes], "describe", response_schema("grocery"))
         request = server.requests[0]
     assert request.path == "/v1/chat/completions"
@@ -66,7 +61,7 @@ def test_schema_rejected_falls_back_to_plain_json_and_remembers(openai_key, png_
         Reply(200, openai_body("[]")),
     ]
     with ScriptedServer(script) as server:
-        b = backend(server.url)
+        b = openai_backend(server.url)
         b.generate([png_bytes], "p", response_schema("lab"))
         b.generate([png_bytes], "p", response_schema("lab"))
         bodies = [r.body for r in server.requests]
@@ -77,7 +72,7 @@ def test_schema_rejected_falls_back_to_plain_json_and_remembers(openai_key, png_
 
 def test_other_bad_request_still_fails(openai_key, png_bytes):
     with ScriptedServer([Reply(400, openai_error("image too large"))]) as server:
-        b = backend(server.url)
+        b = openai_backend(server.url)
         with pytest.raises(PermanentVlmError, match="image too large"):
             b.generate([png_bytes], "p", response_schema("lab"))
         assert server.hits == 2
@@ -90,7 +85,7 @@ def test_fenced_and_truncated_answers(openai_key, png_bytes):
     with ScriptedServer(
         [Reply(200, openai_body(fenced)), Reply(200, openai_body(cut, finish_reason="length"))]
     ) as server:
-        b = backend(server.url, structured=False)
+        b = openai_backend(server.url, structured=False)
         first = b.generate([png_bytes], "p", None)
         second = b.generate([png_bytes], "p", None)
     assert parse_vlm_text(first.text, "grocery").kept == 1
@@ -101,7 +96,7 @@ def test_content_filter_and_refusal_fail(openai_key, png_bytes):
     refusal = openai_body(None)
     refusal["choices"][0]["message"]["refusal"] = "I can't help with that."
     with ScriptedServer([Reply(200, openai_body("", finish_reason="content_filter")), Reply(200, refusal)]) as server:
-        b = backend(server.url)
+        b = openai_backend(server.url)
         with pytest.raises(PermanentVlmError) as first:
             b.generate([png_bytes], "p", None)
         with pytest.raises(PermanentVlmError) as second:
@@ -118,7 +113,7 @@ def test_429_then_success_with_retry_after(openai_key, png_bytes):
     ]
     waits: list[float] = []
     with ScriptedServer(script) as server:
-        b = backend(server.url)
+        b = openai_backend(server.url)
         retrier = Retrier(RetryPolicy(max_attempts=5, initial_delay_s=0.25), sleep=waits.append)
         response = retrier.call(lambda: b.generate([png_bytes], "p", None))
         hits = server.hits
@@ -131,7 +126,7 @@ def test_insufficient_quota_is_fatal_not_retried(openai_key, png_bytes):
         [Reply(429, openai_error("You exceeded your quota", "insufficient_quota", "insufficient_quota"))]
     ) as server:
         with pytest.raises(PermanentVlmError) as caught:
-            backend(server.url).generate([png_bytes], "p", None)
+            openai_backend(server.url).generate([png_bytes], "p", None)
     assert caught.value.fatal and caught.value.reason == "quota"
 
 
@@ -147,7 +142,7 @@ def test_timeout_and_server_gone_are_transient(openai_key, png_bytes, dead_url):
 def test_local_server_needs_no_key(monkeypatch, png_bytes):
     monkeypatch.delenv("OPENAI_API_KEY", raising=False)
     with ScriptedServer([Reply(200, openai_body("[]"))]) as server:
-        backend(server.url).generate([png_bytes], "p", None)
+        openai_backend(server.url).generate([png_bytes], "p", None)
         assert server.requests[0].headers["authorization"] == f"Bearer {LOCAL_SERVER_KEY}"
     with pytest.raises(VlmBackendError, match="OPENAI_API_KEY"):
         OpenAICompatBackend(model="gpt-4o-mini")
@@ -159,7 +154,7 @@ def test_key_never_leaks_from_errors_or_logs(openai_key, png_bytes, caplog):
         [Reply(401, openai_error(f"Incorrect API key provided: {openai_key}", code="invalid_api_key"))]
     ) as server:
         with pytest.raises(PermanentVlmError) as caught:
-            backend(server.url).generate([png_bytes], "p", None)
+            openai_backend(server.url).generate([png_bytes], "p", None)
     assert caught.value.fatal and caught.value.reason == "auth"
     assert openai_key not in str(caught.value)
     assert caught.value.__context__ is None and caught.value.__cause__ is None

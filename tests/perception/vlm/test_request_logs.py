@@ -5,15 +5,14 @@ from __future__ import annotations
 import logging
 import time
 
-from tests.perception.vlm.fake_servers import Reply, ScriptedServer, openai_body
-from tests.perception.vlm.test_openai_compat import GROCERY_ANSWER, backend
+from tests.perception.vlm.fake_servers import GROCERY_ANSWER, Reply, ScriptedServer, openai_backend, openai_body
 from vlmgloc.perception.vlm.client import SUMMARY_PERIOD_S, VlmClient
 
 REQUESTS = 6
 
 
 def _ask_many(url: str, png_bytes: bytes) -> VlmClient:
-    client = VlmClient(backend(url))
+    client = VlmClient(openai_backend(url))
     for i in range(REQUESTS):
         assert client.ask([png_bytes], f"prompt {i}").response is not None
     return client

@@ -10,8 +10,9 @@ from collections.abc import Callable
 
 import pytest
 
-from tests.perception.vlm.conftest import GEMINI_KEY, OPENAI_KEY
 from tests.perception.vlm.fake_servers import (
+    GEMINI_KEY,
+    OPENAI_KEY,
     Recorded,
     Reply,
     ScriptedServer,
