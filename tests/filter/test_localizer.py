@@ -11,11 +11,7 @@ from vlmgloc.filter.types import Localizer
 
 @pytest.fixture(scope="module")
 def setting():
-    occupancy = world.build_map()
-    encoder = world.HashingEncoder()
-    smap = world.build_semantic_map(occupancy, encoder)
-    drive = world.simulate_drive(occupancy, encoder, np.random.default_rng(1))
-    return occupancy, encoder, smap, drive
+    return world.drive_setting(1)
 
 
 def converged_frames(estimates, gt, t_thresh=0.7, r_thresh=np.pi / 4):

@@ -14,10 +14,7 @@ from vlmgloc.filter.types import Localizer
 
 @pytest.fixture(scope="module")
 def setting():
-    occupancy = world.build_map()
-    encoder = world.HashingEncoder()
-    smap = world.build_semantic_map(occupancy, encoder)
-    drive = world.simulate_drive(occupancy, encoder, np.random.default_rng(2))
+    occupancy, _, smap, drive = world.drive_setting(2)
     return occupancy, smap, drive
 
 

@@ -175,6 +175,14 @@ def simulate_drive(
     return Drive(gt, np.array(odom), scans, observations)
 
 
+def drive_setting(seed: int) -> tuple[OccupancyMap, HashingEncoder, SemanticMap, Drive]:
+    """The map, the encoder, the semantic map built with it, and a drive along the waypoint loop (noise from `seed`)."""
+    occupancy = build_map()
+    encoder = HashingEncoder()
+    smap = build_semantic_map(occupancy, encoder)
+    return occupancy, encoder, smap, simulate_drive(occupancy, encoder, np.random.default_rng(seed))
+
+
 def run(localizer, drive: Drive, start: int = 0, stop: int | None = None):
     """Step through a drive; returns the estimates."""
     out = []

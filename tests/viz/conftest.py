@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.fixtures.worlds import one_room_lab_with_map
 from vlmgloc.cli import main
 
 
@@ -20,25 +21,8 @@ class LocalizedRun:
 
 @pytest.fixture(scope="session")
 def viz_lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from vlmgloc.sim.config import default_sim_config
-    from vlmgloc.sim.simulate import simulate
-
-    cfg = default_sim_config(
-        "lab",
-        test_duration_s=(12.0, 14.0),
-        lab={
-            "width_m": 12.0,
-            "height_m": 12.0,
-            "n_rooms": 1,
-            "n_cubicle_blocks": 1,
-            "corridor_y_m": 6.0,
-            "cubicles_per_column": 2,
-        },
-    )
-    root = tmp_path_factory.mktemp("viz-lab")
-    simulate("lab", root, seed=3, n_trajectories=1, config=cfg, progress=False)
-    assert main(["build-map", str(root), "--encoder", "hashing", "--no-progress"]) == 0
-    return root
+    """The one-room lab with one 12-14 s test run and its hashing semantic map."""
+    return one_room_lab_with_map(tmp_path_factory.mktemp("viz-lab"), (12.0, 14.0))
 
 
 @pytest.fixture(scope="session")
