@@ -1,12 +1,12 @@
 """Does a localizer stay on the pose once found, and is its confidence right? (docs/robot.md, "What converged means")
 
-The sweep of ``sweep_presets.py`` (same arguments, same cached map and observations), stepping each run frame by
-frame and keeping what the filter said at every frame. Per configuration it prints, over all runs:
+The sweep of ``sweep_presets.py`` (same arguments, same cached map and observations), each run through the live
+core exactly as ``vlmgloc evaluate`` runs it, keeping what it published and what the filter said at every frame. Per configuration it prints, over all runs:
 
 * held: share of the frames from the first right one (< 0.7 m and < pi/4) on that are right (no pose: not right);
 * W-ATE (m), global and tracking success (``vlmgloc.eval.metrics``);
 * false-confident: share of the frames from the first confident or first right one on (whichever comes first)
-  whose ``Estimate.converged`` is true while the pose is wrong;
+  whose published state is ``converged`` while the pose is wrong;
 * ellipse: share of the confident frames whose x-y error lies inside their own 95 % covariance ellipse;
 * confident - right: mean seconds from the first right frame to the first confident one (runs with both);
 * left: how often a run leaves a right pose for a wrong one (per run), and how many of those leaves
@@ -55,41 +55,33 @@ def _observations(seq, encoder_model):
     return sp._obs(seq)
 
 
-def run(args):
-    """One run, frame by frame: a dict of per-frame arrays."""
-    from vlmgloc.filter.localizer import make_localizer
+class _FilterRecorder:
+    """A step observer of ``replay_frames`` that keeps, per frame, what the live core's filter said."""
 
-    name, cfg_dict, seq, seed, method, encoder_model = args
-    cfg = Config.model_validate(cfg_dict)
-    frames = sp._frames(seq)
-    obs = _observations(seq, encoder_model) if method != "amcl" else [None] * len(frames)
-    loc = make_localizer(method, sp._S["d"].map, sp._S["sm"], cfg, np.random.default_rng(seed))
-    n = len(frames)
-    rec = {
-        "t": np.array([f.t for f in frames]),
-        "gt": np.array([f.gt for f in frames]),
-        "odom": np.array([f.odom_array() for f in frames]),
-        "pose": np.full((n, 3), np.nan),
-        "cov": np.full((n, 3, 3), np.nan),
-        "converged": np.zeros(n, bool),
-        "spread": np.full(n, np.inf),
-        "mode_weight": np.zeros(n),
-        "competing": np.zeros(n),
-        "health": np.full(n, np.nan),
-        "recovered": np.zeros(n, bool),
-        "measured": np.zeros(n, bool),
-        "semantic_low": np.zeros(n, bool),
-        "challenged": np.zeros(n, bool),
-        "semantic_gap": np.full(n, np.nan),
-    }
-    for i, frame in enumerate(frames):
-        scan = loc.prepare_scan(frame.scan) if frame.scan is not None else None
-        e = loc.step(frame.odom_array(), scan, obs[i])
-        if e.pose is not None:
-            rec["pose"][i] = e.pose
-        if e.covariance is not None:
-            rec["cov"][i] = e.covariance
-        rec["converged"][i] = e.converged
+    def __init__(self, live, n):
+        self.live = live
+        self.rec = {
+            "converged": np.zeros(n, bool),
+            "filter_converged": np.zeros(n, bool),
+            "spread": np.full(n, np.inf),
+            "mode_weight": np.zeros(n),
+            "competing": np.zeros(n),
+            "health": np.full(n, np.nan),
+            "recovered": np.zeros(n, bool),
+            "measured": np.zeros(n, bool),
+            "semantic_low": np.zeros(n, bool),
+            "challenged": np.zeros(n, bool),
+            "semantic_gap": np.full(n, np.nan),
+        }
+
+    def on_step(self, record):
+        i, rec, live = record.index, self.rec, self.live
+        pose = live.last_pose
+        rec["converged"][i] = pose is not None and pose.state.value == "converged"
+        if pose is None or not pose.updated:
+            return
+        loc, e = live.filter, live.filter.last_estimate
+        rec["filter_converged"][i] = e.converged
         rec["spread"][i] = e.spread_m
         rec["mode_weight"][i] = e.mode_weight
         rec["competing"][i] = e.competing_weight
@@ -102,6 +94,41 @@ def run(args):
         gaps = getattr(monitor, "_gaps", None)
         if gaps:
             rec["semantic_gap"][i] = float(np.median(gaps))
+
+    def close(self):
+        pass
+
+
+def run(args):
+    """One run through the live core, as ``vlmgloc evaluate`` runs it (``open_localization`` ->
+    ``LiveLocalizer(seed=...)`` with default ``LiveParams`` -> ``replay_frames``): per-frame arrays of
+    the published pose, covariance and state (``converged``: the live state) and the filter's own view."""
+    from vlmgloc.localization import open_localization
+    from vlmgloc.pipeline import replay_frames
+
+    name, cfg_dict, seq, seed, method, encoder_model = args
+    cfg = Config.model_validate(cfg_dict)
+    frames = sp._frames(seq)
+    obs = _observations(seq, encoder_model) if method != "amcl" else None
+    setup = open_localization(sp._S["d"], method, cfg, semantic_map=sp._S["sm"], observations_ready=True)
+    live = setup.live(None, seed=seed)
+    recorder = _FilterRecorder(live, len(frames))
+    try:
+        result = replay_frames(live, frames, obs, observer=recorder)
+    finally:
+        live.close()
+    cov = np.full((len(frames), 3, 3), np.nan)
+    for i, pose in enumerate(result.poses):
+        if pose is not None and pose.pose is not None and pose.covariance is not None:
+            cov[i] = pose.covariance
+    rec = {
+        "t": result.t,
+        "gt": np.array([f.gt for f in frames]),
+        "odom": np.array([f.odom_array() for f in frames]),
+        "pose": result.estimates,
+        "cov": cov,
+        **recorder.rec,
+    }
     return name, seq, seed, rec
 
 
