@@ -78,9 +78,9 @@ class _FilterRecorder:
         i, rec, live = record.index, self.rec, self.live
         pose = live.last_pose
         rec["converged"][i] = pose is not None and pose.state.value == "converged"
-        if pose is None or not pose.updated:
-            return
         loc, e = live.filter, live.filter.last_estimate
+        if pose is None or not pose.updated or e is None:  # e None: the live core has just restarted the search
+            return
         rec["filter_converged"][i] = e.converged
         rec["spread"][i] = e.spread_m
         rec["mode_weight"][i] = e.mode_weight
