@@ -202,6 +202,12 @@ class EstimateConfig(_Section):
     min_mode_weight: float = Field(
         0.1, ge=0.0, le=1.0, description="no pose while the dominant mode holds less weight (paper presets: 0.3)"
     )
+    min_mode_lead: float = Field(
+        3.0,
+        ge=0.0,
+        description="the live core publishes no pose while the dominant mode holds less than this multiple of the "
+        "heaviest competing mode's weight (0: off; paper presets)",
+    )
     max_competing_ratio: float = Field(
         0.1,
         ge=0.0,
@@ -398,7 +404,7 @@ def _paper_lab() -> dict[str, Any]:
         "preset": "paper-lab",
         "range_model": {"field": "obstacle"},
         "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None, "retrieval": "exact"},
-        "estimate": {"min_mode_weight": 0.3},
+        "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
     }
 
@@ -410,7 +416,7 @@ def _paper_grocery() -> dict[str, Any]:
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
         "range_model": {"field": "obstacle"},
         "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5, "retrieval": "exact"},
-        "estimate": {"min_mode_weight": 0.3},
+        "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
     }
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from vlmgloc.config import EstimateConfig
-from vlmgloc.filter.estimate import dominant_mode, estimate_from_particles, weighted_dbscan
+from vlmgloc.filter.estimate import dominant_mode, estimate_from_particles, publishable, weighted_dbscan
 
 
 def two_modes(rng, heavy_share=0.65):
@@ -172,3 +172,19 @@ def test_weights_that_do_not_sum_to_a_positive_number_give_no_mode():
     poses = np.zeros((5, 3))
     for weights in (np.zeros(5), np.full(5, np.nan), np.array([0.5, np.nan, 0.1, 0.1, 0.3])):
         assert dominant_mode(poses, weights, EstimateConfig()) is None
+
+
+def test_a_pose_is_publishable_only_while_its_mode_leads_the_competitor_by_min_mode_lead():
+    # 0.65 against 0.35 leads by a factor 1.86: publishable without a lead rule (0, the paper presets), not at 2;
+    # 0.8 against
+    # 0.2 (a factor 4) is; a converged estimate always is (its competitor holds at most 0.1 of its weight)
+    poses, w = two_modes(np.random.default_rng(0))
+    undecided = estimate_from_particles(poses, w, EstimateConfig())
+    assert undecided.pose is not None and publishable(undecided, EstimateConfig(min_mode_lead=0.0))
+    assert not publishable(undecided, EstimateConfig(min_mode_lead=2.0))
+    poses, w = two_modes(np.random.default_rng(0), heavy_share=0.8)
+    assert publishable(estimate_from_particles(poses, w, EstimateConfig()), EstimateConfig(min_mode_lead=2.0))
+    rng = np.random.default_rng(4)
+    tight = np.column_stack([rng.normal(3, 0.1, 500), rng.normal(3, 0.1, 500), rng.normal(0, 0.02, 500)])
+    single = estimate_from_particles(tight, np.full(500, 1 / 500), EstimateConfig())
+    assert single.converged and publishable(single, EstimateConfig(min_mode_lead=9.0))

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -246,3 +247,19 @@ def test_between_steps_the_pose_follows_odometry(setting):
         expected = se2_compose(first.pose, world.se2_relative(drive.odom[0], drive.odom[i]))
         np.testing.assert_allclose(pose.pose, expected, atol=1e-12)
         assert pose.covariance is first.covariance
+
+
+def test_no_pose_is_published_while_the_mode_does_not_lead_its_competitor(setting):
+    """The recommended presets withhold a pose whose mode holds under ``estimate.min_mode_lead`` times its
+    competitor's weight, also between filter updates; the paper presets publish any mode."""
+    occupancy, smap, _ = setting
+    undecided = Estimate(np.array([1.0, 2.0, 0.0]), 0.3, False, 100, 0.5, np.eye(3), 0.4)
+    leading = dataclasses.replace(undecided, mode_weight=0.8, competing_weight=0.1)
+    for name, shown in (("lab", False), ("grocery", False), ("paper-lab", True), ("paper-grocery", True)):
+        live = LiveLocalizer(occupancy, smap, preset(name))
+        answer = live._answer(0.0, np.zeros(3), undecided, True, None, None, 0.0, 0.0)
+        assert (answer.pose is not None, answer.covariance is not None) == (shown, shown), name
+        carried = live._answer(0.2, np.zeros(3), undecided, False, None, None, 0.0, 0.0)
+        assert (carried.pose is not None) == shown, name
+        answer = live._answer(0.4, np.zeros(3), leading, True, None, None, 0.0, 0.0)
+        np.testing.assert_allclose(answer.pose, [1.0, 2.0, 0.0])

@@ -35,7 +35,7 @@ from vlmgloc.filter.covariance import mode_covariance
 from vlmgloc.filter.hashing import EMPTY, key_slot, table_bits
 from vlmgloc.filter.types import Estimate
 
-__all__ = ["weighted_dbscan", "dominant_mode", "ModeSummary", "estimate_from_particles"]
+__all__ = ["weighted_dbscan", "dominant_mode", "ModeSummary", "estimate_from_particles", "publishable"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -532,3 +532,12 @@ def estimate_from_particles(
         covariance,
         competing,
     )
+
+
+def publishable(estimate: Estimate, config: EstimateConfig) -> bool:
+    """Whether ``estimate``'s pose may be published: it has one and its mode holds at least
+    ``min_mode_lead`` times the weight of the heaviest competing mode (docs/localization.md,
+    "Publishing a pose while searching"). The filter itself keeps using the pose (recovery watches the
+    mode either way); only what a navigation stack is told changes. A converged estimate always passes
+    (its competitor holds at most ``max_competing_ratio`` of its weight)."""
+    return estimate.pose is not None and estimate.mode_weight >= config.min_mode_lead * estimate.competing_weight

@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
+from vlmgloc.filter.estimate import publishable
 from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
 from vlmgloc.geometry import se2_compose, se2_inverse, se2_relative, wrap_angle
@@ -355,7 +356,8 @@ class LiveLocalizer:
         pose: NDArray[np.float64] | None
         covariance: NDArray[np.float64] | None
         if updated:
-            pose = None if estimate is None or estimate.pose is None else np.asarray(estimate.pose, dtype=np.float64)
+            shown = estimate is not None and publishable(estimate, self.config.estimate)
+            pose = np.asarray(estimate.pose, dtype=np.float64) if shown and estimate is not None else None
             covariance = None if pose is None or estimate is None else estimate.covariance
             self._step_pose, self._step_covariance = pose, covariance
             if pose is not None and self._state is LiveState.converged:
