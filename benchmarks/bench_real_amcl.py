@@ -25,10 +25,10 @@ LOGS = {"intel": 1, "freiburg-079": 4, "csail": 1, "aces": 1}
 """Log name -> keep every Nth scan (Freiburg's 0.22 s scan period is thinned to about 0.9 s)."""
 
 VARIANTS = {
-    "amcl": {"range_model": {"amcl_aggregation": "cubed_sum"}, "recovery": {"enabled": False}},
-    "amcl + recovery": {"range_model": {"amcl_aggregation": "cubed_sum"}, "recovery": {"enabled": True}},
-    "amcl-product": {"range_model": {"amcl_aggregation": "product"}, "recovery": {"enabled": False}},
-    "amcl-product + recovery": {"range_model": {"amcl_aggregation": "product"}, "recovery": {"enabled": True}},
+    "amcl": {"amcl": {"aggregation": "cubed_sum"}, "recovery": {"enabled": False}},
+    "amcl + recovery": {"amcl": {"aggregation": "cubed_sum"}, "recovery": {"enabled": True}},
+    "amcl-product": {"amcl": {"aggregation": "product"}, "recovery": {"enabled": False}},
+    "amcl-product + recovery": {"amcl": {"aggregation": "product"}, "recovery": {"enabled": True}},
 }
 
 _WORKER: dict = {}

@@ -10,7 +10,7 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Any
 
-__all__ = ["Domain", "Method", "SEMANTIC_METHODS", "RangeMode", "Perm", "choices"]
+__all__ = ["Domain", "Method", "EvaluatedMethod", "SEMANTIC_METHODS", "RangeMode", "Perm", "choices"]
 
 
 class _Category(StrEnum):
@@ -47,6 +47,34 @@ class Method(_Category):
 
 SEMANTIC_METHODS: tuple[Method, ...] = (Method.VLMGLOC, Method.FCS)
 """The methods that need a semantic map."""
+
+
+class EvaluatedMethod(_Category):
+    """A method at one operating point: a row of an evaluation's tables (a key of results.json's
+    ``methods``). ``<method>`` runs the recommended settings, ``<method>-paper`` the paper's: VLM-GLoc
+    as Appendix A gives it, AMCL as nav2_amcl ships it, FCS-MCL as Section 5 describes it."""
+
+    VLMGLOC = "vlmgloc"
+    VLMGLOC_PAPER = "vlmgloc-paper"
+    AMCL = "amcl"
+    AMCL_PAPER = "amcl-paper"
+    FCS = "fcs"
+    FCS_PAPER = "fcs-paper"
+
+    @property
+    def method(self) -> Method:
+        """The localizer this row runs."""
+        return Method(self.value.removesuffix("-paper"))
+
+    @property
+    def paper(self) -> bool:
+        """Whether this row runs the paper's operating point."""
+        return self.value.endswith("-paper")
+
+    @classmethod
+    def at(cls, method: str, paper: bool) -> EvaluatedMethod:
+        """The row of ``method`` at the paper's (``paper``) or the recommended operating point."""
+        return cls(f"{Method(method).value}-paper" if paper else Method(method).value)
 
 
 class RangeMode(_Category):

@@ -13,12 +13,13 @@ result is written beside every output (``config.yaml``) so any number can be tra
 
 from __future__ import annotations
 
+import logging
 import math
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from vlmgloc.categories import Domain, RangeMode
 from vlmgloc.errors import ConfigError
@@ -40,7 +41,10 @@ __all__ = [
     "EstimateConfig",
     "SemanticFilterConfig",
     "RecoveryConfig",
+    "AmclConfig",
     "FcsConfig",
+    "DEPRECATED_KEYS",
+    "migrate_deprecated",
     "FinetuneConfig",
     "Config",
     "preset",
@@ -50,6 +54,8 @@ __all__ = [
     "deep_merge",
     "switch_preset",
 ]
+
+log = logging.getLogger(__name__)
 
 PresetName = Literal["lab", "grocery", "paper-lab", "paper-grocery"]
 PRESET_DOMAIN: dict[str, Domain] = {
@@ -153,9 +159,6 @@ class RangeModelConfig(_Section):
         "than 180 deg (a forward depth camera), obstacle otherwise (docs/localization.md)",
     )
     beam_log_likelihood_floor: float = Field(-20.0, description="no beam adds less than this")
-    amcl_aggregation: Literal["cubed_sum", "product"] = Field(
-        "cubed_sum", description="AMCL baseline beam combination: ROS amcl's 1 + sum p^3, or the product of beams"
-    )
 
 
 class UpdateGateConfig(_Section):
@@ -286,16 +289,31 @@ class RecoveryConfig(_Section):
     challenge_log_ratio: float = Field(
         3.0, ge=0.0, description="and enter only if the best explains the evidence this much (log) better than the mode"
     )
+
+
+class AmclConfig(_Section):
+    """The AMCL baseline's own settings (Nav2 amcl's names in brackets); its laser model is ``range_model``,
+    its motion gate ``gate.amcl_update_min_d`` / ``_a`` (the loop's)."""
+
+    aggregation: Literal["cubed_sum", "product"] = Field(
+        "cubed_sum", description="beam combination: ROS amcl's 1 + sum p^3, or the product of beams"
+    )
     alpha_slow: float = Field(
-        0.001, gt=0.0, le=1.0, description="AMCL (Augmented MCL) long-term likelihood average rate"
+        0.001,
+        ge=0.0,
+        le=1.0,
+        description="Augmented MCL long-term likelihood average rate (recovery_alpha_slow); 0: no injection",
     )
     alpha_fast: float = Field(
-        0.1, gt=0.0, le=1.0, description="AMCL (Augmented MCL) short-term likelihood average rate"
+        0.1,
+        ge=0.0,
+        le=1.0,
+        description="Augmented MCL short-term likelihood average rate (recovery_alpha_fast); 0: no injection",
     )
 
 
 class FcsConfig(_Section):
-    """FCS-MCL (ShelfAware-style fixed-class semantic MCL) likelihood parameters."""
+    """FCS-MCL (ShelfAware-style fixed-class semantic MCL): likelihood parameters and its range schedule."""
 
     sigma_count: float = Field(1.0, gt=0.0)
     sigma_distance_m: float = Field(1.5, gt=0.0)
@@ -304,7 +322,9 @@ class FcsConfig(_Section):
     presence_penalty: float = Field(
         1.0, ge=0.0, description="log-likelihood cost per class seen in only one of query and map"
     )
-    beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence (both presets)")
+    convergence_spread_m: float = Field(3.0, gt=0.0, description="the cloud's median spread that counts as converged")
+    beta_before: float = Field(0.0, ge=0.0, description="range exponent before spatial convergence")
+    beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence")
     range_log_cap: float | None = Field(0.5, description="adaptive range cap, as semantic.range_log_cap")
 
 
@@ -366,8 +386,15 @@ class Config(BaseModel):
     estimate: EstimateConfig = Field(default_factory=EstimateConfig)
     semantic: SemanticFilterConfig = Field(default_factory=SemanticFilterConfig)
     recovery: RecoveryConfig = Field(default_factory=RecoveryConfig)
+    amcl: AmclConfig = Field(default_factory=AmclConfig)
     fcs: FcsConfig = Field(default_factory=FcsConfig)
     finetune: FinetuneConfig = Field(default_factory=FinetuneConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _accept_deprecated_keys(cls, data: Any) -> Any:
+        """Settings under their old names (:data:`DEPRECATED_KEYS`) still load, with a warning."""
+        return migrate_deprecated(data) if isinstance(data, dict) else data
 
     @property
     def domain(self) -> Domain:
@@ -423,6 +450,44 @@ def paper_preset_of(domain: str) -> str:
     return f"paper-{PRESET_DOMAIN.get(domain, domain)}"
 
 
+DEPRECATED_KEYS: dict[tuple[str, str], tuple[str, str]] = {
+    ("range_model", "amcl_aggregation"): ("amcl", "aggregation"),
+    ("range_model", "amcl_update_min_d_m"): ("gate", "amcl_update_min_d"),
+    ("range_model", "amcl_update_min_a_rad"): ("gate", "amcl_update_min_a"),
+    ("recovery", "alpha_slow"): ("amcl", "alpha_slow"),
+    ("recovery", "alpha_fast"): ("amcl", "alpha_fast"),
+}
+"""Old ``(section, key)`` -> new ``(section, key)``: AMCL-only settings that sat in shared sections."""
+
+
+def migrate_deprecated(data: dict[str, Any], path: str | Path | None = None) -> dict[str, Any]:
+    """``data`` with every :data:`DEPRECATED_KEYS` setting moved to its new place, one warning line each.
+
+    Giving a setting under both names is an error unless the two values agree.
+    """
+    moved: dict[str, Any] | None = None
+    for (old_section, old_key), (new_section, new_key) in DEPRECATED_KEYS.items():
+        section = data.get(old_section)
+        if not isinstance(section, dict) or old_key not in section:
+            continue
+        if moved is None:
+            moved = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+        value = moved[old_section].pop(old_key)
+        target = moved.setdefault(new_section, {})
+        if not isinstance(target, dict):
+            raise ConfigError(f"'{new_section}' must be a mapping of settings", path=path)
+        if new_key in target and target[new_key] != value:
+            raise ConfigError(
+                f"{old_section}.{old_key} ({value!r}) and {new_section}.{new_key} ({target[new_key]!r}) are one "
+                f"setting: keep {new_section}.{new_key} only",
+                path=path,
+            )
+        target[new_key] = value
+        where = f"{path}: " if path is not None else ""
+        log.warning("%s%s.%s is deprecated, use %s.%s", where, old_section, old_key, new_section, new_key)
+    return data if moved is None else moved
+
+
 def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
     """Recursively merge ``override`` into a copy of ``base`` (mappings merge, other values replace)."""
     merged = dict(base)
@@ -461,19 +526,11 @@ def switch_preset(config: Config, name: str) -> Config:
         raise ConfigError(f"invalid configuration: {_validation_message(error)}") from None
 
 
-RENAMED: dict[str, str] = {
-    "range_model.amcl_update_min_d_m": "gate.amcl_update_min_d",
-    "range_model.amcl_update_min_a_rad": "gate.amcl_update_min_a",
-}
-"""Settings that moved: a file still using the old name gets an error naming the new one."""
-
-
 def _validation_message(error: ValidationError) -> str:
     parts = []
     for item in error.errors():
         where = ".".join(str(p) for p in item["loc"]) or "(top level)"
-        renamed = RENAMED.get(where) if item["type"] == "extra_forbidden" else None
-        parts.append(f"{where}: renamed to {renamed}" if renamed else f"{where}: {item['msg']}")
+        parts.append(f"{where}: {item['msg']}")
     return "; ".join(parts)
 
 
@@ -500,14 +557,14 @@ def load_config(
     file_data: dict[str, Any] = {}
     if path is not None:
         path = Path(path)
-        file_data = read_mapping(path, ConfigError, what="config file", empty_ok=True)
+        file_data = migrate_deprecated(read_mapping(path, ConfigError, what="config file", empty_ok=True), path)
     name = preset_name or file_data.get("preset") or "lab"
     if name not in PRESETS:
         raise ConfigError(f"unknown preset '{name}' (choose from {', '.join(PRESETS)})", path=path)
     data = deep_merge(PRESETS[name](), file_data)
     data["preset"] = name
     if overrides:
-        data = deep_merge(data, overrides)
+        data = deep_merge(data, migrate_deprecated(overrides))
     try:
         return Config.model_validate(data)
     except ValidationError as error:

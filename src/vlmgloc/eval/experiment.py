@@ -18,14 +18,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from vlmgloc.categories import SEMANTIC_METHODS, Method
+from vlmgloc.categories import SEMANTIC_METHODS, EvaluatedMethod, Method
 from vlmgloc.config import Config, load_config, paper_preset_of, save_config, switch_preset
 from vlmgloc.data.dataset import Dataset
 from vlmgloc.errors import DatasetError, VlmGlocError
 from vlmgloc.eval.ablations import (
     BASELINE,
-    PAPER,
-    PAPER_METHOD,
+    PAPER_VARIANTS,
+    paper_method_config,
     resolve_ablations,
     result_settings,
 )
@@ -81,15 +81,18 @@ class EvaluationRequest:
     Attributes:
         dataset: dataset folder.
         out_dir: output folder (rerunning into it resumes).
-        methods: localizers to compare (``vlmgloc``, ``amcl``, ``fcs``).
+        methods: localizers to compare (``vlmgloc``, ``amcl``, ``fcs``; a paper row such as
+            ``amcl-paper`` runs that method at the paper's operating point only).
         runs: seeds per trajectory (seeds ``first_seed .. first_seed + runs - 1``).
         trajectories: use the first N test sequences (None: all).
         ablations: ablation names (see :data:`vlmgloc.eval.ablations.ABLATIONS`).
         adapter: LoRA adapter folder for the ``lora`` / ``frozen-minilm`` pair.
         config: the resolved baseline configuration (None: the recommended preset of the dataset's domain).
-        paper: also run VLM-GLoc at the paper's operating point (``paper-<domain>`` on the same user
-            settings), reported as the row ``vlmgloc-paper``; ``paper_adapter`` is its LoRA adapter (the
-            paper fine-tunes the lab encoder; None: the baseline's encoder).
+        paper: also run every method at the paper's operating point (``paper-<domain>`` on the same user
+            settings; AMCL as nav2_amcl ships it, FCS-MCL as the paper describes it:
+            :func:`vlmgloc.eval.ablations.paper_method_config`), reported as the rows ``vlmgloc-paper``,
+            ``amcl-paper``, ``fcs-paper``; ``paper_adapter`` is VLM-GLoc's LoRA adapter there (the paper
+            fine-tunes the lab encoder; None: the baseline's encoder).
         workers, executor: parallelism (None: one worker per core; ``local`` or ``ray``).
         tune_fcs: choose FCS-MCL's likelihood parameters on the mapping sequences first (cached).
         plots: draw the figures; progress: show progress bars.
@@ -261,27 +264,43 @@ def _resolve_config(request: EvaluationRequest, dataset: Dataset) -> Config:
     return load_config(dataset.domain)
 
 
-def _paper_config(request: EvaluationRequest, baseline: Config, domain: str) -> Config | None:
-    """The paper's operating point on the baseline's user settings (None when not requested)."""
-    if not request.paper or baseline.preset == paper_preset_of(domain):
-        return None
-    config = switch_preset(baseline, paper_preset_of(domain))
-    if request.paper_adapter is not None:
-        config.encoder.adapter = str(request.paper_adapter)
-    return config
+def _paper_configs(
+    request: EvaluationRequest, baseline: Config, domain: str, rows: Sequence[EvaluatedMethod]
+) -> dict[EvaluatedMethod, Config]:
+    """Each paper row's configuration: the paper's operating point on the baseline's user settings.
+
+    ``vlmgloc-paper`` is left out when the baseline already is the paper preset (its runs would be the
+    recommended row's)."""
+    paper_rows = [row for row in rows if row.paper]
+    if not paper_rows:
+        return {}
+    paper = switch_preset(baseline, paper_preset_of(domain))
+    configs = {row: paper_method_config(row, paper) for row in paper_rows}
+    if baseline.preset == paper_preset_of(domain):
+        configs.pop(EvaluatedMethod.VLMGLOC_PAPER, None)
+    if EvaluatedMethod.VLMGLOC_PAPER in configs and request.paper_adapter is not None:
+        configs[EvaluatedMethod.VLMGLOC_PAPER].encoder.adapter = str(request.paper_adapter)
+    return configs
 
 
-def _check_methods(methods: Sequence[str]) -> list[str]:
-    unknown = [m for m in methods if m not in METHODS]
+def _check_methods(methods: Sequence[str], paper: bool) -> list[EvaluatedMethod]:
+    """The evaluation's rows: the requested methods (the recommended block), then the paper block
+    (the paper row of each of them when ``paper``, and any paper row asked for by name)."""
+    names = tuple(EvaluatedMethod)
+    unknown = [m for m in methods if m not in names]
     if unknown:
-        raise VlmGlocError(f"unknown method(s) {', '.join(unknown)} (choose from {', '.join(METHODS)})")
+        raise VlmGlocError(f"unknown method(s) {', '.join(unknown)} (choose from {', '.join(names)})")
     if not methods:
         raise VlmGlocError("no method to evaluate")
-    return list(dict.fromkeys(methods))
+    rows = [EvaluatedMethod(m) for m in methods]
+    if paper:
+        rows += [EvaluatedMethod.at(row.method, paper=True) for row in rows if not row.paper]
+    unique = list(dict.fromkeys(rows))
+    return [row for row in unique if not row.paper] + [row for row in unique if row.paper]
 
 
-def _selection(request: EvaluationRequest, dataset: Dataset) -> tuple[list[str], list[str]]:
-    methods = _check_methods(request.methods)
+def _selection(request: EvaluationRequest, dataset: Dataset) -> tuple[list[EvaluatedMethod], list[str]]:
+    methods = _check_methods(request.methods, request.paper)
     sequences = dataset.test_names
     if not sequences:
         raise DatasetError("the dataset lists no test sequences", path=dataset.root / "dataset.yaml")
@@ -301,11 +320,11 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     out_dir = Path(request.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     baseline = _resolve_config(request, dataset)
-    methods, sequences = _selection(request, dataset)
+    rows, sequences = _selection(request, dataset)
     seeds = list(range(request.first_seed, request.first_seed + request.runs))
     encoders = Encoders()
     maps = Maps(dataset, out_dir, encoders, request.progress, request.semantic_map)
-    if "fcs" in methods and request.tune_fcs:
+    if any(row.method == Method.FCS for row in rows) and request.tune_fcs:
         baseline = tuned_fcs(
             dataset,
             baseline,
@@ -314,15 +333,16 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
         )
     save_config(baseline, out_dir / "config.yaml")
     plan = resolve_ablations(list(request.ablations), baseline, dataset.domain, adapter=request.adapter)
-    paper_config = _paper_config(request, baseline, dataset.domain) if "vlmgloc" in methods else None
-    if paper_config is not None:
-        plan.configs[PAPER] = paper_config
+    paper_configs = _paper_configs(request, baseline, dataset.domain, rows)
+    rows = [row for row in rows if not row.paper or row in paper_configs]
     sequence_hash = {s: file_hash(dataset.sequence(s).frames_path) for s in sequences}
 
-    # Which variant runs which methods: the baseline runs every method, ablations VLM-GLoc only.
-    runs_of: dict[str, list[str]] = {BASELINE: methods}
-    if paper_config is not None:
-        runs_of[PAPER] = ["vlmgloc"]
+    # Which variant runs which methods: the baseline runs every recommended row's method, each paper
+    # row its own variant (PAPER_VARIANTS), ablations VLM-GLoc only.
+    runs_of: dict[str, list[str]] = {BASELINE: [row.value for row in rows if not row.paper]}
+    for row, config in paper_configs.items():
+        plan.configs[PAPER_VARIANTS[row]] = config
+        runs_of[PAPER_VARIANTS[row]] = [row.method.value]
     for name in plan.ablations:
         canonical = plan.canonical(name)
         if canonical == name:
@@ -387,9 +407,6 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
     for spec in specs:
         if spec not in failed:
             records.append(store.load(spec))
-    rows: list[str] = []  # the report's rows: the paper's operating point right below the recommended one
-    for method in methods:
-        rows += [method, PAPER_METHOD] if method == Method.VLMGLOC and paper_config is not None else [method]
     wall_s = time.perf_counter() - wall_started
     results = build_results(
         dataset={
@@ -409,7 +426,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
             "cutoff_by": "time",
         },
         records=records,
-        methods=rows,
+        methods=[row.value for row in rows],
         ablations=plan.ablations,
         skipped_ablations=plan.skipped,
         aliases=plan.aliases,
@@ -428,7 +445,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
             dataset,
             out_dir,
             records,
-            rows,
+            [row.value for row in rows],
             sequences,
             seeds,
             None if base_variant is None else base_variant.map_folder,

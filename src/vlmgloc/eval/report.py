@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from vlmgloc.errors import VlmGlocError
-from vlmgloc.eval.ablations import ABLATIONS, BASELINE, PAPER, PAPER_METHOD
+from vlmgloc.eval.ablations import ABLATIONS, BASELINE, PAPER_METHOD, PAPER_VARIANTS, row_runs
 from vlmgloc.eval.metrics import (
     SWEEP_THRESHOLDS_M,
     KidnapMetrics,
@@ -52,7 +52,14 @@ __all__ = [
 ]
 
 SCHEMA_VERSION = 1
-METHOD_LABELS = {"vlmgloc": "VLM-GLoc", PAPER_METHOD: "VLM-GLoc (paper)", "amcl": "AMCL", "fcs": "FCS-MCL"}
+METHOD_LABELS = {
+    "vlmgloc": "VLM-GLoc",
+    PAPER_METHOD: "VLM-GLoc (paper)",
+    "amcl": "AMCL",
+    "amcl-paper": "AMCL (paper)",
+    "fcs": "FCS-MCL",
+    "fcs-paper": "FCS-MCL (paper)",
+}
 _METHOD_KEYS = ("global_success", "g_error", "w_ate", "tracking_success", "t_ate", "runs")
 
 
@@ -61,9 +68,10 @@ def _label(method: str) -> str:
 
 
 def select_runs(records: Iterable[dict[str, Any]], variant: str, method: str | None = None) -> list[dict[str, Any]]:
-    """One row's runs: ``vlmgloc-paper`` of the baseline means VLM-GLoc runs of the paper variant."""
-    if variant == BASELINE and method == PAPER_METHOD:
-        variant, method = PAPER, "vlmgloc"
+    """One row's runs: a paper row of the baseline (``amcl-paper``) means its method's runs of its paper
+    variant (``vlmgloc.eval.ablations.PAPER_VARIANTS``)."""
+    if variant == BASELINE and method in PAPER_VARIANTS:
+        variant, method = row_runs(method)
     return [r for r in records if r["variant"] == variant and (method is None or r["method"] == method)]
 
 
@@ -296,8 +304,9 @@ def _signed_pct(value: float | None) -> str:
     return "n/a" if value is None else f"{100.0 * value:+.1f}%"
 
 
-def method_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of the paper's Table 1/2 layout, with the trust columns before ``Runs``."""
+def method_table(results: dict[str, Any], paper: bool | None = None) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the paper's Table 1/2 layout, with the trust columns before ``Runs`` (``paper``:
+    only the paper rows, or only the others)."""
     header = [
         "Method",
         "Global %",
@@ -314,6 +323,8 @@ def method_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     ]
     rows = []
     for method, s in results["methods"].items():
+        if paper is not None and (method in PAPER_VARIANTS) != paper:
+            continue
         trust = _trust(s)
         rows.append(
             [
@@ -478,8 +489,22 @@ def render_report(results: dict[str, Any], plots: dict[str, str] | None = None) 
         lines += ["", "Data source: " + ", ".join(f"{k} {v}" for k, v in source.items()) + "."]
     elif source:
         lines += ["", f"Data source: {source}."]
-    header, rows = method_table(results)
-    lines += ["", f"## Table {number}: {domain} evaluation", "", _markdown_table(header, rows)]
+    lines += ["", f"## Table {number}: {domain} evaluation"]
+    header, paper_rows = method_table(results, paper=True)
+    header, rows = method_table(results, paper=False)
+    if paper_rows and rows:  # one block per operating point: each method against its own kind
+        lines += [
+            "",
+            "Recommended settings (`lab` / `grocery` presets, docs/localization.md):",
+            "",
+            _markdown_table(header, rows),
+            "",
+            "The paper's settings (VLM-GLoc: Appendix A; AMCL: nav2_amcl's defaults; FCS-MCL: Section 5):",
+            "",
+            _markdown_table(header, paper_rows),
+        ]
+    else:
+        lines += ["", _markdown_table(header, rows or paper_rows)]
 
     extra_rows = []
     for method, s in results["methods"].items():

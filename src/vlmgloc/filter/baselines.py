@@ -1,14 +1,18 @@
 """The baselines on the same MCL infrastructure (Section 5).
 
 * AMCL: odometry + range only, uniform start, beta = 1 with ROS amcl's beam combination
-  (``range_model.amcl_aggregation``: ``1 + sum p^3`` by default, or the product of beams), a range
-  update at every step, and Augmented MCL uniform injection when recovery is on. Nav2's
-  update_min_d / update_min_a is the live core's motion gate (``gate.amcl_update_min_d`` / ``_a``):
-  the loop steps AMCL only after that much travel or turning (``vlmgloc.live``).
+  (``amcl.aggregation``: ``1 + sum p^3`` by default, or the product of beams), a range update at
+  every step, and Augmented MCL uniform injection when recovery is on and both ``amcl.alpha_*``
+  rates are above 0. Nav2's update_min_d / update_min_a is the live core's motion gate
+  (``gate.amcl_update_min_d`` / ``_a``): the loop steps AMCL only after that much travel or turning
+  (``vlmgloc.live``).
 * FCS-MCL (ShelfAware-style fixed-class semantic MCL): uniform start (no text to seed from), the
   class-vector likelihood of :func:`vlmgloc.filter.semantic_model.class_vector_log_likelihood` on
-  semantic frames, and the range model after spatial convergence with ``fcs.beta_after`` and
-  ``fcs.range_log_cap`` (the same schedule as VLM-GLoc's grocery preset, in both domains).
+  semantic frames, and the range model with its own schedule: ``fcs.beta_before`` until the cloud's
+  spread falls below ``fcs.convergence_spread_m``, then ``fcs.beta_after``, capped by
+  ``fcs.range_log_cap``.
+
+The stock (paper operating point) settings of both are in :mod:`vlmgloc.eval.ablations`.
 """
 
 from __future__ import annotations
@@ -31,15 +35,15 @@ class AmclLocalizer(MclLocalizer):
     """AMCL: the likelihood field with beta = 1, uniform initialization over free space."""
 
     def _reset_state(self) -> None:
-        self.monitor = AugmentedMclMonitor(self.config.recovery)
+        self.monitor = AugmentedMclMonitor(self.config.amcl, self.config.recovery.enabled)
 
     def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
         if scan is None or scan.n_beams == 0:
             return
-        cubed = self.config.range_model.amcl_aggregation == "cubed_sum"
+        cubed = self.config.amcl.aggregation == "cubed_sum"
         result = self.field.evaluate(self.particles.poses, scan, log_likelihood=not cubed, amcl_weight=cubed)
         log_l = np.log(result.amcl_weights()) if cubed else result.log_likelihoods()
-        if self.config.recovery.enabled:
+        if self.monitor.enabled:
             # Geometric-mean beam likelihood per particle, so w_slow/w_fast do not depend on the beam count.
             if cubed:
                 per_beam = ((result.amcl_weights() - 1.0) / scan.n_beams) ** (1.0 / 3.0)
@@ -73,14 +77,14 @@ class FcsLocalizer(MclLocalizer):
             map_vectors = self.semantic_map.class_vectors_at(semantic.poses_at_capture(self.particles.poses))
             self.particles.add_log_likelihood(class_vector_log_likelihood(query, map_vectors, self.config.fcs))
             self.info.semantic_update = True
-        cfg = self.config
-        if scan is None or scan.n_beams == 0 or cfg.fcs.beta_after == 0.0:
+        cfg = self.config.fcs
+        if scan is None or scan.n_beams == 0 or cfg.beta_before == cfg.beta_after == 0.0:
             return
         spread = self.cloud_spread()
         self.info.spread_m = spread
-        beta = cfg.fcs.beta_after if spread < cfg.semantic.convergence_spread_m else cfg.semantic.beta_before
+        beta = cfg.beta_after if spread < cfg.convergence_spread_m else cfg.beta_before
         self.info.range_beta = beta
         if beta > 0.0:
             self.particles.add_log_likelihood(
-                capped_range_increment(self.range_log_likelihood(scan), beta, cfg.fcs.range_log_cap)
+                capped_range_increment(self.range_log_likelihood(scan), beta, cfg.range_log_cap)
             )

@@ -35,7 +35,7 @@ from collections import deque
 import numpy as np
 from numpy.typing import NDArray
 
-from vlmgloc.config import RecoveryConfig
+from vlmgloc.config import AmclConfig, RecoveryConfig
 
 __all__ = ["SemanticRecoveryMonitor", "Challenge", "AugmentedMclMonitor"]
 
@@ -124,10 +124,12 @@ class Challenge:
 
 
 class AugmentedMclMonitor:
-    """``w_slow`` / ``w_fast`` averages of the mean measurement likelihood (Table 8.3)."""
+    """``w_slow`` / ``w_fast`` averages of the mean measurement likelihood (Table 8.3); ``enabled`` is the
+    run's recovery switch, and a rate of 0 (Nav2 amcl's default) also means no injection."""
 
-    def __init__(self, config: RecoveryConfig):
+    def __init__(self, config: AmclConfig, enabled: bool):
         self.config = config
+        self.enabled = enabled and config.alpha_slow > 0.0 and config.alpha_fast > 0.0
         self.w_slow = 0.0
         self.w_fast = 0.0
 
@@ -142,6 +144,6 @@ class AugmentedMclMonitor:
 
     @property
     def injection_probability(self) -> float:
-        if not self.config.enabled or self.w_slow <= 0.0:
+        if not self.enabled or self.w_slow <= 0.0:
             return 0.0
         return max(0.0, 1.0 - self.w_fast / self.w_slow)
