@@ -100,3 +100,49 @@ def test_switch_preset_keeps_user_overrides():
     assert switch_preset(paper, "lab") == mine
     grocery = switch_preset(preset("paper-grocery", semantic={"top_k": 50}), "grocery")
     assert grocery == preset("grocery", semantic={"top_k": 50})
+
+
+def test_old_amcl_keys_still_load_with_one_warning_each(tmp_path, caplog):
+    """Config files written before the amcl section keep working: each old key is moved to its new place
+    with a one-line warning that names the file."""
+    from vlmgloc.config import DEPRECATED_KEYS
+
+    path = tmp_path / "old.yaml"
+    path.write_text(
+        "range_model:\n  amcl_aggregation: product\n  amcl_update_min_d_m: 0.5\n  amcl_update_min_a_rad: 0.3\n"
+        "  sigma_hit: 0.25\nrecovery:\n  alpha_slow: 0.002\n  alpha_fast: 0.2\n  window: 4\n"
+    )
+    with caplog.at_level("WARNING", logger="vlmgloc.config"):
+        cfg = load_config("grocery", path=path)
+    assert (cfg.amcl.aggregation, cfg.amcl.update_min_d_m, cfg.amcl.update_min_a_rad) == ("product", 0.5, 0.3)
+    assert (cfg.amcl.alpha_slow, cfg.amcl.alpha_fast) == (0.002, 0.2)
+    assert cfg.range_model.sigma_hit == 0.25 and cfg.recovery.window == 4  # the rest is untouched
+    warnings = [r.getMessage() for r in caplog.records if "deprecated" in r.getMessage()]
+    assert len(warnings) == len(DEPRECATED_KEYS) and all("old.yaml" in w and "\n" not in w for w in warnings)
+    assert "range_model.amcl_aggregation is deprecated, use amcl.aggregation" in warnings[0]
+    assert load_config("grocery", path=path) == preset(
+        "grocery",
+        range_model={"sigma_hit": 0.25},
+        recovery={"window": 4},
+        amcl={
+            "aggregation": "product",
+            "update_min_d_m": 0.5,
+            "update_min_a_rad": 0.3,
+            "alpha_slow": 0.002,
+            "alpha_fast": 0.2,
+        },
+    )
+    # the library accepts them too (Config built from a dict), and a saved config uses the new names only
+    assert Config.model_validate({"recovery": {"alpha_slow": 0.003}}).amcl.alpha_slow == 0.003
+    saved = yaml.safe_load(save_config(cfg, tmp_path / "new.yaml").read_text())
+    assert "amcl_aggregation" not in saved["range_model"] and "alpha_slow" not in saved["recovery"]
+
+
+def test_an_old_and_a_new_key_for_one_setting_must_agree(tmp_path):
+    path = tmp_path / "both.yaml"
+    path.write_text("recovery:\n  alpha_slow: 0.002\namcl:\n  alpha_slow: 0.004\n")
+    with pytest.raises(ConfigError, match="recovery.alpha_slow .* and amcl.alpha_slow .* are one setting") as info:
+        load_config(path=path)
+    assert "both.yaml" in str(info.value)
+    path.write_text("recovery:\n  alpha_slow: 0.004\namcl:\n  alpha_slow: 0.004\n")
+    assert load_config(path=path).amcl.alpha_slow == 0.004

@@ -63,7 +63,8 @@ def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
     out = evaluated.results_path.parent
     data = json.loads(evaluated.results_path.read_text())
     assert check_results(data) == [] and data == evaluated.results
-    assert list(data["methods"]) == ["vlmgloc", "vlmgloc-paper", "amcl", "fcs"]  # paper row below ours
+    # the recommended block, then the paper block (each method at the paper's operating point)
+    assert list(data["methods"]) == ["vlmgloc", "amcl", "fcs", "vlmgloc-paper", "amcl-paper", "fcs-paper"]
     assert all(m["runs"] == 4 for m in data["methods"].values())
     assert all(m["coverage"] is None or 0.0 <= m["coverage"] <= 1.0 for m in data["methods"].values())
     assert all(m["trust"]["runs"] == 4 for m in data["methods"].values())  # every run measured its claims
@@ -87,13 +88,28 @@ def test_evaluate_writes_everything(evaluated: EvaluationResult) -> None:
         assert 0 < record["timing"]["updates"] <= record["timing"]["steps"]
     assert (out / "config.yaml").is_file() and (out / "maps" / "baseline" / "meta.json").is_file()
     assert len(list((out / "cache").glob("observations-*.npz"))) == 2  # recovery does not change observations
-    assert len(list((out / "runs").glob("*.json"))) == 3 * 2 * 2 + 2 * 2 + 2 * 2  # + paper + recovery-off
+    assert len(list((out / "runs").glob("*.json"))) == 3 * 2 * 2 + 3 * 2 * 2 + 2 * 2  # + paper rows + recovery-off
     assert (out / "estimates" / "ablations" / "paper" / "vlmgloc" / "test_00_seed0.tum").is_file()
+    assert (out / "estimates" / "ablations" / "paper-amcl" / "amcl" / "test_00_seed0.tum").is_file()
+    assert (out / "estimates" / "ablations" / "paper-fcs" / "fcs" / "test_00_seed0.tum").is_file()
     for name in ("success_vs_time.png", "trajectories.png", "proposals.png"):
         assert (out / "plots" / name).stat().st_size > 1000
     report = (out / "report.md").read_text()
     assert "## Table 1: lab evaluation" in report and "plots/proposals.png" in report
     assert "| VLM-GLoc (paper) |" in report and "Coverage %" in report and "Held %" in report
+    recommended, paper = report.split("The paper's settings")[0], report.split("The paper's settings")[1]
+    assert "| AMCL |" in recommended and "| AMCL (paper) |" not in recommended
+    assert "| AMCL (paper) |" in paper.split("##")[0] and "| FCS-MCL (paper) |" in paper.split("##")[0]
+
+
+def test_paper_rows_run_their_own_settings(evaluated: EvaluationResult) -> None:
+    """amcl-paper ran nav2_amcl's defaults, amcl the run's settings; their estimates differ."""
+    out = evaluated.results_path.parent
+    records = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
+    variants = {(r["method"], r["variant"]) for r in records}
+    assert {("amcl", "paper-amcl"), ("fcs", "paper-fcs"), ("vlmgloc", "paper")} <= variants
+    stock = (out / "estimates" / "ablations" / "paper-amcl" / "amcl" / "test_00_seed0.tum").read_text()
+    assert stock != (out / "estimates" / "amcl" / "test_00_seed0.tum").read_text()
 
 
 def test_rerun_resumes_without_recomputing(evaluated: EvaluationResult, tiny_lab: Path, monkeypatch) -> None:
@@ -143,7 +159,8 @@ def test_cli_evaluate(evaluated: EvaluationResult, tiny_lab: Path, tmp_path: Pat
     )
     assert code == 0
     data = json.loads((out / "results.json").read_text())
-    assert set(data["methods"]) == {"amcl", "vlmgloc", "vlmgloc-paper"} and data["methods"]["amcl"]["runs"] == 1
+    assert set(data["methods"]) == {"amcl", "vlmgloc", "vlmgloc-paper", "amcl-paper"}
+    assert data["methods"]["amcl"]["runs"] == data["methods"]["amcl-paper"]["runs"] == 1
     assert main(["evaluate", str(tiny_lab), "--out", str(out), "--methods", "nope"]) == 1
 
 

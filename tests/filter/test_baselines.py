@@ -1,0 +1,78 @@
+"""The baselines' own rules: AMCL's update gate, resampling and injection switch; FCS-MCL's range schedule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.filter import world
+from vlmgloc.categories import EvaluatedMethod
+from vlmgloc.config import preset
+from vlmgloc.eval.ablations import paper_method_config
+from vlmgloc.filter.localizer import make_localizer
+from vlmgloc.geometry import angle_diff
+
+
+@pytest.fixture(scope="module")
+def setting():
+    occupancy = world.build_map()
+    encoder = world.HashingEncoder()
+    smap = world.build_semantic_map(occupancy, encoder)
+    drive = world.simulate_drive(occupancy, encoder, np.random.default_rng(1))
+    return occupancy, smap, drive
+
+
+def test_stock_amcl_resamples_after_every_range_update_and_only_then(setting):
+    """nav2_amcl (resample_interval 1): a resampling exactly on the frames whose motion passed the
+    0.25 m / 0.2 rad gate (the first scan always counts), none on the frames in between."""
+    occupancy, _, drive = setting
+    config = paper_method_config(EvaluatedMethod.AMCL_PAPER, preset("paper-grocery"))
+    loc = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
+    last, gated, resampled = None, [], []
+    for odom, scan in zip(drive.odom[:80], drive.scans[:80]):
+        moved = last is None or (
+            np.hypot(*(odom[:2] - last[:2])) >= 0.25 or abs(float(angle_diff(odom[2], last[2]))) >= 0.2
+        )
+        if moved:
+            last = odom
+        loc.step(odom, scan)
+        gated.append(moved)
+        resampled.append(loc.info.resampled)
+    assert resampled == gated and 5 < sum(gated) < 60
+
+
+def test_stock_amcl_injects_nothing_even_with_recovery_on(setting):
+    """recovery_alpha_slow / _fast 0 (nav2's default) means no random particles, whatever the switch."""
+    occupancy, _, drive = setting
+    config = paper_method_config(EvaluatedMethod.AMCL_PAPER, preset("paper-grocery", recovery={"enabled": True}))
+    assert config.recovery.enabled and config.amcl.alpha_slow == config.amcl.alpha_fast == 0.0
+    loc = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
+    probabilities = []
+    for odom, scan in zip(drive.odom[:60], drive.scans[:60]):
+        loc.step(odom, scan)
+        probabilities.append(loc.info.injection_probability)
+    assert not loc.monitor.enabled and max(probabilities) == 0.0
+    recommended = make_localizer("amcl", occupancy, None, preset("grocery"), np.random.default_rng(0))
+    assert recommended.monitor.enabled  # the recommended AMCL keeps Augmented MCL
+
+
+def test_fcs_reads_its_own_range_schedule_not_vlmglocs(setting):
+    """FCS-MCL's range exponent follows fcs.convergence_spread_m / beta_before / beta_after: changing
+    VLM-GLoc's semantic.* schedule changes nothing, changing FCS's own does."""
+    occupancy, smap, drive = setting
+
+    def betas(**sections):
+        loc = make_localizer("fcs", occupancy, smap, preset("grocery", **sections), np.random.default_rng(0))
+        out = []
+        for odom, scan, semantic in zip(drive.odom[:40], drive.scans[:40], drive.observations[:40]):
+            loc.step(odom, scan, semantic)
+            out.append((loc.info.range_beta, loc.info.spread_m))
+        return out
+
+    base = betas()
+    assert betas(semantic={"convergence_spread_m": 100.0, "beta_before": 0.5}) == base
+    assert all(beta == (0.10 if spread < 3.0 else 0.0) for beta, spread in base)
+    wide = betas(fcs={"convergence_spread_m": 100.0, "beta_before": 0.3})
+    assert all(beta == 0.10 for beta, _ in wide)
+    none = betas(fcs={"beta_after": 0.0})
+    assert all(beta == 0.0 for beta, _ in none)
