@@ -357,3 +357,78 @@ def test_detections_from_dataset_streams_the_mapping_frames(tmp_path, monkeypatc
     assert len(alive) == 24 and most_alive <= 2
     np.testing.assert_array_equal(streamed.xy, expected.xy)
     np.testing.assert_array_equal(streamed.frames, expected.frames)
+
+
+def _without_camera_range(root):
+    """The dataset's camera as a dataset that states no max_range_m has it."""
+    import yaml
+
+    path = root / "dataset.yaml"
+    data = yaml.safe_load(path.read_text())
+    del data["camera"]["max_range_m"]
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+
+
+def test_mapping_keeps_what_the_maps_raycast_can_see(tmp_path):
+    """One range for one thing: detections are cut where the semantic map's visibility raycast stops
+    (here the config's default, the camera stating none), not at the contract's 10 m default."""
+    from collections import Counter
+
+    from tests.semantic.worlds import write_dataset
+    from vlmgloc.config import preset
+    from vlmgloc.data import Dataset
+    from vlmgloc.semantic.build import build_semantic_map
+    from vlmgloc.semantic.encoder import HashingEncoder
+    from vlmgloc.semantic.landmarks import build_landmarks
+
+    root = write_dataset(tmp_path / "room", np.random.default_rng(7))
+    _without_camera_range(root)
+    dataset = Dataset.open(root)
+    config = preset("lab", semantic_map={"heading_bins": 8, "default_max_range_m": 2.5, "min_observations": 2})
+    frames = list(dataset.mapping_sequences()[0].frames())
+    skipped: Counter[str] = Counter()
+    near = detections_from_frames(frames, dataset.camera, "lab", config.perception, max_range_m=2.5, skipped=skipped)
+    anywhere = detections_from_frames(frames, dataset.camera, "lab", config.perception)
+    assert skipped["beyond the visibility range"] > 0 and len(near) < len(anywhere)
+    landmarks = build_landmarks(dataset, config.perception, config.semantic_map)
+    assert [(lm.x, lm.y, lm.label) for lm in landmarks] == [
+        (lm.x, lm.y, lm.label) for lm in fuse_detections(near, config.semantic_map)
+    ]
+    built = build_semantic_map(dataset, config, HashingEncoder(), progress=False)
+    assert built.visibility is not None and built.visibility.max_range_m == 2.5
+    assert built.visibility.range_source == "default"
+
+
+def _grocery_frame(suitable: bool):
+    from vlmgloc.data import Frame
+
+    product = {
+        "id": 1,
+        "product_name": "MDH Pav Bhaji Masala",
+        "brand": "MDH",
+        "category": "Spices",
+        "is_blurry": False,
+        "box": [400, 450, 600, 550],
+        "depth_m": 1.5,
+    }
+    annotation = {"products": [product], "suitable_for_localization": suitable}
+    return Frame(t=0.0, odom=(1.0, 1.0, 0.0), gt=(1.0, 1.0, 0.0), annotation=annotation)
+
+
+def test_a_frame_flagged_unsuitable_adds_nothing_to_the_map():
+    """As on the query side (no semantic update), a grocery frame the VLM flagged unsuitable places no
+    detection, even one with a sharp product in it."""
+    from collections import Counter
+
+    from vlmgloc.pipeline import SemanticObservationBuilder
+
+    skipped: Counter[str] = Counter()
+    kept = detections_from_frames([_grocery_frame(True)], CAMERA, "grocery", PerceptionConfig())
+    dropped = detections_from_frames([_grocery_frame(False)], CAMERA, "grocery", PerceptionConfig(), skipped=skipped)
+    assert len(kept) == 1 and len(dropped) == 0
+    assert skipped == Counter({"frame flagged unsuitable for localization": 1})
+    from vlmgloc.config import preset
+
+    builder = SemanticObservationBuilder(preset("grocery"), None, [], CAMERA, "grocery")
+    assert builder.scene(_grocery_frame(False).annotation) == ("", None)
+    assert builder.scene(_grocery_frame(True).annotation)[0] != ""

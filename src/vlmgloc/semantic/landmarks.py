@@ -264,8 +264,13 @@ def detections_from_frames(
     first_frame: int = 0,
     skipped: Counter[str] | None = None,
     camera_mount: tuple[float, float, float] | None = None,
+    max_range_m: float | None = None,
 ) -> Detections:
     """Place every trusted, boxed detection of frames with a ``gt`` pose in the map frame.
+
+    Detections farther than ``max_range_m`` are dropped (None: ``camera.max_range_m``; the semantic map
+    builder passes its visibility range, so what is mapped is what the map's raycast can see). Grocery
+    frames the VLM flagged ``suitable_for_localization: false`` are skipped, as on the query side.
 
     Args:
         frames: :class:`vlmgloc.data.Frame` objects (time order).
@@ -292,7 +297,7 @@ def detections_from_frames(
     frame_ids: list[int] = []
     passes: list[int] = []
     spans: list[float] = []
-    max_range = float(camera.max_range_m)
+    max_range = float(camera.max_range_m if max_range_m is None else max_range_m)
     for number, frame in enumerate(frames, start=first_frame):
         answers = [frame.annotation] + list(frame.extra_annotations or [])
         if all(a is None for a in answers):
@@ -306,6 +311,9 @@ def detections_from_frames(
             if data is None:
                 continue
             parsed = annotation_from_dict(data, domain, max_items=perception.max_objects_per_answer)
+            if isinstance(parsed, GroceryAnnotation) and parsed.suitable_for_localization is False:
+                skipped["frame flagged unsuitable for localization"] += 1
+                continue
             annotation = filter_annotation(parsed, perception)
             singles: list[Annotation] = (
                 [LabAnnotation((o,)) for o in annotation.objects]
@@ -338,7 +346,7 @@ def detections_from_frames(
                     skipped["no range"] += 1
                     continue
                 if distance > max_range:
-                    skipped["beyond camera max_range_m"] += 1
+                    skipped["beyond the visibility range"] += 1
                     continue
                 if item.bearing is None:
                     skipped["no bearing"] += 1
@@ -395,7 +403,9 @@ class _Counted:
         return item
 
 
-def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, progress: bool = False) -> Detections:
+def detections_from_dataset(
+    dataset: Dataset, perception: PerceptionConfig, progress: bool = False, max_range_m: float | None = None
+) -> Detections:
     """:func:`detections_from_frames` over all mapping sequences of a :class:`vlmgloc.data.Dataset`."""
     sequences = dataset.mapping_sequences()
     if not sequences:
@@ -420,6 +430,7 @@ def detections_from_dataset(dataset: Dataset, perception: PerceptionConfig, prog
                 first_frame=offset,
                 skipped=skipped,
                 camera_mount=camera_mount_of(dataset),
+                max_range_m=max_range_m,
             )
         )
         offset += frames.count
@@ -767,5 +778,9 @@ def fuse_detections_with_members(
 def build_landmarks(
     dataset: Dataset, perception: PerceptionConfig, cfg: SemanticMapConfig, progress: bool = False
 ) -> list[Landmark]:
-    """Detections of a dataset's mapping sequences, fused into landmarks."""
-    return fuse_detections(detections_from_dataset(dataset, perception, progress=progress), cfg)
+    """Detections of a dataset's mapping sequences within the map's visibility range (the one
+    ``resolve_camera_visibility`` gives the raycast), fused into landmarks."""
+    from vlmgloc.semantic.visibility import resolve_camera_visibility
+
+    max_range_m = resolve_camera_visibility(cfg, dataset.camera).max_range_m
+    return fuse_detections(detections_from_dataset(dataset, perception, progress, max_range_m), cfg)
