@@ -316,6 +316,12 @@ class FcsConfig(_Section):
     """FCS-MCL (ShelfAware-style fixed-class semantic MCL): likelihood parameters and its range schedule."""
 
     sigma_count: float = Field(1.0, gt=0.0)
+    count_scale: float = Field(
+        1.0,
+        gt=0.0,
+        description="share of the items of the map's view a query reports (detector cap, misses): the count "
+        "term compares n_q with count_scale * n_m; the tuning measures it on the mapping frames",
+    )
     sigma_distance_m: float = Field(1.5, gt=0.0)
     sigma_angle_rad: float = Field(0.5, gt=0.0)
     weight: float = Field(1.0, ge=0.0, description="exponent on the class-vector likelihood")

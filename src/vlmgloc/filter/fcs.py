@@ -7,6 +7,11 @@ scoring rule: it rewards both ranking the right place high and being honest abou
 (an over-confident likelihood that is sometimes wrong scores badly), which is what a particle filter
 needs from its measurement model. The four terms of the log likelihood do not depend on the
 parameters, so they are computed once and every grid point is a weighted sum of them.
+
+Before the grid, ``count_scale`` is measured, not searched: the median over the queries of the items a
+query reports over the items the map's cells at its true pose hold (:func:`count_scale_of`). Without it
+the count term compares a detector's 10 items with the 30 a map cell sees, and ranks cells that see
+little above the true one (docs/localization.md, "FCS-MCL").
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from vlmgloc.config import FcsConfig
 from vlmgloc.errors import LocalizationError
 from vlmgloc.geometry import angle_diff
 
-__all__ = ["DEFAULT_GRID", "FcsMapLike", "FcsTuning", "tune_fcs_parameters"]
+__all__ = ["DEFAULT_GRID", "FcsMapLike", "FcsTuning", "count_scale_of", "tune_fcs_parameters"]
 
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "sigma_count": (0.5, 1.0, 2.0),
@@ -44,11 +49,33 @@ class FcsTuning:
     n_cells: int = 0
 
 
-def _terms(query: NDArray[np.float64], cells: NDArray[np.float64]) -> NDArray[np.float64]:
+COUNT_SCALE_RANGE = (0.05, 2.0)
+"""``count_scale`` is measured within these bounds (a query reporting 1/20 or 2x of the view is a broken
+map or detector, not a rate to model)."""
+
+
+def count_scale_of(queries: NDArray[np.float64], cells: NDArray[np.float64], near: NDArray[np.bool_]) -> float:
+    """Median over queries of (items the query reports) / (mean items of the map cells near its truth).
+
+    Args:
+        queries: (Q, C, 3) query class vectors; cells: (M, C, 3) map class vectors; near: (Q, M) which
+            cells are near each query's true pose. Queries whose near cells hold nothing are left out.
+    """
+    reported = queries[:, :, 0].sum(axis=1)
+    per_cell = cells[:, :, 0].sum(axis=1)
+    in_view = np.where(near, per_cell[None, :], 0.0).sum(axis=1) / np.maximum(near.sum(axis=1), 1)
+    usable = in_view > 0
+    if not usable.any():
+        return 1.0
+    ratio = float(np.median(reported[usable] / in_view[usable]))
+    return float(np.clip(ratio, *COUNT_SCALE_RANGE))
+
+
+def _terms(query: NDArray[np.float64], cells: NDArray[np.float64], count_scale: float) -> NDArray[np.float64]:
     """(4, M) count^2 error, presence mismatches, distance^2 error, angle^2 error for one query."""
     q_here, m_here = query[:, 0] > 0, cells[:, :, 0] > 0
     both = q_here & m_here
-    count = ((cells[:, :, 0] - query[:, 0]) ** 2).sum(axis=1)
+    count = ((count_scale * cells[:, :, 0] - query[:, 0]) ** 2).sum(axis=1)
     presence = (q_here ^ m_here).sum(axis=1)
     known = both & np.isfinite(query[:, 1])
     dist = (np.where(known, cells[:, :, 1] - np.nan_to_num(query[:, 1]), 0.0) ** 2).sum(axis=1)
@@ -106,7 +133,8 @@ def tune_fcs_parameters(
         raise LocalizationError("no query has a semantic map cell near its true pose: cannot tune FCS")
     queries, near = queries[usable], near[usable][:, keep]
     cells = vectors[keep]
-    terms = np.stack([_terms(q, cells) for q in queries], axis=1)  # (4, Q, M)
+    base = base.model_copy(update={"count_scale": count_scale_of(queries, cells, near)})
+    terms = np.stack([_terms(q, cells, base.count_scale) for q in queries], axis=1)  # (4, Q, M)
     table = []
     best_score, best_params = -np.inf, None
     names = list(grid)

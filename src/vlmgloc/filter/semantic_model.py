@@ -82,10 +82,13 @@ def class_vector_log_likelihood(
         map_vectors: (N, C, 3) the same at each particle (``SemanticMap.class_vectors_at``).
         config: sigmas, presence penalty and the overall exponent ``weight``.
 
-    ``log L = weight * sum_c [ -(n_q - n_m)^2 / (2 s_n^2)
+    ``log L = weight * sum_c [ -(n_q - k n_m)^2 / (2 s_n^2)
                                - [both present] ((d_q - d_m)^2 / (2 s_d^2) + wrap(a_q - a_m)^2 / (2 s_a^2))
                                - [exactly one present] presence_penalty ]``
-    where distance terms are skipped for classes whose query distance is unknown.
+    where distance terms are skipped for classes whose query distance is unknown, and ``k`` is
+    ``count_scale``: a query reports a share of what the map's view holds (a map cell counts every landmark
+    in the cone, the detector keeps its top crops and misses some), so raw counts would favour cells that
+    see little over the true one.
     """
     query = np.asarray(query, dtype=np.float64)
     map_vectors = np.asarray(map_vectors, dtype=np.float64)
@@ -94,7 +97,7 @@ def class_vector_log_likelihood(
     q_count, m_count = query[:, 0], map_vectors[:, :, 0]
     q_here, m_here = q_count > 0, m_count > 0
     both = q_here & m_here
-    log_l = -((m_count - q_count) ** 2).sum(axis=1) / (2.0 * config.sigma_count**2)
+    log_l = -((config.count_scale * m_count - q_count) ** 2).sum(axis=1) / (2.0 * config.sigma_count**2)
     log_l -= config.presence_penalty * (q_here ^ m_here).sum(axis=1)
     known_distance = both & np.isfinite(query[:, 1])
     d_err = np.where(known_distance, map_vectors[:, :, 1] - np.nan_to_num(query[:, 1]), 0.0)
