@@ -3,8 +3,6 @@ the true pose high for the test queries (a regression test for the count term th
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -16,7 +14,7 @@ from vlmgloc.pipeline import SemanticObservationBuilder
 
 
 @pytest.fixture(scope="module")
-def unseen_store(tmp_path_factory: pytest.TempPathFactory) -> tuple[Dataset, object]:
+def unseen_store(tmp_path_factory: pytest.TempPathFactory):
     """Two rows of short, densely stocked gondolas (the default store has one row of long sections)."""
     from vlmgloc.semantic.build import build_semantic_map
     from vlmgloc.semantic.encoder import HashingEncoder
