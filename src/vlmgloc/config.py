@@ -437,7 +437,8 @@ def _paper_lab() -> dict[str, Any]:
 
 
 def _paper_grocery() -> dict[str, Any]:
-    """The paper's grocery setting: range reweighting after convergence with the adaptive 0.5 cap."""
+    """The paper's grocery setting: range reweighting after convergence with the adaptive 0.5 cap
+    (``min_observations`` 2 is ours: Appendix A gives none for the grocery map)."""
     return {
         "preset": "paper-grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
