@@ -65,7 +65,10 @@ def print_results(results: dict[str, Any], title: str | None = None, console: Co
 def evaluate(
     dataset: Path = typer.Argument(..., help="dataset folder (holding dataset.yaml)"),
     out: Path = typer.Option(..., "--out", "-o", help="output folder (rerun into it to resume)"),
-    methods: str = typer.Option("vlmgloc,amcl,fcs", help="comma-separated: vlmgloc, amcl, fcs"),
+    methods: str = typer.Option(
+        "vlmgloc,amcl,fcs",
+        help="comma-separated: vlmgloc, amcl, fcs (each also runs its paper row unless --no-paper), or a paper row alone: vlmgloc-paper, amcl-paper, fcs-paper",
+    ),
     runs: int = typer.Option(5, help="seeds per trajectory"),
     trajectories: int | None = typer.Option(None, help="evaluate the first N test trajectories (default: all)"),
     ablations: str | None = typer.Option(
@@ -79,9 +82,13 @@ def evaluate(
         "(default: the recommended preset of the dataset's domain)",
     ),
     config: Path | None = typer.Option(None, help="YAML config on top of the preset"),
-    paper: bool = typer.Option(True, help="also run VLM-GLoc at the paper's operating point (row 'VLM-GLoc (paper)')"),
+    paper: bool = typer.Option(
+        True,
+        help="also run each method at the paper's operating point (rows 'VLM-GLoc (paper)', 'AMCL (paper)': "
+        "nav2_amcl's defaults, 'FCS-MCL (paper)')",
+    ),
     paper_adapter: Path | None = typer.Option(
-        None, help="LoRA adapter for the paper row (the paper fine-tunes the lab encoder)"
+        None, help="LoRA adapter for VLM-GLoc's paper row (the paper fine-tunes the lab encoder)"
     ),
     workers: int | None = typer.Option(None, help="parallel workers (default: one per core)"),
     executor: str = typer.Option("local", help="local (process pool) or ray (the 'scale' extra)"),
