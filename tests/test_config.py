@@ -103,8 +103,8 @@ def test_switch_preset_keeps_user_overrides():
 
 
 def test_old_amcl_keys_still_load_with_one_warning_each(tmp_path, caplog):
-    """Config files written before the amcl section keep working: each old key is moved to its new place
-    with a one-line warning that names the file."""
+    """Config files written before the amcl and gate sections keep working: each old key is moved to its
+    new place with a one-line warning that names the file."""
     from vlmgloc.config import DEPRECATED_KEYS
 
     path = tmp_path / "old.yaml"
@@ -114,7 +114,7 @@ def test_old_amcl_keys_still_load_with_one_warning_each(tmp_path, caplog):
     )
     with caplog.at_level("WARNING", logger="vlmgloc.config"):
         cfg = load_config("grocery", path=path)
-    assert (cfg.amcl.aggregation, cfg.amcl.update_min_d_m, cfg.amcl.update_min_a_rad) == ("product", 0.5, 0.3)
+    assert (cfg.amcl.aggregation, cfg.gate.amcl_update_min_d, cfg.gate.amcl_update_min_a) == ("product", 0.5, 0.3)
     assert (cfg.amcl.alpha_slow, cfg.amcl.alpha_fast) == (0.002, 0.2)
     assert cfg.range_model.sigma_hit == 0.25 and cfg.recovery.window == 4  # the rest is untouched
     warnings = [r.getMessage() for r in caplog.records if "deprecated" in r.getMessage()]
@@ -124,13 +124,8 @@ def test_old_amcl_keys_still_load_with_one_warning_each(tmp_path, caplog):
         "grocery",
         range_model={"sigma_hit": 0.25},
         recovery={"window": 4},
-        amcl={
-            "aggregation": "product",
-            "update_min_d_m": 0.5,
-            "update_min_a_rad": 0.3,
-            "alpha_slow": 0.002,
-            "alpha_fast": 0.2,
-        },
+        amcl={"aggregation": "product", "alpha_slow": 0.002, "alpha_fast": 0.2},
+        gate={"amcl_update_min_d": 0.5, "amcl_update_min_a": 0.3},
     )
     # the library accepts them too (Config built from a dict), and a saved config uses the new names only
     assert Config.model_validate({"recovery": {"alpha_slow": 0.003}}).amcl.alpha_slow == 0.003

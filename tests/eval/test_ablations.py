@@ -39,7 +39,7 @@ def test_amcl_paper_is_nav2_amcl_as_shipped():
         2.0,
     )
     assert (pf.max_particles, pf.min_particles, pf.kld_epsilon, pf.kld_delta) == (2000, 500, 0.05, 0.01)
-    assert (amcl.aggregation, amcl.update_min_d_m, amcl.update_min_a_rad) == ("cubed_sum", 0.25, 0.2)
+    assert amcl.aggregation == "cubed_sum" and config.gate.for_method("amcl") == (0.25, 0.2)
     assert amcl.alpha_slow == amcl.alpha_fast == 0.0
     assert config.motion == user.motion  # the robot's odometry noise stays the run's
     # the recommended AMCL is untouched by all this

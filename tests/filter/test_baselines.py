@@ -10,7 +10,6 @@ from vlmgloc.categories import EvaluatedMethod
 from vlmgloc.config import preset
 from vlmgloc.eval.ablations import paper_method_config
 from vlmgloc.filter.localizer import make_localizer
-from vlmgloc.geometry import angle_diff
 
 
 @pytest.fixture(scope="module")
@@ -22,23 +21,24 @@ def setting():
     return occupancy, smap, drive
 
 
-def test_stock_amcl_resamples_after_every_range_update_and_only_then(setting):
-    """nav2_amcl (resample_interval 1): a resampling exactly on the frames whose motion passed the
-    0.25 m / 0.2 rad gate (the first scan always counts), none on the frames in between."""
+def test_stock_amcl_resamples_at_every_step_the_gate_lets_through_and_only_then(setting):
+    """nav2_amcl (update_min_d 0.25 m / update_min_a 0.2 rad, resample_interval 1), run through the live
+    core's gate: every filter step resamples, and the frames the gate holds back step nothing."""
+    from vlmgloc.live import LiveLocalizer, LiveParams
+
     occupancy, _, drive = setting
     config = paper_method_config(EvaluatedMethod.AMCL_PAPER, preset("paper-grocery"))
-    loc = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
-    last, gated, resampled = None, [], []
-    for odom, scan in zip(drive.odom[:80], drive.scans[:80]):
-        moved = last is None or (
-            np.hypot(*(odom[:2] - last[:2])) >= 0.25 or abs(float(angle_diff(odom[2], last[2]))) >= 0.2
-        )
-        if moved:
-            last = odom
-        loc.step(odom, scan)
-        gated.append(moved)
-        resampled.append(loc.info.resampled)
-    assert resampled == gated and 5 < sum(gated) < 60
+    live = LiveLocalizer(occupancy, None, config, params=LiveParams(method="amcl"))
+    assert (live.update_min_d, live.update_min_a) == (0.25, 0.2)
+    steps = resampled = 0
+    for i, (odom, scan) in enumerate(zip(drive.odom[:80], drive.scans[:80])):
+        before = live.filter.frame
+        live.on_odometry(0.2 * i, odom)
+        updated = live.on_scan(0.2 * i, scan).updated
+        assert live.filter.frame == before + int(updated)
+        steps += int(updated)
+        resampled += int(updated and live.filter.info.resampled)
+    assert resampled == steps and 5 < steps < 60
 
 
 def test_stock_amcl_injects_nothing_even_with_recovery_on(setting):
