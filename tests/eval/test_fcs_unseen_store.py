@@ -10,7 +10,7 @@ from vlmgloc.config import load_config
 from vlmgloc.data import Dataset
 from vlmgloc.eval.fcs_tuning import fcs_queries_from_frames, tune_fcs_on_mapping
 from vlmgloc.filter.semantic_model import class_vector_log_likelihood
-from vlmgloc.pipeline import SemanticObservationBuilder
+from vlmgloc.semantic.observations import SemanticObservationBuilder
 
 
 @pytest.fixture(scope="module")

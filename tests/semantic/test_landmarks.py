@@ -420,7 +420,7 @@ def test_a_frame_flagged_unsuitable_adds_nothing_to_the_map():
     detection, even one with a sharp product in it."""
     from collections import Counter
 
-    from vlmgloc.pipeline import SemanticObservationBuilder
+    from vlmgloc.semantic.observations import SemanticObservationBuilder
 
     skipped: Counter[str] = Counter()
     kept = detections_from_frames([_grocery_frame(True)], CAMERA, "grocery", PerceptionConfig())
