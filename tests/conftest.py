@@ -18,6 +18,8 @@ os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 # embeddings computed by tests stay out of the user's cache
 os.environ["VLMGLOC_EMBEDDING_CACHE"] = "off"
+# encoder.precision auto resolves alike on every CPU (fp32); the precision tests force bf16 on and off
+os.environ["VLMGLOC_NATIVE_BF16"] = "0"
 
 # Property tests check behaviour, never speed: on a loaded 2-core CI machine hypothesis's timing checks
 # (a slow first example, slow input generation) failed a correct test (tests/test_geometry.py, 2026-12-16).

@@ -108,11 +108,14 @@ def test_cache_path_resolution(monkeypatch, tmp_path):
     assert default_cache_path(EncoderConfig()) == tmp_path / "vlmgloc" / "embeddings.sqlite"
 
 
-def test_precision_resolution():
-    from vlmgloc.semantic.encoder import PRECISIONS, native_bf16_cpu, resolve_precision
+@pytest.mark.parametrize("native", ["0", "1"], ids=["fp32-cpu", "bf16-cpu"])
+def test_precision_resolution(native, monkeypatch):
+    from vlmgloc.semantic.encoder import NATIVE_BF16_ENV, PRECISIONS, native_bf16_cpu, resolve_precision
 
+    monkeypatch.setenv(NATIVE_BF16_ENV, native)
+    assert native_bf16_cpu() is (native == "1")
     assert PRECISIONS == ("auto", "fp32", "bf16", "fp16")
-    assert resolve_precision("auto", "cpu") == ("bf16" if native_bf16_cpu() else "fp32")
+    assert resolve_precision("auto", "cpu") == ("bf16" if native == "1" else "fp32")
     assert resolve_precision("auto", "cuda:0") == "fp16"
     assert [resolve_precision(p, "cpu") for p in ("fp32", "BF16", "fp16")] == ["fp32", "bf16", "fp16"]
     with pytest.raises(EncoderError, match="unknown encoder precision 'int8'"):
@@ -120,6 +123,19 @@ def test_precision_resolution():
     with pytest.raises(EncoderError, match="fp32 only"):
         load_encoder(EncoderConfig(model="hashing", precision="bf16"))
     assert load_encoder(EncoderConfig(model="hashing", precision="auto")).precision == "fp32"
+
+
+def test_native_bf16_detection_and_its_override(monkeypatch):
+    """Unset: torch's CPU feature check decides; a value other than 1/0 is a clear error."""
+    import torch
+
+    from vlmgloc.semantic.encoder import NATIVE_BF16_ENV, native_bf16_cpu
+
+    monkeypatch.delenv(NATIVE_BF16_ENV)
+    assert native_bf16_cpu() is bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    monkeypatch.setenv(NATIVE_BF16_ENV, "maybe")
+    with pytest.raises(EncoderError, match="VLMGLOC_NATIVE_BF16 must be 1 or 0"):
+        native_bf16_cpu()
 
 
 def test_cache_keeps_precisions_apart(tmp_path):

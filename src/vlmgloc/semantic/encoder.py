@@ -10,7 +10,8 @@ looks like a scene. Heavy imports (torch, sentence-transformers, peft) happen in
 Precision (``encoder.precision``): ``fp32``, or ``bf16`` / ``fp16`` under ``torch.autocast`` (weights stay
 fp32, matrix products run in the low precision, layer norms and softmax in fp32); ``auto`` picks bf16 on
 a CPU with native bf16 arithmetic (AVX512-BF16 or AMX), fp16 on CUDA, fp32 elsewhere (bf16 without native
-support is emulated and slower than fp32). An encoder's ``precision`` is the resolved one; it is part of
+support is emulated and slower than fp32; ``$VLMGLOC_NATIVE_BF16`` = 1 / 0 overrides that detection, so
+tests run both paths on any CPU). An encoder's ``precision`` is the resolved one; it is part of
 the embedding cache key but not of ``fingerprint``, since embeddings of one model at two precisions agree
 to a cosine of >= 0.9999 and a map built in bf16 is searched with fp32 queries (and vice versa) as is.
 
@@ -57,6 +58,9 @@ __all__ = [
     "PRECISIONS",
     "resolve_precision",
     "native_bf16_cpu",
+    "NATIVE_BF16_ENV",
+    "autocast_context",
+    "roundtrip_tolerance",
     "cache_key_of",
 ]
 
@@ -141,8 +145,25 @@ def minilm_model_path() -> Path:
     return path
 
 
+NATIVE_BF16_ENV = "VLMGLOC_NATIVE_BF16"
+"""Environment variable forcing :func:`native_bf16_cpu`: ``1`` (bf16 paths on) or ``0`` (off); unset: detect."""
+
+_ROUNDTRIP_TOLERANCE = {"fp32": 1e-5, "bf16": 5e-3, "fp16": 1e-3}
+
+
 def native_bf16_cpu() -> bool:
-    """Whether this CPU multiplies bf16 natively (AVX512-BF16 or AMX tiles), as torch sees it."""
+    """Whether this CPU multiplies bf16 natively (AVX512-BF16 or AMX tiles), as torch sees it.
+
+    ``$VLMGLOC_NATIVE_BF16`` (``1``/``0``) overrides the answer: bf16 autocast runs on every CPU (emulated,
+    slower, same numbers), so the tests force each value and cover both precision paths on any machine.
+    """
+    forced = os.environ.get(NATIVE_BF16_ENV, "").strip().lower()
+    if forced in ("1", "true", "yes", "on"):
+        return True
+    if forced in ("0", "false", "no", "off"):
+        return False
+    if forced:
+        raise EncoderError(f"${NATIVE_BF16_ENV} must be 1 or 0, not '{forced}'")
     try:
         import torch
     except ImportError:
@@ -170,6 +191,32 @@ def resolve_precision(precision: str, device: str) -> str:
         if not torch.cuda.is_bf16_supported():
             raise EncoderError(f"device {device} has no bf16 support: use encoder.precision fp16 or fp32")
     return value
+
+
+def autocast_context(precision: str, device: str = "cpu") -> Any:
+    """The ``torch.autocast`` of a resolved precision (a no-op context for fp32)."""
+    if precision == "fp32":
+        return nullcontext()
+    import torch
+
+    return torch.autocast(
+        device_type="cuda" if str(device).lower().startswith("cuda") else "cpu",
+        dtype=torch.bfloat16 if precision == "bf16" else torch.float16,
+    )
+
+
+def roundtrip_tolerance(precision: str) -> float:
+    """Largest |difference| of unit embeddings two computations of one model may show at ``precision``.
+
+    fp32 differs by summation order only (measured 8e-8 for a saved LoRA adapter against the trained
+    model); bf16 (8-bit mantissa) rounds the merged LoRA weight differently from the base weight plus the
+    low-rank product (measured 8.5e-4, ``tests/semantic/finetune/test_pipeline.py``'s tiny training); fp16
+    has three more mantissa bits.
+    """
+    try:
+        return _ROUNDTRIP_TOLERANCE[precision]
+    except KeyError:
+        raise EncoderError(f"unknown resolved precision '{precision}' (fp32, bf16 or fp16)") from None
 
 
 def cache_key_of(encoder: TextEncoder) -> str:
@@ -291,17 +338,7 @@ class SentenceTransformerEncoder:
         self.dim = int(dimension() or EMBEDDING_DIM)
 
     def _encode_rows(self, texts: list[str]) -> NDArray[np.float32]:
-        import torch
-
-        autocast = (
-            nullcontext()
-            if self.precision == "fp32"
-            else torch.autocast(
-                device_type="cuda" if str(self.device).lower().startswith("cuda") else "cpu",
-                dtype=torch.bfloat16 if self.precision == "bf16" else torch.float16,
-            )
-        )
-        with autocast:
+        with autocast_context(self.precision, self.device):
             vectors = self._model.encode(
                 texts,
                 batch_size=self.batch_size,

@@ -27,15 +27,26 @@ TINY = {
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+def room(tmp_path_factory):
     pytest.importorskip("peft")
     pytest.importorskip("datasets")
+    return write_dataset(tmp_path_factory.mktemp("room") / "room", np.random.default_rng(0))
+
+
+@pytest.fixture(scope="module", params=["0", "1"], ids=["fp32-cpu", "bf16-cpu"])
+def trained(request, room):
+    """The tiny training on a CPU without native bf16 (auto: fp32) and with it (auto: bf16), forced, so
+    every machine runs both precision paths; the setting stays on for the module's tests of that param."""
+    from vlmgloc.semantic.encoder import NATIVE_BF16_ENV
     from vlmgloc.semantic.finetune import finetune
 
-    root = write_dataset(tmp_path_factory.mktemp("room") / "room", np.random.default_rng(0))
-    config = preset("lab", finetune=TINY)
-    result = finetune(root, tmp_path_factory.mktemp("adapter") / "lora", config, progress=False, evaluate_test=False)
-    return root, config, result
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv(NATIVE_BF16_ENV, request.param)
+        root = room
+        config = preset("lab", finetune=TINY)
+        folder = root.parent / f"lora-{request.param}"
+        result = finetune(root, folder, config, progress=False, evaluate_test=False)
+        yield root, config, result
 
 
 def test_training_lowers_the_triplet_loss_and_records_it(trained):
@@ -49,7 +60,7 @@ def test_training_lowers_the_triplet_loss_and_records_it(trained):
 
 
 def test_adapter_folder_loads_in_the_encoder_and_reproduces_the_trained_model(trained):
-    from vlmgloc.semantic.encoder import adapter_fingerprint, load_encoder
+    from vlmgloc.semantic.encoder import adapter_fingerprint, load_encoder, native_bf16_cpu, roundtrip_tolerance
     from vlmgloc.semantic.finetune import encode_with
 
     _, _, result = trained
@@ -63,10 +74,22 @@ def test_adapter_folder_loads_in_the_encoder_and_reproduces_the_trained_model(tr
     texts = ["[Quasi-Static] black mesh office chair; [Static] wooden door", "yellow flammables cabinet"]
     tuned = load_encoder(EncoderConfig(adapter=str(folder)))
     frozen = load_encoder(EncoderConfig())
+    precision = "bf16" if native_bf16_cpu() else "fp32"
+    assert tuned.precision == frozen.precision == manifest["roundtrip_precision"] == precision
     assert tuned.fingerprint.endswith(manifest["adapter_sha256"])
-    np.testing.assert_allclose(tuned.encode(texts), encode_with(result.model, texts), atol=1e-5)
+    tolerance = roundtrip_tolerance(precision)
+    same_precision = encode_with(result.model, texts, precision=precision)
+    np.testing.assert_allclose(tuned.encode(texts), same_precision, atol=tolerance / 2)
     assert np.abs(tuned.encode(texts) - frozen.encode(texts)).max() > 1e-4
-    assert manifest["roundtrip_max_abs_diff"] < 1e-5
+    assert manifest["roundtrip_max_abs_diff"] < tolerance / 2
+
+
+def test_roundtrip_tolerance_needs_a_resolved_precision():
+    from vlmgloc.errors import EncoderError
+    from vlmgloc.semantic.encoder import roundtrip_tolerance
+
+    with pytest.raises(EncoderError, match="unknown resolved precision 'auto'"):
+        roundtrip_tolerance("auto")
 
 
 def test_heldout_metrics_frozen_and_tuned_are_saved(trained):
@@ -78,10 +101,10 @@ def test_heldout_metrics_frozen_and_tuned_are_saved(trained):
     assert result.manifest["triplets"]["heldout_frames"] > 0
 
 
-def test_finetune_command_runs_and_reports(trained, tmp_path, capsys):
+def test_finetune_command_runs_and_reports(room, tmp_path, capsys):
     from vlmgloc.cli import main
 
-    root, _, _ = trained
+    root = room
     out = tmp_path / "cli-lora"
     code = main(
         [

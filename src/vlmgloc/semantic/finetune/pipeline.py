@@ -7,7 +7,7 @@ import logging
 import math
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -29,7 +29,7 @@ from vlmgloc.semantic.finetune.artifacts import (
 from vlmgloc.semantic.finetune.metrics import retrieval_accuracy
 from vlmgloc.semantic.finetune.preparation import QuerySet, frame_scenes, prepare_triplets, query_set, render_style
 from vlmgloc.semantic.finetune.training import BASE_MODEL, encode_with, train_lora
-from vlmgloc.semantic.triplets import FrameScenes
+from vlmgloc.semantic.triplets import FrameScenes, Triplet
 
 if TYPE_CHECKING:
     from vlmgloc.data import Dataset
@@ -116,6 +116,30 @@ def _map_for(
     semantic_map.string_embeddings = embeddings
     semantic_map.encoder_fingerprint = frozen.fingerprint
     return semantic_map, embeddings
+
+
+def _roundtrip_difference(
+    folder: Path, config: Config, model: Any, queries: QuerySet, triplets: Sequence[Triplet]
+) -> tuple[float, str]:
+    """Max |diff| between the saved adapter loaded by ``load_encoder`` and the trained model, both computed
+    in the precision the encoder resolves to (like with like); raise beyond that precision's tolerance."""
+    from vlmgloc.semantic.encoder import load_encoder, roundtrip_tolerance
+
+    check = load_encoder(config.encoder.model_copy(update={"adapter": str(folder), "embedding_cache": "off"}))
+    precision = str(getattr(check, "precision", "fp32"))
+    probes = queries.texts[:8] or [t.anchor for t in triplets[:8]]
+    if not probes:
+        return 0.0, precision
+    reference = encode_with(model, probes, precision=precision, device=config.encoder.device)
+    difference = float(np.abs(check.encode(probes) - reference).max())
+    tolerance = roundtrip_tolerance(precision)
+    if difference > tolerance:
+        raise EncoderError(
+            f"saved adapter does not reproduce the trained model in {precision} (max |diff| {difference:.2e} > "
+            f"{tolerance:.0e})",
+            path=folder,
+        )
+    return difference, precision
 
 
 def finetune(
@@ -225,15 +249,10 @@ def finetune(
         "total_time_s": None,
     }
     folder = save_adapter(trained, out, manifest)
-    check = load_encoder(config.encoder.model_copy(update={"adapter": str(folder)}))
-    probes = heldout_queries.texts[:8] or [t.anchor for t in data.triplets[:8]]
-    difference = float(np.abs(check.encode(probes) - encode_with(trained.model, probes)).max()) if probes else 0.0
-    if difference > 1e-3:
-        raise EncoderError(
-            f"saved adapter does not reproduce the trained model (max |diff| {difference:.2e})", path=folder
-        )
+    difference, precision = _roundtrip_difference(folder, config, trained.model, heldout_queries, data.triplets)
     manifest = json.loads((folder / MANIFEST_NAME).read_text())
     manifest["roundtrip_max_abs_diff"] = difference
+    manifest["roundtrip_precision"] = precision
     manifest["total_time_s"] = round(time.perf_counter() - started, 2)
     write_json(folder / MANIFEST_NAME, manifest, indent=2)
     say(f"adapter saved to {folder} (load check max |diff| {difference:.1e}; {manifest['total_time_s']:.0f} s total)")

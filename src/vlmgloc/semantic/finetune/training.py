@@ -56,22 +56,27 @@ def _load_base(encoder_cfg: EncoderConfig) -> Any:
     return SentenceTransformer(str(minilm_model_path()), device=encoder_cfg.device, local_files_only=True)
 
 
-def encode_with(model: Any, texts: Sequence[str], batch_size: int = 64) -> NDArray[np.float32]:
-    """Unit embeddings of ``texts`` from a SentenceTransformer in eval mode ("" -> zero row, as the encoder does)."""
+def encode_with(
+    model: Any, texts: Sequence[str], batch_size: int = 64, precision: str = "fp32", device: str = "cpu"
+) -> NDArray[np.float32]:
+    """Unit embeddings of ``texts`` from a SentenceTransformer in eval mode ("" -> zero row, as the encoder does),
+    computed in ``precision`` (a resolved one: fp32, or bf16 / fp16 under autocast, as the encoder runs)."""
+    from vlmgloc.semantic.encoder import autocast_context
+
     rows = [i for i, t in enumerate(texts) if t.strip()]
     if not rows:
         return np.zeros((len(texts), 384), dtype=np.float32)
     model.eval()
-    vectors = np.asarray(
-        model.encode(
+    with autocast_context(precision, device):
+        tensor = model.encode(
             [texts[i] for i in rows],
             batch_size=batch_size,
-            convert_to_numpy=True,
+            convert_to_numpy=False,
+            convert_to_tensor=True,
             normalize_embeddings=True,
             show_progress_bar=False,
-        ),
-        dtype=np.float32,
-    )
+        )
+    vectors = tensor.float().cpu().numpy()
     out = np.zeros((len(texts), vectors.shape[1]), dtype=np.float32)
     out[rows] = vectors
     return out
