@@ -20,7 +20,7 @@ ROS_DEBS := ros-core python3-rospy python3-tf2-ros python3-sensor-msgs python3-g
 VIZ_DEBS := chromium ffmpeg
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: install system-deps demo demo-quick test lint format bench clean
+.PHONY: install system-deps demo reproduce test lint format bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,11 +37,14 @@ system-deps: $(STAMP)
 	@echo /usr/lib/python3/dist-packages > "$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/debian-ros.pth"
 	@$(PY) -c 'import rospy, tf2_ros' && echo "ROS 1 (Debian) reachable from $(VENV)"
 
+# The newcomer demo: compact worlds, every method, a kidnap set, the replay GIFs (docs/demo-times.md: minutes).
 demo: $(STAMP)
 	$(VENV)/bin/vlmgloc demo --out out/demo
 
-demo-quick: $(STAMP)
-	$(VENV)/bin/vlmgloc demo --quick --out out/demo-quick
+# The paper's protocol: full-size worlds, 20 trajectories x 5 seeds per row, the LoRA paper row, every
+# ablation; the threshold sweep of Appendix E is in each results.json (hours on 2 cores).
+reproduce: $(STAMP)
+	$(VENV)/bin/vlmgloc demo --full --ablations all --out out/reproduce
 
 # The linters first (a lint failure fails the run before the slow part), then the whole suite.
 test: $(STAMP) lint system-deps

@@ -123,6 +123,11 @@ class EncoderConfig(_Section):
         description="inference arithmetic: auto = bf16 on a CPU with native bf16 (AVX512-BF16/AMX), fp16 on CUDA, "
         "else fp32; bf16/fp16 run under torch.autocast (cosine to fp32 >= 0.9999)",
     )
+    backend: Literal["auto", "torch", "onnx"] = Field(
+        "auto",
+        description="who runs the model: torch (sentence-transformers), onnx (ONNX Runtime fp32, fused BERT kernels, "
+        "exported once from the same weights), auto = onnx for fp32 on a CPU, else torch",
+    )
     embedding_cache: str | None = Field(
         None,
         description="SQLite file caching embeddings by encoder fingerprint + text; None: $VLMGLOC_EMBEDDING_CACHE "

@@ -11,15 +11,21 @@ __all__ = ["register"]
 
 def demo(
     out: Path = typer.Option(Path("vlmgloc-demo"), "--out", "-o", help="output folder (rerun into it to reuse steps)"),
-    quick: bool = typer.Option(False, help="a few-minute version: fewer trajectories and seeds"),
+    full: bool = typer.Option(
+        False,
+        "--full",
+        help="the paper's protocol (make reproduce): full-size worlds, 20 trajectories x 5 seeds, the LoRA paper row; "
+        "default: the newcomer demo (compact worlds, 4 x 2, no LoRA)",
+    ),
     ablations: str | None = typer.Option(None, help="also run these ablations (comma-separated, or 'all')"),
     workers: int | None = typer.Option(None, help="parallel workers (default: one per core)"),
     kidnap: bool = typer.Option(True, help="also evaluate a kidnapped-robot set per world"),
     lora: bool | None = typer.Option(
-        None, help="fine-tune a LoRA adapter for the lab's paper row (default: on, off with --quick)"
+        None, help="fine-tune a LoRA adapter for the lab's paper row (default: on with --full, else off)"
     ),
 ) -> None:
-    """Simulate both worlds, build their semantic maps, run VLM-GLoc, AMCL and FCS-MCL, print the tables."""
+    """Simulate both worlds, build their semantic maps, run VLM-GLoc (recommended and paper), AMCL and FCS-MCL
+    on the test and kidnapped-robot sets, print the tables and write the replay GIFs."""
     from vlmgloc.commands.evaluate import _split, print_results
     from vlmgloc.eval.ablations import ABLATIONS
     from vlmgloc.eval.demo import full_settings, quick_settings, run_demo
@@ -30,7 +36,7 @@ def demo(
         names = list(ABLATIONS)
     import dataclasses
 
-    settings = quick_settings(names) if quick else full_settings(names)
+    settings = full_settings(names) if full else quick_settings(names)
     settings = dataclasses.replace(settings, kidnap=kidnap, paper_lora=settings.paper_lora if lora is None else lora)
     console = output_console()
     console.print(

@@ -18,6 +18,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from vlmgloc.categories import Domain
 from vlmgloc.eval.experiment import METHODS, EvaluationRequest, EvaluationResult, evaluate
@@ -42,9 +43,17 @@ DOMAINS = (Domain.GROCERY, Domain.LAB)
 _SIM_SEEDS = {"grocery": 1, "lab": 2}
 
 
+COMPACT_WORLDS: dict[str, dict[str, Any]] = {
+    "lab": {"lab": {"width_m": 12.0, "n_rooms": 2, "n_cubicle_blocks": 2, "cubicles_per_column": 2}},
+    "grocery": {"grocery": {"width_m": 14.0, "n_gondolas": 3}},
+}
+"""Simulator overrides of the newcomer demo: a two-room lab with 8 identical cubicles and a store with
+3 identical gondolas (full size: 24 cubicles, 7 gondolas), so both maps encode in minutes on 2 cores."""
+
+
 @dataclass(frozen=True)
 class DemoSettings:
-    """Sizes of one demo run (the paper: 20 trajectories x 5 seeds per world)."""
+    """Sizes of one demo run (the paper: full-size worlds, 20 trajectories x 5 seeds per world, LoRA)."""
 
     trajectories: int = 20
     runs: int = 5
@@ -52,17 +61,24 @@ class DemoSettings:
     ablations: tuple[str, ...] = ()
     domains: tuple[str, ...] = DOMAINS
     kidnap: bool = True
+    kidnap_trajectories: int | None = None
+    """Trajectories of each kidnapped-robot set (None: ``trajectories``)."""
     paper_lora: bool = True
+    compact: bool = False
+    """Simulate the :data:`COMPACT_WORLDS` instead of the full-size ones."""
 
 
 def full_settings(ablations: Sequence[str] = ()) -> DemoSettings:
+    """The paper's protocol (``make reproduce``): full-size worlds, 20 x 5 per row, the LoRA paper row."""
     return DemoSettings(ablations=tuple(ablations))
 
 
 def quick_settings(ablations: Sequence[str] = ()) -> DemoSettings:
-    """A few-minute version: fewer trajectories and seeds, same worlds, no LoRA training (the lab's
-    paper row then uses the frozen encoder)."""
-    return DemoSettings(trajectories=6, runs=2, ablations=tuple(ablations), paper_lora=False)
+    """The newcomer demo (``make demo``): compact worlds, 4 trajectories x 2 seeds, a 3-trajectory kidnap
+    set, every method and the paper row (frozen encoder: the LoRA training is the full protocol's)."""
+    return DemoSettings(
+        trajectories=4, runs=2, ablations=tuple(ablations), kidnap_trajectories=3, paper_lora=False, compact=True
+    )
 
 
 @dataclass
@@ -70,24 +86,31 @@ class DemoResult:
     out_dir: Path
     evaluations: dict[str, EvaluationResult] = field(default_factory=dict)
     seconds: float = 0.0
+    set_seconds: dict[str, float] = field(default_factory=dict)
     summary_path: Path | None = None
 
 
-def simulate_once(domain: str, folder: Path, trajectories: int, kidnap: bool = False) -> Path:
+def simulate_once(
+    domain: str, folder: Path, trajectories: int, kidnap: bool = False, world: dict[str, Any] | None = None
+) -> Path:
     """Simulate ``domain`` into ``folder`` unless a dataset made with the same settings is already there.
 
     The month-later change is on for the lab (the paper's lab test runs were recorded a month after mapping).
+    ``world`` holds simulator config overrides (:data:`COMPACT_WORLDS`).
     """
     from vlmgloc.sim import simulate
+    from vlmgloc.sim.config import default_sim_config
 
     seed, months_later = _SIM_SEEDS[domain], domain == Domain.LAB
-    settings = {
+    settings: dict[str, Any] = {
         "domain": domain,
         "seed": seed,
         "n_trajectories": trajectories,
         "months_later": months_later,
         "kidnap": kidnap,
     }
+    if world:
+        settings["world"] = world
     marker = folder / "demo-simulation.json"
     if marker.is_file() and (folder / "dataset.yaml").is_file():
         try:
@@ -98,7 +121,17 @@ def simulate_once(domain: str, folder: Path, trajectories: int, kidnap: bool = F
             pass
     log.info("simulating the %s world into %s", domain, folder)
     started = time.perf_counter()
-    simulate(domain, folder, seed=seed, n_trajectories=trajectories, months_later=months_later, kidnap=kidnap)
+    config = default_sim_config(domain, **(world or {}))
+    simulate(
+        domain,
+        folder,
+        seed=seed,
+        n_trajectories=trajectories,
+        months_later=months_later,
+        kidnap=kidnap,
+        config=config,
+        progress=False,
+    )
     atomic_write_text(marker, json.dumps(settings))
     log.info("simulated %s in %.1f s", domain, time.perf_counter() - started)
     return folder
@@ -130,6 +163,12 @@ def adapter_once(dataset: Path, folder: Path, progress: bool = True) -> Path:
     return folder
 
 
+def _world_line(settings: DemoSettings) -> str:
+    if not settings.compact:
+        return "full-size worlds: 24 x 14.5 m lab with 24 identical cubicles, 25 x 13 m store with 7 gondolas"
+    return "compact worlds: 12 m two-room lab with 8 identical cubicles, 14 m store with 3 gondolas"
+
+
 def run_demo(
     out_dir: str | Path, settings: DemoSettings, workers: int | None = None, progress: bool = True
 ) -> DemoResult:
@@ -141,30 +180,32 @@ def run_demo(
     started = time.perf_counter()
     result = DemoResult(out)
     for domain in settings.domains:
-        # The simulator always writes the paper's 20 test trajectories; --quick evaluates fewer of them.
-        simulated = max(settings.trajectories, 20)
-        dataset = simulate_once(domain, out / "datasets" / domain, simulated)
+        world = COMPACT_WORLDS[domain] if settings.compact else None
+        dataset = simulate_once(domain, out / "datasets" / domain, settings.trajectories, world=world)
         adapter = None
         if domain == Domain.LAB and settings.paper_lora and "vlmgloc" in settings.methods:
             adapter = str(adapter_once(dataset, out / "adapters" / domain, progress=progress))
-        sets = [(domain, dataset, settings.ablations)]
+        sets = [(domain, dataset, settings.ablations, settings.trajectories)]
         if settings.kidnap:
-            kidnap_set = simulate_once(domain, out / "datasets" / f"{domain}-kidnap", simulated, kidnap=True)
-            sets.append((f"{domain}-kidnap", kidnap_set, ()))
-        for name, folder, ablations in sets:
+            kidnapped = settings.kidnap_trajectories or settings.trajectories
+            kidnap_set = simulate_once(domain, out / "datasets" / f"{domain}-kidnap", kidnapped, True, world)
+            sets.append((f"{domain}-kidnap", kidnap_set, (), kidnapped))
+        for name, folder, ablations, trajectories in sets:
+            started_set = time.perf_counter()
             result.evaluations[name] = evaluate(
                 EvaluationRequest(
                     dataset=folder,
                     out_dir=out / name,
                     methods=settings.methods,
                     runs=settings.runs,
-                    trajectories=settings.trajectories,
+                    trajectories=trajectories,
                     ablations=ablations,
                     paper_adapter=adapter,
                     workers=workers,
                     progress=progress,
                 )
             )
+            result.set_seconds[name] = time.perf_counter() - started_set
         if "vlmgloc" in settings.methods and importlib.util.find_spec("matplotlib") is not None:  # viz extra
             write_demo_replay(dataset, out / domain, out / f"replay-{domain}.gif")
     result.seconds = time.perf_counter() - started
@@ -175,9 +216,17 @@ def run_demo(
         "not on the paper's real store and lab.",
         "",
         f"Total wall time: {result.seconds:.0f} s ({settings.trajectories} trajectories x {settings.runs} "
-        "seeds per world).",
+        f"seeds per world; {_world_line(settings)}); per set: "
+        + ", ".join(f"{name} {seconds:.0f} s" for name, seconds in result.set_seconds.items())
+        + ".",
         "",
     ]
+    if "vlmgloc" in settings.methods and not settings.paper_lora:
+        sections += [
+            "The lab's VLM-GLoc (paper) row runs the paper's settings with the frozen encoder; the paper fine-tunes "
+            "a LoRA adapter on the mapping run (`make reproduce` does).",
+            "",
+        ]
     for domain, evaluation in result.evaluations.items():
         body = render_report(
             evaluation.results, {t: f"{domain}/{p.relative_to(out / domain)}" for t, p in evaluation.plots.items()}

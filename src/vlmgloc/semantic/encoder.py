@@ -18,11 +18,20 @@ to a cosine of >= 0.9999 and a map built in bf16 is searched with fp32 queries (
 ``encode_workers > 1`` splits a large CPU batch over that many Python threads, each running torch with
 one intra-op thread (no barrier per operation between the shards). The default is 1: torch's own
 intra-op threads, which measured faster on the shared 2-core machine (``benchmarks/bench_encoder.py``).
+
+Backend (``encoder.backend``): ``torch`` runs sentence-transformers; ``onnx`` runs the same weights (LoRA
+merged) through ONNX Runtime with its fused BERT kernels (attention, layer norms, GELU), fp32, exported
+once per model from the packaged weights with ``torch.onnx.export`` and kept under the model cache
+(:func:`model_cache_dir`). Batches are cut from the token lengths (sorted, padded per batch) and run on
+one single-threaded session per core, each batch on its own thread (no barrier per operation). ``auto``
+is ``onnx`` for fp32 on a CPU (embeddings agree with torch's to a cosine >= 0.99999), ``torch`` for
+bf16 / fp16 / CUDA. The backend is part of the cache key (``cache_key_of``).
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import logging
 import os
 import re
@@ -62,6 +71,10 @@ __all__ = [
     "autocast_context",
     "roundtrip_tolerance",
     "cache_key_of",
+    "BACKENDS",
+    "resolve_backend",
+    "model_cache_dir",
+    "OnnxEncoder",
 ]
 
 log = logging.getLogger(__name__)
@@ -78,6 +91,9 @@ _TOKEN = re.compile(r"[a-z0-9]+")
 
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 """Values of ``encoder.precision``; encoders report one of the last three."""
+
+BACKENDS = ("auto", "torch", "onnx")
+"""Values of ``encoder.backend``; encoders report one of the last two."""
 
 
 @runtime_checkable
@@ -219,11 +235,28 @@ def roundtrip_tolerance(precision: str) -> float:
         raise EncoderError(f"unknown resolved precision '{precision}' (fp32, bf16 or fp16)") from None
 
 
+def resolve_backend(backend: str, precision: str, device: str) -> str:
+    """The backend that runs a resolved ``precision`` on ``device``: ``auto`` is onnx for fp32 on a CPU."""
+    value = str(backend).lower()
+    if value not in BACKENDS:
+        raise EncoderError(f"unknown encoder backend '{backend}' (choose one of {', '.join(BACKENDS)})")
+    on_cpu = str(device).lower() == "cpu"
+    if value == "auto":
+        return "onnx" if on_cpu and precision == "fp32" and importlib.util.find_spec("onnxruntime") else "torch"
+    if value == "onnx" and (not on_cpu or precision != "fp32"):
+        raise EncoderError(
+            f"encoder.backend onnx runs fp32 on a CPU (asked: {precision} on {device}): use backend torch or auto"
+        )
+    return value
+
+
 def cache_key_of(encoder: TextEncoder) -> str:
-    """The embedding-cache namespace of an encoder: its fingerprint, plus ``@precision`` unless fp32
-    (so caches written before precisions existed stay valid)."""
+    """The embedding-cache namespace of an encoder: its fingerprint, plus ``@precision`` unless fp32 and
+    ``@backend`` unless torch (so caches written before either existed stay valid)."""
     precision = getattr(encoder, "precision", "fp32")
-    return encoder.fingerprint if precision == "fp32" else f"{encoder.fingerprint}@{precision}"
+    backend = getattr(encoder, "backend", "torch")
+    key = encoder.fingerprint if precision == "fp32" else f"{encoder.fingerprint}@{precision}"
+    return key if backend == "torch" else f"{key}@{backend}"
 
 
 def _sha256_file(path: Path) -> str:
@@ -261,6 +294,7 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
 
 _MODEL_CACHE: dict[tuple[str, str | None, str], Any] = {}
 _MODEL_LOCK = threading.Lock()
+_EXPORT_LOCK = threading.Lock()
 
 
 def _load_sentence_transformer(model_path: Path, adapter: Path | None, device: str) -> Any:
@@ -297,6 +331,19 @@ def _load_sentence_transformer(model_path: Path, adapter: Path | None, device: s
         return model
 
 
+def _model_identity(model_path: Path, model_name: str, adapter: Path | None) -> tuple[str, str]:
+    """(name, fingerprint) of a model with an optional adapter, whose manifest must name this base model."""
+    if adapter is None:
+        return model_name, model_name
+    digest = adapter_fingerprint(adapter)
+    base = _read_manifest(adapter).get("base_model")
+    if isinstance(base, str) and base.lower() not in MINILM_NAMES | {model_name.lower()}:
+        raise EncoderError(
+            f"adapter was trained for base model '{base}', not '{model_name}'", path=adapter / ADAPTER_MANIFEST
+        )
+    return f"{model_name}+lora", f"{model_name}+lora:{digest}"
+
+
 class SentenceTransformerEncoder:
     """A sentence-transformers model (MiniLM by default) with an optional merged LoRA adapter."""
 
@@ -317,20 +364,8 @@ class SentenceTransformerEncoder:
         self.precision = resolve_precision(precision, device)
         self.encode_workers = max(1, int(encode_workers))
         self.dim = EMBEDDING_DIM
-        if self.adapter is None:
-            self.name = model_name
-            self.fingerprint = model_name
-        else:
-            digest = adapter_fingerprint(self.adapter)
-            manifest = _read_manifest(self.adapter)
-            base = manifest.get("base_model")
-            if isinstance(base, str) and base.lower() not in MINILM_NAMES | {model_name.lower()}:
-                raise EncoderError(
-                    f"adapter was trained for base model '{base}', not '{model_name}'",
-                    path=self.adapter / ADAPTER_MANIFEST,
-                )
-            self.name = f"{model_name}+lora"
-            self.fingerprint = f"{model_name}+lora:{digest}"
+        self.backend = "torch"
+        self.name, self.fingerprint = _model_identity(self.model_path, model_name, self.adapter)
         self._model = _load_sentence_transformer(self.model_path, self.adapter, device)
         dimension = (
             getattr(self._model, "get_embedding_dimension", None) or self._model.get_sentence_embedding_dimension
@@ -373,6 +408,220 @@ class SentenceTransformerEncoder:
         finally:
             torch.set_num_threads(threads)
         return _normalize_rows(out)
+
+
+ONNX_FORMAT = "vlmgloc-onnx-bert/1"
+"""Version of the exported graph (wrapper, opset, fusion); part of the exported file's key."""
+_ONNX_OPSET = 17
+_ONNX_PROBES = (
+    "[Quasi-Static] black mesh office chair; [Static] grey metal filing cabinet; [Static] white door",
+    "[Static] stainless steel refrigerator",
+    "cereal boxes on the middle shelf next to oat milk cartons and a red price tag",
+)
+
+
+def model_cache_dir() -> Path:
+    """Where exported models live: ``$VLMGLOC_MODEL_CACHE``, else ``$XDG_CACHE_HOME/vlmgloc/models``
+    (``~/.cache/vlmgloc/models``). Files are keyed by content, so a stale one is never read."""
+    value = os.environ.get("VLMGLOC_MODEL_CACHE", "").strip()
+    if value:
+        return Path(value).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME", "~/.cache")).expanduser() / "vlmgloc" / "models"
+
+
+def _mean_pooled_bert(model_path: Path) -> int:
+    """The max sequence length of a Transformer -> mean Pooling -> Normalize folder (what the onnx
+    backend reproduces); any other layout is refused with the reason."""
+    modules = _read_module_list(model_path / "modules.json")
+    kinds = [str(m.get("type", "")).rsplit(".", 1)[-1] for m in modules]
+    if kinds != ["Transformer", "Pooling", "Normalize"]:
+        raise EncoderError(
+            f"the onnx backend needs Transformer, Pooling, Normalize modules, not {kinds}", path=model_path
+        )
+    pooling_dir = model_path / str(modules[1].get("path", "1_Pooling"))
+    pooling = read_mapping(pooling_dir / "config.json", EncoderError, what="pooling config")
+    modes = [k for k, v in pooling.items() if k.startswith("pooling_mode_") and v is True]
+    if pooling.get("pooling_mode", "mean") != "mean" or modes not in ([], ["pooling_mode_mean_tokens"]):
+        raise EncoderError(f"the onnx backend reproduces mean pooling only, not {pooling}", path=pooling_dir)
+    bert = model_path / "sentence_bert_config.json"
+    settings = read_mapping(bert, EncoderError, what="sentence-transformers config") if bert.is_file() else {}
+    return int(settings.get("max_seq_length") or 256)
+
+
+def _read_module_list(path: Path) -> list[dict[str, Any]]:
+    """A JSON list of objects (``modules.json``), with a clear error for anything else."""
+    import json
+
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise EncoderError(f"cannot read {path.name}: {error}", path=path) from None
+    if not isinstance(data, list) or not all(isinstance(m, dict) for m in data):
+        raise EncoderError(f"{path.name} is not a list of modules", path=path)
+    return data
+
+
+def _export_onnx(model_path: Path, adapter: Path | None, target: Path) -> None:
+    """Export the (LoRA-merged) BERT with eager attention, the pattern ONNX Runtime's BERT fusion knows, and
+    fuse it (attention, embedding / skip layer norms, bias GELU); written atomically to ``target``."""
+    import tempfile
+    import time
+    import warnings
+
+    import torch
+    from onnxruntime.transformers import optimizer
+    from transformers import AutoModel
+
+    started = time.perf_counter()
+    source = _load_sentence_transformer(model_path, adapter, "cpu")[0].auto_model
+    eager = AutoModel.from_config(source.config, attn_implementation="eager")
+    eager.load_state_dict(source.state_dict())
+    eager.eval()
+
+    class HiddenStates(torch.nn.Module):  # type: ignore[misc]  # torch is Any to mypy here
+        def __init__(self, bert: torch.nn.Module):
+            super().__init__()
+            self.bert = bert
+
+        def forward(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+            output = self.bert(
+                input_ids=input_ids, attention_mask=attention_mask, token_type_ids=torch.zeros_like(input_ids)
+            )
+            return cast("torch.Tensor", output.last_hidden_state)
+
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".export-") as scratch:
+        raw = Path(scratch) / "raw.onnx"
+        example = (torch.ones((2, 8), dtype=torch.int64), torch.ones((2, 8), dtype=torch.int64))
+        axes = {0: "batch", 1: "tokens"}
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                HiddenStates(eager),
+                example,
+                str(raw),
+                input_names=["input_ids", "attention_mask"],
+                output_names=["hidden"],
+                dynamic_axes={"input_ids": axes, "attention_mask": axes, "hidden": axes},
+                opset_version=_ONNX_OPSET,
+                dynamo=False,
+            )
+        fused = optimizer.optimize_model(
+            str(raw),
+            model_type="bert",
+            num_heads=int(source.config.num_attention_heads),
+            hidden_size=int(source.config.hidden_size),
+            opt_level=1,
+            use_gpu=False,
+        )
+        partial = Path(scratch) / "fused.onnx"
+        fused.save_model_to_file(str(partial))
+        os.replace(partial, target)
+    log.info("exported %s to ONNX in %.1f s: %s", model_path.name, time.perf_counter() - started, target)
+
+
+class OnnxEncoder:
+    """The sentence-transformers model (LoRA merged) run by ONNX Runtime in fp32 with fused BERT kernels.
+
+    Same tokenizer, truncation, mean pooling and normalization as :class:`SentenceTransformerEncoder`;
+    texts are batched by token length (padding only to each batch's longest) and the batches run on
+    ``workers`` threads (default: the usable cores), each on a single-threaded session, since a shared
+    2-core machine loses more to per-operation barriers between intra-op threads than it gains.
+    """
+
+    def __init__(
+        self,
+        model_path: Path,
+        model_name: str,
+        adapter: Path | None = None,
+        batch_size: int = 64,
+        workers: int | None = None,
+    ):
+        try:
+            import onnxruntime as ort
+            from transformers import AutoTokenizer
+        except ImportError as error:
+            raise MissingDependencyError.for_extra(error.name or "onnxruntime", "embed") from None
+        self.model_path = Path(model_path)
+        self.adapter = None if adapter is None else Path(adapter)
+        self.batch_size = int(batch_size)
+        self.workers = max(1, int(workers or _usable_cores()))
+        self.precision = "fp32"
+        self.backend = "onnx"
+        self.device = "cpu"
+        self.max_length = _mean_pooled_bert(self.model_path)
+        self.name, self.fingerprint = _model_identity(self.model_path, model_name, self.adapter)
+        weights = self.model_path / "model.safetensors"
+        if not weights.is_file():
+            raise EncoderError(
+                "the onnx backend exports from model.safetensors, which is missing", path=self.model_path
+            )
+        digest = hashlib.sha256(
+            "\0".join(
+                (ONNX_FORMAT, self.fingerprint, _sha256_file(weights), ort.__version__, str(self.max_length))
+            ).encode()
+        ).hexdigest()[:32]
+        self.onnx_path = model_cache_dir() / f"{self.model_path.name}-{digest}.onnx"
+        with _EXPORT_LOCK:
+            if not self.onnx_path.is_file():
+                _export_onnx(self.model_path, self.adapter, self.onnx_path)
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        try:
+            self._session = ort.InferenceSession(str(self.onnx_path), options, providers=["CPUExecutionProvider"])
+        except Exception as error:  # a truncated or foreign file: one clear line
+            raise EncoderError(
+                f"cannot load the exported ONNX model ({error}); delete it", path=self.onnx_path
+            ) from None
+        self._tokenizer = AutoTokenizer.from_pretrained(str(self.model_path), local_files_only=True)
+        self._pad = int(self._tokenizer.pad_token_id or 0)
+        self.dim = EMBEDDING_DIM
+
+    def _run(self, tokens: list[list[int]]) -> NDArray[np.float32]:
+        width = max(len(t) for t in tokens)
+        ids = np.full((len(tokens), width), self._pad, dtype=np.int64)
+        mask = np.zeros((len(tokens), width), dtype=np.int64)
+        for row, sequence in enumerate(tokens):
+            ids[row, : len(sequence)] = sequence
+            mask[row, : len(sequence)] = 1
+        hidden = np.asarray(self._session.run(None, {"input_ids": ids, "attention_mask": mask})[0], dtype=np.float32)
+        weights = mask[:, :, None].astype(np.float32)
+        return cast(NDArray[np.float32], (hidden * weights).sum(axis=1) / np.maximum(weights.sum(axis=1), 1e-9))
+
+    def encode(self, texts: list[str], progress: bool = False) -> NDArray[np.float32]:
+        texts = [str(t) for t in texts]
+        out = np.zeros((len(texts), self.dim), dtype=np.float32)
+        rows = [i for i, t in enumerate(texts) if t.strip()]
+        if not rows:
+            return out
+        encoded = self._tokenizer(
+            [texts[i].strip() for i in rows], truncation=True, max_length=self.max_length, padding=False
+        )["input_ids"]
+        order = sorted(range(len(rows)), key=lambda k: (len(encoded[k]), k))
+        batches = [order[k : k + self.batch_size] for k in range(0, len(order), self.batch_size)]
+
+        def run(batch: list[int]) -> NDArray[np.float32]:
+            return self._run([encoded[k] for k in batch])
+
+        if self.workers == 1 or len(batches) == 1:
+            results = map(run, batches)
+            for batch, vectors in zip(batches, results):
+                out[[rows[k] for k in batch]] = vectors
+        else:
+            with ThreadPoolExecutor(min(self.workers, len(batches)), thread_name_prefix="vlmgloc-onnx") as pool:
+                for batch, vectors in zip(batches, pool.map(run, batches)):
+                    out[[rows[k] for k in batch]] = vectors
+        return _normalize_rows(out)
+
+
+def _usable_cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
 
 
 class EmbeddingCache:
@@ -433,6 +682,7 @@ class CachedEncoder:
         self.name = encoder.name
         self.fingerprint = encoder.fingerprint
         self.precision = getattr(encoder, "precision", "fp32")
+        self.backend = getattr(encoder, "backend", "torch")
         self.dim = encoder.dim
 
     def encode(self, texts: list[str], progress: bool = False) -> NDArray[np.float32]:
@@ -491,8 +741,19 @@ def load_encoder(config: EncoderConfig | None = None) -> TextEncoder:
             )
         model_name = model_path.name
     adapter = None if config.adapter is None else Path(config.adapter).expanduser()
-    encoder = SentenceTransformerEncoder(
-        model_path, model_name, adapter, config.batch_size, config.device, config.precision
-    )
+    precision = resolve_precision(config.precision, config.device)
+    backend = resolve_backend(config.backend, precision, config.device)
+    encoder: TextEncoder | None = None
+    if backend == "onnx":
+        try:
+            encoder = OnnxEncoder(model_path, model_name, adapter, config.batch_size)
+        except EncoderError as error:
+            if config.backend != "auto":
+                raise
+            log.warning("encoder backend auto: onnx unavailable (%s); using torch", error)
+    if encoder is None:
+        encoder = SentenceTransformerEncoder(
+            model_path, model_name, adapter, config.batch_size, config.device, precision
+        )
     cache_path = default_cache_path(config)
     return encoder if cache_path is None else CachedEncoder(encoder, EmbeddingCache(cache_path))
