@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ["VLMGLOC_EMBEDDING_CACHE"] = "off"
 # encoder.precision auto resolves alike on every CPU (fp32); the precision tests force bf16 on and off
 os.environ["VLMGLOC_NATIVE_BF16"] = "0"
+# models exported for the onnx encoder backend (keyed by content) stay out of the user's cache
+os.environ["VLMGLOC_MODEL_CACHE"] = str(Path(tempfile.gettempdir()) / "vlmgloc-test-models")
 
 # Property tests check behaviour, never speed: on a loaded 2-core CI machine hypothesis's timing checks
 # (a slow first example, slow input generation) failed a correct test (tests/test_geometry.py, 2026-12-16).

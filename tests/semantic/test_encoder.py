@@ -31,7 +31,12 @@ def test_unknown_model_is_a_clear_error(tmp_path):
 
 @pytest.fixture(scope="module")
 def minilm():
-    return load_encoder(EncoderConfig())
+    return load_encoder(EncoderConfig(backend="torch"))
+
+
+@pytest.fixture(scope="module")
+def minilm_onnx():
+    return load_encoder(EncoderConfig(backend="onnx"))
 
 
 def test_minilm_semantic_neighbours(minilm):
@@ -47,7 +52,7 @@ def test_minilm_semantic_neighbours(minilm):
     sims = emb @ emb.T
     assert sims[0, 1] > sims[0, 2] + 0.2
     assert minilm.name == "all-MiniLM-L6-v2" and minilm.fingerprint == "all-MiniLM-L6-v2"
-    assert load_encoder(EncoderConfig())._model is minilm._model  # cached per process: no second load
+    assert load_encoder(EncoderConfig(backend="torch"))._model is minilm._model  # cached per process: no second load
 
 
 def test_lora_adapter_folder(minilm, tmp_path):
@@ -59,7 +64,7 @@ def test_lora_adapter_folder(minilm, tmp_path):
     peft_model.save_pretrained(str(tmp_path / "adapter"))
     peft_model.unload()
     (tmp_path / "adapter" / "manifest.json").write_text(json.dumps({"base_model": "all-MiniLM-L6-v2"}))
-    tuned = load_encoder(EncoderConfig(adapter=str(tmp_path / "adapter")))
+    tuned = load_encoder(EncoderConfig(adapter=str(tmp_path / "adapter"), backend="torch"))
     assert tuned.fingerprint == "all-MiniLM-L6-v2+lora:" + adapter_fingerprint(tmp_path / "adapter")
     text = ["yellow metal flammables cabinet"]
     a, b = minilm.encode(text)[0], tuned.encode(text)[0]
@@ -67,7 +72,7 @@ def test_lora_adapter_folder(minilm, tmp_path):
     assert np.allclose(minilm.encode(text)[0], a)  # the base model was not changed by the adapter
     (tmp_path / "adapter" / "manifest.json").write_text(json.dumps({"base_model": "bert-base-uncased"}))
     with pytest.raises(EncoderError, match="base model"):
-        load_encoder(EncoderConfig(adapter=str(tmp_path / "adapter")))
+        load_encoder(EncoderConfig(adapter=str(tmp_path / "adapter"), backend="torch"))
 
 
 def test_embedding_cache_returns_the_same_rows_and_skips_known_texts(tmp_path):
@@ -223,3 +228,52 @@ def test_sharded_encoding_equals_one_pass(minilm):
     two = SentenceTransformerEncoder(minilm.model_path, minilm.name, batch_size=4, encode_workers=2)
     np.testing.assert_allclose(two.encode(texts), one.encode(texts), atol=1e-5)
     assert not np.any(two.encode(texts)[12])
+
+
+def test_onnx_backend_matches_torch_embeddings_and_retrieval(minilm, minilm_onnx):
+    """The onnx backend (fused BERT kernels, token-length batches on worker threads) gives torch's numbers."""
+    from vlmgloc.semantic.encoder import OnnxEncoder, cache_key_of
+
+    assert isinstance(minilm_onnx, OnnxEncoder) and minilm_onnx.fingerprint == minilm.fingerprint
+    assert cache_key_of(minilm_onnx) == f"{minilm.fingerprint}@onnx" and cache_key_of(minilm) == minilm.fingerprint
+    database, queries = scene_sample()
+    texts = database[:20] + ["", "   "] + database[20:]
+    two = OnnxEncoder(minilm.model_path, minilm.name, batch_size=4, workers=2)  # several batches, two threads
+    onnx_db, torch_db = two.encode(texts), minilm.encode(texts)
+    assert not np.any(onnx_db[20:22]) and onnx_db.dtype == np.float32
+    np.testing.assert_allclose(onnx_db, torch_db, atol=1e-5)
+    np.testing.assert_allclose(minilm_onnx.encode(texts), onnx_db, atol=1e-6)  # one batch, one thread: same rows
+    ref_top = np.argsort(-(minilm.encode(queries) @ torch_db.T), axis=1, kind="stable")[:, :10]
+    onnx_top = np.argsort(-(two.encode(queries) @ onnx_db.T), axis=1, kind="stable")[:, :10]
+    assert all(set(a) == set(b) for a, b in zip(ref_top, onnx_top))
+
+
+def test_onnx_backend_keeps_lora_adapters(minilm, tmp_path):
+    from peft import LoraConfig, get_peft_model
+
+    base = minilm._model[0].auto_model
+    peft_model = get_peft_model(base, LoraConfig(r=4, lora_alpha=8, target_modules=["query"], init_lora_weights=False))
+    peft_model.save_pretrained(str(tmp_path / "adapter"))
+    peft_model.unload()
+    (tmp_path / "adapter" / "manifest.json").write_text(json.dumps({"base_model": "all-MiniLM-L6-v2"}))
+    text = ["yellow metal flammables cabinet", "[Static] white door"]
+    onnx = load_encoder(EncoderConfig(adapter=str(tmp_path / "adapter"), backend="onnx", embedding_cache="off"))
+    tuned = load_encoder(EncoderConfig(adapter=str(tmp_path / "adapter"), backend="torch", embedding_cache="off"))
+    assert onnx.fingerprint == tuned.fingerprint
+    np.testing.assert_allclose(onnx.encode(text), tuned.encode(text), atol=1e-5)
+    assert float(np.min(np.sum(onnx.encode(text) * minilm.encode(text), axis=1))) < 0.9999  # the adapter is in
+
+
+@pytest.mark.parametrize("native", ["0", "1"], ids=["fp32-cpu", "bf16-cpu"])
+def test_backend_resolution(native, monkeypatch):
+    from vlmgloc.semantic.encoder import NATIVE_BF16_ENV, resolve_backend, resolve_precision
+
+    monkeypatch.setenv(NATIVE_BF16_ENV, native)
+    precision = resolve_precision("auto", "cpu")
+    assert resolve_backend("auto", precision, "cpu") == ("torch" if native == "1" else "onnx")
+    assert resolve_backend("auto", "fp16", "cuda:0") == "torch"
+    assert resolve_backend("TORCH", precision, "cpu") == "torch"
+    with pytest.raises(EncoderError, match="backend onnx runs fp32 on a CPU"):
+        resolve_backend("onnx", "bf16", "cpu")
+    with pytest.raises(EncoderError, match="unknown encoder backend 'tensorrt'"):
+        resolve_backend("tensorrt", "fp32", "cpu")
