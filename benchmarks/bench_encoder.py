@@ -1,11 +1,12 @@
-"""MiniLM encoding speed per precision and thread layout, and bf16/fp16 parity with fp32.
+"""MiniLM encoding speed of each backend and precision as a ratio to plain fp32 sentence-transformers.
 
-Prints strings/s for each ``encoder.precision`` (fp32, bf16, and fp16 where asked) and, for fp32,
-for three thread layouts: one torch thread, two intra-op torch threads, and the encoder's sharding
-(``encode_workers`` Python threads with one torch thread each). All layouts run in the same process,
-interleaved round by round, so a busy shared machine slows them alike; the best and the median round
-are printed, with the load average. Parity: cosine of each low-precision embedding to fp32 and the
-share of queries whose top-10 map strings are the same set.
+The reference is plain ``SentenceTransformer.encode`` (its defaults, fp32, every core); against it, in the
+same process and interleaved round by round (a busy shared machine slows all alike): the ``onnx`` backend
+(what ``encoder.backend: auto`` picks for fp32 on a CPU), torch at each ``--precisions`` value (bf16 is
+emulated, so slower, where the CPU has no native bf16) and torch on one thread. Each row prints strings/s,
+its time as a ratio to the reference, the GFLOP/s it reaches (MiniLM-L6's dense and attention products for
+the sample's token counts) and that as a share of this CPU's measured torch matmul throughput. Parity: cosine
+to the reference and the share of queries whose top-10 map strings are the same set.
 
     .venv/bin/python benchmarks/bench_encoder.py [--n 256] [--queries 100] [--rounds 3]
         [--precisions fp32,bf16] [--data DIR]
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 import tempfile
 import time
@@ -59,6 +59,26 @@ def lab_strings(folder: Path) -> list[str]:
     return [s for s in scenes.strings if s]
 
 
+def matmul_gflops(threads: int, n: int = 768, seconds: float = 2.0) -> float:
+    """This CPU's fp32 matrix-product throughput with ``threads`` torch threads (n x n @ n x n)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    torch.mm(a, b)
+    count, started = 0, time.perf_counter()
+    while time.perf_counter() - started < seconds:
+        torch.mm(a, b)
+        count += 1
+    return 2 * n**3 * count / (time.perf_counter() - started) / 1e9
+
+
+def minilm_gflop(token_counts: list[int], layers: int = 6, hidden: int = 384, ffn: int = 1536) -> float:
+    """Forward GFLOP of MiniLM-L6 over sequences of these lengths (dense layers plus attention)."""
+    dense = 2 * layers * (4 * hidden * hidden + 2 * hidden * ffn)
+    return sum(dense * n + 4 * layers * n * n * hidden for n in token_counts) / 1e9
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n", type=int, default=256, help="strings encoded per layout and round")
@@ -70,81 +90,85 @@ def main() -> int:
     args = parser.parse_args()
 
     import torch
+    from sentence_transformers import SentenceTransformer
 
-    from vlmgloc.semantic.encoder import SentenceTransformerEncoder, minilm_model_path, native_bf16_cpu
+    from vlmgloc.semantic.encoder import OnnxEncoder, SentenceTransformerEncoder, minilm_model_path, native_bf16_cpu
 
     strings = lab_strings(args.data)
     rng = np.random.default_rng(args.seed)
     sample = sorted((strings[i] for i in rng.choice(len(strings), min(args.n, len(strings)), replace=False)), key=len)
-    lengths = [len(s) for s in sample]
-    print(
-        f"{len(strings)} distinct lab scene strings; sample of {len(sample)} (median {int(np.median(lengths))} "
-        f"characters); torch {torch.__version__}, {os.cpu_count()} cores, native bf16: {native_bf16_cpu()}"
-    )
-
     path = minilm_model_path()
+    plain = SentenceTransformer(str(path), device="cpu", local_files_only=True)
+    tokens = [len(t) for t in plain.tokenizer(sample, truncation=True, max_length=plain.max_seq_length)["input_ids"]]
+    full = [len(t) for t in plain.tokenizer(sample)["input_ids"]]
+    gflop = minilm_gflop(tokens)
+    print(
+        f"{len(strings)} distinct lab scene strings; sample of {len(sample)}: {np.mean(full):.0f} tokens on average "
+        f"(max {max(full)}; {100 * np.mean(np.array(full) > plain.max_seq_length):.1f}% beyond the "
+        f"{plain.max_seq_length}-token cap), {gflop / len(sample):.2f} GFLOP per string; torch {torch.__version__}, "
+        f"{os.cpu_count()} cores, native bf16: {native_bf16_cpu()}"
+    )
+    cores = min(2, os.cpu_count() or 1)
     precisions = [p.strip() for p in args.precisions.split(",") if p.strip()]
-    layouts: dict[str, tuple[SentenceTransformerEncoder, int]] = {}
+    layouts: dict[str, tuple[object, int]] = {
+        "plain sentence-transformers fp32": (plain, cores),  # the reference: its defaults, every core
+        "onnx fp32 (backend auto)": (OnnxEncoder(path, "all-MiniLM-L6-v2", workers=cores), 1),
+    }
     for precision in precisions:
-        layouts[f"{precision} 1 thread"] = (
-            SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision=precision, encode_workers=1),
-            1,
+        layouts[f"torch {precision} {cores} threads"] = (
+            SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision=precision),
+            cores,
         )
-    layouts["fp32 2 intra-op threads"] = (
-        SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="fp32", encode_workers=1),
-        2,
-    )
-    layouts["fp32 2 shards x 1 thread"] = (
-        SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="fp32", encode_workers=2),
-        1,
-    )
-    if "bf16" in precisions:
-        layouts["bf16 2 shards x 1 thread"] = (
-            SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="bf16", encode_workers=2),
-            1,
-        )
-    for encoder, _ in layouts.values():
-        encoder.encode(sample[:4])  # warm-up: kernels, autocast caches
-    rates: dict[str, list[float]] = {name: [] for name in layouts}
+    layouts["torch fp32 1 thread"] = (SentenceTransformerEncoder(path, "all-MiniLM-L6-v2", precision="fp32"), 1)
+
+    def run(encoder: object, texts: list[str]) -> np.ndarray:
+        if isinstance(encoder, SentenceTransformer):
+            return np.asarray(encoder.encode(texts, normalize_embeddings=True, show_progress_bar=False))
+        return encoder.encode(texts)  # type: ignore[attr-defined]
+
+    for encoder, threads in layouts.values():
+        torch.set_num_threads(threads)
+        run(encoder, sample[:4])  # warm-up: kernels, autocast caches
+    seconds: dict[str, list[float]] = {name: [] for name in layouts}
     loads: list[float] = []
     embeddings: dict[str, np.ndarray] = {}
     for round_ in range(args.rounds):
         for name, (encoder, threads) in layouts.items():
             torch.set_num_threads(threads)
             started = time.perf_counter()
-            vectors = encoder.encode(sample)
-            rates[name].append(len(sample) / (time.perf_counter() - started))
-            embeddings.setdefault(name.split()[0], vectors)
+            embeddings[name] = run(encoder, sample)
+            seconds[name].append(time.perf_counter() - started)
         loads.append(os.getloadavg()[0])
         print(f"round {round_ + 1}/{args.rounds} done (load average {loads[-1]:.1f})", flush=True)
-    torch.set_num_threads(2)
+    peak = max(matmul_gflops(cores), matmul_gflops(1))
+    torch.set_num_threads(cores)
+    reference = "plain sentence-transformers fp32"
+    ref_best = min(seconds[reference])
     print(
-        f"\nstrings/s over {args.rounds} interleaved rounds, load average {min(loads):.1f}-{max(loads):.1f} "
-        f"on {os.cpu_count()} cores:"
+        f"\n{len(sample)} strings, best of {args.rounds} interleaved rounds, load average "
+        f"{min(loads):.1f}-{max(loads):.1f} on {os.cpu_count()} cores; matmul {peak:.0f} GFLOP/s:"
     )
-    print(f"  {'layout':<28s} {'best':>7s} {'median':>7s}")
-    for name, values in rates.items():
-        print(f"  {name:<28s} {max(values):7.1f} {statistics.median(values):7.1f}")
+    print(f"  {'layout':<36s} {'str/s':>7s} {'time ratio':>10s} {'GFLOP/s':>8s} {'of matmul':>9s}")
+    for name, values in seconds.items():
+        best = min(values)
+        rate = gflop / best
+        print(f"  {name:<36s} {len(sample) / best:7.1f} {best / ref_best:9.2f}x {rate:8.1f} {100 * rate / peak:8.0f}%")
 
-    reference = embeddings["fp32"]
-    queries = [s.rsplit(", ", 1)[0] for s in rng.choice(sample, min(args.queries, len(sample)), replace=False)]
-    fp32_encoder = layouts["fp32 1 thread"][0]
-    torch.set_num_threads(1)
-    ref_queries = fp32_encoder.encode(queries)
-    ref_top = np.argsort(-(ref_queries @ reference.T), axis=1, kind="stable")[:, :10]
-    print(f"\nparity with fp32 ({len(sample)} map strings, {len(queries)} queries = a map string minus its last item):")
-    for precision in precisions:
-        if precision == "fp32":
+    queries = [s.rsplit("; ", 1)[0] for s in rng.choice(sample, min(args.queries, len(sample)), replace=False)]
+    ref_queries = run(plain, queries)
+    ref_top = np.argsort(-(ref_queries @ embeddings[reference].T), axis=1, kind="stable")[:, :10]
+    print(
+        f"\nparity with plain fp32 ({len(sample)} map strings, {len(queries)} queries = a map string minus its last item):"
+    )
+    for name, (encoder, threads) in layouts.items():
+        if name == reference:
             continue
-        low = embeddings[precision]
-        cosine = np.sum(low * reference, axis=1)
-        low_queries = layouts[f"{precision} 1 thread"][0].encode(queries)
-        low_top = np.argsort(-(low_queries @ low.T), axis=1, kind="stable")[:, :10]
-        same = np.mean([set(a) == set(b) for a, b in zip(ref_top, low_top)])
-        print(
-            f"  {precision}: cosine min {cosine.min():.6f} mean {cosine.mean():.6f}; "
-            f"top-10 set identical on {100 * same:.1f}% of queries"
-        )
+        torch.set_num_threads(threads)
+        vectors = embeddings[name]
+        cosine = np.sum(vectors * embeddings[reference], axis=1)
+        top = np.argsort(-(run(encoder, queries) @ vectors.T), axis=1, kind="stable")[:, :10]
+        same = np.mean([set(a) == set(b) for a, b in zip(ref_top, top)])
+        print(f"  {name:<36s} cosine min {cosine.min():.6f}; top-10 set identical on {100 * same:.1f}% of queries")
     return 0
 
 

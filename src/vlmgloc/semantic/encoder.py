@@ -506,16 +506,20 @@ def _export_onnx(model_path: Path, adapter: Path | None, target: Path) -> None:
                 opset_version=_ONNX_OPSET,
                 dynamo=False,
             )
-        fused = optimizer.optimize_model(
-            str(raw),
-            model_type="bert",
-            num_heads=int(source.config.num_attention_heads),
-            hidden_size=int(source.config.hidden_size),
-            opt_level=1,
-            use_gpu=False,
-        )
-        partial = Path(scratch) / "fused.onnx"
-        fused.save_model_to_file(str(partial))
+        logging.disable(logging.INFO)  # the optimizer logs every fusion it applies
+        try:
+            fused = optimizer.optimize_model(
+                str(raw),
+                model_type="bert",
+                num_heads=int(source.config.num_attention_heads),
+                hidden_size=int(source.config.hidden_size),
+                opt_level=1,
+                use_gpu=False,
+            )
+            partial = Path(scratch) / "fused.onnx"
+            fused.save_model_to_file(str(partial))
+        finally:
+            logging.disable(logging.NOTSET)
         os.replace(partial, target)
     log.info("exported %s to ONNX in %.1f s: %s", model_path.name, time.perf_counter() - started, target)
 
