@@ -26,3 +26,11 @@ def test_the_newcomer_demo_keeps_every_row_and_the_full_protocol_is_the_papers()
     assert (demo.trajectories, demo.runs, demo.kidnap_trajectories) == (4, 2, 3)
     assert not full.compact and full.paper_lora and (full.trajectories, full.runs) == (20, 5)
     assert full.ablations == ("all",) and full.kidnap_trajectories is None
+
+
+def test_the_compact_lab_has_room_for_a_kidnapped_robot(tmp_path):
+    """The full-size 8 m kidnap distance found no landing pose in the 12 m lab; the demo's 5 m does."""
+    from vlmgloc.eval.demo import simulate_once
+
+    folder = simulate_once("lab", tmp_path / "lab-kidnap", 1, kidnap=True, world=COMPACT_WORLDS["lab"])
+    assert (folder / "dataset.yaml").is_file() and "kidnap" in (folder / "dataset.yaml").read_text()

@@ -44,11 +44,15 @@ _SIM_SEEDS = {"grocery": 1, "lab": 2}
 
 
 COMPACT_WORLDS: dict[str, dict[str, Any]] = {
-    "lab": {"lab": {"width_m": 12.0, "n_rooms": 2, "n_cubicle_blocks": 2, "cubicles_per_column": 2}},
-    "grocery": {"grocery": {"width_m": 14.0, "n_gondolas": 3}},
+    "lab": {
+        "lab": {"width_m": 12.0, "n_rooms": 2, "n_cubicle_blocks": 2, "cubicles_per_column": 2},
+        "kidnap": {"min_distance_m": 5.0},
+    },
+    "grocery": {"grocery": {"width_m": 14.0, "n_gondolas": 3}, "kidnap": {"min_distance_m": 5.0}},
 }
 """Simulator overrides of the newcomer demo: a two-room lab with 8 identical cubicles and a store with
-3 identical gondolas (full size: 24 cubicles, 7 gondolas), so both maps encode in minutes on 2 cores."""
+3 identical gondolas (full size: 24 cubicles, 7 gondolas), so both maps encode in minutes on 2 cores;
+the kidnapped robot lands >= 5 m away (full size: 8 m, which the 12 m lab cannot always offer)."""
 
 
 @dataclass(frozen=True)
