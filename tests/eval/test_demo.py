@@ -32,5 +32,7 @@ def test_the_compact_lab_has_room_for_a_kidnapped_robot(tmp_path):
     """The full-size 8 m kidnap distance found no landing pose in the 12 m lab; the demo's 5 m does."""
     from vlmgloc.eval.demo import simulate_once
 
-    folder = simulate_once("lab", tmp_path / "lab-kidnap", 1, kidnap=True, world=COMPACT_WORLDS["lab"])
+    trajectories = quick_settings().kidnap_trajectories  # 3: the third found no pose 8 m away (seed 2)
+    assert trajectories is not None
+    folder = simulate_once("lab", tmp_path / "lab-kidnap", trajectories, kidnap=True, world=COMPACT_WORLDS["lab"])
     assert (folder / "dataset.yaml").is_file() and "kidnap" in (folder / "dataset.yaml").read_text()
