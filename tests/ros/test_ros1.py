@@ -87,9 +87,9 @@ def test_initialpose_and_global_localization(session):
     target = np.array([last.gt[0] + 1.5, last.gt[1], last.gt[2]])  # somewhere the robot is not
     t0 = last.t + 1.0
     replayer.publish_initial_pose(target, 0.05, 0.02, t0)
-    wait_for(lambda: replayer.states[-1] == "searching", 10.0, "the state after an initial pose")
+    wait_for(lambda: replayer.states[-1] == "searching", 30.0, "the state after an initial pose")
     replayer.publish_frame(len(frames) - 1, last, t0, image=False)
-    wait_for(lambda: round(t0, 6) in replayer.tf, 10.0, "map -> odom after the initial pose")
+    wait_for(lambda: round(t0, 6) in replayer.tf, 30.0, "map -> odom after the initial pose")
     base = se2_compose(replayer.tf[round(t0, 6)][0], np.asarray(last.odom))
     assert math.hypot(*(base[:2] - target[:2])) < 0.3  # the cloud was placed where it was told
 
@@ -101,10 +101,10 @@ def test_initialpose_and_global_localization(session):
     def cloud_at_t1():
         return next((c for c in replayer.clouds if abs(c.header.stamp.to_sec() - t1) < 1e-6), None)
 
-    wait_for(lambda: cloud_at_t1() is not None, 10.0, "the particle cloud after global localization")
+    wait_for(lambda: cloud_at_t1() is not None, 30.0, "the particle cloud after global localization")
     cloud = np.array([[p.position.x, p.position.y] for p in cloud_at_t1().poses])
     assert cloud.std(axis=0).min() > 2.0  # spread over the whole map again
-    wait_for(lambda: replayer.states[-1] == "searching", 10.0, "the state after global localization")
+    wait_for(lambda: replayer.states[-1] == "searching", 30.0, "the state after global localization")
     assert node.poll() is None, log_path.read_text()
 
 

@@ -256,7 +256,10 @@ def test_roslaunch_rosbag_play_clock_tf2(ros_env, lab: Path, tmp_path: Path):
         probe.wait_event("state", 10.0, after=states_before, check=lambda e: e["data"] == "searching")
         play(env, bags["b"], tmp_path / "play_b.log")
         spread = probe.wait_event("particlecloud", 30.0, check=lambda e: e["stamp"] >= frames[n_a].t + OFFSET_S - 1e-3)
-        assert spread["std"] > 2.0, spread  # spread over the whole map again
+        # spread over the map again: the first cloud of the new bag may already hold the proposal's seeds
+        # (a fast replay answer), so it is compared with the converged cloud before, not a fixed width
+        converged_std = clouds[-1]["std"]
+        assert spread["std"] > max(1.0, 5.0 * converged_std), (spread, converged_std)
 
         robot = frames[n_b - 1].gt  # where the robot stands now, as a user clicks it in rviz
         probe.send(f"initialpose {robot[0]} {robot[1]} {robot[2]}")
