@@ -29,10 +29,10 @@ import numpy as np  # noqa: E402
 
 from vlmgloc.config import preset  # noqa: E402
 from vlmgloc.filter.estimate import estimate_from_particles  # noqa: E402
-from vlmgloc.filter.localizer import make_localizer  # noqa: E402
 from vlmgloc.filter.motion import sample_motion_model_odometry  # noqa: E402
 from vlmgloc.filter.range_model import PreparedScan  # noqa: E402
 from vlmgloc.filter.types import SemanticObservation  # noqa: E402
+from vlmgloc.filter.vlm_gloc import make_localizer  # noqa: E402
 from vlmgloc.geometry import se2_compose, se2_relative  # noqa: E402
 from vlmgloc.maps import OccupancyMap  # noqa: E402
 from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap  # noqa: E402

@@ -34,8 +34,8 @@ import numpy as np
 from vlmgloc.config import preset
 from vlmgloc.data import Dataset
 from vlmgloc.eval.metrics import trajectory_metrics
-from vlmgloc.filter.localizer import VlmGlocLocalizer
 from vlmgloc.filter.types import SemanticObservation
+from vlmgloc.filter.vlm_gloc import VlmGlocLocalizer
 from vlmgloc.geometry import se2_relative
 from vlmgloc.live.queue import InlinePerception
 from vlmgloc.perception import annotation_from_dict, scene_string_from_annotation

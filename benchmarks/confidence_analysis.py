@@ -40,7 +40,7 @@ def _observations(seq, encoder_model):
         return sp._obs(seq)
     path = Path(sp._S["obsdir"]) / f"obs-{seq}.npz"
     if not path.is_file():
-        from vlmgloc.eval.observations import ObservationTable
+        from vlmgloc.eval.observation_cache import ObservationTable
         from vlmgloc.semantic.encoder import load_encoder
         from vlmgloc.semantic.observations import SemanticObservationBuilder
 

@@ -34,7 +34,7 @@ def _setup(ds, mapdir, obsdir):
 
 
 def _obs(seq):
-    from vlmgloc.eval.observations import ObservationTable
+    from vlmgloc.eval.observation_cache import ObservationTable
 
     if seq not in _S["obs"]:
         path = Path(_S["obsdir"]) / f"obs-{seq}.npz"

@@ -9,7 +9,7 @@ from tests.filter import world
 from vlmgloc.categories import EvaluatedMethod
 from vlmgloc.config import preset
 from vlmgloc.eval.ablations import paper_method_config
-from vlmgloc.filter.localizer import make_localizer
+from vlmgloc.filter.vlm_gloc import make_localizer
 
 
 @pytest.fixture(scope="module")

@@ -10,9 +10,9 @@ from vlmgloc.config import EstimateConfig, preset
 from vlmgloc.filter.confidence import ConfidenceTracker
 from vlmgloc.filter.covariance import mode_covariance
 from vlmgloc.filter.estimate import dominant_mode, estimate_from_particles
-from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.filter.range_model import PreparedScan
 from vlmgloc.filter.types import Estimate, SemanticObservation
+from vlmgloc.filter.vlm_gloc import make_localizer
 from vlmgloc.geometry import se2_compose
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.encoder import HashingEncoder

@@ -9,7 +9,7 @@ import pytest
 
 from vlmgloc.config import preset
 from vlmgloc.filter.covariance import mode_covariance
-from vlmgloc.filter.localizer import make_localizer
+from vlmgloc.filter.vlm_gloc import make_localizer
 from vlmgloc.maps import OccupancyMap
 
 

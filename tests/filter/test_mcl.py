@@ -8,8 +8,8 @@ import pytest
 from tests.filter import world
 from vlmgloc.config import preset
 from vlmgloc.errors import LocalizationError
-from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.filter.types import Localizer
+from vlmgloc.filter.vlm_gloc import make_localizer
 
 
 @pytest.fixture(scope="module")

@@ -10,13 +10,13 @@ import math
 import numpy as np
 import pytest
 
-import vlmgloc.live.localizer as live_module
+import vlmgloc.live.core as live_module
 from tests.live.streams import SCAN_DT, feed, position_error
 from vlmgloc.config import preset
 from vlmgloc.errors import ConfigError, LocalizationError
 from vlmgloc.filter.particles import ParticleSet
 from vlmgloc.live import LiveLocalizer, LiveParams, LiveState
-from vlmgloc.live.odometry import ODOM_RESET_SAMPLES, OdometryBuffer
+from vlmgloc.live.odometry_buffer import ODOM_RESET_SAMPLES, OdometryBuffer
 from vlmgloc.live.queue import InlinePerception, ThreadedPerception
 
 

@@ -37,7 +37,7 @@ from vlmgloc.eval.metrics import (
     threshold_sweep,
     trajectory_metrics,
 )
-from vlmgloc.eval.observations import ObservationTable
+from vlmgloc.eval.observation_cache import ObservationTable
 from vlmgloc.eval.plots import evaluation_plots
 from vlmgloc.eval.preparation import (
     Encoders,

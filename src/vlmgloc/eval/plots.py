@@ -291,7 +291,7 @@ def evaluation_plots(
     from vlmgloc.data.tum import read_tum
     from vlmgloc.eval.ablations import BASELINE
     from vlmgloc.eval.metrics import TrajectoryMetrics, success_curve
-    from vlmgloc.eval.observations import ObservationTable
+    from vlmgloc.eval.observation_cache import ObservationTable
     from vlmgloc.eval.preparation import estimate_path, ground_truth
     from vlmgloc.eval.report import METHOD_LABELS, select_runs
 

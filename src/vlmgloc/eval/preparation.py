@@ -25,7 +25,7 @@ from vlmgloc.data.contract import Frame
 from vlmgloc.data.dataset import Dataset
 from vlmgloc.errors import DatasetError, VlmGlocError
 from vlmgloc.eval.ablations import BASELINE, map_side_settings, result_settings
-from vlmgloc.eval.observations import ObservationTable
+from vlmgloc.eval.observation_cache import ObservationTable
 from vlmgloc.eval.runner import config_hash
 
 __all__ = [

@@ -1,7 +1,7 @@
 """The types that cross the filter's boundary: observations in, estimates out, the Localizer protocol.
 
 They live apart from the localizers so the pipeline, the evaluation runner and a robot driver can
-import them without pulling in any filter machinery; ``vlmgloc.filter.localizer`` re-exports them.
+import them without pulling in any filter machinery; ``vlmgloc.filter.vlm_gloc`` re-exports them.
 """
 
 from __future__ import annotations

@@ -5,9 +5,9 @@ map->odom and the particle cloud out. Every robot interface (``vlmgloc.ros``) an
 ``LivePose`` / ``LiveState`` / ``LiveParams`` its types. Nothing heavy is imported here.
 """
 
-from vlmgloc.live.localizer import LiveLocalizer, Observer
-from vlmgloc.live.perceiver import Perceiver
-from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3, covariance_6x6
+from vlmgloc.live.core import LiveLocalizer, Observer
+from vlmgloc.live.front_end import Perceiver
+from vlmgloc.live.pose import LiveParams, LivePose, LiveState, covariance_3x3, covariance_6x6
 
 __all__ = [
     "LiveLocalizer",

@@ -1,5 +1,5 @@
 """Checks of the live core's inputs that are finite but physically impossible (the odometry's own are in
-``vlmgloc.live.odometry``)."""
+``vlmgloc.live.odometry_buffer``)."""
 
 from __future__ import annotations
 

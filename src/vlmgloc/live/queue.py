@@ -25,7 +25,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from vlmgloc.filter.types import SemanticObservation
-from vlmgloc.live.odometry import TIME_JUMP_BACK_S
+from vlmgloc.live.odometry_buffer import TIME_JUMP_BACK_S
 
 __all__ = ["PendingObservation", "PerceptionCounts", "InlinePerception", "ThreadedPerception", "Job"]
 

@@ -32,8 +32,8 @@ from vlmgloc.jsonio import dumps_json
 
 if TYPE_CHECKING:
     from vlmgloc.data import Scan
-    from vlmgloc.live.localizer import LiveLocalizer
-    from vlmgloc.live.types import LivePose
+    from vlmgloc.live.core import LiveLocalizer
+    from vlmgloc.live.pose import LivePose
 
 log = logging.getLogger(__name__)
 

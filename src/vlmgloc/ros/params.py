@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from vlmgloc.config import Config
 from vlmgloc.errors import ConfigError
 from vlmgloc.files import read_mapping
-from vlmgloc.live.types import LiveParams
+from vlmgloc.live.pose import LiveParams
 
 __all__ = ["NodeParams", "load_node_params", "MAP_SOURCES", "ROS1_TOPICS", "NAV2_TOPICS"]
 

@@ -24,6 +24,7 @@ from vlmgloc.errors import ConfigError
 from vlmgloc.geometry import se2_compose, se2_relative
 from vlmgloc.jsonio import dumps_json
 from vlmgloc.maps import OccupancyMap
+from vlmgloc.sim.camera_view import object_arrays, visible_explicit, visible_pairs
 from vlmgloc.sim.change import apply_month_change, change_series_config
 from vlmgloc.sim.config import MotionProfile, SimConfig, default_sim_config
 from vlmgloc.sim.dynamics import Dynamics, draw_dynamics
@@ -31,7 +32,6 @@ from vlmgloc.sim.grocery import make_grocery_world
 from vlmgloc.sim.lab import make_lab_world
 from vlmgloc.sim.sensors import scan_angles, simulate_odometry, simulate_scans
 from vlmgloc.sim.trajectory import euler_tour, jitter_route, random_route, route_keyframes, sample_poses
-from vlmgloc.sim.visibility import object_arrays, visible_explicit, visible_pairs
 from vlmgloc.sim.vlm import Sighting, grocery_annotation, lab_annotation, project_boxes
 from vlmgloc.sim.world import World
 

@@ -9,7 +9,7 @@ import pytest
 
 from vlmgloc.data import CameraModel
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.sim.visibility import ObjectArrays, visible_explicit, visible_pairs
+from vlmgloc.sim.camera_view import ObjectArrays, visible_explicit, visible_pairs
 from vlmgloc.sim.vlm import project_boxes
 
 RES = 0.05

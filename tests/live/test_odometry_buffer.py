@@ -1,6 +1,6 @@
 import numpy as np
 
-from vlmgloc.live.odometry import OdometryBuffer
+from vlmgloc.live.odometry_buffer import OdometryBuffer
 
 
 def test_interpolates_between_neighbours():

@@ -4,9 +4,9 @@ import pytest
 from tests.filter import world
 from vlmgloc.config import preset
 from vlmgloc.errors import LocalizationError
-from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.filter.mcl import capped_range_increment
 from vlmgloc.filter.types import Localizer
+from vlmgloc.filter.vlm_gloc import make_localizer
 
 
 @pytest.fixture(scope="module")
@@ -177,7 +177,7 @@ def test_capture_offset_round_trip():
 def test_localizer_uses_the_configured_retrieval():
     from tests.fixtures.semantic_maps import random_map
     from vlmgloc.config import preset
-    from vlmgloc.filter.localizer import make_localizer
+    from vlmgloc.filter.vlm_gloc import make_localizer
     from vlmgloc.maps import OccupancyMap
 
     sm = random_map(np.random.default_rng(2))

@@ -32,20 +32,20 @@ from numpy.typing import ArrayLike, NDArray
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.estimate import publishable
-from vlmgloc.filter.localizer import make_localizer
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
+from vlmgloc.filter.vlm_gloc import make_localizer
 from vlmgloc.geometry import se2_compose, se2_inverse, se2_relative, wrap_angle
-from vlmgloc.live.odometry import OdometryBuffer
+from vlmgloc.live.odometry_buffer import OdometryBuffer
 from vlmgloc.live.plausible import check_initial_covariance
+from vlmgloc.live.pose import LiveParams, LivePose, LiveState, covariance_3x3
 from vlmgloc.live.queue import InlinePerception, PendingObservation, ThreadedPerception
-from vlmgloc.live.types import LiveParams, LivePose, LiveState, covariance_3x3
 from vlmgloc.maps import OccupancyMap
 
 if TYPE_CHECKING:
     from vlmgloc.data import Scan
     from vlmgloc.filter.range_model import PreparedScan
     from vlmgloc.filter.semantic_model import SemanticMapLike
-    from vlmgloc.live.perceiver import Perceiver
+    from vlmgloc.live.front_end import Perceiver
     from vlmgloc.perception.vlm.base import ImageInput
 
 __all__ = ["LiveLocalizer", "Observer"]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vlmgloc.errors import VlmGlocError
-from vlmgloc.eval.observations import ObservationTable
+from vlmgloc.eval.observation_cache import ObservationTable
 from vlmgloc.filter.types import SemanticObservation
 
 
