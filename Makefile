@@ -37,7 +37,7 @@ system-deps: $(STAMP)
 	@echo /usr/lib/python3/dist-packages > "$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/debian-ros.pth"
 	@$(PY) -c 'import rospy, tf2_ros' && echo "ROS 1 (Debian) reachable from $(VENV)"
 
-# The newcomer demo: compact worlds, every method, a kidnap set, the replay GIFs (docs/demo-times.md: minutes).
+# The newcomer demo: compact worlds, every method, a kidnap set, the replay GIFs (docs/demo.md: what it runs, measured times).
 demo: $(STAMP)
 	$(VENV)/bin/vlmgloc demo --out out/demo
 

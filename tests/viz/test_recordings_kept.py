@@ -27,9 +27,9 @@ def digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def estimates_in(path: Path) -> int:
+def estimates_in(path: Path, topic: str = "/estimate") -> int:
     with path.open("rb") as handle:
-        return sum(c.topic == "/estimate" for _, c, _ in mcap_reader.make_reader(handle).iter_messages())
+        return sum(c.topic == topic for _, c, _ in mcap_reader.make_reader(handle).iter_messages())
 
 
 def earlier_recording(path: Path, steps: int = 8) -> str:
@@ -121,7 +121,8 @@ def test_ctrl_c_in_localize_keeps_the_earlier_recording(viz_lab, tmp_path, monke
     assert main([*args, "--record", str(prev)]) == 130
     assert digest(prev) == before
     assert (tmp_path / "est.tum").read_text().startswith("# an earlier estimate")  # the estimate too
-    assert estimates_in(tmp_path / "prev.interrupted.mcap") == 20
+    # every step the run finished is in it (a particle cloud per step; a searching step may publish no pose)
+    assert estimates_in(tmp_path / "prev.interrupted.mcap", "/particles") == 20
 
 
 def test_localize_bag_refuses_recording_into_its_input_bag_or_dataset_before_any_work(viz_lab, tmp_path, capsys):
