@@ -10,7 +10,8 @@ core exactly as ``vlmgloc evaluate`` runs it, keeping what it published and what
 * ellipse: share of the confident frames whose x-y error lies inside their own 95 % covariance ellipse;
 * confident - right: mean seconds from the first right frame to the first confident one (runs with both);
 * left: how often a run leaves a right pose for a wrong one (per run), and how many of those leaves
-  follow a recovery injection within 10 frames.
+  follow a recovery injection within 10 frames;
+* on a kidnap dataset (``simulate --kidnap``): the share of runs that recover and the median time to.
 
     python benchmarks/confidence_analysis.py DATASET EVAL_OUT/maps/baseline OBS_DIR N_TRAJ N_SEEDS VARIANTS.json [WORKERS]
 
@@ -29,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sweep_presets as sp
 from vlmgloc.config import Config, load_config
-from vlmgloc.eval.metrics import aggregate, pose_errors, trajectory_metrics
+from vlmgloc.eval.metrics import aggregate, aggregate_kidnap, kidnap_metrics, pose_errors, trajectory_metrics
 
 CHI2_2DOF_95 = 5.991
 
@@ -121,7 +122,9 @@ def run(args):
     for i, pose in enumerate(result.poses):
         if pose is not None and pose.pose is not None and pose.covariance is not None:
             cov[i] = pose.covariance
+    kidnap = sp._S["d"].sequence(seq).event_times("kidnap")
     rec = {
+        "kidnap_t": kidnap[0] if kidnap else None,
         "t": result.t,
         "gt": np.array([f.gt for f in frames]),
         "odom": np.array([f.odom_array() for f in frames]),
@@ -170,7 +173,12 @@ def summarize(recs):
             cov_n += int(m2 <= CHI2_2DOF_95)
             cov_d += 1
     a = aggregate(metrics)
+    kidnaps = aggregate_kidnap(
+        [kidnap_metrics(r["pose"], r["gt"], r["t"], r["kidnap_t"]) for r in recs if r.get("kidnap_t") is not None]
+    )
     return {
+        "kidnap_recovered": kidnaps.recovered,
+        "kidnap_median_s": kidnaps.median_time_to_recover_s,
         "runs": len(recs),
         "global": a.global_success,
         "tracking": a.tracking_success,
@@ -219,7 +227,12 @@ def main():
             f"{name:26s} glob {s['global']:.2f} track {s['tracking']:.2f} wate {s['w_ate']:.2f} held {s['held']:.3f} "
             f"falseconf {s['false_confident']:.3f} ellipse {s['ellipse']:.3f} (n {s['confident_frames']}) "
             f"conf-right {s['confident_minus_right_s']:+.1f}s leaves/run {s['leaves_per_run']:.1f} "
-            f"(after recovery {s['leaves_after_recovery']}/{s['leaves']})",
+            f"(after recovery {s['leaves_after_recovery']}/{s['leaves']})"
+            + (
+                f" kidnap recovered {s['kidnap_recovered']:.2f} median {s['kidnap_median_s'] or float('nan'):.1f}s"
+                if s["kidnap_recovered"] is not None
+                else ""
+            ),
             flush=True,
         )
     if dump:

@@ -164,6 +164,20 @@ class RangeModelConfig(_Section):
         "than 180 deg (a forward depth camera), obstacle otherwise (docs/localization.md)",
     )
     beam_log_likelihood_floor: float = Field(-20.0, description="no beam adds less than this")
+    beam_skip: bool = Field(
+        False,
+        description="nav2 amcl's do_beamskip: once the cloud holds one tight mode, score only the beams most "
+        "particles explain (a beam ending on an obstacle the map lacks pulls the cloud off; docs/localization.md)",
+    )
+    beam_skip_distance: float = Field(
+        0.5, gt=0.0, description="a particle explains a beam whose endpoint lies this close to an obstacle (m)"
+    )
+    beam_skip_threshold: float = Field(
+        0.3, ge=0.0, le=1.0, description="keep a beam explained by more than this share of the particles"
+    )
+    beam_skip_error_threshold: float = Field(
+        0.9, gt=0.0, le=1.0, description="when this share of the beams or more would go, keep every beam"
+    )
 
 
 class UpdateGateConfig(_Section):

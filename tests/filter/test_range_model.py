@@ -221,3 +221,56 @@ def test_field_computes_the_distance_fields_it_may_use_when_made(field, computed
     assert cached >= (computed or {"distance_field", "surface_distance_field"})
     if field == "obstacle":
         assert "surface_distance_field" not in cached
+
+
+def _cloud(center, n=200, sigma=0.05, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.asarray(center, dtype=np.float64) + rng.normal(0.0, [sigma, sigma, 0.01], (n, 3))
+
+
+def test_beam_skipping_drops_the_beam_that_ends_on_an_obstacle_the_map_lacks():
+    """Cloud at x = 1.05 facing the wall at x = 3.0: beams of 1.95 m end on it for every particle; a
+    beam of 1.0 m ends on a person 1 m short of the wall (no particle explains it) and is skipped.
+    Scored with the mask, the scan equals the scan without that beam."""
+    config = CFG.model_copy(update={"beam_skip": True})
+    field = LikelihoodField(wall_map(), config)
+    poses = _cloud([1.05, 2.05, 0.0])
+    angles = np.array([-0.2, -0.1, 0.0, 0.1, 0.2])
+    ranges = 1.95 / np.cos(angles)
+    ranges[2] = 1.0
+    scan = PreparedScan.from_arrays(ranges, angles, RANGE_MAX)
+    mask = field.beam_mask(poses, scan)
+    assert mask is not None and mask.tolist() == [True, True, False, True, True]
+    kept = field.evaluate(poses, scan, beams=mask)
+    without = field.evaluate(poses, PreparedScan.from_arrays(np.delete(ranges, 2), np.delete(angles, 2), RANGE_MAX))
+    assert kept.n_beams == 4
+    assert kept.log_likelihoods() == pytest.approx(without.log_likelihoods(), rel=1e-6)
+
+
+def test_beam_skipping_keeps_every_beam_when_the_cloud_explains_all_or_almost_none():
+    config = CFG.model_copy(update={"beam_skip": True, "beam_skip_error_threshold": 0.5})
+    field = LikelihoodField(wall_map(), config)
+    angles = np.array([-0.1, 0.0, 0.1])
+    on_wall = PreparedScan.from_arrays(1.95 / np.cos(angles), angles, RANGE_MAX)
+    assert field.beam_mask(_cloud([1.05, 2.05, 0.0]), on_wall) is None  # nothing to skip
+    # two of three beams unexplained (>= half): the cloud is suspect, not the beams
+    mostly_short = PreparedScan.from_arrays(np.array([1.95 / np.cos(0.1), 0.8, 0.9]), angles, RANGE_MAX)
+    assert field.beam_mask(_cloud([1.05, 2.05, 0.0]), mostly_short) is None
+
+
+def test_beam_skipping_counts_particles_and_keeps_a_beam_only_above_the_threshold():
+    """All particles at (1.05, 2.05): those facing +x put beam A (ahead, 1.95 m) on the wall, those facing
+    +y put beam B (to their right, 1.95 m) on it. A beam is kept when more than half the particles
+    explain it; with both skipped (error threshold 1.0) every beam counts again."""
+    config = CFG.model_copy(update={"beam_skip": True, "beam_skip_threshold": 0.5, "beam_skip_error_threshold": 1.0})
+    field = LikelihoodField(wall_map(), config)
+    scan = PreparedScan.from_arrays(np.array([1.95, 1.95]), np.array([0.0, -np.pi / 2]), RANGE_MAX)
+
+    def cloud(facing_x: int, facing_y: int) -> np.ndarray:
+        return np.array([[1.05, 2.05, 0.0]] * facing_x + [[1.05, 2.05, np.pi / 2]] * facing_y)
+
+    mask = field.beam_mask(cloud(6, 5), scan)
+    assert mask is not None and mask.tolist() == [True, False]
+    mask = field.beam_mask(cloud(5, 6), scan)
+    assert mask is not None and mask.tolist() == [False, True]
+    assert field.beam_mask(cloud(5, 5), scan) is None  # half is not more than half: both go, so all count

@@ -62,6 +62,7 @@ NAV2_AMCL_DEFAULTS: dict[str, Any] = {
         "z_rand": 0.5,
         "max_beams": 60,
         "max_distance_m": 2.0,  # laser_likelihood_max_dist
+        "beam_skip": False,  # do_beamskip
     },
     "particles": {
         "max_particles": 2000,

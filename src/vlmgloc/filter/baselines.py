@@ -41,14 +41,14 @@ class AmclLocalizer(MclLocalizer):
         if scan is None or scan.n_beams == 0:
             return
         cubed = self.config.amcl.aggregation == "cubed_sum"
-        result = self.field.evaluate(self.particles.poses, scan, log_likelihood=not cubed, amcl_weight=cubed)
+        result = self.scan_likelihood(self.particles.poses, scan, log_likelihood=not cubed, amcl_weight=cubed)
         log_l = np.log(result.amcl_weights()) if cubed else result.log_likelihoods()
-        if self.monitor.enabled:
+        if self.monitor.enabled and result.n_beams:
             # Geometric-mean beam likelihood per particle, so w_slow/w_fast do not depend on the beam count.
             if cubed:
-                per_beam = ((result.amcl_weights() - 1.0) / scan.n_beams) ** (1.0 / 3.0)
+                per_beam = ((result.amcl_weights() - 1.0) / result.n_beams) ** (1.0 / 3.0)
             else:
-                per_beam = np.exp(result.log_likelihoods() / scan.n_beams)
+                per_beam = np.exp(result.log_likelihoods() / result.n_beams)
             self.monitor.observe(float(self.particles.weights() @ per_beam))
         self.particles.add_log_likelihood(log_l)
         self.info.range_beta = 1.0

@@ -22,7 +22,7 @@ from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
 from vlmgloc.filter.motion import sample_motion_model_odometry
 from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_normalize, weighted_median_spread
-from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, ScanLike
+from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, RangeLikelihood, ScanLike
 from vlmgloc.filter.resampling import low_variance_resample
 from vlmgloc.filter.types import Estimate, SemanticObservation
 from vlmgloc.geometry import se2_relative, wrap_angle
@@ -139,6 +139,8 @@ class MclLocalizer:
         self.last_estimate: Estimate | None = None
         self.confidence = ConfidenceTracker(self.config.estimate)
         self._range_health: deque[float] = deque(maxlen=self.config.estimate.health_window)
+        self._scored_scan: PreparedScan | None = None
+        self._beam_mask: NDArray[np.bool_] | None = None
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -187,6 +189,7 @@ class MclLocalizer:
             self._after_motion(self.previous_odom, odom)
         self.previous_odom = odom
         prepared = self.prepare_scan(scan)
+        self._scored_scan = None
         self._measure(prepared, semantic)
         self._maybe_resample()
         self.frame += 1
@@ -201,7 +204,8 @@ class MclLocalizer:
         there over the last ``estimate.health_window`` scans is at least ``estimate.min_range_health``
         (True until a scan has been seen)."""
         if scan is not None and scan.n_beams:
-            health = float(self.field.evaluate(pose[None, :], scan).log_likelihoods()[0]) / scan.n_beams
+            result = self.scan_likelihood(pose[None, :], scan)
+            health = float(result.log_likelihoods()[0]) / max(result.n_beams, 1)
             self._range_health.append(health)
             self.info.extra["range_health"] = health
         if not self._range_health:
@@ -230,7 +234,31 @@ class MclLocalizer:
         return weighted_median_spread(self.particles.poses)
 
     def range_log_likelihood(self, scan: PreparedScan) -> NDArray[np.float64]:
-        return self.field.evaluate(self.particles.poses, scan).log_likelihoods()
+        """sum_b log p_b of every particle, on the beams this step scores."""
+        return self.scan_likelihood(self.particles.poses, scan).log_likelihoods()
+
+    def scan_likelihood(
+        self, poses: NDArray[np.float64], scan: PreparedScan, log_likelihood: bool = True, amcl_weight: bool = False
+    ) -> RangeLikelihood:
+        """``poses`` scored against ``scan`` on the beams this step scores: all of them, or with
+        ``range_model.beam_skip`` while the cloud holds one tight mode (``confidence.held`` of the last
+        step, as nav2 skips beams only in a converged cloud) the beams the cloud explains, chosen once
+        per scan so the cloud, recovery candidates and the health check are scored alike."""
+        return self.field.evaluate(poses, scan, log_likelihood, amcl_weight, beams=self._scored_beams(scan))
+
+    def scored_beam_count(self, scan: PreparedScan) -> int:
+        """How many of ``scan``'s beams this step scores (at least 1, to divide by)."""
+        mask = self._scored_beams(scan)
+        return max(scan.n_beams if mask is None else int(np.count_nonzero(mask)), 1)
+
+    def _scored_beams(self, scan: PreparedScan) -> NDArray[np.bool_] | None:
+        if not self.config.range_model.beam_skip or not self.confidence.held:
+            return None
+        if self._scored_scan is not scan:
+            self._scored_scan = scan
+            self._beam_mask = self.field.beam_mask(self.particles.poses, scan)
+            self.info.extra["beams_skipped"] = 0.0 if self._beam_mask is None else float(np.sum(~self._beam_mask))
+        return self._beam_mask
 
     def _injection_probability(self) -> float:
         """Subclass hook: share of resampled particles replaced by uniform ones (Augmented MCL)."""

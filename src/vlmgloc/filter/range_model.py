@@ -15,6 +15,14 @@ field (the distance to the obstacle surface, inside obstacles too), the classic 
 
 * ``log_likelihood``: ``sum_b log p_b`` (the textbook product of beams, used with an exponent beta);
 * ``amcl_weight``: ``1 + sum_b p_b^3`` (the ad-hoc combination ROS / Nav2 amcl multiply weights by).
+
+Beam skipping (nav2 amcl's ``do_beamskip``, ``range_model.beam_skip``): the field has no term for an
+obstacle the map lacks (a person, a moved shelf, a restocked display), and a beam ending on one pulls
+the cloud towards any pose where that endpoint happens to lie near some mapped wall. Once the cloud
+holds one tight mode, :meth:`LikelihoodField.beam_mask` keeps only the beams whose endpoints lie within
+``beam_skip_distance`` of an obstacle for more than ``beam_skip_threshold`` of the particles; when
+``beam_skip_error_threshold`` of the beams or more would go, the mode itself is suspect and every beam
+counts.
 """
 
 from __future__ import annotations
@@ -135,7 +143,7 @@ class RangeLikelihood:
     Attributes:
         log_likelihood: (N,) sum over beams of log p (None when not asked for).
         amcl_weight: (N,) ``1 + sum p^3``, ROS amcl's combination (None when not asked for).
-        n_beams: beams used.
+        n_beams: beams used (after beam skipping: the kept ones).
     """
 
     log_likelihood: NDArray[np.float64] | None
@@ -198,6 +206,43 @@ def _field_kernel(
     return out
 
 
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _near_count_kernel(
+    poses: NDArray[np.float64],
+    ox: float,
+    oy: float,
+    cos_yaw: float,
+    sin_yaw: float,
+    yaw: float,
+    inv_res: float,
+    local_x: NDArray[np.float64],
+    local_y: NDArray[np.float64],
+    near: NDArray[np.bool_],
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    """Per beam, how many particles put its endpoint on a ``near`` cell (off the map: not near)."""
+    n = poses.shape[0]
+    b = local_x.shape[0]
+    height, width = near.shape
+    counts = np.zeros(b, dtype=np.int64)
+    for i in range(n):
+        dx = poses[i, 0] - ox
+        dy = poses[i, 1] - oy
+        x0 = (cos_yaw * dx + sin_yaw * dy) * inv_res
+        y0 = (-sin_yaw * dx + cos_yaw * dy) * inv_res
+        theta = poses[i, 2] - yaw
+        c = math.cos(theta)
+        s = math.sin(theta)
+        for j in range(b):
+            ex = x0 + c * local_x[j] - s * local_y[j]
+            ey = y0 + s * local_x[j] + c * local_y[j]
+            if ex >= 0.0 and ey >= 0.0:
+                col = int(ex)
+                row = int(ey)
+                if col < width and row < height and near[row, col]:
+                    counts[j] += 1
+    return counts
+
+
 _Tables = tuple[NDArray[np.float32], NDArray[np.float32], float, float]
 _SHARED_TABLES: weakref.WeakKeyDictionary[OccupancyMap, dict[tuple[float, ...], _Tables]] = weakref.WeakKeyDictionary()
 """Per-beam lookup tables of each map, shared by every field on it: one localizer per run of an
@@ -210,13 +255,14 @@ class LikelihoodField:
     Args:
         occupancy_map: the prior map (its surface or obstacle distance field, per ``config.field``,
             clipped at ``max_distance_m``).
-        config: sigma_hit, z_hit, z_rand, max_distance_m, field, beam_log_likelihood_floor.
+        config: sigma_hit, z_hit, z_rand, max_distance_m, field, beam_log_likelihood_floor, beam_skip*.
     """
 
     def __init__(self, occupancy_map: OccupancyMap, config: RangeModelConfig):
         self.map = occupancy_map
         self.config = config
         self._tables = _SHARED_TABLES.setdefault(occupancy_map, {})
+        self._near: dict[tuple[object, ...], NDArray[np.bool_]] = {}
         # the distance fields this model may score on, now rather than at the first scan (they are
         # cached on the map: 0.7 s each for a 6,000 m2 store)
         if config.field != "surface":
@@ -279,20 +325,27 @@ class LikelihoodField:
         return cached
 
     def evaluate(
-        self, poses: NDArray[np.float64], scan: PreparedScan, log_likelihood: bool = True, amcl_weight: bool = False
+        self,
+        poses: NDArray[np.float64],
+        scan: PreparedScan,
+        log_likelihood: bool = True,
+        amcl_weight: bool = False,
+        beams: NDArray[np.bool_] | None = None,
     ) -> RangeLikelihood:
         """Score every particle pose (N, 3) against one prepared scan.
 
         Only the requested aggregations are computed (each is one pass over N x B endpoints);
-        the other comes back as None.
+        the other comes back as None. ``beams`` (B,) keeps only those beams (:meth:`beam_mask`).
         """
         n = len(poses)
-        if scan.n_beams == 0:
-            return RangeLikelihood(np.zeros(n) if log_likelihood else None, np.ones(n) if amcl_weight else None, 0)
         ox, oy, yaw, cy, sy = self._origin
         inv = 1.0 / self.map.resolution
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         lx, ly, (log_table, cube_table, off_log, off_cube) = self._scan_setup(scan, inv)
+        if beams is not None:
+            lx, ly = np.ascontiguousarray(lx[beams]), np.ascontiguousarray(ly[beams])
+        if len(lx) == 0:
+            return RangeLikelihood(np.zeros(n) if log_likelihood else None, np.ones(n) if amcl_weight else None, 0)
         log_sum = (
             _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, log_table, off_log, False)
             if log_likelihood
@@ -301,7 +354,39 @@ class LikelihoodField:
         cube_sum = (
             _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, cube_table, off_cube, True) if amcl_weight else None
         )
-        return RangeLikelihood(log_sum, cube_sum, scan.n_beams)
+        return RangeLikelihood(log_sum, cube_sum, len(lx))
+
+    def beam_mask(self, poses: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.bool_] | None:
+        """The beams worth scoring for a cloud of ``poses`` (nav2 amcl's beam skipping), or None for all.
+
+        A beam is kept when more than ``beam_skip_threshold`` of the poses put its endpoint within
+        ``beam_skip_distance`` of an obstacle; None when every beam is kept, or when at least
+        ``beam_skip_error_threshold`` of them would be skipped (then the cloud, not the beams, is wrong).
+        """
+        cfg = self.config
+        if scan.n_beams == 0 or len(poses) == 0:
+            return None
+        ox, oy, yaw, cy, sy = self._origin
+        inv = 1.0 / self.map.resolution
+        lx, ly, _ = self._scan_setup(scan, inv)
+        near = self._near_table(self.uses_surface(scan))
+        counts = _near_count_kernel(
+            np.ascontiguousarray(poses, dtype=np.float64), ox, oy, cy, sy, yaw, inv, lx, ly, near
+        )
+        keep = counts > cfg.beam_skip_threshold * len(poses)
+        skipped = int(scan.n_beams - np.count_nonzero(keep))
+        if skipped == 0 or skipped >= cfg.beam_skip_error_threshold * scan.n_beams:
+            return None
+        return keep
+
+    def _near_table(self, surface: bool) -> NDArray[np.bool_]:
+        """Cells within ``beam_skip_distance`` of an obstacle, on the field the scan is scored on."""
+        key = ("near", surface, self.config.beam_skip_distance, self.config.max_distance_m)
+        table = self._near.get(key)
+        if table is None:
+            table = (self.surface_distance if surface else self.obstacle_distance) < self.config.beam_skip_distance
+            self._near[key] = table
+        return table
 
     def _scan_setup(
         self, scan: PreparedScan, inv_res: float

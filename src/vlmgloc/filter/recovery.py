@@ -18,8 +18,8 @@
   They are tracked apart instead, moved by the same odometry and scored by the same semantic and
   range terms as the cloud (the range term uncapped: it is a test between hypotheses, not a weight
   update), and replace particles only when, after ``challenge_updates`` semantic updates, the best of
-  them explains the evidence by ``challenge_log_ratio`` better than the tracked mode (the mode's
-  weight-averaged likelihood). Otherwise they are dropped. This is als_ros's fusion of global
+  them explains the evidence by ``challenge_log_ratio`` better than the best particle of the
+  tracked mode (:class:`Challenge`). Otherwise they are dropped. This is als_ros's fusion of global
   localization candidates by importance sampling (Akai, "Reliable Monte Carlo Localization for
   Mobile Robots"), where a candidate far from the predictive distribution must bring overwhelming
   likelihood, applied to semantic candidates over a window instead of one scan.
@@ -84,8 +84,14 @@ class SemanticRecoveryMonitor:
 class Challenge:
     """Recovery candidates tracked apart from the cloud until they beat the tracked mode or give up.
 
-    ``margin`` is the log likelihood ratio of the best candidate over the mode summed over the
-    updates so far: ``max_j sum_t Delta_j(t) - sum_t log sum_{i in mode} w_i exp(Delta_i(t))``.
+    ``margin`` compares the best explanation on each side, summed over the updates so far:
+    ``max_j sum_t Delta_j(t) - sum_t max_{i in mode} Delta_i(t)``. Both sides are a best one: a
+    candidate is one path, picked for being the best of a few hundred, so against the mode's
+    weight-averaged likelihood (its whole cloud, spread included) the luckiest of several hundred
+    wrong paths through a store of look-alike shelves out-explained a right mode by tens of log units
+    (``benchmarks/confidence_analysis.py``). The mode's best particle is picked per update, not per
+    path, which leans towards the tracked mode: the candidate must explain the evidence better than
+    anything the mode holds.
     """
 
     def __init__(self, poses: NDArray[np.float64], config: RecoveryConfig):
@@ -96,18 +102,11 @@ class Challenge:
         self.semantic_updates = 0
 
     def add(
-        self,
-        candidate_increments: NDArray[np.float64],
-        mode_increments: NDArray[np.float64],
-        mode_weights: NDArray[np.float64],
-        semantic: bool,
+        self, candidate_increments: NDArray[np.float64], mode_increments: NDArray[np.float64], semantic: bool
     ) -> None:
-        """One measurement (log likelihood increments of each candidate and of each mode particle,
-        with the mode particles' weights)."""
+        """One measurement: the log likelihood increments of each candidate and of each mode particle."""
         self.evidence += candidate_increments
-        w = mode_weights / mode_weights.sum()
-        top = float(np.max(mode_increments))
-        self.mode_evidence += top + float(np.log(np.sum(w * np.exp(mode_increments - top))))
+        self.mode_evidence += float(np.max(mode_increments))
         self.semantic_updates += int(semantic)
 
     @property

@@ -70,8 +70,8 @@ class VlmGlocLocalizer(MclLocalizer):
         observation = self._observation
         if observation is not None and observation.capture_offset is not None:
             # candidates are capture-time poses; the scan is of now
-            return lambda poses: self.field.evaluate(observation.carried_forward(poses), scan).log_likelihoods()
-        return lambda poses: self.field.evaluate(poses, scan).log_likelihoods()
+            return lambda poses: self.scan_likelihood(observation.carried_forward(poses), scan).log_likelihoods()
+        return lambda poses: self.scan_likelihood(poses, scan).log_likelihoods()
 
     def proposal_samples(
         self, embedding: NDArray[np.float32], n: int, scan: PreparedScan | None
@@ -192,12 +192,12 @@ class VlmGlocLocalizer(MclLocalizer):
                 range_health = None
                 if scan is not None and scan.n_beams:
                     range_ll = self.range_log_likelihood(scan)
-                    range_health = float(np.max(range_ll[mode])) / scan.n_beams
+                    range_health = float(np.max(range_ll[mode])) / self.scored_beam_count(scan)
                 self.monitor.observe(query.best_score - float(np.max(cosine[mode])), range_health)
                 if self.challenge is not None:
                     scale = self.config.semantic.alpha * self.config.semantic.temperature
                     candidates = scale * query.cosine(semantic.poses_at_capture(self.challenge.poses))
-                    self.challenge.add(candidates, log_sem[mode], self.particles.weights()[mode], semantic=True)
+                    self.challenge.add(candidates, log_sem[mode], semantic=True)
             self.particles.add_log_likelihood(log_sem)
             self.info.semantic_update = True
         beta = self._range_beta(scan)
@@ -218,9 +218,10 @@ class VlmGlocLocalizer(MclLocalizer):
         mode = self._mode_members() if self.challenge is not None else None
         if self.challenge is None or mode is None:
             return
-        candidates = self.config.semantic.beta_after * self.field.evaluate(self.challenge.poses, scan).log_likelihoods()
-        weights = self.particles.weights()[mode]
-        self.challenge.add(candidates, mode_increments[mode], weights, semantic=False)
+        candidates = (
+            self.config.semantic.beta_after * self.scan_likelihood(self.challenge.poses, scan).log_likelihoods()
+        )
+        self.challenge.add(candidates, mode_increments[mode], semantic=False)
 
 
 def make_localizer(
