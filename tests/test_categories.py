@@ -10,7 +10,8 @@ import yaml
 from vlmgloc.categories import SEMANTIC_METHODS, Domain, Method, Perm, RangeMode, choices
 from vlmgloc.config import Config, save_config
 from vlmgloc.errors import AnnotationError
-from vlmgloc.perception.annotations import empty_annotation, normalize_perm
+from vlmgloc.perception.annotations import empty_annotation
+from vlmgloc.perception.parsing import normalize_perm
 
 
 def test_members_are_their_strings():

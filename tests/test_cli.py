@@ -219,7 +219,7 @@ def test_bad_images_and_answers_are_clean_errors_or_drops(tmp_path):
     """The library-level cases: image bombs, 400-digit numbers, control characters."""
     from vlmgloc.data.depth import load_depth_image
     from vlmgloc.errors import DatasetError
-    from vlmgloc.perception.annotations import annotation_from_dict, parse_vlm_text
+    from vlmgloc.perception.parsing import annotation_from_dict, parse_vlm_text
 
     bomb = tmp_path / "depth.png"
     bomb.write_bytes(_png_claiming(20000, 20000))

@@ -8,7 +8,7 @@ from tests.fixtures.annotator import ANSWER, annotator, png
 from tests.perception.vlm.fake_servers import Reply, ScriptedServer, openai_body
 from vlmgloc.config import preset
 from vlmgloc.live import Perceiver
-from vlmgloc.perception.annotations import parse_vlm_text
+from vlmgloc.perception.parsing import parse_vlm_text
 from vlmgloc.perception.scene import scene_string_from_annotation
 from vlmgloc.semantic.encoder import HashingEncoder
 

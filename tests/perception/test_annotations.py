@@ -1,4 +1,4 @@
-"""Typed annotations: contract dicts in and out, round trips, permanence spellings."""
+"""Typed annotations: contract dicts written and read back, immutability, blur flag."""
 
 from __future__ import annotations
 
@@ -16,12 +16,9 @@ from vlmgloc.perception import (
     LabObject,
     annotation_from_dict,
     annotation_to_dict,
-    empty_annotation,
-    normalize_perm,
-    parse_annotation_data,
     parse_vlm_text,
 )
-from vlmgloc.perception.annotations import _NULL_WORDS
+from vlmgloc.perception.parsing import _NULL_WORDS
 
 LAB_DICT = {
     "objects": [
@@ -35,6 +32,8 @@ LAB_DICT = {
         {"box": [30.0, 500.0, 990.0, 760.0], "label": "light-brown wooden door", "perm": "S", "conf": 0.88},
     ]
 }
+
+
 GROCERY_DICT = {
     "products": [
         {
@@ -81,67 +80,11 @@ def test_text_round_trip_through_json() -> None:
         assert result.clean and annotation_to_dict(result.annotation) == data
 
 
-def test_from_dict_is_lenient_like_the_text_parser() -> None:
-    data = {
-        "objects": [
-            {"box": "10,20,30,40", "label": " chair ", "perm": "Quasi-Static", "conf": "90%"},
-            {"label": "", "perm": "S", "conf": 0.9},
-        ]
-    }
-    result = parse_annotation_data(data, "lab")
-    assert (result.kept, result.dropped) == (1, 1)
-    assert result.annotation.objects[0] == LabObject((10.0, 20.0, 30.0, 40.0), "chair", "QS", 0.9)
-    assert annotation_from_dict(data, "lab") == result.annotation
-
-
-def test_from_dict_strict_names_the_file_and_line() -> None:
-    with pytest.raises(AnnotationError, match=r"seq/frames.jsonl:3: .*no label"):
-        annotation_from_dict(
-            {"objects": [{"perm": "S", "conf": 0.9}]}, "lab", strict=True, path="seq/frames.jsonl", line=3
-        )
-
-
-def test_none_is_an_empty_annotation() -> None:
-    assert annotation_from_dict(None, "lab") == LabAnnotation(())
-    assert annotation_from_dict(None, "grocery") == GroceryAnnotation((), suitable_for_localization=False)
-    assert empty_annotation("grocery").suitable_for_localization is False
-
-
 def test_annotations_are_immutable_and_hashable() -> None:
     annotation = annotation_from_dict(LAB_DICT, "lab")
     with pytest.raises(AttributeError):
         annotation.objects[0].label = "x"  # type: ignore[misc]
     assert hash(annotation) == hash(annotation_from_dict(LAB_DICT, "lab"))
-
-
-@pytest.mark.parametrize(
-    ("spelling", "code"),
-    [
-        ("S", "S"),
-        ("s", "S"),
-        ("Static", "S"),
-        ("[Static]", "S"),
-        ("[S]", "S"),
-        ("structural", "S"),
-        ("QS", "QS"),
-        ("qs", "QS"),
-        ("[QS]", "QS"),
-        ("Quasi-Static", "QS"),
-        ("quasi static", "QS"),
-        ("quasi_static", "QS"),
-        ("[Quasi-Static]", "QS"),
-        ("Dynamic", "D"),
-        ("D", "D"),
-        ("[Dynamic]", "D"),
-        ("S/QS/D", None),
-        ("static-ish", None),
-        ("", None),
-        (None, None),
-        (1, None),
-    ],
-)
-def test_permanence_spellings(spelling: object, code: str | None) -> None:
-    assert normalize_perm(spelling) == code
 
 
 def test_to_dict_rejects_other_types() -> None:
@@ -150,12 +93,18 @@ def test_to_dict_rejects_other_types() -> None:
 
 
 _coord = st.integers(0, 1000).map(float)
+
+
 _box = st.tuples(_coord, _coord, _coord, _coord).map(
     lambda b: (min(b[0], b[2]), min(b[1], b[3]), max(b[0], b[2]), max(b[1], b[3]))
 )
+
+
 _text = st.text(
     alphabet=st.characters(codec="utf-8", exclude_categories=("Cc", "Cs", "Zs", "Zl", "Zp")), min_size=1, max_size=20
 )
+
+
 _label = _text.filter(
     lambda t: (
         t.lower() not in _NULL_WORDS
@@ -163,6 +112,8 @@ _label = _text.filter(
         and not t.lower().startswith(("static", "quasi", "dynamic"))
     )
 )
+
+
 _lab_object = st.builds(
     LabObject,
     st.none() | _box,
@@ -193,18 +144,3 @@ def test_lab_blur_flag_is_written_only_when_set() -> None:
     assert data["objects"][0]["is_blurry"] is True and "is_blurry" not in data["objects"][1]
     assert "box" not in data["objects"][1]
     assert annotation_from_dict(data, "lab") == annotation
-
-
-def test_clean_text_keeps_numbers_of_equal_hash_apart():
-    """``_clean_text`` caches strings only: 1, 1.0 and True hash alike but read differently."""
-    from vlmgloc.perception.annotations import _clean_text
-
-    assert [_clean_text(v) for v in (1, 1.0, True, "1", " 1 ", "null", "  Aashirvaad\tAtta ")] == [
-        "1",
-        "1.0",
-        None,
-        "1",
-        "1",
-        None,
-        "Aashirvaad Atta",
-    ]

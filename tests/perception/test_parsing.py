@@ -1,9 +1,9 @@
-"""The parser on a corpus of realistic broken VLM answers, plus invariants of truncation and garbage."""
+"""The annotation parser on a corpus of realistic broken VLM answers, plus invariants of truncation,
+garbage, dataset dicts and permanence spellings."""
 
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import pytest
@@ -11,10 +11,22 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vlmgloc.errors import AnnotationError
-from vlmgloc.perception import annotation_to_dict, parse_vlm_text
-from vlmgloc.perception.parsing import CutDict, CutList, extract_json, loads_lenient
+from vlmgloc.perception import (
+    GroceryAnnotation,
+    LabAnnotation,
+    LabObject,
+    annotation_from_dict,
+    annotation_to_dict,
+    empty_annotation,
+    normalize_perm,
+    parse_annotation_data,
+    parse_vlm_text,
+)
+from vlmgloc.perception.parsing import _clean_text
 
 CORPUS = Path(__file__).parent / "corpus"
+
+
 EXPECTED = {k: v for k, v in json.loads((CORPUS / "expected.json").read_text()).items() if not k.startswith("_")}
 
 
@@ -91,32 +103,6 @@ def test_unknown_domain_is_an_error() -> None:
 def test_strict_json_answer_needs_no_repairs() -> None:
     result = parse_vlm_text((CORPUS / "lab_clean_array.txt").read_text(), "lab")
     assert result.repairs == [] and result.clean
-
-
-def test_lenient_reader_marks_cut_containers() -> None:
-    value, complete, _ = loads_lenient('{"a": [1, 2, {"b": "x"}], "c": [3, {"d": ')
-    assert not complete
-    assert isinstance(value, CutDict) and value["a"] == [1, 2, {"b": "x"}]
-    assert isinstance(value["c"], CutList) and value["c"][0] == 3 and isinstance(value["c"][1], CutDict)
-    assert value["c"][1] == {}
-
-
-def test_lenient_reader_literals_and_quotes() -> None:
-    value, complete, repairs = loads_lenient("{'a': True, b: None, 'c': NaN, \"d\": 'it''s'}")
-    assert complete
-    assert value["a"] is True and value["b"] is None and math.isnan(value["c"])
-    assert "quoted bare keys" in repairs and "converted non-JSON literals" in repairs
-
-
-def test_extract_prefers_fenced_objects_over_prose_brackets() -> None:
-    text = 'Codes: [S], [QS].\n```json\n[{"label": "door"}]\n```\nAlso [D].'
-    found = extract_json(text)
-    assert found.found and found.value == [{"label": "door"}]
-
-
-def test_extract_falls_back_to_an_empty_array() -> None:
-    found = extract_json("No objects were detected: []")
-    assert found.found and found.value == []
 
 
 def test_absurdly_deep_nesting_is_a_problem_not_a_crash() -> None:
@@ -196,3 +182,72 @@ def test_grocery_truncation_keeps_the_completed_products_and_a_consistent_flag()
         if cut < flag_at:
             assert annotation.suitable_for_localization is bool(annotation.products), cut
     assert parse_vlm_text(text[:-1], "grocery").annotation == full
+
+
+def test_from_dict_is_lenient_like_the_text_parser() -> None:
+    data = {
+        "objects": [
+            {"box": "10,20,30,40", "label": " chair ", "perm": "Quasi-Static", "conf": "90%"},
+            {"label": "", "perm": "S", "conf": 0.9},
+        ]
+    }
+    result = parse_annotation_data(data, "lab")
+    assert (result.kept, result.dropped) == (1, 1)
+    assert result.annotation.objects[0] == LabObject((10.0, 20.0, 30.0, 40.0), "chair", "QS", 0.9)
+    assert annotation_from_dict(data, "lab") == result.annotation
+
+
+def test_from_dict_strict_names_the_file_and_line() -> None:
+    with pytest.raises(AnnotationError, match=r"seq/frames.jsonl:3: .*no label"):
+        annotation_from_dict(
+            {"objects": [{"perm": "S", "conf": 0.9}]}, "lab", strict=True, path="seq/frames.jsonl", line=3
+        )
+
+
+def test_none_is_an_empty_annotation() -> None:
+    assert annotation_from_dict(None, "lab") == LabAnnotation(())
+    assert annotation_from_dict(None, "grocery") == GroceryAnnotation((), suitable_for_localization=False)
+    assert empty_annotation("grocery").suitable_for_localization is False
+
+
+@pytest.mark.parametrize(
+    ("spelling", "code"),
+    [
+        ("S", "S"),
+        ("s", "S"),
+        ("Static", "S"),
+        ("[Static]", "S"),
+        ("[S]", "S"),
+        ("structural", "S"),
+        ("QS", "QS"),
+        ("qs", "QS"),
+        ("[QS]", "QS"),
+        ("Quasi-Static", "QS"),
+        ("quasi static", "QS"),
+        ("quasi_static", "QS"),
+        ("[Quasi-Static]", "QS"),
+        ("Dynamic", "D"),
+        ("D", "D"),
+        ("[Dynamic]", "D"),
+        ("S/QS/D", None),
+        ("static-ish", None),
+        ("", None),
+        (None, None),
+        (1, None),
+    ],
+)
+def test_permanence_spellings(spelling: object, code: str | None) -> None:
+    assert normalize_perm(spelling) == code
+
+
+def test_clean_text_keeps_numbers_of_equal_hash_apart():
+    """``_clean_text`` caches strings only: 1, 1.0 and True hash alike but read differently."""
+    assert [_clean_text(v) for v in (1, 1.0, True, "1", " 1 ", "null", "  Aashirvaad\tAtta ")] == [
+        "1",
+        "1.0",
+        None,
+        "1",
+        "1",
+        None,
+        "Aashirvaad Atta",
+    ]

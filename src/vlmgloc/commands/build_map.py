@@ -25,7 +25,7 @@ def query_embedding(
 ) -> tuple[NDArray[np.float32], str]:
     """The embedding of ``--plot``'s argument: ``SEQUENCE:INDEX`` (that frame's annotation) or a text."""
     from vlmgloc.errors import DatasetError
-    from vlmgloc.perception.annotations import annotation_from_dict
+    from vlmgloc.perception.parsing import annotation_from_dict
     from vlmgloc.perception.scene import scene_string_from_annotation
 
     name, sep, index = query.rpartition(":")

@@ -7,13 +7,8 @@ from vlmgloc.perception.annotations import (
     GroceryProduct,
     LabAnnotation,
     LabObject,
-    ParseResult,
-    annotation_from_dict,
     annotation_to_dict,
     empty_annotation,
-    normalize_perm,
-    parse_annotation_data,
-    parse_vlm_text,
 )
 from vlmgloc.perception.classes import (
     GROCERY_CATEGORIES,
@@ -23,6 +18,13 @@ from vlmgloc.perception.classes import (
     lab_class_of,
 )
 from vlmgloc.perception.filtering import filter_annotation
+from vlmgloc.perception.parsing import (
+    ParseResult,
+    annotation_from_dict,
+    normalize_perm,
+    parse_annotation_data,
+    parse_vlm_text,
+)
 from vlmgloc.perception.scene import (
     SceneItem,
     item_string,

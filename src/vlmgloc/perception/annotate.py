@@ -2,7 +2,7 @@
 
 Per frame (lab): the whole image and the lab prompt. Per frame (grocery): the detector's boxes,
 crop grids labelled C0, C1, ..., the grocery prompt with ``{n}``, and each product the VLM names
-mapped back to its box. Both then: parse (``perception.annotations.parse_vlm_text`` repairs what it
+mapped back to its box. Both then: parse (``perception.parsing.parse_vlm_text`` repairs what it
 safely can), re-ask once when nothing trustworthy came back, and fill ``depth_m`` from the depth
 image (median of the valid pixels in the box) when the frame has one.
 
@@ -37,16 +37,10 @@ from vlmgloc.data import Dataset, Frame
 from vlmgloc.data.dataset import Sequence
 from vlmgloc.data.depth import load_depth_image, open_image
 from vlmgloc.errors import AnnotationError, DatasetError, VlmBackendError, VlmGlocError
-from vlmgloc.perception.annotations import (
-    MAX_ITEMS_PER_ANSWER,
-    GroceryAnnotation,
-    GroceryProduct,
-    ParseResult,
-    annotation_to_dict,
-    parse_vlm_text,
-)
+from vlmgloc.perception.annotations import GroceryAnnotation, GroceryProduct, annotation_to_dict
 from vlmgloc.perception.detector import Detector
 from vlmgloc.perception.grid import compose_grids, normalize_crop_id
+from vlmgloc.perception.parsing import MAX_ITEMS_PER_ANSWER, ParseResult, parse_vlm_text
 from vlmgloc.perception.perceiver import ask_parsed, needs_reask
 from vlmgloc.perception.perceiver import with_depth as _with_depth
 from vlmgloc.perception.vlm.base import image_mime_type

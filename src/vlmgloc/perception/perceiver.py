@@ -20,16 +20,9 @@ from numpy.typing import NDArray
 from vlmgloc.categories import Domain, choices
 from vlmgloc.data.depth import box_depth
 from vlmgloc.errors import VlmGlocError
-from vlmgloc.perception.annotations import (
-    MAX_ITEMS_PER_ANSWER,
-    Annotation,
-    GroceryAnnotation,
-    GroceryProduct,
-    LabAnnotation,
-    ParseResult,
-    parse_vlm_text,
-)
+from vlmgloc.perception.annotations import Annotation, GroceryAnnotation, GroceryProduct, LabAnnotation
 from vlmgloc.perception.detector import Detector
+from vlmgloc.perception.parsing import MAX_ITEMS_PER_ANSWER, ParseResult, parse_vlm_text
 from vlmgloc.perception.vlm.base import ImageInput
 from vlmgloc.perception.vlm.client import Answer, VlmClient
 

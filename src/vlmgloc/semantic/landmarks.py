@@ -283,8 +283,9 @@ def detections_from_frames(
         camera_mount: the camera's ``(x, y, yaw)`` in the robot frame (``extrinsics.camera``; None: at the
             robot's origin, looking forward); bearings and ranges are measured from it.
     """
-    from vlmgloc.perception.annotations import Annotation, GroceryAnnotation, LabAnnotation, annotation_from_dict
+    from vlmgloc.perception.annotations import Annotation, GroceryAnnotation, LabAnnotation
     from vlmgloc.perception.filtering import filter_annotation
+    from vlmgloc.perception.parsing import annotation_from_dict
     from vlmgloc.perception.scene import range_of_depth, scene_items
 
     skipped = Counter() if skipped is None else skipped

@@ -150,8 +150,9 @@ class SemanticObservationBuilder:
         self, annotation: dict[str, Any] | None, where: str = ""
     ) -> tuple[str, NDArray[np.float64] | None] | None:
         """(scene string, class vector or None) of one annotation; None when unreadable."""
-        from vlmgloc.perception.annotations import GroceryAnnotation, annotation_from_dict
+        from vlmgloc.perception.annotations import GroceryAnnotation
         from vlmgloc.perception.filtering import filter_annotation
+        from vlmgloc.perception.parsing import annotation_from_dict
         from vlmgloc.perception.scene import scene_items, scene_string_from_annotation
 
         if annotation is None:

@@ -9,7 +9,7 @@ import pytest
 
 from tests.perception.vlm.fake_servers import Reply, ScriptedServer, gemini_body, gemini_error
 from vlmgloc.errors import VlmBackendError
-from vlmgloc.perception.annotations import parse_vlm_text
+from vlmgloc.perception.parsing import parse_vlm_text
 from vlmgloc.perception.vlm.base import PermanentVlmError, TransientVlmError
 from vlmgloc.perception.vlm.gemini import GeminiBackend
 from vlmgloc.perception.vlm.prompts import load_prompt, response_schema

@@ -16,7 +16,7 @@ from tests.perception.vlm.fake_servers import (
     openai_error,
 )
 from vlmgloc.errors import VlmBackendError
-from vlmgloc.perception.annotations import parse_vlm_text
+from vlmgloc.perception.parsing import parse_vlm_text
 from vlmgloc.perception.vlm.base import PermanentVlmError, TransientVlmError
 from vlmgloc.perception.vlm.openai_compat import LOCAL_SERVER_KEY, OpenAICompatBackend, strict_schema
 from vlmgloc.perception.vlm.prompts import response_schema

@@ -1,7 +1,7 @@
 """What every VLM back end shares: the protocol, the response record, the error kinds, image encoding.
 
 A back end turns images + a prompt (+ an optional JSON schema) into raw text and metadata. It does
-not parse the text (``perception.annotations.parse_vlm_text`` does) and does not retry (``retry.py``
+not parse the text (``perception.parsing.parse_vlm_text`` does) and does not retry (``retry.py``
 does, uniformly for every back end). Errors are sorted into two kinds so the retry loop can decide:
 :class:`TransientVlmError` (429, 5xx, timeouts, dropped connections: try again later) and
 :class:`PermanentVlmError` (bad request, bad key, refused content: trying again cannot help).

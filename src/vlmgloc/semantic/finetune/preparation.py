@@ -72,8 +72,8 @@ def frame_scenes(
     Passes go through the same ``filter_annotation`` + ``scene_items`` as map building and live
     queries. A pass that does not parse is skipped (counted in ``skipped``), never fatal.
     """
-    from vlmgloc.perception.annotations import annotation_from_dict
     from vlmgloc.perception.filtering import filter_annotation
+    from vlmgloc.perception.parsing import annotation_from_dict
     from vlmgloc.perception.scene import scene_items
 
     skipped = Counter() if skipped is None else skipped

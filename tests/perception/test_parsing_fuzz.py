@@ -8,12 +8,9 @@ import math
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vlmgloc.perception.annotations import (
-    annotation_from_dict,
-    annotation_to_dict,
-    parse_vlm_text,
-)
-from vlmgloc.perception.parsing import extract_json
+from vlmgloc.perception.annotations import annotation_to_dict
+from vlmgloc.perception.lenient_json import extract_json
+from vlmgloc.perception.parsing import annotation_from_dict, parse_vlm_text
 
 SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
