@@ -36,7 +36,8 @@ def lab_strings(folder: Path) -> list[str]:
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
     from vlmgloc.semantic.build import cell_scenes
-    from vlmgloc.semantic.landmarks import build_landmarks, camera_mount_of
+    from vlmgloc.semantic.detections import camera_mount_of
+    from vlmgloc.semantic.landmarks import build_landmarks
     from vlmgloc.semantic.semantic_map import PoseGrid
     from vlmgloc.semantic.visibility import resolve_camera_visibility, visible_landmarks
 

@@ -94,7 +94,8 @@ def main() -> int:
     from vlmgloc.config import preset
     from vlmgloc.data import Dataset
     from vlmgloc.semantic.build import cell_scenes
-    from vlmgloc.semantic.landmarks import camera_mount_of, detections_from_dataset, fuse_detections_with_members
+    from vlmgloc.semantic.detections import camera_mount_of, detections_from_dataset
+    from vlmgloc.semantic.landmarks import fuse_detections_with_members
     from vlmgloc.semantic.semantic_map import PoseGrid
     from vlmgloc.semantic.visibility import resolve_camera_visibility, visible_landmarks
 

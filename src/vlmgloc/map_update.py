@@ -20,7 +20,7 @@ import numpy as np
 from vlmgloc.categories import Method
 from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path, write_states
 from vlmgloc.errors import DatasetError, TrajectoryError
-from vlmgloc.semantic.landmarks import camera_mount_of
+from vlmgloc.semantic.detections import camera_mount_of
 from vlmgloc.semantic.update import ChangeReport, RunPoses, UpdateRules, map_checksum, update_map
 
 if TYPE_CHECKING:

@@ -12,7 +12,7 @@ from tests.fixtures.datasets import frame, make_dataset
 from vlmgloc.config import preset
 from vlmgloc.data import dataset as dataset_module
 from vlmgloc.data import validate_dataset
-from vlmgloc.semantic.landmarks import detections_from_frames
+from vlmgloc.semantic.detections import detections_from_frames
 
 
 def objects(n: int) -> dict:

@@ -199,7 +199,7 @@ class Maps:
         self._folders: dict[str, Path] = {}
 
     def key(self, config: Config) -> str:
-        from vlmgloc.semantic.landmarks import camera_mount_of
+        from vlmgloc.semantic.detections import camera_mount_of
 
         parts: list[object] = [
             map_side_settings(config),

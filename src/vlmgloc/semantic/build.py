@@ -20,7 +20,8 @@ from vlmgloc.config import Config
 from vlmgloc.data.contract import CameraModel
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.maps import OccupancyMap
-from vlmgloc.semantic.landmarks import Landmark, build_landmarks, camera_mount_of
+from vlmgloc.semantic.detections import camera_mount_of
+from vlmgloc.semantic.landmarks import Landmark, build_landmarks
 from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
 from vlmgloc.semantic.visibility import (
     VisibilityTable,
