@@ -38,7 +38,7 @@ def lab_strings(folder: Path) -> list[str]:
     from vlmgloc.semantic.build import cell_scenes
     from vlmgloc.semantic.detections import camera_mount_of
     from vlmgloc.semantic.landmarks import build_landmarks
-    from vlmgloc.semantic.semantic_map import PoseGrid
+    from vlmgloc.semantic.pose_grid import PoseGrid
     from vlmgloc.semantic.visibility import resolve_camera_visibility, visible_landmarks
 
     if not (folder / "dataset.yaml").is_file():

@@ -35,7 +35,8 @@ from vlmgloc.filter.types import SemanticObservation  # noqa: E402
 from vlmgloc.filter.vlm_gloc import make_localizer  # noqa: E402
 from vlmgloc.geometry import se2_compose, se2_relative  # noqa: E402
 from vlmgloc.maps import OccupancyMap  # noqa: E402
-from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap  # noqa: E402
+from vlmgloc.semantic.pose_grid import PoseGrid  # noqa: E402
+from vlmgloc.semantic.semantic_map import SemanticMap  # noqa: E402
 
 RES = 0.05
 W, H = 40.0, 30.0

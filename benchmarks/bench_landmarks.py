@@ -96,7 +96,7 @@ def main() -> int:
     from vlmgloc.semantic.build import cell_scenes
     from vlmgloc.semantic.detections import camera_mount_of, detections_from_dataset
     from vlmgloc.semantic.landmarks import fuse_detections_with_members
-    from vlmgloc.semantic.semantic_map import PoseGrid
+    from vlmgloc.semantic.pose_grid import PoseGrid
     from vlmgloc.semantic.visibility import resolve_camera_visibility, visible_landmarks
 
     if not (args.data / "dataset.yaml").is_file():

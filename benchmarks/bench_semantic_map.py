@@ -53,7 +53,8 @@ def main() -> int:
     from vlmgloc.semantic.build import cell_scenes, class_vectors_of, encode_unique
     from vlmgloc.semantic.encoder import load_encoder
     from vlmgloc.semantic.landmarks import Landmark, build_landmarks
-    from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
+    from vlmgloc.semantic.pose_grid import PoseGrid
+    from vlmgloc.semantic.semantic_map import SemanticMap
     from vlmgloc.semantic.visibility import visible_landmarks
 
     config = preset("lab")

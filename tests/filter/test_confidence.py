@@ -16,7 +16,8 @@ from vlmgloc.filter.vlm_gloc import make_localizer
 from vlmgloc.geometry import se2_compose
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.encoder import HashingEncoder
-from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
+from vlmgloc.semantic.pose_grid import PoseGrid
+from vlmgloc.semantic.semantic_map import SemanticMap
 
 RES = 0.05
 

@@ -12,7 +12,8 @@ from vlmgloc.filter.types import SemanticObservation
 from vlmgloc.geometry import se2_compose, se2_relative, wrap_angle
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.encoder import HashingEncoder
-from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
+from vlmgloc.semantic.pose_grid import PoseGrid
+from vlmgloc.semantic.semantic_map import SemanticMap
 
 RESOLUTION = 0.05
 SIZE_M = (16.0, 10.0)

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.errors import VlmGlocError
 from vlmgloc.filter.types import SemanticObservation
-from vlmgloc.semantic.semantic_map import pack_strings, unpack_strings
+from vlmgloc.semantic.semantic_map_io import pack_strings, unpack_strings
 
 __all__ = ["ObservationTable"]
 

@@ -6,6 +6,7 @@ nothing heavy (torch, sentence-transformers, faiss) is imported here.
 
 from vlmgloc.semantic.encoder import HashingEncoder, TextEncoder, load_encoder
 from vlmgloc.semantic.landmarks import Landmark
-from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
+from vlmgloc.semantic.pose_grid import PoseGrid
+from vlmgloc.semantic.semantic_map import SemanticMap
 
 __all__ = ["HashingEncoder", "TextEncoder", "load_encoder", "Landmark", "PoseGrid", "SemanticMap"]

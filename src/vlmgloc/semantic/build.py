@@ -22,7 +22,8 @@ from vlmgloc.errors import SemanticMapError
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.detections import camera_mount_of
 from vlmgloc.semantic.landmarks import Landmark, build_landmarks
-from vlmgloc.semantic.semantic_map import PoseGrid, SemanticMap
+from vlmgloc.semantic.pose_grid import PoseGrid
+from vlmgloc.semantic.semantic_map import SemanticMap
 from vlmgloc.semantic.visibility import (
     VisibilityTable,
     resolve_camera_visibility,

@@ -50,7 +50,8 @@ from vlmgloc.geometry import se2_compose
 from vlmgloc.semantic.build import cell_scenes, class_vectors_of, encode_unique
 from vlmgloc.semantic.detections import Detections, detections_from_frames
 from vlmgloc.semantic.landmarks import Landmark, fuse_detections_with_members, same_object_pairs
-from vlmgloc.semantic.semantic_map import META_FILE, SemanticMap
+from vlmgloc.semantic.semantic_map import SemanticMap
+from vlmgloc.semantic.semantic_map_io import META_FILE
 from vlmgloc.semantic.visibility import VisibilityTable, unoccluded_pairs, visible_landmarks
 
 if TYPE_CHECKING:

@@ -1,0 +1,151 @@
+"""Saving and loading a semantic map: round trip, refused mismatches, a save killed between its renames,
+arrays of another map; meta.json's grid is covered by a checksum: an edited spacing (or origin, heading bins,
+shape) is refused at load instead of moving every cell; a map saved before the checksum existed loads with
+one warning."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from tests.fixtures.semantic_maps import small_map
+from vlmgloc.errors import SemanticMapError
+from vlmgloc.maps import OccupancyMap
+from vlmgloc.semantic.semantic_map import SemanticMap
+
+
+def test_save_load_round_trip(tmp_path):
+    sm = small_map()
+    sm.save(tmp_path / "m")
+    back = SemanticMap.load(tmp_path / "m", encoder_fingerprint="hashing-384:v1")
+    assert back.strings == sm.strings
+    assert np.array_equal(back.string_index, sm.string_index)
+    assert np.array_equal(back.string_embeddings, sm.string_embeddings)
+    assert np.array_equal(back.class_vectors, sm.class_vectors)
+    assert np.array_equal(back.grid.xy_index, sm.grid.xy_index)
+    assert back.grid.origin == sm.grid.origin and back.grid.heading_bins == 4
+    assert back.landmarks == sm.landmarks
+    assert back.class_names == ["chair", "door"] and back.config == sm.config
+    assert back.encoder_precision == "fp32"
+    assert np.array_equal(back.poses, sm.poses)
+
+
+def test_load_mismatch_errors(tmp_path):
+    occ = OccupancyMap.from_array(np.zeros((10, 10), dtype=np.int8), 0.1)
+    sm = small_map()
+    sm.map_hash = occ.content_hash
+    folder = sm.save(tmp_path / "m")
+    SemanticMap.load(folder, occupancy_map=occ)
+    with pytest.raises(SemanticMapError, match="encoder"):
+        SemanticMap.load(folder, encoder_fingerprint="all-MiniLM-L6-v2")
+    other = OccupancyMap.from_array(np.full((10, 10), 100, dtype=np.int8), 0.1)
+    with pytest.raises(SemanticMapError, match="occupancy map"):
+        SemanticMap.load(folder, occupancy_map=other)
+    with pytest.raises(SemanticMapError, match="missing"):
+        SemanticMap.load(tmp_path / "nothing")
+    meta = json.loads((folder / "meta.json").read_text())
+    meta["format_version"] = 99
+    (folder / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(SemanticMapError, match="format_version"):
+        SemanticMap.load(folder)
+
+
+def _other_map() -> SemanticMap:
+    """The small map with different strings per cell (a map of another building, say)."""
+    sm = small_map()
+    return SemanticMap(
+        grid=sm.grid,
+        string_index=sm.string_index[::-1].copy(),
+        strings=sm.strings,
+        string_embeddings=sm.string_embeddings,
+        class_names=sm.class_names,
+        class_vectors=sm.class_vectors[::-1].copy(),
+        landmarks=sm.landmarks,
+        encoder_name=sm.encoder_name,
+        encoder_fingerprint=sm.encoder_fingerprint,
+        map_hash=sm.map_hash,
+        config=sm.config,
+    )
+
+
+@pytest.mark.parametrize("killed_at", [1, 2])
+def test_a_save_killed_between_its_renames_never_loads_as_a_valid_map(tmp_path, monkeypatch, killed_at):
+    """Fault injection: the process dies at the first or second rename of a save over an older map."""
+    folder = small_map().save(tmp_path / "m")
+    real_replace = os.replace
+    calls = {"n": 0}
+
+    def dying_replace(src, dst):
+        calls["n"] += 1
+        if calls["n"] == killed_at:
+            raise KeyboardInterrupt("killed")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", dying_replace)
+    with pytest.raises(KeyboardInterrupt):
+        _other_map().save(folder)
+    monkeypatch.setattr(os, "replace", real_replace)
+    if killed_at == 1:  # nothing renamed yet: the old map is intact
+        assert np.array_equal(SemanticMap.load(folder).string_index, small_map().string_index)
+    else:  # new arrays beside the old meta: refused, never a silently wrong map
+        with pytest.raises(SemanticMapError, match="does not belong"):
+            SemanticMap.load(folder)
+    assert not [p.name for p in folder.iterdir() if p.name.endswith(".tmp")]
+    _other_map().save(folder)
+    assert np.array_equal(SemanticMap.load(folder).string_index, _other_map().string_index)
+
+
+def test_arrays_copied_from_another_map_are_refused(tmp_path):
+    first, second = small_map().save(tmp_path / "a"), _other_map().save(tmp_path / "b")
+    (first / "arrays.npz").write_bytes((second / "arrays.npz").read_bytes())
+    with pytest.raises(SemanticMapError, match="content hash"):
+        SemanticMap.load(first)
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        lambda g: g.update(spacing=0.25),
+        lambda g: g.update(origin=[1.0, 2.5]),
+        lambda g: g.update(heading_bins=8),
+        lambda g: g.update(spacing=0.5000001),
+    ],
+)
+def test_an_edited_grid_is_refused(tmp_path, edit):
+    folder = small_map().save(tmp_path / "m")
+    meta = json.loads((folder / "meta.json").read_text())
+    edit(meta["grid"])
+    (folder / "meta.json").write_text(json.dumps(meta, indent=1))
+    with pytest.raises(SemanticMapError, match="grid .* is not the one the map was saved with"):
+        SemanticMap.load(folder)
+
+
+def test_an_unedited_grid_loads_however_meta_json_is_formatted(tmp_path):
+    folder = small_map().save(tmp_path / "m")
+    meta = json.loads((folder / "meta.json").read_text())
+    (folder / "meta.json").write_text(json.dumps(meta, indent=4, sort_keys=True))
+    assert SemanticMap.load(folder).grid.spacing == 0.5
+
+
+def test_a_map_without_the_checksum_loads_with_one_warning(tmp_path, caplog):
+    folder = small_map().save(tmp_path / "old")
+    meta = json.loads((folder / "meta.json").read_text())
+    del meta["grid_sha256"]
+    (folder / "meta.json").write_text(json.dumps(meta))
+    caplog.set_level(logging.WARNING)
+    for _ in range(3):
+        SemanticMap.load(folder)
+    assert sum("no grid checksum" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_a_resaved_map_keeps_its_files_modes(tmp_path):
+    folder = small_map().save(tmp_path / "m")
+    for name in ("meta.json", "arrays.npz"):
+        os.chmod(folder / name, 0o644)
+    small_map().save(folder)
+    assert {stat.S_IMODE((folder / n).stat().st_mode) for n in ("meta.json", "arrays.npz")} == {0o644}
