@@ -1,16 +1,15 @@
-"""The dataset contract: writing, streaming, validation of good and bad datasets."""
+"""Reading the dataset contract: round trips, streaming, bad dataset.yaml, extra keys, extrinsics, nesting."""
 
 from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from tests.fixtures.datasets import CAMERA, frame, make_dataset, small_map
+from tests.fixtures.datasets import CAMERA, frame, make_dataset, small_map, write_lines
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter, Frame, validate_dataset
 from vlmgloc.errors import DatasetError
 
@@ -46,57 +45,6 @@ def test_camera_model_bearings():
     assert float(cam.pixel_of_bearing(cam.bearing_of_pixel(123.0))) == pytest.approx(123.0)
 
 
-def test_validate_good_dataset_summary(tmp_path):
-    make_dataset(tmp_path / "ds")
-    report = validate_dataset(tmp_path / "ds")
-    assert report.ok, report.problems
-    mapping = report.sequences[0]
-    assert (mapping.frames, mapping.scan_beams, mapping.annotated, mapping.with_gt) == (5, 5, 5, 5)
-    assert mapping.duration_s == pytest.approx(0.8)
-
-
-def write_lines(path: Path, lines: list[str]) -> None:
-    path.write_text("\n".join(lines) + "\n")
-
-
-def test_bad_frames_are_reported_with_lines_and_skipped_when_streaming(tmp_path, caplog):
-    ds = make_dataset(tmp_path / "ds")
-    good = [json.dumps(frame(t)) for t in (0.0, 0.1)]
-    lines = [
-        good[0],
-        "{not json",  # 2 malformed JSON
-        json.dumps(frame(0.1, odom=[1.0, float("nan"), 0.0])).replace("NaN", "NaN"),  # 3 NaN pose
-        good[1],  # 4 ok
-        json.dumps(frame(0.1)),  # 5 duplicate t
-        json.dumps(frame(0.05)),  # 6 out of order
-        json.dumps(frame(0.3, scan={"angle_min": 0, "angle_increment": 0.1, "range_max": 5, "ranges": [1, 2]})),  # 7
-        json.dumps(frame(0.4, image="../../../../etc/passwd")),  # 8 leaves dataset
-        json.dumps(frame(0.5, odom=[1, 2])),  # 9 short pose
-        json.dumps([1, 2, 3]),  # 10 not an object
-        json.dumps(
-            frame(
-                0.6,
-                scan={"angle_min": 0, "angle_increment": 0.1, "angle_max": 0.5, "range_max": 5, "ranges": [1, 2, 3]},
-            )
-        ),  # 11 count vs angle_max
-        json.dumps(frame(0.7)),  # 12 ok
-    ]
-    path = tmp_path / "ds/sequences/test_00/frames.jsonl"
-    write_lines(path, lines)
-    report = validate_dataset(tmp_path / "ds")
-    bad_lines = sorted(p.line for p in report.problems)
-    assert bad_lines == [2, 3, 5, 6, 7, 8, 9, 10, 11]
-    messages = {p.line: p.message for p in report.problems}
-    assert "malformed JSON" in messages[2]
-    assert "NaN" in messages[3]
-    assert "duplicate" in messages[5] and "out-of-order" in messages[6]
-    assert "ranges" in messages[7] and "leaves the dataset" in messages[8]
-    assert all(str(p.path).endswith("test_00/frames.jsonl") for p in report.problems)
-    frames = list(ds.sequence("test_00").frames())
-    assert [f.t for f in frames] == [0.0, 0.1, 0.7]
-    assert "frames.jsonl:2" in caplog.text
-
-
 def test_bad_dataset_yaml(tmp_path):
     with pytest.raises(DatasetError, match="not found"):
         Dataset.open(tmp_path / "nothing")
@@ -113,17 +61,6 @@ def test_bad_dataset_yaml(tmp_path):
     assert not report.ok and "dataset.yaml" in str(report.problems[0])
 
 
-def test_missing_sequence_and_map(tmp_path):
-    ds = make_dataset(tmp_path / "ds")
-    with pytest.raises(DatasetError, match="no sequence 'nope'"):
-        ds.sequence("nope")
-    (tmp_path / "ds/map.pgm").unlink()
-    (tmp_path / "ds/sequences/test_00/frames.jsonl").unlink()
-    report = validate_dataset(tmp_path / "ds")
-    text = "\n".join(str(p) for p in report.problems)
-    assert "map image" in text and "has no frames.jsonl" in text
-
-
 def test_extra_keys_are_kept(tmp_path):
     make_dataset(tmp_path / "ds", {"mapping": [frame(0.0, vendor_field={"a": 1})]})
     f = Dataset.open(tmp_path / "ds").sequence("mapping").load()[0]
@@ -136,21 +73,6 @@ def test_frames_stream_lazily(tmp_path):
     stream = Dataset.open(tmp_path / "ds").sequence("mapping").frames()
     first = next(stream)
     assert isinstance(first, Frame) and first.t == 0.0
-
-
-def test_write_frames_cleans_numpy_and_nan(tmp_path):
-    from vlmgloc.data import write_frames
-
-    path = tmp_path / "f.jsonl"
-    write_frames(
-        path,
-        [
-            {"t": np.float64(0.5), "odom": np.array([1.0, 2.0, 0.0]), "x": [float("inf"), 1]},
-            {"t": 1.0, "odom": [0, 0, 0]},
-        ],
-    )
-    lines = [json.loads(line) for line in path.read_text().splitlines()]
-    assert lines == [{"t": 0.5, "odom": [1.0, 2.0, 0.0], "x": [None, 1]}, {"t": 1.0, "odom": [0, 0, 0]}]
 
 
 def test_extrinsics_are_optional_and_give_scans_their_mount(tmp_path):

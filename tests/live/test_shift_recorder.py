@@ -11,8 +11,8 @@ import pytest
 from tests.filter import world
 from vlmgloc.config import preset
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter, Scan, read_tum
-from vlmgloc.data.dataset import write_dataset_info
 from vlmgloc.data.states import read_states
+from vlmgloc.data.writer import write_dataset_info
 from vlmgloc.errors import DatasetError
 from vlmgloc.live import LiveLocalizer, LivePose, LiveState, Perceiver
 from vlmgloc.live.shift_recorder import ESTIMATES_FILE, FRAMES_FILE, STATES_FILE, ShiftRecorder

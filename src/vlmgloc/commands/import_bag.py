@@ -122,7 +122,7 @@ def import_bag_command(
         console.print(line, highlight=False, markup=False, soft_wrap=True)
     console.print(f"[green]wrote {summary.dataset.root}[/]")
     if summary.kind == "mapping" and (summary.gt_source is None or summary.written == summary.without_gt):
-        from vlmgloc.data.dataset import mapping_without_gt_warning
+        from vlmgloc.data.validation import mapping_without_gt_warning
 
         Console(stderr=True, soft_wrap=True).print(
             f"warning: {mapping_without_gt_warning(summary.sequence)}",

@@ -16,7 +16,7 @@ def validate(
     max_problems: int = typer.Option(200, help="stop listing problems after this many"),
 ) -> None:
     """Check a dataset (dataset.yaml, map, every frame) and print a summary or every problem."""
-    from vlmgloc.data.dataset import validate_dataset
+    from vlmgloc.data.validation import validate_dataset
 
     report = validate_dataset(dataset, max_problems=max_problems)
     console = Console()

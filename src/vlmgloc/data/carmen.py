@@ -35,7 +35,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.data.contract import CameraModel
-from vlmgloc.data.dataset import Dataset, DatasetWriter
+from vlmgloc.data.dataset import Dataset
+from vlmgloc.data.writer import DatasetWriter
 from vlmgloc.errors import ImportDataError
 from vlmgloc.geometry import angle_diff, wrap_angle
 from vlmgloc.maps import OccupancyMap

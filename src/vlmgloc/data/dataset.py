@@ -1,10 +1,11 @@
-"""Read, stream, write and validate datasets in the contract (``docs/dataset-format.md``).
+"""Read and stream datasets in the contract (``docs/dataset-format.md``).
 
 Policy for bad frames (the same everywhere): ``Sequence.frames()`` skips a frame that cannot be
 trusted (malformed JSON, missing/NaN pose, a scan with the wrong number of ranges, a path that
 leaves the dataset folder, a timestamp not after the previous one) and logs a warning naming
-``file:line``; ``validate_dataset`` reports every such problem and fails. A broken ``dataset.yaml``
-or map is always an error.
+``file:line``; ``validate_dataset`` (:mod:`vlmgloc.data.validation`) reports every such problem and
+fails. A broken ``dataset.yaml`` or map is always an error. Writing a dataset is
+:mod:`vlmgloc.data.writer`.
 """
 
 from __future__ import annotations
@@ -14,31 +15,19 @@ import logging
 import os
 import re
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-import yaml
 from pydantic import ValidationError
 
 from vlmgloc.data.contract import KNOWN_FRAME_KEYS, CameraModel, DatasetInfo, Frame, SequenceEvent
 from vlmgloc.errors import DatasetError, MapError
 from vlmgloc.files import read_mapping
-from vlmgloc.jsonio import dumps_json
-from vlmgloc.maps import OccupancyMap, load_map, save_map
+from vlmgloc.maps import OccupancyMap, load_map
 
-__all__ = [
-    "Dataset",
-    "Sequence",
-    "DatasetWriter",
-    "Problem",
-    "SequenceSummary",
-    "ValidationReport",
-    "validate_dataset",
-    "write_frames",
-    "write_dataset_info",
-]
+__all__ = ["Dataset", "Sequence", "Problem"]
 
 log = logging.getLogger(__name__)
 
@@ -387,217 +376,3 @@ def _bounded_lines(handle: Any, limit: int) -> Iterator[tuple[int, str | None, i
                 break
             size += len(line)
         yield number, None, size
-
-
-def write_frames(path: str | Path, frames: Iterable[Frame | dict[str, Any]]) -> int:
-    """Write ``frames.jsonl`` atomically (temp file + rename, mode and owner kept, through a symbolic link);
-    NaN/inf become ``null``. Returns the count."""
-    import tempfile
-
-    from vlmgloc.jsonio import replace_keeping_attributes, write_target
-
-    path = write_target(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle_fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    count = 0
-    try:
-        with os.fdopen(handle_fd, "w", encoding="utf-8") as handle:
-            for frame in frames:
-                data = frame.to_json_dict() if isinstance(frame, Frame) else frame
-                handle.write(dumps_json(data, ensure_ascii=True))
-                handle.write("\n")
-                count += 1
-            handle.flush()
-            os.fsync(handle.fileno())
-        replace_keeping_attributes(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return count
-
-
-class DatasetWriter:
-    """Create a dataset folder: the map, sequences, then ``dataset.yaml`` listing them."""
-
-    def __init__(
-        self,
-        root: str | Path,
-        name: str,
-        domain: str,
-        camera: CameraModel | dict[str, Any],
-        occupancy_map: OccupancyMap,
-        extra: dict[str, Any] | None = None,
-    ):
-        self.root = Path(root)
-        self.root.mkdir(parents=True, exist_ok=True)
-        self.name = name
-        self.domain = domain
-        self.camera = camera if isinstance(camera, CameraModel) else CameraModel.model_validate(camera)
-        self.extra = dict(extra or {})
-        self.mapping: list[str] = []
-        self.test: list[str] = []
-        self.update: list[str] = []
-        self.events: dict[str, list[SequenceEvent]] = {}
-        save_map(occupancy_map, self.root / "map.yaml")
-
-    def write_sequence(
-        self,
-        name: str,
-        frames: Iterable[Frame | dict[str, Any]],
-        kind: str = "test",
-        events: Iterable[SequenceEvent | dict[str, Any]] = (),
-    ) -> Path:
-        """Write ``sequences/NAME/frames.jsonl`` and register it as a ``mapping``, ``test`` or ``update``
-        sequence (with its ``events``, e.g. ``[{"t": 75.0, "kind": "kidnap"}]``, listed in ``dataset.yaml``)."""
-        if kind not in SEQUENCE_KINDS:
-            raise DatasetError(f"sequence kind must be one of {', '.join(SEQUENCE_KINDS)}, got '{kind}'")
-        path = self.root / "sequences" / name / FRAMES_FILE
-        write_frames(path, frames)
-        checked = [e if isinstance(e, SequenceEvent) else SequenceEvent.model_validate(e) for e in events]
-        if checked:
-            self.events[name] = checked
-        else:
-            self.events.pop(name, None)
-        target = {"mapping": self.mapping, "test": self.test, "update": self.update}[kind]
-        if name not in target:
-            target.append(name)
-        return path
-
-    def close(self) -> Dataset:
-        """Write ``dataset.yaml`` and return the opened dataset."""
-        info = DatasetInfo(
-            name=self.name,
-            domain=self.domain,
-            camera=self.camera,
-            sequences={"mapping": self.mapping, "test": self.test, "update": self.update},
-            map="map.yaml",
-            events=self.events,
-            **self.extra,
-        )
-        write_dataset_info(self.root, info)
-        return Dataset.open(self.root)
-
-
-def write_dataset_info(root: str | Path, info: DatasetInfo) -> Path:
-    """Write ``root/dataset.yaml`` atomically (temp file + rename); optional blocks that are unset are left out."""
-    data = info.model_dump(mode="json")
-    if not data["sequences"].get("update"):
-        data["sequences"].pop("update", None)
-    if data.get("extrinsics") is None:
-        data.pop("extrinsics", None)
-    if not data.get("events"):
-        data.pop("events", None)
-    if data.get("source") is None:
-        data.pop("source", None)
-    path = Path(root) / DATASET_FILE
-    tmp = path.with_suffix(".yaml.tmp")
-    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
-    tmp.replace(path)
-    return path
-
-
-@dataclass
-class SequenceSummary:
-    name: str
-    kind: str
-    frames: int = 0
-    skipped: int = 0
-    scan_beams: int | None = None
-    scans: int = 0
-    annotated: int = 0
-    with_gt: int = 0
-    images: int = 0
-    t_start: float | None = None
-    t_end: float | None = None
-
-    @property
-    def duration_s(self) -> float:
-        return 0.0 if self.t_start is None or self.t_end is None else self.t_end - self.t_start
-
-
-@dataclass
-class ValidationReport:
-    root: Path
-    name: str | None = None
-    domain: str | None = None
-    map_size: tuple[int, int] | None = None
-    resolution: float | None = None
-    sequences: list[SequenceSummary] = field(default_factory=list)
-    problems: list[Problem] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
-    """Valid but unusable for some step (a mapping run without ground truth cannot be mapped)."""
-
-    @property
-    def ok(self) -> bool:
-        return not self.problems
-
-
-def mapping_without_gt_warning(sequence: str) -> str:
-    """What to say about a mapping sequence none of whose frames has a ground-truth pose."""
-    return (
-        f"mapping sequence '{sequence}' has no ground-truth pose: build-map places landmarks from the "
-        "ground-truth poses of mapping frames, so it will find no landmark there; import it again with "
-        "--gt poses.tum, --gt-topic TOPIC or --gt-frames map:base_link (or as --kind test)"
-    )
-
-
-def validate_dataset(root: str | Path, check_files: bool = True, max_problems: int = 1000) -> ValidationReport:
-    """Check a whole dataset and summarise it; every problem is listed with file and line."""
-    root = Path(root)
-    report = ValidationReport(root=root)
-    try:
-        dataset = Dataset.open(root)
-    except DatasetError as error:
-        report.problems.append(Problem(error.path or root, error.line, error.message))
-        return report
-    report.name, report.domain = dataset.name, dataset.domain
-    try:
-        occupancy = dataset.map
-        report.map_size = (occupancy.width, occupancy.height)
-        report.resolution = occupancy.resolution
-    except MapError as error:
-        report.problems.append(Problem(error.path or dataset.map_path, error.line, error.message))
-    seen: set[str] = set()
-    for kind, names in (
-        ("mapping", dataset.mapping_names),
-        ("test", dataset.test_names),
-        ("update", dataset.update_names),
-    ):
-        for name in names:
-            if name in seen:
-                report.problems.append(Problem(root / DATASET_FILE, None, f"sequence '{name}' is listed twice"))
-                continue
-            seen.add(name)
-            seq = Sequence(dataset, name)
-            summary = SequenceSummary(name=name, kind=kind)
-            report.sequences.append(summary)
-            if not seq.frames_path.is_file():
-                report.problems.append(Problem(seq.frames_path, None, f"sequence '{name}' has no {FRAMES_FILE}"))
-                continue
-            for number, frame, problem in seq.iter_checked():
-                if frame is None:
-                    summary.skipped += 1
-                    if len(report.problems) < max_problems:
-                        report.problems.append(Problem(seq.frames_path, number, problem or "bad frame"))
-                    continue
-                summary.frames += 1
-                summary.t_start = frame.t if summary.t_start is None else summary.t_start
-                summary.t_end = frame.t
-                if frame.scan is not None:
-                    summary.scans += 1
-                    summary.scan_beams = len(frame.scan.ranges)
-                if frame.annotation is not None:
-                    summary.annotated += 1
-                if frame.gt is not None:
-                    summary.with_gt += 1
-                if frame.image is not None:
-                    summary.images += 1
-                    if check_files and not (seq.folder / frame.image).is_file():
-                        report.problems.append(Problem(seq.frames_path, number, f"image '{frame.image}' not found"))
-                if frame.depth is not None and check_files and not (seq.folder / frame.depth).is_file():
-                    report.problems.append(Problem(seq.frames_path, number, f"depth '{frame.depth}' not found"))
-            if summary.frames == 0:
-                report.problems.append(Problem(seq.frames_path, None, "sequence has no valid frames"))
-            elif kind == "mapping" and summary.with_gt == 0:
-                report.warnings.append(mapping_without_gt_warning(name))
-    return report

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.categories import Domain, choices
 from vlmgloc.data.contract import CameraModel, Extrinsics
-from vlmgloc.data.dataset import DATASET_FILE, Dataset, write_dataset_info, write_frames
+from vlmgloc.data.dataset import DATASET_FILE, Dataset
 from vlmgloc.data.depth_scan import depth_to_scan
 from vlmgloc.data.rosbag.align import (
     FALLBACK_PERIOD_S,
@@ -62,6 +62,7 @@ from vlmgloc.data.rosbag.target import Target, check_clash, choose_kind, dataset
 from vlmgloc.data.rosbag.tf import OPTICAL_IN_BODY, Transform
 from vlmgloc.data.rosbag.topics import BagTopics
 from vlmgloc.data.tum import read_tum
+from vlmgloc.data.writer import write_dataset_info, write_frames
 from vlmgloc.errors import ImportDataError
 from vlmgloc.geometry import se2_compose
 from vlmgloc.maps import save_map
