@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -312,8 +313,45 @@ def _segment_clear(
     return bool(np.all(occ_distance(pts) >= clearance))
 
 
-def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
-    """Build a lab floor from ``cfg`` with furniture and attributes drawn from ``rng``."""
+@dataclass(frozen=True)
+class _LabLayout:
+    """Where the parts of the floor go (metres): checked against ``cfg`` before anything is drawn."""
+
+    width: float
+    height: float
+    wall: float
+    corridor_y0: float
+    corridor_y1: float
+    cubicle_x: float
+    cubicle_y: float
+    n_blocks: int
+    per_column: int
+    block_w: float
+    aisle: float
+    south_aisle: float
+    block_y0: float
+    block_y1: float
+    aisle_x: list[float]
+    n_rooms: int
+    room_w: float
+    room_y0: float
+    room_y1: float
+
+    @property
+    def corridor_mid(self) -> float:
+        return 0.5 * (self.corridor_y0 + self.corridor_y1)
+
+    def block_x0(self, i: int) -> float:
+        """West edge of cubicle block ``i``."""
+        return self.wall + self.aisle + i * (self.block_w + self.aisle)
+
+    def room_x0(self, r: int) -> float:
+        """West edge of room ``r`` (outer walls and half the partition walls included)."""
+        return self.wall + r * self.room_w
+
+
+def _lab_layout(cfg: LabWorldConfig) -> _LabLayout:
+    """The floor plan's measures; :class:`ConfigError` when the rooms, blocks or aisles do not fit."""
     W, H, t = cfg.width_m, cfg.height_m, WALL_M
     cy0, cy1 = cfg.corridor_y_m, cfg.corridor_y_m + cfg.corridor_width_m
     if cy1 + t + 3.0 > H - t:
@@ -330,33 +368,58 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
         raise ConfigError(f"{k} cubicles of {cub_y} m do not fit south of the corridor (corridor_y_m {cy0})")
     south_aisle = 0.55 * (open_h - col_h)
     by0 = t + south_aisle
-    by1 = by0 + col_h
+    return _LabLayout(
+        width=W,
+        height=H,
+        wall=t,
+        corridor_y0=cy0,
+        corridor_y1=cy1,
+        cubicle_x=cub_x,
+        cubicle_y=cub_y,
+        n_blocks=nb,
+        per_column=k,
+        block_w=block_w,
+        aisle=aisle,
+        south_aisle=south_aisle,
+        block_y0=by0,
+        block_y1=by0 + col_h,
+        aisle_x=[t + 0.5 * aisle + i * (block_w + aisle) for i in range(nb + 1)],
+        n_rooms=cfg.n_rooms,
+        room_w=(W - 2 * t) / cfg.n_rooms,
+        room_y0=cy1 + t,
+        room_y1=H - t,
+    )
 
+
+def _walls(lay: _LabLayout) -> GridCanvas:
+    """The outer walls and the corridor's; the south corridor wall has an opening onto every cubicle aisle."""
+    W, H, t = lay.width, lay.height, lay.wall
     canvas = GridCanvas(W, H)
     canvas.free(0.0, 0.0, W, H)
     for rect in ((0, 0, W, t), (0, H - t, W, H), (0, 0, t, H), (W - t, 0, W, H)):
         canvas.wall(*rect)
-    b = LabBuilder(rng)
+    canvas.wall(0, lay.corridor_y0 - t, W, lay.corridor_y0)
+    for ax in lay.aisle_x:
+        canvas.free(ax - 0.8, lay.corridor_y0 - t, ax + 0.8, lay.corridor_y0)
+    canvas.wall(0, lay.corridor_y1, W, lay.corridor_y1 + t)
+    return canvas
 
-    # corridor walls; the south one has an opening onto every cubicle aisle
-    aisle_x = [t + 0.5 * aisle + i * (block_w + aisle) for i in range(nb + 1)]
-    canvas.wall(0, cy0 - t, W, cy0)
-    for ax in aisle_x:
-        canvas.free(ax - 0.8, cy0 - t, ax + 0.8, cy0)
-    canvas.wall(0, cy1, W, cy1 + t)
 
-    # rooms
-    ry0, ry1 = cy1 + t, H - t
-    room_w = (W - 2 * t) / cfg.n_rooms
-    kinds = ["robot_lab"] + [ROOM_TYPES[int(i)] for i in rng.integers(1, len(ROOM_TYPES), size=cfg.n_rooms - 1)]
+def _rooms(
+    canvas: GridCanvas, b: LabBuilder, lay: _LabLayout, rng: np.random.Generator
+) -> tuple[list[str], list[float]]:
+    """The rooms north of the corridor, each with a door, a room sign and its furniture; (kinds, door x)."""
+    t, cy1, ry0, ry1 = lay.wall, lay.corridor_y1, lay.room_y0, lay.room_y1
+    n_rooms = lay.n_rooms
+    kinds = ["robot_lab"] + [ROOM_TYPES[int(i)] for i in rng.integers(1, len(ROOM_TYPES), size=n_rooms - 1)]
     kinds = [kinds[int(i)] for i in rng.permutation(len(kinds))]
     door_xs: list[float] = []
-    for r in range(cfg.n_rooms):
-        rx0 = t + r * room_w
-        rx1 = rx0 + room_w
-        if r < cfg.n_rooms - 1:
+    for r in range(n_rooms):
+        rx0 = lay.room_x0(r)
+        rx1 = rx0 + lay.room_w
+        if r < n_rooms - 1:
             canvas.wall(rx1 - 0.5 * t, ry0, rx1 + 0.5 * t, ry1)
-        inner0, inner1 = rx0 + (0.5 * t if r else 0.0), rx1 - (0.5 * t if r < cfg.n_rooms - 1 else 0.0)
+        inner0, inner1 = rx0 + (0.5 * t if r else 0.0), rx1 - (0.5 * t if r < n_rooms - 1 else 0.0)
         door_x = float(rng.uniform(inner0 + 0.9, inner1 - 1.9)) + 0.5
         door_xs.append(door_x)
         canvas.free(door_x - 0.5, cy1, door_x + 0.5, cy1 + t)
@@ -375,49 +438,50 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
         sign_x = door_x - 0.8 if door_x - 0.8 > inner0 + 0.2 else door_x + 0.8
         b.add("sign", sign_x, cy1, "S", (1.4, 1.65), 0.3, normal=-math.pi / 2, attrs=sign_attrs)
         _room(b, kinds[r], inner0, ry0, inner1, ry1, door_x)
+    return kinds, door_xs
 
-    # cubicle blocks
-    for i in range(nb):
-        bx0 = t + aisle + i * (block_w + aisle)
+
+def _cubicle_blocks(
+    canvas: GridCanvas, b: LabBuilder, lay: _LabLayout, cfg: LabWorldConfig, rng: np.random.Generator
+) -> None:
+    """The open plan's blocks of back-to-back cubicles, one partition fabric per block."""
+    by0, by1, cub_x, cub_y, k = lay.block_y0, lay.block_y1, lay.cubicle_x, lay.cubicle_y, lay.per_column
+    for i in range(lay.n_blocks):
+        bx0 = lay.block_x0(i)
         mid = bx0 + cub_x
         panel = draw_attributes("partition", rng)  # one fabric per block, as offices are furnished
         canvas.wall(mid - 0.5 * PARTITION_M, by0, mid + 0.5 * PARTITION_M, by1)
         for j in range(k + 1):
             yj = by0 + j * cub_y
-            canvas.wall(bx0, yj - 0.5 * PARTITION_M, bx0 + block_w, yj + 0.5 * PARTITION_M)
+            canvas.wall(bx0, yj - 0.5 * PARTITION_M, bx0 + lay.block_w, yj + 0.5 * PARTITION_M)
             # the side panels as seen from the aisles (a VLM reports them as cubicle walls)
-            for x_end, inward in ((bx0, 1.0), (bx0 + block_w, -1.0)):
+            for x_end, inward in ((bx0, 1.0), (bx0 + lay.block_w, -1.0)):
                 b.add("partition", x_end + inward * 0.5, yj, "S", (0.0, 1.5), 1.0, slack=0.6, attrs=_copy(panel))
         for j in range(k):
             y0 = by0 + j * cub_y + 0.5 * PARTITION_M
             y1 = by0 + (j + 1) * cub_y - 0.5 * PARTITION_M
             _cubicle(b, bx0, mid, y0, y1, cfg, panel)
-            _cubicle(b, bx0 + block_w, mid, y0, y1, cfg, panel)
+            _cubicle(b, bx0 + lay.block_w, mid, y0, y1, cfg, panel)
 
-    # corridor furnishings
-    cmid = 0.5 * (cy0 + cy1)
-    b.add(
-        "sign",
-        t,
-        cmid,
-        "S",
-        (1.9, 2.2),
-        0.4,
-        normal=0.0,
-        attrs={"noun": "exit sign", "colour": "red", "material": "", "features": [], "text": "EXIT", "text_scale": 1.5},
-    )
-    b.add(
-        "sign",
-        W - t,
-        cmid,
-        "S",
-        (1.9, 2.2),
-        0.4,
-        normal=math.pi,
-        attrs={"noun": "exit sign", "colour": "red", "material": "", "features": [], "text": "EXIT", "text_scale": 1.5},
-    )
+
+def _corridor_furnishings(
+    b: LabBuilder, lay: _LabLayout, door_xs: list[float], rng: np.random.Generator
+) -> list[float]:
+    """Exit signs, extinguishers, bikes, a banner, a bulletin board, a fountain and a bin along the corridor;
+    returns the north-wall spots left in their drawn order (the corridor posters take the later ones)."""
+    W, t, cy0, cy1, cmid = lay.width, lay.wall, lay.corridor_y0, lay.corridor_y1, lay.corridor_mid
+    exit_sign = {
+        "noun": "exit sign",
+        "colour": "red",
+        "material": "",
+        "features": [],
+        "text": "EXIT",
+        "text_scale": 1.5,
+    }
+    b.add("sign", t, cmid, "S", (1.9, 2.2), 0.4, normal=0.0, attrs=_copy(exit_sign))
+    b.add("sign", W - t, cmid, "S", (1.9, 2.2), 0.4, normal=math.pi, attrs=_copy(exit_sign))
     wall_spots = [x for x in np.linspace(t + 1.2, W - t - 1.2, 14) if all(abs(x - d) > 1.1 for d in door_xs)]
-    south_spots = [x for x in np.linspace(t + 1.2, W - t - 1.2, 14) if all(abs(x - a) > 1.3 for a in aisle_x)]
+    south_spots = [x for x in np.linspace(t + 1.2, W - t - 1.2, 14) if all(abs(x - a) > 1.3 for a in lay.aisle_x)]
     order = [wall_spots[int(i)] for i in rng.permutation(len(wall_spots))]
     south = [south_spots[int(i)] for i in rng.permutation(len(south_spots))]
     for x in order[:2]:
@@ -436,8 +500,12 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
             _wall_item(b, "banner", south[3], cy0, math.pi / 2, (1.0, 2.0), 0.9, perm="QS", attrs=poster)
     for x in order[5:6]:
         _standing(b, "bin", x, cy1 - 0.22, 0.0, 0.4, 0.4, (0.0, 0.8), model=1)
+    return order
 
-    # open-plan perimeter: cabinets along the west wall, printer by the east wall, boards on the south wall
+
+def _open_plan_perimeter(b: LabBuilder, lay: _LabLayout, rng: np.random.Generator) -> None:
+    """Cabinets along the west wall, a printer by the east wall, whiteboards and windows on the south wall."""
+    W, t, by0 = lay.width, lay.wall, lay.block_y0
     for j in range(int(rng.integers(2, 4))):
         _standing(b, "cabinet", t + 0.25, by0 + 0.6 + 0.55 * j, math.pi / 2, 0.5, 0.45, (0.0, 1.3), normal=0.0, model=0)
     _standing(b, "printer", W - t - 0.35, by0 + 0.6, math.pi / 2, 0.6, 0.5, (0.0, 1.0), normal=math.pi, model=0)
@@ -447,26 +515,37 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
     for x in np.arange(t + 1.5, W - t - 1.0, 3.0):
         if all(abs(float(x) - bx) > 1.3 for bx in boards):
             _wall_item(b, "window", float(x), t, math.pi / 2, (0.9, 2.2), 1.4)
+
+
+def _corridor_posters(b: LabBuilder, lay: _LabLayout, order: list[float], rng: np.random.Generator) -> None:
+    """Two to four conference posters on the corridor's north wall, at spots no other item took."""
     for x in order[6 : 6 + int(rng.integers(2, 5))]:
         poster = draw_attributes("banner", rng, {"banner": [MODELS["banner"][1]]})
         poster["text"] = _pick(rng, POSTER_TITLES)
-        _wall_item(b, "banner", x, cy1, -math.pi / 2, (1.0, 2.0), 0.9, perm="QS", attrs=poster)
+        _wall_item(b, "banner", x, lay.corridor_y1, -math.pi / 2, (1.0, 2.0), 0.9, perm="QS", attrs=poster)
 
-    # waypoint graph
+
+def _waypoint_graph(
+    lay: _LabLayout, door_xs: list[float]
+) -> tuple[list[tuple[float, float]], list[tuple[int, int]], list[int]]:
+    """(nodes, edges, look nodes): a line of waypoints up every aisle, joined along the south wall and the
+    corridor, and into every room through its door; the robot looks around at the cubicles and rooms."""
+    t, cmid, by0, by1, cub_y = lay.wall, lay.corridor_mid, lay.block_y0, lay.block_y1, lay.cubicle_y
+    ry0, ry1 = lay.room_y0, lay.room_y1
     nodes: list[tuple[float, float]] = []
     edges: list[tuple[int, int]] = []
     look: list[int] = []
     bottoms, tops, corridor_nodes = [], [], []
-    for ax in aisle_x:
+    for ax in lay.aisle_x:
         ids = []
         ids.append(len(nodes))
-        nodes.append((ax, t + 0.5 * south_aisle))
-        for j in range(k):
+        nodes.append((ax, t + 0.5 * lay.south_aisle))
+        for j in range(lay.per_column):
             ids.append(len(nodes))
             nodes.append((ax, by0 + (j + 0.5) * cub_y))
             look.append(ids[-1])
         ids.append(len(nodes))
-        nodes.append((ax, 0.5 * (by1 + cy0 - t)))
+        nodes.append((ax, 0.5 * (by1 + lay.corridor_y0 - t)))
         ids.append(len(nodes))
         nodes.append((ax, cmid))
         edges.extend(zip(ids[:-1], ids[1:]))
@@ -481,17 +560,49 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
         entry = len(nodes)
         nodes.append((dx, ry0 + 0.9))
         inside = len(nodes)
-        rx0 = t + r * room_w
-        nodes.append((rx0 + 0.5 * room_w, ry0 + 0.45 * (ry1 - ry0)))
+        nodes.append((lay.room_x0(r) + 0.5 * lay.room_w, ry0 + 0.45 * (ry1 - ry0)))
         corridor_nodes.append((dx, cid))
         edges.extend([(cid, entry), (entry, inside)])
         look.extend([entry, inside])
-    for x in (t + 0.9, W - t - 0.9):
+    for x in (t + 0.9, lay.width - t - 0.9):
         corridor_nodes.append((x, len(nodes)))
         nodes.append((x, cmid))
     corridor_nodes.sort()
     edges.extend((a, c) for (_, a), (_, c) in zip(corridor_nodes[:-1], corridor_nodes[1:]))
+    return nodes, edges, look
 
+
+def _regions(lay: _LabLayout, kinds: list[str]) -> dict[str, tuple[float, float, float, float]]:
+    """Named rectangles (x0, y0, x1, y1): the corridor, each room by its kind, each cubicle block."""
+    return {
+        "corridor": (0.0, lay.corridor_y0, lay.width, lay.corridor_y1),
+        **{
+            f"room_{r}_{kinds[r]}": (lay.room_x0(r), lay.room_y0, lay.room_x0(r + 1), lay.room_y1)
+            for r in range(lay.n_rooms)
+        },
+        **{
+            f"block_{i}": (lay.block_x0(i), lay.block_y0, lay.block_x0(i) + lay.block_w, lay.block_y1)
+            for i in range(lay.n_blocks)
+        },
+    }
+
+
+def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
+    """Build a lab floor from ``cfg`` with furniture and attributes drawn from ``rng``.
+
+    The steps run in a fixed order (walls, rooms, cubicle blocks, corridor, open-plan perimeter, corridor
+    posters), so the same seed draws the same numbers for the same parts. Waypoint edges that pass closer
+    than 0.3 m to an obstacle are dropped, and with them the waypoints no edge reaches.
+    """
+    lay = _lab_layout(cfg)
+    canvas = _walls(lay)
+    b = LabBuilder(rng)
+    kinds, door_xs = _rooms(canvas, b, lay, rng)
+    _cubicle_blocks(canvas, b, lay, cfg, rng)
+    order = _corridor_furnishings(b, lay, door_xs, rng)
+    _open_plan_perimeter(b, lay, rng)
+    _corridor_posters(b, lay, order, rng)
+    nodes, edges, look = _waypoint_graph(lay, door_xs)
     world = World(
         domain="lab",
         structure=canvas.grid,
@@ -501,15 +612,8 @@ def make_lab_world(cfg: LabWorldConfig, rng: np.random.Generator) -> World:
         nodes=np.asarray(nodes, dtype=np.float64),
         edges=edges,
         look_nodes=look,
-        size_m=(W, H),
-        regions={
-            "corridor": (0.0, cy0, W, cy1),
-            **{f"room_{r}_{kinds[r]}": (t + r * room_w, ry0, t + (r + 1) * room_w, ry1) for r in range(cfg.n_rooms)},
-            **{
-                f"block_{i}": (t + aisle + i * (block_w + aisle), by0, t + aisle + i * (block_w + aisle) + block_w, by1)
-                for i in range(nb)
-            },
-        },
+        size_m=(lay.width, lay.height),
+        regions=_regions(lay, kinds),
     )
     occ = world.occupancy()
     keep = [e for e in world.edges if _segment_clear(occ.distance_at, world.nodes[e[0]], world.nodes[e[1]], 0.3)]
