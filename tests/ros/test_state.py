@@ -1,8 +1,9 @@
-"""The published state: a one-update converged -> recovering blip is held back, everything else passes."""
+"""The published state: the core's by default; with a hold, a short converged -> recovering is held back."""
 
 from __future__ import annotations
 
 from vlmgloc.live import LiveState
+from vlmgloc.ros.params import NodeParams
 from vlmgloc.ros.state import PublishedState
 
 C, R, L, S = LiveState.converged, LiveState.recovering, LiveState.lost, LiveState.searching
@@ -19,6 +20,10 @@ def test_a_one_step_recovering_blip_is_not_published():
 
 def test_recovering_that_lasts_is_published_after_hold_updates():
     assert run([C, R, R, R, R, C]) == [C, None, None, R, None, C]
+
+
+def test_the_default_publishes_every_change_of_the_core_at_once():
+    assert run([S, C, R, C, L, S], hold=NodeParams().state_hold_updates) == [S, C, R, C, L, S]
 
 
 def test_lost_and_searching_pass_at_once():

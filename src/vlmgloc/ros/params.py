@@ -71,7 +71,10 @@ class NodeParams(BaseModel):
     vlm_max_in_flight: int = Field(1, ge=1)
     lost_after_updates: int = Field(1, ge=1)
     state_hold_updates: int = Field(
-        3, ge=1, description="filter updates a state other than converged must last before it is published"
+        1,
+        ge=1,
+        description="filter updates converged -> recovering must last before the state topic says so (1: at once, "
+        "the state states.jsonl records)",
     )
     record_shift: str | None = Field(
         None, description="folder to record the shift into as an update run for vlmgloc update-map (ShiftRecorder)"

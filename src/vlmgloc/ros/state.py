@@ -1,10 +1,10 @@
-"""The localization state as the ROS outputs publish it: the live core's, with one step of hysteresis.
+"""The localization state as the ROS outputs publish it: the live core's, with optional hysteresis.
 
-The filter's recovery re-injects particles now and then while the estimate is right, which flips the
-core's state from ``converged`` to ``recovering`` for a single filter update. A navigation stack
-watching ``vlmgloc/state`` should not see that blip, so ``converged -> recovering`` is published only
-once it lasted ``hold`` filter updates; every other change (``lost`` is already held by the core for
-``lost_after_updates``, commands reset to ``searching``, back to ``converged``) is published at once.
+By default (``state_hold_updates`` 1) every change of the core's state is published at once, so the
+state topic says what ``OUT.states.jsonl`` records. A larger ``hold`` publishes ``converged ->
+recovering`` only once it lasted ``hold`` filter updates, for a stack that reacts badly to a short
+``recovering``; every other change (``lost`` is already held by the core for ``lost_after_updates``,
+commands reset to ``searching``, back to ``converged``) is published at once.
 """
 
 from __future__ import annotations
