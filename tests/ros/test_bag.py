@@ -12,8 +12,10 @@ import pytest
 from tests.ros.harness import write_input_bag
 from vlmgloc.cli import main
 from vlmgloc.data import Dataset
+from vlmgloc.data.rosbag.topics import BagTopics
+from vlmgloc.errors import ImportDataError
 from vlmgloc.geometry import se2_compose
-from vlmgloc.ros.bag import OUTPUT_TOPICS
+from vlmgloc.ros.bag import LOCALIZE_BAG_TOPICS, OUTPUT_TOPICS, resolve_topics
 from vlmgloc.ros.messages import pose_of, stamp_seconds
 
 pytest.importorskip("rosbags")
@@ -118,6 +120,27 @@ def test_bad_bags_are_clear_errors(lab_with_images: Path, tmp_path: Path, capsys
     (tmp_path / "o3").mkdir()
     assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "o3")]) == 1
     assert "exists already" in " ".join(capsys.readouterr().err.split())
+
+
+def test_input_topics_are_the_importers_bag_topics_detected_by_type_and_checked(lab_with_images: Path, tmp_path: Path):
+    """One BagTopics for import-bag and localize-bag: None roles are detected by message type, the image can
+    be switched off, and a named topic of another type than localize-bag reads is a clear error."""
+    from rosbags.highlevel import AnyReader
+
+    frames = Dataset.open(lab_with_images).sequence("test_00").load()[:3]
+    bag = write_input_bag(tmp_path / "in", frames, "mcap", scan_topic="/front_scan")
+    with AnyReader([bag]) as reader:
+        detected = resolve_topics(reader, BagTopics(), bag)
+        assert {role: [c.topic for c in cs] for role, cs in detected.items()} == {
+            "scan": ["/front_scan"],
+            "odom": ["/odom"],
+            "image": [LOCALIZE_BAG_TOPICS.image],
+        }
+        assert resolve_topics(reader, BagTopics(scan="front_scan", odom="/odom", image="none"), bag)["image"] == []
+        with pytest.raises(ImportDataError, match=r"odometry topic /front_scan \(sensor_msgs/msg/LaserScan\) is not"):
+            resolve_topics(reader, BagTopics(scan="/front_scan", odom="/front_scan"), bag)
+        with pytest.raises(ImportDataError, match="no scan topic '/scan'"):
+            resolve_topics(reader, LOCALIZE_BAG_TOPICS, bag)
 
 
 def test_localize_bag_records_the_foxglove_view(lab_with_images: Path, tmp_path: Path):

@@ -39,9 +39,11 @@ def localize_bag(
         min=0.0,
         help="apply each answer this many bag seconds after its image (what a real VLM would cost)",
     ),
-    scan_topic: str = typer.Option("/scan", "--scan-topic"),
-    odom_topic: str = typer.Option("/odom", "--odom-topic"),
-    image_topic: str = typer.Option("/camera/color/image_raw/compressed", "--image-topic"),
+    scan_topic: str = typer.Option("/scan", "--scan-topic", help="sensor_msgs/LaserScan topic"),
+    odom_topic: str = typer.Option("/odom", "--odom-topic", help="nav_msgs/Odometry topic"),
+    image_topic: str = typer.Option(
+        "/camera/color/image_raw/compressed", "--image-topic", help="sensor_msgs/CompressedImage topic ('none': off)"
+    ),
     preset: str | None = typer.Option(None, "--preset", help="filter preset (default: the dataset's domain)"),
     config_file: Path | None = typer.Option(None, "--config", help="YAML overriding the preset"),
     foxglove: bool = typer.Option(False, "--foxglove", help="serve the live view to Foxglove on ws://127.0.0.1:PORT"),
@@ -60,8 +62,8 @@ def localize_bag(
     from rich.console import Console
 
     from vlmgloc.data import Dataset
+    from vlmgloc.data.rosbag.topics import BagTopics
     from vlmgloc.errors import VlmBackendError
-    from vlmgloc.ros.bag import BagTopics
     from vlmgloc.ros.bag import localize_bag as run_bag
     from vlmgloc.ros.params import load_node_params
     from vlmgloc.ros.replay_watch import INSTEAD, ReplayWatch
@@ -121,7 +123,7 @@ def localize_bag(
             list(bag),
             feed.tap(setup.live) if feed else setup.live,
             out,
-            BagTopics(scan_topic, odom_topic, image_topic),
+            BagTopics(scan=scan_topic, odom=odom_topic, image=image_topic),
             setup.dataset.map,
             landmarks,
             params=params,

@@ -20,7 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from vlmgloc.data.rosbag.decode import base_type
 from vlmgloc.data.rosbag.read import MessageTally, check_bag_complete, counted_messages
+from vlmgloc.data.rosbag.topics import BagTopics, TopicDetectionError, detect_topics
 from vlmgloc.errors import ImportDataError, MissingDependencyError, VlmGlocError
 from vlmgloc.live import LiveLocalizer, LivePose
 from vlmgloc.ros.messages import (
@@ -35,7 +37,7 @@ from vlmgloc.ros.params import NAV2_TOPICS, NodeParams
 from vlmgloc.ros.state import PublishedState
 
 __all__ = [
-    "BagTopics",
+    "LOCALIZE_BAG_TOPICS",
     "BagRun",
     "BagFrames",
     "McapOutput",
@@ -114,13 +116,15 @@ def message(typestore: Any, msgtype: str, **values: Any) -> Any:
     return cls(**{name: values[name] if name in values else _default(typestore, node) for name, node in fields})
 
 
-@dataclass(frozen=True)
-class BagTopics:
-    """Input topics (the first of each that the bag has; ROS 1 names may lack the leading slash)."""
+LOCALIZE_BAG_TOPICS = BagTopics(scan="/scan", odom="/odom", image="/camera/color/image_raw/compressed")
+"""The input topics ``localize-bag`` reads by default (the names of the node's subscriptions)."""
 
-    scan: str = "/scan"
-    odom: str = "/odom"
-    image: str = "/camera/color/image_raw/compressed"
+LOCALIZE_BAG_TYPES = {
+    "scan": "sensor_msgs/LaserScan",
+    "odom": "nav_msgs/Odometry",
+    "image": "sensor_msgs/CompressedImage",
+}
+"""The message type ``localize-bag`` reads for each role it uses."""
 
 
 @dataclass
@@ -328,13 +332,44 @@ def _qos(topic: str) -> list[Any]:
     ]
 
 
-def _resolve(reader: Any, wanted: str, path: Path, role: str, required: bool) -> list[Any]:
+ROLE_NAMES = {"scan": "scan", "odom": "odometry", "image": "compressed image"}
+
+
+def _connections(reader: Any, wanted: str, path: Path, role: str, required: bool) -> list[Any]:
     names = {wanted, "/" + wanted.lstrip("/"), wanted.lstrip("/")}
     connections = [c for c in reader.connections if c.topic in names]
     if required and not connections:
         have = ", ".join(sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})) or "nothing"
-        raise ImportDataError(f"the bag has no {role} topic '{wanted}' (it has: {have})", path=path)
+        raise ImportDataError(f"the bag has no {ROLE_NAMES[role]} topic '{wanted}' (it has: {have})", path=path)
+    expected = LOCALIZE_BAG_TYPES[role]
+    wrong = sorted({f"{c.topic} ({c.msgtype})" for c in connections if base_type(c.msgtype) != expected})
+    if wrong:
+        raise ImportDataError(
+            f"the {ROLE_NAMES[role]} topic {', '.join(wrong)} is not a {expected}, which localize-bag reads",
+            path=path,
+        )
     return connections
+
+
+def resolve_topics(reader: Any, requested: BagTopics, path: Path) -> dict[str, list[Any]]:
+    """Role -> connections of the scan, odometry and image topics of ``requested``.
+
+    A role left None is detected by message type; the image may be ``"none"`` (off). A scan or odometry
+    topic the bag lacks, or a topic of another type than localize-bag reads, is an error.
+    """
+    types = {c.topic: c.msgtype for c in reader.connections if base_type(c.msgtype) in LOCALIZE_BAG_TYPES.values()}
+    try:
+        topics = detect_topics(types, BagTopics(scan=requested.scan, odom=requested.odom, image=requested.image))
+    except TopicDetectionError as error:
+        raise ImportDataError(str(error), path=path) from None
+    resolved: dict[str, list[Any]] = {}
+    for role in LOCALIZE_BAG_TYPES:
+        topic = getattr(topics, role)
+        required = role != "image"
+        if topic is None and required:
+            raise ImportDataError(f"the bag has no {LOCALIZE_BAG_TYPES[role]} topic for the {role}", path=path)
+        resolved[role] = [] if topic is None else _connections(reader, topic, path, role, required)
+    return resolved
 
 
 @dataclass(frozen=True)
@@ -401,7 +436,7 @@ def localize_bag(
     bags: list[Path],
     live: LiveLocalizer,
     out: Path,
-    topics: BagTopics = BagTopics(),
+    topics: BagTopics = LOCALIZE_BAG_TOPICS,
     occupancy_map: Any | None = None,
     landmarks: list[Any] | None = None,
     cloud_every: int = 5,
@@ -415,6 +450,7 @@ def localize_bag(
         bags: one ROS 2 bag folder, or ROS 1 ``.bag`` files (split bags in order).
         live: a LiveLocalizer in inline mode (``threaded=False``): VLM answers are bag-time events.
         out: the output bag folder (must not exist); the MCAP inside is named after it.
+        topics: the scan, odometry and compressed-image topics (None: detected by type; image ``"none"``: off).
         cloud_every: write the particle cloud every N filter steps (0: never).
         params: the node parameters (frames, output topic names, transform tolerance, state hysteresis).
         on_pose: called with every LivePose (a viewer, a progress bar).
@@ -435,9 +471,8 @@ def localize_bag(
     run = BagRun(out=Path(out))
     output = None
     try:
-        scans = _resolve(reader, topics.scan, bags[0], "scan", True)
-        odoms = _resolve(reader, topics.odom, bags[0], "odometry", True)
-        images = _resolve(reader, topics.image, bags[0], "compressed image", False)
+        connections = resolve_topics(reader, topics, bags[0])
+        scans, odoms, images = connections["scan"], connections["odom"], connections["image"]
         kinds = {c.id: "scan" for c in scans} | {c.id: "odom" for c in odoms} | {c.id: "image" for c in images}
         wanted = scans + odoms + images
         tally = check_bag_complete(reader, wanted, bags[0], allow_partial)
