@@ -16,7 +16,7 @@ from vlmgloc.data.rosbag.topics import BagTopics
 from vlmgloc.errors import ImportDataError
 from vlmgloc.geometry import se2_compose
 from vlmgloc.ros.bag import LOCALIZE_BAG_TOPICS, OUTPUT_TOPICS, resolve_topics
-from vlmgloc.ros.messages import pose_of, stamp_seconds
+from vlmgloc.ros.messages import bad_scan_line, pose_of, stamp_seconds
 
 pytest.importorskip("rosbags")
 
@@ -141,6 +141,20 @@ def test_input_topics_are_the_importers_bag_topics_detected_by_type_and_checked(
             resolve_topics(reader, BagTopics(scan="/front_scan", odom="/front_scan"), bag)
         with pytest.raises(ImportDataError, match="no scan topic '/scan'"):
             resolve_topics(reader, LOCALIZE_BAG_TOPICS, bag)
+
+
+def test_a_malformed_scan_in_a_bag_is_one_logged_skip(lab_with_images: Path, tmp_path: Path, caplog, capsys):
+    """A LaserScan with angle_increment 0 is skipped with the line the live node logs (test_ros1 checks the
+    node), counted, and the run goes on."""
+    frames = Dataset.open(lab_with_images).sequence("test_00").load()[:6]
+    broken = frames[2].scan.model_copy(update={"angle_increment": 0.0})  # model_copy does not validate
+    frames[2] = frames[2].model_copy(update={"scan": broken})
+    bag = write_input_bag(tmp_path / "in", frames, "mcap")
+    with caplog.at_level("WARNING"):
+        assert main(["localize-bag", str(bag), "--dataset", str(lab_with_images), "--out", str(tmp_path / "o")]) == 0
+    expected = bad_scan_line(frames[2].t, ValueError("laser scan has angle_increment 0.0"))
+    assert [r.getMessage() for r in caplog.records if "cannot be read" in r.getMessage()] == [f"{bag}: {expected}"]
+    assert "6 scans (1 skipped)" in " ".join(capsys.readouterr().err.split())
 
 
 def test_localize_bag_records_the_foxglove_view(lab_with_images: Path, tmp_path: Path):

@@ -1,5 +1,5 @@
 """Malformed ROS messages are one warning, not a traceback or a silent wrong answer: a zero quaternion, a
-LaserScan whose ranges count disagrees with its angle span."""
+LaserScan whose ranges count disagrees with its angle span, a LaserScan that is no scan at all."""
 
 from __future__ import annotations
 
@@ -49,3 +49,22 @@ def test_a_laserscan_whose_ranges_disagree_with_its_angles_is_warned_once(caplog
         laserscan(5, 1.0, -1.0, -0.5),  # a clockwise scanner
     ]
     assert [scan_span_disagreement(s) for s in good] == [None] * 4
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "reason"),
+    [
+        ("range_max", 0.0, "laser scan has range_min 0.1 and range_max 0.0"),
+        ("range_max", math.inf, "laser scan has range_min 0.1 and range_max inf"),
+        ("angle_increment", 0.0, "laser scan has angle_increment 0.0"),
+        ("angle_min", math.nan, "laser scan has angle_min nan"),
+    ],
+)
+def test_a_malformed_laserscan_is_the_same_plain_error_live_and_in_a_bag(field, value, reason):
+    """The live node's converter is the importer's: the same ValueError text, not a pydantic dump."""
+    bad = laserscan(5, -0.2, 0.2, 0.1)
+    setattr(bad, field, value)
+    for convert in (scan_of_laserscan, laserscan_to_scan):
+        with pytest.raises(ValueError) as raised:
+            convert(bad)
+        assert str(raised.value) == reason

@@ -16,6 +16,7 @@ import pytest
 from tests.ros.harness import Replayer, fake_vlm, start_node
 from vlmgloc.data import Dataset
 from vlmgloc.geometry import se2_compose
+from vlmgloc.ros.messages import bad_scan_line
 
 TOLERANCE_S = 0.5
 PLAYBACK_RATE = 2.0
@@ -76,6 +77,25 @@ def test_node_converges_on_a_replayed_run(session):
     pose = replayer.poses[-1]
     assert pose.header.frame_id == "map" and pose.pose.covariance[0] > 0.0 and pose.pose.covariance[35] > 0.0
     assert replayer.clouds and replayer.clouds[-1].header.frame_id == "map" and len(replayer.clouds[-1].poses) > 0
+
+
+def test_a_malformed_scan_is_one_logged_skip_as_in_a_bag(session):
+    """The node reads scans with the importer's converter: a LaserScan with angle_increment 0 is skipped with
+    the line localize-bag logs (test_bag checks the bag), reported on vlmgloc/status, and the node runs on."""
+    from sensor_msgs.msg import LaserScan
+
+    node, replayer, frames, _, log_path = session
+    stamp = frames[-1].t + 0.5
+    scan = LaserScan()
+    scan.header.stamp, scan.header.frame_id = replayer.rospy.Time.from_sec(stamp), "base_link"
+    scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max = -0.2, 0.0, 0.1, 10.0
+    scan.ranges = [2.0] * 5
+    replayer.scan_pub.publish(scan)
+    assert replayer.wait_done(stamp), log_path.read_text()
+    (status,) = [s for s in replayer.status if round(s["stamp"], 6) == round(stamp, 6)]
+    assert status == {"stamp": stamp, "skipped": "laser scan has angle_increment 0.0"}
+    assert bad_scan_line(stamp, ValueError(status["skipped"])) in log_path.read_text()
+    assert node.poll() is None
 
 
 def test_initialpose_and_global_localization(session):

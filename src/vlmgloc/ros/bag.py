@@ -26,6 +26,7 @@ from vlmgloc.data.rosbag.topics import BagTopics, TopicDetectionError, detect_to
 from vlmgloc.errors import ImportDataError, MissingDependencyError, VlmGlocError
 from vlmgloc.live import LiveLocalizer, LivePose
 from vlmgloc.ros.messages import (
+    bad_scan_line,
     image_bytes_of_compressed,
     pose_of,
     quaternion_xyzw,
@@ -519,7 +520,7 @@ def localize_bag(
                 except ValueError as error:  # pydantic's ValidationError is one
                     run.bad_scans += 1
                     if run.bad_scans == 1:
-                        log.warning("%s: skipping a scan at %.3f s that cannot be read: %s", bags[0], stamp, error)
+                        log.warning("%s: %s", bags[0], bad_scan_line(stamp, error))
                     continue
                 pose = live.on_scan(stamp, scan)
                 if pose is None:

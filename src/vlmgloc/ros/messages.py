@@ -20,6 +20,7 @@ __all__ = [
     "yaw_of",
     "pose_of",
     "scan_of_laserscan",
+    "bad_scan_line",
     "quaternion_xyzw",
     "image_bytes_of_compressed",
 ]
@@ -62,21 +63,18 @@ def pose_of(pose: Any) -> NDArray[np.float64]:
 
 
 def scan_of_laserscan(msg: Any) -> Any:
-    """A ``vlmgloc.data.Scan`` from a ``sensor_msgs/LaserScan`` (inf, NaN and out-of-range = no return)."""
+    """A ``vlmgloc.data.Scan`` from a ``sensor_msgs/LaserScan``: the bag importer's converter
+    (:func:`vlmgloc.data.rosbag.decode.laserscan_to_scan`), so a live scan is checked as a recorded one is
+    (ValueError naming what is wrong; inf, NaN and out-of-range = no return)."""
     from vlmgloc.data import Scan
-    from vlmgloc.data.rosbag.decode import warn_if_scan_span_disagrees
+    from vlmgloc.data.rosbag.decode import laserscan_to_scan
 
-    warn_if_scan_span_disagrees(msg)
-    ranges = np.asarray(msg.ranges, dtype=np.float64)
-    range_min, range_max = max(float(msg.range_min), 0.0), float(msg.range_max)
-    valid = np.isfinite(ranges) & (ranges >= range_min) & (ranges < range_max)
-    return Scan(
-        angle_min=float(msg.angle_min),
-        angle_increment=float(msg.angle_increment),
-        range_min=range_min,
-        range_max=range_max,
-        ranges=[float(r) if v else None for r, v in zip(ranges, valid)],
-    )
+    return Scan(**laserscan_to_scan(msg))
+
+
+def bad_scan_line(stamp: float, error: Exception) -> str:
+    """The one line the node and ``localize-bag`` log when they skip a LaserScan ``scan_of_laserscan`` refused."""
+    return f"skipping a scan at {stamp:.3f} s that cannot be read: {error}"
 
 
 def image_bytes_of_compressed(msg: Any) -> bytes | None:

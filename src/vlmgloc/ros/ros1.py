@@ -27,7 +27,14 @@ import numpy as np
 
 from vlmgloc.errors import MissingDependencyError, VlmGlocError
 from vlmgloc.live import LiveLocalizer, LivePose, LiveState
-from vlmgloc.ros.messages import image_bytes_of_compressed, pose_of, quaternion_xyzw, scan_of_laserscan, stamp_seconds
+from vlmgloc.ros.messages import (
+    bad_scan_line,
+    image_bytes_of_compressed,
+    pose_of,
+    quaternion_xyzw,
+    scan_of_laserscan,
+    stamp_seconds,
+)
 from vlmgloc.ros.params import ROS1_TOPICS, NodeParams
 from vlmgloc.ros.replay_watch import ReplayWatch
 from vlmgloc.ros.state import PublishedState
@@ -266,18 +273,20 @@ class Ros1Node:
         )
         if self.tf_buffer is not None:
             self._odom_from_tf(self.tf_buffer, msg.header.stamp)
+        stamp = stamp_seconds(msg.header.stamp)
         try:
             scan = scan_of_laserscan(msg)
-        except ValueError as error:
-            self.rospy.logwarn_throttle(5.0, f"skipping a bad scan: {error}")
+        except ValueError as error:  # pydantic's ValidationError is one
+            self.rospy.logwarn_throttle(5.0, bad_scan_line(stamp, error))
+            self._publish_status({"stamp": stamp, "skipped": str(error)})
             return
         if self.recorder is not None:
-            self.recorder.on_scan(stamp_seconds(msg.header.stamp), scan)
-        live = self.live.on_scan(stamp_seconds(msg.header.stamp), scan)
+            self.recorder.on_scan(stamp, scan)
+        live = self.live.on_scan(stamp, scan)
         if live is not None:
             self.publish(live, msg.header.stamp, started)
         else:
-            self._publish_status({"stamp": stamp_seconds(msg.header.stamp), "skipped": "no odometry at this stamp"})
+            self._publish_status({"stamp": stamp, "skipped": "no odometry at this stamp"})
 
     def _on_image(self, msg: Any) -> None:
         data = image_bytes_of_compressed(msg)

@@ -170,8 +170,9 @@ def warn_if_scan_span_disagrees(msg: Any) -> None:
 
 
 def laserscan_to_scan(msg: Any) -> dict[str, Any]:
-    """A ``sensor_msgs/LaserScan`` as a contract scan.
+    """A ``sensor_msgs/LaserScan`` as a contract scan (ValueError for a range or angle step that is not one).
 
+    The one LaserScan converter: the importer, ``localize-bag`` and the ROS node all read scans through it.
     inf/NaN, values below ``range_min`` and values at or above ``range_max`` (what many drivers send
     for no return) become ``None``.
     """
@@ -181,6 +182,8 @@ def laserscan_to_scan(msg: Any) -> dict[str, Any]:
         raise ValueError(f"laser scan has range_min {msg.range_min} and range_max {msg.range_max}")
     if not (math.isfinite(msg.angle_increment) and msg.angle_increment != 0.0):
         raise ValueError(f"laser scan has angle_increment {msg.angle_increment}")
+    if not math.isfinite(msg.angle_min):
+        raise ValueError(f"laser scan has angle_min {msg.angle_min}")
     warn_if_scan_span_disagrees(msg)
     valid = np.isfinite(ranges) & (ranges >= range_min) & (ranges < range_max)
     return {
