@@ -66,8 +66,8 @@ def test_live_pose_feed_builds_records_with_the_latest_scan_and_image() -> None:
             pass
 
     feed = LivePoseFeed(Live(), Collect())
-    feed.scan(Scan(angle_min=0.0, angle_increment=math.pi / 2, range_max=5.0, ranges=[1.0, 2.0]))
-    feed.image(b"jpegbytes")
+    feed.on_scan(1.5, Scan(angle_min=0.0, angle_increment=math.pi / 2, range_max=5.0, ranges=[1.0, 2.0]))
+    feed.on_image(1.4, b"jpegbytes")
     feed(FakeLivePose(1.5, np.array([1.0, 2.0, 0.5]), np.eye(3) * 0.01, 0.2, True, "a door", True, 3.2))
     feed(FakeLivePose(1.6, None, None, math.inf, False, "a door", False, math.nan))
     first, second = seen
@@ -77,8 +77,9 @@ def test_live_pose_feed_builds_records_with_the_latest_scan_and_image() -> None:
     assert second.index == 1 and second.pose is None and second.scene_text is None and second.image is None
 
 
-def test_the_ros1_command_attaches_the_view_to_the_live_core(viz_lab: Path, tmp_path: Path) -> None:
-    """What `vlmgloc ros1 --record` wires up, driven here without ROS: odometry and scans into the tapped core."""
+def test_the_ros1_command_hands_the_view_to_the_node_as_a_live_observer(viz_lab: Path, tmp_path: Path) -> None:
+    """What `vlmgloc ros1 --record` wires up, driven here without ROS as the node drives it: the setup's
+    observers added to the core, told each scan before the core gets it."""
     mcap_reader = pytest.importorskip("mcap.reader")
     pytest.importorskip("foxglove")
     from vlmgloc.commands.ros1 import _with_view
@@ -89,12 +90,16 @@ def test_the_ros1_command_attaches_the_view_to_the_live_core(viz_lab: Path, tmp_
     setup = build_live(viz_lab, load_node_params(None), vlm="none", threaded=False)
     views: list = []
     assert _with_view(setup, views, False, 0, None) is setup and views == []  # nothing asked: untouched
-    tapped = _with_view(setup, views, False, 0, tmp_path / "node.mcap")
+    viewed = _with_view(setup, views, False, 0, tmp_path / "node.mcap")
+    (feed,) = viewed.observers
+    assert isinstance(feed, LivePoseFeed) and viewed.live is setup.live  # the core itself, no wrapper
+    viewed.live.add_observer(feed)
     frames = Dataset.open(viz_lab).sequence("test_00").load()[:30]
     answers = 0
     for frame in frames:
-        tapped.live.on_odometry(frame.t, frame.odom_array())
-        answers += tapped.live.on_scan(frame.t, frame.scan) is not None
+        viewed.live.on_odometry(frame.t, frame.odom_array())
+        feed.on_scan(frame.t, frame.scan)
+        answers += viewed.live.on_scan(frame.t, frame.scan) is not None
     for view in views:
         view.close()
     counts: dict[str, int] = {}

@@ -110,18 +110,15 @@ def localize_bag(
         record=record,
         say=console.print,
     ) as view:
-        feed = LivePoseFeed(setup.live, view) if view else None
 
         def on_pose(pose: object) -> None:
-            if feed is not None:
-                feed(pose)
             warning = watch.warning() if watch is not None else None
             if warning is not None:
                 console.print(f"warning: {warning}", style="bold yellow", highlight=False, markup=False)
 
         run = run_bag(
             list(bag),
-            feed.tap(setup.live) if feed else setup.live,
+            setup.live,
             out,
             BagTopics(scan=scan_topic, odom=odom_topic, image=image_topic),
             setup.dataset.map,
@@ -129,6 +126,7 @@ def localize_bag(
             params=params,
             on_pose=on_pose,
             allow_partial=allow_partial_bag,
+            observers=[LivePoseFeed(setup.live, view)] if view else [],
         )
     converged = sum(p.converged for p in run.poses)
     first = next((p.stamp for p in run.poses if p.converged), None)

@@ -140,9 +140,7 @@ def _with_view(
     if not view:
         return setup
     views.append(view)
-    feed = LivePoseFeed(setup.live, view)
-    setup.live.add_observer(feed)
-    return replace(setup, live=feed.tap(setup.live))
+    return replace(setup, observers=(*setup.observers, LivePoseFeed(setup.live, view)))
 
 
 def register(app: typer.Typer) -> None:

@@ -7,12 +7,13 @@ map->odom and the particle cloud out. Every robot interface (``vlmgloc.ros``) an
 
 from vlmgloc.live.core import LiveLocalizer, Observer
 from vlmgloc.live.front_end import Perceiver
-from vlmgloc.live.pose import LiveParams, LivePose, LiveState, covariance_3x3, covariance_6x6
+from vlmgloc.live.pose import LiveObserver, LiveParams, LivePose, LiveState, covariance_3x3, covariance_6x6
 
 __all__ = [
     "LiveLocalizer",
     "Observer",
     "Perceiver",
+    "LiveObserver",
     "LiveParams",
     "LivePose",
     "LiveState",

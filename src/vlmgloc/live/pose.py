@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -17,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from vlmgloc.categories import Method
 from vlmgloc.errors import ConfigError
 
-__all__ = ["LiveState", "LivePose", "LiveParams", "covariance_6x6", "covariance_3x3"]
+__all__ = ["LiveState", "LivePose", "LiveObserver", "LiveParams", "covariance_6x6", "covariance_3x3"]
 
 
 class LiveState(StrEnum):
@@ -114,6 +115,24 @@ class LivePose:
     def covariance_6x6(self) -> list[float] | None:
         """The covariance in the ROS 6x6 layout (None without one)."""
         return None if self.covariance is None else covariance_6x6(self.covariance)
+
+
+class LiveObserver(Protocol):
+    """What watches a live run (a viewer, a recorder): the inputs a driver hands the core, and its answers.
+
+    A driver (the ROS node, ``localize-bag``) adds the observer with ``LiveLocalizer.add_observer``, so it
+    is called with every :class:`LivePose`, and calls :meth:`on_scan` / :meth:`on_image` with each scan
+    and camera image as it arrives, before the core gets it (the core does not pass its inputs on).
+    """
+
+    def on_scan(self, stamp: float, scan: Any, /) -> None:
+        """The scan (a ``vlmgloc.data.Scan``) taken at ``stamp``."""
+
+    def on_image(self, stamp: float, image: bytes, /) -> None:
+        """The encoded camera image (JPEG / PNG bytes) captured at ``stamp``."""
+
+    def __call__(self, pose: LivePose, /) -> None:
+        """The core's answer at one scan."""
 
 
 class LiveParams(BaseModel):

@@ -13,7 +13,7 @@ start, ``/map`` (OccupancyGrid) and ``/vlmgloc/landmarks`` (MarkerArray).
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,7 +24,7 @@ from vlmgloc.data.rosbag.decode import base_type
 from vlmgloc.data.rosbag.read import MessageTally, check_bag_complete, counted_messages
 from vlmgloc.data.rosbag.topics import BagTopics, TopicDetectionError, detect_topics
 from vlmgloc.errors import ImportDataError, MissingDependencyError, VlmGlocError
-from vlmgloc.live import LiveLocalizer, LivePose
+from vlmgloc.live import LiveLocalizer, LiveObserver, LivePose
 from vlmgloc.ros.messages import (
     bad_scan_line,
     image_bytes_of_compressed,
@@ -444,6 +444,7 @@ def localize_bag(
     params: NodeParams | None = None,
     on_pose: Callable[[LivePose], None] | None = None,
     allow_partial: bool = False,
+    observers: Sequence[LiveObserver] = (),
 ) -> BagRun:
     """Run ``live`` over the bag at bag time and write the answers into the rosbag2 MCAP folder ``out``.
 
@@ -454,7 +455,8 @@ def localize_bag(
         topics: the scan, odometry and compressed-image topics (None: detected by type; image ``"none"``: off).
         cloud_every: write the particle cloud every N filter steps (0: never).
         params: the node parameters (frames, output topic names, transform tolerance, state hysteresis).
-        on_pose: called with every LivePose (a viewer, a progress bar).
+        on_pose: called with every LivePose (a progress bar, a warning).
+        observers: told each scan and image before ``live`` gets it, and each answer (a viewer).
         allow_partial: go on with what can be read of a damaged bag (checked against the bag's own
             message counts before anything is written; over 1 % lost is an error otherwise).
     """
@@ -471,6 +473,7 @@ def localize_bag(
         raise ImportDataError(f"cannot read the bag: {error}", path=bags[0]) from None
     run = BagRun(out=Path(out))
     output = None
+    detach = [live.add_observer(observer) for observer in observers]
     try:
         connections = resolve_topics(reader, topics, bags[0])
         scans, odoms, images = connections["scan"], connections["odom"], connections["image"]
@@ -511,6 +514,8 @@ def localize_bag(
             elif kind == "image":
                 data = image_bytes_of_compressed(msg)
                 if data is not None and live.perceiver is not None and live.perceiver.annotator is not None:
+                    for observer in observers:
+                        observer.on_image(stamp, data)
                     live.on_image(stamp, data)
                 run.images += 1
             else:
@@ -522,6 +527,8 @@ def localize_bag(
                     if run.bad_scans == 1:
                         log.warning("%s: %s", bags[0], bad_scan_line(stamp, error))
                     continue
+                for observer in observers:
+                    observer.on_scan(stamp, scan)
                 pose = live.on_scan(stamp, scan)
                 if pose is None:
                     continue
@@ -535,6 +542,8 @@ def localize_bag(
                 if on_pose is not None:
                     on_pose(pose)
     finally:
+        for remove in detach:
+            remove()
         if output is not None:
             output.close()
             run.written = dict(output.counts)

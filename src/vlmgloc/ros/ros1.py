@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from vlmgloc.errors import MissingDependencyError, VlmGlocError
-from vlmgloc.live import LiveLocalizer, LivePose, LiveState
+from vlmgloc.live import LiveLocalizer, LiveObserver, LivePose, LiveState
 from vlmgloc.ros.messages import (
     bad_scan_line,
     image_bytes_of_compressed,
@@ -151,7 +151,13 @@ class CloudPublisher:
 class Ros1Node:
     """Wires one :class:`LiveLocalizer` to ROS 1 (call after ``rospy.init_node``)."""
 
-    def __init__(self, live: LiveLocalizer, params: NodeParams, camera: Any | None = None):
+    def __init__(
+        self,
+        live: LiveLocalizer,
+        params: NodeParams,
+        camera: Any | None = None,
+        observers: Sequence[LiveObserver] = (),
+    ):
         rospy = import_rospy()
         import tf2_ros
         from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
@@ -168,6 +174,9 @@ class Ros1Node:
         self._frames_checked: set[str] = set()
         self._stopped = False
         self.state = PublishedState(params.state_hold_updates)
+        self.observers = tuple(observers)  # a viewer: told each scan and image, added to the core for answers
+        for observer in self.observers:
+            live.add_observer(observer)
         self.replay = ReplayWatch.attach(live)
         self._replay_warned = -REPLAY_WARNING_PERIOD_S
         self.pose_pub = rospy.Publisher(
@@ -282,6 +291,8 @@ class Ros1Node:
             return
         if self.recorder is not None:
             self.recorder.on_scan(stamp, scan)
+        for observer in self.observers:
+            observer.on_scan(stamp, scan)
         live = self.live.on_scan(stamp, scan)
         if live is not None:
             self.publish(live, msg.header.stamp, started)
@@ -294,6 +305,8 @@ class Ros1Node:
             self.rospy.logwarn_throttle(10.0, f"compressed image format '{msg.format}' is neither JPEG nor PNG")
             return
         if self.live.perceiver is not None and self.live.perceiver.annotator is not None:
+            for observer in self.observers:
+                observer.on_image(stamp_seconds(msg.header.stamp), data)
             self.live.on_image(stamp_seconds(msg.header.stamp), data)
         if self.replay is not None:
             self._warn_replay()
@@ -464,7 +477,7 @@ def run_node(
             rospy.logwarn(warning)
         else:
             rospy.loginfo("the map from %s is the dataset's grid", ros_map.source)
-    node = Ros1Node(setup.live, params, getattr(setup.dataset, "camera", None))
+    node = Ros1Node(setup.live, params, getattr(setup.dataset, "camera", None), setup.observers)
     rospy.on_shutdown(node.shutdown)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}

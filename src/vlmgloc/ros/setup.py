@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 from vlmgloc.categories import Domain, Method
 from vlmgloc.errors import ConfigError
-from vlmgloc.live import LiveLocalizer
+from vlmgloc.live import LiveLocalizer, LiveObserver
 from vlmgloc.localization import Localization, open_localization
 from vlmgloc.ros.params import NodeParams
 
@@ -26,13 +26,14 @@ VLM_CHOICES = ("replay", "openai", "gemini", "none")
 
 @dataclass
 class LiveSetup:
-    """What :func:`build_live` made."""
+    """What :func:`build_live` made, and the observers (a viewer) the node hands its inputs to."""
 
     live: LiveLocalizer
     dataset: Dataset
     semantic_map: SemanticMap | None
     config: Config
     localization: Localization
+    observers: tuple[LiveObserver, ...] = ()
 
 
 def build_live(

@@ -141,14 +141,12 @@ def run_observers(
 
 
 class LivePoseFeed:
-    """Turns the live core's per-scan answers into :class:`StepRecord`s for an observer.
+    """Turns a live run into :class:`StepRecord`s for an observer: a ``vlmgloc.live.LiveObserver``.
 
-    ``vlmgloc.live.LiveLocalizer.add_observer(LivePoseFeed(live, observer))``: each ``LivePose``
-    (stamp, pose, covariance, state, spread, scene text, semantic delay) becomes one record, with the
-    particle cloud from ``live.particle_cloud()``. The live core does not hand its scan or image to
-    observers, so the driver passes them on as they arrive (:meth:`scan`, :meth:`image`); the latest of
-    each goes into the next record. The VLM latency published is the live core's semantic delay: scan
-    stamp minus image capture stamp of the description applied.
+    Each ``LivePose`` (stamp, pose, covariance, state, spread, scene text, semantic delay) becomes one
+    record, with the particle cloud from ``live.particle_cloud()`` and the latest scan and image the
+    driver passed on (:meth:`on_scan`, :meth:`on_image`). The VLM latency published is the live core's
+    semantic delay: scan stamp minus image capture stamp of the description applied.
     """
 
     def __init__(self, live: Any, observer: StepObserver):
@@ -158,19 +156,14 @@ class LivePoseFeed:
         self._scan_points: np.ndarray | None = None
         self._image: tuple[bytes, str] | None = None
 
-    def scan(self, scan: Any) -> None:
+    def on_scan(self, stamp: float, scan: Any) -> None:
         """The scan the live core is about to be given (a ``vlmgloc.data.Scan``)."""
         self._scan_points = scan_points_in_robot_frame(scan)
 
-    def image(self, data: bytes, image_format: str | None = None) -> None:
-        """A camera image (encoded bytes; format sniffed when not given) to publish with the next step."""
-        data = bytes(data)
-        self._image = (data, image_format or _image_format(data))
-
-    def tap(self, live: Any) -> Any:
-        """``live`` as the driver should see it: the same object, except that the scans and images it is
-        given also reach this feed (for drivers that call ``on_scan``/``on_image`` themselves)."""
-        return _LiveTap(live, self)
+    def on_image(self, stamp: float, image: bytes) -> None:
+        """A camera image (encoded bytes, format sniffed) to publish with the next step."""
+        data = bytes(image)
+        self._image = (data, _image_format(data))
 
     def __call__(self, live_pose: Any) -> None:
         particles = weights = None
@@ -208,23 +201,3 @@ def _image_format(data: bytes) -> str:
     if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
         return "webp"
     return "jpeg"
-
-
-class _LiveTap:
-    """Forwards everything to a live localizer; hands the scans and encoded images to a feed first."""
-
-    def __init__(self, live: Any, feed: LivePoseFeed):
-        self._live = live
-        self._feed = feed
-
-    def on_scan(self, stamp: float, scan: Any) -> Any:
-        self._feed.scan(scan)
-        return self._live.on_scan(stamp, scan)
-
-    def on_image(self, stamp: float, image: Any, *args: Any, **kwargs: Any) -> Any:
-        if isinstance(image, (bytes, bytearray, memoryview)):
-            self._feed.image(bytes(image))
-        return self._live.on_image(stamp, image, *args, **kwargs)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._live, name)
