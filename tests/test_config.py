@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import yaml
+from pydantic import BaseModel, Field
 
 from vlmgloc.config import Config, load_config, preset, save_config
 from vlmgloc.errors import ConfigError
@@ -141,3 +142,28 @@ def test_an_old_and_a_new_key_for_one_setting_must_agree(tmp_path):
     assert "both.yaml" in str(info.value)
     path.write_text("recovery:\n  alpha_slow: 0.004\namcl:\n  alpha_slow: 0.004\n")
     assert load_config(path=path).amcl.alpha_slow == 0.004
+
+
+def undescribed_fields(model: type[BaseModel], prefix: str = "") -> list[str]:
+    """Dotted names of the fields of ``model`` and its nested sections that have no description."""
+    missing = []
+    for name, field in model.model_fields.items():
+        if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel):
+            missing += undescribed_fields(field.annotation, f"{prefix}{name}.")
+        elif not (field.description or "").strip():
+            missing.append(prefix + name)
+    return missing
+
+
+def test_every_config_field_says_what_it_is():
+    """A user reading a config YAML (or the JSON schema) learns from its description what each field does."""
+    assert undescribed_fields(Config) == []
+
+    class Section(BaseModel):
+        described: int = Field(1, description="a number")
+        bare: int = 2
+
+    class Outer(BaseModel):
+        inner: Section = Field(default_factory=Section, description="a section")
+
+    assert undescribed_fields(Outer) == ["inner.bare"]  # the check itself finds a bare field

@@ -92,8 +92,8 @@ class PerceptionConfig(_Section):
 class SemanticMapConfig(_Section):
     """The discrete semantic map over free space (Appendix A, 'semantic map' rows)."""
 
-    grid_spacing_m: float = Field(0.5, gt=0.0)
-    heading_bins: int = Field(24, ge=1)
+    grid_spacing_m: float = Field(0.5, gt=0.0, description="spacing of the map's pose cells over free space (m)")
+    heading_bins: int = Field(24, ge=1, description="headings per pose cell, evenly spaced over the full turn")
     fov_deg: float | None = Field(
         None,
         gt=0.0,
@@ -120,10 +120,13 @@ class SemanticMapConfig(_Section):
 class EncoderConfig(_Section):
     """The sentence encoder f_phi (MiniLM-L6-v2, optionally with a LoRA adapter)."""
 
-    model: str = "all-MiniLM-L6-v2"
+    model: str = Field(
+        "all-MiniLM-L6-v2",
+        description="sentence-transformers model name or local folder; 'hashing': the fast test encoder (no weights)",
+    )
     adapter: str | None = Field(None, description="folder of a LoRA adapter made by `vlmgloc finetune`")
-    batch_size: int = Field(64, ge=1)
-    device: str = "cpu"
+    batch_size: int = Field(64, ge=1, description="texts per encoder call")
+    device: str = Field("cpu", description="torch device the encoder runs on (cpu, cuda, cuda:1, ...)")
     precision: Literal["auto", "fp32", "bf16", "fp16"] = Field(
         "auto",
         description="inference arithmetic: auto = bf16 on a CPU with native bf16 (AVX512-BF16/AMX), fp16 on CUDA, "
@@ -144,7 +147,11 @@ class EncoderConfig(_Section):
 class MotionConfig(OdometryNoise):
     """The filter's odometry noise (:class:`vlmgloc.odometry.OdometryNoise` with the filter's defaults)."""
 
-    alphas: Alphas = (0.05, 0.02, 0.02, 0.01)
+    alphas: Alphas = Field(
+        (0.05, 0.02, 0.02, 0.01),
+        description="odometry noise (a1, a2, a3, a4): rotation variance per rad^2 turned and per m^2 travelled, "
+        "translation variance per m^2 travelled and per rad^2 turned",
+    )
     min_translation_std_m: float = Field(0.005, ge=0.0, description="floor on translation noise per step")
     min_rotation_std_rad: float = Field(0.002, ge=0.0, description="floor on rotation noise per step")
 
@@ -152,9 +159,9 @@ class MotionConfig(OdometryNoise):
 class RangeModelConfig(_Section):
     """Likelihood field range model against the map's distance field."""
 
-    sigma_hit: float = Field(0.30, gt=0.0)
-    z_hit: float = Field(0.95, ge=0.0, le=1.0)
-    z_rand: float = Field(0.05, ge=0.0, le=1.0)
+    sigma_hit: float = Field(0.30, gt=0.0, description="std of a beam end's distance to the nearest obstacle (m)")
+    z_hit: float = Field(0.95, ge=0.0, le=1.0, description="weight of the Gaussian hit term in a beam's likelihood")
+    z_rand: float = Field(0.05, ge=0.0, le=1.0, description="weight of the uniform random-return term")
     max_beams: int = Field(60, ge=1, description="beam subsample per scan")
     max_distance_m: float = Field(2.0, gt=0.0, description="distance field is clipped here")
     field: Literal["auto", "surface", "obstacle"] = Field(
@@ -200,20 +207,20 @@ class UpdateGateConfig(_Section):
 class ParticleFilterConfig(_Section):
     """KLD-adaptive MCL (Fox 2001) sizes and resampling."""
 
-    max_particles: int = Field(1500, ge=1)
-    min_particles: int = Field(200, ge=1)
+    max_particles: int = Field(1500, ge=1, description="KLD sampling never draws more particles than this")
+    min_particles: int = Field(200, ge=1, description="nor fewer than this")
     initial_particles: int | None = Field(None, description="particles at start (default: max_particles)")
     kld_epsilon: float = Field(0.05, gt=0.0, description="KLD bound between sample and true posterior")
     kld_delta: float = Field(0.01, gt=0.0, lt=1.0, description="1 - delta is the bound's confidence")
-    kld_bin_xy_m: float = Field(0.5, gt=0.0)
-    kld_bin_theta_rad: float = Field(math.radians(10.0), gt=0.0)
+    kld_bin_xy_m: float = Field(0.5, gt=0.0, description="KLD histogram bin size in x and y (m)")
+    kld_bin_theta_rad: float = Field(math.radians(10.0), gt=0.0, description="KLD histogram bin size in heading")
     resample_ess_ratio: float = Field(0.5, gt=0.0, le=1.0, description="resample when ESS/N falls below")
 
 
 class EstimateConfig(_Section):
     """Dominant-mode pose estimate (Appendix C)."""
 
-    dbscan_eps: float = Field(1.0, gt=0.0)
+    dbscan_eps: float = Field(1.0, gt=0.0, description="DBSCAN neighbourhood radius in (x, y, heading scaled) space")
     dbscan_min_weight: float = Field(0.02, ge=0.0, description="min cluster weight fraction to count as a core")
     heading_scale_m: float = Field(1.0, gt=0.0, description="metres per radian of heading in the features")
     top_weight_fraction: float = Field(
@@ -267,8 +274,8 @@ class SemanticFilterConfig(_Section):
     alpha: float = Field(1.0, ge=0.0, description="semantic exponent alpha_t")
     top_k: int = Field(400, ge=1, description="inverse semantic proposal candidates")
     seed_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the initial particles seeded")
-    seed_sigma_xy_m: float = Field(0.30, ge=0.0)
-    seed_sigma_theta_rad: float = Field(0.16, ge=0.0)
+    seed_sigma_xy_m: float = Field(0.30, ge=0.0, description="std in x and y of particles seeded at a candidate")
+    seed_sigma_theta_rad: float = Field(0.16, ge=0.0, description="and in heading")
     convergence_spread_m: float = Field(3.0, gt=0.0, description="sigma_conv on the median spread")
     beta_before: float = Field(0.0, ge=0.0, description="range exponent before spatial convergence")
     beta_after: float = Field(0.10, ge=0.0, description="range exponent after spatial convergence")
@@ -276,8 +283,10 @@ class SemanticFilterConfig(_Section):
         RangeMode.RERANK,
         description="rerank: the scan also reranks the proposal's candidates whenever particles are seeded",
     )
-    beta_rerank: float = Field(1.0, ge=0.0)
-    rerank_top_k: int = Field(10, ge=1)
+    beta_rerank: float = Field(
+        1.0, ge=0.0, description="rerank: weight of the scan's log likelihood added to a candidate's logit"
+    )
+    rerank_top_k: int = Field(10, ge=1, description="rerank: the best candidates the scan re-scores")
     range_log_cap: float | None = Field(
         0.5, description="grocery: adaptive cap, the median particle's range log-weight gap to the best per update"
     )
@@ -296,7 +305,7 @@ class SemanticFilterConfig(_Section):
 class RecoveryConfig(_Section):
     """Re-injection from a wrong mode (beyond the paper; on in the recommended presets, off in paper-*)."""
 
-    enabled: bool = True
+    enabled: bool = Field(True, description="re-inject particles when the health signals say the mode is wrong")
     window: int = Field(3, ge=1, description="semantic updates whose median health signal decides")
     semantic_drop: float = Field(
         0.15, ge=0.0, description="recover when mean best cosine at the particles is this far below the map's best"
@@ -340,15 +349,15 @@ class AmclConfig(_Section):
 class FcsConfig(_Section):
     """FCS-MCL (ShelfAware-style fixed-class semantic MCL): likelihood parameters and its range schedule."""
 
-    sigma_count: float = Field(1.0, gt=0.0)
+    sigma_count: float = Field(1.0, gt=0.0, description="std of a class's item count, query against map view")
     count_scale: float = Field(
         1.0,
         gt=0.0,
         description="share of the items of the map's view a query reports (detector cap, misses): the count "
         "term compares n_q with count_scale * n_m; the tuning measures it on the mapping frames",
     )
-    sigma_distance_m: float = Field(1.5, gt=0.0)
-    sigma_angle_rad: float = Field(0.5, gt=0.0)
+    sigma_distance_m: float = Field(1.5, gt=0.0, description="std of a class's mean distance (m)")
+    sigma_angle_rad: float = Field(0.5, gt=0.0, description="std of a class's mean bearing (rad)")
     weight: float = Field(1.0, ge=0.0, description="exponent on the class-vector likelihood")
     presence_penalty: float = Field(
         1.0, ge=0.0, description="log-likelihood cost per class seen in only one of query and map"
@@ -362,19 +371,19 @@ class FcsConfig(_Section):
 class FinetuneConfig(_Section):
     """LoRA triplet fine-tuning (Appendix A, 'Lab LoRA training' and 'Lab text augmentation')."""
 
-    rank: int = Field(16, ge=1)
-    lora_alpha: int = Field(32, ge=1)
-    lora_dropout: float = Field(0.1, ge=0.0, lt=1.0)
+    rank: int = Field(16, ge=1, description="LoRA rank r of the adapter matrices")
+    lora_alpha: int = Field(32, ge=1, description="LoRA scaling alpha (the update is scaled by alpha / r)")
+    lora_dropout: float = Field(0.1, ge=0.0, lt=1.0, description="dropout on the LoRA branch while training")
     target_modules: tuple[str, ...] = Field(
         ("query", "key", "value"), description="BERT attention projections given LoRA"
     )
-    margin: float = Field(0.5, gt=0.0)
-    epochs: int = Field(30, ge=1)
-    batch_size: int = Field(32, ge=1)
-    learning_rate: float = Field(2e-5, gt=0.0)
+    margin: float = Field(0.5, gt=0.0, description="triplet loss margin on the cosine distance 1 - cos")
+    epochs: int = Field(30, ge=1, description="passes over the training triplets")
+    batch_size: int = Field(32, ge=1, description="triplets per optimizer step")
+    learning_rate: float = Field(2e-5, gt=0.0, description="optimizer learning rate")
     negative_distance_m: float = Field(3.0, gt=0.0, description="T: negatives are scenes farther than this")
     max_triplets: int = Field(256, ge=1, description="cap on training triplets (CPU budget; see docs/finetuning.md)")
-    heldout_fraction: float = Field(0.2, ge=0.0, lt=1.0)
+    heldout_fraction: float = Field(0.2, ge=0.0, lt=1.0, description="share of the pose blocks held out from training")
     heldout_block_m: float = Field(4.0, gt=0.0, description="held-out poses are whole square blocks of this side")
     max_steps: int | None = Field(None, description="stop after this many optimizer steps (tests)")
     augmentations: tuple[str, ...] = Field(
@@ -383,7 +392,7 @@ class FinetuneConfig(_Section):
     )
     qs_variant_cap: int = Field(4, ge=0, description="exhaustive 1-2 quasi-static removals kept per positive")
     drop_min: int = Field(1, ge=0, description="quasi-static and subset dropout remove drop_min..drop_max items")
-    drop_max: int = Field(2, ge=0)
+    drop_max: int = Field(2, ge=0, description="see drop_min")
     pair_kinds: tuple[str, ...] = Field(("query_map", "vlm_pair", "same_cell"), description="positive pair sources")
     query_map_weight: float = Field(
         2.0, ge=0.0, description="sampling weight of (VLM query, map string) pairs vs others"
@@ -398,7 +407,7 @@ class FinetuneConfig(_Section):
     eval_distance_m: float = Field(1.0, gt=0.0, description="retrieved cell is correct within this distance")
     eval_angle_deg: float = Field(45.0, gt=0.0, le=180.0, description="and within this heading difference")
     eval_max_queries: int = Field(400, ge=1, description="cap on held-out / test queries per evaluation")
-    seed: int = 0
+    seed: int = Field(0, description="seed of the split, the triplet sampling and the training")
 
 
 class Config(BaseModel):
@@ -406,7 +415,10 @@ class Config(BaseModel):
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
-    preset: PresetName = "lab"
+    preset: PresetName = Field(
+        "lab",
+        description="the operating point these settings start from: lab / grocery (ours), paper-lab / paper-grocery",
+    )
     perception: PerceptionConfig = Field(default_factory=PerceptionConfig)
     semantic_map: SemanticMapConfig = Field(default_factory=SemanticMapConfig)
     encoder: EncoderConfig = Field(default_factory=EncoderConfig)
