@@ -13,8 +13,9 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -204,15 +205,41 @@ class Replayer:
         self.texts: list[str] = []
         self.done: set[float] = set()
         self.status: list[dict[str, Any]] = []
+        self.received = threading.Condition()  # notified after every message the node sends back
         self._subs = [
-            rospy.Subscriber("/tf", TFMessage, self._on_tf, queue_size=200),
-            rospy.Subscriber(ns + "amcl_pose", PoseWithCovarianceStamped, self.poses.append, queue_size=50),
-            rospy.Subscriber(ns + "vlmgloc/state", String, lambda m: self.states.append(m.data), queue_size=20),
-            rospy.Subscriber(ns + "vlmgloc/scene_text", String, lambda m: self.texts.append(m.data), queue_size=50),
-            rospy.Subscriber(ns + "vlmgloc/status", String, self._on_status, queue_size=50),
+            rospy.Subscriber("/tf", TFMessage, self._received(self._on_tf), queue_size=200),
+            rospy.Subscriber(
+                ns + "amcl_pose", PoseWithCovarianceStamped, self._received(self.poses.append), queue_size=50
+            ),
+            rospy.Subscriber(
+                ns + "vlmgloc/state", String, self._received(lambda m: self.states.append(m.data)), queue_size=20
+            ),
+            rospy.Subscriber(
+                ns + "vlmgloc/scene_text", String, self._received(lambda m: self.texts.append(m.data)), queue_size=50
+            ),
+            rospy.Subscriber(ns + "vlmgloc/status", String, self._received(self._on_status), queue_size=50),
         ]
         if cloud:  # a subscriber makes the node build and send the 1500-pose cloud at every step
-            self._subs.append(rospy.Subscriber(ns + "particlecloud", PoseArray, self.clouds.append, queue_size=5))
+            self._subs.append(
+                rospy.Subscriber(ns + "particlecloud", PoseArray, self._received(self.clouds.append), queue_size=5)
+            )
+
+    def _received(self, record: Callable[[Any], None]) -> Callable[[Any], None]:
+        """A subscriber callback: ``record`` the message, then wake whoever waits in :meth:`wait_until`."""
+
+        def callback(msg: Any) -> None:
+            with self.received:
+                record(msg)
+                self.received.notify_all()
+
+        return callback
+
+    def wait_until(self, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Block until ``condition()`` holds on what the node sent back (checked at each message it sends);
+        AssertionError naming ``what`` after ``timeout_s``."""
+        with self.received:
+            if not self.received.wait_for(condition, timeout_s):
+                raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
     def _on_tf(self, msg: Any) -> None:
         from vlmgloc.ros.messages import pose_of, stamp_seconds
@@ -230,12 +257,11 @@ class Replayer:
 
     def wait_done(self, stamp: float, timeout_s: float = 30.0) -> bool:
         """Block until the node has answered the scan at ``stamp`` (its ``vlmgloc/status`` line)."""
-        deadline = time.monotonic() + timeout_s
         key = round(stamp, 6)
-        while key not in self.done:
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(0.002)
+        try:
+            self.wait_until(lambda: key in self.done, timeout_s, f"the answer to the scan at {stamp:.3f} s")
+        except AssertionError:
+            return False
         return True
 
     def wait_connected(self, timeout_s: float = 60.0) -> None:

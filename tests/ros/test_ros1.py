@@ -22,15 +22,6 @@ TOLERANCE_S = 0.5
 PLAYBACK_RATE = 2.0
 
 
-def wait_for(condition, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 @pytest.fixture(scope="module")
 def session(ros_env, tiny_lab_dataset, tmp_path_factory):
     """The node running, the test's own rospy node replaying, the frames of the test run."""
@@ -59,7 +50,7 @@ def test_node_converges_on_a_replayed_run(session):
     for i, frame in enumerate(frames):
         time.sleep(dt[i] / PLAYBACK_RATE)
         replayer.publish_frame(i, frame, frame.t)
-    wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map -> odom")
+    replayer.wait_until(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map -> odom")
     assert node.poll() is None, log_path.read_text()
     assert vlm.hits > 0 and replayer.texts, "no image reached the VLM or no scene text came back"
     assert "converged" in replayer.states
@@ -107,9 +98,9 @@ def test_initialpose_and_global_localization(session):
     target = np.array([last.gt[0] + 1.5, last.gt[1], last.gt[2]])  # somewhere the robot is not
     t0 = last.t + 1.0
     replayer.publish_initial_pose(target, 0.05, 0.02, t0)
-    wait_for(lambda: replayer.states[-1] == "searching", 30.0, "the state after an initial pose")
+    replayer.wait_until(lambda: replayer.states[-1] == "searching", 30.0, "the state after an initial pose")
     replayer.publish_frame(len(frames) - 1, last, t0, image=False)
-    wait_for(lambda: round(t0, 6) in replayer.tf, 30.0, "map -> odom after the initial pose")
+    replayer.wait_until(lambda: round(t0, 6) in replayer.tf, 30.0, "map -> odom after the initial pose")
     base = se2_compose(replayer.tf[round(t0, 6)][0], np.asarray(last.odom))
     assert math.hypot(*(base[:2] - target[:2])) < 0.3  # the cloud was placed where it was told
 
@@ -121,10 +112,10 @@ def test_initialpose_and_global_localization(session):
     def cloud_at_t1():
         return next((c for c in replayer.clouds if abs(c.header.stamp.to_sec() - t1) < 1e-6), None)
 
-    wait_for(lambda: cloud_at_t1() is not None, 30.0, "the particle cloud after global localization")
+    replayer.wait_until(lambda: cloud_at_t1() is not None, 30.0, "the particle cloud after global localization")
     cloud = np.array([[p.position.x, p.position.y] for p in cloud_at_t1().poses])
     assert cloud.std(axis=0).min() > 2.0  # spread over the whole map again
-    wait_for(lambda: replayer.states[-1] == "searching", 30.0, "the state after global localization")
+    replayer.wait_until(lambda: replayer.states[-1] == "searching", 30.0, "the state after global localization")
     assert node.poll() is None, log_path.read_text()
 
 
@@ -157,9 +148,8 @@ def test_odometry_from_tf_and_initial_pose_parameters(session, ros_env, tiny_lab
         rospy.wait_for_service("/tfodom/global_localization", timeout=120.0)
         replayer.wait_connected()
         for i, frame in enumerate(frames):
-            time.sleep(0.1)
-            replayer.publish_frame(i, frame, frame.t, image=False)
-        wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map_tf -> odom_tf")
+            replayer.publish_frame(i, frame, frame.t, image=False)  # lockstep: returns once the node answered
+        replayer.wait_until(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map_tf -> odom_tf")
         assert len(replayer.tf) >= 20
         stamps = {round(f.t, 6): f for f in frames}
         for stamp, (map_to_odom, _) in replayer.tf.items():

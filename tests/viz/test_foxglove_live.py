@@ -39,6 +39,16 @@ def protobuf_class(channel: dict):
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
 
 
+async def subscribed(publisher: FoxglovePublisher, timeout_s: float) -> None:
+    """Return once the server has taken the client's subscription: every channel has a sink (a message
+    logged before that reaches nobody); AssertionError after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not all(channel.has_sinks() for channel in publisher.channels.values()):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"the Foxglove server did not take the subscription within {timeout_s} s")
+        await asyncio.sleep(0.005)  # yield to the server thread; the wait ends on the condition, not a time
+
+
 async def watch(publisher: FoxglovePublisher, steps: list[StepRecord]) -> tuple[dict, dict]:
     """Connect, subscribe to every advertised channel, publish ``steps``; (channels by id, payloads by topic)."""
     async with websockets.connect(publisher.url, subprotocols=["foxglove.sdk.v1"], open_timeout=5) as ws:
@@ -50,7 +60,7 @@ async def watch(publisher: FoxglovePublisher, steps: list[StepRecord]) -> tuple[
         await ws.send(
             json.dumps({"op": "subscribe", "subscriptions": [{"id": cid, "channelId": cid} for cid in channels]})
         )
-        await asyncio.sleep(0.3)  # the server processes the subscription
+        await subscribed(publisher, timeout_s=5.0)
         for step in steps:
             publisher.on_step(step)
         received: dict[str, list[tuple[int, bytes]]] = {}
