@@ -167,3 +167,18 @@ def test_every_config_field_says_what_it_is():
         inner: Section = Field(default_factory=Section, description="a section")
 
     assert undescribed_fields(Outer) == ["inner.bare"]  # the check itself finds a bare field
+
+
+def test_localization_results_carry_the_fine_tuning_section_only_with_a_fine_tuned_encoder(tmp_path):
+    """Training knobs played no part in a run with the stock encoder: its config.yaml and results.json
+    config leave them out (and still load, to the defaults); a run with an adapter keeps them; an adapter
+    folder's own record (``full``) always has them."""
+    tuned = load_config("lab", overrides={"finetune": {"epochs": 3}})
+    stock = yaml.safe_load(save_config(tuned, tmp_path / "stock.yaml").read_text())
+    assert "finetune" not in stock and "finetune" not in tuned.result_dict()
+    assert set(stock) == set(tuned.to_dict()) - {"finetune"}
+    assert load_config(path=tmp_path / "stock.yaml").finetune == Config().finetune
+    with_adapter = tuned.model_copy(deep=True)
+    with_adapter.encoder.adapter = str(tmp_path / "adapter")
+    assert yaml.safe_load(save_config(with_adapter, tmp_path / "tuned.yaml").read_text())["finetune"]["epochs"] == 3
+    assert yaml.safe_load(save_config(tuned, tmp_path / "full.yaml", full=True).read_text())["finetune"]["epochs"] == 3

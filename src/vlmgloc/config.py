@@ -445,7 +445,20 @@ class Config(BaseModel):
         return PRESET_DOMAIN[self.preset]
 
     def to_dict(self) -> dict[str, Any]:
+        """Every setting, as plain data (YAML / JSON)."""
         return self.model_dump(mode="json")
+
+    def result_dict(self) -> dict[str, Any]:
+        """The settings a localization result depends on, as written beside it (``save_config``, results.json).
+
+        That is every section but ``finetune``, which only says how ``vlmgloc finetune`` trains an adapter:
+        it is kept when the run's encoder loads one (``encoder.adapter``), and left out otherwise, so a
+        result does not list training knobs that played no part in it (loading gives their defaults).
+        """
+        data = self.to_dict()
+        if self.encoder.adapter is None:
+            data.pop("finetune")
+        return data
 
 
 def _lab() -> dict[str, Any]:
@@ -615,9 +628,11 @@ def load_config(
         raise ConfigError(f"invalid configuration: {_validation_message(error)}", path=path) from None
 
 
-def save_config(config: Config, path: str | Path) -> Path:
-    """Write the resolved configuration as YAML (the file that sits beside every result)."""
+def save_config(config: Config, path: str | Path, *, full: bool = False) -> Path:
+    """Write the resolved configuration as YAML, the file that sits beside every result
+    (:meth:`Config.result_dict`: the fine-tuning section only with a fine-tuned encoder); ``full``: every
+    section (an adapter folder's record of how it was trained)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    path.write_text(yaml.safe_dump(config.to_dict() if full else config.result_dict(), sort_keys=False))
     return path

@@ -64,7 +64,7 @@ def finetune_command(
         evaluate_test=test_eval,
         report=lambda line: console.print(line, highlight=False, markup=False),
     )
-    save_config(config, result.adapter / "config.yaml")
+    save_config(config, result.adapter / "config.yaml", full=True)
 
 
 def register(app: typer.Typer) -> None:

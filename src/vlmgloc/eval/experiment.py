@@ -416,7 +416,7 @@ def evaluate(request: EvaluationRequest) -> EvaluationResult:
             "test_sequences": sequences,
             "source": dataset.info.source,
         },
-        config=baseline.to_dict(),
+        config=baseline.result_dict(),
         protocol={
             "seeds": seeds,
             "trajectories": len(sequences),

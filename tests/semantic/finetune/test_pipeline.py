@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 
 from vlmgloc.config import EncoderConfig, preset
 from vlmgloc.semantic.finetune import MANIFEST_NAME
@@ -125,6 +126,7 @@ def test_finetune_command_runs_and_reports(room, tmp_path, capsys):
     assert code == 0
     assert (out / "adapter_model.safetensors").is_file()
     assert json.loads((out / MANIFEST_NAME).read_text())["training"]["steps"] == 1
+    assert yaml.safe_load((out / "config.yaml").read_text())["finetune"]["max_triplets"] == 4  # the full record
     printed = capsys.readouterr().out
     assert "heldout retrieval" in printed and "adapter saved" in printed
     assert main(["finetune", str(tmp_path / "missing"), "--out", str(out)]) == 1
