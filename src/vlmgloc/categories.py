@@ -10,7 +10,16 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Any
 
-__all__ = ["Domain", "Method", "EvaluatedMethod", "SEMANTIC_METHODS", "RangeMode", "Perm", "choices"]
+__all__ = [
+    "Domain",
+    "Method",
+    "EvaluatedMethod",
+    "SEMANTIC_METHODS",
+    "RangeMode",
+    "Perm",
+    "VlmBackendName",
+    "choices",
+]
 
 
 class _Category(StrEnum):
@@ -95,6 +104,15 @@ class Perm(_Category):
     def tag(self) -> str:
         """The word written in scene strings: ``[Static]``, ``[Quasi-Static]``, ``[Dynamic]``."""
         return _TAGS[self]
+
+
+class VlmBackendName(_Category):
+    """Where image descriptions come from: Gemini, any OpenAI-compatible server, or the answers a
+    dataset already stores (replay, matched by image bytes)."""
+
+    GEMINI = "gemini"
+    OPENAI = "openai"
+    REPLAY = "replay"
 
 
 _TAGS = {Perm.STATIC: "Static", Perm.QUASI_STATIC: "Quasi-Static", Perm.DYNAMIC: "Dynamic"}

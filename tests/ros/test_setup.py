@@ -62,3 +62,17 @@ def test_the_node_and_localize_open_the_same_setup(tiny_lab_dataset: Path):
     amcl = build_live(tiny_lab_dataset, load_node_params(None), method="amcl", vlm="none", threaded=False)
     assert amcl.semantic_map is None and amcl.live.perceiver is None
     assert (amcl.live.update_min_d, amcl.live.update_min_a) == (0.25, 0.2)  # nav2's gate, from config.gate
+
+
+def test_the_vlm_names_are_the_back_end_names_of_annotate_or_none(tiny_lab_dataset: Path):
+    """One definition (VlmBackendName) for `vlmgloc annotate --backend`, make_backend and the node's --vlm."""
+    from typer.testing import CliRunner
+
+    from vlmgloc.categories import VlmBackendName
+    from vlmgloc.cli import app
+    from vlmgloc.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"unknown VLM 'bogus' \(choose gemini, openai or replay, or none\)"):
+        build_live(tiny_lab_dataset, load_node_params(None), vlm="bogus", threaded=False)
+    refused = CliRunner().invoke(app, ["annotate", str(tiny_lab_dataset), "--backend", "bogus"])
+    assert refused.exit_code == 2 and all(name in refused.output for name in VlmBackendName)

@@ -2,23 +2,18 @@
 
 from __future__ import annotations
 
-from enum import StrEnum
 from pathlib import Path
 
 import typer
 
+from vlmgloc.categories import VlmBackendName
+
 __all__ = ["register"]
-
-
-class BackendName(StrEnum):
-    gemini = "gemini"
-    openai = "openai"
-    replay = "replay"
 
 
 def annotate(
     dataset: Path = typer.Argument(..., help="dataset folder (holding dataset.yaml)"),
-    backend: BackendName = typer.Option(
+    backend: VlmBackendName = typer.Option(
         ..., "--backend", help="gemini, openai (any OpenAI-compatible server) or replay"
     ),
     sequence: list[str] = typer.Option(None, "--sequence", help="sequence to annotate (repeatable; default: all)"),
@@ -109,7 +104,7 @@ def annotate(
     client = None
     replay = None
     answer_cache = None
-    if backend is BackendName.replay:
+    if backend is VlmBackendName.REPLAY:
         source = Dataset.open(replay_from) if replay_from is not None else data
         replay = ReplayBackend(source)
     else:

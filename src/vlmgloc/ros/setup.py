@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from vlmgloc.categories import Domain, Method
+from vlmgloc.categories import Domain, Method, VlmBackendName, choices
 from vlmgloc.errors import ConfigError
 from vlmgloc.live import LiveLocalizer, LiveObserver
 from vlmgloc.localization import Localization, open_localization
@@ -19,9 +19,10 @@ if TYPE_CHECKING:
     from vlmgloc.perception.vlm.base import VlmBackend
     from vlmgloc.semantic.semantic_map import SemanticMap
 
-__all__ = ["LiveSetup", "build_live", "VLM_CHOICES"]
+__all__ = ["LiveSetup", "build_live", "NO_VLM"]
 
-VLM_CHOICES = ("replay", "openai", "gemini", "none")
+NO_VLM = "none"
+"""The ``vlm`` of a node that ignores images (scans only); any other is a :class:`VlmBackendName`."""
 
 
 @dataclass
@@ -62,14 +63,14 @@ def build_live(
     from vlmgloc.config import load_config
     from vlmgloc.data import Dataset
 
-    if vlm not in VLM_CHOICES:
-        raise ConfigError(f"unknown VLM '{vlm}' (choose from {', '.join(VLM_CHOICES)})")
+    if vlm != NO_VLM and vlm not in set(VlmBackendName):
+        raise ConfigError(f"unknown VLM '{vlm}' (choose {choices(VlmBackendName)}, or {NO_VLM})")
     data = Dataset.open(dataset_dir)
     config = node.apply_to_config(load_config(preset_name or data.domain, config_file, None))
     setup = open_localization(data, method, config, semantic_map_dir=semantic_map_dir)
     perceiver = None
     if setup.method != Method.AMCL:
-        annotator = None if vlm == "none" else _annotator(data, vlm, model, base_url, timeout_s, api_key_env)
+        annotator = None if vlm == NO_VLM else _annotator(data, vlm, model, base_url, timeout_s, api_key_env)
         perceiver = setup.perceiver(annotator)
     params = node.live_params(method).model_copy(update={"vlm_latency_s": vlm_latency_s})
     live = setup.live(params, perceiver=perceiver, threaded=threaded)
@@ -82,7 +83,7 @@ def _annotator(
     from vlmgloc.perception.perceiver import ImageAnnotator
     from vlmgloc.perception.vlm.client import VlmClient
 
-    if vlm == "replay":
+    if vlm == VlmBackendName.REPLAY:
         from vlmgloc.perception.vlm.replay import ReplayBackend
 
         backend: VlmBackend = ReplayBackend(data)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from vlmgloc.categories import VlmBackendName, choices
 from vlmgloc.errors import ConfigError
 from vlmgloc.perception.vlm.base import (
     PermanentVlmError,
@@ -16,7 +17,6 @@ from vlmgloc.perception.vlm.base import (
 )
 
 __all__ = [
-    "BACKENDS",
     "VlmBackend",
     "VlmResponse",
     "TransientVlmError",
@@ -24,19 +24,17 @@ __all__ = [
     "make_backend",
 ]
 
-BACKENDS = ("gemini", "openai", "replay")
-
 
 def make_backend(name: str, model: str | None = None, base_url: str | None = None, **options: Any) -> VlmBackend:
     """Build the ``gemini`` or ``openai`` back end (``replay`` needs a dataset: use ``ReplayBackend``)."""
-    if name == "gemini":
+    if name == VlmBackendName.GEMINI:
         from vlmgloc.perception.vlm.gemini import DEFAULT_GEMINI_MODEL, GeminiBackend
 
         return GeminiBackend(model=model or DEFAULT_GEMINI_MODEL, base_url=base_url, **options)
-    if name == "openai":
+    if name == VlmBackendName.OPENAI:
         from vlmgloc.perception.vlm.openai_compat import DEFAULT_OPENAI_MODEL, OpenAICompatBackend
 
         return OpenAICompatBackend(model=model or DEFAULT_OPENAI_MODEL, base_url=base_url, **options)
-    if name == "replay":
+    if name == VlmBackendName.REPLAY:
         raise ConfigError("the replay back end is built from a dataset: use ReplayBackend(dataset)")
-    raise ConfigError(f"unknown VLM back end '{name}' (choose from {', '.join(BACKENDS)})")
+    raise ConfigError(f"unknown VLM back end '{name}' (choose {choices(VlmBackendName)})")
