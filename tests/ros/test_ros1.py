@@ -16,18 +16,10 @@ import pytest
 from tests.ros.harness import Replayer, fake_vlm, start_node
 from vlmgloc.data import Dataset
 from vlmgloc.geometry import se2_compose
+from vlmgloc.ros.messages import bad_scan_line
 
 TOLERANCE_S = 0.5
 PLAYBACK_RATE = 2.0
-
-
-def wait_for(condition, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +50,7 @@ def test_node_converges_on_a_replayed_run(session):
     for i, frame in enumerate(frames):
         time.sleep(dt[i] / PLAYBACK_RATE)
         replayer.publish_frame(i, frame, frame.t)
-    wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map -> odom")
+    replayer.wait_until(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map -> odom")
     assert node.poll() is None, log_path.read_text()
     assert vlm.hits > 0 and replayer.texts, "no image reached the VLM or no scene text came back"
     assert "converged" in replayer.states
@@ -78,6 +70,25 @@ def test_node_converges_on_a_replayed_run(session):
     assert replayer.clouds and replayer.clouds[-1].header.frame_id == "map" and len(replayer.clouds[-1].poses) > 0
 
 
+def test_a_malformed_scan_is_one_logged_skip_as_in_a_bag(session):
+    """The node reads scans with the importer's converter: a LaserScan with angle_increment 0 is skipped with
+    the line localize-bag logs (test_bag checks the bag), reported on vlmgloc/status, and the node runs on."""
+    from sensor_msgs.msg import LaserScan
+
+    node, replayer, frames, _, log_path = session
+    stamp = frames[-1].t + 0.5
+    scan = LaserScan()
+    scan.header.stamp, scan.header.frame_id = replayer.rospy.Time.from_sec(stamp), "base_link"
+    scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max = -0.2, 0.0, 0.1, 10.0
+    scan.ranges = [2.0] * 5
+    replayer.scan_pub.publish(scan)
+    assert replayer.wait_done(stamp), log_path.read_text()
+    (status,) = [s for s in replayer.status if round(s["stamp"], 6) == round(stamp, 6)]
+    assert status == {"stamp": stamp, "skipped": "laser scan has angle_increment 0.0"}
+    assert bad_scan_line(stamp, ValueError(status["skipped"])) in log_path.read_text()
+    assert node.poll() is None
+
+
 def test_initialpose_and_global_localization(session):
     import rospy
     from std_srvs.srv import Empty
@@ -87,9 +98,9 @@ def test_initialpose_and_global_localization(session):
     target = np.array([last.gt[0] + 1.5, last.gt[1], last.gt[2]])  # somewhere the robot is not
     t0 = last.t + 1.0
     replayer.publish_initial_pose(target, 0.05, 0.02, t0)
-    wait_for(lambda: replayer.states[-1] == "searching", 30.0, "the state after an initial pose")
+    replayer.wait_until(lambda: replayer.states[-1] == "searching", 30.0, "the state after an initial pose")
     replayer.publish_frame(len(frames) - 1, last, t0, image=False)
-    wait_for(lambda: round(t0, 6) in replayer.tf, 30.0, "map -> odom after the initial pose")
+    replayer.wait_until(lambda: round(t0, 6) in replayer.tf, 30.0, "map -> odom after the initial pose")
     base = se2_compose(replayer.tf[round(t0, 6)][0], np.asarray(last.odom))
     assert math.hypot(*(base[:2] - target[:2])) < 0.3  # the cloud was placed where it was told
 
@@ -101,10 +112,10 @@ def test_initialpose_and_global_localization(session):
     def cloud_at_t1():
         return next((c for c in replayer.clouds if abs(c.header.stamp.to_sec() - t1) < 1e-6), None)
 
-    wait_for(lambda: cloud_at_t1() is not None, 30.0, "the particle cloud after global localization")
+    replayer.wait_until(lambda: cloud_at_t1() is not None, 30.0, "the particle cloud after global localization")
     cloud = np.array([[p.position.x, p.position.y] for p in cloud_at_t1().poses])
     assert cloud.std(axis=0).min() > 2.0  # spread over the whole map again
-    wait_for(lambda: replayer.states[-1] == "searching", 30.0, "the state after global localization")
+    replayer.wait_until(lambda: replayer.states[-1] == "searching", 30.0, "the state after global localization")
     assert node.poll() is None, log_path.read_text()
 
 
@@ -137,9 +148,8 @@ def test_odometry_from_tf_and_initial_pose_parameters(session, ros_env, tiny_lab
         rospy.wait_for_service("/tfodom/global_localization", timeout=120.0)
         replayer.wait_connected()
         for i, frame in enumerate(frames):
-            time.sleep(0.1)
-            replayer.publish_frame(i, frame, frame.t, image=False)
-        wait_for(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map_tf -> odom_tf")
+            replayer.publish_frame(i, frame, frame.t, image=False)  # lockstep: returns once the node answered
+        replayer.wait_until(lambda: round(frames[-1].t, 6) in replayer.tf, 60.0, "the last map_tf -> odom_tf")
         assert len(replayer.tf) >= 20
         stamps = {round(f.t, 6): f for f in frames}
         for stamp, (map_to_odom, _) in replayer.tf.items():
