@@ -8,8 +8,12 @@ import pytest
 from tests.filter import world
 from vlmgloc.config import preset
 from vlmgloc.errors import LocalizationError
+from vlmgloc.filter.baselines import AmclLocalizer
+from vlmgloc.filter.particles import ParticleSet
+from vlmgloc.filter.range_model import PreparedScan
 from vlmgloc.filter.types import Localizer
 from vlmgloc.filter.vlm_gloc import make_localizer
+from vlmgloc.maps import OccupancyMap
 
 
 @pytest.fixture(scope="module")
@@ -61,3 +65,26 @@ def test_forget_odometry_moves_nothing_across_a_jump(setting):
     before = localizer.particles.poses.copy()
     localizer.step(np.array([50.0, -20.0, 1.0]))  # a restarted odometry frame far away: no scan, no motion
     np.testing.assert_array_equal(localizer.particles.poses, before)
+
+
+def test_beam_skipping_leaves_a_beam_out_of_the_weights_but_not_out_of_the_health_check():
+    """A held cloud facing a wall with one beam ending on a person the map lacks: the weights skip that
+    beam, the health check (what judges the mode) still scores it."""
+    grid = np.zeros((40, 40), dtype=np.int8)
+    grid[:, 30] = 100  # a wall at x = 3.0 m
+    occupancy = OccupancyMap.from_array(grid, 0.1, (0.0, 0.0, 0.0))
+    config = preset("lab", range_model={"beam_skip": True}, recovery={"enabled": False})
+    localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
+    pose = np.array([1.05, 2.05, 0.0])
+    localizer.particles = ParticleSet.uniform_weights(np.tile(pose, (50, 1)))
+    localizer.confidence.held = True
+    angles = np.array([-0.2, -0.1, 0.0, 0.1, 0.2])
+    ranges = 1.95 / np.cos(angles)
+    ranges[2] = 1.0  # the person
+    scan = PreparedScan.from_arrays(ranges, angles, 8.0)
+    estimate = localizer.step(np.zeros(3), scan)
+    assert localizer.info.extra["beams_skipped"] == 1.0
+    full = localizer.field.evaluate(estimate.pose[None, :], scan).log_likelihoods()[0] / scan.n_beams
+    assert localizer.info.extra["range_health"] == pytest.approx(full)
+    kept = localizer.field.beam_mask(np.tile(pose, (50, 1)), scan)
+    assert kept is not None and localizer.field.evaluate(pose[None, :], scan, beams=kept).n_beams == 4

@@ -204,8 +204,7 @@ class MclLocalizer:
         there over the last ``estimate.health_window`` scans is at least ``estimate.min_range_health``
         (True until a scan has been seen)."""
         if scan is not None and scan.n_beams:
-            result = self.scan_likelihood(pose[None, :], scan)
-            health = float(result.log_likelihoods()[0]) / max(result.n_beams, 1)
+            health = float(self.field.evaluate(pose[None, :], scan).log_likelihoods()[0]) / scan.n_beams
             self._range_health.append(health)
             self.info.extra["range_health"] = health
         if not self._range_health:
@@ -240,16 +239,16 @@ class MclLocalizer:
     def scan_likelihood(
         self, poses: NDArray[np.float64], scan: PreparedScan, log_likelihood: bool = True, amcl_weight: bool = False
     ) -> RangeLikelihood:
-        """``poses`` scored against ``scan`` on the beams this step scores: all of them, or with
+        """``poses`` scored against ``scan`` for the cloud's weights: on every beam, or with
         ``range_model.beam_skip`` while the cloud holds one tight mode (``confidence.held`` of the last
-        step, as nav2 skips beams only in a converged cloud) the beams the cloud explains, chosen once
-        per scan so the cloud, recovery candidates and the health check are scored alike."""
+        step, as nav2 skips beams only in a converged cloud) on the beams the cloud explains, chosen
+        once per scan. Whatever judges a mode (the health check, the recovery monitor, a challenge)
+        scores every beam with ``self.field`` instead: skipping must not hide a misfit."""
         return self.field.evaluate(poses, scan, log_likelihood, amcl_weight, beams=self._scored_beams(scan))
 
-    def scored_beam_count(self, scan: PreparedScan) -> int:
-        """How many of ``scan``'s beams this step scores (at least 1, to divide by)."""
-        mask = self._scored_beams(scan)
-        return max(scan.n_beams if mask is None else int(np.count_nonzero(mask)), 1)
+    def beams_skipped(self, scan: PreparedScan) -> bool:
+        """Whether this step's weights leave some of ``scan``'s beams out (beam skipping)."""
+        return self._scored_beams(scan) is not None
 
     def _scored_beams(self, scan: PreparedScan) -> NDArray[np.bool_] | None:
         if not self.config.range_model.beam_skip or not self.confidence.held:

@@ -70,8 +70,8 @@ class VlmGlocLocalizer(MclLocalizer):
         observation = self._observation
         if observation is not None and observation.capture_offset is not None:
             # candidates are capture-time poses; the scan is of now
-            return lambda poses: self.scan_likelihood(observation.carried_forward(poses), scan).log_likelihoods()
-        return lambda poses: self.scan_likelihood(poses, scan).log_likelihoods()
+            return lambda poses: self.field.evaluate(observation.carried_forward(poses), scan).log_likelihoods()
+        return lambda poses: self.field.evaluate(poses, scan).log_likelihoods()
 
     def proposal_samples(
         self, embedding: NDArray[np.float32], n: int, scan: PreparedScan | None
@@ -192,7 +192,7 @@ class VlmGlocLocalizer(MclLocalizer):
                 range_health = None
                 if scan is not None and scan.n_beams:
                     range_ll = self.range_log_likelihood(scan)
-                    range_health = float(np.max(range_ll[mode])) / self.scored_beam_count(scan)
+                    range_health = float(np.max(self._judged_log_likelihood(scan, range_ll, mode))) / scan.n_beams
                 self.monitor.observe(query.best_score - float(np.max(cosine[mode])), range_health)
                 if self.challenge is not None:
                     scale = self.config.semantic.alpha * self.config.semantic.temperature
@@ -205,7 +205,7 @@ class VlmGlocLocalizer(MclLocalizer):
         if beta > 0.0 and scan is not None and scan.n_beams:
             if range_ll is None:
                 range_ll = self.range_log_likelihood(scan)
-            self._challenge_range(scan, beta * range_ll)
+            self._challenge_range(scan, range_ll)
             self.particles.add_log_likelihood(
                 capped_range_increment(range_ll, beta, self.config.semantic.range_log_cap)
             )
@@ -213,15 +213,24 @@ class VlmGlocLocalizer(MclLocalizer):
         if embedding is not None and self.challenge is None and self.monitor.should_recover(self.frame):
             self._recover(embedding, scan)
 
-    def _challenge_range(self, scan: PreparedScan, mode_increments: NDArray[np.float64]) -> None:
-        """The scan's (uncapped, tempered) log likelihood for the candidates under challenge and the mode."""
+    def _judged_log_likelihood(
+        self, scan: PreparedScan, range_ll: NDArray[np.float64], mode: NDArray[np.bool_]
+    ) -> NDArray[np.float64]:
+        """The mode particles' range log likelihood on *every* beam: what judges a mode (its health, a
+        challenge) must see the beams that beam skipping leaves out of the weights, or a wrong mode
+        would look right by ignoring the beams that contradict it."""
+        if self.beams_skipped(scan):
+            return self.field.evaluate(self.particles.poses[mode], scan).log_likelihoods()
+        return range_ll[mode]
+
+    def _challenge_range(self, scan: PreparedScan, range_ll: NDArray[np.float64]) -> None:
+        """The scan's (uncapped, tempered, every beam) log likelihood for the candidates under challenge and the mode."""
         mode = self._mode_members() if self.challenge is not None else None
         if self.challenge is None or mode is None:
             return
-        candidates = (
-            self.config.semantic.beta_after * self.scan_likelihood(self.challenge.poses, scan).log_likelihoods()
-        )
-        self.challenge.add(candidates, mode_increments[mode], semantic=False)
+        beta = self.config.semantic.beta_after
+        candidates = beta * self.field.evaluate(self.challenge.poses, scan).log_likelihoods()
+        self.challenge.add(candidates, beta * self._judged_log_likelihood(scan, range_ll, mode), semantic=False)
 
 
 def make_localizer(
