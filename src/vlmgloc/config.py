@@ -404,7 +404,21 @@ class FinetuneConfig(_Section):
         True, description="switch off MiniLM's own dropout while training (LoRA dropout stays; ~3x faster on CPU)"
     )
     max_seq_length: int = Field(128, ge=8, description="token cap while training (MiniLM was trained at 128)")
-    torch_threads: int | None = Field(None, ge=1, description="torch CPU threads while training (None: torch default)")
+    length_chunk: int | None = Field(
+        16,
+        ge=1,
+        description="encode a batch's 3 x batch_size sequences sorted by token count in chunks of this many, each "
+        "padded to its own longest (same batches and loss, less padding); None: one padded forward per column",
+    )
+    torch_threads: int | None = Field(
+        None, ge=1, description="torch CPU threads while training with train_workers 1 (None: torch default)"
+    )
+    train_workers: int | None = Field(
+        None,
+        ge=1,
+        description="shards of each batch trained side by side, each on its own thread with one torch thread (no "
+        "per-operation barrier between cores); None: the usable CPU cores; 1: one shard on torch_threads",
+    )
     eval_distance_m: float = Field(1.0, gt=0.0, description="retrieved cell is correct within this distance")
     eval_angle_deg: float = Field(45.0, gt=0.0, le=180.0, description="and within this heading difference")
     eval_max_queries: int = Field(400, ge=1, description="cap on held-out / test queries per evaluation")

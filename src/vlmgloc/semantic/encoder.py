@@ -73,6 +73,7 @@ __all__ = [
     "cache_key_of",
     "BACKENDS",
     "resolve_backend",
+    "usable_cores",
     "model_cache_dir",
     "OnnxEncoder",
 ]
@@ -549,7 +550,7 @@ class OnnxEncoder:
         self.model_path = Path(model_path)
         self.adapter = None if adapter is None else Path(adapter)
         self.batch_size = int(batch_size)
-        self.workers = max(1, int(workers or _usable_cores()))
+        self.workers = max(1, int(workers or usable_cores()))
         self.precision = "fp32"
         self.backend = "onnx"
         self.device = "cpu"
@@ -621,7 +622,8 @@ class OnnxEncoder:
         return _normalize_rows(out)
 
 
-def _usable_cores() -> int:
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:
