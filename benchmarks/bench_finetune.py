@@ -160,8 +160,13 @@ def step_anatomy(triplets: list, cfg: object, label: str) -> None:
         if isinstance(module, torch.nn.Dropout):
             module.p = 0.0
     model.add_adapter(
-        LoraConfig(r=cfg.rank, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,  # type: ignore[attr-defined]
-                   target_modules=list(cfg.target_modules), bias="none")  # type: ignore[attr-defined]
+        LoraConfig(
+            r=cfg.rank,
+            lora_alpha=cfg.lora_alpha,
+            lora_dropout=cfg.lora_dropout,  # type: ignore[attr-defined]
+            target_modules=list(cfg.target_modules),
+            bias="none",
+        )  # type: ignore[attr-defined]
     )
     model.max_seq_length = cfg.max_seq_length  # type: ignore[attr-defined]
     loss = _triplet_loss(model, cfg)

@@ -462,9 +462,10 @@ def _read_module_list(path: Path) -> list[dict[str, Any]]:
     return data
 
 
-def _export_onnx(model_path: Path, adapter: Path | None, target: Path) -> None:
+def _export_onnx(model_path: Path, adapter: Path | None, target: Path, fusion_level: int | None = 1) -> None:
     """Export the (LoRA-merged) BERT with eager attention, the pattern ONNX Runtime's BERT fusion knows, and
-    fuse it (attention, embedding / skip layer norms, bias GELU); written atomically to ``target``."""
+    fuse it (attention, embedding / skip layer norms, bias GELU; ``fusion_level`` is the transformer optimizer's
+    ``opt_level``, None keeps the plain export); written atomically to ``target``."""
     import tempfile
     import time
     import warnings
@@ -507,6 +508,9 @@ def _export_onnx(model_path: Path, adapter: Path | None, target: Path) -> None:
                 opset_version=_ONNX_OPSET,
                 dynamo=False,
             )
+        if fusion_level is None:
+            os.replace(raw, target)
+            return
         logging.disable(logging.INFO)  # the optimizer logs every fusion it applies
         try:
             fused = optimizer.optimize_model(
@@ -514,7 +518,7 @@ def _export_onnx(model_path: Path, adapter: Path | None, target: Path) -> None:
                 model_type="bert",
                 num_heads=int(source.config.num_attention_heads),
                 hidden_size=int(source.config.hidden_size),
-                opt_level=1,
+                opt_level=fusion_level,
                 use_gpu=False,
             )
             partial = Path(scratch) / "fused.onnx"

@@ -5,8 +5,8 @@ from __future__ import annotations
 import tempfile
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -106,7 +106,9 @@ def length_sorted_embeddings(model: Any, columns: Sequence[dict[str, Any]], chun
     import torch.nn.functional as F
 
     width = max(int(c["attention_mask"].shape[1]) for c in columns)
-    keys = [k for k, v in columns[0].items() if isinstance(v, torch.Tensor) and v.ndim == 2 and not v.is_floating_point()]
+    keys = [
+        k for k, v in columns[0].items() if isinstance(v, torch.Tensor) and v.ndim == 2 and not v.is_floating_point()
+    ]
     pooled = {k: torch.cat([F.pad(c[k], (0, width - int(c[k].shape[1]))) for c in columns]) for k in keys}
     lengths = pooled["attention_mask"].sum(dim=1)
     order = torch.argsort(lengths, stable=True)
@@ -389,9 +391,7 @@ def _run_trainer(
             use_cpu=encoder_cfg.device == "cpu",
             dataloader_num_workers=0,
         )
-        trainer = ShardedTrainer(
-            model=model, args=args, train_dataset=data, loss=loss, callbacks=[callback]
-        )
+        trainer = ShardedTrainer(model=model, args=args, train_dataset=data, loss=loss, callbacks=[callback])
         trainer.remove_callback(PrinterCallback)  # our progress bar shows the loss; no dict per step on stdout
         started = time.perf_counter()
         output = trainer.train()
