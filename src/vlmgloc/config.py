@@ -417,7 +417,8 @@ class FinetuneConfig(_Section):
         None,
         ge=1,
         description="shards of each batch trained side by side, each on its own thread with one torch thread (no "
-        "per-operation barrier between cores); None: the usable CPU cores; 1: one shard on torch_threads",
+        "per-operation barrier between cores); None: the usable CPU cores, or 1 when torch_threads is set; 1: one "
+        "shard on torch_threads",
     )
     eval_distance_m: float = Field(1.0, gt=0.0, description="retrieved cell is correct within this distance")
     eval_angle_deg: float = Field(45.0, gt=0.0, le=180.0, description="and within this heading difference")

@@ -22,7 +22,6 @@ TINY = {
     "epochs": 1,
     "qs_variant_cap": 1,
     "eval_max_queries": 12,
-    "torch_threads": 1,
     "negative_distance_m": 3.0,
 }
 
@@ -56,6 +55,8 @@ def test_training_lowers_the_triplet_loss_and_records_it(trained):
     assert training["steps"] == 4
     assert training["loss_after"] < training["loss_before"]
     assert len(training["loss_history"]) == 4
+    assert training["median_step_s"] > 0
+    assert 0.0 <= training["padding_share"] < 0.5
     assert result.manifest["triplets"]["triplets"] <= 16
     assert "query_map" in result.manifest["triplets"]["by_kind"]
 

@@ -241,6 +241,8 @@ def finetune(
         "training": {
             "steps": trained.steps,
             "train_time_s": round(trained.train_s, 2),
+            "median_step_s": round(float(np.median(trained.step_seconds)), 3) if trained.step_seconds else None,
+            "padding_share": round(trained.padding_share, 4),
             "loss_before": trained.loss_before,
             "loss_after": trained.loss_after,
             "loss_history": trained.loss_history,

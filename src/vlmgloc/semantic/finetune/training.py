@@ -314,7 +314,9 @@ def train_lora(
 
     from vlmgloc.semantic.encoder import usable_cores
 
-    workers = 1 if encoder_cfg.device != "cpu" else int(cfg.train_workers or usable_cores())
+    workers = (
+        1 if encoder_cfg.device != "cpu" else int(cfg.train_workers or (1 if cfg.torch_threads else usable_cores()))
+    )
     streams = _DropoutStreams()
     if workers > 1:
         for module in model.modules():
