@@ -268,14 +268,16 @@ def main() -> int:
         torch.set_num_threads(threads)
         run(encoder, sample[:4])  # warm-up: kernels, autocast caches
     seconds: dict[str, list[float]] = {name: [] for name in layouts}
+    cpu_seconds: dict[str, list[float]] = {name: [] for name in layouts}
     loads: list[float] = []
     embeddings: dict[str, np.ndarray] = {}
     for round_ in range(args.rounds):
         for name, (encoder, threads) in layouts.items():
             torch.set_num_threads(threads)
-            started = time.perf_counter()
+            started, cpu_started = time.perf_counter(), time.process_time()
             embeddings[name] = run(encoder, sample)
             seconds[name].append(time.perf_counter() - started)
+            cpu_seconds[name].append(time.process_time() - cpu_started)
         loads.append(os.getloadavg()[0])
         print(f"round {round_ + 1}/{args.rounds} done (load average {loads[-1]:.1f})", flush=True)
     peak = max(matmul_gflops(cores), matmul_gflops(1))
@@ -286,11 +288,19 @@ def main() -> int:
         f"\n{len(sample)} strings, best of {args.rounds} interleaved rounds, load average "
         f"{min(loads):.1f}-{max(loads):.1f} on {os.cpu_count()} cores; matmul {peak:.0f} GFLOP/s:"
     )
-    print(f"  {'layout':<40s} {'str/s':>7s} {'time ratio':>10s} {'GFLOP/s':>8s} {'of matmul':>9s}")
+    ref_cpu = min(cpu_seconds[reference])
+    print(
+        f"  {'layout':<40s} {'str/s':>7s} {'time ratio':>10s} {'GFLOP/s':>8s} {'of matmul':>9s} "
+        f"{'str/CPU-s':>9s} {'CPU ratio':>9s}"
+    )
     for name, values in seconds.items():
-        best = min(values)
+        best, cpu = min(values), min(cpu_seconds[name])
         rate = gflop / best
-        print(f"  {name:<40s} {len(sample) / best:7.1f} {best / ref_best:9.2f}x {rate:8.1f} {100 * rate / peak:8.0f}%")
+        print(
+            f"  {name:<40s} {len(sample) / best:7.1f} {best / ref_best:9.2f}x {rate:8.1f} {100 * rate / peak:8.0f}% "
+            f"{len(sample) / cpu:9.1f} {cpu / ref_cpu:8.2f}x"
+        )
+    print("  (CPU seconds count every thread, spin-waits included: the work, independent of the machine's load)")
 
     queries = [s.rsplit("; ", 1)[0] for s in rng.choice(sample, min(args.queries, len(sample)), replace=False)]
     ref_queries = run(plain, queries)
