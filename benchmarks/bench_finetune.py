@@ -149,25 +149,13 @@ def main() -> None:
 def step_anatomy(triplets: list, cfg: object, label: str) -> None:
     """CPU and wall seconds of one training step's parts (second of two steps on the first batch)."""
     import torch
-    from peft import LoraConfig
 
     from vlmgloc.config import EncoderConfig
-    from vlmgloc.semantic.finetune.training import _load_base, _triplet_loss
+    from vlmgloc.semantic.finetune.training import _load_base, _triplet_loss, add_lora
 
     torch.set_num_threads(1)
     model = _load_base(EncoderConfig())
-    for module in model.modules():
-        if isinstance(module, torch.nn.Dropout):
-            module.p = 0.0
-    model.add_adapter(
-        LoraConfig(
-            r=cfg.rank,
-            lora_alpha=cfg.lora_alpha,
-            lora_dropout=cfg.lora_dropout,  # type: ignore[attr-defined]
-            target_modules=list(cfg.target_modules),
-            bias="none",
-        )  # type: ignore[attr-defined]
-    )
+    add_lora(model, cfg)
     model.max_seq_length = cfg.max_seq_length  # type: ignore[attr-defined]
     loss = _triplet_loss(model, cfg)
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-5)

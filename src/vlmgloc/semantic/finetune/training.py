@@ -21,6 +21,7 @@ from vlmgloc.semantic.triplets import Triplet
 __all__ = [
     "BASE_MODEL",
     "TrainedAdapter",
+    "add_lora",
     "length_sorted_embeddings",
     "train_lora",
     "encode_with",
@@ -197,6 +198,26 @@ def _triplet_loss(model: Any, cfg: FinetuneConfig) -> Any:
     return LengthSortedTripletLoss(model, distance_metric=TripletDistanceMetric.COSINE, triplet_margin=cfg.margin)
 
 
+def add_lora(model: Any, cfg: FinetuneConfig) -> None:
+    """Give ``model`` the untrained LoRA adapter of ``cfg``, MiniLM's own dropout off when ``cfg.freeze_base_dropout``."""
+    import torch
+    from peft import LoraConfig
+
+    if cfg.freeze_base_dropout:
+        for module in model.modules():
+            if isinstance(module, torch.nn.Dropout):
+                module.p = 0.0
+    model.add_adapter(
+        LoraConfig(
+            r=cfg.rank,
+            lora_alpha=cfg.lora_alpha,
+            lora_dropout=cfg.lora_dropout,
+            target_modules=list(cfg.target_modules),
+            bias="none",
+        )
+    )
+
+
 def _mean_loss(model: Any, triplets: Sequence[Triplet], cfg: FinetuneConfig) -> float:
     if not triplets:
         return 0.0
@@ -222,9 +243,9 @@ def train_lora(
     if not triplets:
         raise ConfigError("no training triplet: the mapping run gave no usable positive pair with a far negative")
     try:
+        import peft  # noqa: F401  # add_lora needs it: missing, it is the train extra's message, not a traceback
         import torch
         from datasets import Dataset as HfDataset
-        from peft import LoraConfig
         from transformers import TrainerCallback, set_seed
     except ImportError as error:
         raise MissingDependencyError.for_extra(error.name or "peft", "train") from None
@@ -235,19 +256,7 @@ def train_lora(
     loss_before = _mean_loss(model, measured, cfg)
     inference_length = model.max_seq_length
     set_seed(cfg.seed)
-    if cfg.freeze_base_dropout:
-        for module in model.modules():
-            if isinstance(module, torch.nn.Dropout):
-                module.p = 0.0
-    model.add_adapter(
-        LoraConfig(
-            r=cfg.rank,
-            lora_alpha=cfg.lora_alpha,
-            lora_dropout=cfg.lora_dropout,
-            target_modules=list(cfg.target_modules),
-            bias="none",
-        )
-    )
+    add_lora(model, cfg)
     model.max_seq_length = min(cfg.max_seq_length, inference_length)
     data = HfDataset.from_dict(
         {
