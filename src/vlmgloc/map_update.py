@@ -16,12 +16,21 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vlmgloc.categories import Method
 from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path, write_states
 from vlmgloc.errors import DatasetError, TrajectoryError
+from vlmgloc.geometry import se2_compose
 from vlmgloc.semantic.detections import camera_mount_of
-from vlmgloc.semantic.update import ChangeReport, RunPoses, UpdateRules, map_checksum, update_map
+from vlmgloc.semantic.update import (
+    ChangeReport,
+    RunPoses,
+    UpdateRules,
+    map_checksum,
+    sighting_rates,
+    update_map,
+)
 
 if TYPE_CHECKING:
     from vlmgloc.data import Dataset, Frame
@@ -35,6 +44,7 @@ __all__ = [
     "MATCH_TOLERANCE_S",
     "UpdateResult",
     "poses_from_states",
+    "mapping_camera_poses",
     "localize_run",
     "update_dataset_map",
 ]
@@ -104,6 +114,20 @@ def localize_run(
     return poses_from_track(name, frames, states, "localized"), states
 
 
+def mapping_camera_poses(dataset: Dataset) -> NDArray[np.float64]:
+    """(M, 3) camera poses of the mapping sequences' annotated frames with a ground-truth pose: where
+    the mapping run could have sighted each landmark (its sighting rate, :func:`sighting_rates`)."""
+    rows = [
+        frame.gt
+        for sequence in dataset.mapping_sequences()
+        for frame in sequence.frames()
+        if frame.gt is not None and (frame.annotation is not None or frame.extra_annotations)
+    ]
+    poses = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+    mount = camera_mount_of(dataset)
+    return poses if mount is None else se2_compose(poses, np.asarray(mount, dtype=np.float64))
+
+
 def update_dataset_map(
     dataset: Dataset,
     localization: Localization,
@@ -164,6 +188,13 @@ def update_dataset_map(
             localize_s += time.perf_counter() - t0
             write_states(states_path(out / RUNS_DIR / f"{name}.tum"), states)
         runs.append(run)
+    rules = rules or UpdateRules()
+    visibility = semantic_map.visibility
+    base_rates = (
+        sighting_rates(semantic_map.landmarks, mapping_camera_poses(dataset), dataset.map, visibility.fov_deg, rules)
+        if visibility is not None
+        else None
+    )
     read_s = time.perf_counter() - started - localize_s
     updated, report = update_map(
         semantic_map,
@@ -176,6 +207,7 @@ def update_dataset_map(
         rules,
         camera_mount_of(dataset),
         parent=parent,
+        base_rates=base_rates,
     )
     report.localize_s = localize_s
     report.evidence_s += read_s

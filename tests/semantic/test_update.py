@@ -5,11 +5,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.semantic.update_world import BEFORE, CAMERA, config, room_map, run_of, semantic_map_of
+from tests.semantic.update_world import BEFORE, CAMERA, config, loop_poses, room_map, run_of, semantic_map_of
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.semantic.build import semantic_map_from_landmarks
 from vlmgloc.semantic.encoder import load_encoder
-from vlmgloc.semantic.update import ChangeReport, RunPoses, UpdateRules, update_map, update_semantic_map
+from vlmgloc.semantic.update import (
+    ChangeReport,
+    RunPoses,
+    UpdateRules,
+    run_evidence,
+    run_misses,
+    sighting_rates,
+    update_map,
+    update_semantic_map,
+)
 from vlmgloc.semantic.visibility import visible_landmarks
 
 
@@ -18,9 +27,11 @@ def parent():
     return semantic_map_of(BEFORE)
 
 
-def _update(parent, runs, rules=None):
+def _update(parent, runs, rules=None, base_rates=None):
     cfg = config()
-    return update_map(parent, runs, room_map(), CAMERA, cfg, load_encoder(cfg.encoder), "lab", rules)
+    return update_map(
+        parent, runs, room_map(), CAMERA, cfg, load_encoder(cfg.encoder), "lab", rules, base_rates=base_rates
+    )
 
 
 def _without(*names):
@@ -37,6 +48,81 @@ def test_an_unchanged_world_changes_nothing(parent, rng):
     assert all(r["accepted"] and r["agreement"] > 0.9 for r in report.runs)
     assert _labels(updated) == _labels(parent)
     assert np.array_equal(updated.string_index, parent.string_index) and updated.strings == parent.strings
+
+
+# how often the room's VLM names each object it has in view: the bin and the box are rarely listed
+LISTING = {"chair": 0.6, "box": 0.08, "plant": 0.5, "bin": 0.05, "door": 0.7, "sign": 0.4}
+POSE_NOISE = (0.15, 0.02)
+
+
+def _listing_rates(parent):
+    """The mapping run's sighting rates of the noisy room: each object's listing probability."""
+    rates = {label: LISTING.get(name, 1.0) for name, (_, _, _, label) in BEFORE.items()}
+    return np.array([rates[lm.label] for lm in parent.landmarks])
+
+
+def test_an_unchanged_world_seen_by_a_forgetful_vlm_changes_nothing(parent):
+    """Correctly localized runs (pose noise of a converged filter) whose VLM names what it sees at the
+    mapping run's rates, some hardly ever, and calls a passing reflection a mirror once a run: no add,
+    no retirement, however many runs."""
+    ghost = dict(BEFORE, mirror=(6.0, 1.0, "QS", "round wall mirror"))
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        runs = [
+            run_of(f"u{i}", ghost, rng, listing={**LISTING, "mirror": 1.0 / 96}, pose_noise=POSE_NOISE)
+            for i in range(3)
+        ]
+        _, report = _update(parent, runs, base_rates=_listing_rates(parent))
+        assert all(r["accepted"] for r in report.runs)
+        assert report.added == [] and report.moved == [] and report.retired == [], seed
+
+
+def test_a_rarely_named_object_is_missed_only_when_the_run_should_have_named_it(parent, rng):
+    """The bin is named in 5 % of the frames it is in view: a run that names it never is no evidence it
+    left; the chair (60 %) not named once in its frames is."""
+    world = _without("bin", "chair")
+    run = run_of("u0", world, rng, listing=LISTING, pose_noise=POSE_NOISE)
+    cfg = config()
+    evidence = run_evidence(run, parent.landmarks, room_map(), CAMERA, 80.5, cfg, UpdateRules(), "lab")
+    static = np.array([lm.perm == "S" for lm in parent.landmarks])
+    missed, seen = run_misses(evidence, _listing_rates(parent), static, UpdateRules())
+    labels = [lm.label for lm in parent.landmarks]
+    assert missed[labels.index("black mesh office chair")] and not seen[labels.index("black mesh office chair")]
+    assert not missed[labels.index("blue recycling bin")]
+    assert not missed.any() or set(np.array(labels)[missed]) == {"black mesh office chair"}
+
+
+def test_a_removed_object_named_at_its_usual_rate_is_still_retired(parent, rng):
+    world = _without("chair")
+    runs = [run_of(f"u{i}", world, rng, listing=LISTING, pose_noise=POSE_NOISE) for i in range(2)]
+    _, report = _update(parent, runs, base_rates=_listing_rates(parent))
+    assert [r["label"] for r in report.retired] == ["black mesh office chair"]
+    assert report.added == [] and report.moved == []
+
+
+def test_sighting_rates_are_sightings_over_frames_in_view(parent):
+    """A landmark's rate is its mapping sightings over the mapping poses with it in the camera cone and
+    in range (counted here pose by pose; the room has no inner wall); too few such poses: no rate."""
+    poses = loop_poses()
+    rules = UpdateRules()
+    landmarks = [type(lm)(**{**lm.to_dict(), "n_observations": 3}) for lm in parent.landmarks]
+    rates = sighting_rates(landmarks, poses, room_map(), 80.5, rules)
+    for landmark, rate in zip(landmarks, rates):
+        bearing = np.arctan2(landmark.y - poses[:, 1], landmark.x - poses[:, 0]) - poses[:, 2]
+        inside = np.abs((bearing + np.pi) % (2 * np.pi) - np.pi) <= np.radians(80.5 / 2)
+        near = np.hypot(landmark.x - poses[:, 0], landmark.y - poses[:, 1]) <= rules.view_range_m
+        in_view = int((inside & near).sum())
+        assert in_view >= rules.min_in_view and rate == pytest.approx(3 / in_view), landmark.label
+    assert np.isnan(sighting_rates(landmarks, poses[:2], room_map(), 80.5, rules)).all()
+
+
+def test_an_object_seen_once_in_each_run_is_not_added(parent, rng):
+    """Two runs with one sighting each are no more evidence than one mapping sighting (the build keeps
+    landmarks seen in min_observations frames): not an object."""
+    world = dict(BEFORE, cone=(6.0, 2.0, "QS", "orange traffic cone"))
+    runs = [run_of(f"u{i}", world, rng, listing={"cone": 1.5 / 96}) for i in range(2)]
+    _, report = _update(parent, runs)
+    assert report.added == []
 
 
 def test_a_removed_object_is_retired_once_two_runs_miss_it(parent, rng):

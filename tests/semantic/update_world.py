@@ -72,16 +72,22 @@ def loop_poses(n: int = 96) -> np.ndarray:
 
 
 def frames_seeing(
-    objects: dict[str, tuple[float, float, str, str]], poses: np.ndarray, rng: np.random.Generator
+    objects: dict[str, tuple[float, float, str, str]],
+    poses: np.ndarray,
+    rng: np.random.Generator,
+    listing: dict[str, float] | None = None,
 ) -> list[Frame]:
-    """One frame per true pose, its annotation listing every object in the camera cone (no gt)."""
+    """One frame per true pose, its annotation listing the objects in the camera cone (no gt): every
+    one, or each with its ``listing`` probability (a VLM names a few of a dense shelf's products)."""
     frames = []
     for i, (x, y, theta) in enumerate(poses):
         found = []
-        for ox, oy, perm, label in objects.values():
+        for name, (ox, oy, perm, label) in objects.items():
             d = math.hypot(ox - x, oy - y)
             b = (math.atan2(oy - y, ox - x) - theta + math.pi) % (2 * math.pi) - math.pi
             if abs(b) > math.radians(38) or d > 9.0:
+                continue
+            if listing is not None and rng.random() >= listing.get(name, 1.0):
                 continue
             u = float(CAMERA.pixel_of_bearing(b)) / CAMERA.width * 1000.0
             found.append(
@@ -105,10 +111,15 @@ def run_of(
     shift: tuple[float, float] = (0.0, 0.0),
     confident: bool = True,
     sigma_m: float = math.nan,
+    listing: dict[str, float] | None = None,
+    pose_noise: tuple[float, float] = (0.0, 0.0),
 ) -> RunPoses:
-    """A run through ``objects`` whose localizer claims the true poses moved by ``shift`` (a wrong mode)."""
+    """A run through ``objects`` whose localizer claims the true poses moved by ``shift`` (a wrong mode),
+    with Gaussian ``pose_noise`` (metres, radians) of a correct localization, its VLM naming each object
+    in view with its ``listing`` probability (:func:`frames_seeing`)."""
     poses = loop_poses()
-    frames = frames_seeing(objects, poses, rng)
+    frames = frames_seeing(objects, poses, rng, listing)
     claimed = poses + np.array([shift[0], shift[1], 0.0])
+    claimed += rng.normal(0.0, 1.0, claimed.shape) * np.array([pose_noise[0], pose_noise[0], pose_noise[1]])
     n = len(frames)
     return RunPoses(name, frames, claimed, np.full(n, confident), np.full(n, sigma_m))

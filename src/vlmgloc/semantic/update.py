@@ -12,14 +12,16 @@ with the poses the localizer itself claimed, and only where it claimed to be sur
    ``min_agreement`` was localized wrongly (a kidnap, a wrong mode) and is rejected and reported;
    windows of ``window_frames`` confident frames below it are dropped from accepted runs.
 3. **Consistency across runs.** A change counts only when ``min_runs`` accepted runs show it:
-   unmatched sightings fused into one object in ``min_runs`` runs are *added* (or *move* a retired
-   landmark of the same object); a landmark in view in a run's confident frames (within
-   ``view_range_m``, not occluded) but seen in at most ``miss_ratio`` of them is *missed* by that
-   run, and *retired* when ``min_runs`` runs miss it and more runs miss it than see it. A static
-   landmark needs ``static_min_runs`` missing runs and no run that saw it. A landmark the mapping run
-   itself saw fewer than ``min_sightings_to_retire`` times is never retired: it was hardly ever seen
-   when it was there either (on the simulated lab such landmarks are most of the false retirements of
-   an unchanged world, the removed objects' landmarks had 14 sightings or more). Dynamic sightings
+   unmatched sightings fused into one object, sighted in at least the build's ``min_observations``
+   frames in each of ``min_runs`` runs, are *added* (or *move* a retired landmark of the same object).
+   A run sees what it has in view (within ``view_range_m``, not occluded) at each landmark's own
+   sighting rate on the mapping run (:func:`sighting_rates`), scaled to the run (:func:`run_misses`);
+   it *misses* a landmark it should have sighted at least ``min_expected`` times but sighted at most
+   ``miss_ratio`` of that. A landmark is *retired* when ``min_runs`` runs miss it and more runs miss it
+   than see it; a static landmark needs ``static_min_runs`` missing runs and no run that saw it. A
+   landmark the mapping run itself saw fewer than ``min_sightings_to_retire`` times is never retired.
+   In a dense store a VLM names a few of the products in view, each at its own rate: a fixed share of
+   the frames in view would call half of an unchanged store's products missed. Dynamic sightings
    (``D``) are never mapped.
 4. **Partial rebuild.** Only the lattice points within the camera range of a changed position are
    raycast again, and only scene strings the map does not hold yet are encoded
@@ -68,6 +70,9 @@ __all__ = [
     "ChangeReport",
     "run_evidence",
     "decide_changes",
+    "sighting_rates",
+    "expected_rates",
+    "run_misses",
     "update_semantic_map",
     "update_map",
     "map_checksum",
@@ -86,7 +91,8 @@ class UpdateRules:
     match_radius_m: float = 1.0
     view_range_m: float = 6.0
     min_in_view: int = 5
-    miss_ratio: float = 0.05
+    min_expected: float = 5.0
+    miss_ratio: float = 0.2
     static_min_runs: int = 3
     min_agreement: float = 0.3
     min_sightings_to_retire: int = 10
@@ -328,8 +334,9 @@ def run_evidence(
     static_hit[det_idx[judged_lm[lm_idx]]] = True
 
     # the window check: a stretch of confident frames whose static sightings disagree is dropped
-    window = local // max(rules.window_frames, 1) if len(index) else np.zeros(0, np.int64)
-    n_windows = int(window.max()) + 1 if window.size else 0
+    window_frames = max(rules.window_frames, 1)
+    window = local // window_frames
+    n_windows = -(-len(index) // window_frames)
     counts = np.bincount(window[static_det], minlength=n_windows)
     hits = np.bincount(window[static_det & static_hit], minlength=n_windows)
     bad_window = (counts >= rules.min_window_sightings) & (hits < rules.min_agreement * counts)
@@ -347,7 +354,10 @@ def run_evidence(
         )
     accepted = not reason
     used_det = ~bad_window[window] if window.size else np.zeros(0, dtype=bool)
-    used_frames = np.unique(local[used_det]) if accepted else np.zeros(0, dtype=np.int64)
+    # every annotated confident frame outside a dropped window, an empty answer too: it names nothing in view
+    annotated = np.array([run.frames[int(i)].annotation is not None for i in index], dtype=bool).reshape(-1)
+    frame_dropped = bad_window[np.arange(len(index)) // window_frames]
+    used_frames = np.flatnonzero(annotated & ~frame_dropped) if accepted else np.zeros(0, dtype=np.int64)
 
     in_view = np.zeros(n_lm, dtype=np.int64)
     seen = np.zeros(n_lm, dtype=np.int64)
@@ -390,6 +400,74 @@ def run_evidence(
 
 
 # --------------------------------------------------------------------------- deciding the changes
+def sighting_rates(
+    landmarks: Sequence[Landmark],
+    camera_poses: NDArray[np.float64],
+    occupancy_map: OccupancyMap,
+    fov_deg: float,
+    rules: UpdateRules,
+) -> NDArray[np.float64]:
+    """(L,) each landmark's sighting rate on the mapping run: the frames it was sighted in (its
+    ``n_observations``) over the annotated mapping frames it was in view in (``camera_poses``, one row
+    each); NaN where it was in view in fewer than ``rules.min_in_view`` of them."""
+    n_lm = len(landmarks)
+    rates = np.full(n_lm, np.nan)
+    poses = np.asarray(camera_poses, dtype=np.float64).reshape(-1, 3)
+    if n_lm == 0 or poses.shape[0] == 0:
+        return rates
+    lm_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64)
+    _, lm = _in_view_pairs(poses, lm_xy, occupancy_map, fov_deg, rules.view_range_m)
+    in_view = np.bincount(lm, minlength=n_lm)
+    sighted = np.array([lm.n_observations for lm in landmarks], dtype=np.float64)
+    known = in_view >= rules.min_in_view
+    rates[known] = np.minimum(sighted[known] / in_view[known], 1.0)
+    return rates
+
+
+def expected_rates(landmarks: Sequence[Landmark], base_rates: NDArray[np.float64] | None) -> NDArray[np.float64]:
+    """(L,) the sighting rate each landmark is judged against: its own mapping-run rate, the mean of the
+    known ones where it has none (added by an update, hardly in view when mapped), 1 when none is known
+    (each run's calibration in :func:`run_misses` then sets the scale)."""
+    rates = np.ones(len(landmarks)) if base_rates is None else np.asarray(base_rates, dtype=np.float64).copy()
+    if rates.shape != (len(landmarks),):
+        raise SemanticMapError(f"{rates.shape[0]} base rates for {len(landmarks)} landmarks")
+    known = np.isfinite(rates)
+    rates[~known] = float(rates[known].mean()) if known.any() else 1.0
+    return rates
+
+
+def run_misses(
+    evidence: RunEvidence, rates: NDArray[np.float64], judged: NDArray[np.bool_], rules: UpdateRules
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """(L,) whether the run missed each landmark, and whether it saw it.
+
+    A run sees what it has in view at its own rate: the landmarks' rates times the run's calibration
+    (its sightings of the ``judged`` landmarks over what their rates predict; a run that lists fewer
+    objects per frame, or passes farther away, sees all of them less often). A landmark the run
+    should have sighted at least ``min_expected`` times, in at least ``min_in_view`` frames, is missed
+    when it was sighted at most ``miss_ratio`` times as often as predicted, and seen when it was
+    sighted more often than that. Consecutive frames are far from independent, hence a margin rather
+    than a binomial tail: a rarely listed product in a dense shelf is not missed by a run that happened
+    not to name it; a removed object the run should have sighted a few times is.
+    """
+    in_view, seen = evidence.in_view, evidence.seen
+    judgeable = in_view >= rules.min_in_view
+    reference = judgeable & judged
+    predicted = float((rates * in_view)[reference].sum())
+    scale = float(seen[reference].sum()) / predicted if predicted > 0.0 else 1.0
+    expected = in_view * np.clip(rates * scale, 0.0, 1.0)
+    missed = judgeable & (expected >= rules.min_expected) & (seen <= rules.miss_ratio * expected)
+    return missed, judgeable & (seen > rules.miss_ratio * expected) & (seen > 0)
+
+
+def _runs_sure_of(runs: NDArray[np.int64], frames: NDArray[np.int64], min_frames: int) -> int:
+    """How many runs sighted an object in at least ``min_frames`` distinct frames (the build's own bar
+    for a landmark: one frame in each of two runs is no more evidence than one frame of the mapping run)."""
+    keys = np.unique(np.column_stack([runs, frames]), axis=0)
+    per_run = np.bincount(keys[:, 0] - keys[:, 0].min()) if keys.size else np.zeros(0, dtype=np.int64)
+    return int((per_run >= min_frames).sum())
+
+
 def decide_changes(
     landmarks: Sequence[Landmark],
     evidence: Sequence[RunEvidence],
@@ -397,20 +475,24 @@ def decide_changes(
     config: Config,
     rules: UpdateRules,
     domain: str,
+    base_rates: NDArray[np.float64] | None = None,
 ) -> tuple[list[Landmark], ChangeReport]:
     """The new landmark list (kept, moved, then added; ids renumbered) and the report of the changes.
 
-    ``frame_runs`` gives each run's ``(first_frame, end_frame)`` range of sighting numbers.
+    ``frame_runs`` gives each run's ``(first_frame, end_frame)`` range of sighting numbers;
+    ``base_rates`` each landmark's sighting rate on the mapping run (:func:`sighting_rates`; None: unknown).
     """
     report = ChangeReport(runs=[e.summary() for e in evidence])
     accepted = [e for e in evidence if e.accepted]
     n_lm = len(landmarks)
     missed_runs = np.zeros(n_lm, dtype=np.int64)
     seen_runs = np.zeros(n_lm, dtype=np.int64)
+    rates = expected_rates(landmarks, base_rates)
+    judged_lm = _judged(landmarks)
     for e in accepted:
-        judged = e.in_view >= rules.min_in_view
-        missed_runs += judged & (e.seen <= rules.miss_ratio * e.in_view)
-        seen_runs += judged & (e.seen > rules.miss_ratio * e.in_view)
+        missed, seen = run_misses(e, rates, judged_lm, rules)
+        missed_runs += missed
+        seen_runs += seen
     static = np.array([lm.perm == "S" for lm in landmarks], dtype=bool)
     reliable = np.array([lm.n_observations >= rules.min_sightings_to_retire for lm in landmarks], dtype=bool)
     retire = reliable & np.where(
@@ -426,9 +508,10 @@ def decide_changes(
     if len(pooled):
         fused, member_of = fuse_detections_with_members(pooled, config.semantic_map)
         run_of = np.searchsorted(starts, pooled.frames, side="right") - 1
+        min_frames = config.semantic_map.min_observations
         for k, landmark in enumerate(fused):
-            members = member_of == k
-            n_runs = int(np.unique(run_of[members]).size)
+            members = np.flatnonzero(member_of == k)
+            n_runs = _runs_sure_of(run_of[members], pooled.frames[members], min_frames)
             if n_runs >= rules.min_runs and landmark.perm != "D":
                 candidates.append((landmark, n_runs))
     moved_to: dict[int, tuple[float, float]] = {}
@@ -638,11 +721,13 @@ def update_map(
     rules: UpdateRules | None = None,
     camera_mount: tuple[float, float, float] | None = None,
     parent: str | None = None,
+    base_rates: NDArray[np.float64] | None = None,
 ) -> tuple[SemanticMap, ChangeReport]:
     """Evidence of every run -> consistent changes -> partial rebuild, with the lineage recorded.
 
-    ``parent`` is the parent map's checksum (:func:`map_checksum`) for the lineage record. The input
-    map is not modified.
+    ``parent`` is the parent map's checksum (:func:`map_checksum`) for the lineage record;
+    ``base_rates`` the landmarks' sighting rates on the mapping run (:func:`sighting_rates`), which
+    a miss is judged against. The input map is not modified.
     """
     rules = rules or UpdateRules()
     if semantic_map.visibility is None:
@@ -668,7 +753,7 @@ def update_map(
         )
         frame_runs.append((offset, offset + len(run.frames)))
         offset += len(run.frames)
-    landmarks, report = decide_changes(semantic_map.landmarks, evidence, frame_runs, config, rules, domain)
+    landmarks, report = decide_changes(semantic_map.landmarks, evidence, frame_runs, config, rules, domain, base_rates)
     report.evidence_s = time.perf_counter() - started
     started = time.perf_counter()
     if report.changed:
