@@ -33,7 +33,8 @@ from scipy.spatial import cKDTree
 
 from vlmgloc.config import load_config
 from vlmgloc.data import Dataset
-from vlmgloc.eval.metrics import trajectory_metrics
+from vlmgloc.data.states import StateTrack
+from vlmgloc.eval.metrics import trajectory_metrics, trust_metrics
 from vlmgloc.localization import open_localization
 from vlmgloc.map_update import RUNS_DIR, update_dataset_map
 from vlmgloc.pipeline import run as localize
@@ -49,19 +50,32 @@ def _success(
 ) -> dict[str, Any]:
     """Global and tracking success (share of test runs) and the mean time to converge."""
     names = dataset.test_names[:limit] if limit else dataset.test_names
-    runs = []
+    runs, held = [], []
     for i, name in enumerate(names):
         frames = dataset.sequence(name).load()
         setup = open_localization(dataset, "vlmgloc", config, semantic_map=semantic_map, encoder=encoder)
         result = localize(dataset, name, "vlmgloc", config, seed=i, frames=frames, localization=setup)
         gt = np.array([f.gt for f in frames], dtype=np.float64)
         runs.append(trajectory_metrics(result.run.estimates, gt, result.run.t))
+        track = StateTrack.from_states(result.run.states())
+        trust = trust_metrics(track.t, track.poses, gt, track.converged, track.covariances)
+        held.append((trust.held_right, trust.held_frames))
     return {
         "runs": len(runs),
         "global_success": float(np.mean([r.global_success for r in runs])),
         "tracking_success": float(np.mean([r.tracking_success for r in runs])),
+        "held_share": sum(r for r, _ in held) / max(sum(f for _, f in held), 1),
         "per_run": [[bool(r.global_success), bool(r.tracking_success)] for r in runs],
     }
+
+
+def _same_map(a: SemanticMap, b: SemanticMap) -> bool:
+    """Whether two maps hold the same landmarks and scene strings (an update that changed nothing)."""
+    return (
+        [lm.to_dict() | {"id": 0} for lm in a.landmarks] == [lm.to_dict() | {"id": 0} for lm in b.landmarks]
+        and a.strings == b.strings
+        and np.array_equal(a.string_index, b.string_index)
+    )
 
 
 def _names(domain: str, obj: dict[str, Any]) -> str:
@@ -135,8 +149,13 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
     same, change = Dataset.open(roots["same"]), Dataset.open(roots["change"])
     config = load_config(domain)
     config.encoder.model = "hashing" if args.encoder == "hashing" else config.encoder.model
+    cache = out / "embeddings.sqlite"  # an empty embedding cache: the first build encodes every string
+    for stale in out.glob("embeddings.sqlite*"):
+        stale.unlink()
+    config.encoder.embedding_cache = str(cache)
     encoder = load_encoder(config.encoder)
     built, build_s, build_cpu = _timed_build(same, config, encoder)
+    _, warm_build_s, warm_build_cpu = _timed_build(same, config, encoder)  # every string now in the cache
     for root in roots.values():
         shutil.rmtree(root / "semantic_map", ignore_errors=True)
         built.save(root / "semantic_map")
@@ -145,6 +164,7 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
         "encoder": encoder.fingerprint,
         "full_build_s": round(build_s, 2),
         "full_build_cpu_s": round(build_cpu, 2),
+        "warm_cache_build_cpu_s": round(warm_build_cpu, 2),
         "map_strings": len(built.strings) - 1,
         "map_cells": built.n_cells,
     }
@@ -168,12 +188,18 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
             "update_s": round(update_s, 2),
             "update_cpu_s": round(update_cpu, 2),
             "update_over_build_cpu": round(update_cpu / build_cpu, 3),
+            "update_over_warm_cache_build_cpu": round(update_cpu / warm_build_cpu, 3),
             "agreement_before": _agreement(dataset.root, built),
             "agreement_after": _agreement(dataset.root, update.semantic_map),
         }
         if args.success:
-            entry["built_map"] = _success(dataset, built, encoder, config, args.trajectories)
-            entry["updated_map"] = _success(dataset, update.semantic_map, encoder, config, args.trajectories)
+            limit = args.test_runs or args.trajectories
+            entry["built_map"] = _success(dataset, built, encoder, config, limit)
+            entry["updated_map"] = (
+                dict(entry["built_map"], same_map_as_built=True)
+                if _same_map(built, update.semantic_map)  # nothing changed: the same seeds give the same runs
+                else _success(dataset, update.semantic_map, encoder, config, limit)
+            )
         result[kind] = entry
         print(json.dumps({domain: {kind: entry}}, indent=1), flush=True)
     return result
@@ -184,6 +210,7 @@ def main() -> None:
     parser.add_argument("--out", required=True, help="work folder (simulated datasets are reused when present)")
     parser.add_argument("--domains", nargs="+", default=["lab", "grocery"])
     parser.add_argument("--trajectories", type=int, default=8)
+    parser.add_argument("--test-runs", type=int, default=0, help="test runs to localize (0: --trajectories)")
     parser.add_argument("--update-runs", type=int, default=3)
     parser.add_argument("--change", type=float, default=0.6)
     parser.add_argument("--seed", type=int, default=0)

@@ -249,10 +249,10 @@ def _in_view_pairs(
     view_range_m: float,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """(pose, landmark) pairs with the landmark inside the camera cone, within range and unoccluded."""
-    point, landmark, _, angle = unoccluded_pairs(camera_poses[:, :2], landmarks_xy, occupancy_map, view_range_m)
-    relative = (angle - camera_poses[point, 2] + math.pi) % (2.0 * math.pi) - math.pi
-    inside = np.abs(relative) <= 0.5 * math.radians(fov_deg)
-    return point[inside], landmark[inside]
+    point, landmark, _, _ = unoccluded_pairs(
+        camera_poses[:, :2], landmarks_xy, occupancy_map, view_range_m, headings=camera_poses[:, 2], fov_deg=fov_deg
+    )
+    return point, landmark
 
 
 def _matches(
@@ -282,10 +282,21 @@ def _matches(
     pair_lm = np.repeat(lm, repeat)
     offsets = np.arange(pair_det.size) - np.repeat(np.cumsum(repeat) - repeat, repeat)
     pair_name = first_name[pair_lm] + offsets
-    n = len(detections)
-    texts = list(detections.texts) + names
-    classes = list(detections.classes) + name_classes
-    same = same_object_pairs(np.column_stack([pair_det, n + pair_name]), texts, classes, detections.domain, cfg)
+    # judge each distinct (sighting text, landmark name) pair once: a run repeats its texts frame after frame
+    items: dict[tuple[str, str | None], int] = {}
+    det_item = np.array(
+        [items.setdefault(key, len(items)) for key in zip(detections.texts, detections.classes)], dtype=np.int64
+    )
+    name_item = np.array([items.setdefault(key, len(items)) for key in zip(names, name_classes)], dtype=np.int64)
+    n_items = len(items)
+    keys_of_pairs, inverse = np.unique(det_item[pair_det] * n_items + name_item[pair_name], return_inverse=True)
+    same = same_object_pairs(
+        np.column_stack([keys_of_pairs // n_items, keys_of_pairs % n_items]),
+        [text for text, _ in items],
+        [cls for _, cls in items],
+        detections.domain,
+        cfg,
+    )[inverse.ravel()]
     keys = np.unique(pair_det[same] * len(landmarks) + pair_lm[same])
     return keys // len(landmarks), keys % len(landmarks)
 

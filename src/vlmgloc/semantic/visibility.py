@@ -192,8 +192,14 @@ def unoccluded_pairs(
     max_range_m: float,
     tolerance_m: float | None = None,
     unknown_blocks: bool = False,
+    headings: NDArray[np.floating] | None = None,
+    fov_deg: float | None = None,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
-    """(point, landmark, distance, world angle) of every pair within range with a clear line of sight."""
+    """(point, landmark, distance, world angle) of every pair within range with a clear line of sight.
+
+    With ``headings`` (K,) and ``fov_deg``, only pairs inside each point's camera cone are kept, before
+    any ray is cast (a camera pose sees a fraction of what lies around it).
+    """
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     landmarks_xy = np.asarray(landmarks_xy, dtype=np.float64).reshape(-1, 2)
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
@@ -208,6 +214,10 @@ def unoccluded_pairs(
     distance = near["v"].astype(np.float64)
     delta = landmarks_xy[landmark] - xy[point]
     angle = np.arctan2(delta[:, 1], delta[:, 0])
+    if headings is not None and fov_deg is not None:
+        relative = (angle - np.asarray(headings, dtype=np.float64)[point] + math.pi) % (2.0 * math.pi) - math.pi
+        inside = np.abs(relative) <= 0.5 * math.radians(fov_deg)
+        point, landmark, distance, angle = point[inside], landmark[inside], distance[inside], angle[inside]
     origins = np.column_stack([xy[point], angle])
     hit = occupancy_map.raycast(origins, np.zeros((origins.shape[0], 1)), max_range_m, unknown_blocks)[:, 0]
     clear = (hit >= distance - tol) | (distance <= tol)
