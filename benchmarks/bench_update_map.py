@@ -12,7 +12,9 @@ The map is built once from the mapping run; then VLM-GLoc localizes the test run
 
 The update runs are localized once with the built map through ``vlmgloc.map_update`` (the localizer's
 own confidence gates them; their states are kept in ``DATASET/update_estimates``), then the update is
-timed from those states (CPU seconds of this process, the same measure as the full build's). Also reported: the update's cost against the full build, and how well the
+timed from those states (CPU seconds of this process, the same measure as the full build's). The full
+build runs first from an empty embedding cache (``DOMAIN/embeddings.sqlite``), then again with every
+string cached. Also reported: the update's cost against both builds, and how well the
 landmarks agree with the changed world (present objects within 1 m of a landmark; landmarks left within
 1 m of a spot an object left, with no present object there).
 
