@@ -172,10 +172,10 @@ class RangeModelConfig(_Section):
     )
     beam_log_likelihood_floor: float = Field(-20.0, description="no beam adds less than this")
     beam_skip: bool = Field(
-        True,
+        False,
         description="nav2 amcl's do_beamskip: once the cloud holds one tight mode, weigh it by the beams most "
-        "particles explain (a beam ending on an obstacle the map lacks pulls the cloud off; docs/localization.md); "
-        "off in grocery and the paper presets",
+        "particles explain (a beam ending on an obstacle the map lacks pulls the cloud off); off in every preset: "
+        "it raised the lab's held share but cost global success (docs/localization.md, 'Beam skipping')",
     )
     beam_skip_distance: float = Field(
         0.5, gt=0.0, description="a particle explains a beam whose endpoint lies this close to an obstacle (m)"
@@ -478,17 +478,15 @@ class Config(BaseModel):
 
 
 def _lab() -> dict[str, Any]:
-    """Recommended lab settings: the section defaults (range after convergence, recovery on, beam skipping)."""
+    """Recommended lab settings: the section defaults (range after convergence, recovery on)."""
     return {"preset": "lab"}
 
 
 def _grocery() -> dict[str, Any]:
-    """Recommended grocery settings: the paper's grocery map and reweighting (cap 1.0), recovery on; no beam
-    skipping (the phone's 60 deg depth row has few beams to spare: docs/localization.md, "Beam skipping")."""
+    """Recommended grocery settings: the paper's grocery map and reweighting (cap 1.0), recovery on."""
     return {
         "preset": "grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
-        "range_model": {"beam_skip": False},
         "semantic": {"range_mode": "reweight", "range_log_cap": 1.0},
     }
 
@@ -497,7 +495,7 @@ def _paper_lab() -> dict[str, Any]:
     """The paper's lab headline setting: no online range weighting, lidar reranks the proposal only."""
     return {
         "preset": "paper-lab",
-        "range_model": {"field": "obstacle", "beam_skip": False},
+        "range_model": {"field": "obstacle"},
         "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None, "retrieval": "exact"},
         "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
@@ -510,7 +508,7 @@ def _paper_grocery() -> dict[str, Any]:
     return {
         "preset": "paper-grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
-        "range_model": {"field": "obstacle", "beam_skip": False},
+        "range_model": {"field": "obstacle"},
         "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5, "retrieval": "exact"},
         "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
