@@ -163,6 +163,41 @@ class RangeLikelihood:
         return self.amcl_weight
 
 
+@numba.njit(cache=True, fastmath=True, nogil=True, inline="always")
+def _pose_in_cells(
+    poses: NDArray[np.float64],
+    i: int,
+    ox: float,
+    oy: float,
+    cos_yaw: float,
+    sin_yaw: float,
+    yaw: float,
+    inv_res: float,
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """Particle ``i``'s position in (fractional) grid cells and the cosine and sine of its heading in the grid."""
+    dx = poses[i, 0] - ox
+    dy = poses[i, 1] - oy
+    theta = poses[i, 2] - yaw
+    x0 = (cos_yaw * dx + sin_yaw * dy) * inv_res
+    y0 = (-sin_yaw * dx + cos_yaw * dy) * inv_res
+    return x0, y0, math.cos(theta), math.sin(theta)
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True, inline="always")
+def _endpoint_cell(
+    x0: float, y0: float, c: float, s: float, local_x: float, local_y: float, height: int, width: int
+) -> tuple[int, int]:  # pragma: no cover - compiled
+    """(row, col) of a beam endpoint given in cells in the robot frame, or (-1, -1) off the grid."""
+    ex = x0 + c * local_x - s * local_y
+    ey = y0 + s * local_x + c * local_y
+    if ex >= 0.0 and ey >= 0.0:
+        col = int(ex)
+        row = int(ey)
+        if col < width and row < height:
+            return row, col
+    return -1, -1
+
+
 @numba.njit(cache=True, fastmath=True, nogil=True)
 def _field_kernel(
     poses: NDArray[np.float64],
@@ -184,24 +219,11 @@ def _field_kernel(
     height, width = table.shape
     out = np.empty(n, dtype=np.float64)
     for i in range(n):
-        dx = poses[i, 0] - ox
-        dy = poses[i, 1] - oy
-        x0 = (cos_yaw * dx + sin_yaw * dy) * inv_res
-        y0 = (-sin_yaw * dx + cos_yaw * dy) * inv_res
-        theta = poses[i, 2] - yaw
-        c = math.cos(theta)
-        s = math.sin(theta)
+        x0, y0, c, s = _pose_in_cells(poses, i, ox, oy, cos_yaw, sin_yaw, yaw, inv_res)
         acc = 1.0 if cubed else 0.0
         for j in range(b):
-            ex = x0 + c * local_x[j] - s * local_y[j]
-            ey = y0 + s * local_x[j] + c * local_y[j]
-            if ex >= 0.0 and ey >= 0.0:
-                col = int(ex)
-                row = int(ey)
-                if col < width and row < height:
-                    acc += table[row, col]
-                    continue
-            acc += off_value
+            row, col = _endpoint_cell(x0, y0, c, s, local_x[j], local_y[j], height, width)
+            acc += off_value if row < 0 else table[row, col]
         out[i] = acc
     return out
 
@@ -225,21 +247,11 @@ def _near_count_kernel(
     height, width = near.shape
     counts = np.zeros(b, dtype=np.int64)
     for i in range(n):
-        dx = poses[i, 0] - ox
-        dy = poses[i, 1] - oy
-        x0 = (cos_yaw * dx + sin_yaw * dy) * inv_res
-        y0 = (-sin_yaw * dx + cos_yaw * dy) * inv_res
-        theta = poses[i, 2] - yaw
-        c = math.cos(theta)
-        s = math.sin(theta)
+        x0, y0, c, s = _pose_in_cells(poses, i, ox, oy, cos_yaw, sin_yaw, yaw, inv_res)
         for j in range(b):
-            ex = x0 + c * local_x[j] - s * local_y[j]
-            ey = y0 + s * local_x[j] + c * local_y[j]
-            if ex >= 0.0 and ey >= 0.0:
-                col = int(ex)
-                row = int(ey)
-                if col < width and row < height and near[row, col]:
-                    counts[j] += 1
+            row, col = _endpoint_cell(x0, y0, c, s, local_x[j], local_y[j], height, width)
+            if row >= 0 and near[row, col]:
+                counts[j] += 1
     return counts
 
 
