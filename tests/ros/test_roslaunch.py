@@ -156,6 +156,13 @@ def play(env: dict[str, str], bag: Path, log: Path) -> None:
     assert code == 0, player.text()
 
 
+def node_without_vlm(dataset: Path, ros_args: list[str], env: dict[str, str], log: Path) -> Process:
+    """``vlmgloc ros1 --dataset DATASET --vlm none`` with ROS arguments (``_param:=``, ``__name:=`` ...)."""
+    return Process(
+        [sys.executable, "-m", "vlmgloc.cli", "ros1", "--dataset", str(dataset), "--vlm", "none", *ros_args], env, log
+    )
+
+
 def answered(probe: Probe, t: float) -> None:
     """Wait until the node answered the scan of frame time ``t`` (its vlmgloc/status line)."""
     probe.wait_event("status", 60.0, check=lambda e: e["stamp"] >= t + OFFSET_S - 1e-3)
@@ -296,16 +303,9 @@ def test_a_map_of_another_grid_is_refused(ros_env, lab: Path, tmp_path: Path):
     )
     try:
         probe.wait_event("ready", 60.0)
-        node = Process(
+        node = node_without_vlm(
+            lab,
             [
-                sys.executable,
-                "-m",
-                "vlmgloc.cli",
-                "ros1",
-                "--dataset",
-                str(lab),
-                "--vlm",
-                "none",
                 "_map_source:=topic",
                 "_map_topic:=shifted_map",  # relative: resolved in the namespace
                 "__ns:=/robot",
@@ -340,19 +340,9 @@ def test_the_map_from_the_static_map_service(ros_env, lab: Path, tmp_path: Path)
     node = None
     try:
         probe.wait_event("ready", 60.0)
-        node = Process(
-            [
-                sys.executable,
-                "-m",
-                "vlmgloc.cli",
-                "ros1",
-                "--dataset",
-                str(lab),
-                "--vlm",
-                "none",
-                "_use_map_topic:=false",
-                "__name:=vlmgloc_service",
-            ],
+        node = node_without_vlm(
+            lab,
+            ["_use_map_topic:=false", "__name:=vlmgloc_service"],
             env,
             tmp_path / "node.log",
         )

@@ -547,11 +547,10 @@ def annotation_from_dict(
     """The typed annotation of a dataset frame's ``annotation`` dict (lenient; dropped items logged, items
     past ``max_items`` ignored with a warning)."""
     result = parse_annotation_data(data, domain, strict=strict, path=path, line=line, max_items=max_items)
+    where = "" if path is None else (f"{path}:{line}: " if line is not None else f"{path}: ")
     if result.capped:
-        where = "" if path is None else (f"{path}:{line}: " if line is not None else f"{path}: ")
         logger.warning("%sannotation: kept the first %d of %d objects", where, result.kept, result.kept + result.capped)
     if result.problems:
-        where = "" if path is None else (f"{path}:{line}: " if line is not None else f"{path}: ")
         logger.debug(
             "%sannotation: kept %d, dropped %d: %s", where, result.kept, result.dropped, "; ".join(result.problems)
         )
