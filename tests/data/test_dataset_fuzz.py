@@ -8,46 +8,10 @@ import math
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.fixtures.fuzz import fragments, json_values
 from vlmgloc.data import CameraModel, Dataset, DatasetWriter
 from vlmgloc.errors import VlmGlocError
 from vlmgloc.maps import OccupancyMap
-
-json_values = st.recursive(
-    st.none()
-    | st.booleans()
-    | st.integers(min_value=-(10**500), max_value=10**500)
-    | st.floats(allow_nan=True, allow_infinity=True)
-    | st.text(max_size=30),
-    lambda children: st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=12), children, max_size=5),
-    max_leaves=30,
-)
-fragments = st.sampled_from(
-    [
-        "```json\n",
-        "```",
-        "[",
-        "]",
-        "{",
-        "}",
-        ",",
-        ":",
-        '"',
-        "'",
-        "NaN",
-        "-Infinity",
-        "True",
-        "None",
-        "//",
-        "/*",
-        "\\u",
-        "\\",
-        "9" * 450,
-        "1e999",
-        "\x1b[31m",
-        "%",
-        " ",
-    ]
-)
 
 
 def _dataset(root):

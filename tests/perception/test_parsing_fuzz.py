@@ -8,21 +8,13 @@ import math
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.fixtures.fuzz import fragments, json_values
 from vlmgloc.perception.annotations import annotation_to_dict
 from vlmgloc.perception.lenient_json import extract_json
 from vlmgloc.perception.parsing import annotation_from_dict, parse_vlm_text
 
 SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
-json_values = st.recursive(
-    st.none()
-    | st.booleans()
-    | st.integers(min_value=-(10**500), max_value=10**500)
-    | st.floats(allow_nan=True, allow_infinity=True)
-    | st.text(max_size=30),
-    lambda children: st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=12), children, max_size=5),
-    max_leaves=30,
-)
 lab_keys = st.sampled_from(
     [
         "box",
@@ -51,33 +43,6 @@ answers = st.one_of(
         json_values,
     ),
     json_values,
-)
-fragments = st.sampled_from(
-    [
-        "```json\n",
-        "```",
-        "[",
-        "]",
-        "{",
-        "}",
-        ",",
-        ":",
-        '"',
-        "'",
-        "NaN",
-        "-Infinity",
-        "True",
-        "None",
-        "//",
-        "/*",
-        "\\u",
-        "\\",
-        "9" * 450,
-        "1e999",
-        "\x1b[31m",
-        "%",
-        " ",
-    ]
 )
 
 
