@@ -12,10 +12,18 @@ import pytest
 
 from tests.semantic.update_world import BEFORE, CAMERA, frames_seeing, loop_poses, room_map
 from vlmgloc.cli import main
+from vlmgloc.config import load_config
 from vlmgloc.data import Dataset, DatasetWriter, validate_dataset
 from vlmgloc.data.states import STATES, FrameState, read_states, write_states
 from vlmgloc.errors import TrajectoryError
-from vlmgloc.map_update import poses_from_states
+from vlmgloc.map_update import (
+    SIGHTINGS_SUFFIX,
+    poses_from_states,
+    read_sightings,
+    sightings_key,
+    write_sightings,
+)
+from vlmgloc.semantic.detections import sightings_from_frames
 from vlmgloc.semantic.semantic_map import SemanticMap
 
 REMOVED = {k: v for k, v in BEFORE.items() if k != "box"}
@@ -104,18 +112,20 @@ def test_missing_estimates_and_unknown_runs_are_clear_errors(
 
 
 def test_states_are_matched_to_frames_by_time(dataset: Path, tmp_path: Path) -> None:
-    frames = Dataset.open(dataset).sequence("update_00").load()
+    data = Dataset.open(dataset)
+    frames = data.sequence("update_00").load()
+    sightings = sightings_from_frames(frames, data.camera, data.domain, load_config("lab").perception)
     t = np.array([f.t for f in frames])
     poses = loop_poses()
     states = _states(poses, t)
     states[3] = FrameState(float(t[3]), "searching", poses[3], None)
     path = write_states(tmp_path / "s.states.jsonl", states[:-5])
-    run = poses_from_states("update_00", frames, path)
+    run = poses_from_states("update_00", sightings, path)
     assert run.confident.sum() == len(frames) - 6 and not run.confident[3] and not run.confident[-1]
     assert np.allclose(run.poses[0], poses[0]) and math.isclose(run.sigma_m[0], 0.1)
     late = write_states(tmp_path / "late.states.jsonl", _states(poses, t + 1000.0))
     with pytest.raises(TrajectoryError, match="no line of the states file matches"):
-        poses_from_states("update_00", frames, late)
+        poses_from_states("update_00", sightings, late)
 
 
 def test_update_map_localizes_runs_it_has_no_estimates_for(tiny_lab: Path, tmp_path: Path) -> None:
@@ -125,9 +135,70 @@ def test_update_map_localizes_runs_it_has_no_estimates_for(tiny_lab: Path, tmp_p
     assert [r["sequence"] for r in report["runs"]] == ["test_00"]
     assert report["runs"][0]["confident_frames"] > 0 and report["localize_s"] > 0
     assert report["counts"] == {"added": 0, "moved": 0, "retired": 0}  # one run is never enough for a change
-    states = read_states(out / "runs" / "test_00.states.jsonl")  # kept for --estimates
+    states = read_states(out / "runs" / "test_00.states.jsonl")  # kept for --estimates, with the sightings
+    assert (out / "runs" / f"test_00{SIGHTINGS_SUFFIX}").is_file()
     frames = Dataset.open(tiny_lab).sequence("test_00").load()
     assert [s.t for s in states] == [f.t for f in frames]
     assert {s.state for s in states} <= set(STATES) and any(s.state == "converged" for s in states)
     confident = sum(s.state == "converged" for s in states)
     assert report["runs"][0]["confident_frames"] <= confident  # a claimed sigma above 1 m drops a frame too
+
+
+def _sightings_of(dataset: Path, name: str = "update_00"):
+    data = Dataset.open(dataset)
+    sequence = data.sequence(name)
+    perception = load_config("lab").perception
+    sightings = sightings_from_frames(sequence.load(), data.camera, data.domain, perception)
+    return sightings, sightings_key(sequence.frames_path, data.camera, data.domain, perception)
+
+
+def test_saved_sightings_round_trip_and_are_keyed_on_frames_and_settings(
+    dataset: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    sightings, key = _sightings_of(dataset)
+    path = tmp_path / f"update_00{SIGHTINGS_SUFFIX}"
+    write_sightings(path, sightings, key)
+    back = read_sightings(path, key)
+    assert back is not None and len(back) == len(sightings) > 0
+    for name in ("t", "annotated", "answered", "frame", "bearing", "range_m", "span", "passes"):
+        assert np.array_equal(getattr(back, name), getattr(sightings, name)), name
+    assert (back.texts, back.perms, back.classes) == (sightings.texts, sightings.perms, sightings.classes)
+    data = Dataset.open(dataset)
+    stricter = load_config("lab").perception.model_copy(update={"min_confidence": 0.95})
+    assert sightings_key(data.sequence("update_00").frames_path, data.camera, "lab", stricter) != key
+    assert read_sightings(path, "another key") is None  # parsed from other frames or settings: parse again
+    path.write_bytes(b"not an npz")
+    with caplog.at_level("WARNING"):
+        assert read_sightings(path, key) is None
+    assert "unreadable sightings" in caplog.text
+
+
+def _map_arrays(folder: Path):
+    m = SemanticMap.load(folder)
+    return [lm.to_dict() for lm in m.landmarks], m.strings, m.string_index, m.string_embeddings, m.class_vectors
+
+
+def test_an_update_from_saved_sightings_equals_one_that_parses_the_frames(
+    dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    parsed = tmp_path / "parsed"
+    assert main(["update-map", str(dataset), "--estimates", str(dataset / "runs"), "--out", str(parsed)]) == 0
+    saved = tmp_path / "saved_runs"
+    saved.mkdir()
+    for i in range(3):
+        name = f"update_{i:02d}"
+        (saved / f"{name}.states.jsonl").write_bytes((dataset / "runs" / f"{name}.states.jsonl").read_bytes())
+        sightings, key = _sightings_of(dataset, name)
+        write_sightings(saved / f"{name}{SIGHTINGS_SUFFIX}", sightings, key)
+
+    def no_parsing(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the frames were parsed again")
+
+    monkeypatch.setattr("vlmgloc.map_update.sightings_from_frames", no_parsing)
+    reused = tmp_path / "reused"
+    assert main(["update-map", str(dataset), "--estimates", str(saved), "--out", str(reused)]) == 0
+    first, second = _map_arrays(parsed), _map_arrays(reused)
+    assert first[0] == second[0] and first[1] == second[1]
+    assert all(np.array_equal(a, b) for a, b in zip(first[2:], second[2:]))
+    report = json.loads((reused / "update_report.json").read_text())
+    assert report["counts"] == json.loads((parsed / "update_report.json").read_text())["counts"]

@@ -4,12 +4,24 @@ Each update run's poses come from, in this order: ``ESTIMATES/NAME.states.jsonl`
 what ``localize`` writes beside ``NAME.tum``), the run's own ``sequences/NAME/states.jsonl`` (what the
 live core's :class:`vlmgloc.live.shift_recorder.ShiftRecorder` records during a shift), or a fresh
 localization with the current map through :func:`vlmgloc.pipeline.run` (the one localization driver).
+
+A run's frames are parsed into camera-frame sightings once (:func:`vlmgloc.semantic.detections.sightings_from_frames`)
+and kept beside the states ``update-map`` writes for the runs it localizes (``NEW_DIR/runs/NAME.sightings.npz``):
+an update from ``--estimates NEW_DIR/runs`` reads neither the frames nor the annotations again, as long as the
+frames file, the camera and the perception settings are the ones they were parsed from (their SHA-256 is the
+file's key; anything else is parsed again).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
+import os
+import tempfile
 import time
+import zipfile
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +34,7 @@ from vlmgloc.categories import Method
 from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path, write_states
 from vlmgloc.errors import DatasetError, TrajectoryError
 from vlmgloc.geometry import se2_compose
-from vlmgloc.semantic.detections import camera_mount_of
+from vlmgloc.semantic.detections import Sightings, camera_mount_of, sightings_from_frames
 from vlmgloc.semantic.update import (
     ChangeReport,
     RunPoses,
@@ -33,7 +45,8 @@ from vlmgloc.semantic.update import (
 )
 
 if TYPE_CHECKING:
-    from vlmgloc.data import Dataset, Frame
+    from vlmgloc.config import PerceptionConfig
+    from vlmgloc.data import CameraModel, Dataset, Frame
     from vlmgloc.localization import Localization
     from vlmgloc.semantic.semantic_map import SemanticMap
 
@@ -44,6 +57,9 @@ __all__ = [
     "MATCH_TOLERANCE_S",
     "UpdateResult",
     "poses_from_states",
+    "sightings_key",
+    "read_sightings",
+    "write_sightings",
     "mapping_camera_poses",
     "localize_run",
     "update_dataset_map",
@@ -52,9 +68,13 @@ __all__ = [
 STATES_FILE = "states.jsonl"
 """A sequence folder's own record of the localizer's claims (written by the shift recorder)."""
 RUNS_DIR = "runs"
-"""Where ``update-map`` keeps the states of the runs it localized (reuse them with ``--estimates NEW_DIR/runs``)."""
+"""Where ``update-map`` keeps the states and sightings of the runs it localized (reuse them with ``--estimates NEW_DIR/runs``)."""
 MATCH_TOLERANCE_S = 0.02
 """A states line belongs to the frame within this many seconds of its ``t``."""
+SIGHTINGS_SUFFIX = ".sightings.npz"
+"""A run's parsed sightings, beside its ``NAME.states.jsonl``."""
+SIGHTINGS_VERSION = 1
+"""The layout of a sightings file (part of its key: a file of another layout is parsed again)."""
 
 
 @dataclass
@@ -64,10 +84,10 @@ class UpdateResult:
     out: Path
 
 
-def poses_from_track(name: str, frames: Sequence[Frame], states: Sequence[FrameState], source: str) -> RunPoses:
+def poses_from_track(name: str, sightings: Sightings, states: Sequence[FrameState], source: str) -> RunPoses:
     """A run's claimed poses from its states, matched to its frames by time (unmatched: not confident)."""
     track = StateTrack.from_states(states)
-    t = np.array([f.t for f in frames], dtype=np.float64)
+    t = sightings.t
     nearest = np.clip(np.searchsorted(track.t, t), 1, len(track.t) - 1) if len(track.t) > 1 else np.zeros(len(t), int)
     if len(track.t) > 1:
         left = nearest - 1
@@ -82,19 +102,107 @@ def poses_from_track(name: str, frames: Sequence[Frame], states: Sequence[FrameS
     poses = np.where(found[:, None], track.poses[nearest], np.nan)
     confident = found & track.converged[nearest]
     sigma = np.where(found, RunPoses.sigma_of(track.covariances[nearest]), np.nan)
-    return RunPoses(name, frames, poses, confident, sigma, source=source)
+    return RunPoses(name, sightings, poses, confident, sigma, source=source)
 
 
-def poses_from_states(name: str, frames: Sequence[Frame], path: Path) -> RunPoses:
+def poses_from_states(name: str, sightings: Sightings, path: Path) -> RunPoses:
     """A run's claimed poses from a states file (:func:`poses_from_track`)."""
     states = read_states(path)
     if not states:
         raise TrajectoryError("the states file is empty", path=path)
-    return poses_from_track(name, frames, states, str(path))
+    return poses_from_track(name, sightings, states, str(path))
+
+
+def sightings_key(frames_path: Path, camera: CameraModel, domain: str, perception: PerceptionConfig) -> str:
+    """SHA-256 of what a run's sightings are parsed from: its frames file, the camera, the domain, the
+    perception settings (and the sightings file's layout)."""
+    digest = hashlib.sha256()
+    settings = {
+        "version": SIGHTINGS_VERSION,
+        "domain": domain,
+        "camera": camera.model_dump(mode="json"),
+        "perception": perception.model_dump(mode="json"),
+    }
+    digest.update(json.dumps(settings, sort_keys=True).encode())
+    try:
+        digest.update(frames_path.read_bytes())
+    except OSError as error:
+        raise DatasetError(f"cannot read the frames: {error}", path=frames_path) from None
+    return digest.hexdigest()
+
+
+def write_sightings(path: Path, sightings: Sightings, key: str) -> None:
+    """Save a run's sightings (``.npz``, no pickles) under ``key`` (:func:`sightings_key`), atomically."""
+    from vlmgloc.jsonio import replace_keeping_attributes
+
+    text = json.dumps([sightings.texts, sightings.perms, sightings.classes, dict(sightings.skipped)])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, tmp_name = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as out:
+            np.savez(
+                out,
+                key=np.array(key),
+                t=sightings.t,
+                annotated=sightings.annotated,
+                answered=sightings.answered,
+                frame=sightings.frame,
+                bearing=sightings.bearing,
+                range_m=sightings.range_m,
+                span=sightings.span,
+                passes=sightings.passes,
+                text=np.frombuffer(text.encode("utf-8"), dtype=np.uint8),
+            )
+        replace_keeping_attributes(tmp_name, path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+
+
+def read_sightings(path: Path, key: str) -> Sightings | None:
+    """A run's saved sightings, or None (logged) when the file is missing, unreadable or not parsed
+    from what ``key`` describes (then the frames are parsed again)."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            if str(npz["key"]) != key:
+                log.info(
+                    "%s: the frames, camera or perception settings changed since it was written; parsing again", path
+                )
+                return None
+            texts, perms, classes, skipped = json.loads(npz["text"].tobytes().decode("utf-8"))
+            sightings = Sightings(
+                npz["t"],
+                npz["annotated"],
+                npz["answered"],
+                npz["frame"],
+                npz["bearing"],
+                npz["range_m"],
+                npz["span"],
+                list(texts),
+                list(perms),
+                list(classes),
+                npz["passes"],
+                Counter(skipped),
+            )
+    except (KeyError, ValueError, TypeError, OSError, UnicodeDecodeError, zipfile.BadZipFile) as error:
+        log.warning("%s: unreadable sightings (%s: %s); parsing the frames again", path, type(error).__name__, error)
+        return None
+    lengths = {len(sightings.frame), len(sightings.bearing), len(sightings.texts), len(sightings.perms)}
+    if len(lengths) != 1 or not (len(sightings.t) == len(sightings.annotated) == len(sightings.answered)):
+        log.warning("%s: inconsistent sightings (array lengths differ); parsing the frames again", path)
+        return None
+    return sightings
 
 
 def localize_run(
-    dataset: Dataset, name: str, frames: Sequence[Frame], localization: Localization, seed: int
+    dataset: Dataset,
+    name: str,
+    frames: Sequence[Frame],
+    sightings: Sightings,
+    localization: Localization,
+    seed: int,
 ) -> tuple[RunPoses, list[FrameState]]:
     """Localize one update run with the current map through :func:`vlmgloc.pipeline.run` (the live core):
     its claims, and its states (``update-map`` keeps them in ``NEW_DIR/runs`` for ``--estimates``)."""
@@ -111,7 +219,7 @@ def localize_run(
         save_config=False,
     )
     states = result.run.states()
-    return poses_from_track(name, frames, states, "localized"), states
+    return poses_from_track(name, sightings, states, "localized"), states
 
 
 def mapping_camera_poses(dataset: Dataset) -> NDArray[np.float64]:
@@ -165,8 +273,13 @@ def update_dataset_map(
     localize_s = 0.0
     for i, name in enumerate(names):
         sequence = dataset.sequence(name)
-        frames = sequence.load()
-        if not frames:
+        key = sightings_key(sequence.frames_path, dataset.camera, dataset.domain, config.perception)
+        saved = estimates / f"{name}{SIGHTINGS_SUFFIX}" if estimates is not None else None
+        sightings = read_sightings(saved, key) if saved is not None else None
+        frames = None if sightings is not None else sequence.load()
+        if frames is not None:
+            sightings = sightings_from_frames(frames, dataset.camera, dataset.domain, config.perception)
+        if sightings is None or not len(sightings.t):
             raise DatasetError(f"update run '{name}' has no usable frames", path=sequence.frames_path)
         given = estimates / f"{name}.states.jsonl" if estimates is not None else None
         if given is not None and not given.is_file():
@@ -177,16 +290,18 @@ def update_dataset_map(
             )
         recorded = sequence.folder / STATES_FILE
         if given is not None:
-            run = poses_from_states(name, frames, given)
+            run = poses_from_states(name, sightings, given)
         elif recorded.is_file():
-            run = poses_from_states(name, frames, recorded)
+            run = poses_from_states(name, sightings, recorded)
         else:
+            frames = sequence.load() if frames is None else frames
             if say is not None:
                 say(f"localizing update run {name} ({len(frames)} frames) with the current map")
             t0 = time.perf_counter()
-            run, states = localize_run(dataset, name, frames, localization, seed + i)
+            run, states = localize_run(dataset, name, frames, sightings, localization, seed + i)
             localize_s += time.perf_counter() - t0
             write_states(states_path(out / RUNS_DIR / f"{name}.tum"), states)
+            write_sightings(out / RUNS_DIR / f"{name}{SIGHTINGS_SUFFIX}", sightings, key)
         runs.append(run)
     rules = rules or UpdateRules()
     visibility = semantic_map.visibility
@@ -200,7 +315,6 @@ def update_dataset_map(
         semantic_map,
         runs,
         dataset.map,
-        dataset.camera,
         config,
         encoder,
         dataset.domain,

@@ -17,6 +17,7 @@ from vlmgloc.errors import DatasetError
 from vlmgloc.live import LiveLocalizer, LivePose, LiveState, Perceiver
 from vlmgloc.live.shift_recorder import ESTIMATES_FILE, FRAMES_FILE, STATES_FILE, ShiftRecorder
 from vlmgloc.map_update import poses_from_states
+from vlmgloc.semantic.detections import sightings_from_frames
 
 ANNOTATION = {"objects": [{"box": [300, 450, 700, 550], "label": "red bike", "perm": "QS", "conf": 0.9}]}
 
@@ -73,7 +74,8 @@ def test_a_recorded_shift_is_an_update_run(tmp_path: Path) -> None:
     assert [s.state for s in states][:4] == ["searching"] * 4 and states[-1].state == "converged"
     tum = read_tum(folder / ESTIMATES_FILE)
     assert len(tum) == sum(s.pose is not None for s in states)
-    run = poses_from_states("shift", frames, folder / STATES_FILE)
+    sightings = sightings_from_frames(frames, dataset.camera, "lab", preset("lab").perception)
+    run = poses_from_states("shift", sightings, folder / STATES_FILE)
     assert run.confident.tolist() == [s.state == "converged" for s in states]
     assert math.isclose(run.sigma_m[-1], 0.1)
 

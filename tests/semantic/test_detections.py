@@ -159,3 +159,26 @@ def test_a_frame_flagged_unsuitable_adds_nothing_to_the_map():
     builder = SemanticObservationBuilder(preset("grocery"), None, [], CAMERA, "grocery")
     assert builder.scene(_grocery_frame(False).annotation) == ("", None)
     assert builder.scene(_grocery_frame(True).annotation)[0] != ""
+
+
+def test_sightings_placed_with_the_frames_poses_are_the_detections():
+    """Parsing once and placing with any poses gives what placing each frame with its gt gives; the
+    viewpoints are the camera poses of the frames with an answer and a pose."""
+    from vlmgloc.geometry import se2_compose
+    from vlmgloc.semantic.detections import sightings_from_frames
+
+    frames = mapping_frames(np.random.default_rng(0), depth_sigma=0.0)
+    frames[1] = frames[1].model_copy(update={"gt": None})
+    mount = (0.2, 0.1, 0.3)
+    det = detections_from_frames(frames, CAMERA, "lab", PerceptionConfig(), first_frame=7, camera_mount=mount)
+    sightings = sightings_from_frames(frames, CAMERA, "lab", PerceptionConfig())
+    assert np.array_equal(sightings.t, [f.t for f in frames]) and len(sightings) > len(det)
+    posed = np.array([frames[i].gt is not None for i in sightings.frame])
+    gt = np.array([frames[i].gt for i in sightings.frame[posed]])
+    placed = sightings.placed(posed, gt, sightings.frame[posed] + 7, "lab", mount)
+    assert placed.texts == det.texts and np.array_equal(placed.frames, det.frames)
+    assert np.array_equal(placed.xy, det.xy) and np.array_equal(placed.widths, det.widths)
+    answered = [
+        f.gt for f in frames if f.gt is not None and (f.annotation is not None or any(f.extra_annotations or []))
+    ]
+    np.testing.assert_array_equal(det.viewpoints, se2_compose(np.array(answered), np.array(mount)))

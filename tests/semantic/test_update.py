@@ -29,9 +29,7 @@ def parent():
 
 def _update(parent, runs, rules=None, base_rates=None):
     cfg = config()
-    return update_map(
-        parent, runs, room_map(), CAMERA, cfg, load_encoder(cfg.encoder), "lab", rules, base_rates=base_rates
-    )
+    return update_map(parent, runs, room_map(), cfg, load_encoder(cfg.encoder), "lab", rules, base_rates=base_rates)
 
 
 def _without(*names):
@@ -83,7 +81,7 @@ def test_a_rarely_named_object_is_missed_only_when_the_run_should_have_named_it(
     world = _without("bin", "chair")
     run = run_of("u0", world, rng, listing=LISTING, pose_noise=POSE_NOISE)
     cfg = config()
-    evidence = run_evidence(run, parent.landmarks, room_map(), CAMERA, 80.5, cfg, UpdateRules(), "lab")
+    evidence = run_evidence(run, parent.landmarks, room_map(), 80.5, cfg, UpdateRules(), "lab")
     static = np.array([lm.perm == "S" for lm in parent.landmarks])
     missed, seen = run_misses(evidence, _listing_rates(parent), static, UpdateRules())
     labels = [lm.label for lm in parent.landmarks]
@@ -260,4 +258,4 @@ def test_bad_rules_and_mismatched_runs_are_clear_errors(rng):
     with pytest.raises(SemanticMapError, match="static_min_runs"):
         UpdateRules(min_runs=3, static_min_runs=2)
     with pytest.raises(SemanticMapError, match="frames but"):
-        RunPoses("r", run_of("r", BEFORE, rng).frames, np.zeros((3, 3)), np.ones(3, bool), np.zeros(3))
+        RunPoses("r", run_of("r", BEFORE, rng).sightings, np.zeros((3, 3)), np.ones(3, bool), np.zeros(3))

@@ -11,6 +11,7 @@ from vlmgloc.data import CameraModel, Frame
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.perception.classes import lab_class_of
 from vlmgloc.semantic.build import semantic_map_from_landmarks
+from vlmgloc.semantic.detections import sightings_from_frames
 from vlmgloc.semantic.encoder import load_encoder
 from vlmgloc.semantic.landmarks import Landmark
 from vlmgloc.semantic.semantic_map import SemanticMap
@@ -122,4 +123,5 @@ def run_of(
     claimed = poses + np.array([shift[0], shift[1], 0.0])
     claimed += rng.normal(0.0, 1.0, claimed.shape) * np.array([pose_noise[0], pose_noise[0], pose_noise[1]])
     n = len(frames)
-    return RunPoses(name, frames, claimed, np.full(n, confident), np.full(n, sigma_m))
+    sightings = sightings_from_frames(frames, CAMERA, "lab", config().perception)
+    return RunPoses(name, sightings, claimed, np.full(n, confident), np.full(n, sigma_m))

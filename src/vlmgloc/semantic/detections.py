@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -28,7 +28,14 @@ if TYPE_CHECKING:
 
     from vlmgloc.data import CameraModel, Dataset, Frame
 
-__all__ = ["Detections", "detections_from_frames", "camera_mount_of", "detections_from_dataset"]
+__all__ = [
+    "Detections",
+    "Sightings",
+    "sightings_from_frames",
+    "detections_from_frames",
+    "camera_mount_of",
+    "detections_from_dataset",
+]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +54,8 @@ class Detections:
         domain: "lab" or "grocery" (grocery labels are compared by product name only).
         skipped: reasons and counts of the detections that could not be placed.
         widths: (N,) horizontal width (m) of each detection's box at its range; empty (the default): unknown (0).
+        viewpoints: (F, 3) camera poses of the frames the detections were sought in (an answer and a pose),
+            where each landmark could have been sighted from; empty: unknown.
     """
 
     xy: NDArray[np.float64]
@@ -58,9 +67,11 @@ class Detections:
     domain: str = "lab"
     skipped: Counter[str] = field(default_factory=Counter)
     widths: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0, dtype=np.float64))
+    viewpoints: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3), dtype=np.float64))
 
     def __post_init__(self) -> None:
         n = len(self.texts)
+        self.viewpoints = np.asarray(self.viewpoints, dtype=np.float64).reshape(-1, 3)
         self.widths = np.asarray(self.widths, dtype=np.float64).reshape(-1)
         if self.widths.size == 0:
             self.widths = np.zeros(n, dtype=np.float64)
@@ -83,6 +94,7 @@ class Detections:
             self.domain,
             self.skipped,
             self.widths[index],
+            self.viewpoints,
         )
 
     @classmethod
@@ -98,36 +110,89 @@ class Detections:
             domain,
             Counter() if skipped is None else skipped,
             np.concatenate([p.widths for p in parts]) if parts else np.zeros(0),
+            np.concatenate([p.viewpoints for p in parts]) if parts else np.zeros((0, 3)),
         )
 
 
-def detections_from_frames(
+@dataclass
+class Sightings:
+    """The trusted, boxed, ranged VLM items of a run's frames in the camera frame, before any pose.
+
+    Parsing the annotations is the per-frame work; placing the items is arithmetic on poses. Kept
+    apart, a run's sightings are parsed once and placed with whatever poses are claimed for it
+    (``update-map`` places an update run's with the localizer's poses).
+
+    Attributes:
+        t: (N,) time of every frame given.
+        annotated: (N,) whether the frame has a main annotation (an empty answer too).
+        answered: (N,) whether it has any answer (main or extra).
+        frame: (K,) index into the frames of each sighting's frame.
+        bearing: (K,) bearing from the camera axis (rad), ``range_m`` (K,) its range (m), ``span`` (K,)
+            the box's angular width (rad).
+        texts, perms, classes: each sighting's text (as scene strings write it), permanence code, class.
+        passes: (K,) 0 for the main annotation, k for ``extra_annotations[k-1]``.
+        skipped: reasons and counts of the items that could not be placed.
+    """
+
+    t: NDArray[np.float64]
+    annotated: NDArray[np.bool_]
+    answered: NDArray[np.bool_]
+    frame: NDArray[np.int64]
+    bearing: NDArray[np.float64]
+    range_m: NDArray[np.float64]
+    span: NDArray[np.float64]
+    texts: list[str]
+    perms: list[str | None]
+    classes: list[str | None]
+    passes: NDArray[np.int64]
+    skipped: Counter[str] = field(default_factory=Counter)
+
+    def __len__(self) -> int:
+        return len(self.texts)
+
+    def placed(
+        self,
+        keep: NDArray[np.bool_],
+        poses: NDArray[np.float64],
+        numbers: NDArray[np.int64],
+        domain: str,
+        camera_mount: tuple[float, float, float] | None = None,
+    ) -> Detections:
+        """The sightings where ``keep`` is True placed in the map frame: ``poses`` (one robot pose per
+        kept sighting), ``numbers`` (the frame number each kept sighting is counted under)."""
+        index = np.flatnonzero(keep)
+        return _placed(
+            poses,
+            self.bearing[index],
+            self.range_m[index],
+            self.span[index],
+            [self.texts[i] for i in index],
+            [self.perms[i] for i in index],
+            [self.classes[i] for i in index],
+            numbers,
+            self.passes[index],
+            domain,
+            self.skipped,
+            camera_mount,
+        )
+
+
+def sightings_from_frames(
     frames: Iterable[Frame],
     camera: CameraModel,
     domain: str,
     perception: PerceptionConfig,
     depth_path_of: Callable[[Frame], Path | None] | None = None,
-    first_frame: int = 0,
     skipped: Counter[str] | None = None,
-    camera_mount: tuple[float, float, float] | None = None,
     max_range_m: float | None = None,
-) -> Detections:
-    """Place every trusted, boxed detection of frames with a ``gt`` pose in the map frame.
+    need_pose: bool = False,
+) -> Sightings:
+    """Every trusted, boxed detection of ``frames`` in the camera frame (:class:`Sightings`).
 
-    Detections farther than ``max_range_m`` are dropped (None: ``camera.max_range_m``; the semantic map
-    builder passes its visibility range, so what is mapped is what the map's raycast can see). Grocery
-    frames the VLM flagged ``suitable_for_localization: false`` are skipped, as on the query side.
-
-    Args:
-        frames: :class:`vlmgloc.data.Frame` objects (time order).
-        camera: the dataset's :class:`vlmgloc.data.CameraModel`.
-        domain: "lab" or "grocery" (the annotation schema).
-        perception: the trust filters and scene-text options (shared with queries).
-        depth_path_of: ``frame -> Path | None`` of its depth image (for items without ``depth_m``).
-        first_frame: number given to the first frame (to keep numbers unique across sequences).
-        skipped: counter the reasons for unplaceable detections are added to.
-        camera_mount: the camera's ``(x, y, yaw)`` in the robot frame (``extrinsics.camera``; None: at the
-            robot's origin, looking forward); bearings and ranges are measured from it.
+    Detections farther than ``max_range_m`` are dropped (None: ``camera.max_range_m``); grocery frames the
+    VLM flagged ``suitable_for_localization: false`` are skipped, as on the query side. With
+    ``need_pose`` a frame without a ``gt`` pose is skipped (counted in ``skipped``) before it is parsed.
+    Arguments as for :func:`detections_from_frames`.
     """
     from vlmgloc.perception.annotations import Annotation, GroceryAnnotation, LabAnnotation
     from vlmgloc.perception.filtering import filter_annotation
@@ -135,7 +200,9 @@ def detections_from_frames(
     from vlmgloc.perception.scene import range_of_depth, scene_items
 
     skipped = Counter() if skipped is None else skipped
-    pose_rows: list[tuple[float, float, float]] = []
+    times: list[float] = []
+    annotated: list[bool] = []
+    answered: list[bool] = []
     bearings: list[float] = []
     ranges: list[float] = []
     texts: list[str] = []
@@ -145,11 +212,14 @@ def detections_from_frames(
     passes: list[int] = []
     spans: list[float] = []
     max_range = float(camera.max_range_m if max_range_m is None else max_range_m)
-    for number, frame in enumerate(frames, start=first_frame):
+    for number, frame in enumerate(frames):
+        times.append(frame.t)
+        annotated.append(frame.annotation is not None)
         answers = [frame.annotation] + list(frame.extra_annotations or [])
-        if all(a is None for a in answers):
+        answered.append(any(a is not None for a in answers))
+        if not answered[-1]:
             continue
-        if frame.gt is None:
+        if need_pose and frame.gt is None:
             skipped["frame without gt pose"] += 1
             continue
         depth_image = None
@@ -198,7 +268,6 @@ def detections_from_frames(
                 if item.bearing is None:
                     skipped["no bearing"] += 1
                     continue
-                pose_rows.append(frame.gt)
                 bearings.append(item.bearing)
                 ranges.append(float(distance))
                 texts.append(item.text)
@@ -208,23 +277,113 @@ def detections_from_frames(
                 passes.append(pass_number)
                 left, right = camera.bearing_of_pixel(np.array([member.box[1], member.box[3]]) / 1000.0 * camera.width)
                 spans.append(abs(float(left - right)))
-    poses = np.asarray(pose_rows, dtype=np.float64).reshape(-1, 3)
+    return Sightings(
+        np.asarray(times, dtype=np.float64),
+        np.asarray(annotated, dtype=bool),
+        np.asarray(answered, dtype=bool),
+        np.asarray(frame_ids, dtype=np.int64),
+        np.asarray(bearings, dtype=np.float64),
+        np.asarray(ranges, dtype=np.float64),
+        np.asarray(spans, dtype=np.float64),
+        texts,
+        perms,
+        classes,
+        np.asarray(passes, dtype=np.int64),
+        skipped,
+    )
+
+
+def _placed(
+    robot_poses: NDArray[np.float64],
+    bearings: NDArray[np.float64],
+    ranges: NDArray[np.float64],
+    spans: NDArray[np.float64],
+    texts: list[str],
+    perms: list[str | None],
+    classes: list[str | None],
+    numbers: NDArray[np.int64],
+    passes: NDArray[np.int64],
+    domain: str,
+    skipped: Counter[str],
+    camera_mount: tuple[float, float, float] | None,
+    viewpoints: NDArray[np.float64] | None = None,
+) -> Detections:
+    """Camera-frame items seen from ``robot_poses`` (one row each) as map-frame detections."""
+    poses = np.asarray(robot_poses, dtype=np.float64).reshape(-1, 3)
     if camera_mount is not None:
         poses = se2_compose(poses, np.asarray(camera_mount, dtype=np.float64))
-    direction = poses[:, 2] + np.asarray(bearings, dtype=np.float64)
-    r = np.asarray(ranges, dtype=np.float64)
-    xy = poses[:, :2] + r[:, None] * np.column_stack([np.cos(direction), np.sin(direction)])
-    widths = r * np.asarray(spans, dtype=np.float64)
+    direction = poses[:, 2] + bearings
+    xy = poses[:, :2] + ranges[:, None] * np.column_stack([np.cos(direction), np.sin(direction)])
     return Detections(
         xy,
         texts,
         perms,
         classes,
-        np.asarray(frame_ids, dtype=np.int64),
-        np.asarray(passes, dtype=np.int64),
+        np.asarray(numbers, dtype=np.int64),
+        passes,
         domain,
         skipped,
-        widths,
+        ranges * spans,
+        viewpoints=np.zeros((0, 3)) if viewpoints is None else viewpoints,
+    )
+
+
+def detections_from_frames(
+    frames: Iterable[Frame],
+    camera: CameraModel,
+    domain: str,
+    perception: PerceptionConfig,
+    depth_path_of: Callable[[Frame], Path | None] | None = None,
+    first_frame: int = 0,
+    skipped: Counter[str] | None = None,
+    camera_mount: tuple[float, float, float] | None = None,
+    max_range_m: float | None = None,
+) -> Detections:
+    """Place every trusted, boxed detection of frames with a ``gt`` pose in the map frame.
+
+    Detections farther than ``max_range_m`` are dropped (None: ``camera.max_range_m``; the semantic map
+    builder passes its visibility range, so what is mapped is what the map's raycast can see). Grocery
+    frames the VLM flagged ``suitable_for_localization: false`` are skipped, as on the query side.
+    The result's ``viewpoints`` are the camera poses of the frames with an answer and a ``gt`` pose.
+
+    Args:
+        frames: :class:`vlmgloc.data.Frame` objects (time order).
+        camera: the dataset's :class:`vlmgloc.data.CameraModel`.
+        domain: "lab" or "grocery" (the annotation schema).
+        perception: the trust filters and scene-text options (shared with queries).
+        depth_path_of: ``frame -> Path | None`` of its depth image (for items without ``depth_m``).
+        first_frame: number given to the first frame (to keep numbers unique across sequences).
+        skipped: counter the reasons for unplaceable detections are added to.
+        camera_mount: the camera's ``(x, y, yaw)`` in the robot frame (``extrinsics.camera``; None: at the
+            robot's origin, looking forward); bearings and ranges are measured from it.
+    """
+    gt_rows: list[tuple[float, float, float]] = []
+
+    def recording(stream: Iterable[Frame]) -> Iterator[Frame]:
+        for frame in stream:
+            gt_rows.append(frame.gt if frame.gt is not None else (math.nan, math.nan, math.nan))
+            yield frame
+
+    sightings = sightings_from_frames(
+        recording(frames), camera, domain, perception, depth_path_of, skipped, max_range_m, need_pose=True
+    )
+    gt = np.asarray(gt_rows, dtype=np.float64).reshape(-1, 3)
+    views = gt[sightings.answered & np.all(np.isfinite(gt), axis=1)]
+    viewpoints = views if camera_mount is None else se2_compose(views, np.asarray(camera_mount, dtype=np.float64))
+    return _placed(
+        gt[sightings.frame],
+        sightings.bearing,
+        sightings.range_m,
+        sightings.span,
+        sightings.texts,
+        sightings.perms,
+        sightings.classes,
+        sightings.frame + first_frame,
+        sightings.passes,
+        domain,
+        sightings.skipped,
+        camera_mount,
+        viewpoints,
     )
 
 

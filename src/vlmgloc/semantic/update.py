@@ -50,14 +50,13 @@ from vlmgloc.config import Config, SemanticMapConfig
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.geometry import se2_compose
 from vlmgloc.semantic.build import cell_scenes, class_vectors_of, encode_unique
-from vlmgloc.semantic.detections import Detections, detections_from_frames
+from vlmgloc.semantic.detections import Detections, Sightings
 from vlmgloc.semantic.landmarks import Landmark, fuse_detections_with_members, same_object_pairs
 from vlmgloc.semantic.semantic_map import SemanticMap
 from vlmgloc.semantic.semantic_map_io import META_FILE
 from vlmgloc.semantic.visibility import VisibilityTable, unoccluded_pairs, visible_landmarks
 
 if TYPE_CHECKING:
-    from vlmgloc.data import CameraModel, Frame
     from vlmgloc.maps import OccupancyMap
     from vlmgloc.semantic.encoder import TextEncoder
 
@@ -115,11 +114,12 @@ class UpdateRules:
 
 @dataclass
 class RunPoses:
-    """One update run's frames with the poses its localizer claimed and whether it claimed certainty.
+    """One update run's sightings with the poses its localizer claimed and whether it claimed certainty.
 
     Attributes:
         name: the sequence name.
-        frames: the run's frames (their ``gt``, if any, is ignored).
+        sightings: the run's frames parsed into camera-frame sightings
+            (:func:`vlmgloc.semantic.detections.sightings_from_frames`; any ``gt`` is ignored).
         poses: (N, 3) claimed pose per frame, NaN where there was none.
         confident: (N,) the localizer's own ``converged`` claim per frame.
         sigma_m: (N,) position sigma of the claimed covariance (sqrt of the larger xy eigenvalue), NaN when unknown.
@@ -127,14 +127,14 @@ class RunPoses:
     """
 
     name: str
-    frames: Sequence[Frame]
+    sightings: Sightings
     poses: NDArray[np.float64]
     confident: NDArray[np.bool_]
     sigma_m: NDArray[np.float64]
     source: str = "localized"
 
     def __post_init__(self) -> None:
-        n = len(self.frames)
+        n = self.n_frames
         self.poses = np.asarray(self.poses, dtype=np.float64).reshape(-1, 3)
         self.confident = np.asarray(self.confident, dtype=bool).reshape(-1)
         self.sigma_m = np.asarray(self.sigma_m, dtype=np.float64).reshape(-1)
@@ -142,6 +142,10 @@ class RunPoses:
             raise SemanticMapError(
                 f"run '{self.name}': {n} frames but {self.poses.shape[0]} poses, {self.confident.shape[0]} states"
             )
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.sightings.t)
 
     @staticmethod
     def sigma_of(covariances: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -311,7 +315,6 @@ def run_evidence(
     run: RunPoses,
     landmarks: Sequence[Landmark],
     occupancy_map: OccupancyMap,
-    camera: CameraModel,
     fov_deg: float,
     config: Config,
     rules: UpdateRules,
@@ -325,15 +328,15 @@ def run_evidence(
     the unmatched sightings of several runs can be fused together.
     """
     n_lm = len(landmarks)
-    n = len(run.frames)
+    n = run.n_frames
     sigma_ok = ~(run.sigma_m > rules.max_position_sigma_m)  # NaN (unknown) passes
     confident = run.confident & np.all(np.isfinite(run.poses), axis=1) & sigma_ok
     index = np.flatnonzero(confident)
-    placed = [run.frames[int(i)].model_copy(update={"gt": tuple(float(v) for v in run.poses[int(i)])}) for i in index]
-    detections = detections_from_frames(placed, camera, domain, config.perception, camera_mount=camera_mount)
-    keep = np.array([p != "D" for p in detections.perms], dtype=bool)
-    detections = detections.subset(keep)
-    local = detections.frames  # index into ``index``
+    sightings = run.sightings
+    placed = confident[sightings.frame] & np.array([p != "D" for p in sightings.perms], dtype=bool)
+    frame_of = sightings.frame[placed]
+    local = np.searchsorted(index, frame_of)  # index into ``index``
+    detections = sightings.placed(placed, run.poses[frame_of], local, domain, camera_mount)
     det_idx, lm_idx = _matches(detections, landmarks, rules.match_radius_m, config.semantic_map)
     matched = np.zeros(len(detections), dtype=bool)
     matched[det_idx] = True
@@ -366,7 +369,7 @@ def run_evidence(
     accepted = not reason
     used_det = ~bad_window[window] if window.size else np.zeros(0, dtype=bool)
     # every annotated confident frame outside a dropped window, an empty answer too: it names nothing in view
-    annotated = np.array([run.frames[int(i)].annotation is not None for i in index], dtype=bool).reshape(-1)
+    annotated = sightings.annotated[index]
     frame_dropped = bad_window[np.arange(len(index)) // window_frames]
     used_frames = np.flatnonzero(annotated & ~frame_dropped) if accepted else np.zeros(0, dtype=np.int64)
 
@@ -725,7 +728,6 @@ def update_map(
     semantic_map: SemanticMap,
     runs: Sequence[RunPoses],
     occupancy_map: OccupancyMap,
-    camera: CameraModel,
     config: Config,
     encoder: TextEncoder,
     domain: str,
@@ -753,7 +755,6 @@ def update_map(
                 run,
                 semantic_map.landmarks,
                 occupancy_map,
-                camera,
                 semantic_map.visibility.fov_deg,
                 config,
                 rules,
@@ -762,8 +763,8 @@ def update_map(
                 first_frame=offset,
             )
         )
-        frame_runs.append((offset, offset + len(run.frames)))
-        offset += len(run.frames)
+        frame_runs.append((offset, offset + run.n_frames))
+        offset += run.n_frames
     landmarks, report = decide_changes(semantic_map.landmarks, evidence, frame_runs, config, rules, domain, base_rates)
     report.evidence_s = time.perf_counter() - started
     started = time.perf_counter()
