@@ -18,6 +18,7 @@ from vlmgloc.data.states import STATES, FrameState, read_states, write_states
 from vlmgloc.errors import TrajectoryError
 from vlmgloc.map_update import (
     SIGHTINGS_SUFFIX,
+    mapping_camera_poses,
     poses_from_states,
     read_sightings,
     sightings_key,
@@ -202,3 +203,26 @@ def test_an_update_from_saved_sightings_equals_one_that_parses_the_frames(
     assert all(np.array_equal(a, b) for a, b in zip(first[2:], second[2:]))
     report = json.loads((reused / "update_report.json").read_text())
     assert report["counts"] == json.loads((parsed / "update_report.json").read_text())["counts"]
+
+
+def test_the_built_map_keeps_the_mapping_viewpoints_and_an_older_map_reads_the_mapping_run(
+    dataset: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    built = SemanticMap.load(dataset / "semantic_map")
+    assert built.mapping_viewpoints is not None
+    assert np.array_equal(built.mapping_viewpoints, mapping_camera_poses(Dataset.open(dataset)))
+    older = tmp_path / "older_map"
+    built.mapping_viewpoints = None
+    built.save(older)
+    runs = str(dataset / "runs")
+    assert main(["update-map", str(dataset), "--estimates", runs, "--out", str(tmp_path / "new")]) == 0
+    with caplog.at_level("INFO", logger="vlmgloc.map_update"):
+        code = main(["update-map", str(dataset), "--semantic-map", str(older), "--estimates", runs,
+                     "--out", str(tmp_path / "old")])  # fmt: skip
+    assert code == 0 and "records no mapping viewpoints" in caplog.text
+    new, old = _map_arrays(tmp_path / "new"), _map_arrays(tmp_path / "old")
+    assert new[0] == old[0] and new[1] == old[1]
+    assert all(np.array_equal(a, b) for a, b in zip(new[2:], old[2:]))
+    updated = SemanticMap.load(tmp_path / "new")
+    assert updated.mapping_viewpoints is not None  # carried into the updated map for the next update
+    assert np.array_equal(updated.mapping_viewpoints, SemanticMap.load(dataset / "semantic_map").mapping_viewpoints)

@@ -224,12 +224,13 @@ def localize_run(
 
 def mapping_camera_poses(dataset: Dataset) -> NDArray[np.float64]:
     """(M, 3) camera poses of the mapping sequences' annotated frames with a ground-truth pose: where
-    the mapping run could have sighted each landmark (its sighting rate, :func:`sighting_rates`)."""
+    the mapping run could have sighted each landmark (its sighting rate, :func:`sighting_rates`).
+    A map built by ``build-map`` keeps them (``mapping_viewpoints``); this reads them for one saved without."""
     rows = [
         frame.gt
         for sequence in dataset.mapping_sequences()
         for frame in sequence.frames()
-        if frame.gt is not None and (frame.annotation is not None or frame.extra_annotations)
+        if frame.gt is not None and any(a is not None for a in [frame.annotation, *(frame.extra_annotations or [])])
     ]
     poses = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
     mount = camera_mount_of(dataset)
@@ -305,9 +306,13 @@ def update_dataset_map(
         runs.append(run)
     rules = rules or UpdateRules()
     visibility = semantic_map.visibility
+    viewpoints = semantic_map.mapping_viewpoints
+    if viewpoints is None and visibility is not None:
+        log.info("the map records no mapping viewpoints (saved by an older vlmgloc): reading the mapping run")
+        viewpoints = mapping_camera_poses(dataset)
     base_rates = (
-        sighting_rates(semantic_map.landmarks, mapping_camera_poses(dataset), dataset.map, visibility.fov_deg, rules)
-        if visibility is not None
+        sighting_rates(semantic_map.landmarks, viewpoints, dataset.map, visibility.fov_deg, rules)
+        if visibility is not None and viewpoints is not None
         else None
     )
     read_s = time.perf_counter() - started - localize_s

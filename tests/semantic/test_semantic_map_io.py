@@ -149,3 +149,17 @@ def test_a_resaved_map_keeps_its_files_modes(tmp_path):
         os.chmod(folder / name, 0o644)
     small_map().save(folder)
     assert {stat.S_IMODE((folder / n).stat().st_mode) for n in ("meta.json", "arrays.npz")} == {0o644}
+
+
+def test_the_mapping_viewpoints_round_trip_and_a_map_without_them_loads(tmp_path):
+    sm = small_map()
+    assert SemanticMap.load(sm.save(tmp_path / "without")).mapping_viewpoints is None
+    sm.mapping_viewpoints = np.array([[0.5, 0.25, 0.1], [1.0, 2.0, -3.0]])
+    folder = sm.save(tmp_path / "with")
+    back = SemanticMap.load(folder)
+    assert back.mapping_viewpoints is not None and np.array_equal(back.mapping_viewpoints, sm.mapping_viewpoints)
+    meta = json.loads((folder / "meta.json").read_text())
+    assert meta["mapping_viewpoints"] == {"version": 1, "frames": 2}
+    meta["mapping_viewpoints"]["version"] = 99  # a layout this vlmgloc does not know: recomputed by update-map
+    (folder / "meta.json").write_text(json.dumps(meta))
+    assert SemanticMap.load(folder).mapping_viewpoints is None

@@ -21,7 +21,7 @@ from vlmgloc.data.contract import CameraModel
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.detections import camera_mount_of
-from vlmgloc.semantic.landmarks import Landmark, build_landmarks
+from vlmgloc.semantic.landmarks import Landmark, fuse_detections, mapping_detections
 from vlmgloc.semantic.pose_grid import PoseGrid
 from vlmgloc.semantic.semantic_map import SemanticMap
 from vlmgloc.semantic.visibility import (
@@ -267,15 +267,17 @@ def semantic_map_from_landmarks(
 
 
 def build_semantic_map(dataset: Dataset, config: Config, encoder: TextEncoder, progress: bool = True) -> SemanticMap:
-    """Landmarks from the dataset's mapping sequences, then :func:`semantic_map_from_landmarks`."""
-    landmarks = build_landmarks(dataset, config.perception, config.semantic_map, progress=progress)
+    """Landmarks from the dataset's mapping sequences, then :func:`semantic_map_from_landmarks`; the map
+    keeps the mapping frames' camera poses (``mapping_viewpoints``, what ``update-map`` needs of the run)."""
+    detections = mapping_detections(dataset, config.perception, config.semantic_map, progress=progress)
+    landmarks = fuse_detections(detections, config.semantic_map)
     if not landmarks:
         raise SemanticMapError(
             f"no landmark was seen in >= {config.semantic_map.min_observations} mapping frames "
             "(annotations with boxes, ranges and gt poses are needed)",
             path=dataset.root,
         )
-    return semantic_map_from_landmarks(
+    semantic_map = semantic_map_from_landmarks(
         dataset.map,
         landmarks,
         config,
@@ -285,3 +287,5 @@ def build_semantic_map(dataset: Dataset, config: Config, encoder: TextEncoder, p
         camera=dataset.camera,
         camera_mount=camera_mount_of(dataset),
     )
+    semantic_map.mapping_viewpoints = detections.viewpoints
+    return semantic_map

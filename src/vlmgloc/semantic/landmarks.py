@@ -44,6 +44,7 @@ __all__ = [
     "fuse_detections_with_members",
     "same_object_pairs",
     "build_landmarks",
+    "mapping_detections",
 ]
 
 log = logging.getLogger(__name__)
@@ -511,12 +512,19 @@ def fuse_detections_with_members(
     return landmarks, member_of
 
 
-def build_landmarks(
+def mapping_detections(
     dataset: Dataset, perception: PerceptionConfig, cfg: SemanticMapConfig, progress: bool = False
-) -> list[Landmark]:
+) -> Detections:
     """Detections of a dataset's mapping sequences within the map's visibility range (the one
-    ``resolve_camera_visibility`` gives the raycast), fused into landmarks."""
+    ``resolve_camera_visibility`` gives the raycast)."""
     from vlmgloc.semantic.visibility import resolve_camera_visibility
 
     max_range_m = resolve_camera_visibility(cfg, dataset.camera).max_range_m
-    return fuse_detections(detections_from_dataset(dataset, perception, progress, max_range_m), cfg)
+    return detections_from_dataset(dataset, perception, progress, max_range_m)
+
+
+def build_landmarks(
+    dataset: Dataset, perception: PerceptionConfig, cfg: SemanticMapConfig, progress: bool = False
+) -> list[Landmark]:
+    """:func:`mapping_detections` fused into landmarks."""
+    return fuse_detections(mapping_detections(dataset, perception, cfg, progress), cfg)

@@ -55,6 +55,9 @@ class SemanticMap:
         config: the resolved configuration used to build it (JSON-safe dict).
         lineage: one JSON-safe record per ``update-map`` that made this map from its parent (parent
             checksum, update sequences, time); empty for a map built by ``build-map``.
+        mapping_viewpoints: (F, 3) camera poses of the mapping run's annotated frames, where each
+            landmark could have been sighted from (``update-map`` judges a run's misses against the
+            mapping run's sighting rates); None for a map saved without them.
     """
 
     grid: PoseGrid
@@ -71,6 +74,7 @@ class SemanticMap:
     config: dict[str, Any] = field(default_factory=dict)
     visibility: CameraVisibility | None = None
     lineage: list[dict[str, Any]] = field(default_factory=list)
+    mapping_viewpoints: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         m = self.grid.n_cells
@@ -93,6 +97,8 @@ class SemanticMap:
         if m and (self.string_index.min() < 0 or self.string_index.max() >= len(self.strings)):
             raise SemanticMapError("string_index points outside the string table")
         self.class_names = [str(c) for c in self.class_names]
+        if self.mapping_viewpoints is not None:
+            self.mapping_viewpoints = np.asarray(self.mapping_viewpoints, dtype=np.float64).reshape(-1, 3)
         self.class_vectors = np.ascontiguousarray(self.class_vectors, dtype=np.float32)
         if self.class_vectors.size == 0:
             self.class_vectors = np.zeros((m, len(self.class_names), 3), dtype=np.float32)

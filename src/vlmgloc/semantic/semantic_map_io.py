@@ -37,6 +37,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
+VIEWPOINTS_VERSION = 1
+"""The layout of ``meta.json``'s ``mapping_viewpoints`` record (an array ``mapping_viewpoints`` in the npz)."""
 ARRAYS_FILE = "arrays.npz"
 META_FILE = "meta.json"
 
@@ -72,6 +74,8 @@ def write_semantic_map(semantic_map: SemanticMap, folder: str | Path) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     data, offsets = pack_strings(semantic_map.strings)
+    viewpoints = semantic_map.mapping_viewpoints
+    extra: dict[str, Any] = {} if viewpoints is None else {"mapping_viewpoints": viewpoints}
     handle, tmp_name = tempfile.mkstemp(dir=folder, prefix="." + ARRAYS_FILE + ".", suffix=".tmp")
     tmp = Path(tmp_name)
     try:
@@ -84,6 +88,7 @@ def write_semantic_map(semantic_map: SemanticMap, folder: str | Path) -> Path:
                 class_vectors=semantic_map.class_vectors,
                 strings_utf8=data,
                 string_offsets=offsets,
+                **extra,
             )
             out.flush()
             os.fsync(out.fileno())
@@ -118,6 +123,8 @@ def write_semantic_map(semantic_map: SemanticMap, folder: str | Path) -> Path:
             "landmarks": [lm.to_dict() for lm in semantic_map.landmarks],
             "lineage": list(semantic_map.lineage),
         }
+        if viewpoints is not None:
+            meta["mapping_viewpoints"] = {"version": VIEWPOINTS_VERSION, "frames": int(viewpoints.shape[0])}
         meta_text = dumps_json(meta, indent=1)
         replace_keeping_attributes(tmp, folder / ARRAYS_FILE)
     except BaseException:
@@ -185,6 +192,12 @@ def read_semantic_map(
         grid = PoseGrid(tuple(grid_meta["origin"]), grid_meta["spacing"], grid_meta["heading_bins"], arrays["xy_index"])
         strings = unpack_strings(arrays["strings_utf8"], arrays["string_offsets"])
         landmarks = [Landmark.from_dict(d) for d in meta.get("landmarks", [])]
+        views = meta.get("mapping_viewpoints")
+        viewpoints = (
+            arrays["mapping_viewpoints"]
+            if isinstance(views, dict) and views.get("version") == VIEWPOINTS_VERSION
+            else None  # saved without them, or in a layout this vlmgloc does not know: update-map recomputes them
+        )
         return SemanticMap(
             grid=grid,
             string_index=arrays["string_index"],
@@ -200,6 +213,7 @@ def read_semantic_map(
             config=dict(meta.get("config", {})),
             visibility=CameraVisibility.from_dict(meta["visibility"]) if meta.get("visibility") else None,
             lineage=[dict(entry) for entry in meta.get("lineage", [])],
+            mapping_viewpoints=viewpoints,
         )
     except SemanticMapError as error:
         raise SemanticMapError(error.message, path=folder) from None

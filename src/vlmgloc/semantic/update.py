@@ -294,10 +294,15 @@ def _matches(
     name_item = np.array([items.setdefault(key, len(items)) for key in zip(names, name_classes)], dtype=np.int64)
     n_items = len(items)
     keys_of_pairs, inverse = np.unique(det_item[pair_det] * n_items + name_item[pair_name], return_inverse=True)
+    # only the items some pair holds are compared (the map's other names need no tokens)
+    in_pairs, local = np.unique(
+        np.concatenate([keys_of_pairs // n_items, keys_of_pairs % n_items]), return_inverse=True
+    )
+    keyed = list(items)
     same = same_object_pairs(
-        np.column_stack([keys_of_pairs // n_items, keys_of_pairs % n_items]),
-        [text for text, _ in items],
-        [cls for _, cls in items],
+        local.reshape(2, -1).T,
+        [keyed[i][0] for i in in_pairs],
+        [keyed[i][1] for i in in_pairs],
         detections.domain,
         cfg,
     )[inverse.ravel()]
@@ -712,6 +717,7 @@ def update_semantic_map(
         config=dict(semantic_map.config),
         visibility=visibility,
         lineage=list(semantic_map.lineage),
+        mapping_viewpoints=semantic_map.mapping_viewpoints,
     )
 
 
