@@ -13,6 +13,7 @@ from vlmgloc.semantic.update import (
     ChangeReport,
     RunPoses,
     UpdateRules,
+    decide_changes,
     run_evidence,
     run_misses,
     sighting_rates,
@@ -259,3 +260,23 @@ def test_bad_rules_and_mismatched_runs_are_clear_errors(rng):
         UpdateRules(min_runs=3, static_min_runs=2)
     with pytest.raises(SemanticMapError, match="frames but"):
         RunPoses("r", run_of("r", BEFORE, rng).sightings, np.zeros((3, 3)), np.ones(3, bool), np.zeros(3))
+
+
+def test_matching_the_runs_together_decides_what_each_run_alone_decides(parent, rng):
+    """update_map matches all runs' sightings in one pass; the evidence and the changes are those of
+    :func:`run_evidence` run by run."""
+    world = dict(_without("box"), plant=(9.5, 5.0, "QS", "green potted plant"), cone=(6.0, 2.0, "QS", "orange cone"))
+    runs = [run_of(f"u{i}", world, rng, listing=LISTING, pose_noise=POSE_NOISE) for i in range(3)]
+    runs.append(run_of("wrong", world, rng, shift=(3.0, 1.5)))
+    cfg, rules = config(), UpdateRules()
+    updated, report = _update(parent, runs)
+    alone, offset, frame_runs = [], 0, []
+    for run in runs:
+        alone.append(run_evidence(run, parent.landmarks, room_map(), 80.5, cfg, rules, "lab", first_frame=offset))
+        frame_runs.append((offset, offset + run.n_frames))
+        offset += run.n_frames
+    assert report.runs == [e.summary() for e in alone]
+    landmarks, decided = decide_changes(parent.landmarks, alone, frame_runs, cfg, rules, "lab")
+    assert (decided.added, decided.moved, decided.retired) == (report.added, report.moved, report.retired)
+    assert [lm.to_dict() for lm in landmarks] == [lm.to_dict() for lm in updated.landmarks]
+    assert report.changed

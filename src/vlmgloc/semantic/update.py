@@ -332,8 +332,18 @@ def run_evidence(
     Sightings are numbered from ``first_frame`` (frame ``first_frame + i`` is the run's frame ``i``), so
     the unmatched sightings of several runs can be fused together.
     """
-    n_lm = len(landmarks)
-    n = run.n_frames
+    index, detections = _confident_detections(run, rules, domain, camera_mount)
+    det_idx, lm_idx = _matches(detections, landmarks, rules.match_radius_m, config.semantic_map)
+    return _evidence(
+        run, index, detections, det_idx, lm_idx, landmarks, occupancy_map, fov_deg, rules, camera_mount, first_frame
+    )
+
+
+def _confident_detections(
+    run: RunPoses, rules: UpdateRules, domain: str, camera_mount: tuple[float, float, float] | None
+) -> tuple[NDArray[np.int64], Detections]:
+    """The frames passing the confidence gate, and their non-dynamic sightings placed with the claimed
+    poses (numbered by their frame's position among those frames)."""
     sigma_ok = ~(run.sigma_m > rules.max_position_sigma_m)  # NaN (unknown) passes
     confident = run.confident & np.all(np.isfinite(run.poses), axis=1) & sigma_ok
     index = np.flatnonzero(confident)
@@ -341,8 +351,27 @@ def run_evidence(
     placed = confident[sightings.frame] & np.array([p != "D" for p in sightings.perms], dtype=bool)
     frame_of = sightings.frame[placed]
     local = np.searchsorted(index, frame_of)  # index into ``index``
-    detections = sightings.placed(placed, run.poses[frame_of], local, domain, camera_mount)
-    det_idx, lm_idx = _matches(detections, landmarks, rules.match_radius_m, config.semantic_map)
+    return index, sightings.placed(placed, run.poses[frame_of], local, domain, camera_mount)
+
+
+def _evidence(
+    run: RunPoses,
+    index: NDArray[np.int64],
+    detections: Detections,
+    det_idx: NDArray[np.int64],
+    lm_idx: NDArray[np.int64],
+    landmarks: Sequence[Landmark],
+    occupancy_map: OccupancyMap,
+    fov_deg: float,
+    rules: UpdateRules,
+    camera_mount: tuple[float, float, float] | None,
+    first_frame: int,
+) -> RunEvidence:
+    """:func:`run_evidence` from the run's confident frames ``index``, their ``detections`` and the
+    (detection, landmark) pairs that name one object."""
+    n_lm = len(landmarks)
+    n = run.n_frames
+    local = detections.frames  # index into ``index``
     matched = np.zeros(len(detections), dtype=bool)
     matched[det_idx] = True
     judged_lm = _judged(landmarks)
@@ -374,7 +403,7 @@ def run_evidence(
     accepted = not reason
     used_det = ~bad_window[window] if window.size else np.zeros(0, dtype=bool)
     # every annotated confident frame outside a dropped window, an empty answer too: it names nothing in view
-    annotated = sightings.annotated[index]
+    annotated = run.sightings.annotated[index]
     frame_dropped = bad_window[np.arange(len(index)) // window_frames]
     used_frames = np.flatnonzero(annotated & ~frame_dropped) if accepted else np.zeros(0, dtype=np.int64)
 
@@ -754,23 +783,32 @@ def update_map(
     started = time.perf_counter()
     evidence: list[RunEvidence] = []
     frame_runs: list[tuple[int, int]] = []
-    offset = 0
-    for run in runs:
+    landmarks = semantic_map.landmarks
+    placed = [_confident_detections(run, rules, domain, camera_mount) for run in runs]
+    # the runs' sightings are matched together: they name mostly the same objects, judged once
+    pooled = Detections.concatenate([detections for _, detections in placed], domain)
+    det_idx, lm_idx = _matches(pooled, landmarks, rules.match_radius_m, config.semantic_map)
+    offset, first = 0, 0
+    for run, (index, detections) in zip(runs, placed):
+        mine = (det_idx >= first) & (det_idx < first + len(detections))
         evidence.append(
-            run_evidence(
+            _evidence(
                 run,
-                semantic_map.landmarks,
+                index,
+                detections,
+                det_idx[mine] - first,
+                lm_idx[mine],
+                landmarks,
                 occupancy_map,
                 semantic_map.visibility.fov_deg,
-                config,
                 rules,
-                domain,
                 camera_mount,
-                first_frame=offset,
+                offset,
             )
         )
         frame_runs.append((offset, offset + run.n_frames))
         offset += run.n_frames
+        first += len(detections)
     landmarks, report = decide_changes(semantic_map.landmarks, evidence, frame_runs, config, rules, domain, base_rates)
     report.evidence_s = time.perf_counter() - started
     started = time.perf_counter()
