@@ -11,10 +11,11 @@ The map is built once from the mapping run; then VLM-GLoc localizes the test run
   (target: global and tracking success within 3 points of the reference).
 
 The update runs are localized once with the built map through ``vlmgloc.map_update`` (the localizer's
-own confidence gates them; their states are kept in ``DATASET/update_estimates``), then the update is
-timed from those states (CPU seconds of this process, the same measure as the full build's). The full
-build runs first from an empty embedding cache (``DOMAIN/embeddings.sqlite``), then again with every
-string cached. Also reported: the update's cost against both builds, and how well the
+own confidence gates them; their states and parsed sightings are kept in ``DATASET/update_estimates``),
+then the update is timed from those (CPU seconds of this process, the same measure as the full build's),
+and once more from the states alone (the runs' frames parsed again: states that came from elsewhere).
+The full build (``build-map``'s work: landmarks, raycast, encoding, saving) runs first from an empty
+embedding cache (``DOMAIN/embeddings.sqlite``), then again with every string cached. Also reported: the update's cost against both builds, and how well the
 landmarks agree with the changed world (present objects within 1 m of a landmark; landmarks left within
 1 m of a spot an object left, with no present object there).
 
@@ -126,11 +127,22 @@ def _agreement(root: Path, semantic_map: SemanticMap, radius: float = 1.0) -> di
     }
 
 
-def _timed_build(dataset: Dataset, config: Any, encoder: Any) -> tuple[SemanticMap, float, float]:
-    """The full build of the map from the mapping run: the map, wall seconds, CPU seconds of this process."""
+def _timed_build(dataset: Dataset, config: Any, encoder: Any, folder: Path) -> tuple[SemanticMap, float, float]:
+    """The full build of the map from the mapping run, saved in ``folder`` as ``build-map`` does: the map,
+    wall seconds, CPU seconds of this process."""
     wall, cpu = time.perf_counter(), time.process_time()
     semantic_map = build_semantic_map(dataset, config, encoder, progress=False)
+    shutil.rmtree(folder, ignore_errors=True)
+    semantic_map.save(folder)
     return semantic_map, time.perf_counter() - wall, time.process_time() - cpu
+
+
+def _timed_update(dataset: Dataset, setup: Any, folder: Path, out: Path, estimates: Path) -> tuple[Any, float, float]:
+    """``update-map --estimates``: the result, wall seconds, CPU seconds of this process."""
+    shutil.rmtree(out, ignore_errors=True)
+    wall, cpu = time.perf_counter(), time.process_time()
+    update = update_dataset_map(dataset, setup, folder, out, estimates=estimates)
+    return update, time.perf_counter() - wall, time.process_time() - cpu
 
 
 def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
@@ -156,8 +168,8 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
         stale.unlink()
     config.encoder.embedding_cache = str(cache)
     encoder = load_encoder(config.encoder)
-    built, build_s, build_cpu = _timed_build(same, config, encoder)
-    _, warm_build_s, warm_build_cpu = _timed_build(same, config, encoder)  # every string now in the cache
+    built, build_s, build_cpu = _timed_build(same, config, encoder, out / "built_map")
+    _, warm_build_s, warm_build_cpu = _timed_build(same, config, encoder, out / "built_map")  # all strings cached
     for root in roots.values():
         shutil.rmtree(root / "semantic_map", ignore_errors=True)
         built.save(root / "semantic_map")
@@ -180,10 +192,17 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
             first = update_dataset_map(dataset, setup, folder, updated_dir, seed=args.seed)
             shutil.copytree(updated_dir / RUNS_DIR, estimates)
             result[f"{kind}_localize_update_runs_s"] = round(first.report.localize_s, 2)
-        shutil.rmtree(updated_dir, ignore_errors=True)
-        wall, cpu = time.perf_counter(), time.process_time()
-        update = update_dataset_map(dataset, setup, folder, updated_dir, estimates=estimates)
-        update_s, update_cpu = time.perf_counter() - wall, time.process_time() - cpu
+        update, update_s, update_cpu = _timed_update(dataset, setup, folder, updated_dir, estimates)
+        states_only = out / f"{kind}_states_only"
+        shutil.rmtree(states_only, ignore_errors=True)
+        states_only.mkdir()
+        for states in estimates.glob("*.states.jsonl"):
+            shutil.copy(states, states_only / states.name)
+        parsing, _, parsing_cpu = _timed_update(dataset, setup, folder, out / f"{kind}_parsing", states_only)
+        if not _same_map(parsing.semantic_map, update.semantic_map):
+            raise RuntimeError(
+                f"{domain}/{kind}: the update from the saved sightings differs from one parsing the runs"
+            )
         report = update.report
         entry: dict[str, Any] = {
             "report": {k: v for k, v in report.to_dict().items() if k not in ("added", "moved", "retired")},
@@ -191,6 +210,8 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
             "update_cpu_s": round(update_cpu, 2),
             "update_over_build_cpu": round(update_cpu / build_cpu, 3),
             "update_over_warm_cache_build_cpu": round(update_cpu / warm_build_cpu, 3),
+            "update_parsing_runs_cpu_s": round(parsing_cpu, 2),
+            "update_parsing_runs_over_build_cpu": round(parsing_cpu / build_cpu, 3),
             "agreement_before": _agreement(dataset.root, built),
             "agreement_after": _agreement(dataset.root, update.semantic_map),
         }

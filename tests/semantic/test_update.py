@@ -280,3 +280,38 @@ def test_matching_the_runs_together_decides_what_each_run_alone_decides(parent, 
     assert (decided.added, decided.moved, decided.retired) == (report.added, report.moved, report.retired)
     assert [lm.to_dict() for lm in landmarks] == [lm.to_dict() for lm in updated.landmarks]
     assert report.changed
+
+
+def test_sightings_match_the_landmarks_that_one_of_their_names_names_within_the_radius(parent, rng):
+    """_matches against a pair-by-pair reference: every (sighting, landmark) within the radius where the
+    sighting's text and class name one object with the landmark's label or a frequent variant."""
+    from vlmgloc.semantic.detections import Detections
+    from vlmgloc.semantic.landmarks import same_object_pairs
+    from vlmgloc.semantic.update import MAX_VARIANTS, _matches
+
+    cfg = config().semantic_map
+    landmarks = list(parent.landmarks)
+    landmarks[0] = type(landmarks[0])(**{**landmarks[0].to_dict(), "variants": ["yellow cabinet", "steel locker"]})
+    texts = [lm.label for lm in landmarks] + ["yellow cabinet", "steel locker", "orange cone", "grey bookshelf"]
+    classes = [lm.cls for lm in landmarks] + [landmarks[0].cls, None, None, landmarks[3].cls]
+    near = [*range(len(landmarks)), 0, 0, 4, 3]  # the landmark each text is sighted around
+    picks = rng.integers(0, len(texts), 300)
+    centre = np.array([[landmarks[near[i]].x, landmarks[near[i]].y] for i in picks])
+    xy = centre + rng.normal(0.0, 0.8, (300, 2))
+    detections = Detections(
+        xy, [texts[i] for i in picks], ["QS"] * 300, [classes[i] for i in picks], np.arange(300), np.zeros(300, int)
+    )
+    det, lm = _matches(detections, landmarks, 1.0, cfg)
+    expected = []
+    for i in range(300):
+        for j, landmark in enumerate(landmarks):
+            if np.hypot(*(xy[i] - [landmark.x, landmark.y])) > 1.0:
+                continue
+            names = list(dict.fromkeys([landmark.label, *landmark.variants[:MAX_VARIANTS]]))
+            pairs = np.array([[0, k + 1] for k in range(len(names))])
+            item_texts = [detections.texts[i], *names]
+            item_classes = [detections.classes[i], *[landmark.cls] * len(names)]
+            if same_object_pairs(pairs, item_texts, item_classes, "lab", cfg).any():
+                expected.append((i, j))
+    assert list(zip(det.tolist(), lm.tolist())) == expected and len(expected) > 50
+    assert any(detections.texts[i] == "steel locker" for i, _ in expected)  # matched by a variant

@@ -270,6 +270,7 @@ def _matches(
     det, lm = near["i"].astype(np.int64), near["j"].astype(np.int64)
     if det.size == 0:
         return det, lm
+    n_lm = len(landmarks)
     names: list[str] = []
     name_classes: list[str | None] = []
     name_of: list[int] = []
@@ -278,36 +279,40 @@ def _matches(
             names.append(text)
             name_classes.append(landmark.cls)
             name_of.append(j)
-    name_owner = np.asarray(name_of, dtype=np.int64)
-    first_name = np.searchsorted(name_owner, np.arange(len(landmarks)))
-    n_names = np.bincount(name_owner, minlength=len(landmarks))
-    repeat = n_names[lm]
-    pair_det = np.repeat(det, repeat)
-    pair_lm = np.repeat(lm, repeat)
-    offsets = np.arange(pair_det.size) - np.repeat(np.cumsum(repeat) - repeat, repeat)
-    pair_name = first_name[pair_lm] + offsets
-    # judge each distinct (sighting text, landmark name) pair once: a run repeats its texts frame after frame
+    # judge each distinct (sighting text, landmark name) pair once: a run repeats its texts frame after
+    # frame, and the runs sight one object in many frames (first distinct (text, landmark) pairs, then names)
     items: dict[tuple[str, str | None], int] = {}
     det_item = np.array(
         [items.setdefault(key, len(items)) for key in zip(detections.texts, detections.classes)], dtype=np.int64
     )
     name_item = np.array([items.setdefault(key, len(items)) for key in zip(names, name_classes)], dtype=np.int64)
     n_items = len(items)
-    keys_of_pairs, inverse = np.unique(det_item[pair_det] * n_items + name_item[pair_name], return_inverse=True)
+    text_lm, text_lm_of_pair = np.unique(det_item[det] * n_lm + lm, return_inverse=True)
+    pair_item, pair_lm = text_lm // n_lm, text_lm % n_lm
+    name_owner = np.asarray(name_of, dtype=np.int64)
+    first_name = np.searchsorted(name_owner, np.arange(n_lm))
+    repeat = np.bincount(name_owner, minlength=n_lm)[pair_lm]
+    pair_of_name = np.repeat(np.arange(text_lm.size), repeat)
+    offsets = np.arange(pair_of_name.size) - np.repeat(np.cumsum(repeat) - repeat, repeat)
+    pair_name = first_name[pair_lm[pair_of_name]] + offsets
+    keys_of_pairs, inverse = np.unique(pair_item[pair_of_name] * n_items + name_item[pair_name], return_inverse=True)
     # only the items some pair holds are compared (the map's other names need no tokens)
     in_pairs, local = np.unique(
         np.concatenate([keys_of_pairs // n_items, keys_of_pairs % n_items]), return_inverse=True
     )
     keyed = list(items)
-    same = same_object_pairs(
+    same_name = same_object_pairs(
         local.reshape(2, -1).T,
         [keyed[i][0] for i in in_pairs],
         [keyed[i][1] for i in in_pairs],
         detections.domain,
         cfg,
     )[inverse.ravel()]
-    keys = np.unique(pair_det[same] * len(landmarks) + pair_lm[same])
-    return keys // len(landmarks), keys % len(landmarks)
+    same_text_lm = np.zeros(text_lm.size, dtype=bool)
+    same_text_lm[pair_of_name[same_name]] = True  # the sighting's text names the landmark by one of its names
+    same = same_text_lm[text_lm_of_pair.ravel()]
+    keys = np.unique(det[same] * n_lm + lm[same])
+    return keys // n_lm, keys % n_lm
 
 
 def _judged(landmarks: Sequence[Landmark]) -> NDArray[np.bool_]:
