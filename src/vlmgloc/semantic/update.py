@@ -573,12 +573,20 @@ def decide_changes(
         lm_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64)
         n = len(candidates)
         cand = [c for c, _ in candidates]
-        texts = [c.label for c in cand] + [lm.label for lm in landmarks]
-        classes = [c.cls for c in cand] + [lm.cls for lm in landmarks]
-        pairs = np.array([(i, n + j) for i in range(n) for j in range(n_lm)], dtype=np.int64)
-        same = same_object_pairs(pairs, texts, classes, domain, config.semantic_map).reshape(n, n_lm)
+        cand_xy = np.array([[c.x, c.y] for c in cand], dtype=np.float64)
+        distances = np.hypot(cand_xy[:, None, 0] - lm_xy[None, :, 0], cand_xy[:, None, 1] - lm_xy[None, :, 1])
+        # a candidate's name is compared only with the landmarks it could stand for: near ones, and the
+        # retired ones it could move
+        compared = (distances <= 2.0 * rules.match_radius_m) | (retire & ~static)[None, :]
+        cand_of, lm_of = np.nonzero(compared)
+        texts = [c.label for c in cand] + [landmarks[int(j)].label for j in lm_of]
+        classes = [c.cls for c in cand] + [landmarks[int(j)].cls for j in lm_of]
+        same = np.zeros((n, n_lm), dtype=bool)
+        same[cand_of, lm_of] = same_object_pairs(
+            np.column_stack([cand_of, n + np.arange(lm_of.size)]), texts, classes, domain, config.semantic_map
+        )
         for i, (candidate, n_runs) in enumerate(candidates):
-            distance = np.hypot(lm_xy[:, 0] - candidate.x, lm_xy[:, 1] - candidate.y)
+            distance = distances[i]
             compatible = np.array(
                 [lm.cls is None or candidate.cls is None or lm.cls == candidate.cls for lm in landmarks]
             )
