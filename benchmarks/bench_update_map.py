@@ -15,9 +15,11 @@ own confidence gates them; their states and parsed sightings are kept in ``DATAS
 then the update is timed from those (CPU seconds of this process, the same measure as the full build's),
 and once more from the states alone (the runs' frames parsed again: states that came from elsewhere).
 The full build (``build-map``'s work: landmarks, raycast, encoding, saving) runs first from an empty
-embedding cache (``DOMAIN/embeddings.sqlite``), then again with every string cached. Also reported: the update's cost against both builds, and how well the
-landmarks agree with the changed world (present objects within 1 m of a landmark; landmarks left within
-1 m of a spot an object left, with no present object there).
+embedding cache (``DOMAIN/embeddings-K.sqlite``), then again with every string cached. With ``--repeats N``
+(hashing only) each cold build and each update is timed N times and the least CPU is kept. Also
+reported: the update's cost against both builds, and how well the landmarks agree with the changed
+world (present objects within 1 m of a landmark; landmarks left within 1 m of a spot an object left,
+with no present object there).
 
     PYTHONPATH=src python benchmarks/bench_update_map.py --out /tmp/bench-update --domains lab grocery
 """
@@ -163,12 +165,15 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
     same, change = Dataset.open(roots["same"]), Dataset.open(roots["change"])
     config = load_config(domain)
     config.encoder.model = "hashing" if args.encoder == "hashing" else config.encoder.model
-    cache = out / "embeddings.sqlite"  # an empty embedding cache: the first build encodes every string
-    for stale in out.glob("embeddings.sqlite*"):
+    for stale in out.glob("embeddings*.sqlite*"):
         stale.unlink()
-    config.encoder.embedding_cache = str(cache)
-    encoder = load_encoder(config.encoder)
-    built, build_s, build_cpu = _timed_build(same, config, encoder, out / "built_map")
+    builds = []
+    for repeat in range(args.repeats):  # each from an empty embedding cache: the build encodes every string
+        config.encoder.embedding_cache = str(out / f"embeddings-{repeat}.sqlite")
+        encoder = load_encoder(config.encoder)
+        builds.append(_timed_build(same, config, encoder, out / "built_map"))
+    built = builds[0][0]
+    build_s, build_cpu = min(b[1] for b in builds), min(b[2] for b in builds)
     _, warm_build_s, warm_build_cpu = _timed_build(same, config, encoder, out / "built_map")  # all strings cached
     for root in roots.values():
         shutil.rmtree(root / "semantic_map", ignore_errors=True)
@@ -192,13 +197,17 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
             first = update_dataset_map(dataset, setup, folder, updated_dir, seed=args.seed)
             shutil.copytree(updated_dir / RUNS_DIR, estimates)
             result[f"{kind}_localize_update_runs_s"] = round(first.report.localize_s, 2)
-        update, update_s, update_cpu = _timed_update(dataset, setup, folder, updated_dir, estimates)
+        updates = [_timed_update(dataset, setup, folder, updated_dir, estimates) for _ in range(args.repeats)]
+        update, update_s, update_cpu = updates[0][0], min(u[1] for u in updates), min(u[2] for u in updates)
         states_only = out / f"{kind}_states_only"
         shutil.rmtree(states_only, ignore_errors=True)
         states_only.mkdir()
         for states in estimates.glob("*.states.jsonl"):
             shutil.copy(states, states_only / states.name)
-        parsing, _, parsing_cpu = _timed_update(dataset, setup, folder, out / f"{kind}_parsing", states_only)
+        parsings = [
+            _timed_update(dataset, setup, folder, out / f"{kind}_parsing", states_only) for _ in range(args.repeats)
+        ]
+        parsing, parsing_cpu = parsings[0][0], min(p[2] for p in parsings)
         if not _same_map(parsing.semantic_map, update.semantic_map):
             raise RuntimeError(
                 f"{domain}/{kind}: the update from the saved sightings differs from one parsing the runs"
@@ -239,12 +248,20 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--encoder", choices=("hashing", "minilm"), default="hashing")
     parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="time each build and update this many times and keep the least CPU (a shared machine's noise)",
+    )
+    parser.add_argument(
         "--no-success",
         dest="success",
         action="store_false",
         help="skip localizing the test runs (cost, landmarks only)",
     )
     args = parser.parse_args()
+    if args.repeats < 1 or (args.repeats > 1 and args.encoder != "hashing"):
+        parser.error("--repeats must be >= 1, and 1 with --encoder minilm (a repeated update finds its strings cached)")
     results = [bench_domain(domain, args) for domain in args.domains]
     path = Path(args.out) / "bench_update_map.json"
     path.write_text(json.dumps(results, indent=1))
