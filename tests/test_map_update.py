@@ -129,7 +129,9 @@ def test_states_are_matched_to_frames_by_time(dataset: Path, tmp_path: Path) -> 
         poses_from_states("update_00", sightings, late)
 
 
-def test_update_map_localizes_runs_it_has_no_estimates_for(tiny_lab: Path, tmp_path: Path) -> None:
+def test_update_map_localizes_runs_it_has_no_estimates_for(
+    tiny_lab: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     out = tmp_path / "v2"
     assert main(["update-map", str(tiny_lab), "--sequence", "test_00", "--out", str(out)]) == 0
     report = json.loads((out / "update_report.json").read_text())
@@ -143,6 +145,15 @@ def test_update_map_localizes_runs_it_has_no_estimates_for(tiny_lab: Path, tmp_p
     assert {s.state for s in states} <= set(STATES) and any(s.state == "converged" for s in states)
     confident = sum(s.state == "converged" for s in states)
     assert report["runs"][0]["confident_frames"] <= confident  # a claimed sigma above 1 m drops a frame too
+
+    def no_parsing(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the frames were parsed again")
+
+    monkeypatch.setattr("vlmgloc.map_update.sightings_from_frames", no_parsing)  # the kept sightings serve
+    again = tmp_path / "again"
+    args = ["update-map", str(tiny_lab), "--sequence", "test_00", "--estimates", str(out / "runs"), "--out", str(again)]
+    assert main(args) == 0
+    assert json.loads((again / "update_report.json").read_text())["runs"] == report["runs"]
 
 
 def _sightings_of(dataset: Path, name: str = "update_00"):

@@ -274,9 +274,12 @@ def update_dataset_map(
     localize_s = 0.0
     for i, name in enumerate(names):
         sequence = dataset.sequence(name)
-        key = sightings_key(sequence.frames_path, dataset.camera, dataset.domain, config.perception)
         saved = estimates / f"{name}{SIGHTINGS_SUFFIX}" if estimates is not None else None
-        sightings = read_sightings(saved, key) if saved is not None else None
+        key = None
+        sightings = None
+        if saved is not None and saved.is_file():
+            key = sightings_key(sequence.frames_path, dataset.camera, dataset.domain, config.perception)
+            sightings = read_sightings(saved, key)
         frames = None if sightings is not None else sequence.load()
         if frames is not None:
             sightings = sightings_from_frames(frames, dataset.camera, dataset.domain, config.perception)
@@ -302,6 +305,8 @@ def update_dataset_map(
             run, states = localize_run(dataset, name, frames, sightings, localization, seed + i)
             localize_s += time.perf_counter() - t0
             write_states(states_path(out / RUNS_DIR / f"{name}.tum"), states)
+            if key is None:
+                key = sightings_key(sequence.frames_path, dataset.camera, dataset.domain, config.perception)
             write_sightings(out / RUNS_DIR / f"{name}{SIGHTINGS_SUFFIX}", sightings, key)
         runs.append(run)
     rules = rules or UpdateRules()
