@@ -179,6 +179,11 @@ def test_saved_sightings_round_trip_and_are_keyed_on_frames_and_settings(
     stricter = load_config("lab").perception.model_copy(update={"min_confidence": 0.95})
     assert sightings_key(data.sequence("update_00").frames_path, data.camera, "lab", stricter) != key
     assert read_sightings(path, "another key") is None  # parsed from other frames or settings: parse again
+    sightings.frame = sightings.frame + len(sightings.t)  # frame numbers beyond the run: not these frames
+    write_sightings(path, sightings, key)
+    with caplog.at_level("WARNING"):
+        assert read_sightings(path, key) is None
+    assert "inconsistent sightings" in caplog.text
     path.write_bytes(b"not an npz")
     with caplog.at_level("WARNING"):
         assert read_sightings(path, key) is None

@@ -189,9 +189,17 @@ def read_sightings(path: Path, key: str) -> Sightings | None:
     except (KeyError, ValueError, TypeError, OSError, UnicodeDecodeError, zipfile.BadZipFile) as error:
         log.warning("%s: unreadable sightings (%s: %s); parsing the frames again", path, type(error).__name__, error)
         return None
-    lengths = {len(sightings.frame), len(sightings.bearing), len(sightings.texts), len(sightings.perms)}
-    if len(lengths) != 1 or not (len(sightings.t) == len(sightings.annotated) == len(sightings.answered)):
-        log.warning("%s: inconsistent sightings (array lengths differ); parsing the frames again", path)
+    per_sighting = (sightings.frame, sightings.bearing, sightings.range_m, sightings.span, sightings.passes)
+    lengths = {len(a) for a in per_sighting} | {len(sightings.texts), len(sightings.perms), len(sightings.classes)}
+    n = len(sightings.t)
+    frame = sightings.frame
+    if (
+        len(lengths) != 1
+        or not (n == len(sightings.annotated) == len(sightings.answered))
+        or frame.dtype.kind not in "iu"
+        or (frame.size and (int(frame.min()) < 0 or int(frame.max()) >= n))
+    ):
+        log.warning("%s: inconsistent sightings (lengths or frame numbers); parsing the frames again", path)
         return None
     return sightings
 
