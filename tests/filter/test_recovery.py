@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from vlmgloc.config import AmclConfig, RecoveryConfig
-from vlmgloc.filter.recovery import AugmentedMclMonitor, Challenge, SemanticRecoveryMonitor
+from vlmgloc.config import AmclConfig, EstimateConfig, RecoveryConfig
+from vlmgloc.filter.recovery import AugmentedMclMonitor, Challenge, SemanticRecoveryMonitor, candidate_groups
 
 
 def test_the_monitor_asks_for_recovery_on_the_median_of_a_full_window_and_then_waits_out_the_cooldown():
@@ -36,34 +36,82 @@ def test_a_disabled_monitor_never_asks():
     assert monitor.semantic_low and not monitor.should_recover(100)
 
 
-def test_the_challenge_margin_is_best_candidate_path_against_the_best_mode_particle_per_update():
-    """Worked by hand: candidate paths score (0.5 + 1.0) and (2.0 - 1.0); the mode's best particle
-    per update scores 0 then 0.5, so the margin is max(1.5, 1.0) - 0.5 = 1.0."""
-    challenge = Challenge(np.zeros((2, 3)), RecoveryConfig(challenge_updates=2, challenge_log_ratio=0.9))
-    challenge.add(np.array([0.5, 2.0]), np.array([0.0, -2.0, -2.0, -2.0]), semantic=True)
+def _log_mean_exp(values):
+    return math.log(sum(math.exp(v) for v in values) / len(values))
+
+
+def test_the_challenge_margin_is_the_best_place_s_marginal_likelihood_against_the_mode_s():
+    """Worked by hand: place 0 holds candidates scoring (0.5, 2.0), then, reweighted, (1.0, -1.0);
+    place 1 scores (-1, -1) twice; the mode's two particles, weighted 3:1, score (0, -2) then (0.5, 0.5)."""
+    challenge = Challenge(np.zeros((4, 3)), np.array([0, 0, 1, 1]), RecoveryConfig(challenge_updates=2))
+    mode_log_weights = np.log([0.75, 0.25])
+    challenge.add(np.array([0.5, 2.0, -1.0, -1.0]), np.array([0.0, -2.0]), mode_log_weights, semantic=True)
     assert not challenge.decided
-    challenge.add(np.array([1.0, -1.0]), np.array([0.5, -3.0]), semantic=True)
-    assert challenge.margin == pytest.approx(1.0)
-    assert challenge.decided and challenge.won
+    challenge.add(np.array([1.0, -1.0, -1.0, -1.0]), np.array([0.5, 0.5]), mode_log_weights, semantic=True)
+    w0 = np.exp([0.5, 2.0]) / np.exp([0.5, 2.0]).sum()
+    place0 = _log_mean_exp([0.5, 2.0]) + math.log(w0[0] * math.e + w0[1] * math.exp(-1.0))
+    mode = math.log(0.75 + 0.25 * math.exp(-2.0)) + 0.5
+    assert challenge.evidence == pytest.approx([place0, -2.0])
+    assert challenge.margin == pytest.approx(place0 - mode)
+    assert challenge.decided and challenge.won == (place0 - mode >= challenge.config.challenge_log_ratio)
 
 
-def test_a_spread_mode_is_not_beaten_by_one_lucky_path_through_its_average():
-    """The mode holds particles at the candidate's level and many below: its weight-averaged likelihood is
-    lower than the candidate's, its best particle is not. A candidate that is no better than the mode's
-    best must not win, however many worse particles the mode carries."""
+def test_a_place_as_spread_as_the_mode_is_not_beaten_or_favoured_by_its_lucky_members():
+    """Both sides hold one particle at -1 and 99 at -3 per update: the margin is exactly zero, and one
+    lucky path alone (a place of one) does not beat a mode whose every particle scores like it."""
     config = RecoveryConfig(challenge_updates=1, challenge_log_ratio=0.5)
-    challenge = Challenge(np.zeros((1, 3)), config)
+    increments = np.concatenate([[-1.0], np.full(99, -3.0)])
+    challenge = Challenge(np.zeros((100, 3)), np.zeros(100, dtype=np.int64), config)
+    mode_log_weights = np.zeros(100)  # the cloud reweights its mode as the place reweights itself
     for _ in range(10):
-        challenge.add(np.array([-1.0]), np.concatenate([[-1.0], np.full(99, -3.0)]), semantic=True)
+        challenge.add(increments, increments, mode_log_weights, semantic=True)
+        mode_log_weights = mode_log_weights + increments
     assert challenge.margin == pytest.approx(0.0)
     assert not challenge.won
+    lucky = Challenge(np.zeros((1, 3)), np.zeros(1, dtype=np.int64), config)
+    for _ in range(10):
+        lucky.add(np.array([-1.0]), np.full(100, -1.0), np.zeros(100), semantic=True)
+    assert lucky.margin == pytest.approx(0.0) and not lucky.won
+
+
+def test_candidates_no_place_holds_move_along_but_cannot_win():
+    config = RecoveryConfig(challenge_updates=1, challenge_log_ratio=0.5)
+    challenge = Challenge(np.zeros((3, 3)), np.array([-1, 0, 0]), config)
+    challenge.add(np.array([100.0, 0.0, 0.0]), np.array([0.0]), np.zeros(1), semantic=True)
+    assert challenge.places == 1 and len(challenge.poses) == 3
+    assert challenge.margin == pytest.approx(0.0) and not challenge.won
+    assert Challenge(np.zeros((2, 3)), np.array([-1, -1]), config).margin == -math.inf
+
+
+def test_a_place_resamples_within_itself_and_keeps_its_evidence():
+    poses = np.column_stack([np.arange(6.0), np.zeros(6), np.zeros(6)])
+    challenge = Challenge(poses, np.array([1, 1, 1, 0, 0, 0]), RecoveryConfig(challenge_updates=3))
+    assert np.array_equal(challenge.poses[:, 0], [3.0, 4.0, 5.0, 0.0, 1.0, 2.0])  # ordered by place
+    challenge.add(np.array([0.0, 0.0, 0.0, 0.0, -30.0, -30.0]), np.zeros(1), np.zeros(1), semantic=False)
+    evidence = challenge.evidence.copy()
+    challenge.resample(np.random.default_rng(0))
+    assert np.array_equal(challenge.evidence, evidence)
+    # place 0 (poses 3, 4, 5) is evenly weighted and kept; in place 1 only pose 0 carried weight
+    assert np.array_equal(challenge.poses[:, 0], [3.0, 4.0, 5.0, 0.0, 0.0, 0.0])
+    assert np.allclose(challenge.log_weights, -math.log(3))
+
+
+def test_candidate_groups_are_places_of_at_least_five_candidates():
+    rng = np.random.default_rng(3)
+    here = np.column_stack([rng.normal(2.0, 0.1, 8), rng.normal(1.0, 0.1, 8), np.full(8, 0.3)])
+    facing_away = here + [0.0, 0.0, math.pi]
+    alone = np.array([[20.0, 20.0, 0.0], [-20.0, 5.0, 1.0]])
+    labels = candidate_groups(np.concatenate([here, facing_away, alone]), EstimateConfig())
+    assert len(set(labels[:8])) == 1 and len(set(labels[8:16])) == 1
+    assert labels[0] != labels[8] and labels[0] >= 0 and labels[8] >= 0
+    assert np.all(labels[16:] == -1)
 
 
 def test_only_semantic_updates_decide_a_challenge():
-    challenge = Challenge(np.zeros((1, 3)), RecoveryConfig(challenge_updates=1, challenge_log_ratio=0.0))
-    challenge.add(np.array([5.0]), np.array([0.0]), semantic=False)
+    challenge = Challenge(np.zeros((1, 3)), np.zeros(1, dtype=np.int64), RecoveryConfig(challenge_updates=1))
+    challenge.add(np.array([5.0]), np.array([0.0]), np.zeros(1), semantic=False)
     assert challenge.margin == pytest.approx(5.0) and not challenge.decided
-    challenge.add(np.array([0.0]), np.array([0.0]), semantic=True)
+    challenge.add(np.array([0.0]), np.array([0.0]), np.zeros(1), semantic=True)
     assert challenge.won
 
 

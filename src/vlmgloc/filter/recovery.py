@@ -35,9 +35,11 @@ from collections import deque
 import numpy as np
 from numpy.typing import NDArray
 
-from vlmgloc.config import AmclConfig, RecoveryConfig
+from vlmgloc.config import AmclConfig, EstimateConfig, RecoveryConfig
+from vlmgloc.filter.estimate import weighted_dbscan
+from vlmgloc.filter.resampling import low_variance_resample
 
-__all__ = ["SemanticRecoveryMonitor", "Challenge", "AugmentedMclMonitor"]
+__all__ = ["SemanticRecoveryMonitor", "Challenge", "candidate_groups", "AugmentedMclMonitor"]
 
 
 class SemanticRecoveryMonitor:
@@ -82,36 +84,80 @@ class SemanticRecoveryMonitor:
 
 
 class Challenge:
-    """Recovery candidates tracked apart from the cloud until they beat the tracked mode or give up.
+    """Recovery candidates tracked apart from the cloud, as small clouds of their own, until one beats
+    the tracked mode or the challenge gives up.
 
-    ``margin`` compares the best explanation on each side, summed over the updates so far:
-    ``max_j sum_t Delta_j(t) - sum_t max_{i in mode} Delta_i(t)``. Both sides are a best one: a
-    candidate is one path, picked for being the best of a few hundred, so against the mode's
-    weight-averaged likelihood (its whole cloud, spread included) the luckiest of several hundred
-    wrong paths through a store of look-alike shelves out-explained a right mode by tens of log units
-    (``benchmarks/confidence_analysis.py``). The mode's best particle is picked per update, not per
-    path, which leans towards the tracked mode: the candidate must explain the evidence better than
-    anything the mode holds.
+    The candidates are grouped into places (:func:`candidate_groups`); each place is a particle cloud
+    of its own, weighted and resampled like the main one, and the tracked mode is the main cloud's
+    particles of that mode. Each side's *evidence* is its marginal log likelihood summed over the
+    updates, ``sum_t log sum_i w_i(t) exp(Delta_i(t))`` (sequential importance sampling: the
+    normalized weights of the side before the measurement), and ``margin`` is the best place's
+    evidence minus the mode's. Like is compared with like: one path (the best of a few hundred)
+    against the mode's weight-averaged likelihood let the luckiest of several hundred wrong paths
+    through a store of look-alike shelves win by tens of log units, and one path against the
+    mode's best particle per update let a right place lose by its path's odometry drift alone,
+    which the mode's resampled particles never pay (``benchmarks/confidence_analysis.py``).
+    Candidates no place holds (noise) move along and enter with a winner but cannot win themselves.
     """
 
-    def __init__(self, poses: NDArray[np.float64], config: RecoveryConfig):
-        self.poses = np.array(poses, dtype=np.float64)
+    def __init__(self, poses: NDArray[np.float64], groups: NDArray[np.int64], config: RecoveryConfig):
+        order = np.argsort(groups, kind="stable")
+        labels = np.asarray(groups)[order]
+        held = labels >= 0
         self.config = config
-        self.evidence = np.zeros(len(self.poses))
+        self.poses = np.array(poses, dtype=np.float64)[order]
+        self._held = np.flatnonzero(held)
+        place_labels = labels[held]
+        first = np.ones(len(place_labels), dtype=bool)
+        first[1:] = place_labels[1:] != place_labels[:-1]
+        self._starts = np.flatnonzero(first)
+        self._place_of = np.cumsum(first) - 1
+        sizes = np.diff(np.r_[self._starts, len(place_labels)])
+        self.log_weights = -np.log(sizes)[self._place_of]
+        self.evidence = np.zeros(len(sizes))
         self.mode_evidence = 0.0
         self.semantic_updates = 0
 
+    @property
+    def places(self) -> int:
+        return len(self.evidence)
+
     def add(
-        self, candidate_increments: NDArray[np.float64], mode_increments: NDArray[np.float64], semantic: bool
+        self,
+        candidate_increments: NDArray[np.float64],
+        mode_increments: NDArray[np.float64],
+        mode_log_weights: NDArray[np.float64],
+        semantic: bool,
     ) -> None:
-        """One measurement: the log likelihood increments of each candidate and of each mode particle."""
-        self.evidence += candidate_increments
-        self.mode_evidence += float(np.max(mode_increments))
+        """One measurement: the log likelihood increments of each candidate (in ``poses`` order) and of
+        each mode particle, with the mode particles' log weights before it."""
+        if self.places:
+            scored = self.log_weights + np.asarray(candidate_increments)[self._held]
+            gain = _group_logsumexp(scored, self._starts)
+            self.evidence += gain
+            self.log_weights = scored - gain[self._place_of]
+        mode_log_weights = np.asarray(mode_log_weights, dtype=np.float64)
+        prior = mode_log_weights - np.logaddexp.reduce(mode_log_weights)
+        self.mode_evidence += float(np.logaddexp.reduce(prior + np.asarray(mode_increments)))
         self.semantic_updates += int(semantic)
+
+    def resample(self, rng: np.random.Generator) -> None:
+        """Resample each place within itself when its effective sample size falls below half its size."""
+        if not self.places:
+            return
+        weights = np.exp(self.log_weights)
+        ends = np.r_[self._starts[1:], len(weights)]
+        ess = 1.0 / np.add.reduceat(weights * weights, self._starts)
+        for place in np.flatnonzero(ess < 0.5 * (ends - self._starts)):
+            start, end = self._starts[place], ends[place]
+            parents = start + low_variance_resample(weights[start:end], end - start, rng)
+            rows = self._held[start:end]
+            self.poses[rows] = self.poses[self._held[parents]]
+            self.log_weights[start:end] = -np.log(end - start)
 
     @property
     def margin(self) -> float:
-        return float(np.max(self.evidence)) - self.mode_evidence if len(self.evidence) else -np.inf
+        return float(np.max(self.evidence)) - self.mode_evidence if self.places else -np.inf
 
     @property
     def decided(self) -> bool:
@@ -120,6 +166,29 @@ class Challenge:
     @property
     def won(self) -> bool:
         return self.decided and self.margin >= self.config.challenge_log_ratio
+
+
+def _group_logsumexp(values: NDArray[np.float64], starts: NDArray[np.int64]) -> NDArray[np.float64]:
+    """``log sum exp`` of each run ``values[starts[g]:starts[g + 1]]``."""
+    peak = np.maximum.reduceat(values, starts)
+    peak = np.where(np.isfinite(peak), peak, 0.0)
+    lengths = np.diff(np.r_[starts, len(values)])
+    return peak + np.log(np.add.reduceat(np.exp(values - np.repeat(peak, lengths)), starts))
+
+
+def candidate_groups(poses: NDArray[np.float64], config: EstimateConfig) -> NDArray[np.int64]:
+    """Places among recovery candidates: DBSCAN clusters (the estimate's eps and heading scale) of at
+    least ``MIN_PLACE_CANDIDATES`` candidates; -1 for candidates no place holds."""
+    if len(poses) == 0:
+        return np.zeros(0, dtype=np.int64)
+    scale = config.heading_scale_m
+    features = np.column_stack([poses[:, 0], poses[:, 1], scale * np.cos(poses[:, 2]), scale * np.sin(poses[:, 2])])
+    share = np.full(len(poses), 1.0 / len(poses))
+    core = (MIN_PLACE_CANDIDATES - 0.5) / len(poses)  # a core sees this many candidates within eps, itself included
+    return weighted_dbscan(features, share, config.dbscan_eps, core)
+
+
+MIN_PLACE_CANDIDATES = 5
 
 
 class AugmentedMclMonitor:

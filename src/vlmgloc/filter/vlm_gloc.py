@@ -23,7 +23,7 @@ from vlmgloc.filter.mcl import MclLocalizer, capped_range_increment
 from vlmgloc.filter.motion import sample_motion_model_odometry
 from vlmgloc.filter.proposal import RangeScorer, build_proposal, sample_proposal
 from vlmgloc.filter.range_model import PreparedScan
-from vlmgloc.filter.recovery import Challenge, SemanticRecoveryMonitor
+from vlmgloc.filter.recovery import Challenge, SemanticRecoveryMonitor, candidate_groups
 from vlmgloc.filter.semantic_model import SemanticMapLike, SemanticQuery
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
 from vlmgloc.geometry import angle_diff
@@ -102,7 +102,7 @@ class VlmGlocLocalizer(MclLocalizer):
         fresh = np.concatenate(parts)
         self.monitor.recovered(self.frame)
         if cfg.challenge_updates > 0 and self._mode_held():
-            self.challenge = Challenge(fresh, cfg)
+            self.challenge = Challenge(fresh, candidate_groups(fresh, self.config.estimate), cfg)
             self.info.extra["challenge_started"] = 1.0
             return
         self.inject(fresh)
@@ -128,6 +128,8 @@ class VlmGlocLocalizer(MclLocalizer):
             self.challenge = None
         elif challenge.decided:
             self.challenge = None
+        else:
+            challenge.resample(self.rng)
 
     # ----------------------------------------------------------------- updates
     def _semantic_log_likelihood(
@@ -197,7 +199,7 @@ class VlmGlocLocalizer(MclLocalizer):
                 if self.challenge is not None:
                     scale = self.config.semantic.alpha * self.config.semantic.temperature
                     candidates = scale * query.cosine(semantic.poses_at_capture(self.challenge.poses))
-                    self.challenge.add(candidates, log_sem[mode], semantic=True)
+                    self.challenge.add(candidates, log_sem[mode], self.particles.log_weights[mode], semantic=True)
             self.particles.add_log_likelihood(log_sem)
             self.info.semantic_update = True
         beta = self._range_beta(scan)
@@ -230,7 +232,8 @@ class VlmGlocLocalizer(MclLocalizer):
             return
         beta = self.config.semantic.beta_after
         candidates = beta * self.field.evaluate(self.challenge.poses, scan).log_likelihoods()
-        self.challenge.add(candidates, beta * self._judged_log_likelihood(scan, range_ll, mode), semantic=False)
+        mode_increments = beta * self._judged_log_likelihood(scan, range_ll, mode)
+        self.challenge.add(candidates, mode_increments, self.particles.log_weights[mode], semantic=False)
 
 
 def make_localizer(
