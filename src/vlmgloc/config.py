@@ -309,7 +309,10 @@ class RecoveryConfig(_Section):
     enabled: bool = Field(True, description="re-inject particles when the health signals say the mode is wrong")
     window: int = Field(3, ge=1, description="semantic updates whose median health signal decides")
     semantic_drop: float = Field(
-        0.15, ge=0.0, description="recover when mean best cosine at the particles is this far below the map's best"
+        0.10,
+        ge=0.0,
+        description="recover, and withdraw converged, when the median over the window of the map's best cosine "
+        "minus the mode's best is above this",
     )
     range_threshold: float = Field(-2.5, description="recover when mean per-beam range log-likelihood falls below")
     inject_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the particles replaced per recovery")
