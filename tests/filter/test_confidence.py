@@ -216,3 +216,37 @@ def test_recovery_candidates_with_a_better_semantic_score_do_not_take_a_confirme
         assert taken is not None and taken <= asked + 5  # the next semantic update took the mode
     else:
         assert taken is None or taken > asked + 5 * challenge_updates
+
+
+def test_a_wrong_mode_in_the_identical_room_is_left_when_a_place_in_the_other_wins_the_challenge():
+    """The counterpart of the test above: the filter starts tight and confident in the violet room while
+    the robot drives in the amber one, whose scans fit the violet room exactly. The descriptions keep
+    saying amber, so the monitor draws candidates there; tracked as a place (a small cloud of its own,
+    resampled like the mode), the amber room out-explains the violet mode by the descriptions alone
+    and takes over. One candidate path against the mode's resampled particles never won here: the path
+    pays its own odometry drift in range evidence at every scan."""
+    occupancy = two_identical_rooms()
+    encoder = HashingEncoder()
+    smap = two_room_semantic_map(occupancy, encoder)
+    config = preset("lab", recovery={"uniform_share": 0.0})
+    localizer = make_localizer("vlmgloc", occupancy, smap, config, np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    angles = np.linspace(-np.pi, np.pi, 120, endpoint=False)
+    truth, odom = np.array([1.0, 1.0, 0.0]), np.zeros(3)
+    localizer.initialize(truth + [5.0, 0.0, 0.0], np.diag([0.05**2, 0.05**2, 0.02**2]), odom)
+    won, in_amber = None, []
+    for i in range(150):
+        ranges = occupancy.raycast(truth[None, :], angles, 6.0)[0] + rng.normal(0.0, 0.01, len(angles))
+        observation = None
+        if i % 5 == 0:
+            observation = SemanticObservation(encoder.encode(room_texts(truth[None, :]))[0], None, "", float(i))
+        estimate = localizer.step(odom, PreparedScan.from_arrays(ranges, angles, 6.0, max_beams=60), observation)
+        margin = localizer.info.extra.get("challenge_margin")
+        if won is None and localizer.info.recovered and margin is not None:
+            won = (i, margin)
+        in_amber.append(estimate.pose is not None and np.hypot(*(estimate.pose[:2] - truth[:2])) < 0.7)
+        truth, odom = se2_compose(truth, np.array([0.05, 0.0, 0.06])), se2_compose(odom, np.array([0.05, 0.0, 0.06]))
+    assert not any(in_amber[:10])  # it did start in the wrong room
+    assert won is not None, "no challenge was won"
+    assert won[1] >= config.recovery.challenge_log_ratio
+    assert all(in_amber[-30:]), "the estimate did not settle in the amber room"

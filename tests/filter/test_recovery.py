@@ -96,6 +96,37 @@ def test_a_place_resamples_within_itself_and_keeps_its_evidence():
     assert np.allclose(challenge.log_weights, -math.log(3))
 
 
+def test_a_right_place_that_drifts_like_the_mode_wins_by_what_the_descriptions_give_it():
+    """Two places the scans cannot tell apart, each a cloud jittered by the same motion noise at every
+    step: the mode's particles are reweighted and resampled by the cloud, the place's by the challenge.
+    The descriptions favour the place by 1 per semantic update, so after 3 of them the margin is about
+    3. One candidate path against the mode's best particle per update lost this by its own drift
+    (each path's random walk pays range evidence at every scan, the resampled mode never does):
+    that margin came to 1.25-1.95 on this setup over seeds 0-4, below the 2 needed."""
+    rng = np.random.default_rng(5)
+    sigma_scan, jitter, n = 0.05, 0.03, 300
+    config = RecoveryConfig(challenge_updates=3, challenge_log_ratio=2.0)
+    place_poses = np.column_stack([rng.normal(0.0, 0.05, n), np.zeros(n), np.zeros(n)])
+    challenge = Challenge(place_poses, np.zeros(n, dtype=np.int64), config)
+    mode, mode_log_weights = rng.normal(0.0, 0.05, n), np.full(n, -math.log(n))
+    for step in range(15):
+        challenge.poses[:, 0] += rng.normal(0.0, jitter, n)
+        mode = mode + rng.normal(0.0, jitter, n)
+        place_range = -0.5 * (challenge.poses[:, 0] / sigma_scan) ** 2
+        mode_range = -0.5 * (mode / sigma_scan) ** 2
+        challenge.add(place_range, mode_range, mode_log_weights, semantic=False)
+        mode_log_weights = mode_log_weights + mode_range
+        if step % 5 == 4:
+            challenge.add(np.ones(n), np.zeros(n), mode_log_weights, semantic=True)
+        weights = np.exp(mode_log_weights - np.logaddexp.reduce(mode_log_weights))
+        mode = mode[rng.choice(n, n, p=weights)]
+        mode_log_weights = np.full(n, -math.log(n))
+        challenge.resample(rng)
+    assert challenge.decided
+    assert 2.0 <= challenge.margin <= 4.0
+    assert challenge.won
+
+
 def test_candidate_groups_are_places_of_at_least_five_candidates():
     rng = np.random.default_rng(3)
     here = np.column_stack([rng.normal(2.0, 0.1, 8), rng.normal(1.0, 0.1, 8), np.full(8, 0.3)])
