@@ -3,8 +3,8 @@
 Python's ``json`` writes ``NaN`` and ``Infinity`` by default (not JSON: other readers reject the
 file) and raises for them with ``allow_nan=False`` (after all the work that produced them). Every
 JSON file and line the project writes goes through :func:`dumps_json`, so a NaN scan range or a
-NaN metric becomes ``null`` instead of either failure; :func:`atomic_write_text` writes a file
-through a uniquely named temporary file in the same folder and an atomic rename, so a crash leaves
+NaN metric becomes ``null`` instead of either failure; :func:`atomic_file` (and :func:`atomic_write_text`)
+writes a file through a uniquely named temporary file in the same folder and an atomic rename, so a crash leaves
 the old file or the new one, never half of one, and two writers never share a temporary file.
 A rewritten file keeps its permission bits and, where the OS allows, its owner and group
 (:func:`replace_keeping_attributes`); a path that is a symbolic link is written through: the file it
@@ -19,12 +19,22 @@ import math
 import os
 import stat
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["json_safe", "dumps_json", "atomic_write_text", "write_json", "write_target", "replace_keeping_attributes"]
+__all__ = [
+    "json_safe",
+    "dumps_json",
+    "atomic_file",
+    "atomic_write_text",
+    "write_json",
+    "write_target",
+    "replace_keeping_attributes",
+]
 
 log = logging.getLogger(__name__)
 
@@ -110,25 +120,36 @@ def dumps_json(
         return json.dumps(json_safe(value), **options)
 
 
-def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8", errors: str = "strict") -> Path:
-    """Write ``text`` to ``path`` through a unique temporary file, fsync and an atomic rename.
-
-    ``errors="surrogateescape"`` writes back undecodable bytes read with the same handler unchanged.
-    The file keeps its mode and owner; through a symbolic link the target is replaced (returned).
-    """
+@contextmanager
+def atomic_file(
+    path: str | Path, mode: str = "wb", encoding: str | None = None, errors: str | None = None
+) -> Iterator[IO[Any]]:
+    """A unique temporary file beside ``path``, open for writing: on a clean exit it is fsynced and
+    renamed over ``path`` (keeping its mode and owner; through a symbolic link the target); on an
+    error it is removed and ``path`` is left as it was."""
     path = write_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(handle, "w", encoding=encoding, errors=errors) as out:
-            out.write(text)
+        with os.fdopen(handle, mode, encoding=encoding, errors=errors) as out:
+            yield out
             out.flush()
             os.fsync(out.fileno())
         replace_keeping_attributes(tmp_name, path)
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise
-    return path
+
+
+def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8", errors: str = "strict") -> Path:
+    """Write ``text`` to ``path`` through a unique temporary file, fsync and an atomic rename.
+
+    ``errors="surrogateescape"`` writes back undecodable bytes read with the same handler unchanged.
+    The file keeps its mode and owner; through a symbolic link the target is replaced (returned).
+    """
+    with atomic_file(path, "w", encoding=encoding, errors=errors) as out:
+        out.write(text)
+    return write_target(path)
 
 
 def write_json(path: str | Path, value: Any, *, indent: int | None = 1, sort_keys: bool = False) -> Path:

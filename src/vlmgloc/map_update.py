@@ -17,8 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
-import tempfile
 import time
 import zipfile
 from collections import Counter
@@ -133,30 +131,23 @@ def sightings_key(frames_path: Path, camera: CameraModel, domain: str, perceptio
 
 def write_sightings(path: Path, sightings: Sightings, key: str) -> None:
     """Save a run's sightings (``.npz``, no pickles) under ``key`` (:func:`sightings_key`), atomically."""
-    from vlmgloc.jsonio import replace_keeping_attributes
+    from vlmgloc.jsonio import atomic_file
 
     text = json.dumps([sightings.texts, sightings.perms, sightings.classes, dict(sightings.skipped)])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp_name = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as out:
-            np.savez(
-                out,
-                key=np.array(key),
-                t=sightings.t,
-                annotated=sightings.annotated,
-                answered=sightings.answered,
-                frame=sightings.frame,
-                bearing=sightings.bearing,
-                range_m=sightings.range_m,
-                span=sightings.span,
-                passes=sightings.passes,
-                text=np.frombuffer(text.encode("utf-8"), dtype=np.uint8),
-            )
-        replace_keeping_attributes(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as out:
+        np.savez(
+            out,
+            key=np.array(key),
+            t=sightings.t,
+            annotated=sightings.annotated,
+            answered=sightings.answered,
+            frame=sightings.frame,
+            bearing=sightings.bearing,
+            range_m=sightings.range_m,
+            span=sightings.span,
+            passes=sightings.passes,
+            text=np.frombuffer(text.encode("utf-8"), dtype=np.uint8),
+        )
 
 
 def read_sightings(path: Path, key: str) -> Sightings | None:

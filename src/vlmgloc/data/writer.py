@@ -7,7 +7,6 @@ half-written dataset behind.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -26,27 +25,15 @@ __all__ = ["DatasetWriter", "write_frames", "write_dataset_info"]
 def write_frames(path: str | Path, frames: Iterable[Frame | dict[str, Any]]) -> int:
     """Write ``frames.jsonl`` atomically (temp file + rename, mode and owner kept, through a symbolic link);
     NaN/inf become ``null``. Returns the count."""
-    import tempfile
+    from vlmgloc.jsonio import atomic_file
 
-    from vlmgloc.jsonio import replace_keeping_attributes, write_target
-
-    path = write_target(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle_fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     count = 0
-    try:
-        with os.fdopen(handle_fd, "w", encoding="utf-8") as handle:
-            for frame in frames:
-                data = frame.to_json_dict() if isinstance(frame, Frame) else frame
-                handle.write(dumps_json(data, ensure_ascii=True))
-                handle.write("\n")
-                count += 1
-            handle.flush()
-            os.fsync(handle.fileno())
-        replace_keeping_attributes(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
+    with atomic_file(path, "w", encoding="utf-8") as handle:
+        for frame in frames:
+            data = frame.to_json_dict() if isinstance(frame, Frame) else frame
+            handle.write(dumps_json(data, ensure_ascii=True))
+            handle.write("\n")
+            count += 1
     return count
 
 
