@@ -10,16 +10,16 @@
   falls below ``range_threshold`` (either signal suffices), it asks for an
   injection, at most once per ``cooldown`` frames. Medians, not means: one odd VLM description or
   one cluttered scan must not trigger it; a majority of the window must.
-* :class:`Challenge` (VLM-GLoc): while the estimate is confident (``Estimate.converged``), the
+* :class:`Challenge` (VLM-GLoc): while the cloud holds a tight mode (``ConfidenceTracker.held``), the
   candidates a recovery draws do not enter the cloud at once. A candidate drawn from the semantic
   proposal was chosen *because* it explains the latest description; given the mean weight 1/N and the
   next semantic boost, half the particles at such places took the mode from a right pose whenever
   the descriptions disagreed with the map (a month-later change, another camera or vocabulary).
-  They are tracked apart instead, moved by the same odometry and scored by the same semantic and
-  range terms as the cloud (the range term uncapped: it is a test between hypotheses, not a weight
-  update), and replace particles only when, after ``challenge_updates`` semantic updates, the best of
-  them explains the evidence by ``challenge_log_ratio`` better than the best particle of the
-  tracked mode (:class:`Challenge`). Otherwise they are dropped. This is als_ros's fusion of global
+  They are tracked apart instead, grouped into places, each a small cloud moved by the same odometry,
+  scored by the same semantic and range terms as the cloud (the range term uncapped: it is a test
+  between hypotheses, not a weight update) and resampled within itself, and replace particles only
+  when, after ``challenge_updates`` semantic updates, the best place's marginal likelihood exceeds the
+  tracked mode's by ``challenge_log_ratio`` (:class:`Challenge`). Otherwise they are dropped. This is als_ros's fusion of global
   localization candidates by importance sampling (Akai, "Reliable Monte Carlo Localization for
   Mobile Robots"), where a candidate far from the predictive distribution must bring overwhelming
   likelihood, applied to semantic candidates over a window instead of one scan.
@@ -168,6 +168,10 @@ class Challenge:
         return self.decided and self.margin >= self.config.challenge_log_ratio
 
 
+MIN_PLACE_CANDIDATES = 5
+"""A place holds at least this many candidates (fewer: too few to resample as a cloud)."""
+
+
 def _group_logsumexp(values: NDArray[np.float64], starts: NDArray[np.int64]) -> NDArray[np.float64]:
     """``log sum exp`` of each run ``values[starts[g]:starts[g + 1]]``."""
     peak = np.maximum.reduceat(values, starts)
@@ -186,9 +190,6 @@ def candidate_groups(poses: NDArray[np.float64], config: EstimateConfig) -> NDAr
     share = np.full(len(poses), 1.0 / len(poses))
     core = (MIN_PLACE_CANDIDATES - 0.5) / len(poses)  # a core sees this many candidates within eps, itself included
     return weighted_dbscan(features, share, config.dbscan_eps, core)
-
-
-MIN_PLACE_CANDIDATES = 5
 
 
 class AugmentedMclMonitor:
