@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.config import AmclConfig, EstimateConfig, RecoveryConfig
 from vlmgloc.filter.estimate import weighted_dbscan
+from vlmgloc.filter.particles import log_normalize
 from vlmgloc.filter.resampling import low_variance_resample
 
 __all__ = ["SemanticRecoveryMonitor", "Challenge", "candidate_groups", "AugmentedMclMonitor"]
@@ -112,7 +113,8 @@ class Challenge:
         first[1:] = place_labels[1:] != place_labels[:-1]
         self._starts = np.flatnonzero(first)
         self._place_of = np.cumsum(first) - 1
-        sizes = np.diff(np.r_[self._starts, len(place_labels)])
+        self._ends = np.r_[self._starts[1:], len(place_labels)]
+        sizes = self._ends - self._starts
         self.log_weights = -np.log(sizes)[self._place_of]
         self.evidence = np.zeros(len(sizes))
         self.mode_evidence = 0.0
@@ -136,8 +138,7 @@ class Challenge:
             gain = _group_logsumexp(scored, self._starts)
             self.evidence += gain
             self.log_weights = scored - gain[self._place_of]
-        mode_log_weights = np.asarray(mode_log_weights, dtype=np.float64)
-        prior = mode_log_weights - np.logaddexp.reduce(mode_log_weights)
+        prior = log_normalize(mode_log_weights)
         self.mode_evidence += float(np.logaddexp.reduce(prior + np.asarray(mode_increments)))
         self.semantic_updates += int(semantic)
 
@@ -146,10 +147,9 @@ class Challenge:
         if not self.places:
             return
         weights = np.exp(self.log_weights)
-        ends = np.r_[self._starts[1:], len(weights)]
         ess = 1.0 / np.add.reduceat(weights * weights, self._starts)
-        for place in np.flatnonzero(ess < 0.5 * (ends - self._starts)):
-            start, end = self._starts[place], ends[place]
+        for place in np.flatnonzero(ess < 0.5 * (self._ends - self._starts)):
+            start, end = self._starts[place], self._ends[place]
             parents = start + low_variance_resample(weights[start:end], end - start, rng)
             rows = self._held[start:end]
             self.poses[rows] = self.poses[self._held[parents]]
