@@ -40,6 +40,12 @@ def simulate_command(
     scale: int = typer.Option(
         1, "--scale", min=1, help="grocery: a store of K x K default blocks (area about K^2 x 325 m2)"
     ),
+    floorplan: Path | None = typer.Option(
+        None,
+        "--floorplan",
+        help="ROS map_server YAML of a real building: its walls and racks are the structure, objects and "
+        "waypoints are laid out on it",
+    ),
     plot: bool = typer.Option(False, "--plot", help="also draw the world and trajectories to OUT/world.png"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
@@ -51,6 +57,8 @@ def simulate_command(
         raise ConfigError(f"--domain must be {choices(Domain)}, got '{domain}'")
     cfg = load_sim_config(domain, config)
     if scale > 1:
+        if floorplan is not None:
+            raise ConfigError("--scale grows the procedural store; a --floorplan map has its own size")
         if domain != Domain.GROCERY:
             raise ConfigError(f"--scale grows the grocery store only, not the {domain} world")
         from vlmgloc.sim.grocery import scaled_grocery_config
@@ -69,11 +77,13 @@ def simulate_command(
         kidnap=kidnap,
         change_fraction=change,
         update_runs=update_runs,
+        floorplan=floorplan,
     )
     elapsed = time.perf_counter() - started
     size = sum(p.stat().st_size for p in Path(out).rglob("*") if p.is_file())
+    where = "" if floorplan is None else f" on {floorplan.name}"
     console.print(
-        f"[green]wrote[/] {dataset.root} ({domain}, seed {seed}, "
+        f"[green]wrote[/] {dataset.root} ({domain}{where}, seed {seed}, "
         f"{len(dataset.test_names)} test trajectories{', month-later change' if months_later else ''}"
         f"{', kidnapped robot' if kidnap else ''}"
         f"{'' if change is None else f', {change:.0%} changed'}"

@@ -22,6 +22,7 @@ from vlmgloc.odometry import Alphas, OdometryNoise
 __all__ = [
     "GroceryWorldConfig",
     "LabWorldConfig",
+    "FloorplanConfig",
     "MotionProfile",
     "OdometryDrift",
     "ScanConfig",
@@ -74,6 +75,27 @@ class LabWorldConfig(_Section):
     cubicle_size_m: tuple[float, float] = Field((1.7, 1.6), description="cubicle (x, y) size")
     nameplate_probability: float = Field(0.35, ge=0.0, le=1.0, description="cubicles with a readable name card")
     second_monitor_probability: float = Field(0.45, ge=0.0, le=1.0)
+
+
+class FloorplanConfig(_Section):
+    """A world on a real building map (``simulate --floorplan MAP.yaml``): how objects and waypoints are laid out."""
+
+    resolution_m: float | None = Field(
+        None, gt=0.0, description="resample a finer map to cells of this size (None keeps the map's cells)"
+    )
+    waypoint_clearance_m: float = Field(0.5, gt=0.0, description="waypoints this far from structure and furniture")
+    waypoint_spacing_m: float = Field(2.5, gt=0.3, description="least distance between two waypoints")
+    edge_length_m: float = Field(6.0, gt=0.5, description="longest straight waypoint edge")
+    edge_clearance_m: float = Field(0.3, gt=0.0, description="an edge passes no closer than this to an obstacle")
+    min_free_area_m2: float = Field(15.0, gt=0.0, description="least area of the largest connected clear free space")
+    look_fraction: float = Field(
+        0.5, ge=0.0, le=1.0, description="share of waypoints (most objects near) looked around"
+    )
+    wall_item_spacing_m: float = Field(1.5, gt=0.2, description="lab: least distance between two wall spots")
+    wall_item_fraction: float = Field(0.8, ge=0.0, le=1.0, description="lab: share of wall spots given an item")
+    furniture_per_100m2: float = Field(2.5, ge=0.0, description="lab: desk islands and tables per 100 m^2 free")
+    rack_min_length_m: float = Field(2.0, gt=0.0, description="grocery: shortest obstacle whose sides are shelves")
+    rack_min_elongation: float = Field(2.5, ge=1.0, description="grocery: least length / width of a rack")
 
 
 class MotionProfile(_Section):
@@ -246,6 +268,7 @@ class SimConfig(_Section):
     change: ChangeConfig = Field(default_factory=ChangeConfig)
     grocery: GroceryWorldConfig = Field(default_factory=GroceryWorldConfig)
     lab: LabWorldConfig = Field(default_factory=LabWorldConfig)
+    floorplan: FloorplanConfig = Field(default_factory=FloorplanConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")

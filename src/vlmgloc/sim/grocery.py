@@ -32,7 +32,14 @@ from vlmgloc.sim.catalog import CATEGORIES, Product, draw_products
 from vlmgloc.sim.config import GroceryWorldConfig
 from vlmgloc.sim.world import GridCanvas, World, WorldObject
 
-__all__ = ["make_grocery_world", "scaled_grocery_config", "ShelfFace", "SHELF_WEIGHTS", "product_object"]
+__all__ = [
+    "make_grocery_world",
+    "scaled_grocery_config",
+    "stock_shelves",
+    "ShelfFace",
+    "SHELF_WEIGHTS",
+    "product_object",
+]
 
 WALL_M = 0.15
 COOLER_CATEGORIES = ("Frozen", "Dairy", "Beverages")
@@ -147,6 +154,79 @@ def _category_sequence(n_sections: int, rng: np.random.Generator) -> list[str]:
     return sequence[:n_sections]
 
 
+def stock_shelves(
+    faces: list[ShelfFace],
+    coolers: list[ShelfFace],
+    endcaps: list[ShelfFace],
+    cfg: GroceryWorldConfig,
+    rng: np.random.Generator,
+) -> list[WorldObject]:
+    """Products on shelf faces: each face cut into category sections stocked level by level with product
+    blocks, the coolers with frozen / dairy / beverages, the end caps with popular products.
+
+    The geometry comes from the caller (the procedural store, or a real map's racks in
+    :mod:`vlmgloc.sim.floorplan`); the draws follow the faces' order, so the same faces and seed give
+    the same stock.
+    """
+    face_sections = [(f, s) for f in faces for s in _sections(f, cfg.section_length_m, rng)]
+    categories = _category_sequence(len(face_sections), rng)
+    all_sections = [(f, s, c) for (f, s), c in zip(face_sections, categories)]
+    for cooler in coolers:
+        cooler_sections = _sections(cooler, cfg.section_length_m, rng)
+        cooler_cats = [COOLER_CATEGORIES[i % len(COOLER_CATEGORIES)] for i in range(len(cooler_sections))]
+        all_sections += [(cooler, s, c) for s, c in zip(cooler_sections, cooler_cats)]
+
+    # lay out blocks first, then draw as many distinct products per category as the blocks need
+    slots: list[tuple[ShelfFace, float, float, float, str]] = []  # face, centre s, width, level, category
+    for face, (s0, s1), category in all_sections:
+        for level in cfg.shelf_levels:
+            s = s0
+            while s1 - s > 0.15:
+                width = min(float(rng.uniform(*cfg.block_width_m)), s1 - s)
+                slots.append((face, s + 0.5 * width, width, level, category))
+                s += width
+    need: dict[str, int] = {}
+    for *_, category in slots:
+        need[category] = need.get(category, 0) + 1
+    if cfg.n_products is not None and sum(need.values()) > cfg.n_products:
+        scale = cfg.n_products / sum(need.values())
+        need = {c: max(3, int(round(k * scale))) for c, k in need.items()}
+    products = draw_products(need, rng)
+    pools: dict[str, list[Product]] = {c: [] for c in CATEGORIES}
+    for product in products:
+        pools[product.category].append(product)
+    order = {c: list(rng.permutation(len(p))) for c, p in pools.items() if p}
+    n_popular = int(round(cfg.popular_fraction * len(products)))
+    popular = [products[int(i)] for i in rng.choice(len(products), size=n_popular, replace=False)] if n_popular else []
+
+    objects: list[WorldObject] = []
+    used: dict[str, int] = {c: 0 for c in CATEGORIES}
+    popular_cursor = 0
+    for face, s, width, level, category in slots:
+        pool = pools[category]
+        if popular and rng.random() < 0.5 * cfg.popular_fraction:
+            same = [p for p in popular if p.category == category]
+            product = (
+                same[popular_cursor % len(same)] if same else pool[int(order[category][used[category] % len(pool)])]
+            )
+            popular_cursor += 1
+        else:
+            product = pool[int(order[category][used[category] % len(pool)])]
+            used[category] += 1
+        x, y = face.point(s)
+        objects.append(product_object(f"p{len(objects):04d}", product, x, y, level, width, face.normal, rng))
+    for face in endcaps:
+        for level in cfg.shelf_levels[1:4]:
+            s = 0.0
+            while face.length - s > 0.15 and popular:
+                width = min(float(rng.uniform(*cfg.block_width_m)), face.length - s)
+                product = popular[int(rng.integers(len(popular)))]
+                x, y = face.point(s + 0.5 * width)
+                objects.append(product_object(f"p{len(objects):04d}", product, x, y, level, width, face.normal, rng))
+                s += width
+    return objects
+
+
 def scaled_grocery_config(cfg: GroceryWorldConfig, k: int) -> GroceryWorldConfig:
     """``cfg`` grown to K x K blocks: K times the width and gondolas, K gondola rows (area about K^2)."""
     if k < 1:
@@ -220,61 +300,7 @@ def make_grocery_world(cfg: GroceryWorldConfig, rng: np.random.Generator) -> Wor
                 endcaps.append(ShelfFace(gx, r0, gx + gd, r0, -math.pi / 2, "endcap"))
                 endcaps.append(ShelfFace(gx, r1, gx + gd, r1, math.pi / 2, "endcap"))
 
-    face_sections = [(f, s) for f in faces for s in _sections(f, cfg.section_length_m, rng)]
-    categories = _category_sequence(len(face_sections), rng)
-    cooler_sections = _sections(cooler, cfg.section_length_m, rng)
-    cooler_cats = [COOLER_CATEGORIES[i % len(COOLER_CATEGORIES)] for i in range(len(cooler_sections))]
-    all_sections = [(f, s, c) for (f, s), c in zip(face_sections, categories)]
-    all_sections += [(cooler, s, c) for s, c in zip(cooler_sections, cooler_cats)]
-
-    # lay out blocks first, then draw as many distinct products per category as the blocks need
-    slots: list[tuple[ShelfFace, float, float, float, str]] = []  # face, centre s, width, level, category
-    for face, (s0, s1), category in all_sections:
-        for level in cfg.shelf_levels:
-            s = s0
-            while s1 - s > 0.15:
-                width = min(float(rng.uniform(*cfg.block_width_m)), s1 - s)
-                slots.append((face, s + 0.5 * width, width, level, category))
-                s += width
-    need: dict[str, int] = {}
-    for *_, category in slots:
-        need[category] = need.get(category, 0) + 1
-    if cfg.n_products is not None and sum(need.values()) > cfg.n_products:
-        scale = cfg.n_products / sum(need.values())
-        need = {c: max(3, int(round(k * scale))) for c, k in need.items()}
-    products = draw_products(need, rng)
-    pools: dict[str, list[Product]] = {c: [] for c in CATEGORIES}
-    for product in products:
-        pools[product.category].append(product)
-    order = {c: list(rng.permutation(len(p))) for c, p in pools.items() if p}
-    n_popular = int(round(cfg.popular_fraction * len(products)))
-    popular = [products[int(i)] for i in rng.choice(len(products), size=n_popular, replace=False)] if n_popular else []
-
-    objects: list[WorldObject] = []
-    used: dict[str, int] = {c: 0 for c in CATEGORIES}
-    popular_cursor = 0
-    for face, s, width, level, category in slots:
-        pool = pools[category]
-        if popular and rng.random() < 0.5 * cfg.popular_fraction:
-            same = [p for p in popular if p.category == category]
-            product = (
-                same[popular_cursor % len(same)] if same else pool[int(order[category][used[category] % len(pool)])]
-            )
-            popular_cursor += 1
-        else:
-            product = pool[int(order[category][used[category] % len(pool)])]
-            used[category] += 1
-        x, y = face.point(s)
-        objects.append(product_object(f"p{len(objects):04d}", product, x, y, level, width, face.normal, rng))
-    for face in endcaps:
-        for level in cfg.shelf_levels[1:4]:
-            s = 0.0
-            while face.length - s > 0.15 and popular:
-                width = min(float(rng.uniform(*cfg.block_width_m)), face.length - s)
-                product = popular[int(rng.integers(len(popular)))]
-                x, y = face.point(s + 0.5 * width)
-                objects.append(product_object(f"p{len(objects):04d}", product, x, y, level, width, face.normal, rng))
-                s += width
+    objects = stock_shelves(faces, [cooler], endcaps, cfg, rng)
 
     # waypoint graph: one lane per aisle (front, middle, back) and the two cross aisles
     aisle_x = [t + ws + side + 0.5 * aisle + i * (gd + aisle) for i in range(n + 1)]

@@ -28,6 +28,7 @@ from vlmgloc.sim.camera_view import object_arrays, visible_explicit, visible_pai
 from vlmgloc.sim.change import apply_month_change, change_series_config
 from vlmgloc.sim.config import MotionProfile, SimConfig, default_sim_config
 from vlmgloc.sim.dynamics import Dynamics, draw_dynamics
+from vlmgloc.sim.floorplan import load_floorplan, make_floorplan_world
 from vlmgloc.sim.grocery import make_grocery_world
 from vlmgloc.sim.lab import make_lab_world
 from vlmgloc.sim.sensors import scan_angles, simulate_odometry, simulate_scans
@@ -74,7 +75,10 @@ class SequencePlan:
     kidnap_distance_m: float | None = None
 
 
-def make_world(cfg: SimConfig, rng: np.random.Generator) -> World:
+def make_world(cfg: SimConfig, rng: np.random.Generator, structure: OccupancyMap | None = None) -> World:
+    """The domain's procedural world, or one on a real map's ``structure`` (:mod:`vlmgloc.sim.floorplan`)."""
+    if structure is not None:
+        return make_floorplan_world(structure, cfg, rng)
     return make_grocery_world(cfg.grocery, rng) if cfg.domain == Domain.GROCERY else make_lab_world(cfg.lab, rng)
 
 
@@ -333,6 +337,7 @@ def simulate(
     change_fraction: float | None = None,
     update_runs: int = 0,
     update_duration_s: float = 300.0,
+    floorplan: str | Path | None = None,
 ) -> Dataset:
     """Simulate a ``lab`` or ``grocery`` dataset into ``out_dir`` and return it opened.
 
@@ -349,6 +354,9 @@ def simulate(
     (changed, or with no change the mapping) world without ``gt``: what a robot brings back from its
     shifts. Their ground truth goes to ``sim/update_truth/NAME.tum``; the test runs, with ``gt``, score
     a map against the changed world.
+
+    ``floorplan`` (a ROS map_server YAML) builds the world on that real map instead of the procedural
+    layout (:func:`vlmgloc.sim.floorplan.make_floorplan_world`); the published map keeps its frame.
     """
     cfg = config if config is not None else default_sim_config(domain)
     if cfg.domain != domain:
@@ -357,7 +365,8 @@ def simulate(
         raise ConfigError(f"n_trajectories must be >= 0, got {n_trajectories}")
     started = time.perf_counter()
     out = Path(out_dir)
-    world = make_world(cfg, stream(seed, STREAM_WORLD))
+    structure = None if floorplan is None else load_floorplan(floorplan, cfg.floorplan.resolution_m)
+    world = make_world(cfg, stream(seed, STREAM_WORLD), structure)
     test_world, change_log = world, None
     if months_later and change_fraction is not None:
         raise ConfigError("months_later and change_fraction are two different changes: choose one")
@@ -382,7 +391,8 @@ def simulate(
         test_plans = [plan_test(test_world, cfg, stream(seed, STREAM_TEST + i)) for i in range(n_trajectories)]
     writer = DatasetWriter(
         out,
-        name=f"sim-{domain}-seed{seed}{'-month' if months_later else ''}{'-kidnap' if kidnap else ''}"
+        name=f"sim-{domain}{'' if floorplan is None else '-' + Path(floorplan).stem}-seed{seed}"
+        + f"{'-month' if months_later else ''}{'-kidnap' if kidnap else ''}"
         + ("" if change_fraction is None else f"-change{round(100 * change_fraction)}"),
         domain=domain,
         camera=camera_model(cfg),
@@ -395,6 +405,7 @@ def simulate(
                 "months_later": months_later,
                 "kidnap": kidnap,
                 "change_fraction": change_fraction,
+                "floorplan": None if floorplan is None else str(floorplan),
                 "ground_truth": "sim/world.json",
             }
         },
@@ -449,6 +460,7 @@ def simulate(
                 "change_fraction": change_fraction,
                 "update_runs": update_runs,
                 "n_trajectories": n_trajectories,
+                "floorplan": None if floorplan is None else str(floorplan),
                 "version": SIMULATOR_VERSION,
                 "config": cfg.to_dict(),
             },

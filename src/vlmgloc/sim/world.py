@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from vlmgloc.jsonio import dumps_json
 from vlmgloc.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
-__all__ = ["WorldObject", "World", "GridCanvas"]
+__all__ = ["WorldObject", "World", "GridCanvas", "footprint_cells"]
 
 
 @dataclass
@@ -107,7 +107,7 @@ class GridCanvas:
         self.rect(x0, y0, x1, y1, OCCUPIED)
 
 
-def _footprint_cells(
+def footprint_cells(
     occ_shape: tuple[int, int], resolution: float, origin: tuple[float, float, float], obj: WorldObject
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """(rows, cols) of the cells whose centres fall inside an object's footprint rectangle."""
@@ -165,7 +165,7 @@ class World:
         for obj in [*self.objects, *(extra_objects or [])]:
             if obj.footprint is None:
                 continue
-            rows, cols = _footprint_cells(grid.shape, self.resolution, self.origin, obj)
+            rows, cols = footprint_cells(grid.shape, self.resolution, self.origin, obj)
             grid[rows, cols] = OCCUPIED
         return OccupancyMap(grid, self.resolution, self.origin)
 
