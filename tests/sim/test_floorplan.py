@@ -22,6 +22,7 @@ RES = 0.05
 ORIGIN = (-3.0, 1.5, 0.0)
 WALL_CLASSES = {k.cls for k in WALL_KINDS if k.depth == 0.0}
 SHORT = {"test_duration_s": [10.0, 12.0]}
+SPLIT_M = 8.0
 
 
 def write_map(path: Path, grid: np.ndarray, resolution: float = RES, origin: tuple[float, ...] = ORIGIN) -> Path:
@@ -44,15 +45,15 @@ def cells(metres: float, resolution: float = RES) -> int:
 
 
 def two_rooms() -> np.ndarray:
-    """12 m x 6 m inside 0.15 m walls, split by a wall at x = 6 m with a 1.2 m doorway, unknown around."""
+    """16 m x 8 m inside 0.15 m walls, split by a wall at x = 8 m with a 1 m door, unknown around."""
     margin, wall = cells(0.5), cells(0.15)
-    grid = np.full((cells(6.0) + 2 * margin, cells(12.0) + 2 * margin), UNKNOWN, dtype=np.int8)
+    grid = np.full((cells(8.0) + 2 * margin, cells(16.0) + 2 * margin), UNKNOWN, dtype=np.int8)
     grid[margin:-margin, margin:-margin] = OCCUPIED
     grid[margin + wall : -margin - wall, margin + wall : -margin - wall] = FREE
-    mid = margin + cells(6.0)
+    mid = margin + cells(SPLIT_M)
     grid[margin:-margin, mid - 1 : mid + 2] = OCCUPIED
-    door = margin + cells(2.4)
-    grid[door : door + cells(1.2), mid - 1 : mid + 2] = FREE
+    door = margin + cells(3.0)
+    grid[door : door + cells(1.0), mid - 1 : mid + 2] = FREE
     return grid
 
 
@@ -116,7 +117,7 @@ def test_wall_items_sit_on_structure_and_face_into_free_space(lab_world: World) 
     assert (structure_clearance(lab_world, xy - 0.05 * normal) <= 0.08).all(), "an item floats off its wall"
     assert (structure_clearance(lab_world, xy + 0.6 * normal) >= 0.3).all(), "an item faces a wall or the outside"
     # the two rooms' walls both carry items
-    assert (xy[:, 0] < ORIGIN[0] + 0.5 + 6.0).any() and (xy[:, 0] > ORIGIN[0] + 0.5 + 6.0).any()
+    assert (xy[:, 0] < ORIGIN[0] + 0.5 + SPLIT_M).any() and (xy[:, 0] > ORIGIN[0] + 0.5 + SPLIT_M).any()
 
 
 def test_standing_furniture_stays_in_free_space(lab_world: World) -> None:
@@ -150,7 +151,7 @@ def test_the_waypoint_graph_is_connected_and_its_edges_are_clear(lab_world: Worl
         assert (occ.distance_at(points) >= 0.3 - 1e-6).all(), (a, b)
         assert occ.is_free(points).all()
     # both rooms are visited: the route goes through the doorway
-    split = ORIGIN[0] + 0.5 + 6.0
+    split = ORIGIN[0] + 0.5 + SPLIT_M
     assert (nodes[:, 0] < split).any() and (nodes[:, 0] > split).any()
     assert set(lab_world.look_nodes) <= set(range(len(nodes)))
 

@@ -96,6 +96,7 @@ class FloorplanConfig(_Section):
     furniture_per_100m2: float = Field(2.5, ge=0.0, description="lab: desk islands and tables per 100 m^2 free")
     rack_min_length_m: float = Field(2.0, gt=0.0, description="grocery: shortest obstacle whose sides are shelves")
     rack_min_elongation: float = Field(2.5, ge=1.0, description="grocery: least length / width of a rack")
+    rack_min_depth_m: float = Field(0.2, ge=0.0, description="grocery: thinner obstacles are walls, not racks")
 
 
 class MotionProfile(_Section):

@@ -410,24 +410,21 @@ def _place_open_furniture(
     mask[::stride, ::stride] = True
     rows, cols = np.nonzero(mask & space.reachable & (space.clearance >= 1.6))
     spots = structure.cell_to_world(np.stack([cols, rows], axis=-1))
-    placed = 0
+    placed, misses = 0, 0
+    n_desks, length, depth = _open_kind(rng)
     for i in rng.permutation(len(spots)).tolist():
         if placed >= target:
             break
+        if misses >= 50:  # no room left for this one: something else
+            n_desks, length, depth = _open_kind(rng)
+            misses = 0
         centre = spots[i]
         turn = yaw + (0.5 * math.pi if rng.random() < 0.5 else 0.0)
-        pick = float(rng.random())
-        if pick < 0.6:
-            n_desks = int(rng.integers(1, 4))
-            length, depth = 1.4 * n_desks, 2.9
-        elif pick < 0.85:
-            n_desks, length, depth = 0, 2.4, 2.6
-        else:
-            n_desks, length, depth = -1, 0.7, 0.5
         # an aisle of waypoint clearance plus a robot all round
         margin = 2.0 * fp.waypoint_clearance_m + 0.3
         points = _rect_points(centre, turn, length + 2 * margin, depth + 2 * margin)
         if not (space.clearance_at(points) >= 0.05).all() or not space.reachable_at(points).all():
+            misses += 1
             continue
         first = len(b.objects)
         if n_desks > 0:
@@ -438,9 +435,22 @@ def _place_open_furniture(
             b.add("robot", centre[0], centre[1], "QS", (0.0, 0.6), 0.65, footprint=(0.65, 0.45, turn), slack=0.3)
         else:
             b.add("plant", centre[0], centre[1], "QS", (0.0, 1.2), 0.5)
-        placed += 1
+        placed, misses = placed + 1, 0
         _block(blocked, structure, b.objects[first:], margin=0.6)
         space = FreeSpace.of(structure, fp.edge_clearance_m, blocked)
+        n_desks, length, depth = _open_kind(rng)
+
+
+def _open_kind(rng: np.random.Generator) -> tuple[int, float, float]:
+    """What goes in the next open spot, (desks per island side or 0 for a meeting table or -1 for a robot
+    or plant, length, depth): kept until a spot fits it, so small things do not crowd out the islands."""
+    pick = float(rng.random())
+    if pick < 0.6:
+        n_desks = int(rng.integers(1, 4))
+        return n_desks, 1.4 * n_desks, 2.9
+    if pick < 0.85:
+        return 0, 2.4, 2.6
+    return -1, 0.7, 0.5
 
 
 def _block(blocked: NDArray[np.bool_], occ: OccupancyMap, objects: list[WorldObject], margin: float = 0.0) -> None:
@@ -507,13 +517,29 @@ class _Rack:
         )
 
 
+def _blobs(blocking: NDArray[np.bool_], resolution: float, thin_m: float = 0.2) -> NDArray[np.int64]:
+    """Labels of the blocking cells, thick parts apart from the thin structure joining them (a rack that
+    touches a wall is its own blob): the cores deeper than ``thin_m``, grown back over their cells, then
+    the thin rest labelled on its own."""
+    depth = ndimage.distance_transform_edt(blocking)
+    reach = thin_m / resolution
+    cores, n_cores = ndimage.label(depth > reach, structure=np.ones((3, 3)))
+    if n_cores:
+        to_core, (rows, cols) = ndimage.distance_transform_edt(cores == 0, return_indices=True)
+        grown = np.where(blocking & (to_core <= reach + 1.5), cores[rows, cols], 0)
+    else:
+        grown = np.zeros(blocking.shape, dtype=np.int32)
+    rest, _ = ndimage.label(blocking & (grown == 0), structure=np.ones((3, 3)))
+    return np.where(grown > 0, grown, np.where(rest > 0, rest + n_cores, 0)).astype(np.int64)
+
+
 def _racks(space: FreeSpace, fp: FloorplanConfig) -> list[_Rack]:
     """Blocking blobs (occupied and unknown together, so an outlined rack counts whole) that are long,
-    narrow and nearly rectangular; the long axis is snapped to the grid when within 2 degrees of it."""
+    narrow but deeper than a wall, and nearly rectangular; the long axis is snapped to the grid when
+    within 2 degrees of it."""
     occ = space.occ
     res = occ.resolution
-    blocking = space.clearance <= 0.0
-    labels, _ = ndimage.label(blocking, structure=np.ones((3, 3)))
+    labels = _blobs(space.clearance <= 0.0, res)
     racks = []
     for index, window in enumerate(ndimage.find_objects(labels), start=1):
         if window is None:
@@ -537,7 +563,9 @@ def _racks(space: FreeSpace, fp: FloorplanConfig) -> list[_Rack]:
         lo_c, hi_c = np.percentile(across, [1.0, 99.0])
         length, width = hi_a - lo_a + res, hi_c - lo_c + res
         fill = len(xy) * res * res / (length * width)
-        if length < fp.rack_min_length_m or length < fp.rack_min_elongation * width or fill < 0.6:
+        if length < fp.rack_min_length_m or length < fp.rack_min_elongation * width or width < fp.rack_min_depth_m:
+            continue
+        if fill < 0.6:
             continue
         mid = centre + 0.5 * (lo_a + hi_a) * axis + 0.5 * (lo_c + hi_c) * np.array([-axis[1], axis[0]])
         racks.append(_Rack(mid, axis, 0.5 * length, 0.5 * width))
