@@ -91,9 +91,9 @@ class FloorplanConfig(_Section):
     look_fraction: float = Field(
         0.5, ge=0.0, le=1.0, description="share of waypoints (most objects near) looked around"
     )
-    wall_item_spacing_m: float = Field(1.5, gt=0.2, description="lab: least distance between two wall spots")
+    wall_item_spacing_m: float = Field(1.2, gt=0.2, description="lab: least distance between two wall spots")
     wall_item_fraction: float = Field(0.8, ge=0.0, le=1.0, description="lab: share of wall spots given an item")
-    furniture_per_100m2: float = Field(2.5, ge=0.0, description="lab: desk islands and tables per 100 m^2 free")
+    furniture_per_100m2: float = Field(3.0, ge=0.0, description="lab: desk islands and tables per 100 m^2 free")
     rack_min_length_m: float = Field(2.0, gt=0.0, description="grocery: shortest obstacle whose sides are shelves")
     rack_min_elongation: float = Field(2.5, ge=1.0, description="grocery: least length / width of a rack")
     rack_min_depth_m: float = Field(0.2, ge=0.0, description="grocery: thinner obstacles are walls, not racks")

@@ -626,13 +626,15 @@ def _shelf_faces(space: FreeSpace, racks: list[_Rack], endcaps: bool) -> tuple[l
 def _grocery_objects(
     structure: OccupancyMap, cfg: SimConfig, rng: np.random.Generator
 ) -> tuple[list[WorldObject], dict[str, tuple[float, float, float, float]]]:
-    space = FreeSpace.of(structure, cfg.floorplan.edge_clearance_m)
-    racks = _racks(space, cfg.floorplan)
+    fp = cfg.floorplan
+    space = FreeSpace.of(structure, fp.edge_clearance_m)
+    racks = _racks(space, fp)
     faces, caps = _shelf_faces(space, racks, cfg.grocery.endcaps)
     if not faces:
         raise ConfigError(
-            f"no rack in the map: a grocery needs long narrow obstacles (>= {cfg.floorplan.rack_min_length_m:g} m, "
-            f"{cfg.floorplan.rack_min_elongation:g} times longer than wide) facing reachable free space",
+            f"no rack in the map: a grocery needs long narrow obstacles (>= {fp.rack_min_length_m:g} m long, "
+            f"{fp.rack_min_elongation:g} times longer than wide, >= {fp.rack_min_depth_m:g} m deep) facing "
+            "reachable free space",
             path=structure.source,
         )
     regions = {f"rack_{i}": rack.bounds() for i, rack in enumerate(racks)}
@@ -833,8 +835,8 @@ def make_floorplan_world(structure: OccupancyMap, cfg: SimConfig, rng: np.random
     if space.drive_area_m2 < fp.min_free_area_m2:
         raise ConfigError(
             f"the largest connected free space passable with {fp.edge_clearance_m:g} m clearance is "
-            f"{space.drive_area_m2:.1f} m2 (< min_free_area_m2 {fp.min_free_area_m2:g}): the map is too small "
-            "or too fragmented for a simulated world",
+            f"{space.drive_area_m2:.1f} m2 (< floorplan.min_free_area_m2 {fp.min_free_area_m2:g}): the map is too "
+            "small or too fragmented for a simulated world",
             path=structure.source,
         )
     regions: dict[str, tuple[float, float, float, float]] = {}
