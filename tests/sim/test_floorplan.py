@@ -58,7 +58,8 @@ def two_rooms() -> np.ndarray:
 
 
 def store() -> np.ndarray:
-    """14 m x 10 m with three racks (1.2 m x 6 m, drawn as outlines around unknown, like a real map)."""
+    """14 m x 10 m with three racks (1.2 m x 6 m, drawn as outlines around unknown, like a real map), the
+    last one joined to the east wall by a thin shelf line."""
     margin, wall = cells(0.5), cells(0.15)
     grid = np.full((cells(10.0) + 2 * margin, cells(14.0) + 2 * margin), UNKNOWN, dtype=np.int8)
     grid[margin:-margin, margin:-margin] = OCCUPIED
@@ -67,6 +68,8 @@ def store() -> np.ndarray:
         c0, r0 = margin + cells(x), margin + cells(2.0)
         grid[r0 : r0 + cells(6.0), c0 : c0 + cells(1.2)] = OCCUPIED
         grid[r0 + 2 : r0 + cells(6.0) - 2, c0 + 2 : c0 + cells(1.2) - 2] = UNKNOWN
+    row = margin + cells(5.0)
+    grid[row : row + 2, margin + cells(11.0) : -margin] = OCCUPIED
     return grid
 
 
@@ -216,6 +219,9 @@ def test_bad_maps_are_clear_errors(tmp_path: Path, rooms_yaml: Path) -> None:
         make_floorplan_world(load_floorplan(rooms_yaml), default_sim_config("grocery"), np.random.default_rng(0))
     code = main(["simulate", "--domain", "lab", "--floorplan", str(small), "--out", str(tmp_path / "cli"), "--quiet"])
     assert code == 1
+    args = ["simulate", "--domain", "grocery", "--floorplan", str(rooms_yaml), "--scale", "2", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "scaled")]) == 1
+    assert not (tmp_path / "cli").exists() and not (tmp_path / "scaled").exists()
 
 
 def test_simulate_on_a_floorplan_writes_a_valid_dataset(tmp_path: Path, rooms_yaml: Path) -> None:
