@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -92,8 +93,6 @@ class FreeSpace:
     Attributes:
         occ: the grid (structure, or structure plus what was placed so far).
         clearance: metres from each cell centre to the nearest blocking (occupied or unknown) cell.
-        normal: (H, W, 2) unit direction away from the nearest structure (gradient of the smoothed
-            clearance), zero where it is flat.
         reachable: free cells of the connected free space that holds the largest part a robot passes
             keeping ``min_clearance``: where the robot drives and looks from.
         drive_area_m2: area of that largest passable part.
@@ -101,9 +100,17 @@ class FreeSpace:
 
     occ: OccupancyMap
     clearance: NDArray[np.float64]
-    normal: NDArray[np.float64]
     reachable: NDArray[np.bool_]
     drive_area_m2: float
+
+    @cached_property
+    def normal(self) -> NDArray[np.float64]:
+        """(H, W, 2) unit direction away from the nearest structure (the gradient of the smoothed
+        clearance), zero where the clearance is flat."""
+        gy, gx = np.gradient(ndimage.gaussian_filter(self.clearance, 1.5))
+        norm = np.hypot(gx, gy)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(norm[..., None] > 1e-6, np.stack([gx, gy], axis=-1) / norm[..., None], 0.0)
 
     @classmethod
     def of(cls, occ: OccupancyMap, min_clearance: float, blocked: NDArray[np.bool_] | None = None) -> FreeSpace:
@@ -115,22 +122,17 @@ class FreeSpace:
         if not blocking.any():
             raise ConfigError("the map has no structure (no occupied or unknown cell)", path=occ.source)
         clearance = ndimage.distance_transform_edt(~blocking) * occ.resolution
-        smooth = ndimage.gaussian_filter(clearance, 1.5)
-        gy, gx = np.gradient(smooth)
-        norm = np.hypot(gx, gy)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            normal = np.where(norm[..., None] > 1e-6, np.stack([gx, gy], axis=-1) / norm[..., None], 0.0)
         free = occ.free_mask & ~blocking
         clear = free & (clearance >= min_clearance)
         labels, n = ndimage.label(clear, structure=np.ones((3, 3)))
         if n == 0:
-            return cls(occ, clearance, normal, np.zeros_like(free), 0.0)
+            return cls(occ, clearance, np.zeros_like(free), 0.0)
         sizes = np.bincount(labels.ravel())[1:]
         biggest = int(np.argmax(sizes)) + 1
         free_labels, _ = ndimage.label(free)
         home = int(np.bincount(free_labels[labels == biggest]).argmax())
         reachable = free_labels == home
-        return cls(occ, clearance, normal, reachable, float(sizes[biggest - 1]) * occ.resolution**2)
+        return cls(occ, clearance, reachable, float(sizes[biggest - 1]) * occ.resolution**2)
 
     def cells(self, xy: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
         """(rows, cols, inside) of world points ``(..., 2)`` (indices clipped to the grid)."""
@@ -172,14 +174,18 @@ def _boundary(space: FreeSpace) -> tuple[NDArray[np.float64], NDArray[np.float64
 
 
 def _flat(
-    space: FreeSpace, surface: NDArray[np.float64], normals: NDArray[np.float64], half_width: float
+    space: FreeSpace,
+    surface: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    half_width: float | NDArray[np.float64],
 ) -> NDArray[np.bool_]:
-    """True where a straight surface ``2 * half_width`` long lies under each point (structure within a
-    cell and a half all along) and the robot's free space opens in front of it."""
+    """True where a straight surface ``2 * half_width`` long (one width, or one per point) lies under each
+    point (structure within a cell and a half all along) and the robot's free space opens in front of it."""
     res = space.occ.resolution
     tangents = np.stack([-normals[:, 1], normals[:, 0]], axis=-1)
-    steps = np.linspace(-half_width, half_width, max(3, int(math.ceil(2 * half_width / 0.1)) + 1))
-    along = surface[:, None, :] + steps[None, :, None] * tangents[:, None, :]
+    half = np.broadcast_to(np.asarray(half_width, dtype=np.float64), (len(surface),))
+    steps = np.linspace(-1.0, 1.0, 25)[None, :] * half[:, None]  # <= 0.1 m apart up to 2.4 m wide
+    along = surface[:, None, :] + steps[:, :, None] * tangents[:, None, :]
     front = along + 0.12 * normals[:, None, :]
     far = surface + 0.6 * normals
     return (
@@ -283,6 +289,7 @@ def _place_wall_items(space: FreeSpace, b: LabBuilder, fp: FloorplanConfig) -> N
     surface, normals = surface[narrow], normals[narrow]
     kinds = list(WALL_KINDS)
     weights = np.array([k.weight for k in kinds])
+    half_widths = np.array([0.5 * k.width for k in kinds])
     taken: list[NDArray[np.float64]] = []
     standing: list[tuple[NDArray[np.float64], float]] = []  # centre, radius of the placed footprints
     for i in rng.permutation(len(surface)).tolist():
@@ -292,7 +299,7 @@ def _place_wall_items(space: FreeSpace, b: LabBuilder, fp: FloorplanConfig) -> N
         taken.append(point)
         if rng.random() >= fp.wall_item_fraction:
             continue
-        fits = np.array([bool(_flat(space, point[None], normal[None], 0.5 * k.width)[0]) for k in kinds])
+        fits = _flat(space, np.tile(point, (len(kinds), 1)), np.tile(normal, (len(kinds), 1)), half_widths)
         if not fits.any():
             continue
         kind = kinds[int(rng.choice(len(kinds), p=fits * weights / (fits * weights).sum()))]
@@ -398,8 +405,8 @@ def _meeting_table(b: LabBuilder, centre: NDArray[np.float64], yaw: float) -> No
 def _place_open_furniture(
     structure: OccupancyMap, b: LabBuilder, cfg: SimConfig, blocked: NDArray[np.bool_], yaw: float
 ) -> None:
-    """Desk islands, meeting tables, robots and plants in open areas, with an aisle all round each;
-    ``blocked`` (the footprints so far) grows as they are placed."""
+    """Desk islands, meeting tables, robots and plants in open areas, with an aisle all round each clear
+    of the structure and of ``blocked`` (the footprints so far, grown as pieces are placed)."""
     rng = b.rng
     fp = cfg.floorplan
     space = FreeSpace.of(structure, fp.edge_clearance_m, blocked)
@@ -423,7 +430,12 @@ def _place_open_furniture(
         # an aisle of waypoint clearance plus a robot all round
         margin = 2.0 * fp.waypoint_clearance_m + 0.3
         points = _rect_points(centre, turn, length + 2 * margin, depth + 2 * margin)
-        if not (space.clearance_at(points) >= 0.05).all() or not space.reachable_at(points).all():
+        rows, cols, _ = space.cells(points)
+        if (
+            not (space.clearance_at(points) >= 0.05).all()
+            or not space.reachable_at(points).all()
+            or blocked[rows, cols].any()
+        ):
             misses += 1
             continue
         first = len(b.objects)
@@ -437,7 +449,6 @@ def _place_open_furniture(
             b.add("plant", centre[0], centre[1], "QS", (0.0, 1.2), 0.5)
         placed, misses = placed + 1, 0
         _block(blocked, structure, b.objects[first:], margin=0.6)
-        space = FreeSpace.of(structure, fp.edge_clearance_m, blocked)
         n_desks, length, depth = _open_kind(rng)
 
 
