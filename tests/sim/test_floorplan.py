@@ -204,6 +204,11 @@ def test_resampling_keeps_the_frame_and_thin_walls(tmp_path: Path) -> None:
 def test_bad_maps_are_clear_errors(tmp_path: Path, rooms_yaml: Path) -> None:
     with pytest.raises(MapError, match="not found"):
         load_floorplan(tmp_path / "missing.yaml")
+    no_image = tmp_path / "no_image.yaml"
+    no_image.write_text("image: gone.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    with pytest.raises(MapError, match="gone.pgm") as error:
+        load_floorplan(no_image)
+    assert error.value.path == no_image
     rotated = write_map(tmp_path / "rotated.yaml", two_rooms(), origin=(0.0, 0.0, 0.5))
     with pytest.raises(MapError, match="rotated") as error:
         load_floorplan(rotated)
@@ -243,17 +248,23 @@ def test_simulate_on_a_floorplan_writes_a_valid_dataset(tmp_path: Path, rooms_ya
     assert main(["validate", str(out)]) == 0
 
 
-def test_simulate_grocery_on_a_floorplan(tmp_path: Path, store_yaml: Path) -> None:
+def test_simulate_grocery_on_a_floorplan_same_seed_same_bytes(tmp_path: Path, store_yaml: Path) -> None:
     cfg = default_sim_config("grocery", **SHORT)
-    dataset = simulate(
-        "grocery",
-        tmp_path / "g",
-        seed=2,
-        n_trajectories=1,
-        change_fraction=0.2,
-        config=cfg,
-        progress=False,
-        floorplan=store_yaml,
-    )
-    assert validate_dataset(dataset.root).ok
-    assert dataset.root.joinpath("sim", "world_test.json").is_file()
+    runs = [
+        simulate(
+            "grocery",
+            tmp_path / name,
+            seed=2,
+            n_trajectories=1,
+            change_fraction=0.2,
+            config=cfg,
+            progress=False,
+            floorplan=store_yaml,
+        )
+        for name in ("a", "b")
+    ]
+    assert validate_dataset(runs[0].root).ok
+    files = sorted(p.relative_to(runs[0].root) for p in runs[0].root.rglob("*") if p.is_file())
+    assert Path("sim/world_test.json") in files and Path("map.pgm") in files
+    for name in files:
+        assert (runs[0].root / name).read_bytes() == (runs[1].root / name).read_bytes(), name
