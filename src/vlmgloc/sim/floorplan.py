@@ -23,7 +23,7 @@ disconnected) and keeps the largest connected part.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -150,11 +150,6 @@ class FreeSpace:
     def reachable_at(self, xy: NDArray[np.float64]) -> NDArray[np.bool_]:
         rows, cols, inside = self.cells(xy)
         return inside & self.reachable[rows, cols]
-
-    def blocking_at(self, xy: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """True at world points in blocking cells (and off the map)."""
-        rows, cols, inside = self.cells(xy)
-        return ~inside | (self.clearance[rows, cols] <= 0.0)
 
 
 # --------------------------------------------------------------------------- surfaces
@@ -465,30 +460,18 @@ def _open_kind(rng: np.random.Generator) -> tuple[int, float, float]:
 
 
 def _block(blocked: NDArray[np.bool_], occ: OccupancyMap, objects: list[WorldObject], margin: float = 0.0) -> None:
-    """Mark the cells of ``objects`` in ``blocked``: footprints (grown by ``margin``), and a disc for a
+    """Mark the cells of ``objects`` in ``blocked``: footprints (grown by ``margin``), and a square around a
     floor object without one (a chair, a plant) that a route should still go round."""
     for obj in objects:
         if obj.footprint is not None:
             length, depth, yaw = obj.footprint
-            grown = WorldObject(
-                obj.id,
-                obj.cls,
-                obj.x,
-                obj.y,
-                obj.perm,
-                obj.z,
-                obj.width_m,
-                footprint=(length + 2 * margin, depth + 2 * margin, yaw),
-            )
-            rows, cols = footprint_cells(occ.grid.shape, occ.resolution, occ.origin, grown)
+            area = (length + 2 * margin, depth + 2 * margin, yaw)
         elif obj.normal is None and obj.z[0] < 0.05:
-            r = FLOOR_OBJECT_RADIUS_M + margin
-            disc = WorldObject(
-                obj.id, obj.cls, obj.x, obj.y, obj.perm, obj.z, obj.width_m, footprint=(2 * r, 2 * r, 0.0)
-            )
-            rows, cols = footprint_cells(occ.grid.shape, occ.resolution, occ.origin, disc)
+            diameter = 2 * (FLOOR_OBJECT_RADIUS_M + margin)
+            area = (diameter, diameter, 0.0)
         else:
             continue
+        rows, cols = footprint_cells(occ.grid.shape, occ.resolution, occ.origin, replace(obj, footprint=area))
         blocked[rows, cols] = True
 
 
