@@ -201,6 +201,15 @@ def test_resampling_keeps_the_frame_and_thin_walls(tmp_path: Path) -> None:
     assert load_floorplan(tmp_path / "fine.yaml", resolution_m=0.05).grid.shape == coarse.grid.shape
 
 
+def test_a_resolution_finer_than_the_map_keeps_it_and_says_so(
+    rooms_yaml: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    with caplog.at_level("WARNING", logger="vlmgloc.sim.floorplan"):
+        kept = load_floorplan(rooms_yaml, resolution_m=0.02)
+    assert kept.resolution == RES and kept.grid.shape == two_rooms().shape
+    assert "coarser than floorplan.resolution_m" in caplog.text
+
+
 def test_bad_maps_are_clear_errors(tmp_path: Path, rooms_yaml: Path) -> None:
     with pytest.raises(MapError, match="not found"):
         load_floorplan(tmp_path / "missing.yaml")

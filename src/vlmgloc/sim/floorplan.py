@@ -22,6 +22,7 @@ disconnected) and keeps the largest connected part.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -45,6 +46,8 @@ from vlmgloc.sim.world import World, WorldObject, footprint_cells
 
 __all__ = ["load_floorplan", "resample_map", "make_floorplan_world", "FreeSpace", "waypoint_graph"]
 
+log = logging.getLogger(__name__)
+
 FLOOR_OBJECT_RADIUS_M = 0.3
 """Waypoints keep clear of floor objects a lidar does not see (chairs, plants) by this radius."""
 
@@ -62,6 +65,13 @@ def load_floorplan(path: str | Path, resolution_m: float | None = None) -> Occup
     occ = OccupancyMap(grid, occ.resolution, occ.origin, source=str(path))
     if resolution_m is not None and resolution_m > occ.resolution * (1.0 + 1e-9):
         occ = resample_map(occ, resolution_m)
+    elif resolution_m is not None and resolution_m < occ.resolution * (1.0 - 1e-9):
+        log.warning(
+            "%s: the map's %g m cells are coarser than floorplan.resolution_m %g: kept as they are",
+            path,
+            occ.resolution,
+            resolution_m,
+        )
     if not occ.free_mask.any():
         raise MapError("the map has no free cells", path=path)
     return occ
