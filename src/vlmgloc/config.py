@@ -317,6 +317,13 @@ class RecoveryConfig(_Section):
     range_threshold: float = Field(-2.5, description="recover when mean per-beam range log-likelihood falls below")
     inject_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the particles replaced per recovery")
     uniform_share: float = Field(0.2, ge=0.0, le=1.0, description="of the injected particles, share drawn uniformly")
+    inject_weight: float | None = Field(
+        0.25,
+        gt=0.0,
+        lt=1.0,
+        description="total weight the particles of a recovery that enters the cloud at once carry (the others keep "
+        "their relative weights); null: each gets the mean weight 1/N",
+    )
     cooldown: int = Field(10, ge=0, description="frames between two recoveries")
     challenge_updates: int = Field(
         3,
@@ -486,11 +493,13 @@ def _lab() -> dict[str, Any]:
 
 
 def _grocery() -> dict[str, Any]:
-    """Recommended grocery settings: the paper's grocery map and reweighting (cap 1.0), recovery on."""
+    """Recommended grocery settings: the paper's grocery map and reweighting (cap 1.0), recovery on, its
+    injections at the mean weight (``inject_weight`` 0.25 measured worse on the store tuning worlds)."""
     return {
         "preset": "grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
         "semantic": {"range_mode": "reweight", "range_log_cap": 1.0},
+        "recovery": {"inject_weight": None},
     }
 
 

@@ -67,6 +67,28 @@ def test_forget_odometry_moves_nothing_across_a_jump(setting):
     np.testing.assert_array_equal(localizer.particles.poses, before)
 
 
+@pytest.mark.parametrize("share", [None, 0.25])
+def test_injected_particles_carry_the_mean_weight_or_the_given_share_and_the_rest_keep_their_proportions(
+    setting, share
+):
+    occupancy, _, _ = setting
+    localizer = make_localizer("amcl", occupancy, None, preset("grocery"), np.random.default_rng(1))
+    n = len(localizer.particles)
+    weights = np.random.default_rng(2).random(n)
+    localizer.particles.log_weights = np.log(weights / weights.sum())
+    fresh = np.tile([1.0, 2.0, 0.5], (n // 4, 1))
+    localizer.inject(fresh, share)
+    new = np.all(localizer.particles.poses == fresh[0], axis=1)
+    after = localizer.particles.weights()
+    assert new.sum() == n // 4
+    assert np.allclose(after[new], after[new][0])
+    if share is None:  # 1/N against the old weights, then normalized
+        np.testing.assert_allclose(after[~new] / after[new][0], weights[~new] / weights.sum() * n)
+    else:
+        assert after[new].sum() == pytest.approx(0.25)
+        np.testing.assert_allclose(after[~new], 0.75 * weights[~new] / weights[~new].sum())
+
+
 def test_beam_skipping_leaves_a_beam_out_of_the_weights_but_not_out_of_the_health_check():
     """A held cloud facing a wall with one beam ending on a person the map lacks: the weights skip that
     beam, the health check (what judges the mode) still scores it."""

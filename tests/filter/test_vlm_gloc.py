@@ -233,3 +233,18 @@ def test_the_map_wide_best_cosine_is_searched_for_only_when_recovery_looks_at_it
     assert len(calls) < len(semantic_frames)  # the first semantic frames come before any estimate
     config.recovery.enabled = False
     assert best_searches(config)[0] == []
+
+
+@pytest.mark.parametrize(("preset_name", "mode_share"), [("lab", 0.75), ("grocery", 0.5)])
+def test_a_recovery_that_enters_at_once_leaves_the_mode_its_share_of_the_weight(setting, preset_name, mode_share):
+    """A semantic trigger on a right mode that the confidence has not confirmed yet: the lab preset's
+    candidates carry 25 % of the weight together (``recovery.inject_weight``), the grocery preset's the
+    mean weight each, so half the particles take half the weight."""
+    occupancy, _, smap, drive = setting
+    loc = make_localizer("vlmgloc", occupancy, smap, preset(preset_name), np.random.default_rng(3))
+    loc.initialize(drive.gt[0], np.diag([1e-4, 1e-4, 1e-5]), odom=drive.odom[0])
+    assert not loc.confidence.held  # nothing confirmed yet: the candidates enter at once
+    loc._recover(drive.observations[0].embedding, None)
+    near = np.hypot(*(loc.particles.poses[:, :2] - drive.gt[0][:2]).T) < 0.1
+    assert loc.info.recovered and loc.challenge is None
+    assert loc.particles.weights()[near].sum() == pytest.approx(mode_share, abs=0.03)

@@ -284,8 +284,10 @@ class MclLocalizer:
         self.particles = ParticleSet.uniform_weights(poses)
         self.info.resampled = True
 
-    def inject(self, new_poses: NDArray[np.float64]) -> None:
-        """Replace a random subset of particles by ``new_poses``, each given the mean weight 1/N."""
+    def inject(self, new_poses: NDArray[np.float64], weight_share: float | None = None) -> None:
+        """Replace a random subset of particles by ``new_poses``: each new one gets the mean weight 1/N, or,
+        with ``weight_share``, the new ones together carry that share of the weight and the particles kept
+        the rest, in their old proportions (so a mode keeps most of its weight through an injection)."""
         n = len(self.particles)
         count = min(len(new_poses), n)
         if count == 0:
@@ -293,5 +295,11 @@ class MclLocalizer:
         idx = np.sort(self.rng.choice(n, size=count, replace=False))
         self.particles.poses[idx] = new_poses[:count]
         log_w = self.particles.log_weights.copy()
-        log_w[idx] = -np.log(n)
+        if weight_share is None or count == n:
+            log_w[idx] = -np.log(n)
+        else:
+            kept = np.ones(n, dtype=bool)
+            kept[idx] = False
+            log_w[kept] = log_normalize(log_w[kept]) + np.log1p(-weight_share)
+            log_w[idx] = np.log(weight_share / count)
         self.particles.log_weights = log_normalize(log_w)

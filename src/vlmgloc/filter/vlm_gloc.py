@@ -105,7 +105,7 @@ class VlmGlocLocalizer(MclLocalizer):
             self.challenge = Challenge(fresh, candidate_groups(fresh, self.config.estimate), cfg)
             self.info.extra["challenge_started"] = 1.0
             return
-        self.inject(fresh)
+        self.inject(fresh, cfg.inject_weight)
         self.info.recovered = True
 
     def _mode_held(self) -> bool:
