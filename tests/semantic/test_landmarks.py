@@ -250,3 +250,33 @@ def test_mapping_keeps_what_the_maps_raycast_can_see(tmp_path):
     built = build_semantic_map(dataset, config, HashingEncoder(), progress=False)
     assert built.visibility is not None and built.visibility.max_range_m == 2.5
     assert built.visibility.range_source == "default"
+
+
+@pytest.mark.parametrize("min_members", [1, 4, 8, 25, 60])
+def test_eligible_keeps_the_landmarks_of_the_full_fusion_that_meet_it(min_members):
+    """An ``eligible`` rule (here: at least ``min_members`` detections, a count that only grows with the
+    members) gives exactly the full fusion's landmarks that meet it, in the same order, with the same members;
+    groups it rejects are not split (two chairs of 31 and 20 sightings linked into one group of 51)."""
+    frames = mapping_frames(np.random.default_rng(3))
+    world = detections_from_frames(frames, CAMERA, "lab", PerceptionConfig())
+    chairs = _sightings([(9.0, 9.0, 30), (9.5, 9.0, 1), (10.0, 9.0, 20)], 0.6, "black office chair", 10_000)
+    det = Detections.concatenate([world, chairs], "lab")
+    cfg = SemanticMapConfig(min_observations=3, merge_by_extent=True)
+    full, full_member_of = fuse_detections_with_members(det, cfg)
+    sizes = np.bincount(full_member_of[full_member_of >= 0], minlength=len(full))
+    kept = [k for k in range(len(full)) if sizes[k] >= min_members]
+    calls: list[int] = []
+
+    def eligible(label: np.ndarray, n_labels: int) -> np.ndarray:
+        calls.append(n_labels)
+        return np.bincount(label, minlength=n_labels) >= min_members
+
+    landmarks, member_of = fuse_detections_with_members(det, cfg, eligible=eligible)
+    assert len(calls) == 2  # asked of the groups, then of the clusters
+    assert [lm.to_dict() | {"id": 0} for lm in landmarks] == [full[k].to_dict() | {"id": 0} for k in kept]
+    assert [lm.id for lm in landmarks] == list(range(len(landmarks)))
+    renumber = np.full(len(full) + 1, -1)
+    renumber[kept] = np.arange(len(kept))
+    np.testing.assert_array_equal(member_of, renumber[full_member_of])
+    chair_sizes = sorted(lm.n_observations for lm in landmarks if lm.label == "black office chair")
+    assert chair_sizes == {1: [20, 31], 4: [20, 31], 8: [20, 31], 25: [31], 60: []}[min_members]

@@ -315,3 +315,17 @@ def test_sightings_match_the_landmarks_that_one_of_their_names_names_within_the_
                 expected.append((i, j))
     assert list(zip(det.tolist(), lm.tolist())) == expected and len(expected) > 50
     assert any(detections.texts[i] == "steel locker" for i, _ in expected)  # matched by a variant
+
+
+def test_runs_sure_counts_the_runs_with_enough_distinct_frames_per_label():
+    """Worked by hand: label 0 has frames {1, 2} in run 0 (sure at 2) and {5} in run 1 (a repeated
+    frame counts once); label 1 has {3} in run 0 and {6, 7} in run 1; label 2 has none."""
+    from vlmgloc.semantic.update import _runs_sure
+
+    label = np.array([0, 0, 0, 0, 1, 1, 1])
+    runs = np.array([0, 0, 1, 1, 0, 1, 1])
+    frames = np.array([1, 2, 5, 5, 3, 6, 7])
+    assert _runs_sure(label, 3, runs, frames, 2).tolist() == [1, 1, 0]
+    assert _runs_sure(label, 3, runs, frames, 1).tolist() == [2, 2, 0]
+    assert _runs_sure(label, 3, runs, frames, 3).tolist() == [0, 0, 0]
+    assert _runs_sure(label[:0], 2, runs[:0], frames[:0], 1).tolist() == [0, 0]

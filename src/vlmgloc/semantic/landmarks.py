@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import re
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -273,19 +273,26 @@ def _merge_by_extent(
 
 
 def _clusters_of_groups(
-    detections: Detections, group: NDArray[np.int64], n_groups: int, radius: float, merge_by_extent: bool
+    detections: Detections,
+    group: NDArray[np.int64],
+    n_groups: int,
+    radius: float,
+    merge_by_extent: bool,
+    split: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.int64], int]:
     """Cluster of each detection and the cluster count: each linked group split (and merged by extent).
 
     Clusters are numbered group by group (groups in id order, a group's own clusters from 0); a group
-    of one detection is one cluster and needs no work, so only the larger groups are visited.
+    of one detection is one cluster and needs no work, so only the larger groups are visited, and of
+    them only those ``split`` marks (None: all); an unmarked group stays one cluster.
     """
     order = np.argsort(group, kind="stable")
     sizes = np.bincount(group, minlength=n_groups)
     starts = np.concatenate([[0], np.cumsum(sizes)])
     n_sub = np.ones(n_groups, dtype=np.int64)
     subs: dict[int, NDArray[np.int64]] = {}
-    for g in np.flatnonzero(sizes > 1).tolist():
+    visited = sizes > 1 if split is None else (sizes > 1) & split
+    for g in np.flatnonzero(visited).tolist():
         members = order[starts[g] : starts[g + 1]]
         sub = _split_component(detections.xy[members], radius)
         if merge_by_extent and sub.max() > 0:
@@ -442,8 +449,16 @@ def fuse_detections(detections: Detections, cfg: SemanticMapConfig) -> list[Land
     return fuse_detections_with_members(detections, cfg)[0]
 
 
+Eligible = Callable[[NDArray[np.int64], int], NDArray[np.bool_]]
+"""``eligible(label, n_labels)``: given a label per detection (``0..n_labels-1``), which labels' detections
+may together become a landmark."""
+
+
 def fuse_detections_with_members(
-    detections: Detections, cfg: SemanticMapConfig, merge_by_extent: bool | None = None
+    detections: Detections,
+    cfg: SemanticMapConfig,
+    merge_by_extent: bool | None = None,
+    eligible: Eligible | None = None,
 ) -> tuple[list[Landmark], NDArray[np.int64]]:
     """Fuse detections of the same object into landmarks seen in >= ``cfg.min_observations`` frames.
 
@@ -455,6 +470,13 @@ def fuse_detections_with_members(
     (:func:`_merge_by_extent`). Landmarks are numbered in order of their first sighting.
     Also returns the landmark id of each detection (-1: its cluster had too few sightings).
     ``merge_by_extent`` (default: ``cfg.merge_by_extent``) switches the extent merge on or off.
+
+    ``eligible`` (None: every cluster) adds a condition a cluster must meet to become a landmark; it is
+    asked of the linked groups first, and a group it rejects is not split (its clusters are never made
+    landmarks), so it must reject every part of a group it rejects (a count of sightings, of runs with
+    enough sightings: anything that only grows with the members). The landmarks are the same as without
+    the groups' early rejection, found with less work where most groups fail it (``update-map``'s
+    candidates).
     """
     n = len(detections)
     if n == 0:
@@ -471,8 +493,14 @@ def fuse_detections_with_members(
     n_groups, group = _linked_groups(detections, text_id, tokens, cls_id, cfg)
 
     cluster, n_clusters = _clusters_of_groups(
-        detections, group, n_groups, radius, cfg.merge_by_extent if merge_by_extent is None else merge_by_extent
+        detections,
+        group,
+        n_groups,
+        radius,
+        cfg.merge_by_extent if merge_by_extent is None else merge_by_extent,
+        None if eligible is None else eligible(group, n_groups),
     )
+    keep = np.ones(n_clusters, dtype=bool) if eligible is None else eligible(cluster, n_clusters)
     # sightings = distinct frames per cluster; only clusters with enough of them become landmarks
     frame_pairs = np.unique(cluster * (int(detections.frames.max()) + 1) + detections.frames)
     n_frames_of = np.bincount(frame_pairs // (int(detections.frames.max()) + 1), minlength=n_clusters)
@@ -485,7 +513,7 @@ def fuse_detections_with_members(
     member_of = np.full(n, -1, dtype=np.int64)
     for c in np.argsort(first_seen, kind="stable"):
         n_frames = int(n_frames_of[c])
-        if n_frames < cfg.min_observations:
+        if n_frames < cfg.min_observations or not keep[c]:
             continue
         members = by_cluster[starts[c] : starts[c + 1]]
         member_of[members] = len(landmarks)

@@ -513,12 +513,20 @@ def run_misses(
     return missed, judgeable & (seen > rules.miss_ratio * expected) & (seen > 0)
 
 
-def _runs_sure_of(runs: NDArray[np.int64], frames: NDArray[np.int64], min_frames: int) -> int:
-    """How many runs sighted an object in at least ``min_frames`` distinct frames (the build's own bar
-    for a landmark: one frame in each of two runs is no more evidence than one frame of the mapping run)."""
-    keys = np.unique(np.column_stack([runs, frames]), axis=0)
-    per_run = np.bincount(keys[:, 0] - keys[:, 0].min()) if keys.size else np.zeros(0, dtype=np.int64)
-    return int((per_run >= min_frames).sum())
+def _runs_sure(
+    label: NDArray[np.int64], n_labels: int, runs: NDArray[np.int64], frames: NDArray[np.int64], min_frames: int
+) -> NDArray[np.int64]:
+    """(n_labels,) for each label, how many runs sighted its detections (their run and frame numbers) in at
+    least ``min_frames`` distinct frames (the build's own bar for a landmark: one frame in each of two runs
+    is no more evidence than one frame of the mapping run)."""
+    out = np.zeros(n_labels, dtype=np.int64)
+    if label.size == 0:
+        return out
+    span, n_runs = int(frames.max()) + 1, int(runs.max()) + 1
+    label_run_frame = np.unique((label * n_runs + runs) * span + frames)
+    label_run, per_run = np.unique(label_run_frame // span, return_counts=True)
+    np.add.at(out, label_run[per_run >= min_frames] // n_runs, 1)
+    return out
 
 
 def decide_changes(
@@ -559,14 +567,17 @@ def decide_changes(
     starts = np.array([a for a, _ in frame_runs], dtype=np.int64)
     candidates: list[tuple[Landmark, int]] = []
     if len(pooled):
-        fused, member_of = fuse_detections_with_members(pooled, config.semantic_map)
         run_of = np.searchsorted(starts, pooled.frames, side="right") - 1
         min_frames = config.semantic_map.min_observations
-        for k, landmark in enumerate(fused):
-            members = np.flatnonzero(member_of == k)
-            n_runs = _runs_sure_of(run_of[members], pooled.frames[members], min_frames)
-            if n_runs >= rules.min_runs and landmark.perm != "D":
-                candidates.append((landmark, n_runs))
+
+        def sure_in_enough_runs(label: NDArray[np.int64], n_labels: int) -> NDArray[np.bool_]:
+            return _runs_sure(label, n_labels, run_of, pooled.frames, min_frames) >= rules.min_runs
+
+        # only objects sure in enough runs can be candidates: the others are neither split nor made landmarks
+        fused, member_of = fuse_detections_with_members(pooled, config.semantic_map, eligible=sure_in_enough_runs)
+        member = member_of >= 0
+        fused_runs = _runs_sure(member_of[member], len(fused), run_of[member], pooled.frames[member], min_frames)
+        candidates = [(landmark, int(n_runs)) for landmark, n_runs in zip(fused, fused_runs) if landmark.perm != "D"]
     moved_to: dict[int, tuple[float, float]] = {}
     added: list[Landmark] = []
     if candidates and n_lm:
@@ -585,19 +596,25 @@ def decide_changes(
         same[cand_of, lm_of] = same_object_pairs(
             np.column_stack([cand_of, n + np.arange(lm_of.size)]), texts, classes, domain, config.semantic_map
         )
+        codes = {c: i for i, c in enumerate(sorted({x.cls for x in [*cand, *landmarks] if x.cls is not None}))}
+        lm_cls = np.array([-1 if lm.cls is None else codes[lm.cls] for lm in landmarks], dtype=np.int64)
+        cand_cls = np.array([-1 if c.cls is None else codes[c.cls] for c in cand], dtype=np.int64)
+        # classes do not disagree (either unknown, or the same)
+        compatible = (lm_cls[None, :] < 0) | (cand_cls[:, None] < 0) | (lm_cls[None, :] == cand_cls[:, None])
+        nearby_kept = (~retire)[None, :] & (
+            (same & (distances <= 2.0 * rules.match_radius_m)) | (compatible & (distances <= rules.match_radius_m))
+        )
+        has_nearby = nearby_kept.any(axis=1)
+        movable_of = same & (retire & ~static)[None, :]
+        taken = np.zeros(n_lm, dtype=bool)
         for i, (candidate, n_runs) in enumerate(candidates):
-            distance = distances[i]
-            compatible = np.array(
-                [lm.cls is None or candidate.cls is None or lm.cls == candidate.cls for lm in landmarks]
-            )
-            nearby_kept = ~retire & (
-                (same[i] & (distance <= 2.0 * rules.match_radius_m)) | (compatible & (distance <= rules.match_radius_m))
-            )
-            if nearby_kept.any():
+            if has_nearby[i]:
                 continue  # a landmark is there (a little off, or named otherwise): not a new object
-            movable = same[i] & retire & ~static & np.isin(np.arange(n_lm), list(moved_to), invert=True)
+            movable = movable_of[i] & ~taken
             if movable.any():
+                distance = distances[i]
                 j = int(np.flatnonzero(movable)[np.argmin(distance[movable])])
+                taken[j] = True
                 moved_to[j] = (candidate.x, candidate.y)
                 report.moved.append(
                     {
