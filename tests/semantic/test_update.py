@@ -282,12 +282,30 @@ def test_matching_the_runs_together_decides_what_each_run_alone_decides(parent, 
     assert report.changed
 
 
-def test_sightings_match_the_landmarks_that_one_of_their_names_names_within_the_radius(parent, rng):
-    """_matches against a pair-by-pair reference: every (sighting, landmark) within the radius where the
-    sighting's text and class name one object with the landmark's label or a frequent variant."""
-    from vlmgloc.semantic.detections import Detections
+def _reference_matches(detections, landmarks, cfg, domain):
+    """Every (sighting, landmark) within 1 m where the sighting's text and class name one object with the
+    landmark's label or a frequent variant, judged pair by pair."""
     from vlmgloc.semantic.landmarks import same_object_pairs
-    from vlmgloc.semantic.update import MAX_VARIANTS, _matches
+    from vlmgloc.semantic.update import MAX_VARIANTS
+
+    expected = []
+    for i in range(len(detections)):
+        for j, landmark in enumerate(landmarks):
+            if np.hypot(*(detections.xy[i] - [landmark.x, landmark.y])) > 1.0:
+                continue
+            names = list(dict.fromkeys([landmark.label, *landmark.variants[:MAX_VARIANTS]]))
+            pairs = np.array([[0, k + 1] for k in range(len(names))])
+            item_texts = [detections.texts[i], *names]
+            item_classes = [detections.classes[i], *[landmark.cls] * len(names)]
+            if same_object_pairs(pairs, item_texts, item_classes, domain, cfg).any():
+                expected.append((i, j))
+    return expected
+
+
+def test_sightings_match_the_landmarks_that_one_of_their_names_names_within_the_radius(parent, rng):
+    """_matches against a pair-by-pair reference (:func:`_reference_matches`)."""
+    from vlmgloc.semantic.detections import Detections
+    from vlmgloc.semantic.update import _matches
 
     cfg = config().semantic_map
     landmarks = list(parent.landmarks)
@@ -302,19 +320,53 @@ def test_sightings_match_the_landmarks_that_one_of_their_names_names_within_the_
         xy, [texts[i] for i in picks], ["QS"] * 300, [classes[i] for i in picks], np.arange(300), np.zeros(300, int)
     )
     det, lm = _matches(detections, landmarks, 1.0, cfg)
-    expected = []
-    for i in range(300):
-        for j, landmark in enumerate(landmarks):
-            if np.hypot(*(xy[i] - [landmark.x, landmark.y])) > 1.0:
-                continue
-            names = list(dict.fromkeys([landmark.label, *landmark.variants[:MAX_VARIANTS]]))
-            pairs = np.array([[0, k + 1] for k in range(len(names))])
-            item_texts = [detections.texts[i], *names]
-            item_classes = [detections.classes[i], *[landmark.cls] * len(names)]
-            if same_object_pairs(pairs, item_texts, item_classes, "lab", cfg).any():
-                expected.append((i, j))
+    expected = _reference_matches(detections, landmarks, cfg, "lab")
     assert list(zip(det.tolist(), lm.tolist())) == expected and len(expected) > 50
     assert any(detections.texts[i] == "steel locker" for i, _ in expected)  # matched by a variant
+
+
+def test_matching_skips_only_pairs_that_share_no_word(rng):
+    """A shelf of products a few centimetres apart: each sighting lies near every landmark, most of which
+    share no word of its product name (skipped before the names are compared); a product whose name is
+    all stop words ("The One") shares none either and is matched by its very text; a brand or category a
+    neighbour shares does not make it the same product (only the name is compared)."""
+    from vlmgloc.semantic.detections import Detections
+    from vlmgloc.semantic.landmarks import Landmark
+    from vlmgloc.semantic.update import _matches
+
+    cfg = config().semantic_map
+    products = [
+        ("Whole Milk, Dairyland, Dairy", "Dairy"),
+        ("Skim Milk, Dairyland, Dairy", "Dairy"),
+        ("Greek Yogurt, Dairyland, Dairy", "Dairy"),
+        ("The One, Acme, Snacks", "Snacks"),
+        ("Lime Pickle, Ahmed, Spices", "Spices"),
+        ("Mango Pickle, Ahmed, Spices", None),
+    ]
+    landmarks = [
+        Landmark(j, 0.1 * j, 0.0, text, None, cls, 10, [text, "Milk, Other, Dairy"] if j == 1 else [text], [10])
+        for j, (text, cls) in enumerate(products)
+    ]
+    texts = [t for t, _ in products] + ["Whole Milk, Other, Snacks", "Pickle, Ahmed, Spices", "Cola, Dairyland, Dairy"]
+    classes = [c for _, c in products] + ["Snacks", "Spices", "Dairy"]
+    picks = rng.integers(0, len(texts), 200)
+    xy = rng.uniform(-0.3, 0.8, (200, 2))
+    detections = Detections(
+        xy,
+        [texts[i] for i in picks],
+        [None] * 200,
+        [classes[i] for i in picks],
+        np.arange(200),
+        np.zeros(200, int),
+        "grocery",
+    )
+    det, lm = _matches(detections, landmarks, 1.0, cfg)
+    expected = _reference_matches(detections, landmarks, cfg, "grocery")
+    assert list(zip(det.tolist(), lm.tolist())) == expected
+    pairs = {(detections.texts[i], landmarks[j].label) for i, j in expected}
+    assert ("The One, Acme, Snacks", "The One, Acme, Snacks") in pairs
+    assert not any(text.startswith("Cola") for text, _ in pairs)  # shares only the brand and category
+    assert not any(label.startswith("Greek") and not text.startswith("Greek") for text, label in pairs)
 
 
 def test_runs_sure_counts_the_runs_with_enough_distinct_frames_per_label():

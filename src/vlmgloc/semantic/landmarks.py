@@ -43,6 +43,7 @@ __all__ = [
     "fuse_detections",
     "fuse_detections_with_members",
     "same_object_pairs",
+    "ItemLabels",
     "build_landmarks",
     "mapping_detections",
 ]
@@ -361,6 +362,44 @@ def _linked_mask(
     return keep
 
 
+@dataclass(frozen=True)
+class ItemLabels:
+    """Items' texts and classes tokenized once, for many same-object tests (:func:`same_object_pairs`).
+
+    Attributes:
+        text_id: (N,) each item's row of ``tokens`` (items of one text share it).
+        tokens: (distinct texts x vocabulary) binary, the content words of each text's compared part.
+        cls_id: (N,) each item's class code, -1 for none.
+        domain: "lab" or "grocery" (which part of a text is compared).
+    """
+
+    text_id: NDArray[np.int64]
+    tokens: sparse.csr_matrix
+    cls_id: NDArray[np.int64]
+    domain: str
+
+    @classmethod
+    def of(cls, texts: list[str], classes: list[str | None], domain: str) -> ItemLabels:
+        unique, text_id = np.unique(np.asarray(texts, dtype=object), return_inverse=True)
+        compared: dict[str, int] = {}  # texts of one compared part (a product's name) are tokenized once
+        row = [compared.setdefault(_compared_text(str(t), domain), len(compared)) for t in unique]
+        tokens = _token_matrix(list(compared))[np.asarray(row, dtype=np.int64)]
+        codes = {c: i for i, c in enumerate(sorted({c for c in classes if c is not None}))}
+        cls_id = np.array([-1 if c is None else codes[c] for c in classes], dtype=np.int64)
+        return cls(text_id.ravel().astype(np.int64), tokens, cls_id, domain)
+
+    def item_tokens(self) -> sparse.csr_matrix:
+        """(N x vocabulary) each item's row of ``tokens``."""
+        return self.tokens[self.text_id]
+
+    def same_object(self, pairs: NDArray[np.int64], cfg: SemanticMapConfig) -> NDArray[np.bool_]:
+        """(P,) whether the items of each pair (row of ``pairs``) name one object (:func:`same_object_pairs`)."""
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        if pairs.shape[0] == 0:
+            return np.zeros(0, dtype=bool)
+        return _linked_mask(pairs, self.text_id, self.tokens, self.cls_id, self.domain, cfg)
+
+
 def same_object_pairs(
     pairs: NDArray[np.int64], texts: list[str], classes: list[str | None], domain: str, cfg: SemanticMapConfig
 ) -> NDArray[np.bool_]:
@@ -369,11 +408,7 @@ def same_object_pairs(
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     if pairs.shape[0] == 0:
         return np.zeros(0, dtype=bool)
-    unique, text_id = np.unique(np.asarray(texts, dtype=object), return_inverse=True)
-    tokens = _token_matrix([_compared_text(str(t), domain) for t in unique])
-    codes = {c: i for i, c in enumerate(sorted({c for c in classes if c is not None}))}
-    cls_id = np.array([-1 if c is None else codes[c] for c in classes], dtype=np.int64)
-    return _linked_mask(pairs, text_id.ravel().astype(np.int64), tokens, cls_id, domain, cfg)
+    return ItemLabels.of(texts, classes, domain).same_object(pairs, cfg)
 
 
 def _tile_pairs(xy: NDArray[np.float64], radius: float, tile: float, chunk: int = 1000) -> Iterable[NDArray[np.int64]]:

@@ -44,6 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import sparse
 from scipy.spatial import cKDTree
 
 from vlmgloc.config import Config, SemanticMapConfig
@@ -51,7 +52,7 @@ from vlmgloc.errors import SemanticMapError
 from vlmgloc.geometry import se2_compose
 from vlmgloc.semantic.build import cell_scenes, class_vectors_of, encode_unique
 from vlmgloc.semantic.detections import Detections, Sightings
-from vlmgloc.semantic.landmarks import Landmark, fuse_detections_with_members, same_object_pairs
+from vlmgloc.semantic.landmarks import ItemLabels, Landmark, fuse_detections_with_members, same_object_pairs
 from vlmgloc.semantic.semantic_map import SemanticMap
 from vlmgloc.semantic.semantic_map_io import META_FILE
 from vlmgloc.semantic.visibility import VisibilityTable, unoccluded_pairs, visible_landmarks
@@ -262,7 +263,14 @@ def _in_view_pairs(
 def _matches(
     detections: Detections, landmarks: Sequence[Landmark], radius: float, cfg: SemanticMapConfig
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """(detection, landmark) pairs within ``radius`` that name one object (label variants and class)."""
+    """(detection, landmark) pairs within ``radius`` that name one object (label variants and class).
+
+    A run repeats its texts frame after frame and the runs sight one object in many frames, so each
+    distinct (sighting text and class, landmark) pair is judged once, and only when the text shares a
+    content word with one of the landmark's names (a token Dice of 0 is below any positive
+    ``label_similarity``) or has none (then only the same text names it): in a dense store most
+    sightings lie near a dozen landmarks of other products, which share no word with them.
+    """
     if len(detections) == 0 or not landmarks:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     lm_xy = np.array([[lm.x, lm.y] for lm in landmarks], dtype=np.float64)
@@ -279,35 +287,34 @@ def _matches(
             names.append(text)
             name_classes.append(landmark.cls)
             name_of.append(j)
-    # judge each distinct (sighting text, landmark name) pair once: a run repeats its texts frame after
-    # frame, and the runs sight one object in many frames (first distinct (text, landmark) pairs, then names)
+    # items: the distinct (text, class) of the sightings and the landmarks' names
     items: dict[tuple[str, str | None], int] = {}
     det_item = np.array(
         [items.setdefault(key, len(items)) for key in zip(detections.texts, detections.classes)], dtype=np.int64
     )
     name_item = np.array([items.setdefault(key, len(items)) for key in zip(names, name_classes)], dtype=np.int64)
-    n_items = len(items)
+    labels = ItemLabels.of([text for text, _ in items], [cls for _, cls in items], detections.domain)
     text_lm, text_lm_of_pair = np.unique(det_item[det] * n_lm + lm, return_inverse=True)
     pair_item, pair_lm = text_lm // n_lm, text_lm % n_lm
     name_owner = np.asarray(name_of, dtype=np.int64)
+    judged = np.arange(text_lm.size)
+    if cfg.label_similarity > 0.0:
+        item_tokens = labels.item_tokens()
+        owner = sparse.csr_matrix(
+            (np.ones(name_owner.size, dtype=np.float32), (name_owner, np.arange(name_owner.size))),
+            shape=(n_lm, name_owner.size),
+        )
+        landmark_words = owner @ item_tokens[name_item]  # (landmarks x vocabulary) words of any of its names
+        shared = np.asarray(item_tokens[pair_item].multiply(landmark_words[pair_lm]).sum(axis=1)).ravel() > 0
+        wordless = np.asarray(item_tokens.sum(axis=1)).ravel() == 0
+        judged = np.flatnonzero(shared | wordless[pair_item])
+    # each judged (item, landmark) pair against each of the landmark's names
     first_name = np.searchsorted(name_owner, np.arange(n_lm))
-    repeat = np.bincount(name_owner, minlength=n_lm)[pair_lm]
-    pair_of_name = np.repeat(np.arange(text_lm.size), repeat)
+    repeat = np.bincount(name_owner, minlength=n_lm)[pair_lm[judged]]
+    pair_of_name = np.repeat(judged, repeat)
     offsets = np.arange(pair_of_name.size) - np.repeat(np.cumsum(repeat) - repeat, repeat)
     pair_name = first_name[pair_lm[pair_of_name]] + offsets
-    keys_of_pairs, inverse = np.unique(pair_item[pair_of_name] * n_items + name_item[pair_name], return_inverse=True)
-    # only the items some pair holds are compared (the map's other names need no tokens)
-    in_pairs, local = np.unique(
-        np.concatenate([keys_of_pairs // n_items, keys_of_pairs % n_items]), return_inverse=True
-    )
-    keyed = list(items)
-    same_name = same_object_pairs(
-        local.reshape(2, -1).T,
-        [keyed[i][0] for i in in_pairs],
-        [keyed[i][1] for i in in_pairs],
-        detections.domain,
-        cfg,
-    )[inverse.ravel()]
+    same_name = labels.same_object(np.column_stack([pair_item[pair_of_name], name_item[pair_name]]), cfg)
     same_text_lm = np.zeros(text_lm.size, dtype=bool)
     same_text_lm[pair_of_name[same_name]] = True  # the sighting's text names the landmark by one of its names
     same = same_text_lm[text_lm_of_pair.ravel()]
