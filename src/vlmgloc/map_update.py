@@ -33,6 +33,7 @@ from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path
 from vlmgloc.errors import DatasetError, TrajectoryError
 from vlmgloc.geometry import se2_compose
 from vlmgloc.semantic.detections import Sightings, camera_mount_of, sightings_from_frames
+from vlmgloc.semantic.semantic_map_io import ARRAYS_FILE
 from vlmgloc.semantic.update import (
     ChangeReport,
     RunPoses,
@@ -335,7 +336,7 @@ def update_dataset_map(
     report.localize_s = localize_s
     report.evidence_s += read_s
     updated.lineage[-1]["parent_folder"] = str(map_folder.resolve())
-    updated.save(out)
+    updated.save(out, reuse_arrays=map_folder / ARRAYS_FILE)  # unchanged arrays are copied, not compressed again
     from vlmgloc.jsonio import atomic_write_text, dumps_json
 
     atomic_write_text(out / "update_report.json", dumps_json(report.to_dict(), indent=1))

@@ -163,3 +163,30 @@ def test_the_mapping_viewpoints_round_trip_and_a_map_without_them_loads(tmp_path
     meta["mapping_viewpoints"]["version"] = 99  # a layout this vlmgloc does not know: recomputed by update-map
     (folder / "meta.json").write_text(json.dumps(meta))
     assert SemanticMap.load(folder).mapping_viewpoints is None
+
+
+@pytest.mark.parametrize("edit", ["none", "one cell's string", "one embedding value", "viewpoints", "corrupt parent"])
+def test_a_parent_holding_exactly_the_arrays_is_copied_and_any_other_is_not(tmp_path, edit):
+    """``save(reuse_arrays=...)`` (update-map's unchanged map): the parent's arrays.npz is copied byte for
+    byte only when it holds exactly this map's arrays; one changed value, one array more, or an unreadable
+    parent, and the arrays are written anew, so the saved map is always this one."""
+    sm = small_map()
+    parent = sm.save(tmp_path / "parent") / "arrays.npz"
+    child = small_map()
+    if edit == "one cell's string":
+        child.string_index = child.string_index.copy()
+        child.string_index[0] = (child.string_index[0] + 1) % len(child.strings)
+    elif edit == "one embedding value":
+        child.string_embeddings = child.string_embeddings.copy()
+        child.string_embeddings[1, 0] += 1e-3
+    elif edit == "viewpoints":
+        child.mapping_viewpoints = np.zeros((2, 3))
+    elif edit == "corrupt parent":
+        parent.write_bytes(parent.read_bytes()[:100])
+    folder = child.save(tmp_path / "child", reuse_arrays=parent)
+    assert ((folder / "arrays.npz").read_bytes() == parent.read_bytes()) == (edit == "none")
+    back = SemanticMap.load(folder)
+    assert np.array_equal(back.string_index, child.string_index)
+    assert np.array_equal(back.string_embeddings, child.string_embeddings)
+    assert back.strings == child.strings and np.array_equal(back.class_vectors, child.class_vectors)
+    assert (back.mapping_viewpoints is None) == (child.mapping_viewpoints is None)

@@ -265,12 +265,12 @@ class SemanticMap:
         return out
 
     # ----------------------------------------------------------------- persistence
-    def save(self, folder: str | Path) -> Path:
-        """Write the map into ``folder`` as one unit (:func:`~vlmgloc.semantic.semantic_map_io.write_semantic_map`);
-        returns the folder."""
+    def save(self, folder: str | Path, reuse_arrays: Path | None = None) -> Path:
+        """Write the map into ``folder`` as one unit (:func:`~vlmgloc.semantic.semantic_map_io.write_semantic_map`,
+        which copies ``reuse_arrays`` when it holds exactly this map's arrays); returns the folder."""
         from vlmgloc.semantic.semantic_map_io import write_semantic_map
 
-        return write_semantic_map(self, folder)
+        return write_semantic_map(self, folder, reuse_arrays)
 
     @classmethod
     def load(

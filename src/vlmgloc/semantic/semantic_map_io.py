@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -57,16 +58,44 @@ def unpack_strings(data: NDArray[np.uint8], offsets: NDArray[np.int64]) -> list[
     return [raw[offsets[i] : offsets[i + 1]].decode("utf-8") for i in range(len(offsets) - 1)]
 
 
-def write_semantic_map(semantic_map: SemanticMap, folder: str | Path) -> Path:
+def _holds_exactly(path: Path, arrays: dict[str, NDArray[Any]]) -> bool:
+    """Whether the ``.npz`` at ``path`` holds exactly ``arrays`` (the members numpy would write for them:
+    same names, and each member's size and CRC-32, which the zip directory records, those of the array's
+    ``.npy`` bytes); False when it cannot be read."""
+    import io
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            members = {info.filename: info for info in archive.infolist()}
+    except (OSError, zipfile.BadZipFile):
+        return False
+    if set(members) != {f"{name}.npy" for name in arrays}:
+        return False
+    for name, array in sorted(arrays.items(), key=lambda kv: kv[1].nbytes):
+        info = members[f"{name}.npy"]
+        if not array.nbytes <= info.file_size <= array.nbytes + 65536:  # the .npy header is a few dozen bytes
+            return False
+        buffer = io.BytesIO()
+        np.lib.format.write_array(buffer, np.asanyarray(array), allow_pickle=False)
+        data = buffer.getbuffer()
+        if len(data) != info.file_size or zlib.crc32(data) != info.CRC:
+            return False
+    return True
+
+
+def write_semantic_map(semantic_map: SemanticMap, folder: str | Path, reuse_arrays: Path | None = None) -> Path:
     """Write ``arrays.npz`` (no pickles) and ``meta.json`` into ``folder`` as one unit; returns the folder.
 
     ``meta.json`` records the SHA-256 of the ``arrays.npz`` it belongs to, and :func:`read_semantic_map`
     checks it: a save killed between the two renames (new arrays, old meta) is refused at load
     instead of loading as a valid but wrong map. Both files are written completely under unique
-    temporary names before either is renamed into place.
+    temporary names before either is renamed into place. ``reuse_arrays`` is another map's
+    ``arrays.npz`` (``update-map``'s parent): when it holds exactly this map's arrays it is copied
+    instead of compressed again.
     """
     import hashlib
     import os
+    import shutil
     import tempfile
 
     from vlmgloc.jsonio import atomic_write_text, dumps_json, replace_keeping_attributes
@@ -75,21 +104,25 @@ def write_semantic_map(semantic_map: SemanticMap, folder: str | Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     data, offsets = pack_strings(semantic_map.strings)
     viewpoints = semantic_map.mapping_viewpoints
-    extra: dict[str, Any] = {} if viewpoints is None else {"mapping_viewpoints": viewpoints}
+    arrays: dict[str, Any] = {
+        "xy_index": semantic_map.grid.xy_index,
+        "string_index": semantic_map.string_index,
+        "string_embeddings": semantic_map.string_embeddings,
+        "class_vectors": semantic_map.class_vectors,
+        "strings_utf8": data,
+        "string_offsets": offsets,
+    }
+    if viewpoints is not None:
+        arrays["mapping_viewpoints"] = viewpoints
     handle, tmp_name = tempfile.mkstemp(dir=folder, prefix="." + ARRAYS_FILE + ".", suffix=".tmp")
     tmp = Path(tmp_name)
     try:
         with os.fdopen(handle, "wb") as out:
-            np.savez_compressed(
-                out,
-                xy_index=semantic_map.grid.xy_index,
-                string_index=semantic_map.string_index,
-                string_embeddings=semantic_map.string_embeddings,
-                class_vectors=semantic_map.class_vectors,
-                strings_utf8=data,
-                string_offsets=offsets,
-                **extra,
-            )
+            if reuse_arrays is not None and _holds_exactly(reuse_arrays, arrays):
+                with open(reuse_arrays, "rb") as source:
+                    shutil.copyfileobj(source, out)
+            else:
+                np.savez_compressed(out, **arrays)
             out.flush()
             os.fsync(out.fileno())
         digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
