@@ -13,6 +13,7 @@ split into two to five landmarks (see ``docs/semantic-map.md`` for the measured 
 
 from __future__ import annotations
 
+import functools
 import logging
 import re
 from collections import Counter
@@ -51,6 +52,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _WORD = re.compile(r"[a-z0-9]+")
+_TAG = re.compile(r"^\s*\[[^\]]*\]\s*")
+"""A leading permanence tag (``[Quasi-Static]``)."""
 _STOPWORDS = frozenset(
     "a an the and or of with on in at to for from by near beside behind under over above below next its "
     "is are has have that this some two three one".split()
@@ -141,10 +144,17 @@ def _singular(word: str) -> str:
     return word
 
 
+@functools.lru_cache(maxsize=1 << 16)
+def _content_word(word: str) -> str | None:
+    """A lower-case word's singular, None for a stop word (labels repeat their words: judged once)."""
+    return None if word in _STOPWORDS else _singular(word)
+
+
 def label_tokens(label: str) -> frozenset[str]:
     """Content words of a label: lower case, singular, stop words and permanence tags removed."""
-    text = re.sub(r"^\s*\[[^\]]*\]\s*", "", str(label)).lower()
-    return frozenset(_singular(w) for w in _WORD.findall(text) if w not in _STOPWORDS)
+    text = str(label)
+    text = (_TAG.sub("", text, count=1) if "[" in text else text).lower()
+    return frozenset(c for c in map(_content_word, _WORD.findall(text)) if c is not None)
 
 
 def label_similarity(a: str, b: str) -> float:
