@@ -15,7 +15,9 @@ own confidence gates them; their states and parsed sightings are kept in ``DATAS
 then the update is timed from those (CPU seconds of this process, the same measure as the full build's),
 and once more from the states alone (the runs' frames parsed again: states that came from elsewhere).
 The full build (``build-map``'s work: landmarks, raycast, encoding, saving) runs first from an empty
-embedding cache (``DOMAIN/embeddings-K.sqlite``), then again with every string cached. With ``--repeats N``
+embedding cache (``DOMAIN/embeddings-K.sqlite``), then again with every string cached; each timed update
+starts from a copy of the cache as the builds left it (the localizing update's new strings are not in it,
+so an update encodes what it would meet first on a robot). With ``--repeats N``
 (hashing only) each cold build and each update is timed N times and the least CPU is kept. Also
 reported: the update's cost against both builds, and how well the landmarks agree with the changed
 world (present objects within 1 m of a landmark; landmarks left within 1 m of a spot an object left,
@@ -27,8 +29,10 @@ with no present object there).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
+import sqlite3
 import time
 from pathlib import Path
 from typing import Any
@@ -44,7 +48,7 @@ from vlmgloc.localization import open_localization
 from vlmgloc.map_update import RUNS_DIR, update_dataset_map
 from vlmgloc.pipeline import run as localize
 from vlmgloc.semantic.build import build_semantic_map
-from vlmgloc.semantic.encoder import load_encoder
+from vlmgloc.semantic.encoder import CachedEncoder, EmbeddingCache, load_encoder
 from vlmgloc.semantic.landmarks import label_similarity
 from vlmgloc.semantic.semantic_map import SemanticMap
 from vlmgloc.sim.simulate import simulate
@@ -139,6 +143,28 @@ def _timed_build(dataset: Dataset, config: Any, encoder: Any, folder: Path) -> t
     return semantic_map, time.perf_counter() - wall, time.process_time() - cpu
 
 
+def _cache_snapshot(encoder: Any, path: Path) -> Path | None:
+    """A copy of the encoder's embedding cache as it is now (None: the encoder caches nothing)."""
+    if not isinstance(encoder, CachedEncoder):
+        return None
+    path.unlink(missing_ok=True)
+    with sqlite3.connect(str(encoder.cache.path)) as source, sqlite3.connect(str(path)) as target:
+        source.backup(target)
+    return path
+
+
+def _with_cache(setup: Any, snapshot: Path | None, path: Path) -> Any:
+    """``setup`` whose encoder starts from a copy of the cache ``snapshot`` (as the builds left it), so a
+    timed update encodes every string it meets first, not finding those an earlier update of the same
+    runs already cached; ``setup`` itself when the encoder caches nothing."""
+    if snapshot is None:
+        return setup
+    shutil.copyfile(snapshot, path)
+    for suffix in ("-wal", "-shm"):
+        Path(f"{path}{suffix}").unlink(missing_ok=True)
+    return dataclasses.replace(setup, encoder=CachedEncoder(setup.encoder.inner, EmbeddingCache(path)))
+
+
 def _timed_update(dataset: Dataset, setup: Any, folder: Path, out: Path, estimates: Path) -> tuple[Any, float, float]:
     """``update-map --estimates``: the result, wall seconds, CPU seconds of this process."""
     shutil.rmtree(out, ignore_errors=True)
@@ -175,6 +201,8 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
     built = builds[0][0]
     build_s, build_cpu = min(b[1] for b in builds), min(b[2] for b in builds)
     _, warm_build_s, warm_build_cpu = _timed_build(same, config, encoder, out / "built_map")  # all strings cached
+    snapshot = _cache_snapshot(encoder, out / "embeddings-built.sqlite")
+    run_cache = out / "embeddings-update.sqlite"
     for root in roots.values():
         shutil.rmtree(root / "semantic_map", ignore_errors=True)
         built.save(root / "semantic_map")
@@ -197,7 +225,10 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
             first = update_dataset_map(dataset, setup, folder, updated_dir, seed=args.seed)
             shutil.copytree(updated_dir / RUNS_DIR, estimates)
             result[f"{kind}_localize_update_runs_s"] = round(first.report.localize_s, 2)
-        updates = [_timed_update(dataset, setup, folder, updated_dir, estimates) for _ in range(args.repeats)]
+        updates = [
+            _timed_update(dataset, _with_cache(setup, snapshot, run_cache), folder, updated_dir, estimates)
+            for _ in range(args.repeats)
+        ]
         update, update_s, update_cpu = updates[0][0], min(u[1] for u in updates), min(u[2] for u in updates)
         states_only = out / f"{kind}_states_only"
         shutil.rmtree(states_only, ignore_errors=True)
@@ -205,7 +236,10 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
         for states in estimates.glob("*.states.jsonl"):
             shutil.copy(states, states_only / states.name)
         parsings = [
-            _timed_update(dataset, setup, folder, out / f"{kind}_parsing", states_only) for _ in range(args.repeats)
+            _timed_update(
+                dataset, _with_cache(setup, snapshot, run_cache), folder, out / f"{kind}_parsing", states_only
+            )
+            for _ in range(args.repeats)
         ]
         parsing, parsing_cpu = parsings[0][0], min(p[2] for p in parsings)
         if not _same_map(parsing.semantic_map, update.semantic_map):
