@@ -242,3 +242,28 @@ def test_the_built_map_keeps_the_mapping_viewpoints_and_an_older_map_reads_the_m
     updated = SemanticMap.load(tmp_path / "new")
     assert updated.mapping_viewpoints is not None  # carried into the updated map for the next update
     assert np.array_equal(updated.mapping_viewpoints, SemanticMap.load(dataset / "semantic_map").mapping_viewpoints)
+
+
+def test_the_saved_track_is_used_only_for_the_states_file_it_was_read_from(dataset: Path, tmp_path: Path) -> None:
+    """A sightings file written with a run's states keeps its track (as read from that file): poses from it
+    equal those read from the states; an edited states file (another SHA-256) is read, not the saved track."""
+    from vlmgloc.map_update import read_track
+
+    sightings, key = _sightings_of(dataset)
+    states = tmp_path / "update_00.states.jsonl"
+    states.write_bytes((dataset / "runs" / "update_00.states.jsonl").read_bytes())
+    saved = tmp_path / f"update_00{SIGHTINGS_SUFFIX}"
+    write_sightings(saved, sightings, key, states)
+    assert read_track(saved, states) is not None
+    from_track = poses_from_states("update_00", sightings, states, saved)
+    from_file = poses_from_states("update_00", sightings, states)
+    for name in ("poses", "confident", "sigma_m"):
+        assert np.array_equal(getattr(from_track, name), getattr(from_file, name), equal_nan=True), name
+    edited = read_states(states)
+    edited[10] = FrameState(edited[10].t, "lost", edited[10].pose, edited[10].covariance)
+    write_states(states, edited)
+    assert read_track(saved, states) is None
+    run = poses_from_states("update_00", sightings, states, saved)
+    assert from_file.confident[10] and not run.confident[10]
+    write_sightings(saved, sightings, key)  # written without states: no track
+    assert read_track(saved, states) is None

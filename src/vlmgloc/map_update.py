@@ -9,7 +9,9 @@ A run's frames are parsed into camera-frame sightings once (:func:`vlmgloc.seman
 and kept beside the states ``update-map`` writes for the runs it localizes (``NEW_DIR/runs/NAME.sightings.npz``):
 an update from ``--estimates NEW_DIR/runs`` reads neither the frames nor the annotations again, as long as the
 frames file, the camera and the perception settings are the ones they were parsed from (their SHA-256 is the
-file's key; anything else is parsed again).
+file's key; anything else is parsed again). The file also keeps the run's track as read from the states
+written beside it, keyed by their SHA-256, so that such an update parses no states either, until the states
+file is edited or replaced.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -59,6 +61,7 @@ __all__ = [
     "sightings_key",
     "read_sightings",
     "write_sightings",
+    "read_track",
     "mapping_camera_poses",
     "localize_run",
     "update_dataset_map",
@@ -74,6 +77,8 @@ SIGHTINGS_SUFFIX = ".sightings.npz"
 """A run's parsed sightings, beside its ``NAME.states.jsonl``."""
 SIGHTINGS_VERSION = 1
 """The layout of a sightings file (part of its key: a file of another layout is parsed again)."""
+TRACK_VERSION = 1
+"""The layout of the track a sightings file may hold (part of its key: a track of another layout is read again)."""
 
 
 @dataclass
@@ -83,9 +88,8 @@ class UpdateResult:
     out: Path
 
 
-def poses_from_track(name: str, sightings: Sightings, states: Sequence[FrameState], source: str) -> RunPoses:
+def poses_from_track(name: str, sightings: Sightings, track: StateTrack, source: str) -> RunPoses:
     """A run's claimed poses from its states, matched to its frames by time (unmatched: not confident)."""
-    track = StateTrack.from_states(states)
     t = sightings.t
     nearest = np.clip(np.searchsorted(track.t, t), 1, len(track.t) - 1) if len(track.t) > 1 else np.zeros(len(t), int)
     if len(track.t) > 1:
@@ -104,12 +108,23 @@ def poses_from_track(name: str, sightings: Sightings, states: Sequence[FrameStat
     return RunPoses(name, sightings, poses, confident, sigma, source=source)
 
 
-def poses_from_states(name: str, sightings: Sightings, path: Path) -> RunPoses:
-    """A run's claimed poses from a states file (:func:`poses_from_track`)."""
-    states = read_states(path)
-    if not states:
-        raise TrajectoryError("the states file is empty", path=path)
-    return poses_from_track(name, sightings, states, str(path))
+def poses_from_states(name: str, sightings: Sightings, path: Path, saved: Path | None = None) -> RunPoses:
+    """A run's claimed poses from a states file (:func:`poses_from_track`), read from the sightings file
+    ``saved`` when it holds the track of this very file (:func:`read_track`)."""
+    track = read_track(saved, path) if saved is not None else None
+    if track is None:
+        states = read_states(path)
+        if not states:
+            raise TrajectoryError("the states file is empty", path=path)
+        track = StateTrack.from_states(states)
+    return poses_from_track(name, sightings, track, str(path))
+
+
+def _sha256_of(path: Path) -> str:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as error:
+        raise TrajectoryError(f"cannot read the states file: {error}", path=path) from None
 
 
 def sightings_key(frames_path: Path, camera: CameraModel, domain: str, perception: PerceptionConfig) -> str:
@@ -130,14 +145,27 @@ def sightings_key(frames_path: Path, camera: CameraModel, domain: str, perceptio
     return digest.hexdigest()
 
 
-def write_sightings(path: Path, sightings: Sightings, key: str) -> None:
-    """Save a run's sightings (``.npz``, no pickles) under ``key`` (:func:`sightings_key`), atomically."""
+def write_sightings(path: Path, sightings: Sightings, key: str, states: Path | None = None) -> None:
+    """Save a run's sightings (``.npz``, no pickles) under ``key`` (:func:`sightings_key`), atomically;
+    with ``states`` (the run's states file) also its track as read from that file, under the file's
+    SHA-256 (:func:`read_track`)."""
     from vlmgloc.jsonio import atomic_file
 
     text = json.dumps([sightings.texts, sightings.perms, sightings.classes, dict(sightings.skipped)])
+    track: dict[str, Any] = {}
+    if states is not None:
+        read = StateTrack.from_states(read_states(states))
+        track = {
+            "track_key": np.array(f"{TRACK_VERSION}:{_sha256_of(states)}"),
+            "track_t": read.t,
+            "track_state": read.state,
+            "track_poses": read.poses,
+            "track_covariances": read.covariances,
+        }
     with atomic_file(path) as out:
         np.savez(
             out,
+            **track,
             key=np.array(key),
             t=sightings.t,
             annotated=sightings.annotated,
@@ -196,6 +224,33 @@ def read_sightings(path: Path, key: str) -> Sightings | None:
     return sightings
 
 
+def read_track(path: Path, states: Path) -> StateTrack | None:
+    """The track saved with a run's sightings (:func:`write_sightings`), or None when the file holds none
+    or one read from another states file than ``states`` (compared by SHA-256: then ``states`` is read)."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            if "track_key" not in npz.files or str(npz["track_key"]) != f"{TRACK_VERSION}:{_sha256_of(states)}":
+                return None
+            track = StateTrack(npz["track_t"], npz["track_state"], npz["track_poses"], npz["track_covariances"])
+    except (KeyError, ValueError, TypeError, OSError, zipfile.BadZipFile) as error:
+        log.warning("%s: unreadable track (%s: %s); reading %s", path, type(error).__name__, error, states.name)
+        return None
+    n = track.t.shape[0]
+    if (
+        track.t.ndim != 1
+        or track.state.shape != (n,)
+        or track.state.dtype.kind != "U"
+        or track.poses.shape != (n, 3)
+        or track.covariances.shape != (n, 3, 3)
+        or n == 0
+    ):
+        log.warning("%s: inconsistent track; reading %s", path, states.name)
+        return None
+    return track
+
+
 def localize_run(
     dataset: Dataset,
     name: str,
@@ -219,7 +274,7 @@ def localize_run(
         save_config=False,
     )
     states = result.run.states()
-    return poses_from_track(name, sightings, states, "localized"), states
+    return poses_from_track(name, sightings, StateTrack.from_states(states), "localized"), states
 
 
 def mapping_camera_poses(dataset: Dataset) -> NDArray[np.float64]:
@@ -294,7 +349,7 @@ def update_dataset_map(
             )
         recorded = sequence.folder / STATES_FILE
         if given is not None:
-            run = poses_from_states(name, sightings, given)
+            run = poses_from_states(name, sightings, given, saved)
         elif recorded.is_file():
             run = poses_from_states(name, sightings, recorded)
         else:
@@ -304,10 +359,10 @@ def update_dataset_map(
             t0 = time.perf_counter()
             run, states = localize_run(dataset, name, frames, sightings, localization, seed + i)
             localize_s += time.perf_counter() - t0
-            write_states(states_path(out / RUNS_DIR / f"{name}.tum"), states)
+            written = write_states(states_path(out / RUNS_DIR / f"{name}.tum"), states)
             if key is None:
                 key = sightings_key(sequence.frames_path, dataset.camera, dataset.domain, config.perception)
-            write_sightings(out / RUNS_DIR / f"{name}{SIGHTINGS_SUFFIX}", sightings, key)
+            write_sightings(out / RUNS_DIR / f"{name}{SIGHTINGS_SUFFIX}", sightings, key, written)
         runs.append(run)
     rules = rules or UpdateRules()
     visibility = semantic_map.visibility
