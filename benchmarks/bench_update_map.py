@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import shutil
 import sqlite3
@@ -153,15 +154,18 @@ def _cache_snapshot(encoder: Any, path: Path) -> Path | None:
     return path
 
 
-def _with_cache(setup: Any, snapshot: Path | None, path: Path) -> Any:
+_cache_copies = itertools.count()
+
+
+def _with_cache(setup: Any, snapshot: Path | None) -> Any:
     """``setup`` whose encoder starts from a copy of the cache ``snapshot`` (as the builds left it), so a
     timed update encodes every string it meets first, not finding those an earlier update of the same
-    runs already cached; ``setup`` itself when the encoder caches nothing."""
+    runs already cached; ``setup`` itself when the encoder caches nothing. Each copy is a new file (an
+    earlier copy may still be open)."""
     if snapshot is None:
         return setup
+    path = snapshot.with_name(f"{snapshot.stem}-copy{next(_cache_copies)}.sqlite")
     shutil.copyfile(snapshot, path)
-    for suffix in ("-wal", "-shm"):
-        Path(f"{path}{suffix}").unlink(missing_ok=True)
     return dataclasses.replace(setup, encoder=CachedEncoder(setup.encoder.inner, EmbeddingCache(path)))
 
 
@@ -202,7 +206,6 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
     build_s, build_cpu = min(b[1] for b in builds), min(b[2] for b in builds)
     _, warm_build_s, warm_build_cpu = _timed_build(same, config, encoder, out / "built_map")  # all strings cached
     snapshot = _cache_snapshot(encoder, out / "embeddings-built.sqlite")
-    run_cache = out / "embeddings-update.sqlite"
     for root in roots.values():
         shutil.rmtree(root / "semantic_map", ignore_errors=True)
         built.save(root / "semantic_map")
@@ -226,7 +229,7 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
             shutil.copytree(updated_dir / RUNS_DIR, estimates)
             result[f"{kind}_localize_update_runs_s"] = round(first.report.localize_s, 2)
         updates = [
-            _timed_update(dataset, _with_cache(setup, snapshot, run_cache), folder, updated_dir, estimates)
+            _timed_update(dataset, _with_cache(setup, snapshot), folder, updated_dir, estimates)
             for _ in range(args.repeats)
         ]
         update, update_s, update_cpu = updates[0][0], min(u[1] for u in updates), min(u[2] for u in updates)
@@ -236,9 +239,7 @@ def bench_domain(domain: str, args: argparse.Namespace) -> dict[str, Any]:
         for states in estimates.glob("*.states.jsonl"):
             shutil.copy(states, states_only / states.name)
         parsings = [
-            _timed_update(
-                dataset, _with_cache(setup, snapshot, run_cache), folder, out / f"{kind}_parsing", states_only
-            )
+            _timed_update(dataset, _with_cache(setup, snapshot), folder, out / f"{kind}_parsing", states_only)
             for _ in range(args.repeats)
         ]
         parsing, parsing_cpu = parsings[0][0], min(p[2] for p in parsings)
