@@ -262,7 +262,10 @@ class EstimateConfig(_Section):
     )
     health_window: int = Field(3, ge=1, description="scans whose median range health decides")
     covariance_floor_xy_m: float = Field(
-        0.05, ge=0.0, description="standard deviation added to the covariance in x and y (errors the cloud cannot see)"
+        0.08,
+        ge=0.0,
+        description="standard deviation added to the covariance in x and y (errors the cloud cannot see; grocery and "
+        "paper presets: 0.05)",
     )
     covariance_floor_theta_rad: float = Field(0.0, ge=0.0, description="and in heading")
 
@@ -488,17 +491,20 @@ class Config(BaseModel):
 
 
 def _lab() -> dict[str, Any]:
-    """Recommended lab settings: the section defaults (range after convergence, recovery on)."""
+    """Recommended lab settings: the section defaults (range after convergence, recovery on, injections at
+    a quarter of the weight, a 0.08 m covariance floor)."""
     return {"preset": "lab"}
 
 
 def _grocery() -> dict[str, Any]:
     """Recommended grocery settings: the paper's grocery map and reweighting (cap 1.0), recovery on, its
-    injections at the mean weight (``inject_weight`` 0.25 measured worse on the store tuning worlds)."""
+    injections at the mean weight (``inject_weight`` 0.25 measured worse on the store tuning worlds) and
+    a 0.05 m covariance floor (its 95 % ellipses already hold the truth on 98 % of confident frames)."""
     return {
         "preset": "grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
         "semantic": {"range_mode": "reweight", "range_log_cap": 1.0},
+        "estimate": {"covariance_floor_xy_m": 0.05},
         "recovery": {"inject_weight": None},
     }
 
@@ -509,7 +515,7 @@ def _paper_lab() -> dict[str, Any]:
         "preset": "paper-lab",
         "range_model": {"field": "obstacle"},
         "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None, "retrieval": "exact"},
-        "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0},
+        "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0, "covariance_floor_xy_m": 0.05},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
     }
 
@@ -522,7 +528,7 @@ def _paper_grocery() -> dict[str, Any]:
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
         "range_model": {"field": "obstacle"},
         "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5, "retrieval": "exact"},
-        "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0},
+        "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0, "covariance_floor_xy_m": 0.05},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
     }
 
