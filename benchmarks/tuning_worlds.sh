@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The tuning worlds of docs/localization.md and the README's trust table (no table's world): simulated
+# datasets plus their hashing-encoder semantic maps, ready for benchmarks/confidence_analysis.py.
+#
+#   benchmarks/tuning_worlds.sh OUT_DIR [MAPS_DIR]
+#
+# MAPS_DIR holds nav2_bringup's depot.yaml/.pgm and warehouse.yaml/.pgm (ros-navigation/navigation2,
+# nav2_bringup/maps, Apache-2.0); default ../shared/data/real/maps. Then, for example:
+#
+#   python benchmarks/confidence_analysis.py OUT_DIR/depot81 OUT_DIR/depot81_map_hash OUT_DIR/obs_depot81 \
+#       6 2 VARIANTS.json 2 --encoder hashing
+set -euo pipefail
+out=${1:?usage: tuning_worlds.sh OUT_DIR [MAPS_DIR]}
+maps=${2:-../shared/data/real/maps}
+mkdir -p "$out"
+printf 'camera:\n  hfov_deg: 70.0\n' > "$out/cam70.yaml"
+world() {  # NAME then simulate's arguments
+  local name=$1; shift
+  [ -d "$out/$name" ] || vlmgloc simulate "$@" --months-later --config "$out/cam70.yaml" --out "$out/$name" --quiet
+  mkdir -p "$out/obs_$name"
+}
+world lab71 --domain lab --seed 71 --trajectories 6
+world lab71k --domain lab --seed 71 --trajectories 4 --kidnap
+world groc72 --domain grocery --seed 72 --trajectories 6
+world groc72k --domain grocery --seed 72 --trajectories 4 --kidnap
+world depot81 --domain lab --floorplan "$maps/depot.yaml" --seed 81 --trajectories 6
+world ware82 --domain grocery --floorplan "$maps/warehouse.yaml" --seed 82 --trajectories 6
+for name in lab71 groc72 depot81 ware82; do  # a kidnap set shares its world's map (same seed)
+  [ -d "$out/${name}_map_hash" ] || vlmgloc build-map "$out/$name" --encoder hashing --out "$out/${name}_map_hash" --no-progress
+done
