@@ -377,12 +377,14 @@ class ItemLabels:
     """Items' texts and classes tokenized once, for many same-object tests (:func:`same_object_pairs`).
 
     Attributes:
+        texts: the distinct texts, in row order.
         text_id: (N,) each item's row of ``tokens`` (items of one text share it).
         tokens: (distinct texts x vocabulary) binary, the content words of each text's compared part.
         cls_id: (N,) each item's class code, -1 for none.
         domain: "lab" or "grocery" (which part of a text is compared).
     """
 
+    texts: list[str]
     text_id: NDArray[np.int64]
     tokens: sparse.csr_matrix
     cls_id: NDArray[np.int64]
@@ -391,12 +393,13 @@ class ItemLabels:
     @classmethod
     def of(cls, texts: list[str], classes: list[str | None], domain: str) -> ItemLabels:
         unique, text_id = np.unique(np.asarray(texts, dtype=object), return_inverse=True)
+        distinct = [str(t) for t in unique]
         compared: dict[str, int] = {}  # texts of one compared part (a product's name) are tokenized once
-        row = [compared.setdefault(_compared_text(str(t), domain), len(compared)) for t in unique]
+        row = [compared.setdefault(_compared_text(t, domain), len(compared)) for t in distinct]
         tokens = _token_matrix(list(compared))[np.asarray(row, dtype=np.int64)]
         codes = {c: i for i, c in enumerate(sorted({c for c in classes if c is not None}))}
         cls_id = np.array([-1 if c is None else codes[c] for c in classes], dtype=np.int64)
-        return cls(text_id.ravel().astype(np.int64), tokens, cls_id, domain)
+        return cls(distinct, text_id.ravel().astype(np.int64), tokens, cls_id, domain)
 
     def item_tokens(self) -> sparse.csr_matrix:
         """(N x vocabulary) each item's row of ``tokens``."""
@@ -527,15 +530,10 @@ def fuse_detections_with_members(
     if n == 0:
         return [], np.zeros(0, dtype=np.int64)
     radius = cfg.fusion_radius_m
-    unique, text_id = np.unique(np.asarray(detections.texts, dtype=object), return_inverse=True)
-    unique_texts = [str(t) for t in unique]
-    text_id = text_id.ravel().astype(np.int64)
-    compared = [_compared_text(t, detections.domain) for t in unique_texts]
-    tokens = _token_matrix(compared)
-    class_codes = {c: i for i, c in enumerate(sorted({c for c in detections.classes if c is not None}))}
-    cls_id = np.array([-1 if c is None else class_codes[c] for c in detections.classes], dtype=np.int64)
+    labels = ItemLabels.of(detections.texts, detections.classes, detections.domain)
+    unique_texts, text_id = labels.texts, labels.text_id
 
-    n_groups, group = _linked_groups(detections, text_id, tokens, cls_id, cfg)
+    n_groups, group = _linked_groups(detections, text_id, labels.tokens, labels.cls_id, cfg)
 
     cluster, n_clusters = _clusters_of_groups(
         detections,
@@ -573,7 +571,7 @@ def fuse_detections_with_members(
                 id=len(landmarks),
                 x=float(x),
                 y=float(y),
-                label=variants[_medoid(ids, counts, tokens)],
+                label=variants[_medoid(ids, counts, labels.tokens)],
                 perm=_majority([detections.perms[i] for i in members], preference=("QS", "S")),
                 cls=_majority([detections.classes[i] for i in members]),
                 n_observations=n_frames,
