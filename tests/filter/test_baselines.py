@@ -8,6 +8,7 @@ import pytest
 from tests.filter import world
 from vlmgloc.categories import EvaluatedMethod
 from vlmgloc.config import preset
+from vlmgloc.data.contract import Scan
 from vlmgloc.eval.ablations import paper_method_config
 from vlmgloc.filter.vlm_gloc import make_localizer
 
@@ -76,3 +77,13 @@ def test_fcs_reads_its_own_range_schedule_not_vlmglocs(setting):
     assert all(beta == 0.10 for beta, _ in wide)
     none = betas(fcs={"beta_after": 0.0})
     assert all(beta == 0.0 for beta, _ in none)
+
+
+def test_only_amcl_skips_no_return_beams(setting):
+    """nav2 amcl's likelihood field skips max-range beams; VLM-GLoc and FCS-MCL check their rays."""
+    occupancy, smap, _ = setting
+    config = preset("lab")
+    scan = Scan(angle_min=0.0, angle_increment=0.5, range_min=0.1, range_max=4.0, ranges=[1.0, None, 4.0])
+    for method, kept in (("amcl", 0), ("vlmgloc", 2), ("fcs", 2)):
+        localizer = make_localizer(method, occupancy, smap, config, np.random.default_rng(0))
+        assert localizer.prepare_scan(scan).n_free == kept, method

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from vlmgloc.config import RangeModelConfig
+from vlmgloc.data.contract import Scan
+from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
 from vlmgloc.maps import OccupancyMap
 
@@ -274,3 +276,91 @@ def test_beam_skipping_counts_particles_and_keeps_a_beam_only_above_the_threshol
     mask = field.beam_mask(cloud(5, 6), scan)
     assert mask is not None and mask.tolist() == [False, True]
     assert field.beam_mask(cloud(5, 5), scan) is None  # half is not more than half: both go, so all count
+
+
+NO_RETURN_CFG = CFG.model_copy(update={"no_return_probability": 0.1})
+
+
+def open_hall_map() -> OccupancyMap:
+    """10 m x 4 m at 0.1 m: one occupied column at x in [3.0, 3.1) for y < 2 m, an unknown column at
+    x in [3.0, 3.1) for y >= 2 m, free everywhere else."""
+    grid = np.zeros((40, 100), dtype=np.int8)
+    grid[:20, 30] = 100
+    grid[20:, 30] = -1
+    return OccupancyMap.from_array(grid, 0.1)
+
+
+def test_a_no_return_beam_costs_its_log_probability_where_the_map_puts_an_obstacle_in_range():
+    field = LikelihoodField(open_hall_map(), NO_RETURN_CFG)
+    # range_max 5, sigma_hit 0.3: rays are checked from range_min (0.2) to 4.4 m
+    scan = PreparedScan.from_arrays(
+        np.array([np.nan, np.nan]), np.array([0.0, np.pi]), 5.0, 0.2, no_return=np.array([True, True])
+    )
+    assert scan.n_beams == 0 and scan.n_free == 2 and scan.n_judged == 2
+    poses = np.array(
+        [
+            [1.05, 1.05, 0.0],  # beam 0 meets the wall 1.95 m ahead, beam 1 leaves the map: one blocked ray
+            [1.05, 1.05, np.pi],  # the same two rays swapped
+            [1.05, 3.05, 0.0],  # beam 0 crosses the unknown column: unknown is not an obstacle
+            [7.55, 1.05, np.pi],  # beam 0 meets the wall 4.45 m ahead: beyond 4.4 m, not blocked
+            [3.45, 1.05, np.pi],  # beam 0 meets the wall 0.35 m ahead: blocked
+            [3.15, 1.05, np.pi],  # the wall is 0.05 m ahead, nearer than range_min: the sensor could not see it
+        ]
+    )
+    log_p = math.log(0.1)
+    expected = [log_p, log_p, 0.0, 0.0, log_p, 0.0]
+    np.testing.assert_allclose(field.no_return_log_likelihood(poses, scan), expected, atol=1e-12)
+    result = field.evaluate(poses, scan)
+    np.testing.assert_allclose(result.log_likelihoods(), expected, atol=1e-12)
+    assert result.n_beams == 2
+    # the classic field (no_return_probability None) skips them, as nav2 amcl does
+    classic = LikelihoodField(open_hall_map(), CFG.model_copy(update={"no_return_probability": None}))
+    assert classic.evaluate(poses, scan).n_beams == 0
+    np.testing.assert_array_equal(classic.evaluate(poses, scan).log_likelihoods(), np.zeros(6))
+
+
+def test_no_return_rays_start_at_the_sensor_mount_and_add_to_the_returned_beams():
+    field = LikelihoodField(open_hall_map(), NO_RETURN_CFG)
+    pose = np.array([[0.55, 1.05, 0.0]])
+    # a sensor 0.5 m ahead, turned by pi: its no-return ray points back from x = 1.05 and leaves the map
+    back = PreparedScan.from_arrays(
+        np.array([np.nan]), np.array([0.0]), 5.0, 0.2, mount=(0.5, 0.0, np.pi), no_return=np.array([True])
+    )
+    assert back.free_angles == pytest.approx([np.pi]) and back.sensor_xy == (0.5, 0.0)
+    assert field.no_return_log_likelihood(pose, back)[0] == 0.0
+    # turned forward instead, the same ray meets the wall 1.95 m ahead of the sensor
+    ahead = PreparedScan.from_arrays(
+        np.array([1.0, np.nan]),
+        np.array([np.pi / 2, 0.0]),
+        5.0,
+        0.2,
+        mount=(0.5, 0.0, 0.0),
+        no_return=np.array([False, True]),
+    )
+    returned = LikelihoodField(open_hall_map(), CFG.model_copy(update={"no_return_probability": None}))
+    total = field.evaluate(pose, ahead).log_likelihoods()[0]
+    assert total == pytest.approx(returned.evaluate(pose, ahead).log_likelihoods()[0] + math.log(0.1))
+
+
+def test_no_return_beams_are_subsampled_evenly_like_the_returns():
+    angles = np.linspace(-0.5, 0.5, 11)
+    scan = PreparedScan.from_arrays(np.full(11, np.nan), angles, 5.0, max_beams=3, no_return=np.ones(11, bool))
+    np.testing.assert_allclose(scan.free_angles, [-0.5, 0.0, 0.5])
+    assert PreparedScan.from_arrays(np.full(11, np.nan), angles, 5.0).n_free == 0
+    with pytest.raises(LocalizationError, match="no-return flags"):
+        PreparedScan.from_arrays(np.full(11, np.nan), angles, 5.0, no_return=np.ones(3, bool))
+
+
+def test_a_scan_says_which_beams_saw_nothing_within_range():
+    scan = Scan(
+        angle_min=0.0,
+        angle_increment=0.1,
+        range_min=0.2,
+        range_max=5.0,
+        ranges=[1.0, None, float("nan"), float("inf"), 5.0, 0.1, float("-inf"), 4.99],
+    )
+    # null, NaN, +inf and range_max itself saw nothing; 0.1 and -inf were too close, not free
+    np.testing.assert_array_equal(scan.no_return_mask(), [False, True, True, True, True, False, False, False])
+    prepared = PreparedScan.from_scan(scan, no_returns=True)
+    assert prepared.n_beams == 2 and prepared.free_angles == pytest.approx([0.1, 0.2, 0.3, 0.4])
+    assert PreparedScan.from_scan(scan).n_free == 0

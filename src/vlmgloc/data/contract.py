@@ -255,6 +255,13 @@ class Scan(BaseModel):
             r[~((r >= self.range_min) & (r < self.range_max))] = np.nan
         return r
 
+    def no_return_mask(self) -> NDArray[np.bool_]:
+        """Beams that saw nothing within ``range_max`` (null, NaN, +inf or at least ``range_max``); a
+        value below ``range_min`` (or -inf) says something was too close, not that the ray was free."""
+        r = np.array([np.nan if v is None else v for v in self.ranges], dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            return np.isnan(r) | (r >= self.range_max)
+
     def angles(self) -> NDArray[np.float64]:
         return self.angle_min + self.angle_increment * np.arange(len(self.ranges), dtype=np.float64)
 

@@ -34,6 +34,8 @@ __all__ = ["AmclLocalizer", "FcsLocalizer"]
 class AmclLocalizer(MclLocalizer):
     """AMCL: the likelihood field with beta = 1, uniform initialization over free space."""
 
+    scores_no_returns = False  # nav2 amcl's likelihood field skips max-range beams
+
     def _reset_state(self) -> None:
         self.monitor = AugmentedMclMonitor(self.config.amcl, self.config.recovery.enabled)
 
@@ -78,7 +80,7 @@ class FcsLocalizer(MclLocalizer):
             self.particles.add_log_likelihood(class_vector_log_likelihood(query, map_vectors, self.config.fcs))
             self.info.semantic_update = True
         cfg = self.config.fcs
-        if scan is None or scan.n_beams == 0 or cfg.beta_before == cfg.beta_after == 0.0:
+        if scan is None or scan.n_judged == 0 or cfg.beta_before == cfg.beta_after == 0.0:
             return
         spread = self.cloud_spread()
         self.info.spread_m = spread

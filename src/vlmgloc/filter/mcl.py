@@ -100,7 +100,9 @@ def _load_step_kernels(config: Config) -> None:
     particles.add_log_likelihood(capped_range_increment(np.zeros(16), 1.0, 1.0))
     log_normalize(particles.log_weights)
     room = OccupancyMap.from_array(np.pad(np.zeros((3, 3), dtype=np.int8), 1, constant_values=100), 1.0)
-    scan = PreparedScan.from_arrays(np.array([1.0]), np.array([0.0]), 4.0)
+    scan = PreparedScan.from_arrays(
+        np.array([1.0, np.nan]), np.array([0.0, 1.0]), 4.0, no_return=np.array([False, True])
+    )
     LikelihoodField(room, config.range_model).evaluate(poses, scan, log_likelihood=True, amcl_weight=True)
     _step_kernels_loaded = True
 
@@ -120,6 +122,9 @@ class MclLocalizer:
         config: the resolved configuration.
         rng: the generator for every random draw (``reset`` may replace it).
     """
+
+    scores_no_returns = True
+    """Whether the range update also scores no-return beams (``range_model.no_return_probability``)."""
 
     def __init__(self, occupancy_map: OccupancyMap, config: Config, rng: np.random.Generator):
         self.map = occupancy_map
@@ -203,8 +208,8 @@ class MclLocalizer:
         """Whether the scans agree with the mode at ``pose``: the median per-beam range log likelihood
         there over the last ``estimate.health_window`` scans is at least ``estimate.min_range_health``
         (True until a scan has been seen)."""
-        if scan is not None and scan.n_beams:
-            health = float(self.field.evaluate(pose[None, :], scan).log_likelihoods()[0]) / scan.n_beams
+        if scan is not None and scan.n_judged:
+            health = float(self.field.evaluate(pose[None, :], scan).log_likelihoods()[0]) / scan.n_judged
             self._range_health.append(health)
             self.info.extra["range_health"] = health
         if not self._range_health:
@@ -223,7 +228,8 @@ class MclLocalizer:
             return scan
         if not isinstance(scan, ScanLike):
             raise LocalizationError(f"scan must be a vlmgloc.data.Scan or a PreparedScan, got {type(scan).__name__}")
-        return PreparedScan.from_scan(scan, self.config.range_model.max_beams)
+        no_returns = self.scores_no_returns and self.config.range_model.no_return_probability is not None
+        return PreparedScan.from_scan(scan, self.config.range_model.max_beams, no_returns)
 
     def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
         raise NotImplementedError

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
 
@@ -73,6 +73,10 @@ class PreparedScan:
             largest gap between beam directions exceeds 180 deg. A forward camera's depth row is; a
             180 deg front lidar and a 360 deg sweep are not. Moving a one-sided scan forward pushes all
             its endpoints into what lies ahead at once (see ``range_model.field``).
+        free_angles: (F,) angles (as ``angles``) of the beams that saw nothing within ``range_max``,
+            kept only when asked for (``range_model.no_return_probability``); empty otherwise.
+        sensor_xy: the sensor's position in the robot frame (where the no-return rays start).
+        range_min: the sensor's minimum range (an obstacle closer than this returns nothing either).
     """
 
     ranges: NDArray[np.float64]
@@ -80,6 +84,9 @@ class PreparedScan:
     range_max: float
     local_xy: NDArray[np.float64]
     one_sided: bool = False
+    free_angles: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    sensor_xy: tuple[float, float] = (0.0, 0.0)
+    range_min: float = 0.0
 
     @classmethod
     def from_arrays(
@@ -90,10 +97,13 @@ class PreparedScan:
         range_min: float = 0.0,
         max_beams: int | None = None,
         mount: tuple[float, float, float] | None = None,
+        no_return: NDArray[np.bool_] | None = None,
     ) -> PreparedScan:
         """Keep beams with ``range_min <= r < range_max`` (NaN = no return), then ``max_beams`` of them
         evenly spaced over the kept beams (so a scan with many no-returns still uses ``max_beams``);
-        ``mount`` is the sensor's ``(x, y, yaw)`` in the robot frame (None: at the robot's origin)."""
+        ``mount`` is the sensor's ``(x, y, yaw)`` in the robot frame (None: at the robot's origin).
+        ``no_return`` (B,) marks the beams that saw nothing within ``range_max``; up to ``max_beams`` of
+        them, evenly spaced, are kept as ``free_angles`` (None: none kept)."""
         ranges = np.asarray(ranges, dtype=np.float64)
         angles = np.asarray(angles, dtype=np.float64)
         if ranges.shape != angles.shape:
@@ -101,28 +111,62 @@ class PreparedScan:
         if not np.isfinite(range_max) or range_max <= 0:
             raise LocalizationError(f"scan range_max must be a positive number, got {range_max}")
         with np.errstate(invalid="ignore"):
-            valid = np.flatnonzero(np.isfinite(ranges) & (ranges >= range_min) & (ranges < range_max))
-        if max_beams is not None and len(valid) > max_beams:
-            valid = valid[np.round(np.linspace(0, len(valid) - 1, max_beams)).astype(np.int64)]
+            valid = _evenly(
+                np.flatnonzero(np.isfinite(ranges) & (ranges >= range_min) & (ranges < range_max)), max_beams
+            )
         r, a = ranges[valid], angles[valid]
         mx, my, myaw = (0.0, 0.0, 0.0) if mount is None else (float(v) for v in mount)
         if not (math.isfinite(mx) and math.isfinite(my) and math.isfinite(myaw)):
             raise LocalizationError(f"scan mount must be three finite numbers, got {mount}")
         a = a + myaw
         local = np.column_stack([mx + r * np.cos(a), my + r * np.sin(a)])
-        return cls(r, a, float(range_max), np.ascontiguousarray(local), _one_sided(angles))
+        free = np.zeros(0)
+        if no_return is not None:
+            no_return = np.asarray(no_return, dtype=bool)
+            if no_return.shape != angles.shape:
+                raise LocalizationError(f"scan has {angles.size} angles but {no_return.size} no-return flags")
+            free = angles[_evenly(np.flatnonzero(no_return & np.isfinite(angles)), max_beams)] + myaw
+        return cls(
+            r, a, float(range_max), np.ascontiguousarray(local), _one_sided(angles), free, (mx, my), float(range_min)
+        )
 
     @classmethod
-    def from_scan(cls, scan: ScanLike, max_beams: int | None = None) -> PreparedScan:
+    def from_scan(cls, scan: ScanLike, max_beams: int | None = None, no_returns: bool = False) -> PreparedScan:
         """From a ``vlmgloc.data.Scan`` (its ``ranges_array`` already marks no-returns as NaN; its
-        ``mount``, when set, places the sensor on the robot)."""
+        ``mount``, when set, places the sensor on the robot); ``no_returns``: keep its no-return beams
+        (``Scan.no_return_mask``) as ``free_angles``."""
+        mask = scan.no_return_mask() if no_returns and hasattr(scan, "no_return_mask") else None
         return cls.from_arrays(
-            scan.ranges_array(), scan.angles(), scan.range_max, scan.range_min, max_beams, getattr(scan, "mount", None)
+            scan.ranges_array(),
+            scan.angles(),
+            scan.range_max,
+            scan.range_min,
+            max_beams,
+            getattr(scan, "mount", None),
+            mask,
         )
 
     @property
     def n_beams(self) -> int:
+        """Beams with a return (the likelihood field scores their endpoints)."""
         return int(len(self.ranges))
+
+    @property
+    def n_free(self) -> int:
+        """No-return beams kept (their rays are checked against the map)."""
+        return int(len(self.free_angles))
+
+    @property
+    def n_judged(self) -> int:
+        """Every beam a particle is scored on: returns and kept no-returns."""
+        return self.n_beams + self.n_free
+
+
+def _evenly(indices: NDArray[np.int64], limit: int | None) -> NDArray[np.int64]:
+    """At most ``limit`` of ``indices``, evenly spaced over them."""
+    if limit is not None and len(indices) > limit:
+        return indices[np.round(np.linspace(0, len(indices) - 1, limit)).astype(np.int64)]
+    return indices
 
 
 def _one_sided(angles: NDArray[np.float64]) -> bool:
@@ -143,7 +187,7 @@ class RangeLikelihood:
     Attributes:
         log_likelihood: (N,) sum over beams of log p (None when not asked for).
         amcl_weight: (N,) ``1 + sum p^3``, ROS amcl's combination (None when not asked for).
-        n_beams: beams used (after beam skipping: the kept ones).
+        n_beams: beams used (after beam skipping: the kept ones), no-return beams included.
     """
 
     log_likelihood: NDArray[np.float64] | None
@@ -356,17 +400,41 @@ class LikelihoodField:
         lx, ly, (log_table, cube_table, off_log, off_cube) = self._scan_setup(scan, inv)
         if beams is not None:
             lx, ly = np.ascontiguousarray(lx[beams]), np.ascontiguousarray(ly[beams])
-        if len(lx) == 0:
+        free = log_likelihood and scan.n_free > 0 and self.config.no_return_probability is not None
+        if len(lx) == 0 and not free:
             return RangeLikelihood(np.zeros(n) if log_likelihood else None, np.ones(n) if amcl_weight else None, 0)
         log_sum = (
             _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, log_table, off_log, False)
-            if log_likelihood
-            else None
+            if log_likelihood and len(lx)
+            else (np.zeros(n) if log_likelihood else None)
         )
+        if free and log_sum is not None:
+            log_sum += self.no_return_log_likelihood(poses, scan)
         cube_sum = (
             _field_kernel(poses, ox, oy, cy, sy, yaw, inv, lx, ly, cube_table, off_cube, True) if amcl_weight else None
         )
-        return RangeLikelihood(log_sum, cube_sum, len(lx))
+        return RangeLikelihood(log_sum, cube_sum, len(lx) + (scan.n_free if free else 0))
+
+    def no_return_log_likelihood(self, poses: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.float64]:
+        """(N,) the no-return beams' term: ``log(no_return_probability)`` for each of ``scan``'s
+        no-return beams whose ray, from ``range_min`` to ``2 sigma_hit`` short of ``range_max``, meets an
+        occupied map cell from the particle's pose (the sensor should have seen it); 0 for a free ray.
+
+        The likelihood field scores endpoints only, so a scan that returns nothing (a depth camera
+        facing an open hall) would say nothing at all; its rays still rule out every pose that puts a
+        mapped wall in front of the sensor. Unknown cells and the map's edge do not count as obstacles.
+        """
+        probability = self.config.no_return_probability
+        reach = scan.range_max - 2.0 * self.config.sigma_hit
+        if probability is None or scan.n_free == 0 or reach <= scan.range_min or len(poses) == 0:
+            return np.zeros(len(poses))
+        poses = np.asarray(poses, dtype=np.float64)
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        sx, sy = scan.sensor_xy
+        sensors = np.column_stack([poses[:, 0] + c * sx - s * sy, poses[:, 1] + s * sx + c * sy, poses[:, 2]])
+        hit = self.map.raycast(sensors, scan.free_angles, reach)
+        blocked = (hit >= scan.range_min) & (hit < reach - 0.5 * self.map.resolution)
+        return math.log(probability) * np.count_nonzero(blocked, axis=1).astype(np.float64)
 
     def beam_mask(self, poses: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.bool_] | None:
         """The beams worth scoring for a cloud of ``poses`` (nav2 amcl's beam skipping), or None for all.

@@ -65,7 +65,7 @@ class VlmGlocLocalizer(MclLocalizer):
 
     # ----------------------------------------------------------------- proposal
     def _range_scorer(self, scan: PreparedScan | None) -> RangeScorer | None:
-        if scan is None or scan.n_beams == 0 or self.config.semantic.range_mode != RangeMode.RERANK:
+        if scan is None or scan.n_judged == 0 or self.config.semantic.range_mode != RangeMode.RERANK:
             return None
         observation = self._observation
         if observation is not None and observation.capture_offset is not None:
@@ -165,7 +165,7 @@ class VlmGlocLocalizer(MclLocalizer):
 
     def _range_beta(self, scan: PreparedScan | None) -> float:
         cfg = self.config.semantic
-        if scan is None or scan.n_beams == 0 or cfg.beta_before == cfg.beta_after:
+        if scan is None or scan.n_judged == 0 or cfg.beta_before == cfg.beta_after:
             return cfg.beta_before if scan is not None else 0.0
         return cfg.beta_after if self._spread() < cfg.convergence_spread_m else cfg.beta_before
 
@@ -192,9 +192,9 @@ class VlmGlocLocalizer(MclLocalizer):
             mode = self._mode_members()
             if mode is not None:
                 range_health = None
-                if scan is not None and scan.n_beams:
+                if scan is not None and scan.n_judged:
                     range_ll = self.range_log_likelihood(scan)
-                    range_health = float(np.max(self._judged_log_likelihood(scan, range_ll, mode))) / scan.n_beams
+                    range_health = float(np.max(self._judged_log_likelihood(scan, range_ll, mode))) / scan.n_judged
                 self.monitor.observe(query.best_score - float(np.max(cosine[mode])), range_health)
                 if self.challenge is not None:
                     scale = self.config.semantic.alpha * self.config.semantic.temperature
@@ -204,7 +204,7 @@ class VlmGlocLocalizer(MclLocalizer):
             self.info.semantic_update = True
         beta = self._range_beta(scan)
         self.info.range_beta = beta
-        if beta > 0.0 and scan is not None and scan.n_beams:
+        if beta > 0.0 and scan is not None and scan.n_judged:
             if range_ll is None:
                 range_ll = self.range_log_likelihood(scan)
             self._challenge_range(scan, range_ll)
