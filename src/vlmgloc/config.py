@@ -171,14 +171,20 @@ class RangeModelConfig(_Section):
         "than 180 deg (a forward depth camera), obstacle otherwise (docs/localization.md)",
     )
     beam_log_likelihood_floor: float = Field(-20.0, description="no beam adds less than this")
-    no_return_probability: float | None = Field(
-        0.1,
+    no_returns: Literal["auto", "always", "never"] = Field(
+        "auto",
+        description="score the beams that saw nothing within range: a particle whose ray from the sensor meets a "
+        "mapped obstacle within range adds log(no_return_probability) per such beam, so a scan that returns "
+        "nothing (a depth camera facing an open hall) still says where the robot is not; auto: for one-sided "
+        "scans (a forward depth camera, whose no-returns are mostly free space), not for a lidar sweep (whose "
+        "few no-returns are mostly dropouts); never: skipped, the classic field and nav2 amcl (paper presets). "
+        "AMCL always skips them (docs/localization.md, 'No-return beams')",
+    )
+    no_return_probability: float = Field(
+        0.3,
         gt=0.0,
         le=1.0,
-        description="chance that a beam whose ray meets a mapped obstacle within range returns nothing (glass, "
-        "black surfaces, dropouts): a no-return beam adds the log of it for each particle whose ray it "
-        "contradicts, so a scan that sees nothing within range still says where the robot is not; None: "
-        "no-return beams are skipped (the classic field, nav2 amcl; paper presets). AMCL always skips them",
+        description="chance that a beam aimed at an obstacle within range returns nothing (glass, black surfaces)",
     )
     beam_skip: bool = Field(
         False,
@@ -522,7 +528,7 @@ def _paper_lab() -> dict[str, Any]:
     """The paper's lab headline setting: no online range weighting, lidar reranks the proposal only."""
     return {
         "preset": "paper-lab",
-        "range_model": {"field": "obstacle", "no_return_probability": None},
+        "range_model": {"field": "obstacle", "no_returns": "never"},
         "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None, "retrieval": "exact"},
         "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0, "covariance_floor_xy_m": 0.05},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
@@ -535,7 +541,7 @@ def _paper_grocery() -> dict[str, Any]:
     return {
         "preset": "paper-grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
-        "range_model": {"field": "obstacle", "no_return_probability": None},
+        "range_model": {"field": "obstacle", "no_returns": "never"},
         "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5, "retrieval": "exact"},
         "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0, "covariance_floor_xy_m": 0.05},
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},

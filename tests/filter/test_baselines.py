@@ -79,11 +79,21 @@ def test_fcs_reads_its_own_range_schedule_not_vlmglocs(setting):
     assert all(beta == 0.0 for beta, _ in none)
 
 
-def test_only_amcl_skips_no_return_beams(setting):
-    """nav2 amcl's likelihood field skips max-range beams; VLM-GLoc and FCS-MCL check their rays."""
+@pytest.mark.parametrize(
+    ("rule", "increment", "kept"),
+    [
+        ("auto", 0.5, 2),  # three beams over 1 rad: a forward depth row, one-sided
+        ("auto", 2.5, 0),  # three beams over 5 rad: a sweep
+        ("always", 2.5, 2),
+        ("never", 0.5, 0),
+    ],
+)
+def test_no_return_beams_are_scored_by_the_rule_and_never_by_amcl(setting, rule, increment, kept):
+    """nav2 amcl's likelihood field skips max-range beams; VLM-GLoc and FCS-MCL check their rays as
+    ``range_model.no_returns`` says (auto: one-sided scans only)."""
     occupancy, smap, _ = setting
-    config = preset("lab")
-    scan = Scan(angle_min=0.0, angle_increment=0.5, range_min=0.1, range_max=4.0, ranges=[1.0, None, 4.0])
-    for method, kept in (("amcl", 0), ("vlmgloc", 2), ("fcs", 2)):
+    config = preset("lab", range_model={"no_returns": rule})
+    scan = Scan(angle_min=0.0, angle_increment=increment, range_min=0.1, range_max=4.0, ranges=[1.0, None, 4.0])
+    for method, expected in (("amcl", 0), ("vlmgloc", kept), ("fcs", kept)):
         localizer = make_localizer(method, occupancy, smap, config, np.random.default_rng(0))
-        assert localizer.prepare_scan(scan).n_free == kept, method
+        assert localizer.prepare_scan(scan).n_free == expected, method

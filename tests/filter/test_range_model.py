@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -313,10 +314,10 @@ def test_a_no_return_beam_costs_its_log_probability_where_the_map_puts_an_obstac
     result = field.evaluate(poses, scan)
     np.testing.assert_allclose(result.log_likelihoods(), expected, atol=1e-12)
     assert result.n_beams == 2
-    # the classic field (no_return_probability None) skips them, as nav2 amcl does
-    classic = LikelihoodField(open_hall_map(), CFG.model_copy(update={"no_return_probability": None}))
-    assert classic.evaluate(poses, scan).n_beams == 0
-    np.testing.assert_array_equal(classic.evaluate(poses, scan).log_likelihoods(), np.zeros(6))
+    # a scan prepared without its no-returns (the classic field, nav2 amcl) scores nothing here
+    classic = PreparedScan.from_arrays(np.array([np.nan, np.nan]), np.array([0.0, np.pi]), 5.0, 0.2)
+    assert field.evaluate(poses, classic).n_beams == 0
+    np.testing.assert_array_equal(field.evaluate(poses, classic).log_likelihoods(), np.zeros(6))
 
 
 def test_no_return_rays_start_at_the_sensor_mount_and_add_to_the_returned_beams():
@@ -337,9 +338,9 @@ def test_no_return_rays_start_at_the_sensor_mount_and_add_to_the_returned_beams(
         mount=(0.5, 0.0, 0.0),
         no_return=np.array([False, True]),
     )
-    returned = LikelihoodField(open_hall_map(), CFG.model_copy(update={"no_return_probability": None}))
+    returns_only = dataclasses.replace(ahead, free_angles=np.zeros(0))
     total = field.evaluate(pose, ahead).log_likelihoods()[0]
-    assert total == pytest.approx(returned.evaluate(pose, ahead).log_likelihoods()[0] + math.log(0.1))
+    assert total == pytest.approx(field.evaluate(pose, returns_only).log_likelihoods()[0] + math.log(0.1))
 
 
 def test_no_return_beams_are_subsampled_evenly_like_the_returns():

@@ -22,7 +22,7 @@ from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
 from vlmgloc.filter.motion import sample_motion_model_odometry
 from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_normalize, weighted_median_spread
-from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, RangeLikelihood, ScanLike
+from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, RangeLikelihood, ScanLike, is_one_sided
 from vlmgloc.filter.resampling import low_variance_resample
 from vlmgloc.filter.types import Estimate, SemanticObservation
 from vlmgloc.geometry import se2_relative, wrap_angle
@@ -124,7 +124,7 @@ class MclLocalizer:
     """
 
     scores_no_returns = True
-    """Whether the range update also scores no-return beams (``range_model.no_return_probability``)."""
+    """Whether the range update may also score no-return beams (``range_model.no_returns``)."""
 
     def __init__(self, occupancy_map: OccupancyMap, config: Config, rng: np.random.Generator):
         self.map = occupancy_map
@@ -228,8 +228,14 @@ class MclLocalizer:
             return scan
         if not isinstance(scan, ScanLike):
             raise LocalizationError(f"scan must be a vlmgloc.data.Scan or a PreparedScan, got {type(scan).__name__}")
-        no_returns = self.scores_no_returns and self.config.range_model.no_return_probability is not None
-        return PreparedScan.from_scan(scan, self.config.range_model.max_beams, no_returns)
+        return PreparedScan.from_scan(scan, self.config.range_model.max_beams, self._scores_no_returns_of(scan))
+
+    def _scores_no_returns_of(self, scan: ScanLike) -> bool:
+        """Whether ``scan``'s no-return beams are scored (``range_model.no_returns``; auto: one-sided scans)."""
+        rule = self.config.range_model.no_returns
+        if not self.scores_no_returns or rule == "never":
+            return False
+        return rule == "always" or is_one_sided(scan.angles())
 
     def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
         raise NotImplementedError

@@ -41,7 +41,7 @@ from vlmgloc.config import RangeModelConfig
 from vlmgloc.errors import LocalizationError
 from vlmgloc.maps import OccupancyMap
 
-__all__ = ["ScanLike", "PreparedScan", "RangeLikelihood", "LikelihoodField"]
+__all__ = ["ScanLike", "PreparedScan", "RangeLikelihood", "LikelihoodField", "is_one_sided"]
 
 
 @runtime_checkable
@@ -74,7 +74,7 @@ class PreparedScan:
             180 deg front lidar and a 360 deg sweep are not. Moving a one-sided scan forward pushes all
             its endpoints into what lies ahead at once (see ``range_model.field``).
         free_angles: (F,) angles (as ``angles``) of the beams that saw nothing within ``range_max``,
-            kept only when asked for (``range_model.no_return_probability``); empty otherwise.
+            kept only when asked for (``range_model.no_returns``); empty otherwise.
         sensor_xy: the sensor's position in the robot frame (where the no-return rays start).
         range_min: the sensor's minimum range (an obstacle closer than this returns nothing either).
     """
@@ -127,7 +127,7 @@ class PreparedScan:
                 raise LocalizationError(f"scan has {angles.size} angles but {no_return.size} no-return flags")
             free = angles[_evenly(np.flatnonzero(no_return & np.isfinite(angles)), max_beams)] + myaw
         return cls(
-            r, a, float(range_max), np.ascontiguousarray(local), _one_sided(angles), free, (mx, my), float(range_min)
+            r, a, float(range_max), np.ascontiguousarray(local), is_one_sided(angles), free, (mx, my), float(range_min)
         )
 
     @classmethod
@@ -169,7 +169,7 @@ def _evenly(indices: NDArray[np.int64], limit: int | None) -> NDArray[np.int64]:
     return indices
 
 
-def _one_sided(angles: NDArray[np.float64]) -> bool:
+def is_one_sided(angles: NDArray[np.float64]) -> bool:
     """Whether beam directions leave a gap of more than 180 deg (1e-6 rad tolerance: a 180 deg lidar
     whose end beams are exactly opposite is not one-sided)."""
     finite = angles[np.isfinite(angles)]
@@ -400,7 +400,7 @@ class LikelihoodField:
         lx, ly, (log_table, cube_table, off_log, off_cube) = self._scan_setup(scan, inv)
         if beams is not None:
             lx, ly = np.ascontiguousarray(lx[beams]), np.ascontiguousarray(ly[beams])
-        free = log_likelihood and scan.n_free > 0 and self.config.no_return_probability is not None
+        free = log_likelihood and scan.n_free > 0
         if len(lx) == 0 and not free:
             return RangeLikelihood(np.zeros(n) if log_likelihood else None, np.ones(n) if amcl_weight else None, 0)
         log_sum = (
@@ -426,7 +426,7 @@ class LikelihoodField:
         """
         probability = self.config.no_return_probability
         reach = scan.range_max - 2.0 * self.config.sigma_hit
-        if probability is None or scan.n_free == 0 or reach <= scan.range_min or len(poses) == 0:
+        if scan.n_free == 0 or reach <= scan.range_min or len(poses) == 0:
             return np.zeros(len(poses))
         poses = np.asarray(poses, dtype=np.float64)
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
