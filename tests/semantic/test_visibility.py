@@ -83,6 +83,54 @@ def test_many_points_match_one_by_one():
     assert len(together) > 0
 
 
+def _table_rows(table) -> list[tuple[int, int, float, float]]:
+    return list(zip(table.cell.tolist(), table.landmark.tolist(), table.distance.tolist(), table.bearing.tolist()))
+
+
+@pytest.mark.parametrize("mount", [None, (0.3, -0.1, 0.2)])
+def test_wanted_cells_give_exactly_their_rows_of_the_whole_table(mount):
+    """``cells=`` (update-map's partial rebuild) gives the whole table's rows of those cells, in order."""
+    occ = walled_map()
+    rng = np.random.default_rng(5)
+    points = np.column_stack([rng.uniform(0.2, 11.8, 40), rng.uniform(0.2, 5.8, 40)])
+    landmarks = np.column_stack([rng.uniform(0, 12, 60), rng.uniform(0, 6, 60)])
+    whole = visible_landmarks(points, 8, landmarks, occ, 60.0, 6.0, mount=mount)
+    cells = np.sort(rng.choice(40 * 8, size=90, replace=False))
+    part = visible_landmarks(points, 8, landmarks, occ, 60.0, 6.0, mount=mount, cells=cells)
+    wanted = set(cells.tolist())
+    assert _table_rows(part) == [row for row in _table_rows(whole) if row[0] in wanted]
+    assert len(part) > 0
+    assert len(visible_landmarks(points, 8, landmarks, occ, 60.0, 6.0, mount=mount, cells=cells[:0])) == 0
+
+
+@pytest.mark.parametrize("fov_deg", [20.0, 60.0, 90.0, 120.0, 200.0, 360.0])
+def test_camera_cone_pairs_equal_the_range_disc_pairs_inside_the_cone(fov_deg):
+    """The cone search (a circle around each cone) finds exactly the range-disc pairs inside the cone,
+    with the same distances and angles, whatever the field of view."""
+    from vlmgloc.semantic.visibility import unoccluded_pairs
+
+    occ = walled_map()
+    rng = np.random.default_rng(11)
+    points = np.column_stack([rng.uniform(0.2, 11.8, 200), rng.uniform(0.2, 5.8, 200)])
+    headings = rng.uniform(-math.pi, math.pi, 200)
+    landmarks = np.column_stack([rng.uniform(0, 12, 80), rng.uniform(0, 6, 80)])
+    # landmarks exactly at the range and on the cone's edges of the first point
+    for offset in (-0.5, 0.0, 0.5):
+        angle = headings[0] + offset * math.radians(min(fov_deg, 359.0))
+        landmarks = np.vstack([landmarks, points[0] + 4.0 * np.array([math.cos(angle), math.sin(angle)])])
+    cone = unoccluded_pairs(points, landmarks, occ, 4.0, headings=headings, fov_deg=fov_deg)
+    disc = unoccluded_pairs(points, landmarks, occ, 4.0)
+    relative = (disc[3] - headings[disc[0]] + math.pi) % (2.0 * math.pi) - math.pi
+    inside = np.abs(relative) <= 0.5 * math.radians(fov_deg)
+
+    def rows(pairs, keep=None):
+        keep = np.ones(pairs[0].shape[0], dtype=bool) if keep is None else keep
+        return sorted(zip(*(a[keep].tolist() for a in pairs)))
+
+    assert rows(cone) == rows(disc, inside)
+    assert len(rows(cone)) > 0
+
+
 # --------------------------------------------------------------------------- the camera model behind the map
 def test_map_visibility_comes_from_the_dataset_camera(caplog):
     from vlmgloc.config import SemanticMapConfig, preset

@@ -736,6 +736,7 @@ def update_semantic_map(
             visibility.fov_deg,
             visibility.max_range_m,
             mount=camera_mount,
+            cells=np.searchsorted(points, cells // bins) * bins + cells % bins,
         )
         global_cell = points[table.cell // bins] * bins + table.cell % bins
         local = np.searchsorted(cells, global_cell)

@@ -185,6 +185,75 @@ def default_tolerance(occupancy_map: OccupancyMap) -> float:
     return max(0.3, 2.0 * occupancy_map.resolution)
 
 
+def _cone_cover(max_range_m: float, fov_deg: float) -> tuple[float, float]:
+    """(offset along the heading, radius) of the smallest circle holding a camera cone of ``fov_deg``
+    and ``max_range_m`` (apex at the camera): through the apex and both ends of the arc up to a
+    90 deg field of view, on the arc's chord up to 180 deg, the whole range disc beyond."""
+    half = 0.5 * math.radians(fov_deg)
+    if half <= 0.25 * math.pi:
+        radius = max_range_m / (2.0 * math.cos(half))
+        return radius, radius
+    if half < 0.5 * math.pi:
+        return max_range_m * math.cos(half), max_range_m * math.sin(half)
+    return 0.0, max_range_m
+
+
+def _pairs_in_range(
+    xy: NDArray[np.float64],
+    landmarks_xy: NDArray[np.float64],
+    max_range_m: float,
+    headings: NDArray[np.floating] | None = None,
+    fov_deg: float | None = None,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """(point, landmark, distance, world angle) of every pair within ``max_range_m`` (and, with
+    ``headings`` and ``fov_deg``, inside the point's camera cone), before any ray is cast.
+
+    A cone's pairs are looked up within the smallest circle around it (:func:`_cone_cover`, a few
+    micrometres wider), a third of the range disc for a 60 deg camera; range, distance and angle are
+    then computed exactly as the range-disc search computes them (squared distance against the
+    squared range, its square root), so both searches give the same pairs with the same values.
+    """
+    if headings is None or fov_deg is None:
+        near = cKDTree(xy).sparse_distance_matrix(cKDTree(landmarks_xy), max_range_m, output_type="ndarray")
+        point, landmark = near["i"].astype(np.int64), near["j"].astype(np.int64)
+        distance = near["v"].astype(np.float64)
+        delta = landmarks_xy[landmark] - xy[point]
+        return point, landmark, distance, np.arctan2(delta[:, 1], delta[:, 0])
+    heading = np.asarray(headings, dtype=np.float64).reshape(-1)
+    offset, radius = _cone_cover(max_range_m, fov_deg)
+    centres = xy + offset * np.column_stack([np.cos(heading), np.sin(heading)])
+    near = cKDTree(centres).sparse_distance_matrix(cKDTree(landmarks_xy), radius + 1e-6, output_type="ndarray")
+    point, landmark = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    gap = xy[point] - landmarks_xy[landmark]
+    squared = gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1]
+    in_range = squared <= max_range_m * max_range_m
+    point, landmark, squared = point[in_range], landmark[in_range], squared[in_range]
+    delta = landmarks_xy[landmark] - xy[point]
+    angle = np.arctan2(delta[:, 1], delta[:, 0])
+    relative = (angle - heading[point] + math.pi) % (2.0 * math.pi) - math.pi
+    inside = np.abs(relative) <= 0.5 * math.radians(fov_deg)
+    return point[inside], landmark[inside], np.sqrt(squared[inside]), angle[inside]
+
+
+def _clear_of(
+    xy: NDArray[np.float64],
+    pairs: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]],
+    occupancy_map: OccupancyMap,
+    max_range_m: float,
+    tolerance_m: float | None,
+    unknown_blocks: bool,
+) -> NDArray[np.bool_]:
+    """Which (point, landmark, distance, angle) pairs have a clear line of sight: one ray per pair."""
+    point, _, distance, angle = pairs
+    if point.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    tol = default_tolerance(occupancy_map) if tolerance_m is None else float(tolerance_m)
+    origins = np.column_stack([xy[point], angle])
+    hit = occupancy_map.raycast(origins, np.zeros((origins.shape[0], 1)), max_range_m, unknown_blocks)[:, 0]
+    clear: NDArray[np.bool_] = (hit >= distance - tol) | (distance <= tol)
+    return clear
+
+
 def unoccluded_pairs(
     xy: NDArray[np.floating],
     landmarks_xy: NDArray[np.floating],
@@ -198,29 +267,19 @@ def unoccluded_pairs(
     """(point, landmark, distance, world angle) of every pair within range with a clear line of sight.
 
     With ``headings`` (K,) and ``fov_deg``, only pairs inside each point's camera cone are kept, before
-    any ray is cast (a camera pose sees a fraction of what lies around it).
+    any ray is cast (a camera pose sees a fraction of what lies around it). The pairs come in no
+    particular order.
     """
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     landmarks_xy = np.asarray(landmarks_xy, dtype=np.float64).reshape(-1, 2)
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
     if xy.shape[0] == 0 or landmarks_xy.shape[0] == 0:
         return empty
-    tol = default_tolerance(occupancy_map) if tolerance_m is None else float(tolerance_m)
-    near = cKDTree(xy).sparse_distance_matrix(cKDTree(landmarks_xy), max_range_m, output_type="ndarray")
-    if near.shape[0] == 0:
+    pairs = _pairs_in_range(xy, landmarks_xy, max_range_m, headings, fov_deg)
+    if pairs[0].shape[0] == 0:
         return empty
-    point = near["i"].astype(np.int64)
-    landmark = near["j"].astype(np.int64)
-    distance = near["v"].astype(np.float64)
-    delta = landmarks_xy[landmark] - xy[point]
-    angle = np.arctan2(delta[:, 1], delta[:, 0])
-    if headings is not None and fov_deg is not None:
-        relative = (angle - np.asarray(headings, dtype=np.float64)[point] + math.pi) % (2.0 * math.pi) - math.pi
-        inside = np.abs(relative) <= 0.5 * math.radians(fov_deg)
-        point, landmark, distance, angle = point[inside], landmark[inside], distance[inside], angle[inside]
-    origins = np.column_stack([xy[point], angle])
-    hit = occupancy_map.raycast(origins, np.zeros((origins.shape[0], 1)), max_range_m, unknown_blocks)[:, 0]
-    clear = (hit >= distance - tol) | (distance <= tol)
+    clear = _clear_of(xy, pairs, occupancy_map, max_range_m, tolerance_m, unknown_blocks)
+    point, landmark, distance, angle = pairs
     return point[clear], landmark[clear], distance[clear], angle[clear]
 
 
@@ -234,6 +293,7 @@ def visible_landmarks(
     tolerance_m: float | None = None,
     unknown_blocks: bool = False,
     mount: tuple[float, float, float] | None = None,
+    cells: NDArray[np.integer] | None = None,
 ) -> VisibilityTable:
     """Landmarks inside the camera FOV, within ``max_range_m`` and not occluded, for every pose cell.
 
@@ -248,20 +308,52 @@ def visible_landmarks(
         unknown_blocks: whether unknown map cells stop rays.
         mount: the camera's ``(x, y, yaw)`` in the robot frame (None: at the lattice point, looking along
             the heading); distances and bearings are then the camera's.
+        cells: only these cells (numbered as above) are wanted (None: all): the table holds their
+            entries only, the same as in the whole table, and no ray is cast for a (point, landmark)
+            pair that no wanted cell's cone holds (``update-map`` recomputes a third of a store's cells).
     """
+    wanted = None
+    if cells is not None:
+        wanted = np.zeros(np.asarray(xy).reshape(-1, 2).shape[0] * heading_bins, dtype=bool)
+        wanted[np.asarray(cells, dtype=np.int64)] = True
     if mount is not None and any(abs(float(v)) > 0.0 for v in mount):
         return _visible_from_mount(
-            xy, heading_bins, landmarks_xy, occupancy_map, fov_deg, max_range_m, tolerance_m, unknown_blocks, mount
+            xy,
+            heading_bins,
+            landmarks_xy,
+            occupancy_map,
+            fov_deg,
+            max_range_m,
+            tolerance_m,
+            unknown_blocks,
+            mount,
+            wanted,
         )
-    point, landmark, distance, angle = unoccluded_pairs(
-        xy, landmarks_xy, occupancy_map, max_range_m, tolerance_m, unknown_blocks
-    )
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    landmarks_xy = np.asarray(landmarks_xy, dtype=np.float64).reshape(-1, 2)
+    if xy.shape[0] == 0 or landmarks_xy.shape[0] == 0:
+        return VisibilityTable(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+    point, landmark, distance, angle = _pairs_in_range(xy, landmarks_xy, max_range_m)
     step = 2.0 * math.pi / heading_bins
     half = 0.5 * math.radians(fov_deg)
     eps = 1e-9
-    lo = np.ceil((angle - half - eps) / step).astype(np.int64)
-    hi = np.floor((angle + half + eps) / step).astype(np.int64)
-    count = np.clip(hi - lo + 1, 0, heading_bins)
+
+    def heading_runs(angle: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """First (unwrapped) heading bin whose cone holds each pair, and how many consecutive bins do."""
+        lo = np.ceil((angle - half - eps) / step).astype(np.int64)
+        hi = np.floor((angle + half + eps) / step).astype(np.int64)
+        return lo, np.clip(hi - lo + 1, 0, heading_bins)
+
+    if wanted is not None:  # drop the pairs no wanted cell's cone holds before casting their rays
+        lo, count = heading_runs(angle)
+        pair = np.repeat(np.arange(lo.shape[0]), count)
+        offset = np.arange(pair.shape[0]) - np.repeat(np.cumsum(count) - count, count)
+        wanted_entry = wanted[point[pair] * heading_bins + np.mod(lo[pair] + offset, heading_bins)]
+        needed = np.bincount(pair[wanted_entry], minlength=lo.shape[0]) > 0
+        point, landmark, distance, angle = point[needed], landmark[needed], distance[needed], angle[needed]
+    clear = _clear_of(xy, (point, landmark, distance, angle), occupancy_map, max_range_m, tolerance_m, unknown_blocks)
+    point, landmark, distance, angle = point[clear], landmark[clear], distance[clear], angle[clear]
+    lo, count = heading_runs(angle)
     total = int(count.sum())
     pair = np.repeat(np.arange(point.shape[0]), count)
     offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
@@ -270,8 +362,12 @@ def visible_landmarks(
     relative = angle[pair] - bins_unwrapped * step
     relative = (relative + math.pi) % (2.0 * math.pi) - math.pi
     cell = point[pair] * heading_bins + heading
-    order = np.lexsort((landmark[pair], distance[pair], cell))
-    return VisibilityTable(cell[order], landmark[pair][order], distance[pair][order], relative[order])
+    landmark, distance = landmark[pair], distance[pair]
+    if wanted is not None:
+        keep = wanted[cell]
+        cell, landmark, distance, relative = cell[keep], landmark[keep], distance[keep], relative[keep]
+    order = np.lexsort((landmark, distance, cell))
+    return VisibilityTable(cell[order], landmark[order], distance[order], relative[order])
 
 
 def _visible_from_mount(
@@ -284,8 +380,10 @@ def _visible_from_mount(
     tolerance_m: float | None,
     unknown_blocks: bool,
     mount: tuple[float, float, float],
+    wanted: NDArray[np.bool_] | None = None,
 ) -> VisibilityTable:
-    """:func:`visible_landmarks` for a camera at ``mount``: one raycast per heading bin, from the camera."""
+    """:func:`visible_landmarks` for a camera at ``mount``: one raycast per heading bin, from the camera
+    (only from the points whose cell of that heading is ``wanted``, when given)."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     mx, my, myaw = (float(v) for v in mount)
     half = 0.5 * math.radians(fov_deg)
@@ -293,10 +391,12 @@ def _visible_from_mount(
     for h in range(heading_bins):
         heading = h * 2.0 * math.pi / heading_bins
         c, s = math.cos(heading), math.sin(heading)
-        camera_xy = xy + np.array([c * mx - s * my, s * mx + c * my])
+        points = np.arange(xy.shape[0]) if wanted is None else np.flatnonzero(wanted[h::heading_bins])
+        camera_xy = xy[points] + np.array([c * mx - s * my, s * mx + c * my])
         point, landmark, distance, angle = unoccluded_pairs(
             camera_xy, landmarks_xy, occupancy_map, max_range_m, tolerance_m, unknown_blocks
         )
+        point = points[point]
         relative = (angle - heading - myaw + math.pi) % (2.0 * math.pi) - math.pi
         inside = np.abs(relative) <= half + 1e-9
         parts.append((point[inside] * heading_bins + h, landmark[inside], distance[inside], relative[inside]))
