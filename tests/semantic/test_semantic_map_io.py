@@ -190,3 +190,47 @@ def test_a_parent_holding_exactly_the_arrays_is_copied_and_any_other_is_not(tmp_
     assert np.array_equal(back.string_embeddings, child.string_embeddings)
     assert back.strings == child.strings and np.array_equal(back.class_vectors, child.class_vectors)
     assert (back.mapping_viewpoints is None) == (child.mapping_viewpoints is None)
+
+
+def test_arrays_are_deflated_npy_members_and_a_map_saved_by_savez_compressed_still_loads(tmp_path):
+    """arrays.npz is written at ARRAYS_COMPRESSLEVEL in numpy's own layout (one DEFLATE ``NAME.npy``
+    member per array, read back by ``np.load``); a map whose arrays.npz ``np.savez_compressed`` wrote
+    (zlib's default level, as vlmgloc saved maps before) loads the same."""
+    import hashlib
+    import zipfile
+
+    sm = small_map()
+    sm.mapping_viewpoints = np.array([[0.5, 0.5, 0.0], [1.0, 0.5, 1.5]])
+    folder = sm.save(tmp_path / "m")
+    with zipfile.ZipFile(folder / "arrays.npz") as archive:
+        infos = archive.infolist()
+    assert {info.filename for info in infos} == {
+        f"{name}.npy"
+        for name in (
+            "xy_index",
+            "string_index",
+            "string_embeddings",
+            "class_vectors",
+            "strings_utf8",
+            "string_offsets",
+            "mapping_viewpoints",
+        )
+    }
+    assert all(info.compress_type == zipfile.ZIP_DEFLATED for info in infos)
+    with np.load(folder / "arrays.npz", allow_pickle=False) as npz:
+        arrays = {name: npz[name] for name in npz.files}
+    assert np.array_equal(arrays["string_embeddings"], sm.string_embeddings)
+    assert arrays["string_index"].dtype == sm.string_index.dtype
+
+    old = tmp_path / "old"
+    old.mkdir()
+    np.savez_compressed(old / "arrays.npz", **arrays)
+    meta = json.loads((folder / "meta.json").read_text())
+    meta["arrays_sha256"] = hashlib.sha256((old / "arrays.npz").read_bytes()).hexdigest()
+    (old / "meta.json").write_text(json.dumps(meta))
+    assert (old / "arrays.npz").read_bytes() != (folder / "arrays.npz").read_bytes()
+    back, new = SemanticMap.load(old), SemanticMap.load(folder)
+    assert back.strings == new.strings == sm.strings
+    for name in ("string_index", "string_embeddings", "class_vectors", "mapping_viewpoints"):
+        assert np.array_equal(getattr(back, name), getattr(new, name))
+    assert np.array_equal(back.grid.xy_index, new.grid.xy_index)

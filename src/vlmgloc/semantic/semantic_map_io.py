@@ -12,7 +12,7 @@ import logging
 import zipfile
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,6 +42,9 @@ VIEWPOINTS_VERSION = 1
 """The layout of ``meta.json``'s ``mapping_viewpoints`` record (an array ``mapping_viewpoints`` in the npz)."""
 ARRAYS_FILE = "arrays.npz"
 META_FILE = "meta.json"
+ARRAYS_COMPRESSLEVEL = 1
+"""DEFLATE level of the members of ``arrays.npz``: level 1 compresses a store's map about 2.5 times as fast as
+numpy's ``savez_compressed`` (zlib's default, 6) into a third more bytes; ``np.load`` reads any level."""
 
 
 def pack_strings(strings: list[str]) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
@@ -83,6 +86,17 @@ def _holds_exactly(path: Path, arrays: dict[str, NDArray[Any]]) -> bool:
     return True
 
 
+def _write_npz(out: BinaryIO, arrays: dict[str, NDArray[Any]]) -> None:
+    """``arrays`` as an ``.npz`` (``np.savez_compressed``'s layout: one ``NAME.npy`` member per array,
+    DEFLATE, zip64 headers, no pickles) at :data:`ARRAYS_COMPRESSLEVEL`."""
+    with zipfile.ZipFile(
+        out, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=ARRAYS_COMPRESSLEVEL, allowZip64=True
+    ) as archive:
+        for name, array in arrays.items():
+            with archive.open(f"{name}.npy", mode="w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
+
+
 def write_semantic_map(semantic_map: SemanticMap, folder: str | Path, reuse_arrays: Path | None = None) -> Path:
     """Write ``arrays.npz`` (no pickles) and ``meta.json`` into ``folder`` as one unit; returns the folder.
 
@@ -122,7 +136,7 @@ def write_semantic_map(semantic_map: SemanticMap, folder: str | Path, reuse_arra
                 with open(reuse_arrays, "rb") as source:
                     shutil.copyfileobj(source, out)
             else:
-                np.savez_compressed(out, **arrays)
+                _write_npz(out, arrays)
             out.flush()
             os.fsync(out.fileno())
         digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
