@@ -111,3 +111,38 @@ def test_build_map_command(built, tmp_path):
     loaded = SemanticMap.load(out, occupancy_map=dataset.map, encoder_fingerprint="hashing-384:v1")
     assert loaded.grid.heading_bins == 24  # the dataset's domain preset (lab)
     assert main(["build-map", str(tmp_path / "missing"), "--encoder", "hashing"]) == 1
+
+
+def test_cell_scenes_are_the_shared_scene_string_of_each_cells_kept_landmarks():
+    """cell_scenes composes each string from per-landmark pieces; it must equal scene_string of the
+    cell's ``max_items`` nearest landmarks (ties by label) for every cell: labels that differ only by
+    case or spacing, labels that normalize to nothing, tagged and untagged permanence, one label twice."""
+    from vlmgloc.semantic.build import cell_scenes
+    from vlmgloc.semantic.visibility import VisibilityTable
+
+    labels = ["Chair", "chair", "  red   chair ", "desk;lamp", "...", "Monitor", "monitor", "Door", "chair", "b"]
+    perms = ["QS", "QS", None, "S", "D", "QS", "S", None, "QS", "D"]
+    landmarks = [
+        Landmark(id=i, x=float(i), y=0.0, label=label, perm=perm, cls=None, n_observations=3)
+        for i, (label, perm) in enumerate(zip(labels, perms))
+    ]
+    rng = np.random.default_rng(4)
+    n_cells = 60
+    rows = [
+        (cell, lm, float(rng.choice([1.0, 2.0, 3.0, rng.uniform(0.5, 6.0)])), float(rng.uniform(-0.5, 0.5)))
+        for cell in range(n_cells)
+        if cell % 7  # some cells see nothing
+        for lm in rng.choice(len(landmarks), size=int(rng.integers(1, 9)), replace=False).tolist()
+    ]
+    rows.sort(key=lambda r: (r[0], r[2], r[1]))
+    table = VisibilityTable(*(np.array(column) for column in zip(*rows)))
+    for include_tags in (True, False):
+        for max_items in (None, 3):
+            scenes = cell_scenes(table, n_cells, landmarks, include_tags, max_items)
+            assert scenes.strings[0] == "" and len(set(scenes.strings)) == len(scenes.strings)
+            for cell in range(n_cells):
+                seen = [r for r in rows if r[0] == cell]
+                seen.sort(key=lambda r: (r[2], labels[r[1]].casefold(), labels[r[1]], perms[r[1]] or "", r[1]))
+                kept = seen if max_items is None else seen[:max_items]
+                items = [SceneItem(labels[r[1]], perms[r[1]], None, r[3], r[2]) for r in kept]
+                assert scenes.strings[scenes.string_index[cell]] == scene_string(items, include_tags, max_items)

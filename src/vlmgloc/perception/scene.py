@@ -35,6 +35,7 @@ __all__ = [
     "ITEM_SEPARATOR",
     "normalize_item_text",
     "item_string",
+    "item_order_key",
     "scene_items",
     "scene_string",
     "parse_scene_string",
@@ -131,7 +132,8 @@ def scene_items(annotation: Annotation, cfg: PerceptionConfig, camera: CameraMod
     raise AnnotationError(f"not an annotation: {type(annotation).__name__}")
 
 
-def _text_key(item: SceneItem) -> tuple[str, str, str]:
+def item_order_key(item: SceneItem) -> tuple[str, str, str]:
+    """The order of (normalized) items in a scene string: case-folded text, text, permanence."""
     return (item.text.casefold(), item.text, item.perm or "")
 
 
@@ -150,9 +152,9 @@ def scene_string(
     ]
     chosen = [item for item in chosen if item.text]
     if max_items is not None and len(chosen) > max_items:
-        chosen.sort(key=lambda it: (it.depth is None, it.depth if it.depth is not None else 0.0, *_text_key(it)))
+        chosen.sort(key=lambda it: (it.depth is None, it.depth if it.depth is not None else 0.0, *item_order_key(it)))
         chosen = chosen[: max(max_items, 0)]
-    chosen.sort(key=_text_key)
+    chosen.sort(key=item_order_key)
     return ITEM_SEPARATOR.join(item_string(item, include_perm_tags) for item in chosen)
 
 

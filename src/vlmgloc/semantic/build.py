@@ -69,13 +69,16 @@ class CellScenes:
 def cell_scenes(
     table: VisibilityTable, n_cells: int, landmarks: list[Landmark], include_perm_tags: bool, max_items: int | None
 ) -> CellScenes:
-    """Each cell's scene string via the shared ``perception.scene.scene_string``, built once per distinct set.
+    """Each cell's scene string, ``perception.scene.scene_string`` of its kept landmarks, built once per distinct set.
 
     The nearest ``max_items`` landmarks of a cell are kept (ties by label), then cells with the same kept
     set share one string, which is made from one representative cell. Identical strings of different
-    sets are merged as well.
+    sets are merged as well. A scene string is its items' ``item_string`` in ``item_order_key`` order
+    joined by ``ITEM_SEPARATOR`` (bearing and depth choose the kept items, here by the table, and
+    leave no mark in the text), so each landmark's item string and rank are made once and every
+    representative's string is one join of them in rank order.
     """
-    from vlmgloc.perception.scene import SceneItem, scene_string
+    from vlmgloc.perception.scene import ITEM_SEPARATOR, SceneItem, item_order_key, item_string, normalize_item_text
 
     n_entries = len(table)
     if n_entries == 0:
@@ -98,23 +101,30 @@ def cell_scenes(
     occupied[cell[first]] = True
     unique_keys, representative, key_index = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     key_index = key_index.ravel()
-    entry_bounds = dict(zip(cell[first].tolist(), zip(first.tolist(), np.r_[first[1:], cell.shape[0]].tolist())))
+    # the kept entries of each occupied key's representative cell, items with an empty text left out
+    items = [SceneItem(normalize_item_text(lm.label), lm.perm) for lm in landmarks]
+    texts = np.array([item_string(item, include_perm_tags) for item in items], dtype=object)
+    order = sorted(range(len(items)), key=lambda i: item_order_key(items[i]))
+    text_rank = np.empty(len(items), dtype=np.int64)
+    text_rank[order] = np.arange(len(items))
+    has_text = np.array([bool(item.text) for item in items], dtype=bool)
+    keyed = np.flatnonzero(occupied[representative])
+    group = np.searchsorted(cell[first], representative[keyed])  # the representative's run of entries
+    group_start, group_size = first[group], np.diff(np.r_[first, cell.shape[0]])[group]
+    entry = np.repeat(group_start - np.cumsum(group_size) + group_size, group_size) + np.arange(int(group_size.sum()))
+    owner = np.repeat(np.arange(keyed.size), group_size)
+    landmark = table.landmark[kept[entry]]
+    shown = has_text[landmark]
+    owner, landmark = owner[shown], landmark[shown]
+    by_text = np.lexsort((text_rank[landmark], owner))
+    owner, landmark = owner[by_text], landmark[by_text]
+    bounds = np.searchsorted(owner, np.arange(keyed.size + 1))
+    pieces = texts[landmark].tolist()
     string_of_key = np.zeros(unique_keys.shape[0], dtype=np.int32)
     strings: list[str] = [""]
     seen: dict[str, int] = {"": 0}
-    for k, rep in enumerate(representative.tolist()):
-        if not occupied[rep]:
-            continue
-        lo, hi = entry_bounds[rep]
-        items = [
-            SceneItem(landmarks[j].label, landmarks[j].perm, landmarks[j].cls, float(b), float(d))
-            for j, b, d in zip(
-                table.landmark[kept[lo:hi]].tolist(),
-                table.bearing[kept[lo:hi]].tolist(),
-                table.distance[kept[lo:hi]].tolist(),
-            )
-        ]
-        text = scene_string(items, include_perm_tags=include_perm_tags, max_items=max_items)
+    for k, lo, hi in zip(keyed.tolist(), bounds[:-1].tolist(), bounds[1:].tolist()):
+        text = ITEM_SEPARATOR.join(pieces[lo:hi])
         index = seen.get(text)
         if index is None:
             index = seen[text] = len(strings)
