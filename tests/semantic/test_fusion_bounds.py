@@ -35,3 +35,19 @@ def test_the_medoid_of_a_few_variants_is_unchanged_and_of_thousands_is_among_the
     monkeypatch.setattr(landmarks, "_MEDOID_CANDIDATES", 256)
     choice = _medoid(np.arange(5000), np.ones(5000, dtype=np.int64), tokens)
     assert 0 <= choice < 256
+
+
+def test_the_medoid_counts_shared_words_alike_on_a_dense_and_a_sparse_matrix(monkeypatch):
+    """A small landmark's medoid counts shared words on a dense matrix of its variants' words, a large
+    one's on the sparse rows: both give the same choice for the same variants (ties included)."""
+    rng = np.random.default_rng(2)
+    vocabulary = [f"word{i}" for i in range(40)]
+    texts = [" ".join(rng.choice(vocabulary, size=int(rng.integers(1, 6)))) for _ in range(300)] + ["", "the of"]
+    tokens = _token_matrix(texts)
+    for trial in range(60):
+        ids = rng.choice(len(texts), size=int(rng.integers(2, 40)), replace=False)
+        counts = rng.integers(1, 4, size=ids.size) if trial % 2 else np.ones(ids.size, dtype=np.int64)
+        monkeypatch.setattr(landmarks, "_DENSE_MEDOID_CELLS", 1 << 30)
+        dense = _medoid(ids, counts, tokens)
+        monkeypatch.setattr(landmarks, "_DENSE_MEDOID_CELLS", 0)
+        assert _medoid(ids, counts, tokens) == dense

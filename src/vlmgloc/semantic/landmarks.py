@@ -68,6 +68,8 @@ _PAIR_BUDGET = 1_000_000
 frame stacked on one spot would otherwise make a block of tens of millions: memory grows with the square)."""
 _MEDOID_CANDIDATES = 256
 """The representative label is chosen among this many most frequent variants (scored against all of them)."""
+_DENSE_MEDOID_CELLS = 1 << 16
+"""Up to this many (variant, word) cells a medoid counts shared words on a dense matrix."""
 _EXTENT_QUANTILE = 75.0
 """A cluster's width is this percentile of its detections' widths (clipped views are narrower)."""
 _MINOR_RATIO = 0.2
@@ -330,15 +332,28 @@ def _medoid(text_ids: NDArray[np.int64], counts: NDArray[np.int64], tokens: spar
     """Index (into ``text_ids``) of the variant with the highest count-weighted token Dice to all sightings.
 
     Only the first :data:`_MEDOID_CANDIDATES` variants (callers pass them most frequent first) are candidates,
-    so the work is (candidates x variants), not (variants x variants).
+    so the work is (candidates x variants), not (variants x variants). The shared-word counts are exact
+    integers whichever way they are counted: over a dense 0/1 matrix of the variants' own words where
+    that is small (most landmarks: a few dozen variants and words, no sparse-matrix overhead), else
+    sparse.
     """
     if text_ids.size == 1:
         return 0
-    rows = tokens[text_ids]
-    candidates = rows[:_MEDOID_CANDIDATES]
-    inter = (candidates @ rows.T).toarray()
-    sizes = np.asarray(rows.sum(axis=1)).ravel()
-    total = sizes[: candidates.shape[0], None] + sizes[None, :]
+    starts = tokens.indptr[text_ids].astype(np.int64)
+    lengths = tokens.indptr[text_ids + 1].astype(np.int64) - starts
+    entries = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
+    words, word = np.unique(tokens.indices[entries], return_inverse=True)
+    n_candidates = min(text_ids.size, _MEDOID_CANDIDATES)
+    if text_ids.size * words.size <= _DENSE_MEDOID_CELLS:
+        rows = np.zeros((text_ids.size, words.size), dtype=tokens.dtype)
+        rows[np.repeat(np.arange(text_ids.size), lengths), word.ravel()] = tokens.data[entries]
+        inter = rows[:n_candidates] @ rows.T
+        sizes = rows.sum(axis=1)
+    else:
+        sparse_rows = tokens[text_ids]
+        inter = (sparse_rows[:n_candidates] @ sparse_rows.T).toarray()
+        sizes = np.asarray(sparse_rows.sum(axis=1)).ravel()
+    total = sizes[:n_candidates, None] + sizes[None, :]
     dice = np.divide(2.0 * inter, total, out=np.zeros_like(inter, dtype=np.float64), where=total > 0)
     return int(np.argmax(dice @ counts.astype(np.float64)))
 
