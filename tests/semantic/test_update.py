@@ -367,6 +367,11 @@ def test_matching_skips_only_pairs_that_share_no_word(rng):
     assert ("The One, Acme, Snacks", "The One, Acme, Snacks") in pairs
     assert not any(text.startswith("Cola") for text, _ in pairs)  # shares only the brand and category
     assert not any(label.startswith("Greek") and not text.startswith("Greek") for text, label in pairs)
+    # the same product name in another category is not the product (classes disagree: skipped unjudged);
+    # a landmark of no class is judged by the name alone
+    assert ("Whole Milk, Other, Snacks", "Whole Milk, Dairyland, Dairy") not in pairs
+    assert ("Whole Milk, Dairyland, Dairy", "Whole Milk, Dairyland, Dairy") in pairs
+    assert ("Pickle, Ahmed, Spices", "Mango Pickle, Ahmed, Spices") in pairs
 
 
 def test_runs_sure_counts_the_runs_with_enough_distinct_frames_per_label():

@@ -268,8 +268,10 @@ def _matches(
     A run repeats its texts frame after frame and the runs sight one object in many frames, so each
     distinct (sighting text and class, landmark) pair is judged once, and only when the text shares a
     content word with one of the landmark's names (a token Dice of 0 is below any positive
-    ``label_similarity``) or has none (then only the same text names it): in a dense store most
-    sightings lie near a dozen landmarks of other products, which share no word with them.
+    ``label_similarity``) or has none (then only the same text names it), and whose class does not
+    disagree with the landmark's (the fusion's rule; all of a landmark's names carry its class): in a
+    dense store most sightings lie near a dozen landmarks of other products, which share no word with
+    them or belong to another category.
     """
     if len(detections) == 0 or not landmarks:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
@@ -297,7 +299,10 @@ def _matches(
     text_lm, text_lm_of_pair = np.unique(det_item[det] * n_lm + lm, return_inverse=True)
     pair_item, pair_lm = text_lm // n_lm, text_lm % n_lm
     name_owner = np.asarray(name_of, dtype=np.int64)
-    judged = np.arange(text_lm.size)
+    first_name = np.searchsorted(name_owner, np.arange(n_lm))
+    # a landmark's names all carry its class: where both classes are known and differ, no name can match
+    item_cls, lm_cls = labels.cls_id[pair_item], labels.cls_id[name_item[first_name]][pair_lm]
+    judged = np.flatnonzero((item_cls < 0) | (lm_cls < 0) | (item_cls == lm_cls))
     if cfg.label_similarity > 0.0:
         item_tokens = labels.item_tokens()
         owner = sparse.csr_matrix(
@@ -305,11 +310,11 @@ def _matches(
             shape=(n_lm, name_owner.size),
         )
         landmark_words = owner @ item_tokens[name_item]  # (landmarks x vocabulary) words of any of its names
-        shared = np.asarray(item_tokens[pair_item].multiply(landmark_words[pair_lm]).sum(axis=1)).ravel() > 0
+        judged_item, judged_lm = pair_item[judged], pair_lm[judged]
+        shared = np.asarray(item_tokens[judged_item].multiply(landmark_words[judged_lm]).sum(axis=1)).ravel() > 0
         wordless = np.asarray(item_tokens.sum(axis=1)).ravel() == 0
-        judged = np.flatnonzero(shared | wordless[pair_item])
+        judged = judged[shared | wordless[judged_item]]
     # each judged (item, landmark) pair against each of the landmark's names
-    first_name = np.searchsorted(name_owner, np.arange(n_lm))
     repeat = np.bincount(name_owner, minlength=n_lm)[pair_lm[judged]]
     pair_of_name = np.repeat(judged, repeat)
     offsets = np.arange(pair_of_name.size) - np.repeat(np.cumsum(repeat) - repeat, repeat)
