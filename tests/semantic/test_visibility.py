@@ -129,6 +129,10 @@ def test_camera_cone_pairs_equal_the_range_disc_pairs_inside_the_cone(fov_deg):
 
     assert rows(cone) == rows(disc, inside)
     assert len(rows(cone)) > 0
+    # a pose of no heading sees nothing; the others are unaffected
+    headings[:50] = np.nan
+    blind = unoccluded_pairs(points, landmarks, occ, 4.0, headings=headings, fov_deg=fov_deg)
+    assert rows(blind) == rows(disc, inside & (disc[0] >= 50))
 
 
 # --------------------------------------------------------------------------- the camera model behind the map

@@ -221,9 +221,10 @@ def _pairs_in_range(
         return point, landmark, distance, np.arctan2(delta[:, 1], delta[:, 0])
     heading = np.asarray(headings, dtype=np.float64).reshape(-1)
     offset, radius = _cone_cover(max_range_m, fov_deg)
-    centres = xy + offset * np.column_stack([np.cos(heading), np.sin(heading)])
+    aimed = np.flatnonzero(np.isfinite(heading))  # a pose of no heading has no cone (and no pairs)
+    centres = xy[aimed] + offset * np.column_stack([np.cos(heading[aimed]), np.sin(heading[aimed])])
     near = cKDTree(centres).sparse_distance_matrix(cKDTree(landmarks_xy), radius + 1e-6, output_type="ndarray")
-    point, landmark = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    point, landmark = aimed[near["i"].astype(np.int64)], near["j"].astype(np.int64)
     gap = xy[point] - landmarks_xy[landmark]
     squared = gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1]
     in_range = squared <= max_range_m * max_range_m
