@@ -180,8 +180,11 @@ class RangeModelConfig(_Section):
         "few no-returns are mostly dropouts); never: skipped, the classic field and nav2 amcl (paper presets). "
         "AMCL always skips them (docs/localization.md, 'No-return beams')",
     )
+    max_no_return_beams: int = Field(
+        16, ge=1, description="no-return beam subsample per scan (each is a raycast per particle; neighbours agree)"
+    )
     no_return_probability: float = Field(
-        0.3,
+        0.1,
         gt=0.0,
         le=1.0,
         description="chance that a beam aimed at an obstacle within range returns nothing (glass, black surfaces)",

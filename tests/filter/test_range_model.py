@@ -343,9 +343,9 @@ def test_no_return_rays_start_at_the_sensor_mount_and_add_to_the_returned_beams(
     assert total == pytest.approx(field.evaluate(pose, returns_only).log_likelihoods()[0] + math.log(0.1))
 
 
-def test_no_return_beams_are_subsampled_evenly_like_the_returns():
+def test_no_return_beams_are_subsampled_evenly():
     angles = np.linspace(-0.5, 0.5, 11)
-    scan = PreparedScan.from_arrays(np.full(11, np.nan), angles, 5.0, max_beams=3, no_return=np.ones(11, bool))
+    scan = PreparedScan.from_arrays(np.full(11, np.nan), angles, 5.0, no_return=np.ones(11, bool), max_no_returns=3)
     np.testing.assert_allclose(scan.free_angles, [-0.5, 0.0, 0.5])
     assert PreparedScan.from_arrays(np.full(11, np.nan), angles, 5.0).n_free == 0
     with pytest.raises(LocalizationError, match="no-return flags"):

@@ -228,7 +228,8 @@ class MclLocalizer:
             return scan
         if not isinstance(scan, ScanLike):
             raise LocalizationError(f"scan must be a vlmgloc.data.Scan or a PreparedScan, got {type(scan).__name__}")
-        return PreparedScan.from_scan(scan, self.config.range_model.max_beams, self._scores_no_returns_of(scan))
+        cfg = self.config.range_model
+        return PreparedScan.from_scan(scan, cfg.max_beams, self._scores_no_returns_of(scan), cfg.max_no_return_beams)
 
     def _scores_no_returns_of(self, scan: ScanLike) -> bool:
         """Whether ``scan``'s no-return beams are scored (``range_model.no_returns``; auto: one-sided scans)."""

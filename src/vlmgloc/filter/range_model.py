@@ -98,12 +98,13 @@ class PreparedScan:
         max_beams: int | None = None,
         mount: tuple[float, float, float] | None = None,
         no_return: NDArray[np.bool_] | None = None,
+        max_no_returns: int | None = None,
     ) -> PreparedScan:
         """Keep beams with ``range_min <= r < range_max`` (NaN = no return), then ``max_beams`` of them
         evenly spaced over the kept beams (so a scan with many no-returns still uses ``max_beams``);
         ``mount`` is the sensor's ``(x, y, yaw)`` in the robot frame (None: at the robot's origin).
-        ``no_return`` (B,) marks the beams that saw nothing within ``range_max``; up to ``max_beams`` of
-        them, evenly spaced, are kept as ``free_angles`` (None: none kept)."""
+        ``no_return`` (B,) marks the beams that saw nothing within ``range_max``; up to ``max_no_returns``
+        of them, evenly spaced, are kept as ``free_angles`` (None: none kept)."""
         ranges = np.asarray(ranges, dtype=np.float64)
         angles = np.asarray(angles, dtype=np.float64)
         if ranges.shape != angles.shape:
@@ -125,16 +126,18 @@ class PreparedScan:
             no_return = np.asarray(no_return, dtype=bool)
             if no_return.shape != angles.shape:
                 raise LocalizationError(f"scan has {angles.size} angles but {no_return.size} no-return flags")
-            free = angles[_evenly(np.flatnonzero(no_return & np.isfinite(angles)), max_beams)] + myaw
+            free = angles[_evenly(np.flatnonzero(no_return & np.isfinite(angles)), max_no_returns)] + myaw
         return cls(
             r, a, float(range_max), np.ascontiguousarray(local), is_one_sided(angles), free, (mx, my), float(range_min)
         )
 
     @classmethod
-    def from_scan(cls, scan: ScanLike, max_beams: int | None = None, no_returns: bool = False) -> PreparedScan:
+    def from_scan(
+        cls, scan: ScanLike, max_beams: int | None = None, no_returns: bool = False, max_no_returns: int | None = None
+    ) -> PreparedScan:
         """From a ``vlmgloc.data.Scan`` (its ``ranges_array`` already marks no-returns as NaN; its
-        ``mount``, when set, places the sensor on the robot); ``no_returns``: keep its no-return beams
-        (``Scan.no_return_mask``) as ``free_angles``."""
+        ``mount``, when set, places the sensor on the robot); ``no_returns``: keep up to
+        ``max_no_returns`` of its no-return beams (``Scan.no_return_mask``) as ``free_angles``."""
         mask = scan.no_return_mask() if no_returns and hasattr(scan, "no_return_mask") else None
         return cls.from_arrays(
             scan.ranges_array(),
@@ -144,6 +147,7 @@ class PreparedScan:
             max_beams,
             getattr(scan, "mount", None),
             mask,
+            max_no_returns,
         )
 
     @property
