@@ -2,7 +2,9 @@
 
 Per beam ``p = z_hit * exp(-d^2 / (2 sigma_hit^2)) + z_rand / range_max`` where ``d`` is the map's
 distance field (clipped at ``max_distance_m``) at the beam endpoint; endpoints off the map get
-``z_rand / range_max`` only; NaN and max-range beams are skipped. The per-cell log likelihood is
+``z_rand / range_max`` only; NaN and max-range beams have no endpoint, and count only where the scan
+keeps them (``range_model.no_returns``): a ray that met nothing within range costs each particle that
+puts a mapped obstacle on it (:meth:`LikelihoodField.no_return_log_likelihood`). The per-cell log likelihood is
 precomputed once per ``range_max`` and field as a float32 table, so the compiled kernel only
 transforms endpoints, indexes cells and adds.
 
