@@ -244,7 +244,8 @@ def test_roslaunch_rosbag_play_clock_tf2(ros_env, lab: Path, tmp_path: Path):
         probe.wait_event("ready", 60.0)
         wait_for_service(env, "/global_localization", launch, 180.0)
         launch.wait_line(lambda line: "is the dataset's grid" in line, 10.0, "the map-topic check")
-        assert "--vlm replay: VLM answers come from" in launch.text()  # said at start, loudly
+        # said at start, loudly (the node logs it just after advertising its services: wait for it)
+        launch.wait_line(lambda line: "--vlm replay: VLM answers come from" in line, 10.0, "the replay start line")
 
         play(env, bags["a"], tmp_path / "play_a.log")
         answered(probe, frames[n_a - 1].t)
