@@ -336,6 +336,13 @@ class RecoveryConfig(_Section):
         "minus the mode's best is above this",
     )
     range_threshold: float = Field(-2.5, description="recover when mean per-beam range log-likelihood falls below")
+    dispute_window: int = Field(6, ge=1, description="semantic updates of the mode whose median gap may dispute it")
+    dispute_gap: float | None = Field(
+        0.3,
+        ge=0.0,
+        description="withdraw converged while the mode's median semantic gap over its last dispute_window updates, "
+        "which challenges it survives do not restart, is above this (None: off)",
+    )
     inject_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the particles replaced per recovery")
     uniform_share: float = Field(0.2, ge=0.0, le=1.0, description="of the injected particles, share drawn uniformly")
     inject_weight: float | None = Field(
@@ -534,7 +541,7 @@ def _paper_lab() -> dict[str, Any]:
         "range_model": {"field": "obstacle", "no_returns": "never"},
         "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None, "retrieval": "exact"},
         "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0, "covariance_floor_xy_m": 0.05},
-        "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
+        "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3, "dispute_gap": None},
     }
 
 
@@ -547,7 +554,7 @@ def _paper_grocery() -> dict[str, Any]:
         "range_model": {"field": "obstacle", "no_returns": "never"},
         "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5, "retrieval": "exact"},
         "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0, "covariance_floor_xy_m": 0.05},
-        "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3},
+        "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3, "dispute_gap": None},
     }
 
 

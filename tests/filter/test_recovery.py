@@ -30,6 +30,31 @@ def test_the_monitor_asks_for_recovery_on_the_median_of_a_full_window_and_then_w
     assert monitor.should_recover(15) and monitor.range_low
 
 
+def test_a_mode_stays_disputed_through_the_challenges_it_survives_until_particles_enter():
+    """The recovery window restarts at every challenge, so on its own it never fills while challenges
+    keep losing; the dispute window keeps the mode's gaps until the cloud changes."""
+    monitor = SemanticRecoveryMonitor(RecoveryConfig(window=3, dispute_window=4, dispute_gap=0.3))
+    for gap in (0.5, 0.6):
+        monitor.observe(gap, None)
+    monitor.recovered(frame=10)  # a challenge starts (and loses): the recovery window restarts
+    monitor.observe(0.2, None)
+    assert not monitor.mode_disputed  # three of four gaps
+    monitor.observe(0.4, None)
+    assert not monitor.semantic_low  # its window holds two
+    assert monitor.mode_disputed  # median of 0.5, 0.6, 0.2, 0.4 = 0.45 > 0.3
+    monitor.observe(0.1, None)
+    monitor.observe(0.1, None)
+    assert not monitor.mode_disputed  # median of 0.2, 0.4, 0.1, 0.1 = 0.15
+    for gap in (0.9, 0.9, 0.9):
+        monitor.observe(gap, None)
+    assert monitor.mode_disputed
+    monitor.mode_replaced()
+    assert not monitor.mode_disputed
+    off = SemanticRecoveryMonitor(RecoveryConfig(dispute_window=1, dispute_gap=None))
+    off.observe(5.0, None)
+    assert not off.mode_disputed
+
+
 def test_a_disabled_monitor_never_asks():
     monitor = SemanticRecoveryMonitor(RecoveryConfig(enabled=False, window=1))
     monitor.observe(1.0, -10.0)

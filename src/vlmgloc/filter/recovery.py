@@ -50,14 +50,29 @@ class SemanticRecoveryMonitor:
         self.config = config
         self._gaps: deque[float] = deque(maxlen=config.window)
         self._range: deque[float] = deque(maxlen=config.window)
+        self._mode_gaps: deque[float] = deque(maxlen=config.dispute_window)
         self._last_recovery: int | None = None
 
     def observe(self, semantic_gap: float | None, range_health: float | None) -> None:
         """Record one semantic update (either signal may be missing)."""
         if semantic_gap is not None:
             self._gaps.append(float(semantic_gap))
+            self._mode_gaps.append(float(semantic_gap))
         if range_health is not None:
             self._range.append(float(range_health))
+
+    @property
+    def mode_disputed(self) -> bool:
+        """The mode's median semantic gap over its last ``dispute_window`` semantic updates, which a
+        challenge it survives does not restart, exceeds ``dispute_gap``: the descriptions keep
+        pointing elsewhere however often the places they point to lose."""
+        gap = self.config.dispute_gap
+        full = len(self._mode_gaps) == self._mode_gaps.maxlen
+        return gap is not None and full and float(np.median(self._mode_gaps)) > gap
+
+    def mode_replaced(self) -> None:
+        """Particles entered the cloud: the mode's gap history starts again."""
+        self._mode_gaps.clear()
 
     @property
     def semantic_low(self) -> bool:

@@ -106,6 +106,7 @@ class VlmGlocLocalizer(MclLocalizer):
             self.info.extra["challenge_started"] = 1.0
             return
         self.inject(fresh, cfg.inject_weight)
+        self.monitor.mode_replaced()
         self.info.recovered = True
 
     def _mode_held(self) -> bool:
@@ -124,6 +125,7 @@ class VlmGlocLocalizer(MclLocalizer):
         self.info.extra["challenge_margin"] = challenge.margin
         if challenge.won or not self._mode_held():
             self.inject(challenge.poses)
+            self.monitor.mode_replaced()
             self.info.recovered = True
             self.challenge = None
         elif challenge.decided:
@@ -159,7 +161,7 @@ class VlmGlocLocalizer(MclLocalizer):
         """Not converged while, with recovery on (its monitor keeps the signal), the median semantic
         gap of the mode over the last ``recovery.window`` semantic updates exceeds
         ``recovery.semantic_drop``: another map cell explains the descriptions clearly better."""
-        if estimate.converged and self.monitor.semantic_low:
+        if estimate.converged and (self.monitor.semantic_low or self.monitor.mode_disputed):
             return dataclasses.replace(estimate, converged=False)
         return estimate
 
