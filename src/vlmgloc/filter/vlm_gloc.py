@@ -160,7 +160,9 @@ class VlmGlocLocalizer(MclLocalizer):
     def _vetoed(self, estimate: Estimate) -> Estimate:
         """Not converged while, with recovery on (its monitor keeps the signal), the median semantic
         gap of the mode over the last ``recovery.window`` semantic updates exceeds
-        ``recovery.semantic_drop``: another map cell explains the descriptions clearly better."""
+        ``recovery.semantic_drop``: another map cell explains the descriptions clearly better; nor
+        while the mode is disputed (``SemanticRecoveryMonitor.mode_disputed``: the same over its last
+        ``recovery.dispute_window`` updates, through the challenges it survived)."""
         if estimate.converged and (self.monitor.semantic_low or self.monitor.mode_disputed):
             return dataclasses.replace(estimate, converged=False)
         return estimate
