@@ -282,8 +282,8 @@ class EstimateConfig(_Section):
     covariance_floor_xy_m: float = Field(
         0.08,
         ge=0.0,
-        description="standard deviation added to the covariance in x and y (errors the cloud cannot see; grocery and "
-        "paper presets: 0.05)",
+        description="standard deviation added to the covariance in x and y (errors the cloud cannot see; paper "
+        "presets: 0.05)",
     )
     covariance_floor_theta_rad: float = Field(0.0, ge=0.0, description="and in heading")
 
@@ -523,13 +523,11 @@ def _lab() -> dict[str, Any]:
 
 def _grocery() -> dict[str, Any]:
     """Recommended grocery settings: the paper's grocery map and reweighting (cap 1.0), recovery on, its
-    injections at the mean weight (``inject_weight`` 0.25 measured worse on the store tuning worlds) and
-    a 0.05 m covariance floor (its 95 % ellipses already hold the truth on 98 % of confident frames)."""
+    injections at the mean weight (``inject_weight`` 0.25 measured worse on the store tuning worlds)."""
     return {
         "preset": "grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
         "semantic": {"range_mode": "reweight", "range_log_cap": 1.0},
-        "estimate": {"covariance_floor_xy_m": 0.05},
         "recovery": {"inject_weight": None},
     }
 
