@@ -248,9 +248,13 @@ class Scan(BaseModel):
                 raise ValueError(f"{len(self.ranges)} ranges, but angle_min/angle_max/angle_increment give {expected}")
         return self
 
+    def _raw_ranges(self) -> NDArray[np.float64]:
+        """The ranges as written, as float64 (null as NaN)."""
+        return np.array([np.nan if v is None else v for v in self.ranges], dtype=np.float64)
+
     def ranges_array(self) -> NDArray[np.float64]:
         """Ranges as float64 with NaN for no-returns and for values outside [range_min, range_max)."""
-        r = np.array([np.nan if v is None else v for v in self.ranges], dtype=np.float64)
+        r = self._raw_ranges()
         with np.errstate(invalid="ignore"):
             r[~((r >= self.range_min) & (r < self.range_max))] = np.nan
         return r
@@ -258,7 +262,7 @@ class Scan(BaseModel):
     def no_return_mask(self) -> NDArray[np.bool_]:
         """Beams that saw nothing within ``range_max`` (null, NaN, +inf or at least ``range_max``); a
         value below ``range_min`` (or -inf) says something was too close, not that the ray was free."""
-        r = np.array([np.nan if v is None else v for v in self.ranges], dtype=np.float64)
+        r = self._raw_ranges()
         with np.errstate(invalid="ignore"):
             return np.isnan(r) | (r >= self.range_max)
 
