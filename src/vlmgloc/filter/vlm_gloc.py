@@ -106,8 +106,12 @@ class VlmGlocLocalizer(MclLocalizer):
             self.info.extra["challenge_started"] = 1.0
             return
         self.inject(fresh, cfg.inject_weight)
-        self.monitor.mode_replaced()
         self.info.recovered = True
+
+    def inject(self, new_poses: NDArray[np.float64], weight_share: float | None = None) -> None:
+        """:meth:`MclLocalizer.inject`, and the mode's semantic gap history starts again (the cloud changed)."""
+        super().inject(new_poses, weight_share)
+        self.monitor.mode_replaced()
 
     def _mode_held(self) -> bool:
         """Whether recovery candidates must challenge the mode rather than enter at once: the cloud
@@ -125,7 +129,6 @@ class VlmGlocLocalizer(MclLocalizer):
         self.info.extra["challenge_margin"] = challenge.margin
         if challenge.won or not self._mode_held():
             self.inject(challenge.poses)
-            self.monitor.mode_replaced()
             self.info.recovered = True
             self.challenge = None
         elif challenge.decided:
