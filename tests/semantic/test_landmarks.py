@@ -8,7 +8,7 @@ import pytest
 from tests.semantic.worlds import CAMERA, OBJECTS, mapping_frames
 from vlmgloc.config import PerceptionConfig, SemanticMapConfig
 from vlmgloc.semantic.detections import Detections, detections_from_frames
-from vlmgloc.semantic.landmarks import fuse_detections, fuse_detections_with_members, label_similarity
+from vlmgloc.semantic.landmarks import fuse_detections, fuse_detections_with_members, label_similarity, run_indices
 
 
 def test_label_similarity():
@@ -280,3 +280,10 @@ def test_eligible_keeps_the_landmarks_of_the_full_fusion_that_meet_it(min_member
     np.testing.assert_array_equal(member_of, renumber[full_member_of])
     chair_sizes = sorted(lm.n_observations for lm in landmarks if lm.label == "black office chair")
     assert chair_sizes == {1: [20, 31], 4: [20, 31], 8: [20, 31], 25: [31], 60: []}[min_members]
+
+
+def test_run_indices_concatenates_the_runs_in_order():
+    starts = np.array([5, 0, 9], dtype=np.int64)
+    lengths = np.array([2, 3, 0], dtype=np.int64)
+    np.testing.assert_array_equal(run_indices(starts, lengths), [5, 6, 0, 1, 2])
+    assert run_indices(np.zeros(0, np.int64), np.zeros(0, np.int64)).size == 0

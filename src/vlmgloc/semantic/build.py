@@ -21,7 +21,7 @@ from vlmgloc.data.contract import CameraModel
 from vlmgloc.errors import SemanticMapError
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.detections import camera_mount_of
-from vlmgloc.semantic.landmarks import Landmark, fuse_detections, mapping_detections
+from vlmgloc.semantic.landmarks import Landmark, fuse_detections, mapping_detections, run_indices
 from vlmgloc.semantic.pose_grid import PoseGrid
 from vlmgloc.semantic.semantic_map import SemanticMap
 from vlmgloc.semantic.visibility import (
@@ -111,7 +111,7 @@ def cell_scenes(
     keyed = np.flatnonzero(occupied[representative])
     group = np.searchsorted(cell[first], representative[keyed])  # the representative's run of entries
     group_start, group_size = first[group], np.diff(np.r_[first, cell.shape[0]])[group]
-    entry = np.repeat(group_start - np.cumsum(group_size) + group_size, group_size) + np.arange(int(group_size.sum()))
+    entry = run_indices(group_start, group_size)
     owner = np.repeat(np.arange(keyed.size), group_size)
     landmark = table.landmark[kept[entry]]
     shown = has_text[landmark]

@@ -45,6 +45,7 @@ __all__ = [
     "fuse_detections_with_members",
     "same_object_pairs",
     "ItemLabels",
+    "run_indices",
     "build_landmarks",
     "mapping_detections",
 ]
@@ -150,6 +151,12 @@ def _singular(word: str) -> str:
 def _content_word(word: str) -> str | None:
     """A lower-case word's singular, None for a stop word (labels repeat their words: judged once)."""
     return None if word in _STOPWORDS else _singular(word)
+
+
+def run_indices(starts: NDArray[np.int64], lengths: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The indices of consecutive runs, concatenated: ``starts[k], ..., starts[k] + lengths[k] - 1`` for each
+    ``k`` in order (the entries of several rows of a CSR matrix, of several cells of a sorted table)."""
+    return np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
 
 
 def label_tokens(label: str) -> frozenset[str]:
@@ -341,7 +348,7 @@ def _medoid(text_ids: NDArray[np.int64], counts: NDArray[np.int64], tokens: spar
         return 0
     starts = tokens.indptr[text_ids].astype(np.int64)
     lengths = tokens.indptr[text_ids + 1].astype(np.int64) - starts
-    entries = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
+    entries = run_indices(starts, lengths)
     words, word = np.unique(tokens.indices[entries], return_inverse=True)
     n_candidates = min(text_ids.size, _MEDOID_CANDIDATES)
     if text_ids.size * words.size <= _DENSE_MEDOID_CELLS:
