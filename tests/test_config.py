@@ -49,6 +49,9 @@ def test_recommended_presets_hold_the_pose():
         assert cfg.recovery.enabled and cfg.semantic.beta_after > 0.0 and cfg.semantic.range_log_cap is not None
         assert (cfg.recovery.window, cfg.recovery.inject_fraction, cfg.estimate.min_mode_weight) == (3, 0.5, 0.1)
         assert cfg.semantic_map == paper.semantic_map  # the same semantic map serves both operating points
+        # our confidence checks: on here, off at the paper's operating point (the state only, never the pose)
+        assert cfg.estimate.max_see_through == 0.4 and paper.estimate.max_see_through is None
+        assert cfg.recovery.dispute_gap is not None and paper.recovery.dispute_gap is None
         assert cfg.semantic_map.fov_deg is None and cfg.semantic_map.max_range_m is None
 
 

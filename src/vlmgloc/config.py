@@ -278,7 +278,18 @@ class EstimateConfig(_Section):
         description="Estimate.converged only while the scans fit the pose: the mean per-beam range log likelihood "
         "there, median over health_window scans, is at least this",
     )
-    health_window: int = Field(3, ge=1, description="scans whose median range health decides")
+    max_see_through: float | None = Field(
+        0.4,
+        ge=0.0,
+        le=1.0,
+        description="Estimate.converged only while at most this share of the beams see through the map at the pose "
+        "(end see_through_margin_m beyond the first mapped obstacle on their ray), median over health_window scans "
+        "(None: off; paper presets)",
+    )
+    see_through_margin_m: float = Field(
+        0.3, gt=0.0, description="a beam sees through when it ends this far beyond the mapped obstacle"
+    )
+    health_window: int = Field(3, ge=1, description="scans whose median range health and see-through share decide")
     covariance_floor_xy_m: float = Field(
         0.08,
         ge=0.0,
@@ -538,7 +549,12 @@ def _paper_lab() -> dict[str, Any]:
         "preset": "paper-lab",
         "range_model": {"field": "obstacle", "no_returns": "never"},
         "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None, "retrieval": "exact"},
-        "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0, "covariance_floor_xy_m": 0.05},
+        "estimate": {
+            "min_mode_weight": 0.3,
+            "min_mode_lead": 0.0,
+            "covariance_floor_xy_m": 0.05,
+            "max_see_through": None,
+        },
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3, "dispute_gap": None},
     }
 
@@ -551,7 +567,12 @@ def _paper_grocery() -> dict[str, Any]:
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
         "range_model": {"field": "obstacle", "no_returns": "never"},
         "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5, "retrieval": "exact"},
-        "estimate": {"min_mode_weight": 0.3, "min_mode_lead": 0.0, "covariance_floor_xy_m": 0.05},
+        "estimate": {
+            "min_mode_weight": 0.3,
+            "min_mode_lead": 0.0,
+            "covariance_floor_xy_m": 0.05,
+            "max_see_through": None,
+        },
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3, "dispute_gap": None},
     }
 

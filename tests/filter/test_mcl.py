@@ -110,3 +110,36 @@ def test_beam_skipping_leaves_a_beam_out_of_the_weights_but_not_out_of_the_healt
     assert localizer.info.extra["range_health"] == pytest.approx(full)
     kept = localizer.field.beam_mask(np.tile(pose, (50, 1)), scan)
     assert kept is not None and localizer.field.evaluate(pose[None, :], scan, beams=kept).n_beams == 4
+
+
+@pytest.mark.parametrize("see_through_check", [0.4, None])
+def test_a_held_mode_whose_beams_pass_into_a_mapped_block_is_not_converged(see_through_check):
+    """A wall at x = 0 behind the robot and a 1 m thick block at x = 3..4 m ahead: a lidar's beams that
+    end 0.5 m inside the block fit the distance field as well as beams on its face (distance 0 inside an
+    obstacle) yet passed through the face; only the see-through check tells them apart."""
+    grid = np.zeros((40, 60), dtype=np.int8)
+    grid[:, 0] = 100
+    grid[:, 30:40] = 100
+    occupancy = OccupancyMap.from_array(grid, 0.1, (0.0, 0.0, 0.0))
+    config = preset("lab", recovery={"enabled": False}, estimate={"max_see_through": see_through_check})
+    pose = np.array([1.05, 2.05, 0.0])
+    ahead = np.linspace(-0.3, 0.3, 7)
+    angles = np.r_[ahead, np.pi]
+
+    def run(depth: float) -> tuple[bool, dict[str, float]]:
+        localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
+        localizer.particles = ParticleSet.uniform_weights(np.tile(pose, (200, 1)))
+        scan = PreparedScan.from_arrays(np.r_[(1.95 + depth) / np.cos(ahead), 1.0], angles, 8.0)
+        for _ in range(config.estimate.confirm_updates + 2):
+            estimate = localizer.step(np.zeros(3), scan)
+        assert localizer.info.extra["range_health"] > config.estimate.min_range_health
+        return estimate.converged, localizer.info.extra
+
+    on_face, extra = run(0.0)
+    assert on_face and extra.get("see_through", 0.0) == 0.0
+    inside, extra = run(0.5)
+    assert inside is (see_through_check is None)
+    if see_through_check is not None:
+        assert extra["see_through"] == pytest.approx(7 / 8)
+    else:
+        assert "see_through" not in extra

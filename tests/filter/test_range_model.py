@@ -365,3 +365,36 @@ def test_a_scan_says_which_beams_saw_nothing_within_range():
     prepared = PreparedScan.from_scan(scan, no_returns=True)
     assert prepared.n_beams == 2 and prepared.free_angles == pytest.approx([0.1, 0.2, 0.3, 0.4])
     assert PreparedScan.from_scan(scan).n_free == 0
+
+
+def test_see_through_share_counts_beams_that_pass_a_mapped_wall_and_excuses_those_that_stop_short():
+    """Hall map, wall 1.95 m ahead of the sensor at x = 1.05 (range_max 5, range_min 0.2, margin 0.3)."""
+    field = LikelihoodField(open_hall_map(), NO_RETURN_CFG)
+    pose = np.array([1.05, 1.05, 0.0])
+    angles = np.array([0.0, 0.0, 0.0, 0.0, np.pi])
+    # on the wall; 0.2 m beyond (within the margin); 1.0 m beyond (through); 1.0 m short (a person);
+    # backwards 0.8 m: no wall on that ray (the map's edge is not one)
+    ranges = np.array([1.95, 2.15, 2.95, 0.95, 0.8])
+    scan = PreparedScan.from_arrays(ranges, angles, 5.0, 0.2)
+    assert field.see_through_share(pose, scan, 0.3) == pytest.approx(1 / 5)
+    assert field.see_through_share(pose, scan, 0.1) == pytest.approx(2 / 5)  # 0.2 m beyond now counts
+    # a no-return beam facing the wall saw through it; one facing the open end did not
+    free = PreparedScan.from_arrays(
+        np.array([1.95, np.nan, np.nan]), np.array([0.0, 0.0, np.pi]), 5.0, 0.2, no_return=np.array([False, True, True])
+    )
+    assert free.n_judged == 3 and field.see_through_share(pose, free, 0.3) == pytest.approx(1 / 3)
+    # the unknown column is not an obstacle; a wall nearer than range_min could not be seen; a wall
+    # within the margin of range_max is where a beam may end unseen
+    assert field.see_through_share(np.array([1.05, 3.05, 0.0]), scan, 0.3) == 0.0
+    beyond = PreparedScan.from_arrays(np.array([3.0]), np.array([0.0]), 5.0, 0.2)
+    assert field.see_through_share(np.array([2.95, 1.05, 0.0]), beyond, 0.3) == 0.0
+    short_reach = PreparedScan.from_arrays(np.array([np.nan]), np.array([0.0]), 2.0, 0.2, no_return=np.array([True]))
+    assert field.see_through_share(pose, short_reach, 0.3) == 0.0  # 1.95 m is past range_max - margin
+    assert field.see_through_share(pose, PreparedScan.from_arrays(np.zeros(0), np.zeros(0), 5.0), 0.3) == 0.0
+
+
+def test_see_through_rays_start_at_the_sensor_mount():
+    field = LikelihoodField(open_hall_map(), NO_RETURN_CFG)
+    # a sensor 0.5 m ahead of the base: the wall is 1.45 m ahead of it
+    scan = PreparedScan.from_arrays(np.array([1.45, 1.95]), np.array([0.0, 0.0]), 5.0, 0.2, mount=(0.5, 0.0, 0.0))
+    assert field.see_through_share(np.array([1.05, 1.05, 0.0]), scan, 0.3) == pytest.approx(1 / 2)

@@ -144,6 +144,7 @@ class MclLocalizer:
         self.last_estimate: Estimate | None = None
         self.confidence = ConfidenceTracker(self.config.estimate)
         self._range_health: deque[float] = deque(maxlen=self.config.estimate.health_window)
+        self._see_through: deque[float] = deque(maxlen=self.config.estimate.health_window)
         self._scored_scan: PreparedScan | None = None
         self._beam_mask: NDArray[np.bool_] | None = None
         self._reset_state()
@@ -205,16 +206,25 @@ class MclLocalizer:
         return self.last_estimate
 
     def _scan_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
-        """Whether the scans agree with the mode at ``pose``: the median per-beam range log likelihood
-        there over the last ``estimate.health_window`` scans is at least ``estimate.min_range_health``
-        (True until a scan has been seen)."""
+        """Whether the scans agree with the mode at ``pose``, over the last ``estimate.health_window``
+        scans (True until a scan has been seen): the median per-beam range log likelihood there is at
+        least ``estimate.min_range_health``, and the median share of beams that see through the map
+        there (:meth:`LikelihoodField.see_through_share`) at most ``estimate.max_see_through``."""
+        cfg = self.config.estimate
         if scan is not None and scan.n_judged:
             health = float(self.field.evaluate(pose[None, :], scan).log_likelihoods()[0]) / scan.n_judged
             self._range_health.append(health)
             self.info.extra["range_health"] = health
+            if cfg.max_see_through is not None:
+                through = self.field.see_through_share(pose, scan, cfg.see_through_margin_m)
+                self._see_through.append(through)
+                self.info.extra["see_through"] = through
         if not self._range_health:
             return True
-        return float(np.median(self._range_health)) >= self.config.estimate.min_range_health
+        fits = float(np.median(self._range_health)) >= cfg.min_range_health
+        if fits and cfg.max_see_through is not None and self._see_through:
+            fits = float(np.median(self._see_through)) <= cfg.max_see_through
+        return fits
 
     def _vetoed(self, estimate: Estimate) -> Estimate:
         """Subclass hook: ``estimate`` with ``converged`` withdrawn where the method's own evidence

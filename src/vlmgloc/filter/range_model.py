@@ -442,6 +442,27 @@ class LikelihoodField:
         blocked = (hit >= scan.range_min) & (hit < reach - 0.5 * self.map.resolution)
         return math.log(probability) * np.count_nonzero(blocked, axis=1).astype(np.float64)
 
+    def see_through_share(self, pose: NDArray[np.float64], scan: PreparedScan, margin_m: float) -> float:
+        """The share of ``scan``'s judged beams that see through the map at ``pose``: the ray from the
+        sensor meets a mapped obstacle between ``range_min`` and ``margin_m`` short of ``range_max``, yet
+        the beam ends more than ``margin_m`` beyond it (a no-return beam: at ``range_max``).
+
+        The likelihood field scores how near an endpoint lies to *some* obstacle, so an endpoint behind a
+        thin wall, or inside a shelf the map outlines, can fit well at a wrong pose; a beam cannot pass
+        through a wall at the right one. A beam that ends short of the map (a person, a cart, furniture
+        the map lacks) is no evidence against the pose and does not count. 0.0 for a scan with no beams.
+        """
+        angles = np.concatenate([scan.angles, scan.free_angles])
+        if len(angles) == 0:
+            return 0.0
+        c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+        sx, sy = scan.sensor_xy
+        sensor = np.array([pose[0] + c * sx - s * sy, pose[1] + s * sx + c * sy, pose[2]], dtype=np.float64)
+        expected = self.map.raycast(sensor, angles, scan.range_max)
+        measured = np.concatenate([scan.ranges, np.full(scan.n_free, scan.range_max)])
+        wall = (expected >= scan.range_min) & (expected < scan.range_max - margin_m)
+        return float(np.count_nonzero(wall & (measured > expected + margin_m))) / len(angles)
+
     def beam_mask(self, poses: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.bool_] | None:
         """The beams worth scoring for a cloud of ``poses`` (nav2 amcl's beam skipping), or None for all.
 
