@@ -349,7 +349,7 @@ class RecoveryConfig(_Section):
     range_threshold: float = Field(-2.5, description="recover when mean per-beam range log-likelihood falls below")
     dispute_window: int = Field(6, ge=1, description="semantic updates of the mode whose median gap may dispute it")
     dispute_gap: float | None = Field(
-        0.3,
+        0.2,
         ge=0.0,
         description="withdraw converged while the mode's median semantic gap over its last dispute_window updates, "
         "which challenges it survives do not restart, is above this (None: off)",
