@@ -383,11 +383,17 @@ def test_see_through_share_counts_beams_that_pass_a_mapped_wall_and_excuses_thos
         np.array([1.95, np.nan, np.nan]), np.array([0.0, 0.0, np.pi]), 5.0, 0.2, no_return=np.array([False, True, True])
     )
     assert free.n_judged == 3 and field.see_through_share(pose, free, 0.3) == pytest.approx(1 / 3)
-    # the unknown column is not an obstacle; a wall nearer than range_min could not be seen; a wall
-    # within the margin of range_max is where a beam may end unseen
+    # the unknown column is not an obstacle
     assert field.see_through_share(np.array([1.05, 3.05, 0.0]), scan, 0.3) == 0.0
-    beyond = PreparedScan.from_arrays(np.array([3.0]), np.array([0.0]), 5.0, 0.2)
-    assert field.see_through_share(np.array([2.95, 1.05, 0.0]), beyond, 0.3) == 0.0
+    # a wall 0.05 m ahead, nearer than range_min: a no-return beam is what the sensor gives there, a
+    # return from 3 m passed the wall
+    near = np.array([2.95, 1.05, 0.0])
+    assert (
+        field.see_through_share(near, PreparedScan.from_arrays(np.array([3.0]), np.array([0.0]), 5.0, 0.2), 0.3) == 1.0
+    )
+    blind = PreparedScan.from_arrays(np.array([np.nan]), np.array([0.0]), 5.0, 0.2, no_return=np.array([True]))
+    assert field.see_through_share(near, blind, 0.3) == 0.0
+    # a wall within the margin of range_max is where a beam may end unseen
     short_reach = PreparedScan.from_arrays(np.array([np.nan]), np.array([0.0]), 2.0, 0.2, no_return=np.array([True]))
     assert field.see_through_share(pose, short_reach, 0.3) == 0.0  # 1.95 m is past range_max - margin
     assert field.see_through_share(pose, PreparedScan.from_arrays(np.zeros(0), np.zeros(0), 5.0), 0.3) == 0.0

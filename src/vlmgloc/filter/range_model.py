@@ -444,8 +444,10 @@ class LikelihoodField:
 
     def see_through_share(self, pose: NDArray[np.float64], scan: PreparedScan, margin_m: float) -> float:
         """The share of ``scan``'s judged beams that see through the map at ``pose``: the ray from the
-        sensor meets a mapped obstacle between ``range_min`` and ``margin_m`` short of ``range_max``, yet
-        the beam ends more than ``margin_m`` beyond it (a no-return beam: at ``range_max``).
+        sensor meets a mapped obstacle more than ``margin_m`` short of ``range_max``, yet the beam ends more
+        than ``margin_m`` beyond it. A no-return beam ends at ``range_max`` and counts only where that
+        obstacle lies beyond ``range_min`` (a nearer one returns nothing either); a return beyond an
+        obstacle nearer than ``range_min`` passed it all the same.
 
         The likelihood field scores how near an endpoint lies to *some* obstacle, so an endpoint behind a
         thin wall, or inside a shelf the map outlines, can fit well at a wrong pose; a beam cannot pass
@@ -460,7 +462,8 @@ class LikelihoodField:
         sensor = np.array([pose[0] + c * sx - s * sy, pose[1] + s * sx + c * sy, pose[2]], dtype=np.float64)
         expected = self.map.raycast(sensor, angles, scan.range_max)
         measured = np.concatenate([scan.ranges, np.full(scan.n_free, scan.range_max)])
-        wall = (expected >= scan.range_min) & (expected < scan.range_max - margin_m)
+        wall = expected < scan.range_max - margin_m
+        wall[scan.n_beams :] &= expected[scan.n_beams :] >= scan.range_min
         return float(np.count_nonzero(wall & (measured > expected + margin_m))) / len(angles)
 
     def beam_mask(self, poses: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.bool_] | None:
