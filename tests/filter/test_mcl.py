@@ -143,3 +143,34 @@ def test_a_held_mode_whose_beams_pass_into_a_mapped_block_is_not_converged(see_t
         assert extra["see_through"] == pytest.approx(7 / 8)
     else:
         assert "see_through" not in extra
+
+
+def test_a_scan_that_returned_nothing_confirms_no_pose_but_may_rule_one_out():
+    """A held cloud facing a wall 1.95 m ahead: scans on the wall confirm it; scans with no return at all
+    (a depth camera facing open floor) withdraw converged without restarting the count; no-return rays
+    that pass through the wall count against the pose and restart it."""
+    grid = np.zeros((40, 40), dtype=np.int8)
+    grid[:, 30] = 100
+    occupancy = OccupancyMap.from_array(grid, 0.1, (0.0, 0.0, 0.0))
+    config = preset("lab", recovery={"enabled": False})
+    localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
+    pose = np.array([1.05, 2.05, 0.0])
+    localizer.particles = ParticleSet.uniform_weights(np.tile(pose, (200, 1)))
+    angles = np.linspace(-0.3, 0.3, 7)
+    on_wall = PreparedScan.from_arrays(1.95 / np.cos(angles), angles, 5.0, 0.2)
+    nothing = PreparedScan.from_arrays(np.full(7, np.nan), angles, 5.0, 0.2)
+    through = PreparedScan.from_arrays(np.full(7, np.nan), angles, 5.0, 0.2, no_return=np.ones(7, dtype=bool))
+    assert nothing.n_judged == 0 and through.n_beams == 0 and through.n_free == 7
+    states = [localizer.step(np.zeros(3), on_wall).converged for _ in range(config.estimate.confirm_updates + 2)]
+    assert states[-1]
+    assert not any(localizer.step(np.zeros(3), nothing).converged for _ in range(3))
+    assert localizer.step(np.zeros(3), on_wall).converged  # the count went on
+    # free rays facing the open end behind: nothing to rule out, nothing entered in the health window
+    window = list(localizer._range_health)
+    open_end = PreparedScan.from_arrays(np.full(7, np.nan), angles + np.pi, 5.0, 0.2, no_return=np.ones(7, dtype=bool))
+    assert not localizer.step(np.zeros(3), open_end).converged
+    assert localizer.info.extra["range_health"] == 0.0 and list(localizer._range_health) == window
+    for _ in range(3):
+        assert not localizer.step(np.zeros(3), through).converged
+    assert localizer.info.extra["see_through"] == 1.0 and localizer.info.extra["range_health"] < 0.0
+    assert not localizer.step(np.zeros(3), on_wall).converged  # ruled out: the confirmation starts again

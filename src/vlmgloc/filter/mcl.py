@@ -7,6 +7,7 @@ estimate. Weights stay in log space; every draw comes from the generator given t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -202,7 +203,12 @@ class MclLocalizer:
         estimate = estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
         measured = self.info.semantic_update or self.info.range_beta > 0.0
         agrees = estimate.pose is None or self._scan_agrees(estimate.pose, prepared)
-        self.last_estimate = self._vetoed(self.confidence.update(estimate, increment, measured, agrees))
+        estimate = self.confidence.update(estimate, increment, measured, agrees)
+        if estimate.converged and prepared is not None and prepared.n_beams == 0:
+            # a scan that returned nothing (a depth camera facing open floor) confirms no pose: withdrawn
+            # for this step, without restarting the confirmation count
+            estimate = dataclasses.replace(estimate, converged=False)
+        self.last_estimate = self._vetoed(estimate)
         return self.last_estimate
 
     def _scan_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
@@ -212,12 +218,17 @@ class MclLocalizer:
         there (:meth:`LikelihoodField.see_through_share`) at most ``estimate.max_see_through``."""
         cfg = self.config.estimate
         if scan is not None and scan.n_judged:
+            # a scan of no-return beams only can rule a pose out (a ray through a mapped wall), never in:
+            # its values enter the windows only where they count against the pose
+            returned = scan.n_beams > 0
             health = float(self.field.evaluate(pose[None, :], scan).log_likelihoods()[0]) / scan.n_judged
-            self._range_health.append(health)
+            if returned or health < 0.0:
+                self._range_health.append(health)
             self.info.extra["range_health"] = health
             if cfg.max_see_through is not None:
                 through = self.field.see_through_share(pose, scan, cfg.see_through_margin_m)
-                self._see_through.append(through)
+                if returned or through > 0.0:
+                    self._see_through.append(through)
                 self.info.extra["see_through"] = through
         if not self._range_health:
             return True
