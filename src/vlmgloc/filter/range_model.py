@@ -311,6 +311,13 @@ _SHARED_TABLES: weakref.WeakKeyDictionary[OccupancyMap, dict[tuple[float, ...], 
 evaluation would otherwise rebuild them (a 6,000 m² store's map: 0.2 s, inside the first filter step)."""
 
 
+def _sensor_poses(poses: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.float64]:
+    """(N, 3) where ``scan``'s sensor is for each robot pose (N, 3): its ``sensor_xy`` in the robot frame."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    sx, sy = scan.sensor_xy
+    return np.column_stack([poses[:, 0] + c * sx - s * sy, poses[:, 1] + s * sx + c * sy, poses[:, 2]])
+
+
 class LikelihoodField:
     """The map's likelihood field for one range model configuration.
 
@@ -434,11 +441,7 @@ class LikelihoodField:
         reach = scan.range_max - 2.0 * self.config.sigma_hit
         if scan.n_free == 0 or reach <= scan.range_min or len(poses) == 0:
             return np.zeros(len(poses))
-        poses = np.asarray(poses, dtype=np.float64)
-        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        sx, sy = scan.sensor_xy
-        sensors = np.column_stack([poses[:, 0] + c * sx - s * sy, poses[:, 1] + s * sx + c * sy, poses[:, 2]])
-        hit = self.map.raycast(sensors, scan.free_angles, reach)
+        hit = self.map.raycast(_sensor_poses(np.asarray(poses, dtype=np.float64), scan), scan.free_angles, reach)
         blocked = (hit >= scan.range_min) & (hit < reach - 0.5 * self.map.resolution)
         return math.log(probability) * np.count_nonzero(blocked, axis=1).astype(np.float64)
 
@@ -454,17 +457,14 @@ class LikelihoodField:
         through a wall at the right one. A beam that ends short of the map (a person, a cart, furniture
         the map lacks) is no evidence against the pose and does not count. 0.0 for a scan with no beams.
         """
-        angles = np.concatenate([scan.angles, scan.free_angles])
-        if len(angles) == 0:
+        if scan.n_judged == 0:
             return 0.0
-        c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
-        sx, sy = scan.sensor_xy
-        sensor = np.array([pose[0] + c * sx - s * sy, pose[1] + s * sx + c * sy, pose[2]], dtype=np.float64)
-        expected = self.map.raycast(sensor, angles, scan.range_max)
+        sensor = _sensor_poses(np.asarray(pose, dtype=np.float64).reshape(1, 3), scan)[0]
+        expected = self.map.raycast(sensor, np.concatenate([scan.angles, scan.free_angles]), scan.range_max)
         measured = np.concatenate([scan.ranges, np.full(scan.n_free, scan.range_max)])
         wall = expected < scan.range_max - margin_m
         wall[scan.n_beams :] &= expected[scan.n_beams :] >= scan.range_min
-        return float(np.count_nonzero(wall & (measured > expected + margin_m))) / len(angles)
+        return float(np.count_nonzero(wall & (measured > expected + margin_m))) / scan.n_judged
 
     def beam_mask(self, poses: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.bool_] | None:
         """The beams worth scoring for a cloud of ``poses`` (nav2 amcl's beam skipping), or None for all.
