@@ -543,12 +543,11 @@ def _grocery() -> dict[str, Any]:
     }
 
 
-def _paper_lab() -> dict[str, Any]:
-    """The paper's lab headline setting: no online range weighting, lidar reranks the proposal only."""
+def _paper_common() -> dict[str, Any]:
+    """What both paper presets share: the classic range field without no-return beams, Appendix A's
+    estimate (min mode weight 0.3, a 0.05 m covariance floor), no recovery, no see-through check, no dispute."""
     return {
-        "preset": "paper-lab",
         "range_model": {"field": "obstacle", "no_returns": "never"},
-        "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None, "retrieval": "exact"},
         "estimate": {
             "min_mode_weight": 0.3,
             "min_mode_lead": 0.0,
@@ -559,21 +558,23 @@ def _paper_lab() -> dict[str, Any]:
     }
 
 
+def _paper_lab() -> dict[str, Any]:
+    """The paper's lab headline setting: no online range weighting, lidar reranks the proposal only."""
+    return {
+        "preset": "paper-lab",
+        "semantic": {"range_mode": "rerank", "beta_after": 0.0, "range_log_cap": None, "retrieval": "exact"},
+        **_paper_common(),
+    }
+
+
 def _paper_grocery() -> dict[str, Any]:
     """The paper's grocery setting: range reweighting after convergence with the adaptive 0.5 cap
     (``min_observations`` 2 is ours: Appendix A gives none for the grocery map)."""
     return {
         "preset": "paper-grocery",
         "semantic_map": {"heading_bins": 8, "default_max_range_m": 6.0, "min_observations": 2},
-        "range_model": {"field": "obstacle", "no_returns": "never"},
         "semantic": {"range_mode": "reweight", "beta_after": 0.10, "range_log_cap": 0.5, "retrieval": "exact"},
-        "estimate": {
-            "min_mode_weight": 0.3,
-            "min_mode_lead": 0.0,
-            "covariance_floor_xy_m": 0.05,
-            "max_see_through": None,
-        },
-        "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3, "dispute_gap": None},
+        **_paper_common(),
     }
 
 
