@@ -373,6 +373,13 @@ class RecoveryConfig(_Section):
     challenge_log_ratio: float = Field(
         3.0, ge=0.0, description="and enter only if the best explains the evidence this much (log) better than the mode"
     )
+    challenge_fit_margin: float | None = Field(
+        0.3,
+        ge=0.0,
+        description="nor while the mode fits the latest scan (its best particle's per-beam range log likelihood at "
+        "least estimate.min_range_health) and the winning place's best candidate fits it worse by more than this per "
+        "beam (None: off)",
+    )
 
 
 class AmclConfig(_Section):

@@ -152,6 +152,23 @@ def test_a_right_place_that_drifts_like_the_mode_wins_by_what_the_descriptions_g
     assert challenge.won
 
 
+def test_a_winner_that_fits_the_latest_scan_worse_than_a_fitting_mode_is_flagged():
+    """Place 1 leads on evidence; per beam, its best candidate fits the latest scan at -0.4 (place 0's
+    best at -0.05, which does not count: it is not the winner), the mode's best particle at -0.2."""
+    challenge = Challenge(np.zeros((4, 3)), np.array([0, 0, 1, 1]), RecoveryConfig(challenge_updates=1))
+    challenge.add(np.array([0.0, 0.0, 5.0, 5.0]), np.zeros(1), np.zeros(1), semantic=True)
+    assert challenge.won
+    assert not challenge.fits_worse(0.1, -0.5)  # no scan seen yet
+    challenge.record_fit(np.array([-0.05, -1.0, -0.4, -2.0]), mode_fit=-0.2)
+    assert challenge.place_fit == pytest.approx([-0.05, -0.4])
+    assert challenge.fits_worse(0.1, -0.5)  # -0.4 < -0.2 - 0.1
+    assert not challenge.fits_worse(0.25, -0.5)  # within the margin
+    assert not challenge.fits_worse(0.1, -0.1)  # the mode does not fit: nothing to defend
+    assert not challenge.fits_worse(None, -0.5)  # off
+    challenge.record_fit(np.array([-0.05, -1.0, -0.25, -2.0]), mode_fit=-0.2)
+    assert not challenge.fits_worse(0.1, -0.5)
+
+
 def test_candidate_groups_are_places_of_at_least_five_candidates():
     rng = np.random.default_rng(3)
     here = np.column_stack([rng.normal(2.0, 0.1, 8), rng.normal(1.0, 0.1, 8), np.full(8, 0.3)])

@@ -248,3 +248,36 @@ def test_a_recovery_that_enters_at_once_leaves_the_mode_its_share_of_the_weight(
     near = np.hypot(*(loc.particles.poses[:, :2] - drive.gt[0][:2]).T) < 0.1
     assert loc.info.recovered and loc.challenge is None
     assert loc.particles.weights()[near].sum() == pytest.approx(mode_share, abs=0.03)
+
+
+@pytest.mark.parametrize(
+    ("place_fit", "mode_fit", "enters"),
+    [(-1.5, -0.1, False), (-0.15, -0.1, True), (-1.5, -0.9, True)],
+)
+def test_a_won_challenge_enters_unless_the_held_mode_fits_the_scan_and_the_winner_fits_it_worse(
+    setting, place_fit, mode_fit, enters
+):
+    """A challenge that won on its summed evidence against a held mode: its candidates enter when the
+    winner fits the latest scan about as well as the mode (0.05 per beam worse, within the 0.3 margin)
+    or when the mode itself does not fit (-0.9 < -0.5); when the mode fits and the winner fits 1.4 per
+    beam worse, the challenge is dropped and the cloud keeps its particles."""
+    from vlmgloc.filter.recovery import Challenge
+
+    occupancy, _, smap, drive = setting
+    config = preset("grocery")
+    loc = make_localizer("vlmgloc", occupancy, smap, config, np.random.default_rng(3))
+    loc.initialize(drive.gt[0], np.diag([1e-4, 1e-4, 1e-5]), odom=drive.odom[0])
+    loc.confidence.held = True
+    far = np.tile(drive.gt[0] + [3.0, 0.0, 0.0], (8, 1))
+    challenge = Challenge(far, np.zeros(8, dtype=np.int64), config.recovery)
+    for _ in range(config.recovery.challenge_updates):
+        challenge.add(np.full(8, 10.0), np.zeros(1), np.zeros(1), semantic=True)
+    challenge.record_fit(np.full(8, place_fit), mode_fit)
+    assert challenge.won
+    loc.challenge = challenge
+    before = loc.particles.poses.copy()
+    loc._settle_challenge()
+    assert loc.challenge is None
+    assert loc.info.extra["challenge_vetoed"] == float(not enters)
+    assert loc.info.recovered == enters
+    assert np.array_equal(loc.particles.poses, before) != enters

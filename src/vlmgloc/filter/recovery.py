@@ -19,7 +19,8 @@
   scored by the same semantic and range terms as the cloud (the range term uncapped: it is a test
   between hypotheses, not a weight update) and resampled within itself, and replace particles only
   when, after ``challenge_updates`` semantic updates, the best place's marginal likelihood exceeds the
-  tracked mode's by ``challenge_log_ratio`` (:class:`Challenge`). Otherwise they are dropped. This is als_ros's fusion of global
+  tracked mode's by ``challenge_log_ratio`` (:class:`Challenge`), unless the mode fits the latest scan
+  and the winner fits it worse (``challenge_fit_margin``). Otherwise they are dropped. This is als_ros's fusion of global
   localization candidates by importance sampling (Akai, "Reliable Monte Carlo Localization for
   Mobile Robots"), where a candidate far from the predictive distribution must bring overwhelming
   likelihood, applied to semantic candidates over a window instead of one scan.
@@ -134,6 +135,8 @@ class Challenge:
         self.evidence = np.zeros(len(sizes))
         self.mode_evidence = 0.0
         self.semantic_updates = 0
+        self.mode_fit: float | None = None
+        self.place_fit = np.full(len(sizes), -np.inf)
 
     @property
     def places(self) -> int:
@@ -156,6 +159,22 @@ class Challenge:
         prior = log_normalize(mode_log_weights)
         self.mode_evidence += float(np.logaddexp.reduce(prior + np.asarray(mode_increments)))
         self.semantic_updates += int(semantic)
+
+    def record_fit(self, candidate_fit: NDArray[np.float64], mode_fit: float) -> None:
+        """The latest scan's per-beam range log likelihood of each candidate (in ``poses`` order) and of
+        the mode's best particle: how well each side fits what the robot sees now."""
+        self.mode_fit = float(mode_fit)
+        if self.places:
+            fit = np.asarray(candidate_fit, dtype=np.float64)[self._held]
+            self.place_fit = np.maximum.reduceat(fit, self._starts)
+
+    def fits_worse(self, margin: float | None, min_fit: float) -> bool:
+        """Whether the best place (by evidence) fits the latest scan worse, by more than ``margin`` per
+        beam, than a mode that fits it (its best particle at least ``min_fit`` per beam): a winner on
+        the summed evidence that the scan of now contradicts. False when ``margin`` is None."""
+        if margin is None or self.mode_fit is None or not self.places or self.mode_fit < min_fit:
+            return False
+        return bool(self.place_fit[int(np.argmax(self.evidence))] < self.mode_fit - margin)
 
     def resample(self, rng: np.random.Generator) -> None:
         """Resample each place within itself when its effective sample size falls below half its size."""

@@ -122,12 +122,21 @@ class VlmGlocLocalizer(MclLocalizer):
 
     def _settle_challenge(self) -> None:
         """Let the candidates under challenge in when they beat the mode (or the mode stopped being
-        held meanwhile), drop them when their updates are over and they did not."""
+        held meanwhile), drop them when their updates are over and they did not. A win does not count
+        while the held mode fits the latest scan and the winning place fits it worse
+        (``recovery.challenge_fit_margin``): a challenge that began while the mode was off, or
+        across a stretch of scans the map does not explain at the right pose either, can sum more
+        evidence for a wrong place than for a mode that has since settled where the scans say."""
         challenge = self.challenge
         if challenge is None:
             return
         self.info.extra["challenge_margin"] = challenge.margin
-        if challenge.won or not self._mode_held():
+        held = self._mode_held()
+        won = challenge.won
+        if won and held:
+            won = not challenge.fits_worse(self.config.recovery.challenge_fit_margin, self.config.estimate.min_range_health)
+            self.info.extra["challenge_vetoed"] = float(not won)
+        if won or not held:
             self.inject(challenge.poses)
             self.info.recovered = True
             self.challenge = None
@@ -238,9 +247,10 @@ class VlmGlocLocalizer(MclLocalizer):
         if self.challenge is None or mode is None:
             return
         beta = self.config.semantic.beta_after
-        candidates = beta * self.field.evaluate(self.challenge.poses, scan).log_likelihoods()
-        mode_increments = beta * self._judged_log_likelihood(scan, range_ll, mode)
-        self.challenge.add(candidates, mode_increments, self.particles.log_weights[mode], semantic=False)
+        candidate_ll = self.field.evaluate(self.challenge.poses, scan).log_likelihoods()
+        mode_ll = self._judged_log_likelihood(scan, range_ll, mode)
+        self.challenge.record_fit(candidate_ll / scan.n_judged, float(np.max(mode_ll)) / scan.n_judged)
+        self.challenge.add(beta * candidate_ll, beta * mode_ll, self.particles.log_weights[mode], semantic=False)
 
 
 def make_localizer(
