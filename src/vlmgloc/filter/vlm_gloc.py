@@ -134,7 +134,9 @@ class VlmGlocLocalizer(MclLocalizer):
         held = self._mode_held()
         won = challenge.won
         if won and held:
-            won = not challenge.fits_worse(self.config.recovery.challenge_fit_margin, self.config.estimate.min_range_health)
+            won = not challenge.fits_worse(
+                self.config.recovery.challenge_fit_margin, self.config.estimate.min_range_health
+            )
             self.info.extra["challenge_vetoed"] = float(not won)
         if won or not held:
             self.inject(challenge.poses)
