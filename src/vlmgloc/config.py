@@ -290,6 +290,13 @@ class EstimateConfig(_Section):
         0.3, gt=0.0, description="a beam sees through when it ends this far beyond the mapped obstacle"
     )
     health_window: int = Field(3, ge=1, description="scans whose median range health and see-through share decide")
+    max_converged_ellipse_m: float | None = Field(
+        0.8,
+        gt=0.0,
+        description="Estimate.converged only while the 95 % x-y ellipse of the covariance it publishes has a semi-major "
+        "axis of at most this (m): the filter's own uncertainty within what a claim of knowing the pose can mean "
+        "(None: off; paper presets)",
+    )
     covariance_floor_xy_m: float = Field(
         0.08,
         ge=0.0,
@@ -552,7 +559,8 @@ def _grocery() -> dict[str, Any]:
 
 def _paper_common() -> dict[str, Any]:
     """What both paper presets share: the classic range field without no-return beams, Appendix A's
-    estimate (min mode weight 0.3, a 0.05 m covariance floor), no recovery, no see-through check, no dispute."""
+    estimate (min mode weight 0.3, a 0.05 m covariance floor), no recovery, no see-through check, no
+    ellipse bound on converged, no dispute."""
     return {
         "range_model": {"field": "obstacle", "no_returns": "never"},
         "estimate": {
@@ -560,6 +568,7 @@ def _paper_common() -> dict[str, Any]:
             "min_mode_lead": 0.0,
             "covariance_floor_xy_m": 0.05,
             "max_see_through": None,
+            "max_converged_ellipse_m": None,
         },
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3, "dispute_gap": None},
     }

@@ -6,6 +6,8 @@ broadcasts like numpy.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -19,9 +21,14 @@ __all__ = [
     "circular_mean",
     "yaw_to_quaternion",
     "quaternion_to_yaw",
+    "ELLIPSE_CHI2_95",
+    "ellipse_semi_major",
 ]
 
 FloatArray = NDArray[np.float64]
+
+ELLIPSE_CHI2_95 = -2.0 * math.log(0.05)
+"""chi-square quantile, 2 degrees of freedom, 0.95 (5.991): the 95 % ellipse of a 2-D Gaussian."""
 
 
 def wrap_angle(angle: ArrayLike) -> FloatArray:
@@ -98,3 +105,11 @@ def quaternion_to_yaw(q: ArrayLike) -> FloatArray:
     unit: FloatArray = quaternions / np.linalg.norm(quaternions, axis=-1, keepdims=True)
     qx, qy, qz, qw = unit[..., 0], unit[..., 1], unit[..., 2], unit[..., 3]
     return wrap_angle(np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
+
+
+def ellipse_semi_major(covariance: ArrayLike, chi2: float = ELLIPSE_CHI2_95) -> float:
+    """Semi-major axis of the x-y confidence ellipse ``e^T S^-1 e <= chi2`` of a pose covariance
+    (3x3 over ``(x, y, theta)`` or 2x2): ``sqrt(chi2 * largest eigenvalue of S_xy)``; 95 % by default."""
+    xy = np.asarray(covariance, dtype=np.float64)[:2, :2]
+    largest = float(np.linalg.eigvalsh(0.5 * (xy + xy.T))[-1])
+    return math.sqrt(chi2 * max(largest, 0.0))

@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vlmgloc.errors import TrajectoryError
-from vlmgloc.geometry import angle_diff
+from vlmgloc.geometry import ELLIPSE_CHI2_95, angle_diff
 
 __all__ = [
     "TRANSLATION_THRESHOLD_M",
@@ -88,8 +88,6 @@ ROTATION_THRESHOLD_RAD = math.pi / 4.0
 CUTOFF_FRACTION = 0.95
 SWEEP_THRESHOLDS_M = (0.7, 0.8, 0.9)
 KIDNAP_RECOVERY_FRACTION = 0.8
-ELLIPSE_CHI2_95 = -2.0 * math.log(0.05)
-"""chi-square quantile, 2 degrees of freedom, 0.95 (5.991): the 95 % ellipse of a 2-D Gaussian."""
 
 FloatArray = NDArray[np.float64]
 

@@ -26,7 +26,7 @@ from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_nor
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, RangeLikelihood, ScanLike, is_one_sided
 from vlmgloc.filter.resampling import low_variance_resample
 from vlmgloc.filter.types import Estimate, SemanticObservation
-from vlmgloc.geometry import se2_relative, wrap_angle
+from vlmgloc.geometry import ellipse_semi_major, se2_relative, wrap_angle
 from vlmgloc.maps import OccupancyMap
 
 __all__ = ["MclLocalizer", "StepInfo", "capped_range_increment"]
@@ -204,12 +204,20 @@ class MclLocalizer:
         measured = self.info.semantic_update or self.info.range_beta > 0.0
         agrees = estimate.pose is None or self._scan_agrees(estimate.pose, prepared)
         estimate = self.confidence.update(estimate, increment, measured, agrees)
-        if estimate.converged and prepared is not None and prepared.n_beams == 0:
-            # a scan that returned nothing (a depth camera facing open floor) confirms no pose: withdrawn
-            # for this step, without restarting the confirmation count
+        if estimate.converged and not self._claimable(estimate, prepared):
             estimate = dataclasses.replace(estimate, converged=False)
         self.last_estimate = self._vetoed(estimate)
         return self.last_estimate
+
+    def _claimable(self, estimate: Estimate, scan: PreparedScan | None) -> bool:
+        """Whether this step may say ``converged`` at all; when not, it is withdrawn for the step without
+        restarting the confirmation count. Not after a scan that returned nothing (a depth camera facing
+        open floor confirms no pose), nor while the 95 % ellipse of the published covariance is wider
+        than ``estimate.max_converged_ellipse_m`` (a cloud spread along a rack or diffusing on a turn)."""
+        if scan is not None and scan.n_beams == 0:
+            return False
+        limit = self.config.estimate.max_converged_ellipse_m
+        return limit is None or estimate.covariance is None or ellipse_semi_major(estimate.covariance) <= limit
 
     def _scan_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
         """Whether the scans agree with the mode at ``pose``, over the last ``estimate.health_window``
