@@ -5,12 +5,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vlmgloc.geometry import (
+    ELLIPSE_CHI2_95,
     angle_diff,
     circular_mean,
+    ellipse_semi_major,
     quaternion_to_yaw,
     se2_apply,
     se2_compose,
@@ -95,3 +98,15 @@ def test_circular_mean_across_the_cut():
 @given(angle)
 def test_quaternion_round_trip(yaw):
     assert abs(float(angle_diff(quaternion_to_yaw(yaw_to_quaternion(yaw)), yaw))) < 1e-9
+
+
+def test_the_95_percent_ellipse_semi_major_axis_worked_by_hand():
+    """x-y standard deviations 0.3 and 0.2 m: sqrt(5.991 x 0.09) = 0.734 m, however the ellipse is
+    turned, from a 3x3 pose covariance or its 2x2 x-y block."""
+    assert ELLIPSE_CHI2_95 == pytest.approx(5.9915, abs=1e-4)
+    diagonal = np.diag([0.09, 0.04, 0.01])
+    assert ellipse_semi_major(diagonal) == pytest.approx(0.7343, abs=1e-4)
+    turn = np.array([[np.cos(0.7), -np.sin(0.7)], [np.sin(0.7), np.cos(0.7)]])
+    turned = turn @ np.diag([0.09, 0.04]) @ turn.T
+    assert ellipse_semi_major(turned) == pytest.approx(0.7343, abs=1e-4)
+    assert ellipse_semi_major(np.zeros((3, 3))) == 0.0

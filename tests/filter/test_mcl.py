@@ -13,6 +13,7 @@ from vlmgloc.filter.particles import ParticleSet
 from vlmgloc.filter.range_model import PreparedScan
 from vlmgloc.filter.types import Localizer
 from vlmgloc.filter.vlm_gloc import make_localizer
+from vlmgloc.geometry import ellipse_semi_major
 from vlmgloc.maps import OccupancyMap
 
 
@@ -174,3 +175,30 @@ def test_a_scan_that_returned_nothing_confirms_no_pose_but_may_rule_one_out():
         assert not localizer.step(np.zeros(3), through).converged
     assert localizer.info.extra["see_through"] == 1.0 and localizer.info.extra["range_health"] < 0.0
     assert not localizer.step(np.zeros(3), on_wall).converged  # ruled out: the confirmation starts again
+
+
+@pytest.mark.parametrize("limit", [0.8, None])
+def test_a_cloud_spread_along_a_wall_is_not_converged_while_its_ellipse_is_wider_than_the_limit(limit):
+    """A held cloud facing a wall 1.95 m ahead: the wall fixes x, nothing fixes y. Tight, it is converged;
+    spread along the wall (y standard deviation 0.5 m; the mode's particles within 1 m give a 95 %
+    semi-major axis near 1 m) it is not, with the 0.8 m limit, and the confirmation count goes on, so it is converged again as soon as it is tight."""
+    grid = np.zeros((60, 40), dtype=np.int8)
+    grid[:, 30] = 100
+    occupancy = OccupancyMap.from_array(grid, 0.1, (0.0, 0.0, 0.0))
+    config = preset("lab", recovery={"enabled": False}, estimate={"max_converged_ellipse_m": limit})
+    localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
+    pose = np.array([1.05, 3.05, 0.0])
+    tight = ParticleSet.uniform_weights(np.tile(pose, (400, 1)))
+    localizer.particles = tight
+    angles = np.linspace(-0.3, 0.3, 7)
+    on_wall = PreparedScan.from_arrays(1.95 / np.cos(angles), angles, 5.0, 0.2)
+    states = [localizer.step(np.zeros(3), on_wall).converged for _ in range(config.estimate.confirm_updates + 2)]
+    assert states[-1]
+    spread = np.tile(pose, (400, 1))
+    spread[:, 1] += np.random.default_rng(1).normal(0.0, 0.5, 400)
+    localizer.particles = ParticleSet.uniform_weights(spread)
+    estimate = localizer.step(np.zeros(3), on_wall)
+    assert ellipse_semi_major(estimate.covariance) > 0.9
+    assert estimate.converged is (limit is None)
+    localizer.particles = ParticleSet.uniform_weights(np.tile(pose, (400, 1)))
+    assert localizer.step(np.zeros(3), on_wall).converged
