@@ -1,7 +1,7 @@
 """Vectorized SE(2) helpers. A pose is ``[x, y, theta]`` (metres, radians, counter-clockwise).
 
-Every function accepts a single pose of shape ``(3,)`` or a stack of shape ``(..., 3)`` and
-broadcasts like numpy.
+Every pose function accepts a single pose of shape ``(3,)`` or a stack of shape ``(..., 3)`` and
+broadcasts like numpy; ``ellipse_semi_major`` takes one pose covariance.
 """
 
 from __future__ import annotations
