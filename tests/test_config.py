@@ -79,6 +79,10 @@ def test_yaml_override_and_round_trip(tmp_path):
         ("- a\n- b\n", "must be a mapping"),
         ("preset: kitchen\n", "unknown preset"),
         ("particles: [1,\n", "not valid YAML"),
+        (
+            "estimate:\n  covariance_floor_xy_m: 0.4\n",
+            "covariance_floor_xy_m 0.4 m alone gives a 95 % ellipse of 0.98 m",
+        ),
     ],
 )
 def test_bad_config_files(tmp_path, text, message):
@@ -87,6 +91,15 @@ def test_bad_config_files(tmp_path, text, message):
     with pytest.raises(ConfigError, match=message) as info:
         load_config(path=path)
     assert "bad.yaml" in str(info.value)
+
+
+def test_a_covariance_floor_wider_than_the_converged_ellipse_is_refused_unless_the_bound_is_off():
+    """0.33 m gives a 95 % reach of 2.448 x 0.33 = 0.81 m, past the 0.8 m bound; 0.32 m (0.78 m) is under it."""
+    with pytest.raises(ConfigError, match="max_converged_ellipse_m 0.8 m"):
+        preset("grocery", estimate={"covariance_floor_xy_m": 0.33})
+    assert preset("grocery", estimate={"covariance_floor_xy_m": 0.32}).estimate.covariance_floor_xy_m == 0.32
+    off = preset("grocery", estimate={"covariance_floor_xy_m": 0.5, "max_converged_ellipse_m": None})
+    assert off.estimate.max_converged_ellipse_m is None
 
 
 def test_unknown_preset_name():

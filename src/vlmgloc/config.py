@@ -24,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from vlmgloc.categories import Domain, RangeMode
 from vlmgloc.errors import ConfigError
 from vlmgloc.files import read_mapping
+from vlmgloc.geometry import ELLIPSE_CHI2_95
 from vlmgloc.odometry import Alphas, OdometryNoise
 
 __all__ = [
@@ -304,6 +305,20 @@ class EstimateConfig(_Section):
         "presets: 0.05)",
     )
     covariance_floor_theta_rad: float = Field(0.0, ge=0.0, description="and in heading")
+
+    @model_validator(mode="after")
+    def _floor_leaves_room_to_converge(self) -> EstimateConfig:
+        """A covariance floor whose own 95 % ellipse reaches ``max_converged_ellipse_m`` would keep every
+        estimate from being converged, whatever the evidence: refused, with both settings named."""
+        limit = self.max_converged_ellipse_m
+        reach = math.sqrt(ELLIPSE_CHI2_95) * self.covariance_floor_xy_m
+        if limit is not None and reach >= limit:
+            raise ValueError(
+                f"covariance_floor_xy_m {self.covariance_floor_xy_m} m alone gives a 95 % ellipse of {reach:.2f} m, "
+                f"not under max_converged_ellipse_m {limit} m, so no estimate could be converged: lower the floor, "
+                "raise the limit or set it to null"
+            )
+        return self
 
 
 class SemanticFilterConfig(_Section):
