@@ -14,6 +14,7 @@ from vlmgloc.geometry import (
     angle_diff,
     circular_mean,
     ellipse_semi_major,
+    largest_xy_std,
     quaternion_to_yaw,
     se2_apply,
     se2_compose,
@@ -110,3 +111,5 @@ def test_the_95_percent_ellipse_semi_major_axis_worked_by_hand():
     turned = turn @ np.diag([0.09, 0.04]) @ turn.T
     assert ellipse_semi_major(turned) == pytest.approx(0.7343, abs=1e-4)
     assert ellipse_semi_major(np.zeros((3, 3))) == 0.0
+    stack = np.stack([diagonal, np.full((3, 3), np.nan), np.zeros((3, 3))])
+    np.testing.assert_allclose(largest_xy_std(stack), [0.3, np.nan, 0.0])

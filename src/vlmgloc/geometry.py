@@ -1,7 +1,7 @@
 """Vectorized SE(2) helpers. A pose is ``[x, y, theta]`` (metres, radians, counter-clockwise).
 
 Every pose function accepts a single pose of shape ``(3,)`` or a stack of shape ``(..., 3)`` and
-broadcasts like numpy; ``ellipse_semi_major`` takes one pose covariance.
+broadcasts like numpy; ``largest_xy_std`` takes a stack of pose covariances, ``ellipse_semi_major`` one.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ __all__ = [
     "quaternion_to_yaw",
     "ELLIPSE_CHI2_95",
     "ellipse_semi_major",
+    "largest_xy_std",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -107,9 +108,20 @@ def quaternion_to_yaw(q: ArrayLike) -> FloatArray:
     return wrap_angle(np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
 
 
+def largest_xy_std(covariances: ArrayLike) -> FloatArray:
+    """The standard deviation along the worst x-y direction of each pose covariance ``(..., 3, 3)`` (or
+    ``(..., 2, 2)``): the square root of the larger eigenvalue of its x-y block (round-off below zero
+    counts as zero; a covariance with a non-finite entry gives NaN)."""
+    xy = np.asarray(covariances, dtype=np.float64)[..., :2, :2]
+    out = np.full(xy.shape[:-2], np.nan)
+    finite = np.all(np.isfinite(xy), axis=(-2, -1))
+    if np.any(finite):
+        out[finite] = np.sqrt(np.maximum(np.linalg.eigvalsh(xy[finite])[..., -1], 0.0))
+    return out
+
+
 def ellipse_semi_major(covariance: ArrayLike, chi2: float = ELLIPSE_CHI2_95) -> float:
-    """Semi-major axis of the x-y confidence ellipse ``e^T S^-1 e <= chi2`` of a pose covariance
-    (3x3 over ``(x, y, theta)`` or 2x2): ``sqrt(chi2 * largest eigenvalue of S_xy)``; 95 % by default."""
+    """Semi-major axis of the x-y confidence ellipse ``e^T S^-1 e <= chi2`` of one pose covariance
+    (3x3 over ``(x, y, theta)`` or 2x2): ``sqrt(chi2)`` times :func:`largest_xy_std`; 95 % by default."""
     xy = np.asarray(covariance, dtype=np.float64)[:2, :2]
-    largest = float(np.linalg.eigvalsh(0.5 * (xy + xy.T))[-1])
-    return math.sqrt(chi2 * max(largest, 0.0))
+    return math.sqrt(chi2) * float(largest_xy_std(0.5 * (xy + xy.T)))

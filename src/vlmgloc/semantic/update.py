@@ -49,7 +49,7 @@ from scipy.spatial import cKDTree
 
 from vlmgloc.config import Config, SemanticMapConfig
 from vlmgloc.errors import SemanticMapError
-from vlmgloc.geometry import se2_compose
+from vlmgloc.geometry import largest_xy_std, se2_compose
 from vlmgloc.semantic.build import cell_scenes, class_vectors_of, encode_unique
 from vlmgloc.semantic.detections import Detections, Sightings
 from vlmgloc.semantic.landmarks import ItemLabels, Landmark, fuse_detections_with_members, same_object_pairs
@@ -151,12 +151,7 @@ class RunPoses:
     @staticmethod
     def sigma_of(covariances: NDArray[np.float64]) -> NDArray[np.float64]:
         """(N,) sqrt of the larger eigenvalue of each (N, 3, 3) covariance's xy block (NaN rows stay NaN)."""
-        cov = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)[:, :2, :2]
-        out = np.full(cov.shape[0], np.nan)
-        finite = np.all(np.isfinite(cov), axis=(1, 2))
-        if finite.any():
-            out[finite] = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[finite])[:, -1], 0.0))
-        return out
+        return largest_xy_std(np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3))
 
 
 @dataclass
