@@ -11,7 +11,10 @@ core exactly as ``vlmgloc evaluate`` runs it, keeping what it published and what
 * confident - right: mean seconds from the first right frame to the first confident one (runs with both);
 * left: how often a run leaves a right pose for a wrong one (per run), and how many of those leaves
   follow a recovery injection within 10 frames;
-* on a kidnap dataset (``simulate --kidnap``): the share of runs that recover and the median time to.
+* on a kidnap dataset (``simulate --kidnap``): the share of runs that recover and the median time to;
+* beside held and false-confident, a 90 % interval from resampling the runs (``RUN_DRAWS`` draws with
+  replacement, seed 0): one run in eight can move a kidnap set by several points, so a change whose
+  figure stays inside the other's interval has not been shown to differ.
 
     python benchmarks/confidence_analysis.py DATASET EVAL_OUT/maps/baseline OBS_DIR N_TRAJ N_SEEDS VARIANTS.json [WORKERS]
 
@@ -33,6 +36,18 @@ from vlmgloc.config import Config, load_config
 from vlmgloc.eval.metrics import aggregate, aggregate_kidnap, kidnap_metrics, pose_errors, trajectory_metrics
 
 CHI2_2DOF_95 = 5.991
+RUN_DRAWS = 1000
+
+
+def run_interval(numerators, denominators, draws=RUN_DRAWS, seed=0):
+    """5th and 95th percentile of the pooled share sum(num) / sum(den) over runs drawn with replacement."""
+    num, den = np.asarray(numerators, dtype=float), np.asarray(denominators, dtype=float)
+    if len(num) == 0:
+        return float("nan"), float("nan")
+    picks = np.random.default_rng(seed).integers(0, len(num), size=(draws, len(num)))
+    shares = num[picks].sum(axis=1) / np.maximum(den[picks].sum(axis=1), 1.0)
+    low, high = np.percentile(shares, [5, 95])
+    return float(low), float(high)
 
 
 def _observations(seq, encoder_model):
@@ -137,6 +152,7 @@ def run(args):
 
 def summarize(recs):
     held_n = held_d = fc_n = fc_d = cov_n = cov_d = 0
+    per_run = []
     delays, leaves, leaves_after_recovery = [], 0, 0
     metrics = []
     for r in recs:
@@ -160,6 +176,7 @@ def summarize(recs):
             s = min(starts)
             fc_n += int((r["converged"][s:] & ~right[s:]).sum())
             fc_d += len(right) - s
+        per_run.append((held_n, held_d, fc_n, fc_d))
         if first_right is not None and first_conf is not None:
             delays.append(r["t"][first_conf] - r["t"][first_right])
         conf = r["converged"] & np.isfinite(r["cov"][:, 0, 0])
@@ -173,6 +190,7 @@ def summarize(recs):
             cov_n += int(m2 <= CHI2_2DOF_95)
             cov_d += 1
     a = aggregate(metrics)
+    totals = np.diff(np.array([(0, 0, 0, 0), *per_run], dtype=float), axis=0)
     kidnaps = aggregate_kidnap(
         [kidnap_metrics(r["pose"], r["gt"], r["t"], r["kidnap_t"]) for r in recs if r.get("kidnap_t") is not None]
     )
@@ -184,7 +202,9 @@ def summarize(recs):
         "tracking": a.tracking_success,
         "w_ate": a.w_ate[0] if a.w_ate else float("nan"),
         "held": held_n / max(held_d, 1),
+        "held_interval": run_interval(totals[:, 0], totals[:, 1]),
         "false_confident": fc_n / max(fc_d, 1),
+        "false_confident_interval": run_interval(totals[:, 2], totals[:, 3]),
         "ellipse": cov_n / max(cov_d, 1),
         "confident_frames": cov_d,
         "confident_minus_right_s": float(np.mean(delays)) if delays else float("nan"),
@@ -225,7 +245,9 @@ def main():
         s = summarize(recs)
         print(
             f"{name:26s} glob {s['global']:.2f} track {s['tracking']:.2f} wate {s['w_ate']:.2f} held {s['held']:.3f} "
-            f"falseconf {s['false_confident']:.3f} ellipse {s['ellipse']:.3f} (n {s['confident_frames']}) "
+            f"[{s['held_interval'][0]:.3f}, {s['held_interval'][1]:.3f}] "
+            f"falseconf {s['false_confident']:.3f} "
+            f"[{s['false_confident_interval'][0]:.3f}, {s['false_confident_interval'][1]:.3f}] ellipse {s['ellipse']:.3f} (n {s['confident_frames']}) "
             f"conf-right {s['confident_minus_right_s']:+.1f}s leaves/run {s['leaves_per_run']:.1f} "
             f"(after recovery {s['leaves_after_recovery']}/{s['leaves']})"
             + (
