@@ -1,7 +1,8 @@
 """Does a localizer stay on the pose once found, and is its confidence right? (docs/robot.md, "What converged means")
 
 The sweep of ``sweep_presets.py`` (same arguments, same cached map and observations), each run through the live
-core exactly as ``vlmgloc evaluate`` runs it, keeping what it published and what the filter said at every frame. Per configuration it prints, over all runs:
+core exactly as ``vlmgloc evaluate`` runs it, keeping what it published and what the filter said at every frame. Per configuration it prints, over all runs (held, false-confident, ellipse and confident - right from
+``vlmgloc.eval.metrics.trust_metrics``, the shares pooled over the runs' frames):
 
 * held: share of the frames from the first right one (< 0.7 m and < pi/4) on that are right (no pose: not right);
 * W-ATE (m), global and tracking success (``vlmgloc.eval.metrics``);
@@ -33,19 +34,31 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sweep_presets as sp
 from vlmgloc.config import Config, load_config
-from vlmgloc.eval.metrics import aggregate, aggregate_kidnap, kidnap_metrics, pose_errors, trajectory_metrics
+from vlmgloc.eval.metrics import (
+    aggregate,
+    aggregate_kidnap,
+    convergence_mask,
+    kidnap_metrics,
+    trajectory_metrics,
+    trust_metrics,
+)
 
-CHI2_2DOF_95 = 5.991
 RUN_DRAWS = 1000
 
 
-def run_interval(numerators, denominators, draws=RUN_DRAWS, seed=0):
-    """5th and 95th percentile of the pooled share sum(num) / sum(den) over runs drawn with replacement."""
-    num, den = np.asarray(numerators, dtype=float), np.asarray(denominators, dtype=float)
-    if len(num) == 0:
+def pooled_share(counts):
+    """sum(numerators) / sum(denominators) of per-run ``(numerator, denominator)`` pairs (0 when empty)."""
+    num, den = np.asarray(counts, dtype=float).reshape(-1, 2).sum(axis=0)
+    return num / max(den, 1.0)
+
+
+def run_interval(counts, draws=RUN_DRAWS, seed=0):
+    """5th and 95th percentile of :func:`pooled_share` over the runs drawn with replacement."""
+    pairs = np.asarray(counts, dtype=float).reshape(-1, 2)
+    if len(pairs) == 0:
         return float("nan"), float("nan")
-    picks = np.random.default_rng(seed).integers(0, len(num), size=(draws, len(num)))
-    shares = num[picks].sum(axis=1) / np.maximum(den[picks].sum(axis=1), 1.0)
+    picks = np.random.default_rng(seed).integers(0, len(pairs), size=(draws, len(pairs)))
+    shares = pairs[picks, 0].sum(axis=1) / np.maximum(pairs[picks, 1].sum(axis=1), 1.0)
     low, high = np.percentile(shares, [5, 95])
     return float(low), float(high)
 
@@ -151,49 +164,25 @@ def run(args):
 
 
 def summarize(recs):
-    held_n = held_d = fc_n = fc_d = cov_n = cov_d = 0
-    per_run = []
-    delays, leaves, leaves_after_recovery = [], 0, 0
-    metrics = []
-    for r in recs:
-        trans, rot = pose_errors(r["pose"], r["gt"])
-        with np.errstate(invalid="ignore"):
-            right = (trans < 0.7) & (rot < np.pi / 4)
-        metrics.append(trajectory_metrics(np.where(np.isfinite(r["pose"]), r["pose"], np.nan), r["gt"], r["t"]))
-        first_right = int(np.argmax(right)) if right.any() else None
-        first_conf = int(np.argmax(r["converged"])) if r["converged"].any() else None
-        if first_right is not None:
-            held_n += int(right[first_right:].sum())
-            held_d += len(right) - first_right
-            was = right[first_right:]
-            idx = np.flatnonzero(was[:-1] & ~was[1:]) + first_right + 1
-            leaves += len(idx)
-            for k in idx:
-                if r["recovered"][max(0, k - 10) : k + 1].any():
-                    leaves_after_recovery += 1
-        starts = [s for s in (first_right, first_conf) if s is not None]
-        if starts:
-            s = min(starts)
-            fc_n += int((r["converged"][s:] & ~right[s:]).sum())
-            fc_d += len(right) - s
-        per_run.append((held_n, held_d, fc_n, fc_d))
-        if first_right is not None and first_conf is not None:
-            delays.append(r["t"][first_conf] - r["t"][first_right])
-        conf = r["converged"] & np.isfinite(r["cov"][:, 0, 0])
-        for i in np.flatnonzero(conf):
-            d = r["pose"][i, :2] - r["gt"][i, :2]
-            c = r["cov"][i, :2, :2]
-            try:
-                m2 = float(d @ np.linalg.solve(c, d))
-            except np.linalg.LinAlgError:
-                m2 = np.inf
-            cov_n += int(m2 <= CHI2_2DOF_95)
-            cov_d += 1
-    a = aggregate(metrics)
-    totals = np.diff(np.array([(0, 0, 0, 0), *per_run], dtype=float), axis=0)
+    trust = [trust_metrics(r["t"], r["pose"], r["gt"], r["converged"], r["cov"]) for r in recs]
+    delays = [m.confident_minus_right_s for m in trust if m.confident_minus_right_s is not None]
+    leaves = leaves_after_recovery = 0
+    for r, m in zip(recs, trust):
+        if m.first_right is None:
+            continue
+        was = convergence_mask(r["pose"], r["gt"])[m.first_right :]
+        for k in np.flatnonzero(was[:-1] & ~was[1:]) + m.first_right + 1:
+            leaves += 1
+            leaves_after_recovery += int(r["recovered"][max(0, k - 10) : k + 1].any())
+    a = aggregate(
+        [trajectory_metrics(np.where(np.isfinite(r["pose"]), r["pose"], np.nan), r["gt"], r["t"]) for r in recs]
+    )
     kidnaps = aggregate_kidnap(
         [kidnap_metrics(r["pose"], r["gt"], r["t"], r["kidnap_t"]) for r in recs if r.get("kidnap_t") is not None]
     )
+    held = [(m.held_right, m.held_frames) for m in trust]
+    false_confident = [(m.false_confident_frames, m.false_confident_window) for m in trust]
+    confident_frames = sum(m.confident_frames for m in trust)
     return {
         "kidnap_recovered": kidnaps.recovered,
         "kidnap_median_s": kidnaps.median_time_to_recover_s,
@@ -201,12 +190,12 @@ def summarize(recs):
         "global": a.global_success,
         "tracking": a.tracking_success,
         "w_ate": a.w_ate[0] if a.w_ate else float("nan"),
-        "held": held_n / max(held_d, 1),
-        "held_interval": run_interval(totals[:, 0], totals[:, 1]),
-        "false_confident": fc_n / max(fc_d, 1),
-        "false_confident_interval": run_interval(totals[:, 2], totals[:, 3]),
-        "ellipse": cov_n / max(cov_d, 1),
-        "confident_frames": cov_d,
+        "held": pooled_share(held),
+        "held_interval": run_interval(held),
+        "false_confident": pooled_share(false_confident),
+        "false_confident_interval": run_interval(false_confident),
+        "ellipse": sum(m.ellipse_covered for m in trust) / max(confident_frames, 1),
+        "confident_frames": confident_frames,
         "confident_minus_right_s": float(np.mean(delays)) if delays else float("nan"),
         "leaves_per_run": leaves / max(len(recs), 1),
         "leaves_after_recovery": leaves_after_recovery,
