@@ -21,10 +21,11 @@ world() {  # NAME then simulate's arguments
 }
 world lab71 --domain lab --seed 71 --trajectories 6
 world lab71k --domain lab --seed 71 --trajectories 4 --kidnap
+world lab73 --domain lab --seed 73 --trajectories 20  # enough runs to see the lab's early claims on a look-alike cubicle
 world groc72 --domain grocery --seed 72 --trajectories 6
 world groc72k --domain grocery --seed 72 --trajectories 4 --kidnap
 world depot81 --domain lab --floorplan "$maps/depot.yaml" --seed 81 --trajectories 6
 world ware82 --domain grocery --floorplan "$maps/warehouse.yaml" --seed 82 --trajectories 6
-for name in lab71 groc72 depot81 ware82; do  # a kidnap set shares its world's map (same seed)
+for name in lab71 lab73 groc72 depot81 ware82; do  # a kidnap set shares its world's map (same seed)
   [ -d "$out/${name}_map_hash" ] || vlmgloc build-map "$out/$name" --encoder hashing --out "$out/${name}_map_hash" --no-progress
 done
