@@ -291,6 +291,13 @@ class EstimateConfig(_Section):
         0.3, gt=0.0, description="a beam sees through when it ends this far beyond the mapped obstacle"
     )
     health_window: int = Field(3, ge=1, description="scans whose median range health and see-through share decide")
+    min_alone_travel_m: float = Field(
+        0.0,
+        ge=0.0,
+        description="Estimate.converged only once the mode has been tight and alone, without a jump, over at least this "
+        "much odometry travel (m): identical rooms are told apart by what the robot sees as it moves on, so a mode "
+        "that won early has not yet been tested against its look-alikes (0: off; every preset)",
+    )
     max_converged_ellipse_m: float | None = Field(
         0.8,
         gt=0.0,

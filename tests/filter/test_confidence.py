@@ -93,6 +93,30 @@ def test_a_mode_must_survive_confirm_updates_in_a_row_without_jumping() -> None:
     assert not tracker.update(loose, np.zeros(3), True, agrees=True).converged
 
 
+def test_alone_travel_counts_the_odometry_a_held_mode_survived_and_restarts_on_a_jump_or_a_loose_cloud() -> None:
+    tracker = ConfidenceTracker(EstimateConfig(confirm_updates=1, jump_m=1.0))
+    step = np.array([0.3, 0.4, 0.0])  # 0.5 m per step
+    pose = np.array([1.0, 1.0, 0.0])
+    travelled = []
+    for _ in range(4):
+        tracker.update(_tight(pose), step, True, agrees=True)
+        travelled.append(tracker.alone_travel_m)
+        pose = se2_compose(pose, step)
+    # the first held step has nothing to compare with; each later one adds its 0.5 m
+    assert travelled == pytest.approx([0.0, 0.5, 1.0, 1.5])
+    # the scans' verdict does not reset it (they restart the confirmation only)
+    tracker.update(_tight(pose), step, True, agrees=False)
+    assert tracker.alone_travel_m == pytest.approx(2.0) and tracker.streak == 0
+    pose = se2_compose(pose, step)
+    # a jump restarts it, and so does a cloud that is no longer tight and alone
+    tracker.update(_tight([8.0, 1.0, 0.0]), step, True, agrees=True)
+    assert tracker.alone_travel_m == 0.0
+    tracker.update(_tight(se2_compose(np.array([8.0, 1.0, 0.0]), step)), step, True, agrees=True)
+    assert tracker.alone_travel_m == pytest.approx(0.5)
+    tracker.update(Estimate(np.array([8.0, 1.0, 0.0]), 2.0, False, 100, 0.5), step, True, agrees=True)
+    assert tracker.alone_travel_m == 0.0
+
+
 def two_identical_rooms() -> OccupancyMap:
     """Two 4 m x 3 m rooms side by side (a solid 1 m wall between), each with the same box in the
     same corner, so a scan taken in one fits the other exactly and nothing else."""

@@ -202,3 +202,35 @@ def test_a_cloud_spread_along_a_wall_is_not_converged_while_its_ellipse_is_wider
     assert estimate.converged is (limit is None)
     localizer.particles = ParticleSet.uniform_weights(np.tile(pose, (400, 1)))
     assert localizer.step(np.zeros(3), on_wall).converged
+
+
+def test_a_held_mode_is_not_converged_before_it_has_travelled_min_alone_travel_m():
+    """A tight cloud driving straight at a wall 2 m ahead, 0.05 m a step, its scans true to the pose.
+    With ``min_alone_travel_m`` 0.5 the claim waits for 0.5 m of travel as a held mode (about ten steps)
+    and then comes; the poses are the same as without it (the rule only withholds the state)."""
+    grid = np.zeros((60, 40), dtype=np.int8)
+    grid[:, 30] = 100
+    occupancy = OccupancyMap.from_array(grid, 0.1, (0.0, 0.0, 0.0))
+    angles = np.linspace(-0.3, 0.3, 7)
+
+    def drive(limit):
+        config = preset("lab", recovery={"enabled": False}, estimate={"min_alone_travel_m": limit})
+        localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
+        localizer.particles = ParticleSet.uniform_weights(np.tile([1.0, 3.05, 0.0], (400, 1)))
+        states, travelled, poses = [], [], []
+        for k in range(30):
+            x = 1.0 + 0.05 * k
+            scan = PreparedScan.from_arrays((3.0 - x) / np.cos(angles), angles, 5.0, 0.2)
+            estimate = localizer.step(np.array([x, 0.0, 0.0]), scan)
+            states.append(estimate.converged)
+            travelled.append(localizer.confidence.alone_travel_m)
+            poses.append(estimate.pose)
+        return states, travelled, np.array(poses), config
+
+    free, _, free_poses, config = drive(0.0)
+    waited, travelled, poses, _ = drive(0.5)
+    assert free.index(True) == config.estimate.confirm_updates - 1 and all(free[free.index(True) :])
+    first = waited.index(True)
+    assert all(waited[first:]) and travelled[first] >= 0.5 > travelled[first - 1]
+    assert not any(waited[:first]) and first > free.index(True)
+    np.testing.assert_array_equal(poses, free_poses)

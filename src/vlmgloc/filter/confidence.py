@@ -11,7 +11,10 @@ new mode is in the same place. So the localizer's :class:`ConfidenceTracker` als
 * the scans agree with the mode (``MclLocalizer._scan_agrees``: the range likelihood at the pose).
 
 A jump or a disagreement restarts the confirmation; ``confirmed`` says whether the last update
-confirmed the mode, ``held`` only that the cloud had a tight mode alone (1 without 2 and 3). A localizer may then still withdraw ``converged`` where its own evidence
+confirmed the mode, ``held`` only that the cloud had a tight mode alone (1 without 2 and 3).
+``alone_travel_m`` is the odometry distance the mode has been held without a jump (the scans' verdict
+does not reset it): ``MclLocalizer._claimable`` withholds ``converged`` until it reaches
+``estimate.min_alone_travel_m``. A localizer may then still withdraw ``converged`` where its own evidence
 disagrees (``MclLocalizer._vetoed``: VLM-GLoc's semantic gap) without restarting the count.
 
 This is the reliability estimate of als_ros (Akai, "Reliable Monte Carlo Localization for Mobile
@@ -41,6 +44,7 @@ class ConfidenceTracker:
         self.streak = 0
         self.held = False
         self.confirmed = False
+        self.alone_travel_m = 0.0
         self._anchor: NDArray[np.float64] | None = None
 
     def update(
@@ -56,14 +60,21 @@ class ConfidenceTracker:
         """
         pose = estimate.pose
         self.held = pose is not None and estimate.converged
-        if pose is None or not estimate.converged or not agrees:
-            self.streak = 0
-        elif self._anchor is not None:
+        jumped = False
+        if self.held and self._anchor is not None:
+            assert pose is not None
             expected = self._anchor if odom_increment is None else se2_compose(self._anchor, odom_increment)
             jumped = (
                 float(np.hypot(*(pose[:2] - expected[:2]))) > self.config.jump_m
                 or abs(float(angle_diff(pose[2], expected[2]))) > np.pi / 4
             )
+        if not self.held or jumped or self._anchor is None:
+            self.alone_travel_m = 0.0
+        elif odom_increment is not None:
+            self.alone_travel_m += float(np.hypot(odom_increment[0], odom_increment[1]))
+        if not self.held or not agrees:
+            self.streak = 0
+        elif self._anchor is not None:
             self.streak = 0 if jumped else self.streak + int(measured)
         else:
             self.streak = int(measured)

@@ -213,8 +213,11 @@ class MclLocalizer:
         """Whether this step may say ``converged`` at all; when not, it is withdrawn for the step without
         restarting the confirmation count. Not after a scan that returned nothing (a depth camera facing
         open floor confirms no pose), nor while the 95 % ellipse of the published covariance is wider
-        than ``estimate.max_converged_ellipse_m`` (a cloud spread along a rack or diffusing on a turn)."""
+        than ``estimate.max_converged_ellipse_m`` (a cloud spread along a rack or diffusing on a turn),
+        nor before the mode has been held over ``estimate.min_alone_travel_m`` of travel."""
         if scan is not None and scan.n_beams == 0:
+            return False
+        if self.confidence.alone_travel_m < self.config.estimate.min_alone_travel_m:
             return False
         limit = self.config.estimate.max_converged_ellipse_m
         return limit is None or estimate.covariance is None or ellipse_semi_major(estimate.covariance) <= limit
