@@ -14,7 +14,7 @@ A jump or a disagreement restarts the confirmation; ``confirmed`` says whether t
 confirmed the mode, ``held`` only that the cloud had a tight mode alone (1 without 2 and 3).
 ``alone_travel_m`` is the odometry distance the mode has been held without a jump (the scans' verdict
 does not reset it): ``MclLocalizer._claimable`` withholds ``converged`` until it reaches
-``estimate.min_alone_travel_m``. A localizer may then still withdraw ``converged`` where its own evidence
+``estimate.min_alone_travel_m``; ``jumped`` says whether the last update's mode jumped. A localizer may then still withdraw ``converged`` where its own evidence
 disagrees (``MclLocalizer._vetoed``: VLM-GLoc's semantic gap) without restarting the count.
 
 This is the reliability estimate of als_ros (Akai, "Reliable Monte Carlo Localization for Mobile
@@ -44,6 +44,7 @@ class ConfidenceTracker:
         self.streak = 0
         self.held = False
         self.confirmed = False
+        self.jumped = False
         self.alone_travel_m = 0.0
         self._anchor: NDArray[np.float64] | None = None
 
@@ -68,6 +69,7 @@ class ConfidenceTracker:
                 float(np.hypot(*(pose[:2] - expected[:2]))) > self.config.jump_m
                 or abs(float(angle_diff(pose[2], expected[2]))) > np.pi / 4
             )
+        self.jumped = jumped
         if not self.held or jumped or self._anchor is None:
             self.alone_travel_m = 0.0
         elif odom_increment is not None:

@@ -21,6 +21,7 @@ from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.confidence import ConfidenceTracker
 from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
+from vlmgloc.filter.lookalike import LookalikeSearch
 from vlmgloc.filter.motion import sample_motion_model_odometry
 from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_normalize, weighted_median_spread
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, RangeLikelihood, ScanLike, is_one_sided
@@ -131,6 +132,7 @@ class MclLocalizer:
         self.map = occupancy_map
         self.config = config
         self.field = LikelihoodField(occupancy_map, config.range_model)
+        self.lookalikes = LookalikeSearch(self.field, occupancy_map, config.estimate.jump_m)
         self.reset(rng)
         _load_step_kernels(config)
 
@@ -148,6 +150,8 @@ class MclLocalizer:
         self._see_through: deque[float] = deque(maxlen=self.config.estimate.health_window)
         self._scored_scan: PreparedScan | None = None
         self._beam_mask: NDArray[np.bool_] | None = None
+        self._lookalike_known: bool | None = None
+        self._lookalike_scans = 0
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -170,6 +174,7 @@ class MclLocalizer:
         self.previous_odom = None if odom is None else _as_odom(odom)
         self.info = StepInfo(frame=self.frame)
         self.last_estimate = None
+        self._lookalike_known = None
         self._reset_state()
         self._given_pose()
 
@@ -204,7 +209,11 @@ class MclLocalizer:
         measured = self.info.semantic_update or self.info.range_beta > 0.0
         agrees = estimate.pose is None or self._scan_agrees(estimate.pose, prepared)
         estimate = self.confidence.update(estimate, increment, measured, agrees)
+        if not self.confidence.held or self.confidence.jumped:
+            self._lookalike_known = None
         if estimate.converged and not self._claimable(estimate, prepared):
+            estimate = dataclasses.replace(estimate, converged=False)
+        if estimate.converged and self._lookalike_found(estimate, prepared):
             estimate = dataclasses.replace(estimate, converged=False)
         self.last_estimate = self._vetoed(estimate)
         return self.last_estimate
@@ -221,6 +230,39 @@ class MclLocalizer:
             return False
         limit = self.config.estimate.max_converged_ellipse_m
         return limit is None or estimate.covariance is None or ellipse_semi_major(estimate.covariance) <= limit
+
+    def _lookalike_found(self, estimate: Estimate, scan: PreparedScan | None) -> bool:
+        """Whether another place on the map explains the scans as well as the claimable mode
+        (``estimate.lookalike_check``; :mod:`vlmgloc.filter.lookalike`). The map is searched at the mode's
+        first claimable step with a scan and every ``estimate.lookalike_every`` scans after; the answer
+        holds in between and is forgotten when the mode is lost or jumps. Like the travel rule it changes
+        the published state only: no particle moves and no random number is drawn."""
+        cfg = self.config.estimate
+        if not cfg.lookalike_check or estimate.pose is None:
+            return False
+        if scan is not None and scan.n_beams > 0:
+            self._lookalike_scans += 1
+            if self._lookalike_known is None or self._lookalike_scans >= cfg.lookalike_every:
+                self._lookalike_known = self._search_lookalikes(estimate.pose, scan)
+                self._lookalike_scans = 0
+        return bool(self._lookalike_known)
+
+    def _search_lookalikes(self, pose: NDArray[np.float64], scan: PreparedScan) -> bool:
+        found = self.lookalikes.search(pose, scan)
+        close = found.within(self.config.estimate.lookalike_fit_margin)
+        self.info.extra["lookalike_margin"] = (
+            float(np.max(found.fits) - found.mode_fit) if len(found.fits) else -math.inf
+        )
+        if not close.any():
+            return False
+        ruled_out = self._lookalikes_ruled_out(found.mode_pose, found.poses[close])
+        self.info.extra["lookalikes"] = float(np.sum(~ruled_out))
+        return bool(np.any(~ruled_out))
+
+    def _lookalikes_ruled_out(self, mode_pose: NDArray[np.float64], poses: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Subclass hook: (K,) which look-alike places (K, 3) the method's own evidence rules out against
+        the mode at ``mode_pose`` (the scans alone rule none out)."""
+        return np.zeros(len(poses), dtype=bool)
 
     def _scan_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
         """Whether the scans agree with the mode at ``pose``, over the last ``estimate.health_window``

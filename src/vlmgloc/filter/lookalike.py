@@ -1,0 +1,137 @@
+"""Look-alike places: where else on the map the latest scan fits as well as at the mode (beyond the paper).
+
+A particle filter that has collapsed onto one of several identical rooms holds one tight mode alone,
+and every check of that mode against its own evidence passes: the scan fits, the descriptions fit.
+What it cannot see is that the same scan fits another room as well, because no particle is left
+there. :class:`LookalikeSearch` looks: it scores the scan at a grid of poses over the map's free
+space (``GRID_SPACING_M``, ``GRID_HEADINGS``), keeps the best places away from the mode, and refines
+each, and the mode, by the same deterministic pattern search, so that the two are compared on equal
+terms. A place whose per-beam fit comes within ``estimate.lookalike_fit_margin`` of the mode's is a
+look-alike; the localizer withholds ``converged`` while one exists and its own evidence (VLM-GLoc:
+the recent descriptions) does not rule it out (``MclLocalizer._lookalike_found``).
+
+This is the global half of als_ros's reliability estimate (Akai, "Reliable Monte Carlo Localization
+for Mobile Robots") asked as a question of the map instead of a trained classifier: not "does the
+scan fit here" but "does it fit anywhere else as well".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
+from vlmgloc.geometry import angle_diff
+from vlmgloc.maps import OccupancyMap
+
+__all__ = ["Lookalikes", "LookalikeSearch", "GRID_SPACING_M", "GRID_HEADINGS", "MAX_GRID_POSES", "PLACES"]
+
+GRID_SPACING_M = 0.25
+"""Spacing of the searched positions (free cells thinned to this grid; coarser on maps too large for it)."""
+GRID_HEADINGS = 36
+"""Headings searched at each position (10 degrees apart)."""
+MAX_GRID_POSES = 250_000
+"""At most this many grid poses: a larger map is searched on a coarser grid, so one search costs about the
+same on any map (about 0.1 s with 60 beams on one core)."""
+PLACES = 8
+"""Best places away from the mode that are refined and compared."""
+REFINE_ROUNDS = 4
+"""Rounds of the pattern search; each halves its step."""
+
+
+@dataclass(frozen=True)
+class Lookalikes:
+    """One search's answer.
+
+    Attributes:
+        mode_pose: the mode's pose after refinement; mode_fit: the scan's per-beam log likelihood there.
+        poses: (K, 3) the refined places away from the mode, best first; fits: (K,) their per-beam fits.
+    """
+
+    mode_pose: NDArray[np.float64]
+    mode_fit: float
+    poses: NDArray[np.float64]
+    fits: NDArray[np.float64]
+
+    def within(self, margin: float) -> NDArray[np.bool_]:
+        """(K,) which places fit the scan at least as well as the mode, less ``margin`` per beam."""
+        return self.fits >= self.mode_fit - margin
+
+
+class LookalikeSearch:
+    """Searches ``occupancy_map`` for the places where a scan fits as well as at a given pose."""
+
+    def __init__(self, field: LikelihoodField, occupancy_map: OccupancyMap, exclusion_m: float):
+        self.field = field
+        self.map = occupancy_map
+        self.exclusion_m = float(exclusion_m)
+        self._grid: NDArray[np.float64] | None = None
+        self.spacing_m = GRID_SPACING_M
+
+    def grid(self) -> NDArray[np.float64]:
+        """(G, 3) the searched poses: free positions on a ``spacing_m`` grid times ``GRID_HEADINGS`` headings."""
+        if self._grid is None:
+            xy = self.map.cell_to_world(self.map.free_cells.astype(np.float64))
+            spacing = GRID_SPACING_M
+            if len(xy) and self.map.free_area_m2 / spacing**2 * GRID_HEADINGS > MAX_GRID_POSES:
+                spacing = math.sqrt(self.map.free_area_m2 * GRID_HEADINGS / MAX_GRID_POSES)
+            self.spacing_m = spacing
+            _, first = np.unique(np.floor(xy / spacing).astype(np.int64), axis=0, return_index=True)
+            positions = xy[np.sort(first)]
+            headings = np.arange(GRID_HEADINGS) * (2.0 * np.pi / GRID_HEADINGS) - np.pi
+            self._grid = np.column_stack(
+                [np.repeat(positions, GRID_HEADINGS, axis=0), np.tile(headings, len(positions))]
+            )
+        return self._grid
+
+    def fit(self, poses: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.float64]:
+        """(N,) per-beam range log likelihood of ``scan`` at ``poses`` (every beam)."""
+        return self.field.evaluate(poses, scan).log_likelihoods() / max(scan.n_judged, 1)
+
+    def refine(self, pose: NDArray[np.float64], scan: PreparedScan) -> tuple[NDArray[np.float64], float]:
+        """The best pose near ``pose`` by a pattern search over x, y and heading (3 x 3 x 3 steps a round,
+        from half the grid spacing and half the heading step, halved each round) and its fit. Deterministic:
+        the filter's random stream is not touched."""
+        steps = np.array(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0])).reshape(3, -1).T
+        best = np.asarray(pose, dtype=np.float64).copy()
+        best_fit = float(self.fit(best[None, :], scan)[0])
+        scale = np.array([0.5 * self.spacing_m, 0.5 * self.spacing_m, np.pi / GRID_HEADINGS])
+        for _ in range(REFINE_ROUNDS):
+            candidates = best + steps * scale
+            fits = self.fit(candidates, scan)
+            k = int(np.argmax(fits))
+            if fits[k] > best_fit:
+                best, best_fit = candidates[k], float(fits[k])
+            scale = scale / 2.0
+        return best, best_fit
+
+    def search(self, pose: NDArray[np.float64], scan: PreparedScan) -> Lookalikes:
+        """The mode at ``pose`` and up to ``PLACES`` other places, each refined: a place is at least
+        ``exclusion_m`` from the mode or faces more than pi/2 away from it, and at least half the grid
+        spacing's worth of ``exclusion_m`` from every better place."""
+        grid = self.grid()
+        fits = self.fit(grid, scan)
+        near = np.hypot(grid[:, 0] - pose[0], grid[:, 1] - pose[1]) < self.exclusion_m
+        near &= np.abs(angle_diff(grid[:, 2], pose[2])) <= np.pi / 2
+        fits[near] = -np.inf
+        chosen: list[int] = []
+        for k in np.argsort(-fits, kind="stable")[: 50 * PLACES]:
+            if not np.isfinite(fits[k]):
+                break
+            if all(_apart(grid[k], grid[j], 0.5 * self.exclusion_m) for j in chosen):
+                chosen.append(int(k))
+                if len(chosen) == PLACES:
+                    break
+        mode_pose, mode_fit = self.refine(np.asarray(pose, dtype=np.float64), scan)
+        refined = [self.refine(grid[k], scan) for k in chosen]
+        order = np.argsort([-f for _, f in refined], kind="stable")
+        poses = np.array([refined[k][0] for k in order]).reshape(-1, 3)
+        return Lookalikes(mode_pose, mode_fit, poses, np.array([refined[k][1] for k in order], dtype=np.float64))
+
+
+def _apart(a: NDArray[np.float64], b: NDArray[np.float64], distance_m: float) -> bool:
+    """Whether two poses are different places: ``distance_m`` apart, or facing more than pi/2 apart."""
+    return bool(math.hypot(a[0] - b[0], a[1] - b[1]) >= distance_m or abs(float(angle_diff(a[2], b[2]))) > np.pi / 2)

@@ -1,0 +1,180 @@
+"""Look-alike places: the search finds the identical room and only it, refines onto it, draws no random
+numbers, and keeps its cost bounded; a localizer that checks for them does not claim a pose its twin
+explains as well, unless the descriptions rule the twin out."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vlmgloc.config import preset
+from vlmgloc.filter.lookalike import GRID_HEADINGS, MAX_GRID_POSES, LookalikeSearch
+from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
+from vlmgloc.filter.types import SemanticObservation
+from vlmgloc.filter.vlm_gloc import make_localizer
+from vlmgloc.geometry import angle_diff, se2_compose
+from vlmgloc.maps import OccupancyMap
+from vlmgloc.semantic.encoder import HashingEncoder
+from vlmgloc.semantic.pose_grid import PoseGrid
+from vlmgloc.semantic.semantic_map import SemanticMap
+
+from .test_confidence import RES, room_texts, two_room_semantic_map
+
+ANGLES = np.linspace(-np.pi, np.pi, 120, endpoint=False)
+TRUTH = np.array([1.3, 1.6, 0.3])  # in room A; room B is room A shifted by 5 m
+TWIN = TRUTH + np.array([5.0, 0.0, 0.0])
+
+
+def room(box_at: tuple[float, float] = (2.8, 0.4)) -> np.ndarray:
+    """A 4 m x 3 m room with a 0.7 m x 0.6 m box (lower-left corner ``box_at``) and a shelf on the same
+    side, which leave it no symmetry."""
+    cells = np.zeros((int(3.0 / RES), int(4.0 / RES)), dtype=np.int8)
+    x, y = (int(v / RES) for v in box_at)
+    cells[y : y + int(0.6 / RES), x : x + int(0.7 / RES)] = 100
+    cells[int(2.2 / RES) : int(2.5 / RES), int(2.3 / RES) : int(3.5 / RES)] = 100  # the shelf
+    return cells
+
+
+def two_identical_rooms(box_b: tuple[float, float] = (2.8, 0.4)) -> OccupancyMap:
+    """Two such rooms side by side, a solid 1 m wall between (room B is room A shifted by 5 m);
+    room B's box at ``box_b``."""
+    wall = np.full((int(3.0 / RES), int(1.0 / RES)), 100, dtype=np.int8)
+    grid = np.hstack([room(), wall, room(box_b)])
+    return OccupancyMap.from_array(np.pad(grid, int(0.2 / RES), constant_values=100), RES)
+
+
+def rooms_with_the_box_moved() -> OccupancyMap:
+    """The two rooms, with room B's box in another corner: a scan of room A fits nowhere else."""
+    return two_identical_rooms(box_b=(0.5, 0.3))
+
+
+def scan_at(occupancy: OccupancyMap, pose: np.ndarray, rng: np.random.Generator) -> PreparedScan:
+    ranges = occupancy.raycast(pose[None, :], ANGLES, 6.0)[0] + rng.normal(0.0, 0.01, len(ANGLES))
+    return PreparedScan.from_arrays(ranges, ANGLES, 6.0, max_beams=60)
+
+
+def search_in(occupancy: OccupancyMap) -> LookalikeSearch:
+    return LookalikeSearch(LikelihoodField(occupancy, preset("lab").range_model), occupancy, exclusion_m=1.0)
+
+
+def test_the_search_finds_the_identical_room_and_refines_onto_the_same_pose_there() -> None:
+    occupancy = two_identical_rooms()
+    scan = scan_at(occupancy, TRUTH, np.random.default_rng(0))
+    found = search_in(occupancy).search(TRUTH, scan)
+    best = found.poses[0]
+    # the grid is 0.25 m x 10 deg: the pattern search brings the place to within a few cm of the twin pose
+    assert np.hypot(*(best[:2] - TWIN[:2])) < 0.08
+    assert abs(float(angle_diff(best[2], TWIN[2]))) < 0.03
+    assert abs(found.fits[0] - found.mode_fit) < 0.05
+    assert found.within(0.05)[0]
+    # the mode itself is refined by the same search and stays where it was
+    assert np.hypot(*(found.mode_pose[:2] - TRUTH[:2])) < 0.05
+    # no other place explains the scan: the second best fits clearly worse
+    assert not found.within(0.05)[1:].any()
+
+
+def test_no_lookalike_when_the_other_room_differs() -> None:
+    occupancy = rooms_with_the_box_moved()
+    scan = scan_at(occupancy, TRUTH, np.random.default_rng(0))
+    found = search_in(occupancy).search(TRUTH, scan)
+    assert not found.within(0.05).any()
+    assert found.fits[0] < found.mode_fit - 0.1
+
+
+def test_the_search_is_deterministic() -> None:
+    occupancy = two_identical_rooms()
+    scan = scan_at(occupancy, TRUTH, np.random.default_rng(0))
+    first, second = search_in(occupancy).search(TRUTH, scan), search_in(occupancy).search(TRUTH, scan)
+    np.testing.assert_array_equal(first.poses, second.poses)
+    np.testing.assert_array_equal(first.fits, second.fits)
+
+
+def test_a_large_map_is_searched_on_a_coarser_grid_of_bounded_size() -> None:
+    occupancy = OccupancyMap.from_array(np.pad(np.zeros((1200, 1200), dtype=np.int8), 1, constant_values=100), 0.1)
+    search = search_in(occupancy)
+    grid = search.grid()
+    assert search.spacing_m > 0.25
+    assert len(grid) <= 1.05 * MAX_GRID_POSES
+    assert len(grid) % GRID_HEADINGS == 0
+    assert occupancy.is_free(grid[:, :2]).all()
+
+
+def drive_in_room_a(localizer, steps: int, observe=None) -> list[bool]:
+    """Start the localizer tight on the truth in room A (no particle in room B) and drive a slow circle."""
+    rng = np.random.default_rng(1)
+    truth, odom = TRUTH.copy(), np.zeros(3)
+    localizer.initialize(truth, np.diag([0.05**2, 0.05**2, 0.02**2]), odom)
+    said = []
+    for i in range(steps):
+        observation = observe(i, truth) if observe is not None else None
+        estimate = localizer.step(odom, scan_at(localizer.map, truth, rng), observation)
+        assert estimate.pose is not None and np.hypot(*(estimate.pose[:2] - truth[:2])) < 0.3
+        said.append(estimate.converged)
+        step = np.array([0.05, 0.0, 0.06])
+        truth, odom = se2_compose(truth, step), se2_compose(odom, step)
+    return said
+
+
+@pytest.mark.parametrize("rooms", ["identical", "box moved"])
+def test_amcl_does_not_claim_a_pose_the_identical_room_explains_as_well(rooms: str) -> None:
+    """Every particle is in room A, so the cloud is tight and alone and the scans fit: without the check
+    it is converged after confirm_updates. Room B fits every scan as well, so with the check it never is;
+    with room B's box moved, the check finds nothing and the claim comes as before. The poses are the
+    same with and without the check."""
+    occupancy = two_identical_rooms() if rooms == "identical" else rooms_with_the_box_moved()
+    poses = {}
+    said = {}
+    for check in (False, True):
+        config = preset("lab", estimate={"lookalike_check": check}, recovery={"enabled": False})
+        localizer = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
+        said[check] = drive_in_room_a(localizer, 30)
+        poses[check] = localizer.particles.poses.copy()
+    np.testing.assert_array_equal(poses[False], poses[True])
+    assert any(said[False])
+    if rooms == "identical":
+        assert not any(said[True])
+    else:
+        assert said[True] == said[False]
+
+
+def same_texts_in_both_rooms(occupancy: OccupancyMap, encoder: HashingEncoder) -> SemanticMap:
+    """A semantic map on which the two rooms read alike (only the wall faced is described)."""
+    grid = PoseGrid.over_free_space(occupancy, 0.5, 8, clearance_m=0.2)
+    texts = [text.split("; ")[1] for text in room_texts(grid.poses())]
+    strings = sorted(set(texts))
+    index = {text: i for i, text in enumerate(strings)}
+    return SemanticMap(
+        grid=grid,
+        string_index=np.array([index[t] for t in texts]),
+        strings=strings,
+        string_embeddings=encoder.encode(strings),
+        class_names=[],
+        class_vectors=np.zeros((len(texts), 0, 3)),
+        map_hash=occupancy.content_hash,
+    )
+
+
+@pytest.mark.parametrize("signs", ["differ", "alike"])
+def test_vlmgloc_claims_the_pose_when_the_descriptions_rule_the_identical_room_out(signs: str) -> None:
+    """The scans cannot tell the rooms apart. Where the rooms' signs differ, the descriptions score room B
+    below room A and rule it out, so VLM-GLoc claims the pose; where they read alike, nothing rules room B
+    out and it does not."""
+    occupancy = two_identical_rooms()
+    encoder = HashingEncoder()
+    smap = (
+        two_room_semantic_map(occupancy, encoder) if signs == "differ" else same_texts_in_both_rooms(occupancy, encoder)
+    )
+    config = preset("lab", estimate={"lookalike_check": True}, recovery={"enabled": False})
+    localizer = make_localizer("vlmgloc", occupancy, smap, config, np.random.default_rng(0))
+
+    def observe(i: int, truth: np.ndarray) -> SemanticObservation | None:
+        if i % 3:
+            return None
+        texts = room_texts(truth[None, :]) if signs == "differ" else [room_texts(truth[None, :])[0].split("; ")[1]]
+        return SemanticObservation(encoder.encode(texts)[0], None, "", float(i))
+
+    said = drive_in_room_a(localizer, 40, observe)
+    if signs == "differ":
+        assert any(said[-10:])
+    else:
+        assert not any(said)
