@@ -5,6 +5,7 @@ ground truth, then global_localization, initialpose and SIGINT. Every wait is on
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -15,6 +16,7 @@ import sys
 import threading
 import time
 import xmlrpc.client
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -144,16 +146,18 @@ def wait_for_service(env: dict[str, str], service: str, process: Process, timeou
         time.sleep(0.2)
 
 
-def play(env: dict[str, str], bag: Path, log: Path) -> None:
-    """`rosbag play --clock` to its end (it waits for the node's subscribers first)."""
-    player = Process(
-        ["rosbag", "play", "--clock", "--wait-for-subscribers", str(bag)],
-        env,
-        log,
-    )
-    code = player.proc.wait(180)
-    player.stop()
-    assert code == 0, player.text()
+@contextlib.contextmanager
+def playing(env: dict[str, str], bag: Path, log: Path) -> Iterator[Process]:
+    """`rosbag play --clock --keep-alive` of ``bag`` (it waits for the node's subscribers first), stopped
+    when the block ends. rosbag play without --keep-alive exits as soon as it has written its last message,
+    and the messages still queued on its connections then go with it: the block waits for the node to
+    answer the last scan while the player is alive, so a missing answer is the node's, not the player's."""
+    player = Process(["rosbag", "play", "--clock", "--wait-for-subscribers", "--keep-alive", str(bag)], env, log)
+    try:
+        yield player
+        assert player.proc.poll() is None, f"rosbag play ended by itself:\n{player.text()}"
+    finally:
+        player.stop()
 
 
 def node_without_vlm(dataset: Path, ros_args: list[str], env: dict[str, str], log: Path) -> Process:
@@ -247,8 +251,8 @@ def test_roslaunch_rosbag_play_clock_tf2(ros_env, lab: Path, tmp_path: Path):
         # said at start, loudly (the node logs it just after advertising its services: wait for it)
         launch.wait_line(lambda line: "--vlm replay: VLM answers come from" in line, 10.0, "the replay start line")
 
-        play(env, bags["a"], tmp_path / "play_a.log")
-        answered(probe, frames[n_a - 1].t)
+        with playing(env, bags["a"], tmp_path / "play_a.log"):
+            answered(probe, frames[n_a - 1].t)
         settled = frames[0].t + 0.5 * (frames[n_a - 1].t - frames[0].t)
         errors = errors_against_truth(probe.lookup(), truth)
         tail = [e for s, e in errors if s >= settled]
@@ -262,8 +266,11 @@ def test_roslaunch_rosbag_play_clock_tf2(ros_env, lab: Path, tmp_path: Path):
         states_before = len(probe.events("state"))
         probe.send("global_localization")
         probe.wait_event("state", 10.0, after=states_before, check=lambda e: e["data"] == "searching")
-        play(env, bags["b"], tmp_path / "play_b.log")
-        spread = probe.wait_event("particlecloud", 30.0, check=lambda e: e["stamp"] >= frames[n_a].t + OFFSET_S - 1e-3)
+        with playing(env, bags["b"], tmp_path / "play_b.log"):
+            spread = probe.wait_event(
+                "particlecloud", 30.0, check=lambda e: e["stamp"] >= frames[n_a].t + OFFSET_S - 1e-3
+            )
+            answered(probe, frames[n_b - 1].t)
         # spread over the map again: the first cloud of the new bag may already hold the proposal's seeds
         # (a fast replay answer), so it is compared with the converged cloud before, not a fixed width
         converged_std = clouds[-1]["std"]
@@ -272,8 +279,8 @@ def test_roslaunch_rosbag_play_clock_tf2(ros_env, lab: Path, tmp_path: Path):
         robot = frames[n_b - 1].gt  # where the robot stands now, as a user clicks it in rviz
         probe.send(f"initialpose {robot[0]} {robot[1]} {robot[2]}")
         launch.wait_line(lambda line: "initial pose set" in line, 10.0, "the node taking the initial pose")
-        play(env, bags["c"], tmp_path / "play_c.log")
-        answered(probe, frames[-1].t)
+        with playing(env, bags["c"], tmp_path / "play_c.log"):
+            answered(probe, frames[-1].t)
         errors = errors_against_truth(probe.lookup(), truth)
         after = [e for s, e in errors if s >= frames[n_b].t + TOLERANCE_S]
         assert len(after) > 10 and max(after) < 0.5, f"after the initial pose: {after}"

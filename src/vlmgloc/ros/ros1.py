@@ -43,7 +43,7 @@ if TYPE_CHECKING:
     from vlmgloc.maps.occupancy import OccupancyMap
     from vlmgloc.ros.setup import LiveSetup
 
-__all__ = ["import_rospy", "Ros1Node", "CloudPublisher", "run_node", "DEBIAN_PACKAGES"]
+__all__ = ["import_rospy", "Ros1Node", "CloudPublisher", "run_node", "DEBIAN_PACKAGES", "lookup_within_wall_time"]
 
 SCAN_QUEUE = 10
 """Scans waiting for the filter: like amcl's message-filter queue, a burst (a slow step, a busy CPU)
@@ -57,6 +57,30 @@ DEBIAN_PACKAGES = (
     "ros-core python3-rospy python3-tf2-ros python3-sensor-msgs python3-geometry-msgs "
     "python3-nav-msgs python3-std-srvs python3-std-msgs python3-visualization-msgs"
 )
+
+
+TF_POLL_S = 0.005
+"""How often a scan waiting for its odom -> base transform asks the buffer again (wall seconds)."""
+
+
+def lookup_within_wall_time(
+    tf_buffer: Any, target: str, source: str, stamp: Any, tolerance_s: float, waitable: tuple[type, ...]
+) -> Any:
+    """``tf_buffer.lookup_transform(target, source, stamp)``, waiting up to ``tolerance_s`` *wall* seconds
+    for a transform that is not in the buffer yet (``waitable``: the exceptions that mean "not yet").
+
+    tf2_ros's own timeout is counted on the ROS clock: under ``use_sim_time`` a clock that stops (a bag
+    that ended or paused) never lets it run out, and the scan callback would wait forever for a transform
+    published after its scan. Like amcl's message filter, a scan is held until its transform arrives;
+    unlike it, the hold is bounded by the clock on the wall."""
+    deadline = time.monotonic() + max(0.0, tolerance_s)
+    while True:
+        try:
+            return tf_buffer.lookup_transform(target, source, stamp)
+        except waitable:
+            if time.monotonic() >= deadline:
+                raise
+            time.sleep(TF_POLL_S)
 
 
 def import_rospy() -> Any:
@@ -258,11 +282,13 @@ class Ros1Node:
         import tf2_ros
 
         try:
-            transform = tf_buffer.lookup_transform(
+            transform = lookup_within_wall_time(
+                tf_buffer,
                 self.params.odom_frame_id,
                 self.params.base_frame_id,
                 stamp,
-                self.rospy.Duration(self.params.transform_tolerance),
+                self.params.transform_tolerance,
+                (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException),
             )
         except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException) as error:
             self.rospy.logwarn_throttle(5.0, f"no {self.params.odom_frame_id} -> {self.params.base_frame_id}: {error}")
