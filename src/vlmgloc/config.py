@@ -301,21 +301,24 @@ class EstimateConfig(_Section):
     lookalike_check: bool = Field(
         False,
         description="Estimate.converged only while no other place on the map fits the latest scan within "
-        "lookalike_fit_margin of the mode and is not ruled out by the method's own evidence (VLM-GLoc: the recent "
-        "descriptions); the map is searched when the mode is first claimable and every lookalike_every scans after",
+        "lookalike_fit_margin of the mode without the method's own semantic evidence ruling it out; the map is "
+        "searched when the mode is first claimable and every lookalike_every scans after",
     )
     lookalike_fit_margin: float = Field(
         0.05,
         ge=0.0,
-        description="a place fitting the scan within this of the mode's per-beam log likelihood is a look-alike",
+        description="a place fitting the scan within this of the mode's per-beam range log likelihood is a look-alike",
     )
     lookalike_semantic_margin: float = Field(
-        0.05,
+        0.5,
         ge=0.0,
-        description="VLM-GLoc: a look-alike is ruled out when its cosine to the recent descriptions (median over the "
-        "last lookalike_descriptions) is more than this below the mode's",
+        description="a look-alike is ruled out when the method's semantic log likelihood of the recent observations "
+        "(median over the last lookalike_observations) is more than this below the mode's (VLM-GLoc: alpha * tau * "
+        "cosine, so 0.5 is a cosine 0.05 lower at tau 10)",
     )
-    lookalike_descriptions: int = Field(3, ge=1, description="recent descriptions a look-alike is checked against")
+    lookalike_observations: int = Field(
+        3, ge=1, description="recent semantic observations a look-alike is checked against"
+    )
     lookalike_every: int = Field(5, ge=1, description="scans between two searches while the mode is held")
     max_converged_ellipse_m: float | None = Field(
         0.8,

@@ -18,6 +18,7 @@ The stock (paper operating point) settings of both are in :mod:`vlmgloc.eval.abl
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
@@ -68,6 +69,14 @@ class FcsLocalizer(MclLocalizer):
         self.semantic_map = semantic_map
         super().__init__(occupancy_map, config, rng)
 
+    def _semantic_log_likelihood_at(
+        self, semantic: SemanticObservation, poses_at_capture: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """The class-vector log likelihood FCS-MCL weighs by, at capture-time poses."""
+        assert semantic.class_vector is not None
+        query = np.asarray(semantic.class_vector, dtype=np.float64)
+        return class_vector_log_likelihood(query, self.semantic_map.class_vectors_at(poses_at_capture), self.config.fcs)
+
     def _measure(self, scan: PreparedScan | None, semantic: SemanticObservation | None) -> None:
         if semantic is not None and semantic.class_vector is not None:
             query = np.asarray(semantic.class_vector, dtype=np.float64)
@@ -79,6 +88,7 @@ class FcsLocalizer(MclLocalizer):
             map_vectors = self.semantic_map.class_vectors_at(semantic.poses_at_capture(self.particles.poses))
             self.particles.add_log_likelihood(class_vector_log_likelihood(query, map_vectors, self.config.fcs))
             self.info.semantic_update = True
+            self.remember_observation(semantic)
         cfg = self.config.fcs
         if scan is None or scan.n_judged == 0 or cfg.beta_before == cfg.beta_after == 0.0:
             return

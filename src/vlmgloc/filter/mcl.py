@@ -27,7 +27,7 @@ from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_nor
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, RangeLikelihood, ScanLike, is_one_sided
 from vlmgloc.filter.resampling import low_variance_resample
 from vlmgloc.filter.types import Estimate, SemanticObservation
-from vlmgloc.geometry import ellipse_semi_major, se2_relative, wrap_angle
+from vlmgloc.geometry import ellipse_semi_major, se2_compose, se2_inverse, se2_relative, wrap_angle
 from vlmgloc.maps import OccupancyMap
 
 __all__ = ["MclLocalizer", "StepInfo", "capped_range_increment"]
@@ -152,6 +152,9 @@ class MclLocalizer:
         self._beam_mask: NDArray[np.bool_] | None = None
         self._lookalike_known: bool | None = None
         self._lookalike_scans = 0
+        self._observations: deque[tuple[SemanticObservation, NDArray[np.float64]]] = deque(
+            maxlen=self.config.estimate.lookalike_observations
+        )
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -175,6 +178,7 @@ class MclLocalizer:
         self.info = StepInfo(frame=self.frame)
         self.last_estimate = None
         self._lookalike_known = None
+        self._observations.clear()
         self._reset_state()
         self._given_pose()
 
@@ -259,10 +263,39 @@ class MclLocalizer:
         self.info.extra["lookalikes"] = float(np.sum(~ruled_out))
         return bool(np.any(~ruled_out))
 
+    def remember_observation(self, semantic: SemanticObservation) -> None:
+        """Keep a semantic observation the filter just applied, with the odometry at its capture, to check
+        look-alike places against (``estimate.lookalike_observations``)."""
+        if self.previous_odom is None:
+            return
+        capture = self.previous_odom
+        if semantic.capture_offset is not None:
+            capture = se2_compose(capture, se2_inverse(np.asarray(semantic.capture_offset, dtype=np.float64)))
+        self._observations.append((semantic, np.asarray(capture, dtype=np.float64)))
+
     def _lookalikes_ruled_out(self, mode_pose: NDArray[np.float64], poses: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """Subclass hook: (K,) which look-alike places (K, 3) the method's own evidence rules out against
-        the mode at ``mode_pose`` (the scans alone rule none out)."""
-        return np.zeros(len(poses), dtype=bool)
+        """(K,) which look-alike places (K, 3) the recent semantic observations rule out against the mode at
+        ``mode_pose``: each observation is scored where the place and the mode stood at its capture, and a
+        place whose median log likelihood gap is below ``-estimate.lookalike_semantic_margin`` is ruled out.
+        The aisles of a store look alike to a scan, not to a camera reading their shelves. Without
+        observations (AMCL) none is ruled out."""
+        ruled_out = np.zeros(len(poses), dtype=bool)
+        if not self._observations or self.previous_odom is None or not len(poses):
+            return ruled_out
+        both = np.vstack([np.asarray(mode_pose, dtype=np.float64)[None, :], poses])
+        gaps = []
+        for semantic, capture in self._observations:
+            back = se2_inverse(se2_relative(capture, self.previous_odom))
+            log_likelihood = self._semantic_log_likelihood_at(semantic, se2_compose(both, back))
+            gaps.append(log_likelihood[1:] - log_likelihood[0])
+        return np.median(np.array(gaps), axis=0) < -self.config.estimate.lookalike_semantic_margin
+
+    def _semantic_log_likelihood_at(
+        self, semantic: SemanticObservation, poses_at_capture: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Subclass hook (of a method that calls :meth:`remember_observation`): the semantic log likelihood
+        of ``semantic`` at capture-time poses (N, 3), as the method weighs it."""
+        raise NotImplementedError
 
     def _scan_agrees(self, pose: NDArray[np.float64], scan: PreparedScan | None) -> bool:
         """Whether the scans agree with the mode at ``pose``, over the last ``estimate.health_window``

@@ -12,7 +12,6 @@ re-injecting particles from the proposal of the current observation (``vlmgloc.f
 from __future__ import annotations
 
 import dataclasses
-from collections import deque
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +26,7 @@ from vlmgloc.filter.range_model import PreparedScan
 from vlmgloc.filter.recovery import Challenge, SemanticRecoveryMonitor, candidate_groups
 from vlmgloc.filter.semantic_model import SemanticMapLike, SemanticQuery
 from vlmgloc.filter.types import Estimate, Localizer, SemanticObservation
-from vlmgloc.geometry import angle_diff, se2_compose, se2_inverse, se2_relative
+from vlmgloc.geometry import angle_diff
 from vlmgloc.maps import OccupancyMap
 
 __all__ = ["SemanticObservation", "Estimate", "Localizer", "VlmGlocLocalizer", "make_localizer", "METHODS"]
@@ -53,9 +52,6 @@ class VlmGlocLocalizer(MclLocalizer):
         self.monitor = SemanticRecoveryMonitor(self.config.recovery)
         self.challenge: Challenge | None = None
         self._observation: SemanticObservation | None = None
-        self._descriptions: deque[tuple[NDArray[np.float32], NDArray[np.float64]]] = deque(
-            maxlen=self.config.estimate.lookalike_descriptions
-        )
 
     def _given_pose(self) -> None:
         self.initialized = True  # no inverse-semantic seeding over a given pose
@@ -175,30 +171,15 @@ class VlmGlocLocalizer(MclLocalizer):
         near &= np.abs(angle_diff(poses[:, 2], estimate.pose[2])) <= np.pi / 4
         return near if near.any() else None
 
-    def _remember_description(self, semantic: SemanticObservation, embedding: NDArray[np.float32]) -> None:
-        """Keep the description with the odometry at its capture, for checking look-alikes against."""
-        if self.previous_odom is None:
-            return
-        capture = self.previous_odom
-        if semantic.capture_offset is not None:
-            capture = se2_compose(capture, se2_inverse(np.asarray(semantic.capture_offset, dtype=np.float64)))
-        self._descriptions.append((embedding, np.asarray(capture, dtype=np.float64)))
-
-    def _lookalikes_ruled_out(self, mode_pose: NDArray[np.float64], poses: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """A look-alike place is ruled out when the recent descriptions (``estimate.lookalike_descriptions``,
-        each where the place and the mode stood at its capture) score it, by the median cosine gap, more than
-        ``estimate.lookalike_semantic_margin`` below the mode: the aisles of a store look alike to a scan,
-        not to a camera reading their shelves."""
-        ruled_out = np.zeros(len(poses), dtype=bool)
-        if not self._descriptions or self.previous_odom is None or not len(poses):
-            return ruled_out
-        both = np.vstack([mode_pose[None, :], poses])
-        gaps = []
-        for embedding, capture in self._descriptions:
-            back = se2_inverse(se2_relative(capture, self.previous_odom))
-            cosine = SemanticQuery(self.semantic_map, embedding).cosine(se2_compose(both, back))
-            gaps.append(cosine[1:] - cosine[0])
-        return np.median(np.array(gaps), axis=0) < -self.config.estimate.lookalike_semantic_margin
+    def _semantic_log_likelihood_at(
+        self, semantic: SemanticObservation, poses_at_capture: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """``alpha * tau * cos(e_t, E_M(x))`` at capture-time poses (the weight's exponent)."""
+        assert semantic.embedding is not None
+        cfg = self.config.semantic
+        return (cfg.alpha * cfg.temperature) * SemanticQuery(self.semantic_map, semantic.embedding).cosine(
+            poses_at_capture
+        )
 
     def _vetoed(self, estimate: Estimate) -> Estimate:
         """Not converged while, with recovery on (its monitor keeps the signal), the median semantic
@@ -249,7 +230,7 @@ class VlmGlocLocalizer(MclLocalizer):
                     self.challenge.add(candidates, log_sem[mode], self.particles.log_weights[mode], semantic=True)
             self.particles.add_log_likelihood(log_sem)
             self.info.semantic_update = True
-            self._remember_description(semantic, embedding)
+            self.remember_observation(semantic)
         beta = self._range_beta(scan)
         self.info.range_beta = beta
         if beta > 0.0 and scan is not None and scan.n_judged:

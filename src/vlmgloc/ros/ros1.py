@@ -64,7 +64,12 @@ TF_POLL_S = 0.005
 
 
 def lookup_within_wall_time(
-    tf_buffer: Any, target: str, source: str, stamp: Any, tolerance_s: float, waitable: tuple[type, ...]
+    tf_buffer: Any,
+    target: str,
+    source: str,
+    stamp: Any,
+    tolerance_s: float,
+    waitable: tuple[type[BaseException], ...],
 ) -> Any:
     """``tf_buffer.lookup_transform(target, source, stamp)``, waiting up to ``tolerance_s`` *wall* seconds
     for a transform that is not in the buffer yet (``waitable``: the exceptions that mean "not yet").
