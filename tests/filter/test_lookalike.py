@@ -9,6 +9,7 @@ import pytest
 
 from vlmgloc.config import preset
 from vlmgloc.filter.lookalike import GRID_HEADINGS, MAX_GRID_POSES, LookalikeSearch
+from vlmgloc.filter.mcl import MclLocalizer
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
 from vlmgloc.filter.types import SemanticObservation
 from vlmgloc.filter.vlm_gloc import make_localizer
@@ -178,3 +179,31 @@ def test_vlmgloc_claims_the_pose_when_the_descriptions_rule_the_identical_room_o
         assert any(said[-10:])
     else:
         assert not any(said)
+
+
+class SaysWhereItWas(MclLocalizer):
+    """A localizer whose every observation says "at capture, x was ``stamp``" (log likelihood -10 |x - stamp|)."""
+
+    def _measure(self, scan, semantic):
+        if semantic is not None:
+            self.remember_observation(semantic)
+
+    def _semantic_log_likelihood_at(self, semantic, poses_at_capture):
+        return -10.0 * np.abs(poses_at_capture[:, 0] - semantic.stamp)
+
+
+def test_look_alikes_are_judged_where_they_stood_when_each_observation_was_captured() -> None:
+    """The observation was taken at x = 1 (the robot there); the robot has since driven 1 m along x, so the
+    mode is at x = 2. A place at x = 7 stood at x = 6 then: 50 log units worse, ruled out. A place 3 m to the
+    side stood at x = 1 too: as likely, kept. One 0.04 m ahead is 0.4 worse, within the 0.5 margin: kept."""
+    localizer = SaysWhereItWas(two_identical_rooms(), preset("lab"), np.random.default_rng(0))
+    localizer.step(np.zeros(3), None, SemanticObservation(None, None, "", 1.0))
+    localizer.step(np.array([1.0, 0.0, 0.0]))
+    mode = np.array([2.0, 1.0, 0.0])
+    places = np.array([[7.0, 1.0, 0.0], [2.0, 4.0, 0.0], [2.04, 1.0, 0.0]])
+    assert localizer._lookalikes_ruled_out(mode, places).tolist() == [True, False, False]
+    # a delayed observation (captured 0.5 m before the step it is applied at) is judged at its capture
+    localizer.step(np.array([1.5, 0.0, 0.0]), None, SemanticObservation(None, None, "", 2.0, np.array([0.5, 0.0, 0.0])))
+    mode = np.array([2.5, 1.0, 0.0])
+    places = np.array([[2.5, 4.0, 0.0], [3.5, 1.0, 0.0]])
+    assert localizer._lookalikes_ruled_out(mode, places).tolist() == [False, True]
