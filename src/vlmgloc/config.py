@@ -299,10 +299,10 @@ class EstimateConfig(_Section):
         "that won early has not yet been tested against its look-alikes (0: off; every preset)",
     )
     lookalike_check: bool = Field(
-        False,
+        True,
         description="Estimate.converged only while no other place on the map fits the latest scan within "
         "lookalike_fit_margin of the mode without the method's own semantic evidence ruling it out; the map is "
-        "searched when the mode is first claimable and every lookalike_every scans after",
+        "searched when the mode is first claimable and every lookalike_every scans after (off in the paper presets)",
     )
     lookalike_fit_margin: float = Field(
         0.05,
@@ -604,7 +604,7 @@ def _grocery() -> dict[str, Any]:
 def _paper_common() -> dict[str, Any]:
     """What both paper presets share: the classic range field without no-return beams, Appendix A's
     estimate (min mode weight 0.3, a 0.05 m covariance floor), no recovery, no see-through check, no
-    ellipse bound on converged, no dispute."""
+    ellipse bound on converged, no look-alike check, no dispute."""
     return {
         "range_model": {"field": "obstacle", "no_returns": "never"},
         "estimate": {
@@ -613,6 +613,7 @@ def _paper_common() -> dict[str, Any]:
             "covariance_floor_xy_m": 0.05,
             "max_see_through": None,
             "max_converged_ellipse_m": None,
+            "lookalike_check": False,
         },
         "recovery": {"enabled": False, "window": 5, "inject_fraction": 0.3, "dispute_gap": None},
     }

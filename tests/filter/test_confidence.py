@@ -134,7 +134,10 @@ def test_two_identical_rooms_are_never_converged_while_both_modes_hold_weight() 
         "lab",
         particles={"max_particles": 600, "min_particles": 600},
         recovery={"enabled": False},
-    )  # stepped directly, with no live-core motion gate: a range update every step
+        estimate={"lookalike_check": False},
+    )  # stepped directly, with no live-core motion gate: a range update every step; the look-alike check,
+    # which finds room B whatever the weights say, would withhold the claim of the second half for good
+    # (tests/filter/test_lookalike.py): this test is of the competing-mode rule alone
     localizer = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
     rng = np.random.default_rng(1)
     offset = 5.0  # room B is room A shifted by 4 m of room and 1 m of wall

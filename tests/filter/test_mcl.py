@@ -117,12 +117,16 @@ def test_beam_skipping_leaves_a_beam_out_of_the_weights_but_not_out_of_the_healt
 def test_a_held_mode_whose_beams_pass_into_a_mapped_block_is_not_converged(see_through_check):
     """A wall at x = 0 behind the robot and a 1 m thick block at x = 3..4 m ahead: a lidar's beams that
     end 0.5 m inside the block fit the distance field as well as beams on its face (distance 0 inside an
-    obstacle) yet passed through the face; only the see-through check tells them apart."""
+    obstacle) yet passed through the face; only the see-through check tells them apart. These worlds of one
+    wall fit a few beams anywhere along it: the look-alike check (tests/filter/test_lookalike.py) would
+    withhold every claim, so here and below it is off to test each rule alone."""
     grid = np.zeros((40, 60), dtype=np.int8)
     grid[:, 0] = 100
     grid[:, 30:40] = 100
     occupancy = OccupancyMap.from_array(grid, 0.1, (0.0, 0.0, 0.0))
-    config = preset("lab", recovery={"enabled": False}, estimate={"max_see_through": see_through_check})
+    config = preset(
+        "lab", recovery={"enabled": False}, estimate={"max_see_through": see_through_check, "lookalike_check": False}
+    )
     pose = np.array([1.05, 2.05, 0.0])
     ahead = np.linspace(-0.3, 0.3, 7)
     angles = np.r_[ahead, np.pi]
@@ -153,7 +157,7 @@ def test_a_scan_that_returned_nothing_confirms_no_pose_but_may_rule_one_out():
     grid = np.zeros((40, 40), dtype=np.int8)
     grid[:, 30] = 100
     occupancy = OccupancyMap.from_array(grid, 0.1, (0.0, 0.0, 0.0))
-    config = preset("lab", recovery={"enabled": False})
+    config = preset("lab", recovery={"enabled": False}, estimate={"lookalike_check": False})  # as below
     localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
     pose = np.array([1.05, 2.05, 0.0])
     localizer.particles = ParticleSet.uniform_weights(np.tile(pose, (200, 1)))
@@ -185,7 +189,9 @@ def test_a_cloud_spread_along_a_wall_is_not_converged_while_its_ellipse_is_wider
     grid = np.zeros((60, 40), dtype=np.int8)
     grid[:, 30] = 100
     occupancy = OccupancyMap.from_array(grid, 0.1, (0.0, 0.0, 0.0))
-    config = preset("lab", recovery={"enabled": False}, estimate={"max_converged_ellipse_m": limit})
+    config = preset(
+        "lab", recovery={"enabled": False}, estimate={"max_converged_ellipse_m": limit, "lookalike_check": False}
+    )
     localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
     pose = np.array([1.05, 3.05, 0.0])
     tight = ParticleSet.uniform_weights(np.tile(pose, (400, 1)))
@@ -214,7 +220,9 @@ def test_a_held_mode_is_not_converged_before_it_has_travelled_min_alone_travel_m
     angles = np.linspace(-0.3, 0.3, 7)
 
     def drive(limit):
-        config = preset("lab", recovery={"enabled": False}, estimate={"min_alone_travel_m": limit})
+        config = preset(
+            "lab", recovery={"enabled": False}, estimate={"min_alone_travel_m": limit, "lookalike_check": False}
+        )
         localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
         localizer.particles = ParticleSet.uniform_weights(np.tile([1.0, 3.05, 0.0], (400, 1)))
         states, travelled, poses = [], [], []
