@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from vlmgloc.config import preset
+from vlmgloc.filter.covariance import with_lookalikes
 from vlmgloc.filter.lookalike import GRID_HEADINGS, MAX_GRID_POSES, LookalikeSearch
 from vlmgloc.filter.mcl import MclLocalizer
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
@@ -123,19 +124,22 @@ def test_amcl_does_not_claim_a_pose_the_identical_room_explains_as_well(rooms: s
     with room B's box moved, the check finds nothing and the claim comes as before. The poses are the
     same with and without the check."""
     occupancy = two_identical_rooms() if rooms == "identical" else rooms_with_the_box_moved()
-    poses = {}
-    said = {}
+    poses, said, covariances = {}, {}, {}
     for check in (False, True):
         config = preset("lab", estimate={"lookalike_check": check}, recovery={"enabled": False})
         localizer = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
         said[check] = drive_in_room_a(localizer, 30)
         poses[check] = localizer.particles.poses.copy()
+        covariances[check] = localizer.last_estimate.covariance
     np.testing.assert_array_equal(poses[False], poses[True])
     assert any(said[False])
     if rooms == "identical":
         assert not any(said[True])
+        # and the covariance published says where else the robot may be: it spans room B, 5 m along x
+        assert covariances[True][0, 0] > 4.0 > 0.1 > covariances[False][0, 0]
     else:
         assert said[True] == said[False]
+        np.testing.assert_array_equal(covariances[True], covariances[False])
 
 
 def same_texts_in_both_rooms(occupancy: OccupancyMap, encoder: HashingEncoder) -> SemanticMap:
@@ -207,3 +211,16 @@ def test_look_alikes_are_judged_where_they_stood_when_each_observation_was_captu
     mode = np.array([2.5, 1.0, 0.0])
     places = np.array([[2.5, 4.0, 0.0], [3.5, 1.0, 0.0]])
     assert localizer._lookalikes_ruled_out(mode, places).tolist() == [False, True]
+
+
+def test_the_covariance_spans_look_alike_places_as_equally_likely_modes_known_answer() -> None:
+    """One place 5 m along x, as likely as the mode: the mixture's second moment about the pose adds
+    25 / 2 in x (a standard deviation of 0.71 x 5 m); heading offsets are wrapped; no place, no change."""
+    cov = np.diag([0.01, 0.01, 0.001])
+    center = np.array([1.0, 2.0, 3.0])
+    wide = with_lookalikes(cov, center, np.array([[6.0, 2.0, -3.0]]))
+    heading = float(angle_diff(-3.0, 3.0))  # 0.28 rad the short way round, not 6 rad
+    np.testing.assert_allclose(
+        wide, cov + np.array([[12.5, 0.0, 2.5 * heading], [0.0, 0.0, 0.0], [2.5 * heading, 0.0, heading**2 / 2]])
+    )
+    np.testing.assert_array_equal(with_lookalikes(cov, center, np.zeros((0, 3))), cov)

@@ -8,7 +8,8 @@ the dominant mode *and* of every competing mode: while another mode holds weight
 there, and the covariance says so (two equally weighted modes ``d`` apart give a standard deviation
 of about ``0.7 d`` along the line joining them). A floor (``estimate.covariance_floor_xy_m``,
 ``covariance_floor_theta_rad``) stands for what the particles cannot see: map and odometry errors
-shared by the whole cloud.
+shared by the whole cloud. While the map holds look-alike places the cloud does not
+(:mod:`vlmgloc.filter.lookalike`), :func:`with_lookalikes` spans them too.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from numpy.typing import NDArray
 
 from vlmgloc.geometry import angle_diff
 
-__all__ = ["mode_covariance"]
+__all__ = ["mode_covariance", "with_lookalikes"]
 
 
 def mode_covariance(
@@ -61,4 +62,21 @@ def mode_covariance(
     if effective > 1.0:
         cov *= effective / (effective - 1.0)
     cov += np.diag([floor_xy_m**2, floor_xy_m**2, floor_theta_rad**2])
+    return 0.5 * (cov + cov.T)
+
+
+def with_lookalikes(
+    covariance: NDArray[np.float64], center: NDArray[np.float64], places: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``covariance`` about ``center`` widened by K look-alike places ((K, 3)), each taken as likely as the
+    mode (they explain the scan as well and the semantics do not rule them out): the second moment of the
+    mixture about ``center``, ``C + sum_k d_k d_k^T / (K + 1)`` with ``d_k`` the place's offset (heading
+    wrapped). Two places ``d`` apart give a standard deviation of about ``0.7 d`` along the line joining them,
+    as two equally weighted modes of the cloud do."""
+    places = np.asarray(places, dtype=np.float64).reshape(-1, 3)
+    center = np.asarray(center, dtype=np.float64)
+    if not len(places):
+        return np.asarray(covariance, dtype=np.float64)
+    dev = np.column_stack([places[:, 0] - center[0], places[:, 1] - center[1], angle_diff(places[:, 2], center[2])])
+    cov = np.asarray(covariance, dtype=np.float64) + dev.T @ dev / (len(places) + 1)
     return 0.5 * (cov + cov.T)

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from vlmgloc.config import Config
 from vlmgloc.errors import LocalizationError
 from vlmgloc.filter.confidence import ConfidenceTracker
+from vlmgloc.filter.covariance import with_lookalikes
 from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
 from vlmgloc.filter.lookalike import LookalikeSearch
@@ -152,6 +153,7 @@ class MclLocalizer:
         self._beam_mask: NDArray[np.bool_] | None = None
         self._lookalike_known: bool | None = None
         self._lookalike_scans = 0
+        self._lookalike_places: tuple[NDArray[np.float64], NDArray[np.float64] | None] | None = None
         self._observations: deque[tuple[SemanticObservation, NDArray[np.float64]]] = deque(
             maxlen=self.config.estimate.lookalike_observations
         )
@@ -177,7 +179,7 @@ class MclLocalizer:
         self.previous_odom = None if odom is None else _as_odom(odom)
         self.info = StepInfo(frame=self.frame)
         self.last_estimate = None
-        self._lookalike_known = None
+        self._lookalike_known = self._lookalike_places = None
         self._observations.clear()
         self._reset_state()
         self._given_pose()
@@ -214,11 +216,11 @@ class MclLocalizer:
         agrees = estimate.pose is None or self._scan_agrees(estimate.pose, prepared)
         estimate = self.confidence.update(estimate, increment, measured, agrees)
         if not self.confidence.held or self.confidence.jumped:
-            self._lookalike_known = None
+            self._lookalike_known = self._lookalike_places = None
         if estimate.converged and not self._claimable(estimate, prepared):
             estimate = dataclasses.replace(estimate, converged=False)
         if estimate.converged and self._lookalike_found(estimate, prepared):
-            estimate = dataclasses.replace(estimate, converged=False)
+            estimate = dataclasses.replace(estimate, converged=False, covariance=self._lookalike_covariance(estimate))
         self.last_estimate = self._vetoed(estimate)
         return self.last_estimate
 
@@ -239,14 +241,16 @@ class MclLocalizer:
         """Whether another place on the map explains the scans as well as the claimable mode
         (``estimate.lookalike_check``; :mod:`vlmgloc.filter.lookalike`). The map is searched at the mode's
         first claimable step with a scan and every ``estimate.lookalike_every`` scans after; the answer
-        holds in between and is forgotten when the mode is lost or jumps. Like the travel rule it changes
-        the published state only: no particle moves and no random number is drawn."""
+        holds in between and is forgotten when the mode is lost or jumps. It changes what is published, not
+        the particles: the state, and a covariance that spans the places (``_lookalike_covariance``); no
+        random number is drawn."""
         cfg = self.config.estimate
         if not cfg.lookalike_check or estimate.pose is None:
             return False
         if scan is not None and scan.n_beams > 0:
             self._lookalike_scans += 1
             if self._lookalike_known is None or self._lookalike_scans >= cfg.lookalike_every:
+                self._lookalike_places = None
                 self._lookalike_known = self._search_lookalikes(estimate.pose, scan)
                 self._lookalike_scans = 0
         return bool(self._lookalike_known)
@@ -261,7 +265,18 @@ class MclLocalizer:
             return False
         ruled_out = self._lookalikes_ruled_out(found.mode_pose, found.poses[close])
         self.info.extra["lookalikes"] = float(np.sum(~ruled_out))
+        self._lookalike_places = (found.poses[close][~ruled_out], self.previous_odom)
         return bool(np.any(~ruled_out))
+
+    def _lookalike_covariance(self, estimate: Estimate) -> NDArray[np.float64] | None:
+        """The estimate's covariance spanning the look-alike places of the last search, carried by the
+        odometry since (:func:`vlmgloc.filter.covariance.with_lookalikes`): the pose may be there."""
+        if estimate.covariance is None or estimate.pose is None or self._lookalike_places is None:
+            return estimate.covariance
+        places, odom_then = self._lookalike_places
+        if odom_then is not None and self.previous_odom is not None:
+            places = se2_compose(places, se2_relative(odom_then, self.previous_odom))
+        return with_lookalikes(estimate.covariance, estimate.pose, places)
 
     def remember_observation(self, semantic: SemanticObservation) -> None:
         """Keep a semantic observation the filter just applied, with the odometry at its capture, to check
