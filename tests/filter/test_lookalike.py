@@ -9,7 +9,7 @@ import pytest
 
 from vlmgloc.config import preset
 from vlmgloc.filter.covariance import with_lookalikes
-from vlmgloc.filter.lookalike import GRID_HEADINGS, MAX_GRID_POSES, LookalikeSearch
+from vlmgloc.filter.lookalike import GRID_HEADINGS, MAX_GRID_POSES, RANKED, LookalikeSearch
 from vlmgloc.filter.mcl import MclLocalizer
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
 from vlmgloc.filter.types import SemanticObservation
@@ -224,3 +224,27 @@ def test_the_covariance_spans_look_alike_places_as_equally_likely_modes_known_an
         wide, cov + np.array([[12.5, 0.0, 2.5 * heading], [0.0, 0.0, 0.0], [2.5 * heading, 0.0, heading**2 / 2]])
     )
     np.testing.assert_array_equal(with_lookalikes(cov, center, np.zeros((0, 3))), cov)
+
+
+def test_no_return_rays_are_cast_only_where_they_can_matter_and_the_ranking_is_exact() -> None:
+    """A forward depth row whose far beams return nothing (they are scored as rays through the map): the
+    pruned grid scoring gives exactly the values and the order of scoring every grid pose, over the best
+    ranked poses, and casts rays for fewer poses than the grid has."""
+    occupancy = two_identical_rooms()
+    angles = np.linspace(-0.6, 0.6, 40)
+    ranges = occupancy.raycast(TRUTH[None, :], angles, 2.5)[0]
+    no_return = ~np.isfinite(ranges) | (ranges >= 2.5)
+    scan = PreparedScan.from_arrays(np.where(no_return, np.nan, ranges), angles, 2.5, no_return=no_return)
+    assert scan.n_free > 0 and scan.n_beams > 0
+    search = search_in(occupancy)
+    grid = search.grid()
+    eligible = np.hypot(grid[:, 0] - TRUTH[0], grid[:, 1] - TRUTH[1]) >= 1.0
+    everywhere = np.where(eligible, search.fit(grid, scan), -np.inf)
+    cast = []
+    original = search.field.no_return_log_likelihood
+    search.field.no_return_log_likelihood = lambda poses, s: cast.append(len(poses)) or original(poses, s)
+    pruned = search._grid_fits(grid, scan, eligible, RANKED)
+    best = np.argsort(-everywhere, kind="stable")[:RANKED]
+    np.testing.assert_array_equal(np.argsort(-pruned, kind="stable")[:RANKED], best)
+    np.testing.assert_array_equal(pruned[best], everywhere[best])
+    assert sum(cast) < np.count_nonzero(eligible)

@@ -17,6 +17,7 @@ scan fit here" but "does it fit anywhere else as well".
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -40,6 +41,8 @@ PLACES = 8
 """Best places away from the mode that are refined and compared."""
 REFINE_ROUNDS = 4
 """Rounds of the pattern search; each halves its step."""
+RANKED = 50 * PLACES
+"""Best grid poses the places are picked from (each at least half ``exclusion_m`` from a better one)."""
 
 
 @dataclass(frozen=True)
@@ -108,17 +111,44 @@ class LookalikeSearch:
             scale = scale / 2.0
         return best, best_fit
 
+    def _grid_fits(
+        self, grid: NDArray[np.float64], scan: PreparedScan, eligible: NDArray[np.bool_], ranked: int
+    ) -> NDArray[np.float64]:
+        """(G,) the per-beam fit of ``scan`` at every ``eligible`` grid pose that can rank among the best
+        ``ranked`` of them, -inf elsewhere. The same values and ranking as :meth:`fit` over all of them:
+        the no-return rays (one raycast per pose and ray, the costly part) only lower a pose's fit, so
+        the returns' fit bounds it from above, and the rays are cast only for the poses, best bound first,
+        whose bound still reaches the ``ranked``-th best fit found."""
+        fits = np.full(len(grid), -np.inf)
+        if scan.n_free == 0:
+            fits[eligible] = self.fit(grid[eligible], scan)
+            return fits
+        n = max(scan.n_judged, 1)
+        returns = dataclasses.replace(scan, free_angles=np.zeros(0))
+        bound = np.full(len(grid), -np.inf)
+        bound[eligible] = self.field.evaluate(grid[eligible], returns).log_likelihoods()
+        order = np.argsort(-bound, kind="stable")[: int(np.count_nonzero(eligible))]
+        chunk = max(4 * ranked, 2000)
+        for start in range(0, len(order), chunk):
+            rows = order[start : start + chunk]
+            fits[rows] = (bound[rows] + self.field.no_return_log_likelihood(grid[rows], scan)) / n
+            done = fits[np.isfinite(fits)]
+            if start + chunk < len(order) and len(done) >= ranked:
+                kth = np.partition(done, len(done) - ranked)[len(done) - ranked]
+                if bound[order[start + chunk]] / n < kth:
+                    break
+        return fits
+
     def search(self, pose: NDArray[np.float64], scan: PreparedScan) -> Lookalikes:
         """The mode at ``pose`` and up to ``PLACES`` other places, each refined: a place is at least
         ``exclusion_m`` from the mode or faces more than pi/2 away from it, and at least half the grid
         spacing's worth of ``exclusion_m`` from every better place."""
         grid = self.grid()
-        fits = self.fit(grid, scan)
         near = np.hypot(grid[:, 0] - pose[0], grid[:, 1] - pose[1]) < self.exclusion_m
         near &= np.abs(angle_diff(grid[:, 2], pose[2])) <= np.pi / 2
-        fits[near] = -np.inf
+        fits = self._grid_fits(grid, scan, ~near, RANKED)
         chosen: list[int] = []
-        for k in np.argsort(-fits, kind="stable")[: 50 * PLACES]:
+        for k in np.argsort(-fits, kind="stable")[:RANKED]:
             if not np.isfinite(fits[k]):
                 break
             if all(_apart(grid[k], grid[j], 0.5 * self.exclusion_m) for j in chosen):
