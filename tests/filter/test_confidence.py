@@ -184,9 +184,10 @@ def room_texts(poses: np.ndarray) -> list[str]:
     return [f"{room} room sign; {wall} wall" for room, wall in zip(rooms, facing)]
 
 
-def two_room_semantic_map(occupancy: OccupancyMap, encoder: HashingEncoder) -> SemanticMap:
+def two_room_semantic_map(occupancy: OccupancyMap, encoder: HashingEncoder, texts_at=room_texts) -> SemanticMap:
+    """The two-room world's semantic map, each pose cell reading ``texts_at`` of its poses."""
     grid = PoseGrid.over_free_space(occupancy, 0.5, 8, clearance_m=0.2)
-    texts = room_texts(grid.poses())
+    texts = texts_at(grid.poses())
     strings = sorted(set(texts))
     index = {text: i for i, text in enumerate(strings)}
     return SemanticMap(

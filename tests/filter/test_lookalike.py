@@ -17,8 +17,6 @@ from vlmgloc.filter.vlm_gloc import make_localizer
 from vlmgloc.geometry import angle_diff, se2_compose
 from vlmgloc.maps import OccupancyMap
 from vlmgloc.semantic.encoder import HashingEncoder
-from vlmgloc.semantic.pose_grid import PoseGrid
-from vlmgloc.semantic.semantic_map import SemanticMap
 
 from .test_confidence import RES, room_texts, two_room_semantic_map
 
@@ -142,21 +140,9 @@ def test_amcl_does_not_claim_a_pose_the_identical_room_explains_as_well(rooms: s
         np.testing.assert_array_equal(covariances[True], covariances[False])
 
 
-def same_texts_in_both_rooms(occupancy: OccupancyMap, encoder: HashingEncoder) -> SemanticMap:
-    """A semantic map on which the two rooms read alike (only the wall faced is described)."""
-    grid = PoseGrid.over_free_space(occupancy, 0.5, 8, clearance_m=0.2)
-    texts = [text.split("; ")[1] for text in room_texts(grid.poses())]
-    strings = sorted(set(texts))
-    index = {text: i for i, text in enumerate(strings)}
-    return SemanticMap(
-        grid=grid,
-        string_index=np.array([index[t] for t in texts]),
-        strings=strings,
-        string_embeddings=encoder.encode(strings),
-        class_names=[],
-        class_vectors=np.zeros((len(texts), 0, 3)),
-        map_hash=occupancy.content_hash,
-    )
+def walls_only(poses: np.ndarray) -> list[str]:
+    """What a camera reads where the rooms' signs are gone: only the wall faced, alike in both rooms."""
+    return [text.split("; ")[1] for text in room_texts(poses)]
 
 
 @pytest.mark.parametrize("signs", ["differ", "alike"])
@@ -166,16 +152,14 @@ def test_vlmgloc_claims_the_pose_when_the_descriptions_rule_the_identical_room_o
     out and it does not."""
     occupancy = two_identical_rooms()
     encoder = HashingEncoder()
-    smap = (
-        two_room_semantic_map(occupancy, encoder) if signs == "differ" else same_texts_in_both_rooms(occupancy, encoder)
-    )
+    smap = two_room_semantic_map(occupancy, encoder, room_texts if signs == "differ" else walls_only)
     config = preset("lab", estimate={"lookalike_check": True}, recovery={"enabled": False})
     localizer = make_localizer("vlmgloc", occupancy, smap, config, np.random.default_rng(0))
 
     def observe(i: int, truth: np.ndarray) -> SemanticObservation | None:
         if i % 3:
             return None
-        texts = room_texts(truth[None, :]) if signs == "differ" else [room_texts(truth[None, :])[0].split("; ")[1]]
+        texts = (room_texts if signs == "differ" else walls_only)(truth[None, :])
         return SemanticObservation(encoder.encode(texts)[0], None, "", float(i))
 
     said = drive_in_room_a(localizer, 40, observe)
