@@ -14,8 +14,8 @@ A jump or a disagreement restarts the confirmation; ``confirmed`` says whether t
 confirmed the mode, ``held`` only that the cloud had a tight mode alone (1 without 2 and 3).
 ``alone_travel_m`` is the odometry distance the mode has been held without a jump (the scans' verdict
 does not reset it): ``MclLocalizer._claimable`` withholds ``converged`` until it reaches
-``estimate.min_alone_travel_m``; ``jumped`` says whether the last update's mode jumped. A localizer may then still withdraw ``converged`` where its own evidence
-disagrees (``MclLocalizer._vetoed``: VLM-GLoc's semantic gap) without restarting the count.
+``estimate.min_alone_travel_m``; ``jumped`` says whether the last update's mode jumped. A localizer
+may then still withdraw ``converged`` where its own evidence disagrees (``MclLocalizer._vetoed``: VLM-GLoc's semantic gap) without restarting the count.
 
 This is the reliability estimate of als_ros (Akai, "Reliable Monte Carlo Localization for Mobile
 Robots") reduced to what a particle filter can check without a trained classifier, plus the

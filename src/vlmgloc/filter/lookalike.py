@@ -141,8 +141,8 @@ class LookalikeSearch:
 
     def search(self, pose: NDArray[np.float64], scan: PreparedScan) -> Lookalikes:
         """The mode at ``pose`` and up to ``PLACES`` other places, each refined: a place is at least
-        ``exclusion_m`` from the mode or faces more than pi/2 away from it, and at least half the grid
-        spacing's worth of ``exclusion_m`` from every better place."""
+        ``exclusion_m`` from the mode or faces more than pi/2 away from it, and at least half ``exclusion_m``
+        from every better place (or facing more than pi/2 away from it)."""
         grid = self.grid()
         near = np.hypot(grid[:, 0] - pose[0], grid[:, 1] - pose[1]) < self.exclusion_m
         near &= np.abs(angle_diff(grid[:, 2], pose[2])) <= np.pi / 2
