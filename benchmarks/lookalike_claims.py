@@ -23,29 +23,25 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sweep_presets as sp
 from vlmgloc.config import load_config
-from vlmgloc.filter.lookalike import LookalikeSearch
+from vlmgloc.filter.lookalike import LookalikeSearch, median_semantic_gap
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
 from vlmgloc.filter.semantic_model import SemanticQuery
-from vlmgloc.geometry import angle_diff, se2_compose, se2_inverse, se2_relative
+from vlmgloc.geometry import angle_diff
 
 ONSETS_PER_RUN = 3
 
 
 def semantic_gaps(obs, odom, i, mode, places, cfg):
-    """Median over the last observations up to frame ``i`` of alpha tau (cos at place - cos at mode), or None."""
+    """VLM-GLoc's median gap (``median_semantic_gap``) over the last observations up to frame ``i``, or None."""
     frames = [j for j in range(i, -1, -1) if obs[j] is not None and obs[j].embedding is not None]
-    frames = frames[: cfg.estimate.lookalike_observations]
-    if not frames:
-        return None
-    both = np.vstack([mode[None, :], places])
-    gaps = []
-    for j in frames:
-        back = se2_inverse(se2_relative(odom[j], odom[i]))
-        log_l = (cfg.semantic.alpha * cfg.semantic.temperature) * SemanticQuery(sp._S["sm"], obs[j].embedding).cosine(
-            se2_compose(both, back)
-        )
-        gaps.append(log_l[1:] - log_l[0])
-    return np.median(np.array(gaps), axis=0)
+    scale = cfg.semantic.alpha * cfg.semantic.temperature
+    return median_semantic_gap(
+        mode,
+        places,
+        [(obs[j], odom[j]) for j in frames[: cfg.estimate.lookalike_observations]],
+        odom[i],
+        lambda o, poses: scale * SemanticQuery(sp._S["sm"], o.embedding).cosine(poses),
+    )
 
 
 def main():

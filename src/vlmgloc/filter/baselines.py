@@ -85,8 +85,9 @@ class FcsLocalizer(MclLocalizer):
                 raise LocalizationError(
                     f"class vector has shape {query.shape}, the semantic map has {n_classes} classes x 3"
                 )
-            map_vectors = self.semantic_map.class_vectors_at(semantic.poses_at_capture(self.particles.poses))
-            self.particles.add_log_likelihood(class_vector_log_likelihood(query, map_vectors, self.config.fcs))
+            self.particles.add_log_likelihood(
+                self._semantic_log_likelihood_at(semantic, semantic.poses_at_capture(self.particles.poses))
+            )
             self.info.semantic_update = True
             self.remember_observation(semantic)
         cfg = self.config.fcs

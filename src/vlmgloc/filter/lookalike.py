@@ -19,16 +19,26 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
-from vlmgloc.geometry import angle_diff
+from vlmgloc.geometry import angle_diff, se2_compose, se2_inverse, se2_relative
 from vlmgloc.maps import OccupancyMap
 
-__all__ = ["Lookalikes", "LookalikeSearch", "GRID_SPACING_M", "GRID_HEADINGS", "MAX_GRID_POSES", "PLACES"]
+__all__ = [
+    "Lookalikes",
+    "LookalikeSearch",
+    "median_semantic_gap",
+    "GRID_SPACING_M",
+    "GRID_HEADINGS",
+    "MAX_GRID_POSES",
+    "PLACES",
+]
 
 GRID_SPACING_M = 0.25
 """Spacing of the searched positions (free cells thinned to this grid; coarser on maps too large for it)."""
@@ -165,3 +175,22 @@ class LookalikeSearch:
 def _apart(a: NDArray[np.float64], b: NDArray[np.float64], distance_m: float) -> bool:
     """Whether two poses are different places: ``distance_m`` apart, or facing more than pi/2 apart."""
     return bool(math.hypot(a[0] - b[0], a[1] - b[1]) >= distance_m or abs(float(angle_diff(a[2], b[2]))) > np.pi / 2)
+
+
+def median_semantic_gap(
+    mode_pose: NDArray[np.float64],
+    places: NDArray[np.float64],
+    observations: Iterable[tuple[Any, NDArray[np.float64]]],
+    odom_now: NDArray[np.float64],
+    log_likelihood_at: Callable[[Any, NDArray[np.float64]], NDArray[np.float64]],
+) -> NDArray[np.float64] | None:
+    """(K,) the median, over ``observations`` (each with the odometry at its capture), of each place's
+    semantic log likelihood minus the mode's, both scored where they stood at that capture (the robot
+    has since moved ``odom_capture^-1 + odom_now``); None without observations."""
+    both = np.vstack([np.asarray(mode_pose, dtype=np.float64)[None, :], np.asarray(places, dtype=np.float64)])
+    gaps = []
+    for observation, capture in observations:
+        back = se2_inverse(se2_relative(capture, odom_now))
+        log_likelihood = log_likelihood_at(observation, se2_compose(both, back))
+        gaps.append(log_likelihood[1:] - log_likelihood[0])
+    return np.median(np.array(gaps), axis=0) if gaps else None

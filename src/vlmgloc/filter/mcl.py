@@ -22,7 +22,7 @@ from vlmgloc.filter.confidence import ConfidenceTracker
 from vlmgloc.filter.covariance import with_lookalikes
 from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
-from vlmgloc.filter.lookalike import LookalikeSearch
+from vlmgloc.filter.lookalike import LookalikeSearch, median_semantic_gap
 from vlmgloc.filter.motion import sample_motion_model_odometry
 from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_normalize, weighted_median_spread
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, RangeLikelihood, ScanLike, is_one_sided
@@ -151,9 +151,10 @@ class MclLocalizer:
         self._see_through: deque[float] = deque(maxlen=self.config.estimate.health_window)
         self._scored_scan: PreparedScan | None = None
         self._beam_mask: NDArray[np.bool_] | None = None
-        self._lookalike_known: bool | None = None
         self._lookalike_scans = 0
         self._lookalike_places: tuple[NDArray[np.float64], NDArray[np.float64] | None] | None = None
+        """The look-alike places of the last search (none: an empty array) and the odometry then; None
+        before a search of the present mode."""
         self._observations: deque[tuple[SemanticObservation, NDArray[np.float64]]] = deque(
             maxlen=self.config.estimate.lookalike_observations
         )
@@ -179,7 +180,7 @@ class MclLocalizer:
         self.previous_odom = None if odom is None else _as_odom(odom)
         self.info = StepInfo(frame=self.frame)
         self.last_estimate = None
-        self._lookalike_known = self._lookalike_places = None
+        self._lookalike_places = None
         self._observations.clear()
         self._reset_state()
         self._given_pose()
@@ -216,7 +217,7 @@ class MclLocalizer:
         agrees = estimate.pose is None or self._scan_agrees(estimate.pose, prepared)
         estimate = self.confidence.update(estimate, increment, measured, agrees)
         if not self.confidence.held or self.confidence.jumped:
-            self._lookalike_known = self._lookalike_places = None
+            self._lookalike_places = None
         if estimate.converged and not self._claimable(estimate, prepared):
             estimate = dataclasses.replace(estimate, converged=False)
         if estimate.converged and self._lookalike_found(estimate, prepared):
@@ -249,24 +250,23 @@ class MclLocalizer:
             return False
         if scan is not None and scan.n_beams > 0:
             self._lookalike_scans += 1
-            if self._lookalike_known is None or self._lookalike_scans >= cfg.lookalike_every:
-                self._lookalike_places = None
-                self._lookalike_known = self._search_lookalikes(estimate.pose, scan)
+            if self._lookalike_places is None or self._lookalike_scans >= cfg.lookalike_every:
+                self._lookalike_places = (self._search_lookalikes(estimate.pose, scan), self.previous_odom)
                 self._lookalike_scans = 0
-        return bool(self._lookalike_known)
+        return self._lookalike_places is not None and len(self._lookalike_places[0]) > 0
 
-    def _search_lookalikes(self, pose: NDArray[np.float64], scan: PreparedScan) -> bool:
+    def _search_lookalikes(self, pose: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.float64]:
+        """(K, 3) the look-alike places of the mode at ``pose`` the semantic evidence does not rule out."""
         found = self.lookalikes.search(pose, scan)
         close = found.within(self.config.estimate.lookalike_fit_margin)
         self.info.extra["lookalike_margin"] = (
             float(np.max(found.fits) - found.mode_fit) if len(found.fits) else -math.inf
         )
         if not close.any():
-            return False
+            return np.zeros((0, 3))
         ruled_out = self._lookalikes_ruled_out(found.mode_pose, found.poses[close])
         self.info.extra["lookalikes"] = float(np.sum(~ruled_out))
-        self._lookalike_places = (found.poses[close][~ruled_out], self.previous_odom)
-        return bool(np.any(~ruled_out))
+        return found.poses[close][~ruled_out]
 
     def _lookalike_covariance(self, estimate: Estimate) -> NDArray[np.float64] | None:
         """The estimate's covariance spanning the look-alike places of the last search, carried by the
@@ -294,16 +294,14 @@ class MclLocalizer:
         place whose median log likelihood gap is below ``-estimate.lookalike_semantic_margin`` is ruled out.
         The aisles of a store look alike to a scan, not to a camera reading their shelves. Without
         observations (AMCL) none is ruled out."""
-        ruled_out = np.zeros(len(poses), dtype=bool)
-        if not self._observations or self.previous_odom is None or not len(poses):
-            return ruled_out
-        both = np.vstack([np.asarray(mode_pose, dtype=np.float64)[None, :], poses])
-        gaps = []
-        for semantic, capture in self._observations:
-            back = se2_inverse(se2_relative(capture, self.previous_odom))
-            log_likelihood = self._semantic_log_likelihood_at(semantic, se2_compose(both, back))
-            gaps.append(log_likelihood[1:] - log_likelihood[0])
-        return np.median(np.array(gaps), axis=0) < -self.config.estimate.lookalike_semantic_margin
+        if self.previous_odom is None or not len(poses):
+            return np.zeros(len(poses), dtype=bool)
+        gaps = median_semantic_gap(
+            mode_pose, poses, self._observations, self.previous_odom, self._semantic_log_likelihood_at
+        )
+        if gaps is None:
+            return np.zeros(len(poses), dtype=bool)
+        return gaps < -self.config.estimate.lookalike_semantic_margin
 
     def _semantic_log_likelihood_at(
         self, semantic: SemanticObservation, poses_at_capture: NDArray[np.float64]
