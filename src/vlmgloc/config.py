@@ -320,6 +320,13 @@ class EstimateConfig(_Section):
         3, ge=1, description="recent semantic observations a look-alike is checked against"
     )
     lookalike_every: int = Field(5, ge=1, description="scans between two searches while the mode is held")
+    lookalike_scans: int = Field(
+        1,
+        ge=1,
+        description="a claim that stands is withdrawn only for a look-alike that fits each of the latest this many "
+        "scans (each where the place stood when it was taken, by the odometry since) within lookalike_fit_margin of "
+        "the mode; before a claim the latest scan alone decides (1: the latest scan for both)",
+    )
     max_converged_ellipse_m: float | None = Field(
         0.8,
         gt=0.0,

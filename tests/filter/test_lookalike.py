@@ -9,7 +9,7 @@ import pytest
 
 from vlmgloc.config import preset
 from vlmgloc.filter.covariance import with_lookalikes
-from vlmgloc.filter.lookalike import GRID_HEADINGS, MAX_GRID_POSES, RANKED, LookalikeSearch
+from vlmgloc.filter.lookalike import GRID_HEADINGS, MAX_GRID_POSES, RANKED, LookalikeSearch, PathScan
 from vlmgloc.filter.mcl import MclLocalizer
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
 from vlmgloc.filter.types import SemanticObservation
@@ -232,3 +232,57 @@ def test_no_return_rays_are_cast_only_where_they_can_matter_and_the_ranking_is_e
     np.testing.assert_array_equal(np.argsort(-pruned, kind="stable")[:RANKED], best)
     np.testing.assert_array_equal(pruned[best], everywhere[best])
     assert sum(cast) < np.count_nonzero(eligible)
+
+
+def narrow_scan_at(occupancy: OccupancyMap, pose: np.ndarray, rng: np.random.Generator) -> PreparedScan:
+    """A 70 degree depth-camera-like scan (60 beams) from ``pose``."""
+    angles = np.linspace(-0.61, 0.61, 60)
+    ranges = occupancy.raycast(pose[None, :], angles, 6.0)[0] + rng.normal(0.0, 0.01, len(angles))
+    return PreparedScan.from_arrays(ranges, angles, 6.0, max_beams=60)
+
+
+@pytest.mark.parametrize("rooms", ["identical", "box moved"])
+def test_a_lookalike_must_fit_the_path_there_not_only_the_latest_scan(rooms: str) -> None:
+    """The robot turned in place from facing room A's box to facing its shelf. Facing the shelf it sees
+    what it would see in room B either way; where it saw the box, room B has open floor when its box was
+    moved away. The latest scan alone finds room B in both maps; the path finds it only where the rooms
+    are identical."""
+    occupancy = two_identical_rooms() if rooms == "identical" else two_identical_rooms(box_b=(0.5, 0.3))
+    rng = np.random.default_rng(0)
+    now = np.array([1.3, 1.6, 0.6])
+    then = np.array([1.3, 1.6, -0.35])
+    latest, earlier = narrow_scan_at(occupancy, now, rng), narrow_scan_at(occupancy, then, rng)
+    back = np.array([0.0, 0.0, -0.95])  # then = now + back
+    search = search_in(occupancy)
+
+    def twin_is_a_lookalike(found) -> bool:
+        near_twin = np.hypot(found.poses[:, 0] - now[0] - 5.0, found.poses[:, 1] - now[1]) < 0.3
+        return bool((near_twin & found.within(0.05)).any())
+
+    assert twin_is_a_lookalike(search.search(now, latest))
+    assert twin_is_a_lookalike(search.search(now, latest, [PathScan(earlier, back)])) == (rooms == "identical")
+
+
+@pytest.mark.parametrize("rooms", ["identical", "box moved"])
+def test_a_standing_claim_is_withdrawn_only_for_a_place_the_path_there_fits(rooms: str) -> None:
+    """The same turn in place, through the localizer: the scan before is kept with its odometry (the robot
+    turned 0.95 rad since). Before a claim, room B withholds it in both maps (the latest scan alone
+    decides); a claim that stands is withdrawn for room B only where the rooms are identical."""
+    occupancy = two_identical_rooms() if rooms == "identical" else two_identical_rooms(box_b=(0.5, 0.3))
+    rng = np.random.default_rng(0)
+    now, then = np.array([1.3, 1.6, 0.6]), np.array([1.3, 1.6, -0.35])
+    odom_then = np.array([4.0, -2.0, 1.0])
+    odom_now = se2_compose(odom_then, np.array([0.0, 0.0, 0.95]))
+    config = preset("lab", estimate={"lookalike_scans": 2}, recovery={"enabled": False})
+    localizer = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
+    localizer.initialize(then, np.diag([0.05**2, 0.05**2, 0.02**2]), odom_then)
+    localizer.step(odom_then, narrow_scan_at(occupancy, then, rng))
+    localizer.step(odom_now)  # the turn; the latest scan is searched as this step's would be
+    latest = narrow_scan_at(occupancy, now, rng)
+
+    def twin_found(standing: bool) -> bool:
+        places = localizer._search_lookalikes(now, latest, standing)
+        return bool((np.hypot(places[:, 0] - now[0] - 5.0, places[:, 1] - now[1]) < 0.3).any())
+
+    assert twin_found(standing=False)
+    assert twin_found(standing=True) == (rooms == "identical")

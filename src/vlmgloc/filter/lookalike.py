@@ -6,9 +6,13 @@ What it cannot see is that the same scan fits another room as well, because no p
 there. :class:`LookalikeSearch` looks: it scores the scan at a grid of poses over the map's free
 space (``GRID_SPACING_M``, ``GRID_HEADINGS``), keeps the best places away from the mode, and refines
 each, and the mode, by the same deterministic pattern search, so that the two are compared on equal
-terms. A place whose per-beam fit comes within ``estimate.lookalike_fit_margin`` of the mode's is a
-look-alike; the localizer withholds ``converged`` while one exists and its own evidence (VLM-GLoc:
-the recent descriptions) does not rule it out (``MclLocalizer._lookalike_found``).
+terms. The grid is scored on the latest scan alone; the refinement and the comparison use the recent
+path (:class:`PathScan`: the latest ``estimate.lookalike_scans`` scans, each where the pose stood when it
+was taken, by the odometry since), so that a place the latest scan happens to fit, but the way there
+does not, is no look-alike. A place whose per-beam fit to each scan of that path comes within
+``estimate.lookalike_fit_margin`` of the mode's is a look-alike; the localizer withholds ``converged``
+while one exists and its own evidence (VLM-GLoc: the recent descriptions) does not rule it out
+(``MclLocalizer._lookalike_found``).
 
 This is the global half of als_ros's reliability estimate (Akai, "Reliable Monte Carlo Localization
 for Mobile Robots") asked as a question of the map instead of a trained classifier: not "does the
@@ -19,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +36,7 @@ from vlmgloc.maps import OccupancyMap
 
 __all__ = [
     "Lookalikes",
+    "PathScan",
     "LookalikeSearch",
     "median_semantic_gap",
     "GRID_SPACING_M",
@@ -56,22 +61,45 @@ RANKED = 50 * PLACES
 
 
 @dataclass(frozen=True)
+class PathScan:
+    """One scan of the recent path: ``back`` carries a pose now to where it stood at the scan
+    (``pose_then = pose_now + back``, from the odometry between the two)."""
+
+    scan: PreparedScan
+    back: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
 class Lookalikes:
     """One search's answer.
 
     Attributes:
-        mode_pose: the mode's pose after refinement; mode_fit: the scan's per-beam log likelihood there.
-        poses: (K, 3) the refined places away from the mode, best first; fits: (K,) their per-beam fits.
+        mode_pose: the mode's pose after refinement; mode_scan_fits: (S,) each path scan's per-beam log
+        likelihood there (the latest last).
+        poses: (K, 3) the refined places away from the mode, best first; scan_fits: (K, S) theirs.
     """
 
     mode_pose: NDArray[np.float64]
-    mode_fit: float
+    mode_scan_fits: NDArray[np.float64]
     poses: NDArray[np.float64]
-    fits: NDArray[np.float64]
+    scan_fits: NDArray[np.float64]
+
+    @property
+    def mode_fit(self) -> float:
+        """The mode's path fit: the mean of its scans' per-beam fits."""
+        return float(np.mean(self.mode_scan_fits))
+
+    @property
+    def fits(self) -> NDArray[np.float64]:
+        """(K,) the places' path fits (the order of ``poses``)."""
+        return self.scan_fits.mean(axis=1) if self.scan_fits.size else np.zeros(len(self.poses))
 
     def within(self, margin: float) -> NDArray[np.bool_]:
-        """(K,) which places fit the scan at least as well as the mode, less ``margin`` per beam."""
-        return self.fits >= self.mode_fit - margin
+        """(K,) which places fit every scan of the path at least as well as the mode, less ``margin`` per beam:
+        a place that fits one of them clearly worse is not where the robot could have been."""
+        if not len(self.poses):
+            return np.zeros(0, dtype=bool)
+        return np.all(self.scan_fits >= self.mode_scan_fits[None, :] - margin, axis=1)
 
 
 class LookalikeSearch:
@@ -104,22 +132,26 @@ class LookalikeSearch:
         """(N,) per-beam range log likelihood of ``scan`` at ``poses`` (every beam)."""
         return self.field.evaluate(poses, scan).log_likelihoods() / max(scan.n_judged, 1)
 
-    def refine(self, pose: NDArray[np.float64], scan: PreparedScan) -> tuple[NDArray[np.float64], float]:
+    def path_fits(self, poses: NDArray[np.float64], path: Sequence[PathScan]) -> NDArray[np.float64]:
+        """(N, S) the per-beam fit of each of the ``path``'s S scans where ``poses`` stood when it was taken."""
+        return np.column_stack([self.fit(se2_compose(poses, step.back), step.scan) for step in path])
+
+    def refine(self, pose: NDArray[np.float64], path: Sequence[PathScan]) -> NDArray[np.float64]:
         """The best pose near ``pose`` by a pattern search over x, y and heading (3 x 3 x 3 steps a round,
-        from half the grid spacing and half the heading step, halved each round) and its fit. Deterministic:
-        the filter's random stream is not touched."""
+        from half the grid spacing and half the heading step, halved each round), by the mean fit to
+        ``path``. Deterministic: the filter's random stream is not touched."""
         steps = np.array(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0])).reshape(3, -1).T
         best = np.asarray(pose, dtype=np.float64).copy()
-        best_fit = float(self.fit(best[None, :], scan)[0])
+        best_fit = float(self.path_fits(best[None, :], path).mean())
         scale = np.array([0.5 * self.spacing_m, 0.5 * self.spacing_m, np.pi / GRID_HEADINGS])
         for _ in range(REFINE_ROUNDS):
             candidates = best + steps * scale
-            fits = self.fit(candidates, scan)
+            fits = self.path_fits(candidates, path).mean(axis=1)
             k = int(np.argmax(fits))
             if fits[k] > best_fit:
                 best, best_fit = candidates[k], float(fits[k])
             scale = scale / 2.0
-        return best, best_fit
+        return best
 
     def _grid_fits(
         self, grid: NDArray[np.float64], scan: PreparedScan, eligible: NDArray[np.bool_], ranked: int
@@ -149,10 +181,12 @@ class LookalikeSearch:
                     break
         return fits
 
-    def search(self, pose: NDArray[np.float64], scan: PreparedScan) -> Lookalikes:
-        """The mode at ``pose`` and up to ``PLACES`` other places, each refined: a place is at least
-        ``exclusion_m`` from the mode or faces more than pi/2 away from it, and at least half ``exclusion_m``
-        from every better place (or facing more than pi/2 away from it)."""
+    def search(self, pose: NDArray[np.float64], scan: PreparedScan, earlier: Sequence[PathScan] = ()) -> Lookalikes:
+        """The mode at ``pose`` and up to ``PLACES`` other places where ``scan`` fits best, each refined on
+        the path (``earlier`` scans, then ``scan``): a place is at least ``exclusion_m`` from the mode or
+        faces more than pi/2 away from it, and at least half ``exclusion_m`` from every better place (or
+        facing more than pi/2 away from it)."""
+        path = [*earlier, PathScan(scan, np.zeros(3))]
         grid = self.grid()
         near = np.hypot(grid[:, 0] - pose[0], grid[:, 1] - pose[1]) < self.exclusion_m
         near &= np.abs(angle_diff(grid[:, 2], pose[2])) <= np.pi / 2
@@ -165,11 +199,11 @@ class LookalikeSearch:
                 chosen.append(int(k))
                 if len(chosen) == PLACES:
                     break
-        mode_pose, mode_fit = self.refine(np.asarray(pose, dtype=np.float64), scan)
-        refined = [self.refine(grid[k], scan) for k in chosen]
-        order = np.argsort([-f for _, f in refined], kind="stable")
-        poses = np.array([refined[k][0] for k in order]).reshape(-1, 3)
-        return Lookalikes(mode_pose, mode_fit, poses, np.array([refined[k][1] for k in order], dtype=np.float64))
+        mode_pose = self.refine(np.asarray(pose, dtype=np.float64), path)
+        refined = np.array([self.refine(grid[k], path) for k in chosen]).reshape(-1, 3)
+        scan_fits = self.path_fits(refined, path) if len(refined) else np.zeros((0, len(path)))
+        order = np.argsort(-scan_fits.mean(axis=1), kind="stable")
+        return Lookalikes(mode_pose, self.path_fits(mode_pose[None, :], path)[0], refined[order], scan_fits[order])
 
 
 def _apart(a: NDArray[np.float64], b: NDArray[np.float64], distance_m: float) -> bool:

@@ -22,7 +22,7 @@ from vlmgloc.filter.confidence import ConfidenceTracker
 from vlmgloc.filter.covariance import with_lookalikes
 from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
-from vlmgloc.filter.lookalike import LookalikeSearch, median_semantic_gap
+from vlmgloc.filter.lookalike import LookalikeSearch, PathScan, median_semantic_gap
 from vlmgloc.filter.motion import sample_motion_model_odometry
 from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_normalize, weighted_median_spread
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, RangeLikelihood, ScanLike, is_one_sided
@@ -158,6 +158,10 @@ class MclLocalizer:
         self._observations: deque[tuple[SemanticObservation, NDArray[np.float64]]] = deque(
             maxlen=self.config.estimate.lookalike_observations
         )
+        self._recent_scans: deque[tuple[PreparedScan, NDArray[np.float64]]] = deque(
+            maxlen=max(self.config.estimate.lookalike_scans - 1, 0)
+        )
+        """The scans before this step's that a look-alike must fit too, with the odometry at each."""
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -182,6 +186,7 @@ class MclLocalizer:
         self.last_estimate = None
         self._lookalike_places = None
         self._observations.clear()
+        self._recent_scans.clear()
         self._reset_state()
         self._given_pose()
 
@@ -193,6 +198,7 @@ class MclLocalizer:
 
     def forget_odometry(self) -> None:
         self.previous_odom = None
+        self._recent_scans.clear()
 
     def step(
         self, odom: NDArray[np.float64], scan: object | None = None, semantic: SemanticObservation | None = None
@@ -222,6 +228,8 @@ class MclLocalizer:
             estimate = dataclasses.replace(estimate, converged=False)
         if estimate.converged and self._lookalike_found(estimate, prepared):
             estimate = dataclasses.replace(estimate, converged=False, covariance=self._lookalike_covariance(estimate))
+        if self.config.estimate.lookalike_check and prepared is not None and prepared.n_beams > 0:
+            self._recent_scans.append((prepared, odom))
         self.last_estimate = self._vetoed(estimate)
         return self.last_estimate
 
@@ -242,22 +250,39 @@ class MclLocalizer:
         """Whether another place on the map explains the scans as well as the claimable mode
         (``estimate.lookalike_check``; :mod:`vlmgloc.filter.lookalike`). The map is searched at the mode's
         first claimable step with a scan and every ``estimate.lookalike_every`` scans after; the answer
-        holds in between and is forgotten when the mode is lost or jumps. It changes what is published, not
-        the particles: the state, and a covariance that spans the places (``_lookalike_covariance``); no
-        random number is drawn."""
+        holds in between and is forgotten when the mode is lost or jumps. Before a claim, a place that fits
+        the latest scan as well withholds it; a claim that stands is withdrawn only for a place that fits
+        each of the latest ``estimate.lookalike_scans`` scans as well (``_search_lookalikes``). It changes
+        what is published, not the particles: the state, and a covariance that spans the places
+        (``_lookalike_covariance``); no random number is drawn."""
         cfg = self.config.estimate
         if not cfg.lookalike_check or estimate.pose is None:
             return False
         if scan is not None and scan.n_beams > 0:
             self._lookalike_scans += 1
             if self._lookalike_places is None or self._lookalike_scans >= cfg.lookalike_every:
-                self._lookalike_places = (self._search_lookalikes(estimate.pose, scan), self.previous_odom)
+                standing = (
+                    self._lookalike_places is not None
+                    and self.last_estimate is not None
+                    and self.last_estimate.converged
+                )
+                self._lookalike_places = (self._search_lookalikes(estimate.pose, scan, standing), self.previous_odom)
                 self._lookalike_scans = 0
         return self._lookalike_places is not None and len(self._lookalike_places[0]) > 0
 
-    def _search_lookalikes(self, pose: NDArray[np.float64], scan: PreparedScan) -> NDArray[np.float64]:
-        """(K, 3) the look-alike places of the mode at ``pose`` the semantic evidence does not rule out."""
-        found = self.lookalikes.search(pose, scan)
+    def _search_lookalikes(
+        self, pose: NDArray[np.float64], scan: PreparedScan, standing: bool = False
+    ) -> NDArray[np.float64]:
+        """(K, 3) the look-alike places of the mode at ``pose`` the semantic evidence does not rule out,
+        searched on ``scan``. Compared on it alone, or, for a ``standing`` claim, on it and the
+        ``estimate.lookalike_scans`` - 1 scans before, each where the place and the mode stood then: the
+        way there must fit too. A claim takes the conservative side, a withdrawal the path's evidence,
+        so one scan that fits elsewhere does not withdraw a claim the path rules in."""
+        now = self.previous_odom
+        earlier = []
+        if standing and now is not None:
+            earlier = [PathScan(s, se2_inverse(se2_relative(o, now))) for s, o in self._recent_scans]
+        found = self.lookalikes.search(pose, scan, earlier)
         close = found.within(self.config.estimate.lookalike_fit_margin)
         self.info.extra["lookalike_margin"] = (
             float(np.max(found.fits) - found.mode_fit) if len(found.fits) else -math.inf
