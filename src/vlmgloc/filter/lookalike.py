@@ -6,13 +6,13 @@ What it cannot see is that the same scan fits another room as well, because no p
 there. :class:`LookalikeSearch` looks: it scores the scan at a grid of poses over the map's free
 space (``GRID_SPACING_M``, ``GRID_HEADINGS``), keeps the best places away from the mode, and refines
 each, and the mode, by the same deterministic pattern search, so that the two are compared on equal
-terms. The grid is scored on the latest scan alone; the refinement and the comparison use the recent
-path (:class:`PathScan`: the latest ``estimate.lookalike_scans`` scans, each where the pose stood when it
-was taken, by the odometry since), so that a place the latest scan happens to fit, but the way there
-does not, is no look-alike. A place whose per-beam fit to each scan of that path comes within
-``estimate.lookalike_fit_margin`` of the mode's is a look-alike; the localizer withholds ``converged``
-while one exists and its own evidence (VLM-GLoc: the recent descriptions) does not rule it out
-(``MclLocalizer._lookalike_found``).
+terms. The grid is scored on the latest scan alone; the refinement and the comparison may also take
+earlier scans (:class:`PathScan`: each where the pose stood when it was taken, by the odometry since),
+so that a place the latest scan happens to fit, but the way there does not, is no look-alike. A place
+whose per-beam fit to each scan comes within ``estimate.lookalike_fit_margin`` of the mode's is a
+look-alike; the localizer withholds ``converged`` while one exists and its own evidence (VLM-GLoc: the
+recent descriptions) does not rule it out (``MclLocalizer._lookalike_found``; it passes earlier scans
+only for a claim that stands, ``estimate.lookalike_scans``).
 
 This is the global half of als_ros's reliability estimate (Akai, "Reliable Monte Carlo Localization
 for Mobile Robots") asked as a question of the map instead of a trained classifier: not "does the
