@@ -37,6 +37,7 @@ from vlmgloc.maps import OccupancyMap
 __all__ = [
     "Lookalikes",
     "PathScan",
+    "carried_back",
     "LookalikeSearch",
     "median_semantic_gap",
     "GRID_SPACING_M",
@@ -69,6 +70,12 @@ class PathScan:
     back: NDArray[np.float64]
 
 
+def carried_back(odom_then: NDArray[np.float64], odom_now: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The ``back`` that carries a pose now to where it stood when the odometry read ``odom_then``
+    (the robot has since moved ``odom_then^-1 + odom_now``)."""
+    return se2_inverse(se2_relative(odom_then, odom_now))
+
+
 @dataclass(frozen=True)
 class Lookalikes:
     """One search's answer.
@@ -92,13 +99,11 @@ class Lookalikes:
     @property
     def fits(self) -> NDArray[np.float64]:
         """(K,) the places' path fits (the order of ``poses``)."""
-        return self.scan_fits.mean(axis=1) if self.scan_fits.size else np.zeros(len(self.poses))
+        return self.scan_fits.mean(axis=1)
 
     def within(self, margin: float) -> NDArray[np.bool_]:
         """(K,) which places fit every scan of the path at least as well as the mode, less ``margin`` per beam:
         a place that fits one of them clearly worse is not where the robot could have been."""
-        if not len(self.poses):
-            return np.zeros(0, dtype=bool)
         return np.all(self.scan_fits >= self.mode_scan_fits[None, :] - margin, axis=1)
 
 
@@ -219,12 +224,11 @@ def median_semantic_gap(
     log_likelihood_at: Callable[[Any, NDArray[np.float64]], NDArray[np.float64]],
 ) -> NDArray[np.float64] | None:
     """(K,) the median, over ``observations`` (each with the odometry at its capture), of each place's
-    semantic log likelihood minus the mode's, both scored where they stood at that capture (the robot
-    has since moved ``odom_capture^-1 + odom_now``); None without observations."""
+    semantic log likelihood minus the mode's, both scored where they stood at that capture
+    (:func:`carried_back`); None without observations."""
     both = np.vstack([np.asarray(mode_pose, dtype=np.float64)[None, :], np.asarray(places, dtype=np.float64)])
     gaps = []
     for observation, capture in observations:
-        back = se2_inverse(se2_relative(capture, odom_now))
-        log_likelihood = log_likelihood_at(observation, se2_compose(both, back))
+        log_likelihood = log_likelihood_at(observation, se2_compose(both, carried_back(capture, odom_now)))
         gaps.append(log_likelihood[1:] - log_likelihood[0])
     return np.median(np.array(gaps), axis=0) if gaps else None

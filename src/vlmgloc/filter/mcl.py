@@ -22,7 +22,7 @@ from vlmgloc.filter.confidence import ConfidenceTracker
 from vlmgloc.filter.covariance import with_lookalikes
 from vlmgloc.filter.estimate import estimate_from_particles
 from vlmgloc.filter.kld import kld_sample_size
-from vlmgloc.filter.lookalike import LookalikeSearch, PathScan, median_semantic_gap
+from vlmgloc.filter.lookalike import LookalikeSearch, PathScan, carried_back, median_semantic_gap
 from vlmgloc.filter.motion import sample_motion_model_odometry
 from vlmgloc.filter.particles import ParticleSet, effective_sample_size, log_normalize, weighted_median_spread
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan, RangeLikelihood, ScanLike, is_one_sided
@@ -281,7 +281,7 @@ class MclLocalizer:
         now = self.previous_odom
         earlier = []
         if standing and now is not None:
-            earlier = [PathScan(s, se2_inverse(se2_relative(o, now))) for s, o in self._recent_scans]
+            earlier = [PathScan(s, carried_back(o, now)) for s, o in self._recent_scans]
         found = self.lookalikes.search(pose, scan, earlier)
         close = found.within(self.config.estimate.lookalike_fit_margin)
         self.info.extra["lookalike_margin"] = (
