@@ -12,6 +12,10 @@ core exactly as ``vlmgloc evaluate`` runs it, keeping what it published and what
 * confident - right: mean seconds from the first right frame to the first confident one (runs with both);
 * left: how often a run leaves a right pose for a wrong one (per run), and how many of those leaves
   follow a recovery injection within 10 frames;
+* withheld: over the filter steps from the first right frame to the first confident one, and over the
+  right but unclaimed steps after it, which check kept ``converged`` back (``LivePose.withheld``: the
+  filter's first check that said no, or ``recovered``, a step that re-injected particles), as shares of
+  those steps;
 * on a kidnap dataset (``simulate --kidnap``): the share of runs that recover and the median time to;
 * beside held and false-confident, a 90 % interval from resampling the runs (``RUN_DRAWS`` draws with
   replacement, seed 0): one run in eight can move a kidnap set by several points, so a change whose
@@ -26,6 +30,7 @@ with the hashing test encoder (for a map built with ``vlmgloc build-map --encode
 import json
 import pickle
 import sys
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -101,6 +106,7 @@ class _FilterRecorder:
             "semantic_low": np.zeros(n, bool),
             "challenged": np.zeros(n, bool),
             "semantic_gap": np.full(n, np.nan),
+            "withheld": np.full(n, "", dtype=object),
         }
 
     def on_step(self, record):
@@ -111,6 +117,7 @@ class _FilterRecorder:
         if pose is None or not pose.updated or e is None:  # e None: the live core has just restarted the search
             return
         rec["filter_converged"][i] = e.converged
+        rec["withheld"][i] = pose.withheld or "claimed"
         rec["spread"][i] = e.spread_m
         rec["mode_weight"][i] = e.mode_weight
         rec["competing"][i] = e.competing_weight
@@ -163,6 +170,26 @@ def run(args):
     return name, seq, seed, rec
 
 
+def withheld_shares(recs, trust):
+    """(before the first claim, right but unclaimed after it): each check's share of the filter steps
+    whose claim it withheld, heaviest first (``_FilterRecorder``'s ``withheld``)."""
+    before, after = Counter(), Counter()
+    for r, m in zip(recs, trust):
+        if m.first_right is None:
+            continue
+        claimed = np.flatnonzero(r["converged"])
+        first = int(claimed[0]) if len(claimed) else len(r["t"])
+        right = convergence_mask(r["pose"], r["gt"])
+        steps = np.arange(len(r["t"]))
+        said = r["withheld"]
+        before.update(said[(steps >= m.first_right) & (steps < first) & (said != "")])
+        after.update(said[(steps > first) & right & ~r["converged"] & (said != "")])
+    return tuple(
+        [(name, count / max(sum(tally.values()), 1)) for name, count in tally.most_common()]
+        for tally in (before, after)
+    )
+
+
 def summarize(recs):
     trust = [trust_metrics(r["t"], r["pose"], r["gt"], r["converged"], r["cov"]) for r in recs]
     delays = [m.confident_minus_right_s for m in trust if m.confident_minus_right_s is not None]
@@ -200,6 +227,7 @@ def summarize(recs):
         "leaves_per_run": leaves / max(len(recs), 1),
         "leaves_after_recovery": leaves_after_recovery,
         "leaves": leaves,
+        "withheld": withheld_shares(recs, trust),
     }
 
 
@@ -246,6 +274,8 @@ def main():
             ),
             flush=True,
         )
+        for when, shares in zip(("before the first claim", "right, unclaimed after it"), s["withheld"]):
+            print(f"    withheld {when}: " + ", ".join(f"{name} {share:.0%}" for name, share in shares), flush=True)
     if dump:
         Path(dump).write_bytes(pickle.dumps(out))
 

@@ -243,6 +243,9 @@ def test_localize_writes_the_poses_the_live_core_gives_when_fed_by_hand(tiny_lab
     states = read_states(states_path(out))
     assert [s.t for s in states] == [f.t for f in frames]
     assert [s.state for s in states] == [p.state.value for p in by_hand]
+    assert [s.withheld for s in states] == [p.withheld for p in by_hand]
+    assert all((p.withheld is None) == p.converged for p in by_hand if p.updated)
+    assert {"confirming", None} <= {p.withheld for p in by_hand}
     for s, p in zip(states, by_hand):  # full precision: the very same numbers
         assert (s.pose is None) == (p.pose is None) and (s.covariance is None) == (p.covariance is None)
         if p.pose is not None:

@@ -80,7 +80,7 @@ class SequenceRun:
             if pose is None:
                 out.append(FrameState(float(t), "searching"))
             else:
-                out.append(FrameState(float(t), pose.state.value, pose.pose, pose.covariance))
+                out.append(FrameState(float(t), pose.state.value, pose.pose, pose.covariance, pose.withheld))
         return out
 
 

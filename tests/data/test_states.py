@@ -11,13 +11,14 @@ from vlmgloc.errors import TrajectoryError
 
 def test_round_trip_and_track(tmp_path) -> None:
     states = [
-        FrameState(0.0, "searching"),
+        FrameState(0.0, "searching", withheld="confirming"),
         FrameState(0.5, "converged", np.array([1.0, 2.0, 0.5]), np.diag([0.01, 0.02, 0.03])),
-        FrameState(1.0, "lost", np.array([1.5, 2.0, 0.4]), None),
+        FrameState(1.0, "lost", np.array([1.5, 2.0, 0.4]), None, "scan_fit"),
     ]
     path = write_states(tmp_path / "run.states.jsonl", states)
     back = read_states(path)
     assert [s.state for s in back] == ["searching", "converged", "lost"]
+    assert [s.withheld for s in back] == ["confirming", None, "scan_fit"]
     assert back[0].pose is None and back[0].covariance is None
     assert np.allclose(back[1].covariance, np.diag([0.01, 0.02, 0.03])) and np.allclose(back[2].pose, [1.5, 2.0, 0.4])
     track = StateTrack.from_states(back)
@@ -34,6 +35,7 @@ def test_round_trip_and_track(tmp_path) -> None:
         ('{"t": 0, "state": "lost", "pose": [1, 2]}', "'pose' must be 3 finite numbers"),
         ('{"t": 0, "state": "lost", "covariance": [[1]]}', "'covariance' must be 3 x 3 finite"),
         ("not json", "not JSON"),
+        ('{"t": 0, "state": "lost", "withheld": 3}', "'withheld' must be a string or null"),
     ],
 )
 def test_bad_lines_name_file_and_line(tmp_path, line: str, message: str) -> None:
@@ -42,3 +44,10 @@ def test_bad_lines_name_file_and_line(tmp_path, line: str, message: str) -> None
     with pytest.raises(TrajectoryError, match=message) as info:
         read_states(path)
     assert info.value.path == path and info.value.line == 2
+
+
+def test_a_file_without_withheld_reads_as_none(tmp_path) -> None:
+    """``withheld`` came after the first states files: a line without it is read, with None."""
+    path = tmp_path / "old.states.jsonl"
+    path.write_text('{"t": 0, "state": "searching", "pose": null, "covariance": null}\n')
+    assert read_states(path)[0].withheld is None

@@ -12,6 +12,7 @@ from vlmgloc.filter.covariance import with_lookalikes
 from vlmgloc.filter.lookalike import GRID_HEADINGS, MAX_GRID_POSES, RANKED, LookalikeSearch, PathScan
 from vlmgloc.filter.mcl import MclLocalizer
 from vlmgloc.filter.range_model import LikelihoodField, PreparedScan
+from vlmgloc.filter.recovery import SemanticRecoveryMonitor
 from vlmgloc.filter.types import SemanticObservation
 from vlmgloc.filter.vlm_gloc import make_localizer
 from vlmgloc.geometry import angle_diff, se2_compose
@@ -99,8 +100,9 @@ def test_a_large_map_is_searched_on_a_coarser_grid_of_bounded_size() -> None:
     assert occupancy.is_free(grid[:, :2]).all()
 
 
-def drive_in_room_a(localizer, steps: int, observe=None) -> list[bool]:
-    """Start the localizer tight on the truth in room A (no particle in room B) and drive a slow circle."""
+def drive_in_room_a(localizer, steps: int, observe=None, withheld: list | None = None) -> list[bool]:
+    """Start the localizer tight on the truth in room A (no particle in room B) and drive a slow circle;
+    ``withheld`` gets each step's ``StepInfo.withheld``."""
     rng = np.random.default_rng(1)
     truth, odom = TRUTH.copy(), np.zeros(3)
     localizer.initialize(truth, np.diag([0.05**2, 0.05**2, 0.02**2]), odom)
@@ -110,6 +112,8 @@ def drive_in_room_a(localizer, steps: int, observe=None) -> list[bool]:
         estimate = localizer.step(odom, scan_at(localizer.map, truth, rng), observation)
         assert estimate.pose is not None and np.hypot(*(estimate.pose[:2] - truth[:2])) < 0.3
         said.append(estimate.converged)
+        if withheld is not None:
+            withheld.append(localizer.info.withheld)
         step = np.array([0.05, 0.0, 0.06])
         truth, odom = se2_compose(truth, step), se2_compose(odom, step)
     return said
@@ -122,17 +126,20 @@ def test_amcl_does_not_claim_a_pose_the_identical_room_explains_as_well(rooms: s
     with room B's box moved, the check finds nothing and the claim comes as before. The poses are the
     same with and without the check."""
     occupancy = two_identical_rooms() if rooms == "identical" else rooms_with_the_box_moved()
-    poses, said, covariances = {}, {}, {}
+    poses, said, covariances, withheld = {}, {}, {}, {False: [], True: []}
     for check in (False, True):
         config = preset("lab", estimate={"lookalike_check": check}, recovery={"enabled": False})
         localizer = make_localizer("amcl", occupancy, None, config, np.random.default_rng(0))
-        said[check] = drive_in_room_a(localizer, 30)
+        said[check] = drive_in_room_a(localizer, 30, withheld=withheld[check])
         poses[check] = localizer.particles.poses.copy()
         covariances[check] = localizer.last_estimate.covariance
     np.testing.assert_array_equal(poses[False], poses[True])
     assert any(said[False])
+    confirmed = config.estimate.confirm_updates
+    assert set(withheld[False][confirmed:]) == {None}
     if rooms == "identical":
         assert not any(said[True])
+        assert set(withheld[True][confirmed:]) == {"lookalike"}
         # and the covariance published says where else the robot may be: it spans room B, 5 m along x
         assert covariances[True][0, 0] > 4.0 > 0.1 > covariances[False][0, 0]
     else:
@@ -146,10 +153,10 @@ def walls_only(poses: np.ndarray) -> list[str]:
 
 
 @pytest.mark.parametrize("signs", ["differ", "alike"])
-def test_vlmgloc_claims_the_pose_when_the_descriptions_rule_the_identical_room_out(signs: str) -> None:
+def test_vlmgloc_claims_the_pose_when_the_descriptions_rule_the_identical_room_out(signs: str, monkeypatch) -> None:
     """The scans cannot tell the rooms apart. Where the rooms' signs differ, the descriptions score room B
     below room A and rule it out, so VLM-GLoc claims the pose; where they read alike, nothing rules room B
-    out and it does not."""
+    out and it does not. With the semantic veto forced on, the same drive claims nothing and says so."""
     occupancy = two_identical_rooms()
     encoder = HashingEncoder()
     smap = two_room_semantic_map(occupancy, encoder, room_texts if signs == "differ" else walls_only)
@@ -162,11 +169,17 @@ def test_vlmgloc_claims_the_pose_when_the_descriptions_rule_the_identical_room_o
         texts = (room_texts if signs == "differ" else walls_only)(truth[None, :])
         return SemanticObservation(encoder.encode(texts)[0], None, "", float(i))
 
-    said = drive_in_room_a(localizer, 40, observe)
+    withheld: list[str | None] = []
+    said = drive_in_room_a(localizer, 40, observe, withheld)
     if signs == "differ":
-        assert any(said[-10:])
+        assert any(said[-10:]) and None in withheld[-10:]
     else:
-        assert not any(said)
+        assert not any(said) and "lookalike" in withheld
+    monkeypatch.setattr(SemanticRecoveryMonitor, "semantic_low", property(lambda monitor: True))
+    vetoed: list[str | None] = []
+    localizer = make_localizer("vlmgloc", occupancy, smap, config, np.random.default_rng(0))
+    assert not any(drive_in_room_a(localizer, 40, observe, vetoed))
+    assert ("semantic" in vetoed) is (signs == "differ")
 
 
 class SaysWhereItWas(MclLocalizer):

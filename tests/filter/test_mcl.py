@@ -131,19 +131,20 @@ def test_a_held_mode_whose_beams_pass_into_a_mapped_block_is_not_converged(see_t
     ahead = np.linspace(-0.3, 0.3, 7)
     angles = np.r_[ahead, np.pi]
 
-    def run(depth: float) -> tuple[bool, dict[str, float]]:
+    def run(depth: float) -> tuple[bool, dict[str, float], str | None]:
         localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
         localizer.particles = ParticleSet.uniform_weights(np.tile(pose, (200, 1)))
         scan = PreparedScan.from_arrays(np.r_[(1.95 + depth) / np.cos(ahead), 1.0], angles, 8.0)
         for _ in range(config.estimate.confirm_updates + 2):
             estimate = localizer.step(np.zeros(3), scan)
         assert localizer.info.extra["range_health"] > config.estimate.min_range_health
-        return estimate.converged, localizer.info.extra
+        return estimate.converged, localizer.info.extra, localizer.info.withheld
 
-    on_face, extra = run(0.0)
-    assert on_face and extra.get("see_through", 0.0) == 0.0
-    inside, extra = run(0.5)
+    on_face, extra, withheld = run(0.0)
+    assert on_face and extra.get("see_through", 0.0) == 0.0 and withheld is None
+    inside, extra, withheld = run(0.5)
     assert inside is (see_through_check is None)
+    assert withheld == (None if see_through_check is None else "scan_fit")
     if see_through_check is not None:
         assert extra["see_through"] == pytest.approx(7 / 8)
     else:
@@ -169,7 +170,9 @@ def test_a_scan_that_returned_nothing_confirms_no_pose_but_may_rule_one_out():
     states = [localizer.step(np.zeros(3), on_wall).converged for _ in range(config.estimate.confirm_updates + 2)]
     assert states[-1]
     assert not any(localizer.step(np.zeros(3), nothing).converged for _ in range(3))
+    assert localizer.info.withheld == "no_returns"
     assert localizer.step(np.zeros(3), on_wall).converged  # the count went on
+    assert localizer.info.withheld is None
     # free rays facing the open end behind: nothing to rule out, nothing entered in the health window
     window = list(localizer._range_health)
     open_end = PreparedScan.from_arrays(np.full(7, np.nan), angles + np.pi, 5.0, 0.2, no_return=np.ones(7, dtype=bool))
@@ -178,7 +181,9 @@ def test_a_scan_that_returned_nothing_confirms_no_pose_but_may_rule_one_out():
     for _ in range(3):
         assert not localizer.step(np.zeros(3), through).converged
     assert localizer.info.extra["see_through"] == 1.0 and localizer.info.extra["range_health"] < 0.0
+    assert localizer.info.withheld == "scan_fit"
     assert not localizer.step(np.zeros(3), on_wall).converged  # ruled out: the confirmation starts again
+    assert localizer.info.withheld == "scan_fit"  # the health window's median is still of through scans
 
 
 @pytest.mark.parametrize("limit", [0.8, None])
@@ -206,6 +211,7 @@ def test_a_cloud_spread_along_a_wall_is_not_converged_while_its_ellipse_is_wider
     estimate = localizer.step(np.zeros(3), on_wall)
     assert ellipse_semi_major(estimate.covariance) > 0.9
     assert estimate.converged is (limit is None)
+    assert localizer.info.withheld == (None if limit is None else "ellipse")
     localizer.particles = ParticleSet.uniform_weights(np.tile(pose, (400, 1)))
     assert localizer.step(np.zeros(3), on_wall).converged
 
@@ -226,6 +232,7 @@ def test_a_held_mode_is_not_converged_before_it_has_travelled_min_alone_travel_m
         localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
         localizer.particles = ParticleSet.uniform_weights(np.tile([1.0, 3.05, 0.0], (400, 1)))
         states, travelled, poses = [], [], []
+        reasons.clear()
         for k in range(30):
             x = 1.0 + 0.05 * k
             scan = PreparedScan.from_arrays((3.0 - x) / np.cos(angles), angles, 5.0, 0.2)
@@ -233,12 +240,48 @@ def test_a_held_mode_is_not_converged_before_it_has_travelled_min_alone_travel_m
             states.append(estimate.converged)
             travelled.append(localizer.confidence.alone_travel_m)
             poses.append(estimate.pose)
+            reasons.append(localizer.info.withheld)
         return states, travelled, np.array(poses), config
 
+    reasons: list[str | None] = []
     free, _, free_poses, config = drive(0.0)
     waited, travelled, poses, _ = drive(0.5)
     assert free.index(True) == config.estimate.confirm_updates - 1 and all(free[free.index(True) :])
     first = waited.index(True)
     assert all(waited[first:]) and travelled[first] >= 0.5 > travelled[first - 1]
     assert not any(waited[:first]) and first > free.index(True)
+    confirmed = free.index(True)
+    assert set(reasons[:confirmed]) == {"confirming"} and set(reasons[confirmed:first]) == {"travel"}
+    assert set(reasons[first:]) == {None}
     np.testing.assert_array_equal(poses, free_poses)
+
+
+def test_each_check_that_withholds_converged_names_itself_in_step_info():
+    """``StepInfo.withheld`` on hand-made clouds in an empty room, no scan (the checks that need one are
+    named in the tests above): 16 places of 1/16 of the weight each hold no mode of
+    ``min_mode_weight``; a 3 m square is one mode wider than ``converged_spread_m``; two tight places of
+    equal weight compete; one tight place has not been confirmed yet; the same place 2.5 m on jumped."""
+    grid = np.zeros((100, 120), dtype=np.int8)
+    grid[[0, -1], :] = grid[:, [0, -1]] = 100
+    occupancy = OccupancyMap.from_array(grid, 0.1, (0.0, 0.0, 0.0))
+    config = preset("lab", recovery={"enabled": False}, estimate={"lookalike_check": False})
+    assert config.estimate.min_mode_weight > 1 / 16
+
+    def withheld(*clouds: np.ndarray) -> str | None:
+        localizer = AmclLocalizer(occupancy, config, np.random.default_rng(0))
+        for poses in clouds:
+            localizer.particles = ParticleSet.uniform_weights(np.asarray(poses, dtype=np.float64))
+            localizer.step(np.zeros(3))
+        return localizer.info.withheld
+
+    def place(x: float, y: float, n: int = 200) -> np.ndarray:
+        return np.tile([x, y, 0.0], (n, 1))
+
+    rng = np.random.default_rng(1)
+    square = np.column_stack([rng.uniform(3.5, 6.5, 800), rng.uniform(3.5, 6.5, 800), np.zeros(800)])
+    sixteen = np.vstack([place(1.5 + 2.5 * i, 1.5 + 2.0 * j, 25) for i in range(4) for j in range(4)])
+    assert withheld(sixteen) == "no_mode"
+    assert withheld(square) == "spread"
+    assert withheld(np.vstack([place(2.0, 2.0), place(7.0, 2.0)])) == "competing"
+    assert withheld(place(2.0, 2.0)) == "confirming"
+    assert withheld(place(2.0, 2.0), place(4.5, 2.0)) == "jumped"

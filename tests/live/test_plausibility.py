@@ -103,6 +103,8 @@ def test_lost_recovers_by_itself(setting, mechanism, monkeypatch, caplog):
         return
     assert live.relocalizations == 1 and "starting global localization over" in caplog.text
     assert all(s is LiveState.converged for s in states[-40:])
+    # every step says why it is not converged, the one that restarted the search too
+    assert all((p.withheld is None) == (p.state is LiveState.converged) for p in poses if p.updated)
     assert max(position_error(p.pose, g) for p, g in zip(poses[-40:], drive.gt[-40:])) < 0.5
 
 

@@ -270,6 +270,10 @@ def test_roslaunch_rosbag_play_clock_tf2(ros_env, lab: Path, tmp_path: Path):
         assert poses and all(p["frame"] == "map" and p["cov_xx"] > 0 for p in poses)
         assert clouds and clouds[-1]["frame"] == "map" and clouds[-1]["n"] > 0
         assert "converged" in [e["data"] for e in probe.events("state")]
+        statuses = [e for e in probe.events("status") if "state" in e]
+        assert statuses and all(
+            (e["withheld"] is None) == (e["state"] == "converged") for e in statuses if e["updated"]
+        )
 
         states_before = len(probe.events("state"))
         probe.send("global_localization")

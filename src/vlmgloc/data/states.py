@@ -1,8 +1,9 @@
 """``OUT.states.jsonl``: what a localizer claimed at every frame, beside its ``OUT.tum`` estimate.
 
 One JSON object per frame, in time order: ``{"t", "state", "pose": [x, y, theta] or null,
-"covariance": 3x3 nested list or null}``. ``state`` is one of ``searching``, ``converged``,
-``lost``, ``recovering`` (``vlmgloc.live.LiveState``). The file is what the trust metrics (held
+"covariance": 3x3 nested list or null, "withheld": a string or null}``. ``state`` is one of ``searching``,
+``converged``, ``lost``, ``recovering`` (``vlmgloc.live.LiveState``); ``withheld`` (optional when read)
+says why a frame is not ``converged`` (``vlmgloc.live.LivePose.withheld``). The file is what the trust metrics (held
 share, false-confident share, ellipse coverage; ``vlmgloc.eval.metrics``) are computed from, so any
 tool that writes it can be evaluated the same way.
 """
@@ -28,12 +29,14 @@ STATES = ("searching", "converged", "lost", "recovering")
 
 @dataclass(frozen=True)
 class FrameState:
-    """One frame's claim: its time, state, pose (or None) and 3x3 covariance (or None)."""
+    """One frame's claim: its time, state, pose (or None), 3x3 covariance (or None) and why it is not
+    ``converged`` (or None)."""
 
     t: float
     state: str
     pose: NDArray[np.float64] | None = None
     covariance: NDArray[np.float64] | None = None
+    withheld: str | None = None
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -41,6 +44,7 @@ class FrameState:
             "state": str(self.state),
             "pose": None if self.pose is None else [float(v) for v in self.pose],
             "covariance": None if self.covariance is None else np.asarray(self.covariance, dtype=float).tolist(),
+            "withheld": self.withheld,
         }
 
 
@@ -136,5 +140,8 @@ def read_states(path: str | Path) -> list[FrameState]:
             raise TrajectoryError(f"'state' must be one of {', '.join(STATES)}, got {state!r}", path=path, line=number)
         pose = _numbers(record.get("pose"), (3,), "pose", path, number)
         covariance = _numbers(record.get("covariance"), (3, 3), "covariance", path, number)
-        out.append(FrameState(float(t), str(state), pose, covariance))
+        withheld = record.get("withheld")
+        if withheld is not None and not isinstance(withheld, str):
+            raise TrajectoryError(f"'withheld' must be a string or null, got {withheld!r}", path=path, line=number)
+        out.append(FrameState(float(t), str(state), pose, covariance, withheld))
     return out

@@ -13,7 +13,7 @@ new mode is in the same place. So the localizer's :class:`ConfidenceTracker` als
 A jump or a disagreement restarts the confirmation; ``confirmed`` says whether the last update
 confirmed the mode, ``held`` only that the cloud had a tight mode alone (1 without 2 and 3).
 ``alone_travel_m`` is the odometry distance the mode has been held without a jump (the scans' verdict
-does not reset it): ``MclLocalizer._claimable`` withholds ``converged`` until it reaches
+does not reset it): ``MclLocalizer._unclaimable`` withholds ``converged`` until it reaches
 ``estimate.min_alone_travel_m``; ``jumped`` says whether the last update's mode jumped. A localizer
 may then still withdraw ``converged`` where its own evidence disagrees (``MclLocalizer._vetoed``: VLM-GLoc's semantic gap) without restarting the count.
 

@@ -31,7 +31,7 @@ from vlmgloc.filter.types import Estimate, SemanticObservation
 from vlmgloc.geometry import ellipse_semi_major, se2_compose, se2_inverse, se2_relative, wrap_angle
 from vlmgloc.maps import OccupancyMap
 
-__all__ = ["MclLocalizer", "StepInfo", "capped_range_increment"]
+__all__ = ["MclLocalizer", "StepInfo", "WITHHELD_REASONS", "capped_range_increment"]
 
 
 @dataclass
@@ -47,7 +47,32 @@ class StepInfo:
     recovered: bool = False
     injection_probability: float = 0.0
     ess_ratio: float = 1.0
+    withheld: str | None = None
+    """The first check that kept this step's estimate from being ``converged`` (one of
+    :data:`WITHHELD_REASONS`), None when it is converged."""
     extra: dict[str, float] = field(default_factory=dict)
+
+
+WITHHELD_REASONS = (
+    "no_mode",
+    "spread",
+    "competing",
+    "scan_fit",
+    "jumped",
+    "confirming",
+    "no_returns",
+    "travel",
+    "ellipse",
+    "lookalike",
+    "semantic",
+)
+"""Why a step did not claim ``converged``, in the order the checks run (``StepInfo.withheld``):
+no mode holds ``min_mode_weight``; the mode is wider than ``converged_spread_m``; a competing mode holds
+more than ``max_competing_ratio`` of its weight; the scans disagree with it (range health or see-through,
+``_scan_agrees``); it jumped from where odometry carries it; it has not yet survived ``confirm_updates``
+measurement updates; the scan returned nothing; it has not travelled ``min_alone_travel_m``; its 95 %
+ellipse is wider than ``max_converged_ellipse_m``; a look-alike place fits as well; the method's own
+evidence disagrees (VLM-GLoc's semantic veto)."""
 
 
 def capped_range_increment(log_likelihood: NDArray[np.float64], beta: float, cap: float | None) -> NDArray[np.float64]:
@@ -221,30 +246,50 @@ class MclLocalizer:
         estimate = estimate_from_particles(self.particles.poses, self.particles.weights(), self.config.estimate)
         measured = self.info.semantic_update or self.info.range_beta > 0.0
         agrees = estimate.pose is None or self._scan_agrees(estimate.pose, prepared)
+        withheld = self._cloud_withheld(estimate, agrees)
         estimate = self.confidence.update(estimate, increment, measured, agrees)
+        if withheld is None and not estimate.converged:
+            withheld = "jumped" if self.confidence.jumped else "confirming"
         if not self.confidence.held or self.confidence.jumped:
             self._lookalike_places = None
-        if estimate.converged and not self._claimable(estimate, prepared):
-            estimate = dataclasses.replace(estimate, converged=False)
+        if estimate.converged:
+            withheld = self._unclaimable(estimate, prepared)
+            if withheld is not None:
+                estimate = dataclasses.replace(estimate, converged=False)
         if estimate.converged and self._lookalike_found(estimate, prepared):
+            withheld = "lookalike"
             estimate = dataclasses.replace(estimate, converged=False, covariance=self._lookalike_covariance(estimate))
         if self.config.estimate.lookalike_check and prepared is not None and prepared.n_beams > 0:
             self._recent_scans.append((prepared, odom))
         self.last_estimate = self._vetoed(estimate)
+        if estimate.converged and not self.last_estimate.converged:
+            withheld = "semantic"
+        self.info.withheld = withheld
         return self.last_estimate
 
-    def _claimable(self, estimate: Estimate, scan: PreparedScan | None) -> bool:
-        """Whether this step may say ``converged`` at all; when not, it is withdrawn for the step without
-        restarting the confirmation count. Not after a scan that returned nothing (a depth camera facing
-        open floor confirms no pose), nor while the 95 % ellipse of the published covariance is wider
-        than ``estimate.max_converged_ellipse_m`` (a cloud spread along a rack or diffusing on a turn),
-        nor before the mode has been held over ``estimate.min_alone_travel_m`` of travel."""
+    def _cloud_withheld(self, estimate: Estimate, agrees: bool) -> str | None:
+        """What in this step's cloud alone keeps it from ``converged`` (``StepInfo.withheld``), or None."""
+        if estimate.pose is None:
+            return "no_mode"
+        if not estimate.spread_m < self.config.estimate.converged_spread_m:
+            return "spread"
+        if not estimate.converged:
+            return "competing"
+        return None if agrees else "scan_fit"
+
+    def _unclaimable(self, estimate: Estimate, scan: PreparedScan | None) -> str | None:
+        """Why this step may not say ``converged`` at all (``StepInfo.withheld``), or None; it is then
+        withdrawn for the step without restarting the confirmation count. Not after a scan that returned
+        nothing (a depth camera facing open floor confirms no pose), nor before the mode has been held over
+        ``estimate.min_alone_travel_m`` of travel, nor while the 95 % ellipse of the published covariance is
+        wider than ``estimate.max_converged_ellipse_m`` (a cloud spread along a rack or diffusing on a turn)."""
         if scan is not None and scan.n_beams == 0:
-            return False
+            return "no_returns"
         if self.confidence.alone_travel_m < self.config.estimate.min_alone_travel_m:
-            return False
+            return "travel"
         limit = self.config.estimate.max_converged_ellipse_m
-        return limit is None or estimate.covariance is None or ellipse_semi_major(estimate.covariance) <= limit
+        fits = limit is None or estimate.covariance is None or ellipse_semi_major(estimate.covariance) <= limit
+        return None if fits else "ellipse"
 
     def _lookalike_found(self, estimate: Estimate, scan: PreparedScan | None) -> bool:
         """Whether another place on the map explains the scans as well as the claimable mode

@@ -144,6 +144,7 @@ class LiveLocalizer:
         self._last: LivePose | None = None
         self._step_pose: NDArray[np.float64] | None = None
         self._step_covariance: NDArray[np.float64] | None = None
+        self._withheld: str | None = None
         self._scene_text = ""
 
     @property
@@ -297,7 +298,9 @@ class LiveLocalizer:
                 if semantic is not None:
                     self._scene_text = semantic.text
                 self._advance_state(estimate)
+                withheld = self._withheld_reason(estimate)
                 self._relocalize_when_lost_too_long(estimate)
+                self._withheld = withheld  # a restart for want of a usable mode keeps the step's reason
             live = self._answer(stamp, odom, estimate, update, semantic, pending, filter_s, started)
             self._last = live
         self._notify(live)
@@ -320,6 +323,16 @@ class LiveLocalizer:
             self._state = LiveState.recovering
         elif self._unconverged >= self.params.lost_after_updates:
             self._state = LiveState.lost
+
+    def _withheld_reason(self, estimate: Estimate) -> str | None:
+        """Why the state this step set is not ``converged`` (``LivePose.withheld``): the filter's first
+        check that said no (``StepInfo.withheld``), or ``recovered`` for a converged estimate of a step
+        that re-injected particles; None while converged."""
+        if self._state is LiveState.converged:
+            return None
+        if estimate.converged:
+            return "recovered"
+        return getattr(getattr(self.filter, "info", None), "withheld", None)
 
     def _relocalize_when_lost_too_long(self, estimate: Estimate) -> None:
         """``lost`` recovers by itself: after :data:`RELOCALIZE_AFTER_LOST_UPDATES` updates lost with
@@ -378,6 +391,7 @@ class LiveLocalizer:
             n_particles=len(self.filter.particles),
             updated=updated,
             scene_text=self._scene_text,
+            withheld=self._withheld,
             semantic_applied=semantic is not None,
             semantic_delay_s=stamp - pending.capture_stamp if pending is not None else math.nan,
             filter_s=filter_s,

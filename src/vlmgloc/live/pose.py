@@ -87,6 +87,9 @@ class LivePose:
         updated: True when this scan ran a filter step (False: below update_min_d/update_min_a; the
             pose is then the last step's carried along by the odometry since).
         scene_text: the scene string of the last semantic observation applied ("" before any).
+        withheld: why ``state`` is not ``converged``: the first check of the last filter step that said no
+            (``vlmgloc.filter.mcl.WITHHELD_REASONS``: ``scan_fit``, ``confirming``, ``lookalike``, ...), or
+            ``recovered`` (that step re-injected particles); None while converged or before a step.
         semantic_applied: True when a semantic observation was applied in this step.
         semantic_delay_s: for that observation, scan stamp minus image capture stamp.
         filter_s / total_s: seconds spent in the filter step / in the whole scan callback.
@@ -103,6 +106,7 @@ class LivePose:
     n_particles: int
     updated: bool
     scene_text: str = ""
+    withheld: str | None = None
     semantic_applied: bool = False
     semantic_delay_s: float = math.nan
     filter_s: float = 0.0

@@ -126,6 +126,7 @@ class ShiftRecorder:
                     str(live.state.value),
                     None if live.pose is None else np.asarray(live.pose, dtype=np.float64),
                     None if live.covariance is None else np.asarray(live.covariance, dtype=np.float64),
+                    live.withheld,
                 ),
             }
             scan = self._scans.pop(float(live.stamp), None)

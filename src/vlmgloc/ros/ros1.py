@@ -429,6 +429,7 @@ class Ros1Node:
             {
                 "stamp": live.stamp,
                 "state": live.state.value,
+                "withheld": live.withheld,
                 "updated": live.updated,
                 "particles": live.n_particles,
                 "mode_weight": round(live.mode_weight, 4),
