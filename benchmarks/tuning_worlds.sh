@@ -14,9 +14,11 @@ out=${1:?usage: tuning_worlds.sh OUT_DIR [MAPS_DIR]}
 maps=${2:-../shared/data/real/maps}
 mkdir -p "$out"
 printf 'camera:\n  hfov_deg: 70.0\n' > "$out/cam70.yaml"
-world() {  # NAME then simulate's arguments
+printf 'camera:\n  hfov_deg: 70.0\nframe_rate_hz: 20.0\n' > "$out/cam70_20hz.yaml"
+world() {  # NAME then simulate's arguments; SIM_CONFIG (default cam70.yaml) the simulator's settings
   local name=$1; shift
-  [ -d "$out/$name" ] || vlmgloc simulate "$@" --months-later --config "$out/cam70.yaml" --out "$out/$name" --quiet
+  [ -d "$out/$name" ] || vlmgloc simulate "$@" --months-later --config "$out/${SIM_CONFIG:-cam70.yaml}" \
+    --out "$out/$name" --quiet
   mkdir -p "$out/obs_$name"
 }
 world lab71 --domain lab --seed 71 --trajectories 6
@@ -26,6 +28,7 @@ world groc72 --domain grocery --seed 72 --trajectories 6
 world groc72k --domain grocery --seed 72 --trajectories 4 --kidnap
 world depot81 --domain lab --floorplan "$maps/depot.yaml" --seed 81 --trajectories 6
 world ware82 --domain grocery --floorplan "$maps/warehouse.yaml" --seed 82 --trajectories 6
-for name in lab71 lab73 groc72 depot81 ware82; do  # a kidnap set shares its world's map (same seed)
+SIM_CONFIG=cam70_20hz.yaml world lab71h --domain lab --seed 71 --trajectories 6  # lab71's world, 20 Hz scans and frames
+for name in lab71 lab73 groc72 depot81 ware82 lab71h; do  # a kidnap set shares its world's map (same seed)
   [ -d "$out/${name}_map_hash" ] || vlmgloc build-map "$out/$name" --encoder hashing --out "$out/${name}_map_hash" --no-progress
 done
