@@ -13,7 +13,7 @@ import pytest
 from vlmgloc.cli import main
 from vlmgloc.config import load_config, preset
 from vlmgloc.data import CameraModel, Dataset, Frame, read_tum
-from vlmgloc.data.states import read_states, states_path
+from vlmgloc.data.states import claim_summary, read_states, states_path
 from vlmgloc.errors import LocalizationError
 from vlmgloc.geometry import angle_diff
 from vlmgloc.live import LiveLocalizer, LiveParams
@@ -212,7 +212,7 @@ def test_localize_command_reports_bad_input(tiny_lab: Path, tmp_path: Path, caps
     )
 
 
-def test_localize_writes_the_poses_the_live_core_gives_when_fed_by_hand(tiny_lab: Path, tmp_path: Path):
+def test_localize_writes_the_poses_the_live_core_gives_when_fed_by_hand(tiny_lab: Path, tmp_path: Path, capsys):
     """docs/robot.md's loop (on_odometry, on_annotation, on_scan; default LiveParams, seed=S) gives
     exactly the poses `vlmgloc localize --seed S` writes, and its states file holds every frame."""
     from vlmgloc.localization import open_localization
@@ -222,6 +222,9 @@ def test_localize_writes_the_poses_the_live_core_gives_when_fed_by_hand(tiny_lab
         main(["localize", str(tiny_lab), "--sequence", "test_00", "--seed", "4", "--out", str(out), "--no-progress"])
         == 0
     )
+    printed = capsys.readouterr()
+    said = printed.out + printed.err
+    assert claim_summary(read_states(states_path(out))).describe() in " ".join(said.split())
     dataset = Dataset.open(tiny_lab)
     frames = dataset.sequence("test_00").load()
     setup = open_localization(dataset, "vlmgloc", load_config("lab"))

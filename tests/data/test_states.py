@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vlmgloc.data.states import FrameState, StateTrack, read_states, states_path, write_states
+from vlmgloc.data.states import FrameState, StateTrack, claim_summary, read_states, states_path, write_states
 from vlmgloc.errors import TrajectoryError
 
 
@@ -51,3 +51,18 @@ def test_a_file_without_withheld_reads_as_none(tmp_path) -> None:
     path = tmp_path / "old.states.jsonl"
     path.write_text('{"t": 0, "state": "searching", "pose": null, "covariance": null}\n')
     assert read_states(path)[0].withheld is None
+
+
+def test_claim_summary_counts_converged_frames_and_the_reasons_of_the_others_known_answer() -> None:
+    """Ten frames: 4 converged; of the 6 others 3 scan_fit, 2 confirming, 1 with no reason recorded."""
+    reasons = ["confirming", "confirming", None, "scan_fit", "scan_fit", "scan_fit"]
+    states = [FrameState(float(i), "converged") for i in range(4)]
+    states += [FrameState(4.0 + i, "searching", withheld=r) for i, r in enumerate(reasons)]
+    summary = claim_summary(states)
+    assert summary.frames == 10 and summary.converged_share == 0.4
+    assert summary.withheld_shares == (("scan_fit", 0.5), ("confirming", 2 / 6), ("not recorded", 1 / 6))
+    assert summary.describe(top=2) == (
+        "converged on 40 % of 10 frames; the others withheld by scan_fit 50 %, confirming 33 %"
+    )
+    assert claim_summary(states[:4]).describe() == "converged on 100 % of 4 frames"
+    assert claim_summary([]).describe() == "no frames"

@@ -62,7 +62,7 @@ def localize(
     from vlmgloc import pipeline
     from vlmgloc.config import load_config
     from vlmgloc.data import Dataset
-    from vlmgloc.data.states import states_path
+    from vlmgloc.data.states import claim_summary, states_path
     from vlmgloc.errors import LocalizationError
     from vlmgloc.localization import check_method, open_localization
 
@@ -133,6 +133,7 @@ def localize(
         f"{int(has_pose.sum())} estimates ({first}), filter {result.run.hz:.0f} Hz; "
         f"wrote {out}, {result.states_path} and {result.config_path}"
     )
+    console.print(claim_summary(result.run.states()).describe())
 
 
 def register(app: typer.Typer) -> None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +23,16 @@ from numpy.typing import NDArray
 from vlmgloc.errors import TrajectoryError
 from vlmgloc.jsonio import atomic_write_text, dumps_json
 
-__all__ = ["STATES", "FrameState", "StateTrack", "states_path", "write_states", "read_states"]
+__all__ = [
+    "STATES",
+    "FrameState",
+    "StateTrack",
+    "ClaimSummary",
+    "claim_summary",
+    "states_path",
+    "write_states",
+    "read_states",
+]
 
 STATES = ("searching", "converged", "lost", "recovering")
 
@@ -79,6 +89,43 @@ class StateTrack:
             poses,
             covariances,
         )
+
+
+NOT_RECORDED = "not recorded"
+"""What :func:`claim_summary` calls a frame that is not ``converged`` and names no reason (a file
+written before ``withheld``, a frame before the first filter step)."""
+
+
+@dataclass(frozen=True)
+class ClaimSummary:
+    """How often a run claimed ``converged`` and, over the other frames, why not."""
+
+    frames: int
+    converged_share: float
+    withheld_shares: tuple[tuple[str, float], ...]
+    """(reason, share of the frames not converged), heaviest first."""
+
+    def describe(self, top: int = 4) -> str:
+        """One line for a terminal: the converged share and the ``top`` reasons."""
+        if not self.frames:
+            return "no frames"
+        line = f"converged on {100 * self.converged_share:.0f} % of {self.frames} frames"
+        if not self.withheld_shares:
+            return line
+        reasons = ", ".join(f"{name} {100 * share:.0f} %" for name, share in self.withheld_shares[:top])
+        return f"{line}; the others withheld by {reasons}"
+
+
+def claim_summary(states: Sequence[FrameState]) -> ClaimSummary:
+    """The share of ``states`` claimed ``converged`` and each ``withheld`` reason's share of the rest."""
+    others = Counter(s.withheld or NOT_RECORDED for s in states if s.state != "converged")
+    rest = sum(others.values())
+    converged = len(states) - rest
+    return ClaimSummary(
+        len(states),
+        converged / len(states) if states else 0.0,
+        tuple((name, count / rest) for name, count in others.most_common()),
+    )
 
 
 def states_path(estimate_path: str | Path) -> Path:
