@@ -177,8 +177,7 @@ def withheld_shares(recs, trust):
     for r, m in zip(recs, trust):
         if m.first_right is None:
             continue
-        claimed = np.flatnonzero(r["converged"])
-        first = int(claimed[0]) if len(claimed) else len(r["t"])
+        first = len(r["t"]) if m.first_confident is None else m.first_confident
         right = convergence_mask(r["pose"], r["gt"])
         steps = np.arange(len(r["t"]))
         said = r["withheld"]
