@@ -10,6 +10,9 @@ core exactly as ``vlmgloc evaluate`` runs it, keeping what it published and what
   whose published state is ``converged`` while the pose is wrong;
 * ellipse: share of the confident frames whose x-y error lies inside their own 95 % covariance ellipse;
 * confident - right: mean seconds from the first right frame to the first confident one (runs with both);
+  beside it the claim's wait on a right pose (``TrustMetrics.claim_wait_s``: from the start of the unbroken
+  right stretch that runs into the first claim, runs whose first claim is right) and how many runs touched
+  the right pose and left it before that stretch;
 * left: how often a run leaves a right pose for a wrong one (per run), and how many of those leaves
   follow a recovery injection within 10 frames;
 * withheld: over the filter steps from the first right frame to the first confident one, and over the
@@ -192,6 +195,14 @@ def withheld_shares(recs, trust):
 def summarize(recs):
     trust = [trust_metrics(r["t"], r["pose"], r["gt"], r["converged"], r["cov"]) for r in recs]
     delays = [m.confident_minus_right_s for m in trust if m.confident_minus_right_s is not None]
+    waits = [m.claim_wait_s for m in trust if m.claim_wait_s is not None]
+    touched = sum(
+        1
+        for m in trust
+        if m.claim_wait_s is not None
+        and m.confident_minus_right_s is not None
+        and m.confident_minus_right_s > m.claim_wait_s
+    )
     leaves = leaves_after_recovery = 0
     for r, m in zip(recs, trust):
         if m.first_right is None:
@@ -223,6 +234,9 @@ def summarize(recs):
         "ellipse": sum(m.ellipse_covered for m in trust) / max(confident_frames, 1),
         "confident_frames": confident_frames,
         "confident_minus_right_s": float(np.mean(delays)) if delays else float("nan"),
+        "claim_wait_s": float(np.mean(waits)) if waits else float("nan"),
+        "claim_waits": len(waits),
+        "touched_first": touched,
         "leaves_per_run": leaves / max(len(recs), 1),
         "leaves_after_recovery": leaves_after_recovery,
         "leaves": leaves,
@@ -264,7 +278,8 @@ def main():
             f"[{s['held_interval'][0]:.3f}, {s['held_interval'][1]:.3f}] "
             f"falseconf {s['false_confident']:.3f} "
             f"[{s['false_confident_interval'][0]:.3f}, {s['false_confident_interval'][1]:.3f}] ellipse {s['ellipse']:.3f} (n {s['confident_frames']}) "
-            f"conf-right {s['confident_minus_right_s']:+.1f}s leaves/run {s['leaves_per_run']:.1f} "
+            f"conf-right {s['confident_minus_right_s']:+.1f}s (waited {s['claim_wait_s']:.1f}s on a right pose, "
+            f"{s['claim_waits']} runs; {s['touched_first']} touched it before) leaves/run {s['leaves_per_run']:.1f} "
             f"(after recovery {s['leaves_after_recovery']}/{s['leaves']})"
             + (
                 f" kidnap recovered {s['kidnap_recovered']:.2f} median {s['kidnap_median_s'] or float('nan'):.1f}s"

@@ -274,6 +274,7 @@ def test_trust_metrics_by_hand() -> None:
     assert (m.ellipse_covered, m.confident_frames, m.no_ellipse_frames) == (3, 7, 2)
     assert m.ellipse_coverage == pytest.approx(3 / 7)
     assert (m.time_to_right_s, m.time_to_confident_s, m.confident_minus_right_s) == (3.0, 1.0, -2.0)
+    assert m.claim_wait_s is None  # the first confident frame (1) is wrong
     assert m.n_frames == 10
 
 
@@ -306,6 +307,13 @@ def test_trust_metrics_edge_cases() -> None:
     m = trust_metrics(t, est, gt, late, cov)
     assert m.false_confident_window == 7 and m.false_confident_frames == 2  # frames 6 and 7
     assert m.confident_minus_right_s == 2.0
+    assert m.claim_wait_s == 2.0  # right from 3 without a break: the whole wait was on a right pose
+
+    touched = converged.copy()
+    touched[:9] = False  # confident at 9 only: right at 3-5, wrong at 6-7 (no pose, heading), right again at 8
+    m = trust_metrics(t, est, gt, touched, cov)
+    assert m.confident_minus_right_s == 6.0  # from the touch at 3
+    assert m.claim_wait_s == 1.0  # from 8, where the right stretch that ends in the claim began
 
 
 def test_trust_metrics_bad_input_is_a_clear_error() -> None:
@@ -328,6 +336,8 @@ def test_trust_round_trip_and_aggregate_by_hand() -> None:
     t, est, gt, converged, cov = trust_run()
     a = trust_metrics(t, est, gt, converged, cov)
     assert TrustMetrics.from_dict(a.to_dict()) == a
+    written_before = {k: v for k, v in a.to_dict().items() if k != "claim_wait_s"}
+    assert TrustMetrics.from_dict(written_before).claim_wait_s is None
     # b: 4 frames 5 m off, all confident, unit covariance (25 > 5.991): never right
     t4 = np.arange(4, dtype=float)
     gt4 = np.zeros((4, 3))
@@ -341,6 +351,10 @@ def test_trust_round_trip_and_aggregate_by_hand() -> None:
     assert s.ellipse_coverage_pooled == pytest.approx(3 / (7 + 4))
     assert (s.time_to_right_s, s.time_to_confident_s, s.confident_minus_right_s) == (3.0, 0.5, -2.0)
     assert s.runs == 2
+    assert s.claim_wait_s is None  # neither run's first claim is right
+    late = converged.copy()
+    late[:5] = False
+    assert aggregate_trust([a, b, trust_metrics(t, est, gt, late, cov)]).claim_wait_s == 2.0
     assert TrustSummary.from_dict(s.to_dict()) == s
     old = TrustSummary.from_dict({"held_share": 0.9, "runs": 3})  # a file written before the other keys
     assert old.held_share == 0.9 and old.false_confident_share is None and old.false_confident_frames == 0

@@ -12,7 +12,15 @@ from vlmgloc.config import preset
 from vlmgloc.errors import ConfigError, VlmGlocError
 from vlmgloc.eval.ablations import BASELINE, resolve_ablations
 from vlmgloc.eval.metrics import trust_metrics
-from vlmgloc.eval.report import build_results, check_results, load_results, method_table, render_report, write_results
+from vlmgloc.eval.report import (
+    build_results,
+    check_results,
+    load_results,
+    method_table,
+    render_report,
+    trust_table,
+    write_results,
+)
 
 METHODS = ["vlmgloc", "amcl", "fcs"]
 
@@ -176,13 +184,19 @@ def test_trust_columns_in_results_report_and_tables() -> None:
     header, rows = method_table(data)
     assert header[7:11] == ["Held %", "False-conf %", "Ellipse 95 %", "Confident - right (s)"]
     assert rows[0][7:11] == ["71.4%", "66.7%", "21.4%", "-2.0"] and rows[1][7:11] == ["n/a"] * 4
-    assert "| VLM-GLoc | 71.4% / 71.4% | 66.7% / 53.8% | 14 | 21.4% / 27.3% | 3.0 | 0.5 | 4 |" in text
+    # no run's first claim is right, so the claim waited on no right pose ("n/a")
+    assert "| VLM-GLoc | 71.4% / 71.4% | 66.7% / 53.8% | 14 | 21.4% / 27.3% | 3.0 | 0.5 | n/a | 4 |" in text
+    waited = json.loads(json.dumps(data))
+    waited["methods"]["vlmgloc"]["trust"]["claim_wait_s"] = 2.0
+    assert trust_table(waited)[1][0][-2:] == ["2.0", "4"]
     assert "| AMCL | 71.4%" not in text  # no trust row for runs without states
     bad = json.loads(json.dumps(data))
     bad["methods"]["vlmgloc"]["trust"]["held_share"] = 1.2
     bad["methods"]["amcl"]["trust"] = {"runs": -1}
+    bad["methods"]["fcs"]["trust"] = {"claim_wait_s": -1.0}
     problems = check_results(bad)
     assert any("vlmgloc.trust.held_share" in p for p in problems) and any("amcl.trust.runs" in p for p in problems)
+    assert any("fcs.trust.claim_wait_s" in p for p in problems)
 
 
 def test_results_without_trust_still_load_and_render(tmp_path) -> None:

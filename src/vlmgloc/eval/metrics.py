@@ -436,6 +436,10 @@ class TrustMetrics:
         time_to_right_s, time_to_confident_s: seconds from the first frame to those frames.
         confident_minus_right_s: ``time_to_confident_s - time_to_right_s`` (None unless both exist).
         n_frames: frames in the run.
+        claim_wait_s: seconds from the start of the unbroken right stretch that runs into the first
+            confident frame to that frame: how long the claim waited on a pose that stayed right (None
+            when the first confident frame is not right, or there is none). Below
+            ``confident_minus_right_s`` when the search touched the right pose and left it first.
     """
 
     held_share: float | None
@@ -454,12 +458,14 @@ class TrustMetrics:
     time_to_confident_s: float | None
     confident_minus_right_s: float | None
     n_frames: int
+    claim_wait_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrustMetrics:
+        """``claim_wait_s`` may be missing (a results file written before it existed)."""
         return cls(**data)
 
 
@@ -501,6 +507,11 @@ def trust_metrics(
         return None if index is None else float(t_a[index] - t_a[0])
 
     time_right, time_confident = since_start(first_right), since_start(first_confident)
+    claim_wait = None
+    if first_confident is not None and right[first_confident]:
+        wrong_before = np.flatnonzero(~right[:first_confident])
+        stretch_start = int(wrong_before[-1]) + 1 if len(wrong_before) else 0
+        claim_wait = float(t_a[first_confident] - t_a[stretch_start])
     return TrustMetrics(
         held_share=_share(held_right, held_frames),
         held_right=held_right,
@@ -518,6 +529,7 @@ def trust_metrics(
         time_to_confident_s=time_confident,
         confident_minus_right_s=(None if time_right is None or time_confident is None else time_confident - time_right),
         n_frames=n,
+        claim_wait_s=claim_wait,
     )
 
 
@@ -530,7 +542,8 @@ class TrustSummary:
         held_share_pooled, false_confident_share_pooled, ellipse_coverage_pooled: the same shares over
             all runs' frames together.
         false_confident_frames: confident-but-not-right frames, summed over the runs.
-        time_to_right_s, time_to_confident_s, confident_minus_right_s: means over the runs where defined.
+        time_to_right_s, time_to_confident_s, confident_minus_right_s, claim_wait_s: means over the runs
+            where defined.
         runs: runs with trust data.
     """
 
@@ -545,6 +558,7 @@ class TrustSummary:
     time_to_confident_s: float | None
     confident_minus_right_s: float | None
     runs: int
+    claim_wait_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -579,6 +593,7 @@ def aggregate_trust(runs: Sequence[TrustMetrics]) -> TrustSummary:
         time_to_confident_s=_mean(r.time_to_confident_s for r in runs),
         confident_minus_right_s=_mean(r.confident_minus_right_s for r in runs),
         runs=len(runs),
+        claim_wait_s=_mean(r.claim_wait_s for r in runs),
     )
 
 

@@ -211,6 +211,9 @@ def _trust_problems(where: str, trust: Any) -> list[str]:
         value = trust.get(key)
         if value is not None and (not isinstance(value, int) or value < 0):
             problems.append(f"{where}.{key} must be a non-negative integer")
+    wait = trust.get("claim_wait_s")
+    if wait is not None and (isinstance(wait, bool) or not isinstance(wait, (int, float)) or not wait >= 0.0):
+        problems.append(f"{where}.claim_wait_s must be a non-negative number of seconds or null")
     return problems
 
 
@@ -355,6 +358,7 @@ def trust_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         "Ellipse 95 % (runs / frames)",
         "Time to right (s)",
         "Time to confident (s)",
+        "Claim wait on a right pose (s)",
         "Runs measured",
     ]
     rows = []
@@ -372,6 +376,7 @@ def trust_table(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                 f"{format_pct1(trust.get('ellipse_coverage'))} / {format_pct1(trust.get('ellipse_coverage_pooled'))}",
                 _format_seconds(trust.get("time_to_right_s")),
                 _format_seconds(trust.get("time_to_confident_s")),
+                _format_seconds(trust.get("claim_wait_s")),
                 str(trust.get("runs", "n/a")),
             ]
         )
